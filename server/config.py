@@ -1,0 +1,58 @@
+"""All settings in one place. Environment variables use the prefix TIDYSIM_ (e.g.
+TIDYSIM_DATABASE_URL); a `.env` file in the working folder is read too."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+STATIC_DIR = REPO_ROOT / "static"
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="TIDYSIM_", env_file=".env", extra="ignore")
+
+    database_url: str = Field(
+        "sqlite:///tidysim.db",
+        description="SQLAlchemy URL: sqlite:///file.db (default) or postgresql+psycopg://user@host/db",
+    )
+    auto_upgrade: bool | None = Field(
+        None, description="migrate the schema on start; default: yes for SQLite, no for PostgreSQL"
+    )
+    data_dir: Path = Field(Path(".tidysim"), description="checkpoints, ground-truth sidecars, caches")
+
+    host: str = "127.0.0.1"
+    api_port: int = 8000
+    ui_port: int = 8080
+    public_url: str | None = Field(None, description="base URL participants reach the API at, for links")
+
+    embeddings: str = Field(
+        "glove-6b-50d",
+        description="'glove-6b-50d' (bundled PyPI package) or a path to a word2vec/fastText file gensim reads",
+    )
+
+    max_body_bytes: int = 256 * 1024
+    cors_origins: list[str] = Field(default_factory=list, description="closed by default")
+    enrol_rate_per_minute: int = Field(120, description="enrolments per client address per minute")
+    demo_study: str = "demo"
+
+    @property
+    def is_sqlite(self) -> bool:
+        return self.database_url.startswith("sqlite")
+
+    @property
+    def should_auto_upgrade(self) -> bool:
+        return self.is_sqlite if self.auto_upgrade is None else self.auto_upgrade
+
+    @property
+    def api_base_url(self) -> str:
+        return (self.public_url or f"http://{self.host}:{self.api_port}").rstrip("/")
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()
