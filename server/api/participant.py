@@ -1,0 +1,111 @@
+"""Participant endpoints: enrol, load scenes, autosave, submit, finish. Each request is
+authorised by the participant's own token and touches only that participant's rows."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request, Response, status
+
+from server import crud
+from server import models as m
+from server.deps import ParticipantDep, SessionDep
+from server.ratelimit import enrol_limit
+from server.schemas import (
+    ArrangementOut,
+    EnrolIn,
+    EnrolOut,
+    FinishOut,
+    ParticipantMe,
+    SaveIn,
+    SaveOut,
+    SceneProgress,
+    SceneWithDraft,
+    StudyName,
+)
+from sim_scenes.dataset import Placement
+
+router = APIRouter(tags=["participant"])
+
+
+@router.post("/api/studies/{study}/enrol", status_code=status.HTTP_201_CREATED, responses={200: {"model": EnrolOut}})
+def enrol(study: StudyName, body: EnrolIn, session: SessionDep, request: Request, response: Response) -> EnrolOut:
+    enrol_limit(request)
+    participant, token, created = crud.enrol(session, crud.get_study(session, study), body.external_id, body.simulated)
+    session.commit()
+    if not created:
+        response.status_code = status.HTTP_200_OK
+    return EnrolOut(participant_id=participant.public_id, token=token, study=study)
+
+
+@router.get("/api/participant/me")
+def me(participant: ParticipantDep) -> ParticipantMe:
+    arrangements = crud.ordered_arrangements(participant)
+    nxt = crud.next_arrangement(participant)
+    return ParticipantMe(
+        participant_id=participant.public_id,
+        study=participant.study.name,
+        study_title=participant.study.title,
+        instructions=participant.study.instructions,
+        state=participant.state,
+        scenes=[
+            SceneProgress(
+                scene=a.scene.scene_id,
+                title=a.scene.definition.get("title", a.scene.scene_id),
+                state="submitted" if a.state == "submitted" else ("draft" if a.revision else "todo"),
+                revision=a.revision,
+            )
+            for a in arrangements
+        ],
+        next_scene=nxt.scene.scene_id if nxt else None,
+    )
+
+
+def _scene_with_draft(participant: m.Participant, row: m.Arrangement | None) -> SceneWithDraft:
+    arrangements = crud.ordered_arrangements(participant)
+    if row is None:
+        return SceneWithDraft(scene=None, position=None, total=len(arrangements), arrangement=None)
+    return SceneWithDraft(
+        scene=row.scene.definition,
+        position=arrangements.index(row),
+        total=len(arrangements),
+        arrangement=ArrangementOut(
+            scene=row.scene.scene_id,
+            scene_version=row.scene.version,
+            state=row.state,  # type: ignore[arg-type]
+            seq=row.seq,
+            revision=row.revision,
+            placements=[
+                Placement(object=p.object_id, x=p.x, y=p.y, z=p.z, yaw=p.yaw, placed=p.placed) for p in row.placements
+            ],
+        ),
+    )
+
+
+@router.get("/api/participant/scenes/next")
+def next_scene(participant: ParticipantDep) -> SceneWithDraft:
+    return _scene_with_draft(participant, crud.next_arrangement(participant))
+
+
+@router.get("/api/participant/scenes/{scene}")
+def get_scene(scene: StudyName, participant: ParticipantDep, session: SessionDep) -> SceneWithDraft:
+    return _scene_with_draft(participant, crud.arrangement(session, participant, scene))
+
+
+@router.put("/api/participant/scenes/{scene}/draft")
+def save_draft(scene: StudyName, body: SaveIn, participant: ParticipantDep, session: SessionDep) -> SaveOut:
+    result = crud.save_arrangement(session, participant, scene, body, submit=False)
+    session.commit()
+    return result
+
+
+@router.post("/api/participant/scenes/{scene}/submit")
+def submit(scene: StudyName, body: SaveIn, participant: ParticipantDep, session: SessionDep) -> SaveOut:
+    result = crud.save_arrangement(session, participant, scene, body, submit=True)
+    session.commit()
+    return result
+
+
+@router.post("/api/participant/finish")
+def finish(participant: ParticipantDep, session: SessionDep) -> FinishOut:
+    study = crud.finish(session, participant)
+    session.commit()
+    return FinishOut(completion_code=study.completion_code, redirect_url=study.redirect_url)

@@ -1,0 +1,118 @@
+"""Researcher endpoints (API key): studies, scenes, participants, export and import."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from fastapi import APIRouter, Response, status
+
+from server import crud, datasets
+from server import models as m
+from server.deps import ResearcherDep, SessionDep
+from server.schemas import ImportOut, ParticipantSummary, SceneSummary, StudyIn, StudyName, StudyOut, StudyPatch
+from sim_scenes.dataset import Dataset
+
+router = APIRouter(tags=["researcher"])
+
+
+def study_out(session, study: m.Study) -> StudyOut:  # noqa: ANN001
+    return StudyOut(
+        name=study.name,
+        title=study.title,
+        scenes=[s.scene_id for s in study.scenes],
+        consent_text=study.consent_text,
+        instructions=study.instructions,
+        completion_code=study.completion_code,
+        redirect_url=study.redirect_url,
+        status=study.status,
+        created_at=study.created_at,
+        participants=crud.participant_count(session, study),
+    )
+
+
+@router.post("/api/studies", status_code=status.HTTP_201_CREATED)
+def create_study(body: StudyIn, session: SessionDep, key: ResearcherDep) -> StudyOut:
+    study = crud.create_study(session, body)
+    crud.audit(session, key.name, "create_study", study.name)
+    session.commit()
+    return study_out(session, study)
+
+
+@router.get("/api/studies")
+def list_studies(session: SessionDep, key: ResearcherDep) -> list[StudyOut]:
+    return [study_out(session, s) for s in crud.list_studies(session)]
+
+
+@router.get("/api/studies/{study}")
+def get_study(study: StudyName, session: SessionDep, key: ResearcherDep) -> StudyOut:
+    return study_out(session, crud.get_study(session, study))
+
+
+@router.patch("/api/studies/{study}")
+def update_study(study: StudyName, body: StudyPatch, session: SessionDep, key: ResearcherDep) -> StudyOut:
+    row = crud.update_study(session, crud.get_study(session, study), body)
+    crud.audit(session, key.name, "update_study", f"{study}: {sorted(body.model_dump(exclude_unset=True))}")
+    session.commit()
+    return study_out(session, row)
+
+
+@router.get("/api/scenes")
+def list_scenes(key: ResearcherDep) -> list[SceneSummary]:
+    from sim_scenes.catalog import catalog
+
+    return [
+        SceneSummary(id=s.id, version=s.version, title=s.title, kind=s.kind, objects=len(s.objects))
+        for s in catalog().values()
+    ]
+
+
+@router.get("/api/studies/{study}/participants")
+def list_participants(study: StudyName, session: SessionDep, key: ResearcherDep) -> list[ParticipantSummary]:
+    row = crud.get_study(session, study)
+    total = len(row.scene_links)
+    return [
+        ParticipantSummary(
+            participant_id=p.public_id,
+            external_id=p.external_id,
+            state=p.state,
+            simulated=p.simulated,
+            started_at=p.started_at,
+            finished_at=p.finished_at,
+            scenes_submitted=sum(a.state == "submitted" for a in p.arrangements),
+            scenes_total=total,
+        )
+        for p in row.participants
+    ]
+
+
+@router.delete("/api/studies/{study}/participants/{participant_id}", status_code=status.HTTP_204_NO_CONTENT)
+def delete_participant(study: StudyName, participant_id: str, session: SessionDep, key: ResearcherDep) -> Response:
+    participant = crud.get_participant(session, crud.get_study(session, study), participant_id)
+    crud.delete_participant(session, participant)
+    crud.audit(session, key.name, "delete_participant", f"{study}/{participant_id}")
+    session.commit()
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.get(
+    "/api/studies/{study}/export",
+    response_class=Response,
+    responses={200: {"content": {"application/json": {}, "text/csv": {}}, "description": "the dataset"}},
+)
+def export(
+    study: StudyName, session: SessionDep, key: ResearcherDep, format: Literal["json", "csv"] = "json"
+) -> Response:
+    dataset = datasets.export_study(session, study)
+    crud.audit(session, key.name, f"export_{format}", study)
+    session.commit()
+    if format == "csv":
+        return Response(datasets.to_csv(dataset), media_type="text/csv")
+    return Response(datasets.dump_json(dataset), media_type="application/json")
+
+
+@router.post("/api/studies/{study}/import", status_code=status.HTTP_201_CREATED)
+def import_dataset(study: StudyName, dataset: Dataset, session: SessionDep, key: ResearcherDep) -> ImportOut:
+    result = datasets.import_dataset(session, dataset, study_name=study)
+    crud.audit(session, key.name, "import", f"{study}: {result.participants} participants")
+    session.commit()
+    return result

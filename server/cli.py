@@ -1,0 +1,276 @@
+"""`tidysim` command line. Feature packages add their own subcommands through `register()`."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+
+from pydantic import ValidationError
+from sqlalchemy import select
+
+from server import crud
+from server import models as m
+from server.config import Settings, get_settings
+
+FEATURE_COMMANDS = ("sim_scenes.commands", "model.commands", "model.experiments.commands", "server.ui.commands")
+PAPER_SCENES = ["abstract_1", "abstract_2", "dining", "office"]
+
+
+class CliError(Exception):
+    """An error for the user: printed without a traceback, exit status 2."""
+
+
+def _settings(args: argparse.Namespace) -> Settings:
+    settings = get_settings()
+    if getattr(args, "database_url", None):
+        settings = settings.model_copy(update={"database_url": args.database_url})
+    return settings
+
+
+# --- db ---------------------------------------------------------------------------------------
+
+
+def cmd_db_upgrade(args: argparse.Namespace) -> int:
+    from server import db
+
+    settings = _settings(args)
+    db.upgrade(settings.database_url, args.revision)
+    print(f"database at revision {db.current_revision(settings.database_url)} ({_redact(settings.database_url)})")
+    return 0
+
+
+def cmd_db_downgrade(args: argparse.Namespace) -> int:
+    from server import db
+
+    settings = _settings(args)
+    db.downgrade(settings.database_url, args.revision)
+    print(f"database at revision {db.current_revision(settings.database_url) or 'empty'}")
+    return 0
+
+
+def cmd_db_current(args: argparse.Namespace) -> int:
+    from server import db
+
+    settings = _settings(args)
+    current, head = db.current_revision(settings.database_url), db.head_revision()
+    print(f"current: {current or 'empty'}  head: {head}" + ("" if current == head else "  (run `tidysim db upgrade`)"))
+    return 0
+
+
+def _redact(url: str) -> str:
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
+
+
+# --- admin ------------------------------------------------------------------------------------
+
+
+def _session(args: argparse.Namespace):  # noqa: ANN202
+    from server.db import ensure_schema, session_scope
+
+    settings = _settings(args)
+    ensure_schema(settings)
+    return session_scope(settings)
+
+
+def cmd_create_key(args: argparse.Namespace) -> int:
+    with _session(args) as session:
+        secret = crud.create_api_key(session, args.name)
+        crud.audit(session, "cli", "create_key", args.name)
+    print(secret)
+    print(f"researcher key {args.name!r} created; it is shown only now. Use: Authorization: Bearer <key>", file=sys.stderr)
+    return 0
+
+
+def cmd_revoke_key(args: argparse.Namespace) -> int:
+    with _session(args) as session:
+        count = crud.revoke_api_keys(session, args.name)
+        crud.audit(session, "cli", "revoke_key", args.name)
+    if not count:
+        raise CliError(f"no active researcher key named {args.name!r}")
+    print(f"revoked {count} key(s) named {args.name!r}")
+    return 0
+
+
+# --- studies, export, import --------------------------------------------------------------------
+
+
+def cmd_studies(args: argparse.Namespace) -> int:
+    with _session(args) as session:
+        for study in crud.list_studies(session):
+            scenes = ", ".join(s.scene_id for s in study.scenes)
+            print(f"{study.name:20} {study.status:7} {crud.participant_count(session, study):5} participants  [{scenes}]")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from server import datasets
+
+    with _session(args) as session:
+        dataset = datasets.export_study(session, args.study)
+        crud.audit(session, "cli", f"export_{args.format}", args.study)
+    text = datasets.to_csv(dataset) if args.format == "csv" else datasets.dump_json(dataset)
+    if args.out:
+        Path(args.out).write_text(text)
+        print(f"wrote {len(dataset.participants)} participants to {args.out}", file=sys.stderr)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from server import datasets
+    from sim_scenes.dataset import load
+
+    try:
+        dataset = load(args.file)
+    except FileNotFoundError:
+        raise CliError(f"{args.file}: no such file") from None
+    except ValidationError as exc:
+        raise CliError(f"{args.file}: not a valid TidySim dataset:\n{exc}") from None
+    with _session(args) as session:
+        result = datasets.import_dataset(session, dataset, study_name=args.study)
+        crud.audit(session, "cli", "import", result.study)
+    print(f"imported {result.participants} participants, {result.arrangements} arrangements into study {result.study!r}")
+    return 0
+
+
+# --- serve ------------------------------------------------------------------------------------
+
+
+def ensure_demo_study(settings: Settings) -> str | None:
+    """The embedded default comes ready to use: a demo study with the paper's four scenes, and
+    a researcher key printed once when it is first created."""
+    from server.db import session_scope
+
+    with session_scope(settings) as session:
+        crud.ensure_study(
+            session,
+            settings.demo_study,
+            PAPER_SCENES,
+            title="Tidy up: how do you like things arranged?",
+            consent_text=DEMO_CONSENT,
+            instructions="Arrange each scene the way you find tidiest. There are no right answers.",
+            completion_code="TIDYDEMO",
+        )
+        if session.scalar(select(m.ApiKey.id).limit(1)) is None:
+            return crud.create_api_key(session, "default")
+    return None
+
+
+DEMO_CONSENT = (
+    "This study records how you arrange objects in a few 3D scenes (about 5 minutes). We store the "
+    "positions you choose and, if given, your participant id; nothing else. You may stop at any time."
+)
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from server.db import ensure_schema
+    from server.main import create_app
+
+    settings = _settings(args)
+    updates = {k: v for k, v in {"host": args.host, "api_port": args.port, "ui_port": args.ui_port}.items() if v}
+    settings = settings.model_copy(update=updates)
+    ensure_schema(settings)
+    new_key = ensure_demo_study(settings)
+    app = create_app(settings)
+    ui = _start_ui(settings)
+    base = settings.api_base_url
+    print(f"TidySim study server ({_redact(settings.database_url)})")
+    print(f"  participant link:  {base}/study/{settings.demo_study}   (pattern: {base}/study/<study>?PROLIFIC_PID=<id>)")
+    if ui is not None:
+        print(f"  3D simulator:      http://{settings.host}:{ui.get_port()}")
+    print(f"  researcher API:    {base}/docs   (export: {base}/api/studies/<study>/export)")
+    if new_key:
+        print(f"  researcher key:    {new_key}   (shown once; create more with `tidysim admin create-key NAME`)")
+    sys.stdout.flush()
+    try:
+        uvicorn.run(app, host=settings.host, port=settings.api_port, log_level="warning")
+    finally:
+        if ui is not None:
+            ui.stop()
+    return 0
+
+
+def _start_ui(settings: Settings):  # noqa: ANN202
+    try:
+        from server.ui import start_ui
+    except ImportError:
+        return None
+    return start_ui(settings, settings.api_base_url)
+
+
+# --- parser -----------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tidysim", description="TidySim: tidying-preference studies and NeatNet.")
+    parser.add_argument("--database-url", help="override TIDYSIM_DATABASE_URL")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    serve = sub.add_parser("serve", help="run the study server (REST API + 3D simulator)")
+    serve.add_argument("--host")
+    serve.add_argument("--port", type=int, help="REST API port (default 8000)")
+    serve.add_argument("--ui-port", type=int, help="3D simulator port (default 8080)")
+    serve.set_defaults(func=cmd_serve)
+
+    db = sub.add_parser("db", help="database schema").add_subparsers(dest="db_command", required=True)
+    up = db.add_parser("upgrade", help="migrate to the newest schema (or --revision)")
+    up.add_argument("--revision", default="head")
+    up.set_defaults(func=cmd_db_upgrade)
+    down = db.add_parser("downgrade", help="migrate back (default: to empty)")
+    down.add_argument("--revision", default="base")
+    down.set_defaults(func=cmd_db_downgrade)
+    db.add_parser("current", help="show the schema revision").set_defaults(func=cmd_db_current)
+
+    admin = sub.add_parser("admin", help="researcher keys").add_subparsers(dest="admin_command", required=True)
+    create = admin.add_parser("create-key", help="create a researcher API key (printed once)")
+    create.add_argument("name")
+    create.set_defaults(func=cmd_create_key)
+    revoke = admin.add_parser("revoke-key", help="revoke every key with this name")
+    revoke.add_argument("name")
+    revoke.set_defaults(func=cmd_revoke_key)
+
+    sub.add_parser("studies", help="list studies").set_defaults(func=cmd_studies)
+
+    export = sub.add_parser("export", help="export a study's dataset")
+    export.add_argument("--study", required=True)
+    export.add_argument("--format", choices=["json", "csv"], default="json")
+    export.add_argument("--out", "-o", help="file to write (default: standard output)")
+    export.set_defaults(func=cmd_export)
+
+    imp = sub.add_parser("import", help="load a dataset JSON file into a new study")
+    imp.add_argument("file")
+    imp.add_argument("--study", help="study name (default: the name in the file)")
+    imp.set_defaults(func=cmd_import)
+
+    for module_name in FEATURE_COMMANDS:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name and module_name.startswith(exc.name):
+                continue  # that feature is not installed in this build
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from server.db import SchemaOutOfDate
+
+    try:
+        return int(args.func(args) or 0)
+    except (CliError, SchemaOutOfDate, crud.NotFound, crud.Conflict, crud.InvalidInput) as exc:
+        print(f"tidysim: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

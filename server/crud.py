@@ -1,0 +1,325 @@
+"""Study logic on top of the tables: the one place that reads and writes them. Routes, the CLI and
+the importer call these functions; they raise the errors below, which the app maps to 4xx."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from server import models as m
+from server.schemas import SaveIn, SaveOut, StudyIn, StudyPatch
+from server.security import hash_secret, matches, new_public_id, new_secret
+from sim_scenes.dataset import Placement
+from sim_scenes.schema import Scene
+
+# --- errors ---------------------------------------------------------------------------------
+
+
+class NotFound(LookupError):
+    pass
+
+
+class Conflict(RuntimeError):
+    pass
+
+
+class InvalidInput(ValueError):
+    """Bad input that the request schema alone cannot catch; `loc` names the field."""
+
+    def __init__(self, loc: Sequence[str | int], msg: str) -> None:
+        super().__init__(msg)
+        self.loc, self.msg = tuple(loc), msg
+
+
+# --- researcher keys and audit ----------------------------------------------------------------
+
+
+def create_api_key(session: Session, name: str) -> str:
+    secret = new_secret("tsk_")
+    session.add(m.ApiKey(name=name, key_hash=hash_secret(secret)))
+    session.flush()
+    return secret
+
+
+def revoke_api_keys(session: Session, name: str) -> int:
+    keys = session.scalars(select(m.ApiKey).where(m.ApiKey.name == name, m.ApiKey.revoked_at.is_(None))).all()
+    for key in keys:
+        key.revoked_at = m.utcnow()
+    return len(keys)
+
+
+def researcher_for_key(session: Session, secret: str) -> m.ApiKey | None:
+    key = session.scalar(select(m.ApiKey).where(m.ApiKey.key_hash == hash_secret(secret)))
+    if key is None or key.revoked_at is not None or not matches(secret, key.key_hash):
+        return None
+    return key
+
+
+def audit(session: Session, actor: str, action: str, target: str = "") -> None:
+    session.add(m.AuditEvent(actor=actor, action=action, target=target))
+
+
+# --- scenes -----------------------------------------------------------------------------------
+
+
+def _scene_hash(definition: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(definition, sort_keys=True).encode()).hexdigest()
+
+
+def store_scene(session: Session, scene: Scene) -> m.SceneDefinition:
+    """The row for this scene version, created if new. A different definition under an existing
+    (id, version) is refused: bump `version` in the scene file instead."""
+    definition = scene.model_dump(mode="json")
+    digest = _scene_hash(definition)
+    row = session.scalar(
+        select(m.SceneDefinition).where(m.SceneDefinition.scene_id == scene.id, m.SceneDefinition.version == scene.version)
+    )
+    if row is None:
+        row = m.SceneDefinition(scene_id=scene.id, version=scene.version, definition=definition, content_hash=digest)
+        session.add(row)
+        session.flush()
+    elif row.content_hash != digest:
+        raise Conflict(
+            f"scene {scene.id!r} version {scene.version} is already stored with a different definition; "
+            "increase its version"
+        )
+    return row
+
+
+def catalogue_scene(scene_id: str) -> Scene:
+    from sim_scenes.catalog import catalog
+
+    scenes = catalog()
+    if scene_id not in scenes:
+        raise NotFound(f"scene {scene_id!r} is not in the catalogue (known: {', '.join(sorted(scenes))})")
+    return scenes[scene_id]
+
+
+def scene_of(row: m.SceneDefinition) -> Scene:
+    return Scene.model_validate(row.definition)
+
+
+# --- studies ----------------------------------------------------------------------------------
+
+
+def get_study(session: Session, name: str) -> m.Study:
+    study = session.scalar(select(m.Study).where(m.Study.name == name))
+    if study is None:
+        raise NotFound(f"no study named {name!r}")
+    return study
+
+
+def _set_scenes(session: Session, study: m.Study, scenes: list[m.SceneDefinition]) -> None:
+    if len({s.scene_id for s in scenes}) != len(scenes):
+        raise InvalidInput(("body", "scenes"), "a scene appears twice in the study")
+    study.scene_links.clear()
+    session.flush()
+    study.scene_links.extend(m.StudyScene(position=i, scene=s) for i, s in enumerate(scenes))
+
+
+def create_study(session: Session, data: StudyIn, scenes: list[Scene] | None = None) -> m.Study:
+    """Create a study; scenes come from the catalogue unless given (e.g. by an imported dataset)."""
+    if session.scalar(select(m.Study.id).where(m.Study.name == data.name)) is not None:
+        raise Conflict(f"a study named {data.name!r} already exists")
+    scene_defs = scenes or [_catalogue_scene_at(i, sid) for i, sid in enumerate(data.scenes)]
+    fields = data.model_dump(exclude={"scenes", "redirect_url"})
+    study = m.Study(**fields, redirect_url=str(data.redirect_url) if data.redirect_url else None)
+    session.add(study)
+    _set_scenes(session, study, [store_scene(session, s) for s in scene_defs])
+    session.flush()
+    return study
+
+
+def _catalogue_scene_at(index: int, scene_id: str) -> Scene:
+    try:
+        return catalogue_scene(scene_id)
+    except NotFound as exc:
+        raise InvalidInput(("body", "scenes", index), str(exc)) from None
+
+
+def update_study(session: Session, study: m.Study, patch: StudyPatch) -> m.Study:
+    changes = patch.model_dump(exclude_unset=True)
+    if "scenes" in changes:
+        if study.participants:
+            raise Conflict("the scene list cannot change once participants have enrolled")
+        scene_ids = changes.pop("scenes")
+        _set_scenes(session, study, [store_scene(session, _catalogue_scene_at(i, s)) for i, s in enumerate(scene_ids)])
+    if "redirect_url" in changes:
+        changes["redirect_url"] = str(changes["redirect_url"]) if changes["redirect_url"] else None
+    for key, value in changes.items():
+        setattr(study, key, value)
+    session.flush()
+    return study
+
+
+def ensure_study(session: Session, name: str, scene_ids: list[str], **fields: Any) -> m.Study:
+    """The study with this name, created from catalogue scenes if it does not exist yet."""
+    try:
+        return get_study(session, name)
+    except NotFound:
+        return create_study(session, StudyIn(name=name, scenes=scene_ids, **fields))
+
+
+def list_studies(session: Session) -> list[m.Study]:
+    return list(session.scalars(select(m.Study).order_by(m.Study.id)))
+
+
+def participant_count(session: Session, study: m.Study) -> int:
+    return session.scalar(select(func.count()).select_from(m.Participant).where(m.Participant.study_id == study.id)) or 0
+
+
+# --- participants -----------------------------------------------------------------------------
+
+
+def enrol(
+    session: Session, study: m.Study, external_id: str | None, simulated: bool = False
+) -> tuple[m.Participant, str, bool]:
+    """Returns (participant, new token, created). An external id already enrolled in this study
+    returns that participant with an extra token, so a participant who lost their tab can return."""
+    if study.status != "open":
+        raise Conflict(f"study {study.name!r} is closed to new participants")
+    existing = _by_external_id(session, study, external_id)
+    created = existing is None
+    if created:
+        try:
+            with session.begin_nested():
+                existing = _new_participant(session, study, external_id, simulated)
+        except IntegrityError:  # the same external id enrolled concurrently
+            created, existing = False, _by_external_id(session, study, external_id)
+            if existing is None:
+                raise
+    token = new_secret("tsp_")
+    session.add(m.ParticipantToken(participant_id=existing.id, token_hash=hash_secret(token)))
+    session.flush()
+    return existing, token, created
+
+
+def _by_external_id(session: Session, study: m.Study, external_id: str | None) -> m.Participant | None:
+    if external_id is None:
+        return None
+    return session.scalar(
+        select(m.Participant).where(m.Participant.study_id == study.id, m.Participant.external_id == external_id)
+    )
+
+
+def _new_participant(session: Session, study: m.Study, external_id: str | None, simulated: bool) -> m.Participant:
+    participant = m.Participant(
+        public_id=new_public_id(), study_id=study.id, external_id=external_id, simulated=simulated
+    )
+    session.add(participant)
+    session.flush()
+    # One arrangement row per scene up front: saves then only ever lock and update a row.
+    session.add_all(m.Arrangement(participant_id=participant.id, scene_pk=s.id) for s in study.scenes)
+    session.flush()
+    return participant
+
+
+def participant_for_token(session: Session, token: str) -> m.Participant | None:
+    row = session.scalar(select(m.ParticipantToken).where(m.ParticipantToken.token_hash == hash_secret(token)))
+    if row is None or not matches(token, row.token_hash):
+        return None
+    return session.get(m.Participant, row.participant_id)
+
+
+def get_participant(session: Session, study: m.Study, public_id: str) -> m.Participant:
+    participant = session.scalar(
+        select(m.Participant).where(m.Participant.study_id == study.id, m.Participant.public_id == public_id)
+    )
+    if participant is None:
+        raise NotFound(f"no participant {public_id!r} in study {study.name!r}")
+    return participant
+
+
+def delete_participant(session: Session, participant: m.Participant) -> None:
+    session.delete(participant)
+    session.flush()
+
+
+# --- arrangements -----------------------------------------------------------------------------
+
+
+def arrangement(session: Session, participant: m.Participant, scene_id: str, lock: bool = False) -> m.Arrangement:
+    query = (
+        select(m.Arrangement)
+        .join(m.SceneDefinition, m.Arrangement.scene_pk == m.SceneDefinition.id)
+        .where(m.Arrangement.participant_id == participant.id, m.SceneDefinition.scene_id == scene_id)
+    )
+    if lock:
+        query = query.with_for_update(of=m.Arrangement)
+    row = session.scalar(query)
+    if row is None:
+        raise NotFound(f"scene {scene_id!r} is not part of this participant's study")
+    return row
+
+
+def ordered_arrangements(participant: m.Participant) -> list[m.Arrangement]:
+    order = {link.scene_pk: link.position for link in participant.study.scene_links}
+    return sorted(participant.arrangements, key=lambda a: order.get(a.scene_pk, len(order)))
+
+
+def next_arrangement(participant: m.Participant) -> m.Arrangement | None:
+    return next((a for a in ordered_arrangements(participant) if a.state != "submitted"), None)
+
+
+def validate_placements(scene: Scene, placements: list[Placement], require_all: bool) -> None:
+    known = set(scene.object_ids)
+    seen: set[str] = set()
+    for i, p in enumerate(placements):
+        loc = ("body", "placements", i)
+        if p.object not in known:
+            raise InvalidInput((*loc, "object"), f"object {p.object!r} is not in scene {scene.id!r}")
+        if p.object in seen:
+            raise InvalidInput((*loc, "object"), f"object {p.object!r} appears twice")
+        seen.add(p.object)
+        if p.placed and not scene.surface.contains(p.x, p.y):
+            axis = "x" if abs(p.x) > scene.surface.width / 2 else "y"
+            raise InvalidInput(
+                (*loc, axis),
+                f"object {p.object!r} at ({p.x:.3f}, {p.y:.3f}) lies outside the surface "
+                f"(|x| <= {scene.surface.width / 2:g}, |y| <= {scene.surface.depth / 2:g})",
+            )
+    if require_all:
+        missing = sorted(known - {p.object for p in placements if p.placed})
+        if missing:
+            raise InvalidInput(("body", "placements"), f"every object must be placed; not placed: {', '.join(missing)}")
+
+
+def save_arrangement(
+    session: Session, participant: m.Participant, scene_id: str, data: SaveIn, submit: bool
+) -> SaveOut:
+    """Store a draft (or the final arrangement). Idempotent by `seq`: a save whose seq is not above
+    the stored one changes nothing, so replays and out-of-order retries never go backwards."""
+    if participant.state == "finished":
+        raise Conflict("this participant has already finished the study")
+    row = arrangement(session, participant, scene_id, lock=True)
+    if data.seq <= row.seq:
+        if submit and row.state != "submitted":
+            raise Conflict(f"seq {data.seq} is not above the stored seq {row.seq}; submit with a newer seq")
+        return SaveOut(seq=row.seq, revision=row.revision, applied=False, state=row.state)  # type: ignore[arg-type]
+    if row.state == "submitted":
+        raise Conflict(f"scene {scene_id!r} has already been submitted")
+    validate_placements(scene_of(row.scene), data.placements, require_all=submit)
+    row.placements.clear()
+    session.flush()
+    row.placements.extend(m.Placement(object_id=p.object, **p.model_dump(exclude={"object"})) for p in data.placements)
+    row.seq, row.revision, row.updated_at = data.seq, row.revision + 1, m.utcnow()
+    if submit:
+        row.state = "submitted"
+    session.flush()
+    return SaveOut(seq=row.seq, revision=row.revision, applied=True, state=row.state)  # type: ignore[arg-type]
+
+
+def finish(session: Session, participant: m.Participant) -> m.Study:
+    pending = [a.scene.scene_id for a in ordered_arrangements(participant) if a.state != "submitted"]
+    if pending:
+        raise Conflict(f"scenes not yet submitted: {', '.join(pending)}")
+    if participant.state != "finished":
+        participant.state, participant.finished_at = "finished", m.utcnow()
+        session.flush()
+    return participant.study

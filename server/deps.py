@@ -1,0 +1,57 @@
+"""FastAPI dependencies: database session, researcher and participant authentication."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request, status
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy.orm import Session
+
+from server import crud
+from server import models as m
+from server.config import Settings
+
+bearer = HTTPBearer(auto_error=False, description="participant token or researcher key")
+
+
+def get_settings_dep(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    # Write routes commit explicitly before answering, so an acknowledged write is durable.
+    with request.app.state.sessions() as session:
+        yield session
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
+SessionDep = Annotated[Session, Depends(get_session)]
+Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
+
+
+def _unauthorised(message: str) -> HTTPException:
+    return HTTPException(status.HTTP_401_UNAUTHORIZED, message, headers={"WWW-Authenticate": "Bearer"})
+
+
+def get_researcher(session: SessionDep, credentials: Credentials) -> m.ApiKey:
+    if credentials is None:
+        raise _unauthorised("a researcher key is required (Authorization: Bearer <key>)")
+    key = crud.researcher_for_key(session, credentials.credentials)
+    if key is None:
+        raise _unauthorised("the researcher key is unknown or revoked")
+    return key
+
+
+def get_participant(session: SessionDep, credentials: Credentials) -> m.Participant:
+    if credentials is None:
+        raise _unauthorised("a participant token is required (Authorization: Bearer <token>)")
+    participant = crud.participant_for_token(session, credentials.credentials)
+    if participant is None:
+        raise _unauthorised("the participant token is unknown")
+    return participant
+
+
+ResearcherDep = Annotated[m.ApiKey, Depends(get_researcher)]
+ParticipantDep = Annotated[m.Participant, Depends(get_participant)]

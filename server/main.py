@@ -1,0 +1,128 @@
+"""The FastAPI application: routes, error mapping, request size cap, CORS."""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import FastAPI, Request, status
+from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import JSONResponse
+from sqlalchemy import text
+from sqlalchemy.exc import DBAPIError, OperationalError
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from server import crud
+from server.api import participant, research
+from server.config import Settings, get_settings
+from server.db import ensure_schema, session_factory
+from server.ratelimit import SlidingWindowLimiter
+
+log = logging.getLogger("tidysim")
+
+
+class BodySizeLimit:
+    """Refuse request bodies over `max_bytes` with 413, whether announced by Content-Length or
+    streamed in chunks, before any handler sees them."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app, self.max_bytes = app, max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        length = dict(scope.get("headers", [])).get(b"content-length")
+        if length is not None and length.isdigit() and int(length) > self.max_bytes:
+            return await self._too_large(send)
+        received = 0
+
+        async def capped_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            received += len(message.get("body", b""))
+            if received > self.max_bytes:
+                raise _TooLarge
+            return message
+
+        try:
+            await self.app(scope, capped_receive, send)
+        except _TooLarge:
+            await self._too_large(send)
+
+    async def _too_large(self, send: Send) -> None:
+        response = JSONResponse(
+            {"detail": f"request body over the limit of {self.max_bytes} bytes"},
+            status_code=status.HTTP_413_CONTENT_TOO_LARGE,
+        )
+        await response({"type": "http"}, None, send)  # type: ignore[arg-type]
+
+
+class _TooLarge(Exception):
+    pass
+
+
+def _error(code: int, detail: object) -> JSONResponse:
+    return JSONResponse({"detail": detail}, status_code=code)
+
+
+def add_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(RequestValidationError)
+    async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+        # Echo where and what, never the input itself: it may be NaN (not JSON) or a secret.
+        errors = [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]
+        return _error(422, errors)
+
+    @app.exception_handler(crud.NotFound)
+    async def _not_found(_: Request, exc: crud.NotFound) -> JSONResponse:
+        return _error(status.HTTP_404_NOT_FOUND, str(exc))
+
+    @app.exception_handler(crud.Conflict)
+    async def _conflict(_: Request, exc: crud.Conflict) -> JSONResponse:
+        return _error(status.HTTP_409_CONFLICT, str(exc))
+
+    @app.exception_handler(crud.InvalidInput)
+    async def _invalid(_: Request, exc: crud.InvalidInput) -> JSONResponse:
+        return _error(422, [{"loc": list(exc.loc), "msg": exc.msg, "type": "value_error"}])
+
+    @app.exception_handler(OperationalError)
+    @app.exception_handler(DBAPIError)
+    async def _database_down(_: Request, exc: DBAPIError) -> JSONResponse:
+        log.warning("database error: %s", type(exc.orig).__name__ if exc.orig else exc)
+        return JSONResponse(
+            {"detail": "the database is unavailable; your work is safe in the browser, please retry shortly"},
+            status_code=status.HTTP_503_SERVICE_UNAVAILABLE,
+            headers={"Retry-After": "2"},
+        )
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+    ensure_schema(settings)
+    app = FastAPI(
+        title="TidySim",
+        version="0.1.0",
+        description="Collect tidying preferences in the browser; export datasets; serve personalised arrangements.",
+    )
+    app.state.settings = settings
+    app.state.sessions = session_factory(settings)
+    app.state.enrol_limiter = SlidingWindowLimiter(settings.enrol_rate_per_minute)
+    add_error_handlers(app)
+    app.include_router(participant.router)
+    app.include_router(research.router)
+    try:  # the participant landing pages (server/ui) are optional for API-only deployments
+        from server.ui import pages
+    except ImportError:
+        pass
+    else:
+        app.include_router(pages.router)
+
+    @app.get("/healthz", tags=["ops"])
+    def healthz() -> dict[str, str]:
+        with app.state.sessions() as session:
+            session.execute(text("SELECT 1"))
+        return {"status": "ok"}
+
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"], allow_headers=["*"])
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    return app

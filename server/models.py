@@ -1,0 +1,149 @@
+"""Database tables (SQLAlchemy 2 typed ORM). Migrations in migrations/ must match this file."""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+from typing import Any
+
+from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Integer, String, Text, UniqueConstraint
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+
+def utcnow() -> datetime:
+    return datetime.now(timezone.utc)
+
+
+class Base(DeclarativeBase):
+    type_annotation_map = {datetime: DateTime(timezone=True), dict[str, Any]: JSON}
+
+
+class ApiKey(Base):
+    """A researcher key; only its SHA-256 hash is stored."""
+
+    __tablename__ = "api_keys"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(100))
+    key_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    revoked_at: Mapped[datetime | None]
+
+
+class SceneDefinition(Base):
+    """A versioned scene (sim_scenes.schema.Scene as JSON). Arrangements refer to a version."""
+
+    __tablename__ = "scenes"
+    __table_args__ = (UniqueConstraint("scene_id", "version"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    scene_id: Mapped[str] = mapped_column(String(100))
+    version: Mapped[int]
+    definition: Mapped[dict[str, Any]]
+    content_hash: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class Study(Base):
+    __tablename__ = "studies"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(100), unique=True)
+    title: Mapped[str] = mapped_column(String(200), default="")
+    consent_text: Mapped[str] = mapped_column(Text, default="")
+    instructions: Mapped[str] = mapped_column(Text, default="")
+    completion_code: Mapped[str | None] = mapped_column(String(100))
+    redirect_url: Mapped[str | None] = mapped_column(String(500))
+    status: Mapped[str] = mapped_column(String(20), default="open")  # open | closed
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+    scene_links: Mapped[list[StudyScene]] = relationship(
+        order_by="StudyScene.position", cascade="all, delete-orphan", lazy="selectin"
+    )
+    participants: Mapped[list[Participant]] = relationship(back_populates="study", cascade="all, delete-orphan")
+
+    @property
+    def scenes(self) -> list[SceneDefinition]:
+        return [link.scene for link in self.scene_links]
+
+
+class StudyScene(Base):
+    """The ordered scene list of a study, pinned to scene versions."""
+
+    __tablename__ = "study_scenes"
+    __table_args__ = (UniqueConstraint("study_id", "position"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"))
+    position: Mapped[int]
+    scene_pk: Mapped[int] = mapped_column(ForeignKey("scenes.id"))
+    scene: Mapped[SceneDefinition] = relationship(lazy="joined")
+
+
+class Participant(Base):
+    __tablename__ = "participants"
+    __table_args__ = (UniqueConstraint("study_id", "external_id"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    public_id: Mapped[str] = mapped_column(String(40), unique=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"), index=True)
+    external_id: Mapped[str | None] = mapped_column(String(200))
+    state: Mapped[str] = mapped_column(String(20), default="started")  # started | finished | abandoned
+    simulated: Mapped[bool] = mapped_column(Boolean, default=False)
+    started_at: Mapped[datetime] = mapped_column(default=utcnow)
+    finished_at: Mapped[datetime | None]
+
+    study: Mapped[Study] = relationship(back_populates="participants")
+    arrangements: Mapped[list[Arrangement]] = relationship(
+        back_populates="participant", cascade="all, delete-orphan", passive_deletes=True
+    )
+    tokens: Mapped[list[ParticipantToken]] = relationship(cascade="all, delete-orphan", passive_deletes=True)
+
+
+class ParticipantToken(Base):
+    """Access tokens of a participant (a re-enrolment adds one); stored as SHA-256 hashes."""
+
+    __tablename__ = "participant_tokens"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participants.id", ondelete="CASCADE"), index=True)
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class Arrangement(Base):
+    """One participant's arrangement of one scene. `seq` is the client's sequence number of the
+    last applied save (replays with a lower or equal seq are ignored); `revision` counts saves."""
+
+    __tablename__ = "arrangements"
+    __table_args__ = (UniqueConstraint("participant_id", "scene_pk"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participants.id", ondelete="CASCADE"), index=True)
+    scene_pk: Mapped[int] = mapped_column(ForeignKey("scenes.id"))
+    state: Mapped[str] = mapped_column(String(20), default="draft")  # draft | submitted
+    seq: Mapped[int] = mapped_column(Integer, default=0)
+    revision: Mapped[int] = mapped_column(Integer, default=0)
+    updated_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+    participant: Mapped[Participant] = relationship(back_populates="arrangements")
+    scene: Mapped[SceneDefinition] = relationship(lazy="joined")
+    placements: Mapped[list[Placement]] = relationship(
+        order_by="Placement.id", cascade="all, delete-orphan", passive_deletes=True, lazy="selectin"
+    )
+
+
+class Placement(Base):
+    __tablename__ = "placements"
+    __table_args__ = (UniqueConstraint("arrangement_id", "object_id"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    arrangement_id: Mapped[int] = mapped_column(ForeignKey("arrangements.id", ondelete="CASCADE"), index=True)
+    object_id: Mapped[str] = mapped_column(String(100))
+    x: Mapped[float] = mapped_column(Float)
+    y: Mapped[float] = mapped_column(Float)
+    z: Mapped[float] = mapped_column(Float, default=0.0)
+    yaw: Mapped[float] = mapped_column(Float, default=0.0)
+    placed: Mapped[bool] = mapped_column(Boolean, default=True)
+
+
+class AuditEvent(Base):
+    """Who did what when, for researcher actions."""
+
+    __tablename__ = "audit_log"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    at: Mapped[datetime] = mapped_column(default=utcnow)
+    actor: Mapped[str] = mapped_column(String(100))
+    action: Mapped[str] = mapped_column(String(100))
+    target: Mapped[str] = mapped_column(String(200), default="")

@@ -1,0 +1,38 @@
+"""A small in-process rate limit for enrolment (per client address, sliding one-minute window)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import defaultdict, deque
+
+from fastapi import HTTPException, Request, status
+
+
+class SlidingWindowLimiter:
+    def __init__(self, per_minute: int) -> None:
+        self.per_minute = per_minute
+        self._hits: dict[str, deque[float]] = defaultdict(deque)
+        self._lock = threading.Lock()
+
+    def allow(self, key: str, now: float | None = None) -> bool:
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            hits = self._hits[key]
+            while hits and hits[0] <= now - 60.0:
+                hits.popleft()
+            if len(hits) >= self.per_minute:
+                return False
+            hits.append(now)
+            return True
+
+
+def enrol_limit(request: Request) -> None:
+    limiter: SlidingWindowLimiter = request.app.state.enrol_limiter
+    client = request.client.host if request.client else "unknown"
+    if not limiter.allow(client):
+        raise HTTPException(
+            status.HTTP_429_TOO_MANY_REQUESTS,
+            f"too many enrolments from this address (limit {limiter.per_minute} per minute); try again shortly",
+            headers={"Retry-After": "60"},
+        )

@@ -1,0 +1,147 @@
+"""Request and response bodies of the REST API (pydantic v2)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, HttpUrl
+
+from sim_scenes.dataset import Placement
+from sim_scenes.schema import SLUG
+
+StudyName = Annotated[str, Field(pattern=SLUG, max_length=100)]
+SceneId = Annotated[str, Field(pattern=SLUG, max_length=100)]
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# --- participants ----------------------------------------------------------------------------
+
+
+class EnrolIn(_In):
+    external_id: Annotated[str, Field(min_length=1, max_length=200)] | None = Field(
+        None, description="e.g. a Prolific PID; the same id enrols the same participant again"
+    )
+    consent: Literal[True] = Field(description="must be true: nobody is enrolled without consent")
+    simulated: bool = Field(False, description="set by `tidysim simulate`; marks generated participants")
+
+
+class EnrolOut(BaseModel):
+    participant_id: str
+    token: str = Field(description="bearer token for the participant endpoints; shown once")
+    study: str
+
+
+class SaveIn(_In):
+    seq: Annotated[int, Field(ge=1, le=2**31 - 1, description="client sequence number, increasing per scene")]
+    placements: Annotated[list[Placement], Field(max_length=64)]
+
+
+class SaveOut(BaseModel):
+    seq: int
+    revision: int
+    applied: bool = Field(description="false: a replay or out-of-order save, nothing changed")
+    state: Literal["draft", "submitted"]
+
+
+class ArrangementOut(BaseModel):
+    scene: str
+    scene_version: int
+    state: Literal["draft", "submitted"]
+    seq: int
+    revision: int
+    placements: list[Placement]
+
+
+class SceneProgress(BaseModel):
+    scene: str
+    title: str
+    state: Literal["todo", "draft", "submitted"]
+    revision: int
+
+
+class ParticipantMe(BaseModel):
+    participant_id: str
+    study: str
+    study_title: str
+    instructions: str
+    state: str
+    scenes: list[SceneProgress]
+    next_scene: str | None
+
+
+class SceneWithDraft(BaseModel):
+    scene: dict[str, Any] | None = Field(description="scene definition (sim_scenes schema); null when all done")
+    position: int | None = Field(None, description="0-based index of the scene in the study")
+    total: int
+    arrangement: ArrangementOut | None
+
+
+class FinishOut(BaseModel):
+    completion_code: str | None
+    redirect_url: str | None
+
+
+# --- researchers -----------------------------------------------------------------------------
+
+
+class StudyIn(_In):
+    name: StudyName
+    title: Annotated[str, Field(max_length=200)] = ""
+    scenes: Annotated[list[SceneId], Field(min_length=1, max_length=20)]
+    consent_text: Annotated[str, Field(max_length=20000)] = ""
+    instructions: Annotated[str, Field(max_length=20000)] = ""
+    completion_code: Annotated[str, Field(max_length=100)] | None = None
+    redirect_url: HttpUrl | None = None
+    status: Literal["open", "closed"] = "open"
+
+
+class StudyPatch(_In):
+    title: Annotated[str, Field(max_length=200)] | None = None
+    scenes: Annotated[list[SceneId], Field(min_length=1, max_length=20)] | None = None
+    consent_text: Annotated[str, Field(max_length=20000)] | None = None
+    instructions: Annotated[str, Field(max_length=20000)] | None = None
+    completion_code: Annotated[str, Field(max_length=100)] | None = None
+    redirect_url: HttpUrl | None = None
+    status: Literal["open", "closed"] | None = None
+
+
+class StudyOut(BaseModel):
+    name: str
+    title: str
+    scenes: list[str]
+    consent_text: str
+    instructions: str
+    completion_code: str | None
+    redirect_url: str | None
+    status: str
+    created_at: datetime
+    participants: int
+
+
+class SceneSummary(BaseModel):
+    id: str
+    version: int
+    title: str
+    kind: str
+    objects: int
+
+
+class ParticipantSummary(BaseModel):
+    participant_id: str
+    external_id: str | None
+    state: str
+    simulated: bool
+    started_at: datetime
+    finished_at: datetime | None
+    scenes_submitted: int
+    scenes_total: int
+
+
+class ImportOut(BaseModel):
+    study: str
+    participants: int
+    arrangements: int

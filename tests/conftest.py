@@ -1,0 +1,110 @@
+"""Shared fixtures: a fresh database per test on SQLite and on the real PostgreSQL server."""
+
+from __future__ import annotations
+
+import os
+import uuid
+from collections.abc import Iterator
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import create_engine, text
+from sqlalchemy.engine import make_url
+
+from server.config import Settings
+from server.db import engine_for, upgrade
+
+POSTGRES_URL = os.environ.get("TIDYSIM_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
+TEMPLATE_DB = "tidysim_test_template"
+
+
+def _admin_engine():  # noqa: ANN202
+    return create_engine(POSTGRES_URL, isolation_level="AUTOCOMMIT")
+
+
+@pytest.fixture(scope="session")
+def postgres_template() -> Iterator[str]:
+    """A migrated template database; each test clones it (CREATE DATABASE ... TEMPLATE is fast)."""
+    admin = _admin_engine()
+    try:
+        with admin.connect() as conn:
+            conn.execute(text(f"DROP DATABASE IF EXISTS {TEMPLATE_DB} WITH (FORCE)"))
+            conn.execute(text(f"CREATE DATABASE {TEMPLATE_DB}"))
+    except Exception as exc:  # noqa: BLE001
+        pytest.fail(f"PostgreSQL at {POSTGRES_URL} is required for these tests: {exc}")
+    url = make_url(POSTGRES_URL).set(database=TEMPLATE_DB).render_as_string(hide_password=False)
+    upgrade(url)
+    engine_for(url).dispose()
+    yield TEMPLATE_DB
+    with admin.connect() as conn:
+        conn.execute(text(f"DROP DATABASE IF EXISTS {TEMPLATE_DB} WITH (FORCE)"))
+    admin.dispose()
+
+
+def fresh_postgres_url(template: str | None) -> str:
+    name = f"tidysim_t_{uuid.uuid4().hex[:12]}"
+    with _admin_engine().connect() as conn:
+        conn.execute(text(f"CREATE DATABASE {name}" + (f" TEMPLATE {template}" if template else "")))
+    return make_url(POSTGRES_URL).set(database=name).render_as_string(hide_password=False)
+
+
+def drop_postgres(url: str) -> None:
+    engine_for(url).dispose()
+    name = make_url(url).database
+    with _admin_engine().connect() as conn:
+        conn.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
+
+
+@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+def db_url(request: pytest.FixtureRequest, tmp_path) -> Iterator[str]:  # noqa: ANN001
+    """A migrated, empty database on each backend."""
+    if request.param == "sqlite":
+        url = f"sqlite:///{tmp_path / 'tidysim.db'}"
+        upgrade(url)
+        yield url
+        engine_for(url).dispose()
+    else:
+        url = fresh_postgres_url(request.getfixturevalue("postgres_template"))
+        yield url
+        drop_postgres(url)
+
+
+@pytest.fixture
+def settings(db_url: str, tmp_path) -> Settings:  # noqa: ANN001
+    return Settings(database_url=db_url, data_dir=tmp_path / "data", enrol_rate_per_minute=100_000, auto_upgrade=False)
+
+
+@pytest.fixture
+def client(settings: Settings) -> Iterator[TestClient]:
+    from server.main import create_app
+
+    with TestClient(create_app(settings)) as c:
+        yield c
+
+
+@pytest.fixture
+def researcher_key(settings: Settings) -> str:
+    from server import crud
+    from server.db import session_scope
+
+    with session_scope(settings) as session:
+        return crud.create_api_key(session, "tester")
+
+
+def bearer(token: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
+@pytest.fixture
+def admin(researcher_key: str) -> dict[str, str]:
+    """Headers of a researcher."""
+    return bearer(researcher_key)
+
+
+@pytest.fixture
+def study(client: TestClient, admin: dict[str, str]) -> str:
+    """A two-scene study (an abstract and a real scene)."""
+    body = {"name": "pilot", "title": "Pilot", "scenes": ["abstract_1", "dining"], "completion_code": "C0DE42"}
+    response = client.post("/api/studies", json=body, headers=admin)
+    assert response.status_code == 201, response.text
+    return "pilot"
