@@ -1,0 +1,143 @@
+"""NeatNet and its ablation NeatNet-No-Prefs behind the Method interface: thin wrappers over
+helper-2's `model.train` API (docs/model.md). torch is imported only when used.
+
+- fit: `train_neatnet` on the TrainingData's dataset, restricted to its scenes and training users;
+  the config is the paper's preset for the scenes' kind (with node masking when asked) plus
+  `overrides` (any NeatNetConfig field, e.g. epochs, latent_dim, scene masking).
+- predict: the user's example arrangements go through the encoder (objects absent from an example
+  are masked), the decoder lays out the *whole* target scene and the asked objects are returned.
+- NeatNet-No-Prefs decodes with u = 0. It can share a fitted NeatNet's network (`share_from`), so
+  an experiment trains once for both rows.
+- state_dict: the checkpoint path (the checkpoint itself is NeatNet's self-describing file).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from model.methods.base import Method, NotApplicable, Pose, Target, TrainingData, UserExamples, register
+from sim_scenes.dataset import Placement
+from sim_scenes.schema import Scene
+
+
+@register("NeatNet")
+class NeatNetMethod(Method):
+    zero_u = False
+
+    def __init__(
+        self,
+        node_masking: bool = False,
+        overrides: dict[str, Any] | None = None,
+        seed: int = 0,
+        out_dir: str | None = None,
+        checkpoint: str | None = None,
+    ) -> None:
+        self.node_masking = node_masking
+        self.overrides = dict(overrides or {})
+        self.seed = seed
+        self.out_dir = out_dir
+        self.checkpoint = checkpoint
+        self.trained: Any = None  # model.train.TrainedNeatNet
+        self.history: list[dict[str, Any]] = []
+        self.scenes: dict[str, Scene] = {}
+        if checkpoint:
+            self._load_checkpoint(checkpoint)
+
+    def config(self) -> dict[str, Any]:
+        return {"node_masking": self.node_masking, "overrides": self.overrides, "seed": self.seed,
+                "out_dir": self.out_dir}
+
+    def build_config(self, kind: str) -> Any:
+        from model.neatnet import NeatNetConfig
+
+        config = NeatNetConfig.preset(kind, node_masking=self.node_masking) if self.node_masking else NeatNetConfig.preset(kind)
+        known = {f.name for f in dataclasses.fields(config)}
+        unknown = set(self.overrides) - known
+        if unknown:
+            raise ValueError(f"unknown NeatNetConfig fields {sorted(unknown)}; known: {sorted(known)}")
+        return dataclasses.replace(config, **self.overrides)
+
+    def fit(self, train: TrainingData) -> None:
+        from model.train import train_neatnet
+
+        if train.dataset is None:
+            raise ValueError("NeatNet trains from TrainingData.dataset (the dataset format)")
+        kinds = {s.kind for s in train.scenes.values()}
+        if len(kinds) != 1:
+            raise ValueError(f"train NeatNet on scenes of one kind (got {sorted(kinds)})")
+        result = train_neatnet(
+            train.dataset,
+            self.build_config(kinds.pop()),
+            scenes=list(train.scenes),
+            train_ids=[u.user_id for u in train.users],
+            seed=self.seed,
+            out_dir=self.out_dir,
+            progress=False,
+        )
+        self.trained, self.history, self.scenes = result.model, result.history, dict(train.scenes)
+        if result.checkpoint is not None:
+            self.checkpoint = str(result.checkpoint)
+
+    def share_from(self, other: NeatNetMethod) -> None:
+        """Use another fitted NeatNet's network (NeatNet-No-Prefs next to NeatNet)."""
+        self.trained, self.scenes, self.checkpoint = other.trained, other.scenes, other.checkpoint
+        self.history = other.history
+
+    def _load_checkpoint(self, path: str) -> None:
+        from model.train import TrainedNeatNet
+
+        self.trained = TrainedNeatNet.from_checkpoint(Path(path))
+        self.checkpoint = str(path)
+
+    def _request(self, examples: UserExamples, target: Target) -> tuple[list[Any], list[Any]]:
+        from model.data import Example
+        from model.data import Target as NeatNetTarget
+
+        scenes = {**self.scenes, target.scene.id: target.scene}
+        encoded = []
+        for scene_id, arrangement in examples.arrangements.items():
+            if scene_id not in scenes or not arrangement:
+                continue
+            placements = [Placement(object=o, x=p.x, y=p.y, yaw=p.yaw) for o, p in arrangement.items()]
+            encoded.append(Example(scenes[scene_id], placements))
+        if not encoded and not self.zero_u:
+            raise NotApplicable(f"user {examples.user_id} has no example scene NeatNet knows")
+        return encoded, [NeatNetTarget(target.scene)]
+
+    def predict(self, examples: UserExamples, target: Target) -> dict[str, Pose]:
+        return self.predict_many([(examples, target)])[0]
+
+    def predict_many(self, requests: list[tuple[UserExamples, Target]]) -> list[dict[str, Pose]]:
+        from model.train import predict_positions_batch
+
+        if self.trained is None:
+            raise RuntimeError("NeatNet is not fitted")
+        batch = [self._request(examples, target) for examples, target in requests]
+        predicted = predict_positions_batch(self.trained, batch, zero_u=self.zero_u)
+        out = []
+        for (_, target), per_target in zip(requests, predicted):
+            poses = per_target[0]
+            out.append({o: Pose(float(poses[o].x), float(poses[o].y), float(poses[o].yaw)) for o in target.object_ids})
+        return out
+
+    def user_vector(self, examples: UserExamples, scene: Scene | None = None) -> Any:
+        encoded, _ = self._request(examples, Target(scene or next(iter(self.scenes.values())), []))
+        return self.trained.user_vector(encoded)
+
+    def state_dict(self) -> dict[str, Any]:
+        if self.checkpoint is None:
+            raise RuntimeError("fit with out_dir set (or load a checkpoint) to save NeatNet")
+        return {"checkpoint": self.checkpoint, "scenes": {s: sc.model_dump_json() for s, sc in self.scenes.items()}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self._load_checkpoint(state["checkpoint"])
+        self.scenes = {s: Scene.model_validate_json(js) for s, js in state["scenes"].items()}
+
+
+@register("NeatNet-No-Prefs")
+class NeatNetNoPrefs(NeatNetMethod):
+    """The ablation: the test user's preference vector replaced by zero (a neutral user)."""
+
+    zero_u = True

@@ -1,0 +1,168 @@
+"""Each baseline on a tiny hand-made case with a known answer, plus the registry and save/load."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from model.methods import (
+    NotApplicable,
+    Pose,
+    Target,
+    TrainingData,
+    UserExamples,
+    available_methods,
+    get_method,
+    load_method,
+    save_method,
+    target_from_names,
+)
+from sim_scenes.schema import Mesh, Scene, SceneObject, Surface
+
+
+def make_scene(scene_id: str, names: list[str], kind: str = "real", **per_object) -> Scene:
+    objects = [
+        SceneObject(id=n.replace(" ", "_"), name=n, label=n, mesh=Mesh(builder="box"), size=(0.1, 0.1, 0.1),
+                    **per_object.get(n, {}))
+        for n in names
+    ]
+    return Scene(id=scene_id, title=scene_id, kind=kind, instructions="", surface=Surface(width=1.0, depth=0.6),
+                 objects=objects)
+
+
+# Hand-made 3-d "word vectors": condiments close together, cutlery close together.
+FAKE_VECTORS = {
+    "salt": [1.0, 0.1, 0.0], "pepper": [1.0, 0.0, 0.0], "plate": [0.0, 0.0, 1.0],
+    "fork": [0.0, 1.0, 0.0], "knife": [0.1, 1.0, 0.0], "spoon": [0.0, 1.0, 0.1],
+}
+
+
+def fake_word_vectors(names: list[str]) -> np.ndarray:
+    return np.array([FAKE_VECTORS[n] for n in names])
+
+
+TABLE = make_scene("table", ["salt", "pepper", "plate", "fork", "knife", "spoon"])
+
+
+def user(user_id: str, scene_id: str, **poses: tuple[float, float]) -> UserExamples:
+    return UserExamples(user_id, {scene_id: {o: Pose(*xy) for o, xy in poses.items()}})
+
+
+def training(users: list[UserExamples], *scenes: Scene) -> TrainingData:
+    return TrainingData({s.id: s for s in scenes or (TABLE,)}, users)
+
+
+def test_registry_has_every_paper_method():
+    expected = {"Positive-Example", "Random-Position", "Mean-Position", "NeatNet", "NeatNet-No-Prefs", "Pose-Graph",
+                "Mean-With-Offset", "Nearest-Neighbour", "Weighted-kNN-Regression", "Random-User",
+                "kNN-Scene-Projection"}
+    assert expected <= set(available_methods())
+    assert get_method("Mean-Position").name == "Mean-Position"
+    with pytest.raises(KeyError, match="available"):
+        get_method("No-Such-Method")
+
+
+def test_positive_example_copies_the_users_example_and_refuses_unknown_objects():
+    examples = user("u", "table", plate=(0.1, 0.2), fork=(-0.1, 0.2))
+    method = get_method("Positive-Example")
+    assert method.predict(examples, Target(TABLE, ["plate"])) == {"plate": Pose(0.1, 0.2)}
+    with pytest.raises(NotApplicable):
+        method.predict(examples, Target(TABLE, ["knife"]))
+
+
+def test_mean_position_is_the_training_mean():
+    method = get_method("Mean-Position")
+    method.fit(training([user("a", "table", plate=(0.0, 0.1)), user("b", "table", plate=(0.2, 0.3))]))
+    pose = method.predict(UserExamples("t"), Target(TABLE, ["plate"]))["plate"]
+    assert (pose.x, pose.y) == pytest.approx((0.1, 0.2))
+    with pytest.raises(NotApplicable):
+        method.predict(UserExamples("t"), Target(TABLE, ["salt"]))
+
+
+def test_random_position_stays_on_the_surface_and_is_reproducible():
+    method = get_method("Random-Position", seed=3)
+    target = Target(TABLE, TABLE.object_ids)
+    first = method.predict(UserExamples("t"), target)
+    assert first == method.predict(UserExamples("t"), target)
+    assert first != get_method("Random-Position", seed=4).predict(UserExamples("t"), target)
+    assert all(TABLE.surface.contains(p.x, p.y) for p in first.values())
+
+
+def test_mean_with_offset_is_near_the_centre_of_the_users_other_objects():
+    examples = user("u", "table", plate=(0.0, 0.0), fork=(0.2, 0.0), knife=(0.1, 0.3))
+    pose = get_method("Mean-With-Offset").predict(examples, Target(TABLE, ["salt"]))["salt"]
+    radius = TABLE.object("salt").footprint_radius
+    assert math.hypot(pose.x - 0.1, pose.y - 0.1) == pytest.approx(radius)
+
+
+def test_nearest_neighbour_puts_salt_next_to_pepper():
+    examples = user("u", "table", pepper=(0.3, 0.2), plate=(0.0, 0.0), fork=(-0.2, 0.0))
+    pose = get_method("Nearest-Neighbour", word_vectors=fake_word_vectors).predict(examples, Target(TABLE, ["salt"]))[
+        "salt"]
+    # beside the pepper, footprints touching, on the side towards the centre of the table
+    assert (pose.x, pose.y) == pytest.approx((0.3 - 0.1, 0.2))
+
+
+def test_nearest_neighbour_with_real_glove_vectors_puts_salt_next_to_pepper():
+    scene = make_scene("desk", ["salt", "pepper", "laptop", "book"])
+    examples = user("u", "desk", pepper=(-0.3, 0.1), laptop=(0.0, 0.0), book=(0.3, 0.1))
+    pose = get_method("Nearest-Neighbour").predict(examples, Target(scene, ["salt"]))["salt"]
+    assert pose.distance(Pose(-0.3, 0.1)) == pytest.approx(0.1)
+
+
+def test_weighted_knn_regression_averages_the_three_most_similar_objects():
+    examples = user("u", "table", fork=(0.0, 0.0), knife=(0.3, 0.0), spoon=(0.0, 0.3), plate=(5.0, 5.0),
+                    pepper=(-5.0, 5.0))
+    # the new object is the fork: its 3 nearest are fork-like (knife and spoon equally far), plate/pepper ignored
+    method = get_method("Weighted-kNN-Regression", word_vectors=fake_word_vectors)
+    pose = method.predict(examples.without("table", ["fork"]), Target(TABLE, ["fork"]))["fork"]
+    assert pose.y < 1.0 and pose.x < 1.0  # far objects did not contribute much
+    equal = user("u", "table", knife=(0.3, 0.0), spoon=(0.0, 0.3), salt=(9.0, 9.0))
+    pose = get_method("Weighted-kNN-Regression", k=2, word_vectors=fake_word_vectors).predict(
+        equal, Target(TABLE, ["fork"]))["fork"]
+    assert (pose.x, pose.y) == pytest.approx((0.15, 0.15))  # knife and spoon at the same word distance
+
+
+def test_random_user_copies_one_training_users_arrangement():
+    users = [user("a", "table", plate=(0.0, 0.1), fork=(0.2, 0.1)), user("b", "table", plate=(0.5, 0.1), fork=(0.3, 0.1))]
+    method = get_method("Random-User", seed=1)
+    method.fit(training(users))
+    got = method.predict(UserExamples("t"), Target(TABLE, ["plate", "fork"]))
+    assert got in [{o: p for o, p in u.arrangements["table"].items()} for u in users]
+    with pytest.raises(NotApplicable):
+        method.predict(UserExamples("t"), Target(TABLE, ["salt"]))
+
+
+def test_knn_scene_projection_copies_the_user_s_grouping_from_the_other_scene(tmp_path):
+    colours = {"red cube": {"colour": "#ff0000", "shape": "box"}, "blue cube": {"colour": "#0000ff", "shape": "box"}}
+    scene_a = make_scene("abstract_a", ["red cube", "blue cube"], kind="abstract", **colours)
+    colours_b = {"red ball": {"colour": "#ff0000", "shape": "sphere"}, "blue ball": {"colour": "#0000ff", "shape": "sphere"}}
+    scene_b = make_scene("abstract_b", ["red ball", "blue ball"], kind="abstract", **colours_b)
+    method = get_method("kNN-Scene-Projection", k=1)
+    method.fit(TrainingData({s.id: s for s in (scene_a, scene_b)}, []))
+    examples = user("u", "abstract_a", red_cube=(-0.3, 0.0), blue_cube=(0.3, 0.0))
+    got = method.predict(examples, Target(scene_b, ["red_ball", "blue_ball"]))
+    assert (got["red_ball"].x, got["blue_ball"].x) == pytest.approx((-0.3, 0.3))
+    save_method(method, tmp_path / "knn.pt")
+    assert load_method(tmp_path / "knn.pt").predict(examples, Target(scene_b, ["red_ball", "blue_ball"])) == got
+
+
+def test_target_from_names_builds_a_scene():
+    target = target_from_names(["coffee mug", "laptop"])
+    assert target.object_ids == ["coffee_mug", "laptop"]
+    assert target.scene.object("coffee_mug").name == "coffee mug"
+
+
+@pytest.mark.parametrize("name", ["Mean-Position", "Random-User", "Pose-Graph"])
+def test_fitted_methods_round_trip_through_weights_only_save(tmp_path, name):
+    users = [user(f"u{i}", "table", plate=(0.01 * i, 0.1), fork=(0.2 + 0.01 * i, 0.1 + 0.002 * (i % 3)))
+             for i in range(12)]
+    method = get_method(name)
+    method.fit(training(users))
+    save_method(method, tmp_path / "m.pt")
+    loaded = load_method(tmp_path / "m.pt")
+    examples = user("t", "table", plate=(0.0, 0.1), fork=(0.2, 0.1))
+    target = Target(TABLE, ["plate", "fork"])
+    assert loaded.predict(examples, target) == method.predict(examples, target)
