@@ -1,0 +1,164 @@
+"""The participant's path through a study, and what bad input does (nothing stored)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from fastapi.testclient import TestClient
+
+from sim_scenes.catalog import get_scene
+from tests.conftest import bearer
+
+
+def enrol(client: TestClient, study: str, external_id: str | None = None) -> tuple[str, dict[str, str]]:
+    response = client.post(f"/api/studies/{study}/enrol", json={"consent": True, "external_id": external_id})
+    assert response.status_code in (200, 201), response.text
+    body = response.json()
+    return body["participant_id"], bearer(body["token"])
+
+
+def full_placements(scene_id: str) -> list[dict]:
+    """Every object of the scene on a grid inside the surface."""
+    scene = get_scene(scene_id)
+    n = len(scene.objects)
+    return [
+        {"object": o.id, "x": -scene.surface.width / 3 + (i % 4) * 0.1, "y": -0.2 + (i // 4) * 0.1, "yaw": 0.1 * i}
+        for i, o in enumerate(scene.objects[:n])
+    ]
+
+
+def export(client: TestClient, admin: dict, study: str) -> dict:
+    response = client.get(f"/api/studies/{study}/export", headers=admin)
+    assert response.status_code == 200
+    return response.json()
+
+
+def test_whole_study(client: TestClient, admin: dict, study: str) -> None:
+    pid, me = enrol(client, study, "PROLIFIC-1")
+    first = client.get("/api/participant/scenes/next", headers=me).json()
+    assert first["scene"]["id"] == "abstract_1" and first["position"] == 0 and first["total"] == 2
+    for seq, scene_id in enumerate(["abstract_1", "dining"], start=1):
+        placements = full_placements(scene_id)
+        r = client.put(f"/api/participant/scenes/{scene_id}/draft", json={"seq": seq, "placements": placements[:2]}, headers=me)
+        assert r.json() == {"seq": seq, "revision": 1, "applied": True, "state": "draft"}
+        r = client.post(f"/api/participant/scenes/{scene_id}/submit", json={"seq": seq + 10, "placements": placements}, headers=me)
+        assert r.status_code == 200 and r.json()["state"] == "submitted"
+    assert client.get("/api/participant/scenes/next", headers=me).json()["scene"] is None
+    done = client.post("/api/participant/finish", headers=me)
+    assert done.status_code == 200 and done.json()["completion_code"] == "C0DE42"
+
+    data = export(client, admin, study)
+    (participant,) = data["participants"]
+    assert participant["id"] == pid and participant["state"] == "finished"
+    dining = next(a for a in participant["arrangements"] if a["scene"] == "dining")
+    stored = {p["object"]: (p["x"], p["y"], p["yaw"]) for p in dining["placements"]}
+    assert stored == {p["object"]: (p["x"], p["y"], p["yaw"]) for p in full_placements("dining")}
+
+
+def test_same_external_id_is_the_same_participant(client: TestClient, study: str) -> None:
+    first, _ = enrol(client, study, "PID-7")
+    again = client.post(f"/api/studies/{study}/enrol", json={"consent": True, "external_id": "PID-7"})
+    assert again.status_code == 200 and again.json()["participant_id"] == first
+    other, _ = enrol(client, study, "PID-8")
+    assert other != first
+
+
+def test_resume_returns_the_draft(client: TestClient, study: str) -> None:
+    _, me = enrol(client, study)
+    placements = full_placements("abstract_1")[:3]
+    client.put("/api/participant/scenes/abstract_1/draft", json={"seq": 5, "placements": placements}, headers=me)
+    resumed = client.get("/api/participant/scenes/next", headers=me).json()["arrangement"]
+    assert resumed["seq"] == 5 and resumed["revision"] == 1
+    assert [p["object"] for p in resumed["placements"]] == [p["object"] for p in placements]
+
+
+def test_replays_and_out_of_order_saves_never_go_backwards(client: TestClient, study: str) -> None:
+    _, me = enrol(client, study)
+    url = "/api/participant/scenes/abstract_1/draft"
+    newer = [{"object": "box_red_s", "x": 0.3, "y": 0.0}]
+    older = [{"object": "box_red_s", "x": -0.3, "y": 0.0}]
+    assert client.put(url, json={"seq": 3, "placements": newer}, headers=me).json()["applied"] is True
+    late = client.put(url, json={"seq": 2, "placements": older}, headers=me).json()
+    replay = client.put(url, json={"seq": 3, "placements": older}, headers=me).json()
+    assert late["applied"] is False and replay["applied"] is False and replay["revision"] == 1
+    stored = client.get("/api/participant/scenes/abstract_1", headers=me).json()["arrangement"]["placements"]
+    assert stored[0]["x"] == 0.3
+
+
+@pytest.mark.parametrize(
+    ("placement", "field", "words"),
+    [
+        ({"object": "teapot", "x": 0, "y": 0}, "object", "not in scene"),
+        ({"object": "box_red_s", "x": 0.9, "y": 0}, "x", "outside the surface"),
+        ({"object": "box_red_s", "x": 0, "y": -0.8}, "y", "outside the surface"),
+        ({"object": "box_red_s", "x": math.inf, "y": 0}, "x", "finite"),
+        ({"object": "box_red_s", "x": 0, "y": 0, "colour": "red"}, "colour", "Extra inputs"),
+        ({"object": "box_red_s", "x": "left", "y": 0}, "x", "number"),
+    ],
+)
+def test_bad_placement_names_the_field_and_stores_nothing(
+    client: TestClient, admin: dict, study: str, placement: dict, field: str, words: str
+) -> None:
+    _, me = enrol(client, study)
+    good = {"object": "box_blue_m", "x": 0.1, "y": 0.1}
+    payload = json.dumps({"seq": 1, "placements": [good, placement]})  # inf is written as Infinity
+    r = client.put("/api/participant/scenes/abstract_1/draft", content=payload, headers={**me, "content-type": "application/json"})
+    assert r.status_code == 422
+    (error,) = r.json()["detail"]
+    assert error["loc"][-1] == field and words.lower() in error["msg"].lower()
+    assert export(client, admin, study)["participants"][0]["arrangements"] == []
+
+
+def test_duplicate_object_is_refused(client: TestClient, study: str) -> None:
+    _, me = enrol(client, study)
+    dup = [{"object": "box_red_s", "x": 0, "y": 0}, {"object": "box_red_s", "x": 0.1, "y": 0}]
+    r = client.put("/api/participant/scenes/abstract_1/draft", json={"seq": 1, "placements": dup}, headers=me)
+    assert r.status_code == 422 and "twice" in r.json()["detail"][0]["msg"]
+
+
+def test_submit_needs_every_object_placed(client: TestClient, study: str) -> None:
+    _, me = enrol(client, study)
+    partial = full_placements("abstract_1")[:-1]
+    r = client.post("/api/participant/scenes/abstract_1/submit", json={"seq": 1, "placements": partial}, headers=me)
+    assert r.status_code == 422 and get_scene("abstract_1").objects[-1].id in r.json()["detail"][0]["msg"]
+
+
+def test_scene_not_in_study_is_404(client: TestClient, study: str) -> None:
+    _, me = enrol(client, study)
+    r = client.put("/api/participant/scenes/office/draft", json={"seq": 1, "placements": []}, headers=me)
+    assert r.status_code == 404 and "office" in r.json()["detail"]
+
+
+def test_writes_after_submit_and_after_finish_are_refused(client: TestClient, study: str) -> None:
+    _, me = enrol(client, study)
+    for seq, scene_id in enumerate(["abstract_1", "dining"], start=1):
+        client.post(f"/api/participant/scenes/{scene_id}/submit", json={"seq": seq, "placements": full_placements(scene_id)}, headers=me)
+    again = client.put("/api/participant/scenes/dining/draft", json={"seq": 50, "placements": []}, headers=me)
+    assert again.status_code == 409 and "submitted" in again.json()["detail"]
+    assert client.post("/api/participant/finish", headers=me).status_code == 200
+    late = client.post("/api/participant/scenes/dining/submit", json={"seq": 60, "placements": full_placements("dining")}, headers=me)
+    assert late.status_code == 409 and "finished" in late.json()["detail"]
+
+
+def test_finish_before_all_scenes_is_refused(client: TestClient, study: str) -> None:
+    _, me = enrol(client, study)
+    r = client.post("/api/participant/finish", headers=me)
+    assert r.status_code == 409 and "abstract_1" in r.json()["detail"]
+
+
+def test_enrol_needs_consent_and_an_open_study(client: TestClient, admin: dict, study: str) -> None:
+    assert client.post(f"/api/studies/{study}/enrol", json={"consent": False}).status_code == 422
+    assert client.post("/api/studies/nosuch/enrol", json={"consent": True}).status_code == 404
+    client.patch(f"/api/studies/{study}", json={"status": "closed"}, headers=admin)
+    closed = client.post(f"/api/studies/{study}/enrol", json={"consent": True})
+    assert closed.status_code == 409 and "closed" in closed.json()["detail"]
+
+
+def test_oversized_body_is_413_and_stores_nothing(client: TestClient, admin: dict, study: str) -> None:
+    _, me = enrol(client, study)
+    huge = '{"seq": 1, "placements": [], "pad": "' + "x" * 300_000 + '"}'
+    r = client.put("/api/participant/scenes/abstract_1/draft", content=huge, headers={**me, "content-type": "application/json"})
+    assert r.status_code == 413 and "limit" in r.json()["detail"]
+    assert export(client, admin, study)["participants"][0]["arrangements"] == []

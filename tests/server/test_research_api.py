@@ -1,0 +1,94 @@
+"""Researcher endpoints: studies, participants, deletion, export formats, import round trip."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+
+from fastapi.testclient import TestClient
+
+from tests.server.test_participant_api import enrol, export, full_placements
+
+
+def finish_participant(client: TestClient, study: str, external_id: str) -> str:
+    pid, me = enrol(client, study, external_id)
+    for seq, scene_id in enumerate(["abstract_1", "dining"], start=1):
+        r = client.post(
+            f"/api/participant/scenes/{scene_id}/submit", json={"seq": seq, "placements": full_placements(scene_id)}, headers=me
+        )
+        assert r.status_code == 200
+    assert client.post("/api/participant/finish", headers=me).status_code == 200
+    return pid
+
+
+def test_create_list_update_study(client: TestClient, admin: dict, study: str) -> None:
+    listed = client.get("/api/studies", headers=admin).json()
+    assert [s["name"] for s in listed] == [study] and listed[0]["scenes"] == ["abstract_1", "dining"]
+    r = client.patch(f"/api/studies/{study}", json={"title": "Renamed", "scenes": ["office"]}, headers=admin)
+    assert r.status_code == 200 and r.json()["title"] == "Renamed" and r.json()["scenes"] == ["office"]
+    enrol(client, study)
+    locked = client.patch(f"/api/studies/{study}", json={"scenes": ["dining"]}, headers=admin)
+    assert locked.status_code == 409
+
+
+def test_bad_study_definitions(client: TestClient, admin: dict, study: str) -> None:
+    dup = client.post("/api/studies", json={"name": study, "scenes": ["dining"]}, headers=admin)
+    assert dup.status_code == 409
+    unknown = client.post("/api/studies", json={"name": "s2", "scenes": ["dining", "garage"]}, headers=admin)
+    assert unknown.status_code == 422 and unknown.json()["detail"][0]["loc"] == ["body", "scenes", 1]
+    twice = client.post("/api/studies", json={"name": "s3", "scenes": ["dining", "dining"]}, headers=admin)
+    assert twice.status_code == 422
+    assert client.get("/api/studies", headers=admin).json()[0]["name"] == study and len(client.get("/api/studies", headers=admin).json()) == 1
+
+
+def test_scenes_and_participants_listing(client: TestClient, admin: dict, study: str) -> None:
+    scenes = {s["id"] for s in client.get("/api/scenes", headers=admin).json()}
+    assert {"abstract_1", "abstract_2", "dining", "office"} <= scenes
+    pid = finish_participant(client, study, "A")
+    enrol(client, study, "B")
+    rows = {p["external_id"]: p for p in client.get(f"/api/studies/{study}/participants", headers=admin).json()}
+    assert rows["A"]["participant_id"] == pid and rows["A"]["state"] == "finished" and rows["A"]["scenes_submitted"] == 2
+    assert rows["B"]["state"] == "started" and rows["B"]["scenes_submitted"] == 0
+
+
+def test_delete_participant_removes_their_data(client: TestClient, admin: dict, study: str) -> None:
+    gone = finish_participant(client, study, "A")
+    kept = finish_participant(client, study, "B")
+    r = client.delete(f"/api/studies/{study}/participants/{gone}", headers=admin)
+    assert r.status_code == 204
+    assert [p["id"] for p in export(client, admin, study)["participants"]] == [kept]
+    assert gone not in client.get(f"/api/studies/{study}/export?format=csv", headers=admin).text
+    assert client.delete(f"/api/studies/{study}/participants/{gone}", headers=admin).status_code == 404
+
+
+def test_csv_has_one_row_per_placement(client: TestClient, admin: dict, study: str) -> None:
+    finish_participant(client, study, "A")
+    rows = list(csv.DictReader(io.StringIO(client.get(f"/api/studies/{study}/export?format=csv", headers=admin).text)))
+    assert len(rows) == len(full_placements("abstract_1")) + len(full_placements("dining"))
+    fork = next(r for r in rows if r["object"] == "fork")
+    expected = next(p for p in full_placements("dining") if p["object"] == "fork")
+    assert float(fork["x"]) == expected["x"] and float(fork["yaw"]) == expected["yaw"]
+
+
+def test_import_round_trips_exactly(client: TestClient, admin: dict, study: str) -> None:
+    finish_participant(client, study, "A")
+    enrol(client, study, "B")  # a participant without arrangements round-trips too
+    original = export(client, admin, study)
+    # Imported ids must be new in this database, so import into a copy with fresh ids.
+    renamed = json.loads(json.dumps(original).replace('"p_', '"q_'))
+    r = client.post("/api/studies/copy/import", json=renamed, headers=admin)
+    assert r.status_code == 201, r.text
+    assert r.json() == {"study": "copy", "participants": 2, "arrangements": 2}
+    copied = export(client, admin, "copy")
+    renamed["study"]["name"] = "copy"
+    assert copied == renamed
+
+
+def test_import_refuses_inconsistent_datasets(client: TestClient, admin: dict, study: str) -> None:
+    finish_participant(client, study, "A")
+    data = export(client, admin, study)
+    data["participants"][0]["arrangements"][0]["placements"][0]["object"] = "teapot"
+    r = client.post("/api/studies/broken/import", json=data, headers=admin)
+    assert r.status_code == 422 and "teapot" in r.text
+    assert client.get("/api/studies/broken", headers=admin).status_code == 404
