@@ -15,7 +15,7 @@ objects:
   - {id: keyboard, name: keyboard,         label: Keyboard, mesh: {builder: keyboard},      size: [0.44, 0.14, 0.03], colour: "#2c2c30", shape: box}
   - {id: mouse,    name: computer mouse,   label: Mouse,    mesh: {builder: mouse},         size: [0.065, 0.11, 0.04], colour: "#3a3a3f"}
   - {id: computer, name: desktop computer, label: Desktop computer, mesh: {builder: desktop_tower}, size: [0.19, 0.42, 0.42], colour: "#c8c8cc", shape: box}
-  - {id: lamp,     name: desk lamp,        label: Lamp,     mesh: {builder: lamp},          size: [0.16, 0.16, 0.45], colour: "#e0b030"}
+  - {id: lamp,     name: desk lamp,        label: Lamp,     mesh: {builder: lamp},          size: [0.22, 0.13, 0.36], colour: "#e0b030"}
   - {id: notepad,  name: notepad,          label: Notepad,  mesh: {builder: notepad},       size: [0.15, 0.21, 0.012], colour: "#f3e27a", shape: box}
   - {id: pencil,   name: pencil,           label: Pencil,   mesh: {builder: pencil},        size: [0.008, 0.175, 0.008], colour: "#e8a317"}
   - {id: pen,      name: pen,              label: Pen,      mesh: {builder: pen},           size: [0.012, 0.14, 0.012], colour: "#1f3fbf"}
