@@ -1,0 +1,171 @@
+"""Driving the participant front end in headless Debian Chromium (Playwright), shared by the
+browser tests and benchmarks/bench_browser.py. Never downloads a browser."""
+
+from __future__ import annotations
+
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from server.config import Settings
+from server.ui.geometry import project_to_pixels
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_FLAGS = [
+    "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
+    "--disable-dev-shm-usage",
+]
+VIEWPORT = {"width": 1366, "height": 768}  # a common laptop screen
+
+
+def launch_chromium(playwright):  # noqa: ANN001, ANN201
+    profile = tempfile.mkdtemp(prefix="tidysim-chromium-")
+    return playwright.chromium.launch(
+        executable_path=CHROMIUM, headless=True, args=[*CHROMIUM_FLAGS, f"--user-data-dir={profile}"]
+    ) if False else playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS)
+
+
+def wait_until(condition: Callable[[], object], timeout: float = 20.0, interval: float = 0.05, what: str = "") -> object:
+    """Poll a condition (no fixed sleeps): returns its first truthy value or fails after timeout."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:.0f}s waiting for {what or condition}")
+        time.sleep(interval)
+
+
+class Stack:
+    """REST API (uvicorn thread, SQLite file) + viser UI in this process, as `tidysim serve` runs them."""
+
+    def __init__(self, tmp: Path) -> None:
+        from server import crud
+        from server.db import session_scope, upgrade
+        from server.ui import start_ui
+        from tests.conftest import LiveServer
+
+        url = f"sqlite:///{tmp / 'tidysim.db'}"
+        upgrade(url)
+        self.settings = Settings(database_url=url, data_dir=tmp / "data", enrol_rate_per_minute=100_000,
+                                 auto_upgrade=False, host="127.0.0.1", ui_port=0)
+        self.api = LiveServer(self.settings)
+        self.api_url = self.api.url
+        self.ui = start_ui(self.settings, self.api_url)
+        with session_scope(self.settings) as session:
+            self.researcher_key = crud.create_api_key(session, "browser-tests")
+        self.http = httpx.Client(base_url=self.api_url, headers={"Authorization": f"Bearer {self.researcher_key}"})
+
+    @property
+    def study_ui(self):  # noqa: ANN201
+        return self.ui.study_ui
+
+    def create_study(self, name: str, scenes: list[str], **fields) -> str:  # noqa: ANN003
+        body = {"name": name, "title": fields.pop("title", f"Study {name}"), "scenes": scenes,
+                "consent_text": fields.pop("consent_text", "We record how you arrange objects.\n\nNo names are stored."),
+                "instructions": fields.pop("instructions", "Arrange the objects as you like them."), **fields}
+        response = self.http.post("/api/studies", json=body)
+        assert response.status_code == 201, response.text
+        return name
+
+    def export(self, study: str) -> dict:
+        response = self.http.get(f"/api/studies/{study}/export")
+        assert response.status_code == 200, response.text
+        return response.json()
+
+    def participants(self, study: str) -> list[dict]:
+        response = self.http.get(f"/api/studies/{study}/participants")
+        assert response.status_code == 200, response.text
+        return response.json()
+
+    def view_of(self, participant_id: str):  # noqa: ANN201
+        """The server-side view of a participant's live tab (the newest one)."""
+        def find():  # noqa: ANN202
+            views = [v for v in list(self.study_ui.views.values())
+                     if v.participant_id == participant_id and not v.closed and v.gui is not None]
+            return views[-1] if views else None
+        return wait_until(find, what=f"a live view of participant {participant_id}")
+
+    def stop(self) -> None:
+        self.http.close()
+        self.ui.stop()
+        self.api.stop()
+
+
+@dataclass
+class Participant:
+    page: object
+    stack: Stack
+    participant_id: str = ""
+
+    @property
+    def view(self):  # noqa: ANN201
+        return self.stack.view_of(self.participant_id)
+
+
+def landing_url(stack: Stack, study: str, external_id: str | None = None) -> str:
+    suffix = f"?PROLIFIC_PID={external_id}" if external_id else ""
+    return f"{stack.api_url}/study/{study}{suffix}"
+
+
+def participant_id_in_page(page) -> str:  # noqa: ANN001
+    """The landing page keeps {token, participant_id} in its origin's localStorage."""
+    return page.evaluate(
+        "() => { for (const k of Object.keys(localStorage)) if (k.startsWith('tidysim:'))"
+        " return JSON.parse(localStorage.getItem(k)).participant_id; return null; }"
+    )
+
+
+def wait_for_scene(page, stack: Stack, participant_id: str, scene_id: str, timeout: float = 40.0):  # noqa: ANN001, ANN201
+    """Wait until the participant's tab shows `scene_id` and its camera has been framed."""
+    def ready():  # noqa: ANN202
+        views = [v for v in list(stack.study_ui.views.values())
+                 if v.participant_id == participant_id and not v.closed and v.scene is not None
+                 and v.scene.id == scene_id and v.gui is not None and v.gui.next_button is not None]
+        if not views:
+            return None
+        view = views[-1]
+        return view if camera_settled(view) else None
+    view = wait_until(ready, timeout=timeout, what=f"scene {scene_id}")
+    page.get_by_role("button", name="Reset view").wait_for(state="visible", timeout=timeout * 1000)
+    return view
+
+
+def camera_settled(view) -> bool:  # noqa: ANN001
+    """The browser has reported the framed camera (not viser's default one)."""
+    from server.ui.look import framing_camera
+
+    camera = view.client.camera
+    if not camera.image_width:
+        return False
+    expected, _, _ = framing_camera(view.scene, camera.image_width / camera.image_height)
+    return bool(np.allclose(np.asarray(camera.position), expected, atol=0.02))
+
+
+def to_pixels(page, view, points: np.ndarray) -> np.ndarray:  # noqa: ANN001
+    """World points (N, 3) to page coordinates, using the camera the browser last reported."""
+    camera = view.client.camera
+    pixels = project_to_pixels(np.atleast_2d(points), np.asarray(camera.wxyz), np.asarray(camera.position),
+                               float(camera.fov), camera.image_width, camera.image_height)
+    box = page.locator("canvas").first.bounding_box()
+    scale = box["width"] / camera.image_width
+    return pixels * scale + np.array([box["x"], box["y"]])
+
+
+def mouse_drag(page, start: np.ndarray, end: np.ndarray, steps: int = 15) -> None:  # noqa: ANN001
+    """A real pointer drag in small steps (so viser sees start, updates and end)."""
+    page.mouse.move(float(start[0]), float(start[1]))
+    page.mouse.down()
+    for t in np.linspace(0, 1, steps)[1:]:
+        point = start + t * (end - start)
+        page.mouse.move(float(point[0]), float(point[1]))
+        page.wait_for_timeout(30)  # pacing of a human drag, not a wait for a condition
+    page.mouse.up()

@@ -1,0 +1,75 @@
+"""The tidysim command: db, keys, export identical to REST, import, clear errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from fastapi.testclient import TestClient
+
+from server.cli import main
+from tests.server.test_research_api import finish_participant
+
+
+@pytest.fixture
+def cli_env(settings, monkeypatch):  # noqa: ANN001, ANN201
+    from server.config import get_settings
+
+    monkeypatch.setenv("TIDYSIM_DATABASE_URL", settings.database_url)
+    get_settings.cache_clear()
+    yield settings
+    get_settings.cache_clear()
+
+
+def test_export_matches_rest_byte_for_byte(cli_env, client: TestClient, admin: dict, study: str, tmp_path, capsys) -> None:  # noqa: ANN001
+    finish_participant(client, study, "A")
+    for fmt in ("json", "csv"):
+        out = tmp_path / f"export.{fmt}"
+        assert main(["export", "--study", study, "--format", fmt, "--out", str(out)]) == 0
+        assert out.read_text() == client.get(f"/api/studies/{study}/export?format={fmt}", headers=admin).text
+
+
+def test_import_then_export_round_trips(cli_env, client: TestClient, admin: dict, study: str, tmp_path) -> None:  # noqa: ANN001
+    finish_participant(client, study, "A")
+    original = client.get(f"/api/studies/{study}/export", headers=admin).json()
+    source = tmp_path / "d.json"
+    source.write_text(json.dumps(original).replace('"p_', '"q_'))
+    assert main(["import", str(source), "--study", "again"]) == 0
+    out = tmp_path / "again.json"
+    assert main(["export", "--study", "again", "--out", str(out)]) == 0
+    expected = json.loads(source.read_text())
+    expected["study"]["name"] = "again"
+    assert json.loads(out.read_text()) == expected
+
+
+def test_import_errors_are_clear(cli_env, tmp_path, capsys) -> None:  # noqa: ANN001
+    assert main(["import", str(tmp_path / "missing.json")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"format": "tidysim-dataset", "version": 1, "study": {"name": "x", "scenes": ["a"]}, "scenes": [], "participants": []}))
+    assert main(["import", str(bad)]) == 2
+    assert "not a valid TidySim dataset" in capsys.readouterr().err
+    assert main(["export", "--study", "nosuch"]) == 2
+    assert "no study named 'nosuch'" in capsys.readouterr().err
+
+
+def test_create_and_revoke_key(cli_env, client: TestClient, capsys) -> None:  # noqa: ANN001
+    assert main(["admin", "create-key", "alice"]) == 0
+    key = capsys.readouterr().out.strip()
+    assert key.startswith("tsk_") and client.get("/api/studies", headers={"Authorization": f"Bearer {key}"}).status_code == 200
+    assert main(["admin", "revoke-key", "alice"]) == 0
+    assert client.get("/api/studies", headers={"Authorization": f"Bearer {key}"}).status_code == 401
+    assert main(["admin", "revoke-key", "alice"]) == 2
+
+
+def test_db_commands(tmp_path, monkeypatch, capsys) -> None:  # noqa: ANN001
+    from server.config import get_settings
+
+    monkeypatch.setenv("TIDYSIM_DATABASE_URL", f"sqlite:///{tmp_path / 'fresh.db'}")
+    monkeypatch.setenv("TIDYSIM_AUTO_UPGRADE", "false")
+    get_settings.cache_clear()
+    assert main(["studies"]) == 2
+    assert "tidysim db upgrade" in capsys.readouterr().err
+    assert main(["db", "upgrade"]) == 0 and main(["db", "current"]) == 0
+    assert "(run" not in capsys.readouterr().out
+    get_settings.cache_clear()

@@ -1,0 +1,58 @@
+"""Upgrade from empty, downgrade to empty, upgrade again, on both databases."""
+
+from __future__ import annotations
+
+import pytest
+from sqlalchemy import inspect
+
+from server import db
+from server.config import Settings
+from server.models import Base
+from tests.conftest import drop_postgres, fresh_postgres_url
+
+
+@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+def empty_url(request: pytest.FixtureRequest, tmp_path):  # noqa: ANN001, ANN201
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'm.db'}"
+    else:
+        url = fresh_postgres_url(None)
+        yield url
+        drop_postgres(url)
+
+
+def tables(url: str) -> set[str]:
+    db.engine_for(url).dispose()
+    return set(inspect(db.engine_for(url)).get_table_names()) - {"alembic_version"}
+
+
+def test_upgrade_downgrade_upgrade(empty_url: str) -> None:
+    db.upgrade(empty_url)
+    assert tables(empty_url) == set(Base.metadata.tables)
+    assert db.current_revision(empty_url) == db.head_revision()
+    db.downgrade(empty_url)
+    assert tables(empty_url) == set() and db.current_revision(empty_url) is None
+    db.upgrade(empty_url)
+    assert tables(empty_url) == set(Base.metadata.tables)
+
+
+def test_schema_behind_names_the_upgrade_command(empty_url: str) -> None:
+    with pytest.raises(db.SchemaOutOfDate, match="tidysim db upgrade"):
+        db.ensure_schema(Settings(database_url=empty_url, auto_upgrade=False))
+
+
+def test_embedded_default_upgrades_itself(tmp_path) -> None:  # noqa: ANN001
+    url = f"sqlite:///{tmp_path / 'auto.db'}"
+    db.ensure_schema(Settings(database_url=url))
+    assert db.current_revision(url) == db.head_revision()
+
+
+def test_models_match_migrations(empty_url: str) -> None:
+    """autogenerate finds nothing to change after upgrading: the ORM and migrations agree."""
+    from alembic.autogenerate import compare_metadata
+    from alembic.runtime.migration import MigrationContext
+
+    db.upgrade(empty_url)
+    with db.engine_for(empty_url).connect() as conn:
+        diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
+    assert diff == []
