@@ -6,7 +6,7 @@ title: Bathroom shelf
 kind: real
 instructions: >-
   Put these things away on the bathroom shelf the way you find it tidy.
-surface: {width: 0.9, depth: 0.3, height: 1.2, thickness: 0.025, colour: "#eeeeea", legs: false}
+surface: {width: 1.0, depth: 0.3, height: 1.2, thickness: 0.025, colour: "#eeeeea", legs: false}
 camera: {position: [0.0, -0.85, 0.5], look_at: [0.0, 0.0, 0.05], fov_degrees: 50}
 objects:
   - {id: toothbrush, name: toothbrush,     label: Toothbrush,     mesh: {builder: toothbrush}, size: [0.02, 0.19, 0.025], colour: "#3aa0d8"}

@@ -642,12 +642,13 @@ def simulate_dataset(
 ) -> tuple[Dataset, Truth]:
     """A simulated study of `n` participants ("sim-0001"...), each arranging `scene_ids` in
     order with their own noise, plus its Truth. Deterministic in (seed, config, scenes).
-    `scenes` defaults to the catalogue; participant ids equal external ids until a server
+    `scenes` gives scene definitions that take precedence over the catalogue's (e.g. the ones a
+    server's study holds); participant ids equal external ids until a server
     assigns its own (see `sim_scenes.commands`)."""
-    library = dict(catalog()) if scenes is None else dict(scenes)
-    study_scenes = [library[s] if s in library else get_scene(s) for s in scene_ids]
-    for scene in study_scenes:
-        library.setdefault(scene.id, scene)
+    given = dict(scenes or {})
+    study_scenes = [given[s] if s in given else get_scene(s) for s in scene_ids]
+    # ideals for the whole catalogue, with the study's own definitions of its scenes
+    library = {**catalog(), **given, **{s.id: s for s in study_scenes}}
     participants, profiles, ideals = [], {}, {}
     for i in range(n):
         profile_rng, noise_rng = _participant_rngs(seed, i)

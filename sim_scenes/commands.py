@@ -1,0 +1,269 @@
+"""`tidysim scenes list|validate` and `tidysim simulate`.
+
+`simulate` enrols simulated participants through the participant REST API (docs/rest-api.md),
+exactly as a browser does: against a running server (`--url`) or, by default, in-process
+through FastAPI's TestClient on the configured database. Heavy imports stay inside the
+command functions so `tidysim --help` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import httpx
+
+    from sim_scenes.schema import Scene
+    from sim_scenes.simulated import Truth
+
+PAPER_SCENES = ["abstract_1", "abstract_2", "dining", "office"]
+
+
+class SimulateError(RuntimeError):
+    """A problem to report to the user without a traceback."""
+
+
+# --- scenes -----------------------------------------------------------------------------------
+
+
+def mesh_problems(scene: Scene, shown: str, base_dir: Path | None = None) -> list[str]:
+    """Errors the schema cannot see: unknown mesh builders and missing mesh files."""
+    from sim_scenes.meshes import BUILDERS, SCENES_DIR, resolve_mesh_file
+
+    problems = []
+    for i, obj in enumerate(scene.objects):
+        if obj.mesh.builder is not None and obj.mesh.builder not in BUILDERS:
+            problems.append(f"{shown}: objects.{i}.mesh.builder: unknown builder {obj.mesh.builder!r} (known: {', '.join(sorted(BUILDERS))})")
+        if obj.mesh.file is not None and not resolve_mesh_file(obj, base_dir or SCENES_DIR).is_file():
+            problems.append(f"{shown}: objects.{i}.mesh.file: no such file {obj.mesh.file!r}")
+    return problems
+
+
+def validate_files(paths: list[Path]) -> list[str]:
+    """All problems in these scene files, one message per problem (file and field named)."""
+    from sim_scenes.catalog import SceneFileError, _display_path, load_scene
+
+    problems: list[str] = []
+    for path in paths:
+        try:
+            scene = load_scene(path)
+        except SceneFileError as exc:
+            problems.extend(str(exc).splitlines())
+            continue
+        problems.extend(mesh_problems(scene, _display_path(path), base_dir=path.resolve().parent))
+    return problems
+
+
+def cmd_scenes_list(args: argparse.Namespace) -> int:
+    from sim_scenes.catalog import catalog
+
+    for scene in catalog().values():
+        held = [o.id for o in scene.objects if o.held_out]
+        extra = f", held out: {', '.join(held)}" if held else ""
+        s = scene.surface
+        print(f"{scene.id:16} v{scene.version}  {scene.kind:8} {len(scene.objects):2} objects  {s.width:.2f} x {s.depth:.2f} m  {scene.title}{extra}")
+    return 0
+
+
+def cmd_scenes_validate(args: argparse.Namespace) -> int:
+    from sim_scenes.catalog import scene_files
+
+    paths = [Path(f) for f in args.files] if args.files else scene_files()
+    problems = validate_files(paths)
+    for problem in problems:
+        print(problem, file=sys.stderr)
+    bad = {p.split(": ", 1)[0] for p in problems}
+    print(f"{len(paths) - len(bad)} of {len(paths)} scene file(s) valid")
+    return 1 if problems else 0
+
+
+# --- simulate ---------------------------------------------------------------------------------
+
+
+def _check(response: httpx.Response, what: str) -> dict[str, Any]:
+    if response.status_code >= 400:
+        try:
+            detail = response.json().get("detail")
+        except ValueError:
+            detail = response.text[:300]
+        raise SimulateError(f"{what}: HTTP {response.status_code}: {detail}")
+    return response.json()
+
+
+def _post_enrol(client: httpx.Client, study: str, external: str) -> dict[str, Any]:
+    body = {"external_id": external, "consent": True, "simulated": True}
+    for _ in range(20):
+        response = client.post(f"/api/studies/{study}/enrol", json=body)
+        if response.status_code != 429:
+            return _check(response, f"enrol {external}")
+        # the server limits enrolments per address: wait as long as it asks, then retry
+        time.sleep(float(response.headers.get("Retry-After", "5")))
+    raise SimulateError(f"enrol {external}: still rate-limited after 20 attempts")
+
+
+def _auth(token: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
+def study_scenes_via_api(client: httpx.Client, study: str, token: str) -> list[Scene]:
+    """The study's scenes, in order, as the participant API serves them."""
+    from sim_scenes.schema import Scene
+
+    me = _check(client.get("/api/participant/me", headers=_auth(token)), "participant progress")
+    scenes = []
+    for item in me["scenes"]:
+        got = _check(client.get(f"/api/participant/scenes/{item['scene']}", headers=_auth(token)), f"scene {item['scene']}")
+        scenes.append(Scene.model_validate(got["scene"]))
+    return scenes
+
+
+def _placements_json(placements: list) -> list[dict[str, Any]]:
+    return [p.model_dump(mode="json") for p in placements]
+
+
+def push_participant(client: httpx.Client, study: str, external: str, arrangements: list, token: str | None = None) -> str:
+    """Enrol one simulated participant, autosave drafts and submit every scene, finish.
+    Returns the server's participant id."""
+    from sim_scenes.simulated import draft_steps
+
+    if token is None:
+        enrolled = _post_enrol(client, study, external)
+        token, participant_id = enrolled["token"], enrolled["participant_id"]
+    else:
+        participant_id = _check(client.get("/api/participant/me", headers=_auth(token)), "progress")["participant_id"]
+    headers = _auth(token)
+    for arrangement in arrangements:
+        served = _check(client.get("/api/participant/scenes/next", headers=headers), f"{external}: next scene")
+        served_id = (served.get("scene") or {}).get("id")
+        if served_id != arrangement.scene:
+            raise SimulateError(f"{external}: server offered scene {served_id!r}, expected {arrangement.scene!r}")
+        seq = 0
+        for draft in draft_steps(arrangement.placements):
+            seq += 1
+            body = {"seq": seq, "placements": _placements_json(draft)}
+            _check(client.put(f"/api/participant/scenes/{arrangement.scene}/draft", json=body, headers=headers), f"{external}: draft {arrangement.scene}")
+        body = {"seq": seq + 1, "placements": _placements_json(arrangement.placements)}
+        _check(client.post(f"/api/participant/scenes/{arrangement.scene}/submit", json=body, headers=headers), f"{external}: submit {arrangement.scene}")
+    _check(client.post("/api/participant/finish", headers=headers), f"{external}: finish")
+    return participant_id
+
+
+def simulate_via_api(client: httpx.Client, study: str, n: int, seed: int, progress: bool = False) -> Truth:
+    """Simulate `n` participants of an existing study through the participant API. The scenes
+    are the ones the server's study holds. Returns the Truth with the server's participant ids."""
+    from sim_scenes.simulated import external_id, simulate_dataset
+
+    if n < 1:
+        raise SimulateError("--participants must be at least 1")
+    first = _post_enrol(client, study, external_id(0))
+    scenes = study_scenes_via_api(client, study, first["token"])
+    dataset, truth = simulate_dataset(study, [s.id for s in scenes], n, seed, scenes={s.id: s for s in scenes})
+    truth.participant_ids = {}
+    for i, participant in enumerate(dataset.participants):
+        token = first["token"] if i == 0 else None
+        truth.participant_ids[participant.external_id] = push_participant(client, study, participant.external_id, participant.arrangements, token)
+        if progress and (i + 1) % 25 == 0:
+            print(f"  {i + 1}/{n} participants", file=sys.stderr)
+    return truth
+
+
+def _settings(args: argparse.Namespace):  # noqa: ANN202
+    from server.config import get_settings
+
+    settings = get_settings()
+    if getattr(args, "database_url", None):
+        settings = settings.model_copy(update={"database_url": args.database_url})
+    return settings
+
+
+def _ensure_study_in_process(settings, study: str, scene_ids: list[str], title: str) -> None:  # noqa: ANN001
+    from server import crud
+    from server.db import ensure_schema, session_scope
+
+    ensure_schema(settings)
+    with session_scope(settings) as session:
+        row = crud.ensure_study(session, study, scene_ids, title=title)
+        existing = [s.scene_id for s in row.scenes]
+        if existing != scene_ids:
+            raise SimulateError(f"study {study!r} already exists with scenes {existing}, not {scene_ids}")
+
+
+def _ensure_study_remote(client: httpx.Client, study: str, scene_ids: list[str], title: str, key: str | None) -> None:
+    if not key:
+        return  # without a researcher key the study must exist; enrolment says so if it does not
+    headers = _auth(key)
+    found = client.get(f"/api/studies/{study}", headers=headers)
+    if found.status_code == 404:
+        body = {"name": study, "title": title, "scenes": scene_ids}
+        _check(client.post("/api/studies", json=body, headers=headers), f"create study {study!r}")
+    else:
+        _check(found, f"study {study!r}")
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from sim_scenes.simulated import save_truth
+
+    scene_ids = [s.strip() for s in args.scenes.split(",") if s.strip()]
+    title = args.title or f"Simulated study {args.study} ({args.participants} participants, seed {args.seed})"
+    settings = _settings(args)
+    try:
+        if args.url:
+            import httpx
+
+            with httpx.Client(base_url=args.url.rstrip("/"), timeout=30.0) as client:
+                _ensure_study_remote(client, args.study, scene_ids, title, args.key or os.environ.get("TIDYSIM_RESEARCHER_KEY"))
+                truth = simulate_via_api(client, args.study, args.participants, args.seed, progress=True)
+            where = args.url
+        else:
+            from fastapi.testclient import TestClient
+
+            from server.main import create_app
+
+            _ensure_study_in_process(settings, args.study, scene_ids, title)
+            # in-process every request comes from one address: lift the per-address enrol limit
+            local = settings.model_copy(update={"enrol_rate_per_minute": max(settings.enrol_rate_per_minute, 4 * args.participants + 10)})
+            with TestClient(create_app(local)) as client:
+                truth = simulate_via_api(client, args.study, args.participants, args.seed, progress=True)
+            where = "the local database"
+    except SimulateError as exc:
+        print(f"tidysim simulate: {exc}", file=sys.stderr)
+        return 2
+    truth_path = Path(args.truth) if args.truth else Path(settings.data_dir) / "truth" / f"{args.study}.json"
+    save_truth(truth, truth_path)
+    print(f"simulated {args.participants} participants (seed {args.seed}) into study {args.study!r} via {where}")
+    print(f"ground truth: {truth_path}")
+    return 0
+
+
+# --- registration -----------------------------------------------------------------------------
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    scenes = subparsers.add_parser("scenes", help="the scene catalogue (sim_scenes/*.yaml)")
+    scenes_sub = scenes.add_subparsers(dest="scenes_command", required=True, metavar="SUBCOMMAND")
+    listing = scenes_sub.add_parser("list", help="list the bundled scenes")
+    listing.set_defaults(func=cmd_scenes_list)
+    validate = scenes_sub.add_parser("validate", help="validate scene files (default: all bundled ones)")
+    validate.add_argument("files", nargs="*", metavar="FILE", help="scene files (YAML or JSON)")
+    validate.set_defaults(func=cmd_scenes_validate)
+
+    sim = subparsers.add_parser(
+        "simulate",
+        help="enrol simulated participants through the participant REST API and write their ground truth",
+        description="Simulated participants with latent preferences (docs/simulated-participants.md) arrange "
+        "the study's scenes through the same REST API a browser uses. Deterministic from --seed.",
+    )
+    sim.add_argument("--study", required=True, help="study name; created from the catalogue if it does not exist (in-process)")
+    sim.add_argument("--participants", type=int, default=75)
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--scenes", default=",".join(PAPER_SCENES), help="comma-separated scene ids for a new study")
+    sim.add_argument("--title", default="", help="title for a new study")
+    sim.add_argument("--url", help="base URL of a running server (default: in-process on the configured database)")
+    sim.add_argument("--key", help="researcher key, to create the study on a remote server (or TIDYSIM_RESEARCHER_KEY)")
+    sim.add_argument("--truth", help="ground-truth sidecar path (default: <data_dir>/truth/<study>.json)")
+    sim.set_defaults(func=cmd_simulate)
