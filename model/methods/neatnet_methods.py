@@ -2,8 +2,8 @@
 helper-2's `model.train` API (docs/model.md). torch is imported only when used.
 
 - fit: `train_neatnet` on the TrainingData's dataset, restricted to its scenes and training users;
-  the config is the paper's preset for the scenes' kind (with node masking when asked) plus
-  `overrides` (any NeatNetConfig field, e.g. epochs, latent_dim, scene masking).
+  the config is the paper's preset for the scenes' kind (node / scene masking when asked) plus
+  `overrides` (any NeatNetConfig field, e.g. epochs, latent_dim).
 - predict: the user's example arrangements go through the encoder (objects absent from an example
   are masked), the decoder lays out the *whole* target scene and the asked objects are returned.
 - NeatNet-No-Prefs decodes with u = 0. It can share a fitted NeatNet's network (`share_from`), so
@@ -29,12 +29,14 @@ class NeatNetMethod(Method):
     def __init__(
         self,
         node_masking: bool = False,
+        scene_masking: bool = False,
         overrides: dict[str, Any] | None = None,
         seed: int = 0,
         out_dir: str | None = None,
         checkpoint: str | None = None,
     ) -> None:
         self.node_masking = node_masking
+        self.scene_masking = scene_masking
         self.overrides = dict(overrides or {})
         self.seed = seed
         self.out_dir = out_dir
@@ -46,18 +48,19 @@ class NeatNetMethod(Method):
             self._load_checkpoint(checkpoint)
 
     def config(self) -> dict[str, Any]:
-        return {"node_masking": self.node_masking, "overrides": self.overrides, "seed": self.seed,
+        return {"node_masking": self.node_masking, "scene_masking": self.scene_masking, "overrides": self.overrides, "seed": self.seed,
                 "out_dir": self.out_dir}
 
     def build_config(self, kind: str) -> Any:
         from model.neatnet import NeatNetConfig
 
-        config = NeatNetConfig.preset(kind, node_masking=self.node_masking) if self.node_masking else NeatNetConfig.preset(kind)
-        known = {f.name for f in dataclasses.fields(config)}
+        known = {f.name for f in dataclasses.fields(NeatNetConfig)}
         unknown = set(self.overrides) - known
         if unknown:
             raise ValueError(f"unknown NeatNetConfig fields {sorted(unknown)}; known: {sorted(known)}")
-        return dataclasses.replace(config, **self.overrides)
+        return NeatNetConfig.preset(
+            kind, node_masking=self.node_masking, scene_masking=self.scene_masking, **self.overrides
+        )
 
     def fit(self, train: TrainingData) -> None:
         from model.train import train_neatnet

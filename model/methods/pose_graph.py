@@ -86,13 +86,16 @@ def fit_mixture(
 ) -> GaussianMixture2D:
     """EM fits with 1..max_components components; the lowest BIC wins."""
     from sklearn.mixture import GaussianMixture
+    from threadpoolctl import threadpool_limits
 
     best: GaussianMixture2D | None = None
     # A component needs a few points to have a meaningful covariance.
     largest = max(1, min(max_components, len(displacements) // 3))
     for k in range(1, largest + 1):
         gmm = GaussianMixture(k, covariance_type="full", reg_covar=reg_covar, random_state=seed, n_init=2)
-        gmm.fit(displacements)
+        # One BLAS thread: these fits are tiny, and threads oversubscribe a shared machine (8x slower).
+        with threadpool_limits(1):
+            gmm.fit(displacements)
         bic = float(gmm.bic(displacements))
         if best is None or bic < best.bic:
             best = GaussianMixture2D(gmm.weights_, gmm.means_, gmm.covariances_, bic)

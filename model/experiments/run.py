@@ -1,0 +1,49 @@
+"""`run_evaluation`: split, run the four experiments, write results/<run>/ (JSON, Markdown, PNG)."""
+
+from __future__ import annotations
+
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from model.experiments.data import GroundTruth, StudyData
+from model.experiments.report import write_report
+from model.experiments.tasks import EvalConfig, Evaluation
+from sim_scenes.dataset import Dataset
+
+
+def split_study(dataset: Dataset, n_test: int = 8, seed: int = 0) -> StudyData:
+    """NeatNet's seeded participant split (model.data.split_participants; paper: 67 / 8 of 75)."""
+    from model.data import split_participants
+
+    split = split_participants(dataset, n_test=n_test, seed=seed)
+    return StudyData(dataset, list(split.train), list(split.test))
+
+
+def run_evaluation(
+    dataset: Dataset,
+    truth: GroundTruth | None = None,
+    config: EvalConfig | None = None,
+    n_test: int = 8,
+    out_dir: Path | None = None,
+    provenance: dict[str, Any] | None = None,
+) -> Evaluation:
+    config = config or EvalConfig()
+    if out_dir is not None:
+        config.out_dir = out_dir
+    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    start = time.perf_counter()
+    evaluation = Evaluation(split_study(dataset, n_test, config.seed), truth, config)
+    evaluation.run()
+    if out_dir is not None:
+        write_report(evaluation, out_dir, {
+            **(provenance or {}),
+            "dataset_hash": dataset.content_hash(),
+            "study": dataset.study.name,
+            "seed": config.seed,
+            "epochs": config.epochs if config.epochs is not None else "paper default (2000)",
+            "started_at": started,
+            "wall_time_s": round(time.perf_counter() - start, 1),
+        })
+    return evaluation

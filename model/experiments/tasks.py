@@ -1,0 +1,280 @@
+"""The paper's four experiments (section 4.4, Tables 1-4), run on a seeded participant split.
+
+1. known-scene: reconstruct each test user's scene from their own example (NeatNet per scene).
+2. new-object: each object of the dining scene masked in turn and placed from the rest of the
+   user's scene (NeatNet with node masking).
+3. unseen-object: the held-out objects (office laptop, abstract_1 biggest blue box), dropped from
+   all training data, placed from the rest of the user's scene (NeatNet with node masking).
+4. new-scene: one abstract scene predicted from the user's other one (NeatNet with scene masking,
+   trained on both).
+
+Held-out objects appear only in experiment 3 (as its answer); everywhere else they are left out
+of examples, targets and training data. Cells are per test user; a user's error is the mean over
+the placed objects of the Euclidean distance (cm) to where the user put them (and, with a truth
+sidecar, to the user's noise-free ideal, turned into the proxy rating).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from model.experiments.data import GroundTruth, StudyData
+from model.experiments.tables import Table
+from model.methods.base import Method, NotApplicable, Pose, Target, TrainingData, UserExamples, get_method
+from model.methods.neatnet_methods import NeatNetMethod
+
+EXPERIMENTS = ("known-scene", "new-object", "unseen-object", "new-scene")
+NEAT = ("NeatNet", "NeatNet-No-Prefs")
+PAPER_TABLE2_OBJECTS = ("cup", "fork", "knife", "plate")
+
+
+@dataclass
+class EvalConfig:
+    seed: int = 0
+    epochs: int | None = None  # NeatNet epochs (None: the paper's 2000)
+    neatnet_overrides: dict[str, Any] = field(default_factory=dict)
+    population: int = 1000  # Pose-Graph candidates
+    experiments: tuple[str, ...] = EXPERIMENTS
+    with_neatnet: bool = True
+    new_object_scene: str = "dining"
+    out_dir: Path | None = None  # checkpoints go to out_dir/checkpoints
+
+
+@dataclass
+class Request:
+    examples: UserExamples
+    target: Target
+    own: dict[str, Pose]  # where the user put the target objects
+    ideal: dict[str, Pose] | None = None  # the simulated user's noise-free ideal, if known
+
+
+@dataclass
+class Figure:
+    """One test user's arrangement next to methods' predictions (for the appendix-style figure)."""
+
+    title: str
+    scene_id: str
+    user_id: str
+    panels: dict[str, dict[str, Pose]]  # panel title -> object id -> pose
+    highlight: list[str] = field(default_factory=list)  # objects that were predicted
+
+
+class Evaluation:
+    def __init__(self, study: StudyData, truth: GroundTruth | None = None, config: EvalConfig | None = None) -> None:
+        self.study, self.truth, self.config = study, truth, config or EvalConfig()
+        self.tables: list[Table] = []
+        self.figures: list[Figure] = []
+        self.user_spaces: dict[str, dict[str, Any]] = {}
+        self.checkpoints: dict[str, str] = {}
+        self.timings: dict[str, float] = {}
+        # Baselines fitted on the same scenes see the same training data in every experiment.
+        self._fitted: dict[tuple[str, tuple[str, ...]], Method] = {}
+
+    # --- running ------------------------------------------------------------------------------
+
+    def run(self) -> list[Table]:
+        runners = {"known-scene": self.known_scene, "new-object": self.new_object,
+                   "unseen-object": self.unseen_object, "new-scene": self.new_scene}
+        for key in self.config.experiments:
+            start = time.perf_counter()
+            table = runners[key]()
+            self.timings[f"experiment {key}"] = time.perf_counter() - start
+            if table is not None:
+                self.tables.append(table)
+        return self.tables
+
+    def fit(self, names: list[str], train: TrainingData, tag: str, **neatnet: Any) -> dict[str, Method]:
+        """Fit the methods on `train`; NeatNet-No-Prefs shares NeatNet's network (one training)."""
+        methods: dict[str, Method] = {}
+        for name in names:
+            if name in NEAT and not self.config.with_neatnet:
+                continue
+            start = time.perf_counter()
+            if name in NEAT:
+                shared = next((m for m in methods.values() if isinstance(m, NeatNetMethod)), None)
+                method = get_method(name, seed=self.config.seed, overrides=self._neatnet_overrides(),
+                                    out_dir=self._checkpoint_dir(tag), **neatnet)
+                if shared is not None:
+                    method.share_from(shared)  # type: ignore[attr-defined]
+                else:
+                    method.fit(train)
+                    if method.checkpoint:  # type: ignore[attr-defined]
+                        self.checkpoints[tag] = method.checkpoint  # type: ignore[attr-defined]
+            elif (name, tuple(train.scenes)) in self._fitted:
+                method = self._fitted[(name, tuple(train.scenes))]
+            else:
+                kwargs = {"population": self.config.population} if name == "Pose-Graph" else {}
+                if name in ("Random-Position", "Mean-With-Offset", "Random-User", "Pose-Graph"):
+                    kwargs["seed"] = self.config.seed
+                method = get_method(name, **kwargs)
+                method.fit(train)
+                self._fitted[(name, tuple(train.scenes))] = method
+            self.timings[f"fit {name} [{tag}]"] = time.perf_counter() - start
+            methods[name] = method
+        return methods
+
+    def _neatnet_overrides(self) -> dict[str, Any]:
+        overrides = dict(self.config.neatnet_overrides)
+        if self.config.epochs is not None:
+            overrides["epochs"] = self.config.epochs
+        return overrides
+
+    def _checkpoint_dir(self, tag: str) -> str | None:
+        return str(self.config.out_dir / "checkpoints" / tag) if self.config.out_dir else None
+
+    def score(self, table: Table, column: str, methods: dict[str, Method], requests: list[Request]) -> dict[str, list]:
+        """Fill one column for every method; returns each method's predictions (for figures)."""
+        predictions: dict[str, list] = {}
+        for name, method in methods.items():
+            cell = table.cell(name, column)
+            start = time.perf_counter()
+            try:
+                predicted = method.predict_many([(r.examples, r.target) for r in requests])
+            except NotApplicable as exc:
+                cell.note = str(exc)
+                continue
+            finally:
+                key = f"predict {name}"
+                self.timings[key] = self.timings.get(key, 0.0) + time.perf_counter() - start
+            predictions[name] = predicted
+            cell.values["error_cm"] = [_error_cm(p, r.own) for p, r in zip(predicted, requests)]
+            if all(r.ideal is not None for r in requests) and self.truth is not None:
+                ideal = [_error_cm(p, r.ideal) for p, r in zip(predicted, requests)]  # type: ignore[arg-type]
+                cell.values["ideal_error_cm"] = ideal
+                cell.values["proxy_rating"] = [self.truth.rating(e) for e in ideal]
+        return predictions
+
+    def request(self, examples: UserExamples, target: Target, own_user: UserExamples | None = None) -> Request:
+        own = (own_user or examples).arrangements[target.scene.id]
+        ideal = None
+        if self.truth is not None:
+            full = self.truth.ideal(examples.user_id, target.scene)
+            ideal = {o: full[o] for o in target.object_ids} if full and all(o in full for o in target.object_ids) else None
+        return Request(examples, target, {o: own[o] for o in target.object_ids}, ideal)
+
+    # --- the four experiments -----------------------------------------------------------------
+
+    def known_scene(self) -> Table:
+        scenes = list(self.study.dataset.study.scenes)
+        names = ["Mean-Position", "NeatNet-No-Prefs", "Pose-Graph", "Positive-Example", "NeatNet", "Random-Position"]
+        table = Table("known-scene", "Table 1: tidying a known scene", scenes, average_columns={"Average": scenes},
+                      paper_rows=names[:5])
+        table.notes.append("Positive-Example copies the user's own example, so its error against that same "
+                           "arrangement is 0 by construction; the ideal error (simulated truth) is the fair measure.")
+        for scene_id in scenes:
+            scene = self.study.scenes[scene_id]
+            methods = self.fit(names, self.study.training([scene_id]), f"known-scene_{scene_id}")
+            users = self.study.test_users([scene_id])
+            requests = [self.request(u.only([scene_id]), Target(scene, sorted(u.arrangements[scene_id]))) for u in users]
+            predictions = self.score(table, scene_id, methods, requests)
+            self._figure(f"Known scene {scene_id}", requests, predictions, ["Positive-Example", "NeatNet", "Pose-Graph"])
+            if "NeatNet" in methods:
+                self._user_space(f"known-scene_{scene_id}", methods["NeatNet"], [scene_id])
+        return table
+
+    def new_object(self) -> Table | None:
+        scene_id = self.config.new_object_scene
+        if scene_id not in self.study.scenes:
+            return None
+        scene = self.study.scenes[scene_id]
+        objects = [o for o in scene.object_ids if o not in {x.id for x in scene.objects if x.held_out}]
+        paper = [o for o in PAPER_TABLE2_OBJECTS if o in objects]
+        names = ["Random-Position", "NeatNet-No-Prefs", "Mean-Position", "NeatNet",
+                 "Mean-With-Offset", "Nearest-Neighbour", "Weighted-kNN-Regression", "Pose-Graph"]
+        averages = {"Average (paper's 4)": paper, "Average (all)": objects} if paper else {"Average (all)": objects}
+        table = Table("new-object", f"Table 2: placing a new object ({scene_id})", objects, average_columns=averages,
+                      paper_rows=names[:4])
+        methods = self.fit(names, self.study.training([scene_id]), f"new-object_{scene_id}", node_masking=True)
+        users = self.study.test_users([scene_id])
+        for object_id in objects:
+            placed = [u for u in users if object_id in u.arrangements[scene_id]]
+            requests = [self.request(u.only([scene_id]).without(scene_id, [object_id]), Target(scene, [object_id]), u)
+                        for u in placed]
+            self.score(table, object_id, methods, requests)
+        return table
+
+    def unseen_object(self) -> Table | None:
+        scenes = [s for s in self.study.dataset.study.scenes if any(o.held_out for o in self.study.scenes[s].objects)]
+        if not scenes:
+            return None
+        names = ["Mean-With-Offset", "Nearest-Neighbour", "Weighted-kNN-Regression", "NeatNet", "Random-Position"]
+        columns = [f"{s}: {o.id}" for s in scenes for o in self.study.scenes[s].objects if o.held_out]
+        table = Table("unseen-object", "Table 3: placing an object unseen during training", columns,
+                      average_columns={"Average": columns}, paper_rows=names[:4])
+        for scene_id in scenes:
+            scene = self.study.scenes[scene_id]
+            methods = self.fit(names, self.study.training([scene_id]), f"unseen-object_{scene_id}", node_masking=True)
+            users = self.study.test_users([scene_id], with_held_out=True)
+            for obj in (o for o in scene.objects if o.held_out):
+                placed = [u for u in users if obj.id in u.arrangements[scene_id]]
+                requests = [self.request(u.only([scene_id]).without(scene_id, [obj.id]), Target(scene, [obj.id]), u)
+                            for u in placed]
+                predictions = self.score(table, f"{scene_id}: {obj.id}", methods, requests)
+                self._figure(f"Unseen object {obj.id} ({scene_id})", requests, predictions,
+                             ["Nearest-Neighbour", "NeatNet"], context=True)
+        return table
+
+    def new_scene(self) -> Table | None:
+        pair = [s for s in ("abstract_1", "abstract_2") if s in self.study.scenes]
+        if len(pair) != 2:
+            abstract = [s for s in self.study.dataset.study.scenes if self.study.scenes[s].kind == "abstract"]
+            if len(abstract) < 2:
+                return None
+            pair = abstract[:2]
+        names = ["Mean-Position", "Random-User", "kNN-Scene-Projection", "NeatNet", "NeatNet-No-Prefs", "Pose-Graph"]
+        table = Table("new-scene", "Table 4: arranging a new scene from the user's other scene", pair,
+                      average_columns={"Average": pair}, paper_rows=names[:4])
+        methods = self.fit(names, self.study.training(pair), "new-scene_" + "+".join(pair), scene_masking=True)
+        users = self.study.test_users(pair)
+        for target_id, example_id in (pair, pair[::-1]):
+            scene = self.study.scenes[target_id]
+            requests = [self.request(u.only([example_id]), Target(scene, sorted(u.arrangements[target_id])), u)
+                        for u in users]
+            predictions = self.score(table, target_id, methods, requests)
+            self._figure(f"New scene {target_id} from {example_id}", requests, predictions,
+                         ["kNN-Scene-Projection", "NeatNet"])
+        if "NeatNet" in methods:
+            self._user_space("new-scene_" + "+".join(pair), methods["NeatNet"], pair)
+        return table
+
+    # --- material for figures -----------------------------------------------------------------
+
+    def _figure(self, title: str, requests: list[Request], predictions: dict[str, list], shown: list[str],
+                context: bool = False) -> None:
+        if not requests:
+            return
+        request = requests[0]
+        scene_id = request.target.scene.id
+        background = request.examples.arrangements.get(scene_id, {}) if context else {}
+        panels = {"User's arrangement": {**background, **request.own}}
+        if request.ideal is not None:
+            panels["User's ideal (simulated truth)"] = {**background, **request.ideal}
+        for name in shown:
+            if name in predictions:
+                panels[name] = {**background, **predictions[name][0]}
+        self.figures.append(Figure(title, scene_id, request.examples.user_id, panels, list(request.target.object_ids)))
+
+    def _user_space(self, tag: str, neatnet: Method, scene_ids: list[str]) -> None:
+        """2-d (or first two dims of the) user space of every user, coloured by preference."""
+        rows, ids, labels, split = [], [], [], []
+        scene = self.study.scenes[scene_ids[0]]
+        for user_id, examples in self.study.users.items():
+            mine = examples.only(scene_ids)
+            if len(mine.arrangements) != len(scene_ids):
+                continue
+            rows.append(np.asarray(neatnet.user_vector(mine, scene), dtype=float).ravel())  # type: ignore[attr-defined]
+            ids.append(user_id)
+            labels.append(self.truth.label(user_id, scene) if self.truth else None)
+            split.append("test" if user_id in self.study.test_ids else "train")
+        if rows:
+            self.user_spaces[tag] = {"scene": scene.id, "users": ids, "vectors": np.stack(rows).tolist(),
+                                     "labels": labels, "split": split}
+
+
+def _error_cm(predicted: dict[str, Pose], truth: dict[str, Pose]) -> float:
+    return float(np.mean([100.0 * predicted[o].distance(truth[o]) for o in truth]))
