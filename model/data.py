@@ -1,0 +1,326 @@
+"""From a `sim_scenes.dataset.Dataset` to NeatNet's tensors.
+
+- `split_participants`: the seeded train / test split of participants (paper: 67 / 8 of 75).
+- `Normaliser`: per-scene position normalisation fitted on the training users (subtract the
+  mean position, divide by the maximum distance from it), stored with the model.
+- `ObjectIndex`: the distinct objects (scene id / object id) and their raw semantic input
+  (word vector of the name for real scenes, `semantic_features` for abstract ones).
+- `TrainingTensors`: every training user's submitted arrangements as dense tensors
+  [users, scene slots, max nodes]; `batch(users)` slices a batch of users by indexing only.
+- `pack_scenes`: the general packer used for inference (a user's examples / targets).
+
+Only submitted arrangements and placed objects are used; objects marked `held_out` in the scene
+file are dropped from training data (the "unseen object" experiment).
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Callable, Iterable, Sequence
+
+import numpy as np
+
+from sim_scenes.dataset import Arrangement, Dataset, Placement
+from sim_scenes.schema import Scene, SceneObject, semantic_features
+
+if TYPE_CHECKING:
+    import torch
+
+    from model.neatnet import ObjectTable, SceneGraphs
+
+
+# --- the inference API's value types ----------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Pose:
+    x: float
+    y: float
+    yaw: float = 0.0
+
+
+@dataclass(frozen=True)
+class Example:
+    """One scene as a user arranged it. Objects without a placement (or with placed=False) are
+    unknown to the encoder: that is how an object is masked."""
+
+    scene: Scene
+    placements: Sequence[Placement]
+
+
+@dataclass(frozen=True)
+class Target:
+    """Objects to lay out in `scene` (None: all of them); they form the decoder's graph."""
+
+    scene: Scene
+    object_ids: Sequence[str] | None = None
+
+    def objects(self) -> list[SceneObject]:
+        if self.object_ids is None:
+            return list(self.scene.objects)
+        return [self.scene.object(i) for i in self.object_ids]
+
+
+@dataclass(frozen=True)
+class Split:
+    train: list[str]
+    test: list[str]
+    seed: int | None = None
+
+    def to_dict(self) -> dict:
+        return {"train": list(self.train), "test": list(self.test), "seed": self.seed}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Split:
+        return cls(list(d["train"]), list(d["test"]), d.get("seed"))
+
+
+def submitted(arrangement: Arrangement) -> bool:
+    return arrangement.state == "submitted"
+
+
+def eligible_participants(dataset: Dataset, scenes: Iterable[str] | None = None) -> list[str]:
+    """Participants with at least one submitted arrangement of `scenes` (default: all)."""
+    wanted = set(scenes) if scenes is not None else None
+    return [
+        p.id for p in dataset.participants
+        if any(submitted(a) and (wanted is None or a.scene in wanted) for a in p.arrangements)
+    ]
+
+
+def split_participants(
+    dataset: Dataset, n_test: int = 8, seed: int = 0, scenes: Iterable[str] | None = None
+) -> Split:
+    """Seeded split of the eligible participants (sorted ids, shuffled by `seed`). With fewer
+    than 2 * n_test participants, the test share is the paper's 8/75 (at least one)."""
+    ids = sorted(eligible_participants(dataset, scenes))
+    if len(ids) < 2:
+        raise ValueError(f"need at least 2 participants with submitted arrangements, have {len(ids)}")
+    if len(ids) < 2 * n_test:
+        n_test = max(1, round(len(ids) * 8 / 75))
+    random.Random(seed).shuffle(ids)
+    return Split(train=sorted(ids[n_test:]), test=sorted(ids[:n_test]), seed=seed)
+
+
+# --- normalisation ------------------------------------------------------------------------------
+
+
+@dataclass
+class Normaliser:
+    """Per scene: centre (mean training position) and scale (max distance from that centre).
+    Unknown scenes fall back to the surface centre (0, 0) and the largest scale seen."""
+
+    centres: dict[str, tuple[float, float]] = field(default_factory=dict)
+    scales: dict[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def fit(cls, positions_by_scene: dict[str, np.ndarray]) -> Normaliser:
+        norm = cls()
+        for scene_id, xy in positions_by_scene.items():
+            if len(xy) == 0:
+                continue
+            centre = xy.mean(axis=0)
+            scale = float(np.linalg.norm(xy - centre, axis=1).max())
+            norm.centres[scene_id] = (float(centre[0]), float(centre[1]))
+            norm.scales[scene_id] = scale if scale > 1e-6 else 1.0
+        return norm
+
+    def centre_scale(self, scene_id: str) -> tuple[np.ndarray, float]:
+        if scene_id in self.centres:
+            return np.asarray(self.centres[scene_id]), self.scales[scene_id]
+        return np.zeros(2), max(self.scales.values(), default=1.0)
+
+    def normalise(self, scene_id: str, xy: np.ndarray) -> np.ndarray:
+        centre, scale = self.centre_scale(scene_id)
+        return (np.asarray(xy, dtype=np.float64) - centre) / scale
+
+    def denormalise(self, scene_id: str, xy: np.ndarray) -> np.ndarray:
+        centre, scale = self.centre_scale(scene_id)
+        return np.asarray(xy, dtype=np.float64) * scale + centre
+
+    def to_dict(self) -> dict:
+        return {"centres": {k: list(v) for k, v in self.centres.items()}, "scales": dict(self.scales)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Normaliser:
+        return cls({k: (float(v[0]), float(v[1])) for k, v in d["centres"].items()}, {k: float(v) for k, v in d["scales"].items()})
+
+
+# --- objects and their semantic input -------------------------------------------------------------
+
+WordLookup = Callable[[Sequence[tuple[str, str]]], dict[str, np.ndarray]]
+"""[(name, object_ref)] -> {name: vector}; raises OutOfVocabularyError."""
+
+
+def object_key(scene: Scene, obj: SceneObject) -> str:
+    return f"{scene.id}/{obj.id}"
+
+
+@dataclass
+class ObjectIndex:
+    """Rows of an ObjectTable: one per distinct (scene, object)."""
+
+    keys: list[str]
+    rows: dict[str, int]
+    words: np.ndarray  # [O, word_dim]
+    features: np.ndarray  # [O, feature_dim]
+    is_real: np.ndarray  # [O] bool
+
+    @classmethod
+    def build(cls, objects: Sequence[tuple[Scene, SceneObject]], word_vectors: WordLookup, word_dim: int, feature_dim: int) -> ObjectIndex:
+        unique: dict[str, tuple[Scene, SceneObject]] = {}
+        for scene, obj in objects:
+            unique.setdefault(object_key(scene, obj), (scene, obj))
+        real = [(obj.name, key) for key, (scene, obj) in unique.items() if scene.kind == "real"]
+        vectors = word_vectors(real) if real else {}
+        n = len(unique)
+        words = np.zeros((n, word_dim), np.float32)
+        features = np.zeros((n, feature_dim), np.float32)
+        is_real = np.zeros(n, bool)
+        for row, (key, (scene, obj)) in enumerate(unique.items()):
+            if scene.kind == "real":
+                vec = np.asarray(vectors[obj.name], np.float32)
+                if vec.shape != (word_dim,):
+                    raise ValueError(f"word vector of {obj.name!r} has shape {vec.shape}, model expects ({word_dim},)")
+                words[row], is_real[row] = vec, True
+            else:
+                features[row] = semantic_features(obj)
+        keys = list(unique)
+        return cls(keys, {k: i for i, k in enumerate(keys)}, words, features, is_real)
+
+    def table(self, device: torch.device | str = "cpu") -> ObjectTable:
+        import torch
+
+        from model.neatnet import ObjectTable
+
+        return ObjectTable(
+            torch.as_tensor(self.words, device=device),
+            torch.as_tensor(self.features, device=device),
+            torch.as_tensor(self.is_real, device=device),
+        )
+
+
+# --- packing scenes into padded tensors ----------------------------------------------------------
+
+
+@dataclass
+class SceneInstance:
+    """One scene graph of one user: object rows, their (normalised) positions, which are known."""
+
+    user: int
+    rows: list[int]
+    pos: np.ndarray  # [n, P]
+    known: np.ndarray  # [n] bool: visible to the encoder
+
+
+def placement_position(scene_id: str, placements: Sequence[Placement], normaliser: Normaliser, predict_yaw: bool) -> dict[str, np.ndarray]:
+    """object id -> [P] normalised (x, y[, sin, cos]) for the placed objects."""
+    out = {}
+    for pl in placements:
+        if not pl.placed:
+            continue
+        xy = normaliser.normalise(scene_id, np.array([pl.x, pl.y]))
+        vec = [xy[0], xy[1]] + ([np.sin(pl.yaw), np.cos(pl.yaw)] if predict_yaw else [])
+        out[pl.object] = np.asarray(vec, np.float32)
+    return out
+
+
+def pack_scenes(instances: Sequence[SceneInstance], num_users: int, position_size: int, max_nodes: int | None = None) -> SceneGraphs:
+    import torch
+
+    from model.neatnet import SceneGraphs
+
+    n_max = max_nodes if max_nodes is not None else max([len(i.rows) for i in instances] + [1])
+    s = len(instances)
+    node_object = np.zeros((s, n_max), np.int64)
+    pos = np.zeros((s, n_max, position_size), np.float32)
+    present = np.zeros((s, n_max), bool)
+    visible = np.zeros((s, n_max), bool)
+    for k, inst in enumerate(instances):
+        n = len(inst.rows)
+        node_object[k, :n] = inst.rows
+        present[k, :n] = True
+        if n:
+            pos[k, :n] = inst.pos
+            visible[k, :n] = inst.known
+    return SceneGraphs(
+        torch.from_numpy(node_object), torch.from_numpy(pos), torch.from_numpy(present), torch.from_numpy(visible),
+        torch.as_tensor([i.user for i in instances], dtype=torch.long), num_users,
+    )
+
+
+@dataclass
+class TrainingTensors:
+    """All training users, dense: [U, K, N] for K scene slots (missing scenes: no present node)."""
+
+    participant_ids: list[str]
+    scene_ids: list[str]
+    node_object: torch.Tensor  # [U, K, N] long
+    pos: torch.Tensor  # [U, K, N, P] clean normalised positions
+    present: torch.Tensor  # [U, K, N] bool
+    noise_std: torch.Tensor  # [K] Gaussian position noise per scene slot
+
+    @property
+    def num_users(self) -> int:
+        return len(self.participant_ids)
+
+    def to(self, device) -> TrainingTensors:
+        return TrainingTensors(self.participant_ids, self.scene_ids, self.node_object.to(device), self.pos.to(device),
+                               self.present.to(device), self.noise_std.to(device))
+
+    def batch(self, users: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """users [B] -> node_object [B*K, N], pos [B*K, N, P], present [B*K, N], scene_user [B*K]
+        (indexing only; scene_user is 0..B-1 repeated K times)."""
+        import torch
+
+        b, k = users.shape[0], len(self.scene_ids)
+        node_object = self.node_object[users].flatten(0, 1)
+        pos = self.pos[users].flatten(0, 1)
+        present = self.present[users].flatten(0, 1)
+        scene_user = torch.arange(b, device=users.device).repeat_interleave(k)
+        return node_object, pos, present, scene_user
+
+
+def training_positions(dataset: Dataset, participant_ids: Sequence[str], scene_ids: Sequence[str]) -> dict[str, np.ndarray]:
+    """scene id -> [M, 2] all placed (x, y) of the given participants (for Normaliser.fit)."""
+    wanted, ids = set(scene_ids), set(participant_ids)
+    out: dict[str, list] = {s: [] for s in scene_ids}
+    for p in dataset.participants:
+        if p.id not in ids:
+            continue
+        for a in p.arrangements:
+            if submitted(a) and a.scene in wanted:
+                held = {o.id for o in dataset.scene(a.scene).objects if o.held_out}
+                out[a.scene] += [(pl.x, pl.y) for pl in a.placements if pl.placed and pl.object not in held]
+    return {s: np.asarray(v, np.float64).reshape(-1, 2) for s, v in out.items()}
+
+
+def build_training_tensors(
+    dataset: Dataset, participant_ids: Sequence[str], scene_ids: Sequence[str], normaliser: Normaliser,
+    index: ObjectIndex, position_size: int, noise_for_scene: Callable[[str], float], drop_held_out: bool = True,
+) -> TrainingTensors:
+    import torch
+
+    by_id = {p.id: p for p in dataset.participants}
+    scenes = [dataset.scene(s) for s in scene_ids]
+    n_max = max(len(s.objects) for s in scenes)
+    instances: list[SceneInstance] = []
+    for u, pid in enumerate(participant_ids):
+        arrangements = {a.scene: a for a in by_id[pid].arrangements if submitted(a)}
+        for scene in scenes:
+            arrangement = arrangements.get(scene.id)
+            known = placement_position(scene.id, arrangement.placements, normaliser, position_size == 4) if arrangement else {}
+            objs = [o for o in scene.objects if o.id in known and not (drop_held_out and o.held_out)]
+            instances.append(SceneInstance(
+                u, [index.rows[object_key(scene, o)] for o in objs],
+                np.stack([known[o.id] for o in objs]) if objs else np.zeros((0, position_size), np.float32),
+                np.ones(len(objs), bool),
+            ))
+    graphs = pack_scenes(instances, len(participant_ids), position_size, n_max)
+    u, k = len(participant_ids), len(scenes)
+    return TrainingTensors(
+        list(participant_ids), list(scene_ids),
+        graphs.node_object.view(u, k, n_max), graphs.pos.view(u, k, n_max, position_size), graphs.present.view(u, k, n_max),
+        torch.tensor([noise_for_scene(s) for s in scene_ids], dtype=torch.float32),
+    )

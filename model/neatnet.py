@@ -1,0 +1,264 @@
+"""NeatNet: a graph VAE that learns a user's tidying preferences (Kapelyukh & Johns, CoRL 2021).
+
+One readable file: the config dataclass and the network. Data preparation (dense padded scene
+tensors, normalisation, masking) lives in model/data.py, training in model/train.py.
+
+Layout. A batch holds S scenes (of several users) padded to N nodes each: the "supergraph" of
+the paper as a dense [S, N, ...] tensor plus boolean node masks - every scene is a fully
+connected graph among its real nodes, there are no edges between scenes. On CPU this is far
+faster than sparse edge lists for graphs of ~10 nodes (see docs/benchmarks.md). `scene_user`
+[S] maps each scene to its user in the batch, so per-user averaging is one scatter, with no
+Python loop over users, scenes or nodes.
+
+    objects   --semantic extractor (FC)-->  s  [O, Ds]   (one row per distinct object)
+    encoder:  x_i = s_i || p_i  -> GAT -> ELU -> Linear (node-wise) -> add-pool per scene [S, G]
+              -> mean over each user's scenes [U, G] -> FC, LeakyReLU(0.2), FC -> mu, logvar [U, L]
+    decoder:  x_i = s_i || u    -> GAT -> ELU -> FC, LeakyReLU(0.2), FC (node-wise) -> p_hat [S, N, P]
+
+Positions p are normalised (x, y) and, with `predict_yaw`, (sin yaw, cos yaw): P = 4 or 2.
+Graphs include self loops (PyG GATConv's default), so a node attends to itself and to every
+other visible node of its scene.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch_geometric.nn import DenseGATConv
+from torch_geometric.utils import scatter
+
+from sim_scenes.schema import FEATURE_NAMES
+
+SceneKind = Literal["abstract", "real"]
+
+
+@dataclass
+class NeatNetConfig:
+    """Everything that defines a NeatNet run. Defaults = the paper's "real scenes" settings;
+    `NeatNetConfig.preset(kind)` gives the per-kind values of the appendix."""
+
+    kind: SceneKind = "real"
+    # --- network sizes (appendix "Hyperparameter Settings") ---
+    word_dim: int = 50  # input size for real objects: the word-vector dimension
+    feature_dim: int = len(FEATURE_NAMES)  # input size for abstract objects: semantic_features()
+    semantic_hidden: int = 32
+    semantic_dim: int = 16  # s_i
+    encoder_gat_dim: int = 24
+    graph_dim: int = 24  # graph encoding: 20 abstract, 24 real
+    extractor_hidden: int = 16  # user-preference extractor's hidden FC layer
+    latent_dim: int = 2  # u; 2 makes the user space plottable (paper's figure)
+    decoder_gat_dim: int = 32
+    decoder_hidden: int = 32
+    gat_heads: int = 1
+    predict_yaw: bool = True  # extension named by the paper: also predict (sin, cos) of yaw
+    # --- loss ---
+    beta: float = 0.01  # 0.08 abstract, 0.01 real
+    yaw_weight: float = 0.1  # (sin, cos) squared error weight relative to position error
+    # --- optimisation ---
+    epochs: int = 2000
+    batch_users: int = 4
+    lr: float = 0.08  # 0.10 abstract, 0.08 real, 0.12 with node masking
+    momentum: float = 0.9
+    lr_factor: float = 0.5
+    lr_patience: int = 100
+    lr_cooldown: int = 80
+    # --- augmentation (std in normalised units: 1 = max distance from the scene centre) ---
+    position_noise: dict[str, float] = field(default_factory=lambda: {"dining": 0.02, "office": 0.05})
+    default_position_noise: float = 0.02  # scenes matching no key of position_noise (substring of the id)
+    node_masking: float = 0.0  # 0.1 for the new-object task
+    scene_masking: float = 0.0  # 0.2 for the new-scene task
+
+    @property
+    def position_size(self) -> int:
+        return 4 if self.predict_yaw else 2
+
+    @classmethod
+    def preset(cls, kind: SceneKind, *, node_masking: bool = False, scene_masking: bool = False, **overrides) -> NeatNetConfig:
+        """The paper's settings for `kind`; node masking raises lr to 0.12 and the batch to 6."""
+        values: dict = {"kind": kind}
+        if kind == "abstract":
+            values.update(graph_dim=20, beta=0.08, lr=0.10)
+        elif kind == "real":
+            values.update(graph_dim=24, beta=0.01, lr=0.08)
+        else:
+            raise ValueError(f"unknown scene kind {kind!r} (abstract or real)")
+        if node_masking:
+            values.update(node_masking=0.1, lr=0.12, batch_users=6)
+        if scene_masking:
+            values.update(scene_masking=0.2)
+        values.update(overrides)
+        return cls(**values)
+
+    def noise_for_scene(self, scene_id: str) -> float:
+        for key, std in self.position_noise.items():
+            if key in scene_id:
+                return std
+        return self.default_position_noise
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> NeatNetConfig:
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in values.items() if k in known})
+
+    def replace(self, **changes) -> NeatNetConfig:
+        return replace(self, **changes)
+
+
+@dataclass
+class ObjectTable:
+    """Raw semantic input of the O distinct objects a batch refers to (by row index)."""
+
+    words: Tensor  # [O, word_dim]   word vector (zeros for abstract objects, never used)
+    features: Tensor  # [O, feature_dim] semantic_features (zeros for real objects, never used)
+    is_real: Tensor  # [O] bool
+
+    def to(self, device: torch.device | str) -> ObjectTable:
+        return ObjectTable(self.words.to(device), self.features.to(device), self.is_real.to(device))
+
+
+@dataclass
+class SceneGraphs:
+    """S scenes padded to N nodes. Real nodes: `present`; the encoder sees only `visible`
+    (present and not masked). Scenes with no visible node are not averaged into u."""
+
+    node_object: Tensor  # [S, N] long, row of ObjectTable (0 for padding)
+    pos: Tensor  # [S, N, P] normalised positions (+ sin, cos yaw); zeros where absent
+    present: Tensor  # [S, N] bool, node exists (decoded, scored)
+    visible: Tensor  # [S, N] bool, node is in the encoder input
+    scene_user: Tensor  # [S] long, user index in the batch
+    num_users: int
+
+    def to(self, device: torch.device | str) -> SceneGraphs:
+        return SceneGraphs(
+            self.node_object.to(device), self.pos.to(device), self.present.to(device),
+            self.visible.to(device), self.scene_user.to(device), self.num_users,
+        )
+
+
+def fully_connected(mask: Tensor) -> Tensor:
+    """[S, N] node mask -> [S, N, N] adjacency: all pairs of masked-in nodes, plus self loops on
+    every node (so padded rows of the attention softmax are never all -inf)."""
+    eye = torch.eye(mask.shape[1], dtype=torch.bool, device=mask.device)
+    return (mask.unsqueeze(2) & mask.unsqueeze(1)) | eye
+
+
+class SemanticExtractor(nn.Module):
+    """Object identity -> semantic embedding s: FC layers over the word vector (real objects) or
+    the feature vector (abstract objects); trained end to end."""
+
+    def __init__(self, config: NeatNetConfig):
+        super().__init__()
+        self.word_in = nn.Linear(config.word_dim, config.semantic_hidden)
+        self.feature_in = nn.Linear(config.feature_dim, config.semantic_hidden)
+        self.out = nn.Linear(config.semantic_hidden, config.semantic_dim)
+
+    def forward(self, objects: ObjectTable) -> Tensor:
+        is_real = objects.is_real.unsqueeze(1)  # [O, 1]
+        hidden = torch.where(is_real, self.word_in(objects.words), self.feature_in(objects.features))  # [O, H]
+        return self.out(F.leaky_relu(hidden, 0.2))  # [O, Ds]
+
+
+class NeatNet(nn.Module):
+    def __init__(self, config: NeatNetConfig):
+        super().__init__()
+        self.config = config
+        c = config
+        self.semantic = SemanticExtractor(c)
+        # encoder E_phi
+        self.enc_gat = DenseGATConv(c.semantic_dim + c.position_size, c.encoder_gat_dim, heads=c.gat_heads, concat=False)
+        self.enc_node = nn.Linear(c.encoder_gat_dim, c.graph_dim)
+        self.extractor = nn.Sequential(
+            nn.Linear(c.graph_dim, c.extractor_hidden), nn.LeakyReLU(0.2), nn.Linear(c.extractor_hidden, 2 * c.latent_dim)
+        )
+        # position predictor D_theta
+        self.dec_gat = DenseGATConv(c.semantic_dim + c.latent_dim, c.decoder_gat_dim, heads=c.gat_heads, concat=False)
+        self.dec_node = nn.Sequential(
+            nn.Linear(c.decoder_gat_dim, c.decoder_hidden), nn.LeakyReLU(0.2), nn.Linear(c.decoder_hidden, c.position_size)
+        )
+
+    # --- the VAE, in small pieces ------------------------------------------------------------
+
+    def node_semantics(self, objects: ObjectTable, node_object: Tensor) -> Tensor:
+        """[S, N] object rows -> [S, N, Ds]; the extractor runs once per distinct object."""
+        return self.semantic(objects)[node_object]
+
+    def encode(self, s: Tensor, pos: Tensor, visible: Tensor, scene_user: Tensor, num_users: int) -> tuple[Tensor, Tensor]:
+        """s [S, N, Ds], pos [S, N, P], visible [S, N] -> mu, logvar [U, L]."""
+        x = torch.cat([s, pos * visible.unsqueeze(2)], dim=2)  # [S, N, Ds+P]; hidden positions zeroed
+        h = F.elu(self.enc_gat(x, fully_connected(visible), add_loop=False))  # [S, N, Hg]
+        h = self.enc_node(h) * visible.unsqueeze(2)  # [S, N, G], invisible nodes contribute nothing
+        graph = h.sum(dim=1)  # [S, G] global add pool per scene
+        seen = visible.any(dim=1).to(graph.dtype)  # [S] scene has at least one visible node
+        total = scatter(graph * seen.unsqueeze(1), scene_user, dim=0, dim_size=num_users, reduce="sum")  # [U, G]
+        count = scatter(seen, scene_user, dim=0, dim_size=num_users, reduce="sum").clamp(min=1.0)  # [U]
+        mu, logvar = self.extractor(total / count.unsqueeze(1)).chunk(2, dim=1)  # [U, L] each
+        return mu, logvar
+
+    def reparametrize(self, mu: Tensor, logvar: Tensor) -> Tensor:
+        """Sample u ~ N(mu, exp(logvar)) while training; the mean at inference."""
+        if self.training:
+            return mu + torch.randn_like(mu) * torch.exp(0.5 * logvar)
+        return mu
+
+    def decode(self, s: Tensor, present: Tensor, u_scene: Tensor) -> Tensor:
+        """s [S, N, Ds], present [S, N], u_scene [S, L] -> predicted positions [S, N, P]."""
+        x = torch.cat([s, u_scene.unsqueeze(1).expand(-1, s.shape[1], -1)], dim=2)  # [S, N, Ds+L]
+        h = F.elu(self.dec_gat(x, fully_connected(present), add_loop=False))  # [S, N, Hd]
+        return self.dec_node(h)  # [S, N, P]
+
+    @staticmethod
+    def kl_loss(mu: Tensor, logvar: Tensor) -> Tensor:
+        """KL(N(mu, sigma^2) || N(0, I)) per user [U]."""
+        return -0.5 * torch.sum(1 + logvar - mu.pow(2) - logvar.exp(), dim=1)
+
+    def reconstruction_loss(self, pred: Tensor, target: Tensor, present: Tensor) -> Tensor:
+        """Mean squared position error over all decoded nodes and both coordinates (as
+        F.mse_loss), plus yaw_weight times the same for (sin, cos)."""
+        err = (pred - target).pow(2) * present.unsqueeze(2)  # [S, N, P]
+        denom = present.sum().clamp(min=1)
+        loss = err[..., :2].sum() / (2 * denom)
+        if self.config.predict_yaw:
+            loss = loss + self.config.yaw_weight * err[..., 2:].sum() / (2 * denom)
+        return loss
+
+    def forward(
+        self, objects: ObjectTable, graphs: SceneGraphs, target: Tensor | None = None, *, zero_u: bool = False
+    ) -> tuple[Tensor, Tensor | None]:
+        """Encode each user's visible scene content, decode all their scenes.
+        Returns (pred [S, N, P], loss) - loss is None without `target` [S, N, P] (clean positions;
+        `graphs.pos` may carry noise). loss = mean over users of (recon + beta * KL)."""
+        s = self.node_semantics(objects, graphs.node_object)  # [S, N, Ds]
+        mu, logvar = self.encode(s, graphs.pos, graphs.visible, graphs.scene_user, graphs.num_users)  # [U, L]
+        u = torch.zeros_like(mu) if zero_u else self.reparametrize(mu, logvar)  # [U, L]
+        pred = self.decode(s, graphs.present, u[graphs.scene_user])  # [S, N, P]
+        if target is None:
+            return pred, None
+        recon = self.reconstruction_loss(pred, target, graphs.present)
+        kl = self.kl_loss(mu, logvar).mean()
+        self.last_terms = (recon, kl)  # for logging; the caller reads .item() once per epoch at most
+        return pred, recon + self.config.beta * kl
+
+    def user_vectors(self, objects: ObjectTable, graphs: SceneGraphs) -> tuple[Tensor, Tensor]:
+        """mu, logvar [U, L] of each user's posterior (no decoding)."""
+        s = self.node_semantics(objects, graphs.node_object)
+        return self.encode(s, graphs.pos, graphs.visible, graphs.scene_user, graphs.num_users)
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+
+def yaw_from_output(pred: Tensor) -> Tensor:
+    """[..., 4] prediction -> yaw [...] radians (atan2 of the predicted sin, cos)."""
+    return torch.atan2(pred[..., 2], pred[..., 3])
+
+
+def encode_yaw(yaw: Tensor) -> Tensor:
+    return torch.stack([torch.sin(yaw), torch.cos(yaw)], dim=-1)
+
