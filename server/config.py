@@ -29,6 +29,9 @@ class Settings(BaseSettings):
     api_port: int = 8000
     ui_port: int = 8080
     public_url: str | None = Field(None, description="base URL participants reach the API at, for links")
+    ui_public_url: str | None = Field(
+        None, description="base URL participants reach the 3D app at; default: the page's host with the UI port"
+    )
 
     embeddings: str = Field(
         "glove-6b-50d",

@@ -8,7 +8,7 @@ import json
 from collections.abc import Sequence
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import delete, func, insert, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -221,10 +221,15 @@ def _new_participant(session: Session, study: m.Study, external_id: str | None, 
 
 
 def participant_for_token(session: Session, token: str) -> m.Participant | None:
-    row = session.scalar(select(m.ParticipantToken).where(m.ParticipantToken.token_hash == hash_secret(token)))
+    digest = hash_secret(token)
+    row = session.execute(
+        select(m.Participant, m.ParticipantToken.token_hash)
+        .join(m.ParticipantToken, m.ParticipantToken.participant_id == m.Participant.id)
+        .where(m.ParticipantToken.token_hash == digest)
+    ).one_or_none()
     if row is None or not matches(token, row.token_hash):
         return None
-    return session.get(m.Participant, row.participant_id)
+    return row.Participant
 
 
 def get_participant(session: Session, study: m.Study, public_id: str) -> m.Participant:
@@ -294,25 +299,51 @@ def save_arrangement(
     session: Session, participant: m.Participant, scene_id: str, data: SaveIn, submit: bool
 ) -> SaveOut:
     """Store a draft (or the final arrangement). Idempotent by `seq`: a save whose seq is not above
-    the stored one changes nothing, so replays and out-of-order retries never go backwards."""
+    the stored one changes nothing, so replays and out-of-order retries never go backwards.
+    This is the hot path of a study (an autosave per drag), so it is a handful of Core statements
+    on one locked arrangement row rather than an ORM unit of work."""
     if participant.state == "finished":
         raise Conflict("this participant has already finished the study")
-    row = arrangement(session, participant, scene_id, lock=True)
+    row = session.execute(
+        select(m.Arrangement.id, m.Arrangement.state, m.Arrangement.seq, m.Arrangement.revision, m.Arrangement.scene_pk)
+        .join(m.SceneDefinition, m.Arrangement.scene_pk == m.SceneDefinition.id)
+        .where(m.Arrangement.participant_id == participant.id, m.SceneDefinition.scene_id == scene_id)
+        .with_for_update(of=m.Arrangement)
+    ).one_or_none()
+    if row is None:
+        raise NotFound(f"scene {scene_id!r} is not part of this participant's study")
     if data.seq <= row.seq:
         if submit and row.state != "submitted":
             raise Conflict(f"seq {data.seq} is not above the stored seq {row.seq}; submit with a newer seq")
-        return SaveOut(seq=row.seq, revision=row.revision, applied=False, state=row.state)  # type: ignore[arg-type]
+        return SaveOut(seq=row.seq, revision=row.revision, applied=False, state=row.state)
     if row.state == "submitted":
         raise Conflict(f"scene {scene_id!r} has already been submitted")
-    validate_placements(scene_of(row.scene), data.placements, require_all=submit)
-    row.placements.clear()
-    session.flush()
-    row.placements.extend(m.Placement(object_id=p.object, **p.model_dump(exclude={"object"})) for p in data.placements)
-    row.seq, row.revision, row.updated_at = data.seq, row.revision + 1, m.utcnow()
-    if submit:
-        row.state = "submitted"
-    session.flush()
-    return SaveOut(seq=row.seq, revision=row.revision, applied=True, state=row.state)  # type: ignore[arg-type]
+    validate_placements(scene_by_pk(session, row.scene_pk), data.placements, require_all=submit)
+    state = "submitted" if submit else "draft"
+    session.execute(delete(m.Placement).where(m.Placement.arrangement_id == row.id))
+    if data.placements:
+        session.execute(
+            insert(m.Placement),
+            [{"arrangement_id": row.id, "object_id": p.object, **p.model_dump(exclude={"object"})} for p in data.placements],
+        )
+    session.execute(
+        update(m.Arrangement)
+        .where(m.Arrangement.id == row.id)
+        .values(seq=data.seq, revision=row.revision + 1, state=state, updated_at=m.utcnow())
+    )
+    return SaveOut(seq=data.seq, revision=row.revision + 1, applied=True, state=state)
+
+
+_parsed_scenes: dict[str, Scene] = {}
+
+
+def scene_by_pk(session: Session, scene_pk: int) -> Scene:
+    """Stored scene versions never change, so their parsed form is cached by content hash."""
+    digest = session.scalar(select(m.SceneDefinition.content_hash).where(m.SceneDefinition.id == scene_pk))
+    if digest not in _parsed_scenes:
+        definition = session.scalar(select(m.SceneDefinition.definition).where(m.SceneDefinition.id == scene_pk))
+        _parsed_scenes[digest] = Scene.model_validate(definition)
+    return _parsed_scenes[digest]
 
 
 def finish(session: Session, participant: m.Participant) -> m.Study:

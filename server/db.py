@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import lru_cache
@@ -22,11 +24,14 @@ class SchemaOutOfDate(RuntimeError):
     pass
 
 
+_write_intent = threading.local()
+_writer_locks: weakref.WeakKeyDictionary[Engine, threading.Lock] = weakref.WeakKeyDictionary()
+
+
 def _configure_sqlite(engine: Engine) -> None:
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_conn, _record) -> None:  # noqa: ANN001
-        # Let SQLAlchemy's "begin" event issue BEGIN IMMEDIATE: writers queue on the database lock
-        # up front instead of failing with "database is locked" when a read upgrades to a write.
+        # Transactions are begun by the "begin" listener below, not by the driver.
         dbapi_conn.isolation_level = None
         cursor = dbapi_conn.cursor()
         cursor.execute("PRAGMA journal_mode=WAL")
@@ -37,7 +42,38 @@ def _configure_sqlite(engine: Engine) -> None:
 
     @event.listens_for(engine, "begin")
     def _on_begin(conn) -> None:  # noqa: ANN001
-        conn.exec_driver_sql("BEGIN IMMEDIATE")
+        # Writes take the database lock up front (IMMEDIATE), so they queue instead of failing
+        # when a read upgrades to a write; reads stay DEFERRED and, under WAL, never block.
+        conn.exec_driver_sql("BEGIN IMMEDIATE" if getattr(_write_intent, "active", False) else "BEGIN")
+
+    # SQLite has one writer at a time, and waiting for its file lock means sleeping in busy-handler
+    # back-off steps of up to 100 ms. Writers of this process queue on this lock instead, which
+    # wakes the next one at once.
+    _writer_locks[engine] = threading.Lock()
+
+
+@contextmanager
+def writing(session: Session) -> Iterator[Session]:
+    """A write transaction that commits on success and rolls back on error, all in this thread.
+    Any read transaction the session had open is ended first (loaded objects stay usable)."""
+    session.commit()
+    lock = _writer_locks.get(session.get_bind().engine)
+    if lock is None:  # PostgreSQL: row locks and MVCC do the job
+        with session.begin():
+            yield session
+        return
+    with lock:
+        _write_intent.active = True
+        try:
+            session.connection()  # begins the transaction: BEGIN IMMEDIATE
+        finally:
+            _write_intent.active = False
+        try:
+            yield session
+        except BaseException:
+            session.rollback()
+            raise
+        session.commit()
 
 
 def make_engine(url: str) -> Engine:
@@ -61,8 +97,8 @@ def session_factory(settings: Settings | None = None) -> sessionmaker[Session]:
 
 @contextmanager
 def session_scope(settings: Settings | None = None) -> Iterator[Session]:
-    """A session whose transaction commits on success and rolls back on error."""
-    with session_factory(settings).begin() as session:
+    """A session in one write transaction that commits on success and rolls back on error."""
+    with session_factory(settings)() as session, writing(session):
         yield session
 
 

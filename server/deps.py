@@ -21,7 +21,8 @@ def get_settings_dep(request: Request) -> Settings:
 
 
 def get_session(request: Request) -> Iterator[Session]:
-    # Write routes commit explicitly before answering, so an acknowledged write is durable.
+    # Write routes wrap their work in db.writing(), which commits before they answer, so an
+    # acknowledged write is durable; whatever else is left open is rolled back on close.
     with request.app.state.sessions() as session:
         yield session
 

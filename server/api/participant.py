@@ -7,6 +7,7 @@ from fastapi import APIRouter, Request, Response, status
 
 from server import crud
 from server import models as m
+from server.db import writing
 from server.deps import ParticipantDep, SessionDep
 from server.ratelimit import enrol_limit
 from server.schemas import (
@@ -29,8 +30,8 @@ router = APIRouter(tags=["participant"])
 @router.post("/api/studies/{study}/enrol", status_code=status.HTTP_201_CREATED, responses={200: {"model": EnrolOut}})
 def enrol(study: StudyName, body: EnrolIn, session: SessionDep, request: Request, response: Response) -> EnrolOut:
     enrol_limit(request)
-    participant, token, created = crud.enrol(session, crud.get_study(session, study), body.external_id, body.simulated)
-    session.commit()
+    with writing(session):
+        participant, token, created = crud.enrol(session, crud.get_study(session, study), body.external_id, body.simulated)
     if not created:
         response.status_code = status.HTTP_200_OK
     return EnrolOut(participant_id=participant.public_id, token=token, study=study)
@@ -92,20 +93,18 @@ def get_scene(scene: StudyName, participant: ParticipantDep, session: SessionDep
 
 @router.put("/api/participant/scenes/{scene}/draft")
 def save_draft(scene: StudyName, body: SaveIn, participant: ParticipantDep, session: SessionDep) -> SaveOut:
-    result = crud.save_arrangement(session, participant, scene, body, submit=False)
-    session.commit()
-    return result
+    with writing(session):
+        return crud.save_arrangement(session, participant, scene, body, submit=False)
 
 
 @router.post("/api/participant/scenes/{scene}/submit")
 def submit(scene: StudyName, body: SaveIn, participant: ParticipantDep, session: SessionDep) -> SaveOut:
-    result = crud.save_arrangement(session, participant, scene, body, submit=True)
-    session.commit()
-    return result
+    with writing(session):
+        return crud.save_arrangement(session, participant, scene, body, submit=True)
 
 
 @router.post("/api/participant/finish")
 def finish(participant: ParticipantDep, session: SessionDep) -> FinishOut:
-    study = crud.finish(session, participant)
-    session.commit()
+    with writing(session):
+        study = crud.finish(session, participant)
     return FinishOut(completion_code=study.completion_code, redirect_url=study.redirect_url)

@@ -8,6 +8,7 @@ from fastapi import APIRouter, Response, status
 
 from server import crud, datasets
 from server import models as m
+from server.db import writing
 from server.deps import ResearcherDep, SessionDep
 from server.schemas import ImportOut, ParticipantSummary, SceneSummary, StudyIn, StudyName, StudyOut, StudyPatch
 from sim_scenes.dataset import Dataset
@@ -32,9 +33,9 @@ def study_out(session, study: m.Study) -> StudyOut:  # noqa: ANN001
 
 @router.post("/api/studies", status_code=status.HTTP_201_CREATED)
 def create_study(body: StudyIn, session: SessionDep, key: ResearcherDep) -> StudyOut:
-    study = crud.create_study(session, body)
-    crud.audit(session, key.name, "create_study", study.name)
-    session.commit()
+    with writing(session):
+        study = crud.create_study(session, body)
+        crud.audit(session, key.name, "create_study", study.name)
     return study_out(session, study)
 
 
@@ -50,9 +51,9 @@ def get_study(study: StudyName, session: SessionDep, key: ResearcherDep) -> Stud
 
 @router.patch("/api/studies/{study}")
 def update_study(study: StudyName, body: StudyPatch, session: SessionDep, key: ResearcherDep) -> StudyOut:
-    row = crud.update_study(session, crud.get_study(session, study), body)
-    crud.audit(session, key.name, "update_study", f"{study}: {sorted(body.model_dump(exclude_unset=True))}")
-    session.commit()
+    with writing(session):
+        row = crud.update_study(session, crud.get_study(session, study), body)
+        crud.audit(session, key.name, "update_study", f"{study}: {sorted(body.model_dump(exclude_unset=True))}")
     return study_out(session, row)
 
 
@@ -87,10 +88,10 @@ def list_participants(study: StudyName, session: SessionDep, key: ResearcherDep)
 
 @router.delete("/api/studies/{study}/participants/{participant_id}", status_code=status.HTTP_204_NO_CONTENT)
 def delete_participant(study: StudyName, participant_id: str, session: SessionDep, key: ResearcherDep) -> Response:
-    participant = crud.get_participant(session, crud.get_study(session, study), participant_id)
-    crud.delete_participant(session, participant)
-    crud.audit(session, key.name, "delete_participant", f"{study}/{participant_id}")
-    session.commit()
+    with writing(session):
+        participant = crud.get_participant(session, crud.get_study(session, study), participant_id)
+        crud.delete_participant(session, participant)
+        crud.audit(session, key.name, "delete_participant", f"{study}/{participant_id}")
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
@@ -103,8 +104,8 @@ def export(
     study: StudyName, session: SessionDep, key: ResearcherDep, format: Literal["json", "csv"] = "json"
 ) -> Response:
     dataset = datasets.export_study(session, study)
-    crud.audit(session, key.name, f"export_{format}", study)
-    session.commit()
+    with writing(session):
+        crud.audit(session, key.name, f"export_{format}", study)
     if format == "csv":
         return Response(datasets.to_csv(dataset), media_type="text/csv")
     return Response(datasets.dump_json(dataset), media_type="application/json")
@@ -112,7 +113,7 @@ def export(
 
 @router.post("/api/studies/{study}/import", status_code=status.HTTP_201_CREATED)
 def import_dataset(study: StudyName, dataset: Dataset, session: SessionDep, key: ResearcherDep) -> ImportOut:
-    result = datasets.import_dataset(session, dataset, study_name=study)
-    crud.audit(session, key.name, "import", f"{study}: {result.participants} participants")
-    session.commit()
+    with writing(session):
+        result = datasets.import_dataset(session, dataset, study_name=study)
+        crud.audit(session, key.name, "import", f"{study}: {result.participants} participants")
     return result

@@ -1,0 +1,52 @@
+"""The participant front end: the viser 3D app (server.ui.app) and the study-link landing pages
+(server.ui.pages, a FastAPI router the REST app includes).
+
+`start_ui(settings, api_base_url)` starts the viser server next to the REST API (non-blocking)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from server.config import Settings
+
+
+@dataclass
+class UiHandle:
+    """A running viser app: `.get_port()` is the real port (viser moves off a busy one)."""
+
+    server: object
+    study_ui: object
+
+    def get_port(self) -> int:
+        return self.server.get_port()  # type: ignore[attr-defined]
+
+    @property
+    def url(self) -> str:
+        return ui_url_for_host(self.server.get_host(), self.get_port())  # type: ignore[attr-defined]
+
+    def stop(self) -> None:
+        self.study_ui.stop()  # type: ignore[attr-defined]
+        self.server.stop()  # type: ignore[attr-defined]
+        from server.ui import pages
+
+        pages.forget_running_ui(self.get_port())
+
+
+def ui_url_for_host(host: str, port: int) -> str:
+    shown = "127.0.0.1" if host in ("0.0.0.0", "") else ("[::1]" if host == "::" else host)
+    return f"http://{shown}:{port}"
+
+
+def start_ui(settings: Settings, api_base_url: str) -> UiHandle:
+    """Start the viser app on settings.host:settings.ui_port (0: any free port). Participants'
+    data goes through the REST API at `api_base_url`; links shown to them use settings.public_url."""
+    import viser
+
+    from server.ui import pages
+    from server.ui.app import StudyUi
+
+    server = viser.ViserServer(host=settings.host, port=settings.ui_port, label="TidySim", verbose=False)
+    study_ui = StudyUi(server, api_base_url=api_base_url, landing_base_url=settings.public_url or api_base_url)
+    handle = UiHandle(server, study_ui)
+    pages.remember_running_ui(handle.get_port())
+    return handle

@@ -1,0 +1,624 @@
+"""The participant's 3D view (viser). One ParticipantView per connected browser tab; each builds
+its own scene and GUI through `client.scene` / `client.gui`, so nothing is shared between
+participants. All data goes through the participant REST API (server/ui/api_client.py).
+
+How a tab learns who it is (see docs/running-a-study.md, "Study links"):
+1. the landing page opens this app with a one-time ticket in the websocket URL; the ticket is
+   redeemed for the participant token, which is then kept in this origin's localStorage;
+2. a reload (same URL, ticket already used) or a later visit reads the token from localStorage.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import httpx
+import numpy as np
+import viser
+
+from server.ui import viser_compat
+from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi
+from server.ui.geometry import Pose, ray_plane_z, translation_limits, wxyz_to_yaw, yaw_to_wxyz
+from server.ui.handoff import HANDOFFS, HandoffStore
+from server.ui.look import (
+    FLOOR_COLOUR,
+    OVERLAP_COLOUR,
+    SELECTION_COLOUR,
+    framing_camera,
+    object_glb,
+    surface_glb,
+)
+from server.ui.session import Arrangement, Autosaver, SaveStatus
+from sim_scenes.schema import Scene
+
+SESSION_KEY = "tidysim-session"  # localStorage key (viser shows it as viser-user:tidysim-session)
+HANDOFF_PARAM = "handoff"  # websocket URL query parameter: "<study>.<ticket>"
+BRAND = (46, 125, 96)
+GIZMO_LIFT = 0.012  # gizmo sits just above the object's top so the mesh does not hide it
+ROTATE_STEP = math.radians(15)
+RETRY_SECONDS = (0.5, 1.0, 2.0, 4.0)
+
+STATUS_TEXT: dict[SaveStatus, str] = {
+    "saved": "✅ All changes saved",
+    "saving": "💾 Saving…",
+    "reconnecting": "⚠️ **Connection to the study server lost — reconnecting.** Keep going: nothing is lost.",
+    "stopped": "⚠️ This scene can no longer be changed.",
+}
+
+
+@dataclass
+class Identity:
+    study: str
+    token: str
+
+
+@dataclass
+class ObjectNodes:
+    """Scene nodes of one object: the gizmo frame (parent) and what hangs below it."""
+
+    control: viser.TransformControlsHandle
+    mesh: viser.GlbHandle
+    overlap: viser.BoxHandle
+    selection: viser.BoxHandle
+    lift: float
+    grab_offset: np.ndarray | None = None
+    grab_height: float = 0.0
+
+
+class StudyUi:
+    """The viser server and the registry of participant views."""
+
+    def __init__(self, server: viser.ViserServer, api_base_url: str, landing_base_url: str,
+                 handoffs: HandoffStore = HANDOFFS) -> None:
+        self.server = server
+        self.http = httpx.Client(
+            base_url=api_base_url.rstrip("/"),
+            timeout=httpx.Timeout(10.0, connect=3.0),
+            limits=httpx.Limits(max_connections=64, max_keepalive_connections=32),
+        )
+        self.landing_base_url = landing_base_url.rstrip("/")
+        self.handoffs = handoffs
+        self._lock = threading.Lock()
+        self.views: dict[int, ParticipantView] = {}
+        self._by_participant: dict[str, ParticipantView] = {}
+        server.gui.configure_theme(brand_color=BRAND, show_logo=False, show_share_button=False)
+        server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        view = ParticipantView(self, client)
+        with self._lock:
+            self.views[client.client_id] = view
+        view.start()
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            view = self.views.pop(client.client_id, None)
+            if view is not None and view.participant_id and self._by_participant.get(view.participant_id) is view:
+                del self._by_participant[view.participant_id]
+        if view is not None:
+            view.close(flush=True)
+
+    def claim(self, participant_id: str, view: ParticipantView) -> None:
+        """A participant works in one tab at a time: the newest tab takes over (after the older
+        one has saved), so two tabs never write competing drafts."""
+        with self._lock:
+            previous = self._by_participant.get(participant_id)
+            self._by_participant[participant_id] = view
+        if previous is not None and previous is not view:
+            previous.close(flush=True)
+            previous.show_message(
+                "Continued in another tab",
+                "You opened this study in another tab or window. Please continue there.",
+            )
+
+    def landing_url(self, study: str) -> str:
+        return f"{self.landing_base_url}/study/{study}"
+
+    def stop(self) -> None:
+        for view in list(self.views.values()):
+            view.close(flush=True)
+        self.http.close()
+
+
+@dataclass
+class Gui:
+    header: viser.GuiMarkdownHandle
+    progress: viser.GuiProgressBarHandle
+    status: viser.GuiMarkdownHandle
+    overlap: viser.GuiMarkdownHandle
+    inventory_note: viser.GuiMarkdownHandle
+    inventory_buttons: dict[str, viser.GuiButtonHandle] = field(default_factory=dict)
+    selected_note: viser.GuiMarkdownHandle | None = None
+    selection_buttons: list[viser.GuiButtonHandle] = field(default_factory=list)
+    next_button: viser.GuiButtonHandle | None = None
+    per_scene: list = field(default_factory=list)
+
+
+class ParticipantView:
+    """One browser tab of one participant."""
+
+    def __init__(self, ui: StudyUi, client: viser.ClientHandle) -> None:
+        self.ui, self.client = ui, client
+        self.lock = threading.RLock()  # viser runs callbacks on a thread pool
+        self.api: ParticipantApi | None = None
+        self.identity: Identity | None = None
+        self.participant_id: str | None = None
+        self.scene: Scene | None = None
+        self.arrangement: Arrangement | None = None
+        self.autosaver: Autosaver | None = None
+        self.nodes: dict[str, ObjectNodes] = {}
+        self.selected: str | None = None
+        self.gui: Gui | None = None
+        self.position = 0
+        self.total = 0
+        self.closed = False
+        self._modal: viser.GuiModalHandle | None = None
+
+    # --- start-up -------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        self.client.gui.configure_theme(brand_color=BRAND, show_logo=False, show_share_button=False)
+        self.identity = self._identify()
+        if self.identity is None:
+            self.show_message(
+                "Please open your study link",
+                "This page is opened from the study link you were given. Please use that link.",
+            )
+            return
+        self.api = ParticipantApi(self.ui.http, self.identity.token)
+        me = self._call_until_reachable(self.api.me, on_rejected=self._token_rejected)
+        if me is None:
+            return
+        self.participant_id = me["participant_id"]
+        self.ui.claim(self.participant_id, self)
+        if me.get("state") == "finished":
+            self._finish()
+        else:
+            self._load_next_scene()
+
+    def _identify(self) -> Identity | None:
+        handoff_value = viser_compat.websocket_query_param(self.ui.server, self.client, HANDOFF_PARAM)
+        if handoff_value:
+            _, _, ticket = handoff_value.partition(".")
+            handoff = self.ui.handoffs.redeem(ticket)
+            if handoff is not None:
+                self.client.local_storage.set_item(
+                    SESSION_KEY, json.dumps({"study": handoff.study, "token": handoff.token})
+                )
+                return Identity(handoff.study, handoff.token)
+        try:
+            stored = self.client.local_storage.get_item(SESSION_KEY, timeout=10.0)
+        except (RuntimeError, TimeoutError):
+            return None
+        if not stored:
+            return None
+        try:
+            data = json.loads(stored)
+            return Identity(str(data["study"]), str(data["token"]))
+        except (ValueError, KeyError, TypeError):
+            return None
+
+    def _token_rejected(self, error: ApiRejected) -> None:
+        self.client.local_storage.remove_item(SESSION_KEY)
+        study = self.identity.study if self.identity else ""
+        self.show_message(
+            "This link is no longer valid",
+            f"We could not find your session. Please open your study link again: "
+            f"[{self.ui.landing_url(study)}]({self.ui.landing_url(study)})",
+        )
+
+    def _call_until_reachable(self, call: Callable[[], dict],
+                              on_rejected: Callable[[ApiRejected], None] | None = None) -> dict | None:
+        """Call the API, telling the participant while it is unreachable and retrying."""
+        attempt = 0
+        notice = None
+        while not self.closed:
+            try:
+                answer = call()
+            except ApiUnavailable:
+                if notice is None:
+                    notice = self.client.add_notification(
+                        "Reconnecting…",
+                        "The study server is not reachable right now. Retrying — nothing is lost.",
+                        loading=True, with_close_button=False, color="yellow",
+                    )
+                self._set_status("reconnecting")
+                delay = RETRY_SECONDS[min(attempt, len(RETRY_SECONDS) - 1)]
+                attempt += 1
+                threading.Event().wait(delay)
+                continue
+            except ApiRejected as error:
+                if notice is not None:
+                    notice.remove()
+                if on_rejected is None:
+                    raise
+                on_rejected(error)
+                return None
+            if notice is not None:
+                notice.remove()
+                self._set_status("saved")
+            return answer
+        return None
+
+    # --- scenes ---------------------------------------------------------------------------------
+
+    def _load_next_scene(self) -> None:
+        assert self.api is not None
+        payload = self._call_until_reachable(self.api.next_scene, on_rejected=self._token_rejected)
+        if payload is None:
+            return
+        if payload.get("scene") is None:
+            self._finish()
+            return
+        scene = Scene.model_validate(payload["scene"])
+        arrangement = payload.get("arrangement") or {}
+        with self.lock:
+            self.scene = scene
+            self.position = int(payload.get("position") or 0)
+            self.total = int(payload.get("total") or 1)
+            self.arrangement = Arrangement(scene, arrangement.get("placements"))
+            self.autosaver = Autosaver(
+                self.api, scene.id, int(arrangement.get("seq") or 0),
+                self.arrangement.placements, self._set_status,
+            )
+            self.selected = None
+            with self.client.atomic():
+                self._build_scene()
+                self._build_gui()
+            self.reset_view()
+
+    def _build_scene(self) -> None:
+        assert self.scene is not None and self.arrangement is not None
+        scene, s = self.client.scene, self.scene.surface
+        scene.reset()
+        scene.set_up_direction("+z")
+        self._add_lights(scene)
+        floor_z = -s.height
+        scene.add_box("/floor", color=FLOOR_COLOUR, dimensions=(8.0, 8.0, 0.02),
+                      position=(0.0, 0.0, floor_z - 0.01), cast_shadow=False, receive_shadow=True)
+        scene.add_glb("/surface", surface_glb(self.scene), cast_shadow=True, receive_shadow=True)
+        self.nodes = {}
+        for obj in self.scene.objects:
+            self.nodes[obj.id] = self._add_object(obj.id)
+            self._show_pose(obj.id)
+        self._refresh_overlaps()
+
+    def _add_lights(self, scene: viser.SceneApi) -> None:
+        import os
+        variant = os.environ.get("TIDYSIM_LIGHT_VARIANT", "a")
+        if variant == "full":
+            scene.configure_default_lights(enabled=True, cast_shadow=True)
+            scene.configure_environment_map("apartment", environment_intensity=0.45)
+        else:
+            scene.configure_default_lights(enabled=False)
+            scene.configure_environment_map(None)
+            scene.add_light_hemisphere("/sky", sky_color=(255, 255, 250), ground_color=(120, 110, 100), intensity=1.6,
+                                     wxyz=(0.7071068, 0.7071068, 0.0, 0.0))
+        scene.add_light_directional(
+            "/sun", intensity=2.2, cast_shadow=variant != "noshadow",
+            wxyz=_look_down_wxyz(azimuth=math.radians(-35), elevation=math.radians(60)),
+        )
+
+    def _add_object(self, object_id: str) -> ObjectNodes:
+        assert self.scene is not None
+        obj = self.scene.object(object_id)
+        lift = obj.size[2] + GIZMO_LIFT
+        gizmo_scale = max(0.12, min(0.3, 1.2 * max(obj.size[0], obj.size[1])))
+        scene = self.client.scene
+        control = scene.add_transform_controls(
+            f"/objects/{object_id}", scale=gizmo_scale, active_axes=(True, True, False),
+            disable_axes=True, disable_sliders=True, disable_rotations=True, depth_test=False,
+            visible=False,
+        )
+        mesh = scene.add_glb(f"/objects/{object_id}/mesh", object_glb(self.scene, object_id),
+                             position=(0.0, 0.0, -lift), cast_shadow=True, receive_shadow=True)
+        footprint = (obj.size[0] + 0.01, obj.size[1] + 0.01, 0.003)
+        overlap = scene.add_box(f"/objects/{object_id}/overlap", color=OVERLAP_COLOUR, dimensions=footprint,
+                                opacity=0.75, position=(0.0, 0.0, -lift + 0.002), visible=False,
+                                cast_shadow=False, receive_shadow=False)
+        selection = scene.add_box(f"/objects/{object_id}/selected", color=SELECTION_COLOUR,
+                                  dimensions=(obj.size[0] + 0.03, obj.size[1] + 0.03, 0.002), opacity=0.6,
+                                  position=(0.0, 0.0, -lift + 0.001), visible=False,
+                                  cast_shadow=False, receive_shadow=False)
+        nodes = ObjectNodes(control, mesh, overlap, selection, lift)
+        control.on_update(lambda event, oid=object_id: self._on_gizmo(oid, event))
+        mesh.on_click(lambda event, oid=object_id: self.select(oid))
+        mesh.on_drag(lambda event, oid=object_id: self._on_mesh_drag(oid, event))
+        return nodes
+
+    def _show_pose(self, object_id: str) -> None:
+        """Put the object's nodes where the arrangement says (or hide it while in the inventory)."""
+        assert self.arrangement is not None
+        nodes = self.nodes[object_id]
+        pose = self.arrangement.poses.get(object_id)
+        if pose is None:
+            nodes.control.visible = False
+            return
+        (x0, x1), (y0, y1) = translation_limits(
+            self.arrangement.surface_wh, self.arrangement.sizes[object_id], pose.yaw
+        )
+        nodes.control.translation_limits = ((x0, x1), (y0, y1), (nodes.lift, nodes.lift))
+        nodes.control.position = (pose.x, pose.y, nodes.lift)
+        nodes.control.wxyz = yaw_to_wxyz(pose.yaw)
+        nodes.control.visible = True
+
+    # --- interaction ----------------------------------------------------------------------------
+
+    def place(self, object_id: str) -> None:
+        with self.lock:
+            if self.arrangement is None or object_id in self.arrangement.poses:
+                return
+            with self.client.atomic():
+                self.arrangement.place(object_id)
+                self._show_pose(object_id)
+                self.select(object_id)
+                self._after_change()
+
+    def unplace(self, object_id: str) -> None:
+        with self.lock:
+            if self.arrangement is None:
+                return
+            with self.client.atomic():
+                self.arrangement.unplace(object_id)
+                self._show_pose(object_id)
+                self.select(None)
+                self._after_change()
+
+    def rotate(self, object_id: str, delta: float) -> None:
+        with self.lock:
+            if self.arrangement is None or object_id not in self.arrangement.poses:
+                return
+            pose = self.arrangement.poses[object_id]
+            with self.client.atomic():
+                self.arrangement.set_pose(object_id, pose.x, pose.y, pose.yaw + delta)
+                self._show_pose(object_id)
+                self._after_change()
+
+    def select(self, object_id: str | None) -> None:
+        with self.lock:
+            if self.arrangement is None or (object_id is not None and object_id not in self.arrangement.poses):
+                return
+            with self.client.atomic():
+                # Only the previously and the newly selected object change.
+                for oid in {self.selected, object_id} - {None}:
+                    nodes, chosen = self.nodes[oid], oid == object_id
+                    nodes.control.disable_axes = not chosen
+                    nodes.control.disable_sliders = not chosen
+                    nodes.control.disable_rotations = not chosen
+                    nodes.selection.visible = chosen
+                self.selected = object_id
+                self._refresh_selection_panel()
+
+    def _on_gizmo(self, object_id: str, event: viser.TransformControlsEvent) -> None:
+        with self.lock:
+            if self.arrangement is None or object_id not in self.arrangement.poses:
+                return
+            target = event.target
+            yaw = wxyz_to_yaw(target.wxyz)
+            stored = self.arrangement.set_pose(object_id, float(target.position[0]), float(target.position[1]), yaw)
+            if event.phase == "start" and self.selected != object_id:
+                self.select(object_id)
+            if event.phase == "end":
+                # Rotating changes how much room the footprint needs: re-clamp and refresh limits.
+                with self.client.atomic():
+                    self._show_pose(object_id)
+            elif abs(stored.x - target.position[0]) > 1e-6 or abs(stored.y - target.position[1]) > 1e-6:
+                target.position = (stored.x, stored.y, self.nodes[object_id].lift)
+            self._after_change()
+
+    def _on_mesh_drag(self, object_id: str, event) -> None:
+        """Grab an object and slide it over the surface: intersect the pointer ray with the
+        horizontal plane through the grab point."""
+        with self.lock:
+            if self.arrangement is None or object_id not in self.arrangement.poses:
+                return
+            nodes = self.nodes[object_id]
+            pose = self.arrangement.poses[object_id]
+            if event.phase == "start":
+                grab = np.array(event.start_position, dtype=float)
+                nodes.grab_height = float(grab[2])
+                nodes.grab_offset = grab[:2] - np.array([pose.x, pose.y])
+                if self.selected != object_id:
+                    self.select(object_id)
+                return
+            if nodes.grab_offset is None:
+                return
+            camera = np.array(self.client.camera.position, dtype=float)
+            pointer = np.array(event.end_position, dtype=float)
+            hit = ray_plane_z(camera, pointer - camera, nodes.grab_height)
+            if hit is not None:
+                target = hit[:2] - nodes.grab_offset
+                stored = self.arrangement.set_pose(object_id, float(target[0]), float(target[1]), pose.yaw)
+                nodes.control.position = (stored.x, stored.y, nodes.lift)
+                self._after_change()
+            if event.phase == "end":
+                nodes.grab_offset = None
+
+    def _after_change(self) -> None:
+        self._refresh_overlaps()
+        self._refresh_inventory()
+        if self.autosaver is not None:
+            self.autosaver.changed()
+
+    def _refresh_overlaps(self) -> None:
+        assert self.arrangement is not None
+        hits = self.arrangement.overlapping()
+        for oid, nodes in self.nodes.items():
+            show = oid in hits
+            if nodes.overlap.visible != show:
+                nodes.overlap.visible = show
+        if self.gui is not None:
+            labels = [self.scene.object(o).label for o in self.scene.object_ids if o in hits]
+            self.gui.overlap.content = (
+                f"🟥 **Overlapping:** {', '.join(labels)} — move them apart." if labels else ""
+            )
+            self.gui.overlap.visible = bool(labels)
+
+    # --- GUI ------------------------------------------------------------------------------------
+
+    def _build_gui(self) -> None:
+        assert self.scene is not None and self.arrangement is not None
+        gui = self.client.gui
+        gui.reset()
+        gui.main_panel.dock_right()
+        gui.main_panel.set_width(330)
+        g = Gui(
+            header=gui.add_markdown(
+                f"**Scene {self.position + 1} of {self.total}** · {self.scene.title}\n\n{self.scene.instructions}"
+            ),
+            progress=gui.add_progress_bar(100.0 * self.position / max(self.total, 1), color="teal"),
+            status=gui.add_markdown(STATUS_TEXT["saved"]),
+            overlap=gui.add_markdown("", visible=False),
+            inventory_note=gui.add_markdown(""),
+        )
+        self.gui = g
+        for obj in self.scene.objects:
+            button = gui.add_button(obj.label, icon=viser.Icon.PLUS, hint=f"Put the {obj.label} on the table")
+            button.on_click(lambda _event, oid=obj.id: self.place(oid))
+            g.inventory_buttons[obj.id] = button
+        g.selected_note = gui.add_markdown("")
+        rotate_left = gui.add_button("Rotate left 15°", icon=viser.Icon.ROTATE_2, visible=False)
+        rotate_right = gui.add_button("Rotate right 15°", icon=viser.Icon.ROTATE_CLOCKWISE_2, visible=False)
+        put_back = gui.add_button("Back to the list", icon=viser.Icon.ARROW_BACK_UP, visible=False, color="gray")
+        rotate_left.on_click(lambda _e: self.selected and self.rotate(self.selected, ROTATE_STEP))
+        rotate_right.on_click(lambda _e: self.selected and self.rotate(self.selected, -ROTATE_STEP))
+        put_back.on_click(lambda _e: self.selected and self.unplace(self.selected))
+        g.selection_buttons = [rotate_left, rotate_right, put_back]
+        gui.add_markdown(
+            "<small>Drag an object to move it · drag the ring to turn it · "
+            "drag the background to look around, scroll to zoom, right-drag to pan.</small>"
+        )
+        reset_view = gui.add_button("Reset view", icon=viser.Icon.FOCUS_CENTERED, color="gray")
+        reset_view.on_click(lambda _e: self.reset_view())
+        last = self.position + 1 >= self.total
+        g.next_button = gui.add_button(
+            "Finish" if last else "Next scene", icon=viser.Icon.CHECK if last else viser.Icon.ARROW_RIGHT,
+            disabled=True, color="green",
+        )
+        g.next_button.on_click(lambda _e: self._next_scene())
+        self._refresh_inventory()
+        self._refresh_selection_panel()
+        self._refresh_overlaps()
+
+    def _refresh_inventory(self) -> None:
+        if self.gui is None or self.arrangement is None:
+            return
+        inventory = set(self.arrangement.inventory)
+        for oid, button in self.gui.inventory_buttons.items():
+            show = oid in inventory
+            if button.visible != show:
+                button.visible = show
+        note = (
+            f"**Objects to place ({len(inventory)} left)** — click one to put it on the table:"
+            if inventory else "**All objects are on the table.** Arrange them as you like, then continue."
+        )
+        if self.gui.inventory_note.content != note:
+            self.gui.inventory_note.content = note
+        if self.gui.next_button is not None and self.gui.next_button.disabled == bool(not inventory):
+            self.gui.next_button.disabled = bool(inventory)
+
+    def _refresh_selection_panel(self) -> None:
+        if self.gui is None or self.scene is None or self.gui.selected_note is None:
+            return
+        chosen = self.selected is not None
+        self.gui.selected_note.content = (
+            f"**Selected: {self.scene.object(self.selected).label}**" if chosen
+            else "<small>Click an object on the table to select it.</small>"
+        )
+        for button in self.gui.selection_buttons:
+            button.visible = chosen
+
+    def _set_status(self, status: SaveStatus) -> None:
+        if self.gui is not None and not self.closed:
+            text = STATUS_TEXT[status]
+            if self.gui.status.content != text:
+                self.gui.status.content = text
+
+    def reset_view(self) -> None:
+        if self.scene is None:
+            return
+        width, height = self.client.camera.image_width, self.client.camera.image_height
+        aspect = width / height if width and height else 16 / 9
+        position, look_at, fov = framing_camera(self.scene, aspect)
+        with self.client.atomic():
+            self.client.camera.up_direction = (0.0, 0.0, 1.0)
+            self.client.camera.fov = fov
+            self.client.camera.position = tuple(position)
+            self.client.camera.look_at = tuple(look_at)
+
+    # --- next scene, finish ---------------------------------------------------------------------
+
+    def _next_scene(self) -> None:
+        with self.lock:
+            if self.arrangement is None or not self.arrangement.complete or self.autosaver is None:
+                return
+            assert self.gui is not None and self.gui.next_button is not None
+            self.gui.next_button.disabled = True
+            autosaver = self.autosaver
+        try:
+            autosaver.submit()
+        except ApiRejected as error:
+            self.client.add_notification("Could not continue", str(error.detail), color="red", auto_close_seconds=8)
+            with self.lock:
+                self.gui.next_button.disabled = False
+            return
+        self._set_status("saved")
+        self._load_next_scene()
+
+    def _finish(self) -> None:
+        assert self.api is not None
+        answer = self._call_until_reachable(self.api.finish, on_rejected=self._finish_rejected)
+        if answer is None:
+            return
+        with self.lock:
+            self.client.scene.reset()
+            self.client.gui.reset()
+            self.client.gui.add_markdown("**Thank you — all your arrangements are stored.**")
+        lines = ["All your arrangements have been stored. Thank you for taking part!"]
+        if answer.get("completion_code"):
+            lines.append(f"Your completion code:\n\n## `{answer['completion_code']}`")
+        if answer.get("redirect_url"):
+            lines.append(f"[Continue]({answer['redirect_url']}) to confirm your participation.")
+        if not answer.get("completion_code") and not answer.get("redirect_url"):
+            lines.append("You can close this tab now.")
+        self.show_message("Finished", "\n\n".join(lines), closable=False)
+
+    def _finish_rejected(self, error: ApiRejected) -> None:
+        if error.status == 401:
+            self._token_rejected(error)
+            return
+        # 409: a scene is not submitted yet (e.g. another tab): go back to the scenes.
+        self._load_next_scene()
+
+    def show_message(self, title: str, body: str, closable: bool = False) -> None:
+        with self.lock:
+            if self._modal is not None:
+                self._modal.close()
+            self._modal = self.client.gui.add_modal(title)
+            with self._modal:
+                self.client.gui.add_markdown(body)
+                if closable:
+                    self.client.gui.add_button("Close").on_click(lambda _e: self._modal and self._modal.close())
+
+    def close(self, flush: bool) -> None:
+        """Stop autosaving (after one last save of pending changes)."""
+        self.closed = True
+        if self.autosaver is not None:
+            if flush:
+                self.autosaver.flush()
+            self.autosaver.stop()
+
+
+def _look_down_wxyz(azimuth: float, elevation: float) -> tuple[float, float, float, float]:
+    """Orientation of a directional light (which shines along its local -z) coming from the given
+    azimuth (about +z, from +x) and elevation above the horizon."""
+    # Rotate -z (straight down) towards the horizon by (90° - elevation) about an axis in the plane.
+    tilt = math.pi / 2 - elevation
+    axis = np.array([-math.sin(azimuth), math.cos(azimuth), 0.0])
+    half = tilt / 2
+    return (math.cos(half), *(axis * math.sin(half)))

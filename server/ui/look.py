@@ -1,0 +1,139 @@
+"""What the 3D view looks like: meshes (cached as GLB bytes), the table, the floor, lights and
+a camera that frames the whole surface for the participant's window."""
+
+from __future__ import annotations
+
+import io
+import math
+import threading
+from functools import lru_cache
+
+import numpy as np
+import trimesh
+
+from sim_scenes.schema import Scene, SceneObject, hex_to_rgb
+
+FLOOR_COLOUR = (214, 209, 200)
+OVERLAP_COLOUR = (225, 45, 45)
+SELECTION_COLOUR = (40, 120, 255)
+
+_glb_lock = threading.Lock()
+
+
+def _rgba(colour: str) -> list[int]:
+    return [int(round(c * 255)) for c in hex_to_rgb(colour)] + [255]
+
+
+def _fallback_object_mesh(obj: SceneObject) -> trimesh.Trimesh:
+    """A coloured primitive of the object's size, base at z=0 (used when sim_scenes.meshes has no
+    recipe for the object)."""
+    sx, sy, sz = obj.size
+    if obj.shape == "cylinder":
+        mesh = trimesh.creation.cylinder(radius=min(sx, sy) / 2, height=sz, sections=32)
+    elif obj.shape == "sphere":
+        mesh = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+        mesh.apply_scale((sx / 2, sy / 2, sz / 2))
+    elif obj.shape == "cone":
+        mesh = trimesh.creation.cone(radius=min(sx, sy) / 2, height=sz, sections=32)
+        mesh.apply_translation((0, 0, sz / 2))
+    else:
+        mesh = trimesh.creation.box(extents=(sx, sy, sz))
+    mesh.apply_translation((0, 0, sz / 2 - (mesh.bounds[0][2] + mesh.bounds[1][2]) / 2))
+    mesh.visual.face_colors = _rgba(obj.colour)
+    return mesh
+
+
+def object_mesh(obj: SceneObject) -> trimesh.Trimesh:
+    try:
+        from sim_scenes.meshes import build_mesh  # helper-1's recognisable meshes
+    except ImportError:
+        return _fallback_object_mesh(obj)
+    try:
+        return build_mesh(obj)
+    except (KeyError, ValueError, FileNotFoundError):
+        return _fallback_object_mesh(obj)
+
+
+def _fallback_surface_mesh(scene: Scene) -> trimesh.Trimesh:
+    s = scene.surface
+    top = trimesh.creation.box(extents=(s.width, s.depth, s.thickness))
+    top.apply_translation((0, 0, -s.thickness / 2))
+    parts = [top]
+    if s.legs:
+        leg_height = s.height - s.thickness
+        for fx in (-1, 1):
+            for fy in (-1, 1):
+                leg = trimesh.creation.box(extents=(0.05, 0.05, leg_height))
+                leg.apply_translation((fx * (s.width / 2 - 0.06), fy * (s.depth / 2 - 0.06), -s.thickness - leg_height / 2))
+                parts.append(leg)
+    mesh = trimesh.util.concatenate(parts)
+    mesh.visual.face_colors = _rgba(s.colour)
+    return mesh
+
+
+def surface_mesh(scene: Scene) -> trimesh.Trimesh:
+    try:
+        from sim_scenes.meshes import surface_mesh as build_surface
+    except ImportError:
+        return _fallback_surface_mesh(scene)
+    return build_surface(scene)
+
+
+def _to_glb(mesh: trimesh.Trimesh) -> bytes:
+    with io.BytesIO() as buffer:
+        mesh.export(buffer, file_type="glb")
+        return buffer.getvalue()
+
+
+@lru_cache(maxsize=512)
+def _object_glb_cached(scene_json: str, object_id: str) -> bytes:
+    scene = Scene.model_validate_json(scene_json)
+    return _to_glb(object_mesh(scene.object(object_id)))
+
+
+@lru_cache(maxsize=64)
+def _surface_glb_cached(scene_json: str) -> bytes:
+    return _to_glb(surface_mesh(Scene.model_validate_json(scene_json)))
+
+
+def object_glb(scene: Scene, object_id: str) -> bytes:
+    """GLB bytes of an object, built once per scene version and shared by all participants."""
+    with _glb_lock:
+        return _object_glb_cached(scene.model_dump_json(), object_id)
+
+
+def surface_glb(scene: Scene) -> bytes:
+    with _glb_lock:
+        return _surface_glb_cached(scene.model_dump_json())
+
+
+def framing_camera(scene: Scene, aspect: float, margin: float = 0.88) -> tuple[np.ndarray, np.ndarray, float]:
+    """Camera (position, look_at, vertical fov in radians) looking along the scene's camera
+    direction from just far enough that the whole surface (and objects standing on it) fills
+    `margin` of the view at the window's aspect ratio (width / height)."""
+    look_at = np.array(scene.camera.look_at, dtype=float)
+    direction = np.array(scene.camera.position, dtype=float) - look_at
+    direction /= np.linalg.norm(direction)
+    fov = math.radians(scene.camera.fov_degrees)
+    tallest = max(o.size[2] for o in scene.objects)
+    hw, hd = scene.surface.width / 2, scene.surface.depth / 2
+    points = np.array([[x, y, z] for x in (-hw, hw) for y in (-hd, hd) for z in (0.0, tallest)])
+    forward = -direction
+    right = np.cross(forward, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    tan_v = math.tan(fov / 2) * margin
+    tan_h = math.tan(fov / 2) * aspect * margin
+
+    def fits(distance: float) -> bool:
+        rel = points - (look_at + direction * distance)
+        depth = rel @ forward
+        if (depth <= 0.05).any():
+            return False
+        return bool((np.abs(rel @ right) / depth <= tan_h).all() and (np.abs(rel @ up) / depth <= tan_v).all())
+
+    near, far = 0.1, 20.0
+    for _ in range(40):
+        middle = (near + far) / 2
+        near, far = (near, middle) if fits(middle) else (middle, far)
+    return look_at + direction * far, look_at, fov
