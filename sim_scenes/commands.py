@@ -133,10 +133,12 @@ def push_participant(client: httpx.Client, study: str, external: str, arrangemen
 
     if token is None:
         enrolled = _post_enrol(client, study, external)
-        token, participant_id = enrolled["token"], enrolled["participant_id"]
-    else:
-        participant_id = _check(client.get("/api/participant/me", headers=_auth(token)), "progress")["participant_id"]
+        token = enrolled["token"]
     headers = _auth(token)
+    me = _check(client.get("/api/participant/me", headers=headers), f"{external}: progress")
+    participant_id = me["participant_id"]
+    if me["state"] != "started" or any(s["state"] == "submitted" for s in me["scenes"]):
+        raise SimulateError(f"{external} has already taken part in study {study!r}: simulate into a new study")
     for arrangement in arrangements:
         served = _check(client.get("/api/participant/scenes/next", headers=headers), f"{external}: next scene")
         served_id = (served.get("scene") or {}).get("id")

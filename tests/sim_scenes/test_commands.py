@@ -1,0 +1,87 @@
+"""`tidysim simulate` end to end: simulated participants go through the participant REST API
+into the database, and the study's export equals what the generator produced."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from server.config import Settings
+from server.datasets import export_study
+from server.db import session_scope, upgrade
+from sim_scenes.commands import SimulateError, simulate_via_api
+from sim_scenes.dataset import Dataset
+from sim_scenes.simulated import load_truth, simulate_dataset
+
+PAPER = ["abstract_1", "abstract_2", "dining", "office"]
+
+
+def _placements(dataset: Dataset) -> dict[tuple[str, str], list[str]]:
+    """(external id, scene) -> the submitted placements, order-independent."""
+    return {
+        (p.external_id, a.scene): sorted(pl.model_dump_json() for pl in a.placements)
+        for p in dataset.participants
+        for a in p.arrangements
+    }
+
+
+def _assert_export_matches_generator(exported: Dataset, study: str, n: int, seed: int, truth_path: Path) -> None:
+    generated, _ = simulate_dataset(study, PAPER, n, seed)
+    assert _placements(exported) == _placements(generated)
+    assert all(p.simulated and p.state == "finished" for p in exported.participants)
+    assert all(a.state == "submitted" and a.revision == 3 for p in exported.participants for a in p.arrangements)
+    assert exported.study.scenes == PAPER
+    truth = load_truth(truth_path)
+    assert truth.participant_ids == {p.external_id: p.id for p in exported.participants}
+    assert set(truth.profiles) == {p.external_id for p in exported.participants}
+
+
+def test_simulate_75_participants_in_process_lands_in_the_database(tmp_path: Path) -> None:
+    from server.cli import main
+
+    url = f"sqlite:///{tmp_path / 'sim.db'}"
+    upgrade(url)
+    truth_path = tmp_path / "truth.json"
+    argv = ["--database-url", url, "simulate", "--study", "sim75", "--participants", "75", "--seed", "0", "--truth", str(truth_path)]
+    assert main(argv) == 0
+    with session_scope(Settings(database_url=url)) as session:
+        exported = export_study(session, "sim75")
+    assert len(exported.participants) == 75
+    _assert_export_matches_generator(exported, "sim75", 75, 0, truth_path)
+
+
+def test_simulate_against_a_running_server_with_a_researcher_key(live_server, researcher_key: str, settings: Settings, tmp_path: Path) -> None:  # noqa: ANN001
+    from server.cli import main
+
+    truth_path = tmp_path / "truth.json"
+    argv = ["simulate", "--study", "remote", "--participants", "4", "--seed", "2", "--url", live_server.url,
+            "--key", researcher_key, "--truth", str(truth_path)]
+    assert main(argv) == 0
+    with session_scope(settings) as session:
+        exported = export_study(session, "remote")
+    _assert_export_matches_generator(exported, "remote", 4, 2, truth_path)
+
+
+def test_simulate_into_a_study_that_does_not_exist_remotely_says_so(live_server, capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:  # noqa: ANN001
+    from server.cli import main
+
+    argv = ["simulate", "--study", "missing", "--participants", "2", "--url", live_server.url, "--truth", str(tmp_path / "t.json")]
+    assert main(argv) == 2
+    assert "enrol sim-0001: HTTP 404" in capsys.readouterr().err
+    assert not (tmp_path / "t.json").exists()
+
+
+def test_simulating_twice_enrols_the_same_participants_again(client, settings: Settings) -> None:  # noqa: ANN001
+    """Re-running into the same study finds the participants (by external id) already done
+    and stops with a message instead of storing anything twice."""
+    from server import crud
+
+    with session_scope(settings) as session:
+        crud.ensure_study(session, "again", ["dining"], title="again")
+    truth = simulate_via_api(client, "again", 2, seed=1)
+    assert len(truth.participant_ids) == 2
+    with pytest.raises(SimulateError, match="sim-0001 has already taken part in study 'again'"):
+        simulate_via_api(client, "again", 2, seed=1)
+    with session_scope(settings) as session:
+        assert len(export_study(session, "again").participants) == 2
