@@ -14,7 +14,13 @@ from server import crud
 from server import models as m
 from server.config import Settings, get_settings
 
-FEATURE_COMMANDS = ("sim_scenes.commands", "model.commands", "model.experiments.commands", "server.ui.commands")
+FEATURE_COMMANDS = (
+    "sim_scenes.commands",
+    "model.commands",
+    "model.experiments.commands",
+    "server.model_commands",
+    "server.ui.commands",
+)
 PAPER_SCENES = ["abstract_1", "abstract_2", "dining", "office"]
 
 

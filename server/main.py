@@ -8,14 +8,16 @@ from fastapi import FastAPI, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
+from pydantic import BaseModel, Field
 from sqlalchemy import text
 from sqlalchemy.exc import DBAPIError, OperationalError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server import crud
-from server.api import participant, research
+from server.api import participant, predict, research
 from server.config import Settings, get_settings
 from server.db import ensure_schema, session_factory
+from server.model_registry import CheckpointRefused, LoadedModels
 from server.ratelimit import SlidingWindowLimiter
 
 log = logging.getLogger("tidysim")
@@ -61,6 +63,33 @@ class _TooLarge(Exception):
     pass
 
 
+class ErrorItem(BaseModel):
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class ErrorOut(BaseModel):
+    detail: str | list[ErrorItem] = Field(description="a sentence, or for 422 the fields that were refused")
+
+
+# Every route may answer with these (auth dependencies, the handlers below, the body cap, the
+# enrolment limit); documented app-wide so the OpenAPI schema tells clients their shape.
+ERROR_RESPONSES: dict[int | str, dict] = {
+    code: {"model": ErrorOut, "description": text}
+    for code, text in {
+        400: "the body could not be parsed (not JSON)",
+        401: "missing, unknown or revoked credentials",
+        404: "no such study, scene or participant",
+        409: "conflicts with the stored state (e.g. already submitted or finished)",
+        413: "request body over the size cap",
+        422: "invalid input; `detail` names the fields",
+        429: "rate limited; see Retry-After",
+        503: "the database is unavailable; retry after Retry-After seconds",
+    }.items()
+}
+
+
 def _error(code: int, detail: object) -> JSONResponse:
     return JSONResponse({"detail": detail}, status_code=code)
 
@@ -78,6 +107,10 @@ def add_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(crud.Conflict)
     async def _conflict(_: Request, exc: crud.Conflict) -> JSONResponse:
+        return _error(status.HTTP_409_CONFLICT, str(exc))
+
+    @app.exception_handler(CheckpointRefused)
+    async def _refused(_: Request, exc: CheckpointRefused) -> JSONResponse:
         return _error(status.HTTP_409_CONFLICT, str(exc))
 
     @app.exception_handler(crud.InvalidInput)
@@ -102,13 +135,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         title="TidySim",
         version="0.1.0",
         description="Collect tidying preferences in the browser; export datasets; serve personalised arrangements.",
+        responses=ERROR_RESPONSES,
     )
     app.state.settings = settings
     app.state.sessions = session_factory(settings)
     app.state.enrol_limiter = SlidingWindowLimiter(settings.enrol_rate_per_minute)
+    app.state.models = LoadedModels()
     add_error_handlers(app)
     app.include_router(participant.router)
     app.include_router(research.router)
+    app.include_router(predict.router)
     try:  # the participant landing pages (server/ui) are optional for API-only deployments
         from server.ui import pages
     except ImportError:

@@ -147,3 +147,69 @@ class AuditEvent(Base):
     actor: Mapped[str] = mapped_column(String(100))
     action: Mapped[str] = mapped_column(String(100))
     target: Mapped[str] = mapped_column(String(200), default="")
+
+
+class ModelVersion(Base):
+    """A fitted method (NeatNet or a baseline) saved as a weights-only file; one is active per study."""
+
+    __tablename__ = "model_versions"
+    __table_args__ = (UniqueConstraint("study_id", "version"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"), index=True)
+    version: Mapped[int]
+    method: Mapped[str] = mapped_column(String(100))
+    scenes: Mapped[list[str]] = mapped_column(JSON, default=list)  # scene ids it was fitted on
+    checkpoint_path: Mapped[str] = mapped_column(String(1000))
+    checkpoint_sha256: Mapped[str] = mapped_column(String(64))
+    dataset_hash: Mapped[str] = mapped_column(String(64), default="")
+    metrics: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    active: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class RatingRound(Base):
+    """A blinded rating study: test participants rate methods' arrangements of their scenes."""
+
+    __tablename__ = "rating_rounds"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(100), unique=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"), index=True)
+    model_version_id: Mapped[int | None] = mapped_column(ForeignKey("model_versions.id", ondelete="SET NULL"))
+    seed: Mapped[int] = mapped_column(Integer, default=0)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    raters: Mapped[list[Rater]] = relationship(cascade="all, delete-orphan", passive_deletes=True)
+
+
+class Rater(Base):
+    """A test participant in a rating round, with their own token (stored hashed)."""
+
+    __tablename__ = "raters"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    public_id: Mapped[str] = mapped_column(String(40), unique=True)
+    round_id: Mapped[int] = mapped_column(ForeignKey("rating_rounds.id", ondelete="CASCADE"), index=True)
+    participant_id: Mapped[int | None] = mapped_column(ForeignKey("participants.id", ondelete="CASCADE"))
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    state: Mapped[str] = mapped_column(String(20), default="started")  # started | finished
+    finished_at: Mapped[datetime | None]
+    items: Mapped[list[RatingItem]] = relationship(
+        order_by="RatingItem.position", cascade="all, delete-orphan", passive_deletes=True
+    )
+
+
+class RatingItem(Base):
+    """One arrangement to rate. `method` never leaves the server in rater-facing answers."""
+
+    __tablename__ = "rating_items"
+    __table_args__ = (UniqueConstraint("rater_id", "position"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    public_id: Mapped[str] = mapped_column(String(40), unique=True)
+    rater_id: Mapped[int] = mapped_column(ForeignKey("raters.id", ondelete="CASCADE"), index=True)
+    position: Mapped[int]
+    experiment: Mapped[str] = mapped_column(String(40))
+    scene_pk: Mapped[int] = mapped_column(ForeignKey("scenes.id"))
+    method: Mapped[str] = mapped_column(String(100))
+    poses: Mapped[dict[str, Any]] = mapped_column(JSON)  # object id -> [x, y, yaw]
+    rating: Mapped[float | None] = mapped_column(Float)
+    seq: Mapped[int] = mapped_column(Integer, default=0)
+    updated_at: Mapped[datetime] = mapped_column(default=utcnow)
+    scene: Mapped[SceneDefinition] = relationship(lazy="joined")

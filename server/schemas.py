@@ -145,3 +145,68 @@ class ImportOut(BaseModel):
     study: str
     participants: int
     arrangements: int
+
+
+# --- predictions ----------------------------------------------------------------------------
+
+Size = tuple[
+    Annotated[float, Field(gt=0, le=5, allow_inf_nan=False)],
+    Annotated[float, Field(gt=0, le=5, allow_inf_nan=False)],
+    Annotated[float, Field(gt=0, le=5, allow_inf_nan=False)],
+]
+MAX_TARGET_OBJECTS = 40
+
+
+class ExampleIn(_In):
+    scene: SceneId
+    placements: Annotated[list[Placement], Field(min_length=1, max_length=64)]
+
+
+class TargetObject(_In):
+    name: Annotated[str, Field(min_length=1, max_length=100, description="e.g. 'coffee mug'; any words in the vocabulary")]
+    size: Size | None = Field(None, description="footprint x, y and height in metres")
+
+
+class TargetIn(_In):
+    scene: SceneId | None = Field(None, description="a catalogue scene: place all of its objects")
+    objects: Annotated[list[TargetObject], Field(min_length=1, max_length=MAX_TARGET_OBJECTS)] | None = None
+    surface: tuple[Annotated[float, Field(gt=0, le=10)], Annotated[float, Field(gt=0, le=10)]] | None = Field(
+        None, description="width, depth (m) of the surface for an object list (default 1.2 x 0.8)"
+    )
+
+
+class PredictIn(_In):
+    study: StudyName = Field(description="whose models to use")
+    method: Annotated[str, Field(max_length=100)] | None = Field(None, description="default: the study's active model")
+    participant_id: Annotated[str, Field(max_length=40)] | None = Field(
+        None, description="use this participant's submitted arrangements as the examples"
+    )
+    examples: Annotated[list[ExampleIn], Field(max_length=10)] | None = Field(
+        None, description="the user's example arrangements, e.g. observed by a robot"
+    )
+    target: TargetIn
+
+
+class PosedObject(BaseModel):
+    object: str
+    name: str
+    x: float
+    y: float
+    yaw: float
+
+
+class PredictOut(BaseModel):
+    study: str
+    method: str
+    model_version: int
+    poses: list[PosedObject]
+
+
+class ModelVersionOut(BaseModel):
+    version: int
+    method: str
+    scenes: list[str]
+    active: bool
+    dataset_hash: str
+    metrics: dict[str, Any]
+    created_at: datetime

@@ -28,6 +28,7 @@ from server.ui.look import (
     FLOOR_COLOUR,
     OVERLAP_COLOUR,
     SELECTION_COLOUR,
+    contact_shadow,
     framing_camera,
     object_glb,
     surface_glb,
@@ -43,10 +44,10 @@ ROTATE_STEP = math.radians(15)
 RETRY_SECONDS = (0.5, 1.0, 2.0, 4.0)
 
 STATUS_TEXT: dict[SaveStatus, str] = {
-    "saved": "✅ All changes saved",
-    "saving": "💾 Saving…",
-    "reconnecting": "⚠️ **Connection to the study server lost — reconnecting.** Keep going: nothing is lost.",
-    "stopped": "⚠️ This scene can no longer be changed.",
+    "saved": "✓ All changes saved",
+    "saving": "Saving…",
+    "reconnecting": "**⚠ Connection to the study server lost — reconnecting.** Keep going: nothing is lost.",
+    "stopped": "⚠ This scene can no longer be changed.",
 }
 
 
@@ -158,11 +159,13 @@ class ParticipantView:
         self.total = 0
         self.closed = False
         self._modal: viser.GuiModalHandle | None = None
+        self._framed: tuple[float, np.ndarray] | None = None
 
     # --- start-up -------------------------------------------------------------------------------
 
     def start(self) -> None:
         self.client.gui.configure_theme(brand_color=BRAND, show_logo=False, show_share_button=False)
+        self.client.camera.on_update(self._on_camera)
         self.identity = self._identify()
         if self.identity is None:
             self.show_message(
@@ -280,8 +283,10 @@ class ParticipantView:
         self._add_lights(scene)
         floor_z = -s.height
         scene.add_box("/floor", color=FLOOR_COLOUR, dimensions=(8.0, 8.0, 0.02),
-                      position=(0.0, 0.0, floor_z - 0.01), cast_shadow=False, receive_shadow=True)
-        scene.add_glb("/surface", surface_glb(self.scene), cast_shadow=True, receive_shadow=True)
+                      position=(0.0, 0.0, floor_z - 0.01), cast_shadow=False, receive_shadow=False)
+        scene.add_image("/floor-shadow", contact_shadow(), s.width * 1.25, s.depth * 1.25,
+                        position=(0.0, 0.0, floor_z + 0.001), cast_shadow=False, receive_shadow=False)
+        scene.add_glb("/surface", surface_glb(self.scene), cast_shadow=False, receive_shadow=False)
         self.nodes = {}
         for obj in self.scene.objects:
             self.nodes[obj.id] = self._add_object(obj.id)
@@ -289,20 +294,15 @@ class ParticipantView:
         self._refresh_overlaps()
 
     def _add_lights(self, scene: viser.SceneApi) -> None:
-        import os
-        variant = os.environ.get("TIDYSIM_LIGHT_VARIANT", "a")
-        if variant == "full":
-            scene.configure_default_lights(enabled=True, cast_shadow=True)
-            scene.configure_environment_map("apartment", environment_intensity=0.45)
-        else:
-            scene.configure_default_lights(enabled=False)
-            scene.configure_environment_map(None)
-            scene.add_light_hemisphere("/sky", sky_color=(255, 255, 250), ground_color=(120, 110, 100), intensity=1.6,
-                                     wxyz=(0.7071068, 0.7071068, 0.0, 0.0))
-        scene.add_light_directional(
-            "/sun", intensity=2.2, cast_shadow=variant != "noshadow",
-            wxyz=_look_down_wxyz(azimuth=math.radians(-35), elevation=math.radians(60)),
-        )
+        """Sky light plus a key light from the front left. Shadows are soft contact shadows (see
+        look.contact_shadow): shadow maps and environment maps cost seconds per frame in software
+        WebGL, which many participants' laptops fall back to."""
+        scene.configure_default_lights(enabled=False, cast_shadow=False)
+        scene.configure_environment_map(None)
+        scene.add_light_hemisphere("/sky", sky_color=(255, 252, 244), ground_color=(96, 86, 76), intensity=1.5,
+                                   wxyz=(0.7071068, 0.7071068, 0.0, 0.0))
+        scene.add_light_directional("/key", intensity=1.7, position=(-0.9, -1.4, 2.6), cast_shadow=False)
+        scene.add_light_directional("/rim", intensity=0.5, position=(1.2, 1.5, 1.5), cast_shadow=False)
 
     def _add_object(self, object_id: str) -> ObjectNodes:
         assert self.scene is not None
@@ -316,14 +316,18 @@ class ParticipantView:
             visible=False,
         )
         mesh = scene.add_glb(f"/objects/{object_id}/mesh", object_glb(self.scene, object_id),
-                             position=(0.0, 0.0, -lift), cast_shadow=True, receive_shadow=True)
+                             position=(0.0, 0.0, -lift), cast_shadow=False, receive_shadow=False)
         footprint = (obj.size[0] + 0.01, obj.size[1] + 0.01, 0.003)
+        scene.add_image(f"/objects/{object_id}/shadow", contact_shadow(), obj.size[0] * 1.3 + 0.02,
+                        obj.size[1] * 1.3 + 0.02, position=(0.0, 0.0, -lift + 0.0008),
+                        cast_shadow=False, receive_shadow=False)
+        footprint = (obj.size[0] + 0.012, obj.size[1] + 0.012, 0.002)
         overlap = scene.add_box(f"/objects/{object_id}/overlap", color=OVERLAP_COLOUR, dimensions=footprint,
-                                opacity=0.75, position=(0.0, 0.0, -lift + 0.002), visible=False,
+                                opacity=0.8, position=(0.0, 0.0, -lift + 0.0025), visible=False,
                                 cast_shadow=False, receive_shadow=False)
         selection = scene.add_box(f"/objects/{object_id}/selected", color=SELECTION_COLOUR,
-                                  dimensions=(obj.size[0] + 0.03, obj.size[1] + 0.03, 0.002), opacity=0.6,
-                                  position=(0.0, 0.0, -lift + 0.001), visible=False,
+                                  dimensions=(obj.size[0] + 0.03, obj.size[1] + 0.03, 0.002), opacity=0.55,
+                                  position=(0.0, 0.0, -lift + 0.0015), visible=False,
                                   cast_shadow=False, receive_shadow=False)
         nodes = ObjectNodes(control, mesh, overlap, selection, lift)
         control.on_update(lambda event, oid=object_id: self._on_gizmo(oid, event))
@@ -455,7 +459,7 @@ class ParticipantView:
         if self.gui is not None:
             labels = [self.scene.object(o).label for o in self.scene.object_ids if o in hits]
             self.gui.overlap.content = (
-                f"🟥 **Overlapping:** {', '.join(labels)} — move them apart." if labels else ""
+                f"**Overlapping:** {', '.join(labels)} — move them apart." if labels else ""
             )
             self.gui.overlap.visible = bool(labels)
 
@@ -539,12 +543,23 @@ class ParticipantView:
             if self.gui.status.content != text:
                 self.gui.status.content = text
 
+    def _on_camera(self, camera: viser.CameraHandle) -> None:
+        """Re-frame when the canvas changes shape (the panel docking, a resized window) as long as
+        the participant has not moved the camera themselves."""
+        framed = self._framed
+        if framed is None or not camera.image_height:
+            return
+        aspect = camera.image_width / camera.image_height
+        if abs(aspect - framed[0]) > 0.01 and np.allclose(camera.position, framed[1], atol=2e-3):
+            self.reset_view()
+
     def reset_view(self) -> None:
         if self.scene is None:
             return
         width, height = self.client.camera.image_width, self.client.camera.image_height
         aspect = width / height if width and height else 16 / 9
         position, look_at, fov = framing_camera(self.scene, aspect)
+        self._framed = (aspect, position)
         with self.client.atomic():
             self.client.camera.up_direction = (0.0, 0.0, 1.0)
             self.client.camera.fov = fov

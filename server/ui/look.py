@@ -4,7 +4,9 @@ a camera that frames the whole surface for the participant's window."""
 from __future__ import annotations
 
 import io
+import json
 import math
+import struct
 import threading
 from functools import lru_cache
 
@@ -82,7 +84,27 @@ def surface_mesh(scene: Scene) -> trimesh.Trimesh:
 def _to_glb(mesh: trimesh.Trimesh) -> bytes:
     with io.BytesIO() as buffer:
         mesh.export(buffer, file_type="glb")
-        return buffer.getvalue()
+        return with_matte_material(buffer.getvalue())
+
+
+def with_matte_material(glb: bytes) -> bytes:
+    """Give every primitive a non-metallic, fairly rough material. trimesh writes vertex-coloured
+    meshes without a material, and glTF's default material is fully metallic, which renders
+    black under plain lights (only an environment map, costly in software WebGL, would light it)."""
+    json_length = struct.unpack_from("<I", glb, 12)[0]
+    document = json.loads(glb[20 : 20 + json_length])
+    document["materials"] = [
+        {"name": "matte", "pbrMetallicRoughness": {"baseColorFactor": [1, 1, 1, 1], "metallicFactor": 0.0,
+                                                    "roughnessFactor": 0.7}}
+    ]
+    for mesh in document.get("meshes", []):
+        for primitive in mesh.get("primitives", []):
+            primitive["material"] = 0
+    chunk = json.dumps(document, separators=(",", ":")).encode()
+    chunk += b" " * (-len(chunk) % 4)  # chunks are 4-byte aligned, JSON padded with spaces
+    rest = glb[20 + json_length :]
+    header = struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(chunk) + len(rest))
+    return header + struct.pack("<I4s", len(chunk), b"JSON") + chunk + rest
 
 
 @lru_cache(maxsize=512)
@@ -105,6 +127,20 @@ def object_glb(scene: Scene, object_id: str) -> bytes:
 def surface_glb(scene: Scene) -> bytes:
     with _glb_lock:
         return _surface_glb_cached(scene.model_dump_json())
+
+
+@lru_cache(maxsize=1)
+def contact_shadow(resolution: int = 64) -> np.ndarray:
+    """RGBA image of a soft shadow blob (a rounded square fading out), laid flat under objects
+    and the table. Stretched to each footprint, it grounds objects visually at no render cost."""
+    u = np.linspace(-1.0, 1.0, resolution)
+    grid_u, grid_v = np.meshgrid(u, u)
+    distance = (np.abs(grid_u) ** 4 + np.abs(grid_v) ** 4) ** 0.25
+    alpha = np.clip((1.0 - distance) / 0.45, 0.0, 1.0) ** 1.6 * 0.5
+    image = np.zeros((resolution, resolution, 4), dtype=np.uint8)
+    image[..., :3] = (40, 32, 26)
+    image[..., 3] = np.round(alpha * 255).astype(np.uint8)
+    return image
 
 
 def framing_camera(scene: Scene, aspect: float, margin: float = 0.88) -> tuple[np.ndarray, np.ndarray, float]:

@@ -1,0 +1,40 @@
+"""Prediction service (researcher key: robots and scripts of the lab) and model versions."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request
+
+from server import crud, model_registry
+from server.db import writing
+from server.deps import ResearcherDep, SessionDep
+from server.predict import predict
+from server.schemas import ModelVersionOut, PredictIn, PredictOut, StudyName
+
+router = APIRouter(tags=["predictions"])
+
+
+def version_out(row) -> ModelVersionOut:  # noqa: ANN001
+    return ModelVersionOut(
+        version=row.version, method=row.method, scenes=row.scenes, active=row.active,
+        dataset_hash=row.dataset_hash, metrics=row.metrics, created_at=row.created_at,
+    )  # fmt: skip
+
+
+@router.post("/predict")
+def predict_arrangement(body: PredictIn, request: Request, session: SessionDep, key: ResearcherDep) -> PredictOut:
+    """A pose per target object for the user whose examples are given (inline, or a participant's
+    stored arrangements). Objects may be any names in the word-embedding vocabulary."""
+    return predict(session, request.app.state.models, body)
+
+
+@router.get("/api/studies/{study}/models")
+def list_models(study: StudyName, session: SessionDep, key: ResearcherDep) -> list[ModelVersionOut]:
+    return [version_out(v) for v in model_registry.versions(session, crud.get_study(session, study))]
+
+
+@router.post("/api/studies/{study}/models/{version}/activate")
+def activate_model(study: StudyName, version: int, session: SessionDep, key: ResearcherDep) -> ModelVersionOut:
+    with writing(session):
+        row = model_registry.activate_version(session, crud.get_study(session, study), version)
+        crud.audit(session, key.name, "activate_model", f"{study} v{version}")
+    return version_out(row)

@@ -1,0 +1,130 @@
+"""`tidysim models ...`: fit any registered method on a study, register, list and activate versions."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+from server import crud, datasets, model_registry
+from server.config import get_settings
+from server.db import ensure_schema, session_scope
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    models = subparsers.add_parser("models", help="trained model versions (the prediction service)")
+    sub = models.add_subparsers(dest="models_command", required=True)
+
+    ls = sub.add_parser("list", help="a study's model versions")
+    ls.add_argument("--study", required=True)
+    ls.set_defaults(func=cmd_list)
+
+    act = sub.add_parser("activate", help="make a version the one /predict uses (no restart needed)")
+    act.add_argument("--study", required=True)
+    act.add_argument("--version", type=int, required=True)
+    act.set_defaults(func=cmd_activate)
+
+    fit = sub.add_parser("fit", help="fit a method on a study's training participants and register it")
+    fit.add_argument("--study", required=True)
+    fit.add_argument("--method", default="NeatNet", help="any registered method (see `tidysim models methods`)")
+    fit.add_argument("--scenes", nargs="+", help="scenes to fit on (default: the study's real scenes)")
+    fit.add_argument("--epochs", type=int, help="NeatNet epochs (default: the paper's 2000)")
+    fit.add_argument("--test", type=int, default=8, help="participants held out of training (default 8)")
+    fit.add_argument("--seed", type=int, default=0)
+    fit.add_argument("--activate", action="store_true")
+    fit.set_defaults(func=cmd_fit)
+
+    reg = sub.add_parser("register", help="register a method file saved with model.methods.save_method")
+    reg.add_argument("--study", required=True)
+    reg.add_argument("file", type=Path)
+    reg.add_argument("--activate", action="store_true")
+    reg.set_defaults(func=cmd_register)
+
+    sub.add_parser("methods", help="the registered method names").set_defaults(func=cmd_methods)
+
+
+def _prepared():  # noqa: ANN202
+    settings = get_settings()
+    ensure_schema(settings)
+    return settings
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    _prepared()
+    with session_scope() as session:
+        rows = model_registry.versions(session, crud.get_study(session, args.study))
+        for row in rows:
+            flag = "*" if row.active else " "
+            print(f"{flag} v{row.version:<3} {row.method:24} scenes={','.join(row.scenes)}  {json.dumps(row.metrics)}")
+        if not rows:
+            print(f"study {args.study!r} has no model versions; fit one with `tidysim models fit --study {args.study}`")
+    return 0
+
+
+def cmd_activate(args: argparse.Namespace) -> int:
+    _prepared()
+    with session_scope() as session:
+        row = model_registry.activate_version(session, crud.get_study(session, args.study), args.version)
+        crud.audit(session, "cli", "activate_model", f"{args.study} v{row.version}")
+    print(f"study {args.study!r}: v{row.version} ({row.method}) is active")
+    return 0
+
+
+def cmd_register(args: argparse.Namespace) -> int:
+    settings = _prepared()
+    with session_scope() as session:
+        study = crud.get_study(session, args.study)
+        row = model_registry.register_version(session, study, args.file, settings.data_dir / "models", activate=args.activate)
+        crud.audit(session, "cli", "register_model", f"{args.study} v{row.version}")
+    print(f"registered {row.method} as {args.study!r} v{row.version}" + (" (active)" if args.activate else ""))
+    return 0
+
+
+def cmd_methods(args: argparse.Namespace) -> int:
+    from model.methods.base import available_methods
+
+    print("\n".join(available_methods()))
+    return 0
+
+
+def fit_method(dataset, method_name: str, scene_ids: list[str], n_test: int, seed: int, epochs: int | None, work_dir: Path):  # noqa: ANN001, ANN201
+    """Fit `method_name` on the training participants of a seeded split; returns (method, split)."""
+    from model.experiments.run import split_study
+    from model.methods.base import get_method
+
+    study = split_study(dataset, n_test=n_test, seed=seed)
+    kwargs: dict = {}
+    if method_name.startswith("NeatNet"):
+        kwargs = {"seed": seed, "out_dir": str(work_dir), "overrides": {"epochs": epochs} if epochs else {}}
+    elif method_name in ("Random-Position", "Mean-With-Offset", "Random-User", "Pose-Graph"):
+        kwargs = {"seed": seed}
+    method = get_method(method_name, **kwargs)
+    method.fit(study.training(scene_ids))
+    return method, study
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    from model.methods.base import save_method
+
+    settings = _prepared()
+    with session_scope() as session:
+        dataset = datasets.export_study(session, args.study)
+    scenes = args.scenes or [s.id for s in dataset.scenes if s.kind == "real"]
+    unknown = sorted(set(scenes) - {s.id for s in dataset.scenes})
+    if unknown:
+        raise crud.InvalidInput(("--scenes",), f"not scenes of study {args.study!r}: {', '.join(unknown)}")
+    with tempfile.TemporaryDirectory() as tmp:
+        method, study = fit_method(dataset, args.method, scenes, args.test, args.seed, args.epochs, Path(tmp))
+        method_file = Path(tmp) / "method.pt"
+        save_method(method, method_file)
+        metrics = {"train_participants": len(study.train_ids), "test_participants": study.test_ids, "seed": args.seed}
+        with session_scope() as session:
+            row = model_registry.register_version(
+                session, crud.get_study(session, args.study), method_file, settings.data_dir / "models",
+                metrics=metrics, dataset_hash=dataset.content_hash(), activate=args.activate, scenes=scenes,
+            )  # fmt: skip
+            crud.audit(session, "cli", "fit_model", f"{args.study} v{row.version} {args.method}")
+    print(f"fitted {args.method} on {scenes} ({len(study.train_ids)} training participants): "
+          f"{args.study!r} v{row.version}" + (" (active)" if args.activate else ""))  # fmt: skip
+    return 0

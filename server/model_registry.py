@@ -1,0 +1,165 @@
+"""Trained models as versions in the database, and the loaded ones in memory.
+
+A model version is a fitted method (NeatNet or a baseline) saved with `model.methods.save_method`
+(plain data, loaded with `torch.load(weights_only=True)`: never unpickled), in a folder of its own
+with any file it refers to (NeatNet's network checkpoint). The SHA-256 of the folder's files is
+recorded at registration and checked at every load, so a file changed afterwards is refused.
+One version per study is active; `/predict` reads which on every request, so activating another
+takes effect without a restart while requests already running finish on the version they started.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+import threading
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from sqlalchemy import func, select, update
+from sqlalchemy.orm import Session
+
+from server import crud
+from server import models as m
+
+if TYPE_CHECKING:
+    from model.methods.base import Method
+
+
+class CheckpointRefused(RuntimeError):
+    """A checkpoint that is not what was registered, or not a weights-only TidySim file."""
+
+
+METHOD_FILE = "method.pt"
+
+
+def folder_sha256(folder: Path) -> str:
+    """SHA-256 over the names and contents of the files of a model folder."""
+    digest = hashlib.sha256()
+    for path in sorted(p for p in folder.iterdir() if p.is_file()):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
+def load_verified(path: Path, expected_sha256: str | None = None) -> Method:
+    """Load a saved method, refusing files that changed since registration or that need pickle."""
+    from model.methods.base import load_method
+
+    if not path.is_file():
+        raise CheckpointRefused(f"checkpoint {path} does not exist")
+    if expected_sha256 is not None and folder_sha256(path.parent) != expected_sha256:
+        raise CheckpointRefused(f"model files in {path.parent} changed since registration (SHA-256 mismatch); refusing them")
+    try:
+        return load_method(path)
+    except Exception as exc:  # noqa: BLE001 - every failure to load means: not a file we trust
+        reason = str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
+        raise CheckpointRefused(f"checkpoint {path} is not a weights-only TidySim model file: {reason}") from None
+
+
+def register_version(
+    session: Session,
+    study: m.Study,
+    method_file: Path,
+    store_dir: Path,
+    metrics: dict[str, Any] | None = None,
+    dataset_hash: str = "",
+    activate: bool = False,
+    scenes: list[str] | None = None,
+) -> m.ModelVersion:
+    """Verify a saved method, copy it (and any network checkpoint it names) into a folder of the
+    model store, and record it as the study's next version."""
+    from model.methods.base import save_method
+
+    method = load_verified(method_file)
+    version = (session.scalar(select(func.max(m.ModelVersion.version)).where(m.ModelVersion.study_id == study.id)) or 0) + 1
+    folder = store_dir / study.name / f"v{version}-{method.name}"
+    folder.mkdir(parents=True, exist_ok=False)
+    if getattr(method, "checkpoint", None):  # NeatNet: its network lives in a file of its own
+        network = folder / "network.pt"
+        shutil.copyfile(method.checkpoint, network)
+        method.checkpoint = str(network.resolve())
+    stored = folder / METHOD_FILE
+    save_method(method, stored)
+    scenes = sorted(scenes or getattr(method, "scenes", {}) or [])
+    row = m.ModelVersion(
+        study_id=study.id,
+        version=version,
+        method=method.name,
+        scenes=scenes,
+        checkpoint_path=str(stored.resolve()),
+        checkpoint_sha256=folder_sha256(folder),
+        dataset_hash=dataset_hash,
+        metrics=metrics or {},
+    )
+    session.add(row)
+    session.flush()
+    if activate:
+        activate_version(session, study, version)
+    return row
+
+
+def versions(session: Session, study: m.Study) -> list[m.ModelVersion]:
+    return list(
+        session.scalars(select(m.ModelVersion).where(m.ModelVersion.study_id == study.id).order_by(m.ModelVersion.version))
+    )
+
+
+def get_version(session: Session, study: m.Study, version: int) -> m.ModelVersion:
+    row = session.scalar(
+        select(m.ModelVersion).where(m.ModelVersion.study_id == study.id, m.ModelVersion.version == version)
+    )
+    if row is None:
+        raise crud.NotFound(f"study {study.name!r} has no model version {version}")
+    return row
+
+
+def activate_version(session: Session, study: m.Study, version: int) -> m.ModelVersion:
+    row = get_version(session, study, version)
+    load_verified(Path(row.checkpoint_path), row.checkpoint_sha256)  # never activate what will not load
+    session.execute(update(m.ModelVersion).where(m.ModelVersion.study_id == study.id).values(active=False))
+    session.execute(update(m.ModelVersion).where(m.ModelVersion.id == row.id).values(active=True))
+    session.flush()
+    session.refresh(row)
+    return row
+
+
+def resolve(session: Session, study: m.Study, method: str | None) -> m.ModelVersion:
+    """The study's active version, or, when a method is named, the newest version of that method
+    (the active one if it is of that method)."""
+    query = select(m.ModelVersion).where(m.ModelVersion.study_id == study.id)
+    if method is None:
+        row = session.scalar(query.where(m.ModelVersion.active.is_(True)))
+        if row is None:
+            raise crud.NotFound(f"study {study.name!r} has no active model; run `tidysim models activate`")
+        return row
+    row = session.scalar(
+        query.where(m.ModelVersion.method == method).order_by(m.ModelVersion.active.desc(), m.ModelVersion.version.desc())
+    )
+    if row is None:
+        raise crud.NotFound(f"study {study.name!r} has no fitted {method!r} model; run `tidysim models fit --method {method!r}`")
+    return row
+
+
+class LoadedModels:
+    """Loaded methods by version id. Loading happens once per version; a swap never waits."""
+
+    def __init__(self, torch_threads: int | None = 1) -> None:
+        self._methods: dict[int, Method] = {}
+        self._lock = threading.Lock()
+        # Requests run in parallel threads, each a tiny graph: one intra-op thread per request is
+        # much faster than several threads fighting over two cores (measured: 94 ms -> 14 ms).
+        self._torch_threads = torch_threads
+
+    def get(self, row: m.ModelVersion) -> Method:
+        method = self._methods.get(row.id)
+        if method is None:
+            with self._lock:
+                method = self._methods.get(row.id)
+                if method is None:
+                    if self._torch_threads:
+                        import torch
+
+                        torch.set_num_threads(self._torch_threads)
+                    method = load_verified(Path(row.checkpoint_path), row.checkpoint_sha256)
+                    self._methods[row.id] = method
+        return method
