@@ -282,7 +282,7 @@ class ParticipantView:
         scene.set_up_direction("+z")
         self._add_lights(scene)
         floor_z = -s.height
-        scene.add_box("/floor", color=FLOOR_COLOUR, dimensions=(8.0, 8.0, 0.02),
+        scene.add_box("/floor", color=FLOOR_COLOUR, dimensions=(40.0, 40.0, 0.02),
                       position=(0.0, 0.0, floor_z - 0.01), cast_shadow=False, receive_shadow=False)
         scene.add_image("/floor-shadow", contact_shadow(), s.width * 1.25, s.depth * 1.25,
                         position=(0.0, 0.0, floor_z + 0.001), cast_shadow=False, receive_shadow=False)

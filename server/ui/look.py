@@ -136,7 +136,7 @@ def contact_shadow(resolution: int = 64) -> np.ndarray:
     u = np.linspace(-1.0, 1.0, resolution)
     grid_u, grid_v = np.meshgrid(u, u)
     distance = (np.abs(grid_u) ** 4 + np.abs(grid_v) ** 4) ** 0.25
-    alpha = np.clip((1.0 - distance) / 0.45, 0.0, 1.0) ** 1.6 * 0.5
+    alpha = np.clip((1.0 - distance) / 0.45, 0.0, 1.0) ** 1.6 * 0.42
     image = np.zeros((resolution, resolution, 4), dtype=np.uint8)
     image[..., :3] = (40, 32, 26)
     image[..., 3] = np.round(alpha * 255).astype(np.uint8)

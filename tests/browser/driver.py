@@ -3,7 +3,6 @@ browser tests and benchmarks/bench_browser.py. Never downloads a browser."""
 
 from __future__ import annotations
 
-import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -26,10 +25,8 @@ VIEWPORT = {"width": 1366, "height": 768}  # a common laptop screen
 
 
 def launch_chromium(playwright):  # noqa: ANN001, ANN201
-    profile = tempfile.mkdtemp(prefix="tidysim-chromium-")
-    return playwright.chromium.launch(
-        executable_path=CHROMIUM, headless=True, args=[*CHROMIUM_FLAGS, f"--user-data-dir={profile}"]
-    ) if False else playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS)
+    # Playwright gives every launch a fresh temporary profile (the notes' --user-data-dir).
+    return playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS)
 
 
 def wait_until(condition: Callable[[], object], timeout: float = 20.0, interval: float = 0.05, what: str = "") -> object:

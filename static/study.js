@@ -1,0 +1,195 @@
+// The study landing page: consent -> enrolment -> instructions -> hand-over to the 3D app.
+// The participant token stays in this origin's localStorage, so the same study link resumes the
+// same participant later (no second consent). Nothing is stored anywhere before consent.
+"use strict";
+
+(function () {
+  const config = JSON.parse(document.getElementById("study-config").textContent || "{}");
+  const app = document.getElementById("app");
+  if (!app || !config.study) return; // an error page: nothing to drive
+
+  const params = new URLSearchParams(window.location.search);
+  const externalId = params.get("PROLIFIC_PID") || params.get("external_id") || null;
+  const storageKey = "tidysim:" + config.study;
+
+  const loadSaved = () => {
+    try { return JSON.parse(window.localStorage.getItem(storageKey) || "null"); } catch (e) { return null; }
+  };
+  const save = (value) => window.localStorage.setItem(storageKey, JSON.stringify(value));
+  const forget = () => window.localStorage.removeItem(storageKey);
+
+  // --- rendering helpers (text only: study texts are never interpreted as HTML) ---
+  function el(tag, attrs, ...children) {
+    const node = document.createElement(tag);
+    for (const [key, value] of Object.entries(attrs || {})) {
+      if (key === "onclick") node.addEventListener("click", value);
+      else node.setAttribute(key, value);
+    }
+    for (const child of children) node.append(child);
+    return node;
+  }
+  function paragraphs(text) {
+    // Blank lines separate paragraphs; lines starting with "- " become a list.
+    const box = document.createDocumentFragment();
+    for (const block of String(text || "").split(/\n\s*\n/)) {
+      const lines = block.split("\n").filter((l) => l.trim());
+      if (!lines.length) continue;
+      if (lines.every((l) => /^\s*[-*] /.test(l))) {
+        box.append(el("ul", {}, ...lines.map((l) => el("li", {}, l.replace(/^\s*[-*] /, "")))));
+      } else {
+        box.append(el("p", {}, lines.join(" ")));
+      }
+    }
+    return box;
+  }
+  function show(...children) {
+    app.replaceChildren(el("section", { class: "card" }, ...children));
+    const heading = app.querySelector("h1");
+    if (heading) heading.focus?.();
+  }
+  function showProblem(title, message, retry) {
+    show(el("h1", {}, title), el("p", { class: "notice" }, message),
+      retry ? el("div", { class: "actions" }, el("button", { onclick: retry }, "Try again")) : "");
+  }
+
+  // --- API calls; 502/503/504 and network errors are retried with back-off ---
+  async function api(method, path, token, body) {
+    const headers = { "Content-Type": "application/json" };
+    if (token) headers.Authorization = "Bearer " + token;
+    for (let attempt = 0; ; attempt++) {
+      let response;
+      try {
+        response = await fetch(path, { method, headers, body: body ? JSON.stringify(body) : undefined });
+      } catch (e) {
+        response = null;
+      }
+      if (response && ![502, 503, 504].includes(response.status)) {
+        let data = null;
+        try { data = await response.json(); } catch (e) { data = null; }
+        return { status: response.status, data };
+      }
+      showReconnecting();
+      await new Promise((resolve) => setTimeout(resolve, Math.min(500 * 2 ** attempt, 5000)));
+    }
+  }
+  function showReconnecting() {
+    if (document.getElementById("reconnecting")) return;
+    app.prepend(el("p", { id: "reconnecting", class: "notice" },
+      "The study server is not reachable right now — reconnecting…"));
+  }
+
+  // --- steps ---
+  function showConsent() {
+    show(
+      el("p", { class: "step" }, "Step 1 of 3 · Consent"),
+      el("h1", { tabindex: "-1" }, config.title),
+      el("div", { class: "consent-text" }, paragraphs(config.consent_text ||
+        "You are invited to take part in a study about how people like to arrange objects. " +
+        "Your arrangements are stored without your name.")),
+      el("p", {}, "Do you agree to take part?"),
+      el("div", { class: "actions" },
+        el("button", { id: "agree", onclick: agree }, "I agree"),
+        el("button", { id: "decline", class: "secondary", onclick: decline }, "I do not agree")),
+    );
+  }
+
+  function decline() {
+    forget();
+    show(
+      el("h1", { tabindex: "-1" }, "Thank you"),
+      el("p", {}, "You chose not to take part. Nothing about you has been stored."),
+      el("p", { class: "muted" }, "You can close this tab now."),
+    );
+  }
+
+  async function agree(event) {
+    event.target.disabled = true;
+    const answer = await api("POST", `/api/studies/${encodeURIComponent(config.study)}/enrol`, null,
+      { external_id: externalId, consent: true });
+    if (answer.status === 200 || answer.status === 201) {
+      save({ token: answer.data.token, participant_id: answer.data.participant_id, external_id: externalId });
+      showInstructions();
+    } else if (answer.status === 429) {
+      showProblem("Please wait a moment", "Many people are joining right now. Please try again in a minute.", showConsent);
+    } else {
+      showProblem("We could not start the study", describe(answer), showConsent);
+    }
+  }
+
+  function showInstructions() {
+    const scenes = config.scenes === 1 ? "one scene" : `${config.scenes} scenes`;
+    show(
+      el("p", { class: "step" }, "Step 2 of 3 · Instructions"),
+      el("h1", { tabindex: "-1" }, "How it works"),
+      paragraphs(config.instructions),
+      el("p", {}, `You will arrange ${scenes}, one after the other, as you would like them to be. ` +
+        "It takes about five minutes. Everything you do is saved automatically."),
+      el("ul", { class: "howto" },
+        el("li", {}, el("b", {}, "1 · Place"), "Click an object in the list to put it on the table."),
+        el("li", {}, el("b", {}, "2 · Move"), "Drag an object (or its arrows) to move it."),
+        el("li", {}, el("b", {}, "3 · Turn"), "Drag the ring around the selected object to turn it."),
+        el("li", {}, el("b", {}, "4 · Look"), "Drag the background to look around; scroll to zoom."),
+      ),
+      el("div", { class: "actions" }, el("button", { id: "start", onclick: start }, "Start")),
+    );
+  }
+
+  async function start(event) {
+    if (event) event.target.disabled = true;
+    const saved = loadSaved();
+    if (!saved) return showConsent();
+    save({ ...saved, started: true });
+    const answer = await api("POST", `/study/${encodeURIComponent(config.study)}/handoff`, saved.token);
+    if (answer.status === 200) {
+      window.location.assign(answer.data.url);
+    } else if (answer.status === 401) {
+      forget();
+      showConsent();
+    } else {
+      showProblem("We could not open the study", describe(answer), start);
+    }
+  }
+
+  async function showFinished(token) {
+    show(el("h1", { tabindex: "-1" }, "Checking that everything is stored…"));
+    const answer = await api("POST", "/api/participant/finish", token);
+    if (answer.status !== 200) return resume();
+    const { completion_code: code, redirect_url: redirect } = answer.data;
+    show(
+      el("p", { class: "step" }, "Step 3 of 3 · Done"),
+      el("h1", { tabindex: "-1" }, "Thank you!"),
+      el("p", {}, "All your arrangements have been stored."),
+      code ? el("p", {}, "Your completion code:") : "",
+      code ? el("p", {}, el("span", { class: "code", id: "completion-code" }, code)) : "",
+      redirect ? el("div", { class: "actions" },
+        el("button", { onclick: () => window.location.assign(redirect) }, "Continue")) : "",
+    );
+  }
+
+  function describe(answer) {
+    const detail = answer.data && answer.data.detail;
+    if (typeof detail === "string") return detail;
+    return "Something went wrong (" + answer.status + "). Please try again.";
+  }
+
+  // Returning visitor: resume without a second consent.
+  async function resume() {
+    const saved = loadSaved();
+    if (!saved || (externalId && saved.external_id && saved.external_id !== externalId)) {
+      if (saved) forget(); // a different participant on this browser
+      return showConsent();
+    }
+    const me = await api("GET", "/api/participant/me", saved.token);
+    if (me.status === 401 || me.status === 404) {
+      forget();
+      return showConsent();
+    }
+    if (me.status !== 200) return showProblem("We could not open the study", describe(me), resume);
+    if (me.data.state === "finished") return showFinished(saved.token);
+    const untouched = me.data.scenes.every((s) => s.state === "todo");
+    if (untouched && !saved.started) return showInstructions();
+    return start();
+  }
+
+  resume();
+})();
