@@ -20,7 +20,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--study", help="study name in the database (exported with server.datasets.export_study)")
     source.add_argument("--data", help="dataset file (tidysim export format)")
-    p.add_argument("--truth", help="ground-truth sidecar of a simulated study (default: <data>.truth.json if present)")
+    p.add_argument("--truth", help="ground-truth sidecar of a simulated study (default, if present: <data>.truth.json for --data, "
+                   "<data_dir>/truth/<study>.json for --study)")
     p.add_argument("--seed", type=int, default=0, help="split, training and random baselines (default 0)")
     p.add_argument("--epochs", type=int, help="NeatNet epochs (default: the paper's 2000)")
     p.add_argument("--test-users", type=int, default=8, help="test participants (default 8, the paper's)")
@@ -56,8 +57,23 @@ def _truth_path(args: argparse.Namespace) -> Path | None:
         from model.experiments.data import default_truth_path
 
         guess = default_truth_path(Path(args.data))
-        return guess if guess.exists() else None
-    return None
+    else:
+        from server.config import get_settings
+
+        guess = Path(get_settings().data_dir) / "truth" / f"{args.study}.json"  # where `tidysim simulate` writes it
+    return guess if guess.exists() else None
+
+
+def _command_line(args: argparse.Namespace) -> str:
+    """The invocation, rebuilt from the parsed options (also right when called as a function)."""
+    parts = ["tidysim", "evaluate"]
+    for option in ("study", "data", "truth", "seed", "epochs", "test_users", "population", "experiments", "out"):
+        value = getattr(args, option, None)
+        if value is not None:
+            parts += [f"--{option.replace('_', '-')}", shlex.quote(str(value))]
+    if args.no_neatnet:
+        parts.append("--no-neatnet")
+    return " ".join(parts)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -78,7 +94,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     config = EvalConfig(seed=args.seed, epochs=args.epochs, population=args.population, experiments=experiments,
                         with_neatnet=not args.no_neatnet)
     provenance = {
-        "command": "tidysim " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else "tidysim evaluate",
+        "command": _command_line(args),
         "dataset": args.data or f"study {args.study}",
         "truth": str(truth_path) if truth_path else None,
     }

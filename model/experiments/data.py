@@ -62,44 +62,47 @@ class StudyData:
 
 
 class GroundTruth:
-    """A simulated study's truth sidecar, read through helper-1's `sim_scenes.simulated`:
-    each simulated participant's noise-free ideal arrangement and preference labels."""
+    """A simulated study's truth sidecar (`sim_scenes.simulated.Truth`): each simulated
+    participant's noise-free ideal arrangement and their latent preferences."""
 
     def __init__(self, truth: Any) -> None:
         self.truth = truth
+        self._external = truth.by_participant_id()
 
     @classmethod
-    def load(cls, path: str) -> GroundTruth:
-        from sim_scenes import simulated
+    def load(cls, path: str | Path) -> GroundTruth:
+        from sim_scenes.simulated import load_truth
 
-        return cls(simulated.load_truth(path))
+        return cls(load_truth(path))
 
     def profile(self, user_id: str) -> Any | None:
-        from sim_scenes import simulated
-
-        return simulated.profile_of(self.truth, user_id)
+        external = self._external.get(user_id, user_id)
+        return self.truth.profiles.get(external)
 
     def ideal(self, user_id: str, scene: Scene) -> dict[str, Pose] | None:
-        from sim_scenes import simulated
+        from sim_scenes.simulated import ideal_arrangement
 
+        external = self._external.get(user_id, user_id)
+        if external not in self.truth.profiles:
+            return None
+        placements = self.truth.ideals.get(external, {}).get(scene.id)
+        if placements is None:
+            placements = ideal_arrangement(self.truth.profiles[external], scene)
+        return {p.object: Pose(p.x, p.y, p.yaw) for p in placements if p.placed}
+
+    def label(self, user_id: str, scene: Scene) -> str | None:
+        """The preference that shapes this scene most: grouping in abstract scenes, handedness in
+        real ones (the paper's user-space figure)."""
         profile = self.profile(user_id)
         if profile is None:
             return None
-        placements = simulated.ideal_arrangement(profile, scene)
-        return {p.object: Pose(p.x, p.y, p.yaw) for p in placements}
-
-    def label(self, user_id: str, scene: Scene) -> str | None:
-        """The preference that matters in this scene (e.g. 'left-handed', 'by colour')."""
-        from sim_scenes import simulated
-
-        profile = self.profile(user_id)
-        return None if profile is None else simulated.preference_label(profile, scene)
+        return f"by {profile.grouping}" if scene.kind == "abstract" else f"{profile.handedness}-handed"
 
     @staticmethod
     def rating(error_cm: float) -> float:
-        from sim_scenes import simulated
+        from sim_scenes.simulated import proxy_rating
 
-        return float(simulated.proxy_rating(error_cm))
+        return float(proxy_rating(error_cm))
 
 
 def default_truth_path(data_path: Path) -> Path:

@@ -260,20 +260,20 @@ class Evaluation:
         self.figures.append(Figure(title, scene_id, request.examples.user_id, panels, list(request.target.object_ids)))
 
     def _user_space(self, tag: str, neatnet: Method, scene_ids: list[str]) -> None:
-        """2-d (or first two dims of the) user space of every user, coloured by preference."""
-        rows, ids, labels, split = [], [], [], []
+        """Every user's preference vector (first two dims), coloured by their simulated preference."""
         scene = self.study.scenes[scene_ids[0]]
-        for user_id, examples in self.study.users.items():
-            mine = examples.only(scene_ids)
-            if len(mine.arrangements) != len(scene_ids):
-                continue
-            rows.append(np.asarray(neatnet.user_vector(mine, scene), dtype=float).ravel())  # type: ignore[attr-defined]
-            ids.append(user_id)
-            labels.append(self.truth.label(user_id, scene) if self.truth else None)
-            split.append("test" if user_id in self.study.test_ids else "train")
-        if rows:
-            self.user_spaces[tag] = {"scene": scene.id, "users": ids, "vectors": np.stack(rows).tolist(),
-                                     "labels": labels, "split": split}
+        users = [u.only(scene_ids) for u in self.study.users.values()]
+        users = [u for u in users if len(u.arrangements) == len(scene_ids)]
+        if not users:
+            return
+        vectors = np.asarray(neatnet.user_vectors(users), dtype=float)  # type: ignore[attr-defined]
+        self.user_spaces[tag] = {
+            "scene": scene.id,
+            "users": [u.user_id for u in users],
+            "vectors": vectors.tolist(),
+            "labels": [self.truth.label(u.user_id, scene) if self.truth else None for u in users],
+            "split": ["test" if u.user_id in self.study.test_ids else "train" for u in users],
+        }
 
 
 def _error_cm(predicted: dict[str, Pose], truth: dict[str, Pose]) -> float:

@@ -125,9 +125,10 @@ class NeatNetMethod(Method):
             out.append({o: Pose(float(poses[o].x), float(poses[o].y), float(poses[o].yaw)) for o in target.object_ids})
         return out
 
-    def user_vector(self, examples: UserExamples, scene: Scene | None = None) -> Any:
-        encoded, _ = self._request(examples, Target(scene or next(iter(self.scenes.values())), []))
-        return self.trained.user_vector(encoded)
+    def user_vectors(self, users: list[UserExamples]) -> Any:
+        """(n_users, latent_dim) posterior means of the users' preference vectors."""
+        any_scene = next(iter(self.scenes.values()))
+        return self.trained.user_vectors([self._request(u, Target(any_scene, []))[0] for u in users])
 
     def state_dict(self) -> dict[str, Any]:
         if self.checkpoint is None:
