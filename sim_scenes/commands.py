@@ -232,14 +232,48 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             with TestClient(create_app(local)) as client:
                 truth = simulate_via_api(client, args.study, args.participants, args.seed, progress=True)
             where = "the local database"
+        if args.export:
+            _export(args, settings, Path(args.export))
     except SimulateError as exc:
         print(f"tidysim simulate: {exc}", file=sys.stderr)
         return 2
-    truth_path = Path(args.truth) if args.truth else Path(settings.data_dir) / "truth" / f"{args.study}.json"
-    save_truth(truth, truth_path)
+    save_truth(truth, truth_path(args, settings))
     print(f"simulated {args.participants} participants (seed {args.seed}) into study {args.study!r} via {where}")
-    print(f"ground truth: {truth_path}")
+    if args.export:
+        print(f"dataset: {args.export}")
+    print(f"ground truth: {truth_path(args, settings)}")
     return 0
+
+
+def truth_path(args: argparse.Namespace, settings) -> Path:  # noqa: ANN001
+    """--truth; else next to --export as <name>.truth.json; else <data_dir>/truth/<study>.json."""
+    if args.truth:
+        return Path(args.truth)
+    if args.export:
+        export = Path(args.export)
+        return export.with_name(export.stem + ".truth.json")
+    return Path(settings.data_dir) / "truth" / f"{args.study}.json"
+
+
+def _export(args: argparse.Namespace, settings, path: Path) -> None:  # noqa: ANN001
+    """Write the study's dataset as the server exports it (the same bytes as `tidysim export`)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if args.url:
+        import httpx
+
+        key = args.key or os.environ.get("TIDYSIM_RESEARCHER_KEY")
+        if not key:
+            raise SimulateError("--export with --url needs a researcher key (--key or TIDYSIM_RESEARCHER_KEY)")
+        with httpx.Client(base_url=args.url.rstrip("/"), timeout=60.0) as client:
+            response = client.get(f"/api/studies/{args.study}/export", params={"format": "json"}, headers=_auth(key))
+            _check(response, f"export {args.study!r}")
+            path.write_bytes(response.content)
+        return
+    from server.datasets import dump_json, export_study
+    from server.db import session_scope
+
+    with session_scope(settings) as session:
+        path.write_text(dump_json(export_study(session, args.study)))
 
 
 # --- registration -----------------------------------------------------------------------------
@@ -267,5 +301,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sim.add_argument("--title", default="", help="title for a new study")
     sim.add_argument("--url", help="base URL of a running server (default: in-process on the configured database)")
     sim.add_argument("--key", help="researcher key, to create the study on a remote server (or TIDYSIM_RESEARCHER_KEY)")
-    sim.add_argument("--truth", help="ground-truth sidecar path (default: <data_dir>/truth/<study>.json)")
+    sim.add_argument("--export", metavar="PATH", help="also write the study's dataset (as `tidysim export` does) to PATH")
+    sim.add_argument("--truth", help="ground-truth sidecar path (default: next to --export as NAME.truth.json, "
+                     "else <data_dir>/truth/<study>.json)")
     sim.set_defaults(func=cmd_simulate)

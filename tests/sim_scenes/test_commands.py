@@ -11,7 +11,7 @@ from server.config import Settings
 from server.datasets import export_study
 from server.db import session_scope, upgrade
 from sim_scenes.commands import SimulateError, simulate_via_api
-from sim_scenes.dataset import Dataset
+from sim_scenes.dataset import Dataset, load
 from sim_scenes.simulated import load_truth, simulate_dataset
 
 PAPER = ["abstract_1", "abstract_2", "dining", "office"]
@@ -51,16 +51,27 @@ def test_simulate_75_participants_in_process_lands_in_the_database(tmp_path: Pat
     _assert_export_matches_generator(exported, "sim75", 75, 0, truth_path)
 
 
+def test_simulate_can_export_the_dataset_with_the_truth_beside_it(tmp_path: Path) -> None:
+    from server.cli import main
+    url = f"sqlite:///{tmp_path / 'sim.db'}"
+    upgrade(url)
+    out = tmp_path / "data" / "small.json"
+    argv = ["--database-url", url, "simulate", "--study", "small", "--participants", "3", "--seed", "5", "--export", str(out)]
+    assert main(argv) == 0
+    _assert_export_matches_generator(load(out), "small", 3, 5, tmp_path / "data" / "small.truth.json")
+
+
 def test_simulate_against_a_running_server_with_a_researcher_key(live_server, researcher_key: str, settings: Settings, tmp_path: Path) -> None:  # noqa: ANN001
     from server.cli import main
 
     truth_path = tmp_path / "truth.json"
     argv = ["simulate", "--study", "remote", "--participants", "4", "--seed", "2", "--url", live_server.url,
-            "--key", researcher_key, "--truth", str(truth_path)]
+            "--key", researcher_key, "--truth", str(truth_path), "--export", str(tmp_path / "remote.json")]
     assert main(argv) == 0
     with session_scope(settings) as session:
         exported = export_study(session, "remote")
     _assert_export_matches_generator(exported, "remote", 4, 2, truth_path)
+    assert load(tmp_path / "remote.json") == exported
 
 
 def test_simulate_into_a_study_that_does_not_exist_remotely_says_so(live_server, capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:  # noqa: ANN001
