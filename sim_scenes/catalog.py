@@ -24,7 +24,7 @@ class SceneFileError(ValueError):
     for validation errors, every offending field as a dotted path (e.g. `objects.2.size`)."""
 
 
-def _display_path(path: Path) -> str:
+def display_path(path: Path) -> str:
     """Paths inside the repository are shown relative to it ("sim_scenes/foo.yaml")."""
     try:
         return str(path.resolve().relative_to(SCENES_DIR.parent))
@@ -55,7 +55,7 @@ def load_scene(path: str | Path) -> Scene:
     """Read and validate one scene file (YAML or JSON). Raises SceneFileError naming the file
     and field, e.g. "sim_scenes/foo.yaml: objects.2.size: Input should be greater than 0"."""
     path = Path(path)
-    shown = _display_path(path)
+    shown = display_path(path)
     data = _read_mapping(path, shown)
     if not isinstance(data, dict):
         raise SceneFileError(f"{shown}: (top level): expected a mapping of scene fields, got {type(data).__name__}")
@@ -81,7 +81,7 @@ def catalog() -> dict[str, Scene]:
     for path in scene_files():
         scene = load_scene(path)
         if scene.id in scenes:
-            raise SceneFileError(f"{_display_path(path)}: id: duplicate scene id {scene.id!r}")
+            raise SceneFileError(f"{display_path(path)}: id: duplicate scene id {scene.id!r}")
         scenes[scene.id] = scene
     return scenes
 

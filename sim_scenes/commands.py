@@ -46,7 +46,7 @@ def mesh_problems(scene: Scene, shown: str, base_dir: Path | None = None) -> lis
 
 def validate_files(paths: list[Path]) -> list[str]:
     """All problems in these scene files, one message per problem (file and field named)."""
-    from sim_scenes.catalog import SceneFileError, _display_path, load_scene
+    from sim_scenes.catalog import SceneFileError, display_path, load_scene
 
     problems: list[str] = []
     for path in paths:
@@ -55,7 +55,7 @@ def validate_files(paths: list[Path]) -> list[str]:
         except SceneFileError as exc:
             problems.extend(str(exc).splitlines())
             continue
-        problems.extend(mesh_problems(scene, _display_path(path), base_dir=path.resolve().parent))
+        problems.extend(mesh_problems(scene, display_path(path), base_dir=path.resolve().parent))
     return problems
 
 

@@ -172,7 +172,8 @@ def settle(
     """Make an arrangement physically plausible: every footprint inside the surface, no two
     footprints overlapping. Overlapping pairs are nudged apart along the axis of least
     penetration (half each), then clamped inside; repeated until nothing overlaps. Objects
-    that already fit are not moved. Deterministic."""
+    that already fit are not moved. Deterministic. On a surface too crowded for its objects
+    overlaps can remain after `iterations`; the tests check every catalogue scene."""
     x, y = x.astype(float).copy(), y.astype(float).copy()
     ext = np.array([half_extents(o, float(a)) for o, a in zip(objects, yaw)])
     hx, hy = ext[:, 0], ext[:, 1]
@@ -305,7 +306,6 @@ class _RoleLayout:
     def __init__(self, profile: Profile, scene: Scene, matched: dict[str, tuple[RuleSet, Role]]) -> None:
         self.p, self.scene = profile, scene
         self.by_role = {(rs.name, role.name): scene.object(oid) for oid, (rs, role) in matched.items()}
-        self.roles = {(rs.name, role.name): role for rs, role in matched.values()}
         self.all_roles = {(rs.name, r.name): r for rs in RULE_SETS for r in rs.roles}
         self.u: dict[str, float] = {}
         self.y: dict[str, float] = {}
