@@ -7,6 +7,7 @@ import csv
 import io
 import json
 
+from pydantic import ValidationError
 from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
 
@@ -90,11 +91,12 @@ def import_dataset(session: Session, dataset: Dataset, study_name: str | None = 
     ids are kept, so export(import(d)) == d."""
     name = study_name or dataset.study.name
     scenes = {s.id: s for s in dataset.scenes}
-    study = crud.create_study(
-        session,
-        StudyIn(name=name, title=dataset.study.title, scenes=dataset.study.scenes),
-        scenes=[scenes[sid] for sid in dataset.study.scenes],
-    )
+    try:
+        info = StudyIn(name=name, title=dataset.study.title, scenes=dataset.study.scenes)
+    except ValidationError as exc:  # e.g. an empty scene list or an over-long title: 422, not 500
+        error = exc.errors()[0]
+        raise crud.InvalidInput(("body", "study", *error["loc"]), error["msg"]) from None
+    study = crud.create_study(session, info, scenes=[scenes[sid] for sid in dataset.study.scenes])
     scene_rows = {link.scene.scene_id: link.scene for link in study.scene_links}
     arrangements = 0
     for p in dataset.participants:
