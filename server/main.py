@@ -14,7 +14,7 @@ from sqlalchemy.exc import DBAPIError, OperationalError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server import crud
-from server.api import participant, predict, research
+from server.api import participant, predict, rating, research
 from server.config import Settings, get_settings
 from server.db import ensure_schema, session_factory
 from server.model_registry import CheckpointRefused, LoadedModels
@@ -145,6 +145,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(participant.router)
     app.include_router(research.router)
     app.include_router(predict.router)
+    app.include_router(rating.router)
     try:  # the participant landing pages (server/ui) are optional for API-only deployments
         from server.ui import pages
     except ImportError:

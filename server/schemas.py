@@ -210,3 +210,80 @@ class ModelVersionOut(BaseModel):
     dataset_hash: str
     metrics: dict[str, Any]
     created_at: datetime
+
+
+# --- rating study ---------------------------------------------------------------------------
+
+RATED_EXPERIMENTS = ("known-scene", "unseen-object", "new-scene")
+
+
+class RatingRoundIn(_In):
+    name: StudyName = Field(description="a name for the round, unique")
+    model_version: int | None = Field(None, description="a NeatNet version of the study (default: the active one)")
+    participants: Annotated[list[Annotated[str, Field(max_length=40)]], Field(min_length=1, max_length=200)] | None = Field(
+        None, description="test participants who will rate (default: the model's held-out test participants)"
+    )
+    experiments: list[Literal["known-scene", "unseen-object", "new-scene"]] | None = None
+    seed: int = 0
+
+
+class RaterOut(BaseModel):
+    rater_id: str
+    participant_id: str
+    token: str = Field(description="the rater's bearer token; shown once")
+    items: int
+
+
+class RatingRoundOut(BaseModel):
+    name: str
+    study: str
+    model_version: int
+    raters: list[RaterOut]
+
+
+class RatingItemOut(BaseModel):
+    """What a rater sees: an arrangement to rate. Never the method that made it."""
+
+    item_id: str
+    position: int
+    scene: dict[str, Any]
+    placements: list[Placement]
+    rating: float | None
+
+
+class RaterItems(BaseModel):
+    round: str
+    state: str
+    question: str
+    items: list[RatingItemOut]
+
+
+class RatingIn(_In):
+    seq: Annotated[int, Field(ge=1, le=2**31 - 1)]
+    rating: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False, description="0 untidy ... 10 perfectly tidy")]
+
+
+class RatingOut(BaseModel):
+    item_id: str
+    seq: int
+    rating: float | None
+    applied: bool
+
+
+class RatingCell(BaseModel):
+    experiment: str
+    scene: str
+    method: str
+    n: int
+    mean: float | None
+    sd: float | None
+
+
+class RatingResults(BaseModel):
+    round: str
+    raters: int
+    raters_finished: int
+    cells: list[RatingCell]
+    neatnet_above_pose_graph: float | None = Field(
+        description="share of raters whose mean NeatNet rating beats their mean Pose-Graph rating (known scenes)"
+    )

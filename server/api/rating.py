@@ -1,0 +1,66 @@
+"""Rating study: researchers create rounds and read results; raters rate with their own token."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, HTTPException, Response, status
+
+from server import crud, ratings
+from server import models as m
+from server.db import writing
+from server.deps import Credentials, ResearcherDep, SessionDep
+from server.schemas import RaterItems, RatingIn, RatingOut, RatingResults, RatingRoundIn, RatingRoundOut, StudyName
+
+router = APIRouter(tags=["rating study"])
+
+
+def get_rater(session: SessionDep, credentials: Credentials) -> m.Rater:
+    if credentials is None:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "a rater token is required", headers={"WWW-Authenticate": "Bearer"})
+    rater = ratings.rater_for_token(session, credentials.credentials)
+    if rater is None:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "the rater token is unknown", headers={"WWW-Authenticate": "Bearer"})
+    return rater
+
+
+RaterDep = Annotated[m.Rater, Depends(get_rater)]
+
+
+@router.post("/api/studies/{study}/rating-rounds", status_code=status.HTTP_201_CREATED)
+def create_round(study: StudyName, body: RatingRoundIn, session: SessionDep, key: ResearcherDep) -> RatingRoundOut:
+    """Generates every arrangement to rate (fits the baselines; may take a minute)."""
+    with writing(session):
+        out = ratings.create_round(session, crud.get_study(session, study), body)
+        crud.audit(session, key.name, "create_rating_round", f"{study}/{body.name}")
+    return out
+
+
+@router.get(
+    "/api/rating-rounds/{name}/results",
+    response_model=RatingResults,
+    responses={200: {"content": {"text/csv": {}}, "description": "aggregated results, or one row per rating as CSV"}},
+)
+def round_results(name: StudyName, session: SessionDep, key: ResearcherDep, format: Literal["json", "csv"] = "json"):  # noqa: ANN201
+    round_ = ratings.get_round(session, name)
+    if format == "csv":
+        return Response(ratings.ratings_csv(session, round_), media_type="text/csv")
+    return ratings.results(session, round_)
+
+
+@router.get("/api/rater/items")
+def rater_items(rater: RaterDep, session: SessionDep) -> RaterItems:
+    return ratings.rater_items(session, rater)
+
+
+@router.put("/api/rater/items/{item_id}")
+def rate_item(item_id: str, body: RatingIn, rater: RaterDep, session: SessionDep) -> RatingOut:
+    with writing(session):
+        return ratings.rate(session, rater, item_id, body)
+
+
+@router.post("/api/rater/submit")
+def submit_ratings(rater: RaterDep, session: SessionDep) -> dict[str, str]:
+    with writing(session):
+        ratings.submit(session, rater)
+    return {"state": "finished"}

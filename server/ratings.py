@@ -1,0 +1,299 @@
+"""The blinded rating study of the paper's user evaluation.
+
+A round takes a trained NeatNet version and test participants. For every test participant and
+every experiment's test scene it generates the arrangements of the methods the paper compares
+there (Tables 1, 3 and 4), stores them in a random order per rater, and gives each rater a token.
+Raters see arrangements only, never which method made them; results are aggregated here.
+"""
+
+from __future__ import annotations
+
+import random
+import statistics
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session
+
+from server import crud, datasets, model_registry
+from server import models as m
+from server.schemas import (
+    RATED_EXPERIMENTS,
+    RaterItems,
+    RaterOut,
+    RatingCell,
+    RatingIn,
+    RatingItemOut,
+    RatingOut,
+    RatingResults,
+    RatingRoundIn,
+    RatingRoundOut,
+)
+from server.security import hash_secret, matches, new_public_id, new_secret
+from sim_scenes.dataset import Placement
+
+QUESTION = "How tidy is this arrangement, according to your own preferences? (0 = completely untidy, 10 = perfectly tidy)"
+METHODS = {
+    "known-scene": ["Mean-Position", "NeatNet-No-Prefs", "Pose-Graph", "Positive-Example", "NeatNet"],
+    "unseen-object": ["Mean-With-Offset", "Nearest-Neighbour", "Weighted-kNN-Regression", "NeatNet"],
+    "new-scene": ["Mean-Position", "Random-User", "kNN-Scene-Projection", "NeatNet"],
+}
+SEEDED = ("Random-Position", "Mean-With-Offset", "Random-User", "Pose-Graph")
+
+Generated = tuple[str, str, str, dict[str, Any]]  # experiment, scene id, method, object -> Pose
+
+
+# --- generation ---------------------------------------------------------------------------------
+
+
+class _Methods:
+    """Baselines fitted on demand on the training users' arrangements of some scenes, and the
+    round's NeatNet (with its zero-vector ablation sharing the same network)."""
+
+    def __init__(self, study: Any, neatnet: Any, seed: int) -> None:
+        from model.methods.base import get_method
+
+        self.study, self.neatnet, self.seed, self._fitted = study, neatnet, seed, {}
+        self.no_prefs = get_method("NeatNet-No-Prefs")
+        self.no_prefs.share_from(neatnet)
+
+    def get(self, name: str, scene_ids: list[str]) -> Any:
+        from model.methods.base import get_method
+
+        if name == "NeatNet":
+            return self.neatnet
+        if name == "NeatNet-No-Prefs":
+            return self.no_prefs
+        key = (name, tuple(scene_ids))
+        if key not in self._fitted:
+            method = get_method(name, **({"seed": self.seed} if name in SEEDED else {}))
+            method.fit(self.study.training(scene_ids))
+            self._fitted[key] = method
+        return self._fitted[key]
+
+
+def _predict(methods: _Methods, experiment: str, scene_ids: list[str], examples: Any, target: Any) -> list[tuple[str, dict]]:
+    from model.methods.base import NotApplicable
+
+    out = []
+    for name in METHODS[experiment]:
+        try:
+            out.append((name, methods.get(name, scene_ids).predict(examples, target)))
+        except NotApplicable:
+            continue  # e.g. Positive-Example for an object the user never placed
+    return out
+
+
+def generate(study: Any, neatnet: Any, model_scenes: list[str], experiments: list[str], seed: int) -> dict[str, list[Generated]]:
+    """user id -> the arrangements to rate, for every experiment the model's scenes allow."""
+    from model.methods.base import Target
+
+    methods = _Methods(study, neatnet, seed)
+    scenes = [s for s in study.dataset.study.scenes if s in model_scenes]
+    items: dict[str, list[Generated]] = defaultdict(list)
+    if "known-scene" in experiments:
+        for scene_id in scenes:
+            scene = study.scenes[scene_id]
+            for user in study.test_users([scene_id]):
+                target = Target(scene, sorted(user.arrangements[scene_id]))
+                for name, poses in _predict(methods, "known-scene", [scene_id], user.only([scene_id]), target):
+                    items[user.user_id].append(("known-scene", scene_id, name, poses))
+    if "unseen-object" in experiments:
+        for scene_id in scenes:
+            scene = study.scenes[scene_id]
+            for obj in (o for o in scene.objects if o.held_out):
+                for user in study.test_users([scene_id], with_held_out=True):
+                    if obj.id not in user.arrangements[scene_id]:
+                        continue
+                    examples = user.only([scene_id]).without(scene_id, [obj.id])
+                    context = examples.arrangements[scene_id]
+                    for name, poses in _predict(methods, "unseen-object", [scene_id], examples, Target(scene, [obj.id])):
+                        items[user.user_id].append(("unseen-object", scene_id, name, {**context, **poses}))
+    pair = [s for s in scenes if study.scenes[s].kind == "abstract"][:2]
+    if "new-scene" in experiments and len(pair) == 2:
+        for target_id, example_id in (pair, pair[::-1]):
+            scene = study.scenes[target_id]
+            for user in study.test_users(pair):
+                target = Target(scene, sorted(user.arrangements[target_id]))
+                for name, poses in _predict(methods, "new-scene", pair, user.only([example_id]), target):
+                    items[user.user_id].append(("new-scene", target_id, name, poses))
+    return items
+
+
+def create_round(session: Session, study: m.Study, body: RatingRoundIn) -> RatingRoundOut:
+    from model.experiments.data import StudyData
+
+    if session.scalar(select(m.RatingRound.id).where(m.RatingRound.name == body.name)) is not None:
+        raise crud.Conflict(f"a rating round named {body.name!r} already exists")
+    version = (
+        model_registry.get_version(session, study, body.model_version)
+        if body.model_version is not None
+        else model_registry.resolve(session, study, None)
+    )
+    if version.method != "NeatNet":
+        raise crud.InvalidInput(("body", "model_version"), f"a rating round needs a NeatNet model, not {version.method}")
+    neatnet = model_registry.load_verified(Path(version.checkpoint_path), version.checkpoint_sha256)
+    dataset = datasets.export_study(session, study.name)
+    known = {p.id for p in dataset.participants}
+    raters = body.participants or list(version.metrics.get("test_participants", []))
+    if not raters:
+        raise crud.InvalidInput(("body", "participants"), "name the test participants (the model records none)")
+    for i, pid in enumerate(raters):
+        if pid not in known:
+            raise crud.InvalidInput(("body", "participants", i), f"no participant {pid!r} in study {study.name!r}")
+    train = [p.id for p in dataset.participants if p.id not in set(raters)]
+    generated = generate(StudyData(dataset, train, list(raters)), neatnet, version.scenes,
+                         list(body.experiments or RATED_EXPERIMENTS), body.seed)  # fmt: skip
+    return _store_round(session, study, version, body, raters, generated)
+
+
+def _store_round(session: Session, study: m.Study, version: m.ModelVersion, body: RatingRoundIn,
+                 raters: list[str], generated: dict[str, list[Generated]]) -> RatingRoundOut:  # fmt: skip
+    scene_pk = {link.scene.scene_id: link.scene.id for link in study.scene_links}
+    round_ = m.RatingRound(name=body.name, study_id=study.id, model_version_id=version.id, seed=body.seed)
+    session.add(round_)
+    session.flush()
+    out = []
+    for index, pid in enumerate(raters):
+        participant = crud.get_participant(session, study, pid)
+        token = new_secret("tsr_")
+        rater = m.Rater(public_id=new_public_id("r"), round_id=round_.id, participant_id=participant.id,
+                        token_hash=hash_secret(token))  # fmt: skip
+        session.add(rater)
+        session.flush()
+        todo = list(generated.get(pid, []))
+        random.Random(f"{body.seed}/{index}").shuffle(todo)  # blinded: order says nothing about the method
+        session.add_all(
+            m.RatingItem(
+                public_id=new_public_id("i"), rater_id=rater.id, position=position, experiment=experiment,
+                scene_pk=scene_pk[scene_id], method=method,
+                poses={o: [p.x, p.y, p.yaw] for o, p in poses.items()},
+            )  # fmt: skip
+            for position, (experiment, scene_id, method, poses) in enumerate(todo)
+        )
+        out.append(RaterOut(rater_id=rater.public_id, participant_id=pid, token=token, items=len(todo)))
+    session.flush()
+    return RatingRoundOut(name=round_.name, study=study.name, model_version=version.version, raters=out)
+
+
+# --- raters ----------------------------------------------------------------------------------
+
+
+def rater_for_token(session: Session, token: str) -> m.Rater | None:
+    rater = session.scalar(select(m.Rater).where(m.Rater.token_hash == hash_secret(token)))
+    if rater is None or not matches(token, rater.token_hash):
+        return None
+    return rater
+
+
+def rater_items(session: Session, rater: m.Rater) -> RaterItems:
+    round_ = session.get(m.RatingRound, rater.round_id)
+    items = session.scalars(select(m.RatingItem).where(m.RatingItem.rater_id == rater.id).order_by(m.RatingItem.position))
+    return RaterItems(
+        round=round_.name if round_ else "",
+        state=rater.state,
+        question=QUESTION,
+        items=[
+            RatingItemOut(
+                item_id=item.public_id,
+                position=item.position,
+                scene=item.scene.definition,
+                placements=[Placement(object=o, x=x, y=y, yaw=yaw) for o, (x, y, yaw) in item.poses.items()],
+                rating=item.rating,
+            )
+            for item in items
+        ],
+    )
+
+
+def rate(session: Session, rater: m.Rater, item_id: str, body: RatingIn) -> RatingOut:
+    """Idempotent by seq, like autosaves: a replayed or late rating never overwrites a newer one."""
+    if rater.state == "finished":
+        raise crud.Conflict("these ratings have already been submitted")
+    item = session.scalar(
+        select(m.RatingItem).where(m.RatingItem.public_id == item_id, m.RatingItem.rater_id == rater.id).with_for_update()
+    )
+    if item is None:
+        raise crud.NotFound(f"no item {item_id!r} for this rater")
+    if body.seq <= item.seq:
+        return RatingOut(item_id=item_id, seq=item.seq, rating=item.rating, applied=False)
+    session.execute(
+        update(m.RatingItem).where(m.RatingItem.id == item.id).values(rating=body.rating, seq=body.seq, updated_at=m.utcnow())
+    )
+    return RatingOut(item_id=item_id, seq=body.seq, rating=body.rating, applied=True)
+
+
+def submit(session: Session, rater: m.Rater) -> None:
+    unrated = session.scalars(
+        select(m.RatingItem.position).where(m.RatingItem.rater_id == rater.id, m.RatingItem.rating.is_(None))
+    ).all()
+    if unrated:
+        raise crud.Conflict(f"{len(unrated)} arrangement(s) not yet rated (positions {', '.join(str(p + 1) for p in unrated)})")
+    if rater.state != "finished":
+        rater.state, rater.finished_at = "finished", m.utcnow()
+        session.flush()
+
+
+# --- results ---------------------------------------------------------------------------------
+
+
+def get_round(session: Session, name: str) -> m.RatingRound:
+    round_ = session.scalar(select(m.RatingRound).where(m.RatingRound.name == name))
+    if round_ is None:
+        raise crud.NotFound(f"no rating round named {name!r}")
+    return round_
+
+
+def _rows(session: Session, round_: m.RatingRound) -> list[tuple[m.Rater, m.RatingItem]]:
+    return list(
+        session.execute(
+            select(m.Rater, m.RatingItem)
+            .join(m.RatingItem, m.RatingItem.rater_id == m.Rater.id)
+            .where(m.Rater.round_id == round_.id)
+            .order_by(m.Rater.id, m.RatingItem.position)
+        ).tuples()
+    )
+
+
+def results(session: Session, round_: m.RatingRound) -> RatingResults:
+    """Mean and sd of the ratings per experiment x scene x method (the paper's Tables 1, 3, 4), and
+    the share of raters who rated NeatNet above Pose-Graph on known scenes."""
+    rows = _rows(session, round_)
+    groups: dict[tuple[str, str, str], list[float]] = defaultdict(list)
+    per_rater: dict[int, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for rater, item in rows:
+        if item.rating is None:
+            continue
+        groups[(item.experiment, item.scene.scene_id, item.method)].append(item.rating)
+        if item.experiment == "known-scene":
+            per_rater[rater.id][item.method].append(item.rating)
+    cells = [
+        RatingCell(experiment=e, scene=s, method=meth, n=len(v), mean=statistics.fmean(v),
+                   sd=statistics.stdev(v) if len(v) > 1 else 0.0)  # fmt: skip
+        for (e, s, meth), v in sorted(groups.items())
+    ]
+    pairs = [r for r in per_rater.values() if r.get("NeatNet") and r.get("Pose-Graph")]
+    share = (
+        sum(statistics.fmean(r["NeatNet"]) > statistics.fmean(r["Pose-Graph"]) for r in pairs) / len(pairs) if pairs else None
+    )
+    raters = {rater.id: rater for rater, _ in rows}
+    return RatingResults(
+        round=round_.name, raters=len(raters), raters_finished=sum(r.state == "finished" for r in raters.values()),
+        cells=cells, neatnet_above_pose_graph=share,
+    )  # fmt: skip
+
+
+def ratings_csv(session: Session, round_: m.RatingRound) -> str:
+    import csv
+    import io
+
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(["round", "rater_id", "participant_id", "position", "experiment", "scene", "method", "rating"])
+    for rater, item in _rows(session, round_):
+        participant = session.get(m.Participant, rater.participant_id) if rater.participant_id else None
+        writer.writerow([round_.name, rater.public_id, participant.public_id if participant else "", item.position,
+                         item.experiment, item.scene.scene_id, item.method, "" if item.rating is None else item.rating])  # fmt: skip
+    return out.getvalue()
