@@ -166,3 +166,70 @@ def mouse_drag(page, start: np.ndarray, end: np.ndarray, steps: int = 15) -> Non
         page.mouse.move(float(point[0]), float(point[1]))
         page.wait_for_timeout(30)  # pacing of a human drag, not a wait for a condition
     page.mouse.up()
+
+
+# --- a participant's gestures ------------------------------------------------------------------
+
+
+def join_study(page, stack: Stack, study: str, external_id: str | None = None) -> str:  # noqa: ANN001
+    """Open the study link, consent, read the instructions, start; returns the participant id."""
+    page.goto(landing_url(stack, study, external_id))
+    page.get_by_role("button", name="I agree").click()
+    page.get_by_role("button", name="Start").click()
+    page.wait_for_url("**websocket=**")
+    participant_id = participant_id_in_page_after_handoff(stack, study, external_id)
+    return participant_id
+
+
+def participant_id_in_page_after_handoff(stack: Stack, study: str, external_id: str | None) -> str:
+    rows = [p for p in stack.participants(study) if p["external_id"] == external_id]
+    assert len(rows) == 1, rows
+    return rows[0]["participant_id"]
+
+
+def place_from_inventory(page, view, object_id: str) -> None:  # noqa: ANN001
+    label = view.scene.object(object_id).label
+    page.get_by_role("button", name=label, exact=True).click()
+    wait_until(lambda: object_id in view.arrangement.poses, what=f"{object_id} placed")
+
+
+def grab_point(view, object_id: str) -> np.ndarray:  # noqa: ANN001
+    """A point on the object's upper body, where a click hits the mesh."""
+    pose = view.arrangement.poses[object_id]
+    height = view.scene.object(object_id).size[2]
+    return np.array([pose.x, pose.y, height * 0.6])
+
+
+def drag_object(page, view, object_id: str, dx: float, dy: float) -> None:  # noqa: ANN001
+    """Grab the object itself and slide it by (dx, dy) metres on the surface."""
+    start = grab_point(view, object_id)
+    pixels = to_pixels(page, view, np.array([start, start + np.array([dx, dy, 0.0])]))
+    mouse_drag(page, pixels[0], pixels[1])
+
+
+def select_object(page, view, object_id: str) -> None:  # noqa: ANN001
+    pixel = to_pixels(page, view, grab_point(view, object_id)[None])[0]
+    page.mouse.click(float(pixel[0]), float(pixel[1]))
+    wait_until(lambda: view.selected == object_id, what=f"{object_id} selected")
+
+
+def yaw_ring_points(view, object_id: str, from_deg: float, to_deg: float, steps: int = 16) -> np.ndarray:  # noqa: ANN001
+    """World points along the gizmo's yaw ring (drei PivotControls: a quarter arc of radius
+    0.65 x scale from the local +x to +y axis, at the gizmo's height)."""
+    nodes = view.nodes[object_id]
+    pose = view.arrangement.poses[object_id]
+    radius = 0.65 * nodes.control.scale
+    angles = np.radians(np.linspace(from_deg, to_deg, steps)) + pose.yaw
+    return np.stack([pose.x + radius * np.cos(angles), pose.y + radius * np.sin(angles),
+                     np.full(steps, nodes.lift)], axis=1)
+
+
+def rotate_with_ring(page, view, object_id: str, degrees: float) -> None:  # noqa: ANN001
+    """Drag the yaw ring of the selected object along its arc by `degrees` (CCW positive)."""
+    points = to_pixels(page, view, yaw_ring_points(view, object_id, 45.0, 45.0 + degrees))
+    page.mouse.move(float(points[0][0]), float(points[0][1]))
+    page.mouse.down()
+    for point in points[1:]:
+        page.mouse.move(float(point[0]), float(point[1]))
+        page.wait_for_timeout(30)
+    page.mouse.up()

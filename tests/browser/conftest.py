@@ -1,0 +1,76 @@
+"""Fixtures of the browser tests: the REST API + viser UI in this process (one per session) and
+Debian's headless Chromium driven by Playwright (never a downloaded browser). Screenshots of every
+open page land in test-artifacts/ when a test fails."""
+
+from __future__ import annotations
+
+import re
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.browser.driver import CHROMIUM, VIEWPORT, Stack, launch_chromium
+
+ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
+
+
+@pytest.fixture(scope="session")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    running = Stack(tmp_path_factory.mktemp("browser-stack"))
+    yield running
+    running.stop()
+
+
+@pytest.fixture(scope="session")
+def browser() -> Iterator[object]:
+    if shutil.which(CHROMIUM) is None:
+        pytest.fail(f"Debian Chromium is required at {CHROMIUM} (make browser)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        chromium = launch_chromium(playwright)
+        yield chromium
+        chromium.close()
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):  # noqa: ANN201
+    report = yield
+    if report.when == "call":
+        item.stash[_FAILED] = report.failed
+    return report
+
+
+_FAILED = pytest.StashKey[bool]()
+
+
+@pytest.fixture
+def new_page(browser, request: pytest.FixtureRequest) -> Iterator[object]:  # noqa: ANN001
+    """Factory: a page in a fresh browser context (own localStorage, like another person)."""
+    contexts = []
+
+    def make():  # noqa: ANN202
+        context = browser.new_context(viewport=VIEWPORT)
+        context.set_default_timeout(45_000)
+        contexts.append(context)
+        return context.new_page()
+
+    yield make
+    if request.node.stash.get(_FAILED, False):
+        ARTIFACTS.mkdir(exist_ok=True)
+        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", request.node.nodeid)
+        for i, context in enumerate(contexts):
+            for j, page in enumerate(context.pages):
+                try:
+                    page.screenshot(path=str(ARTIFACTS / f"{name}-{i}-{j}.png"), timeout=15_000)
+                except Exception:  # noqa: BLE001 - a screenshot must never hide the real failure
+                    pass
+    for context in contexts:
+        context.close()
+
+
+@pytest.fixture
+def page(new_page):  # noqa: ANN001, ANN201
+    return new_page()

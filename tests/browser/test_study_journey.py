@@ -1,0 +1,131 @@
+"""A whole study as a participant does it, in headless Chromium with real mouse events; then the
+export holds exactly the poses the participant left (1 mm, 1 degree)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from playwright.sync_api import expect
+
+from tests.browser.driver import (
+    drag_object,
+    place_from_inventory,
+    rotate_with_ring,
+    select_object,
+    wait_for_scene,
+    wait_until,
+)
+
+pytestmark = pytest.mark.browser
+
+SCENES = ["abstract_2", "bathroom_shelf"]  # an abstract and a real scene, 8 objects each
+
+
+def saved_on_server(view) -> bool:  # noqa: ANN001
+    """The REST API holds exactly the arrangement the participant sees."""
+    stored = view.api.scene(view.scene.id)["arrangement"]["placements"]
+    return _same_placements(stored, view.arrangement.placements())
+
+
+def _same_placements(a: list[dict], b: list[dict]) -> bool:
+    by_object = {p["object"]: p for p in a}
+    for p in b:
+        q = by_object.get(p["object"], {"placed": False})
+        if bool(q.get("placed", True)) != p["placed"]:
+            return False
+        if p["placed"] and not (abs(q["x"] - p["x"]) < 1e-9 and abs(q["y"] - p["y"]) < 1e-9
+                                and abs(q["yaw"] - p["yaw"]) < 1e-9):
+            return False
+    return True
+
+
+def angle_difference(a: float, b: float) -> float:
+    return abs(math.atan2(math.sin(a - b), math.cos(a - b)))
+
+
+def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN001
+    study = stack.create_study("journey", SCENES, completion_code="TIDY-2026", consent_text="Consent for the journey study.")
+    page.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-journey")
+    expect(page.get_by_text("Consent for the journey study.")).to_be_visible()
+    page.get_by_role("button", name="I agree").click()
+    page.get_by_role("button", name="Start").click()
+    page.wait_for_url("**websocket=**")
+    (row,) = stack.participants(study)
+    participant_id = row["participant_id"]
+    final: dict[str, list[dict]] = {}
+
+    # --- scene 1: place everything, drag one object, rotate it with the ring -------------------
+    view = wait_for_scene(page, stack, participant_id, SCENES[0])
+    next_button = page.get_by_role("button", name="Next scene")
+    expect(next_button).to_be_disabled()
+    expect(page.get_by_text(f"Scene 1 of {len(SCENES)}")).to_be_visible()
+    for object_id in view.scene.object_ids:
+        place_from_inventory(page, view, object_id)
+    expect(next_button).to_be_enabled()
+
+    mover = view.scene.object_ids[0]
+    before = view.arrangement.poses[mover]
+    target = (0.35 - before.x, 0.25 - before.y)  # towards the empty far right of the table
+    drag_object(page, view, mover, *target)
+    wait_until(lambda: math.hypot(view.arrangement.poses[mover].x - 0.35, view.arrangement.poses[mover].y - 0.25) < 0.03,
+               what=f"{mover} dragged to (0.35, 0.25)")
+
+    select_object(page, view, mover)
+    yaw_before = view.arrangement.poses[mover].yaw
+    rotate_with_ring(page, view, mover, 60.0)
+    wait_until(lambda: angle_difference(view.arrangement.poses[mover].yaw, yaw_before + math.radians(60)) < math.radians(8),
+               what=f"{mover} turned by 60 degrees")
+    wait_until(lambda: saved_on_server(view), what="autosave of scene 1")
+    expect(page.get_by_text("All changes saved")).to_be_visible()
+    final[SCENES[0]] = view.arrangement.placements()
+    next_button.click()
+
+    # --- scene 2: place half, reload, find the same state, finish ------------------------------
+    view = wait_for_scene(page, stack, participant_id, SCENES[1])
+    expect(page.get_by_text(f"Scene 2 of {len(SCENES)}")).to_be_visible()
+    half = view.scene.object_ids[: len(view.scene.object_ids) // 2]
+    for object_id in half:
+        place_from_inventory(page, view, object_id)
+    drag_object(page, view, half[0], 0.0, 0.06)
+    wait_until(lambda: saved_on_server(view), what="autosave before the reload")
+    poses_before_reload = dict(view.arrangement.poses)
+
+    page.reload()
+    view = wait_for_scene(page, stack, participant_id, SCENES[1])
+    assert view.arrangement.poses == poses_before_reload  # same scene, same poses, no consent again
+    for object_id in half:
+        expect(page.get_by_role("button", name=view.scene.object(object_id).label, exact=True)).to_be_hidden()
+    finish = page.get_by_role("button", name="Finish")
+    expect(finish).to_be_disabled()
+    for object_id in view.scene.object_ids[len(half):]:
+        place_from_inventory(page, view, object_id)
+    moved = view.scene.object_ids[-1]
+    x0 = view.arrangement.poses[moved].x
+    drag_object(page, view, moved, -0.08 if x0 > 0 else 0.08, 0.0)
+    wait_until(lambda: abs(view.arrangement.poses[moved].x - x0) > 0.04, what=f"{moved} dragged after the reload")
+    wait_until(lambda: saved_on_server(view), what="autosave of scene 2")
+    final[SCENES[1]] = view.arrangement.placements()
+    finish.click()
+
+    expect(page.get_by_text("TIDY-2026")).to_be_visible()
+    expect(page.get_by_text("All your arrangements have been stored")).to_be_visible()
+
+    # --- the export holds exactly those poses ---------------------------------------------------
+    dataset = stack.export(study)
+    (participant,) = [p for p in dataset["participants"] if p["id"] == participant_id]
+    assert participant["state"] == "finished" and participant["external_id"] == "P-journey"
+    for arrangement in participant["arrangements"]:
+        assert arrangement["state"] == "submitted"
+        exported = {p["object"]: p for p in arrangement["placements"]}
+        for placement in final[arrangement["scene"]]:
+            got = exported[placement["object"]]
+            assert got["placed"] and placement["placed"]
+            assert abs(got["x"] - placement["x"]) <= 1e-3 and abs(got["y"] - placement["y"]) <= 1e-3
+            assert angle_difference(got["yaw"], placement["yaw"]) <= math.radians(1)
+    # The dragged and rotated object really moved in the export, not only in the browser.
+    first = {p["object"]: p for p in final[SCENES[0]]}[mover]
+    assert math.hypot(first["x"] - 0.35, first["y"] - 0.25) < 0.03
+    assert angle_difference(first["yaw"], yaw_before + math.radians(60)) < math.radians(8)
+    assert np.isfinite([p["x"] for p in final[SCENES[1]]]).all()
