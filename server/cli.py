@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 from pathlib import Path
 
 from pydantic import ValidationError
@@ -14,11 +15,16 @@ from server import crud
 from server import models as m
 from server.config import Settings, get_settings
 
+# fastapi.testclient (used by `simulate` and `ratings --simulate` to go through the API in-process)
+# warns about its transport on import; that is not the user's concern.
+warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testclient`")
+
 FEATURE_COMMANDS = (
     "sim_scenes.commands",
     "model.commands",
     "model.experiments.commands",
     "server.model_commands",
+    "server.rating_commands",
     "server.ui.commands",
 )
 PAPER_SCENES = ["abstract_1", "abstract_2", "dining", "office"]

@@ -1,0 +1,116 @@
+"""`tidysim ratings ...`: create a rating round (optionally answered by simulated raters), results."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from fastapi.testclient import TestClient
+
+from server import crud, ratings
+from server.config import get_settings
+from server.db import ensure_schema, session_scope
+from server.schemas import RatingRoundIn, RatingRoundOut
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("ratings", help="the blinded rating study")
+    sub = parser.add_subparsers(dest="ratings_command", required=True)
+
+    create = sub.add_parser("create", help="generate a rating round from a NeatNet version and test participants")
+    create.add_argument("--study", required=True)
+    create.add_argument("--name", required=True, help="round name")
+    create.add_argument("--version", type=int, help="NeatNet model version (default: the active one)")
+    create.add_argument("--participants", nargs="+", help="test participant ids (default: the model's test split)")
+    create.add_argument("--seed", type=int, default=0)
+    create.add_argument("--simulate", action="store_true", help="answer as simulated raters (proxy rating of the truth)")
+    create.add_argument("--truth", type=Path, help="ground-truth sidecar (default: <data_dir>/truth/<study>.json)")
+    create.set_defaults(func=cmd_create)
+
+    res = sub.add_parser("results", help="mean +- sd per method x scene, and NeatNet vs Pose-Graph")
+    res.add_argument("--name", required=True)
+    res.add_argument("--format", choices=["table", "json", "csv"], default="table")
+    res.set_defaults(func=cmd_results)
+
+
+def cmd_create(args: argparse.Namespace) -> int:
+    settings = get_settings()
+    ensure_schema(settings)
+    body = RatingRoundIn(name=args.name, model_version=args.version, participants=args.participants, seed=args.seed)
+    with session_scope(settings) as session:
+        out = ratings.create_round(session, crud.get_study(session, args.study), body)
+        crud.audit(session, "cli", "create_rating_round", f"{args.study}/{args.name}")
+    print(f"rating round {out.name!r}: {len(out.raters)} raters, {sum(r.items for r in out.raters)} arrangements")
+    if args.simulate:
+        truth = args.truth or settings.data_dir / "truth" / f"{args.study}.json"
+        simulate_raters(out, truth)
+        print(f"simulated raters answered with the proxy rating of {truth}")
+    else:
+        for rater in out.raters:
+            print(f"  participant {rater.participant_id}: rater token {rater.token}")
+    return 0
+
+
+def simulate_raters(round_out: RatingRoundOut, truth_path: Path, client: TestClient | None = None) -> None:
+    """Each simulated rater rates every arrangement by the documented proxy of its error against
+    their noise-free ideal, through the same rater API a browser uses."""
+    from model.experiments.data import GroundTruth
+    from model.methods.base import Pose
+    from sim_scenes.schema import Scene
+
+    if not truth_path.exists():
+        raise crud.NotFound(f"no ground-truth sidecar at {truth_path}: only simulated studies can be rated without people")
+    truth = GroundTruth.load(truth_path)
+    if client is None:
+        from server.main import create_app
+
+        client = TestClient(create_app(get_settings()))
+    for rater in round_out.raters:
+        headers = {"Authorization": f"Bearer {rater.token}"}
+        listing = client.get("/api/rater/items", headers=headers).json()
+        for item in listing["items"]:
+            scene = Scene.model_validate(item["scene"])
+            ideal = truth.ideal(rater.participant_id, scene)
+            if ideal is None:
+                raise crud.NotFound(f"participant {rater.participant_id} has no simulated truth")
+            errors = [100 * Pose(p["x"], p["y"]).distance(ideal[p["object"]]) for p in item["placements"] if p["object"] in ideal]
+            rating = round(truth.rating(sum(errors) / len(errors)), 2)
+            r = client.put(f"/api/rater/items/{item['item_id']}", json={"seq": 1, "rating": rating}, headers=headers)
+            r.raise_for_status()
+        client.post("/api/rater/submit", headers=headers).raise_for_status()
+
+
+def cmd_results(args: argparse.Namespace) -> int:
+    ensure_schema(get_settings())
+    with session_scope() as session:
+        round_ = ratings.get_round(session, args.name)
+        if args.format == "csv":
+            sys.stdout.write(ratings.ratings_csv(session, round_))
+            return 0
+        result = ratings.results(session, round_)
+    if args.format == "json":
+        print(json.dumps(result.model_dump(mode="json"), indent=1))
+        return 0
+    print(markdown_results(result))
+    return 0
+
+
+def markdown_results(result) -> str:  # noqa: ANN001
+    """One table per experiment: rows methods, columns scenes + average (as the paper's tables)."""
+    lines = [f"Rating round {result.round}: {result.raters_finished}/{result.raters} raters finished", ""]
+    for experiment in dict.fromkeys(c.experiment for c in result.cells):
+        cells = [c for c in result.cells if c.experiment == experiment]
+        scenes = list(dict.fromkeys(c.scene for c in cells))
+        lines += [f"### {experiment}", "", "| method | " + " | ".join(scenes) + " | average |",
+                  "|---" * (len(scenes) + 2) + "|"]  # fmt: skip
+        for method in dict.fromkeys(c.method for c in cells):
+            row = {c.scene: c for c in cells if c.method == method}
+            means = [row[s].mean for s in scenes if s in row]
+            text = [f"{row[s].mean:.2f} ± {row[s].sd:.2f}" if s in row else "---" for s in scenes]
+            lines.append(f"| {method} | " + " | ".join(text) + f" | {sum(means) / len(means):.2f} |")
+        lines.append("")
+    if result.neatnet_above_pose_graph is not None:
+        lines.append(f"Raters who rated NeatNet above Pose-Graph (known scenes): {100 * result.neatnet_above_pose_graph:.0f}%")
+    return "\n".join(lines)
