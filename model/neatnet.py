@@ -54,6 +54,10 @@ class NeatNetConfig:
     decoder_gat_dim: int = 32
     decoder_hidden: int = 32
     gat_heads: int = 1
+    # GAT with a residual (root) weight, as PyG GATConv(residual=True): h_i = GAT(x)_i + W_r x_i.
+    # Without it a fully connected GAT starts as a mean over the scene (uniform attention), every
+    # node gets the same features and training sits on long plateaus; see docs/model.md.
+    gat_residual: bool = True
     predict_yaw: bool = True  # extension named by the paper: also predict (sin, cos) of yaw
     # --- loss ---
     beta: float = 0.01  # 0.08 abstract, 0.01 real
@@ -173,17 +177,25 @@ class NeatNet(nn.Module):
         self.semantic = SemanticExtractor(c)
         # encoder E_phi
         self.enc_gat = DenseGATConv(c.semantic_dim + c.position_size, c.encoder_gat_dim, heads=c.gat_heads, concat=False)
+        self.enc_root = nn.Linear(c.semantic_dim + c.position_size, c.encoder_gat_dim, bias=False) if c.gat_residual else None
         self.enc_node = nn.Linear(c.encoder_gat_dim, c.graph_dim)
         self.extractor = nn.Sequential(
             nn.Linear(c.graph_dim, c.extractor_hidden), nn.LeakyReLU(0.2), nn.Linear(c.extractor_hidden, 2 * c.latent_dim)
         )
         # position predictor D_theta
         self.dec_gat = DenseGATConv(c.semantic_dim + c.latent_dim, c.decoder_gat_dim, heads=c.gat_heads, concat=False)
+        self.dec_root = nn.Linear(c.semantic_dim + c.latent_dim, c.decoder_gat_dim, bias=False) if c.gat_residual else None
         self.dec_node = nn.Sequential(
             nn.Linear(c.decoder_gat_dim, c.decoder_hidden), nn.LeakyReLU(0.2), nn.Linear(c.decoder_hidden, c.position_size)
         )
 
     # --- the VAE, in small pieces ------------------------------------------------------------
+
+    @staticmethod
+    def gat(layer: DenseGATConv, root: nn.Linear | None, x: Tensor, mask: Tensor) -> Tensor:
+        """GAT over each scene's fully connected graph of `mask`ed-in nodes: [S, N, F] -> [S, N, H]."""
+        h = layer(x, fully_connected(mask), add_loop=False)
+        return h if root is None else h + root(x)
 
     def node_semantics(self, objects: ObjectTable, node_object: Tensor) -> Tensor:
         """[S, N] object rows -> [S, N, Ds]; the extractor runs once per distinct object."""
@@ -192,7 +204,7 @@ class NeatNet(nn.Module):
     def encode(self, s: Tensor, pos: Tensor, visible: Tensor, scene_user: Tensor, num_users: int) -> tuple[Tensor, Tensor]:
         """s [S, N, Ds], pos [S, N, P], visible [S, N] -> mu, logvar [U, L]."""
         x = torch.cat([s, pos * visible.unsqueeze(2)], dim=2)  # [S, N, Ds+P]; hidden positions zeroed
-        h = F.elu(self.enc_gat(x, fully_connected(visible), add_loop=False))  # [S, N, Hg]
+        h = F.elu(self.gat(self.enc_gat, self.enc_root, x, visible))  # [S, N, He]
         h = self.enc_node(h) * visible.unsqueeze(2)  # [S, N, G], invisible nodes contribute nothing
         graph = h.sum(dim=1)  # [S, G] global add pool per scene
         seen = visible.any(dim=1).to(graph.dtype)  # [S] scene has at least one visible node
@@ -210,7 +222,7 @@ class NeatNet(nn.Module):
     def decode(self, s: Tensor, present: Tensor, u_scene: Tensor) -> Tensor:
         """s [S, N, Ds], present [S, N], u_scene [S, L] -> predicted positions [S, N, P]."""
         x = torch.cat([s, u_scene.unsqueeze(1).expand(-1, s.shape[1], -1)], dim=2)  # [S, N, Ds+L]
-        h = F.elu(self.dec_gat(x, fully_connected(present), add_loop=False))  # [S, N, Hd]
+        h = F.elu(self.gat(self.dec_gat, self.dec_root, x, present))  # [S, N, Hd]
         return self.dec_node(h)  # [S, N, P]
 
     @staticmethod

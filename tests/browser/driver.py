@@ -91,6 +91,15 @@ class Stack:
             return views[-1] if views else None
         return wait_until(find, what=f"a live view of participant {participant_id}")
 
+    def restart_ui(self) -> None:
+        """Stop the viser app and start a new one on the same port (a server restart)."""
+        from server.ui import start_ui
+
+        port = self.ui.get_port()
+        self.ui.stop()
+        self.ui = start_ui(self.settings.model_copy(update={"ui_port": port}), self.api_url)
+        assert self.ui.get_port() == port, "the UI port was not free again"
+
     def stop(self) -> None:
         self.http.close()
         self.ui.stop()
@@ -233,3 +242,15 @@ def rotate_with_ring(page, view, object_id: str, degrees: float) -> None:  # noq
         page.mouse.move(float(point[0]), float(point[1]))
         page.wait_for_timeout(30)
     page.mouse.up()
+
+
+def saved_on_server(view) -> bool:  # noqa: ANN001
+    """The REST API holds exactly the arrangement the participant sees."""
+    stored = {p["object"]: p for p in view.api.scene(view.scene.id)["arrangement"]["placements"]}
+    for p in view.arrangement.placements():
+        q = stored.get(p["object"], {"placed": False})
+        if bool(q.get("placed", True)) != p["placed"]:
+            return False
+        if p["placed"] and max(abs(q["x"] - p["x"]), abs(q["y"] - p["y"]), abs(q["yaw"] - p["yaw"])) > 1e-9:
+            return False
+    return True

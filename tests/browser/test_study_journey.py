@@ -13,6 +13,7 @@ from tests.browser.driver import (
     drag_object,
     place_from_inventory,
     rotate_with_ring,
+    saved_on_server,
     select_object,
     wait_for_scene,
     wait_until,
@@ -21,24 +22,6 @@ from tests.browser.driver import (
 pytestmark = pytest.mark.browser
 
 SCENES = ["abstract_2", "bathroom_shelf"]  # an abstract and a real scene, 8 objects each
-
-
-def saved_on_server(view) -> bool:  # noqa: ANN001
-    """The REST API holds exactly the arrangement the participant sees."""
-    stored = view.api.scene(view.scene.id)["arrangement"]["placements"]
-    return _same_placements(stored, view.arrangement.placements())
-
-
-def _same_placements(a: list[dict], b: list[dict]) -> bool:
-    by_object = {p["object"]: p for p in a}
-    for p in b:
-        q = by_object.get(p["object"], {"placed": False})
-        if bool(q.get("placed", True)) != p["placed"]:
-            return False
-        if p["placed"] and not (abs(q["x"] - p["x"]) < 1e-9 and abs(q["y"] - p["y"]) < 1e-9
-                                and abs(q["yaw"] - p["yaw"]) < 1e-9):
-            return False
-    return True
 
 
 def angle_difference(a: float, b: float) -> float:

@@ -1,0 +1,139 @@
+"""Study links and sessions in the browser: consent declined, bad links, two participants at
+once, coming back later, the API going away, the 3D server restarting."""
+
+from __future__ import annotations
+
+import httpx
+import pytest
+from playwright.sync_api import expect
+
+from tests.browser.driver import (
+    drag_object,
+    join_study,
+    place_from_inventory,
+    saved_on_server,
+    wait_for_scene,
+    wait_until,
+)
+
+pytestmark = pytest.mark.browser
+
+
+def test_declining_consent_stores_nothing(stack, page) -> None:  # noqa: ANN001
+    study = stack.create_study("declined", ["abstract_1"], consent_text="Please read this consent text.")
+    page.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-decline")
+    expect(page.get_by_text("Please read this consent text.")).to_be_visible()
+    page.get_by_role("button", name="I do not agree").click()
+    expect(page.get_by_text("Nothing about you has been stored")).to_be_visible()
+    assert stack.participants(study) == []
+    assert page.evaluate("() => Object.keys(localStorage)") == []
+
+
+def test_bad_and_closed_links_give_clear_pages(stack, page) -> None:  # noqa: ANN001
+    response = page.goto(f"{stack.api_url}/study/no-such-study")
+    assert response.status == 404
+    expect(page.get_by_role("heading", name="Study link not valid")).to_be_visible()
+    assert "Traceback" not in page.content()
+
+    closed = stack.create_study("closed-study", ["abstract_1"], status="closed")
+    response = page.goto(f"{stack.api_url}/study/{closed}")
+    assert response.status == 410
+    expect(page.get_by_role("heading", name="Study closed")).to_be_visible()
+
+    # The 3D app opened without a study link (or with a used-up ticket) says what to do.
+    page.goto(f"{stack.ui.url}/?websocket=ws://127.0.0.1:{stack.ui.get_port()}/%3Fhandoff%3Dx.expired")
+    expect(page.get_by_text("Please open your study link")).to_be_visible(timeout=60_000)
+
+
+def test_two_participants_do_not_see_each_other(stack, new_page) -> None:  # noqa: ANN001
+    study = stack.create_study("pair", ["dining"])
+    alice_page, bob_page = new_page(), new_page()
+    alice = join_study(alice_page, stack, study, "P-alice")
+    alice_view = wait_for_scene(alice_page, stack, alice, "dining")
+    bob = join_study(bob_page, stack, study, "P-bob")
+    bob_view = wait_for_scene(bob_page, stack, bob, "dining")
+    assert alice != bob and alice_view.client.client_id != bob_view.client.client_id
+
+    plate = alice_view.scene.object("plate").label
+    place_from_inventory(alice_page, alice_view, "plate")
+    expect(alice_page.get_by_role("button", name=plate, exact=True)).to_be_hidden()
+    # Bob still has the plate in his inventory and nothing on his table.
+    expect(bob_page.get_by_role("button", name=plate, exact=True)).to_be_visible()
+    assert bob_view.arrangement.poses == {}
+    place_from_inventory(bob_page, bob_view, "fork")
+    assert set(alice_view.arrangement.poses) == {"plate"} and set(bob_view.arrangement.poses) == {"fork"}
+    wait_until(lambda: _stored_objects(alice_view) == {"plate"} and _stored_objects(bob_view) == {"fork"},
+               what="each participant's own draft stored")
+
+
+def _stored_objects(view) -> set[str]:  # noqa: ANN001
+    placements = view.api.scene(view.scene.id)["arrangement"]["placements"]
+    return {p["object"] for p in placements if p["placed"]}
+
+
+def test_study_link_again_resumes_without_second_consent(stack, new_page) -> None:  # noqa: ANN001
+    study = stack.create_study("comeback", ["abstract_1", "dining"])
+    first = new_page()
+    participant = join_study(first, stack, study, "P-back")
+    view = wait_for_scene(first, stack, participant, "abstract_1")
+    place_from_inventory(first, view, view.scene.object_ids[0])
+    wait_until(lambda: _stored_objects(view) == {view.scene.object_ids[0]}, what="draft stored")
+    poses = dict(view.arrangement.poses)
+    context = first.context
+    first.close()  # the participant closes the tab ...
+
+    again = context.new_page()  # ... and opens the study link later in the same browser
+    again.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-back")
+    again.wait_for_url("**websocket=**")  # straight to the scene: no consent page
+    view = wait_for_scene(again, stack, participant, "abstract_1")
+    assert view.arrangement.poses == poses
+    assert len(stack.participants(study)) == 1
+
+
+class _Switchable(httpx.BaseTransport):
+    """An HTTP transport that answers 503 while `down` is set, like a restarting API."""
+
+    def __init__(self) -> None:
+        self.inner = httpx.HTTPTransport()
+        self.down = False
+
+    def handle_request(self, request: httpx.Request) -> httpx.Response:
+        if self.down:
+            return httpx.Response(503, json={"detail": "the database is unavailable"})
+        return self.inner.handle_request(request)
+
+
+def test_api_outage_shows_reconnecting_and_loses_nothing(stack, page) -> None:  # noqa: ANN001
+    study = stack.create_study("outage", ["abstract_1"])
+    transport = _Switchable()
+    original = stack.study_ui.http
+    stack.study_ui.http = httpx.Client(base_url=stack.api_url, transport=transport)
+    try:
+        participant = join_study(page, stack, study, "P-outage")
+        view = wait_for_scene(page, stack, participant, "abstract_1")
+        ids = view.scene.object_ids
+        transport.down = True
+        place_from_inventory(page, view, ids[0])
+        place_from_inventory(page, view, ids[1])
+        expect(page.get_by_text("reconnecting").first).to_be_visible()
+        transport.down = False
+        expect(page.get_by_text("All changes saved")).to_be_visible()
+        wait_until(lambda: _stored_objects(view) == {ids[0], ids[1]}, what="the changes made during the outage")
+    finally:
+        stack.study_ui.http = original
+
+
+def test_ui_server_restart_resumes_the_same_scene(stack, page) -> None:  # noqa: ANN001
+    study = stack.create_study("restart", ["abstract_1"])
+    participant = join_study(page, stack, study, "P-restart")
+    view = wait_for_scene(page, stack, participant, "abstract_1")
+    for object_id in view.scene.object_ids[:3]:
+        place_from_inventory(page, view, object_id)
+    drag_object(page, view, view.scene.object_ids[0], 0.05, 0.05)
+    wait_until(lambda: _stored_objects(view) == set(view.scene.object_ids[:3]), what="drafts stored")
+    wait_until(lambda: saved_on_server(view), what="the last drag stored")
+    poses = dict(view.arrangement.poses)
+
+    stack.restart_ui()  # the browser's websocket drops; viser's client reconnects by itself
+    view = wait_for_scene(page, stack, participant, "abstract_1", timeout=60)
+    assert view.arrangement.poses == poses
