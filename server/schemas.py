@@ -100,13 +100,16 @@ class StudyIn(_In):
 
 
 class StudyPatch(_In):
-    title: Annotated[str, Field(max_length=200)] | None = None
-    scenes: Annotated[list[SceneId], Field(min_length=1, max_length=20)] | None = None
-    consent_text: Annotated[str, Field(max_length=20000)] | None = None
-    instructions: Annotated[str, Field(max_length=20000)] | None = None
+    """Only the fields sent change. Fields the study cannot be without take no null (a 422, not a
+    half-cleared study); completion code and redirect URL may be cleared with null."""
+
+    title: Annotated[str, Field(max_length=200)] = None  # type: ignore[assignment]
+    scenes: Annotated[list[SceneId], Field(min_length=1, max_length=20)] = None  # type: ignore[assignment]
+    consent_text: Annotated[str, Field(max_length=20000)] = None  # type: ignore[assignment]
+    instructions: Annotated[str, Field(max_length=20000)] = None  # type: ignore[assignment]
     completion_code: Annotated[str, Field(max_length=100)] | None = None
     redirect_url: HttpUrl | None = None
-    status: Literal["open", "closed"] | None = None
+    status: Literal["open", "closed"] = None  # type: ignore[assignment]
 
 
 class StudyOut(BaseModel):

@@ -32,6 +32,15 @@ def test_create_list_update_study(client: TestClient, admin: dict, study: str) -
     assert locked.status_code == 409
 
 
+def test_patch_with_null_for_a_required_field_is_422_and_changes_nothing(client: TestClient, admin: dict, study: str) -> None:
+    r = client.patch(f"/api/studies/{study}", json={"status": None, "title": "Changed"}, headers=admin)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "status"]
+    after = client.get(f"/api/studies/{study}", headers=admin).json()
+    assert after["status"] == "open" and after["title"] != "Changed"
+    cleared = client.patch(f"/api/studies/{study}", json={"completion_code": None}, headers=admin)
+    assert cleared.status_code == 200 and cleared.json()["completion_code"] is None
+
+
 def test_bad_study_definitions(client: TestClient, admin: dict, study: str) -> None:
     dup = client.post("/api/studies", json={"name": study, "scenes": ["dining"]}, headers=admin)
     assert dup.status_code == 409
