@@ -15,7 +15,8 @@ from server.config import Settings
 from server.db import engine_for, upgrade
 
 POSTGRES_URL = os.environ.get("TIDYSIM_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
-TEMPLATE_DB = "tidysim_test_template"
+# One template per pytest process: several people run the suite at once against the same server.
+TEMPLATE_DB = f"tidysim_test_template_{os.getpid()}"
 
 
 def _admin_engine():  # noqa: ANN202
