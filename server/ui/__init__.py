@@ -47,6 +47,24 @@ def start_ui(settings: Settings, api_base_url: str) -> UiHandle:
 
     server = viser.ViserServer(host=settings.host, port=settings.ui_port, label="TidySim", verbose=False)
     study_ui = StudyUi(server, api_base_url=api_base_url, landing_base_url=settings.public_url or api_base_url)
+    _attach_optional_front_ends(study_ui)
     handle = UiHandle(server, study_ui)
     pages.remember_running_ui(handle.get_port())
     return handle
+
+
+def _attach_optional_front_ends(study_ui: object) -> None:
+    """Front ends that share the viser server: a module with `attach(study_ui)` (which calls
+    study_ui.add_client_handler) is attached when it is installed. Import errors inside an
+    installed module are real errors and propagate."""
+    from importlib import import_module
+    from importlib.util import find_spec
+
+    for module_name in OPTIONAL_FRONT_ENDS:
+        if find_spec(module_name) is not None:
+            module = import_module(module_name)
+            if hasattr(module, "attach"):
+                module.attach(study_ui)
+
+
+OPTIONAL_FRONT_ENDS = ("server.ui.rating",)

@@ -10,11 +10,13 @@ How a tab learns who it is (see docs/running-a-study.md, "Study links"):
 
 from __future__ import annotations
 
+import html
 import json
 import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import httpx
 import numpy as np
@@ -24,16 +26,9 @@ from server.ui import viser_compat
 from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi
 from server.ui.geometry import Pose, ray_plane_z, translation_limits, wxyz_to_yaw, yaw_to_wxyz
 from server.ui.handoff import HANDOFFS, HandoffStore
-from server.ui.look import (
-    FLOOR_COLOUR,
-    OVERLAP_COLOUR,
-    SELECTION_COLOUR,
-    contact_shadow,
-    framing_camera,
-    object_glb,
-    surface_glb,
-)
+from server.ui.look import OVERLAP_COLOUR, SELECTION_COLOUR, footprint_marker, surface_word
 from server.ui.session import Arrangement, Autosaver, SaveStatus
+from server.ui.stage import OBJECTS_ROOT, add_object, add_room, frame_camera
 from sim_scenes.schema import Scene
 
 SESSION_KEY = "tidysim-session"  # localStorage key (viser shows it as viser-user:tidysim-session)
@@ -63,11 +58,21 @@ class ObjectNodes:
 
     control: viser.TransformControlsHandle
     mesh: viser.GlbHandle
-    overlap: viser.BoxHandle
-    selection: viser.BoxHandle
+    overlap: viser.ImageHandle
+    selection: viser.ImageHandle
     lift: float
     grab_offset: np.ndarray | None = None
     grab_height: float = 0.0
+
+
+class ClientHandler(Protocol):
+    """A front end sharing this viser server (see StudyUi.add_client_handler)."""
+
+    def claims(self, client: viser.ClientHandle) -> bool:
+        """Called when a tab connects (on viser's thread pool): True = this handler drives it."""
+
+    def disconnected(self, client: viser.ClientHandle) -> None:
+        """A tab this handler claimed has gone (closed, reloaded, network lost)."""
 
 
 class StudyUi:
@@ -86,17 +91,35 @@ class StudyUi:
         self._lock = threading.Lock()
         self.views: dict[int, ParticipantView] = {}
         self._by_participant: dict[str, ParticipantView] = {}
+        self.client_handlers: list[ClientHandler] = []
+        self._handled: dict[int, ClientHandler] = {}
         server.gui.configure_theme(brand_color=BRAND, show_logo=False, show_share_button=False)
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
 
+    def add_client_handler(self, handler: ClientHandler) -> None:
+        """Let another front end (e.g. server/ui/rating.py) take over the tabs it recognises
+        (typically by its own websocket query parameter, see viser_compat.websocket_query_param);
+        every other tab is a participant's."""
+        self.client_handlers.append(handler)
+
     def _on_connect(self, client: viser.ClientHandle) -> None:
+        for handler in self.client_handlers:
+            if handler.claims(client):
+                with self._lock:
+                    self._handled[client.client_id] = handler
+                return
         view = ParticipantView(self, client)
         with self._lock:
             self.views[client.client_id] = view
         view.start()
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            handler = self._handled.pop(client.client_id, None)
+        if handler is not None:
+            handler.disconnected(client)
+            return
         with self._lock:
             view = self.views.pop(client.client_id, None)
             if view is not None and view.participant_id and self._by_participant.get(view.participant_id) is view:
@@ -277,58 +300,37 @@ class ParticipantView:
 
     def _build_scene(self) -> None:
         assert self.scene is not None and self.arrangement is not None
-        scene, s = self.client.scene, self.scene.surface
+        scene = self.client.scene
         scene.reset()
-        scene.set_up_direction("+z")
-        self._add_lights(scene)
-        floor_z = -s.height
-        scene.add_box("/floor", color=FLOOR_COLOUR, dimensions=(40.0, 40.0, 0.02),
-                      position=(0.0, 0.0, floor_z - 0.01), cast_shadow=False, receive_shadow=False)
-        scene.add_image("/floor-shadow", contact_shadow(), s.width * 1.25, s.depth * 1.25,
-                        position=(0.0, 0.0, floor_z + 0.001), cast_shadow=False, receive_shadow=False)
-        scene.add_glb("/surface", surface_glb(self.scene), cast_shadow=False, receive_shadow=False)
+        add_room(scene, self.scene)
         self.nodes = {}
         for obj in self.scene.objects:
             self.nodes[obj.id] = self._add_object(obj.id)
             self._show_pose(obj.id)
         self._refresh_overlaps()
 
-    def _add_lights(self, scene: viser.SceneApi) -> None:
-        """Sky light plus a key light from the front left. Shadows are soft contact shadows (see
-        look.contact_shadow): shadow maps and environment maps cost seconds per frame in software
-        WebGL, which many participants' laptops fall back to."""
-        scene.configure_default_lights(enabled=False, cast_shadow=False)
-        scene.configure_environment_map(None)
-        scene.add_light_hemisphere("/sky", sky_color=(255, 252, 244), ground_color=(96, 86, 76), intensity=1.5,
-                                   wxyz=(0.7071068, 0.7071068, 0.0, 0.0))
-        scene.add_light_directional("/key", intensity=1.7, position=(-0.9, -1.4, 2.6), cast_shadow=False)
-        scene.add_light_directional("/rim", intensity=0.5, position=(1.2, 1.5, 1.5), cast_shadow=False)
-
     def _add_object(self, object_id: str) -> ObjectNodes:
+        """The gizmo frame sits just above the object's top (so the mesh does not hide its
+        handles); the mesh, its shadow and the overlap / selection markers hang below it."""
         assert self.scene is not None
         obj = self.scene.object(object_id)
         lift = obj.size[2] + GIZMO_LIFT
         gizmo_scale = max(0.12, min(0.3, 1.2 * max(obj.size[0], obj.size[1])))
         scene = self.client.scene
+        name = f"{OBJECTS_ROOT}/{object_id}"
         control = scene.add_transform_controls(
-            f"/objects/{object_id}", scale=gizmo_scale, active_axes=(True, True, False),
+            name, scale=gizmo_scale, active_axes=(True, True, False),
             disable_axes=True, disable_sliders=True, disable_rotations=True, depth_test=False,
             visible=False,
         )
-        mesh = scene.add_glb(f"/objects/{object_id}/mesh", object_glb(self.scene, object_id),
-                             position=(0.0, 0.0, -lift), cast_shadow=False, receive_shadow=False)
-        footprint = (obj.size[0] + 0.01, obj.size[1] + 0.01, 0.003)
-        scene.add_image(f"/objects/{object_id}/shadow", contact_shadow(), obj.size[0] * 1.3 + 0.02,
-                        obj.size[1] * 1.3 + 0.02, position=(0.0, 0.0, -lift + 0.0008),
-                        cast_shadow=False, receive_shadow=False)
-        footprint = (obj.size[0] + 0.012, obj.size[1] + 0.012, 0.002)
-        overlap = scene.add_box(f"/objects/{object_id}/overlap", color=OVERLAP_COLOUR, dimensions=footprint,
-                                opacity=0.8, position=(0.0, 0.0, -lift + 0.0025), visible=False,
-                                cast_shadow=False, receive_shadow=False)
-        selection = scene.add_box(f"/objects/{object_id}/selected", color=SELECTION_COLOUR,
-                                  dimensions=(obj.size[0] + 0.03, obj.size[1] + 0.03, 0.002), opacity=0.55,
-                                  position=(0.0, 0.0, -lift + 0.0015), visible=False,
+        mesh = add_object(scene, name, self.scene, object_id, z_offset=-lift)
+        marker_w, marker_d = obj.size[0] + 0.04, obj.size[1] + 0.04
+        overlap = scene.add_image(f"{name}/overlap", footprint_marker(OVERLAP_COLOUR, 0.35), marker_w, marker_d,
+                                  format="png", position=(0.0, 0.0, -lift + 0.0025), visible=False,
                                   cast_shadow=False, receive_shadow=False)
+        selection = scene.add_image(f"{name}/selected", footprint_marker(SELECTION_COLOUR, 0.12), marker_w,
+                                    marker_d, format="png", position=(0.0, 0.0, -lift + 0.0015), visible=False,
+                                    cast_shadow=False, receive_shadow=False)
         nodes = ObjectNodes(control, mesh, overlap, selection, lift)
         control.on_update(lambda event, oid=object_id: self._on_gizmo(oid, event))
         mesh.on_click(lambda event, oid=object_id: self.select(oid))
@@ -482,7 +484,7 @@ class ParticipantView:
         )
         self.gui = g
         for obj in self.scene.objects:
-            button = gui.add_button(obj.label, icon=viser.Icon.PLUS, hint=f"Put the {obj.label} on the table")
+            button = gui.add_button(obj.label, icon=viser.Icon.PLUS, hint=f"Put the {obj.label.lower()} on the {surface_word(self.scene)}")
             button.on_click(lambda _event, oid=obj.id: self.place(oid))
             g.inventory_buttons[obj.id] = button
         g.selected_note = gui.add_markdown("")
@@ -513,13 +515,14 @@ class ParticipantView:
         if self.gui is None or self.arrangement is None:
             return
         inventory = set(self.arrangement.inventory)
+        word = surface_word(self.arrangement.scene)
         for oid, button in self.gui.inventory_buttons.items():
             show = oid in inventory
             if button.visible != show:
                 button.visible = show
         note = (
-            f"**Objects to place ({len(inventory)} left)** — click one to put it on the table:"
-            if inventory else "**All objects are on the table.** Arrange them as you like, then continue."
+            f"**Objects to place ({len(inventory)} left)** — click one to put it on the {word}:"
+            if inventory else f"**All objects are on the {word}.** Arrange them as you like, then continue."
         )
         if self.gui.inventory_note.content != note:
             self.gui.inventory_note.content = note
@@ -532,7 +535,7 @@ class ParticipantView:
         chosen = self.selected is not None
         self.gui.selected_note.content = (
             f"**Selected: {self.scene.object(self.selected).label}**" if chosen
-            else "<small>Click an object on the table to select it.</small>"
+            else f"<small>Click an object on the {surface_word(self.scene)} to select it.</small>"
         )
         for button in self.gui.selection_buttons:
             button.visible = chosen
@@ -554,17 +557,8 @@ class ParticipantView:
             self.reset_view()
 
     def reset_view(self) -> None:
-        if self.scene is None:
-            return
-        width, height = self.client.camera.image_width, self.client.camera.image_height
-        aspect = width / height if width and height else 16 / 9
-        position, look_at, fov = framing_camera(self.scene, aspect)
-        self._framed = (aspect, position)
-        with self.client.atomic():
-            self.client.camera.up_direction = (0.0, 0.0, 1.0)
-            self.client.camera.fov = fov
-            self.client.camera.position = tuple(position)
-            self.client.camera.look_at = tuple(look_at)
+        if self.scene is not None:
+            self._framed = frame_camera(self.client, self.scene)
 
     # --- next scene, finish ---------------------------------------------------------------------
 
@@ -594,14 +588,11 @@ class ParticipantView:
             self.client.scene.reset()
             self.client.gui.reset()
             self.client.gui.add_markdown("**Thank you — all your arrangements are stored.**")
-        lines = ["All your arrangements have been stored. Thank you for taking part!"]
-        if answer.get("completion_code"):
-            lines.append(f"Your completion code:\n\n## `{answer['completion_code']}`")
-        if answer.get("redirect_url"):
-            lines.append(f"[Continue]({answer['redirect_url']}) to confirm your participation.")
-        if not answer.get("completion_code") and not answer.get("redirect_url"):
-            lines.append("You can close this tab now.")
-        self.show_message("Finished", "\n\n".join(lines), closable=False)
+            if self._modal is not None:
+                self._modal.close()
+            self._modal = self.client.gui.add_modal("Finished — thank you!")
+            with self._modal:
+                self.client.gui.add_html(finish_html(answer.get("completion_code"), answer.get("redirect_url")))
 
     def _finish_rejected(self, error: ApiRejected) -> None:
         if error.status == 401:
@@ -629,11 +620,24 @@ class ParticipantView:
             self.autosaver.stop()
 
 
-def _look_down_wxyz(azimuth: float, elevation: float) -> tuple[float, float, float, float]:
-    """Orientation of a directional light (which shines along its local -z) coming from the given
-    azimuth (about +z, from +x) and elevation above the horizon."""
-    # Rotate -z (straight down) towards the horizon by (90° - elevation) about an axis in the plane.
-    tilt = math.pi / 2 - elevation
-    axis = np.array([-math.sin(azimuth), math.cos(azimuth), 0.0])
-    half = tilt / 2
-    return (math.cos(half), *(axis * math.sin(half)))
+def finish_html(completion_code: str | None, redirect_url: str | None) -> str:
+    """The finish message, shown only after the server confirmed that everything is stored."""
+    parts = ['<div style="font-size:1rem;line-height:1.5">',
+             "<p>All your arrangements have been stored. Thank you for taking part!</p>"]
+    if completion_code:
+        parts.append(
+            '<p>Your completion code:</p><p><span id="completion-code" style="display:inline-block;'
+            "font:600 1.7rem ui-monospace,Menlo,Consolas,monospace;letter-spacing:.08em;padding:10px 18px;"
+            'border:1px dashed #2e7d60;border-radius:10px;background:#eef4f1;user-select:all">'
+            f"{html.escape(completion_code)}</span></p>"
+        )
+    if redirect_url and redirect_url.startswith(("https://", "http://")):
+        parts.append(
+            f'<p><a href="{html.escape(redirect_url, quote=True)}" style="display:inline-block;padding:10px 20px;'
+            'border-radius:10px;background:#2e7d60;color:#fff;font-weight:600;text-decoration:none">'
+            "Continue to confirm your participation</a></p>"
+        )
+    if not completion_code and not redirect_url:
+        parts.append("<p>You can close this tab now.</p>")
+    return "".join(parts) + "</div>"
+

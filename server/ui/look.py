@@ -15,9 +15,11 @@ import trimesh
 
 from sim_scenes.schema import Scene, SceneObject, hex_to_rgb
 
-FLOOR_COLOUR = (214, 209, 200)
+FLOOR_COLOUR = (166, 156, 145)  # darker than every bundled table top, so the table stands out
+WALL_COLOUR = (236, 238, 235)
 OVERLAP_COLOUR = (225, 45, 45)
 SELECTION_COLOUR = (40, 120, 255)
+SKY_TOP, SKY_BOTTOM = (233, 238, 242), (206, 200, 192)  # background gradient behind the room
 
 _glb_lock = threading.Lock()
 
@@ -129,18 +131,71 @@ def surface_glb(scene: Scene) -> bytes:
         return _surface_glb_cached(scene.model_dump_json())
 
 
-@lru_cache(maxsize=1)
-def contact_shadow(resolution: int = 64) -> np.ndarray:
-    """RGBA image of a soft shadow blob (a rounded square fading out), laid flat under objects
-    and the table. Stretched to each footprint, it grounds objects visually at no render cost."""
+def _superellipse_distance(resolution: int) -> np.ndarray:
+    """0 at the centre, 1 at the edge midpoints of a rounded square filling the image."""
     u = np.linspace(-1.0, 1.0, resolution)
     grid_u, grid_v = np.meshgrid(u, u)
-    distance = (np.abs(grid_u) ** 4 + np.abs(grid_v) ** 4) ** 0.25
-    alpha = np.clip((1.0 - distance) / 0.45, 0.0, 1.0) ** 1.6 * 0.42
-    image = np.zeros((resolution, resolution, 4), dtype=np.uint8)
-    image[..., :3] = (40, 32, 26)
-    image[..., 3] = np.round(alpha * 255).astype(np.uint8)
+    return (np.abs(grid_u) ** 4 + np.abs(grid_v) ** 4) ** 0.25
+
+
+def _rgba_image(rgb: tuple[int, int, int], alpha: np.ndarray) -> np.ndarray:
+    image = np.zeros((*alpha.shape, 4), dtype=np.uint8)
+    image[..., :3] = rgb
+    image[..., 3] = np.round(np.clip(alpha, 0.0, 1.0) * 255).astype(np.uint8)
     return image
+
+
+@lru_cache(maxsize=4)
+def contact_shadow(strength: float = 0.42, resolution: int = 64) -> np.ndarray:
+    """RGBA image of a soft shadow blob (a rounded square fading out), laid flat under objects
+    and the table. Stretched to each footprint, it grounds objects visually at no render cost."""
+    distance = _superellipse_distance(resolution)
+    return _rgba_image((40, 32, 26), np.clip((1.0 - distance) / 0.45, 0.0, 1.0) ** 1.6 * strength)
+
+
+@lru_cache(maxsize=4)
+def footprint_marker(rgb: tuple[int, int, int], fill: float, resolution: int = 96) -> np.ndarray:
+    """RGBA image of a rounded outline (with an optional translucent fill) to lay under an
+    object: blue for the selected object, red for overlapping ones."""
+    distance = _superellipse_distance(resolution)
+    ring = np.clip(1.0 - np.abs(distance - 0.9) / 0.07, 0.0, 1.0)
+    inside = (distance < 0.9).astype(float) * fill
+    return _rgba_image(rgb, np.maximum(ring * 0.95, inside))
+
+
+@lru_cache(maxsize=8)
+def wall_tiles(size: float, shelf_z: float, shelf_width: float, tile: float = 0.15,
+               pixels_per_metre: int = 256) -> np.ndarray:
+    """RGB image of a square wall (`size` metres) of tiles with grout lines and the shelf's soft
+    shadow baked in just below the shelf (at `shelf_z` metres above the wall's bottom edge).
+    Baked, because a separate translucent shadow plane in front of the wall hides the wall."""
+    resolution = int(size * pixels_per_metre)
+    metres = (np.arange(resolution) + 0.5) / pixels_per_metre
+    image = np.empty((resolution, resolution, 3), dtype=float)
+    image[...] = WALL_COLOUR
+    grout = (metres % tile) < 2.0 / pixels_per_metre
+    image[grout, :] = (224, 227, 225)
+    image[:, grout] = (224, 227, 225)
+    height_above_floor = metres[:, None]  # upright as stage.add_room stands it: row 0 at the floor
+    below_shelf = shelf_z - height_above_floor
+    vertical = np.where(below_shelf > 0, np.exp(-below_shelf / 0.06), 0.0)
+    horizontal = np.clip((shelf_width / 2 + 0.05 - np.abs(metres[None, :] - size / 2)) / 0.08, 0.0, 1.0)
+    image *= 1.0 - 0.22 * (vertical * horizontal)[..., None]
+    return image.round().astype(np.uint8)
+
+
+@lru_cache(maxsize=1)
+def sky_gradient(height: int = 256) -> np.ndarray:
+    """RGB image of a vertical gradient (light at the top), the background behind the room."""
+    t = np.linspace(0.0, 1.0, height)[:, None, None]
+    column = (1 - t) * np.array(SKY_TOP) + t * np.array(SKY_BOTTOM)
+    return np.repeat(column, 4, axis=1).astype(np.uint8)
+
+
+def surface_word(scene: Scene) -> str:
+    """What participants call the surface in the panel texts: shelf, desk or table."""
+    words = f"{scene.id} {scene.title}".lower()
+    return next((word for word in ("shelf", "desk") if word in words), "table")
 
 
 def framing_camera(scene: Scene, aspect: float, margin: float = 0.88) -> tuple[np.ndarray, np.ndarray, float]:

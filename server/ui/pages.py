@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import html
 import json
+from importlib import import_module
+from importlib.util import find_spec
 from urllib.parse import quote, urlsplit
 
 from fastapi import APIRouter, HTTPException, Request, status
@@ -56,7 +58,7 @@ def viser_link(ui_base: str, study: str, ticket: str) -> str:
     return f"{ui_base}/?websocket={quote(websocket, safe='')}"
 
 
-def _page(title: str, body_html: str, config: dict | None = None, status_code: int = 200) -> HTMLResponse:
+def html_page(title: str, body_html: str, config: dict | None = None, status_code: int = 200) -> HTMLResponse:
     template = (STATIC_DIR / "study.html").read_text(encoding="utf-8")
     # JSON inside <script>: escape '<' so no text can close the script element.
     config_json = json.dumps(config or {}).replace("<", "\\u003c")
@@ -68,12 +70,12 @@ def _page(title: str, body_html: str, config: dict | None = None, status_code: i
     return HTMLResponse(page, status_code=status_code, headers={"Cache-Control": "no-store"})
 
 
-def _message_page(title: str, message: str, status_code: int) -> HTMLResponse:
+def message_page(title: str, message: str, status_code: int) -> HTMLResponse:
     body = (
         f'<section class="card"><h1>{html.escape(title)}</h1>'
         f"<p>{html.escape(message)}</p></section>"
     )
-    return _page(title, body, status_code=status_code)
+    return html_page(title, body, status_code=status_code)
 
 
 @router.get("/study/_assets/{name}")
@@ -88,14 +90,14 @@ def study_landing(study: str, session: SessionDep) -> HTMLResponse:
     try:
         row = crud.get_study(session, study)
     except crud.NotFound:
-        return _message_page(
+        return message_page(
             "Study link not valid",
             "This study link is not valid. Please check that you copied the whole link, "
             "or contact the researcher who sent it.",
             status.HTTP_404_NOT_FOUND,
         )
     if row.status != "open":
-        return _message_page(
+        return message_page(
             "Study closed",
             "This study is not taking part in new sessions any more. Thank you for your interest. "
             "Nothing about you has been stored.",
@@ -108,7 +110,7 @@ def study_landing(study: str, session: SessionDep) -> HTMLResponse:
         "instructions": row.instructions,
         "scenes": len(row.scene_links),
     }
-    return _page(row.title or row.name, '<main id="app" aria-live="polite"></main>', config)
+    return html_page(row.title or row.name, '<main id="app" aria-live="polite"></main>', config)
 
 
 @router.post("/study/{study}/handoff")
@@ -122,3 +124,20 @@ def study_handoff(
     ticket = HANDOFFS.issue(study, credentials.credentials)  # type: ignore[union-attr]
     base = ui_base_url(request, getattr(settings, "ui_public_url", None), settings.ui_port)
     return {"url": viser_link(base, study, ticket)}
+
+
+# Other front ends' pages (e.g. rating links) join this router: a module listed here that
+# defines `pages_router` (an APIRouter) is included when installed. They may reuse html_page /
+# message_page and viser_link from this module.
+OPTIONAL_PAGES = ("server.ui.rating",)
+
+
+def _include_optional_pages() -> None:
+    for module_name in OPTIONAL_PAGES:
+        if find_spec(module_name) is not None:
+            module = import_module(module_name)
+            if hasattr(module, "pages_router"):
+                router.include_router(module.pages_router)
+
+
+_include_optional_pages()

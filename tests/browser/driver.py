@@ -209,6 +209,49 @@ def grab_point(view, object_id: str) -> np.ndarray:  # noqa: ANN001
     return np.array([pose.x, pose.y, height * 0.6])
 
 
+def _box_corners(view, object_id: str) -> np.ndarray:  # noqa: ANN001
+    """The 8 corners of a placed object's (yaw-rotated) bounding box."""
+    pose = view.arrangement.poses[object_id]
+    sx, sy, sz = view.scene.object(object_id).size
+    c, s = np.cos(pose.yaw), np.sin(pose.yaw)
+    local = np.array([[x, y] for x in (-sx / 2, sx / 2) for y in (-sy / 2, sy / 2)])
+    xy = local @ np.array([[c, s], [-s, c]]) + np.array([pose.x, pose.y])
+    return np.array([[x, y, z] for x, y in xy for z in (0.0, sz)])
+
+
+def unobstructed(view, candidates: list[str]) -> str:  # noqa: ANN001
+    """The first candidate whose grab point is not hidden behind another placed object (seen
+    from the camera) nor under the selected object's gizmo, so a click lands on its own mesh."""
+    camera = np.asarray(view.client.camera.position, dtype=float)
+
+    def project(points: np.ndarray) -> np.ndarray:
+        cam = view.client.camera
+        return project_to_pixels(points, np.asarray(cam.wxyz), camera, float(cam.fov), cam.image_width,
+                                 cam.image_height)
+
+    def outline(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pixels = project(points)
+        return pixels.min(axis=0) - 6, pixels.max(axis=0) + 6
+
+    for object_id in candidates:
+        grab = grab_point(view, object_id)
+        pixel = project(grab[None])[0]
+        distance = np.linalg.norm(grab - camera)
+        blockers = [o for o in view.arrangement.poses if o != object_id
+                    and np.linalg.norm(_box_corners(view, o).mean(axis=0) - camera) < distance]
+        covered = any((lo <= pixel).all() and (pixel <= hi).all()
+                      for lo, hi in (outline(_box_corners(view, o)) for o in blockers))
+        if view.selected is not None and view.selected != object_id:
+            pose, scale = view.arrangement.poses[view.selected], view.nodes[view.selected].control.scale
+            gizmo = np.array([[pose.x + dx, pose.y + dy, view.nodes[view.selected].lift]
+                              for dx in (-0.2 * scale, scale) for dy in (-0.2 * scale, scale)])
+            lo, hi = outline(gizmo)
+            covered = covered or bool((lo <= pixel).all() and (pixel <= hi).all())
+        if not covered:
+            return object_id
+    raise AssertionError(f"every one of {candidates} is hidden behind another object")
+
+
 def drag_object(page, view, object_id: str, dx: float, dy: float) -> None:  # noqa: ANN001
     """Grab the object itself and slide it by (dx, dy) metres on the surface."""
     start = grab_point(view, object_id)

@@ -15,6 +15,7 @@ from tests.browser.driver import (
     rotate_with_ring,
     saved_on_server,
     select_object,
+    unobstructed,
     wait_for_scene,
     wait_until,
 )
@@ -48,7 +49,7 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
         place_from_inventory(page, view, object_id)
     expect(next_button).to_be_enabled()
 
-    mover = view.scene.object_ids[0]
+    mover = unobstructed(view, view.scene.object_ids)
     before = view.arrangement.poses[mover]
     target = (0.35 - before.x, 0.25 - before.y)  # towards the empty far right of the table
     drag_object(page, view, mover, *target)
@@ -71,7 +72,7 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
     half = view.scene.object_ids[: len(view.scene.object_ids) // 2]
     for object_id in half:
         place_from_inventory(page, view, object_id)
-    drag_object(page, view, half[0], 0.0, 0.06)
+    drag_object(page, view, unobstructed(view, half), 0.0, 0.06)
     wait_until(lambda: saved_on_server(view), what="autosave before the reload")
     poses_before_reload = dict(view.arrangement.poses)
 
@@ -84,7 +85,7 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
     expect(finish).to_be_disabled()
     for object_id in view.scene.object_ids[len(half):]:
         place_from_inventory(page, view, object_id)
-    moved = view.scene.object_ids[-1]
+    moved = unobstructed(view, view.scene.object_ids[::-1])
     x0 = view.arrangement.poses[moved].x
     drag_object(page, view, moved, -0.08 if x0 > 0 else 0.08, 0.0)
     wait_until(lambda: abs(view.arrangement.poses[moved].x - x0) > 0.04, what=f"{moved} dragged after the reload")

@@ -1,0 +1,162 @@
+"""Screenshots of the participant front end for the docs (docs/img/), taken in headless Debian
+Chromium exactly as a participant on a laptop sees the app.
+
+    .venv/bin/python benchmarks/screenshots.py            # every bundled scene + the study pages
+    .venv/bin/python benchmarks/screenshots.py office     # only some scenes
+
+Each scene is shown with a tidy arrangement (a simulated participant's ideal one, seed 0) loaded
+as the participant's draft, one object selected so its move/turn handles show. The study pages
+(consent, instructions, finish) come from a one-scene study walked through in the same browser.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from server.ui.handoff import HANDOFFS  # noqa: E402
+from server.ui.pages import viser_link  # noqa: E402
+from sim_scenes.catalog import get_scene  # noqa: E402
+from sim_scenes.simulated import ideal_arrangement, sample_profiles  # noqa: E402
+from tests.browser.driver import Stack, launch_chromium, wait_for_scene, wait_until  # noqa: E402
+
+SCENES = ["abstract_1", "abstract_2", "dining", "office", "bathroom_shelf"]
+OUT = REPO / "docs" / "img"
+VIEWPORT = {"width": 1366, "height": 768}
+SELECTED = {"abstract_1": None, "abstract_2": None, "dining": "plate", "office": "mug", "bathroom_shelf": "tumbler"}
+
+
+def wait_for_still_frame(page, timeout: float = 60.0) -> bytes:  # noqa: ANN001
+    """Screenshots until two in a row are identical: meshes have loaded and nothing moves."""
+    previous = [b""]
+
+    def still() -> bytes | None:
+        shot = page.screenshot()
+        same = hashlib.sha1(shot).digest() == hashlib.sha1(previous[0]).digest()
+        previous[0] = shot
+        return shot if same else None
+
+    return wait_until(still, timeout=timeout, interval=0.3, what="a still frame")  # type: ignore[return-value]
+
+
+def dismiss_software_webgl_notice(page) -> None:  # noqa: ANN001
+    """viser warns about software WebGL (SwiftShader here); a participant's GPU would not."""
+    notice = page.locator(".mantine-Notification-root", has_text="Software WebGL")
+    try:
+        notice.wait_for(state="visible", timeout=10_000)
+        notice.locator("button").first.click()
+        notice.wait_for(state="hidden", timeout=10_000)
+    except Exception:  # noqa: BLE001 - no notice (e.g. a real GPU): nothing to dismiss
+        pass
+
+
+def open_scene_with_arrangement(stack: Stack, page, scene_id: str) -> object:  # noqa: ANN001
+    """Enrol a participant through the API, store a tidy draft, open the 3D app as them."""
+    study = stack.create_study(f"shots-{scene_id}-{int(time.time() * 1000)}", [scene_id])
+    enrolled = stack.http.post(f"/api/studies/{study}/enrol", json={"external_id": None, "consent": True})
+    assert enrolled.status_code in (200, 201), enrolled.text
+    token, participant_id = enrolled.json()["token"], enrolled.json()["participant_id"]
+    auth = {"Authorization": f"Bearer {token}"}
+    served = stack.http.get(f"/api/participant/scenes/{scene_id}", headers=auth).json()["scene"]
+    served_ids = {o["id"] for o in served["objects"]}
+    profile = sample_profiles(1, seed=0)[0]
+    placements = [p.model_dump() for p in ideal_arrangement(profile, get_scene(scene_id)) if p.object in served_ids]
+    saved = stack.http.put(f"/api/participant/scenes/{scene_id}/draft", headers=auth,
+                           json={"seq": 1, "placements": placements})
+    assert saved.status_code == 200, saved.text
+    page.goto(viser_link(stack.ui.url, study, HANDOFFS.issue(study, token)))
+    return wait_for_scene(page, stack, participant_id, scene_id, timeout=90)
+
+
+def shoot_scene(stack: Stack, browser, scene_id: str) -> Path:  # noqa: ANN001
+    context = browser.new_context(viewport=VIEWPORT)
+    try:
+        page = context.new_page()
+        view = open_scene_with_arrangement(stack, page, scene_id)
+        dismiss_software_webgl_notice(page)
+        if SELECTED.get(scene_id):
+            view.select(SELECTED[scene_id])
+        wait_for_still_frame(page)
+        path = OUT / f"scene-{scene_id}.png"
+        page.screenshot(path=str(path))
+        return path
+    finally:
+        context.close()
+
+
+def shoot_study_pages(stack: Stack, browser) -> list[Path]:  # noqa: ANN001
+    """Consent, instructions and the finish page of a one-scene study."""
+    from tests.browser.driver import place_from_inventory
+
+    study = stack.create_study(
+        "shots-pages", ["abstract_1"], title="Tidy up: how do you like things arranged?",
+        consent_text=("This study records how you arrange objects in a few 3D scenes (about 5 minutes). "
+                      "We store the positions you choose and, if given, your participant id; nothing else.\n\n"
+                      "You may stop at any time."),
+        completion_code="C1A2B3C4",
+    )
+    context = browser.new_context(viewport=VIEWPORT)
+    paths = []
+    try:
+        page = context.new_page()
+        page.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=5f1e0c")
+        page.get_by_role("button", name="I agree").wait_for()
+        paths.append(OUT / "page-consent.png")
+        page.screenshot(path=str(paths[-1]))
+        page.get_by_role("button", name="I agree").click()
+        page.get_by_role("button", name="Start").wait_for()
+        paths.append(OUT / "page-instructions.png")
+        page.screenshot(path=str(paths[-1]))
+        page.get_by_role("button", name="Start").click()
+        page.wait_for_url("**websocket=**")
+        (row,) = stack.participants(study)
+        view = wait_for_scene(page, stack, row["participant_id"], "abstract_1", timeout=90)
+        dismiss_software_webgl_notice(page)
+        wait_for_still_frame(page)
+        paths.append(OUT / "page-scene-start.png")
+        page.screenshot(path=str(paths[-1]))
+        for object_id in view.scene.object_ids:
+            place_from_inventory(page, view, object_id)
+        page.get_by_role("button", name="Finish").click()
+        page.get_by_text("C1A2B3C4").wait_for()
+        wait_for_still_frame(page)
+        paths.append(OUT / "page-finished.png")
+        page.screenshot(path=str(paths[-1]))
+    finally:
+        context.close()
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("scenes", nargs="*", default=SCENES, help="scene ids (default: all bundled)")
+    parser.add_argument("--no-pages", action="store_true", help="skip consent / instructions / finish")
+    args = parser.parse_args(argv)
+    OUT.mkdir(parents=True, exist_ok=True)
+    from playwright.sync_api import sync_playwright
+
+    with tempfile.TemporaryDirectory() as tmp:
+        stack = Stack(Path(tmp))
+        try:
+            with sync_playwright() as playwright:
+                browser = launch_chromium(playwright)
+                for scene_id in args.scenes:
+                    print(shoot_scene(stack, browser, scene_id).relative_to(REPO))
+                if not args.no_pages:
+                    for path in shoot_study_pages(stack, browser):
+                        print(path.relative_to(REPO))
+                browser.close()
+        finally:
+            stack.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

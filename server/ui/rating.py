@@ -1,0 +1,431 @@
+"""The rating study in the browser: a rater's link, their landing page and the 3D rating view.
+
+How a rater gets in (the same pattern as participants' study links, server/ui/pages.py):
+1. the researcher sends each rater `<public_url>/rate#<rater token>` (from `tidysim ratings
+   create` or POST /api/studies/{study}/rating-rounds). The token is in the URL *fragment*, which
+   browsers never send to a server, so it stays out of access logs and Referer headers;
+2. the landing page (static/rate.js) moves the token into this origin's localStorage, removes it
+   from the address bar, shows how rating works, and exchanges the token for a one-time ticket
+   (POST /rate/handoff) that opens the viser app with `?rate=<ticket>` inside its websocket URL;
+3. the viser app (RaterView below) redeems the ticket once, keeps the token in the viser origin's
+   localStorage and, on a reload, reads it back from there.
+
+What the rater sees comes only from the rater API (GET /api/rater/items), which never names the
+method that made an arrangement: blinding is enforced by the server, not by this page. Items come
+in the order stored for this rater (shuffled per rater at round creation).
+
+Ratings autosave (debounced, increasing seq per item; the server ignores replays) and the view
+resumes at the first arrangement not yet rated.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
+from urllib.parse import quote, urlsplit
+
+from fastapi import APIRouter, HTTPException, Request, status
+from fastapi.responses import FileResponse, HTMLResponse
+
+from server.config import STATIC_DIR
+from server.deps import Credentials, SessionDep, SettingsDep
+from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi
+from server.ui.handoff import HandoffStore
+
+if TYPE_CHECKING:
+    import viser
+
+RATER_PARAM = "rate"  # websocket URL query parameter carrying the one-time ticket
+RATER_KEY = "tidysim-rater"  # viser-origin localStorage key of the rater token
+QUESTION = "How tidy is this, according to your preferences?"
+SCALE_HINT = "0 = not tidy at all · 10 = perfectly tidy"
+DEBOUNCE_SECONDS = 0.25
+RETRY_DELAYS = (0.5, 1.0, 2.0, 4.0)
+
+# Rater tickets live in a store of their own: a rater ticket can never open a participant session.
+RATER_HANDOFFS = HandoffStore()
+
+SaveState = Literal["idle", "saving", "saved", "reconnecting", "stopped"]
+STATUS_TEXT: dict[SaveState, str] = {
+    "idle": "<small>Move the slider to give your rating.</small>",
+    "saving": "Saving…",
+    "saved": "✓ Rating saved",
+    "reconnecting": "**⚠ Connection to the study server lost — reconnecting.** Nothing is lost.",
+    "stopped": "⚠ These ratings can no longer be changed.",
+}
+
+
+# --- landing page and hand-off (served by the REST app, see pages.OPTIONAL_PAGES) --------------
+
+pages_router = APIRouter(tags=["rating pages"], include_in_schema=False)
+
+
+@pages_router.get("/rate", response_class=HTMLResponse)
+def rater_landing() -> HTMLResponse:
+    from server.ui.pages import html_page
+
+    body = '<main id="app" aria-live="polite"></main><script src="/rate/_assets/rate.js" defer></script>'
+    return html_page("Rating study", body, {"rater": True})
+
+
+@pages_router.get("/rate/_assets/rate.js")
+def rater_script() -> FileResponse:
+    return FileResponse(STATIC_DIR / "rate.js", media_type="text/javascript", headers={"Cache-Control": "no-cache"})
+
+
+@pages_router.post("/rate/handoff")
+def rater_handoff(request: Request, session: SessionDep, settings: SettingsDep, credentials: Credentials) -> dict:
+    """Exchange the rater token (Bearer) for a one-time link to the 3D rating view."""
+    from server import ratings
+    from server.ui.pages import ui_base_url
+
+    if credentials is None or ratings.rater_for_token(session, credentials.credentials) is None:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "the rater token is unknown")
+    ticket = RATER_HANDOFFS.issue("", credentials.credentials)
+    base = ui_base_url(request, getattr(settings, "ui_public_url", None), settings.ui_port)
+    return {"url": rater_viser_link(base, ticket)}
+
+
+def rater_viser_link(ui_base: str, ticket: str) -> str:
+    parts = urlsplit(ui_base)
+    ws_scheme = "wss" if parts.scheme == "https" else "ws"
+    websocket = f"{ws_scheme}://{parts.netloc}{parts.path.rstrip('/')}/?{RATER_PARAM}={ticket}"
+    return f"{ui_base}/?websocket={quote(websocket, safe='')}"
+
+
+# --- REST client -----------------------------------------------------------------------------
+
+
+class RaterApi(ParticipantApi):
+    """The rater endpoints for one rater token (same error sorting as the participant client)."""
+
+    def items(self) -> dict:
+        return self._call("GET", "/api/rater/items")
+
+    def rate(self, item_id: str, seq: int, rating: float) -> dict:
+        return self._call("PUT", f"/api/rater/items/{item_id}", {"seq": seq, "rating": rating})
+
+    def submit_ratings(self) -> dict:
+        return self._call("POST", "/api/rater/submit")
+
+
+# --- autosave --------------------------------------------------------------------------------
+
+
+class RatingSaver:
+    """Streams ratings to the REST API from a thread of its own: a slider drag coalesces into one
+    save per item (the latest value), each with a seq above the stored one."""
+
+    def __init__(self, api: RaterApi, seqs: dict[str, int], on_state: Any) -> None:
+        self._api, self._seqs, self._on_state = api, dict(seqs), on_state
+        self._cond = threading.Condition()
+        self._pending: dict[str, float] = {}
+        self._sending = False
+        self._stopped = False
+        self._wake = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="rating-saver", daemon=True)
+        self._thread.start()
+
+    def changed(self, item_id: str, rating: float) -> None:
+        with self._cond:
+            self._pending[item_id] = rating
+            self._cond.notify_all()
+        self._on_state("saving")
+
+    def flush(self, timeout: float = 15.0) -> bool:
+        """Wait until every change has been stored; False if the server stayed unreachable."""
+        self._wake.set()
+        with self._cond:
+            return self._cond.wait_for(lambda: not self._pending and not self._sending, timeout)
+
+    def stop(self) -> None:
+        with self._cond:
+            self._stopped = True
+            self._cond.notify_all()
+        self._wake.set()
+
+    def _run(self) -> None:
+        attempt = 0
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._pending or self._stopped)
+                if self._stopped:
+                    return
+            self._wake.wait(DEBOUNCE_SECONDS)  # let a slider drag settle (flush skips this)
+            self._wake.clear()
+            with self._cond:
+                batch, self._pending, self._sending = self._pending, {}, True
+            try:
+                for item_id, rating in list(batch.items()):
+                    self._send(item_id, rating)
+                    del batch[item_id]
+                attempt = 0
+            except ApiUnavailable:
+                self._on_state("reconnecting")
+                self._requeue(batch)
+                self._wake.wait(RETRY_DELAYS[min(attempt, len(RETRY_DELAYS) - 1)])
+                attempt += 1
+                continue
+            except ApiRejected:
+                self._on_state("stopped")  # e.g. submitted in another tab: nothing more to save
+                with self._cond:
+                    self._pending.clear()
+            finally:
+                with self._cond:
+                    self._sending = False
+                    self._cond.notify_all()
+            with self._cond:
+                idle = not self._pending
+            if idle:
+                self._on_state("saved")
+
+    def _send(self, item_id: str, rating: float) -> None:
+        seq = self._seqs.get(item_id, 0) + 1
+        answer = self._api.rate(item_id, seq, rating)
+        if not answer["applied"]:  # another tab saved a newer seq: ours is still the latest wish
+            seq = int(answer["seq"]) + 1
+            answer = self._api.rate(item_id, seq, rating)
+        self._seqs[item_id] = int(answer["seq"])
+
+    def _requeue(self, batch: dict[str, float]) -> None:
+        with self._cond:
+            for item_id, rating in batch.items():
+                self._pending.setdefault(item_id, rating)  # a newer value wins over the failed one
+
+
+# --- the 3D rating view (viser) ----------------------------------------------------------------
+
+
+@dataclass
+class Item:
+    item_id: str
+    scene: Any  # sim_scenes.schema.Scene
+    placements: list[dict]
+    rating: float | None
+
+
+class RatingFrontEnd:
+    """Claims the viser tabs opened from a rater link (see StudyUi.add_client_handler)."""
+
+    def __init__(self, study_ui: Any, handoffs: HandoffStore = RATER_HANDOFFS) -> None:
+        self.ui, self.handoffs = study_ui, handoffs
+        self._lock = threading.Lock()
+        self.views: dict[int, RaterView] = {}
+
+    def claims(self, client: viser.ClientHandle) -> bool:
+        from server.ui import viser_compat
+
+        ticket = viser_compat.websocket_query_param(self.ui.server, client, RATER_PARAM)
+        if ticket is None:
+            return False
+        view = RaterView(self, client, ticket)
+        with self._lock:
+            self.views[client.client_id] = view
+        view.start()
+        return True
+
+    def disconnected(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            view = self.views.pop(client.client_id, None)
+        if view is not None:
+            view.close()
+
+    def newest_view(self) -> RaterView | None:
+        """The newest live view (tests and debugging)."""
+        with self._lock:
+            live = [v for v in self.views.values() if not v.closed]
+        return live[-1] if live else None
+
+
+def attach(study_ui: Any) -> RatingFrontEnd:
+    """Called by server.ui.start_ui: rater tabs are handled here, all others by the study app."""
+    front_end = RatingFrontEnd(study_ui)
+    study_ui.add_client_handler(front_end)
+    study_ui.rating = front_end
+    return front_end
+
+
+class RaterView:
+    """One browser tab of one rater: an arrangement at a time, a slider, Back / Next, Submit."""
+
+    def __init__(self, front_end: RatingFrontEnd, client: viser.ClientHandle, ticket: str) -> None:
+        self.front_end, self.client, self.ticket = front_end, client, ticket
+        self.lock = threading.RLock()
+        self.api: RaterApi | None = None
+        self.saver: RatingSaver | None = None
+        self.items: list[Item] = []
+        self.index = 0
+        self.finished = False
+        self.closed = False
+        self.slider: Any = None
+        self.status: Any = None
+        self.next_button: Any = None
+        self.back_button: Any = None
+        self._modal: Any = None
+
+    # --- start-up -------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        from server.ui.app import BRAND
+
+        self.client.gui.configure_theme(brand_color=BRAND, show_logo=False, show_share_button=False)
+        token = self._identify()
+        if token is None:
+            self.show_message("Please open your rating link",
+                              "This page is opened from the rating link you were given. Please use that link.")
+            return
+        self.api = RaterApi(self.front_end.ui.http, token)
+        listing = self._call_until_reachable(self.api.items)
+        if listing is None:
+            return
+        from sim_scenes.schema import Scene
+
+        scenes: dict[str, Scene] = {}
+        for raw in listing["items"]:
+            scene = scenes.setdefault(raw["scene"]["id"], Scene.model_validate(raw["scene"]))
+            self.items.append(Item(raw["item_id"], scene, raw["placements"], raw["rating"]))
+        self.saver = RatingSaver(self.api, {raw["item_id"]: raw.get("seq", 0) for raw in listing["items"]},
+                                 self._set_status)
+        if listing["state"] == "finished" or not self.items:
+            self._thank_you()
+            return
+        unrated = [i for i, item in enumerate(self.items) if item.rating is None]
+        self.show(unrated[0] if unrated else len(self.items) - 1)
+
+    def _identify(self) -> str | None:
+        handoff = self.front_end.handoffs.redeem(self.ticket)
+        if handoff is not None:
+            self.client.local_storage.set_item(RATER_KEY, handoff.token)
+            return handoff.token
+        try:  # a reload: the ticket is used up, the token is in this origin's localStorage
+            return self.client.local_storage.get_item(RATER_KEY, timeout=10.0) or None
+        except (RuntimeError, TimeoutError):
+            return None
+
+    def _call_until_reachable(self, call: Any) -> dict | None:
+        attempt = 0
+        while not self.closed:
+            try:
+                return call()
+            except ApiUnavailable:
+                self._set_status("reconnecting")
+                threading.Event().wait(RETRY_DELAYS[min(attempt, len(RETRY_DELAYS) - 1)])
+                attempt += 1
+            except ApiRejected as error:
+                if error.status == 401:
+                    self.client.local_storage.remove_item(RATER_KEY)
+                    self.show_message("This link is no longer valid",
+                                      "We could not find your ratings. Please open your rating link again.")
+                    return None
+                raise
+        return None
+
+    # --- one arrangement ------------------------------------------------------------------------
+
+    def show(self, index: int) -> None:
+        import viser
+
+        from server.ui.stage import render_arrangement
+
+        with self.lock:
+            self.index = max(0, min(index, len(self.items) - 1))
+            item, total = self.items[self.index], len(self.items)
+            render_arrangement(self.client, item.scene, item.placements)
+            gui = self.client.gui
+            with self.client.atomic():
+                gui.reset()
+                gui.main_panel.dock_right()
+                gui.main_panel.set_width(330)
+                gui.add_markdown(f"**Arrangement {self.index + 1} of {total}**")
+                gui.add_progress_bar(100.0 * sum(i.rating is not None for i in self.items) / total, color="teal")
+                gui.add_markdown(f"### {QUESTION}\n\n<small>{SCALE_HINT}</small>")
+                self.slider = gui.add_slider("Tidiness", min=0.0, max=10.0, step=0.5,
+                                             initial_value=item.rating if item.rating is not None else 5.0,
+                                             marks=((0.0, "0"), (5.0, "5"), (10.0, "10")))
+                self.slider.on_update(lambda event, iid=item.item_id: self._on_slider(iid, event))
+                self.status = gui.add_markdown(STATUS_TEXT["saved" if item.rating is not None else "idle"])
+                gui.add_markdown("<small>Drag the background to look around, scroll to zoom.</small>")
+                self.back_button = gui.add_button("Back", icon=viser.Icon.ARROW_LEFT, color="gray",
+                                                  disabled=self.index == 0)
+                self.back_button.on_click(lambda _e: self._go(-1))
+                last = self.index == total - 1
+                self.next_button = gui.add_button(
+                    "Submit ratings" if last else "Next", icon=viser.Icon.CHECK if last else viser.Icon.ARROW_RIGHT,
+                    color="green", disabled=not self._may_continue(),
+                )
+                self.next_button.on_click(lambda _e: self._submit() if last else self._go(+1))
+
+    def _may_continue(self) -> bool:
+        if self.index == len(self.items) - 1:
+            return all(i.rating is not None for i in self.items)
+        return self.items[self.index].rating is not None
+
+    def _on_slider(self, item_id: str, event: Any) -> None:
+        if event.client is None or self.saver is None or self.finished:
+            return  # a value set by this code, not by the rater
+        with self.lock:
+            item = next(i for i in self.items if i.item_id == item_id)
+            item.rating = float(event.target.value)
+            self.saver.changed(item_id, item.rating)
+            if self.next_button is not None and self.items[self.index] is item:
+                self.next_button.disabled = not self._may_continue()
+
+    def _go(self, step: int) -> None:
+        if step > 0 and not self._may_continue():
+            return
+        self.show(self.index + step)
+
+    def _submit(self) -> None:
+        assert self.api is not None and self.saver is not None
+        if not all(i.rating is not None for i in self.items):
+            return
+        self.next_button.disabled = True
+        if not self.saver.flush():
+            self.client.add_notification("Not yet saved", "The study server is not reachable; please try again.",
+                                         color="yellow", auto_close_seconds=8)
+            self.next_button.disabled = False
+            return
+        try:
+            answer = self._call_until_reachable(self.api.submit_ratings)
+        except ApiRejected as error:
+            self.client.add_notification("Could not submit", str(error.detail), color="red", auto_close_seconds=8)
+            self.next_button.disabled = False
+            return
+        if answer is not None:
+            self._thank_you()
+
+    def _thank_you(self) -> None:
+        with self.lock:
+            self.finished = True
+            if self.saver is not None:
+                self.saver.stop()
+            self.client.scene.reset()
+            self.client.gui.reset()
+            self.client.gui.add_markdown("**Thank you — your ratings are stored.**")
+        self.show_message("Thank you!", "All your ratings have been stored. Thank you for taking part!\n\n"
+                          "You can close this tab now.")
+
+    def _set_status(self, state: SaveState) -> None:
+        if self.closed or self.status is None:
+            return
+        if state == "saved" and self.items and self.items[self.index].rating is None:
+            state = "idle"
+        text = STATUS_TEXT[state]
+        if self.status.content != text:
+            self.status.content = text
+
+    def show_message(self, title: str, body: str) -> None:
+        with self.lock:
+            if self._modal is not None:
+                self._modal.close()
+            self._modal = self.client.gui.add_modal(title)
+            with self._modal:
+                self.client.gui.add_markdown(body)
+
+    def close(self) -> None:
+        """The tab has gone: store what is pending, then stop."""
+        self.closed = True
+        if self.saver is not None:
+            self.saver.flush(timeout=5.0)
+            self.saver.stop()
