@@ -88,15 +88,18 @@ def cmd_methods(args: argparse.Namespace) -> int:
     return 0
 
 
-def fit_method(dataset, method_name: str, scene_ids: list[str], n_test: int, seed: int, epochs: int | None, work_dir: Path):  # noqa: ANN001, ANN201
-    """Fit `method_name` on the training participants of a seeded split; returns (method, split)."""
+def fit_method(dataset, method_name: str, scene_ids: list[str], n_test: int, seed: int, epochs: int | None, work_dir: Path,  # noqa: ANN001, ANN201
+               overrides: dict | None = None):
+    """Fit `method_name` on the training participants of a seeded split; returns (method, split).
+    `overrides`: NeatNetConfig fields (e.g. lr) for NeatNet."""
     from model.experiments.run import split_study
     from model.methods.base import get_method
 
     study = split_study(dataset, n_test=n_test, seed=seed)
     kwargs: dict = {}
     if method_name.startswith("NeatNet"):
-        kwargs = {"seed": seed, "out_dir": str(work_dir), "overrides": {"epochs": epochs} if epochs else {}}
+        kwargs = {"seed": seed, "out_dir": str(work_dir),
+                  "overrides": {**(overrides or {}), **({"epochs": epochs} if epochs else {})}}
     elif method_name in ("Random-Position", "Mean-With-Offset", "Random-User", "Pose-Graph"):
         kwargs = {"seed": seed}
     method = get_method(method_name, **kwargs)

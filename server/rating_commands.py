@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 from server import crud, ratings
 from server.config import get_settings
 from server.db import ensure_schema, session_scope
-from server.schemas import RatingRoundIn, RatingRoundOut
+from server.schemas import RATED_EXPERIMENTS, RatingRoundIn, RatingRoundOut
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -24,6 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     create.add_argument("--name", required=True, help="round name")
     create.add_argument("--version", type=int, help="NeatNet model version (default: the active one)")
     create.add_argument("--participants", nargs="+", help="test participant ids (default: the model's test split)")
+    create.add_argument("--experiments", nargs="+", choices=RATED_EXPERIMENTS, help="default: all three")
     create.add_argument("--seed", type=int, default=0)
     create.add_argument("--simulate", action="store_true", help="answer as simulated raters (proxy rating of the truth)")
     create.add_argument("--truth", type=Path, help="ground-truth sidecar (default: <data_dir>/truth/<study>.json)")
@@ -38,7 +39,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def cmd_create(args: argparse.Namespace) -> int:
     settings = get_settings()
     ensure_schema(settings)
-    body = RatingRoundIn(name=args.name, model_version=args.version, participants=args.participants, seed=args.seed)
+    body = RatingRoundIn(name=args.name, model_version=args.version, participants=args.participants,
+                         experiments=args.experiments, seed=args.seed)
     with session_scope(settings) as session:
         out = ratings.create_round(session, crud.get_study(session, args.study), body)
         crud.audit(session, "cli", "create_rating_round", f"{args.study}/{args.name}")

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from sqlalchemy import select, update
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, noload
 
 from server import crud, datasets, model_registry
 from server import models as m
@@ -202,6 +202,7 @@ def rater_items(session: Session, rater: m.Rater) -> RaterItems:
                 scene=item.scene.definition,
                 placements=[Placement(object=o, x=x, y=y, yaw=yaw) for o, (x, y, yaw) in item.poses.items()],
                 rating=item.rating,
+                seq=item.seq,
             )
             for item in items
         ],
@@ -213,7 +214,12 @@ def rate(session: Session, rater: m.Rater, item_id: str, body: RatingIn) -> Rati
     if rater.state == "finished":
         raise crud.Conflict("these ratings have already been submitted")
     item = session.scalar(
-        select(m.RatingItem).where(m.RatingItem.public_id == item_id, m.RatingItem.rater_id == rater.id).with_for_update()
+        # No eager join of the scene: PostgreSQL refuses FOR UPDATE on the nullable side of the
+        # outer join that the relationship would add.
+        select(m.RatingItem)
+        .options(noload(m.RatingItem.scene))
+        .where(m.RatingItem.public_id == item_id, m.RatingItem.rater_id == rater.id)
+        .with_for_update()
     )
     if item is None:
         raise crud.NotFound(f"no item {item_id!r} for this rater")

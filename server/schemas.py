@@ -252,6 +252,7 @@ class RatingItemOut(BaseModel):
     scene: dict[str, Any]
     placements: list[Placement]
     rating: float | None
+    seq: int = Field(0, description="seq of the stored rating: the next PUT must send a higher one")
 
 
 class RaterItems(BaseModel):

@@ -48,7 +48,7 @@ RATER_HANDOFFS = HandoffStore()
 
 SaveState = Literal["idle", "saving", "saved", "reconnecting", "stopped"]
 STATUS_TEXT: dict[SaveState, str] = {
-    "idle": "<small>Move the slider to give your rating.</small>",
+    "idle": "<small>Move the slider to give your rating (for 5, move it away and back).</small>",
     "saving": "Saving…",
     "saved": "✓ Rating saved",
     "reconnecting": "**⚠ Connection to the study server lost — reconnecting.** Nothing is lost.",

@@ -161,7 +161,7 @@ def test_rater_journey(stack, page, rating_round: dict) -> None:  # noqa: ANN001
     page.get_by_role("button", name="Next").click()
     submit = page.get_by_role("button", name="Submit ratings")
     expect(submit).to_be_disabled()
-    given.append(rate_current(page, stack, view, 4, lambda: drag_slider_to(page, 0.5), token))
+    given.append(rate_current(page, stack, view, 4, lambda: drag_slider_to(page, 0.62), token))
     assert not leaked(page.content())
     submit.click()
     expect(page.get_by_text("All your ratings have been stored")).to_be_visible()

@@ -28,7 +28,8 @@ def fitted(tmp_path_factory) -> dict:  # noqa: ANN001
     dataset, _ = simulate_dataset("sim", SCENES, 12, seed=0)
     files = {}
     for name, epochs in [("Mean-Position", None), ("NeatNet", 40)]:
-        method, split = fit_method(dataset, name, SCENES, n_test=3, seed=0, epochs=epochs, work_dir=work / name)
+        method, split = fit_method(dataset, name, SCENES, n_test=3, seed=0, epochs=epochs, work_dir=work / name,
+                                   overrides={"lr": 0.02})  # small data: the default lr can diverge
         save_method(method, work / f"{name}.pt")
         files[name] = work / f"{name}.pt"
     return {"dataset": dataset, "files": files, "test_ids": split.test_ids}
@@ -87,6 +88,27 @@ def test_participant_examples(client: TestClient, admin: dict, served: dict) -> 
     assert post(client, admin, participant_id="p_nobody", target={"scene": "office"}).status_code == 404
 
 
+def test_names_never_seen_anywhere_are_placed(client: TestClient, admin: dict, served: dict) -> None:
+    """Names that no catalogue scene has (so never in training) still get a pose on the surface,
+    and the answer depends on the names (the word embeddings are used)."""
+    from sim_scenes.catalog import catalog
+
+    known = {o.name for s in catalog().values() for o in s.objects} | {o.id for s in catalog().values() for o in s.objects}
+    names = ["pineapple", "stapler", "umbrella", "guitar"]
+    assert not known & set(names)
+    surface = [1.4, 0.7]
+    body = {"method": "NeatNet", "examples": EXAMPLES}
+    r = post(client, admin, **{**body, "target": {"objects": [{"name": n, "size": [0.1, 0.1, 0.1]} for n in names], "surface": surface}})
+    assert r.status_code == 200, r.text
+    poses = r.json()["poses"]
+    assert [p["name"] for p in poses] == names and len({p["object"] for p in poses}) == 4
+    assert all(abs(p["x"]) <= surface[0] / 2 and abs(p["y"]) <= surface[1] / 2 for p in poses)
+    swapped = [names[1], names[0], *names[2:]]
+    q = post(client, admin, **{**body, "target": {"objects": [{"name": n, "size": [0.1, 0.1, 0.1]} for n in swapped], "surface": surface}})
+    by_name = {p["name"]: (p["x"], p["y"]) for p in q.json()["poses"]}
+    assert by_name["pineapple"] != by_name["stapler"]
+
+
 @pytest.mark.parametrize(
     ("body", "status", "words"),
     [
@@ -111,33 +133,55 @@ def test_predict_needs_a_researcher_key(client: TestClient, served: dict) -> Non
 
 
 def test_swap_while_requests_are_in_flight(live_server, admin: dict, served: dict) -> None:  # noqa: ANN001
+    """Four clients keep asking while the active version changes three times: no request fails,
+    every answer comes from a whole model (version and method agree), and a request that ran
+    entirely after an activation returned (with no other activation begun meanwhile) is answered
+    by the newly active version: the swap needs no restart."""
     import httpx
 
     stop = threading.Event()
-    seen: list[tuple[int, str]] = []
+    progress = threading.Condition()
+    answers: list[tuple[int, int, int]] = []  # (activations done at start, begun at the end, version)
+    methods: set[tuple[int, str]] = set()
     failures: list[str] = []
+    counts = {"begun": 0, "done": 0}
 
     def hammer() -> None:
         with httpx.Client(base_url=live_server.url, headers=admin, timeout=30) as http:
             while not stop.is_set():
-                r = http.post("/predict", json={"study": "sim", "examples": EXAMPLES, "target": {"scene": "office"}})
-                if r.status_code != 200:
-                    failures.append(r.text)
-                else:
-                    seen.append((r.json()["model_version"], r.json()["method"]))
+                done_at_start = counts["done"]
+                try:
+                    r = http.post("/predict", json={"study": "sim", "examples": EXAMPLES, "target": {"scene": "dining"}})
+                except httpx.HTTPError as exc:
+                    r, problem = None, repr(exc)
+                with progress:
+                    if r is not None and r.status_code == 200:
+                        answers.append((done_at_start, counts["begun"], r.json()["model_version"]))
+                        methods.add((r.json()["model_version"], r.json()["method"]))
+                    else:
+                        failures.append(problem if r is None else f"{r.status_code} {r.text}")
+                    progress.notify_all()
 
+    versions = [1, 2, 1, 2]  # versions[k]: active after k activations (v1 is active at the start)
     with ThreadPoolExecutor(4) as pool, httpx.Client(base_url=live_server.url, headers=admin, timeout=60) as http:
-        for _ in range(4):
-            pool.submit(hammer)
-        for version in (2, 1, 2):
+        workers = [pool.submit(hammer) for _ in range(4)]
+        for k, version in enumerate(versions[1:], start=1):
+            with progress:  # some answers from the current version before each swap
+                assert progress.wait_for(lambda: sum(a[0] == k - 1 for a in answers) >= 4 or failures, timeout=60)
+            counts["begun"] += 1
             assert http.post(f"/api/studies/sim/models/{version}/activate").status_code == 200
-            before = len(seen)
-            while not any(v == version for v, _ in seen[before:]):  # the swap is picked up, no restart
-                if failures:
-                    break
+            counts["done"] += 1
+        with progress:
+            assert progress.wait_for(lambda: sum(a[0] == len(versions) - 1 for a in answers) >= 4 or failures, timeout=60)
         stop.set()
-    assert not failures and {v for v, _ in seen} == {1, 2}
-    assert set(seen) == {(1, "Mean-Position"), (2, "NeatNet")}
+        for worker in workers:
+            worker.result(timeout=60)
+    assert not failures, failures[:3]
+    assert methods == {(1, "Mean-Position"), (2, "NeatNet")}
+    settled = [(done, version) for done, begun, version in answers if begun == done]
+    assert {done for done, _ in settled} == set(range(len(versions)))
+    for done, version in settled:
+        assert version == versions[done], f"a request after activation {done} got v{version}, not v{versions[done]}"
 
 
 def test_tampered_checkpoint_is_refused(client: TestClient, settings, admin: dict, served: dict) -> None:  # noqa: ANN001
@@ -164,3 +208,43 @@ def test_foreign_pickle_is_never_executed(settings, tmp_path, served: dict) -> N
     with session_scope(settings) as session, pytest.raises(model_registry.CheckpointRefused, match="not a weights-only"):
         model_registry.register_version(session, crud.get_study(session, "sim"), foreign, tmp_path / "store")
     assert not Path("/tmp/tidysim-pwned").exists()
+
+
+def test_tampered_network_file_is_refused(client: TestClient, settings, admin: dict, served: dict) -> None:  # noqa: ANN001
+    """NeatNet's network lives in a file of its own; changing it is caught too."""
+    with session_scope(settings) as session:
+        row = model_registry.get_version(session, crud.get_study(session, "sim"), 2)
+        network = Path(row.checkpoint_path).parent / "network.pt"
+    payload = torch.load(network, weights_only=True)
+    next(t for t in payload["model"].values() if torch.is_tensor(t)).add_(0.5)
+    torch.save(payload, network)
+    r = post(client, admin, method="NeatNet", examples=EXAMPLES, target={"scene": "dining"})
+    assert r.status_code == 409 and "changed since registration" in r.json()["detail"], r.text
+
+
+def test_pickle_swapped_in_with_a_matching_hash_is_never_executed(client: TestClient, settings, admin: dict, served: dict) -> None:  # noqa: ANN001
+    """Even someone who can also rewrite the recorded SHA-256 gets no code run: the file is only
+    ever read with weights_only=True, and the refusal says why."""
+    marker = Path(settings.data_dir) / "pwned"
+    with session_scope(settings) as session:
+        row = model_registry.get_version(session, crud.get_study(session, "sim"), 2)
+        path = Path(row.checkpoint_path)
+        torch.save({"method": "NeatNet", "config": {}, "state": Touch(str(marker))}, path)
+        row.checkpoint_sha256 = model_registry.folder_sha256(path.parent)
+    r = client.post("/api/studies/sim/models/2/activate", headers=admin)
+    assert r.status_code == 409 and "not a weights-only" in r.json()["detail"], r.text
+    r = post(client, admin, method="NeatNet", examples=EXAMPLES, target={"scene": "dining"})
+    assert r.status_code == 409 and "not a weights-only" in r.json()["detail"], r.text
+    assert not marker.exists()
+    active = client.get("/api/studies/sim/models", headers=admin).json()
+    assert [v["version"] for v in active if v["active"]] == [1]  # the refused version was not activated
+
+
+class Touch:
+    """Creates a file if (and only if) it is ever unpickled."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def __reduce__(self):  # noqa: ANN204
+        return (Path.touch, (Path(self.path),))
