@@ -3,12 +3,13 @@ of a 75-participant simulated study (67 training users), next to a per-candidate
 the same scoring step (what the vectorised numpy version replaces).
 
     .venv/bin/python benchmarks/bench_pose_graph.py            # print
-    .venv/bin/python benchmarks/bench_pose_graph.py --write    # also docs/benchmarks.md section
+    .venv/bin/python benchmarks/bench_pose_graph.py --write    # also docs/benchmarks.md "Pose-Graph"
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -32,27 +33,13 @@ def naive_score_step(graph, positions: np.ndarray, placed: list[int], child: int
     return out
 
 
-PARTS_DIR = Path(__file__).resolve().parents[1] / "results" / "benchmarks"
-PARTS = ("pose_graph", "evaluate")
-
-
-def write_part(name: str, markdown: str) -> None:
-    """Keep this benchmark's Markdown under results/benchmarks/ and rebuild the shared
-    '## Pose-Graph and evaluation' section of docs/benchmarks.md from all parts measured so far."""
-    from benchmarks.report import replace_section
-
-    PARTS_DIR.mkdir(parents=True, exist_ok=True)
-    (PARTS_DIR / f"{name}.md").write_text(markdown.strip() + "\n")
-    parts = [(PARTS_DIR / f"{p}.md").read_text() for p in PARTS if (PARTS_DIR / f"{p}.md").exists()]
-    replace_section("Pose-Graph and evaluation", "\n\n".join(parts))
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--write", action="store_true")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
 
+    load_before = "%.2f / %.2f / %.2f" % os.getloadavg()
     dataset, _ = simulate_dataset("bench", SCENES, 75, seed=0)
     study = split_study(dataset, n_test=8, seed=0)
     train = study.training(["office"])
@@ -89,6 +76,8 @@ def main() -> int:
         "Command: `.venv/bin/python benchmarks/bench_pose_graph.py --write` (simulated study, 75 participants, "
         "seed 0, split 67/8; office scene without the held-out laptop: "
         f"{len(objects)} objects, {n_edges} edges, {len(arrangements)} training arrangements).",
+        f"Load average (1/5/15 min) before: {load_before}; after: " + "%.2f / %.2f / %.2f" % os.getloadavg()
+        + " (2 cores shared with other work).",
         "",
         f"- Fit (EM per pair, 1-3 components by BIC, scikit-learn, one BLAS thread): **{fit_s:.2f} s** "
         "(edges with 1/2/3 components: " + "/".join(str(components.count(k)) for k in (1, 2, 3)) + ").",
@@ -109,7 +98,9 @@ def main() -> int:
     text = "\n".join(body)
     print(text)
     if args.write:
-        write_part("pose_graph", "### Pose-Graph solve\n\n" + text)
+        from benchmarks.report import replace_section
+
+        replace_section("Pose-Graph", text)
     return 0
 
 

@@ -35,12 +35,14 @@ def write_report(evaluation: Evaluation, out_dir: Path, provenance: dict[str, An
 
 def markdown(evaluation: Evaluation, provenance: dict[str, Any], figures: list[Path]) -> str:
     lines = ["# TidySim evaluation", ""]
-    for key in ("command", "dataset", "dataset_hash", "truth", "seed", "epochs", "started_at", "wall_time_s"):
+    for key in ("command", "dataset", "dataset_hash", "truth", "seed", "epochs", "code_version", "started_at", "wall_time_s"):
         if key in provenance:
             lines.append(f"- {key}: `{provenance[key]}`")
     lines.append(f"- split: {len(evaluation.study.train_ids)} train / {len(evaluation.study.test_ids)} test users")
+    hashes = provenance.get("checkpoint_sha256", {})
     for tag, path in evaluation.checkpoints.items():
-        lines.append(f"- checkpoint {tag}: `{path}`")
+        digest = f" (sha256 {hashes[tag][:16]}...)" if hashes.get(tag) else ""
+        lines.append(f"- checkpoint {tag}: `{path}`{digest}")
     lines.append("")
     for table in evaluation.tables:
         lines.append(f"## {table.title}")
@@ -60,6 +62,8 @@ def write_figures(evaluation: Evaluation, out_dir: Path) -> list[Path]:
     matplotlib.use("Agg")
     figure_dir = out_dir / "figures"
     figure_dir.mkdir(parents=True, exist_ok=True)
+    for stale in figure_dir.glob("*.png"):  # a rerun into the same folder must not keep old figures
+        stale.unlink()
     paths = []
     for index, figure in enumerate(evaluation.figures):
         path = figure_dir / f"{index:02d}_{_slug(figure.title)}.png"
@@ -72,57 +76,115 @@ def write_figures(evaluation: Evaluation, out_dir: Path) -> list[Path]:
     return paths
 
 
+ROUND_SHAPES = {"cylinder", "sphere", "torus"}
+PANEL_INCHES = 3.4
+MAX_COLUMNS = 3
+
+
+def _text_colour(colour: str) -> str:
+    """Black on light objects, white on dark ones (the monitor, the keyboard)."""
+    from sim_scenes.schema import hex_to_rgb
+
+    r, g, b = hex_to_rgb(colour)
+    return "black" if 0.299 * r + 0.587 * g + 0.114 * b > 0.5 else "white"
+
+
+def _footprint(obj: Any, pose: Any, **style: Any) -> Any:
+    """Top-down glyph of an object: circles for round shapes, a triangle for cones (so shape
+    groupings are visible at a glance), the yaw-rotated rectangle for everything else."""
+    from matplotlib.patches import Circle, Polygon
+
+    sx, sy = obj.size[0] / 2, obj.size[1] / 2
+    if obj.shape in ROUND_SHAPES:
+        return Circle((pose.x, pose.y), max(sx, sy), **style)
+    if obj.shape == "cone":
+        r = max(sx, sy)
+        return Polygon([(pose.x + r * math.cos(a), pose.y + r * math.sin(a)) for a in (math.pi / 2, 7 * math.pi / 6, 11 * math.pi / 6)],
+                       closed=True, **style)
+    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+    corners = [(pose.x + c * px - s * py, pose.y + s * px + c * py) for px, py in ((-sx, -sy), (sx, -sy), (sx, sy), (-sx, sy))]
+    return Polygon(corners, closed=True, **style)
+
+
 def draw_arrangements(figure: Figure, scene: Scene, path: Path) -> None:
-    """Top-down view: surface, object footprints (rotated by yaw, in the object's colour), labels;
-    predicted objects outlined in black."""
+    """Top-down views side by side (the paper's appendix figures): the user's arrangement, their
+    simulated ideal, then each method. Predicted objects are outlined in black; where only a few
+    objects were predicted, a dashed outline and an arrow show where they belong (the reference)
+    and each method panel's title gives its error in cm against that reference. Real objects
+    are labelled; abstract ones are told apart by colour, size and glyph (box = square,
+    cylinder/sphere = circle, cone = triangle). The person sits at the bottom (near) edge."""
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Polygon, Rectangle
+    from matplotlib.patches import Rectangle
 
     panels = list(figure.panels.items())
-    fig, axes = plt.subplots(1, len(panels), figsize=(3.6 * len(panels), 3.6 * scene.surface.depth / scene.surface.width + 0.8),
-                             squeeze=False)
+    columns = min(len(panels), MAX_COLUMNS)
+    rows = math.ceil(len(panels) / columns)
     w, d = scene.surface.width, scene.surface.depth
-    for ax, (title, poses) in zip(axes[0], panels):
+    height = PANEL_INCHES * d / w + 0.7
+    fig, axes = plt.subplots(rows, columns, figsize=(PANEL_INCHES * columns, height * rows + 0.4), squeeze=False)
+    few = len(figure.highlight) <= 3
+    for ax, (title, poses) in zip(axes.flat, panels):
         ax.add_patch(Rectangle((-w / 2, -d / 2), w, d, color=scene.surface.colour, alpha=0.35))
+        is_method = title in figure.errors_cm and title != "User's arrangement"
         for object_id, pose in poses.items():
             obj = scene.object(object_id)
-            sx, sy = obj.size[0] / 2, obj.size[1] / 2
-            c, s = math.cos(pose.yaw), math.sin(pose.yaw)
-            corners = [(pose.x + c * px - s * py, pose.y + s * px + c * py) for px, py in
-                       ((-sx, -sy), (sx, -sy), (sx, sy), (-sx, sy))]
-            predicted = object_id in figure.highlight
-            ax.add_patch(Polygon(corners, closed=True, facecolor=obj.colour, edgecolor="black" if predicted else "grey",
-                                 linewidth=1.6 if predicted else 0.5, alpha=0.9))
-            ax.annotate(obj.label, (pose.x, pose.y), fontsize=5, ha="center", va="center")
+            predicted = object_id in figure.highlight and (is_method or few)
+            ax.add_patch(_footprint(obj, pose, facecolor=obj.colour, edgecolor="black" if predicted else "dimgrey",
+                                    linewidth=1.8 if predicted else 0.4, alpha=0.92, zorder=2))
+            if scene.kind != "abstract":
+                ax.annotate(obj.label, (pose.x, pose.y), fontsize=5.5, ha="center", va="center",
+                            color=_text_colour(obj.colour), zorder=4)
+        if few and is_method:
+            for object_id, truth in figure.reference.items():
+                if object_id not in poses:
+                    continue
+                obj, pose = scene.object(object_id), poses[object_id]
+                ax.add_patch(_footprint(obj, truth, fill=False, edgecolor="black", linestyle="--", linewidth=1.0, zorder=3))
+                ax.annotate("", xy=(pose.x, pose.y), xytext=(truth.x, truth.y), zorder=5,
+                            arrowprops={"arrowstyle": "->", "color": "crimson", "linewidth": 1.2})
+        if title in figure.errors_cm:
+            against = "ideal" if title == "User's arrangement" else figure.reference_label
+            title = f"{title}\n{figure.errors_cm[title]:.1f} cm from the {against}"
         ax.set_xlim(-w / 2, w / 2)
         ax.set_ylim(-d / 2, d / 2)
         ax.set_aspect("equal")
         ax.set_title(title, fontsize=8)
         ax.tick_params(labelsize=6)
-    fig.suptitle(f"{figure.title} - test user {figure.user_id}", fontsize=9)
+        ax.set_xlabel("x (m), person at the bottom edge", fontsize=6)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    note = "black outline: predicted" + ("; dashed: where it belongs; arrow: error" if few else "")
+    fig.suptitle(f"{figure.title} - test user {figure.user_id}\n({note})", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
 
 
 def draw_user_space(tag: str, space: dict[str, Any], path: Path) -> None:
+    """The 2-d user preference space (posterior means), one colour per simulated preference
+    (grouping for abstract scenes, handedness for real ones); test users as large stars."""
     import matplotlib.pyplot as plt
     import numpy as np
 
     vectors = np.asarray(space["vectors"], dtype=float)
+    if vectors.shape[1] == 1:
+        vectors = np.column_stack([vectors, np.zeros(len(vectors))])
     labels = [str(x) if x is not None else "unknown" for x in space["labels"]]
-    fig, ax = plt.subplots(figsize=(4.5, 4))
-    for label in sorted(set(labels)):
-        for split, marker in (("train", "o"), ("test", "*")):
+    palette = plt.get_cmap("tab10")
+    fig, ax = plt.subplots(figsize=(4.8, 4.2))
+    for k, label in enumerate(sorted(set(labels))):
+        for split, marker, size in (("train", "o", 22), ("test", "*", 140)):
             chosen = [i for i, (lab, s) in enumerate(zip(labels, space["split"])) if lab == label and s == split]
             if chosen:
-                y = vectors[chosen, 1] if vectors.shape[1] > 1 else np.zeros(len(chosen))
-                ax.scatter(vectors[chosen, 0], y, marker=marker, s=60 if split == "test" else 18,
-                           label=f"{label} ({split})", alpha=0.8)
-    ax.set_xlabel("u[0]")
-    ax.set_ylabel("u[1]")
-    ax.set_title(f"User space: {tag}", fontsize=9)
-    ax.legend(fontsize=6)
+                ax.scatter(vectors[chosen, 0], vectors[chosen, 1], marker=marker, s=size, color=palette(k),
+                           edgecolors="black" if split == "test" else "none", linewidths=0.6,
+                           label=f"{label} ({split}, {len(chosen)})", alpha=0.85, zorder=3 if split == "test" else 2)
+    ax.set_xlabel("u[0]" + (" (first two of %d dims)" % vectors.shape[1] if vectors.shape[1] > 2 else ""), fontsize=8)
+    ax.set_ylabel("u[1]", fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.grid(alpha=0.3)
+    ax.set_title(f"User preference space: {tag}\n(NeatNet encoder means, coloured by simulated preference)", fontsize=8)
+    ax.legend(fontsize=6.5, loc="best", framealpha=0.8)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)

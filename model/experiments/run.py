@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import subprocess
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -19,6 +21,20 @@ def split_study(dataset: Dataset, n_test: int = 8, seed: int = 0) -> StudyData:
 
     split = split_participants(dataset, n_test=n_test, seed=seed)
     return StudyData(dataset, list(split.train), list(split.test))
+
+
+def _sha256(path: Path) -> str | None:
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.exists() else None
+
+
+def _code_version() -> str:
+    """`git describe --always --dirty` of the working tree (which code produced the numbers)."""
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True, timeout=10,
+                             cwd=Path(__file__).resolve().parent)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
 
 
 def run_evaluation(
@@ -45,5 +61,7 @@ def run_evaluation(
             "epochs": config.epochs if config.epochs is not None else "paper default (2000)",
             "started_at": started,
             "wall_time_s": round(time.perf_counter() - start, 1),
+            "checkpoint_sha256": {tag: _sha256(Path(p)) for tag, p in evaluation.checkpoints.items()},
+            "code_version": _code_version(),
         })
     return evaluation

@@ -62,6 +62,9 @@ class Figure:
     user_id: str
     panels: dict[str, dict[str, Pose]]  # panel title -> object id -> pose
     highlight: list[str] = field(default_factory=list)  # objects that were predicted
+    reference: dict[str, Pose] = field(default_factory=dict)  # where the predicted objects belong
+    reference_label: str = ""  # "ideal" (simulated truth) or "own arrangement"
+    errors_cm: dict[str, float] = field(default_factory=dict)  # panel -> error of its predicted objects
 
 
 class Evaluation:
@@ -91,7 +94,8 @@ class Evaluation:
     def fit(self, names: list[str], train: TrainingData, tag: str, **neatnet: Any) -> dict[str, Method]:
         """Fit the methods on `train`; NeatNet-No-Prefs shares NeatNet's network (one training)."""
         methods: dict[str, Method] = {}
-        for name in names:
+        # NeatNet trains first whatever the table order, so timings and checkpoints are under its name.
+        for name in sorted(names, key=lambda n: n != "NeatNet"):
             if name in NEAT and not self.config.with_neatnet:
                 continue
             start = time.perf_counter()
@@ -116,7 +120,7 @@ class Evaluation:
                 self._fitted[(name, tuple(train.scenes))] = method
             self.timings[f"fit {name} [{tag}]"] = time.perf_counter() - start
             methods[name] = method
-        return methods
+        return {name: methods[name] for name in names if name in methods}  # the table's row order
 
     def _neatnet_overrides(self) -> dict[str, Any]:
         overrides = dict(self.config.neatnet_overrides)
@@ -195,7 +199,10 @@ class Evaluation:
             placed = [u for u in users if object_id in u.arrangements[scene_id]]
             requests = [self.request(u.only([scene_id]).without(scene_id, [object_id]), Target(scene, [object_id]), u)
                         for u in placed]
-            self.score(table, object_id, methods, requests)
+            predictions = self.score(table, object_id, methods, requests)
+            if object_id == (paper or objects)[0]:
+                self._figure(f"New object {object_id} ({scene_id})", requests, predictions,
+                             ["Mean-Position", "NeatNet-No-Prefs", "NeatNet"], context=True)
         return table
 
     def unseen_object(self) -> Table | None:
@@ -246,18 +253,25 @@ class Evaluation:
 
     def _figure(self, title: str, requests: list[Request], predictions: dict[str, list], shown: list[str],
                 context: bool = False) -> None:
+        """The first test user's arrangement, their ideal and the `shown` methods side by side; each
+        method panel is titled with its error against the ideal (or the user's own arrangement)."""
         if not requests:
             return
         request = requests[0]
         scene_id = request.target.scene.id
         background = request.examples.arrangements.get(scene_id, {}) if context else {}
-        panels = {"User's arrangement": {**background, **request.own}}
+        reference = request.ideal if request.ideal is not None else request.own
+        figure = Figure(title, scene_id, request.examples.user_id, {"User's arrangement": {**background, **request.own}},
+                        list(request.target.object_ids), dict(reference),
+                        "ideal" if request.ideal is not None else "own arrangement")
         if request.ideal is not None:
-            panels["User's ideal (simulated truth)"] = {**background, **request.ideal}
+            figure.panels["User's ideal (simulated truth)"] = {**background, **request.ideal}
+            figure.errors_cm["User's arrangement"] = _error_cm(request.own, request.ideal)
         for name in shown:
             if name in predictions:
-                panels[name] = {**background, **predictions[name][0]}
-        self.figures.append(Figure(title, scene_id, request.examples.user_id, panels, list(request.target.object_ids)))
+                figure.panels[name] = {**background, **predictions[name][0]}
+                figure.errors_cm[name] = _error_cm(predictions[name][0], reference)
+        self.figures.append(figure)
 
     def _user_space(self, tag: str, neatnet: Method, scene_ids: list[str]) -> None:
         """Every user's preference vector (first two dims), coloured by their simulated preference."""

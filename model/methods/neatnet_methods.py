@@ -5,7 +5,8 @@ helper-2's `model.train` API (docs/model.md). torch is imported only when used.
   the config is the paper's preset for the scenes' kind (node / scene masking when asked) plus
   `overrides` (any NeatNetConfig field, e.g. epochs, latent_dim).
 - predict: the user's example arrangements go through the encoder (objects absent from an example
-  are masked), the decoder lays out the *whole* target scene and the asked objects are returned.
+  are masked), the decoder lays out the *whole* target scene (held-out objects only when asked
+  for) and the asked objects are returned.
 - NeatNet-No-Prefs decodes with u = 0. It can share a fitted NeatNet's network (`share_from`), so
   an experiment trains once for both rows.
 - state_dict: the checkpoint path (the checkpoint itself is NeatNet's self-describing file).
@@ -20,6 +21,15 @@ from typing import Any
 from model.methods.base import Method, NotApplicable, Pose, Target, TrainingData, UserExamples, register
 from sim_scenes.dataset import Placement
 from sim_scenes.schema import Scene
+
+
+def decoder_objects(target: Target) -> list[str]:
+    """The decoder's graph: the whole scene as it was in training (held-out objects are dropped from
+    training data, so they are left out too) plus whatever is asked for. Leaving the office laptop
+    in the graph of a known-scene query would show the decoder a node it never saw next to the
+    others and shift their attention."""
+    asked = set(target.object_ids)
+    return [o.id for o in target.scene.objects if not o.held_out or o.id in asked]
 
 
 @register("NeatNet")
@@ -107,7 +117,7 @@ class NeatNetMethod(Method):
             encoded.append(Example(scenes[scene_id], placements))
         if not encoded and not self.zero_u:
             raise NotApplicable(f"user {examples.user_id} has no example scene NeatNet knows")
-        return encoded, [NeatNetTarget(target.scene)]
+        return encoded, [NeatNetTarget(target.scene, decoder_objects(target))]
 
     def predict(self, examples: UserExamples, target: Target) -> dict[str, Pose]:
         return self.predict_many([(examples, target)])[0]

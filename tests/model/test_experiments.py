@@ -70,6 +70,11 @@ def test_short_seeded_evaluation_writes_all_four_tables(small_study):
     assert tables["unseen-object"]["rows"]["NeatNet"]["Average"]["error_cm"]["n"] == 2 * 3
     assert result["dataset_hash"] and result["command"].startswith("tidysim evaluate")
     assert len(result["checkpoints"]) == 8  # one NeatNet per (experiment, scene set)
-    assert all((out / f).exists() for f in result["figures"]) and any("user_space" in f for f in result["figures"])
+    assert set(result["checkpoint_sha256"]) == set(result["checkpoints"]) and all(result["checkpoint_sha256"].values())
+    figures = result["figures"]
+    assert all((out / f).exists() for f in figures) and any("user_space" in f for f in figures)
+    # appendix-style figures for every experiment (the new-object one places the paper's cup)
+    for stem in ("known_scene_dining", "new_object_cup", "unseen_object_laptop", "new_scene_abstract_2"):
+        assert any(stem in f for f in figures), stem
     markdown = (out / "results.md").read_text()
     assert "Table 4" in markdown and "PROXY" in markdown

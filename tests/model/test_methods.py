@@ -166,3 +166,74 @@ def test_fitted_methods_round_trip_through_weights_only_save(tmp_path, name):
     examples = user("t", "table", plate=(0.0, 0.1), fork=(0.2, 0.1))
     target = Target(TABLE, ["plate", "fork"])
     assert loaded.predict(examples, target) == method.predict(examples, target)
+
+
+def test_weighted_knn_regression_is_the_inverse_word_distance_mean_of_the_k_nearest():
+    # unit vectors at distances 1, 1, sqrt(2) and 2 from the query: the farthest is not among k = 3
+    r = np.sqrt(0.75)
+    vectors = {"query": [1, 0, 0, 0], "near a": [0.5, r, 0, 0], "near b": [0.5, 0, r, 0], "side": [0, 0, 0, 1],
+               "opposite": [-1, 0, 0, 0]}
+    scene = make_scene("s", list(vectors))
+    examples = user("u", "s", near_a=(0.0, 0.0), near_b=(1.0, 0.0), side=(0.0, 1.0), opposite=(9.0, 9.0))
+    method = get_method("Weighted-kNN-Regression", word_vectors=lambda names: np.array([vectors[n] for n in names]))
+    pose = method.predict(examples, Target(scene, ["query"]))["query"]
+    weights = np.array([1.0, 1.0, 1 / np.sqrt(2)])  # 1 / word distance
+    expected = weights @ np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]) / weights.sum()
+    assert (pose.x, pose.y) == pytest.approx(tuple(expected), abs=1e-5)
+
+
+@pytest.mark.parametrize("name", ["Mean-With-Offset", "Nearest-Neighbour", "Weighted-kNN-Regression"])
+def test_methods_that_place_relative_to_the_users_objects_need_some(name):
+    method = get_method(name, word_vectors=fake_word_vectors) if name != "Mean-With-Offset" else get_method(name)
+    with pytest.raises(NotApplicable):
+        method.predict(user("u", "table", salt=(0.0, 0.0)), Target(TABLE, ["salt"]))
+
+
+def test_knn_scene_projection_needs_an_example_scene_of_the_same_kind():
+    method = get_method("kNN-Scene-Projection", word_vectors=fake_word_vectors)
+    method.fit(training([]))
+    with pytest.raises(NotApplicable):  # only the target scene itself: nothing to project from
+        method.predict(user("u", "table", salt=(0.0, 0.0)), Target(TABLE, ["pepper"]))
+
+
+def test_neatnet_decoder_graph_leaves_out_held_out_objects_unless_asked_for():
+    from model.methods.neatnet_methods import decoder_objects
+    from sim_scenes.catalog import get_scene
+
+    office = get_scene("office")
+    assert "laptop" not in decoder_objects(Target(office, ["mouse"]))
+    assert set(decoder_objects(Target(office, ["mouse"]))) == set(office.object_ids) - {"laptop"}
+    assert "laptop" in decoder_objects(Target(office, ["laptop"]))
+
+
+def xy(poses: dict[str, Pose]) -> list[float]:
+    return [v for o in sorted(poses) for v in (poses[o].x, poses[o].y)]
+
+
+@pytest.fixture(scope="module")
+def tiny_neatnet(toy_dataset):
+    """NeatNet fitted for a few epochs on the toy dining users (enough to exercise the wrapper)."""
+    from model.experiments.data import StudyData
+
+    ids = [p.id for p in toy_dataset.participants]
+    study = StudyData(toy_dataset, ids[:16], ids[16:])
+    method = get_method("NeatNet", overrides={"epochs": 3})
+    method.fit(study.training(["dining"]))
+    return method, study
+
+
+def test_neatnet_no_prefs_gives_every_user_the_same_arrangement(tiny_neatnet):
+    neatnet, study = tiny_neatnet
+    no_prefs = get_method("NeatNet-No-Prefs")
+    no_prefs.share_from(neatnet)
+    scene = study.scenes["dining"]
+    right, left = (study.users[u].only(["dining"]) for u in study.test_ids[:2])  # p016 right-, p017 left-handed
+    target = Target(scene, ["fork", "cup"])
+    assert no_prefs.predict(right, target) == no_prefs.predict(left, target) == no_prefs.predict(UserExamples("x"), target)
+    # NeatNet itself encodes the examples (one forward pass for several users = one at a time)
+    batched = neatnet.predict_many([(right, target), (left, target)])
+    for together, alone in zip(batched, [neatnet.predict(right, target), neatnet.predict(left, target)]):
+        assert xy(together) == pytest.approx(xy(alone), abs=1e-6)
+    assert xy(batched[0]) != pytest.approx(xy(batched[1]), abs=1e-6)
+    with pytest.raises(NotApplicable):
+        neatnet.predict(UserExamples("nobody"), target)

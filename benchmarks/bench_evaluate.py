@@ -1,0 +1,109 @@
+"""Total `tidysim evaluate` time on the paper-sized simulated study (75 participants, 67 / 8 split,
+all four experiments, Pose-Graph population 1000), broken down by phase from the run's own
+`timings_s`, once with the baselines only and once with NeatNet at a short epoch count. NeatNet's
+cost is linear in epochs (8 trainings: 4 known-scene, 1 new-object, 2 unseen-object, 1 new-scene),
+so the paper's 2000 epochs are extrapolated from the measured seconds per epoch.
+
+    .venv/bin/python benchmarks/bench_evaluate.py                 # print
+    .venv/bin/python benchmarks/bench_evaluate.py --write         # also docs/benchmarks.md "Evaluation"
+    .venv/bin/python benchmarks/bench_evaluate.py --epochs 50     # NeatNet epochs for the timed run
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from server.cli import main as tidysim  # noqa: E402
+from sim_scenes.dataset import save  # noqa: E402
+from sim_scenes.simulated import save_truth, simulate_dataset  # noqa: E402
+
+SCENES = ["abstract_1", "abstract_2", "dining", "office"]
+PAPER_EPOCHS = 2000
+
+
+def load_average() -> str:
+    return "%.2f / %.2f / %.2f" % os.getloadavg()
+
+
+def timed_run(data: Path, out: Path, extra: list[str]) -> tuple[float, dict[str, float], str]:
+    args = ["evaluate", "--data", str(data), "--seed", "0", "--out", str(out), *extra]
+    start = time.perf_counter()
+    status = tidysim(args)
+    seconds = time.perf_counter() - start
+    if status != 0:
+        raise SystemExit(f"tidysim {' '.join(args)} exited {status}")
+    result = json.loads((out / "results.json").read_text())
+    return seconds, result["timings_s"], "tidysim " + " ".join(args[:1] + args[1:5] + extra)
+
+
+def grouped(timings: dict[str, float]) -> dict[str, float]:
+    """Phase totals: NeatNet training, each baseline's fitting, predicting, everything else."""
+    groups: dict[str, float] = {}
+    for key, seconds in timings.items():
+        if key.startswith("experiment "):
+            continue
+        kind, _, rest = key.partition(" ")
+        name = rest.split(" [")[0]
+        label = "NeatNet training (8 networks)" if kind == "fit" and name == "NeatNet" else f"{kind} {name}"
+        groups[label] = groups.get(label, 0.0) + seconds
+    return dict(sorted(groups.items(), key=lambda kv: -kv[1]))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--write", action="store_true")
+    parser.add_argument("--epochs", type=int, default=20, help="NeatNet epochs for the timed NeatNet run (default 20)")
+    args = parser.parse_args()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        dataset, truth = simulate_dataset("bench75", SCENES, 75, seed=0)
+        save(dataset, folder / "bench75.json")
+        save_truth(truth, folder / "bench75.truth.json")
+        load_before = load_average()
+        base_s, base_timings, base_cmd = timed_run(folder / "bench75.json", folder / "baselines", ["--no-neatnet"])
+        neat_s, neat_timings, neat_cmd = timed_run(folder / "bench75.json", folder / "neatnet", ["--epochs", str(args.epochs)])
+        load_after = load_average()
+
+    groups = grouped(neat_timings)
+    training_s = groups.get("NeatNet training (8 networks)", 0.0)
+    per_epoch = training_s / args.epochs
+    paper_total = neat_s - training_s + per_epoch * PAPER_EPOCHS
+    body = [
+        "Command: `.venv/bin/python benchmarks/bench_evaluate.py --write` (simulated study `simulate_dataset(seed=0)`, "
+        "75 participants, split 67/8 seed 0, all four experiments, Pose-Graph population 1000, CPU).",
+        f"Load average (1/5/15 min) before: {load_before}; after: {load_after} "
+        "(2 cores shared with other work: figures are upper bounds).",
+        "",
+        "| run | wall time |",
+        "|---|---|",
+        f"| `{base_cmd}` (baselines only) | {base_s:.1f} s |",
+        f"| `{neat_cmd}` | {neat_s:.1f} s |",
+        f"| same, extrapolated to the paper's {PAPER_EPOCHS} epochs ({per_epoch:.2f} s per epoch over the 8 networks) "
+        f"| {paper_total / 3600:.1f} h |",
+        "",
+        f"Where the {args.epochs}-epoch run spends its time (from its results.json `timings_s`):",
+        "",
+        "| phase | seconds |",
+        "|---|---|",
+        *[f"| {label} | {seconds:.2f} |" for label, seconds in groups.items() if seconds >= 0.05],
+        f"| other (split, data conversion, figures, report) | {neat_s - sum(groups.values()):.2f} |",
+    ]
+    text = "\n".join(body)
+    print(text)
+    if args.write:
+        from benchmarks.report import replace_section
+
+        replace_section("Evaluation", text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
