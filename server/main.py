@@ -10,7 +10,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 from sqlalchemy import text
-from sqlalchemy.exc import DBAPIError, OperationalError
+from sqlalchemy.exc import DataError, DBAPIError, OperationalError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server import crud
@@ -116,6 +116,15 @@ def add_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(crud.InvalidInput)
     async def _invalid(_: Request, exc: crud.InvalidInput) -> JSONResponse:
         return _error(422, [{"loc": list(exc.loc), "msg": exc.msg, "type": "value_error"}])
+
+    @app.exception_handler(DataError)
+    @app.exception_handler(OverflowError)
+    async def _out_of_range(_: Request, exc: Exception) -> JSONResponse:
+        # The database refused a value the request schema let through (an integer beyond the
+        # column's range: NumericValueOutOfRange on PostgreSQL, OverflowError from sqlite3).
+        # That is the client's input, not an outage: 422, never 503 with "retry shortly".
+        log.info("value refused by the database: %s", type(getattr(exc, "orig", None) or exc).__name__)
+        return _error(422, [{"loc": ["body"], "msg": "a value is out of the range the database can store", "type": "value_error"}])
 
     @app.exception_handler(OperationalError)
     @app.exception_handler(DBAPIError)

@@ -18,6 +18,8 @@ class SlidingWindowLimiter:
     def allow(self, key: str, now: float | None = None) -> bool:
         now = time.monotonic() if now is None else now
         with self._lock:
+            if len(self._hits) > self.MAX_CLIENTS:
+                self._forget_idle(now)
             hits = self._hits[key]
             while hits and hits[0] <= now - 60.0:
                 hits.popleft()
@@ -25,6 +27,14 @@ class SlidingWindowLimiter:
                 return False
             hits.append(now)
             return True
+
+    # Each address seen keeps an entry; without forgetting idle ones, many distinct addresses
+    # (a scan, IPv6 rotation) would grow the table without bound.
+    MAX_CLIENTS = 10_000
+
+    def _forget_idle(self, now: float) -> None:
+        for key in [k for k, hits in self._hits.items() if not hits or hits[-1] <= now - 60.0]:
+            del self._hits[key]
 
 
 def enrol_limit(request: Request) -> None:

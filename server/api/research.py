@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from datetime import datetime
+from typing import Annotated, Literal
 
-from fastapi import APIRouter, Response, status
+from fastapi import APIRouter, Query, Response, status
+from pydantic import BaseModel
 
 from server import crud, datasets
 from server import models as m
@@ -71,6 +73,7 @@ def list_scenes(key: ResearcherDep) -> list[SceneSummary]:
 def list_participants(study: StudyName, session: SessionDep, key: ResearcherDep) -> list[ParticipantSummary]:
     row = crud.get_study(session, study)
     total = len(row.scene_links)
+    submitted = crud.submitted_counts(session, row)
     return [
         ParticipantSummary(
             participant_id=p.public_id,
@@ -79,10 +82,10 @@ def list_participants(study: StudyName, session: SessionDep, key: ResearcherDep)
             simulated=p.simulated,
             started_at=p.started_at,
             finished_at=p.finished_at,
-            scenes_submitted=sum(a.state == "submitted" for a in p.arrangements),
+            scenes_submitted=submitted.get(p.id, 0),
             scenes_total=total,
         )
-        for p in row.participants
+        for p in crud.participants_of(session, row)
     ]
 
 
@@ -117,3 +120,21 @@ def import_dataset(study: StudyName, dataset: Dataset, session: SessionDep, key:
         result = datasets.import_dataset(session, dataset, study_name=study)
         crud.audit(session, key.name, "import", f"{study}: {result.participants} participants")
     return result
+
+
+class AuditEntry(BaseModel):
+    at: datetime
+    actor: str  # the researcher key's name, or "cli"
+    action: str
+    target: str
+
+
+@router.get("/api/audit")
+def audit_log(
+    session: SessionDep, key: ResearcherDep, limit: Annotated[int, Query(ge=1, le=10_000)] = 500
+) -> list[AuditEntry]:
+    """Researcher actions, newest first: who (key name), what, on what, when."""
+    return [
+        AuditEntry(at=e.at, actor=e.actor, action=e.action, target=e.target)
+        for e in crud.audit_events(session, limit)
+    ]

@@ -1,55 +1,91 @@
-"""Every endpoint without credentials, with another participant's token, and with the right one."""
+"""The authorisation matrix, generated from the app itself.
+
+Every operation of the OpenAPI schema is called with each of: no credentials, a participant's
+token, another participant's token, a rater's token, a researcher key. The expected answer
+comes from the operation's rule in tests/server/access.py: the accepted credential gets past the
+door (anything but 401/403), every other one gets 401. An operation without a rule fails, so a
+new endpoint cannot ship without a decision; so does a route hidden from the schema that is not
+one of the known page routes. Participant answers never carry another participant's id.
+"""
 
 from __future__ import annotations
 
 import pytest
+from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
 
+from server import crud
+from server import models as m
+from server.db import session_scope
+from server.security import hash_secret, new_public_id, new_secret
 from tests.conftest import bearer
+from tests.server.access import is_hidden_page, rule_for
 from tests.server.test_participant_api import enrol
 
-PARTICIPANT_ROUTES = [
-    ("GET", "/api/participant/me", None),
-    ("GET", "/api/participant/scenes/next", None),
-    ("GET", "/api/participant/scenes/abstract_1", None),
-    ("PUT", "/api/participant/scenes/abstract_1/draft", {"seq": 1, "placements": [{"object": "box_red_s", "x": 0, "y": 0}]}),
-    ("POST", "/api/participant/scenes/abstract_1/submit", {"seq": 2, "placements": []}),
-    ("POST", "/api/participant/finish", None),
-]
-RESEARCHER_ROUTES = [
-    ("GET", "/api/studies", None),
-    ("POST", "/api/studies", {"name": "another", "scenes": ["dining"]}),
-    ("GET", "/api/studies/pilot", None),
-    ("PATCH", "/api/studies/pilot", {"title": "x"}),
-    ("GET", "/api/scenes", None),
-    ("GET", "/api/studies/pilot/participants", None),
-    ("GET", "/api/studies/pilot/export", None),
-    ("GET", "/api/studies/pilot/export?format=csv", None),
-    ("DELETE", "/api/studies/pilot/participants/p_000000000000", None),
-    ("POST", "/api/studies/other/import", {"study": {"name": "x", "scenes": []}, "scenes": [], "participants": []}),
-]
+CREDENTIALS = ["none", "participant", "other participant", "rater", "researcher"]
 
 
-def call(client: TestClient, method: str, url: str, body: dict | None, headers: dict | None):  # noqa: ANN201
-    return client.request(method, url, json=body, headers=headers or {})
+def make_rater(settings) -> tuple[str, str, str]:  # noqa: ANN001
+    """A rating round on the study with one rater and one item: (round name, item id, token)."""
+    token = new_secret("tsr_")
+    with session_scope(settings) as session:
+        study = crud.get_study(session, "pilot")
+        round_ = m.RatingRound(name="round-1", study_id=study.id)
+        session.add(round_)
+        session.flush()
+        rater = m.Rater(public_id=new_public_id("r"), round_id=round_.id, token_hash=hash_secret(token))
+        session.add(rater)
+        session.flush()
+        item = m.RatingItem(public_id=new_public_id("i"), rater_id=rater.id, position=0, experiment="known-scene",
+                            scene_pk=study.scene_links[0].scene_pk, method="Mean-Position", poses={})  # fmt: skip
+        session.add(item)
+        return round_.name, item.public_id, token
 
 
-@pytest.mark.parametrize(("method", "url", "body"), PARTICIPANT_ROUTES + RESEARCHER_ROUTES)
-def test_no_credentials_is_401(client: TestClient, study: str, method: str, url: str, body: dict | None) -> None:
-    r = call(client, method, url, body, None)
-    assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
-    assert call(client, method, url, body, bearer("tsp_not-a-real-token")).status_code == 401
+def operations(client: TestClient) -> list[tuple[str, str]]:
+    document = client.app.openapi()
+    return [(method.upper(), path) for path, ops in document["paths"].items() for method in ops]
 
 
-@pytest.mark.parametrize(("method", "url", "body"), RESEARCHER_ROUTES)
-def test_participant_token_is_not_a_researcher_key(client: TestClient, study: str, method: str, url: str, body: dict | None) -> None:
-    _, me = enrol(client, study)
-    assert call(client, method, url, body, me).status_code == 401
+def test_every_operation_has_an_access_rule(client: TestClient) -> None:
+    missing = [f"{method} {path}" for method, path in operations(client) if rule_for(method, path) is None]
+    assert not missing, f"add a rule to tests/server/access.py for: {missing}"
+    in_schema = {path for _, path in operations(client)}
+    hidden = [r.path for r in client.app.routes if isinstance(r, APIRoute) and r.path not in in_schema]
+    unknown = [p for p in hidden if not is_hidden_page(p)]
+    assert not unknown, f"routes outside the OpenAPI schema without a rule: {unknown}"
 
 
-@pytest.mark.parametrize(("method", "url", "body"), PARTICIPANT_ROUTES)
-def test_researcher_key_is_not_a_participant_token(client: TestClient, admin: dict, study: str, method: str, url: str, body: dict | None) -> None:
-    assert call(client, method, url, body, admin).status_code == 401
+def test_authorisation_matrix(client: TestClient, settings, admin: dict, study: str) -> None:  # noqa: ANN001
+    alice, alice_headers = enrol(client, study, "alice")
+    bob, bob_headers = enrol(client, study, "bob")
+    round_name, item_id, rater_token = make_rater(settings)
+    headers = {
+        "none": {}, "participant": alice_headers, "other participant": bob_headers,
+        "rater": bearer(rater_token), "researcher": admin,
+    }  # fmt: skip
+    names = {"study": study, "scene": "abstract_1", "participant_id": "p_000000000000", "name": round_name,
+             "item_id": item_id, "version": "1"}  # fmt: skip
+    mismatches, table = [], []
+    for method, template in operations(client):
+        rule = rule_for(method, template)
+        path = template.format(**names)
+        row = []
+        for credential in CREDENTIALS:
+            r = client.request(method, path, headers=headers[credential])
+            row.append(r.status_code)
+            accepted = rule == "none" or credential == rule or (rule == "participant" and credential == "other participant")
+            if accepted and r.status_code in (401, 403):
+                mismatches.append(f"{method} {template} with {credential}: {r.status_code}, expected to get in")
+            if not accepted and r.status_code != 401:
+                mismatches.append(f"{method} {template} with {credential}: {r.status_code}, expected 401")
+            if r.status_code >= 500:
+                mismatches.append(f"{method} {template} with {credential}: {r.status_code} {r.text[:100]}")
+            if credential == "other participant" and rule == "participant" and alice in r.text:
+                mismatches.append(f"{method} {template}: bob's token saw alice's participant id")
+        table.append(f"{method:6} {template:55} {rule:11} " + " ".join(f"{s:>4}" for s in row))
+    print("\n" + " " * 75 + "  ".join(c[:5] for c in CREDENTIALS) + "\n" + "\n".join(table))
+    assert not mismatches, "\n".join(mismatches)
 
 
 def test_a_token_only_ever_reaches_its_own_participant(client: TestClient, admin: dict, study: str) -> None:
@@ -63,23 +99,25 @@ def test_a_token_only_ever_reaches_its_own_participant(client: TestClient, admin
     assert alices["seq"] == 1 and alices["placements"][0]["x"] == 0.2
 
 
-@pytest.mark.parametrize(("method", "url", "body"), [r for r in RESEARCHER_ROUTES if r[0] == "GET"])
-def test_researcher_key_works_and_revoked_key_does_not(client: TestClient, settings, admin: dict, study: str, method: str, url: str, body) -> None:  # noqa: ANN001
-    from server import crud
-    from server.db import session_scope
-
-    assert call(client, method, url, body, admin).status_code == 200
+@pytest.mark.parametrize("url", ["/api/studies", "/api/studies/pilot", "/api/studies/pilot/export", "/api/audit"])
+def test_researcher_key_works_and_revoked_key_does_not(client: TestClient, settings, admin: dict, study: str, url: str) -> None:  # noqa: ANN001
+    assert client.get(url, headers=admin).status_code == 200
     with session_scope(settings) as session:
         assert crud.revoke_api_keys(session, "tester") == 1
-    r = call(client, method, url, body, admin)
+    r = client.get(url, headers=admin)
     assert r.status_code == 401 and "revoked" in r.json()["detail"]
+
+
+def test_revoking_one_key_leaves_the_others_working(client: TestClient, settings, admin: dict, study: str) -> None:  # noqa: ANN001
+    with session_scope(settings) as session:
+        other = crud.create_api_key(session, "colleague")
+        crud.revoke_api_keys(session, "tester")
+    assert client.get("/api/studies", headers=admin).status_code == 401
+    assert client.get("/api/studies", headers=bearer(other)).status_code == 200
 
 
 def test_tokens_are_stored_only_as_hashes(client: TestClient, settings, study: str) -> None:  # noqa: ANN001
     from sqlalchemy import select
-
-    from server import models as m
-    from server.db import session_scope
 
     response = client.post(f"/api/studies/{study}/enrol", json={"consent": True})
     token = response.json()["token"]

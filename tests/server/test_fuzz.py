@@ -1,14 +1,19 @@
 """Fuzzing the REST API with schemathesis against the app's own OpenAPI schema.
 
 Every operation in app.openapi() gets generated requests (valid and invalid bodies, query and path
-parameters), sent in-process to the ASGI app on SQLite and on PostgreSQL. The credentials are set
-up so that the requests reach deep code, not just the 401 at the door: researcher operations carry
-a researcher key, participant operations a freshly enrolled participant's token, and most path
-parameters are replaced by the names of a study, scene and participant that exist.
+parameters), sent in-process to the ASGI app on SQLite and on PostgreSQL. The world the requests
+land in is real, so they reach deep code rather than the 401 or 404 at the door:
+
+- a study imported from simulated participants (submitted arrangements), with a fitted
+  Mean-Position model version that is active, so /predict and /api/studies/*/models* answer;
+- the credential that tests/server/access.py names for the operation: the researcher key, a
+  freshly enrolled participant's token, or a fresh rater's token in a rating round;
+- most path parameters (and /predict's study and participant) replaced by real names.
 
 Checks on every response: no 5xx, the status code is documented for the operation, and the body
-and content type match the documented schema. At the end the number of requests sent is checked
-(>= 1000 over all operations), so a silently shrinking run fails too.
+and content type match the documented schema. At the end: the number of requests (>= 1000 in
+total), that every operation was fuzzed, and that every operation answered at least once with a
+2xx (so the credentials and names really got through), except those that cannot (listed).
 
 TIDYSIM_FUZZ_EXAMPLES=500 raises the examples per operation for an exploratory run.
 """
@@ -19,6 +24,7 @@ import os
 import tempfile
 from collections import Counter
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 import schemathesis
@@ -30,17 +36,30 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
-from server import crud
+from server import crud, datasets, model_registry
+from server import models as m
 from server.config import Settings
-from server.db import engine_for, session_scope
-from tests.conftest import bearer
+from server.db import engine_for, session_scope, upgrade
+from server.security import hash_secret, new_public_id, new_secret
+from tests.conftest import bearer, drop_postgres, fresh_postgres_url
+from tests.server.access import rule_for
 
-EXAMPLES_PER_OPERATION = int(os.environ.get("TIDYSIM_FUZZ_EXAMPLES", "45"))
-# PostgreSQL runs the same operations with fewer examples: the point there is the driver's own
-# rejections (e.g. NUL bytes in text), not a second pass over the same logic.
-POSTGRES_SHARE = 0.4
+EXAMPLES_PER_OPERATION = int(os.environ.get("TIDYSIM_FUZZ_EXAMPLES", "12"))
 MIN_REQUESTS_TOTAL = 1000
-REAL_PATH_VALUES_SHARE = 3  # of every 4 cases get real study/scene/participant names
+STUDY, SCENES = "sim", ["dining", "office"]
+REAL_VALUES_SHARE = 3  # of every 4 cases get real names in their path (and /predict body)
+# Operations that cannot answer 2xx in this world, and why.
+NO_SUCCESS_EXPECTED = {
+    "POST /api/studies/{study}/rating-rounds": "needs a trained NeatNet version (minutes of training)",
+}
+# Bugs found by the fuzzer in code this suite does not own, while their owner fixes them:
+# (backend, operation) -> what; the operation is skipped there, and a regression test holds it.
+KNOWN_BUGS: dict[tuple[str, str], str] = {}
+# Operations whose success needs a body random generation practically never produces (every
+# object of a scene placed inside its surface; catalogue scene names; a consistent dataset).
+# Every SEEDED_EVERY-th case of these gets a known-valid body instead, so the success path is
+# fuzzed too (its neighbours in the case sequence still get the generated bodies).
+SEEDED_EVERY = 4
 CHECKS = [schemathesis.checks.not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance]
 
 
@@ -59,81 +78,205 @@ schema = schemathesis.openapi.from_dict(_schema_source())
 schema.config.generation.update(max_examples=EXAMPLES_PER_OPERATION, allow_x00=True, deterministic=True)
 
 requests_sent: Counter[tuple[str, str]] = Counter()
+successes: Counter[str] = Counter()
+past_the_door: Counter[str] = Counter()  # answers other than 401
+
+
+# --- the world the requests land in ------------------------------------------------------------
+
+
+@pytest.fixture(scope="session")
+def simulated_study(tmp_path_factory) -> dict:  # noqa: ANN001
+    """A simulated dataset and a fitted Mean-Position saved as a weights-only file (made once)."""
+    from model.methods.base import save_method
+    from server.model_commands import fit_method
+    from sim_scenes.simulated import simulate_dataset
+
+    work = tmp_path_factory.mktemp("fuzz-model")
+    dataset, _ = simulate_dataset(STUDY, SCENES, 8, seed=0)
+    method, _ = fit_method(dataset, "Mean-Position", SCENES, n_test=2, seed=0, epochs=None, work_dir=work)
+    save_method(method, work / "method.pt")
+    return {"dataset": dataset, "method_file": work / "method.pt"}
 
 
 class FuzzWorld:
     """The real objects that generated requests are pointed at, refreshed per case."""
 
-    def __init__(self, settings: Settings, researcher_key: str, study: str) -> None:
-        self.settings, self.researcher_key, self.study = settings, researcher_key, study
+    def __init__(self, settings: Settings, simulated: dict) -> None:
+        self.settings = settings
+        with session_scope(settings) as session:
+            self.researcher_key = crud.create_api_key(session, "fuzzer")
+            datasets.import_dataset(session, simulated["dataset"])
+            study = crud.get_study(session, STUDY)
+            version = model_registry.register_version(
+                session, study, simulated["method_file"], settings.data_dir / "models", activate=True
+            )
+            self.round_name = "fuzz-round"
+            round_ = m.RatingRound(name=self.round_name, study_id=study.id, model_version_id=version.id)
+            session.add(round_)
+            session.flush()
+            self.round_id = round_.id
+            self.scene_pks = {link.scene.scene_id: link.scene.id for link in study.scene_links}
+        self.simulated = simulated
+        self.imported_participant = simulated["dataset"].participants[0].id
         self.participant_id = "p_000000000000"
+        self.item_id = "i_000000000000"
         self.cases = 0
 
-    def fresh_participant_token(self) -> str:
-        """A new participant of the study (reopened first: the fuzzer may have closed it)."""
+    def reopen_study(self, session) -> m.Study:  # noqa: ANN001
+        study = crud.get_study(session, STUDY)
+        study.status = "open"  # the fuzzer may have closed it
+        return study
+
+    def fresh_participant_token(self, finished_scenes: bool = False) -> str:
+        """A new participant of the study; with `finished_scenes` every scene already submitted."""
+        from server.schemas import SaveIn
+        from sim_scenes.dataset import Placement
+
         with session_scope(self.settings) as session:
-            study = crud.get_study(session, self.study)
-            study.status = "open"
-            participant, token, _ = crud.enrol(session, study, external_id=None)
+            participant, token, _ = crud.enrol(session, self.reopen_study(session), external_id=None)
             self.participant_id = participant.public_id
+            if finished_scenes:
+                for scene in crud.ordered_arrangements(participant):
+                    objects = crud.scene_of(scene.scene).object_ids
+                    body = SaveIn(seq=1, placements=[Placement(object=o, x=0.0, y=0.0) for o in objects])
+                    crud.save_arrangement(session, participant, scene.scene.scene_id, body, submit=True)
+        return token
+
+    def fresh_rater_token(self, rated: bool) -> str:
+        """A new rater in the round with two items to rate (both rated already if `rated`)."""
+        token = new_secret("tsr_")
+        with session_scope(self.settings) as session:
+            rater = m.Rater(public_id=new_public_id("r"), round_id=self.round_id, token_hash=hash_secret(token))
+            session.add(rater)
+            session.flush()
+            items = [
+                m.RatingItem(
+                    public_id=new_public_id("i"), rater_id=rater.id, position=i, experiment="known-scene",
+                    scene_pk=self.scene_pks[scene], method="Mean-Position", poses={"plate": [0.0, 0.1, 0.0]},
+                    rating=5.0 if rated else None, seq=1 if rated else 0,
+                )  # fmt: skip
+                for i, scene in enumerate(SCENES)
+            ]
+            session.add_all(items)
+            self.item_id = items[self.cases % 2].public_id
         return token
 
     def aim(self, case: schemathesis.Case) -> None:
-        """Point path parameters at real objects most of the time and set the right credentials."""
+        """Set the credential the operation needs, then point names at real objects most of the time."""
         self.cases += 1
-        if case.path_parameters and self.cases % 4 < REAL_PATH_VALUES_SHARE:
-            real = {"study": self.study, "scene": ["abstract_1", "dining"][self.cases % 2], "participant_id": self.participant_id}
-            for name in case.path_parameters:
-                if name in real:
-                    case.path_parameters[name] = real[name]
-        tags = case.operation.tags or []
+        real = self.cases % 4 < REAL_VALUES_SHARE
+        needs = rule_for(case.operation.method, case.operation.path)
         headers = dict(case.headers or {})
-        if "researcher" in tags:
+        if needs == "researcher":
             headers["Authorization"] = bearer(self.researcher_key)["Authorization"]
-        elif "participant" in tags and "{study}" not in case.operation.path:  # enrol needs no token
-            headers["Authorization"] = bearer(self.fresh_participant_token())["Authorization"]
+        elif needs == "participant":
+            finished = case.operation.path.endswith("/finish") and real
+            headers["Authorization"] = bearer(self.fresh_participant_token(finished))["Authorization"]
+        elif needs == "rater":
+            headers["Authorization"] = bearer(self.fresh_rater_token(rated=self.cases % 2 == 0))["Authorization"]
+        elif case.operation.path.endswith("/enrol"):
+            with session_scope(self.settings) as session:
+                self.reopen_study(session)
         case.headers = headers
+        if "{participant_id}" in case.operation.path:
+            self.fresh_participant_token()  # DELETE gets a participant of its own to remove
+        if not real:
+            return
+        names = {
+            "study": STUDY, "scene": SCENES[self.cases % 2], "participant_id": self.participant_id,
+            "name": self.round_name, "item_id": self.item_id, "version": 1,
+        }  # fmt: skip
+        for name in case.path_parameters or {}:
+            if name in names:
+                case.path_parameters[name] = names[name]
+        if case.operation.path == "/predict" and isinstance(case.body, dict):
+            case.body["study"] = STUDY
+            if "participant_id" in case.body:
+                case.body["participant_id"] = self.imported_participant
+        if self.cases % SEEDED_EVERY == 0:
+            self.seed_valid_body(case)
+
+    def seed_valid_body(self, case: schemathesis.Case) -> None:
+        label = f"{case.operation.method.upper()} {case.operation.path}"
+        if label == "POST /api/participant/scenes/{scene}/submit":
+            scene = case.path_parameters["scene"]
+            objects = crud.catalogue_scene(scene).object_ids
+            case.body = {"seq": 1, "placements": [{"object": o, "x": 0.0, "y": 0.0} for o in objects]}
+        elif label == "POST /api/studies":
+            case.body = {"name": f"fuzz-{self.cases}", "scenes": ["dining", "abstract_1"], "title": "t"}
+        elif label == "POST /api/studies/{study}/import":
+            case.path_parameters["study"] = f"imported-{self.cases}"
+            case.body = self.dataset_to_import()
+        elif label == "POST /predict":
+            examples = [{"scene": "dining", "placements": [{"object": "plate", "x": 0.0, "y": -0.1}]}]
+            # a scene whose objects all have training positions (Mean-Position cannot place others)
+            case.body = {"study": STUDY, "examples": examples, "target": {"scene": "dining"}}
+
+    def dataset_to_import(self) -> dict:
+        """The simulated study as a dataset file, under participant ids not used yet."""
+        data = self.simulated["dataset"].model_dump(mode="json")
+        for p in data["participants"]:
+            p["id"] = f"{p['id']}-{self.cases}"
+        return data
 
 
-@pytest.fixture
-def world(settings: Settings, researcher_key: str, study: str) -> FuzzWorld:
-    fuzz_world = FuzzWorld(settings, researcher_key, study)
-    fuzz_world.fresh_participant_token()  # so participant_id names a real participant from the start
-    return fuzz_world
+@pytest.fixture(scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+def fuzz_world(request: pytest.FixtureRequest, tmp_path_factory, simulated_study: dict) -> Iterator[FuzzWorld]:  # noqa: ANN001
+    """One database per backend for all the operations (a fresh one per operation costs more
+    than the fuzzing); the world refreshes what the fuzzer may have changed."""
+    folder: Path = tmp_path_factory.mktemp(f"fuzz-{request.param}")
+    if request.param == "sqlite":
+        url = f"sqlite:///{folder / 'fuzz.db'}"
+        upgrade(url)
+    else:
+        url = fresh_postgres_url(request.getfixturevalue("postgres_template"))
+    settings = Settings(database_url=url, data_dir=folder / "data", enrol_rate_per_minute=1_000_000, auto_upgrade=False)
+    from server.main import create_app
 
-
-@pytest.fixture
-def asgi_app(client):  # noqa: ANN001, ANN201
-    """The app behind the `client` fixture (its database is the one `world` writes to)."""
-    return client.app
-
-
-@pytest.fixture
-def examples_budget(db_url: str) -> Iterator[None]:
-    if db_url.startswith("postgresql"):
-        schema.config.generation.update(max_examples=max(10, int(EXAMPLES_PER_OPERATION * POSTGRES_SHARE)))
-    yield
-    schema.config.generation.update(max_examples=EXAMPLES_PER_OPERATION)
+    world = FuzzWorld(settings, simulated_study)
+    world.app = create_app(settings)  # type: ignore[attr-defined]
+    world.backend = request.param  # type: ignore[attr-defined]
+    yield world
+    if request.param == "sqlite":
+        engine_for(url).dispose()
+    else:
+        drop_postgres(url)
 
 
 @schema.parametrize()
 @hypothesis_settings(deadline=None, suppress_health_check=list(HealthCheck), database=None)
-def test_api_conforms_to_its_schema(case: schemathesis.Case, world: FuzzWorld, asgi_app, db_url: str, examples_budget) -> None:  # noqa: ANN001
-    world.aim(case)
-    requests_sent[(db_url.split(":")[0], case.operation.label)] += 1
-    case.call_and_validate(app=asgi_app, checks=CHECKS)
+def test_api_conforms_to_its_schema(case: schemathesis.Case, fuzz_world: FuzzWorld) -> None:
+    label = case.operation.label
+    if (fuzz_world.backend, label) in KNOWN_BUGS:  # type: ignore[attr-defined]
+        pytest.xfail(KNOWN_BUGS[(fuzz_world.backend, label)])  # type: ignore[attr-defined]
+    fuzz_world.aim(case)
+    requests_sent[(fuzz_world.backend, label)] += 1  # type: ignore[attr-defined]
+    response = case.call_and_validate(app=fuzz_world.app, checks=CHECKS)  # type: ignore[attr-defined]
+    successes[label] += 200 <= response.status_code < 300
+    past_the_door[label] += response.status_code != 401
 
 
-def test_fuzzing_sent_enough_requests_to_every_operation() -> None:
+def test_fuzzing_sent_enough_requests_and_got_through_to_every_operation() -> None:
     """Runs after the fuzz tests (same module, later in the file)."""
     if not requests_sent:
         pytest.skip("the fuzz tests were deselected")
     operations = {op.label for op in (result.ok() for result in schema.get_all_operations())}
-    reached = {label for (_, label) in requests_sent}
+    reached = {label for (_, label) in requests_sent} | {label for (_, label) in KNOWN_BUGS}
     assert operations <= reached, f"operations never fuzzed: {sorted(operations - reached)}"
     total = sum(requests_sent.values())
-    print(f"\nfuzzing: {total} requests over {len(operations)} operations x {len({b for b, _ in requests_sent})} databases")
+    per_backend = Counter()
+    for (backend, _), n in requests_sent.items():
+        per_backend[backend] += n
+    print(f"\nfuzzing: {total} requests over {len(operations)} operations ({dict(per_backend)})")
+    for op in sorted(operations):
+        sent = sum(n for (_, label), n in requests_sent.items() if label == op)
+        print(f"  {op:60} {sent:5} requests, {successes[op]:4} 2xx, {sent - past_the_door[op]:4} 401")
     assert total >= MIN_REQUESTS_TOTAL, f"only {total} requests were generated"
+    locked_out = sorted(op for op in operations if past_the_door[op] == 0)
+    assert not locked_out, f"every request was refused at the door (401): {locked_out}"
+    never_succeeded = sorted(op for op in operations if successes[op] == 0 and op not in NO_SUCCESS_EXPECTED)
+    assert not never_succeeded, f"no generated request ever succeeded: {never_succeeded}"
 
 
 # --- regressions: bugs the fuzzer found, kept as plain tests ----------------------------------
@@ -170,3 +313,31 @@ def test_import_of_an_invalid_study_is_422_naming_the_field(client, admin: dict,
     assert response.status_code == 422, response.text
     assert any(field in map(str, e["loc"]) or field in e["msg"] for e in response.json()["detail"]), response.text
     assert client.get("/api/studies/imported", headers=admin).status_code == 404  # nothing stored
+
+
+def test_a_rating_is_stored_not_a_503(settings: Settings, simulated_study: dict) -> None:
+    """Found by the fuzzer: every rating PUT on PostgreSQL answered 503: SELECT ... FOR UPDATE over
+    the outer join of RatingItem.scene was refused (FeatureNotSupported). Fixed in server/ratings.py
+    by its owner (c95f898)."""
+    from fastapi.testclient import TestClient
+
+    from server.main import create_app
+
+    world = FuzzWorld(settings, simulated_study)
+    token = world.fresh_rater_token(rated=False)
+    with TestClient(create_app(settings)) as client:
+        r = client.put(f"/api/rater/items/{world.item_id}", json={"seq": 1, "rating": 7.5}, headers=bearer(token))
+    assert r.status_code == 200, r.text
+
+
+def test_an_integer_beyond_the_database_range_is_422_not_503(client, admin: dict, settings: Settings) -> None:  # noqa: ANN001
+    """Found by the fuzzer: a rating round's model_version of -6363725295431920 reached PostgreSQL
+    (NumericValueOutOfRange) and was answered 503 "database unavailable, retry"; SQLite raised
+    OverflowError (500) for values beyond 64 bits. Both are the client's input: 422."""
+    client.post("/api/studies", json={"name": "ranged", "scenes": ["dining"]}, headers=admin)
+    for value in (-6363725295431920, 2**70):
+        r = client.post("/api/studies/ranged/models/%d/activate" % value, headers=admin)
+        assert r.status_code in (404, 422), r.text
+        r = client.post("/api/studies/ranged/rating-rounds", json={"name": "r", "model_version": value}, headers=admin)
+        assert r.status_code in (404, 422), r.text
+        assert r.status_code != 503
