@@ -473,40 +473,42 @@ class ParticipantView:
         gui.reset()
         gui.main_panel.dock_right()
         gui.main_panel.set_width(330)
-        g = Gui(
-            header=gui.add_markdown(
-                f"**Scene {self.position + 1} of {self.total}** · {self.scene.title}\n\n{self.scene.instructions}"
-            ),
-            progress=gui.add_progress_bar(100.0 * self.position / max(self.total, 1), color="teal"),
-            status=gui.add_markdown(STATUS_TEXT["saved"]),
-            overlap=gui.add_markdown("", visible=False),
-            inventory_note=gui.add_markdown(""),
+        # Top to bottom: what to do, save status, the actions (always in view, even when the
+        # list below scrolls on a small screen), the selected object, then the inventory.
+        header = gui.add_markdown(
+            f"**Scene {self.position + 1} of {self.total}** · {self.scene.title}\n\n{self.scene.instructions}"
         )
-        self.gui = g
-        for obj in self.scene.objects:
-            button = gui.add_button(obj.label, icon=viser.Icon.PLUS, hint=f"Put the {obj.label.lower()} on the {surface_word(self.scene)}")
-            button.on_click(lambda _event, oid=obj.id: self.place(oid))
-            g.inventory_buttons[obj.id] = button
-        g.selected_note = gui.add_markdown("")
+        progress = gui.add_progress_bar(100.0 * self.position / max(self.total, 1), color="teal")
+        status = gui.add_markdown(STATUS_TEXT["saved"])
+        last = self.position + 1 >= self.total
+        next_button = gui.add_button(
+            "Finish" if last else "Next scene", icon=viser.Icon.CHECK if last else viser.Icon.ARROW_RIGHT,
+            disabled=True, color="green", hint="Enabled once every object is placed",
+        )
+        next_button.on_click(lambda _e: self._next_scene())
+        reset_view = gui.add_button("Reset view", icon=viser.Icon.FOCUS_CENTERED, color="gray")
+        reset_view.on_click(lambda _e: self.reset_view())
+        overlap = gui.add_markdown("", visible=False)
+        selected_note = gui.add_markdown("")
         rotate_left = gui.add_button("Rotate left 15°", icon=viser.Icon.ROTATE_2, visible=False)
         rotate_right = gui.add_button("Rotate right 15°", icon=viser.Icon.ROTATE_CLOCKWISE_2, visible=False)
         put_back = gui.add_button("Back to the list", icon=viser.Icon.ARROW_BACK_UP, visible=False, color="gray")
         rotate_left.on_click(lambda _e: self.selected and self.rotate(self.selected, ROTATE_STEP))
         rotate_right.on_click(lambda _e: self.selected and self.rotate(self.selected, -ROTATE_STEP))
         put_back.on_click(lambda _e: self.selected and self.unplace(self.selected))
-        g.selection_buttons = [rotate_left, rotate_right, put_back]
+        g = Gui(header=header, progress=progress, status=status, overlap=overlap,
+                inventory_note=gui.add_markdown(""), selected_note=selected_note,
+                selection_buttons=[rotate_left, rotate_right, put_back], next_button=next_button)
+        self.gui = g
+        word = surface_word(self.scene)
+        for obj in self.scene.objects:
+            button = gui.add_button(obj.label, icon=viser.Icon.PLUS, hint=f"Put the {obj.label.lower()} on the {word}")
+            button.on_click(lambda _event, oid=obj.id: self.place(oid))
+            g.inventory_buttons[obj.id] = button
         gui.add_markdown(
             "<small>Drag an object to move it · drag the ring to turn it · "
             "drag the background to look around, scroll to zoom, right-drag to pan.</small>"
         )
-        reset_view = gui.add_button("Reset view", icon=viser.Icon.FOCUS_CENTERED, color="gray")
-        reset_view.on_click(lambda _e: self.reset_view())
-        last = self.position + 1 >= self.total
-        g.next_button = gui.add_button(
-            "Finish" if last else "Next scene", icon=viser.Icon.CHECK if last else viser.Icon.ARROW_RIGHT,
-            disabled=True, color="green",
-        )
-        g.next_button.on_click(lambda _e: self._next_scene())
         self._refresh_inventory()
         self._refresh_selection_panel()
         self._refresh_overlaps()

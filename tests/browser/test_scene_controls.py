@@ -1,0 +1,79 @@
+"""The 3D controls of a scene, with real mouse events on a laptop-size window: the first view
+shows the whole table, overlapping objects are marked, objects cannot be pushed off the table,
+and "Reset view" brings the camera back after looking around."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from playwright.sync_api import expect
+
+from server.ui.geometry import half_extents, project_to_pixels
+from tests.browser.driver import (
+    VIEWPORT,
+    camera_settled,
+    drag_object,
+    join_study,
+    mouse_drag,
+    place_from_inventory,
+    saved_on_server,
+    unobstructed,
+    wait_for_scene,
+    wait_until,
+)
+
+pytestmark = pytest.mark.browser
+
+
+def surface_corners_in_pixels(view) -> np.ndarray:  # noqa: ANN001
+    s, camera = view.scene.surface, view.client.camera
+    hw, hd = s.width / 2, s.depth / 2
+    corners = np.array([[x, y, 0.0] for x in (-hw, hw) for y in (-hd, hd)])
+    return project_to_pixels(corners, np.asarray(camera.wxyz), np.asarray(camera.position), float(camera.fov),
+                             camera.image_width, camera.image_height)
+
+
+def test_framing_overlaps_edges_and_reset_view(stack, page) -> None:  # noqa: ANN001
+    study = stack.create_study("controls", ["office"])
+    participant = join_study(page, stack, study, "P-controls")
+    view = wait_for_scene(page, stack, participant, "office")
+    camera = view.client.camera
+
+    # The whole desk is in view, and large: the canvas is what the side panel leaves free.
+    assert camera.image_width <= VIEWPORT["width"] and camera.image_height <= VIEWPORT["height"]
+    corners = surface_corners_in_pixels(view)
+    assert (corners >= 0).all() and (corners[:, 0] <= camera.image_width).all()
+    assert (corners[:, 1] <= camera.image_height).all()
+    assert np.ptp(corners[:, 0]) > 0.6 * camera.image_width, "the desk should fill most of the view"
+
+    # Two objects pushed onto each other are marked, in the 3D view and in the panel.
+    place_from_inventory(page, view, "notepad")
+    place_from_inventory(page, view, "books")
+    notepad, books = view.arrangement.poses["notepad"], view.arrangement.poses["books"]
+    drag_object(page, view, unobstructed(view, ["books"]), notepad.x - books.x, notepad.y - books.y)
+    wait_until(lambda: view.arrangement.overlapping() == {"notepad", "books"}, what="books dragged onto the notepad")
+    expect(page.get_by_text("Overlapping:")).to_be_visible()
+    assert view.nodes["books"].overlap.visible and view.nodes["notepad"].overlap.visible
+    assert not view.nodes["books"].selection.visible or view.selected == "books"
+
+    # Dragging far past the back edge stops at the edge: the footprint stays on the desk.
+    past_back_edge = view.scene.surface.depth / 2 + 0.3  # still on the canvas, above the desk
+    drag_object(page, view, "books", 0.0, past_back_edge - view.arrangement.poses["books"].y)
+    wait_until(lambda: view.arrangement.poses["books"].y > notepad.y + 0.2, what="books dragged towards the edge")
+    pose = view.arrangement.poses["books"]
+    hx, hy = half_extents(view.scene.object("books").size[:2], pose.yaw)
+    assert pose.y + hy <= view.scene.surface.depth / 2 + 1e-6
+    assert abs(pose.x) + hx <= view.scene.surface.width / 2 + 1e-6
+    wait_until(lambda: not view.arrangement.overlapping(), what="the overlap mark cleared")
+    expect(page.get_by_text("Overlapping:")).to_be_hidden()
+    wait_until(lambda: saved_on_server(view), what="the clamped pose stored")
+
+    # Looking around (drag on the empty background), then "Reset view" frames the desk again.
+    canvas = page.locator("canvas").first.bounding_box()
+    # Top right of the canvas: empty floor, away from the desk and viser's notices (top left).
+    start = np.array([canvas["x"] + 0.85 * canvas["width"], canvas["y"] + 0.15 * canvas["height"]])
+    mouse_drag(page, start, start - np.array([220.0, -60.0]))
+    wait_until(lambda: not camera_settled(view), what="the camera to orbit")
+    page.get_by_role("button", name="Reset view").click()
+    wait_until(lambda: camera_settled(view), what="the camera back at the framing view")
+

@@ -1,0 +1,182 @@
+"""A rater's whole journey in headless Chromium: the rating link, every arrangement rated with
+real slider gestures (mouse drag and keyboard), a reload in the middle, going back once, submit.
+The results then hold exactly those ratings, and no method name ever reached the page (HTML,
+HTTP answers or websocket frames)."""
+
+from __future__ import annotations
+
+import csv
+import io
+
+import httpx
+import pytest
+from playwright.sync_api import expect
+
+from tests.browser.driver import wait_until
+
+pytestmark = pytest.mark.browser
+
+STUDY = "rate-journey"
+
+
+@pytest.fixture(scope="module")
+def rating_round(stack, tmp_path_factory) -> dict:  # noqa: ANN001
+    """A simulated study (dining), a quickly fitted NeatNet and a round for one test participant:
+    five arrangements (the known-scene methods) to rate."""
+    from model.methods.base import save_method
+    from server import crud, datasets, model_registry
+    from server.db import session_scope
+    from server.model_commands import fit_method
+    from sim_scenes.simulated import simulate_dataset
+
+    work = tmp_path_factory.mktemp("rating-journey")
+    dataset, _ = simulate_dataset(STUDY, ["dining"], 8, seed=3)
+    method, split = fit_method(dataset, "NeatNet", ["dining"], n_test=2, seed=0, epochs=8, work_dir=work,
+                               overrides={"lr": 0.02})  # fmt: skip
+    save_method(method, work / "neatnet.pt")
+    with session_scope(stack.settings) as session:
+        datasets.import_dataset(session, dataset)
+        model_registry.register_version(session, crud.get_study(session, STUDY), work / "neatnet.pt",
+                                        stack.settings.data_dir / "models", activate=True)  # fmt: skip
+    body = {"name": "journey", "participants": split.test_ids[:1], "experiments": ["known-scene"]}
+    r = stack.http.post(f"/api/studies/{STUDY}/rating-rounds", json=body, timeout=120)
+    assert r.status_code == 201, r.text
+    (rater,) = r.json()["raters"]
+    assert rater["items"] == 5
+    return rater
+
+
+def method_names() -> list[str]:
+    from model.methods.base import available_methods
+
+    return [n.lower() for n in available_methods()]
+
+
+def leaked(text: str | bytes) -> list[str]:
+    lowered = (text.decode("utf-8", "replace") if isinstance(text, bytes) else text).lower()
+    return [n for n in method_names() if n in lowered]
+
+
+def stored_ratings(stack, token: str) -> list[float | None]:  # noqa: ANN001
+    items = httpx.get(f"{stack.api_url}/api/rater/items", headers={"Authorization": f"Bearer {token}"}).json()["items"]
+    return [i["rating"] for i in items]
+
+
+def live_view(stack, old=None):  # noqa: ANN001, ANN201
+    """The rater's tab as the server sees it, once its first arrangement is shown."""
+    front_end = stack.study_ui.rating
+    return wait_until(lambda: (v := front_end.newest_view()) is not None and v is not old and v.slider is not None and v,
+                      timeout=40, what="the rater's 3D view")
+
+
+def slider_value(page) -> float:  # noqa: ANN001
+    return float(page.get_by_role("slider").get_attribute("aria-valuenow"))
+
+
+def drag_slider_to(page, fraction: float) -> None:  # noqa: ANN001
+    """Grab the thumb with the mouse and drag it along the track to `fraction` of its length."""
+    thumb = page.get_by_role("slider")
+    thumb_box = thumb.bounding_box()
+    track = thumb.locator("xpath=..").bounding_box()
+    start = (thumb_box["x"] + thumb_box["width"] / 2, thumb_box["y"] + thumb_box["height"] / 2)
+    end_x = track["x"] + fraction * track["width"]
+    page.mouse.move(*start)
+    page.mouse.down()
+    for step in range(1, 11):
+        page.mouse.move(start[0] + (end_x - start[0]) * step / 10, start[1])
+        page.wait_for_timeout(20)  # pacing of a human drag, not a wait for a condition
+    page.mouse.up()
+
+
+def key_slider_to(page, value: float, step: float = 0.5) -> None:  # noqa: ANN001
+    """Focus the thumb and type Home, then arrow-right steps up to `value`."""
+    thumb = page.get_by_role("slider")
+    thumb.focus()
+    thumb.press("Home")
+    for _ in range(round(value / step)):
+        thumb.press("ArrowRight")
+
+
+def rate_current(page, stack, view, index: int, gesture, token: str) -> float:  # noqa: ANN001
+    expect(page.get_by_text(f"Arrangement {index + 1} of 5")).to_be_visible()
+    gesture()
+    value = slider_value(page)
+    wait_until(lambda: view.items[index].rating == value, what=f"the server got rating {value} for item {index}")
+    wait_until(lambda: stored_ratings(stack, token)[index] == value, what=f"rating {value} autosaved")
+    return value
+
+
+def test_rater_journey(stack, page, rating_round: dict) -> None:  # noqa: ANN001
+    token = rating_round["token"]
+    frames: list[str | bytes] = []
+    answers: list = []
+    page.on("websocket", lambda ws: (ws.on("framereceived", frames.append), ws.on("framesent", frames.append)))
+    page.on("response", answers.append)
+
+    # --- the link: token in the fragment, moved to localStorage, hand-off to the 3D view --------
+    page.goto(f"{stack.api_url}/rate#{token}")
+    expect(page.get_by_text("You will see 5 arrangements")).to_be_visible()
+    assert "#" not in page.url and token not in page.url
+    for answer in answers:
+        if answer.ok and "json" in (answer.headers.get("content-type") or ""):
+            assert not leaked(answer.text()), answer.url
+    assert not leaked(page.content())
+    page.get_by_role("button", name="Start rating").click()
+    page.wait_for_url("**websocket=**")
+    assert token not in page.url
+
+    view = live_view(stack)
+    given: list[float] = []
+    expect(page.get_by_role("button", name="Back")).to_be_disabled()
+    next_button = page.get_by_role("button", name="Next")
+    expect(next_button).to_be_disabled()  # rate first
+    given.append(rate_current(page, stack, view, 0, lambda: drag_slider_to(page, 0.8), token))
+    expect(next_button).to_be_enabled()
+    next_button.click()
+    page.screenshot(path="/tmp/rate1.png"); given.append(rate_current(page, stack, view, 1, lambda: key_slider_to(page, 3.5), token))
+    assert given[1] == 3.5
+    next_button.click()
+    expect(page.get_by_text("Arrangement 3 of 5")).to_be_visible()
+    assert not leaked(page.content())
+
+    # --- reload in the middle: the same rater, back at the first unrated arrangement --------------
+    page.reload()
+    view = live_view(stack, old=view)
+    expect(page.get_by_text("Arrangement 3 of 5")).to_be_visible()
+    assert [i.rating for i in view.items[:2]] == given
+
+    # --- go back once, see the stored rating, change it --------------------------------------
+    page.get_by_role("button", name="Back").click()
+    expect(page.get_by_text("Arrangement 2 of 5")).to_be_visible()
+    assert slider_value(page) == given[1]
+    given[1] = rate_current(page, stack, view, 1, lambda: (page.get_by_role("slider").focus(),
+                                                           page.get_by_role("slider").press("ArrowLeft"),
+                                                           page.get_by_role("slider").press("ArrowLeft")), token)
+    assert given[1] == 2.5
+    page.get_by_role("button", name="Next").click()
+
+    given.append(rate_current(page, stack, view, 2, lambda: drag_slider_to(page, 0.15), token))
+    page.get_by_role("button", name="Next").click()
+    given.append(rate_current(page, stack, view, 3, lambda: key_slider_to(page, 9.0), token))
+    page.get_by_role("button", name="Next").click()
+    submit = page.get_by_role("button", name="Submit ratings")
+    expect(submit).to_be_disabled()
+    given.append(rate_current(page, stack, view, 4, lambda: drag_slider_to(page, 0.62), token))
+    assert not leaked(page.content())
+    submit.click()
+    expect(page.get_by_text("All your ratings have been stored")).to_be_visible()
+
+    # --- the results hold exactly those ratings ------------------------------------------------
+    assert stored_ratings(stack, token) == given
+    table = stack.http.get("/api/rating-rounds/journey/results?format=csv").text
+    rows = sorted(csv.DictReader(io.StringIO(table)), key=lambda r: int(r["position"]))
+    assert [float(r["rating"]) for r in rows] == given
+    result = stack.http.get("/api/rating-rounds/journey/results").json()
+    assert result["raters_finished"] == 1
+    by_method = {r["method"]: float(r["rating"]) for r in rows}
+    assert {c["method"]: c["mean"] for c in result["cells"]} == by_method and {c["n"] for c in result["cells"]} == {1}
+    assert result["neatnet_above_pose_graph"] == (1.0 if by_method["NeatNet"] > by_method["Pose-Graph"] else 0.0)
+
+    # --- nothing on the wire ever named a method ------------------------------------------------
+    assert frames, "no websocket frames were recorded"
+    assert not [f for f in frames if leaked(f)]

@@ -1,0 +1,67 @@
+"""server/ui/viser_compat.py is the only place that reads viser's private internals (the live
+websocket connection's request path, which carries the study hand-off ticket). These tests fail
+loudly when an installed viser no longer has them, before any participant meets a broken link.
+No browser: a raw websocket client speaks viser's handshake."""
+
+from __future__ import annotations
+
+import asyncio
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+import viser
+import websockets
+from packaging.specifiers import SpecifierSet
+
+from server.ui import viser_compat
+from tests.browser.driver import wait_until
+
+PYPROJECT = Path(__file__).resolve().parents[2] / "pyproject.toml"
+
+
+@dataclass
+class _Client:
+    client_id: int
+
+
+@pytest.fixture
+def viser_server():  # noqa: ANN201
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield server
+    server.stop()
+
+
+def test_installed_viser_is_the_supported_and_pinned_range() -> None:
+    supported = SpecifierSet(",".join(viser_compat.SUPPORTED_VISER))
+    assert viser.__version__ in supported, (
+        f"viser {viser.__version__} is outside {supported}: re-check server/ui/viser_compat.py"
+    )
+    dependencies = tomllib.loads(PYPROJECT.read_text())["project"]["dependencies"]
+    (pin,) = [d for d in dependencies if re.match(r"viser\b", d)]
+    assert SpecifierSet(pin[len("viser"):]) == supported, "pyproject.toml's viser pin and SUPPORTED_VISER differ"
+
+
+def test_ticket_in_the_websocket_url_is_read_back_from_the_live_connection(viser_server) -> None:  # noqa: ANN001
+    port = viser_server.get_port()
+    live = viser_server._websock_server._live_connections  # the private structure viser_compat relies on
+    assert isinstance(live, dict), "viser's live-connection registry changed shape"
+
+    async def connect_and_check() -> None:
+        url = f"ws://127.0.0.1:{port}/?handoff=demo.TICKET123"
+        async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], proxy=None):
+            ids = await asyncio.to_thread(wait_until, lambda: list(live), 10.0, 0.02,
+                                          "viser to register the connection")
+            client = _Client(ids[0])  # client ids start at 0
+            assert viser_compat.websocket_request_path(viser_server, client) == "/?handoff=demo.TICKET123"
+            assert viser_compat.websocket_query_param(viser_server, client, "handoff") == "demo.TICKET123"
+            assert viser_compat.websocket_query_param(viser_server, client, "other") is None
+
+    asyncio.run(connect_and_check())
+
+
+def test_a_gone_connection_reads_as_none(viser_server) -> None:  # noqa: ANN001
+    assert viser_compat.websocket_request_path(viser_server, _Client(10**6)) is None
+    assert viser_compat.websocket_query_param(viser_server, _Client(10**6), "handoff") is None
