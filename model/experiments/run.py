@@ -58,7 +58,8 @@ def run_evaluation(
             "dataset_hash": dataset.content_hash(),
             "study": dataset.study.name,
             "seed": config.seed,
-            "epochs": config.epochs if config.epochs is not None else "paper default (2000)",
+            "epochs": (config.epochs if config.epochs is not None else "paper default (2000)")
+            if config.with_neatnet else "n/a (no NeatNet)",
             "started_at": started,
             "wall_time_s": round(time.perf_counter() - start, 1),
             "checkpoint_sha256": {tag: _sha256(Path(p)) for tag, p in evaluation.checkpoints.items()},

@@ -12,8 +12,10 @@ METRICS = {
     "error_cm": "position error vs the user's own arrangement (cm)",
     "ideal_error_cm": "position error vs the user's noise-free ideal (cm, simulated truth)",
     "proxy_rating": "simulated tidiness rating 0-10 (PROXY: sim_scenes.simulated.proxy_rating of the ideal error)",
+    "nearest_ideal_error_cm": "position error vs the closest of all simulated participants' ideals (cm): "
+    "tidy for *somebody*, personalised or not",
 }
-LOWER_IS_BETTER = {"error_cm": True, "ideal_error_cm": True, "proxy_rating": False}
+LOWER_IS_BETTER = {"error_cm": True, "ideal_error_cm": True, "proxy_rating": False, "nearest_ideal_error_cm": True}
 
 
 @dataclass

@@ -27,6 +27,7 @@ from model.experiments.data import GroundTruth, StudyData
 from model.experiments.tables import Table
 from model.methods.base import Method, NotApplicable, Pose, Target, TrainingData, UserExamples, get_method
 from model.methods.neatnet_methods import NeatNetMethod
+from sim_scenes.schema import Scene
 
 EXPERIMENTS = ("known-scene", "new-object", "unseen-object", "new-scene")
 NEAT = ("NeatNet", "NeatNet-No-Prefs")
@@ -77,6 +78,7 @@ class Evaluation:
         self.timings: dict[str, float] = {}
         # Baselines fitted on the same scenes see the same training data in every experiment.
         self._fitted: dict[tuple[str, tuple[str, ...]], Method] = {}
+        self._ideals: dict[str, dict[str, np.ndarray]] = {}  # scene id -> population ideals (truth only)
 
     # --- running ------------------------------------------------------------------------------
 
@@ -131,8 +133,12 @@ class Evaluation:
     def _checkpoint_dir(self, tag: str) -> str | None:
         return str(self.config.out_dir / "checkpoints" / tag) if self.config.out_dir else None
 
-    def score(self, table: Table, column: str, methods: dict[str, Method], requests: list[Request]) -> dict[str, list]:
-        """Fill one column for every method; returns each method's predictions (for figures)."""
+    def score(self, table: Table, column: str, methods: dict[str, Method], requests: list[Request],
+              whole_scene: bool = False) -> dict[str, list]:
+        """Fill one column for every method; returns each method's predictions (for figures).
+        `whole_scene`: the methods lay out whole scenes, so the error against the closest
+        participant's ideal says whether the arrangement is tidy for anybody (for one object it
+        would say little: a single object is nearly always close to somebody's spot for it)."""
         predictions: dict[str, list] = {}
         for name, method in methods.items():
             cell = table.cell(name, column)
@@ -151,7 +157,27 @@ class Evaluation:
                 ideal = [_error_cm(p, r.ideal) for p, r in zip(predicted, requests)]  # type: ignore[arg-type]
                 cell.values["ideal_error_cm"] = ideal
                 cell.values["proxy_rating"] = [self.truth.rating(e) for e in ideal]
+                if whole_scene:
+                    cell.values["nearest_ideal_error_cm"] = [self.nearest_ideal_error_cm(r.target.scene, p)
+                                                             for p, r in zip(predicted, requests)]
         return predictions
+
+    def population_ideals(self, scene: Scene) -> dict[str, np.ndarray]:
+        """object id -> [participants, 2] every simulated participant's ideal position (NaN if none)."""
+        if scene.id not in self._ideals:
+            assert self.truth is not None
+            ideals = [self.truth.ideal(u, scene) or {} for u in self.study.users]
+            self._ideals[scene.id] = {
+                o: np.array([[i[o].x, i[o].y] if o in i else [np.nan, np.nan] for i in ideals]) for o in scene.object_ids
+            }
+        return self._ideals[scene.id]
+
+    def nearest_ideal_error_cm(self, scene: Scene, predicted: dict[str, Pose]) -> float:
+        """Error against the participant whose ideal is closest: is the prediction tidy for anyone?
+        Separates "tidy but not personalised" (Pose-Graph) from "not tidy" (a blend of modes)."""
+        ideals = self.population_ideals(scene)
+        distances = np.stack([np.linalg.norm(ideals[o] - [p.x, p.y], axis=1) for o, p in predicted.items()])
+        return float(100.0 * np.nanmin(distances.mean(axis=0)))
 
     def request(self, examples: UserExamples, target: Target, own_user: UserExamples | None = None) -> Request:
         own = (own_user or examples).arrangements[target.scene.id]
@@ -175,7 +201,7 @@ class Evaluation:
             methods = self.fit(names, self.study.training([scene_id]), f"known-scene_{scene_id}")
             users = self.study.test_users([scene_id])
             requests = [self.request(u.only([scene_id]), Target(scene, sorted(u.arrangements[scene_id]))) for u in users]
-            predictions = self.score(table, scene_id, methods, requests)
+            predictions = self.score(table, scene_id, methods, requests, whole_scene=True)
             self._figure(f"Known scene {scene_id}", requests, predictions, ["Positive-Example", "NeatNet", "Pose-Graph"])
             if "NeatNet" in methods:
                 self._user_space(f"known-scene_{scene_id}", methods["NeatNet"], [scene_id])
@@ -242,7 +268,7 @@ class Evaluation:
             scene = self.study.scenes[target_id]
             requests = [self.request(u.only([example_id]), Target(scene, sorted(u.arrangements[target_id])), u)
                         for u in users]
-            predictions = self.score(table, target_id, methods, requests)
+            predictions = self.score(table, target_id, methods, requests, whole_scene=True)
             self._figure(f"New scene {target_id} from {example_id}", requests, predictions,
                          ["kNN-Scene-Projection", "NeatNet"])
         if "NeatNet" in methods:

@@ -8,6 +8,7 @@ import pytest
 
 from model.experiments.data import GroundTruth, StudyData
 from model.experiments.run import split_study
+from model.experiments.summary import summarise
 from server.cli import main
 from sim_scenes.dataset import save
 from sim_scenes.simulated import save_truth, simulate_dataset
@@ -78,3 +79,11 @@ def test_short_seeded_evaluation_writes_all_four_tables(small_study):
         assert any(stem in f for f in figures), stem
     markdown = (out / "results.md").read_text()
     assert "Table 4" in markdown and "PROXY" in markdown
+    # whole-scene tasks also say whether an arrangement is tidy for anybody (closest participant's ideal)
+    pose_graph = known["Pose-Graph"]["dining"]
+    assert pose_graph["nearest_ideal_error_cm"]["mean"] <= pose_graph["ideal_error_cm"]["mean"]
+    assert "nearest_ideal_error_cm" not in tables["new-object"]["rows"]["Mean-Position"]["cup"]
+    # the multi-seed summary behind docs/results.md reads the run and puts the paper beside it
+    summary = summarise([out / "results.json"])
+    assert "5.72 " in summary and "2.58" in summary  # the paper's Table 2 (NeatNet cup, average)
+    assert summary.count("NeatNet best in") == 4 and "Pose-Graph tidy but not personalised" in summary
