@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 
 from fastapi import FastAPI, Request, status
 from fastapi.exceptions import RequestValidationError
@@ -25,7 +26,9 @@ log = logging.getLogger("tidysim")
 
 class BodySizeLimit:
     """Refuse request bodies over `max_bytes` with 413, whether announced by Content-Length or
-    streamed in chunks, before any handler sees them."""
+    streamed in chunks, before any handler sees them. The body is read here (it is small by
+    definition) and replayed to the app: an error raised while the app itself reads would be
+    turned into a 400 "error parsing the body" by FastAPI."""
 
     def __init__(self, app: ASGIApp, max_bytes: int) -> None:
         self.app, self.max_bytes = app, max_bytes
@@ -36,31 +39,33 @@ class BodySizeLimit:
         length = dict(scope.get("headers", [])).get(b"content-length")
         if length is not None and length.isdigit() and int(length) > self.max_bytes:
             return await self._too_large(send)
-        received = 0
-
-        async def capped_receive() -> Message:
-            nonlocal received
+        body, more = bytearray(), True
+        while more:
             message = await receive()
-            received += len(message.get("body", b""))
-            if received > self.max_bytes:
-                raise _TooLarge
-            return message
+            if message["type"] != "http.request":  # the client went away
+                return
+            body += message.get("body", b"")
+            more = message.get("more_body", False)
+            if len(body) > self.max_bytes:
+                return await self._too_large(send)
+        replayed = False
 
-        try:
-            await self.app(scope, capped_receive, send)
-        except _TooLarge:
-            await self._too_large(send)
+        async def replay() -> Message:
+            nonlocal replayed
+            if not replayed:
+                replayed = True
+                return {"type": "http.request", "body": bytes(body), "more_body": False}
+            return await receive()  # e.g. http.disconnect, for streaming responses
+
+        await self.app(scope, replay, send)
 
     async def _too_large(self, send: Send) -> None:
         response = JSONResponse(
             {"detail": f"request body over the limit of {self.max_bytes} bytes"},
             status_code=status.HTTP_413_CONTENT_TOO_LARGE,
+            headers={"Connection": "close"},  # the rest of the body is not read
         )
         await response({"type": "http"}, None, send)  # type: ignore[arg-type]
-
-
-class _TooLarge(Exception):
-    pass
 
 
 class ErrorItem(BaseModel):
@@ -90,8 +95,23 @@ ERROR_RESPONSES: dict[int | str, dict] = {
 }
 
 
+# A secret pasted into the wrong place (a field name, an object id, a study name) must not be
+# echoed back: error messages end up in browser consoles, proxies' logs and bug reports.
+_SECRET = re.compile(r"\b(ts[pkr])_[A-Za-z0-9_-]{16,}")
+
+
+def redact(value: object) -> object:
+    if isinstance(value, str):
+        return _SECRET.sub(r"\1_<redacted>", value)
+    if isinstance(value, list):
+        return [redact(v) for v in value]
+    if isinstance(value, dict):
+        return {k: redact(v) for k, v in value.items()}
+    return value
+
+
 def _error(code: int, detail: object) -> JSONResponse:
-    return JSONResponse({"detail": detail}, status_code=code)
+    return JSONResponse({"detail": redact(detail)}, status_code=code)
 
 
 def add_error_handlers(app: FastAPI) -> None:
