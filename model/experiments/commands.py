@@ -29,6 +29,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--experiments", default="known-scene,new-object,unseen-object,new-scene",
                    help="comma-separated subset of the four experiments")
     p.add_argument("--no-neatnet", action="store_true", help="baselines only (no NeatNet training)")
+    p.add_argument("--neatnet-set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a NeatNetConfig field for every NeatNet trained (repeatable; VALUE is JSON, "
+                   "e.g. latent_dim=4 or lr=0.05)")
     p.add_argument("--out", help="output folder (default results/<study>-seed<seed>-<UTC time>)")
     p.add_argument("--database-url", help="override TIDYSIM_DATABASE_URL for --study")
     p.set_defaults(func=cmd_evaluate)
@@ -73,7 +76,29 @@ def _command_line(args: argparse.Namespace) -> str:
             parts += [f"--{option.replace('_', '-')}", shlex.quote(str(value))]
     if args.no_neatnet:
         parts.append("--no-neatnet")
+    for setting in getattr(args, "neatnet_set", []):
+        parts += ["--neatnet-set", shlex.quote(setting)]
     return " ".join(parts)
+
+
+def _neatnet_overrides(settings: list[str]) -> dict[str, object]:
+    """["latent_dim=4", "lr=0.05"] -> {"latent_dim": 4, "lr": 0.05}, checked against NeatNetConfig."""
+    import dataclasses
+    import json
+
+    from model.neatnet import NeatNetConfig
+
+    known = {f.name for f in dataclasses.fields(NeatNetConfig)}
+    overrides: dict[str, object] = {}
+    for setting in settings:
+        name, sep, text = setting.partition("=")
+        if not sep or name not in known:
+            raise ValueError(f"--neatnet-set {setting!r}: expected FIELD=VALUE with FIELD one of {', '.join(sorted(known))}")
+        try:
+            overrides[name] = json.loads(text)
+        except json.JSONDecodeError:
+            overrides[name] = text  # a bare string, e.g. recon_reduction=mean
+    return overrides
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -86,13 +111,18 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if unknown:
         print(f"tidysim: error: unknown experiments {unknown}; choose from {', '.join(EXPERIMENTS)}", file=sys.stderr)
         return 2
+    try:
+        overrides = _neatnet_overrides(args.neatnet_set)
+    except ValueError as exc:
+        print(f"tidysim: error: {exc}", file=sys.stderr)
+        return 2
     dataset = _load_dataset(args)
     truth_path = _truth_path(args)
     truth = GroundTruth.load(truth_path) if truth_path else None
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     out = Path(args.out) if args.out else Path("results") / f"{dataset.study.name}-seed{args.seed}-{stamp}"
     config = EvalConfig(seed=args.seed, epochs=args.epochs, population=args.population, experiments=experiments,
-                        with_neatnet=not args.no_neatnet)
+                        with_neatnet=not args.no_neatnet, neatnet_overrides=overrides)
     provenance = {
         "command": _command_line(args),
         "dataset": args.data or f"study {args.study}",

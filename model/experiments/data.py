@@ -91,12 +91,14 @@ class GroundTruth:
         return {p.object: Pose(p.x, p.y, p.yaw) for p in placements if p.placed}
 
     def label(self, user_id: str, scene: Scene) -> str | None:
-        """The preference that shapes this scene most: grouping in abstract scenes, handedness in
-        real ones (the paper's user-space figure)."""
+        """The preferences that shape this scene most (the paper's user-space figure): grouping and
+        line direction in abstract scenes (each moves every object), handedness in real ones."""
         profile = self.profile(user_id)
         if profile is None:
             return None
-        return f"by {profile.grouping}" if scene.kind == "abstract" else f"{profile.handedness}-handed"
+        if scene.kind == "abstract":
+            return f"by {profile.grouping}, lines along {profile.line_axis}"
+        return f"{profile.handedness}-handed"
 
     @staticmethod
     def rating(error_cm: float) -> float:

@@ -62,6 +62,7 @@ def run_evaluation(
             if config.with_neatnet else "n/a (no NeatNet)",
             "started_at": started,
             "wall_time_s": round(time.perf_counter() - start, 1),
+            "neatnet_overrides": config.neatnet_overrides,
             "checkpoint_sha256": {tag: _sha256(Path(p)) for tag, p in evaluation.checkpoints.items()},
             "code_version": _code_version(),
         })
