@@ -87,3 +87,21 @@ def test_short_seeded_evaluation_writes_all_four_tables(small_study):
     summary = summarise([out / "results.json"])
     assert "5.72 " in summary and "2.58" in summary  # the paper's Table 2 (NeatNet cup, average)
     assert summary.count("NeatNet best in") == 4 and "Pose-Graph tidy but not personalised" in summary
+
+
+def test_peer_oracle_knowing_handedness_beats_the_population_mean(small_study):
+    from model.experiments.diagnostics import peer_oracle
+    from model.methods import Target, get_method
+
+    dataset, truth, _ = small_study
+    study, gt = split_study(dataset, n_test=3, seed=0), GroundTruth(truth)
+    scene = study.scenes["dining"]
+    mean_position = get_method("Mean-Position")
+    mean_position.fit(study.training(["dining"]))
+    population = []
+    for user in study.test_users(["dining"]):
+        ideal = gt.ideal(user.user_id, scene)
+        predicted = mean_position.predict(user, Target(scene, sorted(user.arrangements["dining"])))
+        population.append(100 * sum(predicted[o].distance(ideal[o]) for o in predicted) / len(predicted))
+    oracle = peer_oracle(study, gt, "dining")
+    assert 0 < oracle < sum(population) / len(population)

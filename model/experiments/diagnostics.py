@@ -1,0 +1,77 @@
+"""Diagnostics for docs/results.md: what a simulated study lets a method achieve at best.
+
+`peer_oracle` answers "how good is knowing the person's discrete preferences?": for each test user
+and scene it takes the mean arrangement of the training users who share their discrete factors
+(handedness for real scenes; grouping, group flip, line axis and size order for abstract ones;
+optionally also spacing) and scores it against the test user's noise-free ideal. What is left is
+the part of the person's ideal that only continuous factors (offset, gap) explain, which a method
+must read off the person's own example.
+
+    .venv/bin/python -m model.experiments.diagnostics results/sim75/data/sim75.json 0 1 2
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from model.experiments.data import GroundTruth, StudyData, default_truth_path
+from sim_scenes.schema import Scene
+
+
+def discrete_factors(scene: Scene, with_spacing: bool = False) -> Callable[[Any], tuple]:
+    def key(profile: Any) -> tuple:
+        base = ((profile.grouping, profile.group_flip, profile.line_axis, profile.size_order)
+                if scene.kind == "abstract" else (profile.handedness,))
+        return base + ((profile.spacing,) if with_spacing else ())
+
+    return key
+
+
+def peer_oracle(study: StudyData, truth: GroundTruth, scene_id: str, with_spacing: bool = False) -> float:
+    """Mean over test users of the error (cm) vs their ideal of their discrete-preference peers'
+    mean arrangement (NaN if a test user has no peer in training)."""
+    scene = study.scenes[scene_id]
+    key = discrete_factors(scene, with_spacing)
+    errors = []
+    for test_id in study.test_ids:
+        own = study.users[test_id].arrangements.get(scene_id)
+        if not own:
+            continue
+        ideal, profile = truth.ideal(test_id, scene), truth.profile(test_id)
+        peers = [study.users[u].arrangements.get(scene_id) for u in study.train_ids if key(truth.profile(u)) == key(profile)]
+        peers = [p for p in peers if p]
+        if not peers or ideal is None:
+            errors.append(np.nan)
+            continue
+        per_object = []
+        for object_id in own:
+            xy = np.array([[p[object_id].x, p[object_id].y] for p in peers if object_id in p])
+            per_object.append(100.0 * np.hypot(*(xy.mean(axis=0) - [ideal[object_id].x, ideal[object_id].y])))
+        errors.append(float(np.mean(per_object)))
+    return float(np.nanmean(errors)) if errors else float("nan")
+
+
+def main(argv: list[str]) -> int:
+    from model.experiments.run import split_study
+    from sim_scenes.dataset import load
+
+    data = Path(argv[0])
+    seeds = [int(s) for s in argv[1:]] or [0]
+    dataset, truth = load(data), GroundTruth.load(default_truth_path(data))
+    scenes = list(dataset.study.scenes)
+    print("| seed | " + " | ".join(f"{s}: discrete / + spacing" for s in scenes) + " |")
+    print("|---|" + "---|" * len(scenes))
+    for seed in seeds:
+        study = split_study(dataset, 8, seed)
+        cells = [f"{peer_oracle(study, truth, s):.2f} / {peer_oracle(study, truth, s, True):.2f}" for s in scenes]
+        print(f"| {seed} | " + " | ".join(cells) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
