@@ -29,7 +29,6 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torch_geometric.nn import DenseGATConv
-from torch_geometric.utils import scatter
 
 from sim_scenes.schema import FEATURE_NAMES
 
@@ -62,6 +61,14 @@ class NeatNetConfig:
     # --- loss ---
     beta: float = 0.01  # 0.08 abstract, 0.01 real
     yaw_weight: float = 0.1  # (sin, cos) squared error weight relative to position error
+    # How the KL term is weighed against the squared error (docs/model.md, "Loss"):
+    # "per_coordinate" (default): the paper's objective per user - squared error summed over all
+    #   of the user's objects and coordinates + beta * KL - summed over the batch and divided by the
+    #   batch's number of (x, y) coordinates (a constant rescale, so the appendix learning rates
+    #   apply to our normalised coordinates).
+    # "per_user": mean squared error per coordinate + beta * mean KL per user. That weighs the KL
+    #   ~2 x objects x scenes times more; the posterior collapses to handedness only.
+    kl_reduction: str = "per_coordinate"
     # --- optimisation ---
     epochs: int = 2000
     batch_users: int = 4
@@ -153,6 +160,75 @@ def fully_connected(mask: Tensor) -> Tensor:
     return (mask.unsqueeze(2) & mask.unsqueeze(1)) | eye
 
 
+def attention_bias(mask: Tensor) -> Tensor:
+    """[S, N] node mask -> [S, N, N] additive attention bias: 0 on the edges of
+    `fully_connected(mask)`, -inf elsewhere. Built once per batch, outside autograd."""
+    return torch.zeros(mask.shape + mask.shape[-1:], device=mask.device).masked_fill_(~fully_connected(mask), float("-inf"))
+
+
+def user_average(visible: Tensor, scene_user: Tensor, num_users: int) -> Tensor:
+    """[U, S * N] weights that turn node features [S * N, G] into each user's mean over their
+    scenes of the scene's add-pooled visible nodes (scenes with no visible node are left out):
+    pooling and averaging are then one matrix product. No gradient flows through it."""
+    seen = visible.any(dim=1).to(torch.float32)  # [S]
+    owner = F.one_hot(scene_user, num_users).T.to(torch.float32) * seen  # [U, S]
+    owner = owner / owner.sum(dim=1, keepdim=True).clamp(min=1.0)
+    return (owner.unsqueeze(2) * visible.unsqueeze(0)).flatten(1)  # [U, S * N]
+
+
+@dataclass
+class PreparedGraphs:
+    """Everything about a batch that does not depend on the weights (built without autograd).
+    Node-wise tensors are flattened to M = S * N rows, so every node-wise layer is one plain
+    matrix product; only attention uses the [S, N, N] layout."""
+
+    shape: tuple[int, int]  # (S, N)
+    node_onehot: Tensor  # [M, O] picks each node's object row: s = node_onehot @ semantics
+    encoder_input: Tensor  # [M, P] positions, zero where not visible
+    encoder_bias: Tensor  # [S, N, N] attention over visible nodes
+    decoder_bias: Tensor  # [S, N, N] attention over present nodes
+    average: Tensor  # [U, M] see user_average
+    node_user: Tensor  # [M, U] one-hot: the user each node belongs to
+    num_users: int
+
+
+def prepare(graphs: SceneGraphs, num_objects: int) -> PreparedGraphs:
+    with torch.no_grad():
+        s, n = graphs.node_object.shape
+        node_user = graphs.scene_user.repeat_interleave(n)  # [M]
+        return PreparedGraphs(
+            (s, n),
+            F.one_hot(graphs.node_object.flatten(), num_objects).to(torch.float32),
+            (graphs.pos * graphs.visible.unsqueeze(2)).flatten(0, 1),
+            attention_bias(graphs.visible),
+            attention_bias(graphs.present),
+            user_average(graphs.visible, graphs.scene_user, graphs.num_users),
+            F.one_hot(node_user, graphs.num_users).to(torch.float32),
+            graphs.num_users,
+        )
+
+
+def dense_gat(layer: DenseGATConv, root: nn.Linear | None, x: Tensor, bias: Tensor) -> Tensor:
+    """PyG's DenseGATConv (its parameters, its maths) on nodes x [S * N, F] of S fully connected
+    scenes (attention restricted by the additive `bias` [S, N, N]) -> [S * N, H], in far fewer
+    tensor operations than DenseGATConv.forward: a training step on graphs of ~10 nodes is
+    dominated by per-operation overhead. With `root`: plus a residual term W_r x_i (as PyG
+    GATConv(residual=True))."""
+    s, n, _ = bias.shape
+    if layer.heads != 1:  # the general path; the paper uses one head
+        h = layer(x.view(s, n, -1), torch.isfinite(bias), add_loop=False).flatten(0, 1)
+        return h if root is None else h + root(x)
+    w = x @ layer.lin.weight.T  # [M, H]
+    a_src = (w @ layer.att_src.view(-1, 1)).view(s, 1, n)
+    a_dst = (w @ layer.att_dst.view(-1, 1)).view(s, n, 1)
+    # alpha[s, i, j]: attention of node i (destination) to node j (source), softmax over j
+    alpha = torch.softmax(F.leaky_relu(a_dst + a_src, layer.negative_slope) + bias, dim=2)
+    h = (alpha @ w.view(s, n, -1)).flatten(0, 1)  # [M, H]
+    if root is None:
+        return h + layer.bias
+    return h + torch.addmm(layer.bias, x, root.weight.T)  # bias + W_r x in one product
+
+
 class SemanticExtractor(nn.Module):
     """Object identity -> semantic embedding s: FC layers over the word vector (real objects) or
     the feature vector (abstract objects); trained end to end."""
@@ -191,27 +267,27 @@ class NeatNet(nn.Module):
 
     # --- the VAE, in small pieces ------------------------------------------------------------
 
-    @staticmethod
-    def gat(layer: DenseGATConv, root: nn.Linear | None, x: Tensor, mask: Tensor) -> Tensor:
-        """GAT over each scene's fully connected graph of `mask`ed-in nodes: [S, N, F] -> [S, N, H]."""
-        h = layer(x, fully_connected(mask), add_loop=False)
-        return h if root is None else h + root(x)
-
     def node_semantics(self, objects: ObjectTable, node_object: Tensor) -> Tensor:
         """[S, N] object rows -> [S, N, Ds]; the extractor runs once per distinct object."""
-        return self.semantic(objects)[node_object]
+        return F.embedding(node_object, self.semantic(objects))
+
+    def encode_prepared(self, s: Tensor, batch: PreparedGraphs) -> tuple[Tensor, Tensor]:
+        """s [M, Ds] -> mu, logvar [U, L]: GAT over each scene's visible nodes, node-wise linear
+        layer, add-pool per scene, mean over each user's scenes, preference extractor."""
+        x = torch.cat([s, batch.encoder_input], dim=1)  # [M, Ds+P]; hidden positions are zero
+        h = self.enc_node(F.elu(dense_gat(self.enc_gat, self.enc_root, x, batch.encoder_bias)))  # [M, G]
+        graph = batch.average @ h  # [U, G]; invisible nodes have weight 0
+        mu, logvar = self.extractor(graph).chunk(2, dim=1)  # [U, L] each
+        return mu, logvar
 
     def encode(self, s: Tensor, pos: Tensor, visible: Tensor, scene_user: Tensor, num_users: int) -> tuple[Tensor, Tensor]:
         """s [S, N, Ds], pos [S, N, P], visible [S, N] -> mu, logvar [U, L]."""
-        x = torch.cat([s, pos * visible.unsqueeze(2)], dim=2)  # [S, N, Ds+P]; hidden positions zeroed
-        h = F.elu(self.gat(self.enc_gat, self.enc_root, x, visible))  # [S, N, He]
-        h = self.enc_node(h) * visible.unsqueeze(2)  # [S, N, G], invisible nodes contribute nothing
-        graph = h.sum(dim=1)  # [S, G] global add pool per scene
-        seen = visible.any(dim=1).to(graph.dtype)  # [S] scene has at least one visible node
-        total = scatter(graph * seen.unsqueeze(1), scene_user, dim=0, dim_size=num_users, reduce="sum")  # [U, G]
-        count = scatter(seen, scene_user, dim=0, dim_size=num_users, reduce="sum").clamp(min=1.0)  # [U]
-        mu, logvar = self.extractor(total / count.unsqueeze(1)).chunk(2, dim=1)  # [U, L] each
-        return mu, logvar
+        with torch.no_grad():
+            batch = PreparedGraphs(
+                tuple(visible.shape), torch.empty(0), (pos * visible.unsqueeze(2)).flatten(0, 1), attention_bias(visible),
+                torch.empty(0), user_average(visible, scene_user, num_users), torch.empty(0), num_users,
+            )
+        return self.encode_prepared(s.flatten(0, 1), batch)
 
     def reparametrize(self, mu: Tensor, logvar: Tensor) -> Tensor:
         """Sample u ~ N(mu, exp(logvar)) while training; the mean at inference."""
@@ -219,43 +295,75 @@ class NeatNet(nn.Module):
             return mu + torch.randn_like(mu) * torch.exp(0.5 * logvar)
         return mu
 
+    def decode_prepared(self, s: Tensor, bias: Tensor, u_node: Tensor) -> Tensor:
+        """s [M, Ds], u_node [M, L] -> predicted positions [M, P]."""
+        x = torch.cat([s, u_node], dim=1)  # [M, Ds+L]
+        return self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, x, bias)))
+
     def decode(self, s: Tensor, present: Tensor, u_scene: Tensor) -> Tensor:
         """s [S, N, Ds], present [S, N], u_scene [S, L] -> predicted positions [S, N, P]."""
-        x = torch.cat([s, u_scene.unsqueeze(1).expand(-1, s.shape[1], -1)], dim=2)  # [S, N, Ds+L]
-        h = F.elu(self.gat(self.dec_gat, self.dec_root, x, present))  # [S, N, Hd]
-        return self.dec_node(h)  # [S, N, P]
+        with torch.no_grad():
+            bias = attention_bias(present)
+        n = s.shape[1]
+        u_node = u_scene.repeat_interleave(n, dim=0)
+        return self.decode_prepared(s.flatten(0, 1), bias, u_node).view(s.shape[0], n, -1)
 
     @staticmethod
     def kl_loss(mu: Tensor, logvar: Tensor) -> Tensor:
         """KL(N(mu, sigma^2) || N(0, I)) per user [U]."""
         return -0.5 * torch.sum(1 + logvar - mu.pow(2) - logvar.exp(), dim=1)
 
+    def loss_weights(self, present: Tensor, num_users: int) -> tuple[Tensor, Tensor]:
+        """[S, N] present nodes of a batch of `num_users` users -> (error weights [S, N, P], KL
+        weight []): loss = sum(weights * squared error) + kl_weight * sum over users of KL.
+        Error weights are 1 for x and y, yaw_weight for sin and cos, 0 on padding, divided by the
+        batch's number of (x, y) coordinates (see NeatNetConfig.kl_reduction). No gradient."""
+        c = self.config
+        per_coordinate = torch.tensor([1.0, 1.0] + [c.yaw_weight] * (c.position_size - 2), device=present.device)
+        coordinates = 2 * present.sum().clamp(min=1).to(torch.float32)
+        weights = present.unsqueeze(2) * per_coordinate / coordinates
+        if c.kl_reduction == "per_coordinate":
+            kl_weight = c.beta / coordinates
+        elif c.kl_reduction == "per_user":
+            kl_weight = torch.tensor(c.beta / max(num_users, 1), device=present.device)
+        else:
+            raise ValueError(f"kl_reduction {c.kl_reduction!r}: 'per_coordinate' or 'per_user'")
+        return weights, kl_weight
+
     def reconstruction_loss(self, pred: Tensor, target: Tensor, present: Tensor) -> Tensor:
-        """Mean squared position error over all decoded nodes and both coordinates (as
-        F.mse_loss), plus yaw_weight times the same for (sin, cos)."""
-        err = (pred - target).pow(2) * present.unsqueeze(2)  # [S, N, P]
-        denom = present.sum().clamp(min=1)
-        loss = err[..., :2].sum() / (2 * denom)
-        if self.config.predict_yaw:
-            loss = loss + self.config.yaw_weight * err[..., 2:].sum() / (2 * denom)
-        return loss
+        """Mean squared (x, y) error per coordinate (+ yaw_weight times the (sin, cos) error)."""
+        weights, _ = self.loss_weights(present, 1)
+        return ((pred - target).pow(2) * weights).sum()
+
+    def loss_terms(
+        self, objects: ObjectTable, batch: PreparedGraphs, target: Tensor, weights: Tensor, kl_weight: Tensor,
+        *, zero_u: bool = False,
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """One forward pass over a prepared batch: (loss, recon, mean KL per user, pred [M, P]),
+        target [M, P]; weights [M, P] and kl_weight from loss_weights."""
+        s = batch.node_onehot @ self.semantic(objects)  # [M, Ds]
+        mu, logvar = self.encode_prepared(s, batch)  # [U, L]
+        u = torch.zeros_like(mu) if zero_u else self.reparametrize(mu, logvar)
+        pred = self.decode_prepared(s, batch.decoder_bias, batch.node_user @ u)  # [M, P]
+        recon = ((pred - target).pow(2) * weights).sum()
+        kl = self.kl_loss(mu, logvar)  # [U]
+        return recon + kl_weight * kl.sum(), recon, kl.mean(), pred
 
     def forward(
         self, objects: ObjectTable, graphs: SceneGraphs, target: Tensor | None = None, *, zero_u: bool = False
     ) -> tuple[Tensor, Tensor | None]:
         """Encode each user's visible scene content, decode all their scenes.
         Returns (pred [S, N, P], loss) - loss is None without `target` [S, N, P] (clean positions;
-        `graphs.pos` may carry noise). loss = mean over users of (recon + beta * KL)."""
-        s = self.node_semantics(objects, graphs.node_object)  # [S, N, Ds]
-        mu, logvar = self.encode(s, graphs.pos, graphs.visible, graphs.scene_user, graphs.num_users)  # [U, L]
-        u = torch.zeros_like(mu) if zero_u else self.reparametrize(mu, logvar)  # [U, L]
-        pred = self.decode(s, graphs.present, u[graphs.scene_user])  # [S, N, P]
+        `graphs.pos` may carry noise); see loss_weights."""
+        batch = prepare(graphs, objects.is_real.shape[0])
+        s, n = batch.shape
+        weights, kl_weight = self.loss_weights(graphs.present, graphs.num_users)
+        flat_target = target.flatten(0, 1) if target is not None else torch.zeros_like(weights).flatten(0, 1)
+        loss, recon, kl, pred = self.loss_terms(objects, batch, flat_target, weights.flatten(0, 1), kl_weight, zero_u=zero_u)
         if target is None:
-            return pred, None
-        recon = self.reconstruction_loss(pred, target, graphs.present)
-        kl = self.kl_loss(mu, logvar).mean()
-        self.last_terms = (recon, kl)  # for logging; the caller reads .item() once per epoch at most
-        return pred, recon + self.config.beta * kl
+            return pred.view(s, n, -1), None
+        self.last_terms = (recon, kl)  # for logging
+        return pred.view(s, n, -1), loss
 
     def user_vectors(self, objects: ObjectTable, graphs: SceneGraphs) -> tuple[Tensor, Tensor]:
         """mu, logvar [U, L] of each user's posterior (no decoding)."""

@@ -23,12 +23,13 @@ from typing import Any, Sequence
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from model.data import (
     Example, Normaliser, ObjectIndex, Pose, SceneInstance, Split, Target, TrainingTensors, build_training_tensors,
     object_key, pack_scenes, placement_position, split_participants, training_positions,
 )
-from model.neatnet import NeatNet, NeatNetConfig, ObjectTable, SceneGraphs, yaw_from_output
+from model.neatnet import NeatNet, NeatNetConfig, ObjectTable, PreparedGraphs, SceneGraphs, attention_bias, yaw_from_output
 from sim_scenes.dataset import Dataset
 from sim_scenes.schema import Scene
 
@@ -110,7 +111,7 @@ class TrainedNeatNet:
             "format": CHECKPOINT_FORMAT,
             "version": CHECKPOINT_VERSION,
             "config": self.config.to_dict(),
-            "model": {k: v.detach().cpu() for k, v in self.model.state_dict().items()},
+            "model": {k: v.detach().cpu().clone() for k, v in self.model.state_dict().items()},  # clone: weights may be views of one flat tensor
             "normaliser": self.normaliser.to_dict(),
             "embeddings": self.words.to_dict(),
             "meta": self.meta,
@@ -240,75 +241,144 @@ def preset_for_scenes(scenes: Sequence[Scene], **overrides) -> NeatNetConfig:
 
 
 def augment(
-    pos: torch.Tensor, present: torch.Tensor, noise_std: torch.Tensor, config: NeatNetConfig, scenes_per_user: int
+    pos: torch.Tensor, present: torch.Tensor, noise_std: torch.Tensor, config: NeatNetConfig
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Training-time encoder input: Gaussian noise on (x, y) [S, N, P] and the visible mask [S, N]
-    after node masking and scene masking (each user keeps at least one visible scene)."""
-    noise = torch.randn_like(pos[..., :2]) * noise_std.view(-1, 1, 1)  # [S, N, 2]
-    noisy = torch.cat([pos[..., :2] + noise, pos[..., 2:]], dim=2)
+    """Training-time encoder input for users [U, K, N, P] / [U, K, N] at once: Gaussian noise on
+    (x, y) (std per scene slot, noise_std [K]) and the visible mask after node masking and scene
+    masking (a hidden scene is still decoded; each user keeps at least one visible scene)."""
+    noise = torch.randn_like(pos[..., :2]) * noise_std.view(1, -1, 1, 1)  # [U, K, N, 2]
+    noisy = torch.cat([pos[..., :2] + noise, pos[..., 2:]], dim=3)
     visible = present
     if config.node_masking > 0:
         visible = visible & (torch.rand(present.shape, device=present.device) >= config.node_masking)
     if config.scene_masking > 0:
-        k = scenes_per_user
-        exists = present.view(-1, k, present.shape[1]).any(dim=2)  # [B, K]
+        exists = present.any(dim=2)  # [U, K]
         score = torch.rand(exists.shape, device=present.device).masked_fill(~exists, -1.0)
         hidden = (score < config.scene_masking) & exists
-        keep = torch.nn.functional.one_hot(score.argmax(dim=1), k).bool()  # best-scored scene survives
-        visible = visible & ~(hidden & ~keep).view(-1, 1).expand_as(visible)
+        keep = torch.nn.functional.one_hot(score.argmax(dim=1), exists.shape[1]).bool()  # best-scored scene survives
+        visible = visible & ~(hidden & ~keep).unsqueeze(2)
     return noisy, visible
 
 
+def flat_parameters(model: torch.nn.Module) -> torch.nn.Parameter:
+    """Re-home every parameter of `model` (and its .grad) as a view into one flat tensor (and one
+    flat gradient), returned as a single Parameter for the optimiser. SGD then updates all
+    weights in a few tensor operations instead of a few per parameter tensor, and zeroing the
+    gradients is one fill. Autograd accumulates into the existing .grad views in place, so the
+    arithmetic is exactly that of SGD over the separate tensors. Call after moving the model to
+    its device; zero gradients with `flat.grad.zero_()` (never set them to None)."""
+    params = list(model.parameters())
+    flat = torch.nn.Parameter(torch.cat([p.detach().reshape(-1) for p in params]))
+    flat.grad = torch.zeros_like(flat)
+    offset = 0
+    for p in params:
+        n = p.numel()
+        p.data = flat.data[offset : offset + n].view_as(p)
+        p.grad = flat.grad[offset : offset + n].view_as(p)
+        offset += n
+    return flat
+
+
 class Trainer:
-    """The optimisation loop of one run; state round-trips through checkpoints."""
+    """The optimisation loop of one run; state round-trips through checkpoints.
+
+    Per epoch the users are permuted and augmented all at once; a batch is then a slice of
+    consecutive users, flattened to [B * K] scene graphs (the supergraph) - no Python loop over
+    users, scenes or nodes, one forward and one backward pass per batch."""
 
     def __init__(self, data: TrainingTensors, objects: ObjectTable, config: NeatNetConfig, device: torch.device):
         self.data, self.objects, self.config, self.device = data.to(device), objects.to(device), config, device
         self.model = NeatNet(config).to(device)
-        self.optimizer = torch.optim.SGD(self.model.parameters(), lr=config.lr, momentum=config.momentum)
+        self.flat = flat_parameters(self.model)
+        self.optimizer = torch.optim.SGD([self.flat], lr=config.lr, momentum=config.momentum)
         self.scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
             self.optimizer, mode="min", factor=config.lr_factor, patience=config.lr_patience, cooldown=config.lr_cooldown
         )
         self.epoch = 0
         self.steps = 0
         self.history: list[dict[str, float]] = []
-        self._noise = data.noise_std.to(device)
+        self._noise = self.data.noise_std
+        self.num_objects = self.objects.is_real.shape[0]
 
     def state(self) -> dict:
-        return {
+        state = {
             "epoch": self.epoch, "steps": self.steps, "history": self.history,
             "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
             "rng_state": torch.get_rng_state(),
         }
+        if self.device.type == "cuda":
+            state["cuda_rng_state"] = torch.cuda.get_rng_state(self.device)
+        return state
 
     def load_state(self, state: dict) -> None:
         self.epoch, self.steps, self.history = state["epoch"], state["steps"], list(state["history"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         torch.set_rng_state(state["rng_state"])
+        if "cuda_rng_state" in state and self.device.type == "cuda":
+            torch.cuda.set_rng_state(state["cuda_rng_state"], self.device)
+
+    def epoch_batches(self) -> list[tuple[PreparedGraphs, torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """This epoch's batches: (prepared graphs, clean target [M, P], error weights [M, P], KL
+        weight) - see NeatNet.loss_weights.
+        Users are shuffled and every per-node quantity is built for all users at once; a batch
+        is then a slice of consecutive users (equal to `prepare` on that batch's SceneGraphs)."""
+        data, c, model = self.data, self.config, self.model
+        with torch.no_grad():
+            order = torch.randperm(data.num_users).to(self.device)
+            node_object, pos, present = data.node_object[order], data.pos[order], data.present[order]  # [U, K, N, ...]
+            noisy, visible = augment(pos, present, self._noise, c)
+            u, k, n = present.shape
+            onehot = F.one_hot(node_object.reshape(u, k * n), self.num_objects).to(torch.float32)  # [U, K*N, O]
+            encoder_input = (noisy * visible.unsqueeze(3)).view(u, k * n, -1)
+            encoder_bias = attention_bias(visible.view(u * k, n)).view(u, k, n, n)
+            decoder_bias = attention_bias(present.view(u * k, n)).view(u, k, n, n)
+            seen = visible.any(dim=2).to(torch.float32)  # [U, K]
+            share = seen / seen.sum(dim=1, keepdim=True).clamp(min=1.0)
+            node_weight = (share.unsqueeze(2) * visible).view(u, k * n)  # each user's weight of each of their nodes
+            batches = []
+            for start in range(0, u, c.batch_users):
+                users = slice(start, start + c.batch_users)
+                b = min(c.batch_users, u - start)
+                eye = torch.eye(b, device=self.device).unsqueeze(2)  # [B, B, 1]
+                batch = PreparedGraphs(
+                    (b * k, n), onehot[users].flatten(0, 1), encoder_input[users].flatten(0, 1),
+                    encoder_bias[users].flatten(0, 1), decoder_bias[users].flatten(0, 1),
+                    (eye * node_weight[users].unsqueeze(0)).view(b, b * k * n),  # block diagonal: user i's nodes only
+                    eye.squeeze(2).repeat_interleave(k * n, dim=0), b,  # [B*K*N, B] one-hot node -> user
+                )
+                weights, kl_weight = model.loss_weights(present[users].flatten(0, 1), b)
+                batches.append((batch, pos[users].flatten(0, 2), weights.flatten(0, 1), kl_weight))
+        return batches
+
+    def sgd_step(self) -> None:
+        """torch.optim.SGD's update (momentum, no dampening / Nesterov / weight decay) on the one
+        flat parameter, without the optimiser's per-call Python machinery; the momentum buffer
+        lives in self.optimizer.state so state_dict() and the LR scheduler work unchanged."""
+        group = self.optimizer.param_groups[0]
+        state = self.optimizer.state[self.flat]
+        grad = self.flat.grad
+        buf = state.get("momentum_buffer")
+        with torch.no_grad():
+            if buf is None:
+                buf = state["momentum_buffer"] = grad.clone()
+            else:
+                buf.mul_(group["momentum"]).add_(grad)
+            self.flat.add_(buf, alpha=-group["lr"])
 
     def run_epoch(self) -> dict[str, float]:
-        model, data, c = self.model, self.data, self.config
+        model = self.model
         model.train()
-        k = len(data.scene_ids)
-        order = torch.randperm(data.num_users).to(self.device)
-        total = torch.zeros(3, device=self.device)
-        batches = 0
-        for start in range(0, data.num_users, c.batch_users):
-            users = order[start : start + c.batch_users]
-            node_object, pos, present, scene_user = data.batch(users)
-            noisy, visible = augment(pos, present, self._noise.repeat(users.shape[0]), c, k)
-            graphs = SceneGraphs(node_object, noisy, present, visible, scene_user, users.shape[0])
-            _, loss = model(self.objects, graphs, pos)
-            self.optimizer.zero_grad(set_to_none=True)
+        totals = []
+        for batch, target, weights, kl_weight in self.epoch_batches():
+            loss, recon, kl, _ = model.loss_terms(self.objects, batch, target, weights, kl_weight)
+            self.flat.grad.zero_()
             loss.backward()
-            self.optimizer.step()
-            recon, kl = model.last_terms
-            total += torch.stack([loss.detach(), recon.detach(), kl.detach()])
-            batches += 1
-        self.steps += batches
+            self.sgd_step()
+            totals.append(torch.stack([loss, recon, kl]).detach())
+        self.steps += len(totals)
         self.epoch += 1
-        loss, recon, kl = (total / batches).tolist()  # the only host sync of the epoch
+        loss, recon, kl = torch.stack(totals).mean(dim=0).tolist()  # the only host sync of the epoch
         self.scheduler.step(loss)
         row = {"epoch": self.epoch, "loss": loss, "recon": recon, "kl": kl, "lr": self.optimizer.param_groups[0]["lr"]}
         self.history.append(row)
@@ -333,11 +403,17 @@ def train_neatnet(
     device: torch.device | str | None = None,
     checkpoint_every: int = 100,
     epochs: int | None = None,
+    n_test: int = 8,
+    threads: int | None = 1,
+    source: str | None = None,
 ) -> TrainResult:
     """Train NeatNet on `dataset`'s submitted arrangements of `scenes` by `train_ids` (default:
-    the seeded split's training users). With `out_dir`: metrics.jsonl (one row per epoch) and
-    checkpoint.pt (every `checkpoint_every` epochs and at the end). `resume`: a checkpoint to
-    continue from (its config, split and normalisation win; `epochs` may extend the run)."""
+    the training users of `split_participants(dataset, n_test, seed)`). With `out_dir`:
+    metrics.jsonl (one row per epoch) and checkpoint.pt (every `checkpoint_every` epochs and at
+    the end). `resume`: a checkpoint to continue from (its config, split, normalisation and RNG
+    state win; `epochs` may extend the run) - the result equals an uninterrupted run.
+    `threads`: CPU threads while training (graphs of ~10 nodes: one thread is fastest; None
+    leaves torch's setting); restored afterwards. `source`: where the data came from (meta)."""
     started = time.perf_counter()
     device = torch.device(device) if device is not None else default_device()
     resumed = TrainedNeatNet.read_checkpoint(resume) if resume else None
@@ -345,11 +421,15 @@ def train_neatnet(
         config = NeatNetConfig.from_dict(resumed["config"])
         scene_ids = list(resumed["meta"]["scenes"])
         split = Split.from_dict(resumed["meta"]["split"])
+        seed = resumed["meta"].get("seed", seed)
         if resumed["meta"].get("dataset_hash") != dataset.content_hash():
             raise ValueError(f"{resume}: checkpoint was trained on another dataset (hash differs)")
     else:
         scene_ids = list(scenes) if scenes else list(dataset.study.scenes)
-        eligible = split_participants(dataset, seed=seed, scenes=scene_ids)
+        unknown = sorted(set(scene_ids) - {s.id for s in dataset.scenes})
+        if unknown:
+            raise ValueError(f"scenes not in the dataset: {', '.join(unknown)} (it has {', '.join(s.id for s in dataset.scenes)})")
+        eligible = split_participants(dataset, n_test=n_test, seed=seed, scenes=scene_ids)
         split = eligible if train_ids is None else Split(sorted(train_ids), sorted(set(eligible.train + eligible.test) - set(train_ids)), seed)
     scene_defs = [dataset.scene(s) for s in scene_ids]
     config = config or preset_for_scenes(scene_defs)
@@ -372,44 +452,61 @@ def train_neatnet(
     index = ObjectIndex.build(_dataset_objects(scene_defs), words, config.word_dim, config.feature_dim)
     data = build_training_tensors(dataset, split.train, scene_ids, normaliser, index, config.position_size, config.noise_for_scene)
 
-    torch.manual_seed(seed)
-    trainer = Trainer(data, index.table(), config, device)
-    if resumed is not None:
-        trainer.model.load_state_dict(resumed["model"])
-        trainer.load_state(resumed["training"])
-    meta = {
-        "dataset_hash": dataset.content_hash(), "study": dataset.study.name, "scenes": scene_ids,
-        "split": split.to_dict(), "code_version": code_version(), "seed": seed,
-        "device": str(device), "epoch": trainer.epoch,
-    }
-    trained = TrainedNeatNet(trainer.model, normaliser, words, meta)
+    previous_threads = torch.get_num_threads()
+    if threads is not None and device.type == "cpu":
+        torch.set_num_threads(threads)
+    try:
+        torch.manual_seed(seed)
+        trainer = Trainer(data, index.table(), config, device)
+        if resumed is not None:
+            trainer.model.load_state_dict(resumed["model"])
+            trainer.load_state(resumed["training"])
+        meta = {
+            "dataset_hash": dataset.content_hash(), "study": dataset.study.name, "source": source or f"study {dataset.study.name}",
+            "scenes": scene_ids, "split": split.to_dict(), "code_version": code_version(), "torch_version": torch.__version__,
+            "seed": seed, "device": str(device), "epoch": trainer.epoch,
+        }
+        trained = TrainedNeatNet(trainer.model, normaliser, words, meta)
+        checkpoint = _train_loop(trainer, trained, config, Path(out_dir) if out_dir is not None else None,
+                                 resumed is not None, progress, checkpoint_every)
+    finally:
+        torch.set_num_threads(previous_threads)
+    trainer.model.eval()
+    meta["epoch"] = trainer.epoch
+    return TrainResult(trained, trainer.history, split, checkpoint, time.perf_counter() - started, trainer.steps)
 
-    out = Path(out_dir) if out_dir is not None else None
+
+def _train_loop(
+    trainer: Trainer, trained: TrainedNeatNet, config: NeatNetConfig, out: Path | None, resumed: bool, progress: bool,
+    checkpoint_every: int,
+) -> Path | None:
+    """Epochs until config.epochs: metrics.jsonl rows, progress bar, periodic checkpoints."""
     checkpoint = out / CHECKPOINT_NAME if out else None
     if out:
         out.mkdir(parents=True, exist_ok=True)
-    metrics = (out / METRICS_NAME).open("a" if resumed is not None else "w") if out else None
+    metrics = (out / METRICS_NAME).open("a" if resumed else "w") if out else None
 
     def save() -> None:
-        meta["epoch"] = trainer.epoch
+        trained.meta["epoch"] = trainer.epoch
         trained.save(checkpoint, trainer.state())
 
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=config.epochs, initial=trainer.epoch, unit="epoch", dynamic_ncols=True)
+        bar = tqdm(total=config.epochs, initial=trainer.epoch, unit="epoch", dynamic_ncols=True, desc="NeatNet")
+    started = time.perf_counter()
     try:
         while trainer.epoch < config.epochs:
             row = trainer.run_epoch()
             if metrics:
-                metrics.write(json.dumps(row) + "\n")
+                metrics.write(json.dumps({**row, "seconds": round(time.perf_counter() - started, 3)}) + "\n")
             if bar is not None:
                 bar.set_postfix(loss=f"{row['loss']:.4f}", lr=f"{row['lr']:.3g}", refresh=False)
                 bar.update(1)
             if not math.isfinite(row["loss"]):
                 raise FloatingPointError(f"loss became {row['loss']} at epoch {row['epoch']}; lower the learning rate")
-            if checkpoint and trainer.epoch % checkpoint_every == 0:
+            if checkpoint and trainer.epoch % checkpoint_every == 0 and trainer.epoch < config.epochs:
                 metrics.flush()
                 save()
     finally:
@@ -419,31 +516,76 @@ def train_neatnet(
             metrics.close()
     if checkpoint:
         save()
-    trainer.model.eval()
-    meta["epoch"] = trainer.epoch
-    return TrainResult(trained, trainer.history, split, checkpoint, time.perf_counter() - started, trainer.steps)
+    return checkpoint
 
 
 # --- evaluation helpers --------------------------------------------------------------------------
 
 
-def user_examples(dataset: Dataset, participant_id: str, scene_ids: Sequence[str]) -> list[Example]:
-    """A participant's submitted arrangements of `scene_ids` as inference Examples."""
+def user_examples(dataset: Dataset, participant_id: str, scene_ids: Sequence[str], *, drop_held_out: bool = True) -> list[Example]:
+    """A participant's submitted arrangements of `scene_ids` as inference Examples (placed
+    objects only; held-out objects dropped, as in the training data)."""
     p = next(p for p in dataset.participants if p.id == participant_id)
-    return [Example(dataset.scene(a.scene), a.placements) for a in p.arrangements if a.state == "submitted" and a.scene in scene_ids]
+    out = []
+    for a in p.arrangements:
+        if a.state == "submitted" and a.scene in scene_ids:
+            scene = dataset.scene(a.scene)
+            held = {o.id for o in scene.objects if o.held_out} if drop_held_out else set()
+            out.append(Example(scene, [pl for pl in a.placements if pl.placed and pl.object not in held]))
+    return out
+
+
+def position_errors(trained: TrainedNeatNet, dataset: Dataset, participant_ids: Sequence[str], *, zero_u: bool = False) -> np.ndarray:
+    """Per-object position errors (metres): each participant's scenes (trained scenes, placed,
+    not held-out objects) reconstructed from all of them - the known-scene task."""
+    scene_ids = trained.meta["scenes"]
+    queries = []
+    for pid in participant_ids:
+        examples = user_examples(dataset, pid, scene_ids)
+        if examples:
+            queries.append((examples, [Target(ex.scene, [p.object for p in ex.placements]) for ex in examples]))
+    errors = []
+    for (examples, _), predicted in zip(queries, trained.predict_batch(queries, zero_u=zero_u)):
+        for ex, poses in zip(examples, predicted):
+            errors += [math.hypot(poses[p.object].x - p.x, poses[p.object].y - p.y) for p in ex.placements]
+    return np.asarray(errors)
+
+
+def mean_position_errors(dataset: Dataset, train_ids: Sequence[str], participant_ids: Sequence[str], scene_ids: Sequence[str]) -> np.ndarray:
+    """The Mean-Position baseline's per-object errors (metres) on the same objects as
+    `position_errors`: each object's mean training position."""
+    sums: dict[tuple[str, str], list[float]] = {}
+    for pid in train_ids:
+        for ex in user_examples(dataset, pid, scene_ids):
+            for p in ex.placements:
+                acc = sums.setdefault((ex.scene.id, p.object), [0.0, 0.0, 0.0])
+                acc[0] += p.x
+                acc[1] += p.y
+                acc[2] += 1
+    errors = []
+    for pid in participant_ids:
+        for ex in user_examples(dataset, pid, scene_ids):
+            for p in ex.placements:
+                sx, sy, n = sums[(ex.scene.id, p.object)]
+                errors.append(math.hypot(sx / n - p.x, sy / n - p.y))
+    return np.asarray(errors)
 
 
 def reconstruction_error(trained: TrainedNeatNet, dataset: Dataset, participant_ids: Sequence[str], *, zero_u: bool = False) -> float:
     """Mean position error (metres) reconstructing each participant's scenes from all of them."""
+    errors = position_errors(trained, dataset, participant_ids, zero_u=zero_u)
+    return float(errors.mean()) if errors.size else float("nan")
+
+
+def heldout_summary(trained: TrainedNeatNet, dataset: Dataset) -> dict[str, float]:
+    """Known-scene error (cm) on the model's test users: NeatNet, NeatNet-No-Prefs (u = 0) and
+    Mean-Position, each the mean over all their objects."""
+    split = trained.split
     scene_ids = trained.meta["scenes"]
-    queries, truths = [], []
-    for pid in participant_ids:
-        examples = user_examples(dataset, pid, scene_ids)
-        if examples:
-            queries.append((examples, [Target(ex.scene, [p.object for p in ex.placements if p.placed]) for ex in examples]))
-            truths.append(examples)
-    errors = []
-    for (_, _), examples, predicted in zip(queries, truths, trained.predict_batch(queries, zero_u=zero_u)):
-        for ex, poses in zip(examples, predicted):
-            errors += [math.hypot(poses[p.object].x - p.x, poses[p.object].y - p.y) for p in ex.placements if p.placed]
-    return float(np.mean(errors)) if errors else float("nan")
+    cm = lambda errors: round(100 * float(errors.mean()), 2) if errors.size else float("nan")  # noqa: E731
+    return {
+        "test_users": len(split.test),
+        "neatnet_cm": cm(position_errors(trained, dataset, split.test)),
+        "no_prefs_cm": cm(position_errors(trained, dataset, split.test, zero_u=True)),
+        "mean_position_cm": cm(mean_position_errors(dataset, split.train, split.test, scene_ids)),
+    }

@@ -1,0 +1,239 @@
+"""NeatNet's network on tiny hand-built graphs: shapes, per-user averaging over scenes, masking,
+batching, the fast training-batch path and the flat-parameter SGD step."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from torch import nn
+
+from model.neatnet import NeatNet, NeatNetConfig, ObjectTable, SceneGraphs, attention_bias, dense_gat, prepare
+
+P = 4  # x, y, sin, cos
+
+
+def small_config(**changes) -> NeatNetConfig:
+    return NeatNetConfig.preset("real", word_dim=3, **changes)
+
+
+def objects(n: int = 4) -> ObjectTable:
+    """n real objects with distinct 3-d "word vectors" and one abstract object (features)."""
+    torch.manual_seed(1)
+    words = torch.randn(n + 1, 3)
+    words[n] = 0
+    features = torch.zeros(n + 1, NeatNetConfig().feature_dim)
+    features[n, 0] = 1.0
+    is_real = torch.tensor([True] * n + [False])
+    return ObjectTable(words, features, is_real)
+
+
+def graphs(scenes: list[list[int]], users: list[int], hidden: dict[tuple[int, int], bool] | None = None, seed: int = 0) -> SceneGraphs:
+    """Scenes given as object-row lists (padded to the longest), positions random but fixed by
+    `seed`; hidden[(scene, node)] = True masks that node from the encoder."""
+    gen = torch.Generator().manual_seed(seed)
+    n = max(len(s) for s in scenes)
+    node_object = torch.zeros(len(scenes), n, dtype=torch.long)
+    present = torch.zeros(len(scenes), n, dtype=torch.bool)
+    for k, rows in enumerate(scenes):
+        node_object[k, : len(rows)] = torch.tensor(rows)
+        present[k, : len(rows)] = True
+    pos = torch.randn(len(scenes), n, P, generator=gen) * present.unsqueeze(2)
+    visible = present.clone()
+    for (k, i), is_hidden in (hidden or {}).items():
+        visible[k, i] = not is_hidden
+    return SceneGraphs(node_object, pos, present, visible, torch.tensor(users), max(users) + 1)
+
+
+def scene_of(g: SceneGraphs, k: int) -> SceneGraphs:
+    """Scene k of a batch as a batch of its own (one user)."""
+    rows = slice(k, k + 1)
+    return SceneGraphs(g.node_object[rows], g.pos[rows], g.present[rows], g.visible[rows], torch.tensor([0]), 1)
+
+
+def eval_model(**changes) -> NeatNet:
+    torch.manual_seed(0)
+    return NeatNet(small_config(**changes)).eval()
+
+
+def test_shapes():
+    model = eval_model(latent_dim=3)
+    g = graphs([[0, 1, 2], [1, 3], [0, 2, 3, 1]], users=[0, 0, 1])
+    pred, loss = model(objects(), g, g.pos)
+    assert pred.shape == (3, 4, P) and loss.shape == ()
+    mu, logvar = model.user_vectors(objects(), g)
+    assert mu.shape == logvar.shape == (2, 3)
+    assert model(objects(), g)[1] is None
+
+
+def test_user_vector_is_the_mean_over_the_users_scenes():
+    # with the preference extractor replaced by the identity, mu is (the first half of) the
+    # averaged graph encoding, so the per-user mean can be read off directly
+    model = eval_model(graph_dim=4, latent_dim=2)
+    model.extractor = nn.Identity()
+    table = objects()
+    a, b = [0, 1, 2], [3, 1]
+    two = graphs([a, b], users=[0, 0])
+    both = model.user_vectors(table, two)[0]
+    only_a, only_b = (model.user_vectors(table, scene_of(two, k))[0] for k in (0, 1))
+    torch.testing.assert_close(both, (only_a + only_b) / 2)
+    # the sum pool inside a scene: a scene's encoding is the sum over its nodes' encodings
+    # (a scene with no visible node is left out of the average rather than counted as zero)
+    empty = graphs([a, b], users=[0, 0], hidden={(1, 0): True, (1, 1): True})
+    torch.testing.assert_close(model.user_vectors(table, empty)[0], only_a)
+
+
+def test_masked_node_is_absent_from_the_encoder_but_decoded():
+    model = eval_model()
+    table = objects()
+    masked = graphs([[0, 1, 2]], users=[0], hidden={(0, 2): True})
+    without = SceneGraphs(masked.node_object[:, :2], masked.pos[:, :2], masked.present[:, :2], masked.visible[:, :2], masked.scene_user, 1)
+    moved = copy.copy(masked)
+    moved.pos = masked.pos.clone()
+    moved.pos[0, 2] += 5.0  # where the masked object "is" must not matter
+    mu_masked = model.user_vectors(table, masked)[0]
+    torch.testing.assert_close(mu_masked, model.user_vectors(table, without)[0])
+    torch.testing.assert_close(mu_masked, model.user_vectors(table, moved)[0])
+    pred, _ = model(table, masked)
+    assert pred.shape[1] == 3 and torch.isfinite(pred[0, 2]).all()  # the masked node gets a position
+    # ... and it is a prediction from the other objects, not a copy of its (hidden) input
+    assert not torch.allclose(pred[0, 2], masked.pos[0, 2])
+
+
+def test_batching_users_equals_one_user_at_a_time():
+    model = eval_model()
+    table = objects()
+    scenes = [[0, 1, 2], [3, 1], [0, 2, 3, 1], [4, 0], [2]]
+    users = [0, 0, 1, 2, 2]
+    batched = graphs(scenes, users, hidden={(2, 1): True})
+    pred, _ = model(table, batched)
+    mu, _ = model.user_vectors(table, batched)
+    for user in range(3):
+        rows = [k for k, u in enumerate(users) if u == user]
+        n = max(len(scenes[k]) for k in rows)
+        one = SceneGraphs(batched.node_object[rows, :n], batched.pos[rows, :n], batched.present[rows, :n],
+                          batched.visible[rows, :n], torch.zeros(len(rows), dtype=torch.long), 1)
+        pred_one, _ = model(table, one)
+        torch.testing.assert_close(pred_one, pred[rows, :n], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(model.user_vectors(table, one)[0][0], mu[user], atol=1e-5, rtol=1e-5)
+
+
+def test_padding_does_not_change_a_scene():
+    model = eval_model()
+    table = objects()
+    short = graphs([[0, 1]], users=[0])
+    padded = graphs([[0, 1], [2, 3, 0, 1]], users=[0, 1])
+    padded.pos[0, :2] = short.pos[0, :2]
+    torch.testing.assert_close(model(table, padded)[0][0, :2], model(table, short)[0][0], atol=1e-5, rtol=1e-5)
+
+
+def test_lean_gat_equals_pyg_dense_gat_conv():
+    model = eval_model()
+    gat = model.enc_gat
+    x = torch.randn(3, 5, gat.in_channels)
+    mask = torch.tensor([[1, 1, 1, 0, 0], [1, 1, 1, 1, 1], [1, 0, 0, 0, 0]], dtype=torch.bool)
+    from model.neatnet import fully_connected
+
+    expected = gat(x, fully_connected(mask), add_loop=False)  # PyG's own forward
+    got = dense_gat(gat, None, x.flatten(0, 1), attention_bias(mask)).view(3, 5, -1)
+    torch.testing.assert_close(got[mask], expected[mask], atol=1e-5, rtol=1e-5)
+
+
+def test_loss_is_paper_objective_per_coordinate():
+    # loss = (sum of squared errors + beta * sum of users' KL) / number of (x, y) coordinates
+    model = eval_model(predict_yaw=False, beta=0.5)
+    model.train()
+    g = graphs([[0, 1, 2], [3, 1]], users=[0, 1])
+    g.pos = g.pos[..., :2].contiguous()
+    torch.manual_seed(3)
+    pred, loss = model(objects(), g, g.pos)
+    torch.manual_seed(3)
+    mu, logvar = model.user_vectors(objects(), g)
+    kl = NeatNet.kl_loss(mu, logvar).sum()
+    sq = ((pred - g.pos) ** 2 * g.present.unsqueeze(2)).sum()
+    torch.testing.assert_close(loss, (sq + 0.5 * kl) / (2 * 5))
+
+
+def test_training_batches_equal_prepare():
+    """The trainer's epoch-wide batch builder gives exactly what `prepare` gives for the same
+    users' scene graphs."""
+    from model.train import Trainer
+    from tests.model.conftest import make_toy_dataset
+
+    trainer = toy_trainer(make_toy_dataset(n_users=6))
+    torch.manual_seed(5)
+    batches = trainer.epoch_batches()
+    torch.manual_seed(5)
+    order = torch.randperm(trainer.data.num_users)
+    assert len(batches) == 2  # 6 users, batch of 4
+    batch, target, weights, kl_weight = batches[1]
+    users = order[4:]
+    node_object, pos, present, scene_user = trainer.data.batch(users)
+    reference = prepare(SceneGraphs(node_object, pos, present, present, scene_user, 2), trainer.num_objects)
+    assert batch.shape == reference.shape and batch.num_users == 2
+    torch.testing.assert_close(batch.node_onehot, reference.node_onehot)
+    torch.testing.assert_close(batch.decoder_bias, reference.decoder_bias)
+    torch.testing.assert_close(batch.encoder_bias, reference.encoder_bias)  # no masking in this config
+    torch.testing.assert_close(batch.average, reference.average)
+    torch.testing.assert_close(batch.node_user, reference.node_user)
+    torch.testing.assert_close(target, pos.flatten(0, 1))
+    w, kw = trainer.model.loss_weights(present, 2)
+    torch.testing.assert_close(weights, w.flatten(0, 1))
+    torch.testing.assert_close(kl_weight, kw)
+    assert isinstance(trainer, Trainer)
+
+
+def toy_trainer(dataset, **config):
+    from model.data import Normaliser, ObjectIndex, build_training_tensors, training_positions
+    from model.train import Trainer, WordVectorStore, _dataset_objects
+
+    scenes = [dataset.scene("abstract_1")]
+    cfg = NeatNetConfig.preset("abstract", **config)
+    ids = [p.id for p in dataset.participants]
+    norm = Normaliser.fit(training_positions(dataset, ids, ["abstract_1"]))
+    index = ObjectIndex.build(_dataset_objects(scenes), WordVectorStore("unused"), cfg.word_dim, cfg.feature_dim)
+    data = build_training_tensors(dataset, ids, ["abstract_1"], norm, index, cfg.position_size, cfg.noise_for_scene)
+    torch.manual_seed(0)
+    return Trainer(data, index.table(), cfg, torch.device("cpu"))
+
+
+def test_flat_sgd_step_equals_torch_sgd():
+    from tests.model.conftest import make_toy_dataset
+
+    dataset = make_toy_dataset(n_users=8, scenes=("abstract_1",))
+    trainer = toy_trainer(dataset, node_masking=0.1, scene_masking=0.2)
+    reference = copy.deepcopy(NeatNet(trainer.config))
+    reference.load_state_dict(trainer.model.state_dict())
+    optimizer = torch.optim.SGD(reference.parameters(), lr=trainer.config.lr, momentum=trainer.config.momentum)
+    trainer.model.train()
+    reference.train()
+    torch.manual_seed(11)
+    batches = trainer.epoch_batches() + trainer.epoch_batches()
+    for batch, target, weights, kl_weight in batches:
+        torch.manual_seed(len(target))  # same reparametrisation noise for both
+        loss, *_ = trainer.model.loss_terms(trainer.objects, batch, target, weights, kl_weight)
+        trainer.flat.grad.zero_()
+        loss.backward()
+        trainer.sgd_step()
+        torch.manual_seed(len(target))
+        ref_loss, *_ = reference.loss_terms(trainer.objects, batch, target, weights, kl_weight)
+        optimizer.zero_grad()
+        ref_loss.backward()
+        optimizer.step()
+        torch.testing.assert_close(loss, ref_loss)
+    for (name, mine), (_, theirs) in zip(trainer.model.state_dict().items(), reference.state_dict().items()):
+        torch.testing.assert_close(mine, theirs, msg=name)
+
+
+def test_config_round_trip_and_presets():
+    abstract = NeatNetConfig.preset("abstract")
+    assert (abstract.lr, abstract.beta, abstract.graph_dim) == (0.10, 0.08, 20)
+    real = NeatNetConfig.preset("real", node_masking=True)
+    assert (real.lr, real.batch_users, real.node_masking, real.beta) == (0.12, 6, 0.1, 0.01)
+    defaults = NeatNetConfig()
+    assert (defaults.epochs, defaults.batch_users, defaults.momentum) == (2000, 4, 0.9)
+    assert (defaults.lr_factor, defaults.lr_patience, defaults.lr_cooldown) == (0.5, 100, 80)
+    assert NeatNetConfig.from_dict({**real.to_dict(), "unknown_field": 1}) == real
+    with pytest.raises(ValueError, match="unknown scene kind"):
+        NeatNetConfig.preset("kitchen")
