@@ -463,7 +463,7 @@ def train_neatnet(
             trainer.load_state(resumed["training"])
         meta = {
             "dataset_hash": dataset.content_hash(), "study": dataset.study.name, "source": source or f"study {dataset.study.name}",
-            "scenes": scene_ids, "split": split.to_dict(), "code_version": code_version(), "torch_version": torch.__version__,
+            "scenes": scene_ids, "split": split.to_dict(), "code_version": code_version(), "torch_version": str(torch.__version__),
             "seed": seed, "device": str(device), "epoch": trainer.epoch,
         }
         trained = TrainedNeatNet(trainer.model, normaliser, words, meta)
