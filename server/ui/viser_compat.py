@@ -32,3 +32,18 @@ def websocket_query_param(server: viser.ViserServer, client: viser.ClientHandle,
         return None
     values = parse_qs(urlsplit(path).query).get(name)
     return values[0] if values else None
+
+
+def drop_connection(server: viser.ViserServer, client: viser.ClientHandle) -> bool:
+    """Cut one client's websocket from the server side, as a network failure would (the
+    browser's viser client then reconnects by itself). For tests and benchmarks of the
+    reconnect path. False when the connection is already gone."""
+    import asyncio
+
+    websock_server = server._websock_server  # private: see module docstring
+    connection = websock_server._live_connections.get(client.client_id)
+    loop = websock_server._background_event_loop
+    if connection is None or loop is None:
+        return False
+    asyncio.run_coroutine_threadsafe(connection.close(code=1011, reason="connection lost"), loop)
+    return True

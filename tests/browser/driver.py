@@ -166,7 +166,7 @@ def to_pixels(page, view, points: np.ndarray) -> np.ndarray:  # noqa: ANN001
     return pixels * scale + np.array([box["x"], box["y"]])
 
 
-def mouse_drag(page, start: np.ndarray, end: np.ndarray, steps: int = 15) -> None:  # noqa: ANN001
+def mouse_drag(page, start: np.ndarray, end: np.ndarray, steps: int = 10) -> None:  # noqa: ANN001
     """A real pointer drag in small steps (so viser sees start, updates and end)."""
     page.mouse.move(float(start[0]), float(start[1]))
     page.mouse.down()

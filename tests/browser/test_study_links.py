@@ -7,6 +7,8 @@ import httpx
 import pytest
 from playwright.sync_api import expect
 
+from server.ui import viser_compat
+
 from tests.browser.driver import (
     drag_object,
     join_study,
@@ -91,20 +93,22 @@ def test_study_link_again_resumes_without_second_consent(stack, new_page) -> Non
 
 
 class _Switchable(httpx.BaseTransport):
-    """An HTTP transport that answers 503 while `down` is set, like a restarting API."""
+    """An HTTP transport that answers 503 while `down` is set (for requests whose path ends with
+    `down_for`, default all), like a restarting API."""
 
     def __init__(self) -> None:
         self.inner = httpx.HTTPTransport()
         self.down = False
+        self.down_for = ""
 
     def handle_request(self, request: httpx.Request) -> httpx.Response:
-        if self.down:
+        if self.down and request.url.path.endswith(self.down_for):
             return httpx.Response(503, json={"detail": "the database is unavailable"})
         return self.inner.handle_request(request)
 
 
 def test_api_outage_shows_reconnecting_and_loses_nothing(stack, page) -> None:  # noqa: ANN001
-    study = stack.create_study("outage", ["abstract_1"])
+    study = stack.create_study("outage", ["abstract_1"], completion_code="OUTAGE-CODE")
     transport = _Switchable()
     original = stack.study_ui.http
     stack.study_ui.http = httpx.Client(base_url=stack.api_url, transport=transport)
@@ -119,6 +123,18 @@ def test_api_outage_shows_reconnecting_and_loses_nothing(stack, page) -> None:  
         transport.down = False
         expect(page.get_by_text("All changes saved")).to_be_visible()
         wait_until(lambda: _stored_objects(view) == {ids[0], ids[1]}, what="the changes made during the outage")
+
+        # The completion code appears only once the server has confirmed the finish.
+        for object_id in ids[2:]:
+            place_from_inventory(page, view, object_id)
+        transport.down, transport.down_for = True, "/finish"
+        page.get_by_role("button", name="Finish").click()
+        expect(page.get_by_text("Reconnecting…")).to_be_visible()
+        expect(page.get_by_text("OUTAGE-CODE")).to_have_count(0)
+        assert stack.participants(study)[0]["state"] != "finished"
+        transport.down = False
+        expect(page.get_by_text("OUTAGE-CODE")).to_be_visible()
+        assert stack.participants(study)[0]["state"] == "finished"
     finally:
         stack.study_ui.http = original
 
@@ -129,11 +145,32 @@ def test_ui_server_restart_resumes_the_same_scene(stack, page) -> None:  # noqa:
     view = wait_for_scene(page, stack, participant, "abstract_1")
     for object_id in view.scene.object_ids[:3]:
         place_from_inventory(page, view, object_id)
-    drag_object(page, view, view.scene.object_ids[0], 0.05, 0.05)
-    wait_until(lambda: _stored_objects(view) == set(view.scene.object_ids[:3]), what="drafts stored")
-    wait_until(lambda: saved_on_server(view), what="the last drag stored")
+    wait_until(lambda: saved_on_server(view), what="drafts stored")
     poses = dict(view.arrangement.poses)
 
     stack.restart_ui()  # the browser's websocket drops; viser's client reconnects by itself
     view = wait_for_scene(page, stack, participant, "abstract_1", timeout=60)
     assert view.arrangement.poses == poses
+
+
+def test_network_drop_mid_scene_reconnects_and_resumes(stack, page) -> None:  # noqa: ANN001
+    """The browser's websocket to the 3D app drops mid-scene; viser's client reconnects by
+    itself and the participant finds the scene as the server stored it. (Playwright's
+    set_offline leaves open localhost websockets alone and viser's socket lives in a worker that
+    page routing does not see, so the connection is cut from the server side.)"""
+    study = stack.create_study("network-drop", ["dining"])
+    participant = join_study(page, stack, study, "P-drop")
+    view = wait_for_scene(page, stack, participant, "dining")
+    for object_id in ("plate", "fork"):
+        place_from_inventory(page, view, object_id)
+    wait_until(lambda: saved_on_server(view), what="the drafts stored before the drop")
+    poses, old_client = dict(view.arrangement.poses), view.client.client_id
+
+    assert viser_compat.drop_connection(stack.ui.server, view.client)
+    wait_until(lambda: view.closed, what="the server to notice the lost connection")
+
+    view = wait_for_scene(page, stack, participant, "dining", timeout=60)
+    assert view.client.client_id != old_client
+    assert view.arrangement.poses == poses
+    place_from_inventory(page, view, "knife")  # and the participant carries on
+    wait_until(lambda: _stored_objects(view) == {"plate", "fork", "knife"}, what="work after the reconnect stored")

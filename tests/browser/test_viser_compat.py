@@ -5,7 +5,6 @@ No browser: a raw websocket client speaks viser's handshake."""
 
 from __future__ import annotations
 
-import asyncio
 import re
 import tomllib
 from dataclasses import dataclass
@@ -13,7 +12,8 @@ from pathlib import Path
 
 import pytest
 import viser
-import websockets
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
 from packaging.specifiers import SpecifierSet
 
 from server.ui import viser_compat
@@ -49,19 +49,23 @@ def test_ticket_in_the_websocket_url_is_read_back_from_the_live_connection(viser
     live = viser_server._websock_server._live_connections  # the private structure viser_compat relies on
     assert isinstance(live, dict), "viser's live-connection registry changed shape"
 
-    async def connect_and_check() -> None:
-        url = f"ws://127.0.0.1:{port}/?handoff=demo.TICKET123"
-        async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], proxy=None):
-            ids = await asyncio.to_thread(wait_until, lambda: list(live), 10.0, 0.02,
-                                          "viser to register the connection")
-            client = _Client(ids[0])  # client ids start at 0
-            assert viser_compat.websocket_request_path(viser_server, client) == "/?handoff=demo.TICKET123"
-            assert viser_compat.websocket_query_param(viser_server, client, "handoff") == "demo.TICKET123"
-            assert viser_compat.websocket_query_param(viser_server, client, "other") is None
-
-    asyncio.run(connect_and_check())
+    # The synchronous client: Playwright's sync API may already run an event loop in this thread.
+    url = f"ws://127.0.0.1:{port}/?handoff=demo.TICKET123"
+    with connect(url, subprotocols=[f"viser-v{viser.__version__}"], proxy=None) as socket:
+        ids = wait_until(lambda: list(live), 10.0, 0.02, "viser to register the connection")
+        client = _Client(ids[0])  # client ids start at 0, so wait for the list, not the id
+        assert viser_compat.websocket_request_path(viser_server, client) == "/?handoff=demo.TICKET123"
+        assert viser_compat.websocket_query_param(viser_server, client, "handoff") == "demo.TICKET123"
+        assert viser_compat.websocket_query_param(viser_server, client, "other") is None
+        # Cutting the connection from the server side closes the browser's socket.
+        assert viser_compat.drop_connection(viser_server, client)
+        with pytest.raises(ConnectionClosed) as closed:
+            while True:
+                socket.recv(timeout=10)
+        assert closed.value.rcvd is not None and closed.value.rcvd.code == 1011
 
 
 def test_a_gone_connection_reads_as_none(viser_server) -> None:  # noqa: ANN001
+    assert viser_compat.drop_connection(viser_server, _Client(10**6)) is False
     assert viser_compat.websocket_request_path(viser_server, _Client(10**6)) is None
     assert viser_compat.websocket_query_param(viser_server, _Client(10**6), "handoff") is None
