@@ -52,8 +52,15 @@ def load_verified(path: Path, expected_sha256: str | None = None) -> Method:
     try:
         return load_method(path)
     except Exception as exc:  # noqa: BLE001 - every failure to load means: not a file we trust
-        reason = str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
-        raise CheckpointRefused(f"checkpoint {path} is not a weights-only TidySim model file: {reason}") from None
+        raise CheckpointRefused(f"checkpoint {path} is not a weights-only TidySim model file: {_reason(exc)}") from None
+
+
+def _reason(exc: Exception) -> str:
+    """The telling line of a load failure: torch's weights-only refusals start with advice and put
+    what was refused ("Unsupported global: ...") further down."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    telling = [line for line in lines if "WeightsUnpickler error" in line or "Unsupported" in line]
+    return ((telling or lines or [type(exc).__name__])[0])[:300]
 
 
 def register_version(

@@ -1,7 +1,22 @@
 """Personalised arrangements on request: a user's examples + objects to place -> a pose per object,
-from the study's active model (or any fitted method by name)."""
+from the study's active model (or any fitted method by name).
+
+The hot path (measured in benchmarks/bench_predict.py) keeps per-request work small:
+- the study is read as (id, name) and its pinned scenes as (pk, scene id); scene definitions are
+  immutable per pk, so they are parsed once and cached;
+- the active version is read on every request (a swap takes effect at once), the loaded method
+  is cached by version (model_registry.LoadedModels);
+- concurrent requests for the same version are batched: one thread per loaded method runs
+  `predict_many` on whatever requests are waiting (opportunistic: no waiting for a batch to fill,
+  so a lone request is not delayed), which turns 20 small forward passes into one.
+"""
 
 from __future__ import annotations
+
+import queue
+import threading
+from dataclasses import dataclass, field
+from typing import Any
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -11,25 +26,62 @@ from server import models as m
 from server.schemas import PosedObject, PredictIn, PredictOut, TargetIn
 from sim_scenes.schema import Scene, Surface
 
+MAX_BATCH = 64
 
-def scene_for(session: Session, study: m.Study, scene_id: str, loc: tuple) -> Scene:
+
+@dataclass(frozen=True)
+class StudyRef:
+    """What prediction needs of a study: no relationships loaded."""
+
+    id: int
+    name: str
+    pinned: dict[str, int]  # scene id -> scene definition pk
+
+
+def study_ref(session: Session, name: str) -> StudyRef:
+    row = session.execute(select(m.Study.id, m.Study.name).where(m.Study.name == name)).first()
+    if row is None:
+        raise crud.NotFound(f"no study named {name!r}")
+    pinned = session.execute(
+        select(m.SceneDefinition.scene_id, m.SceneDefinition.id)
+        .join(m.StudyScene, m.StudyScene.scene_pk == m.SceneDefinition.id)
+        .where(m.StudyScene.study_id == row.id)
+    ).all()
+    return StudyRef(row.id, row.name, {scene_id: pk for scene_id, pk in pinned})
+
+
+_scene_cache: dict[int, Scene] = {}
+_scene_cache_lock = threading.Lock()
+
+
+def pinned_scene(session: Session, pk: int) -> Scene:
+    """A scene definition by pk (rows are never changed: a new version gets a new pk)."""
+    scene = _scene_cache.get(pk)
+    if scene is None:
+        definition = session.scalar(select(m.SceneDefinition.definition).where(m.SceneDefinition.id == pk))
+        scene = Scene.model_validate(definition)
+        with _scene_cache_lock:
+            _scene_cache[pk] = scene
+    return scene
+
+
+def scene_for(session: Session, study: StudyRef, scene_id: str, loc: tuple) -> Scene:
     """A scene as the study pinned it, else from the catalogue."""
-    for row in study.scenes:
-        if row.scene_id == scene_id:
-            return crud.scene_of(row)
+    if scene_id in study.pinned:
+        return pinned_scene(session, study.pinned[scene_id])
     try:
         return crud.catalogue_scene(scene_id)
     except crud.NotFound as exc:
         raise crud.InvalidInput(loc, str(exc)) from None
 
 
-def user_examples(session: Session, study: m.Study, body: PredictIn):  # noqa: ANN201 - model.methods.UserExamples
+def user_examples(session: Session, study: StudyRef, body: PredictIn):  # noqa: ANN201 - model.methods.UserExamples
     from model.methods.base import Pose, UserExamples
 
     if body.participant_id is not None and body.examples is not None:
         raise crud.InvalidInput(("body", "examples"), "give either participant_id or examples, not both")
     if body.participant_id is not None:
-        participant = crud.get_participant(session, study, body.participant_id)
+        participant = crud.get_participant(session, crud.get_study(session, study.name), body.participant_id)
         arrangements = {}
         for a in participant.arrangements:
             if a.state == "submitted":
@@ -47,7 +99,7 @@ def user_examples(session: Session, study: m.Study, body: PredictIn):  # noqa: A
     return UserExamples("request", arrangements)
 
 
-def target_of(session: Session, study: m.Study, target: TargetIn):  # noqa: ANN201 - model.methods.Target
+def target_of(session: Session, study: StudyRef, target: TargetIn):  # noqa: ANN201 - model.methods.Target
     from model.methods.base import Target, target_from_names
 
     if (target.scene is None) == (target.objects is None):
@@ -71,13 +123,14 @@ def predict(session: Session, loaded: model_registry.LoadedModels, body: Predict
     from model.embeddings import OutOfVocabularyError
     from model.methods.base import NotApplicable
 
-    study = crud.get_study(session, body.study)
-    version = model_registry.resolve(session, study, body.method)
+    study = study_ref(session, body.study)
+    version = model_registry.resolve(session, study, body.method)  # type: ignore[arg-type] - needs .id, .name
     examples = user_examples(session, study, body)
     target = target_of(session, study, body.target)
     method = loaded.get(version)
+    session.close()  # the database is not needed while the model runs: give the connection back
     try:
-        poses = method.predict(examples, target)
+        poses = batcher_for(method).predict(examples, target)
     except OutOfVocabularyError as exc:
         raise crud.InvalidInput(("body", "target"), f"not in the word-embedding vocabulary: {exc}") from None
     except NotApplicable as exc:
@@ -91,3 +144,71 @@ def predict(session: Session, loaded: model_registry.LoadedModels, body: Predict
             for o in target.objects()
         ],
     )
+
+
+# --- batching ---------------------------------------------------------------------------------
+
+
+@dataclass
+class _Job:
+    examples: Any
+    target: Any
+    done: threading.Event = field(default_factory=threading.Event)
+    result: Any = None
+    error: BaseException | None = None
+
+
+class PredictionBatcher:
+    """Runs one method's predictions on a thread of its own, several waiting requests at a time."""
+
+    def __init__(self, method: Any) -> None:
+        self.method = method
+        self._jobs: queue.SimpleQueue[_Job] = queue.SimpleQueue()
+        threading.Thread(target=self._run, name=f"predict-{getattr(method, 'name', 'method')}", daemon=True).start()
+
+    def predict(self, examples: Any, target: Any) -> Any:
+        job = _Job(examples, target)
+        self._jobs.put(job)
+        job.done.wait()
+        if job.error is not None:
+            raise job.error
+        return job.result
+
+    def _run(self) -> None:
+        while True:
+            batch = [self._jobs.get()]
+            while len(batch) < MAX_BATCH:
+                try:
+                    batch.append(self._jobs.get_nowait())
+                except queue.Empty:
+                    break
+            self._answer(batch)
+
+    def _answer(self, batch: list[_Job]) -> None:
+        try:
+            results = self.method.predict_many([(j.examples, j.target) for j in batch])
+        except BaseException as error:  # noqa: BLE001 - handed to the waiting request(s)
+            if len(batch) > 1:  # find whose request it was: answer each on its own
+                for job in batch:
+                    self._answer([job])
+                return
+            batch[0].error = error
+            batch[0].done.set()
+            return
+        for job, result in zip(batch, results):
+            job.result = result
+            job.done.set()
+
+
+_batchers: dict[int, PredictionBatcher] = {}
+_batchers_lock = threading.Lock()
+
+
+def batcher_for(method: Any) -> PredictionBatcher:
+    batcher = _batchers.get(id(method))
+    if batcher is None or batcher.method is not method:
+        with _batchers_lock:
+            batcher = _batchers.get(id(method))
+            if batcher is None or batcher.method is not method:
+                batcher = _batchers[id(method)] = PredictionBatcher(method)
+    return batcher
