@@ -10,7 +10,6 @@ from playwright.sync_api import expect
 from server.ui import viser_compat
 
 from tests.browser.driver import (
-    drag_object,
     join_study,
     place_from_inventory,
     saved_on_server,

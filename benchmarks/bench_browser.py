@@ -1,0 +1,187 @@
+"""Participant front end in headless Debian Chromium (software WebGL): time to interactive,
+server memory per connected participant, autosave latency during a real mouse drag.
+
+The REST API and the viser app run in this process, as `tidysim serve` runs them (SQLite), so
+this process's resident memory is the server's. Prints Markdown and, with --write, replaces the
+"Participant front end" section of docs/benchmarks.md.
+
+    .venv/bin/python benchmarks/bench_browser.py --write
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from benchmarks.report import replace_section  # noqa: E402
+from tests.browser.driver import (  # noqa: E402
+    VIEWPORT,
+    Stack,
+    drag_object,
+    join_study,
+    launch_chromium,
+    place_from_inventory,
+    saved_on_server,
+    unobstructed,
+    wait_for_scene,
+    wait_until,
+)
+
+SCENE = "dining"
+
+
+def rss_mib() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    raise RuntimeError("no VmRSS in /proc/self/status")
+
+
+def time_to_interactive(stack: Stack, browser, runs: int) -> dict[str, list[float]]:  # noqa: ANN001
+    """Per fresh participant: study link -> consent shown; Start -> 3D scene usable (framed
+    camera, inventory buttons clickable)."""
+    study = stack.create_study(f"bench-tti-{int(time.time())}", [SCENE])
+    landing, scene = [], []
+    for i in range(runs):
+        context = browser.new_context(viewport=VIEWPORT)
+        page = context.new_page()
+        t0 = time.perf_counter()
+        page.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=tti-{i}")
+        page.get_by_role("button", name="I agree").wait_for()
+        landing.append(time.perf_counter() - t0)
+        page.get_by_role("button", name="I agree").click()
+        page.get_by_role("button", name="Start").wait_for()
+        (participant,) = [p["participant_id"] for p in stack.participants(study) if p["external_id"] == f"tti-{i}"]
+        t1 = time.perf_counter()
+        page.get_by_role("button", name="Start").click()
+        view = wait_for_scene(page, stack, participant, SCENE, timeout=90)
+        label = view.scene.objects[0].label
+        page.get_by_role("button", name=label, exact=True).wait_for(state="visible")
+        scene.append(time.perf_counter() - t1)
+        context.close()
+    return {"landing": landing, "scene": scene}
+
+
+def memory_per_participant(stack: Stack, browser, extra: int) -> tuple[float, float, float]:  # noqa: ANN001
+    """RSS with one participant connected (caches warm), then with `extra` more at once."""
+    study = stack.create_study(f"bench-mem-{int(time.time())}", [SCENE])
+    contexts = []
+    try:
+        def connect(i: int) -> None:
+            context = browser.new_context(viewport=VIEWPORT)
+            contexts.append(context)
+            page = context.new_page()
+            participant = join_study(page, stack, study, f"mem-{i}")
+            wait_for_scene(page, stack, participant, SCENE, timeout=120)
+
+        connect(0)
+        base = rss_mib()
+        for i in range(1, extra + 1):
+            connect(i)
+        wait_until(lambda: len(stack.study_ui.views) >= extra + 1, what="all participants connected")
+        loaded = rss_mib()
+        return base, loaded, (loaded - base) / extra
+    finally:
+        for context in contexts:
+            context.close()
+
+
+def autosave_during_drag(stack: Stack, browser, drags: int) -> tuple[list[float], list[float]]:  # noqa: ANN001
+    """Drag the plate back and forth with real mouse events. Returns (PUT round trips, change ->
+    stored latencies), both in seconds; the second includes the debounce (0.3 s after the last
+    change, at most 1 s after the first unsaved one)."""
+    study = stack.create_study(f"bench-drag-{int(time.time())}", [SCENE])
+    context = browser.new_context(viewport=VIEWPORT)
+    try:
+        page = context.new_page()
+        participant = join_study(page, stack, study, "drag")
+        view = wait_for_scene(page, stack, participant, SCENE, timeout=90)
+        place_from_inventory(page, view, "plate")
+        wait_until(lambda: saved_on_server(view), what="the plate stored")
+        round_trips: list[float] = []
+        api = view.api
+        original = api.save_draft
+
+        def timed_save(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+            t0 = time.perf_counter()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                round_trips.append(time.perf_counter() - t0)
+
+        api.save_draft = timed_save  # type: ignore[method-assign]
+        saved_before = len(view.autosaver.timings)
+        for i in range(drags):
+            drag_object(page, view, unobstructed(view, ["plate"]), 0.0, 0.12 if i % 2 == 0 else -0.12)
+        wait_until(lambda: saved_on_server(view), what="the last drag stored")
+        latencies = [t.confirmed_at - t.changed_at for t in view.autosaver.timings[saved_before:]]
+        return round_trips, latencies
+    finally:
+        context.close()
+
+
+def describe(values: list[float], scale: float = 1.0, unit: str = "s", digits: int = 2) -> str:
+    values = sorted(v * scale for v in values)
+    p95 = values[min(len(values) - 1, int(round(0.95 * (len(values) - 1))))]
+    return (f"median {statistics.median(values):.{digits}f} {unit}, p95 {p95:.{digits}f} {unit}, "
+            f"max {values[-1]:.{digits}f} {unit} (n={len(values)})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", type=int, default=5, help="fresh participants for time to interactive")
+    parser.add_argument("--participants", type=int, default=4, help="extra participants connected at once")
+    parser.add_argument("--drags", type=int, default=6)
+    parser.add_argument("--write", action="store_true", help="replace the section in docs/benchmarks.md")
+    args = parser.parse_args(argv)
+    from playwright.sync_api import sync_playwright
+
+    load_before = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        stack = Stack(Path(tmp))
+        try:
+            with sync_playwright() as playwright:
+                browser = launch_chromium(playwright)
+                rss_idle = rss_mib()
+                tti = time_to_interactive(stack, browser, args.runs)
+                base, loaded, per_participant = memory_per_participant(stack, browser, args.participants)
+                round_trips, latencies = autosave_during_drag(stack, browser, args.drags)
+                browser.close()
+        finally:
+            stack.stop()
+    load_after = os.getloadavg()[0]
+    body = f"""Command: `.venv/bin/python benchmarks/bench_browser.py --write` (REST API + viser app in one
+process on SQLite, as `tidysim serve`; headless Debian Chromium with software WebGL (SwiftShader),
+{VIEWPORT['width']}x{VIEWPORT['height']} window, scene `{SCENE}`; load average {load_before:.1f} before,
+{load_after:.1f} after, on 2 shared cores).
+
+| measure | result |
+|---|---|
+| study link -> consent page shown | {describe(tti['landing'])} |
+| "Start" -> 3D scene interactive (framed camera, inventory clickable) | {describe(tti['scene'])} |
+| server memory, idle after start-up | {rss_idle:.0f} MiB |
+| server memory, 1 participant connected -> {1 + args.participants} connected | {base:.0f} MiB -> {loaded:.0f} MiB: **{per_participant:.1f} MiB per participant** |
+| autosave PUT round trip during a drag (viser app -> REST API -> SQLite) | {describe(round_trips, 1000, 'ms', 1)} |
+| change -> stored on the server during a drag (includes the 0.3 s / 1 s debounce) | {describe(latencies, 1000, 'ms', 0)} |
+
+Time to interactive is dominated by software WebGL in headless Chromium (the main thread is busy
+rendering); a participant's browser with a GPU is faster. Chromium itself takes about 250 MiB per
+page and is not counted in the server's memory."""
+    print(body)
+    if args.write:
+        replace_section("Participant front end", body)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
