@@ -216,14 +216,14 @@ def dense_gat(layer: DenseGATConv, root: nn.Linear | None, x: Tensor, bias: Tens
     GATConv(residual=True))."""
     s, n, _ = bias.shape
     if layer.heads != 1:  # the general path; the paper uses one head
-        h = layer(x.view(s, n, -1), torch.isfinite(bias), add_loop=False).flatten(0, 1)
+        h = layer(x.view(s, n, x.shape[1]), torch.isfinite(bias), add_loop=False).flatten(0, 1)
         return h if root is None else h + root(x)
     w = x @ layer.lin.weight.T  # [M, H]
     a_src = (w @ layer.att_src.view(-1, 1)).view(s, 1, n)
     a_dst = (w @ layer.att_dst.view(-1, 1)).view(s, n, 1)
     # alpha[s, i, j]: attention of node i (destination) to node j (source), softmax over j
     alpha = torch.softmax(F.leaky_relu(a_dst + a_src, layer.negative_slope) + bias, dim=2)
-    h = (alpha @ w.view(s, n, -1)).flatten(0, 1)  # [M, H]
+    h = (alpha @ w.view(s, n, w.shape[1])).flatten(0, 1)  # [M, H]
     if root is None:
         return h + layer.bias
     return h + torch.addmm(layer.bias, x, root.weight.T)  # bias + W_r x in one product
@@ -306,7 +306,7 @@ class NeatNet(nn.Module):
             bias = attention_bias(present)
         n = s.shape[1]
         u_node = u_scene.repeat_interleave(n, dim=0)
-        return self.decode_prepared(s.flatten(0, 1), bias, u_node).view(s.shape[0], n, -1)
+        return self.decode_prepared(s.flatten(0, 1), bias, u_node).view(s.shape[0], n, self.config.position_size)
 
     @staticmethod
     def kl_loss(mu: Tensor, logvar: Tensor) -> Tensor:
@@ -361,9 +361,9 @@ class NeatNet(nn.Module):
         flat_target = target.flatten(0, 1) if target is not None else torch.zeros_like(weights).flatten(0, 1)
         loss, recon, kl, pred = self.loss_terms(objects, batch, flat_target, weights.flatten(0, 1), kl_weight, zero_u=zero_u)
         if target is None:
-            return pred.view(s, n, -1), None
+            return pred.view(s, n, pred.shape[1]), None
         self.last_terms = (recon, kl)  # for logging
-        return pred.view(s, n, -1), loss
+        return pred.view(s, n, pred.shape[1]), loss
 
     def user_vectors(self, objects: ObjectTable, graphs: SceneGraphs) -> tuple[Tensor, Tensor]:
         """mu, logvar [U, L] of each user's posterior (no decoding)."""

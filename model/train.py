@@ -330,7 +330,7 @@ class Trainer:
             noisy, visible = augment(pos, present, self._noise, c)
             u, k, n = present.shape
             onehot = F.one_hot(node_object.reshape(u, k * n), self.num_objects).to(torch.float32)  # [U, K*N, O]
-            encoder_input = (noisy * visible.unsqueeze(3)).view(u, k * n, -1)
+            encoder_input = (noisy * visible.unsqueeze(3)).view(u, k * n, pos.shape[3])
             encoder_bias = attention_bias(visible.view(u * k, n)).view(u, k, n, n)
             decoder_bias = attention_bias(present.view(u * k, n)).view(u, k, n, n)
             seen = visible.any(dim=2).to(torch.float32)  # [U, K]

@@ -119,6 +119,22 @@ def test_batching_users_equals_one_user_at_a_time():
         torch.testing.assert_close(model.user_vectors(table, one)[0][0], mu[user], atol=1e-5, rtol=1e-5)
 
 
+def test_no_prefs_decodes_without_any_example_scene():
+    from model.data import Target
+    from model.train import TrainedNeatNet, WordVectorStore, predict_positions
+    from model.data import Normaliser
+    from sim_scenes.catalog import get_scene
+
+    torch.manual_seed(0)
+    model = NeatNet(NeatNetConfig.preset("abstract")).eval()
+    trained = TrainedNeatNet(model, Normaliser(), WordVectorStore("unused"))
+    scene = get_scene("abstract_1")
+    (poses,) = predict_positions(trained, [], [Target(scene)], zero_u=True)  # an empty encoder batch
+    assert set(poses) == {o.id for o in scene.objects}
+    with pytest.raises(ValueError, match="no placed object"):
+        predict_positions(trained, [], [Target(scene)])
+
+
 def test_padding_does_not_change_a_scene():
     model = eval_model()
     table = objects()
