@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import shutil
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -147,6 +148,37 @@ def resolve(session: Session, study: m.Study, method: str | None) -> m.ModelVers
     return row
 
 
+@dataclass(frozen=True)
+class VersionRef:
+    """The columns of a version that serving needs (read with one Core query per request)."""
+
+    id: int
+    version: int
+    method: str
+    checkpoint_path: str
+    checkpoint_sha256: str
+
+
+_REF_COLUMNS = (m.ModelVersion.id, m.ModelVersion.version, m.ModelVersion.method,
+                m.ModelVersion.checkpoint_path, m.ModelVersion.checkpoint_sha256)  # fmt: skip
+
+
+def resolve_ref(session: Session, study_id: int, study_name: str, method: str | None) -> VersionRef:
+    """As `resolve`, without building ORM objects: the prediction service's hot path."""
+    query = select(*_REF_COLUMNS).where(m.ModelVersion.study_id == study_id)
+    if method is None:
+        row = session.execute(query.where(m.ModelVersion.active.is_(True))).first()
+        if row is None:
+            raise crud.NotFound(f"study {study_name!r} has no active model; run `tidysim models activate`")
+        return VersionRef(*row)
+    row = session.execute(
+        query.where(m.ModelVersion.method == method).order_by(m.ModelVersion.active.desc(), m.ModelVersion.version.desc())
+    ).first()
+    if row is None:
+        raise crud.NotFound(f"study {study_name!r} has no fitted {method!r} model; run `tidysim models fit --method {method!r}`")
+    return VersionRef(*row)
+
+
 class LoadedModels:
     """Loaded methods by version id. Loading happens once per version; a swap never waits."""
 
@@ -156,8 +188,11 @@ class LoadedModels:
         # Requests run in parallel threads, each a tiny graph: one intra-op thread per request is
         # much faster than several threads fighting over two cores (measured: 94 ms -> 14 ms).
         self._torch_threads = torch_threads
+        # Per-app (so per-database) caches of the prediction service (server/predict.py).
+        self.studies: dict[str, tuple[float, Any]] = {}
+        self.scenes: dict[int, Any] = {}
 
-    def get(self, row: m.ModelVersion) -> Method:
+    def get(self, row: m.ModelVersion | VersionRef) -> Method:
         method = self._methods.get(row.id)
         if method is None:
             with self._lock:

@@ -2,10 +2,10 @@
 from the study's active model (or any fitted method by name).
 
 The hot path (measured in benchmarks/bench_predict.py) keeps per-request work small:
-- the study is read as (id, name) and its pinned scenes as (pk, scene id); scene definitions are
-  immutable per pk, so they are parsed once and cached;
-- the active version is read on every request (a swap takes effect at once), the loaded method
-  is cached by version (model_registry.LoadedModels);
+- the study is read as (id, name) and its pinned scenes as (pk, scene id), cached for 2 s; scene
+  definitions are immutable per pk, so they are parsed once and cached;
+- the active version is read on every request with one Core query (a swap takes effect at once),
+  the loaded method is cached by version (model_registry.LoadedModels);
 - concurrent requests for the same version are batched: one thread per loaded method runs
   `predict_many` on whatever requests are waiting (opportunistic: no waiting for a batch to fill,
   so a lone request is not delayed), which turns 20 small forward passes into one.
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -38,7 +39,22 @@ class StudyRef:
     pinned: dict[str, int]  # scene id -> scene definition pk
 
 
-def study_ref(session: Session, name: str) -> StudyRef:
+STUDY_CACHE_SECONDS = 2.0  # a study's scene list can change (PATCH, before anyone enrols): re-read soon
+
+
+def study_ref(session: Session, name: str, cache: dict[str, tuple[float, StudyRef]] | None = None) -> StudyRef:
+    """The study's id and pinned scenes, cached for a moment (the active model is not cached)."""
+    now = time.monotonic()
+    cached = cache.get(name) if cache is not None else None
+    if cached is not None and cached[0] > now:
+        return cached[1]
+    ref = _read_study_ref(session, name)
+    if cache is not None:
+        cache[name] = (now + STUDY_CACHE_SECONDS, ref)
+    return ref
+
+
+def _read_study_ref(session: Session, name: str) -> StudyRef:
     row = session.execute(select(m.Study.id, m.Study.name).where(m.Study.name == name)).first()
     if row is None:
         raise crud.NotFound(f"no study named {name!r}")
@@ -50,32 +66,26 @@ def study_ref(session: Session, name: str) -> StudyRef:
     return StudyRef(row.id, row.name, {scene_id: pk for scene_id, pk in pinned})
 
 
-_scene_cache: dict[int, Scene] = {}
-_scene_cache_lock = threading.Lock()
-
-
-def pinned_scene(session: Session, pk: int) -> Scene:
+def pinned_scene(session: Session, pk: int, cache: dict[int, Scene]) -> Scene:
     """A scene definition by pk (rows are never changed: a new version gets a new pk)."""
-    scene = _scene_cache.get(pk)
+    scene = cache.get(pk)
     if scene is None:
         definition = session.scalar(select(m.SceneDefinition.definition).where(m.SceneDefinition.id == pk))
-        scene = Scene.model_validate(definition)
-        with _scene_cache_lock:
-            _scene_cache[pk] = scene
+        scene = cache[pk] = Scene.model_validate(definition)
     return scene
 
 
-def scene_for(session: Session, study: StudyRef, scene_id: str, loc: tuple) -> Scene:
+def scene_for(session: Session, study: StudyRef, scene_id: str, loc: tuple, cache: dict[int, Scene] | None = None) -> Scene:
     """A scene as the study pinned it, else from the catalogue."""
     if scene_id in study.pinned:
-        return pinned_scene(session, study.pinned[scene_id])
+        return pinned_scene(session, study.pinned[scene_id], {} if cache is None else cache)
     try:
         return crud.catalogue_scene(scene_id)
     except crud.NotFound as exc:
         raise crud.InvalidInput(loc, str(exc)) from None
 
 
-def user_examples(session: Session, study: StudyRef, body: PredictIn):  # noqa: ANN201 - model.methods.UserExamples
+def user_examples(session: Session, study: StudyRef, body: PredictIn, scenes: dict[int, Scene] | None = None):  # noqa: ANN201
     from model.methods.base import Pose, UserExamples
 
     if body.participant_id is not None and body.examples is not None:
@@ -91,7 +101,7 @@ def user_examples(session: Session, study: StudyRef, body: PredictIn):  # noqa: 
     arrangements = {}
     for i, example in enumerate(body.examples or []):
         loc = ("body", "examples", i)
-        scene = scene_for(session, study, example.scene, (*loc, "scene"))
+        scene = scene_for(session, study, example.scene, (*loc, "scene"), scenes)
         if example.scene in arrangements:
             raise crud.InvalidInput((*loc, "scene"), f"scene {example.scene!r} appears twice in the examples")
         crud.validate_placements(scene, example.placements, require_all=False)
@@ -99,13 +109,13 @@ def user_examples(session: Session, study: StudyRef, body: PredictIn):  # noqa: 
     return UserExamples("request", arrangements)
 
 
-def target_of(session: Session, study: StudyRef, target: TargetIn):  # noqa: ANN201 - model.methods.Target
+def target_of(session: Session, study: StudyRef, target: TargetIn, scenes: dict[int, Scene] | None = None):  # noqa: ANN201
     from model.methods.base import Target, target_from_names
 
     if (target.scene is None) == (target.objects is None):
         raise crud.InvalidInput(("body", "target"), "give exactly one of target.scene or target.objects")
     if target.scene is not None:
-        scene = scene_for(session, study, target.scene, ("body", "target", "scene"))
+        scene = scene_for(session, study, target.scene, ("body", "target", "scene"), scenes)
         return Target(scene, scene.object_ids)
     names = [o.name.strip().lower() for o in target.objects or []]
     for i, name in enumerate(names):
@@ -123,10 +133,10 @@ def predict(session: Session, loaded: model_registry.LoadedModels, body: Predict
     from model.embeddings import OutOfVocabularyError
     from model.methods.base import NotApplicable
 
-    study = study_ref(session, body.study)
-    version = model_registry.resolve(session, study, body.method)  # type: ignore[arg-type] - needs .id, .name
-    examples = user_examples(session, study, body)
-    target = target_of(session, study, body.target)
+    study = study_ref(session, body.study, loaded.studies)
+    version = model_registry.resolve_ref(session, study.id, study.name, body.method)
+    examples = user_examples(session, study, body, loaded.scenes)
+    target = target_of(session, study, body.target, loaded.scenes)
     method = loaded.get(version)
     session.close()  # the database is not needed while the model runs: give the connection back
     try:

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Request
 
 from server import crud, model_registry
 from server.db import writing
-from server.deps import ResearcherDep, SessionDep
+from server.deps import Credentials, ResearcherDep, SessionDep, get_researcher
 from server.predict import predict
 from server.schemas import ModelVersionOut, PredictIn, PredictOut, StudyName
 
@@ -21,10 +21,14 @@ def version_out(row) -> ModelVersionOut:  # noqa: ANN001
 
 
 @router.post("/predict")
-def predict_arrangement(body: PredictIn, request: Request, session: SessionDep, key: ResearcherDep) -> PredictOut:
+def predict_arrangement(body: PredictIn, request: Request, credentials: Credentials) -> PredictOut:
     """A pose per target object for the user whose examples are given (inline, or a participant's
     stored arrangements). Objects may be any names in the word-embedding vocabulary."""
-    return predict(session, request.app.state.models, body)
+    # One session and one worker-thread hop for the whole request (the researcher check of
+    # deps.get_researcher included): the hot path of the prediction service.
+    with request.app.state.sessions() as session:
+        get_researcher(session, credentials)
+        return predict(session, request.app.state.models, body)
 
 
 @router.get("/api/studies/{study}/models")
