@@ -248,3 +248,20 @@ class Touch:
 
     def __reduce__(self):  # noqa: ANN204
         return (Path.touch, (Path(self.path),))
+
+
+def test_robot_client_example_prints_the_tidy_arrangement(live_server, admin: dict, served: dict) -> None:  # noqa: ANN001
+    """examples/robot_client.py, as a robot would run it, against a live server."""
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[2] / "examples" / "robot_client.py"
+    env = {"TIDYSIM_URL": live_server.url, "TIDYSIM_KEY": admin["Authorization"].removeprefix("Bearer "), "PATH": ""}
+    done = subprocess.run([sys.executable, str(script), "--study", "sim", "--method", "NeatNet"],
+                          env=env, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("NeatNet (model v2 of study 'sim') says:")
+    for name in ("laptop", "coffee mug", "notepad", "pen", "stapler"):
+        assert any(line.startswith(name) and line.endswith(" cm") for line in done.stdout.splitlines()), done.stdout
+    refused = subprocess.run([sys.executable, str(script), "--study", "nosuch"], env=env, capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 1 and "TidySim refused the request (404)" in refused.stderr

@@ -1,0 +1,105 @@
+"""A robot asks TidySim where things go.
+
+The robot's perception gives, for each object it sees, a name and a pose on the table (x, y in
+metres from the table's centre, yaw in radians) -- here as a small JSON file or the built-in
+sample. It sends what it has seen the user's table look like before (example arrangements) and the
+objects now lying around, and gets back the tidy target arrangement for *this* user: a pose per
+object, from the study's active model (NeatNet by default).
+
+    export TIDYSIM_URL=http://127.0.0.1:8000 TIDYSIM_KEY=tsk_...   # a researcher key
+    python examples/robot_client.py --study demo                  # the built-in sample scene
+    python examples/robot_client.py --study demo --observed seen.json --examples usual.json
+
+`seen.json`:     {"surface": [1.4, 0.7], "objects": [{"name": "coffee mug", "x": 0.3, "y": 0.1,
+                  "yaw": 0.0, "size": [0.09, 0.09, 0.1]}, ...]}      (size optional, metres)
+`usual.json`:    [{"scene": "office", "placements": [{"object": "mug", "x": 0.35, "y": 0.1}, ...]}]
+                 (arrangements of catalogue scenes the user made or the robot saw them keep)
+
+Only the standard library is used, so it runs on a robot's computer as it is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import urllib.error
+import urllib.request
+
+SAMPLE_OBSERVED = {
+    "surface": [1.4, 0.7],
+    "objects": [
+        {"name": "laptop", "x": -0.41, "y": 0.22, "yaw": 0.6, "size": [0.33, 0.23, 0.02]},
+        {"name": "coffee mug", "x": 0.05, "y": -0.28, "yaw": 2.0, "size": [0.09, 0.09, 0.1]},
+        {"name": "notepad", "x": 0.52, "y": 0.19, "yaw": -0.4, "size": [0.15, 0.21, 0.01]},
+        {"name": "pen", "x": -0.1, "y": 0.05, "yaw": 1.1, "size": [0.14, 0.01, 0.01]},
+        {"name": "stapler", "x": 0.3, "y": -0.05, "yaw": 0.2, "size": [0.16, 0.04, 0.05]},
+    ],
+}
+# How this user usually keeps their desk: an arrangement of the catalogue's office scene.
+SAMPLE_EXAMPLES = [
+    {"scene": "office", "placements": [
+        {"object": "monitor", "x": 0.0, "y": 0.2}, {"object": "keyboard", "x": 0.0, "y": -0.12},
+        {"object": "mouse", "x": 0.28, "y": -0.12}, {"object": "mug", "x": 0.45, "y": 0.05},
+        {"object": "notepad", "x": -0.4, "y": -0.1}, {"object": "pen", "x": -0.28, "y": -0.1, "yaw": 1.57},
+    ]},
+]  # fmt: skip
+
+
+def post_json(url: str, key: str, body: dict) -> dict:
+    request = urllib.request.Request(
+        url, data=json.dumps(body).encode(), method="POST",
+        headers={"Content-Type": "application/json", "Authorization": f"Bearer {key}"},
+    )  # fmt: skip
+    try:
+        with urllib.request.urlopen(request, timeout=30) as response:
+            return json.load(response)
+    except urllib.error.HTTPError as error:
+        detail = json.loads(error.read() or b"{}").get("detail", error.reason)
+        raise SystemExit(f"TidySim refused the request ({error.code}): {json.dumps(detail)}") from None
+
+
+def tidy_targets(base_url: str, key: str, study: str, observed: dict, examples: list[dict], method: str | None) -> dict:
+    """Ask /predict for the tidy pose of every observed object."""
+    body = {
+        "study": study,
+        "examples": examples,
+        "target": {
+            "objects": [{"name": o["name"], **({"size": o["size"]} if o.get("size") else {})} for o in observed["objects"]],
+            "surface": observed.get("surface"),
+        },
+    }
+    if method:
+        body["method"] = method
+    return post_json(f"{base_url.rstrip('/')}/predict", key, body)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description="Post an observed scene to TidySim and print the tidy arrangement.")
+    parser.add_argument("--url", default=os.environ.get("TIDYSIM_URL", "http://127.0.0.1:8000"))
+    parser.add_argument("--key", default=os.environ.get("TIDYSIM_KEY"), help="researcher key (or TIDYSIM_KEY)")
+    parser.add_argument("--study", required=True, help="the study whose model to use")
+    parser.add_argument("--observed", help="JSON file: what the robot sees now (default: a sample desk)")
+    parser.add_argument("--examples", help="JSON file: the user's example arrangements (default: a sample)")
+    parser.add_argument("--method", help="a registered method instead of the active model, e.g. Pose-Graph")
+    args = parser.parse_args()
+    if not args.key:
+        parser.error("give a researcher key with --key or TIDYSIM_KEY")
+    observed = json.load(open(args.observed)) if args.observed else SAMPLE_OBSERVED
+    examples = json.load(open(args.examples)) if args.examples else SAMPLE_EXAMPLES
+    answer = tidy_targets(args.url, args.key, args.study, observed, examples, args.method)
+
+    now = {o["name"]: o for o in observed["objects"]}
+    print(f"{answer['method']} (model v{answer['model_version']} of study {answer['study']!r}) says:")
+    print(f"{'object':<16} {'now x, y, yaw':>22}   {'tidy x, y, yaw':>22}   move")
+    for pose in answer["poses"]:
+        seen = now[pose["name"]]
+        distance = ((pose["x"] - seen["x"]) ** 2 + (pose["y"] - seen["y"]) ** 2) ** 0.5
+        print(f"{pose['name']:<16} {seen['x']:+6.2f} {seen['y']:+6.2f} {seen.get('yaw', 0.0):+6.2f}   "
+              f"{pose['x']:+6.2f} {pose['y']:+6.2f} {pose['yaw']:+6.2f}   {100 * distance:5.1f} cm")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
