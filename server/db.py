@@ -82,7 +82,9 @@ def make_engine(url: str) -> Engine:
         _configure_sqlite(engine)
         return engine
     # pool_pre_ping: after a database restart, stale connections are replaced instead of failing.
-    return create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=20, pool_timeout=10)
+    # Up to 40 connections: one per request thread (anyio's default limit is 40), so a request
+    # never waits for a connection another thread holds while itself holding a thread.
+    return create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=30, pool_timeout=10)
 
 
 @lru_cache(maxsize=8)

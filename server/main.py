@@ -12,6 +12,7 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 from sqlalchemy import text
 from sqlalchemy.exc import DataError, DBAPIError, OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server import crud
@@ -146,10 +147,14 @@ def add_error_handlers(app: FastAPI) -> None:
         log.info("value refused by the database: %s", type(getattr(exc, "orig", None) or exc).__name__)
         return _error(422, [{"loc": ["body"], "msg": "a value is out of the range the database can store", "type": "value_error"}])
 
+    @app.exception_handler(PoolTimeout)
     @app.exception_handler(OperationalError)
     @app.exception_handler(DBAPIError)
-    async def _database_down(_: Request, exc: DBAPIError) -> JSONResponse:
-        log.warning("database error: %s", type(exc.orig).__name__ if exc.orig else exc)
+    async def _database_down(_: Request, exc: Exception) -> JSONResponse:
+        # PoolTimeout: every pooled connection stayed busy for pool_timeout seconds (overload);
+        # like an outage it is temporary, and the client should retry: 503, not 500.
+        orig = getattr(exc, "orig", None)
+        log.warning("database error: %s", type(orig or exc).__name__)
         return JSONResponse(
             {"detail": "the database is unavailable; your work is safe in the browser, please retry shortly"},
             status_code=status.HTTP_503_SERVICE_UNAVAILABLE,

@@ -28,7 +28,7 @@ from server import crud
 from server.config import Settings
 from server.db import engine_for, session_scope, upgrade
 from tests.conftest import LiveServer
-from tests.reliability.conftest import PrivateCluster, ServerProcess, wait_until
+from tests.reliability.harness import PrivateCluster, ServerProcess, wait_until
 from tests.reliability.workload import (
     Workload,
     acknowledged_saves,
