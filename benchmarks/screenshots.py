@@ -100,6 +100,7 @@ def shoot_study_pages(stack: Stack, browser) -> list[Path]:  # noqa: ANN001
         consent_text=("This study records how you arrange objects in a few 3D scenes (about 5 minutes). "
                       "We store the positions you choose and, if given, your participant id; nothing else.\n\n"
                       "You may stop at any time."),
+        instructions="Arrange each scene the way you find tidiest. There are no right answers.",
         completion_code="C1A2B3C4",
     )
     context = browser.new_context(viewport=VIEWPORT)

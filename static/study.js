@@ -117,12 +117,13 @@
   }
 
   function showInstructions() {
-    const scenes = config.scenes === 1 ? "one scene" : `${config.scenes} scenes`;
+    const scenes = config.scenes === 1 ? "one scene as you would like it to be"
+      : `${config.scenes} scenes, one after the other, as you would like them to be`;
     show(
       el("p", { class: "step" }, "Step 2 of 3 · Instructions"),
       el("h1", { tabindex: "-1" }, "How it works"),
       paragraphs(config.instructions),
-      el("p", {}, `You will arrange ${scenes}, one after the other, as you would like them to be. ` +
+      el("p", {}, `You will arrange ${scenes}. ` +
         "It takes about five minutes. Everything you do is saved automatically."),
       el("ul", { class: "howto" },
         el("li", {}, el("b", {}, "1 · Place"), "Click an object in the list to put it on the table."),

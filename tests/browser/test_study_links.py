@@ -124,8 +124,9 @@ def test_api_outage_shows_reconnecting_and_loses_nothing(stack, page) -> None:  
         wait_until(lambda: _stored_objects(view) == {ids[0], ids[1]}, what="the changes made during the outage")
 
         # The completion code appears only once the server has confirmed the finish.
-        for object_id in ids[2:]:
-            place_from_inventory(page, view, object_id)
+        for object_id in ids[2:]:  # (placing by clicks is the journey test's subject)
+            view.place(object_id)
+        expect(page.get_by_role("button", name="Finish")).to_be_enabled()
         transport.down, transport.down_for = True, "/finish"
         page.get_by_role("button", name="Finish").click()
         expect(page.get_by_text("Reconnecting…")).to_be_visible()
