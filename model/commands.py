@@ -188,8 +188,8 @@ def print_summary(summary: dict[str, Any], out: Path) -> None:
     print(f"held-out test users ({held['test_users']}): NeatNet {held['neatnet_cm']:.2f} cm, NeatNet-No-Prefs "
           f"{held['no_prefs_cm']:.2f} cm, Mean-Position {held['mean_position_cm']:.2f} cm (mean position error)")  # fmt: skip
     for factor, row in summary.get("latent", {}).get("separation", {}).items():
-        print(f"latent space, {factor}: linear classifier accuracy {row['accuracy']:.2f} (leave-one-out; majority "
-              f"{row['majority']:.2f}), silhouette {row['silhouette']:.2f}")  # fmt: skip
+        print(f"latent space, {factor}: leave-one-out accuracy linear {row['accuracy']:.2f}, 5-NN {row['knn_accuracy']:.2f} "
+              f"(majority {row['majority']:.2f}), silhouette {row['silhouette']:.2f}")  # fmt: skip
     if "latent" in summary:
         print(f"latent plot: {summary['latent']['png']}")
     print(f"checkpoint: {summary['checkpoint']}\nmetrics: {out / 'metrics.jsonl'}\nsummary: {out / 'summary.json'}")
@@ -201,20 +201,23 @@ def print_summary(summary: dict[str, Any], out: Path) -> None:
 
 def separation(points: np.ndarray, labels: list[str]) -> dict[str, float]:
     """How well a truth factor separates in the user space: leave-one-out accuracy of a linear
-    classifier (logistic regression), the majority-class rate for reference, and the silhouette
-    score of the truth labels (1 = tight separate clusters, 0 = overlapping)."""
+    classifier (logistic regression) and of 5-nearest-neighbours (separate clusters that no
+    single line divides), the majority-class rate for reference, and the silhouette score of the
+    truth labels (1 = tight separate clusters, 0 = overlapping)."""
     import numpy as np
     from sklearn.linear_model import LogisticRegression
     from sklearn.metrics import silhouette_score
     from sklearn.model_selection import LeaveOneOut, cross_val_score
+    from sklearn.neighbors import KNeighborsClassifier
 
     y = np.asarray(labels)
     values, counts = np.unique(y, return_counts=True)
     result = {"n": len(y), "majority": float(counts.max() / len(y)), "counts": dict(zip(values.tolist(), counts.tolist()))}
     if len(values) < 2 or counts.min() < 2:
-        return {**result, "accuracy": float("nan"), "silhouette": float("nan")}
+        return {**result, "accuracy": float("nan"), "knn_accuracy": float("nan"), "silhouette": float("nan")}
     accuracy = cross_val_score(LogisticRegression(C=100.0), points, y, cv=LeaveOneOut()).mean()
-    return {**result, "accuracy": float(accuracy), "silhouette": float(silhouette_score(points, y))}
+    knn = cross_val_score(KNeighborsClassifier(n_neighbors=min(5, len(y) - 1)), points, y, cv=LeaveOneOut()).mean()
+    return {**result, "accuracy": float(accuracy), "knn_accuracy": float(knn), "silhouette": float(silhouette_score(points, y))}
 
 
 def user_space(trained: TrainedNeatNet, dataset: Dataset) -> tuple[list[str], np.ndarray]:
@@ -272,7 +275,7 @@ def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Tru
         title = factor if factor == "users" else f"{factor} (simulated truth)"
         if factor in result["separation"]:
             sep = result["separation"][factor]
-            title += f"\nlinear accuracy {sep['accuracy']:.2f}, silhouette {sep['silhouette']:.2f}"
+            title += f"\naccuracy linear {sep['accuracy']:.2f}, 5-NN {sep['knn_accuracy']:.2f}, silhouette {sep['silhouette']:.2f}"
         ax.set_title(title, fontsize=10)
         ax.set_xlabel(axes_label[0])
         ax.set_ylabel(axes_label[1])
