@@ -123,6 +123,12 @@ def drive(base: str, key: str, body: dict, in_flight: int, requests: int) -> tup
     return latencies, time.perf_counter() - start, failures[0]
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def percentile(values: list[float], q: float) -> float:
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, int(round(q / 100 * (len(ordered) - 1))))]
@@ -147,16 +153,20 @@ def main() -> int:
             drive(base, key, body, 4, 200)  # warm-up: model loaded, connections and caches warm
             rows = []
             for in_flight in args.in_flight:
+                cpu_before = cpu_seconds(server.pid)
                 latencies, wall, failed = drive(base, key, body, in_flight, args.requests)
+                cpu = (cpu_seconds(server.pid) - cpu_before) / max(len(latencies), 1)
                 rows.append((in_flight, len(latencies), failed, percentile(latencies, 50), percentile(latencies, 99),
-                             statistics.fmean(latencies), len(latencies) / wall))  # fmt: skip
+                             statistics.fmean(latencies), len(latencies) / wall, cpu))  # fmt: skip
         finally:
             server.terminate()
             server.wait(timeout=20)
     load_after = os.getloadavg()[0]
-    table = ["| requests in flight | requests | failed | p50 | p99 | mean | throughput |", "|---|---|---|---|---|---|---|"]
-    for in_flight, n, failed, p50, p99, mean, rps in rows:
-        table.append(f"| {in_flight} | {n} | {failed} | {1000 * p50:.1f} ms | {1000 * p99:.1f} ms | {1000 * mean:.1f} ms | {rps:.0f} req/s |")
+    table = ["| requests in flight | requests | failed | p50 | p99 | mean | throughput | server CPU per request |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for in_flight, n, failed, p50, p99, mean, rps, cpu in rows:
+        table.append(f"| {in_flight} | {n} | {failed} | {1000 * p50:.1f} ms | {1000 * p99:.1f} ms | {1000 * mean:.1f} ms "
+                     f"| {rps:.0f} req/s | {1000 * cpu:.2f} ms |")  # fmt: skip
     text = "\n".join(table)
     body_md = (
         f"Command: `{COMMAND}` (simulated study, {args.participants} participants; NeatNet, dining + office, "

@@ -259,6 +259,7 @@ class RaterView:
         self.finished = False
         self.closed = False
         self.slider: Any = None
+        self.progress: Any = None
         self.status: Any = None
         self.next_button: Any = None
         self.back_button: Any = None
@@ -338,7 +339,7 @@ class RaterView:
                 gui.main_panel.dock_right()
                 gui.main_panel.set_width(330)
                 gui.add_markdown(f"**Arrangement {self.index + 1} of {total}**")
-                gui.add_progress_bar(100.0 * sum(i.rating is not None for i in self.items) / total, color="teal")
+                self.progress = gui.add_progress_bar(self._rated_percent(), color="teal")
                 gui.add_markdown(f"### {QUESTION}\n\n<small>{SCALE_HINT}</small>")
                 self.slider = gui.add_slider("Tidiness", min=0.0, max=10.0, step=0.5,
                                              initial_value=item.rating if item.rating is not None else 5.0,
@@ -356,6 +357,9 @@ class RaterView:
                 )
                 self.next_button.on_click(lambda _e: self._submit() if last else self._go(+1))
 
+    def _rated_percent(self) -> float:
+        return 100.0 * sum(i.rating is not None for i in self.items) / max(len(self.items), 1)
+
     def _may_continue(self) -> bool:
         if self.index == len(self.items) - 1:
             return all(i.rating is not None for i in self.items)
@@ -368,6 +372,8 @@ class RaterView:
             item = next(i for i in self.items if i.item_id == item_id)
             item.rating = float(event.target.value)
             self.saver.changed(item_id, item.rating)
+            if self.progress is not None:
+                self.progress.value = self._rated_percent()
             if self.next_button is not None and self.items[self.index] is item:
                 self.next_button.disabled = not self._may_continue()
 
