@@ -7,6 +7,7 @@ so the paper's 2000 epochs are extrapolated from the measured seconds per epoch.
     .venv/bin/python benchmarks/bench_evaluate.py                 # print
     .venv/bin/python benchmarks/bench_evaluate.py --write         # also docs/benchmarks.md "Evaluation"
     .venv/bin/python benchmarks/bench_evaluate.py --epochs 50     # NeatNet epochs for the timed run
+    .venv/bin/python benchmarks/bench_evaluate.py --write --full results/sim75/seed0/results.json
 """
 
 from __future__ import annotations
@@ -56,10 +57,23 @@ def grouped(timings: dict[str, float]) -> dict[str, float]:
     return dict(sorted(groups.items(), key=lambda kv: -kv[1]))
 
 
+def full_run(path: Path) -> list[str]:
+    """A finished paper-settings run, from its own results.json (measured when it ran)."""
+    result = json.loads(path.read_text())
+    groups = grouped(result["timings_s"])
+    lines = [f"Paper settings, measured by the run itself: `{result['command']}` (epochs: {result['epochs']}, "
+             f"started {result['started_at']}): **{result['wall_time_s'] / 60:.1f} min** wall time "
+             f"(run beside other evaluations on the shared machine).", "", "| phase | seconds |", "|---|---|"]
+    lines += [f"| {label} | {seconds:.1f} |" for label, seconds in groups.items() if seconds >= 0.5]
+    return lines
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--write", action="store_true")
     parser.add_argument("--epochs", type=int, default=20, help="NeatNet epochs for the timed NeatNet run (default 20)")
+    parser.add_argument("--full", type=Path, help="results.json of a finished paper-settings run (2000 epochs) to "
+                        "report beside the timed runs, e.g. results/sim75/seed0/results.json")
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -96,6 +110,8 @@ def main() -> int:
         *[f"| {label} | {seconds:.2f} |" for label, seconds in groups.items() if seconds >= 0.05],
         f"| other (split, data conversion, figures, report) | {neat_s - sum(groups.values()):.2f} |",
     ]
+    if args.full is not None:
+        body += ["", *full_run(args.full)]
     text = "\n".join(body)
     print(text)
     if args.write:

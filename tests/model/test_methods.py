@@ -239,8 +239,6 @@ def test_neatnet_no_prefs_gives_every_user_the_same_arrangement(tiny_neatnet):
         neatnet.predict(UserExamples("nobody"), target)
 
 
-@pytest.mark.xfail(reason="model.neatnet.dense_gat cannot take an empty encoder batch (view(0, n, -1)); "
-                   "reported to the NeatNet owner", raises=RuntimeError)
 def test_neatnet_no_prefs_needs_no_examples(tiny_neatnet):
     neatnet, study = tiny_neatnet
     no_prefs = get_method("NeatNet-No-Prefs")
