@@ -49,6 +49,7 @@ def run_evaluation(
     if out_dir is not None:
         config.out_dir = out_dir
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    code_version = _code_version()  # at the start: the tree may change while a long run trains
     start = time.perf_counter()
     evaluation = Evaluation(split_study(dataset, n_test, config.seed), truth, config)
     evaluation.run()
@@ -64,6 +65,6 @@ def run_evaluation(
             "wall_time_s": round(time.perf_counter() - start, 1),
             "neatnet_overrides": config.neatnet_overrides,
             "checkpoint_sha256": {tag: _sha256(Path(p)) for tag, p in evaluation.checkpoints.items()},
-            "code_version": _code_version(),
+            "code_version": code_version,
         })
     return evaluation
