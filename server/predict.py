@@ -13,10 +13,13 @@ The hot path (measured in benchmarks/bench_predict.py) keeps per-request work sm
 
 from __future__ import annotations
 
+import asyncio
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import select
@@ -129,31 +132,66 @@ def target_of(session: Session, study: StudyRef, target: TargetIn, scenes: dict[
         raise crud.InvalidInput(("body", "target", "objects"), str(exc)) from None
 
 
-def predict(session: Session, loaded: model_registry.LoadedModels, body: PredictIn) -> PredictOut:
-    from model.embeddings import OutOfVocabularyError
-    from model.methods.base import NotApplicable
+@dataclass
+class Prepared:
+    """A checked request, ready for the model: everything that needs the database is done."""
 
+    study: StudyRef
+    version: model_registry.VersionRef
+    method: Any
+    examples: Any
+    target: Any
+
+
+def prepare(session: Session, loaded: model_registry.LoadedModels, body: PredictIn) -> Prepared:
     study = study_ref(session, body.study, loaded.studies)
     version = model_registry.resolve_ref(session, study.id, study.name, body.method)
     examples = user_examples(session, study, body, loaded.scenes)
     target = target_of(session, study, body.target, loaded.scenes)
-    method = loaded.get(version)
-    session.close()  # the database is not needed while the model runs: give the connection back
+    return Prepared(study, version, loaded.get(version), examples, target)
+
+
+def answer(prepared: Prepared, poses: dict) -> PredictOut:
+    return PredictOut(
+        study=prepared.study.name,
+        method=prepared.version.method,
+        model_version=prepared.version.version,
+        poses=[
+            PosedObject(object=o.id, name=o.name, x=poses[o.id].x, y=poses[o.id].y, yaw=poses[o.id].yaw)
+            for o in prepared.target.objects()
+        ],
+    )
+
+
+@contextmanager
+def model_errors(prepared: Prepared) -> Iterator[None]:
+    """The method's refusals as 422s naming what was wrong."""
+    from model.embeddings import OutOfVocabularyError
+    from model.methods.base import NotApplicable
+
     try:
-        poses = batcher_for(method).predict(examples, target)
+        yield
     except OutOfVocabularyError as exc:
         raise crud.InvalidInput(("body", "target"), f"not in the word-embedding vocabulary: {exc}") from None
     except NotApplicable as exc:
-        raise crud.InvalidInput(("body",), f"{version.method} cannot answer this request: {exc}") from None
-    return PredictOut(
-        study=study.name,
-        method=version.method,
-        model_version=version.version,
-        poses=[
-            PosedObject(object=o.id, name=o.name, x=poses[o.id].x, y=poses[o.id].y, yaw=poses[o.id].yaw)
-            for o in target.objects()
-        ],
-    )
+        raise crud.InvalidInput(("body",), f"{prepared.version.method} cannot answer this request: {exc}") from None
+
+
+def predict(session: Session, loaded: model_registry.LoadedModels, body: PredictIn) -> PredictOut:
+    """The whole request in this thread (the REST route uses `prepare` + `predict_async`)."""
+    prepared = prepare(session, loaded, body)
+    session.close()  # the database is not needed while the model runs: give the connection back
+    with model_errors(prepared):
+        poses = batcher_for(prepared.method).predict(prepared.examples, prepared.target)
+    return answer(prepared, poses)
+
+
+async def predict_async(prepared: Prepared) -> PredictOut:
+    """Wait for the model on the event loop: no worker thread is blocked meanwhile, and a whole
+    batch is handed back with one wake-up of the loop."""
+    with model_errors(prepared):
+        poses = await batcher_for(prepared.method).predict_async(prepared.examples, prepared.target)
+    return answer(prepared, poses)
 
 
 # --- batching ---------------------------------------------------------------------------------
@@ -163,7 +201,8 @@ def predict(session: Session, loaded: model_registry.LoadedModels, body: Predict
 class _Job:
     examples: Any
     target: Any
-    done: threading.Event = field(default_factory=threading.Event)
+    done: threading.Event | None = None  # a waiting thread, or
+    future: asyncio.Future | None = None  # a waiting coroutine
     result: Any = None
     error: BaseException | None = None
 
@@ -177,12 +216,17 @@ class PredictionBatcher:
         threading.Thread(target=self._run, name=f"predict-{getattr(method, 'name', 'method')}", daemon=True).start()
 
     def predict(self, examples: Any, target: Any) -> Any:
-        job = _Job(examples, target)
+        job = _Job(examples, target, done=threading.Event())
         self._jobs.put(job)
         job.done.wait()
         if job.error is not None:
             raise job.error
         return job.result
+
+    async def predict_async(self, examples: Any, target: Any) -> Any:
+        job = _Job(examples, target, future=asyncio.get_running_loop().create_future())
+        self._jobs.put(job)
+        return await job.future
 
     def _run(self) -> None:
         while True:
@@ -192,22 +236,42 @@ class PredictionBatcher:
                     batch.append(self._jobs.get_nowait())
                 except queue.Empty:
                     break
-            self._answer(batch)
+            self._compute(batch)
+            self._deliver(batch)
 
-    def _answer(self, batch: list[_Job]) -> None:
+    def _compute(self, batch: list[_Job]) -> None:
         try:
             results = self.method.predict_many([(j.examples, j.target) for j in batch])
         except BaseException as error:  # noqa: BLE001 - handed to the waiting request(s)
             if len(batch) > 1:  # find whose request it was: answer each on its own
                 for job in batch:
-                    self._answer([job])
+                    self._compute([job])
                 return
             batch[0].error = error
-            batch[0].done.set()
             return
         for job, result in zip(batch, results):
             job.result = result
-            job.done.set()
+
+    @staticmethod
+    def _deliver(batch: list[_Job]) -> None:
+        by_loop: dict[asyncio.AbstractEventLoop, list[_Job]] = {}
+        for job in batch:
+            if job.future is not None:
+                by_loop.setdefault(job.future.get_loop(), []).append(job)
+            elif job.done is not None:
+                job.done.set()
+        for loop, jobs in by_loop.items():
+            loop.call_soon_threadsafe(_settle, jobs)
+
+
+def _settle(jobs: list[_Job]) -> None:
+    for job in jobs:
+        if job.future is None or job.future.done():  # e.g. the client went away
+            continue
+        if job.error is not None:
+            job.future.set_exception(job.error)
+        else:
+            job.future.set_result(job.result)
 
 
 _batchers: dict[int, PredictionBatcher] = {}

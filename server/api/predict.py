@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.security import HTTPAuthorizationCredentials
 
 from server import crud, model_registry
 from server.db import writing
 from server.deps import Credentials, ResearcherDep, SessionDep, get_researcher
-from server.predict import predict
+from server.predict import Prepared, predict_async, prepare
 from server.schemas import ModelVersionOut, PredictIn, PredictOut, StudyName
 
 router = APIRouter(tags=["predictions"])
@@ -21,14 +23,19 @@ def version_out(row) -> ModelVersionOut:  # noqa: ANN001
 
 
 @router.post("/predict")
-def predict_arrangement(body: PredictIn, request: Request, credentials: Credentials) -> PredictOut:
+async def predict_arrangement(body: PredictIn, request: Request, credentials: Credentials) -> PredictOut:
     """A pose per target object for the user whose examples are given (inline, or a participant's
     stored arrangements). Objects may be any names in the word-embedding vocabulary."""
-    # One session and one worker-thread hop for the whole request (the researcher check of
-    # deps.get_researcher included): the hot path of the prediction service.
+    # The database part (the researcher check of deps.get_researcher included) in one worker
+    # thread and one session; the model part is awaited on the event loop (server/predict.py).
+    prepared = await run_in_threadpool(_checked_request, request, credentials, body)
+    return await predict_async(prepared)
+
+
+def _checked_request(request: Request, credentials: HTTPAuthorizationCredentials | None, body: PredictIn) -> Prepared:
     with request.app.state.sessions() as session:
         get_researcher(session, credentials)
-        return predict(session, request.app.state.models, body)
+        return prepare(session, request.app.state.models, body)
 
 
 @router.get("/api/studies/{study}/models")
