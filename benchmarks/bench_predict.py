@@ -134,6 +134,39 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, int(round(q / 100 * (len(ordered) - 1))))]
 
 
+def in_process_costs(url: str, data_dir: Path, body: dict, repeats: int = 30) -> dict[str, float]:
+    """Where a request's server time goes, measured in this process (seconds per request)."""
+    from server.config import Settings
+    from server.db import session_factory
+    from server.model_registry import LoadedModels
+    from server.predict import prepare
+    from server.schemas import PredictIn
+
+    sessions = session_factory(Settings(database_url=url, data_dir=data_dir))
+    loaded = LoadedModels()
+    request = PredictIn.model_validate(body)
+    with sessions() as session:
+        prepared = prepare(session, loaded, request)
+
+    def timed(call, n: int) -> float:  # noqa: ANN001
+        call()
+        start = time.perf_counter()
+        for _ in range(repeats):
+            call()
+        return (time.perf_counter() - start) / repeats / n
+
+    def prepare_once() -> None:
+        with sessions() as session:
+            prepare(session, loaded, PredictIn.model_validate(body))
+
+    one = [(prepared.examples, prepared.target)]
+    return {
+        "validation + database + checks (prepare)": timed(prepare_once, 1),
+        "NeatNet, batch of 1": timed(lambda: prepared.method.predict_many(one), 1),
+        "NeatNet, batch of 20 (per request)": timed(lambda: prepared.method.predict_many(one * 20), 20),
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--requests", type=int, default=2000)
@@ -146,6 +179,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         url, key, body = prepare(work, args.participants, args.epochs)
+        costs = in_process_costs(url, work / "data", body)
         port = free_port()
         server = start_server(url, work / "data", port)
         base = f"http://127.0.0.1:{port}"
@@ -168,6 +202,9 @@ def main() -> int:
         table.append(f"| {in_flight} | {n} | {failed} | {1000 * p50:.1f} ms | {1000 * p99:.1f} ms | {1000 * mean:.1f} ms "
                      f"| {rps:.0f} req/s | {1000 * cpu:.2f} ms |")  # fmt: skip
     text = "\n".join(table)
+    text += "\n\nServer time per request, measured in-process: " + "; ".join(
+        f"{name} {1000 * seconds:.2f} ms" for name, seconds in costs.items()
+    ) + ". The rest of the server CPU per request is HTTP parsing, routing, the researcher-key check and JSON."
     body_md = (
         f"Command: `{COMMAND}` (simulated study, {args.participants} participants; NeatNet, dining + office, "
         f"active; each request: 2 inline example scenes and the office's 10 objects by name and size; "
@@ -175,6 +212,10 @@ def main() -> int:
         f"{text}\n\nLoad average (1 min) before / after: {load_before:.2f} / {load_after:.2f} "
         f"(the machine is shared; figures are worse under load)."
     )
+    at20 = [r for r in rows if r[0] == 20]
+    if at20:
+        met = at20[0][3] <= 0.010 and at20[0][4] <= 0.030
+        body_md += f"\n\nTarget at 20 in flight (p50 <= 10 ms, p99 <= 30 ms): **{'met' if met else 'not met'}** in this run."
     print(body_md)
     if args.write:
         replace_section("Prediction service", body_md)
