@@ -150,8 +150,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.resume and any(getattr(args, o) is not None for o in CONFIG_OPTIONS):
         raise CliError("--resume keeps the checkpoint's configuration; only --epochs may change")
     from model.embeddings import OutOfVocabularyError
+    from model.train import TrainedNeatNet
 
     try:
+        start_epoch = TrainedNeatNet.read_checkpoint(args.resume)["meta"]["epoch"] if args.resume else 0
         result = train_neatnet(
             dataset, config, scenes=scenes, seed=args.seed, n_test=args.n_test, out_dir=out, progress=not args.no_progress,
             resume=args.resume, embeddings=args.embeddings, device=args.device, checkpoint_every=args.checkpoint_every,
@@ -161,7 +163,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     trained = result.model
     summary: dict[str, Any] = {
-        "checkpoint": str(result.checkpoint), "epochs": trained.meta["epoch"], "steps": result.steps,
+        "checkpoint": str(result.checkpoint), "epochs": trained.meta["epoch"], "start_epoch": start_epoch, "steps": result.steps,
         "seconds": round(result.seconds, 2), "scenes": trained.meta["scenes"], "train_users": len(result.split.train),
         "final": result.history[-1] if result.history else None, "heldout": heldout_summary(trained, dataset),
     }
@@ -183,7 +185,8 @@ def load_truth_file(path: Path) -> Truth:
 
 def print_summary(summary: dict[str, Any], out: Path) -> None:
     held = summary["heldout"]
-    print(f"trained {summary['epochs']} epochs ({summary['steps']} steps) in {summary['seconds']:.1f} s on "
+    resumed = f" (resumed at epoch {summary['start_epoch']})" if summary["start_epoch"] else ""
+    print(f"trained {summary['epochs']} epochs{resumed}, {summary['steps']} steps, this run {summary['seconds']:.1f} s, on "
           f"{summary['train_users']} users, scenes {', '.join(summary['scenes'])}")  # fmt: skip
     print(f"held-out test users ({held['test_users']}): NeatNet {held['neatnet_cm']:.2f} cm, NeatNet-No-Prefs "
           f"{held['no_prefs_cm']:.2f} cm, Mean-Position {held['mean_position_cm']:.2f} cm (mean position error)")  # fmt: skip
@@ -230,10 +233,16 @@ def user_space(trained: TrainedNeatNet, dataset: Dataset) -> tuple[list[str], np
     return ids, trained.user_vectors([user_examples(dataset, pid, scene_ids) for pid in ids])
 
 
+# the simulated preference factors each kind of scene shows (docs/simulated-participants.md);
+# the first is the one the paper's user-space figure shows
+TRUTH_FACTORS = {"real": ("handedness", "spacing"), "abstract": ("grouping", "line_axis", "size_order", "group_flip")}
+
+
 def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Truth | None) -> dict[str, Any]:
     """Scatter of the user space (first two principal axes when latent_dim > 2), one panel per
-    truth factor the scenes can show, coloured by that factor (training users as dots, test
-    users as crosses). Returns the separation of each factor (see `separation`)."""
+    truth factor that the scenes show and that varies in the study, coloured by that factor
+    (training users as dots, test users as crosses); one uncoloured panel without a truth.
+    Returns the separation of each factor (see `separation`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -249,16 +258,21 @@ def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Tru
     elif u.shape[1] == 1:
         points = np.column_stack([u[:, 0], np.zeros(len(u))])
     kinds = {dataset.scene(s).kind for s in trained.meta["scenes"]}
-    factors = [f for f, k in (("handedness", "real"), ("grouping", "abstract")) if k in kinds]
     profiles = {}
     if truth is not None:
         external = truth.by_participant_id()
         profiles = {pid: truth.profiles[external[pid]] for pid in ids if pid in external and external[pid] in truth.profiles}
+    varying = [f for kind in ("real", "abstract") if kind in kinds for f in TRUTH_FACTORS[kind]
+               if len({str(getattr(p, f)) for p in profiles.values()}) > 1]
     test = set(trained.split.test)
-    panels = factors if profiles else ["users"]
-    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.6), squeeze=False)
+    panels = varying or ["users"]
+    columns = min(len(panels), 3)
+    rows = -(-len(panels) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(5.2 * columns, 4.6 * rows), squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
     result: dict[str, Any] = {"latent_dim": int(u.shape[1]), "users": len(ids), "separation": {}}
-    for ax, factor in zip(axes[0], panels):
+    for ax, factor in zip(axes.flat, panels):
         if factor == "users":
             labels = ["test" if pid in test else "train" for pid in ids]
         else:
