@@ -1,7 +1,8 @@
 """Several `tidysim evaluate` runs (seeds) -> Markdown: our tables beside the paper's, and a check of
 each finding of section 4.4. Used to write docs/results.md.
 
-    .venv/bin/python -m model.experiments.summary results/sim75-seed*/results.json > summary.md
+    .venv/bin/python -m model.experiments.summary results/sim75/seed*/results.json \
+        --truth results/sim75/data/sim75.truth.json > results/sim75/summary.md
 
 Our cells are the mean over seeds of each run's mean over test users (± sd over seeds). The paper's
 Tables 1, 3 and 4 are human tidiness ratings (0-10) and Table 2 is position error (cm) against the
@@ -244,7 +245,55 @@ def _mostly_worst(runs: Runs, column: str, rows: list[str], method: str) -> bool
     return losers.count(method) * 2 > len(losers)
 
 
-def summarise(paths: list[Path]) -> str:
+def factor(truth: Any, user_id: str, column: str, kinds: dict[str, str]) -> str:
+    """The preference that matters for a column: grouping in abstract scenes, handedness in real ones."""
+    profile = truth.profile(user_id)
+    scene = column.split(":")[0]
+    if kinds.get(scene, "real") == "abstract":
+        return f"by {profile.grouping}"
+    return f"{profile.handedness}-handed"
+
+
+def by_preference(results: list[dict[str, Any]], truth: Any, kinds: dict[str, str]) -> str:
+    """Error vs the ideal split by the test user's main preference, per-user values pooled over seeds."""
+    out = []
+    for key in ("known-scene", "new-object", "unseen-object", "new-scene"):
+        tables = [t for r in results for t in r["tables"] if t["key"] == key]
+        if not tables:
+            continue
+        columns = [c for c in tables[0]["columns"] if key != "new-object" or c in ("cup", "fork", "knife", "plate")]
+        groups: dict[tuple[str, str, str], list[float]] = {}
+        methods = list(dict.fromkeys(m for t in tables for m in t["rows"]))  # every run's rows, first seen first
+        for result, table in ((r, t) for r in results for t in r["tables"] if t["key"] == key):
+            for method in methods:
+                for column in columns:
+                    cell = table["rows"].get(method, {}).get(column, {})
+                    if "ideal_error_cm" not in cell:
+                        continue
+                    values = cell["ideal_error_cm"]["values"]
+                    users = cell.get("users") or result["split"]["test"]
+                    if len(users) != len(values):
+                        continue  # not every test user answered: cannot align without recorded users
+                    for user, value in zip(users, values):
+                        label = factor(truth, user, column, kinds)
+                        groups.setdefault((method, column, label), []).append(value)
+        labels = sorted({k[2] for k in groups})
+        header = ["Method", *[f"{c}: {lab}" for c in columns for lab in labels
+                              if any(k[1] == c and k[2] == lab for k in groups)]]
+        lines = [f"**{tables[0]['title']}**", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for method in methods:
+            cells = [method]
+            for c in columns:
+                for lab in labels:
+                    if any(k[1] == c and k[2] == lab for k in groups):
+                        v = groups.get((method, c, lab))
+                        cells.append(f"{np.mean(v):.1f} (n={len(v)})" if v else "---")
+            lines.append("| " + " | ".join(cells) + " |")
+        out += lines + [""]
+    return "\n".join(out)
+
+
+def summarise(paths: list[Path], truth: Any | None = None) -> str:
     results, by_key = load_runs(paths)
     out = ["## Runs", "", provenance(results), ""]
     for key, runs in by_key.items():
@@ -254,8 +303,38 @@ def summarise(paths: list[Path]) -> str:
             out += ["The paper's Table 2 beside ours (error vs the user's own arrangement, cm):", "", table2_beside_paper(runs), ""]
         out += ["Per column, error vs the simulated ideal (cm):", "", per_column(runs, "ideal_error_cm"), ""]
     out += ["## Findings of section 4.4", "", findings(by_key), ""]
+    if truth is not None:
+        from sim_scenes.catalog import get_scene
+
+        kinds = {}
+        for r in results:
+            for t in r["tables"]:
+                for c in t["columns"]:
+                    scene = c.split(":")[0]
+                    try:
+                        kinds[scene] = get_scene(scene).kind
+                    except (KeyError, ValueError, FileNotFoundError):
+                        pass
+        out += ["## Error vs the ideal by the test user's main preference (cm, test users pooled over seeds)", "",
+                by_preference(results, truth, kinds)]
     return "\n".join(out)
 
 
+def main(argv: list[str]) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("results", nargs="+", type=Path, help="results.json of each run")
+    parser.add_argument("--truth", type=Path, help="the study's truth sidecar: adds the breakdown by preference")
+    args = parser.parse_args(argv)
+    truth = None
+    if args.truth is not None:
+        from model.experiments.data import GroundTruth
+
+        truth = GroundTruth.load(args.truth)
+    print(summarise(args.results, truth))
+    return 0
+
+
 if __name__ == "__main__":
-    print(summarise([Path(p) for p in sys.argv[1:]]))
+    raise SystemExit(main(sys.argv[1:]))

@@ -24,6 +24,7 @@ class Cell:
 
     values: dict[str, list[float]] = field(default_factory=dict)
     note: str | None = None  # why the method has no answer (NotApplicable)
+    users: list[str] = field(default_factory=list)  # the test user behind each value (same order)
 
     def mean(self, metric: str) -> float | None:
         v = self.values.get(metric)
@@ -35,6 +36,8 @@ class Cell:
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"note": self.note} if self.note else {}
+        if self.users:
+            out["users"] = self.users
         for metric, v in self.values.items():
             out[metric] = {"mean": self.mean(metric), "sd": self.sd(metric), "n": len(v), "values": v}
         return out
@@ -64,6 +67,7 @@ class Table:
         for metric in cells[0].values:
             if all(metric in c.values for c in cells):  # type: ignore[union-attr]
                 pooled.values[metric] = [v for c in cells for v in c.values[metric]]  # type: ignore[union-attr]
+        pooled.users = [u for c in cells for u in c.users]  # type: ignore[union-attr]
         return pooled
 
     def metrics(self) -> list[str]:

@@ -152,6 +152,7 @@ class Evaluation:
                 key = f"predict {name}"
                 self.timings[key] = self.timings.get(key, 0.0) + time.perf_counter() - start
             predictions[name] = predicted
+            cell.users = [r.examples.user_id for r in requests]
             cell.values["error_cm"] = [_error_cm(p, r.own) for p, r in zip(predicted, requests)]
             if all(r.ideal is not None for r in requests) and self.truth is not None:
                 ideal = [_error_cm(p, r.ideal) for p, r in zip(predicted, requests)]  # type: ignore[arg-type]

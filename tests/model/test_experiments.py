@@ -84,9 +84,12 @@ def test_short_seeded_evaluation_writes_all_four_tables(small_study):
     assert pose_graph["nearest_ideal_error_cm"]["mean"] <= pose_graph["ideal_error_cm"]["mean"]
     assert "nearest_ideal_error_cm" not in tables["new-object"]["rows"]["Mean-Position"]["cup"]
     # the multi-seed summary behind docs/results.md reads the run and puts the paper beside it
-    summary = summarise([out / "results.json"])
+    summary = summarise([out / "results.json"], GroundTruth.load(folder / "ci.truth.json"))
     assert "5.72 " in summary and "2.58" in summary  # the paper's Table 2 (NeatNet cup, average)
     assert summary.count("NeatNet best in") == 4 and "Pose-Graph tidy but not personalised" in summary
+    assert "dining: right-handed" in summary and "abstract_1: by " in summary  # errors split by preference
+    users = tables["known-scene"]["rows"]["NeatNet"]["dining"]["users"]
+    assert users == sorted(result["split"]["test"])  # each value says whose it is
 
 
 def test_peer_oracle_knowing_handedness_beats_the_population_mean(small_study):
