@@ -320,6 +320,7 @@ class ParticipantView:
         name = f"{OBJECTS_ROOT}/{object_id}"
         control = scene.add_transform_controls(
             name, scale=gizmo_scale, active_axes=(True, True, False),
+            # No plane handle (dragging the object itself does that); arrows and the yaw ring.
             disable_axes=True, disable_sliders=True, disable_rotations=True, depth_test=False,
             visible=False,
         )
@@ -394,7 +395,6 @@ class ParticipantView:
                 for oid in {self.selected, object_id} - {None}:
                     nodes, chosen = self.nodes[oid], oid == object_id
                     nodes.control.disable_axes = not chosen
-                    nodes.control.disable_sliders = not chosen
                     nodes.control.disable_rotations = not chosen
                     nodes.selection.visible = chosen
                 self.selected = object_id
@@ -528,6 +528,11 @@ class ParticipantView:
         )
         if self.gui.inventory_note.content != note:
             self.gui.inventory_note.content = note
+        # The bar fills as objects are placed: finished scenes plus this scene's placed share.
+        placed_share = 1 - len(inventory) / max(len(self.arrangement.scene.objects), 1)
+        progress = round(100.0 * (self.position + placed_share) / max(self.total, 1), 1)
+        if self.gui.progress.value != progress:
+            self.gui.progress.value = progress
         if self.gui.next_button is not None and self.gui.next_button.disabled == bool(not inventory):
             self.gui.next_button.disabled = bool(inventory)
 

@@ -52,7 +52,7 @@ def add_room(scene_api: viser.SceneApi, scene: Scene) -> None:
     scene_api.add_box("/floor", color=FLOOR_COLOUR, dimensions=(40.0, 40.0, 0.02),
                       position=(0.0, 0.0, floor_z - 0.01), cast_shadow=False, receive_shadow=False)
     if s.legs:
-        scene_api.add_image("/floor-shadow", contact_shadow(0.28), s.width * 1.3, s.depth * 1.4,
+        scene_api.add_image("/floor-shadow", contact_shadow(0.22), s.width * 1.3, s.depth * 1.4,
                             position=(0.0, 0.0, floor_z + 0.001), cast_shadow=False, receive_shadow=False)
     else:
         wall_size = max(2.4, 2.0 * s.width, s.height + 1.0)

@@ -25,6 +25,12 @@ pytestmark = pytest.mark.browser
 SCENES = ["abstract_2", "bathroom_shelf"]  # an abstract and a real scene, 8 objects each
 
 
+def bulkiest_first(view, object_ids: list[str]) -> list[str]:  # noqa: ANN001
+    """Grab big objects: the centre of a thin one's bounding box (a razor) may be empty space,
+    and a click there turns the camera instead."""
+    return sorted(object_ids, key=lambda o: -np.prod(view.scene.object(o).size))
+
+
 def angle_difference(a: float, b: float) -> float:
     return abs(math.atan2(math.sin(a - b), math.cos(a - b)))
 
@@ -49,7 +55,7 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
         place_from_inventory(page, view, object_id)
     expect(next_button).to_be_enabled()
 
-    mover = unobstructed(view, view.scene.object_ids)
+    mover = unobstructed(view, bulkiest_first(view, view.scene.object_ids))
     before = view.arrangement.poses[mover]
     target = (0.35 - before.x, 0.25 - before.y)  # towards the empty far right of the table
     drag_object(page, view, mover, *target)
@@ -72,7 +78,7 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
     half = view.scene.object_ids[: len(view.scene.object_ids) // 2]
     for object_id in half:
         place_from_inventory(page, view, object_id)
-    drag_object(page, view, unobstructed(view, half), 0.0, 0.06)
+    drag_object(page, view, unobstructed(view, bulkiest_first(view, half)), 0.0, 0.06)
     wait_until(lambda: saved_on_server(view), what="autosave before the reload")
     poses_before_reload = dict(view.arrangement.poses)
 
@@ -85,7 +91,7 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
     expect(finish).to_be_disabled()
     for object_id in view.scene.object_ids[len(half):]:
         place_from_inventory(page, view, object_id)
-    moved = unobstructed(view, view.scene.object_ids[::-1])
+    moved = unobstructed(view, bulkiest_first(view, view.scene.object_ids))
     x0 = view.arrangement.poses[moved].x
     drag_object(page, view, moved, -0.08 if x0 > 0 else 0.08, 0.0)
     wait_until(lambda: abs(view.arrangement.poses[moved].x - x0) > 0.04, what=f"{moved} dragged after the reload")

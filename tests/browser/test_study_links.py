@@ -46,7 +46,12 @@ def test_bad_and_closed_links_give_clear_pages(stack, page) -> None:  # noqa: AN
     expect(page.get_by_text("Please open your study link")).to_be_visible(timeout=60_000)
 
 
-def test_two_participants_do_not_see_each_other(stack, new_page) -> None:  # noqa: ANN001
+def test_two_participants_are_isolated_and_a_dropped_connection_resumes(stack, new_page) -> None:  # noqa: ANN001
+    """Two people at once never see each other's objects. Then Alice's websocket drops mid-scene
+    (Wi-Fi gone); viser's client reconnects by itself and she finds her scene as the server
+    stored it, while Bob carries on untouched. (Playwright's set_offline leaves open localhost
+    websockets alone and viser's socket lives in a worker that page routing does not see, so
+    the connection is cut from the server side.)"""
     study = stack.create_study("pair", ["dining"])
     alice_page, bob_page = new_page(), new_page()
     alice = join_study(alice_page, stack, study, "P-alice")
@@ -65,6 +70,17 @@ def test_two_participants_do_not_see_each_other(stack, new_page) -> None:  # noq
     assert set(alice_view.arrangement.poses) == {"plate"} and set(bob_view.arrangement.poses) == {"fork"}
     wait_until(lambda: _stored_objects(alice_view) == {"plate"} and _stored_objects(bob_view) == {"fork"},
                what="each participant's own draft stored")
+
+    wait_until(lambda: saved_on_server(alice_view), what="Alice's last pose stored before the drop")
+    poses, old_client = dict(alice_view.arrangement.poses), alice_view.client.client_id
+    assert viser_compat.drop_connection(stack.ui.server, alice_view.client)
+    wait_until(lambda: alice_view.closed, what="the server to notice the lost connection")
+    alice_view = wait_for_scene(alice_page, stack, alice, "dining", timeout=60)
+    assert alice_view.client.client_id != old_client and alice_view.arrangement.poses == poses
+    assert not bob_view.closed and set(bob_view.arrangement.poses) == {"fork"}
+    place_from_inventory(alice_page, alice_view, "knife")  # and she carries on
+    wait_until(lambda: _stored_objects(alice_view) == {"plate", "knife"}, what="work after the reconnect stored")
+    assert _stored_objects(bob_view) == {"fork"}
 
 
 def _stored_objects(view) -> set[str]:  # noqa: ANN001
@@ -152,25 +168,3 @@ def test_ui_server_restart_resumes_the_same_scene(stack, page) -> None:  # noqa:
     view = wait_for_scene(page, stack, participant, "abstract_1", timeout=60)
     assert view.arrangement.poses == poses
 
-
-def test_network_drop_mid_scene_reconnects_and_resumes(stack, page) -> None:  # noqa: ANN001
-    """The browser's websocket to the 3D app drops mid-scene; viser's client reconnects by
-    itself and the participant finds the scene as the server stored it. (Playwright's
-    set_offline leaves open localhost websockets alone and viser's socket lives in a worker that
-    page routing does not see, so the connection is cut from the server side.)"""
-    study = stack.create_study("network-drop", ["dining"])
-    participant = join_study(page, stack, study, "P-drop")
-    view = wait_for_scene(page, stack, participant, "dining")
-    for object_id in ("plate", "fork"):
-        place_from_inventory(page, view, object_id)
-    wait_until(lambda: saved_on_server(view), what="the drafts stored before the drop")
-    poses, old_client = dict(view.arrangement.poses), view.client.client_id
-
-    assert viser_compat.drop_connection(stack.ui.server, view.client)
-    wait_until(lambda: view.closed, what="the server to notice the lost connection")
-
-    view = wait_for_scene(page, stack, participant, "dining", timeout=60)
-    assert view.client.client_id != old_client
-    assert view.arrangement.poses == poses
-    place_from_inventory(page, view, "knife")  # and the participant carries on
-    wait_until(lambda: _stored_objects(view) == {"plate", "fork", "knife"}, what="work after the reconnect stored")
