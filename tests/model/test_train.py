@@ -142,7 +142,7 @@ def test_cli_train_from_file_writes_checkpoint_metrics_summary_and_latent_plot(t
     assert [r["epoch"] for r in rows] == [1, 2, 3] and {"loss", "recon", "kl", "lr", "seconds"} <= rows[0].keys()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["heldout"]["test_users"] == 3
-    assert set(summary["latent"]["separation"]) == {"handedness", "grouping"}
+    assert {"handedness", "grouping"} <= set(summary["latent"]["separation"])  # + the other varying factors
     assert (out / "latent.png").read_bytes()[:4] == b"\x89PNG"
     # resume to 5 epochs through the CLI
     assert main(["train", "--data", str(tmp_path / "clistudy.json"), "--resume", str(out / CHECKPOINT_NAME),
