@@ -265,3 +265,27 @@ def test_robot_client_example_prints_the_tidy_arrangement(live_server, admin: di
         assert any(line.startswith(name) and line.endswith(" cm") for line in done.stdout.splitlines()), done.stdout
     refused = subprocess.run([sys.executable, str(script), "--study", "nosuch"], env=env, capture_output=True, text=True, timeout=60)
     assert refused.returncode == 1 and "TidySim refused the request (404)" in refused.stderr
+
+
+def test_cli_lists_and_activates_and_the_server_follows(settings, client: TestClient, admin: dict, served: dict,  # noqa: ANN001
+                                                        monkeypatch, capsys) -> None:  # noqa: ANN001
+    """`tidysim models list / activate` in another "process" (the CLI); the running app answers
+    with the newly active version at the next request, without a restart."""
+    from server.cli import main
+    from server.config import get_settings
+
+    monkeypatch.setenv("TIDYSIM_DATABASE_URL", settings.database_url)
+    monkeypatch.setenv("TIDYSIM_DATA_DIR", str(settings.data_dir))
+    get_settings.cache_clear()
+    try:
+        assert main(["models", "list", "--study", "sim"]) == 0
+        listed = capsys.readouterr().out.splitlines()
+        assert listed[0].startswith("* v1") and "Mean-Position" in listed[0] and "NeatNet" in listed[1]
+        assert post(client, admin, examples=EXAMPLES, target={"scene": "dining"}).json()["model_version"] == 1
+        assert main(["models", "activate", "--study", "sim", "--version", "2"]) == 0
+        assert "v2 (NeatNet) is active" in capsys.readouterr().out
+        assert post(client, admin, examples=EXAMPLES, target={"scene": "dining"}).json()["method"] == "NeatNet"
+        assert main(["models", "activate", "--study", "sim", "--version", "7"]) == 2
+        assert "no model version 7" in capsys.readouterr().err
+    finally:
+        get_settings.cache_clear()
