@@ -131,11 +131,12 @@ def surface_glb(scene: Scene) -> bytes:
         return _surface_glb_cached(scene.model_dump_json())
 
 
-def _superellipse_distance(resolution: int) -> np.ndarray:
-    """0 at the centre, 1 at the edge midpoints of a rounded square filling the image."""
+def _superellipse_distance(resolution: int, power: float = 4.0) -> np.ndarray:
+    """0 at the centre, 1 at the edge midpoints of a rounded square (power 4) or a circle
+    (power 2) filling the image."""
     u = np.linspace(-1.0, 1.0, resolution)
     grid_u, grid_v = np.meshgrid(u, u)
-    return (np.abs(grid_u) ** 4 + np.abs(grid_v) ** 4) ** 0.25
+    return (np.abs(grid_u) ** power + np.abs(grid_v) ** power) ** (1 / power)
 
 
 def _rgba_image(rgb: tuple[int, int, int], alpha: np.ndarray) -> np.ndarray:
@@ -145,11 +146,12 @@ def _rgba_image(rgb: tuple[int, int, int], alpha: np.ndarray) -> np.ndarray:
     return image
 
 
-@lru_cache(maxsize=4)
-def contact_shadow(strength: float = 0.42, resolution: int = 64) -> np.ndarray:
-    """RGBA image of a soft shadow blob (a rounded square fading out), laid flat under objects
-    and the table. Stretched to each footprint, it grounds objects visually at no render cost."""
-    distance = _superellipse_distance(resolution)
+@lru_cache(maxsize=8)
+def contact_shadow(strength: float = 0.42, round_: bool = False, resolution: int = 64) -> np.ndarray:
+    """RGBA image of a soft shadow blob (a rounded square, or a disc under round objects,
+    fading out), laid flat under objects and the table. Stretched to each footprint, it grounds
+    objects visually at no render cost."""
+    distance = _superellipse_distance(resolution, 2.0 if round_ else 4.0)
     return _rgba_image((40, 32, 26), np.clip((1.0 - distance) / 0.45, 0.0, 1.0) ** 1.6 * strength)
 
 

@@ -25,6 +25,7 @@ from server.ui.look import (
 from sim_scenes.schema import Scene
 
 OBJECTS_ROOT = "/objects"
+ROUND_SHAPES = ("cylinder", "sphere", "cone")
 
 
 def add_lights(scene_api: viser.SceneApi) -> None:
@@ -71,7 +72,8 @@ def add_object(scene_api: viser.SceneApi, name: str, scene: Scene, object_id: st
     obj = scene.object(object_id)
     mesh = scene_api.add_glb(f"{name}/mesh", object_glb(scene, object_id), position=(0.0, 0.0, z_offset),
                              cast_shadow=False, receive_shadow=False)
-    scene_api.add_image(f"{name}/shadow", contact_shadow(), obj.size[0] * 1.3 + 0.02, obj.size[1] * 1.3 + 0.02,
+    shadow = contact_shadow(round_=obj.shape in ROUND_SHAPES)
+    scene_api.add_image(f"{name}/shadow", shadow, obj.size[0] * 1.3 + 0.02, obj.size[1] * 1.3 + 0.02,
                         position=(0.0, 0.0, z_offset + 0.0008), cast_shadow=False, receive_shadow=False)
     return mesh
 
