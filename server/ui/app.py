@@ -2,7 +2,7 @@
 its own scene and GUI through `client.scene` / `client.gui`, so nothing is shared between
 participants. All data goes through the participant REST API (server/ui/api_client.py).
 
-How a tab learns who it is (see docs/running-a-study.md, "Study links"):
+How a tab learns who it is (see docs/running-a-study.md, "3. Send the links"):
 1. the landing page opens this app with a one-time ticket in the websocket URL; the ticket is
    redeemed for the participant token, which is then kept in this origin's localStorage;
 2. a reload (same URL, ticket already used) or a later visit reads the token from localStorage.
@@ -24,7 +24,7 @@ import viser
 
 from server.ui import viser_compat
 from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi
-from server.ui.geometry import Pose, ray_plane_z, translation_limits, wxyz_to_yaw, yaw_to_wxyz
+from server.ui.geometry import ray_plane_z, translation_limits, wxyz_to_yaw, yaw_to_wxyz
 from server.ui.handoff import HANDOFFS, HandoffStore
 from server.ui.look import OVERLAP_COLOUR, SELECTION_COLOUR, footprint_marker, surface_word
 from server.ui.session import Arrangement, Autosaver, SaveStatus

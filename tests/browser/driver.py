@@ -3,7 +3,6 @@ browser tests and benchmarks/bench_browser.py. Never downloads a browser."""
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
