@@ -6,13 +6,15 @@ import argparse
 import json
 import sys
 from pathlib import Path
-
-from fastapi.testclient import TestClient
+from typing import TYPE_CHECKING
 
 from server import crud, ratings
 from server.config import get_settings
 from server.db import ensure_schema, session_scope
 from server.schemas import RATED_EXPERIMENTS, RatingRoundIn, RatingRoundOut
+
+if TYPE_CHECKING:  # kept out of `tidysim --help`: the test client pulls in starlette's test tools
+    from fastapi.testclient import TestClient
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -41,12 +43,14 @@ def cmd_create(args: argparse.Namespace) -> int:
     ensure_schema(settings)
     body = RatingRoundIn(name=args.name, model_version=args.version, participants=args.participants,
                          experiments=args.experiments, seed=args.seed)
+    truth = args.truth or settings.data_dir / "truth" / f"{args.study}.json"
+    if args.simulate and not truth.exists():  # before anything is stored
+        raise crud.NotFound(f"no ground-truth sidecar at {truth}: only simulated studies can be rated without people")
     with session_scope(settings) as session:
         out = ratings.create_round(session, crud.get_study(session, args.study), body)
         crud.audit(session, "cli", "create_rating_round", f"{args.study}/{args.name}")
     print(f"rating round {out.name!r}: {len(out.raters)} raters, {sum(r.items for r in out.raters)} arrangements")
     if args.simulate:
-        truth = args.truth or settings.data_dir / "truth" / f"{args.study}.json"
         simulate_raters(out, truth)
         print(f"simulated raters answered with the proxy rating of {truth}")
     else:
@@ -66,6 +70,8 @@ def simulate_raters(round_out: RatingRoundOut, truth_path: Path, client: TestCli
         raise crud.NotFound(f"no ground-truth sidecar at {truth_path}: only simulated studies can be rated without people")
     truth = GroundTruth.load(truth_path)
     if client is None:
+        from fastapi.testclient import TestClient
+
         from server.main import create_app
 
         client = TestClient(create_app(get_settings()))

@@ -145,6 +145,16 @@ def test_round_over_the_cli(cli_env, served: dict, capsys) -> None:  # noqa: ANN
     assert main(["ratings", "create", "--study", "sim", "--name", "cli-round"]) == 2
     assert "already exists" in capsys.readouterr().err
 
+    argv = ["ratings", "create", "--study", "sim", "--name", "cli-sim", "--experiments", "known-scene", "--simulate"]
+    assert main(argv + ["--truth", str(served["truth"])]) == 0
+    assert "simulated raters answered" in capsys.readouterr().out
+    assert main(["ratings", "results", "--name", "cli-sim", "--format", "json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["raters_finished"] == 3 and {c["n"] for c in result["cells"]} == {3}
+    assert main(argv[:5] + ["cli-sim-2", "--simulate"]) == 2  # no truth sidecar at the default place
+    assert "no ground-truth sidecar" in capsys.readouterr().err
+    assert main(["ratings", "results", "--name", "cli-sim-2"]) == 2  # and nothing was stored
+
 
 @pytest.fixture
 def cli_env(settings, monkeypatch):  # noqa: ANN001, ANN201
