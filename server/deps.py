@@ -36,12 +36,23 @@ def _unauthorised(message: str) -> HTTPException:
     return HTTPException(status.HTTP_401_UNAUTHORIZED, message, headers={"WWW-Authenticate": "Bearer"})
 
 
+def _release_connection(session: Session) -> None:
+    """End the read transaction of the credential lookup, handing its pooled connection back.
+    FastAPI runs a sync dependency and the endpoint in separate worker-thread calls; under load a
+    request can wait seconds for a thread between the two. Holding a connection meanwhile let
+    the waiting requests take every pooled connection while the threads that had started
+    waited for one: pool timeouts (503) at 200 participants. Loaded objects stay usable
+    (expire_on_commit=False); the endpoint's first query takes a connection again."""
+    session.commit()
+
+
 def get_researcher(session: SessionDep, credentials: Credentials) -> m.ApiKey:
     if credentials is None:
         raise _unauthorised("a researcher key is required (Authorization: Bearer <key>)")
     key = crud.researcher_for_key(session, credentials.credentials)
     if key is None:
         raise _unauthorised("the researcher key is unknown or revoked")
+    _release_connection(session)
     return key
 
 
@@ -51,6 +62,7 @@ def get_participant(session: SessionDep, credentials: Credentials) -> m.Particip
     participant = crud.participant_for_token(session, credentials.credentials)
     if participant is None:
         raise _unauthorised("the participant token is unknown")
+    _release_connection(session)
     return participant
 
 

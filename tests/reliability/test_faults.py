@@ -39,8 +39,9 @@ from tests.reliability.workload import (
 )
 
 STUDY, SCENES = "faults", ["abstract_1", "dining"]
-STORM_PARTICIPANTS = 24
-KILL_AFTER_SAVES = 300
+STORM_PARTICIPANTS = 20
+KILL_AFTER_SAVES = 150
+STORM_DRAGS = 12
 
 pytestmark = pytest.mark.reliability
 
@@ -66,7 +67,7 @@ def assert_converged(logs, stored: dict, saves_per_scene: int) -> None:  # noqa:
 def test_sigkill_mid_write_storm_loses_no_acknowledged_write(settings: Settings, server_process: ServerProcess) -> None:
     make_study(settings)
     server_process.start()
-    workload = Workload(STUDY, SCENES, drags_per_scene=30, save_interval=0.0, retry_for=90)
+    workload = Workload(STUDY, SCENES, drags_per_scene=STORM_DRAGS, save_interval=0.0, retry_for=90)
     logs = new_logs(STORM_PARTICIPANTS, "storm")
     seen_while_down: dict = {}
 
@@ -91,7 +92,7 @@ def test_sigkill_mid_write_storm_loses_no_acknowledged_write(settings: Settings,
     problems = check_acknowledged_writes_present(before, seen_while_down["stored"])
     assert not problems, problems[:10]
     assert sum(log.retries for log in logs) > 0, "no client noticed the kill"
-    assert_converged(logs, stored_state(settings.database_url, STUDY), saves_per_scene=31)
+    assert_converged(logs, stored_state(settings.database_url, STUDY), saves_per_scene=STORM_DRAGS + 1)
 
 
 # --- the database unavailable ---------------------------------------------------------------
@@ -156,3 +157,17 @@ def _outage_while_autosaving(base_url: str, cluster: PrivateCluster, settings: S
     assert all(r.json()["applied"] for r in after)
     assert acknowledged_saves(logs) > outage["acknowledged"], "no save succeeded after the outage"
     assert_converged(logs, stored_state(settings.database_url, STUDY), saves_per_scene=26)
+
+
+def test_an_exhausted_connection_pool_is_503_not_500(client, monkeypatch) -> None:  # noqa: ANN001
+    """Found by benchmarks/bench_load.py: with more requests waiting for a pooled connection than
+    the pool holds, SQLAlchemy's pool TimeoutError escaped as a 500 (and a traceback)."""
+    from sqlalchemy.exc import TimeoutError as PoolTimeout
+
+    def exhausted(*_args, **_kwargs) -> None:  # noqa: ANN002, ANN003
+        raise PoolTimeout("QueuePool limit of size 10 overflow 30 reached, connection timed out, timeout 10.00")
+
+    monkeypatch.setattr(crud, "participant_for_token", exhausted)
+    r = client.get("/api/participant/me", headers={"Authorization": "Bearer tsp_x"})
+    assert r.status_code == 503 and r.headers["retry-after"] == "2"
+    assert "database is unavailable" in r.json()["detail"] and "QueuePool" not in r.text

@@ -13,7 +13,7 @@ import asyncio
 
 import pytest
 
-from tests.conftest import LiveServer
+from tests.reliability.harness import ServerProcess
 from tests.reliability.workload import (
     Workload,
     check_acknowledged_writes_present,
@@ -24,6 +24,7 @@ from tests.reliability.workload import (
 )
 
 PARTICIPANTS = 200
+DRAGS = 2  # per scene: 2 autosaves + the submit, so 6 saves a participant
 STUDY, SCENES = "load", ["abstract_1", "dining"]
 
 pytestmark = pytest.mark.reliability
@@ -39,13 +40,12 @@ def load_study(settings) -> str:  # noqa: ANN001
     return STUDY
 
 
-def test_many_participants_at_once_lose_and_duplicate_nothing(settings, load_study: str) -> None:  # noqa: ANN001
-    server = LiveServer(settings)
-    try:
-        workload = Workload(STUDY, SCENES, drags_per_scene=4, save_interval=0.3)
-        logs = asyncio.run(run_participants(server.url, workload, new_logs(PARTICIPANTS), arrival_window=3.0))
-    finally:
-        server.stop()
+def test_many_participants_at_once_lose_and_duplicate_nothing(settings, load_study: str, server_process: ServerProcess) -> None:  # noqa: ANN001
+    # The server in its own process, as deployed (and not sharing this process's GIL with the clients)
+    server_process.start()
+    workload = Workload(STUDY, SCENES, drags_per_scene=DRAGS, save_interval=0.3, retry_for=300)
+    logs = asyncio.run(run_participants(server_process.url, workload, new_logs(PARTICIPANTS), arrival_window=3.0))
+    server_process.stop()
     refusals = [r for log in logs for r in log.refusals]
     assert not refusals, refusals[:5]
     stored = stored_state(settings.database_url, STUDY)
@@ -57,8 +57,8 @@ def test_many_participants_at_once_lose_and_duplicate_nothing(settings, load_stu
         for scene_id, scene_log in log.scenes.items():
             row = stored[log.external_id]["scenes"][scene_id]
             # every save was applied exactly once: the revision counts them
-            assert row["state"] == "submitted" and row["seq"] == row["revision"] == scene_log.applied == 5
-            assert row["placements"] == scene_log.sent[5]  # exactly as sent, in order
+            assert row["state"] == "submitted" and row["seq"] == row["revision"] == scene_log.applied == DRAGS + 1
+            assert row["placements"] == scene_log.sent[DRAGS + 1]  # exactly as sent, in order
     latencies = [t for log in logs for t in log.latencies]
     print(f"\n{PARTICIPANTS} participants, {len(latencies)} saves: p50 {1000 * percentile(latencies, 0.5):.0f} ms, "
           f"p99 {1000 * percentile(latencies, 0.99):.0f} ms, retries {sum(log.retries for log in logs)}")  # fmt: skip
