@@ -129,6 +129,8 @@ class RatingSaver:
 
     def changed(self, item_id: str, rating: float) -> None:
         with self._cond:
+            if self._stopped:
+                return
             self._pending[item_id] = rating
             self._cond.notify_all()
         self._on_state("saving")
@@ -137,7 +139,7 @@ class RatingSaver:
         """Wait until every change has been stored; False if the server stayed unreachable."""
         self._wake.set()
         with self._cond:
-            return self._cond.wait_for(lambda: not self._pending and not self._sending, timeout)
+            return self._cond.wait_for(lambda: self._stopped or (not self._pending and not self._sending), timeout)
 
     def stop(self) -> None:
         with self._cond:
@@ -171,12 +173,15 @@ class RatingSaver:
                 self._on_state("stopped")  # e.g. submitted in another tab: nothing more to save
                 with self._cond:
                     self._pending.clear()
+                    self._stopped = True
             finally:
                 with self._cond:
                     self._sending = False
                     self._cond.notify_all()
             with self._cond:
-                idle = not self._pending
+                idle, stopped = not self._pending, self._stopped
+            if stopped:
+                return
             if idle:
                 self._on_state("saved")
 
