@@ -223,7 +223,7 @@ def dense_gat(layer: DenseGATConv, root: nn.Linear | None, x: Tensor, bias: Tens
     a_dst = (w @ layer.att_dst.view(-1, 1)).view(s, n, 1)
     # alpha[s, i, j]: attention of node i (destination) to node j (source), softmax over j
     alpha = torch.softmax(F.leaky_relu(a_dst + a_src, layer.negative_slope) + bias, dim=2)
-    h = (alpha @ w.view(s, n, w.shape[1])).flatten(0, 1)  # [M, H]
+    h = torch.bmm(alpha, w.view(s, n, w.shape[1])).view(s * n, w.shape[1])  # [M, H]; bmm: no broadcasting ops
     if root is None:
         return h + layer.bias
     return h + torch.addmm(layer.bias, x, root.weight.T)  # bias + W_r x in one product
@@ -346,8 +346,8 @@ class NeatNet(nn.Module):
         u = torch.zeros_like(mu) if zero_u else self.reparametrize(mu, logvar)
         pred = self.decode_prepared(s, batch.decoder_bias, batch.node_user @ u)  # [M, P]
         recon = ((pred - target).pow(2) * weights).sum()
-        kl = self.kl_loss(mu, logvar)  # [U]
-        return recon + kl_weight * kl.sum(), recon, kl.mean(), pred
+        kl = 0.5 * (mu.pow(2) + logvar.exp() - logvar - 1).sum()  # summed over users: kl_loss(mu, logvar).sum()
+        return recon + kl_weight * kl, recon, kl.detach() / max(mu.shape[0], 1), pred
 
     def forward(
         self, objects: ObjectTable, graphs: SceneGraphs, target: Tensor | None = None, *, zero_u: bool = False
