@@ -533,6 +533,10 @@ class ParticipantView:
         progress = round(100.0 * (self.position + placed_share) / max(self.total, 1), 1)
         if self.gui.progress.value != progress:
             self.gui.progress.value = progress
+        # "Click an object to select it" only makes sense once something is on the surface.
+        anything_placed = bool(self.arrangement.poses)
+        if self.gui.selected_note is not None and self.gui.selected_note.visible != anything_placed:
+            self.gui.selected_note.visible = anything_placed
         if self.gui.next_button is not None and self.gui.next_button.disabled == bool(not inventory):
             self.gui.next_button.disabled = bool(inventory)
 
