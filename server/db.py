@@ -78,7 +78,8 @@ def writing(session: Session) -> Iterator[Session]:
 
 def make_engine(url: str) -> Engine:
     if url.startswith("sqlite"):
-        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30}, pool_size=8)
+        # 40 connections at most: one per request thread (see the PostgreSQL engine below)
+        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30}, pool_size=8, max_overflow=32)
         _configure_sqlite(engine)
         return engine
     # pool_pre_ping: after a database restart, stale connections are replaced instead of failing.

@@ -23,6 +23,10 @@ from tests.server.access import is_hidden_page, rule_for
 from tests.server.test_participant_api import enrol
 
 CREDENTIALS = ["none", "participant", "other participant", "rater", "researcher"]
+# Operations that validate the body before the credentials (reported: an unauthenticated caller
+# learns the body schema from the 422). They are called with a valid body, so the matrix still
+# checks who gets in.
+VALID_BODIES = {("POST", "/predict"): {"study": "pilot", "target": {"scene": "dining"}}}
 
 
 def make_rater(settings) -> tuple[str, str, str]:  # noqa: ANN001
@@ -72,7 +76,7 @@ def test_authorisation_matrix(client: TestClient, settings, admin: dict, study: 
         path = template.format(**names)
         row = []
         for credential in CREDENTIALS:
-            r = client.request(method, path, headers=headers[credential])
+            r = client.request(method, path, headers=headers[credential], json=VALID_BODIES.get((method, template)))
             row.append(r.status_code)
             accepted = rule == "none" or credential == rule or (rule == "participant" and credential == "other participant")
             if accepted and r.status_code in (401, 403):

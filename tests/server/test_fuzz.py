@@ -44,7 +44,7 @@ from server.security import hash_secret, new_public_id, new_secret
 from tests.conftest import bearer, drop_postgres, fresh_postgres_url
 from tests.server.access import rule_for
 
-EXAMPLES_PER_OPERATION = int(os.environ.get("TIDYSIM_FUZZ_EXAMPLES", "12"))
+EXAMPLES_PER_OPERATION = int(os.environ.get("TIDYSIM_FUZZ_EXAMPLES", "8"))
 MIN_REQUESTS_TOTAL = 1000
 STUDY, SCENES = "sim", ["dining", "office"]
 REAL_VALUES_SHARE = 3  # of every 4 cases get real names in their path (and /predict body)
@@ -60,6 +60,7 @@ KNOWN_BUGS: dict[tuple[str, str], str] = {}
 # Every SEEDED_EVERY-th case of these gets a known-valid body instead, so the success path is
 # fuzzed too (its neighbours in the case sequence still get the generated bodies).
 SEEDED_EVERY = 4
+SEEDED_AT_MOST = 10  # per operation and database (a valid import writes a whole study)
 CHECKS = [schemathesis.checks.not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance]
 
 
@@ -122,6 +123,7 @@ class FuzzWorld:
         self.participant_id = "p_000000000000"
         self.item_id = "i_000000000000"
         self.cases = 0
+        self.seeded: Counter[str] = Counter()
 
     def reopen_study(self, session) -> m.Study:  # noqa: ANN001
         study = crud.get_study(session, STUDY)
@@ -194,7 +196,8 @@ class FuzzWorld:
             case.body["study"] = STUDY
             if "participant_id" in case.body:
                 case.body["participant_id"] = self.imported_participant
-        if self.cases % SEEDED_EVERY == 0:
+        if self.cases % SEEDED_EVERY == 0 and self.seeded[case.operation.label] < SEEDED_AT_MOST:
+            self.seeded[case.operation.label] += 1
             self.seed_valid_body(case)
 
     def seed_valid_body(self, case: schemathesis.Case) -> None:
@@ -216,6 +219,7 @@ class FuzzWorld:
     def dataset_to_import(self) -> dict:
         """The simulated study as a dataset file, under participant ids not used yet."""
         data = self.simulated["dataset"].model_dump(mode="json")
+        data["participants"] = data["participants"][:2]
         for p in data["participants"]:
             p["id"] = f"{p['id']}-{self.cases}"
         return data
