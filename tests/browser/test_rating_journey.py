@@ -30,8 +30,8 @@ def rating_round(stack, tmp_path_factory) -> dict:  # noqa: ANN001
     from sim_scenes.simulated import simulate_dataset
 
     work = tmp_path_factory.mktemp("rating-journey")
-    dataset, _ = simulate_dataset(STUDY, ["dining"], 8, seed=3)
-    method, split = fit_method(dataset, "NeatNet", ["dining"], n_test=2, seed=0, epochs=8, work_dir=work,
+    dataset, _ = simulate_dataset(STUDY, ["dining"], 6, seed=3)
+    method, split = fit_method(dataset, "NeatNet", ["dining"], n_test=2, seed=0, epochs=3, work_dir=work,
                                overrides={"lr": 0.02})  # fmt: skip
     save_method(method, work / "neatnet.pt")
     with session_scope(stack.settings) as session:
@@ -73,10 +73,30 @@ def slider_value(page) -> float:  # noqa: ANN001
     return float(page.get_by_role("slider").get_attribute("aria-valuenow"))
 
 
+def steady_box(locator) -> dict:  # noqa: ANN001
+    """The element's box once the panel has stopped moving (docking, fonts, first renders)."""
+    boxes = [locator.bounding_box()]
+
+    def settled() -> bool:
+        boxes.append(locator.bounding_box())
+        return boxes[-1] is not None and boxes[-1] == boxes[-2]
+    wait_until(settled, interval=0.2, what="the slider to stop moving")
+    return boxes[-1]
+
+
 def drag_slider_to(page, fraction: float) -> None:  # noqa: ANN001
-    """Grab the thumb with the mouse and drag it along the track to `fraction` of its length."""
+    """Grab the thumb with the mouse and drag it along the track to `fraction` of its length
+    (again if the page was too busy to take the first drag)."""
+    before = slider_value(page)
+    for _ in range(3):
+        _drag_slider_once(page, fraction)
+        if slider_value(page) != before:
+            return
+
+
+def _drag_slider_once(page, fraction: float) -> None:  # noqa: ANN001
     thumb = page.get_by_role("slider")
-    thumb_box = thumb.bounding_box()
+    thumb_box = steady_box(thumb)
     track = thumb.locator("xpath=..").bounding_box()
     start = (thumb_box["x"] + thumb_box["width"] / 2, thumb_box["y"] + thumb_box["height"] / 2)
     end_x = track["x"] + fraction * track["width"]
@@ -88,13 +108,14 @@ def drag_slider_to(page, fraction: float) -> None:  # noqa: ANN001
     page.mouse.up()
 
 
-def key_slider_to(page, value: float, step: float = 0.5) -> None:  # noqa: ANN001
-    """Focus the thumb and type Home, then arrow-right steps up to `value`."""
-    thumb = page.get_by_role("slider")
-    thumb.focus()
-    thumb.press("Home")
-    for _ in range(round(value / step)):
-        thumb.press("ArrowRight")
+def key_slider_to(page, value: float, step: float = 0.5, top: float = 10.0) -> None:  # noqa: ANN001
+    """Focus the thumb, then Home + arrow-right steps (or End + arrow-left steps) to `value`."""
+    page.get_by_role("slider").focus()
+    up = round(value / step)
+    down = round((top - value) / step)
+    page.keyboard.press("Home" if up <= down else "End")
+    for _ in range(min(up, down)):
+        page.keyboard.press("ArrowRight" if up <= down else "ArrowLeft")
 
 
 def rate_current(page, stack, view, index: int, gesture, token: str) -> float:  # noqa: ANN001
@@ -150,8 +171,8 @@ def test_rater_journey(stack, page, rating_round: dict) -> None:  # noqa: ANN001
     expect(page.get_by_text("Arrangement 2 of 5")).to_be_visible()
     assert slider_value(page) == given[1]
     given[1] = rate_current(page, stack, view, 1, lambda: (page.get_by_role("slider").focus(),
-                                                           page.get_by_role("slider").press("ArrowLeft"),
-                                                           page.get_by_role("slider").press("ArrowLeft")), token)
+                                                           page.keyboard.press("ArrowLeft"),
+                                                           page.keyboard.press("ArrowLeft")), token)
     assert given[1] == 2.5
     page.get_by_role("button", name="Next").click()
 
