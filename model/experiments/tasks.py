@@ -75,6 +75,7 @@ class Evaluation:
         self.figures: list[Figure] = []
         self.user_spaces: dict[str, dict[str, Any]] = {}
         self.checkpoints: dict[str, str] = {}
+        self.neatnet_retries: dict[str, list[dict[str, Any]]] = {}  # tag -> diverged attempts (lr, error)
         self.timings: dict[str, float] = {}
         # Baselines fitted on the same scenes see the same training data in every experiment.
         self._fitted: dict[tuple[str, tuple[str, ...]], Method] = {}
@@ -111,6 +112,8 @@ class Evaluation:
                     method.fit(train)
                     if method.checkpoint:  # type: ignore[attr-defined]
                         self.checkpoints[tag] = method.checkpoint  # type: ignore[attr-defined]
+                    if method.retries:  # type: ignore[attr-defined]
+                        self.neatnet_retries[tag] = method.retries  # type: ignore[attr-defined]
             elif (name, tuple(train.scenes)) in self._fitted:
                 method = self._fitted[(name, tuple(train.scenes))]
             else:

@@ -32,9 +32,30 @@ def decoder_objects(target: Target) -> list[str]:
     return [o.id for o in target.scene.objects if not o.held_out or o.id in asked]
 
 
+def _same_training(out_dir: str | None, config: Any, scenes: list[str], train_ids: list[str], seed: int) -> Path | None:
+    """The checkpoint in `out_dir` if it belongs to exactly this training (config, scenes, training
+    users, seed; train_neatnet itself checks the dataset hash), else None."""
+    if out_dir is None:
+        return None
+    from model.train import CHECKPOINT_NAME, TrainedNeatNet
+
+    path = Path(out_dir) / CHECKPOINT_NAME
+    if not path.exists():
+        return None
+    stored = TrainedNeatNet.read_checkpoint(path)
+    wanted = config.to_dict()
+    # word_dim is set from the embeddings during training
+    same_config = all(stored["config"].get(k) == v for k, v in wanted.items() if k != "word_dim")
+    meta = stored["meta"]
+    same_data = (list(meta.get("scenes", [])) == scenes and sorted(meta.get("split", {}).get("train", [])) == sorted(train_ids)
+                 and meta.get("seed") == seed)
+    return path if same_config and same_data else None
+
+
 @register("NeatNet")
 class NeatNetMethod(Method):
     zero_u = False
+    MAX_RETRIES = 2
 
     def __init__(
         self,
@@ -53,6 +74,7 @@ class NeatNetMethod(Method):
         self.checkpoint = checkpoint
         self.trained: Any = None  # model.train.TrainedNeatNet
         self.history: list[dict[str, Any]] = []
+        self.retries: list[dict[str, Any]] = []  # diverged trainings, retried with half the learning rate
         self.scenes: dict[str, Scene] = {}
         if checkpoint:
             self._load_checkpoint(checkpoint)
@@ -73,6 +95,9 @@ class NeatNetMethod(Method):
         )
 
     def fit(self, train: TrainingData) -> None:
+        """Train (or, with `out_dir`, pick up this very training's checkpoint: a finished run is
+        reused, an interrupted one resumed). If the loss diverges (NaN), retry with the learning
+        rate halved, up to `MAX_RETRIES` times; every retry is recorded in `self.retries`."""
         from model.train import train_neatnet
 
         if train.dataset is None:
@@ -80,15 +105,24 @@ class NeatNetMethod(Method):
         kinds = {s.kind for s in train.scenes.values()}
         if len(kinds) != 1:
             raise ValueError(f"train NeatNet on scenes of one kind (got {sorted(kinds)})")
-        result = train_neatnet(
-            train.dataset,
-            self.build_config(kinds.pop()),
-            scenes=list(train.scenes),
-            train_ids=[u.user_id for u in train.users],
-            seed=self.seed,
-            out_dir=self.out_dir,
-            progress=False,
-        )
+        kind = kinds.pop()
+        train_ids = [u.user_id for u in train.users]
+        out_dir = self.out_dir
+        for attempt in range(self.MAX_RETRIES + 1):
+            config = self.build_config(kind)
+            try:
+                result = train_neatnet(
+                    train.dataset, config, scenes=list(train.scenes), train_ids=train_ids, seed=self.seed,
+                    out_dir=out_dir, progress=False,
+                    resume=_same_training(out_dir, config, list(train.scenes), train_ids, self.seed),
+                )
+                break
+            except FloatingPointError as exc:
+                if attempt == self.MAX_RETRIES:
+                    raise
+                self.retries.append({"lr": config.lr, "error": str(exc)})
+                self.overrides["lr"] = config.lr / 2
+                out_dir = str(Path(self.out_dir) / f"lr{config.lr / 2:g}") if self.out_dir else None
         self.trained, self.history, self.scenes = result.model, result.history, dict(train.scenes)
         if result.checkpoint is not None:
             self.checkpoint = str(result.checkpoint)

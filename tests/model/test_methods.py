@@ -245,3 +245,38 @@ def test_neatnet_no_prefs_needs_no_examples(tiny_neatnet):
     no_prefs.share_from(neatnet)
     target = Target(study.scenes["dining"], ["fork"])
     assert no_prefs.predict(UserExamples("x"), target) == no_prefs.predict(study.users[study.test_ids[0]], target)
+
+
+def test_neatnet_reuses_its_finished_checkpoint_and_retries_a_diverged_training(toy_dataset, tmp_path):
+    from model.experiments.data import StudyData
+    from model.methods.neatnet_methods import _same_training
+
+    ids = [p.id for p in toy_dataset.participants]
+    train = StudyData(toy_dataset, ids[:16], ids[16:]).training(["dining"])
+    first = get_method("NeatNet", overrides={"epochs": 2}, out_dir=str(tmp_path / "run"))
+    first.fit(train)
+    again = get_method("NeatNet", overrides={"epochs": 2}, out_dir=str(tmp_path / "run"))
+    again.fit(train)  # picks up the finished checkpoint instead of training anew: no epoch is added
+    assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == 2
+    assert again.history == first.history
+    target = Target(train.scenes["dining"], ["cup"])
+    examples = user_examples_of(toy_dataset, ids[16])
+    assert again.predict(examples, target) == first.predict(examples, target)
+    # another config, other users or another seed is another training: the checkpoint is not used
+    scenes, users = list(train.scenes), [u.user_id for u in train.users]
+    config = first.build_config("real")
+    assert _same_training(str(tmp_path / "run"), config, scenes, users, 0) is not None
+    assert _same_training(str(tmp_path / "run"), config.replace(epochs=3), scenes, users, 0) is None
+    assert _same_training(str(tmp_path / "run"), config, scenes, users[1:], 0) is None
+    assert _same_training(str(tmp_path / "run"), config, scenes, users, 1) is None
+    exploding = get_method("NeatNet", overrides={"epochs": 5, "lr": 1e9}, out_dir=str(tmp_path / "boom"))
+    with pytest.raises(FloatingPointError):
+        exploding.fit(train)
+    assert [r["lr"] for r in exploding.retries] == [1e9, 5e8]  # halved after each divergence
+
+
+def user_examples_of(dataset, participant_id: str) -> UserExamples:
+    from model.experiments.data import user_examples
+
+    participant = next(p for p in dataset.participants if p.id == participant_id)
+    return user_examples(participant, {s.id: s for s in dataset.scenes})
