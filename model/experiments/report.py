@@ -175,7 +175,7 @@ def draw_user_space(tag: str, space: dict[str, Any], path: Path) -> None:
         vectors = np.column_stack([vectors, np.zeros(len(vectors))])
     labels = [str(x) if x is not None else "unknown" for x in space["labels"]]
     palette = plt.get_cmap("tab10")
-    fig, ax = plt.subplots(figsize=(4.8, 4.2))
+    fig, ax = plt.subplots(figsize=(5.2, 5.4))
     for k, label in enumerate(sorted(set(labels))):
         for split, marker, size in (("train", "o", 22), ("test", "*", 140)):
             chosen = [i for i, (lab, s) in enumerate(zip(labels, space["split"])) if lab == label and s == split]
@@ -188,10 +188,25 @@ def draw_user_space(tag: str, space: dict[str, Any], path: Path) -> None:
     ax.tick_params(labelsize=7)
     ax.grid(alpha=0.3)
     ax.set_title(f"User preference space: {tag}\n(NeatNet encoder means, coloured by simulated preference)", fontsize=8)
-    ax.legend(fontsize=6.5, loc="best", framealpha=0.8)
+    # below the axes: inside, it hides the clusters it names
+    ax.legend(fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, framealpha=0.9)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
+
+
+def redraw_user_spaces(out_dir: Path) -> list[Path]:
+    """Redraw figures/user_space_*.png of a finished run from its results.json (no retraining)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    payload = json.loads((out_dir / "results.json").read_text())
+    paths = []
+    for tag, space in payload["user_spaces"].items():
+        path = out_dir / "figures" / f"user_space_{_slug(tag)}.png"
+        draw_user_space(tag, space, path)
+        paths.append(path)
+    return paths
 
 
 def _slug(text: str) -> str:
