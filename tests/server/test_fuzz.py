@@ -30,6 +30,7 @@ import pytest
 import schemathesis
 from hypothesis import HealthCheck
 from hypothesis import settings as hypothesis_settings
+from schemathesis.config._operations import OperationConfig, OperationsConfig
 from schemathesis.specs.openapi.checks import (
     content_type_conformance,
     response_schema_conformance,
@@ -44,7 +45,7 @@ from server.security import hash_secret, new_public_id, new_secret
 from tests.conftest import bearer, drop_postgres, fresh_postgres_url
 from tests.server.access import rule_for
 
-EXAMPLES_PER_OPERATION = int(os.environ.get("TIDYSIM_FUZZ_EXAMPLES", "8"))
+EXAMPLES_PER_OPERATION = int(os.environ.get("TIDYSIM_FUZZ_EXAMPLES", "10"))
 MIN_REQUESTS_TOTAL = 1000
 STUDY, SCENES = "sim", ["dining", "office"]
 REAL_VALUES_SHARE = 3  # of every 4 cases get real names in their path (and /predict body)
@@ -77,6 +78,11 @@ def _schema_source() -> dict:
 
 schema = schemathesis.openapi.from_dict(_schema_source())
 schema.config.generation.update(max_examples=EXAMPLES_PER_OPERATION, allow_x00=True, deterministic=True)
+# The coverage phase derives over a thousand boundary cases from the dataset schema of the import
+# alone (a minute on a loaded machine); the import keeps the examples, fuzzing and seeded phases.
+schema.config.operations = OperationsConfig(operations=[
+    OperationConfig.from_dict({"include-path-regex": "/import$", "phases": {"coverage": {"enabled": False}}}),
+])  # fmt: skip
 
 requests_sent: Counter[tuple[str, str]] = Counter()
 successes: Counter[str] = Counter()
