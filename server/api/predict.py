@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, HTTPException, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials
 
@@ -22,8 +24,19 @@ def version_out(row) -> ModelVersionOut:  # noqa: ANN001
     )  # fmt: skip
 
 
+async def bearer_present(credentials: Credentials) -> HTTPAuthorizationCredentials:
+    """401 for a request without any key before its body is looked at (as deps.get_researcher
+    does for the other routes); the key itself is checked with the database work below."""
+    if credentials is None:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "a researcher key is required (Authorization: Bearer <key>)",
+                            headers={"WWW-Authenticate": "Bearer"})  # fmt: skip
+    return credentials
+
+
 @router.post("/predict")
-async def predict_arrangement(body: PredictIn, request: Request, credentials: Credentials) -> PredictOut:
+async def predict_arrangement(
+    body: PredictIn, request: Request, credentials: Annotated[HTTPAuthorizationCredentials, Depends(bearer_present)]
+) -> PredictOut:
     """A pose per target object for the user whose examples are given (inline, or a participant's
     stored arrangements). Objects may be any names in the word-embedding vocabulary."""
     # The database part (the researcher check of deps.get_researcher included) in one worker

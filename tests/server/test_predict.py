@@ -130,6 +130,10 @@ def test_bad_requests_are_clear(client: TestClient, admin: dict, served: dict, b
 
 def test_predict_needs_a_researcher_key(client: TestClient, served: dict) -> None:
     assert client.post("/predict", json={"study": "sim", "target": {"scene": "dining"}}).status_code == 401
+    assert client.post("/predict", json={"nonsense": True}).status_code == 401  # no key: 401 before the body
+    wrong = {"Authorization": "Bearer tsk_not-a-key-of-this-server"}
+    r = client.post("/predict", json={"study": "sim", "examples": EXAMPLES, "target": {"scene": "dining"}}, headers=wrong)
+    assert r.status_code == 401 and "unknown or revoked" in r.json()["detail"]
 
 
 def test_swap_while_requests_are_in_flight(live_server, admin: dict, served: dict) -> None:  # noqa: ANN001
