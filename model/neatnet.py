@@ -7,8 +7,10 @@ Layout. A batch holds S scenes (of several users) padded to N nodes each: the "s
 the paper as a dense [S, N, ...] tensor plus boolean node masks - every scene is a fully
 connected graph among its real nodes, there are no edges between scenes. On CPU this is far
 faster than sparse edge lists for graphs of ~10 nodes (see docs/benchmarks.md). `scene_user`
-[S] maps each scene to its user in the batch, so per-user averaging is one scatter, with no
-Python loop over users, scenes or nodes.
+[S] maps each scene to its user in the batch. `prepare` turns that, once per batch and without
+autograd, into attention masks and matrices, so that pooling + per-user averaging and the
+user -> node lookup are single matrix products: no Python loop over users, scenes or nodes.
+Node-wise layers work on [S * N, F] rows; only attention uses [S, N, N].
 
     objects   --semantic extractor (FC)-->  s  [O, Ds]   (one row per distinct object)
     encoder:  x_i = s_i || p_i  -> GAT -> ELU -> Linear (node-wise) -> add-pool per scene [S, G]
