@@ -219,7 +219,8 @@ def separation(points: np.ndarray, labels: list[str]) -> dict[str, float]:
     if len(values) < 2 or counts.min() < 2:
         return {**result, "accuracy": float("nan"), "knn_accuracy": float("nan"), "silhouette": float("nan")}
     accuracy = cross_val_score(LogisticRegression(C=100.0), points, y, cv=LeaveOneOut()).mean()
-    knn = cross_val_score(KNeighborsClassifier(n_neighbors=min(5, len(y) - 1)), points, y, cv=LeaveOneOut()).mean()
+    k = max(1, min(5, int(counts.min()) - 1))  # a left-out point of a small class must still be able to win the vote
+    knn = cross_val_score(KNeighborsClassifier(n_neighbors=k), points, y, cv=LeaveOneOut()).mean()
     return {**result, "accuracy": float(accuracy), "knn_accuracy": float(knn), "silhouette": float(silhouette_score(points, y))}
 
 

@@ -176,3 +176,16 @@ def test_cli_train_from_the_database(tmp_path, monkeypatch, capsys):
         get_settings.cache_clear()
     meta = TrainedNeatNet.read_checkpoint(tmp_path / "run" / CHECKPOINT_NAME)["meta"]
     assert meta["source"] == "study dbstudy" and meta["dataset_hash"] == dataset.content_hash()
+
+
+def test_separation_figures_on_hand_made_points():
+    from model.commands import separation
+
+    apart = np.array([[0.0, 0.0], [0.1, 0.0], [0.0, 0.1], [5.0, 5.0], [5.1, 5.0], [5.0, 5.1]])
+    split = separation(apart, ["a", "a", "a", "b", "b", "b"])
+    assert split["accuracy"] == split["knn_accuracy"] == 1.0 and split["silhouette"] > 0.9
+    assert split["majority"] == 0.5 and split["counts"] == {"a": 3, "b": 3}
+    # labels that alternate along a line: no separation
+    line = np.array([[float(i), 0.0] for i in range(8)])
+    mixed = separation(line, ["a", "b"] * 4)
+    assert mixed["silhouette"] < 0.1 and mixed["knn_accuracy"] <= 0.5
