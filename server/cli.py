@@ -25,7 +25,6 @@ FEATURE_COMMANDS = (
     "model.experiments.commands",
     "server.model_commands",
     "server.rating_commands",
-    "server.ui.commands",
 )
 PAPER_SCENES = ["abstract_1", "abstract_2", "dining", "office"]
 
@@ -262,13 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
     imp.set_defaults(func=cmd_import)
 
     for module_name in FEATURE_COMMANDS:
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name and module_name.startswith(exc.name):
-                continue  # that feature is not installed in this build
-            raise
-        module.register(sub)
+        importlib.import_module(module_name).register(sub)
     return parser
 
 
