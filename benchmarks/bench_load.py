@@ -126,20 +126,24 @@ def run(backend: str, participants: int) -> dict:
         "errors": sum(len(log.refusals) for log in logs) + sum(log.retries for log in logs),
         "finished": sum(log.finished for log in logs),
         "server_cpu": cpu[0] / wall, "db_cpu": cpu[1] / wall, "client_cpu": cpu[2] / wall,
+        # CPU the server process spent per save (enrol and finish included): what one dedicated
+        # core could sustain does not depend on how busy the shared machine was
+        "cpu_ms_per_save": 1000 * cpu[0] / max(1, len(latencies)),
     }  # fmt: skip
 
 
 def table(rows: list[dict]) -> str:
     lines = [
         "| database | participants | saves | saves/s | p50 (ms) | p99 (ms) | lost | duplicates | errors | "
-        "server CPU | PostgreSQL CPU | clients CPU |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "server CPU | server CPU per save (ms) | PostgreSQL CPU | clients CPU |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         db_cpu = f"{100 * r['db_cpu']:.0f} %" if r["backend"] == "postgres" else "-"
         lines.append(
             f"| {r['backend']} | {r['participants']} | {r['saves']} | {r['throughput']:.0f} | {r['p50']:.0f} | "
             f"{r['p99']:.0f} | {r['lost']} | {r['duplicates']} | {r['errors']} | {100 * r['server_cpu']:.0f} % | "
+            f"{r['cpu_ms_per_save']:.1f} | "
             f"{db_cpu} | {100 * r['client_cpu']:.0f} % |"
         )
     return "\n".join(lines)
@@ -165,7 +169,8 @@ def main() -> None:
         "in flight and one per 0.3 s), submits both and finishes: 10 saves + enrol + finish. One uvicorn "
         "process; the participants are asyncio clients in another process; loopback. `lost`: acknowledged "
         "saves not found in the tables (or not exactly as sent); `errors`: refusals and retried requests. "
-        "CPU: share of one core, averaged over the run.",
+        "CPU: share of one core, averaged over the run (PostgreSQL: every backend of the shared server, so "
+        "other users' queries too).",
         f"Machine load (1-min average) before / after: {load_before[0]:.1f} / {load_after[0]:.1f} "
         "(2 cores shared with other work).",
         "",
