@@ -159,11 +159,10 @@ def stored_state(database_url: str, study: str) -> dict[str, dict]:
     """external id -> {participants: n, state, scenes: {scene: {seq, revision, state, placements}}},
     read from the tables directly (not through the API under test)."""
     from sqlalchemy import select
+    from sqlalchemy.orm import Session
 
     from server import models as m
     from server.db import engine_for
-
-    from sqlalchemy.orm import Session
 
     out: dict[str, dict] = {}
     with Session(engine_for(database_url)) as session:
