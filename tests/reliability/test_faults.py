@@ -171,3 +171,36 @@ def test_an_exhausted_connection_pool_is_503_not_500(client, monkeypatch) -> Non
     r = client.get("/api/participant/me", headers={"Authorization": "Bearer tsp_x"})
     assert r.status_code == 503 and r.headers["retry-after"] == "2"
     assert "database is unavailable" in r.json()["detail"] and "QueuePool" not in r.text
+
+
+def test_a_connection_dropped_mid_request_changes_nothing_and_the_participant_resumes(settings: Settings) -> None:
+    """A network drop while a save is on the wire (half the body sent, then the socket closed):
+    nothing of it is applied; the participant reconnects with the same token, reads back the
+    last acknowledged draft with its seq, and carries on from there."""
+    import json
+    import socket
+    from urllib.parse import urlsplit
+
+    make_study(settings)
+    server = LiveServer(settings)
+    try:
+        with httpx.Client(base_url=server.url, timeout=10) as http:
+            token = http.post(f"/api/studies/{STUDY}/enrol", json={"consent": True}).json()["token"]
+            headers = {"Authorization": f"Bearer {token}"}
+            first = [{"object": "box_red_s", "x": 0.1, "y": 0.1, "yaw": 0.0}]
+            assert http.put("/api/participant/scenes/abstract_1/draft", json={"seq": 1, "placements": first}, headers=headers).json()["applied"]
+            body = json.dumps({"seq": 2, "placements": [{"object": "box_red_s", "x": -0.2, "y": 0.0, "yaw": 1.0}]}).encode()
+            host, port = urlsplit(server.url).hostname, urlsplit(server.url).port
+            with socket.create_connection((host, port), timeout=10) as sock:
+                sock.sendall(
+                    f"PUT /api/participant/scenes/abstract_1/draft HTTP/1.1\r\nHost: {host}\r\nAuthorization: Bearer {token}\r\n"
+                    f"Content-Type: application/json\r\nContent-Length: {len(body)}\r\n\r\n".encode() + body[: len(body) // 2]
+                )
+            # reconnect: the draft is the acknowledged one, and its seq tells the client where it is
+            resumed = http.get("/api/participant/scenes/abstract_1", headers=headers).json()["arrangement"]
+            assert resumed["seq"] == 1 and resumed["revision"] == 1
+            assert [(p["object"], p["x"], p["y"]) for p in resumed["placements"]] == [("box_red_s", 0.1, 0.1)]
+            retry = http.put("/api/participant/scenes/abstract_1/draft", content=body, headers={**headers, "Content-Type": "application/json"})
+            assert retry.json() == {"seq": 2, "revision": 2, "applied": True, "state": "draft"}
+    finally:
+        server.stop()
