@@ -98,10 +98,10 @@ def main() -> int:
         "",
         "| run | wall time |",
         "|---|---|",
-        f"| `{base_cmd}` (baselines only) | {base_s:.1f} s |",
+        f"| `{base_cmd}` (baselines only; first in the process, so it also loads GloVe and torch) | {base_s:.1f} s |",
         f"| `{neat_cmd}` | {neat_s:.1f} s |",
-        f"| same, extrapolated to the paper's {PAPER_EPOCHS} epochs ({per_epoch:.2f} s per epoch over the 8 networks) "
-        f"| {paper_total / 3600:.1f} h |",
+        f"| same, extrapolated to the paper's {PAPER_EPOCHS} epochs ({per_epoch * 1000:.0f} ms per epoch summed over the "
+        f"8 networks, set-up included, so an upper bound) | {paper_total / 60:.1f} min |",
         "",
         f"Where the {args.epochs}-epoch run spends its time (from its results.json `timings_s`):",
         "",
