@@ -7,7 +7,7 @@ so the paper's 2000 epochs are extrapolated from the measured seconds per epoch.
     .venv/bin/python benchmarks/bench_evaluate.py                 # print
     .venv/bin/python benchmarks/bench_evaluate.py --write         # also docs/benchmarks.md "Evaluation"
     .venv/bin/python benchmarks/bench_evaluate.py --epochs 50     # NeatNet epochs for the timed run
-    .venv/bin/python benchmarks/bench_evaluate.py --write --full results/sim75/seed0/results.json
+    .venv/bin/python benchmarks/bench_evaluate.py --write --network --full results/sim75/seed1/results.json
 """
 
 from __future__ import annotations
@@ -57,6 +57,21 @@ def grouped(timings: dict[str, float]) -> dict[str, float]:
     return dict(sorted(groups.items(), key=lambda kv: -kv[1]))
 
 
+def one_network() -> str:
+    from model.experiments.run import split_study
+    from model.methods import get_method
+
+    dataset, _ = simulate_dataset("bench75", SCENES, 75, seed=0)
+    train = split_study(dataset, 8, 0).training(["dining"])
+    method = get_method("NeatNet")  # the paper's preset: 2000 epochs
+    load = load_average()
+    start = time.perf_counter()
+    method.fit(train)
+    seconds = time.perf_counter() - start
+    return (f"One paper-settings NeatNet training (known-scene dining, 67 users, {PAPER_EPOCHS} epochs, one thread): "
+            f"**{seconds:.0f} s** ({seconds / PAPER_EPOCHS * 1000:.1f} ms per epoch; load before {load}).")
+
+
 def full_run(path: Path) -> list[str]:
     """A finished paper-settings run, from its own results.json (measured when it ran)."""
     result = json.loads(path.read_text())
@@ -72,6 +87,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--write", action="store_true")
     parser.add_argument("--epochs", type=int, default=20, help="NeatNet epochs for the timed NeatNet run (default 20)")
+    parser.add_argument("--network", action="store_true", help="also time one whole paper-settings NeatNet "
+                        "training (known-scene dining, 2000 epochs) to check the extrapolation")
     parser.add_argument("--full", type=Path, help="results.json of a finished paper-settings run (2000 epochs) to "
                         "report beside the timed runs, e.g. results/sim75/seed0/results.json")
     args = parser.parse_args()
@@ -91,7 +108,8 @@ def main() -> int:
     per_epoch = training_s / args.epochs
     paper_total = neat_s - training_s + per_epoch * PAPER_EPOCHS
     body = [
-        "Command: `.venv/bin/python benchmarks/bench_evaluate.py --write` (simulated study `simulate_dataset(seed=0)`, "
+        "Command: `.venv/bin/python benchmarks/bench_evaluate.py --write"
+        + (" --network" if args.network else "") + (f" --full {args.full}" if args.full else "") + "` (simulated study `simulate_dataset(seed=0)`, "
         "75 participants, split 67/8 seed 0, all four experiments, Pose-Graph population 1000, CPU).",
         f"Load average (1/5/15 min) before: {load_before}; after: {load_after} "
         "(2 cores shared with other work: figures are upper bounds).",
@@ -101,7 +119,7 @@ def main() -> int:
         f"| `{base_cmd}` (baselines only; first in the process, so it also loads GloVe and torch) | {base_s:.1f} s |",
         f"| `{neat_cmd}` | {neat_s:.1f} s |",
         f"| same, extrapolated to the paper's {PAPER_EPOCHS} epochs ({per_epoch * 1000:.0f} ms per epoch summed over the "
-        f"8 networks, set-up included, so an upper bound) | {paper_total / 60:.1f} min |",
+        f"8 networks, set-up included) at this load | {paper_total / 60:.1f} min |",
         "",
         f"Where the {args.epochs}-epoch run spends its time (from its results.json `timings_s`):",
         "",
@@ -110,6 +128,8 @@ def main() -> int:
         *[f"| {label} | {seconds:.2f} |" for label, seconds in groups.items() if seconds >= 0.05],
         f"| other (split, data conversion, figures, report) | {neat_s - sum(groups.values()):.2f} |",
     ]
+    if args.network:
+        body += ["", one_network()]
     if args.full is not None:
         body += ["", *full_run(args.full)]
     text = "\n".join(body)
