@@ -222,12 +222,14 @@ RATED_EXPERIMENTS = ("known-scene", "unseen-object", "new-scene")
 
 class RatingRoundIn(_In):
     name: StudyName = Field(description="a name for the round, unique")
-    model_version: int | None = Field(None, description="a NeatNet version of the study (default: the active one)")
+    model_version: Annotated[int, Field(ge=1, le=2**31 - 1)] | None = Field(
+        None, description="a NeatNet version of the study (default: the active one)"
+    )
     participants: Annotated[list[Annotated[str, Field(max_length=40)]], Field(min_length=1, max_length=200)] | None = Field(
         None, description="test participants who will rate (default: the model's held-out test participants)"
     )
     experiments: list[Literal["known-scene", "unseen-object", "new-scene"]] | None = None
-    seed: int = 0
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 0
 
 
 class RaterOut(BaseModel):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, HTTPException, Request, status
+from fastapi import APIRouter, Depends, HTTPException, Path, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials
 
@@ -15,6 +15,7 @@ from server.predict import Prepared, predict_async, prepare
 from server.schemas import ModelVersionOut, PredictIn, PredictOut, StudyName
 
 router = APIRouter(tags=["predictions"])
+ModelVersionNumber = Annotated[int, Path(ge=1, le=2**31 - 1, description="the study's model version")]
 
 
 def version_out(row) -> ModelVersionOut:  # noqa: ANN001
@@ -57,7 +58,7 @@ def list_models(study: StudyName, session: SessionDep, key: ResearcherDep) -> li
 
 
 @router.post("/api/studies/{study}/models/{version}/activate")
-def activate_model(study: StudyName, version: int, session: SessionDep, key: ResearcherDep) -> ModelVersionOut:
+def activate_model(study: StudyName, version: ModelVersionNumber, session: SessionDep, key: ResearcherDep) -> ModelVersionOut:
     with writing(session):
         row = model_registry.activate_version(session, crud.get_study(session, study), version)
         crud.audit(session, key.name, "activate_model", f"{study} v{version}")
