@@ -325,7 +325,10 @@ def save_arrangement(
     if participant.state == "finished":
         raise Conflict("this participant has already finished the study")
     row = session.execute(
-        select(m.Arrangement.id, m.Arrangement.state, m.Arrangement.seq, m.Arrangement.revision, m.Arrangement.scene_pk)
+        select(
+            m.Arrangement.id, m.Arrangement.state, m.Arrangement.seq, m.Arrangement.revision,
+            m.Arrangement.scene_pk, m.SceneDefinition.content_hash,
+        )
         .join(m.SceneDefinition, m.Arrangement.scene_pk == m.SceneDefinition.id)
         .where(m.Arrangement.participant_id == participant.id, m.SceneDefinition.scene_id == scene_id)
         .with_for_update(of=m.Arrangement)
@@ -338,7 +341,7 @@ def save_arrangement(
         return SaveOut(seq=row.seq, revision=row.revision, applied=False, state=row.state)
     if row.state == "submitted":
         raise Conflict(f"scene {scene_id!r} has already been submitted")
-    validate_placements(scene_by_pk(session, row.scene_pk), data.placements, require_all=submit)
+    validate_placements(stored_scene(session, row.scene_pk, row.content_hash), data.placements, require_all=submit)
     state = "submitted" if submit else "draft"
     session.execute(delete(m.Placement).where(m.Placement.arrangement_id == row.id))
     if data.placements:
@@ -357,9 +360,8 @@ def save_arrangement(
 _parsed_scenes: dict[str, Scene] = {}
 
 
-def scene_by_pk(session: Session, scene_pk: int) -> Scene:
+def stored_scene(session: Session, scene_pk: int, digest: str) -> Scene:
     """Stored scene versions never change, so their parsed form is cached by content hash."""
-    digest = session.scalar(select(m.SceneDefinition.content_hash).where(m.SceneDefinition.id == scene_pk))
     if digest not in _parsed_scenes:
         definition = session.scalar(select(m.SceneDefinition.definition).where(m.SceneDefinition.id == scene_pk))
         _parsed_scenes[digest] = Scene.model_validate(definition)

@@ -56,15 +56,31 @@ def get_researcher(session: SessionDep, credentials: Credentials) -> m.ApiKey:
     return key
 
 
-def get_participant(session: SessionDep, credentials: Credentials) -> m.Participant:
+def participant_for(session: Session, credentials: HTTPAuthorizationCredentials | None) -> m.Participant:
+    """The participant whose token the request carries, or a 401."""
     if credentials is None:
         raise _unauthorised("a participant token is required (Authorization: Bearer <token>)")
     participant = crud.participant_for_token(session, credentials.credentials)
     if participant is None:
         raise _unauthorised("the participant token is unknown")
+    return participant
+
+
+def get_participant(session: SessionDep, credentials: Credentials) -> m.Participant:
+    participant = participant_for(session, credentials)
     _release_connection(session)
     return participant
 
 
+async def bearer_present(credentials: Credentials) -> HTTPAuthorizationCredentials:
+    """401 for a request without any credential, before its body is looked at. For the hot-path
+    routes that check the credential itself together with their database work (one worker
+    thread and one session per request): there a wrong token with an invalid body gets the 422."""
+    if credentials is None:
+        raise _unauthorised("a credential is required (Authorization: Bearer <token or key>)")
+    return credentials
+
+
 ResearcherDep = Annotated[m.ApiKey, Depends(get_researcher)]
 ParticipantDep = Annotated[m.Participant, Depends(get_participant)]
+PresentCredentials = Annotated[HTTPAuthorizationCredentials, Depends(bearer_present)]

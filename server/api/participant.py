@@ -4,11 +4,13 @@ authorised by the participant's own token and touches only that participant's ro
 from __future__ import annotations
 
 from fastapi import APIRouter, Request, Response, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.security import HTTPAuthorizationCredentials
 
 from server import crud
 from server import models as m
 from server.db import writing
-from server.deps import ParticipantDep, SessionDep
+from server.deps import ParticipantDep, PresentCredentials, SessionDep, participant_for
 from server.ratelimit import enrol_limit
 from server.schemas import (
     ArrangementOut,
@@ -92,15 +94,22 @@ def get_scene(scene: StudyName, participant: ParticipantDep, session: SessionDep
 
 
 @router.put("/api/participant/scenes/{scene}/draft")
-def save_draft(scene: StudyName, body: SaveIn, participant: ParticipantDep, session: SessionDep) -> SaveOut:
-    with writing(session):
-        return crud.save_arrangement(session, participant, scene, body, submit=False)
+async def save_draft(scene: StudyName, body: SaveIn, request: Request, credentials: PresentCredentials) -> SaveOut:
+    return await run_in_threadpool(_save, request, credentials, scene, body, False)
 
 
 @router.post("/api/participant/scenes/{scene}/submit")
-def submit(scene: StudyName, body: SaveIn, participant: ParticipantDep, session: SessionDep) -> SaveOut:
-    with writing(session):
-        return crud.save_arrangement(session, participant, scene, body, submit=True)
+async def submit(scene: StudyName, body: SaveIn, request: Request, credentials: PresentCredentials) -> SaveOut:
+    return await run_in_threadpool(_save, request, credentials, scene, body, True)
+
+
+def _save(request: Request, credentials: HTTPAuthorizationCredentials, scene: str, body: SaveIn, submit: bool) -> SaveOut:
+    # The autosave hot path: token check and save in one worker thread and one session (the sync
+    # session + participant dependencies would cost four thread hops and two checkouts).
+    with request.app.state.sessions() as session:
+        participant = participant_for(session, credentials)
+        with writing(session):
+            return crud.save_arrangement(session, participant, scene, body, submit=submit)
 
 
 @router.post("/api/participant/finish")

@@ -23,10 +23,15 @@ from tests.server.access import is_hidden_page, rule_for
 from tests.server.test_participant_api import enrol
 
 CREDENTIALS = ["none", "participant", "other participant", "rater", "researcher"]
-# Operations that validate the body before the credentials (reported: an unauthenticated caller
-# learns the body schema from the 422). They are called with a valid body, so the matrix still
-# checks who gets in.
-VALID_BODIES = {("POST", "/predict"): {"study": "pilot", "target": {"scene": "dining"}}}
+# Operations that check a present credential together with their database work, after the body
+# is validated (the hot paths: one worker thread per request). A request without any credential
+# is still a 401 first; a wrong one with an invalid body learns only the public body schema from
+# the 422. They are called with a valid body, so the matrix still checks who gets in.
+VALID_BODIES = {
+    ("POST", "/predict"): {"study": "pilot", "target": {"scene": "dining"}},
+    ("PUT", "/api/participant/scenes/{scene}/draft"): {"seq": 1, "placements": []},
+    ("POST", "/api/participant/scenes/{scene}/submit"): {"seq": 1, "placements": []},
+}
 
 
 def make_rater(settings) -> tuple[str, str, str]:  # noqa: ANN001
