@@ -4,6 +4,7 @@ benchmarks/bench_load.py."""
 
 from __future__ import annotations
 
+import asyncio
 import glob
 import os
 import shutil
@@ -12,16 +13,28 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Coroutine
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any, TypeVar
 
 import httpx
 
 from server.config import REPO_ROOT
 
+T = TypeVar("T")
+
 SERVER_CODE = (
     "import sys, uvicorn; from server.main import create_app; "
     "uvicorn.run(create_app(), host='127.0.0.1', port=int(sys.argv[1]), log_level='warning')"
 )
+
+
+def run_async(coroutine: Coroutine[Any, Any, T]) -> T:
+    """asyncio.run in a thread of its own: the browser tests' Playwright (sync API) keeps an event
+    loop running in the main thread for the whole session, where asyncio.run refuses to start."""
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        return pool.submit(asyncio.run, coroutine).result()
 
 
 def free_port() -> int:

@@ -28,7 +28,7 @@ from server import crud
 from server.config import Settings
 from server.db import engine_for, session_scope, upgrade
 from tests.conftest import LiveServer
-from tests.reliability.harness import PrivateCluster, ServerProcess, wait_until
+from tests.reliability.harness import PrivateCluster, ServerProcess, run_async, wait_until
 from tests.reliability.workload import (
     Workload,
     acknowledged_saves,
@@ -85,7 +85,7 @@ def test_sigkill_mid_write_storm_loses_no_acknowledged_write(settings: Settings,
         async with client(server_process.url, STORM_PARTICIPANTS) as http:
             await asyncio.gather(killer(), *(workload.participant(http, log) for log in logs))
 
-    asyncio.run(storm())
+    run_async(storm())
 
     before = seen_while_down["logs"]
     assert any(not all(s.submitted for s in log.scenes.values()) for log in before), "the kill came after the storm"

@@ -9,11 +9,10 @@ properly (server in its own process) by benchmarks/bench_load.py.
 
 from __future__ import annotations
 
-import asyncio
 
 import pytest
 
-from tests.reliability.harness import ServerProcess
+from tests.reliability.harness import ServerProcess, run_async
 from tests.reliability.workload import (
     Workload,
     check_acknowledged_writes_present,
@@ -44,7 +43,7 @@ def test_many_participants_at_once_lose_and_duplicate_nothing(settings, load_stu
     # The server in its own process, as deployed (and not sharing this process's GIL with the clients)
     server_process.start()
     workload = Workload(STUDY, SCENES, drags_per_scene=DRAGS, save_interval=0.3, retry_for=300)
-    logs = asyncio.run(run_participants(server_process.url, workload, new_logs(PARTICIPANTS), arrival_window=3.0))
+    logs = run_async(run_participants(server_process.url, workload, new_logs(PARTICIPANTS), arrival_window=3.0))
     server_process.stop()
     refusals = [r for log in logs for r in log.refusals]
     assert not refusals, refusals[:5]
