@@ -1,4 +1,4 @@
-"""The one place that touches viser's private internals (tested by tests/ui/test_viser_compat.py).
+"""The one place that touches viser's private internals (tested by tests/browser/test_viser_compat.py).
 
 viser's public API does not show the server which URL a browser opened, but the client connects
 its websocket to whatever `?websocket=` names, so the study hand-off puts a one-time ticket in
