@@ -55,7 +55,7 @@ def cmd_create(args: argparse.Namespace) -> int:
         print(f"simulated raters answered with the proxy rating of {truth}")
     else:
         for rater in out.raters:
-            print(f"  participant {rater.participant_id}: rater token {rater.token}")
+            print(f"  participant {rater.participant_id}: {settings.api_base_url}/rate#{rater.token}")
     return 0
 
 

@@ -141,7 +141,7 @@ def test_round_over_the_cli(cli_env, served: dict, capsys) -> None:  # noqa: ANN
     assert main(["ratings", "create", "--study", "sim", "--name", "cli-round", "--participants", rater,
                  "--experiments", "known-scene"]) == 0
     printed = capsys.readouterr().out
-    assert "1 raters, 10 arrangements" in printed and f"participant {rater}: rater token tsr_" in printed
+    assert "1 raters, 10 arrangements" in printed and f"participant {rater}: http://" in printed and "/rate#tsr_" in printed
     assert main(["ratings", "create", "--study", "sim", "--name", "cli-round"]) == 2
     assert "already exists" in capsys.readouterr().err
 
