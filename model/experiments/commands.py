@@ -8,6 +8,8 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
+from model.commands import load_dataset
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -35,22 +37,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="output folder (default results/<study>-seed<seed>-<UTC time>)")
     p.add_argument("--database-url", help="override TIDYSIM_DATABASE_URL for --study")
     p.set_defaults(func=cmd_evaluate)
-
-
-def _load_dataset(args: argparse.Namespace):
-    if args.data:
-        from sim_scenes.dataset import load
-
-        return load(args.data)
-    from server import db, datasets
-    from server.config import get_settings
-
-    settings = get_settings()
-    if args.database_url:
-        settings = settings.model_copy(update={"database_url": args.database_url})
-    db.ensure_schema(settings)
-    with db.session_scope(settings) as session:
-        return datasets.export_study(session, args.study)
 
 
 def _truth_path(args: argparse.Namespace) -> Path | None:
@@ -116,7 +102,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"tidysim: error: {exc}", file=sys.stderr)
         return 2
-    dataset = _load_dataset(args)
+    dataset = load_dataset(args)
     truth_path = _truth_path(args)
     truth = GroundTruth.load(truth_path) if truth_path else None
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
