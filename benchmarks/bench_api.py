@@ -11,10 +11,8 @@ replaces the '## Study server' section of docs/benchmarks.md.
 from __future__ import annotations
 
 import argparse
-import os
 import random
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -26,28 +24,10 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.report import replace_section  # noqa: E402
+from tests.reliability.harness import ServerProcess  # noqa: E402
 from sim_scenes.catalog import get_scene  # noqa: E402
 
 POSTGRES_ADMIN = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
-
-
-def start_server(database_url: str, port: int) -> subprocess.Popen:
-    env = {**os.environ, "TIDYSIM_DATABASE_URL": database_url, "TIDYSIM_AUTO_UPGRADE": "true",
-           "TIDYSIM_ENROL_RATE_PER_MINUTE": "1000000"}  # fmt: skip
-    code = (
-        "import uvicorn; from server.main import create_app; "
-        f"uvicorn.run(create_app(), host='127.0.0.1', port={port}, log_level='warning')"
-    )
-    proc = subprocess.Popen([sys.executable, "-c", code], env=env)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
-                return proc
-        except httpx.TransportError:
-            time.sleep(0.1)
-    proc.kill()
-    raise RuntimeError("server did not start")
 
 
 def setup_study(database_url: str) -> str:
@@ -112,7 +92,7 @@ def lost_writes(base: str, key: str, acknowledged: dict) -> tuple[int, int]:
     return lost, duplicates
 
 
-def bench(backend: str, participants: int, saves_each: int, port: int) -> dict:
+def bench(backend: str, participants: int, saves_each: int) -> dict:
     tmp = tempfile.mkdtemp()
     if backend == "sqlite":
         url = f"sqlite:///{tmp}/bench.db"
@@ -124,13 +104,12 @@ def bench(backend: str, participants: int, saves_each: int, port: int) -> dict:
             conn.execute(text(f"CREATE DATABASE {name}"))
         url = POSTGRES_ADMIN.rsplit("/", 1)[0] + f"/{name}"
     key = setup_study(url)
-    proc = start_server(url, port)
+    server = ServerProcess(url).start()
     try:
-        result = run_clients(f"http://127.0.0.1:{port}", participants, saves_each)
-        lost, dups = lost_writes(f"http://127.0.0.1:{port}", key, result["acknowledged"])
+        result = run_clients(server.url, participants, saves_each)
+        lost, dups = lost_writes(server.url, key, result["acknowledged"])
     finally:
-        proc.terminate()
-        proc.wait(10)
+        server.stop()
     lat = sorted(result["latencies"])
     return {
         "backend": backend,
@@ -151,7 +130,7 @@ def main() -> None:
     parser.add_argument("--backends", default="sqlite,postgres")
     parser.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
     args = parser.parse_args()
-    rows = [bench(b, args.participants, args.saves, 18700 + i) for i, b in enumerate(args.backends.split(","))]
+    rows = [bench(b, args.participants, args.saves) for b in args.backends.split(",")]
     lines = [
         f"Command: `.venv/bin/python benchmarks/bench_api.py --participants {args.participants} --saves {args.saves}`",
         "",

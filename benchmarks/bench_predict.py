@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -26,6 +25,7 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.report import replace_section  # noqa: E402
+from tests.reliability.harness import ServerProcess  # noqa: E402
 
 SCENES = ["dining", "office"]
 COMMAND = ".venv/bin/python benchmarks/bench_predict.py --write"
@@ -61,33 +61,6 @@ def prepare(work: Path, participants: int, epochs: int) -> tuple[str, str, dict]
     body = {"study": "bench", "examples": examples,
             "target": {"objects": objects, "surface": [office.surface.width, office.surface.depth]}}  # fmt: skip
     return url, key, body
-
-
-def start_server(database_url: str, data_dir: Path, port: int) -> subprocess.Popen:
-    env = {**os.environ, "TIDYSIM_DATABASE_URL": database_url, "TIDYSIM_DATA_DIR": str(data_dir),
-           "TIDYSIM_AUTO_UPGRADE": "true"}  # fmt: skip
-    code = (
-        "import uvicorn; from server.main import create_app; "
-        f"uvicorn.run(create_app(), host='127.0.0.1', port={port}, log_level='warning')"
-    )
-    proc = subprocess.Popen([sys.executable, "-c", code], env=env, cwd=Path(__file__).resolve().parents[1])
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
-                return proc
-        except httpx.TransportError:
-            time.sleep(0.1)
-    proc.kill()
-    raise RuntimeError("server did not start")
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def drive(base: str, key: str, body: dict, in_flight: int, requests: int) -> tuple[list[float], float, int]:
@@ -180,21 +153,19 @@ def main() -> int:
         work = Path(tmp)
         url, key, body = prepare(work, args.participants, args.epochs)
         costs = in_process_costs(url, work / "data", body)
-        port = free_port()
-        server = start_server(url, work / "data", port)
-        base = f"http://127.0.0.1:{port}"
+        server = ServerProcess(url, TIDYSIM_DATA_DIR=str(work / "data")).start()
+        base = server.url
         try:
             drive(base, key, body, 4, 200)  # warm-up: model loaded, connections and caches warm
             rows = []
             for in_flight in args.in_flight:
-                cpu_before = cpu_seconds(server.pid)
+                cpu_before = cpu_seconds(server.proc.pid)
                 latencies, wall, failed = drive(base, key, body, in_flight, args.requests)
-                cpu = (cpu_seconds(server.pid) - cpu_before) / max(len(latencies), 1)
+                cpu = (cpu_seconds(server.proc.pid) - cpu_before) / max(len(latencies), 1)
                 rows.append((in_flight, len(latencies), failed, percentile(latencies, 50), percentile(latencies, 99),
                              statistics.fmean(latencies), len(latencies) / wall, cpu))  # fmt: skip
         finally:
-            server.terminate()
-            server.wait(timeout=20)
+            server.stop()
     load_after = os.getloadavg()[0]
     table = ["| requests in flight | requests | failed | p50 | p99 | mean | throughput | server CPU per request |",
              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
