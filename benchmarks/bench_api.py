@@ -11,6 +11,7 @@ replaces the '## Study server' section of docs/benchmarks.md.
 from __future__ import annotations
 
 import argparse
+import os
 import random
 import statistics
 import sys
@@ -125,25 +126,29 @@ def bench(backend: str, participants: int, saves_each: int) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--participants", type=int, default=20, help="concurrent clients")
-    parser.add_argument("--saves", type=int, default=100, help="autosaves per participant before the submit")
+    parser.add_argument("--participants", type=int, nargs="+", default=[6, 20], help="concurrent clients (one run each)")
+    parser.add_argument("--saves", type=int, default=200, help="autosaves per participant before the submit")
     parser.add_argument("--backends", default="sqlite,postgres")
     parser.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
     args = parser.parse_args()
-    rows = [bench(b, args.participants, args.saves) for b in args.backends.split(",")]
+    rows = [(n, bench(b, n, args.saves)) for n in args.participants for b in args.backends.split(",")]
+    load = os.getloadavg()
     lines = [
-        f"Command: `.venv/bin/python benchmarks/bench_api.py --participants {args.participants} --saves {args.saves}`",
+        f"Command: `.venv/bin/python benchmarks/bench_api.py --participants {' '.join(map(str, args.participants))} "
+        f"--saves {args.saves}` (load average at the end {load[0]:.2f} / {load[1]:.2f})",
         "",
-        f"{args.participants} concurrent participants, each {args.saves} autosaves of the 10-object dining scene "
-        "then a submit, as fast as the server answers (one uvicorn process; clients in another process; loopback). "
-        "Target: >= 300 autosaves/s, p99 <= 50 ms, zero lost writes.",
+        f"N concurrent participants, each {args.saves} autosaves of the 10-object dining scene "
+        "then a submit, back to back as fast as the server answers (one uvicorn process; clients in another "
+        "process on the same 2 cores; loopback). Target: >= 300 autosaves/s, p99 <= 50 ms, zero lost writes. "
+        "With N clients always waiting, latency is N / throughput (Little's law), so the target needs a "
+        "concurrency the throughput can serve within 50 ms.",
         "",
-        "| database | requests | throughput (req/s) | p50 (ms) | p99 (ms) | lost writes | duplicates | errors |",
-        "|---|---|---|---|---|---|---|---|",
+        "| database | clients | requests | throughput (req/s) | p50 (ms) | p99 (ms) | lost writes | duplicates | errors |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in rows:
+    for n, r in rows:
         lines.append(
-            f"| {r['backend']} | {r['requests']} | {r['throughput']:.0f} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | "
+            f"| {r['backend']} | {n} | {r['requests']} | {r['throughput']:.0f} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | "
             f"{r['lost']} | {r['duplicates']} | {r['errors']} |"
         )
     text = "\n".join(lines)

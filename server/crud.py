@@ -8,7 +8,7 @@ import json
 from collections.abc import Sequence
 from typing import Any
 
-from sqlalchemy import delete, func, insert, select, update
+from sqlalchemy import bindparam, delete, func, insert, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -315,24 +315,39 @@ def validate_placements(scene: Scene, placements: list[Placement], require_all: 
             raise InvalidInput(("body", "placements"), f"every object must be placed; not placed: {', '.join(missing)}")
 
 
+# The autosave statements, built once: constructing Core statements and sending them through the
+# ORM session's execution path was most of a save's CPU (profiled: ~1.8 ms per save).
+_placements, _arrangements = m.Placement.__table__, m.Arrangement.__table__
+_ARRANGEMENT_TO_SAVE = (
+    select(
+        m.Arrangement.id, m.Arrangement.state, m.Arrangement.seq, m.Arrangement.revision,
+        m.Arrangement.scene_pk, m.SceneDefinition.content_hash,
+    )
+    .join(m.SceneDefinition, m.Arrangement.scene_pk == m.SceneDefinition.id)
+    .where(m.Arrangement.participant_id == bindparam("participant_id"), m.SceneDefinition.scene_id == bindparam("scene_id"))
+    .with_for_update(of=m.Arrangement)
+)
+_DELETE_PLACEMENTS = delete(_placements).where(_placements.c.arrangement_id == bindparam("arrangement"))
+_INSERT_PLACEMENTS = insert(_placements)
+_UPDATE_ARRANGEMENT = (
+    update(_arrangements)
+    .where(_arrangements.c.id == bindparam("arrangement"))
+    .values(seq=bindparam("new_seq"), revision=bindparam("new_revision"), state=bindparam("new_state"),
+            updated_at=bindparam("now", type_=_arrangements.c.updated_at.type))
+)  # fmt: skip
+
+
 def save_arrangement(
     session: Session, participant: m.Participant, scene_id: str, data: SaveIn, submit: bool
 ) -> SaveOut:
     """Store a draft (or the final arrangement). Idempotent by `seq`: a save whose seq is not above
     the stored one changes nothing, so replays and out-of-order retries never go backwards.
-    This is the hot path of a study (an autosave per drag), so it is a handful of Core statements
-    on one locked arrangement row rather than an ORM unit of work."""
+    This is the hot path of a study (an autosave per drag), so it is a handful of prebuilt Core
+    statements on one locked arrangement row rather than an ORM unit of work."""
     if participant.state == "finished":
         raise Conflict("this participant has already finished the study")
-    row = session.execute(
-        select(
-            m.Arrangement.id, m.Arrangement.state, m.Arrangement.seq, m.Arrangement.revision,
-            m.Arrangement.scene_pk, m.SceneDefinition.content_hash,
-        )
-        .join(m.SceneDefinition, m.Arrangement.scene_pk == m.SceneDefinition.id)
-        .where(m.Arrangement.participant_id == participant.id, m.SceneDefinition.scene_id == scene_id)
-        .with_for_update(of=m.Arrangement)
-    ).one_or_none()
+    conn = session.connection()
+    row = conn.execute(_ARRANGEMENT_TO_SAVE, {"participant_id": participant.id, "scene_id": scene_id}).one_or_none()
     if row is None:
         raise NotFound(f"scene {scene_id!r} is not part of this participant's study")
     if data.seq <= row.seq:
@@ -343,16 +358,16 @@ def save_arrangement(
         raise Conflict(f"scene {scene_id!r} has already been submitted")
     validate_placements(stored_scene(session, row.scene_pk, row.content_hash), data.placements, require_all=submit)
     state = "submitted" if submit else "draft"
-    session.execute(delete(m.Placement).where(m.Placement.arrangement_id == row.id))
+    conn.execute(_DELETE_PLACEMENTS, {"arrangement": row.id})
     if data.placements:
-        session.execute(
-            insert(m.Placement),
-            [{"arrangement_id": row.id, "object_id": p.object, **p.model_dump(exclude={"object"})} for p in data.placements],
-        )
-    session.execute(
-        update(m.Arrangement)
-        .where(m.Arrangement.id == row.id)
-        .values(seq=data.seq, revision=row.revision + 1, state=state, updated_at=m.utcnow())
+        conn.execute(
+            _INSERT_PLACEMENTS,
+            [{"arrangement_id": row.id, "object_id": p.object, "x": p.x, "y": p.y, "z": p.z, "yaw": p.yaw, "placed": p.placed}
+             for p in data.placements],
+        )  # fmt: skip
+    conn.execute(
+        _UPDATE_ARRANGEMENT,
+        {"arrangement": row.id, "new_seq": data.seq, "new_revision": row.revision + 1, "new_state": state, "now": m.utcnow()},
     )
     return SaveOut(seq=data.seq, revision=row.revision + 1, applied=True, state=state)
 
