@@ -104,12 +104,12 @@ async def submit(scene: StudyName, body: SaveIn, request: Request, credentials: 
 
 
 def _save(request: Request, credentials: HTTPAuthorizationCredentials, scene: str, body: SaveIn, submit: bool) -> SaveOut:
-    # The autosave hot path: token check and save in one worker thread and one session (the sync
-    # session + participant dependencies would cost four thread hops and two checkouts).
-    with request.app.state.sessions() as session:
+    # The autosave hot path: token check and save in one worker thread, one session and one
+    # transaction (the sync session + participant dependencies would cost four thread hops, two
+    # checkouts and, on PostgreSQL, a separate read transaction's round trips).
+    with request.app.state.sessions() as session, writing(session):
         participant = participant_for(session, credentials)
-        with writing(session):
-            return crud.save_arrangement(session, participant, scene, body, submit=submit)
+        return crud.save_arrangement(session, participant, scene, body, submit=submit)
 
 
 @router.post("/api/participant/finish")
