@@ -258,6 +258,23 @@ def drag_object(page, view, object_id: str, dx: float, dy: float) -> None:  # no
     mouse_drag(page, pixels[0], pixels[1])
 
 
+def drag_until(page, view, object_id: Callable[[], str], offset: Callable[[], tuple[float, float]],  # noqa: ANN001
+               condition: Callable[[], object], what: str, attempts: int = 3) -> None:
+    """drag_object, then wait for `condition`. While the software-rendered page is busy (a mesh
+    placed a moment ago not yet drawn), the grab can land on the background and orbit the camera
+    instead: then reset the view and drag again, from freshly computed positions."""
+    for attempt in range(1, attempts + 1):
+        drag_object(page, view, object_id(), *offset())
+        try:
+            wait_until(condition, timeout=10, what=what)
+            return
+        except AssertionError:
+            if attempt == attempts:
+                raise
+            page.get_by_role("button", name="Reset view").click()
+            wait_until(lambda: camera_settled(view), what="the camera back at the framing view")
+
+
 def select_object(page, view, object_id: str) -> None:  # noqa: ANN001
     pixel = to_pixels(page, view, grab_point(view, object_id)[None])[0]
     page.mouse.click(float(pixel[0]), float(pixel[1]))

@@ -12,7 +12,7 @@ from server.ui.geometry import half_extents, project_to_pixels
 from tests.browser.driver import (
     VIEWPORT,
     camera_settled,
-    drag_object,
+    drag_until,
     join_study,
     mouse_drag,
     place_from_inventory,
@@ -49,17 +49,19 @@ def test_framing_overlaps_edges_and_reset_view(stack, page) -> None:  # noqa: AN
     # Two objects pushed onto each other are marked, in the 3D view and in the panel.
     place_from_inventory(page, view, "notepad")
     place_from_inventory(page, view, "books")
-    notepad, books = view.arrangement.poses["notepad"], view.arrangement.poses["books"]
-    drag_object(page, view, unobstructed(view, ["books"]), notepad.x - books.x, notepad.y - books.y)
-    wait_until(lambda: view.arrangement.overlapping() == {"notepad", "books"}, what="books dragged onto the notepad")
+    poses = view.arrangement.poses
+    drag_until(page, view, lambda: unobstructed(view, ["books"]),
+               lambda: (poses["notepad"].x - poses["books"].x, poses["notepad"].y - poses["books"].y),
+               lambda: view.arrangement.overlapping() == {"notepad", "books"}, what="books dragged onto the notepad")
+    notepad = poses["notepad"]
     expect(page.get_by_text("Overlapping:")).to_be_visible()
     assert view.nodes["books"].overlap.visible and view.nodes["notepad"].overlap.visible
     assert not view.nodes["books"].selection.visible or view.selected == "books"
 
     # Dragging far past the back edge stops at the edge: the footprint stays on the desk.
     past_back_edge = view.scene.surface.depth / 2 + 0.3  # still on the canvas, above the desk
-    drag_object(page, view, "books", 0.0, past_back_edge - view.arrangement.poses["books"].y)
-    wait_until(lambda: view.arrangement.poses["books"].y > notepad.y + 0.2, what="books dragged towards the edge")
+    drag_until(page, view, lambda: "books", lambda: (0.0, past_back_edge - poses["books"].y),
+               lambda: poses["books"].y > notepad.y + 0.2, what="books dragged towards the edge")
     pose = view.arrangement.poses["books"]
     hx, hy = half_extents(view.scene.object("books").size[:2], pose.yaw)
     assert pose.y + hy <= view.scene.surface.depth / 2 + 1e-6
