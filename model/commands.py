@@ -113,22 +113,34 @@ def scene_list(values: list[str] | None) -> list[str] | None:
     return [s for v in values for s in v.split(",") if s]
 
 
+def parse_config_settings(settings: list[str], option: str) -> dict[str, Any]:
+    """["latent_dim=4", "lr=0.05"] -> {"latent_dim": 4, "lr": 0.05}, checked against NeatNetConfig;
+    a VALUE that is not JSON is a plain string (e.g. kl_reduction=per_user)."""
+    from model.neatnet import NeatNetConfig
+
+    known = {f.name for f in dataclasses.fields(NeatNetConfig)}
+    overrides: dict[str, Any] = {}
+    for setting in settings:
+        name, sep, text = setting.partition("=")
+        if not sep or name not in known:
+            raise ValueError(f"{option} {setting!r}: expected FIELD=VALUE with FIELD one of {', '.join(sorted(known))}")
+        try:
+            overrides[name] = json.loads(text)
+        except json.JSONDecodeError:
+            overrides[name] = text
+    return overrides
+
+
 def build_config(args: argparse.Namespace, dataset: Dataset, scenes: list[str] | None):  # noqa: ANN201 - NeatNetConfig
     """The paper's preset for the scenes' kind, then the CLI overrides."""
-    from model.neatnet import NeatNetConfig
     from model.train import preset_for_scenes
     from server.cli import CliError
 
     overrides: dict[str, Any] = {field: getattr(args, option) for option, field in CONFIG_OPTIONS.items() if getattr(args, option) is not None}
-    known = {f.name for f in dataclasses.fields(NeatNetConfig)}
-    for item in args.set:
-        name, sep, value = item.partition("=")
-        if not sep or name not in known:
-            raise CliError(f"--set {item!r}: expected FIELD=VALUE with FIELD one of {', '.join(sorted(known))}")
-        try:
-            overrides[name] = json.loads(value)
-        except json.JSONDecodeError:
-            overrides[name] = value  # a plain string, e.g. kl_reduction=per_user
+    try:
+        overrides.update(parse_config_settings(args.set, "--set"))
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
     scene_defs = [dataset.scene(s) for s in (scenes or dataset.study.scenes)]
     return preset_for_scenes(scene_defs, node_masking=args.node_masking, scene_masking=args.scene_masking, **overrides)
 

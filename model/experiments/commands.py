@@ -8,7 +8,7 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
-from model.commands import load_dataset
+from model.commands import load_dataset, parse_config_settings
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -67,26 +67,6 @@ def _command_line(args: argparse.Namespace) -> str:
     return " ".join(parts)
 
 
-def _neatnet_overrides(settings: list[str]) -> dict[str, object]:
-    """["latent_dim=4", "lr=0.05"] -> {"latent_dim": 4, "lr": 0.05}, checked against NeatNetConfig."""
-    import dataclasses
-    import json
-
-    from model.neatnet import NeatNetConfig
-
-    known = {f.name for f in dataclasses.fields(NeatNetConfig)}
-    overrides: dict[str, object] = {}
-    for setting in settings:
-        name, sep, text = setting.partition("=")
-        if not sep or name not in known:
-            raise ValueError(f"--neatnet-set {setting!r}: expected FIELD=VALUE with FIELD one of {', '.join(sorted(known))}")
-        try:
-            overrides[name] = json.loads(text)
-        except json.JSONDecodeError:
-            overrides[name] = text  # a bare string, e.g. recon_reduction=mean
-    return overrides
-
-
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from model.experiments.data import GroundTruth
     from model.experiments.run import run_evaluation
@@ -98,7 +78,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"tidysim: error: unknown experiments {unknown}; choose from {', '.join(EXPERIMENTS)}", file=sys.stderr)
         return 2
     try:
-        overrides = _neatnet_overrides(args.neatnet_set)
+        overrides = parse_config_settings(args.neatnet_set, "--neatnet-set")
     except ValueError as exc:
         print(f"tidysim: error: {exc}", file=sys.stderr)
         return 2
