@@ -2,10 +2,13 @@
 
 A simulated study (dining + office), NeatNet fitted briefly (latency does not depend on how well it
 is trained) and registered as the active model; the server runs as `tidysim serve` does (uvicorn,
-one process) in a child process. Each request is what a robot would send: 2 example scenes (a
-participant's dining and office arrangements, inline) and the office's 10 objects by name and
-size. N client threads keep 20 requests in flight. Prints a Markdown table; --write replaces the
-'## Prediction service' section of docs/benchmarks.md.
+one process, or `--workers N`) in a child process. Each request is what a robot would send: 2
+example scenes (a participant's dining and office arrangements, inline) and the office's 10
+objects by name and size. The client keeps N requests in flight on N keep-alive connections; it is
+a small asyncio HTTP/1.1 client (the request bytes prepared once, every answer parsed and checked)
+so that it takes little of the 2 cores from the server it measures. Nothing is cached between
+requests: each one checks the key, resolves the active model and runs NeatNet. Prints a Markdown
+table; --write replaces the '## Prediction service' section of docs/benchmarks.md.
 
     .venv/bin/python benchmarks/bench_predict.py --write
 """
@@ -13,15 +16,16 @@ size. N client threads keep 20 requests in flight. Prints a Markdown table; --wr
 from __future__ import annotations
 
 import argparse
+import asyncio
+import json
 import os
+import re
 import statistics
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
-import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.report import replace_section  # noqa: E402
@@ -63,43 +67,58 @@ def prepare(work: Path, participants: int, epochs: int) -> tuple[str, str, dict]
     return url, key, body
 
 
-def drive(base: str, key: str, body: dict, in_flight: int, requests: int) -> tuple[list[float], float, int]:
-    """`in_flight` threads each send back-to-back requests until `requests` are done; returns the
-    latencies (s), the wall time and the number of failed requests."""
+async def _drive(port: int, request: bytes, in_flight: int, requests: int) -> tuple[list[float], float, int]:
     latencies: list[float] = []
-    failures = [0]
-    lock = threading.Lock()
-    remaining = [requests]
+    failures = 0
+    remaining = requests
 
-    def worker() -> None:
-        with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {key}"}, timeout=30) as http:
-            while True:
-                with lock:
-                    if remaining[0] <= 0:
-                        return
-                    remaining[0] -= 1
-                t0 = time.perf_counter()
-                r = http.post("/predict", json=body)
-                elapsed = time.perf_counter() - t0
-                with lock:
-                    if r.status_code == 200 and len(r.json()["poses"]) == 10:
-                        latencies.append(elapsed)
-                    else:
-                        failures[0] += 1
+    async def connection() -> None:
+        nonlocal remaining, failures
+        reader, writer = await asyncio.open_connection("127.0.0.1", port)
+        try:
+            while remaining > 0:
+                remaining -= 1
+                start = time.perf_counter()
+                writer.write(request)
+                head = await reader.readuntil(b"\r\n\r\n")
+                length = int(re.search(rb"(?im)^content-length:\s*(\d+)", head).group(1))
+                body = await reader.readexactly(length)
+                elapsed = time.perf_counter() - start
+                if head.startswith(b"HTTP/1.1 200") and len(json.loads(body)["poses"]) == 10:
+                    latencies.append(elapsed)
+                else:
+                    failures += 1
+        finally:
+            writer.close()
 
-    threads = [threading.Thread(target=worker) for _ in range(in_flight)]
     start = time.perf_counter()
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    return latencies, time.perf_counter() - start, failures[0]
+    await asyncio.gather(*(connection() for _ in range(in_flight)))
+    return latencies, time.perf_counter() - start, failures
 
 
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process so far (Linux /proc)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+def drive(port: int, key: str, body: dict, in_flight: int, requests: int) -> tuple[list[float], float, int]:
+    """`in_flight` connections each send back-to-back requests until `requests` are done; returns
+    the latencies (s) of the correct answers, the wall time and the number of failed requests."""
+    payload = json.dumps(body).encode()
+    request = (f"POST /predict HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nAuthorization: Bearer {key}\r\n"
+               f"Content-Type: application/json\r\nContent-Length: {len(payload)}\r\n\r\n").encode() + payload  # fmt: skip
+    return asyncio.run(_drive(port, request, in_flight, requests))
+
+
+def process_tree_cpu_seconds(pid: int) -> float:
+    """User + system CPU time so far of a process and its descendants (Linux /proc): uvicorn's
+    workers are children of the process started."""
+    total, todo = 0.0, [pid]
+    while todo:
+        current = todo.pop()
+        try:
+            fields = Path(f"/proc/{current}/stat").read_text().rsplit(")", 1)[1].split()
+            children = Path(f"/proc/{current}/task/{current}/children").read_text().split()
+        except FileNotFoundError:  # exited meanwhile
+            continue
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        todo += [int(c) for c in children]
+    return total
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -140,10 +159,31 @@ def in_process_costs(url: str, data_dir: Path, body: dict, repeats: int = 30) ->
     }
 
 
+def measure(url: str, data_dir: Path, key: str, body: dict, workers: int, in_flights: list[int], requests: int) -> list[tuple]:
+    server = ServerProcess(url, workers=workers, TIDYSIM_DATA_DIR=str(data_dir)).start()
+    rows = []
+    try:
+        # Warm-up: every worker has loaded the model once no request of a round is slow any more.
+        for _ in range(20):
+            warm, _, _ = drive(server.port, key, body, 4 * workers, 100 * workers)
+            if warm and max(warm) < 0.1:
+                break
+        for in_flight in in_flights:
+            cpu_before = process_tree_cpu_seconds(server.proc.pid)
+            latencies, wall, failed = drive(server.port, key, body, in_flight, requests)
+            cpu = (process_tree_cpu_seconds(server.proc.pid) - cpu_before) / max(len(latencies), 1)
+            rows.append((workers, in_flight, len(latencies), failed, percentile(latencies, 50), percentile(latencies, 99),
+                         statistics.fmean(latencies), len(latencies) / wall, cpu))  # fmt: skip
+    finally:
+        server.stop()
+    return rows
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--requests", type=int, default=2000)
+    parser.add_argument("--requests", type=int, default=10000)
     parser.add_argument("--in-flight", type=int, nargs="+", default=[1, 20])
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="server processes to measure")
     parser.add_argument("--participants", type=int, default=20)
     parser.add_argument("--epochs", type=int, default=30)
     parser.add_argument("--write", action="store_true")
@@ -153,40 +193,31 @@ def main() -> int:
         work = Path(tmp)
         url, key, body = prepare(work, args.participants, args.epochs)
         costs = in_process_costs(url, work / "data", body)
-        server = ServerProcess(url, TIDYSIM_DATA_DIR=str(work / "data")).start()
-        base = server.url
-        try:
-            drive(base, key, body, 4, 200)  # warm-up: model loaded, connections and caches warm
-            rows = []
-            for in_flight in args.in_flight:
-                cpu_before = cpu_seconds(server.proc.pid)
-                latencies, wall, failed = drive(base, key, body, in_flight, args.requests)
-                cpu = (cpu_seconds(server.proc.pid) - cpu_before) / max(len(latencies), 1)
-                rows.append((in_flight, len(latencies), failed, percentile(latencies, 50), percentile(latencies, 99),
-                             statistics.fmean(latencies), len(latencies) / wall, cpu))  # fmt: skip
-        finally:
-            server.stop()
+        rows = [row for workers in args.workers
+                for row in measure(url, work / "data", key, body, workers, args.in_flight, args.requests)]  # fmt: skip
     load_after = os.getloadavg()[0]
-    table = ["| requests in flight | requests | failed | p50 | p99 | mean | throughput | server CPU per request |",
-             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for in_flight, n, failed, p50, p99, mean, rps, cpu in rows:
-        table.append(f"| {in_flight} | {n} | {failed} | {1000 * p50:.1f} ms | {1000 * p99:.1f} ms | {1000 * mean:.1f} ms "
-                     f"| {rps:.0f} req/s | {1000 * cpu:.2f} ms |")  # fmt: skip
+    table = ["| server processes | requests in flight | requests | failed | p50 | p99 | mean | throughput | server CPU per request |",
+             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for workers, in_flight, n, failed, p50, p99, mean, rps, cpu in rows:
+        table.append(f"| {workers} | {in_flight} | {n} | {failed} | {1000 * p50:.1f} ms | {1000 * p99:.1f} ms "
+                     f"| {1000 * mean:.1f} ms | {rps:.0f} req/s | {1000 * cpu:.2f} ms |")  # fmt: skip
     text = "\n".join(table)
     text += "\n\nServer time per request, measured in-process: " + "; ".join(
         f"{name} {1000 * seconds:.2f} ms" for name, seconds in costs.items()
-    ) + ". The rest of the server CPU per request is HTTP parsing, routing, the researcher-key check and JSON."
+    ) + ". The rest of the server CPU per request is HTTP parsing, routing, body parsing and JSON."
     body_md = (
         f"Command: `{COMMAND}` (simulated study, {args.participants} participants; NeatNet, dining + office, "
         f"active; each request: 2 inline example scenes and the office's 10 objects by name and size; "
-        f"uvicorn in one process on loopback, SQLite; target p50 <= 10 ms, p99 <= 30 ms at 20 in flight).\n\n"
+        f"uvicorn on loopback (`tidysim serve`, and `tidysim serve --workers 2`), SQLite; {args.requests} requests "
+        f"per row after a warm-up; target p50 <= 10 ms, p99 <= 30 ms at 20 in flight).\n\n"
         f"{text}\n\nLoad average (1 min) before / after: {load_before:.2f} / {load_after:.2f} "
         f"(the machine is shared; figures are worse under load)."
     )
-    at20 = [r for r in rows if r[0] == 20]
-    if at20:
-        met = at20[0][3] <= 0.010 and at20[0][4] <= 0.030
-        body_md += f"\n\nTarget at 20 in flight (p50 <= 10 ms, p99 <= 30 ms): **{'met' if met else 'not met'}** in this run."
+    for workers, in_flight, _, _, p50, p99, *_ in rows:
+        if in_flight == 20:
+            met = p50 <= 0.010 and p99 <= 0.030
+            body_md += (f"\n\nTarget at 20 in flight with {workers} server process{'es' if workers > 1 else ''}: "
+                        f"**{'met' if met else 'not met'}** in this run.")  # fmt: skip
     print(body_md)
     if args.write:
         replace_section("Prediction service", body_md)

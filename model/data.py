@@ -15,9 +15,10 @@ file are dropped from training data (the "unseen object" experiment).
 
 from __future__ import annotations
 
+import math
 import random
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, Iterable, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, NamedTuple, Sequence
 
 import numpy as np
 
@@ -39,6 +40,20 @@ class Pose:
     y: float
     yaw: float = 0.0
 
+    def distance(self, other: Pose) -> float:
+        return math.hypot(self.x - other.x, self.y - other.y)
+
+
+class PlacedPose(NamedTuple):
+    """What inference reads of a `Placement`, for poses that were checked already (no validation:
+    building pydantic Placements was a measurable part of a /predict request)."""
+
+    object: str
+    x: float
+    y: float
+    yaw: float = 0.0
+    placed: bool = True
+
 
 @dataclass(frozen=True)
 class Example:
@@ -46,7 +61,7 @@ class Example:
     unknown to the encoder: that is how an object is masked."""
 
     scene: Scene
-    placements: Sequence[Placement]
+    placements: Sequence[Placement | PlacedPose]
 
 
 @dataclass(frozen=True)
@@ -214,16 +229,20 @@ class SceneInstance:
     known: np.ndarray  # [n] bool: visible to the encoder
 
 
-def placement_position(scene_id: str, placements: Sequence[Placement], normaliser: Normaliser, predict_yaw: bool) -> dict[str, np.ndarray]:
-    """object id -> [P] normalised (x, y[, sin, cos]) for the placed objects."""
-    out = {}
-    for pl in placements:
-        if not pl.placed:
-            continue
-        xy = normaliser.normalise(scene_id, np.array([pl.x, pl.y]))
-        vec = [xy[0], xy[1]] + ([np.sin(pl.yaw), np.cos(pl.yaw)] if predict_yaw else [])
-        out[pl.object] = np.asarray(vec, np.float32)
-    return out
+def known_instance(
+    user: int, scene: Scene, placements: Sequence[Placement | PlacedPose], index: ObjectIndex, normaliser: Normaliser,
+    position_size: int, drop_held_out: bool = False,
+) -> SceneInstance:
+    """The placed objects of one arrangement as encoder nodes, in the scene's object order:
+    normalised (x, y[, sin, cos]) [n, P], all visible. Vectorised over the objects."""
+    placed = {p.object: p for p in placements if p.placed}
+    objs = [o for o in scene.objects if o.id in placed and not (drop_held_out and o.held_out)]
+    poses = np.array([(placed[o.id].x, placed[o.id].y, placed[o.id].yaw) for o in objs], np.float64).reshape(-1, 3)
+    pos = normaliser.normalise(scene.id, poses[:, :2])
+    if position_size == 4:
+        pos = np.concatenate([pos, np.sin(poses[:, 2:]), np.cos(poses[:, 2:])], axis=1)
+    rows = [index.rows[object_key(scene, o)] for o in objs]
+    return SceneInstance(user, rows, pos.astype(np.float32), np.ones(len(objs), bool))
 
 
 def pack_scenes(instances: Sequence[SceneInstance], num_users: int, position_size: int, max_nodes: int | None = None) -> SceneGraphs:
@@ -310,13 +329,8 @@ def build_training_tensors(
         arrangements = {a.scene: a for a in by_id[pid].arrangements if submitted(a)}
         for scene in scenes:
             arrangement = arrangements.get(scene.id)
-            known = placement_position(scene.id, arrangement.placements, normaliser, position_size == 4) if arrangement else {}
-            objs = [o for o in scene.objects if o.id in known and not (drop_held_out and o.held_out)]
-            instances.append(SceneInstance(
-                u, [index.rows[object_key(scene, o)] for o in objs],
-                np.stack([known[o.id] for o in objs]) if objs else np.zeros((0, position_size), np.float32),
-                np.ones(len(objs), bool),
-            ))
+            placements = arrangement.placements if arrangement else []
+            instances.append(known_instance(u, scene, placements, index, normaliser, position_size, drop_held_out))
     graphs = pack_scenes(instances, len(participant_ids), position_size, n_max)
     u, k = len(participant_ids), len(scenes)
     return TrainingTensors(

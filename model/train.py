@@ -27,7 +27,7 @@ import torch.nn.functional as F
 
 from model.data import (
     Example, Normaliser, ObjectIndex, Pose, SceneInstance, Split, Target, TrainingTensors, build_training_tensors,
-    object_key, pack_scenes, placement_position, split_participants, training_positions,
+    known_instance, object_key, pack_scenes, split_participants, training_positions,
 )
 from model.neatnet import NeatNet, NeatNetConfig, ObjectTable, PreparedGraphs, SceneGraphs, attention_bias, yaw_from_output
 from sim_scenes.dataset import Dataset
@@ -153,31 +153,24 @@ class TrainedNeatNet:
     def user_vectors(self, users: Sequence[Sequence[Example]]) -> np.ndarray:
         """[U, latent_dim] posterior means, one forward pass for all users."""
         index, encoder, _ = self._pack([(ex, []) for ex in users])
-        self.model.eval()
+        if self.model.training:  # (eval() walks every module: a measurable cost per served batch)
+            self.model.eval()
         with torch.no_grad():
             mu, _ = self.model.user_vectors(index.table(self.device), encoder.to(self.device))
         return mu.cpu().numpy()
 
     def _pack(self, queries: Sequence[tuple[Sequence[Example], Sequence[Target]]]) -> tuple[ObjectIndex, SceneGraphs, SceneGraphs]:
-        objects = [(ex.scene, o) for examples, _ in queries for ex in examples for o in ex.scene.objects]
-        objects += [(t.scene, o) for _, targets in queries for t in targets for o in t.objects()]
         c = self.config
+        example_scenes = {ex.scene.id: ex.scene for examples, _ in queries for ex in examples}
+        targets = [(u, t, t.objects()) for u, (_, ts) in enumerate(queries) for t in ts]
+        objects = [(scene, o) for scene in example_scenes.values() for o in scene.objects]
+        objects += [(t.scene, o) for _, t, objs in targets for o in objs]
         index = ObjectIndex.build(objects, self.words, c.word_dim, c.feature_dim)
-        enc: list[SceneInstance] = []
-        dec: list[SceneInstance] = []
-        for u, (examples, targets) in enumerate(queries):
-            for ex in examples:
-                known = placement_position(ex.scene.id, ex.placements, self.normaliser, c.predict_yaw)
-                objs = [o for o in ex.scene.objects if o.id in known]
-                enc.append(SceneInstance(
-                    u, [index.rows[object_key(ex.scene, o)] for o in objs],
-                    np.stack([known[o.id] for o in objs]) if objs else np.zeros((0, c.position_size), np.float32),
-                    np.ones(len(objs), bool),
-                ))
-            for t in targets:
-                objs = t.objects()
-                dec.append(SceneInstance(u, [index.rows[object_key(t.scene, o)] for o in objs],
-                                         np.zeros((len(objs), c.position_size), np.float32), np.zeros(len(objs), bool)))
+        enc = [known_instance(u, ex.scene, ex.placements, index, self.normaliser, c.position_size)
+               for u, (examples, _) in enumerate(queries) for ex in examples]  # fmt: skip
+        dec = [SceneInstance(u, [index.rows[object_key(t.scene, o)] for o in objs],
+                             np.zeros((len(objs), c.position_size), np.float32), np.zeros(len(objs), bool))
+               for u, t, objs in targets]  # fmt: skip
         n = len(queries)
         return index, pack_scenes(enc, n, c.position_size), pack_scenes(dec, n, c.position_size)
 
@@ -189,7 +182,8 @@ class TrainedNeatNet:
                 raise ValueError(f"query {u}: no placed object in the examples; NeatNet needs at least one (or zero_u=True)")
         index, encoder, decoder = self._pack(queries)
         table, encoder, decoder = index.table(self.device), encoder.to(self.device), decoder.to(self.device)
-        self.model.eval()
+        if self.model.training:  # (eval() walks every module: a measurable cost per served batch)
+            self.model.eval()
         with torch.no_grad():
             mu, _ = self.model.user_vectors(table, encoder)  # [U, L]
             u = torch.zeros_like(mu) if zero_u else mu

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -14,6 +15,7 @@ from sqlalchemy import select
 from server import crud
 from server import models as m
 from server.config import Settings, get_settings
+from server.workers import WorkerFailed
 
 # fastapi.testclient (used by `simulate` and `ratings --simulate` to go through the API in-process)
 # warns about its transport on import; that is not the user's concern.
@@ -185,11 +187,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from server.main import create_app
 
     settings = _settings(args)
-    updates = {k: v for k, v in {"host": args.host, "api_port": args.port, "ui_port": args.ui_port}.items() if v}
-    settings = settings.model_copy(update=updates)
+    options = {"host": args.host, "api_port": args.port, "ui_port": args.ui_port, "workers": args.workers}
+    settings = settings.model_copy(update={k: v for k, v in options.items() if v})
     ensure_schema(settings)
     new_key = ensure_demo_study(settings)
-    app = create_app(settings)
+    app = create_app(settings) if settings.workers == 1 else None
     ui = _start_ui(settings)
     base = settings.api_base_url
     print(f"TidySim study server ({_redact(settings.database_url)})")
@@ -197,15 +199,36 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if ui is not None:
         print(f"  3D simulator:      http://{settings.host}:{ui.get_port()}")
     print(f"  researcher API:    {base}/docs   (export: {base}/api/studies/<study>/export)")
+    if settings.workers > 1:
+        print(f"  API processes:     {settings.workers}")
     if new_key:
         print(f"  researcher key:    {new_key}   (shown once; create more with `tidysim admin create-key NAME`)")
     sys.stdout.flush()
     try:
-        uvicorn.run(app, host=settings.host, port=settings.api_port, log_level="warning")
+        if app is not None:
+            uvicorn.run(app, host=settings.host, port=settings.api_port, log_level="warning")
+        else:
+            # Workers are new processes that build their app from the environment: hand on what
+            # the command line set, and the 3D app's real port for the links they give out.
+            from server.workers import serve_workers
+
+            os.environ.update(worker_environment(settings, ui.get_port() if ui is not None else settings.ui_port))
+            serve_workers(settings.host, settings.api_port, settings.workers)
     finally:
         if ui is not None:
             ui.stop()
     return 0
+
+
+def _worker_count(text: str) -> int:
+    if not text.isdigit() or not 1 <= int(text) <= 64:
+        raise argparse.ArgumentTypeError(f"expected a number of processes from 1 to 64, got {text!r}")
+    return int(text)
+
+
+def worker_environment(settings: Settings, ui_port: int) -> dict[str, str]:
+    return {"TIDYSIM_DATABASE_URL": settings.database_url, "TIDYSIM_HOST": settings.host,
+            "TIDYSIM_API_PORT": str(settings.api_port), "TIDYSIM_UI_PORT": str(ui_port)}  # fmt: skip
 
 
 def _start_ui(settings: Settings):  # noqa: ANN202
@@ -228,6 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--host")
     serve.add_argument("--port", type=int, help="REST API port (default 8000)")
     serve.add_argument("--ui-port", type=int, help="3D simulator port (default 8080)")
+    serve.add_argument("--workers", type=_worker_count, help="REST API processes (default 1; see docs/running-a-study.md)")
     serve.set_defaults(func=cmd_serve)
 
     db = sub.add_parser("db", help="database schema").add_subparsers(dest="db_command", required=True)
@@ -272,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return int(args.func(args) or 0)
-    except (CliError, SchemaOutOfDate, crud.NotFound, crud.Conflict, crud.InvalidInput) as exc:
+    except (CliError, SchemaOutOfDate, WorkerFailed, crud.NotFound, crud.Conflict, crud.InvalidInput) as exc:
         print(f"tidysim: error: {exc}", file=sys.stderr)
         return 2
 

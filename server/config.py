@@ -28,6 +28,11 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     api_port: int = 8000
     ui_port: int = 8080
+    workers: int = Field(
+        1, ge=1, le=64,
+        description="REST API processes; the 3D app runs in the parent. More than one suits PostgreSQL "
+        "(SQLite writers of different processes wait for each other's file lock)",
+    )
     public_url: str | None = Field(None, description="base URL participants reach the API at, for links")
     ui_public_url: str | None = Field(
         None, description="base URL participants reach the 3D app at; default: the page's host with the UI port"

@@ -4,8 +4,10 @@ the importer call these functions; they raise the errors below, which the app ma
 from __future__ import annotations
 
 import hashlib
+import hmac
 import json
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import bindparam, delete, func, insert, select, update
@@ -27,6 +29,10 @@ class NotFound(LookupError):
 
 class Conflict(RuntimeError):
     pass
+
+
+class Unauthorised(PermissionError):
+    """Credentials that are unknown or revoked (checked outside a route's dependencies)."""
 
 
 class InvalidInput(ValueError):
@@ -54,11 +60,26 @@ def revoke_api_keys(session: Session, name: str) -> int:
     return len(keys)
 
 
-def researcher_for_key(session: Session, secret: str) -> m.ApiKey | None:
-    key = session.scalar(select(m.ApiKey).where(m.ApiKey.key_hash == hash_secret(secret)))
-    if key is None or key.revoked_at is not None or not matches(secret, key.key_hash):
+@dataclass(frozen=True)
+class Researcher:
+    """Who a valid researcher key belongs to (read with one prebuilt Core query: every
+    researcher request and every /predict checks a key)."""
+
+    key_id: int
+    name: str
+
+
+_LIVE_KEY = select(m.ApiKey.id, m.ApiKey.name, m.ApiKey.key_hash).where(
+    m.ApiKey.key_hash == bindparam("key_hash"), m.ApiKey.revoked_at.is_(None)
+)
+
+
+def researcher_for_key(session: Session, secret: str) -> Researcher | None:
+    digest = hash_secret(secret)
+    row = session.connection().execute(_LIVE_KEY, {"key_hash": digest}).first()
+    if row is None or not hmac.compare_digest(digest, row.key_hash):
         return None
-    return key
+    return Researcher(row.id, row.name)
 
 
 def audit(session: Session, actor: str, action: str, target: str = "") -> None:
@@ -293,7 +314,7 @@ def next_arrangement(participant: m.Participant) -> m.Arrangement | None:
 
 
 def validate_placements(scene: Scene, placements: list[Placement], require_all: bool) -> None:
-    known = set(scene.object_ids)
+    known = scene.objects_by_id
     seen: set[str] = set()
     for i, p in enumerate(placements):
         loc = ("body", "placements", i)
@@ -310,7 +331,7 @@ def validate_placements(scene: Scene, placements: list[Placement], require_all: 
                 f"(|x| <= {scene.surface.width / 2:g}, |y| <= {scene.surface.depth / 2:g})",
             )
     if require_all:
-        missing = sorted(known - {p.object for p in placements if p.placed})
+        missing = sorted(known.keys() - {p.object for p in placements if p.placed})
         if missing:
             raise InvalidInput(("body", "placements"), f"every object must be placed; not placed: {', '.join(missing)}")
 

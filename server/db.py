@@ -78,14 +78,17 @@ def writing(session: Session) -> Iterator[Session]:
 
 def make_engine(url: str) -> Engine:
     if url.startswith("sqlite"):
-        # 40 connections at most: one per request thread (see the PostgreSQL engine below)
-        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30}, pool_size=8, max_overflow=32)
+        # One connection per request thread (anyio's default limit is 40), kept open: an overflow
+        # connection is closed when handed back, and reopening one (with its PRAGMAs) on every
+        # request under load cost more than the request's own queries.
+        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30}, pool_size=40, max_overflow=10)
         _configure_sqlite(engine)
         return engine
     # pool_pre_ping: after a database restart, stale connections are replaced instead of failing.
     # Up to 40 connections: one per request thread (anyio's default limit is 40), so a request
-    # never waits for a connection another thread holds while itself holding a thread.
-    return create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=30, pool_timeout=10)
+    # never waits for a connection another thread holds while itself holding a thread. 20 stay
+    # open: a new PostgreSQL connection is a new server process, too slow to make per request.
+    return create_engine(url, pool_pre_ping=True, pool_size=20, max_overflow=20, pool_timeout=10)
 
 
 @lru_cache(maxsize=8)

@@ -14,6 +14,7 @@ from server import models as m
 from server.config import Settings
 
 bearer = HTTPBearer(auto_error=False, description="participant token or researcher key")
+MISSING_CREDENTIAL = "a credential is required (Authorization: Bearer <token or key>)"
 
 
 def get_settings_dep(request: Request) -> Settings:
@@ -46,7 +47,7 @@ def _release_connection(session: Session) -> None:
     session.commit()
 
 
-def get_researcher(session: SessionDep, credentials: Credentials) -> m.ApiKey:
+def get_researcher(session: SessionDep, credentials: Credentials) -> crud.Researcher:
     if credentials is None:
         raise _unauthorised("a researcher key is required (Authorization: Bearer <key>)")
     key = crud.researcher_for_key(session, credentials.credentials)
@@ -77,10 +78,10 @@ async def bearer_present(credentials: Credentials) -> HTTPAuthorizationCredentia
     routes that check the credential itself together with their database work (one worker
     thread and one session per request): there a wrong token with an invalid body gets the 422."""
     if credentials is None:
-        raise _unauthorised("a credential is required (Authorization: Bearer <token or key>)")
+        raise _unauthorised(MISSING_CREDENTIAL)
     return credentials
 
 
-ResearcherDep = Annotated[m.ApiKey, Depends(get_researcher)]
+ResearcherDep = Annotated[crud.Researcher, Depends(get_researcher)]
 ParticipantDep = Annotated[m.Participant, Depends(get_participant)]
 PresentCredentials = Annotated[HTTPAuthorizationCredentials, Depends(bearer_present)]

@@ -10,6 +10,7 @@ takes effect without a restart while requests already running finish on the vers
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import shutil
 import threading
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from sqlalchemy import func, select, update
+from sqlalchemy import bindparam, func, select, update
 from sqlalchemy.orm import Session
 
 from server import crud
@@ -161,22 +162,35 @@ class VersionRef:
 
 _REF_COLUMNS = (m.ModelVersion.id, m.ModelVersion.version, m.ModelVersion.method,
                 m.ModelVersion.checkpoint_path, m.ModelVersion.checkpoint_sha256)  # fmt: skip
+# Built once: constructing and compiling the statement cost more than running it.
+_ACTIVE_REF = select(*_REF_COLUMNS).where(m.ModelVersion.study_id == bindparam("study_id"), m.ModelVersion.active.is_(True))
+_NEWEST_REF_OF_METHOD = (
+    select(*_REF_COLUMNS)
+    .where(m.ModelVersion.study_id == bindparam("study_id"), m.ModelVersion.method == bindparam("method"))
+    .order_by(m.ModelVersion.active.desc(), m.ModelVersion.version.desc())
+)
 
 
 def resolve_ref(session: Session, study_id: int, study_name: str, method: str | None) -> VersionRef:
     """As `resolve`, without building ORM objects: the prediction service's hot path."""
-    query = select(*_REF_COLUMNS).where(m.ModelVersion.study_id == study_id)
+    connection = session.connection()
     if method is None:
-        row = session.execute(query.where(m.ModelVersion.active.is_(True))).first()
+        row = connection.execute(_ACTIVE_REF, {"study_id": study_id}).first()
         if row is None:
             raise crud.NotFound(f"study {study_name!r} has no active model; run `tidysim models activate`")
         return VersionRef(*row)
-    row = session.execute(
-        query.where(m.ModelVersion.method == method).order_by(m.ModelVersion.active.desc(), m.ModelVersion.version.desc())
-    ).first()
+    row = connection.execute(_NEWEST_REF_OF_METHOD, {"study_id": study_id, "method": method}).first()
     if row is None:
         raise crud.NotFound(f"study {study_name!r} has no fitted {method!r} model; run `tidysim models fit --method {method!r}`")
     return VersionRef(*row)
+
+
+def freeze_long_lived() -> None:
+    """Exempt what is alive now (imported modules, loaded models: ~400k objects) from the garbage
+    collector's full passes. Each such pass walked them all, 140-190 ms with the GIL held, several
+    times a minute under load: the whole tail of the prediction latency."""
+    gc.collect()
+    gc.freeze()
 
 
 class LoadedModels:
@@ -204,4 +218,5 @@ class LoadedModels:
                         torch.set_num_threads(self._torch_threads)
                     method = load_verified(Path(row.checkpoint_path), row.checkpoint_sha256)
                     self._methods[row.id] = method
+                    freeze_long_lived()
         return method

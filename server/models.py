@@ -231,3 +231,16 @@ class RatingItem(Base):
     seq: Mapped[int] = mapped_column(Integer, default=0)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow)
     scene: Mapped[SceneDefinition] = relationship(lazy="joined")
+
+
+class HandoffTicket(Base):
+    """A one-time ticket from a landing page to the viser app (server/handoffs.py): the token is
+    sealed with a key derived from the ticket, which is not stored (only its hash)."""
+
+    __tablename__ = "handoff_tickets"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    ticket_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    kind: Mapped[str] = mapped_column(String(20))  # participant | rater
+    study: Mapped[str] = mapped_column(String(100))
+    sealed_token: Mapped[str] = mapped_column(String(200))
+    expires_at: Mapped[datetime] = mapped_column(index=True)

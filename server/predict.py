@@ -1,14 +1,19 @@
 """Personalised arrangements on request: a user's examples + objects to place -> a pose per object,
 from the study's active model (or any fitted method by name).
 
-The hot path (measured in benchmarks/bench_predict.py) keeps per-request work small:
-- the study is read as (id, name) and its pinned scenes as (pk, scene id), cached for 2 s; scene
-  definitions are immutable per pk, so they are parsed once and cached;
-- the active version is read on every request with one Core query (a swap takes effect at once),
-  the loaded method is cached by version (model_registry.LoadedModels);
-- concurrent requests for the same version are batched: one thread per loaded method runs
-  `predict_many` on whatever requests are waiting (opportunistic: no waiting for a batch to fill,
-  so a lone request is not delayed), which turns 20 small forward passes into one.
+The hot path (measured in benchmarks/bench_predict.py) keeps per-request work small. The event loop
+only parses the body and awaits; `PredictionService` does the rest on one thread, in batches: it
+takes every waiting request (opportunistic: no waiting for a batch to fill, so a lone request is
+not delayed), and
+- does their database part in one session: one key check per distinct key, one active-version
+  lookup per distinct (study, method), with prebuilt Core queries (a model swap takes effect with
+  the next batch); the study is read as (id, name) and its pinned scenes as (pk, scene id), cached
+  for 2 s; scene definitions are immutable per pk, so they are parsed once and cached;
+- runs one `predict_many` per method for all of them (20 small forward passes become one);
+- wakes the event loop once for the whole batch.
+One thread, not one per stage: on this machine every cross-thread hand-over (a futex wake, a
+write to the loop's wake-up fd) cost more than the work handed over. A slow method (Pose-Graph)
+delays the requests batched with it; more processes (`tidysim serve --workers N`) serve more.
 """
 
 from __future__ import annotations
@@ -17,9 +22,8 @@ import asyncio
 import queue
 import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 from sqlalchemy import select
@@ -27,7 +31,7 @@ from sqlalchemy.orm import Session
 
 from server import crud, model_registry
 from server import models as m
-from server.schemas import PosedObject, PredictIn, PredictOut, TargetIn
+from server.schemas import PredictIn, PredictOut, TargetIn
 from sim_scenes.schema import Scene, Surface
 
 MAX_BATCH = 64
@@ -113,7 +117,7 @@ def user_examples(session: Session, study: StudyRef, body: PredictIn, scenes: di
 
 
 def target_of(session: Session, study: StudyRef, target: TargetIn, scenes: dict[int, Scene] | None = None):  # noqa: ANN201
-    from model.methods.base import Target, target_from_names
+    from model.methods.base import Target
 
     if (target.scene is None) == (target.objects is None):
         raise crud.InvalidInput(("body", "target"), "give exactly one of target.scene or target.objects")
@@ -124,12 +128,21 @@ def target_of(session: Session, study: StudyRef, target: TargetIn, scenes: dict[
     for i, name in enumerate(names):
         if name in names[:i]:
             raise crud.InvalidInput(("body", "target", "objects", i, "name"), f"object {name!r} appears twice")
-    sizes = [tuple(o.size) if o.size else (0.1, 0.1, 0.1) for o in target.objects or []]
-    surface = Surface(width=target.surface[0], depth=target.surface[1]) if target.surface else None
+    sizes = tuple(tuple(o.size) if o.size else (0.1, 0.1, 0.1) for o in target.objects or [])
     try:
-        return target_from_names(names, sizes, surface)
+        return named_target(tuple(names), sizes, tuple(target.surface) if target.surface else None)
     except ValueError as exc:
         raise crud.InvalidInput(("body", "target", "objects"), str(exc)) from None
+
+
+@lru_cache(maxsize=1024)
+def named_target(names: tuple[str, ...], sizes: tuple, surface: tuple[float, float] | None):  # noqa: ANN201
+    """The Target for object names (+ sizes, surface). Cached: a robot asks about the same objects
+    again and again, and building the validated Scene was a tenth of a request's CPU. Targets
+    and scenes are immutable."""
+    from model.methods.base import target_from_names
+
+    return target_from_names(list(names), list(sizes), Surface(width=surface[0], depth=surface[1]) if surface else None)
 
 
 @dataclass
@@ -143,130 +156,77 @@ class Prepared:
     target: Any
 
 
-def prepare(session: Session, loaded: model_registry.LoadedModels, body: PredictIn) -> Prepared:
+def prepare(session: Session, loaded: model_registry.LoadedModels, body: PredictIn,
+            versions: dict[tuple[int, str | None], model_registry.VersionRef] | None = None) -> Prepared:
+    """Everything a request needs from the database; `versions` caches version lookups (per batch)."""
     study = study_ref(session, body.study, loaded.studies)
-    version = model_registry.resolve_ref(session, study.id, study.name, body.method)
+    versions = {} if versions is None else versions
+    version = versions.get((study.id, body.method))
+    if version is None:
+        version = versions[study.id, body.method] = model_registry.resolve_ref(session, study.id, study.name, body.method)
     examples = user_examples(session, study, body, loaded.scenes)
     target = target_of(session, study, body.target, loaded.scenes)
     return Prepared(study, version, loaded.get(version), examples, target)
 
 
 def answer(prepared: Prepared, poses: dict) -> PredictOut:
-    return PredictOut(
-        study=prepared.study.name,
-        method=prepared.version.method,
-        model_version=prepared.version.version,
-        poses=[
-            PosedObject(object=o.id, name=o.name, x=poses[o.id].x, y=poses[o.id].y, yaw=poses[o.id].yaw)
-            for o in prepared.target.objects()
-        ],
-    )
+    # One validation of plain data (pydantic-core builds the nested models): cheaper than
+    # constructing a PosedObject per object in Python.
+    return PredictOut.model_validate({
+        "study": prepared.study.name, "method": prepared.version.method, "model_version": prepared.version.version,
+        "poses": [{"object": o.id, "name": o.name, "x": poses[o.id].x, "y": poses[o.id].y, "yaw": poses[o.id].yaw}
+                  for o in prepared.target.objects()],
+    })  # fmt: skip
 
 
-@contextmanager
-def model_errors(prepared: Prepared) -> Iterator[None]:
-    """The method's refusals as 422s naming what was wrong."""
+def as_refusal(prepared: Prepared, error: Exception) -> Exception:
+    """The method's refusals as 422s naming what was wrong; anything else as it is."""
     from model.embeddings import OutOfVocabularyError
     from model.methods.base import NotApplicable
 
-    try:
-        yield
-    except OutOfVocabularyError as exc:
-        raise crud.InvalidInput(("body", "target"), f"not in the word-embedding vocabulary: {exc}") from None
-    except NotApplicable as exc:
-        raise crud.InvalidInput(("body",), f"{prepared.version.method} cannot answer this request: {exc}") from None
+    if isinstance(error, OutOfVocabularyError):
+        return crud.InvalidInput(("body", "target"), f"not in the word-embedding vocabulary: {error}")
+    if isinstance(error, NotApplicable):
+        return crud.InvalidInput(("body",), f"{prepared.version.method} cannot answer this request: {error}")
+    return error
 
 
-def predict(session: Session, loaded: model_registry.LoadedModels, body: PredictIn) -> PredictOut:
-    """The whole request in this thread (the REST route uses `prepare` + `predict_async`)."""
-    prepared = prepare(session, loaded, body)
-    session.close()  # the database is not needed while the model runs: give the connection back
-    with model_errors(prepared):
-        poses = batcher_for(prepared.method).predict(prepared.examples, prepared.target)
-    return answer(prepared, poses)
-
-
-async def predict_async(prepared: Prepared) -> PredictOut:
-    """Wait for the model on the event loop: no worker thread is blocked meanwhile, and a whole
-    batch is handed back with one wake-up of the loop."""
-    with model_errors(prepared):
-        poses = await batcher_for(prepared.method).predict_async(prepared.examples, prepared.target)
-    return answer(prepared, poses)
-
-
-# --- batching ---------------------------------------------------------------------------------
+# --- the service: intake thread + one batcher thread per loaded method -------------------------
 
 
 @dataclass
 class _Job:
-    examples: Any
-    target: Any
-    done: threading.Event | None = None  # a waiting thread, or
-    future: asyncio.Future | None = None  # a waiting coroutine
-    result: Any = None
+    secret: str
+    body: PredictIn
+    future: asyncio.Future
+    prepared: Prepared | None = None
+    result: PredictOut | None = None
     error: BaseException | None = None
 
 
-class PredictionBatcher:
-    """Runs one method's predictions on a thread of its own, several waiting requests at a time."""
-
-    def __init__(self, method: Any) -> None:
-        self.method = method
-        self._jobs: queue.SimpleQueue[_Job] = queue.SimpleQueue()
-        threading.Thread(target=self._run, name=f"predict-{getattr(method, 'name', 'method')}", daemon=True).start()
-
-    def predict(self, examples: Any, target: Any) -> Any:
-        job = _Job(examples, target, done=threading.Event())
-        self._jobs.put(job)
-        job.done.wait()
-        if job.error is not None:
-            raise job.error
-        return job.result
-
-    async def predict_async(self, examples: Any, target: Any) -> Any:
-        job = _Job(examples, target, future=asyncio.get_running_loop().create_future())
-        self._jobs.put(job)
-        return await job.future
-
-    def _run(self) -> None:
-        while True:
-            batch = [self._jobs.get()]
-            while len(batch) < MAX_BATCH:
-                try:
-                    batch.append(self._jobs.get_nowait())
-                except queue.Empty:
-                    break
-            self._compute(batch)
-            self._deliver(batch)
-
-    def _compute(self, batch: list[_Job]) -> None:
+def _drain(jobs: queue.SimpleQueue[_Job]) -> list[_Job]:
+    """The next job (waiting for one) and whatever else is queued, up to MAX_BATCH."""
+    batch = [jobs.get()]
+    while len(batch) < MAX_BATCH:
         try:
-            results = self.method.predict_many([(j.examples, j.target) for j in batch])
-        except BaseException as error:  # noqa: BLE001 - handed to the waiting request(s)
-            if len(batch) > 1:  # find whose request it was: answer each on its own
-                for job in batch:
-                    self._compute([job])
-                return
-            batch[0].error = error
-            return
-        for job, result in zip(batch, results):
-            job.result = result
+            batch.append(jobs.get_nowait())
+        except queue.Empty:
+            break
+    return batch
 
-    @staticmethod
-    def _deliver(batch: list[_Job]) -> None:
-        by_loop: dict[asyncio.AbstractEventLoop, list[_Job]] = {}
-        for job in batch:
-            if job.future is not None:
-                by_loop.setdefault(job.future.get_loop(), []).append(job)
-            elif job.done is not None:
-                job.done.set()
-        for loop, jobs in by_loop.items():
-            loop.call_soon_threadsafe(_settle, jobs)
+
+def _deliver(jobs: list[_Job]) -> None:
+    """Hand results back to the waiting coroutines: one wake-up per event loop."""
+    by_loop: dict[asyncio.AbstractEventLoop, list[_Job]] = {}
+    for job in jobs:
+        by_loop.setdefault(job.future.get_loop(), []).append(job)
+    for loop, waiting in by_loop.items():
+        loop.call_soon_threadsafe(_settle, waiting)
 
 
 def _settle(jobs: list[_Job]) -> None:
     for job in jobs:
-        if job.future is None or job.future.done():  # e.g. the client went away
+        if job.future.done():  # e.g. the client went away
             continue
         if job.error is not None:
             job.future.set_exception(job.error)
@@ -274,15 +234,73 @@ def _settle(jobs: list[_Job]) -> None:
             job.future.set_result(job.result)
 
 
-_batchers: dict[int, PredictionBatcher] = {}
-_batchers_lock = threading.Lock()
+class PredictionService:
+    """`POST /predict` behind the event loop (see the module docstring); one per app."""
+
+    def __init__(self, sessions: Any, loaded: model_registry.LoadedModels) -> None:
+        self.sessions, self.loaded = sessions, loaded
+        self._jobs: queue.SimpleQueue[_Job] = queue.SimpleQueue()
+        self._started = False
+        self._lock = threading.Lock()
+
+    async def predict(self, secret: str, body: PredictIn) -> PredictOut:
+        """The answer for a researcher key's request; raises what the route should answer with."""
+        if not self._started:
+            self._start()
+        job = _Job(secret, body, asyncio.get_running_loop().create_future())
+        self._jobs.put(job)
+        return await job.future
+
+    def _start(self) -> None:
+        with self._lock:
+            if not self._started:
+                threading.Thread(target=self._run, name="predict", daemon=True).start()
+                self._started = True
+
+    def _run(self) -> None:
+        while True:
+            batch = _drain(self._jobs)
+            self._prepare_all(batch)
+            by_method: dict[int, list[_Job]] = {}
+            for job in batch:
+                if job.prepared is not None:
+                    by_method.setdefault(job.prepared.version.id, []).append(job)
+            for jobs in by_method.values():
+                _compute(jobs)
+            _deliver(batch)
+
+    def _prepare_all(self, batch: list[_Job]) -> None:
+        """The database part of every job in one session; a job's own error stays with that job."""
+        try:
+            with self.sessions() as session:
+                keys: dict[str, bool] = {}
+                versions: dict = {}
+                for job in batch:
+                    try:
+                        if job.secret not in keys:
+                            keys[job.secret] = crud.researcher_for_key(session, job.secret) is not None
+                        if not keys[job.secret]:
+                            raise crud.Unauthorised("the researcher key is unknown or revoked")
+                        job.prepared = prepare(session, self.loaded, job.body, versions)
+                    except Exception as error:  # noqa: BLE001 - answered to that request
+                        job.error = error
+        except Exception as error:  # noqa: BLE001 - e.g. the database went away: every request fails alike
+            for job in batch:
+                job.prepared, job.error = None, job.error or error
 
 
-def batcher_for(method: Any) -> PredictionBatcher:
-    batcher = _batchers.get(id(method))
-    if batcher is None or batcher.method is not method:
-        with _batchers_lock:
-            batcher = _batchers.get(id(method))
-            if batcher is None or batcher.method is not method:
-                batcher = _batchers[id(method)] = PredictionBatcher(method)
-    return batcher
+def _compute(jobs: list[_Job]) -> None:
+    """One `predict_many` for the jobs of one method; if it fails, each job on its own, so the
+    error goes to the request that caused it."""
+    prepared = jobs[0].prepared
+    try:
+        results = prepared.method.predict_many([(j.prepared.examples, j.prepared.target) for j in jobs])
+    except Exception as error:  # noqa: BLE001 - handed to the waiting request(s)
+        if len(jobs) > 1:
+            for job in jobs:
+                _compute([job])
+        else:
+            jobs[0].error = as_refusal(prepared, error)
+        return
+    for job, poses in zip(jobs, results):
+        job.result = answer(job.prepared, poses)

@@ -35,6 +35,16 @@ class EnrolOut(BaseModel):
     study: str
 
 
+class HandoffIn(_In):
+    kind: Literal["participant", "rater"] = Field(description="a rater ticket never opens a participant session")
+    ticket: Annotated[str, Field(min_length=1, max_length=100)] = Field(description="from the 3D app's link; single use")
+
+
+class HandoffOut(BaseModel):
+    study: str = Field(description="empty for a rater")
+    token: str = Field(description="the participant or rater token the ticket was issued for")
+
+
 class SaveIn(_In):
     seq: Annotated[int, Field(ge=1, le=2**31 - 1, description="client sequence number, increasing per scene")]
     placements: Annotated[list[Placement], Field(max_length=64)]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import re
+from functools import cached_property
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -123,15 +124,20 @@ class Scene(_Strict):
                 raise ValueError(f"object {obj.id!r}: start pose lies outside the surface")
         return self
 
+    @cached_property
+    def objects_by_id(self) -> dict[str, SceneObject]:
+        """Built once per scene (scenes are frozen): object lookups are on the prediction hot path."""
+        return {o.id: o for o in self.objects}
+
     def object(self, object_id: str) -> SceneObject:
-        for obj in self.objects:
-            if obj.id == object_id:
-                return obj
-        raise KeyError(object_id)
+        try:
+            return self.objects_by_id[object_id]
+        except KeyError:
+            raise KeyError(object_id) from None
 
     @property
     def object_ids(self) -> list[str]:
-        return [o.id for o in self.objects]
+        return list(self.objects_by_id)
 
 
 FEATURE_NAMES = ("size_x", "size_y", "size_z", "red", "green", "blue") + tuple(f"shape_{s}" for s in SHAPES)

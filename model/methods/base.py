@@ -32,22 +32,13 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
+from model.data import Pose
 from sim_scenes.dataset import Dataset
 from sim_scenes.schema import Mesh, Scene, SceneObject, Surface, slugify
 
 
 class NotApplicable(Exception):
     """The method has no answer for this task (the paper's '---' cells)."""
-
-
-@dataclass(frozen=True)
-class Pose:
-    x: float
-    y: float
-    yaw: float = 0.0
-
-    def distance(self, other: Pose) -> float:
-        return math.hypot(self.x - other.x, self.y - other.y)
 
 
 Arrangement = dict[str, Pose]  # object id -> pose

@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 from model.methods.base import Method, NotApplicable, Pose, Target, TrainingData, UserExamples, register
-from sim_scenes.dataset import Placement
 from sim_scenes.schema import Scene
 
 
@@ -139,7 +138,7 @@ class NeatNetMethod(Method):
         self.checkpoint = str(path)
 
     def _request(self, examples: UserExamples, target: Target) -> tuple[list[Any], list[Any]]:
-        from model.data import Example
+        from model.data import Example, PlacedPose
         from model.data import Target as NeatNetTarget
 
         scenes = {**self.scenes, target.scene.id: target.scene}
@@ -147,7 +146,7 @@ class NeatNetMethod(Method):
         for scene_id, arrangement in examples.arrangements.items():
             if scene_id not in scenes or not arrangement:
                 continue
-            placements = [Placement(object=o, x=p.x, y=p.y, yaw=p.yaw) for o, p in arrangement.items()]
+            placements = [PlacedPose(o, p.x, p.y, p.yaw) for o, p in arrangement.items()]
             encoded.append(Example(scenes[scene_id], placements))
         if not encoded and not self.zero_u:
             raise NotApplicable(f"user {examples.user_id} has no example scene NeatNet knows")
@@ -163,11 +162,7 @@ class NeatNetMethod(Method):
             raise RuntimeError("NeatNet is not fitted")
         batch = [self._request(examples, target) for examples, target in requests]
         predicted = predict_positions_batch(self.trained, batch, zero_u=self.zero_u)
-        out = []
-        for (_, target), per_target in zip(requests, predicted):
-            poses = per_target[0]
-            out.append({o: Pose(float(poses[o].x), float(poses[o].y), float(poses[o].yaw)) for o in target.object_ids})
-        return out
+        return [{o: per_target[0][o] for o in target.object_ids} for (_, target), per_target in zip(requests, predicted)]
 
     def user_vectors(self, users: list[UserExamples]) -> Any:
         """(n_users, latent_dim) posterior means of the users' preference vectors."""

@@ -18,7 +18,6 @@ Everything is vectorised over candidates (numpy arrays of shape (population, ...
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 from typing import Any
 

@@ -7,7 +7,7 @@ from fastapi import APIRouter, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials
 
-from server import crud
+from server import crud, handoffs
 from server import models as m
 from server.db import writing
 from server.deps import ParticipantDep, PresentCredentials, SessionDep, participant_for
@@ -17,6 +17,8 @@ from server.schemas import (
     EnrolIn,
     EnrolOut,
     FinishOut,
+    HandoffIn,
+    HandoffOut,
     ParticipantMe,
     SaveIn,
     SaveOut,
@@ -37,6 +39,16 @@ def enrol(study: StudyName, body: EnrolIn, session: SessionDep, request: Request
     if not created:
         response.status_code = status.HTTP_200_OK
     return EnrolOut(participant_id=participant.public_id, token=token, study=study)
+
+
+@router.post("/api/handoff/redeem", responses={404: {"description": "unknown, used or expired ticket"}})
+def redeem_handoff(body: HandoffIn, session: SessionDep) -> HandoffOut:
+    """The 3D app's side of a hand-off (server/handoffs.py): the ticket from its link, used once,
+    for the token it was issued for. The ticket is the credential (192 random bits, 10 minutes)."""
+    handoff = handoffs.redeem(session, body.kind, body.ticket)
+    if handoff is None:
+        raise crud.NotFound("the ticket is unknown, used or expired; open your link again")
+    return HandoffOut(study=handoff.study, token=handoff.token)
 
 
 @router.get("/api/participant/me")

@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any, TypeVar
 
-from fastapi import APIRouter, Depends, HTTPException, Path, Request, status
-from fastapi.concurrency import run_in_threadpool
-from fastapi.security import HTTPAuthorizationCredentials
+from fastapi import APIRouter, Path, Request, Response
+from fastapi.exceptions import RequestValidationError
+from pydantic import BaseModel, ValidationError
+from starlette.datastructures import Headers
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server import crud, model_registry
 from server.db import writing
-from server.deps import Credentials, ResearcherDep, SessionDep, get_researcher
-from server.predict import Prepared, predict_async, prepare
+from server.deps import MISSING_CREDENTIAL, Credentials, ResearcherDep, SessionDep
+from server.errors import error_response
 from server.schemas import ModelVersionOut, PredictIn, PredictOut, StudyName
 
+M = TypeVar("M", bound=BaseModel)
 router = APIRouter(tags=["predictions"])
 ModelVersionNumber = Annotated[int, Path(ge=1, le=2**31 - 1, description="the study's model version")]
 
@@ -25,31 +28,98 @@ def version_out(row) -> ModelVersionOut:  # noqa: ANN001
     )  # fmt: skip
 
 
-async def bearer_present(credentials: Credentials) -> HTTPAuthorizationCredentials:
-    """401 for a request without any key before its body is looked at (as deps.get_researcher
-    does for the other routes); the key itself is checked with the database work below."""
-    if credentials is None:
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "a researcher key is required (Authorization: Bearer <key>)",
-                            headers={"WWW-Authenticate": "Bearer"})  # fmt: skip
-    return credentials
+def inline_schema(model: type[BaseModel]) -> dict[str, Any]:
+    """The model's JSON schema with its $defs substituted in place: OpenAPI would resolve a
+    "#/$defs/..." reference against the whole document, where there is none."""
+    schema = model.model_json_schema()
+    defs = schema.pop("$defs", {})
+
+    def resolve(node: Any) -> Any:
+        if isinstance(node, list):
+            return [resolve(v) for v in node]
+        if not isinstance(node, dict):
+            return node
+        if "$ref" in node:
+            siblings = {k: v for k, v in node.items() if k != "$ref"}
+            return {**resolve(defs[node["$ref"].rsplit("/", 1)[1]]), **resolve(siblings)}
+        return {k: resolve(v) for k, v in node.items()}
+
+    return resolve(schema)
 
 
-@router.post("/predict")
-async def predict_arrangement(
-    body: PredictIn, request: Request, credentials: Annotated[HTTPAuthorizationCredentials, Depends(bearer_present)]
-) -> PredictOut:
+def parse_json_body(model: type[M], raw: bytes, content_type: str | None) -> M:
+    """The body parsed and checked in one pass of pydantic-core (FastAPI's own body handling,
+    json.loads then validation, costs several times more on this hot path); errors are the same
+    422s FastAPI gives, located under "body"."""
+    if content_type is None or content_type.split(";")[0].strip().lower() != "application/json":
+        raise RequestValidationError([{"loc": ("body",), "msg": "send the body as JSON (Content-Type: application/json)",
+                                       "type": "content_type"}])  # fmt: skip
+    try:
+        return model.model_validate_json(raw)
+    except ValidationError as exc:
+        raise RequestValidationError(
+            [{**e, "loc": ("body", *e["loc"])} for e in exc.errors(include_url=False, include_input=False)]
+        ) from None
+
+
+PREDICT_BODY = {"requestBody": {"required": True, "content": {"application/json": {"schema": inline_schema(PredictIn)}}}}
+
+
+def bearer_secret(authorization: str | None) -> str:
+    """The credential of an `Authorization: Bearer <secret>` header (as fastapi's HTTPBearer reads it)."""
+    scheme, _, secret = (authorization or "").partition(" ")
+    if scheme.lower() != "bearer" or not secret:
+        raise crud.Unauthorised(MISSING_CREDENTIAL)
+    return secret
+
+
+async def serve_predict(app: Any, authorization: str | None, content_type: str | None, raw: bytes) -> Response:
+    """POST /predict, however it is reached (the route below, or PredictFastPath): no key at all is
+    a 401 before the body is looked at; the key itself is checked with the batch's database work
+    (server/predict.py), so a wrong key with an invalid body gets the 422."""
+    try:
+        secret = bearer_secret(authorization)
+        body = parse_json_body(PredictIn, raw, content_type)
+        answer = await app.state.predictions.predict(secret, body)
+    except Exception as exc:
+        response = error_response(exc)
+        if response is None:
+            raise
+        return response
+    return Response(answer.model_dump_json(), media_type="application/json")
+
+
+@router.post("/predict", response_model=PredictOut, openapi_extra=PREDICT_BODY)
+async def predict_arrangement(request: Request, credentials: Credentials) -> Response:
     """A pose per target object for the user whose examples are given (inline, or a participant's
-    stored arrangements). Objects may be any names in the word-embedding vocabulary."""
-    # The database part (the researcher check of deps.get_researcher included) in one worker
-    # thread and one session; the model part is awaited on the event loop (server/predict.py).
-    prepared = await run_in_threadpool(_checked_request, request, credentials, body)
-    return await predict_async(prepared)
+    stored arrangements). Objects may be any names in the word-embedding vocabulary.
+    Body: `PredictIn` (see the request schema)."""
+    headers = request.headers
+    return await serve_predict(request.app, headers.get("authorization"), headers.get("content-type"), await request.body())
 
 
-def _checked_request(request: Request, credentials: HTTPAuthorizationCredentials | None, body: PredictIn) -> Prepared:
-    with request.app.state.sessions() as session:
-        get_researcher(session, credentials)
-        return prepare(session, request.app.state.models, body)
+class PredictFastPath:
+    """Serves POST /predict before FastAPI's routing, dependency and response machinery, which
+    cost a third of a prediction's CPU (docs/benchmarks.md). Same handler as the route above,
+    which stays declared for the OpenAPI schema; middleware outside this one (the body size cap,
+    CORS) still applies."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["path"] != "/predict" or scope["method"] != "POST":
+            return await self.app(scope, receive, send)
+        raw, more = b"", True
+        while more:
+            message = await receive()
+            if message["type"] != "http.request":  # the client went away
+                return
+            raw += message.get("body", b"")
+            more = message.get("more_body", False)
+        headers = Headers(scope=scope)
+        response = await serve_predict(scope["app"], headers.get("authorization"), headers.get("content-type"), raw)
+        await response(scope, receive, send)
 
 
 @router.get("/api/studies/{study}/models")

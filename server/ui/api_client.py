@@ -8,6 +8,8 @@ from typing import Any
 
 import httpx
 
+from server.handoffs import Handoff
+
 RETRYABLE_STATUS = {502, 503, 504}
 
 
@@ -22,6 +24,22 @@ class ApiRejected(Exception):
         self.detail = detail
 
 
+def call_api(http: httpx.Client, method: str, path: str, body: dict | None = None, headers: dict | None = None) -> Any:
+    try:
+        response = http.request(method, path, json=body, headers=headers)
+    except httpx.TransportError as error:
+        raise ApiUnavailable(str(error)) from error
+    if response.status_code in RETRYABLE_STATUS:
+        raise ApiUnavailable(f"HTTP {response.status_code}")
+    if response.status_code >= 400:
+        try:
+            detail = response.json().get("detail")
+        except ValueError:
+            detail = response.text
+        raise ApiRejected(response.status_code, detail)
+    return response.json()
+
+
 class ParticipantApi:
     """Participant endpoints for one bearer token. The httpx client (connection pool) is shared by
     all participants of one viser app."""
@@ -31,19 +49,7 @@ class ParticipantApi:
         self._headers = {"Authorization": f"Bearer {token}"}
 
     def _call(self, method: str, path: str, body: dict | None = None) -> Any:
-        try:
-            response = self._http.request(method, path, json=body, headers=self._headers)
-        except httpx.TransportError as error:
-            raise ApiUnavailable(str(error)) from error
-        if response.status_code in RETRYABLE_STATUS:
-            raise ApiUnavailable(f"HTTP {response.status_code}")
-        if response.status_code >= 400:
-            try:
-                detail = response.json().get("detail")
-            except ValueError:
-                detail = response.text
-            raise ApiRejected(response.status_code, detail)
-        return response.json()
+        return call_api(self._http, method, path, body, self._headers)
 
     def me(self) -> dict:
         return self._call("GET", "/api/participant/me")
@@ -62,6 +68,17 @@ class ParticipantApi:
 
     def finish(self) -> dict:
         return self._call("POST", "/api/participant/finish")
+
+
+def redeem_handoff(http: httpx.Client, kind: str, ticket: str) -> Handoff | None:
+    """The study and token a one-time ticket was issued for (server/handoffs.py), or None for an
+    unknown, used or expired ticket."""
+    try:
+        return Handoff(**call_api(http, "POST", "/api/handoff/redeem", {"kind": kind, "ticket": ticket}))
+    except ApiRejected as error:
+        if error.status in (404, 422):
+            return None
+        raise
 
 
 def make_http_client(api_base_url: str) -> httpx.Client:

@@ -23,9 +23,8 @@ import numpy as np
 import viser
 
 from server.ui import viser_compat
-from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi
+from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi, redeem_handoff
 from server.ui.geometry import ray_plane_z, translation_limits, wxyz_to_yaw, yaw_to_wxyz
-from server.ui.handoff import HANDOFFS, HandoffStore
 from server.ui.look import OVERLAP_COLOUR, SELECTION_COLOUR, footprint_marker, surface_word
 from server.ui.session import Arrangement, Autosaver, SaveStatus
 from server.ui.stage import OBJECTS_ROOT, add_object, add_room, frame_camera
@@ -78,8 +77,7 @@ class ClientHandler(Protocol):
 class StudyUi:
     """The viser server and the registry of participant views."""
 
-    def __init__(self, server: viser.ViserServer, api_base_url: str, landing_base_url: str,
-                 handoffs: HandoffStore = HANDOFFS) -> None:
+    def __init__(self, server: viser.ViserServer, api_base_url: str, landing_base_url: str) -> None:
         self.server = server
         self.http = httpx.Client(
             base_url=api_base_url.rstrip("/"),
@@ -87,7 +85,6 @@ class StudyUi:
             limits=httpx.Limits(max_connections=64, max_keepalive_connections=32),
         )
         self.landing_base_url = landing_base_url.rstrip("/")
-        self.handoffs = handoffs
         self._lock = threading.Lock()
         self.views: dict[int, ParticipantView] = {}
         self._by_participant: dict[str, ParticipantView] = {}
@@ -211,7 +208,7 @@ class ParticipantView:
         handoff_value = viser_compat.websocket_query_param(self.ui.server, self.client, HANDOFF_PARAM)
         if handoff_value:
             _, _, ticket = handoff_value.partition(".")
-            handoff = self.ui.handoffs.redeem(ticket)
+            handoff = self._call_until_reachable(lambda: redeem_handoff(self.ui.http, "participant", ticket))
             if handoff is not None:
                 self.client.local_storage.set_item(
                     SESSION_KEY, json.dumps({"study": handoff.study, "token": handoff.token})

@@ -3,7 +3,7 @@
 The page (static/study.html + study.js) shows the study's consent text, enrols through
 POST /api/studies/{study}/enrol only after consent, shows the instructions, keeps the participant
 token in this origin's localStorage (so the same link resumes later without a second consent) and
-hands over to the 3D app with a one-time ticket (server/ui/handoff.py). Include with
+hands over to the 3D app with a one-time ticket (server/handoffs.py). Include with
 `app.include_router(server.ui.pages.router)`.
 """
 
@@ -18,10 +18,9 @@ from urllib.parse import quote, urlsplit
 from fastapi import APIRouter, HTTPException, Request, status
 from fastapi.responses import FileResponse, HTMLResponse
 
-from server import crud
+from server import crud, handoffs
 from server.config import STATIC_DIR
 from server.deps import Credentials, SessionDep, SettingsDep
-from server.ui.handoff import HANDOFFS
 
 router = APIRouter(tags=["study pages"], include_in_schema=False)
 
@@ -121,7 +120,7 @@ def study_handoff(
     participant = crud.participant_for_token(session, credentials.credentials) if credentials else None
     if participant is None or participant.study.name != study:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "the participant token is unknown for this study")
-    ticket = HANDOFFS.issue(study, credentials.credentials)  # type: ignore[union-attr]
+    ticket = handoffs.issue(session, "participant", study, credentials.credentials)  # type: ignore[union-attr]
     base = ui_base_url(request, getattr(settings, "ui_public_url", None), settings.ui_port)
     return {"url": viser_link(base, study, ticket)}
 

@@ -28,10 +28,10 @@ from urllib.parse import quote, urlsplit
 from fastapi import APIRouter, HTTPException, Request, status
 from fastapi.responses import FileResponse, HTMLResponse
 
+from server import handoffs
 from server.config import STATIC_DIR
 from server.deps import Credentials, SessionDep, SettingsDep
-from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi
-from server.ui.handoff import HandoffStore
+from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi, redeem_handoff
 
 if TYPE_CHECKING:
     import viser
@@ -43,8 +43,6 @@ SCALE_HINT = "0 = not tidy at all · 10 = perfectly tidy"
 DEBOUNCE_SECONDS = 0.25
 RETRY_DELAYS = (0.5, 1.0, 2.0, 4.0)
 
-# Rater tickets live in a store of their own: a rater ticket can never open a participant session.
-RATER_HANDOFFS = HandoffStore()
 
 SaveState = Literal["idle", "saving", "saved", "reconnecting", "stopped"]
 STATUS_TEXT: dict[SaveState, str] = {
@@ -82,7 +80,7 @@ def rater_handoff(request: Request, session: SessionDep, settings: SettingsDep, 
 
     if credentials is None or ratings.rater_for_token(session, credentials.credentials) is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "the rater token is unknown")
-    ticket = RATER_HANDOFFS.issue("", credentials.credentials)
+    ticket = handoffs.issue(session, "rater", "", credentials.credentials)
     base = ui_base_url(request, getattr(settings, "ui_public_url", None), settings.ui_port)
     return {"url": rater_viser_link(base, ticket)}
 
@@ -213,8 +211,8 @@ class Item:
 class RatingFrontEnd:
     """Claims the viser tabs opened from a rater link (see StudyUi.add_client_handler)."""
 
-    def __init__(self, study_ui: Any, handoffs: HandoffStore = RATER_HANDOFFS) -> None:
-        self.ui, self.handoffs = study_ui, handoffs
+    def __init__(self, study_ui: Any) -> None:
+        self.ui = study_ui
         self._lock = threading.Lock()
         self.views: dict[int, RaterView] = {}
 
@@ -300,7 +298,7 @@ class RaterView:
         self.show(unrated[0] if unrated else len(self.items) - 1)
 
     def _identify(self) -> str | None:
-        handoff = self.front_end.handoffs.redeem(self.ticket)
+        handoff = self._call_until_reachable(lambda: redeem_handoff(self.front_end.ui.http, "rater", self.ticket))
         if handoff is not None:
             self.client.local_storage.set_item(RATER_KEY, handoff.token)
             return handoff.token

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from model.methods import Pose, Target, TrainingData, UserExamples, get_method
 from model.methods.pose_graph import GaussianMixture2D, fit_mixture, learn_pose_graph

@@ -28,6 +28,8 @@ SERVER_CODE = (
     "import sys, uvicorn; from server.main import create_app; "
     "uvicorn.run(create_app(), host='127.0.0.1', port=int(sys.argv[1]), log_level='warning')"
 )
+# As `tidysim serve --workers N` runs the API: N processes, each building its app from the environment.
+WORKERS_CODE = "import sys; from server.workers import serve_workers; serve_workers('127.0.0.1', int(sys.argv[1]), int(sys.argv[2]))"
 
 
 def run_async(coroutine: Coroutine[Any, Any, T]) -> T:
@@ -53,17 +55,19 @@ def wait_until(condition, timeout: float, what: str, interval: float = 0.05) -> 
 
 
 class ServerProcess:
-    """`tidysim serve` as deployed: one uvicorn process on a loopback port, its own database."""
+    """`tidysim serve` as deployed: uvicorn (one process, or `workers`) on a loopback port, its own
+    database."""
 
-    def __init__(self, database_url: str, port: int | None = None, **env: str) -> None:
-        self.database_url, self.port = database_url, port or free_port()
+    def __init__(self, database_url: str, port: int | None = None, workers: int = 1, **env: str) -> None:
+        self.database_url, self.port, self.workers = database_url, port or free_port(), workers
         self.url = f"http://127.0.0.1:{self.port}"
         self.env = {**os.environ, "TIDYSIM_DATABASE_URL": database_url, "TIDYSIM_AUTO_UPGRADE": "false",
                     "TIDYSIM_ENROL_RATE_PER_MINUTE": "1000000", "PYTHONPATH": str(REPO_ROOT), **env}  # fmt: skip
         self.proc: subprocess.Popen | None = None
 
     def start(self) -> ServerProcess:
-        self.proc = subprocess.Popen([sys.executable, "-c", SERVER_CODE, str(self.port)], env=self.env, cwd=REPO_ROOT)
+        code = SERVER_CODE if self.workers == 1 else WORKERS_CODE
+        self.proc = subprocess.Popen([sys.executable, "-c", code, str(self.port), str(self.workers)], env=self.env, cwd=REPO_ROOT)
         wait_until(self._healthy, 60, f"the server on port {self.port}")
         return self
 

@@ -15,6 +15,7 @@ Credential = Literal["none", "participant", "rater", "researcher"]
 # (method, path template) -> the one kind of credential that is accepted. "none": public.
 RULES: dict[tuple[str, str], Credential] = {
     ("POST", "/api/studies/{study}/enrol"): "none",
+    ("POST", "/api/handoff/redeem"): "none",  # the one-time ticket is the credential
     ("GET", "/api/participant/me"): "participant",
     ("GET", "/api/participant/scenes/next"): "participant",
     ("GET", "/api/participant/scenes/{scene}"): "participant",

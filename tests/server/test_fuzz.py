@@ -52,6 +52,7 @@ REAL_VALUES_SHARE = 3  # of every 4 cases get real names in their path (and /pre
 # Operations that cannot answer 2xx in this world, and why.
 NO_SUCCESS_EXPECTED = {
     "POST /api/studies/{study}/rating-rounds": "needs a trained NeatNet version (minutes of training)",
+    "POST /api/handoff/redeem": "needs a live ticket (192 random bits); tests/server/test_handoffs.py redeems real ones",
 }
 # Bugs found by the fuzzer in code this suite does not own, while their owner fixes them:
 # (backend, operation) -> what; the operation is skipped there, and a regression test holds it.

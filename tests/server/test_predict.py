@@ -136,6 +136,33 @@ def test_predict_needs_a_researcher_key(client: TestClient, served: dict) -> Non
     assert r.status_code == 401 and "unknown or revoked" in r.json()["detail"]
 
 
+def test_predict_transport_errors_match_the_rest_of_the_api(client: TestClient, admin: dict, served: dict) -> None:
+    """/predict is served ahead of FastAPI's routing (server/api/predict.py PredictFastPath): its
+    transport errors must still look like every other route's."""
+    r = client.post("/predict", content=b"study=sim", headers={**admin, "Content-Type": "application/x-www-form-urlencoded"})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body"] and "application/json" in r.text
+    r = client.post("/predict", content=b'{"study": "sim", ', headers={**admin, "Content-Type": "application/json"})
+    assert r.status_code == 422 and r.json()["detail"][0]["type"] == "json_invalid"
+    r = client.post("/predict", json={"study": "sim", "target": {"scene": "dining"}, "extra": 1}, headers=admin)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "extra"]
+    r = client.post("/predict", json={"study": "sim"}, headers={"Authorization": "Basic abc"})
+    assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
+    huge = {"study": "sim", "target": {"scene": "dining"}, "method": "x" * 300_000}
+    assert client.post("/predict", json=huge, headers=admin).status_code == 413  # the body cap applies here too
+    r = client.post("/predict", json={"study": "nope", "target": {"scene": "dining"}}, headers=admin)
+    assert r.status_code == 404 and "nope" in r.json()["detail"]
+
+
+def test_predict_answers_cross_origin_requests_when_cors_is_configured(settings, served: dict, researcher_key: str) -> None:  # noqa: ANN001
+    from server.main import create_app
+
+    app = create_app(settings.model_copy(update={"cors_origins": ["https://lab.example"]}))
+    with TestClient(app) as client:
+        r = client.post("/predict", json={"study": "sim", "examples": EXAMPLES, "target": {"scene": "dining"}},
+                        headers={"Authorization": f"Bearer {researcher_key}", "Origin": "https://lab.example"})  # fmt: skip
+    assert r.status_code == 200 and r.headers["access-control-allow-origin"] == "https://lab.example"
+
+
 def test_swap_while_requests_are_in_flight(live_server, admin: dict, served: dict) -> None:  # noqa: ANN001
     """Four clients keep asking while the active version changes three times: no request fails,
     every answer comes from a whole model (version and method agree), and a request that ran

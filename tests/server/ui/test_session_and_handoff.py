@@ -1,4 +1,4 @@
-"""Autosaving (sequence numbers, debounce, retries), hand-off tickets and the finish message,
+"""Autosaving (sequence numbers, debounce, retries) and the finish message,
 without a browser: a fake participant API records what would have been sent."""
 
 from __future__ import annotations
@@ -9,7 +9,6 @@ import pytest
 
 from server.ui.api_client import ApiRejected, ApiUnavailable
 from server.ui.app import finish_html
-from server.ui.handoff import HandoffStore
 from server.ui.session import Arrangement, Autosaver
 from sim_scenes.catalog import get_scene
 from tests.browser.driver import wait_until
@@ -118,15 +117,6 @@ def test_arrangement_resumes_stored_placements_and_clamps(arrangement: Arrangeme
     assert "fork" in resumed.inventory and not resumed.complete
     pose = resumed.set_pose("plate", 10.0, 0.0, 0.0)
     assert pose.x < get_scene("dining").surface.width / 2
-
-
-def test_handoff_tickets_are_single_use_and_expire() -> None:
-    store = HandoffStore(ttl_seconds=60)
-    ticket = store.issue("study", "token-1")
-    assert store.redeem(ticket).token == "token-1"
-    assert store.redeem(ticket) is None and store.redeem(None) is None and store.redeem("made-up") is None
-    expired = HandoffStore(ttl_seconds=-1)
-    assert expired.redeem(expired.issue("study", "token-2")) is None
 
 
 def test_finish_message_escapes_and_only_links_web_addresses() -> None:

@@ -1,0 +1,121 @@
+"""Errors as HTTP answers: one mapping from what the service layer raises to the response, used by
+the app's exception handlers and by the /predict fast path (server/api/predict.py)."""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Callable
+
+from fastapi import FastAPI, Request, status
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, Field
+from sqlalchemy.exc import DataError, DBAPIError, OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeout
+
+from server import crud
+from server.model_registry import CheckpointRefused
+
+log = logging.getLogger("tidysim")
+
+
+class ErrorItem(BaseModel):
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class ErrorOut(BaseModel):
+    detail: str | list[ErrorItem] = Field(description="a sentence, or for 422 the fields that were refused")
+
+
+# Every route may answer with these (auth dependencies, the handlers below, the body cap, the
+# enrolment limit); documented app-wide so the OpenAPI schema tells clients their shape.
+ERROR_RESPONSES: dict[int | str, dict] = {
+    code: {"model": ErrorOut, "description": text}
+    for code, text in {
+        400: "the body could not be parsed (not JSON)",
+        401: "missing, unknown or revoked credentials",
+        404: "no such study, scene or participant",
+        409: "conflicts with the stored state (e.g. already submitted or finished)",
+        413: "request body over the size cap",
+        422: "invalid input; `detail` names the fields",
+        429: "rate limited; see Retry-After",
+        503: "the database is unavailable; retry after Retry-After seconds",
+    }.items()
+}
+
+
+# A secret pasted into the wrong place (a field name, an object id, a study name) must not be
+# echoed back: error messages end up in browser consoles, proxies' logs and bug reports.
+_SECRET = re.compile(r"\b(ts[pkr])_[A-Za-z0-9_-]{16,}")
+
+
+def redact(value: object) -> object:
+    if isinstance(value, str):
+        return _SECRET.sub(r"\1_<redacted>", value)
+    if isinstance(value, list):
+        return [redact(v) for v in value]
+    if isinstance(value, dict):
+        return {k: redact(v) for k, v in value.items()}
+    return value
+
+
+def _error(code: int, detail: object, headers: dict[str, str] | None = None) -> JSONResponse:
+    return JSONResponse({"detail": redact(detail)}, status_code=code, headers=headers)
+
+
+def _validation(exc: RequestValidationError) -> JSONResponse:
+    # Echo where and what, never the input itself: it may be NaN (not JSON) or a secret.
+    return _error(422, [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()])
+
+
+def _out_of_range(exc: Exception) -> JSONResponse:
+    # The database refused a value the request schema let through (an integer beyond the
+    # column's range: NumericValueOutOfRange on PostgreSQL, OverflowError from sqlite3).
+    # That is the client's input, not an outage: 422, never 503 with "retry shortly".
+    log.info("value refused by the database: %s", type(getattr(exc, "orig", None) or exc).__name__)
+    return _error(422, [{"loc": ["body"], "msg": "a value is out of the range the database can store", "type": "value_error"}])
+
+
+def _database_down(exc: Exception) -> JSONResponse:
+    # PoolTimeout: every pooled connection stayed busy for pool_timeout seconds (overload);
+    # like an outage it is temporary, and the client should retry: 503, not 500.
+    log.warning("database error: %s", type(getattr(exc, "orig", None) or exc).__name__)
+    return JSONResponse(
+        {"detail": "the database is unavailable; your work is safe in the browser, please retry shortly"},
+        status_code=status.HTTP_503_SERVICE_UNAVAILABLE,
+        headers={"Retry-After": "2"},
+    )
+
+
+# Most specific first: DataError is a DBAPIError.
+RENDERERS: list[tuple[tuple[type[Exception], ...], Callable]] = [
+    ((RequestValidationError,), _validation),
+    ((crud.Unauthorised,), lambda exc: _error(401, str(exc), {"WWW-Authenticate": "Bearer"})),
+    ((crud.NotFound,), lambda exc: _error(status.HTTP_404_NOT_FOUND, str(exc))),
+    ((crud.Conflict, CheckpointRefused), lambda exc: _error(status.HTTP_409_CONFLICT, str(exc))),
+    ((crud.InvalidInput,), lambda exc: _error(422, [{"loc": list(exc.loc), "msg": exc.msg, "type": "value_error"}])),
+    ((DataError, OverflowError), _out_of_range),
+    ((PoolTimeout, OperationalError, DBAPIError), _database_down),
+]
+
+
+def error_response(exc: Exception) -> JSONResponse | None:
+    """The answer to an error a route may raise; None for anything else (a bug: a 500)."""
+    for kinds, render in RENDERERS:
+        if isinstance(exc, kinds):
+            return render(exc)
+    return None
+
+
+def add_error_handlers(app: FastAPI) -> None:
+    async def handle(_: Request, exc: Exception) -> JSONResponse:
+        response = error_response(exc)
+        assert response is not None  # registered for the kinds above only
+        return response
+
+    for kinds, _ in RENDERERS:
+        for kind in kinds:
+            app.add_exception_handler(kind, handle)

@@ -1,0 +1,79 @@
+"""`tidysim serve --workers 2` as a user runs it: two API processes on one port behind the 3D app,
+hand-offs issued by one process redeemed by whichever answers next, a killed worker replaced, and
+everything gone after SIGTERM."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from server.config import REPO_ROOT, Settings
+from tests.reliability.harness import free_port, wait_until
+
+
+def api_workers(parent: int) -> list[int]:
+    """The parent's children that run an API worker (multiprocessing spawn children)."""
+    children = Path(f"/proc/{parent}/task/{parent}/children").read_text().split()
+    return [int(c) for c in children if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
+
+
+class Served:
+    def __init__(self, settings: Settings) -> None:
+        self.port, ui_port = free_port(), free_port()
+        env = {**os.environ, "TIDYSIM_DATABASE_URL": settings.database_url, "TIDYSIM_DATA_DIR": str(settings.data_dir),
+               "TIDYSIM_AUTO_UPGRADE": "true", "PYTHONPATH": str(REPO_ROOT)}  # fmt: skip
+        command = [sys.executable, "-m", "server.cli", "serve", "--workers", "2", "--port", str(self.port), "--ui-port", str(ui_port)]
+        self.proc = subprocess.Popen(command, env=env, cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True)
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.banner: list[str] = []
+        while not any("API processes" in line for line in self.banner):
+            line = self.proc.stdout.readline()  # type: ignore[union-attr]
+            assert line, f"tidysim serve exited early ({self.proc.poll()}): {self.banner}"
+            self.banner.append(line)
+        wait_until(lambda: len(api_workers(self.proc.pid)) == 2 and self.healthy(), 90, "two healthy API workers")
+
+    def healthy(self) -> bool:
+        try:
+            return httpx.get(f"{self.url}/healthz", timeout=2).status_code == 200
+        except httpx.TransportError:
+            return False
+
+
+@pytest.fixture
+def served(settings: Settings) -> Iterator[Served]:
+    served = Served(settings)
+    yield served
+    if served.proc.poll() is None:
+        served.proc.kill()
+        served.proc.wait(10)
+
+
+def test_two_workers_share_the_port_and_the_hand_off_tickets(served: Served) -> None:
+    assert any("API processes:     2" in line for line in served.banner)
+    for _ in range(6):  # new connections each time: the kernel spreads them over both workers
+        token = httpx.post(f"{served.url}/api/studies/demo/enrol", json={"consent": True}).json()["token"]
+        link = httpx.post(f"{served.url}/study/demo/handoff", headers={"Authorization": f"Bearer {token}"}).json()["url"]
+        ticket = re.search(r"handoff%3Ddemo\.([A-Za-z0-9_-]+)", link).group(1)
+        answer = httpx.post(f"{served.url}/api/handoff/redeem", json={"kind": "participant", "ticket": ticket})
+        assert answer.status_code == 200 and answer.json() == {"study": "demo", "token": token}
+
+
+def test_a_killed_worker_is_replaced_and_sigterm_stops_everything(served: Served) -> None:
+    victim, survivor = api_workers(served.proc.pid)
+    os.kill(victim, signal.SIGKILL)
+    wait_until(lambda: victim not in api_workers(served.proc.pid), 10, "the killed worker to be reaped")
+    assert served.healthy()  # the other worker answers meanwhile
+    wait_until(lambda: len(api_workers(served.proc.pid)) == 2, 60, "a replacement worker")
+    replacement = next(p for p in api_workers(served.proc.pid) if p != survivor)
+    assert replacement != victim
+    served.proc.send_signal(signal.SIGTERM)
+    assert served.proc.wait(30) == 0
+    assert not Path(f"/proc/{survivor}").exists() and not Path(f"/proc/{replacement}").exists()
