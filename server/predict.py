@@ -191,7 +191,7 @@ def as_refusal(prepared: Prepared, error: Exception) -> Exception:
     return error
 
 
-# --- the service: intake thread + one batcher thread per loaded method -------------------------
+# --- the service: one thread, batches of whatever requests are waiting ------------------------
 
 
 @dataclass
