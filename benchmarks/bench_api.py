@@ -93,7 +93,7 @@ def lost_writes(base: str, key: str, acknowledged: dict) -> tuple[int, int]:
     return lost, duplicates
 
 
-def bench(backend: str, participants: int, saves_each: int) -> dict:
+def bench(backend: str, participants: int, saves_each: int, workers: int = 1) -> dict:
     tmp = tempfile.mkdtemp()
     if backend == "sqlite":
         url = f"sqlite:///{tmp}/bench.db"
@@ -105,7 +105,7 @@ def bench(backend: str, participants: int, saves_each: int) -> dict:
             conn.execute(text(f"CREATE DATABASE {name}"))
         url = POSTGRES_ADMIN.rsplit("/", 1)[0] + f"/{name}"
     key = setup_study(url)
-    server = ServerProcess(url).start()
+    server = ServerProcess(url, workers=workers).start()
     try:
         result = run_clients(server.url, participants, saves_each)
         lost, dups = lost_writes(server.url, key, result["acknowledged"])
@@ -114,6 +114,7 @@ def bench(backend: str, participants: int, saves_each: int) -> dict:
     lat = sorted(result["latencies"])
     return {
         "backend": backend,
+        "workers": workers,
         "requests": len(lat),
         "throughput": len(lat) / result["wall"],
         "p50_ms": 1000 * statistics.median(lat),
@@ -129,26 +130,27 @@ def main() -> None:
     parser.add_argument("--participants", type=int, nargs="+", default=[6, 20], help="concurrent clients (one run each)")
     parser.add_argument("--saves", type=int, default=200, help="autosaves per participant before the submit")
     parser.add_argument("--backends", default="sqlite,postgres")
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="server processes (`tidysim serve --workers`)")
     parser.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
     args = parser.parse_args()
-    rows = [(n, bench(b, n, args.saves)) for n in args.participants for b in args.backends.split(",")]
+    rows = [(n, bench(b, n, args.saves, w)) for w in args.workers for n in args.participants for b in args.backends.split(",")]
     load = os.getloadavg()
     lines = [
         f"Command: `.venv/bin/python benchmarks/bench_api.py --participants {' '.join(map(str, args.participants))} "
-        f"--saves {args.saves}` (load average at the end {load[0]:.2f} / {load[1]:.2f})",
+        f"--saves {args.saves} --workers {' '.join(map(str, args.workers))}` (load average at the end {load[0]:.2f} / {load[1]:.2f})",
         "",
         f"N concurrent participants, each {args.saves} autosaves of the 10-object dining scene "
-        "then a submit, back to back as fast as the server answers (one uvicorn process; clients in another "
+        "then a submit, back to back as fast as the server answers (`tidysim serve`: one process, or `--workers 2`; clients in another "
         "process on the same 2 cores; loopback). Target: >= 300 autosaves/s, p99 <= 50 ms, zero lost writes. "
         "With N clients always waiting, latency is N / throughput (Little's law), so the target needs a "
         "concurrency the throughput can serve within 50 ms.",
         "",
-        "| database | clients | requests | throughput (req/s) | p50 (ms) | p99 (ms) | lost writes | duplicates | errors |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| database | server processes | clients | requests | throughput (req/s) | p50 (ms) | p99 (ms) | lost writes | duplicates | errors |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for n, r in rows:
         lines.append(
-            f"| {r['backend']} | {n} | {r['requests']} | {r['throughput']:.0f} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | "
+            f"| {r['backend']} | {r['workers']} | {n} | {r['requests']} | {r['throughput']:.0f} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | "
             f"{r['lost']} | {r['duplicates']} | {r['errors']} |"
         )
     text = "\n".join(lines)
