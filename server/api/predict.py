@@ -73,17 +73,17 @@ def bearer_secret(authorization: str | None) -> str:
     return secret
 
 
-async def serve_predict(app: Any, authorization: str | None, content_type: str | None, raw: bytes) -> Response:
+async def serve_predict(request: Request) -> Response:
     """POST /predict, however it is reached (the route below, or PredictFastPath): no key at all is
     a 401 before the body is looked at; the key itself is checked with the batch's database work
     (server/predict.py), so a wrong key with an invalid body gets the 422."""
     try:
-        secret = bearer_secret(authorization)
-        body = parse_json_body(PredictIn, raw, content_type)
-        answer = await app.state.predictions.predict(secret, body)
+        secret = bearer_secret(request.headers.get("authorization"))
+        body = parse_json_body(PredictIn, await request.body(), request.headers.get("content-type"))
+        answer = await request.app.state.predictions.predict(secret, body)
     except Exception as exc:
         response = error_response(exc)
-        if response is None:
+        if response is None:  # a bug, or the client went away (ClientDisconnect)
             raise
         return response
     return Response(answer.model_dump_json(), media_type="application/json")
@@ -94,8 +94,7 @@ async def predict_arrangement(request: Request, credentials: Credentials) -> Res
     """A pose per target object for the user whose examples are given (inline, or a participant's
     stored arrangements). Objects may be any names in the word-embedding vocabulary.
     Body: `PredictIn` (see the request schema)."""
-    headers = request.headers
-    return await serve_predict(request.app, headers.get("authorization"), headers.get("content-type"), await request.body())
+    return await serve_predict(request)
 
 
 class PredictFastPath:
@@ -110,13 +109,10 @@ class PredictFastPath:
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["path"] != "/predict" or scope["method"] != "POST":
             return await self.app(scope, receive, send)
-        request = Request(scope, receive)
         try:
-            raw = await request.body()
-        except ClientDisconnect:
+            response = await serve_predict(Request(scope, receive))
+        except ClientDisconnect:  # the client went away before sending its body: nobody to answer
             return
-        headers = request.headers
-        response = await serve_predict(scope["app"], headers.get("authorization"), headers.get("content-type"), raw)
         await response(scope, receive, send)
 
 
