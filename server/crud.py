@@ -65,11 +65,10 @@ class Researcher:
     """Who a valid researcher key belongs to (read with one prebuilt Core query: every
     researcher request and every /predict checks a key)."""
 
-    key_id: int
     name: str
 
 
-_LIVE_KEY = select(m.ApiKey.id, m.ApiKey.name, m.ApiKey.key_hash).where(
+_LIVE_KEY = select(m.ApiKey.name, m.ApiKey.key_hash).where(
     m.ApiKey.key_hash == bindparam("key_hash"), m.ApiKey.revoked_at.is_(None)
 )
 
@@ -79,7 +78,7 @@ def researcher_for_key(session: Session, secret: str) -> Researcher | None:
     row = session.connection().execute(_LIVE_KEY, {"key_hash": digest}).first()
     if row is None or not hmac.compare_digest(digest, row.key_hash):
         return None
-    return Researcher(row.id, row.name)
+    return Researcher(row.name)
 
 
 def audit(session: Session, actor: str, action: str, target: str = "") -> None:
