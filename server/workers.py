@@ -5,16 +5,20 @@ spreads new connections over them. uvicorn's own `workers=N` shares one socket i
 worker that wakes first accepts every pending connection: measured here, 20 keep-alive clients
 often all landed on one of two workers, which then did all the work (docs/benchmarks.md).
 All state is in the database, so any worker may answer any request; the parent process keeps the
-workers running (a worker that dies is started again) and stops them on SIGINT / SIGTERM.
+workers running (a worker that dies is started again) and stops them on SIGINT / SIGTERM; workers
+end by themselves when the parent dies in any other way (`die_with_parent`).
 """
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import multiprocessing
 import multiprocessing.connection
+import os
 import signal
 import socket
+import sys
 import threading
 import time
 
@@ -36,11 +40,38 @@ def reuse_port_socket(host: str, port: int) -> socket.socket:
     return sock
 
 
-def serve_one(host: str, port: int) -> None:
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def die_with_parent(parent: int) -> None:
+    """End this process when `parent` goes, however it goes (SIGKILL and OOM kills included): a
+    worker left behind would keep serving the old code, sharing its port (SO_REUSEPORT) with the
+    next server. Linux sends SIGTERM on the parent's death (uvicorn then shuts down cleanly);
+    elsewhere a thread watches for being adopted by another process."""
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+    else:
+        def watch() -> None:
+            while os.getppid() == parent:
+                time.sleep(1.0)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+        threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+
+
+def serve_one(host: str, port: int, parent: int) -> None:
     """One worker: the app from the environment's settings (TIDYSIM_*), on its own socket."""
+    die_with_parent(parent)
     import uvicorn
 
-    config = uvicorn.Config("server.main:create_app", factory=True, host=host, port=port, log_level="warning")
+    # A bounded graceful shutdown: in-flight requests finish, a stuck client cannot keep the
+    # worker (and its port) alive after its supervisor is gone.
+    config = uvicorn.Config("server.main:create_app", factory=True, host=host, port=port, log_level="warning",
+                            timeout_graceful_shutdown=10)  # fmt: skip
     uvicorn.Server(config).run(sockets=[reuse_port_socket(host, port)])
 
 
@@ -56,8 +87,10 @@ def serve_workers(host: str, port: int, count: int, stop: threading.Event | None
             signal.signal(signum, lambda *_: stop.set())
     started: dict[int, float] = {}
 
+    # The parent-death signal follows the thread that started a worker: start them all from this
+    # one, which lives as long as the workers should.
     def start() -> multiprocessing.process.BaseProcess:
-        process = _spawn.Process(target=serve_one, args=(host, port), name="tidysim-api")
+        process = _spawn.Process(target=serve_one, args=(host, port, os.getpid()), name="tidysim-api")
         process.start()
         started[process.pid] = time.monotonic()
         return process

@@ -1,6 +1,6 @@
 """`tidysim serve --workers 2` as a user runs it: two API processes on one port behind the 3D app,
 hand-offs issued by one process redeemed by whichever answers next, a killed worker replaced, and
-everything gone after SIGTERM."""
+everything gone after SIGTERM, and after a SIGKILL of the supervisor."""
 
 from __future__ import annotations
 
@@ -17,6 +17,14 @@ import pytest
 
 from server.config import REPO_ROOT, Settings
 from tests.reliability.harness import free_port, wait_until
+
+
+def alive(pid: int) -> bool:
+    """A process that runs (a zombie waiting for whoever adopted it to reap it has ended)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
 
 
 def api_workers(parent: int) -> list[int]:
@@ -77,3 +85,12 @@ def test_a_killed_worker_is_replaced_and_sigterm_stops_everything(served: Served
     served.proc.send_signal(signal.SIGTERM)
     assert served.proc.wait(30) == 0
     assert not Path(f"/proc/{survivor}").exists() and not Path(f"/proc/{replacement}").exists()
+
+
+def test_workers_exit_when_the_supervisor_is_sigkilled(served: Served) -> None:
+    workers = api_workers(served.proc.pid)
+    assert len(workers) == 2 and all(alive(pid) for pid in workers)
+    served.proc.kill()  # no handler runs: like an OOM kill or a crash
+    served.proc.wait(10)
+    wait_until(lambda: not any(alive(pid) for pid in workers), 30, "the orphaned workers to exit")
+    assert not served.healthy()  # nothing listens on the port any more
