@@ -24,7 +24,9 @@ from torch_geometric.nn import GATConv
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from model.neatnet import NeatNet, NeatNetConfig  # noqa: E402
-from model.train import Trainer, default_device, train_neatnet  # noqa: E402
+from model.checkpoint import default_device  # noqa: E402
+from model.train import TrainConfig, train  # noqa: E402
+from model.trainer import Trainer  # noqa: E402
 from sim_scenes.simulated import simulate_dataset  # noqa: E402
 
 SCENES = ["abstract_1", "abstract_2", "dining", "office"]
@@ -159,7 +161,7 @@ def check_same_loss(trainer: Trainer) -> float:
     return abs(float(fast.detach()) - float(slow.detach()))
 
 
-# --- the batched formulation (model.train) ---------------------------------------------------------
+# --- the batched formulation (model.trainer) -------------------------------------------------------
 
 
 def phase_profile(trainer: Trainer, epochs: int) -> dict[str, float]:
@@ -187,8 +189,8 @@ def phase_profile(trainer: Trainer, epochs: int) -> dict[str, float]:
 
 
 def capture_trainer(dataset, config: NeatNetConfig) -> Trainer:  # noqa: ANN001
-    """A Trainer set up exactly as train_neatnet sets it up (one epoch run)."""
-    import model.train as mt
+    """A Trainer set up exactly as model.train.train sets it up (one epoch run)."""
+    import model.trainer as mt
 
     captured: dict[str, Trainer] = {}
     original = mt.Trainer.run_epoch
@@ -199,7 +201,7 @@ def capture_trainer(dataset, config: NeatNetConfig) -> Trainer:  # noqa: ANN001
 
     mt.Trainer.run_epoch = spy
     try:
-        train_neatnet(dataset, config.replace(epochs=1), seed=0, threads=1)
+        train(dataset, TrainConfig(config.replace(epochs=1), seed=0, threads=1))
     finally:
         mt.Trainer.run_epoch = original
     return captured["trainer"]
@@ -216,10 +218,10 @@ def main() -> int:
     device = default_device()
     load_before = load()
     dataset, _ = simulate_dataset("bench", SCENES, 75, seed=0)
-    config = NeatNetConfig.preset("real", epochs=args.epochs)  # mixed kinds: train_neatnet's preset is "real"
+    config = NeatNetConfig.preset("real", epochs=args.epochs)  # mixed kinds: training's preset is "real"
 
     cpu = time.process_time()
-    result = train_neatnet(dataset, config, seed=0, threads=1, device=device)
+    result = train(dataset, TrainConfig(config, seed=0, threads=1, device=str(device)))
     cpu_s = time.process_time() - cpu
     per_step, cpu_per_step = result.seconds / result.steps, cpu_s / result.steps
     load_mid = load()
@@ -234,7 +236,7 @@ def main() -> int:
 
     threads = {}
     for n in (1, 2):
-        r = train_neatnet(dataset, config.replace(epochs=args.thread_epochs), seed=0, threads=n, device=device)
+        r = train(dataset, TrainConfig(config.replace(epochs=args.thread_epochs), seed=0, threads=n, device=str(device)))
         threads[n] = r.seconds / r.steps
     load_after = load()
 
@@ -250,7 +252,7 @@ def main() -> int:
         "",
         "| formulation | epochs timed | wall time (CPU time) | per optimisation step, wall (CPU) | full protocol, 2000 epochs |",
         "|---|---|---|---|---|",
-        f"| batched supergraph (model.train) | {args.epochs} | {result.seconds:.1f} s ({cpu_s:.1f} s) | "
+        f"| batched supergraph (model.trainer) | {args.epochs} | {result.seconds:.1f} s ({cpu_s:.1f} s) | "
         f"{per_step * 1000:.2f} ms ({cpu_per_step * 1000:.2f} ms) | "
         f"**{result.seconds * 2000 / max(args.epochs, 1):.1f} s**{'' if args.epochs == 2000 else ' (extrapolated)'} |",
         f"| naive: a pass per scene, loop over users | {args.naive_epochs} | {naive_s:.1f} s ({naive_cpu_s:.1f} s) | "
@@ -268,7 +270,7 @@ def main() -> int:
         + f" (sum {sum(phases.values()):.3f}).",
         f"Threads: {threads[1] * 1000:.2f} ms per step with 1 CPU thread, {threads[2] * 1000:.2f} ms with 2 "
         f"({args.thread_epochs}-epoch runs): the graphs are too small for intra-op parallelism to pay, so training "
-        "uses 1 thread (`train_neatnet(threads=1)`, `tidysim train --threads`).",
+        "uses 1 thread (`TrainConfig(threads=1)`, `tidysim train --threads`).",
     ]
     text = "\n".join(body)
     print(text)

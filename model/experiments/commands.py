@@ -8,7 +8,7 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
-from model.commands import load_dataset, parse_config_settings
+from server.train_commands import load_dataset, parse_config_settings
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -32,7 +32,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from model.data import Pose
+from model.data import Pose, Target
 from sim_scenes.dataset import Dataset
 from sim_scenes.schema import Mesh, Scene, SceneObject, Surface, slugify
 
@@ -65,23 +65,6 @@ class UserExamples:
     def only(self, scene_ids: Iterable[str]) -> UserExamples:
         keep = set(scene_ids)
         return UserExamples(self.user_id, {s: dict(a) for s, a in self.arrangements.items() if s in keep})
-
-
-@dataclass
-class Target:
-    """What to place: these objects of this scene."""
-
-    scene: Scene
-    object_ids: list[str]
-
-    def __post_init__(self) -> None:
-        known = set(self.scene.object_ids)
-        unknown = [o for o in self.object_ids if o not in known]
-        if unknown:
-            raise ValueError(f"scene {self.scene.id!r} has no objects {unknown}")
-
-    def objects(self) -> list[SceneObject]:
-        return [self.scene.object(o) for o in self.object_ids]
 
 
 def target_from_names(

@@ -9,7 +9,6 @@ Words outside the vocabulary raise model.embeddings.OutOfVocabularyError, never 
 from __future__ import annotations
 
 from collections.abc import Callable
-from functools import lru_cache
 
 import numpy as np
 
@@ -18,17 +17,13 @@ from sim_scenes.schema import Scene, semantic_features
 WordVectors = Callable[[list[str]], np.ndarray]  # object names -> (n, d) array
 
 
-@lru_cache(maxsize=1)
 def default_word_vectors() -> WordVectors:
-    """The configured word embeddings (`Settings.embeddings`, default GloVe 6B 50-d) through
-    NeatNet's `model.embeddings`, so baselines and NeatNet see the same vectors."""
+    """The configured word embeddings (`model.embeddings.configure`, default GloVe 6B 50-d)
+    through NeatNet's `model.embeddings`, so baselines and NeatNet see the same vectors."""
     from model.embeddings import embed_names
-    from server.config import get_settings
-
-    source = get_settings().embeddings
 
     def phrase_vectors(names: list[str]) -> np.ndarray:
-        table = embed_names([(n, None) for n in names], source=source)
+        table = embed_names([(n, None) for n in names])
         return np.stack([table[n] for n in names]).astype(float)
 
     return phrase_vectors

@@ -1,7 +1,7 @@
 """NeatNet and its ablation NeatNet-No-Prefs behind the Method interface: thin wrappers over
-helper-2's `model.train` API (docs/model.md). torch is imported only when used.
+`model.train` and `model.checkpoint` (docs/model.md). torch is imported only when used.
 
-- fit: `train_neatnet` on the TrainingData's dataset, restricted to its scenes and training users;
+- fit: `model.train.train` on the TrainingData's dataset, restricted to its scenes and training users;
   the config is the paper's preset for the scenes' kind (node / scene masking when asked) plus
   `overrides` (any NeatNetConfig field, e.g. epochs, latent_dim).
 - predict: the user's example arrangements go through the encoder (objects absent from an example
@@ -33,10 +33,10 @@ def decoder_objects(target: Target) -> list[str]:
 
 def _same_training(out_dir: str | None, config: Any, scenes: list[str], train_ids: list[str], seed: int) -> Path | None:
     """The checkpoint in `out_dir` if it belongs to exactly this training (config, scenes, training
-    users, seed; train_neatnet itself checks the dataset hash), else None."""
+    users, seed; training itself checks the dataset hash), else None."""
     if out_dir is None:
         return None
-    from model.train import CHECKPOINT_NAME, TrainedNeatNet
+    from model.checkpoint import CHECKPOINT_NAME, TrainedNeatNet
 
     path = Path(out_dir) / CHECKPOINT_NAME
     if not path.exists():
@@ -71,7 +71,7 @@ class NeatNetMethod(Method):
         self.seed = seed
         self.out_dir = out_dir
         self.checkpoint = checkpoint
-        self.trained: Any = None  # model.train.TrainedNeatNet
+        self.trained: Any = None  # model.checkpoint.TrainedNeatNet
         self.history: list[dict[str, Any]] = []
         self.retries: list[dict[str, Any]] = []  # diverged trainings, retried with half the learning rate
         self.scenes: dict[str, Scene] = {}
@@ -97,7 +97,8 @@ class NeatNetMethod(Method):
         """Train (or, with `out_dir`, pick up this very training's checkpoint: a finished run is
         reused, an interrupted one resumed). If the loss diverges (NaN), retry with the learning
         rate halved, up to `MAX_RETRIES` times; every retry is recorded in `self.retries`."""
-        from model.train import train_neatnet
+        from model.train import TrainConfig
+        from model.train import train as run_training  # (`train` is the argument here)
 
         if train.dataset is None:
             raise ValueError("NeatNet trains from TrainingData.dataset (the dataset format)")
@@ -110,11 +111,12 @@ class NeatNetMethod(Method):
         for attempt in range(self.MAX_RETRIES + 1):
             config = self.build_config(kind)
             try:
-                result = train_neatnet(
-                    train.dataset, config, scenes=list(train.scenes), train_ids=train_ids, seed=self.seed,
-                    out_dir=out_dir, progress=False,
+                run = TrainConfig(
+                    neatnet=config, scenes=list(train.scenes), train_ids=train_ids, seed=self.seed,
+                    out_dir=Path(out_dir) if out_dir else None,
                     resume=_same_training(out_dir, config, list(train.scenes), train_ids, self.seed),
                 )
+                result = run_training(train.dataset, run)
                 break
             except FloatingPointError as exc:
                 if attempt == self.MAX_RETRIES:
@@ -132,14 +134,13 @@ class NeatNetMethod(Method):
         self.history = other.history
 
     def _load_checkpoint(self, path: str) -> None:
-        from model.train import TrainedNeatNet
+        from model.checkpoint import TrainedNeatNet
 
         self.trained = TrainedNeatNet.from_checkpoint(Path(path))
         self.checkpoint = str(path)
 
     def _request(self, examples: UserExamples, target: Target) -> tuple[list[Any], list[Any]]:
         from model.data import Example, PlacedPose
-        from model.data import Target as NeatNetTarget
 
         scenes = {**self.scenes, target.scene.id: target.scene}
         encoded = []
@@ -150,13 +151,13 @@ class NeatNetMethod(Method):
             encoded.append(Example(scenes[scene_id], placements))
         if not encoded and not self.zero_u:
             raise NotApplicable(f"user {examples.user_id} has no example scene NeatNet knows")
-        return encoded, [NeatNetTarget(target.scene, decoder_objects(target))]
+        return encoded, [Target(target.scene, decoder_objects(target))]
 
     def predict(self, examples: UserExamples, target: Target) -> dict[str, Pose]:
         return self.predict_many([(examples, target)])[0]
 
     def predict_many(self, requests: list[tuple[UserExamples, Target]]) -> list[dict[str, Pose]]:
-        from model.train import predict_positions_batch
+        from model.checkpoint import predict_positions_batch
 
         if self.trained is None:
             raise RuntimeError("NeatNet is not fitted")

@@ -66,7 +66,7 @@ def test_glove_vectors_relate_similar_objects():
 
 def test_training_stops_before_the_first_epoch_on_an_unknown_name():
     from model.neatnet import NeatNetConfig
-    from model.train import train_neatnet
+    from model.train import TrainConfig, train
     from sim_scenes.catalog import get_scene
     from sim_scenes.simulated import simulate_dataset
 
@@ -75,4 +75,4 @@ def test_training_stops_before_the_first_epoch_on_an_unknown_name():
                                                     for o in dining.objects]})
     dataset, _ = simulate_dataset("oov", ["dining"], 4, seed=0, scenes={"dining": renamed})
     with pytest.raises(OutOfVocabularyError, match="flibbertigibbet.*dining/salt"):
-        train_neatnet(dataset, NeatNetConfig.preset("real", epochs=1))
+        train(dataset, TrainConfig(NeatNetConfig.preset("real", epochs=1)))

@@ -121,7 +121,7 @@ def test_batching_users_equals_one_user_at_a_time():
 
 def test_no_prefs_decodes_without_any_example_scene():
     from model.data import Target
-    from model.train import TrainedNeatNet, WordVectorStore, predict_positions
+    from model.checkpoint import TrainedNeatNet, WordVectorStore, predict_positions
     from model.data import Normaliser
     from sim_scenes.catalog import get_scene
 
@@ -174,7 +174,7 @@ def test_loss_is_paper_objective_per_coordinate():
 def test_training_batches_equal_prepare():
     """The trainer's epoch-wide batch builder gives exactly what `prepare` gives for the same
     users' scene graphs."""
-    from model.train import Trainer
+    from model.trainer import Trainer
     from tests.model.conftest import make_toy_dataset
 
     trainer = toy_trainer(make_toy_dataset(n_users=6))
@@ -202,13 +202,15 @@ def test_training_batches_equal_prepare():
 
 def toy_trainer(dataset, **config):
     from model.data import Normaliser, ObjectIndex, build_training_tensors, training_positions
-    from model.train import Trainer, WordVectorStore, _dataset_objects
+    from model.checkpoint import WordVectorStore
+    from model.train import dataset_objects
+    from model.trainer import Trainer
 
     scenes = [dataset.scene("abstract_1")]
     cfg = NeatNetConfig.preset("abstract", **config)
     ids = [p.id for p in dataset.participants]
     norm = Normaliser.fit(training_positions(dataset, ids, ["abstract_1"]))
-    index = ObjectIndex.build(_dataset_objects(scenes), WordVectorStore("unused"), cfg.word_dim, cfg.feature_dim)
+    index = ObjectIndex.build(dataset_objects(scenes), WordVectorStore("unused"), cfg.word_dim, cfg.feature_dim)
     data = build_training_tensors(dataset, ids, ["abstract_1"], norm, index, cfg.position_size, cfg.noise_for_scene)
     torch.manual_seed(0)
     return Trainer(data, index.table(), cfg, torch.device("cpu"))

@@ -11,10 +11,9 @@ import torch
 
 from model.data import Target
 from model.neatnet import NeatNetConfig
-from model.train import (
-    CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet, heldout_summary, position_errors, predict_positions, train_neatnet,
-    user_examples,
-)
+from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet, predict_positions
+from model.evaluation import heldout_summary, participant_examples, position_errors
+from model.train import TrainConfig, train
 from server.cli import main
 from sim_scenes.dataset import save
 from sim_scenes.simulated import save_truth, simulate_dataset
@@ -48,17 +47,17 @@ def handedness_mean_error_cm(dataset, truth, train_ids, test_ids) -> float:  # n
     hand = {pid: truth.profiles[ext].handedness for pid, ext in truth.by_participant_id().items()}
     sums: dict[tuple[str, str], list[np.ndarray]] = {}
     for pid in train_ids:
-        for ex in user_examples(dataset, pid, ["dining"]):
+        for ex in participant_examples(dataset, pid, ["dining"]):
             for p in ex.placements:
                 sums.setdefault((hand[pid], p.object), []).append(np.array([p.x, p.y]))
     errors = [np.linalg.norm(np.mean(sums[(hand[pid], p.object)], axis=0) - [p.x, p.y])
-              for pid in test_ids for ex in user_examples(dataset, pid, ["dining"]) for p in ex.placements]
+              for pid in test_ids for ex in participant_examples(dataset, pid, ["dining"]) for p in ex.placements]
     return 100 * float(np.mean(errors))
 
 
 def test_short_training_predicts_heldout_users_better_than_mean_position(dining40):
     dataset, truth = dining40
-    result = train_neatnet(dataset, NeatNetConfig.preset("real", epochs=300), seed=0)
+    result = train(dataset, TrainConfig(NeatNetConfig.preset("real", epochs=300), seed=0))
     summary = heldout_summary(result.model, dataset)
     assert summary["test_users"] == 8 and len(result.split.train) == 32
     # measured: NeatNet 3.9 cm, Mean-Position 11.5 cm, NeatNet with u = 0 12.8 cm, the
@@ -69,16 +68,16 @@ def test_short_training_predicts_heldout_users_better_than_mean_position(dining4
     assert summary["neatnet_cm"] < 0.75 * handedness_mean_error_cm(dataset, truth, result.split.train, result.split.test)
     # different users get different arrangements (last session's model gave near-identical ones)
     scene = dataset.scene("dining")
-    spoons = [predict_positions(result.model, user_examples(dataset, pid, ["dining"]), [Target(scene)])[0]["spoon"].x
+    spoons = [predict_positions(result.model, participant_examples(dataset, pid, ["dining"]), [Target(scene)])[0]["spoon"].x
               for pid in result.split.test]
     assert max(spoons) - min(spoons) > 0.05  # metres
 
 
 def test_same_seed_same_result_and_another_seed_differs(tiny):
     config = NeatNetConfig.preset("abstract", epochs=3)
-    a = train_neatnet(tiny, config, seed=1)
-    b = train_neatnet(tiny, config, seed=1)
-    c = train_neatnet(tiny, config, seed=2)
+    a = train(tiny, TrainConfig(config, seed=1))
+    b = train(tiny, TrainConfig(config, seed=1))
+    c = train(tiny, TrainConfig(config, seed=2))
     assert_same_weights(weights(a.model), weights(b.model))
     assert a.history == b.history
     assert weights(a.model)["extractor.0.weight"].ne(weights(c.model)["extractor.0.weight"]).any()
@@ -87,10 +86,10 @@ def test_same_seed_same_result_and_another_seed_differs(tiny):
 def test_resume_continues_exactly_as_an_uninterrupted_run(tiny, tmp_path):
     # masking on, so every random stream (permutation, noise, masks, reparametrisation) is exercised
     config = NeatNetConfig.preset("abstract", epochs=6, node_masking=True, scene_masking=True)
-    straight = train_neatnet(tiny, config, seed=3, out_dir=tmp_path / "straight")
-    half = train_neatnet(tiny, config, seed=3, out_dir=tmp_path / "resumed", epochs=3)
+    straight = train(tiny, TrainConfig(config, seed=3, out_dir=tmp_path / "straight"))
+    half = train(tiny, TrainConfig(config, seed=3, out_dir=tmp_path / "resumed", epochs=3))
     assert half.model.meta["epoch"] == 3
-    resumed = train_neatnet(tiny, resume=half.checkpoint, out_dir=tmp_path / "resumed", epochs=6)
+    resumed = train(tiny, TrainConfig(resume=half.checkpoint, out_dir=tmp_path / "resumed", epochs=6))
     assert_same_weights(weights(straight.model), weights(resumed.model))
     assert resumed.history == straight.history
     rows = [json.loads(line) for line in (tmp_path / "resumed" / METRICS_NAME).read_text().splitlines()]
@@ -99,14 +98,14 @@ def test_resume_continues_exactly_as_an_uninterrupted_run(tiny, tmp_path):
 
 
 def test_resume_refuses_another_dataset(tiny, tmp_path):
-    first = train_neatnet(tiny, NeatNetConfig.preset("abstract", epochs=1), out_dir=tmp_path)
+    first = train(tiny, TrainConfig(NeatNetConfig.preset("abstract", epochs=1), out_dir=tmp_path))
     other = simulate_dataset("tiny", ["abstract_1"], 10, seed=5)[0]
     with pytest.raises(ValueError, match="another dataset"):
-        train_neatnet(other, resume=first.checkpoint, epochs=2)
+        train(other, TrainConfig(resume=first.checkpoint, epochs=2))
 
 
 def test_checkpoint_is_self_describing_and_loads_weights_only(tiny, tmp_path):
-    result = train_neatnet(tiny, NeatNetConfig.preset("abstract", epochs=2, latent_dim=3), seed=7, out_dir=tmp_path)
+    result = train(tiny, TrainConfig(NeatNetConfig.preset("abstract", epochs=2, latent_dim=3), seed=7, out_dir=tmp_path))
     payload = torch.load(tmp_path / CHECKPOINT_NAME, weights_only=True)
     assert payload["format"] == "tidysim-neatnet"
     assert payload["config"]["latent_dim"] == 3 and payload["config"]["epochs"] == 2
@@ -179,7 +178,7 @@ def test_cli_train_from_the_database(tmp_path, monkeypatch, capsys):
 
 
 def test_separation_figures_on_hand_made_points():
-    from model.commands import separation
+    from model.user_space import separation
 
     apart = np.array([[0.0, 0.0], [0.1, 0.0], [0.0, 0.1], [5.0, 5.0], [5.1, 5.0], [5.0, 5.1]])
     split = separation(apart, ["a", "a", "a", "b", "b", "b"])

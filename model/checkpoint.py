@@ -1,0 +1,205 @@
+"""A trained NeatNet: self-describing checkpoints and inference from example arrangements.
+
+    trained = TrainedNeatNet.from_checkpoint("runs/dining/checkpoint.pt")
+    poses = predict_positions(trained, [Example(scene, placements)], [Target(scene)])
+
+Checkpoints are `torch.save`d plain dicts of tensors / numbers / strings and are read with
+`torch.load(weights_only=True)` only. They hold the config, weights, optimiser / scheduler / RNG
+state (so training resumes bit-identically), the normalisation, the embedding source and the word
+vector of every real object of the trained scenes (inference needs no embedding file for them),
+the dataset hash, the participant split, the scenes and the code version.
+"""
+
+from __future__ import annotations
+
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from model.data import Example, Normaliser, ObjectIndex, Pose, SceneInstance, Split, Target, known_instance, object_key, pack_scenes
+from model.neatnet import NeatNet, NeatNetConfig, SceneGraphs, yaw_from_output
+
+CHECKPOINT_FORMAT = "tidysim-neatnet"
+CHECKPOINT_VERSION = 1
+CHECKPOINT_NAME = "checkpoint.pt"
+METRICS_NAME = "metrics.jsonl"
+
+
+def default_device() -> torch.device:
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def code_version() -> str:
+    """git commit of the code (with '+dirty' when model/ has local changes), else the package version."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "model"], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+        return commit + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            return "tidysim " + version("tidysim")
+        except PackageNotFoundError:
+            return "unknown"
+
+
+class WordVectorStore:
+    """Word vectors by object name: those stored with the model first, then the configured source."""
+
+    def __init__(self, source: str, vectors: dict[str, np.ndarray] | None = None):
+        self.source = source
+        self.vectors: dict[str, np.ndarray] = dict(vectors or {})
+
+    def __call__(self, names: Sequence[tuple[str, str]]) -> dict[str, np.ndarray]:
+        missing = [(n, ref) for n, ref in names if n not in self.vectors]
+        if missing:
+            from model.embeddings import embed_names
+
+            self.vectors.update(embed_names(missing, self.source))
+        return {n: self.vectors[n] for n, _ in names}
+
+    def dim(self) -> int | None:
+        return next((len(v) for v in self.vectors.values()), None)
+
+    def to_dict(self) -> dict:
+        names = sorted(self.vectors)
+        tensor = torch.tensor(np.stack([self.vectors[n] for n in names]) if names else np.zeros((0, 0)), dtype=torch.float32)
+        return {"source": self.source, "names": names, "vectors": tensor}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> WordVectorStore:
+        return cls(d["source"], {n: d["vectors"][i].numpy() for i, n in enumerate(d["names"])})
+
+
+@dataclass
+class TrainedNeatNet:
+    """A trained network plus everything needed to use it on scenes and names."""
+
+    model: NeatNet
+    normaliser: Normaliser
+    words: WordVectorStore
+    meta: dict[str, Any] = field(default_factory=dict)  # dataset_hash, study, scenes, split, code_version, epoch
+
+    @property
+    def config(self) -> NeatNetConfig:
+        return self.model.config
+
+    @property
+    def split(self) -> Split | None:
+        return Split.from_dict(self.meta["split"]) if "split" in self.meta else None
+
+    def save(self, path: str | Path, training_state: dict | None = None) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload = {
+            "format": CHECKPOINT_FORMAT,
+            "version": CHECKPOINT_VERSION,
+            "config": self.config.to_dict(),
+            "model": {k: v.detach().cpu().clone() for k, v in self.model.state_dict().items()},  # clone: weights may be views of one flat tensor
+            "normaliser": self.normaliser.to_dict(),
+            "embeddings": self.words.to_dict(),
+            "meta": self.meta,
+            "training": training_state or {},
+        }
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        torch.save(payload, tmp)
+        tmp.replace(path)  # atomic: a crash never leaves a half-written checkpoint
+        return path
+
+    @staticmethod
+    def read_checkpoint(path: str | Path) -> dict:
+        payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+        if payload.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"{path}: not a NeatNet checkpoint (format {payload.get('format')!r})")
+        if payload.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"{path}: checkpoint version {payload.get('version')} unsupported (expected {CHECKPOINT_VERSION})")
+        return payload
+
+    @classmethod
+    def from_payload(cls, payload: dict, device: torch.device | str | None = None) -> TrainedNeatNet:
+        model = NeatNet(NeatNetConfig.from_dict(payload["config"]))
+        model.load_state_dict(payload["model"])
+        model.to(device or default_device()).eval()
+        return cls(model, Normaliser.from_dict(payload["normaliser"]), WordVectorStore.from_dict(payload["embeddings"]), payload["meta"])
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: torch.device | str | None = None) -> TrainedNeatNet:
+        return cls.from_payload(cls.read_checkpoint(path), device)
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.model.parameters()).device
+
+    def user_vector(self, examples: Sequence[Example]) -> np.ndarray:
+        """Posterior mean u [latent_dim] of one user from their example arrangements."""
+        return self.user_vectors([examples])[0]
+
+    def user_vectors(self, users: Sequence[Sequence[Example]]) -> np.ndarray:
+        """[U, latent_dim] posterior means, one forward pass for all users."""
+        index, encoder, _ = self._pack([(ex, []) for ex in users])
+        if self.model.training:  # (eval() walks every module: a measurable cost per served batch)
+            self.model.eval()
+        with torch.no_grad():
+            mu, _ = self.model.user_vectors(index.table(self.device), encoder.to(self.device))
+        return mu.cpu().numpy()
+
+    def _pack(self, queries: Sequence[tuple[Sequence[Example], Sequence[Target]]]) -> tuple[ObjectIndex, SceneGraphs, SceneGraphs]:
+        c = self.config
+        example_scenes = {ex.scene.id: ex.scene for examples, _ in queries for ex in examples}
+        targets = [(u, t, t.objects()) for u, (_, ts) in enumerate(queries) for t in ts]
+        objects = [(scene, o) for scene in example_scenes.values() for o in scene.objects]
+        objects += [(t.scene, o) for _, t, objs in targets for o in objs]
+        index = ObjectIndex.build(objects, self.words, c.word_dim, c.feature_dim)
+        enc = [known_instance(u, ex.scene, ex.placements, index, self.normaliser, c.position_size)
+               for u, (examples, _) in enumerate(queries) for ex in examples]  # fmt: skip
+        dec = [SceneInstance(u, [index.rows[object_key(t.scene, o)] for o in objs],
+                             np.zeros((len(objs), c.position_size), np.float32), np.zeros(len(objs), bool))
+               for u, t, objs in targets]  # fmt: skip
+        n = len(queries)
+        return index, pack_scenes(enc, n, c.position_size), pack_scenes(dec, n, c.position_size)
+
+    def predict_batch(
+        self, queries: Sequence[tuple[Sequence[Example], Sequence[Target]]], *, zero_u: bool = False
+    ) -> list[list[dict[str, Pose]]]:
+        for u, (examples, _) in enumerate(queries):
+            if not zero_u and not any(any(p.placed for p in ex.placements) for ex in examples):
+                raise ValueError(f"query {u}: no placed object in the examples; NeatNet needs at least one (or zero_u=True)")
+        index, encoder, decoder = self._pack(queries)
+        table, encoder, decoder = index.table(self.device), encoder.to(self.device), decoder.to(self.device)
+        if self.model.training:  # (eval() walks every module: a measurable cost per served batch)
+            self.model.eval()
+        with torch.no_grad():
+            mu, _ = self.model.user_vectors(table, encoder)  # [U, L]
+            u = torch.zeros_like(mu) if zero_u else mu
+            s = self.model.node_semantics(table, decoder.node_object)
+            pred = self.model.decode(s, decoder.present, u[decoder.scene_user]).cpu().numpy()  # [T, N, P]
+        yaw = yaw_from_output(torch.from_numpy(pred)).numpy() if self.config.predict_yaw else np.zeros(pred.shape[:2])
+        out: list[list[dict[str, Pose]]] = []
+        k = 0
+        for _, targets in queries:
+            per_user = []
+            for t in targets:
+                objs = t.objects()
+                xy = self.normaliser.denormalise(t.scene.id, pred[k, : len(objs), :2])
+                per_user.append({o.id: Pose(float(xy[i, 0]), float(xy[i, 1]), float(yaw[k, i])) for i, o in enumerate(objs)})
+                k += 1
+            out.append(per_user)
+        return out
+
+
+def predict_positions(trained: TrainedNeatNet, examples: Sequence[Example], targets: Sequence[Target], *, zero_u: bool = False) -> list[dict[str, Pose]]:
+    """One user's example arrangements -> one {object id: Pose} per target (see docs/model.md)."""
+    return trained.predict_batch([(examples, targets)], zero_u=zero_u)[0]
+
+
+def predict_positions_batch(
+    trained: TrainedNeatNet, queries: Sequence[tuple[Sequence[Example], Sequence[Target]]], *, zero_u: bool = False
+) -> list[list[dict[str, Pose]]]:
+    """Several users at once (one forward pass); same result as one at a time."""
+    return trained.predict_batch(queries, zero_u=zero_u)

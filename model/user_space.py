@@ -1,0 +1,117 @@
+"""NeatNet's user space: every participant's posterior preference vector u, how well the
+simulated truth factors separate in it, and the figure (`tidysim train --plot-latent`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from model.checkpoint import TrainedNeatNet
+    from sim_scenes.dataset import Dataset
+    from sim_scenes.simulated import Truth
+
+
+
+def separation(points: np.ndarray, labels: list[str]) -> dict[str, float]:
+    """How well a truth factor separates in the user space: leave-one-out accuracy of a linear
+    classifier (logistic regression) and of 5-nearest-neighbours (separate clusters that no
+    single line divides), the majority-class rate for reference, and the silhouette score of the
+    truth labels (1 = tight separate clusters, 0 = overlapping)."""
+    import numpy as np
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.metrics import silhouette_score
+    from sklearn.model_selection import LeaveOneOut, cross_val_score
+    from sklearn.neighbors import KNeighborsClassifier
+
+    y = np.asarray(labels)
+    values, counts = np.unique(y, return_counts=True)
+    result = {"n": len(y), "majority": float(counts.max() / len(y)), "counts": dict(zip(values.tolist(), counts.tolist()))}
+    if len(values) < 2 or counts.min() < 2:
+        return {**result, "accuracy": float("nan"), "knn_accuracy": float("nan"), "silhouette": float("nan")}
+    accuracy = cross_val_score(LogisticRegression(C=100.0), points, y, cv=LeaveOneOut()).mean()
+    k = max(1, min(5, int(counts.min()) - 1))  # a left-out point of a small class must still be able to win the vote
+    knn = cross_val_score(KNeighborsClassifier(n_neighbors=k), points, y, cv=LeaveOneOut()).mean()
+    return {**result, "accuracy": float(accuracy), "knn_accuracy": float(knn), "silhouette": float(silhouette_score(points, y))}
+
+
+def user_space(trained: TrainedNeatNet, dataset: Dataset) -> tuple[list[str], np.ndarray]:
+    """Every eligible participant's posterior mean u from all their trained scenes: (ids, [U, L])."""
+    from model.evaluation import participant_examples
+
+    split = trained.split
+    ids = sorted(split.train + split.test)
+    scene_ids = trained.meta["scenes"]
+    return ids, trained.user_vectors([participant_examples(dataset, pid, scene_ids) for pid in ids])
+
+
+# the simulated preference factors each kind of scene shows (docs/simulated-participants.md);
+# the first is the one the paper's user-space figure shows
+TRUTH_FACTORS = {"real": ("handedness", "spacing"), "abstract": ("grouping", "line_axis", "size_order", "group_flip")}
+
+
+def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Truth | None) -> dict[str, Any]:
+    """Scatter of the user space (first two principal axes when latent_dim > 2), one panel per
+    truth factor that the scenes show and that varies in the study, coloured by that factor
+    (training users as dots, test users as crosses); one uncoloured panel without a truth.
+    Returns the separation of each factor (see `separation`)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    ids, u = user_space(trained, dataset)
+    points, axes_label = u, ("u[0]", "u[1]")
+    if u.shape[1] > 2:
+        centred = u - u.mean(axis=0)
+        _, _, vt = np.linalg.svd(centred, full_matrices=False)
+        points, axes_label = centred @ vt[:2].T, ("principal axis 1", "principal axis 2")
+    elif u.shape[1] == 1:
+        points = np.column_stack([u[:, 0], np.zeros(len(u))])
+    kinds = {dataset.scene(s).kind for s in trained.meta["scenes"]}
+    profiles = {}
+    if truth is not None:
+        external = truth.by_participant_id()
+        profiles = {pid: truth.profiles[external[pid]] for pid in ids if pid in external and external[pid] in truth.profiles}
+    varying = [f for kind in ("real", "abstract") if kind in kinds for f in TRUTH_FACTORS[kind]
+               if len({str(getattr(p, f)) for p in profiles.values()}) > 1]
+    test = set(trained.split.test)
+    panels = varying or ["users"]
+    columns = min(len(panels), 3)
+    rows = -(-len(panels) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(5.2 * columns, 4.6 * rows), squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    result: dict[str, Any] = {"latent_dim": int(u.shape[1]), "users": len(ids), "separation": {}}
+    for ax, factor in zip(axes.flat, panels):
+        if factor == "users":
+            labels = ["test" if pid in test else "train" for pid in ids]
+        else:
+            labels = [str(getattr(profiles[pid], factor)) if pid in profiles else "unknown" for pid in ids]
+            known = [i for i, label in enumerate(labels) if label != "unknown"]
+            result["separation"][factor] = separation(u[known], [labels[i] for i in known])
+        for j, value in enumerate(sorted(set(labels))):
+            colour = f"C{j}"
+            for is_test, marker in ((False, "o"), (True, "x")):
+                sel = [i for i, pid in enumerate(ids) if labels[i] == value and (pid in test) == is_test]
+                if sel:
+                    ax.scatter(points[sel, 0], points[sel, 1], c=colour, marker=marker, s=28, alpha=0.85,
+                               label=f"{value} ({'test' if is_test else 'train'}, {len(sel)})")
+        title = factor if factor == "users" else f"{factor} (simulated truth)"
+        if factor in result["separation"]:
+            sep = result["separation"][factor]
+            title += f"\naccuracy linear {sep['accuracy']:.2f}, 5-NN {sep['knn_accuracy']:.2f}, silhouette {sep['silhouette']:.2f}"
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel(axes_label[0])
+        ax.set_ylabel(axes_label[1])
+        ax.legend(fontsize=7, loc="best")
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"NeatNet user space: {dataset.study.name}, scenes {', '.join(trained.meta['scenes'])}", fontsize=10)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return result

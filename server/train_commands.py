@@ -1,0 +1,205 @@
+"""`tidysim train`: train NeatNet on a study (database) or a dataset file.
+
+    tidysim train --study sim75 --scenes dining office --epochs 2000
+    tidysim train --data results/sim75.json --latent-dim 2 --plot-latent
+    tidysim train --data results/sim75.json --resume results/runs/neatnet-sim75-seed0/checkpoint.pt --epochs 4000
+
+Writes <out>/checkpoint.pt (self-describing, see docs/model.md), <out>/metrics.jsonl (one row per
+epoch) and <out>/summary.json (held-out test users' error next to Mean-Position; the latent-space
+separation with --plot-latent). The run's options are generated from `model.train.TrainConfig`
+(and the NeatNetConfig fields in NEATNET_OPTIONS); torch is imported only when the command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from server.cli import CliError
+from server.options import add_options, config_from_args, given
+
+if TYPE_CHECKING:
+    from sim_scenes.dataset import Dataset
+
+# NeatNetConfig fields with an option of their own (the others: --set FIELD=VALUE)
+NEATNET_OPTIONS = {
+    "lr": "initial learning rate (default: 0.10 abstract, 0.08 real, 0.12 node masking)",
+    "latent_dim": "user vector size (default 2)",
+    "beta": "KL weight (default: 0.08 abstract, 0.01 real)",
+    "batch_users": "users per batch (default 4; 6 with node masking)",
+}
+
+
+def add_dataset_options(p: argparse.ArgumentParser) -> None:
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--study", help="study name in the database (exported with server.datasets.export_study)")
+    source.add_argument("--data", help="dataset file (tidysim export format)")
+    p.add_argument("--truth", help="ground-truth sidecar of a simulated study (default, if present: <data>.truth.json for "
+                   "--data, <data_dir>/truth/<study>.json for --study)")
+    p.add_argument("--database-url", help="override TIDYSIM_DATABASE_URL for --study")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from model.neatnet import NeatNetConfig
+    from model.train import TrainConfig
+
+    p = subparsers.add_parser(
+        "train",
+        help="train NeatNet on a study or a dataset file (checkpoint, metrics.jsonl, latent plot)",
+        description="Seeded participant split (paper: 67 train / 8 test), the paper's settings per scene kind "
+        "(SGD momentum 0.9, ReduceLROnPlateau 0.5/100/80, 2000 epochs, batch 4 users) unless overridden.",
+    )
+    add_dataset_options(p)
+    add_options(p, TrainConfig)
+    add_options(p, NeatNetConfig, helps=NEATNET_OPTIONS)
+    p.add_argument("--node-masking", action="store_true", help="the paper's new-object preset (node masking 0.1, lr 0.12, batch 6)")
+    p.add_argument("--scene-masking", action="store_true", help="the paper's new-scene preset (scene masking 0.2)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="any other NeatNetConfig field, e.g. --set position_noise='{\"dining\": 0.03}' (JSON values)")
+    p.add_argument("--plot-latent", nargs="?", const="", metavar="PNG",
+                   help="plot the user space coloured by the simulated truth (default <out>/latent.png)")
+    p.set_defaults(func=cmd_train)
+
+
+# --- inputs -------------------------------------------------------------------------------------
+
+
+def load_dataset(args: argparse.Namespace) -> Dataset:
+    if args.data:
+        from pydantic import ValidationError
+
+        from sim_scenes.dataset import load
+
+        try:
+            return load(args.data)
+        except FileNotFoundError:
+            raise CliError(f"{args.data}: no such file") from None
+        except (ValidationError, ValueError) as exc:
+            raise CliError(f"{args.data}: not a valid TidySim dataset:\n{exc}") from None
+    from server import datasets, db
+    from server.config import get_settings
+
+    settings = get_settings()
+    if args.database_url:
+        settings = settings.model_copy(update={"database_url": args.database_url})
+    db.ensure_schema(settings)
+    with db.session_scope(settings) as session:
+        return datasets.export_study(session, args.study)
+
+
+def truth_path(args: argparse.Namespace) -> Path | None:
+    """--truth, else the sidecar `tidysim simulate` wrote for this dataset or study, if present."""
+    if args.truth:
+        return Path(args.truth)
+    if args.data:
+        data = Path(args.data)
+        guess = data.with_name(data.stem + ".truth.json")  # where `tidysim simulate --export` puts it
+    else:
+        from server.config import get_settings
+
+        guess = Path(get_settings().data_dir) / "truth" / f"{args.study}.json"
+    return guess if guess.exists() else None
+
+
+def scene_list(values: list[str] | None) -> list[str] | None:
+    if not values:
+        return None
+    return [s for v in values for s in v.split(",") if s]
+
+
+def parse_config_settings(settings: list[str], option: str) -> dict[str, Any]:
+    """["latent_dim=4", "lr=0.05"] -> {"latent_dim": 4, "lr": 0.05}, checked against NeatNetConfig;
+    a VALUE that is not JSON is a plain string (e.g. kl_reduction=per_user)."""
+    from model.neatnet import NeatNetConfig
+
+    known = {f.name for f in dataclasses.fields(NeatNetConfig)}
+    overrides: dict[str, Any] = {}
+    for setting in settings:
+        name, sep, text = setting.partition("=")
+        if not sep or name not in known:
+            raise ValueError(f"{option} {setting!r}: expected FIELD=VALUE with FIELD one of {', '.join(sorted(known))}")
+        try:
+            overrides[name] = json.loads(text)
+        except json.JSONDecodeError:
+            overrides[name] = text
+    return overrides
+
+
+def build_config(args: argparse.Namespace, dataset: Dataset, scenes: list[str] | None):  # noqa: ANN201 - NeatNetConfig
+    """The paper's preset for the scenes' kind, then the CLI overrides."""
+    from model.neatnet import NeatNetConfig
+    from model.train import preset_for_scenes
+
+    try:
+        overrides = {**given(NeatNetConfig, args, helps=NEATNET_OPTIONS), **parse_config_settings(args.set, "--set")}
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    scene_defs = [dataset.scene(s) for s in (scenes or dataset.study.scenes)]
+    return preset_for_scenes(scene_defs, node_masking=args.node_masking, scene_masking=args.scene_masking, **overrides)
+
+
+# --- the command --------------------------------------------------------------------------------
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from model.checkpoint import TrainedNeatNet
+    from model.embeddings import OutOfVocabularyError
+    from model.evaluation import heldout_summary
+    from model.neatnet import NeatNetConfig
+    from model.train import TrainConfig, train
+
+    dataset = load_dataset(args)
+    scenes = scene_list(args.scenes)
+    unknown = sorted(set(scenes or []) - {s.id for s in dataset.scenes})
+    if unknown:
+        raise CliError(f"--scenes: not scenes of this dataset: {', '.join(unknown)} (it has {', '.join(s.id for s in dataset.scenes)})")
+    if args.resume and given(NeatNetConfig, args, helps=NEATNET_OPTIONS):
+        raise CliError("--resume keeps the checkpoint's configuration; only --epochs may change")
+    seed = args.seed if args.seed is not None else TrainConfig.seed
+    out = Path(args.out_dir) if args.out_dir else Path("results/runs") / f"neatnet-{dataset.study.name}-seed{seed}"
+    try:
+        start_epoch = TrainedNeatNet.read_checkpoint(args.resume)["meta"]["epoch"] if args.resume else 0
+        run = config_from_args(
+            TrainConfig, args, neatnet=None if args.resume else build_config(args, dataset, scenes), scenes=scenes, out_dir=out,
+            source=f"file {args.data}" if args.data else f"study {args.study}",
+        )
+        result = train(dataset, run)
+    except (OutOfVocabularyError, ValueError, FileNotFoundError) as exc:
+        raise CliError(str(exc)) from None
+    trained = result.model
+    summary: dict[str, Any] = {
+        "checkpoint": str(result.checkpoint), "epochs": trained.meta["epoch"], "start_epoch": start_epoch, "steps": result.steps,
+        "seconds": round(result.seconds, 2), "scenes": trained.meta["scenes"], "train_users": len(result.split.train),
+        "final": result.history[-1] if result.history else None, "heldout": heldout_summary(trained, dataset),
+    }
+    if args.plot_latent is not None:
+        from model.user_space import plot_latent
+        from sim_scenes.simulated import load_truth
+
+        png = Path(args.plot_latent) if args.plot_latent else out / "latent.png"
+        path = truth_path(args)
+        summary["latent"] = plot_latent(trained, dataset, png, load_truth(path) if path else None)
+        summary["latent"]["png"] = str(png)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    print_summary(summary, out)
+    return 0
+
+
+def print_summary(summary: dict[str, Any], out: Path) -> None:
+    held = summary["heldout"]
+    resumed = f" (resumed at epoch {summary['start_epoch']})" if summary["start_epoch"] else ""
+    print(f"trained {summary['epochs']} epochs{resumed}, {summary['steps']} steps, this run {summary['seconds']:.1f} s, on "
+          f"{summary['train_users']} users, scenes {', '.join(summary['scenes'])}")  # fmt: skip
+    print(f"held-out test users ({held['test_users']}): NeatNet {held['neatnet_cm']:.2f} cm, NeatNet-No-Prefs "
+          f"{held['no_prefs_cm']:.2f} cm, Mean-Position {held['mean_position_cm']:.2f} cm (mean position error)")  # fmt: skip
+    for factor, row in summary.get("latent", {}).get("separation", {}).items():
+        print(f"latent space, {factor}: leave-one-out accuracy linear {row['accuracy']:.2f}, 5-NN {row['knn_accuracy']:.2f} "
+              f"(majority {row['majority']:.2f}), silhouette {row['silhouette']:.2f}")  # fmt: skip
+    if "latent" in summary:
+        print(f"latent plot: {summary['latent']['png']}")
+    print(f"checkpoint: {summary['checkpoint']}\nmetrics: {out / 'metrics.jsonl'}\nsummary: {out / 'summary.json'}")
+    sys.stdout.flush()
