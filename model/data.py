@@ -66,14 +66,22 @@ class Example:
 
 @dataclass(frozen=True)
 class Target:
-    """Objects to lay out in `scene` (None: all of them); they form the decoder's graph."""
+    """What to place: these objects of `scene` (None: all of them, in the scene's order; a list
+    after construction). Every method answers one; for NeatNet they form the decoder's graph."""
 
     scene: Scene
     object_ids: Sequence[str] | None = None
 
-    def objects(self) -> list[SceneObject]:
+    def __post_init__(self) -> None:
         if self.object_ids is None:
-            return list(self.scene.objects)
+            object.__setattr__(self, "object_ids", self.scene.object_ids)
+            return
+        known = self.scene.objects_by_id
+        unknown = [o for o in self.object_ids if o not in known]
+        if unknown:
+            raise ValueError(f"scene {self.scene.id!r} has no objects {unknown}")
+
+    def objects(self) -> list[SceneObject]:
         return [self.scene.object(i) for i in self.object_ids]
 
 

@@ -23,7 +23,7 @@ warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testcli
 
 FEATURE_COMMANDS = (
     "sim_scenes.commands",
-    "model.commands",
+    "server.train_commands",
     "model.experiments.commands",
     "server.model_commands",
     "server.rating_commands",
@@ -292,8 +292,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from model import embeddings
     from server.db import SchemaOutOfDate
 
+    settings = get_settings()
+    embeddings.configure(settings.embeddings, Path(settings.data_dir) / "embeddings")
     try:
         return int(args.func(args) or 0)
     except (CliError, SchemaOutOfDate, WorkerFailed, crud.NotFound, crud.Conflict, crud.InvalidInput) as exc:
