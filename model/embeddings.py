@@ -5,9 +5,18 @@ Source "glove-6b-50d" (the default) is GloVe 6B 50-d from the PyPI package
 text (.txt/.vec) or binary (.bin), a fastText model (.bin via `load_facebook_vectors` when the
 name contains "fasttext" or ends in .ftz), or gensim's own `KeyedVectors.save` format (.kv).
 
-Multi-word names ("coffee mug", "salt shaker") are the mean of their words' vectors (stop words
-such as "of" dropped when other words remain); a word missing from the vocabulary raises
-`OutOfVocabularyError` naming the word and the object - never a silent zero vector.
+Names are embedded through a `NameEmbedder` (`get_embedder(source)`): `embed(names) ->
+(vectors, approximated)`. The word-vector backend (`WordVectorEmbedder`, any source above) splits a
+name into words (`tokenize`: case folded at lookup, possessives "rubik's" -> "rubik", a hyphenated
+word whole if the vocabulary has it ("t-shirt"), else its parts ("usb-c" -> usb, c), letters and
+digits split the same way ("ps5" -> ps, 5); stop words and bare numbers dropped when other words
+remain) and averages the words' vectors. A word without a vector never fails the name:
+1. the name's other words carry it ("airpods case" -> case), else
+2. subword fallback: the vocabulary words spelled most like it (character 3-4-gram TF-IDF over the
+   100k most frequent words, cosine >= 0.5, up to 3, weighted by similarity: "cofee" -> coffee).
+Either way the name is listed in `approximated` with the words actually used. Only a name with no
+usable word at all raises `OutOfVocabularyError` naming it. Other backends (e.g. a phrase model)
+plug in with `register_backend(source, factory)`.
 
 Loading GloVe's 400k x 50 table takes ~2 s, so the KeyedVectors are kept per process and saved
 once in gensim's format in the configured cache folder (the server configures
@@ -16,11 +25,13 @@ once in gensim's format in the configured cache folder (the server configures
 
 from __future__ import annotations
 
+import logging
 import re
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterable
+from typing import TYPE_CHECKING, Callable, Iterable, Literal, Protocol, Sequence
 
 import numpy as np
 
@@ -29,26 +40,66 @@ if TYPE_CHECKING:
 
 DEFAULT_SOURCE = "glove-6b-50d"
 STOP_WORDS = frozenset({"a", "an", "the", "of", "for", "and", "with", "to", "in", "on"})
+SUBWORD_VOCABULARY = 100_000  # the most frequent words only: rare ones are mostly names and noise
+SUBWORD_MIN_SIMILARITY = 0.5
+SUBWORD_NEIGHBOURS = 3
+log = logging.getLogger("tidysim.embeddings")
 
 
 class OutOfVocabularyError(KeyError):
-    """A word of an object's name has no vector in the configured embeddings."""
+    """A name with no usable word: no word of it has a vector and none is spelled like one that has."""
 
-    def __init__(self, word: str, phrase: str, source: str, object_ref: str | None = None):
+    def __init__(self, word: str | None, phrase: str, source: str, object_ref: str | None = None):
         self.word, self.phrase, self.source, self.object_ref = word, phrase, source, object_ref
         where = f" (object {object_ref})" if object_ref else ""
-        super().__init__(
-            f"word {word!r} of name {phrase!r}{where} is not in the vocabulary of word embeddings "
-            f"{source!r}; rename the object (scene file 'name') or configure other embeddings"
-        )
+        why = ("it has no word at all" if word is None else
+               f"word {word!r} is not in the vocabulary of word embeddings {source!r}, nor spelled like a word that is")
+        super().__init__(f"name {phrase!r}{where} has no usable word: {why}; rename the object (scene file 'name') "
+                         "or configure other embeddings")  # fmt: skip
 
     def __str__(self) -> str:  # KeyError would repr() the message
         return self.args[0]
 
+    def at(self, object_ref: str | None) -> OutOfVocabularyError:
+        return OutOfVocabularyError(self.word, self.phrase, self.source, object_ref)
+
+
+@dataclass(frozen=True)
+class Approximation:
+    """A name embedded although some of its words have no vector: `used` are the vocabulary words
+    whose vectors stand for it (the name's other words, or words spelled like the unknown ones)."""
+
+    name: str
+    unknown: tuple[str, ...]
+    used: tuple[str, ...]
+    fallback: Literal["other words", "subword"]
+
+
+class NameEmbedder(Protocol):
+    """What a name-embedding backend provides (word vectors here, a phrase model elsewhere)."""
+
+    source: str
+
+    def embed(self, names: Sequence[str]) -> tuple[np.ndarray, dict[str, Approximation]]:
+        """(len(names), dim) float32 vectors and the approximated names among them; raises
+        OutOfVocabularyError for a name with no usable word."""
+        ...
+
+
+_WORD = re.compile(r"[^\W_]+(?:['-][^\W_]+)*'?")
+_POSSESSIVE = re.compile(r"'s?$")
+_PARTS = re.compile(r"[^\W\d_]+|\d+")
+
 
 def tokenize(phrase: str) -> list[str]:
-    """'Coffee-mug (large)' -> ['coffee', 'mug', 'large'] (case kept; lookup tries lower case)."""
-    return re.findall(r"[A-Za-z0-9]+(?:'[A-Za-z]+)?", phrase)
+    """"Rubik's cube" -> ['Rubik', 'cube']; 'T-shirt (XL), 2' -> ['T-shirt', 'XL', '2'] (case kept:
+    lookup tries it, then lower case)."""
+    return [_POSSESSIVE.sub("", w) for w in _WORD.findall(phrase.replace("\u2019", "'"))]
+
+
+def content_words(tokens: list[str]) -> list[str]:
+    """Stop words and bare numbers ("2 cups") carry no meaning of their own: dropped unless nothing else is left."""
+    return [t for t in tokens if t.lower() not in STOP_WORDS and not t.isdigit()] or tokens
 
 
 @dataclass
@@ -131,30 +182,132 @@ def load_keyed_vectors(source: str = DEFAULT_SOURCE, cache_dir: Path | None = No
     return kv
 
 
-def phrase_vector(kv: KeyedVectors, phrase: str, *, source: str = DEFAULT_SOURCE, object_ref: str | None = None) -> np.ndarray:
-    """Mean word vector of `phrase`; raises OutOfVocabularyError for a missing word."""
-    tokens = tokenize(phrase)
-    if not tokens:
-        raise OutOfVocabularyError(phrase, phrase, source, object_ref)
-    content = [t for t in tokens if t.lower() not in STOP_WORDS] or tokens
-    rows = []
-    for token in content:
-        for candidate in (token, token.lower()):
-            if candidate in kv.key_to_index:
-                rows.append(np.asarray(kv[candidate], dtype=np.float32))
-                break
+class SubwordIndex:
+    """Character 3-4-gram TF-IDF profiles of vocabulary words (scikit-learn): which known words are
+    spelled most like an unknown one (typos, plurals, compounds, brand names)."""
+
+    def __init__(self, words: list[str]) -> None:
+        from sklearn.feature_extraction.text import TfidfVectorizer
+
+        self.words = words
+        self.vectorizer = TfidfVectorizer(analyzer="char_wb", ngram_range=(3, 4), sublinear_tf=True, dtype=np.float32)
+        self.profiles = self.vectorizer.fit_transform(words)  # rows L2-normalised: a product is a cosine
+
+    def neighbours(self, word: str, k: int = SUBWORD_NEIGHBOURS, min_similarity: float = SUBWORD_MIN_SIMILARITY) -> list[tuple[str, float]]:
+        similarity = (self.profiles @ self.vectorizer.transform([word.lower()]).T).toarray().ravel()
+        best = np.argsort(-similarity, kind="stable")[:k]
+        return [(self.words[i], float(similarity[i])) for i in best if similarity[i] >= min_similarity]
+
+
+class WordVectorEmbedder:
+    """Names -> mean word vectors with the fallbacks of the module docstring; one per source and
+    process (`get_embedder`), remembering every name it has embedded."""
+
+    def __init__(self, kv: KeyedVectors, source: str) -> None:
+        self.kv, self.source = kv, source
+        self._names: dict[str, tuple[np.ndarray, Approximation | None]] = {}
+        self._subwords: SubwordIndex | None = None
+        self._lock = threading.Lock()
+
+    def embed(self, names: Sequence[str]) -> tuple[np.ndarray, dict[str, Approximation]]:
+        rows, approximated = [], {}
+        for name in names:
+            if name not in self._names:
+                self._names[name] = self._embed(name)
+            vector, approximation = self._names[name]
+            rows.append(vector)
+            if approximation is not None:
+                approximated[name] = approximation
+        return (np.stack(rows) if rows else np.zeros((0, self.kv.vector_size), np.float32)), approximated
+
+    def _key(self, word: str) -> str | None:
+        return next((c for c in (word, word.lower()) if c in self.kv.key_to_index), None)
+
+    def _word_keys(self, word: str) -> tuple[list[str], list[str]]:
+        """The vocabulary keys of one token and its parts that have none: the token whole if known
+        ('t-shirt', 'a4'), else its parts split at hyphens and between letters and digits."""
+        key = self._key(word)
+        if key is not None:
+            return [key], []
+        parts = _PARTS.findall(word)
+        if len(parts) < 2:
+            return [], [word]
+        keys = [self._key(p) for p in parts]
+        return [k for k in keys if k], [p for p, k in zip(parts, keys) if k is None]
+
+    def _embed(self, name: str) -> tuple[np.ndarray, Approximation | None]:
+        words = content_words(tokenize(name))
+        if not words:
+            raise OutOfVocabularyError(None, name, self.source)
+        found, unknown = [], []
+        for word in words:
+            keys, missing = self._word_keys(word)
+            found += keys
+            unknown += missing
+        if found:
+            vector = np.mean([self.kv[k] for k in found], axis=0)
+            approximation = Approximation(name, tuple(unknown), tuple(found), "other words") if unknown else None
         else:
-            raise OutOfVocabularyError(token, phrase, source, object_ref)
-    return np.mean(rows, axis=0).astype(np.float32)
+            vector, used = self._spelled_like(name, unknown)
+            approximation = Approximation(name, tuple(unknown), used, "subword")
+        if approximation is not None:
+            log.warning("name %r: no vector for %s; embedded from %s (%s)", name, ", ".join(unknown),
+                        ", ".join(approximation.used), approximation.fallback)  # fmt: skip
+        return np.asarray(vector, dtype=np.float32), approximation
+
+    def _spelled_like(self, name: str, unknown: list[str]) -> tuple[np.ndarray, tuple[str, ...]]:
+        """Per unknown word the similarity-weighted mean of its neighbours' vectors, averaged."""
+        index = self.subwords()
+        vectors, used = [], []
+        for word in unknown:
+            neighbours = index.neighbours(word)
+            if neighbours:
+                weights = np.array([s for _, s in neighbours])
+                vectors.append(weights @ np.stack([self.kv[w] for w, _ in neighbours]) / weights.sum())
+                used += [w for w, _ in neighbours]
+        if not vectors:
+            raise OutOfVocabularyError(unknown[0], name, self.source)
+        return np.mean(vectors, axis=0), tuple(used)
+
+    def subwords(self) -> SubwordIndex:
+        """Built on first need (about a second for GloVe's 100k most frequent words)."""
+        with self._lock:
+            if self._subwords is None:
+                words = [w for w in self.kv.index_to_key[:SUBWORD_VOCABULARY] if w.isalnum()]
+                self._subwords = SubwordIndex(words)
+            return self._subwords
+
+
+Backend = Callable[[str, "Path | None"], NameEmbedder]  # (source, cache folder) -> embedder
+BACKENDS: dict[str, Backend] = {}
+
+
+def register_backend(source: str, factory: Backend) -> None:
+    """Make `source` (a setting value such as "glove-6b-50d") name another kind of embedder."""
+    BACKENDS[source] = factory
+
+
+@lru_cache(maxsize=4)
+def _embedder(source: str, cache_dir: Path | None) -> NameEmbedder:
+    if source in BACKENDS:
+        return BACKENDS[source](source, cache_dir)
+    return WordVectorEmbedder(load_keyed_vectors(source, cache_dir), source)
+
+
+def get_embedder(source: str | None = None) -> NameEmbedder:
+    """The process's embedder for `source` (None: the configured one)."""
+    return _embedder(source or SETTINGS.source, SETTINGS.cache_dir)
 
 
 def embed_names(names: Iterable[tuple[str, str | None]], source: str | None = None) -> dict[str, np.ndarray]:
     """{name: vector} for (name, object_ref) pairs; object_ref (e.g. 'dining/fork') is only used
     in error messages. `source` None: the configured one."""
-    source = source or SETTINGS.source
-    kv = load_keyed_vectors(source, SETTINGS.cache_dir)
+    embedder = get_embedder(source)
     out: dict[str, np.ndarray] = {}
     for name, ref in names:
         if name not in out:
-            out[name] = phrase_vector(kv, name, source=source, object_ref=ref)
+            try:
+                out[name] = embedder.embed([name])[0][0]
+            except OutOfVocabularyError as exc:
+                raise exc.at(ref) from None
     return out

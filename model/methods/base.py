@@ -22,6 +22,7 @@ Register a method with `@register("Mean-Position")`; `get_method(name, **kwargs)
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import math
 from abc import ABC, abstractmethod
@@ -46,10 +47,13 @@ Arrangement = dict[str, Pose]  # object id -> pose
 
 @dataclass
 class UserExamples:
-    """The submitted arrangements of one user: scene id -> object id -> pose (placed objects only)."""
+    """The submitted arrangements of one user: scene id -> object id -> pose (placed objects only).
+    `scenes`: definitions of example scenes that are in no catalogue (e.g. a robot's observed table,
+    sent inline to /predict); methods that need only names and positions use them."""
 
     user_id: str
     arrangements: dict[str, Arrangement] = field(default_factory=dict)
+    scenes: dict[str, Scene] = field(default_factory=dict)
 
     def without(self, scene_id: str, object_ids: Iterable[str] = ()) -> UserExamples:
         """A copy with `object_ids` masked out of `scene_id` (all of the scene if none given)."""
@@ -60,11 +64,11 @@ class UserExamples:
                 arrangements[sid] = dict(arrangement)
             elif masked:
                 arrangements[sid] = {o: p for o, p in arrangement.items() if o not in masked}
-        return UserExamples(self.user_id, arrangements)
+        return UserExamples(self.user_id, arrangements, self.scenes)
 
     def only(self, scene_ids: Iterable[str]) -> UserExamples:
         keep = set(scene_ids)
-        return UserExamples(self.user_id, {s: dict(a) for s, a in self.arrangements.items() if s in keep})
+        return UserExamples(self.user_id, {s: dict(a) for s, a in self.arrangements.items() if s in keep}, self.scenes)
 
 
 def target_from_names(
@@ -116,6 +120,17 @@ class Method(ABC):
     """Fit on training users; predict poses for a target from one user's examples."""
 
     name: ClassVar[str] = ""
+    options: ClassVar[frozenset[str]] = frozenset()  # settable per request (`with_options`), e.g. k
+
+    def with_options(self, **options: Any) -> Method:
+        """A copy answering with other `options` (same fitted state, shared not copied)."""
+        unknown = sorted(set(options) - self.options)
+        if unknown:
+            raise ValueError(f"{self.name} has no option {', '.join(unknown)}"
+                             + (f" (it has: {', '.join(sorted(self.options))})" if self.options else ""))
+        method = copy.copy(self)
+        vars(method).update(options)
+        return method
 
     def fit(self, train: TrainingData) -> None:  # noqa: B027 - several baselines need no fitting
         """Learn from the training users (default: nothing to learn)."""

@@ -137,6 +137,12 @@ class _SimilarityMethod(Method):
         return pairwise_distances(asked, refs)
 
 
+def checked_k(k: object) -> int:
+    if not isinstance(k, int) or isinstance(k, bool) or k < 1:
+        raise ValueError(f"k must be a whole number of at least 1, not {k!r}")
+    return k
+
+
 def _weighted_pose(poses: list[Pose], distances: np.ndarray) -> Pose:
     """Inverse-distance weighted mean; an exact match (distance 0) dominates."""
     weights = 1.0 / (distances + 1e-6)
@@ -174,9 +180,11 @@ class NearestNeighbour(_SimilarityMethod):
 class WeightedKnnRegression(_SimilarityMethod):
     """Inverse-word-distance weighted mean position of the user's k most similar placed objects."""
 
+    options = frozenset({"k"})
+
     def __init__(self, k: int = 3, word_vectors: WordVectors | None = None) -> None:
         super().__init__(word_vectors)
-        self.k = k
+        self.k = checked_k(k)
 
     def config(self) -> dict[str, Any]:
         return {"k": self.k}
@@ -235,11 +243,13 @@ class RandomUser(Method):
 class KnnSceneProjection(_SimilarityMethod):
     """Project the user's other scene(s) onto the new one: each object goes to the inverse-distance
     weighted mean position of the k most similar objects the user placed in their example scenes
-    (of the same kind, so descriptors are comparable)."""
+    (of the same kind, so descriptors are comparable), stored or sent inline."""
+
+    options = frozenset({"k"})
 
     def __init__(self, k: int = 3, word_vectors: WordVectors | None = None) -> None:
         super().__init__(word_vectors)
-        self.k = k
+        self.k = checked_k(k)
         self.scenes: dict[str, Scene] = {}
 
     def config(self) -> dict[str, Any]:
@@ -249,7 +259,7 @@ class KnnSceneProjection(_SimilarityMethod):
         self.scenes = dict(train.scenes)
 
     def predict(self, examples: UserExamples, target: Target) -> dict[str, Pose]:
-        scenes = {**self.scenes, target.scene.id: target.scene}
+        scenes = {**self.scenes, **examples.scenes, target.scene.id: target.scene}
         distance_rows, reference_poses = [], []
         for scene_id, arrangement in examples.arrangements.items():
             scene = scenes.get(scene_id)

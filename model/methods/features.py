@@ -3,7 +3,8 @@ kNN-Scene-Projection): word vectors of the object's name for real objects, the p
 vector (size, RGB, shape one-hot; `sim_scenes.schema.semantic_features`) for abstract ones.
 
 Word vectors are L2-normalised, so Euclidean distance orders neighbours as cosine similarity does.
-Words outside the vocabulary raise model.embeddings.OutOfVocabularyError, never silently zero.
+Unknown words follow model.embeddings' fallbacks; only a name with no usable word raises
+model.embeddings.OutOfVocabularyError (never a silent zero vector).
 """
 
 from __future__ import annotations

@@ -142,7 +142,7 @@ class NeatNetMethod(Method):
     def _request(self, examples: UserExamples, target: Target) -> tuple[list[Any], list[Any]]:
         from model.data import Example, PlacedPose
 
-        scenes = {**self.scenes, target.scene.id: target.scene}
+        scenes = {**self.scenes, **examples.scenes, target.scene.id: target.scene}
         encoded = []
         for scene_id, arrangement in examples.arrangements.items():
             if scene_id not in scenes or not arrangement:

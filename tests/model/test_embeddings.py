@@ -1,5 +1,7 @@
-"""Word vectors for object names: multi-word names, case, stop words, out-of-vocabulary words
-reported clearly (never a silent zero vector), other embedding files, and the real GloVe vectors."""
+"""Names to vectors: tokenisation (case, possessives, hyphens, digits, stop words), the fallbacks for
+unknown words (the name's other words, then similarly spelled words) with the approximated names
+reported, the one refusal (a name with no usable word, named), other embedding files, and the real
+GloVe vectors in training."""
 
 from __future__ import annotations
 
@@ -7,36 +9,86 @@ import numpy as np
 import pytest
 from gensim.models import KeyedVectors
 
-from model.embeddings import DEFAULT_SOURCE, OutOfVocabularyError, embed_names, load_keyed_vectors, phrase_vector, tokenize
+from model.embeddings import (
+    DEFAULT_SOURCE, OutOfVocabularyError, WordVectorEmbedder, embed_names, get_embedder, load_keyed_vectors, tokenize,
+)
 
-WORDS = {"coffee": [1.0, 0.0, 0.0], "mug": [0.0, 1.0, 0.0], "cup": [0.0, 0.0, 1.0], "tea": [2.0, 2.0, 2.0], "Apple": [3.0, 0.0, 3.0]}
+WORDS = {"coffee": [1.0, 0.0, 0.0], "mug": [0.0, 1.0, 0.0], "cup": [0.0, 0.0, 1.0], "tea": [2.0, 2.0, 2.0],
+         "Apple": [3.0, 0.0, 3.0], "rubik": [0.0, 3.0, 3.0], "cube": [1.0, 1.0, 1.0], "t-shirt": [4.0, 0.0, 0.0],
+         "usb": [0.0, 4.0, 0.0], "cable": [0.0, 0.0, 4.0], "ps": [2.0, 0.0, 0.0], "5": [0.0, 2.0, 0.0]}  # fmt: skip
 
 
 @pytest.fixture
-def kv() -> KeyedVectors:
+def embedder() -> WordVectorEmbedder:
     vectors = KeyedVectors(3)
     vectors.add_vectors(list(WORDS), np.array(list(WORDS.values()), dtype=np.float32))
-    return vectors
+    return WordVectorEmbedder(vectors, "tiny.kv")
 
 
-def test_multi_word_name_is_the_mean_of_its_words(kv):
-    np.testing.assert_allclose(phrase_vector(kv, "coffee mug"), [0.5, 0.5, 0.0])
-    np.testing.assert_allclose(phrase_vector(kv, "Coffee-Mug"), [0.5, 0.5, 0.0])  # case and hyphens
-    np.testing.assert_allclose(phrase_vector(kv, "cup of tea"), [1.0, 1.0, 1.5])  # "of" dropped
-    np.testing.assert_allclose(phrase_vector(kv, "Apple"), [3.0, 0.0, 3.0])  # exact case first ...
-    np.testing.assert_allclose(phrase_vector(kv, "MUG"), [0.0, 1.0, 0.0])  # ... then lower case
-    assert tokenize("mug (large), 2") == ["mug", "large", "2"]
+def vector(embedder: WordVectorEmbedder, name: str) -> np.ndarray:
+    vectors, approximated = embedder.embed([name])
+    assert name not in approximated, approximated
+    return vectors[0]
 
 
-def test_out_of_vocabulary_word_is_reported_never_zero(kv):
+def test_tokenisation():
+    assert tokenize("Rubik's cube") == ["Rubik", "cube"]
+    assert tokenize("kids’ toys") == ["kids", "toys"]  # typographic apostrophe, plural possessive
+    assert tokenize("T-shirt (XL), 2") == ["T-shirt", "XL", "2"]
+    assert tokenize("USB-C cable") == ["USB-C", "cable"]
+    assert tokenize("  --  ") == []
+
+
+def test_multi_word_name_is_the_mean_of_its_words(embedder):
+    np.testing.assert_allclose(vector(embedder, "coffee mug"), [0.5, 0.5, 0.0])
+    np.testing.assert_allclose(vector(embedder, "Coffee-Mug"), [0.5, 0.5, 0.0])  # case; parts of an unknown compound
+    np.testing.assert_allclose(vector(embedder, "cup of tea"), [1.0, 1.0, 1.5])  # "of" dropped
+    np.testing.assert_allclose(vector(embedder, "2 mug"), [0.0, 1.0, 0.0])  # a bare number dropped ...
+    np.testing.assert_allclose(vector(embedder, "5"), [0.0, 2.0, 0.0])  # ... unless it is all there is
+    np.testing.assert_allclose(vector(embedder, "Apple"), [3.0, 0.0, 3.0])  # exact case first ...
+    np.testing.assert_allclose(vector(embedder, "MUG"), [0.0, 1.0, 0.0])  # ... then lower case
+
+
+def test_possessives_hyphens_and_digits(embedder):
+    np.testing.assert_allclose(vector(embedder, "Rubik's cube"), [0.5, 2.0, 2.0])
+    np.testing.assert_allclose(vector(embedder, "T-shirt"), [4.0, 0.0, 0.0])  # a known compound stays whole
+    np.testing.assert_allclose(vector(embedder, "usb-cable"), [0.0, 2.0, 2.0])  # an unknown one splits
+    np.testing.assert_allclose(vector(embedder, "PS5"), [1.0, 1.0, 0.0])  # letters | digits
+
+
+def test_unknown_word_falls_back_to_the_names_other_words(embedder):
+    vectors, approximated = embedder.embed(["coffee flibbertigibbet mug", "tea"])
+    np.testing.assert_allclose(vectors[0], [0.5, 0.5, 0.0])
+    assert set(approximated) == {"coffee flibbertigibbet mug"}
+    a = approximated["coffee flibbertigibbet mug"]
+    assert (a.unknown, a.used, a.fallback) == (("flibbertigibbet",), ("coffee", "mug"), "other words")
+
+
+def test_a_name_of_unknown_words_is_stood_in_for_by_similarly_spelled_ones(embedder):
+    vectors, approximated = embedder.embed(["cofee"])
+    np.testing.assert_allclose(vectors[0], WORDS["coffee"])
+    assert (approximated["cofee"].used, approximated["cofee"].fallback) == (("coffee",), "subword")
+
+
+def test_only_a_name_without_any_usable_word_is_refused_and_named(embedder):
     with pytest.raises(OutOfVocabularyError) as err:
-        phrase_vector(kv, "coffee flibbertigibbet", source="tiny.kv", object_ref="dining/thing")
+        embedder.embed(["mug", "qwxv zzkj"])
     message = str(err.value)
-    assert "'flibbertigibbet'" in message and "'coffee flibbertigibbet'" in message
-    assert "dining/thing" in message and "tiny.kv" in message
-    assert err.value.word == "flibbertigibbet" and err.value.object_ref == "dining/thing"
-    with pytest.raises(OutOfVocabularyError):
-        phrase_vector(kv, "  --  ")  # no word at all
+    assert "'qwxv zzkj'" in message and "no usable word" in message and "tiny.kv" in message
+    assert err.value.phrase == "qwxv zzkj" and err.value.word == "qwxv"
+    with pytest.raises(OutOfVocabularyError, match="no word at all"):
+        embedder.embed(["  --  "])
+    with pytest.raises(OutOfVocabularyError, match="'qwxv'.*dining/thing"):
+        embed_names([("qwxv", "dining/thing")], str(_tiny_file(embedder)))
+
+
+def _tiny_file(embedder: WordVectorEmbedder):  # noqa: ANN202
+    import tempfile
+    from pathlib import Path
+
+    path = Path(tempfile.mkdtemp()) / "tiny.txt"
+    path.write_text("".join(f"{w} {' '.join(map(str, v))}\n" for w, v in WORDS.items()))
+    return path
 
 
 def test_any_word2vec_or_glove_text_file(tmp_path):
@@ -60,19 +112,45 @@ def test_glove_vectors_relate_similar_objects():
         return float(x @ y / np.linalg.norm(x) / np.linalg.norm(y))
 
     assert cos("salt shaker", "pepper shaker") > cos("salt shaker", "computer keyboard")
-    with pytest.raises(OutOfVocabularyError, match="flibbertigibbet.*glove-6b-50d"):
-        embed_names([("flibbertigibbet", "desk/x")], DEFAULT_SOURCE)
+    with pytest.raises(OutOfVocabularyError, match="qwxv.*glove-6b-50d"):
+        embed_names([("qwxv", "desk/x")], DEFAULT_SOURCE)
 
 
-def test_training_stops_before_the_first_epoch_on_an_unknown_name():
-    from model.neatnet import NeatNetConfig
-    from model.train import TrainConfig, train
+def test_glove_names_with_possessives_brands_and_typos():
+    """With the real vectors: a possessive is its word; an unknown brand inside a name leaves the
+    other words; a misspelt word is stood in for by the word it misspells."""
+    vectors, approximated = get_embedder(DEFAULT_SOURCE).embed(["Rubik's cube", "airpods case", "cofee", "case", "coffee"])
+    assert set(approximated) == {"airpods case", "cofee"}
+    np.testing.assert_allclose(vectors[1], vectors[3])
+    assert approximated["cofee"].used[0] == "coffee"
+    cos = vectors[2] @ vectors[4] / np.linalg.norm(vectors[2]) / np.linalg.norm(vectors[4])
+    assert cos > 0.9
+
+
+def renamed_dining(name: str):  # noqa: ANN201
     from sim_scenes.catalog import get_scene
     from sim_scenes.simulated import simulate_dataset
 
     dining = get_scene("dining")
-    renamed = dining.model_copy(update={"objects": [o.model_copy(update={"name": "flibbertigibbet"}) if o.id == "salt" else o
+    renamed = dining.model_copy(update={"objects": [o.model_copy(update={"name": name}) if o.id == "salt" else o
                                                     for o in dining.objects]})
-    dataset, _ = simulate_dataset("oov", ["dining"], 4, seed=0, scenes={"dining": renamed})
-    with pytest.raises(OutOfVocabularyError, match="flibbertigibbet.*dining/salt"):
-        train(dataset, TrainConfig(NeatNetConfig.preset("real", epochs=1)))
+    return simulate_dataset("oov", ["dining"], 4, seed=0, scenes={"dining": renamed})[0]
+
+
+def test_training_runs_with_an_approximated_name():
+    """An unknown brand name does not stop training: the name is embedded by its other words and
+    stored with the checkpoint, so inference uses the very same vector."""
+    from model.neatnet import NeatNetConfig
+    from model.train import TrainConfig, train
+
+    result = train(renamed_dining("nespressoo salt shaker"), TrainConfig(NeatNetConfig.preset("real", epochs=1)))
+    stored = result.model.words.vectors["nespressoo salt shaker"]
+    np.testing.assert_allclose(stored, embed_names([("salt shaker", None)])["salt shaker"], rtol=1e-6)
+
+
+def test_training_stops_before_the_first_epoch_on_a_name_without_any_usable_word():
+    from model.neatnet import NeatNetConfig
+    from model.train import TrainConfig, train
+
+    with pytest.raises(OutOfVocabularyError, match="qwxv.*dining/salt"):
+        train(renamed_dining("qwxv"), TrainConfig(NeatNetConfig.preset("real", epochs=1)))

@@ -280,3 +280,46 @@ def user_examples_of(dataset, participant_id: str) -> UserExamples:
 
     participant = next(p for p in dataset.participants if p.id == participant_id)
     return user_examples(participant, {s.id: s for s in dataset.scenes})
+
+
+def test_k_is_an_option_of_the_knn_methods_only():
+    """`with_options(k=...)` (a /predict request's k) answers as a method fitted with that k would,
+    without changing the fitted one; methods without k refuse it by name."""
+    examples = user("u", "table", knife=(0.3, 0.0), spoon=(0.0, 0.3), salt=(9.0, 9.0))
+    fitted = get_method("Weighted-kNN-Regression", word_vectors=fake_word_vectors)
+    one = fitted.with_options(k=1).predict(examples, Target(TABLE, ["fork"]))["fork"]
+    assert (one.x, one.y) == pytest.approx((0.3, 0.0), abs=1e-4)  # the knife is the fork's nearest word
+    assert fitted.k == 3 and fitted.with_options(k=2).k == 2
+    with pytest.raises(ValueError, match="Mean-Position has no option k"):
+        get_method("Mean-Position").with_options(k=1)
+    with pytest.raises(ValueError, match="at least 1"):
+        get_method("kNN-Scene-Projection", k=0)
+
+
+def test_inline_example_scene_is_projected_onto_the_target():
+    """A scene that is in no catalogue (a robot's observed table) serves as an example once its
+    definition travels with the examples."""
+    seen = make_scene("request-example-1", ["fork", "salt"])
+    examples = UserExamples("robot", {seen.id: {"fork": Pose(-0.3, 0.1), "salt": Pose(0.25, -0.2)}}, {seen.id: seen})
+    method = get_method("kNN-Scene-Projection", k=1, word_vectors=fake_word_vectors)
+    method.fit(training([]))
+    got = method.predict(examples, Target(TABLE, ["knife", "pepper"]))
+    assert (got["knife"].x, got["knife"].y) == pytest.approx((-0.3, 0.1), abs=1e-4)
+    assert (got["pepper"].x, got["pepper"].y) == pytest.approx((0.25, -0.2), abs=1e-4)
+    with pytest.raises(NotApplicable):  # without the definition the example cannot be read
+        method.predict(UserExamples("robot", examples.arrangements), Target(TABLE, ["knife"]))
+
+
+@pytest.mark.parametrize("name", ["Nearest-Neighbour", "Weighted-kNN-Regression", "Mean-With-Offset"])
+def test_partly_observed_scene_is_completed(name):
+    """Objects observed in the target scene are the user's arrangement of it; the rest is predicted
+    relative to them (what /predict does with a robot's partly tidy table)."""
+    scene = target_from_names(["salt", "pepper", "fork", "plate"], scene_id="request-target").scene
+    observed = {"pepper": Pose(0.3, 0.2), "plate": Pose(0.0, 0.0)}
+    kwargs = {"word_vectors": fake_word_vectors} if name != "Mean-With-Offset" else {}
+    got = get_method(name, **kwargs).predict(UserExamples("robot", {scene.id: observed}), Target(scene, ["salt", "fork"]))
+    assert set(got) == {"salt", "fork"}
+    if name == "Mean-With-Offset":
+        assert math.hypot(got["salt"].x - 0.15, got["salt"].y - 0.1) == pytest.approx(scene.object("salt").footprint_radius)
+    else:  # salt goes by the pepper, its nearest word
+        assert got["salt"].distance(Pose(0.3, 0.2)) <= 0.1 + 1e-9
