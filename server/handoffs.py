@@ -5,19 +5,23 @@ The landing page, after enrolment, exchanges its token for a short-lived random 
 the viser page with the ticket inside the websocket URL; the viser app redeems the ticket once
 (POST /handoff/redeem) and keeps the token in the viser origin's localStorage (for reloads).
 Tickets live in the database, so the process that issues one and the one that redeems it may
-differ (`tidysim serve --workers N`). A row holds the ticket's hash and the token sealed with a
-key derived from the ticket itself: the database alone reveals no token.
+differ (`tidysim serve --workers N`). A row holds the ticket's hash and the token sealed with
+AES-256-GCM under a key derived from the ticket itself (HKDF-SHA256): the database alone reveals
+no token, and a changed row fails authentication instead of yielding another token.
 """
 
 from __future__ import annotations
 
 import base64
-import hashlib
 import secrets
 from dataclasses import dataclass
 from datetime import timedelta
 from typing import Literal
 
+from cryptography.exceptions import InvalidTag
+from cryptography.hazmat.primitives import hashes
+from cryptography.hazmat.primitives.ciphers.aead import AESGCM
+from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 from sqlalchemy import delete
 from sqlalchemy.orm import Session
 
@@ -27,6 +31,7 @@ from server.security import hash_secret
 
 Kind = Literal["participant", "rater"]  # a rater ticket can never open a participant session
 TICKET_TTL = timedelta(minutes=10)
+NONCE_BYTES = 12  # AES-GCM's standard nonce, random per sealed token
 
 
 @dataclass(frozen=True)
@@ -35,19 +40,25 @@ class Handoff:
     token: str
 
 
-def _keystream(ticket: str, length: int) -> bytes:
-    # A one-time key: each ticket is 192 random bits, used for one token, then deleted.
-    return hashlib.shake_256(b"tidysim-handoff\x00" + ticket.encode()).digest(length)
+def _cipher(ticket: str) -> AESGCM:
+    # Each ticket is 192 random bits, used for one token, then deleted: HKDF needs no salt.
+    key = HKDF(algorithm=hashes.SHA256(), length=32, salt=None, info=b"tidysim-handoff").derive(ticket.encode())
+    return AESGCM(key)
 
 
-def _seal(ticket: str, token: str) -> str:
-    data = token.encode()
-    return base64.urlsafe_b64encode(bytes(a ^ b for a, b in zip(data, _keystream(ticket, len(data))))).decode()
+def _seal(ticket: str, token: str, kind: str, study: str) -> str:
+    """nonce + AES-GCM(token), with the row's kind and study authenticated alongside."""
+    nonce = secrets.token_bytes(NONCE_BYTES)
+    return base64.urlsafe_b64encode(nonce + _cipher(ticket).encrypt(nonce, token.encode(), f"{kind}\0{study}".encode())).decode()
 
 
-def _unseal(ticket: str, sealed: str) -> str:
+def _unseal(ticket: str, sealed: str, kind: str, study: str) -> str | None:
+    """The token, or None when the sealed value, its kind or its study was changed."""
     data = base64.urlsafe_b64decode(sealed)
-    return bytes(a ^ b for a, b in zip(data, _keystream(ticket, len(data)))).decode()
+    try:
+        return _cipher(ticket).decrypt(data[:NONCE_BYTES], data[NONCE_BYTES:], f"{kind}\0{study}".encode()).decode()
+    except InvalidTag:
+        return None
 
 
 def issue(session: Session, kind: Kind, study: str, token: str, ttl: timedelta = TICKET_TTL) -> str:
@@ -57,7 +68,7 @@ def issue(session: Session, kind: Kind, study: str, token: str, ttl: timedelta =
     with writing(session):
         session.execute(delete(m.HandoffTicket).where(m.HandoffTicket.expires_at < now))
         session.add(m.HandoffTicket(ticket_hash=hash_secret(ticket), kind=kind, study=study,
-                                    sealed_token=_seal(ticket, token), expires_at=now + ttl))  # fmt: skip
+                                    sealed_token=_seal(ticket, token, kind, study), expires_at=now + ttl))  # fmt: skip
     return ticket
 
 
@@ -74,4 +85,5 @@ def redeem(session: Session, kind: Kind, ticket: str | None) -> Handoff | None:
         ).first()
     if row is None or row.expires_at < m.utcnow():
         return None
-    return Handoff(row.study, _unseal(ticket, row.sealed_token))
+    token = _unseal(ticket, row.sealed_token, kind, row.study)
+    return Handoff(row.study, token) if token is not None else None

@@ -3,10 +3,11 @@ ticket issued by one server process redeemed through another (as with `tidysim s
 
 from __future__ import annotations
 
+import base64
 from datetime import timedelta
 
 from fastapi.testclient import TestClient
-from sqlalchemy import select
+from sqlalchemy import select, update
 
 from server import handoffs
 from server import models as m
@@ -36,6 +37,25 @@ def test_the_database_holds_neither_ticket_nor_token(settings: Settings) -> None
         row = session.scalars(select(m.HandoffTicket)).one()
     stored = " ".join(str(v) for v in (row.ticket_hash, row.kind, row.study, row.sealed_token))
     assert token not in stored and token[4:] not in stored and ticket not in stored
+
+
+def test_a_changed_row_redeems_nothing(settings: Settings) -> None:
+    """The sealed token is authenticated (AES-GCM) together with the row's kind and study: a
+    flipped bit, or the row moved to another study, gives no token at all."""
+    with session_factory(settings)() as session:
+        flipped = handoffs.issue(session, "participant", "study", "tsp_secret-token")
+        row = session.scalars(select(m.HandoffTicket)).one()
+        raw = bytearray(base64.urlsafe_b64decode(row.sealed_token))
+        raw[-1] ^= 1
+        session.execute(update(m.HandoffTicket).values(sealed_token=base64.urlsafe_b64encode(bytes(raw)).decode()))
+        session.commit()
+        assert handoffs.redeem(session, "participant", flipped) is None
+        moved = handoffs.issue(session, "participant", "study", "tsp_secret-token")
+        session.execute(update(m.HandoffTicket).values(study="another-study"))
+        session.commit()
+        assert handoffs.redeem(session, "participant", moved) is None
+        intact = handoffs.issue(session, "participant", "study", "tsp_secret-token")
+        assert handoffs.redeem(session, "participant", intact) == handoffs.Handoff("study", "tsp_secret-token")
 
 
 def test_expired_tickets_are_cleared_when_new_ones_are_issued(settings: Settings) -> None:
