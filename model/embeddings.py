@@ -152,9 +152,9 @@ def _load_file(path: Path) -> KeyedVectors:
 
 
 @lru_cache(maxsize=4)
-def load_keyed_vectors(source: str = DEFAULT_SOURCE, cache_dir: Path | None = None) -> KeyedVectors:
+def load_keyed_vectors(source: str = DEFAULT_SOURCE) -> KeyedVectors:
     """The KeyedVectors for `source` (see module docstring), loaded once per process (GloVe from
-    `cache_dir` when it holds a copy)."""
+    the configured cache folder when it holds a copy; the folder is read at the first load only)."""
     from gensim.models import KeyedVectors
 
     if source != DEFAULT_SOURCE:
@@ -162,9 +162,9 @@ def load_keyed_vectors(source: str = DEFAULT_SOURCE, cache_dir: Path | None = No
         if not path.exists():
             raise FileNotFoundError(f"word embeddings file {source!r} not found (Settings.embeddings)")
         return _load_file(path)
-    if cache_dir is None:
+    if SETTINGS.cache_dir is None:
         return _load_glove_package()
-    cached = Path(cache_dir) / "glove-6b-50d.kv"
+    cached = Path(SETTINGS.cache_dir) / "glove-6b-50d.kv"
     if cached.exists():
         try:
             return KeyedVectors.load(str(cached), mmap="r")
@@ -288,15 +288,15 @@ def register_backend(source: str, factory: Backend) -> None:
 
 
 @lru_cache(maxsize=4)
-def _embedder(source: str, cache_dir: Path | None) -> NameEmbedder:
+def _embedder(source: str) -> NameEmbedder:
     if source in BACKENDS:
-        return BACKENDS[source](source, cache_dir)
-    return WordVectorEmbedder(load_keyed_vectors(source, cache_dir), source)
+        return BACKENDS[source](source, SETTINGS.cache_dir)
+    return WordVectorEmbedder(load_keyed_vectors(source), source)
 
 
 def get_embedder(source: str | None = None) -> NameEmbedder:
     """The process's embedder for `source` (None: the configured one)."""
-    return _embedder(source or SETTINGS.source, SETTINGS.cache_dir)
+    return _embedder(source or SETTINGS.source)
 
 
 def embed_names(names: Iterable[tuple[str, str | None]], source: str | None = None) -> dict[str, np.ndarray]:

@@ -32,6 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     fit.add_argument("--epochs", type=int, help="NeatNet epochs (default: the paper's 2000)")
     fit.add_argument("--test", type=int, default=8, help="participants held out of training (default 8)")
     fit.add_argument("--seed", type=int, default=0)
+    fit.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                     help="a method setting (JSON value), e.g. --set k=1 for the kNN methods; for NeatNet any NeatNetConfig field")
     fit.add_argument("--activate", action="store_true")
     fit.set_defaults(func=cmd_fit)
 
@@ -88,21 +90,56 @@ def cmd_methods(args: argparse.Namespace) -> int:
     return 0
 
 
+def method_settings(method_name: str, settings: list[str]) -> dict:
+    """`--set NAME=VALUE` options: NeatNetConfig fields for NeatNet, else the method's own settings
+    (its constructor's keyword arguments, e.g. k); values are JSON, else plain strings."""
+    import inspect
+
+    from server.train_commands import parse_config_settings
+    from model.methods.base import REGISTRY, available_methods
+
+    if method_name.startswith("NeatNet"):
+        try:
+            return parse_config_settings(settings, "--set")
+        except ValueError as exc:
+            raise crud.InvalidInput(("--set",), str(exc)) from None
+    if method_name not in available_methods():
+        raise crud.InvalidInput(("--method",), f"unknown method {method_name!r}; available: {', '.join(available_methods())}")
+    known = sorted(n for n in inspect.signature(REGISTRY[method_name]).parameters if n not in ("seed", "word_vectors"))
+    values: dict = {}
+    for setting in settings:
+        name, sep, text = setting.partition("=")
+        if not sep or name not in known:
+            raise crud.InvalidInput(("--set",), f"{setting!r}: {method_name} takes " + (
+                f"NAME=VALUE with NAME one of {', '.join(known)}" if known else "no settings"))
+        try:
+            values[name] = json.loads(text)
+        except json.JSONDecodeError:
+            values[name] = text
+    return values
+
+
 def fit_method(dataset, method_name: str, scene_ids: list[str], n_test: int, seed: int, epochs: int | None, work_dir: Path,  # noqa: ANN001, ANN201
                overrides: dict | None = None):
     """Fit `method_name` on the training participants of a seeded split; returns (method, split).
-    `overrides`: NeatNetConfig fields (e.g. lr) for NeatNet."""
-    from model.experiments.run import split_study
-    from model.methods.base import get_method
+    `overrides`: NeatNetConfig fields (e.g. lr) for NeatNet, the method's settings (e.g. k) otherwise."""
+    import inspect
 
+    from model.experiments.run import split_study
+    from model.methods.base import REGISTRY, available_methods, get_method
+
+    available_methods()  # loads the registry
     study = split_study(dataset, n_test=n_test, seed=seed)
     kwargs: dict = {}
     if method_name.startswith("NeatNet"):
         kwargs = {"seed": seed, "out_dir": str(work_dir),
                   "overrides": {**(overrides or {}), **({"epochs": epochs} if epochs else {})}}
-    elif method_name in ("Random-Position", "Mean-With-Offset", "Random-User", "Pose-Graph"):
-        kwargs = {"seed": seed}
-    method = get_method(method_name, **kwargs)
+    else:
+        kwargs = {**({"seed": seed} if "seed" in inspect.signature(REGISTRY[method_name]).parameters else {}), **(overrides or {})}
+    try:
+        method = get_method(method_name, **kwargs)
+    except ValueError as exc:
+        raise crud.InvalidInput(("--set",), str(exc)) from None
     method.fit(study.training(scene_ids))
     return method, study
 
@@ -118,10 +155,12 @@ def cmd_fit(args: argparse.Namespace) -> int:
     if unknown:
         raise crud.InvalidInput(("--scenes",), f"not scenes of study {args.study!r}: {', '.join(unknown)}")
     with tempfile.TemporaryDirectory() as tmp:
-        method, study = fit_method(dataset, args.method, scenes, args.test, args.seed, args.epochs, Path(tmp))
+        options = method_settings(args.method, args.set)
+        method, study = fit_method(dataset, args.method, scenes, args.test, args.seed, args.epochs, Path(tmp), options)
         method_file = Path(tmp) / "method.pt"
         save_method(method, method_file)
-        metrics = {"train_participants": len(study.train_ids), "test_participants": study.test_ids, "seed": args.seed}
+        metrics = {"train_participants": len(study.train_ids), "test_participants": study.test_ids, "seed": args.seed,
+                   **({"settings": options} if options else {})}
         with session_scope() as session:
             row = model_registry.register_version(
                 session, crud.get_study(session, args.study), method_file, settings.data_dir / "models",

@@ -32,7 +32,7 @@ from sqlalchemy.orm import Session
 from server import crud, model_registry
 from server import models as m
 from server.schemas import PredictIn, PredictOut, TargetIn
-from sim_scenes.schema import Scene, Surface
+from sim_scenes.schema import Scene, Surface, slugify
 
 MAX_BATCH = 64
 
@@ -92,6 +92,13 @@ def scene_for(session: Session, study: StudyRef, scene_id: str, loc: tuple, cach
         raise crud.InvalidInput(loc, str(exc)) from None
 
 
+TARGET_SCENE = "request-target"  # ids of the scenes sent inline (never mixed with stored ones: see inline_scene)
+
+
+def example_scene_id(i: int) -> str:
+    return f"request-example-{i + 1}"
+
+
 def user_examples(session: Session, study: StudyRef, body: PredictIn, scenes: dict[int, Scene] | None = None):  # noqa: ANN201
     from model.methods.base import Pose, UserExamples
 
@@ -105,44 +112,110 @@ def user_examples(session: Session, study: StudyRef, body: PredictIn, scenes: di
                 placements = session.scalars(select(m.Placement).where(m.Placement.arrangement_id == a.id)).all()
                 arrangements[a.scene.scene_id] = {p.object_id: Pose(p.x, p.y, p.yaw) for p in placements if p.placed}
         return UserExamples(participant.public_id, arrangements)
-    arrangements = {}
+    examples = UserExamples("request")
     for i, example in enumerate(body.examples or []):
         loc = ("body", "examples", i)
+        if example.objects is not None:
+            scene_id = example_scene_id(i)
+            scene, observed = inline_scene(scene_id, example.objects, example.surface, (*loc, "objects"))
+            examples.scenes[scene_id], examples.arrangements[scene_id] = scene, observed
+            continue
         scene = scene_for(session, study, example.scene, (*loc, "scene"), scenes)
-        if example.scene in arrangements:
+        if example.scene in examples.arrangements:
             raise crud.InvalidInput((*loc, "scene"), f"scene {example.scene!r} appears twice in the examples")
         crud.validate_placements(scene, example.placements, require_all=False)
-        arrangements[example.scene] = {p.object: Pose(p.x, p.y, p.yaw) for p in example.placements if p.placed}
-    return UserExamples("request", arrangements)
+        examples.arrangements[example.scene] = {p.object: Pose(p.x, p.y, p.yaw) for p in example.placements if p.placed}
+    return examples
 
 
 def target_of(session: Session, study: StudyRef, target: TargetIn, scenes: dict[int, Scene] | None = None):  # noqa: ANN201
-    from model.methods.base import Target
+    """(what to predict, the target's observed objects: object id -> pose)."""
+    from model.methods.base import Pose, Target
 
+    loc = ("body", "target")
     if (target.scene is None) == (target.objects is None):
-        raise crud.InvalidInput(("body", "target"), "give exactly one of target.scene or target.objects")
+        raise crud.InvalidInput(loc, "give exactly one of target.scene or target.objects")
     if target.scene is not None:
-        scene = scene_for(session, study, target.scene, ("body", "target", "scene"), scenes)
-        return Target(scene, scene.object_ids)
-    names = [o.name.strip().lower() for o in target.objects or []]
+        if target.surface is not None:
+            raise crud.InvalidInput((*loc, "surface"), "a stored scene has its own surface; surface goes with target.objects")
+        scene = scene_for(session, study, target.scene, (*loc, "scene"), scenes)
+        observed = {}
+        if target.placements is not None:
+            first: dict[str, int] = {}
+            for i, p in enumerate(target.placements):
+                if first.setdefault(p.object, i) != i:
+                    raise crud.InvalidInput((*loc, "placements", i, "object"), f"object {p.object!r} appears twice")
+            observed = on_surface(scene, {p.object: Pose(p.x, p.y, p.yaw) for p in target.placements if p.placed},
+                                  {p.object: i for i, p in enumerate(target.placements)}, (*loc, "placements"))  # fmt: skip
+    else:
+        if target.placements is not None:
+            raise crud.InvalidInput((*loc, "placements"), "placements go with target.scene; give objects x and y instead")
+        scene, observed = inline_scene(TARGET_SCENE, target.objects, target.surface, (*loc, "objects"))
+    asked = [o for o in scene.object_ids if o not in observed]
+    if not asked:
+        raise crud.InvalidInput(loc, "every object of the target is observed: nothing to predict")
+    return Target(scene, asked), observed
+
+
+def inline_scene(scene_id: str, objects: list, surface: tuple | None, loc: tuple):  # noqa: ANN201
+    """A scene sent by name (+ sizes, surface) and its observed objects (object id -> pose). Object
+    ids are slugs of the names; the names are kept. Inline scene ids start with "request-": a
+    stored scene with such an id would be shadowed inside this request only."""
+    from model.methods.base import Pose
+
+    names = tuple(o.name.strip() for o in objects)
+    ids: dict[str, int] = {}
     for i, name in enumerate(names):
-        if name in names[:i]:
-            raise crud.InvalidInput(("body", "target", "objects", i, "name"), f"object {name!r} appears twice")
-    sizes = tuple(tuple(o.size) if o.size else (0.1, 0.1, 0.1) for o in target.objects or [])
-    try:
-        return named_target(tuple(names), sizes, tuple(target.surface) if target.surface else None)
-    except ValueError as exc:
-        raise crud.InvalidInput(("body", "target", "objects"), str(exc)) from None
+        first = ids.setdefault(slugify(name) or f"object_{i}", i)
+        if first != i:
+            raise crud.InvalidInput((*loc, i, "name"), f"object {name!r} appears twice (as {names[first]!r}, object {first})")
+    sizes = tuple(tuple(o.size) if o.size else (0.1, 0.1, 0.1) for o in objects)
+    scene = named_scene(scene_id, names, sizes, tuple(surface) if surface else None)
+    observed = {scene.objects[i].id: Pose(o.x, o.y, o.yaw) for i, o in enumerate(objects) if o.observed}
+    return scene, on_surface(scene, observed, {o.id: i for i, o in enumerate(scene.objects)}, loc)
+
+
+def on_surface(scene: Scene, observed: dict, index: dict[str, int], loc: tuple) -> dict:
+    """The observed poses, checked: objects of the scene, each on the surface."""
+    for object_id, pose in observed.items():
+        if object_id not in scene.objects_by_id:
+            raise crud.InvalidInput((*loc, index[object_id], "object"), f"object {object_id!r} is not in scene {scene.id!r}")
+        if not scene.surface.contains(pose.x, pose.y):
+            raise crud.InvalidInput((*loc, index[object_id], "x" if abs(pose.x) > scene.surface.width / 2 else "y"),
+                                    f"object {object_id!r} at ({pose.x:.3f}, {pose.y:.3f}) lies outside the surface "
+                                    f"(|x| <= {scene.surface.width / 2:g}, |y| <= {scene.surface.depth / 2:g})")  # fmt: skip
+    return observed
 
 
 @lru_cache(maxsize=1024)
-def named_target(names: tuple[str, ...], sizes: tuple, surface: tuple[float, float] | None):  # noqa: ANN201
-    """The Target for object names (+ sizes, surface). Cached: a robot asks about the same objects
-    again and again, and building the validated Scene was a tenth of a request's CPU. Targets
-    and scenes are immutable."""
+def named_scene(scene_id: str, names: tuple[str, ...], sizes: tuple, surface: tuple[float, float] | None) -> Scene:
+    """The real scene of these named objects. Cached: a robot asks about the same objects again and
+    again, and building the validated Scene was a tenth of a request's CPU. Scenes are immutable."""
     from model.methods.base import target_from_names
 
-    return target_from_names(list(names), list(sizes), Surface(width=surface[0], depth=surface[1]) if surface else None)
+    surface_ = Surface(width=surface[0], depth=surface[1]) if surface else None
+    return target_from_names(list(names), list(sizes), surface_, scene_id=scene_id).scene
+
+
+def approximated_names(target: Any, examples: Any, body: PredictIn) -> list:
+    """The names of real objects in the request embedded by a fallback (model.embeddings); a name
+    with no usable word at all is a 422 naming where it was given."""
+    from model.embeddings import OutOfVocabularyError, get_embedder
+
+    where: dict[str, tuple] = {}
+    if target.scene.kind == "real":
+        for j, o in enumerate(target.scene.objects):
+            where.setdefault(o.name, ("body", "target", "objects", j, "name") if body.target.objects else ("body", "target", "scene"))
+    for i, example in enumerate(body.examples or []):
+        scene = examples.scenes.get(example_scene_id(i))
+        for j, o in enumerate(scene.objects if scene is not None else []):
+            where.setdefault(o.name, ("body", "examples", i, "objects", j, "name"))
+    if not where:
+        return []
+    try:
+        return list(get_embedder().embed(list(where))[1].values())
+    except OutOfVocabularyError as exc:
+        raise crud.InvalidInput(where[exc.phrase], str(exc)) from None
 
 
 @dataclass
@@ -154,19 +227,29 @@ class Prepared:
     method: Any
     examples: Any
     target: Any
+    approximated: list
 
 
 def prepare(session: Session, loaded: model_registry.LoadedModels, body: PredictIn,
             versions: dict[tuple[int, str | None], model_registry.VersionRef] | None = None) -> Prepared:
-    """Everything a request needs from the database; `versions` caches version lookups (per batch)."""
+    """Everything a request needs from the database; `versions` caches version lookups (per batch).
+    The target's observed objects join the examples as the user's arrangement of the target scene."""
     study = study_ref(session, body.study, loaded.studies)
     versions = {} if versions is None else versions
     version = versions.get((study.id, body.method))
     if version is None:
         version = versions[study.id, body.method] = model_registry.resolve_ref(session, study.id, study.name, body.method)
     examples = user_examples(session, study, body, loaded.scenes)
-    target = target_of(session, study, body.target, loaded.scenes)
-    return Prepared(study, version, loaded.get(version), examples, target)
+    target, observed = target_of(session, study, body.target, loaded.scenes)
+    if observed:
+        examples.arrangements[target.scene.id] = observed
+    method = loaded.get(version)
+    if body.k is not None:
+        try:
+            method = method.with_options(k=body.k)
+        except ValueError as exc:
+            raise crud.InvalidInput(("body", "k"), str(exc)) from None
+    return Prepared(study, version, method, examples, target, approximated_names(target, examples, body))
 
 
 def answer(prepared: Prepared, poses: dict) -> PredictOut:
@@ -176,6 +259,8 @@ def answer(prepared: Prepared, poses: dict) -> PredictOut:
         "study": prepared.study.name, "method": prepared.version.method, "model_version": prepared.version.version,
         "poses": [{"object": o.id, "name": o.name, "x": poses[o.id].x, "y": poses[o.id].y, "yaw": poses[o.id].yaw}
                   for o in prepared.target.objects()],
+        "approximated": [{"name": a.name, "unknown": a.unknown, "used": a.used, "fallback": a.fallback}
+                         for a in prepared.approximated],
     })  # fmt: skip
 
 
@@ -185,7 +270,7 @@ def as_refusal(prepared: Prepared, error: Exception) -> Exception:
     from model.methods.base import NotApplicable
 
     if isinstance(error, OutOfVocabularyError):
-        return crud.InvalidInput(("body", "target"), f"not in the word-embedding vocabulary: {error}")
+        return crud.InvalidInput(("body", "target"), str(error))
     if isinstance(error, NotApplicable):
         return crud.InvalidInput(("body",), f"{prepared.version.method} cannot answer this request: {error}")
     return error
@@ -261,10 +346,10 @@ class PredictionService:
         while True:
             batch = _drain(self._jobs)
             self._prepare_all(batch)
-            by_method: dict[int, list[_Job]] = {}
+            by_method: dict[tuple[int, int | None], list[_Job]] = {}
             for job in batch:
                 if job.prepared is not None:
-                    by_method.setdefault(job.prepared.version.id, []).append(job)
+                    by_method.setdefault((job.prepared.version.id, job.body.k), []).append(job)
             for jobs in by_method.values():
                 _compute(jobs)
             _deliver(batch)

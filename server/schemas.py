@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, HttpUrl
+from pydantic import BaseModel, ConfigDict, Field, HttpUrl, model_validator
 
 from sim_scenes.dataset import Placement
 from sim_scenes.schema import SLUG
@@ -168,29 +168,68 @@ Size = tuple[
     Annotated[float, Field(gt=0, le=5, allow_inf_nan=False)],
 ]
 MAX_TARGET_OBJECTS = 40
+Coordinate = Annotated[float, Field(ge=-5, le=5, allow_inf_nan=False)]
+SurfaceSize = tuple[Annotated[float, Field(gt=0, le=10)], Annotated[float, Field(gt=0, le=10)]]
+
+
+class ObjectIn(_In):
+    """An object by name; with x and y it is observed where it belongs (inline scenes)."""
+
+    name: Annotated[str, Field(min_length=1, max_length=100, description="e.g. 'coffee mug', \"rubik's cube\"; any words")]
+    size: Size | None = Field(None, description="footprint x, y and height in metres (default 0.1 each)")
+    x: Coordinate | None = Field(None, description="observed position, metres from the surface centre (with y)")
+    y: Coordinate | None = None
+    yaw: Annotated[float, Field(allow_inf_nan=False)] = Field(0.0, description="observed yaw, radians")
+
+    @model_validator(mode="after")
+    def _whole_position(self) -> ObjectIn:
+        if (self.x is None) != (self.y is None):
+            raise ValueError("give an observed object both x and y (or neither)")
+        return self
+
+    @property
+    def observed(self) -> bool:
+        return self.x is not None
 
 
 class ExampleIn(_In):
-    scene: SceneId
-    placements: Annotated[list[Placement], Field(min_length=1, max_length=64)]
+    """One example arrangement: a stored scene (`scene` + `placements`) or an inline one, e.g. a
+    table a robot saw (`objects`, each with x and y, + `surface`)."""
 
+    scene: SceneId | None = Field(None, description="a scene of the study or of the catalogue")
+    placements: Annotated[list[Placement], Field(min_length=1, max_length=64)] | None = None
+    objects: Annotated[list[ObjectIn], Field(min_length=1, max_length=64)] | None = Field(
+        None, description="inline scene: the objects by name, each where the user keeps it"
+    )
+    surface: SurfaceSize | None = Field(None, description="inline scene: width, depth (m), default 1.2 x 0.8")
 
-class TargetObject(_In):
-    name: Annotated[str, Field(min_length=1, max_length=100, description="e.g. 'coffee mug'; any words in the vocabulary")]
-    size: Size | None = Field(None, description="footprint x, y and height in metres")
+    @model_validator(mode="after")
+    def _one_kind(self) -> ExampleIn:
+        if self.scene is not None:
+            if self.placements is None or self.objects is not None or self.surface is not None:
+                raise ValueError("a stored scene's example gives scene and placements (no objects or surface)")
+        elif self.objects is None or self.placements is not None:
+            raise ValueError("give scene + placements, or objects (+ surface) for an inline scene")
+        elif not all(o.observed for o in self.objects):
+            raise ValueError("every object of an inline example needs x and y")
+        return self
 
 
 class TargetIn(_In):
-    scene: SceneId | None = Field(None, description="a catalogue scene: place all of its objects")
-    objects: Annotated[list[TargetObject], Field(min_length=1, max_length=MAX_TARGET_OBJECTS)] | None = None
-    surface: tuple[Annotated[float, Field(gt=0, le=10)], Annotated[float, Field(gt=0, le=10)]] | None = Field(
-        None, description="width, depth (m) of the surface for an object list (default 1.2 x 0.8)"
+    scene: SceneId | None = Field(None, description="a catalogue scene: place its objects")
+    placements: Annotated[list[Placement], Field(min_length=1, max_length=64)] | None = Field(
+        None, description="with `scene`: objects observed where they belong; the others are predicted"
     )
+    objects: Annotated[list[ObjectIn], Field(min_length=1, max_length=MAX_TARGET_OBJECTS)] | None = Field(
+        None, description="an inline scene: objects by name; those with x and y are observed, the others predicted"
+    )
+    surface: SurfaceSize | None = Field(None, description="width, depth (m) of the surface for an object list (default 1.2 x 0.8)")
 
 
 class PredictIn(_In):
     study: StudyName = Field(description="whose models to use")
     method: Annotated[str, Field(max_length=100)] | None = Field(None, description="default: the study's active model")
+    k: Annotated[int, Field(ge=1, le=64)] | None = Field(None, description="neighbours of the kNN methods (default: as fitted)")
     participant_id: Annotated[str, Field(max_length=40)] | None = Field(
         None, description="use this participant's submitted arrangements as the examples"
     )
@@ -208,11 +247,19 @@ class PosedObject(BaseModel):
     yaw: float
 
 
+class ApproximatedName(BaseModel):
+    name: str
+    unknown: list[str] = Field(description="its words without a vector")
+    used: list[str] = Field(description="the vocabulary words that stand for it")
+    fallback: Literal["other words", "subword"]
+
+
 class PredictOut(BaseModel):
     study: str
     method: str
     model_version: int
-    poses: list[PosedObject]
+    poses: list[PosedObject] = Field(description="one per predicted object (observed ones are not repeated)")
+    approximated: list[ApproximatedName] = Field(description="names embedded by a fallback for unknown words")
 
 
 class ModelVersionOut(BaseModel):

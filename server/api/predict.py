@@ -91,9 +91,9 @@ async def serve_predict(request: Request) -> Response:
 
 @router.post("/predict", response_model=PredictOut, openapi_extra=PREDICT_BODY)
 async def predict_arrangement(request: Request, credentials: Credentials) -> Response:
-    """A pose per target object for the user whose examples are given (inline, or a participant's
-    stored arrangements). Objects may be any names in the word-embedding vocabulary.
-    Body: `PredictIn` (see the request schema)."""
+    """A pose per target object not observed, for the user whose examples are given (stored or
+    inline scenes, or a participant's stored arrangements). Objects may have any names: unknown
+    words are approximated and listed in `approximated`. Body: `PredictIn` (see the request schema)."""
     return await serve_predict(request)
 
 

@@ -16,6 +16,7 @@ from server.db import session_scope
 from sim_scenes.simulated import simulate_dataset
 
 SCENES = ["dining", "office"]
+BASELINES = ["Nearest-Neighbour", "Weighted-kNN-Regression", "Mean-With-Offset", "kNN-Scene-Projection"]
 
 
 @pytest.fixture(scope="module")
@@ -27,9 +28,9 @@ def fitted(tmp_path_factory) -> dict:  # noqa: ANN001
     work = tmp_path_factory.mktemp("fitted")
     dataset, _ = simulate_dataset("sim", SCENES, 12, seed=0)
     files = {}
-    for name, epochs in [("Mean-Position", None), ("NeatNet", 40)]:
+    for name, epochs in [("Mean-Position", None), ("NeatNet", 40), *((b, None) for b in BASELINES)]:
         method, split = fit_method(dataset, name, SCENES, n_test=3, seed=0, epochs=epochs, work_dir=work / name,
-                                   overrides={"lr": 0.02})  # small data: the default lr can diverge
+                                   overrides={"lr": 0.02} if name == "NeatNet" else None)  # small data: the default lr can diverge
         save_method(method, work / f"{name}.pt")
         files[name] = work / f"{name}.pt"
     return {"dataset": dataset, "files": files, "test_ids": split.test_ids}
@@ -37,13 +38,15 @@ def fitted(tmp_path_factory) -> dict:  # noqa: ANN001
 
 @pytest.fixture
 def served(settings, client: TestClient, fitted: dict) -> dict:  # noqa: ANN001
-    """The study imported, Mean-Position registered as v1 (active) and NeatNet as v2."""
+    """The study imported, Mean-Position registered as v1 (active), NeatNet as v2, then the baselines
+    that place objects relative to the user's (v3...)."""
     with session_scope(settings) as session:
         datasets.import_dataset(session, fitted["dataset"])
         study = crud.get_study(session, "sim")
         store = settings.data_dir / "models"
         model_registry.register_version(session, study, fitted["files"]["Mean-Position"], store, activate=True)
-        model_registry.register_version(session, study, fitted["files"]["NeatNet"], store)
+        for name in ["NeatNet", *BASELINES]:
+            model_registry.register_version(session, study, fitted["files"][name], store)
     return fitted
 
 
@@ -112,7 +115,7 @@ def test_names_never_seen_anywhere_are_placed(client: TestClient, admin: dict, s
 @pytest.mark.parametrize(
     ("body", "status", "words"),
     [
-        ({"method": "NeatNet", "target": {"objects": [{"name": "flibbertigibbet"}]}, "examples": EXAMPLES}, 422, "flibbertigibbet"),
+        ({"method": "NeatNet", "target": {"objects": [{"name": "qwxv"}]}, "examples": EXAMPLES}, 422, "qwxv"),
         ({"target": {"objects": []}, "examples": EXAMPLES}, 422, "at least 1"),
         ({"target": {"objects": [{"name": f"cup {i}"} for i in range(41)]}}, 422, "at most 40"),
         ({"target": {"scene": "dining"}, "examples": [{"scene": "garage", "placements": [{"object": "x", "x": 0, "y": 0}]}]}, 422, "garage"),
@@ -294,6 +297,7 @@ def test_robot_client_example_prints_the_tidy_arrangement(live_server, admin: di
     assert done.stdout.startswith("NeatNet (model v2 of study 'sim') says:")
     for name in ("laptop", "coffee mug", "notepad", "pen", "stapler"):
         assert any(line.startswith(name) and line.endswith(" cm") for line in done.stdout.splitlines()), done.stdout
+    assert "(in place)" in next(line for line in done.stdout.splitlines() if line.startswith("laptop"))  # observed, kept
     refused = subprocess.run([sys.executable, str(script), "--study", "nosuch"], env=env, capture_output=True, text=True, timeout=60)
     assert refused.returncode == 1 and "TidySim refused the request (404)" in refused.stderr
 
@@ -318,5 +322,152 @@ def test_cli_lists_and_activates_and_the_server_follows(settings, client: TestCl
         assert post(client, admin, examples=EXAMPLES, target={"scene": "dining"}).json()["method"] == "NeatNet"
         assert main(["models", "activate", "--study", "sim", "--version", "7"]) == 2
         assert "no model version 7" in capsys.readouterr().err
+    finally:
+        get_settings.cache_clear()
+
+
+# --- a robot's own scenes: completing a partly observed table, inline examples, k, names ----------
+
+DESK = {"surface": [1.4, 0.7], "objects": [
+    {"name": "computer keyboard", "size": [0.44, 0.14, 0.03], "x": -0.3, "y": -0.1},
+    {"name": "coffee mug", "size": [0.09, 0.09, 0.1], "x": 0.4, "y": 0.2, "yaw": 0.5},
+    {"name": "teacup"}, {"name": "Rubik's cube", "size": [0.06, 0.06, 0.06]}]}  # fmt: skip
+MUG = (0.4, 0.2)
+
+
+def ask(http, **body):  # noqa: ANN001, ANN003, ANN201
+    r = http.post("/predict", json={"study": "sim", **body})
+    assert r.status_code == 200, r.text
+    return {p["name"]: p for p in r.json()["poses"]}, r.json()
+
+
+@pytest.fixture
+def http(live_server, admin: dict, served: dict):  # noqa: ANN001, ANN201
+    """A client of the real server (uvicorn on a loopback port) with the fitted versions registered."""
+    import httpx
+
+    with httpx.Client(base_url=live_server.url, headers=admin, timeout=60) as client:
+        yield client
+
+
+def test_robot_completes_a_partly_observed_table(http) -> None:  # noqa: ANN001
+    """An inline target with two objects observed where they belong: every method that places
+    objects relative to the user's predicts the other two, each in its own way."""
+    for method in ["Nearest-Neighbour", "Weighted-kNN-Regression", "Mean-With-Offset", "NeatNet"]:
+        poses, body = ask(http, method=method, target=DESK)
+        assert list(poses) == ["teacup", "Rubik's cube"], method  # observed objects are not repeated
+        assert [p["object"] for p in body["poses"]] == ["teacup", "rubik_s_cube"] and body["approximated"] == []
+        if method != "NeatNet":  # the baselines place next to / between observed objects: on the desk
+            assert all(abs(p["x"]) <= 0.7 and abs(p["y"]) <= 0.35 for p in poses.values()), (method, poses)
+    nearest, _ = ask(http, method="Nearest-Neighbour", target=DESK)
+    assert nearest["teacup"]["y"] == pytest.approx(MUG[1])  # beside the mug, its nearest word
+    assert abs(nearest["teacup"]["x"] - MUG[0]) == pytest.approx(0.09 / 2 + 0.1 / 2)
+    one, _ = ask(http, method="Weighted-kNN-Regression", k=1, target=DESK)
+    assert (one["teacup"]["x"], one["teacup"]["y"]) == pytest.approx(MUG, abs=1e-6)
+    two, _ = ask(http, method="Weighted-kNN-Regression", k=2, target=DESK)
+    assert -0.3 < two["teacup"]["x"] < MUG[0] - 1e-3  # pulled towards the keyboard
+    offset, _ = ask(http, method="Mean-With-Offset", target=DESK)
+    assert abs(complex(offset["teacup"]["x"] - 0.05, offset["teacup"]["y"] - 0.05)) == pytest.approx(0.1 * 2**0.5 / 2, rel=1e-3)
+    moved = {**DESK, "objects": [{**o, "x": -o["x"]} if "x" in o else o for o in DESK["objects"]]}
+    a, _ = ask(http, method="NeatNet", target=DESK)
+    b, _ = ask(http, method="NeatNet", target=moved)
+    assert abs(a["teacup"]["x"] - b["teacup"]["x"]) > 1e-4  # NeatNet reads the observed objects
+    r = http.post("/predict", json={"study": "sim", "method": "Mean-Position", "target": DESK})
+    assert r.status_code == 422 and "cannot answer" in r.text  # no training data for this table
+
+
+def test_stored_scene_is_completed_from_its_observed_objects(http) -> None:  # noqa: ANN001
+    observed = EXAMPLES[0]["placements"]
+    target = {"scene": "dining", "placements": observed}
+    _, body = ask(http, method="Weighted-kNN-Regression", k=1, target=target)
+    assert [p["object"] for p in body["poses"]] == ["spoon", "glass", "napkin", "bowl", "salt", "pepper"]
+    spots = {(p["x"], p["y"]) for p in observed}
+    assert all((p["x"], p["y"]) in spots for p in body["poses"])  # k = 1 copies its nearest object's spot
+    _, neatnet = ask(http, method="NeatNet", target=target)
+    assert [p["object"] for p in neatnet["poses"]] == [p["object"] for p in body["poses"]]
+
+
+def test_inline_example_scenes_serve_the_methods_that_need_names_and_positions(http) -> None:  # noqa: ANN001
+    """A robot's earlier observation of another table (surface + named objects + poses) is an
+    example: kNN-Scene-Projection projects it onto the target, NeatNet encodes it."""
+    seen = {"surface": [1.2, 0.8], "objects": [
+        {"name": "dinner plate", "x": 0.0, "y": -0.15}, {"name": "fork", "x": -0.2, "y": -0.15, "yaw": 1.5},
+        {"name": "drinking glass", "x": 0.25, "y": 0.1}]}  # fmt: skip
+    target = {"objects": [{"name": "plate"}, {"name": "wine glass"}], "surface": [1.2, 0.8]}
+    projected, _ = ask(http, method="kNN-Scene-Projection", k=1, examples=[seen], target=target)
+    assert (projected["plate"]["x"], projected["plate"]["y"]) == pytest.approx((0.0, -0.15), abs=1e-6)
+    assert (projected["wine glass"]["x"], projected["wine glass"]["y"]) == pytest.approx((0.25, 0.1), abs=1e-6)
+    mirrored = {**seen, "objects": [{**o, "x": -o["x"]} for o in seen["objects"]]}
+    # NeatNet answers only from an example it could encode (else "cannot answer"), and the user
+    # vector follows it (a 40-epoch network moves little, but deterministically)
+    a, _ = ask(http, method="NeatNet", examples=[seen], target=target)
+    b, _ = ask(http, method="NeatNet", examples=[mirrored], target=target)
+    assert a != b
+    r = http.post("/predict", json={"study": "sim", "method": "Nearest-Neighbour", "examples": [seen], "target": target})
+    assert r.status_code == 422 and "cannot answer" in r.text  # it needs observed objects of the target itself
+
+
+def test_names_are_approximated_and_listed_and_only_a_name_without_any_usable_word_fails(http) -> None:  # noqa: ANN001
+    target = {"objects": [{"name": "airpods case", "x": 0.1, "y": 0.1}, {"name": "Coffee-Mug"}, {"name": "cofee cup"},
+                          {"name": "cofee"}], "surface": [1.2, 0.8]}  # fmt: skip
+    poses, body = ask(http, method="NeatNet", examples=EXAMPLES, target=target)
+    assert list(poses) == ["Coffee-Mug", "cofee cup", "cofee"]
+    listed = {a["name"]: a for a in body["approximated"]}
+    assert set(listed) == {"airpods case", "cofee cup", "cofee"}  # the observed object's name too
+    assert listed["airpods case"] == {"name": "airpods case", "unknown": ["airpods"], "used": ["case"], "fallback": "other words"}
+    assert listed["cofee"]["fallback"] == "subword" and listed["cofee"]["used"][0] == "coffee"
+    bad = {"objects": [{"name": "mug"}, {"name": "qwxv zzkj"}]}
+    r = http.post("/predict", json={"study": "sim", "method": "NeatNet", "examples": EXAMPLES, "target": bad})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "target", "objects", 1, "name"]
+    assert "'qwxv zzkj'" in r.json()["detail"][0]["msg"] and "no usable word" in r.json()["detail"][0]["msg"]
+    seen = {"objects": [{"name": "plate", "x": 0, "y": 0}, {"name": "  --  ", "x": 0.1, "y": 0}]}
+    r = http.post("/predict", json={"study": "sim", "method": "NeatNet", "examples": [seen], "target": {"scene": "dining"}})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "examples", 0, "objects", 1, "name"]
+
+
+@pytest.mark.parametrize(
+    ("body", "loc", "words"),
+    [
+        ({"target": {"objects": [{"name": "mug", "x": 0.1}]}}, ["body", "target", "objects", 0], "both x and y"),
+        ({"examples": [{"objects": [{"name": "mug"}]}], "target": {"scene": "dining"}}, ["body", "examples", 0], "x and y"),
+        ({"examples": [{"scene": "dining", "objects": [{"name": "mug", "x": 0, "y": 0}]}], "target": {"scene": "dining"}},
+         ["body", "examples", 0], "scene and placements"),
+        ({"target": {"objects": [{"name": "mug", "x": 0.9, "y": 0.0}, {"name": "pen"}]}}, ["body", "target", "objects", 0, "x"],
+         "outside the surface"),
+        ({"target": {"objects": [{"name": "mug", "x": 0.1, "y": 0.0}]}}, ["body", "target"], "nothing to predict"),
+        ({"target": {"objects": [{"name": "Coffee Mug"}, {"name": "coffee-mug"}]}}, ["body", "target", "objects", 1, "name"], "twice"),
+        ({"target": {"scene": "dining", "placements": [{"object": "teapot", "x": 0, "y": 0}]}},
+         ["body", "target", "placements", 0, "object"], "teapot"),
+        ({"target": {"objects": [{"name": "mug"}], "placements": [{"object": "mug"}]}}, ["body", "target", "placements"], "x and y"),
+        ({"method": "NeatNet", "k": 2, "examples": EXAMPLES, "target": {"scene": "office"}}, ["body", "k"], "no option k"),
+        ({"method": "Weighted-kNN-Regression", "k": 0, "target": {"scene": "dining"}}, ["body", "k"], "greater than or equal to 1"),
+    ],
+)
+def test_bad_robot_requests_are_clear(client: TestClient, admin: dict, served: dict, body: dict, loc: list, words: str) -> None:
+    r = post(client, admin, **body)
+    assert r.status_code == 422, r.text
+    detail = r.json()["detail"][0]
+    assert detail["loc"] == loc and words.lower() in detail["msg"].lower(), detail
+
+
+def test_models_fit_sets_k(settings, client: TestClient, admin: dict, served: dict, monkeypatch, capsys) -> None:  # noqa: ANN001
+    """`tidysim models fit --set k=1` stores a kNN method answering with one neighbour; a setting
+    the method does not have is refused by name."""
+    from server.cli import main
+    from server.config import get_settings
+
+    monkeypatch.setenv("TIDYSIM_DATABASE_URL", settings.database_url)
+    monkeypatch.setenv("TIDYSIM_DATA_DIR", str(settings.data_dir))
+    get_settings.cache_clear()
+    try:
+        assert main(["models", "fit", "--study", "sim", "--method", "Weighted-kNN-Regression", "--set", "k=1", "--test", "3"]) == 0
+        assert "fitted Weighted-kNN-Regression" in capsys.readouterr().out
+        r = post(client, admin, method="Weighted-kNN-Regression", target=DESK)  # the newest version: k = 1
+        teacup = next(p for p in r.json()["poses"] if p["name"] == "teacup")
+        assert (teacup["x"], teacup["y"]) == pytest.approx(MUG, abs=1e-6)
+        assert main(["models", "fit", "--study", "sim", "--method", "Mean-With-Offset", "--set", "k=1"]) == 2
+        assert "Mean-With-Offset takes no settings" in capsys.readouterr().err
+        assert main(["models", "fit", "--study", "sim", "--method", "Weighted-kNN-Regression", "--set", "k=0"]) == 2
+        assert "k must be a whole number of at least 1" in capsys.readouterr().err
     finally:
         get_settings.cache_clear()
