@@ -5,8 +5,8 @@
   mean position, divide by the maximum distance from it), stored with the model.
 - `ObjectIndex`: the distinct objects (scene id / object id) and their raw semantic input
   (word vector of the name for real scenes, `semantic_features` for abstract ones).
-- `TrainingTensors`: every training user's submitted arrangements as dense tensors
-  [users, scene slots, max nodes]; `batch(users)` slices a batch of users by indexing only.
+- `TrainingTensors`: the scenes the training users arranged, one padded row per arrangement
+  [instances, max nodes]; `batch(users)` gathers a batch of users' rows by indexing only.
 - `pack_scenes`: the general packer used for inference (a user's examples / targets).
 
 Only submitted arrangements and placed objects are used; objects marked `held_out` in the scene
@@ -279,34 +279,50 @@ def pack_scenes(instances: Sequence[SceneInstance], num_users: int, position_siz
 
 @dataclass
 class TrainingTensors:
-    """All training users, dense: [U, K, N] for K scene slots (missing scenes: no present node)."""
+    """The scenes the training users really arranged, one row ("instance") per (user, scene)
+    arrangement, padded to the largest scene: [I, N]. A user's instances are consecutive
+    (`user_start`), so a batch of users is a gather of their rows and costs what they arranged:
+    no slot for a scene a user did not arrange."""
 
     participant_ids: list[str]
     scene_ids: list[str]
-    node_object: torch.Tensor  # [U, K, N] long
-    pos: torch.Tensor  # [U, K, N, P] clean normalised positions
-    present: torch.Tensor  # [U, K, N] bool
-    noise_std: torch.Tensor  # [K] Gaussian position noise per scene slot
+    node_object: torch.Tensor  # [I, N] long, ObjectIndex row
+    pos: torch.Tensor  # [I, N, P] clean normalised positions
+    present: torch.Tensor  # [I, N] bool
+    instance_scene: torch.Tensor  # [I] long, index into scene_ids
+    user_start: torch.Tensor  # [U + 1] long: user u's instances are user_start[u]:user_start[u + 1]
+    noise_std: torch.Tensor  # [K] Gaussian position noise per scene
 
     @property
     def num_users(self) -> int:
         return len(self.participant_ids)
 
-    def to(self, device) -> TrainingTensors:
-        return TrainingTensors(self.participant_ids, self.scene_ids, self.node_object.to(device), self.pos.to(device),
-                               self.present.to(device), self.noise_std.to(device))
+    @property
+    def num_instances(self) -> int:
+        return self.node_object.shape[0]
 
-    def batch(self, users: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """users [B] -> node_object [B*K, N], pos [B*K, N, P], present [B*K, N], scene_user [B*K]
-        (indexing only; scene_user is 0..B-1 repeated K times)."""
+    def to(self, device) -> TrainingTensors:
+        return TrainingTensors(self.participant_ids, self.scene_ids, *(
+            t.to(device) for t in (self.node_object, self.pos, self.present, self.instance_scene, self.user_start, self.noise_std)))
+
+    def instances(self, users: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """users [B] -> (their instance rows in that user order [S], scenes per user [B]);
+        vectorised: a ragged arange built with repeat_interleave."""
         import torch
 
-        b, k = users.shape[0], len(self.scene_ids)
-        node_object = self.node_object[users].flatten(0, 1)
-        pos = self.pos[users].flatten(0, 1)
-        present = self.present[users].flatten(0, 1)
-        scene_user = torch.arange(b, device=users.device).repeat_interleave(k)
-        return node_object, pos, present, scene_user
+        first, counts = self.user_start[users], self.user_start[users + 1] - self.user_start[users]
+        offsets = torch.cumsum(counts, 0) - counts  # where each user's block starts in the output
+        rows = torch.arange(int(counts.sum()), device=users.device) + torch.repeat_interleave(first - offsets, counts)
+        return rows, counts
+
+    def batch(self, users: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """users [B] -> node_object [S, N], pos [S, N, P], present [S, N], scene_user [S] (0..B-1)
+        for the S scenes these users arranged."""
+        import torch
+
+        rows, counts = self.instances(users)
+        scene_user = torch.repeat_interleave(torch.arange(users.shape[0], device=users.device), counts)
+        return self.node_object[rows], self.pos[rows], self.present[rows], scene_user
 
 
 def training_positions(dataset: Dataset, participant_ids: Sequence[str], scene_ids: Sequence[str]) -> dict[str, np.ndarray]:
@@ -327,22 +343,26 @@ def build_training_tensors(
     dataset: Dataset, participant_ids: Sequence[str], scene_ids: Sequence[str], normaliser: Normaliser,
     index: ObjectIndex, position_size: int, noise_for_scene: Callable[[str], float], drop_held_out: bool = True,
 ) -> TrainingTensors:
+    """One instance per submitted arrangement (of `scene_ids`, with a placed object) of each user."""
     import torch
 
     by_id = {p.id: p for p in dataset.participants}
     scenes = [dataset.scene(s) for s in scene_ids]
-    n_max = max(len(s.objects) for s in scenes)
     instances: list[SceneInstance] = []
+    scene_of: list[int] = []
+    counts = np.zeros(len(participant_ids), np.int64)
     for u, pid in enumerate(participant_ids):
         arrangements = {a.scene: a for a in by_id[pid].arrangements if submitted(a)}
-        for scene in scenes:
-            arrangement = arrangements.get(scene.id)
-            placements = arrangement.placements if arrangement else []
-            instances.append(known_instance(u, scene, placements, index, normaliser, position_size, drop_held_out))
-    graphs = pack_scenes(instances, len(participant_ids), position_size, n_max)
-    u, k = len(participant_ids), len(scenes)
+        for k, scene in enumerate(scenes):
+            if scene.id in arrangements:
+                inst = known_instance(u, scene, arrangements[scene.id].placements, index, normaliser, position_size, drop_held_out)
+                if inst.rows:
+                    instances.append(inst)
+                    scene_of.append(k)
+                    counts[u] += 1
+    graphs = pack_scenes(instances, len(participant_ids), position_size)
     return TrainingTensors(
-        list(participant_ids), list(scene_ids),
-        graphs.node_object.view(u, k, n_max), graphs.pos.view(u, k, n_max, position_size), graphs.present.view(u, k, n_max),
+        list(participant_ids), list(scene_ids), graphs.node_object, graphs.pos, graphs.present,
+        torch.as_tensor(scene_of, dtype=torch.long), torch.from_numpy(np.concatenate([[0], np.cumsum(counts)])),
         torch.tensor([noise_for_scene(s) for s in scene_ids], dtype=torch.float32),
     )

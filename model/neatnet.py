@@ -135,6 +135,14 @@ class ObjectTable:
     def to(self, device: torch.device | str) -> ObjectTable:
         return ObjectTable(self.words.to(device), self.features.to(device), self.is_real.to(device))
 
+    def rows(self, index) -> ObjectTable:  # noqa: ANN001 - a tensor of rows or a tuple of slices
+        """The rows `index` picks, as a table of that shape (e.g. per node: [S, N])."""
+        return ObjectTable(self.words[index], self.features[index], self.is_real[index])
+
+    def flatten(self) -> ObjectTable:
+        """[S, N] -> [S * N] rows."""
+        return ObjectTable(self.words.flatten(0, 1), self.features.flatten(0, 1), self.is_real.flatten(0, 1))
+
 
 @dataclass
 class SceneGraphs:
@@ -185,7 +193,7 @@ class PreparedGraphs:
     matrix product; only attention uses the [S, N, N] layout."""
 
     shape: tuple[int, int]  # (S, N)
-    node_onehot: Tensor  # [M, O] picks each node's object row: s = node_onehot @ semantics
+    node_objects: ObjectTable  # [M] rows: each node's own semantic input (the extractor runs per node)
     encoder_input: Tensor  # [M, P] positions, zero where not visible
     encoder_bias: Tensor  # [S, N, N] attention over visible nodes
     decoder_bias: Tensor  # [S, N, N] attention over present nodes
@@ -194,13 +202,13 @@ class PreparedGraphs:
     num_users: int
 
 
-def prepare(graphs: SceneGraphs, num_objects: int) -> PreparedGraphs:
+def prepare(graphs: SceneGraphs, objects: ObjectTable) -> PreparedGraphs:
     with torch.no_grad():
         s, n = graphs.node_object.shape
         node_user = graphs.scene_user.repeat_interleave(n)  # [M]
         return PreparedGraphs(
             (s, n),
-            F.one_hot(graphs.node_object.flatten(), num_objects).to(torch.float32),
+            objects.rows(graphs.node_object.flatten()),
             (graphs.pos * graphs.visible.unsqueeze(2)).flatten(0, 1),
             attention_bias(graphs.visible),
             attention_bias(graphs.present),
@@ -286,7 +294,7 @@ class NeatNet(nn.Module):
         """s [S, N, Ds], pos [S, N, P], visible [S, N] -> mu, logvar [U, L]."""
         with torch.no_grad():
             batch = PreparedGraphs(
-                tuple(visible.shape), torch.empty(0), (pos * visible.unsqueeze(2)).flatten(0, 1), attention_bias(visible),
+                tuple(visible.shape), None, (pos * visible.unsqueeze(2)).flatten(0, 1), attention_bias(visible),
                 torch.empty(0), user_average(visible, scene_user, num_users), torch.empty(0), num_users,
             )
         return self.encode_prepared(s.flatten(0, 1), batch)
@@ -338,12 +346,12 @@ class NeatNet(nn.Module):
         return ((pred - target).pow(2) * weights).sum()
 
     def loss_terms(
-        self, objects: ObjectTable, batch: PreparedGraphs, target: Tensor, weights: Tensor, kl_weight: Tensor,
-        *, zero_u: bool = False,
+        self, batch: PreparedGraphs, target: Tensor, weights: Tensor, kl_weight: Tensor, *, zero_u: bool = False,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """One forward pass over a prepared batch: (loss, recon, mean KL per user, pred [M, P]),
-        target [M, P]; weights [M, P] and kl_weight from loss_weights."""
-        s = batch.node_onehot @ self.semantic(objects)  # [M, Ds]
+        target [M, P]; weights [M, P] and kl_weight from loss_weights. The semantic extractor
+        runs on the batch's nodes only: its cost follows the batch, not the object catalogue."""
+        s = self.semantic(batch.node_objects)  # [M, Ds]
         mu, logvar = self.encode_prepared(s, batch)  # [U, L]
         u = torch.zeros_like(mu) if zero_u else self.reparametrize(mu, logvar)
         pred = self.decode_prepared(s, batch.decoder_bias, batch.node_user @ u)  # [M, P]
@@ -357,11 +365,11 @@ class NeatNet(nn.Module):
         """Encode each user's visible scene content, decode all their scenes.
         Returns (pred [S, N, P], loss) - loss is None without `target` [S, N, P] (clean positions;
         `graphs.pos` may carry noise); see loss_weights."""
-        batch = prepare(graphs, objects.is_real.shape[0])
+        batch = prepare(graphs, objects)
         s, n = batch.shape
         weights, kl_weight = self.loss_weights(graphs.present, graphs.num_users)
         flat_target = target.flatten(0, 1) if target is not None else torch.zeros_like(weights).flatten(0, 1)
-        loss, recon, kl, pred = self.loss_terms(objects, batch, flat_target, weights.flatten(0, 1), kl_weight, zero_u=zero_u)
+        loss, recon, kl, pred = self.loss_terms(batch, flat_target, weights.flatten(0, 1), kl_weight, zero_u=zero_u)
         if target is None:
             return pred.view(s, n, pred.shape[1]), None
         self.last_terms = (recon, kl)  # for logging

@@ -16,22 +16,23 @@ from model.neatnet import NeatNet, NeatNetConfig, ObjectTable, PreparedGraphs, a
 
 
 def augment(
-    pos: torch.Tensor, present: torch.Tensor, noise_std: torch.Tensor, config: NeatNetConfig
+    pos: torch.Tensor, present: torch.Tensor, noise_std: torch.Tensor, owner: torch.Tensor, num_users: int,
+    config: NeatNetConfig,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Training-time encoder input for users [U, K, N, P] / [U, K, N] at once: Gaussian noise on
-    (x, y) (std per scene slot, noise_std [K]) and the visible mask after node masking and scene
-    masking (a hidden scene is still decoded; each user keeps at least one visible scene)."""
-    noise = torch.randn_like(pos[..., :2]) * noise_std.view(1, -1, 1, 1)  # [U, K, N, 2]
-    noisy = torch.cat([pos[..., :2] + noise, pos[..., 2:]], dim=3)
+    """Training-time encoder input for scene instances [I, N, P] / [I, N] of `num_users` users at
+    once (owner [I]: each instance's user): Gaussian noise on (x, y) (std per instance,
+    noise_std [I]) and the visible mask after node masking and scene masking (a hidden scene is
+    still decoded; each user keeps at least one visible scene)."""
+    noise = torch.randn_like(pos[..., :2]) * noise_std.view(-1, 1, 1)  # [I, N, 2]
+    noisy = torch.cat([pos[..., :2] + noise, pos[..., 2:]], dim=2)
     visible = present
     if config.node_masking > 0:
         visible = visible & (torch.rand(present.shape, device=present.device) >= config.node_masking)
     if config.scene_masking > 0:
-        exists = present.any(dim=2)  # [U, K]
-        score = torch.rand(exists.shape, device=present.device).masked_fill(~exists, -1.0)
-        hidden = (score < config.scene_masking) & exists
-        keep = torch.nn.functional.one_hot(score.argmax(dim=1), exists.shape[1]).bool()  # best-scored scene survives
-        visible = visible & ~(hidden & ~keep).unsqueeze(2)
+        score = torch.rand(owner.shape, device=present.device)  # [I]
+        best = torch.full((num_users,), -1.0, device=present.device).scatter_reduce(0, owner, score, "amax")
+        hidden = (score < config.scene_masking) & (score < best[owner])  # each user's best-scored scene survives
+        visible = visible & ~hidden.unsqueeze(1)
     return noisy, visible
 
 
@@ -57,9 +58,9 @@ def flat_parameters(model: torch.nn.Module) -> torch.nn.Parameter:
 class Trainer:
     """The optimisation loop of one run; state round-trips through checkpoints.
 
-    Per epoch the users are permuted and augmented all at once; a batch is then a slice of
-    consecutive users, flattened to [B * K] scene graphs (the supergraph) - no Python loop over
-    users, scenes or nodes, one forward and one backward pass per batch."""
+    Per epoch the users are permuted and the scenes they arranged augmented all at once; a batch
+    is then a slice of consecutive users' scenes (the supergraph) - no Python loop over users,
+    scenes or nodes, one forward and one backward pass per batch."""
 
     def __init__(self, data: TrainingTensors, objects: ObjectTable, config: NeatNetConfig, device: torch.device):
         self.data, self.objects, self.config, self.device = data.to(device), objects.to(device), config, device
@@ -72,8 +73,6 @@ class Trainer:
         self.epoch = 0
         self.steps = 0
         self.history: list[dict[str, float]] = []
-        self._noise = self.data.noise_std
-        self.num_objects = self.objects.is_real.shape[0]
 
     def state(self) -> dict:
         state = {
@@ -96,34 +95,44 @@ class Trainer:
     def epoch_batches(self) -> list[tuple[PreparedGraphs, torch.Tensor, torch.Tensor, torch.Tensor]]:
         """This epoch's batches: (prepared graphs, clean target [M, P], error weights [M, P], KL
         weight) - see NeatNet.loss_weights.
-        Users are shuffled and every per-node quantity is built for all users at once; a batch
-        is then a slice of consecutive users (equal to `prepare` on that batch's SceneGraphs)."""
+        Users are shuffled and every per-node quantity is built for all the scenes they arranged
+        at once; a batch is then a slice of consecutive instances (the scenes of consecutive
+        users), cut to its own largest scene - equal to `prepare` on that batch's SceneGraphs."""
         data, c, model = self.data, self.config, self.model
         with torch.no_grad():
             order = torch.randperm(data.num_users).to(self.device)
-            node_object, pos, present = data.node_object[order], data.pos[order], data.present[order]  # [U, K, N, ...]
-            noisy, visible = augment(pos, present, self._noise, c)
-            u, k, n = present.shape
-            onehot = F.one_hot(node_object.reshape(u, k * n), self.num_objects).to(torch.float32)  # [U, K*N, O]
-            encoder_input = (noisy * visible.unsqueeze(3)).view(u, k * n, pos.shape[3])
-            encoder_bias = attention_bias(visible.view(u * k, n)).view(u, k, n, n)
-            decoder_bias = attention_bias(present.view(u * k, n)).view(u, k, n, n)
-            seen = visible.any(dim=2).to(torch.float32)  # [U, K]
-            share = seen / seen.sum(dim=1, keepdim=True).clamp(min=1.0)
-            node_weight = (share.unsqueeze(2) * visible).view(u, k * n)  # each user's weight of each of their nodes
+            rows, counts = data.instances(order)  # [I] the users' scenes in the new order, [U]
+            u = data.num_users
+            owner = torch.repeat_interleave(torch.arange(u, device=self.device), counts)  # [I]
+            present, pos = data.present[rows], data.pos[rows]
+            noisy, visible = augment(pos, present, data.noise_std[data.instance_scene[rows]], owner, u, c)
+            encoder_input = noisy * visible.unsqueeze(2)
+            encoder_bias, decoder_bias = attention_bias(visible), attention_bias(present)
+            node_objects = self.objects.rows(data.node_object[rows])  # [I, N] per-node semantic input
+            seen = visible.any(dim=1).to(torch.float32)  # [I]
+            share = seen / torch.zeros(u, device=self.device).index_add_(0, owner, seen).clamp(min=1.0)[owner]
+            node_weight = share.unsqueeze(1) * visible  # [I, N] each user's weight of each of their nodes
+            # batch boundaries and each batch's largest scene: one host sync per epoch
+            ends = torch.cumsum(counts, 0)[c.batch_users - 1 :: c.batch_users].tolist()
+            ends += [] if u % c.batch_users == 0 else [rows.shape[0]]
+            lengths = torch.diff(torch.tensor([0] + ends))
+            largest = torch.segment_reduce(present.sum(dim=1).cpu().to(torch.float32), "max", lengths=lengths).tolist()
             batches = []
-            for start in range(0, u, c.batch_users):
-                users = slice(start, start + c.batch_users)
-                b = min(c.batch_users, u - start)
-                eye = torch.eye(b, device=self.device).unsqueeze(2)  # [B, B, 1]
+            start = 0
+            for b, end in enumerate(ends):
+                first = b * c.batch_users
+                n = int(largest[b])
+                sl = (slice(start, end), slice(0, n))
+                owner_b = F.one_hot(owner[start:end] - first, min(c.batch_users, u - first)).to(torch.float32)  # [S, B]
                 batch = PreparedGraphs(
-                    (b * k, n), onehot[users].flatten(0, 1), encoder_input[users].flatten(0, 1),
-                    encoder_bias[users].flatten(0, 1), decoder_bias[users].flatten(0, 1),
-                    (eye * node_weight[users].unsqueeze(0)).view(b, b * k * n),  # block diagonal: user i's nodes only
-                    eye.squeeze(2).repeat_interleave(k * n, dim=0), b,  # [B*K*N, B] one-hot node -> user
+                    (end - start, n), node_objects.rows(sl).flatten(), encoder_input[sl].flatten(0, 1),
+                    encoder_bias[start:end, :n, :n], decoder_bias[start:end, :n, :n],
+                    (owner_b.T.unsqueeze(2) * node_weight[sl].unsqueeze(0)).flatten(1),  # [B, S*n]: user i's nodes only
+                    owner_b.repeat_interleave(n, dim=0), owner_b.shape[1],  # [S*n, B] one-hot node -> user
                 )
-                weights, kl_weight = model.loss_weights(present[users].flatten(0, 1), b)
-                batches.append((batch, pos[users].flatten(0, 2), weights.flatten(0, 1), kl_weight))
+                weights, kl_weight = model.loss_weights(present[sl], owner_b.shape[1])
+                batches.append((batch, pos[sl].flatten(0, 1), weights.flatten(0, 1), kl_weight))
+                start = end
         return batches
 
     def sgd_step(self) -> None:
@@ -146,7 +155,7 @@ class Trainer:
         model.train()
         totals = []
         for batch, target, weights, kl_weight in self.epoch_batches():
-            loss, recon, kl, _ = model.loss_terms(self.objects, batch, target, weights, kl_weight)
+            loss, recon, kl, _ = model.loss_terms(batch, target, weights, kl_weight)
             self.flat.grad.zero_()
             loss.backward()
             self.sgd_step()

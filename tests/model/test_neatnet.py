@@ -171,47 +171,107 @@ def test_loss_is_paper_objective_per_coordinate():
     torch.testing.assert_close(loss, (sq + 0.5 * kl) / (2 * 5))
 
 
-def test_training_batches_equal_prepare():
-    """The trainer's epoch-wide batch builder gives exactly what `prepare` gives for the same
-    users' scene graphs."""
-    from model.trainer import Trainer
-    from tests.model.conftest import make_toy_dataset
+def dense_slot_loss(trainer, users: torch.Tensor) -> torch.Tensor:
+    """The loss of `users` in the layout training used to have: a slot for every (user, trained
+    scene), empty where the user did not arrange it, all padded to the largest scene (eval mode:
+    u = mu)."""
+    data = trainer.data
+    k, n = len(data.scene_ids), data.node_object.shape[1]
+    rows, counts = data.instances(users)
+    slot = torch.repeat_interleave(torch.arange(len(users)), counts) * k + data.instance_scene[rows]
+    node_object = torch.zeros(len(users) * k, n, dtype=torch.long)
+    pos = torch.zeros(len(users) * k, n, data.pos.shape[2])
+    present = torch.zeros(len(users) * k, n, dtype=torch.bool)
+    node_object[slot], pos[slot], present[slot] = data.node_object[rows], data.pos[rows], data.present[rows]
+    scene_user = torch.arange(len(users)).repeat_interleave(k)
+    return trainer.model(trainer.objects, SceneGraphs(node_object, pos, present, present, scene_user, len(users)), pos)[1]
 
-    trainer = toy_trainer(make_toy_dataset(n_users=6))
+
+def assert_batches_match_dense_slots(trainer, tolerance: float = 1e-6) -> int:
+    """Every batch of an epoch holds exactly its users' arranged scenes, no wider than its largest
+    scene, and has the dense-slot layout's loss. Returns the number of scenes dropped as empty."""
     torch.manual_seed(5)
     batches = trainer.epoch_batches()
     torch.manual_seed(5)
     order = torch.randperm(trainer.data.num_users)
-    assert len(batches) == 2  # 6 users, batch of 4
-    batch, target, weights, kl_weight = batches[1]
-    users = order[4:]
+    trainer.model.eval()
+    b = trainer.config.batch_users
+    assert len(batches) == -(-trainer.data.num_users // b)
+    for i, (batch, target, weights, kl_weight) in enumerate(batches):
+        users = order[i * b : (i + 1) * b]
+        rows, _ = trainer.data.instances(users)
+        assert batch.shape == (len(rows), int(trainer.data.present[rows].sum(dim=1).max()))
+        assert batch.node_objects.words.shape[0] == batch.shape[0] * batch.shape[1]  # the batch's nodes, not the catalogue
+        with torch.no_grad():
+            loss = trainer.model.loss_terms(batch, target, weights, kl_weight)[0]
+            reference = dense_slot_loss(trainer, users)
+        assert abs(float(loss) - float(reference)) <= tolerance * float(reference)
+    return trainer.data.num_users * len(trainer.data.scene_ids) - trainer.data.num_instances
+
+
+def test_training_batches_hold_only_arranged_scenes():
+    """Users who arranged one of the two scenes get one scene graph, not two; the loss is that of
+    a slot per (user, scene) padded to the largest scene."""
+    from tests.model.conftest import make_toy_dataset
+
+    dataset = make_toy_dataset(n_users=7)  # dining + abstract_1
+    for i, p in enumerate(dataset.participants):
+        if i % 3:
+            p.arrangements = [p.arrangements[i % 3 - 1]]  # one scene only, either one
+    trainer = toy_trainer(dataset, scenes=("dining", "abstract_1"), kind="real", position_noise={}, default_position_noise=0.0)
+    assert trainer.data.num_instances == 3 * 2 + 4  # users 0, 3, 6 arranged both scenes, the other 4 one
+    assert assert_batches_match_dense_slots(trainer) == 4
+
+
+def test_paper_protocol_batches_have_the_dense_slot_loss():
+    """75 simulated participants x the four scenes (everyone arranged every scene): every batch's
+    loss is the old layout's to 1e-6."""
+    from sim_scenes.simulated import simulate_dataset
+
+    scenes = ("abstract_1", "abstract_2", "dining", "office")
+    dataset = simulate_dataset("paper", list(scenes), 75, seed=0)[0]
+    trainer = toy_trainer(dataset, scenes=scenes, kind="real", position_noise={}, default_position_noise=0.0)
+    assert trainer.data.num_instances == 75 * 4
+    assert assert_batches_match_dense_slots(trainer) == 0
+
+
+def test_training_batch_equals_prepare():
+    """The epoch-wide batch builder gives what `prepare` gives for the same users' scene graphs."""
+    from tests.model.conftest import make_toy_dataset
+
+    trainer = toy_trainer(make_toy_dataset(n_users=6))
+    torch.manual_seed(5)
+    batch, target, weights, kl_weight = trainer.epoch_batches()[1]
+    torch.manual_seed(5)
+    users = torch.randperm(trainer.data.num_users)[4:]
     node_object, pos, present, scene_user = trainer.data.batch(users)
-    reference = prepare(SceneGraphs(node_object, pos, present, present, scene_user, 2), trainer.num_objects)
+    n = batch.shape[1]
+    node_object, pos, present = node_object[:, :n], pos[:, :n], present[:, :n]
+    reference = prepare(SceneGraphs(node_object, pos, present, present, scene_user, 2), trainer.objects)
     assert batch.shape == reference.shape and batch.num_users == 2
-    torch.testing.assert_close(batch.node_onehot, reference.node_onehot)
-    torch.testing.assert_close(batch.decoder_bias, reference.decoder_bias)
-    torch.testing.assert_close(batch.encoder_bias, reference.encoder_bias)  # no masking in this config
-    torch.testing.assert_close(batch.average, reference.average)
-    torch.testing.assert_close(batch.node_user, reference.node_user)
+    for name in ("words", "features", "is_real"):
+        torch.testing.assert_close(getattr(batch.node_objects, name), getattr(reference.node_objects, name))
+    for name in ("decoder_bias", "encoder_bias", "average", "node_user"):  # no masking in this config
+        torch.testing.assert_close(getattr(batch, name), getattr(reference, name))
     torch.testing.assert_close(target, pos.flatten(0, 1))
     w, kw = trainer.model.loss_weights(present, 2)
     torch.testing.assert_close(weights, w.flatten(0, 1))
     torch.testing.assert_close(kl_weight, kw)
-    assert isinstance(trainer, Trainer)
 
 
-def toy_trainer(dataset, **config):
+def toy_trainer(dataset, scenes=("abstract_1",), kind="abstract", **config):
     from model.data import Normaliser, ObjectIndex, build_training_tensors, training_positions
     from model.checkpoint import WordVectorStore
     from model.train import dataset_objects
     from model.trainer import Trainer
 
-    scenes = [dataset.scene("abstract_1")]
-    cfg = NeatNetConfig.preset("abstract", **config)
+    scene_defs = [dataset.scene(s) for s in scenes]
+    cfg = NeatNetConfig.preset(kind, **config)
     ids = [p.id for p in dataset.participants]
-    norm = Normaliser.fit(training_positions(dataset, ids, ["abstract_1"]))
-    index = ObjectIndex.build(dataset_objects(scenes), WordVectorStore("unused"), cfg.word_dim, cfg.feature_dim)
-    data = build_training_tensors(dataset, ids, ["abstract_1"], norm, index, cfg.position_size, cfg.noise_for_scene)
+    norm = Normaliser.fit(training_positions(dataset, ids, scenes))
+    words = WordVectorStore("unused", {o.name: torch.randn(cfg.word_dim).numpy() for s in scene_defs for o in s.objects})
+    index = ObjectIndex.build(dataset_objects(scene_defs), words, cfg.word_dim, cfg.feature_dim)
+    data = build_training_tensors(dataset, ids, list(scenes), norm, index, cfg.position_size, cfg.noise_for_scene)
     torch.manual_seed(0)
     return Trainer(data, index.table(), cfg, torch.device("cpu"))
 
@@ -230,12 +290,12 @@ def test_flat_sgd_step_equals_torch_sgd():
     batches = trainer.epoch_batches() + trainer.epoch_batches()
     for batch, target, weights, kl_weight in batches:
         torch.manual_seed(len(target))  # same reparametrisation noise for both
-        loss, *_ = trainer.model.loss_terms(trainer.objects, batch, target, weights, kl_weight)
+        loss, *_ = trainer.model.loss_terms(batch, target, weights, kl_weight)
         trainer.flat.grad.zero_()
         loss.backward()
         trainer.sgd_step()
         torch.manual_seed(len(target))
-        ref_loss, *_ = reference.loss_terms(trainer.objects, batch, target, weights, kl_weight)
+        ref_loss, *_ = reference.loss_terms(batch, target, weights, kl_weight)
         optimizer.zero_grad()
         ref_loss.backward()
         optimizer.step()
