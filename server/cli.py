@@ -108,6 +108,19 @@ def cmd_revoke_key(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_resume_link(args: argparse.Namespace) -> int:
+    from server.api.research import resume_url
+
+    with _session(args) as session:
+        participant = crud.get_participant(session, crud.get_study(session, args.study), args.participant_id)
+        ticket, expires_at = crud.resume_ticket(session, participant)
+        crud.audit(session, "cli", "resume_link", f"{args.study}/{args.participant_id}")
+    print(resume_url(_settings(args).api_base_url, args.study, ticket))
+    print(f"one-time link, valid until {expires_at:%Y-%m-%d %H:%M} UTC: send it to participant {args.participant_id} only",
+          file=sys.stderr)  # fmt: skip
+    return 0
+
+
 # --- studies, export, import --------------------------------------------------------------------
 
 
@@ -270,6 +283,10 @@ def build_parser() -> argparse.ArgumentParser:
     revoke = admin.add_parser("revoke-key", help="revoke every key with this name")
     revoke.add_argument("name")
     revoke.set_defaults(func=cmd_revoke_key)
+    resume = admin.add_parser("resume-link", help="a one-time link that resumes a participant on another device")
+    resume.add_argument("study")
+    resume.add_argument("participant_id", help="the participant's id (as in the export, p_...)")
+    resume.set_defaults(func=cmd_resume_link)
 
     sub.add_parser("studies", help="list studies").set_defaults(func=cmd_studies)
 

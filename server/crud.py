@@ -8,6 +8,7 @@ import hmac
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
+from datetime import datetime
 from typing import Any
 
 from sqlalchemy import bindparam, delete, func, insert, select, update
@@ -201,11 +202,32 @@ def participant_count(session: Session, study: m.Study) -> int:
 # --- participants -----------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class ProlificIds:
+    """Prolific's study and session ids from the study link, kept for the export."""
+
+    study_id: str | None = None
+    session_id: str | None = None
+
+
+ALREADY_ENROLLED = (
+    "this participant id has already enrolled in the study. To continue, open the study link in the "
+    "browser you started in; on another device, ask the researcher for a resume link"
+)
+
+
 def enrol(
-    session: Session, study: m.Study, external_id: str | None, simulated: bool = False
+    session: Session,
+    study: m.Study,
+    external_id: str | None,
+    simulated: bool = False,
+    *,
+    resume_token: str | None = None,
+    prolific: ProlificIds = ProlificIds(),
 ) -> tuple[m.Participant, str, bool]:
-    """Returns (participant, new token, created). An external id already enrolled in this study
-    returns that participant with an extra token, so a participant who lost their tab can return."""
+    """Returns (participant, new token, created). An external id that is already enrolled gets
+    its participant back only with one of that participant's tokens (`resume_token`, kept by the
+    browser that enrolled): an id travels in links and is no credential."""
     if study.status != "open":
         raise Conflict(f"study {study.name!r} is closed to new participants")
     existing = _by_external_id(session, study, external_id)
@@ -213,15 +235,34 @@ def enrol(
     if created:
         try:
             with session.begin_nested():
-                existing = _new_participant(session, study, external_id, simulated)
+                existing = _new_participant(session, study, external_id, simulated, prolific)
         except IntegrityError:  # the same external id enrolled concurrently
             created, existing = False, _by_external_id(session, study, external_id)
             if existing is None:
                 raise
+    if not created:
+        holder = participant_for_token(session, resume_token) if resume_token else None
+        if holder is None or holder.id != existing.id:
+            raise Conflict(ALREADY_ENROLLED)
+    return existing, add_token(session, existing), created
+
+
+def add_token(session: Session, participant: m.Participant) -> str:
+    """A new working token of the participant (shown once, stored hashed)."""
     token = new_secret("tsp_")
-    session.add(m.ParticipantToken(participant_id=existing.id, token_hash=hash_secret(token)))
+    session.add(m.ParticipantToken(participant_id=participant.id, token_hash=hash_secret(token)))
     session.flush()
-    return existing, token, created
+    return token
+
+
+def resume_ticket(session: Session, participant: m.Participant) -> tuple[str, datetime]:
+    """A one-time resume ticket for the participant's study link (`?resume=`), in the caller's
+    write transaction: for a participant on a new device, issued by a researcher. Redeeming it
+    gives the browser a new token of this participant (consent was given at enrolment)."""
+    from server import handoffs
+
+    ticket = handoffs.add(session, "resume", participant.study.name, add_token(session, participant), handoffs.RESUME_TTL)
+    return ticket, m.utcnow() + handoffs.RESUME_TTL
 
 
 def _by_external_id(session: Session, study: m.Study, external_id: str | None) -> m.Participant | None:
@@ -232,9 +273,12 @@ def _by_external_id(session: Session, study: m.Study, external_id: str | None) -
     )
 
 
-def _new_participant(session: Session, study: m.Study, external_id: str | None, simulated: bool) -> m.Participant:
+def _new_participant(
+    session: Session, study: m.Study, external_id: str | None, simulated: bool, prolific: ProlificIds
+) -> m.Participant:
     participant = m.Participant(
-        public_id=new_public_id(), study_id=study.id, external_id=external_id, simulated=simulated
+        public_id=new_public_id(), study_id=study.id, external_id=external_id, simulated=simulated,
+        prolific_study_id=prolific.study_id, prolific_session_id=prolific.session_id,
     )
     session.add(participant)
     session.flush()

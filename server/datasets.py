@@ -18,7 +18,8 @@ from sim_scenes.dataset import Arrangement, Dataset, Participant, Placement, Stu
 
 CSV_COLUMNS = [
     "study", "participant_id", "external_id", "simulated", "participant_state", "scene", "scene_version",
-    "arrangement_state", "revision", "object", "x", "y", "z", "yaw", "placed",
+    "arrangement_state", "revision", "object", "x", "y", "z", "yaw", "placed", "prolific_study_id",
+    "prolific_session_id",
 ]  # fmt: skip
 
 
@@ -43,6 +44,8 @@ def _participant(p: m.Participant, scene_order: dict[int, int], include_drafts: 
     return Participant(
         id=p.public_id,
         external_id=p.external_id,
+        prolific_study_id=p.prolific_study_id,
+        prolific_session_id=p.prolific_session_id,
         state=p.state,  # type: ignore[arg-type]
         simulated=p.simulated,
         started_at=p.started_at,
@@ -80,7 +83,7 @@ def to_csv(dataset: Dataset) -> str:
                 writer.writerow([
                     dataset.study.name, p.id, p.external_id or "", int(p.simulated), p.state, a.scene,
                     a.scene_version, a.state, a.revision, pl.object, repr(pl.x), repr(pl.y), repr(pl.z),
-                    repr(pl.yaw), int(pl.placed),
+                    repr(pl.yaw), int(pl.placed), p.prolific_study_id or "", p.prolific_session_id or "",
                 ])  # fmt: skip
     return out.getvalue()
 
@@ -104,6 +107,7 @@ def import_dataset(session: Session, dataset: Dataset, study_name: str | None = 
             raise crud.Conflict(f"participant id {p.id!r} already exists in another study")
         row = m.Participant(
             public_id=p.id, study_id=study.id, external_id=p.external_id, state=p.state, simulated=p.simulated,
+            prolific_study_id=p.prolific_study_id, prolific_session_id=p.prolific_session_id,
             finished_at=p.finished_at, **({"started_at": p.started_at} if p.started_at else {}),
         )  # fmt: skip
         session.add(row)

@@ -29,9 +29,12 @@ from server import models as m
 from server.db import writing
 from server.security import hash_secret
 
-Kind = Literal["participant", "rater"]  # a rater ticket can never open a participant session
+# A ticket redeems only as its kind: a rater ticket never opens a participant session, and a
+# resume link (a researcher hands it to a participant on a new device) is not a 3D-app ticket.
+Kind = Literal["participant", "rater", "resume"]
 TICKET_TTL = timedelta(minutes=10)
 NONCE_BYTES = 12  # AES-GCM's standard nonce, random per sealed token
+RESUME_TTL = timedelta(days=7)
 
 
 @dataclass(frozen=True)
@@ -62,13 +65,18 @@ def _unseal(ticket: str, sealed: str, kind: str, study: str) -> str | None:
 
 
 def issue(session: Session, kind: Kind, study: str, token: str, ttl: timedelta = TICKET_TTL) -> str:
-    """A new ticket for `token` (committed); expired tickets are cleared on the way."""
+    """A new ticket for `token` (committed)."""
+    with writing(session):
+        return add(session, kind, study, token, ttl)
+
+
+def add(session: Session, kind: Kind, study: str, token: str, ttl: timedelta) -> str:
+    """A new ticket for `token` in the caller's write transaction; expired tickets are cleared."""
     ticket = secrets.token_urlsafe(24)
     now = m.utcnow()
-    with writing(session):
-        session.execute(delete(m.HandoffTicket).where(m.HandoffTicket.expires_at < now))
-        session.add(m.HandoffTicket(ticket_hash=hash_secret(ticket), kind=kind, study=study,
-                                    sealed_token=_seal(ticket, token, kind, study), expires_at=now + ttl))  # fmt: skip
+    session.execute(delete(m.HandoffTicket).where(m.HandoffTicket.expires_at < now))
+    session.add(m.HandoffTicket(ticket_hash=hash_secret(ticket), kind=kind, study=study,
+                                sealed_token=_seal(ticket, token, kind, study), expires_at=now + ttl))  # fmt: skip
     return ticket
 
 

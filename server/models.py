@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Any
 
-from sqlalchemy import JSON, Boolean, DateTime, Dialect, Float, ForeignKey, Integer, String, Text, TypeDecorator, UniqueConstraint
+from sqlalchemy import JSON, BigInteger, Boolean, DateTime, Dialect, Float, ForeignKey, Integer, String, Text, TypeDecorator, UniqueConstraint
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 
@@ -44,6 +44,8 @@ class ApiKey(Base):
     key_hash: Mapped[str] = mapped_column(String(64), unique=True)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     revoked_at: Mapped[datetime | None]
+    # None: an admin key (every study); else the names of the only studies the key reaches.
+    studies: Mapped[list[str] | None] = mapped_column(JSON)
 
 
 class SceneDefinition(Base):
@@ -100,6 +102,8 @@ class Participant(Base):
     public_id: Mapped[str] = mapped_column(String(40), unique=True)
     study_id: Mapped[int] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"), index=True)
     external_id: Mapped[str | None] = mapped_column(String(200))
+    prolific_study_id: Mapped[str | None] = mapped_column(String(100))
+    prolific_session_id: Mapped[str | None] = mapped_column(String(100))
     state: Mapped[str] = mapped_column(String(20), default="started")  # started | finished | abandoned
     simulated: Mapped[bool] = mapped_column(Boolean, default=False)
     started_at: Mapped[datetime] = mapped_column(default=utcnow)
@@ -132,7 +136,7 @@ class Arrangement(Base):
     participant_id: Mapped[int] = mapped_column(ForeignKey("participants.id", ondelete="CASCADE"), index=True)
     scene_pk: Mapped[int] = mapped_column(ForeignKey("scenes.id"))
     state: Mapped[str] = mapped_column(String(20), default="draft")  # draft | submitted
-    seq: Mapped[int] = mapped_column(Integer, default=0)
+    seq: Mapped[int] = mapped_column(BigInteger, default=0)  # 64 bits: a bounded step never reaches the end
     revision: Mapped[int] = mapped_column(Integer, default=0)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow)
 

@@ -21,11 +21,19 @@ class _In(BaseModel):
 # --- participants ----------------------------------------------------------------------------
 
 
+ProlificId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,100}$")]
+
+
 class EnrolIn(_In):
     external_id: Annotated[str, Field(min_length=1, max_length=200)] | None = Field(
-        None, description="e.g. a Prolific PID; the same id enrols the same participant again"
+        None, description="e.g. a Prolific PID; an id already enrolled needs `resume_token` (else 409)"
     )
     consent: Literal[True] = Field(description="must be true: nobody is enrolled without consent")
+    resume_token: Annotated[str, Field(min_length=1, max_length=100)] | None = Field(
+        None, description="a token this browser holds for the participant of `external_id`: enrols it again"
+    )
+    prolific_study_id: ProlificId | None = Field(None, description="Prolific's STUDY_ID from the link; exported")
+    prolific_session_id: ProlificId | None = Field(None, description="Prolific's SESSION_ID from the link; exported")
     simulated: bool = Field(False, description="set by `tidysim simulate`; marks generated participants")
 
 
@@ -36,7 +44,9 @@ class EnrolOut(BaseModel):
 
 
 class HandoffIn(_In):
-    kind: Literal["participant", "rater"] = Field(description="a rater ticket never opens a participant session")
+    kind: Literal["participant", "rater", "resume"] = Field(
+        description="a ticket redeems only as its kind: 'resume' for a researcher-issued resume link"
+    )
     ticket: Annotated[str, Field(min_length=1, max_length=100)] = Field(description="from the 3D app's link; single use")
 
 
@@ -146,12 +156,20 @@ class SceneSummary(BaseModel):
 class ParticipantSummary(BaseModel):
     participant_id: str
     external_id: str | None
+    prolific_study_id: str | None
+    prolific_session_id: str | None
     state: str
     simulated: bool
     started_at: datetime
     finished_at: datetime | None
     scenes_submitted: int
     scenes_total: int
+
+
+class ResumeLinkOut(BaseModel):
+    participant_id: str
+    url: str = Field(description="the study link with a one-time resume ticket; send it to the participant")
+    expires_at: datetime
 
 
 class ImportOut(BaseModel):

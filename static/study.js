@@ -1,6 +1,8 @@
 // The study landing page: consent -> enrolment -> instructions -> hand-over to the 3D app.
 // The participant token stays in this origin's localStorage, so the same study link resumes the
-// same participant later (no second consent). Nothing is stored anywhere before consent.
+// same participant later (no second consent). Nothing is stored anywhere before consent. An id in
+// the link is no credential: on another device a participant continues through a one-time resume
+// link from the researcher (`?resume=<ticket>`), which also skips the consent already given.
 "use strict";
 
 (function () {
@@ -10,6 +12,8 @@
 
   const params = new URLSearchParams(window.location.search);
   const externalId = params.get("PROLIFIC_PID") || params.get("external_id") || null;
+  const prolificId = (name) => (/^[A-Za-z0-9_-]{1,100}$/.test(params.get(name) || "") ? params.get(name) : null);
+  const resumeTicket = params.get("resume");
   const storageKey = "tidysim:" + config.study;
 
   const loadSaved = () => {
@@ -104,11 +108,17 @@
 
   async function agree(event) {
     event.target.disabled = true;
-    const answer = await api("POST", `/api/studies/${encodeURIComponent(config.study)}/enrol`, null,
-      { external_id: externalId, consent: true });
+    // A token this browser already holds (e.g. another tab enrolled meanwhile) re-enrols its id.
+    const held = loadSaved();
+    const answer = await api("POST", `/api/studies/${encodeURIComponent(config.study)}/enrol`, null, {
+      external_id: externalId, consent: true, resume_token: held ? held.token : null,
+      prolific_study_id: prolificId("STUDY_ID"), prolific_session_id: prolificId("SESSION_ID"),
+    });
     if (answer.status === 200 || answer.status === 201) {
       save({ token: answer.data.token, participant_id: answer.data.participant_id, external_id: externalId });
       showInstructions();
+    } else if (answer.status === 409) {
+      showProblem("You have already started this study", describe(answer));
     } else if (answer.status === 429) {
       showProblem("Please wait a moment", "Many people are joining right now. Please try again in a minute.", showConsent);
     } else {
@@ -173,6 +183,22 @@
     return "Something went wrong (" + answer.status + "). Please try again.";
   }
 
+  // A researcher-issued resume link: this browser takes over the participant's session (they
+  // consented when they enrolled). The ticket is used up, so it leaves the address bar at once.
+  async function redeemResumeLink() {
+    params.delete("resume");
+    const rest = params.toString();
+    window.history.replaceState(null, "", window.location.pathname + (rest ? "?" + rest : ""));
+    const answer = await api("POST", "/api/handoff/redeem", null, { kind: "resume", ticket: resumeTicket });
+    if (answer.status === 200 && answer.data.study === config.study) {
+      save({ token: answer.data.token, participant_id: null, external_id: null });
+      return resume();
+    }
+    if (loadSaved()) return resume(); // e.g. the link opened twice in this browser
+    showProblem("This resume link cannot be used",
+      "It has expired or was used already. Please ask the researcher for a new one.");
+  }
+
   // Returning visitor: resume without a second consent.
   async function resume() {
     const saved = loadSaved();
@@ -186,11 +212,12 @@
       return showConsent();
     }
     if (me.status !== 200) return showProblem("We could not open the study", describe(me), resume);
+    if (!saved.participant_id) save({ ...saved, participant_id: me.data.participant_id });
     if (me.data.state === "finished") return showFinished(saved.token);
     const untouched = me.data.scenes.every((s) => s.state === "todo");
     if (untouched && !saved.started) return showInstructions();
     return start();
   }
 
-  resume();
+  if (resumeTicket) redeemResumeLink(); else resume();
 })();

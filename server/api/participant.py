@@ -31,11 +31,19 @@ from sim_scenes.dataset import Placement
 router = APIRouter(tags=["participant"])
 
 
-@router.post("/api/studies/{study}/enrol", status_code=status.HTTP_201_CREATED, responses={200: {"model": EnrolOut}})
+@router.post(
+    "/api/studies/{study}/enrol",
+    status_code=status.HTTP_201_CREATED,
+    responses={200: {"model": EnrolOut, "description": "enrolled again with `resume_token`"}},
+)
 def enrol(study: StudyName, body: EnrolIn, session: SessionDep, request: Request, response: Response) -> EnrolOut:
     enrol_limit(request)
+    prolific = crud.ProlificIds(body.prolific_study_id, body.prolific_session_id)
     with writing(session):
-        participant, token, created = crud.enrol(session, crud.get_study(session, study), body.external_id, body.simulated)
+        participant, token, created = crud.enrol(
+            session, crud.get_study(session, study), body.external_id, body.simulated,
+            resume_token=body.resume_token, prolific=prolific,
+        )  # fmt: skip
     if not created:
         response.status_code = status.HTTP_200_OK
     return EnrolOut(participant_id=participant.public_id, token=token, study=study)
@@ -44,7 +52,8 @@ def enrol(study: StudyName, body: EnrolIn, session: SessionDep, request: Request
 @router.post("/api/handoff/redeem", responses={404: {"description": "unknown, used or expired ticket"}})
 def redeem_handoff(body: HandoffIn, session: SessionDep) -> HandoffOut:
     """The 3D app's side of a hand-off (server/handoffs.py): the ticket from its link, used once,
-    for the token it was issued for. The ticket is the credential (192 random bits, 10 minutes)."""
+    for the token it was issued for. The ticket is the credential (192 random bits, 10 minutes;
+    a researcher-issued resume link's ticket: 7 days)."""
     handoff = handoffs.redeem(session, body.kind, body.ticket)
     if handoff is None:
         raise crud.NotFound("the ticket is unknown, used or expired; open your link again")

@@ -5,14 +5,23 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Query, Response, status
+from fastapi import APIRouter, Query, Request, Response, status
 from pydantic import BaseModel
 
 from server import crud, datasets
 from server import models as m
 from server.db import writing
-from server.deps import ResearcherDep, SessionDep
-from server.schemas import ImportOut, ParticipantSummary, SceneSummary, StudyIn, StudyName, StudyOut, StudyPatch
+from server.deps import ResearcherDep, SessionDep, SettingsDep
+from server.schemas import (
+    ImportOut,
+    ParticipantSummary,
+    ResumeLinkOut,
+    SceneSummary,
+    StudyIn,
+    StudyName,
+    StudyOut,
+    StudyPatch,
+)
 from sim_scenes.dataset import Dataset
 
 router = APIRouter(tags=["researcher"])
@@ -78,6 +87,8 @@ def list_participants(study: StudyName, session: SessionDep, key: ResearcherDep)
         ParticipantSummary(
             participant_id=p.public_id,
             external_id=p.external_id,
+            prolific_study_id=p.prolific_study_id,
+            prolific_session_id=p.prolific_session_id,
             state=p.state,
             simulated=p.simulated,
             started_at=p.started_at,
@@ -96,6 +107,24 @@ def delete_participant(study: StudyName, participant_id: str, session: SessionDe
         crud.delete_participant(session, participant)
         crud.audit(session, key.name, "delete_participant", f"{study}/{participant_id}")
     return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.post("/api/studies/{study}/participants/{participant_id}/resume-link", status_code=status.HTTP_201_CREATED)
+def resume_link(
+    study: StudyName, participant_id: str, session: SessionDep, key: ResearcherDep, settings: SettingsDep, request: Request
+) -> ResumeLinkOut:
+    """A one-time link (7 days) that resumes this participant in another browser, without a
+    second consent: for a participant who asks to continue on a new device."""
+    with writing(session):
+        participant = crud.get_participant(session, crud.get_study(session, study), participant_id)
+        ticket, expires_at = crud.resume_ticket(session, participant)
+        crud.audit(session, key.name, "resume_link", f"{study}/{participant_id}")
+    base = (settings.public_url or str(request.base_url)).rstrip("/")
+    return ResumeLinkOut(participant_id=participant_id, url=resume_url(base, study, ticket), expires_at=expires_at)
+
+
+def resume_url(base: str, study: str, ticket: str) -> str:
+    return f"{base}/study/{study}?resume={ticket}"
 
 
 @router.get(

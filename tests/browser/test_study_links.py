@@ -107,6 +107,38 @@ def test_study_link_again_resumes_without_second_consent(stack, new_page) -> Non
     assert len(stack.participants(study)) == 1
 
 
+def test_other_device_needs_a_resume_link_and_is_not_asked_to_consent_again(stack, new_page) -> None:  # noqa: ANN001
+    """Issue 13 item 1 / issue 14: the same study link with the same id on another device gets a
+    clear answer instead of the first device's session; the researcher's resume link then opens
+    the stored scene there, without a second consent."""
+    study = stack.create_study("new-device", ["abstract_1"])
+    laptop = new_page()
+    participant = join_study(laptop, stack, study, "P-move")
+    view = wait_for_scene(laptop, stack, participant, "abstract_1")
+    place_from_inventory(laptop, view, view.scene.object_ids[0])
+    wait_until(lambda: _stored_objects(view) == {view.scene.object_ids[0]}, what="draft stored")
+    poses = dict(view.arrangement.poses)
+
+    phone = new_page()  # another browser: its own localStorage
+    phone.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-move")
+    phone.get_by_role("button", name="I agree").click()
+    expect(phone.get_by_role("heading", name="You have already started this study")).to_be_visible()
+    expect(phone.get_by_text("ask the researcher for a resume link")).to_be_visible()
+    assert len(stack.participants(study)) == 1
+
+    link = stack.http.post(f"/api/studies/{study}/participants/{participant}/resume-link")
+    assert link.status_code == 201, link.text
+    phone.goto(link.json()["url"])
+    phone.wait_for_url("**websocket=**")  # straight to the scene: no consent page on the way
+    assert "resume=" not in phone.url
+    view = wait_for_scene(phone, stack, participant, "abstract_1")
+    assert view.arrangement.poses == poses
+
+    used = new_page()  # the link works once
+    used.goto(link.json()["url"])
+    expect(used.get_by_role("heading", name="This resume link cannot be used")).to_be_visible()
+
+
 class _Switchable(httpx.BaseTransport):
     """An HTTP transport that answers 503 while `down` is set (for requests whose path ends with
     `down_for`, default all), like a restarting API."""

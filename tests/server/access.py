@@ -29,6 +29,7 @@ RULES: dict[tuple[str, str], Credential] = {
     ("GET", "/api/scenes"): "researcher",
     ("GET", "/api/studies/{study}/participants"): "researcher",
     ("DELETE", "/api/studies/{study}/participants/{participant_id}"): "researcher",
+    ("POST", "/api/studies/{study}/participants/{participant_id}/resume-link"): "researcher",
     ("GET", "/api/studies/{study}/export"): "researcher",
     ("POST", "/api/studies/{study}/import"): "researcher",
     ("GET", "/api/audit"): "researcher",

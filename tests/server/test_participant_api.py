@@ -57,12 +57,55 @@ def test_whole_study(client: TestClient, admin: dict, study: str) -> None:
     assert stored == {p["object"]: (p["x"], p["y"], p["yaw"]) for p in full_placements("dining")}
 
 
-def test_same_external_id_is_the_same_participant(client: TestClient, study: str) -> None:
-    first, _ = enrol(client, study, "PID-7")
-    again = client.post(f"/api/studies/{study}/enrol", json={"consent": True, "external_id": "PID-7"})
+def test_a_known_external_id_never_opens_the_existing_participant(client: TestClient, admin: dict, study: str) -> None:
+    """Issue 13 item 1: an attacker who knows (or guesses) someone's external id gets a 409
+    naming what to do, never that participant's id or a token; their draft stays theirs."""
+    first, me = enrol(client, study, "PID-7")
+    draft = {"seq": 1, "placements": full_placements("abstract_1")[:2]}
+    assert client.put("/api/participant/scenes/abstract_1/draft", json=draft, headers=me).json()["applied"]
+    for resume_token in (None, "tsp_" + "x" * 43, enrol(client, study, "PID-8")[1]["Authorization"][7:]):
+        takeover = client.post(f"/api/studies/{study}/enrol",
+                               json={"consent": True, "external_id": "PID-7", "resume_token": resume_token})
+        assert takeover.status_code == 409, takeover.text
+        assert "resume link" in takeover.json()["detail"] and first not in takeover.text and "token" not in takeover.json()
+    rows = {p["external_id"]: p for p in client.get(f"/api/studies/{study}/participants", headers=admin).json()}
+    assert set(rows) == {"PID-7", "PID-8"} and rows["PID-7"]["participant_id"] == first
+
+
+def test_the_browser_holding_a_token_enrols_its_id_again(client: TestClient, study: str) -> None:
+    first, me = enrol(client, study, "PID-7")
+    again = client.post(f"/api/studies/{study}/enrol",
+                        json={"consent": True, "external_id": "PID-7", "resume_token": me["Authorization"][7:]})
     assert again.status_code == 200 and again.json()["participant_id"] == first
-    other, _ = enrol(client, study, "PID-8")
-    assert other != first
+    assert client.get("/api/participant/me", headers=bearer(again.json()["token"])).json()["participant_id"] == first
+
+
+def test_resume_link_opens_the_participant_once(client: TestClient, admin: dict, study: str) -> None:
+    pid, me = enrol(client, study, "PID-9")
+    client.put("/api/participant/scenes/abstract_1/draft", json={"seq": 3, "placements": full_placements("abstract_1")[:1]}, headers=me)
+    link = client.post(f"/api/studies/{study}/participants/{pid}/resume-link", headers=admin)
+    assert link.status_code == 201, link.text
+    assert link.json()["url"].startswith(f"http://testserver/study/{study}?resume=")
+    ticket = link.json()["url"].split("resume=")[1]
+    assert client.post("/api/handoff/redeem", json={"kind": "participant", "ticket": ticket}).status_code == 404
+    redeemed = client.post("/api/handoff/redeem", json={"kind": "resume", "ticket": ticket})
+    assert redeemed.status_code == 200 and redeemed.json()["study"] == study
+    other_device = bearer(redeemed.json()["token"])
+    assert client.get("/api/participant/scenes/next", headers=other_device).json()["arrangement"]["seq"] == 3
+    assert client.post("/api/handoff/redeem", json={"kind": "resume", "ticket": ticket}).status_code == 404  # used up
+    assert client.post(f"/api/studies/{study}/participants/p_unknown/resume-link", headers=admin).status_code == 404
+    assert client.post(f"/api/studies/{study}/participants/{pid}/resume-link").status_code == 401
+
+
+def test_prolific_study_and_session_ids_are_exported(client: TestClient, admin: dict, study: str) -> None:
+    body = {"consent": True, "external_id": "5f1d", "prolific_study_id": "60aa01", "prolific_session_id": "s-77"}
+    assert client.post(f"/api/studies/{study}/enrol", json=body).status_code == 201
+    (row,) = client.get(f"/api/studies/{study}/participants", headers=admin).json()
+    assert (row["prolific_study_id"], row["prolific_session_id"]) == ("60aa01", "s-77")
+    (exported,) = export(client, admin, study)["participants"]
+    assert (exported["prolific_study_id"], exported["prolific_session_id"]) == ("60aa01", "s-77")
+    bad = client.post(f"/api/studies/{study}/enrol", json={**body, "external_id": "x", "prolific_session_id": "<script>"})
+    assert bad.status_code == 422 and bad.json()["detail"][0]["loc"][-1] == "prolific_session_id"
 
 
 def test_resume_returns_the_draft(client: TestClient, study: str) -> None:

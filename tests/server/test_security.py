@@ -40,7 +40,8 @@ def a_study_in_use(client: TestClient, settings: Settings, admin: dict, study: s
     researcher key. Returns every secret handed out."""
     secrets = [admin["Authorization"].split()[1]]
     for external_id in ["alice", "bob", "alice", None]:
-        r = client.post(f"/api/studies/{study}/enrol", json={"consent": True, "external_id": external_id})
+        held = secrets[1] if external_id == "alice" and len(secrets) > 1 else None
+        r = client.post(f"/api/studies/{study}/enrol", json={"consent": True, "external_id": external_id, "resume_token": held})
         secrets.append(r.json()["token"])
     headers = bearer(secrets[1])
     client.put("/api/participant/scenes/abstract_1/draft", json={"seq": 1, "placements": full_placements("abstract_1")}, headers=headers)
