@@ -79,6 +79,10 @@ class NeatNetConfig:
     lr_factor: float = 0.5
     lr_patience: int = 100
     lr_cooldown: int = 80
+    # Largest L2 norm of a step's gradient (None: no clipping). A rare batch of badly encoded
+    # users has a gradient ~50x the usual; momentum 0.9 turns it into a step of lr * |g| / 0.1
+    # and the run diverges (docs/model.md, "Divergence"). Healthy steps stay below ~1.5.
+    grad_clip: float | None = 1.0
     # --- augmentation (std in normalised units: 1 = max distance from the scene centre) ---
     position_noise: dict[str, float] = field(default_factory=lambda: {"dining": 0.02, "office": 0.05})
     default_position_noise: float = 0.02  # scenes matching no key of position_noise (substring of the id)

@@ -150,6 +150,12 @@ class Trainer:
                 buf.mul_(group["momentum"]).add_(grad)
             self.flat.add_(buf, alpha=-group["lr"])
 
+    def clip_gradient(self) -> None:
+        """torch.nn.utils.clip_grad_norm_(max_norm=config.grad_clip) on the one flat gradient."""
+        if self.config.grad_clip is not None:
+            grad = self.flat.grad
+            grad.mul_(torch.clamp(self.config.grad_clip / (grad.norm() + 1e-6), max=1.0))
+
     def run_epoch(self) -> dict[str, float]:
         model = self.model
         model.train()
@@ -158,6 +164,7 @@ class Trainer:
             loss, recon, kl, _ = model.loss_terms(batch, target, weights, kl_weight)
             self.flat.grad.zero_()
             loss.backward()
+            self.clip_gradient()
             self.sgd_step()
             totals.append(torch.stack([loss, recon, kl]).detach())
         self.steps += len(totals)
