@@ -8,6 +8,10 @@ The contract (used by `tidysim evaluate`, the CLI and the prediction service ali
   possibly with objects masked out (the object to place is never in them for the new-object tasks).
 - `Target` names the scene and the objects to place. The scene gives names, features, sizes and the
   surface; for an arbitrary list of objects build one with `target_from_names`.
+- Inline scenes (a robot's observed tables, in no catalogue) travel with the examples in
+  `UserExamples.scenes`; a target's observed objects are the user's arrangement of the target scene.
+- Settings a request may change (`Method.options`, e.g. k of the kNN methods): `with_options(k=1)`
+  is a copy answering with them.
 - A method that cannot answer a task (e.g. Positive-Example for an object the user never placed)
   raises `NotApplicable`; tables show '---' for it, as the paper does.
 - `state_dict()` returns plain data only (dicts, lists, str, int, float, bool, None, torch tensors),
