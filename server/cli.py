@@ -22,6 +22,8 @@ from server.workers import WorkerFailed
 warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testclient`")
 
 FEATURE_COMMANDS = (
+    "server.scene_commands",
+    "server.study_commands",
     "sim_scenes.commands",
     "server.train_commands",
     "model.experiments.commands",
@@ -121,15 +123,7 @@ def cmd_resume_link(args: argparse.Namespace) -> int:
     return 0
 
 
-# --- studies, export, import --------------------------------------------------------------------
-
-
-def cmd_studies(args: argparse.Namespace) -> int:
-    with _session(args) as session:
-        for study in crud.list_studies(session):
-            scenes = ", ".join(s.scene_id for s in study.scenes)
-            print(f"{study.name:20} {study.status:7} {crud.participant_count(session, study):5} participants  [{scenes}]")
-    return 0
+# --- export, import --------------------------------------------------------------------
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -161,6 +155,8 @@ def cmd_import(args: argparse.Namespace) -> int:
         result = datasets.import_dataset(session, dataset, study_name=args.study)
         crud.audit(session, "cli", "import", result.study)
     print(f"imported {result.participants} participants, {result.arrangements} arrangements into study {result.study!r}")
+    for note in result.notes:
+        print(f"note: {note}", file=sys.stderr)
     return 0
 
 
@@ -287,8 +283,6 @@ def build_parser() -> argparse.ArgumentParser:
     resume.add_argument("study")
     resume.add_argument("participant_id", help="the participant's id (as in the export, p_...)")
     resume.set_defaults(func=cmd_resume_link)
-
-    sub.add_parser("studies", help="list studies").set_defaults(func=cmd_studies)
 
     export = sub.add_parser("export", help="export a study's dataset")
     export.add_argument("--study", required=True)

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
+from typing import Annotated
 
-from pydantic import Field
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 STATIC_DIR = REPO_ROOT / "static"
@@ -24,6 +25,11 @@ class Settings(BaseSettings):
         None, description="migrate the schema on start; default: yes for SQLite, no for PostgreSQL"
     )
     data_dir: Path = Field(Path(".tidysim"), description="checkpoints, ground-truth sidecars, caches")
+    scene_dirs: Annotated[list[Path], NoDecode] = Field(
+        default_factory=list,
+        description="folders of a lab's own scene files, read with the bundled catalogue; `:`-separated "
+        "(TIDYSIM_SCENE_DIRS=/lab/scenes:/lab/more)",
+    )
 
     host: str = "127.0.0.1"
     api_port: int = 8000
@@ -47,6 +53,11 @@ class Settings(BaseSettings):
     cors_origins: list[str] = Field(default_factory=list, description="closed by default")
     enrol_rate_per_minute: int = Field(120, description="enrolments per client address per minute")
     demo_study: str = "demo"
+
+    @field_validator("scene_dirs", mode="before")
+    @classmethod
+    def _split_scene_dirs(cls, value: object) -> object:
+        return [part for part in value.split(":") if part] if isinstance(value, str) else value
 
     @property
     def is_sqlite(self) -> bool:

@@ -9,6 +9,7 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import bindparam, delete, func, insert, select, update
@@ -18,6 +19,7 @@ from sqlalchemy.orm import Session
 from server import models as m
 from server.schemas import SaveIn, SaveOut, StudyIn, StudyPatch
 from server.security import hash_secret, matches, new_public_id, new_secret
+from sim_scenes.catalog import Catalogue, load_catalogue
 from sim_scenes.dataset import Placement
 from sim_scenes.schema import Scene
 
@@ -97,33 +99,62 @@ def _scene_hash(definition: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(definition, sort_keys=True).encode()).hexdigest()
 
 
+def _digest_at(scene: Scene, version: int) -> str:
+    return _scene_hash(scene.model_copy(update={"version": version}).model_dump(mode="json"))
+
+
 def store_scene(session: Session, scene: Scene) -> m.SceneDefinition:
-    """The row for this scene version, created if new. A different definition under an existing
-    (id, version) is refused: bump `version` in the scene file instead."""
+    """The stored row of this definition, created if new. The database assigns versions: when
+    the typed (id, version) holds a different definition, the row of an earlier version with
+    exactly this definition is reused, else it is stored as the id's next version. So a lab's
+    scene never fails to store because another with its id came first (see `row.version`)."""
+    rows = session.scalars(select(m.SceneDefinition).where(m.SceneDefinition.scene_id == scene.id)).all()
+    by_version = {row.version: row for row in rows}
+    typed = by_version.get(scene.version)
+    if typed is not None and typed.content_hash == _digest_at(scene, typed.version):
+        return typed
+    if typed is not None:
+        same = next((row for row in rows if row.content_hash == _digest_at(scene, row.version)), None)
+        if same is not None:
+            return same
+        scene = scene.model_copy(update={"version": max(by_version) + 1})
     definition = scene.model_dump(mode="json")
-    digest = _scene_hash(definition)
-    row = session.scalar(
-        select(m.SceneDefinition).where(m.SceneDefinition.scene_id == scene.id, m.SceneDefinition.version == scene.version)
-    )
-    if row is None:
-        row = m.SceneDefinition(scene_id=scene.id, version=scene.version, definition=definition, content_hash=digest)
-        session.add(row)
-        session.flush()
-    elif row.content_hash != digest:
-        raise Conflict(
-            f"scene {scene.id!r} version {scene.version} is already stored with a different definition; "
-            "increase its version"
-        )
+    row = m.SceneDefinition(scene_id=scene.id, version=scene.version, definition=definition, content_hash=_scene_hash(definition))
+    session.add(row)
+    session.flush()
     return row
 
 
-def catalogue_scene(scene_id: str) -> Scene:
-    from sim_scenes.catalog import catalog
+def catalogue(session: Session, scene_dirs: Sequence[str | Path] = ()) -> Catalogue:
+    """Every scene a study can be made of: the bundled ones, those in `scene_dirs` and those
+    added to the database (`tidysim scenes add`; of an id, the version added last)."""
+    rows = session.execute(
+        select(m.SceneDefinition.id, m.SceneDefinition.scene_id, m.SceneDefinition.version, m.SceneDefinition.content_hash)
+        .where(m.SceneDefinition.catalogued_at.is_not(None))
+        .order_by(m.SceneDefinition.catalogued_at, m.SceneDefinition.id)
+    ).all()
+    latest = {row.scene_id: row for row in rows}
+    added = ((stored_scene(session, row.id, row.content_hash), f"database v{row.version}") for row in latest.values())
+    return load_catalogue(scene_dirs).merged(added)
 
-    scenes = catalog()
-    if scene_id not in scenes:
-        raise NotFound(f"scene {scene_id!r} is not in the catalogue (known: {', '.join(sorted(scenes))})")
-    return scenes[scene_id]
+
+def add_to_catalogue(session: Session, scene: Scene, scene_dirs: Sequence[str | Path] = ()) -> m.SceneDefinition:
+    """Store a scene in the database's catalogue, so every server on this database has it. Its
+    id may not name a different bundled (or, on this host, folder) scene: that is a Conflict."""
+    row = store_scene(session, scene)
+    row.catalogued_at = m.utcnow()
+    session.flush()
+    problem = catalogue(session, scene_dirs).problems.get(scene.id)
+    if problem is not None:
+        raise Conflict(problem)  # the caller's transaction rolls the row back
+    return row
+
+
+def catalogue_scene(session: Session, scene_id: str, scene_dirs: Sequence[str | Path] = ()) -> Scene:
+    try:
+        return catalogue(session, scene_dirs).get(scene_id)
+    except KeyError as exc:
+        raise NotFound(exc.args[0]) from None
 
 
 def scene_of(row: m.SceneDefinition) -> Scene:
@@ -148,11 +179,14 @@ def _set_scenes(session: Session, study: m.Study, scenes: list[m.SceneDefinition
     study.scene_links.extend(m.StudyScene(position=i, scene=s) for i, s in enumerate(scenes))
 
 
-def create_study(session: Session, data: StudyIn, scenes: list[Scene] | None = None) -> m.Study:
-    """Create a study; scenes come from the catalogue unless given (e.g. by an imported dataset)."""
+def create_study(
+    session: Session, data: StudyIn, scenes: list[Scene] | None = None, scene_dirs: Sequence[str | Path] = ()
+) -> m.Study:
+    """Create a study; scenes come from the catalogue (`catalogue`) unless given (e.g. by an
+    imported dataset)."""
     if session.scalar(select(m.Study.id).where(m.Study.name == data.name)) is not None:
         raise Conflict(f"a study named {data.name!r} already exists")
-    scene_defs = scenes or [_catalogue_scene_at(i, sid) for i, sid in enumerate(data.scenes)]
+    scene_defs = scenes or _catalogue_scenes(session, data.scenes, scene_dirs)
     fields = data.model_dump(exclude={"scenes", "redirect_url"})
     study = m.Study(**fields, redirect_url=str(data.redirect_url) if data.redirect_url else None)
     session.add(study)
@@ -161,20 +195,24 @@ def create_study(session: Session, data: StudyIn, scenes: list[Scene] | None = N
     return study
 
 
-def _catalogue_scene_at(index: int, scene_id: str) -> Scene:
-    try:
-        return catalogue_scene(scene_id)
-    except NotFound as exc:
-        raise InvalidInput(("body", "scenes", index), str(exc)) from None
+def _catalogue_scenes(session: Session, scene_ids: list[str], scene_dirs: Sequence[str | Path]) -> list[Scene]:
+    found = catalogue(session, scene_dirs)
+    scenes = []
+    for index, scene_id in enumerate(scene_ids):
+        try:
+            scenes.append(found.get(scene_id))
+        except KeyError as exc:
+            raise InvalidInput(("body", "scenes", index), exc.args[0]) from None
+    return scenes
 
 
-def update_study(session: Session, study: m.Study, patch: StudyPatch) -> m.Study:
+def update_study(session: Session, study: m.Study, patch: StudyPatch, scene_dirs: Sequence[str | Path] = ()) -> m.Study:
     changes = patch.model_dump(exclude_unset=True)
     if "scenes" in changes:
         if study.participants:
             raise Conflict("the scene list cannot change once participants have enrolled")
-        scene_ids = changes.pop("scenes")
-        _set_scenes(session, study, [store_scene(session, _catalogue_scene_at(i, s)) for i, s in enumerate(scene_ids)])
+        scenes = _catalogue_scenes(session, changes.pop("scenes"), scene_dirs)
+        _set_scenes(session, study, [store_scene(session, s) for s in scenes])
     if "redirect_url" in changes:
         changes["redirect_url"] = str(changes["redirect_url"]) if changes["redirect_url"] else None
     for key, value in changes.items():
@@ -183,12 +221,14 @@ def update_study(session: Session, study: m.Study, patch: StudyPatch) -> m.Study
     return study
 
 
-def ensure_study(session: Session, name: str, scene_ids: list[str], **fields: Any) -> m.Study:
+def ensure_study(
+    session: Session, name: str, scene_ids: list[str], scene_dirs: Sequence[str | Path] = (), **fields: Any
+) -> m.Study:
     """The study with this name, created from catalogue scenes if it does not exist yet."""
     try:
         return get_study(session, name)
     except NotFound:
-        return create_study(session, StudyIn(name=name, scenes=scene_ids, **fields))
+        return create_study(session, StudyIn(name=name, scenes=scene_ids, **fields), scene_dirs=scene_dirs)
 
 
 def list_studies(session: Session) -> list[m.Study]:

@@ -15,6 +15,7 @@ from server import crud
 from server import models as m
 from server.schemas import ImportOut, StudyIn
 from sim_scenes.dataset import Arrangement, Dataset, Participant, Placement, StudyInfo
+from sim_scenes.schema import Scene
 
 CSV_COLUMNS = [
     "study", "participant_id", "external_id", "simulated", "participant_state", "scene", "scene_version",
@@ -135,4 +136,15 @@ def import_dataset(session: Session, dataset: Dataset, study_name: str | None = 
         if unknown:
             raise crud.InvalidInput(("participants", p.id), f"arrangements of scenes outside the study: {sorted(unknown)}")
     session.flush()
-    return ImportOut(study=name, participants=len(dataset.participants), arrangements=arrangements)
+    return ImportOut(study=name, participants=len(dataset.participants), arrangements=arrangements,
+                     notes=_version_notes(study, scenes))  # fmt: skip
+
+
+def _version_notes(study: m.Study, given: dict[str, Scene]) -> list[str]:
+    """Scenes stored under another version than the file's (see crud.store_scene)."""
+    return [
+        f"scene {row.scene_id!r}: the file's v{given[row.scene_id].version} is stored as v{row.version} "
+        f"(the database assigns versions, and its v{given[row.scene_id].version} of this id is a different scene)"
+        for row in study.scenes
+        if row.version != given[row.scene_id].version
+    ]

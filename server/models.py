@@ -49,7 +49,8 @@ class ApiKey(Base):
 
 
 class SceneDefinition(Base):
-    """A versioned scene (sim_scenes.schema.Scene as JSON). Arrangements refer to a version."""
+    """A versioned scene (sim_scenes.schema.Scene as JSON). Arrangements refer to a version. The
+    database assigns versions: a new definition under a taken (id, version) gets the next one."""
 
     __tablename__ = "scenes"
     __table_args__ = (UniqueConstraint("scene_id", "version"),)
@@ -59,6 +60,8 @@ class SceneDefinition(Base):
     definition: Mapped[dict[str, Any]]
     content_hash: Mapped[str] = mapped_column(String(64))
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    # Set by `tidysim scenes add`: the latest catalogued version of an id is the catalogue's scene.
+    catalogued_at: Mapped[datetime | None]
 
 
 class Study(Base):

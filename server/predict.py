@@ -87,7 +87,7 @@ def scene_for(session: Session, study: StudyRef, scene_id: str, loc: tuple, cach
     if scene_id in study.pinned:
         return pinned_scene(session, study.pinned[scene_id], {} if cache is None else cache)
     try:
-        return crud.catalogue_scene(scene_id)
+        return crud.catalogue_scene(session, scene_id)
     except crud.NotFound as exc:
         raise crud.InvalidInput(loc, str(exc)) from None
 

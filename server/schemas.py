@@ -12,6 +12,8 @@ from sim_scenes.schema import SLUG
 
 StudyName = Annotated[str, Field(pattern=SLUG, max_length=100)]
 SceneId = Annotated[str, Field(pattern=SLUG, max_length=100)]
+# A bound, not a study design limit: 1000 ids fit the request body cap with room to spare.
+MAX_STUDY_SCENES = 1000
 
 
 class _In(BaseModel):
@@ -111,7 +113,7 @@ class FinishOut(BaseModel):
 class StudyIn(_In):
     name: StudyName
     title: Annotated[str, Field(max_length=200)] = ""
-    scenes: Annotated[list[SceneId], Field(min_length=1, max_length=20)]
+    scenes: Annotated[list[SceneId], Field(min_length=1, max_length=MAX_STUDY_SCENES)]
     consent_text: Annotated[str, Field(max_length=20000)] = ""
     instructions: Annotated[str, Field(max_length=20000)] = ""
     completion_code: Annotated[str, Field(max_length=100)] | None = None
@@ -124,7 +126,7 @@ class StudyPatch(_In):
     half-cleared study); completion code and redirect URL may be cleared with null."""
 
     title: Annotated[str, Field(max_length=200)] = None  # type: ignore[assignment]
-    scenes: Annotated[list[SceneId], Field(min_length=1, max_length=20)] = None  # type: ignore[assignment]
+    scenes: Annotated[list[SceneId], Field(min_length=1, max_length=MAX_STUDY_SCENES)] = None  # type: ignore[assignment]
     consent_text: Annotated[str, Field(max_length=20000)] = None  # type: ignore[assignment]
     instructions: Annotated[str, Field(max_length=20000)] = None  # type: ignore[assignment]
     completion_code: Annotated[str, Field(max_length=100)] | None = None
@@ -151,6 +153,7 @@ class SceneSummary(BaseModel):
     title: str
     kind: str
     objects: int
+    source: str = Field(description="'bundled', the scene folder it is read from, or 'database vN' (`tidysim scenes add`)")
 
 
 class ParticipantSummary(BaseModel):
@@ -176,6 +179,7 @@ class ImportOut(BaseModel):
     study: str
     participants: int
     arrangements: int
+    notes: list[str] = Field(default_factory=list, description="e.g. a scene stored under a version the database assigned")
 
 
 # --- predictions ----------------------------------------------------------------------------

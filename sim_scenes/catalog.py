@@ -1,11 +1,16 @@
-"""The scene catalogue: every `*.yaml` / `*.json` scene file bundled in `sim_scenes/`.
+"""The scene catalogue: every `*.yaml` / `*.json` scene file bundled in `sim_scenes/`, plus the
+files of any scene folders the caller names (the server passes `TIDYSIM_SCENE_DIRS`).
 
-A lab adds a scene by dropping a file here (docs/scenes.md); nothing else needs to change.
+A lab adds a scene by putting a file in one of its folders (docs/scenes.md); nothing else needs
+to change. One id names one scene everywhere (studies, datasets, /predict): the same id from
+two sources with different definitions is a conflict, reported for that id only.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
@@ -69,6 +74,32 @@ def load_scene(path: str | Path) -> Scene:
     return scene
 
 
+def mesh_problems(scene: Scene, shown: str, base_dir: Path | None = None) -> list[str]:
+    """Errors the schema cannot see: unknown mesh builders and missing mesh files."""
+    from sim_scenes.meshes import BUILDERS, resolve_mesh_file  # trimesh: only when checking
+
+    problems = []
+    for i, obj in enumerate(scene.objects):
+        if obj.mesh.builder is not None and obj.mesh.builder not in BUILDERS:
+            problems.append(f"{shown}: objects.{i}.mesh.builder: unknown builder {obj.mesh.builder!r} (known: {', '.join(sorted(BUILDERS))})")
+        if obj.mesh.file is not None and not resolve_mesh_file(obj, base_dir or SCENES_DIR).is_file():
+            problems.append(f"{shown}: objects.{i}.mesh.file: no such file {obj.mesh.file!r}")
+    return problems
+
+
+def validate_files(paths: Iterable[Path]) -> list[str]:
+    """All problems in these scene files, one message per problem (file and field named)."""
+    problems: list[str] = []
+    for path in paths:
+        try:
+            scene = load_scene(path)
+        except SceneFileError as exc:
+            problems.extend(str(exc).splitlines())
+            continue
+        problems.extend(mesh_problems(scene, display_path(path), base_dir=path.resolve().parent))
+    return problems
+
+
 def scene_files(directory: str | Path = SCENES_DIR) -> list[Path]:
     return sorted(p for p in Path(directory).iterdir() if p.suffix in SCENE_SUFFIXES and p.is_file())
 
@@ -84,6 +115,78 @@ def catalog() -> dict[str, Scene]:
             raise SceneFileError(f"{display_path(path)}: id: duplicate scene id {scene.id!r}")
         scenes[scene.id] = scene
     return scenes
+
+
+def same_definition(a: Scene, b: Scene) -> bool:
+    """Equal but for `version` (versions are assigned where scenes are stored)."""
+    return a.model_dump(mode="json", exclude={"version"}) == b.model_dump(mode="json", exclude={"version"})
+
+
+@dataclass(frozen=True)
+class CatalogueEntry:
+    scene: Scene
+    source: str  # "bundled", the folder the file is in, or "database"
+
+
+@dataclass
+class Catalogue:
+    """Scenes by id with where each comes from; `problems` holds, by scene id (or folder), why
+    a scene cannot be used: a conflict between two sources or a file that does not validate."""
+
+    entries: dict[str, CatalogueEntry] = field(default_factory=dict)
+    problems: dict[str, str] = field(default_factory=dict)
+
+    def add(self, scene: Scene, source: str) -> None:
+        held = self.entries.get(scene.id)
+        if scene.id in self.problems or (held is not None and same_definition(held.scene, scene)):
+            return
+        if held is None:
+            self.entries[scene.id] = CatalogueEntry(scene, source)
+            return
+        del self.entries[scene.id]  # ambiguous: neither definition may be picked silently
+        replace = "" if held.source == "bundled" or not source.startswith("database") else "; or store the folder's file in the database with `tidysim scenes add`"
+        self.problems[scene.id] = (
+            f"scene id {scene.id!r} has two different definitions ({held.source}; {source}). An id names one "
+            f"scene in studies, datasets and predictions: give your scene its own id (the file name and its "
+            f"`id`, e.g. 'mylab_{scene.id}'){replace}"
+        )
+
+    def merged(self, scenes: Iterable[tuple[Scene, str]]) -> Catalogue:
+        out = Catalogue(dict(self.entries), dict(self.problems))
+        for scene, source in scenes:
+            out.add(scene, source)
+        return out
+
+    def get(self, scene_id: str) -> Scene:
+        if scene_id in self.problems:
+            raise KeyError(self.problems[scene_id])
+        try:
+            return self.entries[scene_id].scene
+        except KeyError:
+            raise KeyError(f"scene {scene_id!r} is not in the catalogue (known: {', '.join(sorted(self.entries))})") from None
+
+
+def load_catalogue(scene_dirs: Sequence[str | Path] = ()) -> Catalogue:
+    """The bundled scenes and those of `scene_dirs`. Folders are listed on every call (an edited
+    or new file is seen at once, without a restart); each file is parsed once per modification."""
+    found = Catalogue()
+    for scene in catalog().values():
+        found.add(scene, "bundled")
+    for folder in map(Path, scene_dirs):
+        if not folder.is_dir():
+            found.problems[str(folder)] = f"scene folder {folder} does not exist"
+            continue
+        for path in scene_files(folder):
+            try:
+                found.add(_load_scene_once(str(path), path.stat().st_mtime_ns), str(folder))
+            except SceneFileError as exc:
+                found.problems.setdefault(path.stem, str(exc))
+    return found
+
+
+@lru_cache(maxsize=4096)
+def _load_scene_once(path: str, mtime_ns: int) -> Scene:
+    return load_scene(path)
 
 
 def get_scene(scene_id: str) -> Scene:

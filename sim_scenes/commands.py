@@ -1,4 +1,4 @@
-"""`tidysim scenes list|validate` and `tidysim simulate`.
+"""`tidysim simulate` (the `scenes` commands are in server/scene_commands.py).
 
 `simulate` enrols simulated participants through the participant REST API (docs/rest-api.md),
 exactly as a browser does: against a running server (`--url`) or, by default, in-process
@@ -26,60 +26,6 @@ PAPER_SCENES = ["abstract_1", "abstract_2", "dining", "office"]
 
 class SimulateError(RuntimeError):
     """A problem to report to the user without a traceback."""
-
-
-# --- scenes -----------------------------------------------------------------------------------
-
-
-def mesh_problems(scene: Scene, shown: str, base_dir: Path | None = None) -> list[str]:
-    """Errors the schema cannot see: unknown mesh builders and missing mesh files."""
-    from sim_scenes.meshes import BUILDERS, SCENES_DIR, resolve_mesh_file
-
-    problems = []
-    for i, obj in enumerate(scene.objects):
-        if obj.mesh.builder is not None and obj.mesh.builder not in BUILDERS:
-            problems.append(f"{shown}: objects.{i}.mesh.builder: unknown builder {obj.mesh.builder!r} (known: {', '.join(sorted(BUILDERS))})")
-        if obj.mesh.file is not None and not resolve_mesh_file(obj, base_dir or SCENES_DIR).is_file():
-            problems.append(f"{shown}: objects.{i}.mesh.file: no such file {obj.mesh.file!r}")
-    return problems
-
-
-def validate_files(paths: list[Path]) -> list[str]:
-    """All problems in these scene files, one message per problem (file and field named)."""
-    from sim_scenes.catalog import SceneFileError, display_path, load_scene
-
-    problems: list[str] = []
-    for path in paths:
-        try:
-            scene = load_scene(path)
-        except SceneFileError as exc:
-            problems.extend(str(exc).splitlines())
-            continue
-        problems.extend(mesh_problems(scene, display_path(path), base_dir=path.resolve().parent))
-    return problems
-
-
-def cmd_scenes_list(args: argparse.Namespace) -> int:
-    from sim_scenes.catalog import catalog
-
-    for scene in catalog().values():
-        held = [o.id for o in scene.objects if o.held_out]
-        extra = f", held out: {', '.join(held)}" if held else ""
-        s = scene.surface
-        print(f"{scene.id:16} v{scene.version}  {scene.kind:8} {len(scene.objects):2} objects  {s.width:.2f} x {s.depth:.2f} m  {scene.title}{extra}")
-    return 0
-
-
-def cmd_scenes_validate(args: argparse.Namespace) -> int:
-    from sim_scenes.catalog import scene_files
-
-    paths = [Path(f) for f in args.files] if args.files else scene_files()
-    problems = validate_files(paths)
-    for problem in problems:
-        print(problem, file=sys.stderr)
-    bad = {p.split(": ", 1)[0] for p in problems}
-    print(f"{len(paths) - len(bad)} of {len(paths)} scene file(s) valid")
-    return 1 if problems else 0
 
 
 # --- simulate ---------------------------------------------------------------------------------
@@ -189,7 +135,7 @@ def _ensure_study_in_process(settings, study: str, scene_ids: list[str], title: 
 
     ensure_schema(settings)
     with session_scope(settings) as session:
-        row = crud.ensure_study(session, study, scene_ids, title=title)
+        row = crud.ensure_study(session, study, scene_ids, scene_dirs=settings.scene_dirs, title=title)
         existing = [s.scene_id for s in row.scenes]
         if existing != scene_ids:
             raise SimulateError(f"study {study!r} already exists with scenes {existing}, not {scene_ids}")
@@ -280,14 +226,6 @@ def _export(args: argparse.Namespace, settings, path: Path) -> None:  # noqa: AN
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    scenes = subparsers.add_parser("scenes", help="the scene catalogue (sim_scenes/*.yaml)")
-    scenes_sub = scenes.add_subparsers(dest="scenes_command", required=True, metavar="SUBCOMMAND")
-    listing = scenes_sub.add_parser("list", help="list the bundled scenes")
-    listing.set_defaults(func=cmd_scenes_list)
-    validate = scenes_sub.add_parser("validate", help="validate scene files (default: all bundled ones)")
-    validate.add_argument("files", nargs="*", metavar="FILE", help="scene files (YAML or JSON)")
-    validate.set_defaults(func=cmd_scenes_validate)
-
     sim = subparsers.add_parser(
         "simulate",
         help="enrol simulated participants through the participant REST API and write their ground truth",

@@ -23,6 +23,7 @@ from server.schemas import (
     StudyPatch,
 )
 from sim_scenes.dataset import Dataset
+from sim_scenes.schema import Scene
 
 router = APIRouter(tags=["researcher"])
 
@@ -43,9 +44,9 @@ def study_out(session, study: m.Study) -> StudyOut:  # noqa: ANN001
 
 
 @router.post("/api/studies", status_code=status.HTTP_201_CREATED)
-def create_study(body: StudyIn, session: SessionDep, key: ResearcherDep) -> StudyOut:
+def create_study(body: StudyIn, session: SessionDep, key: ResearcherDep, settings: SettingsDep) -> StudyOut:
     with writing(session):
-        study = crud.create_study(session, body)
+        study = crud.create_study(session, body, scene_dirs=settings.scene_dirs)
         crud.audit(session, key.name, "create_study", study.name)
     return study_out(session, study)
 
@@ -61,21 +62,22 @@ def get_study(study: StudyName, session: SessionDep, key: ResearcherDep) -> Stud
 
 
 @router.patch("/api/studies/{study}")
-def update_study(study: StudyName, body: StudyPatch, session: SessionDep, key: ResearcherDep) -> StudyOut:
+def update_study(study: StudyName, body: StudyPatch, session: SessionDep, key: ResearcherDep, settings: SettingsDep) -> StudyOut:
     with writing(session):
-        row = crud.update_study(session, crud.get_study(session, study), body)
+        row = crud.update_study(session, crud.get_study(session, study), body, scene_dirs=settings.scene_dirs)
         crud.audit(session, key.name, "update_study", f"{study}: {sorted(body.model_dump(exclude_unset=True))}")
     return study_out(session, row)
 
 
 @router.get("/api/scenes")
-def list_scenes(key: ResearcherDep) -> list[SceneSummary]:
-    from sim_scenes.catalog import catalog
+def list_scenes(session: SessionDep, key: ResearcherDep, settings: SettingsDep) -> list[SceneSummary]:
+    """The catalogue: bundled scenes, the server's scene folders and scenes added to the database."""
+    found = crud.catalogue(session, settings.scene_dirs)
+    return [scene_summary(entry.scene, entry.source) for entry in found.entries.values()]
 
-    return [
-        SceneSummary(id=s.id, version=s.version, title=s.title, kind=s.kind, objects=len(s.objects))
-        for s in catalog().values()
-    ]
+
+def scene_summary(scene: Scene, source: str) -> SceneSummary:
+    return SceneSummary(id=scene.id, version=scene.version, title=scene.title, kind=scene.kind, objects=len(scene.objects), source=source)
 
 
 @router.get("/api/studies/{study}/participants")

@@ -42,6 +42,7 @@ from server import models as m
 from server.config import Settings
 from server.db import engine_for, session_scope, upgrade
 from server.security import hash_secret, new_public_id, new_secret
+from sim_scenes.catalog import get_scene
 from tests.conftest import bearer, drop_postgres, fresh_postgres_url
 from tests.server.access import rule_for
 
@@ -211,7 +212,7 @@ class FuzzWorld:
         label = f"{case.operation.method.upper()} {case.operation.path}"
         if label == "POST /api/participant/scenes/{scene}/submit":
             scene = case.path_parameters["scene"]
-            objects = crud.catalogue_scene(scene).object_ids
+            objects = get_scene(scene).object_ids
             case.body = {"seq": 1, "placements": [{"object": o, "x": 0.0, "y": 0.0} for o in objects]}
         elif label == "POST /api/studies":
             case.body = {"name": f"fuzz-{self.cases}", "scenes": ["dining", "abstract_1"], "title": "t"}
@@ -307,8 +308,6 @@ def test_timestamps_carry_their_time_zone_on_every_database(client, admin: dict,
 
 
 def _dataset(study_fields: dict) -> dict:
-    from sim_scenes.catalog import get_scene
-
     scenes = [get_scene("dining").model_dump(mode="json")]
     return {"format": "tidysim-dataset", "version": 1, "study": {"name": "x", **study_fields}, "scenes": scenes, "participants": []}
 

@@ -88,7 +88,7 @@ def test_import_round_trips_exactly(client: TestClient, admin: dict, study: str)
     renamed = json.loads(json.dumps(original).replace('"p_', '"q_'))
     r = client.post("/api/studies/copy/import", json=renamed, headers=admin)
     assert r.status_code == 201, r.text
-    assert r.json() == {"study": "copy", "participants": 2, "arrangements": 2}
+    assert r.json() == {"study": "copy", "participants": 2, "arrangements": 2, "notes": []}
     copied = export(client, admin, "copy")
     renamed["study"]["name"] = "copy"
     assert copied == renamed

@@ -1,16 +1,24 @@
-"""The bundled scene files: validity, the paper's scenes, error messages, the CLI."""
+"""The bundled scene files (validity, the paper's scenes, error messages) and scene folders."""
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import pytest
 import yaml
 
-from sim_scenes import commands
-from sim_scenes.catalog import PAPER_SCENES, SCENES_DIR, SceneFileError, catalog, get_scene, load_scene, scene_files
+from sim_scenes.catalog import (
+    PAPER_SCENES,
+    SCENES_DIR,
+    SceneFileError,
+    catalog,
+    get_scene,
+    load_catalogue,
+    load_scene,
+    scene_files,
+    validate_files,
+)
 from sim_scenes.schema import semantic_features
 
 BUNDLED = scene_files()
@@ -28,7 +36,7 @@ def test_catalogue_holds_the_paper_scenes_and_one_of_our_own(scenes) -> None:  #
 def test_every_bundled_file_validates_including_mesh_builders(path: Path) -> None:
     scene = load_scene(path)
     assert scene.id == path.stem
-    assert commands.validate_files([path]) == []
+    assert validate_files([path]) == []
 
 
 def test_held_out_objects_for_the_unseen_object_experiment(scenes) -> None:  # noqa: ANN001
@@ -135,29 +143,57 @@ def test_a_json_scene_file_loads(tmp_path: Path) -> None:
     assert load_scene(path).object("fork").name == "fork"
 
 
-def _run(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser()
-    commands.register(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
+def _own_scene(folder: Path, scene_id: str, **changes: object) -> Path:
+    data = _dining_data() | {"id": scene_id, "title": f"Our {scene_id}"} | changes
+    folder.mkdir(parents=True, exist_ok=True)
+    return _write(folder, f"{scene_id}.yaml", data)
 
 
-def test_validate_command_exit_status_and_messages(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert _run(["scenes", "validate"]) == 0
-    assert f"{len(BUNDLED)} of {len(BUNDLED)} scene file(s) valid" in capsys.readouterr().out
-    data = _dining_data()
-    data["id"] = "bad_builder"
-    data["objects"][1]["mesh"] = {"builder": "forkk"}
-    path = _write(tmp_path, "bad_builder.yaml", data)
-    assert _run(["scenes", "validate", str(path), str(SCENES_DIR / "office.yaml")]) == 1
-    captured = capsys.readouterr()
-    assert f"{path}: objects.1.mesh.builder: unknown builder 'forkk'" in captured.err
-    assert "1 of 2 scene file(s) valid" in captured.out
+def test_scene_folders_are_read_with_the_bundled_scenes(tmp_path: Path) -> None:
+    _own_scene(tmp_path / "a", "kitchen")
+    _own_scene(tmp_path / "b", "bedside")
+    found = load_catalogue([tmp_path / "a", tmp_path / "b"])
+    assert found.get("kitchen").title == "Our kitchen" and found.get("bedside").title == "Our bedside"
+    assert found.entries["kitchen"].source == str(tmp_path / "a") and found.entries["dining"].source == "bundled"
+    assert found.get("dining") == catalog()["dining"] and found.problems == {}
+    with pytest.raises(KeyError, match="'nope' is not in the catalogue"):
+        found.get("nope")
 
 
-def test_list_command_shows_every_scene(capsys: pytest.CaptureFixture[str]) -> None:
-    assert _run(["scenes", "list"]) == 0
-    out = capsys.readouterr().out
-    for scene_id in catalog():
-        assert scene_id in out
-    assert "held out: laptop" in out
+def test_an_edited_folder_file_is_seen_without_a_restart(tmp_path: Path) -> None:
+    path = _own_scene(tmp_path, "kitchen")
+    assert load_catalogue([tmp_path]).get("kitchen").title == "Our kitchen"
+    data = yaml.safe_load(path.read_text()) | {"title": "Edited"}
+    path.write_text(yaml.safe_dump(data))
+    import os
+
+    os.utime(path, ns=(path.stat().st_atime_ns, path.stat().st_mtime_ns + 1_000_000))  # a clearly later mtime
+    assert load_catalogue([tmp_path]).get("kitchen").title == "Edited"
+
+
+def test_an_id_with_two_definitions_is_refused_for_that_id_only(tmp_path: Path) -> None:
+    _own_scene(tmp_path / "a", "dining")  # a bundled id, another definition
+    _own_scene(tmp_path / "a", "kitchen")
+    _own_scene(tmp_path / "b", "kitchen", title="Another kitchen")
+    found = load_catalogue([tmp_path / "a", tmp_path / "b"])
+    with pytest.raises(KeyError, match=r"'dining' has two different definitions \(bundled; .*a\).*its own id"):
+        found.get("dining")
+    with pytest.raises(KeyError, match="'kitchen' has two different definitions"):
+        found.get("kitchen")
+    assert found.get("office") == catalog()["office"]
+
+
+def test_a_copy_of_a_scene_in_two_places_is_one_scene(tmp_path: Path) -> None:
+    _own_scene(tmp_path / "a", "kitchen")
+    _own_scene(tmp_path / "b", "kitchen", version=3)  # only the version differs: versions are assigned on storing
+    found = load_catalogue([tmp_path / "a", tmp_path / "b"])
+    assert found.get("kitchen").title == "Our kitchen" and found.problems == {}
+
+
+def test_a_broken_folder_file_or_a_missing_folder_is_named(tmp_path: Path) -> None:
+    _own_scene(tmp_path, "broken", surface={"width": -1, "depth": 1})
+    found = load_catalogue([tmp_path, tmp_path / "missing"])
+    with pytest.raises(KeyError, match=r"broken.yaml: surface.width: Input should be greater than 0"):
+        found.get("broken")
+    assert found.problems[str(tmp_path / "missing")] == f"scene folder {tmp_path / 'missing'} does not exist"
+    assert found.get("dining") == catalog()["dining"]

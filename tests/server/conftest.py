@@ -1,0 +1,21 @@
+"""Fixtures of the server tests."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+
+from server.config import Settings
+
+
+@pytest.fixture
+def cli_env(settings: Settings, monkeypatch: pytest.MonkeyPatch) -> Iterator[Settings]:
+    """`tidysim` commands in this test use the test's database (and no scene folders)."""
+    from server.config import get_settings
+
+    monkeypatch.setenv("TIDYSIM_DATABASE_URL", settings.database_url)
+    monkeypatch.delenv("TIDYSIM_SCENE_DIRS", raising=False)
+    get_settings.cache_clear()
+    yield settings
+    get_settings.cache_clear()

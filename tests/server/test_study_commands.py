@@ -1,0 +1,111 @@
+"""`tidysim studies create/show/update/close`: the same studies, and the same refusals, as REST."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from server.cli import main
+from tests.server.test_participant_api import enrol
+from tests.server.test_scenes import write_scene
+
+
+def studies(client: TestClient, admin: dict) -> list[str]:
+    return [s["name"] for s in client.get("/api/studies", headers=admin).json()]
+
+
+def test_create_with_every_option_is_the_study_rest_shows(cli_env, client: TestClient, admin: dict, tmp_path: Path, capsys) -> None:  # noqa: ANN001, E501
+    (tmp_path / "consent.md").write_text("We record where you put things.\n")
+    (tmp_path / "instructions.md").write_text("Tidy each scene.\n")
+    argv = ["studies", "create", "kitchen", "--scenes", "dining,abstract_1", "--title", "Kitchen study",
+            "--consent", str(tmp_path / "consent.md"), "--instructions", str(tmp_path / "instructions.md"),
+            "--completion-code", "C0DE", "--redirect-url", "https://app.prolific.com/submissions/complete?cc=C0DE"]  # fmt: skip
+    assert main(argv) == 0
+    assert "participant link: http://127.0.0.1:8000/study/kitchen" in capsys.readouterr().err
+    rest = client.get("/api/studies/kitchen", headers=admin).json()
+    assert rest["scenes"] == ["dining", "abstract_1"] and rest["consent_text"] == "We record where you put things.\n"
+    assert rest["instructions"] == "Tidy each scene.\n" and rest["completion_code"] == "C0DE" and rest["status"] == "open"
+    assert main(["studies", "show", "kitchen", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == rest
+    assert main(["studies", "show", "kitchen"]) == 0
+    shown = capsys.readouterr().out
+    assert "scenes:          2: dining, abstract_1" in shown and "completion code: C0DE" in shown
+
+
+def test_create_from_a_yaml_file_with_options_overriding_it(cli_env, client: TestClient, admin: dict, tmp_path: Path) -> None:  # noqa: ANN001, E501
+    (tmp_path / "study.yaml").write_text(
+        "name: pilot\ntitle: From the file\nscenes: [office, dining]\nconsent_text: |\n  Consent in the file.\n"
+        "completion_code: FILE1\n"
+    )
+    assert main(["studies", "create", "--from", str(tmp_path / "study.yaml"), "--title", "From the command line"]) == 0
+    rest = client.get("/api/studies/pilot", headers=admin).json()
+    assert rest["title"] == "From the command line" and rest["scenes"] == ["office", "dining"]
+    assert rest["consent_text"] == "Consent in the file.\n" and rest["completion_code"] == "FILE1"
+    assert main(["studies", "create", "renamed", "--from", str(tmp_path / "study.yaml")]) == 0
+    assert studies(client, admin) == ["pilot", "renamed"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "body", "message"),
+    [
+        (["Bad Name", "--scenes", "dining"], {"name": "Bad Name", "scenes": ["dining"]}, "name: String should match pattern"),
+        (["s1"], {"name": "s1"}, "scenes: Field required"),
+        (["s1", "--scenes", "dining,garage"], {"name": "s1", "scenes": ["dining", "garage"]}, "scene 'garage' is not in the catalogue"),
+        (["s1", "--scenes", "dining,dining"], {"name": "s1", "scenes": ["dining", "dining"]}, "a scene appears twice"),
+        (["s1", "--scenes", "dining", "--redirect-url", "not a url"], {"name": "s1", "scenes": ["dining"], "redirect_url": "not a url"},
+         "redirect_url: Input should be a valid URL"),
+        (["s1", "--scenes", "dining", "--title", "t" * 201], {"name": "s1", "scenes": ["dining"], "title": "t" * 201},
+         "title: String should have at most 200 characters"),
+    ],
+)  # fmt: skip
+def test_create_refuses_what_rest_refuses_and_stores_nothing(cli_env, client: TestClient, admin: dict, capsys, argv: list[str], body: dict, message: str) -> None:  # noqa: ANN001, E501
+    assert main(["studies", "create", *argv]) == 2
+    assert message in capsys.readouterr().err
+    assert client.post("/api/studies", json=body, headers=admin).status_code == 422
+    assert studies(client, admin) == []
+
+
+def test_create_refuses_a_name_taken_and_unreadable_files(cli_env, client: TestClient, admin: dict, tmp_path: Path, capsys) -> None:  # noqa: ANN001, E501
+    assert main(["studies", "create", "pilot", "--scenes", "dining"]) == 0
+    assert main(["studies", "create", "pilot", "--scenes", "office"]) == 2
+    assert "a study named 'pilot' already exists" in capsys.readouterr().err
+    assert main(["studies", "create", "other", "--scenes", "dining", "--consent", str(tmp_path / "missing.md")]) == 2
+    assert f"--consent {tmp_path / 'missing.md'}: cannot read file" in capsys.readouterr().err
+    (tmp_path / "list.yaml").write_text("- just\n- a list\n")
+    assert main(["studies", "create", "--from", str(tmp_path / "list.yaml")]) == 2
+    assert "expected a mapping of study fields" in capsys.readouterr().err
+    assert studies(client, admin) == ["pilot"]
+
+
+def test_update_and_close(cli_env, client: TestClient, admin: dict, capsys) -> None:  # noqa: ANN001
+    assert main(["studies", "create", "pilot", "--scenes", "dining", "--completion-code", "C0DE"]) == 0
+    assert main(["studies", "update", "pilot", "--title", "Renamed", "--scenes", "office,dining", "--clear-completion-code"]) == 0
+    rest = client.get("/api/studies/pilot", headers=admin).json()
+    assert (rest["title"], rest["scenes"], rest["completion_code"]) == ("Renamed", ["office", "dining"], None)
+    assert main(["studies", "update", "pilot"]) == 2
+    assert "nothing to change" in capsys.readouterr().err
+    enrol(client, "pilot", "P1")
+    assert main(["studies", "update", "pilot", "--scenes", "dining"]) == 2
+    assert "cannot change once participants have enrolled" in capsys.readouterr().err
+    assert main(["studies", "close", "pilot"]) == 0
+    assert client.post("/api/studies/pilot/enrol", json={"consent": True}).status_code == 409
+    assert main(["studies", "update", "pilot", "--status", "open"]) == 0
+    assert client.post("/api/studies/pilot/enrol", json={"consent": True}).status_code == 201
+    assert main(["studies", "close", "nosuch"]) == 2
+    assert "no study named 'nosuch'" in capsys.readouterr().err
+
+
+def test_a_study_of_folder_scenes(cli_env, client: TestClient, admin: dict, tmp_path: Path, monkeypatch, capsys) -> None:  # noqa: ANN001, E501
+    from server.config import get_settings
+
+    write_scene(tmp_path / "lab", "kitchen")
+    assert main(["studies", "create", "lab", "--scenes", "kitchen"]) == 2
+    assert "scene 'kitchen' is not in the catalogue" in capsys.readouterr().err
+    monkeypatch.setenv("TIDYSIM_SCENE_DIRS", str(tmp_path / "lab"))
+    get_settings.cache_clear()
+    assert main(["studies", "create", "lab", "--scenes", "kitchen,dining"]) == 0
+    assert client.get("/api/studies/lab", headers=admin).json()["scenes"] == ["kitchen", "dining"]
+    assert main(["studies"]) == 0 and "lab" in capsys.readouterr().out
