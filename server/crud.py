@@ -476,15 +476,15 @@ def save_arrangement(
     return SaveOut(seq=data.seq, revision=row.revision + 1, applied=True, state=state)
 
 
-_parsed_scenes: dict[str, Scene] = {}
-
-
 def stored_scene(session: Session, scene_pk: int, digest: str) -> Scene:
-    """Stored scene versions never change, so their parsed form is cached by content hash."""
-    if digest not in _parsed_scenes:
+    """Stored scene versions never change, so their parsed form is cached by content hash, in the
+    dict the session factory shares with its sessions (db.session_factory; at most one entry per
+    stored version)."""
+    parsed: dict[str, Scene] = session.info.setdefault("parsed_scenes", {})
+    if digest not in parsed:
         definition = session.scalar(select(m.SceneDefinition.definition).where(m.SceneDefinition.id == scene_pk))
-        _parsed_scenes[digest] = Scene.model_validate(definition)
-    return _parsed_scenes[digest]
+        parsed[digest] = Scene.model_validate(definition)
+    return parsed[digest]
 
 
 def finish(session: Session, participant: m.Participant) -> m.Study:

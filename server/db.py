@@ -97,8 +97,10 @@ def engine_for(url: str) -> Engine:
 
 
 def session_factory(settings: Settings | None = None) -> sessionmaker[Session]:
+    """Sessions on the settings' database. Their `info` shares one `parsed_scenes` dict per
+    factory (an app has one): crud.stored_scene's cache lives as long as the app that uses it."""
     settings = settings or get_settings()
-    return sessionmaker(engine_for(settings.database_url), expire_on_commit=False)
+    return sessionmaker(engine_for(settings.database_url), expire_on_commit=False, info={"parsed_scenes": {}})
 
 
 @contextmanager
