@@ -441,6 +441,12 @@ _UPDATE_ARRANGEMENT = (
 )  # fmt: skip
 
 
+# A save may raise the stored seq by at most this much: a token sending the largest seq there is
+# cannot leave its honest client below it (issue 13: 2**31 - 1 locked a scene for good). With
+# 64-bit seqs, walking up to the schema's cap takes 2**53 / SEQ_STEP ~ 9e12 requests.
+SEQ_STEP = 1000
+
+
 def save_arrangement(
     session: Session, participant: m.Participant, scene_id: str, data: SaveIn, submit: bool
 ) -> SaveOut:
@@ -458,6 +464,8 @@ def save_arrangement(
         if submit and row.state != "submitted":
             raise Conflict(f"seq {data.seq} is not above the stored seq {row.seq}; submit with a newer seq")
         return SaveOut(seq=row.seq, revision=row.revision, applied=False, state=row.state)
+    if data.seq > row.seq + SEQ_STEP:
+        raise Conflict(f"seq {data.seq} jumps more than {SEQ_STEP} above the stored seq {row.seq}; continue from {row.seq + 1}")
     if row.state == "submitted":
         raise Conflict(f"scene {scene_id!r} has already been submitted")
     validate_placements(stored_scene(session, row.scene_pk, row.content_hash), data.placements, require_all=submit)

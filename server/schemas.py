@@ -57,8 +57,13 @@ class HandoffOut(BaseModel):
     token: str = Field(description="the participant or rater token the ticket was issued for")
 
 
+MAX_SEQ = 2**53 - 1  # the largest integer every JSON client reads exactly
+
+
 class SaveIn(_In):
-    seq: Annotated[int, Field(ge=1, le=2**31 - 1, description="client sequence number, increasing per scene")]
+    seq: Annotated[int, Field(ge=1, le=MAX_SEQ, strict=True, description=(
+        "client sequence number, increasing per scene: above the stored one (else a replay) and at most "
+        "1000 above it (else 409)"))]
     placements: Annotated[list[Placement], Field(max_length=64)]
 
 

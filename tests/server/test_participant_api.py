@@ -130,6 +130,40 @@ def test_replays_and_out_of_order_saves_never_go_backwards(client: TestClient, s
     assert stored[0]["x"] == 0.3
 
 
+def test_no_seq_a_token_sends_locks_the_scene(client: TestClient, study: str) -> None:
+    """Issue 13 item 2: the schema's largest seq, huge jumps and a walk up in the largest allowed
+    steps never leave the participant's own client unable to save and submit."""
+    from server.crud import SEQ_STEP
+    from server.ui.api_client import ParticipantApi
+    from server.ui.session import Autosaver
+    from tests.browser.driver import wait_until
+
+    _, me = enrol(client, study)
+    url = "/api/participant/scenes/abstract_1/draft"
+    junk = [{"object": "box_red_s", "x": 0.1, "y": 0.1}]
+    for seq in (2**31 - 1, 2**53 - 1, SEQ_STEP + 1):
+        refused = client.put(url, json={"seq": seq, "placements": junk}, headers=me)
+        assert refused.status_code == 409 and "continue from 1" in refused.json()["detail"]
+    for seq in (2**53, "7", 7.0, True):
+        assert client.put(url, json={"seq": seq, "placements": junk}, headers=me).status_code == 422
+    for step in range(1, 6):  # the attacker's fastest walk: +SEQ_STEP per request
+        assert client.put(url, json={"seq": step * SEQ_STEP, "placements": junk}, headers=me).json()["applied"]
+
+    # The 3D app's autosaver, started from the seq it loaded before the walk, catches up.
+    statuses: list[str] = []
+    placements = full_placements("abstract_1")
+    saver = Autosaver(ParticipantApi(client, me["Authorization"][7:]), "abstract_1", 0, lambda: placements, statuses.append)
+    try:
+        saver.changed()
+        wait_until(lambda: statuses and statuses[-1] == "saved", what="the honest save applied")
+        answer = saver.submit()
+    finally:
+        saver.stop()
+    assert answer["state"] == "submitted" and answer["seq"] == 5 * SEQ_STEP + 2
+    stored = client.get("/api/participant/scenes/abstract_1", headers=me).json()["arrangement"]
+    assert stored["state"] == "submitted" and {p["object"] for p in stored["placements"]} == {p["object"] for p in placements}
+
+
 @pytest.mark.parametrize(
     ("placement", "field", "words"),
     [
