@@ -46,11 +46,17 @@ class TrainConfig:
     out_dir: Path | None = field(default=None, metadata={"flag": "--out", "help": "output folder (default results/runs/neatnet-<study>-seed<seed>)"})
     resume: Path | None = field(default=None, metadata=_help("checkpoint to continue from (same dataset; its config and split are kept)"))
     checkpoint_every: int = field(default=100, metadata=_help("epochs between checkpoints (default 100)"))
+    metrics_every: int = field(default=1, metadata=_help(
+        "epochs between metrics.jsonl lines, each written through to the file at once (default 1: every epoch)"))
     embeddings: str | None = field(default=None, metadata=_help("word vectors (default: Settings.embeddings, GloVe 6B 50-d)"))
     device: str | None = field(default=None, metadata=_help("cpu or cuda (default: cuda when available)"))
     threads: int | None = field(default=1, metadata=_help("CPU threads while training (default 1: fastest for these tiny graphs)"))
     progress: bool = field(default=False, metadata={"flag": "--no-progress", "help": "no progress bar"})
     source: str | None = None  # where the data came from (stored in the checkpoint's meta)
+
+    def __post_init__(self) -> None:
+        if self.metrics_every < 1:
+            raise ValueError(f"metrics_every must be at least 1 (got {self.metrics_every})")
 
 
 @dataclass
@@ -75,7 +81,7 @@ def dataset_objects(scenes: Sequence[Scene]) -> list:
 
 def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
     """Train NeatNet on `dataset`'s submitted arrangements of `run.scenes` by `run.train_ids`.
-    With `out_dir`: metrics.jsonl (one row per epoch) and checkpoint.pt (every `checkpoint_every`
+    With `out_dir`: metrics.jsonl (a row every `metrics_every` epochs and the last) and checkpoint.pt (every `checkpoint_every`
     epochs and at the end). `resume`: a checkpoint to continue from (its config, split,
     normalisation and RNG state win; `epochs` may extend the run) - the result equals an
     uninterrupted run. `threads`: CPU threads while training (graphs of ~10 nodes: one thread is
@@ -134,7 +140,8 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
             "seed": seed, "device": str(device), "epoch": trainer.epoch,
         }
         trained = TrainedNeatNet(trainer.model, normaliser, words, meta)
-        checkpoint = run_epochs(trainer, trained, config, run.out_dir, resumed is not None, run.progress, run.checkpoint_every)
+        checkpoint = run_epochs(trainer, trained, config, run.out_dir, resumed is not None, run.progress, run.checkpoint_every,
+                                run.metrics_every)
     finally:
         torch.set_num_threads(previous_threads)
     trainer.model.eval()
@@ -144,9 +151,10 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
 
 def run_epochs(
     trainer: Trainer, trained: TrainedNeatNet, config: NeatNetConfig, out: Path | None, resumed: bool, progress: bool,
-    checkpoint_every: int,
+    checkpoint_every: int, metrics_every: int = 1,
 ) -> Path | None:
-    """Epochs until config.epochs: metrics.jsonl rows, progress bar, periodic checkpoints."""
+    """Epochs until config.epochs: a metrics.jsonl row every `metrics_every` epochs (flushed, so a
+    running training can be followed), progress bar (loss, lr), periodic checkpoints."""
     out = Path(out) if out is not None else None
     checkpoint = out / CHECKPOINT_NAME if out else None
     if out:
@@ -166,15 +174,15 @@ def run_epochs(
     try:
         while trainer.epoch < config.epochs:
             row = trainer.run_epoch()
-            if metrics:
+            if metrics and (trainer.epoch % metrics_every == 0 or trainer.epoch == config.epochs):
                 metrics.write(json.dumps({**row, "seconds": round(time.perf_counter() - started, 3)}) + "\n")
+                metrics.flush()
             if bar is not None:
                 bar.set_postfix(loss=f"{row['loss']:.4f}", lr=f"{row['lr']:.3g}", refresh=False)
                 bar.update(1)
             if not math.isfinite(row["loss"]):
                 raise FloatingPointError(f"loss became {row['loss']} at epoch {row['epoch']}; lower the learning rate")
             if checkpoint and trainer.epoch % checkpoint_every == 0 and trainer.epoch < config.epochs:
-                metrics.flush()
                 save()
     finally:
         if bar is not None:

@@ -64,6 +64,8 @@ class NeatNetMethod(Method):
         seed: int = 0,
         out_dir: str | None = None,
         checkpoint: str | None = None,
+        progress: bool = False,
+        metrics_every: int = 1,
     ) -> None:
         self.node_masking = node_masking
         self.scene_masking = scene_masking
@@ -71,6 +73,8 @@ class NeatNetMethod(Method):
         self.seed = seed
         self.out_dir = out_dir
         self.checkpoint = checkpoint
+        self.progress = progress  # a tqdm bar (epoch, loss, lr) while fitting
+        self.metrics_every = metrics_every  # epochs between out_dir/metrics.jsonl lines (each flushed)
         self.trained: Any = None  # model.checkpoint.TrainedNeatNet
         self.history: list[dict[str, Any]] = []
         self.retries: list[dict[str, Any]] = []  # diverged trainings, retried with half the learning rate
@@ -113,7 +117,7 @@ class NeatNetMethod(Method):
             try:
                 run = TrainConfig(
                     neatnet=config, scenes=list(train.scenes), train_ids=train_ids, seed=self.seed,
-                    out_dir=Path(out_dir) if out_dir else None,
+                    out_dir=Path(out_dir) if out_dir else None, progress=self.progress, metrics_every=self.metrics_every,
                     resume=_same_training(out_dir, config, list(train.scenes), train_ids, self.seed),
                 )
                 result = run_training(train.dataset, run)
