@@ -1,5 +1,5 @@
-"""NeatNet's user space: every participant's posterior preference vector u, how well the
-simulated truth factors separate in it, and the figure (`tidysim train --plot-latent`)."""
+"""NeatNet's user space: every participant's posterior preference vector u, how well the labels
+of the study's truth sidecar separate in it, and the figure (`tidysim train --plot-latent`)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ if TYPE_CHECKING:
 
     from model.checkpoint import TrainedNeatNet
     from sim_scenes.dataset import Dataset
-    from sim_scenes.simulated import Truth
+    from sim_scenes.truth import Sidecar
 
 
 
@@ -47,16 +47,27 @@ def user_space(trained: TrainedNeatNet, dataset: Dataset) -> tuple[list[str], np
     return ids, trained.user_vectors([participant_examples(dataset, pid, scene_ids) for pid in ids])
 
 
-# the simulated preference factors each kind of scene shows (docs/simulated-participants.md);
-# the first is the one the paper's user-space figure shows
-TRUTH_FACTORS = {"real": ("handedness", "spacing"), "abstract": ("grouping", "line_axis", "size_order", "group_flip")}
+
+def participant_labels(truth: Sidecar, dataset: Dataset, ids: list[str]) -> dict[str, dict[str, str]]:
+    """Participant id -> the sidecar's labels (values as text) for those it knows."""
+    external = {p.id: p.external_id for p in dataset.participants}
+    found = {pid: truth.find(pid, external.get(pid)) for pid in ids}
+    return {pid: {k: str(v) for k, v in person.labels.items()} for pid, person in found.items() if person is not None}
 
 
-def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Truth | None) -> dict[str, Any]:
+def label_panels(truth: Sidecar, labels: dict[str, dict[str, str]], scene_ids: list[str]) -> list[str]:
+    """Every label that varies among the participants: the ones that shape the trained scenes
+    (the sidecar's scene_labels) first."""
+    first = [n for s in scene_ids for n in truth.scene_labels.get(s, [])]
+    names = list(dict.fromkeys(first + [n for person in labels.values() for n in person]))
+    return [n for n in names if len({person.get(n) for person in labels.values()} - {None}) > 1]
+
+
+def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Sidecar | None) -> dict[str, Any]:
     """Scatter of the user space (first two principal axes when latent_dim > 2), one panel per
-    truth factor that the scenes show and that varies in the study, coloured by that factor
-    (training users as dots, test users as crosses); one uncoloured panel without a truth.
-    Returns the separation of each factor (see `separation`)."""
+    label of the truth sidecar that varies in the study, coloured by that label (training users
+    as dots, test users as crosses); one uncoloured panel without a sidecar. Returns each label's
+    separation (see `separation`: the linear probe's leave-one-out accuracy among others)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -71,13 +82,8 @@ def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Tru
         points, axes_label = centred @ vt[:2].T, ("principal axis 1", "principal axis 2")
     elif u.shape[1] == 1:
         points = np.column_stack([u[:, 0], np.zeros(len(u))])
-    kinds = {dataset.scene(s).kind for s in trained.meta["scenes"]}
-    profiles = {}
-    if truth is not None:
-        external = truth.by_participant_id()
-        profiles = {pid: truth.profiles[external[pid]] for pid in ids if pid in external and external[pid] in truth.profiles}
-    varying = [f for kind in ("real", "abstract") if kind in kinds for f in TRUTH_FACTORS[kind]
-               if len({str(getattr(p, f)) for p in profiles.values()}) > 1]
+    labels_of = participant_labels(truth, dataset, ids) if truth is not None else {}
+    varying = label_panels(truth, labels_of, trained.meta["scenes"]) if truth is not None else []
     test = set(trained.split.test)
     panels = varying or ["users"]
     columns = min(len(panels), 3)
@@ -90,7 +96,7 @@ def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Tru
         if factor == "users":
             labels = ["test" if pid in test else "train" for pid in ids]
         else:
-            labels = [str(getattr(profiles[pid], factor)) if pid in profiles else "unknown" for pid in ids]
+            labels = [labels_of.get(pid, {}).get(factor, "unknown") for pid in ids]
             known = [i for i, label in enumerate(labels) if label != "unknown"]
             result["separation"][factor] = separation(u[known], [labels[i] for i in known])
         for j, value in enumerate(sorted(set(labels))):
@@ -100,7 +106,7 @@ def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Tru
                 if sel:
                     ax.scatter(points[sel, 0], points[sel, 1], c=colour, marker=marker, s=28, alpha=0.85,
                                label=f"{value} ({'test' if is_test else 'train'}, {len(sel)})")
-        title = factor if factor == "users" else f"{factor} (simulated truth)"
+        title = factor if factor == "users" else f"{factor} (ground truth)"
         if factor in result["separation"]:
             sep = result["separation"][factor]
             title += f"\naccuracy linear {sep['accuracy']:.2f}, 5-NN {sep['knn_accuracy']:.2f}, silhouette {sep['silhouette']:.2f}"

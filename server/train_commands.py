@@ -178,11 +178,15 @@ def cmd_train(args: argparse.Namespace) -> int:
     }
     if args.plot_latent is not None:
         from model.user_space import plot_latent
-        from sim_scenes.simulated import load_truth
+        from sim_scenes.truth import load_sidecar
 
         png = Path(args.plot_latent) if args.plot_latent else out / "latent.png"
         path = truth_path(args)
-        summary["latent"] = plot_latent(trained, dataset, png, load_truth(path) if path else None)
+        try:
+            truth = load_sidecar(path) if path else None
+        except ValueError as exc:
+            raise CliError(f"--truth {exc}") from None
+        summary["latent"] = plot_latent(trained, dataset, png, truth)
         summary["latent"]["png"] = str(png)
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     print_summary(summary, out)

@@ -16,7 +16,6 @@ from the participant. Layout rules below work in "dominant-side" coordinates u =
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -27,9 +26,8 @@ import numpy as np
 from sim_scenes.catalog import catalog, get_scene
 from sim_scenes.dataset import Arrangement, Dataset, Participant, Placement, StudyInfo
 from sim_scenes.schema import SHAPES, Scene, SceneObject, Surface, hex_to_rgb
+from sim_scenes.truth import V1_LABELS, ParticipantTruth, Sidecar, load_sidecar, save_sidecar
 
-TRUTH_FORMAT = "tidysim-truth"
-TRUTH_VERSION = 1
 DRAFTS_PER_SCENE = 2
 
 # Objects whose footprint is the same at every yaw: no yaw preference, no yaw noise.
@@ -171,7 +169,8 @@ def settle(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Make an arrangement physically plausible: every footprint inside the surface, no two
     footprints overlapping. Overlapping pairs are nudged apart along the axis of least
-    penetration (half each), then clamped inside; repeated until nothing overlaps. Objects
+    penetration (half each; after half the iterations along the surface's longer side), then
+    clamped inside; repeated until nothing overlaps. Objects
     that already fit are not moved. Deterministic. On a surface too crowded for its objects
     overlaps can remain after `iterations`; the tests check every catalogue scene."""
     x, y = x.astype(float).copy(), y.astype(float).copy()
@@ -179,7 +178,7 @@ def settle(
     hx, hy = ext[:, 0], ext[:, 1]
     n = len(objects)
     upper = np.triu(np.ones((n, n), dtype=bool), k=1)
-    for _ in range(iterations):
+    for step in range(iterations):
         _clamp_inside(x, y, hx, hy, surface)
         dx = x[None, :] - x[:, None]  # dx[i, j] = x_j - x_i
         dy = y[None, :] - y[:, None]
@@ -188,7 +187,9 @@ def settle(
         overlap = (pen_x > 0) & (pen_y > 0) & upper
         if not overlap.any():
             break
-        along_x = pen_x <= pen_y
+        # least penetration first; a pair still jammed halfway through (an edge keeps clamping
+        # it back) is pushed along the surface's longer side, where there is room
+        along_x = pen_x <= pen_y if step < iterations // 2 else np.full_like(overlap, surface.width >= surface.depth)
         # ties (coincident centres) break by index so the push direction is deterministic
         sign_x = np.where(dx == 0, 1.0, np.sign(dx))
         sign_y = np.where(dy == 0, 1.0, np.sign(dy))
@@ -369,21 +370,51 @@ def _size_key(obj: SceneObject) -> tuple[float, str]:
     return (obj.size[0] * obj.size[1] * obj.size[2], obj.id)
 
 
-def _row_yaw(obj: SceneObject) -> float:
-    """Generic rows lay elongated things (toothbrush, comb on its side...) along the row."""
+TALL = 0.15  # m: objects at least this tall stand behind the shorter ones, which they would hide
+HANDLED_WORDS = frozenset({"mug", "cup", "teacup", "jug", "kettle", "teapot", "pan", "saucepan", "pitcher"})
+
+
+def _kind_word(obj: SceneObject) -> str:
+    """What kind of thing an object is, by its name: the last word ("shampoo bottle" -> bottle)."""
+    words = obj.name.lower().split()
+    return words[-1] if words else obj.id
+
+
+def _row_yaw(profile: Profile, obj: SceneObject) -> float:
+    """Generic rows turn a handled thing's handle (local +x) to the dominant side and lay elongated
+    things (toothbrush, comb...) along the row."""
+    if _words(obj) & HANDLED_WORDS:
+        return 0.0 if profile.hand_sign > 0 else math.pi
     return math.pi / 2 if not _is_round(obj) and obj.size[1] > 1.5 * obj.size[0] else 0.0
 
 
+def _row_material(profile: Profile, objects: list[SceneObject]) -> list[SceneObject]:
+    """The objects in the order rows take them: tall ones first, so no short object stands behind
+    a tall one. Among each, things of the same kind (`_kind_word`) stay side by side as one
+    block; blocks (by total volume) and their members follow the person's size order."""
+    descending = profile.size_order == "descending"
+    ordered: list[SceneObject] = []
+    for tall in (True, False):
+        blocks: dict[str, list[SceneObject]] = {}
+        for obj in objects:
+            if (obj.size[2] >= TALL) == tall:
+                blocks.setdefault(_kind_word(obj), []).append(obj)
+        members = [sorted(block, key=_size_key, reverse=descending) for block in blocks.values()]
+        members.sort(key=lambda block: (sum(_size_key(o)[0] for o in block), block[0].id), reverse=descending)
+        ordered += [o for block in members for o in block]
+    return ordered
+
+
 def _rows_layout(profile: Profile, surface: Surface, objects: list[SceneObject]) -> dict[str, tuple[float, float, float]]:
-    """The fallback rule for objects no rule set knows: rows parallel to the back edge, filled
-    from the back, each in the person's size order from their non-dominant to their dominant
-    side and centred on their x offset; a row wraps when the next object would not fit."""
-    ordered = sorted(objects, key=_size_key, reverse=profile.size_order == "descending")
+    """The generic rule for objects no rule set knows (docs/simulated-participants.md): rows
+    parallel to the back edge, filled from the back in `_row_material` order; each row runs from
+    the person's non-dominant to their dominant side, centred on their x offset, and wraps when
+    the next object would not fit the surface."""
     usable = surface.width - 2 * profile.edge_margin
     rows: list[list[SceneObject]] = []
     length = 0.0
-    for obj in ordered:
-        width = 2 * half_extents(obj, _row_yaw(obj))[0]
+    for obj in _row_material(profile, objects):
+        width = 2 * half_extents(obj, _row_yaw(profile, obj))[0]
         if rows and length + profile.gap + width <= usable:
             rows[-1].append(obj)
             length += profile.gap + width
@@ -393,12 +424,12 @@ def _rows_layout(profile: Profile, surface: Surface, objects: list[SceneObject])
     placed: dict[str, tuple[float, float, float]] = {}
     back = surface.depth / 2 - profile.edge_margin
     for row in rows:
-        exts = [half_extents(o, _row_yaw(o)) for o in row]
+        exts = [half_extents(o, _row_yaw(profile, o)) for o in row]
         total = sum(2 * hu for hu, _ in exts) + profile.gap * (len(row) - 1)
         u = profile.hand_sign * profile.offset[0] - total / 2
         for obj, (hu, hy) in zip(row, exts):
             u += hu
-            placed[obj.id] = (profile.hand_sign * u, back - hy, _row_yaw(obj))
+            placed[obj.id] = (profile.hand_sign * u, back - hy, _row_yaw(profile, obj))
             u += hu + profile.gap
         back -= 2 * max(hy for _, hy in exts) + profile.gap
     return placed
@@ -571,7 +602,8 @@ class Truth:
     """The ground truth of a simulated study, stored apart from its dataset: each simulated
     participant's profile and their ideal arrangement of every catalogue scene (and every
     study scene), keyed by external id. `participant_ids` maps external ids to the ids the
-    server gave (the dataset's `Participant.id`)."""
+    server gave (the dataset's `Participant.id`). Saved as the generic sidecar
+    (`sim_scenes.truth`): the profile's categorical factors become its labels."""
 
     study: str
     seed: int
@@ -579,6 +611,7 @@ class Truth:
     profiles: dict[str, Profile]
     ideals: dict[str, dict[str, list[Placement]]]
     participant_ids: dict[str, str] = field(default_factory=dict)
+    scene_labels: dict[str, list[str]] = field(default_factory=dict)
 
     def ideal(self, external: str, scene_id: str) -> list[Placement]:
         return self.ideals[external][scene_id]
@@ -587,48 +620,56 @@ class Truth:
         """Dataset participant id -> external id."""
         return {pid: ext for ext, pid in self.participant_ids.items()}
 
+    def sidecar(self) -> Sidecar:
+        people = [
+            ParticipantTruth(participant_id=self.participant_ids.get(ext), external_id=ext, labels=profile_labels(profile),
+                             ideal=self.ideals[ext], profile=profile.to_json())
+            for ext, profile in self.profiles.items()
+        ]
+        generator = {"name": "tidysim simulate", "seed": self.seed, "config": asdict(self.config)}
+        return Sidecar(study=self.study, generator=generator, scene_labels=self.scene_labels, participants=people)
+
     def to_json(self) -> dict[str, object]:
-        return {
-            "format": TRUTH_FORMAT,
-            "version": TRUTH_VERSION,
-            "study": self.study,
-            "seed": self.seed,
-            "config": asdict(self.config),
-            "participants": {
-                ext: {
-                    "participant_id": self.participant_ids.get(ext),
-                    "profile": self.profiles[ext].to_json(),
-                    "ideal": {s: [pl.model_dump(mode="json") for pl in pls] for s, pls in self.ideals[ext].items()},
-                }
-                for ext in self.profiles
-            },
-        }
+        return self.sidecar().model_dump(mode="json", exclude_none=True)
 
     @classmethod
-    def from_json(cls, data: dict) -> Truth:
-        if data.get("format") != TRUTH_FORMAT or data.get("version") != TRUTH_VERSION:
-            raise ValueError(f"not a {TRUTH_FORMAT} v{TRUTH_VERSION} file")
+    def from_sidecar(cls, sidecar: Sidecar) -> Truth:
+        """Back from a sidecar this simulator wrote (it keeps each participant's profile)."""
+        people = {p.external_id: p for p in sidecar.participants if p.external_id and p.profile is not None}
+        if len(people) != len(sidecar.participants):
+            raise ValueError("not written by tidysim simulate: every participant needs an external_id and a profile")
         known = {f.name for f in fields(ProfileConfig)}
-        config = ProfileConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in data["config"].items() if k in known})
-        people = data["participants"]
+        settings = sidecar.generator.get("config", {})
+        config = ProfileConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in settings.items() if k in known})
         return cls(
-            study=data["study"],
-            seed=data["seed"],
-            config=config,
-            profiles={ext: Profile.from_json(p["profile"]) for ext, p in people.items()},
-            ideals={ext: {s: [Placement.model_validate(pl) for pl in pls] for s, pls in p["ideal"].items()} for ext, p in people.items()},
-            participant_ids={ext: p["participant_id"] for ext, p in people.items() if p.get("participant_id")},
+            study=sidecar.study, seed=sidecar.generator.get("seed", 0), config=config,
+            profiles={ext: Profile.from_json(p.profile) for ext, p in people.items()},  # type: ignore[arg-type]
+            ideals={ext: dict(p.ideal) for ext, p in people.items()},
+            participant_ids={ext: p.participant_id for ext, p in people.items() if p.participant_id},
+            scene_labels=dict(sidecar.scene_labels),
         )
 
 
+def profile_labels(profile: Profile) -> dict[str, str | bool]:
+    """The profile's categorical factors, the sidecar's labels."""
+    return {k: getattr(profile, k) for k in V1_LABELS}
+
+
+def scene_labels(scene: Scene) -> list[str]:
+    """The factors that shape a scene most: the line rule's grouping and direction for abstract
+    scenes; handedness for real ones (the relational rules mirror with it), and size order too
+    where the generic rows lay out every object."""
+    if scene.kind == "abstract":
+        return ["grouping", "line_axis"]
+    return ["handedness"] if match_roles(scene) else ["handedness", "size_order"]
+
+
 def save_truth(truth: Truth, path: str | Path) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(truth.to_json(), indent=1, sort_keys=True) + "\n")
+    save_sidecar(truth.sidecar(), path)
 
 
 def load_truth(path: str | Path) -> Truth:
-    return Truth.from_json(json.loads(Path(path).read_text()))
+    return Truth.from_sidecar(load_sidecar(path))
 
 
 def simulate_dataset(
@@ -644,7 +685,7 @@ def simulate_dataset(
     order with their own noise, plus its Truth. Deterministic in (seed, config, scenes).
     `scenes` gives scene definitions that take precedence over the catalogue's (e.g. the ones a
     server's study holds); participant ids equal external ids until a server
-    assigns its own (see `sim_scenes.commands`)."""
+    assigns its own (see `server.simulate_commands`)."""
     given = dict(scenes or {})
     study_scenes = [given[s] if s in given else get_scene(s) for s in scene_ids]
     # ideals for the whole catalogue, with the study's own definitions of its scenes
@@ -673,5 +714,6 @@ def simulate_dataset(
         participants=participants,
     )
     truth = Truth(study=study_name, seed=seed, config=config, profiles=profiles, ideals=ideals,
-                  participant_ids={ext: ext for ext in profiles})
+                  participant_ids={ext: ext for ext in profiles},
+                  scene_labels={sid: scene_labels(scene) for sid, scene in sorted(library.items())})
     return dataset, truth

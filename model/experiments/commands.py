@@ -1,4 +1,4 @@
-"""`tidysim evaluate`: the paper's four experiments on a study (database) or a dataset file."""
+"""`tidysim evaluate`: the paper's four experiments on any study's scenes (database) or a dataset file."""
 
 from __future__ import annotations
 
@@ -7,8 +7,15 @@ import shlex
 import sys
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from server.train_commands import load_dataset, parse_config_settings
+
+if TYPE_CHECKING:
+    from sim_scenes.dataset import Dataset
+
+
+WIDE_TABLE = 12  # columns a terminal table shows before it shows only the averages
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -30,6 +37,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--population", type=int, default=1000, help="Pose-Graph candidates (default 1000)")
     p.add_argument("--experiments", default="known-scene,new-object,unseen-object,new-scene",
                    help="comma-separated subset of the four experiments")
+    p.add_argument("--objects", metavar="SCENE:OBJECT,...",
+                   help="new-object: mask only these objects (SCENE alone: every object of it; default: every object "
+                   "of every scene)")
+    p.add_argument("--unseen", metavar="SCENE:OBJECT,...",
+                   help="unseen-object: also hold these objects out of all training data (besides the ones the scene "
+                   "definitions mark held_out)")
     p.add_argument("--no-neatnet", action="store_true", help="baselines only (no NeatNet training)")
     p.add_argument("--neatnet-set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a NeatNetConfig field for every NeatNet trained (repeatable; VALUE is JSON, "
@@ -56,7 +69,8 @@ def _truth_path(args: argparse.Namespace) -> Path | None:
 def _command_line(args: argparse.Namespace) -> str:
     """The invocation, rebuilt from the parsed options (also right when called as a function)."""
     parts = ["tidysim", "evaluate"]
-    for option in ("study", "data", "truth", "seed", "epochs", "test_users", "population", "experiments", "out"):
+    for option in ("study", "data", "truth", "seed", "epochs", "test_users", "population", "experiments", "objects",
+                   "unseen", "out"):
         value = getattr(args, option, None)
         if value is not None:
             parts += [f"--{option.replace('_', '-')}", shlex.quote(str(value))]
@@ -65,6 +79,30 @@ def _command_line(args: argparse.Namespace) -> str:
     for setting in getattr(args, "neatnet_set", []):
         parts += ["--neatnet-set", shlex.quote(setting)]
     return " ".join(parts)
+
+
+def parse_object_list(text: str | None, dataset: Dataset, option: str, whole_scenes: bool) -> dict[str, list[str]] | None:
+    """"dining:cup,office" -> {"dining": ["cup"], "office": [every object]} (a bare SCENE only with
+    `whole_scenes`); ValueError naming the scene or object the dataset lacks."""
+    if text is None:
+        return None
+    scenes = {s.id: s for s in dataset.scenes}
+    chosen: dict[str, list[str]] = {}
+    for item in (i.strip() for i in text.split(",") if i.strip()):
+        scene_id, sep, object_id = item.partition(":")
+        if scene_id not in scenes:
+            raise ValueError(f"{option} {item!r}: no scene {scene_id!r} in this dataset (it has {', '.join(scenes)})")
+        if not sep and not whole_scenes:
+            raise ValueError(f"{option} {item!r}: expected SCENE:OBJECT")
+        objects = scenes[scene_id].object_ids if not sep else [object_id]
+        if object_id and object_id not in scenes[scene_id].object_ids:
+            raise ValueError(f"{option} {item!r}: scene {scene_id!r} has no object {object_id!r} "
+                             f"(it has {', '.join(scenes[scene_id].object_ids)})")
+        chosen.setdefault(scene_id, [])
+        chosen[scene_id] += [o for o in objects if o not in chosen[scene_id]]
+    if not chosen:
+        raise ValueError(f"{option}: no SCENE:OBJECT given")
+    return chosen
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -83,20 +121,37 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"tidysim: error: {exc}", file=sys.stderr)
         return 2
     dataset = load_dataset(args)
+    try:
+        objects = parse_object_list(args.objects, dataset, "--objects", whole_scenes=True)
+        unseen = parse_object_list(args.unseen, dataset, "--unseen", whole_scenes=False)
+    except ValueError as exc:
+        print(f"tidysim: error: {exc}", file=sys.stderr)
+        return 2
     truth_path = _truth_path(args)
-    truth = GroundTruth.load(truth_path) if truth_path else None
+    try:
+        truth = GroundTruth.load(truth_path, dataset) if truth_path else None
+    except ValueError as exc:
+        print(f"tidysim: error: --truth {exc}", file=sys.stderr)
+        return 2
+    for problem in truth.sidecar.problems(dataset) if truth else []:
+        print(f"tidysim: warning: {truth_path}: {problem}", file=sys.stderr)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     out = Path(args.out) if args.out else Path("results") / f"{dataset.study.name}-seed{args.seed}-{stamp}"
     config = EvalConfig(seed=args.seed, epochs=args.epochs, population=args.population, experiments=experiments,
-                        with_neatnet=not args.no_neatnet, neatnet_overrides=overrides)
+                        with_neatnet=not args.no_neatnet, neatnet_overrides=overrides, objects=objects)
     provenance = {
         "command": _command_line(args),
         "dataset": args.data or f"study {args.study}",
         "truth": str(truth_path) if truth_path else None,
     }
-    evaluation = run_evaluation(dataset, truth, config, n_test=args.test_users, out_dir=out, provenance=provenance)
+    evaluation = run_evaluation(dataset, truth, config, n_test=args.test_users, out_dir=out, provenance=provenance,
+                                unseen=unseen)
+    print("\n".join(evaluation.coverage_lines()), end="\n\n")
     for table in evaluation.tables:
         metric = "ideal_error_cm" if "ideal_error_cm" in table.metrics() else "error_cm"
-        print(table.markdown(metric), end="\n\n")
+        wide = len(table.columns) > WIDE_TABLE
+        print(table.markdown(metric, averages_only=wide), end="\n\n")
+        if wide:
+            print(f"({len(table.columns)} columns: averages shown; every column in results.md)", end="\n\n")
     print(f"wrote {out}/results.json, results.md and {len(evaluation.figures) + len(evaluation.user_spaces)} figures")
     return 0

@@ -1,5 +1,5 @@
-"""From the dataset format to the Method interface's value types, and the ground truth of a
-simulated study (when there is one)."""
+"""From the dataset format to the Method interface's value types, and the study's ground truth
+(when its generator wrote a sidecar)."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from typing import Any
 from model.methods.base import Pose, TrainingData, UserExamples
 from sim_scenes.dataset import Dataset, Participant
 from sim_scenes.schema import Scene
+from sim_scenes.truth import ParticipantTruth, Sidecar, default_sidecar_path, load_sidecar
 
 
 def held_out_ids(scene: Scene) -> set[str]:
@@ -62,43 +63,36 @@ class StudyData:
 
 
 class GroundTruth:
-    """A simulated study's truth sidecar (`sim_scenes.simulated.Truth`): each simulated
-    participant's noise-free ideal arrangement and their latent preferences."""
+    """A study's ground-truth sidecar (`sim_scenes.truth`), looked up by the dataset's participant
+    ids: each participant's ideal arrangement per scene and their categorical labels."""
 
-    def __init__(self, truth: Any) -> None:
-        self.truth = truth
-        self._external = truth.by_participant_id()
+    def __init__(self, sidecar: Sidecar, dataset: Dataset | None = None) -> None:
+        self.sidecar = sidecar
+        self._external = {p.id: p.external_id for p in dataset.participants} if dataset is not None else {}
 
     @classmethod
-    def load(cls, path: str | Path) -> GroundTruth:
-        from sim_scenes.simulated import load_truth
+    def load(cls, path: str | Path, dataset: Dataset | None = None) -> GroundTruth:
+        return cls(load_sidecar(path), dataset)
 
-        return cls(load_truth(path))
+    def _person(self, user_id: str) -> ParticipantTruth | None:
+        return self.sidecar.find(user_id, self._external.get(user_id))
 
-    def profile(self, user_id: str) -> Any | None:
-        external = self._external.get(user_id, user_id)
-        return self.truth.profiles.get(external)
+    def labels(self, user_id: str) -> dict[str, Any]:
+        person = self._person(user_id)
+        return dict(person.labels) if person is not None else {}
 
     def ideal(self, user_id: str, scene: Scene) -> dict[str, Pose] | None:
-        from sim_scenes.simulated import ideal_arrangement
-
-        external = self._external.get(user_id, user_id)
-        if external not in self.truth.profiles:
-            return None
-        placements = self.truth.ideals.get(external, {}).get(scene.id)
+        person = self._person(user_id)
+        placements = person.ideal.get(scene.id) if person is not None else None
         if placements is None:
-            placements = ideal_arrangement(self.truth.profiles[external], scene)
+            return None
         return {p.object: Pose(p.x, p.y, p.yaw) for p in placements if p.placed}
 
     def label(self, user_id: str, scene: Scene) -> str | None:
-        """The preferences that shape this scene most (the paper's user-space figure): grouping and
-        line direction in abstract scenes (each moves every object), handedness in real ones."""
-        profile = self.profile(user_id)
-        if profile is None:
-            return None
-        if scene.kind == "abstract":
-            return f"by {profile.grouping}, lines along {profile.line_axis}"
-        return f"{profile.handedness}-handed"
+        """The labels that shape this scene most (the sidecar's scene_labels), as one legend entry."""
+        labels = self.labels(user_id)
+        shown = [f"{name} {labels[name]}" for name in self.sidecar.key_labels(scene.id) if name in labels]
+        return ", ".join(shown) or None
 
     @staticmethod
     def rating(error_cm: float) -> float:
@@ -109,4 +103,19 @@ class GroundTruth:
 
 def default_truth_path(data_path: Path) -> Path:
     """Where `tidysim simulate` puts the truth sidecar next to a dataset file."""
-    return data_path.with_name(data_path.stem + ".truth.json")
+    return default_sidecar_path(data_path)
+
+
+def mark_held_out(dataset: Dataset, objects: dict[str, list[str]]) -> Dataset:
+    """The dataset with these objects also marked `held_out` (`evaluate --unseen`): dropped from all
+    training data and examples, placed only as the unseen-object experiment's answer."""
+    if not objects:
+        return dataset
+    scenes = []
+    for scene in dataset.scenes:
+        extra = set(objects.get(scene.id, ()))
+        data = scene.model_dump()
+        for obj in data["objects"]:
+            obj["held_out"] = obj["held_out"] or obj["id"] in extra
+        scenes.append(Scene.model_validate(data) if extra else scene)
+    return Dataset.model_validate({**dataset.model_dump(), "scenes": [s.model_dump() for s in scenes]})

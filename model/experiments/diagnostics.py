@@ -23,11 +23,15 @@ from model.experiments.data import GroundTruth, StudyData, default_truth_path
 from sim_scenes.schema import Scene
 
 
-def discrete_factors(scene: Scene, with_spacing: bool = False) -> Callable[[Any], tuple]:
-    def key(profile: Any) -> tuple:
-        base = ((profile.grouping, profile.group_flip, profile.line_axis, profile.size_order)
-                if scene.kind == "abstract" else (profile.handedness,))
-        return base + ((profile.spacing,) if with_spacing else ())
+# the simulator's discrete labels that decide an arrangement (docs/simulated-participants.md)
+DISCRETE = {"abstract": ("grouping", "group_flip", "line_axis", "size_order"), "real": ("handedness",)}
+
+
+def discrete_factors(scene: Scene, with_spacing: bool = False) -> Callable[[dict[str, Any]], tuple]:
+    names = DISCRETE[scene.kind] + (("spacing",) if with_spacing else ())
+
+    def key(labels: dict[str, Any]) -> tuple:
+        return tuple(labels.get(n) for n in names)
 
     return key
 
@@ -42,8 +46,8 @@ def peer_oracle(study: StudyData, truth: GroundTruth, scene_id: str, with_spacin
         own = study.users[test_id].arrangements.get(scene_id)
         if not own:
             continue
-        ideal, profile = truth.ideal(test_id, scene), truth.profile(test_id)
-        peers = [study.users[u].arrangements.get(scene_id) for u in study.train_ids if key(truth.profile(u)) == key(profile)]
+        ideal, labels = truth.ideal(test_id, scene), truth.labels(test_id)
+        peers = [study.users[u].arrangements.get(scene_id) for u in study.train_ids if key(truth.labels(u)) == key(labels)]
         peers = [p for p in peers if p]
         if not peers or ideal is None:
             errors.append(np.nan)
@@ -62,7 +66,8 @@ def main(argv: list[str]) -> int:
 
     data = Path(argv[0])
     seeds = [int(s) for s in argv[1:]] or [0]
-    dataset, truth = load(data), GroundTruth.load(default_truth_path(data))
+    dataset = load(data)
+    truth = GroundTruth.load(default_truth_path(data), dataset)
     scenes = list(dataset.study.scenes)
     print("| seed | " + " | ".join(f"{s}: discrete / + spacing" for s in scenes) + " |")
     print("|---|" + "---|" * len(scenes))

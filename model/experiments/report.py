@@ -21,6 +21,7 @@ def write_report(evaluation: Evaluation, out_dir: Path, provenance: dict[str, An
         "split": {"train": evaluation.study.train_ids, "test": evaluation.study.test_ids},
         "checkpoints": evaluation.checkpoints,
         "neatnet_retries": evaluation.neatnet_retries,
+        "coverage": {key: c.to_dict() for key, c in evaluation.coverage.items()},
         "timings_s": {k: round(v, 3) for k, v in evaluation.timings.items()},
         "metrics": {m: METRICS[m] for m in {m for t in evaluation.tables for m in t.metrics()}},
         "tables": [t.to_dict() for t in evaluation.tables],
@@ -47,7 +48,7 @@ def markdown(evaluation: Evaluation, provenance: dict[str, Any], figures: list[P
     for tag, retries in evaluation.neatnet_retries.items():
         tried = ", ".join(f"lr {r['lr']:g} diverged" for r in retries)
         lines.append(f"- NeatNet {tag}: {tried}; trained with lr halved after each (recorded in results.json)")
-    lines.append("")
+    lines += ["", "## What ran", "", "```", *evaluation.coverage_lines(), "```", ""]
     for table in evaluation.tables:
         lines.append(f"## {table.title}")
         lines.append("")

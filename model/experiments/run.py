@@ -9,7 +9,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from model.experiments.data import GroundTruth, StudyData
+from model.experiments.data import GroundTruth, StudyData, mark_held_out
 from model.experiments.report import write_report
 from model.experiments.tasks import EvalConfig, Evaluation
 from sim_scenes.dataset import Dataset
@@ -44,14 +44,16 @@ def run_evaluation(
     n_test: int = 8,
     out_dir: Path | None = None,
     provenance: dict[str, Any] | None = None,
+    unseen: dict[str, list[str]] | None = None,
 ) -> Evaluation:
+    """`unseen`: objects to treat as held out (besides those the scene definitions mark)."""
     config = config or EvalConfig()
     if out_dir is not None:
         config.out_dir = out_dir
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
     code_version = _code_version()  # at the start: the tree may change while a long run trains
     start = time.perf_counter()
-    evaluation = Evaluation(split_study(dataset, n_test, config.seed), truth, config)
+    evaluation = Evaluation(split_study(mark_held_out(dataset, unseen or {}), n_test, config.seed), truth, config)
     evaluation.run()
     if out_dir is not None:
         write_report(evaluation, out_dir, {
@@ -64,6 +66,7 @@ def run_evaluation(
             "started_at": started,
             "wall_time_s": round(time.perf_counter() - start, 1),
             "neatnet_overrides": config.neatnet_overrides,
+            "unseen": unseen or {},
             "checkpoint_sha256": {tag: _sha256(Path(p)) for tag, p in evaluation.checkpoints.items()},
             "code_version": code_version,
         })

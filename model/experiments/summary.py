@@ -36,7 +36,7 @@ PAPER: dict[str, dict[str, Any]] = {
     },
     "new-object": {
         "measure": "error vs the user's own arrangement, cm (lower is better)",
-        "columns": ["cup", "fork", "knife", "plate", "Average (paper's 4)"],
+        "columns": ["dining: cup", "dining: fork", "dining: knife", "dining: plate", "Average (paper's 4)"],
         "rows": {
             "Random-Position": [26.70, 15.76, 15.96, 7.10, 16.38],
             "NeatNet-No-Prefs": [13.20, 14.98, 13.38, 2.88, 11.12],
@@ -65,7 +65,7 @@ PAPER: dict[str, dict[str, Any]] = {
         },
     },
 }
-AVERAGE = {"known-scene": "Average", "new-object": "Average (paper's 4)", "unseen-object": "Average", "new-scene": "Average"}
+PAPER_AVERAGE = {"new-object": "Average (paper's 4)", "new-scene": "Average (paper's scenes)"}
 
 
 @dataclass
@@ -98,8 +98,28 @@ class Runs:
         return f"{np.mean(v):.2f}" + (f" ± {np.std(v):.2f}" if len(v) > 1 else "")
 
 
+def average_label(runs: Runs) -> str:
+    """The average the paper reports: over its own columns when a run has more, else "Average"."""
+    label = PAPER_AVERAGE.get(runs.key)
+    return label if label in runs.columns else ("Average" if "Average" in runs.columns else runs.columns[-1])
+
+
+def _named_scene_columns(table: dict[str, Any]) -> dict[str, Any]:
+    """Runs before tables named every scene had a dining-only new-object table with bare object
+    columns ("cup"): name the scene as later runs do ("dining: cup")."""
+    if table["key"] != "new-object" or any(": " in c for c in table["columns"]):
+        return table
+    scene = table["title"].rsplit("(", 1)[-1].rstrip(")")
+    named = {c: f"{scene}: {c}" for c in table["columns"]}
+    rows = {m: {named.get(c, c): cell for c, cell in cells.items()} for m, cells in table["rows"].items()}
+    averages = {label: [named[c] for c in columns] for label, columns in table["average_columns"].items()}
+    return {**table, "columns": list(named.values()), "rows": rows, "average_columns": averages}
+
+
 def load_runs(paths: list[Path]) -> tuple[list[dict[str, Any]], dict[str, Runs]]:
     results = [json.loads(Path(p).read_text()) for p in paths]
+    for result in results:
+        result["tables"] = [_named_scene_columns(t) for t in result["tables"]]
     by_key: dict[str, Runs] = {}
     for result in results:
         for table in result["tables"]:
@@ -124,7 +144,7 @@ def provenance(results: list[dict[str, Any]]) -> str:
 def side_by_side(runs: Runs) -> str:
     """Ours (error vs ideal, error vs own, proxy rating, nearest-ideal) beside the paper, on the average."""
     paper = PAPER.get(runs.key)
-    average = AVERAGE.get(runs.key, "Average")
+    average = average_label(runs)
     metrics = [m for m in ("ideal_error_cm", "error_cm", "proxy_rating", "nearest_ideal_error_cm")
                if any(runs.values(r, average, m) for r in runs.rows)]
     names = {"ideal_error_cm": "error vs ideal (cm)", "error_cm": "error vs own (cm)", "proxy_rating": "proxy rating",
@@ -185,7 +205,7 @@ def findings(by_key: dict[str, Runs]) -> str:
                  "paper's rows; Positive-Example is in Table 1's rows):")
     lines.append("")
     for key, runs in by_key.items():
-        average = AVERAGE.get(key, "Average")
+        average = average_label(runs)
         winners = best(runs, average, "ideal_error_cm", runs.paper_rows)
         neat = runs.mean("NeatNet", average, "ideal_error_cm")
         others = {m: runs.mean(m, average, "ideal_error_cm") for m in runs.paper_rows if m != "NeatNet"}
@@ -224,7 +244,7 @@ def findings(by_key: dict[str, Runs]) -> str:
     for key, runs in by_key.items():
         if "Mean-Position" not in runs.paper_rows:
             continue
-        columns = [c for c in runs.columns if c not in ("Average", "Average (paper's 4)", "Average (all)")]
+        columns = [c for c in runs.columns if not c.startswith("Average")]
         among = [runs.paper_rows]
         if "Random-Position" in runs.paper_rows:
             among.append([m for m in runs.paper_rows if m != "Random-Position"])
@@ -245,23 +265,22 @@ def _mostly_worst(runs: Runs, column: str, rows: list[str], method: str) -> bool
     return losers.count(method) * 2 > len(losers)
 
 
-def factor(truth: Any, user_id: str, column: str, kinds: dict[str, str]) -> str:
-    """The preference that matters for a column: grouping in abstract scenes, handedness in real ones."""
-    profile = truth.profile(user_id)
+def factor(truth: Any, user_id: str, column: str) -> str:
+    """The label that shapes a column's scene most (the sidecar's scene_labels), e.g. "handedness right"."""
     scene = column.split(":")[0]
-    if kinds.get(scene, "real") == "abstract":
-        return f"by {profile.grouping}"
-    return f"{profile.handedness}-handed"
+    labels = truth.labels(user_id)
+    names = [n for n in truth.sidecar.key_labels(scene) if n in labels]
+    return f"{names[0]} {labels[names[0]]}" if names else "unlabelled"
 
 
-def by_preference(results: list[dict[str, Any]], truth: Any, kinds: dict[str, str]) -> str:
-    """Error vs the ideal split by the test user's main preference, per-user values pooled over seeds."""
+def by_preference(results: list[dict[str, Any]], truth: Any) -> str:
+    """Error vs the ideal split by the test user's main label, per-user values pooled over seeds."""
     out = []
     for key in ("known-scene", "new-object", "unseen-object", "new-scene"):
         tables = [t for r in results for t in r["tables"] if t["key"] == key]
         if not tables:
             continue
-        columns = [c for c in tables[0]["columns"] if key != "new-object" or c in ("cup", "fork", "knife", "plate")]
+        columns = [c for c in tables[0]["columns"] if key != "new-object" or c in PAPER["new-object"]["columns"]]
         groups: dict[tuple[str, str, str], list[float]] = {}
         methods = list(dict.fromkeys(m for t in tables for m in t["rows"]))  # every run's rows, first seen first
         for result, table in ((r, t) for r in results for t in r["tables"] if t["key"] == key):
@@ -275,7 +294,7 @@ def by_preference(results: list[dict[str, Any]], truth: Any, kinds: dict[str, st
                     if len(users) != len(values):
                         continue  # not every test user answered: cannot align without recorded users
                     for user, value in zip(users, values):
-                        label = factor(truth, user, column, kinds)
+                        label = factor(truth, user, column)
                         groups.setdefault((method, column, label), []).append(value)
         labels = sorted({k[2] for k in groups})
         header = ["Method", *[f"{c}: {lab}" for c in columns for lab in labels
@@ -304,19 +323,8 @@ def summarise(paths: list[Path], truth: Any | None = None) -> str:
         out += ["Per column, error vs the simulated ideal (cm):", "", per_column(runs, "ideal_error_cm"), ""]
     out += ["## Findings of section 4.4", "", findings(by_key), ""]
     if truth is not None:
-        from sim_scenes.catalog import get_scene
-
-        kinds = {}
-        for r in results:
-            for t in r["tables"]:
-                for c in t["columns"]:
-                    scene = c.split(":")[0]
-                    try:
-                        kinds[scene] = get_scene(scene).kind
-                    except (KeyError, ValueError, FileNotFoundError):
-                        pass
-        out += ["## Error vs the ideal by the test user's main preference (cm, test users pooled over seeds)", "",
-                by_preference(results, truth, kinds)]
+        out += ["## Error vs the ideal by the test user's main label (cm, test users pooled over seeds)", "",
+                by_preference(results, truth)]
     return "\n".join(out)
 
 

@@ -98,15 +98,17 @@ class Table:
             },
         }
 
-    def markdown(self, metric: str) -> str:
-        header = ["Method", *self.columns, *self.average_columns]
+    def markdown(self, metric: str, averages_only: bool = False) -> str:
+        """`averages_only`: just the average columns (a wide table in a terminal)."""
+        columns = [] if averages_only else self.columns
+        header = ["Method", *columns, *self.average_columns]
         lines = [f"**{self.title}** - {METRICS[metric]}", "", "| " + " | ".join(header) + " |",
                  "|" + "---|" * len(header)]
         best = {label: self.best(metric, label) for label in self.average_columns}
         for method, cells in self.rows.items():
             shown = method if method in self.paper_rows or not self.paper_rows else f"{method} *"
             row = [shown]
-            for column in self.columns:
+            for column in columns:
                 row.append(_format(cells.get(column), metric))
             for label in self.average_columns:
                 text = _format(self.average(method, label), metric)

@@ -1,17 +1,21 @@
-"""The paper's four experiments (section 4.4, Tables 1-4), run on a seeded participant split.
+"""The paper's four experiments (section 4.4, Tables 1-4) on any study's scenes, run on a seeded
+participant split.
 
 1. known-scene: reconstruct each test user's scene from their own example (NeatNet per scene).
-2. new-object: each object of the dining scene masked in turn and placed from the rest of the
-   user's scene (NeatNet with node masking).
-3. unseen-object: the held-out objects (office laptop, abstract_1 biggest blue box), dropped from
-   all training data, placed from the rest of the user's scene (NeatNet with node masking).
-4. new-scene: one abstract scene predicted from the user's other one (NeatNet with scene masking,
-   trained on both).
+2. new-object: each object of each scene (or the chosen `objects`) masked in turn and placed
+   from the rest of the user's scene (NeatNet with node masking, per scene).
+3. unseen-object: the held-out objects (marked in the scene definition, or `unseen`), dropped
+   from all training data, placed from the rest of the user's scene (the same node-masking
+   network as new-object: its training data has no held-out object either).
+4. new-scene: each scene predicted from the user's other scenes of the same kind, or from all
+   their other scenes when it is the only one of its kind (NeatNet with scene masking, trained
+   on the scene and those others).
 
 Held-out objects appear only in experiment 3 (as its answer); everywhere else they are left out
 of examples, targets and training data. Cells are per test user; a user's error is the mean over
 the placed objects of the Euclidean distance (cm) to where the user put them (and, with a truth
-sidecar, to the user's noise-free ideal, turned into the proxy rating).
+sidecar, to the user's noise-free ideal, turned into the proxy rating). `Evaluation.coverage`
+records which scenes and objects each experiment ran on and why the others did not.
 """
 
 from __future__ import annotations
@@ -31,7 +35,9 @@ from sim_scenes.schema import Scene
 
 EXPERIMENTS = ("known-scene", "new-object", "unseen-object", "new-scene")
 NEAT = ("NeatNet", "NeatNet-No-Prefs")
-PAPER_TABLE2_OBJECTS = ("cup", "fork", "knife", "plate")
+PAPER_TABLE2 = ("dining", ("cup", "fork", "knife", "plate"))  # the paper's Table 2 columns
+PAPER_TABLE4 = ("abstract_1", "abstract_2")  # the paper's Table 4 columns
+PAPER_AVERAGES = {"new-object": "Average (paper's 4)", "new-scene": "Average (paper's scenes)"}
 
 
 @dataclass
@@ -42,8 +48,19 @@ class EvalConfig:
     population: int = 1000  # Pose-Graph candidates
     experiments: tuple[str, ...] = EXPERIMENTS
     with_neatnet: bool = True
-    new_object_scene: str = "dining"
+    objects: dict[str, list[str]] | None = None  # new-object: scene -> objects (None: every object of every scene)
     out_dir: Path | None = None  # checkpoints go to out_dir/checkpoints
+
+
+@dataclass
+class Coverage:
+    """What one experiment ran on, and for each scene or object it left out, why."""
+
+    ran: list[str] = field(default_factory=list)
+    skipped: dict[str, str] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"ran": self.ran, "skipped": self.skipped}
 
 
 @dataclass
@@ -51,7 +68,7 @@ class Request:
     examples: UserExamples
     target: Target
     own: dict[str, Pose]  # where the user put the target objects
-    ideal: dict[str, Pose] | None = None  # the simulated user's noise-free ideal, if known
+    ideal: dict[str, Pose] | None = None  # the user's noise-free ideal, if the truth sidecar has it
 
 
 @dataclass
@@ -64,7 +81,7 @@ class Figure:
     panels: dict[str, dict[str, Pose]]  # panel title -> object id -> pose
     highlight: list[str] = field(default_factory=list)  # objects that were predicted
     reference: dict[str, Pose] = field(default_factory=dict)  # where the predicted objects belong
-    reference_label: str = ""  # "ideal" (simulated truth) or "own arrangement"
+    reference_label: str = ""  # "ideal" (ground truth) or "own arrangement"
     errors_cm: dict[str, float] = field(default_factory=dict)  # panel -> error of its predicted objects
 
 
@@ -72,14 +89,20 @@ class Evaluation:
     def __init__(self, study: StudyData, truth: GroundTruth | None = None, config: EvalConfig | None = None) -> None:
         self.study, self.truth, self.config = study, truth, config or EvalConfig()
         self.tables: list[Table] = []
+        self.coverage: dict[str, Coverage] = {}
         self.figures: list[Figure] = []
         self.user_spaces: dict[str, dict[str, Any]] = {}
         self.checkpoints: dict[str, str] = {}
         self.neatnet_retries: dict[str, list[dict[str, Any]]] = {}  # tag -> diverged attempts (lr, error)
         self.timings: dict[str, float] = {}
-        # Baselines fitted on the same scenes see the same training data in every experiment.
-        self._fitted: dict[tuple[str, tuple[str, ...]], Method] = {}
+        # Methods fitted on the same scenes (and, for NeatNet, the same masking) see the same
+        # training data in every experiment: fitted once.
+        self._fitted: dict[tuple, Method] = {}
         self._ideals: dict[str, dict[str, np.ndarray]] = {}  # scene id -> population ideals (truth only)
+
+    @property
+    def scene_ids(self) -> list[str]:
+        return list(self.study.dataset.study.scenes)
 
     # --- running ------------------------------------------------------------------------------
 
@@ -88,42 +111,54 @@ class Evaluation:
                    "unseen-object": self.unseen_object, "new-scene": self.new_scene}
         for key in self.config.experiments:
             start = time.perf_counter()
-            table = runners[key]()
+            coverage = self.coverage[key] = Coverage()
+            table = runners[key](coverage)
             self.timings[f"experiment {key}"] = time.perf_counter() - start
             if table is not None:
                 self.tables.append(table)
         return self.tables
 
+    def coverage_lines(self) -> list[str]:
+        """For people: which experiments ran on which scenes, and why anything did not."""
+        lines = []
+        for key, coverage in self.coverage.items():
+            ran = f"ran on {len(coverage.ran)}: {', '.join(coverage.ran)}" if coverage.ran else "did not run"
+            lines.append(f"{key}: {ran}")
+            lines += [f"  skipped {item}: {why}" for item, why in coverage.skipped.items()]
+        return lines
+
     def fit(self, names: list[str], train: TrainingData, tag: str, **neatnet: Any) -> dict[str, Method]:
         """Fit the methods on `train`; NeatNet-No-Prefs shares NeatNet's network (one training)."""
         methods: dict[str, Method] = {}
+        scenes = tuple(train.scenes)
         # NeatNet trains first whatever the table order, so timings and checkpoints are under its name.
         for name in sorted(names, key=lambda n: n != "NeatNet"):
             if name in NEAT and not self.config.with_neatnet:
                 continue
+            key = (name, scenes, tuple(sorted(neatnet.items())) if name in NEAT else ())
             start = time.perf_counter()
-            if name in NEAT:
-                shared = next((m for m in methods.values() if isinstance(m, NeatNetMethod)), None)
+            if key in self._fitted:
+                method = self._fitted[key]
+            elif name in NEAT:
                 method = get_method(name, seed=self.config.seed, overrides=self._neatnet_overrides(),
                                     out_dir=self._checkpoint_dir(tag), **neatnet)
+                shared = self._fitted.get(("NeatNet", scenes, key[2]))
                 if shared is not None:
-                    method.share_from(shared)  # type: ignore[attr-defined]
+                    method.share_from(shared)  # type: ignore[attr-defined, arg-type]
                 else:
                     method.fit(train)
                     if method.checkpoint:  # type: ignore[attr-defined]
                         self.checkpoints[tag] = method.checkpoint  # type: ignore[attr-defined]
                     if method.retries:  # type: ignore[attr-defined]
                         self.neatnet_retries[tag] = method.retries  # type: ignore[attr-defined]
-            elif (name, tuple(train.scenes)) in self._fitted:
-                method = self._fitted[(name, tuple(train.scenes))]
             else:
                 kwargs = {"population": self.config.population} if name == "Pose-Graph" else {}
                 if name in ("Random-Position", "Mean-With-Offset", "Random-User", "Pose-Graph"):
                     kwargs["seed"] = self.config.seed
                 method = get_method(name, **kwargs)
                 method.fit(train)
-                self._fitted[(name, tuple(train.scenes))] = method
-            self.timings[f"fit {name} [{tag}]"] = time.perf_counter() - start
+            self._fitted[key] = method
+            self.timings[f"fit {name} [{tag}]"] = self.timings.get(f"fit {name} [{tag}]", 0.0) + time.perf_counter() - start
             methods[name] = method
         return {name: methods[name] for name in names if name in methods}  # the table's row order
 
@@ -167,7 +202,7 @@ class Evaluation:
         return predictions
 
     def population_ideals(self, scene: Scene) -> dict[str, np.ndarray]:
-        """object id -> [participants, 2] every simulated participant's ideal position (NaN if none)."""
+        """object id -> [participants, 2] every participant's ideal position (NaN if none)."""
         if scene.id not in self._ideals:
             assert self.truth is not None
             ideals = [self.truth.ideal(u, scene) or {} for u in self.study.users]
@@ -191,92 +226,170 @@ class Evaluation:
             ideal = {o: full[o] for o in target.object_ids} if full and all(o in full for o in target.object_ids) else None
         return Request(examples, target, {o: own[o] for o in target.object_ids}, ideal)
 
+    def _usable(self, scene_ids: list[str], coverage: Coverage, label: str | None = None,
+                with_held_out: bool = False) -> list[UserExamples] | None:
+        """The test users who submitted these scenes, or None (reason recorded) when training or
+        test users are missing."""
+        label = label or scene_ids[0]
+        if not self.study.training(scene_ids).users:
+            coverage.skipped[label] = f"no training user submitted {' and '.join(scene_ids)}"
+            return None
+        users = self.study.test_users(scene_ids, with_held_out=with_held_out)
+        if not users:
+            coverage.skipped[label] = f"no test user submitted {' and '.join(scene_ids)}"
+            return None
+        return users
+
     # --- the four experiments -----------------------------------------------------------------
 
-    def known_scene(self) -> Table:
-        scenes = list(self.study.dataset.study.scenes)
+    def known_scene(self, coverage: Coverage) -> Table | None:
         names = ["Mean-Position", "NeatNet-No-Prefs", "Pose-Graph", "Positive-Example", "NeatNet", "Random-Position"]
+        runnable = {s: u for s in self.scene_ids if (u := self._usable([s], coverage)) is not None}
+        if not runnable:
+            return None
+        scenes = list(runnable)
         table = Table("known-scene", "Table 1: tidying a known scene", scenes, average_columns={"Average": scenes},
                       paper_rows=names[:5])
         table.notes.append("Positive-Example copies the user's own example, so its error against that same "
-                           "arrangement is 0 by construction; the ideal error (simulated truth) is the fair measure.")
-        for scene_id in scenes:
+                           "arrangement is 0 by construction; the ideal error (ground truth) is the fair measure.")
+        for scene_id, users in runnable.items():
             scene = self.study.scenes[scene_id]
             methods = self.fit(names, self.study.training([scene_id]), f"known-scene_{scene_id}")
-            users = self.study.test_users([scene_id])
             requests = [self.request(u.only([scene_id]), Target(scene, sorted(u.arrangements[scene_id]))) for u in users]
             predictions = self.score(table, scene_id, methods, requests, whole_scene=True)
             self._figure(f"Known scene {scene_id}", requests, predictions, ["Positive-Example", "NeatNet", "Pose-Graph"])
             if "NeatNet" in methods:
                 self._user_space(f"known-scene_{scene_id}", methods["NeatNet"], [scene_id])
+            coverage.ran.append(scene_id)
         return table
 
-    def new_object(self) -> Table | None:
-        scene_id = self.config.new_object_scene
-        if scene_id not in self.study.scenes:
-            return None
-        scene = self.study.scenes[scene_id]
-        objects = [o for o in scene.object_ids if o not in {x.id for x in scene.objects if x.held_out}]
-        paper = [o for o in PAPER_TABLE2_OBJECTS if o in objects]
+    def new_object_choice(self, coverage: Coverage) -> dict[str, list[str]]:
+        """Scene -> the objects to mask in turn: the chosen ones, else every object that is not
+        held out, in scenes with at least one other object to place it from."""
+        chosen = self.config.objects
+        out = {}
+        for scene_id in (list(chosen) if chosen is not None else self.scene_ids):
+            scene = self.study.scenes[scene_id]
+            visible = [o.id for o in scene.objects if not o.held_out]
+            if len(visible) < 2:
+                coverage.skipped[scene_id] = "fewer than two objects that are not held out: nothing to place one from"
+                continue
+            out[scene_id] = [o for o in visible if chosen is None or o in chosen[scene_id]]
+        return out
+
+    def new_object(self, coverage: Coverage) -> Table | None:
         names = ["Random-Position", "NeatNet-No-Prefs", "Mean-Position", "NeatNet",
                  "Mean-With-Offset", "Nearest-Neighbour", "Weighted-kNN-Regression", "Pose-Graph"]
-        averages = {"Average (paper's 4)": paper, "Average (all)": objects} if paper else {"Average (all)": objects}
-        table = Table("new-object", f"Table 2: placing a new object ({scene_id})", objects, average_columns=averages,
+        runnable = {}
+        for scene_id, objects in self.new_object_choice(coverage).items():
+            users = self._usable([scene_id], coverage)
+            if users is not None:
+                runnable[scene_id] = (objects, users)
+        if not runnable:
+            return None
+        columns = [f"{s}: {o}" for s, (objects, _) in runnable.items() for o in objects]
+        averages = {}
+        paper_scene, paper_objects = PAPER_TABLE2
+        paper = [f"{paper_scene}: {o}" for o in paper_objects]
+        if all(c in columns for c in paper):
+            averages[PAPER_AVERAGES["new-object"]] = paper
+        if len(runnable) > 1:
+            averages.update({f"Average ({s})": [c for c in columns if c.startswith(f"{s}: ")] for s in runnable})
+        averages["Average (all)"] = columns
+        table = Table("new-object", "Table 2: placing a new object", columns, average_columns=averages,
                       paper_rows=names[:4])
-        methods = self.fit(names, self.study.training([scene_id]), f"new-object_{scene_id}", node_masking=True)
-        users = self.study.test_users([scene_id])
-        for object_id in objects:
-            placed = [u for u in users if object_id in u.arrangements[scene_id]]
-            requests = [self.request(u.only([scene_id]).without(scene_id, [object_id]), Target(scene, [object_id]), u)
-                        for u in placed]
-            predictions = self.score(table, object_id, methods, requests)
-            if object_id == (paper or objects)[0]:
-                self._figure(f"New object {object_id} ({scene_id})", requests, predictions,
-                             ["Mean-Position", "NeatNet-No-Prefs", "NeatNet"], context=True)
+        for scene_id, (objects, users) in runnable.items():
+            scene = self.study.scenes[scene_id]
+            methods = self.fit(names, self.study.training([scene_id]), f"new-object_{scene_id}", node_masking=True)
+            for index, object_id in enumerate(objects):
+                placed = [u for u in users if object_id in u.arrangements[scene_id]]
+                if not placed:
+                    coverage.skipped[f"{scene_id}: {object_id}"] = "no test user placed it"
+                    continue
+                requests = [self.request(u.only([scene_id]).without(scene_id, [object_id]), Target(scene, [object_id]), u)
+                            for u in placed]
+                predictions = self.score(table, f"{scene_id}: {object_id}", methods, requests)
+                if object_id == (paper_objects[0] if scene_id == paper_scene and paper_objects[0] in objects else objects[0]):
+                    self._figure(f"New object {object_id} ({scene_id})", requests, predictions,
+                                 ["Mean-Position", "NeatNet-No-Prefs", "NeatNet"], context=True)
+            coverage.ran.append(f"{scene_id} ({len(objects)} objects)")
         return table
 
-    def unseen_object(self) -> Table | None:
-        scenes = [s for s in self.study.dataset.study.scenes if any(o.held_out for o in self.study.scenes[s].objects)]
-        if not scenes:
+    def unseen_object(self, coverage: Coverage) -> Table | None:
+        held = {s: [o.id for o in self.study.scenes[s].objects if o.held_out] for s in self.scene_ids}
+        held = {s: objects for s, objects in held.items() if objects}
+        if not held:
+            coverage.skipped["all scenes"] = ("no held-out objects: mark objects `held_out: true` in the scene "
+                                              "definition or pass --unseen scene:object")
             return None
         names = ["Mean-With-Offset", "Nearest-Neighbour", "Weighted-kNN-Regression", "NeatNet", "Random-Position"]
-        columns = [f"{s}: {o.id}" for s in scenes for o in self.study.scenes[s].objects if o.held_out]
+        runnable = {s: (o, u) for s, o in held.items() if (u := self._usable([s], coverage, with_held_out=True)) is not None}
+        if not runnable:
+            return None
+        columns = [f"{s}: {o}" for s, (objects, _) in runnable.items() for o in objects]
         table = Table("unseen-object", "Table 3: placing an object unseen during training", columns,
                       average_columns={"Average": columns}, paper_rows=names[:4])
-        for scene_id in scenes:
+        for scene_id, (objects, users) in runnable.items():
             scene = self.study.scenes[scene_id]
             methods = self.fit(names, self.study.training([scene_id]), f"unseen-object_{scene_id}", node_masking=True)
-            users = self.study.test_users([scene_id], with_held_out=True)
-            for obj in (o for o in scene.objects if o.held_out):
-                placed = [u for u in users if obj.id in u.arrangements[scene_id]]
-                requests = [self.request(u.only([scene_id]).without(scene_id, [obj.id]), Target(scene, [obj.id]), u)
+            for object_id in objects:
+                placed = [u for u in users if object_id in u.arrangements[scene_id]]
+                if not placed:
+                    coverage.skipped[f"{scene_id}: {object_id}"] = "no test user placed it"
+                    continue
+                requests = [self.request(u.only([scene_id]).without(scene_id, [object_id]), Target(scene, [object_id]), u)
                             for u in placed]
-                predictions = self.score(table, f"{scene_id}: {obj.id}", methods, requests)
-                self._figure(f"Unseen object {obj.id} ({scene_id})", requests, predictions,
+                predictions = self.score(table, f"{scene_id}: {object_id}", methods, requests)
+                self._figure(f"Unseen object {object_id} ({scene_id})", requests, predictions,
                              ["Nearest-Neighbour", "NeatNet"], context=True)
+                coverage.ran.append(f"{scene_id}: {object_id}")
         return table
 
-    def new_scene(self) -> Table | None:
-        pair = [s for s in ("abstract_1", "abstract_2") if s in self.study.scenes]
-        if len(pair) != 2:
-            abstract = [s for s in self.study.dataset.study.scenes if self.study.scenes[s].kind == "abstract"]
-            if len(abstract) < 2:
-                return None
-            pair = abstract[:2]
+    def new_scene_sources(self, coverage: Coverage) -> dict[str, list[str]]:
+        """Target scene -> the scenes it is predicted from: the study's other scenes of its kind, or
+        all its other scenes when it is the only one of its kind."""
+        sources = {}
+        for scene_id in self.scene_ids:
+            others = [s for s in self.scene_ids if s != scene_id]
+            if not others:
+                coverage.skipped[scene_id] = "the study has no other scene to predict it from"
+                continue
+            kind = self.study.scenes[scene_id].kind
+            sources[scene_id] = [s for s in others if self.study.scenes[s].kind == kind] or others
+        return sources
+
+    def new_scene(self, coverage: Coverage) -> Table | None:
         names = ["Mean-Position", "Random-User", "kNN-Scene-Projection", "NeatNet", "NeatNet-No-Prefs", "Pose-Graph"]
-        table = Table("new-scene", "Table 4: arranging a new scene from the user's other scene", pair,
-                      average_columns={"Average": pair}, paper_rows=names[:4])
-        methods = self.fit(names, self.study.training(pair), "new-scene_" + "+".join(pair), scene_masking=True)
-        users = self.study.test_users(pair)
-        for target_id, example_id in (pair, pair[::-1]):
-            scene = self.study.scenes[target_id]
-            requests = [self.request(u.only([example_id]), Target(scene, sorted(u.arrangements[target_id])), u)
+        runnable: dict[str, tuple[list[str], list[UserExamples]]] = {}
+        for target_id, sources in self.new_scene_sources(coverage).items():
+            training = self.study.training([target_id, *sources])
+            users = [u for u in self.study.test_users([target_id]) if any(s in u.arrangements for s in sources)]
+            if not any(target_id in u.arrangements for u in training.users):
+                coverage.skipped[target_id] = f"no training user submitted {target_id}"
+            elif not users:
+                coverage.skipped[target_id] = f"no test user submitted {target_id} and one of {', '.join(sources)}"
+            else:
+                runnable[target_id] = (sources, users)
+        if not runnable:
+            return None
+        columns = list(runnable)
+        averages = {"Average": columns}
+        if all(s in columns for s in PAPER_TABLE4) and len(columns) > len(PAPER_TABLE4):
+            averages[PAPER_AVERAGES["new-scene"]] = list(PAPER_TABLE4)
+        table = Table("new-scene", "Table 4: arranging a new scene from the user's other scenes", columns,
+                      average_columns=averages, paper_rows=names[:4])
+        for target_id, (sources, users) in runnable.items():
+            scene_set = sorted([target_id, *sources], key=self.scene_ids.index)
+            tag = "new-scene_" + "+".join(scene_set)
+            methods = self.fit(names, self.study.training(scene_set), tag, scene_masking=True)
+            requests = [self.request(u.only(sources), Target(self.study.scenes[target_id], sorted(u.arrangements[target_id])), u)
                         for u in users]
             predictions = self.score(table, target_id, methods, requests, whole_scene=True)
-            self._figure(f"New scene {target_id} from {example_id}", requests, predictions,
+            self._figure(f"New scene {target_id} from {'+'.join(sources)}", requests, predictions,
                          ["kNN-Scene-Projection", "NeatNet"])
-        if "NeatNet" in methods:
-            self._user_space("new-scene_" + "+".join(pair), methods["NeatNet"], pair)
+            if "NeatNet" in methods and tag not in self.user_spaces:
+                self._user_space(tag, methods["NeatNet"], scene_set)
+            coverage.ran.append(f"{target_id} from {', '.join(sources)}")
         return table
 
     # --- material for figures -----------------------------------------------------------------
@@ -295,7 +408,7 @@ class Evaluation:
                         list(request.target.object_ids), dict(reference),
                         "ideal" if request.ideal is not None else "own arrangement")
         if request.ideal is not None:
-            figure.panels["User's ideal (simulated truth)"] = {**background, **request.ideal}
+            figure.panels["User's ideal (ground truth)"] = {**background, **request.ideal}
             figure.errors_cm["User's arrangement"] = _error_cm(request.own, request.ideal)
         for name in shown:
             if name in predictions:
@@ -304,7 +417,7 @@ class Evaluation:
         self.figures.append(figure)
 
     def _user_space(self, tag: str, neatnet: Method, scene_ids: list[str]) -> None:
-        """Every user's preference vector (first two dims), coloured by their simulated preference."""
+        """Every user's preference vector (first two dims), coloured by the labels that shape the scene."""
         scene = self.study.scenes[scene_ids[0]]
         users = [u.only(scene_ids) for u in self.study.users.values()]
         users = [u for u in users if len(u.arrangements) == len(scene_ids)]

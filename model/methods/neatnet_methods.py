@@ -106,10 +106,9 @@ class NeatNetMethod(Method):
 
         if train.dataset is None:
             raise ValueError("NeatNet trains from TrainingData.dataset (the dataset format)")
-        kinds = {s.kind for s in train.scenes.values()}
-        if len(kinds) != 1:
-            raise ValueError(f"train NeatNet on scenes of one kind (got {sorted(kinds)})")
-        kind = kinds.pop()
+        # the paper's preset for the kind; scenes of both kinds (a new scene predicted from a
+        # scene of the other kind) train with the real preset, as model.train.preset_for_scenes
+        kind = "abstract" if all(s.kind == "abstract" for s in train.scenes.values()) else "real"
         train_ids = [u.user_id for u in train.users]
         out_dir = self.out_dir
         for attempt in range(self.MAX_RETRIES + 1):
