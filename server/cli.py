@@ -6,7 +6,6 @@ import argparse
 import importlib
 import os
 import sys
-import warnings
 from pathlib import Path
 
 from pydantic import ValidationError
@@ -16,21 +15,18 @@ from server import crud
 from server import models as m
 from server.config import Settings, get_settings
 from server.workers import WorkerFailed
+from sim_scenes.catalog import PAPER_SCENES
 
-# fastapi.testclient (used by `simulate` and `ratings --simulate` to go through the API in-process)
-# warns about its transport on import; that is not the user's concern.
-warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testclient`")
 
 FEATURE_COMMANDS = (
     "server.scene_commands",
     "server.study_commands",
-    "sim_scenes.commands",
+    "server.simulate_commands",
     "server.train_commands",
     "model.experiments.commands",
     "server.model_commands",
     "server.rating_commands",
 )
-PAPER_SCENES = ["abstract_1", "abstract_2", "dining", "office"]
 
 
 class CliError(Exception):
@@ -172,7 +168,7 @@ def ensure_demo_study(settings: Settings) -> str | None:
         crud.ensure_study(
             session,
             settings.demo_study,
-            PAPER_SCENES,
+            list(PAPER_SCENES),
             title="Tidy up: how do you like things arranged?",
             consent_text=DEMO_CONSENT,
             instructions="Arrange each scene the way you find tidiest. There are no right answers.",
