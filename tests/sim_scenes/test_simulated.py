@@ -298,3 +298,117 @@ def test_truth_round_trips_through_json(tmp_path: Path) -> None:
     assert loaded.ideal("sim-0001", "office") == truth.ideal("sim-0001", "office")
     assert "sim-0001" in path.read_text() and "handedness" in path.read_text()
     assert "handedness" not in dataset.canonical_json(), "profiles never leak into the dataset"
+
+
+# --- the generic sidecar ---------------------------------------------------------------------
+
+
+def test_sidecar_carries_labels_and_ideals_for_any_generator(tmp_path: Path) -> None:
+    """The simulator writes the generic format (labels, ideals, the scenes' key labels); an outside
+    file keyed by external id is found for a dataset whose ids a server changed; version 1 files
+    are still read."""
+    import gzip
+    import json
+
+    from sim_scenes.truth import load_sidecar, parse_sidecar
+
+    dataset, truth = simulate_dataset("s", ["dining", "abstract_1"], 3, seed=2)
+    save_truth(truth, tmp_path / "s.json")
+    sidecar = load_sidecar(tmp_path / "s.json")
+    person = sidecar.find("sim-0002")
+    assert person.labels["handedness"] == truth.profiles["sim-0002"].handedness
+    assert person.ideal["dining"] == truth.ideal("sim-0002", "dining")
+    assert sidecar.scene_labels["abstract_1"] == ["grouping", "line_axis"] and sidecar.scene_labels["dining"] == ["handedness"]
+    assert sidecar.problems(dataset) == []
+    outside = {"format": "tidysim-truth", "version": 2, "study": "x", "participants": [
+        {"external_id": "ext-1", "labels": {"habit": "tidy"}, "ideal": {"dining": [{"object": "plate", "x": 0.1, "y": 0.2}]}}]}
+    found = parse_sidecar(outside).find("p_server_given", external_id="ext-1")
+    assert found.labels == {"habit": "tidy"} and found.ideal["dining"][0].x == 0.1
+    v1 = json.loads(gzip.decompress((Path(__file__).parents[2] / "results/sim75/data/sim75.truth.json.gz").read_bytes()))
+    old = parse_sidecar(v1)
+    assert len(old.participants) == 75 and old.scene_labels["office"] == ["handedness"]
+    assert old.find(v1["participants"]["sim-0001"]["participant_id"]).labels["grouping"] in ("colour", "shape")
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"format": "other"}, "not a tidysim-truth file"),
+    ({"participants": [{"labels": {}}]}, "participant_id or external_id"),
+    ({"participants": [{"participant_id": "a", "labels": {"size": 1.5}}]}, "participants.0.labels.size"),
+    ({"scene_labels": {"dining": ["mood"]}}, "no participant has the labels ['mood']"),
+])
+def test_a_broken_sidecar_is_refused_naming_the_problem(change, message) -> None:  # noqa: ANN001
+    from sim_scenes.truth import parse_sidecar
+
+    data = {"format": "tidysim-truth", "version": 2, "study": "x", "participants": [{"participant_id": "a"}], **change}
+    with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        parse_sidecar(data, "lab.truth.json")
+
+
+# --- generic rules on a researcher's own scenes ----------------------------------------------
+
+
+def _own_shelf() -> Scene:
+    def obj(oid: str, name: str, size: tuple[float, float, float]) -> SceneObject:
+        return SceneObject(id=oid, name=name, label=name, mesh=Mesh(builder="box"), size=size)
+
+    return Scene(id="lab_shelf", title="Lab shelf", kind="real", instructions="Tidy up.",
+                 surface=Surface(width=1.2, depth=0.45),
+                 objects=[obj("shampoo", "shampoo bottle", (0.07, 0.07, 0.21)), obj("soap", "bar of soap", (0.09, 0.06, 0.03)),
+                          obj("red_mug", "red mug", (0.09, 0.08, 0.1)), obj("water", "water bottle", (0.07, 0.07, 0.24)),
+                          obj("brush", "toothbrush", (0.02, 0.19, 0.025)), obj("blue_mug", "blue mug", (0.09, 0.08, 0.1))])
+
+
+def _depth(obj: SceneObject, yaw: float) -> float:
+    return abs(math.sin(yaw)) * obj.size[0] + abs(math.cos(yaw)) * obj.size[1]
+
+
+def test_generic_rules_use_names_sizes_and_the_surface(population) -> None:  # noqa: ANN001
+    """No short thing stands behind a tall one; things of one kind (same last name word) sit side by
+    side; handles point to the dominant side; long things lie along the row."""
+    scene = _own_shelf()
+    for profile in population[:30]:
+        ideal = _by_id(ideal_arrangement(profile, scene))
+        back_line = {o: ideal[o].y + _depth(scene.object(o), ideal[o].yaw) / 2 for o in ideal}  # its row's back
+        assert max(back_line[o] for o in ("soap", "red_mug", "blue_mug", "brush")) <= min(back_line[o] for o in ("shampoo", "water")) + 0.005
+        mugs = sorted((ideal["red_mug"].x, ideal["blue_mug"].x))
+        same_row = [o for o in ("soap", "brush") if abs(ideal[o].y - ideal["red_mug"].y) < 0.05]
+        assert not any(mugs[0] < ideal[o].x < mugs[1] for o in same_row), "the mugs stay together"
+        assert ideal["red_mug"].yaw == pytest.approx(0.0 if profile.handedness == "right" else math.pi)
+        assert ideal["brush"].yaw == pytest.approx(math.pi / 2)
+        assert plausibility_problems(scene, list(ideal.values())) == []
+
+
+def test_simulate_arranges_scene_files_from_a_folder(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    """`tidysim simulate --scenes` on a researcher's own scene files (TIDYSIM_SCENE_DIRS): the
+    export has them and the sidecar has every participant's ideal of them."""
+    import yaml
+
+    from server.cli import main
+    from server.config import get_settings
+    from server.db import upgrade
+    from sim_scenes.dataset import load
+    from sim_scenes.truth import load_sidecar
+
+    folder = tmp_path / "lab"
+    folder.mkdir()
+    scene = _own_shelf()
+    (folder / "lab_shelf.yaml").write_text(yaml.safe_dump(scene.model_dump(mode="json")))
+    monkeypatch.setenv("TIDYSIM_SCENE_DIRS", str(folder))
+    get_settings.cache_clear()
+    url = f"sqlite:///{tmp_path / 'sim.db'}"
+    upgrade(url)
+    out = tmp_path / "lab.json"
+    try:
+        assert main(["--database-url", url, "simulate", "--study", "lab", "--scenes", "lab_shelf,dining",
+                     "--participants", "3", "--seed", "1", "--export", str(out)]) == 0
+    finally:
+        get_settings.cache_clear()
+    dataset, sidecar = load(out), load_sidecar(tmp_path / "lab.truth.json")
+    assert dataset.study.scenes == ["lab_shelf", "dining"] and dataset.scene("lab_shelf").objects == scene.objects
+    assert sidecar.problems(dataset) == [] and sidecar.scene_labels["lab_shelf"] == ["handedness", "size_order"]
+    for participant in dataset.participants:
+        person = sidecar.find(participant.id)
+        profile = Profile.from_json(person.profile)
+        assert person.ideal["lab_shelf"] == ideal_arrangement(profile, scene)
+        submitted = next(a for a in participant.arrangements if a.scene == "lab_shelf")
+        assert 0 < arrangement_error_cm(submitted.placements, person.ideal["lab_shelf"]) < 20
