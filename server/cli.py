@@ -10,6 +10,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 from sqlalchemy import select
+from sqlalchemy.exc import DBAPIError, IntegrityError
 
 from server import crud
 from server import models as m
@@ -309,6 +310,17 @@ def main(argv: list[str] | None = None) -> int:
     except (CliError, SchemaOutOfDate, WorkerFailed, crud.NotFound, crud.Conflict, crud.InvalidInput) as exc:
         print(f"tidysim: error: {exc}", file=sys.stderr)
         return 2
+    except DBAPIError as exc:  # never the driver's text: it carries the statement's parameters
+        print(f"tidysim: error: {database_error_message(exc)}", file=sys.stderr)
+        return 2
+
+
+def database_error_message(exc: DBAPIError) -> str:
+    from server.errors import INTEGRITY_CONFLICT
+
+    if isinstance(exc, IntegrityError):
+        return INTEGRITY_CONFLICT
+    return f"the database refused or could not be reached ({type(exc.orig).__name__}); check --database-url and retry"
 
 
 if __name__ == "__main__":

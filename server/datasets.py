@@ -95,6 +95,7 @@ def import_dataset(session: Session, dataset: Dataset, study_name: str | None = 
     ids are kept, so export(import(d)) == d."""
     name = study_name or dataset.study.name
     scenes = {s.id: s for s in dataset.scenes}
+    check_records(dataset)
     try:
         info = StudyIn(name=name, title=dataset.study.title, scenes=dataset.study.scenes)
     except ValidationError as exc:  # e.g. an empty scene list or an over-long title: 422, not 500
@@ -132,12 +133,33 @@ def import_dataset(session: Session, dataset: Dataset, study_name: str | None = 
                 )
             )
             arrangements += a is not None
-        unknown = set(given) - set(scene_rows)
-        if unknown:
-            raise crud.InvalidInput(("participants", p.id), f"arrangements of scenes outside the study: {sorted(unknown)}")
     session.flush()
     return ImportOut(study=name, participants=len(dataset.participants), arrangements=arrangements,
                      notes=_version_notes(study, scenes))  # fmt: skip
+
+
+def check_records(dataset: Dataset) -> None:
+    """The participant API's rules for every record, so an import stores nothing a participant
+    could not have (the field bounds are the shared Placement / Participant schema): placements
+    through crud.validate_placements (known objects once each, placed ones on the surface, a
+    submitted arrangement with every object placed), arrangements of the study's scenes only,
+    finished = every scene submitted. Raises InvalidInput naming the first bad record."""
+    scenes = {s.id: s for s in dataset.scenes}
+    for i, p in enumerate(dataset.participants):
+        where = ("body", "participants", i)
+        for j, a in enumerate(p.arrangements):
+            if a.scene not in dataset.study.scenes:
+                raise crud.InvalidInput((*where, "arrangements", j, "scene"),
+                                        f"participant {p.id!r}: scene {a.scene!r} is not one of the study's scenes")  # fmt: skip
+            try:
+                crud.validate_placements(scenes[a.scene], a.placements, require_all=a.state == "submitted")
+            except crud.InvalidInput as exc:
+                raise crud.InvalidInput((*where, "arrangements", j, *exc.loc[1:]),
+                                        f"participant {p.id!r}, scene {a.scene!r}: {exc.msg}") from None  # fmt: skip
+        unsubmitted = set(dataset.study.scenes) - {a.scene for a in p.arrangements if a.state == "submitted"}
+        if p.state == "finished" and unsubmitted:
+            raise crud.InvalidInput((*where, "state"),
+                                    f"participant {p.id!r} is finished but has not submitted {', '.join(sorted(unsubmitted))}")  # fmt: skip
 
 
 def _version_notes(study: m.Study, given: dict[str, Scene]) -> list[str]:

@@ -11,7 +11,7 @@ from fastapi import FastAPI, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
-from sqlalchemy.exc import DataError, DBAPIError, OperationalError
+from sqlalchemy.exc import DataError, IntegrityError, InterfaceError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeout
 
 from server import crud
@@ -79,6 +79,19 @@ def _out_of_range(exc: Exception) -> JSONResponse:
     return _error(422, [{"loc": ["body"], "msg": "a value is out of the range the database can store", "type": "value_error"}])
 
 
+# An integrity error is the request's conflict with stored rows, not an outage. Its text carries
+# the statement's parameters (other participants' ids): never echoed, only logged by class.
+INTEGRITY_CONFLICT = (
+    "this conflicts with stored data: a value that must be unique is already taken "
+    "(e.g. an id or external id), or a record it refers to no longer exists"
+)
+
+
+def _integrity(exc: Exception) -> JSONResponse:
+    log.info("integrity conflict: %s", type(getattr(exc, "orig", None) or exc).__name__)
+    return _error(status.HTTP_409_CONFLICT, INTEGRITY_CONFLICT)
+
+
 def _database_down(exc: Exception) -> JSONResponse:
     # PoolTimeout: every pooled connection stayed busy for pool_timeout seconds (overload);
     # like an outage it is temporary, and the client should retry: 503, not 500.
@@ -90,7 +103,8 @@ def _database_down(exc: Exception) -> JSONResponse:
     )
 
 
-# Most specific first: DataError is a DBAPIError.
+# Most specific first. Only a database that cannot be reached or is overloaded (connection
+# errors, locks, pool timeouts) is a 503; any other driver error is a bug: a plain 500.
 RENDERERS: list[tuple[tuple[type[Exception], ...], Callable]] = [
     ((RequestValidationError,), _validation),
     ((crud.Unauthorised,), lambda exc: _error(401, str(exc), {"WWW-Authenticate": "Bearer"})),
@@ -98,7 +112,8 @@ RENDERERS: list[tuple[tuple[type[Exception], ...], Callable]] = [
     ((crud.Conflict, CheckpointRefused), lambda exc: _error(status.HTTP_409_CONFLICT, str(exc))),
     ((crud.InvalidInput,), lambda exc: _error(422, [{"loc": list(exc.loc), "msg": exc.msg, "type": "value_error"}])),
     ((DataError, OverflowError), _out_of_range),
-    ((PoolTimeout, OperationalError, DBAPIError), _database_down),
+    ((IntegrityError,), _integrity),
+    ((PoolTimeout, OperationalError, InterfaceError), _database_down),
 ]
 
 

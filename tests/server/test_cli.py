@@ -53,6 +53,27 @@ def test_import_errors_are_clear(cli_env, tmp_path, capsys) -> None:  # noqa: AN
     assert "no study named 'nosuch'" in capsys.readouterr().err
 
 
+def test_import_of_bad_records_exits_2_naming_the_record(cli_env, client: TestClient, admin: dict, study: str, tmp_path, capsys) -> None:  # noqa: ANN001
+    """Issue 13 item 5: two participants with one external id were a raw IntegrityError with the
+    rows' parameters; an off-surface placement was stored with exit status 0."""
+    finish_participant(client, study, "A")
+    finish_participant(client, study, "B")
+    data = json.loads(client.get(f"/api/studies/{study}/export", headers=admin).text.replace('"p_', '"q_'))
+    data["participants"][1]["external_id"] = "A"
+    source = tmp_path / "twins.json"
+    source.write_text(json.dumps(data))
+    assert main(["import", str(source), "--study", "twins"]) == 2
+    err = capsys.readouterr().err
+    assert "same external_id" in err and "IntegrityError" not in err and "[SQL" not in err
+    data["participants"][1]["external_id"] = "B2"
+    data["participants"][1]["arrangements"][0]["placements"][0]["x"] = 0.7  # abstract_1 is 1.2 m wide
+    source.write_text(json.dumps(data))
+    assert main(["import", str(source), "--study", "twins"]) == 2
+    err = capsys.readouterr().err
+    assert f"participant {data['participants'][1]['id']!r}" in err and "outside the surface" in err
+    assert main(["export", "--study", "twins"]) == 2  # nothing was stored
+
+
 def test_create_and_revoke_key(cli_env, client: TestClient, capsys) -> None:  # noqa: ANN001
     assert main(["admin", "create-key", "alice"]) == 0
     key = capsys.readouterr().out.strip()

@@ -173,6 +173,10 @@ def test_no_seq_a_token_sends_locks_the_scene(client: TestClient, study: str) ->
         ({"object": "box_red_s", "x": math.inf, "y": 0}, "x", "finite"),
         ({"object": "box_red_s", "x": 0, "y": 0, "colour": "red"}, "colour", "Extra inputs"),
         ({"object": "box_red_s", "x": "left", "y": 0}, "x", "number"),
+        # issue 13 item 6: these were stored
+        ({"object": "box_red_s", "x": 0, "y": 0, "z": 1e308}, "z", "less than or equal to 5"),
+        ({"object": "box_red_s", "x": 0, "y": 0, "yaw": -1e308}, "yaw", "greater than or equal to -1000"),
+        ({"object": "box_red_s", "y": 0}, 1, "a placed object needs x"),
     ],
 )
 def test_bad_placement_names_the_field_and_stores_nothing(
@@ -186,6 +190,14 @@ def test_bad_placement_names_the_field_and_stores_nothing(
     (error,) = r.json()["detail"]
     assert error["loc"][-1] == field and words.lower() in error["msg"].lower()
     assert export(client, admin, study)["participants"][0]["arrangements"] == []
+
+
+def test_yaw_is_stored_in_minus_pi_to_pi(client: TestClient, study: str) -> None:
+    _, me = enrol(client, study)
+    turns = [{"object": "box_red_s", "x": 0, "y": 0, "yaw": 7.0}, {"object": "box_blue_m", "x": 0.2, "y": 0, "yaw": -3 * math.pi / 2}]
+    client.put("/api/participant/scenes/abstract_1/draft", json={"seq": 1, "placements": turns}, headers=me)
+    stored = client.get("/api/participant/scenes/abstract_1", headers=me).json()["arrangement"]["placements"]
+    assert [p["yaw"] for p in stored] == pytest.approx([7.0 - 2 * math.pi, math.pi / 2])
 
 
 def test_duplicate_object_is_refused(client: TestClient, study: str) -> None:

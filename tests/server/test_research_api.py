@@ -6,6 +6,7 @@ import csv
 import io
 import json
 
+import pytest
 from fastapi.testclient import TestClient
 
 from tests.server.test_participant_api import enrol, export, full_placements
@@ -101,3 +102,77 @@ def test_import_refuses_inconsistent_datasets(client: TestClient, admin: dict, s
     r = client.post("/api/studies/broken/import", json=data, headers=admin)
     assert r.status_code == 422 and "teapot" in r.text
     assert client.get("/api/studies/broken", headers=admin).status_code == 404
+
+
+def _first_placement(data: dict) -> dict:
+    return data["participants"][0]["arrangements"][0]["placements"][0]
+
+
+def _scale(factor: float, shift: float = 0.0):  # noqa: ANN202
+    def change(data: dict) -> None:
+        for p in data["participants"]:
+            for a in p["arrangements"]:
+                for pl in a["placements"]:
+                    pl["x"], pl["y"] = pl["x"] * factor + shift, pl["y"] * factor + shift
+    return change
+
+
+# Issue 13 item 5: each of these was imported with exit status 0 before.
+BAD_RECORDS = {
+    "placement without x": lambda d: _first_placement(d).pop("x"),
+    "x far off the surface": lambda d: _first_placement(d).update(x=1e6),
+    "corner-origin copy": _scale(1.0, shift=0.45),
+    "centimetre copy": _scale(100.0),
+    "submitted with an object unplaced": lambda d: _first_placement(d).update(placed=False),
+    "huge z": lambda d: _first_placement(d).update(z=1e308),
+    "huge yaw": lambda d: _first_placement(d).update(yaw=-1e308),
+    "path-like participant id": lambda d: d["participants"][0].update(id="../../x"),
+    "5000-character participant id": lambda d: d["participants"][0].update(id="p" * 5000),
+    "revision 2^40": lambda d: d["participants"][0]["arrangements"][0].update(revision=2**40),
+    "two participants with one external id": lambda d: d["participants"][1].update(external_id="A"),
+    "finished without every scene submitted": lambda d: d["participants"][0]["arrangements"][1].update(state="draft"),
+}
+
+
+@pytest.mark.parametrize("problem", list(BAD_RECORDS))
+def test_import_refuses_what_the_participant_api_refuses(client: TestClient, admin: dict, study: str, problem: str) -> None:
+    """The whole file is refused with a 422 naming the record; nothing of it is stored."""
+    pids = [finish_participant(client, study, "A"), finish_participant(client, study, "B")]
+    data = json.loads(json.dumps(export(client, admin, study)).replace('"p_', '"q_'))
+    BAD_RECORDS[problem](data)
+    r = client.post("/api/studies/copy/import", json=data, headers=admin)
+    assert r.status_code == 422, (problem, r.text)
+    detail = r.json()["detail"]
+    named = json.dumps(detail)
+    assert "participants" in named and ("q_" in named or any(e["loc"][:3] == ["body", "participants", e["loc"][2]] for e in detail))
+    assert "5000" not in named and "e+308" not in named  # the input is not echoed
+    assert client.get("/api/studies/copy", headers=admin).status_code == 404
+    assert [p["participant_id"] for p in client.get(f"/api/studies/{study}/participants", headers=admin).json()] == pids
+
+
+def test_a_valid_file_still_imports_and_yaw_is_normalised(client: TestClient, admin: dict, study: str) -> None:
+    finish_participant(client, study, "A")
+    data = json.loads(json.dumps(export(client, admin, study)).replace('"p_', '"q_'))
+    _first_placement(data)["yaw"] = 7.0
+    assert client.post("/api/studies/copy/import", json=data, headers=admin).status_code == 201
+    assert _first_placement(export(client, admin, "copy"))["yaw"] == pytest.approx(7.0 - 2 * 3.141592653589793)
+
+
+def test_integrity_conflicts_are_409_without_the_rows(settings) -> None:  # noqa: ANN001
+    """A unique constraint the checks did not foresee is a 409 naming the conflict, never a 503
+    'database unavailable', and neither REST nor the CLI shows the statement's parameters."""
+    from sqlalchemy.exc import IntegrityError
+
+    from server import models as m
+    from server.cli import database_error_message
+    from server.db import session_scope
+    from server.errors import error_response
+
+    with pytest.raises(IntegrityError) as caught, session_scope(settings) as session:
+        session.add_all([m.ApiKey(name="one", key_hash="secret-hash-1"), m.ApiKey(name="two", key_hash="secret-hash-1")])
+        session.flush()
+    assert "secret-hash-1" in str(caught.value)  # the driver's text carries the row
+    answer = error_response(caught.value)
+    assert answer.status_code == 409 and b"unique" in answer.body and b"secret-hash-1" not in answer.body
+    message = database_error_message(caught.value)
+    assert "unique" in message and "secret-hash-1" not in message and "IntegrityError" not in message
