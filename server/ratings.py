@@ -43,6 +43,7 @@ METHODS = {
 SEEDED = ("Random-Position", "Mean-With-Offset", "Random-User", "Pose-Graph")
 
 Generated = tuple[str, str, str, dict[str, Any]]  # experiment, scene id, method, object -> Pose
+_ORDER = random.SystemRandom()  # rater item order: unpredictable, never stored or shown
 
 
 # --- generation ---------------------------------------------------------------------------------
@@ -164,7 +165,10 @@ def _store_round(session: Session, study: m.Study, version: m.ModelVersion, body
         session.add(rater)
         session.flush()
         todo = list(generated.get(pid, []))
-        random.Random(f"{body.seed}/{index}").shuffle(todo)  # blinded: order says nothing about the method
+        # Blinded: the order comes from the operating system's randomness, drawn afresh for every
+        # rater and kept nowhere, so neither the round's seed, the rater's index nor the public
+        # source predicts it (a seeded shuffle let a rater recover every method: issue 13).
+        _ORDER.shuffle(todo)
         session.add_all(
             m.RatingItem(
                 public_id=new_public_id("i"), rater_id=rater.id, position=position, experiment=experiment,
