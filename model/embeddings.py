@@ -287,6 +287,15 @@ def register_backend(source: str, factory: Backend) -> None:
     BACKENDS[source] = factory
 
 
+def _phrase_backend(source: str, cache_dir: Path | None) -> NameEmbedder:
+    from model.phrase_embeddings import PhraseEmbedder
+
+    return PhraseEmbedder(source, cache_dir)
+
+
+register_backend("all-minilm-l6-v2", _phrase_backend)  # model/phrase_embeddings.py
+
+
 @lru_cache(maxsize=4)
 def _embedder(source: str) -> NameEmbedder:
     if source in BACKENDS:
