@@ -1,8 +1,11 @@
-"""Total `tidysim evaluate` time on the paper-sized simulated study (75 participants, 67 / 8 split,
-all four experiments, Pose-Graph population 1000), broken down by phase from the run's own
+"""Total `tidysim evaluate` time on two 75-participant studies in the same run: the paper's four
+scenes (simulated, `simulate_dataset`) and a researcher's own four authored scenes with a
+population from the independent generator of tests/model/own_study.py. 67 / 8 split, all four
+experiments on every scene, Pose-Graph population 1000; broken down by phase from each run's own
 `timings_s`, once with the baselines only and once with NeatNet at a short epoch count. NeatNet's
-cost is linear in epochs (8 trainings: 4 known-scene, 1 new-object, 2 unseen-object, 1 new-scene),
-so the paper's 2000 epochs are extrapolated from the measured seconds per epoch.
+cost is linear in epochs (one network per scene set and masking: 10 for the paper's scenes, 9 for
+the authored ones, whose new-scene experiment trains one network on all four), so the paper's
+2000 epochs are extrapolated from the measured seconds per epoch.
 
     .venv/bin/python benchmarks/bench_evaluate.py                 # print
     .venv/bin/python benchmarks/bench_evaluate.py --write         # also docs/benchmarks.md "Evaluation"
@@ -24,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from server.cli import main as tidysim  # noqa: E402
 from sim_scenes.dataset import save  # noqa: E402
 from sim_scenes.simulated import save_truth, simulate_dataset  # noqa: E402
+from tests.model.own_study import write_study  # noqa: E402
 
 SCENES = ["abstract_1", "abstract_2", "dining", "office"]
 PAPER_EPOCHS = 2000
@@ -52,7 +56,7 @@ def grouped(timings: dict[str, float]) -> dict[str, float]:
             continue
         kind, _, rest = key.partition(" ")
         name = rest.split(" [")[0]
-        label = "NeatNet training (8 networks)" if kind == "fit" and name == "NeatNet" else f"{kind} {name}"
+        label = "NeatNet training" if kind == "fit" and name == "NeatNet" else f"{kind} {name}"
         groups[label] = groups.get(label, 0.0) + seconds
     return dict(sorted(groups.items(), key=lambda kv: -kv[1]))
 
@@ -83,6 +87,15 @@ def full_run(path: Path) -> list[str]:
     return lines
 
 
+def studies(folder: Path) -> dict[str, Path]:
+    """The two 75-participant studies as dataset files (with their truth sidecars beside them)."""
+    dataset, truth = simulate_dataset("bench75", SCENES, 75, seed=0)
+    save(dataset, folder / "bench75.json")
+    save_truth(truth, folder / "bench75.truth.json")
+    return {"paper scenes (simulated)": folder / "bench75.json",
+            "4 authored scenes (own generator)": write_study(folder / "own", n=75, seed=0)}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--write", action="store_true")
@@ -93,40 +106,49 @@ def main() -> int:
                         "report beside the timed runs, e.g. results/sim75/seed0/results.json")
     args = parser.parse_args()
 
+    rows, phases = [], []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        dataset, truth = simulate_dataset("bench75", SCENES, 75, seed=0)
-        save(dataset, folder / "bench75.json")
-        save_truth(truth, folder / "bench75.truth.json")
+        data = studies(folder)
         load_before = load_average()
-        base_s, base_timings, base_cmd = timed_run(folder / "bench75.json", folder / "baselines", ["--no-neatnet"])
-        neat_s, neat_timings, neat_cmd = timed_run(folder / "bench75.json", folder / "neatnet", ["--epochs", str(args.epochs)])
+        runs = {}
+        for extra, tag in ((["--no-neatnet"], "baselines"), (["--epochs", str(args.epochs)], "neatnet")):
+            for name, path in data.items():
+                runs[name, tag] = timed_run(path, folder / f"{path.stem}-{tag}", extra)
         load_after = load_average()
-
-    groups = grouped(neat_timings)
-    training_s = groups.get("NeatNet training (8 networks)", 0.0)
-    per_epoch = training_s / args.epochs
-    paper_total = neat_s - training_s + per_epoch * PAPER_EPOCHS
+    for name in data:
+        base_s, _, base_cmd = runs[name, "baselines"]
+        neat_s, neat_timings, neat_cmd = runs[name, "neatnet"]
+        groups = grouped(neat_timings)
+        training_s = groups.get("NeatNet training", 0.0)
+        per_epoch = training_s / args.epochs
+        paper_total = neat_s - training_s + per_epoch * PAPER_EPOCHS
+        rows.append((name, base_s, neat_s, per_epoch, paper_total))
+        phases += ["", f"{name}, the {args.epochs}-epoch run (`{neat_cmd}`; baselines only: `{base_cmd}`), from its "
+                   "results.json `timings_s`:", "", "| phase | seconds |", "|---|---|",
+                   *[f"| {label} | {seconds:.2f} |" for label, seconds in groups.items() if seconds >= 0.05],
+                   f"| other (split, data conversion, figures, report) | {neat_s - sum(groups.values()):.2f} |"]
+    paper, own = rows
     body = [
-        "Command: `.venv/bin/python benchmarks/bench_evaluate.py --write"
-        + (" --network" if args.network else "") + (f" --full {args.full}" if args.full else "") + "` (simulated study `simulate_dataset(seed=0)`, "
-        "75 participants, split 67/8 seed 0, all four experiments, Pose-Graph population 1000, CPU).",
+        "Command: `nice -n 10 .venv/bin/python benchmarks/bench_evaluate.py --write --epochs " + str(args.epochs)
+        + (" --network" if args.network else "") + (f" --full {args.full}" if args.full else "") + "`: two "
+        "75-participant studies in the same process, split 67/8 seed 0, all four experiments on every scene, "
+        "Pose-Graph population 1000, CPU. The paper's scenes are `simulate_dataset(seed=0)`; the authored ones "
+        "(kitchen counter, vanity shelf, bedside table, desk corner; 5-6 objects each) come from the independent "
+        "generator in tests/model/own_study.py.",
         f"Load average (1/5/15 min) before: {load_before}; after: {load_after} "
-        "(2 cores shared with other work: figures are upper bounds).",
+        "(2 cores shared with other engineers' work: figures are upper bounds, compare the ratio).",
         "",
-        "| run | wall time |",
-        "|---|---|",
-        f"| `{base_cmd}` (baselines only; first in the process, so it also loads GloVe and torch) | {base_s:.1f} s |",
-        f"| `{neat_cmd}` | {neat_s:.1f} s |",
-        f"| same, extrapolated to the paper's {PAPER_EPOCHS} epochs ({per_epoch * 1000:.0f} ms per epoch summed over the "
-        f"8 networks, set-up included) at this load | {paper_total / 60:.1f} min |",
+        f"| study | baselines only | NeatNet at {args.epochs} epochs | ms per epoch, all networks | "
+        f"extrapolated to {PAPER_EPOCHS} epochs |",
+        "|---|---|---|---|---|",
+        *[f"| {name} | {base:.1f} s | {neat:.1f} s | {epoch * 1000:.0f} | {total / 60:.1f} min |"
+          for name, base, neat, epoch, total in rows],
+        f"| ratio authored / paper | {own[1] / paper[1]:.2f} | {own[2] / paper[2]:.2f} | {own[3] / paper[3]:.2f} | "
+        f"{own[4] / paper[4]:.2f} |",
         "",
-        f"Where the {args.epochs}-epoch run spends its time (from its results.json `timings_s`):",
-        "",
-        "| phase | seconds |",
-        "|---|---|",
-        *[f"| {label} | {seconds:.2f} |" for label, seconds in groups.items() if seconds >= 0.05],
-        f"| other (split, data conversion, figures, report) | {neat_s - sum(groups.values()):.2f} |",
+        "The first run in the process (paper scenes, baselines only) also loads GloVe and torch.",
+        *phases,
     ]
     if args.network:
         body += ["", one_network()]
