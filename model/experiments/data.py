@@ -11,7 +11,7 @@ from typing import Any
 from model.methods.base import Pose, TrainingData, UserExamples
 from sim_scenes.dataset import Dataset, Participant
 from sim_scenes.schema import Scene
-from sim_scenes.truth import ParticipantTruth, Sidecar, default_sidecar_path, load_sidecar
+from sim_scenes.truth import ParticipantTruth, Sidecar, load_sidecar
 
 
 def held_out_ids(scene: Scene) -> set[str]:
@@ -99,11 +99,6 @@ class GroundTruth:
         from sim_scenes.simulated import proxy_rating
 
         return float(proxy_rating(error_cm))
-
-
-def default_truth_path(data_path: Path) -> Path:
-    """Where `tidysim simulate` puts the truth sidecar next to a dataset file."""
-    return default_sidecar_path(data_path)
 
 
 def mark_held_out(dataset: Dataset, objects: dict[str, list[str]]) -> Dataset:

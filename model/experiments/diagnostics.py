@@ -19,8 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from model.experiments.data import GroundTruth, StudyData, default_truth_path
+from model.experiments.data import GroundTruth, StudyData
 from sim_scenes.schema import Scene
+from sim_scenes.truth import default_sidecar_path
 
 
 # the simulator's discrete labels that decide an arrangement (docs/simulated-participants.md)
@@ -67,7 +68,7 @@ def main(argv: list[str]) -> int:
     data = Path(argv[0])
     seeds = [int(s) for s in argv[1:]] or [0]
     dataset = load(data)
-    truth = GroundTruth.load(default_truth_path(data), dataset)
+    truth = GroundTruth.load(default_sidecar_path(data), dataset)
     scenes = list(dataset.study.scenes)
     print("| seed | " + " | ".join(f"{s}: discrete / + spacing" for s in scenes) + " |")
     print("|---|" + "---|" * len(scenes))

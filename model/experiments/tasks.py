@@ -30,7 +30,6 @@ import numpy as np
 from model.experiments.data import GroundTruth, StudyData
 from model.experiments.tables import Table
 from model.methods.base import Method, NotApplicable, Pose, Target, TrainingData, UserExamples, get_method
-from model.methods.neatnet_methods import NeatNetMethod
 from sim_scenes.schema import Scene
 
 EXPERIMENTS = ("known-scene", "new-object", "unseen-object", "new-scene")
@@ -240,6 +239,13 @@ class Evaluation:
             return None
         return users
 
+    @staticmethod
+    def _placed(scene_id: str, objects: list[str], users: list[UserExamples], coverage: Coverage) -> list[str]:
+        """The objects some test user placed (the others are recorded as skipped)."""
+        placed = [o for o in objects if any(o in u.arrangements[scene_id] for u in users)]
+        coverage.skipped.update({f"{scene_id}: {o}": "no test user placed it" for o in objects if o not in placed})
+        return placed
+
     # --- the four experiments -----------------------------------------------------------------
 
     def known_scene(self, coverage: Coverage) -> Table | None:
@@ -284,7 +290,8 @@ class Evaluation:
         for scene_id, objects in self.new_object_choice(coverage).items():
             users = self._usable([scene_id], coverage)
             if users is not None:
-                runnable[scene_id] = (objects, users)
+                runnable[scene_id] = (self._placed(scene_id, objects, users, coverage), users)
+        runnable = {s: (objects, users) for s, (objects, users) in runnable.items() if objects}
         if not runnable:
             return None
         columns = [f"{s}: {o}" for s, (objects, _) in runnable.items() for o in objects]
@@ -301,15 +308,13 @@ class Evaluation:
         for scene_id, (objects, users) in runnable.items():
             scene = self.study.scenes[scene_id]
             methods = self.fit(names, self.study.training([scene_id]), f"new-object_{scene_id}", node_masking=True)
-            for index, object_id in enumerate(objects):
+            pictured = paper_objects[0] if scene_id == paper_scene and paper_objects[0] in objects else objects[0]
+            for object_id in objects:
                 placed = [u for u in users if object_id in u.arrangements[scene_id]]
-                if not placed:
-                    coverage.skipped[f"{scene_id}: {object_id}"] = "no test user placed it"
-                    continue
                 requests = [self.request(u.only([scene_id]).without(scene_id, [object_id]), Target(scene, [object_id]), u)
                             for u in placed]
                 predictions = self.score(table, f"{scene_id}: {object_id}", methods, requests)
-                if object_id == (paper_objects[0] if scene_id == paper_scene and paper_objects[0] in objects else objects[0]):
+                if object_id == pictured:
                     self._figure(f"New object {object_id} ({scene_id})", requests, predictions,
                                  ["Mean-Position", "NeatNet-No-Prefs", "NeatNet"], context=True)
             coverage.ran.append(f"{scene_id} ({len(objects)} objects)")
@@ -324,6 +329,7 @@ class Evaluation:
             return None
         names = ["Mean-With-Offset", "Nearest-Neighbour", "Weighted-kNN-Regression", "NeatNet", "Random-Position"]
         runnable = {s: (o, u) for s, o in held.items() if (u := self._usable([s], coverage, with_held_out=True)) is not None}
+        runnable = {s: (placed, u) for s, (o, u) in runnable.items() if (placed := self._placed(s, o, u, coverage))}
         if not runnable:
             return None
         columns = [f"{s}: {o}" for s, (objects, _) in runnable.items() for o in objects]
@@ -334,9 +340,6 @@ class Evaluation:
             methods = self.fit(names, self.study.training([scene_id]), f"unseen-object_{scene_id}", node_masking=True)
             for object_id in objects:
                 placed = [u for u in users if object_id in u.arrangements[scene_id]]
-                if not placed:
-                    coverage.skipped[f"{scene_id}: {object_id}"] = "no test user placed it"
-                    continue
                 requests = [self.request(u.only([scene_id]).without(scene_id, [object_id]), Target(scene, [object_id]), u)
                             for u in placed]
                 predictions = self.score(table, f"{scene_id}: {object_id}", methods, requests)
