@@ -13,8 +13,10 @@ from server.config import get_settings
 from server.db import ensure_schema, session_scope
 from server.schemas import RATED_EXPERIMENTS, RatingRoundIn, RatingRoundOut
 
-if TYPE_CHECKING:  # kept out of `tidysim --help`: the test client pulls in starlette's test tools
-    from fastapi.testclient import TestClient
+if TYPE_CHECKING:
+    import httpx
+
+    from server.inprocess import ApiClient
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -59,9 +61,10 @@ def cmd_create(args: argparse.Namespace) -> int:
     return 0
 
 
-def simulate_raters(round_out: RatingRoundOut, truth_path: Path, client: TestClient | None = None) -> None:
+def simulate_raters(round_out: RatingRoundOut, truth_path: Path, client: httpx.Client | ApiClient | None = None) -> None:
     """Each simulated rater rates every arrangement by the documented proxy of its error against
-    their noise-free ideal, through the same rater API a browser uses."""
+    their noise-free ideal, through the same rater API a browser uses (in-process unless a
+    `client` of a server is given)."""
     from model.experiments.data import GroundTruth
     from model.methods.base import Pose
     from sim_scenes.schema import Scene
@@ -70,11 +73,11 @@ def simulate_raters(round_out: RatingRoundOut, truth_path: Path, client: TestCli
         raise crud.NotFound(f"no ground-truth sidecar at {truth_path}: only simulated studies can be rated without people")
     truth = GroundTruth.load(truth_path)
     if client is None:
-        from fastapi.testclient import TestClient
-
+        from server.inprocess import ApiClient
         from server.main import create_app
 
-        client = TestClient(create_app(get_settings()))
+        with ApiClient(create_app(get_settings())) as local:
+            return simulate_raters(round_out, truth_path, local)
     for rater in round_out.raters:
         headers = {"Authorization": f"Bearer {rater.token}"}
         listing = client.get("/api/rater/items", headers=headers).json()

@@ -2,8 +2,8 @@
 
 `simulate` enrols simulated participants through the participant REST API (docs/rest-api.md),
 exactly as a browser does: against a running server (`--url`) or, by default, in-process
-through FastAPI's TestClient on the configured database. Heavy imports stay inside the
-command functions so `tidysim --help` stays fast.
+(`server.inprocess.ApiClient`: httpx over the app's ASGI interface) on the configured database.
+Heavy imports stay inside the command functions so `tidysim --help` stays fast.
 """
 
 from __future__ import annotations
@@ -15,13 +15,13 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from sim_scenes.catalog import PAPER_SCENES
+
 if TYPE_CHECKING:
     import httpx
 
     from sim_scenes.schema import Scene
     from sim_scenes.simulated import Truth
-
-PAPER_SCENES = ["abstract_1", "abstract_2", "dining", "office"]
 
 
 class SimulateError(RuntimeError):
@@ -168,14 +168,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                 truth = simulate_via_api(client, args.study, args.participants, args.seed, progress=True)
             where = args.url
         else:
-            from fastapi.testclient import TestClient
-
+            from server.inprocess import ApiClient
             from server.main import create_app
 
             _ensure_study_in_process(settings, args.study, scene_ids, title)
             # in-process every request comes from one address: lift the per-address enrol limit
             local = settings.model_copy(update={"enrol_rate_per_minute": max(settings.enrol_rate_per_minute, 4 * args.participants + 10)})
-            with TestClient(create_app(local)) as client:
+            with ApiClient(create_app(local)) as client:
                 truth = simulate_via_api(client, args.study, args.participants, args.seed, progress=True)
             where = "the local database"
         if args.export:

@@ -260,7 +260,10 @@ OFFICE = RuleSet(
     roles=(
         # listed before "computer" so that "laptop computer", "computer mouse" and
         # "computer monitor" find their own role first
-        _role("laptop", "laptop notebook", "laptop", "nondominant_of:keyboard", "at:keyboard"),
+        # a laptop on a desk that has a keyboard, mouse and monitor is used as a second screen: it
+        # stands in the screen row, level with the monitor, on the side away from the mouse hand
+        # (by its function and its size - too large for the keyboard row - not by any model)
+        _role("laptop", "laptop notebook", "laptop", "nondominant_of:monitor", "at:monitor"),
         _role("mouse", "mouse", "mouse", "dominant_of:keyboard", "at:keyboard"),
         _role("monitor", "monitor screen display", "monitor", "at:keyboard", "behind:keyboard"),
         _role("keyboard", "keyboard", "keyboard", "centre", "front_edge"),

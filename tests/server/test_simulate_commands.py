@@ -10,7 +10,7 @@ import pytest
 from server.config import Settings
 from server.datasets import export_study
 from server.db import session_scope, upgrade
-from sim_scenes.commands import SimulateError, simulate_via_api
+from server.simulate_commands import SimulateError, simulate_via_api
 from sim_scenes.dataset import Dataset, load
 from sim_scenes.simulated import load_truth, simulate_dataset
 

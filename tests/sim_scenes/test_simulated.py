@@ -149,6 +149,18 @@ def test_handedness_mirrors_the_handed_objects(population, scenes) -> None:  # n
     assert cups[0].yaw == 0.0 and abs(cups[1].yaw) == pytest.approx(math.pi), "the handle faces the dominant hand"
 
 
+def test_the_laptop_is_a_second_screen_beside_the_monitor(population, scenes) -> None:  # noqa: ANN001
+    """The rule for the held-out laptop, by function and size: in the screen row, level with the
+    monitor, on the side away from the mouse hand - not in the keyboard row."""
+    for hand in ("right", "left"):
+        ideal = _by_id(ideal_arrangement(_with(population[0], handedness=hand), scenes["office"]))
+        laptop, monitor, keyboard = ideal["laptop"], ideal["monitor"], ideal["keyboard"]
+        sign = 1 if hand == "right" else -1
+        assert sign * (laptop.x - monitor.x) < -0.28, hand  # beyond the monitor's half width, non-dominant side
+        assert sign * (ideal["mouse"].x - keyboard.x) > 0, hand
+        assert laptop.y == pytest.approx(monitor.y, abs=0.03) and laptop.y > keyboard.y + 0.15, hand
+
+
 def _lines(profile: Profile, scene: Scene) -> list[list]:
     ideal = _by_id(ideal_arrangement(profile, scene))
     across = "y" if profile.line_axis == "x" else "x"
