@@ -137,13 +137,15 @@ def renamed_dining(name: str):  # noqa: ANN201
     return simulate_dataset("oov", ["dining"], 4, seed=0, scenes={"dining": renamed})[0]
 
 
-def test_training_runs_with_an_approximated_name():
-    """An unknown brand name does not stop training: the name is embedded by its other words and
-    stored with the checkpoint, so inference uses the very same vector."""
+def test_training_runs_with_an_approximated_name(caplog):
+    """An unknown brand name does not stop training: the name is embedded by its other words (and
+    the log says so) and stored with the checkpoint, so inference uses the very same vector."""
     from model.neatnet import NeatNetConfig
     from model.train import TrainConfig, train
 
-    result = train(renamed_dining("nespressoo salt shaker"), TrainConfig(NeatNetConfig.preset("real", epochs=1)))
+    with caplog.at_level("WARNING", logger="tidysim.embeddings"):
+        result = train(renamed_dining("nespressoo salt shaker"), TrainConfig(NeatNetConfig.preset("real", epochs=1)))
+    assert any("'nespressoo salt shaker'" in r.getMessage() and "nespressoo" in r.getMessage() for r in caplog.records)
     stored = result.model.words.vectors["nespressoo salt shaker"]
     np.testing.assert_allclose(stored, embed_names([("salt shaker", None)])["salt shaker"], rtol=1e-6)
 
