@@ -196,6 +196,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     options = {"host": args.host, "api_port": args.port, "ui_port": args.ui_port, "workers": args.workers}
     settings = settings.model_copy(update={k: v for k, v in options.items() if v})
     ensure_schema(settings)
+    _register_host(settings)
     new_key = ensure_demo_study(settings)
     app = create_app(settings) if settings.workers == 1 else None
     ui = _start_ui(settings)
@@ -207,6 +208,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     print(f"  researcher API:    {base}/docs   (export: {base}/api/studies/<study>/export)")
     if settings.workers > 1:
         print(f"  API processes:     {settings.workers}")
+    print(f"  host:              {settings.host_id}")
     if new_key:
         print(f"  researcher key:    {new_key}   (shown once; create more with `tidysim admin create-key NAME`)")
     sys.stdout.flush()
@@ -234,7 +236,29 @@ def _worker_count(text: str) -> int:
 
 def worker_environment(settings: Settings, ui_port: int) -> dict[str, str]:
     return {"TIDYSIM_DATABASE_URL": settings.database_url, "TIDYSIM_HOST": settings.host,
-            "TIDYSIM_API_PORT": str(settings.api_port), "TIDYSIM_UI_PORT": str(ui_port)}  # fmt: skip
+            "TIDYSIM_API_PORT": str(settings.api_port), "TIDYSIM_UI_PORT": str(ui_port),
+            "TIDYSIM_HOST_ID": settings.host_id}  # fmt: skip
+
+
+def _register_host(settings: Settings) -> None:
+    import threading
+
+    from server import hosts
+
+    try:
+        hosts.register(settings)
+    except hosts.SingleHostOnly as exc:
+        raise CliError(str(exc)) from None
+    hosts.start_heartbeat(settings, threading.Event())
+
+
+def cmd_hosts(args: argparse.Namespace) -> int:
+    from server import hosts
+
+    for host in hosts.live_hosts(_settings(args)):
+        print(f"{host.host_id:24} {host.api_url:32} started {host.started_at:%Y-%m-%d %H:%M:%S} UTC, "
+              f"last heartbeat {host.last_seen:%H:%M:%S}")  # fmt: skip
+    return 0
 
 
 def _start_ui(settings: Settings):  # noqa: ANN202
@@ -276,6 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     revoke = admin.add_parser("revoke-key", help="revoke every key with this name")
     revoke.add_argument("name")
     revoke.set_defaults(func=cmd_revoke_key)
+    sub.add_parser("hosts", help="hosts serving this database (heartbeat in the last 90 s)").set_defaults(func=cmd_hosts)
     resume = admin.add_parser("resume-link", help="a one-time link that resumes a participant on another device")
     resume.add_argument("study")
     resume.add_argument("participant_id", help="the participant's id (as in the export, p_...)")

@@ -3,6 +3,7 @@ TIDYSIM_DATABASE_URL); a `.env` file in the working folder is read too."""
 
 from __future__ import annotations
 
+import socket
 from functools import lru_cache
 from pathlib import Path
 from typing import Annotated
@@ -38,6 +39,11 @@ class Settings(BaseSettings):
         1, ge=1, le=64,
         description="REST API processes; the 3D app runs in the parent. More than one suits PostgreSQL "
         "(SQLite writers of different processes wait for each other's file lock)",
+    )
+    host_id: str = Field(
+        default_factory=socket.gethostname,
+        description="which host this is, among several serving one PostgreSQL database (default: the "
+        "machine's name); SQLite serves one host only",
     )
     public_url: str | None = Field(None, description="base URL participants reach the API at, for links")
     ui_public_url: str | None = Field(

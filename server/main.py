@@ -73,7 +73,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.sessions = session_factory(settings)
     app.state.enrol_limiter = SlidingWindowLimiter(settings.enrol_rate_per_minute)
-    app.state.models = LoadedModels()
+    app.state.models = LoadedModels(app.state.sessions)  # versions registered on other hosts: from the database
     app.state.predictions = PredictionService(app.state.sessions, app.state.models)
     add_error_handlers(app)
     app.include_router(predict.router)  # first: routes are matched in order, and /predict is the hot path
@@ -91,7 +91,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     def healthz() -> dict[str, str]:
         with app.state.sessions() as session:
             session.execute(text("SELECT 1"))
-        return {"status": "ok"}
+        return {"status": "ok", "host": settings.host_id}
 
     app.add_middleware(predict.PredictFastPath)  # innermost: CORS and the body cap still apply
     if settings.cors_origins:

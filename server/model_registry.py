@@ -2,8 +2,11 @@
 
 A model version is a fitted method (NeatNet or a baseline) saved with `model.methods.save_method`
 (plain data, loaded with `torch.load(weights_only=True)`: never unpickled), in a folder of its own
-with any file it refers to (NeatNet's network checkpoint). The SHA-256 of the folder's files is
-recorded at registration and checked at every load, so a file changed afterwards is refused.
+with any file it refers to (NeatNet's network checkpoint). The folder's files are also stored in
+the database (`model_files`), so every host on the database can serve every version: a host loads
+the version from its own model store if it was registered there, otherwise from the database copy.
+The SHA-256 of the folder's files is recorded at registration and checked at every load, either
+way, so a file changed afterwards is refused.
 One version per study is active; `/predict` reads which on every request, so activating another
 takes effect without a restart while requests already running finish on the version they started.
 """
@@ -13,6 +16,7 @@ from __future__ import annotations
 import gc
 import hashlib
 import shutil
+import tempfile
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +27,7 @@ from sqlalchemy.orm import Session
 
 from server import crud
 from server import models as m
+from server.security import private_dir
 
 if TYPE_CHECKING:
     from model.methods.base import Method
@@ -43,8 +48,9 @@ def folder_sha256(folder: Path) -> str:
     return digest.hexdigest()
 
 
-def load_verified(path: Path, expected_sha256: str | None = None) -> Method:
-    """Load a saved method, refusing files that changed since registration or that need pickle."""
+def load_verified(path: Path, expected_sha256: str | None = None, own_folder: bool = False) -> Method:
+    """Load a saved method, refusing files that changed since registration or that need pickle.
+    `own_folder`: the file is a version's, and a network file it names is the one beside it."""
     from model.methods.base import load_method
 
     if not path.is_file():
@@ -52,9 +58,41 @@ def load_verified(path: Path, expected_sha256: str | None = None) -> Method:
     if expected_sha256 is not None and folder_sha256(path.parent) != expected_sha256:
         raise CheckpointRefused(f"model files in {path.parent} changed since registration (SHA-256 mismatch); refusing them")
     try:
-        return load_method(path)
+        return _load_from_folder(path) if own_folder else load_method(path)
     except Exception as exc:  # noqa: BLE001 - every failure to load means: not a file we trust
         raise CheckpointRefused(f"checkpoint {path} is not a weights-only TidySim model file: {_reason(exc)}") from None
+
+
+def _load_from_folder(path: Path) -> Method:
+    """`load_method` for a version's folder: the network path recorded in the file is the
+    registering host's, the file itself lies beside `path` (on any host)."""
+    import torch
+
+    from model.methods.base import get_method
+
+    blob = torch.load(path, weights_only=True)
+    state = blob["state"]
+    if isinstance(state, dict) and isinstance(state.get("checkpoint"), str):
+        state = {**state, "checkpoint": str(path.parent / Path(state["checkpoint"]).name)}
+    method = get_method(blob["method"], **blob["config"])
+    method.load_state_dict(state)
+    return method
+
+
+def load_version(session: Session, row: m.ModelVersion | VersionRef) -> Method:
+    """A version's method: from this host's model store if it was registered here, else from the
+    database copy of its files (written to a temporary folder only while loading); both checked
+    against the recorded SHA-256."""
+    local = Path(row.checkpoint_path)
+    if local.is_file():
+        return load_verified(local, row.checkpoint_sha256, own_folder=True)
+    files = session.execute(select(m.ModelFile.name, m.ModelFile.content).where(m.ModelFile.model_version_id == row.id)).all()
+    if not files:
+        raise CheckpointRefused(f"model version {row.version} has no files, neither on this host ({local}) nor in the database")
+    with tempfile.TemporaryDirectory(prefix="tidysim-model-") as folder:
+        for name, content in files:
+            (Path(folder) / Path(name).name).write_bytes(content)  # a bare name: never a path elsewhere
+        return load_verified(Path(folder) / METHOD_FILE, row.checkpoint_sha256, own_folder=True)
 
 
 def _reason(exc: Exception) -> str:
@@ -82,7 +120,7 @@ def register_version(
     method = load_verified(method_file)
     version = (session.scalar(select(func.max(m.ModelVersion.version)).where(m.ModelVersion.study_id == study.id)) or 0) + 1
     folder = store_dir / study.name / f"v{version}-{method.name}"
-    folder.mkdir(parents=True, exist_ok=False)
+    private_dir(folder, exist_ok=False)  # 0700: the study's fitted weights
     if getattr(method, "checkpoint", None):  # NeatNet: its network lives in a file of its own
         network = folder / "network.pt"
         shutil.copyfile(method.checkpoint, network)
@@ -102,6 +140,8 @@ def register_version(
     )
     session.add(row)
     session.flush()
+    session.add_all(m.ModelFile(model_version_id=row.id, name=path.name, content=path.read_bytes())
+                    for path in sorted(folder.iterdir()) if path.is_file())  # fmt: skip
     if activate:
         activate_version(session, study, version)
     return row
@@ -124,7 +164,7 @@ def get_version(session: Session, study: m.Study, version: int) -> m.ModelVersio
 
 def activate_version(session: Session, study: m.Study, version: int) -> m.ModelVersion:
     row = get_version(session, study, version)
-    load_verified(Path(row.checkpoint_path), row.checkpoint_sha256)  # never activate what will not load
+    load_version(session, row)  # never activate what will not load
     session.execute(update(m.ModelVersion).where(m.ModelVersion.study_id == study.id).values(active=False))
     session.execute(update(m.ModelVersion).where(m.ModelVersion.id == row.id).values(active=True))
     session.flush()
@@ -194,9 +234,11 @@ def freeze_long_lived() -> None:
 
 
 class LoadedModels:
-    """Loaded methods by version id. Loading happens once per version; a swap never waits."""
+    """Loaded methods by version id. Loading happens once per version; a swap never waits.
+    `sessions` (a session factory) reads the files of versions registered on another host."""
 
-    def __init__(self, torch_threads: int | None = 1) -> None:
+    def __init__(self, sessions: Any = None, torch_threads: int | None = 1) -> None:
+        self._sessions = sessions
         self._methods: dict[int, Method] = {}
         self._lock = threading.Lock()
         # Requests run in parallel threads, each a tiny graph: one intra-op thread per request is
@@ -216,7 +258,13 @@ class LoadedModels:
                         import torch
 
                         torch.set_num_threads(self._torch_threads)
-                    method = load_verified(Path(row.checkpoint_path), row.checkpoint_sha256)
+                    method = self._load(row)
                     self._methods[row.id] = method
                     freeze_long_lived()
         return method
+
+    def _load(self, row: m.ModelVersion | VersionRef) -> Method:
+        if self._sessions is None:
+            return load_verified(Path(row.checkpoint_path), row.checkpoint_sha256, own_folder=True)
+        with self._sessions() as session:
+            return load_version(session, row)

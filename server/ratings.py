@@ -11,7 +11,6 @@ from __future__ import annotations
 import random
 import statistics
 from collections import defaultdict
-from pathlib import Path
 from typing import Any
 
 from sqlalchemy import select, update
@@ -135,7 +134,7 @@ def create_round(session: Session, study: m.Study, body: RatingRoundIn) -> Ratin
     )
     if version.method != "NeatNet":
         raise crud.InvalidInput(("body", "model_version"), f"a rating round needs a NeatNet model, not {version.method}")
-    neatnet = model_registry.load_verified(Path(version.checkpoint_path), version.checkpoint_sha256)
+    neatnet = model_registry.load_version(session, version)
     dataset = datasets.export_study(session, study.name)
     known = {p.id for p in dataset.participants}
     raters = body.participants or list(version.metrics.get("test_participants", []))

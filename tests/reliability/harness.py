@@ -7,12 +7,14 @@ from __future__ import annotations
 import asyncio
 import glob
 import os
+import re
 import shutil
 import signal
 import socket
 import subprocess
 import sys
 import time
+import urllib.parse
 from collections.abc import Coroutine
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -25,8 +27,8 @@ from server.config import REPO_ROOT
 T = TypeVar("T")
 
 SERVER_CODE = (
-    "import sys, uvicorn; from server.main import create_app; "
-    "uvicorn.run(create_app(), host='127.0.0.1', port=int(sys.argv[1]), log_level='warning')"
+    "import sys, uvicorn; from server.main import serving_app; "
+    "uvicorn.run(serving_app(), host='127.0.0.1', port=int(sys.argv[1]), log_level='warning')"
 )
 # As `tidysim serve --workers N` runs the API: N processes, each building its app from the environment.
 WORKERS_CODE = "import sys; from server.workers import serve_workers; serve_workers('127.0.0.1', int(sys.argv[1]), int(sys.argv[2]))"
@@ -43,6 +45,16 @@ def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
+
+
+def ticket_of(link: str, study: str) -> str:
+    """The hand-off ticket inside a landing page's link to the 3D app (URL-encoded once per
+    level of nesting: the app's URL, its websocket URL)."""
+    while "%" in link:
+        link = urllib.parse.unquote(link)
+    match = re.search(rf"handoff={re.escape(study)}\.([A-Za-z0-9_-]+)", link)
+    assert match, f"no hand-off ticket in {link!r}"
+    return match.group(1)
 
 
 def wait_until(condition, timeout: float, what: str, interval: float = 0.05) -> None:  # noqa: ANN001
@@ -90,6 +102,39 @@ class ServerProcess:
             self.proc.terminate()
             try:
                 self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(10)
+
+
+class ServeCommand:
+    """`tidysim serve` exactly as a user runs it (its banner read, then healthy), with `env` on
+    top of TIDYSIM_DATABASE_URL and TIDYSIM_DATA_DIR."""
+
+    def __init__(self, database_url: str, data_dir: Path, *args: str, **env: str) -> None:
+        self.port, ui_port = free_port(), free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        environment = {**os.environ, "TIDYSIM_DATABASE_URL": database_url, "TIDYSIM_DATA_DIR": str(data_dir),
+                       "TIDYSIM_AUTO_UPGRADE": "true", "PYTHONPATH": str(REPO_ROOT), **env}  # fmt: skip
+        command = [sys.executable, "-m", "server.cli", "serve", "--port", str(self.port), "--ui-port", str(ui_port), *args]
+        self.proc = subprocess.Popen(command, env=environment, cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True)
+        self.banner: list[str] = []
+        while not any(line.startswith("  host:") for line in self.banner):
+            line = self.proc.stdout.readline()  # type: ignore[union-attr]
+            assert line, f"tidysim serve exited early ({self.proc.poll()}): {self.banner}"
+            self.banner.append(line)
+
+    def healthy(self) -> bool:
+        try:
+            return httpx.get(f"{self.url}/healthz", timeout=2).status_code == 200
+        except httpx.TransportError:
+            return False
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(15)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(10)

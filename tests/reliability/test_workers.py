@@ -5,18 +5,15 @@ everything gone after SIGTERM, and after a SIGKILL of the supervisor."""
 from __future__ import annotations
 
 import os
-import re
 import signal
-import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
 import pytest
 
-from server.config import REPO_ROOT, Settings
-from tests.reliability.harness import free_port, wait_until
+from server.config import Settings
+from tests.reliability.harness import ServeCommand, ticket_of, wait_until
 
 
 def alive(pid: int) -> bool:
@@ -33,26 +30,10 @@ def api_workers(parent: int) -> list[int]:
     return [int(c) for c in children if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
 
 
-class Served:
+class Served(ServeCommand):
     def __init__(self, settings: Settings) -> None:
-        self.port, ui_port = free_port(), free_port()
-        env = {**os.environ, "TIDYSIM_DATABASE_URL": settings.database_url, "TIDYSIM_DATA_DIR": str(settings.data_dir),
-               "TIDYSIM_AUTO_UPGRADE": "true", "PYTHONPATH": str(REPO_ROOT)}  # fmt: skip
-        command = [sys.executable, "-m", "server.cli", "serve", "--workers", "2", "--port", str(self.port), "--ui-port", str(ui_port)]
-        self.proc = subprocess.Popen(command, env=env, cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True)
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.banner: list[str] = []
-        while not any("API processes" in line for line in self.banner):
-            line = self.proc.stdout.readline()  # type: ignore[union-attr]
-            assert line, f"tidysim serve exited early ({self.proc.poll()}): {self.banner}"
-            self.banner.append(line)
+        super().__init__(settings.database_url, settings.data_dir, "--workers", "2")
         wait_until(lambda: len(api_workers(self.proc.pid)) == 2 and self.healthy(), 90, "two healthy API workers")
-
-    def healthy(self) -> bool:
-        try:
-            return httpx.get(f"{self.url}/healthz", timeout=2).status_code == 200
-        except httpx.TransportError:
-            return False
 
 
 @pytest.fixture
@@ -69,7 +50,7 @@ def test_two_workers_share_the_port_and_the_hand_off_tickets(served: Served) -> 
     for _ in range(6):  # new connections each time: the kernel spreads them over both workers
         token = httpx.post(f"{served.url}/api/studies/demo/enrol", json={"consent": True}).json()["token"]
         link = httpx.post(f"{served.url}/study/demo/handoff", headers={"Authorization": f"Bearer {token}"}).json()["url"]
-        ticket = re.search(r"handoff%3Ddemo\.([A-Za-z0-9_-]+)", link).group(1)
+        ticket = ticket_of(link, "demo")
         answer = httpx.post(f"{served.url}/api/handoff/redeem", json={"kind": "participant", "ticket": ticket})
         assert answer.status_code == 200 and answer.json() == {"study": "demo", "token": token}
 

@@ -1,0 +1,149 @@
+"""Many hosts, one database: two `tidysim serve` processes with separate data folders on one
+PostgreSQL database serve one study as one. A participant moves between them mid-scene, a model
+registered on one host and activated through either is served by both, a rating round created
+on one is rated on the other. SQLite is single-host: a second host is refused."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from server import crud, datasets, hosts, model_registry
+from server.config import Settings
+from server.db import session_scope
+from sim_scenes.simulated import simulate_dataset
+from tests.conftest import drop_postgres, fresh_postgres_url
+from tests.reliability.harness import ServeCommand, ticket_of, wait_until
+from tests.server.test_participant_api import full_placements
+
+SCENES = ["dining", "office"]
+EXAMPLES = [{"scene": "dining", "placements": [
+    {"object": "plate", "x": 0.0, "y": -0.15}, {"object": "fork", "x": -0.2, "y": -0.15, "yaw": 1.57},
+    {"object": "knife", "x": 0.2, "y": -0.15, "yaw": 1.57}, {"object": "cup", "x": 0.25, "y": 0.05}]}]  # fmt: skip
+HOST_NAMES = ("host-a", "host-b")
+SLOW = 300  # seconds: a first prediction loads torch, the embeddings and the model on a busy machine
+
+
+def bearer(token: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> dict:  # noqa: ANN001
+    """A simulated study, a small NeatNet and a Mean-Position baseline, saved as method files."""
+    from model.methods.base import save_method
+    from server.model_commands import fit_method
+
+    work = tmp_path_factory.mktemp("hosts")
+    dataset, _ = simulate_dataset("sim", SCENES, 12, seed=1)
+    neatnet, split = fit_method(dataset, "NeatNet", SCENES, n_test=3, seed=0, epochs=20, work_dir=work / "nn",
+                                overrides={"lr": 0.02})  # fmt: skip
+    save_method(neatnet, work / "neatnet.pt")
+    baseline, _ = fit_method(dataset, "Mean-Position", SCENES, n_test=3, seed=0, epochs=None, work_dir=work / "mp")
+    save_method(baseline, work / "mean.pt")
+    return {"dataset": dataset, "neatnet": work / "neatnet.pt", "mean": work / "mean.pt", "test_ids": split.test_ids}
+
+
+@pytest.fixture
+def database(postgres_template: str) -> Iterator[str]:
+    url = fresh_postgres_url(postgres_template)
+    yield url
+    drop_postgres(url)
+
+
+@pytest.fixture
+def served(database: str, tmp_path: Path) -> Iterator[list[ServeCommand]]:
+    started: list[ServeCommand] = []
+    try:
+        for name in HOST_NAMES:  # one after the other: the first creates the demo study
+            started.append(ServeCommand(database, tmp_path / name, TIDYSIM_HOST_ID=name, TIDYSIM_AUTO_UPGRADE="false"))
+        for host in started:
+            wait_until(host.healthy, 90, f"{host.url} to answer")
+        yield started
+    finally:
+        for host in started:
+            host.stop()
+
+
+@pytest.mark.postgres
+@pytest.mark.reliability
+def test_two_hosts_serve_one_study(database: str, served: list[ServeCommand], trained: dict, tmp_path: Path) -> None:
+    a, b = served
+    assert [httpx.get(f"{h.url}/healthz").json()["host"] for h in served] == list(HOST_NAMES)
+    on_a = Settings(database_url=database, data_dir=tmp_path / "host-a")
+    assert [h.host_id for h in hosts.live_hosts(on_a)] == list(HOST_NAMES)
+
+    # A participant starts on host A and, mid-scene, reconnects through host B.
+    token = httpx.post(f"{a.url}/api/studies/demo/enrol", json={"consent": True}).json()["token"]
+    me = bearer(token)
+    scene = httpx.get(f"{a.url}/api/participant/scenes/next", headers=me).json()["scene"]["id"]
+    first, second = full_placements(scene), full_placements(scene)[::-1][:3]
+    save = {"seq": 1, "placements": first}
+    assert httpx.put(f"{a.url}/api/participant/scenes/{scene}/draft", json=save, headers=me).json()["applied"]
+    link = httpx.post(f"{a.url}/study/demo/handoff", headers=me).json()["url"]
+    ticket = ticket_of(link, "demo")
+    redeemed = httpx.post(f"{b.url}/api/handoff/redeem", json={"kind": "participant", "ticket": ticket})
+    assert redeemed.json() == {"study": "demo", "token": token}
+    assert poses(httpx.get(f"{b.url}/api/participant/scenes/next", headers=me).json()) == (1, poses_of(first))
+    save = {"seq": 2, "placements": second}
+    assert httpx.put(f"{b.url}/api/participant/scenes/{scene}/draft", json=save, headers=me).json()["applied"]
+    assert poses(httpx.get(f"{a.url}/api/participant/scenes/{scene}", headers=me).json()) == (2, poses_of(second))
+
+    # Models registered on host A (into its own data folder, as `tidysim models register` there).
+    with session_scope(on_a) as session:
+        key = crud.create_api_key(session, "lab")
+        datasets.import_dataset(session, trained["dataset"])
+        study = crud.get_study(session, "sim")
+        for method_file in (trained["mean"], trained["neatnet"]):
+            model_registry.register_version(session, study, method_file, on_a.data_dir / "models",
+                                            metrics={"test_participants": trained["test_ids"]})  # fmt: skip
+    admin = bearer(key)
+    assert not (tmp_path / "host-b" / "models").exists()  # host B has none of their files on its disk
+    for through, version, method in ((b, 1, "Mean-Position"), (a, 2, "NeatNet"), (b, 2, "NeatNet")):
+        activated = httpx.post(f"{through.url}/api/studies/sim/models/{version}/activate", headers=admin, timeout=SLOW)
+        assert activated.status_code == 200, activated.text
+        for host in served:
+            answer = httpx.post(f"{host.url}/predict", json={"study": "sim", "examples": EXAMPLES, "target": {"scene": "dining"}},
+                                headers=admin, timeout=SLOW)  # fmt: skip
+            assert answer.status_code == 200, answer.text
+            assert (answer.json()["model_version"], answer.json()["method"]) == (version, method)
+
+    # A rating round created through host B (NeatNet read from the database), rated through host A.
+    created = httpx.post(f"{b.url}/api/studies/sim/rating-rounds", json={"name": "r1", "experiments": ["known-scene"]},
+                         headers=admin, timeout=SLOW)  # fmt: skip
+    assert created.status_code == 201, created.text
+    rater = bearer(created.json()["raters"][0]["token"])
+    items = httpx.get(f"{a.url}/api/rater/items", headers=rater).json()["items"]
+    assert items
+    for i, item in enumerate(items):
+        rated = httpx.put(f"{a.url}/api/rater/items/{item['item_id']}", json={"seq": item["seq"] + 1, "rating": i % 11},
+                          headers=rater)  # fmt: skip
+        assert rated.status_code == 200 and rated.json()["applied"], rated.text
+    assert httpx.post(f"{a.url}/api/rater/submit", headers=rater).status_code == 200
+    results = httpx.get(f"{b.url}/api/rating-rounds/r1/results", headers=admin).json()
+    assert results["raters_finished"] == 1 and sum(cell["n"] for cell in results["cells"]) == len(items)
+
+
+def poses(answer: dict) -> tuple[int, list[tuple]]:
+    arrangement = answer["arrangement"]
+    return arrangement["seq"], poses_of(p for p in arrangement["placements"] if p["placed"])
+
+
+def poses_of(placements) -> list[tuple]:  # noqa: ANN001
+    return sorted((p["object"], round(p["x"], 6), round(p["y"], 6), round(p["yaw"], 6)) for p in placements)
+
+
+def test_a_second_host_on_one_sqlite_file_is_refused(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'tidysim.db'}"
+    first = Settings(database_url=url, host_id="lab-1", auto_upgrade=True)
+    from server.db import ensure_schema
+
+    ensure_schema(first)
+    hosts.register(first)
+    hosts.register(first)  # the same host again (a restart) is fine
+    with pytest.raises(hosts.SingleHostOnly, match="host 'lab-1' is serving this SQLite database.*use PostgreSQL"):
+        hosts.register(first.model_copy(update={"host_id": "lab-2"}))
+    assert [h.host_id for h in hosts.live_hosts(first)] == ["lab-1"]
