@@ -14,7 +14,7 @@ from server.db import ensure_schema, session_factory
 from server.errors import ERROR_RESPONSES, add_error_handlers
 from server.model_registry import LoadedModels, freeze_long_lived
 from server.predict import PredictionService
-from server.ratelimit import SlidingWindowLimiter
+from server.ratelimit import DatabaseLimiter
 
 
 class BodySizeLimit:
@@ -72,7 +72,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.sessions = session_factory(settings)
-    app.state.enrol_limiter = SlidingWindowLimiter(settings.enrol_rate_per_minute)
+    app.state.enrol_limiter = DatabaseLimiter(app.state.sessions, settings.enrol_rate_per_minute)
     app.state.models = LoadedModels(app.state.sessions)  # versions registered on other hosts: from the database
     app.state.predictions = PredictionService(app.state.sessions, app.state.models)
     add_error_handlers(app)

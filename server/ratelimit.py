@@ -1,44 +1,58 @@
-"""A small in-process rate limit for enrolment (per client address, sliding one-minute window)."""
+"""Enrolment rate limit per client address, counted in the database: the same limit whichever
+process or host answers (several `--workers`, several hosts on one PostgreSQL).
+
+Counts are kept per address and minute (`rate_counts`); the limit applies to a sliding minute,
+estimated from this minute's count and the previous minute's, weighted by how much of it is still
+inside the window. The address is stored only as a hash. Refused attempts count too, so a client
+that keeps hammering stays refused until it slows down."""
 
 from __future__ import annotations
 
-import threading
+import hashlib
 import time
-from collections import defaultdict, deque
 
 from fastapi import HTTPException, Request, status
+from sqlalchemy import delete, select
+from sqlalchemy.dialects.postgresql import insert as postgresql_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
+from sqlalchemy.orm import Session
+
+from server import models as m
+from server.db import writing
+
+COUNTS = m.RateCount.__table__
 
 
-class SlidingWindowLimiter:
-    def __init__(self, per_minute: int) -> None:
-        self.per_minute = per_minute
-        self._hits: dict[str, deque[float]] = defaultdict(deque)
-        self._lock = threading.Lock()
+class DatabaseLimiter:
+    def __init__(self, sessions, per_minute: int, scope: str = "enrol") -> None:  # noqa: ANN001
+        self.sessions, self.per_minute, self.scope = sessions, per_minute, scope
+        self._swept = 0  # the last minute this process deleted old counts in
 
-    def allow(self, key: str, now: float | None = None) -> bool:
-        now = time.monotonic() if now is None else now
-        with self._lock:
-            if len(self._hits) > self.MAX_CLIENTS:
-                self._forget_idle(now)
-            hits = self._hits[key]
-            while hits and hits[0] <= now - 60.0:
-                hits.popleft()
-            if len(hits) >= self.per_minute:
-                return False
-            hits.append(now)
-            return True
+    def allow(self, client: str, now: float | None = None) -> bool:
+        now = time.time() if now is None else now
+        minute = int(now // 60)
+        key = hashlib.sha256(f"{self.scope}\0{client}".encode()).hexdigest()
+        with self.sessions() as session, writing(session):
+            current = self._count(session, key, minute)
+            previous = session.scalar(select(COUNTS.c.count).where(COUNTS.c.key == key, COUNTS.c.minute == minute - 1)) or 0
+            if minute != self._swept:  # old minutes are never read again
+                session.execute(delete(COUNTS).where(COUNTS.c.minute < minute - 1))
+                self._swept = minute
+        inside = 1.0 - (now % 60) / 60  # the share of the previous minute still in the window
+        return previous * inside + current <= self.per_minute
 
-    # Each address seen keeps an entry; without forgetting idle ones, many distinct addresses
-    # (a scan, IPv6 rotation) would grow the table without bound.
-    MAX_CLIENTS = 10_000
-
-    def _forget_idle(self, now: float) -> None:
-        for key in [k for k, hits in self._hits.items() if not hits or hits[-1] <= now - 60.0]:
-            del self._hits[key]
+    @staticmethod
+    def _count(session: Session, key: str, minute: int) -> int:
+        """One more attempt, counted atomically (an upsert): concurrent hosts never lose one."""
+        insert = postgresql_insert if session.get_bind().dialect.name == "postgresql" else sqlite_insert
+        statement = insert(COUNTS).values(key=key, minute=minute, count=1)
+        statement = statement.on_conflict_do_update(index_elements=[COUNTS.c.key, COUNTS.c.minute],
+                                                    set_={"count": COUNTS.c.count + 1})  # fmt: skip
+        return session.execute(statement.returning(COUNTS.c.count)).scalar_one()
 
 
 def enrol_limit(request: Request) -> None:
-    limiter: SlidingWindowLimiter = request.app.state.enrol_limiter
+    limiter: DatabaseLimiter = request.app.state.enrol_limiter
     client = request.client.host if request.client else "unknown"
     if not limiter.allow(client):
         raise HTTPException(

@@ -11,13 +11,14 @@ import re
 import httpx
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import inspect, text
+from sqlalchemy import inspect, select, text
 
 from server import crud, security
+from server import models as m
 from server.config import Settings
-from server.db import engine_for, session_scope
+from server.db import engine_for, session_factory, session_scope
 from server.main import create_app
-from server.ratelimit import SlidingWindowLimiter
+from server.ratelimit import DatabaseLimiter
 from tests.conftest import LiveServer, bearer
 from tests.server.test_auth import make_rater
 from tests.server.test_participant_api import full_placements
@@ -186,14 +187,18 @@ def test_enrolment_is_rate_limited_per_client_address(settings: Settings, study:
         assert first.get("/healthz").status_code == 200  # only enrolment is limited
 
 
-def test_the_rate_limit_window_slides_and_forgets_idle_addresses() -> None:
-    limiter = SlidingWindowLimiter(per_minute=2)
-    assert [limiter.allow("a", now=t) for t in (0.0, 1.0, 2.0)] == [True, True, False]
-    assert limiter.allow("a", now=60.5)  # the first hit left the window
-    limiter.MAX_CLIENTS = 10
-    for i in range(50):
-        limiter.allow(f"scanner-{i}", now=100.0 + i * 61)
-    assert len(limiter._hits) <= 12  # idle addresses were forgotten, not kept forever
+def test_the_rate_limit_is_shared_by_processes_slides_and_forgets_old_minutes(settings: Settings) -> None:
+    sessions = session_factory(settings)
+    one, two = DatabaseLimiter(sessions, per_minute=2), DatabaseLimiter(sessions, per_minute=2)  # two processes or hosts
+    start = 600 * 60.0  # the start of minute 600
+    assert [one.allow("a", now=start), two.allow("a", now=start + 1), one.allow("a", now=start + 2)] == [True, True, False]
+    assert two.allow("b", now=start + 3)  # another address has a count of its own
+    assert not one.allow("a", now=start + 61)  # 3 attempts, 59/60 of that minute still in the window, + this one
+    assert one.allow("a", now=start + 179)  # 1/60 of minute 601's one attempt, + this one
+    with sessions() as session:
+        rows = session.execute(select(m.RateCount.key, m.RateCount.minute)).all()
+    assert min(minute for _, minute in rows) == 601  # minute 600 is forgotten
+    assert all(len(key) == 64 and "a" != key for key, _ in rows)  # addresses are stored only as hashes
 
 
 def test_bodies_over_the_cap_are_413_announced_or_streamed(client: TestClient, settings: Settings, study: str) -> None:
