@@ -5,8 +5,8 @@
 
 `train` reads top to bottom: the run's scenes, split and network config (or a checkpoint's, when
 resuming), the word vectors, the normalisation and tensors, then the epochs (`model.trainer`)
-with metrics.jsonl rows and periodic checkpoints. The `help` metadata of `TrainConfig`'s fields
-is what `tidysim train` shows for them (its options are generated from the dataclass).
+with metrics.jsonl rows and periodic checkpoints. `TrainConfig` is in model/train_config.py
+(no torch import: `tidysim train`'s options are generated from it).
 """
 
 from __future__ import annotations
@@ -14,49 +14,20 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 import torch
 
+from model import embeddings
 from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet, WordVectorStore, code_version, default_device
 from model.data import Normaliser, ObjectIndex, Split, build_training_tensors, object_key, split_participants, training_positions
-from model import embeddings
 from model.neatnet import NeatNetConfig
+from model.train_config import TrainConfig
 from model.trainer import Trainer
 from sim_scenes.dataset import Dataset
 from sim_scenes.schema import Scene
-
-
-def _help(text: str) -> dict[str, str]:
-    return {"help": text}
-
-
-@dataclass
-class TrainConfig:
-    """One training run. Fields without `help` are for callers only (no CLI option)."""
-
-    neatnet: NeatNetConfig | None = None  # None: the paper's preset for the scenes' kind
-    scenes: list[str] | None = field(default=None, metadata=_help("scenes to train on (default: all of the study's; commas also separate)"))
-    train_ids: list[str] | None = None  # default: the training users of split_participants(dataset, n_test, seed)
-    n_test: int = field(default=8, metadata=_help("participants held out of training (default 8, the paper's)"))
-    seed: int = field(default=0, metadata=_help("split, initialisation and augmentation (default 0)"))
-    epochs: int | None = field(default=None, metadata=_help("epochs (default: the paper's 2000; with --resume: train up to this many)"))
-    out_dir: Path | None = field(default=None, metadata={"flag": "--out", "help": "output folder (default results/runs/neatnet-<study>-seed<seed>)"})
-    resume: Path | None = field(default=None, metadata=_help("checkpoint to continue from (same dataset; its config and split are kept)"))
-    checkpoint_every: int = field(default=100, metadata=_help("epochs between checkpoints (default 100)"))
-    metrics_every: int = field(default=1, metadata=_help(
-        "epochs between metrics.jsonl lines, each written through to the file at once (default 1: every epoch)"))
-    embeddings: str | None = field(default=None, metadata=_help("word vectors (default: Settings.embeddings, GloVe 6B 50-d)"))
-    device: str | None = field(default=None, metadata=_help("cpu or cuda (default: cuda when available)"))
-    threads: int | None = field(default=1, metadata=_help("CPU threads while training (default 1: fastest for these tiny graphs)"))
-    progress: bool = field(default=False, metadata={"flag": "--no-progress", "help": "no progress bar"})
-    source: str | None = None  # where the data came from (stored in the checkpoint's meta)
-
-    def __post_init__(self) -> None:
-        if self.metrics_every < 1:
-            raise ValueError(f"metrics_every must be at least 1 (got {self.metrics_every})")
 
 
 @dataclass

@@ -24,7 +24,7 @@ FEATURE_COMMANDS = (
     "server.study_commands",
     "server.simulate_commands",
     "server.train_commands",
-    "model.experiments.commands",
+    "server.evaluate_commands",
     "server.model_commands",
     "server.rating_commands",
 )

@@ -1,4 +1,5 @@
-"""`tidysim evaluate`: the paper's four experiments on any study's scenes (database) or a dataset file."""
+"""`tidysim evaluate`: the paper's four experiments on any study's scenes (database) or a dataset file.
+The run's options are generated from `model.experiments.tasks.EvalConfig` (EVAL_OPTIONS)."""
 
 from __future__ import annotations
 
@@ -9,13 +10,22 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from server.train_commands import load_dataset, parse_config_settings
+from server.cli import CliError
+from server.options import add_options, config_from_args
+from server.train_commands import add_dataset_options, load_dataset, parse_config_settings, truth_path
 
 if TYPE_CHECKING:
     from sim_scenes.dataset import Dataset
 
 
 WIDE_TABLE = 12  # columns a terminal table shows before it shows only the averages
+# EvalConfig fields with an option of their own
+EVAL_OPTIONS = {
+    "seed": "split, training and random baselines (default 0)",
+    "epochs": "NeatNet epochs (default: the paper's 2000)",
+    "population": "Pose-Graph candidates (default 1000)",
+    "with_neatnet": "baselines only (no NeatNet training)",
+}
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -26,15 +36,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "tables of position error (cm, mean +- sd over test users) and, with a truth sidecar, error vs the "
         "simulated ideal and a proxy tidiness rating. Writes results.json, results.md and figures/*.png.",
     )
-    source = p.add_mutually_exclusive_group(required=True)
-    source.add_argument("--study", help="study name in the database (exported with server.datasets.export_study)")
-    source.add_argument("--data", help="dataset file (tidysim export format)")
-    p.add_argument("--truth", help="ground-truth sidecar of a simulated study (default, if present: <data>.truth.json for --data, "
-                   "<data_dir>/truth/<study>.json for --study)")
-    p.add_argument("--seed", type=int, default=0, help="split, training and random baselines (default 0)")
-    p.add_argument("--epochs", type=int, help="NeatNet epochs (default: the paper's 2000)")
+    from model.experiments.tasks import EvalConfig
+
+    add_dataset_options(p)
+    add_options(p, EvalConfig, helps=EVAL_OPTIONS, flags={"with_neatnet": "--no-neatnet"})
     p.add_argument("--test-users", type=int, default=8, help="test participants (default 8, the paper's)")
-    p.add_argument("--population", type=int, default=1000, help="Pose-Graph candidates (default 1000)")
     p.add_argument("--experiments", default="known-scene,new-object,unseen-object,new-scene",
                    help="comma-separated subset of the four experiments")
     p.add_argument("--objects", metavar="SCENE:OBJECT,...",
@@ -43,27 +49,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--unseen", metavar="SCENE:OBJECT,...",
                    help="unseen-object: also hold these objects out of all training data (besides the ones the scene "
                    "definitions mark held_out)")
-    p.add_argument("--no-neatnet", action="store_true", help="baselines only (no NeatNet training)")
     p.add_argument("--neatnet-set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a NeatNetConfig field for every NeatNet trained (repeatable; VALUE is JSON, "
                    "e.g. latent_dim=4 or lr=0.05)")
     p.add_argument("--out", help="output folder (default results/<study>-seed<seed>-<UTC time>)")
-    p.add_argument("--database-url", help="override TIDYSIM_DATABASE_URL for --study")
     p.set_defaults(func=cmd_evaluate)
-
-
-def _truth_path(args: argparse.Namespace) -> Path | None:
-    if args.truth:
-        return Path(args.truth)
-    if args.data:
-        from model.experiments.data import default_truth_path
-
-        guess = default_truth_path(Path(args.data))
-    else:
-        from server.config import get_settings
-
-        guess = Path(get_settings().data_dir) / "truth" / f"{args.study}.json"  # where `tidysim simulate` writes it
-    return guess if guess.exists() else None
 
 
 def _command_line(args: argparse.Namespace) -> str:
@@ -74,7 +64,7 @@ def _command_line(args: argparse.Namespace) -> str:
         value = getattr(args, option, None)
         if value is not None:
             parts += [f"--{option.replace('_', '-')}", shlex.quote(str(value))]
-    if args.no_neatnet:
+    if args.with_neatnet is False:
         parts.append("--no-neatnet")
     for setting in getattr(args, "neatnet_set", []):
         parts += ["--neatnet-set", shlex.quote(setting)]
@@ -113,36 +103,32 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     experiments = tuple(e.strip() for e in args.experiments.split(",") if e.strip())
     unknown = [e for e in experiments if e not in EXPERIMENTS]
     if unknown:
-        print(f"tidysim: error: unknown experiments {unknown}; choose from {', '.join(EXPERIMENTS)}", file=sys.stderr)
-        return 2
+        raise CliError(f"unknown experiments {unknown}; choose from {', '.join(EXPERIMENTS)}")
     try:
         overrides = parse_config_settings(args.neatnet_set, "--neatnet-set")
     except ValueError as exc:
-        print(f"tidysim: error: {exc}", file=sys.stderr)
-        return 2
+        raise CliError(str(exc)) from None
     dataset = load_dataset(args)
     try:
         objects = parse_object_list(args.objects, dataset, "--objects", whole_scenes=True)
         unseen = parse_object_list(args.unseen, dataset, "--unseen", whole_scenes=False)
     except ValueError as exc:
-        print(f"tidysim: error: {exc}", file=sys.stderr)
-        return 2
-    truth_path = _truth_path(args)
+        raise CliError(str(exc)) from None
+    sidecar = truth_path(args)
     try:
-        truth = GroundTruth.load(truth_path, dataset) if truth_path else None
+        truth = GroundTruth.load(sidecar, dataset) if sidecar else None
     except ValueError as exc:
-        print(f"tidysim: error: --truth {exc}", file=sys.stderr)
-        return 2
+        raise CliError(f"--truth {exc}") from None
     for problem in truth.sidecar.problems(dataset) if truth else []:
-        print(f"tidysim: warning: {truth_path}: {problem}", file=sys.stderr)
+        print(f"tidysim: warning: {sidecar}: {problem}", file=sys.stderr)
+    config = config_from_args(EvalConfig, args, helps=EVAL_OPTIONS, experiments=experiments, neatnet_overrides=overrides,
+                              objects=objects)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-    out = Path(args.out) if args.out else Path("results") / f"{dataset.study.name}-seed{args.seed}-{stamp}"
-    config = EvalConfig(seed=args.seed, epochs=args.epochs, population=args.population, experiments=experiments,
-                        with_neatnet=not args.no_neatnet, neatnet_overrides=overrides, objects=objects)
+    out = Path(args.out) if args.out else Path("results") / f"{dataset.study.name}-seed{config.seed}-{stamp}"
     provenance = {
         "command": _command_line(args),
         "dataset": args.data or f"study {args.study}",
-        "truth": str(truth_path) if truth_path else None,
+        "truth": str(sidecar) if sidecar else None,
     }
     evaluation = run_evaluation(dataset, truth, config, n_test=args.test_users, out_dir=out, provenance=provenance,
                                 unseen=unseen)

@@ -1,8 +1,8 @@
 """Command-line options generated from config dataclasses (as lerobot builds its CLI from its
 configs): a field with `help` in its metadata becomes `--field-name` (or its `flag`); the
 field's type gives the argparse type (`X | None` -> X, `list[X]` -> nargs="+"), a bool is a
-switch (`--no-x` stores False). Options not given are left out, so the dataclass's defaults
-stay the only defaults.
+switch (`--no-x` stores False). An option's default is the field's, so the dataclass's defaults
+are the only ones.
 
     add_options(parser, TrainConfig)
     run = config_from_args(TrainConfig, args, neatnet=...)
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import types
 import typing
 from typing import Any, TypeVar
@@ -19,10 +20,15 @@ from typing import Any, TypeVar
 T = TypeVar("T")
 
 
-def cli_fields(cls: type) -> list[tuple[dataclasses.Field, Any]]:
-    """(field, resolved type) of the fields that are options (those with `help`)."""
-    hints = typing.get_type_hints(cls)
-    return [(f, hints[f.name]) for f in dataclasses.fields(cls) if "help" in f.metadata]
+def field_type(cls: type, f: dataclasses.Field) -> Any:
+    """A field's annotation, resolved in its class's module (one field at a time: the others may
+    name types imported for type checking only, e.g. torch-backed ones)."""
+    return eval(f.type, vars(sys.modules[cls.__module__])) if isinstance(f.type, str) else f.type  # noqa: S307 - our own annotations
+
+
+def option_fields(cls: type, helps: dict[str, str] | None = None) -> list[dataclasses.Field]:
+    """The fields that are options: those named in `helps`, else those with `help` metadata."""
+    return [f for f in dataclasses.fields(cls) if (f.name in helps if helps else "help" in f.metadata)]
 
 
 def _without_none(tp: Any) -> Any:
@@ -37,19 +43,18 @@ def add_options(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: 
     """One option per field of `cls` with `help` metadata; for a dataclass that is not the CLI's own
     (NeatNetConfig, EvalConfig) `helps` names the fields and gives their help, `flags` any flag
     other than --field-name."""
-    hints = typing.get_type_hints(cls)
-    fields = [(f, hints[f.name]) for f in dataclasses.fields(cls) if f.name in helps] if helps else cli_fields(cls)
-    for f, tp in fields:
+    for f in option_fields(cls, helps):
         flag = (flags or {}).get(f.name) or f.metadata.get("flag", "--" + f.name.replace("_", "-"))
         text = helps[f.name] if helps else f.metadata["help"]
-        tp = _without_none(tp)
+        tp = _without_none(field_type(cls, f))
         if tp is bool:
             negative = flag.startswith("--no-")
             # `--no-x` switches a feature that the command line has on off; `--x` one it has off on
             parser.add_argument(flag, dest=f.name, action="store_false" if negative else "store_true", default=negative or None,
                                 help=text)
             continue
-        kwargs: dict[str, Any] = {"dest": f.name, "default": None, "help": text}
+        default = None if f.default is dataclasses.MISSING else f.default
+        kwargs: dict[str, Any] = {"dest": f.name, "default": default, "help": text}
         if typing.get_origin(tp) in (list, tuple):
             kwargs.update(nargs="+", type=typing.get_args(tp)[0])
         else:
@@ -59,8 +64,7 @@ def add_options(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: 
 
 def given(cls: type, args: argparse.Namespace, *, helps: dict[str, str] | None = None) -> dict[str, Any]:
     """{field: value} of the options of `cls` given on the command line (`helps`: as for add_options)."""
-    names = tuple(helps) if helps else tuple(f.name for f, _ in cli_fields(cls))
-    return {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
+    return {f.name: getattr(args, f.name) for f in option_fields(cls, helps) if getattr(args, f.name, None) is not None}
 
 
 def config_from_args(cls: type[T], args: argparse.Namespace, *, helps: dict[str, str] | None = None, **values: Any) -> T:

@@ -6,8 +6,8 @@
 
 Writes <out>/checkpoint.pt (self-describing, see docs/model.md), <out>/metrics.jsonl (one row per
 epoch) and <out>/summary.json (held-out test users' error next to Mean-Position; the latent-space
-separation with --plot-latent). The run's options are generated from `model.train.TrainConfig`
-(and the NeatNetConfig fields in NEATNET_OPTIONS); torch is imported only when the command runs.
+separation with --plot-latent). The run's options are generated from
+`model.train_config.TrainConfig`; torch is imported only when the command runs.
 """
 
 from __future__ import annotations
@@ -20,17 +20,19 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from server.cli import CliError
-from server.options import add_options, config_from_args, given
+from server.options import add_options, config_from_args
 
 if TYPE_CHECKING:
     from sim_scenes.dataset import Dataset
 
-# NeatNetConfig fields with an option of their own (the others: --set FIELD=VALUE)
-NEATNET_OPTIONS = {
-    "lr": "initial learning rate (default: 0.10 abstract, 0.08 real, 0.12 node masking)",
-    "latent_dim": "user vector size (default 2)",
-    "beta": "KL weight (default: 0.08 abstract, 0.01 real)",
-    "batch_users": "users per batch (default 4; 6 with node masking)",
+# NeatNetConfig fields with an option of their own (the others: --set FIELD=VALUE). Their types
+# are written here because model.neatnet imports torch, which `tidysim --help` should not wait
+# for; tests/server/test_train_commands.py checks them against NeatNetConfig.
+NEATNET_OPTIONS: dict[str, tuple[type, str]] = {
+    "lr": (float, "initial learning rate (default: 0.10 abstract, 0.08 real, 0.12 node masking)"),
+    "latent_dim": (int, "user vector size (default 2)"),
+    "beta": (float, "KL weight (default: 0.08 abstract, 0.01 real)"),
+    "batch_users": (int, "users per batch (default 4; 6 with node masking)"),
 }
 
 
@@ -44,8 +46,7 @@ def add_dataset_options(p: argparse.ArgumentParser) -> None:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from model.neatnet import NeatNetConfig
-    from model.train import TrainConfig
+    from model.train_config import TrainConfig
 
     p = subparsers.add_parser(
         "train",
@@ -55,7 +56,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_dataset_options(p)
     add_options(p, TrainConfig)
-    add_options(p, NeatNetConfig, helps=NEATNET_OPTIONS)
+    for name, (kind, text) in NEATNET_OPTIONS.items():
+        p.add_argument("--" + name.replace("_", "-"), dest=name, type=kind, help=text)
     p.add_argument("--node-masking", action="store_true", help="the paper's new-object preset (node masking 0.1, lr 0.12, batch 6)")
     p.add_argument("--scene-masking", action="store_true", help="the paper's new-scene preset (scene masking 0.2)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
@@ -93,16 +95,17 @@ def load_dataset(args: argparse.Namespace) -> Dataset:
 
 def truth_path(args: argparse.Namespace) -> Path | None:
     """--truth, else the sidecar `tidysim simulate` wrote for this dataset or study, if present."""
+    from server.config import get_settings
+    from sim_scenes.truth import default_sidecar_path, study_sidecar_path
+
     if args.truth:
         return Path(args.truth)
-    if args.data:
-        data = Path(args.data)
-        guess = data.with_name(data.stem + ".truth.json")  # where `tidysim simulate --export` puts it
-    else:
-        from server.config import get_settings
-
-        guess = Path(get_settings().data_dir) / "truth" / f"{args.study}.json"
+    guess = default_sidecar_path(Path(args.data)) if args.data else study_sidecar_path(get_settings().data_dir, args.study)
     return guess if guess.exists() else None
+
+
+def neatnet_options_given(args: argparse.Namespace) -> dict[str, Any]:
+    return {name: getattr(args, name) for name in NEATNET_OPTIONS if getattr(args, name) is not None}
 
 
 def scene_list(values: list[str] | None) -> list[str] | None:
@@ -131,11 +134,10 @@ def parse_config_settings(settings: list[str], option: str) -> dict[str, Any]:
 
 def build_config(args: argparse.Namespace, dataset: Dataset, scenes: list[str] | None):  # noqa: ANN201 - NeatNetConfig
     """The paper's preset for the scenes' kind, then the CLI overrides."""
-    from model.neatnet import NeatNetConfig
     from model.train import preset_for_scenes
 
     try:
-        overrides = {**given(NeatNetConfig, args, helps=NEATNET_OPTIONS), **parse_config_settings(args.set, "--set")}
+        overrides = {**neatnet_options_given(args), **parse_config_settings(args.set, "--set")}
     except ValueError as exc:
         raise CliError(str(exc)) from None
     scene_defs = [dataset.scene(s) for s in (scenes or dataset.study.scenes)]
@@ -149,7 +151,6 @@ def cmd_train(args: argparse.Namespace) -> int:
     from model.checkpoint import TrainedNeatNet
     from model.embeddings import OutOfVocabularyError
     from model.evaluation import heldout_summary
-    from model.neatnet import NeatNetConfig
     from model.train import TrainConfig, train
 
     dataset = load_dataset(args)
@@ -157,10 +158,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     unknown = sorted(set(scenes or []) - {s.id for s in dataset.scenes})
     if unknown:
         raise CliError(f"--scenes: not scenes of this dataset: {', '.join(unknown)} (it has {', '.join(s.id for s in dataset.scenes)})")
-    if args.resume and given(NeatNetConfig, args, helps=NEATNET_OPTIONS):
+    if args.resume and neatnet_options_given(args):
         raise CliError("--resume keeps the checkpoint's configuration; only --epochs may change")
-    seed = args.seed if args.seed is not None else TrainConfig.seed
-    out = Path(args.out_dir) if args.out_dir else Path("results/runs") / f"neatnet-{dataset.study.name}-seed{seed}"
+    out = Path(args.out_dir) if args.out_dir else Path("results/runs") / f"neatnet-{dataset.study.name}-seed{args.seed}"
     try:
         start_epoch = TrainedNeatNet.read_checkpoint(args.resume)["meta"]["epoch"] if args.resume else 0
         run = config_from_args(
