@@ -90,10 +90,15 @@ def _session(args: argparse.Namespace):  # noqa: ANN202
 
 def cmd_create_key(args: argparse.Namespace) -> int:
     with _session(args) as session:
-        secret = crud.create_api_key(session, args.name)
-        crud.audit(session, "cli", "create_key", args.name)
+        secret = crud.create_api_key(session, args.name, args.study)
+        crud.audit(session, "cli", "create_key", args.name + (f" (studies: {', '.join(args.study)})" if args.study else " (admin)"))
+        unknown = sorted(set(args.study or ()) - {s.name for s in crud.list_studies(session)})
     print(secret)
-    print(f"researcher key {args.name!r} created; it is shown only now. Use: Authorization: Bearer <key>", file=sys.stderr)
+    reach = f"reaches only the studies {', '.join(sorted(set(args.study)))}" if args.study else "is an admin key (every study)"
+    print(f"researcher key {args.name!r} created; it {reach} and is shown only now. Use: Authorization: Bearer <key>",
+          file=sys.stderr)  # fmt: skip
+    if unknown:
+        print(f"note: no study named {', '.join(unknown)} yet; the key may create it", file=sys.stderr)
     return 0
 
 
@@ -214,7 +219,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     sys.stdout.flush()
     try:
         if app is not None:
-            uvicorn.run(app, host=settings.host, port=settings.api_port, log_level="warning")
+            from server.timeouts import uvicorn_options
+
+            uvicorn.run(app, host=settings.host, port=settings.api_port, log_level="warning", **uvicorn_options(settings))
         else:
             # Workers are new processes that build their app from the environment: hand on what
             # the command line set, and the 3D app's real port for the links they give out.
@@ -296,6 +303,8 @@ def build_parser() -> argparse.ArgumentParser:
     admin = sub.add_parser("admin", help="researcher keys").add_subparsers(dest="admin_command", required=True)
     create = admin.add_parser("create-key", help="create a researcher API key (printed once)")
     create.add_argument("name")
+    create.add_argument("--study", action="append", metavar="S",
+                        help="limit the key to this study (repeatable); without it: an admin key, every study")
     create.set_defaults(func=cmd_create_key)
     revoke = admin.add_parser("revoke-key", help="revoke every key with this name")
     revoke.add_argument("name")

@@ -57,6 +57,9 @@ class Settings(BaseSettings):
     )
 
     max_body_bytes: int = 256 * 1024
+    header_timeout: float = Field(10.0, gt=0, description="seconds for a request's headers to arrive (server/timeouts.py)")
+    body_timeout: float = Field(30.0, gt=0, description="seconds for a request's body to arrive after its headers")
+    keep_alive_timeout: float = Field(5.0, gt=0, description="seconds an idle kept-alive connection stays open")
     cors_origins: list[str] = Field(default_factory=list, description="closed by default")
     enrol_rate_per_minute: int = Field(120, description="enrolments per client address per minute")
     demo_study: str = "demo"

@@ -38,6 +38,10 @@ class Unauthorised(PermissionError):
     """Credentials that are unknown or revoked (checked outside a route's dependencies)."""
 
 
+class Forbidden(PermissionError):
+    """A valid credential that does not reach this (e.g. a study-scoped key and the audit log)."""
+
+
 class InvalidInput(ValueError):
     """Bad input that the request schema alone cannot catch; `loc` names the field."""
 
@@ -49,9 +53,10 @@ class InvalidInput(ValueError):
 # --- researcher keys and audit ----------------------------------------------------------------
 
 
-def create_api_key(session: Session, name: str) -> str:
+def create_api_key(session: Session, name: str, studies: Sequence[str] | None = None) -> str:
+    """A new researcher key (shown once). `studies`: the only studies it reaches; None: all."""
     secret = new_secret("tsk_")
-    session.add(m.ApiKey(name=name, key_hash=hash_secret(secret)))
+    session.add(m.ApiKey(name=name, key_hash=hash_secret(secret), studies=sorted(set(studies)) if studies is not None else None))
     session.flush()
     return secret
 
@@ -66,12 +71,21 @@ def revoke_api_keys(session: Session, name: str) -> int:
 @dataclass(frozen=True)
 class Researcher:
     """Who a valid researcher key belongs to (read with one prebuilt Core query: every
-    researcher request and every /predict checks a key)."""
+    researcher request and every /predict checks a key). `studies` is None for an admin key,
+    else the only study names it reaches: any other study is answered as if it did not exist."""
 
     name: str
+    studies: frozenset[str] | None = None
+
+    def may(self, study: str) -> bool:
+        return self.studies is None or study in self.studies
+
+    def require_admin(self, what: str) -> None:
+        if self.studies is not None:
+            raise Forbidden(f"{what} needs an admin key; this key reaches only: {', '.join(sorted(self.studies))}")
 
 
-_LIVE_KEY = select(m.ApiKey.name, m.ApiKey.key_hash).where(
+_LIVE_KEY = select(m.ApiKey.name, m.ApiKey.key_hash, m.ApiKey.studies).where(
     m.ApiKey.key_hash == bindparam("key_hash"), m.ApiKey.revoked_at.is_(None)
 )
 
@@ -81,7 +95,7 @@ def researcher_for_key(session: Session, secret: str) -> Researcher | None:
     row = session.connection().execute(_LIVE_KEY, {"key_hash": digest}).first()
     if row is None or not hmac.compare_digest(digest, row.key_hash):
         return None
-    return Researcher(row.name)
+    return Researcher(row.name, frozenset(row.studies) if row.studies is not None else None)
 
 
 def audit(session: Session, actor: str, action: str, target: str = "") -> None:

@@ -7,15 +7,18 @@ import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import lru_cache
+from pathlib import Path
 
 from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 from server.config import REPO_ROOT, Settings, get_settings
+from server.security import private_file
 
 MIGRATIONS_DIR = REPO_ROOT / "migrations"
 
@@ -76,7 +79,16 @@ def writing(session: Session) -> Iterator[Session]:
         session.commit()
 
 
+def _private_sqlite_file(url: str) -> None:
+    """A new SQLite database file is created 0600 (participants' data, key hashes), before any
+    engine (ours or Alembic's) opens it; SQLite gives its -wal and -shm files the same mode."""
+    database = make_url(url).database if url.startswith("sqlite") else None
+    if database and database != ":memory:" and not database.startswith("file:"):
+        private_file(Path(database))
+
+
 def make_engine(url: str) -> Engine:
+    _private_sqlite_file(url)
     if url.startswith("sqlite"):
         # One connection per request thread (anyio's default limit is 40), kept open: an overflow
         # connection is closed when handed back, and reopening one (with its PRAGMAs) on every
@@ -121,6 +133,7 @@ def alembic_config(url: str) -> Config:
 
 
 def upgrade(url: str, revision: str = "head") -> None:
+    _private_sqlite_file(url)
     command.upgrade(alembic_config(url), revision)
 
 

@@ -83,5 +83,16 @@ async def bearer_present(credentials: Credentials) -> HTTPAuthorizationCredentia
 
 
 ResearcherDep = Annotated[crud.Researcher, Depends(get_researcher)]
+
+
+def get_study_researcher(study: str, key: ResearcherDep) -> crud.Researcher:
+    """The key of a route on one study (path parameter `study`): a study-scoped key meets any
+    other study as if it did not exist (404, the same answer as for an unknown name)."""
+    if not key.may(study):
+        raise crud.NotFound(f"no study named {study!r}")
+    return key
+
+
+StudyResearcherDep = Annotated[crud.Researcher, Depends(get_study_researcher)]
 ParticipantDep = Annotated[m.Participant, Depends(get_participant)]
 PresentCredentials = Annotated[HTTPAuthorizationCredentials, Depends(bearer_present)]

@@ -37,6 +37,7 @@ ERROR_RESPONSES: dict[int | str, dict] = {
     for code, text in {
         400: "the body could not be parsed (not JSON)",
         401: "missing, unknown or revoked credentials",
+        403: "a study-scoped researcher key on an admin-only route",
         404: "no such study, scene or participant",
         409: "conflicts with the stored state (e.g. already submitted or finished)",
         413: "request body over the size cap",
@@ -108,6 +109,7 @@ def _database_down(exc: Exception) -> JSONResponse:
 RENDERERS: list[tuple[tuple[type[Exception], ...], Callable]] = [
     ((RequestValidationError,), _validation),
     ((crud.Unauthorised,), lambda exc: _error(401, str(exc), {"WWW-Authenticate": "Bearer"})),
+    ((crud.Forbidden,), lambda exc: _error(status.HTTP_403_FORBIDDEN, str(exc))),
     ((crud.NotFound,), lambda exc: _error(status.HTTP_404_NOT_FOUND, str(exc))),
     ((crud.Conflict, CheckpointRefused), lambda exc: _error(status.HTTP_409_CONFLICT, str(exc))),
     ((crud.InvalidInput,), lambda exc: _error(422, [{"loc": list(exc.loc), "msg": exc.msg, "type": "value_error"}])),

@@ -358,14 +358,17 @@ class PredictionService:
         """The database part of every job in one session; a job's own error stays with that job."""
         try:
             with self.sessions() as session:
-                keys: dict[str, bool] = {}
+                keys: dict[str, crud.Researcher | None] = {}
                 versions: dict = {}
                 for job in batch:
                     try:
                         if job.secret not in keys:
-                            keys[job.secret] = crud.researcher_for_key(session, job.secret) is not None
-                        if not keys[job.secret]:
+                            keys[job.secret] = crud.researcher_for_key(session, job.secret)
+                        key = keys[job.secret]
+                        if key is None:
                             raise crud.Unauthorised("the researcher key is unknown or revoked")
+                        if not key.may(job.body.study):  # a study-scoped key: other studies do not exist
+                            raise crud.NotFound(f"no study named {job.body.study!r}")
                         job.prepared = prepare(session, self.loaded, job.body, versions)
                     except Exception as error:  # noqa: BLE001 - answered to that request
                         job.error = error

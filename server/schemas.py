@@ -36,7 +36,7 @@ class EnrolIn(_In):
     )
     prolific_study_id: ProlificId | None = Field(None, description="Prolific's STUDY_ID from the link; exported")
     prolific_session_id: ProlificId | None = Field(None, description="Prolific's SESSION_ID from the link; exported")
-    simulated: bool = Field(False, description="set by `tidysim simulate`; marks generated participants")
+    simulated: bool = Field(False, strict=True, description="generated participants: needs a researcher key of the study (403)")
 
 
 class EnrolOut(BaseModel):
@@ -349,8 +349,9 @@ class RaterItems(BaseModel):
 
 
 class RatingIn(_In):
-    seq: Annotated[int, Field(ge=1, le=2**31 - 1)]
-    rating: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False, description="0 untidy ... 10 perfectly tidy")]
+    # strict: `true` is not a rating of 1, nor "7" a seq of 7
+    seq: Annotated[int, Field(ge=1, le=2**31 - 1, strict=True)]
+    rating: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False, strict=True, description="0 untidy ... 10 perfectly tidy")]
 
 
 class RatingOut(BaseModel):

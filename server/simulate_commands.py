@@ -41,10 +41,13 @@ def _check(response: httpx.Response, what: str) -> dict[str, Any]:
     return response.json()
 
 
-def _post_enrol(client: httpx.Client, study: str, external: str) -> dict[str, Any]:
+def _post_enrol(client: httpx.Client, study: str, external: str, key: str | None) -> dict[str, Any]:
+    # Only a researcher key may mark participants simulated; an id already enrolled is a 409.
     body = {"external_id": external, "consent": True, "simulated": True}
     for _ in range(20):
-        response = client.post(f"/api/studies/{study}/enrol", json=body)
+        response = client.post(f"/api/studies/{study}/enrol", json=body, headers=_auth(key) if key else None)
+        if response.status_code == 409 and "already enrolled" in response.text:
+            raise SimulateError(f"{external} has already taken part in study {study!r}: simulate into a new study")
         if response.status_code != 429:
             return _check(response, f"enrol {external}")
         # the server limits enrolments per address: wait as long as it asks, then retry
@@ -72,13 +75,15 @@ def _placements_json(placements: list) -> list[dict[str, Any]]:
     return [p.model_dump(mode="json") for p in placements]
 
 
-def push_participant(client: httpx.Client, study: str, external: str, arrangements: list, token: str | None = None) -> str:
+def push_participant(
+    client: httpx.Client, study: str, external: str, arrangements: list, token: str | None = None, key: str | None = None
+) -> str:
     """Enrol one simulated participant, autosave drafts and submit every scene, finish.
     Returns the server's participant id."""
     from sim_scenes.simulated import draft_steps
 
     if token is None:
-        enrolled = _post_enrol(client, study, external)
+        enrolled = _post_enrol(client, study, external, key)
         token = enrolled["token"]
     headers = _auth(token)
     me = _check(client.get("/api/participant/me", headers=headers), f"{external}: progress")
@@ -101,20 +106,22 @@ def push_participant(client: httpx.Client, study: str, external: str, arrangemen
     return participant_id
 
 
-def simulate_via_api(client: httpx.Client, study: str, n: int, seed: int, progress: bool = False) -> Truth:
+def simulate_via_api(
+    client: httpx.Client, study: str, n: int, seed: int, progress: bool = False, key: str | None = None
+) -> Truth:
     """Simulate `n` participants of an existing study through the participant API. The scenes
     are the ones the server's study holds. Returns the Truth with the server's participant ids."""
     from sim_scenes.simulated import external_id, simulate_dataset
 
     if n < 1:
         raise SimulateError("--participants must be at least 1")
-    first = _post_enrol(client, study, external_id(0))
+    first = _post_enrol(client, study, external_id(0), key)
     scenes = study_scenes_via_api(client, study, first["token"])
     dataset, truth = simulate_dataset(study, [s.id for s in scenes], n, seed, scenes={s.id: s for s in scenes})
     truth.participant_ids = {}
     for i, participant in enumerate(dataset.participants):
         token = first["token"] if i == 0 else None
-        truth.participant_ids[participant.external_id] = push_participant(client, study, participant.external_id, participant.arrangements, token)
+        truth.participant_ids[participant.external_id] = push_participant(client, study, participant.external_id, participant.arrangements, token, key)
         if progress and (i + 1) % 25 == 0:
             print(f"  {i + 1}/{n} participants", file=sys.stderr)
     return truth
@@ -129,7 +136,9 @@ def _settings(args: argparse.Namespace):  # noqa: ANN202
     return settings
 
 
-def _ensure_study_in_process(settings, study: str, scene_ids: list[str], title: str) -> None:  # noqa: ANN001
+def _ensure_study_in_process(settings, study: str, scene_ids: list[str], title: str) -> str:  # noqa: ANN001
+    """Returns a researcher key of this study only, for marking the participants simulated
+    (revoke it with _revoke_simulate_key)."""
     from server import crud
     from server.db import ensure_schema, session_scope
 
@@ -139,6 +148,15 @@ def _ensure_study_in_process(settings, study: str, scene_ids: list[str], title: 
         existing = [s.scene_id for s in row.scenes]
         if existing != scene_ids:
             raise SimulateError(f"study {study!r} already exists with scenes {existing}, not {scene_ids}")
+        return crud.create_api_key(session, f"simulate {study}", [study])
+
+
+def _revoke_simulate_key(settings, study: str) -> None:  # noqa: ANN001
+    from server import crud
+    from server.db import session_scope
+
+    with session_scope(settings) as session:
+        crud.revoke_api_keys(session, f"simulate {study}")
 
 
 def _ensure_study_remote(client: httpx.Client, study: str, scene_ids: list[str], title: str, key: str | None) -> None:
@@ -163,19 +181,23 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if args.url:
             import httpx
 
+            key = args.key or os.environ.get("TIDYSIM_RESEARCHER_KEY")
             with httpx.Client(base_url=args.url.rstrip("/"), timeout=30.0) as client:
-                _ensure_study_remote(client, args.study, scene_ids, title, args.key or os.environ.get("TIDYSIM_RESEARCHER_KEY"))
-                truth = simulate_via_api(client, args.study, args.participants, args.seed, progress=True)
+                _ensure_study_remote(client, args.study, scene_ids, title, key)
+                truth = simulate_via_api(client, args.study, args.participants, args.seed, progress=True, key=key)
             where = args.url
         else:
             from server.inprocess import ApiClient
             from server.main import create_app
 
-            _ensure_study_in_process(settings, args.study, scene_ids, title)
+            key = _ensure_study_in_process(settings, args.study, scene_ids, title)
             # in-process every request comes from one address: lift the per-address enrol limit
             local = settings.model_copy(update={"enrol_rate_per_minute": max(settings.enrol_rate_per_minute, 4 * args.participants + 10)})
-            with ApiClient(create_app(local)) as client:
-                truth = simulate_via_api(client, args.study, args.participants, args.seed, progress=True)
+            try:
+                with ApiClient(create_app(local)) as client:
+                    truth = simulate_via_api(client, args.study, args.participants, args.seed, progress=True, key=key)
+            finally:
+                _revoke_simulate_key(settings, args.study)
             where = "the local database"
         if args.export:
             _export(args, settings, Path(args.export))

@@ -70,8 +70,11 @@ def serve_one(host: str, port: int, parent: int) -> None:
 
     # A bounded graceful shutdown: in-flight requests finish, a stuck client cannot keep the
     # worker (and its port) alive after its supervisor is gone.
-    config = uvicorn.Config("server.main:create_app", factory=True, host=host, port=port, log_level="warning",
-                            timeout_graceful_shutdown=10)  # fmt: skip
+    from server.config import get_settings
+    from server.timeouts import uvicorn_options
+
+    config = uvicorn.Config("server.main:serving_app", factory=True, host=host, port=port, log_level="warning",
+                            timeout_graceful_shutdown=10, **uvicorn_options(get_settings()))  # fmt: skip
     uvicorn.Server(config).run(sockets=[reuse_port_socket(host, port)])
 
 

@@ -121,7 +121,9 @@ class LiveServer:
 
         from server.main import create_app
 
-        config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=0, log_level="warning")
+        from server.timeouts import uvicorn_options
+
+        config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=0, log_level="warning", **uvicorn_options(settings))
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.thread.start()

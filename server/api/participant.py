@@ -10,7 +10,7 @@ from fastapi.security import HTTPAuthorizationCredentials
 from server import crud, handoffs
 from server import models as m
 from server.db import writing
-from server.deps import ParticipantDep, PresentCredentials, SessionDep, participant_for
+from server.deps import Credentials, ParticipantDep, PresentCredentials, SessionDep, participant_for
 from server.ratelimit import enrol_limit
 from server.schemas import (
     ArrangementOut,
@@ -36,12 +36,21 @@ router = APIRouter(tags=["participant"])
     status_code=status.HTTP_201_CREATED,
     responses={200: {"model": EnrolOut, "description": "enrolled again with `resume_token`"}},
 )
-def enrol(study: StudyName, body: EnrolIn, session: SessionDep, request: Request, response: Response) -> EnrolOut:
+def enrol(
+    study: StudyName, body: EnrolIn, session: SessionDep, request: Request, response: Response, credentials: Credentials
+) -> EnrolOut:
+    """Public: consent is the only requirement. Marking a participant `simulated` takes a
+    researcher key of the study (`tidysim simulate`): a participant could hide from analyses."""
     enrol_limit(request)
     prolific = crud.ProlificIds(body.prolific_study_id, body.prolific_session_id)
     with writing(session):
+        row = crud.get_study(session, study)
+        if body.simulated:
+            key = crud.researcher_for_key(session, credentials.credentials) if credentials else None
+            if key is None or not key.may(study):
+                raise crud.Forbidden("only a researcher key of this study may enrol simulated participants")
         participant, token, created = crud.enrol(
-            session, crud.get_study(session, study), body.external_id, body.simulated,
+            session, row, body.external_id, body.simulated,
             resume_token=body.resume_token, prolific=prolific,
         )  # fmt: skip
     if not created:

@@ -12,7 +12,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server import crud, model_registry
 from server.db import writing
-from server.deps import MISSING_CREDENTIAL, Credentials, ResearcherDep, SessionDep
+from server.deps import MISSING_CREDENTIAL, Credentials, SessionDep, StudyResearcherDep
 from server.errors import error_response
 from server.schemas import ModelVersionOut, PredictIn, PredictOut, StudyName
 
@@ -117,12 +117,12 @@ class PredictFastPath:
 
 
 @router.get("/api/studies/{study}/models")
-def list_models(study: StudyName, session: SessionDep, key: ResearcherDep) -> list[ModelVersionOut]:
+def list_models(study: StudyName, session: SessionDep, key: StudyResearcherDep) -> list[ModelVersionOut]:
     return [version_out(v) for v in model_registry.versions(session, crud.get_study(session, study))]
 
 
 @router.post("/api/studies/{study}/models/{version}/activate")
-def activate_model(study: StudyName, version: ModelVersionNumber, session: SessionDep, key: ResearcherDep) -> ModelVersionOut:
+def activate_model(study: StudyName, version: ModelVersionNumber, session: SessionDep, key: StudyResearcherDep) -> ModelVersionOut:
     with writing(session):
         row = model_registry.activate_version(session, crud.get_study(session, study), version)
         crud.audit(session, key.name, "activate_model", f"{study} v{version}")

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Depends, HTTPException, Response, status
 from server import crud, ratings
 from server import models as m
 from server.db import writing
-from server.deps import Credentials, ResearcherDep, SessionDep
+from server.deps import Credentials, ResearcherDep, SessionDep, StudyResearcherDep
 from server.schemas import RaterItems, RatingIn, RatingOut, RatingResults, RatingRoundIn, RatingRoundOut, StudyName
 
 router = APIRouter(tags=["rating study"])
@@ -28,7 +28,7 @@ RaterDep = Annotated[m.Rater, Depends(get_rater)]
 
 
 @router.post("/api/studies/{study}/rating-rounds", status_code=status.HTTP_201_CREATED)
-def create_round(study: StudyName, body: RatingRoundIn, session: SessionDep, key: ResearcherDep) -> RatingRoundOut:
+def create_round(study: StudyName, body: RatingRoundIn, session: SessionDep, key: StudyResearcherDep) -> RatingRoundOut:
     """Generates every arrangement to rate (fits the baselines; may take a minute)."""
     with writing(session):
         out = ratings.create_round(session, crud.get_study(session, study), body)
@@ -43,6 +43,9 @@ def create_round(study: StudyName, body: RatingRoundIn, session: SessionDep, key
 )
 def round_results(name: StudyName, session: SessionDep, key: ResearcherDep, format: Literal["json", "csv"] = "json"):  # noqa: ANN201
     round_ = ratings.get_round(session, name)
+    study = session.get(m.Study, round_.study_id)
+    if study is None or not key.may(study.name):  # a study-scoped key meets other rounds as unknown
+        raise crud.NotFound(f"no rating round named {name!r}")
     if format == "csv":
         return Response(ratings.ratings_csv(session, round_), media_type="text/csv")
     return ratings.results(session, round_)

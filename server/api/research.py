@@ -11,7 +11,7 @@ from pydantic import BaseModel
 from server import crud, datasets
 from server import models as m
 from server.db import writing
-from server.deps import ResearcherDep, SessionDep, SettingsDep
+from server.deps import ResearcherDep, SessionDep, SettingsDep, StudyResearcherDep
 from server.schemas import (
     ImportOut,
     ParticipantSummary,
@@ -45,6 +45,8 @@ def study_out(session, study: m.Study) -> StudyOut:  # noqa: ANN001
 
 @router.post("/api/studies", status_code=status.HTTP_201_CREATED)
 def create_study(body: StudyIn, session: SessionDep, key: ResearcherDep, settings: SettingsDep) -> StudyOut:
+    if not key.may(body.name):
+        raise crud.Forbidden(f"this key reaches only the studies {', '.join(sorted(key.studies or ()))}")
     with writing(session):
         study = crud.create_study(session, body, scene_dirs=settings.scene_dirs)
         crud.audit(session, key.name, "create_study", study.name)
@@ -53,16 +55,16 @@ def create_study(body: StudyIn, session: SessionDep, key: ResearcherDep, setting
 
 @router.get("/api/studies")
 def list_studies(session: SessionDep, key: ResearcherDep) -> list[StudyOut]:
-    return [study_out(session, s) for s in crud.list_studies(session)]
+    return [study_out(session, s) for s in crud.list_studies(session) if key.may(s.name)]
 
 
 @router.get("/api/studies/{study}")
-def get_study(study: StudyName, session: SessionDep, key: ResearcherDep) -> StudyOut:
+def get_study(study: StudyName, session: SessionDep, key: StudyResearcherDep) -> StudyOut:
     return study_out(session, crud.get_study(session, study))
 
 
 @router.patch("/api/studies/{study}")
-def update_study(study: StudyName, body: StudyPatch, session: SessionDep, key: ResearcherDep, settings: SettingsDep) -> StudyOut:
+def update_study(study: StudyName, body: StudyPatch, session: SessionDep, key: StudyResearcherDep, settings: SettingsDep) -> StudyOut:
     with writing(session):
         row = crud.update_study(session, crud.get_study(session, study), body, scene_dirs=settings.scene_dirs)
         crud.audit(session, key.name, "update_study", f"{study}: {sorted(body.model_dump(exclude_unset=True))}")
@@ -81,7 +83,7 @@ def scene_summary(scene: Scene, source: str) -> SceneSummary:
 
 
 @router.get("/api/studies/{study}/participants")
-def list_participants(study: StudyName, session: SessionDep, key: ResearcherDep) -> list[ParticipantSummary]:
+def list_participants(study: StudyName, session: SessionDep, key: StudyResearcherDep) -> list[ParticipantSummary]:
     row = crud.get_study(session, study)
     total = len(row.scene_links)
     submitted = crud.submitted_counts(session, row)
@@ -103,7 +105,7 @@ def list_participants(study: StudyName, session: SessionDep, key: ResearcherDep)
 
 
 @router.delete("/api/studies/{study}/participants/{participant_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_participant(study: StudyName, participant_id: str, session: SessionDep, key: ResearcherDep) -> Response:
+def delete_participant(study: StudyName, participant_id: str, session: SessionDep, key: StudyResearcherDep) -> Response:
     with writing(session):
         participant = crud.get_participant(session, crud.get_study(session, study), participant_id)
         crud.delete_participant(session, participant)
@@ -113,7 +115,7 @@ def delete_participant(study: StudyName, participant_id: str, session: SessionDe
 
 @router.post("/api/studies/{study}/participants/{participant_id}/resume-link", status_code=status.HTTP_201_CREATED)
 def resume_link(
-    study: StudyName, participant_id: str, session: SessionDep, key: ResearcherDep, settings: SettingsDep, request: Request
+    study: StudyName, participant_id: str, session: SessionDep, key: StudyResearcherDep, settings: SettingsDep, request: Request
 ) -> ResumeLinkOut:
     """A one-time link (7 days) that resumes this participant in another browser, without a
     second consent: for a participant who asks to continue on a new device."""
@@ -135,7 +137,7 @@ def resume_url(base: str, study: str, ticket: str) -> str:
     responses={200: {"content": {"application/json": {}, "text/csv": {}}, "description": "the dataset"}},
 )
 def export(
-    study: StudyName, session: SessionDep, key: ResearcherDep, format: Literal["json", "csv"] = "json"
+    study: StudyName, session: SessionDep, key: StudyResearcherDep, format: Literal["json", "csv"] = "json"
 ) -> Response:
     dataset = datasets.export_study(session, study)
     with writing(session):
@@ -146,7 +148,7 @@ def export(
 
 
 @router.post("/api/studies/{study}/import", status_code=status.HTTP_201_CREATED)
-def import_dataset(study: StudyName, dataset: Dataset, session: SessionDep, key: ResearcherDep) -> ImportOut:
+def import_dataset(study: StudyName, dataset: Dataset, session: SessionDep, key: StudyResearcherDep) -> ImportOut:
     with writing(session):
         result = datasets.import_dataset(session, dataset, study_name=study)
         crud.audit(session, key.name, "import", f"{study}: {result.participants} participants")
@@ -164,7 +166,8 @@ class AuditEntry(BaseModel):
 def audit_log(
     session: SessionDep, key: ResearcherDep, limit: Annotated[int, Query(ge=1, le=10_000)] = 500
 ) -> list[AuditEntry]:
-    """Researcher actions, newest first: who (key name), what, on what, when."""
+    """Researcher actions, newest first: who (key name), what, on what, when. Admin keys only."""
+    key.require_admin("the audit log")
     return [
         AuditEntry(at=e.at, actor=e.actor, action=e.action, target=e.target)
         for e in crud.audit_events(session, limit)

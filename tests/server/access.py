@@ -44,6 +44,15 @@ RULES: dict[tuple[str, str], Credential] = {
     ("GET", "/healthz"): "none",
 }
 
+# Researcher routes a study-scoped key (`tidysim admin create-key NAME --study S`) may not use (403).
+ADMIN_ONLY: set[tuple[str, str]] = {("GET", "/api/audit")}
+
+
+def reaches_one_study(method: str, path: str) -> bool:
+    """A researcher route on one study: a key scoped to other studies meets it as unknown (404)."""
+    return "{study}" in path or "{name}" in path or (method, path) == ("POST", "/predict")
+
+
 # Routes kept out of the OpenAPI schema (HTML pages of the participant front end); they are
 # public, or check the participant token themselves (handoff), and are listed so that a new
 # hidden route needs a decision too.

@@ -19,10 +19,10 @@ from server import models as m
 from server.db import session_scope
 from server.security import hash_secret, new_public_id, new_secret
 from tests.conftest import bearer
-from tests.server.access import is_hidden_page, rule_for
+from tests.server.access import ADMIN_ONLY, is_hidden_page, reaches_one_study, rule_for
 from tests.server.test_participant_api import enrol
 
-CREDENTIALS = ["none", "participant", "other participant", "rater", "researcher"]
+CREDENTIALS = ["none", "participant", "other participant", "rater", "researcher", "scoped key", "other study's key"]
 # Operations that check a present credential together with their database work, after the body
 # is validated (the hot paths: one worker thread per request). A request without any credential
 # is still a 401 first; a wrong one with an invalid body learns only the public body schema from
@@ -69,9 +69,11 @@ def test_authorisation_matrix(client: TestClient, settings, admin: dict, study: 
     alice, alice_headers = enrol(client, study, "alice")
     bob, bob_headers = enrol(client, study, "bob")
     round_name, item_id, rater_token = make_rater(settings)
+    with session_scope(settings) as session:
+        scoped, other = crud.create_api_key(session, "pilot only", [study]), crud.create_api_key(session, "other", ["other"])
     headers = {
         "none": {}, "participant": alice_headers, "other participant": bob_headers,
-        "rater": bearer(rater_token), "researcher": admin,
+        "rater": bearer(rater_token), "researcher": admin, "scoped key": bearer(scoped), "other study's key": bearer(other),
     }  # fmt: skip
     names = {"study": study, "scene": "abstract_1", "participant_id": "p_000000000000", "name": round_name,
              "item_id": item_id, "version": "1"}  # fmt: skip
@@ -84,6 +86,9 @@ def test_authorisation_matrix(client: TestClient, settings, admin: dict, study: 
             r = client.request(method, path, headers=headers[credential], json=VALID_BODIES.get((method, template)))
             row.append(r.status_code)
             accepted = rule == "none" or credential == rule or (rule == "participant" and credential == "other participant")
+            if rule == "researcher" and credential in ("scoped key", "other study's key"):
+                mismatches += _scoped_mismatches(method, template, credential, r, study)
+                continue
             if accepted and r.status_code in (401, 403):
                 mismatches.append(f"{method} {template} with {credential}: {r.status_code}, expected to get in")
             if not accepted and r.status_code != 401:
@@ -95,6 +100,21 @@ def test_authorisation_matrix(client: TestClient, settings, admin: dict, study: 
         table.append(f"{method:6} {template:55} {rule:11} " + " ".join(f"{s:>4}" for s in row))
     print("\n" + " " * 75 + "  ".join(c[:5] for c in CREDENTIALS) + "\n" + "\n".join(table))
     assert not mismatches, "\n".join(mismatches)
+
+
+def _scoped_mismatches(method: str, template: str, credential: str, r, study: str) -> list[str]:  # noqa: ANN001
+    """A study-scoped key: its own study as an admin key would, never the audit log (403), and
+    any other study's routes as if the study did not exist (404, nothing of it in the answer)."""
+    where = f"{method} {template} with {credential}: {r.status_code}"
+    if (method, template) in ADMIN_ONLY:
+        return [] if r.status_code == 403 else [f"{where}, expected 403"]
+    if r.status_code >= 500:
+        return [f"{where} {r.text[:100]}"]
+    if credential == "scoped key":
+        return [f"{where}, expected to get in"] if r.status_code in (401, 403) else []
+    if reaches_one_study(method, template):
+        return [] if r.status_code in (404, 422) and study not in r.text.replace(f"'{study}'", "") else [f"{where}, expected 404"]
+    return [f"{where}, expected to get in and see no other study"] if r.status_code in (401, 403) or f'"{study}"' in r.text else []
 
 
 def test_a_token_only_ever_reaches_its_own_participant(client: TestClient, admin: dict, study: str) -> None:

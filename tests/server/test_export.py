@@ -39,12 +39,13 @@ def random_placements(scene_id: str, rng: random.Random, all_placed: bool) -> li
     return out
 
 
-def write_participant(client: TestClient, study: str, i: int) -> tuple[str, dict]:
+def write_participant(client: TestClient, study: str, i: int, researcher: dict) -> tuple[str, dict]:
     """Enrol participant i and write a state chosen by i; returns (id, what was written)."""
     rng = random.Random(i)
     external_id = None if i % 7 == 0 else f"prolific-{i:03d}"
     simulated = i % 4 == 0
-    r = client.post(f"/api/studies/{study}/enrol", json={"consent": True, "external_id": external_id, "simulated": simulated})
+    body = {"consent": True, "external_id": external_id, "simulated": simulated}
+    r = client.post(f"/api/studies/{study}/enrol", json=body, headers=researcher if simulated else None)
     assert r.status_code == 201, r.text
     pid, headers = r.json()["participant_id"], bearer(r.json()["token"])
     written = {"external_id": external_id, "simulated": simulated, "state": "started", "arrangements": {}}
@@ -71,7 +72,7 @@ def write_participant(client: TestClient, study: str, i: int) -> tuple[str, dict
 
 def test_a_75_participant_export_is_complete_and_exact(client: TestClient, admin: dict, study: str) -> None:
     started = datetime.now(timezone.utc)
-    written = dict(write_participant(client, study, i) for i in range(PARTICIPANTS))
+    written = dict(write_participant(client, study, i, admin) for i in range(PARTICIPANTS))
     data = client.get(f"/api/studies/{study}/export", headers=admin).json()
     assert data["study"]["scenes"] == SCENES and [s["id"] for s in data["scenes"]] == SCENES
     exported = {p["id"]: p for p in data["participants"]}
@@ -104,7 +105,7 @@ def test_a_75_participant_export_is_complete_and_exact(client: TestClient, admin
 
 
 def test_deleting_a_participant_removes_them_from_every_export_and_table(client: TestClient, settings, admin: dict, study: str) -> None:  # noqa: ANN001
-    ids = [write_participant(client, study, i)[0] for i in (3, 4, 8)]  # finished, finished, finished
+    ids = [write_participant(client, study, i, admin)[0] for i in (3, 4, 8)]  # finished, finished, finished
     doomed = ids[0]
     with session_scope(settings) as session:  # the participant also rates in a rating round
         participant = session.scalar(select(m.Participant).where(m.Participant.public_id == doomed))
@@ -150,7 +151,7 @@ def test_researcher_actions_are_in_the_audit_log(client: TestClient, settings, a
 
     with session_scope(settings) as session:
         colleague = bearer(crud.create_api_key(session, "colleague"))
-    pid = write_participant(client, study, 1)[0]
+    pid = write_participant(client, study, 1, admin)[0]
     before = datetime.now(timezone.utc)
     client.patch(f"/api/studies/{study}", json={"title": "Renamed"}, headers=admin)
     client.get(f"/api/studies/{study}/export?format=csv", headers=colleague)

@@ -6,7 +6,8 @@ land in is real, so they reach deep code rather than the 401 or 404 at the door:
 
 - a study imported from simulated participants (submitted arrangements), with a fitted
   Mean-Position model version that is active, so /predict and /api/studies/*/models* answer;
-- the credential that tests/server/access.py names for the operation: the researcher key, a
+- the credential that tests/server/access.py names for the operation: the researcher key (every
+  other request a key scoped to the fuzzed study: `tidysim admin create-key --study`), a
   freshly enrolled participant's token, or a fresh rater's token in a rating round;
 - most path parameters (and /predict's study and participant) replaced by real names.
 
@@ -115,6 +116,8 @@ class FuzzWorld:
         self.settings = settings
         with session_scope(settings) as session:
             self.researcher_key = crud.create_api_key(session, "fuzzer")
+            # every other researcher request goes with a key of the fuzzed study only
+            self.scoped_key = crud.create_api_key(session, "fuzzer, one study", [STUDY])
             datasets.import_dataset(session, simulated["dataset"])
             study = crud.get_study(session, STUDY)
             version = model_registry.register_version(
@@ -179,7 +182,8 @@ class FuzzWorld:
         needs = rule_for(case.operation.method, case.operation.path)
         headers = dict(case.headers or {})
         if needs == "researcher":
-            headers["Authorization"] = bearer(self.researcher_key)["Authorization"]
+            key = self.scoped_key if self.cases % 2 else self.researcher_key
+            headers["Authorization"] = bearer(key)["Authorization"]
         elif needs == "participant":
             finished = case.operation.path.endswith("/finish") and real
             headers["Authorization"] = bearer(self.fresh_participant_token(finished))["Authorization"]

@@ -83,16 +83,16 @@ def test_simulate_into_a_study_that_does_not_exist_remotely_says_so(live_server,
     assert not (tmp_path / "t.json").exists()
 
 
-def test_simulating_twice_enrols_the_same_participants_again(client, settings: Settings) -> None:  # noqa: ANN001
+def test_simulating_twice_enrols_the_same_participants_again(client, settings: Settings, researcher_key: str) -> None:  # noqa: ANN001
     """Re-running into the same study finds the participants (by external id) already done
     and stops with a message instead of storing anything twice."""
     from server import crud
 
     with session_scope(settings) as session:
         crud.ensure_study(session, "again", ["dining"], title="again")
-    truth = simulate_via_api(client, "again", 2, seed=1)
+    truth = simulate_via_api(client, "again", 2, seed=1, key=researcher_key)
     assert len(truth.participant_ids) == 2
     with pytest.raises(SimulateError, match="sim-0001 has already taken part in study 'again'"):
-        simulate_via_api(client, "again", 2, seed=1)
+        simulate_via_api(client, "again", 2, seed=1, key=researcher_key)
     with session_scope(settings) as session:
         assert len(export_study(session, "again").participants) == 2
