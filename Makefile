@@ -1,12 +1,13 @@
 # Two commands for a newcomer (both idempotent):
 #   make run   - set everything up, then start the study server on the embedded SQLite default
-#   make test  - set everything up (incl. Chromium for browser tests), then run the whole test suite
+#   make test  - set everything up (incl. Chromium for browser tests and nginx for the proxy test),
+#                then run the whole test suite
 VENV ?= .venv
 PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 STAMP := $(VENV)/.installed
 
-.PHONY: run test setup browser bench clean
+.PHONY: run test test-quick setup browser proxy bench clean
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -24,12 +25,22 @@ setup: $(STAMP)
 browser:
 	@command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium chromium-driver)
 
+# Debian's nginx for the reverse-proxy test (deploy/nginx.conf in front of two app hosts).
+proxy:
+	@command -v nginx >/dev/null || test -x /usr/sbin/nginx || (apt-get update -qq && apt-get install -y -qq nginx)
+
 run: setup
 	$(VENV)/bin/tidysim db upgrade
 	$(VENV)/bin/tidysim serve
 
-test: setup browser
+test: setup browser proxy
 	$(VENV)/bin/python -m pytest -q
+
+# The quick loop while developing: unit and API tests on SQLite, without the browser, PostgreSQL,
+# multi-process and longer training tests (those run in `make test`).
+QUICK_TESTS := -m "not browser and not postgres and not slow and not reliability" --ignore=tests/browser --ignore=tests/reliability
+test-quick: setup
+	$(VENV)/bin/python -m pytest -q $(QUICK_TESTS)
 
 bench: setup
 	$(PY) benchmarks/run_all.py

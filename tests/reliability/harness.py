@@ -123,6 +123,8 @@ class ServeCommand:
             line = self.proc.stdout.readline()  # type: ignore[union-attr]
             assert line, f"tidysim serve exited early ({self.proc.poll()}): {self.banner}"
             self.banner.append(line)
+        ui = next((re.search(r"3D simulator: +http://[^:]+:(\d+)", line) for line in self.banner if "3D simulator" in line), None)
+        self.ui_port = int(ui.group(1)) if ui else None  # the port really bound (a busy one is replaced)
 
     def healthy(self) -> bool:
         try:

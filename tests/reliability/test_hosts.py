@@ -1,22 +1,30 @@
 """Many hosts, one database: two `tidysim serve` processes with separate data folders on one
 PostgreSQL database serve one study as one. A participant moves between them mid-scene, a model
 registered on one host and activated through either is served by both, a rating round created
-on one is rated on the other. SQLite is single-host: a second host is refused."""
+on one is rated on the other. The deployment's nginx configuration (deploy/nginx.conf), run
+with Debian's nginx in front of both, spreads the API over them, passes websockets through and
+keeps one enrolment limit per real client address. SQLite is single-host: a second host is
+refused."""
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
 import pytest
+import viser
+from websockets.sync.client import connect
 
 from server import crud, datasets, hosts, model_registry
-from server.config import Settings
+from server.config import REPO_ROOT, Settings
 from server.db import session_scope
 from sim_scenes.simulated import simulate_dataset
 from tests.conftest import drop_postgres, fresh_postgres_url
-from tests.reliability.harness import ServeCommand, ticket_of, wait_until
+from tests.reliability.harness import ServeCommand, free_port, ticket_of, wait_until
 from tests.server.test_participant_api import full_placements
 
 SCENES = ["dining", "office"]
@@ -24,6 +32,7 @@ EXAMPLES = [{"scene": "dining", "placements": [
     {"object": "plate", "x": 0.0, "y": -0.15}, {"object": "fork", "x": -0.2, "y": -0.15, "yaw": 1.57},
     {"object": "knife", "x": 0.2, "y": -0.15, "yaw": 1.57}, {"object": "cup", "x": 0.25, "y": 0.05}]}]  # fmt: skip
 HOST_NAMES = ("host-a", "host-b")
+ENROL_LIMIT = 5  # per address and minute, on every host together
 SLOW = 300  # seconds: a first prediction loads torch, the embeddings and the model on a busy machine
 
 
@@ -59,7 +68,8 @@ def served(database: str, tmp_path: Path) -> Iterator[list[ServeCommand]]:
     started: list[ServeCommand] = []
     try:
         for name in HOST_NAMES:  # one after the other: the first creates the demo study
-            started.append(ServeCommand(database, tmp_path / name, TIDYSIM_HOST_ID=name, TIDYSIM_AUTO_UPGRADE="false"))
+            started.append(ServeCommand(database, tmp_path / name, TIDYSIM_HOST_ID=name, TIDYSIM_AUTO_UPGRADE="false",
+                                        TIDYSIM_ENROL_RATE_PER_MINUTE=str(ENROL_LIMIT)))  # fmt: skip
         for host in started:
             wait_until(host.healthy, 90, f"{host.url} to answer")
         yield started
@@ -147,3 +157,73 @@ def test_a_second_host_on_one_sqlite_file_is_refused(tmp_path: Path) -> None:
     with pytest.raises(hosts.SingleHostOnly, match="host 'lab-1' is serving this SQLite database.*use PostgreSQL"):
         hosts.register(first.model_copy(update={"host_id": "lab-2"}))
     assert [h.host_id for h in hosts.live_hosts(first)] == ["lab-1"]
+
+
+class Nginx:
+    """deploy/nginx.conf with the app hosts' loopback addresses for `app`, on free ports."""
+
+    def __init__(self, binary: str, folder: Path, served: list[ServeCommand]) -> None:
+        self.api_port, self.ui_port = free_port(), free_port()
+        conf = (REPO_ROOT / "deploy" / "nginx.conf").read_text()
+        for old, new in (("server app:8000;", " ".join(f"server 127.0.0.1:{h.port};" for h in served)),
+                         ("server app:8080;", " ".join(f"server 127.0.0.1:{h.ui_port};" for h in served)),
+                         ("listen 8000;", f"listen 127.0.0.1:{self.api_port};"),
+                         ("listen 8080;", f"listen 127.0.0.1:{self.ui_port};")):  # fmt: skip
+            assert conf.count(old) == 1, f"deploy/nginx.conf no longer has {old!r}"
+            conf = conf.replace(old, new)
+        (folder / "tidysim.conf").write_text(conf)
+        temp = " ".join(f"{kind}_temp_path {folder / kind};" for kind in ("client_body", "proxy", "fastcgi", "uwsgi", "scgi"))
+        (folder / "main.conf").write_text(
+            ("user root;\n" if os.geteuid() == 0 else "")  # its workers must reach the private temporary folder
+            + f"pid {folder / 'nginx.pid'};\nerror_log {folder / 'error.log'};\nevents {{}}\n"
+            f"http {{ access_log {folder / 'access.log'}; {temp} include {folder / 'tidysim.conf'}; }}\n"
+        )
+        self.proc = subprocess.Popen([binary, "-p", str(folder), "-c", str(folder / "main.conf"), "-g", "daemon off;"])
+        self.url = f"http://127.0.0.1:{self.api_port}"
+        wait_until(self.up, 30, "nginx to answer")
+
+    def up(self) -> bool:
+        assert self.proc.poll() is None, "nginx exited (see its error.log)"
+        try:
+            return httpx.get(f"{self.url}/healthz", timeout=2).status_code == 200
+        except httpx.TransportError:
+            return False
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        self.proc.wait(10)
+
+
+def nginx_binary() -> str:
+    found = shutil.which("nginx") or next((p for p in ("/usr/sbin/nginx",) if Path(p).is_file()), None)
+    if found is None:
+        pytest.skip("nginx is not installed (Debian package `nginx`; `make proxy` installs it)")
+    return found
+
+
+@pytest.mark.postgres
+@pytest.mark.reliability
+def test_the_nginx_configuration_in_front_of_two_hosts(served: list[ServeCommand], tmp_path: Path) -> None:
+    binary = nginx_binary()
+    folder = tmp_path / "nginx"
+    folder.mkdir()
+    proxy = Nginx(binary, folder, served)
+    try:
+        seen = {httpx.get(f"{proxy.url}/healthz").json()["host"] for _ in range(8)}
+        assert seen == set(HOST_NAMES)  # the API is spread over both hosts
+
+        # One enrolment limit for the real address, whichever host answers and whatever address
+        # the client claims to have.
+        answers = [httpx.post(f"{proxy.url}/api/studies/demo/enrol", json={"consent": True},
+                              headers={"X-Forwarded-For": f"198.51.100.{i}"}).status_code  # fmt: skip
+                   for i in range(ENROL_LIMIT + 2)]
+        assert answers == [201] * ENROL_LIMIT + [429] * 2
+
+        # The 3D app's page and its websocket, through the proxy.
+        assert httpx.get(f"http://127.0.0.1:{proxy.ui_port}/").status_code == 200
+        protocol = f"viser-v{viser.__version__}"  # what viser's own client offers
+        with connect(f"ws://127.0.0.1:{proxy.ui_port}/", subprotocols=[protocol], open_timeout=30) as websocket:
+            assert websocket.response.status_code == 101 and websocket.subprotocol == protocol
+            assert websocket.recv(timeout=30)  # viser's first messages arrive through nginx
+    finally:
+        proxy.stop()
