@@ -1,42 +1,59 @@
 """NeatNet training with the paper's protocol (75 simulated participants, 67 training users, the
 four scenes, 2000 epochs, batch of 4 users) - wall time and time per optimisation step - next to
-a NAIVE formulation of the same network measured in the same run: one forward pass per scene
-(PyG's sparse GATConv on each scene's edge list) and a Python loop over the users of a batch, as
-the paper's appendix warns against. The naive one is timed over fewer epochs and extrapolated.
+two other formulations of the same network, measured in the same run:
+
+- PyG reference: the way public PyTorch Geometric ports write it - each (user, scene) a `Data`
+  graph, a `Batch` collated per optimisation step, sparse `GATConv` over its edge list,
+  `global_add_pool` per scene and a scatter-mean per user;
+- naive: one forward pass per scene and a Python loop over the users of a batch, as the paper's
+  appendix warns against.
+
+The two are timed over fewer epochs and extrapolated. Then a growth table: time per epoch and
+peak memory against users, scenes per user and distinct scenes in the population (each point in
+a forked process, so its peak memory is its own).
 
     .venv/bin/python benchmarks/bench_neatnet.py            # print
     .venv/bin/python benchmarks/bench_neatnet.py --write    # also docs/benchmarks.md "NeatNet training"
-    .venv/bin/python benchmarks/bench_neatnet.py --epochs 200 --naive-epochs 5   # a quick look
+    .venv/bin/python benchmarks/bench_neatnet.py --epochs 200 --naive-epochs 5 --no-growth   # a quick look
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import multiprocessing
 import os
+import random
+import resource
 import sys
 import time
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
-from torch_geometric.nn import GATConv
+from torch_geometric.data import Batch, Data
+from torch_geometric.nn import GATConv, global_add_pool
+from torch_geometric.utils import scatter
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from model.neatnet import NeatNet, NeatNetConfig  # noqa: E402
 from model.checkpoint import default_device  # noqa: E402
+from model.neatnet import NeatNet, NeatNetConfig, ObjectTable  # noqa: E402
 from model.train import TrainConfig, train  # noqa: E402
 from model.trainer import Trainer  # noqa: E402
+from sim_scenes.dataset import Dataset, StudyInfo  # noqa: E402
 from sim_scenes.simulated import simulate_dataset  # noqa: E402
 
 SCENES = ["abstract_1", "abstract_2", "dining", "office"]
+# growth grid: (users, scenes per user, distinct scenes in the population)
+GROWTH = [(25, 1, 100), (50, 1, 100), (100, 1, 100), (200, 1, 100), (400, 1, 100),
+          (100, 2, 100), (100, 4, 100), (100, 8, 100), (100, 1, 4), (100, 1, 25), (96, 1, 96)]
 
 
 def load() -> str:
     return "%.2f / %.2f / %.2f" % os.getloadavg()
 
 
-# --- the naive formulation ------------------------------------------------------------------------
+# --- the two reference formulations, sharing NeatNet's weights --------------------------------------
 
 
 def sparse_gat_like(dense, root) -> GATConv:  # noqa: ANN001 - DenseGATConv, Linear | None
@@ -52,8 +69,15 @@ def sparse_gat_like(dense, root) -> GATConv:  # noqa: ANN001 - DenseGATConv, Lin
     return gat
 
 
-class NaiveNeatNet(torch.nn.Module):
-    """NeatNet's maths, evaluated scene by scene and user by user."""
+def full_edges(n: int) -> torch.Tensor:
+    """Fully connected edge list of n nodes (GATConv adds the self loops)."""
+    src, dst = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
+    keep = src != dst
+    return torch.stack([src[keep], dst[keep]])
+
+
+class SparseNeatNet(torch.nn.Module):
+    """NeatNet's maths with PyG's sparse GATConv; `naive_loss` and `batch_loss` evaluate it."""
 
     def __init__(self, model: NeatNet):
         super().__init__()
@@ -64,71 +88,106 @@ class NaiveNeatNet(torch.nn.Module):
         self.extractor = copy.deepcopy(model.extractor)
         self.dec_gat = sparse_gat_like(model.dec_gat, model.dec_root)
         self.dec_node = copy.deepcopy(model.dec_node)
-
-    @staticmethod
-    def edges(n: int) -> torch.Tensor:
-        """Fully connected edge list of n nodes (GATConv adds the self loops)."""
-        src, dst = torch.meshgrid(torch.arange(n), torch.arange(n), indexing="ij")
-        keep = src != dst
-        return torch.stack([src[keep], dst[keep]])
-
-    def loss(self, objects, users: list[list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]]) -> torch.Tensor:  # noqa: ANN001
-        """users: per user, per scene (object rows [n], noisy input [n, P], clean target [n, P])."""
         c = self.config
-        weights = torch.tensor([1.0, 1.0] + [c.yaw_weight] * (c.position_size - 2))
+        self.weights = torch.tensor([1.0, 1.0] + [c.yaw_weight] * (c.position_size - 2))
+
+    def sample(self, mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+        return mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if self.training else mu
+
+    def naive_loss(self, objects: ObjectTable, users: list[list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]]) -> torch.Tensor:
+        """users: per user, per scene (object rows [n], noisy input [n, P], clean target [n, P])."""
         squared, kl, coordinates = 0.0, 0.0, 0
         for scenes in users:  # Python loop over users ...
             encodings = []
             for rows, noisy, _ in scenes:  # ... and one encoder pass per scene
-                s = self.semantic.out(F.leaky_relu(self._semantic_hidden(objects, rows), 0.2))
-                h = F.elu(self.enc_gat(torch.cat([s, noisy], dim=1), self.edges(len(rows))))
+                s = self.semantic(objects.rows(rows))
+                h = F.elu(self.enc_gat(torch.cat([s, noisy], dim=1), full_edges(len(rows))))
                 encodings.append(self.enc_node(h).sum(dim=0))
             mu, logvar = self.extractor(torch.stack(encodings).mean(dim=0)).chunk(2)
-            u = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if self.training else mu
+            u = self.sample(mu, logvar)
             for rows, _, target in scenes:  # one decoder pass per scene
-                s = self.semantic.out(F.leaky_relu(self._semantic_hidden(objects, rows), 0.2))
+                s = self.semantic(objects.rows(rows))
                 x = torch.cat([s, u.expand(len(rows), -1)], dim=1)
-                pred = self.dec_node(F.elu(self.dec_gat(x, self.edges(len(rows)))))
-                squared = squared + ((pred - target).pow(2) * weights).sum()
+                pred = self.dec_node(F.elu(self.dec_gat(x, full_edges(len(rows)))))
+                squared = squared + ((pred - target).pow(2) * self.weights).sum()
                 coordinates += 2 * len(rows)
             kl = kl + NeatNet.kl_loss(mu.unsqueeze(0), logvar.unsqueeze(0)).sum()
-        return (squared + c.beta * kl) / coordinates
+        return (squared + self.config.beta * kl) / coordinates
 
-    def _semantic_hidden(self, objects, rows: torch.Tensor) -> torch.Tensor:  # noqa: ANN001
-        real = objects.is_real[rows].unsqueeze(1)
-        return torch.where(real, self.semantic.word_in(objects.words[rows]), self.semantic.feature_in(objects.features[rows]))
-
-
-def naive_batches(trainer: Trainer) -> list[list[list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]]]:
-    """One epoch in the naive layout: shuffled users, per user a list of per-scene tensors."""
-    data, c = trainer.data, trainer.config
-    order = torch.randperm(data.num_users).tolist()
-    epoch = []
-    for start in range(0, len(order), c.batch_users):
-        batch = []
-        for u in order[start : start + c.batch_users]:
-            scenes = []
-            for k in range(len(data.scene_ids)):
-                n = int(data.present[u, k].sum())
-                if n == 0:
-                    continue
-                target = data.pos[u, k, :n]
-                noisy = target.clone()
-                noisy[:, :2] += torch.randn(n, 2) * data.noise_std[k]
-                scenes.append((data.node_object[u, k, :n], noisy, target))
-            batch.append(scenes)
-        epoch.append(batch)
-    return epoch
+    def batch_loss(self, objects: ObjectTable, batch: Batch) -> torch.Tensor:
+        """A collated Batch of per-scene graphs (attributes rows, x = noisy input, y = target,
+        user = batch-local user of the scene)."""
+        s = self.semantic(objects.rows(batch.rows))
+        h = self.enc_node(F.elu(self.enc_gat(torch.cat([s, batch.x], dim=1), batch.edge_index)))
+        scene = global_add_pool(h, batch.batch)  # [S, G]
+        mu, logvar = self.extractor(scatter(scene, batch.user, dim=0, reduce="mean")).chunk(2, dim=1)
+        u = self.sample(mu, logvar)
+        x = torch.cat([s, u[batch.user[batch.batch]]], dim=1)
+        pred = self.dec_node(F.elu(self.dec_gat(x, batch.edge_index)))
+        squared = ((pred - batch.y).pow(2) * self.weights).sum()
+        return (squared + self.config.beta * NeatNet.kl_loss(mu, logvar).sum()) / (2 * batch.num_nodes)
 
 
-def time_naive(trainer: Trainer, epochs: int) -> tuple[float, float, int]:
-    naive = NaiveNeatNet(trainer.model).train()
-    optimizer = torch.optim.SGD(naive.parameters(), lr=trainer.config.lr, momentum=trainer.config.momentum)
+def user_scenes(trainer: Trainer, noisy: bool = True) -> list[list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]]:
+    """Per training user, per arranged scene: (object rows, encoder input, clean target)."""
+    data = trainer.data
+    sizes = data.present.sum(dim=1).tolist()
+    out = []
+    for u in range(data.num_users):
+        scenes = []
+        for i in range(int(data.user_start[u]), int(data.user_start[u + 1])):
+            n = sizes[i]
+            target = data.pos[i, :n]
+            x = target.clone()
+            if noisy:
+                x[:, :2] += torch.randn(n, 2) * data.noise_std[data.instance_scene[i]]
+            scenes.append((data.node_object[i, :n], x, target))
+        out.append(scenes)
+    return out
+
+
+def scene_graphs(trainer: Trainer) -> list[list[Data]]:
+    """The PyG dataset: per user, one Data per arranged scene (built once, as a Dataset would)."""
+    data = trainer.data
+    noise = data.noise_std[data.instance_scene].tolist()
+    out, i = [], 0
+    for scenes in user_scenes(trainer, noisy=False):
+        out.append([Data(rows=rows, y=target, edge_index=full_edges(len(rows)), num_nodes=len(rows), noise=noise[i + j])
+                    for j, (rows, _, target) in enumerate(scenes)])
+        i += len(scenes)
+    return out
+
+
+def collate(users: list[list[Data]]) -> Batch:
+    """A DataLoader-style collate of these users' scene graphs, with the augmentation."""
+    graphs = [g for scenes in users for g in scenes]
+    for u, scenes in enumerate(users):
+        for g in scenes:
+            g.user = u
+    batch = Batch.from_data_list(graphs)
+    x = batch.y.clone()
+    x[:, :2] += torch.randn(x.shape[0], 2) * batch.noise[batch.batch].unsqueeze(1)
+    batch.x = x
+    return batch
+
+
+def time_reference(trainer: Trainer, epochs: int, pyg: bool) -> tuple[float, float, int]:
+    """Wall and CPU seconds and steps of `epochs` epochs of a reference formulation (torch SGD)."""
+    net = SparseNeatNet(trainer.model).train()
+    optimizer = torch.optim.SGD(net.parameters(), lr=trainer.config.lr, momentum=trainer.config.momentum)
+    graphs = scene_graphs(trainer) if pyg else None
+    b = trainer.config.batch_users
     steps = 0
     start, cpu = time.perf_counter(), time.process_time()
     for _ in range(epochs):
-        for batch in naive_batches(trainer):
-            loss = naive.loss(trainer.objects, batch)
+        order = torch.randperm(trainer.data.num_users).tolist()
+        scenes = None if pyg else user_scenes(trainer)
+        for first in range(0, len(order), b):
+            users = order[first : first + b]
+            if pyg:
+                loss = net.batch_loss(trainer.objects, collate([graphs[u] for u in users]))
+            else:
+                loss = net.naive_loss(trainer.objects, [scenes[u] for u in users])
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -136,29 +195,38 @@ def time_naive(trainer: Trainer, epochs: int) -> tuple[float, float, int]:
     return time.perf_counter() - start, time.process_time() - cpu, steps
 
 
-def check_same_loss(trainer: Trainer) -> float:
-    """The naive and the batched formulation give the same loss (eval mode: u = mu, no noise)."""
+def time_ours(trainer: Trainer, epochs: int) -> tuple[float, float, int]:
+    """Wall and CPU seconds and steps of `epochs` epochs of model.trainer (batches built per epoch
+    included), timed like the references."""
+    steps = trainer.steps
+    start, cpu = time.perf_counter(), time.process_time()
+    for _ in range(epochs):
+        trainer.run_epoch()
+    return time.perf_counter() - start, time.process_time() - cpu, trainer.steps - steps
+
+
+def check_same_loss(trainer: Trainer) -> tuple[float, float]:
+    """|loss difference| of the naive and the PyG formulation against the batched one, on one
+    batch with shared weights (eval mode: u = mu, no noise, no masking)."""
     model = trainer.model.eval()
-    naive = NaiveNeatNet(model).eval()
+    ref = SparseNeatNet(model).eval()
+    config = trainer.config
+    trainer.config = config.replace(position_noise={}, default_position_noise=0.0, node_masking=0.0, scene_masking=0.0)
+    trainer.data.noise_std = torch.zeros_like(trainer.data.noise_std)
+    torch.manual_seed(0)
     batch, target, weights, kl_weight = trainer.epoch_batches()[0]
-    fast = model.loss_terms(trainer.objects, batch, target, weights, kl_weight)[0]
-    # the same users, rebuilt per scene from the batch's own tensors
-    n = batch.shape[1]
-    rows = batch.node_onehot.argmax(dim=1).view(-1, n)
-    present = torch.isfinite(batch.decoder_bias[:, :, 0]) & (weights.view(-1, n, weights.shape[1])[..., 0] > 0)
-    clean = target.view(-1, n, target.shape[1])
-    k = len(trainer.data.scene_ids)
-    users = []
-    for u in range(batch.num_users):
-        scenes = []
-        for j in range(u * k, (u + 1) * k):
-            m = int(present[j].sum())
-            if m:
-                scenes.append((rows[j, :m], clean[j, :m], clean[j, :m]))
-        users.append(scenes)
-    slow = naive.loss(trainer.objects, users)
+    torch.manual_seed(0)
+    users = torch.randperm(trainer.data.num_users)[: config.batch_users].tolist()
+    with torch.no_grad():
+        fast = float(model.loss_terms(batch, target, weights, kl_weight)[0])
+        scenes = user_scenes(trainer, noisy=False)
+        naive = float(ref.naive_loss(trainer.objects, [scenes[u] for u in users]))
+        graphs = scene_graphs(trainer)
+        torch.manual_seed(0)
+        pyg = float(ref.batch_loss(trainer.objects, collate([graphs[u] for u in users])))
+    trainer.config = config
     model.train()
-    return abs(float(fast.detach()) - float(slow.detach()))
+    return abs(fast - naive), abs(fast - pyg)
 
 
 # --- the batched formulation (model.trainer) -------------------------------------------------------
@@ -175,7 +243,7 @@ def phase_profile(trainer: Trainer, epochs: int) -> dict[str, float]:
         totals["batches"] += time.perf_counter() - t
         for batch, target, weights, kl_weight in batches:
             t0 = time.perf_counter()
-            loss, *_ = trainer.model.loss_terms(trainer.objects, batch, target, weights, kl_weight)
+            loss, *_ = trainer.model.loss_terms(batch, target, weights, kl_weight)
             t1 = time.perf_counter()
             trainer.flat.grad.zero_()
             loss.backward()
@@ -188,7 +256,7 @@ def phase_profile(trainer: Trainer, epochs: int) -> dict[str, float]:
     return {k: 1000 * v / steps for k, v in totals.items()}
 
 
-def capture_trainer(dataset, config: NeatNetConfig) -> Trainer:  # noqa: ANN001
+def capture_trainer(dataset: Dataset, config: NeatNetConfig, train_ids: list[str] | None = None) -> Trainer:
     """A Trainer set up exactly as model.train.train sets it up (one epoch run)."""
     import model.trainer as mt
 
@@ -201,20 +269,86 @@ def capture_trainer(dataset, config: NeatNetConfig) -> Trainer:  # noqa: ANN001
 
     mt.Trainer.run_epoch = spy
     try:
-        train(dataset, TrainConfig(config.replace(epochs=1), seed=0, threads=1))
+        train(dataset, TrainConfig(config.replace(epochs=1), train_ids=train_ids, seed=0, threads=1))
     finally:
         mt.Trainer.run_epoch = original
     return captured["trainer"]
+
+
+# --- growth -----------------------------------------------------------------------------------------
+
+
+def growth_dataset(population: Dataset, users: int, per_user: int, distinct: int, seed: int = 0) -> Dataset:
+    """`users` of `population`, each arranging `per_user` scenes drawn from `distinct` copies of the
+    four scenes (copy j of scene j mod 4, its own id and objects): each copy's arrangement is the
+    user's arrangement of the original."""
+    rng = random.Random(seed)
+    originals = {s.id: s for s in population.scenes}
+    copies = [originals[SCENES[j % 4]].model_copy(update={"id": f"{SCENES[j % 4].replace('_', '-')}-copy{j}"}) for j in range(distinct)]
+    participants = []
+    for p in population.participants[:users]:
+        mine = {a.scene: a for a in p.arrangements}
+        chosen = rng.sample(range(distinct), min(per_user, distinct))
+        participants.append(p.model_copy(update={"arrangements": [mine[SCENES[j % 4]].model_copy(update={"scene": copies[j].id}) for j in chosen]}))
+    return Dataset(study=StudyInfo(name="growth", scenes=[c.id for c in copies]), scenes=copies, participants=participants)
+
+
+def rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def measure_epochs(dataset: Dataset, config: NeatNetConfig, epochs: int, out) -> None:  # noqa: ANN001 - a Queue
+    """In a forked child: build the trainer (all users train), time `epochs` epochs; put
+    (instances, steps per epoch, wall s / epoch, CPU s / epoch, peak MB above the fork)."""
+    before = rss_mb()
+    trainer = capture_trainer(dataset, config, [p.id for p in dataset.participants])
+    start, cpu = time.perf_counter(), time.process_time()
+    for _ in range(epochs):
+        trainer.run_epoch()
+    wall, cpu = (time.perf_counter() - start) / epochs, (time.process_time() - cpu) / epochs
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - before
+    out.put((trainer.data.num_instances, len(trainer.epoch_batches()), wall, cpu, peak))
+
+
+def in_child(dataset: Dataset, config: NeatNetConfig, epochs: int) -> tuple:
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=measure_epochs, args=(dataset, config, epochs, queue))
+    child.start()
+    result = queue.get()
+    child.join()
+    return result
+
+
+def growth_table(population: Dataset, paper: Dataset, paper_ids: list[str], config: NeatNetConfig, epochs: int) -> list[str]:
+    paper_point = growth_dataset(paper, len(paper.participants), 4, 4)  # same scenes under new ids
+    paper_point = paper_point.model_copy(update={"participants": [p for p in paper_point.participants if p.id in set(paper_ids)]})
+    rows = [("paper protocol (67 users x the 4 scenes)", in_child(paper_point, config, epochs))]
+    for users, per_user, distinct in GROWTH:
+        rows.append((f"{users} users x {per_user} of {distinct} scenes", in_child(growth_dataset(population, users, per_user, distinct), config, epochs)))
+    ref = rows[0][1][3] / rows[0][1][0]  # CPU s per arranged scene, paper protocol
+    lines = [
+        "| population | arranged scenes | steps / epoch | epoch wall (CPU) | CPU per arranged scene | vs paper protocol | peak memory |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, (instances, steps, wall, cpu, peak) in rows:
+        lines.append(f"| {name} | {instances} | {steps} | {wall * 1000:.1f} ms ({cpu * 1000:.1f} ms) | "
+                     f"{cpu / instances * 1e6:.0f} us | {cpu / instances / ref:.2f}x | {peak:.0f} MB |")
+    return lines
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--write", action="store_true", help="write the docs/benchmarks.md section")
     parser.add_argument("--epochs", type=int, default=2000, help="batched training epochs (default: the paper's 2000)")
-    parser.add_argument("--naive-epochs", type=int, default=20, help="naive epochs timed, then extrapolated (default 20)")
-    parser.add_argument("--thread-epochs", type=int, default=100, help="epochs per run of the 1-vs-2-thread comparison")
+    parser.add_argument("--naive-epochs", type=int, default=20, help="naive and PyG epochs timed, then extrapolated (default 20)")
+    parser.add_argument("--ours-epochs", type=int, default=50, help="batched epochs timed before and after the references (default 50)")
+    parser.add_argument("--growth-epochs", type=int, default=5, help="epochs timed per growth point (default 5)")
+    parser.add_argument("--no-growth", action="store_true", help="skip the growth table")
     args = parser.parse_args()
 
+    torch.set_num_threads(1)
     device = default_device()
     load_before = load()
     dataset, _ = simulate_dataset("bench", SCENES, 75, seed=0)
@@ -227,51 +361,70 @@ def main() -> int:
     load_mid = load()
 
     trainer = capture_trainer(dataset, config)
-    torch.set_num_threads(1)
-    loss_gap = check_same_loss(trainer)
+    naive_gap, pyg_gap = check_same_loss(trainer)
     phases = phase_profile(trainer, 10)
-    naive_s, naive_cpu_s, naive_steps = time_naive(trainer, args.naive_epochs)
-    naive_per_step, naive_cpu_per_step = naive_s / naive_steps, naive_cpu_s / naive_steps
-    naive_full = naive_per_step * result.steps
-
-    threads = {}
-    for n in (1, 2):
-        r = train(dataset, TrainConfig(config.replace(epochs=args.thread_epochs), seed=0, threads=n, device=str(device)))
-        threads[n] = r.seconds / r.steps
+    # interleaved (ours, PyG, naive, ours) so that a change of the machine's load hits all of them
+    first = time_ours(trainer, args.ours_epochs)
+    refs = {name: time_reference(trainer, args.naive_epochs, pyg) for name, pyg in (("pyg", True), ("naive", False))}
+    second = time_ours(trainer, args.ours_epochs)
+    ours = tuple(a + b for a, b in zip(first, second))
+    ours_step, ours_cpu_step = ours[0] / ours[2], ours[1] / ours[2]
+    load_refs = load()
+    growth = [] if args.no_growth else growth_table(simulate_dataset("growth", SCENES, 400, seed=1)[0], dataset,
+                                                    result.split.train, config, args.growth_epochs)
     load_after = load()
 
     final = result.history[-1]
+    rows = []
+    for label, key in (("PyG reference: a `Batch` of per-scene graphs, sparse `GATConv`", "pyg"),
+                       ("naive: a pass per scene, loop over users", "naive")):
+        wall, cpu_ref, steps = refs[key]
+        rows.append(f"| {label} | {args.naive_epochs} | {wall:.1f} s ({cpu_ref:.1f} s) | {wall / steps * 1000:.2f} ms "
+                    f"({cpu_ref / steps * 1000:.2f} ms) | {wall / steps * result.steps * 2000 / max(args.epochs, 1):.0f} s "
+                    f"(extrapolated) | {wall / steps / ours_step:.1f}x ({cpu_ref / steps / ours_cpu_step:.1f}x) |")
     body = [
-        "Command: `.venv/bin/python benchmarks/bench_neatnet.py --write` (simulated study, 75 participants, seed 0, "
+        "Command: `nice -n 10 .venv/bin/python benchmarks/bench_neatnet.py --write` (simulated study, 75 participants, seed 0, "
         f"split 67/8, scenes {', '.join(SCENES)}; the real-scene preset: SGD momentum 0.9, lr 0.08, ReduceLROnPlateau "
         f"0.5/100/80, batch 4 users, position noise, latent 2; {len(trainer.data.participant_ids)} training users = "
         f"{result.steps // max(args.epochs, 1)} optimisation steps per epoch; device {device}, torch "
         f"{torch.__version__}, 1 CPU thread).",
-        f"Load average (1/5/15 min) before: {load_before}; after the main run: {load_mid}; at the end: {load_after} "
-        "(2 cores shared with other engineers' work - wall times grow with the load).",
+        f"Load average (1/5/15 min) before: {load_before}; after the main run: {load_mid}; after the reference rows: "
+        f"{load_refs}; at the end: {load_after} (2 cores shared with other engineers' work - wall times grow with the load; "
+        "CPU times are steadier).",
         "",
-        "| formulation | epochs timed | wall time (CPU time) | per optimisation step, wall (CPU) | full protocol, 2000 epochs |",
-        "|---|---|---|---|---|",
+        "| formulation | epochs timed | wall time (CPU time) | per optimisation step, wall (CPU) | full protocol, 2000 epochs | ours is faster by, wall (CPU) |",
+        "|---|---|---|---|---|---|",
         f"| batched supergraph (model.trainer) | {args.epochs} | {result.seconds:.1f} s ({cpu_s:.1f} s) | "
         f"{per_step * 1000:.2f} ms ({cpu_per_step * 1000:.2f} ms) | "
-        f"**{result.seconds * 2000 / max(args.epochs, 1):.1f} s**{'' if args.epochs == 2000 else ' (extrapolated)'} |",
-        f"| naive: a pass per scene, loop over users | {args.naive_epochs} | {naive_s:.1f} s ({naive_cpu_s:.1f} s) | "
-        f"{naive_per_step * 1000:.2f} ms ({naive_cpu_per_step * 1000:.2f} ms) | "
-        f"{naive_full * 2000 / max(args.epochs, 1):.0f} s (extrapolated from {args.naive_epochs} epochs) |",
+        f"**{result.seconds * 2000 / max(args.epochs, 1):.1f} s**{'' if args.epochs == 2000 else ' (extrapolated)'} | |",
+        f"| the same, timed like the references (2 x {args.ours_epochs} epochs, before and after them) | {2 * args.ours_epochs} | "
+        f"{ours[0]:.1f} s ({ours[1]:.1f} s) | **{ours_step * 1000:.2f} ms ({ours_cpu_step * 1000:.2f} ms)** | | 1.0x |",
+        *rows,
         "",
-        f"Speed-up of the batched formulation: **{naive_per_step / per_step:.1f}x** per step in wall time "
-        f"({naive_cpu_per_step / cpu_per_step:.1f}x in CPU time). The full-protocol wall time includes setup "
-        "(training tensors, word vectors, model). Both formulations compute the same "
-        f"loss (|difference| {loss_gap:.1e} on one batch with shared weights, u = mu). Final epoch of the main run: "
-        f"loss {final['loss']:.4f}, recon {final['recon']:.4f}, KL {final['kl']:.2f}, lr {final['lr']:.3g}.",
+        "The full-protocol wall time of the first row includes setup (training tensors, word vectors, model); the "
+        "speed-ups compare per-step times measured the same way (epochs of the training loop, batch building included). All three "
+        f"compute the same loss (|difference| from the batched one on one batch with shared weights, u = mu: naive "
+        f"{naive_gap:.1e}, PyG {pyg_gap:.1e}). Final epoch of the main run: loss {final['loss']:.4f}, recon "
+        f"{final['recon']:.4f}, KL {final['kl']:.2f}, lr {final['lr']:.3g}. Goals: at least 3x the PyG row and 20x the naive row.",
         "",
         "Where a batched step's time goes (10 epochs, wall ms per step): "
         + ", ".join(f"{k} {v:.3f}" for k, v in phases.items())
         + f" (sum {sum(phases.values()):.3f}).",
-        f"Threads: {threads[1] * 1000:.2f} ms per step with 1 CPU thread, {threads[2] * 1000:.2f} ms with 2 "
-        f"({args.thread_epochs}-epoch runs): the graphs are too small for intra-op parallelism to pay, so training "
-        "uses 1 thread (`TrainConfig(threads=1)`, `tidysim train --threads`).",
     ]
+    if growth:
+        body += [
+            "",
+            "### Growth",
+            "",
+            f"Time per epoch and peak memory (resident, above the forked parent) against users, scenes per user and "
+            f"distinct scenes (copies of the four scenes with their own ids and objects; {args.growth_epochs} epochs per "
+            "point, all users train, the same preset; each point in its own forked process). A batch holds only the "
+            "scenes its users arranged, padded to its own largest scene, and the semantic extractor runs on the batch's "
+            "nodes, so the cost follows the arranged scenes, not users x distinct scenes. Goal: 96 single-scene users "
+            "(96 distinct scenes) within 2x of the paper protocol's CPU time per arranged scene.",
+            "",
+            *growth,
+        ]
     text = "\n".join(body)
     print(text)
     if args.write:
