@@ -62,12 +62,6 @@ def mean_position_errors(dataset: Dataset, train_ids: Sequence[str], participant
     return np.asarray(errors)
 
 
-def reconstruction_error(trained: TrainedNeatNet, dataset: Dataset, participant_ids: Sequence[str], *, zero_u: bool = False) -> float:
-    """Mean position error (metres) reconstructing each participant's scenes from all of them."""
-    errors = position_errors(trained, dataset, participant_ids, zero_u=zero_u)
-    return float(errors.mean()) if errors.size else float("nan")
-
-
 def heldout_summary(trained: TrainedNeatNet, dataset: Dataset) -> dict[str, float]:
     """Known-scene error (cm) on the model's test users: NeatNet, NeatNet-No-Prefs (u = 0) and
     Mean-Position, each the mean over all their objects."""

@@ -344,11 +344,6 @@ class NeatNet(nn.Module):
             raise ValueError(f"kl_reduction {c.kl_reduction!r}: 'per_coordinate' or 'per_user'")
         return weights, kl_weight
 
-    def reconstruction_loss(self, pred: Tensor, target: Tensor, present: Tensor) -> Tensor:
-        """Mean squared (x, y) error per coordinate (+ yaw_weight times the (sin, cos) error)."""
-        weights, _ = self.loss_weights(present, 1)
-        return ((pred - target).pow(2) * weights).sum()
-
     def loss_terms(
         self, batch: PreparedGraphs, target: Tensor, weights: Tensor, kl_weight: Tensor, *, zero_u: bool = False,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -373,10 +368,9 @@ class NeatNet(nn.Module):
         s, n = batch.shape
         weights, kl_weight = self.loss_weights(graphs.present, graphs.num_users)
         flat_target = target.flatten(0, 1) if target is not None else torch.zeros_like(weights).flatten(0, 1)
-        loss, recon, kl, pred = self.loss_terms(batch, flat_target, weights.flatten(0, 1), kl_weight, zero_u=zero_u)
+        loss, _, _, pred = self.loss_terms(batch, flat_target, weights.flatten(0, 1), kl_weight, zero_u=zero_u)
         if target is None:
             return pred.view(s, n, pred.shape[1]), None
-        self.last_terms = (recon, kl)  # for logging
         return pred.view(s, n, pred.shape[1]), loss
 
     def user_vectors(self, objects: ObjectTable, graphs: SceneGraphs) -> tuple[Tensor, Tensor]:
@@ -384,15 +378,8 @@ class NeatNet(nn.Module):
         s = self.node_semantics(objects, graphs.node_object)
         return self.encode(s, graphs.pos, graphs.visible, graphs.scene_user, graphs.num_users)
 
-    def num_parameters(self) -> int:
-        return sum(p.numel() for p in self.parameters())
-
 
 def yaw_from_output(pred: Tensor) -> Tensor:
     """[..., 4] prediction -> yaw [...] radians (atan2 of the predicted sin, cos)."""
     return torch.atan2(pred[..., 2], pred[..., 3])
-
-
-def encode_yaw(yaw: Tensor) -> Tensor:
-    return torch.stack([torch.sin(yaw), torch.cos(yaw)], dim=-1)
 

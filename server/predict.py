@@ -99,7 +99,7 @@ def example_scene_id(i: int) -> str:
     return f"request-example-{i + 1}"
 
 
-def user_examples(session: Session, study: StudyRef, body: PredictIn, scenes: dict[int, Scene] | None = None):  # noqa: ANN201
+def request_examples(session: Session, study: StudyRef, body: PredictIn, scenes: dict[int, Scene] | None = None):  # noqa: ANN201
     from model.methods.base import Pose, UserExamples
 
     if body.participant_id is not None and body.examples is not None:
@@ -239,7 +239,7 @@ def prepare(session: Session, loaded: model_registry.LoadedModels, body: Predict
     version = versions.get((study.id, body.method))
     if version is None:
         version = versions[study.id, body.method] = model_registry.resolve_ref(session, study.id, study.name, body.method)
-    examples = user_examples(session, study, body, loaded.scenes)
+    examples = request_examples(session, study, body, loaded.scenes)
     target, observed = target_of(session, study, body.target, loaded.scenes)
     if observed:
         examples.arrangements[target.scene.id] = observed

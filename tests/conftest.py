@@ -5,14 +5,17 @@ from __future__ import annotations
 import os
 import uuid
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import pytest
-from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
 from server.config import Settings
 from server.db import engine_for, upgrade
+
+if TYPE_CHECKING:  # the test client (and the app behind it) only when a test asks for one: fast collection
+    from fastapi.testclient import TestClient
 
 POSTGRES_URL = os.environ.get("TIDYSIM_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
 # One template per pytest process: several people run the suite at once against the same server.
@@ -77,6 +80,8 @@ def settings(db_url: str, tmp_path) -> Settings:  # noqa: ANN001
 
 @pytest.fixture
 def client(settings: Settings) -> Iterator[TestClient]:
+    from fastapi.testclient import TestClient
+
     from server.main import create_app
 
     with TestClient(create_app(settings)) as c:

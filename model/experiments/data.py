@@ -18,7 +18,7 @@ def held_out_ids(scene: Scene) -> set[str]:
     return {o.id for o in scene.objects if o.held_out}
 
 
-def user_examples(participant: Participant, scenes: dict[str, Scene], drop_held_out: bool = True) -> UserExamples:
+def examples_of(participant: Participant, scenes: dict[str, Scene], drop_held_out: bool = True) -> UserExamples:
     """A participant's submitted arrangements (placed objects only). Held-out objects are left out
     unless asked for: only the unseen-object experiment looks at them, as its answer."""
     arrangements: dict[str, dict[str, Pose]] = {}
@@ -45,8 +45,8 @@ class StudyData:
 
     def __post_init__(self) -> None:
         self.scenes = {s.id: s for s in self.dataset.scenes}
-        self.users = {p.id: user_examples(p, self.scenes) for p in self.dataset.participants}
-        self.users_with_held_out = {p.id: user_examples(p, self.scenes, False) for p in self.dataset.participants}
+        self.users = {p.id: examples_of(p, self.scenes) for p in self.dataset.participants}
+        self.users_with_held_out = {p.id: examples_of(p, self.scenes, False) for p in self.dataset.participants}
 
     def training(self, scene_ids: Iterable[str]) -> TrainingData:
         """The training users' arrangements of these scenes, held-out objects removed."""

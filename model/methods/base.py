@@ -46,7 +46,7 @@ class NotApplicable(Exception):
     """The method has no answer for this task (the paper's '---' cells)."""
 
 
-Arrangement = dict[str, Pose]  # object id -> pose
+ObjectPoses = dict[str, Pose]  # object id -> pose (one arrangement of a scene)
 
 
 @dataclass
@@ -56,7 +56,7 @@ class UserExamples:
     sent inline to /predict); methods that need only names and positions use them."""
 
     user_id: str
-    arrangements: dict[str, Arrangement] = field(default_factory=dict)
+    arrangements: dict[str, ObjectPoses] = field(default_factory=dict)
     scenes: dict[str, Scene] = field(default_factory=dict)
 
     def without(self, scene_id: str, object_ids: Iterable[str] = ()) -> UserExamples:

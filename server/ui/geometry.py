@@ -8,19 +8,15 @@ An object's footprint is the rectangle size[0] x size[1] rotated by its yaw.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
+
+from model.data import Pose  # one pose type for the model, the prediction service and the 3D app
 
 # Small gap so that a clamped object does not visually overhang the table edge.
 EDGE_MARGIN = 0.005
 
 
-@dataclass(frozen=True)
-class Pose:
-    x: float
-    y: float
-    yaw: float
 
 
 def wrap_angle(angle: float) -> float:

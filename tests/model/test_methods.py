@@ -276,10 +276,10 @@ def test_neatnet_reuses_its_finished_checkpoint_and_retries_a_diverged_training(
 
 
 def user_examples_of(dataset, participant_id: str) -> UserExamples:
-    from model.experiments.data import user_examples
+    from model.experiments.data import examples_of
 
     participant = next(p for p in dataset.participants if p.id == participant_id)
-    return user_examples(participant, {s.id: s for s in dataset.scenes})
+    return examples_of(participant, {s.id: s for s in dataset.scenes})
 
 
 def test_k_is_an_option_of_the_knn_methods_only():

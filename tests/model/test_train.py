@@ -61,12 +61,12 @@ def test_short_training_predicts_heldout_users_better_than_mean_position(dining4
     summary = heldout_summary(result.model, dataset)
     assert summary["test_users"] == 8 and len(result.split.train) == 32
     # measured: NeatNet 3.9 cm, Mean-Position 11.5 cm, NeatNet with u = 0 12.8 cm, the
-    # handedness-aware mean 6.4 cm. With the KL weighed per user (last session's loss, posterior
+    # handedness-aware mean 6.4 cm. With the KL weighed per user (kl_reduction="per_user", posterior
     # collapse: u encodes handedness only) NeatNet was 8.2 cm and fails the last assertion.
     assert summary["neatnet_cm"] < 0.5 * summary["mean_position_cm"]
     assert summary["neatnet_cm"] < 0.5 * summary["no_prefs_cm"]  # the user vector is what does it
     assert summary["neatnet_cm"] < 0.75 * handedness_mean_error_cm(dataset, truth, result.split.train, result.split.test)
-    # different users get different arrangements (last session's model gave near-identical ones)
+    # different users get different arrangements (the per-user KL weighting gave near-identical ones)
     scene = dataset.scene("dining")
     spoons = [predict_positions(result.model, participant_examples(dataset, pid, ["dining"]), [Target(scene)])[0]["spoon"].x
               for pid in result.split.test]

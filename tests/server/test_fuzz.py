@@ -12,8 +12,8 @@ land in is real, so they reach deep code rather than the 401 or 404 at the door:
 - most path parameters (and /predict's study and participant) replaced by real names.
 
 Checks on every response: no 5xx, the status code is documented for the operation, and the body
-and content type match the documented schema. At the end: the number of requests (>= 1000 in
-total), that every operation was fuzzed, and that every operation answered at least once with a
+and content type match the documented schema. When a backend's fuzzing ends: the number of
+requests (>= 1000), that every operation was fuzzed, and that every operation answered at least once with a
 2xx (so the credentials and names really got through), except those that cannot (listed).
 
 TIDYSIM_FUZZ_EXAMPLES=500 raises the examples per operation for an exploratory run.
@@ -87,10 +87,6 @@ schema.config.operations = OperationsConfig(operations=[
     OperationConfig.from_dict({"include-path-regex": "/import$", "phases": {"coverage": {"enabled": False}}}),
 ])  # fmt: skip
 
-requests_sent: Counter[tuple[str, str]] = Counter()
-successes: Counter[str] = Counter()
-past_the_door: Counter[str] = Counter()  # answers other than 401
-
 
 # --- the world the requests land in ------------------------------------------------------------
 
@@ -114,6 +110,9 @@ class FuzzWorld:
 
     def __init__(self, settings: Settings, simulated: dict) -> None:
         self.settings = settings
+        self.requests_sent: Counter[str] = Counter()
+        self.successes: Counter[str] = Counter()
+        self.past_the_door: Counter[str] = Counter()  # answers other than 401
         with session_scope(settings) as session:
             self.researcher_key = crud.create_api_key(session, "fuzzer")
             # every other researcher request goes with a key of the fuzzed study only
@@ -240,7 +239,8 @@ class FuzzWorld:
 @pytest.fixture(scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
 def fuzz_world(request: pytest.FixtureRequest, tmp_path_factory, simulated_study: dict) -> Iterator[FuzzWorld]:  # noqa: ANN001
     """One database per backend for all the operations (a fresh one per operation costs more
-    than the fuzzing); the world refreshes what the fuzzer may have changed."""
+    than the fuzzing); the world refreshes what the fuzzer may have changed. Once every
+    operation has been fuzzed on this backend, the tally is checked (`check_tally`)."""
     folder: Path = tmp_path_factory.mktemp(f"fuzz-{request.param}")
     if request.param == "sqlite":
         url = f"sqlite:///{folder / 'fuzz.db'}"
@@ -258,41 +258,51 @@ def fuzz_world(request: pytest.FixtureRequest, tmp_path_factory, simulated_study
         engine_for(url).dispose()
     else:
         drop_postgres(url)
+    if world.requests_sent:
+        check_tally(world, {op.label for op in (result.ok() for result in schema.get_all_operations())})
 
 
 @schema.parametrize()
 @hypothesis_settings(deadline=None, suppress_health_check=list(HealthCheck), database=None)
 def test_api_conforms_to_its_schema(case: schemathesis.Case, fuzz_world: FuzzWorld) -> None:
+    fuzz(case, fuzz_world)
+
+
+def fuzz(case: schemathesis.Case, world: FuzzWorld) -> None:
     label = case.operation.label
-    if (fuzz_world.backend, label) in KNOWN_BUGS:  # type: ignore[attr-defined]
-        pytest.xfail(KNOWN_BUGS[(fuzz_world.backend, label)])  # type: ignore[attr-defined]
-    fuzz_world.aim(case)
-    requests_sent[(fuzz_world.backend, label)] += 1  # type: ignore[attr-defined]
-    response = case.call_and_validate(app=fuzz_world.app, checks=CHECKS)  # type: ignore[attr-defined]
-    successes[label] += 200 <= response.status_code < 300
-    past_the_door[label] += response.status_code != 401
+    if (world.backend, label) in KNOWN_BUGS:  # type: ignore[attr-defined]
+        pytest.xfail(KNOWN_BUGS[(world.backend, label)])  # type: ignore[attr-defined]
+    world.aim(case)
+    world.requests_sent[label] += 1
+    response = case.call_and_validate(app=world.app, checks=CHECKS)  # type: ignore[attr-defined]
+    world.successes[label] += 200 <= response.status_code < 300
+    world.past_the_door[label] += response.status_code != 401
 
 
-def test_fuzzing_sent_enough_requests_and_got_through_to_every_operation() -> None:
-    """Runs after the fuzz tests (same module, later in the file)."""
-    if not requests_sent:
-        pytest.skip("the fuzz tests were deselected")
-    operations = {op.label for op in (result.ok() for result in schema.get_all_operations())}
-    reached = {label for (_, label) in requests_sent} | {label for (_, label) in KNOWN_BUGS}
-    assert operations <= reached, f"operations never fuzzed: {sorted(operations - reached)}"
-    total = sum(requests_sent.values())
-    per_backend = Counter()
-    for (backend, _), n in requests_sent.items():
-        per_backend[backend] += n
-    print(f"\nfuzzing: {total} requests over {len(operations)} operations ({dict(per_backend)})")
+def check_tally(world: FuzzWorld, operations: set[str]) -> None:
+    """After one backend's fuzzing: every operation fuzzed, enough requests, and every operation
+    got past the door (not only 401) and answered 2xx at least once (except those that cannot)."""
+    sent, backend = world.requests_sent, world.backend  # type: ignore[attr-defined]
+    reached = set(sent) | {label for (b, label) in KNOWN_BUGS if b == backend}
+    assert operations <= reached, f"{backend}: operations never fuzzed: {sorted(operations - reached)}"
+    total = sum(sent.values())
+    print(f"\nfuzzing on {backend}: {total} requests over {len(operations)} operations")
     for op in sorted(operations):
-        sent = sum(n for (_, label), n in requests_sent.items() if label == op)
-        print(f"  {op:60} {sent:5} requests, {successes[op]:4} 2xx, {sent - past_the_door[op]:4} 401")
-    assert total >= MIN_REQUESTS_TOTAL, f"only {total} requests were generated"
-    locked_out = sorted(op for op in operations if past_the_door[op] == 0)
-    assert not locked_out, f"every request was refused at the door (401): {locked_out}"
-    never_succeeded = sorted(op for op in operations if successes[op] == 0 and op not in NO_SUCCESS_EXPECTED)
-    assert not never_succeeded, f"no generated request ever succeeded: {never_succeeded}"
+        print(f"  {op:60} {sent[op]:5} requests, {world.successes[op]:4} 2xx, {sent[op] - world.past_the_door[op]:4} 401")
+    assert total >= MIN_REQUESTS_TOTAL, f"{backend}: only {total} requests were generated"
+    locked_out = sorted(op for op in operations if world.past_the_door[op] == 0)
+    assert not locked_out, f"{backend}: every request was refused at the door (401): {locked_out}"
+    never_succeeded = sorted(op for op in operations if world.successes[op] == 0 and op not in NO_SUCCESS_EXPECTED)
+    assert not never_succeeded, f"{backend}: no generated request ever succeeded: {never_succeeded}"
+
+
+def test_the_tally_fails_an_operation_that_never_got_through() -> None:
+    """check_tally (run when a backend's fuzzing ends) can fail: a world whose only answers were 401."""
+    world = FuzzWorld.__new__(FuzzWorld)
+    world.requests_sent, world.successes, world.past_the_door = Counter({"GET /x": MIN_REQUESTS_TOTAL}), Counter(), Counter()
+    world.backend = "sqlite"  # type: ignore[attr-defined]
+    with pytest.raises(AssertionError, match="refused at the door"):
+        check_tally(world, {"GET /x"})
 
 
 # --- regressions: bugs the fuzzer found, kept as plain tests ----------------------------------
