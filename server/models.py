@@ -8,6 +8,8 @@ from typing import Any
 from sqlalchemy import JSON, BigInteger, Boolean, DateTime, Dialect, Float, ForeignKey, Integer, LargeBinary, String, Text, TypeDecorator, UniqueConstraint
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
+from sim_scenes.dataset import ArrangementState, ParticipantState, RaterState
+
 
 def utcnow() -> datetime:
     return datetime.now(timezone.utc)
@@ -107,7 +109,7 @@ class Participant(Base):
     external_id: Mapped[str | None] = mapped_column(String(200))
     prolific_study_id: Mapped[str | None] = mapped_column(String(100))
     prolific_session_id: Mapped[str | None] = mapped_column(String(100))
-    state: Mapped[str] = mapped_column(String(20), default="started")  # started | finished | abandoned
+    state: Mapped[ParticipantState] = mapped_column(String(20), default="started")
     simulated: Mapped[bool] = mapped_column(Boolean, default=False)
     started_at: Mapped[datetime] = mapped_column(default=utcnow)
     finished_at: Mapped[datetime | None]
@@ -138,7 +140,7 @@ class Arrangement(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     participant_id: Mapped[int] = mapped_column(ForeignKey("participants.id", ondelete="CASCADE"), index=True)
     scene_pk: Mapped[int] = mapped_column(ForeignKey("scenes.id"))
-    state: Mapped[str] = mapped_column(String(20), default="draft")  # draft | submitted
+    state: Mapped[ArrangementState] = mapped_column(String(20), default="draft")
     seq: Mapped[int] = mapped_column(BigInteger, default=0)  # 64 bits: a bounded step never reaches the end
     revision: Mapped[int] = mapped_column(Integer, default=0)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow)
@@ -246,7 +248,7 @@ class Rater(Base):
     round_id: Mapped[int] = mapped_column(ForeignKey("rating_rounds.id", ondelete="CASCADE"), index=True)
     participant_id: Mapped[int | None] = mapped_column(ForeignKey("participants.id", ondelete="CASCADE"))
     token_hash: Mapped[str] = mapped_column(String(64), unique=True)
-    state: Mapped[str] = mapped_column(String(20), default="started")  # started | finished
+    state: Mapped[RaterState] = mapped_column(String(20), default="started")
     finished_at: Mapped[datetime | None]
     items: Mapped[list[RatingItem]] = relationship(
         order_by="RatingItem.position", cascade="all, delete-orphan", passive_deletes=True

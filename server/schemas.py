@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, HttpUrl, model_validator
 
-from sim_scenes.dataset import Placement
+from sim_scenes.dataset import ArrangementState, Placement
 from sim_scenes.schema import SLUG
 
 StudyName = Annotated[str, Field(pattern=SLUG, max_length=100)]
@@ -71,13 +71,13 @@ class SaveOut(BaseModel):
     seq: int
     revision: int
     applied: bool = Field(description="false: a replay or out-of-order save, nothing changed")
-    state: Literal["draft", "submitted"]
+    state: ArrangementState
 
 
 class ArrangementOut(BaseModel):
     scene: str
     scene_version: int
-    state: Literal["draft", "submitted"]
+    state: ArrangementState
     seq: int
     revision: int
     placements: list[Placement]
@@ -86,7 +86,7 @@ class ArrangementOut(BaseModel):
 class SceneProgress(BaseModel):
     scene: str
     title: str
-    state: Literal["todo", "draft", "submitted"]
+    state: Literal["todo", ArrangementState]
     revision: int
 
 
