@@ -284,6 +284,7 @@ class Touch:
         return (Path.touch, (Path(self.path),))
 
 
+@pytest.mark.slow  # two client processes against the live server
 def test_robot_client_example_prints_the_tidy_arrangement(live_server, admin: dict, served: dict) -> None:  # noqa: ANN001
     """examples/robot_client.py, as a robot would run it, against a live server."""
     import subprocess
