@@ -51,8 +51,9 @@ def cmd_scenes_add(args: argparse.Namespace) -> int:
     if problems:
         raise CliError("nothing added:\n" + "\n".join(problems))
     scenes = [load_scene(path) for path in paths]
-    if len({s.id for s in scenes}) != len(scenes):
-        raise CliError("nothing added: two files define the same scene id")
+    twice = sorted({s.id for s in scenes if [t.id for t in scenes].count(s.id) > 1})
+    if twice:
+        raise CliError(f"nothing added: more than one file defines {', '.join(twice)}")
     settings = _settings(args)
     with _session(args) as session:
         rows = [crud.add_to_catalogue(session, scene, settings.scene_dirs) for scene in scenes]

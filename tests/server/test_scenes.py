@@ -79,6 +79,9 @@ def test_an_invalid_file_is_named_and_nothing_is_added(cli_env: Settings, admin:
     bad = write_scene(tmp_path, "bad", objects=0)
     assert main(["scenes", "add", str(good), str(bad)]) == 2
     assert f"{bad}: objects: List should have at least 1 item" in capsys.readouterr().err
+    other = write_scene(tmp_path / "other", "kitchen", title="Another kitchen")
+    assert main(["scenes", "add", str(good), str(other)]) == 2
+    assert "nothing added: more than one file defines kitchen" in capsys.readouterr().err
     assert "kitchen" not in scene_rows(client, admin)
 
 
