@@ -12,7 +12,6 @@ the dataset hash, the participant split, the scenes and the code version.
 
 from __future__ import annotations
 
-import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -22,6 +21,7 @@ import torch
 
 from model.data import Example, Normaliser, ObjectIndex, Pose, SceneInstance, Split, Target, known_instance, object_key, pack_scenes
 from model.neatnet import NeatNet, NeatNetConfig, SceneGraphs, yaw_from_output
+from model.provenance import code_version  # noqa: F401 - stored in every checkpoint's meta
 
 CHECKPOINT_FORMAT = "tidysim-neatnet"
 CHECKPOINT_VERSION = 1
@@ -31,22 +31,6 @@ METRICS_NAME = "metrics.jsonl"
 
 def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-
-
-def code_version() -> str:
-    """git commit of the code (with '+dirty' when model/ has local changes), else the package version."""
-    root = Path(__file__).resolve().parents[1]
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "model"], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
-        return commit + ("+dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        from importlib.metadata import PackageNotFoundError, version
-
-        try:
-            return "tidysim " + version("tidysim")
-        except PackageNotFoundError:
-            return "unknown"
 
 
 class WordVectorStore:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import subprocess
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -12,6 +11,7 @@ from typing import Any
 from model.experiments.data import GroundTruth, StudyData, mark_held_out
 from model.experiments.report import write_report
 from model.experiments.tasks import EvalConfig, Evaluation
+from model.provenance import code_version
 from sim_scenes.dataset import Dataset
 
 
@@ -25,16 +25,6 @@ def split_study(dataset: Dataset, n_test: int = 8, seed: int = 0) -> StudyData:
 
 def _sha256(path: Path) -> str | None:
     return hashlib.sha256(path.read_bytes()).hexdigest() if path.exists() else None
-
-
-def _code_version() -> str:
-    """`git describe --always --dirty` of the working tree (which code produced the numbers)."""
-    try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True, timeout=10,
-                             cwd=Path(__file__).resolve().parent)
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def run_evaluation(
@@ -51,7 +41,7 @@ def run_evaluation(
     if out_dir is not None:
         config.out_dir = out_dir
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    code_version = _code_version()  # at the start: the tree may change while a long run trains
+    version = code_version()  # at the start: the tree may change while a long run trains
     start = time.perf_counter()
     evaluation = Evaluation(split_study(mark_held_out(dataset, unseen or {}), n_test, config.seed), truth, config)
     evaluation.run()
@@ -68,6 +58,6 @@ def run_evaluation(
             "neatnet_overrides": config.neatnet_overrides,
             "unseen": unseen or {},
             "checkpoint_sha256": {tag: _sha256(Path(p)) for tag, p in evaluation.checkpoints.items()},
-            "code_version": code_version,
+            "code_version": version,
         })
     return evaluation
