@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 from server import crud, ratings
 from server.config import get_settings
-from server.db import ensure_schema, session_scope
+from server.db import ensure_schema, session_factory, session_scope
 from server.schemas import RATED_EXPERIMENTS, RatingRoundIn, RatingRoundOut
 
 if TYPE_CHECKING:
@@ -48,9 +48,8 @@ def cmd_create(args: argparse.Namespace) -> int:
     truth = args.truth or settings.data_dir / "truth" / f"{args.study}.json"
     if args.simulate and not truth.exists():  # before anything is stored
         raise crud.NotFound(f"no ground-truth sidecar at {truth}: only simulated studies can be rated without people")
-    with session_scope(settings) as session:
-        out = ratings.create_round(session, crud.get_study(session, args.study), body)
-        crud.audit(session, "cli", "create_rating_round", f"{args.study}/{args.name}")
+    with session_factory(settings)() as session:  # create_round keeps its write transaction short
+        out = ratings.create_round(session, crud.get_study(session, args.study), body, actor="cli")
     print(f"rating round {out.name!r}: {len(out.raters)} raters, {sum(r.items for r in out.raters)} arrangements")
     if args.simulate:
         simulate_raters(out, truth)

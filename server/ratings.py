@@ -18,6 +18,7 @@ from sqlalchemy.orm import Session, noload
 
 from server import crud, datasets, model_registry
 from server import models as m
+from server.db import writing
 from server.schemas import (
     RATED_EXPERIMENTS,
     RaterItems,
@@ -122,11 +123,14 @@ def generate(study: Any, neatnet: Any, model_scenes: list[str], experiments: lis
     return items
 
 
-def create_round(session: Session, study: m.Study, body: RatingRoundIn) -> RatingRoundOut:
+def create_round(session: Session, study: m.Study, body: RatingRoundIn, actor: str) -> RatingRoundOut:
+    """Generate and store a round; commits. Generating fits every compared baseline (seconds to
+    minutes), so it runs with no transaction open: participants' saves never wait for it (on
+    SQLite a write transaction holds the database's one writer lock, in every process). Only
+    storing the round is a write transaction, a short one."""
     from model.experiments.data import StudyData
 
-    if session.scalar(select(m.RatingRound.id).where(m.RatingRound.name == body.name)) is not None:
-        raise crud.Conflict(f"a rating round named {body.name!r} already exists")
+    _refuse_taken_name(session, body.name)
     version = (
         model_registry.get_version(session, study, body.model_version)
         if body.model_version is not None
@@ -144,9 +148,19 @@ def create_round(session: Session, study: m.Study, body: RatingRoundIn) -> Ratin
         if pid not in known:
             raise crud.InvalidInput(("body", "participants", i), f"no participant {pid!r} in study {study.name!r}")
     train = [p.id for p in dataset.participants if p.id not in set(raters)]
+    session.commit()  # ends the read transaction (loaded objects stay usable) before the long part
     generated = generate(StudyData(dataset, train, list(raters)), neatnet, version.scenes,
                          list(body.experiments or RATED_EXPERIMENTS), body.seed)  # fmt: skip
-    return _store_round(session, study, version, body, raters, generated)
+    with writing(session):
+        _refuse_taken_name(session, body.name)  # another round of that name may have been stored meanwhile
+        out = _store_round(session, study, version, body, raters, generated)
+        crud.audit(session, actor, "create_rating_round", f"{study.name}/{body.name}")
+    return out
+
+
+def _refuse_taken_name(session: Session, name: str) -> None:
+    if session.scalar(select(m.RatingRound.id).where(m.RatingRound.name == name)) is not None:
+        raise crud.Conflict(f"a rating round named {name!r} already exists")
 
 
 def _store_round(session: Session, study: m.Study, version: m.ModelVersion, body: RatingRoundIn,

@@ -30,10 +30,7 @@ RaterDep = Annotated[m.Rater, Depends(get_rater)]
 @router.post("/api/studies/{study}/rating-rounds", status_code=status.HTTP_201_CREATED)
 def create_round(study: StudyName, body: RatingRoundIn, session: SessionDep, key: StudyResearcherDep) -> RatingRoundOut:
     """Generates every arrangement to rate (fits the baselines; may take a minute)."""
-    with writing(session):
-        out = ratings.create_round(session, crud.get_study(session, study), body)
-        crud.audit(session, key.name, "create_rating_round", f"{study}/{body.name}")
-    return out
+    return ratings.create_round(session, crud.get_study(session, study), body, actor=key.name)
 
 
 @router.get(
