@@ -196,19 +196,5 @@ def draw_user_space(tag: str, space: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-def redraw_user_spaces(out_dir: Path) -> list[Path]:
-    """Redraw figures/user_space_*.png of a finished run from its results.json (no retraining)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    payload = json.loads((out_dir / "results.json").read_text())
-    paths = []
-    for tag, space in payload["user_spaces"].items():
-        path = out_dir / "figures" / f"user_space_{_slug(tag)}.png"
-        draw_user_space(tag, space, path)
-        paths.append(path)
-    return paths
-
-
 def _slug(text: str) -> str:
     return "".join(ch if ch.isalnum() else "_" for ch in text.lower()).strip("_")[:60]
