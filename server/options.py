@@ -63,10 +63,11 @@ def add_options(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: 
 
 
 def given(cls: type, args: argparse.Namespace, *, helps: dict[str, str] | None = None) -> dict[str, Any]:
-    """{field: value} of the options of `cls` given on the command line (`helps`: as for add_options)."""
+    """{field: value} of the options of `cls` that have a value, given or the field's default
+    (`helps`: as for add_options)."""
     return {f.name: getattr(args, f.name) for f in option_fields(cls, helps) if getattr(args, f.name, None) is not None}
 
 
 def config_from_args(cls: type[T], args: argparse.Namespace, *, helps: dict[str, str] | None = None, **values: Any) -> T:
-    """`cls` from the given options, then `values` (fields the command computes)."""
+    """`cls` from its options' values, then `values` (fields the command computes)."""
     return cls(**{**given(cls, args, helps=helps), **values})
