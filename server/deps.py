@@ -12,6 +12,7 @@ from sqlalchemy.orm import Session
 from server import crud
 from server import models as m
 from server.config import Settings
+from server.schemas import StudyName
 
 bearer = HTTPBearer(auto_error=False, description="participant token or researcher key")
 MISSING_CREDENTIAL = "a credential is required (Authorization: Bearer <token or key>)"
@@ -85,7 +86,7 @@ async def bearer_present(credentials: Credentials) -> HTTPAuthorizationCredentia
 ResearcherDep = Annotated[crud.Researcher, Depends(get_researcher)]
 
 
-def get_study_researcher(study: str, key: ResearcherDep) -> crud.Researcher:
+def get_study_researcher(study: StudyName, key: ResearcherDep) -> crud.Researcher:
     """The key of a route on one study (path parameter `study`): a study-scoped key meets any
     other study as if it did not exist (404, the same answer as for an unknown name)."""
     if not key.may(study):

@@ -74,6 +74,19 @@ def test_import_of_bad_records_exits_2_naming_the_record(cli_env, client: TestCl
     assert main(["export", "--study", "twins"]) == 2  # nothing was stored
 
 
+def test_resume_link_from_the_cli(cli_env, client: TestClient, study: str, capsys) -> None:  # noqa: ANN001
+    pid = finish_participant(client, study, "A")
+    assert main(["admin", "resume-link", study, pid]) == 0
+    out = capsys.readouterr()
+    url = out.out.strip()
+    assert url.startswith(f"http://127.0.0.1:8000/study/{study}?resume=") and "one-time link" in out.err
+    redeemed = client.post("/api/handoff/redeem", json={"kind": "resume", "ticket": url.split("resume=")[1]})
+    me = client.get("/api/participant/me", headers={"Authorization": f"Bearer {redeemed.json()['token']}"}).json()
+    assert me["participant_id"] == pid and me["state"] == "finished"
+    assert main(["admin", "resume-link", study, "p_nobody"]) == 2
+    assert "no participant 'p_nobody'" in capsys.readouterr().err
+
+
 def test_create_and_revoke_key(cli_env, client: TestClient, capsys) -> None:  # noqa: ANN001
     assert main(["admin", "create-key", "alice"]) == 0
     key = capsys.readouterr().out.strip()
