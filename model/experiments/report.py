@@ -166,8 +166,8 @@ def draw_arrangements(figure: Figure, scene: Scene, path: Path) -> None:
 
 
 def draw_user_space(tag: str, space: dict[str, Any], path: Path) -> None:
-    """The 2-d user preference space (posterior means), one colour per simulated preference
-    (grouping for abstract scenes, handedness for real ones); test users as large stars."""
+    """The 2-d user preference space (posterior means), one colour per value of the labels that
+    shape the scene (the truth sidecar's scene_labels); test users as large stars."""
     import matplotlib.pyplot as plt
     import numpy as np
 
@@ -188,7 +188,7 @@ def draw_user_space(tag: str, space: dict[str, Any], path: Path) -> None:
     ax.set_ylabel("u[1]", fontsize=8)
     ax.tick_params(labelsize=7)
     ax.grid(alpha=0.3)
-    ax.set_title(f"User preference space: {tag}\n(NeatNet encoder means, coloured by simulated preference)", fontsize=8)
+    ax.set_title(f"User preference space: {tag}\n(NeatNet encoder means, coloured by the ground truth's labels)", fontsize=8)
     # below the axes: inside, it hides the clusters it names
     ax.legend(fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, framealpha=0.9)
     fig.tight_layout()

@@ -10,7 +10,7 @@ import numpy as np
 
 METRICS = {
     "error_cm": "position error vs the user's own arrangement (cm)",
-    "ideal_error_cm": "position error vs the user's noise-free ideal (cm, simulated truth)",
+    "ideal_error_cm": "position error vs the user's noise-free ideal (cm, ground truth)",
     "proxy_rating": "simulated tidiness rating 0-10 (PROXY: sim_scenes.simulated.proxy_rating of the ideal error)",
     "nearest_ideal_error_cm": "position error vs the closest of all simulated participants' ideals (cm): "
     "tidy for *somebody*, personalised or not",
