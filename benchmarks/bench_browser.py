@@ -1,11 +1,13 @@
 """Participant front end in headless Debian Chromium (software WebGL): time to interactive,
-server memory per connected participant, autosave latency during a real mouse drag.
+server memory per connected participant, autosave latency during a real mouse drag, and the
+first scene while 200 silent websocket sockets are open (next to an idle server, same run).
 
 The REST API and the viser app run in this process, as `tidysim serve` runs them (SQLite), so
 this process's resident memory is the server's. Prints Markdown and, with --write, replaces the
 "Participant front end" section of docs/benchmarks.md.
 
     .venv/bin/python benchmarks/bench_browser.py --write
+    .venv/bin/python benchmarks/bench_browser.py --flood-only --write   # only the flood section
 """
 
 from __future__ import annotations
@@ -31,12 +33,14 @@ from tests.browser.driver import (  # noqa: E402
     launch_chromium,
     place_from_inventory,
     saved_on_server,
+    ui,
     unobstructed,
     wait_for_scene,
     wait_until,
 )
 
 SCENE = "dining"
+FLOOD_SOCKETS = 200
 
 
 def rss_mib() -> float:
@@ -65,10 +69,91 @@ def time_to_interactive(stack: Stack, browser, runs: int) -> dict[str, list[floa
         page.get_by_role("button", name="Start").click()
         view = wait_for_scene(page, stack, participant, SCENE, timeout=90)
         label = view.scene.objects[0].label
-        page.get_by_role("button", name=label, exact=True).wait_for(state="visible")
+        ui(page).get_by_role("button", name=label, exact=True).wait_for(state="visible")
         scene.append(time.perf_counter() - t1)
         context.close()
     return {"landing": landing, "scene": scene}
+
+
+def empty_viser_page(browser, runs: int) -> list[float]:  # noqa: ANN001
+    """The reference for time to interactive: a bare viser server whose connect callback adds one
+    line of text; page opened -> that text visible (viser's own start-up, websocket, first camera
+    message, one GUI element), in a fresh context each time."""
+    import viser
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    server.on_client_connect(lambda client: client.gui.add_markdown("empty page ready"))
+    times = []
+    try:
+        for _ in range(runs):
+            context = browser.new_context(viewport=VIEWPORT)
+            page = context.new_page()
+            t0 = time.perf_counter()
+            page.goto(f"http://127.0.0.1:{server.get_port()}/")
+            page.get_by_text("empty page ready").wait_for()
+            times.append(time.perf_counter() - t0)
+            context.close()
+    finally:
+        server.stop()
+    return times
+
+
+def first_scene(stack: Stack, browser, study: str, external_id: str) -> float:  # noqa: ANN001
+    """A fresh participant: "Start" -> 3D scene interactive, in seconds."""
+    context = browser.new_context(viewport=VIEWPORT)
+    try:
+        page = context.new_page()
+        page.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID={external_id}")
+        page.get_by_role("button", name="I agree").click()
+        page.get_by_role("button", name="Start").wait_for()
+        (participant,) = [p["participant_id"] for p in stack.participants(study) if p["external_id"] == external_id]
+        t0 = time.perf_counter()
+        page.get_by_role("button", name="Start").click()
+        view = wait_for_scene(page, stack, participant, SCENE, timeout=120)
+        ui(page).get_by_role("button", name=view.scene.objects[0].label, exact=True).wait_for(state="visible")
+        return time.perf_counter() - t0
+    finally:
+        context.close()
+
+
+def first_scene_under_flood(stack: Stack, browser, runs: int) -> dict[str, list[float]]:  # noqa: ANN001
+    """Alternating: a participant's first scene on the idle server, then with FLOOD_SOCKETS
+    sockets open that completed viser's handshake and then stay silent (half sent one camera
+    message, half nothing; half from one address, half from 100 others)."""
+    from tests.browser.flood import SilentSockets
+
+    study = stack.create_study(f"bench-flood-{int(time.time())}", [SCENE])
+    times: dict[str, list[float]] = {"idle": [], "flood": []}
+    for i in range(runs):
+        times["idle"].append(first_scene(stack, browser, study, f"idle-{i}"))
+        with SilentSockets(stack.ui.get_port()) as flood:
+            half = FLOOD_SOCKETS // 2
+            flood.open(half, ["127.0.0.2"], speak=True)
+            flood.open(half, [f"127.0.1.{k}" for k in range(1, 101)], speak=i % 2 == 0)
+            times["flood"].append(first_scene(stack, browser, study, f"flood-{i}"))
+    return times
+
+
+def flood_section(times: dict[str, list[float]], load_before: float, load_after: float) -> str:
+    ratio = statistics.median(times["flood"]) / statistics.median(times["idle"])
+    return f"""Command: `.venv/bin/python benchmarks/bench_browser.py --flood-only --write` (REST API + viser
+app in one process on SQLite; headless Debian Chromium, software WebGL, scene `{SCENE}`; load
+average {load_before:.1f} before, {load_after:.1f} after, on 2 shared cores). Each run measures a fresh
+participant's "Start" -> first scene interactive on the idle server, then again while
+{FLOOD_SOCKETS} raw sockets that completed viser's websocket handshake (with a made-up ticket)
+stay open without reading or answering: {FLOOD_SOCKETS // 2} from one address sending one camera
+message each, {FLOOD_SOCKETS // 2} from 100 other addresses (camera message or nothing).
+
+| first scene | result |
+|---|---|
+| idle server | {describe(times['idle'])} |
+| {FLOOD_SOCKETS} silent sockets open | {describe(times['flood'])} |
+| ratio of medians (flood / idle) | **{ratio:.2f}x** (target: within 2x) |
+
+Before the connection guard (`server/ui/viser_compat.py` ConnectionGuard, and no blocking
+localStorage read at start-up), the same command on the previous code (commit ece940f, load
+average 9.7, n=2) gave a median of 41.0 s with the flood against 6.75 s idle (**6.1x**): each
+silent tab held one of viser's 32 pool threads for a 10 s browser round trip."""
 
 
 def memory_per_participant(stack: Stack, browser, extra: int) -> tuple[float, float, float]:  # noqa: ANN001
@@ -141,11 +226,28 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=5, help="fresh participants for time to interactive")
     parser.add_argument("--participants", type=int, default=4, help="extra participants connected at once")
     parser.add_argument("--drags", type=int, default=6)
+    parser.add_argument("--flood-runs", type=int, default=3, help="participants per side in the flood measure")
+    parser.add_argument("--flood-only", action="store_true", help="only the flood measure")
     parser.add_argument("--write", action="store_true", help="replace the section in docs/benchmarks.md")
     args = parser.parse_args(argv)
     from playwright.sync_api import sync_playwright
 
     load_before = os.getloadavg()[0]
+    if args.flood_only:
+        with tempfile.TemporaryDirectory() as tmp:
+            stack = Stack(Path(tmp))
+            try:
+                with sync_playwright() as playwright:
+                    browser = launch_chromium(playwright)
+                    times = first_scene_under_flood(stack, browser, args.flood_runs)
+                    browser.close()
+            finally:
+                stack.stop()
+        body = flood_section(times, load_before, os.getloadavg()[0])
+        print(body)
+        if args.write:
+            replace_section("Simulator under a websocket flood", body)
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         stack = Stack(Path(tmp))
         try:
@@ -153,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
                 browser = launch_chromium(playwright)
                 rss_idle = rss_mib()
                 tti = time_to_interactive(stack, browser, args.runs)
+                empty = empty_viser_page(browser, args.runs)
                 base, loaded, per_participant = memory_per_participant(stack, browser, args.participants)
                 round_trips, latencies = autosave_during_drag(stack, browser, args.drags)
                 browser.close()
@@ -167,7 +270,9 @@ process on SQLite, as `tidysim serve`; headless Debian Chromium with software We
 | measure | result |
 |---|---|
 | study link -> consent page shown | {describe(tti['landing'])} |
-| "Start" -> 3D scene interactive (framed camera, inventory clickable) | {describe(tti['scene'])} |
+| "Start" -> 3D scene interactive (loading screen gone, framed camera, inventory clickable) | {describe(tti['scene'])} |
+| reference: an empty viser page (opened -> one line of GUI text shown) | {describe(empty)} |
+| ratio of medians (scene / empty viser page) | **{statistics.median(tti['scene']) / statistics.median(empty):.2f}x** |
 | server memory, idle after start-up | {rss_idle:.0f} MiB |
 | server memory, 1 participant connected -> {1 + args.participants} connected | {base:.0f} MiB -> {loaded:.0f} MiB: **{per_participant:.1f} MiB per participant** |
 | autosave PUT round trip during a drag (viser app -> REST API -> SQLite) | {describe(round_trips, 1000, 'ms', 1)} |

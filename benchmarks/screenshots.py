@@ -6,7 +6,8 @@ Chromium exactly as a participant on a laptop sees the app.
 
 Each scene is shown with a tidy arrangement (a simulated participant's ideal one, seed 0) loaded
 as the participant's draft, one object selected so its move/turn handles show. The study pages
-(consent, instructions, finish) come from a one-scene study walked through in the same browser.
+(consent, instructions, the loading screen, finish) come from a one-scene study walked through
+in the same browser.
 """
 
 from __future__ import annotations
@@ -21,11 +22,12 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from server.ui.handoff import HANDOFFS  # noqa: E402
-from server.ui.pages import viser_link  # noqa: E402
+from server import handoffs  # noqa: E402
+from server.db import session_scope  # noqa: E402
+from server.ui.pages import HANDOFF_PARAM, frame_link, viser_link  # noqa: E402
 from sim_scenes.catalog import get_scene  # noqa: E402
 from sim_scenes.simulated import ideal_arrangement, sample_profiles  # noqa: E402
-from tests.browser.driver import Stack, launch_chromium, wait_for_scene, wait_until  # noqa: E402
+from tests.browser.driver import Stack, launch_chromium, ui, wait_for_scene, wait_until  # noqa: E402
 
 SCENES = ["abstract_1", "abstract_2", "dining", "office", "bathroom_shelf"]
 OUT = REPO / "docs" / "img"
@@ -46,17 +48,6 @@ def wait_for_still_frame(page, timeout: float = 60.0) -> bytes:  # noqa: ANN001
     return wait_until(still, timeout=timeout, interval=0.3, what="a still frame")  # type: ignore[return-value]
 
 
-def dismiss_software_webgl_notice(page) -> None:  # noqa: ANN001
-    """viser warns about software WebGL (SwiftShader here); a participant's GPU would not."""
-    notice = page.locator(".mantine-Notification-root", has_text="Software WebGL")
-    try:
-        notice.wait_for(state="visible", timeout=10_000)
-        notice.locator("button").first.click()
-        notice.wait_for(state="hidden", timeout=10_000)
-    except Exception:  # noqa: BLE001 - no notice (e.g. a real GPU): nothing to dismiss
-        pass
-
-
 def open_scene_with_arrangement(stack: Stack, page, scene_id: str) -> object:  # noqa: ANN001
     """Enrol a participant through the API, store a tidy draft, open the 3D app as them."""
     study = stack.create_study(f"shots-{scene_id}-{int(time.time() * 1000)}", [scene_id])
@@ -71,7 +62,9 @@ def open_scene_with_arrangement(stack: Stack, page, scene_id: str) -> object:  #
     saved = stack.http.put(f"/api/participant/scenes/{scene_id}/draft", headers=auth,
                            json={"seq": 1, "placements": placements})
     assert saved.status_code == 200, saved.text
-    page.goto(viser_link(stack.ui.url, study, HANDOFFS.issue(study, token)))
+    with session_scope(stack.settings) as session:
+        ticket = handoffs.issue(session, "participant", study, token)
+    page.goto(stack.api_url + frame_link(f"/study/{study}/3d", viser_link(stack.ui.url, HANDOFF_PARAM, f"{study}.{ticket}")))
     return wait_for_scene(page, stack, participant_id, scene_id, timeout=90)
 
 
@@ -80,7 +73,6 @@ def shoot_scene(stack: Stack, browser, scene_id: str) -> Path:  # noqa: ANN001
     try:
         page = context.new_page()
         view = open_scene_with_arrangement(stack, page, scene_id)
-        dismiss_software_webgl_notice(page)
         if SELECTED.get(scene_id):
             view.select(SELECTED[scene_id])
         wait_for_still_frame(page)
@@ -116,17 +108,18 @@ def shoot_study_pages(stack: Stack, browser) -> list[Path]:  # noqa: ANN001
         paths.append(OUT / "page-instructions.png")
         page.screenshot(path=str(paths[-1]))
         page.get_by_role("button", name="Start").click()
-        page.wait_for_url("**websocket=**")
+        page.locator("#loading").wait_for(state="visible")
+        paths.append(OUT / "page-loading.png")
+        page.screenshot(path=str(paths[-1]))
         (row,) = stack.participants(study)
         view = wait_for_scene(page, stack, row["participant_id"], "abstract_1", timeout=90)
-        dismiss_software_webgl_notice(page)
         wait_for_still_frame(page)
         paths.append(OUT / "page-scene-start.png")
         page.screenshot(path=str(paths[-1]))
         for object_id in view.scene.object_ids:
             place_from_inventory(page, view, object_id)
-        page.get_by_role("button", name="Finish").click()
-        page.get_by_text("C1A2B3C4").wait_for()
+        ui(page).get_by_role("button", name="Finish").click()
+        ui(page).get_by_text("C1A2B3C4").wait_for()
         wait_for_still_frame(page)
         paths.append(OUT / "page-finished.png")
         page.screenshot(path=str(paths[-1]))

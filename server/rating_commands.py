@@ -55,8 +55,11 @@ def cmd_create(args: argparse.Namespace) -> int:
         simulate_raters(out, truth)
         print(f"simulated raters answered with the proxy rating of {truth}")
     else:
+        from server.ui.pages import public_base_url, rater_link
+
+        base = public_base_url(settings)
         for rater in out.raters:
-            print(f"  participant {rater.participant_id}: {settings.api_base_url}/rate#{rater.token}")
+            print(f"  participant {rater.participant_id}: {rater_link(base, rater.token)}")
     return 0
 
 

@@ -6,7 +6,6 @@ title: Dining table
 kind: real
 instructions: >-
   Lay the table for yourself, sitting on the near side, the way you find it tidy.
-  Drag each object from the inventory onto the table.
 surface: {width: 1.2, depth: 0.8, height: 0.75, colour: "#8b5a2b"}
 camera: {position: [0.0, -1.1, 0.95], look_at: [0.0, -0.05, 0.0], fov_degrees: 50}
 objects:

@@ -7,7 +7,6 @@ title: Office desk
 kind: real
 instructions: >-
   Set up this desk for yourself, sitting on the near side, the way you find it tidy.
-  Drag each object from the inventory onto the desk.
 surface: {width: 1.6, depth: 0.8, height: 0.74, colour: "#c9a878"}
 camera: {position: [0.0, -1.45, 1.2], look_at: [0.0, 0.0, 0.0], fov_degrees: 50}
 objects:

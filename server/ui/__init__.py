@@ -37,16 +37,18 @@ def ui_url_for_host(host: str, port: int) -> str:
     return f"http://{shown}:{port}"
 
 
-def start_ui(settings: Settings, api_base_url: str) -> UiHandle:
+def start_ui(settings: Settings, api_base_url: str, limits: object | None = None) -> UiHandle:
     """Start the viser app on settings.host:settings.ui_port (0: any free port). Participants'
-    data goes through the REST API at `api_base_url`; links shown to them use settings.public_url."""
+    data goes through the REST API at `api_base_url`; links shown to them use settings.public_url.
+    `limits` (viser_compat.ConnectionLimits) bounds connections not yet admitted."""
     import viser
 
     from server.ui import pages
     from server.ui.app import StudyUi
 
     server = viser.ViserServer(host=settings.host, port=settings.ui_port, label="TidySim", verbose=False)
-    study_ui = StudyUi(server, api_base_url=api_base_url, landing_base_url=settings.public_url or api_base_url)
+    study_ui = StudyUi(server, api_base_url=api_base_url, landing_base_url=settings.public_url or api_base_url,
+                       limits=limits)  # type: ignore[arg-type]
     _attach_optional_front_ends(study_ui)
     handle = UiHandle(server, study_ui)
     pages.remember_running_ui(handle.get_port())

@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import html
 import json
-import math
 import threading
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -22,19 +22,18 @@ import httpx
 import numpy as np
 import viser
 
-from server.ui import viser_compat
+from server.ui import chrome, viser_compat
 from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi, redeem_handoff
-from server.ui.geometry import ray_plane_z, translation_limits, wxyz_to_yaw, yaw_to_wxyz
+from server.ui.geometry import Pose, ray_plane_z, translation_limits, wxyz_to_yaw, yaw_to_wxyz
+from server.ui.pages import HANDOFF_PARAM
 from server.ui.look import OVERLAP_COLOUR, SELECTION_COLOUR, footprint_marker, surface_word
 from server.ui.session import Arrangement, Autosaver, SaveStatus
 from server.ui.stage import OBJECTS_ROOT, add_object, add_room, frame_camera
 from sim_scenes.schema import Scene
 
 SESSION_KEY = "tidysim-session"  # localStorage key (viser shows it as viser-user:tidysim-session)
-HANDOFF_PARAM = "handoff"  # websocket URL query parameter: "<study>.<ticket>"
 BRAND = (46, 125, 96)
 GIZMO_LIFT = 0.012  # gizmo sits just above the object's top so the mesh does not hide it
-ROTATE_STEP = math.radians(15)
 RETRY_SECONDS = (0.5, 1.0, 2.0, 4.0)
 
 STATUS_TEXT: dict[SaveStatus, str] = {
@@ -77,13 +76,18 @@ class ClientHandler(Protocol):
 class StudyUi:
     """The viser server and the registry of participant views."""
 
-    def __init__(self, server: viser.ViserServer, api_base_url: str, landing_base_url: str) -> None:
+    def __init__(self, server: viser.ViserServer, api_base_url: str, landing_base_url: str,
+                 limits: viser_compat.ConnectionLimits | None = None) -> None:
         self.server = server
         self.http = httpx.Client(
             base_url=api_base_url.rstrip("/"),
             timeout=httpx.Timeout(10.0, connect=3.0),
             limits=httpx.Limits(max_connections=64, max_keepalive_connections=32),
         )
+        # Tabs start on threads of their own, never on viser's pool: a start waits for the REST
+        # API (and retries while it is down), and viser's pool also serves every click.
+        self.starts = ThreadPoolExecutor(max_workers=32, thread_name_prefix="tidysim-view-start")
+        self.guard = viser_compat.ConnectionGuard(server, limits or viser_compat.ConnectionLimits())
         self.landing_base_url = landing_base_url.rstrip("/")
         self._lock = threading.Lock()
         self.views: dict[int, ParticipantView] = {}
@@ -109,7 +113,7 @@ class StudyUi:
         view = ParticipantView(self, client)
         with self._lock:
             self.views[client.client_id] = view
-        view.start()
+        self.starts.submit(view.start)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -132,10 +136,7 @@ class StudyUi:
             self._by_participant[participant_id] = view
         if previous is not None and previous is not view:
             previous.close(flush=True)
-            previous.show_message(
-                "Continued in another tab",
-                "You opened this study in another tab or window. Please continue there.",
-            )
+            previous.deactivate()
 
     def landing_url(self, study: str) -> str:
         return f"{self.landing_base_url}/study/{study}"
@@ -143,6 +144,7 @@ class StudyUi:
     def stop(self) -> None:
         for view in list(self.views.values()):
             view.close(flush=True)
+        self.starts.shutdown(wait=False, cancel_futures=True)
         self.http.close()
 
 
@@ -152,10 +154,12 @@ class Gui:
     progress: viser.GuiProgressBarHandle
     status: viser.GuiMarkdownHandle
     overlap: viser.GuiMarkdownHandle
+    edge: viser.GuiMarkdownHandle
     inventory_note: viser.GuiMarkdownHandle
+    select_next: viser.GuiButtonHandle
     inventory_buttons: dict[str, viser.GuiButtonHandle] = field(default_factory=dict)
     selected_note: viser.GuiMarkdownHandle | None = None
-    selection_buttons: list[viser.GuiButtonHandle] = field(default_factory=list)
+    selection_buttons: list = field(default_factory=list)
     next_button: viser.GuiButtonHandle | None = None
     per_scene: list = field(default_factory=list)
 
@@ -178,53 +182,53 @@ class ParticipantView:
         self.position = 0
         self.total = 0
         self.closed = False
-        self._modal: viser.GuiModalHandle | None = None
+        self.messages = chrome.MessageBox(client)
         self._framed: tuple[float, np.ndarray] | None = None
 
     # --- start-up -------------------------------------------------------------------------------
 
     def start(self) -> None:
+        """Identify the tab: a one-time ticket in its websocket URL, else (a reload) the token kept
+        in the browser's localStorage, asked for without waiting: a browser that never answers
+        holds no thread and is closed by the connection guard."""
         self.client.gui.configure_theme(brand_color=BRAND, show_logo=False, show_share_button=False)
         self.client.camera.on_update(self._on_camera)
-        self.identity = self._identify()
-        if self.identity is None:
+        handoff_value = viser_compat.websocket_query_param(self.ui.server, self.client, HANDOFF_PARAM)
+        if handoff_value:
+            _, _, ticket = handoff_value.partition(".")
+            handoff = self._call_until_reachable(lambda: redeem_handoff(self.ui.http, "participant", ticket))
+            if handoff is not None:
+                self.ui.guard.admit(self.client)
+                self.client.local_storage.set_item(
+                    SESSION_KEY, json.dumps({"study": handoff.study, "token": handoff.token})
+                )
+                self._begin(Identity(handoff.study, handoff.token))
+                return
+        viser_compat.request_local_storage(
+            self.client, SESSION_KEY, lambda stored: self.ui.starts.submit(self._begin, stored_identity(stored))
+        )
+
+    def _begin(self, identity: Identity | None) -> None:
+        if self.closed:
+            return
+        self.identity = identity
+        if identity is None:
             self.show_message(
                 "Please open your study link",
                 "This page is opened from the study link you were given. Please use that link.",
             )
             return
-        self.api = ParticipantApi(self.ui.http, self.identity.token)
+        self.api = ParticipantApi(self.ui.http, identity.token)
         me = self._call_until_reachable(self.api.me, on_rejected=self._token_rejected)
         if me is None:
             return
+        self.ui.guard.admit(self.client)
         self.participant_id = me["participant_id"]
         self.ui.claim(self.participant_id, self)
         if me.get("state") == "finished":
             self._finish()
         else:
             self._load_next_scene()
-
-    def _identify(self) -> Identity | None:
-        handoff_value = viser_compat.websocket_query_param(self.ui.server, self.client, HANDOFF_PARAM)
-        if handoff_value:
-            _, _, ticket = handoff_value.partition(".")
-            handoff = self._call_until_reachable(lambda: redeem_handoff(self.ui.http, "participant", ticket))
-            if handoff is not None:
-                self.client.local_storage.set_item(
-                    SESSION_KEY, json.dumps({"study": handoff.study, "token": handoff.token})
-                )
-                return Identity(handoff.study, handoff.token)
-        try:
-            stored = self.client.local_storage.get_item(SESSION_KEY, timeout=10.0)
-        except (RuntimeError, TimeoutError):
-            return None
-        if not stored:
-            return None
-        try:
-            data = json.loads(stored)
-            return Identity(str(data["study"]), str(data["token"]))
-        except (ValueError, KeyError, TypeError):
-            return None
 
     def _token_rejected(self, error: ApiRejected) -> None:
         self.client.local_storage.remove_item(SESSION_KEY)
@@ -239,31 +243,29 @@ class ParticipantView:
                               on_rejected: Callable[[ApiRejected], None] | None = None) -> dict | None:
         """Call the API, telling the participant while it is unreachable and retrying."""
         attempt = 0
-        notice = None
+        waiting = False
         while not self.closed:
             try:
                 answer = call()
             except ApiUnavailable:
-                if notice is None:
-                    notice = self.client.add_notification(
-                        "Reconnecting…",
-                        "The study server is not reachable right now. Retrying — nothing is lost.",
-                        loading=True, with_close_button=False, color="yellow",
-                    )
+                if not waiting:
+                    waiting = True
+                    self.show_message("Reconnecting…",
+                                      "The study server is not reachable right now. Retrying — nothing is lost.")
                 self._set_status("reconnecting")
                 delay = RETRY_SECONDS[min(attempt, len(RETRY_SECONDS) - 1)]
                 attempt += 1
                 threading.Event().wait(delay)
                 continue
             except ApiRejected as error:
-                if notice is not None:
-                    notice.remove()
+                if waiting:
+                    self.messages.close()
                 if on_rejected is None:
                     raise
                 on_rejected(error)
                 return None
-            if notice is not None:
-                notice.remove()
+            if waiting:
+                self.messages.close()
                 self._set_status("saved")
             return answer
         return None
@@ -294,6 +296,7 @@ class ParticipantView:
                 self._build_scene()
                 self._build_gui()
             self.reset_view()
+            chrome.reveal(self.client)
 
     def _build_scene(self) -> None:
         assert self.scene is not None and self.arrangement is not None
@@ -379,9 +382,54 @@ class ParticipantView:
                 return
             pose = self.arrangement.poses[object_id]
             with self.client.atomic():
-                self.arrangement.set_pose(object_id, pose.x, pose.y, pose.yaw + delta)
+                self._move_to(object_id, pose.x, pose.y, pose.yaw + delta)
                 self._show_pose(object_id)
                 self._after_change()
+
+    def _move_to(self, object_id: str, x: float, y: float, yaw: float) -> Pose:
+        """Store a pose (kept on the surface); say so when the edge rule moved the object."""
+        assert self.arrangement is not None and self.scene is not None
+        stored = self.arrangement.set_pose(object_id, x, y, yaw)
+        if self.gui is not None:
+            stopped = max(abs(stored.x - x), abs(stored.y - y)) > 1e-3
+            note = (f"**The {self.scene.object(object_id).label.lower()} stopped at the edge** — objects stay "
+                    f"fully on the {surface_word(self.scene)}." if stopped else "")
+            if self.gui.edge.content != note:
+                self.gui.edge.content = note
+                self.gui.edge.visible = stopped
+        return stored
+
+    def nudge(self, direction: tuple[int, int], step: float) -> None:
+        """Move the selected object by one step in table coordinates (keyboard and buttons)."""
+        with self.lock:
+            if self.arrangement is None or self.selected not in self.arrangement.poses:
+                return
+            object_id = self.selected
+            pose = self.arrangement.poses[object_id]
+            with self.client.atomic():
+                self._move_to(object_id, pose.x + direction[0] * step, pose.y + direction[1] * step, pose.yaw)
+                self._show_pose(object_id)
+                self._after_change()
+
+    def _on_move_button(self, event, directions: dict[str, tuple[int, int]], step: float) -> None:  # noqa: ANN001
+        direction = directions.get(event.target.value)
+        if direction is None:
+            return  # (also the reset below, which viser reports as a click too)
+        # viser reports a button group only when its value changes: forget the value so that
+        # pressing the same arrow again counts again.
+        event.target.value = ""
+        self.nudge(direction, step)
+
+    def select_next(self) -> None:
+        """Select the next placed object in the scene's order (keyboard: N)."""
+        with self.lock:
+            if self.arrangement is None or self.scene is None:
+                return
+            placed = [o for o in self.scene.object_ids if o in self.arrangement.poses]
+            if not placed:
+                return
+            index = placed.index(self.selected) + 1 if self.selected in placed else 0
+            self.select(placed[index % len(placed)])
 
     def select(self, object_id: str | None) -> None:
         with self.lock:
@@ -403,7 +451,7 @@ class ParticipantView:
                 return
             target = event.target
             yaw = wxyz_to_yaw(target.wxyz)
-            stored = self.arrangement.set_pose(object_id, float(target.position[0]), float(target.position[1]), yaw)
+            stored = self._move_to(object_id, float(target.position[0]), float(target.position[1]), yaw)
             if event.phase == "start" and self.selected != object_id:
                 self.select(object_id)
             if event.phase == "end":
@@ -436,7 +484,7 @@ class ParticipantView:
             hit = ray_plane_z(camera, pointer - camera, nodes.grab_height)
             if hit is not None:
                 target = hit[:2] - nodes.grab_offset
-                stored = self.arrangement.set_pose(object_id, float(target[0]), float(target[1]), pose.yaw)
+                stored = self._move_to(object_id, float(target[0]), float(target[1]), pose.yaw)
                 nodes.control.position = (stored.x, stored.y, nodes.lift)
                 self._after_change()
             if event.phase == "end":
@@ -472,9 +520,8 @@ class ParticipantView:
         gui.main_panel.set_width(330)
         # Top to bottom: what to do, save status, the actions (always in view, even when the
         # list below scrolls on a small screen), the selected object, then the inventory.
-        header = gui.add_markdown(
-            f"**Scene {self.position + 1} of {self.total}** · {self.scene.title}\n\n{self.scene.instructions}"
-        )
+        word = surface_word(self.scene)
+        header = gui.add_markdown(scene_header(self.scene, self.position, self.total))
         progress = gui.add_progress_bar(100.0 * self.position / max(self.total, 1), color="teal")
         status = gui.add_markdown(STATUS_TEXT["saved"])
         last = self.position + 1 >= self.total
@@ -486,26 +533,37 @@ class ParticipantView:
         reset_view = gui.add_button("Reset view", icon=viser.Icon.FOCUS_CENTERED, color="gray")
         reset_view.on_click(lambda _e: self.reset_view())
         overlap = gui.add_markdown("", visible=False)
+        edge = gui.add_markdown("", visible=False)
         selected_note = gui.add_markdown("")
-        rotate_left = gui.add_button("Rotate left 15°", icon=viser.Icon.ROTATE_2, visible=False)
-        rotate_right = gui.add_button("Rotate right 15°", icon=viser.Icon.ROTATE_CLOCKWISE_2, visible=False)
-        put_back = gui.add_button("Back to the list", icon=viser.Icon.ARROW_BACK_UP, visible=False, color="gray")
-        rotate_left.on_click(lambda _e: self.selected and self.rotate(self.selected, ROTATE_STEP))
-        rotate_right.on_click(lambda _e: self.selected and self.rotate(self.selected, -ROTATE_STEP))
+        select_next = gui.add_button(chrome.KEY_BUTTONS["KeyN"], icon=viser.Icon.POINTER, color="gray",
+                                     visible=False, hint="Key N")
+        select_next.on_click(lambda _e: self.select_next())
+        move = gui.add_button_group(f"Move {chrome.MOVE_STEP * 100:.0f} cm", tuple(chrome.MOVE_DIRECTIONS), visible=False,
+                                    hint="Arrow keys (▲ = away from you)")
+        move.on_click(lambda event: self._on_move_button(event, chrome.MOVE_DIRECTIONS, chrome.MOVE_STEP))
+        fine = gui.add_button_group(f"Move {chrome.FINE_STEP * 100:.0f} cm", tuple(chrome.FINE_DIRECTIONS), visible=False,
+                                    hint="Shift + arrow keys")
+        fine.on_click(lambda event: self._on_move_button(event, chrome.FINE_DIRECTIONS, chrome.FINE_STEP))
+        rotate_left = gui.add_button(chrome.KEY_BUTTONS["KeyQ"], icon=viser.Icon.ROTATE_2, visible=False, hint="Key Q")
+        rotate_right = gui.add_button(chrome.KEY_BUTTONS["KeyE"], icon=viser.Icon.ROTATE_CLOCKWISE_2, visible=False,
+                                      hint="Key E")
+        put_back = gui.add_button(chrome.KEY_BUTTONS["Delete"], icon=viser.Icon.ARROW_BACK_UP, visible=False,
+                                  color="gray", hint="Delete key")
+        deselect = gui.add_button(chrome.KEY_BUTTONS["Escape"], icon=viser.Icon.X, visible=False, color="gray",
+                                  hint="Esc key")
+        rotate_left.on_click(lambda _e: self.selected and self.rotate(self.selected, chrome.ROTATE_STEP))
+        rotate_right.on_click(lambda _e: self.selected and self.rotate(self.selected, -chrome.ROTATE_STEP))
         put_back.on_click(lambda _e: self.selected and self.unplace(self.selected))
-        g = Gui(header=header, progress=progress, status=status, overlap=overlap,
-                inventory_note=gui.add_markdown(""), selected_note=selected_note,
-                selection_buttons=[rotate_left, rotate_right, put_back], next_button=next_button)
+        deselect.on_click(lambda _e: self.select(None))
+        g = Gui(header=header, progress=progress, status=status, overlap=overlap, edge=edge,
+                inventory_note=gui.add_markdown(""), selected_note=selected_note, select_next=select_next,
+                selection_buttons=[move, fine, rotate_left, rotate_right, put_back, deselect], next_button=next_button)
         self.gui = g
-        word = surface_word(self.scene)
         for obj in self.scene.objects:
             button = gui.add_button(obj.label, icon=viser.Icon.PLUS, hint=f"Put the {obj.label.lower()} on the {word}")
             button.on_click(lambda _event, oid=obj.id: self.place(oid))
             g.inventory_buttons[obj.id] = button
-        gui.add_markdown(
-            "<small>Drag an object to move it · drag the ring to turn it · "
-            "drag the background to look around, scroll to zoom, right-drag to pan.</small>"
-        )
+        gui.add_markdown(how_to_text(word))
         self._refresh_inventory()
         self._refresh_selection_panel()
         self._refresh_overlaps()
@@ -534,6 +592,8 @@ class ParticipantView:
         anything_placed = bool(self.arrangement.poses)
         if self.gui.selected_note is not None and self.gui.selected_note.visible != anything_placed:
             self.gui.selected_note.visible = anything_placed
+        if self.gui.select_next.visible != anything_placed:
+            self.gui.select_next.visible = anything_placed
         if self.gui.next_button is not None and self.gui.next_button.disabled == bool(not inventory):
             self.gui.next_button.disabled = bool(inventory)
 
@@ -580,7 +640,7 @@ class ParticipantView:
         try:
             autosaver.submit()
         except ApiRejected as error:
-            self.client.add_notification("Could not continue", str(error.detail), color="red", auto_close_seconds=8)
+            self.show_message("Could not continue", str(error.detail), closable=True)
             with self.lock:
                 self.gui.next_button.disabled = False
             return
@@ -596,11 +656,8 @@ class ParticipantView:
             self.client.scene.reset()
             self.client.gui.reset()
             self.client.gui.add_markdown("**Thank you — all your arrangements are stored.**")
-            if self._modal is not None:
-                self._modal.close()
-            self._modal = self.client.gui.add_modal("Finished — thank you!")
-            with self._modal:
-                self.client.gui.add_html(finish_html(answer.get("completion_code"), answer.get("redirect_url")))
+            self.messages.show("Finished — thank you!",
+                               finish_html(answer.get("completion_code"), answer.get("redirect_url")), html_body=True)
 
     def _finish_rejected(self, error: ApiRejected) -> None:
         if error.status == 401:
@@ -610,14 +667,18 @@ class ParticipantView:
         self._load_next_scene()
 
     def show_message(self, title: str, body: str, closable: bool = False) -> None:
+        self.messages.show(title, body, closable)
+
+    def deactivate(self) -> None:
+        """A newer tab took over: nothing here may look live (no save status, no scene)."""
         with self.lock:
-            if self._modal is not None:
-                self._modal.close()
-            self._modal = self.client.gui.add_modal(title)
-            with self._modal:
-                self.client.gui.add_markdown(body)
-                if closable:
-                    self.client.gui.add_button("Close").on_click(lambda _e: self._modal and self._modal.close())
+            self.gui = None
+            self.client.scene.reset()
+            self.client.gui.reset()
+            self.client.gui.add_markdown("**This tab is inactive.** Your work continues in your newest tab.")
+        self.show_message("Continued in another tab",
+                          "You opened this study in another tab or window. This tab is inactive now: "
+                          "please continue there. Nothing is lost.")
 
     def close(self, flush: bool) -> None:
         """Stop autosaving (after one last save of pending changes)."""
@@ -626,6 +687,38 @@ class ParticipantView:
             if flush:
                 self.autosaver.flush()
             self.autosaver.stop()
+
+
+def scene_header(scene: Scene, position: int, total: int) -> str:
+    """The scene's task, and on the first scene a one-line start."""
+    text = f"**Scene {position + 1} of {total}** · {scene.title}\n\n{scene.instructions}"
+    if position == 0:
+        text += (f"\n\n**How to start:** click an object in the list below to put it on the "
+                 f"{surface_word(scene)}, then drag it where you want it.")
+    return text
+
+
+def how_to_text(word: str) -> str:
+    """What the controls of this view do (mouse and keyboard), in the participant's words."""
+    return (
+        f"<small>**Mouse:** click an object in the list to put it on the {word} · drag an object to move it · "
+        "drag the ring around the selected object to turn it · drag the background to look around, "
+        "scroll to zoom, right-drag to pan.<br>"
+        f"**Keyboard:** Tab to a list entry and press Enter to place it · N selects the next object · "
+        f"arrow keys move it {chrome.MOVE_STEP * 100:.0f} cm (Shift: {chrome.FINE_STEP * 100:.0f} cm; ▲ = away from you) · "
+        "Q / E turn it 15° · Delete puts it back · Esc deselects.</small>"
+    )
+
+
+def stored_identity(stored: str | None) -> Identity | None:
+    """The identity a tab kept in localStorage (SESSION_KEY), None when absent or malformed."""
+    if not stored:
+        return None
+    try:
+        data = json.loads(stored)
+        return Identity(str(data["study"]), str(data["token"]))
+    except (ValueError, KeyError, TypeError):
+        return None
 
 
 def finish_html(completion_code: str | None, redirect_url: str | None) -> str:

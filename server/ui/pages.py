@@ -1,9 +1,16 @@
-"""Study links: the landing page the REST app serves at /study/{study}.
+"""The pages the REST app serves around the 3D app: study links (/study/{study}) and rating
+links (/rate), and the frame page each hands over to (/study/{study}/3d, /rate/3d).
 
-The page (static/study.html + study.js) shows the study's consent text, enrols through
+The study page (static/study.html + study.js) shows the study's consent text, enrols through
 POST /api/studies/{study}/enrol only after consent, shows the instructions, keeps the participant
 token in this origin's localStorage (so the same link resumes later without a second consent) and
-hands over to the 3D app with a one-time ticket (server/handoffs.py). Include with
+hands over to the 3D app with a one-time ticket (server/handoffs.py). The rating page
+(static/rate.js) does the same for a rater token.
+
+The frame page (static/simulator.js) shows a branded loading screen until the 3D app says it is
+interactive, with the viser app in an iframe underneath: nothing of viser's own screens shows
+while it connects, and the one-time link (in the URL fragment, never sent to a server) leaves the
+address bar at once. A reload of the frame page asks for a fresh ticket. Include with
 `app.include_router(server.ui.pages.router)`.
 """
 
@@ -11,20 +18,21 @@ from __future__ import annotations
 
 import html
 import json
-from importlib import import_module
-from importlib.util import find_spec
 from urllib.parse import quote, urlsplit
 
 from fastapi import APIRouter, HTTPException, Request, status
 from fastapi.responses import FileResponse, HTMLResponse
 
 from server import crud, handoffs
-from server.config import STATIC_DIR
+from server.config import STATIC_DIR, Settings
 from server.deps import Credentials, SessionDep, SettingsDep
 
 router = APIRouter(tags=["study pages"], include_in_schema=False)
 
-ASSETS = {"study.css": "text/css", "study.js": "text/javascript", "favicon.svg": "image/svg+xml"}
+ASSETS = {"study.css": "text/css", "study.js": "text/javascript", "favicon.svg": "image/svg+xml",
+          "simulator.js": "text/javascript", "rate.js": "text/javascript"}
+HANDOFF_PARAM = "handoff"  # websocket URL query parameter of a participant's tab: "<study>.<ticket>"
+RATER_PARAM = "rate"  # websocket URL query parameter of a rater's tab: "<ticket>"
 _running_ui_ports: list[int] = []
 
 
@@ -49,12 +57,47 @@ def ui_base_url(request: Request, ui_public_url: str | None, ui_port: int) -> st
     return f"{request.url.scheme}://{host}:{port}"
 
 
-def viser_link(ui_base: str, study: str, ticket: str) -> str:
-    """The 3D app's URL carrying the ticket inside its `?websocket=` URL (see viser_compat)."""
+def public_base_url(settings: Settings) -> str:
+    """Where people reach the REST app, for links printed away from a request (e.g. `tidysim
+    ratings create`): TIDYSIM_PUBLIC_URL, else the address a live `tidysim serve` registered
+    (server/hosts.py: the port it really serves on), else the configured host and port."""
+    from server import hosts
+
+    if settings.public_url:
+        return settings.public_url.rstrip("/")
+    live = hosts.live_hosts(settings)
+    newest = max(live, key=lambda host: host.started_at, default=None)
+    return (newest.api_url if newest is not None else settings.api_base_url).rstrip("/")
+
+
+def rater_link(base: str, token: str) -> str:
+    """A rater's link: the token in the fragment, which browsers never send to a server."""
+    return f"{base}/rate#{token}"
+
+
+def viser_link(ui_base: str, param: str, value: str) -> str:
+    """The 3D app's URL carrying `param=value` inside its `?websocket=` URL (see viser_compat)."""
     parts = urlsplit(ui_base)
     ws_scheme = "wss" if parts.scheme == "https" else "ws"
-    websocket = f"{ws_scheme}://{parts.netloc}{parts.path.rstrip('/')}/?handoff={study}.{ticket}"
+    websocket = f"{ws_scheme}://{parts.netloc}{parts.path.rstrip('/')}/?{param}={quote(value, safe='.')}"
     return f"{ui_base}/?websocket={quote(websocket, safe='')}"
+
+
+def frame_link(frame_path: str, viser_url: str) -> str:
+    """The frame page with the 3D app's one-time URL in its fragment."""
+    return f"{frame_path}#{quote(viser_url, safe='')}"
+
+
+def frame_page(title: str, config: dict) -> HTMLResponse:
+    """The loading screen + iframe page (static/simulator.js); `config` names the hand-off route
+    (`handoff`), where to go without a token (`back`) and how the token is kept (`token_key`,
+    `token_field`)."""
+    body = ('<div id="loading" class="loading" role="status" aria-live="polite">'
+            '<div class="loading-card"><div class="loading-logo" aria-hidden="true">▦</div>'
+            '<h1>Preparing your scene…</h1><div class="loading-bar"><span></span></div>'
+            '<p class="muted">This takes a few seconds.</p></div></div>'
+            '<script src="/study/_assets/simulator.js" defer></script>')
+    return html_page(title, body, {"frame": True, **config})
 
 
 def html_page(title: str, body_html: str, config: dict | None = None, status_code: int = 200) -> HTMLResponse:
@@ -122,21 +165,36 @@ def study_handoff(
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "the participant token is unknown for this study")
     ticket = handoffs.issue(session, "participant", study, credentials.credentials)  # type: ignore[union-attr]
     base = ui_base_url(request, getattr(settings, "ui_public_url", None), settings.ui_port)
-    return {"url": viser_link(base, study, ticket)}
+    return {"url": frame_link(f"/study/{study}/3d", viser_link(base, HANDOFF_PARAM, f"{study}.{ticket}"))}
 
 
-# Other front ends' pages (e.g. rating links) join this router: a module listed here that
-# defines `pages_router` (an APIRouter) is included when installed. They may reuse html_page /
-# message_page and viser_link from this module.
-OPTIONAL_PAGES = ("server.ui.rating",)
+@router.get("/study/{study}/3d", response_class=HTMLResponse)
+def study_frame(study: str) -> HTMLResponse:
+    return frame_page("Your scenes", {"handoff": f"/study/{study}/handoff", "back": f"/study/{study}",
+                                      "token_key": f"tidysim:{study}", "token_field": "token"})
 
 
-def _include_optional_pages() -> None:
-    for module_name in OPTIONAL_PAGES:
-        if find_spec(module_name) is not None:
-            module = import_module(module_name)
-            if hasattr(module, "pages_router"):
-                router.include_router(module.pages_router)
+# --- rating links ---------------------------------------------------------------------------
 
 
-_include_optional_pages()
+@router.get("/rate", response_class=HTMLResponse)
+def rater_landing() -> HTMLResponse:
+    body = '<main id="app" aria-live="polite"></main><script src="/study/_assets/rate.js" defer></script>'
+    return html_page("Rating study", body, {"rater": True})
+
+
+@router.post("/rate/handoff")
+def rater_handoff(request: Request, session: SessionDep, settings: SettingsDep, credentials: Credentials) -> dict:
+    """Exchange the rater token (Bearer) for a one-time link to the 3D rating view."""
+    from server import ratings
+
+    if credentials is None or ratings.rater_for_token(session, credentials.credentials) is None:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "the rater token is unknown")
+    ticket = handoffs.issue(session, "rater", "", credentials.credentials)
+    base = ui_base_url(request, getattr(settings, "ui_public_url", None), settings.ui_port)
+    return {"url": frame_link("/rate/3d", viser_link(base, RATER_PARAM, ticket))}
+
+
+@router.get("/rate/3d", response_class=HTMLResponse)
+def rater_frame() -> HTMLResponse:
+    return frame_page("Rating study", {"handoff": "/rate/handoff", "back": "/rate", "token_key": "tidysim-rater"})

@@ -4,9 +4,10 @@ How a rater gets in (the same pattern as participants' study links, server/ui/pa
 1. the researcher sends each rater `<public_url>/rate#<rater token>` (from `tidysim ratings
    create` or POST /api/studies/{study}/rating-rounds). The token is in the URL *fragment*, which
    browsers never send to a server, so it stays out of access logs and Referer headers;
-2. the landing page (static/rate.js) moves the token into this origin's localStorage, removes it
-   from the address bar, shows how rating works, and exchanges the token for a one-time ticket
-   (POST /rate/handoff) that opens the viser app with `?rate=<ticket>` inside its websocket URL;
+2. the landing page (static/rate.js, routes in server/ui/pages.py) moves the token into this
+   origin's localStorage, removes it from the address bar, shows how rating works, and exchanges
+   the token for a one-time ticket (POST /rate/handoff) that opens the frame page /rate/3d with
+   the viser app (`?rate=<ticket>` inside its websocket URL) under a loading screen;
 3. the viser app (RaterView below) redeems the ticket once, keeps the token in the viser origin's
    localStorage and, on a reload, reads it back from there.
 
@@ -23,73 +24,29 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
-from urllib.parse import quote, urlsplit
 
-from fastapi import APIRouter, HTTPException, Request, status
-from fastapi.responses import FileResponse, HTMLResponse
-
-from server import handoffs
-from server.config import STATIC_DIR
-from server.deps import Credentials, SessionDep, SettingsDep
 from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi, redeem_handoff
 
 if TYPE_CHECKING:
     import viser
 
-RATER_PARAM = "rate"  # websocket URL query parameter carrying the one-time ticket
 RATER_KEY = "tidysim-rater"  # viser-origin localStorage key of the rater token
 QUESTION = "How tidy is this, according to your preferences?"
 SCALE_HINT = "0 = not tidy at all · 10 = perfectly tidy"
+UNRATED = -0.5  # the slider's resting place before a rating: any real value is a change from it
+RATINGS = tuple(str(value) for value in range(11))  # the quick-pick buttons (digit keys press them)
 DEBOUNCE_SECONDS = 0.25
 RETRY_DELAYS = (0.5, 1.0, 2.0, 4.0)
 
 
 SaveState = Literal["idle", "saving", "saved", "reconnecting", "stopped"]
 STATUS_TEXT: dict[SaveState, str] = {
-    "idle": "<small>Move the slider to give your rating (for 5, move it away and back).</small>",
+    "idle": "**Not rated yet.** Click the scale or a number, or press a digit key (End for 10).",
     "saving": "Saving…",
     "saved": "✓ Rating saved",
     "reconnecting": "**⚠ Connection to the study server lost — reconnecting.** Nothing is lost.",
     "stopped": "⚠ These ratings can no longer be changed.",
 }
-
-
-# --- landing page and hand-off (served by the REST app, see pages.OPTIONAL_PAGES) --------------
-
-pages_router = APIRouter(tags=["rating pages"], include_in_schema=False)
-
-
-@pages_router.get("/rate", response_class=HTMLResponse)
-def rater_landing() -> HTMLResponse:
-    from server.ui.pages import html_page
-
-    body = '<main id="app" aria-live="polite"></main><script src="/rate/_assets/rate.js" defer></script>'
-    return html_page("Rating study", body, {"rater": True})
-
-
-@pages_router.get("/rate/_assets/rate.js")
-def rater_script() -> FileResponse:
-    return FileResponse(STATIC_DIR / "rate.js", media_type="text/javascript", headers={"Cache-Control": "no-cache"})
-
-
-@pages_router.post("/rate/handoff")
-def rater_handoff(request: Request, session: SessionDep, settings: SettingsDep, credentials: Credentials) -> dict:
-    """Exchange the rater token (Bearer) for a one-time link to the 3D rating view."""
-    from server import ratings
-    from server.ui.pages import ui_base_url
-
-    if credentials is None or ratings.rater_for_token(session, credentials.credentials) is None:
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "the rater token is unknown")
-    ticket = handoffs.issue(session, "rater", "", credentials.credentials)
-    base = ui_base_url(request, getattr(settings, "ui_public_url", None), settings.ui_port)
-    return {"url": rater_viser_link(base, ticket)}
-
-
-def rater_viser_link(ui_base: str, ticket: str) -> str:
-    parts = urlsplit(ui_base)
-    ws_scheme = "wss" if parts.scheme == "https" else "ws"
-    websocket = f"{ws_scheme}://{parts.netloc}{parts.path.rstrip('/')}/?{RATER_PARAM}={ticket}"
-    return f"{ui_base}/?websocket={quote(websocket, safe='')}"
 
 
 # --- REST client -----------------------------------------------------------------------------
@@ -219,13 +176,15 @@ class RatingFrontEnd:
     def claims(self, client: viser.ClientHandle) -> bool:
         from server.ui import viser_compat
 
+        from server.ui.pages import RATER_PARAM
+
         ticket = viser_compat.websocket_query_param(self.ui.server, client, RATER_PARAM)
         if ticket is None:
             return False
         view = RaterView(self, client, ticket)
         with self._lock:
             self.views[client.client_id] = view
-        view.start()
+        self.ui.starts.submit(view.start)
         return True
 
     def disconnected(self, client: viser.ClientHandle) -> None:
@@ -266,7 +225,9 @@ class RaterView:
         self.status: Any = None
         self.next_button: Any = None
         self.back_button: Any = None
-        self._modal: Any = None
+        from server.ui.chrome import MessageBox
+
+        self.messages = MessageBox(client)
 
     # --- start-up -------------------------------------------------------------------------------
 
@@ -274,7 +235,23 @@ class RaterView:
         from server.ui.app import BRAND
 
         self.client.gui.configure_theme(brand_color=BRAND, show_logo=False, show_share_button=False)
-        token = self._identify()
+        handoff = self._call_until_reachable(lambda: redeem_handoff(self.front_end.ui.http, "rater", self.ticket))
+        if handoff is not None:
+            self.front_end.ui.guard.admit(self.client)
+            self.client.local_storage.set_item(RATER_KEY, handoff.token)
+            self._begin(handoff.token)
+            return
+        # A reload: the ticket is used up, the token is in this origin's localStorage. Asked for
+        # without waiting (see ParticipantView.start).
+        from server.ui import viser_compat
+
+        viser_compat.request_local_storage(
+            self.client, RATER_KEY, lambda token: self.front_end.ui.starts.submit(self._begin, token or None)
+        )
+
+    def _begin(self, token: str | None) -> None:
+        if self.closed:
+            return
         if token is None:
             self.show_message("Please open your rating link",
                               "This page is opened from the rating link you were given. Please use that link.")
@@ -283,6 +260,7 @@ class RaterView:
         listing = self._call_until_reachable(self.api.items)
         if listing is None:
             return
+        self.front_end.ui.guard.admit(self.client)
         from sim_scenes.schema import Scene
 
         scenes: dict[str, Scene] = {}
@@ -296,16 +274,6 @@ class RaterView:
             return
         unrated = [i for i, item in enumerate(self.items) if item.rating is None]
         self.show(unrated[0] if unrated else len(self.items) - 1)
-
-    def _identify(self) -> str | None:
-        handoff = self._call_until_reachable(lambda: redeem_handoff(self.front_end.ui.http, "rater", self.ticket))
-        if handoff is not None:
-            self.client.local_storage.set_item(RATER_KEY, handoff.token)
-            return handoff.token
-        try:  # a reload: the ticket is used up, the token is in this origin's localStorage
-            return self.client.local_storage.get_item(RATER_KEY, timeout=10.0) or None
-        except (RuntimeError, TimeoutError):
-            return None
 
     def _call_until_reachable(self, call: Any) -> dict | None:
         attempt = 0
@@ -330,6 +298,7 @@ class RaterView:
     def show(self, index: int) -> None:
         import viser
 
+        from server.ui.chrome import reveal
         from server.ui.stage import render_arrangement
 
         with self.lock:
@@ -344,10 +313,12 @@ class RaterView:
                 gui.add_markdown(f"**Arrangement {self.index + 1} of {total}**")
                 self.progress = gui.add_progress_bar(self._rated_percent(), color="teal")
                 gui.add_markdown(f"### {QUESTION}\n\n<small>{SCALE_HINT}</small>")
-                self.slider = gui.add_slider("Tidiness", min=0.0, max=10.0, step=0.5,
-                                             initial_value=item.rating if item.rating is not None else 5.0,
-                                             marks=((0.0, "0"), (5.0, "5"), (10.0, "10")))
+                self.slider = gui.add_slider("Tidiness", min=UNRATED, max=10.0, step=0.5,
+                                             initial_value=item.rating if item.rating is not None else UNRATED,
+                                             marks=((UNRATED, "–"), (0.0, "0"), (5.0, "5"), (10.0, "10")))
                 self.slider.on_update(lambda event, iid=item.item_id: self._on_slider(iid, event))
+                quick = gui.add_button_group("Pick", RATINGS, hint="Digit keys 0-9")
+                quick.on_click(lambda event, iid=item.item_id: self._on_quick_pick(iid, event))
                 self.status = gui.add_markdown(STATUS_TEXT["saved" if item.rating is not None else "idle"])
                 gui.add_markdown("<small>Drag the background to look around, scroll to zoom.</small>")
                 self.back_button = gui.add_button("Back", icon=viser.Icon.ARROW_LEFT, color="gray",
@@ -359,6 +330,7 @@ class RaterView:
                     color="green", disabled=not self._may_continue(),
                 )
                 self.next_button.on_click(lambda _e: self._submit() if last else self._go(+1))
+            reveal(self.client)
 
     def _rated_percent(self) -> float:
         return 100.0 * sum(i.rating is not None for i in self.items) / max(len(self.items), 1)
@@ -369,11 +341,25 @@ class RaterView:
         return self.items[self.index].rating is not None
 
     def _on_slider(self, item_id: str, event: Any) -> None:
-        if event.client is None or self.saver is None or self.finished:
-            return  # a value set by this code, not by the rater
+        if event.client is None or float(event.target.value) < 0:
+            return  # a value set by this code, or the "not rated" notch
+        self._rate(item_id, float(event.target.value))
+
+    def _on_quick_pick(self, item_id: str, event: Any) -> None:
+        value = event.target.value
+        if value not in RATINGS:
+            return  # (also the reset below, which viser reports as a click too)
+        event.target.value = ""  # viser reports a button group only when its value changes
+        self._rate(item_id, float(value))
+        if self.slider is not None and self.items[self.index].item_id == item_id:
+            self.slider.value = float(value)
+
+    def _rate(self, item_id: str, rating: float) -> None:
+        if self.saver is None or self.finished:
+            return
         with self.lock:
             item = next(i for i in self.items if i.item_id == item_id)
-            item.rating = float(event.target.value)
+            item.rating = rating
             self.saver.changed(item_id, item.rating)
             if self.progress is not None:
                 self.progress.value = self._rated_percent()
@@ -391,14 +377,13 @@ class RaterView:
             return
         self.next_button.disabled = True
         if not self.saver.flush():
-            self.client.add_notification("Not yet saved", "The study server is not reachable; please try again.",
-                                         color="yellow", auto_close_seconds=8)
+            self.show_message("Not yet saved", "The study server is not reachable; please try again.", closable=True)
             self.next_button.disabled = False
             return
         try:
             answer = self._call_until_reachable(self.api.submit_ratings)
         except ApiRejected as error:
-            self.client.add_notification("Could not submit", str(error.detail), color="red", auto_close_seconds=8)
+            self.show_message("Could not submit", str(error.detail), closable=True)
             self.next_button.disabled = False
             return
         if answer is not None:
@@ -424,13 +409,8 @@ class RaterView:
         if self.status.content != text:
             self.status.content = text
 
-    def show_message(self, title: str, body: str) -> None:
-        with self.lock:
-            if self._modal is not None:
-                self._modal.close()
-            self._modal = self.client.gui.add_modal(title)
-            with self._modal:
-                self.client.gui.add_markdown(body)
+    def show_message(self, title: str, body: str, closable: bool = False) -> None:
+        self.messages.show(title, body, closable)
 
     def close(self) -> None:
         """The tab has gone: store what is pending, then stop."""

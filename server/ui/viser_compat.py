@@ -1,13 +1,24 @@
 """The one place that touches viser's private internals (tested by tests/browser/test_viser_compat.py).
 
-viser's public API does not show the server which URL a browser opened, but the client connects
-its websocket to whatever `?websocket=` names, so the study hand-off puts a one-time ticket in
-that websocket URL (`ws://host:port/?ticket=...`) and we read it back from the live connection's
-HTTP request path. Supported viser: SUPPORTED_VISER (also pinned in pyproject.toml).
+- viser's public API does not show the server which URL a browser opened, but the client connects
+  its websocket to whatever `?websocket=` names, so the study hand-off puts a one-time ticket in
+  that websocket URL (`ws://host:port/?ticket=...`) and we read it back from the live connection's
+  HTTP request path.
+- viser's `local_storage.get_item` blocks a thread until the browser answers; a client that never
+  answers would hold that thread, so `request_local_storage` asks without waiting.
+- viser accepts any number of websocket connections and keeps silent ones open; `ConnectionGuard`
+  caps and times out those not yet admitted, on viser's own event loop.
+
+Supported viser: SUPPORTED_VISER (also pinned in pyproject.toml).
 """
 
 from __future__ import annotations
 
+import asyncio
+import secrets
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass
 from urllib.parse import parse_qs, urlsplit
 
 import viser
@@ -38,8 +49,6 @@ def drop_connection(server: viser.ViserServer, client: viser.ClientHandle) -> bo
     """Cut one client's websocket from the server side, as a network failure would (the
     browser's viser client then reconnects by itself). For tests and benchmarks of the
     reconnect path. False when the connection is already gone."""
-    import asyncio
-
     websock_server = server._websock_server  # private: see module docstring
     connection = websock_server._live_connections.get(client.client_id)
     loop = websock_server._background_event_loop
@@ -47,3 +56,95 @@ def drop_connection(server: viser.ViserServer, client: viser.ClientHandle) -> bo
         return False
     asyncio.run_coroutine_threadsafe(connection.close(code=1011, reason="connection lost"), loop)
     return True
+
+
+def request_local_storage(client: viser.ClientHandle, key: str, on_value: Callable[[str | None], None]) -> None:
+    """Ask the browser for a localStorage value without waiting for it (viser's public
+    `get_item` blocks a thread until the browser answers, which a silent client never does).
+    `on_value` runs on viser's event loop when the answer arrives (None: absent or unreadable),
+    so it must hand any real work to a thread; it never runs for a browser that does not answer."""
+    from viser import _messages  # private: see module docstring
+
+    request_uuid = secrets.token_hex(16)
+    connection = client._websock_connection  # private: see module docstring
+
+    def answered(_client_id: int, message: _messages.LocalStorageGetItemResponseMessage) -> None:
+        if message.request_uuid != request_uuid:
+            return
+        connection.unregister_handler(_messages.LocalStorageGetItemResponseMessage, answered)
+        on_value(message.value if message.error is None else None)
+
+    connection.register_handler(_messages.LocalStorageGetItemResponseMessage, answered)
+    connection.queue_message(_messages.LocalStorageGetItemRequestMessage(key=key, request_uuid=request_uuid))
+    client.flush()
+
+
+@dataclass(frozen=True)
+class ConnectionLimits:
+    """How many websocket connections may wait to be admitted (a redeemed ticket or a known
+    token), per remote address and in total, and for how long. Admitted connections are not
+    counted. Over a limit the *oldest* waiting connection is closed, so a flood cannot keep a
+    newly arriving participant out; viser's browser client reconnects by itself if it was a
+    real one."""
+
+    per_address: int = 8
+    total: int = 64
+    idle_seconds: float = 20.0
+
+
+class ConnectionGuard:
+    """Caps and times out websocket connections that have not been admitted. Runs on viser's
+    event loop (connect / disconnect callbacks of its websocket server), so it costs no thread
+    however many sockets are opened."""
+
+    CLOSE_CODE = 1013  # "try again later"
+
+    def __init__(self, server: viser.ViserServer, limits: ConnectionLimits) -> None:
+        self.limits = limits
+        self._websock = server._websock_server  # private: see module docstring
+        self._loop = self._websock._background_event_loop
+        self._waiting: OrderedDict[int, tuple[str, asyncio.TimerHandle]] = OrderedDict()
+        self.closed = 0  # connections this guard has closed (for tests and benchmarks)
+        self._websock.on_client_connect(self._opened)
+        self._websock.on_client_disconnect(self._gone)
+
+    @property
+    def waiting(self) -> int:
+        return len(self._waiting)
+
+    def waiting_from(self, address: str) -> int:
+        return sum(1 for a, _ in list(self._waiting.values()) if a == address)
+
+    def admit(self, client: viser.ClientHandle) -> None:
+        """The connection belongs to a known participant or rater: no limit applies any more."""
+        self._loop.call_soon_threadsafe(self._forget, client.client_id)
+
+    async def _opened(self, connection: object) -> None:
+        client_id = connection.client_id  # type: ignore[attr-defined]
+        live = self._websock._live_connections.get(client_id)
+        remote = getattr(live, "remote_address", None)
+        address = str(remote[0]) if remote else ""
+        timer = self._loop.call_later(self.limits.idle_seconds, self._close, client_id)
+        self._waiting[client_id] = (address, timer)
+        same_address = [cid for cid, (a, _) in self._waiting.items() if a == address]
+        if len(same_address) > self.limits.per_address:
+            self._close(same_address[0])
+        if len(self._waiting) > self.limits.total:
+            self._close(next(iter(self._waiting)))
+
+    async def _gone(self, connection: object) -> None:
+        self._forget(connection.client_id)  # type: ignore[attr-defined]
+
+    def _forget(self, client_id: int) -> None:
+        entry = self._waiting.pop(client_id, None)
+        if entry is not None:
+            entry[1].cancel()
+
+    def _close(self, client_id: int) -> None:
+        self._forget(client_id)
+        live = self._websock._live_connections.get(client_id)
+        if live is None:
+            return
+        self.closed += 1
+        # A silent peer never answers the closing handshake: drop the TCP connection at once.
+        live.transport.abort()

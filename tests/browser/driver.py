@@ -28,7 +28,13 @@ def launch_chromium(playwright):  # noqa: ANN001, ANN201
     return playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS)
 
 
-def wait_until(condition: Callable[[], object], timeout: float = 20.0, interval: float = 0.05, what: str = "") -> object:
+def ui(page):  # noqa: ANN001, ANN201
+    """The 3D app inside the frame page (server/ui/pages.py frame_page): the viser iframe."""
+    return page.frame_locator("#simulator")
+
+
+def wait_until(condition: Callable[[], object], timeout: float = 20.0, interval: float = 0.05,
+               what: str | Callable[[], str] = "") -> object:
     """Poll a condition (no fixed sleeps): returns its first truthy value or fails after timeout."""
     deadline = time.monotonic() + timeout
     while True:
@@ -36,7 +42,8 @@ def wait_until(condition: Callable[[], object], timeout: float = 20.0, interval:
         if value:
             return value
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:.0f}s waiting for {what or condition}")
+            described = what() if callable(what) else what
+            raise AssertionError(f"timed out after {timeout:.0f}s waiting for {described or condition}")
         time.sleep(interval)
 
 
@@ -140,7 +147,8 @@ def wait_for_scene(page, stack: Stack, participant_id: str, scene_id: str, timeo
         view = views[-1]
         return view if camera_settled(view) else None
     view = wait_until(ready, timeout=timeout, what=f"scene {scene_id}")
-    page.get_by_role("button", name="Reset view").wait_for(state="visible", timeout=timeout * 1000)
+    ui(page).get_by_role("button", name="Reset view").wait_for(state="visible", timeout=timeout * 1000)
+    page.locator("#loading").wait_for(state="hidden", timeout=timeout * 1000)
     return view
 
 
@@ -160,7 +168,7 @@ def to_pixels(page, view, points: np.ndarray) -> np.ndarray:  # noqa: ANN001
     camera = view.client.camera
     pixels = project_to_pixels(np.atleast_2d(points), np.asarray(camera.wxyz), np.asarray(camera.position),
                                float(camera.fov), camera.image_width, camera.image_height)
-    box = page.locator("canvas").first.bounding_box()
+    box = ui(page).locator("canvas").first.bounding_box()
     scale = box["width"] / camera.image_width
     return pixels * scale + np.array([box["x"], box["y"]])
 
@@ -184,7 +192,7 @@ def join_study(page, stack: Stack, study: str, external_id: str | None = None) -
     page.goto(landing_url(stack, study, external_id))
     page.get_by_role("button", name="I agree").click()
     page.get_by_role("button", name="Start").click()
-    page.wait_for_url("**websocket=**")
+    page.wait_for_url("**/3d")
     participant_id = participant_id_in_page_after_handoff(stack, study, external_id)
     return participant_id
 
@@ -197,7 +205,7 @@ def participant_id_in_page_after_handoff(stack: Stack, study: str, external_id: 
 
 def place_from_inventory(page, view, object_id: str) -> None:  # noqa: ANN001
     label = view.scene.object(object_id).label
-    page.get_by_role("button", name=label, exact=True).click()
+    ui(page).get_by_role("button", name=label, exact=True).click()
     wait_until(lambda: object_id in view.arrangement.poses, what=f"{object_id} placed")
 
 
@@ -271,7 +279,7 @@ def drag_until(page, view, object_id: Callable[[], str], offset: Callable[[], tu
         except AssertionError:
             if attempt == attempts:
                 raise
-            page.get_by_role("button", name="Reset view").click()
+            ui(page).get_by_role("button", name="Reset view").click()
             wait_until(lambda: camera_settled(view), what="the camera back at the framing view")
 
 

@@ -1,5 +1,6 @@
 """A rater's whole journey in headless Chromium: the rating link, every arrangement rated with
-real slider gestures (mouse drag and keyboard), a reload in the middle, going back once, submit.
+real gestures (slider drags, slider keys, a number clicked, a digit key), a reload in the middle,
+going back once, submit.
 The results then hold exactly those ratings, and no method name ever reached the page (HTML,
 HTTP answers or websocket frames)."""
 
@@ -12,7 +13,8 @@ import httpx
 import pytest
 from playwright.sync_api import expect
 
-from tests.browser.driver import wait_until
+from server.ui.rating import UNRATED
+from tests.browser.driver import ui, wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -57,6 +59,11 @@ def leaked(text: str | bytes) -> list[str]:
     return [n for n in method_names() if n in lowered]
 
 
+def contents(page) -> str:  # noqa: ANN001
+    """The HTML of the page and of the 3D app's frame."""
+    return page.content() + "".join(frame.content() for frame in page.main_frame.child_frames)
+
+
 def stored_ratings(stack, token: str) -> list[float | None]:  # noqa: ANN001
     items = httpx.get(f"{stack.api_url}/api/rater/items", headers={"Authorization": f"Bearer {token}"}).json()["items"]
     return [i["rating"] for i in items]
@@ -70,7 +77,7 @@ def live_view(stack, old=None):  # noqa: ANN001, ANN201
 
 
 def slider_value(page) -> float:  # noqa: ANN001
-    return float(page.get_by_role("slider").get_attribute("aria-valuenow"))
+    return float(ui(page).get_by_role("slider").get_attribute("aria-valuenow"))
 
 
 def steady_box(locator) -> dict:  # noqa: ANN001
@@ -95,7 +102,7 @@ def drag_slider_to(page, fraction: float) -> None:  # noqa: ANN001
 
 
 def _drag_slider_once(page, fraction: float) -> None:  # noqa: ANN001
-    thumb = page.get_by_role("slider")
+    thumb = ui(page).get_by_role("slider")
     thumb_box = steady_box(thumb)
     track = thumb.locator("xpath=..").bounding_box()
     start = (thumb_box["x"] + thumb_box["width"] / 2, thumb_box["y"] + thumb_box["height"] / 2)
@@ -110,8 +117,8 @@ def _drag_slider_once(page, fraction: float) -> None:  # noqa: ANN001
 
 def key_slider_to(page, value: float, step: float = 0.5, top: float = 10.0) -> None:  # noqa: ANN001
     """Focus the thumb, then Home + arrow-right steps (or End + arrow-left steps) to `value`."""
-    page.get_by_role("slider").focus()
-    up = round(value / step)
+    ui(page).get_by_role("slider").focus()
+    up = round((value - UNRATED) / step)
     down = round((top - value) / step)
     page.keyboard.press("Home" if up <= down else "End")
     for _ in range(min(up, down)):
@@ -119,10 +126,12 @@ def key_slider_to(page, value: float, step: float = 0.5, top: float = 10.0) -> N
 
 
 def rate_current(page, stack, view, index: int, gesture, token: str) -> float:  # noqa: ANN001
-    expect(page.get_by_text(f"Arrangement {index + 1} of 5")).to_be_visible()
+    expect(ui(page).get_by_text(f"Arrangement {index + 1} of 5")).to_be_visible(timeout=30_000)
+    before = view.items[index].rating
     gesture()
-    value = slider_value(page)
-    wait_until(lambda: view.items[index].rating == value, what=f"the server got rating {value} for item {index}")
+    wait_until(lambda: view.items[index].rating not in (None, before), what=f"the server got a rating for item {index}")
+    wait_until(lambda: slider_value(page) == view.items[index].rating, what="the slider showing the rating")
+    value = view.items[index].rating
     wait_until(lambda: stored_ratings(stack, token)[index] == value, what=f"rating {value} autosaved")
     return value
 
@@ -143,49 +152,55 @@ def test_rater_journey(stack, page, rating_round: dict) -> None:  # noqa: ANN001
             assert not leaked(answer.text()), answer.url
     assert not leaked(page.content())
     page.get_by_role("button", name="Start rating").click()
-    page.wait_for_url("**websocket=**")
+    page.wait_for_url("**/rate/3d")
     assert token not in page.url
 
     view = live_view(stack)
     given: list[float] = []
-    expect(page.get_by_role("button", name="Back")).to_be_disabled()
-    next_button = page.get_by_role("button", name="Next")
+    expect(ui(page).get_by_role("button", name="Back")).to_be_disabled()
+    next_button = ui(page).get_by_role("button", name="Next")
     expect(next_button).to_be_disabled()  # rate first
+    expect(ui(page).get_by_text("Not rated yet")).to_be_visible()  # no preset value
+    assert slider_value(page) == UNRATED
     given.append(rate_current(page, stack, view, 0, lambda: drag_slider_to(page, 0.8), token))
     expect(next_button).to_be_enabled()
     next_button.click()
     given.append(rate_current(page, stack, view, 1, lambda: key_slider_to(page, 3.5), token))
     assert given[1] == 3.5
     next_button.click()
-    expect(page.get_by_text("Arrangement 3 of 5")).to_be_visible()
-    assert not leaked(page.content())
+    expect(ui(page).get_by_text("Arrangement 3 of 5")).to_be_visible()
+    assert not leaked(contents(page))
 
     # --- reload in the middle: the same rater, back at the first unrated arrangement --------------
     page.reload()
     view = live_view(stack, old=view)
-    expect(page.get_by_text("Arrangement 3 of 5")).to_be_visible()
+    expect(ui(page).get_by_text("Arrangement 3 of 5")).to_be_visible(timeout=30_000)
     assert [i.rating for i in view.items[:2]] == given
 
     # --- go back once, see the stored rating, change it --------------------------------------
-    page.get_by_role("button", name="Back").click()
-    expect(page.get_by_text("Arrangement 2 of 5")).to_be_visible()
+    ui(page).get_by_role("button", name="Back").click()
+    expect(ui(page).get_by_text("Arrangement 2 of 5")).to_be_visible()
     assert slider_value(page) == given[1]
-    given[1] = rate_current(page, stack, view, 1, lambda: (page.get_by_role("slider").focus(),
+    given[1] = rate_current(page, stack, view, 1, lambda: (ui(page).get_by_role("slider").focus(),
                                                            page.keyboard.press("ArrowLeft"),
                                                            page.keyboard.press("ArrowLeft")), token)
     assert given[1] == 2.5
-    page.get_by_role("button", name="Next").click()
+    ui(page).get_by_role("button", name="Next").click()
 
-    given.append(rate_current(page, stack, view, 2, lambda: drag_slider_to(page, 0.15), token))
-    page.get_by_role("button", name="Next").click()
-    given.append(rate_current(page, stack, view, 3, lambda: key_slider_to(page, 9.0), token))
-    page.get_by_role("button", name="Next").click()
-    submit = page.get_by_role("button", name="Submit ratings")
+    # 5 (or any value) in one action: one click on a number, or one digit key.
+    given.append(rate_current(page, stack, view, 2, lambda: ui(page).get_by_role("button", name="5", exact=True).click(),
+                              token))
+    assert given[2] == 5.0
+    ui(page).get_by_role("button", name="Next").click()
+    given.append(rate_current(page, stack, view, 3, lambda: page.keyboard.press("Digit7"), token))
+    assert given[3] == 7.0
+    ui(page).get_by_role("button", name="Next").click()
+    submit = ui(page).get_by_role("button", name="Submit ratings")
     expect(submit).to_be_disabled()
     given.append(rate_current(page, stack, view, 4, lambda: drag_slider_to(page, 0.62), token))
-    assert not leaked(page.content())
+    assert not leaked(contents(page))
     submit.click()
-    expect(page.get_by_text("All your ratings have been stored")).to_be_visible()
+    expect(ui(page).get_by_text("All your ratings have been stored")).to_be_visible()
 
     # --- the results hold exactly those ratings ------------------------------------------------
     assert stored_ratings(stack, token) == given

@@ -17,6 +17,7 @@ from tests.browser.driver import (
     mouse_drag,
     place_from_inventory,
     saved_on_server,
+    ui,
     unobstructed,
     wait_for_scene,
     wait_until,
@@ -54,7 +55,7 @@ def test_framing_overlaps_edges_and_reset_view(stack, page) -> None:  # noqa: AN
                lambda: (poses["notepad"].x - poses["books"].x, poses["notepad"].y - poses["books"].y),
                lambda: view.arrangement.overlapping() == {"notepad", "books"}, what="books dragged onto the notepad")
     notepad = poses["notepad"]
-    expect(page.get_by_text("Overlapping:")).to_be_visible()
+    expect(ui(page).get_by_text("Overlapping:")).to_be_visible()
     assert view.nodes["books"].overlap.visible and view.nodes["notepad"].overlap.visible
     assert not view.nodes["books"].selection.visible or view.selected == "books"
 
@@ -67,15 +68,15 @@ def test_framing_overlaps_edges_and_reset_view(stack, page) -> None:  # noqa: AN
     assert pose.y + hy <= view.scene.surface.depth / 2 + 1e-6
     assert abs(pose.x) + hx <= view.scene.surface.width / 2 + 1e-6
     wait_until(lambda: not view.arrangement.overlapping(), what="the overlap mark cleared")
-    expect(page.get_by_text("Overlapping:")).to_be_hidden()
+    expect(ui(page).get_by_text("Overlapping:")).to_be_hidden()
     wait_until(lambda: saved_on_server(view), what="the clamped pose stored")
 
     # Looking around (drag on the empty background), then "Reset view" frames the desk again.
-    canvas = page.locator("canvas").first.bounding_box()
+    canvas = ui(page).locator("canvas").first.bounding_box()
     # Top right of the canvas: empty floor, away from the desk and viser's notices (top left).
     start = np.array([canvas["x"] + 0.85 * canvas["width"], canvas["y"] + 0.15 * canvas["height"]])
     mouse_drag(page, start, start - np.array([220.0, -60.0]))
     wait_until(lambda: not camera_settled(view), what="the camera to orbit")
-    page.get_by_role("button", name="Reset view").click()
+    ui(page).get_by_role("button", name="Reset view").click()
     wait_until(lambda: camera_settled(view), what="the camera back at the framing view")
 

@@ -15,6 +15,7 @@ from tests.browser.driver import (
     rotate_with_ring,
     saved_on_server,
     select_object,
+    ui,
     unobstructed,
     wait_for_scene,
     wait_until,
@@ -41,16 +42,16 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
     expect(page.get_by_text("Consent for the journey study.")).to_be_visible()
     page.get_by_role("button", name="I agree").click()
     page.get_by_role("button", name="Start").click()
-    page.wait_for_url("**websocket=**")
+    page.wait_for_url("**/3d")
     (row,) = stack.participants(study)
     participant_id = row["participant_id"]
     final: dict[str, list[dict]] = {}
 
     # --- scene 1: place everything, drag one object, rotate it with the ring -------------------
     view = wait_for_scene(page, stack, participant_id, SCENES[0])
-    next_button = page.get_by_role("button", name="Next scene")
+    next_button = ui(page).get_by_role("button", name="Next scene")
     expect(next_button).to_be_disabled()
-    expect(page.get_by_text(f"Scene 1 of {len(SCENES)}")).to_be_visible()
+    expect(ui(page).get_by_text(f"Scene 1 of {len(SCENES)}")).to_be_visible()
     for object_id in view.scene.object_ids:
         place_from_inventory(page, view, object_id)
     expect(next_button).to_be_enabled()
@@ -68,13 +69,13 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
     wait_until(lambda: angle_difference(view.arrangement.poses[mover].yaw, yaw_before + math.radians(60)) < math.radians(8),
                what=f"{mover} turned by 60 degrees")
     wait_until(lambda: saved_on_server(view), what="autosave of scene 1")
-    expect(page.get_by_text("All changes saved")).to_be_visible()
+    expect(ui(page).get_by_text("All changes saved")).to_be_visible()
     final[SCENES[0]] = view.arrangement.placements()
     next_button.click()
 
     # --- scene 2: place half, reload, find the same state, finish ------------------------------
     view = wait_for_scene(page, stack, participant_id, SCENES[1])
-    expect(page.get_by_text(f"Scene 2 of {len(SCENES)}")).to_be_visible()
+    expect(ui(page).get_by_text(f"Scene 2 of {len(SCENES)}")).to_be_visible()
     half = view.scene.object_ids[: len(view.scene.object_ids) // 2]
     for object_id in half:
         place_from_inventory(page, view, object_id)
@@ -86,8 +87,8 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
     view = wait_for_scene(page, stack, participant_id, SCENES[1])
     assert view.arrangement.poses == poses_before_reload  # same scene, same poses, no consent again
     for object_id in half:
-        expect(page.get_by_role("button", name=view.scene.object(object_id).label, exact=True)).to_be_hidden()
-    finish = page.get_by_role("button", name="Finish")
+        expect(ui(page).get_by_role("button", name=view.scene.object(object_id).label, exact=True)).to_be_hidden()
+    finish = ui(page).get_by_role("button", name="Finish")
     expect(finish).to_be_disabled()
     for object_id in view.scene.object_ids[len(half):]:
         place_from_inventory(page, view, object_id)
@@ -99,8 +100,8 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
     final[SCENES[1]] = view.arrangement.placements()
     finish.click()
 
-    expect(page.get_by_text("TIDY-2026")).to_be_visible()
-    expect(page.get_by_text("All your arrangements have been stored")).to_be_visible()
+    expect(ui(page).get_by_text("TIDY-2026")).to_be_visible()
+    expect(ui(page).get_by_text("All your arrangements have been stored")).to_be_visible()
 
     # --- the export holds exactly those poses ---------------------------------------------------
     dataset = stack.export(study)

@@ -13,6 +13,7 @@ from tests.browser.driver import (
     join_study,
     place_from_inventory,
     saved_on_server,
+    ui,
     wait_for_scene,
     wait_until,
 )
@@ -62,9 +63,9 @@ def test_two_participants_are_isolated_and_a_dropped_connection_resumes(stack, n
 
     plate = alice_view.scene.object("plate").label
     place_from_inventory(alice_page, alice_view, "plate")
-    expect(alice_page.get_by_role("button", name=plate, exact=True)).to_be_hidden()
+    expect(ui(alice_page).get_by_role("button", name=plate, exact=True)).to_be_hidden()
     # Bob still has the plate in his inventory and nothing on his table.
-    expect(bob_page.get_by_role("button", name=plate, exact=True)).to_be_visible()
+    expect(ui(bob_page).get_by_role("button", name=plate, exact=True)).to_be_visible()
     assert bob_view.arrangement.poses == {}
     place_from_inventory(bob_page, bob_view, "fork")
     assert set(alice_view.arrangement.poses) == {"plate"} and set(bob_view.arrangement.poses) == {"fork"}
@@ -101,7 +102,7 @@ def test_study_link_again_resumes_without_second_consent(stack, new_page) -> Non
 
     again = context.new_page()  # ... and opens the study link later in the same browser
     again.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-back")
-    again.wait_for_url("**websocket=**")  # straight to the scene: no consent page
+    again.wait_for_url("**/3d")  # straight to the scene: no consent page
     view = wait_for_scene(again, stack, participant, "abstract_1")
     assert view.arrangement.poses == poses
     assert len(stack.participants(study)) == 1
@@ -129,7 +130,7 @@ def test_other_device_needs_a_resume_link_and_is_not_asked_to_consent_again(stac
     link = stack.http.post(f"/api/studies/{study}/participants/{participant}/resume-link")
     assert link.status_code == 201, link.text
     phone.goto(link.json()["url"])
-    phone.wait_for_url("**websocket=**")  # straight to the scene: no consent page on the way
+    phone.wait_for_url("**/3d")  # straight to the scene: no consent page on the way
     assert "resume=" not in phone.url
     view = wait_for_scene(phone, stack, participant, "abstract_1")
     assert view.arrangement.poses == poses
@@ -166,22 +167,22 @@ def test_api_outage_shows_reconnecting_and_loses_nothing(stack, page) -> None:  
         transport.down = True
         place_from_inventory(page, view, ids[0])
         place_from_inventory(page, view, ids[1])
-        expect(page.get_by_text("reconnecting").first).to_be_visible()
+        expect(ui(page).get_by_text("reconnecting").first).to_be_visible()
         transport.down = False
-        expect(page.get_by_text("All changes saved")).to_be_visible()
+        expect(ui(page).get_by_text("All changes saved")).to_be_visible()
         wait_until(lambda: _stored_objects(view) == {ids[0], ids[1]}, what="the changes made during the outage")
 
         # The completion code appears only once the server has confirmed the finish.
         for object_id in ids[2:]:  # (placing by clicks is the journey test's subject)
             view.place(object_id)
-        expect(page.get_by_role("button", name="Finish")).to_be_enabled()
+        expect(ui(page).get_by_role("button", name="Finish")).to_be_enabled()
         transport.down, transport.down_for = True, "/finish"
-        page.get_by_role("button", name="Finish").click()
-        expect(page.get_by_text("Reconnecting…")).to_be_visible()
-        expect(page.get_by_text("OUTAGE-CODE")).to_have_count(0)
+        ui(page).get_by_role("button", name="Finish").click()
+        expect(ui(page).get_by_text("Reconnecting…")).to_be_visible()
+        expect(ui(page).get_by_text("OUTAGE-CODE")).to_have_count(0)
         assert stack.participants(study)[0]["state"] != "finished"
         transport.down = False
-        expect(page.get_by_text("OUTAGE-CODE")).to_be_visible()
+        expect(ui(page).get_by_text("OUTAGE-CODE")).to_be_visible()
         assert stack.participants(study)[0]["state"] == "finished"
     finally:
         stack.study_ui.http = original

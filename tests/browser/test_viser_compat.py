@@ -69,3 +69,37 @@ def test_a_gone_connection_reads_as_none(viser_server) -> None:  # noqa: ANN001
     assert viser_compat.drop_connection(viser_server, _Client(10**6)) is False
     assert viser_compat.websocket_request_path(viser_server, _Client(10**6)) is None
     assert viser_compat.websocket_query_param(viser_server, _Client(10**6), "handoff") is None
+
+
+def test_connection_guard_caps_waiting_sockets_and_closes_idle_ones(viser_server) -> None:  # noqa: ANN001
+    from tests.browser.flood import SilentSockets
+
+    limits = viser_compat.ConnectionLimits(per_address=3, total=5, idle_seconds=1.0)
+    guard = viser_compat.ConnectionGuard(viser_server, limits)
+    with SilentSockets(viser_server.get_port()) as flood:
+        flood.open(6, ["127.0.0.2"], speak=True)
+        wait_until(lambda: guard.closed >= 3, 10.0, 0.02, "the per-address cap")
+        assert guard.waiting_from("127.0.0.2") == 3
+        flood.open(4, ["127.0.0.3", "127.0.0.4"], speak=False)
+        wait_until(lambda: guard.closed >= 5, 10.0, 0.02, "the total cap")
+        assert guard.waiting <= 5
+        wait_until(lambda: flood.closed_by_server() == 10, 20.0, 0.05, "the idle ones closed")
+        assert guard.waiting == 0
+
+
+def test_an_admitted_connection_is_never_closed_by_the_guard(viser_server) -> None:  # noqa: ANN001
+    limits = viser_compat.ConnectionLimits(per_address=1, total=1, idle_seconds=0.5)
+    guard = viser_compat.ConnectionGuard(viser_server, limits)
+    live = viser_server._websock_server._live_connections
+    url = f"ws://127.0.0.1:{viser_server.get_port()}/"
+    with connect(url, subprotocols=[f"viser-v{viser.__version__}"], proxy=None) as socket:
+        ids = wait_until(lambda: list(live), 10.0, 0.02, "viser to register the connection")
+        guard.admit(_Client(ids[0]))
+        wait_until(lambda: guard.waiting == 0, 10.0, 0.02, "the connection admitted")
+        # A newcomer from the same address is the one waiting now, and is closed when idle.
+        with connect(url, subprotocols=[f"viser-v{viser.__version__}"], proxy=None) as other:
+            with pytest.raises(ConnectionClosed):
+                while True:
+                    other.recv(timeout=10)
+        socket.ping().wait(5)  # the admitted one still answers
+        assert ids[0] in live

@@ -1,0 +1,111 @@
+"""What surrounds the 3D view inside the viser page: viser's developer chrome hidden, keyboard
+controls, the "ready" signal to the frame page, and one modal message at a time.
+
+The frame page (static/simulator.js) keeps a loading screen over the viser iframe until the view
+posts "tidysim:ready". viser runs no script the server sends, but its HTML element sets
+innerHTML, where an image's `onerror` handler runs: that handler installs, once per page, a
+style sheet hiding viser's own panel header (connection status, settings with the websocket URL)
+and notifications (e.g. the software-WebGL warning), and the keyboard map below; then it posts
+"ready" after two frames, so the scene has been drawn.
+
+Keyboard: keys are turned into clicks on the side panel's buttons (the server sees exactly what a
+mouse click sends). While an object is selected, viser's own camera keys are held back.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import threading
+
+import viser
+
+READY_MESSAGE = "tidysim:ready"
+MOVE_STEP = 0.05  # metres per arrow key press
+FINE_STEP = 0.01  # with Shift
+ROTATE_STEP = math.radians(15)
+
+# Button labels the keyboard map clicks (server/ui/app.py creates buttons with these labels).
+MOVE_BUTTONS = {"ArrowLeft": "◀", "ArrowRight": "▶", "ArrowUp": "▲", "ArrowDown": "▼"}
+FINE_BUTTONS = {"ArrowLeft": "◁", "ArrowRight": "▷", "ArrowUp": "△", "ArrowDown": "▽"}
+# (dx, dy) in table coordinates: up = away from the participant.
+MOVE_DIRECTIONS = {"◀": (-1, 0), "▶": (1, 0), "▲": (0, 1), "▼": (0, -1)}
+FINE_DIRECTIONS = {"◁": (-1, 0), "▷": (1, 0), "△": (0, 1), "▽": (0, -1)}
+KEY_BUTTONS = {"KeyQ": "Rotate left 15°", "KeyE": "Rotate right 15°", "KeyN": "Select next object",
+               "Delete": "Back to the list", "Backspace": "Back to the list", "Escape": "Deselect",
+               **{f"Digit{d}": str(d) for d in range(10)}}  # the rater's quick-pick buttons
+
+HIDDEN_CHROME_CSS = (
+    ".mantine-Notifications-root{display:none!important}"
+    'div:has(> svg[class*="tabler-icon-cloud"]){display:none!important}'
+)
+
+_INSTALL_JS = """
+if (!window.tidysimInstalled) {
+  window.tidysimInstalled = true;
+  var style = document.createElement('style');
+  style.textContent = CSS;
+  document.head.appendChild(style);
+  var visibleButton = function (label) {
+    return Array.prototype.find.call(document.querySelectorAll('button'), function (b) {
+      return b.innerText.trim() === label && b.offsetParent !== null;
+    });
+  };
+  window.addEventListener('keydown', function (event) {
+    var t = event.target;
+    if (t && (t.tagName === 'INPUT' || t.tagName === 'TEXTAREA' || t.isContentEditable)) return;
+    var label = (event.shiftKey ? FINE : MOVE)[event.code] || KEYS[event.code];
+    var button = label && visibleButton(label);
+    if (!button || button.disabled) return;
+    event.preventDefault();
+    event.stopImmediatePropagation();
+    button.click();
+  }, true);
+}
+requestAnimationFrame(function () { requestAnimationFrame(function () { parent.postMessage(READY, '*'); }); });
+"""
+
+
+def _install_js() -> str:
+    constants = {"CSS": HIDDEN_CHROME_CSS, "MOVE": MOVE_BUTTONS, "FINE": FINE_BUTTONS, "KEYS": KEY_BUTTONS,
+                 "READY": READY_MESSAGE}
+    prelude = "".join(f"var {name} = {json.dumps(value)};" for name, value in constants.items())
+    return "(function () {" + prelude + " ".join(line.strip() for line in _INSTALL_JS.splitlines()) + "})()"
+
+
+READY_HTML = f'<img alt="" hidden src="data:," onerror="{html.escape(_install_js(), quote=True)}">'
+
+
+def reveal(client: viser.ClientHandle) -> None:
+    """Tell the frame page that what the participant should see is on screen (idempotent)."""
+    client.gui.add_html(READY_HTML)
+
+
+class MessageBox:
+    """One modal message at a time in one tab (a new one replaces the old)."""
+
+    def __init__(self, client: viser.ClientHandle) -> None:
+        self.client = client
+        self._lock = threading.Lock()
+        self._modal: viser.GuiModalHandle | None = None
+
+    def show(self, title: str, body: str, closable: bool = False, html_body: bool = False) -> None:
+        with self._lock:
+            if self._modal is not None:
+                self._modal.close()
+            self._modal = self.client.gui.add_modal(title)
+            with self._modal:
+                if html_body:
+                    self.client.gui.add_html(body)
+                else:
+                    self.client.gui.add_markdown(body)
+                if closable:
+                    self.client.gui.add_button("Close").on_click(lambda _e: self.close())
+        reveal(self.client)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._modal is not None:
+                self._modal.close()
+                self._modal = None

@@ -1,0 +1,68 @@
+// The frame around the 3D app (server/ui/pages.py frame_page): a branded loading screen from
+// "Start" until the 3D view says it is interactive, with the viser app in an iframe underneath,
+// so none of viser's own screens (connection panel, settings, warnings) is ever shown. The
+// one-time link to the 3D app arrives in the URL fragment (never sent to a server) and leaves the
+// address bar at once; a reload asks for a fresh link with the token this origin keeps.
+"use strict";
+
+(function () {
+  const config = JSON.parse(document.getElementById("study-config").textContent || "{}");
+  if (!config.frame) return;
+  const loading = document.getElementById("loading");
+  document.body.classList.add("frame");
+  const fromFragment = decodeURIComponent(window.location.hash.slice(1));
+  window.history.replaceState(null, "", window.location.pathname);
+
+  function storedToken() {
+    const raw = window.localStorage.getItem(config.token_key);
+    if (!raw || !config.token_field) return raw;
+    try { return (JSON.parse(raw) || {})[config.token_field] || null; } catch (e) { return null; }
+  }
+
+  // A fresh one-time link for the token this browser holds (a reload of this page).
+  async function freshLink() {
+    const token = storedToken();
+    if (!token) return null;
+    for (let attempt = 0; ; attempt++) {
+      let response = null;
+      try {
+        response = await fetch(config.handoff, { method: "POST", headers: { Authorization: "Bearer " + token } });
+      } catch (e) { response = null; }
+      if (response && response.status === 200) {
+        const url = (await response.json()).url;
+        return decodeURIComponent(url.slice(url.indexOf("#") + 1));
+      }
+      if (response && ![502, 503, 504].includes(response.status)) return null;
+      await new Promise((resolve) => setTimeout(resolve, Math.min(500 * 2 ** attempt, 5000)));
+    }
+  }
+
+  function reveal() {
+    if (!loading.hidden) {
+      loading.hidden = true;
+      document.body.classList.add("revealed");
+    }
+  }
+
+  function open(link) {
+    const frame = document.createElement("iframe");
+    frame.id = "simulator";
+    frame.title = "3D scene";
+    frame.src = link;
+    frame.setAttribute("allow", "fullscreen");
+    const origin = new URL(link).origin;
+    window.addEventListener("message", (event) => {
+      if (event.source === frame.contentWindow && event.origin === origin && event.data === "tidysim:ready") {
+        reveal();
+        frame.focus();
+      }
+    });
+    document.body.append(frame);
+  }
+
+  (async function () {
+    const link = fromFragment.startsWith("http") ? fromFragment : await freshLink();
+    if (link) open(link);
+    else window.location.replace(config.back);
+  })();
+})();
