@@ -11,6 +11,12 @@ import httpx
 from server.handoffs import Handoff
 
 RETRYABLE_STATUS = {502, 503, 504}
+RETRY_DELAYS = (0.5, 1.0, 2.0, 4.0)
+
+
+def retry_delay(attempt: int) -> float:
+    """The one back-off of the 3D app while the REST API is unavailable: 0.5, 1, 2 s, then every 4 s."""
+    return RETRY_DELAYS[min(attempt, len(RETRY_DELAYS) - 1)]
 
 
 class ApiUnavailable(Exception):
@@ -82,8 +88,9 @@ def redeem_handoff(http: httpx.Client, kind: str, ticket: str) -> Handoff | None
 
 
 def make_http_client(api_base_url: str) -> httpx.Client:
+    """The connection pool all tabs of one viser app share."""
     return httpx.Client(
         base_url=api_base_url.rstrip("/"),
         timeout=httpx.Timeout(10.0, connect=3.0),
-        limits=httpx.Limits(max_connections=50, max_keepalive_connections=20),
+        limits=httpx.Limits(max_connections=64, max_keepalive_connections=32),
     )

@@ -18,12 +18,18 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Protocol
 
-import httpx
 import numpy as np
 import viser
 
 from server.ui import chrome, viser_compat
-from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi, redeem_handoff
+from server.ui.api_client import (
+    ApiRejected,
+    ApiUnavailable,
+    ParticipantApi,
+    make_http_client,
+    redeem_handoff,
+    retry_delay,
+)
 from server.ui.geometry import Pose, ray_plane_z, translation_limits, wxyz_to_yaw, yaw_to_wxyz
 from server.ui.pages import HANDOFF_PARAM
 from server.ui.look import OVERLAP_COLOUR, SELECTION_COLOUR, footprint_marker, surface_word
@@ -34,7 +40,6 @@ from sim_scenes.schema import Scene
 SESSION_KEY = "tidysim-session"  # localStorage key (viser shows it as viser-user:tidysim-session)
 BRAND = (46, 125, 96)
 GIZMO_LIFT = 0.012  # gizmo sits just above the object's top so the mesh does not hide it
-RETRY_SECONDS = (0.5, 1.0, 2.0, 4.0)
 
 STATUS_TEXT: dict[SaveStatus, str] = {
     "saved": "✓ All changes saved",
@@ -79,11 +84,7 @@ class StudyUi:
     def __init__(self, server: viser.ViserServer, api_base_url: str, landing_base_url: str,
                  limits: viser_compat.ConnectionLimits | None = None) -> None:
         self.server = server
-        self.http = httpx.Client(
-            base_url=api_base_url.rstrip("/"),
-            timeout=httpx.Timeout(10.0, connect=3.0),
-            limits=httpx.Limits(max_connections=64, max_keepalive_connections=32),
-        )
+        self.http = make_http_client(api_base_url)
         # Tabs start on threads of their own, never on viser's pool: a start waits for the REST
         # API (and retries while it is down), and viser's pool also serves every click.
         self.starts = ThreadPoolExecutor(max_workers=32, thread_name_prefix="tidysim-view-start")
@@ -253,9 +254,8 @@ class ParticipantView:
                     self.show_message("Reconnecting…",
                                       "The study server is not reachable right now. Retrying — nothing is lost.")
                 self._set_status("reconnecting")
-                delay = RETRY_SECONDS[min(attempt, len(RETRY_SECONDS) - 1)]
+                threading.Event().wait(retry_delay(attempt))
                 attempt += 1
-                threading.Event().wait(delay)
                 continue
             except ApiRejected as error:
                 if waiting:

@@ -25,7 +25,7 @@ import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
-from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi, redeem_handoff
+from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi, redeem_handoff, retry_delay
 
 if TYPE_CHECKING:
     import viser
@@ -36,7 +36,6 @@ SCALE_HINT = "0 = not tidy at all · 10 = perfectly tidy"
 UNRATED = -0.5  # the slider's resting place before a rating: any real value is a change from it
 RATINGS = tuple(str(value) for value in range(11))  # the quick-pick buttons (digit keys press them)
 DEBOUNCE_SECONDS = 0.25
-RETRY_DELAYS = (0.5, 1.0, 2.0, 4.0)
 
 
 SaveState = Literal["idle", "saving", "saved", "reconnecting", "stopped"]
@@ -121,7 +120,7 @@ class RatingSaver:
             except ApiUnavailable:
                 self._on_state("reconnecting")
                 self._requeue(batch)
-                self._wake.wait(RETRY_DELAYS[min(attempt, len(RETRY_DELAYS) - 1)])
+                self._wake.wait(retry_delay(attempt))
                 attempt += 1
                 continue
             except ApiRejected:
@@ -282,7 +281,7 @@ class RaterView:
                 return call()
             except ApiUnavailable:
                 self._set_status("reconnecting")
-                threading.Event().wait(RETRY_DELAYS[min(attempt, len(RETRY_DELAYS) - 1)])
+                threading.Event().wait(retry_delay(attempt))
                 attempt += 1
             except ApiRejected as error:
                 if error.status == 401:

@@ -16,14 +16,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
-from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi
+from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi, retry_delay
 from server.ui.geometry import Pose, clamp_to_surface, free_spot, overlapping_ids, wrap_angle
 from sim_scenes.schema import Scene
 
 DEBOUNCE_SECONDS = 0.3
 # During a long drag a pure trailing debounce would never fire; save at least this often.
 MAX_UNSAVED_SECONDS = 1.0
-RETRY_DELAYS = (0.5, 1.0, 2.0, 4.0)
 
 SaveStatus = Literal["saved", "saving", "reconnecting", "stopped"]
 
@@ -177,7 +176,7 @@ class Autosaver:
                 answer = send(self._seq + 1)
             except ApiUnavailable:
                 self._on_status("reconnecting")
-                delay = RETRY_DELAYS[min(attempt, len(RETRY_DELAYS) - 1)]
+                delay = retry_delay(attempt)
                 attempt += 1
                 with self._cond:
                     self._cond.wait_for(lambda: self._stopped, timeout=delay)
