@@ -2,10 +2,17 @@
 
 Starts `tidysim serve`-equivalent uvicorn in a separate process (one worker, as deployed), drives it
 from client threads that autosave a dining scene at full speed, then checks the export: every
-acknowledged write present, nothing duplicated. Prints a Markdown table and, with --write,
-replaces the '## Study server' section of docs/benchmarks.md.
+acknowledged write present, nothing duplicated. In the same run, the reference: the same rows
+written with raw SQL through the database driver on the same database, by as many threads (what
+the database itself sustains); our throughput is reported as a share of it. Prints a Markdown
+table and, with --write, replaces the '## Study server' section of docs/benchmarks.md.
+
+`--during-rating-round`: participants autosaving at a steady pace while `tidysim ratings create`
+runs in another process (the researcher job of a study's end), against the same participants on
+the idle server in the same run; replaces the '## Saves during a rating round' section.
 
     .venv/bin/python benchmarks/bench_api.py --write
+    .venv/bin/python benchmarks/bench_api.py --during-rating-round --write
 """
 
 from __future__ import annotations
@@ -93,17 +100,83 @@ def lost_writes(base: str, key: str, acknowledged: dict) -> tuple[int, int]:
     return lost, duplicates
 
 
-def bench(backend: str, participants: int, saves_each: int, workers: int = 1) -> dict:
-    tmp = tempfile.mkdtemp()
+def new_database(backend: str) -> str:
     if backend == "sqlite":
-        url = f"sqlite:///{tmp}/bench.db"
-    else:
-        from sqlalchemy import create_engine, text
+        return f"sqlite:///{tempfile.mkdtemp()}/bench.db"
+    from sqlalchemy import create_engine, text
 
-        name = f"tidysim_bench_{uuid.uuid4().hex[:8]}"
-        with create_engine(POSTGRES_ADMIN, isolation_level="AUTOCOMMIT").connect() as conn:
-            conn.execute(text(f"CREATE DATABASE {name}"))
-        url = POSTGRES_ADMIN.rsplit("/", 1)[0] + f"/{name}"
+    name = f"tidysim_bench_{uuid.uuid4().hex[:8]}"
+    with create_engine(POSTGRES_ADMIN, isolation_level="AUTOCOMMIT").connect() as conn:
+        conn.execute(text(f"CREATE DATABASE {name}"))
+    return POSTGRES_ADMIN.rsplit("/", 1)[0] + f"/{name}"
+
+
+# One save, as the server stores it (server/crud.py save_arrangement): lock the arrangement row,
+# replace its placements, raise its seq and revision. SQLite takes the lock with BEGIN IMMEDIATE.
+RAW_LOCK = "SELECT seq, revision FROM arrangements WHERE id = ? FOR UPDATE"
+RAW_DELETE = "DELETE FROM placements WHERE arrangement_id = ?"
+RAW_INSERT = "INSERT INTO placements (arrangement_id, object_id, x, y, z, yaw, placed) VALUES (?, ?, ?, ?, ?, ?, ?)"
+RAW_UPDATE = "UPDATE arrangements SET seq = ?, revision = ?, state = 'draft', updated_at = ? WHERE id = ?"
+
+
+def raw_connection(url: str):  # noqa: ANN201
+    """A plain driver connection (no SQLAlchemy) with the server's SQLite settings."""
+    if url.startswith("sqlite"):
+        import sqlite3
+
+        conn = sqlite3.connect(url.removeprefix("sqlite:///"), isolation_level=None, timeout=30, check_same_thread=False)
+        conn.execute("PRAGMA synchronous=NORMAL")
+        conn.execute("PRAGMA foreign_keys=ON")
+        return conn
+    import psycopg
+
+    return psycopg.connect(url.replace("postgresql+psycopg://", "postgresql://"))
+
+
+def raw_sql_reference(url: str, participants: int, saves_each: int) -> dict:
+    """The same rows as the HTTP run (the bench study's arrangements, 10 placements per save),
+    written by `participants` threads with one driver connection each, one transaction per save."""
+    import datetime
+
+    sqlite = url.startswith("sqlite")
+    with raw_connection(url) as conn:
+        ids = [row[0] for row in conn.execute("SELECT a.id FROM arrangements a JOIN participants p ON p.id = a.participant_id")]
+    objects = [o.id for o in get_scene("dining").objects]
+    latencies: list[float] = []
+    lock = threading.Lock()
+
+    def writer(arrangement: int) -> None:
+        rng = random.Random(arrangement)
+        conn = raw_connection(url)
+        cursor = conn.cursor()
+        sql = (lambda q: q.replace(" FOR UPDATE", "")) if sqlite else (lambda q: q.replace("?", "%s"))
+        mine = []
+        for seq in range(1000, 1000 + saves_each + 1):
+            rows = [(arrangement, o, rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3), 0.0, rng.uniform(-3, 3), True) for o in objects]
+            t0 = time.perf_counter()
+            if sqlite:
+                cursor.execute("BEGIN IMMEDIATE")
+            stored_seq, revision = cursor.execute(sql(RAW_LOCK), (arrangement,)).fetchone()
+            cursor.execute(sql(RAW_DELETE), (arrangement,))
+            cursor.executemany(sql(RAW_INSERT), rows)
+            cursor.execute(sql(RAW_UPDATE), (seq, revision + 1, datetime.datetime.now(datetime.timezone.utc), arrangement))
+            cursor.execute("COMMIT") if sqlite else conn.commit()
+            mine.append(time.perf_counter() - t0)
+        conn.close()
+        with lock:
+            latencies.extend(mine)
+
+    threads = [threading.Thread(target=writer, args=(i,)) for i in ids[:participants]]
+    t0 = time.perf_counter()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return {"throughput": len(latencies) / (time.perf_counter() - t0), "p50_ms": 1000 * statistics.median(latencies)}
+
+
+def bench(backend: str, participants: int, saves_each: int, workers: int = 1) -> dict:
+    url = new_database(backend)
     key = setup_study(url)
     server = ServerProcess(url, workers=workers).start()
     try:
@@ -111,8 +184,11 @@ def bench(backend: str, participants: int, saves_each: int, workers: int = 1) ->
         lost, dups = lost_writes(server.url, key, result["acknowledged"])
     finally:
         server.stop()
+    reference = raw_sql_reference(url, participants, saves_each)
     lat = sorted(result["latencies"])
     return {
+        "reference": reference["throughput"],
+        "reference_p50_ms": reference["p50_ms"],
         "backend": backend,
         "workers": workers,
         "requests": len(lat),
@@ -125,6 +201,131 @@ def bench(backend: str, participants: int, saves_each: int, workers: int = 1) ->
     }
 
 
+# --- saves while a rating round is created ---------------------------------------------------------
+
+
+def prepare_rating_study(url: str, work: Path) -> None:
+    """A simulated study with an active NeatNet (and its test split) to build rating rounds from."""
+    from model.methods.base import save_method
+    from server import crud, datasets, model_registry
+    from server.config import Settings
+    from server.db import session_scope
+    from server.model_commands import fit_method
+    from sim_scenes.simulated import simulate_dataset
+
+    dataset, _ = simulate_dataset("sim", ["dining", "office"], 24, seed=1)
+    neatnet, split = fit_method(dataset, "NeatNet", ["dining", "office"], n_test=6, seed=0, epochs=20,
+                                work_dir=work / "nn", overrides={"lr": 0.02})  # fmt: skip
+    save_method(neatnet, work / "neatnet.pt")
+    with session_scope(Settings(database_url=url, data_dir=work / "data")) as session:
+        datasets.import_dataset(session, dataset)
+        model_registry.register_version(session, crud.get_study(session, "sim"), work / "neatnet.pt", work / "data" / "models",
+                                        activate=True, metrics={"test_participants": split.test_ids})  # fmt: skip
+
+
+def steady_clients(base: str, participants: int, pause: float, stop: threading.Event) -> list[tuple[float, float, int]]:
+    """Participants autosaving at a participant's pace (a save, then `pause` s, like the debounced
+    autosave during a drag) until `stop`: (time sent, latency, status) per save; a failed or timed
+    out save is what the participant would see as "reconnecting"."""
+    scene = get_scene("dining")
+    samples: list[tuple[float, float, int]] = []
+    lock = threading.Lock()
+
+    def participant(i: int) -> None:
+        rng = random.Random(i)
+        with httpx.Client(base_url=base, timeout=30) as http:
+            token = http.post("/api/studies/bench/enrol", json={"consent": True, "external_id": f"s{i}"}).json()["token"]
+            headers = {"Authorization": f"Bearer {token}"}
+            seq = 0
+            while not stop.is_set():
+                seq += 1
+                poses = [{"object": o.id, "x": rng.uniform(-0.5, 0.5), "y": rng.uniform(-0.3, 0.3), "yaw": 0.0} for o in scene.objects]
+                t0 = time.perf_counter()
+                try:
+                    status = http.put("/api/participant/scenes/dining/draft", json={"seq": seq, "placements": poses}, headers=headers).status_code
+                except httpx.TransportError:
+                    status = 0
+                with lock:
+                    samples.append((t0, time.perf_counter() - t0, status))
+                stop.wait(pause)
+
+    threads = [threading.Thread(target=participant, args=(i,)) for i in range(participants)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return samples
+
+
+def during_rating_round(backend: str, participants: int, idle_seconds: float) -> dict:
+    """Idle window, then `tidysim ratings create` in another process, saves measured throughout."""
+    import subprocess
+
+    from server.config import REPO_ROOT
+
+    url, work = new_database(backend), Path(tempfile.mkdtemp())
+    setup_study(url)
+    prepare_rating_study(url, work)
+    server = ServerProcess(url).start()
+    stop = threading.Event()
+    samples: list = []
+    clients = threading.Thread(target=lambda: samples.extend(steady_clients(server.url, participants, 0.3, stop)))
+    try:
+        clients.start()
+        time.sleep(idle_seconds)  # the idle reference window (a benchmark's duration, not a wait for a condition)
+        job_start = time.perf_counter()
+        env = {**os.environ, "TIDYSIM_DATABASE_URL": url, "TIDYSIM_DATA_DIR": str(work / "data"), "PYTHONPATH": str(REPO_ROOT)}
+        job = subprocess.run([sys.executable, "-m", "server.cli", "ratings", "create", "--study", "sim", "--name", "r1"],
+                             env=env, cwd=REPO_ROOT, capture_output=True, text=True)  # fmt: skip
+        job_end = time.perf_counter()
+        stop.set()
+        clients.join()
+    finally:
+        stop.set()
+        server.stop()
+    if job.returncode != 0:
+        raise RuntimeError(f"tidysim ratings create failed: {job.stderr[-2000:]}")
+    start = min(t for t, _, _ in samples)
+
+    def window(lo: float, hi: float) -> dict:
+        inside = [(lat, status) for t, lat, status in samples if lo <= t < hi]
+        lat = sorted(x for x, _ in inside)
+        return {"saves": len(lat), "p50_ms": 1000 * statistics.median(lat), "p99_ms": 1000 * lat[int(0.99 * (len(lat) - 1))],
+                "max_ms": 1000 * lat[-1], "failed": sum(status != 200 for _, status in inside)}  # fmt: skip
+
+    return {"backend": backend, "job_s": job_end - job_start, "job_out": job.stdout.strip().splitlines()[0],
+            "idle": window(start + 1.0, job_start), "during": window(job_start, job_end)}  # fmt: skip
+
+
+def main_during_rating_round(args: argparse.Namespace) -> None:
+    load_before = os.getloadavg()
+    rows = [during_rating_round(b, args.participants[0], args.idle_seconds) for b in args.backends.split(",")]
+    load = os.getloadavg()
+    lines = [
+        f"Command: `nice -n 10 .venv/bin/python benchmarks/bench_api.py --during-rating-round --participants {args.participants[0]}` "
+        f"(load average before {load_before[0]:.2f}, after {load[0]:.2f}: the 2 cores were shared with other work).",
+        "",
+        f"{args.participants[0]} participants autosave the dining scene at a participant's pace (a save, then 0.3 s) on one "
+        "`tidysim serve` process; after an idle window, `tidysim ratings create` runs in another process on the same "
+        "database (24 simulated participants, NeatNet active, 6 test participants: every compared baseline fitted, "
+        "all experiments). Idle and during are windows of the same run. `failed`: saves answered other than 200 or "
+        "not at all (what a participant would see as \"reconnecting\"). Goal: p99 during within 2x of idle, none failed.",
+        "",
+        "| database | round creation (s) | window | saves | p50 (ms) | p99 (ms) | max (ms) | failed | p99 during / idle |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        ratio = r["during"]["p99_ms"] / r["idle"]["p99_ms"]
+        for name in ("idle", "during"):
+            w = r[name]
+            lines.append(f"| {r['backend']} | {r['job_s']:.1f} | {name} | {w['saves']} | {w['p50_ms']:.1f} | {w['p99_ms']:.1f} | "
+                         f"{w['max_ms']:.0f} | {w['failed']} | {f'{ratio:.2f}x' if name == 'during' else ''} |")  # fmt: skip
+    text = "\n".join(lines)
+    print(text)
+    if args.write:
+        replace_section("Saves during a rating round", text)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--participants", type=int, nargs="+", default=[6, 20], help="concurrent clients (one run each)")
@@ -132,7 +333,12 @@ def main() -> None:
     parser.add_argument("--backends", default="sqlite,postgres")
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="server processes (`tidysim serve --workers`)")
     parser.add_argument("--write", action="store_true", help="update docs/benchmarks.md")
+    parser.add_argument("--during-rating-round", action="store_true", help="saves while `tidysim ratings create` runs")
+    parser.add_argument("--idle-seconds", type=float, default=15.0, help="idle window before the rating round")
     args = parser.parse_args()
+    if args.during_rating_round:
+        main_during_rating_round(args)
+        return
     rows = [(n, bench(b, n, args.saves, w)) for w in args.workers for n in args.participants for b in args.backends.split(",")]
     load = os.getloadavg()
     lines = [
@@ -145,13 +351,20 @@ def main() -> None:
         "With N clients always waiting, latency is N / throughput (Little's law), so the target needs a "
         "concurrency the throughput can serve within 50 ms.",
         "",
-        "| database | server processes | clients | requests | throughput (req/s) | p50 (ms) | p99 (ms) | lost writes | duplicates | errors |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "Reference (same run, same database): the same rows (lock the arrangement, replace its 10 "
+        "placements, raise its seq) written with raw SQL through the driver (sqlite3 / psycopg) by as many "
+        "threads, one connection and one transaction per save, no HTTP and no server: what the database "
+        "sustains. Goal: our throughput >= 50 % of it at 20 clients.",
+        "",
+        "| database | server processes | clients | requests | throughput (req/s) | p50 (ms) | p99 (ms) | lost writes | duplicates | errors "
+        "| raw SQL reference (saves/s) | reference p50 (ms) | share of reference |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for n, r in rows:
         lines.append(
             f"| {r['backend']} | {r['workers']} | {n} | {r['requests']} | {r['throughput']:.0f} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | "
-            f"{r['lost']} | {r['duplicates']} | {r['errors']} |"
+            f"{r['lost']} | {r['duplicates']} | {r['errors']} | {r['reference']:.0f} | {r['reference_p50_ms']:.1f} "
+            f"| {100 * r['throughput'] / r['reference']:.0f} % |"
         )
     text = "\n".join(lines)
     print(text)

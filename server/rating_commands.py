@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -41,6 +42,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def cmd_create(args: argparse.Namespace) -> int:
+    # Generation fits every compared baseline (CPU-bound, minutes): it yields the CPU to the study
+    # server on the same machine, whose participants' saves would otherwise queue behind it.
+    os.nice(10)
     settings = get_settings()
     ensure_schema(settings)
     body = RatingRoundIn(name=args.name, model_version=args.version, participants=args.participants,
