@@ -67,10 +67,11 @@ class Shell:
         assert done.returncode == 0, f"tutorial block failed ({done.returncode}):\n{code}\n--- stdout\n{done.stdout}\n--- stderr\n{done.stderr}"
         return done.stdout + done.stderr
 
-    def start(self, code: str) -> subprocess.Popen:
+    def start(self, code: str, log: Path) -> subprocess.Popen:
         # its own process group, so that stopping it stops what it started
-        return subprocess.Popen(["bash", "-c", f"source {self.state}\nexec {code}"], cwd=self.folder, env=self.env,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+        with log.open("w") as out:
+            return subprocess.Popen(["bash", "-c", f"source {self.state}\nexec {code}"], cwd=self.folder, env=self.env,
+                                    stdout=out, stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
 
     def variable(self, name: str) -> str:
         return subprocess.run(["bash", "-c", f"source {self.state}; printf %s \"${name}\""], env=self.env,
@@ -87,8 +88,8 @@ def clean_environment(tmp: Path) -> dict[str, str]:
     return env
 
 
-def healthy(url: str, server: subprocess.Popen) -> bool:
-    assert server.poll() is None, f"tidysim serve exited with status {server.returncode}"
+def healthy(url: str, server: subprocess.Popen, log: Path) -> bool:
+    assert server.poll() is None, f"tidysim serve exited with status {server.returncode}:\n{log.read_text()}"
     try:
         return httpx.get(f"{url}/healthz", timeout=2).status_code == 200
     except httpx.TransportError:
@@ -125,8 +126,10 @@ def take_part_in_browser(api: str, key: str, study: str, external_id: str, folde
 
 
 def test_the_own_study_tutorial_runs_as_written(tmp_path: Path) -> None:
-    if shutil.which("/usr/bin/chromium") is None:
-        pytest.fail("Debian Chromium is required at /usr/bin/chromium")
+    from tests.browser.driver import CHROMIUM
+
+    if shutil.which(CHROMIUM) is None:
+        pytest.fail(f"Debian Chromium is required at {CHROMIUM}")
     folder = tmp_path / "mylab"
     folder.mkdir()
     shell = Shell(folder, clean_environment(tmp_path))
@@ -139,9 +142,10 @@ def test_the_own_study_tutorial_runs_as_written(tmp_path: Path) -> None:
             if step.kind == "skip":
                 continue
             if step.kind == "background":
-                server = shell.start(step.code)
+                log = tmp_path / "serve.log"
+                server = shell.start(step.code, log)
                 api = shell.variable("API")
-                wait_until(lambda: healthy(api, server), 120, f"tidysim serve at {api}")
+                wait_until(lambda: healthy(api, server, log), 120, f"tidysim serve at {api} (output: {log})")
             elif step.kind == "browser":
                 take_part_in_browser(shell.variable("API"), shell.variable("KEY"), step.args["study"], step.args["participant"], folder)
             else:
