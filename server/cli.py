@@ -195,7 +195,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from server.db import ensure_schema
-    from server.main import create_app
+    from server.main import serving_app
 
     settings = _settings(args)
     options = {"host": args.host, "api_port": args.port, "ui_port": args.ui_port, "workers": args.workers}
@@ -203,13 +203,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
     ensure_schema(settings)
     _register_host(settings)
     new_key = ensure_demo_study(settings)
-    app = create_app(settings) if settings.workers == 1 else None
+    app = serving_app(settings) if settings.workers == 1 else None
     ui = _start_ui(settings)
     base = settings.api_base_url
     print(f"TidySim study server ({_redact(settings.database_url)})")
     print(f"  participant link:  {base}/study/{settings.demo_study}   (pattern: {base}/study/<study>?PROLIFIC_PID=<id>)")
-    if ui is not None:
-        print(f"  3D simulator:      http://{settings.host}:{ui.get_port()}")
+    print(f"  3D simulator:      http://{settings.host}:{ui.get_port()}")
     print(f"  researcher API:    {base}/docs   (export: {base}/api/studies/<study>/export)")
     if settings.workers > 1:
         print(f"  API processes:     {settings.workers}")
@@ -227,11 +226,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
             # the command line set, and the 3D app's real port for the links they give out.
             from server.workers import serve_workers
 
-            os.environ.update(worker_environment(settings, ui.get_port() if ui is not None else settings.ui_port))
+            os.environ.update(worker_environment(settings, ui.get_port()))
             serve_workers(settings.host, settings.api_port, settings.workers)
     finally:
-        if ui is not None:
-            ui.stop()
+        ui.stop()
     return 0
 
 
@@ -269,10 +267,8 @@ def cmd_hosts(args: argparse.Namespace) -> int:
 
 
 def _start_ui(settings: Settings):  # noqa: ANN202
-    try:
-        from server.ui import start_ui
-    except ImportError:
-        return None
+    from server.ui import start_ui
+
     return start_ui(settings, settings.api_base_url)
 
 

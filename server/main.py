@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from fastapi import FastAPI, status
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
@@ -80,12 +82,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(participant.router)
     app.include_router(research.router)
     app.include_router(rating.router)
-    try:  # the participant landing pages (server/ui) are optional for API-only deployments
-        from server.ui import pages
-    except ImportError:
-        pass
-    else:
-        app.include_router(pages.router)
+    from server.ui import pages  # the participant landing pages
+
+    app.include_router(pages.router)
 
     @app.get("/healthz", tags=["ops"])
     def healthz() -> dict[str, str]:
@@ -97,5 +96,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"], allow_headers=["*"])
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    return app
+
+
+def serving_app(settings: Settings | None = None) -> FastAPI:
+    """The app of a serving process (`tidysim serve` and each of its workers): the word vectors
+    configured from the settings, then what is alive once the app is built (imported modules) is
+    exempt from the garbage collector's full passes (see `freeze_long_lived`)."""
+    from model import embeddings
+
+    settings = settings or get_settings()
+    embeddings.configure(settings.embeddings, Path(settings.data_dir) / "embeddings")
+    app = create_app(settings)
     freeze_long_lived()
     return app

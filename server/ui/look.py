@@ -13,6 +13,7 @@ from functools import lru_cache
 import numpy as np
 import trimesh
 
+from sim_scenes.meshes import build_mesh, surface_mesh
 from sim_scenes.schema import Scene, SceneObject, hex_to_rgb
 
 FLOOR_COLOUR = (166, 156, 145)  # darker than every bundled table top, so the table stands out
@@ -48,39 +49,12 @@ def _fallback_object_mesh(obj: SceneObject) -> trimesh.Trimesh:
 
 
 def object_mesh(obj: SceneObject) -> trimesh.Trimesh:
-    try:
-        from sim_scenes.meshes import build_mesh  # helper-1's recognisable meshes
-    except ImportError:
-        return _fallback_object_mesh(obj)
+    """The object's recognisable mesh (sim_scenes.meshes); a coloured box of its size when the
+    scene names a builder or file that does not resolve."""
     try:
         return build_mesh(obj)
     except (KeyError, ValueError, FileNotFoundError):
         return _fallback_object_mesh(obj)
-
-
-def _fallback_surface_mesh(scene: Scene) -> trimesh.Trimesh:
-    s = scene.surface
-    top = trimesh.creation.box(extents=(s.width, s.depth, s.thickness))
-    top.apply_translation((0, 0, -s.thickness / 2))
-    parts = [top]
-    if s.legs:
-        leg_height = s.height - s.thickness
-        for fx in (-1, 1):
-            for fy in (-1, 1):
-                leg = trimesh.creation.box(extents=(0.05, 0.05, leg_height))
-                leg.apply_translation((fx * (s.width / 2 - 0.06), fy * (s.depth / 2 - 0.06), -s.thickness - leg_height / 2))
-                parts.append(leg)
-    mesh = trimesh.util.concatenate(parts)
-    mesh.visual.face_colors = _rgba(s.colour)
-    return mesh
-
-
-def surface_mesh(scene: Scene) -> trimesh.Trimesh:
-    try:
-        from sim_scenes.meshes import surface_mesh as build_surface
-    except ImportError:
-        return _fallback_surface_mesh(scene)
-    return build_surface(scene)
 
 
 def _to_glb(mesh: trimesh.Trimesh) -> bytes:
