@@ -159,10 +159,69 @@ def in_process_costs(url: str, data_dir: Path, body: dict, repeats: int = 30) ->
     }
 
 
+# The reference: a bare ASGI endpoint on the same server stack (uvicorn, its defaults, one
+# SO_REUSEPORT socket per process as `tidysim serve --workers N`) that reads the request and
+# answers with the bytes of a real /predict answer: what HTTP alone costs.
+BARE_CODE = """
+import sys, uvicorn
+from server.workers import reuse_port_socket
+answer = open(sys.argv[2], "rb").read()
+headers = [(b"content-type", b"application/json"), (b"content-length", str(len(answer)).encode())]
+async def app(scope, receive, send):
+    more = True
+    while more:
+        more = (await receive()).get("more_body", False)
+    await send({"type": "http.response.start", "status": 200, "headers": headers})
+    await send({"type": "http.response.body", "body": answer})
+config = uvicorn.Config(app, log_level="warning", lifespan="off")
+uvicorn.Server(config).run(sockets=[reuse_port_socket("127.0.0.1", int(sys.argv[1]))])
+"""
+
+
+def measure_bare(answer: Path, key: str, body: dict, workers: int, in_flights: list[int], requests: int) -> dict[int, tuple]:
+    """in flight -> (p50, p99, throughput) of the bare endpoint with `workers` processes."""
+    import subprocess
+
+    from server.config import REPO_ROOT
+    from tests.reliability.harness import free_port, wait_until
+
+    port = free_port()
+    env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}
+    procs = [subprocess.Popen([sys.executable, "-c", BARE_CODE, str(port), str(answer)], env=env, cwd=REPO_ROOT)
+             for _ in range(workers)]  # fmt: skip
+    try:
+        wait_until(lambda: _answers(port), 60, "the bare endpoint")
+        drive(port, key, body, 4 * workers, 200 * workers)  # warm-up
+        out = {}
+        for in_flight in in_flights:
+            latencies, wall, _ = drive(port, key, body, in_flight, requests)
+            out[in_flight] = (percentile(latencies, 50), percentile(latencies, 99), len(latencies) / wall)
+        return out
+    finally:
+        for proc in procs:
+            proc.terminate()
+            proc.wait(10)
+
+
+def _answers(port: int) -> bool:
+    import socket
+
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=1).close()
+        return True
+    except OSError:
+        return False
+
+
 def measure(url: str, data_dir: Path, key: str, body: dict, workers: int, in_flights: list[int], requests: int) -> list[tuple]:
+    import httpx
+
     server = ServerProcess(url, workers=workers, TIDYSIM_DATA_DIR=str(data_dir)).start()
     rows = []
     try:
+        answer = data_dir / "answer.json"  # a real answer's bytes, for the bare reference endpoint
+        answer.write_bytes(httpx.post(f"{server.url}/predict", json=body, headers={"Authorization": f"Bearer {key}"},
+                                      timeout=120).content)  # fmt: skip
         # Warm-up: every worker has loaded the model once no request of a round is slow any more.
         for _ in range(20):
             warm, _, _ = drive(server.port, key, body, 4 * workers, 100 * workers)
@@ -176,7 +235,8 @@ def measure(url: str, data_dir: Path, key: str, body: dict, workers: int, in_fli
                          statistics.fmean(latencies), len(latencies) / wall, cpu))  # fmt: skip
     finally:
         server.stop()
-    return rows
+    bare = measure_bare(data_dir / "answer.json", key, body, workers, in_flights, requests)
+    return [(*row, *bare[row[1]]) for row in rows]
 
 
 def main() -> int:
@@ -196,15 +256,20 @@ def main() -> int:
         rows = [row for workers in args.workers
                 for row in measure(url, work / "data", key, body, workers, args.in_flight, args.requests)]  # fmt: skip
     load_after = os.getloadavg()[0]
-    table = ["| server processes | requests in flight | requests | failed | p50 | p99 | mean | throughput | server CPU per request |",
-             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for workers, in_flight, n, failed, p50, p99, mean, rps, cpu in rows:
+    table = ["| server processes | requests in flight | requests | failed | p50 | p99 | mean | throughput | server CPU per request "
+             "| bare endpoint p50 / p99 | bare endpoint throughput | share of bare |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for workers, in_flight, n, failed, p50, p99, mean, rps, cpu, bare_p50, bare_p99, bare_rps in rows:
         table.append(f"| {workers} | {in_flight} | {n} | {failed} | {1000 * p50:.1f} ms | {1000 * p99:.1f} ms "
-                     f"| {1000 * mean:.1f} ms | {rps:.0f} req/s | {1000 * cpu:.2f} ms |")  # fmt: skip
+                     f"| {1000 * mean:.1f} ms | {rps:.0f} req/s | {1000 * cpu:.2f} ms "
+                     f"| {1000 * bare_p50:.1f} / {1000 * bare_p99:.1f} ms | {bare_rps:.0f} req/s | {100 * rps / bare_rps:.0f} % |")  # fmt: skip
     text = "\n".join(table)
     text += "\n\nServer time per request, measured in-process: " + "; ".join(
         f"{name} {1000 * seconds:.2f} ms" for name, seconds in costs.items()
-    ) + ". The rest of the server CPU per request is HTTP parsing, routing, body parsing and JSON."
+    ) + (". The rest of the server CPU per request is HTTP parsing, routing, body parsing and JSON. "
+         "Reference (same run): a bare ASGI endpoint on the same stack (uvicorn with the same defaults, one SO_REUSEPORT "
+         "socket per process) that reads each request and answers with the bytes of a real /predict answer, driven by "
+         "the same client; goal: /predict >= 50 % of its throughput at 20 in flight.")
     body_md = (
         f"Command: `{COMMAND}` (simulated study, {args.participants} participants; NeatNet, dining + office, "
         f"active; each request: 2 inline example scenes and the office's 10 objects by name and size; "
