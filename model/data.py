@@ -212,6 +212,17 @@ class ObjectIndex:
         keys = list(unique)
         return cls(keys, {k: i for i, k in enumerate(keys)}, words, features, is_real)
 
+    def feature_statistics(self, rows: np.ndarray) -> dict[str, list[float]] | None:
+        """Per-feature mean and standard deviation over the abstract objects among `rows` (those
+        the training data holds: a held-out object is not among them), None if there are none; a
+        constant feature keeps scale 1."""
+        rows = rows[~self.is_real[rows]]
+        features = self.features[rows]
+        if len(features) == 0:
+            return None
+        std = features.std(axis=0)
+        return {"feature_shift": features.mean(axis=0).tolist(), "feature_scale": np.where(std > 1e-6, std, 1.0).tolist()}
+
     def table(self, device: torch.device | str = "cpu") -> ObjectTable:
         import torch
 

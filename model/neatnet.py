@@ -83,6 +83,15 @@ class NeatNetConfig:
     # users has a gradient ~50x the usual; momentum 0.9 turns it into a step of lr * |g| / 0.1
     # and the run diverges (docs/model.md, "Divergence"). Healthy steps stay below ~1.5.
     grad_clip: float | None = 1.0
+    # --- abstract objects' features (semantic_features: sizes in metres, colour and shape in 0..1) ---
+    # With normalise_features, standardised per feature over the training objects: sizes differ by
+    # 2 cm between the objects a person orders in a line, colour and shape by ~1, so raw features
+    # leave size order - what places an object within its line - nearly invisible to the first
+    # layer (docs/model.md, "Abstract scenes": 9.9 -> 8.4 cm on abstract_1, seed 0; off by default
+    # until Tables 1-4 are re-run with it). feature_shift / feature_scale are fitted by training.
+    normalise_features: bool = False
+    feature_shift: list[float] | None = None
+    feature_scale: list[float] | None = None
     # --- augmentation (std in normalised units: 1 = max distance from the scene centre) ---
     position_noise: dict[str, float] = field(default_factory=lambda: {"dining": 0.02, "office": 0.05})
     default_position_noise: float = 0.02  # scenes matching no key of position_noise (substring of the id)
@@ -252,10 +261,16 @@ class SemanticExtractor(nn.Module):
         self.word_in = nn.Linear(config.word_dim, config.semantic_hidden)
         self.feature_in = nn.Linear(config.feature_dim, config.semantic_hidden)
         self.out = nn.Linear(config.semantic_hidden, config.semantic_dim)
+        # fixed standardisation of the features (from the config, so not in the state_dict)
+        shift = config.feature_shift or [0.0] * config.feature_dim
+        scale = config.feature_scale or [1.0] * config.feature_dim
+        self.register_buffer("feature_shift", torch.tensor(shift, dtype=torch.float32), persistent=False)
+        self.register_buffer("feature_scale", torch.tensor(scale, dtype=torch.float32), persistent=False)
 
     def forward(self, objects: ObjectTable) -> Tensor:
         is_real = objects.is_real.unsqueeze(1)  # [O, 1]
-        hidden = torch.where(is_real, self.word_in(objects.words), self.feature_in(objects.features))  # [O, H]
+        features = (objects.features - self.feature_shift) / self.feature_scale
+        hidden = torch.where(is_real, self.word_in(objects.words), self.feature_in(features))  # [O, H]
         return self.out(F.leaky_relu(hidden, 0.2))  # [O, Ds]
 
 

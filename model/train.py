@@ -95,6 +95,9 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
                   else Normaliser.fit(training_positions(dataset, split.train, scene_ids)))
     index = ObjectIndex.build(dataset_objects(scene_defs), words, config.word_dim, config.feature_dim)
     data = build_training_tensors(dataset, split.train, scene_ids, normaliser, index, config.position_size, config.noise_for_scene)
+    if resumed is None and config.normalise_features:  # over the objects the training data holds
+        statistics = index.feature_statistics(torch.unique(data.node_object[data.present]).numpy())
+        config = config.replace(**(statistics or {}))
 
     previous_threads = torch.get_num_threads()
     if run.threads is not None and device.type == "cpu":

@@ -43,8 +43,9 @@ def _same_training(out_dir: str | None, config: Any, scenes: list[str], train_id
         return None
     stored = TrainedNeatNet.read_checkpoint(path)
     wanted = config.to_dict()
-    # word_dim is set from the embeddings during training
-    same_config = all(stored["config"].get(k) == v for k, v in wanted.items() if k != "word_dim")
+    # set by training itself: word_dim from the embeddings, the feature standardisation from the objects
+    computed = {"word_dim", "feature_shift", "feature_scale"}
+    same_config = all(stored["config"].get(k) == v for k, v in wanted.items() if k not in computed)
     meta = stored["meta"]
     same_data = (list(meta.get("scenes", [])) == scenes and sorted(meta.get("split", {}).get("train", [])) == sorted(train_ids)
                  and meta.get("seed") == seed)
