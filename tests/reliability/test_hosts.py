@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -85,6 +86,9 @@ def test_two_hosts_serve_one_study(database: str, served: list[ServeCommand], tr
     assert [httpx.get(f"{h.url}/healthz").json()["host"] for h in served] == list(HOST_NAMES)
     on_a = Settings(database_url=database, data_dir=tmp_path / "host-a")
     assert [h.host_id for h in hosts.live_hosts(on_a)] == list(HOST_NAMES)
+    listed = subprocess.run([sys.executable, "-m", "server.cli", "hosts"], capture_output=True, text=True, cwd=REPO_ROOT,
+                            env={**os.environ, "TIDYSIM_DATABASE_URL": database}, check=True).stdout  # fmt: skip
+    assert [line.split()[0] for line in listed.splitlines()] == list(HOST_NAMES) and f"{a.url} " in listed
 
     # A participant starts on host A and, mid-scene, reconnects through host B.
     token = httpx.post(f"{a.url}/api/studies/demo/enrol", json={"consent": True}).json()["token"]
