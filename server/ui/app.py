@@ -411,14 +411,9 @@ class ParticipantView:
                 self._show_pose(object_id)
                 self._after_change()
 
-    def _on_move_button(self, event, directions: dict[str, tuple[int, int]], step: float) -> None:  # noqa: ANN001
-        direction = directions.get(event.target.value)
-        if direction is None:
-            return  # (also the reset below, which viser reports as a click too)
-        # viser reports a button group only when its value changes: forget the value so that
-        # pressing the same arrow again counts again.
-        event.target.value = ""
-        self.nudge(direction, step)
+    def _move_button(self, value: str, directions: dict[str, tuple[int, int]], step: float) -> None:
+        if value in directions:
+            self.nudge(directions[value], step)
 
     def select_next(self) -> None:
         """Select the next placed object in the scene's order (keyboard: N)."""
@@ -540,10 +535,12 @@ class ParticipantView:
         select_next.on_click(lambda _e: self.select_next())
         move = gui.add_button_group(f"Move {chrome.MOVE_STEP * 100:.0f} cm", tuple(chrome.MOVE_DIRECTIONS), visible=False,
                                     hint="Arrow keys (▲ = away from you)")
-        move.on_click(lambda event: self._on_move_button(event, chrome.MOVE_DIRECTIONS, chrome.MOVE_STEP))
+        move.on_click(chrome.repeatable(lambda value: self._move_button(value, chrome.MOVE_DIRECTIONS, chrome.MOVE_STEP),
+                                        self.ui.starts))
         fine = gui.add_button_group(f"Move {chrome.FINE_STEP * 100:.0f} cm", tuple(chrome.FINE_DIRECTIONS), visible=False,
                                     hint="Shift + arrow keys")
-        fine.on_click(lambda event: self._on_move_button(event, chrome.FINE_DIRECTIONS, chrome.FINE_STEP))
+        fine.on_click(chrome.repeatable(lambda value: self._move_button(value, chrome.FINE_DIRECTIONS, chrome.FINE_STEP),
+                                        self.ui.starts))
         rotate_left = gui.add_button(chrome.KEY_BUTTONS["KeyQ"], icon=viser.Icon.ROTATE_2, visible=False, hint="Key Q")
         rotate_right = gui.add_button(chrome.KEY_BUTTONS["KeyE"], icon=viser.Icon.ROTATE_CLOCKWISE_2, visible=False,
                                       hint="Key E")

@@ -9,7 +9,8 @@ and notifications (e.g. the software-WebGL warning), and the keyboard map below;
 "ready" after two frames, so the scene has been drawn.
 
 Keyboard: keys are turned into clicks on the side panel's buttons (the server sees exactly what a
-mouse click sends). While an object is selected, viser's own camera keys are held back.
+mouse click sends), at most one per KEY_SPACING_MS. While an object is selected,
+viser's own camera keys are held back.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ import html
 import json
 import math
 import threading
+from collections.abc import Callable
+from concurrent.futures import Executor
 
 import viser
 
@@ -36,6 +39,10 @@ KEY_BUTTONS = {"KeyQ": "Rotate left 15°", "KeyE": "Rotate right 15°", "KeyN": 
                "Delete": "Back to the list", "Backspace": "Back to the list", "Escape": "Deselect",
                **{f"Digit{d}": str(d) for d in range(10)}}  # the rater's quick-pick buttons
 
+# viser's browser client sends GUI messages at most every 50 ms and drops all but the last one
+# of each window: key presses are clicked one after the other, this far apart, so none is lost.
+KEY_SPACING_MS = 80
+
 HIDDEN_CHROME_CSS = (
     ".mantine-Notifications-root{display:none!important}"
     'div:has(> svg[class*="tabler-icon-cloud"]){display:none!important}'
@@ -52,6 +59,7 @@ if (!window.tidysimInstalled) {
       return b.innerText.trim() === label && b.offsetParent !== null;
     });
   };
+  var due = 0;
   window.addEventListener('keydown', function (event) {
     var t = event.target;
     if (t && (t.tagName === 'INPUT' || t.tagName === 'TEXTAREA' || t.isContentEditable)) return;
@@ -60,7 +68,13 @@ if (!window.tidysimInstalled) {
     if (!button || button.disabled) return;
     event.preventDefault();
     event.stopImmediatePropagation();
-    button.click();
+    var now = Date.now();
+    var at = Math.max(now, due + SPACING);
+    due = at;
+    setTimeout(function () {
+      var current = visibleButton(label);
+      if (current && !current.disabled) current.click();
+    }, at - now);
   }, true);
 }
 requestAnimationFrame(function () { requestAnimationFrame(function () { parent.postMessage(READY, '*'); }); });
@@ -69,7 +83,7 @@ requestAnimationFrame(function () { requestAnimationFrame(function () { parent.p
 
 def _install_js() -> str:
     constants = {"CSS": HIDDEN_CHROME_CSS, "MOVE": MOVE_BUTTONS, "FINE": FINE_BUTTONS, "KEYS": KEY_BUTTONS,
-                 "READY": READY_MESSAGE}
+                 "READY": READY_MESSAGE, "SPACING": KEY_SPACING_MS}
     prelude = "".join(f"var {name} = {json.dumps(value)};" for name, value in constants.items())
     return "(function () {" + prelude + " ".join(line.strip() for line in _INSTALL_JS.splitlines()) + "})()"
 
@@ -80,6 +94,22 @@ READY_HTML = f'<img alt="" hidden src="data:," onerror="{html.escape(_install_js
 def reveal(client: viser.ClientHandle) -> None:
     """Tell the frame page that what the participant should see is on screen (idempotent)."""
     client.gui.add_html(READY_HTML)
+
+
+def repeatable(on_press: Callable[[str], None], executor: Executor) -> Callable:
+    """A button group's click callback that fires on every press, the same button twice included.
+    viser reports a button group only when its value changes, so the value is cleared at once, on
+    viser's event loop (an async callback runs there before the next message is handled), and
+    `on_press(option)` runs on `executor`."""
+
+    async def clicked(event: viser.GuiEvent) -> None:
+        value = event.target.value
+        if value == "":
+            return  # the reset below, which viser reports like a press
+        event.target.value = ""
+        executor.submit(on_press, value)
+
+    return clicked
 
 
 class MessageBox:

@@ -297,7 +297,7 @@ class RaterView:
     def show(self, index: int) -> None:
         import viser
 
-        from server.ui.chrome import reveal
+        from server.ui.chrome import repeatable, reveal
         from server.ui.stage import render_arrangement
 
         with self.lock:
@@ -317,7 +317,8 @@ class RaterView:
                                              marks=((UNRATED, "–"), (0.0, "0"), (5.0, "5"), (10.0, "10")))
                 self.slider.on_update(lambda event, iid=item.item_id: self._on_slider(iid, event))
                 quick = gui.add_button_group("Pick", RATINGS, hint="Digit keys 0-9")
-                quick.on_click(lambda event, iid=item.item_id: self._on_quick_pick(iid, event))
+                quick.on_click(repeatable(lambda value, iid=item.item_id: self._quick_pick(iid, value),
+                                          self.front_end.ui.starts))
                 self.status = gui.add_markdown(STATUS_TEXT["saved" if item.rating is not None else "idle"])
                 gui.add_markdown("<small>Drag the background to look around, scroll to zoom.</small>")
                 self.back_button = gui.add_button("Back", icon=viser.Icon.ARROW_LEFT, color="gray",
@@ -344,11 +345,9 @@ class RaterView:
             return  # a value set by this code, or the "not rated" notch
         self._rate(item_id, float(event.target.value))
 
-    def _on_quick_pick(self, item_id: str, event: Any) -> None:
-        value = event.target.value
+    def _quick_pick(self, item_id: str, value: str) -> None:
         if value not in RATINGS:
-            return  # (also the reset below, which viser reports as a click too)
-        event.target.value = ""  # viser reports a button group only when its value changes
+            return
         self._rate(item_id, float(value))
         if self.slider is not None and self.items[self.index].item_id == item_id:
             self.slider.value = float(value)

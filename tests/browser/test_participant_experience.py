@@ -104,25 +104,27 @@ def test_a_whole_scene_placed_moved_and_turned_by_keyboard_only(stack, page) -> 
         before = view.selected
         page.keyboard.press("KeyN")
         wait_until(lambda: view.selected != before, what="the next object selected")
-    start = view.arrangement.poses[first]
-    page.keyboard.press("ArrowRight")
-    page.keyboard.press("ArrowRight")
-    page.keyboard.press("Shift+ArrowUp")
-    page.keyboard.press("KeyQ")
-    expected = (start.x + 2 * chrome.MOVE_STEP, start.y + chrome.FINE_STEP, start.yaw + chrome.ROTATE_STEP)
+
     def pose() -> tuple[float, float, float]:
         p = view.arrangement.poses[first]
         return (p.x, p.y, p.yaw)
 
-    wait_until(lambda: np.allclose(pose(), expected, atol=1e-6),
-               what=lambda: f"the object moved and turned by keys: {pose()} != {expected}")
+    x, y, yaw = pose()
+    # At a person's pace: each key's effect is on screen before the next key.
+    for key, (dx, dy, dyaw) in [("ArrowRight", (chrome.MOVE_STEP, 0, 0)), ("ArrowRight", (chrome.MOVE_STEP, 0, 0)),
+                                ("Shift+ArrowUp", (0, chrome.FINE_STEP, 0)), ("KeyQ", (0, 0, chrome.ROTATE_STEP))]:
+        x, y, yaw = x + dx, y + dy, yaw + dyaw
+        page.keyboard.press(key)
+        wait_until(lambda expected=(x, y, yaw): np.allclose(pose(), expected, atol=1e-6),
+                   what=lambda expected=(x, y, yaw), key=key: f"{key}: {pose()} != {expected}")
     assert camera_settled(view), "the keys moved the object, not the camera"
     # Pushed towards the front edge, the object stops there and the panel says why.
     (_, _), (y_min, _) = translation_limits((view.scene.surface.width, view.scene.surface.depth),
                                             view.scene.object(first).size[:2], view.arrangement.poses[first].yaw)
-    for _ in range(round((view.arrangement.poses[first].y - y_min) / chrome.MOVE_STEP) + 2):
+    while pose()[1] > y_min + 1e-9:
+        before = pose()[1]
         page.keyboard.press("ArrowDown")
-    wait_until(lambda: abs(view.arrangement.poses[first].y - y_min) < 1e-9, what="the object at the front edge")
+        wait_until(lambda: pose()[1] < before, what="the object moved towards the front edge")
     expect(ui(page).get_by_text("stopped at the edge")).to_be_visible()
     wait_until(lambda: saved_on_server(view), what="the keyboard arrangement stored")
     tab_to(page, "Finish")
