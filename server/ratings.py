@@ -242,6 +242,10 @@ def rate(session: Session, rater: m.Rater, item_id: str, body: RatingIn) -> Rati
         raise crud.NotFound(f"no item {item_id!r} for this rater")
     if body.seq <= item.seq:
         return RatingOut(item_id=item_id, seq=item.seq, rating=item.rating, applied=False)
+    if body.seq > item.seq + crud.SEQ_STEP:  # the same bound as an autosave: no rating locked by a huge seq
+        raise crud.Conflict(
+            f"seq {body.seq} jumps more than {crud.SEQ_STEP} above the stored seq {item.seq}; continue from {item.seq + 1}"
+        )
     session.execute(
         update(m.RatingItem).where(m.RatingItem.id == item.id).values(rating=body.rating, seq=body.seq, updated_at=m.utcnow())
     )

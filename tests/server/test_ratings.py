@@ -230,6 +230,17 @@ def test_rating_autosave_is_idempotent_by_seq(client: TestClient, admin: dict, s
     assert client.put("/api/rater/items/i_nosuch", json={"seq": 1, "rating": 1}, headers=headers).status_code == 404
 
 
+def test_a_huge_seq_cannot_lock_a_rating(client: TestClient, admin: dict, served: dict) -> None:
+    """A rater token sending the schema's largest seq is refused, so its own client can still rate."""
+    rater = create(client, admin, participants=[served["test_ids"][0]])["raters"][0]
+    headers = bearer(rater["token"])
+    item = client.get("/api/rater/items", headers=headers).json()["items"][0]
+    path = f"/api/rater/items/{item['item_id']}"
+    locked = client.put(path, json={"seq": 2**31 - 1, "rating": 1}, headers=headers)
+    assert locked.status_code == 409 and "continue from 1" in locked.json()["detail"]
+    assert client.put(path, json={"seq": 1, "rating": 8}, headers=headers).json()["applied"]
+
+
 def test_go_back_and_change_then_submit(client: TestClient, admin: dict, served: dict) -> None:
     rater = create(client, admin, participants=[served["test_ids"][0]])["raters"][0]
     headers = bearer(rater["token"])
