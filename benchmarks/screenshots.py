@@ -23,7 +23,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from server import handoffs  # noqa: E402
-from server.db import session_scope  # noqa: E402
+from server.db import session_factory  # noqa: E402
 from server.ui.pages import HANDOFF_PARAM, frame_link, viser_link  # noqa: E402
 from sim_scenes.catalog import get_scene  # noqa: E402
 from sim_scenes.simulated import ideal_arrangement, sample_profiles  # noqa: E402
@@ -62,7 +62,7 @@ def open_scene_with_arrangement(stack: Stack, page, scene_id: str) -> object:  #
     saved = stack.http.put(f"/api/participant/scenes/{scene_id}/draft", headers=auth,
                            json={"seq": 1, "placements": placements})
     assert saved.status_code == 200, saved.text
-    with session_scope(stack.settings) as session:
+    with session_factory(stack.settings)() as session:
         ticket = handoffs.issue(session, "participant", study, token)
     page.goto(stack.api_url + frame_link(f"/study/{study}/3d", viser_link(stack.ui.url, HANDOFF_PARAM, f"{study}.{ticket}")))
     return wait_for_scene(page, stack, participant_id, scene_id, timeout=90)
@@ -84,9 +84,8 @@ def shoot_scene(stack: Stack, browser, scene_id: str) -> Path:  # noqa: ANN001
 
 
 def shoot_study_pages(stack: Stack, browser) -> list[Path]:  # noqa: ANN001
-    """Consent, instructions and the finish page of a one-scene study."""
-    from tests.browser.driver import place_from_inventory
-
+    """Consent, instructions, the loading screen, the first scene and the finish page of a
+    one-scene study."""
     study = stack.create_study(
         "shots-pages", ["abstract_1"], title="Tidy up: how do you like things arranged?",
         consent_text=("This study records how you arrange objects in a few 3D scenes (about 5 minutes). "
@@ -116,8 +115,8 @@ def shoot_study_pages(stack: Stack, browser) -> list[Path]:  # noqa: ANN001
         wait_for_still_frame(page)
         paths.append(OUT / "page-scene-start.png")
         page.screenshot(path=str(paths[-1]))
-        for object_id in view.scene.object_ids:
-            place_from_inventory(page, view, object_id)
+        for object_id in view.scene.object_ids:  # (placing by clicks is the browser tests' subject)
+            view.place(object_id)
         ui(page).get_by_role("button", name="Finish").click()
         ui(page).get_by_text("C1A2B3C4").wait_for()
         wait_for_still_frame(page)
