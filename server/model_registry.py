@@ -172,23 +172,6 @@ def activate_version(session: Session, study: m.Study, version: int) -> m.ModelV
     return row
 
 
-def resolve(session: Session, study: m.Study, method: str | None) -> m.ModelVersion:
-    """The study's active version, or, when a method is named, the newest version of that method
-    (the active one if it is of that method)."""
-    query = select(m.ModelVersion).where(m.ModelVersion.study_id == study.id)
-    if method is None:
-        row = session.scalar(query.where(m.ModelVersion.active.is_(True)))
-        if row is None:
-            raise crud.NotFound(f"study {study.name!r} has no active model; run `tidysim models activate`")
-        return row
-    row = session.scalar(
-        query.where(m.ModelVersion.method == method).order_by(m.ModelVersion.active.desc(), m.ModelVersion.version.desc())
-    )
-    if row is None:
-        raise crud.NotFound(f"study {study.name!r} has no fitted {method!r} model; run `tidysim models fit --method {method!r}`")
-    return row
-
-
 @dataclass(frozen=True)
 class VersionRef:
     """The columns of a version that serving needs (read with one Core query per request)."""
@@ -212,7 +195,9 @@ _NEWEST_REF_OF_METHOD = (
 
 
 def resolve_ref(session: Session, study_id: int, study_name: str, method: str | None) -> VersionRef:
-    """As `resolve`, without building ORM objects: the prediction service's hot path."""
+    """The study's active version, or, when a method is named, the newest version of that method
+    (the active one if it is of that method). Core rows, no ORM objects: the prediction service's
+    hot path."""
     connection = session.connection()
     if method is None:
         row = connection.execute(_ACTIVE_REF, {"study_id": study_id}).first()
@@ -223,6 +208,11 @@ def resolve_ref(session: Session, study_id: int, study_name: str, method: str | 
     if row is None:
         raise crud.NotFound(f"study {study_name!r} has no fitted {method!r} model; run `tidysim models fit --method {method!r}`")
     return VersionRef(*row)
+
+
+def resolve(session: Session, study: m.Study, method: str | None) -> m.ModelVersion:
+    """As `resolve_ref`, as the ORM row."""
+    return session.get_one(m.ModelVersion, resolve_ref(session, study.id, study.name, method).id)
 
 
 def freeze_long_lived() -> None:
