@@ -139,9 +139,12 @@ def store_scene(session: Session, scene: Scene) -> m.SceneDefinition:
     return row
 
 
-def catalogue(session: Session, scene_dirs: Sequence[str | Path] = ()) -> Catalogue:
-    """Every scene a study can be made of: the bundled ones, those in `scene_dirs` and those
-    added to the database (`tidysim scenes add`; of an id, the version added last)."""
+def catalogue(session: Session, scene_dirs: Sequence[str | Path] | None = None) -> Catalogue:
+    """Every scene a study can be made of: the bundled ones, those in `scene_dirs` (by default the
+    settings' folders the session was made with) and those added to the database (`tidysim scenes
+    add`; of an id, the version added last)."""
+    if scene_dirs is None:
+        scene_dirs = session.info.get("scene_dirs", ())
     rows = session.execute(
         select(m.SceneDefinition.id, m.SceneDefinition.scene_id, m.SceneDefinition.version, m.SceneDefinition.content_hash)
         .where(m.SceneDefinition.catalogued_at.is_not(None))
@@ -152,7 +155,7 @@ def catalogue(session: Session, scene_dirs: Sequence[str | Path] = ()) -> Catalo
     return load_catalogue(scene_dirs).merged(added)
 
 
-def add_to_catalogue(session: Session, scene: Scene, scene_dirs: Sequence[str | Path] = ()) -> m.SceneDefinition:
+def add_to_catalogue(session: Session, scene: Scene, scene_dirs: Sequence[str | Path] | None = None) -> m.SceneDefinition:
     """Store a scene in the database's catalogue, so every server on this database has it. Its
     id may not name a different bundled (or, on this host, folder) scene: that is a Conflict."""
     row = store_scene(session, scene)
@@ -164,7 +167,7 @@ def add_to_catalogue(session: Session, scene: Scene, scene_dirs: Sequence[str | 
     return row
 
 
-def catalogue_scene(session: Session, scene_id: str, scene_dirs: Sequence[str | Path] = ()) -> Scene:
+def catalogue_scene(session: Session, scene_id: str, scene_dirs: Sequence[str | Path] | None = None) -> Scene:
     try:
         return catalogue(session, scene_dirs).get(scene_id)
     except KeyError as exc:
@@ -194,7 +197,7 @@ def _set_scenes(session: Session, study: m.Study, scenes: list[m.SceneDefinition
 
 
 def create_study(
-    session: Session, data: StudyIn, scenes: list[Scene] | None = None, scene_dirs: Sequence[str | Path] = ()
+    session: Session, data: StudyIn, scenes: list[Scene] | None = None, scene_dirs: Sequence[str | Path] | None = None
 ) -> m.Study:
     """Create a study; scenes come from the catalogue (`catalogue`) unless given (e.g. by an
     imported dataset)."""
@@ -209,7 +212,7 @@ def create_study(
     return study
 
 
-def _catalogue_scenes(session: Session, scene_ids: list[str], scene_dirs: Sequence[str | Path]) -> list[Scene]:
+def _catalogue_scenes(session: Session, scene_ids: list[str], scene_dirs: Sequence[str | Path] | None) -> list[Scene]:
     found = catalogue(session, scene_dirs)
     scenes = []
     for index, scene_id in enumerate(scene_ids):
@@ -220,7 +223,7 @@ def _catalogue_scenes(session: Session, scene_ids: list[str], scene_dirs: Sequen
     return scenes
 
 
-def update_study(session: Session, study: m.Study, patch: StudyPatch, scene_dirs: Sequence[str | Path] = ()) -> m.Study:
+def update_study(session: Session, study: m.Study, patch: StudyPatch, scene_dirs: Sequence[str | Path] | None = None) -> m.Study:
     changes = patch.model_dump(exclude_unset=True)
     if "scenes" in changes:
         if study.participants:
@@ -236,7 +239,7 @@ def update_study(session: Session, study: m.Study, patch: StudyPatch, scene_dirs
 
 
 def ensure_study(
-    session: Session, name: str, scene_ids: list[str], scene_dirs: Sequence[str | Path] = (), **fields: Any
+    session: Session, name: str, scene_ids: list[str], scene_dirs: Sequence[str | Path] | None = None, **fields: Any
 ) -> m.Study:
     """The study with this name, created from catalogue scenes if it does not exist yet."""
     try:

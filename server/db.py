@@ -110,9 +110,12 @@ def engine_for(url: str) -> Engine:
 
 def session_factory(settings: Settings | None = None) -> sessionmaker[Session]:
     """Sessions on the settings' database. Their `info` shares one `parsed_scenes` dict per
-    factory (an app has one): crud.stored_scene's cache lives as long as the app that uses it."""
+    factory (an app has one): crud.stored_scene's cache lives as long as the app that uses it;
+    and holds the settings' scene folders, so every catalogue lookup (a study's scenes, /predict's
+    target) sees the same scenes."""
     settings = settings or get_settings()
-    return sessionmaker(engine_for(settings.database_url), expire_on_commit=False, info={"parsed_scenes": {}})
+    info = {"parsed_scenes": {}, "scene_dirs": tuple(settings.scene_dirs)}
+    return sessionmaker(engine_for(settings.database_url), expire_on_commit=False, info=info)
 
 
 @contextmanager

@@ -76,6 +76,22 @@ def test_neatnet_places_unseen_object_names(client: TestClient, admin: dict, ser
     assert all(abs(p["x"]) < 2 and abs(p["y"]) < 2 for p in poses)
 
 
+def test_a_scene_in_the_servers_scene_folders_is_a_target(settings, admin: dict, served: dict, tmp_path: Path) -> None:  # noqa: ANN001
+    """A scene of TIDYSIM_SCENE_DIRS, in no study, is found by /predict as by study creation."""
+    from server.main import create_app
+    from tests.server.test_scenes import write_scene
+
+    write_scene(tmp_path / "lab", "counter")
+    body = {"study": "sim", "method": "NeatNet", "examples": EXAMPLES, "target": {"scene": "counter"}}
+    with TestClient(create_app(settings.model_copy(update={"scene_dirs": [tmp_path / "lab"]}))) as lab:
+        r = lab.post("/predict", json=body, headers=admin)
+        assert r.status_code == 200, r.text
+        assert [p["object"] for p in r.json()["poses"]] == ["thing_0", "thing_1", "thing_2"]
+    with TestClient(create_app(settings)) as elsewhere:  # a server without that folder
+        missing = elsewhere.post("/predict", json=body, headers=admin)
+        assert missing.status_code == 422 and "counter" in missing.text
+
+
 def test_examples_change_neatnet_predictions(client: TestClient, admin: dict, served: dict) -> None:
     """Personalised: the same target with mirrored examples gets a different arrangement."""
     mirrored = [{"scene": "dining", "placements": [{**p, "x": -p["x"]} for p in EXAMPLES[0]["placements"]]}]
