@@ -165,11 +165,18 @@ def test_drops_land_where_the_pointer_meets_the_table(stack, page, camera: str) 
     participant = join_study(page, stack, study, f"P-drops-{camera}")
     view = wait_for_scene(page, stack, participant, "dining")
     place_from_inventory(page, view, "plate")
-    if CAMERAS[camera] is not None:
+
+    def aim_camera() -> None:
+        if CAMERAS[camera] is None:
+            view.reset_view()
+            wait_until(lambda: camera_settled(view), what="the framing camera")
+            return
         position, look_at = CAMERAS[camera]
         view.client.camera.position, view.client.camera.look_at = position, look_at
         wait_until(lambda: np.allclose(view.client.camera.position, position, atol=2e-3),
                    what="the browser at the new camera")
+
+    aim_camera()
     size = view.scene.object("plate").size
     (x0, x1), (y0, y1) = translation_limits((view.scene.surface.width, view.scene.surface.depth), size[:2], 0.0)
     targets = {"front left": (0.5 * x0, 0.5 * y0), "front right": (0.5 * x1, 0.5 * y0),
@@ -182,6 +189,13 @@ def test_drops_land_where_the_pointer_meets_the_table(stack, page, camera: str) 
         # Release where the grabbed point belongs when the plate's centre is at the target.
         start, end = to_pixels(page, view, np.array([grab, [tx + offset[0], ty + offset[1], grab[2]]]))
         mouse_drag(page, start, end, steps=15)
+        try:
+            wait_until(lambda: view.arrangement.poses["plate"] != pose, timeout=5, what="the plate moving")
+        except AssertionError:
+            # The busy software-rendered page missed the grab (see driver.drag_until): aim again.
+            aim_camera()
+            start, end = to_pixels(page, view, np.array([grab, [tx + offset[0], ty + offset[1], grab[2]]]))
+            mouse_drag(page, start, end, steps=15)
         def error() -> float:
             stored = view.arrangement.poses["plate"]
             return float(np.hypot(stored.x - tx, stored.y - ty))
