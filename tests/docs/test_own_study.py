@@ -11,6 +11,7 @@ import shutil
 import signal
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -147,7 +148,11 @@ def test_the_own_study_tutorial_runs_as_written(tmp_path: Path) -> None:
                 api = shell.variable("API")
                 wait_until(lambda: healthy(api, server, log), 120, f"tidysim serve at {api} (output: {log})")
             elif step.kind == "browser":
-                take_part_in_browser(shell.variable("API"), shell.variable("KEY"), step.args["study"], step.args["participant"], folder)
+                # In a thread of its own: Playwright's sync API refuses a thread whose event loop
+                # is running, as the main one's is once the browser tests' session has started.
+                with ThreadPoolExecutor(1) as browser_thread:
+                    browser_thread.submit(take_part_in_browser, shell.variable("API"), shell.variable("KEY"),
+                                          step.args["study"], step.args["participant"], folder).result()  # fmt: skip
             else:
                 outputs.append(shell.run(step.code))
     finally:
