@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from concurrent.futures import ThreadPoolExecutor
 
 from server.config import Settings
 from server.inprocess import ApiClient
@@ -17,4 +18,6 @@ def test_the_client_works_where_the_calling_thread_already_runs_an_event_loop(se
         with ApiClient(create_app(settings)) as client:
             return client.get("/healthz").status_code, client.get("/api/participant/me").status_code
 
-    assert asyncio.run(inside_a_running_loop()) == (200, 401)
+    # In a fresh thread: the test's own thread may already run a loop (after the browser tests).
+    with ThreadPoolExecutor(1) as thread:
+        assert thread.submit(asyncio.run, inside_a_running_loop()).result() == (200, 401)
