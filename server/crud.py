@@ -9,7 +9,6 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
-from pathlib import Path
 from typing import Any
 
 from sqlalchemy import bindparam, delete, func, insert, select, update
@@ -139,12 +138,10 @@ def store_scene(session: Session, scene: Scene) -> m.SceneDefinition:
     return row
 
 
-def catalogue(session: Session, scene_dirs: Sequence[str | Path] | None = None) -> Catalogue:
-    """Every scene a study can be made of: the bundled ones, those in `scene_dirs` (by default the
-    settings' folders the session was made with) and those added to the database (`tidysim scenes
-    add`; of an id, the version added last)."""
-    if scene_dirs is None:
-        scene_dirs = session.info.get("scene_dirs", ())
+def catalogue(session: Session) -> Catalogue:
+    """Every scene a study can be made of: the bundled ones, those in the scene folders of the
+    settings the session was made with (`db.session_factory`) and those added to the database
+    (`tidysim scenes add`; of an id, the version added last)."""
     rows = session.execute(
         select(m.SceneDefinition.id, m.SceneDefinition.scene_id, m.SceneDefinition.version, m.SceneDefinition.content_hash)
         .where(m.SceneDefinition.catalogued_at.is_not(None))
@@ -152,24 +149,24 @@ def catalogue(session: Session, scene_dirs: Sequence[str | Path] | None = None) 
     ).all()
     latest = {row.scene_id: row for row in rows}
     added = ((stored_scene(session, row.id, row.content_hash), f"database v{row.version}") for row in latest.values())
-    return load_catalogue(scene_dirs).merged(added)
+    return load_catalogue(session.info.get("scene_dirs", ())).merged(added)
 
 
-def add_to_catalogue(session: Session, scene: Scene, scene_dirs: Sequence[str | Path] | None = None) -> m.SceneDefinition:
+def add_to_catalogue(session: Session, scene: Scene) -> m.SceneDefinition:
     """Store a scene in the database's catalogue, so every server on this database has it. Its
     id may not name a different bundled (or, on this host, folder) scene: that is a Conflict."""
     row = store_scene(session, scene)
     row.catalogued_at = m.utcnow()
     session.flush()
-    problem = catalogue(session, scene_dirs).problems.get(scene.id)
+    problem = catalogue(session).problems.get(scene.id)
     if problem is not None:
         raise Conflict(problem)  # the caller's transaction rolls the row back
     return row
 
 
-def catalogue_scene(session: Session, scene_id: str, scene_dirs: Sequence[str | Path] | None = None) -> Scene:
+def catalogue_scene(session: Session, scene_id: str) -> Scene:
     try:
-        return catalogue(session, scene_dirs).get(scene_id)
+        return catalogue(session).get(scene_id)
     except KeyError as exc:
         raise NotFound(exc.args[0]) from None
 
@@ -197,13 +194,13 @@ def _set_scenes(session: Session, study: m.Study, scenes: list[m.SceneDefinition
 
 
 def create_study(
-    session: Session, data: StudyIn, scenes: list[Scene] | None = None, scene_dirs: Sequence[str | Path] | None = None
+    session: Session, data: StudyIn, scenes: list[Scene] | None = None
 ) -> m.Study:
     """Create a study; scenes come from the catalogue (`catalogue`) unless given (e.g. by an
     imported dataset)."""
     if session.scalar(select(m.Study.id).where(m.Study.name == data.name)) is not None:
         raise Conflict(f"a study named {data.name!r} already exists")
-    scene_defs = scenes or _catalogue_scenes(session, data.scenes, scene_dirs)
+    scene_defs = scenes or _catalogue_scenes(session, data.scenes)
     fields = data.model_dump(exclude={"scenes", "redirect_url"})
     study = m.Study(**fields, redirect_url=str(data.redirect_url) if data.redirect_url else None)
     session.add(study)
@@ -212,8 +209,8 @@ def create_study(
     return study
 
 
-def _catalogue_scenes(session: Session, scene_ids: list[str], scene_dirs: Sequence[str | Path] | None) -> list[Scene]:
-    found = catalogue(session, scene_dirs)
+def _catalogue_scenes(session: Session, scene_ids: list[str]) -> list[Scene]:
+    found = catalogue(session)
     scenes = []
     for index, scene_id in enumerate(scene_ids):
         try:
@@ -223,12 +220,12 @@ def _catalogue_scenes(session: Session, scene_ids: list[str], scene_dirs: Sequen
     return scenes
 
 
-def update_study(session: Session, study: m.Study, patch: StudyPatch, scene_dirs: Sequence[str | Path] | None = None) -> m.Study:
+def update_study(session: Session, study: m.Study, patch: StudyPatch) -> m.Study:
     changes = patch.model_dump(exclude_unset=True)
     if "scenes" in changes:
         if study.participants:
             raise Conflict("the scene list cannot change once participants have enrolled")
-        scenes = _catalogue_scenes(session, changes.pop("scenes"), scene_dirs)
+        scenes = _catalogue_scenes(session, changes.pop("scenes"))
         _set_scenes(session, study, [store_scene(session, s) for s in scenes])
     if "redirect_url" in changes:
         changes["redirect_url"] = str(changes["redirect_url"]) if changes["redirect_url"] else None
@@ -239,13 +236,13 @@ def update_study(session: Session, study: m.Study, patch: StudyPatch, scene_dirs
 
 
 def ensure_study(
-    session: Session, name: str, scene_ids: list[str], scene_dirs: Sequence[str | Path] | None = None, **fields: Any
+    session: Session, name: str, scene_ids: list[str], **fields: Any
 ) -> m.Study:
     """The study with this name, created from catalogue scenes if it does not exist yet."""
     try:
         return get_study(session, name)
     except NotFound:
-        return create_study(session, StudyIn(name=name, scenes=scene_ids, **fields), scene_dirs=scene_dirs)
+        return create_study(session, StudyIn(name=name, scenes=scene_ids, **fields))
 
 
 def list_studies(session: Session) -> list[m.Study]:

@@ -15,9 +15,8 @@ from server.cli import CliError, _session, _settings
 
 
 def cmd_scenes_list(args: argparse.Namespace) -> int:
-    settings = _settings(args)
     with _session(args) as session:
-        found = crud.catalogue(session, settings.scene_dirs)
+        found = crud.catalogue(session)
     for entry in found.entries.values():
         scene, s = entry.scene, entry.scene.surface
         held = [o.id for o in scene.objects if o.held_out]
@@ -54,9 +53,8 @@ def cmd_scenes_add(args: argparse.Namespace) -> int:
     twice = sorted({s.id for s in scenes if [t.id for t in scenes].count(s.id) > 1})
     if twice:
         raise CliError(f"nothing added: more than one file defines {', '.join(twice)}")
-    settings = _settings(args)
     with _session(args) as session:
-        rows = [crud.add_to_catalogue(session, scene, settings.scene_dirs) for scene in scenes]
+        rows = [crud.add_to_catalogue(session, scene) for scene in scenes]
         crud.audit(session, "cli", "add_scenes", ", ".join(f"{r.scene_id} v{r.version}" for r in rows))
     for path, scene, row in zip(paths, scenes, rows):
         assigned = "" if row.version == scene.version else f" (v{scene.version} of this id is another scene: versions are assigned)"

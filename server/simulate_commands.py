@@ -144,7 +144,7 @@ def _ensure_study_in_process(settings, study: str, scene_ids: list[str], title: 
 
     ensure_schema(settings)
     with session_scope(settings) as session:
-        row = crud.ensure_study(session, study, scene_ids, scene_dirs=settings.scene_dirs, title=title)
+        row = crud.ensure_study(session, study, scene_ids, title=title)
         existing = [s.scene_id for s in row.scenes]
         if existing != scene_ids:
             raise SimulateError(f"study {study!r} already exists with scenes {existing}, not {scene_ids}")

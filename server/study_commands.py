@@ -96,7 +96,7 @@ def cmd_create(args: argparse.Namespace) -> int:
     body = _validated(StudyIn, fields)
     settings = _settings(args)
     with _session(args) as session:
-        study = crud.create_study(session, body, scene_dirs=settings.scene_dirs)
+        study = crud.create_study(session, body)
         crud.audit(session, "cli", "create_study", study.name)
         out = study_out(session, study)
     _print_study(out, args.json)
@@ -120,7 +120,7 @@ def _update(args: argparse.Namespace, fields: dict[str, Any]) -> int:
         raise CliError("nothing to change: give at least one option (see `tidysim studies update --help`)")
     patch = _validated(StudyPatch, fields)
     with _session(args) as session:
-        study = crud.update_study(session, crud.get_study(session, args.name), patch, scene_dirs=_settings(args).scene_dirs)
+        study = crud.update_study(session, crud.get_study(session, args.name), patch)
         crud.audit(session, "cli", "update_study", f"{args.name}: {sorted(fields)}")
         out = study_out(session, study)
     _print_study(out, args.json)

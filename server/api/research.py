@@ -44,11 +44,11 @@ def study_out(session, study: m.Study) -> StudyOut:  # noqa: ANN001
 
 
 @router.post("/api/studies", status_code=status.HTTP_201_CREATED)
-def create_study(body: StudyIn, session: SessionDep, key: ResearcherDep, settings: SettingsDep) -> StudyOut:
+def create_study(body: StudyIn, session: SessionDep, key: ResearcherDep) -> StudyOut:
     if not key.may(body.name):
         raise crud.Forbidden(f"this key reaches only the studies {', '.join(sorted(key.studies or ()))}")
     with writing(session):
-        study = crud.create_study(session, body, scene_dirs=settings.scene_dirs)
+        study = crud.create_study(session, body)
         crud.audit(session, key.name, "create_study", study.name)
     return study_out(session, study)
 
@@ -64,17 +64,17 @@ def get_study(study: StudyName, session: SessionDep, key: StudyResearcherDep) ->
 
 
 @router.patch("/api/studies/{study}")
-def update_study(study: StudyName, body: StudyPatch, session: SessionDep, key: StudyResearcherDep, settings: SettingsDep) -> StudyOut:
+def update_study(study: StudyName, body: StudyPatch, session: SessionDep, key: StudyResearcherDep) -> StudyOut:
     with writing(session):
-        row = crud.update_study(session, crud.get_study(session, study), body, scene_dirs=settings.scene_dirs)
+        row = crud.update_study(session, crud.get_study(session, study), body)
         crud.audit(session, key.name, "update_study", f"{study}: {sorted(body.model_dump(exclude_unset=True))}")
     return study_out(session, row)
 
 
 @router.get("/api/scenes")
-def list_scenes(session: SessionDep, key: ResearcherDep, settings: SettingsDep) -> list[SceneSummary]:
+def list_scenes(session: SessionDep, key: ResearcherDep) -> list[SceneSummary]:
     """The catalogue: bundled scenes, the server's scene folders and scenes added to the database."""
-    found = crud.catalogue(session, settings.scene_dirs)
+    found = crud.catalogue(session)
     return [scene_summary(entry.scene, entry.source) for entry in found.entries.values()]
 
 
