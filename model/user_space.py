@@ -48,6 +48,20 @@ def user_space(trained: TrainedNeatNet, dataset: Dataset) -> tuple[list[str], np
 
 
 
+def plane(u: np.ndarray) -> tuple[np.ndarray, tuple[str, str]]:
+    """The user space as 2-d points: u itself for a 2-d space, else its first two principal axes
+    (a 1-d space on a line). Returns (points [U, 2], the axes' names)."""
+    import numpy as np
+
+    if u.shape[1] > 2:
+        centred = u - u.mean(axis=0)
+        _, _, vt = np.linalg.svd(centred, full_matrices=False)
+        return centred @ vt[:2].T, ("principal axis 1", "principal axis 2")
+    if u.shape[1] == 1:
+        return np.column_stack([u[:, 0], np.zeros(len(u))]), ("u[0]", "")
+    return u, ("u[0]", "u[1]")
+
+
 def participant_labels(truth: Sidecar, dataset: Dataset, ids: list[str]) -> dict[str, dict[str, str]]:
     """Participant id -> the sidecar's labels (values as text) for those it knows."""
     external = {p.id: p.external_id for p in dataset.participants}
@@ -72,16 +86,9 @@ def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Sid
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     ids, u = user_space(trained, dataset)
-    points, axes_label = u, ("u[0]", "u[1]")
-    if u.shape[1] > 2:
-        centred = u - u.mean(axis=0)
-        _, _, vt = np.linalg.svd(centred, full_matrices=False)
-        points, axes_label = centred @ vt[:2].T, ("principal axis 1", "principal axis 2")
-    elif u.shape[1] == 1:
-        points = np.column_stack([u[:, 0], np.zeros(len(u))])
+    points, axes_label = plane(u)
     labels_of = participant_labels(truth, dataset, ids) if truth is not None else {}
     varying = label_panels(truth, labels_of, trained.meta["scenes"]) if truth is not None else []
     test = set(trained.split.test)

@@ -13,12 +13,13 @@ import statistics
 from collections import defaultdict
 from typing import Any
 
-from sqlalchemy import select, update
+from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session, noload
 
 from server import crud, datasets, model_registry
 from server import models as m
 from server.db import writing
+from server.jobs import run_in_background
 from server.schemas import (
     RATED_EXPERIMENTS,
     RaterItems,
@@ -28,8 +29,10 @@ from server.schemas import (
     RatingItemOut,
     RatingOut,
     RatingResults,
+    RaterProgress,
     RatingRoundIn,
     RatingRoundOut,
+    RatingRoundSummary,
 )
 from server.security import hash_secret, matches, new_public_id, new_secret
 from sim_scenes.dataset import Placement
@@ -127,8 +130,9 @@ def create_round(session: Session, study: m.Study, body: RatingRoundIn, actor: s
     """Generate and store a round; commits. Generating fits every compared baseline (seconds to
     minutes), so it runs with no transaction open: participants' saves never wait for it (on
     SQLite a write transaction holds the database's one writer lock, in every process). Only
-    storing the round is a write transaction, a short one."""
-    from model.experiments.data import StudyData
+    storing the round is a write transaction, a short one. Generating runs in a background process
+    (server/jobs.py), so it never holds this process's GIL or a core the server needs."""
+    from model import embeddings
 
     _refuse_taken_name(session, body.name)
     version = (
@@ -138,7 +142,6 @@ def create_round(session: Session, study: m.Study, body: RatingRoundIn, actor: s
     )
     if version.method != "NeatNet":
         raise crud.InvalidInput(("body", "model_version"), f"a rating round needs a NeatNet model, not {version.method}")
-    neatnet = model_registry.load_version(session, version)
     dataset = datasets.export_study(session, study.name)
     known = {p.id for p in dataset.participants}
     raters = body.participants or list(version.metrics.get("test_participants", []))
@@ -149,13 +152,28 @@ def create_round(session: Session, study: m.Study, body: RatingRoundIn, actor: s
             raise crud.InvalidInput(("body", "participants", i), f"no participant {pid!r} in study {study.name!r}")
     train = [p.id for p in dataset.participants if p.id not in set(raters)]
     session.commit()  # ends the read transaction (loaded objects stay usable) before the long part
-    generated = generate(StudyData(dataset, train, list(raters)), neatnet, version.scenes,
-                         list(body.experiments or RATED_EXPERIMENTS), body.seed)  # fmt: skip
+    database_url = session.get_bind().url.render_as_string(hide_password=False)
+    generated = run_in_background(_generate_round, database_url, version.id, embeddings.SETTINGS, dataset, train,
+                                  list(raters), version.scenes, list(body.experiments or RATED_EXPERIMENTS), body.seed)  # fmt: skip
     with writing(session):
         _refuse_taken_name(session, body.name)  # another round of that name may have been stored meanwhile
         out = _store_round(session, study, version, body, raters, generated)
         crud.audit(session, actor, "create_rating_round", f"{study.name}/{body.name}")
     return out
+
+
+def _generate_round(database_url: str, version_id: int, embedding_settings: Any, dataset: Any, train: list[str],
+                    raters: list[str], scenes: list[str], experiments: list[str], seed: int) -> dict[str, list[Generated]]:  # fmt: skip
+    """`generate` in the background process (server/jobs.py): the model loaded there, from the
+    version's files, with the same word vectors."""
+    from model import embeddings
+    from model.experiments.data import StudyData
+    from server.db import engine_for
+
+    embeddings.configure(embedding_settings.source, embedding_settings.cache_dir)
+    with Session(engine_for(database_url)) as session:
+        neatnet = model_registry.load_version(session, session.get(m.ModelVersion, version_id))
+    return generate(StudyData(dataset, train, raters), neatnet, scenes, experiments, seed)
 
 
 def _refuse_taken_name(session: Session, name: str) -> None:
@@ -271,6 +289,36 @@ def get_round(session: Session, name: str) -> m.RatingRound:
     if round_ is None:
         raise crud.NotFound(f"no rating round named {name!r}")
     return round_
+
+
+def rounds_of(session: Session, study: m.Study) -> list[RatingRoundSummary]:
+    """The study's rounds, newest first, with each rater's progress (items rated of all): one
+    query for the rounds, one aggregate for every rater of them."""
+    rounds = session.execute(
+        select(m.RatingRound, m.ModelVersion.version)
+        .outerjoin(m.ModelVersion, m.ModelVersion.id == m.RatingRound.model_version_id)
+        .where(m.RatingRound.study_id == study.id)
+        .order_by(m.RatingRound.created_at.desc(), m.RatingRound.id.desc())
+    ).all()
+    progress = session.execute(
+        select(m.Rater.round_id, m.Rater.public_id, m.Participant.public_id, m.Rater.state, m.Rater.finished_at,
+               func.count(m.RatingItem.id), func.count(m.RatingItem.rating))
+        .join(m.RatingRound, m.RatingRound.id == m.Rater.round_id)
+        .outerjoin(m.Participant, m.Participant.id == m.Rater.participant_id)
+        .outerjoin(m.RatingItem, m.RatingItem.rater_id == m.Rater.id)
+        .where(m.RatingRound.study_id == study.id)
+        .group_by(m.Rater.id, m.Rater.round_id, m.Rater.public_id, m.Participant.public_id, m.Rater.state, m.Rater.finished_at)
+        .order_by(m.Rater.id)
+    ).all()  # fmt: skip
+    raters: dict[int, list[RaterProgress]] = defaultdict(list)
+    for round_id, rater_id, participant_id, state, finished_at, items, rated in progress:
+        raters[round_id].append(RaterProgress(rater_id=rater_id, participant_id=participant_id, state=state,
+                                              items=items, rated=rated, finished_at=finished_at))  # fmt: skip
+    return [
+        RatingRoundSummary(name=r.name, study=study.name, model_version=version, seed=r.seed, created_at=r.created_at,
+                           raters=raters[r.id])  # fmt: skip
+        for r, version in rounds
+    ]
 
 
 def _rows(session: Session, round_: m.RatingRound) -> list[tuple[m.Rater, m.RatingItem]]:

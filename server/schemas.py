@@ -299,6 +299,24 @@ class ModelVersionOut(BaseModel):
     created_at: datetime
 
 
+class UserPoint(BaseModel):
+    participant_id: str
+    external_id: str | None
+    trained: bool = Field(description="among the version's training participants (else held out or enrolled later)")
+    x: float
+    y: float
+    labels: dict[str, str] = Field(description="the truth sidecar's labels of this participant (values as text)")
+
+
+class UserSpaceOut(BaseModel):
+    study: str
+    model_version: int
+    latent_dim: int
+    axes: tuple[str, str] = Field(description="what x and y are: u[0], u[1], or the first two principal axes of u")
+    labels: list[str] = Field(description="truth sidecar labels that vary among the participants, those shaping the model's scenes first")
+    points: list[UserPoint] = Field(description="one per participant with a submitted arrangement of the model's scenes")
+
+
 # --- rating study ---------------------------------------------------------------------------
 
 RATED_EXPERIMENTS = ("known-scene", "unseen-object", "new-scene")
@@ -328,6 +346,24 @@ class RatingRoundOut(BaseModel):
     study: str
     model_version: int
     raters: list[RaterOut]
+
+
+class RaterProgress(BaseModel):
+    rater_id: str
+    participant_id: str | None
+    state: str
+    items: int
+    rated: int
+    finished_at: datetime | None
+
+
+class RatingRoundSummary(BaseModel):
+    name: str
+    study: str
+    model_version: int | None = Field(description="null once that version was deleted")
+    seed: int
+    created_at: datetime
+    raters: list[RaterProgress]
 
 
 class RatingItemOut(BaseModel):

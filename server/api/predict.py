@@ -12,9 +12,10 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server import crud, model_registry
 from server.db import writing
-from server.deps import MISSING_CREDENTIAL, Credentials, SessionDep, StudyResearcherDep
+from server.deps import MISSING_CREDENTIAL, Credentials, SessionDep, SettingsDep, StudyResearcherDep
 from server.errors import error_response
-from server.schemas import ModelVersionOut, PredictIn, PredictOut, StudyName
+from server.schemas import ModelVersionOut, PredictIn, PredictOut, StudyName, UserSpaceOut
+from server.user_space import user_space_of
 
 M = TypeVar("M", bound=BaseModel)
 router = APIRouter(tags=["predictions"])
@@ -127,3 +128,11 @@ def activate_model(study: StudyName, version: ModelVersionNumber, session: Sessi
         row = model_registry.activate_version(session, crud.get_study(session, study), version)
         crud.audit(session, key.name, "activate_model", f"{study} v{version}")
     return version_out(row)
+
+
+@router.get("/api/studies/{study}/models/{version}/user-space")
+def model_user_space(study: StudyName, version: ModelVersionNumber, session: SessionDep, key: StudyResearcherDep,
+                     settings: SettingsDep, request: Request) -> UserSpaceOut:  # fmt: skip
+    """A NeatNet version's 2-d user space: a point per participant, with the truth sidecar's labels."""
+    row = crud.get_study(session, study)
+    return user_space_of(session, row, model_registry.get_version(session, row, version), request.app.state.models, settings.data_dir)

@@ -10,7 +10,16 @@ from server import crud, ratings
 from server import models as m
 from server.db import writing
 from server.deps import Credentials, ResearcherDep, SessionDep, StudyResearcherDep
-from server.schemas import RaterItems, RatingIn, RatingOut, RatingResults, RatingRoundIn, RatingRoundOut, StudyName
+from server.schemas import (
+    RaterItems,
+    RatingIn,
+    RatingOut,
+    RatingResults,
+    RatingRoundIn,
+    RatingRoundOut,
+    RatingRoundSummary,
+    StudyName,
+)
 
 router = APIRouter(tags=["rating study"])
 
@@ -31,6 +40,12 @@ RaterDep = Annotated[m.Rater, Depends(get_rater)]
 def create_round(study: StudyName, body: RatingRoundIn, session: SessionDep, key: StudyResearcherDep) -> RatingRoundOut:
     """Generates every arrangement to rate (fits the baselines; may take a minute)."""
     return ratings.create_round(session, crud.get_study(session, study), body, actor=key.name)
+
+
+@router.get("/api/studies/{study}/rating-rounds")
+def list_rounds(study: StudyName, session: SessionDep, key: StudyResearcherDep) -> list[RatingRoundSummary]:
+    """The study's rounds, newest first, with every rater's progress (never their tokens)."""
+    return ratings.rounds_of(session, crud.get_study(session, study))
 
 
 @router.get(

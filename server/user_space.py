@@ -1,0 +1,55 @@
+"""A NeatNet version's user space as data (the dashboard's Models page): every participant's
+preference vector u in the plane (model/user_space.py), with the labels of the study's truth
+sidecar when the study has one."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from sqlalchemy.orm import Session
+
+from server import crud, datasets, model_registry
+from server import models as m
+from server.schemas import UserPoint, UserSpaceOut
+
+
+def user_space_of(session: Session, study: m.Study, row: m.ModelVersion, loaded: model_registry.LoadedModels,
+                  data_dir: Path) -> UserSpaceOut:  # fmt: skip
+    """u of every participant with a submitted arrangement of the version's scenes, encoded from
+    all of them in one forward pass."""
+    from model.evaluation import participant_examples
+    from model.user_space import label_panels, participant_labels, plane
+
+    if row.method != "NeatNet":
+        raise crud.InvalidInput(("path", "version"), f"version {row.version} is {row.method}: only NeatNet has a user space")
+    trained = loaded.get(row).trained
+    dataset = datasets.export_study(session, study.name, include_drafts=False)
+    scenes = set(row.scenes)
+    people = [p for p in dataset.participants if any(a.state == "submitted" and a.scene in scenes for a in p.arrangements)]
+    ids = [p.id for p in people]
+    u = trained.user_vectors([participant_examples(dataset, pid, row.scenes) for pid in ids]) if ids else None
+    points, axes = plane(u) if u is not None else ([], ("u[0]", "u[1]"))
+    truth = study_truth(data_dir, study.name)
+    labels_of = participant_labels(truth, dataset, ids) if truth else {}
+    names = label_panels(truth, labels_of, row.scenes) if truth else []
+    training = set(trained.split.train) if trained.split else set()
+    return UserSpaceOut(
+        study=study.name, model_version=row.version, latent_dim=trained.model.config.latent_dim, axes=axes, labels=names,
+        points=[UserPoint(participant_id=p.id, external_id=p.external_id, trained=p.id in training, x=float(x), y=float(y),
+                          labels={n: v for n, v in labels_of.get(p.id, {}).items() if n in names})
+                for p, (x, y) in zip(people, points)],
+    )  # fmt: skip
+
+
+def study_truth(data_dir: Path, study: str):  # noqa: ANN201
+    """The study's truth sidecar (where `tidysim simulate` writes it), or None. A file that does
+    not parse is treated as none: the user space stays readable without colours."""
+    from sim_scenes.truth import load_sidecar, study_sidecar_path
+
+    path = study_sidecar_path(data_dir, study)
+    if not path.is_file():
+        return None
+    try:
+        return load_sidecar(path)
+    except ValueError:
+        return None
