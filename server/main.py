@@ -10,7 +10,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy import text
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from server.api import participant, predict, rating, research
+from server.api import dashboard, participant, predict, rating, research
 from server.config import Settings, get_settings
 from server.db import ensure_schema, session_factory
 from server.errors import ERROR_RESPONSES, add_error_handlers
@@ -82,6 +82,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(participant.router)
     app.include_router(research.router)
     app.include_router(rating.router)
+    app.include_router(dashboard.router)
     from server.ui import pages  # the participant landing pages
 
     app.include_router(pages.router)
