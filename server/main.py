@@ -83,6 +83,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(research.router)
     app.include_router(rating.router)
     app.include_router(dashboard.router)
+    app.include_router(dashboard.pages)
     from server.ui import pages  # the participant landing pages
 
     app.include_router(pages.router)

@@ -170,6 +170,7 @@ class ParticipantSummary(BaseModel):
     simulated: bool
     started_at: datetime
     finished_at: datetime | None
+    last_saved_at: datetime | None = Field(None, description="the participant's latest save of any scene")
     scenes_submitted: int
     scenes_total: int
 
@@ -185,6 +186,82 @@ class ImportOut(BaseModel):
     participants: int
     arrangements: int
     notes: list[str] = Field(default_factory=list, description="e.g. a scene stored under a version the database assigned")
+
+
+# --- the researcher dashboard's summaries (server/summaries.py) -------------------------------
+
+
+class SceneStats(BaseModel):
+    scene: str
+    title: str
+    position: int = Field(description="0-based place in the study's scene list")
+    submitted: int
+    drafts: int = Field(description="arrangements saved but not submitted")
+    median_seconds: float | None = Field(description="median time from the previous submission (or enrolling) to submitting this scene")
+    stopped_here: int = Field(description="unfinished participants whose first scene not yet submitted is this one")
+    dropped_here: int = Field(description="of those, the ones idle for idle_minutes or abandoned: drop-outs at this scene")
+
+
+class EnrolmentBucket(BaseModel):
+    at: datetime = Field(description="start of the bucket")
+    bucket_seconds: int
+    enrolled: int
+    finished: int
+    total_enrolled: int
+    total_finished: int
+
+
+class StudySummary(BaseModel):
+    study: str
+    status: str
+    enrolled: int
+    consented: int = Field(description="equals enrolled: enrolment needs consent, and declining stores nothing")
+    finished: int
+    by_state: dict[str, int]
+    simulated: int
+    idle_minutes: int
+    scenes: list[SceneStats]
+    enrolment: list[EnrolmentBucket] = Field(description="enrolments and finishes over time, oldest first")
+
+
+class ArrangementDetail(BaseModel):
+    scene: str
+    scene_version: int
+    state: ArrangementState
+    revision: int
+    updated_at: datetime
+    placements: list[Placement]
+
+
+class ParticipantArrangements(BaseModel):
+    participant: ParticipantSummary
+    arrangements: list[ArrangementDetail] = Field(description="in the study's scene order")
+
+
+class ObjectOverlay(BaseModel):
+    object: str
+    name: str
+    participants: list[str] = Field(description="participant id of each point")
+    x: list[float]
+    y: list[float]
+    yaw: list[float]
+    mean: tuple[float, float, float] | None = Field(description="mean x, y and circular mean yaw; null when nobody placed it")
+    ideal_participants: list[str]
+    ideal_x: list[float]
+    ideal_y: list[float]
+    ideal_mean: tuple[float, float, float] | None
+
+
+class SceneOverlay(BaseModel):
+    study: str
+    scene: dict[str, Any] = Field(description="the scene definition (sim_scenes schema) of the study's version")
+    participants: int = Field(description="participants with an arrangement shown")
+    objects: list[ObjectOverlay]
+    has_ideals: bool = Field(description="the study has a truth sidecar with ideals of these participants")
+
+
+class PreviewOut(BaseModel):
+    url: str = Field(description="a one-time link (10 minutes) to the read-only 3D view")
 
 
 # --- predictions ----------------------------------------------------------------------------

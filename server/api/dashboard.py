@@ -1,13 +1,19 @@
-"""The researcher dashboard: its page (/dashboard, static/dashboard/) and the vendored front-end
-libraries (/static/vendor/). The page holds no data: it signs in with a researcher key kept in
-the tab's sessionStorage and reads everything through the REST API."""
+"""The researcher dashboard: its page (/dashboard, static/dashboard/), the vendored front-end
+libraries (/static/vendor/) and the read-only summaries it shows (server/summaries.py). The page
+holds no data: it signs in with a researcher key kept in the tab's sessionStorage and reads
+everything through the REST API."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, status
+from typing import Annotated
+
+from fastapi import APIRouter, HTTPException, Query, status
 from fastapi.responses import FileResponse
 
+from server import crud, summaries
 from server.config import STATIC_DIR
+from server.deps import SessionDep, SettingsDep, StudyResearcherDep
+from server.schemas import ParticipantArrangements, SceneOverlay, StudyName, StudySummary
 
 DASHBOARD_DIR = STATIC_DIR / "dashboard"
 VENDOR_DIR = STATIC_DIR / "vendor"
@@ -23,7 +29,37 @@ PAGE_HEADERS = {
     "X-Content-Type-Options": "nosniff",
 }
 
-router = APIRouter(tags=["dashboard"], include_in_schema=False)
+router = APIRouter(tags=["researcher"])
+pages = APIRouter(tags=["dashboard"], include_in_schema=False)
+
+
+@router.get("/api/studies/{study}/summary")
+def study_summary(
+    study: StudyName, session: SessionDep, key: StudyResearcherDep,
+    idle_minutes: Annotated[int, Query(ge=1, le=7 * 24 * 60, description="idle this long: a drop-out")] = 30,
+) -> StudySummary:
+    return summaries.study_summary(session, crud.get_study(session, study), idle_minutes)
+
+
+@router.get("/api/studies/{study}/scenes")
+def study_scenes(study: StudyName, session: SessionDep, key: StudyResearcherDep) -> list[dict]:
+    """The study's scene definitions (sim_scenes schema), in order, at the versions it pins."""
+    return [crud.scene_of(link.scene).model_dump(mode="json") for link in crud.get_study(session, study).scene_links]
+
+
+@router.get("/api/studies/{study}/participants/{participant_id}")
+def participant_arrangements(
+    study: StudyName, participant_id: str, session: SessionDep, key: StudyResearcherDep
+) -> ParticipantArrangements:
+    return summaries.participant_arrangements(session, crud.get_study(session, study), participant_id)
+
+
+@router.get("/api/studies/{study}/scenes/{scene}/overlay")
+def scene_overlay(
+    study: StudyName, scene: str, session: SessionDep, key: StudyResearcherDep, settings: SettingsDep,
+    drafts: bool = False,
+) -> SceneOverlay:
+    return summaries.scene_overlay(session, crud.get_study(session, study), scene, settings.data_dir, include_drafts=drafts)
 
 
 def static_file(folder, relative: str) -> FileResponse:  # noqa: ANN001 - a Path
@@ -34,16 +70,16 @@ def static_file(folder, relative: str) -> FileResponse:  # noqa: ANN001 - a Path
     return FileResponse(path, media_type=MEDIA_TYPES[path.suffix], headers=PAGE_HEADERS)
 
 
-@router.get("/dashboard")
+@pages.get("/dashboard")
 def dashboard_page() -> FileResponse:
     return static_file(DASHBOARD_DIR, "index.html")
 
 
-@router.get("/dashboard/{relative:path}")
+@pages.get("/dashboard/{relative:path}")
 def dashboard_asset(relative: str) -> FileResponse:
     return static_file(DASHBOARD_DIR, relative)
 
 
-@router.get("/static/vendor/{relative:path}")
+@pages.get("/static/vendor/{relative:path}")
 def vendor_asset(relative: str) -> FileResponse:
     return static_file(VENDOR_DIR, relative)

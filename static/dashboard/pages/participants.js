@@ -1,0 +1,138 @@
+// Participants: the table (#/studies/NAME/participants; paging and search by the server) and one
+// participant (#/studies/NAME/participants/ID: arrangements as top-down plots, a read-only 3D
+// view, delete).
+import { Grid, h } from '/static/vendor/gridjs/gridjs.module.min.js';
+import { api, ApiError, el, formatTime, notify, studyHref } from '../app.js';
+import { arrangementChart } from '../plots.js';
+
+const PAGE_SIZE = 25;
+
+export async function render(root, params, ctx) {
+  if (params.participant) return renderParticipant(root, ctx.study, params.participant, ctx);
+  return renderTable(root, ctx.study, ctx);
+}
+
+function renderTable(root, study, ctx) {
+  const base = `/api/studies/${encodeURIComponent(study.name)}/participants`;
+  const box = el('div', { id: 'participants-table' });
+  const total = el('span', { id: 'participants-total', class: 'muted' });
+  root.append(el('section', { class: 'card' },
+    el('div', { class: 'actions heading' }, el('h1', { text: 'Participants' }), total),
+    el('p', { class: 'hint', text: 'Search by participant id or external id (e.g. a Prolific PID).' }), box));
+  const grid = new Grid({
+    columns: [
+      { id: 'participant_id', name: 'Participant',
+        formatter: (id) => h('a', { href: studyHref(study.name, 'participants', id) }, id) },
+      { id: 'external_id', name: 'External id' },
+      { id: 'state', name: 'State', formatter: (s) => h('span', { className: `badge ${s}` }, s) },
+      { id: 'started_at', name: 'Started', formatter: formatTime },
+      { id: 'last_saved_at', name: 'Last save', formatter: formatTime },
+      { id: 'scenes', name: 'Scenes done' },
+    ],
+    server: {
+      url: `${base}?`,
+      // The key goes in a header (api), and the total comes from X-Total-Count.
+      data: async (opts) => {
+        const response = await api(opts.url, { raw: true });
+        const rows = await response.json();
+        const count = Number(response.headers.get('X-Total-Count'));
+        total.textContent = `${count} matching`;
+        return {
+          data: rows.map((p) => ({ ...p, external_id: p.external_id || '', scenes: `${p.scenes_submitted} / ${p.scenes_total}` })),
+          total: count,
+        };
+      },
+    },
+    search: { server: { url: (prev, keyword) => `${prev}&q=${encodeURIComponent(keyword)}` }, debounceTimeout: 300 },
+    pagination: { limit: PAGE_SIZE, server: { url: (prev, page, limit) => `${prev}&limit=${limit}&offset=${page * limit}` } },
+    language: { search: { placeholder: 'Search participants…' } },
+  });
+  grid.render(box);
+  ctx.onCleanup(() => grid.destroy?.());
+}
+
+async function renderParticipant(root, study, participantId, ctx) {
+  const base = `/api/studies/${encodeURIComponent(study.name)}`;
+  const [detail, scenes] = await Promise.all([
+    ctx.api(`${base}/participants/${encodeURIComponent(participantId)}`),
+    ctx.api(`${base}/scenes`),
+  ]);
+  const p = detail.participant;
+  const byId = new Map(scenes.map((s) => [s.id, s]));
+  const facts = [
+    ['Participant', p.participant_id], ['External id', p.external_id || '–'], ['State', p.state],
+    ['Started', formatTime(p.started_at)], ['Last save', formatTime(p.last_saved_at) || '–'],
+    ['Finished', formatTime(p.finished_at) || '–'], ['Scenes done', `${p.scenes_submitted} / ${p.scenes_total}`],
+    ['Simulated', p.simulated ? 'yes' : 'no'],
+  ];
+  const plots = el('div', { class: 'plots', id: 'arrangement-plots' });
+  root.append(
+    el('section', { class: 'card' },
+      el('div', { class: 'actions heading' },
+        el('h1', { text: `Participant ${p.participant_id}` }),
+        el('div', { class: 'actions' },
+          el('a', { class: 'button secondary', href: studyHref(study.name, 'participants'), text: 'All participants' }),
+          el('button', { class: 'danger', id: 'delete-participant', type: 'button', text: 'Delete participant',
+            onclick: () => confirmDelete(study, p, ctx) }))),
+      el('table', { class: 'plain facts' }, el('tbody', {}, facts.map(([k, v]) => el('tr', {}, el('th', { text: k }), el('td', { text: v })))))),
+    el('section', { class: 'card' }, el('h2', { text: 'Arrangements (seen from above)' }),
+      el('p', { class: 'hint', text: 'Each object\'s footprint, turned by its yaw; the line points to its front (towards the participant at yaw 0).' }),
+      detail.arrangements.length ? plots : el('p', { class: 'muted', text: 'No arrangement saved yet.' })),
+  );
+  for (const arrangement of detail.arrangements) {
+    const scene = byId.get(arrangement.scene);
+    if (!scene) continue;
+    const canvas = el('canvas', { 'aria-label': `Arrangement of ${scene.title}` });
+    const view = el('button', { class: 'secondary small', type: 'button', text: 'View in 3D',
+      onclick: () => open3d(study, p.participant_id, scene, view) });
+    plots.append(el('figure', { dataset: { scene: scene.id } },
+      el('figcaption', {}, `${scene.title} `, el('span', { class: `badge ${arrangement.state}`, text: arrangement.state }),
+        el('span', { class: 'muted', text: ` · ${arrangement.placements.filter((x) => x.placed !== false).length} placed · saved ${formatTime(arrangement.updated_at)}` })),
+      canvas, el('div', { class: 'actions' }, view)));
+    arrangementChart(ctx, canvas, scene, arrangement.placements);
+  }
+}
+
+function confirmDelete(study, participant, ctx) {
+  const error = el('p', { class: 'error', role: 'alert' });
+  const dialog = el('dialog', { id: 'confirm-delete', 'aria-labelledby': 'confirm-delete-title' },
+    el('h2', { id: 'confirm-delete-title', text: `Delete participant ${participant.participant_id}?` }),
+    el('p', { text: 'This deletes their arrangements, tokens and every other record of them, everywhere. It cannot be undone.' }),
+    error,
+    el('div', { class: 'actions' },
+      el('button', { class: 'danger', type: 'button', text: 'Delete', onclick: async () => {
+        try {
+          await ctx.api(`/api/studies/${encodeURIComponent(study.name)}/participants/${encodeURIComponent(participant.participant_id)}`,
+            { method: 'DELETE' });
+          dialog.close();
+          notify(`Participant ${participant.participant_id} deleted.`, 'ok');
+          ctx.navigate(studyHref(study.name, 'participants'));
+        } catch (e) {
+          if (!(e instanceof ApiError)) throw e;
+          error.textContent = e.message;
+        }
+      } }),
+      el('button', { class: 'secondary', type: 'button', text: 'Cancel', onclick: () => dialog.close() })));
+  dialog.addEventListener('close', () => dialog.remove());
+  document.body.append(dialog);
+  dialog.showModal();
+}
+
+async function open3d(study, participantId, scene, button) {
+  button.disabled = true;
+  try {
+    const { url } = await api(`/api/studies/${encodeURIComponent(study.name)}/participants/${encodeURIComponent(participantId)}/preview`,
+      { method: 'POST', json: { scene: scene.id } });
+    const dialog = el('dialog', { class: 'viewer', id: 'preview-3d' },
+      el('header', {}, el('b', { text: `${scene.title} · ${participantId} (read-only)` }),
+        el('button', { class: 'secondary small', type: 'button', text: 'Close', onclick: () => dialog.close() })),
+      el('iframe', { src: url, title: `3D view of ${scene.title}` }));
+    dialog.addEventListener('close', () => dialog.remove());
+    document.body.append(dialog);
+    dialog.showModal();
+  } catch (e) {
+    notify(e.message);
+  } finally {
+    button.disabled = false;
+  }
+}
