@@ -2,7 +2,7 @@
 // a NeatNet version's user space (a point per participant, coloured by a truth label), and a
 // predict panel: a method's arrangement for a participant and scene beside the participant's own.
 import { el, formatTime, notify } from '../app.js';
-import { objectColour, topDownFigure } from '../topdown.js';
+import { arrangementChart, objectColour } from '../plots.js';
 
 const TRAINED = 'trained / held out';
 
@@ -196,16 +196,20 @@ async function renderPredict(card, ctx, study, base, state) {
       const answer = await ctx.api('/predict', { method: 'POST', json: body });
       const mine = own.arrangements.find((a) => a.scene === scene.value);
       const predicted = answer.poses.map((p) => ({ object: p.object, x: p.x, y: p.y, yaw: p.yaw, placed: true }));
+      const predictedCanvas = el('canvas', { role: 'img', 'aria-label': 'predicted arrangement, top-down' });
+      const ownCanvas = mine?.state === 'submitted' ? el('canvas', { role: 'img', 'aria-label': 'own arrangement, top-down' }) : null;
       output.replaceChildren(
         el('p', { class: 'muted', text: `${answer.method} v${answer.model_version}, from ${holdOut.checked
           ? `the participant's other submitted scenes (${body.examples.map((e) => e.scene).join(', ') || 'none'})`
-          : 'all of the participant\'s submitted arrangements'}.` }),
+          : 'all of the participant\'s submitted arrangements'}. Each footprint at its yaw; the line points to its front.` }),
         el('div', { class: 'plots' },
-          topDownFigure(ctx, definition, predicted, `Predicted by ${answer.method}`, { id: 'predicted-plot' }),
-          mine && mine.state === 'submitted'
-            ? topDownFigure(ctx, definition, mine.placements, `${who}'s own arrangement`, { id: 'own-plot' })
-            : el('figure', { id: 'own-plot' }, el('figcaption', { text: `${who}'s own arrangement` }),
-              el('p', { class: 'muted', text: mine ? `not submitted yet (${mine.state})` : 'this participant has not arranged this scene' }))));
+          el('figure', { id: 'predicted-plot', dataset: { objects: String(predicted.length) } },
+            el('figcaption', { text: `Predicted by ${answer.method}: ${definition.title}` }), predictedCanvas),
+          el('figure', { id: 'own-plot', dataset: { objects: String(mine ? mine.placements.filter((p) => p.placed !== false).length : 0) } },
+            el('figcaption', { text: `${who}'s own arrangement` }),
+            ownCanvas || el('p', { class: 'muted', text: mine ? `not submitted yet (${mine.state})` : 'this participant has not arranged this scene' }))));
+      arrangementChart(ctx, predictedCanvas, definition, predicted);
+      if (ownCanvas) arrangementChart(ctx, ownCanvas, definition, mine.placements);
     } catch (error) {
       output.replaceChildren(el('p', { class: 'error', role: 'alert', text: `The prediction failed: ${error.message}` }));
     } finally {
@@ -215,7 +219,7 @@ async function renderPredict(card, ctx, study, base, state) {
 
   card.replaceChildren(el('h1', { text: 'Predict' }),
     el('p', { class: 'muted', text: 'The arrangement a method predicts for a participant (POST /predict), beside the '
-      + 'participant\'s own. Footprints at each object\'s yaw; the line from the centre is its +x axis.' }),
+      + 'participant\'s own, seen from above.' }),
     participants.length ? form : el('p', { class: 'muted', text: 'No participant has submitted a scene yet.' }), output);
   return {
     choose(participantId) {

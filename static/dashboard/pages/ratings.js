@@ -2,8 +2,8 @@
 // with every rater's progress, creating a round (the body of POST .../rating-rounds), and one
 // round's results (mean ± sd per method × scene, a table and a bar chart per experiment) with
 // its CSV. Progress and results refresh by themselves.
-import { download, el, formatTime, notify } from '../app.js';
-import { objectColour } from '../topdown.js';
+import { ApiError, download, el, formatTime, notify } from '../app.js';
+import { objectColour } from '../plots.js';
 
 const EXPERIMENTS = ['known-scene', 'unseen-object', 'new-scene'];
 
@@ -135,7 +135,7 @@ function raterLinks(created, seconds) {
 async function renderRound(root, ctx, base, name) {
   const rounds = await ctx.api(`${base}/rating-rounds`);
   const round = rounds.find((r) => r.name === name);
-  if (!round) throw Object.assign(new Error(`no rating round ${name} in study ${ctx.study.name}`), { status: 404 });
+  if (!round) throw new ApiError(404, `no rating round ${name} in study ${ctx.study.name}`);
   const resultsPath = `/api/rating-rounds/${encodeURIComponent(name)}/results`;
   const head = el('section', { class: 'card', id: 'round' });
   const raters = el('section', { class: 'card', id: 'raters' });
