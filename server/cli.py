@@ -153,9 +153,12 @@ def cmd_import(args: argparse.Namespace) -> int:
         raise CliError(f"{args.file}: no such file") from None
     except ValidationError as exc:
         raise CliError(f"{args.file}: not a valid TidySim dataset:\n{exc}") from None
-    with _session(args) as session:
-        result = datasets.import_dataset(session, dataset, study_name=args.study)
-        crud.audit(session, "cli", "import", result.study)
+    from server.db import ensure_schema, session_factory
+
+    settings = _settings(args)
+    ensure_schema(settings)
+    with session_factory(settings)() as session:
+        result = datasets.import_in_batches(session, dataset, args.study, actor="cli")
     print(f"imported {result.participants} participants, {result.arrangements} arrangements into study {result.study!r}")
     for note in result.notes:
         print(f"note: {note}", file=sys.stderr)
@@ -163,6 +166,15 @@ def cmd_import(args: argparse.Namespace) -> int:
 
 
 # --- serve ------------------------------------------------------------------------------------
+
+
+def _discard_interrupted_imports(settings: Settings) -> None:
+    from server import datasets
+    from server.db import session_factory
+
+    with session_factory(settings)() as session:
+        if removed := datasets.discard_interrupted_imports(session):
+            print(f"removed {removed} interrupted import(s)", file=sys.stderr)
 
 
 def ensure_demo_study(settings: Settings) -> str | None:
@@ -202,6 +214,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     settings = settings.model_copy(update={k: v for k, v in options.items() if v})
     ensure_schema(settings)
     _register_host(settings)
+    _discard_interrupted_imports(settings)
     new_key = ensure_demo_study(settings)
     app = serving_app(settings) if settings.workers == 1 else None
     ui = _start_ui(settings)

@@ -178,8 +178,13 @@ def scene_of(row: m.SceneDefinition) -> Scene:
 # --- studies ----------------------------------------------------------------------------------
 
 
+# The status of a study while `tidysim import` stages it (server/datasets.py): every read path
+# leaves it out, so a half-imported study is never seen.
+IMPORTING = "importing"
+
+
 def get_study(session: Session, name: str) -> m.Study:
-    study = session.scalar(select(m.Study).where(m.Study.name == name))
+    study = session.scalar(select(m.Study).where(m.Study.name == name, m.Study.status != IMPORTING))
     if study is None:
         raise NotFound(f"no study named {name!r}")
     return study
@@ -199,7 +204,7 @@ def create_study(
     """Create a study; scenes come from the catalogue (`catalogue`) unless given (e.g. by an
     imported dataset)."""
     if session.scalar(select(m.Study.id).where(m.Study.name == data.name)) is not None:
-        raise Conflict(f"a study named {data.name!r} already exists")
+        raise Conflict(f"a study named {data.name!r} already exists (or is being imported)")
     scene_defs = scenes or _catalogue_scenes(session, data.scenes)
     fields = data.model_dump(exclude={"scenes", "redirect_url"})
     study = m.Study(**fields, redirect_url=str(data.redirect_url) if data.redirect_url else None)
@@ -246,7 +251,7 @@ def ensure_study(
 
 
 def list_studies(session: Session) -> list[m.Study]:
-    return list(session.scalars(select(m.Study).order_by(m.Study.id)))
+    return list(session.scalars(select(m.Study).where(m.Study.status != IMPORTING).order_by(m.Study.id)))
 
 
 def participant_count(session: Session, study: m.Study) -> int:

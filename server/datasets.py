@@ -6,16 +6,21 @@ from __future__ import annotations
 import csv
 import io
 import json
+import logging
+from datetime import timedelta
 
 from pydantic import ValidationError
-from sqlalchemy import select
+from sqlalchemy import delete, insert, select, update
 from sqlalchemy.orm import Session, selectinload
 
 from server import crud
 from server import models as m
+from server.db import writing
 from server.schemas import ImportOut, StudyIn
 from sim_scenes.dataset import Arrangement, Dataset, Participant, Placement, StudyInfo
 from sim_scenes.schema import Scene
+
+log = logging.getLogger(__name__)
 
 CSV_COLUMNS = [
     "study", "participant_id", "external_id", "simulated", "participant_state", "scene", "scene_version",
@@ -89,10 +94,65 @@ def to_csv(dataset: Dataset) -> str:
     return out.getvalue()
 
 
+IMPORT_BATCH = 25  # participants per write transaction of a staged import
+# A staged import stamps its study's created_at with every batch; one without progress for this
+# long was interrupted (its process died) and is removed (`discard_interrupted_imports`).
+STALE_IMPORT = timedelta(minutes=2)
+
+_studies, _participants = m.Study.__table__, m.Participant.__table__
+_arrangements, _placements = m.Arrangement.__table__, m.Placement.__table__
+
+
 def import_dataset(session: Session, dataset: Dataset, study_name: str | None = None) -> ImportOut:
-    """Load a dataset into a new study (named as in the file unless `study_name` is given). The
-    scenes come from the file, so datasets made by other tools need no catalogue entry. Participant
-    ids are kept, so export(import(d)) == d."""
+    """Load a dataset into a new study (named as in the file unless `study_name` is given), in the
+    caller's transaction. The scenes come from the file, so datasets made by other tools need no
+    catalogue entry. Participant ids are kept, so export(import(d)) == d."""
+    study, out = _stage(session, dataset, study_name)
+    _store_participants(session, study, dataset.participants)
+    return out
+
+
+def import_in_batches(session: Session, dataset: Dataset, study_name: str | None, actor: str) -> ImportOut:
+    """`import_dataset` as a researcher job (REST and CLI): in short write transactions of
+    IMPORT_BATCH participants, so participants' saves never wait long for the database (on SQLite
+    a write transaction holds its one writer lock). The study stays `crud.IMPORTING`, seen by no
+    read path, until one UPDATE makes it visible; on any failure its rows are deleted again (or,
+    if even that fails, once stale). The session must have no write transaction open."""
+    discard_interrupted_imports(session)
+    with writing(session):
+        study, out = _stage(session, dataset, study_name, status=crud.IMPORTING)
+    try:
+        for start in range(0, len(dataset.participants), IMPORT_BATCH):
+            with writing(session):
+                _stamp_progress(session, study.id)
+                _store_participants(session, study, dataset.participants[start : start + IMPORT_BATCH])
+        with writing(session):
+            _reveal(session, study.id)
+            crud.audit(session, actor, "import", f"{out.study}: {out.participants} participants")
+    except BaseException:
+        session.rollback()
+        try:
+            with writing(session):
+                _discard(session, study.id)
+        except Exception:  # e.g. the database is down: the original error matters more
+            log.warning("the staged import of %r is removed once stale (%s)", out.study, STALE_IMPORT, exc_info=True)
+        raise
+    return out
+
+
+def discard_interrupted_imports(session: Session) -> int:
+    """Delete the staged rows of imports that stopped making progress (their process died); at
+    start-up (`tidysim serve`) and before every import. Returns how many were removed."""
+    cutoff = m.utcnow() - STALE_IMPORT
+    with writing(session):
+        stale = session.scalars(select(m.Study.id).where(m.Study.status == crud.IMPORTING, m.Study.created_at < cutoff)).all()
+        for study_id in stale:
+            _discard(session, study_id)
+    return len(stale)
+
+
+def _stage(session: Session, dataset: Dataset, study_name: str | None, status: str = "open") -> tuple[m.Study, ImportOut]:
+    """Check every record (nothing is written before), then create the study and its scenes."""
     name = study_name or dataset.study.name
     scenes = {s.id: s for s in dataset.scenes}
     check_records(dataset)
@@ -101,41 +161,81 @@ def import_dataset(session: Session, dataset: Dataset, study_name: str | None = 
     except ValidationError as exc:  # e.g. an empty scene list or an over-long title: 422, not 500
         error = exc.errors()[0]
         raise crud.InvalidInput(("body", "study", *error["loc"]), error["msg"]) from None
+    taken = session.scalar(select(m.Participant.public_id).where(m.Participant.public_id.in_([p.id for p in dataset.participants])).limit(1))
+    if taken is not None:
+        raise crud.Conflict(f"participant id {taken!r} already exists in another study")
     study = crud.create_study(session, info, scenes=[scenes[sid] for sid in dataset.study.scenes])
-    scene_rows = {link.scene.scene_id: link.scene for link in study.scene_links}
-    arrangements = 0
-    for p in dataset.participants:
-        if session.scalar(select(m.Participant.id).where(m.Participant.public_id == p.id)) is not None:
-            raise crud.Conflict(f"participant id {p.id!r} already exists in another study")
-        row = m.Participant(
-            public_id=p.id, study_id=study.id, external_id=p.external_id, state=p.state, simulated=p.simulated,
-            prolific_study_id=p.prolific_study_id, prolific_session_id=p.prolific_session_id,
-            finished_at=p.finished_at, **({"started_at": p.started_at} if p.started_at else {}),
-        )  # fmt: skip
-        session.add(row)
-        session.flush()
-        given = {a.scene: a for a in p.arrangements}
-        for scene_id, scene_row in scene_rows.items():
-            a = given.get(scene_id)
-            session.add(
-                m.Arrangement(
-                    participant_id=row.id,
-                    scene_pk=scene_row.id,
-                    state=a.state if a else "draft",
-                    revision=a.revision if a else 0,
-                    seq=a.revision if a else 0,
-                    **({"updated_at": a.updated_at} if a and a.updated_at else {}),
-                    placements=[
-                        m.Placement(object_id=pl.object, **pl.model_dump(exclude={"object"})) for pl in a.placements
-                    ]
-                    if a
-                    else [],
-                )
-            )
-            arrangements += a is not None
+    study.status = status
     session.flush()
-    return ImportOut(study=name, participants=len(dataset.participants), arrangements=arrangements,
-                     notes=_version_notes(study, scenes))  # fmt: skip
+    arrangements = sum(len({a.scene for a in p.arrangements}) for p in dataset.participants)
+    return study, ImportOut(study=name, participants=len(dataset.participants), arrangements=arrangements,
+                            notes=_version_notes(study, scenes))  # fmt: skip
+
+
+def _store_participants(session: Session, study: m.Study, participants: list[Participant]) -> None:
+    """Three multi-row INSERTs (participants, arrangements, placements), ids returned in order."""
+    if not participants:
+        return
+    conn, now = session.connection(), m.utcnow()
+    participant_ids = conn.execute(
+        insert(_participants).returning(_participants.c.id, sort_by_parameter_order=True),
+        [{"public_id": p.id, "study_id": study.id, "external_id": p.external_id, "state": p.state, "simulated": p.simulated,
+          "prolific_study_id": p.prolific_study_id, "prolific_session_id": p.prolific_session_id,
+          "started_at": p.started_at or now, "finished_at": p.finished_at} for p in participants],
+    ).scalars().all()  # fmt: skip
+    scene_rows = [(link.scene.scene_id, link.scene.id) for link in study.scene_links]
+    rows, given = [], []
+    for participant_id, p in zip(participant_ids, participants, strict=True):
+        by_scene = {a.scene: a for a in p.arrangements}
+        for scene_id, scene_pk in scene_rows:
+            a = by_scene.get(scene_id)
+            given.append(a)
+            rows.append({"participant_id": participant_id, "scene_pk": scene_pk, "state": a.state if a else "draft",
+                         "revision": a.revision if a else 0, "seq": a.revision if a else 0,
+                         "updated_at": (a.updated_at if a else None) or now})  # fmt: skip
+    arrangement_ids = conn.execute(
+        insert(_arrangements).returning(_arrangements.c.id, sort_by_parameter_order=True), rows
+    ).scalars().all()
+    placements = [
+        {"arrangement_id": arrangement_id, "object_id": pl.object, "x": pl.x, "y": pl.y, "z": pl.z, "yaw": pl.yaw, "placed": pl.placed}
+        for arrangement_id, a in zip(arrangement_ids, given, strict=True) if a
+        for pl in a.placements
+    ]  # fmt: skip
+    if placements:
+        conn.execute(insert(_placements), placements)
+
+
+def _stamp_progress(session: Session, study_id: int) -> None:
+    done = session.execute(
+        update(_studies).where(_studies.c.id == study_id, _studies.c.status == crud.IMPORTING).values(created_at=m.utcnow())
+    )
+    if done.rowcount != 1:
+        raise crud.Conflict("the import was interrupted and its rows removed; import the file again")
+
+
+def _reveal(session: Session, study_id: int) -> None:
+    """One statement makes the whole study visible (its created_at: the moment it was)."""
+    done = session.execute(
+        update(_studies).where(_studies.c.id == study_id, _studies.c.status == crud.IMPORTING).values(status="open", created_at=m.utcnow())
+    )
+    if done.rowcount != 1:
+        raise crud.Conflict("the import was interrupted and its rows removed; import the file again")
+
+
+def _discard(session: Session, study_id: int) -> None:
+    """Delete a staged study (the database cascades to its participants, arrangements and
+    placements) and the scene versions it alone had stored."""
+    scene_pks = session.scalars(select(m.StudyScene.scene_pk).where(m.StudyScene.study_id == study_id)).all()
+    session.execute(delete(_studies).where(_studies.c.id == study_id, _studies.c.status == crud.IMPORTING))
+    used = (
+        select(m.StudyScene.scene_pk).union(select(m.Arrangement.scene_pk), select(m.RatingItem.scene_pk))
+    )
+    session.execute(
+        delete(m.SceneDefinition.__table__).where(
+            m.SceneDefinition.id.in_(scene_pks), m.SceneDefinition.catalogued_at.is_(None), m.SceneDefinition.id.not_in(used)
+        )
+    )
+    session.expire_all()
 
 
 def check_records(dataset: Dataset) -> None:

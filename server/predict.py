@@ -62,7 +62,7 @@ def study_ref(session: Session, name: str, cache: dict[str, tuple[float, StudyRe
 
 
 def _read_study_ref(session: Session, name: str) -> StudyRef:
-    row = session.execute(select(m.Study.id, m.Study.name).where(m.Study.name == name)).first()
+    row = session.execute(select(m.Study.id, m.Study.name).where(m.Study.name == name, m.Study.status != crud.IMPORTING)).first()
     if row is None:
         raise crud.NotFound(f"no study named {name!r}")
     pinned = session.execute(

@@ -149,10 +149,9 @@ def export(
 
 @router.post("/api/studies/{study}/import", status_code=status.HTTP_201_CREATED)
 def import_dataset(study: StudyName, dataset: Dataset, session: SessionDep, key: StudyResearcherDep) -> ImportOut:
-    with writing(session):
-        result = datasets.import_dataset(session, dataset, study_name=study)
-        crud.audit(session, key.name, "import", f"{study}: {result.participants} participants")
-    return result
+    """Stored in short transactions and made visible at once when complete (nothing of a failed
+    import is kept)."""
+    return datasets.import_in_batches(session, dataset, study, actor=key.name)
 
 
 class AuditEntry(BaseModel):
