@@ -202,7 +202,7 @@ async function renderPredict(card, ctx, study, base, state) {
         el('p', { class: 'muted', text: `${answer.method} v${answer.model_version}, from ${holdOut.checked
           ? `the participant's other submitted scenes (${body.examples.map((e) => e.scene).join(', ') || 'none'})`
           : 'all of the participant\'s submitted arrangements'}. Each footprint at its yaw; the line points to its front.` }),
-        el('div', { class: 'plots' },
+        el('div', { class: 'plots', style: 'grid-template-columns: repeat(auto-fit, minmax(420px, 1fr))' },
           el('figure', { id: 'predicted-plot', dataset: { objects: String(predicted.length) } },
             el('figcaption', { text: `Predicted by ${answer.method}: ${definition.title}` }), predictedCanvas),
           el('figure', { id: 'own-plot', dataset: { objects: String(mine ? mine.placements.filter((p) => p.placed !== false).length : 0) } },

@@ -226,7 +226,7 @@ function renderResults(card, ctx, answer, charts) {
     el('p', { class: 'muted', text: `${answer.raters_finished} of ${answer.raters} raters finished. Mean ± sd (sample sd) of the `
       + '0-10 ratings per method and scene; hover a cell for n. Whiskers in the charts: ± 1 sd.' }),
     share === null ? '' : el('p', { id: 'neatnet-share', text: `Raters who rated NeatNet above Pose-Graph (known scenes): ${Math.round(100 * share)}%` }),
-    answer.cells.length ? sections : el('p', { class: 'muted', text: 'No ratings yet.' }));
+    ...(answer.cells.length ? sections : [el('p', { class: 'muted', text: 'No ratings yet.' })]));
 }
 
 function barConfig(data) {
