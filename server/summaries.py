@@ -9,7 +9,7 @@ from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
 import numpy as np
-from sqlalchemy import ColumnElement, Integer, and_, case, cast, exists, func, or_, select
+from sqlalchemy import ColumnElement, Integer, and_, case, cast, exists, func, literal_column, or_, select
 from sqlalchemy.orm import Session
 
 from server import crud
@@ -68,7 +68,7 @@ def scene_stats(session: Session, study: m.Study, idle_since: datetime) -> list[
     counts = {row.scene_pk: row for row in session.execute(
         select(m.Arrangement.scene_pk,
                func.count().filter(m.Arrangement.state == "submitted").label("submitted"),
-               func.count().filter(m.Arrangement.state == "draft").label("drafts"))
+               func.count().filter(m.Arrangement.state == "draft", m.Arrangement.revision > 0).label("drafts"))
         .join(m.Participant, m.Participant.id == m.Arrangement.participant_id)
         .where(_of_study(study)).group_by(m.Arrangement.scene_pk))}  # fmt: skip
     medians = median_seconds_per_scene(session, study)
@@ -104,7 +104,7 @@ def median_seconds_per_scene(session: Session, study: m.Study) -> dict[int, floa
     # The middle one (odd n) or the mean of the middle two (even n); integer division in both databases.
     middle = or_(ranked.c.rank == (ranked.c.n + 1) // 2, ranked.c.rank == (ranked.c.n + 2) // 2)
     rows = session.execute(select(ranked.c.scene_pk, func.avg(ranked.c.seconds)).where(middle).group_by(ranked.c.scene_pk))
-    return {scene_pk: float(seconds) for scene_pk, seconds in rows}
+    return {scene_pk: round(float(seconds), 1) for scene_pk, seconds in rows}  # julianday keeps about 1 ms
 
 
 def stopped_at_scene(session: Session, study: m.Study, idle_since: datetime) -> dict[int, tuple[int, int]]:
@@ -113,7 +113,8 @@ def stopped_at_scene(session: Session, study: m.Study, idle_since: datetime) -> 
     done = exists().where(
         m.Arrangement.participant_id == m.Participant.id, m.Arrangement.scene_pk == m.StudyScene.scene_pk,
         m.Arrangement.state == "submitted")  # fmt: skip
-    last_save = (select(func.max(m.Arrangement.updated_at)).where(m.Arrangement.participant_id == m.Participant.id)
+    last_save = (select(func.max(m.Arrangement.updated_at))
+                 .where(m.Arrangement.participant_id == m.Participant.id, m.Arrangement.revision > 0)
                  .correlate(m.Participant).scalar_subquery())  # fmt: skip
     active = func.coalesce(last_save, m.Participant.started_at)
     per_participant = (
@@ -136,10 +137,11 @@ def enrolment_over_time(session: Session, study: m.Study) -> list[EnrolmentBucke
         return []
     width = next((w for w in BUCKET_SECONDS if (last - first) / w < MAX_BUCKETS), BUCKET_SECONDS[-1])
     finished = _whole_seconds(session, m.Participant.finished_at)
-    enrolled = dict(session.execute(select(started // width, func.count()).where(_of_study(study)).group_by(started // width)).all())
-    finishes = dict(session.execute(select(finished // width, func.count())
+    size = literal_column(str(int(width)))  # inline: PostgreSQL groups by the very expression selected
+    enrolled = dict(session.execute(select(started // size, func.count()).where(_of_study(study)).group_by(started // size)).all())
+    finishes = dict(session.execute(select(finished // size, func.count())
                                     .where(_of_study(study), m.Participant.finished_at.is_not(None))
-                                    .group_by(finished // width)).all())  # fmt: skip
+                                    .group_by(finished // size)).all())  # fmt: skip
     buckets = sorted(set(enrolled) | set(finishes))
     total_enrolled = np.cumsum([enrolled.get(b, 0) for b in buckets])
     total_finished = np.cumsum([finishes.get(b, 0) for b in buckets])
@@ -169,7 +171,7 @@ def participant_page(
     progress = (
         select(m.Arrangement.participant_id,
                func.count().filter(m.Arrangement.state == "submitted").label("submitted"),
-               func.max(m.Arrangement.updated_at).label("last_saved_at"))
+               func.max(m.Arrangement.updated_at).filter(m.Arrangement.revision > 0).label("last_saved_at"))
         .group_by(m.Arrangement.participant_id)
     ).subquery()  # fmt: skip
     query = (select(m.Participant, progress.c.submitted, progress.c.last_saved_at)
@@ -202,7 +204,8 @@ def participant_arrangements(session: Session, study: m.Study, public_id: str) -
     arrangements = session.scalars(
         select(m.Arrangement).join(m.StudyScene, and_(m.StudyScene.scene_pk == m.Arrangement.scene_pk,
                                                       m.StudyScene.study_id == study.id))
-        .where(m.Arrangement.participant_id == participant.id).order_by(m.StudyScene.position))  # fmt: skip
+        .where(m.Arrangement.participant_id == participant.id, m.Arrangement.revision > 0)
+        .order_by(m.StudyScene.position))  # fmt: skip
     return ParticipantArrangements(participant=summary, arrangements=[
         {"scene": a.scene.scene_id, "scene_version": a.scene.version, "state": a.state, "revision": a.revision,
          "updated_at": a.updated_at, "placements": [_placement(p) for p in a.placements]}

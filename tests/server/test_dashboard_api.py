@@ -1,0 +1,176 @@
+"""The dashboard's REST endpoints (server/summaries.py, server/api/dashboard.py): study summary,
+paged participant list, one participant's arrangements, a scene's overlay, scoped keys, and the
+page itself. On SQLite and PostgreSQL (the aggregates are SQL)."""
+
+from __future__ import annotations
+
+import json
+from datetime import datetime, timedelta, timezone
+
+import numpy as np
+from fastapi.testclient import TestClient
+from sqlalchemy import update
+
+from server import crud
+from server import models as m
+from server.config import Settings
+from server.db import session_scope
+from tests.conftest import bearer
+
+T0 = datetime(2026, 3, 2, 9, 0, tzinfo=timezone.utc)
+
+
+def enrol(client: TestClient, study: str, external_id: str) -> tuple[str, dict]:
+    answer = client.post(f"/api/studies/{study}/enrol", json={"external_id": external_id, "consent": True})
+    assert answer.status_code == 201, answer.text
+    return answer.json()["participant_id"], bearer(answer.json()["token"])
+
+
+def placements_of(scene: dict, dx: float) -> list[dict]:
+    return [{"object": o["id"], "x": round(-0.3 + 0.05 * i + dx, 3), "y": 0.05, "yaw": 0.5} for i, o in enumerate(scene["objects"])]
+
+
+def submit_next(client: TestClient, token: dict, dx: float) -> str:
+    scene = client.get("/api/participant/scenes/next", headers=token).json()["scene"]
+    answer = client.post(f"/api/participant/scenes/{scene['id']}/submit", json={"seq": 1, "placements": placements_of(scene, dx)}, headers=token)
+    assert answer.status_code == 200, answer.text
+    return scene["id"]
+
+
+def people(client: TestClient, study: str) -> dict[str, str]:
+    """Four participants of the two-scene study: a finished, one stopped after scene 1, one at
+    scene 1 with a draft, one who has only enrolled. Returns external id -> participant id."""
+    ids = {}
+    for n, ext in enumerate(["done", "half", "draft", "new"]):
+        pid, token = enrol(client, study, ext)
+        ids[ext] = pid
+        if ext in ("done", "half"):
+            submit_next(client, token, dx=0.01 * n)
+        if ext == "done":
+            submit_next(client, token, dx=0.01 * n)
+            assert client.post("/api/participant/finish", headers=token).status_code == 200
+        if ext == "draft":
+            scene = client.get("/api/participant/scenes/next", headers=token).json()["scene"]
+            client.put(f"/api/participant/scenes/{scene['id']}/draft", json={"seq": 1, "placements": placements_of(scene, 0.0)[:2]}, headers=token)
+    return ids
+
+
+def set_times(settings: Settings, ids: dict[str, str], started: dict[str, timedelta], saved: dict[tuple[str, int], timedelta]) -> None:
+    """Put enrolment and save times where the test wants them (scene position -> offset from T0)."""
+    with session_scope(settings) as session:
+        for ext, offset in started.items():
+            session.execute(update(m.Participant).where(m.Participant.public_id == ids[ext]).values(started_at=T0 + offset))
+        for (ext, position), offset in saved.items():
+            participant = session.query(m.Participant).filter_by(public_id=ids[ext]).one()
+            scene_pk = participant.study.scene_links[position].scene_pk
+            session.execute(update(m.Arrangement).where(m.Arrangement.participant_id == participant.id,
+                                                        m.Arrangement.scene_pk == scene_pk).values(updated_at=T0 + offset))
+
+
+def test_the_summary_counts_progress_times_and_drop_out_in_sql(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
+    ids = people(client, study)
+    minutes = lambda n: timedelta(minutes=n)  # noqa: E731
+    # done: enrolled at 0, scene 1 at 3 min, scene 2 at 10 min; half: enrolled at 0, scene 1 at 5 min.
+    set_times(settings, ids, {"done": minutes(0), "half": minutes(0), "draft": minutes(1), "new": minutes(2)},
+              {("done", 0): minutes(3), ("done", 1): minutes(10), ("half", 0): minutes(5), ("draft", 0): minutes(1)})
+    summary = client.get(f"/api/studies/{study}/summary", headers=admin, params={"idle_minutes": 60})
+    assert summary.status_code == 200, summary.text
+    s = summary.json()
+    assert (s["enrolled"], s["consented"], s["finished"]) == (4, 4, 1)
+    assert s["by_state"] == {"finished": 1, "started": 3}
+    first, second = s["scenes"]
+    assert (first["scene"], first["submitted"], first["drafts"]) == ("abstract_1", 2, 1)
+    assert (second["scene"], second["submitted"], second["drafts"]) == ("dining", 1, 0)
+    assert first["median_seconds"] == 240.0  # 3 and 5 minutes
+    assert second["median_seconds"] == 420.0  # 10 - 3 minutes
+    # Not past scene 1: draft and new; not past scene 2: half. All idle since 2026 (an hour is long past).
+    assert (first["stopped_here"], first["dropped_here"]) == (2, 2)
+    assert (second["stopped_here"], second["dropped_here"]) == (1, 1)
+    assert s["enrolment"][-1]["total_enrolled"] == 4 and s["enrolment"][-1]["total_finished"] == 1
+    assert sum(b["enrolled"] for b in s["enrolment"]) == 4
+
+
+def test_recent_activity_is_in_progress_not_dropped(client: TestClient, admin: dict, study: str) -> None:
+    people(client, study)
+    first, second = client.get(f"/api/studies/{study}/summary", headers=admin).json()["scenes"]
+    assert (first["stopped_here"], first["dropped_here"], second["stopped_here"], second["dropped_here"]) == (2, 0, 1, 0)
+
+
+def test_the_participant_list_pages_and_searches_on_the_server(client: TestClient, admin: dict, study: str) -> None:
+    ids = people(client, study)
+    everyone = client.get(f"/api/studies/{study}/participants", headers=admin)
+    assert everyone.headers["X-Total-Count"] == "4" and [p["external_id"] for p in everyone.json()] == ["done", "half", "draft", "new"]
+    page = client.get(f"/api/studies/{study}/participants", headers=admin, params={"offset": 1, "limit": 2})
+    assert page.headers["X-Total-Count"] == "4" and [p["external_id"] for p in page.json()] == ["half", "draft"]
+    found = client.get(f"/api/studies/{study}/participants", headers=admin, params={"q": "HAL"})
+    assert found.headers["X-Total-Count"] == "1" and found.json()[0]["participant_id"] == ids["half"]
+    by_id = client.get(f"/api/studies/{study}/participants", headers=admin, params={"q": ids["new"][2:]})
+    assert [p["external_id"] for p in by_id.json()] == ["new"]
+    assert client.get(f"/api/studies/{study}/participants", headers=admin, params={"q": "%"}).headers["X-Total-Count"] == "0"
+    finished = client.get(f"/api/studies/{study}/participants", headers=admin, params={"state": "finished"}).json()
+    assert [(p["external_id"], p["scenes_submitted"]) for p in finished] == [("done", 2)]
+    rows = {p["external_id"]: p for p in everyone.json()}
+    assert rows["new"]["last_saved_at"] is None and rows["half"]["last_saved_at"] is not None
+    assert client.get(f"/api/studies/{study}/participants", headers=admin, params={"limit": 0}).status_code == 422
+
+
+def test_one_participants_arrangements(client: TestClient, admin: dict, study: str) -> None:
+    ids = people(client, study)
+    detail = client.get(f"/api/studies/{study}/participants/{ids['done']}", headers=admin)
+    assert detail.status_code == 200, detail.text
+    body = detail.json()
+    assert body["participant"]["external_id"] == "done"
+    assert [(a["scene"], a["state"]) for a in body["arrangements"]] == [("abstract_1", "submitted"), ("dining", "submitted")]
+    assert all(p["yaw"] == 0.5 for a in body["arrangements"] for p in a["placements"])
+    assert client.get(f"/api/studies/{study}/participants/p_nobody", headers=admin).status_code == 404
+    scenes = client.get(f"/api/studies/{study}/scenes", headers=admin).json()
+    assert [s["id"] for s in scenes] == ["abstract_1", "dining"] and scenes[0]["objects"][0]["size"]
+
+
+def test_the_overlay_has_a_point_per_participant_per_object_means_and_ideals(
+    client: TestClient, admin: dict, study: str, settings: Settings
+) -> None:
+    ids = people(client, study)
+    truth_dir = settings.data_dir / "truth"
+    truth_dir.mkdir(parents=True)
+    ideal = [{"object": "box_red_s", "x": 0.1, "y": -0.1, "yaw": 0.0}]
+    (truth_dir / f"{study}.json").write_text(json.dumps({
+        "format": "tidysim-truth", "version": 2, "study": study,
+        "participants": [{"participant_id": ids["done"], "ideal": {"abstract_1": ideal}}, {"external_id": "half", "ideal": {"abstract_1": ideal}}]}))
+    answer = client.get(f"/api/studies/{study}/scenes/abstract_1/overlay", headers=admin)
+    assert answer.status_code == 200, answer.text
+    overlay = answer.json()
+    assert overlay["participants"] == 2 and overlay["has_ideals"]
+    scene_objects = [o["id"] for o in overlay["scene"]["objects"]]
+    assert [o["object"] for o in overlay["objects"]] == scene_objects
+    for i, o in enumerate(overlay["objects"]):
+        assert sorted(o["participants"]) == sorted([ids["done"], ids["half"]])
+        expected_x = [round(-0.3 + 0.05 * i + dx, 3) for dx in (0.0, 0.01)]
+        assert np.allclose(sorted(o["x"]), expected_x) and o["mean"] == [round(float(np.mean(expected_x)), 4), 0.05, 0.5]
+    red = next(o for o in overlay["objects"] if o["object"] == "box_red_s")
+    assert red["ideal_x"] == [0.1, 0.1] and red["ideal_mean"] == [0.1, -0.1, 0.0]
+    with_drafts = client.get(f"/api/studies/{study}/scenes/abstract_1/overlay", headers=admin, params={"drafts": True}).json()
+    assert with_drafts["participants"] == 3 and len(with_drafts["objects"][0]["x"]) == 3 and len(with_drafts["objects"][5]["x"]) == 2
+    assert client.get(f"/api/studies/{study}/scenes/office/overlay", headers=admin).status_code == 404
+
+
+def test_a_scoped_key_reaches_only_its_studies(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
+    ids = people(client, study)
+    with session_scope(settings) as session:
+        other = bearer(crud.create_api_key(session, "other", ["other-study"]))
+        own = bearer(crud.create_api_key(session, "own", [study]))
+    for path in (f"/api/studies/{study}/summary", f"/api/studies/{study}/scenes", f"/api/studies/{study}/participants/{ids['done']}",
+                 f"/api/studies/{study}/scenes/dining/overlay"):
+        assert client.get(path, headers=other).status_code == 404, path
+        assert client.get(path, headers=own).status_code == 200, path
+        assert client.get(path).status_code == 401, path
+
+
+def test_the_page_and_its_libraries_are_served_with_a_script_policy(client: TestClient) -> None:
+    page = client.get("/dashboard")
+    assert page.status_code == 200 and 'src="/dashboard/app.js"' in page.text
+    assert "script-src 'self'" in page.headers["Content-Security-Policy"]
+    assert client.get("/dashboard/app.js").headers["content-type"].startswith("text/javascript")
+    assert client.get("/static/vendor/chart.js/chart.umd.min.js").status_code == 200
+    for outside in ("/dashboard/..%2F..%2Fserver%2Fconfig.py", "/static/vendor/../../server/config.py", "/dashboard/nothing.js"):
+        assert client.get(outside).status_code == 404, outside
