@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query, Request, Response, status
 from pydantic import BaseModel
 
-from server import crud, datasets
+from server import crud, datasets, summaries
 from server import models as m
 from server.db import writing
 from server.deps import ResearcherDep, SessionDep, SettingsDep, StudyResearcherDep
@@ -22,7 +22,7 @@ from server.schemas import (
     StudyOut,
     StudyPatch,
 )
-from sim_scenes.dataset import Dataset
+from sim_scenes.dataset import Dataset, ParticipantState
 from sim_scenes.schema import Scene
 
 router = APIRouter(tags=["researcher"])
@@ -83,25 +83,17 @@ def scene_summary(scene: Scene, source: str) -> SceneSummary:
 
 
 @router.get("/api/studies/{study}/participants")
-def list_participants(study: StudyName, session: SessionDep, key: StudyResearcherDep) -> list[ParticipantSummary]:
-    row = crud.get_study(session, study)
-    total = len(row.scene_links)
-    submitted = crud.submitted_counts(session, row)
-    return [
-        ParticipantSummary(
-            participant_id=p.public_id,
-            external_id=p.external_id,
-            prolific_study_id=p.prolific_study_id,
-            prolific_session_id=p.prolific_session_id,
-            state=p.state,
-            simulated=p.simulated,
-            started_at=p.started_at,
-            finished_at=p.finished_at,
-            scenes_submitted=submitted.get(p.id, 0),
-            scenes_total=total,
-        )
-        for p in crud.participants_of(session, row)
-    ]
+def list_participants(
+    study: StudyName, session: SessionDep, key: StudyResearcherDep, response: Response,
+    q: Annotated[str, Query(max_length=200, description="part of the participant id or external id")] = "",
+    state: ParticipantState | None = None,
+    offset: Annotated[int, Query(ge=0)] = 0,
+    limit: Annotated[int | None, Query(ge=1, le=10_000)] = None,
+) -> list[ParticipantSummary]:
+    """Participants with progress, in enrolment order; `X-Total-Count` says how many match."""
+    total, page = summaries.participant_page(session, crud.get_study(session, study), q.strip(), state, offset, limit)
+    response.headers["X-Total-Count"] = str(total)
+    return page
 
 
 @router.delete("/api/studies/{study}/participants/{participant_id}", status_code=status.HTTP_204_NO_CONTENT)
