@@ -8,6 +8,7 @@ this process's resident memory is the server's. Prints Markdown and, with --writ
 
     .venv/bin/python benchmarks/bench_browser.py --write
     .venv/bin/python benchmarks/bench_browser.py --flood-only --write   # only the flood section
+    .venv/bin/python benchmarks/bench_browser.py --tti-only             # start-to-interactive only
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ def time_to_interactive(stack: Stack, browser, runs: int) -> dict[str, list[floa
         t1 = time.perf_counter()
         page.get_by_role("button", name="Start").click()
         view = wait_for_scene(page, stack, participant, SCENE, timeout=90)
-        label = view.scene.objects[0].label
+        label = view.editor.scene.objects[0].label
         ui(page).get_by_role("button", name=label, exact=True).wait_for(state="visible")
         scene.append(time.perf_counter() - t1)
         context.close()
@@ -110,7 +111,7 @@ def first_scene(stack: Stack, browser, study: str, external_id: str) -> float:  
         t0 = time.perf_counter()
         page.get_by_role("button", name="Start").click()
         view = wait_for_scene(page, stack, participant, SCENE, timeout=120)
-        ui(page).get_by_role("button", name=view.scene.objects[0].label, exact=True).wait_for(state="visible")
+        ui(page).get_by_role("button", name=view.editor.scene.objects[0].label, exact=True).wait_for(state="visible")
         return time.perf_counter() - t0
     finally:
         context.close()
@@ -204,11 +205,11 @@ def autosave_during_drag(stack: Stack, browser, drags: int) -> tuple[list[float]
                 round_trips.append(time.perf_counter() - t0)
 
         api.save_draft = timed_save  # type: ignore[method-assign]
-        saved_before = len(view.autosaver.timings)
+        saved_before = len(view.editor.autosaver.timings)
         for i in range(drags):
             drag_object(page, view, unobstructed(view, ["plate"]), 0.0, 0.12 if i % 2 == 0 else -0.12)
         wait_until(lambda: saved_on_server(view), what="the last drag stored")
-        latencies = [t.confirmed_at - t.changed_at for t in view.autosaver.timings[saved_before:]]
+        latencies = [t.confirmed_at - t.changed_at for t in view.editor.autosaver.timings[saved_before:]]
         return round_trips, latencies
     finally:
         context.close()
@@ -228,6 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--drags", type=int, default=6)
     parser.add_argument("--flood-runs", type=int, default=3, help="participants per side in the flood measure")
     parser.add_argument("--flood-only", action="store_true", help="only the flood measure")
+    parser.add_argument("--tti-only", action="store_true",
+                        help="only start-to-interactive next to the empty viser page (printed, never written)")
     parser.add_argument("--write", action="store_true", help="replace the section in docs/benchmarks.md")
     args = parser.parse_args(argv)
     from playwright.sync_api import sync_playwright
@@ -247,6 +250,22 @@ def main(argv: list[str] | None = None) -> int:
         print(body)
         if args.write:
             replace_section("Simulator under a websocket flood", body)
+        return 0
+    if args.tti_only:
+        with tempfile.TemporaryDirectory() as tmp:
+            stack = Stack(Path(tmp))
+            try:
+                with sync_playwright() as playwright:
+                    browser = launch_chromium(playwright)
+                    tti = time_to_interactive(stack, browser, args.runs)
+                    empty = empty_viser_page(browser, args.runs)
+                    browser.close()
+            finally:
+                stack.stop()
+        ratio = statistics.median(tti["scene"]) / statistics.median(empty)
+        print(f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after\n"
+              f"Start -> interactive: {describe(tti['scene'])}\nempty viser page: {describe(empty)}\n"
+              f"ratio of medians: {ratio:.2f}x")
         return 0
     with tempfile.TemporaryDirectory() as tmp:
         stack = Stack(Path(tmp))

@@ -74,7 +74,7 @@ def shoot_scene(stack: Stack, browser, scene_id: str) -> Path:  # noqa: ANN001
         page = context.new_page()
         view = open_scene_with_arrangement(stack, page, scene_id)
         if SELECTED.get(scene_id):
-            view.select(SELECTED[scene_id])
+            view.editor.select(SELECTED[scene_id])
         wait_for_still_frame(page)
         path = OUT / f"scene-{scene_id}.png"
         page.screenshot(path=str(path))
@@ -115,8 +115,8 @@ def shoot_study_pages(stack: Stack, browser) -> list[Path]:  # noqa: ANN001
         wait_for_still_frame(page)
         paths.append(OUT / "page-scene-start.png")
         page.screenshot(path=str(paths[-1]))
-        for object_id in view.scene.object_ids:  # (placing by clicks is the browser tests' subject)
-            view.place(object_id)
+        for object_id in view.editor.scene.object_ids:  # (placing by clicks is the browser tests' subject)
+            view.editor.place(object_id)
         ui(page).get_by_role("button", name="Finish").click()
         ui(page).get_by_text("C1A2B3C4").wait_for()
         wait_for_still_frame(page)

@@ -1,22 +1,24 @@
-"""The viser app's client of the participant REST API (docs/rest-api.md). All validation and
-idempotency live in the REST server; this module only speaks HTTP and sorts failures into
-"try again later" (ApiUnavailable) and "the server said no" (ApiRejected)."""
+"""The 3D views' client of the REST API (docs/rest-api.md): the participant and rater endpoints
+and the hand-off redeem. All validation and idempotency live in the REST server; this module only
+speaks HTTP, sorts failures into "try again later" (ApiUnavailable) and "the server said no"
+(ApiRejected), and holds the one retry policy of the 3D app (`retrying`, tenacity)."""
 
 from __future__ import annotations
 
-from typing import Any
+import time
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import httpx
+from tenacity import Retrying, retry_if_exception_type, wait_exponential
 
 from server.handoffs import Handoff
 
 RETRYABLE_STATUS = {502, 503, 504}
-RETRY_DELAYS = (0.5, 1.0, 2.0, 4.0)
+# While the REST API is unavailable: wait 0.5, 1, 2 s, then every 4 s.
+BACKOFF = wait_exponential(multiplier=0.5, max=4.0)
 
-
-def retry_delay(attempt: int) -> float:
-    """The one back-off of the 3D app while the REST API is unavailable: 0.5, 1, 2 s, then every 4 s."""
-    return RETRY_DELAYS[min(attempt, len(RETRY_DELAYS) - 1)]
+T = TypeVar("T")
 
 
 class ApiUnavailable(Exception):
@@ -30,61 +32,91 @@ class ApiRejected(Exception):
         self.detail = detail
 
 
-def call_api(http: httpx.Client, method: str, path: str, body: dict | None = None, headers: dict | None = None) -> Any:
+def retrying(stopped: Callable[[], bool] = lambda: False, on_retry: Callable[[], None] = lambda: None,
+             sleep: Callable[[float], Any] = time.sleep) -> Retrying:
+    """The one retry policy of the 3D app: retry on ApiUnavailable with BACKOFF until the call
+    answers or `stopped()`, then re-raise the last ApiUnavailable. `on_retry` runs before each
+    wait; `sleep` may return early (a view closing)."""
+    return Retrying(retry=retry_if_exception_type(ApiUnavailable), wait=BACKOFF,
+                    stop=lambda _state: stopped(), before_sleep=lambda _state: on_retry(), sleep=sleep,
+                    reraise=True)
+
+
+def until_reachable(call: Callable[[], T], stopped: Callable[[], bool],
+                    on_retry: Callable[[], None] = lambda: None) -> T | None:
+    """`call()` under `retrying`; None when stopped before the API answered. ApiRejected propagates."""
+    if stopped():
+        return None
     try:
-        response = http.request(method, path, json=body, headers=headers)
-    except httpx.TransportError as error:
-        raise ApiUnavailable(str(error)) from error
-    if response.status_code in RETRYABLE_STATUS:
-        raise ApiUnavailable(f"HTTP {response.status_code}")
-    if response.status_code >= 400:
-        try:
-            detail = response.json().get("detail")
-        except ValueError:
-            detail = response.text
-        raise ApiRejected(response.status_code, detail)
-    return response.json()
+        return retrying(stopped, on_retry)(call)
+    except ApiUnavailable:
+        return None
 
 
-class ParticipantApi:
-    """Participant endpoints for one bearer token. The httpx client (connection pool) is shared by
-    all participants of one viser app."""
+class RestClient:
+    """The REST API as a 3D view speaks it, for one bearer token (a participant's or a rater's;
+    none for the hand-off redeem). The httpx client (connection pool) is shared by all views of
+    one viser app (make_http_client)."""
 
-    def __init__(self, http: httpx.Client, token: str) -> None:
+    def __init__(self, http: httpx.Client, token: str | None = None) -> None:
         self._http = http
-        self._headers = {"Authorization": f"Bearer {token}"}
+        self._headers = {"Authorization": f"Bearer {token}"} if token else {}
 
-    def _call(self, method: str, path: str, body: dict | None = None) -> Any:
-        return call_api(self._http, method, path, body, self._headers)
+    def call(self, method: str, path: str, body: dict | None = None) -> Any:
+        try:
+            response = self._http.request(method, path, json=body, headers=self._headers)
+        except httpx.TransportError as error:
+            raise ApiUnavailable(str(error)) from error
+        if response.status_code in RETRYABLE_STATUS:
+            raise ApiUnavailable(f"HTTP {response.status_code}")
+        if response.status_code >= 400:
+            try:
+                detail = response.json().get("detail")
+            except ValueError:
+                detail = response.text
+            raise ApiRejected(response.status_code, detail)
+        return response.json()
+
+    def redeem_handoff(self, kind: str, ticket: str) -> Handoff | None:
+        """The study and token a one-time ticket was issued for (server/handoffs.py), or None for
+        an unknown, used or expired ticket."""
+        try:
+            return Handoff(**self.call("POST", "/api/handoff/redeem", {"kind": kind, "ticket": ticket}))
+        except ApiRejected as error:
+            if error.status in (404, 422):
+                return None
+            raise
+
+    # --- participant ----------------------------------------------------------------------------
 
     def me(self) -> dict:
-        return self._call("GET", "/api/participant/me")
+        return self.call("GET", "/api/participant/me")
 
     def next_scene(self) -> dict:
-        return self._call("GET", "/api/participant/scenes/next")
+        return self.call("GET", "/api/participant/scenes/next")
 
     def scene(self, scene_id: str) -> dict:
-        return self._call("GET", f"/api/participant/scenes/{scene_id}")
+        return self.call("GET", f"/api/participant/scenes/{scene_id}")
 
     def save_draft(self, scene_id: str, seq: int, placements: list[dict]) -> dict:
-        return self._call("PUT", f"/api/participant/scenes/{scene_id}/draft", {"seq": seq, "placements": placements})
+        return self.call("PUT", f"/api/participant/scenes/{scene_id}/draft", {"seq": seq, "placements": placements})
 
     def submit(self, scene_id: str, seq: int, placements: list[dict]) -> dict:
-        return self._call("POST", f"/api/participant/scenes/{scene_id}/submit", {"seq": seq, "placements": placements})
+        return self.call("POST", f"/api/participant/scenes/{scene_id}/submit", {"seq": seq, "placements": placements})
 
     def finish(self) -> dict:
-        return self._call("POST", "/api/participant/finish")
+        return self.call("POST", "/api/participant/finish")
 
+    # --- rater ----------------------------------------------------------------------------------
 
-def redeem_handoff(http: httpx.Client, kind: str, ticket: str) -> Handoff | None:
-    """The study and token a one-time ticket was issued for (server/handoffs.py), or None for an
-    unknown, used or expired ticket."""
-    try:
-        return Handoff(**call_api(http, "POST", "/api/handoff/redeem", {"kind": kind, "ticket": ticket}))
-    except ApiRejected as error:
-        if error.status in (404, 422):
-            return None
-        raise
+    def items(self) -> dict:
+        return self.call("GET", "/api/rater/items")
+
+    def rate(self, item_id: str, seq: int, rating: float) -> dict:
+        return self.call("PUT", f"/api/rater/items/{item_id}", {"seq": seq, "rating": rating})
+
+    def submit_ratings(self) -> dict:
+        return self.call("POST", "/api/rater/submit")
 
 
 def make_http_client(api_base_url: str) -> httpx.Client:

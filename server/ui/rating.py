@@ -1,4 +1,4 @@
-"""The rating study in the browser: a rater's link, their landing page and the 3D rating view.
+"""The rating study's 3D view: rater tabs of the shared viser server, their autosave and the view.
 
 How a rater gets in (the same pattern as participants' study links, server/ui/pages.py):
 1. the researcher sends each rater `<public_url>/rate#<rater token>` (from `tidysim ratings
@@ -9,7 +9,7 @@ How a rater gets in (the same pattern as participants' study links, server/ui/pa
    the token for a one-time ticket (POST /rate/handoff) that opens the frame page /rate/3d with
    the viser app (`?rate=<ticket>` inside its websocket URL) under a loading screen;
 3. the viser app (RaterView below) redeems the ticket once, keeps the token in the viser origin's
-   localStorage and, on a reload, reads it back from there.
+   localStorage and, on a reconnect, reads it back from there (server/ui/handoff.py, RATER).
 
 What the rater sees comes only from the rater API (GET /api/rater/items), which never names the
 method that made an arrangement: blinding is enforced by the server, not by this page. Items come
@@ -22,15 +22,20 @@ resumes at the first arrangement not yet rated.
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Literal
 
-from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi, redeem_handoff, retry_delay
+import viser
+
+from server.ui import chrome, handoff
+from server.ui.api_client import ApiRejected, ApiUnavailable, RestClient, retrying, until_reachable
+from server.ui.stage import render_arrangement
+from sim_scenes.schema import Scene
 
 if TYPE_CHECKING:
-    import viser
+    from server.ui.app import StudyUi
 
-RATER_KEY = "tidysim-rater"  # viser-origin localStorage key of the rater token
 QUESTION = "How tidy is this, according to your preferences?"
 SCALE_HINT = "0 = not tidy at all · 10 = perfectly tidy"
 UNRATED = -0.5  # the slider's resting place before a rating: any real value is a change from it
@@ -48,22 +53,6 @@ STATUS_TEXT: dict[SaveState, str] = {
 }
 
 
-# --- REST client -----------------------------------------------------------------------------
-
-
-class RaterApi(ParticipantApi):
-    """The rater endpoints for one rater token (same error sorting as the participant client)."""
-
-    def items(self) -> dict:
-        return self._call("GET", "/api/rater/items")
-
-    def rate(self, item_id: str, seq: int, rating: float) -> dict:
-        return self._call("PUT", f"/api/rater/items/{item_id}", {"seq": seq, "rating": rating})
-
-    def submit_ratings(self) -> dict:
-        return self._call("POST", "/api/rater/submit")
-
-
 # --- autosave --------------------------------------------------------------------------------
 
 
@@ -71,7 +60,7 @@ class RatingSaver:
     """Streams ratings to the REST API from a thread of its own: a slider drag coalesces into one
     save per item (the latest value), each with a seq above the stored one."""
 
-    def __init__(self, api: RaterApi, seqs: dict[str, int], on_state: Any) -> None:
+    def __init__(self, api: RestClient, seqs: dict[str, int], on_state: Callable[[SaveState], None]) -> None:
         self._api, self._seqs, self._on_state = api, dict(seqs), on_state
         self._cond = threading.Condition()
         self._pending: dict[str, float] = {}
@@ -102,7 +91,6 @@ class RatingSaver:
         self._wake.set()
 
     def _run(self) -> None:
-        attempt = 0
         while True:
             with self._cond:
                 self._cond.wait_for(lambda: self._pending or self._stopped)
@@ -110,34 +98,44 @@ class RatingSaver:
                     return
             self._wake.wait(DEBOUNCE_SECONDS)  # let a slider drag settle (flush skips this)
             self._wake.clear()
-            with self._cond:
-                batch, self._pending, self._sending = self._pending, {}, True
             try:
-                for item_id, rating in list(batch.items()):
-                    self._send(item_id, rating)
-                    del batch[item_id]
-                attempt = 0
+                # Each attempt sends what is pending then (a newer value wins over a failed one).
+                retrying(stopped=lambda: self._stopped, on_retry=lambda: self._on_state("reconnecting"),
+                         sleep=self._pause)(self._send_pending)
             except ApiUnavailable:
-                self._on_state("reconnecting")
-                self._requeue(batch)
-                self._wake.wait(retry_delay(attempt))
-                attempt += 1
-                continue
+                return  # stopped while the API was unreachable
             except ApiRejected:
                 self._on_state("stopped")  # e.g. submitted in another tab: nothing more to save
                 with self._cond:
                     self._pending.clear()
                     self._stopped = True
-            finally:
-                with self._cond:
-                    self._sending = False
                     self._cond.notify_all()
+                return
             with self._cond:
                 idle, stopped = not self._pending, self._stopped
             if stopped:
                 return
             if idle:
                 self._on_state("saved")
+
+    def _pause(self, seconds: float) -> None:
+        """A retry's wait, cut short by flush() or stop()."""
+        self._wake.wait(seconds)
+        self._wake.clear()
+
+    def _send_pending(self) -> None:
+        with self._cond:
+            batch, self._pending, self._sending = self._pending, {}, True
+        try:
+            for item_id, rating in list(batch.items()):
+                self._send(item_id, rating)
+                del batch[item_id]
+        finally:
+            with self._cond:
+                for item_id, rating in batch.items():  # what was not stored goes back, unless newer is pending
+                    self._pending.setdefault(item_id, rating)
+                self._sending = False
+                self._cond.notify_all()
 
     def _send(self, item_id: str, rating: float) -> None:
         seq = self._seqs.get(item_id, 0) + 1
@@ -147,11 +145,6 @@ class RatingSaver:
             answer = self._api.rate(item_id, seq, rating)
         self._seqs[item_id] = int(answer["seq"])
 
-    def _requeue(self, batch: dict[str, float]) -> None:
-        with self._cond:
-            for item_id, rating in batch.items():
-                self._pending.setdefault(item_id, rating)  # a newer value wins over the failed one
-
 
 # --- the 3D rating view (viser) ----------------------------------------------------------------
 
@@ -159,7 +152,7 @@ class RatingSaver:
 @dataclass
 class Item:
     item_id: str
-    scene: Any  # sim_scenes.schema.Scene
+    scene: Scene
     placements: list[dict]
     rating: float | None
 
@@ -167,20 +160,15 @@ class Item:
 class RatingFrontEnd:
     """Claims the viser tabs opened from a rater link (see StudyUi.add_client_handler)."""
 
-    def __init__(self, study_ui: Any) -> None:
+    def __init__(self, study_ui: StudyUi) -> None:
         self.ui = study_ui
         self._lock = threading.Lock()
         self.views: dict[int, RaterView] = {}
 
     def claims(self, client: viser.ClientHandle) -> bool:
-        from server.ui import viser_compat
-
-        from server.ui.pages import RATER_PARAM
-
-        ticket = viser_compat.websocket_query_param(self.ui.server, client, RATER_PARAM)
-        if ticket is None:
+        if handoff.ticket_of(self.ui.server, client, handoff.RATER) is None:
             return False
-        view = RaterView(self, client, ticket)
+        view = RaterView(self, client)
         with self._lock:
             self.views[client.client_id] = view
         self.ui.starts.submit(view.start)
@@ -199,7 +187,7 @@ class RatingFrontEnd:
         return live[-1] if live else None
 
 
-def attach(study_ui: Any) -> RatingFrontEnd:
+def attach(study_ui: StudyUi) -> RatingFrontEnd:
     """Called by server.ui.start_ui: rater tabs are handled here, all others by the study app."""
     front_end = RatingFrontEnd(study_ui)
     study_ui.add_client_handler(front_end)
@@ -210,58 +198,41 @@ def attach(study_ui: Any) -> RatingFrontEnd:
 class RaterView:
     """One browser tab of one rater: an arrangement at a time, a slider, Back / Next, Submit."""
 
-    def __init__(self, front_end: RatingFrontEnd, client: viser.ClientHandle, ticket: str) -> None:
-        self.front_end, self.client, self.ticket = front_end, client, ticket
+    def __init__(self, front_end: RatingFrontEnd, client: viser.ClientHandle) -> None:
+        self.front_end, self.client = front_end, client
         self.lock = threading.RLock()
-        self.api: RaterApi | None = None
+        self.api: RestClient | None = None
         self.saver: RatingSaver | None = None
         self.items: list[Item] = []
         self.index = 0
         self.finished = False
         self.closed = False
-        self.slider: Any = None
-        self.progress: Any = None
-        self.status: Any = None
-        self.next_button: Any = None
-        self.back_button: Any = None
-        from server.ui.chrome import MessageBox
-
-        self.messages = MessageBox(client)
+        self.slider: viser.GuiSliderHandle | None = None
+        self.progress: viser.GuiProgressBarHandle | None = None
+        self.status: viser.GuiMarkdownHandle | None = None
+        self.next_button: viser.GuiButtonHandle | None = None
+        self.back_button: viser.GuiButtonHandle | None = None
+        self.messages = chrome.MessageBox(client)
 
     # --- start-up -------------------------------------------------------------------------------
 
     def start(self) -> None:
-        from server.ui.app import BRAND
+        chrome.apply_theme(self.client.gui)
+        handoff.identify(self.front_end.ui, self.client, handoff.RATER, self._begin,
+                         stopped=lambda: self.closed, on_retry=lambda: self._set_status("reconnecting"))
 
-        self.client.gui.configure_theme(brand_color=BRAND, show_logo=False, show_share_button=False)
-        handoff = self._call_until_reachable(lambda: redeem_handoff(self.front_end.ui.http, "rater", self.ticket))
-        if handoff is not None:
-            self.front_end.ui.guard.admit(self.client)
-            self.client.local_storage.set_item(RATER_KEY, handoff.token)
-            self._begin(handoff.token)
-            return
-        # A reload: the ticket is used up, the token is in this origin's localStorage. Asked for
-        # without waiting (see ParticipantView.start).
-        from server.ui import viser_compat
-
-        viser_compat.request_local_storage(
-            self.client, RATER_KEY, lambda token: self.front_end.ui.starts.submit(self._begin, token or None)
-        )
-
-    def _begin(self, token: str | None) -> None:
+    def _begin(self, identity: handoff.Identity | None) -> None:
         if self.closed:
             return
-        if token is None:
-            self.show_message("Please open your rating link",
-                              "This page is opened from the rating link you were given. Please use that link.")
+        if identity is None:
+            self.messages.show("Please open your rating link",
+                               "This page is opened from the rating link you were given. Please use that link.")
             return
-        self.api = RaterApi(self.front_end.ui.http, token)
-        listing = self._call_until_reachable(self.api.items)
+        self.api = RestClient(self.front_end.ui.http, identity.token)
+        listing = self._call(self.api.items)
         if listing is None:
             return
         self.front_end.ui.guard.admit(self.client)
-        from sim_scenes.schema import Scene
-
         scenes: dict[str, Scene] = {}
         for raw in listing["items"]:
             scene = scenes.setdefault(raw["scene"]["id"], Scene.model_validate(raw["scene"]))
@@ -274,32 +245,22 @@ class RaterView:
         unrated = [i for i, item in enumerate(self.items) if item.rating is None]
         self.show(unrated[0] if unrated else len(self.items) - 1)
 
-    def _call_until_reachable(self, call: Any) -> dict | None:
-        attempt = 0
-        while not self.closed:
-            try:
-                return call()
-            except ApiUnavailable:
-                self._set_status("reconnecting")
-                threading.Event().wait(retry_delay(attempt))
-                attempt += 1
-            except ApiRejected as error:
-                if error.status == 401:
-                    self.client.local_storage.remove_item(RATER_KEY)
-                    self.show_message("This link is no longer valid",
-                                      "We could not find your ratings. Please open your rating link again.")
-                    return None
+    def _call(self, call: Callable[[], dict]) -> dict | None:
+        """Call the API, retrying while it is unreachable; None when the tab closed or the rater
+        token is unknown (then the rater is told). Other refusals propagate."""
+        try:
+            return until_reachable(call, stopped=lambda: self.closed, on_retry=lambda: self._set_status("reconnecting"))
+        except ApiRejected as error:
+            if error.status != 401:
                 raise
-        return None
+            self.client.local_storage.remove_item(handoff.RATER.storage_key)
+            self.messages.show("This link is no longer valid",
+                               "We could not find your ratings. Please open your rating link again.")
+            return None
 
     # --- one arrangement ------------------------------------------------------------------------
 
     def show(self, index: int) -> None:
-        import viser
-
-        from server.ui.chrome import repeatable, reveal
-        from server.ui.stage import render_arrangement
-
         with self.lock:
             self.index = max(0, min(index, len(self.items) - 1))
             item, total = self.items[self.index], len(self.items)
@@ -317,7 +278,7 @@ class RaterView:
                                              marks=((UNRATED, "–"), (0.0, "0"), (5.0, "5"), (10.0, "10")))
                 self.slider.on_update(lambda event, iid=item.item_id: self._on_slider(iid, event))
                 quick = gui.add_button_group("Pick", RATINGS, hint="Digit keys 0-9")
-                quick.on_click(repeatable(lambda value, iid=item.item_id: self._quick_pick(iid, value),
+                quick.on_click(chrome.repeatable(lambda value, iid=item.item_id: self._quick_pick(iid, value),
                                           self.front_end.ui.starts))
                 self.status = gui.add_markdown(STATUS_TEXT["saved" if item.rating is not None else "idle"])
                 gui.add_markdown("<small>Drag the background to look around, scroll to zoom.</small>")
@@ -330,7 +291,7 @@ class RaterView:
                     color="green", disabled=not self._may_continue(),
                 )
                 self.next_button.on_click(lambda _e: self._submit() if last else self._go(+1))
-            reveal(self.client)
+            chrome.reveal(self.client)
 
     def _rated_percent(self) -> float:
         return 100.0 * sum(i.rating is not None for i in self.items) / max(len(self.items), 1)
@@ -340,7 +301,7 @@ class RaterView:
             return all(i.rating is not None for i in self.items)
         return self.items[self.index].rating is not None
 
-    def _on_slider(self, item_id: str, event: Any) -> None:
+    def _on_slider(self, item_id: str, event: viser.GuiEvent) -> None:
         if event.client is None or float(event.target.value) < 0:
             return  # a value set by this code, or the "not rated" notch
         self._rate(item_id, float(event.target.value))
@@ -375,13 +336,13 @@ class RaterView:
             return
         self.next_button.disabled = True
         if not self.saver.flush():
-            self.show_message("Not yet saved", "The study server is not reachable; please try again.", closable=True)
+            self.messages.show("Not yet saved", "The study server is not reachable; please try again.", closable=True)
             self.next_button.disabled = False
             return
         try:
-            answer = self._call_until_reachable(self.api.submit_ratings)
+            answer = self._call(self.api.submit_ratings)
         except ApiRejected as error:
-            self.show_message("Could not submit", str(error.detail), closable=True)
+            self.messages.show("Could not submit", str(error.detail), closable=True)
             self.next_button.disabled = False
             return
         if answer is not None:
@@ -395,7 +356,7 @@ class RaterView:
             self.client.scene.reset()
             self.client.gui.reset()
             self.client.gui.add_markdown("**Thank you — your ratings are stored.**")
-        self.show_message("Thank you!", "All your ratings have been stored. Thank you for taking part!\n\n"
+        self.messages.show("Thank you!", "All your ratings have been stored. Thank you for taking part!\n\n"
                           "You can close this tab now.")
 
     def _set_status(self, state: SaveState) -> None:
@@ -406,9 +367,6 @@ class RaterView:
         text = STATUS_TEXT[state]
         if self.status.content != text:
             self.status.content = text
-
-    def show_message(self, title: str, body: str, closable: bool = False) -> None:
-        self.messages.show(title, body, closable)
 
     def close(self) -> None:
         """The tab has gone: store what is pending, then stop."""

@@ -1,5 +1,6 @@
-"""One participant's work on one scene, without viser: the arrangement being edited and the
-autosaver that streams it to the REST API (debounced, with increasing sequence numbers).
+"""One participant's work on one scene, without viser: the layout being edited (the tab's working
+copy of the scene's arrangement) and the autosaver that streams it to the REST API (debounced,
+with increasing sequence numbers).
 
 Sequence numbers: the REST server stores the seq of the last applied save and ignores any save
 whose seq is not above it. A session starts from the stored seq it loaded (so a reload, a second
@@ -16,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
-from server.ui.api_client import ApiRejected, ApiUnavailable, ParticipantApi, retry_delay
+from server.ui.api_client import ApiRejected, RestClient, retrying
 from server.ui.geometry import Pose, clamp_to_surface, free_spot, overlapping_ids, wrap_angle
 from sim_scenes.schema import Scene
 
@@ -27,8 +28,9 @@ MAX_UNSAVED_SECONDS = 1.0
 SaveStatus = Literal["saved", "saving", "reconnecting", "stopped"]
 
 
-class Arrangement:
-    """Poses of the placed objects of one scene; unplaced objects are in the inventory."""
+class Layout:
+    """Poses of the placed objects of one scene as the tab edits them (stored as the scene's
+    arrangement); unplaced objects are in the inventory."""
 
     def __init__(self, scene: Scene, placements: list[dict] | None = None) -> None:
         self.scene = scene
@@ -93,7 +95,7 @@ class Autosaver:
 
     def __init__(
         self,
-        api: ParticipantApi,
+        api: RestClient,
         scene_id: str,
         stored_seq: int,
         snapshot: Callable[[], list[dict]],
@@ -166,28 +168,30 @@ class Autosaver:
             return True
 
     def _request_with_retry(self, send: Callable[[int], dict]) -> dict:
-        """Send under the next seq; on unavailability retry with back-off until it is stored."""
-        attempt = 0
-        while True:
-            if self._stopped and attempt > 0:
+        """Send under the next seq, retried (api_client.retrying) while the API is unavailable
+        until it is stored; a stop ends the retries."""
+        first = True
+
+        def attempt() -> dict:
+            nonlocal first
+            if self._stopped and not first:
                 raise _Stopped()
-            self._on_status("saving" if attempt == 0 else "reconnecting")
-            try:
-                answer = send(self._seq + 1)
-            except ApiUnavailable:
-                self._on_status("reconnecting")
-                delay = retry_delay(attempt)
-                attempt += 1
-                with self._cond:
-                    self._cond.wait_for(lambda: self._stopped, timeout=delay)
-                continue
-            if not answer.get("applied", True) and answer.get("state") != "submitted":
+            self._on_status("saving" if first else "reconnecting")
+            first = False
+            answer = send(self._seq + 1)
+            while not answer.get("applied", True) and answer.get("state") != "submitted":
                 # Someone (an older tab) saved above our seq: continue above theirs.
                 self._seq = max(self._seq + 1, int(answer["seq"]))
-                attempt += 1
-                continue
+                answer = send(self._seq + 1)
             self._seq = max(self._seq + 1, int(answer["seq"]))
             return answer
+
+        return retrying(on_retry=lambda: self._on_status("reconnecting"), sleep=self._pause)(attempt)
+
+    def _pause(self, seconds: float) -> None:
+        """A retry's wait, cut short by stop()."""
+        with self._cond:
+            self._cond.wait_for(lambda: self._stopped, timeout=seconds)
 
     def submit(self) -> dict:
         """Store the final arrangement (blocking; retries while the API is unreachable)."""

@@ -93,7 +93,7 @@ class Stack:
         """The server-side view of a participant's live tab (the newest one)."""
         def find():  # noqa: ANN202
             views = [v for v in list(self.study_ui.views.values())
-                     if v.participant_id == participant_id and not v.closed and v.gui is not None]
+                     if v.participant_id == participant_id and not v.closed and v.editor is not None]
             return views[-1] if views else None
         return wait_until(find, what=f"a live view of participant {participant_id}")
 
@@ -140,8 +140,8 @@ def wait_for_scene(page, stack: Stack, participant_id: str, scene_id: str, timeo
     """Wait until the participant's tab shows `scene_id` and its camera has been framed."""
     def ready():  # noqa: ANN202
         views = [v for v in list(stack.study_ui.views.values())
-                 if v.participant_id == participant_id and not v.closed and v.scene is not None
-                 and v.scene.id == scene_id and v.gui is not None and v.gui.next_button is not None]
+                 if v.participant_id == participant_id and not v.closed and v.editor is not None
+                 and v.editor.scene.id == scene_id]
         if not views:
             return None
         view = views[-1]
@@ -159,7 +159,7 @@ def camera_settled(view) -> bool:  # noqa: ANN001
     camera = view.client.camera
     if not camera.image_width:
         return False
-    expected, _, _ = framing_camera(view.scene, camera.image_width / camera.image_height)
+    expected, _, _ = framing_camera(view.editor.scene, camera.image_width / camera.image_height)
     return bool(np.allclose(np.asarray(camera.position), expected, atol=0.02))
 
 
@@ -204,22 +204,22 @@ def participant_id_in_page_after_handoff(stack: Stack, study: str, external_id: 
 
 
 def place_from_inventory(page, view, object_id: str) -> None:  # noqa: ANN001
-    label = view.scene.object(object_id).label
+    label = view.editor.scene.object(object_id).label
     ui(page).get_by_role("button", name=label, exact=True).click()
-    wait_until(lambda: object_id in view.arrangement.poses, what=f"{object_id} placed")
+    wait_until(lambda: object_id in view.editor.layout.poses, what=f"{object_id} placed")
 
 
 def grab_point(view, object_id: str) -> np.ndarray:  # noqa: ANN001
     """A point on the object's upper body, where a click hits the mesh."""
-    pose = view.arrangement.poses[object_id]
-    height = view.scene.object(object_id).size[2]
+    pose = view.editor.layout.poses[object_id]
+    height = view.editor.scene.object(object_id).size[2]
     return np.array([pose.x, pose.y, height * 0.6])
 
 
 def _box_corners(view, object_id: str) -> np.ndarray:  # noqa: ANN001
     """The 8 corners of a placed object's (yaw-rotated) bounding box."""
-    pose = view.arrangement.poses[object_id]
-    sx, sy, sz = view.scene.object(object_id).size
+    pose = view.editor.layout.poses[object_id]
+    sx, sy, sz = view.editor.scene.object(object_id).size
     c, s = np.cos(pose.yaw), np.sin(pose.yaw)
     local = np.array([[x, y] for x in (-sx / 2, sx / 2) for y in (-sy / 2, sy / 2)])
     xy = local @ np.array([[c, s], [-s, c]]) + np.array([pose.x, pose.y])
@@ -244,13 +244,14 @@ def unobstructed(view, candidates: list[str]) -> str:  # noqa: ANN001
         grab = grab_point(view, object_id)
         pixel = project(grab[None])[0]
         distance = np.linalg.norm(grab - camera)
-        blockers = [o for o in view.arrangement.poses if o != object_id
+        blockers = [o for o in view.editor.layout.poses if o != object_id
                     and np.linalg.norm(_box_corners(view, o).mean(axis=0) - camera) < distance]
         covered = any((lo <= pixel).all() and (pixel <= hi).all()
                       for lo, hi in (outline(_box_corners(view, o)) for o in blockers))
-        if view.selected is not None and view.selected != object_id:
-            pose, scale = view.arrangement.poses[view.selected], view.nodes[view.selected].control.scale
-            gizmo = np.array([[pose.x + dx, pose.y + dy, view.nodes[view.selected].lift]
+        if view.editor.selected is not None and view.editor.selected != object_id:
+            nodes = view.editor.nodes[view.editor.selected]
+            pose, scale = view.editor.layout.poses[view.editor.selected], nodes.control.scale
+            gizmo = np.array([[pose.x + dx, pose.y + dy, nodes.lift]
                               for dx in (-0.2 * scale, scale) for dy in (-0.2 * scale, scale)])
             lo, hi = outline(gizmo)
             covered = covered or bool((lo <= pixel).all() and (pixel <= hi).all())
@@ -286,14 +287,14 @@ def drag_until(page, view, object_id: Callable[[], str], offset: Callable[[], tu
 def select_object(page, view, object_id: str) -> None:  # noqa: ANN001
     pixel = to_pixels(page, view, grab_point(view, object_id)[None])[0]
     page.mouse.click(float(pixel[0]), float(pixel[1]))
-    wait_until(lambda: view.selected == object_id, what=f"{object_id} selected")
+    wait_until(lambda: view.editor.selected == object_id, what=f"{object_id} selected")
 
 
 def yaw_ring_points(view, object_id: str, from_deg: float, to_deg: float, steps: int = 16) -> np.ndarray:  # noqa: ANN001
     """World points along the gizmo's yaw ring (drei PivotControls: a quarter arc of radius
     0.65 x scale from the local +x to +y axis, at the gizmo's height)."""
-    nodes = view.nodes[object_id]
-    pose = view.arrangement.poses[object_id]
+    nodes = view.editor.nodes[object_id]
+    pose = view.editor.layout.poses[object_id]
     radius = 0.65 * nodes.control.scale
     angles = np.radians(np.linspace(from_deg, to_deg, steps)) + pose.yaw
     return np.stack([pose.x + radius * np.cos(angles), pose.y + radius * np.sin(angles),
@@ -313,8 +314,8 @@ def rotate_with_ring(page, view, object_id: str, degrees: float) -> None:  # noq
 
 def saved_on_server(view) -> bool:  # noqa: ANN001
     """The REST API holds exactly the arrangement the participant sees."""
-    stored = {p["object"]: p for p in view.api.scene(view.scene.id)["arrangement"]["placements"]}
-    for p in view.arrangement.placements():
+    stored = {p["object"]: p for p in view.api.scene(view.editor.scene.id)["arrangement"]["placements"]}
+    for p in view.editor.layout.placements():
         q = stored.get(p["object"], {"placed": False})
         if bool(q.get("placed", True)) != p["placed"]:
             return False

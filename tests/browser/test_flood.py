@@ -46,7 +46,7 @@ def test_first_scene_loads_with_200_silent_sockets_open(stack, page) -> None:  #
 
             participant = join_study(page, stack, study, "flood-participant")
             view = wait_for_scene(page, stack, participant, "abstract_1")
-            assert view.arrangement is not None and view.gui.next_button is not None
+            assert view.editor.layout is not None and view.editor.panel.next_button is not None
             assert guard.waiting <= 64 and threads_waiting_on_a_browser() == 0
 
             # Every socket of the flood is cut: by the caps or after the idle time.

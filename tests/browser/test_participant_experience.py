@@ -69,8 +69,8 @@ def test_loading_screen_until_interactive_and_never_a_developer_screen(stack, pa
     visible = page.locator("body").inner_text() + app.locator("body").inner_text()
     assert ticket not in visible and "handoff" not in visible
 
-    for object_id in view.scene.object_ids:
-        view.place(object_id)
+    for object_id in view.editor.scene.object_ids:
+        view.editor.place(object_id)
     ui(page).get_by_role("button", name="Finish").click()
     expect(ui(page).get_by_text("NO-DEV")).to_be_visible()
     assert app.evaluate(DEVELOPER_UI_JS) == []
@@ -93,20 +93,20 @@ def test_a_whole_scene_placed_moved_and_turned_by_keyboard_only(stack, page) -> 
     participant = join_study(page, stack, study, "P-keys")
     view = wait_for_scene(page, stack, participant, "abstract_1")
     frame(page).evaluate("() => window.focus()")
-    first = view.scene.object_ids[0]
-    for object_id in view.scene.object_ids:
-        tab_to(page, view.scene.object(object_id).label)
+    first = view.editor.scene.object_ids[0]
+    for object_id in view.editor.scene.object_ids:
+        tab_to(page, view.editor.scene.object(object_id).label)
         page.keyboard.press("Enter")
-        wait_until(lambda: object_id in view.arrangement.poses and view.selected == object_id,
+        wait_until(lambda: object_id in view.editor.layout.poses and view.editor.selected == object_id,
                    what=f"{object_id} placed and selected")
     # N cycles the selection; arrows move by the documented steps; Q / E turn by 15 degrees.
-    while view.selected != first:
-        before = view.selected
+    while view.editor.selected != first:
+        before = view.editor.selected
         page.keyboard.press("KeyN")
-        wait_until(lambda: view.selected != before, what="the next object selected")
+        wait_until(lambda: view.editor.selected != before, what="the next object selected")
 
     def pose() -> tuple[float, float, float]:
-        p = view.arrangement.poses[first]
+        p = view.editor.layout.poses[first]
         return (p.x, p.y, p.yaw)
 
     x, y, yaw = pose()
@@ -119,8 +119,8 @@ def test_a_whole_scene_placed_moved_and_turned_by_keyboard_only(stack, page) -> 
                    what=lambda expected=(x, y, yaw), key=key: f"{key}: {pose()} != {expected}")
     assert camera_settled(view), "the keys moved the object, not the camera"
     # Pushed towards the front edge, the object stops there and the panel says why.
-    (_, _), (y_min, _) = translation_limits((view.scene.surface.width, view.scene.surface.depth),
-                                            view.scene.object(first).size[:2], view.arrangement.poses[first].yaw)
+    (_, _), (y_min, _) = translation_limits((view.editor.scene.surface.width, view.editor.scene.surface.depth),
+                                            view.editor.scene.object(first).size[:2], view.editor.layout.poses[first].yaw)
     while pose()[1] > y_min + 1e-9:
         before = pose()[1]
         page.keyboard.press("ArrowDown")
@@ -139,7 +139,7 @@ def test_an_older_tab_shows_it_is_inactive(stack, new_page) -> None:  # noqa: AN
     first = new_page()
     participant = join_study(first, stack, study, "P-tabs")
     old_view = wait_for_scene(first, stack, participant, "abstract_1")
-    place_from_inventory(first, old_view, old_view.scene.object_ids[0])
+    place_from_inventory(first, old_view, old_view.editor.scene.object_ids[0])
     expect(ui(first).get_by_text("All changes saved")).to_be_visible()
 
     second = first.context.new_page()
@@ -168,7 +168,7 @@ def test_drops_land_where_the_pointer_meets_the_table(stack, page, camera: str) 
 
     def aim_camera() -> None:
         if CAMERAS[camera] is None:
-            view.reset_view()
+            view.editor.reset_view()
             wait_until(lambda: camera_settled(view), what="the framing camera")
             return
         position, look_at = CAMERAS[camera]
@@ -177,12 +177,12 @@ def test_drops_land_where_the_pointer_meets_the_table(stack, page, camera: str) 
                    what="the browser at the new camera")
 
     aim_camera()
-    size = view.scene.object("plate").size
-    (x0, x1), (y0, y1) = translation_limits((view.scene.surface.width, view.scene.surface.depth), size[:2], 0.0)
+    size = view.editor.scene.object("plate").size
+    (x0, x1), (y0, y1) = translation_limits((view.editor.scene.surface.width, view.editor.scene.surface.depth), size[:2], 0.0)
     targets = {"front left": (0.5 * x0, 0.5 * y0), "front right": (0.5 * x1, 0.5 * y0),
                "back left": (0.5 * x0, 0.5 * y1), "back right": (0.5 * x1, 0.5 * y1), "far edge": (0.0, y1 - 0.01)}
     for name, (tx, ty) in targets.items():
-        pose = view.arrangement.poses["plate"]
+        pose = view.editor.layout.poses["plate"]
         # Grab the plate's near-left part: its centre is under the selected object's gizmo.
         offset = np.array([-0.25 * size[0], -0.25 * size[1], 0.0])
         grab = np.array([pose.x, pose.y, size[2] * 0.6]) + offset
@@ -190,18 +190,18 @@ def test_drops_land_where_the_pointer_meets_the_table(stack, page, camera: str) 
         start, end = to_pixels(page, view, np.array([grab, [tx + offset[0], ty + offset[1], grab[2]]]))
         mouse_drag(page, start, end, steps=15)
         try:
-            wait_until(lambda: view.arrangement.poses["plate"] != pose, timeout=5, what="the plate moving")
+            wait_until(lambda: view.editor.layout.poses["plate"] != pose, timeout=5, what="the plate moving")
         except AssertionError:
             # The busy software-rendered page missed the grab (see driver.drag_until): aim again.
             aim_camera()
             start, end = to_pixels(page, view, np.array([grab, [tx + offset[0], ty + offset[1], grab[2]]]))
             mouse_drag(page, start, end, steps=15)
         def error() -> float:
-            stored = view.arrangement.poses["plate"]
+            stored = view.editor.layout.poses["plate"]
             return float(np.hypot(stored.x - tx, stored.y - ty))
 
         try:
-            wait_until(lambda: error() < 0.01 and view.nodes["plate"].grab_offset is None, timeout=10,
+            wait_until(lambda: error() < 0.01 and view.editor.nodes["plate"].grab_offset is None, timeout=10,
                        what=f"the plate at {name}")
         except AssertionError:
             raise AssertionError(f"{name} at the {camera} camera: dropped {error() * 100:.1f} cm from the pointer")

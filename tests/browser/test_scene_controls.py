@@ -27,7 +27,7 @@ pytestmark = pytest.mark.browser
 
 
 def surface_corners_in_pixels(view) -> np.ndarray:  # noqa: ANN001
-    s, camera = view.scene.surface, view.client.camera
+    s, camera = view.editor.scene.surface, view.client.camera
     hw, hd = s.width / 2, s.depth / 2
     corners = np.array([[x, y, 0.0] for x in (-hw, hw) for y in (-hd, hd)])
     return project_to_pixels(corners, np.asarray(camera.wxyz), np.asarray(camera.position), float(camera.fov),
@@ -50,24 +50,24 @@ def test_framing_overlaps_edges_and_reset_view(stack, page) -> None:  # noqa: AN
     # Two objects pushed onto each other are marked, in the 3D view and in the panel.
     place_from_inventory(page, view, "notepad")
     place_from_inventory(page, view, "books")
-    poses = view.arrangement.poses
+    poses = view.editor.layout.poses
     drag_until(page, view, lambda: unobstructed(view, ["books"]),
                lambda: (poses["notepad"].x - poses["books"].x, poses["notepad"].y - poses["books"].y),
-               lambda: view.arrangement.overlapping() == {"notepad", "books"}, what="books dragged onto the notepad")
+               lambda: view.editor.layout.overlapping() == {"notepad", "books"}, what="books dragged onto the notepad")
     notepad = poses["notepad"]
     expect(ui(page).get_by_text("Overlapping:")).to_be_visible()
-    assert view.nodes["books"].overlap.visible and view.nodes["notepad"].overlap.visible
-    assert not view.nodes["books"].selection.visible or view.selected == "books"
+    assert view.editor.nodes["books"].overlap.visible and view.editor.nodes["notepad"].overlap.visible
+    assert not view.editor.nodes["books"].selection.visible or view.editor.selected == "books"
 
     # Dragging far past the back edge stops at the edge: the footprint stays on the desk.
-    past_back_edge = view.scene.surface.depth / 2 + 0.3  # still on the canvas, above the desk
+    past_back_edge = view.editor.scene.surface.depth / 2 + 0.3  # still on the canvas, above the desk
     drag_until(page, view, lambda: "books", lambda: (0.0, past_back_edge - poses["books"].y),
                lambda: poses["books"].y > notepad.y + 0.2, what="books dragged towards the edge")
-    pose = view.arrangement.poses["books"]
-    hx, hy = half_extents(view.scene.object("books").size[:2], pose.yaw)
-    assert pose.y + hy <= view.scene.surface.depth / 2 + 1e-6
-    assert abs(pose.x) + hx <= view.scene.surface.width / 2 + 1e-6
-    wait_until(lambda: not view.arrangement.overlapping(), what="the overlap mark cleared")
+    pose = view.editor.layout.poses["books"]
+    hx, hy = half_extents(view.editor.scene.object("books").size[:2], pose.yaw)
+    assert pose.y + hy <= view.editor.scene.surface.depth / 2 + 1e-6
+    assert abs(pose.x) + hx <= view.editor.scene.surface.width / 2 + 1e-6
+    wait_until(lambda: not view.editor.layout.overlapping(), what="the overlap mark cleared")
     expect(ui(page).get_by_text("Overlapping:")).to_be_hidden()
     wait_until(lambda: saved_on_server(view), what="the clamped pose stored")
 

@@ -29,7 +29,7 @@ SCENES = ["abstract_2", "bathroom_shelf"]  # an abstract and a real scene, 8 obj
 def bulkiest_first(view, object_ids: list[str]) -> list[str]:  # noqa: ANN001
     """Grab big objects: the centre of a thin one's bounding box (a razor) may be empty space,
     and a click there turns the camera instead."""
-    return sorted(object_ids, key=lambda o: -np.prod(view.scene.object(o).size))
+    return sorted(object_ids, key=lambda o: -np.prod(view.editor.scene.object(o).size))
 
 
 def angle_difference(a: float, b: float) -> float:
@@ -52,52 +52,52 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
     next_button = ui(page).get_by_role("button", name="Next scene")
     expect(next_button).to_be_disabled()
     expect(ui(page).get_by_text(f"Scene 1 of {len(SCENES)}")).to_be_visible()
-    for object_id in view.scene.object_ids:
+    for object_id in view.editor.scene.object_ids:
         place_from_inventory(page, view, object_id)
     expect(next_button).to_be_enabled()
 
-    mover = unobstructed(view, bulkiest_first(view, view.scene.object_ids))
-    before = view.arrangement.poses[mover]
+    mover = unobstructed(view, bulkiest_first(view, view.editor.scene.object_ids))
+    before = view.editor.layout.poses[mover]
     target = (0.35 - before.x, 0.25 - before.y)  # towards the empty far right of the table
     drag_object(page, view, mover, *target)
-    wait_until(lambda: math.hypot(view.arrangement.poses[mover].x - 0.35, view.arrangement.poses[mover].y - 0.25) < 0.03,
+    wait_until(lambda: math.hypot(view.editor.layout.poses[mover].x - 0.35, view.editor.layout.poses[mover].y - 0.25) < 0.03,
                what=f"{mover} dragged to (0.35, 0.25)")
 
     select_object(page, view, mover)
-    yaw_before = view.arrangement.poses[mover].yaw
+    yaw_before = view.editor.layout.poses[mover].yaw
     rotate_with_ring(page, view, mover, 60.0)
-    wait_until(lambda: angle_difference(view.arrangement.poses[mover].yaw, yaw_before + math.radians(60)) < math.radians(8),
+    wait_until(lambda: angle_difference(view.editor.layout.poses[mover].yaw, yaw_before + math.radians(60)) < math.radians(8),
                what=f"{mover} turned by 60 degrees")
     wait_until(lambda: saved_on_server(view), what="autosave of scene 1")
     expect(ui(page).get_by_text("All changes saved")).to_be_visible()
-    final[SCENES[0]] = view.arrangement.placements()
+    final[SCENES[0]] = view.editor.layout.placements()
     next_button.click()
 
     # --- scene 2: place half, reload, find the same state, finish ------------------------------
     view = wait_for_scene(page, stack, participant_id, SCENES[1])
     expect(ui(page).get_by_text(f"Scene 2 of {len(SCENES)}")).to_be_visible()
-    half = view.scene.object_ids[: len(view.scene.object_ids) // 2]
+    half = view.editor.scene.object_ids[: len(view.editor.scene.object_ids) // 2]
     for object_id in half:
         place_from_inventory(page, view, object_id)
     drag_object(page, view, unobstructed(view, bulkiest_first(view, half)), 0.0, 0.06)
     wait_until(lambda: saved_on_server(view), what="autosave before the reload")
-    poses_before_reload = dict(view.arrangement.poses)
+    poses_before_reload = dict(view.editor.layout.poses)
 
     page.reload()
     view = wait_for_scene(page, stack, participant_id, SCENES[1])
-    assert view.arrangement.poses == poses_before_reload  # same scene, same poses, no consent again
+    assert view.editor.layout.poses == poses_before_reload  # same scene, same poses, no consent again
     for object_id in half:
-        expect(ui(page).get_by_role("button", name=view.scene.object(object_id).label, exact=True)).to_be_hidden()
+        expect(ui(page).get_by_role("button", name=view.editor.scene.object(object_id).label, exact=True)).to_be_hidden()
     finish = ui(page).get_by_role("button", name="Finish")
     expect(finish).to_be_disabled()
-    for object_id in view.scene.object_ids[len(half):]:
+    for object_id in view.editor.scene.object_ids[len(half):]:
         place_from_inventory(page, view, object_id)
-    moved = unobstructed(view, bulkiest_first(view, view.scene.object_ids))
-    x0 = view.arrangement.poses[moved].x
+    moved = unobstructed(view, bulkiest_first(view, view.editor.scene.object_ids))
+    x0 = view.editor.layout.poses[moved].x
     drag_object(page, view, moved, -0.08 if x0 > 0 else 0.08, 0.0)
-    wait_until(lambda: abs(view.arrangement.poses[moved].x - x0) > 0.04, what=f"{moved} dragged after the reload")
+    wait_until(lambda: abs(view.editor.layout.poses[moved].x - x0) > 0.04, what=f"{moved} dragged after the reload")
     wait_until(lambda: saved_on_server(view), what="autosave of scene 2")
-    final[SCENES[1]] = view.arrangement.placements()
+    final[SCENES[1]] = view.editor.layout.placements()
     finish.click()
 
     expect(ui(page).get_by_text("TIDY-2026")).to_be_visible()

@@ -61,31 +61,31 @@ def test_two_participants_are_isolated_and_a_dropped_connection_resumes(stack, n
     bob_view = wait_for_scene(bob_page, stack, bob, "dining")
     assert alice != bob and alice_view.client.client_id != bob_view.client.client_id
 
-    plate = alice_view.scene.object("plate").label
+    plate = alice_view.editor.scene.object("plate").label
     place_from_inventory(alice_page, alice_view, "plate")
     expect(ui(alice_page).get_by_role("button", name=plate, exact=True)).to_be_hidden()
     # Bob still has the plate in his inventory and nothing on his table.
     expect(ui(bob_page).get_by_role("button", name=plate, exact=True)).to_be_visible()
-    assert bob_view.arrangement.poses == {}
+    assert bob_view.editor.layout.poses == {}
     place_from_inventory(bob_page, bob_view, "fork")
-    assert set(alice_view.arrangement.poses) == {"plate"} and set(bob_view.arrangement.poses) == {"fork"}
+    assert set(alice_view.editor.layout.poses) == {"plate"} and set(bob_view.editor.layout.poses) == {"fork"}
     wait_until(lambda: _stored_objects(alice_view) == {"plate"} and _stored_objects(bob_view) == {"fork"},
                what="each participant's own draft stored")
 
     wait_until(lambda: saved_on_server(alice_view), what="Alice's last pose stored before the drop")
-    poses, old_client = dict(alice_view.arrangement.poses), alice_view.client.client_id
+    poses, old_client = dict(alice_view.editor.layout.poses), alice_view.client.client_id
     assert viser_compat.drop_connection(stack.ui.server, alice_view.client)
     wait_until(lambda: alice_view.closed, what="the server to notice the lost connection")
     alice_view = wait_for_scene(alice_page, stack, alice, "dining", timeout=60)
-    assert alice_view.client.client_id != old_client and alice_view.arrangement.poses == poses
-    assert not bob_view.closed and set(bob_view.arrangement.poses) == {"fork"}
+    assert alice_view.client.client_id != old_client and alice_view.editor.layout.poses == poses
+    assert not bob_view.closed and set(bob_view.editor.layout.poses) == {"fork"}
     place_from_inventory(alice_page, alice_view, "knife")  # and she carries on
     wait_until(lambda: _stored_objects(alice_view) == {"plate", "knife"}, what="work after the reconnect stored")
     assert _stored_objects(bob_view) == {"fork"}
 
 
 def _stored_objects(view) -> set[str]:  # noqa: ANN001
-    placements = view.api.scene(view.scene.id)["arrangement"]["placements"]
+    placements = view.api.scene(view.editor.scene.id)["arrangement"]["placements"]
     return {p["object"] for p in placements if p["placed"]}
 
 
@@ -94,9 +94,9 @@ def test_study_link_again_resumes_without_second_consent(stack, new_page) -> Non
     first = new_page()
     participant = join_study(first, stack, study, "P-back")
     view = wait_for_scene(first, stack, participant, "abstract_1")
-    place_from_inventory(first, view, view.scene.object_ids[0])
-    wait_until(lambda: _stored_objects(view) == {view.scene.object_ids[0]}, what="draft stored")
-    poses = dict(view.arrangement.poses)
+    place_from_inventory(first, view, view.editor.scene.object_ids[0])
+    wait_until(lambda: _stored_objects(view) == {view.editor.scene.object_ids[0]}, what="draft stored")
+    poses = dict(view.editor.layout.poses)
     context = first.context
     first.close()  # the participant closes the tab ...
 
@@ -104,7 +104,7 @@ def test_study_link_again_resumes_without_second_consent(stack, new_page) -> Non
     again.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-back")
     again.wait_for_url("**/3d")  # straight to the scene: no consent page
     view = wait_for_scene(again, stack, participant, "abstract_1")
-    assert view.arrangement.poses == poses
+    assert view.editor.layout.poses == poses
     assert len(stack.participants(study)) == 1
 
 
@@ -116,9 +116,9 @@ def test_other_device_needs_a_resume_link_and_is_not_asked_to_consent_again(stac
     laptop = new_page()
     participant = join_study(laptop, stack, study, "P-move")
     view = wait_for_scene(laptop, stack, participant, "abstract_1")
-    place_from_inventory(laptop, view, view.scene.object_ids[0])
-    wait_until(lambda: _stored_objects(view) == {view.scene.object_ids[0]}, what="draft stored")
-    poses = dict(view.arrangement.poses)
+    place_from_inventory(laptop, view, view.editor.scene.object_ids[0])
+    wait_until(lambda: _stored_objects(view) == {view.editor.scene.object_ids[0]}, what="draft stored")
+    poses = dict(view.editor.layout.poses)
 
     phone = new_page()  # another browser: its own localStorage
     phone.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-move")
@@ -133,7 +133,7 @@ def test_other_device_needs_a_resume_link_and_is_not_asked_to_consent_again(stac
     phone.wait_for_url("**/3d")  # straight to the scene: no consent page on the way
     assert "resume=" not in phone.url
     view = wait_for_scene(phone, stack, participant, "abstract_1")
-    assert view.arrangement.poses == poses
+    assert view.editor.layout.poses == poses
 
     used = new_page()  # the link works once
     used.goto(link.json()["url"])
@@ -163,7 +163,7 @@ def test_api_outage_shows_reconnecting_and_loses_nothing(stack, page) -> None:  
     try:
         participant = join_study(page, stack, study, "P-outage")
         view = wait_for_scene(page, stack, participant, "abstract_1")
-        ids = view.scene.object_ids
+        ids = view.editor.scene.object_ids
         transport.down = True
         place_from_inventory(page, view, ids[0])
         place_from_inventory(page, view, ids[1])
@@ -174,7 +174,7 @@ def test_api_outage_shows_reconnecting_and_loses_nothing(stack, page) -> None:  
 
         # The completion code appears only once the server has confirmed the finish.
         for object_id in ids[2:]:  # (placing by clicks is the journey test's subject)
-            view.place(object_id)
+            view.editor.place(object_id)
         expect(ui(page).get_by_role("button", name="Finish")).to_be_enabled()
         transport.down, transport.down_for = True, "/finish"
         ui(page).get_by_role("button", name="Finish").click()
@@ -192,12 +192,12 @@ def test_ui_server_restart_resumes_the_same_scene(stack, page) -> None:  # noqa:
     study = stack.create_study("restart", ["abstract_1"])
     participant = join_study(page, stack, study, "P-restart")
     view = wait_for_scene(page, stack, participant, "abstract_1")
-    for object_id in view.scene.object_ids[:3]:
+    for object_id in view.editor.scene.object_ids[:3]:
         place_from_inventory(page, view, object_id)
     wait_until(lambda: saved_on_server(view), what="drafts stored")
-    poses = dict(view.arrangement.poses)
+    poses = dict(view.editor.layout.poses)
 
     stack.restart_ui()  # the browser's websocket drops; viser's client reconnects by itself
     view = wait_for_scene(page, stack, participant, "abstract_1", timeout=60)
-    assert view.arrangement.poses == poses
+    assert view.editor.layout.poses == poses
 

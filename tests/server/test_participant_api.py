@@ -134,7 +134,7 @@ def test_no_seq_a_token_sends_locks_the_scene(client: TestClient, study: str) ->
     """Issue 13 item 2: the schema's largest seq, huge jumps and a walk up in the largest allowed
     steps never leave the participant's own client unable to save and submit."""
     from server.crud import SEQ_STEP
-    from server.ui.api_client import ParticipantApi
+    from server.ui.api_client import RestClient
     from server.ui.session import Autosaver
     from tests.browser.driver import wait_until
 
@@ -152,7 +152,7 @@ def test_no_seq_a_token_sends_locks_the_scene(client: TestClient, study: str) ->
     # The 3D app's autosaver, started from the seq it loaded before the walk, catches up.
     statuses: list[str] = []
     placements = full_placements("abstract_1")
-    saver = Autosaver(ParticipantApi(client, me["Authorization"][7:]), "abstract_1", 0, lambda: placements, statuses.append)
+    saver = Autosaver(RestClient(client, me["Authorization"][7:]), "abstract_1", 0, lambda: placements, statuses.append)
     try:
         saver.changed()
         wait_until(lambda: statuses and statuses[-1] == "saved", what="the honest save applied")

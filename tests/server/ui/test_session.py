@@ -9,7 +9,7 @@ import pytest
 
 from server.ui.api_client import ApiRejected, ApiUnavailable
 from server.ui.app import finish_html
-from server.ui.session import Arrangement, Autosaver
+from server.ui.session import Autosaver, Layout
 from sim_scenes.catalog import get_scene
 from tests.browser.driver import wait_until
 
@@ -40,16 +40,16 @@ class FakeApi:
 
 
 @pytest.fixture
-def arrangement() -> Arrangement:
-    return Arrangement(get_scene("dining"))
+def arrangement() -> Layout:
+    return Layout(get_scene("dining"))
 
 
-def make_saver(api: FakeApi, arrangement: Arrangement, stored_seq: int = 0) -> tuple[Autosaver, list[str]]:
+def make_saver(api: FakeApi, arrangement: Layout, stored_seq: int = 0) -> tuple[Autosaver, list[str]]:
     statuses: list[str] = []
     return Autosaver(api, "dining", stored_seq, arrangement.placements, statuses.append), statuses
 
 
-def test_changes_are_coalesced_and_saved_with_increasing_seq(arrangement: Arrangement) -> None:
+def test_changes_are_coalesced_and_saved_with_increasing_seq(arrangement: Layout) -> None:
     api = FakeApi(stored_seq=4)
     saver, statuses = make_saver(api, arrangement, stored_seq=4)
     try:
@@ -67,7 +67,7 @@ def test_changes_are_coalesced_and_saved_with_increasing_seq(arrangement: Arrang
         saver.stop()
 
 
-def test_unavailable_api_is_retried_until_stored(arrangement: Arrangement) -> None:
+def test_unavailable_api_is_retried_until_stored(arrangement: Layout) -> None:
     api = FakeApi()
     api.unavailable = 2
     saver, statuses = make_saver(api, arrangement)
@@ -81,7 +81,7 @@ def test_unavailable_api_is_retried_until_stored(arrangement: Arrangement) -> No
         saver.stop()
 
 
-def test_a_newer_seq_elsewhere_makes_the_saver_continue_above_it(arrangement: Arrangement) -> None:
+def test_a_newer_seq_elsewhere_makes_the_saver_continue_above_it(arrangement: Layout) -> None:
     api = FakeApi(stored_seq=0)
     saver, _ = make_saver(api, arrangement)
     try:
@@ -94,7 +94,7 @@ def test_a_newer_seq_elsewhere_makes_the_saver_continue_above_it(arrangement: Ar
         saver.stop()
 
 
-def test_flush_saves_pending_changes_now_and_submit_needs_every_object(arrangement: Arrangement) -> None:
+def test_flush_saves_pending_changes_now_and_submit_needs_every_object(arrangement: Layout) -> None:
     api = FakeApi()
     saver, _ = make_saver(api, arrangement)
     arrangement.place("plate")
@@ -109,10 +109,10 @@ def test_flush_saves_pending_changes_now_and_submit_needs_every_object(arrangeme
     saver.stop()
 
 
-def test_arrangement_resumes_stored_placements_and_clamps(arrangement: Arrangement) -> None:
+def test_arrangement_resumes_stored_placements_and_clamps(arrangement: Layout) -> None:
     stored = [{"object": "plate", "x": 0.1, "y": 0.05, "yaw": 0.5, "placed": True},
               {"object": "fork", "x": 0.0, "y": 0.0, "yaw": 0.0, "placed": False}]
-    resumed = Arrangement(get_scene("dining"), stored)
+    resumed = Layout(get_scene("dining"), stored)
     assert set(resumed.poses) == {"plate"} and resumed.poses["plate"].yaw == 0.5
     assert "fork" in resumed.inventory and not resumed.complete
     pose = resumed.set_pose("plate", 10.0, 0.0, 0.0)

@@ -1,0 +1,250 @@
+"""The scene editor of one participant's tab: the 3D scene of one scene (room, objects, gizmos)
+and what the participant does to it (place, drag, turn, nudge, select, put back). Every change
+goes into the tab's Layout (server/ui/session.py), which keeps objects on the surface, is shown
+in the side panel (server/ui/panel.py) and is autosaved."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from concurrent.futures import Executor
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+
+from server.ui.geometry import Pose, ray_plane_z, translation_limits, wxyz_to_yaw, yaw_to_wxyz
+from server.ui.look import OVERLAP_COLOUR, SELECTION_COLOUR, footprint_marker
+from server.ui.panel import SidePanel
+from server.ui.session import Autosaver, Layout
+from server.ui.stage import OBJECTS_ROOT, add_object, add_room, frame_camera
+from sim_scenes.schema import Scene
+
+GIZMO_LIFT = 0.012  # gizmo sits just above the object's top so the mesh does not hide it
+MARKER_MARGIN = 0.04  # the overlap and selection outlines extend this far around the footprint
+
+
+@dataclass
+class ObjectNodes:
+    """Scene nodes of one object: the gizmo frame (parent) and what hangs below it."""
+
+    control: viser.TransformControlsHandle
+    mesh: viser.GlbHandle
+    overlap: viser.ImageHandle
+    selection: viser.ImageHandle
+    lift: float
+    grab_offset: np.ndarray | None = None
+    grab_height: float = 0.0
+
+
+class SceneEditor:
+    """One scene in one tab: builds its 3D scene and side panel, then applies the participant's
+    actions (viser runs callbacks on a thread pool, hence the lock)."""
+
+    def __init__(self, client: viser.ClientHandle, scene: Scene, layout: Layout, autosaver: Autosaver,
+                 position: int, total: int, on_next: Callable[[], None], executor: Executor) -> None:
+        self.client, self.scene, self.layout, self.autosaver = client, scene, layout, autosaver
+        self.lock = threading.RLock()
+        self.selected: str | None = None
+        self._framed: tuple[float, tuple[float, float, float]] | None = None
+        # Only what is on the surface is sent: an object's nodes are added when it is first put
+        # there, so the first picture (often the empty table) is drawn sooner.
+        self.nodes: dict[str, ObjectNodes] = {}
+        with client.atomic():
+            client.scene.reset()
+            add_room(client.scene, scene)
+            for object_id in layout.poses:
+                self._show_pose(object_id)
+            self.panel = SidePanel(client, self, position, total, on_next, executor)
+            self.panel.show_inventory(layout.inventory)
+            self.panel.show_selection(None)
+            self._refresh_overlaps()
+        self.reset_view()
+
+    def _add_object(self, object_id: str) -> ObjectNodes:
+        """The gizmo frame sits just above the object's top (so the mesh does not hide its
+        handles); the mesh, its shadow and the overlap / selection markers hang below it."""
+        obj = self.scene.object(object_id)
+        lift = obj.size[2] + GIZMO_LIFT
+        gizmo_scale = max(0.12, min(0.3, 1.2 * max(obj.size[0], obj.size[1])))
+        scene = self.client.scene
+        name = f"{OBJECTS_ROOT}/{object_id}"
+        control = scene.add_transform_controls(
+            name, scale=gizmo_scale, active_axes=(True, True, False),
+            # No plane handle (dragging the object itself does that); arrows and the yaw ring.
+            disable_axes=True, disable_sliders=True, disable_rotations=True, depth_test=False,
+            visible=False,
+        )
+        control.on_update(lambda event: self._on_gizmo(object_id, event))
+        mesh = add_object(scene, name, self.scene, object_id, z_offset=-lift)
+        mesh.on_click(lambda _event: self.select(object_id))
+        mesh.on_drag(lambda event: self._on_mesh_drag(object_id, event))
+        width, depth = obj.size[0] + MARKER_MARGIN, obj.size[1] + MARKER_MARGIN
+        overlap = scene.add_image(f"{name}/overlap", footprint_marker(OVERLAP_COLOUR, 0.35), width, depth,
+                                  format="png", position=(0.0, 0.0, -lift + 0.0025), visible=False,
+                                  cast_shadow=False, receive_shadow=False)
+        selection = scene.add_image(f"{name}/selected", footprint_marker(SELECTION_COLOUR, 0.12), width, depth,
+                                    format="png", position=(0.0, 0.0, -lift + 0.0015), visible=False,
+                                    cast_shadow=False, receive_shadow=False)
+        return ObjectNodes(control, mesh, overlap, selection, lift)
+
+    def _show_pose(self, object_id: str) -> None:
+        """Put the object's nodes where the layout says (or hide it while in the inventory)."""
+        pose = self.layout.poses.get(object_id)
+        if pose is None:
+            if object_id in self.nodes:
+                self.nodes[object_id].control.visible = False
+            return
+        if object_id not in self.nodes:
+            self.nodes[object_id] = self._add_object(object_id)
+        nodes = self.nodes[object_id]
+        (x0, x1), (y0, y1) = translation_limits(self.layout.surface_wh, self.layout.sizes[object_id], pose.yaw)
+        nodes.control.translation_limits = ((x0, x1), (y0, y1), (nodes.lift, nodes.lift))
+        nodes.control.position = (pose.x, pose.y, nodes.lift)
+        nodes.control.wxyz = yaw_to_wxyz(pose.yaw)
+        nodes.control.visible = True
+
+    # --- the participant's actions --------------------------------------------------------------
+
+    def place(self, object_id: str) -> None:
+        with self.lock:
+            if object_id in self.layout.poses:
+                return
+            with self.client.atomic():
+                self.layout.place(object_id)
+                self._show_pose(object_id)
+                self.select(object_id)
+                self._after_change()
+
+    def unplace(self, object_id: str) -> None:
+        with self.lock, self.client.atomic():
+            self.layout.unplace(object_id)
+            self._show_pose(object_id)
+            self.select(None)
+            self._after_change()
+
+    def rotate(self, object_id: str, delta: float) -> None:
+        with self.lock:
+            if object_id not in self.layout.poses:
+                return
+            pose = self.layout.poses[object_id]
+            with self.client.atomic():
+                self._move_to(object_id, pose.x, pose.y, pose.yaw + delta)
+                self._show_pose(object_id)
+                self._after_change()
+
+    def nudge(self, direction: tuple[int, int], step: float) -> None:
+        """Move the selected object by one step in table coordinates (keyboard and buttons)."""
+        with self.lock:
+            if self.selected not in self.layout.poses:
+                return
+            object_id = self.selected
+            pose = self.layout.poses[object_id]
+            with self.client.atomic():
+                self._move_to(object_id, pose.x + direction[0] * step, pose.y + direction[1] * step, pose.yaw)
+                self._show_pose(object_id)
+                self._after_change()
+
+    def select_next(self) -> None:
+        """Select the next placed object in the scene's order (keyboard: N)."""
+        with self.lock:
+            placed = [o for o in self.scene.object_ids if o in self.layout.poses]
+            if not placed:
+                return
+            index = placed.index(self.selected) + 1 if self.selected in placed else 0
+            self.select(placed[index % len(placed)])
+
+    def select(self, object_id: str | None) -> None:
+        with self.lock:
+            if object_id is not None and object_id not in self.layout.poses:
+                return
+            with self.client.atomic():
+                # Only the previously and the newly selected object change.
+                for oid in {self.selected, object_id} - {None}:
+                    nodes, chosen = self.nodes[oid], oid == object_id
+                    nodes.control.disable_axes = not chosen
+                    nodes.control.disable_rotations = not chosen
+                    nodes.selection.visible = chosen
+                self.selected = object_id
+                self.panel.show_selection(object_id)
+
+    def _on_gizmo(self, object_id: str, event: viser.TransformControlsEvent) -> None:
+        with self.lock:
+            if object_id not in self.layout.poses:
+                return
+            target = event.target
+            stored = self._move_to(object_id, float(target.position[0]), float(target.position[1]),
+                                   wxyz_to_yaw(target.wxyz))
+            if event.phase == "start" and self.selected != object_id:
+                self.select(object_id)
+            if event.phase == "end":
+                # Rotating changes how much room the footprint needs: re-clamp and refresh limits.
+                with self.client.atomic():
+                    self._show_pose(object_id)
+            elif abs(stored.x - target.position[0]) > 1e-6 or abs(stored.y - target.position[1]) > 1e-6:
+                target.position = (stored.x, stored.y, self.nodes[object_id].lift)
+            self._after_change()
+
+    def _on_mesh_drag(self, object_id: str, event: viser.SceneNodeDragEvent) -> None:
+        """Grab an object and slide it over the surface: intersect the pointer ray with the
+        horizontal plane through the grab point."""
+        with self.lock:
+            if object_id not in self.layout.poses:
+                return
+            nodes = self.nodes[object_id]
+            pose = self.layout.poses[object_id]
+            if event.phase == "start":
+                grab = np.array(event.start_position, dtype=float)
+                nodes.grab_height = float(grab[2])
+                nodes.grab_offset = grab[:2] - np.array([pose.x, pose.y])
+                if self.selected != object_id:
+                    self.select(object_id)
+                return
+            if nodes.grab_offset is None:
+                return
+            camera = np.array(self.client.camera.position, dtype=float)
+            pointer = np.array(event.end_position, dtype=float)
+            hit = ray_plane_z(camera, pointer - camera, nodes.grab_height)
+            if hit is not None:
+                target = hit[:2] - nodes.grab_offset
+                stored = self._move_to(object_id, float(target[0]), float(target[1]), pose.yaw)
+                nodes.control.position = (stored.x, stored.y, nodes.lift)
+                self._after_change()
+            if event.phase == "end":
+                nodes.grab_offset = None
+
+    # --- the rules' consequences ----------------------------------------------------------------
+
+    def _move_to(self, object_id: str, x: float, y: float, yaw: float) -> Pose:
+        """Store a pose (kept on the surface); say so when the edge rule moved the object."""
+        stored = self.layout.set_pose(object_id, x, y, yaw)
+        stopped = max(abs(stored.x - x), abs(stored.y - y)) > 1e-3
+        self.panel.show_edge_stop(object_id if stopped else None)
+        return stored
+
+    def _after_change(self) -> None:
+        self._refresh_overlaps()
+        self.panel.show_inventory(self.layout.inventory)
+        self.autosaver.changed()
+
+    def _refresh_overlaps(self) -> None:
+        hits = self.layout.overlapping()
+        for oid, nodes in self.nodes.items():
+            if nodes.overlap.visible != (oid in hits):
+                nodes.overlap.visible = oid in hits
+        self.panel.show_overlaps(hits)
+
+    # --- camera ---------------------------------------------------------------------------------
+
+    def reset_view(self) -> None:
+        self._framed = frame_camera(self.client, self.scene)
+
+    def on_camera(self, camera: viser.CameraHandle) -> None:
+        """Re-frame when the canvas changes shape (the panel docking, a resized window) as long as
+        the participant has not moved the camera themselves."""
+        framed = self._framed
+        if framed is None or not camera.image_height:
+            return
+        aspect = camera.image_width / camera.image_height
+        if abs(aspect - framed[0]) > 0.01 and np.allclose(camera.position, framed[1], atol=2e-3):
+            self.reset_view()
