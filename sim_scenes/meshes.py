@@ -262,7 +262,9 @@ def _lamp(c: RGB) -> trimesh.Trimesh:
 
 def _notepad(c: RGB) -> trimesh.Trimesh:
     pages = box((0.15, 0.20, 0.01), (0, -0.005, 0.005), c)
-    spiral = [_coloured(trimesh.creation.torus(0.004, 0.001), METAL) for _ in range(12)]
+    # Rings 4 mm across: a few sections each look the same as the default 32 x 32 (2048 faces a ring).
+    spiral = [_coloured(trimesh.creation.torus(0.004, 0.001, major_sections=12, minor_sections=6), METAL)
+              for _ in range(12)]
     for i, ring in enumerate(spiral):
         _rotated(ring, np.pi / 2, (0, 1, 0))
         ring.apply_translation((-0.066 + i * 0.012, 0.1, 0.006))
