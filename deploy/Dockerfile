@@ -12,4 +12,4 @@ COPY model model
 COPY sim_scenes sim_scenes
 COPY migrations migrations
 COPY static static
-RUN pip install --no-cache-dir -e .
+RUN pip install --no-cache-dir -e '.[phrases]'

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from gensim.models import KeyedVectors
 
 from model.embeddings import (
     DEFAULT_SOURCE, OutOfVocabularyError, WordVectorEmbedder, embed_names, get_embedder, load_keyed_vectors, tokenize,
@@ -20,6 +19,8 @@ WORDS = {"coffee": [1.0, 0.0, 0.0], "mug": [0.0, 1.0, 0.0], "cup": [0.0, 0.0, 1.
 
 @pytest.fixture
 def embedder() -> WordVectorEmbedder:
+    from gensim.models import KeyedVectors  # imported by the tests that run, not by collection
+
     vectors = KeyedVectors(3)
     vectors.add_vectors(list(WORDS), np.array(list(WORDS.values()), dtype=np.float32))
     return WordVectorEmbedder(vectors, "tiny.kv")
