@@ -31,7 +31,9 @@ from server.security import hash_secret
 
 # A ticket redeems only as its kind: a rater ticket never opens a participant session, and a
 # resume link (a researcher hands it to a participant on a new device) is not a 3D-app ticket.
-Kind = Literal["participant", "rater", "resume"]
+# A preview ticket (the dashboard's read-only 3D view) carries no credential, only which
+# arrangement to show: "<participant id> <scene id>".
+Kind = Literal["participant", "rater", "resume", "preview"]
 TICKET_TTL = timedelta(minutes=10)
 NONCE_BYTES = 12  # AES-GCM's standard nonce, random per sealed token
 RESUME_TTL = timedelta(days=7)

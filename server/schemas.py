@@ -260,8 +260,23 @@ class SceneOverlay(BaseModel):
     has_ideals: bool = Field(description="the study has a truth sidecar with ideals of these participants")
 
 
+class PreviewIn(_In):
+    scene: SceneId
+
+
 class PreviewOut(BaseModel):
     url: str = Field(description="a one-time link (10 minutes) to the read-only 3D view")
+
+
+class PreviewTicketIn(_In):
+    ticket: Annotated[str, Field(min_length=1, max_length=100)]
+
+
+class PreviewArrangement(BaseModel):
+    study: str
+    participant_id: str
+    scene: dict[str, Any] = Field(description="the scene definition (sim_scenes schema) of the study's version")
+    arrangement: ArrangementDetail
 
 
 # --- predictions ----------------------------------------------------------------------------

@@ -7,14 +7,25 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Query, status
+from fastapi import APIRouter, HTTPException, Query, Request, status
 from fastapi.responses import FileResponse
 
-from server import crud, summaries
+from server import crud, handoffs, summaries
 from server.config import STATIC_DIR
 from server.deps import SessionDep, SettingsDep, StudyResearcherDep
-from server.schemas import ParticipantArrangements, SceneOverlay, StudyName, StudySummary
+from server.schemas import (
+    ParticipantArrangements,
+    PreviewArrangement,
+    PreviewIn,
+    PreviewOut,
+    PreviewTicketIn,
+    SceneOverlay,
+    StudyName,
+    StudySummary,
+)
+from server.ui.pages import ui_base_url, viser_link
 
+PREVIEW_PARAM = "preview"  # the viser app's websocket query parameter of a 3D preview: "<ticket>"
 DASHBOARD_DIR = STATIC_DIR / "dashboard"
 VENDOR_DIR = STATIC_DIR / "vendor"
 MEDIA_TYPES = {".js": "text/javascript", ".css": "text/css", ".html": "text/html"}
@@ -68,6 +79,39 @@ def static_file(folder, relative: str) -> FileResponse:  # noqa: ANN001 - a Path
     if folder.resolve() not in path.parents or not path.is_file() or path.suffix not in MEDIA_TYPES:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no such file")
     return FileResponse(path, media_type=MEDIA_TYPES[path.suffix], headers=PAGE_HEADERS)
+
+
+@router.post("/api/studies/{study}/participants/{participant_id}/preview", status_code=status.HTTP_201_CREATED)
+def issue_preview(
+    study: StudyName, participant_id: str, body: PreviewIn, request: Request, session: SessionDep,
+    key: StudyResearcherDep, settings: SettingsDep,
+) -> PreviewOut:
+    """A one-time link (10 minutes) to a read-only 3D view of the participant's arrangement of
+    `scene` in the viser app (server/ui/preview.py). The ticket names the arrangement only."""
+    found = summaries.participant_arrangements(session, crud.get_study(session, study), participant_id)
+    if not any(a.scene == body.scene for a in found.arrangements):
+        raise crud.NotFound(f"participant {participant_id} has no saved arrangement of scene {body.scene!r}")
+    ticket = handoffs.issue(session, "preview", study, f"{participant_id} {body.scene}")
+    base = ui_base_url(request, settings.ui_public_url, settings.ui_port)
+    return PreviewOut(url=viser_link(base, PREVIEW_PARAM, ticket))
+
+
+@router.post("/api/preview/redeem", responses={404: {"description": "unknown, used or expired ticket"}})
+def redeem_preview(body: PreviewTicketIn, session: SessionDep) -> PreviewArrangement:
+    """The 3D app's side of a preview: the ticket, used once, for the arrangement it names. No
+    credential: the ticket is one (192 random bits, 10 minutes, one arrangement, read-only)."""
+    handoff = handoffs.redeem(session, "preview", body.ticket)
+    if handoff is None:
+        raise crud.NotFound("the preview ticket is unknown, used or expired; open the 3D view again from the dashboard")
+    participant_id, _, scene_id = handoff.token.partition(" ")
+    study = crud.get_study(session, handoff.study)
+    found = summaries.participant_arrangements(session, study, participant_id)
+    arrangement = next((a for a in found.arrangements if a.scene == scene_id), None)
+    link = next((s for s in study.scene_links if s.scene.scene_id == scene_id), None)
+    if arrangement is None or link is None:
+        raise crud.NotFound(f"participant {participant_id} has no saved arrangement of scene {scene_id!r} any more")
+    return PreviewArrangement(study=study.name, participant_id=participant_id,
+                              scene=crud.scene_of(link.scene).model_dump(mode="json"), arrangement=arrangement)
 
 
 @pages.get("/dashboard")

@@ -69,4 +69,4 @@ def _attach_optional_front_ends(study_ui: object) -> None:
                 module.attach(study_ui)
 
 
-OPTIONAL_FRONT_ENDS = ("server.ui.rating",)
+OPTIONAL_FRONT_ENDS = ("server.ui.rating", "server.ui.preview")
