@@ -174,3 +174,31 @@ def test_the_page_and_its_libraries_are_served_with_a_script_policy(client: Test
     assert client.get("/static/vendor/chart.js/chart.umd.min.js").status_code == 200
     for outside in ("/dashboard/..%2F..%2Fserver%2Fconfig.py", "/static/vendor/../../server/config.py", "/dashboard/nothing.js"):
         assert client.get(outside).status_code == 404, outside
+
+
+def test_a_preview_ticket_shows_one_arrangement_once(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
+    from urllib.parse import parse_qs, unquote, urlsplit
+
+    ids = people(client, study)
+    issued = client.post(f"/api/studies/{study}/participants/{ids['half']}/preview", json={"scene": "abstract_1"}, headers=admin)
+    assert issued.status_code == 201, issued.text
+    websocket = unquote(parse_qs(urlsplit(issued.json()["url"]).query)["websocket"][0])
+    ticket = parse_qs(urlsplit(websocket).query)["preview"][0]
+    shown = client.post("/api/preview/redeem", json={"ticket": ticket})
+    assert shown.status_code == 200, shown.text
+    body = shown.json()
+    assert (body["study"], body["participant_id"], body["scene"]["id"]) == (study, ids["half"], "abstract_1")
+    assert body["arrangement"]["state"] == "submitted" and len(body["arrangement"]["placements"]) == len(body["scene"]["objects"])
+    assert "token" not in body and ticket not in shown.text
+    assert client.post("/api/preview/redeem", json={"ticket": ticket}).status_code == 404  # one-time
+    # No arrangement of a scene not yet saved; another study's key, a missing key: as if absent.
+    assert client.post(f"/api/studies/{study}/participants/{ids['half']}/preview", json={"scene": "dining"}, headers=admin).status_code == 404
+    with session_scope(settings) as session:
+        other = bearer(crud.create_api_key(session, "other", ["other-study"]))
+    assert client.post(f"/api/studies/{study}/participants/{ids['half']}/preview", json={"scene": "abstract_1"}, headers=other).status_code == 404
+    assert client.post(f"/api/studies/{study}/participants/{ids['half']}/preview", json={"scene": "abstract_1"}).status_code == 401
+    # A preview ticket is no participant ticket, and the reverse.
+    again = client.post(f"/api/studies/{study}/participants/{ids['half']}/preview", json={"scene": "abstract_1"}, headers=admin).json()["url"]
+    ticket = parse_qs(urlsplit(unquote(parse_qs(urlsplit(again).query)["websocket"][0])).query)["preview"][0]
+    assert client.post("/api/handoff/redeem", json={"kind": "participant", "ticket": ticket}).status_code == 404
+    assert client.post("/api/preview/redeem", json={"ticket": ticket}).status_code == 200
