@@ -94,6 +94,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             session.execute(text("SELECT 1"))
         return {"status": "ok", "host": settings.host_id}
 
+    app.add_middleware(participant.SaveFastPath)
     app.add_middleware(predict.PredictFastPath)  # innermost: CORS and the body cap still apply
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"], allow_headers=["*"])

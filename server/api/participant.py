@@ -3,14 +3,20 @@ authorised by the participant's own token and touches only that participant's ro
 
 from __future__ import annotations
 
+import re
+
 from fastapi import APIRouter, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials
+from starlette.requests import ClientDisconnect
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server import crud, handoffs
 from server import models as m
+from server.api.predict import parse_json_body
 from server.db import writing
 from server.deps import Credentials, ParticipantDep, PresentCredentials, SessionDep, participant_for
+from server.errors import error_response
 from server.ratelimit import enrol_limit
 from server.schemas import (
     ArrangementOut,
@@ -27,6 +33,7 @@ from server.schemas import (
     StudyName,
 )
 from sim_scenes.dataset import Placement
+from sim_scenes.schema import SLUG
 
 router = APIRouter(tags=["participant"])
 
@@ -131,6 +138,44 @@ async def save_draft(scene: StudyName, body: SaveIn, request: Request, credentia
 @router.post("/api/participant/scenes/{scene}/submit")
 async def submit(scene: StudyName, body: SaveIn, request: Request, credentials: PresentCredentials) -> SaveOut:
     return await run_in_threadpool(_save, request, credentials, scene, body, True)
+
+
+_SAVE_PATH = re.compile(r"/api/participant/scenes/([^/]{1,100})/(draft|submit)")
+_SCENE_NAME = re.compile(SLUG)
+
+
+class SaveFastPath:
+    """Serves autosaves and submits ahead of FastAPI's routing, dependency and response machinery,
+    which cost about a third of a save's CPU (profiled with py-spy, docs/benchmarks.md), as
+    PredictFastPath does for /predict: the same `_save` as the routes above, which stay declared
+    for the OpenAPI schema. A request it would not answer exactly as they do (another method, a
+    scene name off the pattern, no Bearer credential, a body not sent as JSON) goes on to them."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        match = _SAVE_PATH.fullmatch(scope["path"]) if scope["type"] == "http" else None
+        submit = match is not None and match[2] == "submit"
+        if match is None or scope["method"] != ("POST" if submit else "PUT") or not _SCENE_NAME.fullmatch(match[1]):
+            return await self.app(scope, receive, send)
+        request = Request(scope, receive)
+        scheme, _, secret = (request.headers.get("authorization") or "").partition(" ")
+        content_type = request.headers.get("content-type") or ""
+        if scheme.lower() != "bearer" or not secret or content_type.split(";")[0].strip().lower() != "application/json":
+            return await self.app(scope, receive, send)
+        try:
+            body = parse_json_body(SaveIn, await request.body(), content_type)
+            credentials = HTTPAuthorizationCredentials(scheme=scheme, credentials=secret)
+            response = Response((await run_in_threadpool(_save, request, credentials, match[1], body, submit)).model_dump_json(),
+                                media_type="application/json")  # fmt: skip
+        except ClientDisconnect:  # the client went away before sending its body: nobody to answer
+            return
+        except Exception as exc:
+            response = error_response(exc)
+            if response is None:  # a bug: a 500, as from the routes
+                raise
+        await response(scope, receive, send)
 
 
 def _save(request: Request, credentials: HTTPAuthorizationCredentials, scene: str, body: SaveIn, submit: bool) -> SaveOut:
