@@ -214,12 +214,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def truth_path(args: argparse.Namespace, settings) -> Path:  # noqa: ANN001
     """--truth; else next to --export as <name>.truth.json; else <data_dir>/truth/<study>.json."""
+    from sim_scenes.truth import default_sidecar_path, study_sidecar_path
+
     if args.truth:
         return Path(args.truth)
     if args.export:
-        export = Path(args.export)
-        return export.with_name(export.stem + ".truth.json")
-    return Path(settings.data_dir) / "truth" / f"{args.study}.json"
+        return default_sidecar_path(Path(args.export))
+    return study_sidecar_path(settings.data_dir, args.study)
 
 
 def _export(args: argparse.Namespace, settings, path: Path) -> None:  # noqa: ANN001

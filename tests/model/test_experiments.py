@@ -11,17 +11,17 @@ from model.experiments.data import GroundTruth, StudyData
 from model.experiments.run import split_study
 from model.experiments.summary import summarise
 from server.cli import main
+from sim_scenes.catalog import PAPER_SCENES
 from sim_scenes.dataset import save
 from sim_scenes.simulated import save_truth, simulate_dataset
 from tests.model import own_study
 
-PAPER_SCENES = ["abstract_1", "abstract_2", "dining", "office"]
 
 
 @pytest.fixture(scope="module")
 def small_study(tmp_path_factory):
     folder = tmp_path_factory.mktemp("study")
-    dataset, truth = simulate_dataset("ci", PAPER_SCENES, 14, seed=3)
+    dataset, truth = simulate_dataset("ci", list(PAPER_SCENES), 14, seed=3)
     save(dataset, folder / "ci.json")
     save_truth(truth, folder / "ci.truth.json")
     return dataset, truth, folder
@@ -59,7 +59,7 @@ def test_short_seeded_evaluation_writes_all_four_tables(small_study):
     result = json.loads((out / "results.json").read_text())
     tables = {t["key"]: t for t in result["tables"]}
     assert list(tables) == ["known-scene", "new-object", "unseen-object", "new-scene"]
-    assert tables["known-scene"]["columns"] == PAPER_SCENES
+    assert tables["known-scene"]["columns"] == list(PAPER_SCENES)
     # every object of every scene, named with its scene; the paper's average over its four dining objects
     new_object = tables["new-object"]
     assert new_object["columns"] == [f"{s}: {o.id}" for s in PAPER_SCENES for o in small_study[0].scene(s).objects
@@ -67,7 +67,7 @@ def test_short_seeded_evaluation_writes_all_four_tables(small_study):
     assert new_object["average_columns"]["Average (paper's 4)"] == ["dining: cup", "dining: fork", "dining: knife", "dining: plate"]
     assert tables["unseen-object"]["columns"] == ["abstract_1: big_blue_box", "office: laptop"]
     # each scene from the user's other scenes of its kind; the paper's average over the abstract pair
-    assert tables["new-scene"]["columns"] == PAPER_SCENES
+    assert tables["new-scene"]["columns"] == list(PAPER_SCENES)
     assert tables["new-scene"]["average_columns"]["Average (paper's scenes)"] == ["abstract_1", "abstract_2"]
     assert result["coverage"]["new-scene"]["ran"][2] == "dining from office"
     known = tables["known-scene"]["rows"]

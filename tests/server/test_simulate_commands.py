@@ -11,10 +11,11 @@ from server.config import Settings
 from server.datasets import export_study
 from server.db import session_scope, upgrade
 from server.simulate_commands import SimulateError, simulate_via_api
+from sim_scenes.catalog import PAPER_SCENES
 from sim_scenes.dataset import Dataset, load
 from sim_scenes.simulated import load_truth, simulate_dataset
 
-PAPER = ["abstract_1", "abstract_2", "dining", "office"]
+PAPER = list(PAPER_SCENES)
 
 
 def _placements(dataset: Dataset) -> dict[tuple[str, str], list[str]]:

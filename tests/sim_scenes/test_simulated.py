@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sim_scenes.catalog import PAPER_SCENES
 from sim_scenes.schema import Mesh, Scene, SceneObject, Surface
 from sim_scenes.simulated import (
     Profile,
@@ -26,7 +27,7 @@ from sim_scenes.simulated import (
 )
 from tests.sim_scenes.helpers import plausibility_problems
 
-PAPER = ["abstract_1", "abstract_2", "dining", "office"]
+PAPER = list(PAPER_SCENES)
 
 
 @pytest.fixture(scope="module")
