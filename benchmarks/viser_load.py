@@ -38,13 +38,14 @@ import websockets
 import zstandard
 
 from server.ui.geometry import project_to_pixels, wxyz_to_yaw, yaw_to_wxyz
+from server.ui.panel import STATUS_TEXT
+from server.ui.stage import OBJECTS_ROOT
 
 SUBPROTOCOL = f"viser-v{viser.__version__}"
 CANVAS = (1036, 768)  # the 3D canvas of a 1366 x 768 window with the 330 px side panel docked
 DRAG_INTERVAL = 0.05  # viser's client sends drag and gizmo updates at most every 50 ms
-SAVED, SAVING = "✓ All changes saved", "Saving…"  # the side panel's save status (server/ui/app.py STATUS_TEXT)
-FINISHED = "Thank you — all your arrangements are stored."
-OBJECTS_ROOT = "/objects"
+SAVED, SAVING = STATUS_TEXT["saved"], STATUS_TEXT["saving"]  # the side panel's save status
+FINISHED = "**Thank you — all your arrangements are stored.**"  # the panel once the server confirmed finish
 
 
 def decode_window(raw: bytes) -> list[dict]:
@@ -91,6 +92,7 @@ class Node:
     position: np.ndarray = field(default_factory=lambda: np.zeros(3))
     wxyz: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
     visible: bool = True
+    moved_at: float = 0.0  # when the server last moved it (monotonic)
 
 
 class ViserTab:
@@ -170,7 +172,7 @@ class ViserTab:
             node = self.nodes.get(m["name"])
             if node is not None:
                 if kind == "SetPositionMessage":
-                    node.position = np.asarray(m["position"], dtype=float)
+                    node.position, node.moved_at = np.asarray(m["position"], dtype=float), time.monotonic()
                 elif kind == "SetOrientationMessage":
                     node.wxyz = np.asarray(m["wxyz"], dtype=float)
                 else:
@@ -303,21 +305,16 @@ class ViserTab:
             node.wxyz = np.asarray(wxyz)  # the browser's gizmo holds its own pose (viser echoes none back)
         await self.send({"type": "TransformControlsDragEndMessage", "name": name, "owner": owner})
 
-    async def saved_after(self, since: float, timeout: float = 60.0) -> float:
-        """Wait until the panel says a save that started after `since` is stored; returns when."""
-        def confirmed() -> float | None:
-            # A save still in flight at `since` ends without "saved" when more changes are
-            # waiting (the panel stays at "Saving…"): then the next "saved" is ours.
-            before = [status for t, status in self.status_log if t < since]
-            saving_seen = bool(before) and before[-1] == SAVING
-            for t, status in self.status_log:
-                if t < since:
-                    continue
-                saving_seen = saving_seen or status == SAVING
-                if saving_seen and status == SAVED:
-                    return t
-            return None
-        return await self.until(confirmed, timeout, "the panel to say the change is saved")
+    async def saved_after(self, object_id: str, xy: tuple[float, float], timeout: float = 60.0) -> float:
+        """Wait until the server shows the object at `xy` (the echo of the drag's last update)
+        and then the panel says "saved"; returns when that "saved" arrived. viser coalesces a
+        GUI element's updates within one send window, so a quick save may arrive as "saved"
+        alone, never "Saving…": the first "saved" after the echo is the one that stored it."""
+        node = self.nodes[f"{OBJECTS_ROOT}/{object_id}"]
+        await self.until(lambda: np.allclose(node.position[:2], xy, atol=1e-6), timeout, f"{object_id} shown at {xy}")
+        shown = node.moved_at
+        return await self.until(lambda: next((t for t, status in self.status_log if t >= shown and status == SAVED), None),
+                                timeout, "the panel to say the change is saved")
 
 
 # --- a participant, from the study link on --------------------------------------------------------
@@ -375,15 +372,16 @@ class Moves:
 async def keep_moving(tab: ViserTab, surface: tuple[float, float], until: float, moves: Moves,
                       think: float, rng: random.Random) -> None:
     """A participant's working pace: a drag of a random object to a random spot, a pause."""
-    half_w, half_d = surface[0] / 2 * 0.7, surface[1] / 2 * 0.7
+    half_w, half_d = surface[0] / 4, surface[1] / 4  # the middle of the surface: no edge stops a drag
     while time.monotonic() < until:
         await asyncio.sleep(think * rng.uniform(0.5, 1.5))
         await tab.until(lambda: tab.all_saved, 30, "the previous change saved")
         object_id = rng.choice(tab.object_ids())
-        await tab.drag_object(object_id, rng.uniform(-half_w, half_w), rng.uniform(-half_d, half_d))
+        target = (rng.uniform(-half_w, half_w), rng.uniform(-half_d, half_d))
+        await tab.drag_object(object_id, *target)
         sent = time.monotonic()
         try:
-            moves.latencies.append(await tab.saved_after(sent, timeout=30) - sent)
+            moves.latencies.append(await tab.saved_after(object_id, target, timeout=30) - sent)
         except (TimeoutError, ConnectionError):
             moves.failures += 1
 

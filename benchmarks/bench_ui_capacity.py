@@ -1,0 +1,234 @@
+"""Capacity of the 3D simulator: how many participants one viser process serves while the
+move-to-saved p99 (a drag's last message -> the side panel's "✓ All changes saved") stays
+within 2x of a single participant's, with CPU and memory per participant.
+
+`tidysim serve --workers 2 [--ui-workers N]` runs as deployed, on a fresh database per level;
+this process plays the participants over viser's websocket protocol (benchmarks/viser_load.py):
+each enrols through the landing page's routes, opens the 3D app with its hand-off ticket, places
+every object, then drags a random object to a random spot every `--think` seconds (+-50 %). The
+load generator and the server share this machine's 2 cores. CPU and memory are those of the
+viser processes (the ones listening on the 3D app's port), sampled from /proc: CPU over the
+moving window, memory as the resident set above the same processes' idle one.
+
+    .venv/bin/python benchmarks/bench_ui_capacity.py --write          # 1, 50, 100, 200, 300; sqlite, postgres; 1 and 2 processes
+    .venv/bin/python benchmarks/bench_ui_capacity.py --quick          # seconds: 1 and 3 participants, SQLite, one process
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import random
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from benchmarks import viser_load  # noqa: E402
+from benchmarks.bench_load import POSTGRES_ADMIN, cpu_seconds, drop_database, fresh_database  # noqa: E402
+from benchmarks.report import replace_section  # noqa: E402
+from tests.reliability.harness import ServeCommand, run_async, wait_until  # noqa: E402
+
+STUDY, SCENE = "capacity", "abstract_1"
+SURFACE = (1.2, 1.0)  # abstract_1's table (sim_scenes/abstract_1.yaml)
+PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+@dataclass
+class Level:
+    backend: str
+    ui_workers: int
+    participants: int
+    moves: int
+    failed: int
+    p50_ms: float
+    p99_ms: float
+    cpu_percent: float  # of one core, all viser processes together, while moving
+    mib_per_participant: float
+    connect_s: float
+
+
+def process_tree(root: int) -> list[int]:
+    pids, queue = [], [root]
+    while queue:
+        pid = queue.pop()
+        pids.append(pid)
+        for task in Path(f"/proc/{pid}/task").glob("*"):
+            children = (task / "children").read_text().split() if (task / "children").exists() else []
+            queue.extend(int(c) for c in children)
+    return pids
+
+
+def listening_pids(root: int, port: int) -> list[int]:
+    """The processes of `root`'s tree holding a socket that listens on `port` (the viser ones)."""
+    inodes = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            fields = line.split()
+            if int(fields[1].rsplit(":", 1)[1], 16) == port and fields[3] == "0A":  # LISTEN
+                inodes.add(fields[9])
+    found = []
+    for pid in process_tree(root):
+        try:
+            links = {os.readlink(fd) for fd in Path(f"/proc/{pid}/fd").iterdir()}
+        except (FileNotFoundError, PermissionError):
+            continue
+        if any(link == f"socket:[{inode}]" for inode in inodes for link in links):
+            found.append(pid)
+    return found
+
+
+def resident_mib(pids: list[int]) -> float:
+    return sum(int(Path(f"/proc/{pid}/statm").read_text().split()[1]) for pid in pids) * PAGE / 2**20
+
+
+def start_server(database_url: str, folder: Path, ui_workers: int) -> tuple[ServeCommand, str]:
+    extra = ["--ui-workers", str(ui_workers)] if ui_workers > 1 else []
+    server = ServeCommand(database_url, folder / "data", "--workers", "2", *extra)
+    try:
+        line = server.proc.stdout.readline()  # the banner's last line: a new database's first key
+        assert "researcher key:" in line, f"no researcher key in the banner: {server.banner + [line]}"
+        key = line.split()[2]
+        wait_until(server.healthy, 60, "tidysim serve to answer /healthz")
+        with httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {key}"}, timeout=30) as http:
+            answer = http.post("/api/studies", json={"name": STUDY, "title": "Capacity", "scenes": [SCENE],
+                                                      "consent_text": "Load test.", "instructions": "Arrange."})
+            answer.raise_for_status()
+    except BaseException:
+        server.stop()
+        raise
+    return server, key
+
+
+async def play_level(urls: list[str], viser_pids: list[int], seconds: float, think: float) -> dict:
+    """Connect every participant (16 opening at once), place every object, then keep moving for
+    `seconds`; CPU and memory of the viser processes over the moving window."""
+    tabs = [viser_load.ViserTab(u) for u in urls]
+    gate = asyncio.Semaphore(16)
+
+    async def open_one(tab: viser_load.ViserTab) -> None:
+        async with gate:
+            await viser_load.open_scene(tab)
+            await viser_load.place_all(tab)
+
+    started = time.monotonic()
+    await asyncio.gather(*(open_one(tab) for tab in tabs))
+    connected, cpu0, mib = time.monotonic(), cpu_seconds(viser_pids), resident_mib(viser_pids)
+    moves = viser_load.Moves()
+    until = connected + seconds
+    await asyncio.gather(*(viser_load.keep_moving(tab, SURFACE, until, moves, think, random.Random(i))
+                           for i, tab in enumerate(tabs)))
+    cpu1, ended, mib = cpu_seconds(viser_pids), time.monotonic(), max(mib, resident_mib(viser_pids))
+    await asyncio.gather(*(tab.close() for tab in tabs))
+    return {"moves": moves, "connect_s": connected - started, "cpu_percent": 100 * (cpu1 - cpu0) / (ended - connected),
+            "mib": mib}
+
+
+def run_config(backend: str, ui_workers: int, counts: list[int], seconds: float, think: float) -> list[Level]:
+    """One server, the levels in ascending order (each level's participants leave before the
+    next one's arrive). Memory per participant is the resident set above the server's idle one:
+    memory a smaller level freed is reused by the next, larger one."""
+    levels = []
+    with tempfile.TemporaryDirectory() as folder:
+        url = fresh_database(backend, folder)
+        server, _ = start_server(url, Path(folder), ui_workers)
+        try:
+            viser_pids = listening_pids(server.proc.pid, server.ui_port)
+            assert len(viser_pids) == ui_workers, f"expected {ui_workers} viser processes, found {viser_pids}"
+            idle_mib = resident_mib(viser_pids)
+            for count in sorted(counts):
+                with httpx.Client(base_url=server.url, timeout=60) as http:
+                    urls = [viser_load.enrol(http, STUDY) for _ in range(count)]
+                played = run_async(play_level(urls, viser_pids, seconds, think))
+                latencies = np.array(played["moves"].latencies) * 1000
+                level = Level(backend, ui_workers, count, len(latencies), played["moves"].failures,
+                              float(np.percentile(latencies, 50)) if len(latencies) else float("nan"),
+                              float(np.percentile(latencies, 99)) if len(latencies) else float("nan"),
+                              played["cpu_percent"], (played["mib"] - idle_mib) / count, played["connect_s"])
+                print(table([level]).splitlines()[-1], flush=True)
+                levels.append(level)
+        finally:
+            server.stop()
+            drop_database(url)
+    return levels
+
+
+def table(levels: list[Level]) -> str:
+    lines = ["| database | viser processes | participants | moves (failed) | move-to-saved p50 | p99 | p99 / one participant's | "
+             "CPU, % of a core (per participant) | memory per participant | all connected after |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for level in levels:
+        reference = next((r for r in levels if r.backend == level.backend and r.participants == 1), level)
+        lines.append(
+            f"| {level.backend} | {level.ui_workers} | {level.participants} | {level.moves} ({level.failed}) | "
+            f"{level.p50_ms:.0f} ms | {level.p99_ms:.0f} ms | {level.p99_ms / reference.p99_ms:.2f}x | "
+            f"{level.cpu_percent:.0f} % ({level.cpu_percent / level.participants:.2f} %) | "
+            f"{level.mib_per_participant:.2f} MiB | {level.connect_s:.1f} s |")
+    return "\n".join(lines)
+
+
+def capacity(levels: list[Level], backend: str, ui_workers: int) -> int:
+    """The most participants whose p99 stayed within 2x of one participant's (and nothing failed)."""
+    reference = next(r for r in levels if r.backend == backend and r.participants == 1)
+    ok = [r.participants for r in levels if r.backend == backend and r.ui_workers == ui_workers
+          and r.failed == 0 and r.p99_ms <= 2 * reference.p99_ms]
+    return max(ok, default=0)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--participants", default="1,50,100,200,300")
+    parser.add_argument("--backends", default="sqlite,postgres")
+    parser.add_argument("--ui-workers", default="1,2", help="viser process counts to measure")
+    parser.add_argument("--seconds", type=float, default=30.0, help="moving window per level")
+    parser.add_argument("--think", type=float, default=2.0, help="mean pause between two drags (s)")
+    parser.add_argument("--quick", action="store_true", help="1 and 3 participants, SQLite, one process, 3 s")
+    parser.add_argument("--write", action="store_true", help="replace the section of docs/benchmarks.md")
+    args = parser.parse_args()
+    if args.quick:
+        args.participants, args.backends, args.ui_workers, args.seconds, args.think = "1,3", "sqlite", "1", 3.0, 1.0
+    load_before = os.getloadavg()
+    levels = []
+    counts = [int(c) for c in args.participants.split(",")]
+    for backend in args.backends.split(","):
+        for ui_workers in map(int, args.ui_workers.split(",")):
+            # The reference (one participant) runs on one process, first.
+            levels += run_config(backend, ui_workers, [c for c in counts if c > 1 or ui_workers == 1],
+                                 args.seconds, args.think)
+    load_after = os.getloadavg()
+    body = table(levels)
+    print(body)
+    for backend in args.backends.split(","):
+        for ui_workers in map(int, args.ui_workers.split(",")):
+            print(f"capacity, {backend}, {ui_workers} viser process(es): {capacity(levels, backend, ui_workers)} participants")
+    if args.write:
+        command = " ".join(["benchmarks/bench_ui_capacity.py", *sys.argv[1:]])
+        summary = "\n".join(
+            f"- {backend}, {n} viser process(es): **{capacity(levels, backend, n)}** participants within 2x of one participant's p99"
+            for backend in args.backends.split(",") for n in map(int, args.ui_workers.split(",")))
+        replace_section("3D simulator capacity", f"""`.venv/bin/python {command}`; load average {load_before[0]:.1f} before,
+{load_after[0]:.1f} after (1 min). The machine (2 cores) was shared with seven other people's work, and the load
+generator (this process, every participant's websocket) ran on the same 2 cores as the server, so the figures
+are a lower bound of what a dedicated server does.
+
+Each participant drags a random object every {args.think:.0f} s (+-50 %) in {viser_load.DRAG_INTERVAL * 1000:.0f} ms
+steps, as viser's client sends a mouse drag; move-to-saved runs from the drag's last message to the side panel's
+"✓ All changes saved" and includes the autosave's 0.3 s debounce. `tidysim serve --workers 2` (REST API in two
+processes); CPU and memory are those of the viser processes only; CPU in % of one core over the moving window
+({args.seconds:.0f} s per level, a fresh database each); memory is the resident set above the idle one.
+
+{summary}
+
+{body}
+""")
+
+
+if __name__ == "__main__":
+    main()
