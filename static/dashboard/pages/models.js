@@ -97,7 +97,8 @@ async function renderUserSpace(card, ctx, base, versions, chosen, onPick) {
   const select = el('select', { id: 'space-version', onchange: () => renderUserSpace(card, ctx, base, versions, Number(select.value), onPick) },
     ...neatnets.slice().reverse().map((v) => el('option', { value: String(v.version), selected: v.version === version,
       text: `v${v.version}${v.active ? ' (active)' : ''}` })));
-  const status = el('p', { class: 'muted', text: 'Encoding every participant…' });
+  const status = el('p', { class: 'muted', text: 'Encoding every participant… (the first use of a version on this server '
+    + 'loads it and the word vectors, which can take a minute)' });
   card.append(el('div', { class: 'actions', style: 'margin-top: 0' }, el('label', { for: 'space-version', text: 'NeatNet version' }), select), status);
   const space = await ctx.api(`${base}/models/${version}/user-space`);
   if (!card.contains(status)) return; // re-rendered meanwhile
