@@ -152,10 +152,6 @@ class ObjectTable:
         """The rows `index` picks, as a table of that shape (e.g. per node: [S, N])."""
         return ObjectTable(self.words[index], self.features[index], self.is_real[index])
 
-    def flatten(self) -> ObjectTable:
-        """[S, N] -> [S * N] rows."""
-        return ObjectTable(self.words.flatten(0, 1), self.features.flatten(0, 1), self.is_real.flatten(0, 1))
-
 
 @dataclass
 class SceneGraphs:
@@ -206,7 +202,7 @@ class PreparedGraphs:
     matrix product; only attention uses the [S, N, N] layout."""
 
     shape: tuple[int, int]  # (S, N)
-    node_objects: ObjectTable  # [M] rows: each node's own semantic input (the extractor runs per node)
+    semantic_input: Tensor  # [M, Din] each node's row of SemanticExtractor.inputs (the extractor runs per node)
     encoder_input: Tensor  # [M, P] positions, zero where not visible
     encoder_bias: Tensor  # [S, N, N] attention over visible nodes
     decoder_bias: Tensor  # [S, N, N] attention over present nodes
@@ -215,13 +211,15 @@ class PreparedGraphs:
     num_users: int
 
 
-def prepare(graphs: SceneGraphs, objects: ObjectTable) -> PreparedGraphs:
+def prepare(graphs: SceneGraphs, semantic_input: Tensor) -> PreparedGraphs:
+    """graphs, semantic_input [O, Din] (SemanticExtractor.inputs of the objects graphs.node_object
+    refers to) -> the batch's weight-independent tensors."""
     with torch.no_grad():
         s, n = graphs.node_object.shape
         node_user = graphs.scene_user.repeat_interleave(n)  # [M]
         return PreparedGraphs(
             (s, n),
-            objects.rows(graphs.node_object.flatten()),
+            semantic_input[graphs.node_object.flatten()],
             (graphs.pos * graphs.visible.unsqueeze(2)).flatten(0, 1),
             attention_bias(graphs.visible),
             attention_bias(graphs.present),
@@ -246,10 +244,9 @@ def dense_gat(layer: DenseGATConv, root: nn.Linear | None, x: Tensor, bias: Tens
     a_dst = (w @ layer.att_dst.view(-1, 1)).view(s, n, 1)
     # alpha[s, i, j]: attention of node i (destination) to node j (source), softmax over j
     alpha = torch.softmax(F.leaky_relu(a_dst + a_src, layer.negative_slope) + bias, dim=2)
-    h = torch.bmm(alpha, w.view(s, n, w.shape[1])).view(s * n, w.shape[1])  # [M, H]; bmm: no broadcasting ops
-    if root is None:
-        return h + layer.bias
-    return h + torch.addmm(layer.bias, x, root.weight.T)  # bias + W_r x in one product
+    width = w.shape[1]
+    base = layer.bias if root is None else torch.addmm(layer.bias, x, root.weight.T).view(s, n, width)  # bias (+ W_r x)
+    return torch.baddbmm(base, alpha, w.view(s, n, width)).view(s * n, width)  # [M, H] = base + alpha @ w, one kernel
 
 
 class SemanticExtractor(nn.Module):
@@ -267,11 +264,24 @@ class SemanticExtractor(nn.Module):
         self.register_buffer("feature_shift", torch.tensor(shift, dtype=torch.float32), persistent=False)
         self.register_buffer("feature_scale", torch.tensor(scale, dtype=torch.float32), persistent=False)
 
-    def forward(self, objects: ObjectTable) -> Tensor:
-        is_real = objects.is_real.unsqueeze(1)  # [O, 1]
+    def inputs(self, objects: ObjectTable) -> Tensor:
+        """The weight-independent part, [O, word_dim + feature_dim + 2]: word vector (zero for an
+        abstract object) | standardised features (zero for a real one) | 1 if real | 1 if abstract.
+        Training builds it once per dataset; `from_inputs` then needs one product for both input
+        layers (the same sums as choosing word_in or feature_in per object, biases included)."""
+        real = objects.is_real.unsqueeze(1).to(objects.words.dtype)  # [O, 1]
         features = (objects.features - self.feature_shift) / self.feature_scale
-        hidden = torch.where(is_real, self.word_in(objects.words), self.feature_in(features))  # [O, H]
-        return self.out(F.leaky_relu(hidden, 0.2))  # [O, Ds]
+        return torch.cat([objects.words * real, features * (1 - real), real, 1 - real], dim=1)
+
+    def from_inputs(self, inputs: Tensor) -> Tensor:
+        """inputs [M, Din] (see `inputs`) -> s [M, Ds]."""
+        weight = torch.cat([self.word_in.weight, self.feature_in.weight,
+                            self.word_in.bias.unsqueeze(1), self.feature_in.bias.unsqueeze(1)], dim=1)  # [H, Din]
+        return self.out(F.leaky_relu(inputs @ weight.T, 0.2))  # [M, Ds]
+
+    def forward(self, objects: ObjectTable) -> Tensor:
+        """[O] objects -> s [O, Ds]."""
+        return self.from_inputs(self.inputs(objects))
 
 
 class NeatNet(nn.Module):
@@ -342,19 +352,22 @@ class NeatNet(nn.Module):
         """KL(N(mu, sigma^2) || N(0, I)) per user [U]."""
         return -0.5 * torch.sum(1 + logvar - mu.pow(2) - logvar.exp(), dim=1)
 
-    def loss_weights(self, present: Tensor, num_users: int) -> tuple[Tensor, Tensor]:
-        """[S, N] present nodes of a batch of `num_users` users -> (error weights [S, N, P], KL
-        weight []): loss = sum(weights * squared error) + kl_weight * sum over users of KL.
-        Error weights are 1 for x and y, yaw_weight for sin and cos, 0 on padding, divided by the
+    def loss_weights(self, present: Tensor, scene_batch: Tensor, batch_users: Tensor) -> tuple[Tensor, Tensor]:
+        """present [S, N] nodes of the scenes of B batches (scene_batch [S]: each scene's batch;
+        batch_users [B]: users per batch) -> (error weights [S, N, P], KL weights [B]): a batch's
+        loss = sum(weights * squared error) + kl_weight * sum over its users of KL. Error weights
+        are 1 for x and y, yaw_weight for sin and cos, 0 on padding, divided by the scene's
         batch's number of (x, y) coordinates (see NeatNetConfig.kl_reduction). No gradient."""
         c = self.config
         per_coordinate = torch.tensor([1.0, 1.0] + [c.yaw_weight] * (c.position_size - 2), device=present.device)
-        coordinates = 2 * present.sum().clamp(min=1).to(torch.float32)
-        weights = present.unsqueeze(2) * per_coordinate / coordinates
+        nodes = torch.zeros(batch_users.shape[0], device=present.device)
+        nodes.index_add_(0, scene_batch, present.sum(dim=1).to(torch.float32))  # [B] decoded objects per batch
+        coordinates = 2 * nodes.clamp(min=1)  # [B]
+        weights = present.unsqueeze(2) * per_coordinate / coordinates[scene_batch].view(-1, 1, 1)
         if c.kl_reduction == "per_coordinate":
             kl_weight = c.beta / coordinates
         elif c.kl_reduction == "per_user":
-            kl_weight = torch.tensor(c.beta / max(num_users, 1), device=present.device)
+            kl_weight = c.beta / batch_users.to(device=present.device, dtype=torch.float32).clamp(min=1)
         else:
             raise ValueError(f"kl_reduction {c.kl_reduction!r}: 'per_coordinate' or 'per_user'")
         return weights, kl_weight
@@ -365,7 +378,7 @@ class NeatNet(nn.Module):
         """One forward pass over a prepared batch: (loss, recon, mean KL per user, pred [M, P]),
         target [M, P]; weights [M, P] and kl_weight from loss_weights. The semantic extractor
         runs on the batch's nodes only: its cost follows the batch, not the object catalogue."""
-        s = self.semantic(batch.node_objects)  # [M, Ds]
+        s = self.semantic.from_inputs(batch.semantic_input)  # [M, Ds]
         mu, logvar = self.encode_prepared(s, batch)  # [U, L]
         u = torch.zeros_like(mu) if zero_u else self.reparametrize(mu, logvar)
         pred = self.decode_prepared(s, batch.decoder_bias, batch.node_user @ u)  # [M, P]
@@ -379,11 +392,12 @@ class NeatNet(nn.Module):
         """Encode each user's visible scene content, decode all their scenes.
         Returns (pred [S, N, P], loss) - loss is None without `target` [S, N, P] (clean positions;
         `graphs.pos` may carry noise); see loss_weights."""
-        batch = prepare(graphs, objects)
+        batch = prepare(graphs, self.semantic.inputs(objects))
         s, n = batch.shape
-        weights, kl_weight = self.loss_weights(graphs.present, graphs.num_users)
+        one_batch = torch.zeros(s, dtype=torch.long, device=graphs.present.device)
+        weights, kl_weight = self.loss_weights(graphs.present, one_batch, torch.tensor([graphs.num_users]))
         flat_target = target.flatten(0, 1) if target is not None else torch.zeros_like(weights).flatten(0, 1)
-        loss, _, _, pred = self.loss_terms(batch, flat_target, weights.flatten(0, 1), kl_weight, zero_u=zero_u)
+        loss, _, _, pred = self.loss_terms(batch, flat_target, weights.flatten(0, 1), kl_weight[0], zero_u=zero_u)
         if target is None:
             return pred.view(s, n, pred.shape[1]), None
         return pred.view(s, n, pred.shape[1]), loss

@@ -36,6 +36,11 @@ def augment(
     return noisy, visible
 
 
+def batch_nodes(t: torch.Tensor, cut: tuple[slice, slice]) -> torch.Tensor:
+    """A per-instance tensor [I, N, ...] -> one batch's node rows [S * n, ...] (`cut`: its scenes, its n nodes)."""
+    return t[cut].flatten(0, 1)
+
+
 def flat_parameters(model: torch.nn.Module) -> torch.nn.Parameter:
     """Re-home every parameter of `model` (and its .grad) as a view into one flat tensor (and one
     flat gradient), returned as a single Parameter for the optimiser. SGD then updates all
@@ -65,6 +70,8 @@ class Trainer:
     def __init__(self, data: TrainingTensors, objects: ObjectTable, config: NeatNetConfig, device: torch.device):
         self.data, self.objects, self.config, self.device = data.to(device), objects.to(device), config, device
         self.model = NeatNet(config).to(device)
+        with torch.no_grad():  # the extractor's weight-independent input, once per dataset
+            self.semantic_input = self.model.semantic.inputs(self.objects)  # [O, Din]
         self.flat = flat_parameters(self.model)
         self.optimizer = torch.optim.SGD([self.flat], lr=config.lr, momentum=config.momentum)
         self.scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
@@ -95,44 +102,43 @@ class Trainer:
     def epoch_batches(self) -> list[tuple[PreparedGraphs, torch.Tensor, torch.Tensor, torch.Tensor]]:
         """This epoch's batches: (prepared graphs, clean target [M, P], error weights [M, P], KL
         weight) - see NeatNet.loss_weights.
-        Users are shuffled and every per-node quantity is built for all the scenes they arranged
-        at once; a batch is then a slice of consecutive instances (the scenes of consecutive
-        users), cut to its own largest scene - equal to `prepare` on that batch's SceneGraphs."""
+        Users are shuffled and every per-node quantity - augmentation, attention masks, averaging
+        weights, loss weights - is built for all the scenes they arranged at once; a batch is then
+        a slice of consecutive instances (the scenes of consecutive users), cut to its own largest
+        scene - equal to `prepare` on that batch's SceneGraphs. The loop over batches only slices."""
         data, c, model = self.data, self.config, self.model
         with torch.no_grad():
             order = torch.randperm(data.num_users).to(self.device)
             rows, counts = data.instances(order)  # [I] the users' scenes in the new order, [U]
-            u = data.num_users
-            owner = torch.repeat_interleave(torch.arange(u, device=self.device), counts)  # [I]
+            u, b = data.num_users, c.batch_users
+            owner = torch.repeat_interleave(torch.arange(u, device=self.device), counts)  # [I] user, in batch order
+            scene_batch = owner // b  # [I]
+            batch_users = (u - b * torch.arange(-(-u // b), device=self.device)).clamp(max=b)  # [batches]
             present, pos = data.present[rows], data.pos[rows]
             noisy, visible = augment(pos, present, data.noise_std[data.instance_scene[rows]], owner, u, c)
             encoder_input = noisy * visible.unsqueeze(2)
             encoder_bias, decoder_bias = attention_bias(visible), attention_bias(present)
-            node_objects = self.objects.rows(data.node_object[rows])  # [I, N] per-node semantic input
+            semantic_input = self.semantic_input[data.node_object[rows]]  # [I, N, Din]
             seen = visible.any(dim=1).to(torch.float32)  # [I]
             share = seen / torch.zeros(u, device=self.device).index_add_(0, owner, seen).clamp(min=1.0)[owner]
-            node_weight = share.unsqueeze(1) * visible  # [I, N] each user's weight of each of their nodes
+            node_user = F.one_hot(owner % b, b).to(torch.float32).unsqueeze(1).expand(-1, present.shape[1], -1)  # [I, N, b]
+            average = (share.unsqueeze(1) * visible).unsqueeze(2) * node_user  # [I, N, b] node's weight in its user's mean
+            weights, kl_weights = model.loss_weights(present, scene_batch, batch_users)  # [I, N, P], [batches]
             # batch boundaries and each batch's largest scene: one host sync per epoch
-            ends = torch.cumsum(counts, 0)[c.batch_users - 1 :: c.batch_users].tolist()
-            ends += [] if u % c.batch_users == 0 else [rows.shape[0]]
+            ends = torch.cumsum(counts, 0)[b - 1 :: b].tolist()
+            ends += [] if u % b == 0 else [rows.shape[0]]
             lengths = torch.diff(torch.tensor([0] + ends))
             largest = torch.segment_reduce(present.sum(dim=1).cpu().to(torch.float32), "max", lengths=lengths).tolist()
             batches = []
-            start = 0
-            for b, end in enumerate(ends):
-                first = b * c.batch_users
-                n = int(largest[b])
-                sl = (slice(start, end), slice(0, n))
-                owner_b = F.one_hot(owner[start:end] - first, min(c.batch_users, u - first)).to(torch.float32)  # [S, B]
+            for k, (start, end, users) in enumerate(zip([0] + ends[:-1], ends, batch_users.tolist())):
+                n = int(largest[k])
+                cut = (slice(start, end), slice(0, n))  # this batch's scenes, cut to its largest
                 batch = PreparedGraphs(
-                    (end - start, n), node_objects.rows(sl).flatten(), encoder_input[sl].flatten(0, 1),
+                    (end - start, n), batch_nodes(semantic_input, cut), batch_nodes(encoder_input, cut),
                     encoder_bias[start:end, :n, :n], decoder_bias[start:end, :n, :n],
-                    (owner_b.T.unsqueeze(2) * node_weight[sl].unsqueeze(0)).flatten(1),  # [B, S*n]: user i's nodes only
-                    owner_b.repeat_interleave(n, dim=0), owner_b.shape[1],  # [S*n, B] one-hot node -> user
+                    batch_nodes(average[..., :users], cut).T, batch_nodes(node_user[..., :users], cut), users,  # [B, S*n], [S*n, B]
                 )
-                weights, kl_weight = model.loss_weights(present[sl], owner_b.shape[1])
-                batches.append((batch, pos[sl].flatten(0, 1), weights.flatten(0, 1), kl_weight))
-                start = end
+                batches.append((batch, batch_nodes(pos, cut), batch_nodes(weights, cut), kl_weights[k]))
         return batches
 
     def sgd_step(self) -> None:

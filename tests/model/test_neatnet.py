@@ -154,6 +154,25 @@ def test_lean_gat_equals_pyg_dense_gat_conv():
     expected = gat(x, fully_connected(mask), add_loop=False)  # PyG's own forward
     got = dense_gat(gat, None, x.flatten(0, 1), attention_bias(mask)).view(3, 5, -1)
     torch.testing.assert_close(got[mask], expected[mask], atol=1e-5, rtol=1e-5)
+    # with the residual (root) weight: PyG's forward + W_r x, the residual inside the same batched product
+    with_root = dense_gat(gat, model.enc_root, x.flatten(0, 1), attention_bias(mask)).view(3, 5, -1)
+    torch.testing.assert_close(with_root[mask], (expected + model.enc_root(x))[mask], atol=1e-5, rtol=1e-5)
+
+
+def test_fused_semantic_extractor_equals_one_input_layer_per_kind():
+    """One product over [word vector | standardised features | 1 real | 1 abstract] is word_in for a
+    real object and feature_in of its standardised features for an abstract one."""
+    d = NeatNetConfig().feature_dim
+    shift, scale = [0.1 * i for i in range(d)], [0.5 + 0.1 * i for i in range(d)]
+    torch.manual_seed(0)
+    semantic = NeatNet(small_config(feature_shift=shift, feature_scale=scale)).semantic
+    table = objects()
+    table.features[: len(table.features) - 1] = torch.rand(len(table.features) - 1, d)  # real objects' features are ignored
+    standardised = (table.features - torch.tensor(shift)) / torch.tensor(scale)
+    hidden = torch.where(table.is_real.unsqueeze(1), semantic.word_in(table.words), semantic.feature_in(standardised))
+    expected = semantic.out(torch.nn.functional.leaky_relu(hidden, 0.2))
+    torch.testing.assert_close(semantic(table), expected, atol=1e-6, rtol=1e-5)
+    assert semantic.inputs(table).shape == (len(table.words), 3 + d + 2)
 
 
 def test_loss_is_paper_objective_per_coordinate():
@@ -201,7 +220,7 @@ def assert_batches_match_dense_slots(trainer, tolerance: float = 1e-6) -> int:
         users = order[i * b : (i + 1) * b]
         rows, _ = trainer.data.instances(users)
         assert batch.shape == (len(rows), int(trainer.data.present[rows].sum(dim=1).max()))
-        assert batch.node_objects.words.shape[0] == batch.shape[0] * batch.shape[1]  # the batch's nodes, not the catalogue
+        assert batch.semantic_input.shape[0] == batch.shape[0] * batch.shape[1]  # the batch's nodes, not the catalogue
         with torch.no_grad():
             loss = trainer.model.loss_terms(batch, target, weights, kl_weight)[0]
             reference = dense_slot_loss(trainer, users)
@@ -247,16 +266,14 @@ def test_training_batch_equals_prepare():
     node_object, pos, present, scene_user = trainer.data.batch(users)
     n = batch.shape[1]
     node_object, pos, present = node_object[:, :n], pos[:, :n], present[:, :n]
-    reference = prepare(SceneGraphs(node_object, pos, present, present, scene_user, 2), trainer.objects)
+    reference = prepare(SceneGraphs(node_object, pos, present, present, scene_user, 2), trainer.model.semantic.inputs(trainer.objects))
     assert batch.shape == reference.shape and batch.num_users == 2
-    for name in ("words", "features", "is_real"):
-        torch.testing.assert_close(getattr(batch.node_objects, name), getattr(reference.node_objects, name))
-    for name in ("decoder_bias", "encoder_bias", "average", "node_user"):  # no masking in this config
+    for name in ("semantic_input", "decoder_bias", "encoder_bias", "average", "node_user"):  # no masking in this config
         torch.testing.assert_close(getattr(batch, name), getattr(reference, name))
     torch.testing.assert_close(target, pos.flatten(0, 1))
-    w, kw = trainer.model.loss_weights(present, 2)
+    w, kw = trainer.model.loss_weights(present, torch.zeros(len(present), dtype=torch.long), torch.tensor([2]))
     torch.testing.assert_close(weights, w.flatten(0, 1))
-    torch.testing.assert_close(kl_weight, kw)
+    torch.testing.assert_close(kl_weight, kw[0])
 
 
 def toy_trainer(dataset, scenes=("abstract_1",), kind="abstract", **config):
