@@ -9,7 +9,7 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any
+from typing import Any, Protocol
 
 from sqlalchemy import bindparam, delete, func, insert, select, update
 from sqlalchemy.exc import IntegrityError
@@ -359,6 +359,29 @@ def participant_for_token(session: Session, token: str) -> m.Participant | None:
     return row.Participant
 
 
+class Saver(Protocol):
+    """What a save needs of its participant: an ORM Participant, or saver_for_token's row."""
+
+    id: int
+    state: str
+
+
+_SAVER_FOR_TOKEN = (
+    select(m.Participant.id, m.Participant.state, m.ParticipantToken.token_hash)
+    .join(m.ParticipantToken, m.ParticipantToken.participant_id == m.Participant.id)
+    .where(m.ParticipantToken.token_hash == bindparam("digest"))
+)
+
+
+def saver_for_token(session: Session, token: str) -> Saver | None:
+    """participant_for_token for the autosave hot path: the same check, one prebuilt Core query
+    for the two columns a save needs instead of an ORM Participant (profiled: 15 % of a save)."""
+    row = session.connection().execute(_SAVER_FOR_TOKEN, {"digest": hash_secret(token)}).one_or_none()
+    if row is None or not matches(token, row.token_hash):
+        return None
+    return row
+
+
 def get_participant(session: Session, study: m.Study, public_id: str) -> m.Participant:
     participant = session.scalar(
         select(m.Participant).where(m.Participant.study_id == study.id, m.Participant.public_id == public_id)
@@ -466,9 +489,7 @@ _UPDATE_ARRANGEMENT = (
 SEQ_STEP = 1000
 
 
-def save_arrangement(
-    session: Session, participant: m.Participant, scene_id: str, data: SaveIn, submit: bool
-) -> SaveOut:
+def save_arrangement(session: Session, participant: Saver, scene_id: str, data: SaveIn, submit: bool) -> SaveOut:
     """Store a draft (or the final arrangement). Idempotent by `seq`: a save whose seq is not above
     the stored one changes nothing, so replays and out-of-order retries never go backwards.
     This is the hot path of a study (an autosave per drag), so it is a handful of prebuilt Core

@@ -107,7 +107,7 @@ def import_dataset(session: Session, dataset: Dataset, study_name: str | None = 
     """Load a dataset into a new study (named as in the file unless `study_name` is given), in the
     caller's transaction. The scenes come from the file, so datasets made by other tools need no
     catalogue entry. Participant ids are kept, so export(import(d)) == d."""
-    study, out = _stage(session, dataset, study_name)
+    study, out = _stage(session, dataset, _checked(session, dataset, study_name))
     _store_participants(session, study, dataset.participants)
     return out
 
@@ -119,8 +119,9 @@ def import_in_batches(session: Session, dataset: Dataset, study_name: str | None
     read path, until one UPDATE makes it visible; on any failure its rows are deleted again (or,
     if even that fails, once stale). The session must have no write transaction open."""
     discard_interrupted_imports(session)
+    info = _checked(session, dataset, study_name)  # before any write transaction: it takes a while
     with writing(session):
-        study, out = _stage(session, dataset, study_name, status=crud.IMPORTING)
+        study, out = _stage(session, dataset, info, status=crud.IMPORTING)
     try:
         for start in range(0, len(dataset.participants), IMPORT_BATCH):
             with writing(session):
@@ -151,24 +152,30 @@ def discard_interrupted_imports(session: Session) -> int:
     return len(stale)
 
 
-def _stage(session: Session, dataset: Dataset, study_name: str | None, status: str = "open") -> tuple[m.Study, ImportOut]:
-    """Check every record (nothing is written before), then create the study and its scenes."""
+def _checked(session: Session, dataset: Dataset, study_name: str | None) -> StudyIn:
+    """Every record checked (nothing is written before): the new study's definition."""
     name = study_name or dataset.study.name
-    scenes = {s.id: s for s in dataset.scenes}
     check_records(dataset)
     try:
         info = StudyIn(name=name, title=dataset.study.title, scenes=dataset.study.scenes)
     except ValidationError as exc:  # e.g. an empty scene list or an over-long title: 422, not 500
         error = exc.errors()[0]
         raise crud.InvalidInput(("body", "study", *error["loc"]), error["msg"]) from None
-    taken = session.scalar(select(m.Participant.public_id).where(m.Participant.public_id.in_([p.id for p in dataset.participants])).limit(1))
-    if taken is not None:
+    ids = [p.id for p in dataset.participants]
+    taken = session.scalar(select(m.Participant.public_id).where(m.Participant.public_id.in_(ids)).limit(1))
+    if taken is not None:  # (an import at the same time meets the unique constraint: a 409 too)
         raise crud.Conflict(f"participant id {taken!r} already exists in another study")
+    return info
+
+
+def _stage(session: Session, dataset: Dataset, info: StudyIn, status: str = "open") -> tuple[m.Study, ImportOut]:
+    """Create the checked study and its scenes."""
+    scenes = {s.id: s for s in dataset.scenes}
     study = crud.create_study(session, info, scenes=[scenes[sid] for sid in dataset.study.scenes])
     study.status = status
     session.flush()
     arrangements = sum(len({a.scene for a in p.arrangements}) for p in dataset.participants)
-    return study, ImportOut(study=name, participants=len(dataset.participants), arrangements=arrangements,
+    return study, ImportOut(study=info.name, participants=len(dataset.participants), arrangements=arrangements,
                             notes=_version_notes(study, scenes))  # fmt: skip
 
 

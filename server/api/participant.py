@@ -15,7 +15,7 @@ from server import crud, handoffs
 from server import models as m
 from server.api.predict import parse_json_body
 from server.db import writing
-from server.deps import Credentials, ParticipantDep, PresentCredentials, SessionDep, participant_for
+from server.deps import Credentials, ParticipantDep, PresentCredentials, SessionDep
 from server.errors import error_response
 from server.ratelimit import enrol_limit
 from server.schemas import (
@@ -179,12 +179,16 @@ class SaveFastPath:
 
 
 def _save(request: Request, credentials: HTTPAuthorizationCredentials, scene: str, body: SaveIn, submit: bool) -> SaveOut:
-    # The autosave hot path: token check and save in one worker thread, one session and one
-    # transaction (the sync session + participant dependencies would cost four thread hops, two
-    # checkouts and, on PostgreSQL, a separate read transaction's round trips).
-    with request.app.state.sessions() as session, writing(session):
-        participant = participant_for(session, credentials)
-        return crud.save_arrangement(session, participant, scene, body, submit=submit)
+    # The autosave hot path: token check and save in one worker thread and one session (the sync
+    # session + participant dependencies would cost four thread hops and two checkouts). The
+    # token is checked before the write transaction: on SQLite, writers queue on one lock, and
+    # the check was a third of the time each of them held it.
+    with request.app.state.sessions() as session:
+        participant = crud.saver_for_token(session, credentials.credentials)
+        if participant is None:
+            raise crud.Unauthorised("the participant token is unknown")
+        with writing(session):
+            return crud.save_arrangement(session, participant, scene, body, submit=submit)
 
 
 @router.post("/api/participant/finish")

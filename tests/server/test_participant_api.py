@@ -251,3 +251,14 @@ def test_oversized_body_is_413_and_stores_nothing(client: TestClient, admin: dic
     r = client.put("/api/participant/scenes/abstract_1/draft", content=huge, headers={**me, "content-type": "application/json"})
     assert r.status_code == 413 and "limit" in r.json()["detail"]
     assert export(client, admin, study)["participants"][0]["arrangements"] == []
+
+
+def test_a_save_with_any_other_credential_is_401_and_stores_nothing(client: TestClient, admin: dict, study: str) -> None:
+    _, me = enrol(client, study)
+    body = {"seq": 1, "placements": full_placements("dining")}
+    for headers in (admin, bearer("tsp_" + "0" * 43), {"Authorization": "Basic eDp5"}, {}):
+        for method, path in (("PUT", "draft"), ("POST", "submit")):
+            r = client.request(method, f"/api/participant/scenes/dining/{path}", json=body, headers=headers)
+            assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer", (headers, r.text)
+    stored = client.get("/api/participant/scenes/dining", headers=me).json()["arrangement"]
+    assert stored["revision"] == 0 and stored["placements"] == []
