@@ -1,5 +1,5 @@
 // Data: export the study's dataset (JSON, CSV), import a dataset file, the audit log.
-import { ApiError, download, el, formatTime } from '../app.js';
+import { ApiError, download, el, formatTime, studyHref } from '../app.js';
 
 export async function render(root, params, ctx) {
   const study = ctx.study;
@@ -13,6 +13,7 @@ export async function render(root, params, ctx) {
         const response = await ctx.api(`${base}/export?format=${format}`, { raw: true });
         download(await response.blob(), `${study.name}.${format}`);
         status.textContent = `Exported ${study.name}.${format}.`;
+        await loadAudit();
       } catch (e) {
         status.textContent = e.message;
       } finally {
@@ -20,6 +21,7 @@ export async function render(root, params, ctx) {
       }
     } });
   const file = el('input', { type: 'file', id: 'import-file', accept: '.json,application/json' });
+  const target = el('input', { type: 'text', id: 'import-study', name: 'import-study', placeholder: 'the name in the file' });
   const importError = el('p', { class: 'error', id: 'import-result', role: 'alert' });
   const importButton = el('button', { type: 'submit', id: 'import-button', text: 'Import dataset' });
   const form = el('form', { onsubmit: async (event) => {
@@ -32,11 +34,21 @@ export async function render(root, params, ctx) {
     }
     importButton.disabled = true;
     try {
-      const result = await ctx.api(`${base}/import`, { method: 'POST', body: await file.files[0].text(),
+      const text = await file.files[0].text();
+      let name = target.value.trim();
+      if (!name) {
+        try {
+          name = JSON.parse(text).study.name;
+        } catch {
+          throw new ApiError(422, 'the file is not a dataset (JSON with study.name); give a study name');
+        }
+      }
+      const result = await ctx.api(`/api/studies/${encodeURIComponent(name)}/import`, { method: 'POST', body: text,
         headers: { 'Content-Type': 'application/json' } });
       importError.className = 'ok';
-      importError.textContent = `Imported ${result.participants} participants and ${result.arrangements} arrangements.`
-        + (result.notes.length ? ` ${result.notes.join(' ')}` : '');
+      importError.replaceChildren(`Imported ${result.participants} participants and ${result.arrangements} arrangements into `,
+        el('a', { href: studyHref(result.study), text: result.study }), '.',
+        result.notes.length ? ` ${result.notes.join(' ')}` : '');
       await loadAudit();
     } catch (e) {
       if (!(e instanceof ApiError)) throw e;
@@ -45,7 +57,8 @@ export async function render(root, params, ctx) {
       importButton.disabled = false;
     }
   } }, el('label', { for: 'import-file', text: 'Dataset file' }), file,
-  el('p', { class: 'hint', text: 'A dataset JSON (docs/dataset-format.md) exported from this or another server. Participants already in the study are refused.' }),
+  el('p', { class: 'hint', text: 'A dataset JSON (docs/dataset-format.md) exported from this or another server. It becomes a new study.' }),
+  el('label', { for: 'import-study', text: 'New study name' }), target,
   importError, el('div', { class: 'actions' }, importButton));
 
   const audit = el('tbody');

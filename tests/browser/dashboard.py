@@ -1,0 +1,62 @@
+"""Shared by the dashboard's browser tests: a 75-participant simulated study on the browser
+stack (`simulated_study`, built once per session by `tidysim simulate` through the live REST API,
+its truth sidecar where the server looks for it), signing in, and console errors."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from tests.browser.driver import Stack
+
+SIMULATED_STUDY = "dash75"
+SIMULATED_PARTICIPANTS = 75
+KEY_STORAGE = "tidysim.researcherKey"
+
+
+@dataclass(frozen=True)
+class SimulatedStudy:
+    name: str
+    participants: int
+    truth: Path
+
+
+@pytest.fixture(scope="session")
+def simulated_study(stack: Stack) -> SimulatedStudy:
+    from server.cli import main
+    from sim_scenes.truth import study_sidecar_path
+
+    truth = study_sidecar_path(stack.settings.data_dir, SIMULATED_STUDY)
+    argv = ["simulate", "--url", stack.api_url, "--key", stack.researcher_key, "--study", SIMULATED_STUDY,
+            "--participants", str(SIMULATED_PARTICIPANTS), "--seed", "0", "--truth", str(truth)]
+    assert main(argv) == 0
+    return SimulatedStudy(SIMULATED_STUDY, SIMULATED_PARTICIPANTS, truth)
+
+
+class ConsoleErrors(list):
+    """Console errors and uncaught exceptions of a page (expected failed requests filtered by the caller)."""
+
+    def __init__(self, page) -> None:  # noqa: ANN001
+        super().__init__()
+        page.on("console", lambda message: self.append(message.text) if message.type == "error" else None)
+        page.on("pageerror", lambda error: self.append(str(error)))
+
+
+def sign_in(page, stack: Stack, key: str | None = None, hash_: str = "#/studies") -> ConsoleErrors:  # noqa: ANN001
+    """Open the dashboard, sign in with `key` (default: the stack's admin key) and go to `hash_`."""
+    errors = ConsoleErrors(page)
+    page.goto(f"{stack.api_url}/dashboard{hash_}")
+    page.fill("#key", key or stack.researcher_key)
+    page.get_by_role("button", name="Sign in").click()
+    page.locator("#sign-in").wait_for(state="detached")
+    return errors
+
+
+def chart_data(page, selector: str) -> list[dict]:  # noqa: ANN001
+    """The datasets of the Chart.js chart drawn on `selector`: label, objectId, role and points."""
+    return page.evaluate(
+        "(s) => Chart.getChart(document.querySelector(s)).data.datasets.map(d => "
+        "({label: d.label, objectId: d.objectId || null, role: d.role || null, points: d.data.map(p => [p.x, p.y, p.participant || null])}))",
+        selector)

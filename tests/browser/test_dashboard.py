@@ -1,0 +1,233 @@
+"""The researcher dashboard in Chromium, on a 75-participant simulated study: what each page shows
+equals the database, signed-out and scoped access see nothing else, no console errors."""
+
+from __future__ import annotations
+
+import json
+
+import httpx
+from sqlalchemy import func, select
+
+from server import crud
+from server import models as m
+from server.db import session_scope
+from tests.browser.dashboard import KEY_STORAGE, ConsoleErrors, chart_data, sign_in, simulated_study  # noqa: F401
+from tests.browser.driver import Stack, wait_until
+
+
+def db_states(stack: Stack, study: str) -> dict[str, str]:
+    """participant id -> state, read from the database itself."""
+    with session_scope(stack.settings) as session:
+        rows = session.execute(select(m.Participant.public_id, m.Participant.state).join(m.Study)
+                               .where(m.Study.name == study)).all()
+    return dict(rows)
+
+
+def test_signed_out_the_dashboard_shows_only_the_sign_in(page, stack: Stack, simulated_study) -> None:  # noqa: ANN001, F811
+    errors = ConsoleErrors(page)
+    page.goto(f"{stack.api_url}/dashboard#/studies/{simulated_study.name}/participants")
+    page.locator("#sign-in").wait_for()
+    assert page.locator("#participants-table").count() == 0 and simulated_study.name not in page.locator("main").inner_text()
+    page.fill("#key", "tsk_not-a-key")
+    page.get_by_role("button", name="Sign in").click()
+    page.locator("#sign-in-error", has_text="unknown or revoked").wait_for()
+    assert page.evaluate(f"sessionStorage.getItem('{KEY_STORAGE}')") is None
+    page.fill("#key", stack.researcher_key)
+    page.get_by_role("button", name="Sign in").click()
+    page.locator("#participants-total", has_text=f"{simulated_study.participants} matching").wait_for()
+    # The key is in this tab's sessionStorage only: never a cookie or the address.
+    assert page.evaluate(f"sessionStorage.getItem('{KEY_STORAGE}')") == stack.researcher_key
+    assert page.context.cookies() == [] and stack.researcher_key not in page.url
+    page.get_by_role("button", name="Sign out").click()
+    page.locator("#sign-in").wait_for()
+    assert page.evaluate(f"sessionStorage.getItem('{KEY_STORAGE}')") is None
+    assert [e for e in errors if "401" not in e] == []
+
+
+def test_the_study_overview_equals_the_database_and_refreshes_itself(page, stack: Stack, simulated_study) -> None:  # noqa: ANN001, F811
+    errors = sign_in(page, stack)
+    page.locator(f"#studies tr[data-study='{simulated_study.name}'] a").click()
+    page.locator("#stat-enrolled b").wait_for()
+    states = db_states(stack, simulated_study.name)
+    assert page.locator("#stat-enrolled b").inner_text() == str(len(states)) == "75"
+    assert page.locator("#stat-finished b").inner_text() == str(sum(s == "finished" for s in states.values()))
+    with session_scope(stack.settings) as session:
+        study = crud.get_study(session, simulated_study.name)
+        submitted = dict(session.execute(
+            select(m.SceneDefinition.scene_id, func.count()).join(m.Arrangement, m.Arrangement.scene_pk == m.SceneDefinition.id)
+            .join(m.Participant).where(m.Participant.study_id == study.id, m.Arrangement.state == "submitted")
+            .group_by(m.SceneDefinition.scene_id)).all())
+    shown = {row.get_attribute("data-scene"): int(row.locator("td.submitted").inner_text())
+             for row in page.locator("#scene-stats tbody tr").all()}
+    assert shown == submitted and len(shown) == 4
+    enrolled = chart_data(page, "#enrolment-chart")[0]["points"]
+    assert enrolled[0][1] == 0 and enrolled[-1][1] == 75
+    link = page.locator("#participant-link").inner_text()
+    assert link.startswith(f"{stack.api_url}/study/{simulated_study.name}?PROLIFIC_PID={{{{%PROLIFIC_PID%}}}}")
+
+    # A study that runs: the overview follows an enrolment without a reload.
+    stack.create_study("dash-live", ["office"])
+    page.goto(f"{stack.api_url}/dashboard#/studies/dash-live")
+    page.locator("#stat-enrolled b", has_text="0").wait_for()
+    assert httpx.post(f"{stack.api_url}/api/studies/dash-live/enrol", json={"consent": True}).status_code == 201
+    page.locator("#stat-enrolled b", has_text="1").wait_for(timeout=30_000)
+    page.get_by_role("button", name="Close enrolment").click()
+    page.locator("#study-status", has_text="closed").wait_for()
+    assert stack.http.get("/api/studies/dash-live").json()["status"] == "closed"
+    assert errors == []
+
+
+def test_a_study_is_created_and_edited_with_catalogue_scenes(page, stack: Stack) -> None:  # noqa: ANN001
+    errors = sign_in(page, stack, hash_="#/new-study")
+    page.locator("#study-form").wait_for()
+    catalogue = {s["id"] for s in stack.http.get("/api/scenes").json()}
+    assert {box.get_attribute("value") for box in page.locator("#scene-choices input").all()} == catalogue
+    page.fill("#f-name", "dash-form")
+    page.fill("#f-title", "Made in the dashboard")
+    page.check("#scene-choices input[value='dining']")
+    page.check("#scene-choices input[value='office']")
+    page.fill("#f-consent_text", "We store how you arrange objects.")
+    page.fill("#f-completion_code", "DASH42")
+    page.get_by_role("button", name="Create study").click()
+    page.locator("#stat-enrolled").wait_for()
+    stored = stack.http.get("/api/studies/dash-form").json()
+    assert (stored["title"], stored["scenes"], stored["completion_code"]) == ("Made in the dashboard", ["dining", "office"], "DASH42")
+    page.get_by_role("link", name="Edit study").click()
+    page.fill("#f-title", "Renamed")
+    page.uncheck("#scene-choices input[value='dining']")
+    page.fill("#f-redirect_url", "ftp://example.org/done")  # a URL the browser accepts, the API does not
+    page.get_by_role("button", name="Save").click()
+    page.locator("#form-error", has_text="redirect_url").wait_for()  # the API's 422 names the field
+    page.fill("#f-redirect_url", "https://app.prolific.com/submissions/complete?cc=DASH42")
+    page.get_by_role("button", name="Save").click()
+    page.locator("#stat-enrolled").wait_for()
+    stored = stack.http.get("/api/studies/dash-form").json()
+    assert (stored["title"], stored["scenes"]) == ("Renamed", ["office"]) and stored["redirect_url"].startswith("https://app.prolific.com/")
+    assert [e for e in errors if "422" not in e] == []
+
+
+def test_the_participant_table_pages_and_searches_as_the_database_says(page, stack: Stack, simulated_study) -> None:  # noqa: ANN001, F811
+    errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/participants")
+    states = db_states(stack, simulated_study.name)
+    page.locator("#participants-total", has_text=f"{len(states)} matching").wait_for()
+
+    def rows() -> dict[str, str]:
+        cells = page.locator("#participants-table tbody tr").all()
+        return {row.locator("td").nth(0).inner_text(): row.locator("td").nth(2).inner_text() for row in cells}
+
+    first = rows()
+    assert len(first) == 25 and all(states[pid] == state for pid, state in first.items())
+    page.get_by_role("button", name="Next").click()
+    wait_until(lambda: set(rows()) and not set(rows()) & set(first), what="the second page")
+    second = rows()
+    assert len(second) == 25 and all(states[pid] == state for pid, state in second.items())
+    page.fill(".gridjs-search-input", "sim-0007")
+    page.locator("#participants-total", has_text="1 matching").wait_for()
+    wait_until(lambda: len(rows()) == 1, what="one search result")
+    assert page.locator("#participants-table tbody td").nth(1).inner_text() == "sim-0007"
+    assert errors == []
+
+
+def test_a_participants_arrangements_plots_and_3d_view(page, stack: Stack, simulated_study) -> None:  # noqa: ANN001, F811
+    participant = stack.http.get(f"/api/studies/{simulated_study.name}/participants", params={"q": "sim-0003"}).json()[0]
+    detail = stack.http.get(f"/api/studies/{simulated_study.name}/participants/{participant['participant_id']}").json()
+    errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/participants/{participant['participant_id']}")
+    page.locator("#arrangement-plots canvas").first.wait_for()
+    assert page.locator("#arrangement-plots figure").count() == len(detail["arrangements"]) == 4
+    for arrangement in detail["arrangements"]:
+        canvas = f"figure[data-scene='{arrangement['scene']}'] canvas"
+        footprints = page.evaluate("(s) => Chart.getChart(document.querySelector(s)).options.plugins.footprints.items", canvas)
+        placed = [p for p in arrangement["placements"] if p["placed"]]
+        assert [(f["x"], f["y"], f["yaw"]) for f in footprints] == [(p["x"], p["y"], p["yaw"]) for p in placed]
+    page.locator("figure[data-scene='office']").get_by_role("button", name="View in 3D").click()
+    view = page.frame_locator("#preview-3d iframe")
+    view.get_by_text("read-only").wait_for(timeout=60_000)
+    assert "Office desk" in view.locator("body").inner_text()
+    assert errors == []
+
+
+def test_deleting_a_participant_asks_first_and_deletes_everywhere(page, stack: Stack) -> None:  # noqa: ANN001
+    stack.create_study("dash-delete", ["office"])
+    enrolled = httpx.post(f"{stack.api_url}/api/studies/dash-delete/enrol", json={"consent": True}).json()
+    errors = sign_in(page, stack, hash_=f"#/studies/dash-delete/participants/{enrolled['participant_id']}")
+    page.get_by_role("button", name="Delete participant").click()
+    page.locator("#confirm-delete").get_by_role("button", name="Cancel").click()
+    assert len(stack.participants("dash-delete")) == 1
+    page.get_by_role("button", name="Delete participant").click()
+    page.locator("#confirm-delete").get_by_role("button", name="Delete").click()
+    page.locator("#participants-total", has_text="0 matching").wait_for()
+    assert stack.participants("dash-delete") == []
+    assert httpx.get(f"{stack.api_url}/api/participant/me", headers={"Authorization": f"Bearer {enrolled['token']}"}).status_code == 401
+    assert errors == []
+
+
+def test_a_scenes_overlay_has_a_point_per_participant_per_object(page, stack: Stack, simulated_study) -> None:  # noqa: ANN001, F811
+    errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/scenes/office")
+    page.locator("#mean-table tr[data-object]").first.wait_for()
+    with session_scope(stack.settings) as session:
+        study = crud.get_study(session, simulated_study.name)
+        placed = dict(session.execute(
+            select(m.Placement.object_id, func.count()).join(m.Arrangement).join(m.Participant).join(m.SceneDefinition, m.Arrangement.scene_pk == m.SceneDefinition.id)
+            .where(m.Participant.study_id == study.id, m.SceneDefinition.scene_id == "office", m.Arrangement.state == "submitted", m.Placement.placed.is_(True))
+            .group_by(m.Placement.object_id)).all())
+    datasets = chart_data(page, "#overlay-chart")
+    objects = [d for d in datasets if d["role"] is None]
+    ideals = [d for d in datasets if d["role"] == "ideal"]
+    assert {d["objectId"]: len(d["points"]) for d in objects} == placed and set(placed.values()) == {75}
+    assert all(len({p[2] for p in d["points"]}) == 75 for d in objects)  # one point per participant
+    assert {d["objectId"]: len(d["points"]) for d in ideals} == placed  # every participant's ideal, from the sidecar
+    page.uncheck("#show-ideals")
+    wait_until(lambda: all(d["role"] is None for d in chart_data(page, "#overlay-chart")), what="ideals hidden")
+    assert errors == []
+
+
+def test_the_data_page_exports_imports_and_shows_the_audit_log(page, stack: Stack, simulated_study, tmp_path) -> None:  # noqa: ANN001, F811
+    errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/data")
+    with page.expect_download() as download:
+        page.get_by_role("button", name="Export JSON").click()
+    exported = tmp_path / "dash75.json"
+    download.value.save_as(exported)
+    dataset = json.loads(exported.read_text())
+    assert len(dataset["participants"]) == 75 and dataset["study"]["name"] == simulated_study.name
+    with page.expect_download() as download:
+        page.get_by_role("button", name="Export CSV").click()
+    csv = tmp_path / "dash75.csv"
+    download.value.save_as(csv)
+    assert len(csv.read_text().splitlines()) == 1 + sum(len(a["placements"]) for p in dataset["participants"] for a in p["arrangements"])
+    page.locator("#audit-log td", has_text="export_csv").first.wait_for()
+    # The whole study is over the API's body cap (TIDYSIM_MAX_BODY_BYTES): the page says so.
+    page.set_input_files("#import-file", str(exported))
+    page.fill("#import-study", "dash-imported")
+    page.get_by_role("button", name="Import dataset").click()
+    page.locator("#import-result", has_text="request body over the limit").wait_for()
+    stack.create_study("dash-small", ["office"])
+    for _ in range(2):
+        assert httpx.post(f"{stack.api_url}/api/studies/dash-small/enrol", json={"consent": True}).status_code == 201
+    other_server = stack.export("dash-small")  # as if from another server: other participant ids
+    for i, participant in enumerate(other_server["participants"]):
+        participant["id"] = f"p_elsewhere{i:03d}"
+    small = tmp_path / "dash-small.json"
+    small.write_text(json.dumps(other_server))
+    page.set_input_files("#import-file", str(small))
+    page.get_by_role("button", name="Import dataset").click()
+    page.locator("#import-result", has_text="Imported 2 participants").wait_for(timeout=60_000)
+    assert len(stack.participants("dash-imported")) == 2
+    page.get_by_role("button", name="Import dataset").click()  # the same name again: the API's 409
+    page.locator("#import-result", has_text="already exists").wait_for()
+    assert [e for e in errors if "409" not in e and "413" not in e] == []
+
+
+def test_a_scoped_key_sees_only_its_study(page, stack: Stack, simulated_study) -> None:  # noqa: ANN001, F811
+    stack.create_study("dash-scoped", ["office"])
+    with session_scope(stack.settings) as session:
+        scoped = crud.create_api_key(session, "scoped", ["dash-scoped"])
+    errors = sign_in(page, stack, key=scoped)
+    page.locator("#studies").wait_for()
+    assert [row.get_attribute("data-study") for row in page.locator("#studies tbody tr").all()] == ["dash-scoped"]
+    for sub in ("", "/participants", "/scenes/office", "/data"):
+        page.goto(f"{stack.api_url}/dashboard#/studies/{simulated_study.name}{sub}")
+        page.locator("h1", has_text="Not found").wait_for()
+        assert "sim-0" not in page.locator("main").inner_text()
+    page.goto(f"{stack.api_url}/dashboard#/studies/dash-scoped/data")
+    page.locator("#audit-note", has_text="needs an admin key").wait_for()
+    assert [e for e in errors if "404" not in e and "403" not in e] == []
