@@ -96,7 +96,7 @@ def start_server(database_url: str, folder: Path, ui_workers: int) -> tuple[Serv
         line = server.proc.stdout.readline()  # the banner's last line: a new database's first key
         assert "researcher key:" in line, f"no researcher key in the banner: {server.banner + [line]}"
         key = line.split()[2]
-        wait_until(server.healthy, 60, "tidysim serve to answer /healthz")
+        wait_until(server.healthy, 180, "tidysim serve to answer /healthz")  # slow to start on a busy machine
         with httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {key}"}, timeout=30) as http:
             answer = http.post("/api/studies", json={"name": STUDY, "title": "Capacity", "scenes": [SCENE],
                                                       "consent_text": "Load test.", "instructions": "Arrange."})
@@ -108,10 +108,10 @@ def start_server(database_url: str, folder: Path, ui_workers: int) -> tuple[Serv
 
 
 async def play_level(urls: list[str], viser_pids: list[int], seconds: float, think: float) -> dict:
-    """Connect every participant (16 opening at once), place every object, then keep moving for
+    """Connect every participant (OPENING_AT_ONCE opening at once), place every object, then keep moving for
     `seconds`; CPU and memory of the viser processes over the moving window."""
     tabs = [viser_load.ViserTab(u) for u in urls]
-    gate = asyncio.Semaphore(16)
+    gate = asyncio.Semaphore(viser_load.OPENING_AT_ONCE)
 
     async def open_one(tab: viser_load.ViserTab) -> None:
         async with gate:

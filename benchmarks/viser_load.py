@@ -40,9 +40,13 @@ import zstandard
 from server.ui.geometry import project_to_pixels, wxyz_to_yaw, yaw_to_wxyz
 from server.ui.panel import STATUS_TEXT
 from server.ui.stage import OBJECTS_ROOT
+from server.ui.viser_compat import ConnectionLimits
 
 SUBPROTOCOL = f"viser-v{viser.__version__}"
 CANVAS = (1036, 768)  # the 3D canvas of a 1366 x 768 window with the 330 px side panel docked
+# The 3D app cuts the oldest of more than this many tabs of one address still being admitted
+# (server/ui/viser_compat.py ConnectionGuard): open at most this many at once.
+OPENING_AT_ONCE = ConnectionLimits().per_address
 DRAG_INTERVAL = 0.05  # viser's client sends drag and gizmo updates at most every 50 ms
 SAVED, SAVING = STATUS_TEXT["saved"], STATUS_TEXT["saving"]  # the side panel's save status
 FINISHED = "**Thank you — all your arrangements are stored.**"  # the panel once the server confirmed finish
@@ -387,7 +391,7 @@ async def keep_moving(tab: ViserTab, surface: tuple[float, float], until: float,
 
 
 async def run_participants(ws_urls: list[str], surface: tuple[float, float], seconds: float, think: float,
-                           connect_concurrency: int = 16, seed: int = 0) -> tuple[Moves, list[ViserTab]]:
+                           connect_concurrency: int = OPENING_AT_ONCE, seed: int = 0) -> tuple[Moves, list[ViserTab]]:
     """Connect every tab (at most `connect_concurrency` opening at once), place every object,
     then keep moving objects for `seconds`. Returns the latencies and the open tabs."""
     tabs = [ViserTab(url) for url in ws_urls]

@@ -15,7 +15,7 @@ from sqlalchemy.exc import DBAPIError, IntegrityError
 from server import crud
 from server import models as m
 from server.config import Settings, get_settings
-from server.workers import WorkerFailed
+from server.workers import WorkerFailed, free_port
 from sim_scenes.catalog import PAPER_SCENES
 
 
@@ -210,21 +210,27 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from server.main import serving_app
 
     settings = _settings(args)
-    options = {"host": args.host, "api_port": args.port, "ui_port": args.ui_port, "workers": args.workers}
+    options = {"host": args.host, "api_port": args.port, "ui_port": args.ui_port, "workers": args.workers,
+               "ui_workers": args.ui_workers}
     settings = settings.model_copy(update={k: v for k, v in options.items() if v})
     ensure_schema(settings)
     _register_host(settings)
     _discard_interrupted_imports(settings)
     new_key = ensure_demo_study(settings)
-    app = serving_app(settings) if settings.workers == 1 else None
-    ui = _start_ui(settings)
+    # Several 3D-app processes: the parent only supervises, the REST API runs in workers too.
+    ui_processes = settings.ui_workers if settings.ui_workers > 1 else 0
+    app = serving_app(settings) if settings.workers == 1 and not ui_processes else None
+    ui = None if ui_processes else _start_ui(settings)
+    ui_port = ui.get_port() if ui else settings.ui_port or free_port(settings.host)
     base = settings.api_base_url
     print(f"TidySim study server ({_redact(settings.database_url)})")
     print(f"  participant link:  {base}/study/{settings.demo_study}   (pattern: {base}/study/<study>?PROLIFIC_PID=<id>)")
-    print(f"  3D simulator:      http://{settings.host}:{ui.get_port()}")
+    print(f"  3D simulator:      http://{settings.host}:{ui_port}")
     print(f"  researcher API:    {base}/docs   (export: {base}/api/studies/<study>/export)")
-    if settings.workers > 1:
+    if app is None:
         print(f"  API processes:     {settings.workers}")
+    if ui_processes:
+        print(f"  3D app processes:  {ui_processes}")
     print(f"  host:              {settings.host_id}")
     if new_key:
         print(f"  researcher key:    {new_key}   (shown once; create more with `tidysim admin create-key NAME`)")
@@ -239,10 +245,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
             # the command line set, and the 3D app's real port for the links they give out.
             from server.workers import serve_workers
 
-            os.environ.update(worker_environment(settings, ui.get_port()))
-            serve_workers(settings.host, settings.api_port, settings.workers)
+            os.environ.update(worker_environment(settings, ui_port))
+            serve_workers(settings.host, settings.api_port, settings.workers, ui_port=ui_port, ui_count=ui_processes)
     finally:
-        ui.stop()
+        if ui is not None:
+            ui.stop()
     return 0
 
 
@@ -298,6 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--port", type=int, help="REST API port (default 8000)")
     serve.add_argument("--ui-port", type=int, help="3D simulator port (default 8080)")
     serve.add_argument("--workers", type=_worker_count, help="REST API processes (default 1; see docs/running-a-study.md)")
+    serve.add_argument("--ui-workers", type=_worker_count,
+                       help="3D simulator processes on the UI port (default 1; see docs/running-a-study.md)")
     serve.set_defaults(func=cmd_serve)
 
     db = sub.add_parser("db", help="database schema").add_subparsers(dest="db_command", required=True)

@@ -40,6 +40,11 @@ class Settings(BaseSettings):
         description="REST API processes; the 3D app runs in the parent. More than one suits PostgreSQL "
         "(SQLite writers of different processes wait for each other's file lock)",
     )
+    ui_workers: int = Field(
+        1, ge=1, le=64,
+        description="3D app (viser) processes sharing the UI port (SO_REUSEPORT); each tab stays on the "
+        "process it connected to. More than one puts the REST API in worker processes too",
+    )
     host_id: str = Field(
         default_factory=socket.gethostname,
         description="which host this is, among several serving one PostgreSQL database (default: the "

@@ -1,4 +1,5 @@
-"""`tidysim serve --workers N`: N REST API processes on one port.
+"""`tidysim serve --workers N [--ui-workers M]`: N REST API processes on one port (and M 3D-app
+processes on the UI port).
 
 Each worker opens a listening socket of its own on the same address (SO_REUSEPORT), and the kernel
 spreads new connections over them. uvicorn's own `workers=N` shares one socket instead, and the
@@ -40,6 +41,12 @@ def reuse_port_socket(host: str, port: int) -> socket.socket:
     return sock
 
 
+def free_port(host: str) -> int:
+    """A port no one listens on now (for the 3D-app workers, which must all bind the same one)."""
+    with reuse_port_socket(host, 0) as sock:
+        return sock.getsockname()[1]
+
+
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
@@ -78,37 +85,62 @@ def serve_one(host: str, port: int, parent: int) -> None:
     uvicorn.Server(config).run(sockets=[reuse_port_socket(host, port)])
 
 
+def serve_ui_one(host: str, port: int, parent: int) -> None:
+    """One 3D-app worker (`--ui-workers`): a viser server listening on the shared UI port, until
+    SIGINT / SIGTERM. It reaches the data only through the REST API, like every tab."""
+    die_with_parent(parent)
+    from server.config import get_settings
+    from server.ui import start_ui, viser_compat
+
+    viser_compat.share_port()
+    settings = get_settings().model_copy(update={"host": host, "ui_port": port})
+    ui = start_ui(settings, settings.api_base_url)
+    if ui.get_port() != port:  # viser moves off a port it cannot bind: another program holds it
+        ui.stop()
+        raise SystemExit(f"tidysim: error: the 3D app port {port} is in use by another program")
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    stop.wait()
+    ui.stop()
+
+
 class WorkerFailed(RuntimeError):
     pass
 
 
-def serve_workers(host: str, port: int, count: int, stop: threading.Event | None = None) -> None:
-    """Run `count` workers until SIGINT / SIGTERM (or `stop` is set)."""
+def serve_workers(host: str, port: int, count: int, stop: threading.Event | None = None,
+                  ui_port: int = 0, ui_count: int = 0) -> None:
+    """Run `count` API workers (and `ui_count` 3D-app workers on `ui_port`) until SIGINT /
+    SIGTERM (or `stop` is set)."""
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, lambda *_: stop.set())
     started: dict[int, float] = {}
+    kinds = [(serve_one, port, "API")] * count + [(serve_ui_one, ui_port, "3D app")] * ui_count
 
     # The parent-death signal follows the thread that started a worker: start them all from this
     # one, which lives as long as the workers should.
-    def start() -> multiprocessing.process.BaseProcess:
-        process = _spawn.Process(target=serve_one, args=(host, port, os.getpid()), name="tidysim-api")
+    def start(kind: tuple) -> multiprocessing.process.BaseProcess:
+        target, target_port, name = kind
+        process = _spawn.Process(target=target, args=(host, target_port, os.getpid()), name=f"tidysim-{name}")
         process.start()
         started[process.pid] = time.monotonic()
         return process
 
-    workers = [start() for _ in range(count)]
+    workers = [start(kind) for kind in kinds]
     try:
         while not stop.is_set():
             multiprocessing.connection.wait([w.sentinel for w in workers], timeout=0.5)
             for i, worker in enumerate(workers):
                 if worker.is_alive() or stop.is_set():
                     continue
+                name = kinds[i][2]
                 if worker.exitcode > 0 and time.monotonic() - started[worker.pid] < STARTUP_GRACE_SECONDS:
-                    raise WorkerFailed(f"an API worker exited with status {worker.exitcode} while starting; see its error above")
-                log.warning("API worker %s exited with status %s; starting another", worker.pid, worker.exitcode)
-                workers[i] = start()
+                    raise WorkerFailed(f"{name} worker exited with status {worker.exitcode} while starting; see its error above")
+                log.warning("%s worker %s exited with status %s; starting another", name, worker.pid, worker.exitcode)
+                workers[i] = start(kinds[i])
     finally:
         for worker in workers:
             worker.terminate()

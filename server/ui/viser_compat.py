@@ -58,6 +58,19 @@ def drop_connection(server: viser.ViserServer, client: viser.ClientHandle) -> bo
     return True
 
 
+def share_port() -> None:
+    """Let several processes listen on one 3D-app port (SO_REUSEPORT: the kernel spreads new
+    connections over them). viser opens its listening socket through
+    `websockets.asyncio.server.serve`, looked up at call time, and passes no socket options:
+    wrap it for this process before the viser server starts."""
+    import functools
+
+    import websockets.asyncio.server as websockets_server  # the name viser's _infra calls
+
+    if not isinstance(websockets_server.serve, functools.partial):
+        websockets_server.serve = functools.partial(websockets_server.serve, reuse_port=True)
+
+
 def request_local_storage(client: viser.ClientHandle, key: str, on_value: Callable[[str | None], None]) -> None:
     """Ask the browser for a localStorage value without waiting for it (viser's public
     `get_item` blocks a thread until the browser answers, which a silent client never does).
