@@ -37,6 +37,7 @@ from benchmarks.report import replace_section  # noqa: E402
 from tests.reliability.harness import ServeCommand, run_async, wait_until  # noqa: E402
 
 STUDY, SCENE = "capacity", "abstract_1"
+SECTION = "3D simulator capacity"
 SURFACE = (1.2, 1.0)  # abstract_1's table (sim_scenes/abstract_1.yaml)
 PAGE = os.sysconf("SC_PAGE_SIZE")
 
@@ -146,7 +147,8 @@ def run_config(backend: str, ui_workers: int, counts: list[int], seconds: float,
             for count in sorted(counts):
                 with httpx.Client(base_url=server.url, timeout=60) as http:
                     urls = [viser_load.enrol(http, STUDY) for _ in range(count)]
-                played = run_async(play_level(urls, viser_pids, seconds, think))
+                # One participant makes few moves in a window: give the reference three windows.
+                played = run_async(play_level(urls, viser_pids, seconds * (3 if count == 1 else 1), think))
                 latencies = np.array(played["moves"].latencies) * 1000
                 level = Level(backend, ui_workers, count, len(latencies), played["moves"].failures,
                               float(np.percentile(latencies, 50)) if len(latencies) else float("nan"),
@@ -203,31 +205,31 @@ def main() -> None:
             levels += run_config(backend, ui_workers, [c for c in counts if c > 1 or ui_workers == 1],
                                  args.seconds, args.think)
     load_after = os.getloadavg()
-    body = table(levels)
-    print(body)
-    for backend in args.backends.split(","):
-        for ui_workers in map(int, args.ui_workers.split(",")):
-            print(f"capacity, {backend}, {ui_workers} viser process(es): {capacity(levels, backend, ui_workers)} participants")
-    if args.write:
-        command = " ".join(["benchmarks/bench_ui_capacity.py", *sys.argv[1:]])
-        summary = "\n".join(
-            f"- {backend}, {n} viser process(es): **{capacity(levels, backend, n)}** participants within 2x of one participant's p99"
-            for backend in args.backends.split(",") for n in map(int, args.ui_workers.split(",")))
-        replace_section("3D simulator capacity", f"""`.venv/bin/python {command}`; load average {load_before[0]:.1f} before,
-{load_after[0]:.1f} after (1 min). The machine (2 cores) was shared with seven other people's work, and the load
-generator (this process, every participant's websocket) ran on the same 2 cores as the server, so the figures
-are a lower bound of what a dedicated server does.
+    command = " ".join(["benchmarks/bench_ui_capacity.py", *sys.argv[1:]])
+    summary = "\n".join(
+        f"- {backend}, {n} viser process(es): **{capacity(levels, backend, n)}** participants within 2x of one "
+        "participant's p99" for backend in args.backends.split(",") for n in map(int, args.ui_workers.split(",")))
+    section = f"""`nice -n 10 .venv/bin/python {command}`; load average {load_before[0]:.1f} before, {load_after[0]:.1f}
+after (1 min). The machine (2 cores) was shared with seven other people's work, and the load generator (this
+process: every participant's websocket) ran on the same 2 cores as the server, all of it at nice 10: the figures
+are a lower bound of what a dedicated server does, and the ratio to the same run's single participant is the
+measure.
 
 Each participant drags a random object every {args.think:.0f} s (+-50 %) in {viser_load.DRAG_INTERVAL * 1000:.0f} ms
 steps, as viser's client sends a mouse drag; move-to-saved runs from the drag's last message to the side panel's
-"✓ All changes saved" and includes the autosave's 0.3 s debounce. `tidysim serve --workers 2` (REST API in two
-processes); CPU and memory are those of the viser processes only; CPU in % of one core over the moving window
-({args.seconds:.0f} s per level, a fresh database each); memory is the resident set above the idle one.
+"✓ All changes saved" (after the server showed the final pose) and includes the autosave's 0.3 s debounce.
+`tidysim serve --workers 2 [--ui-workers N]` (the REST API in two processes), one server per database and
+process count, levels in ascending order; CPU and memory are those of the viser processes only: CPU in % of one
+core over the moving window ({args.seconds:.0f} s a level, three windows for the single participant), memory the
+resident set above the same processes' idle one, per participant.
 
 {summary}
 
-{body}
-""")
+{table(levels)}
+"""
+    print(section)
+    if args.write:
+        replace_section(SECTION, section)
 
 
 if __name__ == "__main__":

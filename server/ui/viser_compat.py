@@ -8,6 +8,8 @@
   answers would hold that thread, so `request_local_storage` asks without waiting.
 - viser accepts any number of websocket connections and keeps silent ones open; `ConnectionGuard`
   caps and times out those not yet admitted, on viser's own event loop.
+- viser binds its port with no socket options; `share_port` makes it bind with SO_REUSEPORT, so
+  `tidysim serve --ui-workers N` runs N viser processes on one port (tests/reliability/test_ui_workers.py).
 
 Supported viser: SUPPORTED_VISER (also pinned in pyproject.toml).
 """

@@ -41,7 +41,7 @@ def browser_participant(stack, page, study: str) -> tuple[str, str]:  # noqa: AN
     """Place everything, drag one object, turn it with the buttons and the ring, next scene,
     place everything, finish. Returns (participant id, the moved object)."""
     participant_id = join_study(page, stack, study, external_id="P-browser")
-    view = wait_for_scene(page, stack, participant_id, SCENES[0])
+    view = wait_for_scene(page, stack, participant_id, SCENES[0], timeout=120)  # a busy machine draws slowly
     for object_id in view.editor.scene.object_ids:
         place_from_inventory(page, view, object_id)
     mover = unobstructed(view, sorted(view.editor.scene.object_ids, key=lambda o: -math.prod(view.editor.scene.object(o).size)))
