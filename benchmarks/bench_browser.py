@@ -53,50 +53,50 @@ def rss_mib() -> float:
 
 def time_to_interactive(stack: Stack, browser, runs: int) -> dict[str, list[float]]:  # noqa: ANN001
     """Per fresh participant: study link -> consent shown; Start -> 3D scene usable (framed
-    camera, inventory buttons clickable)."""
-    study = stack.create_study(f"bench-tti-{int(time.time())}", [SCENE])
-    landing, scene = [], []
-    for i in range(runs):
-        context = browser.new_context(viewport=VIEWPORT)
-        page = context.new_page()
-        t0 = time.perf_counter()
-        page.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=tti-{i}")
-        page.get_by_role("button", name="I agree").wait_for()
-        landing.append(time.perf_counter() - t0)
-        page.get_by_role("button", name="I agree").click()
-        page.get_by_role("button", name="Start").wait_for()
-        (participant,) = [p["participant_id"] for p in stack.participants(study) if p["external_id"] == f"tti-{i}"]
-        t1 = time.perf_counter()
-        page.get_by_role("button", name="Start").click()
-        view = wait_for_scene(page, stack, participant, SCENE, timeout=90)
-        label = view.editor.scene.objects[0].label
-        ui(page).get_by_role("button", name=label, exact=True).wait_for(state="visible")
-        scene.append(time.perf_counter() - t1)
-        context.close()
-    return {"landing": landing, "scene": scene}
-
-
-def empty_viser_page(browser, runs: int) -> list[float]:  # noqa: ANN001
-    """The reference for time to interactive: a bare viser server whose connect callback adds one
-    line of text; page opened -> that text visible (viser's own start-up, websocket, first camera
-    message, one GUI element), in a fresh context each time."""
+    camera, inventory buttons clickable). Each run is followed by one of the reference, an empty
+    viser page (empty_viser_page), so both see the same load on a shared machine."""
     import viser
 
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    server.on_client_connect(lambda client: client.gui.add_markdown("empty page ready"))
-    times = []
+    study = stack.create_study(f"bench-tti-{int(time.time())}", [SCENE])
+    empty_server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    empty_server.on_client_connect(lambda client: client.gui.add_markdown("empty page ready"))
+    times: dict[str, list[float]] = {"landing": [], "scene": [], "empty": []}
     try:
-        for _ in range(runs):
+        for i in range(runs):
             context = browser.new_context(viewport=VIEWPORT)
             page = context.new_page()
             t0 = time.perf_counter()
-            page.goto(f"http://127.0.0.1:{server.get_port()}/")
-            page.get_by_text("empty page ready").wait_for()
-            times.append(time.perf_counter() - t0)
+            page.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=tti-{i}")
+            page.get_by_role("button", name="I agree").wait_for()
+            times["landing"].append(time.perf_counter() - t0)
+            page.get_by_role("button", name="I agree").click()
+            page.get_by_role("button", name="Start").wait_for()
+            (participant,) = [p["participant_id"] for p in stack.participants(study) if p["external_id"] == f"tti-{i}"]
+            t1 = time.perf_counter()
+            page.get_by_role("button", name="Start").click()
+            view = wait_for_scene(page, stack, participant, SCENE, timeout=90)
+            ui(page).get_by_role("button", name=view.editor.scene.objects[0].label, exact=True).wait_for(state="visible")
+            times["scene"].append(time.perf_counter() - t1)
             context.close()
+            times["empty"].append(empty_viser_page(browser, empty_server.get_port()))
     finally:
-        server.stop()
+        empty_server.stop()
     return times
+
+
+def empty_viser_page(browser, port: int) -> float:  # noqa: ANN001
+    """The reference for time to interactive: a bare viser server whose connect callback adds one
+    line of text; page opened -> that text visible (viser's own start-up, websocket, first camera
+    message, one GUI element), in a fresh context."""
+    context = browser.new_context(viewport=VIEWPORT)
+    try:
+        page = context.new_page()
+        t0 = time.perf_counter()
+        page.goto(f"http://127.0.0.1:{port}/")
+        page.get_by_text("empty page ready").wait_for()
+        return time.perf_counter() - t0
+    finally:
+        context.close()
 
 
 def first_scene(stack: Stack, browser, study: str, external_id: str) -> float:  # noqa: ANN001
@@ -258,13 +258,12 @@ def main(argv: list[str] | None = None) -> int:
                 with sync_playwright() as playwright:
                     browser = launch_chromium(playwright)
                     tti = time_to_interactive(stack, browser, args.runs)
-                    empty = empty_viser_page(browser, args.runs)
                     browser.close()
             finally:
                 stack.stop()
-        ratio = statistics.median(tti["scene"]) / statistics.median(empty)
+        ratio = statistics.median(tti["scene"]) / statistics.median(tti["empty"])
         print(f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after\n"
-              f"Start -> interactive: {describe(tti['scene'])}\nempty viser page: {describe(empty)}\n"
+              f"Start -> interactive: {describe(tti['scene'])}\nempty viser page: {describe(tti['empty'])}\n"
               f"ratio of medians: {ratio:.2f}x")
         return 0
     with tempfile.TemporaryDirectory() as tmp:
@@ -274,7 +273,6 @@ def main(argv: list[str] | None = None) -> int:
                 browser = launch_chromium(playwright)
                 rss_idle = rss_mib()
                 tti = time_to_interactive(stack, browser, args.runs)
-                empty = empty_viser_page(browser, args.runs)
                 base, loaded, per_participant = memory_per_participant(stack, browser, args.participants)
                 round_trips, latencies = autosave_during_drag(stack, browser, args.drags)
                 browser.close()
@@ -290,8 +288,8 @@ process on SQLite, as `tidysim serve`; headless Debian Chromium with software We
 |---|---|
 | study link -> consent page shown | {describe(tti['landing'])} |
 | "Start" -> 3D scene interactive (loading screen gone, framed camera, inventory clickable) | {describe(tti['scene'])} |
-| reference: an empty viser page (opened -> one line of GUI text shown) | {describe(empty)} |
-| ratio of medians (scene / empty viser page) | **{statistics.median(tti['scene']) / statistics.median(empty):.2f}x** |
+| reference: an empty viser page (opened -> one line of GUI text shown; one after each run above) | {describe(tti['empty'])} |
+| ratio of medians (scene / empty viser page) | **{statistics.median(tti['scene']) / statistics.median(tti['empty']):.2f}x** |
 | server memory, idle after start-up | {rss_idle:.0f} MiB |
 | server memory, 1 participant connected -> {1 + args.participants} connected | {base:.0f} MiB -> {loaded:.0f} MiB: **{per_participant:.1f} MiB per participant** |
 | autosave PUT round trip during a drag (viser app -> REST API -> SQLite) | {describe(round_trips, 1000, 'ms', 1)} |

@@ -53,7 +53,8 @@ class StudyUi:
         self._by_participant: dict[str, ParticipantView] = {}
         self.client_handlers: list[ClientHandler] = []
         self._handled: dict[int, ClientHandler] = {}
-        chrome.apply_theme(server.gui)
+        # Sent to every tab with viser's initial state (the server's GUI messages are kept for new tabs).
+        server.gui.configure_theme(brand_color=chrome.BRAND, show_logo=False, show_share_button=False)
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
 
@@ -125,7 +126,6 @@ class ParticipantView:
     # --- start-up -------------------------------------------------------------------------------
 
     def start(self) -> None:
-        chrome.apply_theme(self.client.gui)
         self.client.camera.on_update(lambda camera: self.editor and self.editor.on_camera(camera))
         handoff.identify(self.ui, self.client, handoff.PARTICIPANT, self._begin,
                          stopped=lambda: self.closed, on_retry=self._reconnecting)

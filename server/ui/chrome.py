@@ -25,7 +25,7 @@ from concurrent.futures import Executor
 import viser
 
 READY_MESSAGE = "tidysim:ready"
-BRAND = (46, 125, 96)
+BRAND = (46, 125, 96)  # the theme colour (StudyUi configures it for every tab)
 MOVE_STEP = 0.05  # metres per arrow key press
 FINE_STEP = 0.01  # with Shift
 ROTATE_STEP = math.radians(15)
@@ -90,11 +90,6 @@ def _install_js() -> str:
 
 
 READY_HTML = f'<img alt="" hidden src="data:," onerror="{html.escape(_install_js(), quote=True)}">'
-
-
-def apply_theme(gui: viser.GuiApi) -> None:
-    """TidySim's colour, without viser's logo and share button."""
-    gui.configure_theme(brand_color=BRAND, show_logo=False, show_share_button=False)
 
 
 def reveal(client: viser.ClientHandle) -> None:

@@ -217,7 +217,6 @@ class RaterView:
     # --- start-up -------------------------------------------------------------------------------
 
     def start(self) -> None:
-        chrome.apply_theme(self.client.gui)
         handoff.identify(self.front_end.ui, self.client, handoff.RATER, self._begin,
                          stopped=lambda: self.closed, on_retry=lambda: self._set_status("reconnecting"))
 
