@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -42,9 +41,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def cmd_create(args: argparse.Namespace) -> int:
-    # Generation fits every compared baseline (CPU-bound, minutes): it yields the CPU to the study
-    # server on the same machine, whose participants' saves would otherwise queue behind it.
-    os.nice(10)
+    # Generation (CPU-bound, minutes) runs in a background process at the lowest priority
+    # (server/jobs.py): the study server on the same machine keeps its cores.
     settings = get_settings()
     ensure_schema(settings)
     body = RatingRoundIn(name=args.name, model_version=args.version, participants=args.participants,

@@ -63,6 +63,9 @@ def served(settings, trained: dict, monkeypatch) -> dict:  # noqa: ANN001
         return _generated[key]
 
     monkeypatch.setattr(ratings, "generate", cached)
+    # Generated here, not in a background process (tests/server/test_jobs.py covers that one), so
+    # the cache above is used.
+    monkeypatch.setattr(ratings, "run_in_background", lambda fn, *args: fn(*args))
     return trained
 
 
