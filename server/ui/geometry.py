@@ -60,24 +60,40 @@ def clamp_to_surface(
     return Pose(min(max(pose.x, x0), x1), min(max(pose.y, y0), y1), wrap_angle(pose.yaw))
 
 
-def _corners(pose: Pose, size_xy: tuple[float, float]) -> np.ndarray:
-    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
-    local = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=float) * (np.array(size_xy) / 2)
-    rotation = np.array([[c, -s], [s, c]])
-    return local @ rotation.T + np.array([pose.x, pose.y])
+def _corners(xy: np.ndarray, yaw: np.ndarray, size_xy: np.ndarray) -> np.ndarray:
+    """Footprint corners (N, 4, 2) of N rectangles (centres (N, 2), yaws (N,), sizes (N, 2))."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    rotation = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (N, 2, 2)
+    local = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=float)[None] * (size_xy[:, None, :] / 2)
+    return local @ rotation.transpose(0, 2, 1) + xy[:, None, :]
+
+
+def _overlap_matrix(xy: np.ndarray, yaw: np.ndarray, size_xy: np.ndarray, tolerance: float = 1e-3) -> np.ndarray:
+    """(N, N) separating-axis test of every pair at once (every drag update runs it): i and j
+    overlap unless one of i's or j's two edge axes separates their projected corners."""
+    corners = _corners(xy, yaw, size_xy)
+    axes = np.stack([np.stack([np.cos(yaw), np.sin(yaw)], -1), np.stack([-np.sin(yaw), np.cos(yaw)], -1)], 1)
+    projected = np.einsum("kcd,oad->okac", corners, axes)  # axis owner o, rectangle k, axis a, corner c
+    low, high = projected.min(-1), projected.max(-1)  # (o, k, a)
+    apart = (high[:, :, None] <= low[:, None, :] + tolerance) | (high[:, None, :] <= low[:, :, None] + tolerance)
+    apart_on = apart.any(-1)  # (o, i, j): o's axes separate i and j
+    owners = np.arange(len(xy))
+    separated = apart_on[owners, owners, :] | apart_on[owners[None, :], owners[:, None], owners[None, :]]
+    overlap = ~separated
+    np.fill_diagonal(overlap, False)
+    return overlap
+
+
+def _arrays(poses: list[Pose], sizes: list[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return (np.array([[p.x, p.y] for p in poses], dtype=float).reshape(-1, 2),
+            np.array([p.yaw for p in poses], dtype=float), np.array(sizes, dtype=float).reshape(-1, 2))
 
 
 def footprints_overlap(
     a: Pose, size_a: tuple[float, float], b: Pose, size_b: tuple[float, float], tolerance: float = 1e-3
 ) -> bool:
     """Separating-axis test of two rotated rectangles; touching (within tolerance) is not overlap."""
-    corners_a, corners_b = _corners(a, size_a), _corners(b, size_b)
-    for yaw in (a.yaw, b.yaw):
-        for axis in (np.array([math.cos(yaw), math.sin(yaw)]), np.array([-math.sin(yaw), math.cos(yaw)])):
-            pa, pb = corners_a @ axis, corners_b @ axis
-            if pa.max() <= pb.min() + tolerance or pb.max() <= pa.min() + tolerance:
-                return False
-    return True
+    return bool(_overlap_matrix(*_arrays([a, b], [size_a, size_b]), tolerance)[0, 1])
 
 
 def overlapping_ids(
@@ -85,12 +101,10 @@ def overlapping_ids(
 ) -> set[str]:
     """Ids of placed objects whose footprint overlaps another placed object's footprint."""
     ids = sorted(poses)
-    hits: set[str] = set()
-    for i, first in enumerate(ids):
-        for second in ids[i + 1 :]:
-            if footprints_overlap(poses[first], sizes[first], poses[second], sizes[second]):
-                hits.update((first, second))
-    return hits
+    if len(ids) < 2:
+        return set()
+    overlap = _overlap_matrix(*_arrays([poses[i] for i in ids], [sizes[i] for i in ids]))
+    return {ids[i] for i in np.flatnonzero(overlap.any(axis=1))}
 
 
 def free_spot(
