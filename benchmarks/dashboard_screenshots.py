@@ -25,12 +25,12 @@ CHART_DRAWN = "(selector) => Boolean(Chart.getChart(document.querySelector(selec
 
 def shoot(study: ms.ModelStudy, browser) -> list[Path]:  # noqa: ANN001
     page = browser.new_page(viewport=VIEWPORT)
-    page.goto(f"{study.url}/dashboard")
-    page.fill("#key", study.key)
+    page.goto(f"{study.api_url}/dashboard")
+    page.fill("#key", study.researcher_key)
     page.click("#sign-in button[type=submit]")
     page.wait_for_selector("#studies")
 
-    page.goto(f"{study.url}/dashboard#/studies/{ms.STUDY}/models")
+    page.goto(f"{study.api_url}/dashboard#/studies/{ms.STUDY}/models")
     page.wait_for_function(CHART_DRAWN, arg="#user-space canvas")
     labels = page.locator("#space-colour option").all_inner_texts()
     if "handedness" in labels:
@@ -42,7 +42,7 @@ def shoot(study: ms.ModelStudy, browser) -> list[Path]:  # noqa: ANN001
     models = OUT / "dashboard-models.png"
     page.screenshot(path=str(models), full_page=True)
 
-    page.goto(f"{study.url}/dashboard#/studies/{ms.STUDY}/ratings/{ms.ROUND}")
+    page.goto(f"{study.api_url}/dashboard#/studies/{ms.STUDY}/ratings/{ms.ROUND}")
     page.wait_for_function(CHART_DRAWN, arg="#results canvas")
     ratings = OUT / "dashboard-ratings.png"
     page.screenshot(path=str(ratings), full_page=True)

@@ -26,8 +26,8 @@ NEATNET_SETTINGS = ["epochs=5", "lr=0.02"]
 class ModelStudy:
     settings: Settings
     env: dict[str, str]
-    url: str = ""
-    key: str = ""
+    api_url: str = ""  # (named as tests.browser.driver.Stack's: tests.browser.dashboard.sign_in takes either)
+    researcher_key: str = ""
     server: object = field(default=None, repr=False)
 
     def cli(self, *args: str, nice: bool = False) -> str:
@@ -67,7 +67,7 @@ def build(tmp: Path) -> ModelStudy:
     study.cli(*fit, "--method", "Mean-Position", nice=True)
     study.cli("ratings", "create", "--study", STUDY, "--name", ROUND, "--experiments", "known-scene", "--simulate")
     with session_scope(settings) as session:
-        study.key = crud.create_api_key(session, "dashboard-models")
+        study.researcher_key = crud.create_api_key(session, "dashboard-models")
     study.server = LiveServer(settings)
-    study.url = study.server.url
+    study.api_url = study.server.url
     return study

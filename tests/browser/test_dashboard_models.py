@@ -15,15 +15,12 @@ from playwright.sync_api import expect
 from sqlalchemy import select
 
 from tests.browser import model_study as ms
+from tests.browser.dashboard import chart_data, sign_in
 from tests.browser.driver import wait_until
 
 pytestmark = pytest.mark.browser
 
-CHART_POINTS = """(selector) => {
-  const chart = Chart.getChart(document.querySelector(selector));
-  return chart ? chart.data.datasets.map((d) => ({label: d.label, points: d.data.map((p) => ({x: p.x, y: p.y,
-    participant: p.participant ? p.participant.participant_id : null}))})) : null;
-}"""
+CHART_DRAWN = "(selector) => Boolean(Chart.getChart(document.querySelector(selector)))"
 LEGEND_TITLE = "(selector) => Chart.getChart(document.querySelector(selector))?.options.plugins.legend.title.text"
 BARS = """(selector) => {
   const chart = Chart.getChart(document.querySelector(selector));
@@ -40,43 +37,31 @@ def study(tmp_path_factory) -> Iterator[ms.ModelStudy]:  # noqa: ANN001
 
 @pytest.fixture(scope="module")
 def rest(study: ms.ModelStudy) -> Iterator[httpx.Client]:
-    with httpx.Client(base_url=study.url, headers={"Authorization": f"Bearer {study.key}"}, timeout=60) as client:
+    with httpx.Client(base_url=study.api_url, headers={"Authorization": f"Bearer {study.researcher_key}"}, timeout=60) as client:
         yield client
-
-
-class Console:
-    """Every console error and uncaught exception of a page."""
-
-    def __init__(self, page) -> None:  # noqa: ANN001
-        self.errors: list[str] = []
-        page.on("console", lambda m: self.errors.append(f"{m.type}: {m.text}") if m.type == "error" else None)
-        page.on("pageerror", lambda e: self.errors.append(f"uncaught: {e}"))
 
 
 def signed_in(new_page, study: ms.ModelStudy, key: str | None = None):  # noqa: ANN001, ANN201
     page = new_page()
-    console = Console(page)
-    page.goto(f"{study.url}/dashboard")
-    page.fill("#key", key or study.key)
-    page.click("#sign-in button[type=submit]")
-    page.wait_for_selector("#studies, .page .card")
-    return page, console
+    return page, sign_in(page, study, key)
+
+
+def drawn(page, selector: str) -> list[dict]:  # noqa: ANN001
+    """The datasets of the chart on `selector` once it is drawn (chart_data: label, points [x, y, participant])."""
+    page.wait_for_function(CHART_DRAWN, arg=selector)
+    return chart_data(page, selector)
 
 
 def xy(points) -> list[float]:  # noqa: ANN001
     """x0, y0, x1, y1, ... (pytest.approx compares flat sequences)."""
-    return [v for p in points for v in (p["x"], p["y"])]
-
-
-def chart_data(page, selector: str) -> list[dict]:  # noqa: ANN001
-    return wait_until(lambda: page.evaluate(CHART_POINTS, selector), what=f"a chart in {selector}")
+    return [v for p in points for v in ((p["x"], p["y"]) if isinstance(p, dict) else p[:2])]
 
 
 def test_models_page_versions_user_space_and_predict(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:  # noqa: ANN001
     from sim_scenes.truth import load_sidecar, study_sidecar_path
 
-    page, console = signed_in(new_page, study)
-    page.goto(f"{study.url}/dashboard#/studies/{ms.STUDY}/models")
+    page, errors = signed_in(new_page, study)
+    page.goto(f"{study.api_url}/dashboard#/studies/{ms.STUDY}/models")
     versions = rest.get(f"/api/studies/{ms.STUDY}/models").json()
     rows = page.locator("#versions tbody tr")
     expect(rows).to_have_count(len(versions))
@@ -91,8 +76,8 @@ def test_models_page_versions_user_space_and_predict(study: ms.ModelStudy, rest:
     assert len(submitted) == ms.PARTICIPANTS
     # the first use of a version on a server loads it (and the word vectors): minutes on a busy machine
     page.locator("#space-colour").wait_for(timeout=300_000)
-    datasets = chart_data(page, "#user-space canvas")
-    points = {p["participant"]: (p["x"], p["y"]) for d in datasets for p in d["points"]}
+    datasets = drawn(page, "#user-space canvas")
+    points = {pid: (x, y) for d in datasets for x, y, pid in d["points"]}
     assert sum(len(d["points"]) for d in datasets) == len(points) == ms.PARTICIPANTS
     assert set(points) == submitted
     space = rest.get(f"/api/studies/{ms.STUDY}/models/1/user-space").json()
@@ -106,13 +91,13 @@ def test_models_page_versions_user_space_and_predict(study: ms.ModelStudy, rest:
     for label in space["labels"][:2]:
         page.select_option("#space-colour", label)
         wait_until(lambda: page.evaluate(LEGEND_TITLE, "#user-space canvas") == label, what=f"the chart coloured by {label}")
-        datasets = chart_data(page, "#user-space canvas")
+        datasets = drawn(page, "#user-space canvas")
         assert sum(len(d["points"]) for d in datasets) == ms.PARTICIPANTS
         for d in datasets:
             value = d["label"].rsplit(" (", 1)[0]
             assert d["label"].endswith(f"({len(d['points'])})")
-            for p in d["points"]:
-                assert str(sidecar.find(p["participant"], external[p["participant"]]).labels[label]) == value
+            for _, _, pid in d["points"]:
+                assert str(sidecar.find(pid, external[pid]).labels[label]) == value
 
     # predict: the page's plot holds what POST /predict answers; beside it the participant's own
     who = versions[0]["metrics"]["test_participants"][0]
@@ -120,15 +105,15 @@ def test_models_page_versions_user_space_and_predict(study: ms.ModelStudy, rest:
     page.select_option("#predict-scene", ms.SCENES[0])
     page.select_option("#predict-method", "NeatNet")
     page.click("#predict-go")
-    (predicted,) = chart_data(page, "#predicted-plot canvas")
+    (predicted,) = drawn(page, "#predicted-plot canvas")
     body = {"study": ms.STUDY, "method": "NeatNet", "participant_id": who, "target": {"scene": ms.SCENES[0]}}
     answer = rest.post("/predict", json=body).json()
     assert xy(predicted["points"]) == pytest.approx(xy(answer["poses"]))
     expect(page.locator("#predict-output")).to_contain_text(f"NeatNet v{answer['model_version']}")
-    (own,) = chart_data(page, "#own-plot canvas")
+    (own,) = drawn(page, "#own-plot canvas")
     arrangement = rest.get(f"/api/studies/{ms.STUDY}/participants/{who}").json()["arrangements"][0]
     assert xy(own["points"]) == pytest.approx(xy(p for p in arrangement["placements"] if p["placed"]))
-    assert console.errors == []
+    assert errors == []
 
 
 def test_activate_switches_the_active_version(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:  # noqa: ANN001
@@ -140,23 +125,23 @@ def test_activate_switches_the_active_version(study: ms.ModelStudy, rest: httpx.
             return list(session.scalars(select(m.ModelVersion.version).where(m.ModelVersion.active.is_(True))))
 
     assert active_in_database() == [1]
-    page, console = signed_in(new_page, study)
-    page.goto(f"{study.url}/dashboard#/studies/{ms.STUDY}/models")
+    page, errors = signed_in(new_page, study)
+    page.goto(f"{study.api_url}/dashboard#/studies/{ms.STUDY}/models")
     try:
         page.click('[data-activate="2"]')
         expect(page.locator('#versions tr[data-version="2"] .badge')).to_have_text("active")
         assert active_in_database() == [2]
         expect(page.locator('[data-activate="1"]')).to_be_visible()  # v1 may be activated again
         # the user space stays NeatNet's (the newest NeatNet version) while a baseline is active
-        assert sum(len(d["points"]) for d in chart_data(page, "#user-space canvas")) == ms.PARTICIPANTS
+        assert sum(len(d["points"]) for d in drawn(page, "#user-space canvas")) == ms.PARTICIPANTS
     finally:
         assert rest.post(f"/api/studies/{ms.STUDY}/models/1/activate").status_code == 200
-    assert console.errors == []
+    assert errors == []
 
 
 def test_rating_results_equal_the_cli(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:  # noqa: ANN001
-    page, console = signed_in(new_page, study)
-    page.goto(f"{study.url}/dashboard#/studies/{ms.STUDY}/ratings")
+    page, errors = signed_in(new_page, study)
+    page.goto(f"{study.api_url}/dashboard#/studies/{ms.STUDY}/ratings")
     (listed,) = [r for r in rest.get(f"/api/studies/{ms.STUDY}/rating-rounds").json() if r["name"] == ms.ROUND]
     row = page.locator(f'#round-list tr[data-round="{ms.ROUND}"]')
     finished = sum(r["state"] == "finished" for r in listed["raters"])
@@ -190,12 +175,12 @@ def test_rating_results_equal_the_cli(study: ms.ModelStudy, rest: httpx.Client, 
     saved = download.value.path()
     assert saved is not None
     assert open(saved, encoding="utf-8").read() == study.cli("ratings", "results", "--name", ms.ROUND, "--format", "csv")
-    assert console.errors == []
+    assert errors == []
 
 
 def test_create_a_round_from_the_page(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:  # noqa: ANN001
-    page, console = signed_in(new_page, study)
-    page.goto(f"{study.url}/dashboard#/studies/{ms.STUDY}/ratings")
+    page, errors = signed_in(new_page, study)
+    page.goto(f"{study.api_url}/dashboard#/studies/{ms.STUDY}/ratings")
     who = rest.get(f"/api/studies/{ms.STUDY}/models").json()[0]["metrics"]["test_participants"][-1]
     page.fill("#round-name", "from-the-page")
     page.fill("#round-participants", who)
@@ -205,17 +190,17 @@ def test_create_a_round_from_the_page(study: ms.ModelStudy, rest: httpx.Client, 
     expect(page.locator("#round-progress")).to_be_visible()  # the wait is shown while the server generates
     expect(page.locator("#round-create")).to_be_disabled()
     created = page.locator("#round-created")
-    created.wait_for(timeout=600_000)
+    created.wait_for(timeout=1_200_000)  # generation runs at the lowest CPU priority (server/jobs.py)
     link = created.locator(".linkbox").inner_text()
-    assert link.startswith(f"{study.url}/rate#tsr_")
+    assert link.startswith(f"{study.api_url}/rate#tsr_")
     token = link.split("#", 1)[1]
-    items = httpx.get(f"{study.url}/api/rater/items", headers={"Authorization": f"Bearer {token}"}).json()
+    items = httpx.get(f"{study.api_url}/api/rater/items", headers={"Authorization": f"Bearer {token}"}).json()
     assert items["round"] == "from-the-page" and items["items"]
     expect(created).to_contain_text(f"{len(items['items'])} items")
     expect(page.locator('#round-list tr[data-round="from-the-page"]')).to_contain_text("0 / 1")
     (listed,) = [r for r in rest.get(f"/api/studies/{ms.STUDY}/rating-rounds").json() if r["name"] == "from-the-page"]
     assert [r["participant_id"] for r in listed["raters"]] == [who]
-    assert console.errors == []
+    assert errors == []
 
 
 def test_a_scoped_key_sees_nothing_of_the_study(study: ms.ModelStudy, new_page) -> None:  # noqa: ANN001
@@ -224,12 +209,13 @@ def test_a_scoped_key_sees_nothing_of_the_study(study: ms.ModelStudy, new_page) 
 
     with session_scope(study.settings) as session:
         other = crud.create_api_key(session, "other-lab", studies=["another-study"])
-    page, console = signed_in(new_page, study, other)
+    page, errors = signed_in(new_page, study, other)
+    page.locator("#page h1", has_text="Studies").wait_for()
     expect(page.locator("#page")).not_to_contain_text(ms.STUDY)
     for path in ("models", f"ratings/{ms.ROUND}", "ratings"):
-        page.goto(f"{study.url}/dashboard#/studies/{ms.STUDY}/{path}")
+        page.goto(f"{study.api_url}/dashboard#/studies/{ms.STUDY}/{path}")
         expect(page.get_by_role("heading", name="Not found")).to_be_visible()
         expect(page.locator("#page")).not_to_contain_text(ms.ROUND)
         expect(page.locator("#page canvas")).to_have_count(0)
     # the browser logs each refused request (404); nothing else may appear
-    assert [e for e in console.errors if "404 (Not Found)" not in e] == []
+    assert [e for e in errors if "404 (Not Found)" not in e] == []

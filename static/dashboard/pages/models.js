@@ -15,7 +15,7 @@ export async function render(root, params, ctx) {
   root.append(versionsCard, spaceCard, predictCard);
 
   const [versions, scenes] = await Promise.all([ctx.api(`${base}/models`), ctx.api(`${base}/scenes`)]);
-  const state = { versions, scenes, spaceVersion: null, predictPanel: null };
+  const state = { versions, scenes, predictPanel: null };
 
   const refresh = async () => {
     state.versions = await ctx.api(`${base}/models`);
@@ -123,12 +123,13 @@ async function renderUserSpace(card, ctx, base, versions, chosen, onPick) {
 
 function userSpaceConfig(space, label, onPick) {
   const valueOf = (p) => (label === TRAINED ? (p.trained ? 'trained' : 'held out') : (p.labels[label] ?? 'unknown'));
+  const byId = new Map(space.points.map((p) => [p.participant_id, p]));
   const values = [...new Set(space.points.map(valueOf))].sort();
   const datasets = values.map((value, i) => {
     const points = space.points.filter((p) => valueOf(p) === value);
     return {
       label: `${value} (${points.length})`,
-      data: points.map((p) => ({ x: p.x, y: p.y, participant: p })),
+      data: points.map((p) => ({ x: p.x, y: p.y, participant: p.participant_id })),
       pointStyle: points.map((p) => (p.trained ? 'circle' : 'crossRot')),
       pointRadius: 5, pointHoverRadius: 8, borderWidth: 2,
       backgroundColor: objectColour(i), borderColor: objectColour(i),
@@ -143,14 +144,14 @@ function userSpaceConfig(space, label, onPick) {
       plugins: {
         legend: { position: 'right', title: { display: true, text: label } },
         tooltip: { callbacks: { label: (item) => {
-          const p = item.raw.participant;
+          const p = byId.get(item.raw.participant);
           return `${p.participant_id}${p.external_id ? ` (${p.external_id})` : ''}: ${valueOf(p)}`;
         } } },
       },
       onClick: (event, elements, chart) => {
         if (!elements.length) return;
         const { datasetIndex, index } = elements[0];
-        onPick(chart.data.datasets[datasetIndex].data[index].participant.participant_id);
+        onPick(chart.data.datasets[datasetIndex].data[index].participant);
       },
     },
   };
