@@ -257,19 +257,27 @@ def main() -> int:
                 for row in measure(url, work / "data", key, body, workers, args.in_flight, args.requests)]  # fmt: skip
     load_after = os.getloadavg()[0]
     table = ["| server processes | requests in flight | requests | failed | p50 | p99 | mean | throughput | server CPU per request "
-             "| bare endpoint p50 / p99 | bare endpoint throughput | share of bare |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| bare endpoint p50 / p99 | bare endpoint throughput | share of bare | bare + NeatNet (req/s) | share of bare + NeatNet |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for workers, in_flight, n, failed, p50, p99, mean, rps, cpu, bare_p50, bare_p99, bare_rps in rows:
+        # The fairer reference: the bare endpoint's time plus NeatNet's own (in-process, same run,
+        # the batch /predict forms at this many in flight), spread over the server processes.
+        network = costs["NeatNet, batch of 1"] if in_flight == 1 else costs["NeatNet, batch of 20 (per request)"]
+        with_network = 1 / (1 / bare_rps + network / workers)
         table.append(f"| {workers} | {in_flight} | {n} | {failed} | {1000 * p50:.1f} ms | {1000 * p99:.1f} ms "
                      f"| {1000 * mean:.1f} ms | {rps:.0f} req/s | {1000 * cpu:.2f} ms "
-                     f"| {1000 * bare_p50:.1f} / {1000 * bare_p99:.1f} ms | {bare_rps:.0f} req/s | {100 * rps / bare_rps:.0f} % |")  # fmt: skip
+                     f"| {1000 * bare_p50:.1f} / {1000 * bare_p99:.1f} ms | {bare_rps:.0f} req/s | {100 * rps / bare_rps:.0f} % "
+                     f"| {with_network:.0f} | {100 * rps / with_network:.0f} % |")  # fmt: skip
     text = "\n".join(table)
     text += "\n\nServer time per request, measured in-process: " + "; ".join(
         f"{name} {1000 * seconds:.2f} ms" for name, seconds in costs.items()
     ) + (". The rest of the server CPU per request is HTTP parsing, routing, body parsing and JSON. "
          "Reference (same run): a bare ASGI endpoint on the same stack (uvicorn with the same defaults, one SO_REUSEPORT "
          "socket per process) that reads each request and answers with the bytes of a real /predict answer, driven by "
-         "the same client; goal: /predict >= 50 % of its throughput at 20 in flight.")
+         "the same client; goal: /predict >= 50 % of its throughput at 20 in flight. The bare endpoint runs no model, so "
+         "its throughput is out of reach of any server that does; the fairer reference, `bare + NeatNet`, adds "
+         "NeatNet's own time per request (in-process, same run, the batch that many requests in flight form) to the "
+         "bare endpoint's: what the server costs besides the network and HTTP.")
     body_md = (
         f"Command: `{COMMAND}` (simulated study, {args.participants} participants; NeatNet, dining + office, "
         f"active; each request: 2 inline example scenes and the office's 10 objects by name and size; "
