@@ -321,10 +321,40 @@ def in_child(dataset: Dataset, config: NeatNetConfig, epochs: int) -> tuple:
     return result
 
 
+def interleaved(datasets: list[Dataset], config: NeatNetConfig, rounds: int, epochs: int, out) -> None:  # noqa: ANN001 - a Queue
+    """In a forked child: a trainer per dataset, then `rounds` times `epochs` epochs of each in
+    turn; put each dataset's median CPU seconds per epoch and per arranged scene (a change of the
+    machine's load hits all of them alike)."""
+    trainers = [capture_trainer(d, config, [p.id for p in d.participants]) for d in datasets]
+    times: list[list[float]] = [[] for _ in trainers]
+    for _ in range(rounds):
+        for trainer, spent in zip(trainers, times):
+            cpu = time.process_time()
+            for _ in range(epochs):
+                trainer.run_epoch()
+            spent.append((time.process_time() - cpu) / epochs)
+    out.put([sorted(t)[len(t) // 2] / trainer.data.num_instances for trainer, t in zip(trainers, times)])
+
+
+def paper_point(paper: Dataset, paper_ids: list[str]) -> Dataset:
+    """The paper protocol's training users and scenes, as a growth point (the same scenes under new ids)."""
+    point = growth_dataset(paper, len(paper.participants), 4, 4)
+    return point.model_copy(update={"participants": [p for p in point.participants if p.id in set(paper_ids)]})
+
+
+def goal_ratio(population: Dataset, paper: Dataset, paper_ids: list[str], config: NeatNetConfig, rounds: int = 5) -> tuple[float, float]:
+    """CPU per arranged scene, (paper protocol, 96 single-scene users of 96 scenes), timed in turns in one process."""
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=interleaved, args=([paper_point(paper, paper_ids), growth_dataset(population, 96, 1, 96)], config, rounds, 3, queue))
+    child.start()
+    result = queue.get()
+    child.join()
+    return result[0], result[1]
+
+
 def growth_table(population: Dataset, paper: Dataset, paper_ids: list[str], config: NeatNetConfig, epochs: int) -> list[str]:
-    paper_point = growth_dataset(paper, len(paper.participants), 4, 4)  # same scenes under new ids
-    paper_point = paper_point.model_copy(update={"participants": [p for p in paper_point.participants if p.id in set(paper_ids)]})
-    rows = [("paper protocol (67 users x the 4 scenes)", in_child(paper_point, config, epochs))]
+    rows = [("paper protocol (67 users x the 4 scenes)", in_child(paper_point(paper, paper_ids), config, epochs))]
     for users, per_user, distinct in GROWTH:
         rows.append((f"{users} users x {per_user} of {distinct} scenes", in_child(growth_dataset(population, users, per_user, distinct), config, epochs)))
     ref = rows[0][1][3] / rows[0][1][0]  # CPU s per arranged scene, paper protocol
@@ -370,8 +400,9 @@ def main() -> int:
     ours = tuple(a + b for a, b in zip(first, second))
     ours_step, ours_cpu_step = ours[0] / ours[2], ours[1] / ours[2]
     load_refs = load()
-    growth = [] if args.no_growth else growth_table(simulate_dataset("growth", SCENES, 400, seed=1)[0], dataset,
-                                                    result.split.train, config, args.growth_epochs)
+    population = simulate_dataset("growth", SCENES, 400, seed=1)[0]
+    growth = [] if args.no_growth else growth_table(population, dataset, result.split.train, config, args.growth_epochs)
+    paper_scene, single_scene = goal_ratio(population, dataset, result.split.train, config) if not args.no_growth else (0.0, 0.0)
     load_after = load()
 
     final = result.history[-1]
@@ -383,7 +414,7 @@ def main() -> int:
                     f"({cpu_ref / steps * 1000:.2f} ms) | {wall / steps * result.steps * 2000 / max(args.epochs, 1):.0f} s "
                     f"(extrapolated) | {wall / steps / ours_step:.1f}x ({cpu_ref / steps / ours_cpu_step:.1f}x) |")
     body = [
-        "Command: `nice -n 10 .venv/bin/python benchmarks/bench_neatnet.py --write` (simulated study, 75 participants, seed 0, "
+        f"Command: `nice -n 10 .venv/bin/python benchmarks/bench_neatnet.py {' '.join(sys.argv[1:])}` (simulated study, 75 participants, seed 0, "
         f"split 67/8, scenes {', '.join(SCENES)}; the real-scene preset: SGD momentum 0.9, lr 0.08, ReduceLROnPlateau "
         f"0.5/100/80, batch 4 users, position noise, latent 2; {len(trainer.data.participant_ids)} training users = "
         f"{result.steps // max(args.epochs, 1)} optimisation steps per epoch; device {device}, torch "
@@ -424,6 +455,10 @@ def main() -> int:
             "(96 distinct scenes) within 2x of the paper protocol's CPU time per arranged scene.",
             "",
             *growth,
+            "",
+            "The goal's ratio timed in turns in one process (5 rounds of 3 epochs each, medians; a load change hits both): "
+            f"paper protocol {paper_scene * 1e6:.0f} us, 96 users x 1 of 96 scenes {single_scene * 1e6:.0f} us of CPU per "
+            f"arranged scene: **{single_scene / paper_scene:.2f}x**.",
         ]
     text = "\n".join(body)
     print(text)
