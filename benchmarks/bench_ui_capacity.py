@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
-import random
 import sys
 import tempfile
 import time
@@ -109,23 +108,12 @@ def start_server(database_url: str, folder: Path, ui_workers: int) -> tuple[Serv
 
 
 async def play_level(urls: list[str], viser_pids: list[int], seconds: float, think: float) -> dict:
-    """Connect every participant (OPENING_AT_ONCE opening at once), place every object, then keep moving for
-    `seconds`; CPU and memory of the viser processes over the moving window."""
-    tabs = [viser_load.ViserTab(u) for u in urls]
-    gate = asyncio.Semaphore(viser_load.OPENING_AT_ONCE)
-
-    async def open_one(tab: viser_load.ViserTab) -> None:
-        async with gate:
-            await viser_load.open_scene(tab)
-            await viser_load.place_all(tab)
-
+    """Open every tab and place every object, then keep moving for `seconds`; CPU and memory of
+    the viser processes over the moving window."""
     started = time.monotonic()
-    await asyncio.gather(*(open_one(tab) for tab in tabs))
+    tabs = await viser_load.open_all(urls)
     connected, cpu0, mib = time.monotonic(), cpu_seconds(viser_pids), resident_mib(viser_pids)
-    moves = viser_load.Moves()
-    until = connected + seconds
-    await asyncio.gather(*(viser_load.keep_moving(tab, SURFACE, until, moves, think, random.Random(i))
-                           for i, tab in enumerate(tabs)))
+    moves = await viser_load.move_all(tabs, SURFACE, seconds, think)
     cpu1, ended, mib = cpu_seconds(viser_pids), time.monotonic(), max(mib, resident_mib(viser_pids))
     await asyncio.gather(*(tab.close() for tab in tabs))
     return {"moves": moves, "connect_s": connected - started, "cpu_percent": 100 * (cpu1 - cpu0) / (ended - connected),

@@ -375,39 +375,42 @@ class Moves:
 
 async def keep_moving(tab: ViserTab, surface: tuple[float, float], until: float, moves: Moves,
                       think: float, rng: random.Random) -> None:
-    """A participant's working pace: a drag of a random object to a random spot, a pause."""
+    """A participant's working pace: a pause, then a drag of a random object to a random spot."""
     half_w, half_d = surface[0] / 4, surface[1] / 4  # the middle of the surface: no edge stops a drag
     while time.monotonic() < until:
         await asyncio.sleep(think * rng.uniform(0.5, 1.5))
-        await tab.until(lambda: tab.all_saved, 30, "the previous change saved")
-        object_id = rng.choice(tab.object_ids())
-        target = (rng.uniform(-half_w, half_w), rng.uniform(-half_d, half_d))
-        await tab.drag_object(object_id, *target)
-        sent = time.monotonic()
         try:
+            await tab.until(lambda: tab.all_saved, 30, "the previous change saved")
+            object_id = rng.choice(tab.object_ids())
+            target = (rng.uniform(-half_w, half_w), rng.uniform(-half_d, half_d))
+            await tab.drag_object(object_id, *target)
+            sent = time.monotonic()
             moves.latencies.append(await tab.saved_after(object_id, target, timeout=30) - sent)
         except (TimeoutError, ConnectionError):
             moves.failures += 1
 
 
-async def run_participants(ws_urls: list[str], surface: tuple[float, float], seconds: float, think: float,
-                           connect_concurrency: int = OPENING_AT_ONCE, seed: int = 0) -> tuple[Moves, list[ViserTab]]:
-    """Connect every tab (at most `connect_concurrency` opening at once), place every object,
-    then keep moving objects for `seconds`. Returns the latencies and the open tabs."""
+async def open_all(ws_urls: list[str]) -> list[ViserTab]:
+    """Open every tab (OPENING_AT_ONCE at a time) and place every object of its first scene."""
     tabs = [ViserTab(url) for url in ws_urls]
-    gate = asyncio.Semaphore(connect_concurrency)
+    gate = asyncio.Semaphore(OPENING_AT_ONCE)
 
     async def start(tab: ViserTab) -> None:
         async with gate:
             await open_scene(tab)
-            await place_all(tab)
+        await place_all(tab)
 
     await asyncio.gather(*(start(tab) for tab in tabs))
+    return tabs
+
+
+async def move_all(tabs: list[ViserTab], surface: tuple[float, float], seconds: float, think: float) -> Moves:
+    """Every tab keeps moving objects for `seconds`."""
     moves = Moves()
     until = time.monotonic() + seconds
-    await asyncio.gather(*(keep_moving(tab, surface, until, moves, think, random.Random(seed + i))
+    await asyncio.gather(*(keep_moving(tab, surface, until, moves, think, random.Random(i))
                            for i, tab in enumerate(tabs)))
-    return moves, tabs
+    return moves
 
 
 def main() -> None:
@@ -423,7 +426,8 @@ def main() -> None:
         urls = [enrol(http, args.study) for _ in range(args.participants)]
 
     async def run() -> Moves:
-        moves, tabs = await run_participants(urls, tuple(args.surface), args.seconds, args.think)
+        tabs = await open_all(urls)
+        moves = await move_all(tabs, tuple(args.surface), args.seconds, args.think)
         await asyncio.gather(*(tab.close() for tab in tabs))
         return moves
 

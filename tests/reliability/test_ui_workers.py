@@ -38,14 +38,6 @@ def serving(pids: list[int], port: int) -> dict[int, int]:
             for pid in pids}
 
 
-async def finish_study(tab: viser_load.ViserTab) -> viser_load.ViserTab:
-    await viser_load.place_all(tab)
-    assert tab.button("Finish") is not None  # one scene
-    assert await viser_load.next_scene(tab)
-    await tab.close()
-    return tab
-
-
 def test_two_viser_processes_share_the_port_and_die_with_the_supervisor(tmp_path) -> None:  # noqa: ANN001
     server = ServeCommand(f"sqlite:///{tmp_path / 'tidysim.db'}", tmp_path / "data", "--ui-workers", "2")
     try:
@@ -62,16 +54,11 @@ def test_two_viser_processes_share_the_port_and_die_with_the_supervisor(tmp_path
             urls = [viser_load.enrol(http, "split") for _ in range(PARTICIPANTS)]
 
             async def everyone() -> tuple[dict[int, int], list[viser_load.ViserTab]]:
-                tabs = [viser_load.ViserTab(url) for url in urls]
-                gate = asyncio.Semaphore(viser_load.OPENING_AT_ONCE)
-
-                async def open_one(tab: viser_load.ViserTab) -> None:
-                    async with gate:
-                        await viser_load.open_scene(tab)
-
-                await asyncio.gather(*(open_one(tab) for tab in tabs))
+                tabs = await viser_load.open_all(urls)  # each with every object placed
                 spread = serving(viser_pids, server.ui_port)
-                return spread, await asyncio.gather(*(finish_study(tab) for tab in tabs))
+                assert all(await asyncio.gather(*(viser_load.next_scene(tab) for tab in tabs)))  # Finish
+                await asyncio.gather(*(tab.close() for tab in tabs))
+                return spread, tabs
 
             spread, tabs = run_async(everyone())
             assert sum(spread.values()) == PARTICIPANTS and min(spread.values()) > 0, spread
