@@ -12,6 +12,7 @@ from server import crud, ratings
 from server.config import get_settings
 from server.db import ensure_schema, session_factory, session_scope
 from server.schemas import RATED_EXPERIMENTS, RatingRoundIn, RatingRoundOut
+from sim_scenes.truth import study_sidecar_path
 
 if TYPE_CHECKING:
     import httpx
@@ -47,7 +48,7 @@ def cmd_create(args: argparse.Namespace) -> int:
     ensure_schema(settings)
     body = RatingRoundIn(name=args.name, model_version=args.version, participants=args.participants,
                          experiments=args.experiments, seed=args.seed)
-    truth = args.truth or settings.data_dir / "truth" / f"{args.study}.json"
+    truth = args.truth or study_sidecar_path(settings.data_dir, args.study)
     if args.simulate and not truth.exists():  # before anything is stored
         raise crud.NotFound(f"no ground-truth sidecar at {truth}: only simulated studies can be rated without people")
     with session_factory(settings)() as session:  # create_round keeps its write transaction short
