@@ -172,6 +172,31 @@ def capacity(levels: list[Level], backend: str, ui_workers: int) -> int:
     return max(ok, default=0)
 
 
+def section_text(levels: list[Level], command: str, load: tuple[float, float], think: float, seconds: float) -> str:
+    """docs/benchmarks.md's section: how it was measured, the capacity per setup, the table."""
+    setups = sorted({(r.backend, r.ui_workers) for r in levels}, key=lambda s: (s[0] != "sqlite", s[1]))
+    summary = "\n".join(f"- {backend}, {n} viser process(es): **{capacity(levels, backend, n)}** participants within 2x "
+                        "of one participant's p99" for backend, n in setups)
+    return f"""`nice -n 10 .venv/bin/python {command}`; load average {load[0]:.1f} before, {load[1]:.1f}
+after (1 min). The machine (2 cores) was shared with seven other people's work, and the load generator (this
+process: every participant's websocket) ran on the same 2 cores as the server, all of it at nice 10: the figures
+are a lower bound of what a dedicated server does, and the ratio to the same run's single participant is the
+measure.
+
+Each participant drags a random object every {think:.0f} s (+-50 %) in {viser_load.DRAG_INTERVAL * 1000:.0f} ms
+steps, as viser's client sends a mouse drag; move-to-saved runs from the drag's last message to the side panel's
+"✓ All changes saved" (after the server showed the final pose) and includes the autosave's 0.3 s debounce.
+`tidysim serve --workers 2 [--ui-workers N]` (the REST API in two processes), one server per database and
+process count, levels in ascending order; CPU and memory are those of the viser processes only: CPU in % of one
+core over the moving window ({seconds:.0f} s a level, three windows for the single participant), memory the
+resident set above the same processes' idle one, per participant.
+
+{summary}
+
+{table(levels)}
+"""
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--participants", default="1,50,100,200,300")
@@ -193,28 +218,8 @@ def main() -> None:
             levels += run_config(backend, ui_workers, [c for c in counts if c > 1 or ui_workers == 1],
                                  args.seconds, args.think)
     load_after = os.getloadavg()
-    command = " ".join(["benchmarks/bench_ui_capacity.py", *sys.argv[1:]])
-    summary = "\n".join(
-        f"- {backend}, {n} viser process(es): **{capacity(levels, backend, n)}** participants within 2x of one "
-        "participant's p99" for backend in args.backends.split(",") for n in map(int, args.ui_workers.split(",")))
-    section = f"""`nice -n 10 .venv/bin/python {command}`; load average {load_before[0]:.1f} before, {load_after[0]:.1f}
-after (1 min). The machine (2 cores) was shared with seven other people's work, and the load generator (this
-process: every participant's websocket) ran on the same 2 cores as the server, all of it at nice 10: the figures
-are a lower bound of what a dedicated server does, and the ratio to the same run's single participant is the
-measure.
-
-Each participant drags a random object every {args.think:.0f} s (+-50 %) in {viser_load.DRAG_INTERVAL * 1000:.0f} ms
-steps, as viser's client sends a mouse drag; move-to-saved runs from the drag's last message to the side panel's
-"✓ All changes saved" (after the server showed the final pose) and includes the autosave's 0.3 s debounce.
-`tidysim serve --workers 2 [--ui-workers N]` (the REST API in two processes), one server per database and
-process count, levels in ascending order; CPU and memory are those of the viser processes only: CPU in % of one
-core over the moving window ({args.seconds:.0f} s a level, three windows for the single participant), memory the
-resident set above the same processes' idle one, per participant.
-
-{summary}
-
-{table(levels)}
-"""
+    section = section_text(levels, " ".join(["benchmarks/bench_ui_capacity.py", *sys.argv[1:]]),
+                           (load_before[0], load_after[0]), args.think, args.seconds)
     print(section)
     if args.write:
         replace_section(SECTION, section)

@@ -88,6 +88,7 @@ async def generated_participant(ws_url: str, mover: str) -> viser_load.ViserTab:
 
 def test_generator_stores_what_the_browser_stores(stack, page) -> None:  # noqa: ANN001
     study = stack.create_study("loadgen", SCENES)
+    page.context.set_default_timeout(120_000)  # software-rendered clicks take long on a busy machine
     browser_id, mover = browser_participant(stack, page, study)
     with httpx.Client(base_url=stack.api_url) as http:
         ws_url = viser_load.enrol(http, study)
