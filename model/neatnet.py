@@ -61,7 +61,7 @@ class NeatNetConfig:
     gat_residual: bool = True
     predict_yaw: bool = True  # extension named by the paper: also predict (sin, cos) of yaw
     # --- loss ---
-    beta: float = 0.01  # 0.08 abstract, 0.01 real
+    beta: float = 0.01  # abstract and real (the paper: 0.08 abstract; docs/model.md, "Abstract scenes")
     yaw_weight: float = 0.1  # (sin, cos) squared error weight relative to position error
     # How the KL term is weighed against the squared error (docs/model.md, "Loss"):
     # "per_coordinate" (default): the paper's objective per user - squared error summed over all
@@ -87,9 +87,10 @@ class NeatNetConfig:
     # With normalise_features, standardised per feature over the training objects: sizes differ by
     # 2 cm between the objects a person orders in a line, colour and shape by ~1, so raw features
     # leave size order - what places an object within its line - nearly invisible to the first
-    # layer (docs/model.md, "Abstract scenes": 9.9 -> 8.4 cm on abstract_1, seed 0; off by default
-    # until Tables 1-4 are re-run with it). feature_shift / feature_scale are fitted by training.
-    normalise_features: bool = False
+    # layer. Together with the abstract preset's beta 0.01 this is what lifts the abstract-scene
+    # underfit (docs/model.md, "Abstract scenes"); real objects do not use features, so real scenes
+    # are unchanged. feature_shift / feature_scale are fitted by training.
+    normalise_features: bool = True
     feature_shift: list[float] | None = None
     feature_scale: list[float] | None = None
     # --- augmentation (std in normalised units: 1 = max distance from the scene centre) ---
@@ -107,7 +108,9 @@ class NeatNetConfig:
         """The paper's settings for `kind`; node masking raises lr to 0.12 and the batch to 6."""
         values: dict = {"kind": kind}
         if kind == "abstract":
-            values.update(graph_dim=20, beta=0.08, lr=0.10)
+            # beta 0.01, not the paper's 0.08: with our normalised coordinates beta 0.08 makes the
+            # KL term outweigh the squared error, and the posterior noise blurs the user clusters
+            values.update(graph_dim=20, beta=0.01, lr=0.10)
         elif kind == "real":
             values.update(graph_dim=24, beta=0.01, lr=0.08)
         else:

@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 NEATNET_OPTIONS: dict[str, tuple[type, str]] = {
     "lr": (float, "initial learning rate (default: 0.10 abstract, 0.08 real, 0.12 node masking)"),
     "latent_dim": (int, "user vector size (default 2)"),
-    "beta": (float, "KL weight (default: 0.08 abstract, 0.01 real)"),
+    "beta": (float, "KL weight (default 0.01)"),
     "batch_users": (int, "users per batch (default 4; 6 with node masking)"),
 }
 

@@ -37,9 +37,11 @@ def discrete_factors(scene: Scene, with_spacing: bool = False) -> Callable[[dict
     return key
 
 
-def peer_oracle(study: StudyData, truth: GroundTruth, scene_id: str, with_spacing: bool = False) -> float:
+def peer_oracle(study: StudyData, truth: GroundTruth, scene_id: str, with_spacing: bool = False,
+                own_centre: bool = False) -> float:
     """Mean over test users of the error (cm) vs their ideal of their discrete-preference peers'
-    mean arrangement (NaN if a test user has no peer in training)."""
+    mean arrangement (NaN if a test user has no peer in training). `own_centre`: that arrangement
+    moved so its centre is the centre of the user's own example (what the offset alone explains)."""
     scene = study.scenes[scene_id]
     key = discrete_factors(scene, with_spacing)
     errors = []
@@ -53,11 +55,12 @@ def peer_oracle(study: StudyData, truth: GroundTruth, scene_id: str, with_spacin
         if not peers or ideal is None:
             errors.append(np.nan)
             continue
-        per_object = []
-        for object_id in own:
-            xy = np.array([[p[object_id].x, p[object_id].y] for p in peers if object_id in p])
-            per_object.append(100.0 * np.hypot(*(xy.mean(axis=0) - [ideal[object_id].x, ideal[object_id].y])))
-        errors.append(float(np.mean(per_object)))
+        objects = [o for o in own if any(o in p for p in peers)]
+        mean = np.array([np.mean([[p[o].x, p[o].y] for p in peers if o in p], axis=0) for o in objects])
+        if own_centre:
+            mean += np.mean([[own[o].x, own[o].y] for o in objects], axis=0) - mean.mean(axis=0)
+        target = np.array([[ideal[o].x, ideal[o].y] for o in objects])
+        errors.append(float(100.0 * np.linalg.norm(mean - target, axis=1).mean()))
     return float(np.nanmean(errors)) if errors else float("nan")
 
 
@@ -70,11 +73,12 @@ def main(argv: list[str]) -> int:
     dataset = load(data)
     truth = GroundTruth.load(default_sidecar_path(data), dataset)
     scenes = list(dataset.study.scenes)
-    print("| seed | " + " | ".join(f"{s}: discrete / + spacing" for s in scenes) + " |")
+    print("| seed | " + " | ".join(f"{s}: discrete / + spacing / + own centre" for s in scenes) + " |")
     print("|---|" + "---|" * len(scenes))
     for seed in seeds:
         study = split_study(dataset, 8, seed)
-        cells = [f"{peer_oracle(study, truth, s):.2f} / {peer_oracle(study, truth, s, True):.2f}" for s in scenes]
+        cells = [f"{peer_oracle(study, truth, s):.2f} / {peer_oracle(study, truth, s, True):.2f}"
+                 f" / {peer_oracle(study, truth, s, own_centre=True):.2f}" for s in scenes]
         print(f"| {seed} | " + " | ".join(cells) + " |")
     return 0
 

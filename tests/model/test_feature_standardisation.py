@@ -36,6 +36,6 @@ def test_features_are_standardised_with_statistics_kept_in_the_checkpoint(tmp_pa
 
 def test_without_it_the_features_are_raw():
     dataset = simulate_dataset("features", ["abstract_1"], 6, seed=1)[0]
-    result = train(dataset, TrainConfig(NeatNetConfig.preset("abstract", epochs=1), n_test=1))
+    result = train(dataset, TrainConfig(NeatNetConfig.preset("abstract", epochs=1, normalise_features=False), n_test=1))
     assert result.model.config.feature_shift is None
     assert torch.all(result.model.model.semantic.feature_scale == 1) and torch.all(result.model.model.semantic.feature_shift == 0)

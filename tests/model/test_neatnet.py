@@ -323,7 +323,7 @@ def test_flat_sgd_step_equals_torch_sgd():
 
 def test_config_round_trip_and_presets():
     abstract = NeatNetConfig.preset("abstract")
-    assert (abstract.lr, abstract.beta, abstract.graph_dim) == (0.10, 0.08, 20)
+    assert (abstract.lr, abstract.beta, abstract.graph_dim, abstract.normalise_features) == (0.10, 0.01, 20, True)
     real = NeatNetConfig.preset("real", node_masking=True)
     assert (real.lr, real.batch_users, real.node_masking, real.beta) == (0.12, 6, 0.1, 0.01)
     defaults = NeatNetConfig()
