@@ -16,13 +16,16 @@ and content type match the documented schema. When a backend's fuzzing ends: the
 requests (>= 1000), that every operation was fuzzed, and that every operation answered at least once with a
 2xx (so the credentials and names really got through), except those that cannot (listed).
 
+The schema is the fuzzed app's own, loaded by a fixture when the test runs (schemathesis's lazy
+`from_fixture`): collecting this file builds no app and no test case. Each backend is one test
+whose operations are subtests; its tally is checked when that test's world is torn down.
+
 TIDYSIM_FUZZ_EXAMPLES=500 raises the examples per operation for an exploratory run.
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
@@ -32,6 +35,7 @@ import schemathesis
 from hypothesis import HealthCheck
 from hypothesis import settings as hypothesis_settings
 from schemathesis.config._operations import OperationConfig, OperationsConfig
+from schemathesis.schemas import BaseSchema
 from schemathesis.specs.openapi.checks import (
     content_type_conformance,
     response_schema_conformance,
@@ -66,26 +70,6 @@ KNOWN_BUGS: dict[tuple[str, str], str] = {}
 SEEDED_EVERY = 4
 SEEDED_AT_MOST = 10  # per operation and database (a valid import writes a whole study)
 CHECKS = [schemathesis.checks.not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance]
-
-
-def _schema_source() -> dict:
-    """The app's OpenAPI document. It does not depend on the database, so a throwaway one serves."""
-    from server.main import create_app
-
-    folder = tempfile.mkdtemp(prefix="tidysim-fuzz-schema-")
-    url = f"sqlite:///{folder}/schema.db"
-    document = create_app(Settings(database_url=url, data_dir=folder, auto_upgrade=True)).openapi()
-    engine_for(url).dispose()
-    return document
-
-
-schema = schemathesis.openapi.from_dict(_schema_source())
-schema.config.generation.update(max_examples=EXAMPLES_PER_OPERATION, allow_x00=True, deterministic=True)
-# The coverage phase derives over a thousand boundary cases from the dataset schema of the import
-# alone (a minute on a loaded machine); the import keeps the examples, fuzzing and seeded phases.
-schema.config.operations = OperationsConfig(operations=[
-    OperationConfig.from_dict({"include-path-regex": "/import$", "phases": {"coverage": {"enabled": False}}}),
-])  # fmt: skip
 
 
 # --- the world the requests land in ------------------------------------------------------------
@@ -236,11 +220,11 @@ class FuzzWorld:
         return data
 
 
-@pytest.fixture(scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
 def fuzz_world(request: pytest.FixtureRequest, tmp_path_factory, simulated_study: dict) -> Iterator[FuzzWorld]:  # noqa: ANN001
     """One database per backend for all the operations (a fresh one per operation costs more
-    than the fuzzing); the world refreshes what the fuzzer may have changed. Once every
-    operation has been fuzzed on this backend, the tally is checked (`check_tally`)."""
+    than the fuzzing); the world refreshes what the fuzzer may have changed. Once the backend's
+    test has fuzzed every operation, the tally is checked (`check_tally`)."""
     folder: Path = tmp_path_factory.mktemp(f"fuzz-{request.param}")
     if request.param == "sqlite":
         url = f"sqlite:///{folder / 'fuzz.db'}"
@@ -258,11 +242,34 @@ def fuzz_world(request: pytest.FixtureRequest, tmp_path_factory, simulated_study
         engine_for(url).dispose()
     else:
         drop_postgres(url)
-    if world.requests_sent:
-        check_tally(world, {op.label for op in (result.ok() for result in schema.get_all_operations())})
+    check_tally(world, {op.label for op in (result.ok() for result in world.schema.get_all_operations())})  # type: ignore[attr-defined]
 
 
-@schema.parametrize()
+@pytest.fixture
+def api_schema(fuzz_world: FuzzWorld) -> BaseSchema:
+    """The fuzzed app's OpenAPI schema with the generation settings of this suite."""
+    schema = schemathesis.openapi.from_dict(fuzz_world.app.openapi())  # type: ignore[attr-defined]
+    schema.config.generation.update(max_examples=EXAMPLES_PER_OPERATION, allow_x00=True, deterministic=True)
+    # The first /predict loads the active model version (torch): over 10 s on a loaded machine.
+    schema.config.update(request_timeout=60)
+    # The coverage phase derives over a thousand boundary cases from the dataset schema of the import
+    # alone (a minute on a loaded machine); the import keeps the examples, fuzzing and seeded phases.
+    schema.config.operations = OperationsConfig(operations=[
+        OperationConfig.from_dict({"include-path-regex": "/import$", "phases": {"coverage": {"enabled": False}}}),
+    ])  # fmt: skip
+    fuzz_world.schema = schema  # type: ignore[attr-defined]
+    return schema
+
+
+@pytest.fixture(autouse=True)
+def _string_node_id(request: pytest.FixtureRequest) -> None:
+    """schemathesis 4.32's lazy loader reads `node._nodeid`, which pytest 9.2 replaced by a
+    structured id (pytest-dev/pytest#14758); it only relabels its subtests' reports with it."""
+    request.node._nodeid = request.node.nodeid
+
+
+@pytest.mark.timeout(1800)  # every operation of the schema in one test (600 s is the suite's bound per test)
+@schemathesis.pytest.from_fixture("api_schema").parametrize()
 @hypothesis_settings(deadline=None, suppress_health_check=list(HealthCheck), database=None)
 def test_api_conforms_to_its_schema(case: schemathesis.Case, fuzz_world: FuzzWorld) -> None:
     fuzz(case, fuzz_world)
