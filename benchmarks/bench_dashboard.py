@@ -33,12 +33,12 @@ KEY_STORAGE = "tidysim.researcherKey"
 
 def build_study(settings, n: int) -> None:  # noqa: ANN001
     from server import datasets
-    from server.db import session_scope, writing
+    from server.db import session_scope
     from sim_scenes.simulated import save_truth, simulate_dataset
     from sim_scenes.truth import study_sidecar_path
 
     dataset, truth = simulate_dataset(STUDY, SCENES, n, seed=0)
-    with session_scope(settings) as session, writing(session):
+    with session_scope(settings) as session:  # one write transaction
         datasets.import_dataset(session, dataset)
     truth.participant_ids = {p.external_id: p.id for p in dataset.participants}
     save_truth(truth, study_sidecar_path(settings.data_dir, STUDY))
@@ -66,9 +66,11 @@ def timed_fetch(context, base: str, path: str, key: str) -> float:  # noqa: ANN0
     return ms / 1000
 
 
-def median_of(repeats: int, measure) -> float:  # noqa: ANN001
+def median_of(repeats: int, measure, name: str) -> float:  # noqa: ANN001
     measure()  # warm-up: caches, the sidecar's first parse
-    return statistics.median(measure() for _ in range(repeats))
+    seconds = statistics.median(measure() for _ in range(repeats))
+    print(f"{name}: {seconds * 1000:.0f} ms", flush=True)
+    return seconds
 
 
 def main() -> None:
@@ -89,6 +91,7 @@ def main() -> None:
     upgrade(url)
     settings = Settings(database_url=url, data_dir=tmp / "data", auto_upgrade=False, host="127.0.0.1")
     build_study(settings, args.participants)
+    print(f"{args.participants} participants imported", flush=True)
     with session_scope(settings) as session:
         key = crud.create_api_key(session, "bench")
     server = LiveServer(settings)
@@ -103,14 +106,15 @@ def main() -> None:
         browser = launch_chromium(playwright)
         context = browser.new_context(viewport=VIEWPORT)
         context.add_init_script(f"sessionStorage.setItem('{KEY_STORAGE}', '{key}')")
-        rows = {
-            "empty page of the same server (`/healthz`)": median_of(args.repeats, lambda: timed_load(context, f"{base}/healthz", "document.readyState === 'complete'")),
-            "participant table, first page (25 rows, total, search box)": median_of(args.repeats, lambda: timed_load(context, f"{dashboard}/participants", table_ready)),
-            "- its REST fetch alone (`?limit=25&offset=0`)": median_of(args.repeats, lambda: timed_fetch(context, base, f"/api/studies/{STUDY}/participants?limit=25&offset=0", key)),
-            f"- every participant unpaged (`/participants`, {n} rows)": median_of(args.repeats, lambda: timed_fetch(context, base, f"/api/studies/{STUDY}/participants", key)),
-            f"overlay of `office` ({n} x 11 points, ideals, mean footprints)": median_of(args.repeats, lambda: timed_load(context, f"{dashboard}/scenes/office", overlay_ready)),
-            "- its REST fetch alone (`/scenes/office/overlay`)": median_of(args.repeats, lambda: timed_fetch(context, base, f"/api/studies/{STUDY}/scenes/office/overlay", key)),
-        }
+        measures = [
+            ("empty page of the same server (`/healthz`)", lambda: timed_load(context, f"{base}/healthz", "document.readyState === 'complete'")),
+            ("participant table, first page (25 rows, total, search box)", lambda: timed_load(context, f"{dashboard}/participants", table_ready)),
+            ("- its REST fetch alone (`?limit=25&offset=0`)", lambda: timed_fetch(context, base, f"/api/studies/{STUDY}/participants?limit=25&offset=0", key)),
+            (f"- every participant unpaged (`/participants`, {n} rows)", lambda: timed_fetch(context, base, f"/api/studies/{STUDY}/participants", key)),
+            (f"overlay of `office` ({n} x 11 points, ideals, mean footprints)", lambda: timed_load(context, f"{dashboard}/scenes/office", overlay_ready)),
+            ("- its REST fetch alone (`/scenes/office/overlay`)", lambda: timed_fetch(context, base, f"/api/studies/{STUDY}/scenes/office/overlay", key)),
+        ]
+        rows = {name: median_of(args.repeats, measure, name) for name, measure in measures}
         browser.close()
     server.stop()
     load_after = os.getloadavg()

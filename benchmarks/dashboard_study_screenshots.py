@@ -46,14 +46,13 @@ def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     with sync_playwright() as playwright:
         browser = launch_chromium(playwright)
+        signed_out = browser.new_page(viewport=VIEWPORT)
+        signed_out.goto(f"{stack.api_url}/dashboard")
+        signed_out.locator("#sign-in").wait_for()
+        signed_out.screenshot(path=str(OUT / "dashboard-sign-in.png"))
         context = browser.new_context(viewport=VIEWPORT)
         context.add_init_script(f"sessionStorage.setItem('tidysim.researcherKey', '{stack.researcher_key}')")
         page = context.new_page()
-        page.goto(f"{stack.api_url}/dashboard")
-        page.evaluate("sessionStorage.clear()")
-        page.reload()
-        page.locator("#sign-in").wait_for()
-        page.screenshot(path=str(OUT / "dashboard-sign-in.png"))
         for name, (url, ready) in shots.items():
             page.goto(url)
             page.reload()  # the key from the init script again, and a fresh page

@@ -60,7 +60,7 @@ export async function render(root, params, ctx) {
       el('td', { class: 'num', text: String(o.x.length) }),
       el('td', { class: 'num', text: fmt(o.mean?.[0]) }),
       el('td', { class: 'num', text: fmt(o.mean?.[1]) }),
-      el('td', { class: 'num', text: o.mean ? (o.mean[2] * 180 / Math.PI).toFixed(0) : '–' }),
+      el('td', { class: 'num', text: o.mean ? String(Math.round(o.mean[2] * 180 / Math.PI) || 0) : '–' }),
       el('td', { class: 'num', text: fmt(o.ideal_mean?.[0]) }),
       el('td', { class: 'num', text: fmt(o.ideal_mean?.[1]) }))));
     draw();
