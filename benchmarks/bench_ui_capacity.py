@@ -91,7 +91,8 @@ def resident_mib(pids: list[int]) -> float:
 
 def start_server(database_url: str, folder: Path, ui_workers: int) -> tuple[ServeCommand, str]:
     extra = ["--ui-workers", str(ui_workers)] if ui_workers > 1 else []
-    server = ServeCommand(database_url, folder / "data", "--workers", "2", *extra)
+    # Every simulated participant enrols from this one address: lift the per-address enrolment limit.
+    server = ServeCommand(database_url, folder / "data", "--workers", "2", *extra, TIDYSIM_ENROL_RATE_PER_MINUTE="1000000")
     try:
         line = server.proc.stdout.readline()  # the banner's last line: a new database's first key
         assert "researcher key:" in line, f"no researcher key in the banner: {server.banner + [line]}"
