@@ -104,7 +104,8 @@ def main() -> None:
     load_before = os.getloadavg()
     with sync_playwright() as playwright:
         browser = launch_chromium(playwright)
-        context = browser.new_context(viewport=VIEWPORT)
+        # bypass_csp: Playwright's wait conditions are evaluated strings, which the page's policy refuses.
+        context = browser.new_context(viewport=VIEWPORT, bypass_csp=True)
         context.add_init_script(f"sessionStorage.setItem('{KEY_STORAGE}', '{key}')")
         measures = [
             ("empty page of the same server (`/healthz`)", lambda: timed_load(context, f"{base}/healthz", "document.readyState === 'complete'")),
