@@ -25,6 +25,7 @@ CHART_DRAWN = "(selector) => Boolean(Chart.getChart(document.querySelector(selec
 
 def shoot(study: ms.ModelStudy, browser) -> list[Path]:  # noqa: ANN001
     page = browser.new_page(viewport=VIEWPORT)
+    page.set_default_timeout(600_000)  # a version's first use on the server loads it: minutes on a busy machine
     page.goto(f"{study.api_url}/dashboard")
     page.fill("#key", study.researcher_key)
     page.click("#sign-in button[type=submit]")

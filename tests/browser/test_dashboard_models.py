@@ -113,7 +113,7 @@ def test_models_page_versions_user_space_and_predict(study: ms.ModelStudy, rest:
     (own,) = drawn(page, "#own-plot canvas")
     arrangement = rest.get(f"/api/studies/{ms.STUDY}/participants/{who}").json()["arrangements"][0]
     assert xy(own["points"]) == pytest.approx(xy(p for p in arrangement["placements"] if p["placed"]))
-    assert errors == []
+    assert errors == [], errors
 
 
 def test_activate_switches_the_active_version(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:  # noqa: ANN001
@@ -136,7 +136,7 @@ def test_activate_switches_the_active_version(study: ms.ModelStudy, rest: httpx.
         assert sum(len(d["points"]) for d in drawn(page, "#user-space canvas")) == ms.PARTICIPANTS
     finally:
         assert rest.post(f"/api/studies/{ms.STUDY}/models/1/activate").status_code == 200
-    assert errors == []
+    assert errors == [], errors
 
 
 def test_rating_results_equal_the_cli(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:  # noqa: ANN001
@@ -175,7 +175,7 @@ def test_rating_results_equal_the_cli(study: ms.ModelStudy, rest: httpx.Client, 
     saved = download.value.path()
     assert saved is not None
     assert open(saved, encoding="utf-8").read() == study.cli("ratings", "results", "--name", ms.ROUND, "--format", "csv")
-    assert errors == []
+    assert errors == [], errors
 
 
 def test_create_a_round_from_the_page(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:  # noqa: ANN001
@@ -200,7 +200,7 @@ def test_create_a_round_from_the_page(study: ms.ModelStudy, rest: httpx.Client, 
     expect(page.locator('#round-list tr[data-round="from-the-page"]')).to_contain_text("0 / 1")
     (listed,) = [r for r in rest.get(f"/api/studies/{ms.STUDY}/rating-rounds").json() if r["name"] == "from-the-page"]
     assert [r["participant_id"] for r in listed["raters"]] == [who]
-    assert errors == []
+    assert errors == [], errors
 
 
 def test_a_scoped_key_sees_nothing_of_the_study(study: ms.ModelStudy, new_page) -> None:  # noqa: ANN001

@@ -56,7 +56,7 @@ async function renderCreate(card, ctx, base, refresh) {
       + `(tidysim models fit --study ${ctx.study.name}).` }));
     return;
   }
-  const name = el('input', { type: 'text', id: 'round-name', required: true, pattern: '[a-z0-9][a-z0-9_-]*', maxlength: '100',
+  const name = el('input', { type: 'text', id: 'round-name', required: true, pattern: '[a-z0-9][a-z0-9_\\-]*', maxlength: '100',
     placeholder: 'e.g. pilot-ratings' });
   const version = el('select', { id: 'round-version' }, el('option', { value: '', text: 'the active version' }),
     ...versions.slice().reverse().map((v) => el('option', { value: String(v.version),
