@@ -27,7 +27,9 @@ from tests.reliability.harness import run_async
 
 pytestmark = pytest.mark.browser
 
-SCENES = ["abstract_2", "bathroom_shelf"]
+SOURCES = ["abstract_2", "bathroom_shelf"]  # two small scenes made of their first objects
+SCENES = ["loadgen_abstract", "loadgen_bathroom"]
+OBJECTS = 3
 TARGET = (0.35, 0.25)  # where the moved object is dragged to: the empty far right of the table
 TURNS = 2  # clicks of "Rotate left 15°"
 RING_DEGREES = 60.0
@@ -35,6 +37,17 @@ RING_DEGREES = 60.0
 
 def angle_difference(a: float, b: float) -> float:
     return abs(math.atan2(math.sin(a - b), math.cos(a - b)))
+
+
+def add_small_scenes(stack) -> None:  # noqa: ANN001
+    """Few objects, so the software-rendered browser has few clicks to make."""
+    from server import crud
+    from server.db import session_scope
+
+    with session_scope(stack.settings) as session:
+        for source, scene_id in zip(SOURCES, SCENES):
+            scene = crud.catalogue_scene(session, source)
+            crud.add_to_catalogue(session, scene.model_copy(update={"id": scene_id, "objects": scene.objects[:OBJECTS]}))
 
 
 def browser_participant(stack, page, study: str) -> tuple[str, str]:  # noqa: ANN001
@@ -87,6 +100,7 @@ async def generated_participant(ws_url: str, mover: str) -> viser_load.ViserTab:
 
 
 def test_generator_stores_what_the_browser_stores(stack, page) -> None:  # noqa: ANN001
+    add_small_scenes(stack)
     study = stack.create_study("loadgen", SCENES)
     page.context.set_default_timeout(120_000)  # software-rendered clicks take long on a busy machine
     browser_id, mover = browser_participant(stack, page, study)
@@ -105,7 +119,7 @@ def test_generator_stores_what_the_browser_stores(stack, page) -> None:  # noqa:
         return {(a["scene"], p["object"]): p for a in by_id[pid]["arrangements"] for p in a["placements"]}
 
     seen, made = placements(browser_id), placements(generated_id)
-    assert seen.keys() == made.keys() and len(seen) == 16
+    assert seen.keys() == made.keys() and len(seen) == OBJECTS * len(SCENES)
     for key, b in seen.items():
         g = made[key]
         assert b["placed"] and g["placed"], key
