@@ -29,7 +29,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.report import replace_section  # noqa: E402
+from tests.reliability import harness  # noqa: E402
 from tests.reliability.harness import ServerProcess  # noqa: E402
+
+# On the shared machine a server has taken more than the harness's 60 s to start (load 20+).
+_wait_until = harness.wait_until
+harness.wait_until = lambda condition, timeout, what, interval=0.05: _wait_until(condition, max(timeout, 600), what, interval)
 
 SCENES = ["dining", "office"]
 COMMAND = ".venv/bin/python benchmarks/bench_predict.py --write"
