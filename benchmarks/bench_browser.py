@@ -8,7 +8,7 @@ this process's resident memory is the server's. Prints Markdown and, with --writ
 
     .venv/bin/python benchmarks/bench_browser.py --write
     .venv/bin/python benchmarks/bench_browser.py --flood-only --write   # only the flood section
-    .venv/bin/python benchmarks/bench_browser.py --tti-only             # start-to-interactive only
+    .venv/bin/python benchmarks/bench_browser.py --tti-only --write     # only start-to-interactive
 """
 
 from __future__ import annotations
@@ -157,6 +157,25 @@ average 9.7, n=2) gave a median of 41.0 s with the flood against 6.75 s idle (**
 silent tab held one of viser's 32 pool threads for a 10 s browser round trip."""
 
 
+def tti_section(tti: dict[str, list[float]], runs: int, load_before: float, load_after: float) -> str:
+    ratio = statistics.median(tti["scene"]) / statistics.median(tti["empty"])
+    return f"""Command: `nice -n 10 .venv/bin/python benchmarks/bench_browser.py --tti-only --runs {runs} --write` (as in
+"Participant front end", start-to-interactive only; load average {load_before:.1f} before,
+{load_after:.1f} after, on 2 cores shared with other test and benchmark runs at the time). Each
+participant's run is followed by one of the empty viser page, so both see the same load.
+
+| measure | result |
+|---|---|
+| "Start" -> 3D scene interactive (loading screen gone, framed camera, inventory clickable) | {describe(tti['scene'])} |
+| reference: an empty viser page (opened -> one line of GUI text shown), one after each run | {describe(tti['empty'])} |
+| ratio of medians (scene / empty viser page) | **{ratio:.2f}x** |
+
+What the 3D app sends first is the visible scene only: the room, the objects already on the
+surface (none on a fresh dining table: an object's nodes go out when it is first placed) and the
+side panel; the theme goes once with viser's initial state. At this load the time is spent in
+the browser after the scene was sent (software WebGL and the panel's rendering), not on the server."""
+
+
 def memory_per_participant(stack: Stack, browser, extra: int) -> tuple[float, float, float]:  # noqa: ANN001
     """RSS with one participant connected (caches warm), then with `extra` more at once."""
     study = stack.create_study(f"bench-mem-{int(time.time())}", [SCENE])
@@ -230,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--flood-runs", type=int, default=3, help="participants per side in the flood measure")
     parser.add_argument("--flood-only", action="store_true", help="only the flood measure")
     parser.add_argument("--tti-only", action="store_true",
-                        help="only start-to-interactive next to the empty viser page (printed, never written)")
+                        help="only start-to-interactive next to the empty viser page")
     parser.add_argument("--write", action="store_true", help="replace the section in docs/benchmarks.md")
     args = parser.parse_args(argv)
     from playwright.sync_api import sync_playwright
@@ -261,10 +280,10 @@ def main(argv: list[str] | None = None) -> int:
                     browser.close()
             finally:
                 stack.stop()
-        ratio = statistics.median(tti["scene"]) / statistics.median(tti["empty"])
-        print(f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after\n"
-              f"Start -> interactive: {describe(tti['scene'])}\nempty viser page: {describe(tti['empty'])}\n"
-              f"ratio of medians: {ratio:.2f}x")
+        body = tti_section(tti, args.runs, load_before, os.getloadavg()[0])
+        print(body)
+        if args.write:
+            replace_section("Start to interactive", body)
         return 0
     with tempfile.TemporaryDirectory() as tmp:
         stack = Stack(Path(tmp))
