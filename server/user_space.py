@@ -11,6 +11,7 @@ from sqlalchemy.orm import Session
 from server import crud, datasets, model_registry
 from server import models as m
 from server.schemas import UserPoint, UserSpaceOut
+from server.summaries import study_sidecar
 
 
 def user_space_of(session: Session, study: m.Study, row: m.ModelVersion, loaded: model_registry.LoadedModels,
@@ -29,7 +30,7 @@ def user_space_of(session: Session, study: m.Study, row: m.ModelVersion, loaded:
     ids = [p.id for p in people]
     u = trained.user_vectors([participant_examples(dataset, pid, row.scenes) for pid in ids]) if ids else None
     points, axes = plane(u) if u is not None else ([], ("u[0]", "u[1]"))
-    truth = study_truth(data_dir, study.name)
+    truth = study_sidecar(data_dir, study.name)
     labels_of = participant_labels(truth, dataset, ids) if truth else {}
     names = label_panels(truth, labels_of, row.scenes) if truth else []
     training = set(trained.split.train) if trained.split else set()
@@ -40,16 +41,3 @@ def user_space_of(session: Session, study: m.Study, row: m.ModelVersion, loaded:
                 for p, (x, y) in zip(people, points)],
     )  # fmt: skip
 
-
-def study_truth(data_dir: Path, study: str):  # noqa: ANN201
-    """The study's truth sidecar (where `tidysim simulate` writes it), or None. A file that does
-    not parse is treated as none: the user space stays readable without colours."""
-    from sim_scenes.truth import load_sidecar, study_sidecar_path
-
-    path = study_sidecar_path(data_dir, study)
-    if not path.is_file():
-        return None
-    try:
-        return load_sidecar(path)
-    except ValueError:
-        return None
