@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 import statistics
 from collections import defaultdict
 
@@ -141,8 +142,10 @@ def test_round_over_the_cli(cli_env, served: dict, capsys) -> None:  # noqa: ANN
     from server.cli import main
 
     rater = served["test_ids"][1]
+    niceness = os.nice(0)
     assert main(["ratings", "create", "--study", "sim", "--name", "cli-round", "--participants", rater,
                  "--experiments", "known-scene"]) == 0
+    assert os.nice(0) == niceness  # generation yields the CPU in a process of its own, never the caller's
     printed = capsys.readouterr().out
     assert "1 raters, 10 arrangements" in printed and f"participant {rater}: http://" in printed and "/rate#tsr_" in printed
     assert main(["ratings", "create", "--study", "sim", "--name", "cli-round"]) == 2
