@@ -16,6 +16,7 @@ Credential = Literal["none", "participant", "rater", "researcher"]
 RULES: dict[tuple[str, str], Credential] = {
     ("POST", "/api/studies/{study}/enrol"): "none",
     ("POST", "/api/handoff/redeem"): "none",  # the one-time ticket is the credential
+    ("POST", "/api/preview/redeem"): "none",  # as above: a one-time preview ticket
     ("GET", "/api/participant/me"): "participant",
     ("GET", "/api/participant/scenes/next"): "participant",
     ("GET", "/api/participant/scenes/{scene}"): "participant",
@@ -28,6 +29,11 @@ RULES: dict[tuple[str, str], Credential] = {
     ("PATCH", "/api/studies/{study}"): "researcher",
     ("GET", "/api/scenes"): "researcher",
     ("GET", "/api/studies/{study}/participants"): "researcher",
+    ("GET", "/api/studies/{study}/participants/{participant_id}"): "researcher",
+    ("POST", "/api/studies/{study}/participants/{participant_id}/preview"): "researcher",
+    ("GET", "/api/studies/{study}/summary"): "researcher",
+    ("GET", "/api/studies/{study}/scenes"): "researcher",
+    ("GET", "/api/studies/{study}/scenes/{scene}/overlay"): "researcher",
     ("DELETE", "/api/studies/{study}/participants/{participant_id}"): "researcher",
     ("POST", "/api/studies/{study}/participants/{participant_id}/resume-link"): "researcher",
     ("GET", "/api/studies/{study}/export"): "researcher",

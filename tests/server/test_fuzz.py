@@ -59,6 +59,8 @@ REAL_VALUES_SHARE = 3  # of every 4 cases get real names in their path (and /pre
 NO_SUCCESS_EXPECTED = {
     "POST /api/studies/{study}/rating-rounds": "needs a trained NeatNet version (minutes of training)",
     "POST /api/handoff/redeem": "needs a live ticket (192 random bits); tests/server/test_handoffs.py redeems real ones",
+    "POST /api/preview/redeem": "needs a live ticket (192 random bits); tests/server/test_dashboard_api.py redeems real ones",
+    "GET /api/studies/{study}/models/{version}/user-space": "needs a trained NeatNet version; tests/server/test_dashboard_models_api.py",
 }
 # Bugs found by the fuzzer in code this suite does not own, while their owner fixes them:
 # (backend, operation) -> what; the operation is skipped there, and a regression test holds it.
@@ -177,7 +179,8 @@ class FuzzWorld:
                 self.reopen_study(session)
         case.headers = headers
         if "{participant_id}" in case.operation.path:
-            self.fresh_participant_token()  # DELETE gets a participant of its own to remove
+            # DELETE gets a participant of its own to remove; a preview needs saved arrangements
+            self.fresh_participant_token(finished_scenes=case.operation.path.endswith("/preview"))
         if not real:
             return
         names = {
@@ -206,6 +209,8 @@ class FuzzWorld:
         elif label == "POST /api/studies/{study}/import":
             case.path_parameters["study"] = f"imported-{self.cases}"
             case.body = self.dataset_to_import()
+        elif label == "POST /api/studies/{study}/participants/{participant_id}/preview":
+            case.body = {"scene": SCENES[0]}
         elif label == "POST /predict":
             examples = [{"scene": "dining", "placements": [{"object": "plate", "x": 0.0, "y": -0.1}]}]
             # a scene whose objects all have training positions (Mean-Position cannot place others)
