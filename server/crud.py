@@ -391,22 +391,6 @@ def get_participant(session: Session, study: m.Study, public_id: str) -> m.Parti
     return participant
 
 
-def participants_of(session: Session, study: m.Study) -> list[m.Participant]:
-    return list(session.scalars(select(m.Participant).where(m.Participant.study_id == study.id).order_by(m.Participant.id)))
-
-
-def submitted_counts(session: Session, study: m.Study) -> dict[int, int]:
-    """participant id -> number of submitted scenes, in one query (a lazy load of every
-    participant's arrangements made the participant list one query per participant)."""
-    rows = session.execute(
-        select(m.Arrangement.participant_id, func.count())
-        .join(m.Participant, m.Participant.id == m.Arrangement.participant_id)
-        .where(m.Participant.study_id == study.id, m.Arrangement.state == "submitted")
-        .group_by(m.Arrangement.participant_id)
-    )
-    return {participant_id: count for participant_id, count in rows}
-
-
 def delete_participant(session: Session, participant: m.Participant) -> None:
     session.delete(participant)
     session.flush()
