@@ -431,6 +431,7 @@ class RaterOut(BaseModel):
     participant_id: str
     token: str = Field(description="the rater's bearer token; shown once")
     items: int
+    url: str | None = Field(None, description="the rater's link, <public_url>/rate#<token> (the token in the fragment)")
 
 
 class RatingRoundOut(BaseModel):

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Depends, HTTPException, Response, status
+from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 
 from server import crud, ratings
 from server import models as m
 from server.db import writing
-from server.deps import Credentials, ResearcherDep, SessionDep, StudyResearcherDep
+from server.deps import Credentials, ResearcherDep, SessionDep, SettingsDep, StudyResearcherDep
 from server.schemas import (
     RaterItems,
     RatingIn,
@@ -20,6 +20,7 @@ from server.schemas import (
     RatingRoundSummary,
     StudyName,
 )
+from server.ui.pages import rater_link
 
 router = APIRouter(tags=["rating study"])
 
@@ -37,9 +38,16 @@ RaterDep = Annotated[m.Rater, Depends(get_rater)]
 
 
 @router.post("/api/studies/{study}/rating-rounds", status_code=status.HTTP_201_CREATED)
-def create_round(study: StudyName, body: RatingRoundIn, session: SessionDep, key: StudyResearcherDep) -> RatingRoundOut:
+def create_round(
+    study: StudyName, body: RatingRoundIn, request: Request, session: SessionDep, key: StudyResearcherDep,
+    settings: SettingsDep,
+) -> RatingRoundOut:
     """Generates every arrangement to rate (fits the baselines; may take a minute)."""
-    return ratings.create_round(session, crud.get_study(session, study), body, actor=key.name)
+    created = ratings.create_round(session, crud.get_study(session, study), body, actor=key.name)
+    base = (settings.public_url or str(request.base_url)).rstrip("/")  # as for resume links
+    for rater in created.raters:
+        rater.url = rater_link(base, rater.token)
+    return created
 
 
 @router.get("/api/studies/{study}/rating-rounds")

@@ -118,6 +118,7 @@ def test_round_over_rest_generates_every_compared_method(client: TestClient, adm
     for rater in out["raters"]:
         mine = items[rater["rater_id"]]
         assert rater["items"] == len(mine) and [i.position for i in mine] == list(range(len(mine)))
+        assert rater["url"] == f"http://testserver/rate#{rater['token']}"  # no TIDYSIM_PUBLIC_URL: the request's address
         cells = {(i.experiment, scene_ids[i.scene_pk], i.method) for i in mine}
         assert len(cells) == len(mine)  # one arrangement per method and scene
         assert cells == {("known-scene", s, meth) for s in SCENES for meth in ratings.METHODS["known-scene"]}

@@ -116,7 +116,7 @@ async function renderCreate(card, ctx, base, refresh) {
 
 /** The raters' links: each token is shown only in this answer, never again. */
 function raterLinks(created, seconds) {
-  const links = created.raters.map((r) => ({ ...r, url: `${location.origin}/rate#${r.token}` }));
+  const links = created.raters;  // each with its url, built by the server from TIDYSIM_PUBLIC_URL
   const text = links.map((r) => `${r.participant_id}\t${r.url}`).join('\n');
   return el('div', { class: 'notice-bar ok', id: 'round-created', style: 'border-radius: 8px' },
     el('p', { style: 'margin-top: 0', text: `Round ${created.name} created in ${seconds} s: ${created.raters.length} raters, `
