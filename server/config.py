@@ -62,6 +62,9 @@ class Settings(BaseSettings):
     )
 
     max_body_bytes: int = 256 * 1024
+    max_import_bytes: int = Field(
+        64 * 1024 * 1024, description="body cap of a dataset import sent with a live researcher key (others: max_body_bytes)"
+    )
     header_timeout: float = Field(10.0, gt=0, description="seconds for a request's headers to arrive (server/timeouts.py)")
     body_timeout: float = Field(30.0, gt=0, description="seconds for a request's body to arrive after its headers")
     keep_alive_timeout: float = Field(5.0, gt=0, description="seconds an idle kept-alive connection stays open")

@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
+import re
+from collections.abc import Callable
 from pathlib import Path
 
+import anyio.to_thread
 from fastapi import FastAPI, status
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from sqlalchemy import text
+from sqlalchemy.exc import SQLAlchemyError
+from sqlalchemy.orm import Session
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from server import crud
 from server.api import dashboard, participant, predict, rating, research
 from server.config import Settings, get_settings
 from server.db import ensure_schema, session_factory
@@ -19,21 +25,32 @@ from server.predict import PredictionService
 from server.ratelimit import DatabaseLimiter
 
 
+IMPORT_PATH = re.compile(r"^/api/studies/[^/]+/import$")
+
+
 class BodySizeLimit:
     """Refuse request bodies over `max_bytes` with 413, whether announced by Content-Length or
     streamed in chunks, before any handler sees them. The body is read here (it is small by
     definition) and replayed to the app: an error raised while the app itself reads would be
-    turned into a 400 "error parsing the body" by FastAPI."""
+    turned into a 400 "error parsing the body" by FastAPI.
 
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
-        self.app, self.max_bytes = app, max_bytes
+    A dataset import (`POST /api/studies/{s}/import`) carrying a live researcher key may send up
+    to `import_bytes`: the key is checked before the body is read, so nobody without one can make
+    the server hold more than `max_bytes` of a request."""
+
+    def __init__(
+        self, app: ASGIApp, max_bytes: int, import_bytes: int = 0, sessions: Callable[[], Session] | None = None
+    ) -> None:
+        self.app, self.max_bytes, self.import_bytes, self.sessions = app, max_bytes, import_bytes, sessions
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
-        length = dict(scope.get("headers", [])).get(b"content-length")
-        if length is not None and length.isdigit() and int(length) > self.max_bytes:
-            return await self._too_large(send)
+        headers = dict(scope.get("headers", []))
+        limit = await self._limit(scope, headers)
+        length = headers.get(b"content-length")
+        if length is not None and length.isdigit() and int(length) > limit:
+            return await self._too_large(send, limit)
         body, more = bytearray(), True
         while more:
             message = await receive()
@@ -41,8 +58,8 @@ class BodySizeLimit:
                 return
             body += message.get("body", b"")
             more = message.get("more_body", False)
-            if len(body) > self.max_bytes:
-                return await self._too_large(send)
+            if len(body) > limit:
+                return await self._too_large(send, limit)
         replayed = False
 
         async def replay() -> Message:
@@ -54,9 +71,26 @@ class BodySizeLimit:
 
         await self.app(scope, replay, send)
 
-    async def _too_large(self, send: Send) -> None:
+    async def _limit(self, scope: Scope, headers: dict[bytes, bytes]) -> int:
+        if not (self.import_bytes > self.max_bytes and scope["method"] == "POST" and IMPORT_PATH.match(scope["path"])):
+            return self.max_bytes
+        scheme, _, secret = headers.get(b"authorization", b"").decode("latin-1").partition(" ")
+        if scheme.lower() != "bearer" or not secret:
+            return self.max_bytes
+        live = await anyio.to_thread.run_sync(self._is_researcher_key, secret)
+        return self.import_bytes if live else self.max_bytes
+
+    def _is_researcher_key(self, secret: str) -> bool:
+        assert self.sessions is not None
+        try:
+            with self.sessions() as session:
+                return crud.researcher_for_key(session, secret) is not None
+        except SQLAlchemyError:  # the route then answers the database's state (503)
+            return False
+
+    async def _too_large(self, send: Send, limit: int) -> None:
         response = JSONResponse(
-            {"detail": f"request body over the limit of {self.max_bytes} bytes"},
+            {"detail": f"request body over the limit of {limit} bytes"},
             status_code=status.HTTP_413_CONTENT_TOO_LARGE,
             headers={"Connection": "close"},  # the rest of the body is not read
         )
@@ -98,7 +132,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(predict.PredictFastPath)  # innermost: CORS and the body cap still apply
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"], allow_headers=["*"])
-    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(
+        BodySizeLimit, max_bytes=settings.max_body_bytes, import_bytes=settings.max_import_bytes, sessions=app.state.sessions
+    )
     return app
 
 

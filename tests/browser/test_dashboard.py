@@ -10,6 +10,7 @@ from sqlalchemy import func, select
 
 from server import crud
 from server import models as m
+from server.config import Settings
 from server.db import session_scope
 from tests.browser.dashboard import KEY_STORAGE, ConsoleErrors, chart_data, sign_in, simulated_study  # noqa: F401
 from tests.browser.driver import Stack, wait_until
@@ -195,11 +196,19 @@ def test_the_data_page_exports_imports_and_shows_the_audit_log(page, stack: Stac
     download.value.save_as(csv)
     assert len(csv.read_text().splitlines()) == 1 + sum(len(a["placements"]) for p in dataset["participants"] for a in p["arrangements"])
     page.locator("#audit-log td", has_text="export_csv").first.wait_for()
-    # The whole study is over the API's body cap (TIDYSIM_MAX_BODY_BYTES): the page says so.
-    page.set_input_files("#import-file", str(exported))
-    page.fill("#import-study", "dash-imported")
+    # The whole study, over the body cap of other requests (an import with a researcher key may
+    # be larger), as if from another server: other participant ids.
+    for i, participant in enumerate(dataset["participants"]):
+        participant["id"] = f"p_copy{i:06d}"
+    whole = tmp_path / "dash75-copy.json"
+    whole.write_text(json.dumps(dataset))
+    assert whole.stat().st_size > Settings().max_body_bytes
+    page.set_input_files("#import-file", str(whole))
+    page.fill("#import-study", "dash-copy")
     page.get_by_role("button", name="Import dataset").click()
-    page.locator("#import-result", has_text="request body over the limit").wait_for()
+    page.locator("#import-result", has_text="Imported 75 participants").wait_for(timeout=300_000)
+    assert len(stack.participants("dash-copy")) == 75
+    page.fill("#import-study", "dash-imported")
     stack.create_study("dash-small", ["office"])
     for _ in range(2):
         assert httpx.post(f"{stack.api_url}/api/studies/dash-small/enrol", json={"consent": True}).status_code == 201

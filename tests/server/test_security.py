@@ -5,6 +5,7 @@ request body cap and CORS."""
 from __future__ import annotations
 
 import hmac
+import json
 import logging
 import re
 
@@ -217,6 +218,28 @@ def test_bodies_over_the_cap_are_413_announced_or_streamed(client: TestClient, s
     assert client.get("/api/participant/scenes/abstract_1", headers=bearer(token)).json()["arrangement"]["seq"] == 0
     small = client.put(url, json={"seq": 1, "placements": []}, headers=bearer(token))
     assert small.status_code == 200
+
+
+def test_only_a_researcher_key_may_import_a_dataset_over_the_body_cap(settings: Settings, admin: dict) -> None:
+    cap = 2048
+    with TestClient(create_app(settings.model_copy(update={"max_body_bytes": cap}))) as client:
+        assert client.post("/api/studies", json={"name": "src", "scenes": ["dining"]}, headers=admin).status_code == 201
+        token = ""
+        for _ in range(3):
+            token = client.post("/api/studies/src/enrol", json={"consent": True}).json()["token"]
+        dataset = client.get("/api/studies/src/export", headers=admin).json()
+        for i, participant in enumerate(dataset["participants"]):
+            participant["id"] = f"p_elsewhere{i:03d}"  # as if from another server
+        body = json.dumps(dataset).encode()
+        assert len(body) > cap
+        headers = {"Content-Type": "application/json"}
+        for credential in ({}, bearer(token), bearer("tsk_not_a_key")):  # read no further than the cap
+            refused = client.post("/api/studies/copy/import", content=body, headers={**headers, **credential})
+            assert refused.status_code == 413 and f"limit of {cap} bytes" in refused.json()["detail"]
+        assert client.post("/api/studies/src/enrol", content=b" " * (cap + 1), headers={**headers, **admin}).status_code == 413
+        imported = client.post("/api/studies/copy/import", content=body, headers={**headers, **admin})
+        assert imported.status_code == 201, imported.text
+        assert imported.json()["participants"] == 3
 
 
 def test_cors_is_closed_by_default_and_open_only_to_listed_origins(settings: Settings) -> None:
