@@ -132,8 +132,13 @@ def test_other_device_needs_a_resume_link_and_is_not_asked_to_consent_again(stac
     phone.goto(link.json()["url"])
     phone.wait_for_url("**/3d")  # straight to the scene: no consent page on the way
     assert "resume=" not in phone.url
-    view = wait_for_scene(phone, stack, participant, "abstract_1")
-    assert view.editor.layout.poses == poses
+    wait_for_scene(phone, stack, participant, "abstract_1")
+
+    def resumed() -> bool:  # the phone's live view (a reconnect may replace the first one)
+        editor = wait_for_scene(phone, stack, participant, "abstract_1").editor
+        return editor is not None and editor.layout.poses == poses
+
+    wait_until(resumed, what="the draft shown on the other device")
 
     used = new_page()  # the link works once
     used.goto(link.json()["url"])
