@@ -160,6 +160,17 @@ def arrangement_ids(url: str) -> list[int]:
         return [row[0] for row in conn.execute("SELECT a.id FROM arrangements a JOIN participants p ON p.id = a.participant_id")]
 
 
+def writes_per_second(writer, ids: list, latencies: list[float]) -> dict:  # noqa: ANN001
+    """Run `writer(id)` for every id at once (each appends its write latencies) and time them all."""
+    threads = [threading.Thread(target=writer, args=(i,)) for i in ids]
+    t0 = time.perf_counter()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return {"throughput": len(latencies) / (time.perf_counter() - t0), "p50_ms": 1000 * statistics.median(latencies)}
+
+
 def raw_sql_reference(url: str, participants: int, saves_each: int) -> dict:
     """The same rows as the HTTP run (the bench study's arrangements, 10 placements per save),
     written by `participants` threads with one driver connection each, one transaction per save."""
@@ -184,13 +195,7 @@ def raw_sql_reference(url: str, participants: int, saves_each: int) -> dict:
         with lock:
             latencies.extend(mine)
 
-    threads = [threading.Thread(target=writer, args=(i,)) for i in arrangement_ids(url)[:participants]]
-    t0 = time.perf_counter()
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    return {"throughput": len(latencies) / (time.perf_counter() - t0), "p50_ms": 1000 * statistics.median(latencies)}
+    return writes_per_second(writer, arrangement_ids(url)[:participants], latencies)
 
 
 # The fairer reference: the same HTTP stack (uvicorn with its defaults, one process, request work
@@ -252,13 +257,7 @@ def bare_http_reference(url: str, participants: int, saves_each: int) -> dict:
 
     try:
         wait_until(lambda: _listening(port), 60, "the bare save endpoint")
-        threads = [threading.Thread(target=client, args=(i,)) for i in arrangement_ids(url)[:participants]]
-        t0 = time.perf_counter()
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-        return {"throughput": len(latencies) / (time.perf_counter() - t0), "p50_ms": 1000 * statistics.median(latencies)}
+        return writes_per_second(client, arrangement_ids(url)[:participants], latencies)
     finally:
         proc.terminate()
         proc.wait(10)

@@ -241,6 +241,22 @@ def describe(values: list[float], scale: float = 1.0, unit: str = "s", digits: i
             f"max {values[-1]:.{digits}f} {unit} (n={len(values)})")
 
 
+def with_stack_and_browser(measure):  # noqa: ANN001, ANN201
+    """`measure(stack, browser)` on a fresh study server and Chromium, both stopped afterwards."""
+    from playwright.sync_api import sync_playwright
+
+    with tempfile.TemporaryDirectory() as tmp:
+        stack = Stack(Path(tmp))
+        try:
+            with sync_playwright() as playwright:
+                browser = launch_chromium(playwright)
+                result = measure(stack, browser)
+                browser.close()
+                return result
+        finally:
+            stack.stop()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=5, help="fresh participants for time to interactive")
@@ -256,30 +272,14 @@ def main(argv: list[str] | None = None) -> int:
 
     load_before = os.getloadavg()[0]
     if args.flood_only:
-        with tempfile.TemporaryDirectory() as tmp:
-            stack = Stack(Path(tmp))
-            try:
-                with sync_playwright() as playwright:
-                    browser = launch_chromium(playwright)
-                    times = first_scene_under_flood(stack, browser, args.flood_runs)
-                    browser.close()
-            finally:
-                stack.stop()
+        times = with_stack_and_browser(lambda stack, browser: first_scene_under_flood(stack, browser, args.flood_runs))
         body = flood_section(times, load_before, os.getloadavg()[0])
         print(body)
         if args.write:
             replace_section("Simulator under a websocket flood", body)
         return 0
     if args.tti_only:
-        with tempfile.TemporaryDirectory() as tmp:
-            stack = Stack(Path(tmp))
-            try:
-                with sync_playwright() as playwright:
-                    browser = launch_chromium(playwright)
-                    tti = time_to_interactive(stack, browser, args.runs)
-                    browser.close()
-            finally:
-                stack.stop()
+        tti = with_stack_and_browser(lambda stack, browser: time_to_interactive(stack, browser, args.runs))
         body = tti_section(tti, args.runs, load_before, os.getloadavg()[0])
         print(body)
         if args.write:
