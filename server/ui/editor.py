@@ -6,9 +6,11 @@ in the side panel (server/ui/panel.py) and is autosaved."""
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import Executor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import viser
@@ -22,6 +24,9 @@ from sim_scenes.schema import Scene
 
 GIZMO_LIFT = 0.012  # gizmo sits just above the object's top so the mesh does not hide it
 MARKER_MARGIN = 0.04  # the overlap and selection outlines extend this far around the footprint
+# While a pose stream runs (~20 updates a second), the overlap outlines follow at most this often
+# (the test of every pair was the largest part of an update); its last message always refreshes them.
+OVERLAP_REFRESH_SECONDS = 0.1
 
 
 @dataclass
@@ -37,19 +42,90 @@ class ObjectNodes:
     grab_height: float = 0.0
 
 
+PoseHandler = Callable[[str, Any], None]  # (object id, viser drag or gizmo event)
+
+
+class PoseInbox:
+    """A tab's pose streams (object drags and gizmo turns, ~20 updates a second each), applied in
+    arrival order under the editor's lock. viser awaits async callbacks on its event loop in the
+    order the messages came; applying an update right there (a few hundred microseconds) saves a
+    thread-pool hop per update, which at a few hundred participants cost more than the update, and
+    keeps the order (pool callbacks may run out of order, leaving an object at an older pose).
+    The event loop serves every tab, so it never waits for the lock: while the lock is busy (a
+    click being handled on the pool) updates wait here and one pool thread applies them, and
+    consecutive updates of one object collapse into the newest (only the last pose of a stream is
+    shown and saved; "start" and "end" are kept)."""
+
+    def __init__(self, lock: threading.RLock, executor: Executor) -> None:
+        self._lock, self._executor = lock, executor
+        self._guard = threading.Lock()  # the queue and the draining flag
+        self._queue: list[tuple[PoseHandler, str, Any]] = []
+        self._draining = False
+
+    async def offer(self, handler: PoseHandler, object_id: str, event: Any) -> None:
+        """Called on viser's event loop (an async callback): apply now, or queue for the drain."""
+        with self._guard:
+            self._enqueue(handler, object_id, event)
+            if self._draining:
+                return
+            if not self._lock.acquire(blocking=False):
+                self._draining = True
+                self._executor.submit(self._drain)
+                return
+        try:
+            self._apply_queued()
+        finally:
+            self._lock.release()
+
+    def _enqueue(self, handler: PoseHandler, object_id: str, event: Any) -> None:
+        last = self._queue[-1] if self._queue else None
+        if (last is not None and last[0] == handler and last[1] == object_id and last[2].phase == "update"
+                and event.phase != "start"):
+            self._queue[-1] = (handler, object_id, event)  # an update or end supersedes the update before it
+        else:
+            self._queue.append((handler, object_id, event))
+
+    def _apply_queued(self) -> None:
+        """With the editor's lock held: apply everything queued, oldest first."""
+        while True:
+            with self._guard:
+                batch, self._queue = self._queue, []
+            if not batch:
+                return
+            for handler, object_id, event in batch:
+                handler(object_id, event)
+
+    def _drain(self) -> None:
+        """On a pool thread: wait for the lock, apply the queue, hand the stream back to the loop."""
+        with self._lock:
+            try:
+                self._apply_queued()
+            finally:
+                with self._guard:
+                    self._draining = False
+                    stranded = bool(self._queue)  # queued after the last batch, before the flag fell
+                    if stranded:
+                        self._draining = True
+            if stranded:
+                self._executor.submit(self._drain)
+
+
 class SceneEditor:
     """One scene in one tab: builds its 3D scene and side panel, then applies the participant's
-    actions (viser runs callbacks on a thread pool, hence the lock)."""
+    actions (viser runs button callbacks on a thread pool, pose streams come through the
+    PoseInbox on its event loop: hence the lock)."""
 
     def __init__(self, client: viser.ClientHandle, scene: Scene, layout: Layout, autosaver: Autosaver,
                  position: int, total: int, on_next: Callable[[], None], executor: Executor) -> None:
         self.client, self.scene, self.layout, self.autosaver = client, scene, layout, autosaver
         self.lock = threading.RLock()
+        self.poses = PoseInbox(self.lock, executor)
         self.selected: str | None = None
         self._framed: tuple[float, tuple[float, float, float]] | None = None
         # Only what is on the surface is sent: an object's nodes are added when it is first put
         # there, so the first picture (often the empty table) is drawn sooner.
         self.nodes: dict[str, ObjectNodes] = {}
+        self._overlaps_at = 0.0  # when the overlap outlines were last refreshed (monotonic)
         with client.atomic():
             client.scene.reset()
             add_room(client.scene, scene)
@@ -75,10 +151,16 @@ class SceneEditor:
             disable_axes=True, disable_sliders=True, disable_rotations=True, depth_test=False,
             visible=False,
         )
-        control.on_update(lambda event: self._on_gizmo(object_id, event))
+        async def gizmo_moved(event: viser.TransformControlsEvent) -> None:
+            await self.poses.offer(self._on_gizmo, object_id, event)
+
+        async def mesh_dragged(event: viser.SceneNodeDragEvent) -> None:
+            await self.poses.offer(self._on_mesh_drag, object_id, event)
+
+        control.on_update(gizmo_moved)
         mesh = add_object(scene, name, self.scene, object_id, z_offset=-lift)
         mesh.on_click(lambda _event: self.select(object_id))
-        mesh.on_drag(lambda event: self._on_mesh_drag(object_id, event))
+        mesh.on_drag(mesh_dragged)
         width, depth = obj.size[0] + MARKER_MARGIN, obj.size[1] + MARKER_MARGIN
         overlap = scene.add_image(f"{name}/overlap", footprint_marker(OVERLAP_COLOUR, 0.35), width, depth,
                                   format="png", position=(0.0, 0.0, -lift + 0.0025), visible=False,
@@ -183,7 +265,7 @@ class SceneEditor:
                     self._show_pose(object_id)
             elif abs(stored.x - target.position[0]) > 1e-6 or abs(stored.y - target.position[1]) > 1e-6:
                 target.position = (stored.x, stored.y, self.nodes[object_id].lift)
-            self._after_change()
+            self._after_change(streaming=event.phase == "update")
 
     def _on_mesh_drag(self, object_id: str, event: viser.SceneNodeDragEvent) -> None:
         """Grab an object and slide it over the surface: intersect the pointer ray with the
@@ -209,7 +291,7 @@ class SceneEditor:
                 target = hit[:2] - nodes.grab_offset
                 stored = self._move_to(object_id, float(target[0]), float(target[1]), pose.yaw)
                 nodes.control.position = (stored.x, stored.y, nodes.lift)
-                self._after_change()
+                self._after_change(streaming=event.phase == "update")
             if event.phase == "end":
                 nodes.grab_offset = None
 
@@ -222,8 +304,12 @@ class SceneEditor:
         self.panel.show_edge_stop(object_id if stopped else None)
         return stored
 
-    def _after_change(self) -> None:
-        self._refresh_overlaps()
+    def _after_change(self, streaming: bool = False) -> None:
+        """What follows any change of the layout; `streaming`: one update of a drag or turn."""
+        now = time.monotonic()
+        if not streaming or now - self._overlaps_at >= OVERLAP_REFRESH_SECONDS:
+            self._overlaps_at = now
+            self._refresh_overlaps()
         self.panel.show_inventory(self.layout.inventory)
         self.autosaver.changed()
 

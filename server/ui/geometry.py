@@ -60,25 +60,21 @@ def clamp_to_surface(
     return Pose(min(max(pose.x, x0), x1), min(max(pose.y, y0), y1), wrap_angle(pose.yaw))
 
 
-def _corners(xy: np.ndarray, yaw: np.ndarray, size_xy: np.ndarray) -> np.ndarray:
-    """Footprint corners (N, 4, 2) of N rectangles (centres (N, 2), yaws (N,), sizes (N, 2))."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    rotation = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (N, 2, 2)
-    local = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=float)[None] * (size_xy[:, None, :] / 2)
-    return local @ rotation.transpose(0, 2, 1) + xy[:, None, :]
-
-
 def _overlap_matrix(xy: np.ndarray, yaw: np.ndarray, size_xy: np.ndarray, tolerance: float = 1e-3) -> np.ndarray:
     """(N, N) separating-axis test of every pair at once (every drag update runs it): i and j
-    overlap unless one of i's or j's two edge axes separates their projected corners."""
-    corners = _corners(xy, yaw, size_xy)
-    axes = np.stack([np.stack([np.cos(yaw), np.sin(yaw)], -1), np.stack([-np.sin(yaw), np.cos(yaw)], -1)], 1)
-    projected = np.einsum("kcd,oad->okac", corners, axes)  # axis owner o, rectangle k, axis a, corner c
-    low, high = projected.min(-1), projected.max(-1)  # (o, k, a)
-    apart = (high[:, :, None] <= low[:, None, :] + tolerance) | (high[:, None, :] <= low[:, :, None] + tolerance)
-    apart_on = apart.any(-1)  # (o, i, j): o's axes separate i and j
-    owners = np.arange(len(xy))
-    separated = apart_on[owners, owners, :] | apart_on[owners[None, :], owners[:, None], owners[None, :]]
+    overlap unless one of i's or j's two edge axes separates them, i.e. the distance of their
+    centres along it is at least the sum of their half-widths along it. Few numpy calls, since
+    at N ~ 10 each call's overhead, not the arithmetic, is the cost."""
+    n = len(xy)
+    c, s = np.cos(yaw), np.sin(yaw)
+    axes = np.stack([c, s, -s, c], -1).reshape(2 * n, 2)  # rectangle k's edge axes at rows 2k, 2k+1
+    dots = np.abs(axes @ axes.T).reshape(n, 2, 2 * n)  # |k's own axis . every axis|
+    half_width = (size_xy[:, :, None] * dots).sum(1) / 2  # (N, 2N): k's half-width along every axis
+    centre = xy @ axes.T  # (N, 2N): k's centre along every axis
+    gap = np.abs(centre[:, None] - centre[None]) - (half_width[:, None] + half_width[None])  # (i, j, axis)
+    apart = (gap >= -tolerance).reshape(n, n, n, 2).any(-1)  # (i, j, o): one of o's axes separates i and j
+    k = np.arange(n)
+    separated = apart[k[:, None], k[None, :], k[:, None]] | apart[k[:, None], k[None, :], k[None, :]]
     overlap = ~separated
     np.fill_diagonal(overlap, False)
     return overlap

@@ -87,6 +87,7 @@ class SidePanel:
         self.selection_buttons = [move, fine, rotate_left, rotate_right, put_back, deselect]
 
         self.inventory_note = gui.add_markdown("")
+        self._shown_inventory: set[str] | None = None
         self.inventory_buttons: dict[str, viser.GuiButtonHandle] = {}
         for obj in scene.objects:
             button = gui.add_button(obj.label, icon=viser.Icon.PLUS, hint=f"Put the {obj.label.lower()} on the {word}")
@@ -102,6 +103,9 @@ class SidePanel:
     def show_inventory(self, inventory: list[str]) -> None:
         """The objects still to place, the progress bar and what may be done next."""
         left = set(inventory)
+        if left == self._shown_inventory:  # every drag update asks; only placing changes it
+            return
+        self._shown_inventory = left
         word = surface_word(self.scene)
         for oid, button in self.inventory_buttons.items():
             if button.visible != (oid in left):
@@ -134,8 +138,10 @@ class SidePanel:
 
     def show_overlaps(self, overlapping: set[str]) -> None:
         labels = [self.scene.object(o).label for o in self.scene.object_ids if o in overlapping]
-        self.overlap.content = f"**Overlapping:** {', '.join(labels)} — move them apart." if labels else ""
-        self.overlap.visible = bool(labels)
+        note = f"**Overlapping:** {', '.join(labels)} — move them apart." if labels else ""
+        if self.overlap.content != note:  # every drag update asks; most change nothing
+            self.overlap.content = note
+            self.overlap.visible = bool(labels)
 
     def show_edge_stop(self, object_id: str | None) -> None:
         """Say that the edge rule stopped an object (None: it did not)."""

@@ -119,10 +119,13 @@ class Autosaver:
     def changed(self) -> None:
         now = time.monotonic()
         with self._cond:
+            self._last_change = now
             if self._dirty_since is None:
                 self._dirty_since = now
-            self._last_change = now
-            self._cond.notify()
+                # Only the first change wakes the saver: a later one moves the due time later,
+                # which the saver sees when its wait for the earlier one ends (a wake-up per drag
+                # update was a thread switch per update).
+                self._cond.notify()
 
     def _due_in(self, now: float) -> float | None:
         if self._dirty_since is None:

@@ -47,6 +47,34 @@ def test_overlap_is_a_rotated_rectangle_test_and_touching_is_not_overlap() -> No
     assert overlapping_ids(poses, dict.fromkeys(poses, size)) == {"a", "b"}
 
 
+def corners(pose: Pose, size: tuple[float, float]) -> np.ndarray:
+    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+    local = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * np.array(size) / 2
+    return local @ np.array([[c, s], [-s, c]]) + (pose.x, pose.y)
+
+
+def separated_by_corners(a: np.ndarray, b: np.ndarray, tolerance: float = 1e-3) -> bool:
+    """The textbook separating-axis test on corner lists, one pair at a time."""
+    for rectangle in (a, b):
+        for edge in (rectangle[1] - rectangle[0], rectangle[2] - rectangle[1]):
+            axis = np.array([-edge[1], edge[0]]) / np.linalg.norm(edge)
+            pa, pb = a @ axis, b @ axis
+            if pa.max() <= pb.min() + tolerance or pb.max() <= pa.min() + tolerance:
+                return True
+    return False
+
+
+def test_all_pairs_overlap_test_agrees_with_the_pairwise_corner_test() -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        ids = [f"o{i}" for i in range(9)]
+        poses = {i: Pose(*rng.uniform(-0.5, 0.5, 2), rng.uniform(-math.pi, math.pi)) for i in ids}
+        sizes = {i: tuple(rng.uniform(0.04, 0.25, 2)) for i in ids}
+        expected = {i for i in ids for j in ids if i != j
+                    and not separated_by_corners(corners(poses[i], sizes[i]), corners(poses[j], sizes[j]))}
+        assert overlapping_ids(poses, sizes) == expected
+
+
 def test_free_spot_avoids_placed_objects_while_there_is_room() -> None:
     occupied: dict = {}
     for i in range(6):
