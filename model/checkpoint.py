@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from model.data import Example, Normaliser, ObjectIndex, Pose, SceneInstance, Split, Target, known_instance, object_key, pack_scenes
-from model.neatnet import NeatNet, NeatNetConfig, SceneGraphs, yaw_from_output
+from model.neatnet import NeatNet, NeatNetConfig, ObjectTable, SceneGraphs, yaw_from_output
 from model.provenance import code_version  # noqa: F401 - stored in every checkpoint's meta
 
 CHECKPOINT_FORMAT = "tidysim-neatnet"
@@ -129,11 +129,26 @@ class TrainedNeatNet:
         index, encoder, _ = self._pack([(ex, []) for ex in users])
         if self.model.training:  # (eval() walks every module: a measurable cost per served batch)
             self.model.eval()
-        with torch.no_grad():
-            mu, _ = self.model.user_vectors(index.table(self.device), encoder.to(self.device))
-        return mu.cpu().numpy()
+        return self._infer_users(index.table(self.device), encoder.to(self.device))[0].cpu().numpy()
 
-    def _pack(self, queries: Sequence[tuple[Sequence[Example], Sequence[Target]]]) -> tuple[ObjectIndex, SceneGraphs, SceneGraphs]:
+    def _infer_users(self, table: ObjectTable, encoder: SceneGraphs) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each user's u [U, L] (the posterior mean; fitted to the examples with latent_fit_steps)
+        and each example scene's (x, y) offset [S, 2] (zero unless fit_offset; NeatNetConfig)."""
+        with torch.no_grad():
+            mu, _ = self.model.user_vectors(table, encoder)
+        steps = self.config.latent_fit_steps
+        if steps <= 0:
+            return mu, torch.zeros(encoder.visible.shape[0], 2, device=mu.device)
+        u = self.model.fit_user_vectors(table, encoder, mu, steps)
+        with torch.no_grad():
+            s = self.model.node_semantics(table, encoder.node_object)
+            pred = self.model.decode_examples(s, encoder, u.unsqueeze(0))[0]  # [S, N, P]
+            return u, self.model.example_offsets(pred, encoder)[:, 0, :2]
+
+    def _pack(
+        self, queries: Sequence[tuple[Sequence[Example], Sequence[Target]]],
+    ) -> tuple[ObjectIndex, SceneGraphs, SceneGraphs]:
+        """The queries' objects, encoder graphs (their examples, in order) and decoder graphs (their targets)."""
         c = self.config
         example_scenes = {ex.scene.id: ex.scene for examples, _ in queries for ex in examples}
         targets = [(u, t, t.objects()) for u, (_, ts) in enumerate(queries) for t in ts]
@@ -158,19 +173,25 @@ class TrainedNeatNet:
         table, encoder, decoder = index.table(self.device), encoder.to(self.device), decoder.to(self.device)
         if self.model.training:  # (eval() walks every module: a measurable cost per served batch)
             self.model.eval()
+        if zero_u:
+            u, offsets = torch.zeros(len(queries), self.config.latent_dim, device=self.device), None
+        else:
+            u, offsets = self._infer_users(table, encoder)
+        # a target scene the user gave an example of takes that example's offset (zero without fit_offset)
+        example_scenes = [(user, ex.scene.id) for user, (examples, _) in enumerate(queries) for ex in examples]
+        offset_of = {} if offsets is None else dict(zip(example_scenes, offsets.cpu().numpy()))
         with torch.no_grad():
-            mu, _ = self.model.user_vectors(table, encoder)  # [U, L]
-            u = torch.zeros_like(mu) if zero_u else mu
             s = self.model.node_semantics(table, decoder.node_object)
             pred = self.model.decode(s, decoder.present, u[decoder.scene_user]).cpu().numpy()  # [T, N, P]
         yaw = yaw_from_output(torch.from_numpy(pred)).numpy() if self.config.predict_yaw else np.zeros(pred.shape[:2])
         out: list[list[dict[str, Pose]]] = []
         k = 0
-        for _, targets in queries:
+        for user, (_, targets) in enumerate(queries):
             per_user = []
             for t in targets:
                 objs = t.objects()
-                xy = self.normaliser.denormalise(t.scene.id, pred[k, : len(objs), :2])
+                offset = offset_of.get((user, t.scene.id), 0.0)
+                xy = self.normaliser.denormalise(t.scene.id, pred[k, : len(objs), :2] + offset)
                 per_user.append({o.id: Pose(float(xy[i, 0]), float(xy[i, 1]), float(yaw[k, i])) for i, o in enumerate(objs)})
                 k += 1
             out.append(per_user)

@@ -35,6 +35,8 @@ from torch_geometric.nn import DenseGATConv
 from sim_scenes.schema import FEATURE_NAMES
 
 SceneKind = Literal["abstract", "real"]
+LATENT_GRID = 21  # points per axis of the search over the prior, [-3, 3]
+LATENT_LR = 0.05  # Adam step of the fit that follows
 
 
 @dataclass
@@ -98,6 +100,17 @@ class NeatNetConfig:
     default_position_noise: float = 0.02  # scenes matching no key of position_noise (substring of the id)
     node_masking: float = 0.0  # 0.1 for the new-object task
     scene_masking: float = 0.0  # 0.2 for the new-scene task
+    # --- inference of a user's u from their examples ---
+    # 0: the encoder's posterior mean (the paper). N > 0: u that best explains the examples through
+    # the decoder (the loss's own squared error + beta * the prior's -log density), searched on a
+    # grid over the prior (latent_dim <= 2) and from the posterior mean, then N Adam steps. The
+    # encoder's mean is one amortised guess; for a held-out user on the abstract scenes it lands
+    # between the small clusters of line-ups (docs/model.md, "Abstract scenes").
+    latent_fit_steps: int = 0
+    # With latent_fit_steps: also read the person's (x, y) offset off each example - the decoded
+    # example is compared after moving it onto the example (its mean residual), and a prediction
+    # for a scene the user gave an example of is moved by that example's offset.
+    fit_offset: bool = False
 
     @property
     def position_size(self) -> int:
@@ -105,7 +118,8 @@ class NeatNetConfig:
 
     @classmethod
     def preset(cls, kind: SceneKind, *, node_masking: bool = False, scene_masking: bool = False, **overrides) -> NeatNetConfig:
-        """The paper's settings for `kind`; node masking raises lr to 0.12 and the batch to 6."""
+        """The paper's settings for `kind`; node masking raises lr to 0.12 and the batch to 6;
+        without masking u is fitted to the examples at inference (latent_fit_steps, fit_offset)."""
         values: dict = {"kind": kind}
         if kind == "abstract":
             # beta 0.01, not the paper's 0.08: with our normalised coordinates beta 0.08 makes the
@@ -119,6 +133,12 @@ class NeatNetConfig:
             values.update(node_masking=0.1, lr=0.12, batch_users=6)
         if scene_masking:
             values.update(scene_masking=0.2)
+        if not (node_masking or scene_masking):
+            # whole scenes: u and the offset fitted to the example (docs/model.md, "Abstract scenes");
+            # the masking presets keep the encoder's mean, which Tables 2-4 were measured with
+            values.update(latent_fit_steps=20, fit_offset=True)
+            if kind == "abstract":  # with the fit, a weaker KL term generalises better (ibid.)
+                values.update(beta=0.001)
         values.update(overrides)
         return cls(**values)
 
@@ -409,6 +429,62 @@ class NeatNet(nn.Module):
         """mu, logvar [U, L] of each user's posterior (no decoding)."""
         s = self.node_semantics(objects, graphs.node_object)
         return self.encode(s, graphs.pos, graphs.visible, graphs.scene_user, graphs.num_users)
+
+    def example_offsets(self, pred: Tensor, graphs: SceneGraphs) -> Tensor:
+        """pred [..., S, N, P] decoded example scenes -> [..., S, 1, P]: the (x, y) shift that moves
+        each decoded scene's visible nodes onto the example's best (their mean residual; sin and
+        cos are not shifted). Zero without NeatNetConfig.fit_offset."""
+        if not self.config.fit_offset:
+            return torch.zeros_like(pred[..., :1, :])
+        visible = graphs.visible.unsqueeze(2).to(pred.dtype)  # [S, N, 1]
+        residual = ((graphs.pos - pred) * visible).sum(dim=-2, keepdim=True) / visible.sum(dim=-2, keepdim=True).clamp(min=1)
+        return torch.cat([residual[..., :2], torch.zeros_like(residual[..., 2:])], dim=-1)
+
+    def decode_examples(self, s: Tensor, graphs: SceneGraphs, u: Tensor) -> Tensor:
+        """s [S, N, Ds] of `graphs`' nodes, u [K, U, L] (K candidates per user) -> [K, S, N, P]:
+        each user's example scenes decoded with each candidate."""
+        k, (n_scenes, n) = u.shape[0], graphs.visible.shape
+        bias = attention_bias(graphs.visible).repeat(k, 1, 1)  # [K * S, N, N]
+        u_node = u[:, graphs.scene_user].repeat_interleave(n, dim=1).flatten(0, 1)  # [K * S * N, L]
+        return self.decode_prepared(s.flatten(0, 1).repeat(k, 1), bias, u_node).view(k, n_scenes, n, -1)
+
+    def example_error(self, s: Tensor, graphs: SceneGraphs, u: Tensor) -> Tensor:
+        """How badly candidate user vectors explain each user's visible example nodes: s [S, N, Ds]
+        of `graphs`' nodes, u [K, U, L] (K candidates per user) -> [K, U], the loss's weighted
+        squared error of the decoded examples (shifted by example_offsets) plus beta * |u|^2 / 2
+        (-log N(u; 0, I) + const)."""
+        c = self.config
+        k = u.shape[0]
+        pred = self.decode_examples(s, graphs, u)
+        pred = pred + self.example_offsets(pred, graphs)
+        per_coordinate = torch.tensor([1.0, 1.0] + [c.yaw_weight] * (c.position_size - 2), device=pred.device)
+        weights = graphs.visible.unsqueeze(2) * per_coordinate  # [S, N, P]
+        scene_error = ((pred - graphs.pos).pow(2) * weights).sum(dim=(2, 3))  # [K, S]
+        error = torch.zeros(k, graphs.num_users, device=pred.device).index_add_(1, graphs.scene_user, scene_error)
+        return error + 0.5 * c.beta * u.pow(2).sum(dim=2)
+
+    def fit_user_vectors(self, objects: ObjectTable, graphs: SceneGraphs, mu: Tensor, steps: int) -> Tensor:
+        """u [U, L] that minimises example_error: the best of the posterior mean and a grid over
+        the prior (2-d or less), then `steps` Adam steps, all users at once (each user's error
+        depends on their own u only, so one summed objective fits them independently)."""
+        with torch.no_grad():
+            s = self.node_semantics(objects, graphs.node_object)
+            candidates = [mu.unsqueeze(0)]
+            if mu.shape[1] <= 2:
+                axis = torch.linspace(-3.0, 3.0, LATENT_GRID, device=mu.device)
+                grid = torch.cartesian_prod(*[axis] * mu.shape[1]).view(-1, mu.shape[1])
+                candidates.append(grid.unsqueeze(1).expand(-1, mu.shape[0], -1))
+            candidates = torch.cat(candidates)  # [K, U, L]
+            error = torch.cat([self.example_error(s, graphs, chunk) for chunk in candidates.split(1024)])
+            best = candidates.gather(0, error.argmin(dim=0).view(1, -1, 1).expand(1, -1, mu.shape[1]))[0]
+        u = best.clone().requires_grad_(True)
+        optimiser = torch.optim.Adam([u], lr=LATENT_LR)
+        for _ in range(steps):
+            optimiser.zero_grad()
+            (gradient,) = torch.autograd.grad(self.example_error(s, graphs, u.unsqueeze(0)).sum(), u)
+            u.grad = gradient
+            optimiser.step()
+        return u.detach()
 
 
 def yaw_from_output(pred: Tensor) -> Tensor:

@@ -323,12 +323,47 @@ def test_flat_sgd_step_equals_torch_sgd():
 
 def test_config_round_trip_and_presets():
     abstract = NeatNetConfig.preset("abstract")
-    assert (abstract.lr, abstract.beta, abstract.graph_dim, abstract.normalise_features) == (0.10, 0.01, 20, True)
+    assert (abstract.lr, abstract.beta, abstract.graph_dim, abstract.normalise_features) == (0.10, 0.001, 20, True)
+    assert NeatNetConfig.preset("abstract", scene_masking=True).beta == 0.01
     real = NeatNetConfig.preset("real", node_masking=True)
     assert (real.lr, real.batch_users, real.node_masking, real.beta) == (0.12, 6, 0.1, 0.01)
+    assert (abstract.latent_fit_steps, abstract.fit_offset) == (20, True)  # whole scenes: u fitted to the example
+    assert (real.latent_fit_steps, real.fit_offset) == (0, False)  # masking presets: the encoder's mean
     defaults = NeatNetConfig()
     assert (defaults.epochs, defaults.batch_users, defaults.momentum) == (2000, 4, 0.9)
     assert (defaults.lr_factor, defaults.lr_patience, defaults.lr_cooldown) == (0.5, 100, 80)
     assert NeatNetConfig.from_dict({**real.to_dict(), "unknown_field": 1}) == real
     with pytest.raises(ValueError, match="unknown scene kind"):
         NeatNetConfig.preset("kitchen")
+
+
+def test_fitted_user_vector_explains_the_examples_better_than_the_encoder_mean():
+    model = eval_model(latent_fit_steps=20)
+    table, g = objects(), graphs([[0, 1, 2], [1, 2, 3], [0, 3]], [0, 0, 1])
+    with torch.no_grad():
+        mu, _ = model.user_vectors(table, g)
+        s = model.node_semantics(table, g.node_object)
+        before = model.example_error(s, g, mu.unsqueeze(0))[0]
+    u = model.fit_user_vectors(table, g, mu, steps=20)
+    with torch.no_grad():
+        after = model.example_error(s, g, u.unsqueeze(0))[0]
+    assert torch.all(after < before), (before, after)  # the search starts from mu, so never worse; strictly better here
+
+
+def test_fitted_offset_moves_the_prediction_with_the_example():
+    """fit_offset reads the person's offset off the example: the same example shifted by d gives
+    the same layout shifted by d. u is the best of the fit's grid (the encoder's mean, which sees
+    absolute positions and so differs between the two, is left out)."""
+    model = eval_model(latent_fit_steps=20, fit_offset=True)
+    table, g = objects(), graphs([[0, 1, 2, 3]], [0])
+    shifted = SceneGraphs(g.node_object, g.pos + torch.tensor([0.3, -0.2, 0.0, 0.0]), g.present, g.visible, g.scene_user, 1)
+
+    def layout(graph: SceneGraphs) -> torch.Tensor:
+        grid = torch.cartesian_prod(*[torch.linspace(-3.0, 3.0, 21)] * 2).unsqueeze(1)  # the fit's own search
+        with torch.no_grad():
+            s = model.node_semantics(table, graph.node_object)
+            u = grid[model.example_error(s, graph, grid)[:, 0].argmin()]
+            pred = model.decode_examples(s, graph, u.unsqueeze(0))[0]
+            return (pred + model.example_offsets(pred, graph))[0, :, :2]
+
+    assert torch.allclose(layout(shifted), layout(g) + torch.tensor([0.3, -0.2]), atol=1e-5)
