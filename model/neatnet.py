@@ -37,6 +37,7 @@ from sim_scenes.schema import FEATURE_NAMES
 SceneKind = Literal["abstract", "real"]
 LATENT_GRID = 21  # points per axis of the search over the prior, [-3, 3]
 LATENT_LR = 0.05  # Adam step of the fit that follows
+FIT_ROWS = 1 << 17  # node rows decoded at once by the search (candidates x the examples' nodes)
 
 
 @dataclass
@@ -475,7 +476,8 @@ class NeatNet(nn.Module):
                 grid = torch.cartesian_prod(*[axis] * mu.shape[1]).view(-1, mu.shape[1])
                 candidates.append(grid.unsqueeze(1).expand(-1, mu.shape[0], -1))
             candidates = torch.cat(candidates)  # [K, U, L]
-            error = torch.cat([self.example_error(s, graphs, chunk) for chunk in candidates.split(1024)])
+            per_chunk = max(1, FIT_ROWS // max(1, graphs.visible.numel()))  # bounded memory for many users
+            error = torch.cat([self.example_error(s, graphs, chunk) for chunk in candidates.split(per_chunk)])
             best = candidates.gather(0, error.argmin(dim=0).view(1, -1, 1).expand(1, -1, mu.shape[1]))[0]
         u = best.clone().requires_grad_(True)
         optimiser = torch.optim.Adam([u], lr=LATENT_LR)
