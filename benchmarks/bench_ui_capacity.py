@@ -2,8 +2,9 @@
 move-to-saved p99 (a drag's last message -> the side panel's "✓ All changes saved") stays
 within 2x of a single participant's, with CPU and memory per participant.
 
-`tidysim serve --workers 2 [--ui-workers N]` runs as deployed, on a fresh database per level;
-this process plays the participants over viser's websocket protocol (benchmarks/viser_load.py):
+`tidysim serve --workers 2 [--ui-workers N]` runs as deployed, on a fresh database per server;
+load generator processes (`--generators`, the participants shared out over them) play the
+participants over viser's websocket protocol (benchmarks/viser_load.py):
 each enrols through the landing page's routes, opens the 3D app with its hand-off ticket, places
 every object, then drags a random object to a random spot every `--think` seconds (+-50 %). The
 load generator and the server share this machine's 2 cores. CPU and memory are those of the
@@ -12,17 +13,23 @@ moving window, memory as the resident set above the same processes' idle one.
 
     .venv/bin/python benchmarks/bench_ui_capacity.py --write          # 1, 50, 100, 200, 300; sqlite, postgres; 1 and 2 processes
     .venv/bin/python benchmarks/bench_ui_capacity.py --quick          # seconds: 1 and 3 participants, SQLite, one process
+
+Split into shorter runs, each adding its levels to one file (every run measures its own single
+participant), then write the section from all of them:
+
+    .venv/bin/python benchmarks/bench_ui_capacity.py --backends sqlite --ui-workers 1 --runs /tmp/ui.json
+    .venv/bin/python benchmarks/bench_ui_capacity.py --backends sqlite --ui-workers 2 --runs /tmp/ui.json
+    .venv/bin/python benchmarks/bench_ui_capacity.py --runs /tmp/ui.json --report-only --write
 """
 
 from __future__ import annotations
 
 import argparse
-import asyncio
+import json
 import os
 import sys
 import tempfile
-import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import httpx
@@ -53,6 +60,7 @@ class Level:
     cpu_percent: float  # of one core, all viser processes together, while moving
     mib_per_participant: float
     connect_s: float
+    run: int = 0  # which run (of a --runs file) measured it: ratios are taken within one run
 
 
 def process_tree(root: int) -> list[int]:
@@ -108,20 +116,29 @@ def start_server(database_url: str, folder: Path, ui_workers: int) -> tuple[Serv
     return server, key
 
 
-async def play_level(urls: list[str], viser_pids: list[int], seconds: float, think: float) -> dict:
+def play_level(urls: list[str], viser_pids: list[int], seconds: float, think: float, processes: int) -> dict:
     """Open every tab and place every object, then keep moving for `seconds`; CPU and memory of
-    the viser processes over the moving window."""
-    started = time.monotonic()
-    tabs = await viser_load.open_all(urls)
-    connected, cpu0, mib = time.monotonic(), cpu_seconds(viser_pids), resident_mib(viser_pids)
-    moves = await viser_load.move_all(tabs, SURFACE, seconds, think)
-    cpu1, ended, mib = cpu_seconds(viser_pids), time.monotonic(), max(mib, resident_mib(viser_pids))
-    await asyncio.gather(*(tab.close() for tab in tabs))
-    return {"moves": moves, "connect_s": connected - started, "cpu_percent": 100 * (cpu1 - cpu0) / (ended - connected),
-            "mib": mib}
+    the viser processes over the moving window. The tabs are shared out over `processes` load
+    generator processes (one plays them all in this process)."""
+    window: dict[str, float] = {}
+
+    def connected() -> None:
+        window.update(cpu0=cpu_seconds(viser_pids), mib=resident_mib(viser_pids))
+
+    def ended() -> None:
+        window.update(cpu1=cpu_seconds(viser_pids), mib=max(window["mib"], resident_mib(viser_pids)))
+
+    if processes > 1:
+        played = viser_load.play_in_processes(urls, SURFACE, seconds, think, processes, connected, ended)
+    else:
+        played = run_async(viser_load.play(urls, SURFACE, seconds, think, connected))
+        ended()
+    return {"moves": played.moves, "connect_s": played.connect_seconds, "mib": window["mib"],
+            "cpu_percent": 100 * (window["cpu1"] - window["cpu0"]) / (played.ended_at - played.connected_at)}
 
 
-def run_config(backend: str, ui_workers: int, counts: list[int], seconds: float, think: float) -> list[Level]:
+def run_config(backend: str, ui_workers: int, counts: list[int], seconds: float, think: float,
+               processes: int) -> list[Level]:
     """One server, the levels in ascending order (each level's participants leave before the
     next one's arrive). Memory per participant is the resident set above the server's idle one:
     memory a smaller level freed is reused by the next, larger one."""
@@ -130,14 +147,17 @@ def run_config(backend: str, ui_workers: int, counts: list[int], seconds: float,
         url = fresh_database(backend, folder)
         server, _ = start_server(url, Path(folder), ui_workers)
         try:
+            # The viser processes of --ui-workers start after the REST API answers.
+            wait_until(lambda: len(listening_pids(server.proc.pid, server.ui_port)) == ui_workers, 180,
+                       f"{ui_workers} viser processes listening on the 3D app's port", interval=0.5)
             viser_pids = listening_pids(server.proc.pid, server.ui_port)
-            assert len(viser_pids) == ui_workers, f"expected {ui_workers} viser processes, found {viser_pids}"
             idle_mib = resident_mib(viser_pids)
             for count in sorted(counts):
                 with httpx.Client(base_url=server.url, timeout=60) as http:
                     urls = [viser_load.enrol(http, STUDY) for _ in range(count)]
                 # One participant makes few moves in a window: give the reference three windows.
-                played = run_async(play_level(urls, viser_pids, seconds * (3 if count == 1 else 1), think))
+                played = play_level(urls, viser_pids, seconds * (3 if count == 1 else 1), think,
+                                    min(processes, count))
                 latencies = np.array(played["moves"].latencies) * 1000
                 level = Level(backend, ui_workers, count, len(latencies), played["moves"].failures,
                               float(np.percentile(latencies, 50)) if len(latencies) else float("nan"),
@@ -151,14 +171,20 @@ def run_config(backend: str, ui_workers: int, counts: list[int], seconds: float,
     return levels
 
 
+def reference_of(level: Level, levels: list[Level]) -> Level:
+    """The single participant of the same run and database (the ratio's denominator)."""
+    return next((r for r in levels if r.run == level.run and r.backend == level.backend and r.participants == 1),
+                level)
+
+
 def table(levels: list[Level]) -> str:
-    lines = ["| database | viser processes | participants | moves (failed) | move-to-saved p50 | p99 | p99 / one participant's | "
-             "CPU, % of a core (per participant) | memory per participant | all connected after |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| run | database | viser processes | participants | moves (failed) | move-to-saved p50 | p99 | "
+             "p99 / one participant's | CPU, % of a core (per participant) | memory per participant | all connected after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for level in levels:
-        reference = next((r for r in levels if r.backend == level.backend and r.participants == 1), level)
+        reference = reference_of(level, levels)
         lines.append(
-            f"| {level.backend} | {level.ui_workers} | {level.participants} | {level.moves} ({level.failed}) | "
+            f"| {level.run} | {level.backend} | {level.ui_workers} | {level.participants} | {level.moves} ({level.failed}) | "
             f"{level.p50_ms:.0f} ms | {level.p99_ms:.0f} ms | {level.p99_ms / reference.p99_ms:.2f}x | "
             f"{level.cpu_percent:.0f} % ({level.cpu_percent / level.participants:.2f} %) | "
             f"{level.mib_per_participant:.2f} MiB | {level.connect_s:.1f} s |")
@@ -166,30 +192,63 @@ def table(levels: list[Level]) -> str:
 
 
 def capacity(levels: list[Level], backend: str, ui_workers: int) -> int:
-    """The most participants whose p99 stayed within 2x of one participant's (and nothing failed)."""
-    reference = next(r for r in levels if r.backend == backend and r.participants == 1)
+    """The most participants whose p99 stayed within 2x of their run's single participant's (and
+    nothing failed)."""
     ok = [r.participants for r in levels if r.backend == backend and r.ui_workers == ui_workers
-          and r.failed == 0 and r.p99_ms <= 2 * reference.p99_ms]
+          and r.failed == 0 and r.p99_ms <= 2 * reference_of(r, levels).p99_ms]
     return max(ok, default=0)
 
 
-def section_text(levels: list[Level], command: str, load: tuple[float, float], think: float, seconds: float) -> str:
+@dataclass
+class Run:
+    """One invocation: its command, the load average before and after, its settings and levels."""
+
+    command: str
+    load: tuple[float, float]
+    think: float
+    seconds: float
+    generators: int
+    levels: list[Level]
+
+
+def load_runs(path: Path) -> list[Run]:
+    if not path.exists():
+        return []
+    return [Run(**{**run, "load": tuple(run["load"]), "levels": [Level(**level) for level in run["levels"]]})
+            for run in json.loads(path.read_text())]
+
+
+def save_run(path: Path, run: Run) -> None:
+    runs = load_runs(path)
+    for level in run.levels:
+        level.run = len(runs) + 1
+    path.write_text(json.dumps([asdict(r) for r in [*runs, run]], indent=1))
+
+
+def section_text(runs: list[Run]) -> str:
     """docs/benchmarks.md's section: how it was measured, the capacity per setup, the table."""
+    levels = [level for run in runs for level in run.levels]
     setups = sorted({(r.backend, r.ui_workers) for r in levels}, key=lambda s: (s[0] != "sqlite", s[1]))
     summary = "\n".join(f"- {backend}, {n} viser process(es): **{capacity(levels, backend, n)}** participants within 2x "
                         "of one participant's p99" for backend, n in setups)
-    return f"""`nice -n 10 .venv/bin/python {command}`; load average {load[0]:.1f} before, {load[1]:.1f}
-after (1 min). The machine (2 cores) was shared with seven other people's work, and the load generator (this
-process: every participant's websocket) ran on the same 2 cores as the server, all of it at nice 10: the figures
-are a lower bound of what a dedicated server does, and the ratio to the same run's single participant is the
-measure.
+    commands = "\n".join(f"{i}. `flock /tmp/bench.lock nice -n 0 .venv/bin/python {run.command}`: load average "
+                         f"{run.load[0]:.1f} before, {run.load[1]:.1f} after (1 min)" for i, run in enumerate(runs, 1))
+    first = runs[0]
+    return f"""Runs (each alone under the benchmark lock; the machine's 2 cores were shared with other
+people's tests and trainings at nice 10-19, whose load the averages include):
 
-Each participant drags a random object every {think:.0f} s (+-50 %) in {viser_load.DRAG_INTERVAL * 1000:.0f} ms
+{commands}
+
+The load generator ({first.generators} processes sharing out every participant's websocket) ran on the same 2
+cores as the server: the figures are a lower bound of what a dedicated server does, and the ratio to the same
+run's single participant is the measure.
+
+Each participant drags a random object every {first.think:.0f} s (+-50 %) in {viser_load.DRAG_INTERVAL * 1000:.0f} ms
 steps, as viser's client sends a mouse drag; move-to-saved runs from the drag's last message to the side panel's
 "✓ All changes saved" (after the server showed the final pose) and includes the autosave's 0.3 s debounce.
 `tidysim serve --workers 2 [--ui-workers N]` (the REST API in two processes), one server per database and
 process count, levels in ascending order; CPU and memory are those of the viser processes only: CPU in % of one
-core over the moving window ({seconds:.0f} s a level, three windows for the single participant), memory the
+core over the moving window ({first.seconds:.0f} s a level, three windows for the single participant), memory the
 resident set above the same processes' idle one, per participant.
 
 {summary}
@@ -205,25 +264,43 @@ def main() -> None:
     parser.add_argument("--ui-workers", default="1,2", help="viser process counts to measure")
     parser.add_argument("--seconds", type=float, default=30.0, help="moving window per level")
     parser.add_argument("--think", type=float, default=2.0, help="mean pause between two drags (s)")
+    parser.add_argument("--generators", type=int, default=2,
+                        help="load generator processes the participants are shared out over")
     parser.add_argument("--quick", action="store_true", help="1 and 3 participants, SQLite, one process, 3 s")
-    parser.add_argument("--write", action="store_true", help="replace the section of docs/benchmarks.md")
+    parser.add_argument("--runs", type=Path, help="add this run to a JSON file of runs (to split the levels into "
+                                                    "several runs of a few minutes each)")
+    parser.add_argument("--report-only", action="store_true", help="measure nothing: the section from --runs")
+    parser.add_argument("--write", action="store_true",
+                        help="replace the section of docs/benchmarks.md (with every run of --runs, if given)")
     args = parser.parse_args()
     if args.quick:
         args.participants, args.backends, args.ui_workers, args.seconds, args.think = "1,3", "sqlite", "1", 3.0, 1.0
+    runs = load_runs(args.runs) if args.runs else []
+    if not args.report_only:
+        run = measure(args)
+        if args.runs:
+            save_run(args.runs, run)
+            runs = load_runs(args.runs)
+        else:
+            runs = [run]
+    section = section_text(runs)
+    print(section)
+    if args.write:
+        replace_section(SECTION, section)
+
+
+def measure(args: argparse.Namespace) -> Run:
     load_before = os.getloadavg()
     levels = []
     counts = [int(c) for c in args.participants.split(",")]
     for backend in args.backends.split(","):
-        for ui_workers in map(int, args.ui_workers.split(",")):
-            # The reference (one participant) runs on one process, first.
-            levels += run_config(backend, ui_workers, [c for c in counts if c > 1 or ui_workers == 1],
-                                 args.seconds, args.think)
+        for i, ui_workers in enumerate(map(int, args.ui_workers.split(","))):
+            # The reference (one participant) is measured once per database, on its first server.
+            levels += run_config(backend, ui_workers, [c for c in counts if c > 1 or i == 0],
+                                 args.seconds, args.think, args.generators)
     load_after = os.getloadavg()
-    section = section_text(levels, " ".join(["benchmarks/bench_ui_capacity.py", *sys.argv[1:]]),
-                           (load_before[0], load_after[0]), args.think, args.seconds)
-    print(section)
-    if args.write:
-        replace_section(SECTION, section)
+    return Run(" ".join(["benchmarks/bench_ui_capacity.py", *sys.argv[1:]]), (load_before[0], load_after[0]),
+               args.think, args.seconds, args.generators, levels)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import random
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -77,6 +78,7 @@ class Camera:
     look_at: np.ndarray = field(default_factory=lambda: np.zeros(3))
     up: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
     fov: float = 1.3
+    _oriented: tuple[tuple[float, ...], np.ndarray] | None = field(default=None, init=False, repr=False)
 
     def message(self) -> dict:
         return {"type": "ViewerCameraMessage", "wxyz": look_at_wxyz(self.position, self.look_at, self.up),
@@ -85,9 +87,16 @@ class Camera:
                 "up_direction": tuple(map(float, self.up))}
 
     def to_screen(self, point: np.ndarray) -> tuple[float, float]:
-        wxyz = np.asarray(look_at_wxyz(self.position, self.look_at, self.up))
-        pixel = project_to_pixels(point[None], wxyz, self.position, self.fov, *CANVAS)[0]
+        pixel = project_to_pixels(point[None], self.wxyz(), self.position, self.fov, *CANVAS)[0]
         return float(pixel[0]), float(pixel[1])
+
+    def wxyz(self) -> np.ndarray:
+        """The orientation, worked out once per camera pose (every drag message needs it, and
+        hundreds of tabs share this process)."""
+        pose = (*self.position, *self.look_at, *self.up)
+        if self._oriented is None or self._oriented[0] != pose:
+            self._oriented = (pose, np.asarray(look_at_wxyz(self.position, self.look_at, self.up)))
+        return self._oriented[1]
 
 
 @dataclass
@@ -286,10 +295,10 @@ class ViserTab:
         for i, phase in enumerate(["start"] + ["update"] * steps + ["end"]):
             t = min(i, steps) / steps
             point = grab + t * (target - grab)
+            position, screen = tuple(map(float, point)), self.camera.to_screen(point)
             await self.send({"type": "SceneNodeDragMessage", "phase": phase, "name": f"{name}/mesh",
-                             "instance_index": None, "start_position": tuple(map(float, point)),
-                             "start_screen_pos": self.camera.to_screen(point),
-                             "end_position": tuple(map(float, point)), "end_screen_pos": self.camera.to_screen(point),
+                             "instance_index": None, "start_position": position, "start_screen_pos": screen,
+                             "end_position": position, "end_screen_pos": screen,
                              "button": "left", "modifier": None, "owner": mesh.owner})
             if phase != "end":
                 await asyncio.sleep(DRAG_INTERVAL)  # the pointer's pace (viser's client throttle)
@@ -390,10 +399,10 @@ async def keep_moving(tab: ViserTab, surface: tuple[float, float], until: float,
             moves.failures += 1
 
 
-async def open_all(ws_urls: list[str]) -> list[ViserTab]:
-    """Open every tab (OPENING_AT_ONCE at a time) and place every object of its first scene."""
+async def open_all(ws_urls: list[str], at_once: int = OPENING_AT_ONCE) -> list[ViserTab]:
+    """Open every tab (`at_once` at a time) and place every object of its first scene."""
     tabs = [ViserTab(url) for url in ws_urls]
-    gate = asyncio.Semaphore(OPENING_AT_ONCE)
+    gate = asyncio.Semaphore(at_once)
 
     async def start(tab: ViserTab) -> None:
         async with gate:
@@ -404,13 +413,123 @@ async def open_all(ws_urls: list[str]) -> list[ViserTab]:
     return tabs
 
 
-async def move_all(tabs: list[ViserTab], surface: tuple[float, float], seconds: float, think: float) -> Moves:
+async def move_all(tabs: list[ViserTab], surface: tuple[float, float], seconds: float, think: float,
+                   seed: int = 0) -> Moves:
     """Every tab keeps moving objects for `seconds`."""
     moves = Moves()
     until = time.monotonic() + seconds
-    await asyncio.gather(*(keep_moving(tab, surface, until, moves, think, random.Random(i))
+    await asyncio.gather(*(keep_moving(tab, surface, until, moves, think, random.Random(f"{seed}-{i}"))
                            for i, tab in enumerate(tabs)))
     return moves
+
+
+@dataclass
+class Played:
+    """One level played: move-to-saved latencies, how long opening every tab took, and when the
+    moving window started and ended (monotonic, which every process on this machine shares)."""
+
+    moves: Moves
+    connect_seconds: float
+    connected_at: float
+    ended_at: float
+
+
+async def play(ws_urls: list[str], surface: tuple[float, float], seconds: float, think: float,
+               on_connected: Callable[[], None] = lambda: None) -> Played:
+    """Open every tab, then keep moving for `seconds`, then close them."""
+    opening = time.monotonic()
+    tabs = await open_all(ws_urls)
+    on_connected()
+    connected = time.monotonic()
+    moves = await move_all(tabs, surface, seconds, think)
+    ended = time.monotonic()
+    await asyncio.gather(*(tab.close() for tab in tabs))
+    return Played(moves, connected - opening, connected, ended)
+
+
+def play_in_processes(ws_urls: list[str], surface: tuple[float, float], seconds: float, think: float,
+                      processes: int, on_connected: Callable[[], None] = lambda: None,
+                      on_ended: Callable[[], None] = lambda: None) -> Played:
+    """`play` with the tabs shared out over `processes` processes, so that no one Python process
+    decodes every participant's frames. They all connect first, then move for the same window;
+    `on_connected` / `on_ended` run in this process at the window's start and end. A shard that
+    fails breaks the barriers, and its error is raised here."""
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")  # no copy of the caller's threads or sockets
+    start, end = context.Barrier(processes + 1), context.Barrier(processes + 1)
+    results = context.Queue()
+    # The 3D app cuts the oldest of too many tabs of one address still being admitted: the shards
+    # share the allowance.
+    opening = max(1, OPENING_AT_ONCE // processes)
+    workers = [context.Process(target=_play_shard, daemon=True,
+                               args=(ws_urls[i::processes], surface, seconds, think, i, opening, start, end, results))
+               for i in range(processes)]
+    for worker in workers:
+        worker.start()
+    try:
+        try:
+            start.wait(timeout=600)  # every tab of every shard open, its objects placed
+            on_connected()
+            connected = time.monotonic()
+            end.wait(timeout=seconds + 120)
+            ended = time.monotonic()
+            on_ended()
+        except threading.BrokenBarrierError:
+            errors = [answer for answer in _drain(results) if isinstance(answer, str)]
+            raise RuntimeError(f"a load generator process failed: {errors or 'no answer'}") from None
+        moves, connect_seconds = Moves(), 0.0
+        for _ in workers:
+            answer = results.get(timeout=120)
+            if isinstance(answer, str):
+                raise RuntimeError(f"a load generator process failed: {answer}")
+            latencies, failures, opened_in = answer
+            moves.latencies += latencies
+            moves.failures += failures
+            connect_seconds = max(connect_seconds, opened_in)
+    finally:
+        start.abort()
+        end.abort()
+        for worker in workers:
+            worker.join(timeout=30)
+            if worker.is_alive():
+                worker.kill()
+    return Played(moves, connect_seconds, connected, ended)
+
+
+def _drain(results: Any) -> list[Any]:
+    import queue
+
+    answers = []
+    while True:
+        try:
+            answers.append(results.get(timeout=1))
+        except queue.Empty:
+            return answers
+
+
+def _play_shard(ws_urls: list[str], surface: tuple[float, float], seconds: float, think: float, seed: int,
+                opening: int, start: Any, end: Any, results: Any) -> None:
+    """One load generator process (play_in_processes): its tabs, between the shared barriers."""
+    async def run() -> tuple[Moves, float]:
+        loop = asyncio.get_running_loop()
+        began = time.monotonic()
+        tabs = await open_all(ws_urls, opening)
+        opened_in = time.monotonic() - began
+        await loop.run_in_executor(None, start.wait)
+        moves = await move_all(tabs, surface, seconds, think, seed=seed)
+        await loop.run_in_executor(None, end.wait)
+        await asyncio.gather(*(tab.close() for tab in tabs))
+        return moves, opened_in
+
+    try:
+        moves, opened_in = asyncio.run(run())
+    except BaseException as error:
+        results.put(f"{type(error).__name__}: {error}")
+        start.abort()
+        end.abort()
+        raise
+    results.put((moves.latencies, moves.failures, opened_in))
 
 
 def main() -> None:

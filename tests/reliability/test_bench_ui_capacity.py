@@ -1,5 +1,6 @@
 """benchmarks/bench_ui_capacity.py --quick runs end to end: a real `tidysim serve`, generated
-participants over viser's websocket, a table with a row per level and every move saved.
+participants over viser's websocket (the 3 of the second level from two generator processes), a
+table with a row per level and every move saved.
 (Speed is the benchmark's business, not this test's: nothing here is timed.)"""
 
 from __future__ import annotations
@@ -15,9 +16,9 @@ def test_quick_capacity_run() -> None:
     run = subprocess.run([sys.executable, "benchmarks/bench_ui_capacity.py", "--quick"], cwd=REPO_ROOT,
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
-    rows = [line for line in run.stdout.splitlines() if re.match(r"\| sqlite \| 1 \| \d+ \|", line)]
+    rows = [line for line in run.stdout.splitlines() if re.match(r"\| \d+ \| sqlite \| 1 \| \d+ \|", line)]
     table = rows[len(rows) // 2:]  # each level's row is printed as it finishes, then the whole table
-    assert [int(row.split("|")[3]) for row in table] == [1, 3], run.stdout
+    assert [int(row.split("|")[4]) for row in table] == [1, 3], run.stdout
     for row in table:
         moves, failed = re.search(r"\| (\d+) \((\d+)\) \|", row).groups()
         assert int(moves) > 0 and int(failed) == 0, row
