@@ -33,8 +33,11 @@ run: setup
 	$(VENV)/bin/tidysim db upgrade
 	$(VENV)/bin/tidysim serve
 
+# Two test processes (pytest-xdist), each taking whole files so a module's fixtures are built once:
+# most tests wait on a browser, a server or a subprocess, so two processes keep both cores busy.
+TEST_WORKERS ?= 2
 test: setup browser proxy
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 # The quick loop while developing: unit and API tests on SQLite, without the browser, PostgreSQL,
 # multi-process and longer training tests (those run in `make test`). Collection, measured

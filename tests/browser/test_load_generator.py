@@ -12,7 +12,7 @@ from playwright.sync_api import expect
 
 from benchmarks import viser_load
 from tests.browser.driver import (
-    drag_object,
+    drag_until,
     join_study,
     place_from_inventory,
     rotate_with_ring,
@@ -58,9 +58,12 @@ def browser_participant(stack, page, study: str) -> tuple[str, str]:  # noqa: AN
     for object_id in view.editor.scene.object_ids:
         place_from_inventory(page, view, object_id)
     mover = unobstructed(view, sorted(view.editor.scene.object_ids, key=lambda o: -math.prod(view.editor.scene.object(o).size)))
-    before = view.editor.layout.poses[mover]
-    drag_object(page, view, mover, TARGET[0] - before.x, TARGET[1] - before.y)
-    wait_until(lambda: math.dist((view.editor.layout.poses[mover].x, view.editor.layout.poses[mover].y), TARGET) < 0.03, what=f"{mover} dragged")
+
+    def to_target() -> tuple[float, float]:
+        pose = view.editor.layout.poses[mover]
+        return TARGET[0] - pose.x, TARGET[1] - pose.y
+
+    drag_until(page, view, lambda: mover, to_target, lambda: math.hypot(*to_target()) < 0.03, what=f"{mover} dragged")
     select_object(page, view, mover)
     for turn in range(1, TURNS + 1):
         ui(page).get_by_role("button", name="Rotate left 15°").click()

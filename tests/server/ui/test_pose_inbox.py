@@ -52,9 +52,11 @@ def test_a_held_lock_queues_updates_collapsing_each_objects_run_into_its_newest(
         pool.submit(hold)
         holding.wait()
         inbox = PoseInbox(lock, pool)
-        offer_all(inbox, applied, STREAM)
-        assert applied == []
-        release.set()
+        try:
+            offer_all(inbox, applied, STREAM)
+            assert applied == []
+        finally:
+            release.set()  # else a failed assertion leaves the pool's shutdown waiting forever
     # start kept; updates 1, 2 collapse into 2; plate's 3; cup's 4 superseded by its end
     assert applied == [("cup", "start", 0), ("cup", "update", 2), ("plate", "update", 3), ("cup", "end", 5)]
     offer_all(inbox, applied, [("cup", Event("start", 6))])  # the lock is free again: applied at once
