@@ -37,7 +37,7 @@ _wait_until = harness.wait_until
 harness.wait_until = lambda condition, timeout, what, interval=0.05: _wait_until(condition, max(timeout, 600), what, interval)
 
 SCENES = ["dining", "office"]
-COMMAND = ".venv/bin/python benchmarks/bench_predict.py --write"
+COMMAND = " ".join([".venv/bin/python benchmarks/bench_predict.py", *sys.argv[1:]])  # as run, named in the section
 
 
 def prepare(work: Path, participants: int, epochs: int) -> tuple[str, str, dict]:

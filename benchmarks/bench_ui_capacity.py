@@ -199,6 +199,15 @@ def capacity(levels: list[Level], backend: str, ui_workers: int) -> int:
     return max(ok, default=0)
 
 
+def capacity_text(levels: list[Level], backend: str, ui_workers: int) -> str:
+    most = capacity(levels, backend, ui_workers)
+    if most > 1:
+        return f"**{most}** participants within 2x of one participant's p99"
+    smallest = min((r.participants for r in levels if r.backend == backend and r.ui_workers == ui_workers
+                    and r.participants > 1), default=0)
+    return f"**fewer than {smallest}** participants (the smallest level measured) within 2x of one participant's p99"
+
+
 @dataclass
 class Run:
     """One invocation: its command, the load average before and after, its settings and levels."""
@@ -229,13 +238,13 @@ def section_text(runs: list[Run]) -> str:
     """docs/benchmarks.md's section: how it was measured, the capacity per setup, the table."""
     levels = [level for run in runs for level in run.levels]
     setups = sorted({(r.backend, r.ui_workers) for r in levels}, key=lambda s: (s[0] != "sqlite", s[1]))
-    summary = "\n".join(f"- {backend}, {n} viser process(es): **{capacity(levels, backend, n)}** participants within 2x "
-                        "of one participant's p99" for backend, n in setups)
+    summary = "\n".join(f"- {backend}, {n} viser process{'es' if n > 1 else ''}: {capacity_text(levels, backend, n)}"
+                        for backend, n in setups)
     commands = "\n".join(f"{i}. `flock /tmp/bench.lock nice -n 0 .venv/bin/python {run.command}`: load average "
                          f"{run.load[0]:.1f} before, {run.load[1]:.1f} after (1 min)" for i, run in enumerate(runs, 1))
     first = runs[0]
-    return f"""Runs (each alone under the benchmark lock; the machine's 2 cores were shared with other
-people's tests and trainings at nice 10-19, whose load the averages include):
+    return f"""Runs (each alone under the benchmark lock, but the machine's 2 cores were shared with other
+people's test runs, a browser and trainings, whose load the averages include):
 
 {commands}
 
@@ -254,6 +263,41 @@ resident set above the same processes' idle one, per participant.
 {summary}
 
 {table(levels)}
+
+{FINDINGS}
+"""
+
+
+FINDINGS = """The single participant's p99 is the slowest of about 20 moves, so the ratios move with it
+(330-540 ms in these runs). What limited capacity, found with py-spy (`--gil`) on the viser process and the
+load generator at 50-200 participants, and what changed:
+
+- **The viser process, not the load generator.** The generator used 5-15 % of a core at 50-100 participants
+  (and a third of that went into a camera rotation worked out twice per drag message, now once per camera
+  pose); it now runs in `--generators` processes anyway, so that no one Python process decodes every
+  participant's frames.
+- **viser's thread pool.** Every drag update (about 20 a second while a participant drags) was a callback
+  on viser's 32-thread pool: a hand-over per update, and, as viser documents, out of order. At 50
+  participants 22 of the 32 threads were waiting on their tab's editor lock behind earlier updates of
+  the same drag, so a drag's last update, the one that is saved, queued behind the ones before it. Pose
+  streams (drags and gizmo turns) are now async callbacks applied on viser's event loop in arrival order
+  (`server/ui/editor.py` `PoseInbox`; while a click holds the editor's lock they wait, collapsed into
+  each object's newest pose, for one pool thread).
+- **A wake-up per update.** Every update notified the tab's autosaver thread (11 % of the process's
+  GIL-held samples); only a scene's first unsaved change does now.
+- **The overlap test** of every pair was the largest part of an update in our code: it is now a few
+  numpy calls on all pairs (2.5x faster at 9 objects) and follows a stream at most every 0.1 s (its last
+  message always refreshes the outlines).
+
+With the profiler's own harness (one generator process, 50 participants, SQLite, one viser process, load
+average 7-10) move-to-saved went from p50 1286-1478 ms / p99 4063-6485 ms (two runs) to p50 327 ms / p99
+563 ms. The earlier table of this section (load 5-21) had 7.5x at 50 and 21.7x at 100 participants.
+
+What is left per update is viser's own work on its event loop (decoding each message, two tasks per
+message, the pose setter's checks, a compressed window per tab per update) and, per save, the REST
+call through httpx (about an eighth of the process's GIL-held samples at 200 participants). Two viser
+processes (`--ui-workers 2`) did not help on this machine: together they used the same 40-50 % of a
+core as one, which is what the other users' load left; the per-process GIL was not the limit here.
 """
 
 
