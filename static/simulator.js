@@ -44,11 +44,41 @@
     }
   }
 
+  // A browser without a usable GPU draws WebGL on the CPU (SwiftShader, llvmpipe, WARP): there each
+  // frame costs in proportion to the canvas's pixels, hundreds of milliseconds at full size, so
+  // the 3D app gets this many canvas pixels per CSS pixel instead (viser's `fixedDpr`).
+  const SOFTWARE_PIXEL_RATIO = 0.5;
+
+  // Software renderers by the names WebGL gives them (Chromium's SwiftShader, Mesa's llvmpipe and
+  // softpipe, Windows' WARP "Microsoft Basic Render Driver").
+  const SOFTWARE_RENDERER = /swiftshader|llvmpipe|softpipe|software|basic render/i;
+
+  function softwareWebGL() {
+    // failIfMajorPerformanceCaveat: the browser refuses such a context where it would render in
+    // software (or not at all); a browser started to allow software WebGL (Chromium's
+    // --enable-unsafe-swiftshader) hands one out, and names its renderer.
+    const canvas = document.createElement("canvas");
+    const options = { failIfMajorPerformanceCaveat: true };
+    const gl = canvas.getContext("webgl2", options) || canvas.getContext("webgl", options);
+    if (!gl) return true;
+    const info = gl.getExtension("WEBGL_debug_renderer_info");
+    const renderer = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
+    const lose = gl.getExtension("WEBGL_lose_context");
+    if (lose) lose.loseContext();
+    return SOFTWARE_RENDERER.test(renderer);
+  }
+
+  function withRenderingSettings(link) {
+    if (!softwareWebGL()) return link;
+    const ratio = Math.min(window.devicePixelRatio || 1, SOFTWARE_PIXEL_RATIO);
+    return link + (link.includes("?") ? "&" : "?") + "fixedDpr=" + ratio;
+  }
+
   function open(link) {
     const frame = document.createElement("iframe");
     frame.id = "simulator";
     frame.title = "3D scene";
-    frame.src = link;
+    frame.src = withRenderingSettings(link);
     frame.setAttribute("allow", "fullscreen");
     const origin = new URL(link).origin;
     window.addEventListener("message", (event) => {

@@ -22,8 +22,12 @@ from server.ui import chrome, handoff, viser_compat
 from server.ui.api_client import ApiRejected, RestClient, make_http_client, until_reachable
 from server.ui.editor import SceneEditor
 from server.ui.handoff import Identity
+from server.ui.panel import PANEL_WIDTH
 from server.ui.session import Autosaver, Layout, SaveStatus
 from sim_scenes.schema import Scene
+
+
+CANVAS_REPORT_WAIT_S = 1.0  # longest wait for the docked canvas's size before framing without it
 
 
 class ClientHandler(Protocol):
@@ -122,13 +126,34 @@ class ParticipantView:
         self.closed = False
         self.messages = chrome.MessageBox(client)
         self._waiting = False  # "Reconnecting…" is shown while a start-up call is retried
+        self._canvas_docked = threading.Event()
 
     # --- start-up -------------------------------------------------------------------------------
 
     def start(self) -> None:
-        self.client.camera.on_update(lambda camera: self.editor and self.editor.on_camera(camera))
+        self._dock_panel()
         handoff.identify(self.ui, self.client, handoff.PARTICIPANT, self._begin,
                          stopped=lambda: self.closed, on_retry=self._reconnecting)
+
+    def _dock_panel(self) -> None:
+        """Dock the side panel before anything else is sent, so the first scene is framed for the
+        canvas the participant will see. viser admits a tab on its first camera report, sent with
+        the canvas still at full width; framing for that (then re-framing once the browser reports
+        the docked canvas) cost a round trip and a software-rendered frame or two, and showed a
+        jump."""
+        undocked_width = self.client.camera.image_width
+
+        def camera_moved(camera: viser.CameraHandle) -> None:
+            if camera.image_width != undocked_width:
+                self._canvas_docked.set()
+            editor = self.editor
+            if editor is not None:
+                editor.on_camera(camera)
+
+        self.client.camera.on_update(camera_moved)
+        with self.client.atomic():
+            self.client.gui.main_panel.dock_right()
+            self.client.gui.main_panel.set_width(PANEL_WIDTH)
 
     def _begin(self, identity: Identity | None) -> None:
         if self.closed:
@@ -194,6 +219,9 @@ class ParticipantView:
             return
         scene = Scene.model_validate(payload["scene"])
         stored = payload.get("arrangement") or {}
+        # Usually reported while the REST calls above ran; bounded for a browser whose canvas does
+        # not change shape (viser's narrow-screen layout) or that is slow to say so.
+        self._canvas_docked.wait(CANVAS_REPORT_WAIT_S)
         layout = Layout(scene, stored.get("placements"))
         with self.lock:
             autosaver = Autosaver(self.api, scene.id, int(stored.get("seq") or 0), layout.placements,

@@ -64,6 +64,12 @@ def test_loading_screen_until_interactive_and_never_a_developer_screen(stack, pa
     view = wait_for_scene(page, stack, participant, "abstract_1")
     app = frame(page)
     assert seen_loading
+    # This Chromium renders WebGL in software (SwiftShader): the frame page opened the 3D app at
+    # the reduced pixel ratio for software rendering (static/simulator.js).
+    canvas_ratio = app.evaluate("""() => {
+      const c = Array.from(document.querySelectorAll('canvas')).sort((a, b) => b.width - a.width)[0];
+      return c.width / c.clientWidth; }""")
+    assert canvas_ratio == pytest.approx(0.5, abs=0.01)
     assert app.evaluate(DEVELOPER_UI_JS) == []
     ticket = tickets[0].split("handoff%3D")[-1].split(".")[-1] if tickets else "handoff"
     visible = page.locator("body").inner_text() + app.locator("body").inner_text()
