@@ -3,12 +3,12 @@ editor's lock is free; queued, collapsed and applied by one pool thread while it
 
 from __future__ import annotations
 
-import asyncio
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 from server.ui.editor import PoseInbox
+from tests.reliability.harness import run_async
 
 
 @dataclass
@@ -25,7 +25,9 @@ def offer_all(inbox: PoseInbox, applied: list, events: list[tuple[str, Event]]) 
         for object_id, event in events:
             await inbox.offer(handler, object_id, event)
 
-    asyncio.run(offer())
+    # A loop of its own in a thread of its own: in a test process that ran browser tests,
+    # Playwright's event loop is running in the main thread, where asyncio.run refuses to start.
+    run_async(offer())
 
 
 STREAM = [("cup", Event("start", 0)), ("cup", Event("update", 1)), ("cup", Event("update", 2)),
