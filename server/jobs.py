@@ -3,7 +3,8 @@
 Run in a thread of the study server, such work held the GIL for a minute and participants'
 saves queued behind it; run at the CLI's normal priority, it took both cores from the server on
 the same machine. So it runs in a child process of its own (spawned: forking a threaded server
-is unsafe), on one core, at the lowest priority: the study server's requests preempt it at once.
+is unsafe), on one core, at the lowest priority (SCHED_IDLE): the study server's requests preempt
+it at once.
 The process is started by the first job and kept for the next ones (torch, the model code and
 the word vectors are imported once); it runs one job at a time and ends with its parent.
 """
@@ -25,10 +26,13 @@ _pool_lock = threading.Lock()
 
 
 def _lowest_priority() -> None:
-    # SCHED_BATCH: a CPU-bound process that never preempts another on wake-up; nice 19: the
-    # smallest share of a busy core. One thread: torch would otherwise spread over both cores.
-    if hasattr(os, "sched_setscheduler"):
-        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    # SCHED_IDLE: any other process that wakes up takes the core at once. Under SCHED_BATCH the
+    # job kept a core for the rest of its time slice (a few ms) each time a server thread or
+    # database backend woke, several times per save: PostgreSQL saves' p99 rose 3.75x while a
+    # rating round was generated. nice 19 where SCHED_IDLE is missing (and for the share of a
+    # busy core). One thread: torch would otherwise spread over both cores.
+    if hasattr(os, "SCHED_IDLE"):
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     os.nice(19)
     os.environ["OMP_NUM_THREADS"] = "1"  # before torch is imported in this process
     import torch

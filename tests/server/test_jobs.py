@@ -14,7 +14,8 @@ from server.jobs import run_in_background
 def test_a_job_runs_in_another_process_at_the_lowest_priority() -> None:
     pid, niceness = run_in_background(os.getpid), run_in_background(os.nice, 0)
     assert pid != os.getpid() and niceness == 19
-    assert os.sched_getscheduler(0) != os.SCHED_BATCH  # the calling process keeps its own
+    assert run_in_background(os.sched_getscheduler, 0) == os.SCHED_IDLE  # preempted by any waking process
+    assert os.sched_getscheduler(0) != os.SCHED_IDLE  # the calling process keeps its own
 
 
 def test_a_job_s_error_reaches_the_caller() -> None:
