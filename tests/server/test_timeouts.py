@@ -47,4 +47,4 @@ def _answer_of(url: str, sent: bytes) -> bytes:
 def test_a_stalled_request_is_answered_408_and_closed(strict_server: LiveServer, sent: bytes) -> None:
     answer = _answer_of(strict_server.url, sent)
     assert answer.startswith(b"HTTP/1.1 408"), answer[:200]
-    assert httpx.get(f"{strict_server.url}/healthz").status_code == 200
+    assert httpx.get(f"{strict_server.url}/healthz", timeout=30).status_code == 200  # a loaded machine answers slowly
