@@ -5,12 +5,16 @@ is trained) and registered as the active model; the server runs as `tidysim serv
 one process, or `--workers N`) in a child process. Each request is what a robot would send: 2
 example scenes (a participant's dining and office arrangements, inline) and the office's 10
 objects by name and size. The client keeps N requests in flight on N keep-alive connections; it is
-a small asyncio HTTP/1.1 client (the request bytes prepared once, every answer parsed and checked)
-so that it takes little of the 2 cores from the server it measures. Nothing is cached between
-requests: each one checks the key, resolves the active model and runs NeatNet. Prints a Markdown
-table; --write replaces the '## Prediction service' section of docs/benchmarks.md.
+a small asyncio HTTP/1.1 client (the request bytes prepared before the clock starts, every answer
+parsed and checked) so that it takes little of the 2 cores from the server it measures. Each
+request checks the key, resolves the active model and runs NeatNet. `--examples same`: every request
+repeats one user's examples (a robot serving one household: NeatNet's fit of that user is cached);
+`--examples distinct`: each request carries a different user's examples (the participants' in turn,
+each moved by a distinct sub-millimetre amount), so no fit is ever reused - only the decodes of the
+example scenes' objects are. Prints a Markdown table; --write replaces the '## Prediction service'
+section of docs/benchmarks.md.
 
-    .venv/bin/python benchmarks/bench_predict.py --write
+    .venv/bin/python benchmarks/bench_predict.py --examples same distinct --write
 """
 
 from __future__ import annotations
@@ -37,11 +41,13 @@ _wait_until = harness.wait_until
 harness.wait_until = lambda condition, timeout, what, interval=0.05: _wait_until(condition, max(timeout, 600), what, interval)
 
 SCENES = ["dining", "office"]
+EXAMPLES = {"same": "the same examples every request", "distinct": "a different user's examples every request"}
 COMMAND = " ".join([".venv/bin/python benchmarks/bench_predict.py", *sys.argv[1:]])  # as run, named in the section
 
 
-def prepare(work: Path, participants: int, epochs: int) -> tuple[str, str, dict]:
-    """Database with the study and an active NeatNet; returns (database url, researcher key, body)."""
+def prepare(work: Path, participants: int, epochs: int) -> tuple[str, str, dict, list[list[dict]]]:
+    """Database with the study and an active NeatNet; returns (database url, researcher key, body,
+    every participant's examples)."""
     from model.methods.base import save_method
     from server import crud, datasets, model_registry
     from server.config import Settings
@@ -62,20 +68,43 @@ def prepare(work: Path, participants: int, epochs: int) -> tuple[str, str, dict]
         study = crud.get_study(session, "bench")
         model_registry.register_version(session, study, work / "neatnet.pt", settings.data_dir / "models", activate=True)
         key = crud.create_api_key(session, "bench")
-    user = next(p for p in dataset.participants if p.id == split.test_ids[0])
-    examples = [{"scene": a.scene, "placements": [p.model_dump() for p in a.placements]} for a in user.arrangements]
+    users = [[{"scene": a.scene, "placements": [p.model_dump() for p in a.placements]} for a in user.arrangements]
+             for user in dataset.participants]  # fmt: skip
+    examples = users[[p.id for p in dataset.participants].index(split.test_ids[0])]
     office = get_scene("office")
     objects = [{"name": o.name, "size": list(o.size)} for o in office.objects if not o.held_out]
     assert len(examples) == 2 and len(objects) == 10
     body = {"study": "bench", "examples": examples,
             "target": {"objects": objects, "surface": [office.surface.width, office.surface.depth]}}  # fmt: skip
-    return url, key, body
+    return url, key, body, users
 
 
-async def _drive(port: int, request: bytes, in_flight: int, requests: int) -> tuple[list[float], float, int]:
+class Bodies:
+    """Request bodies: the same one every time, or (`distinct`) each a different user's examples -
+    the participants' in turn, the first placement moved by a distinct sub-millimetre amount, so
+    that no two bodies of a run carry the same examples."""
+
+    def __init__(self, body: dict, users: list[list[dict]], distinct: bool) -> None:
+        self.body, self.users, self.distinct, self.sent = body, users, distinct, 0
+
+    def take(self, n: int) -> list[dict]:
+        if not self.distinct:
+            return [self.body] * n
+        out = []
+        for k in range(self.sent, self.sent + n):
+            examples = json.loads(json.dumps(self.users[k % len(self.users)]))
+            placement = next(p for p in examples[0]["placements"] if p["placed"])
+            placement["x"] += 1e-6 * (k % 1000) * (1 if placement["x"] < 0 else -1)  # towards the centre: stays on the surface
+            placement["y"] += 1e-6 * (k // 1000) * (1 if placement["y"] < 0 else -1)
+            out.append({**self.body, "examples": examples})
+        self.sent += n
+        return out
+
+
+async def _drive(port: int, requests: list[bytes], in_flight: int) -> tuple[list[float], float, int]:
     latencies: list[float] = []
     failures = 0
-    remaining = requests
+    remaining = len(requests)
 
     async def connection() -> None:
         nonlocal remaining, failures
@@ -83,6 +112,7 @@ async def _drive(port: int, request: bytes, in_flight: int, requests: int) -> tu
         try:
             while remaining > 0:
                 remaining -= 1
+                request = requests[remaining]
                 start = time.perf_counter()
                 writer.write(request)
                 head = await reader.readuntil(b"\r\n\r\n")
@@ -101,13 +131,19 @@ async def _drive(port: int, request: bytes, in_flight: int, requests: int) -> tu
     return latencies, time.perf_counter() - start, failures
 
 
-def drive(port: int, key: str, body: dict, in_flight: int, requests: int) -> tuple[list[float], float, int]:
+def drive(port: int, key: str, bodies: Bodies, in_flight: int, requests: int) -> tuple[list[float], float, int]:
     """`in_flight` connections each send back-to-back requests until `requests` are done; returns
     the latencies (s) of the correct answers, the wall time and the number of failed requests."""
-    payload = json.dumps(body).encode()
-    request = (f"POST /predict HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nAuthorization: Bearer {key}\r\n"
-               f"Content-Type: application/json\r\nContent-Length: {len(payload)}\r\n\r\n").encode() + payload  # fmt: skip
-    return asyncio.run(_drive(port, request, in_flight, requests))
+    encoded: dict[int, bytes] = {}
+
+    def request(body: dict) -> bytes:
+        if id(body) not in encoded:
+            payload = json.dumps(body).encode()
+            encoded[id(body)] = (f"POST /predict HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nAuthorization: Bearer {key}\r\n"
+                                 f"Content-Type: application/json\r\nContent-Length: {len(payload)}\r\n\r\n").encode() + payload  # fmt: skip
+        return encoded[id(body)]
+
+    return asyncio.run(_drive(port, [request(body) for body in bodies.take(requests)], in_flight))
 
 
 def process_tree_cpu_seconds(pid: int) -> float:
@@ -131,8 +167,9 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, int(round(q / 100 * (len(ordered) - 1))))]
 
 
-def in_process_costs(url: str, data_dir: Path, body: dict, repeats: int = 30) -> dict[str, float]:
-    """Where a request's server time goes, measured in this process (seconds per request)."""
+def in_process_costs(url: str, data_dir: Path, bodies: Bodies, repeats: int = 30) -> dict[str, float]:
+    """Where a request's server time goes, measured in this process (seconds per request); NeatNet
+    on fresh bodies for every call (distinct bodies: no fit reused)."""
     from server.config import Settings
     from server.db import session_factory
     from server.model_registry import LoadedModels
@@ -141,9 +178,10 @@ def in_process_costs(url: str, data_dir: Path, body: dict, repeats: int = 30) ->
 
     sessions = session_factory(Settings(database_url=url, data_dir=data_dir))
     loaded = LoadedModels()
-    request = PredictIn.model_validate(body)
+    body = bodies.body
     with sessions() as session:
-        prepared = prepare(session, loaded, request)
+        pool = [prepare(session, loaded, PredictIn.model_validate(b)) for b in bodies.take(21 * (repeats + 1))]
+    method = pool[0].method
 
     def timed(call, n: int) -> float:  # noqa: ANN001
         call()
@@ -156,11 +194,14 @@ def in_process_costs(url: str, data_dir: Path, body: dict, repeats: int = 30) ->
         with sessions() as session:
             prepare(session, loaded, PredictIn.model_validate(body))
 
-    one = [(prepared.examples, prepared.target)]
+    def neatnet(n: int):  # noqa: ANN202
+        fresh = iter(pool)
+        return lambda: method.predict_many([(p.examples, p.target) for p in (next(fresh) for _ in range(n))])
+
     return {
         "validation + database + checks (prepare)": timed(prepare_once, 1),
-        "NeatNet, batch of 1": timed(lambda: prepared.method.predict_many(one), 1),
-        "NeatNet, batch of 20 (per request)": timed(lambda: prepared.method.predict_many(one * 20), 20),
+        "NeatNet, batch of 1": timed(neatnet(1), 1),
+        "NeatNet, batch of 20 (per request)": timed(neatnet(20), 20),
     }
 
 
@@ -183,7 +224,7 @@ uvicorn.Server(config).run(sockets=[reuse_port_socket("127.0.0.1", int(sys.argv[
 """
 
 
-def measure_bare(answer: Path, key: str, body: dict, workers: int, in_flights: list[int], requests: int) -> dict[int, tuple]:
+def measure_bare(answer: Path, key: str, bodies: Bodies, workers: int, in_flights: list[int], requests: int) -> dict[int, tuple]:
     """in flight -> (p50, p99, throughput) of the bare endpoint with `workers` processes."""
     import subprocess
 
@@ -196,10 +237,10 @@ def measure_bare(answer: Path, key: str, body: dict, workers: int, in_flights: l
              for _ in range(workers)]  # fmt: skip
     try:
         wait_until(lambda: _answers(port), 60, "the bare endpoint")
-        drive(port, key, body, 4 * workers, 200 * workers)  # warm-up
+        drive(port, key, bodies, 4 * workers, 200 * workers)  # warm-up
         out = {}
         for in_flight in in_flights:
-            latencies, wall, _ = drive(port, key, body, in_flight, requests)
+            latencies, wall, _ = drive(port, key, bodies, in_flight, requests)
             out[in_flight] = (percentile(latencies, 50), percentile(latencies, 99), len(latencies) / wall)
         return out
     finally:
@@ -218,29 +259,29 @@ def _answers(port: int) -> bool:
         return False
 
 
-def measure(url: str, data_dir: Path, key: str, body: dict, workers: int, in_flights: list[int], requests: int) -> list[tuple]:
+def measure(url: str, data_dir: Path, key: str, bodies: Bodies, workers: int, in_flights: list[int], requests: int) -> list[tuple]:
     import httpx
 
     server = ServerProcess(url, workers=workers, TIDYSIM_DATA_DIR=str(data_dir)).start()
     rows = []
     try:
         answer = data_dir / "answer.json"  # a real answer's bytes, for the bare reference endpoint
-        answer.write_bytes(httpx.post(f"{server.url}/predict", json=body, headers={"Authorization": f"Bearer {key}"},
+        answer.write_bytes(httpx.post(f"{server.url}/predict", json=bodies.body, headers={"Authorization": f"Bearer {key}"},
                                       timeout=120).content)  # fmt: skip
         # Warm-up: every worker has loaded the model once no request of a round is slow any more.
         for _ in range(20):
-            warm, _, _ = drive(server.port, key, body, 4 * workers, 100 * workers)
-            if warm and max(warm) < 0.1:
+            warm, _, _ = drive(server.port, key, bodies, 4 * workers, 100 * workers)
+            if warm and max(warm) < (0.5 if bodies.distinct else 0.1):  # every request fits a user: no round is that fast
                 break
         for in_flight in in_flights:
             cpu_before = process_tree_cpu_seconds(server.proc.pid)
-            latencies, wall, failed = drive(server.port, key, body, in_flight, requests)
+            latencies, wall, failed = drive(server.port, key, bodies, in_flight, requests)
             cpu = (process_tree_cpu_seconds(server.proc.pid) - cpu_before) / max(len(latencies), 1)
             rows.append((workers, in_flight, len(latencies), failed, percentile(latencies, 50), percentile(latencies, 99),
                          statistics.fmean(latencies), len(latencies) / wall, cpu))  # fmt: skip
     finally:
         server.stop()
-    bare = measure_bare(data_dir / "answer.json", key, body, workers, in_flights, requests)
+    bare = measure_bare(data_dir / "answer.json", key, bodies, workers, in_flights, requests)
     return [(*row, *bare[row[1]]) for row in rows]
 
 
@@ -251,31 +292,37 @@ def main() -> int:
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="server processes to measure")
     parser.add_argument("--participants", type=int, default=20)
     parser.add_argument("--epochs", type=int, default=30)
+    parser.add_argument("--examples", nargs="+", choices=sorted(EXAMPLES), default=["same"],
+                        help="same: every request repeats one user's examples; distinct: a different user's each time")
     parser.add_argument("--write", action="store_true")
     args = parser.parse_args()
     load_before = os.getloadavg()[0]
+    rows, costs = [], {}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        url, key, body = prepare(work, args.participants, args.epochs)
-        costs = in_process_costs(url, work / "data", body)
-        rows = [row for workers in args.workers
-                for row in measure(url, work / "data", key, body, workers, args.in_flight, args.requests)]  # fmt: skip
+        url, key, body, users = prepare(work, args.participants, args.epochs)
+        for mode in args.examples:
+            costs[mode] = in_process_costs(url, work / "data", Bodies(body, users, mode == "distinct"))
+            bodies = Bodies(body, users, mode == "distinct")
+            rows += [(mode, *row) for workers in args.workers
+                     for row in measure(url, work / "data", key, bodies, workers, args.in_flight, args.requests)]  # fmt: skip
     load_after = os.getloadavg()[0]
-    table = ["| server processes | requests in flight | requests | failed | p50 | p99 | mean | throughput | server CPU per request "
+    table = ["| examples | server processes | requests in flight | requests | failed | p50 | p99 | mean | throughput | server CPU per request "
              "| bare endpoint p50 / p99 | bare endpoint throughput | share of bare | bare + NeatNet (req/s) | share of bare + NeatNet |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for workers, in_flight, n, failed, p50, p99, mean, rps, cpu, bare_p50, bare_p99, bare_rps in rows:
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for mode, workers, in_flight, n, failed, p50, p99, mean, rps, cpu, bare_p50, bare_p99, bare_rps in rows:
         # The fairer reference: the bare endpoint's time plus NeatNet's own (in-process, same run,
         # the batch /predict forms at this many in flight), spread over the server processes.
-        network = costs["NeatNet, batch of 1"] if in_flight == 1 else costs["NeatNet, batch of 20 (per request)"]
+        network = costs[mode]["NeatNet, batch of 1"] if in_flight == 1 else costs[mode]["NeatNet, batch of 20 (per request)"]
         with_network = 1 / (1 / bare_rps + network / workers)
-        table.append(f"| {workers} | {in_flight} | {n} | {failed} | {1000 * p50:.1f} ms | {1000 * p99:.1f} ms "
+        table.append(f"| {EXAMPLES[mode]} | {workers} | {in_flight} | {n} | {failed} | {1000 * p50:.1f} ms | {1000 * p99:.1f} ms "
                      f"| {1000 * mean:.1f} ms | {rps:.0f} req/s | {1000 * cpu:.2f} ms "
                      f"| {1000 * bare_p50:.1f} / {1000 * bare_p99:.1f} ms | {bare_rps:.0f} req/s | {100 * rps / bare_rps:.0f} % "
                      f"| {with_network:.0f} | {100 * rps / with_network:.0f} % |")  # fmt: skip
     text = "\n".join(table)
     text += "\n\nServer time per request, measured in-process: " + "; ".join(
-        f"{name} {1000 * seconds:.2f} ms" for name, seconds in costs.items()
+        f"{EXAMPLES[mode]}: " + ", ".join(f"{name} {1000 * seconds:.2f} ms" for name, seconds in per_mode.items())
+        for mode, per_mode in costs.items()
     ) + (". The rest of the server CPU per request is HTTP parsing, routing, body parsing and JSON. "
          "Reference (same run): a bare ASGI endpoint on the same stack (uvicorn with the same defaults, one SO_REUSEPORT "
          "socket per process) that reads each request and answers with the bytes of a real /predict answer, driven by "
@@ -291,10 +338,11 @@ def main() -> int:
         f"{text}\n\nLoad average (1 min) before / after: {load_before:.2f} / {load_after:.2f} "
         f"(the machine is shared; figures are worse under load)."
     )
-    for workers, in_flight, _, _, p50, p99, *_ in rows:
+    for mode, workers, in_flight, _, _, p50, p99, *_ in rows:
         if in_flight == 20:
             met = p50 <= 0.010 and p99 <= 0.030
-            body_md += (f"\n\nTarget at 20 in flight with {workers} server process{'es' if workers > 1 else ''}: "
+            body_md += (f"\n\nTarget at 20 in flight with {workers} server process{'es' if workers > 1 else ''}, "
+                        f"{EXAMPLES[mode]}: "
                         f"**{'met' if met else 'not met'}** in this run.")  # fmt: skip
     print(body_md)
     if args.write:

@@ -12,15 +12,17 @@ the dataset hash, the participant split, the scenes and the code version.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Hashable, Sequence
 
 import numpy as np
 import torch
 
 from model.data import Example, Normaliser, ObjectIndex, Pose, SceneInstance, Split, Target, known_instance, object_key, pack_scenes
-from model.neatnet import NeatNet, NeatNetConfig, ObjectTable, SceneGraphs, yaw_from_output
+from model.neatnet import FIT_ROWS, NeatNet, NeatNetConfig, ObjectTable, SceneGraphs, latent_grid, yaw_from_output
 from model.provenance import code_version  # noqa: F401 - stored in every checkpoint's meta
 
 CHECKPOINT_FORMAT = "tidysim-neatnet"
@@ -61,6 +63,104 @@ class WordVectorStore:
         return cls(d["source"], {n: d["vectors"][i].numpy() for i, n in enumerate(d["names"])})
 
 
+FIT_CACHE_USERS = 1024  # fitted (u, offsets) kept per model: one per distinct set of examples
+GRID_CACHE_SCENES = 256  # example scenes whose grid decodes are kept (~70 kB each for 10 objects)
+GRID_CACHE_ROWS = 1 << 21  # above this many grid x example node rows a batch decodes as it goes
+
+
+class LRU:
+    """A bounded, thread-safe least-recently-used map."""
+
+    def __init__(self, size: int) -> None:
+        self.size, self._items, self._lock = size, OrderedDict(), threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def get(self, key: Hashable) -> Any:
+        with self._lock:
+            value = self._items.get(key)
+            if value is not None:
+                self._items.move_to_end(key)
+            return value
+
+    def put(self, key: Hashable, value: Any) -> None:
+        with self._lock:
+            self._items[key] = value
+            self._items.move_to_end(key)
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+
+
+def weights_stamp(model: torch.nn.Module) -> tuple:
+    """Changes whenever a parameter or buffer is replaced or changed in place (an optimiser step,
+    load_state_dict): what the caches of one set of weights are valid for."""
+    return tuple((id(t), t._version) for t in (*model.parameters(), *model.buffers()))
+
+
+def user_subset(graphs: SceneGraphs, users: list[int]) -> tuple[SceneGraphs, list[int]]:
+    """The scenes of `users` (renumbered 0..len(users)-1, in that order) and their rows in `graphs`."""
+    renumber = torch.full((graphs.num_users,), -1, dtype=torch.long, device=graphs.scene_user.device)
+    renumber[torch.tensor(users, dtype=torch.long, device=renumber.device)] = torch.arange(len(users), device=renumber.device)
+    rows = torch.nonzero(renumber[graphs.scene_user] >= 0).flatten()
+    sub = SceneGraphs(graphs.node_object[rows], graphs.pos[rows], graphs.present[rows], graphs.visible[rows],
+                      renumber[graphs.scene_user[rows]], len(users))  # fmt: skip
+    return sub, rows.tolist()
+
+
+class FitCache:
+    """Exact caches of the latent fit for one set of weights (TrainedNeatNet._infer_users):
+    - fits: a user's (u [L], offsets [S_user, 2]) by the content of their examples (each example's
+      objects - their semantic input - and normalised poses): the fit is deterministic and depends
+      on nothing else, so a user who sends the same examples again gets the same answer;
+    - grids: each example scene's decodes with every point of the grid, [G, n, P], by the scene's
+      objects alone (a decode does not read the positions the user gave)."""
+
+    def __init__(self, stamp: tuple) -> None:
+        self.stamp = stamp
+        self.fits = LRU(FIT_CACHE_USERS)
+        self.grids = LRU(GRID_CACHE_SCENES)
+
+    @staticmethod
+    def keys(table: ObjectTable, graphs: SceneGraphs) -> tuple[list[bytes], list[tuple]]:
+        """(each scene's object key, each user's examples key)."""
+        visible = graphs.visible.cpu().numpy()
+        rows = graphs.node_object.cpu().numpy()
+        semantic = [t.cpu().numpy() for t in (table.words, table.features, table.is_real)]
+        pos = graphs.pos.cpu().numpy()
+        scene_keys = [b"".join(part[rows[i][visible[i]]].tobytes() for part in semantic) for i in range(len(rows))]
+        per_user: list[list] = [[] for _ in range(graphs.num_users)]
+        for i, user in enumerate(graphs.scene_user.tolist()):
+            per_user[user].append((scene_keys[i], pos[i][visible[i]].tobytes()))
+        return scene_keys, [tuple(scenes) for scenes in per_user]
+
+    def grid_decodes(self, model: NeatNet, table: ObjectTable, graphs: SceneGraphs, scene_keys: list[bytes]) -> torch.Tensor | None:
+        """[G, S, N, P] every scene of `graphs` decoded with every grid point (zero where not
+        visible), decoding only the scenes not cached; None without a grid or above GRID_CACHE_ROWS."""
+        grid = latent_grid(model.config.latent_dim, graphs.pos.device)
+        s, n = graphs.visible.shape
+        if grid is None or grid.shape[0] * s * n > GRID_CACHE_ROWS:
+            return None
+        found = {key: self.grids.get(key) for key in scene_keys}
+        new = [scene_keys.index(key) for key, value in found.items() if value is None]
+        if new:
+            with torch.inference_mode():
+                rows = torch.tensor(new, device=graphs.pos.device)
+                part = SceneGraphs(graphs.node_object[rows], graphs.pos[rows], graphs.present[rows], graphs.visible[rows],
+                                   torch.arange(len(new), device=rows.device), len(new))  # fmt: skip
+                semantics = model.node_semantics(table, part.node_object)
+                per_chunk = max(1, FIT_ROWS // part.visible.numel())  # bounded memory, as the search without a cache
+                pred = torch.cat([model.decode_examples(semantics, part, chunk.unsqueeze(1).expand(-1, len(new), -1))
+                                  for chunk in grid.split(per_chunk)])  # [G, S_new, N, P]  # fmt: skip
+                for j, i in enumerate(new):
+                    found[scene_keys[i]] = pred[:, j, part.visible[j]].clone()
+                    self.grids.put(scene_keys[i], found[scene_keys[i]])
+        out = torch.zeros(grid.shape[0], s, n, model.config.position_size, device=graphs.pos.device)
+        for i, key in enumerate(scene_keys):
+            out[:, i, graphs.visible[i]] = found[key]
+        return out
+
+
 @dataclass
 class TrainedNeatNet:
     """A trained network plus everything needed to use it on scenes and names."""
@@ -69,6 +169,7 @@ class TrainedNeatNet:
     normaliser: Normaliser
     words: WordVectorStore
     meta: dict[str, Any] = field(default_factory=dict)  # dataset_hash, study, scenes, split, code_version, epoch
+    _fits: FitCache | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def config(self) -> NeatNetConfig:
@@ -133,17 +234,48 @@ class TrainedNeatNet:
 
     def _infer_users(self, table: ObjectTable, encoder: SceneGraphs) -> tuple[torch.Tensor, torch.Tensor]:
         """Each user's u [U, L] (the posterior mean; fitted to the examples with latent_fit_steps)
-        and each example scene's (x, y) offset [S, 2] (zero unless fit_offset; NeatNetConfig)."""
+        and each example scene's (x, y) offset [S, 2] (zero unless fit_offset; NeatNetConfig).
+        A fit is cached per user's examples (FitCache): a user who sends the same examples again
+        gets the same u and offsets without a new fit."""
+        if self.config.latent_fit_steps <= 0:
+            with torch.no_grad():
+                mu, _ = self.model.user_vectors(table, encoder)
+            return mu, torch.zeros(encoder.visible.shape[0], 2, device=mu.device)
+        cache = self._fit_cache()
+        scene_keys, keys = cache.keys(table, encoder)
+        found = [cache.fits.get(key) for key in keys]
+        missing = [user for user, fit in enumerate(found) if fit is None]
+        if missing:
+            sub, scenes = user_subset(encoder, missing)
+            u, offsets = self._fit_users(table, sub, cache, [scene_keys[i] for i in scenes])
+            for i, user in enumerate(missing):
+                found[user] = (u[i], offsets[sub.scene_user == i])
+                cache.fits.put(keys[user], found[user])
+        u = torch.stack([fit[0] for fit in found])
+        order = torch.argsort(encoder.scene_user, stable=True)  # the users' scenes, in the order the fits hold them
+        offsets = torch.empty(encoder.visible.shape[0], 2, device=u.device)
+        offsets[order] = torch.cat([fit[1] for fit in found]) if found else offsets[:0]
+        return u, offsets
+
+    def _fit_users(
+        self, table: ObjectTable, encoder: SceneGraphs, cache: FitCache, scene_keys: list[bytes],
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The fit itself (NeatNet.fit_user_vectors), the grid's decodes from the cache when they fit in memory."""
         with torch.no_grad():
             mu, _ = self.model.user_vectors(table, encoder)
-        steps = self.config.latent_fit_steps
-        if steps <= 0:
-            return mu, torch.zeros(encoder.visible.shape[0], 2, device=mu.device)
-        u = self.model.fit_user_vectors(table, encoder, mu, steps)
+        grid_pred = cache.grid_decodes(self.model, table, encoder, scene_keys)
+        u = self.model.fit_user_vectors(table, encoder, mu, self.config.latent_fit_steps, grid_pred)
         with torch.no_grad():
             s = self.model.node_semantics(table, encoder.node_object)
             pred = self.model.decode_examples(s, encoder, u.unsqueeze(0))[0]  # [S, N, P]
             return u, self.model.example_offsets(pred, encoder)[:, 0, :2]
+
+    def _fit_cache(self) -> FitCache:
+        """This model's caches; emptied when its weights change (training, load_state_dict)."""
+        stamp = weights_stamp(self.model)
+        if self._fits is None or self._fits.stamp != stamp:
+            self._fits = FitCache(stamp)
+        return self._fits
 
     def _pack(
         self, queries: Sequence[tuple[Sequence[Example], Sequence[Target]]],

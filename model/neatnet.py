@@ -454,9 +454,12 @@ class NeatNet(nn.Module):
         of `graphs`' nodes, u [K, U, L] (K candidates per user) -> [K, U], the loss's weighted
         squared error of the decoded examples (shifted by example_offsets) plus beta * |u|^2 / 2
         (-log N(u; 0, I) + const)."""
+        return self.decoded_error(self.decode_examples(s, graphs, u), graphs, u)
+
+    def decoded_error(self, pred: Tensor, graphs: SceneGraphs, u: Tensor) -> Tensor:
+        """example_error of already decoded examples pred [K, S, N, P] (decode_examples of u [K, U, L])."""
         c = self.config
         k = u.shape[0]
-        pred = self.decode_examples(s, graphs, u)
         pred = pred + self.example_offsets(pred, graphs)
         per_coordinate = torch.tensor([1.0, 1.0] + [c.yaw_weight] * (c.position_size - 2), device=pred.device)
         weights = graphs.visible.unsqueeze(2) * per_coordinate  # [S, N, P]
@@ -464,20 +467,28 @@ class NeatNet(nn.Module):
         error = torch.zeros(k, graphs.num_users, device=pred.device).index_add_(1, graphs.scene_user, scene_error)
         return error + 0.5 * c.beta * u.pow(2).sum(dim=2)
 
-    def fit_user_vectors(self, objects: ObjectTable, graphs: SceneGraphs, mu: Tensor, steps: int) -> Tensor:
+    def fit_user_vectors(
+        self, objects: ObjectTable, graphs: SceneGraphs, mu: Tensor, steps: int, grid_pred: Tensor | None = None,
+    ) -> Tensor:
         """u [U, L] that minimises example_error: the best of the posterior mean and a grid over
-        the prior (2-d or less), then `steps` Adam steps, all users at once (each user's error
-        depends on their own u only, so one summed objective fits them independently)."""
+        the prior (2-d or less, latent_grid), then `steps` Adam steps, all users at once (each user's
+        error depends on their own u only, so one summed objective fits them independently).
+        grid_pred [G, S, N, P]: the examples already decoded with each grid point (a decoded example
+        depends on its objects and u only, not on the positions: model/checkpoint.py caches them)."""
         with torch.no_grad():
             s = self.node_semantics(objects, graphs.node_object)
-            candidates = [mu.unsqueeze(0)]
-            if mu.shape[1] <= 2:
-                axis = torch.linspace(-3.0, 3.0, LATENT_GRID, device=mu.device)
-                grid = torch.cartesian_prod(*[axis] * mu.shape[1]).view(-1, mu.shape[1])
-                candidates.append(grid.unsqueeze(1).expand(-1, mu.shape[0], -1))
-            candidates = torch.cat(candidates)  # [K, U, L]
-            per_chunk = max(1, FIT_ROWS // max(1, graphs.visible.numel()))  # bounded memory for many users
-            error = torch.cat([self.example_error(s, graphs, chunk) for chunk in candidates.split(per_chunk)])
+            grid = latent_grid(mu.shape[1], mu.device)
+            if grid_pred is not None and grid is not None:
+                candidates = torch.cat([mu.unsqueeze(0), grid.unsqueeze(1).expand(-1, mu.shape[0], -1)])  # [K, U, L]
+                error = torch.cat([self.example_error(s, graphs, candidates[:1]),
+                                   self.decoded_error(grid_pred, graphs, candidates[1:])])  # fmt: skip
+            else:
+                candidates = [mu.unsqueeze(0)]
+                if grid is not None:
+                    candidates.append(grid.unsqueeze(1).expand(-1, mu.shape[0], -1))
+                candidates = torch.cat(candidates)  # [K, U, L]
+                per_chunk = max(1, FIT_ROWS // max(1, graphs.visible.numel()))  # bounded memory for many users
+                error = torch.cat([self.example_error(s, graphs, chunk) for chunk in candidates.split(per_chunk)])
             best = candidates.gather(0, error.argmin(dim=0).view(1, -1, 1).expand(1, -1, mu.shape[1]))[0]
         u = best.clone().requires_grad_(True)
         optimiser = torch.optim.Adam([u], lr=LATENT_LR)
@@ -487,6 +498,15 @@ class NeatNet(nn.Module):
             u.grad = gradient
             optimiser.step()
         return u.detach()
+
+
+def latent_grid(latent_dim: int, device: torch.device | str) -> Tensor | None:
+    """[G, L] the points of fit_user_vectors' search over the prior (LATENT_GRID per axis on
+    [-3, 3]); None above 2 dimensions (too many points)."""
+    if latent_dim > 2:
+        return None
+    axis = torch.linspace(-3.0, 3.0, LATENT_GRID, device=device)
+    return torch.cartesian_prod(*[axis] * latent_dim).view(-1, latent_dim)
 
 
 def yaw_from_output(pred: Tensor) -> Tensor:
