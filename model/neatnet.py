@@ -25,7 +25,7 @@ other visible node of its scene.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Literal
+from typing import Callable, Literal
 
 import torch
 import torch.nn.functional as F
@@ -490,14 +490,32 @@ class NeatNet(nn.Module):
                 per_chunk = max(1, FIT_ROWS // max(1, graphs.visible.numel()))  # bounded memory for many users
                 error = torch.cat([self.example_error(s, graphs, chunk) for chunk in candidates.split(per_chunk)])
             best = candidates.gather(0, error.argmin(dim=0).view(1, -1, 1).expand(1, -1, mu.shape[1]))[0]
-        u = best.clone().requires_grad_(True)
-        optimiser = torch.optim.Adam([u], lr=LATENT_LR)
-        for _ in range(steps):
-            optimiser.zero_grad()
-            (gradient,) = torch.autograd.grad(self.example_error(s, graphs, u.unsqueeze(0)).sum(), u)
-            u.grad = gradient
-            optimiser.step()
-        return u.detach()
+        with torch.no_grad():  # what example_error rebuilds on every call, once for all the steps
+            s_flat, bias, n = s.flatten(0, 1), attention_bias(graphs.visible), graphs.visible.shape[1]
+
+        def gradient(u: Tensor) -> Tensor:  # of the summed example_error
+            u_node = u[graphs.scene_user].repeat_interleave(n, dim=0)  # [S * N, L]
+            pred = self.decode_prepared(s_flat, bias, u_node).view(1, *graphs.visible.shape, -1)
+            return torch.autograd.grad(self.decoded_error(pred, graphs, u.unsqueeze(0)).sum(), u)[0]
+
+        return adam(best.clone().requires_grad_(True), gradient, steps, LATENT_LR).detach()
+
+
+def adam(x: Tensor, gradient: Callable[[Tensor], Tensor], steps: int, lr: float,
+         betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> Tensor:
+    """`steps` updates of x (in place, returned) by torch.optim.Adam's single-tensor rule
+    (no weight decay, not amsgrad): the same floats without the optimiser's per-step overhead,
+    which dominated a step of the latent fit."""
+    beta1, beta2 = betas
+    exp_avg, exp_avg_sq = torch.zeros_like(x), torch.zeros_like(x)
+    for step in range(1, steps + 1):
+        grad = gradient(x)
+        with torch.no_grad():
+            exp_avg.lerp_(grad, 1 - beta1)
+            exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+            denom = (exp_avg_sq.sqrt() / (1 - beta2**step) ** 0.5).add_(eps)
+            x.addcdiv_(exp_avg, denom, value=-lr / (1 - beta1**step))
+    return x
 
 
 def latent_grid(latent_dim: int, device: torch.device | str) -> Tensor | None:

@@ -8,7 +8,7 @@ import torch
 from model import checkpoint
 from model.checkpoint import LRU, TrainedNeatNet, WordVectorStore
 from model.data import Normaliser
-from model.neatnet import SceneGraphs
+from model.neatnet import SceneGraphs, adam
 from tests.model.test_neatnet import eval_model, graphs, objects
 
 
@@ -80,3 +80,18 @@ def test_the_caches_keep_their_bounds(monkeypatch):
     lru = LRU(2)
     lru.put("a", 1), lru.put("b", 2), lru.get("a"), lru.put("c", 3)
     assert (lru.get("a"), lru.get("b"), lru.get("c")) == (1, None, 3)  # the least recently used went
+
+
+def test_written_out_adam_equals_torch_adam():
+    target = torch.tensor([[0.3, -1.2], [2.0, 0.5]])
+
+    def gradient(x: torch.Tensor) -> torch.Tensor:
+        return torch.autograd.grad(((x - target) ** 4).sum(), x)[0]
+
+    start = torch.tensor([[1.0, 1.0], [-1.0, 0.2]])
+    x = start.clone().requires_grad_(True)
+    optimiser = torch.optim.Adam([x], lr=0.05)
+    for _ in range(7):
+        x.grad = gradient(x)
+        optimiser.step()
+    assert torch.equal(adam(start.clone().requires_grad_(True), gradient, 7, 0.05), x)
