@@ -92,10 +92,13 @@ class LRU:
                 self._items.popitem(last=False)
 
 
-def weights_stamp(model: torch.nn.Module) -> tuple:
-    """Changes whenever a parameter or buffer is replaced or changed in place (an optimiser step,
-    load_state_dict): what the caches of one set of weights are valid for."""
-    return tuple((id(t), t._version) for t in (*model.parameters(), *model.buffers()))
+def weights_stamp(model: torch.nn.Module) -> torch.Tensor:
+    """A copy of every parameter and buffer, flattened: the caches of one set of weights hold
+    while it is equal. Compared by value: training updates the parameters in place as views of
+    one flat tensor (model/trainer.py flat_parameters), which their version counters do not see.
+    Tens of microseconds a batch for this network."""
+    with torch.no_grad():
+        return torch.cat([t.detach().reshape(-1).to(torch.float32) for t in (*model.parameters(), *model.buffers())])
 
 
 def user_subset(graphs: SceneGraphs, users: list[int]) -> tuple[SceneGraphs, list[int]]:
@@ -116,7 +119,7 @@ class FitCache:
     - grids: each example scene's decodes with every point of the grid, [G, n, P], by the scene's
       objects alone (a decode does not read the positions the user gave)."""
 
-    def __init__(self, stamp: tuple) -> None:
+    def __init__(self, stamp: torch.Tensor) -> None:
         self.stamp = stamp
         self.fits = LRU(FIT_CACHE_USERS)
         self.grids = LRU(GRID_CACHE_SCENES)
@@ -273,7 +276,7 @@ class TrainedNeatNet:
     def _fit_cache(self) -> FitCache:
         """This model's caches; emptied when its weights change (training, load_state_dict)."""
         stamp = weights_stamp(self.model)
-        if self._fits is None or self._fits.stamp != stamp:
+        if self._fits is None or self._fits.stamp.shape != stamp.shape or not torch.equal(self._fits.stamp, stamp):
             self._fits = FitCache(stamp)
         return self._fits
 

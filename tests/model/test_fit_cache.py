@@ -95,3 +95,19 @@ def test_written_out_adam_equals_torch_adam():
         x.grad = gradient(x)
         optimiser.step()
     assert torch.equal(adam(start.clone().requires_grad_(True), gradient, 7, 0.05), x)
+
+
+def test_a_training_step_on_flat_parameters_empties_the_caches():
+    """Training moves the weights in place through one flat tensor (no version counter of the
+    parameters sees it): the fit after a step is the new weights' fit."""
+    from model.trainer import flat_parameters
+
+    net = trained()
+    flat = flat_parameters(net.model)
+    g = graphs([[0, 1, 2], [1, 2, 3]], [0, 1])
+    before = net._infer_users(objects(), g)
+    with torch.no_grad():
+        flat.add_(torch.randn_like(flat) * 0.3)
+    after = net._infer_users(objects(), g)
+    assert_same(after, uncached(net, g))
+    assert not torch.allclose(before[0], after[0])
