@@ -452,12 +452,12 @@ def main_during_job(args: argparse.Namespace) -> None:
         rows = [during_rating_round(b, n, args.idle_seconds) for b in args.backends.split(",")]
         flag, section = "--during-rating-round", "Saves during a rating round"
         job = ("`tidysim ratings create` (24 simulated participants, NeatNet active, 6 test participants: every compared "
-               "baseline fitted, all experiments; generated in a background process at the lowest priority, server/jobs.py)")
+               "baseline fitted, all experiments; generated in a background process at the lowest priority, SCHED_IDLE, server/jobs.py)")
     load = os.getloadavg()
     lines = [
-        f"Command: `nice -n 10 .venv/bin/python benchmarks/bench_api.py {flag} --participants {n} --backends {args.backends}` "
-        f"(load average before {load_before[0]:.2f}, after {load[0]:.2f}: the 2 cores were shared with other work, "
-        "eight people's tests and benchmarks).",
+        f"Command: `flock /tmp/bench.lock nice -n 0 .venv/bin/python benchmarks/bench_api.py {flag} --participants {n} "
+        f"--backends {args.backends}` (load average before {load_before[0]:.2f}, after {load[0]:.2f} on 2 cores: the "
+        "benchmark ran alone under the benchmark lock, other people's tests outside it).",
         "",
         f"{n} participants autosave the dining scene at a participant's pace (a save, then 0.3 s) on one "
         f"`tidysim serve` process; after an idle window, a researcher job runs in another process on the same database: {job}. "

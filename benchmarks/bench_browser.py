@@ -159,10 +159,11 @@ silent tab held one of viser's 32 pool threads for a 10 s browser round trip."""
 
 def tti_section(tti: dict[str, list[float]], runs: int, load_before: float, load_after: float) -> str:
     ratio = statistics.median(tti["scene"]) / statistics.median(tti["empty"])
-    return f"""Command: `nice -n 10 .venv/bin/python benchmarks/bench_browser.py --tti-only --runs {runs} --write` (as in
-"Participant front end", start-to-interactive only; load average {load_before:.1f} before,
-{load_after:.1f} after, on 2 cores shared with other test and benchmark runs at the time). Each
-participant's run is followed by one of the empty viser page, so both see the same load.
+    return f"""Command: `flock /tmp/bench.lock nice -n 0 .venv/bin/python benchmarks/bench_browser.py --tti-only --runs {runs} --write`
+(as in "Participant front end", start-to-interactive only; load average {load_before:.1f} before,
+{load_after:.1f} after, on 2 cores: the benchmark ran alone under the benchmark lock, other people's
+tests outside it). Each participant's run is followed by one of the empty viser page, so both see
+the same load.
 
 | measure | result |
 |---|---|
@@ -172,8 +173,10 @@ participant's run is followed by one of the empty viser page, so both see the sa
 
 What the 3D app sends first is the visible scene only: the room, the objects already on the
 surface (none on a fresh dining table: an object's nodes go out when it is first placed) and the
-side panel; the theme goes once with viser's initial state. At this load the time is spent in
-the browser after the scene was sent (software WebGL and the panel's rendering), not on the server."""
+side panel; the theme goes once with viser's initial state. The side panel is docked as the tab
+connects, and the first scene is framed for the docked canvas the browser then reports (server/ui/app.py).
+Under software WebGL (this Chromium: SwiftShader) the frame page opens the 3D app at half a canvas
+pixel per CSS pixel (static/simulator.js)."""
 
 
 def memory_per_participant(stack: Stack, browser, extra: int) -> tuple[float, float, float]:  # noqa: ANN001

@@ -7,6 +7,7 @@ import csv
 import io
 import json
 import logging
+import time
 from datetime import timedelta
 
 from pydantic import ValidationError
@@ -95,6 +96,11 @@ def to_csv(dataset: Dataset) -> str:
 
 
 IMPORT_BATCH = 25  # participants per write transaction of a staged import
+# On SQLite a writer of another process (the study server's saves) waits for the file lock by
+# polling, sleeping up to 25 ms between tries in its first 128 ms (SQLite's busy handler): with
+# batches back to back it kept missing the moments the lock was free. After each batch the
+# import leaves the lock free this long, or as long as the batch held it if that was longer.
+SQLITE_WRITER_TURN_S = 0.025
 # A staged import stamps its study's created_at with every batch; one without progress for this
 # long was interrupted (its process died) and is removed (`discard_interrupted_imports`).
 STALE_IMPORT = timedelta(minutes=2)
@@ -123,10 +129,14 @@ def import_in_batches(session: Session, dataset: Dataset, study_name: str | None
     with writing(session):
         study, out = _stage(session, dataset, info, status=crud.IMPORTING)
     try:
+        sqlite = session.get_bind().dialect.name == "sqlite"
         for start in range(0, len(dataset.participants), IMPORT_BATCH):
+            began = time.perf_counter()
             with writing(session):
                 _stamp_progress(session, study.id)
                 _store_participants(session, study, dataset.participants[start : start + IMPORT_BATCH])
+            if sqlite:  # a turn for waiting writers (see SQLITE_WRITER_TURN_S)
+                time.sleep(max(SQLITE_WRITER_TURN_S, time.perf_counter() - began))
         with writing(session):
             _reveal(session, study.id)
             crud.audit(session, actor, "import", f"{out.study}: {out.participants} participants")
