@@ -9,7 +9,9 @@ not delayed), and
   lookup per distinct (study, method), with prebuilt Core queries (a model swap takes effect with
   the next batch); the study is read as (id, name) and its pinned scenes as (pk, scene id), cached
   for 2 s; scene definitions are immutable per pk, so they are parsed once and cached;
-- runs one `predict_many` per method for all of them (20 small forward passes become one);
+- runs one `predict_many` per method for all of them (20 small forward passes become one;
+  NeatNet's fit of each user to their examples is cached by the loaded model, per content of the
+  examples: model/checkpoint.py FitCache, so a version swap starts with empty caches);
 - wakes the event loop once for the whole batch.
 One thread, not one per stage: on this machine every cross-thread hand-over (a futex wake, a
 write to the loop's wake-up fd) cost more than the work handed over. A slow method (Pose-Graph)
