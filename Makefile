@@ -40,15 +40,12 @@ test: setup browser proxy
 	$(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 # The quick loop while developing: unit and API tests on SQLite, without the browser, PostgreSQL,
-# multi-process and longer training tests (those run in `make test`). Collection, measured
-# 2026-12-16 on this 2-core machine while shared (load average 18-45, not idle), CPU s (user+sys),
-# `import torch` alone 3.0-4.1 s in the same runs: 21-28 s (5-8x torch; 38-41 s = 10-11x before
-# the fuzzer's schema was loaded lazily), 17 s where Python may cache bytecode (this machine sets
-# PYTHONDONTWRITEBYTECODE=1: every run recompiles the code and re-rewrites the tests). The whole
-# run could not be timed at that load; to re-measure on an idle machine (goal: under 3 min).
+# multi-process and longer training tests (those run in `make test`), in two processes. Python may
+# cache bytecode here (this machine sets PYTHONDONTWRITEBYTECODE=1, so every run would recompile
+# the code and re-rewrite the tests' assertions: about 3 s of collection's CPU). Figures in README.
 QUICK_TESTS := -m "not browser and not postgres and not slow and not reliability" --ignore=tests/browser --ignore=tests/reliability
 test-quick: setup
-	$(VENV)/bin/python -m pytest -q $(QUICK_TESTS)
+	env -u PYTHONDONTWRITEBYTECODE $(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile $(QUICK_TESTS)
 
 bench: setup
 	$(PY) benchmarks/run_all.py

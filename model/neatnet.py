@@ -25,12 +25,14 @@ other visible node of its scene.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Callable, Literal
+from typing import TYPE_CHECKING, Callable, Literal
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
-from torch_geometric.nn import DenseGATConv
+
+if TYPE_CHECKING:
+    from torch_geometric.nn import DenseGATConv
 
 from sim_scenes.schema import FEATURE_NAMES
 
@@ -310,6 +312,11 @@ class SemanticExtractor(nn.Module):
 
 class NeatNet(nn.Module):
     def __init__(self, config: NeatNetConfig):
+        # imported where the layers are built: `import torch_geometric` takes seconds (it imports
+        # torch._dynamo, and transformers and pandas where installed), which every import of this
+        # module (test collection, the CLI, the server) would otherwise pay
+        from torch_geometric.nn import DenseGATConv
+
         super().__init__()
         self.config = config
         c = config
