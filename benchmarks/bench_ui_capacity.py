@@ -200,12 +200,14 @@ def capacity(levels: list[Level], backend: str, ui_workers: int) -> int:
 
 
 def capacity_text(levels: list[Level], backend: str, ui_workers: int) -> str:
-    most = capacity(levels, backend, ui_workers)
-    if most > 1:
-        return f"**{most}** participants within 2x of one participant's p99"
-    smallest = min((r.participants for r in levels if r.backend == backend and r.ui_workers == ui_workers
-                    and r.participants > 1), default=0)
-    return f"**fewer than {smallest}** participants (the smallest level measured) within 2x of one participant's p99"
+    """Per run of this setup: the most participants within 2x (or fewer than its smallest level)."""
+    parts = []
+    for run in sorted({r.run for r in levels if r.backend == backend and r.ui_workers == ui_workers}):
+        mine = [r for r in levels if r.run == run and r.backend == backend and r.ui_workers == ui_workers]
+        most = capacity(mine + [reference_of(mine[0], levels)], backend, ui_workers)
+        smallest = min((r.participants for r in mine if r.participants > 1), default=0)
+        parts.append(f"**{most}** (run {run})" if most > 1 else f"**fewer than {smallest}** (run {run})")
+    return "participants within 2x of one participant's p99: " + ", ".join(parts)
 
 
 @dataclass
@@ -293,11 +295,18 @@ With the profiler's own harness (one generator process, 50 participants, SQLite,
 average 7-10) move-to-saved went from p50 1286-1478 ms / p99 4063-6485 ms (two runs) to p50 327 ms / p99
 563 ms. The earlier table of this section (load 5-21) had 7.5x at 50 and 21.7x at 100 participants.
 
-What is left per update is viser's own work on its event loop (decoding each message, two tasks per
-message, the pose setter's checks, a compressed window per tab per update) and, per save, the REST
-call through httpx (about an eighth of the process's GIL-held samples at 200 participants). Two viser
-processes (`--ui-workers 2`) did not help on this machine: together they used the same 40-50 % of a
-core as one, which is what the other users' load left; the per-process GIL was not the limit here.
+The other users' load decides the rest. At load 10-19 (runs 1-4) 200 participants were 3.2x (SQLite) and
+4.9x (PostgreSQL) on one process, and two viser processes (`--ui-workers 2`) did no better: together they
+used the same 40-50 % of a core as one, which is what the load left, so the per-process GIL was not the
+limit. At load 7-9 (runs 5 and 6) one SQLite process kept 200 participants within 2x (1.77x, p50 341 ms,
+61 % of a core), and two processes kept 100 at 1.09x and 200 at 2.60x of that run's single participant
+(328 ms, the lowest reference of all runs; 2.1x of run 5's). PostgreSQL at load 4-6 (run 7) stayed over 2x
+(2.50x at 100, 5.39x at 200, p50 476 ms): there a save's path through the REST API and PostgreSQL (191
+saves/s at most on this machine, section "Study server") shares the 2 cores with the viser process and the
+load generator, and its queue is the difference from SQLite. What is left per update is viser's own work
+on its event loop (decoding each message, two tasks per message, the pose setter's checks, a compressed
+window per tab per update) and, per save, the REST call through httpx (about an eighth of the process's
+GIL-held samples at 200 participants).
 """
 
 
