@@ -92,13 +92,12 @@ class LRU:
                 self._items.popitem(last=False)
 
 
-def weights_stamp(model: torch.nn.Module) -> torch.Tensor:
-    """A copy of every parameter and buffer, flattened: the caches of one set of weights hold
-    while it is equal. Compared by value: training updates the parameters in place as views of
-    one flat tensor (model/trainer.py flat_parameters), which their version counters do not see.
-    Tens of microseconds a batch for this network."""
+def weights_stamp(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
+    """A copy of a model's parameters and buffers, flattened: the caches of one set of weights
+    hold while it is equal. Compared by value: training updates the parameters in place as views
+    of one flat tensor (model/trainer.py flat_parameters), which their version counters do not see."""
     with torch.no_grad():
-        return torch.cat([t.detach().reshape(-1).to(torch.float32) for t in (*model.parameters(), *model.buffers())])
+        return torch.cat([t.detach().reshape(-1).to(torch.float32) for t in tensors])
 
 
 def user_subset(graphs: SceneGraphs, users: list[int]) -> tuple[SceneGraphs, list[int]]:
@@ -173,6 +172,9 @@ class TrainedNeatNet:
     words: WordVectorStore
     meta: dict[str, Any] = field(default_factory=dict)  # dataset_hash, study, scenes, split, code_version, epoch
     _fits: FitCache | None = field(default=None, init=False, repr=False, compare=False)
+    # the model's parameters and buffers, listed once (walking the modules cost more than a hit):
+    # optimisers, load_state_dict, .to() and flat_parameters all keep these tensor objects
+    _weights: tuple[NeatNet, list[torch.Tensor]] | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def config(self) -> NeatNetConfig:
@@ -275,7 +277,9 @@ class TrainedNeatNet:
 
     def _fit_cache(self) -> FitCache:
         """This model's caches; emptied when its weights change (training, load_state_dict)."""
-        stamp = weights_stamp(self.model)
+        if self._weights is None or self._weights[0] is not self.model:
+            self._weights = (self.model, [*self.model.parameters(), *self.model.buffers()])
+        stamp = weights_stamp(self._weights[1])
         if self._fits is None or self._fits.stamp.shape != stamp.shape or not torch.equal(self._fits.stamp, stamp):
             self._fits = FitCache(stamp)
         return self._fits
