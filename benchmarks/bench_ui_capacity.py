@@ -295,6 +295,11 @@ With the profiler's own harness (one generator process, 50 participants, SQLite,
 average 7-10) move-to-saved went from p50 1286-1478 ms / p99 4063-6485 ms (two runs) to p50 327 ms / p99
 563 ms. The earlier table of this section (load 5-21) had 7.5x at 50 and 21.7x at 100 participants.
 
+**On the quiet machine (load 0.8-3, runs 8-10) the goal is met on both databases:** one viser process kept
+200 participants at 1.46x (SQLite) and 1.62x (PostgreSQL) of one participant's p99, using 56-63 % of a core
+(0.3 % and 0.7 MiB per participant), and two processes on PostgreSQL 200 at 1.61x; 300 on one SQLite process
+were 2.48x (p50 341 ms, 73 % of a core).
+
 The other users' load decides the rest. At load 10-19 (runs 1-4) 200 participants were 3.2x (SQLite) and
 4.9x (PostgreSQL) on one process, and two viser processes (`--ui-workers 2`) did no better: together they
 used the same 40-50 % of a core as one, which is what the load left, so the per-process GIL was not the
