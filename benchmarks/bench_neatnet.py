@@ -414,7 +414,7 @@ def main() -> int:
                     f"({cpu_ref / steps * 1000:.2f} ms) | {wall / steps * result.steps * 2000 / max(args.epochs, 1):.0f} s "
                     f"(extrapolated) | {wall / steps / ours_step:.1f}x ({cpu_ref / steps / ours_cpu_step:.1f}x) |")
     body = [
-        f"Command: `nice -n 10 .venv/bin/python benchmarks/bench_neatnet.py {' '.join(sys.argv[1:])}` (simulated study, 75 participants, seed 0, "
+        f"Command: `.venv/bin/python benchmarks/bench_neatnet.py {' '.join(sys.argv[1:])}` (simulated study, 75 participants, seed 0, "
         f"split 67/8, scenes {', '.join(SCENES)}; the real-scene preset: SGD momentum 0.9, lr 0.08, ReduceLROnPlateau "
         f"0.5/100/80, batch 4 users, position noise, latent 2; {len(trainer.data.participant_ids)} training users = "
         f"{result.steps // max(args.epochs, 1)} optimisation steps per epoch; device {device}, torch "
