@@ -484,20 +484,18 @@ class NeatNet(nn.Module):
         depends on its objects and u only, not on the positions: model/checkpoint.py caches them)."""
         with torch.no_grad():
             s = self.node_semantics(objects, graphs.node_object)
+            candidates, error = mu.unsqueeze(0), self.example_error(s, graphs, mu.unsqueeze(0))  # [1, U, L], [1, U]
             grid = latent_grid(mu.shape[1], mu.device)
-            if grid_pred is not None and grid is not None:
-                candidates = torch.cat([mu.unsqueeze(0), grid.unsqueeze(1).expand(-1, mu.shape[0], -1)])  # [K, U, L]
-                error = torch.cat([self.example_error(s, graphs, candidates[:1]),
-                                   self.decoded_error(grid_pred, graphs, candidates[1:])])  # fmt: skip
-            else:
-                candidates = [mu.unsqueeze(0)]
-                if grid is not None:
-                    candidates.append(grid.unsqueeze(1).expand(-1, mu.shape[0], -1))
-                candidates = torch.cat(candidates)  # [K, U, L]
-                per_chunk = max(1, FIT_ROWS // max(1, graphs.visible.numel()))  # bounded memory for many users
-                error = torch.cat([self.example_error(s, graphs, chunk) for chunk in candidates.split(per_chunk)])
+            if grid is not None:
+                points = grid.unsqueeze(1).expand(-1, mu.shape[0], -1)  # [G, U, L]
+                if grid_pred is None:
+                    per_chunk = max(1, FIT_ROWS // max(1, graphs.visible.numel()))  # bounded memory for many users
+                    grid_error = torch.cat([self.example_error(s, graphs, chunk) for chunk in points.split(per_chunk)])
+                else:
+                    grid_error = self.decoded_error(grid_pred, graphs, points)
+                candidates, error = torch.cat([candidates, points]), torch.cat([error, grid_error])  # [K, U, L], [K, U]
             best = candidates.gather(0, error.argmin(dim=0).view(1, -1, 1).expand(1, -1, mu.shape[1]))[0]
-        with torch.no_grad():  # what example_error rebuilds on every call, once for all the steps
+            # what example_error rebuilds on every call, once for all the steps
             s_flat, bias, n = s.flatten(0, 1), attention_bias(graphs.visible), graphs.visible.shape[1]
 
         def gradient(u: Tensor) -> Tensor:  # of the summed example_error
