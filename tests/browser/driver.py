@@ -136,12 +136,14 @@ def participant_id_in_page(page) -> str:  # noqa: ANN001
     )
 
 
-def wait_for_scene(page, stack: Stack, participant_id: str, scene_id: str, timeout: float = 40.0):  # noqa: ANN001, ANN201
-    """Wait until the participant's tab shows `scene_id` and its camera has been framed."""
+def wait_for_scene(page, stack: Stack, participant_id: str, scene_id: str, timeout: float = 40.0,  # noqa: ANN001, ANN201
+                   old=None):  # noqa: ANN001
+    """Wait until the participant's tab shows `scene_id` and its camera has been framed. After a
+    reload, `old` is the tab's previous view: the server may not have seen it close yet."""
     def ready():  # noqa: ANN202
         views = [v for v in list(stack.study_ui.views.values())
                  if v.participant_id == participant_id and not v.closed and v.editor is not None
-                 and v.editor.scene.id == scene_id]
+                 and v.editor.scene.id == scene_id and v is not old]
         if not views:
             return None
         view = views[-1]

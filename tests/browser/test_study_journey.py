@@ -84,7 +84,7 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
     poses_before_reload = dict(view.editor.layout.poses)
 
     page.reload()
-    view = wait_for_scene(page, stack, participant_id, SCENES[1])
+    view = wait_for_scene(page, stack, participant_id, SCENES[1], old=view)
     assert view.editor.layout.poses == poses_before_reload  # same scene, same poses, no consent again
     for object_id in half:
         expect(ui(page).get_by_role("button", name=view.editor.scene.object(object_id).label, exact=True)).to_be_hidden()

@@ -126,9 +126,9 @@ class ServeCommand:
         ui = next((re.search(r"3D simulator: +http://[^:]+:(\d+)", line) for line in self.banner if "3D simulator" in line), None)
         self.ui_port = int(ui.group(1)) if ui else None  # the port really bound (a busy one is replaced)
 
-    def healthy(self) -> bool:
+    def healthy(self, timeout: float = 2) -> bool:
         try:
-            return httpx.get(f"{self.url}/healthz", timeout=2).status_code == 200
+            return httpx.get(f"{self.url}/healthz", timeout=timeout).status_code == 200
         except httpx.TransportError:
             return False
 
