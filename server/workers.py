@@ -31,13 +31,16 @@ STARTUP_GRACE_SECONDS = 20.0
 _spawn = multiprocessing.get_context("spawn")  # a fresh interpreter: no threads or sockets inherited
 
 
-def reuse_port_socket(host: str, port: int) -> socket.socket:
+def reuse_port_socket(host: str, port: int, listen: bool = True) -> socket.socket:
+    """A socket bound to (host, port) beside others (SO_REUSEPORT). With listen=False it joins the
+    kernel's share of new connections only when its owner calls listen()."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
     sock.bind((host, port))
-    sock.listen(2048)
+    if listen:
+        sock.listen(2048)
     return sock
 
 
@@ -82,7 +85,9 @@ def serve_one(host: str, port: int, parent: int) -> None:
 
     config = uvicorn.Config("server.main:serving_app", factory=True, host=host, port=port, log_level="warning",
                             timeout_graceful_shutdown=10, **uvicorn_options(get_settings()))  # fmt: skip
-    uvicorn.Server(config).run(sockets=[reuse_port_socket(host, port)])
+    # Bound, not listening: uvicorn listens after loading the app and its start-up, so a starting
+    # (or replacement) worker takes no connections it would leave waiting meanwhile.
+    uvicorn.Server(config).run(sockets=[reuse_port_socket(host, port, listen=False)])
 
 
 def serve_ui_one(host: str, port: int, parent: int) -> None:
