@@ -69,7 +69,10 @@ def process_tree(root: int) -> list[int]:
         pid = queue.pop()
         pids.append(pid)
         for task in Path(f"/proc/{pid}/task").glob("*"):
-            children = (task / "children").read_text().split() if (task / "children").exists() else []
+            try:
+                children = (task / "children").read_text().split()
+            except (FileNotFoundError, ProcessLookupError):  # the thread (or process) ended meanwhile
+                children = []
             queue.extend(int(c) for c in children)
     return pids
 
@@ -84,13 +87,26 @@ def listening_pids(root: int, port: int) -> list[int]:
                 inodes.add(fields[9])
     found = []
     for pid in process_tree(root):
-        try:
-            links = {os.readlink(fd) for fd in Path(f"/proc/{pid}/fd").iterdir()}
-        except (FileNotFoundError, PermissionError):
-            continue
+        links = fd_links(pid)
         if any(link == f"socket:[{inode}]" for inode in inodes for link in links):
             found.append(pid)
     return found
+
+
+def fd_links(pid: int) -> set[str]:
+    """What the process's open file descriptors point to (e.g. `socket:[inode]`); a descriptor
+    closed while they are read is left out, not the whole process."""
+    try:
+        fds = list(Path(f"/proc/{pid}/fd").iterdir())
+    except (FileNotFoundError, ProcessLookupError, PermissionError):
+        return set()
+    links = set()
+    for fd in fds:
+        try:
+            links.add(os.readlink(fd))
+        except (FileNotFoundError, ProcessLookupError):
+            pass
+    return links
 
 
 def resident_mib(pids: list[int]) -> float:

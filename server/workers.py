@@ -153,3 +153,4 @@ def serve_workers(host: str, port: int, count: int, stop: threading.Event | None
             worker.join(10)
             if worker.is_alive():
                 worker.kill()
+                worker.join(10)  # reaped here: gone when the supervisor exits, not left a zombie

@@ -11,7 +11,7 @@ import signal
 import httpx
 
 from benchmarks import viser_load
-from benchmarks.bench_ui_capacity import listening_pids
+from benchmarks.bench_ui_capacity import fd_links, listening_pids
 from tests.reliability.harness import ServeCommand, run_async, wait_until
 
 PARTICIPANTS = 16  # the kernel spreads connections by hash: all 16 on one process is a 1-in-30,000 chance
@@ -34,8 +34,8 @@ def serving(pids: list[int], port: int) -> dict[int, int]:
             fields = line.split()
             if int(fields[1].rsplit(":", 1)[1], 16) == port and fields[3] == "01":  # ESTABLISHED
                 inodes.add(f"socket:[{fields[9]}]")
-    return {pid: sum(os.readlink(f"/proc/{pid}/fd/{fd}") in inodes for fd in os.listdir(f"/proc/{pid}/fd"))
-            for pid in pids}
+    # (fd_links: a viser process opens and closes other descriptors, its REST calls', meanwhile)
+    return {pid: len(fd_links(pid) & inodes) for pid in pids}
 
 
 def test_two_viser_processes_share_the_port_and_die_with_the_supervisor(tmp_path) -> None:  # noqa: ANN001

@@ -12,8 +12,11 @@ from pathlib import Path
 import httpx
 import pytest
 
+from benchmarks.bench_ui_capacity import listening_pids
 from server.config import Settings
 from tests.reliability.harness import ServeCommand, ticket_of, wait_until
+
+HTTP_TIMEOUT = 30  # seconds for one request: a loaded machine answers slowly
 
 
 def alive(pid: int) -> bool:
@@ -33,7 +36,13 @@ def api_workers(parent: int) -> list[int]:
 class Served(ServeCommand):
     def __init__(self, settings: Settings) -> None:
         super().__init__(settings.database_url, settings.data_dir, "--workers", "2")
-        wait_until(lambda: len(api_workers(self.proc.pid)) == 2 and self.healthy(), 90, "two healthy API workers")
+        # Both listening, not only started: a worker listens once its app has started
+        # (server/workers.py), and the first to answer /healthz may be the only one so far.
+        wait_until(lambda: len(self.listening_workers()) == 2 and self.healthy(), 90, "two healthy API workers")
+
+    def listening_workers(self) -> list[int]:
+        workers = api_workers(self.proc.pid)
+        return [pid for pid in listening_pids(self.proc.pid, self.port) if pid in workers]
 
 
 @pytest.fixture
@@ -48,10 +57,11 @@ def served(settings: Settings) -> Iterator[Served]:
 def test_two_workers_share_the_port_and_the_hand_off_tickets(served: Served) -> None:
     assert any("API processes:     2" in line for line in served.banner)
     for _ in range(6):  # new connections each time: the kernel spreads them over both workers
-        token = httpx.post(f"{served.url}/api/studies/demo/enrol", json={"consent": True}).json()["token"]
-        link = httpx.post(f"{served.url}/study/demo/handoff", headers={"Authorization": f"Bearer {token}"}).json()["url"]
+        token = httpx.post(f"{served.url}/api/studies/demo/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT).json()["token"]
+        link = httpx.post(f"{served.url}/study/demo/handoff", headers={"Authorization": f"Bearer {token}"},
+                          timeout=HTTP_TIMEOUT).json()["url"]  # fmt: skip
         ticket = ticket_of(link, "demo")
-        answer = httpx.post(f"{served.url}/api/handoff/redeem", json={"kind": "participant", "ticket": ticket})
+        answer = httpx.post(f"{served.url}/api/handoff/redeem", json={"kind": "participant", "ticket": ticket}, timeout=HTTP_TIMEOUT)
         assert answer.status_code == 200 and answer.json() == {"study": "demo", "token": token}
 
 
@@ -59,7 +69,7 @@ def test_a_killed_worker_is_replaced_and_sigterm_stops_everything(served: Served
     victim, survivor = api_workers(served.proc.pid)
     os.kill(victim, signal.SIGKILL)
     wait_until(lambda: victim not in api_workers(served.proc.pid), 10, "the killed worker to be reaped")
-    assert served.healthy(timeout=30)  # the other worker answers meanwhile (slowly on a busy machine)
+    assert served.healthy(timeout=HTTP_TIMEOUT)  # the other worker answers meanwhile (slowly on a busy machine)
     wait_until(lambda: len(api_workers(served.proc.pid)) == 2, 60, "a replacement worker")
     replacement = next(p for p in api_workers(served.proc.pid) if p != survivor)
     assert replacement != victim
