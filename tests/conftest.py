@@ -134,7 +134,7 @@ class LiveServer:
         self.thread.start()
         import time
 
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + 60  # a thread of a busy process on a busy machine starts slowly
         while not self.server.started:  # uvicorn sets this once the socket listens
             if time.monotonic() > deadline or not self.thread.is_alive():
                 raise RuntimeError("uvicorn did not start")

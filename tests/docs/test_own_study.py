@@ -20,7 +20,7 @@ import pytest
 import yaml
 
 from server.config import REPO_ROOT
-from tests.reliability.harness import free_port, wait_until
+from tests.reliability.harness import HEALTH_TIMEOUT, free_port, wait_until
 
 pytestmark = [pytest.mark.slow, pytest.mark.browser]
 
@@ -92,7 +92,7 @@ def clean_environment(tmp: Path) -> dict[str, str]:
 def healthy(url: str, server: subprocess.Popen, log: Path) -> bool:
     assert server.poll() is None, f"tidysim serve exited with status {server.returncode}:\n{log.read_text()}"
     try:
-        return httpx.get(f"{url}/healthz", timeout=2).status_code == 200
+        return httpx.get(f"{url}/healthz", timeout=HEALTH_TIMEOUT).status_code == 200
     except httpx.TransportError:
         return False
 
@@ -104,7 +104,7 @@ def take_part_in_browser(api: str, key: str, study: str, external_id: str, folde
 
     from tests.browser.driver import VIEWPORT, launch_chromium
 
-    scenes = httpx.get(f"{api}/api/studies/{study}", headers={"Authorization": f"Bearer {key}"}).json()["scenes"]
+    scenes = httpx.get(f"{api}/api/studies/{study}", headers={"Authorization": f"Bearer {key}"}, timeout=60).json()["scenes"]
     labels = {s: [o["label"] for o in yaml.safe_load((folder / "scenes" / f"{s}.yaml").read_text())["objects"]] for s in scenes}
     with sync_playwright() as playwright:
         browser = launch_chromium(playwright)

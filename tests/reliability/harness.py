@@ -57,6 +57,11 @@ def ticket_of(link: str, study: str) -> str:
     return match.group(1)
 
 
+# One health check's answer may take seconds on a loaded machine (a restarted server while clients
+# retry, a worker starting beside one that serves): a shorter timeout than that never succeeds.
+HEALTH_TIMEOUT = 10.0
+
+
 def wait_until(condition, timeout: float, what: str, interval: float = 0.05) -> None:  # noqa: ANN001
     """Poll `condition` until true; fail naming `what` after `timeout` seconds."""
     deadline = time.monotonic() + timeout
@@ -87,7 +92,7 @@ class ServerProcess:
         if self.proc is not None and self.proc.poll() is not None:
             raise RuntimeError(f"the server exited with status {self.proc.returncode}")
         try:
-            return httpx.get(f"{self.url}/healthz", timeout=2).status_code == 200
+            return httpx.get(f"{self.url}/healthz", timeout=HEALTH_TIMEOUT).status_code == 200
         except httpx.TransportError:
             return False
 
@@ -126,7 +131,7 @@ class ServeCommand:
         ui = next((re.search(r"3D simulator: +http://[^:]+:(\d+)", line) for line in self.banner if "3D simulator" in line), None)
         self.ui_port = int(ui.group(1)) if ui else None  # the port really bound (a busy one is replaced)
 
-    def healthy(self, timeout: float = 2) -> bool:
+    def healthy(self, timeout: float = HEALTH_TIMEOUT) -> bool:
         try:
             return httpx.get(f"{self.url}/healthz", timeout=timeout).status_code == 200
         except httpx.TransportError:

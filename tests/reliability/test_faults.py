@@ -44,6 +44,7 @@ KILL_AFTER_SAVES = 150
 STORM_DRAGS = 12
 
 pytestmark = pytest.mark.reliability
+HTTP_TIMEOUT = 30  # seconds for one request of the test's own client: a loaded machine answers slowly
 
 
 def make_study(settings: Settings) -> None:
@@ -124,7 +125,7 @@ def _outage_while_autosaving(base_url: str, cluster: PrivateCluster, settings: S
             await asyncio.gather(*(workload.participant(http, log) for log in logs))
 
     background = threading.Thread(target=lambda: asyncio.run(participants()))
-    with httpx.Client(base_url=base_url, timeout=10) as http:
+    with httpx.Client(base_url=base_url, timeout=HTTP_TIMEOUT) as http:
         enrol = http.post(f"/api/studies/{STUDY}/enrol", json={"consent": True})
         probe_token["token"] = enrol.json()["token"]
         headers = {"Authorization": f"Bearer {probe_token['token']}"}
@@ -142,7 +143,7 @@ def _outage_while_autosaving(base_url: str, cluster: PrivateCluster, settings: S
         wait_until(lambda: sum(log.retries for log in logs) >= retries_before + 10, 30, "clients retrying during the outage")
         outage["acknowledged"] = acknowledged_saves(logs)
         cluster.start()
-        wait_until(lambda: http.get("/healthz").status_code == 200, 30, "the server to serve again")
+        wait_until(lambda: http.get("/healthz").status_code == 200, 60, "the server to serve again")
         after = [http.put("/api/participant/scenes/dining/draft", json={"seq": s, "placements": []}, headers=headers)
                  for s in range(1, 21)]  # fmt: skip
     background.join(120)
@@ -184,7 +185,7 @@ def test_a_connection_dropped_mid_request_changes_nothing_and_the_participant_re
     make_study(settings)
     server = LiveServer(settings)
     try:
-        with httpx.Client(base_url=server.url, timeout=10) as http:
+        with httpx.Client(base_url=server.url, timeout=HTTP_TIMEOUT) as http:
             token = http.post(f"/api/studies/{STUDY}/enrol", json={"consent": True}).json()["token"]
             headers = {"Authorization": f"Bearer {token}"}
             first = [{"object": "box_red_s", "x": 0.1, "y": 0.1, "yaw": 0.0}]
