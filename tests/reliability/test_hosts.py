@@ -25,7 +25,7 @@ from server.config import REPO_ROOT, Settings
 from server.db import session_scope
 from sim_scenes.simulated import simulate_dataset
 from tests.conftest import drop_postgres, fresh_postgres_url
-from tests.reliability.harness import ServeCommand, free_port, ticket_of, wait_until
+from tests.reliability.harness import HEALTH_TIMEOUT, ServeCommand, free_port, ticket_of, wait_until
 from tests.server.test_participant_api import full_placements
 
 SCENES = ["dining", "office"]
@@ -35,6 +35,7 @@ EXAMPLES = [{"scene": "dining", "placements": [
 HOST_NAMES = ("host-a", "host-b")
 ENROL_LIMIT = 5  # per address and minute, on every host together
 SLOW = 300  # seconds: a first prediction loads torch, the embeddings and the model on a busy machine
+HTTP_TIMEOUT = 60  # seconds for any other request (httpx's default 5 s is short for a busy machine)
 
 
 def bearer(token: str) -> dict[str, str]:
@@ -83,7 +84,7 @@ def served(database: str, tmp_path: Path) -> Iterator[list[ServeCommand]]:
 @pytest.mark.reliability
 def test_two_hosts_serve_one_study(database: str, served: list[ServeCommand], trained: dict, tmp_path: Path) -> None:
     a, b = served
-    assert [httpx.get(f"{h.url}/healthz").json()["host"] for h in served] == list(HOST_NAMES)
+    assert [httpx.get(f"{h.url}/healthz", timeout=HTTP_TIMEOUT).json()["host"] for h in served] == list(HOST_NAMES)
     on_a = Settings(database_url=database, data_dir=tmp_path / "host-a")
     assert [h.host_id for h in hosts.live_hosts(on_a)] == list(HOST_NAMES)
     listed = subprocess.run([sys.executable, "-m", "server.cli", "hosts"], capture_output=True, text=True, cwd=REPO_ROOT,
@@ -91,20 +92,20 @@ def test_two_hosts_serve_one_study(database: str, served: list[ServeCommand], tr
     assert [line.split()[0] for line in listed.splitlines()] == list(HOST_NAMES) and f"{a.url} " in listed
 
     # A participant starts on host A and, mid-scene, reconnects through host B.
-    token = httpx.post(f"{a.url}/api/studies/demo/enrol", json={"consent": True}).json()["token"]
+    token = httpx.post(f"{a.url}/api/studies/demo/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT).json()["token"]
     me = bearer(token)
-    scene = httpx.get(f"{a.url}/api/participant/scenes/next", headers=me).json()["scene"]["id"]
+    scene = httpx.get(f"{a.url}/api/participant/scenes/next", headers=me, timeout=HTTP_TIMEOUT).json()["scene"]["id"]
     first, second = full_placements(scene), full_placements(scene)[::-1][:3]
     save = {"seq": 1, "placements": first}
-    assert httpx.put(f"{a.url}/api/participant/scenes/{scene}/draft", json=save, headers=me).json()["applied"]
-    link = httpx.post(f"{a.url}/study/demo/handoff", headers=me).json()["url"]
+    assert httpx.put(f"{a.url}/api/participant/scenes/{scene}/draft", json=save, headers=me, timeout=HTTP_TIMEOUT).json()["applied"]
+    link = httpx.post(f"{a.url}/study/demo/handoff", headers=me, timeout=HTTP_TIMEOUT).json()["url"]
     ticket = ticket_of(link, "demo")
-    redeemed = httpx.post(f"{b.url}/api/handoff/redeem", json={"kind": "participant", "ticket": ticket})
+    redeemed = httpx.post(f"{b.url}/api/handoff/redeem", json={"kind": "participant", "ticket": ticket}, timeout=HTTP_TIMEOUT)
     assert redeemed.json() == {"study": "demo", "token": token}
-    assert poses(httpx.get(f"{b.url}/api/participant/scenes/next", headers=me).json()) == (1, poses_of(first))
+    assert poses(httpx.get(f"{b.url}/api/participant/scenes/next", headers=me, timeout=HTTP_TIMEOUT).json()) == (1, poses_of(first))
     save = {"seq": 2, "placements": second}
-    assert httpx.put(f"{b.url}/api/participant/scenes/{scene}/draft", json=save, headers=me).json()["applied"]
-    assert poses(httpx.get(f"{a.url}/api/participant/scenes/{scene}", headers=me).json()) == (2, poses_of(second))
+    assert httpx.put(f"{b.url}/api/participant/scenes/{scene}/draft", json=save, headers=me, timeout=HTTP_TIMEOUT).json()["applied"]
+    assert poses(httpx.get(f"{a.url}/api/participant/scenes/{scene}", headers=me, timeout=HTTP_TIMEOUT).json()) == (2, poses_of(second))
 
     # Models registered on host A (into its own data folder, as `tidysim models register` there).
     with session_scope(on_a) as session:
@@ -130,14 +131,14 @@ def test_two_hosts_serve_one_study(database: str, served: list[ServeCommand], tr
                          headers=admin, timeout=SLOW)  # fmt: skip
     assert created.status_code == 201, created.text
     rater = bearer(created.json()["raters"][0]["token"])
-    items = httpx.get(f"{a.url}/api/rater/items", headers=rater).json()["items"]
+    items = httpx.get(f"{a.url}/api/rater/items", headers=rater, timeout=HTTP_TIMEOUT).json()["items"]
     assert items
     for i, item in enumerate(items):
         rated = httpx.put(f"{a.url}/api/rater/items/{item['item_id']}", json={"seq": item["seq"] + 1, "rating": i % 11},
-                          headers=rater)  # fmt: skip
+                          headers=rater, timeout=HTTP_TIMEOUT)  # fmt: skip
         assert rated.status_code == 200 and rated.json()["applied"], rated.text
-    assert httpx.post(f"{a.url}/api/rater/submit", headers=rater).status_code == 200
-    results = httpx.get(f"{b.url}/api/rating-rounds/r1/results", headers=admin).json()
+    assert httpx.post(f"{a.url}/api/rater/submit", headers=rater, timeout=HTTP_TIMEOUT).status_code == 200
+    results = httpx.get(f"{b.url}/api/rating-rounds/r1/results", headers=admin, timeout=HTTP_TIMEOUT).json()
     assert results["raters_finished"] == 1 and sum(cell["n"] for cell in results["cells"]) == len(items)
 
 
@@ -189,7 +190,7 @@ class Nginx:
     def up(self) -> bool:
         assert self.proc.poll() is None, "nginx exited (see its error.log)"
         try:
-            return httpx.get(f"{self.url}/healthz", timeout=2).status_code == 200
+            return httpx.get(f"{self.url}/healthz", timeout=HEALTH_TIMEOUT).status_code == 200
         except httpx.TransportError:
             return False
 
@@ -213,18 +214,18 @@ def test_the_nginx_configuration_in_front_of_two_hosts(served: list[ServeCommand
     folder.mkdir()
     proxy = Nginx(binary, folder, served)
     try:
-        seen = {httpx.get(f"{proxy.url}/healthz").json()["host"] for _ in range(8)}
+        seen = {httpx.get(f"{proxy.url}/healthz", timeout=HTTP_TIMEOUT).json()["host"] for _ in range(8)}
         assert seen == set(HOST_NAMES)  # the API is spread over both hosts
 
         # One enrolment limit for the real address, whichever host answers and whatever address
         # the client claims to have.
         answers = [httpx.post(f"{proxy.url}/api/studies/demo/enrol", json={"consent": True},
-                              headers={"X-Forwarded-For": f"198.51.100.{i}"}).status_code  # fmt: skip
+                              headers={"X-Forwarded-For": f"198.51.100.{i}"}, timeout=HTTP_TIMEOUT).status_code  # fmt: skip
                    for i in range(ENROL_LIMIT + 2)]
         assert answers == [201] * ENROL_LIMIT + [429] * 2
 
         # The 3D app's page and its websocket, through the proxy.
-        assert httpx.get(f"http://127.0.0.1:{proxy.ui_port}/").status_code == 200
+        assert httpx.get(f"http://127.0.0.1:{proxy.ui_port}/", timeout=HTTP_TIMEOUT).status_code == 200
         protocol = f"viser-v{viser.__version__}"  # what viser's own client offers
         with connect(f"ws://127.0.0.1:{proxy.ui_port}/", subprotocols=[protocol], open_timeout=30) as websocket:
             assert websocket.response.status_code == 101 and websocket.subprotocol == protocol
