@@ -13,6 +13,7 @@ import torch.nn.functional as F
 
 from model.data import TrainingTensors
 from model.neatnet import NeatNet, NeatNetConfig, ObjectTable, PreparedGraphs, attention_bias
+from model.neatnet_grad import LossGradient
 
 
 def augment(
@@ -73,6 +74,9 @@ class Trainer:
         with torch.no_grad():  # the extractor's weight-independent input, once per dataset
             self.semantic_input = self.model.semantic.inputs(self.objects)  # [O, Din]
         self.flat = flat_parameters(self.model)
+        # the loss's gradient written out (model/neatnet_grad.py): the same step in far fewer
+        # tensor operations than autograd's; None: through autograd (loss_terms + backward)
+        self.gradient = LossGradient(self.model, self.flat) if LossGradient.supports(config) else None
         self.optimizer = torch.optim.SGD([self.flat], lr=config.lr, momentum=config.momentum)
         self.scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
             self.optimizer, mode="min", factor=config.lr_factor, patience=config.lr_patience, cooldown=config.lr_cooldown
@@ -167,12 +171,15 @@ class Trainer:
         model.train()
         totals = []
         for batch, target, weights, kl_weight in self.epoch_batches():
-            loss, recon, kl, _ = model.loss_terms(batch, target, weights, kl_weight)
-            self.flat.grad.zero_()
-            loss.backward()
+            if self.gradient is not None:  # writes flat.grad
+                totals.append(self.gradient(batch, target, weights, kl_weight))
+            else:
+                loss, recon, kl, _ = model.loss_terms(batch, target, weights, kl_weight)
+                self.flat.grad.zero_()
+                loss.backward()
+                totals.append(torch.stack([loss, recon, kl]).detach())
             self.clip_gradient()
             self.sgd_step()
-            totals.append(torch.stack([loss, recon, kl]).detach())
         self.steps += len(totals)
         self.epoch += 1
         loss, recon, kl = torch.stack(totals).mean(dim=0).tolist()  # the only host sync of the epoch
