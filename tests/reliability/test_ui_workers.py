@@ -5,7 +5,6 @@ supervisor however it ends."""
 from __future__ import annotations
 
 import asyncio
-import os
 import signal
 
 import httpx
@@ -18,11 +17,11 @@ PARTICIPANTS = 16  # the kernel spreads connections by hash: all 16 on one proce
 
 
 def alive(pid: int) -> bool:
+    """Running (a zombie waiting to be reaped has ended; so has one reaped while we look)."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        status = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
         return False
-    status = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
     return status != "Z"
 
 

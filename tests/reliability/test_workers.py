@@ -30,7 +30,16 @@ def alive(pid: int) -> bool:
 def api_workers(parent: int) -> list[int]:
     """The parent's children that run an API worker (multiprocessing spawn children)."""
     children = Path(f"/proc/{parent}/task/{parent}/children").read_text().split()
-    return [int(c) for c in children if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
+    return [int(c) for c in children if b"spawn_main" in cmdline(int(c))]
+
+
+def cmdline(pid: int) -> bytes:
+    """The process's command line; empty once it has gone (a killed worker reaped between
+    listing the children and reading this)."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except (FileNotFoundError, ProcessLookupError):
+        return b""
 
 
 class Served(ServeCommand):
