@@ -3,6 +3,7 @@ browser tests and benchmarks/bench_browser.py. Never downloads a browser."""
 
 from __future__ import annotations
 
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ CHROMIUM_FLAGS = [
     "--disable-dev-shm-usage",
 ]
 VIEWPORT = {"width": 1366, "height": 768}  # a common laptop screen
+HTTP_TIMEOUT = 60.0  # seconds for one REST call of a test: a loaded machine answers slowly
 
 
 def launch_chromium(playwright):  # noqa: ANN001, ANN201
@@ -33,9 +35,11 @@ def ui(page):  # noqa: ANN001, ANN201
     return page.frame_locator("#simulator")
 
 
-def wait_until(condition: Callable[[], object], timeout: float = 20.0, interval: float = 0.05,
+def wait_until(condition: Callable[[], object], timeout: float = 45.0, interval: float = 0.05,
                what: str | Callable[[], str] = "") -> object:
-    """Poll a condition (no fixed sleeps): returns its first truthy value or fails after timeout."""
+    """Poll a condition (no fixed sleeps): returns its first truthy value or fails after timeout
+    (by default as long as Playwright waits for the page, tests/browser/conftest.py: a busy
+    machine renders and saves slowly)."""
     deadline = time.monotonic() + timeout
     while True:
         value = condition()
@@ -65,7 +69,9 @@ class Stack:
         self.ui = start_ui(self.settings, self.api_url)
         with session_scope(self.settings) as session:
             self.researcher_key = crud.create_api_key(session, "browser-tests")
-        self.http = httpx.Client(base_url=self.api_url, headers={"Authorization": f"Bearer {self.researcher_key}"})
+        # httpx's 5 s default is shorter than an export or a study's creation can take on a busy machine.
+        self.http = httpx.Client(base_url=self.api_url, headers={"Authorization": f"Bearer {self.researcher_key}"},
+                                 timeout=HTTP_TIMEOUT)
 
     @property
     def study_ui(self):  # noqa: ANN201
@@ -103,6 +109,9 @@ class Stack:
 
         port = self.ui.get_port()
         self.ui.stop()
+        # viser's stop() waits a bounded time for its event loop to close the listening socket; on
+        # a busy machine it may still be open, and viser would then move to the next port.
+        wait_until(lambda: port_is_free(self.settings.host, port), what=f"the UI port {port} released")
         self.ui = start_ui(self.settings.model_copy(update={"ui_port": port}), self.api_url)
         assert self.ui.get_port() == port, "the UI port was not free again"
 
@@ -110,6 +119,18 @@ class Stack:
         self.http.close()
         self.ui.stop()
         self.api.stop()
+
+
+def port_is_free(host: str, port: int) -> bool:
+    """Nothing listens on (host, port): a bind succeeds as asyncio's server would bind it
+    (SO_REUSEADDR, so connections of the old server in TIME_WAIT do not count)."""
+    with socket.socket() as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((host, port))
+        except OSError:
+            return False
+    return True
 
 
 @dataclass
@@ -136,7 +157,7 @@ def participant_id_in_page(page) -> str:  # noqa: ANN001
     )
 
 
-def wait_for_scene(page, stack: Stack, participant_id: str, scene_id: str, timeout: float = 40.0,  # noqa: ANN001, ANN201
+def wait_for_scene(page, stack: Stack, participant_id: str, scene_id: str, timeout: float = 60.0,  # noqa: ANN001, ANN201
                    old=None):  # noqa: ANN001
     """Wait until the participant's tab shows `scene_id` and its camera has been framed. After a
     reload, `old` is the tab's previous view: the server may not have seen it close yet."""

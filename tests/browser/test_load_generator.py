@@ -12,6 +12,7 @@ from playwright.sync_api import expect
 
 from benchmarks import viser_load
 from tests.browser.driver import (
+    HTTP_TIMEOUT,
     drag_until,
     join_study,
     place_from_inventory,
@@ -107,7 +108,7 @@ def test_generator_stores_what_the_browser_stores(stack, page) -> None:  # noqa:
     study = stack.create_study("loadgen", SCENES)
     page.context.set_default_timeout(120_000)  # software-rendered clicks take long on a busy machine
     browser_id, mover = browser_participant(stack, page, study)
-    with httpx.Client(base_url=stack.api_url) as http:
+    with httpx.Client(base_url=stack.api_url, timeout=HTTP_TIMEOUT) as http:
         ws_url = viser_load.enrol(http, study)
     run_async(generated_participant(ws_url, mover))
 

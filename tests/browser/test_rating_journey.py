@@ -14,7 +14,7 @@ import pytest
 from playwright.sync_api import expect
 
 from server.ui.rating import UNRATED
-from tests.browser.driver import ui, wait_until
+from tests.browser.driver import HTTP_TIMEOUT, ui, wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -65,7 +65,8 @@ def contents(page) -> str:  # noqa: ANN001
 
 
 def stored_ratings(stack, token: str) -> list[float | None]:  # noqa: ANN001
-    items = httpx.get(f"{stack.api_url}/api/rater/items", headers={"Authorization": f"Bearer {token}"}).json()["items"]
+    items = httpx.get(f"{stack.api_url}/api/rater/items", headers={"Authorization": f"Bearer {token}"},
+                      timeout=HTTP_TIMEOUT).json()["items"]
     return [i["rating"] for i in items]
 
 
@@ -73,7 +74,7 @@ def live_view(stack, old=None):  # noqa: ANN001, ANN201
     """The rater's tab as the server sees it, once its first arrangement is shown."""
     front_end = stack.study_ui.rating
     return wait_until(lambda: (v := front_end.newest_view()) is not None and v is not old and v.slider is not None and v,
-                      timeout=40, what="the rater's 3D view")
+                      timeout=60, what="the rater's 3D view")
 
 
 def slider_value(page) -> float:  # noqa: ANN001
@@ -126,7 +127,7 @@ def key_slider_to(page, value: float, step: float = 0.5, top: float = 10.0) -> N
 
 
 def rate_current(page, stack, view, index: int, gesture, token: str) -> float:  # noqa: ANN001
-    expect(ui(page).get_by_text(f"Arrangement {index + 1} of 5")).to_be_visible(timeout=30_000)
+    expect(ui(page).get_by_text(f"Arrangement {index + 1} of 5")).to_be_visible(timeout=60_000)
     before = view.items[index].rating
     gesture()
     wait_until(lambda: view.items[index].rating not in (None, before), what=f"the server got a rating for item {index}")
@@ -174,7 +175,7 @@ def test_rater_journey(stack, page, rating_round: dict) -> None:  # noqa: ANN001
     # --- reload in the middle: the same rater, back at the first unrated arrangement --------------
     page.reload()
     view = live_view(stack, old=view)
-    expect(ui(page).get_by_text("Arrangement 3 of 5")).to_be_visible(timeout=30_000)
+    expect(ui(page).get_by_text("Arrangement 3 of 5")).to_be_visible(timeout=60_000)
     assert [i.rating for i in view.items[:2]] == given
 
     # --- go back once, see the stored rating, change it --------------------------------------

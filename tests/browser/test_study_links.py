@@ -103,7 +103,8 @@ def test_study_link_again_resumes_without_second_consent(stack, new_page) -> Non
     again = context.new_page()  # ... and opens the study link later in the same browser
     again.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-back")
     again.wait_for_url("**/3d")  # straight to the scene: no consent page
-    view = wait_for_scene(again, stack, participant, "abstract_1")
+    # The closed tab's view stays live until the server sees its socket close: not that one.
+    view = wait_for_scene(again, stack, participant, "abstract_1", old=view)
     assert view.editor.layout.poses == poses
     assert len(stack.participants(study)) == 1
 
@@ -132,10 +133,11 @@ def test_other_device_needs_a_resume_link_and_is_not_asked_to_consent_again(stac
     phone.goto(link.json()["url"])
     phone.wait_for_url("**/3d")  # straight to the scene: no consent page on the way
     assert "resume=" not in phone.url
-    wait_for_scene(phone, stack, participant, "abstract_1")
+    # The laptop's view stays live until the phone's tab takes over: the phone's, not that one.
+    wait_for_scene(phone, stack, participant, "abstract_1", old=view)
 
     def resumed() -> bool:  # the phone's live view (a reconnect may replace the first one)
-        editor = wait_for_scene(phone, stack, participant, "abstract_1").editor
+        editor = wait_for_scene(phone, stack, participant, "abstract_1", old=view).editor
         return editor is not None and editor.layout.poses == poses
 
     wait_until(resumed, what="the draft shown on the other device")
@@ -164,7 +166,8 @@ def test_api_outage_shows_reconnecting_and_loses_nothing(stack, page) -> None:  
     study = stack.create_study("outage", ["abstract_1"], completion_code="OUTAGE-CODE")
     transport = _Switchable()
     original = stack.study_ui.http
-    stack.study_ui.http = httpx.Client(base_url=stack.api_url, transport=transport)
+    # The app's own timeouts (httpx's 5 s default would turn a slow save on a busy machine into an outage).
+    stack.study_ui.http = httpx.Client(base_url=stack.api_url, transport=transport, timeout=original.timeout)
     try:
         participant = join_study(page, stack, study, "P-outage")
         view = wait_for_scene(page, stack, participant, "abstract_1")

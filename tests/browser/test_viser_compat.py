@@ -74,7 +74,9 @@ def test_a_gone_connection_reads_as_none(viser_server) -> None:  # noqa: ANN001
 def test_connection_guard_caps_waiting_sockets_and_closes_idle_ones(viser_server) -> None:  # noqa: ANN001
     from tests.browser.flood import SilentSockets
 
-    limits = viser_compat.ConnectionLimits(per_address=3, total=5, idle_seconds=1.0)
+    # Idle long enough that none is timed out before the caps are checked (opening the sockets
+    # and the first waits take a while on a busy machine); the last wait outlasts it.
+    limits = viser_compat.ConnectionLimits(per_address=3, total=5, idle_seconds=5.0)
     guard = viser_compat.ConnectionGuard(viser_server, limits)
     with SilentSockets(viser_server.get_port()) as flood:
         flood.open(6, ["127.0.0.2"], speak=True)
@@ -83,12 +85,13 @@ def test_connection_guard_caps_waiting_sockets_and_closes_idle_ones(viser_server
         flood.open(4, ["127.0.0.3", "127.0.0.4"], speak=False)
         wait_until(lambda: guard.closed >= 5, 10.0, 0.02, "the total cap")
         assert guard.waiting <= 5
-        wait_until(lambda: flood.closed_by_server() == 10, 20.0, 0.05, "the idle ones closed")
+        wait_until(lambda: flood.closed_by_server() == 10, 45.0, 0.05, "the idle ones closed")
         assert guard.waiting == 0
 
 
 def test_an_admitted_connection_is_never_closed_by_the_guard(viser_server) -> None:  # noqa: ANN001
-    limits = viser_compat.ConnectionLimits(per_address=1, total=1, idle_seconds=0.5)
+    # Idle long enough that the first connection is admitted before it could time out on a busy machine.
+    limits = viser_compat.ConnectionLimits(per_address=1, total=1, idle_seconds=5.0)
     guard = viser_compat.ConnectionGuard(viser_server, limits)
     live = viser_server._websock_server._live_connections
     url = f"ws://127.0.0.1:{viser_server.get_port()}/"
@@ -100,6 +103,6 @@ def test_an_admitted_connection_is_never_closed_by_the_guard(viser_server) -> No
         with connect(url, subprotocols=[f"viser-v{viser.__version__}"], proxy=None) as other:
             with pytest.raises(ConnectionClosed):
                 while True:
-                    other.recv(timeout=10)
+                    other.recv(timeout=30)  # closed once idle (5 s)
         socket.ping().wait(5)  # the admitted one still answers
         assert ids[0] in live
