@@ -13,7 +13,7 @@ from server import models as m
 from server.config import Settings
 from server.db import session_scope
 from tests.browser.dashboard import KEY_STORAGE, ConsoleErrors, chart_data, sign_in, simulated_study  # noqa: F401
-from tests.browser.driver import Stack, wait_until
+from tests.browser.driver import HTTP_TIMEOUT, Stack, wait_until
 
 
 def db_states(stack: Stack, study: str) -> dict[str, str]:
@@ -70,8 +70,8 @@ def test_the_study_overview_equals_the_database_and_refreshes_itself(page, stack
     stack.create_study("dash-live", ["office"])
     page.goto(f"{stack.api_url}/dashboard#/studies/dash-live")
     page.locator("#stat-enrolled b", has_text="0").wait_for()
-    assert httpx.post(f"{stack.api_url}/api/studies/dash-live/enrol", json={"consent": True}).status_code == 201
-    page.locator("#stat-enrolled b", has_text="1").wait_for(timeout=30_000)
+    assert httpx.post(f"{stack.api_url}/api/studies/dash-live/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT).status_code == 201
+    page.locator("#stat-enrolled b", has_text="1").wait_for(timeout=60_000)  # a poll or two, slow when busy
     page.get_by_role("button", name="Close enrolment").click()
     page.locator("#study-status", has_text="closed").wait_for()
     assert stack.http.get("/api/studies/dash-live").json()["status"] == "closed"
@@ -149,7 +149,7 @@ def test_a_participants_arrangements_plots_and_3d_view(page, stack: Stack, simul
 
 def test_deleting_a_participant_asks_first_and_deletes_everywhere(page, stack: Stack) -> None:  # noqa: ANN001
     stack.create_study("dash-delete", ["office"])
-    enrolled = httpx.post(f"{stack.api_url}/api/studies/dash-delete/enrol", json={"consent": True}).json()
+    enrolled = httpx.post(f"{stack.api_url}/api/studies/dash-delete/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT).json()
     errors = sign_in(page, stack, hash_=f"#/studies/dash-delete/participants/{enrolled['participant_id']}")
     page.get_by_role("button", name="Delete participant").click()
     page.locator("#confirm-delete").get_by_role("button", name="Cancel").click()
@@ -158,7 +158,8 @@ def test_deleting_a_participant_asks_first_and_deletes_everywhere(page, stack: S
     page.locator("#confirm-delete").get_by_role("button", name="Delete").click()
     page.locator("#participants-total", has_text="0 matching").wait_for()
     assert stack.participants("dash-delete") == []
-    assert httpx.get(f"{stack.api_url}/api/participant/me", headers={"Authorization": f"Bearer {enrolled['token']}"}).status_code == 401
+    assert httpx.get(f"{stack.api_url}/api/participant/me", headers={"Authorization": f"Bearer {enrolled['token']}"},
+                     timeout=HTTP_TIMEOUT).status_code == 401
     assert errors == []
 
 
@@ -211,7 +212,7 @@ def test_the_data_page_exports_imports_and_shows_the_audit_log(page, stack: Stac
     page.fill("#import-study", "dash-imported")
     stack.create_study("dash-small", ["office"])
     for _ in range(2):
-        assert httpx.post(f"{stack.api_url}/api/studies/dash-small/enrol", json={"consent": True}).status_code == 201
+        assert httpx.post(f"{stack.api_url}/api/studies/dash-small/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT).status_code == 201
     other_server = stack.export("dash-small")  # as if from another server: other participant ids
     for i, participant in enumerate(other_server["participants"]):
         participant["id"] = f"p_elsewhere{i:03d}"
