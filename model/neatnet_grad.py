@@ -12,7 +12,9 @@ operations - and writes the gradient straight into the one flat gradient of
   are the two attention vectors (att_src, att_dst): each pair sits side by side in the flat
   parameter, so one [2H, F] / [2, H] view serves both, in both directions;
 - the activations' backward passes are ATen's fused kernels (leaky_relu_backward, elu_backward,
-  _softmax_backward_data), and each weight's gradient is one product written in place.
+  _softmax_backward_data), and each weight's gradient is one product written in place;
+- the attention matrix is held transposed, so that its softmax runs over a middle dimension,
+  CPU's faster kernel for rows of ~10 nodes.
 
 Covers the paper's configuration (one attention head, residual GAT); `LossGradient.supports`
 says when, and training falls back to autograd otherwise. Tested against autograd, and against
@@ -76,15 +78,17 @@ class _GAT:
 
     def forward(self, x: Tensor, mask: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor, Tensor]]:
         """x [M, F] of S scenes of N nodes, mask [S, N, N] the additive attention bias ->
-        h [M, H] and what the backward pass needs."""
+        h [M, H] and what the backward pass needs. The attention is held transposed, [S, j, i]
+        (source j, destination i) and normalised over dim 1: CPU softmax over a middle dimension
+        of 8-15 entries is ~3x faster than over the last one (and its backward ~5x)."""
         s, n, _ = mask.shape
         both = torch.mm(x, self.weights_t)  # [M, 2H]: W x | W_r x
         w = both[:, : self.width]
         a = torch.mm(w, self.att_t).view(s, n, 2)  # [..., 0] a_src . W x, [..., 1] a_dst . W x
-        raw = a[:, :, 1:] + a[:, None, :, 0]  # [S, N, N]: destination i (rows), source j
-        alpha = torch.softmax(F.leaky_relu(raw, self.slope) + mask, dim=2)
+        raw = a[:, :, :1] + a[:, None, :, 1]  # [S, j, i]
+        alpha = torch.softmax(F.leaky_relu(raw, self.slope) + mask.transpose(1, 2), dim=1)  # [S, j, i]
         base = (both[:, self.width :] + self.bias).view(s, n, self.width)
-        h = torch.baddbmm(base, alpha, w.view(s, n, self.width)).view(s * n, self.width)
+        h = torch.baddbmm(base, alpha.transpose(1, 2), w.view(s, n, self.width)).view(s * n, self.width)
         return h, (w, raw, alpha)
 
     def backward(self, grad: Tensor, x: Tensor, saved: tuple[Tensor, Tensor, Tensor]) -> Tensor:
@@ -93,10 +97,10 @@ class _GAT:
         s, n, _ = alpha.shape
         torch.sum(grad, 0, out=self.grad_bias)
         grad3 = grad.view(s, n, self.width)
-        grad_w = torch.bmm(alpha.transpose(1, 2), grad3).view(s * n, self.width)  # through alpha @ W x
-        grad_alpha = torch.bmm(grad3, w.view(s, n, self.width).transpose(1, 2))  # [S, N, N]
-        grad_raw = _leaky_backward(torch._softmax_backward_data(grad_alpha, alpha, 2, alpha.dtype), raw, self.slope, False)
-        grad_a = torch.stack([grad_raw.sum(1), grad_raw.sum(2)], dim=2).view(s * n, 2)  # d a_src, d a_dst per node
+        grad_w = torch.bmm(alpha, grad3).view(s * n, self.width)  # through alpha @ W x
+        grad_alpha = torch.bmm(w.view(s, n, self.width), grad3.transpose(1, 2))  # [S, j, i]
+        grad_raw = _leaky_backward(torch._softmax_backward_data(grad_alpha, alpha, 1, alpha.dtype), raw, self.slope, False)
+        grad_a = torch.stack([grad_raw.sum(2), grad_raw.sum(1)], dim=2).view(s * n, 2)  # d a_src, d a_dst per node
         torch.mm(grad_a.t(), w, out=self.grad_att)
         grad_both = torch.cat([torch.addmm(grad_w, grad_a, self.att), grad], dim=1)  # d (W x | W_r x)
         torch.mm(grad_both.t(), x, out=self.grad_weights)

@@ -133,9 +133,26 @@ class Trainer:
             ends += [] if u % b == 0 else [rows.shape[0]]
             lengths = torch.diff(torch.tensor([0] + ends))
             largest = torch.segment_reduce(present.sum(dim=1).cpu().to(torch.float32), "max", lengths=lengths).tolist()
+            # every batch as views of the epoch's tensors: one split per tensor, not a few slicing
+            # operations per tensor and batch (each costs microseconds; a step is ~0.5 ms)
+            width, sizes = present.shape[1], lengths.tolist()
+            node_sizes = [size * width for size in sizes]
+            node_rows = [t.flatten(0, 1).split(node_sizes) for t in (semantic_input, encoder_input, pos, weights)]
+            node_user_rows = node_user.reshape(-1, b).split(node_sizes)  # [S*N, b] per batch
+            average_rows = average.reshape(-1, b).T.split(node_sizes, dim=1)  # [b, S*N] per batch
+            bias_rows = encoder_bias.split(sizes), decoder_bias.split(sizes)
             batches = []
             for k, (start, end, users) in enumerate(zip([0] + ends[:-1], ends, batch_users.tolist())):
                 n = int(largest[k])
+                if n == width:  # no padding to cut off: the views as they are
+                    semantic, encoder, target, weight = (rows_[k] for rows_ in node_rows)
+                    average_k, node_user_k = average_rows[k], node_user_rows[k]
+                    if users < b:  # the last batch
+                        average_k, node_user_k = average_k[:users], node_user_k[:, :users]
+                    batch = PreparedGraphs((end - start, n), semantic, encoder, bias_rows[0][k], bias_rows[1][k],
+                                           average_k, node_user_k, users)
+                    batches.append((batch, target, weight, kl_weights[k]))
+                    continue
                 cut = (slice(start, end), slice(0, n))  # this batch's scenes, cut to its largest
                 batch = PreparedGraphs(
                     (end - start, n), batch_nodes(semantic_input, cut), batch_nodes(encoder_input, cut),
@@ -145,26 +162,39 @@ class Trainer:
                 batches.append((batch, batch_nodes(pos, cut), batch_nodes(weights, cut), kl_weights[k]))
         return batches
 
-    def sgd_step(self) -> None:
+    def sgd_step(self, grad_scale: float = 1.0) -> None:
         """torch.optim.SGD's update (momentum, no dampening / Nesterov / weight decay) on the one
         flat parameter, without the optimiser's per-call Python machinery; the momentum buffer
-        lives in self.optimizer.state so state_dict() and the LR scheduler work unchanged."""
+        lives in self.optimizer.state so state_dict() and the LR scheduler work unchanged.
+        grad_scale: the step uses grad_scale * flat.grad (a clip's factor, see clip_factor)."""
         group = self.optimizer.param_groups[0]
         state = self.optimizer.state[self.flat]
         grad = self.flat.grad
         buf = state.get("momentum_buffer")
         with torch.no_grad():
             if buf is None:
-                buf = state["momentum_buffer"] = grad.clone()
+                buf = state["momentum_buffer"] = grad * grad_scale if grad_scale != 1.0 else grad.clone()
             else:
-                buf.mul_(group["momentum"]).add_(grad)
+                buf.mul_(group["momentum"]).add_(grad, alpha=grad_scale)
             self.flat.add_(buf, alpha=-group["lr"])
+
+    def clip_factor(self) -> float | torch.Tensor:
+        """torch.nn.utils.clip_grad_norm_(max_norm=config.grad_clip)'s factor for the one flat
+        gradient: min(1, max_norm / (norm + 1e-6)) - a number on CPU (reading the norm costs
+        nothing there, and scaling inside the SGD step saves an operation), a 0-d tensor on an
+        accelerator (no host sync)."""
+        if self.config.grad_clip is None:
+            return 1.0
+        norm = self.flat.grad.norm()
+        if self.flat.grad.device.type == "cpu":
+            return min(1.0, self.config.grad_clip / (float(norm) + 1e-6))
+        return torch.clamp(self.config.grad_clip / (norm + 1e-6), max=1.0)
 
     def clip_gradient(self) -> None:
         """torch.nn.utils.clip_grad_norm_(max_norm=config.grad_clip) on the one flat gradient."""
-        if self.config.grad_clip is not None:
-            grad = self.flat.grad
-            grad.mul_(torch.clamp(self.config.grad_clip / (grad.norm() + 1e-6), max=1.0))
+        factor = self.clip_factor()
+        if not isinstance(factor, float) or factor != 1.0:
+            self.flat.grad.mul_(factor)
 
     def run_epoch(self) -> dict[str, float]:
         model = self.model
@@ -178,11 +208,15 @@ class Trainer:
                 self.flat.grad.zero_()
                 loss.backward()
                 totals.append(torch.stack([loss, recon, kl]).detach())
-            self.clip_gradient()
-            self.sgd_step()
+            factor = self.clip_factor()
+            if isinstance(factor, float):
+                self.sgd_step(factor)  # the clip inside the update: SGD on the clipped gradient
+            else:
+                self.flat.grad.mul_(factor)
+                self.sgd_step()
         self.steps += len(totals)
         self.epoch += 1
-        loss, recon, kl = torch.stack(totals).mean(dim=0).tolist()  # the only host sync of the epoch
+        loss, recon, kl = torch.stack(totals).mean(dim=0).tolist()  # on an accelerator the only host sync of the epoch
         self.scheduler.step(loss)
         row = {"epoch": self.epoch, "loss": loss, "recon": recon, "kl": kl, "lr": self.optimizer.param_groups[0]["lr"]}
         self.history.append(row)
