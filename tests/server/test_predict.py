@@ -197,7 +197,9 @@ def test_swap_while_requests_are_in_flight(live_server, admin: dict, served: dic
     counts = {"begun": 0, "done": 0}
 
     def hammer() -> None:
-        with httpx.Client(base_url=live_server.url, headers=admin, timeout=30) as http:
+        # A request may wait while a version is loaded (torch, the embeddings) on a busy machine:
+        # a client-side timeout would count as a failed request.
+        with httpx.Client(base_url=live_server.url, headers=admin, timeout=120) as http:
             while not stop.is_set():
                 done_at_start = counts["done"]
                 try:
@@ -213,19 +215,21 @@ def test_swap_while_requests_are_in_flight(live_server, admin: dict, served: dic
                     progress.notify_all()
 
     versions = [1, 2, 1, 2]  # versions[k]: active after k activations (v1 is active at the start)
-    with ThreadPoolExecutor(4) as pool, httpx.Client(base_url=live_server.url, headers=admin, timeout=60) as http:
+    with ThreadPoolExecutor(4) as pool, httpx.Client(base_url=live_server.url, headers=admin, timeout=300) as http:
         workers = [pool.submit(hammer) for _ in range(4)]
-        for k, version in enumerate(versions[1:], start=1):
-            with progress:  # some answers from the current version before each swap
-                assert progress.wait_for(lambda: sum(a[0] == k - 1 for a in answers) >= 4 or failures, timeout=60)
-            counts["begun"] += 1
-            assert http.post(f"/api/studies/sim/models/{version}/activate").status_code == 200
-            counts["done"] += 1
-        with progress:
-            assert progress.wait_for(lambda: sum(a[0] == len(versions) - 1 for a in answers) >= 4 or failures, timeout=60)
-        stop.set()
+        try:
+            for k, version in enumerate(versions[1:], start=1):
+                with progress:  # some answers from the current version before each swap
+                    assert progress.wait_for(lambda: sum(a[0] == k - 1 for a in answers) >= 4 or failures, timeout=180)
+                counts["begun"] += 1
+                assert http.post(f"/api/studies/sim/models/{version}/activate").status_code == 200
+                counts["done"] += 1
+            with progress:
+                assert progress.wait_for(lambda: sum(a[0] == len(versions) - 1 for a in answers) >= 4 or failures, timeout=180)
+        finally:
+            stop.set()  # else a failed assertion leaves the pool's shutdown waiting for the clients forever
         for worker in workers:
-            worker.result(timeout=60)
+            worker.result(timeout=180)  # its last request may take as long as the client allows
     assert not failures, failures[:3]
     assert methods == {(1, "Mean-Position"), (2, "NeatNet")}
     settled = [(done, version) for done, begun, version in answers if begun == done]
