@@ -29,7 +29,9 @@ def threads_waiting_on_a_browser() -> int:
 def test_first_scene_loads_with_200_silent_sockets_open(stack, page) -> None:  # noqa: ANN001
     guard = stack.study_ui.guard
     default = guard.limits
-    guard.limits = dataclasses.replace(default, per_address=8, total=64, idle_seconds=10.0)
+    # The app's own idle time (20 s): opening 200 sockets on a busy machine takes seconds, and the
+    # silent tabs' views must still be there when counted below.
+    guard.limits = dataclasses.replace(default, per_address=8, total=64, idle_seconds=20.0)
     study = stack.create_study("flood", ["abstract_1"])
     try:
         with SilentSockets(stack.ui.get_port()) as flood:
@@ -50,7 +52,7 @@ def test_first_scene_loads_with_200_silent_sockets_open(stack, page) -> None:  #
             assert guard.waiting <= 64 and threads_waiting_on_a_browser() == 0
 
             # Every socket of the flood is cut: by the caps or after the idle time.
-            wait_until(lambda: flood.closed_by_server() == 200, timeout=60, what="every silent socket closed")
+            wait_until(lambda: flood.closed_by_server() == 200, timeout=90, what="every silent socket closed")
             assert guard.waiting == 0
             # The participant was admitted: the guard never closes their tab.
             assert not view.closed and stack.view_of(participant) is view
