@@ -8,6 +8,7 @@ import threading
 
 from server.ui.api_client import ApiRejected, ApiUnavailable
 from server.ui.rating import RatingSaver
+from tests.browser.driver import wait_until
 
 
 class FakeRaterApi:
@@ -41,7 +42,8 @@ def test_a_drag_is_saved_once_with_the_latest_value() -> None:
     assert api.stored["a"] == (5, 7.0) and api.calls == [("a", 5, 7.0)]
     saver.changed("a", 2.0)
     assert saver.flush() and api.stored["a"] == (6, 2.0)
-    assert states[-1] == "saved"
+    # flush() returns once stored; the saver thread reports "saved" just after
+    wait_until(lambda: states[-1] == "saved", what="the saved state")
     saver.stop()
 
 
@@ -51,7 +53,8 @@ def test_lost_connection_is_retried_and_the_newest_value_wins() -> None:
     saver.changed("a", 3.0)
     saver.changed("b", 8.0)
     assert saver.flush(timeout=20)
-    assert api.stored == {"a": (1, 3.0), "b": (1, 8.0)} and "reconnecting" in states and states[-1] == "saved"
+    assert api.stored == {"a": (1, 3.0), "b": (1, 8.0)} and "reconnecting" in states
+    wait_until(lambda: states[-1] == "saved", what="the saved state")  # reported just after flush() returns
     saver.stop()
 
 

@@ -74,8 +74,9 @@ def test_unavailable_api_is_retried_until_stored(arrangement: Layout) -> None:
     try:
         arrangement.place("plate")
         saver.changed()
-        wait_until(lambda: api.saves, timeout=10, what="the save after two failures")
-        assert "reconnecting" in statuses and statuses[-1] == "saved"
+        # The fake API records the save before answering; "saved" is reported after the answer.
+        wait_until(lambda: api.saves and statuses[-1] == "saved", what="the save after two failures")
+        assert "reconnecting" in statuses
         assert api.saves[0][0] == 1
     finally:
         saver.stop()
@@ -83,12 +84,14 @@ def test_unavailable_api_is_retried_until_stored(arrangement: Layout) -> None:
 
 def test_a_newer_seq_elsewhere_makes_the_saver_continue_above_it(arrangement: Layout) -> None:
     api = FakeApi(stored_seq=0)
-    saver, _ = make_saver(api, arrangement)
+    saver, statuses = make_saver(api, arrangement)
     try:
         api.stored_seq = 9  # an older tab saved meanwhile
         arrangement.place("plate")
         saver.changed()
-        wait_until(lambda: api.saves, what="the save above the other tab's seq")
+        # Done once "saved" is reported: the saver takes its seq from the answer after the fake
+        # API has recorded the save.
+        wait_until(lambda: api.saves and statuses[-1] == "saved", what="the save above the other tab's seq")
         assert api.saves[0][0] == 10 and saver.seq == 10
     finally:
         saver.stop()
