@@ -233,8 +233,9 @@ def check_same_loss(trainer: Trainer) -> tuple[float, float]:
 
 
 def phase_profile(trainer: Trainer, epochs: int) -> dict[str, float]:
-    """Wall ms per optimisation step spent building batches, in forward, backward and update."""
-    totals = dict(batches=0.0, forward=0.0, backward=0.0, update=0.0)
+    """Wall ms per optimisation step spent building batches, in the loss and its gradient (one
+    call of the hand-written gradient, model/neatnet_grad.py) and in the update (clip + SGD)."""
+    totals = {"batches": 0.0, "loss and gradient": 0.0, "update": 0.0}
     steps = 0
     trainer.model.train()
     for _ in range(epochs):
@@ -243,17 +244,46 @@ def phase_profile(trainer: Trainer, epochs: int) -> dict[str, float]:
         totals["batches"] += time.perf_counter() - t
         for batch, target, weights, kl_weight in batches:
             t0 = time.perf_counter()
+            trainer.gradient(batch, target, weights, kl_weight)
+            t1 = time.perf_counter()
+            trainer.sgd_step(trainer.clip_factor())
+            totals["loss and gradient"] += t1 - t0
+            totals["update"] += time.perf_counter() - t1
+            steps += 1
+    return {k: 1000 * v / steps for k, v in totals.items()}
+
+
+def autograd_phases(trainer: Trainer, epochs: int) -> dict[str, float]:
+    """Wall ms per step of the same batches' forward and backward through autograd
+    (NeatNet.loss_terms + backward, what a step was before the hand-written gradient), no update."""
+    totals = {"forward": 0.0, "backward": 0.0}
+    steps = 0
+    trainer.model.train()
+    for _ in range(epochs):
+        for batch, target, weights, kl_weight in trainer.epoch_batches():
+            t0 = time.perf_counter()
             loss, *_ = trainer.model.loss_terms(batch, target, weights, kl_weight)
             t1 = time.perf_counter()
             trainer.flat.grad.zero_()
             loss.backward()
-            t2 = time.perf_counter()
-            trainer.sgd_step()
             totals["forward"] += t1 - t0
-            totals["backward"] += t2 - t1
-            totals["update"] += time.perf_counter() - t2
+            totals["backward"] += time.perf_counter() - t1
             steps += 1
     return {k: 1000 * v / steps for k, v in totals.items()}
+
+
+def gradient_gap(trainer: Trainer) -> float:
+    """Largest |hand-written gradient - autograd's| over the largest |autograd gradient| entry,
+    on one training batch with the same reparametrisation noise (float32)."""
+    batch, target, weights, kl_weight = trainer.epoch_batches()[0]
+    trainer.model.train()
+    torch.manual_seed(0)
+    trainer.gradient(batch, target, weights, kl_weight)
+    mine = trainer.flat.grad.clone()
+    trainer.flat.grad.zero_()
+    torch.manual_seed(0)
+    trainer.model.loss_terms(batch, target, weights, kl_weight)[0].backward()
+    return float((mine - trainer.flat.grad).abs().max() / trainer.flat.grad.abs().max())
 
 
 def capture_trainer(dataset: Dataset, config: NeatNetConfig, train_ids: list[str] | None = None) -> Trainer:
@@ -392,7 +422,9 @@ def main() -> int:
 
     trainer = capture_trainer(dataset, config)
     naive_gap, pyg_gap = check_same_loss(trainer)
+    grad_gap = gradient_gap(trainer)
     phases = phase_profile(trainer, 10)
+    through_autograd = autograd_phases(trainer, 10)
     # interleaved (ours, PyG, naive, ours) so that a change of the machine's load hits all of them
     first = time_ours(trainer, args.ours_epochs)
     refs = {name: time_reference(trainer, args.naive_epochs, pyg) for name, pyg in (("pyg", True), ("naive", False))}
@@ -436,11 +468,16 @@ def main() -> int:
         "speed-ups compare per-step times measured the same way (epochs of the training loop, batch building included). All three "
         f"compute the same loss (|difference| from the batched one on one batch with shared weights, u = mu: naive "
         f"{naive_gap:.1e}, PyG {pyg_gap:.1e}). Final epoch of the main run: loss {final['loss']:.4f}, recon "
-        f"{final['recon']:.4f}, KL {final['kl']:.2f}, lr {final['lr']:.3g}. Goals: at least 3x the PyG row and 20x the naive row.",
+        f"{final['recon']:.4f}, KL {final['kl']:.2f}, lr {final['lr']:.3g}. Our row computes the gradient by hand "
+        f"(model/neatnet_grad.py); on one training batch it differs from autograd's by at most {grad_gap:.1e} of the "
+        "largest gradient entry (float32; float64 tests: 1e-10). Goals: at least 3x the PyG row and 20x the naive row.",
         "",
         "Where a batched step's time goes (10 epochs, wall ms per step): "
         + ", ".join(f"{k} {v:.3f}" for k, v in phases.items())
-        + f" (sum {sum(phases.values()):.3f}).",
+        + f" (sum {sum(phases.values()):.3f}); the same batches' loss and gradient through autograd (loss_terms + "
+        "backward, as the step was computed before): "
+        + ", ".join(f"{k} {v:.3f}" for k, v in through_autograd.items())
+        + f" (sum {sum(through_autograd.values()):.3f}).",
     ]
     if growth:
         body += [

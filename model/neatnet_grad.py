@@ -154,7 +154,8 @@ class LossGradient:
         ext_pre = ext_first.forward(graph)
         ext_hidden = F.leaky_relu(ext_pre, SLOPE)
         mu, logvar = ext_last.forward(ext_hidden).chunk(2, dim=1)  # [U, L] each
-        noise = torch.randn_like(mu) * torch.exp(0.5 * logvar)  # u = mu + noise (NeatNet.reparametrize)
+        variance = logvar.exp()
+        noise = torch.randn_like(mu) * variance.sqrt()  # u = mu + noise (NeatNet.reparametrize: sigma = exp(logvar / 2))
         dec_x = torch.cat([s, torch.mm(batch.node_user, mu + noise)], dim=1)
         dec_h, dec_saved = self.dec_gat.forward(dec_x, batch.decoder_bias)
         dec_act = F.elu(dec_h)
@@ -164,12 +165,11 @@ class LossGradient:
         error = dec_last.forward(dec_hidden) - target  # [M, P]
         weighted = error * weights
         recon = (weighted * error).sum()
-        variance = logvar.exp()
         kl = 0.5 * (torch.addcmul(variance - logvar, mu, mu).sum() - mu.numel())  # summed over users
         loss = recon + kl_weight * kl
 
         # --- backward ---
-        grad = dec_last.backward(2 * weighted, dec_hidden)
+        grad = dec_last.backward(weighted + weighted, dec_hidden)  # d recon / d pred = 2 * weights * error
         grad = dec_first.backward(_leaky_backward(grad, dec_pre, SLOPE, False), dec_act)
         grad = self.dec_gat.backward(_elu_backward(grad, 1.0, 1.0, 1.0, False, dec_h), dec_x, dec_saved)
         grad_s, grad_u = grad.split([self.semantic_dim, self.latent_dim], dim=1)
