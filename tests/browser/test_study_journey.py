@@ -10,7 +10,7 @@ import pytest
 from playwright.sync_api import expect
 
 from tests.browser.driver import (
-    drag_object,
+    drag_until,
     place_from_inventory,
     rotate_with_ring,
     saved_on_server,
@@ -36,6 +36,12 @@ def angle_difference(a: float, b: float) -> float:
     return abs(math.atan2(math.sin(a - b), math.cos(a - b)))
 
 
+def dropped(view, object_id: str) -> bool:  # noqa: ANN001
+    """The server has handled the end of the drag of `object_id` (none of its updates is still on
+    the way: a pose read now is the one the drag left)."""
+    return view.editor.nodes[object_id].grab_offset is None
+
+
 def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN001
     study = stack.create_study("journey", SCENES, completion_code="TIDY-2026", consent_text="Consent for the journey study.")
     page.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-journey")
@@ -57,10 +63,13 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
     expect(next_button).to_be_enabled()
 
     mover = unobstructed(view, bulkiest_first(view, view.editor.scene.object_ids))
-    before = view.editor.layout.poses[mover]
-    target = (0.35 - before.x, 0.25 - before.y)  # towards the empty far right of the table
-    drag_object(page, view, mover, *target)
-    wait_until(lambda: math.hypot(view.editor.layout.poses[mover].x - 0.35, view.editor.layout.poses[mover].y - 0.25) < 0.03,
+
+    def to_target() -> tuple[float, float]:  # towards the empty far right of the table
+        pose = view.editor.layout.poses[mover]
+        return 0.35 - pose.x, 0.25 - pose.y
+
+    # drag_until: a busy software-rendered page may take a first grab as a camera turn
+    drag_until(page, view, lambda: mover, to_target, lambda: math.hypot(*to_target()) < 0.03 and dropped(view, mover),
                what=f"{mover} dragged to (0.35, 0.25)")
 
     select_object(page, view, mover)
@@ -79,7 +88,14 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
     half = view.editor.scene.object_ids[: len(view.editor.scene.object_ids) // 2]
     for object_id in half:
         place_from_inventory(page, view, object_id)
-    drag_object(page, view, unobstructed(view, bulkiest_first(view, half)), 0.0, 0.06)
+    nudged = unobstructed(view, bulkiest_first(view, half))
+    y0 = view.editor.layout.poses[nudged].y
+    dy = 0.06 if y0 < 0 else -0.06  # away from the nearer edge, which would stop it
+    # Dropped before the autosave is checked: the arrangement is the one the drag left, not a
+    # state before the drag's updates reached the server.
+    drag_until(page, view, lambda: nudged, lambda: (0.0, y0 + dy - view.editor.layout.poses[nudged].y),
+               lambda: abs(view.editor.layout.poses[nudged].y - y0) > 0.03 and dropped(view, nudged),
+               what=f"{nudged} dragged before the reload")
     wait_until(lambda: saved_on_server(view), what="autosave before the reload")
     poses_before_reload = dict(view.editor.layout.poses)
 
@@ -94,8 +110,9 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN00
         place_from_inventory(page, view, object_id)
     moved = unobstructed(view, bulkiest_first(view, view.editor.scene.object_ids))
     x0 = view.editor.layout.poses[moved].x
-    drag_object(page, view, moved, -0.08 if x0 > 0 else 0.08, 0.0)
-    wait_until(lambda: abs(view.editor.layout.poses[moved].x - x0) > 0.04, what=f"{moved} dragged after the reload")
+    drag_until(page, view, lambda: moved, lambda: (-0.08 if x0 > 0 else 0.08, 0.0),
+               lambda: abs(view.editor.layout.poses[moved].x - x0) > 0.04 and dropped(view, moved),
+               what=f"{moved} dragged after the reload")
     wait_until(lambda: saved_on_server(view), what="autosave of scene 2")
     final[SCENES[1]] = view.editor.layout.placements()
     finish.click()
