@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from model.data import Example, Normaliser, ObjectIndex, Pose, SceneInstance, Split, Target, known_instance, object_key, pack_scenes
-from model.neatnet import FIT_ROWS, NeatNet, NeatNetConfig, ObjectTable, SceneGraphs, latent_grid, yaw_from_output
+from model.neatnet import FIT_ROWS, NeatNet, NeatNetConfig, ObjectTable, SceneGraphs, latent_grid, shrinkage_gain, yaw_from_output
 from model.provenance import code_version  # noqa: F401 - stored in every checkpoint's meta
 
 CHECKPOINT_FORMAT = "tidysim-neatnet"
@@ -63,7 +63,7 @@ class WordVectorStore:
         return cls(d["source"], {n: d["vectors"][i].numpy() for i, n in enumerate(d["names"])})
 
 
-FIT_CACHE_USERS = 1024  # fitted (u, offsets) kept per model: one per distinct set of examples
+FIT_CACHE_USERS = 1024  # fitted (u, offsets, residuals) kept per model: one per distinct set of examples
 GRID_CACHE_SCENES = 256  # example scenes whose grid decodes are kept (~70 kB each for 10 objects)
 GRID_CACHE_ROWS = 1 << 21  # above this many grid x example node rows a batch decodes as it goes
 
@@ -112,7 +112,7 @@ def user_subset(graphs: SceneGraphs, users: list[int]) -> tuple[SceneGraphs, lis
 
 class FitCache:
     """Exact caches of the latent fit for one set of weights (TrainedNeatNet._infer_users):
-    - fits: a user's (u [L], offsets [S_user, 2]) by the content of their examples (each example's
+    - fits: a user's (u [L], offsets [S_user, 2], squared residuals [S_user]) by the content of their examples (each example's
       objects - their semantic input - and normalised poses): the fit is deterministic and depends
       on nothing else, so a user who sends the same examples again gets the same answer;
     - grids: each example scene's decodes with every point of the grid, [G, n, P], by the scene's
@@ -237,34 +237,38 @@ class TrainedNeatNet:
             self.model.eval()
         return self._infer_users(index.table(self.device), encoder.to(self.device))[0].cpu().numpy()
 
-    def _infer_users(self, table: ObjectTable, encoder: SceneGraphs) -> tuple[torch.Tensor, torch.Tensor]:
-        """Each user's u [U, L] (the posterior mean; fitted to the examples with latent_fit_steps)
-        and each example scene's (x, y) offset [S, 2] (zero unless fit_offset; NeatNetConfig).
+    def _infer_users(self, table: ObjectTable, encoder: SceneGraphs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Each user's u [U, L] (the posterior mean; fitted to the examples with latent_fit_steps),
+        each example scene's (x, y) offset [S, 2] (zero unless fit_offset; NeatNetConfig) and its
+        squared residual from the fitted decode [S] (NeatNet.example_residuals; None without a fit).
         A fit is cached per user's examples (FitCache): a user who sends the same examples again
-        gets the same u and offsets without a new fit."""
+        gets the same answer without a new fit."""
         if self.config.latent_fit_steps <= 0:
             with torch.no_grad():
                 mu, _ = self.model.user_vectors(table, encoder)
-            return mu, torch.zeros(encoder.visible.shape[0], 2, device=mu.device)
+            return mu, torch.zeros(encoder.visible.shape[0], 2, device=mu.device), None
         cache = self._fit_cache()
         scene_keys, keys = cache.keys(table, encoder)
         found = [cache.fits.get(key) for key in keys]
         missing = [user for user, fit in enumerate(found) if fit is None]
         if missing:
             sub, scenes = user_subset(encoder, missing)
-            u, offsets = self._fit_users(table, sub, cache, [scene_keys[i] for i in scenes])
+            u, offsets, squared = self._fit_users(table, sub, cache, [scene_keys[i] for i in scenes])
             for i, user in enumerate(missing):
-                found[user] = (u[i], offsets[sub.scene_user == i])
+                mine = sub.scene_user == i
+                found[user] = (u[i], offsets[mine], squared[mine])
                 cache.fits.put(keys[user], found[user])
         u = torch.stack([fit[0] for fit in found])
         order = torch.argsort(encoder.scene_user, stable=True)  # the users' scenes, in the order the fits hold them
         offsets = torch.empty(encoder.visible.shape[0], 2, device=u.device)
-        offsets[order] = torch.cat([fit[1] for fit in found]) if found else offsets[:0]
-        return u, offsets
+        squared = torch.empty(encoder.visible.shape[0], device=u.device)
+        if found:
+            offsets[order], squared[order] = torch.cat([fit[1] for fit in found]), torch.cat([fit[2] for fit in found])
+        return u, offsets, squared
 
     def _fit_users(
         self, table: ObjectTable, encoder: SceneGraphs, cache: FitCache, scene_keys: list[bytes],
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The fit itself (NeatNet.fit_user_vectors), the grid's decodes from the cache when they fit in memory."""
         with torch.no_grad():
             mu, _ = self.model.user_vectors(table, encoder)
@@ -273,7 +277,7 @@ class TrainedNeatNet:
         with torch.no_grad():
             s = self.model.node_semantics(table, encoder.node_object)
             pred = self.model.decode_examples(s, encoder, u.unsqueeze(0))[0]  # [S, N, P]
-            return u, self.model.example_offsets(pred, encoder)[:, 0, :2]
+            return u, self.model.example_offsets(pred, encoder)[:, 0, :2], self.model.example_residuals(pred, encoder)[0]
 
     def _fit_cache(self) -> FitCache:
         """This model's caches; emptied when its weights change (training, load_state_dict)."""
@@ -313,12 +317,15 @@ class TrainedNeatNet:
         if self.model.training:  # (eval() walks every module: a measurable cost per served batch)
             self.model.eval()
         if zero_u:
-            u, offsets = torch.zeros(len(queries), self.config.latent_dim, device=self.device), None
+            u, offsets, squared = torch.zeros(len(queries), self.config.latent_dim, device=self.device), None, None
         else:
-            u, offsets = self._infer_users(table, encoder)
-        # a target scene the user gave an example of takes that example's offset (zero without fit_offset)
+            u, offsets, squared = self._infer_users(table, encoder)
+        # a target scene the user gave an example of takes that example's offset (zero without
+        # fit_offset) and moves towards the example by its shrinkage gain (zero without a fit)
         example_scenes = [(user, ex.scene.id) for user, (examples, _) in enumerate(queries) for ex in examples]
         offset_of = {} if offsets is None else dict(zip(example_scenes, offsets.cpu().numpy()))
+        gain_of = self._example_gains(encoder, squared, [scene for _, scene in example_scenes])
+        example_of = {key: ex for key, ex in zip(example_scenes, (ex for examples, _ in queries for ex in examples))}
         with torch.no_grad():
             s = self.model.node_semantics(table, decoder.node_object)
             pred = self.model.decode(s, decoder.present, u[decoder.scene_user]).cpu().numpy()  # [T, N, P]
@@ -329,12 +336,52 @@ class TrainedNeatNet:
             per_user = []
             for t in targets:
                 objs = t.objects()
-                offset = offset_of.get((user, t.scene.id), 0.0)
-                xy = self.normaliser.denormalise(t.scene.id, pred[k, : len(objs), :2] + offset)
+                key = (user, t.scene.id)
+                xy = pred[k, : len(objs), :2] + offset_of.get(key, 0.0)
+                if gain_of.get(key, 0.0) > 0.0:
+                    xy = self._towards_example(t.scene.id, objs, xy, example_of[key], gain_of[key])
+                xy = self.normaliser.denormalise(t.scene.id, xy)
                 per_user.append({o.id: Pose(float(xy[i, 0]), float(xy[i, 1]), float(yaw[k, i])) for i, o in enumerate(objs)})
                 k += 1
             out.append(per_user)
         return out
+
+
+    def _example_gains(self, encoder: SceneGraphs, squared: torch.Tensor | None, scene_ids: list[str]) -> dict:
+        """(user, scene id) -> shrinkage gain of that example (NeatNet.shrinkage_gain); empty
+        without a fit, without example_shrinkage or without a noise estimate for the scenes."""
+        noise_of = self.config.example_noise or {}
+        if squared is None or not self.config.example_shrinkage or not noise_of:
+            return {}
+        noise = torch.tensor([noise_of.get(scene, float("nan")) for scene in scene_ids], device=squared.device)
+        gains = shrinkage_gain(squared, self.model.residual_freedom(encoder.visible), noise).tolist()
+        return dict(zip(zip(encoder.scene_user.tolist(), scene_ids), gains))
+
+    def _towards_example(self, scene_id: str, objs: list, xy: np.ndarray, example: Example, gain: float) -> np.ndarray:
+        """Normalised predicted (x, y) [n, 2] of `objs`, each object the example placed moved by
+        `gain` of the way to its place in the example."""
+        placed = {p.object: (p.x, p.y) for p in example.placements if p.placed}
+        mine = np.array([o.id in placed for o in objs])
+        if not mine.any():
+            return xy
+        xy = xy.copy()
+        seen = self.normaliser.normalise(scene_id, np.array([placed[o.id] for o in objs if o.id in placed], np.float64))
+        xy[mine] += gain * (seen - xy[mine])
+        return xy
+
+    def estimate_example_noise(self, users: Sequence[Sequence[Example]]) -> dict[str, float]:
+        """scene id -> the median over `users` (training users) of their example's squared
+        residual from its fitted decode per degree of freedom (NeatNetConfig.example_noise)."""
+        index, encoder, _ = self._pack([(examples, []) for examples in users])
+        if self.model.training:
+            self.model.eval()
+        encoder = encoder.to(self.device)
+        squared = self._infer_users(index.table(self.device), encoder)[2]
+        freedom = self.model.residual_freedom(encoder.visible)
+        per_dof = (squared / freedom.clamp(min=1)).cpu().numpy()
+        scene_ids = np.array([ex.scene.id for examples in users for ex in examples])
+        keep = freedom.cpu().numpy() > 0
+        return {str(scene): float(np.median(per_dof[keep & (scene_ids == scene)])) for scene in dict.fromkeys(scene_ids[keep])}
 
 
 def predict_positions(trained: TrainedNeatNet, examples: Sequence[Example], targets: Sequence[Target], *, zero_u: bool = False) -> list[dict[str, Pose]]:

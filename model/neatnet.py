@@ -114,6 +114,17 @@ class NeatNetConfig:
     # example is compared after moving it onto the example (its mean residual), and a prediction
     # for a scene the user gave an example of is moved by that example's offset.
     fit_offset: bool = False
+    # With latent_fit_steps: a prediction of a scene the user gave an example of blends the decoded
+    # scene (what similar training users do) with the example itself (one noisy observation of
+    # this user): positive-part James-Stein shrinkage of the example towards the decode
+    # (`shrinkage_gain`). An example the decode explains up to the placement noise of training
+    # users' own examples (`example_noise`) gets the decode; one far beyond it - an arrangement
+    # the decoder cannot reproduce - moves the prediction towards the example (docs/model.md,
+    # "Abstract scenes", point 4).
+    example_shrinkage: bool = True
+    # scene id -> squared (x, y) residual of training users' examples from their fitted decodes, per
+    # residual degree of freedom (normalised units; the median over the users); set by training.
+    example_noise: dict[str, float] | None = None
 
     @property
     def position_size(self) -> int:
@@ -448,6 +459,18 @@ class NeatNet(nn.Module):
         residual = ((graphs.pos - pred) * visible).sum(dim=-2, keepdim=True) / visible.sum(dim=-2, keepdim=True).clamp(min=1)
         return torch.cat([residual[..., :2], torch.zeros_like(residual[..., 2:])], dim=-1)
 
+    def example_residuals(self, pred: Tensor, graphs: SceneGraphs) -> tuple[Tensor, Tensor]:
+        """pred [S, N, P] decoded example scenes -> (squared (x, y) distance of each example from
+        its decode shifted by example_offsets [S], the residual's degrees of freedom [S]: two per
+        visible node, less the two the offset takes)."""
+        shifted = pred + self.example_offsets(pred, graphs)
+        squared = ((graphs.pos[..., :2] - shifted[..., :2]).pow(2) * graphs.visible.unsqueeze(2)).sum(dim=(1, 2))
+        return squared, self.residual_freedom(graphs.visible)
+
+    def residual_freedom(self, visible: Tensor) -> Tensor:
+        """visible [S, N] -> [S] float: an example residual's degrees of freedom."""
+        return (2 * visible.sum(dim=1) - (2 if self.config.fit_offset else 0)).clamp(min=0).to(torch.float32)
+
     def decode_examples(self, s: Tensor, graphs: SceneGraphs, u: Tensor) -> Tensor:
         """s [S, N, Ds] of `graphs`' nodes, u [K, U, L] (K candidates per user) -> [K, S, N, P]:
         each user's example scenes decoded with each candidate."""
@@ -521,6 +544,15 @@ def adam(x: Tensor, gradient: Callable[[Tensor], Tensor], steps: int, lr: float,
             denom = (exp_avg_sq.sqrt() / (1 - beta2**step) ** 0.5).add_(eps)
             x.addcdiv_(exp_avg, denom, value=-lr / (1 - beta1**step))
     return x
+
+
+def shrinkage_gain(squared: Tensor, freedom: Tensor, noise: Tensor) -> Tensor:
+    """How far to move a decoded scene towards the user's example, per example [S] in [0, 1]:
+    positive-part James-Stein, 1 - (d - 2) sigma^2 / |r|^2 for a residual r of d degrees of
+    freedom (example_residuals) and noise variance sigma^2 per degree (NaN: unknown, no move).
+    A residual of pure noise (|r|^2 ~ d sigma^2) gives ~2 / d; a decode far off gives ~1."""
+    gain = 1 - (freedom - 2).clamp(min=0) * noise / squared
+    return torch.nan_to_num(gain, nan=0.0, posinf=0.0, neginf=0.0).clamp(0.0, 1.0)
 
 
 def latent_grid(latent_dim: int, device: torch.device | str) -> Tensor | None:

@@ -23,6 +23,7 @@ import torch
 from model import embeddings
 from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet, WordVectorStore, code_version, default_device
 from model.data import Normaliser, ObjectIndex, Split, build_training_tensors, object_key, split_participants, training_positions
+from model.evaluation import participant_examples
 from model.neatnet import NeatNetConfig
 from model.train_config import TrainConfig
 from model.trainer import Trainer
@@ -116,9 +117,16 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
         trained = TrainedNeatNet(trainer.model, normaliser, words, meta)
         checkpoint = run_epochs(trainer, trained, config, run.out_dir, resumed is not None, run.progress, run.checkpoint_every,
                                 run.metrics_every)
+        trainer.model.eval()
+        if config.latent_fit_steps > 0 and config.example_shrinkage and trainer.model.config.example_noise is None:
+            # the training users' examples as the model saw them (held-out objects dropped)
+            users = [participant_examples(dataset, pid, scene_ids) for pid in split.train]
+            noise = trained.estimate_example_noise([examples for examples in users if examples])
+            trainer.model.config = trainer.model.config.replace(example_noise=noise)
+            if checkpoint:
+                trained.save(checkpoint, trainer.state())
     finally:
         torch.set_num_threads(previous_threads)
-    trainer.model.eval()
     meta["epoch"] = trainer.epoch
     return TrainResult(trained, trainer.history, split, checkpoint, time.perf_counter() - started, trainer.steps)
 

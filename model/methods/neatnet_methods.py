@@ -42,10 +42,11 @@ def _same_training(out_dir: str | None, config: Any, scenes: list[str], train_id
     if not path.exists():
         return None
     stored = TrainedNeatNet.read_checkpoint(path)
-    wanted = config.to_dict()
-    # set by training itself: word_dim from the embeddings, the feature standardisation from the objects
-    computed = {"word_dim", "feature_shift", "feature_scale"}
-    same_config = all(stored["config"].get(k) == v for k, v in wanted.items() if k not in computed)
+    wanted, had = config.to_dict(), type(config).from_dict(stored["config"]).to_dict()  # (fields added since: defaults)
+    # set by training itself: word_dim from the embeddings, the feature standardisation from the
+    # objects, the examples' noise from the training users
+    computed = {"word_dim", "feature_shift", "feature_scale", "example_noise"}
+    same_config = all(had.get(k) == v for k, v in wanted.items() if k not in computed)
     meta = stored["meta"]
     same_data = (list(meta.get("scenes", [])) == scenes and sorted(meta.get("split", {}).get("train", [])) == sorted(train_ids)
                  and meta.get("seed") == seed)

@@ -20,18 +20,19 @@ def trained(seed: int = 0) -> TrainedNeatNet:
     return TrainedNeatNet(model, Normaliser(), WordVectorStore("unused"))
 
 
-def uncached(net: TrainedNeatNet, g: SceneGraphs) -> tuple[torch.Tensor, torch.Tensor]:
-    """u and offsets by the fit alone: every grid point decoded, nothing cached."""
+def uncached(net: TrainedNeatNet, g: SceneGraphs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """u, offsets and squared residuals by the fit alone: every grid point decoded, nothing cached."""
     table, model = objects(), net.model
     with torch.no_grad():
         mu, _ = model.user_vectors(table, g)
     u = model.fit_user_vectors(table, g, mu, net.config.latent_fit_steps)
     with torch.no_grad():
         pred = model.decode_examples(model.node_semantics(table, g.node_object), g, u.unsqueeze(0))[0]
-        return u, model.example_offsets(pred, g)[:, 0, :2]
+        return u, model.example_offsets(pred, g)[:, 0, :2], model.example_residuals(pred, g)[0]
 
 
-def assert_same(got: tuple[torch.Tensor, torch.Tensor], expected: tuple[torch.Tensor, torch.Tensor]) -> None:
+def assert_same(got: tuple[torch.Tensor, ...], expected: tuple[torch.Tensor, ...]) -> None:
+    assert len(got) == len(expected)
     for a, b in zip(got, expected):
         assert a.shape == b.shape
         assert torch.allclose(a, b, atol=1e-6, rtol=0), (a - b).abs().max()
@@ -47,9 +48,9 @@ def test_a_cached_fit_equals_the_fit_without_caches():
     # user 1's examples again, now as the first of a batch with a new user: the cached fit, the new one fitted
     mixed = graphs([[0, 3], [0, 1, 2], [1, 2, 3]], [0, 1, 1], seed=0)
     mixed.pos[0, :2] = g.pos[2, :2]
-    u, offsets = net._infer_users(objects(), mixed)
-    assert_same((u[:1], offsets[:1]), (expected[0][1:], expected[1][2:]))
-    assert_same((u, offsets), uncached(net, mixed))
+    u, offsets, squared = net._infer_users(objects(), mixed)
+    assert_same((u[:1], offsets[:1], squared[:1]), (expected[0][1:], expected[1][2:], expected[2][2:]))
+    assert_same((u, offsets, squared), uncached(net, mixed))
 
 
 def test_the_grid_decodes_do_not_depend_on_the_positions():
