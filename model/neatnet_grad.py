@@ -52,26 +52,45 @@ class _Linear:
         return torch.mm(grad, self.weight)
 
 
-def _side_by_side(flat: nn.Parameter, first: Tensor, second: Tensor, rows: int) -> tuple[Tensor, Tensor]:
-    """The flat parameter's (and gradient's) span of two parameters that follow each other in it,
-    as one [rows, -1] matrix: `first` is its top rows, `second` the bottom ones."""
+def _span(flat: Tensor, parts: list[Tensor]) -> Tensor:
+    """The 1-d view of `flat` that holds `parts` (views of it that follow each other, in order)."""
     size = flat.element_size()
-    start = (first.data_ptr() - flat.data_ptr()) // size
-    assert (second.data_ptr() - flat.data_ptr()) // size == start + first.numel(), "not adjacent in the flat parameter"
-    span = slice(start, start + first.numel() + second.numel())
-    return flat.data[span].view(rows, -1), flat.grad[span].view(rows, -1)
+    start = (parts[0].data_ptr() - flat.data_ptr()) // size
+    end = start
+    for part in parts:
+        if (part.data_ptr() - flat.data_ptr()) // size != end:
+            raise ValueError("the parameters do not follow each other in the flat parameter")
+        end += part.numel()
+    return flat[start:end]
+
+
+def _semantic_input_order(hidden: int, word_dim: int, feature_dim: int, device: torch.device) -> Tensor:
+    """Positions in the flattened [hidden, word_dim + feature_dim + 2] gradient of the semantic
+    extractor's one input layer of word_in.weight, word_in.bias, feature_in.weight, feature_in.bias,
+    in that (the flat parameter's) order."""
+    index = torch.arange(hidden * (word_dim + feature_dim + 2), device=device).view(hidden, -1)
+    words, features = index[:, :word_dim], index[:, word_dim : word_dim + feature_dim]
+    return torch.cat([words.flatten(), index[:, -2], features.flatten(), index[:, -1]])
+
+
+def _side_by_side(flat: nn.Parameter, first: Tensor, second: Tensor, rows: int) -> tuple[Tensor, Tensor]:
+    """Two parameters that follow each other in the flat parameter as one [rows, -1] matrix
+    (`first` its top rows, `second` the bottom ones), in the flat parameter and in its gradient."""
+    return (_span(flat.data, [first.detach(), second.detach()]).view(rows, -1),
+            _span(flat.grad, [first.grad, second.grad]).view(rows, -1))
 
 
 class _GAT:
     """NeatNet's residual one-head dense GAT (model.neatnet.dense_gat with a root weight):
     h = bias + W_r x + softmax_j(leaky(a_dst . W x_i + a_src . W x_j) + mask) W x_j."""
 
-    def __init__(self, gat: nn.Module, root: nn.Linear, flat: nn.Parameter):
+    def __init__(self, gat: nn.Module, root: nn.Linear, flat: nn.Parameter, input_grad_columns: int):
         self.width = gat.out_channels
         self.slope = gat.negative_slope
-        # [W; W_r] [2H, F] and [att_src; att_dst] [2, H], each one view of the flat parameter
+        self.lin_t, self.root_t = gat.lin.weight.detach().t(), root.weight.detach().t()
+        # backward: [W; W_r] [2H, F] and [att_src; att_dst] [2, H], each one view of the flat parameter
         self.weights, self.grad_weights = _side_by_side(flat, gat.lin.weight, root.weight, 2 * self.width)
-        self.weights_t = self.weights.t()
+        self.input_weights = self.weights[:, :input_grad_columns]  # the input columns whose gradient is wanted
         self.att, self.grad_att = _side_by_side(flat, gat.att_src, gat.att_dst, 2)
         self.att_t = self.att.t()
         self.bias, self.grad_bias = gat.bias.detach(), gat.bias.grad
@@ -82,29 +101,29 @@ class _GAT:
         (source j, destination i) and normalised over dim 1: CPU softmax over a middle dimension
         of 8-15 entries is ~3x faster than over the last one (and its backward ~5x)."""
         s, n, _ = mask.shape
-        both = torch.mm(x, self.weights_t)  # [M, 2H]: W x | W_r x
-        w = both[:, : self.width]
-        a = torch.mm(w, self.att_t).view(s, n, 2)  # [..., 0] a_src . W x, [..., 1] a_dst . W x
+        w = torch.mm(x, self.lin_t).view(s, n, self.width)  # W x
+        a = torch.mm(w.view(s * n, self.width), self.att_t).view(s, n, 2)  # [..., 0] a_src . W x, [..., 1] a_dst . W x
         raw = a[:, :, :1] + a[:, None, :, 1]  # [S, j, i]
         alpha = torch.softmax(F.leaky_relu(raw, self.slope) + mask.transpose(1, 2), dim=1)  # [S, j, i]
-        base = (both[:, self.width :] + self.bias).view(s, n, self.width)
-        h = torch.baddbmm(base, alpha.transpose(1, 2), w.view(s, n, self.width)).view(s * n, self.width)
+        base = torch.addmm(self.bias, x, self.root_t).view(s, n, self.width)  # bias + W_r x
+        h = torch.baddbmm(base, alpha.transpose(1, 2), w).view(s * n, self.width)
         return h, (w, raw, alpha)
 
     def backward(self, grad: Tensor, x: Tensor, saved: tuple[Tensor, Tensor, Tensor]) -> Tensor:
-        """grad = d loss / d h [M, H] -> d loss / d x [M, F] (the layer's gradients written)."""
+        """grad = d loss / d h [M, H] -> d loss / d x [M, input_grad_columns] (the layer's
+        gradients written)."""
         w, raw, alpha = saved
         s, n, _ = alpha.shape
         torch.sum(grad, 0, out=self.grad_bias)
         grad3 = grad.view(s, n, self.width)
         grad_w = torch.bmm(alpha, grad3).view(s * n, self.width)  # through alpha @ W x
-        grad_alpha = torch.bmm(w.view(s, n, self.width), grad3.transpose(1, 2))  # [S, j, i]
+        grad_alpha = torch.bmm(w, grad3.transpose(1, 2))  # [S, j, i]
         grad_raw = _leaky_backward(torch._softmax_backward_data(grad_alpha, alpha, 1, alpha.dtype), raw, self.slope, False)
         grad_a = torch.stack([grad_raw.sum(2), grad_raw.sum(1)], dim=2).view(s * n, 2)  # d a_src, d a_dst per node
-        torch.mm(grad_a.t(), w, out=self.grad_att)
+        torch.mm(grad_a.t(), w.view(s * n, self.width), out=self.grad_att)
         grad_both = torch.cat([torch.addmm(grad_w, grad_a, self.att), grad], dim=1)  # d (W x | W_r x)
         torch.mm(grad_both.t(), x, out=self.grad_weights)
-        return torch.mm(grad_both, self.weights)
+        return torch.mm(grad_both, self.input_weights)
 
 
 class LossGradient:
@@ -124,13 +143,17 @@ class LossGradient:
         # SemanticExtractor.from_inputs' one input layer [word_in | feature_in | their biases]
         self.semantic_in = [semantic.word_in.weight.detach(), semantic.feature_in.weight.detach(),
                             semantic.word_in.bias.detach().unsqueeze(1), semantic.feature_in.bias.detach().unsqueeze(1)]
-        self.semantic_in_grads = [semantic.word_in.weight.grad, semantic.feature_in.weight.grad,
-                                  semantic.word_in.bias.grad.unsqueeze(1), semantic.feature_in.bias.grad.unsqueeze(1)]
+        # its gradient [Hs, Din] goes to word_in.weight, .bias, feature_in.weight, .bias, which
+        # follow each other in the flat gradient: one gather in the flat order instead of four copies
+        self.semantic_in_grad = _span(flat.grad, [semantic.word_in.weight.grad, semantic.word_in.bias.grad,
+                                                  semantic.feature_in.weight.grad, semantic.feature_in.bias.grad])
+        self.semantic_in_order = _semantic_input_order(semantic.word_in.out_features, self.word_dim, self.feature_dim, flat.device)
         self.semantic_out = _Linear(semantic.out)
-        self.enc_gat = _GAT(model.enc_gat, model.enc_root, flat)
+        c = model.config
+        self.enc_gat = _GAT(model.enc_gat, model.enc_root, flat, c.semantic_dim)  # no gradient for the positions
         self.enc_node = _Linear(model.enc_node)
         self.extractor = (_Linear(model.extractor[0]), _Linear(model.extractor[2]))
-        self.dec_gat = _GAT(model.dec_gat, model.dec_root, flat)
+        self.dec_gat = _GAT(model.dec_gat, model.dec_root, flat, c.semantic_dim + c.latent_dim)
         self.dec_node = (_Linear(model.dec_node[0]), _Linear(model.dec_node[2]))
         self.semantic_dim, self.latent_dim = model.config.semantic_dim, model.config.latent_dim
 
@@ -181,8 +204,7 @@ class LossGradient:
         grad = ext_first.backward(_leaky_backward(grad, ext_pre, SLOPE, False), graph)
         grad = self.enc_node.backward(torch.mm(batch.average.t(), grad), enc_act)
         grad = self.enc_gat.backward(_elu_backward(grad, 1.0, 1.0, 1.0, False, enc_h), enc_x, enc_saved)
-        grad = self.semantic_out.backward(grad_s + grad[:, : self.semantic_dim], semantic_hidden)
+        grad = self.semantic_out.backward(grad_s + grad, semantic_hidden)
         grad_in = torch.mm(_leaky_backward(grad, semantic_pre, SLOPE, False).t(), inputs)  # [Hs, Din]
-        for part, out in zip(grad_in.split([self.word_dim, self.feature_dim, 1, 1], dim=1), self.semantic_in_grads):
-            out.copy_(part)
+        torch.index_select(grad_in.view(-1), 0, self.semantic_in_order, out=self.semantic_in_grad)
         return torch.stack([loss, recon, kl / max(mu.shape[0], 1)])
