@@ -194,7 +194,7 @@ def test_create_a_round_from_the_page(study: ms.ModelStudy, rest: httpx.Client, 
     link = created.locator(".linkbox").inner_text()
     assert link.startswith(f"{study.api_url}/rate#tsr_")
     token = link.split("#", 1)[1]
-    items = httpx.get(f"{study.api_url}/api/rater/items", headers={"Authorization": f"Bearer {token}"}).json()
+    items = rest.get("/api/rater/items", headers={"Authorization": f"Bearer {token}"}).json()
     assert items["round"] == "from-the-page" and items["items"]
     expect(created).to_contain_text(f"{len(items['items'])} items")
     expect(page.locator('#round-list tr[data-round="from-the-page"]')).to_contain_text("0 / 1")
