@@ -185,7 +185,11 @@ class Nginx:
         )
         self.proc = subprocess.Popen([binary, "-p", str(folder), "-c", str(folder / "main.conf"), "-g", "daemon off;"])
         self.url = f"http://127.0.0.1:{self.api_port}"
-        wait_until(self.up, 30, "nginx to answer")
+        try:
+            wait_until(self.up, 30, "nginx to answer")
+        except BaseException:
+            self.stop()  # the test never receives it: nginx would keep running after the test
+            raise
 
     def up(self) -> bool:
         assert self.proc.poll() is None, "nginx exited (see its error.log)"

@@ -47,7 +47,11 @@ class Served(ServeCommand):
         super().__init__(settings.database_url, settings.data_dir, "--workers", "2")
         # Both listening, not only started: a worker listens once its app has started
         # (server/workers.py), and the first to answer /healthz may be the only one so far.
-        wait_until(lambda: len(self.listening_workers()) == 2 and self.healthy(), 90, "two healthy API workers")
+        try:
+            wait_until(lambda: len(self.listening_workers()) == 2 and self.healthy(), 90, "two healthy API workers")
+        except BaseException:
+            self.stop()  # the fixture never receives it: it would keep serving after the test
+            raise
 
     def listening_workers(self) -> list[int]:
         workers = api_workers(self.proc.pid)
