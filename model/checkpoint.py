@@ -112,8 +112,8 @@ def user_subset(graphs: SceneGraphs, users: list[int]) -> tuple[SceneGraphs, lis
 
 class FitCache:
     """Exact caches of the latent fit for one set of weights (TrainedNeatNet._infer_users):
-    - fits: a user's (u [L], offsets [S_user, 2], squared residuals [S_user]) by the content of their examples (each example's
-      objects - their semantic input - and normalised poses): the fit is deterministic and depends
+    - fits: a user's (u [L], offsets [S_user, 2], squared residuals [S_user]) by the content of
+      their examples (each example's objects - their semantic input - and normalised poses): the fit is deterministic and depends
       on nothing else, so a user who sends the same examples again gets the same answer;
     - grids: each example scene's decodes with every point of the grid, [G, n, P], by the scene's
       objects alone (a decode does not read the positions the user gave)."""
@@ -345,7 +345,6 @@ class TrainedNeatNet:
                 k += 1
             out.append(per_user)
         return out
-
 
     def _example_gains(self, encoder: SceneGraphs, squared: torch.Tensor | None, scene_ids: list[str]) -> dict:
         """(user, scene id) -> shrinkage gain of that example (NeatNet.shrinkage_gain); empty
