@@ -71,9 +71,10 @@ def test_a_prediction_moves_from_the_decode_towards_the_example_by_one_gain(tiny
     assert np.allclose(exact[mine], seen, atol=1e-6) and np.allclose(exact[~mine], decoded[~mine])
     assert np.allclose(predicted_xy(trained, examples, scene, example_noise={"dining": 1e-12}), decoded)  # not this scene's
 
-    blended = predicted_xy(trained, examples, scene)
+    noise = trained.config.example_noise["abstract_1"] / 5  # a less noisy population: part of the way
+    blended = predicted_xy(trained, examples, scene, example_noise={"abstract_1": noise})
     step, towards = blended[mine] - decoded[mine], seen - decoded[mine]
     gain = (step * towards).sum() / (towards**2).sum()
-    assert 0.0 <= gain <= 1.0
+    assert 0.05 < gain < 0.95
     assert np.allclose(step, gain * towards, atol=1e-6)  # one gain for every object of the example
     assert np.allclose(blended[~mine], decoded[~mine])  # an object the example lacks keeps the decode
