@@ -20,7 +20,7 @@ import pytest
 import yaml
 
 from server.config import REPO_ROOT
-from tests.reliability.harness import HEALTH_TIMEOUT, free_port, wait_until
+from tests.reliability.harness import HEALTH_TIMEOUT, free_ports, wait_until
 
 pytestmark = [pytest.mark.slow, pytest.mark.browser]
 
@@ -84,7 +84,8 @@ def clean_environment(tmp: Path) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("TIDYSIM_")}
     env["PATH"] = f"{Path(sys.executable).parent}:{env.get('PATH', '')}"
     env["PYTHONPATH"] = str(REPO_ROOT)  # this checkout's code, whatever the venv was installed from
-    env.update(TIDYSIM_API_PORT=str(free_port()), TIDYSIM_UI_PORT=str(free_port()), EPOCHS="3",
+    api_port, ui_port = free_ports(2)
+    env.update(TIDYSIM_API_PORT=str(api_port), TIDYSIM_UI_PORT=str(ui_port), EPOCHS="3",
                TIDYSIM_MESH_CACHE=str(tmp / "meshes"))  # fmt: skip
     return env
 

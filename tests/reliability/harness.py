@@ -42,9 +42,20 @@ def run_async(coroutine: Coroutine[Any, Any, T]) -> T:
 
 
 def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
+    return free_ports(1)[0]
+
+
+def free_ports(count: int) -> list[int]:
+    """`count` different free ports: all held open while they are chosen (one closed before the
+    next is chosen may be handed out again, and a server given it twice cannot start)."""
+    sockets = [socket.socket() for _ in range(count)]
+    try:
+        for sock in sockets:
+            sock.bind(("127.0.0.1", 0))
+        return [sock.getsockname()[1] for sock in sockets]
+    finally:
+        for sock in sockets:
+            sock.close()
 
 
 def ticket_of(link: str, study: str) -> str:
@@ -117,7 +128,7 @@ class ServeCommand:
     top of TIDYSIM_DATABASE_URL and TIDYSIM_DATA_DIR."""
 
     def __init__(self, database_url: str, data_dir: Path, *args: str, **env: str) -> None:
-        self.port, ui_port = free_port(), free_port()
+        self.port, ui_port = free_ports(2)
         self.url = f"http://127.0.0.1:{self.port}"
         environment = {**os.environ, "TIDYSIM_DATABASE_URL": database_url, "TIDYSIM_DATA_DIR": str(data_dir),
                        "TIDYSIM_AUTO_UPGRADE": "true", "PYTHONPATH": str(REPO_ROOT), **env}  # fmt: skip

@@ -25,7 +25,7 @@ from server.config import REPO_ROOT, Settings
 from server.db import session_scope
 from sim_scenes.simulated import simulate_dataset
 from tests.conftest import drop_postgres, fresh_postgres_url
-from tests.reliability.harness import HEALTH_TIMEOUT, ServeCommand, free_port, ticket_of, wait_until
+from tests.reliability.harness import HEALTH_TIMEOUT, ServeCommand, free_ports, ticket_of, wait_until
 from tests.server.test_participant_api import full_placements
 
 SCENES = ["dining", "office"]
@@ -168,7 +168,7 @@ class Nginx:
     """deploy/nginx.conf with the app hosts' loopback addresses for `app`, on free ports."""
 
     def __init__(self, binary: str, folder: Path, served: list[ServeCommand]) -> None:
-        self.api_port, self.ui_port = free_port(), free_port()
+        self.api_port, self.ui_port = free_ports(2)
         conf = (REPO_ROOT / "deploy" / "nginx.conf").read_text()
         for old, new in (("server app:8000;", " ".join(f"server 127.0.0.1:{h.port};" for h in served)),
                          ("server app:8080;", " ".join(f"server 127.0.0.1:{h.ui_port};" for h in served)),
