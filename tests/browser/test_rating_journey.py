@@ -41,7 +41,9 @@ def rating_round(stack, tmp_path_factory) -> dict:  # noqa: ANN001
         model_registry.register_version(session, crud.get_study(session, STUDY), work / "neatnet.pt",
                                         stack.settings.data_dir / "models", activate=True)  # fmt: skip
     body = {"name": "journey", "participants": split.test_ids[:1], "experiments": ["known-scene"]}
-    r = stack.http.post(f"/api/studies/{STUDY}/rating-rounds", json=body, timeout=120)
+    # Generated in a background process at the lowest CPU priority (SCHED_IDLE, server/jobs.py),
+    # which a busy machine serves last: minutes, within the suite's 600 s per test.
+    r = stack.http.post(f"/api/studies/{STUDY}/rating-rounds", json=body, timeout=480)
     assert r.status_code == 201, r.text
     (rater,) = r.json()["raters"]
     assert rater["items"] == 5

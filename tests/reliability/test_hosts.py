@@ -35,6 +35,9 @@ EXAMPLES = [{"scene": "dining", "placements": [
 HOST_NAMES = ("host-a", "host-b")
 ENROL_LIMIT = 5  # per address and minute, on every host together
 SLOW = 300  # seconds: a first prediction loads torch, the embeddings and the model on a busy machine
+# A rating round is generated in a background process at the lowest CPU priority (SCHED_IDLE,
+# server/jobs.py), which a busy machine serves last.
+ROUND_TIMEOUT = 480
 HTTP_TIMEOUT = 60  # seconds for any other request (httpx's default 5 s is short for a busy machine)
 
 
@@ -128,7 +131,7 @@ def test_two_hosts_serve_one_study(database: str, served: list[ServeCommand], tr
 
     # A rating round created through host B (NeatNet read from the database), rated through host A.
     created = httpx.post(f"{b.url}/api/studies/sim/rating-rounds", json={"name": "r1", "experiments": ["known-scene"]},
-                         headers=admin, timeout=SLOW)  # fmt: skip
+                         headers=admin, timeout=ROUND_TIMEOUT)  # fmt: skip
     assert created.status_code == 201, created.text
     rater = bearer(created.json()["raters"][0]["token"])
     items = httpx.get(f"{a.url}/api/rater/items", headers=rater, timeout=HTTP_TIMEOUT).json()["items"]
