@@ -200,8 +200,11 @@ def test_drops_land_where_the_pointer_meets_the_table(stack, page, camera: str) 
         except AssertionError:
             # The busy software-rendered page missed the grab (see driver.drag_until): aim again.
             aim_camera()
-            start, end = to_pixels(page, view, np.array([grab, [tx + offset[0], ty + offset[1], grab[2]]]))
-            mouse_drag(page, start, end, steps=15)
+            # Unless the drag was only slow to arrive: a second one from the old grab point would
+            # then start beside the plate and turn the camera.
+            if view.editor.layout.poses["plate"] == pose and view.editor.nodes["plate"].grab_offset is None:
+                start, end = to_pixels(page, view, np.array([grab, [tx + offset[0], ty + offset[1], grab[2]]]))
+                mouse_drag(page, start, end, steps=15)
         def error() -> float:
             stored = view.editor.layout.poses["plate"]
             return float(np.hypot(stored.x - tx, stored.y - ty))
