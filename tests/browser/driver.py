@@ -294,13 +294,20 @@ def drag_until(page, view, object_id: Callable[[], str], offset: Callable[[], tu
                condition: Callable[[], object], what: str, attempts: int = 3) -> None:
     """drag_object, then wait for `condition`. While the software-rendered page is busy (a mesh
     placed a moment ago not yet drawn), the grab can land on the background and orbit the camera
-    instead: then reset the view and drag again, from freshly computed positions."""
+    instead: then reset the view and drag again, from freshly computed positions. A drag the
+    server has begun but not yet ended is only slow: it is waited for, not dragged again (nor the
+    camera reset under it: the server lays the pointer's ray through the camera it knows)."""
     for attempt in range(1, attempts + 1):
-        drag_object(page, view, object_id(), *offset())
+        dragged = object_id()
+        drag_object(page, view, dragged, *offset())
         try:
             wait_until(condition, timeout=10, what=what)
             return
         except AssertionError:
+            if view.editor.nodes[dragged].grab_offset is not None:
+                wait_until(lambda: view.editor.nodes[dragged].grab_offset is None, what=f"the drag of {dragged} to end")
+                if condition():
+                    return
             if attempt == attempts:
                 raise
             ui(page).get_by_role("button", name="Reset view").click()
