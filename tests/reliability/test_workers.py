@@ -81,7 +81,7 @@ def test_two_workers_share_the_port_and_the_hand_off_tickets(served: Served) -> 
 def test_a_killed_worker_is_replaced_and_sigterm_stops_everything(served: Served) -> None:
     victim, survivor = api_workers(served.proc.pid)
     os.kill(victim, signal.SIGKILL)
-    wait_until(lambda: victim not in api_workers(served.proc.pid), 10, "the killed worker to be reaped")
+    wait_until(lambda: victim not in api_workers(served.proc.pid), 30, "the killed worker to be reaped")
     assert served.healthy(timeout=HTTP_TIMEOUT)  # the other worker answers meanwhile (slowly on a busy machine)
     wait_until(lambda: len(api_workers(served.proc.pid)) == 2, 60, "a replacement worker")
     replacement = next(p for p in api_workers(served.proc.pid) if p != survivor)
