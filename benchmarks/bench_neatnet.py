@@ -287,7 +287,10 @@ def gradient_gap(trainer: Trainer) -> float:
 
 
 def capture_trainer(dataset: Dataset, config: NeatNetConfig, train_ids: list[str] | None = None) -> Trainer:
-    """A Trainer set up exactly as model.train.train sets it up (one epoch run)."""
+    """A Trainer set up exactly as model.train.train sets it up (one epoch run). Without the
+    example-noise estimate that train() runs after the epochs (a latent fit of every training
+    user, for inference's example shrinkage): it does not change training, and its memory would
+    otherwise be the growth table's peak."""
     import model.trainer as mt
 
     captured: dict[str, Trainer] = {}
@@ -299,7 +302,7 @@ def capture_trainer(dataset: Dataset, config: NeatNetConfig, train_ids: list[str
 
     mt.Trainer.run_epoch = spy
     try:
-        train(dataset, TrainConfig(config.replace(epochs=1), train_ids=train_ids, seed=0, threads=1))
+        train(dataset, TrainConfig(config.replace(epochs=1, example_shrinkage=False), train_ids=train_ids, seed=0, threads=1))
     finally:
         mt.Trainer.run_epoch = original
     return captured["trainer"]
@@ -484,7 +487,7 @@ def main() -> int:
             "",
             "### Growth",
             "",
-            f"Time per epoch and peak memory (resident, above the forked parent) against users, scenes per user and "
+            f"Time per epoch and peak memory of the training (resident, above the forked parent) against users, scenes per user and "
             f"distinct scenes (copies of the four scenes with their own ids and objects; {args.growth_epochs} epochs per "
             "point, all users train, the same preset; each point in its own forked process). A batch holds only the "
             "scenes its users arranged, padded to its own largest scene, and the semantic extractor runs on the batch's "
