@@ -134,7 +134,7 @@ class Trainer:
             lengths = torch.diff(torch.tensor([0] + ends))
             largest = torch.segment_reduce(present.sum(dim=1).cpu().to(torch.float32), "max", lengths=lengths).tolist()
             # every batch as views of the epoch's tensors: one split per tensor, not a few slicing
-            # operations per tensor and batch (each costs microseconds; a step is ~0.5 ms)
+            # operations per tensor and batch (each costs microseconds; a whole step is ~1 ms)
             width, sizes = present.shape[1], lengths.tolist()
             node_sizes = [size * width for size in sizes]
             node_rows = [t.flatten(0, 1).split(node_sizes) for t in (semantic_input, encoder_input, pos, weights)]
