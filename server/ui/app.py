@@ -236,6 +236,7 @@ class ParticipantView:
             if editor is None or not editor.layout.complete:
                 return
             editor.panel.next_button.disabled = True
+        editor.settle()  # a drag's last updates may still be queued for the lock: submit them too
         try:
             editor.autosaver.submit()
         except ApiRejected as error:

@@ -85,6 +85,12 @@ class PoseInbox:
         else:
             self._queue.append((handler, object_id, event))
 
+    def apply_pending(self) -> None:
+        """With the editor's lock held: apply what is queued now instead of leaving it to the
+        drain. A click handled on viser's pool after a pose stream (e.g. "Next scene") must see
+        the stream's last pose, and the drain may not have run yet."""
+        self._apply_queued()
+
     def _apply_queued(self) -> None:
         """With the editor's lock held: apply everything queued, oldest first."""
         while True:
@@ -187,6 +193,12 @@ class SceneEditor:
         nodes.control.visible = True
 
     # --- the participant's actions --------------------------------------------------------------
+
+    def settle(self) -> None:
+        """Apply the pose updates still waiting for the lock: they arrived before whatever the
+        caller is handling now (the layout read next is the one the participant left)."""
+        with self.lock:
+            self.poses.apply_pending()
 
     def place(self, object_id: str) -> None:
         with self.lock:

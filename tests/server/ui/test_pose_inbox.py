@@ -63,3 +63,32 @@ def test_a_held_lock_queues_updates_collapsing_each_objects_run_into_its_newest(
     assert applied == [("cup", "start", 0), ("cup", "update", 2), ("plate", "update", 3), ("cup", "end", 5)]
     offer_all(inbox, applied, [("cup", Event("start", 6))])  # the lock is free again: applied at once
     assert applied[-1] == ("cup", "start", 6)
+
+
+class HeldExecutor:
+    """Keeps what is submitted until run(): a drain that has not been scheduled yet (a busy
+    machine), which is when a click may be handled first."""
+
+    def __init__(self) -> None:
+        self.submitted: list = []
+
+    def submit(self, fn) -> None:  # noqa: ANN001
+        self.submitted.append(fn)
+
+    def run(self) -> None:
+        while self.submitted:
+            self.submitted.pop(0)()
+
+
+def test_pending_updates_applied_by_a_click_before_the_drain_runs() -> None:
+    lock, applied, pool = threading.RLock(), [], HeldExecutor()
+    inbox = PoseInbox(lock, pool)
+    with lock:  # a click being handled: the stream queues, its drain waits for the pool
+        offer_all(inbox, applied, STREAM)
+        assert applied == [] and len(pool.submitted) == 1
+        inbox.apply_pending()  # e.g. "Next scene", before it reads the layout
+        assert applied == [("cup", "start", 0), ("cup", "update", 2), ("plate", "update", 3), ("cup", "end", 5)]
+    pool.run()  # the drain finds nothing left and hands the stream back
+    assert len(applied) == 4
+    offer_all(inbox, applied, [("cup", Event("start", 6))])
+    assert applied[-1] == ("cup", "start", 6) and pool.submitted == []  # applied at once again
