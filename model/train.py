@@ -51,6 +51,9 @@ def dataset_objects(scenes: Sequence[Scene]) -> list:
     return [(s, o) for s in scenes for o in s.objects]
 
 
+NOISE_USERS = 256  # training users whose examples estimate NeatNetConfig.example_noise
+
+
 def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
     """Train NeatNet on `dataset`'s submitted arrangements of `run.scenes` by `run.train_ids`.
     With `out_dir`: metrics.jsonl (a row every `metrics_every` epochs and the last) and checkpoint.pt (every `checkpoint_every`
@@ -119,8 +122,9 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
                                 run.metrics_every)
         trainer.model.eval()
         if config.latent_fit_steps > 0 and config.example_shrinkage and trainer.model.config.example_noise is None:
-            # the training users' examples as the model saw them (held-out objects dropped)
-            users = [participant_examples(dataset, pid, scene_ids) for pid in split.train]
+            # the training users' examples as the model saw them (held-out objects dropped); a
+            # median needs no more than a few hundred, and the fit's cost grows with them
+            users = [participant_examples(dataset, pid, scene_ids) for pid in split.train[:NOISE_USERS]]
             noise = trained.estimate_example_noise([examples for examples in users if examples])
             trainer.model.config = trainer.model.config.replace(example_noise=noise)
             if checkpoint:
