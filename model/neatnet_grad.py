@@ -195,7 +195,7 @@ class LossGradient:
         grad = dec_last.backward(weighted + weighted, dec_hidden)  # d recon / d pred = 2 * weights * error
         grad = dec_first.backward(_leaky_backward(grad, dec_pre, SLOPE, False), dec_act)
         grad = self.dec_gat.backward(_elu_backward(grad, 1.0, 1.0, 1.0, False, dec_h), dec_x, dec_saved)
-        grad_s, grad_u = grad.split([self.semantic_dim, self.latent_dim], dim=1)
+        grad_s, grad_u = grad.split_with_sizes([self.semantic_dim, self.latent_dim], dim=1)
         grad_u = torch.mm(batch.node_user.t(), grad_u)  # [U, L]
         # u = mu + eps * exp(logvar / 2); kl = sum(mu^2 + exp(logvar) - logvar - 1) / 2
         grad_mu = torch.addcmul(grad_u, mu, kl_weight)
@@ -206,5 +206,5 @@ class LossGradient:
         grad = self.enc_gat.backward(_elu_backward(grad, 1.0, 1.0, 1.0, False, enc_h), enc_x, enc_saved)
         grad = self.semantic_out.backward(grad_s + grad, semantic_hidden)
         grad_in = torch.mm(_leaky_backward(grad, semantic_pre, SLOPE, False).t(), inputs)  # [Hs, Din]
-        torch.index_select(grad_in.view(-1), 0, self.semantic_in_order, out=self.semantic_in_grad)
+        torch.take(grad_in, self.semantic_in_order, out=self.semantic_in_grad)  # (torch_geometric wraps index_select in Python)
         return torch.stack([loss, recon, kl / max(mu.shape[0], 1)])

@@ -137,10 +137,10 @@ class Trainer:
             # operations per tensor and batch (each costs microseconds; a whole step is ~1 ms)
             width, sizes = present.shape[1], lengths.tolist()
             node_sizes = [size * width for size in sizes]
-            node_rows = [t.flatten(0, 1).split(node_sizes) for t in (semantic_input, encoder_input, pos, weights)]
-            node_user_rows = node_user.reshape(-1, b).split(node_sizes)  # [S*N, b] per batch
-            average_rows = average.reshape(-1, b).T.split(node_sizes, dim=1)  # [b, S*N] per batch
-            bias_rows = encoder_bias.split(sizes), decoder_bias.split(sizes)
+            node_rows = [t.flatten(0, 1).split_with_sizes(node_sizes) for t in (semantic_input, encoder_input, pos, weights)]
+            node_user_rows = node_user.reshape(-1, b).split_with_sizes(node_sizes)  # [S*N, b] per batch
+            average_rows = average.reshape(-1, b).T.split_with_sizes(node_sizes, dim=1)  # [b, S*N] per batch
+            bias_rows = encoder_bias.split_with_sizes(sizes), decoder_bias.split_with_sizes(sizes)
             batches = []
             for k, (start, end, users) in enumerate(zip([0] + ends[:-1], ends, batch_users.tolist())):
                 n = int(largest[k])
@@ -185,7 +185,7 @@ class Trainer:
         accelerator (no host sync)."""
         if self.config.grad_clip is None:
             return 1.0
-        norm = self.flat.grad.norm()
+        norm = torch.linalg.vector_norm(self.flat.grad)  # Tensor.norm is a Python function with many checks
         if self.flat.grad.device.type == "cpu":
             return min(1.0, self.config.grad_clip / (float(norm) + 1e-6))
         return torch.clamp(self.config.grad_clip / (norm + 1e-6), max=1.0)
