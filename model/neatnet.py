@@ -277,13 +277,15 @@ def dense_gat(layer: DenseGATConv, root: nn.Linear | None, x: Tensor, bias: Tens
         h = layer(x.view(s, n, x.shape[1]), torch.isfinite(bias), add_loop=False).flatten(0, 1)
         return h if root is None else h + root(x)
     w = x @ layer.lin.weight.T  # [M, H]
-    a_src = (w @ layer.att_src.view(-1, 1)).view(s, 1, n)
-    a_dst = (w @ layer.att_dst.view(-1, 1)).view(s, n, 1)
-    # alpha[s, i, j]: attention of node i (destination) to node j (source), softmax over j
-    alpha = torch.softmax(F.leaky_relu(a_dst + a_src, layer.negative_slope) + bias, dim=2)
+    a_src = (w @ layer.att_src.view(-1, 1)).view(s, n, 1)
+    a_dst = (w @ layer.att_dst.view(-1, 1)).view(s, 1, n)
+    # alpha_t[s, j, i]: attention of node i (destination) to node j (source), softmax over j - held
+    # transposed because CPU softmax over a middle dimension of ~10 entries is ~3x faster than
+    # over the last one (its backward ~5x); the same values
+    alpha_t = torch.softmax(F.leaky_relu(a_src + a_dst, layer.negative_slope) + bias.transpose(1, 2), dim=1)
     width = w.shape[1]
     base = layer.bias if root is None else torch.addmm(layer.bias, x, root.weight.T).view(s, n, width)  # bias (+ W_r x)
-    return torch.baddbmm(base, alpha, w.view(s, n, width)).view(s * n, width)  # [M, H] = base + alpha @ w, one kernel
+    return torch.baddbmm(base, alpha_t.transpose(1, 2), w.view(s, n, width)).view(s * n, width)  # [M, H] = base + alpha @ w
 
 
 class SemanticExtractor(nn.Module):
