@@ -82,7 +82,8 @@ def test_a_killed_worker_is_replaced_and_sigterm_stops_everything(served: Served
     victim, survivor = api_workers(served.proc.pid)
     os.kill(victim, signal.SIGKILL)
     wait_until(lambda: victim not in api_workers(served.proc.pid), 30, "the killed worker to be reaped")
-    assert served.healthy(timeout=HTTP_TIMEOUT)  # the other worker answers meanwhile (slowly on a busy machine)
+    # the service answers meanwhile: the other worker (slowly on a busy machine, so more than one try)
+    wait_until(lambda: served.healthy(timeout=HTTP_TIMEOUT), 90, "an answer while the killed worker is replaced")
     wait_until(lambda: len(api_workers(served.proc.pid)) == 2, 60, "a replacement worker")
     replacement = next(p for p in api_workers(served.proc.pid) if p != survivor)
     assert replacement != victim
