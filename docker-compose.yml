@@ -18,6 +18,8 @@ x-app-environment: &app-environment
 services:
   db:
     image: postgres:16
+    # each app host keeps up to 40 connections (server/db.py): room for 7 hosts, not the default 100's 2
+    command: postgres -c max_connections=300
     environment:
       POSTGRES_USER: tidysim
       POSTGRES_PASSWORD: ${TIDYSIM_DB_PASSWORD:-change-me}
