@@ -277,7 +277,7 @@ class TrainedNeatNet:
         with torch.no_grad():
             s = self.model.node_semantics(table, encoder.node_object)
             pred = self.model.decode_examples(s, encoder, u.unsqueeze(0))[0]  # [S, N, P]
-            return u, self.model.example_offsets(pred, encoder)[:, 0, :2], self.model.example_residuals(pred, encoder)[0]
+            return u, self.model.example_offsets(pred, encoder)[:, 0, :2], self.model.example_residuals(pred, encoder)
 
     def _fit_cache(self) -> FitCache:
         """This model's caches; emptied when its weights change (training, load_state_dict)."""
@@ -322,10 +322,11 @@ class TrainedNeatNet:
             u, offsets, squared = self._infer_users(table, encoder)
         # a target scene the user gave an example of takes that example's offset (zero without
         # fit_offset) and moves towards the example by its shrinkage gain (zero without a fit)
-        example_scenes = [(user, ex.scene.id) for user, (examples, _) in enumerate(queries) for ex in examples]
+        user_examples = [(user, ex) for user, (examples, _) in enumerate(queries) for ex in examples]  # encoder's order
+        example_scenes = [(user, ex.scene.id) for user, ex in user_examples]
         offset_of = {} if offsets is None else dict(zip(example_scenes, offsets.cpu().numpy()))
         gain_of = self._example_gains(encoder, squared, [scene for _, scene in example_scenes])
-        example_of = {key: ex for key, ex in zip(example_scenes, (ex for examples, _ in queries for ex in examples))}
+        example_of = dict(zip(example_scenes, (ex for _, ex in user_examples)))
         with torch.no_grad():
             s = self.model.node_semantics(table, decoder.node_object)
             pred = self.model.decode(s, decoder.present, u[decoder.scene_user]).cpu().numpy()  # [T, N, P]

@@ -461,16 +461,15 @@ class NeatNet(nn.Module):
         residual = ((graphs.pos - pred) * visible).sum(dim=-2, keepdim=True) / visible.sum(dim=-2, keepdim=True).clamp(min=1)
         return torch.cat([residual[..., :2], torch.zeros_like(residual[..., 2:])], dim=-1)
 
-    def example_residuals(self, pred: Tensor, graphs: SceneGraphs) -> tuple[Tensor, Tensor]:
-        """pred [S, N, P] decoded example scenes -> (squared (x, y) distance of each example from
-        its decode shifted by example_offsets [S], the residual's degrees of freedom [S]: two per
-        visible node, less the two the offset takes)."""
+    def example_residuals(self, pred: Tensor, graphs: SceneGraphs) -> Tensor:
+        """pred [S, N, P] decoded example scenes -> [S] squared (x, y) distance of each example from
+        its decode shifted by example_offsets (over its visible nodes)."""
         shifted = pred + self.example_offsets(pred, graphs)
-        squared = ((graphs.pos[..., :2] - shifted[..., :2]).pow(2) * graphs.visible.unsqueeze(2)).sum(dim=(1, 2))
-        return squared, self.residual_freedom(graphs.visible)
+        return ((graphs.pos[..., :2] - shifted[..., :2]).pow(2) * graphs.visible.unsqueeze(2)).sum(dim=(1, 2))
 
     def residual_freedom(self, visible: Tensor) -> Tensor:
-        """visible [S, N] -> [S] float: an example residual's degrees of freedom."""
+        """visible [S, N] -> [S] float: an example residual's degrees of freedom (two per visible
+        node, less the two the offset takes)."""
         return (2 * visible.sum(dim=1) - (2 if self.config.fit_offset else 0)).clamp(min=0).to(torch.float32)
 
     def decode_examples(self, s: Tensor, graphs: SceneGraphs, u: Tensor) -> Tensor:

@@ -190,12 +190,6 @@ class Trainer:
             return min(1.0, self.config.grad_clip / (float(norm) + 1e-6))
         return torch.clamp(self.config.grad_clip / (norm + 1e-6), max=1.0)
 
-    def clip_gradient(self) -> None:
-        """torch.nn.utils.clip_grad_norm_(max_norm=config.grad_clip) on the one flat gradient."""
-        factor = self.clip_factor()
-        if not isinstance(factor, float) or factor != 1.0:
-            self.flat.grad.mul_(factor)
-
     def run_epoch(self) -> dict[str, float]:
         model = self.model
         model.train()

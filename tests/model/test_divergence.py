@@ -19,7 +19,7 @@ from tests.model.test_neatnet import toy_trainer
 SIM75 = Path(__file__).resolve().parents[2] / "results" / "sim75"
 
 
-def test_clip_gradient_equals_torch_clip_grad_norm():
+def test_clip_factor_equals_torch_clip_grad_norm():
     from tests.model.conftest import make_toy_dataset
 
     trainer = toy_trainer(make_toy_dataset(n_users=8, scenes=("abstract_1",)), grad_clip=0.05)
@@ -31,7 +31,7 @@ def test_clip_gradient_equals_torch_clip_grad_norm():
     reference = torch.nn.Parameter(torch.zeros_like(expected))
     reference.grad = expected.clone()
     torch.nn.utils.clip_grad_norm_([reference], max_norm=0.05)
-    trainer.clip_gradient()
+    trainer.flat.grad.mul_(trainer.clip_factor())  # as run_epoch applies it
     torch.testing.assert_close(trainer.flat.grad, reference.grad)
 
 

@@ -28,7 +28,7 @@ def uncached(net: TrainedNeatNet, g: SceneGraphs) -> tuple[torch.Tensor, torch.T
     u = model.fit_user_vectors(table, g, mu, net.config.latent_fit_steps)
     with torch.no_grad():
         pred = model.decode_examples(model.node_semantics(table, g.node_object), g, u.unsqueeze(0))[0]
-        return u, model.example_offsets(pred, g)[:, 0, :2], model.example_residuals(pred, g)[0]
+        return u, model.example_offsets(pred, g)[:, 0, :2], model.example_residuals(pred, g)
 
 
 def assert_same(got: tuple[torch.Tensor, ...], expected: tuple[torch.Tensor, ...]) -> None:
