@@ -71,6 +71,7 @@ def ticket_of(link: str, study: str) -> str:
 # One health check's answer may take seconds on a loaded machine (a restarted server while clients
 # retry, a worker starting beside one that serves): a shorter timeout than that never succeeds.
 HEALTH_TIMEOUT = 10.0
+HTTP_TIMEOUT = 30.0  # seconds for any other request of a test's own client: a loaded machine answers slowly
 
 
 def wait_until(condition, timeout: float, what: str, interval: float = 0.05) -> None:  # noqa: ANN001

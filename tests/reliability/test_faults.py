@@ -28,7 +28,7 @@ from server import crud
 from server.config import Settings
 from server.db import engine_for, session_scope, upgrade
 from tests.conftest import LiveServer
-from tests.reliability.harness import PrivateCluster, ServerProcess, run_async, wait_until
+from tests.reliability.harness import HTTP_TIMEOUT, PrivateCluster, ServerProcess, run_async, wait_until
 from tests.reliability.workload import (
     Workload,
     acknowledged_saves,
@@ -44,7 +44,6 @@ KILL_AFTER_SAVES = 150
 STORM_DRAGS = 12
 
 pytestmark = pytest.mark.reliability
-HTTP_TIMEOUT = 30  # seconds for one request of the test's own client: a loaded machine answers slowly
 
 
 def make_study(settings: Settings) -> None:
