@@ -226,10 +226,20 @@ def participant_id_in_page_after_handoff(stack: Stack, study: str, external_id: 
     return rows[0]["participant_id"]
 
 
-def place_from_inventory(page, view, object_id: str) -> None:  # noqa: ANN001
-    label = view.editor.scene.object(object_id).label
-    ui(page).get_by_role("button", name=label, exact=True).click()
-    wait_until(lambda: object_id in view.editor.layout.poses, what=f"{object_id} placed")
+def place_from_inventory(page, view, object_id: str, attempts: int = 3) -> None:  # noqa: ANN001
+    """Click the object's inventory button until the server has placed it. The inventory is laid
+    out again after every placement; on a busy page a click can land while it moves and reach no
+    button, so a button still shown after a while is clicked again (placing twice is a no-op)."""
+    button = ui(page).get_by_role("button", name=view.editor.scene.object(object_id).label, exact=True)
+    for attempt in range(1, attempts + 1):
+        button.click()
+        try:
+            wait_until(lambda: object_id in view.editor.layout.poses, timeout=15, what=f"{object_id} placed")
+            return
+        except AssertionError:
+            if attempt == attempts or not button.is_visible():  # gone: placed, only slow to arrive
+                wait_until(lambda: object_id in view.editor.layout.poses, what=f"{object_id} placed")
+                return
 
 
 def grab_point(view, object_id: str) -> np.ndarray:  # noqa: ANN001
