@@ -137,7 +137,7 @@ def main() -> int:
         "(kitchen counter, vanity shelf, bedside table, desk corner; 5-6 objects each) come from the independent "
         "generator in tests/model/own_study.py.",
         f"Load average (1/5/15 min) before: {load_before}; after: {load_after} "
-        "(2 cores shared with other engineers' work: figures are upper bounds, compare the ratio).",
+        "(2 cores shared with other work: figures are upper bounds, compare the ratio).",
         "",
         f"| study | baselines only | NeatNet at {args.epochs} epochs | ms per epoch, all networks | "
         f"extrapolated to {PAPER_EPOCHS} epochs |",

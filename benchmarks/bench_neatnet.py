@@ -455,7 +455,7 @@ def main() -> int:
         f"{result.steps // max(args.epochs, 1)} optimisation steps per epoch; device {device}, torch "
         f"{torch.__version__}, 1 CPU thread).",
         f"Load average (1/5/15 min) before: {load_before}; after the main run: {load_mid}; after the reference rows: "
-        f"{load_refs}; at the end: {load_after} (2 cores shared with other engineers' work - wall times grow with the load; "
+        f"{load_refs}; at the end: {load_after} (2 cores shared with other work - wall times grow with the load; "
         "CPU times are steadier).",
         "",
         "| formulation | epochs timed | wall time (CPU time) | per optimisation step, wall (CPU) | full protocol, 2000 epochs | ours is faster by, wall (CPU) |",

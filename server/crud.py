@@ -468,7 +468,7 @@ _UPDATE_ARRANGEMENT = (
 
 
 # A save may raise the stored seq by at most this much: a token sending the largest seq there is
-# cannot leave its honest client below it (issue 13: 2**31 - 1 locked a scene for good). With
+# cannot leave its honest client below it (a jump to 2**31 - 1 would lock the scene for good). With
 # 64-bit seqs, walking up to the schema's cap takes 2**53 / SEQ_STEP ~ 9e12 requests.
 SEQ_STEP = 1000
 

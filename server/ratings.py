@@ -198,7 +198,7 @@ def _store_round(session: Session, study: m.Study, version: m.ModelVersion, body
         todo = list(generated.get(pid, []))
         # Blinded: the order comes from the operating system's randomness, drawn afresh for every
         # rater and kept nowhere, so neither the round's seed, the rater's index nor the public
-        # source predicts it (a seeded shuffle let a rater recover every method: issue 13).
+        # source predicts it (from a seeded shuffle a rater could recover every method).
         _ORDER.shuffle(todo)
         session.add_all(
             m.RatingItem(

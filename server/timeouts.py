@@ -1,6 +1,6 @@
 """Read deadlines for the REST server's connections. uvicorn times out idle keep-alive
 connections only: a client that connects and sends nothing, or sends its headers or body a byte
-at a time, held its connection (and file descriptor) for ever (issue 13). Here a request's
+at a time, would hold its connection (and file descriptor) for ever. Here a request's
 headers must arrive within `header_timeout` of the connection opening (or of its first byte on a
 kept-alive connection) and its body within `body_timeout` of the headers; else the server
 answers 408 if it can and closes the connection. In front of a reverse proxy set the proxy's

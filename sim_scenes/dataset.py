@@ -52,7 +52,7 @@ class Placement(_Strict):
     @model_validator(mode="before")
     @classmethod
     def _position_given(cls, data: object) -> object:
-        # A placed object without x or y was stored at 0 (issue 13): where it is must be said.
+        # A placed object must say where it is: a missing x or y must not default to 0.
         if isinstance(data, dict) and data.get("placed", True) is not False:
             missing = [axis for axis in ("x", "y") if axis not in data]
             if missing:

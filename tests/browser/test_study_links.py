@@ -110,7 +110,7 @@ def test_study_link_again_resumes_without_second_consent(stack, new_page) -> Non
 
 
 def test_other_device_needs_a_resume_link_and_is_not_asked_to_consent_again(stack, new_page) -> None:  # noqa: ANN001
-    """Issue 13 item 1 / issue 14: the same study link with the same id on another device gets a
+    """The same study link with the same id on another device gets a
     clear answer instead of the first device's session; the researcher's resume link then opens
     the stored scene there, without a second consent."""
     study = stack.create_study("new-device", ["abstract_1"])

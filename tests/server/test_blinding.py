@@ -1,4 +1,4 @@
-"""Issue 13 item 4: a rater plays the attacker. With the public source (the generation order of
+"""A rater plays the attacker. With the public source (the generation order of
 server/ratings.py, the old seeded shuffle) and everything the rater API shows (order, item ids,
 scenes), they recover the method behind an item no more often than chance.
 

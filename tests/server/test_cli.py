@@ -54,8 +54,8 @@ def test_import_errors_are_clear(cli_env, tmp_path, capsys) -> None:  # noqa: AN
 
 
 def test_import_of_bad_records_exits_2_naming_the_record(cli_env, client: TestClient, admin: dict, study: str, tmp_path, capsys) -> None:  # noqa: ANN001
-    """Issue 13 item 5: two participants with one external id were a raw IntegrityError with the
-    rows' parameters; an off-surface placement was stored with exit status 0."""
+    """Two participants with one external id are a clear error naming the record, not a raw
+    IntegrityError with the rows' parameters; an off-surface placement is refused, exit status 2."""
     finish_participant(client, study, "A")
     finish_participant(client, study, "B")
     data = json.loads(client.get(f"/api/studies/{study}/export", headers=admin).text.replace('"p_', '"q_'))

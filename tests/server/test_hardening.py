@@ -1,4 +1,4 @@
-"""Issue 13 item 7: participants cannot mark themselves simulated; study-scoped researcher keys;
+"""Participants cannot mark themselves simulated; study-scoped researcher keys;
 strict types on ratings and seq; the database file and model folders are private."""
 
 from __future__ import annotations

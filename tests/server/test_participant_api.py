@@ -58,7 +58,7 @@ def test_whole_study(client: TestClient, admin: dict, study: str) -> None:
 
 
 def test_a_known_external_id_never_opens_the_existing_participant(client: TestClient, admin: dict, study: str) -> None:
-    """Issue 13 item 1: an attacker who knows (or guesses) someone's external id gets a 409
+    """An attacker who knows (or guesses) someone's external id gets a 409
     naming what to do, never that participant's id or a token; their draft stays theirs."""
     first, me = enrol(client, study, "PID-7")
     draft = {"seq": 1, "placements": full_placements("abstract_1")[:2]}
@@ -131,7 +131,7 @@ def test_replays_and_out_of_order_saves_never_go_backwards(client: TestClient, s
 
 
 def test_no_seq_a_token_sends_locks_the_scene(client: TestClient, study: str) -> None:
-    """Issue 13 item 2: the schema's largest seq, huge jumps and a walk up in the largest allowed
+    """The schema's largest seq, huge jumps and a walk up in the largest allowed
     steps never leave the participant's own client unable to save and submit."""
     from server.crud import SEQ_STEP
     from server.ui.api_client import RestClient
@@ -173,7 +173,7 @@ def test_no_seq_a_token_sends_locks_the_scene(client: TestClient, study: str) ->
         ({"object": "box_red_s", "x": math.inf, "y": 0}, "x", "finite"),
         ({"object": "box_red_s", "x": 0, "y": 0, "colour": "red"}, "colour", "Extra inputs"),
         ({"object": "box_red_s", "x": "left", "y": 0}, "x", "number"),
-        # issue 13 item 6: these were stored
+        # values the schema allows, but no pose on a surface has
         ({"object": "box_red_s", "x": 0, "y": 0, "z": 1e308}, "z", "less than or equal to 5"),
         ({"object": "box_red_s", "x": 0, "y": 0, "yaw": -1e308}, "yaw", "greater than or equal to -1000"),
         ({"object": "box_red_s", "y": 0}, 1, "a placed object needs x"),

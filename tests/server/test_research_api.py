@@ -117,7 +117,7 @@ def _scale(factor: float, shift: float = 0.0):  # noqa: ANN202
     return change
 
 
-# Issue 13 item 5: each of these was imported with exit status 0 before.
+# Records that the participant API refuses: an import must refuse each of them too, never store it.
 BAD_RECORDS = {
     "placement without x": lambda d: _first_placement(d).pop("x"),
     "x far off the surface": lambda d: _first_placement(d).update(x=1e6),

@@ -1,4 +1,4 @@
-"""Issue 13 item 7: half-open connections were never timed out. A client that connects and
+"""Half-open connections are timed out. A client that connects and
 sends nothing, stops half-way through its headers, or sends fewer body bytes than announced,
 gets a 408 and a closed connection after the configured read deadline; a normal request on the
 same server is unaffected."""
