@@ -16,13 +16,14 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 
 from model import embeddings
 from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet, WordVectorStore, code_version, default_device
-from model.data import Normaliser, ObjectIndex, Split, build_training_tensors, object_key, split_participants, training_positions
+from model.data import (Example, Normaliser, ObjectIndex, Split, build_training_tensors, known_instance, object_key, pack_scenes,
+                        split_participants, training_positions)  # fmt: skip
 from model.evaluation import participant_examples
 from model.neatnet import NeatNetConfig
 from model.train_config import TrainConfig
@@ -41,10 +42,32 @@ class TrainResult:
     steps: int
 
 
-def preset_for_scenes(scenes: Sequence[Scene], **overrides) -> NeatNetConfig:
-    """The paper's preset: abstract when every scene is abstract, else real."""
+def preset_for_scenes(scenes: Sequence[Scene], *, node_masking: bool = False, scene_masking: bool = False, **overrides) -> NeatNetConfig:
+    """The paper's preset: abstract when every scene is abstract, else real (see `masking_preset`)."""
     kind = "abstract" if all(s.kind == "abstract" for s in scenes) else "real"
-    return NeatNetConfig.preset(kind, **overrides)
+    return masking_preset(kind, node_masking, scene_masking, overrides)
+
+
+MASKING_RATES = ("node_masking", "scene_masking")
+
+
+def masking_preset(kind: str, node_masking: bool, scene_masking: bool, overrides: dict) -> NeatNetConfig:
+    """`NeatNetConfig.preset(kind)` with any config field in `overrides`. The masking fields may
+    come either as the preset switches (`node_masking=True`: the new-object preset, rate 0.1) or as
+    rates among the overrides (`node_masking=0.05`, as `--set node_masking=0.05` gives): a positive
+    rate selects that preset (lr, batch size, no latent fit) with this rate; the other overrides
+    win over the preset's values. Raises ValueError for a rate that is not a number in [0, 1)."""
+    overrides = dict(overrides)
+    rates: dict[str, float] = {}
+    for name in MASKING_RATES:
+        if name in overrides:
+            rate = overrides.pop(name)
+            if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 <= rate < 1:
+                raise ValueError(f"{name} is a masking rate, a number from 0 up to (not including) 1; got {rate!r}")
+            rates[name] = float(rate)
+    config = NeatNetConfig.preset(kind, node_masking=bool(node_masking or rates.get("node_masking", 0.0) > 0),
+                                  scene_masking=bool(scene_masking or rates.get("scene_masking", 0.0) > 0), **overrides)  # fmt: skip
+    return config.replace(**rates)
 
 
 def dataset_objects(scenes: Sequence[Scene]) -> list:
@@ -52,6 +75,47 @@ def dataset_objects(scenes: Sequence[Scene]) -> list:
 
 
 NOISE_USERS = 256  # training users whose examples estimate NeatNetConfig.example_noise
+USER_KL_THRESHOLD = 0.05  # nats: a latent dimension whose mean KL is below this carries (almost) nothing
+
+
+def user_kl(trained: TrainedNeatNet, users: Sequence[Sequence[Example]]) -> list[float]:
+    """Per latent dimension, the mean over `users` of KL(q(u | their examples) || N(0, 1)) in nats:
+    how much the user vector tells apart. ~0 in every dimension: the encoder says the same for
+    everyone (a collapsed posterior) and the decoder places by the objects' names alone."""
+    users = [examples for examples in users if examples]
+    if not users:
+        return []
+    c = trained.config
+    scenes = {ex.scene.id: ex.scene for examples in users for ex in examples}
+    index = ObjectIndex.build([(s, o) for s in scenes.values() for o in s.objects], trained.words, c.word_dim, c.feature_dim)
+    instances = [known_instance(u, ex.scene, ex.placements, index, trained.normaliser, c.position_size)
+                 for u, examples in enumerate(users) for ex in examples]  # fmt: skip
+    graphs = pack_scenes(instances, len(users), c.position_size).to(trained.device)
+    model = trained.model
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.no_grad():
+            mu, logvar = model.user_vectors(index.table(trained.device), graphs)
+    finally:
+        model.train(was_training)
+    kl = 0.5 * (mu.pow(2) + logvar.exp() - logvar - 1)  # [U, L]
+    return [round(float(v), 6) for v in kl.mean(dim=0)]
+
+
+def user_kl_report(per_dimension: list[float], threshold: float = USER_KL_THRESHOLD) -> dict:
+    """What `train` stores in the checkpoint's meta as `user_kl` (and `tidysim train` / `models
+    fit` / the dashboard show): the per-dimension KL, whether every dimension is below
+    `threshold` (the user vector carries nothing) and, if so, a warning saying what to do."""
+    collapsed = bool(per_dimension) and all(v < threshold for v in per_dimension)
+    warning = None
+    if collapsed:
+        figures = ", ".join(f"{v:.3f}" for v in per_dimension)
+        warning = (f"the user vector carries nothing: every latent dimension's KL is below {threshold:g} nats ({figures}), "
+                   "so NeatNet ignores a user's examples and places objects by their names alone. Give each participant "
+                   "more scenes, lower the KL weight (e.g. --set beta=0.001), or, to complete partly arranged tables, use "
+                   "a method that places relative to the observed objects (Nearest-Neighbour, Weighted-kNN-Regression)")  # fmt: skip
+    return {"per_dimension": list(per_dimension), "threshold": threshold, "collapsed": collapsed, "warning": warning}
 
 
 def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
@@ -118,13 +182,22 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
             "seed": seed, "device": str(device), "epoch": trainer.epoch,
         }
         trained = TrainedNeatNet(trainer.model, normaliser, words, meta)
+        training_users = [participant_examples(dataset, pid, scene_ids) for pid in split.train]
+
+        def kl_report() -> dict:  # the trained users encoded once, after the last epoch
+            return user_kl_report(user_kl(trained, training_users))
+
         checkpoint = run_epochs(trainer, trained, config, run.out_dir, resumed is not None, run.progress, run.checkpoint_every,
-                                run.metrics_every)
+                                run.metrics_every, kl_report)
         trainer.model.eval()
+        if "user_kl" not in meta:  # a finished checkpoint picked up (no epoch left to run)
+            meta["user_kl"] = kl_report()
+            if checkpoint:
+                trained.save(checkpoint, trainer.state())
         if config.latent_fit_steps > 0 and config.example_shrinkage and trainer.model.config.example_noise is None:
             # the training users' examples as the model saw them (held-out objects dropped); a
             # median needs no more than a few hundred, and the fit's cost grows with them
-            users = [participant_examples(dataset, pid, scene_ids) for pid in split.train[:NOISE_USERS]]
+            users = training_users[:NOISE_USERS]
             noise = trained.estimate_example_noise([examples for examples in users if examples])
             trainer.model.config = trainer.model.config.replace(example_noise=noise)
             if checkpoint:
@@ -137,10 +210,12 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
 
 def run_epochs(
     trainer: Trainer, trained: TrainedNeatNet, config: NeatNetConfig, out: Path | None, resumed: bool, progress: bool,
-    checkpoint_every: int, metrics_every: int = 1,
+    checkpoint_every: int, metrics_every: int = 1, final_report: Callable[[], dict] | None = None,
 ) -> Path | None:
     """Epochs until config.epochs: a metrics.jsonl row every `metrics_every` epochs (flushed, so a
-    running training can be followed), progress bar (loss, lr), periodic checkpoints."""
+    running training can be followed), progress bar (loss, lr), periodic checkpoints. After the
+    last epoch `final_report()` (the user vector's KL, `user_kl_report`) goes into the meta as
+    `user_kl` and its `per_dimension` into the last metrics row as `user_kl`."""
     out = Path(out) if out is not None else None
     checkpoint = out / CHECKPOINT_NAME if out else None
     if out:
@@ -160,6 +235,9 @@ def run_epochs(
     try:
         while trainer.epoch < config.epochs:
             row = trainer.run_epoch()
+            if final_report is not None and trainer.epoch == config.epochs and math.isfinite(row["loss"]):
+                trained.meta["user_kl"] = final_report()
+                row = {**row, "user_kl": trained.meta["user_kl"]["per_dimension"]}
             if metrics and (trainer.epoch % metrics_every == 0 or trainer.epoch == config.epochs):
                 metrics.write(json.dumps({**row, "seconds": round(time.perf_counter() - started, 3)}) + "\n")
                 metrics.flush()

@@ -99,10 +99,14 @@ def method_settings(method_name: str, settings: list[str]) -> dict:
     from model.methods.base import REGISTRY, available_methods
 
     if method_name.startswith("NeatNet"):
+        from model.train import masking_preset
+
         try:
-            return parse_config_settings(settings, "--set")
-        except ValueError as exc:
+            values = parse_config_settings(settings, "--set")
+            masking_preset("real", False, False, values)  # the values themselves (a masking rate in [0, 1))
+        except (ValueError, TypeError) as exc:
             raise crud.InvalidInput(("--set",), str(exc)) from None
+        return values
     if method_name not in available_methods():
         raise crud.InvalidInput(("--method",), f"unknown method {method_name!r}; available: {', '.join(available_methods())}")
     known = sorted(n for n in inspect.signature(REGISTRY[method_name]).parameters if n not in ("seed", "word_vectors"))
@@ -159,8 +163,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
         method, study = fit_method(dataset, args.method, scenes, args.test, args.seed, args.epochs, Path(tmp), options)
         method_file = Path(tmp) / "method.pt"
         save_method(method, method_file)
+        user_kl = getattr(getattr(method, "trained", None), "meta", {}).get("user_kl")  # NeatNet: model.train.user_kl_report
         metrics = {"train_participants": len(study.train_ids), "test_participants": study.test_ids, "seed": args.seed,
-                   **({"settings": options} if options else {})}
+                   **({"settings": options} if options else {}), **({"user_kl": user_kl} if user_kl else {})}
         with session_scope() as session:
             row = model_registry.register_version(
                 session, crud.get_study(session, args.study), method_file, settings.data_dir / "models",
@@ -169,4 +174,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
             crud.audit(session, "cli", "fit_model", f"{args.study} v{row.version} {args.method}")
     print(f"fitted {args.method} on {scenes} ({len(study.train_ids)} training participants): "
           f"{args.study!r} v{row.version}" + (" (active)" if args.activate else ""))  # fmt: skip
+    if user_kl:
+        from server.train_commands import print_user_kl
+
+        print_user_kl(user_kl)
     return 0

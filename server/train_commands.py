@@ -174,7 +174,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     summary: dict[str, Any] = {
         "checkpoint": str(result.checkpoint), "epochs": trained.meta["epoch"], "start_epoch": start_epoch, "steps": result.steps,
         "seconds": round(result.seconds, 2), "scenes": trained.meta["scenes"], "train_users": len(result.split.train),
-        "final": result.history[-1] if result.history else None, "heldout": heldout_summary(trained, dataset),
+        "final": result.history[-1] if result.history else None,
+        "heldout": heldout_summary(trained, dataset) if result.split.test else None,  # --n-test 0: no test users
+        "user_kl": trained.meta.get("user_kl"),
     }
     if args.plot_latent is not None:
         from model.user_space import plot_latent
@@ -193,13 +195,28 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def print_user_kl(report: dict[str, Any] | None) -> None:
+    """The user vector's KL per dimension (model.train.user_kl_report) and, when it carries
+    nothing, the warning (on stderr too, so a script's log shows it)."""
+    if not report or not report.get("per_dimension"):
+        return
+    print("user vector: KL per latent dimension " + ", ".join(f"{v:.3f}" for v in report["per_dimension"]) + " nats")
+    if report.get("warning"):
+        print(f"warning: {report['warning']}")
+        print(f"warning: {report['warning']}", file=sys.stderr)
+
+
 def print_summary(summary: dict[str, Any], out: Path) -> None:
     held = summary["heldout"]
     resumed = f" (resumed at epoch {summary['start_epoch']})" if summary["start_epoch"] else ""
     print(f"trained {summary['epochs']} epochs{resumed}, {summary['steps']} steps, this run {summary['seconds']:.1f} s, on "
           f"{summary['train_users']} users, scenes {', '.join(summary['scenes'])}")  # fmt: skip
-    print(f"held-out test users ({held['test_users']}): NeatNet {held['neatnet_cm']:.2f} cm, NeatNet-No-Prefs "
-          f"{held['no_prefs_cm']:.2f} cm, Mean-Position {held['mean_position_cm']:.2f} cm (mean position error)")  # fmt: skip
+    if held is None:
+        print("no held-out test users (--n-test 0): no held-out summary")
+    else:
+        print(f"held-out test users ({held['test_users']}): NeatNet {held['neatnet_cm']:.2f} cm, NeatNet-No-Prefs "
+              f"{held['no_prefs_cm']:.2f} cm, Mean-Position {held['mean_position_cm']:.2f} cm (mean position error)")  # fmt: skip
+    print_user_kl(summary.get("user_kl"))
     for factor, row in summary.get("latent", {}).get("separation", {}).items():
         print(f"latent space, {factor}: leave-one-out accuracy linear {row['accuracy']:.2f}, 5-NN {row['knn_accuracy']:.2f} "
               f"(majority {row['majority']:.2f}), silhouette {row['silhouette']:.2f}")  # fmt: skip

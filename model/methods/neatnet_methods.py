@@ -95,9 +95,9 @@ class NeatNetMethod(Method):
         unknown = set(self.overrides) - known
         if unknown:
             raise ValueError(f"unknown NeatNetConfig fields {sorted(unknown)}; known: {sorted(known)}")
-        return NeatNetConfig.preset(
-            kind, node_masking=self.node_masking, scene_masking=self.scene_masking, **self.overrides
-        )
+        from model.train import masking_preset  # the masking fields as switches or as rates among the overrides
+
+        return masking_preset(kind, self.node_masking, self.scene_masking, self.overrides)
 
     def fit(self, train: TrainingData) -> None:
         """Train (or, with `out_dir`, pick up this very training's checkpoint: a finished run is
@@ -156,7 +156,10 @@ class NeatNetMethod(Method):
             encoded.append(Example(scenes[scene_id], placements))
         if not encoded and not self.zero_u:
             raise NotApplicable(f"user {examples.user_id} has no example scene NeatNet knows")
-        return encoded, [Target(target.scene, decoder_objects(target))]
+        # the target scene's example objects that are not asked for are what the robot sees
+        asked = set(target.object_ids)
+        observed = {o: p for o, p in examples.arrangements.get(target.scene.id, {}).items() if o not in asked}
+        return encoded, [Target(target.scene, decoder_objects(target), observed)]
 
     def predict(self, examples: UserExamples, target: Target) -> dict[str, Pose]:
         return self.predict_many([(examples, target)])[0]
