@@ -10,14 +10,14 @@ import json
 import math
 from datetime import datetime
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Final, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, Field, model_validator
 
-from sim_scenes.schema import SLUG, Scene
+from sim_scenes.schema import SLUG, Scene, Strict
 
-FORMAT = "tidysim-dataset"
-VERSION = 1
+FORMAT: Final = "tidysim-dataset"
+VERSION: Final = 1
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 # Bounds every stored number keeps (the participant API and `tidysim import` share this class):
@@ -37,11 +37,7 @@ ParticipantState = Literal["started", "finished", "abandoned"]
 RaterState = Literal["started", "finished"]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class Placement(_Strict):
+class Placement(Strict):
     object: Annotated[str, Field(pattern=SLUG, description="object id within the scene")]
     x: Coordinate = Field(0.0, description="required when placed")
     y: Coordinate = Field(0.0, description="required when placed")
@@ -51,7 +47,7 @@ class Placement(_Strict):
 
     @model_validator(mode="before")
     @classmethod
-    def _position_given(cls, data: object) -> object:
+    def _position_given(cls, data: Any) -> Any:  # `object` is a field's name in this class
         # A placed object must say where it is: a missing x or y must not default to 0.
         if isinstance(data, dict) and data.get("placed", True) is not False:
             missing = [axis for axis in ("x", "y") if axis not in data]
@@ -60,7 +56,7 @@ class Placement(_Strict):
         return data
 
 
-class Arrangement(_Strict):
+class Arrangement(Strict):
     scene: Annotated[str, Field(pattern=SLUG)]
     scene_version: int = Field(1, ge=1, le=MAX_REVISION)
     state: ArrangementState = "submitted"
@@ -69,7 +65,7 @@ class Arrangement(_Strict):
     placements: list[Placement]
 
 
-class Participant(_Strict):
+class Participant(Strict):
     id: str = Field(pattern=PARTICIPANT_ID, description="stable public participant id (never the access token)")
     external_id: str | None = Field(None, min_length=1, max_length=200, description="e.g. a Prolific PID")
     prolific_study_id: str | None = Field(None, max_length=100, description="Prolific's STUDY_ID from the study link")
@@ -81,13 +77,13 @@ class Participant(_Strict):
     arrangements: list[Arrangement]
 
 
-class StudyInfo(_Strict):
+class StudyInfo(Strict):
     name: str
     title: str = ""
     scenes: list[str] = Field(description="scene ids in the order participants see them")
 
 
-class Dataset(_Strict):
+class Dataset(Strict):
     format: Literal["tidysim-dataset"] = FORMAT
     version: Literal[1] = VERSION
     study: StudyInfo

@@ -23,8 +23,17 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 SHAPES = ("box", "cylinder", "sphere", "cone", "capsule", "torus", "other")
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class Strict(BaseModel):
+    """A record of one of TidySim's file formats (scene, dataset, truth sidecar): an unknown
+    field is an error, never silently dropped."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class _Frozen(Strict):
+    """A part of a scene definition: immutable once parsed (parsed scenes are cached and shared)."""
+
+    model_config = ConfigDict(frozen=True)
 
 
 def hex_to_rgb(colour: str) -> tuple[float, float, float]:
@@ -32,7 +41,7 @@ def hex_to_rgb(colour: str) -> tuple[float, float, float]:
     return tuple(int(colour[i : i + 2], 16) / 255.0 for i in (1, 3, 5))  # type: ignore[return-value]
 
 
-class Surface(_Strict):
+class Surface(_Frozen):
     """The table top (or desk, shelf...) that objects are arranged on."""
 
     width: Positive = Field(description="extent along x, metres")
@@ -46,7 +55,7 @@ class Surface(_Strict):
         return abs(x) <= self.width / 2 + 1e-9 and abs(y) <= self.depth / 2 + 1e-9
 
 
-class Camera(_Strict):
+class Camera(_Frozen):
     """Initial camera; `position` and `look_at` are in scene coordinates (metres)."""
 
     position: tuple[Finite, Finite, Finite] = (0.0, -1.2, 1.0)
@@ -54,7 +63,7 @@ class Camera(_Strict):
     fov_degrees: Annotated[float, Field(gt=5, lt=150)] = 50.0
 
 
-class Mesh(_Strict):
+class Mesh(_Frozen):
     """How an object looks. Exactly one of `builder` (a named trimesh recipe in
     `sim_scenes.meshes`, e.g. "fork", "monitor", "box") or `file` (a mesh file path relative
     to `sim_scenes/`, any format trimesh loads)."""
@@ -69,7 +78,7 @@ class Mesh(_Strict):
         return self
 
 
-class SceneObject(_Strict):
+class SceneObject(_Frozen):
     id: Annotated[str, Field(pattern=SLUG, description="unique within the scene; used in placements")]
     name: Annotated[str, Field(min_length=1, description="phrase for word embeddings, e.g. 'coffee mug'")]
     label: str = Field(description="what participants see")
@@ -97,7 +106,7 @@ class SceneObject(_Strict):
         return 0.5 * math.hypot(self.size[0], self.size[1])
 
 
-class Scene(_Strict):
+class Scene(_Frozen):
     id: Annotated[str, Field(pattern=SLUG)]
     version: Annotated[int, Field(ge=1)] = 1
     title: str

@@ -13,22 +13,19 @@ from __future__ import annotations
 import json
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt, StrictStr, ValidationError, model_validator
+from pydantic import Field, StrictBool, StrictInt, StrictStr, ValidationError, model_validator
 
 from sim_scenes.dataset import Dataset, Placement
+from sim_scenes.schema import Strict
 
-TRUTH_FORMAT = "tidysim-truth"
-TRUTH_VERSION = 2
+TRUTH_FORMAT: Final = "tidysim-truth"
+TRUTH_VERSION: Final = 2
 Label = StrictStr | StrictBool | StrictInt  # categorical values only: a float is no category
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class ParticipantTruth(_Strict):
+class ParticipantTruth(Strict):
     participant_id: str | None = Field(None, description="the dataset's participants[].id")
     external_id: str | None = Field(None, description="the dataset's participants[].external_id (used when ids differ)")
     labels: dict[str, Label] = Field(default_factory=dict, description="categorical factors, e.g. handedness: left")
@@ -46,7 +43,7 @@ class ParticipantTruth(_Strict):
         return self
 
 
-class Sidecar(_Strict):
+class Sidecar(Strict):
     format: Literal["tidysim-truth"] = TRUTH_FORMAT
     version: Literal[2] = TRUTH_VERSION
     study: str
