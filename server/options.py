@@ -11,7 +11,9 @@ are the only ones.
 from __future__ import annotations
 
 import argparse
+import builtins
 import dataclasses
+import functools
 import sys
 import types
 import typing
@@ -20,13 +22,26 @@ from typing import Any, TypeVar
 T = TypeVar("T")
 
 
-def field_type(cls: type, f: dataclasses.Field) -> Any:
-    """A field's annotation, resolved in its class's module (one field at a time: the others may
-    name types imported for type checking only, e.g. torch-backed ones)."""
-    return eval(f.type, vars(sys.modules[cls.__module__])) if isinstance(f.type, str) else f.type  # noqa: S307 - our own annotations
+class _ModuleNames(dict[str, Any]):
+    """A module's names for resolving its annotations; a name it imports for type checking only
+    (e.g. a torch-backed config, which no option has as its type) resolves to Any."""
+
+    def __missing__(self, name: str) -> Any:
+        return getattr(builtins, name, Any)
 
 
-def option_fields(cls: type, helps: dict[str, str] | None = None) -> list[dataclasses.Field]:
+@functools.cache
+def _type_hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls, localns=_ModuleNames(vars(sys.modules[cls.__module__])))
+
+
+def field_type(cls: type, f: dataclasses.Field[Any]) -> Any:
+    """A field's annotation, resolved in its class's module (`from __future__ import annotations`
+    makes every annotation a string)."""
+    return _type_hints(cls)[f.name]
+
+
+def option_fields(cls: type, helps: dict[str, str] | None = None) -> list[dataclasses.Field[Any]]:
     """The fields that are options: those named in `helps`, else those with `help` metadata."""
     return [f for f in dataclasses.fields(cls) if (f.name in helps if helps else "help" in f.metadata)]
 
@@ -38,8 +53,13 @@ def _without_none(tp: Any) -> Any:
     return tp
 
 
-def add_options(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: type, *, helps: dict[str, str] | None = None,
-                flags: dict[str, str] | None = None) -> None:
+def add_options(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+    cls: type,
+    *,
+    helps: dict[str, str] | None = None,
+    flags: dict[str, str] | None = None,
+) -> None:
     """One option per field of `cls` with `help` metadata; for a dataclass that is not the CLI's own
     (NeatNetConfig, EvalConfig) `helps` names the fields and gives their help, `flags` any flag
     other than --field-name."""
@@ -50,8 +70,9 @@ def add_options(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: 
         if tp is bool:
             negative = flag.startswith("--no-")
             # `--no-x` switches a feature that the command line has on off; `--x` one it has off on
-            parser.add_argument(flag, dest=f.name, action="store_false" if negative else "store_true", default=negative or None,
-                                help=text)
+            parser.add_argument(
+                flag, dest=f.name, action="store_false" if negative else "store_true", default=negative or None, help=text
+            )
             continue
         default = None if f.default is dataclasses.MISSING else f.default
         kwargs: dict[str, Any] = {"dest": f.name, "default": default, "help": text}
