@@ -237,19 +237,31 @@ class TrainedNeatNet:
             self.model.eval()
         return self._infer_users(index.table(self.device), encoder.to(self.device))[0].cpu().numpy()
 
-    def _infer_users(self, table: ObjectTable, encoder: SceneGraphs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    def _infer_users(
+        self, table: ObjectTable, encoder: SceneGraphs, mean_only: Sequence[bool] = (),
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Each user's u [U, L] (the posterior mean; fitted to the examples with latent_fit_steps),
         each example scene's (x, y) offset [S, 2] (zero unless fit_offset; NeatNetConfig) and its
         squared residual from the fitted decode [S] (NeatNet.example_residuals; None without a fit).
-        A fit is cached per user's examples (FitCache): a user who sends the same examples again
-        gets the same answer without a new fit."""
-        if self.config.latent_fit_steps <= 0:
+        Users flagged in `mean_only` take the posterior mean (zero offset, NaN residual: no
+        shrinkage). A fit is cached per user's examples (FitCache): a user who sends the same
+        examples again gets the same answer without a new fit."""
+        if self.config.latent_fit_steps <= 0 or (mean_only and all(mean_only)):
             with torch.no_grad():
                 mu, _ = self.model.user_vectors(table, encoder)
-            return mu, torch.zeros(encoder.visible.shape[0], 2, device=mu.device), None
+            squared = None if self.config.latent_fit_steps <= 0 else torch.full((encoder.visible.shape[0],), float("nan"), device=mu.device)
+            return mu, torch.zeros(encoder.visible.shape[0], 2, device=mu.device), squared
         cache = self._fit_cache()
         scene_keys, keys = cache.keys(table, encoder)
         found = [cache.fits.get(key) for key in keys]
+        if any(mean_only):
+            with torch.no_grad():
+                mu, _ = self.model.user_vectors(table, encoder)
+            per_user = torch.bincount(encoder.scene_user, minlength=encoder.num_users).tolist()
+            for user, mean in enumerate(mean_only):
+                if mean:
+                    found[user] = (mu[user], torch.zeros(per_user[user], 2, device=mu.device),
+                                   torch.full((per_user[user],), float("nan"), device=mu.device))
         missing = [user for user, fit in enumerate(found) if fit is None]
         if missing:
             sub, scenes = user_subset(encoder, missing)
@@ -300,9 +312,7 @@ class TrainedNeatNet:
         index = ObjectIndex.build(objects, self.words, c.word_dim, c.feature_dim)
         enc = [known_instance(u, ex.scene, ex.placements, index, self.normaliser, c.position_size)
                for u, (examples, _) in enumerate(queries) for ex in examples]  # fmt: skip
-        dec = [SceneInstance(u, [index.rows[object_key(t.scene, o)] for o in objs],
-                             np.zeros((len(objs), c.position_size), np.float32), np.zeros(len(objs), bool))
-               for u, t, objs in targets]  # fmt: skip
+        dec = [target_instance(u, t, objs, index, self.normaliser, c.position_size) for u, t, objs in targets]
         n = len(queries)
         return index, pack_scenes(enc, n, c.position_size), pack_scenes(dec, n, c.position_size)
 
@@ -316,10 +326,13 @@ class TrainedNeatNet:
         table, encoder, decoder = index.table(self.device), encoder.to(self.device), decoder.to(self.device)
         if self.model.training:  # (eval() walks every module: a measurable cost per served batch)
             self.model.eval()
+        # what the robot sees: a query whose target has observed objects is decoded given them, with
+        # the encoder's mean as u (one forward pass); the latent fit is for whole-scene predictions
+        observing = [self.config.observed_input and any(t.observed for t in targets) for _, targets in queries]
         if zero_u:
             u, offsets, squared = torch.zeros(len(queries), self.config.latent_dim, device=self.device), None, None
         else:
-            u, offsets, squared = self._infer_users(table, encoder)
+            u, offsets, squared = self._infer_users(table, encoder, observing)
         # a target scene the user gave an example of takes that example's offset (zero without
         # fit_offset) and moves towards the example by its shrinkage gain (zero without a fit)
         user_examples = [(user, ex) for user, (examples, _) in enumerate(queries) for ex in examples]  # encoder's order
@@ -329,7 +342,8 @@ class TrainedNeatNet:
         example_of = dict(zip(example_scenes, (ex for _, ex in user_examples)))
         with torch.no_grad():
             s = self.model.node_semantics(table, decoder.node_object)
-            pred = self.model.decode(s, decoder.present, u[decoder.scene_user]).cpu().numpy()  # [T, N, P]
+            observed = (decoder.visible, decoder.observed_positions()) if any(observing) else (None, None)
+            pred = self.model.decode(s, decoder.present, u[decoder.scene_user], *observed).cpu().numpy()  # [T, N, P]
         yaw = yaw_from_output(torch.from_numpy(pred)).numpy() if self.config.predict_yaw else np.zeros(pred.shape[:2])
         out: list[list[dict[str, Pose]]] = []
         k = 0
@@ -382,6 +396,20 @@ class TrainedNeatNet:
         scene_ids = np.array([ex.scene.id for examples in users for ex in examples])
         keep = freedom.cpu().numpy() > 0
         return {str(scene): float(np.median(per_dof[keep & (scene_ids == scene)])) for scene in dict.fromkeys(scene_ids[keep])}
+
+
+def target_instance(user: int, target: Target, objs: list, index: ObjectIndex, normaliser: Normaliser, position_size: int) -> SceneInstance:
+    """A target's decoder nodes: its objects, the observed ones (Target.observed) known at their
+    normalised poses, the others at zero."""
+    seen = target.observed
+    known = np.array([o.id in seen for o in objs], bool)
+    poses = np.array([(seen[o.id].x, seen[o.id].y, seen[o.id].yaw) if o.id in seen else (0.0, 0.0, 0.0) for o in objs],
+                     np.float64).reshape(-1, 3)  # fmt: skip
+    pos = normaliser.normalise(target.scene.id, poses[:, :2])
+    if position_size == 4:
+        pos = np.concatenate([pos, np.sin(poses[:, 2:]), np.cos(poses[:, 2:])], axis=1)
+    pos[~known] = 0.0
+    return SceneInstance(user, [index.rows[object_key(target.scene, o)] for o in objs], pos.astype(np.float32), known)
 
 
 def predict_positions(trained: TrainedNeatNet, examples: Sequence[Example], targets: Sequence[Target], *, zero_u: bool = False) -> list[dict[str, Pose]]:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, Iterable, NamedTuple, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -67,10 +67,13 @@ class Example:
 @dataclass(frozen=True)
 class Target:
     """What to place: these objects of `scene` (None: all of them, in the scene's order; a list
-    after construction). Every method answers one; for NeatNet they form the decoder's graph."""
+    after construction). Every method answers one; for NeatNet they form the decoder's graph.
+    `observed`: objects of the graph already in place, as seen (object id -> Pose); NeatNet with
+    observed_input decodes the others given them."""
 
     scene: Scene
     object_ids: Sequence[str] | None = None
+    observed: Mapping[str, Pose] = field(default_factory=dict, hash=False)
 
     def __post_init__(self) -> None:
         if self.object_ids is None:

@@ -15,7 +15,11 @@ Node-wise layers work on [S * N, F] rows; only attention uses [S, N, N].
     objects   --semantic extractor (FC)-->  s  [O, Ds]   (one row per distinct object)
     encoder:  x_i = s_i || p_i  -> GAT -> ELU -> Linear (node-wise) -> add-pool per scene [S, G]
               -> mean over each user's scenes [U, G] -> FC, LeakyReLU(0.2), FC -> mu, logvar [U, L]
-    decoder:  x_i = s_i || u    -> GAT -> ELU -> FC, LeakyReLU(0.2), FC (node-wise) -> p_hat [S, N, P]
+    decoder:  x_i = s_i || u [|| c_i] -> GAT -> ELU -> FC, LeakyReLU(0.2), FC (node-wise) -> p_hat [S, N, P]
+    context:  c_i (observed_input): what the node sees of the scene's observed objects - per
+              attention head the weighted mean position of the observed objects the head finds
+              similar (query s_i || u, key s_j) and the weight it gave them, the node's own
+              observed position and whether it is observed                          [M, C]
 
 Positions p are normalised (x, y) and, with `predict_yaw`, (sin yaw, cos yaw): P = 4 or 2.
 Graphs include self loops (PyG GATConv's default), so a node attends to itself and to every
@@ -125,6 +129,26 @@ class NeatNetConfig:
     # scene id -> squared (x, y) residual of training users' examples from their fitted decodes, per
     # residual degree of freedom (normalised units; the median over the users); set by training.
     example_noise: dict[str, float] | None = None
+    # --- what the robot sees: objects of the target scene already in place ---
+    # The decoder's graph holds the observed objects with their positions and the objects to place
+    # without. `context_heads` attention heads from every node (query: its semantics and u) to the
+    # observed nodes (key: their semantics) give "where the similar things are": GAT's attention
+    # ranks the sources alike for every destination, so it cannot pick out the similar ones. Off in
+    # the paper's network (and in checkpoints from before it); the presets turn it on.
+    observed_input: bool = False
+    context_heads: int = 4
+    context_dim: int = 8  # query / key size per head
+    # training: the share of scene instances given a random observed subset (1 to n-1 of their
+    # objects; the others are to place). The encoder then sees only the observed objects, as at
+    # inference, and the loss scores the objects to place; the rest keep the paper's protocol.
+    observed_share: float = 0.5
+
+    @property
+    def context_size(self) -> int:
+        """Width of the decoder's context input c_i (0 without observed_input)."""
+        if not self.observed_input:
+            return 0
+        return self.context_heads * (self.position_size + 1) + self.position_size + 1
 
     @property
     def position_size(self) -> int:
@@ -147,6 +171,9 @@ class NeatNetConfig:
             values.update(node_masking=0.1, lr=0.12, batch_users=6)
         if scene_masking:
             values.update(scene_masking=0.2)
+        if kind == "real":  # what the robot sees (below); abstract scenes keep the paper's decoder:
+            # there a 200-epoch run's test users went from 2.6 to 5.1 cm with half the scenes observed
+            values.update(observed_input=True)
         if not (node_masking or scene_masking):
             # whole scenes: u and the offset fitted to the example (docs/model.md, "Abstract scenes");
             # the masking presets keep the encoder's mean, which Tables 2-4 were measured with
@@ -198,7 +225,7 @@ class SceneGraphs:
     node_object: Tensor  # [S, N] long, row of ObjectTable (0 for padding)
     pos: Tensor  # [S, N, P] normalised positions (+ sin, cos yaw); zeros where absent
     present: Tensor  # [S, N] bool, node exists (decoded, scored)
-    visible: Tensor  # [S, N] bool, node is in the encoder input
+    visible: Tensor  # [S, N] bool, node is in the encoder input; of a decoder graph: observed
     scene_user: Tensor  # [S] long, user index in the batch
     num_users: int
 
@@ -207,6 +234,10 @@ class SceneGraphs:
             self.node_object.to(device), self.pos.to(device), self.present.to(device),
             self.visible.to(device), self.scene_user.to(device), self.num_users,
         )
+
+    def observed_positions(self) -> Tensor:
+        """[S * N, P] positions of the visible (of a decoder graph: observed) nodes, zero elsewhere."""
+        return (self.pos * self.visible.unsqueeze(2)).flatten(0, 1)
 
 
 def fully_connected(mask: Tensor) -> Tensor:
@@ -246,6 +277,8 @@ class PreparedGraphs:
     average: Tensor  # [U, M] see user_average
     node_user: Tensor  # [M, U] one-hot: the user each node belongs to
     num_users: int
+    observed: Tensor | None = None  # [S, N] bool: the decoder's observed nodes (None: none)
+    observed_pos: Tensor | None = None  # [M, P] their positions, zero elsewhere
 
 
 def prepare(graphs: SceneGraphs, semantic_input: Tensor) -> PreparedGraphs:
@@ -342,11 +375,16 @@ class NeatNet(nn.Module):
             nn.Linear(c.graph_dim, c.extractor_hidden), nn.LeakyReLU(0.2), nn.Linear(c.extractor_hidden, 2 * c.latent_dim)
         )
         # position predictor D_theta
-        self.dec_gat = DenseGATConv(c.semantic_dim + c.latent_dim, c.decoder_gat_dim, heads=c.gat_heads, concat=False)
-        self.dec_root = nn.Linear(c.semantic_dim + c.latent_dim, c.decoder_gat_dim, bias=False) if c.gat_residual else None
+        dec_in = c.semantic_dim + c.latent_dim + c.context_size
+        self.dec_gat = DenseGATConv(dec_in, c.decoder_gat_dim, heads=c.gat_heads, concat=False)
+        self.dec_root = nn.Linear(dec_in, c.decoder_gat_dim, bias=False) if c.gat_residual else None
         self.dec_node = nn.Sequential(
             nn.Linear(c.decoder_gat_dim, c.decoder_hidden), nn.LeakyReLU(0.2), nn.Linear(c.decoder_hidden, c.position_size)
         )
+        if c.observed_input:  # the context c_i (after the paper's layers, so their order in the flat parameter holds)
+            self.ctx_query = nn.Linear(c.semantic_dim + c.latent_dim, c.context_heads * c.context_dim)
+            self.ctx_key = nn.Linear(c.semantic_dim, c.context_heads * c.context_dim)
+            self.ctx_null = nn.Parameter(torch.zeros(c.context_heads))  # the logit of "nothing observed is similar"
 
     # --- the VAE, in small pieces ------------------------------------------------------------
 
@@ -378,18 +416,49 @@ class NeatNet(nn.Module):
             return mu + torch.randn_like(mu) * torch.exp(0.5 * logvar)
         return mu
 
-    def decode_prepared(self, s: Tensor, bias: Tensor, u_node: Tensor) -> Tensor:
-        """s [M, Ds], u_node [M, L] -> predicted positions [M, P]."""
-        x = torch.cat([s, u_node], dim=1)  # [M, Ds+L]
+    def context(self, s: Tensor, u_node: Tensor, observed: Tensor | None, observed_pos: Tensor | None) -> Tensor:
+        """s [M, Ds], u_node [M, L], observed [S, N] bool (None: nothing observed), observed_pos
+        [M, P] -> c [M, C]: per head the attention-weighted mean position of the observed nodes
+        and the attention they took (the rest goes to a learnt "none" slot), the node's own
+        observed position and its observed flag."""
+        c = self.config
+        m, p = s.shape[0], c.position_size
+        if observed is None:
+            return s.new_zeros(m, c.context_size)
+        sn, n = observed.shape
+        h, d = c.context_heads, c.context_dim
+        query = self.ctx_query(torch.cat([s, u_node], dim=1)).view(sn, n, h, d).transpose(1, 2)  # [S, H, N, D]
+        key = self.ctx_key(s).view(sn, n, h, d).transpose(1, 2)  # [S, H, N, D]
+        logits = (query @ key.transpose(2, 3)) / d**0.5  # [S, H, i, j]
+        logits = logits.masked_fill(~observed[:, None, None, :], float("-inf"))
+        none = self.ctx_null.view(1, h, 1, 1).expand(sn, h, n, 1)
+        weights = torch.softmax(torch.cat([logits, none], dim=3), dim=3)[..., :n]  # [S, H, i, j]
+        pos = observed_pos.view(sn, 1, n, p)
+        mean = (weights @ pos).transpose(1, 2).reshape(m, h * p)  # [M, H * P]
+        taken = weights.sum(dim=3).transpose(1, 2).reshape(m, h)  # [M, H]
+        flag = observed.reshape(m, 1).to(s.dtype)
+        return torch.cat([mean, taken, observed_pos, flag], dim=1)
+
+    def decode_prepared(self, s: Tensor, bias: Tensor, u_node: Tensor, observed: Tensor | None = None,
+                        observed_pos: Tensor | None = None) -> Tensor:
+        """s [M, Ds], u_node [M, L] (+ the observed nodes [S, N] and their positions [M, P]) ->
+        predicted positions [M, P]."""
+        parts = [s, u_node]
+        if self.config.observed_input:
+            parts.append(self.context(s, u_node, observed, observed_pos))
+        x = torch.cat(parts, dim=1)  # [M, Ds+L(+C)]
         return self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, x, bias)))
 
-    def decode(self, s: Tensor, present: Tensor, u_scene: Tensor) -> Tensor:
-        """s [S, N, Ds], present [S, N], u_scene [S, L] -> predicted positions [S, N, P]."""
+    def decode(self, s: Tensor, present: Tensor, u_scene: Tensor, observed: Tensor | None = None,
+               observed_pos: Tensor | None = None) -> Tensor:
+        """s [S, N, Ds], present [S, N], u_scene [S, L] (+ observed [S, N], observed_pos [S * N, P])
+        -> predicted positions [S, N, P]."""
         with torch.no_grad():
             bias = attention_bias(present)
         n = s.shape[1]
         u_node = u_scene.repeat_interleave(n, dim=0)
-        return self.decode_prepared(s.flatten(0, 1), bias, u_node).view(s.shape[0], n, self.config.position_size)
+        pred = self.decode_prepared(s.flatten(0, 1), bias, u_node, observed, observed_pos)
+        return pred.view(s.shape[0], n, self.config.position_size)
 
     @staticmethod
     def kl_loss(mu: Tensor, logvar: Tensor) -> Tensor:
@@ -425,7 +494,7 @@ class NeatNet(nn.Module):
         s = self.semantic.from_inputs(batch.semantic_input)  # [M, Ds]
         mu, logvar = self.encode_prepared(s, batch)  # [U, L]
         u = torch.zeros_like(mu) if zero_u else self.reparametrize(mu, logvar)
-        pred = self.decode_prepared(s, batch.decoder_bias, batch.node_user @ u)  # [M, P]
+        pred = self.decode_prepared(s, batch.decoder_bias, batch.node_user @ u, batch.observed, batch.observed_pos)  # [M, P]
         recon = ((pred - target).pow(2) * weights).sum()
         kl = 0.5 * (mu.pow(2) + logvar.exp() - logvar - 1).sum()  # summed over users: kl_loss(mu, logvar).sum()
         return recon + kl_weight * kl, recon, kl.detach() / max(mu.shape[0], 1), pred

@@ -16,8 +16,8 @@ operations - and writes the gradient straight into the one flat gradient of
 - the attention matrix is held transposed, so that its softmax runs over a middle dimension,
   CPU's faster kernel for rows of ~10 nodes.
 
-Covers the paper's configuration (one attention head, residual GAT); `LossGradient.supports`
-says when, and training falls back to autograd otherwise. Tested against autograd, and against
+Covers the paper's configuration (one attention head, residual GAT, no observed-object context);
+`LossGradient.supports` says when, and training falls back to autograd otherwise. Tested against autograd, and against
 finite differences, in float64 (tests/model/test_neatnet_grad.py).
 """
 
@@ -133,7 +133,7 @@ class LossGradient:
 
     @staticmethod
     def supports(config: NeatNetConfig) -> bool:
-        return config.gat_heads == 1 and config.gat_residual
+        return config.gat_heads == 1 and config.gat_residual and not config.observed_input
 
     def __init__(self, model: NeatNet, flat: nn.Parameter):
         if not self.supports(model.config):

@@ -37,6 +37,18 @@ def augment(
     return noisy, visible
 
 
+def observe(present: torch.Tensor, share: float) -> torch.Tensor:
+    """present [I, N] -> observed [I, N]: in a random `share` of the instances with two or more
+    objects, a random 1 to n-1 of their objects (uniform count, then a uniform subset); none
+    elsewhere. The objects to place are the rest."""
+    n = present.sum(dim=1)  # [I]
+    chosen = (torch.rand(n.shape, device=present.device) < share) & (n >= 2)
+    count = (torch.rand(n.shape, device=present.device) * (n - 1).clamp(min=0)).long() + 1  # 1..n-1
+    score = torch.rand(present.shape, device=present.device).masked_fill_(~present, 2.0)
+    rank = score.argsort(dim=1).argsort(dim=1)  # a random order of each instance's objects
+    return present & chosen.unsqueeze(1) & (rank < count.unsqueeze(1))
+
+
 def batch_nodes(t: torch.Tensor, cut: tuple[slice, slice]) -> torch.Tensor:
     """A per-instance tensor [I, N, ...] -> one batch's node rows [S * n, ...] (`cut`: its scenes, its n nodes)."""
     return t[cut].flatten(0, 1)
@@ -120,6 +132,12 @@ class Trainer:
             batch_users = (u - b * torch.arange(-(-u // b), device=self.device)).clamp(max=b)  # [batches]
             present, pos = data.present[rows], data.pos[rows]
             noisy, visible = augment(pos, present, data.noise_std[data.instance_scene[rows]], owner, u, c)
+            scored = present
+            if c.observed_input:  # an observed scene: the encoder sees what is observed, the loss scores the rest
+                observed = observe(present, c.observed_share)
+                visible = torch.where(observed.any(dim=1, keepdim=True), visible & observed, visible)
+                scored = present & ~observed
+                observed_pos = noisy * observed.unsqueeze(2)
             encoder_input = noisy * visible.unsqueeze(2)
             encoder_bias, decoder_bias = attention_bias(visible), attention_bias(present)
             semantic_input = self.semantic_input[data.node_object[rows]]  # [I, N, Din]
@@ -127,7 +145,7 @@ class Trainer:
             share = seen / torch.zeros(u, device=self.device).index_add_(0, owner, seen).clamp(min=1.0)[owner]
             node_user = F.one_hot(owner % b, b).to(torch.float32).unsqueeze(1).expand(-1, present.shape[1], -1)  # [I, N, b]
             average = (share.unsqueeze(1) * visible).unsqueeze(2) * node_user  # [I, N, b] node's weight in its user's mean
-            weights, kl_weights = model.loss_weights(present, scene_batch, batch_users)  # [I, N, P], [batches]
+            weights, kl_weights = model.loss_weights(scored, scene_batch, batch_users)  # [I, N, P], [batches]
             # batch boundaries and each batch's largest scene: one host sync per epoch
             ends = torch.cumsum(counts, 0)[b - 1 :: b].tolist()
             ends += [] if u % b == 0 else [rows.shape[0]]
@@ -141,6 +159,9 @@ class Trainer:
             node_user_rows = node_user.reshape(-1, b).split_with_sizes(node_sizes)  # [S*N, b] per batch
             average_rows = average.reshape(-1, b).T.split_with_sizes(node_sizes, dim=1)  # [b, S*N] per batch
             bias_rows = encoder_bias.split_with_sizes(sizes), decoder_bias.split_with_sizes(sizes)
+            if c.observed_input:
+                observed_rows = observed.split_with_sizes(sizes)
+                observed_pos_rows = observed_pos.flatten(0, 1).split_with_sizes(node_sizes)
             batches = []
             for k, (start, end, users) in enumerate(zip([0] + ends[:-1], ends, batch_users.tolist())):
                 n = int(largest[k])
@@ -150,7 +171,8 @@ class Trainer:
                     if users < b:  # the last batch
                         average_k, node_user_k = average_k[:users], node_user_k[:, :users]
                     batch = PreparedGraphs((end - start, n), semantic, encoder, bias_rows[0][k], bias_rows[1][k],
-                                           average_k, node_user_k, users)
+                                           average_k, node_user_k, users,
+                                           *((observed_rows[k], observed_pos_rows[k]) if c.observed_input else ()))
                     batches.append((batch, target, weight, kl_weights[k]))
                     continue
                 cut = (slice(start, end), slice(0, n))  # this batch's scenes, cut to its largest
@@ -158,6 +180,7 @@ class Trainer:
                     (end - start, n), batch_nodes(semantic_input, cut), batch_nodes(encoder_input, cut),
                     encoder_bias[start:end, :n, :n], decoder_bias[start:end, :n, :n],
                     batch_nodes(average[..., :users], cut).T, batch_nodes(node_user[..., :users], cut), users,  # [B, S*n], [S*n, B]
+                    *((observed[cut], batch_nodes(observed_pos, cut)) if c.observed_input else ()),
                 )
                 batches.append((batch, batch_nodes(pos, cut), batch_nodes(weights, cut), kl_weights[k]))
         return batches

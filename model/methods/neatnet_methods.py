@@ -7,7 +7,9 @@
 - predict: the user's example arrangements go through the encoder (objects absent from an example
   are masked), the decoder lays out the *whole* target scene (held-out objects only when asked
   for) and the asked objects are returned.
-- NeatNet-No-Prefs decodes with u = 0. It can share a fitted NeatNet's network (`share_from`), so
+- The target scene's example objects that are not asked for are observed: the decoder places the
+  others given them (NeatNetConfig.observed_input).
+- NeatNet-No-Prefs decodes with u = 0 and nothing observed (the user's examples ignored). It can share a fitted NeatNet's network (`share_from`), so
   an experiment trains once for both rows.
 - state_dict: the checkpoint path (the checkpoint itself is NeatNet's self-describing file).
 """
@@ -158,7 +160,7 @@ class NeatNetMethod(Method):
             raise NotApplicable(f"user {examples.user_id} has no example scene NeatNet knows")
         # the target scene's example objects that are not asked for are what the robot sees
         asked = set(target.object_ids)
-        observed = {o: p for o, p in examples.arrangements.get(target.scene.id, {}).items() if o not in asked}
+        observed = {} if self.zero_u else {o: p for o, p in examples.arrangements.get(target.scene.id, {}).items() if o not in asked}
         return encoded, [Target(target.scene, decoder_objects(target), observed)]
 
     def predict(self, examples: UserExamples, target: Target) -> dict[str, Pose]:

@@ -37,14 +37,15 @@ def test_clip_factor_equals_torch_clip_grad_norm():
 
 def test_the_node_masking_run_that_diverged_stays_finite():
     """The benchmark run that hit NaN (seed 0's new-object network: dining, node-masking preset,
-    lr 0.12, the seed-0 split) diverges at epoch 30 without the clip and trains with it."""
+    lr 0.12, the seed-0 split; the paper's decoder, as it was run) diverges at epoch 30 without the
+    clip and trains with it."""
     dataset = Dataset.model_validate_json(gzip.decompress((SIM75 / "data" / "sim75.json.gz").read_bytes()))
     train_ids = json.loads((SIM75 / "seed0" / "results.json").read_text())["split"]["train"]
     run = TrainConfig(scenes=["dining"], train_ids=train_ids, seed=0, epochs=40)
-    unclipped = NeatNetConfig.preset("real", node_masking=True, grad_clip=None)
+    unclipped = NeatNetConfig.preset("real", node_masking=True, grad_clip=None, observed_input=False)
     with pytest.raises(FloatingPointError, match="loss became nan at epoch 30"):
         train(dataset, TrainConfig(**{**run.__dict__, "neatnet": unclipped}))
-    result = train(dataset, TrainConfig(**{**run.__dict__, "neatnet": NeatNetConfig.preset("real", node_masking=True)}))
+    result = train(dataset, TrainConfig(**{**run.__dict__, "neatnet": NeatNetConfig.preset("real", node_masking=True, observed_input=False)}))
     assert len(result.history) == 40
     assert all(torch.isfinite(torch.tensor(row["loss"])) for row in result.history)
     assert result.history[-1]["loss"] < result.history[0]["loss"]

@@ -237,7 +237,8 @@ def test_training_batches_hold_only_arranged_scenes():
     for i, p in enumerate(dataset.participants):
         if i % 3:
             p.arrangements = [p.arrangements[i % 3 - 1]]  # one scene only, either one
-    trainer = toy_trainer(dataset, scenes=("dining", "abstract_1"), kind="real", position_noise={}, default_position_noise=0.0)
+    trainer = toy_trainer(dataset, scenes=("dining", "abstract_1"), kind="real", position_noise={}, default_position_noise=0.0,
+                          observed_input=False)
     assert trainer.data.num_instances == 3 * 2 + 4  # users 0, 3, 6 arranged both scenes, the other 4 one
     assert assert_batches_match_dense_slots(trainer) == 4
 
@@ -249,7 +250,8 @@ def test_paper_protocol_batches_have_the_dense_slot_loss():
 
     scenes = ("abstract_1", "abstract_2", "dining", "office")
     dataset = simulate_dataset("paper", list(scenes), 75, seed=0)[0]
-    trainer = toy_trainer(dataset, scenes=scenes, kind="real", position_noise={}, default_position_noise=0.0)
+    trainer = toy_trainer(dataset, scenes=scenes, kind="real", position_noise={}, default_position_noise=0.0,
+                          observed_input=False)  # the paper's protocol: nothing observed
     assert trainer.data.num_instances == 75 * 4
     assert assert_batches_match_dense_slots(trainer) == 0
 

@@ -20,7 +20,7 @@ def masked_trainer(**config):
     """8 users of a real and an abstract scene (different sizes, so batches are padded), with node
     and scene masking (hidden nodes and scenes in the encoder)."""
     return toy_trainer(make_toy_dataset(n_users=8), scenes=("dining", "abstract_1"), kind="real",
-                       node_masking=0.3, scene_masking=0.3, **config)
+                       node_masking=0.3, scene_masking=0.3, observed_input=False, **config)
 
 
 def as_float64(batch: PreparedGraphs, *tensors: torch.Tensor) -> tuple:
