@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 STAMP := $(VENV)/.installed
 
-.PHONY: run test test-quick setup browser proxy bench clean
+.PHONY: run test test-quick lint docs setup browser proxy bench clean
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -16,7 +16,7 @@ $(PY):
 # torch first, pinned: the CPU wheel. An unconstrained `torch` would pull a multi-GB CUDA build.
 $(STAMP): $(PY) pyproject.toml
 	$(PIP) install --quiet torch==2.13.0
-	$(PIP) install --quiet -e '.[test,phrases]'
+	$(PIP) install --quiet -e '.[test,phrases,lint]'
 	touch $(STAMP)
 
 setup: $(STAMP)
@@ -36,7 +36,7 @@ run: setup
 # Two test processes (pytest-xdist), each taking whole files so a module's fixtures are built once:
 # most tests wait on a browser, a server or a subprocess, so two processes keep both cores busy.
 TEST_WORKERS ?= 2
-test: setup browser proxy
+test: setup browser proxy lint
 	$(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 # The quick loop while developing: unit and API tests on SQLite, without the browser, PostgreSQL,
@@ -47,8 +47,23 @@ QUICK_TESTS := -m "not browser and not postgres and not slow and not reliability
 test-quick: setup
 	env -u PYTHONDONTWRITEBYTECODE $(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile $(QUICK_TESTS)
 
+# Lint (CONTRIBUTING.md): ruff's rules over the tree; the formatter over FORMATTED only (the files
+# formatted so far: a file joins when it is next reworked as a whole); mypy over pyproject.toml's
+# [tool.mypy] files; the documentation site with every link checked (about 30 s from cold caches).
+FORMATTED := mkdocs_hooks.py migrations/env.py benchmarks/report.py sim_scenes/__init__.py \
+	server/options.py server/security.py server/timeouts.py server/handoffs.py server/hosts.py server/ratelimit.py
+lint: setup
+	$(VENV)/bin/ruff check --no-cache .
+	$(VENV)/bin/ruff format --no-cache --check $(FORMATTED)
+	$(VENV)/bin/mypy
+	$(MAKE) --no-print-directory docs
+
+# The documentation site (mkdocs.yml) into build/site; --strict fails on a broken link or anchor.
+docs: setup
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
+
 bench: setup
 	$(PY) benchmarks/run_all.py
 
 clean:
-	rm -rf $(VENV) *.egg-info .pytest_cache
+	rm -rf $(VENV) *.egg-info .pytest_cache .mypy_cache build/site

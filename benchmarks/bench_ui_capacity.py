@@ -38,7 +38,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from benchmarks import viser_load  # noqa: E402
-from benchmarks.bench_load import POSTGRES_ADMIN, cpu_seconds, drop_database, fresh_database  # noqa: E402
+from benchmarks.bench_load import cpu_seconds, drop_database, fresh_database  # noqa: E402
 from benchmarks.report import replace_section  # noqa: E402
 from tests.reliability.harness import ServeCommand, run_async, wait_until  # noqa: E402
 

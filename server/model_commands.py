@@ -110,7 +110,7 @@ def method_settings(method_name: str, settings: list[str]) -> dict:
     if method_name not in available_methods():
         raise crud.InvalidInput(("--method",), f"unknown method {method_name!r}; available: {', '.join(available_methods())}")
     known = sorted(n for n in inspect.signature(REGISTRY[method_name]).parameters if n not in ("seed", "word_vectors"))
-    values: dict = {}
+    values = {}
     for setting in settings:
         name, sep, text = setting.partition("=")
         if not sep or name not in known:
