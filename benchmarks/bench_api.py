@@ -34,9 +34,9 @@ from pathlib import Path
 import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.report import replace_section  # noqa: E402
-from tests.reliability import harness  # noqa: E402
-from tests.reliability.harness import ServerProcess  # noqa: E402
+from benchmarks.report import replace_section
+from tests.reliability import harness
+from tests.reliability.harness import ServerProcess
 
 # On the shared machine a server has taken more than the harness's 60 s to start (load 20+).
 _wait_until = harness.wait_until
@@ -127,7 +127,7 @@ RAW_INSERT = "INSERT INTO placements (arrangement_id, object_id, x, y, z, yaw, p
 RAW_UPDATE = "UPDATE arrangements SET seq = ?, revision = ?, state = 'draft', updated_at = ? WHERE id = ?"
 
 
-def raw_connection(url: str):  # noqa: ANN201
+def raw_connection(url: str):
     """A plain driver connection (no SQLAlchemy) with the server's SQLite settings."""
     if url.startswith("sqlite"):
         import sqlite3
@@ -141,7 +141,7 @@ def raw_connection(url: str):  # noqa: ANN201
     return psycopg.connect(url.replace("postgresql+psycopg://", "postgresql://"))
 
 
-def raw_save(cursor, sqlite: bool, arrangement: int, seq: int, rows: list[tuple]) -> tuple[int, int]:  # noqa: ANN001
+def raw_save(cursor, sqlite: bool, arrangement: int, seq: int, rows: list[tuple]) -> tuple[int, int]:
     """One save's statements (server/crud.py save_arrangement's, without its checks), one transaction."""
     import datetime
 
@@ -160,7 +160,7 @@ def arrangement_ids(url: str) -> list[int]:
         return [row[0] for row in conn.execute("SELECT a.id FROM arrangements a JOIN participants p ON p.id = a.participant_id")]
 
 
-def writes_per_second(writer, ids: list, latencies: list[float]) -> dict:  # noqa: ANN001
+def writes_per_second(writer, ids: list, latencies: list[float]) -> dict:
     """Run `writer(id)` for every id at once (each appends its write latencies) and time them all."""
     threads = [threading.Thread(target=writer, args=(i,)) for i in ids]
     t0 = time.perf_counter()

@@ -51,7 +51,7 @@ def rss_mib() -> float:
     raise RuntimeError("no VmRSS in /proc/self/status")
 
 
-def time_to_interactive(stack: Stack, browser, runs: int) -> dict[str, list[float]]:  # noqa: ANN001
+def time_to_interactive(stack: Stack, browser, runs: int) -> dict[str, list[float]]:
     """Per fresh participant: study link -> consent shown; Start -> 3D scene usable (framed
     camera, inventory buttons clickable). Each run is followed by one of the reference, an empty
     viser page (empty_viser_page), so both see the same load on a shared machine."""
@@ -84,7 +84,7 @@ def time_to_interactive(stack: Stack, browser, runs: int) -> dict[str, list[floa
     return times
 
 
-def empty_viser_page(browser, port: int) -> float:  # noqa: ANN001
+def empty_viser_page(browser, port: int) -> float:
     """The reference for time to interactive: a bare viser server whose connect callback adds one
     line of text; page opened -> that text visible (viser's own start-up, websocket, first camera
     message, one GUI element), in a fresh context."""
@@ -99,7 +99,7 @@ def empty_viser_page(browser, port: int) -> float:  # noqa: ANN001
         context.close()
 
 
-def first_scene(stack: Stack, browser, study: str, external_id: str) -> float:  # noqa: ANN001
+def first_scene(stack: Stack, browser, study: str, external_id: str) -> float:
     """A fresh participant: "Start" -> 3D scene interactive, in seconds."""
     context = browser.new_context(viewport=VIEWPORT)
     try:
@@ -117,7 +117,7 @@ def first_scene(stack: Stack, browser, study: str, external_id: str) -> float:  
         context.close()
 
 
-def first_scene_under_flood(stack: Stack, browser, runs: int) -> dict[str, list[float]]:  # noqa: ANN001
+def first_scene_under_flood(stack: Stack, browser, runs: int) -> dict[str, list[float]]:
     """Alternating: a participant's first scene on the idle server, then with FLOOD_SOCKETS
     sockets open that completed viser's handshake and then stay silent (half sent one camera
     message, half nothing; half from one address, half from 100 others)."""
@@ -179,7 +179,7 @@ Under software WebGL (this Chromium: SwiftShader) the frame page opens the 3D ap
 pixel per CSS pixel (static/simulator.js)."""
 
 
-def memory_per_participant(stack: Stack, browser, extra: int) -> tuple[float, float, float]:  # noqa: ANN001
+def memory_per_participant(stack: Stack, browser, extra: int) -> tuple[float, float, float]:
     """RSS with one participant connected (caches warm), then with `extra` more at once."""
     study = stack.create_study(f"bench-mem-{int(time.time())}", [SCENE])
     contexts = []
@@ -203,7 +203,7 @@ def memory_per_participant(stack: Stack, browser, extra: int) -> tuple[float, fl
             context.close()
 
 
-def autosave_during_drag(stack: Stack, browser, drags: int) -> tuple[list[float], list[float]]:  # noqa: ANN001
+def autosave_during_drag(stack: Stack, browser, drags: int) -> tuple[list[float], list[float]]:
     """Drag the plate back and forth with real mouse events. Returns (PUT round trips, change ->
     stored latencies), both in seconds; the second includes the debounce (0.3 s after the last
     change, at most 1 s after the first unsaved one)."""
@@ -219,7 +219,7 @@ def autosave_during_drag(stack: Stack, browser, drags: int) -> tuple[list[float]
         api = view.api
         original = api.save_draft
 
-        def timed_save(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        def timed_save(*args, **kwargs):
             t0 = time.perf_counter()
             try:
                 return original(*args, **kwargs)
@@ -244,7 +244,7 @@ def describe(values: list[float], scale: float = 1.0, unit: str = "s", digits: i
             f"max {values[-1]:.{digits}f} {unit} (n={len(values)})")
 
 
-def with_stack_and_browser(measure):  # noqa: ANN001, ANN201
+def with_stack_and_browser(measure):
     """`measure(stack, browser)` on a fresh study server and Chromium, both stopped afterwards."""
     from playwright.sync_api import sync_playwright
 

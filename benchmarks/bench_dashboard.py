@@ -31,7 +31,7 @@ SCENES = ["abstract_1", "abstract_2", "dining", "office"]
 KEY_STORAGE = "tidysim.researcherKey"
 
 
-def build_study(settings, n: int) -> None:  # noqa: ANN001
+def build_study(settings, n: int) -> None:
     from server import datasets
     from server.db import session_scope
     from sim_scenes.simulated import save_truth, simulate_dataset
@@ -44,7 +44,7 @@ def build_study(settings, n: int) -> None:  # noqa: ANN001
     save_truth(truth, study_sidecar_path(settings.data_dir, STUDY))
 
 
-def timed_load(context, url: str, ready: str) -> float:  # noqa: ANN001
+def timed_load(context, url: str, ready: str) -> float:
     """Seconds from navigating to `url` until `ready` (a JS condition) holds, in a fresh tab."""
     page = context.new_page()
     start = time.perf_counter()
@@ -55,7 +55,7 @@ def timed_load(context, url: str, ready: str) -> float:  # noqa: ANN001
     return seconds
 
 
-def timed_fetch(context, base: str, path: str, key: str) -> float:  # noqa: ANN001
+def timed_fetch(context, base: str, path: str, key: str) -> float:
     """Seconds for the page's own REST request alone, fetched and parsed in the browser."""
     page = context.new_page()
     page.goto(f"{base}/healthz")
@@ -66,7 +66,7 @@ def timed_fetch(context, base: str, path: str, key: str) -> float:  # noqa: ANN0
     return ms / 1000
 
 
-def median_of(repeats: int, measure, name: str) -> float:  # noqa: ANN001
+def median_of(repeats: int, measure, name: str) -> float:
     measure()  # warm-up: caches, the sidecar's first parse
     seconds = statistics.median(measure() for _ in range(repeats))
     print(f"{name}: {seconds * 1000:.0f} ms", flush=True)

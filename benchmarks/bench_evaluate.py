@@ -24,10 +24,10 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from server.cli import main as tidysim  # noqa: E402
-from sim_scenes.dataset import save  # noqa: E402
-from sim_scenes.simulated import save_truth, simulate_dataset  # noqa: E402
-from tests.model.own_study import write_study  # noqa: E402
+from server.cli import main as tidysim
+from sim_scenes.dataset import save
+from sim_scenes.simulated import save_truth, simulate_dataset
+from tests.model.own_study import write_study
 
 SCENES = ["abstract_1", "abstract_2", "dining", "office"]
 PAPER_EPOCHS = 2000

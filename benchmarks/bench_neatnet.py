@@ -36,12 +36,12 @@ from torch_geometric.nn import GATConv, global_add_pool
 from torch_geometric.utils import scatter
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from model.checkpoint import default_device  # noqa: E402
-from model.neatnet import NeatNet, NeatNetConfig, ObjectTable  # noqa: E402
-from model.train import TrainConfig, train  # noqa: E402
-from model.trainer import Trainer  # noqa: E402
-from sim_scenes.dataset import Dataset, StudyInfo  # noqa: E402
-from sim_scenes.simulated import simulate_dataset  # noqa: E402
+from model.checkpoint import default_device
+from model.neatnet import NeatNet, NeatNetConfig, ObjectTable
+from model.train import TrainConfig, train
+from model.trainer import Trainer
+from sim_scenes.dataset import Dataset, StudyInfo
+from sim_scenes.simulated import simulate_dataset
 
 SCENES = ["abstract_1", "abstract_2", "dining", "office"]
 # growth grid: (users, scenes per user, distinct scenes in the population)
@@ -56,7 +56,7 @@ def load() -> str:
 # --- the two reference formulations, sharing NeatNet's weights --------------------------------------
 
 
-def sparse_gat_like(dense, root) -> GATConv:  # noqa: ANN001 - DenseGATConv, Linear | None
+def sparse_gat_like(dense, root) -> GATConv:  # DenseGATConv, Linear | None
     """A PyG GATConv with the same weights as NeatNet's DenseGATConv (+ residual)."""
     gat = GATConv(dense.in_channels, dense.out_channels, heads=1, residual=root is not None, add_self_loops=True)
     with torch.no_grad():
@@ -331,7 +331,7 @@ def rss_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def measure_epochs(dataset: Dataset, config: NeatNetConfig, epochs: int, out) -> None:  # noqa: ANN001 - a Queue
+def measure_epochs(dataset: Dataset, config: NeatNetConfig, epochs: int, out) -> None:  # a Queue
     """In a forked child: build the trainer (all users train), time `epochs` epochs; put
     (instances, steps per epoch, wall s / epoch, CPU s / epoch, peak MB above the fork)."""
     before = rss_mb()
@@ -354,7 +354,7 @@ def in_child(dataset: Dataset, config: NeatNetConfig, epochs: int) -> tuple:
     return result
 
 
-def interleaved(datasets: list[Dataset], config: NeatNetConfig, rounds: int, epochs: int, out) -> None:  # noqa: ANN001 - a Queue
+def interleaved(datasets: list[Dataset], config: NeatNetConfig, rounds: int, epochs: int, out) -> None:  # a Queue
     """In a forked child: a trainer per dataset, then `rounds` times `epochs` epochs of each in
     turn; put each dataset's median CPU seconds per epoch and per arranged scene (a change of the
     machine's load hits all of them alike)."""

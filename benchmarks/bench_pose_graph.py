@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from model.experiments.run import split_study  # noqa: E402
-from model.methods.pose_graph import learn_pose_graph  # noqa: E402
-from sim_scenes.simulated import simulate_dataset  # noqa: E402
+from model.experiments.run import split_study
+from model.methods.pose_graph import learn_pose_graph
+from sim_scenes.simulated import simulate_dataset
 
 SCENES = ["abstract_1", "abstract_2", "dining", "office"]
 

@@ -32,9 +32,9 @@ from pathlib import Path
 
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.report import replace_section  # noqa: E402
-from tests.reliability import harness  # noqa: E402
-from tests.reliability.harness import ServerProcess  # noqa: E402
+from benchmarks.report import replace_section
+from tests.reliability import harness
+from tests.reliability.harness import ServerProcess
 
 # On the shared machine a server has taken more than the harness's 60 s to start (load 20+).
 _wait_until = harness.wait_until
@@ -183,7 +183,7 @@ def in_process_costs(url: str, data_dir: Path, bodies: Bodies, repeats: int = 30
         pool = [prepare(session, loaded, PredictIn.model_validate(b)) for b in bodies.take(21 * (repeats + 1))]
     method = pool[0].method
 
-    def timed(call, n: int) -> float:  # noqa: ANN001
+    def timed(call, n: int) -> float:
         call()
         start = time.perf_counter()
         for _ in range(repeats):
@@ -194,7 +194,7 @@ def in_process_costs(url: str, data_dir: Path, bodies: Bodies, repeats: int = 30
         with sessions() as session:
             prepare(session, loaded, PredictIn.model_validate(body))
 
-    def neatnet(n: int):  # noqa: ANN202
+    def neatnet(n: int):
         fresh = iter(pool)
         return lambda: method.predict_many([(p.examples, p.target) for p in (next(fresh) for _ in range(n))])
 

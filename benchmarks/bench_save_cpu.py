@@ -18,8 +18,8 @@ from pathlib import Path
 import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.bench_api import new_database, run_clients, setup_study  # noqa: E402
-from tests.reliability.harness import SERVER_CODE, free_port  # noqa: E402
+from benchmarks.bench_api import new_database, run_clients, setup_study
+from tests.reliability.harness import SERVER_CODE, free_port
 
 
 def cpu_seconds(pid: int) -> float:

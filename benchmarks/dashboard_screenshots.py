@@ -23,7 +23,7 @@ VIEWPORT = {"width": 1366, "height": 900}
 CHART_DRAWN = "(selector) => Boolean(Chart.getChart(document.querySelector(selector)))"
 
 
-def shoot(study: ms.ModelStudy, browser) -> list[Path]:  # noqa: ANN001
+def shoot(study: ms.ModelStudy, browser) -> list[Path]:
     page = browser.new_page(viewport=VIEWPORT)
     page.set_default_timeout(600_000)  # a version's first use on the server loads it: minutes on a busy machine
     page.goto(f"{study.api_url}/dashboard")

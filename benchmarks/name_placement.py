@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from model import embeddings  # noqa: E402
+from model import embeddings
 
 DATA = Path(__file__).resolve().parent / "data" / "household_objects.csv"
 BACKENDS = ["glove-6b-50d", "all-minilm-l6-v2"]

@@ -35,7 +35,7 @@ VIEWPORT = {"width": 1366, "height": 768}
 SELECTED = {"abstract_1": None, "abstract_2": None, "dining": "plate", "office": "mug", "bathroom_shelf": "tumbler"}
 
 
-def wait_for_still_frame(page, timeout: float = 60.0) -> bytes:  # noqa: ANN001
+def wait_for_still_frame(page, timeout: float = 60.0) -> bytes:
     """Screenshots until two in a row are identical: meshes have loaded and nothing moves."""
     previous = [b""]
 
@@ -48,7 +48,7 @@ def wait_for_still_frame(page, timeout: float = 60.0) -> bytes:  # noqa: ANN001
     return wait_until(still, timeout=timeout, interval=0.3, what="a still frame")  # type: ignore[return-value]
 
 
-def open_scene_with_arrangement(stack: Stack, page, scene_id: str) -> object:  # noqa: ANN001
+def open_scene_with_arrangement(stack: Stack, page, scene_id: str) -> object:
     """Enrol a participant through the API, store a tidy draft, open the 3D app as them."""
     study = stack.create_study(f"shots-{scene_id}-{int(time.time() * 1000)}", [scene_id])
     enrolled = stack.http.post(f"/api/studies/{study}/enrol", json={"external_id": None, "consent": True})
@@ -68,7 +68,7 @@ def open_scene_with_arrangement(stack: Stack, page, scene_id: str) -> object:  #
     return wait_for_scene(page, stack, participant_id, scene_id, timeout=90)
 
 
-def shoot_scene(stack: Stack, browser, scene_id: str) -> Path:  # noqa: ANN001
+def shoot_scene(stack: Stack, browser, scene_id: str) -> Path:
     context = browser.new_context(viewport=VIEWPORT)
     try:
         page = context.new_page()
@@ -83,7 +83,7 @@ def shoot_scene(stack: Stack, browser, scene_id: str) -> Path:  # noqa: ANN001
         context.close()
 
 
-def shoot_study_pages(stack: Stack, browser) -> list[Path]:  # noqa: ANN001
+def shoot_study_pages(stack: Stack, browser) -> list[Path]:
     """Consent, instructions, the loading screen, the first scene and the finish page of a
     one-scene study."""
     study = stack.create_study(

@@ -80,7 +80,7 @@ def _redact(url: str) -> str:
 # --- admin ------------------------------------------------------------------------------------
 
 
-def _session(args: argparse.Namespace):  # noqa: ANN202
+def _session(args: argparse.Namespace):
     from server.db import ensure_schema, session_scope
 
     settings = _settings(args)
@@ -286,7 +286,7 @@ def cmd_hosts(args: argparse.Namespace) -> int:
     return 0
 
 
-def _start_ui(settings: Settings):  # noqa: ANN202
+def _start_ui(settings: Settings):
     from server.ui import start_ui
 
     return start_ui(settings, settings.api_base_url)

@@ -33,7 +33,7 @@ _writer_locks: weakref.WeakKeyDictionary[Engine, threading.Lock] = weakref.WeakK
 
 def _configure_sqlite(engine: Engine) -> None:
     @event.listens_for(engine, "connect")
-    def _on_connect(dbapi_conn, _record) -> None:  # noqa: ANN001
+    def _on_connect(dbapi_conn, _record) -> None:
         # Transactions are begun by the "begin" listener below, not by the driver.
         dbapi_conn.isolation_level = None
         cursor = dbapi_conn.cursor()
@@ -44,7 +44,7 @@ def _configure_sqlite(engine: Engine) -> None:
         cursor.close()
 
     @event.listens_for(engine, "begin")
-    def _on_begin(conn) -> None:  # noqa: ANN001
+    def _on_begin(conn) -> None:
         # Writes take the database lock up front (IMMEDIATE), so they queue instead of failing
         # when a read upgrades to a write; reads stay DEFERRED and, under WAL, never block.
         conn.exec_driver_sql("BEGIN IMMEDIATE" if getattr(_write_intent, "active", False) else "BEGIN")

@@ -63,7 +63,7 @@ def start_heartbeat(settings: Settings, stop: threading.Event) -> threading.Thre
         while not stop.wait(HEARTBEAT_SECONDS):
             try:
                 beat(settings)
-            except Exception as exc:  # noqa: BLE001 - a database outage must not end the server
+            except Exception as exc:  # a database outage must not end the server
                 log.warning("host heartbeat failed: %s", exc)
 
     thread = threading.Thread(target=run, name="host-heartbeat", daemon=True)

@@ -46,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sub.add_parser("methods", help="the registered method names").set_defaults(func=cmd_methods)
 
 
-def _prepared():  # noqa: ANN202
+def _prepared():
     settings = get_settings()
     ensure_schema(settings)
     return settings
@@ -123,7 +123,7 @@ def method_settings(method_name: str, settings: list[str]) -> dict:
     return values
 
 
-def fit_method(dataset, method_name: str, scene_ids: list[str], n_test: int, seed: int, epochs: int | None, work_dir: Path,  # noqa: ANN001, ANN201
+def fit_method(dataset, method_name: str, scene_ids: list[str], n_test: int, seed: int, epochs: int | None, work_dir: Path,
                overrides: dict | None = None):
     """Fit `method_name` on the training participants of a seeded split; returns (method, split).
     `overrides`: NeatNetConfig fields (e.g. lr) for NeatNet, the method's settings (e.g. k) otherwise."""

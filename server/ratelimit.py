@@ -24,7 +24,7 @@ COUNTS = m.RateCount.__table__
 
 
 class DatabaseLimiter:
-    def __init__(self, sessions, per_minute: int, scope: str = "enrol") -> None:  # noqa: ANN001
+    def __init__(self, sessions, per_minute: int, scope: str = "enrol") -> None:
         self.sessions, self.per_minute, self.scope = sessions, per_minute, scope
         self._swept = 0  # the last minute this process deleted old counts in
 

@@ -113,7 +113,7 @@ def cmd_results(args: argparse.Namespace) -> int:
     return 0
 
 
-def markdown_results(result) -> str:  # noqa: ANN001
+def markdown_results(result) -> str:
     """One table per experiment: rows methods, columns scenes + average (as the paper's tables)."""
     lines = [f"Rating round {result.round}: {result.raters_finished}/{result.raters} raters finished", ""]
     for experiment in dict.fromkeys(c.experiment for c in result.cells):

@@ -127,7 +127,7 @@ def simulate_via_api(
     return truth
 
 
-def _settings(args: argparse.Namespace):  # noqa: ANN202
+def _settings(args: argparse.Namespace):
     from server.config import get_settings
 
     settings = get_settings()
@@ -136,7 +136,7 @@ def _settings(args: argparse.Namespace):  # noqa: ANN202
     return settings
 
 
-def _ensure_study_in_process(settings, study: str, scene_ids: list[str], title: str) -> str:  # noqa: ANN001
+def _ensure_study_in_process(settings, study: str, scene_ids: list[str], title: str) -> str:
     """Returns a researcher key of this study only, for marking the participants simulated
     (revoke it with _revoke_simulate_key)."""
     from server import crud
@@ -151,7 +151,7 @@ def _ensure_study_in_process(settings, study: str, scene_ids: list[str], title: 
         return crud.create_api_key(session, f"simulate {study}", [study])
 
 
-def _revoke_simulate_key(settings, study: str) -> None:  # noqa: ANN001
+def _revoke_simulate_key(settings, study: str) -> None:
     from server import crud
     from server.db import session_scope
 
@@ -212,7 +212,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def truth_path(args: argparse.Namespace, settings) -> Path:  # noqa: ANN001
+def truth_path(args: argparse.Namespace, settings) -> Path:
     """--truth; else next to --export as <name>.truth.json; else <data_dir>/truth/<study>.json."""
     from sim_scenes.truth import default_sidecar_path, study_sidecar_path
 
@@ -223,7 +223,7 @@ def truth_path(args: argparse.Namespace, settings) -> Path:  # noqa: ANN001
     return study_sidecar_path(settings.data_dir, args.study)
 
 
-def _export(args: argparse.Namespace, settings, path: Path) -> None:  # noqa: ANN001
+def _export(args: argparse.Namespace, settings, path: Path) -> None:
     """Write the study's dataset as the server exports it (the same bytes as `tidysim export`)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     if args.url:

@@ -43,7 +43,7 @@ def _whole_seconds(session: Session, column: ColumnElement) -> ColumnElement[int
     return cast(func.floor(func.extract("epoch", column)), Integer)
 
 
-def _of_study(study: m.Study):  # noqa: ANN202
+def _of_study(study: m.Study):
     return m.Participant.study_id == study.id
 
 
@@ -255,7 +255,7 @@ def _columns(objects: list[str], poses: list[tuple[float, float, float]], who: l
     return {str(ids[s]): (array[s:e], who[s:e]) for s, e in zip(starts, ends)}
 
 
-def _object_overlay(object_id: str, name: str, placed, ideal) -> ObjectOverlay:  # noqa: ANN001
+def _object_overlay(object_id: str, name: str, placed, ideal) -> ObjectOverlay:
     poses, who = placed if placed is not None else (np.zeros((0, 3)), [])
     ideal_poses, ideal_who = ideal if ideal is not None else (np.zeros((0, 3)), [])
     return ObjectOverlay(
@@ -290,7 +290,7 @@ def _ideals(session: Session, study: m.Study, scene_id: str, data_dir: Path, par
 _sidecars: dict[Path, tuple[float, object]] = {}
 
 
-def study_sidecar(data_dir: Path, study: str):  # noqa: ANN201
+def study_sidecar(data_dir: Path, study: str):
     """The study's truth sidecar (where `tidysim simulate` writes it) or None; parsed once per
     change of the file. A file that does not parse counts as none: the overlay stays readable."""
     from sim_scenes.truth import load_sidecar, study_sidecar_path

@@ -132,7 +132,7 @@ def parse_config_settings(settings: list[str], option: str) -> dict[str, Any]:
     return overrides
 
 
-def build_config(args: argparse.Namespace, dataset: Dataset, scenes: list[str] | None):  # noqa: ANN201 - NeatNetConfig
+def build_config(args: argparse.Namespace, dataset: Dataset, scenes: list[str] | None):  # NeatNetConfig
     """The paper's preset for the scenes' kind, then the CLI overrides."""
     from model.train import preset_for_scenes
 

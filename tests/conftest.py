@@ -22,7 +22,7 @@ POSTGRES_URL = os.environ.get("TIDYSIM_TEST_POSTGRES_URL", "postgresql+psycopg:/
 TEMPLATE_DB = f"tidysim_test_template_{os.getpid()}"
 
 
-def _admin_engine():  # noqa: ANN202
+def _admin_engine():
     return create_engine(POSTGRES_URL, isolation_level="AUTOCOMMIT")
 
 
@@ -34,7 +34,7 @@ def postgres_template() -> Iterator[str]:
         with admin.connect() as conn:
             conn.execute(text(f"DROP DATABASE IF EXISTS {TEMPLATE_DB} WITH (FORCE)"))
             conn.execute(text(f"CREATE DATABASE {TEMPLATE_DB}"))
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         pytest.fail(f"PostgreSQL at {POSTGRES_URL} is required for these tests: {exc}")
     url = make_url(POSTGRES_URL).set(database=TEMPLATE_DB).render_as_string(hide_password=False)
     upgrade(url)
@@ -60,7 +60,7 @@ def drop_postgres(url: str) -> None:
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
-def db_url(request: pytest.FixtureRequest, tmp_path) -> Iterator[str]:  # noqa: ANN001
+def db_url(request: pytest.FixtureRequest, tmp_path) -> Iterator[str]:
     """A migrated, empty database on each backend."""
     if request.param == "sqlite":
         url = f"sqlite:///{tmp_path / 'tidysim.db'}"
@@ -74,7 +74,7 @@ def db_url(request: pytest.FixtureRequest, tmp_path) -> Iterator[str]:  # noqa: 
 
 
 @pytest.fixture
-def settings(db_url: str, tmp_path) -> Settings:  # noqa: ANN001
+def settings(db_url: str, tmp_path) -> Settings:
     return Settings(database_url=db_url, data_dir=tmp_path / "data", enrol_rate_per_minute=100_000, auto_upgrade=False)
 
 

@@ -14,7 +14,7 @@ from tests.reliability.harness import PrivateCluster, ServerProcess
 
 
 @pytest.fixture
-def server_process(settings) -> Iterator[ServerProcess]:  # noqa: ANN001
+def server_process(settings) -> Iterator[ServerProcess]:
     server = ServerProcess(settings.database_url)
     yield server
     server.stop()

@@ -74,7 +74,7 @@ HEALTH_TIMEOUT = 10.0
 HTTP_TIMEOUT = 30.0  # seconds for any other request of a test's own client: a loaded machine answers slowly
 
 
-def wait_until(condition, timeout: float, what: str, interval: float = 0.05) -> None:  # noqa: ANN001
+def wait_until(condition, timeout: float, what: str, interval: float = 0.05) -> None:
     """Poll `condition` until true; fail naming `what` after `timeout` seconds."""
     deadline = time.monotonic() + timeout
     while not condition():

@@ -51,7 +51,7 @@ def make_study(settings: Settings) -> None:
         crud.ensure_study(session, STUDY, SCENES)
 
 
-def assert_converged(logs, stored: dict, saves_per_scene: int) -> None:  # noqa: ANN001
+def assert_converged(logs, stored: dict, saves_per_scene: int) -> None:
     problems = check_acknowledged_writes_present(logs, stored)
     assert not problems, problems[:10]
     for log in logs:
@@ -98,7 +98,7 @@ def test_sigkill_mid_write_storm_loses_no_acknowledged_write(settings: Settings,
 # --- the database unavailable ---------------------------------------------------------------
 
 
-def test_database_outage_is_503_and_recovers_by_itself(private_postgres: PrivateCluster, tmp_path) -> None:  # noqa: ANN001
+def test_database_outage_is_503_and_recovers_by_itself(private_postgres: PrivateCluster, tmp_path) -> None:
     with create_engine(private_postgres.url, isolation_level="AUTOCOMMIT").connect() as conn:
         conn.execute(text("CREATE DATABASE tidysim"))
     url = private_postgres.url.rsplit("/", 1)[0] + "/tidysim"
@@ -159,12 +159,12 @@ def _outage_while_autosaving(base_url: str, cluster: PrivateCluster, settings: S
     assert_converged(logs, stored_state(settings.database_url, STUDY), saves_per_scene=26)
 
 
-def test_an_exhausted_connection_pool_is_503_not_500(client, monkeypatch) -> None:  # noqa: ANN001
+def test_an_exhausted_connection_pool_is_503_not_500(client, monkeypatch) -> None:
     """Found by benchmarks/bench_load.py: with more requests waiting for a pooled connection than
     the pool holds, SQLAlchemy's pool TimeoutError escaped as a 500 (and a traceback)."""
     from sqlalchemy.exc import TimeoutError as PoolTimeout
 
-    def exhausted(*_args, **_kwargs) -> None:  # noqa: ANN002, ANN003
+    def exhausted(*_args, **_kwargs) -> None:
         raise PoolTimeout("QueuePool limit of size 10 overflow 30 reached, connection timed out, timeout 10.00")
 
     monkeypatch.setattr(crud, "participant_for_token", exhausted)

@@ -46,7 +46,7 @@ def bearer(token: str) -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory) -> dict:  # noqa: ANN001
+def trained(tmp_path_factory) -> dict:
     """A simulated study, a small NeatNet and a Mean-Position baseline, saved as method files."""
     from model.methods.base import save_method
     from server.model_commands import fit_method
@@ -150,7 +150,7 @@ def poses(answer: dict) -> tuple[int, list[tuple]]:
     return arrangement["seq"], poses_of(p for p in arrangement["placements"] if p["placed"])
 
 
-def poses_of(placements) -> list[tuple]:  # noqa: ANN001
+def poses_of(placements) -> list[tuple]:
     return sorted((p["object"], round(p["x"], 6), round(p["y"], 6), round(p["yaw"], 6)) for p in placements)
 
 

@@ -30,7 +30,7 @@ pytestmark = pytest.mark.reliability
 
 
 @pytest.fixture
-def load_study(settings) -> str:  # noqa: ANN001
+def load_study(settings) -> str:
     from server import crud
     from server.db import session_scope
 
@@ -39,7 +39,7 @@ def load_study(settings) -> str:  # noqa: ANN001
     return STUDY
 
 
-def test_many_participants_at_once_lose_and_duplicate_nothing(settings, load_study: str, server_process: ServerProcess) -> None:  # noqa: ANN001
+def test_many_participants_at_once_lose_and_duplicate_nothing(settings, load_study: str, server_process: ServerProcess) -> None:
     # The server in its own process, as deployed (and not sharing this process's GIL with the clients)
     server_process.start()
     workload = Workload(STUDY, SCENES, drags_per_scene=DRAGS, save_interval=0.3, retry_for=300)

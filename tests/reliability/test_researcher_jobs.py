@@ -16,11 +16,11 @@ WAIT = 120  # seconds; only reached when something is stuck
 
 
 def test_a_participant_saves_while_a_rating_round_is_generated(client: TestClient, admin: dict, served: dict,  # noqa: F811
-                                                              monkeypatch) -> None:  # noqa: ANN001
+                                                              monkeypatch) -> None:
     generating, release = threading.Event(), threading.Event()
     real_generate = ratings.generate
 
-    def held(*args):  # noqa: ANN002, ANN202 - the generation, held open until the participant has saved
+    def held(*args):  # the generation, held open until the participant has saved
         generating.set()
         assert release.wait(WAIT)
         return real_generate(*args)

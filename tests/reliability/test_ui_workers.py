@@ -37,7 +37,7 @@ def serving(pids: list[int], port: int) -> dict[int, int]:
     return {pid: len(fd_links(pid) & inodes) for pid in pids}
 
 
-def test_two_viser_processes_share_the_port_and_die_with_the_supervisor(tmp_path) -> None:  # noqa: ANN001
+def test_two_viser_processes_share_the_port_and_die_with_the_supervisor(tmp_path) -> None:
     server = ServeCommand(f"sqlite:///{tmp_path / 'tidysim.db'}", tmp_path / "data", "--ui-workers", "2")
     try:
         assert any("3D app processes:  2" in line for line in server.banner), server.banner

@@ -58,7 +58,7 @@ class Workload:
     retry_for: float = 60.0  # give up on a request after this long
     pause: asyncio.Event | None = None  # while cleared, clients hold their next save
 
-    async def request(self, http: httpx.AsyncClient, log: ParticipantLog, method: str, url: str, **kwargs) -> httpx.Response:  # noqa: ANN003
+    async def request(self, http: httpx.AsyncClient, log: ParticipantLog, method: str, url: str, **kwargs) -> httpx.Response:
         """Send until answered with something other than a transport error or a 5xx."""
         deadline = time.monotonic() + self.retry_for
         delay = 0.05

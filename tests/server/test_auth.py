@@ -34,7 +34,7 @@ VALID_BODIES = {
 }
 
 
-def make_rater(settings) -> tuple[str, str, str]:  # noqa: ANN001
+def make_rater(settings) -> tuple[str, str, str]:
     """A rating round on the study with one rater and one item: (round name, item id, token)."""
     token = new_secret("tsr_")
     with session_scope(settings) as session:
@@ -65,7 +65,7 @@ def test_every_operation_has_an_access_rule(client: TestClient) -> None:
     assert not unknown, f"routes outside the OpenAPI schema without a rule: {unknown}"
 
 
-def test_authorisation_matrix(client: TestClient, settings, admin: dict, study: str) -> None:  # noqa: ANN001
+def test_authorisation_matrix(client: TestClient, settings, admin: dict, study: str) -> None:
     alice, alice_headers = enrol(client, study, "alice")
     bob, bob_headers = enrol(client, study, "bob")
     round_name, item_id, rater_token = make_rater(settings)
@@ -102,7 +102,7 @@ def test_authorisation_matrix(client: TestClient, settings, admin: dict, study: 
     assert not mismatches, "\n".join(mismatches)
 
 
-def _scoped_mismatches(method: str, template: str, credential: str, r, study: str) -> list[str]:  # noqa: ANN001
+def _scoped_mismatches(method: str, template: str, credential: str, r, study: str) -> list[str]:
     """A study-scoped key: its own study as an admin key would, never the audit log (403), and
     any other study's routes as if the study did not exist (404, nothing of it in the answer)."""
     where = f"{method} {template} with {credential}: {r.status_code}"
@@ -129,7 +129,7 @@ def test_a_token_only_ever_reaches_its_own_participant(client: TestClient, admin
 
 
 @pytest.mark.parametrize("url", ["/api/studies", "/api/studies/pilot", "/api/studies/pilot/export", "/api/audit"])
-def test_researcher_key_works_and_revoked_key_does_not(client: TestClient, settings, admin: dict, study: str, url: str) -> None:  # noqa: ANN001
+def test_researcher_key_works_and_revoked_key_does_not(client: TestClient, settings, admin: dict, study: str, url: str) -> None:
     assert client.get(url, headers=admin).status_code == 200
     with session_scope(settings) as session:
         assert crud.revoke_api_keys(session, "tester") == 1
@@ -137,7 +137,7 @@ def test_researcher_key_works_and_revoked_key_does_not(client: TestClient, setti
     assert r.status_code == 401 and "revoked" in r.json()["detail"]
 
 
-def test_revoking_one_key_leaves_the_others_working(client: TestClient, settings, admin: dict, study: str) -> None:  # noqa: ANN001
+def test_revoking_one_key_leaves_the_others_working(client: TestClient, settings, admin: dict, study: str) -> None:
     with session_scope(settings) as session:
         other = crud.create_api_key(session, "colleague")
         crud.revoke_api_keys(session, "tester")
@@ -145,7 +145,7 @@ def test_revoking_one_key_leaves_the_others_working(client: TestClient, settings
     assert client.get("/api/studies", headers=bearer(other)).status_code == 200
 
 
-def test_tokens_are_stored_only_as_hashes(client: TestClient, settings, study: str) -> None:  # noqa: ANN001
+def test_tokens_are_stored_only_as_hashes(client: TestClient, settings, study: str) -> None:
     from sqlalchemy import select
 
     response = client.post(f"/api/studies/{study}/enrol", json={"consent": True})

@@ -26,7 +26,7 @@ GENERATION_ORDER = [(scene, method) for scene in SCENES for method in METHODS]  
 CHANCE = 1 / len(METHODS)
 
 
-def _round(settings) -> tuple[list[str], dict[str, dict[str, str]]]:  # noqa: ANN001
+def _round(settings) -> tuple[list[str], dict[str, dict[str, str]]]:
     """A round of RATERS raters with every (scene, method) once: (tokens, item id -> method)."""
     with session_scope(settings) as session:
         study = crud.get_study(session, "pilot")
@@ -72,7 +72,7 @@ def test_the_attacks_work_on_the_old_order() -> None:
     assert hits / total > 0.9
 
 
-def test_a_rater_recovers_no_more_than_chance(client: TestClient, settings, study: str) -> None:  # noqa: ANN001
+def test_a_rater_recovers_no_more_than_chance(client: TestClient, settings, study: str) -> None:
     tokens, truth = _round(settings)
     scores: Counter[str] = Counter()
     total = 0

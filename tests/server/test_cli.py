@@ -12,7 +12,7 @@ from tests.server.test_research_api import finish_participant
 
 
 @pytest.fixture
-def cli_env(settings, monkeypatch):  # noqa: ANN001, ANN201
+def cli_env(settings, monkeypatch):
     from server.config import get_settings
 
     monkeypatch.setenv("TIDYSIM_DATABASE_URL", settings.database_url)
@@ -21,7 +21,7 @@ def cli_env(settings, monkeypatch):  # noqa: ANN001, ANN201
     get_settings.cache_clear()
 
 
-def test_export_matches_rest_byte_for_byte(cli_env, client: TestClient, admin: dict, study: str, tmp_path, capsys) -> None:  # noqa: ANN001
+def test_export_matches_rest_byte_for_byte(cli_env, client: TestClient, admin: dict, study: str, tmp_path, capsys) -> None:
     finish_participant(client, study, "A")
     for fmt in ("json", "csv"):
         out = tmp_path / f"export.{fmt}"
@@ -29,7 +29,7 @@ def test_export_matches_rest_byte_for_byte(cli_env, client: TestClient, admin: d
         assert out.read_text() == client.get(f"/api/studies/{study}/export?format={fmt}", headers=admin).text
 
 
-def test_import_then_export_round_trips(cli_env, client: TestClient, admin: dict, study: str, tmp_path) -> None:  # noqa: ANN001
+def test_import_then_export_round_trips(cli_env, client: TestClient, admin: dict, study: str, tmp_path) -> None:
     finish_participant(client, study, "A")
     original = client.get(f"/api/studies/{study}/export", headers=admin).json()
     source = tmp_path / "d.json"
@@ -42,7 +42,7 @@ def test_import_then_export_round_trips(cli_env, client: TestClient, admin: dict
     assert json.loads(out.read_text()) == expected
 
 
-def test_import_errors_are_clear(cli_env, tmp_path, capsys) -> None:  # noqa: ANN001
+def test_import_errors_are_clear(cli_env, tmp_path, capsys) -> None:
     assert main(["import", str(tmp_path / "missing.json")]) == 2
     assert "no such file" in capsys.readouterr().err
     bad = tmp_path / "bad.json"
@@ -53,7 +53,7 @@ def test_import_errors_are_clear(cli_env, tmp_path, capsys) -> None:  # noqa: AN
     assert "no study named 'nosuch'" in capsys.readouterr().err
 
 
-def test_import_of_bad_records_exits_2_naming_the_record(cli_env, client: TestClient, admin: dict, study: str, tmp_path, capsys) -> None:  # noqa: ANN001
+def test_import_of_bad_records_exits_2_naming_the_record(cli_env, client: TestClient, admin: dict, study: str, tmp_path, capsys) -> None:
     """Two participants with one external id are a clear error naming the record, not a raw
     IntegrityError with the rows' parameters; an off-surface placement is refused, exit status 2."""
     finish_participant(client, study, "A")
@@ -74,7 +74,7 @@ def test_import_of_bad_records_exits_2_naming_the_record(cli_env, client: TestCl
     assert main(["export", "--study", "twins"]) == 2  # nothing was stored
 
 
-def test_resume_link_from_the_cli(cli_env, client: TestClient, study: str, capsys) -> None:  # noqa: ANN001
+def test_resume_link_from_the_cli(cli_env, client: TestClient, study: str, capsys) -> None:
     pid = finish_participant(client, study, "A")
     assert main(["admin", "resume-link", study, pid]) == 0
     out = capsys.readouterr()
@@ -87,7 +87,7 @@ def test_resume_link_from_the_cli(cli_env, client: TestClient, study: str, capsy
     assert "no participant 'p_nobody'" in capsys.readouterr().err
 
 
-def test_create_and_revoke_key(cli_env, client: TestClient, capsys) -> None:  # noqa: ANN001
+def test_create_and_revoke_key(cli_env, client: TestClient, capsys) -> None:
     assert main(["admin", "create-key", "alice"]) == 0
     key = capsys.readouterr().out.strip()
     assert key.startswith("tsk_") and client.get("/api/studies", headers={"Authorization": f"Bearer {key}"}).status_code == 200
@@ -96,7 +96,7 @@ def test_create_and_revoke_key(cli_env, client: TestClient, capsys) -> None:  # 
     assert main(["admin", "revoke-key", "alice"]) == 2
 
 
-def test_db_commands(tmp_path, monkeypatch, capsys) -> None:  # noqa: ANN001
+def test_db_commands(tmp_path, monkeypatch, capsys) -> None:
     from server.config import get_settings
 
     monkeypatch.setenv("TIDYSIM_DATABASE_URL", f"sqlite:///{tmp_path / 'fresh.db'}")

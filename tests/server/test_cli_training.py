@@ -17,7 +17,7 @@ STUDY = "clitrain"
 
 
 @pytest.fixture
-def simulated(cli_env, tmp_path, monkeypatch, capsys):  # noqa: ANN001, ANN201
+def simulated(cli_env, tmp_path, monkeypatch, capsys):
     """A simulated study of 8 participants (two real scenes) in the test's database."""
     monkeypatch.setenv("TIDYSIM_DATA_DIR", str(tmp_path / "data"))
     from server.config import get_settings
@@ -29,12 +29,12 @@ def simulated(cli_env, tmp_path, monkeypatch, capsys):  # noqa: ANN001, ANN201
     get_settings.cache_clear()
 
 
-def train(tmp_path, *extra: str) -> int:  # noqa: ANN001
+def train(tmp_path, *extra: str) -> int:
     return main(["train", "--study", STUDY, "--epochs", "30", "--out", str(tmp_path / "run"), "--no-progress", *extra])
 
 
 @pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
-def test_train_with_no_test_users_trains_and_says_there_is_no_heldout_summary(simulated, tmp_path, capsys) -> None:  # noqa: ANN001
+def test_train_with_no_test_users_trains_and_says_there_is_no_heldout_summary(simulated, tmp_path, capsys) -> None:
     assert train(tmp_path, "--n-test", "0") == 0
     out = capsys.readouterr().out
     assert "no held-out test users (--n-test 0): no held-out summary" in out
@@ -44,7 +44,7 @@ def test_train_with_no_test_users_trains_and_says_there_is_no_heldout_summary(si
 
 
 @pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
-def test_a_user_vector_that_carries_nothing_is_said_and_one_that_does_is_not(simulated, tmp_path, capsys) -> None:  # noqa: ANN001
+def test_a_user_vector_that_carries_nothing_is_said_and_one_that_does_is_not(simulated, tmp_path, capsys) -> None:
     """A KL weight of 20 squeezes every user's posterior onto the prior (u carries nothing): the
     per-dimension KL is in metrics.jsonl's last row, the checkpoint's meta and summary.json, and
     `tidysim train` warns with what to do. With the preset's weight it carries something: no warning."""
@@ -66,7 +66,7 @@ def test_a_user_vector_that_carries_nothing_is_said_and_one_that_does_is_not(sim
 
 @pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
 def test_models_fit_sets_every_neatnet_field_and_warns_of_a_collapsed_user_vector(simulated, client: TestClient, admin: dict,
-                                                                                   tmp_path, capsys) -> None:  # noqa: ANN001
+                                                                                   tmp_path, capsys) -> None:
     """`--set node_masking=0.1` (a rate: the new-object preset with it) and any other field; the
     version's metrics keep the KL, which the dashboard's model page reads; a collapsed user
     vector is warned of; a field NeatNetConfig has not is a CLI error listing the valid ones."""

@@ -44,7 +44,7 @@ def one_participant(base_url: str, index: int) -> dict:
     return {"external_id": f"w{index}", "scenes": acknowledged}
 
 
-def test_parallel_participants_lose_nothing(live_server, client: TestClient, admin: dict, study: str) -> None:  # noqa: ANN001
+def test_parallel_participants_lose_nothing(live_server, client: TestClient, admin: dict, study: str) -> None:
     with ThreadPoolExecutor(max_workers=16) as pool:
         results = list(pool.map(lambda i: one_participant(live_server.url, i), range(PARTICIPANTS)))
     data = client.get(f"/api/studies/{study}/export", headers=admin).json()

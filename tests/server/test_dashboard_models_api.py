@@ -19,7 +19,7 @@ SCENES = ["dining"]
 
 
 @pytest.fixture(scope="module")
-def fitted(tmp_path_factory) -> dict:  # noqa: ANN001
+def fitted(tmp_path_factory) -> dict:
     """A simulated 10-participant study, its truth, a NeatNet (few epochs) and a Mean-Position."""
     from model.methods.base import save_method
     from server.model_commands import fit_method
@@ -37,7 +37,7 @@ def fitted(tmp_path_factory) -> dict:  # noqa: ANN001
 
 
 @pytest.fixture
-def served(settings, fitted: dict) -> dict:  # noqa: ANN001
+def served(settings, fitted: dict) -> dict:
     """The study imported; NeatNet v1 (active, with its test split), Mean-Position v2."""
     with session_scope(settings) as session:
         datasets.import_dataset(session, fitted["dataset"])
@@ -49,12 +49,12 @@ def served(settings, fitted: dict) -> dict:  # noqa: ANN001
     return fitted
 
 
-def scoped_key(settings, studies: list[str]) -> dict[str, str]:  # noqa: ANN001
+def scoped_key(settings, studies: list[str]) -> dict[str, str]:
     with session_scope(settings) as session:
         return bearer(crud.create_api_key(session, "scoped", studies=studies))
 
 
-def test_user_space_is_a_point_per_participant_from_the_model(client: TestClient, admin: dict, served: dict, settings) -> None:  # noqa: ANN001
+def test_user_space_is_a_point_per_participant_from_the_model(client: TestClient, admin: dict, served: dict, settings) -> None:
     from model.evaluation import participant_examples
 
     r = client.get(f"/api/studies/{STUDY}/models/1/user-space", headers=admin)
@@ -73,7 +73,7 @@ def test_user_space_is_a_point_per_participant_from_the_model(client: TestClient
     assert space["labels"] == [] and all(p["labels"] == {} for p in space["points"])  # no sidecar on the server
 
 
-def test_user_space_carries_the_truth_labels(client: TestClient, admin: dict, served: dict, settings) -> None:  # noqa: ANN001
+def test_user_space_carries_the_truth_labels(client: TestClient, admin: dict, served: dict, settings) -> None:
     path = study_sidecar_path(settings.data_dir, STUDY)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(served["truth_file"].read_bytes())
@@ -86,7 +86,7 @@ def test_user_space_carries_the_truth_labels(client: TestClient, admin: dict, se
         assert point["labels"] == {n: str(person.labels[n]) for n in space["labels"]}
 
 
-def test_user_space_refusals(client: TestClient, admin: dict, served: dict, settings) -> None:  # noqa: ANN001
+def test_user_space_refusals(client: TestClient, admin: dict, served: dict, settings) -> None:
     r = client.get(f"/api/studies/{STUDY}/models/2/user-space", headers=admin)
     assert r.status_code == 422 and "only NeatNet" in r.text
     assert client.get(f"/api/studies/{STUDY}/models/3/user-space", headers=admin).status_code == 404
@@ -97,7 +97,7 @@ def test_user_space_refusals(client: TestClient, admin: dict, served: dict, sett
     assert client.get(f"/api/studies/{STUDY}/models/1/user-space", headers=scoped_key(settings, [STUDY])).status_code == 200
 
 
-def test_rating_rounds_list_each_raters_progress(client: TestClient, admin: dict, served: dict, settings) -> None:  # noqa: ANN001
+def test_rating_rounds_list_each_raters_progress(client: TestClient, admin: dict, served: dict, settings) -> None:
     assert client.get(f"/api/studies/{STUDY}/rating-rounds", headers=admin).json() == []
     raters = served["split"].test_ids[:2]
     body = {"name": "progress", "participants": raters, "experiments": ["known-scene"]}

@@ -104,7 +104,7 @@ def test_a_75_participant_export_is_complete_and_exact(client: TestClient, admin
     assert sorted(rows, key=key) == sorted(expected_rows, key=key)
 
 
-def test_deleting_a_participant_removes_them_from_every_export_and_table(client: TestClient, settings, admin: dict, study: str) -> None:  # noqa: ANN001
+def test_deleting_a_participant_removes_them_from_every_export_and_table(client: TestClient, settings, admin: dict, study: str) -> None:
     ids = [write_participant(client, study, i, admin)[0] for i in (3, 4, 8)]  # finished, finished, finished
     doomed = ids[0]
     with session_scope(settings) as session:  # the participant also rates in a rating round
@@ -146,7 +146,7 @@ def test_deleting_a_participant_removes_them_from_every_export_and_table(client:
     assert stored.count(doomed) == sum(doomed in t for t in audit_targets) == 1
 
 
-def test_researcher_actions_are_in_the_audit_log(client: TestClient, settings, admin: dict, study: str) -> None:  # noqa: ANN001
+def test_researcher_actions_are_in_the_audit_log(client: TestClient, settings, admin: dict, study: str) -> None:
     from server import crud
 
     with session_scope(settings) as session:

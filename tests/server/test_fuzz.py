@@ -78,7 +78,7 @@ CHECKS = [schemathesis.checks.not_a_server_error, status_code_conformance, conte
 
 
 @pytest.fixture(scope="session")
-def simulated_study(tmp_path_factory) -> dict:  # noqa: ANN001
+def simulated_study(tmp_path_factory) -> dict:
     """A simulated dataset and a fitted Mean-Position saved as a weights-only file (made once)."""
     from model.methods.base import save_method
     from server.model_commands import fit_method
@@ -121,7 +121,7 @@ class FuzzWorld:
         self.cases = 0
         self.seeded: Counter[str] = Counter()
 
-    def reopen_study(self, session) -> m.Study:  # noqa: ANN001
+    def reopen_study(self, session) -> m.Study:
         study = crud.get_study(session, STUDY)
         study.status = "open"  # the fuzzer may have closed it
         return study
@@ -226,7 +226,7 @@ class FuzzWorld:
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
-def fuzz_world(request: pytest.FixtureRequest, tmp_path_factory, simulated_study: dict) -> Iterator[FuzzWorld]:  # noqa: ANN001
+def fuzz_world(request: pytest.FixtureRequest, tmp_path_factory, simulated_study: dict) -> Iterator[FuzzWorld]:
     """One database per backend for all the operations (a fresh one per operation costs more
     than the fuzzing); the world refreshes what the fuzzer may have changed. Once the backend's
     test has fuzzed every operation, the tally is checked (`check_tally`)."""
@@ -320,7 +320,7 @@ def test_the_tally_fails_an_operation_that_never_got_through() -> None:
 # --- regressions: bugs the fuzzer found, kept as plain tests ----------------------------------
 
 
-def test_timestamps_carry_their_time_zone_on_every_database(client, admin: dict, study: str) -> None:  # noqa: ANN001
+def test_timestamps_carry_their_time_zone_on_every_database(client, admin: dict, study: str) -> None:
     """SQLite drops the zone of a stored datetime; answers said "2026-01-01T10:00:00" (not an
     RFC 3339 date-time, and different from PostgreSQL's) until the column type restored UTC."""
     from datetime import datetime
@@ -343,7 +343,7 @@ def _dataset(study_fields: dict) -> dict:
     [({"scenes": []}, "scenes"), ({"scenes": ["dining"], "title": "t" * 300}, "title"),
      ({"scenes": ["not_in_the_file"]}, "scenes")],  # fmt: skip
 )
-def test_import_of_an_invalid_study_is_422_naming_the_field(client, admin: dict, study_fields: dict, field: str) -> None:  # noqa: ANN001
+def test_import_of_an_invalid_study_is_422_naming_the_field(client, admin: dict, study_fields: dict, field: str) -> None:
     """The first two were 500s: the importer built its StudyIn without handling a refusal."""
     response = client.post("/api/studies/imported/import", json=_dataset(study_fields), headers=admin)
     assert response.status_code == 422, response.text
@@ -366,7 +366,7 @@ def test_a_rating_is_stored_not_a_503(settings: Settings, simulated_study: dict)
     assert r.status_code == 200, r.text
 
 
-def test_an_integer_beyond_the_database_range_is_422_not_503(client, admin: dict, settings: Settings) -> None:  # noqa: ANN001
+def test_an_integer_beyond_the_database_range_is_422_not_503(client, admin: dict, settings: Settings) -> None:
     """Found by the fuzzer: a rating round's model_version of -6363725295431920 reached PostgreSQL
     (NumericValueOutOfRange) and was answered 503 "database unavailable, retry"; SQLite raised
     OverflowError (500) for values beyond 64 bits. Both are the client's input: 422."""

@@ -19,7 +19,7 @@ from tests.server.test_auth import make_rater
 from tests.server.test_cli import cli_env  # noqa: F401 - fixture
 
 
-def test_only_a_researcher_key_of_the_study_enrols_simulated_participants(client: TestClient, admin: dict, settings, study: str) -> None:  # noqa: ANN001
+def test_only_a_researcher_key_of_the_study_enrols_simulated_participants(client: TestClient, admin: dict, settings, study: str) -> None:
     body = {"consent": True, "simulated": True}
     refused = client.post(f"/api/studies/{study}/enrol", json=body)
     assert refused.status_code == 403 and "researcher key" in refused.json()["detail"]
@@ -32,7 +32,7 @@ def test_only_a_researcher_key_of_the_study_enrols_simulated_participants(client
     assert [p["simulated"] for p in rows] == [True]  # the refused ones stored nothing
 
 
-def test_a_scoped_key_sees_and_changes_only_its_studies(cli_env, client: TestClient, admin: dict, study: str, capsys) -> None:  # noqa: ANN001, F811
+def test_a_scoped_key_sees_and_changes_only_its_studies(cli_env, client: TestClient, admin: dict, study: str, capsys) -> None:  # noqa: F811
     other = {"name": "other", "title": "Other", "scenes": ["office"]}
     assert client.post("/api/studies", json=other, headers=admin).status_code == 201
     assert main(["admin", "create-key", "pilot-team", "--study", study]) == 0
@@ -55,7 +55,7 @@ def test_a_scoped_key_sees_and_changes_only_its_studies(cli_env, client: TestCli
     assert len(client.get("/api/studies", headers=admin).json()) == 2  # admin keys as before
 
 
-def test_rating_and_seq_take_no_coerced_values(client: TestClient, settings, study: str) -> None:  # noqa: ANN001
+def test_rating_and_seq_take_no_coerced_values(client: TestClient, settings, study: str) -> None:
     _, item_id, token = make_rater(settings)
     rater = bearer(token)
     for body in ({"seq": 1, "rating": True}, {"seq": 1, "rating": "7"}, {"seq": "1", "rating": 7}, {"seq": True, "rating": 7}):

@@ -54,7 +54,7 @@ def take_part(client: TestClient, study: str, index: int) -> None:
 
 
 @pytest.mark.slow
-def test_a_study_of_100_authored_scenes_end_to_end(cli_env, client: TestClient, admin: dict, tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001, E501
+def test_a_study_of_100_authored_scenes_end_to_end(cli_env, client: TestClient, admin: dict, tmp_path: Path, monkeypatch) -> None:
     from server.config import get_settings
 
     ids = author_scenes(tmp_path / "scenes")

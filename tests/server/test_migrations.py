@@ -12,7 +12,7 @@ from tests.conftest import drop_postgres, fresh_postgres_url
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
-def empty_url(request: pytest.FixtureRequest, tmp_path):  # noqa: ANN001, ANN201
+def empty_url(request: pytest.FixtureRequest, tmp_path):
     if request.param == "sqlite":
         yield f"sqlite:///{tmp_path / 'm.db'}"
     else:
@@ -41,7 +41,7 @@ def test_schema_behind_names_the_upgrade_command(empty_url: str) -> None:
         db.ensure_schema(Settings(database_url=empty_url, auto_upgrade=False))
 
 
-def test_embedded_default_upgrades_itself(tmp_path) -> None:  # noqa: ANN001
+def test_embedded_default_upgrades_itself(tmp_path) -> None:
     url = f"sqlite:///{tmp_path / 'auto.db'}"
     db.ensure_schema(Settings(database_url=url))
     assert db.current_revision(url) == db.head_revision()

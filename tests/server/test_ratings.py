@@ -26,7 +26,7 @@ _generated: dict[tuple, dict] = {}
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory) -> dict:  # noqa: ANN001
+def trained(tmp_path_factory) -> dict:
     """A simulated study of real scenes with its truth sidecar, and a NeatNet fitted once."""
     from model.methods.base import save_method
     from server.model_commands import fit_method
@@ -44,7 +44,7 @@ def trained(tmp_path_factory) -> dict:  # noqa: ANN001
 
 
 @pytest.fixture
-def served(settings, trained: dict, monkeypatch) -> dict:  # noqa: ANN001
+def served(settings, trained: dict, monkeypatch) -> dict:
     """The study imported, NeatNet as v1 (active, with its test split), Mean-Position as v2.
     Generation (fitting every baseline) is deterministic, so it runs once per input for the module:
     the tests here are about storing, blinding and aggregating."""
@@ -57,7 +57,7 @@ def served(settings, trained: dict, monkeypatch) -> dict:  # noqa: ANN001
         model_registry.register_version(session, study, trained["mean"], store)
     real_generate = ratings.generate
 
-    def cached(study, neatnet, model_scenes, experiments, seed):  # noqa: ANN001, ANN202
+    def cached(study, neatnet, model_scenes, experiments, seed):
         key = (tuple(study.test_ids), tuple(model_scenes), tuple(experiments), seed)
         if key not in _generated:
             _generated[key] = real_generate(study, neatnet, model_scenes, experiments, seed)
@@ -70,7 +70,7 @@ def served(settings, trained: dict, monkeypatch) -> dict:  # noqa: ANN001
     return trained
 
 
-def create(client: TestClient, admin: dict, name: str = "r1", **body) -> dict:  # noqa: ANN003
+def create(client: TestClient, admin: dict, name: str = "r1", **body) -> dict:
     r = client.post("/api/studies/sim/rating-rounds", json={"name": name, "experiments": KNOWN, **body}, headers=admin)
     assert r.status_code == 201, r.text
     return r.json()
@@ -80,7 +80,7 @@ def bearer(token: str) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"}
 
 
-def stored_items(settings, round_name: str) -> dict[str, list[m.RatingItem]]:  # noqa: ANN001
+def stored_items(settings, round_name: str) -> dict[str, list[m.RatingItem]]:
     """rater public id -> their items in order, with the method (what raters never see)."""
     with session_scope(settings) as session:
         round_ = ratings.get_round(session, round_name)
@@ -95,7 +95,7 @@ def stored_items(settings, round_name: str) -> dict[str, list[m.RatingItem]]:  #
         return out
 
 
-def rate_all(client: TestClient, rater: dict, value) -> dict[str, float]:  # noqa: ANN001
+def rate_all(client: TestClient, rater: dict, value) -> dict[str, float]:
     listing = client.get("/api/rater/items", headers=bearer(rater["token"])).json()
     given = {}
     for item in listing["items"]:
@@ -109,7 +109,7 @@ def rate_all(client: TestClient, rater: dict, value) -> dict[str, float]:  # noq
 # --- creating rounds ---------------------------------------------------------------------------
 
 
-def test_round_over_rest_generates_every_compared_method(client: TestClient, admin: dict, settings, served: dict) -> None:  # noqa: ANN001
+def test_round_over_rest_generates_every_compared_method(client: TestClient, admin: dict, settings, served: dict) -> None:
     out = create(client, admin)
     assert out["model_version"] == 1 and {r["participant_id"] for r in out["raters"]} == set(served["test_ids"])
     items = stored_items(settings, "r1")
@@ -139,7 +139,7 @@ def test_round_errors_are_clear(client: TestClient, admin: dict, served: dict) -
     assert client.post("/api/studies/sim/rating-rounds", json={"name": "r5"}).status_code == 401
 
 
-def test_round_over_the_cli(cli_env, served: dict, capsys) -> None:  # noqa: ANN001
+def test_round_over_the_cli(cli_env, served: dict, capsys) -> None:
     from server.cli import main
 
     rater = served["test_ids"][1]
@@ -164,7 +164,7 @@ def test_round_over_the_cli(cli_env, served: dict, capsys) -> None:  # noqa: ANN
 
 
 @pytest.fixture
-def cli_env(settings, monkeypatch):  # noqa: ANN001, ANN201
+def cli_env(settings, monkeypatch):
     from server.config import get_settings
 
     monkeypatch.setenv("TIDYSIM_DATABASE_URL", settings.database_url)
@@ -198,7 +198,7 @@ def test_raters_never_see_a_method(client: TestClient, admin: dict, served: dict
     assert client.get("/api/rater/items", headers=admin).status_code == 401  # a researcher key is not a rater
 
 
-def test_order_is_shuffled_per_rater(client: TestClient, admin: dict, settings, served: dict) -> None:  # noqa: ANN001
+def test_order_is_shuffled_per_rater(client: TestClient, admin: dict, settings, served: dict) -> None:
     """Same participant in two rounds with different seeds, and different raters in one round:
     the order of (scene, method) differs, so position says nothing about the method."""
     pid = served["test_ids"][0]
@@ -272,7 +272,7 @@ def test_go_back_and_change_then_submit(client: TestClient, admin: dict, served:
 # --- results ---------------------------------------------------------------------------------
 
 
-def test_results_reflect_exactly_the_ratings(client: TestClient, admin: dict, settings, served: dict, cli_env, capsys) -> None:  # noqa: ANN001
+def test_results_reflect_exactly_the_ratings(client: TestClient, admin: dict, settings, served: dict, cli_env, capsys) -> None:
     out = create(client, admin)
     items = stored_items(settings, "r1")
     method_of = {i.public_id: i.method for its in items.values() for i in its}
@@ -329,13 +329,13 @@ def test_results_reflect_exactly_the_ratings(client: TestClient, admin: dict, se
     assert client.get("/api/rating-rounds/nosuch/results", headers=admin).status_code == 404
 
 
-def main_ok(argv: list[str], capsys) -> bool:  # noqa: ANN001
+def main_ok(argv: list[str], capsys) -> bool:
     from server.cli import main
 
     return main(argv) == 0
 
 
-def test_simulated_round_end_to_end(client: TestClient, admin: dict, settings, served: dict) -> None:  # noqa: ANN001
+def test_simulated_round_end_to_end(client: TestClient, admin: dict, settings, served: dict) -> None:
     """Simulated raters answer through the rater API (the proxy rating of their error against
     their noise-free ideal); results then hold every arrangement, and better arrangements of a
     rater get higher ratings."""

@@ -108,7 +108,7 @@ def _first_placement(data: dict) -> dict:
     return data["participants"][0]["arrangements"][0]["placements"][0]
 
 
-def _scale(factor: float, shift: float = 0.0):  # noqa: ANN202
+def _scale(factor: float, shift: float = 0.0):
     def change(data: dict) -> None:
         for p in data["participants"]:
             for a in p["arrangements"]:
@@ -158,7 +158,7 @@ def test_a_valid_file_still_imports_and_yaw_is_normalised(client: TestClient, ad
     assert _first_placement(export(client, admin, "copy"))["yaw"] == pytest.approx(7.0 - 2 * 3.141592653589793)
 
 
-def test_integrity_conflicts_are_409_without_the_rows(settings) -> None:  # noqa: ANN001
+def test_integrity_conflicts_are_409_without_the_rows(settings) -> None:
     """A unique constraint the checks did not foresee is a 409 naming the conflict, never a 503
     'database unavailable', and neither REST nor the CLI shows the statement's parameters."""
     from sqlalchemy.exc import IntegrityError

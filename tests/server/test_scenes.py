@@ -43,7 +43,7 @@ def scene_rows(client: TestClient, admin: dict) -> dict[str, dict]:
     return {s["id"]: s for s in client.get("/api/scenes", headers=admin).json()}
 
 
-def test_added_scenes_reach_a_server_on_another_host(cli_env: Settings, admin: dict, tmp_path: Path, capsys) -> None:  # noqa: ANN001
+def test_added_scenes_reach_a_server_on_another_host(cli_env: Settings, admin: dict, tmp_path: Path, capsys) -> None:
     paths = [write_scene(tmp_path / "lab", "kitchen"), write_scene(tmp_path / "lab", "bedside", objects=2)]
     assert main(["scenes", "add", *map(str, paths)]) == 0
     assert "added kitchen v1" in capsys.readouterr().out
@@ -62,7 +62,7 @@ def test_added_scenes_reach_a_server_on_another_host(cli_env: Settings, admin: d
     assert main(["import", str(dataset), "--study", "lab_copy"]) == 0
 
 
-def test_adding_a_bundled_id_with_another_definition_is_refused_and_stores_nothing(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:  # noqa: ANN001, E501
+def test_adding_a_bundled_id_with_another_definition_is_refused_and_stores_nothing(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:
     ours = yaml.safe_load((SCENES_DIR / "bathroom_shelf.yaml").read_text()) | {"title": "Our bathroom shelf"}
     (tmp_path / "bathroom_shelf.yaml").write_text(yaml.safe_dump(ours))
     good = write_scene(tmp_path, "kitchen")
@@ -73,7 +73,7 @@ def test_adding_a_bundled_id_with_another_definition_is_refused_and_stores_nothi
     assert "kitchen" not in listed and listed["bathroom_shelf"]["title"] == "Bathroom shelf"  # all or nothing
 
 
-def test_an_invalid_file_is_named_and_nothing_is_added(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:  # noqa: ANN001, E501
+def test_an_invalid_file_is_named_and_nothing_is_added(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:
     good = write_scene(tmp_path, "kitchen")
     bad = write_scene(tmp_path, "bad", objects=0)
     assert main(["scenes", "add", str(good), str(bad)]) == 2
@@ -84,7 +84,7 @@ def test_an_invalid_file_is_named_and_nothing_is_added(cli_env: Settings, admin:
     assert "kitchen" not in scene_rows(client, admin)
 
 
-def test_versions_are_assigned_and_studies_keep_theirs(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:  # noqa: ANN001, E501
+def test_versions_are_assigned_and_studies_keep_theirs(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:
     path = write_scene(tmp_path, "kitchen")
     assert main(["scenes", "add", str(path)]) == 0
     assert client.post("/api/studies", json={"name": "before", "scenes": ["kitchen"]}, headers=admin).status_code == 201
@@ -100,7 +100,7 @@ def test_versions_are_assigned_and_studies_keep_theirs(cli_env: Settings, admin:
     assert scene_rows(client, admin)["kitchen"]["version"] == 1
 
 
-def test_import_of_a_scene_with_a_taken_id_and_version_gets_the_next_version(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:  # noqa: ANN001, E501
+def test_import_of_a_scene_with_a_taken_id_and_version_gets_the_next_version(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:
     from tests.server.test_research_api import finish_participant
 
     body = {"name": "paper", "scenes": ["abstract_1", "dining"]}
@@ -139,7 +139,7 @@ def test_folder_scenes_serve_studies_and_a_conflict_is_a_clear_422(settings: Set
         assert "kitchen" not in scene_rows(elsewhere, admin)
 
 
-def test_list_shows_every_source_and_names_problems(cli_env: Settings, tmp_path: Path, monkeypatch, capsys) -> None:  # noqa: ANN001
+def test_list_shows_every_source_and_names_problems(cli_env: Settings, tmp_path: Path, monkeypatch, capsys) -> None:
     from server.config import get_settings
 
     assert main(["scenes", "add", str(write_scene(tmp_path / "added", "bedside"))]) == 0
@@ -157,7 +157,7 @@ def test_list_shows_every_source_and_names_problems(cli_env: Settings, tmp_path:
     assert f"scene folder {tmp_path / 'missing'} does not exist" in captured.err
 
 
-def test_validate_checks_the_bundled_files_the_folders_or_the_files_given(cli_env: Settings, tmp_path: Path, monkeypatch, capsys) -> None:  # noqa: ANN001, E501
+def test_validate_checks_the_bundled_files_the_folders_or_the_files_given(cli_env: Settings, tmp_path: Path, monkeypatch, capsys) -> None:
     from server.config import get_settings
 
     assert main(["scenes", "validate"]) == 0

@@ -83,7 +83,7 @@ def test_every_credential_check_ends_in_a_constant_time_comparison(
     calls = []
     real_compare = hmac.compare_digest
 
-    def recording_compare(a, b) -> bool:  # noqa: ANN001
+    def recording_compare(a, b) -> bool:
         calls.append((a, b))
         return real_compare(a, b)
 
@@ -131,7 +131,7 @@ def test_no_token_in_error_messages(client: TestClient, admin: dict, study: str)
 class LoggingServer(LiveServer):
     """LiveServer with uvicorn's access and error logs on and left to propagate to caplog."""
 
-    def __init__(self, settings: Settings) -> None:  # noqa: D107
+    def __init__(self, settings: Settings) -> None:
         import threading
         import time
 
@@ -209,7 +209,7 @@ def test_bodies_over_the_cap_are_413_announced_or_streamed(client: TestClient, s
     announced = client.put(url, content=big, headers=headers)
     assert announced.status_code == 413 and "limit" in announced.json()["detail"]
 
-    def chunks():  # noqa: ANN202 - no Content-Length: the cap must count what arrives
+    def chunks():  # no Content-Length: the cap must count what arrives
         for i in range(0, len(big), 16384):
             yield big[i : i + 16384]
 

@@ -62,7 +62,7 @@ def test_simulate_can_export_the_dataset_with_the_truth_beside_it(tmp_path: Path
     _assert_export_matches_generator(load(out), "small", 3, 5, tmp_path / "data" / "small.truth.json")
 
 
-def test_simulate_against_a_running_server_with_a_researcher_key(live_server, researcher_key: str, settings: Settings, tmp_path: Path) -> None:  # noqa: ANN001
+def test_simulate_against_a_running_server_with_a_researcher_key(live_server, researcher_key: str, settings: Settings, tmp_path: Path) -> None:
     from server.cli import main
 
     truth_path = tmp_path / "truth.json"
@@ -75,7 +75,7 @@ def test_simulate_against_a_running_server_with_a_researcher_key(live_server, re
     assert load(tmp_path / "remote.json") == exported
 
 
-def test_simulate_into_a_study_that_does_not_exist_remotely_says_so(live_server, capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:  # noqa: ANN001
+def test_simulate_into_a_study_that_does_not_exist_remotely_says_so(live_server, capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     from server.cli import main
 
     argv = ["simulate", "--study", "missing", "--participants", "2", "--url", live_server.url, "--truth", str(tmp_path / "t.json")]
@@ -84,7 +84,7 @@ def test_simulate_into_a_study_that_does_not_exist_remotely_says_so(live_server,
     assert not (tmp_path / "t.json").exists()
 
 
-def test_simulating_twice_enrols_the_same_participants_again(client, settings: Settings, researcher_key: str) -> None:  # noqa: ANN001
+def test_simulating_twice_enrols_the_same_participants_again(client, settings: Settings, researcher_key: str) -> None:
     """Re-running into the same study finds the participants (by external id) already done
     and stops with a message instead of storing anything twice."""
     from server import crud

@@ -52,7 +52,7 @@ def test_a_failing_import_leaves_nothing_visible_or_stored(
     before = row_counts(settings)
     store, seen = datasets._store_participants, []
 
-    def failing_second_batch(session, study_row, participants) -> None:  # noqa: ANN001
+    def failing_second_batch(session, study_row, participants) -> None:
         if seen:  # the first batch is committed: stored, yet seen by no read path
             seen.append(row_counts(settings)["participants"] - before["participants"])
             seen.append((client.get("/api/studies/sim", headers=admin).status_code, study_names(client, admin)))
@@ -77,7 +77,7 @@ def test_a_save_succeeds_while_an_import_runs(
     writing, transactions = datasets.writing, []
 
     @contextmanager
-    def pausing(session) -> Iterator:  # noqa: ANN001
+    def pausing(session) -> Iterator:
         transactions.append(session)
         if len(transactions) == 4:  # stale-import check, staging and the first batch are committed
             between_batches.set()
@@ -116,7 +116,7 @@ def test_an_interrupted_import_is_removed_once_stale(
     store = datasets._store_participants
     calls: list[int] = []
 
-    def dies_in_second_batch(session, study_row, participants) -> None:  # noqa: ANN001
+    def dies_in_second_batch(session, study_row, participants) -> None:
         calls.append(len(participants))
         if len(calls) == 2:
             raise KeyboardInterrupt  # the process is going: its own clean-up is not reached

@@ -17,7 +17,7 @@ def studies(client: TestClient, admin: dict) -> list[str]:
     return [s["name"] for s in client.get("/api/studies", headers=admin).json()]
 
 
-def test_create_with_every_option_is_the_study_rest_shows(cli_env, client: TestClient, admin: dict, tmp_path: Path, capsys) -> None:  # noqa: ANN001, E501
+def test_create_with_every_option_is_the_study_rest_shows(cli_env, client: TestClient, admin: dict, tmp_path: Path, capsys) -> None:
     (tmp_path / "consent.md").write_text("We record where you put things.\n")
     (tmp_path / "instructions.md").write_text("Tidy each scene.\n")
     argv = ["studies", "create", "kitchen", "--scenes", "dining,abstract_1", "--title", "Kitchen study",
@@ -35,7 +35,7 @@ def test_create_with_every_option_is_the_study_rest_shows(cli_env, client: TestC
     assert "scenes:          2: dining, abstract_1" in shown and "completion code: C0DE" in shown
 
 
-def test_create_from_a_yaml_file_with_options_overriding_it(cli_env, client: TestClient, admin: dict, tmp_path: Path) -> None:  # noqa: ANN001, E501
+def test_create_from_a_yaml_file_with_options_overriding_it(cli_env, client: TestClient, admin: dict, tmp_path: Path) -> None:
     (tmp_path / "study.yaml").write_text(
         "name: pilot\ntitle: From the file\nscenes: [office, dining]\nconsent_text: |\n  Consent in the file.\n"
         "completion_code: FILE1\n"
@@ -61,14 +61,14 @@ def test_create_from_a_yaml_file_with_options_overriding_it(cli_env, client: Tes
          "title: String should have at most 200 characters"),
     ],
 )  # fmt: skip
-def test_create_refuses_what_rest_refuses_and_stores_nothing(cli_env, client: TestClient, admin: dict, capsys, argv: list[str], body: dict, message: str) -> None:  # noqa: ANN001, E501
+def test_create_refuses_what_rest_refuses_and_stores_nothing(cli_env, client: TestClient, admin: dict, capsys, argv: list[str], body: dict, message: str) -> None:
     assert main(["studies", "create", *argv]) == 2
     assert message in capsys.readouterr().err
     assert client.post("/api/studies", json=body, headers=admin).status_code == 422
     assert studies(client, admin) == []
 
 
-def test_create_refuses_a_name_taken_and_unreadable_files(cli_env, client: TestClient, admin: dict, tmp_path: Path, capsys) -> None:  # noqa: ANN001, E501
+def test_create_refuses_a_name_taken_and_unreadable_files(cli_env, client: TestClient, admin: dict, tmp_path: Path, capsys) -> None:
     assert main(["studies", "create", "pilot", "--scenes", "dining"]) == 0
     assert main(["studies", "create", "pilot", "--scenes", "office"]) == 2
     assert "a study named 'pilot' already exists" in capsys.readouterr().err
@@ -80,7 +80,7 @@ def test_create_refuses_a_name_taken_and_unreadable_files(cli_env, client: TestC
     assert studies(client, admin) == ["pilot"]
 
 
-def test_update_and_close(cli_env, client: TestClient, admin: dict, capsys) -> None:  # noqa: ANN001
+def test_update_and_close(cli_env, client: TestClient, admin: dict, capsys) -> None:
     assert main(["studies", "create", "pilot", "--scenes", "dining", "--completion-code", "C0DE"]) == 0
     assert main(["studies", "update", "pilot", "--title", "Renamed", "--scenes", "office,dining", "--clear-completion-code"]) == 0
     rest = client.get("/api/studies/pilot", headers=admin).json()
@@ -98,7 +98,7 @@ def test_update_and_close(cli_env, client: TestClient, admin: dict, capsys) -> N
     assert "no study named 'nosuch'" in capsys.readouterr().err
 
 
-def test_a_study_of_folder_scenes(cli_env, client: TestClient, admin: dict, tmp_path: Path, monkeypatch, capsys) -> None:  # noqa: ANN001, E501
+def test_a_study_of_folder_scenes(cli_env, client: TestClient, admin: dict, tmp_path: Path, monkeypatch, capsys) -> None:
     from server.config import get_settings
 
     write_scene(tmp_path / "lab", "kitchen")

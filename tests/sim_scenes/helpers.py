@@ -27,7 +27,7 @@ def polygons_overlap(p: list[tuple[float, float]], q: list[tuple[float, float]])
     return True
 
 
-def plausibility_problems(scene: Scene, placements) -> list[str]:  # noqa: ANN001
+def plausibility_problems(scene: Scene, placements) -> list[str]:
     """Every object placed once, footprints inside the surface and pairwise disjoint."""
     problems = []
     if sorted(p.object for p in placements) != sorted(scene.object_ids):

@@ -24,7 +24,7 @@ from sim_scenes.schema import semantic_features
 BUNDLED = scene_files()
 
 
-def test_catalogue_holds_the_paper_scenes_and_one_of_our_own(scenes) -> None:  # noqa: ANN001
+def test_catalogue_holds_the_paper_scenes_and_one_of_our_own(scenes) -> None:
     assert set(PAPER_SCENES) <= set(scenes)
     assert len(set(scenes) - set(PAPER_SCENES)) >= 1
     assert get_scene("dining") is scenes["dining"]
@@ -39,7 +39,7 @@ def test_every_bundled_file_validates_including_mesh_builders(path: Path) -> Non
     assert validate_files([path]) == []
 
 
-def test_held_out_objects_for_the_unseen_object_experiment(scenes) -> None:  # noqa: ANN001
+def test_held_out_objects_for_the_unseen_object_experiment(scenes) -> None:
     office_held = [o for o in scenes["office"].objects if o.held_out]
     assert [o.name for o in office_held] == ["laptop"]
     abstract = scenes["abstract_1"]
@@ -49,7 +49,7 @@ def test_held_out_objects_for_the_unseen_object_experiment(scenes) -> None:  # n
     assert all(big.size[0] > o.size[0] for o in abstract.objects if not o.held_out), "larger than anything seen"
 
 
-def test_dining_and_office_have_the_paper_objects(scenes) -> None:  # noqa: ANN001
+def test_dining_and_office_have_the_paper_objects(scenes) -> None:
     dining = {o.id for o in scenes["dining"].objects}
     assert {"plate", "fork", "knife", "spoon", "cup", "glass", "napkin", "bowl"} <= dining
     office = {o.id for o in scenes["office"].objects}
@@ -58,7 +58,7 @@ def test_dining_and_office_have_the_paper_objects(scenes) -> None:  # noqa: ANN0
 
 
 @pytest.mark.parametrize("scene_id", ["abstract_1", "abstract_2"])
-def test_abstract_scenes_split_evenly_by_shape_and_by_colour(scenes, scene_id: str) -> None:  # noqa: ANN001
+def test_abstract_scenes_split_evenly_by_shape_and_by_colour(scenes, scene_id: str) -> None:
     objects = [o for o in scenes[scene_id].objects if not o.held_out]
     assert 6 <= len(objects) <= 10
     for attribute in ("shape", "colour"):
@@ -72,7 +72,7 @@ def test_abstract_scenes_split_evenly_by_shape_and_by_colour(scenes, scene_id: s
     assert "shape" in scenes[scene_id].instructions and "colour" in scenes[scene_id].instructions
 
 
-def test_every_real_object_name_is_in_the_glove_vocabulary(scenes, glove_vocabulary: set[str]) -> None:  # noqa: ANN001
+def test_every_real_object_name_is_in_the_glove_vocabulary(scenes, glove_vocabulary: set[str]) -> None:
     missing = [
         (scene.id, obj.id, word)
         for scene in scenes.values()
@@ -85,7 +85,7 @@ def test_every_real_object_name_is_in_the_glove_vocabulary(scenes, glove_vocabul
     assert all(o.name == o.name.lower() for s in scenes.values() for o in s.objects)
 
 
-def test_every_abstract_object_has_distinct_semantic_features(scenes) -> None:  # noqa: ANN001
+def test_every_abstract_object_has_distinct_semantic_features(scenes) -> None:
     for scene in scenes.values():
         if scene.kind != "abstract":
             continue
@@ -94,7 +94,7 @@ def test_every_abstract_object_has_distinct_semantic_features(scenes) -> None:  
         assert all(sum(f[6:]) == 1 for f in features), "one-hot shape"
 
 
-def test_camera_looks_at_the_surface_from_the_participant_side(scenes) -> None:  # noqa: ANN001
+def test_camera_looks_at_the_surface_from_the_participant_side(scenes) -> None:
     for scene in scenes.values():
         assert scene.camera.position[1] < -scene.surface.depth / 2 and scene.camera.position[2] > 0.3
 

@@ -35,11 +35,11 @@ def population() -> list[Profile]:
     return sample_profiles(75, seed=0)
 
 
-def _by_id(placements) -> dict:  # noqa: ANN001
+def _by_id(placements) -> dict:
     return {p.object: p for p in placements}
 
 
-def _with(profile: Profile, **changes) -> Profile:  # noqa: ANN003
+def _with(profile: Profile, **changes) -> Profile:
     from dataclasses import replace
 
     return replace(profile, **changes)
@@ -76,7 +76,7 @@ def test_dataset_marks_simulated_participants() -> None:
 # --- physical plausibility -------------------------------------------------------------------
 
 
-def test_every_arrangement_of_75_participants_is_physically_plausible(population, scenes) -> None:  # noqa: ANN001
+def test_every_arrangement_of_75_participants_is_physically_plausible(population, scenes) -> None:
     rng = np.random.default_rng(0)
     problems = []
     for i, profile in enumerate(population):
@@ -86,7 +86,7 @@ def test_every_arrangement_of_75_participants_is_physically_plausible(population
     assert problems == []
 
 
-def test_cutlery_and_screens_keep_a_sensible_yaw(population, scenes) -> None:  # noqa: ANN001
+def test_cutlery_and_screens_keep_a_sensible_yaw(population, scenes) -> None:
     for profile in population:
         ideal = _by_id(ideal_arrangement(profile, scenes["dining"]))
         assert ideal["fork"].yaw == ideal["knife"].yaw == ideal["spoon"].yaw == 0.0
@@ -123,7 +123,7 @@ def test_a_different_configuration_changes_the_shares() -> None:
     assert not any(p.sloppy for p in profiles)
 
 
-def test_noise_has_the_profile_sigma(scenes) -> None:  # noqa: ANN001
+def test_noise_has_the_profile_sigma(scenes) -> None:
     profile = _with(sample_profiles(1, 0)[0], noise_sigma=0.02, yaw_sigma=0.05, spacing="spacious", gap=0.06)
     scene = scenes["abstract_1"]
     ideal = _by_id(ideal_arrangement(profile, scene))
@@ -135,7 +135,7 @@ def test_noise_has_the_profile_sigma(scenes) -> None:  # noqa: ANN001
 # --- preferences shape arrangements ----------------------------------------------------------
 
 
-def test_handedness_mirrors_the_handed_objects(population, scenes) -> None:  # noqa: ANN001
+def test_handedness_mirrors_the_handed_objects(population, scenes) -> None:
     right = _with(population[0], handedness="right", offset=(0.0, 0.0))
     left = _with(right, handedness="left")
     for scene_id, pairs in {"dining": [("fork", "plate", "knife"), ("napkin", "plate", "cup")],
@@ -150,7 +150,7 @@ def test_handedness_mirrors_the_handed_objects(population, scenes) -> None:  # n
     assert cups[0].yaw == 0.0 and abs(cups[1].yaw) == pytest.approx(math.pi), "the handle faces the dominant hand"
 
 
-def test_the_laptop_is_a_second_screen_beside_the_monitor(population, scenes) -> None:  # noqa: ANN001
+def test_the_laptop_is_a_second_screen_beside_the_monitor(population, scenes) -> None:
     """The rule for the held-out laptop, by function and size: in the screen row, level with the
     monitor, on the side away from the mouse hand - not in the keyboard row."""
     for hand in ("right", "left"):
@@ -170,7 +170,7 @@ def _lines(profile: Profile, scene: Scene) -> list[list]:
 
 
 @pytest.mark.parametrize("scene_id", ["abstract_1", "abstract_2"])
-def test_abstract_lines_follow_grouping_direction_and_size_order(population, scenes, scene_id: str) -> None:  # noqa: ANN001
+def test_abstract_lines_follow_grouping_direction_and_size_order(population, scenes, scene_id: str) -> None:
     scene = scenes[scene_id]
     for profile in population:
         groups = abstract_groups(profile, scene)
@@ -185,7 +185,7 @@ def test_abstract_lines_follow_grouping_direction_and_size_order(population, sce
         assert lines[0][0][1] < lines[1][0][1], "the first group takes the nearer / left line"
 
 
-def test_group_flip_and_grouping_change_where_objects_go(population, scenes) -> None:  # noqa: ANN001
+def test_group_flip_and_grouping_change_where_objects_go(population, scenes) -> None:
     scene = scenes["abstract_1"]
     base = _with(population[0], grouping="shape", group_flip=False, line_axis="x", offset=(0.0, 0.0))
     boxes_near = _by_id(ideal_arrangement(base, scene))
@@ -195,7 +195,7 @@ def test_group_flip_and_grouping_change_where_objects_go(population, scenes) -> 
     assert by_colour["box_red_s"].y == by_colour["cyl_red_m"].y != by_colour["box_blue_m"].y
 
 
-def test_held_out_big_blue_box_extends_the_size_order(population, scenes) -> None:  # noqa: ANN001
+def test_held_out_big_blue_box_extends_the_size_order(population, scenes) -> None:
     scene = scenes["abstract_1"]
     for profile in population[:20]:
         ideal = _by_id(ideal_arrangement(profile, scene))
@@ -206,7 +206,7 @@ def test_held_out_big_blue_box_extends_the_size_order(population, scenes) -> Non
         assert end.id == "big_blue_box"
 
 
-def test_preferences_matter_more_than_noise(population, scenes) -> None:  # noqa: ANN001
+def test_preferences_matter_more_than_noise(population, scenes) -> None:
     """Two people's ideals differ by far more than one person's noise, so a model that ignores
     who is tidying cannot score like one that learns it."""
     for scene_id in ("dining", "office", "abstract_1"):
@@ -218,7 +218,7 @@ def test_preferences_matter_more_than_noise(population, scenes) -> None:  # noqa
         assert between > 2 * within, scene_id
 
 
-def test_spacing_and_offset_shift_consistently_across_scenes(population, scenes) -> None:  # noqa: ANN001
+def test_spacing_and_offset_shift_consistently_across_scenes(population, scenes) -> None:
     base = _with(population[0], handedness="right", offset=(0.0, 0.0), gap=0.02, spacing="compact")
     wide = _with(base, gap=0.06, spacing="spacious")
     shifted = _with(base, offset=(0.06, 0.0))
@@ -233,11 +233,11 @@ def test_spacing_and_offset_shift_consistently_across_scenes(population, scenes)
 # --- unseen scenes and objects ---------------------------------------------------------------
 
 
-def _obj(oid: str, name: str, builder: str, size, shape: str = "other", colour: str = "#888888") -> SceneObject:  # noqa: ANN001
+def _obj(oid: str, name: str, builder: str, size, shape: str = "other", colour: str = "#888888") -> SceneObject:
     return SceneObject(id=oid, name=name, label=name, mesh=Mesh(builder=builder), size=size, shape=shape, colour=colour)
 
 
-def test_ideal_for_a_scene_never_seen_before(population) -> None:  # noqa: ANN001
+def test_ideal_for_a_scene_never_seen_before(population) -> None:
     scene = Scene(
         id="picnic", title="Picnic", kind="real", instructions="tidy", surface=Surface(width=0.9, depth=0.6),
         objects=[
@@ -256,7 +256,7 @@ def test_ideal_for_a_scene_never_seen_before(population) -> None:  # noqa: ANN00
         assert (got["fork"].x - got["plate"].x) * profile.hand_sign < 0, "fork on the non-dominant side, no knife needed"
 
 
-def test_ideal_for_abstract_scene_with_unseen_shapes(population) -> None:  # noqa: ANN001
+def test_ideal_for_abstract_scene_with_unseen_shapes(population) -> None:
     objects = [_obj(f"o{i}", f"thing {i}", shape, (0.04 + 0.01 * i,) * 3, shape, colour)
                for i, (shape, colour) in enumerate([("torus", "#ff0000"), ("capsule", "#00ff00"), ("torus", "#00ff00"),
                                                      ("capsule", "#ff0000"), ("torus", "#ff0000"), ("capsule", "#00ff00")])]
@@ -266,7 +266,7 @@ def test_ideal_for_abstract_scene_with_unseen_shapes(population) -> None:  # noq
         assert len(abstract_groups(profile, scene)) == 2
 
 
-def test_a_crowded_abstract_line_closes_its_gaps_to_fit(population) -> None:  # noqa: ANN001
+def test_a_crowded_abstract_line_closes_its_gaps_to_fit(population) -> None:
     objects = [_obj(f"b{i}", f"box {i}", "box", (0.1, 0.1, 0.1), "box", "#0000ff") for i in range(8)]
     scene = Scene(id="crowded", title="x", kind="abstract", instructions="x", surface=Surface(width=0.9, depth=0.9), objects=objects)
     for profile in population[:10]:
@@ -276,7 +276,7 @@ def test_a_crowded_abstract_line_closes_its_gaps_to_fit(population) -> None:  # 
 # --- drafts, errors, ratings, truth ----------------------------------------------------------
 
 
-def test_drafts_grow_towards_the_final_arrangement(population, scenes) -> None:  # noqa: ANN001
+def test_drafts_grow_towards_the_final_arrangement(population, scenes) -> None:
     final = ideal_arrangement(population[0], scenes["office"])
     drafts = draft_steps(final)
     placed = [sum(p.placed for p in d) for d in drafts]
@@ -349,7 +349,7 @@ def test_sidecar_carries_labels_and_ideals_for_any_generator(tmp_path: Path) -> 
     ({"participants": [{"participant_id": "a", "labels": {"size": 1.5}}]}, "participants.0.labels.size"),
     ({"scene_labels": {"dining": ["mood"]}}, "no participant has the labels ['mood']"),
 ])
-def test_a_broken_sidecar_is_refused_naming_the_problem(change, message) -> None:  # noqa: ANN001
+def test_a_broken_sidecar_is_refused_naming_the_problem(change, message) -> None:
     from sim_scenes.truth import parse_sidecar
 
     data = {"format": "tidysim-truth", "version": 2, "study": "x", "participants": [{"participant_id": "a"}], **change}
@@ -375,7 +375,7 @@ def _depth(obj: SceneObject, yaw: float) -> float:
     return abs(math.sin(yaw)) * obj.size[0] + abs(math.cos(yaw)) * obj.size[1]
 
 
-def test_generic_rules_use_names_sizes_and_the_surface(population) -> None:  # noqa: ANN001
+def test_generic_rules_use_names_sizes_and_the_surface(population) -> None:
     """No short thing stands behind a tall one; things of one kind (same last name word) sit side by
     side; handles point to the dominant side; long things lie along the row."""
     scene = _own_shelf()
@@ -391,7 +391,7 @@ def test_generic_rules_use_names_sizes_and_the_surface(population) -> None:  # n
         assert plausibility_problems(scene, list(ideal.values())) == []
 
 
-def test_simulate_arranges_scene_files_from_a_folder(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+def test_simulate_arranges_scene_files_from_a_folder(tmp_path: Path, monkeypatch) -> None:
     """`tidysim simulate --scenes` on a researcher's own scene files (TIDYSIM_SCENE_DIRS): the
     export has them and the sidecar has every participant's ideal of them."""
     import yaml

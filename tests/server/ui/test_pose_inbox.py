@@ -72,7 +72,7 @@ class HeldExecutor:
     def __init__(self) -> None:
         self.submitted: list = []
 
-    def submit(self, fn) -> None:  # noqa: ANN001
+    def submit(self, fn) -> None:
         self.submitted.append(fn)
 
     def run(self) -> None:
