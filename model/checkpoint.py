@@ -355,7 +355,7 @@ class TrainedNeatNet:
                 xy = pred[k, : len(objs), :2] + offset_of.get(key, 0.0)
                 if gain_of.get(key, 0.0) > 0.0:
                     xy = self._towards_example(t.scene.id, objs, xy, example_of[key], gain_of[key])
-                xy = self.normaliser.denormalise(t.scene.id, xy)
+                xy = self.normaliser.denormalise(t.scene, xy)  # (an unknown scene: scaled by its surface)
                 per_user.append({o.id: Pose(float(xy[i, 0]), float(xy[i, 1]), float(yaw[k, i])) for i, o in enumerate(objs)})
                 k += 1
             out.append(per_user)
@@ -405,7 +405,7 @@ def target_instance(user: int, target: Target, objs: list, index: ObjectIndex, n
     known = np.array([o.id in seen for o in objs], bool)
     poses = np.array([(seen[o.id].x, seen[o.id].y, seen[o.id].yaw) if o.id in seen else (0.0, 0.0, 0.0) for o in objs],
                      np.float64).reshape(-1, 3)  # fmt: skip
-    pos = normaliser.normalise(target.scene.id, poses[:, :2])
+    pos = normaliser.normalise(target.scene, poses[:, :2])
     if position_size == 4:
         pos = np.concatenate([pos, np.sin(poses[:, 2:]), np.cos(poses[:, 2:])], axis=1)
     pos[~known] = 0.0

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Callable, Iterable, Mapping, NamedTuple, Seque
 import numpy as np
 
 from sim_scenes.dataset import Arrangement, Dataset, Placement
-from sim_scenes.schema import Scene, SceneObject, semantic_features
+from sim_scenes.schema import Scene, SceneObject, Surface, semantic_features
 
 if TYPE_CHECKING:
     import torch
@@ -135,13 +135,24 @@ def split_participants(
 @dataclass
 class Normaliser:
     """Per scene: centre (mean training position) and scale (max distance from that centre).
-    Unknown scenes fall back to the surface centre (0, 0) and the largest scale seen."""
+    A scene not trained on (a robot's inline table) is centred on its surface's centre (0, 0) and
+    scaled by its own surface: its half-diagonal times `surface_ratio`, the trained scenes' median
+    ratio of scale to surface half-diagonal. Without a ratio (a checkpoint from before it) or when
+    only an id is given, an unknown scene takes the largest trained scale.
+
+    Lookups take a scene id or the `Scene` itself (only a Scene tells an unknown scene's surface)."""
 
     centres: dict[str, tuple[float, float]] = field(default_factory=dict)
     scales: dict[str, float] = field(default_factory=dict)
+    surface_ratio: float | None = None
+
+    @staticmethod
+    def half_diagonal(surface: Surface) -> float:
+        return 0.5 * math.hypot(surface.width, surface.depth)
 
     @classmethod
-    def fit(cls, positions_by_scene: dict[str, np.ndarray]) -> Normaliser:
+    def fit(cls, positions_by_scene: dict[str, np.ndarray], surfaces: Mapping[str, Surface] | None = None) -> Normaliser:
+        """`surfaces`: the trained scenes' surfaces (scene id -> Surface), for `surface_ratio`."""
         norm = cls()
         for scene_id, xy in positions_by_scene.items():
             if len(xy) == 0:
@@ -150,27 +161,34 @@ class Normaliser:
             scale = float(np.linalg.norm(xy - centre, axis=1).max())
             norm.centres[scene_id] = (float(centre[0]), float(centre[1]))
             norm.scales[scene_id] = scale if scale > 1e-6 else 1.0
+        ratios = [norm.scales[s] / cls.half_diagonal(surfaces[s]) for s in norm.scales if s in (surfaces or {})]
+        norm.surface_ratio = float(np.median(ratios)) if ratios else None
         return norm
 
-    def centre_scale(self, scene_id: str) -> tuple[np.ndarray, float]:
+    def centre_scale(self, scene: str | Scene) -> tuple[np.ndarray, float]:
+        scene_id = scene if isinstance(scene, str) else scene.id
         if scene_id in self.centres:
             return np.asarray(self.centres[scene_id]), self.scales[scene_id]
+        if not isinstance(scene, str) and self.surface_ratio is not None:
+            return np.zeros(2), self.surface_ratio * self.half_diagonal(scene.surface)
         return np.zeros(2), max(self.scales.values(), default=1.0)
 
-    def normalise(self, scene_id: str, xy: np.ndarray) -> np.ndarray:
-        centre, scale = self.centre_scale(scene_id)
+    def normalise(self, scene: str | Scene, xy: np.ndarray) -> np.ndarray:
+        centre, scale = self.centre_scale(scene)
         return (np.asarray(xy, dtype=np.float64) - centre) / scale
 
-    def denormalise(self, scene_id: str, xy: np.ndarray) -> np.ndarray:
-        centre, scale = self.centre_scale(scene_id)
+    def denormalise(self, scene: str | Scene, xy: np.ndarray) -> np.ndarray:
+        centre, scale = self.centre_scale(scene)
         return np.asarray(xy, dtype=np.float64) * scale + centre
 
     def to_dict(self) -> dict:
-        return {"centres": {k: list(v) for k, v in self.centres.items()}, "scales": dict(self.scales)}
+        return {"centres": {k: list(v) for k, v in self.centres.items()}, "scales": dict(self.scales),
+                "surface_ratio": self.surface_ratio}  # fmt: skip
 
     @classmethod
     def from_dict(cls, d: dict) -> Normaliser:
-        return cls({k: (float(v[0]), float(v[1])) for k, v in d["centres"].items()}, {k: float(v) for k, v in d["scales"].items()})
+        return cls({k: (float(v[0]), float(v[1])) for k, v in d["centres"].items()}, {k: float(v) for k, v in d["scales"].items()},
+                   d.get("surface_ratio"))  # (None in checkpoints from before it)
 
 
 # --- objects and their semantic input -------------------------------------------------------------
@@ -260,7 +278,7 @@ def known_instance(
     placed = {p.object: p for p in placements if p.placed}
     objs = [o for o in scene.objects if o.id in placed and not (drop_held_out and o.held_out)]
     poses = np.array([(placed[o.id].x, placed[o.id].y, placed[o.id].yaw) for o in objs], np.float64).reshape(-1, 3)
-    pos = normaliser.normalise(scene.id, poses[:, :2])
+    pos = normaliser.normalise(scene, poses[:, :2])
     if position_size == 4:
         pos = np.concatenate([pos, np.sin(poses[:, 2:]), np.cos(poses[:, 2:])], axis=1)
     rows = [index.rows[object_key(scene, o)] for o in objs]

@@ -160,7 +160,7 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
             config = config.replace(word_dim=words.dim())
 
     normaliser = (Normaliser.from_dict(resumed["normaliser"]) if resumed is not None
-                  else Normaliser.fit(training_positions(dataset, split.train, scene_ids)))
+                  else Normaliser.fit(training_positions(dataset, split.train, scene_ids), {s.id: s.surface for s in scene_defs}))
     index = ObjectIndex.build(dataset_objects(scene_defs), words, config.word_dim, config.feature_dim)
     data = build_training_tensors(dataset, split.train, scene_ids, normaliser, index, config.position_size, config.noise_for_scene)
     if resumed is None and config.normalise_features:  # over the objects the training data holds

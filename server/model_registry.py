@@ -181,10 +181,11 @@ class VersionRef:
     method: str
     checkpoint_path: str
     checkpoint_sha256: str
+    scenes: tuple[str, ...] = ()  # the scenes it was fitted on
 
 
 _REF_COLUMNS = (m.ModelVersion.id, m.ModelVersion.version, m.ModelVersion.method,
-                m.ModelVersion.checkpoint_path, m.ModelVersion.checkpoint_sha256)  # fmt: skip
+                m.ModelVersion.checkpoint_path, m.ModelVersion.checkpoint_sha256, m.ModelVersion.scenes)  # fmt: skip
 # Built once: constructing and compiling the statement cost more than running it.
 _ACTIVE_REF = select(*_REF_COLUMNS).where(m.ModelVersion.study_id == bindparam("study_id"), m.ModelVersion.active.is_(True))
 _NEWEST_REF_OF_METHOD = (
@@ -203,11 +204,11 @@ def resolve_ref(session: Session, study_id: int, study_name: str, method: str | 
         row = connection.execute(_ACTIVE_REF, {"study_id": study_id}).first()
         if row is None:
             raise crud.NotFound(f"study {study_name!r} has no active model; run `tidysim models activate`")
-        return VersionRef(*row)
+        return VersionRef(*row[:-1], tuple(row[-1] or ()))
     row = connection.execute(_NEWEST_REF_OF_METHOD, {"study_id": study_id, "method": method}).first()
     if row is None:
         raise crud.NotFound(f"study {study_name!r} has no fitted {method!r} model; run `tidysim models fit --method {method!r}`")
-    return VersionRef(*row)
+    return VersionRef(*row[:-1], tuple(row[-1] or ()))
 
 
 def resolve(session: Session, study: m.Study, method: str | None) -> m.ModelVersion:

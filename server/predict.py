@@ -21,6 +21,7 @@ delays the requests batched with it; more processes (`tidysim serve --workers N`
 from __future__ import annotations
 
 import asyncio
+import math
 import queue
 import threading
 import time
@@ -153,6 +154,7 @@ def target_of(session: Session, study: StudyRef, target: TargetIn, scenes: dict[
         if target.placements is not None:
             raise crud.InvalidInput((*loc, "placements"), "placements go with target.scene; give objects x and y instead")
         scene, observed = inline_scene(TARGET_SCENE, target.objects, target.surface, (*loc, "objects"))
+        objects_fit(scene, (*loc, "objects"))
     asked = [o for o in scene.object_ids if o not in observed]
     if not asked:
         raise crud.InvalidInput(loc, "every object of the target is observed: nothing to predict")
@@ -189,6 +191,90 @@ def on_surface(scene: Scene, observed: dict, index: dict[str, int], loc: tuple) 
     return observed
 
 
+def objects_fit(scene: Scene, loc: tuple) -> None:
+    """A 422 when the scene's objects cannot all lie on its surface: one whose footprint fits in
+    neither orientation, or footprints whose total area exceeds the surface's."""
+    width, depth = scene.surface.width, scene.surface.depth
+    for i, o in enumerate(scene.objects):
+        w, d = o.size[0], o.size[1]
+        if not ((w <= width + 1e-9 and d <= depth + 1e-9) or (d <= width + 1e-9 and w <= depth + 1e-9)):
+            raise crud.InvalidInput((*loc, i, "size"), f"object {o.name!r} ({w:g} x {d:g} m) does not fit on the "
+                                    f"{width:g} x {depth:g} m surface in either orientation")  # fmt: skip
+    area = sum(o.size[0] * o.size[1] for o in scene.objects)
+    if area > width * depth + 1e-12:
+        raise crud.InvalidInput(loc, f"the objects cannot all fit on the surface: their footprints total {area:.3g} m^2, "
+                                f"the {width:g} x {depth:g} m surface has {width * depth:.3g} m^2; send the real "
+                                "surface size or fewer objects")  # fmt: skip
+
+
+def half_extents(size: tuple, yaw: float) -> tuple[float, float]:
+    """Half the x and y extents of a footprint (x, y size at yaw 0) turned by yaw."""
+    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+    return (c * size[0] + s * size[1]) / 2, (s * size[0] + c * size[1]) / 2
+
+
+def kept_on_surface(size: tuple, x: float, y: float, yaw: float, surface: Surface) -> tuple[float, float, float]:
+    """(x, y, yaw) moved the least so that the footprint lies on the surface: at the predicted yaw
+    if it fits there, else at the nearest quarter turn at which it does (objects_fit checked one does)."""
+    half_w, half_d = surface.width / 2, surface.depth / 2
+    hx, hy = half_extents(size, yaw)
+    if hx > half_w + 1e-9 or hy > half_d + 1e-9:
+        quarter = round(yaw / (math.pi / 2)) * (math.pi / 2)
+        turns = sorted((quarter + k * math.pi / 2 for k in (-1, 0, 1, 2)), key=lambda a: abs(a - yaw))
+        for turn in turns:
+            ex, ey = half_extents(size, turn)
+            if ex <= half_w + 1e-9 and ey <= half_d + 1e-9:
+                yaw, hx, hy = math.atan2(math.sin(turn), math.cos(turn)), ex, ey
+                break
+    x = min(max(x, -half_w + hx), half_w - hx) if hx <= half_w else 0.0
+    y = min(max(y, -half_d + hy), half_d - hy) if hy <= half_d else 0.0
+    return x, y, yaw
+
+
+def stored_match(target: Any, observed: dict, candidates: dict[str, Scene]) -> tuple[Any, dict, dict] | None:
+    """An inline target whose object names (ignoring case) and surface are those of a scene the
+    model was trained on, as that scene: (the Target, the observed poses by its object ids, its
+    object id -> the inline object's id and name); None if no scene matches."""
+    from model.methods.base import Target
+
+    scene = target.scene
+    names = sorted(o.name.strip().casefold() for o in scene.objects)
+    for stored in candidates.values():
+        if (abs(stored.surface.width - scene.surface.width) > 1e-6 or abs(stored.surface.depth - scene.surface.depth) > 1e-6
+                or stored.kind != "real" or sorted(o.name.strip().casefold() for o in stored.objects) != names):
+            continue
+        by_name = {o.name.strip().casefold(): o for o in stored.objects}
+        stored_id = {o.id: by_name[o.name.strip().casefold()].id for o in scene.objects}
+        asked = [stored_id[o] for o in target.object_ids]
+        renamed = {stored_id[o.id]: (o.id, o.name) for o in scene.objects}
+        return Target(stored, asked), {stored_id[o]: pose for o, pose in observed.items()}, renamed
+    return None
+
+
+def trained_scenes(session: Session, study: StudyRef, version: model_registry.VersionRef, method: Any,
+                   cache: dict[int, Scene] | None) -> dict[str, Scene]:
+    """The scenes the version was fitted on: the method's own definitions where it keeps them
+    (NeatNet, kNN-Scene-Projection), else the study's definitions of the version's scenes (of all
+    the study's scenes for a version registered without its scene list)."""
+    own = getattr(method, "scenes", None)
+    if isinstance(own, dict) and own:
+        return own
+    scenes = {}
+    for scene_id in version.scenes or study.pinned:
+        try:
+            scenes[scene_id] = scene_for(session, study, scene_id, ("body", "target"), cache)
+        except crud.InvalidInput:  # a scene gone from the catalogue since: nothing to match
+            continue
+    return scenes
+
+
+def embedding_source(method: Any) -> str | None:
+    """The word vectors the method was trained with (a NeatNet version's checkpoint names them);
+    None: the configured ones, which the baselines use."""
+    words = getattr(getattr(method, "trained", None), "words", None)
+    return getattr(words, "source", None)
+
+
 @lru_cache(maxsize=1024)
 def named_scene(scene_id: str, names: tuple[str, ...], sizes: tuple, surface: tuple[float, float] | None) -> Scene:
     """The real scene of these named objects. Cached: a robot asks about the same objects again and
@@ -199,9 +285,10 @@ def named_scene(scene_id: str, names: tuple[str, ...], sizes: tuple, surface: tu
     return target_from_names(list(names), list(sizes), surface_, scene_id=scene_id).scene
 
 
-def approximated_names(target: Any, examples: Any, body: PredictIn) -> list:
-    """The names of real objects in the request embedded by a fallback (model.embeddings); a name
-    with no usable word at all is a 422 naming where it was given."""
+def approximated_names(target: Any, examples: Any, body: PredictIn, source: str | None = None) -> list:
+    """The names of real objects in the request embedded by a fallback by the embedder of `source`
+    (the model version's, `embedding_source`; None: the configured one); a name with no usable
+    word at all is a 422 naming where it was given."""
     from model.embeddings import OutOfVocabularyError, get_embedder
 
     where: dict[str, tuple] = {}
@@ -215,7 +302,7 @@ def approximated_names(target: Any, examples: Any, body: PredictIn) -> list:
     if not where:
         return []
     try:
-        return list(get_embedder().embed(list(where))[1].values())
+        return list(get_embedder(source).embed(list(where))[1].values())
     except OutOfVocabularyError as exc:
         raise crud.InvalidInput(where[exc.phrase], str(exc)) from None
 
@@ -230,6 +317,7 @@ class Prepared:
     examples: Any
     target: Any
     approximated: list
+    renamed: dict | None = None  # an inline target answered as a trained scene: its object id -> (inline id, name)
 
 
 def prepare(session: Session, loaded: model_registry.LoadedModels, body: PredictIn,
@@ -243,24 +331,39 @@ def prepare(session: Session, loaded: model_registry.LoadedModels, body: Predict
         version = versions[study.id, body.method] = model_registry.resolve_ref(session, study.id, study.name, body.method)
     examples = request_examples(session, study, body, loaded.scenes)
     target, observed = target_of(session, study, body.target, loaded.scenes)
+    method = loaded.get(version)
+    approximated = approximated_names(target, examples, body, embedding_source(method))
+    renamed = None
+    if body.target.objects is not None:  # an inline table that is a scene of the training: as that scene
+        match = stored_match(target, observed, trained_scenes(session, study, version, method, loaded.scenes))
+        if match is not None:
+            target, observed, renamed = match
     if observed:
         examples.arrangements[target.scene.id] = observed
-    method = loaded.get(version)
     if body.k is not None:
         try:
             method = method.with_options(k=body.k)
         except ValueError as exc:
             raise crud.InvalidInput(("body", "k"), str(exc)) from None
-    return Prepared(study, version, method, examples, target, approximated_names(target, examples, body))
+    return Prepared(study, version, method, examples, target, approximated, renamed)
 
 
 def answer(prepared: Prepared, poses: dict) -> PredictOut:
+    """Every pose kept on the target's surface (`kept_on_surface`); an inline target answered as
+    a trained scene keeps the ids and names it was asked with."""
+    surface = prepared.target.scene.surface
+    renamed = prepared.renamed or {}
+    answered = []
+    for o in prepared.target.objects():
+        pose = poses[o.id]
+        x, y, yaw = kept_on_surface(o.size, pose.x, pose.y, pose.yaw, surface)
+        object_id, name = renamed.get(o.id, (o.id, o.name))
+        answered.append({"object": object_id, "name": name, "x": x, "y": y, "yaw": yaw})
     # One validation of plain data (pydantic-core builds the nested models): cheaper than
     # constructing a PosedObject per object in Python.
     return PredictOut.model_validate({
         "study": prepared.study.name, "method": prepared.version.method, "model_version": prepared.version.version,
-        "poses": [{"object": o.id, "name": o.name, "x": poses[o.id].x, "y": poses[o.id].y, "yaw": poses[o.id].yaw}
-                  for o in prepared.target.objects()],
+        "poses": answered,
         "approximated": [{"name": a.name, "unknown": a.unknown, "used": a.used, "fallback": a.fallback}
                          for a in prepared.approximated],
     })  # fmt: skip

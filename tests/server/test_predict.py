@@ -493,3 +493,127 @@ def test_models_fit_sets_k(settings, client: TestClient, admin: dict, served: di
         assert "k must be a whole number of at least 1" in capsys.readouterr().err
     finally:
         get_settings.cache_clear()
+
+
+# --- the target's surface, trained scenes sent inline, the version's word vectors ----------------
+
+
+def on_the_surface(pose: dict, size: tuple, surface: tuple) -> bool:
+    """The footprint (size at the pose's yaw) lies on the surface."""
+    import math
+
+    c, s = abs(math.cos(pose["yaw"])), abs(math.sin(pose["yaw"]))
+    hx, hy = (c * size[0] + s * size[1]) / 2, (s * size[0] + c * size[1]) / 2
+    return abs(pose["x"]) + hx <= surface[0] / 2 + 1e-6 and abs(pose["y"]) + hy <= surface[1] / 2 + 1e-6
+
+
+def test_inline_answers_stay_on_the_target_surface_and_objects_that_cannot_fit_are_a_422(http) -> None:
+    """A small shelf with its objects observed at the edges: every method's answer has each
+    footprint on the surface (Weighted-kNN with k = 1 would put the teacup on the small mug's spot,
+    half over the edge); objects whose footprints cannot fit are a 422 saying so."""
+    surface = (0.4, 0.3)
+    shelf = {"surface": list(surface), "objects": [
+        {"name": "coffee mug", "size": [0.01, 0.01, 0.1], "x": 0.19, "y": 0.1},
+        {"name": "computer keyboard", "size": [0.3, 0.1, 0.03], "x": -0.05, "y": -0.09},
+        {"name": "teacup", "size": [0.1, 0.1, 0.08]}, {"name": "pencil case", "size": [0.2, 0.06, 0.04]},
+        {"name": "Rubik's cube", "size": [0.06, 0.06, 0.06]}]}  # fmt: skip
+    sizes = {o["name"]: o["size"] for o in shelf["objects"]}
+    for method in ["Nearest-Neighbour", "Weighted-kNN-Regression", "Mean-With-Offset", "NeatNet"]:
+        poses, _ = ask(http, method=method, examples=EXAMPLES, target=shelf)
+        assert list(poses) == ["teacup", "pencil case", "Rubik's cube"], method
+        assert all(on_the_surface(p, sizes[name], surface) for name, p in poses.items()), (method, poses)
+    copied, _ = ask(http, method="Weighted-kNN-Regression", k=1, target=shelf)
+    assert (copied["teacup"]["x"], copied["teacup"]["y"]) == pytest.approx((surface[0] / 2 - 0.05, 0.1))  # moved back onto the shelf
+
+    crowded = {"surface": [0.5, 0.5], "objects": [{"name": n, "size": [0.3, 0.3, 0.1]} for n in ["box", "bin", "crate", "basket"]]}
+    r = http.post("/predict", json={"study": "sim", "method": "NeatNet", "examples": EXAMPLES, "target": crowded})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "target", "objects"]
+    assert "cannot all fit" in r.json()["detail"][0]["msg"] and "0.36 m^2" in r.json()["detail"][0]["msg"]
+    too_long = {"surface": [0.8, 0.5], "objects": [{"name": "mug"}, {"name": "ironing board", "size": [1.2, 0.4, 0.05]}]}
+    r = http.post("/predict", json={"study": "sim", "method": "NeatNet", "examples": EXAMPLES, "target": too_long})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "target", "objects", 1, "size"]
+    assert "does not fit" in r.json()["detail"][0]["msg"]
+
+
+def test_neatnet_scales_an_inline_target_by_its_own_surface(http) -> None:
+    """The same table at half the size, its observed objects at half the distances from the
+    centre: NeatNet sees the same normalised scene and answers at half the distances (an unknown
+    scene is scaled by its surface's half-diagonal, not by the largest trained scene)."""
+    def table(factor: float) -> dict:
+        return {"surface": [1.2 * factor, 0.8 * factor], "objects": [
+            {"name": "coffee mug", "size": [0.01, 0.01, 0.1], "x": 0.3 * factor, "y": 0.2 * factor},
+            {"name": "notebook", "size": [0.01, 0.01, 0.02], "x": -0.2 * factor, "y": -0.1 * factor},
+            {"name": "teacup", "size": [0.01, 0.01, 0.08]}, {"name": "pen", "size": [0.01, 0.01, 0.01]}]}  # fmt: skip
+    full, _ = ask(http, method="NeatNet", examples=EXAMPLES, target=table(1.0))
+    half, _ = ask(http, method="NeatNet", examples=EXAMPLES, target=table(0.5))
+    for name in ["teacup", "pen"]:
+        assert (half[name]["x"], half[name]["y"]) == pytest.approx((full[name]["x"] / 2, full[name]["y"] / 2), abs=1e-5), name
+        assert half[name]["yaw"] == pytest.approx(full[name]["yaw"], abs=1e-5)
+
+
+def test_an_inline_target_that_is_a_trained_scene_is_answered_as_that_scene(http) -> None:
+    """The dining table sent by names and surface (objects in another order, names in other case)
+    gets the stored scene's answer - its normalisation, and NeatNet's shrinkage towards the user's
+    example of it - and Mean-Position, which needs the scene's training data, answers it too; the
+    answer keeps the ids and names asked with."""
+    names = {"plate": "Dinner Plate", "fork": "fork", "knife": "knife", "cup": "coffee cup", "spoon": "spoon", "glass": "water glass",
+             "napkin": "napkin", "bowl": "soup bowl", "salt": "salt shaker", "pepper": "pepper shaker"}  # fmt: skip
+    observed = {p["object"]: p for p in EXAMPLES[0]["placements"]}
+    inline = {"surface": [1.2, 0.8], "objects": [
+        {"name": names[o], **({"x": observed[o]["x"], "y": observed[o]["y"], "yaw": observed[o].get("yaw", 0.0)} if o in observed else {})}
+        for o in reversed(list(names))]}  # fmt: skip
+    for method in ["NeatNet", "Mean-Position", "Weighted-kNN-Regression"]:
+        _, stored = ask(http, method=method, examples=EXAMPLES, target={"scene": "dining", "placements": EXAMPLES[0]["placements"]})
+        _, sent = ask(http, method=method, examples=EXAMPLES, target=inline)
+        by_id = {p["object"]: p for p in stored["poses"]}
+        assert [p["name"] for p in sent["poses"]] == [names[o] for o in reversed(list(names)) if o not in observed], method
+        for p in sent["poses"]:
+            want = by_id[next(o for o, n in names.items() if n == p["name"])]
+            assert (p["x"], p["y"], p["yaw"]) == pytest.approx((want["x"], want["y"], want["yaw"]), abs=1e-6), (method, p)
+        assert sent["poses"][0]["object"] == "pepper_shaker"  # the slug of the name, as for any inline object
+    other = {**inline, "surface": [1.2, 0.7]}  # another surface: not that scene
+    r = http.post("/predict", json={"study": "sim", "method": "Mean-Position", "examples": EXAMPLES, "target": other})
+    assert r.status_code == 422 and "cannot answer" in r.text
+
+
+@pytest.fixture(scope="module")
+def phrase_fitted(tmp_path_factory, fitted: dict) -> Path:
+    """NeatNet trained with the phrase backend (all-minilm-l6-v2) while the process's configured
+    word vectors are GloVe, saved as a method file."""
+    from model import embeddings
+    from model.methods.base import save_method
+    from server.model_commands import fit_method
+
+    work = tmp_path_factory.mktemp("phrases")
+    before = embeddings.SETTINGS.source
+    embeddings.configure("all-minilm-l6-v2", embeddings.SETTINGS.cache_dir)
+    try:
+        method, _ = fit_method(fitted["dataset"], "NeatNet", SCENES, n_test=3, seed=0, epochs=10, work_dir=work / "net",
+                               overrides={"lr": 0.02})  # fmt: skip
+    finally:
+        embeddings.configure(before, embeddings.SETTINGS.cache_dir)
+    assert method.trained.words.source == "all-minilm-l6-v2" and embeddings.SETTINGS.source != "all-minilm-l6-v2"
+    save_method(method, work / "NeatNet.pt")
+    return work / "NeatNet.pt"
+
+
+def test_names_are_checked_with_the_versions_word_vectors(settings, http, phrase_fitted: Path) -> None:
+    """A version trained with the phrase backend is asked with its own embedder: no name is
+    approximated (the phrase model reads word pieces) and a name of no known word is placed;
+    the GloVe version of the same study, on the same server, approximates and refuses them."""
+    with session_scope(settings) as session:
+        row = model_registry.register_version(session, crud.get_study(session, "sim"), phrase_fitted, settings.data_dir / "models")
+        version = row.version
+    target = {"objects": [{"name": "airpods case", "x": 0.1, "y": 0.1}, {"name": "cofee"}, {"name": "qwxv zzkj"}], "surface": [1.2, 0.8]}
+    body = {"study": "sim", "method": "NeatNet", "examples": EXAMPLES, "target": target}
+    r = http.post("/predict", json=body)  # the newest NeatNet version: the phrase one
+    assert r.status_code == 200, r.text
+    assert r.json()["model_version"] == version and r.json()["approximated"] == []
+    assert [p["name"] for p in r.json()["poses"]] == ["cofee", "qwxv zzkj"]
+    with session_scope(settings) as session:
+        model_registry.activate_version(session, crud.get_study(session, "sim"), 2)  # the GloVe NeatNet
+    r = http.post("/predict", json={**body, "method": None})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "target", "objects", 2, "name"]
+    r = http.post("/predict", json={**body, "method": None, "target": {**target, "objects": target["objects"][:2]}})
+    assert r.status_code == 200 and r.json()["model_version"] == 2
+    assert {a["name"] for a in r.json()["approximated"]} == {"airpods case", "cofee"}
