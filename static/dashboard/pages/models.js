@@ -71,9 +71,14 @@ function renderVersions(card, versions, activate) {
         : el('button', { class: 'secondary small', type: 'button', 'data-activate': String(v.version),
           onclick: (event) => activate(v.version, event.currentTarget), text: 'Activate' })));
   });
+  // a NeatNet version whose user vector carries nothing (metrics.user_kl, written by training)
+  const collapsed = versions.filter((v) => v.metrics?.user_kl?.collapsed).slice().reverse()
+    .map((v) => el('p', { class: 'error', role: 'alert', dataset: { collapsed: String(v.version) },
+      text: `v${v.version} (${v.method}): ${v.metrics.user_kl.warning}.` }));
   card.replaceChildren(el('h1', { text: 'Model versions' }),
     el('p', { class: 'muted', text: 'The active version answers POST /predict (activating takes effect with the next '
       + 'request, no restart). Fit new ones with tidysim models fit.' }),
+    ...collapsed,
     versions.length
       ? el('table', { class: 'plain', id: 'versions' },
         el('thead', {}, el('tr', {}, ...['Version', 'Method', 'Scenes', 'Training', 'Held out', 'Settings', 'Dataset',
