@@ -50,7 +50,7 @@ test-quick: setup
 # Lint (CONTRIBUTING.md): ruff's rules over the tree; the formatter over FORMATTED only (the files
 # formatted so far: a file joins when it is next reworked as a whole); mypy over pyproject.toml's
 # [tool.mypy] files; the documentation site with every link checked (about 30 s from cold caches).
-FORMATTED := mkdocs_hooks.py migrations/env.py benchmarks/report.py sim_scenes/__init__.py \
+FORMATTED := mkdocs_hooks.py migrations/env.py benchmarks/report.py sim_scenes/__init__.py sim_scenes/simulated \
 	server/options.py server/security.py server/timeouts.py server/handoffs.py server/hosts.py server/ratelimit.py
 lint: setup
 	$(VENV)/bin/ruff check --no-cache .
