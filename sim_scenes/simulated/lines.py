@@ -27,7 +27,7 @@ def abstract_groups(profile: Profile, scene: Scene) -> list[list[SceneObject]]:
         key = (
             (lambda o: (SHAPE_RANK[o.shape], o.shape)) if attribute == "shape" else (lambda o: (_hue(o.colour), o.colour.lower()))
         )
-        groups: dict[object, list[SceneObject]] = {}
+        groups: dict[tuple[float, str], list[SceneObject]] = {}  # (shape rank or hue, name)
         for obj in scene.objects:
             groups.setdefault(key(obj), []).append(obj)
         return [groups[k] for k in sorted(groups)]

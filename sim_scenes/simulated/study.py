@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 from sim_scenes.catalog import catalog, get_scene
 from sim_scenes.dataset import Arrangement, Dataset, Participant, Placement, StudyInfo
@@ -66,8 +67,9 @@ class Truth:
         if len(people) != len(sidecar.participants):
             raise ValueError("not written by tidysim simulate: every participant needs an external_id and a profile")
         known = {f.name for f in fields(ProfileConfig)}
-        settings = sidecar.generator.get("config", {})
-        config = ProfileConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in settings.items() if k in known})
+        settings: dict[str, Any] = sidecar.generator.get("config", {})
+        values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in settings.items() if k in known}
+        config = ProfileConfig(**values)
         return cls(
             study=sidecar.study,
             seed=sidecar.generator.get("seed", 0),
