@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 
 from fastapi import FastAPI, Request, status
 from fastapi.exceptions import RequestValidationError
@@ -20,6 +20,11 @@ from server.model_registry import CheckpointRefused
 log = logging.getLogger("tidysim")
 
 
+# A 422 names at most this many errors, with how many there were in all: a request must never
+# cost more to answer than it cost to send (22,000 unknown keys were answered with 2 MB).
+MAX_ERRORS = 10
+
+
 class ErrorItem(BaseModel):
     loc: list[str | int]
     msg: str
@@ -27,7 +32,10 @@ class ErrorItem(BaseModel):
 
 
 class ErrorOut(BaseModel):
-    detail: str | list[ErrorItem] = Field(description="a sentence, or for 422 the fields that were refused")
+    detail: str | list[ErrorItem] = Field(
+        description=f"a sentence, or for 422 the fields that were refused (the first {MAX_ERRORS})"
+    )
+    errors: int | None = Field(None, description="422: how many errors the request had in all")
 
 
 # Every route may answer with these (auth dependencies, the handlers below, the body cap, the
@@ -67,9 +75,19 @@ def _error(code: int, detail: object, headers: dict[str, str] | None = None) -> 
     return JSONResponse({"detail": redact(detail)}, status_code=code, headers=headers)
 
 
+def invalid(errors: Sequence[Mapping], total: int | None = None) -> JSONResponse:
+    """The one 422 answer of every route: the first MAX_ERRORS errors and how many in all.
+    Where and what only, never the input itself: it may be NaN (not JSON) or a secret."""
+    shown = [{"loc": list(e["loc"]), "msg": _short(e["msg"]), "type": e["type"]} for e in errors[:MAX_ERRORS]]
+    return JSONResponse({"detail": redact(shown), "errors": len(errors) if total is None else total}, status_code=422)
+
+
+def _short(msg: str) -> str:
+    return msg if len(msg) <= 500 else msg[:500] + "..."
+
+
 def _validation(exc: RequestValidationError) -> JSONResponse:
-    # Echo where and what, never the input itself: it may be NaN (not JSON) or a secret.
-    return _error(422, [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()])
+    return invalid(exc.errors())
 
 
 def _out_of_range(exc: Exception) -> JSONResponse:
@@ -77,7 +95,7 @@ def _out_of_range(exc: Exception) -> JSONResponse:
     # column's range: NumericValueOutOfRange on PostgreSQL, OverflowError from sqlite3).
     # That is the client's input, not an outage: 422, never 503 with "retry shortly".
     log.info("value refused by the database: %s", type(getattr(exc, "orig", None) or exc).__name__)
-    return _error(422, [{"loc": ["body"], "msg": "a value is out of the range the database can store", "type": "value_error"}])
+    return invalid([{"loc": ["body"], "msg": "a value is out of the range the database can store", "type": "value_error"}])
 
 
 # An integrity error is the request's conflict with stored rows, not an outage. Its text carries
@@ -112,7 +130,7 @@ RENDERERS: list[tuple[tuple[type[Exception], ...], Callable]] = [
     ((crud.Forbidden,), lambda exc: _error(status.HTTP_403_FORBIDDEN, str(exc))),
     ((crud.NotFound,), lambda exc: _error(status.HTTP_404_NOT_FOUND, str(exc))),
     ((crud.Conflict, CheckpointRefused), lambda exc: _error(status.HTTP_409_CONFLICT, str(exc))),
-    ((crud.InvalidInput,), lambda exc: _error(422, [{"loc": list(exc.loc), "msg": exc.msg, "type": "value_error"}])),
+    ((crud.InvalidInput,), lambda exc: invalid([{"loc": list(exc.loc), "msg": exc.msg, "type": "value_error"}])),
     ((DataError, OverflowError), _out_of_range),
     ((IntegrityError,), _integrity),
     ((PoolTimeout, OperationalError, InterfaceError), _database_down),

@@ -17,6 +17,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server import crud
 from server.api import dashboard, participant, predict, rating, research
+from server.api.research import STAGED_BODY, StagedBody
 from server.config import Settings, get_settings
 from server.db import ensure_schema, session_factory
 from server.errors import ERROR_RESPONSES, add_error_handlers
@@ -25,7 +26,7 @@ from server.predict import PredictionService
 from server.ratelimit import DatabaseLimiter
 
 
-IMPORT_PATH = re.compile(r"^/api/studies/[^/]+/import$")
+IMPORT_PATH = re.compile(r"^/api/studies/([^/]+)/import$")
 
 
 class BodySizeLimit:
@@ -34,9 +35,11 @@ class BodySizeLimit:
     definition) and replayed to the app: an error raised while the app itself reads would be
     turned into a 400 "error parsing the body" by FastAPI.
 
-    A dataset import (`POST /api/studies/{s}/import`) carrying a live researcher key may send up
-    to `import_bytes`: the key is checked before the body is read, so nobody without one can make
-    the server hold more than `max_bytes` of a request."""
+    A dataset import (`POST /api/studies/{s}/import`) carrying a live researcher key allowed on
+    that study may send up to `import_bytes`: the key is checked before the body is read, so
+    nobody without one can make the server hold more than `max_bytes` of a request. An import's
+    body is staged (a large one in a temporary file) and handed to its route in the scope
+    (`STAGED_BODY`), not replayed."""
 
     def __init__(
         self, app: ASGIApp, max_bytes: int, import_bytes: int = 0, sessions: Callable[[], Session] | None = None
@@ -51,6 +54,8 @@ class BodySizeLimit:
         length = headers.get(b"content-length")
         if length is not None and length.isdigit() and int(length) > limit:
             return await self._too_large(send, limit)
+        if IMPORT_PATH.match(scope["path"]) and scope["method"] == "POST":
+            return await self._staged(scope, receive, send, limit)
         body, more = bytearray(), True
         while more:
             message = await receive()
@@ -71,22 +76,49 @@ class BodySizeLimit:
 
         await self.app(scope, replay, send)
 
+    async def _staged(self, scope: Scope, receive: Receive, send: Send, limit: int) -> None:
+        """An import's body staged as it arrives (a large one in a temporary file), handed to the
+        route in the scope; FastAPI itself reads an empty body."""
+        with StagedBody() as staged:
+            more = True
+            while more:
+                message = await receive()
+                if message["type"] != "http.request":
+                    return
+                staged.write(message.get("body", b""))
+                more = message.get("more_body", False)
+                if staged.size > limit:
+                    return await self._too_large(send, limit)
+            replayed = False
+
+            async def empty() -> Message:
+                nonlocal replayed
+                if not replayed:
+                    replayed = True
+                    return {"type": "http.request", "body": b"", "more_body": False}
+                return await receive()
+
+            await self.app({**scope, STAGED_BODY: staged}, empty, send)
+
     async def _limit(self, scope: Scope, headers: dict[bytes, bytes]) -> int:
-        if not (self.import_bytes > self.max_bytes and scope["method"] == "POST" and IMPORT_PATH.match(scope["path"])):
+        study = IMPORT_PATH.match(scope["path"])
+        if not (self.import_bytes > self.max_bytes and scope["method"] == "POST" and study):
             return self.max_bytes
         scheme, _, secret = headers.get(b"authorization", b"").decode("latin-1").partition(" ")
         if scheme.lower() != "bearer" or not secret:
             return self.max_bytes
-        live = await anyio.to_thread.run_sync(self._is_researcher_key, secret)
-        return self.import_bytes if live else self.max_bytes
+        allowed = await anyio.to_thread.run_sync(self._key_may_import, secret, study[1])
+        return self.import_bytes if allowed else self.max_bytes
 
-    def _is_researcher_key(self, secret: str) -> bool:
+    def _key_may_import(self, secret: str, study: str) -> bool:
+        """A live researcher key allowed on `study` (an admin key, or one scoped to it)."""
         assert self.sessions is not None
         try:
             with self.sessions() as session:
-                return crud.researcher_for_key(session, secret) is not None
+                key = crud.researcher_for_key(session, secret)
         except SQLAlchemyError:  # the route then answers the database's state (503)
             return False
+        return key is not None and key.may(study)
 
     async def _too_large(self, send: Send, limit: int) -> None:
         response = JSONResponse(

@@ -2,13 +2,25 @@
 
 from __future__ import annotations
 
+import mmap
+import multiprocessing
+import os
+import re
+import resource
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from datetime import datetime
-from typing import Annotated, Any, Literal
+import types
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
-from pydantic import BaseModel, ConfigDict, Field, HttpUrl, model_validator
+import msgspec
+from pydantic import BaseModel, ConfigDict, Field, HttpUrl, ValidationError, model_validator
+from pydantic.fields import FieldInfo
 
-from sim_scenes.dataset import ArrangementState, Placement
-from sim_scenes.schema import SLUG
+from sim_scenes.dataset import Arrangement, ArrangementState, Dataset, Participant, Placement, StudyInfo
+from sim_scenes.schema import SLUG, Scene
 
 StudyName = Annotated[str, Field(pattern=SLUG, max_length=100)]
 SceneId = Annotated[str, Field(pattern=SLUG, max_length=100)]
@@ -179,6 +191,267 @@ class ResumeLinkOut(BaseModel):
     participant_id: str
     url: str = Field(description="the study link with a one-time resume ticket; send it to the participant")
     expires_at: datetime
+
+
+# An import's bounds: every list of a dataset has a maximum length, so a body's shape, not only
+# its bytes, bounds what validating it costs. 20,000 participants of ordinary studies fill the
+# largest import body (64 MB) several times over.
+MAX_IMPORT_PARTICIPANTS = 20_000
+MAX_OBJECTS = 64  # per scene (sim_scenes.schema.Scene), so placements per arrangement too
+
+
+class ArrangementIn(Arrangement):
+    placements: Annotated[list[Placement], Field(max_length=MAX_OBJECTS)]
+
+
+class ParticipantIn(Participant):
+    arrangements: Annotated[list[ArrangementIn], Field(max_length=MAX_STUDY_SCENES)]
+
+
+class StudyInfoIn(StudyInfo):
+    scenes: Annotated[list[str], Field(max_length=MAX_STUDY_SCENES, description="scene ids in the order participants see them")]
+
+
+class DatasetIn(Dataset):
+    """A dataset (sim_scenes.dataset, format v1) as `POST .../import` takes it: the same records
+    with every list bounded."""
+
+    study: StudyInfoIn
+    scenes: Annotated[list[Scene], Field(max_length=MAX_STUDY_SCENES)]
+    participants: Annotated[list[ParticipantIn], Field(max_length=MAX_IMPORT_PARTICIPANTS)]
+
+
+# The same records as a shape msgspec checks while it parses, before pydantic sees the body:
+# every object with its known keys only, every list bounded, every leaf a scalar (its type and
+# range are left to pydantic, which also says what a field must be). msgspec stops at the first
+# break without building the rest; pydantic-core parses the whole body first (60 MB of
+# `[0, 0, ...]` took 1.8 GB and 4 s before the first error). A list of records is first read as
+# raw slices of the body (no objects built), its length checked, then each record in turn: no
+# single step of the check builds much or holds the interpreter long.
+_Scalar = str | int | float | bool | None
+
+
+class _Shape:
+    """The shape of one pydantic model: a msgspec "head" of its record (every field a raw slice of
+    the body, required ones required, no others allowed), then each field decoded as its own
+    shape. A list of records decodes to heads only (nested lists stay unread slices), so an item
+    of the wrong kind stops it at once, and a list too long is refused before its items are."""
+
+    def __init__(self, model: type[BaseModel]) -> None:
+        self.fields: dict[str, tuple[Any, _Shape | None, bool]] = {}  # decoder, record shape, a list?
+        for name, field in model.model_fields.items():
+            self.fields[name] = self._field(field.annotation, tuple(field.metadata))
+        # A record of scalars only (a placement) is its own head: one object per item, not one a field.
+        leaf = all(record is None and not many for _, record, many in self.fields.values())
+        head = [(name, decoder.type if leaf else msgspec.Raw, *(() if field.is_required() else (msgspec.UNSET,)))
+                for (name, (decoder, _, _)), field in zip(self.fields.items(), model.model_fields.values(), strict=True)]  # fmt: skip
+        if leaf:
+            self.fields = {}
+        self.head = msgspec.defstruct(f"{model.__name__}Head", head, forbid_unknown_fields=True, gc=False, kw_only=True)
+        self.decoder = msgspec.json.Decoder(self.head)
+        # What a list of these records is first read as, to check its length: the required fields
+        # only (other keys skipped unread), so an item costs one small object, and an item that
+        # is not an object or lacks a required field stops the list at once.
+        self.minimal = msgspec.defstruct(f"{model.__name__}Minimal", [f for f in head if len(f) == 2], gc=False, kw_only=True)
+
+    @staticmethod
+    def _field(annotation: Any, metadata: tuple) -> tuple[msgspec.json.Decoder, _Shape | None, bool]:
+        origin, args = get_origin(annotation), get_args(annotation)
+        nullable = origin in (Union, types.UnionType) and type(None) in args
+        rest = [a for a in args if a is not type(None)] if nullable else []
+        if len(rest) == 1:
+            annotation, (origin, args) = rest[0], (get_origin(rest[0]), get_args(rest[0]))
+        while origin is Annotated:
+            metadata, annotation = metadata + tuple(args[1:]), args[0]
+            origin, args = get_origin(annotation), get_args(annotation)
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            record = _Shape(annotation)
+            return msgspec.json.Decoder(record.head | None if nullable else record.head), record, False
+        if origin is list:
+            longest = min((m.max_length for m in _flat(metadata) if getattr(m, "max_length", None) is not None), default=None)
+            item = args[0]
+            while get_origin(item) is Annotated:
+                item = get_args(item)[0]
+            record = _Shape(item) if isinstance(item, type) and issubclass(item, BaseModel) else None
+            if record is not None and longest is not None:
+                return _ListOfRecords(record, longest, nullable), record, True
+            shape: Any = list[record.head if record else _scalar(item)]
+            if longest is not None:
+                shape = Annotated[shape, msgspec.Meta(max_length=longest)]
+            return msgspec.json.Decoder(shape | None if nullable else shape), record, True
+        return msgspec.json.Decoder(_scalar(annotation) | None if nullable else _scalar(annotation)), None, False
+
+    def check(self, body: bytes | bytearray | memoryview, loc: list[str | int]) -> dict[str, Any] | None:
+        try:
+            return self.check_head(self.decoder.decode(body), loc)
+        except msgspec.DecodeError as exc:
+            return _shape_error(exc, loc)
+
+    def check_head(self, head: Any, loc: list[str | int]) -> dict[str, Any] | None:
+        for name, (decoder, record, many) in self.fields.items():
+            raw = getattr(head, name)
+            if raw is msgspec.UNSET:
+                continue
+            where = [*loc, name]
+            try:
+                value = decoder.decode(raw)
+            except RecursionError:
+                return {"loc": where, "msg": "JSON nested too deeply", "type": "json_invalid"}
+            except msgspec.DecodeError as exc:
+                return _shape_error(exc, where)
+            if record is None or value is None:
+                continue
+            for i, item in enumerate(value) if many else [(None, value)]:
+                error = record.check_head(item, where if i is None else [*where, i])
+                if error is not None:
+                    return error
+        return None
+
+
+class _ListOfRecords:
+    """A bounded list of records, read twice: as minimal items to check its length (cheap however
+    long it is), then, within its bound, as the records' heads."""
+
+    def __init__(self, record: _Shape, longest: int, nullable: bool) -> None:
+        bounded = Annotated[list[record.minimal], msgspec.Meta(max_length=longest)]
+        self.length = msgspec.json.Decoder(bounded | None if nullable else bounded)
+        self.items = msgspec.json.Decoder(list[record.head] | None if nullable else list[record.head])
+
+    def decode(self, raw: msgspec.Raw) -> list[Any] | None:
+        self.length.decode(raw)
+        return self.items.decode(raw)
+
+
+def _scalar(annotation: Any) -> Any:
+    origin = get_origin(annotation)
+    if origin is tuple:
+        return Annotated[list[_Scalar], msgspec.Meta(max_length=len(get_args(annotation)))]
+    if origin in (Union, types.UnionType) and any(get_origin(a) is tuple for a in get_args(annotation)):
+        return Annotated[list[_Scalar], msgspec.Meta(max_length=max(len(get_args(a)) for a in get_args(annotation)))] | None
+    if origin in (list, dict) or annotation in (dict, list, Any) or (isinstance(annotation, type) and issubclass(annotation, BaseModel)):
+        raise TypeError(f"no shape for {annotation!r}: bound it in the schema")
+    return _Scalar  # str, numbers, bool, datetime, Literal: pydantic checks which
+
+
+def _flat(metadata: tuple) -> list[Any]:
+    return [inner for m in metadata for inner in ([m, *m.metadata] if isinstance(m, FieldInfo) else [m])]
+
+
+_AT = re.compile(r" - at `\$(.*)`$")
+
+
+def _shape_error(exc: msgspec.DecodeError, loc: list[str | int]) -> dict[str, Any]:
+    text = str(exc)
+    where = _AT.search(text)
+    if where:
+        loc = [*loc, *(int(part) if part.isdigit() else part
+                       for pair in re.findall(r"\.(\w+)|\[(\d+)\]", where[1]) for part in pair if part)]  # fmt: skip
+        text = text[: where.start()]
+    text = text.replace("`bool | int | float | str | null`", "a single value (a number, string, boolean or null)")
+    return {"loc": loc, "msg": text, "type": "value_error" if isinstance(exc, msgspec.ValidationError) else "json_invalid"}
+
+
+_DATASET_SHAPE = _Shape(DatasetIn)
+
+
+# Import bodies over this size are staged in a file (server/api/research.py StagedBody) and their
+# shape is checked in a process of its own: msgspec holds the interpreter for the whole parse of
+# one list (0.7 s for 2 million tiny participants on this machine), and the serving process must
+# go on answering meanwhile.
+SHAPE_IN_PROCESS_BYTES = 1024 * 1024
+_checker: ProcessPoolExecutor | None = None
+_checker_lock = threading.Lock()
+
+
+# The checker's heap is capped (RLIMIT_DATA): a body of millions of tiny items (["a", "a", ...]
+# as a list of scene ids) is built before its length is known, and is refused when it does not fit.
+SHAPE_CHECKER_HEAP_BYTES = 384 * 1024 * 1024
+TOO_MANY_ITEMS = {"loc": ["body"], "msg": "the dataset has far more items than an import may have", "type": "value_error"}
+
+
+def _start_checker(parent: int) -> None:
+    resource.setrlimit(resource.RLIMIT_DATA, (SHAPE_CHECKER_HEAP_BYTES, SHAPE_CHECKER_HEAP_BYTES))
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def dataset_shape_error_off_process(path: str) -> dict[str, Any] | None:
+    """`dataset_shape_error` of the body in file `path`, in a spawned child process (started by
+    the first large import and kept; it ends with its parent); here if the child died."""
+    global _checker
+    with _checker_lock:
+        if _checker is None:
+            spawn = multiprocessing.get_context("spawn")  # forking a threaded server is unsafe
+            _checker = ProcessPoolExecutor(max_workers=1, mp_context=spawn, initializer=_start_checker, initargs=(os.getpid(),))
+        checker = _checker
+    try:
+        return checker.submit(dataset_shape_error_of_file, path).result()
+    except BrokenProcessPool:
+        with _checker_lock:
+            if _checker is checker:
+                _checker = None
+        return dataset_shape_error_of_file(path)
+
+
+def dataset_shape_error_of_file(path: str) -> dict[str, Any] | None:
+    with open(path, "rb") as file:
+        if os.fstat(file.fileno()).st_size == 0:
+            return dataset_shape_error(b"")
+        with mmap.mmap(file.fileno(), 0, access=mmap.ACCESS_READ) as view:
+            try:
+                return dataset_shape_error(view)
+            except MemoryError:
+                return TOO_MANY_ITEMS
+
+
+def parse_dataset(body: bytes | bytearray | memoryview, shape_checked: bool = False) -> DatasetIn:
+    """An import's body checked in steps that each hold the interpreter briefly: its shape (unless
+    `shape_checked`), then each participant's records, then the rest and their consistency.
+    Raises DatasetInvalid with every error found (the 422 shows the first few and the count)."""
+    shape = None if shape_checked else dataset_shape_error(body)
+    if shape is not None:
+        raise DatasetInvalid([shape])
+    head = _DATASET_SHAPE.decoder.decode(body)
+    errors: list[dict[str, Any]] = []
+    participants = []
+    for i, raw in enumerate(msgspec.json.decode(head.participants, type=list[msgspec.Raw])):
+        try:
+            participants.append(ParticipantIn.model_validate_json(bytes(raw)))
+        except ValidationError as exc:
+            errors += _located(exc, ("body", "participants", i))
+    rest = {name: msgspec.json.decode(getattr(head, name)) for name in DatasetIn.model_fields
+            if name != "participants" and getattr(head, name) is not msgspec.UNSET}  # fmt: skip
+    try:  # with participants refused, the rest alone (their consistency cannot be judged)
+        dataset = DatasetIn.model_validate({**rest, "participants": [] if errors else participants})
+    except ValidationError as exc:
+        errors += _located(exc, ("body",))
+    if errors:
+        raise DatasetInvalid(errors)
+    return dataset
+
+
+class DatasetInvalid(ValueError):
+    def __init__(self, errors: list[dict[str, Any]]) -> None:
+        super().__init__(f"{len(errors)} errors")
+        self.errors = errors
+
+
+def _located(exc: ValidationError, prefix: tuple) -> list[dict[str, Any]]:
+    return [{**e, "loc": (*prefix, *e["loc"])} for e in exc.errors(include_url=False, include_input=False)]
+
+
+def dataset_shape_error(body: bytes | bytearray | memoryview) -> dict[str, Any] | None:
+    """The first way `body` breaks the shape of an import (not JSON, a list too long, an item of
+    the wrong type, an unknown field), as a 422 error item; None if its shape is fine."""
+    try:
+        return _DATASET_SHAPE.check(body, ["body"])
+    except RecursionError:
+        return {"loc": ["body"], "msg": "JSON nested too deeply", "type": "json_invalid"}
 
 
 class ImportOut(BaseModel):
@@ -422,7 +695,7 @@ class RatingRoundIn(_In):
     participants: Annotated[list[Annotated[str, Field(max_length=40)]], Field(min_length=1, max_length=200)] | None = Field(
         None, description="test participants who will rate (default: the model's held-out test participants)"
     )
-    experiments: list[Literal["known-scene", "unseen-object", "new-scene"]] | None = None
+    experiments: Annotated[list[Literal["known-scene", "unseen-object", "new-scene"]], Field(max_length=3)] | None = None
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 0
 
 

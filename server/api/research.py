@@ -2,17 +2,23 @@
 
 from __future__ import annotations
 
+import mmap
+import tempfile
 from datetime import datetime
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Request, Response, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel
 
-from server import crud, datasets, summaries
+from server import crud, datasets, schemas, summaries
 from server import models as m
 from server.db import writing
 from server.deps import ResearcherDep, SessionDep, SettingsDep, StudyResearcherDep
+from server.api.predict import inline_schema
 from server.schemas import (
+    DatasetIn,
     ImportOut,
     ParticipantSummary,
     ResumeLinkOut,
@@ -22,10 +28,57 @@ from server.schemas import (
     StudyOut,
     StudyPatch,
 )
-from sim_scenes.dataset import Dataset, ParticipantState
+from sim_scenes.dataset import ParticipantState
 from sim_scenes.schema import Scene
 
 router = APIRouter(tags=["researcher"])
+# Where the body cap (server/main.py BodySizeLimit) leaves an import's body for the route below.
+STAGED_BODY = "tidysim.staged_body"
+
+
+class StagedBody:
+    """A dataset import's body as it arrives: in memory up to `schemas.SHAPE_IN_PROCESS_BYTES`,
+    beyond that in a private temporary file (0600, removed when closed), so a 64 MB import is
+    not held in the serving process's memory and its shape is checked by a child process that
+    reads the file."""
+
+    def __init__(self) -> None:
+        self.memory, self.file, self.size = bytearray(), None, 0
+        self._views: list[mmap.mmap] = []
+
+    def write(self, chunk: bytes) -> None:
+        self.size += len(chunk)
+        if self.file is None and self.size <= schemas.SHAPE_IN_PROCESS_BYTES:
+            self.memory += chunk
+            return
+        if self.file is None:
+            self.file = tempfile.NamedTemporaryFile(prefix="tidysim-import-", suffix=".json")  # noqa: SIM115
+            self.file.write(self.memory)
+            self.memory = bytearray()
+        self.file.write(chunk)
+
+    def view(self) -> bytearray | mmap.mmap:
+        """The whole body, without copying it (a file is mapped read-only)."""
+        if self.file is None:
+            return self.memory
+        self.file.flush()
+        if self.size == 0:
+            return bytearray()
+        view = mmap.mmap(self.file.fileno(), 0, access=mmap.ACCESS_READ)
+        self._views.append(view)
+        return view
+
+    def __enter__(self) -> StagedBody:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        for view in self._views:
+            try:
+                view.close()
+            except BufferError:  # a slice still referenced: unmapped when collected
+                pass
+        if self.file is not None:
+            self.file.close()
 
 
 def study_out(session, study: m.Study) -> StudyOut:  # noqa: ANN001
@@ -139,11 +192,40 @@ def export(
     return Response(datasets.dump_json(dataset), media_type="application/json")
 
 
-@router.post("/api/studies/{study}/import", status_code=status.HTTP_201_CREATED)
-def import_dataset(study: StudyName, dataset: Dataset, session: SessionDep, key: StudyResearcherDep) -> ImportOut:
-    """Stored in short transactions and made visible at once when complete (nothing of a failed
-    import is kept)."""
-    return datasets.import_in_batches(session, dataset, study, actor=key.name)
+IMPORT_BODY = {"requestBody": {"required": True, "content": {"application/json": {"schema": inline_schema(DatasetIn)}}}}
+
+
+@router.post("/api/studies/{study}/import", status_code=status.HTTP_201_CREATED, openapi_extra=IMPORT_BODY)
+async def import_dataset(study: StudyName, request: Request, session: SessionDep, key: StudyResearcherDep) -> ImportOut:
+    """A dataset (format v1, `DatasetIn`: every list bounded). Stored in short transactions and
+    made visible at once when complete (nothing of a failed import is kept). The body is read
+    only once the key is known to reach the study, and checked off the event loop: its shape
+    first (msgspec, stopping at the first list too long or item of the wrong type; a large body
+    in a process of its own), then its records."""
+    staged: StagedBody | None = request.scope.get(STAGED_BODY)
+    if staged is None:  # the app without its body cap (never served so)
+        staged = StagedBody()
+        staged.write(await request.body())
+    dataset = await run_in_threadpool(parse_dataset, staged, request.headers.get("content-type"))
+    return await run_in_threadpool(datasets.import_in_batches, session, dataset, study, key.name)
+
+
+def parse_dataset(staged: StagedBody, content_type: str | None) -> DatasetIn:
+    if content_type is None or content_type.split(";")[0].strip().lower() != "application/json":
+        raise RequestValidationError([{"loc": ("body",), "msg": "send the dataset as JSON (Content-Type: application/json)",
+                                       "type": "content_type"}])  # fmt: skip
+    try:
+        if staged.file is not None:
+            staged.file.flush()
+            shape = schemas.dataset_shape_error_off_process(staged.file.name)
+        else:
+            shape = schemas.dataset_shape_error(staged.memory)
+        raw = staged.view()
+        if shape is not None:
+            raise schemas.DatasetInvalid([shape])
+        return schemas.parse_dataset(raw, shape_checked=True)
+    except schemas.DatasetInvalid as exc:
+        raise RequestValidationError(exc.errors) from None
 
 
 class AuditEntry(BaseModel):
