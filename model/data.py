@@ -132,6 +132,9 @@ def split_participants(
 # --- normalisation ------------------------------------------------------------------------------
 
 
+MIN_ARRANGEMENTS = 5  # training arrangements of a scene for a frame of its own (Normaliser)
+
+
 @dataclass
 class Normaliser:
     """Per scene: centre (mean training position) and scale (max distance from that centre).
@@ -139,6 +142,10 @@ class Normaliser:
     scaled by its own surface: its half-diagonal times `surface_ratio`, the trained scenes' median
     ratio of scale to surface half-diagonal. Without a ratio (a checkpoint from before it) or when
     only an id is given, an unknown scene takes the largest trained scale.
+
+    A trained scene with fewer than MIN_ARRANGEMENTS training arrangements (a study where every
+    participant has a scene of their own) is held in that same surface frame: one person's mean
+    and spread would give each such scene a frame of its own, and a new scene yet another.
 
     Lookups take a scene id or the `Scene` itself (only a Scene tells an unknown scene's surface)."""
 
@@ -151,8 +158,10 @@ class Normaliser:
         return 0.5 * math.hypot(surface.width, surface.depth)
 
     @classmethod
-    def fit(cls, positions_by_scene: dict[str, np.ndarray], surfaces: Mapping[str, Surface] | None = None) -> Normaliser:
-        """`surfaces`: the trained scenes' surfaces (scene id -> Surface), for `surface_ratio`."""
+    def fit(cls, positions_by_scene: dict[str, np.ndarray], surfaces: Mapping[str, Surface] | None = None,
+            arrangements: Mapping[str, int] | None = None) -> Normaliser:
+        """`surfaces`: the trained scenes' surfaces (scene id -> Surface), for `surface_ratio`;
+        `arrangements`: training arrangements per scene (None: every scene has enough)."""
         norm = cls()
         for scene_id, xy in positions_by_scene.items():
             if len(xy) == 0:
@@ -163,6 +172,10 @@ class Normaliser:
             norm.scales[scene_id] = scale if scale > 1e-6 else 1.0
         ratios = [norm.scales[s] / cls.half_diagonal(surfaces[s]) for s in norm.scales if s in (surfaces or {})]
         norm.surface_ratio = float(np.median(ratios)) if ratios else None
+        few = [s for s in norm.scales if s in (surfaces or {}) and (arrangements or {}).get(s, MIN_ARRANGEMENTS) < MIN_ARRANGEMENTS]
+        for scene_id in few:  # the surface frame (the ratio over every scene, so also when all are few)
+            norm.centres[scene_id] = (0.0, 0.0)
+            norm.scales[scene_id] = norm.surface_ratio * cls.half_diagonal(surfaces[scene_id])
         return norm
 
     def centre_scale(self, scene: str | Scene) -> tuple[np.ndarray, float]:
@@ -369,6 +382,18 @@ def training_positions(dataset: Dataset, participant_ids: Sequence[str], scene_i
                 held = {o.id for o in dataset.scene(a.scene).objects if o.held_out}
                 out[a.scene] += [(pl.x, pl.y) for pl in a.placements if pl.placed and pl.object not in held]
     return {s: np.asarray(v, np.float64).reshape(-1, 2) for s, v in out.items()}
+
+
+def arrangement_counts(dataset: Dataset, participant_ids: Sequence[str], scene_ids: Sequence[str]) -> dict[str, int]:
+    """scene id -> submitted arrangements of it by the given participants (for Normaliser.fit)."""
+    wanted, ids = set(scene_ids), set(participant_ids)
+    counts = dict.fromkeys(scene_ids, 0)
+    for p in dataset.participants:
+        if p.id in ids:
+            for a in p.arrangements:
+                if submitted(a) and a.scene in wanted:
+                    counts[a.scene] += 1
+    return counts
 
 
 def build_training_tensors(

@@ -18,8 +18,9 @@ Node-wise layers work on [S * N, F] rows; only attention uses [S, N, N].
     decoder:  x_i = s_i || u [|| c_i] -> GAT -> ELU -> FC, LeakyReLU(0.2), FC (node-wise) -> p_hat [S, N, P]
     context:  c_i (observed_input): what the node sees of the scene's observed objects - per
               attention head the weighted mean position of the observed objects the head finds
-              similar (query s_i || u, key s_j) and the weight it gave them, the node's own
-              observed position and whether it is observed                          [M, C]
+              similar (query s_i || u, key s_j), the weight it gave them and how well the head
+              places the observed objects themselves; p_hat is then a learnt mix of the decoder's
+              answer and the heads' means                                               [M, C]
 
 Positions p are normalised (x, y) and, with `predict_yaw`, (sin yaw, cos yaw): P = 4 or 2.
 Graphs include self loops (PyG GATConv's default), so a node attends to itself and to every
@@ -28,6 +29,7 @@ other visible node of its scene.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import TYPE_CHECKING, Callable, Literal
 
@@ -136,7 +138,7 @@ class NeatNetConfig:
     # ranks the sources alike for every destination, so it cannot pick out the similar ones. Off in
     # the paper's network (and in checkpoints from before it); the presets turn it on.
     observed_input: bool = False
-    context_heads: int = 4
+    context_heads: int = 8
     context_dim: int = 8  # query / key size per head
     # training: the share of scene instances given a random observed subset (1 to n-1 of their
     # objects; the others are to place). The encoder then sees only the observed objects, as at
@@ -148,7 +150,7 @@ class NeatNetConfig:
         """Width of the decoder's context input c_i (0 without observed_input)."""
         if not self.observed_input:
             return 0
-        return self.context_heads * (self.position_size + 1) + self.position_size + 1
+        return self.context_heads * (self.position_size + 2) + self.position_size + 1
 
     @property
     def position_size(self) -> int:
@@ -385,6 +387,8 @@ class NeatNet(nn.Module):
             self.ctx_query = nn.Linear(c.semantic_dim + c.latent_dim, c.context_heads * c.context_dim)
             self.ctx_key = nn.Linear(c.semantic_dim, c.context_heads * c.context_dim)
             self.ctx_null = nn.Parameter(torch.zeros(c.context_heads))  # the logit of "nothing observed is similar"
+            self.ctx_gate = nn.Linear(2 * c.context_heads + c.latent_dim, c.context_heads)
+            self.ctx_sharpness = nn.Parameter(torch.full((c.context_heads,), math.log(10.0)))  # log of the cosine's scale
 
     # --- the VAE, in small pieces ------------------------------------------------------------
 
@@ -416,38 +420,64 @@ class NeatNet(nn.Module):
             return mu + torch.randn_like(mu) * torch.exp(0.5 * logvar)
         return mu
 
-    def context(self, s: Tensor, u_node: Tensor, observed: Tensor | None, observed_pos: Tensor | None) -> Tensor:
-        """s [M, Ds], u_node [M, L], observed [S, N] bool (None: nothing observed), observed_pos
-        [M, P] -> c [M, C]: per head the attention-weighted mean position of the observed nodes
-        and the attention they took (the rest goes to a learnt "none" slot), the node's own
-        observed position and its observed flag."""
+    def context(self, s: Tensor, u_node: Tensor, observed: Tensor, observed_pos: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """s [M, Ds], u_node [M, L], observed [S, N] bool, observed_pos [M, P] (zero where not
+        observed) -> (c [M, C], means [M, H, P], gate [M, H + 1]).
+
+        Each head h attends from every node i to the observed nodes j != i (query s_i || u, key
+        s_j, and a learnt "none" slot): means[i, h] is the weighted mean position of the observed
+        objects h finds similar to i, taken[i, h] the attention they took. A head's fit is how well
+        its means place the observed objects themselves (leave one out, per scene): it tells which
+        notion of similar this person sorts by. c holds the means, taken, the heads' fits, the
+        node's own observed position and its observed flag; gate mixes the decoder's own answer
+        (column 0) with the heads' means, by taken, fit and u (only the decoder's where nothing is
+        observed)."""
         c = self.config
         m, p = s.shape[0], c.position_size
-        if observed is None:
-            return s.new_zeros(m, c.context_size)
         sn, n = observed.shape
         h, d = c.context_heads, c.context_dim
         query = self.ctx_query(torch.cat([s, u_node], dim=1)).view(sn, n, h, d).transpose(1, 2)  # [S, H, N, D]
         key = self.ctx_key(s).view(sn, n, h, d).transpose(1, 2)  # [S, H, N, D]
-        logits = (query @ key.transpose(2, 3)) / d**0.5  # [S, H, i, j]
-        logits = logits.masked_fill(~observed[:, None, None, :], float("-inf"))
+        # cosine attention with a learnt sharpness: SGD moves dot products of the small initial
+        # queries and keys too slowly to pick out the similar objects
+        query, key = F.normalize(query, dim=3), F.normalize(key, dim=3)
+        logits = (query @ key.transpose(2, 3)) * self.ctx_sharpness.exp().view(1, h, 1, 1)  # [S, H, i, j]
+        sources = observed.unsqueeze(1) & ~torch.eye(n, dtype=torch.bool, device=s.device)  # [S, i, j]: observed, not itself
+        logits = logits.masked_fill(~sources.unsqueeze(1), float("-inf"))
         none = self.ctx_null.view(1, h, 1, 1).expand(sn, h, n, 1)
         weights = torch.softmax(torch.cat([logits, none], dim=3), dim=3)[..., :n]  # [S, H, i, j]
-        pos = observed_pos.view(sn, 1, n, p)
-        mean = (weights @ pos).transpose(1, 2).reshape(m, h * p)  # [M, H * P]
-        taken = weights.sum(dim=3).transpose(1, 2).reshape(m, h)  # [M, H]
+        taken = weights.sum(dim=3)  # [S, H, N]
+        means = (weights @ observed_pos.view(sn, 1, n, p)) / taken.clamp(min=1e-9).unsqueeze(3)  # [S, H, N, P]
+        # each head's fit: its attention-weighted squared error on the scene's observed objects
+        on = observed.unsqueeze(1) * taken  # [S, H, N]
+        error = ((means[..., :2] - observed_pos.view(sn, 1, n, p)[..., :2]).pow(2).sum(dim=3) * on).sum(dim=2)
+        fit = torch.log(error / on.sum(dim=2).clamp(min=1e-9) + 1e-4)  # [S, H]
+        fit = fit * observed.any(dim=1, keepdim=True)  # zero where nothing is observed, as the empty context
+        fit_node = fit.unsqueeze(1).expand(sn, n, h).reshape(m, h)
+        means, taken = means.transpose(1, 2).reshape(m, h, p), taken.transpose(1, 2).reshape(m, h)
         flag = observed.reshape(m, 1).to(s.dtype)
-        return torch.cat([mean, taken, observed_pos, flag], dim=1)
+        features = torch.cat([means.flatten(1), taken, fit_node, observed_pos, flag], dim=1)
+        heads = self.ctx_gate(torch.cat([taken, fit_node, u_node], dim=1))  # [M, H]
+        seen = observed.any(dim=1).repeat_interleave(n).unsqueeze(1)  # [M, 1]: the node's scene has observed objects
+        gate = torch.softmax(torch.cat([torch.zeros_like(flag), heads.masked_fill(~seen, float("-inf"))], dim=1), dim=1)
+        return features, means, gate
 
     def decode_prepared(self, s: Tensor, bias: Tensor, u_node: Tensor, observed: Tensor | None = None,
                         observed_pos: Tensor | None = None) -> Tensor:
         """s [M, Ds], u_node [M, L] (+ the observed nodes [S, N] and their positions [M, P]) ->
-        predicted positions [M, P]."""
-        parts = [s, u_node]
-        if self.config.observed_input:
-            parts.append(self.context(s, u_node, observed, observed_pos))
-        x = torch.cat(parts, dim=1)  # [M, Ds+L(+C)]
-        return self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, x, bias)))
+        predicted positions [M, P]. With observed_input the answer is the gate's mix of the
+        decoder's own and the context heads' means (`context`)."""
+        if not self.config.observed_input:
+            x = torch.cat([s, u_node], dim=1)  # [M, Ds+L]
+            return self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, x, bias)))
+        if observed is None:  # nothing observed: the context is empty and the gate the decoder's
+            features = s.new_zeros(s.shape[0], self.config.context_size)
+            x = torch.cat([s, u_node, features], dim=1)
+            return self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, x, bias)))
+        features, means, gate = self.context(s, u_node, observed, observed_pos)
+        x = torch.cat([s, u_node, features], dim=1)  # [M, Ds+L+C]
+        own = self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, x, bias)))  # [M, P]
+        return gate[:, :1] * own + (gate[:, 1:].unsqueeze(2) * means).sum(dim=1)
 
     def decode(self, s: Tensor, present: Tensor, u_scene: Tensor, observed: Tensor | None = None,
                observed_pos: Tensor | None = None) -> Tensor:

@@ -22,7 +22,7 @@ import torch
 
 from model import embeddings
 from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet, WordVectorStore, code_version, default_device
-from model.data import (Example, Normaliser, ObjectIndex, Split, build_training_tensors, known_instance, object_key, pack_scenes,
+from model.data import (Example, Normaliser, ObjectIndex, Split, arrangement_counts, build_training_tensors, known_instance, object_key, pack_scenes,
                         split_participants, training_positions)  # fmt: skip
 from model.evaluation import participant_examples
 from model.neatnet import NeatNetConfig
@@ -160,7 +160,8 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
             config = config.replace(word_dim=words.dim())
 
     normaliser = (Normaliser.from_dict(resumed["normaliser"]) if resumed is not None
-                  else Normaliser.fit(training_positions(dataset, split.train, scene_ids), {s.id: s.surface for s in scene_defs}))
+                  else Normaliser.fit(training_positions(dataset, split.train, scene_ids), {s.id: s.surface for s in scene_defs},
+                                      arrangement_counts(dataset, split.train, scene_ids)))
     index = ObjectIndex.build(dataset_objects(scene_defs), words, config.word_dim, config.feature_dim)
     data = build_training_tensors(dataset, split.train, scene_ids, normaliser, index, config.position_size, config.noise_for_scene)
     if resumed is None and config.normalise_features:  # over the objects the training data holds
