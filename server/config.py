@@ -70,6 +70,9 @@ class Settings(BaseSettings):
     keep_alive_timeout: float = Field(5.0, gt=0, description="seconds an idle kept-alive connection stays open")
     cors_origins: list[str] = Field(default_factory=list, description="closed by default")
     enrol_rate_per_minute: int = Field(120, description="enrolments per client address per minute")
+    invalid_rate_per_minute: int = Field(
+        60, description="malformed requests (400, 413, 422) to the public routes per client address per minute (server/ratelimit.py)"
+    )
     demo_study: str = "demo"
 
     @field_validator("scene_dirs", mode="before")

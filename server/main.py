@@ -23,7 +23,7 @@ from server.db import ensure_schema, session_factory
 from server.errors import ERROR_RESPONSES, add_error_handlers
 from server.model_registry import LoadedModels, freeze_long_lived
 from server.predict import PredictionService
-from server.ratelimit import DatabaseLimiter
+from server.ratelimit import DatabaseLimiter, PublicLimit
 
 
 IMPORT_PATH = re.compile(r"^/api/studies/([^/]+)/import$")
@@ -141,6 +141,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.sessions = session_factory(settings)
     app.state.enrol_limiter = DatabaseLimiter(app.state.sessions, settings.enrol_rate_per_minute)
+    invalid_limiter = DatabaseLimiter(app.state.sessions, settings.invalid_rate_per_minute, scope="invalid")
     app.state.models = LoadedModels(app.state.sessions)  # versions registered on other hosts: from the database
     app.state.predictions = PredictionService(app.state.sessions, app.state.models)
     add_error_handlers(app)
@@ -167,6 +168,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(
         BodySizeLimit, max_bytes=settings.max_body_bytes, import_bytes=settings.max_import_bytes, sessions=app.state.sessions
     )
+    app.add_middleware(PublicLimit, enrol=app.state.enrol_limiter, invalid=invalid_limiter)  # outermost: before any body
     return app
 
 

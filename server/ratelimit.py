@@ -1,5 +1,13 @@
-"""Enrolment rate limit per client address, counted in the database: the same limit whichever
-process or host answers (several `--workers`, several hosts on one PostgreSQL).
+"""Rate limits of the public routes per client address, counted in the database: the same limit
+whichever process or host answers (several `--workers`, several hosts on one PostgreSQL). Both
+are paid before the body is read or validated (`PublicLimit`, the app's outermost middleware):
+
+- enrolment: every attempt counts (`TIDYSIM_ENROL_RATE_PER_MINUTE`);
+- the hand-off redeem, autosave / submit and `/predict`: malformed requests count (answered 400,
+  413 or 422: no honest client sends one; the 3D app's own redeems of strangers' tickets are
+  well formed). An address over `TIDYSIM_INVALID_RATE_PER_MINUTE` is refused with 429 before
+  its body is read, by every process that has answered one of its malformed requests since
+  (the count is the database's; each process keeps the refusal it read).
 
 Counts are kept per address and minute (`rate_counts`); the limit applies to a sliding minute,
 estimated from this minute's count and the previous minute's, weighted by how much of it is still
@@ -9,13 +17,18 @@ that keeps hammering stays refused until it slows down."""
 from __future__ import annotations
 
 import hashlib
+import re
 import time
 
+import anyio.to_thread
 from fastapi import HTTPException, Request, status
+from fastapi.responses import JSONResponse
 from sqlalchemy import delete, select
 from sqlalchemy.dialects.postgresql import insert as postgresql_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server import models as m
 from server.db import writing
@@ -51,7 +64,73 @@ class DatabaseLimiter:
         return session.execute(statement.returning(COUNTS.c.count)).scalar_one()
 
 
+ENROL_PATH = re.compile(r"/api/studies/[^/]+/enrol")
+CHECKED_PATH = re.compile(r"/api/handoff/redeem|/api/participant/scenes/[^/]+/(?:draft|submit)|/predict")
+INVALID = frozenset({400, 413, 422})  # malformed requests: no honest client sends one
+PAID = "tidysim.rate_paid"  # in the scope: the enrolment attempt is counted already
+REMEMBERED = 10_000  # refused addresses kept per process (the oldest forgotten first)
+
+
+class PublicLimit:
+    """ASGI middleware: the public routes' limits, paid before the body is read (see above)."""
+
+    def __init__(self, app: ASGIApp, enrol: DatabaseLimiter, invalid: DatabaseLimiter) -> None:
+        self.app, self.enrol, self.invalid = app, enrol, invalid
+        self.refused: dict[str, float] = {}  # address -> until when, read from the database's count
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        path, client = scope["path"], (scope.get("client") or ("unknown",))[0]
+        if scope["method"] == "POST" and ENROL_PATH.fullmatch(path):
+            if not await self._allowed(self.enrol, client):
+                return await _too_many(
+                    send, f"too many enrolments from this address (limit {self.enrol.per_minute} per minute); try again shortly"
+                )
+            scope[PAID] = True
+            return await self.app(scope, receive, send)
+        if not CHECKED_PATH.fullmatch(path):
+            return await self.app(scope, receive, send)
+        until = self.refused.get(client)
+        if until is not None and time.time() < until:
+            return await _too_many(
+                send,
+                f"too many malformed requests from this address (limit {self.invalid.per_minute} per minute); try again shortly",
+            )
+        answered = 0
+
+        async def watched(message: Message) -> None:
+            nonlocal answered
+            if message["type"] == "http.response.start":
+                answered = message["status"]
+            await send(message)
+
+        await self.app(scope, receive, watched)
+        if answered in INVALID and not await self._allowed(self.invalid, client):
+            self.refused.pop(client, None)
+            self.refused[client] = time.time() + 60
+            while len(self.refused) > REMEMBERED:
+                del self.refused[next(iter(self.refused))]
+
+    @staticmethod
+    async def _allowed(limiter: DatabaseLimiter, client: str) -> bool:
+        try:
+            return await anyio.to_thread.run_sync(limiter.allow, client)
+        except SQLAlchemyError:  # the database is away: the route answers that (503)
+            return True
+
+
+async def _too_many(send: Send, detail: str) -> None:
+    response = JSONResponse(
+        {"detail": detail}, status_code=status.HTTP_429_TOO_MANY_REQUESTS, headers={"Retry-After": "60", "Connection": "close"}
+    )
+    await response({"type": "http"}, None, send)  # type: ignore[arg-type]
+
+
 def enrol_limit(request: Request) -> None:
+    """The enrolment limit of a request that did not pass through PublicLimit (none of the app's)."""
+    if request.scope.get(PAID):
+        return
     limiter: DatabaseLimiter = request.app.state.enrol_limiter
     client = request.client.host if request.client else "unknown"
     if not limiter.allow(client):

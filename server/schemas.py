@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import mmap
 import multiprocessing
 import os
@@ -28,8 +29,51 @@ SceneId = Annotated[str, Field(pattern=SLUG, max_length=100)]
 MAX_STUDY_SCENES = 1000
 
 
+# A body with more fields than its schema knows is one error, not one per field: pydantic makes
+# and FastAPI renders an error for each (22,000 unknown keys took 0.3 s a request).
+MAX_UNKNOWN_FIELDS = 10
+
+
 class _In(BaseModel):
     model_config = ConfigDict(extra="forbid")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _few_unknown_fields(cls, data: Any) -> Any:
+        unknown = _unknown_fields(cls, data, inner=False)
+        if len(unknown) > MAX_UNKNOWN_FIELDS:
+            raise ValueError(f"{len(unknown)} fields not in the schema, e.g. {', '.join(repr(k[:40]) for k in unknown[:3])}")
+        return data
+
+
+def _unknown_fields(model: type[BaseModel], data: Any, inner: bool = True) -> list[str]:
+    """Keys of `data` (and of its records validated by models without this check) that `model`
+    does not know; counted in full only where a record has more keys than its model has fields."""
+    if not isinstance(data, dict) or (inner and issubclass(model, _In)):
+        return []
+    fields = model.model_fields
+    unknown = [str(k) for k in data if k not in fields] if len(data) > len(fields) else []
+    for name, record in _records_of(model).items():
+        value = data.get(name)
+        for item in (value if isinstance(value, list) else [value])[:MAX_OBJECTS]:
+            if isinstance(item, dict) and len(item) > len(record.model_fields):
+                unknown += _unknown_fields(record, item)
+    return unknown
+
+
+@functools.cache
+def _records_of(model: type[BaseModel]) -> dict[str, type[BaseModel]]:
+    """The fields of `model` that hold records (a model, or a list of them)."""
+    found = {}
+    for name, field in model.model_fields.items():
+        pending = [field.annotation]
+        while pending:
+            annotation = pending.pop()
+            if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+                found[name] = annotation
+            else:
+                pending += [a for a in get_args(annotation) if not isinstance(a, FieldInfo)]
+    return found
 
 
 # --- participants ----------------------------------------------------------------------------

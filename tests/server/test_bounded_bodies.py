@@ -147,7 +147,13 @@ def test_every_422_names_at_most_a_few_errors_and_counts_them(client: TestClient
         detail = answer.json()["detail"]
         assert 1 <= len(detail) <= MAX_ERRORS and answer.json()["errors"] >= len(detail), url
     enrol = client.post(f"/api/studies/{study}/enrol", content=body, headers={"Content-Type": "application/json"})
-    assert enrol.json()["errors"] >= 22_000  # the count says how many there were
+    assert enrol.json()["detail"][0]["msg"].startswith("Value error, 22000 fields not in the schema, e.g. 'k0'")
+    nested = {"seq": 1, "placements": [{"object": "o", "x": 0, "y": 0, **{f"k{j}": 0 for j in range(300)}} for _ in range(64)]}
+    answer = client.put("/api/participant/scenes/abstract_1/draft", json=nested, headers=bearer(token))
+    assert answer.status_code == 422 and "19200 fields not in the schema" in answer.json()["detail"][0]["msg"]
+    wrong = {"seq": 1, "placements": [{"object": f"o{i}", "x": "left", "y": "up"} for i in range(64)]}
+    answer = client.put("/api/participant/scenes/abstract_1/draft", json=wrong, headers=bearer(token))
+    assert len(answer.json()["detail"]) == MAX_ERRORS and answer.json()["errors"] == 128  # x and y of each
 
 
 def test_the_import_cap_is_lifted_only_for_a_key_allowed_on_that_study(settings: Settings, admin: dict) -> None:

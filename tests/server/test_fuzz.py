@@ -236,7 +236,8 @@ def fuzz_world(request: pytest.FixtureRequest, tmp_path_factory, simulated_study
         upgrade(url)
     else:
         url = fresh_postgres_url(request.getfixturevalue("postgres_template"))
-    settings = Settings(database_url=url, data_dir=folder / "data", enrol_rate_per_minute=1_000_000, auto_upgrade=False)
+    settings = Settings(database_url=url, data_dir=folder / "data", enrol_rate_per_minute=1_000_000,
+                        invalid_rate_per_minute=1_000_000, auto_upgrade=False)  # fuzzing the routes, not the limits
     from server.main import create_app
 
     world = FuzzWorld(settings, simulated_study)
