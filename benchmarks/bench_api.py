@@ -457,7 +457,7 @@ def main_during_job(args: argparse.Namespace) -> None:
     lines = [
         f"Command: `flock /tmp/bench.lock nice -n 0 .venv/bin/python benchmarks/bench_api.py {flag} --participants {n} "
         f"--backends {args.backends}` (load average before {load_before[0]:.2f}, after {load[0]:.2f} on 2 cores: the "
-        "benchmark ran alone under the benchmark lock, other people's tests outside it).",
+        "benchmark ran alone under the benchmark lock, other test runs outside it).",
         "",
         f"{n} participants autosave the dining scene at a participant's pace (a save, then 0.3 s) on one "
         f"`tidysim serve` process; after an idle window, a researcher job runs in another process on the same database: {job}. "

@@ -161,8 +161,8 @@ def tti_section(tti: dict[str, list[float]], runs: int, load_before: float, load
     ratio = statistics.median(tti["scene"]) / statistics.median(tti["empty"])
     return f"""Command: `flock /tmp/bench.lock nice -n 0 .venv/bin/python benchmarks/bench_browser.py --tti-only --runs {runs} --write`
 (as in "Participant front end", start-to-interactive only; load average {load_before:.1f} before,
-{load_after:.1f} after, on 2 cores: the benchmark ran alone under the benchmark lock, other people's
-tests outside it). Each participant's run is followed by one of the empty viser page, so both see
+{load_after:.1f} after, on 2 cores: the benchmark ran alone under the benchmark lock, other test
+runs outside it). Each participant's run is followed by one of the empty viser page, so both see
 the same load.
 
 | measure | result |
