@@ -4,6 +4,7 @@ the scene editor (server/ui/editor.py) tells it what changed through the `show_*
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from concurrent.futures import Executor
 from typing import TYPE_CHECKING
@@ -19,6 +20,17 @@ if TYPE_CHECKING:
     from server.ui.editor import SceneEditor
 
 PANEL_WIDTH = 330
+# viser renders markdown with its raw HTML unsanitised (its Markdown.tsx): researcher text (scene
+# titles, instructions, object labels) goes in backslash-escaped, every ASCII punctuation mark a
+# literal (CommonMark), so `<iframe ...>`, `[a](javascript:...)` or `**` are shown as typed.
+_MARKDOWN_PUNCTUATION = re.compile(r"""([!"#$%&'()*+,\-./:;<=>?@\[\\\]^_`{|}~])""")
+
+
+def plain(text: str) -> str:
+    """`text` for viser's markdown, shown as the text it is (line breaks kept)."""
+    return _MARKDOWN_PUNCTUATION.sub(r"\\\1", text)
+
+
 STATUS_TEXT: dict[SaveStatus, str] = {
     "saved": "✓ All changes saved",
     "saving": "Saving…",
@@ -130,14 +142,14 @@ class SidePanel:
 
     def show_selection(self, object_id: str | None) -> None:
         self.selected_note.content = (
-            f"**Selected: {self.scene.object(object_id).label}**" if object_id is not None
+            f"**Selected: {plain(self.scene.object(object_id).label)}**" if object_id is not None
             else f"<small>Click an object on the {surface_word(self.scene)} to select it.</small>"
         )
         for button in self.selection_buttons:
             button.visible = object_id is not None
 
     def show_overlaps(self, overlapping: set[str]) -> None:
-        labels = [self.scene.object(o).label for o in self.scene.object_ids if o in overlapping]
+        labels = [plain(self.scene.object(o).label) for o in self.scene.object_ids if o in overlapping]
         note = f"**Overlapping:** {', '.join(labels)} — move them apart." if labels else ""
         if self.overlap.content != note:  # every drag update asks; most change nothing
             self.overlap.content = note
@@ -145,7 +157,7 @@ class SidePanel:
 
     def show_edge_stop(self, object_id: str | None) -> None:
         """Say that the edge rule stopped an object (None: it did not)."""
-        note = (f"**The {self.scene.object(object_id).label.lower()} stopped at the edge** — objects stay "
+        note = (f"**The {plain(self.scene.object(object_id).label.lower())} stopped at the edge** — objects stay "
                 f"fully on the {surface_word(self.scene)}." if object_id is not None else "")
         if self.edge.content != note:
             self.edge.content = note
@@ -154,7 +166,7 @@ class SidePanel:
 
 def scene_header(scene: Scene, position: int, total: int) -> str:
     """The scene's task, and on the first scene a one-line start."""
-    text = f"**Scene {position + 1} of {total}** · {scene.title}\n\n{scene.instructions}"
+    text = f"**Scene {position + 1} of {total}** · {plain(scene.title)}\n\n{plain(scene.instructions)}"
     if position == 0:
         text += (f"\n\n**How to start:** click an object in the list below to put it on the "
                  f"{surface_word(scene)}, then drag it where you want it.")

@@ -18,6 +18,7 @@ import viser
 
 from server.api.dashboard import PREVIEW_PARAM
 from server.ui import chrome, viser_compat
+from server.ui.panel import plain
 from server.ui.stage import render_arrangement
 from sim_scenes.schema import Scene
 
@@ -57,7 +58,7 @@ class PreviewFrontEnd:
         preview = answer.json()
         scene, arrangement = Scene.model_validate(preview["scene"]), preview["arrangement"]
         render_arrangement(client, scene, arrangement["placements"])
-        client.gui.add_markdown(f"**{scene.title}** · participant {preview['participant_id']}\n\n"
+        client.gui.add_markdown(f"**{plain(scene.title)}** · participant {preview['participant_id']}\n\n"
                                 f"{arrangement['state']}, revision {arrangement['revision']} · read-only")
         chrome.reveal(client)
 

@@ -126,7 +126,9 @@ async function open3d(study, participantId, scene, button) {
     const dialog = el('dialog', { class: 'viewer', id: 'preview-3d' },
       el('header', {}, el('b', { text: `${scene.title} · ${participantId} (read-only)` }),
         el('button', { class: 'secondary small', type: 'button', text: 'Close', onclick: () => dialog.close() })),
-      el('iframe', { src: url, title: `3D view of ${scene.title}` }));
+      // sandboxed: the viser app (its own origin) runs, but cannot navigate this tab, open
+      // windows or submit forms, whatever a scene's text holds
+      el('iframe', { src: url, title: `3D view of ${scene.title}`, sandbox: 'allow-scripts allow-same-origin' }));
     dialog.addEventListener('close', () => dialog.remove());
     document.body.append(dialog);
     dialog.showModal();
