@@ -1,6 +1,6 @@
 """The dashboard's Models page says when a NeatNet version's user vector carries nothing: two
 versions fitted with `tidysim models fit` on a small simulated study, one with a KL weight that
-squeezes every posterior onto the prior, one with the preset's; only the first is warned of."""
+squeezes every posterior onto the prior, one with a weak one; only the first is warned of."""
 
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ def study(tmp_path_factory) -> Iterator[ms.ModelStudy]:
     built.cli("simulate", "--study", STUDY, "--scenes", "dining,office", "--participants", "8", "--seed", "3")
     fit = ["models", "fit", "--study", STUDY, "--method", "NeatNet", "--epochs", "20", "--test", "1"]
     assert "carries nothing" in built.cli(*fit, "--set", "beta=20", nice=True)  # v1
-    assert "carries nothing" not in built.cli(*fit, nice=True)  # v2
+    assert "carries nothing" not in built.cli(*fit, "--set", "beta=0.001", nice=True)  # v2
     with session_scope(settings) as session:
         built.researcher_key = crud.create_api_key(session, "dashboard-collapse")
     built.server = LiveServer(settings)

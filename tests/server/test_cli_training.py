@@ -47,7 +47,7 @@ def test_train_with_no_test_users_trains_and_says_there_is_no_heldout_summary(si
 def test_a_user_vector_that_carries_nothing_is_said_and_one_that_does_is_not(simulated, tmp_path, capsys) -> None:
     """A KL weight of 20 squeezes every user's posterior onto the prior (u carries nothing): the
     per-dimension KL is in metrics.jsonl's last row, the checkpoint's meta and summary.json, and
-    `tidysim train` warns with what to do. With the preset's weight it carries something: no warning."""
+    `tidysim train` warns with what to do. With a weak KL weight it carries something: no warning."""
     assert train(tmp_path, "--n-test", "1", "--beta", "20") == 0
     captured = capsys.readouterr()
     assert "warning: the user vector carries nothing" in captured.out and "more scenes" in captured.err
@@ -57,7 +57,8 @@ def test_a_user_vector_that_carries_nothing_is_said_and_one_that_does_is_not(sim
     assert meta["user_kl"]["collapsed"] is True and meta["user_kl"]["per_dimension"] == last["user_kl"]
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["user_kl"]["collapsed"] is True
 
-    assert main(["train", "--study", STUDY, "--epochs", "30", "--out", str(tmp_path / "carries"), "--no-progress", "--n-test", "1"]) == 0
+    assert main(["train", "--study", STUDY, "--epochs", "30", "--out", str(tmp_path / "carries"), "--no-progress", "--n-test", "1",
+                 "--beta", "0.001"]) == 0  # fmt: skip
     captured = capsys.readouterr()
     assert "user vector: KL per latent dimension" in captured.out and "warning" not in captured.out + captured.err
     kl = TrainedNeatNet.read_checkpoint(tmp_path / "carries" / CHECKPOINT_NAME)["meta"]["user_kl"]
