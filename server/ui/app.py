@@ -20,6 +20,7 @@ import viser
 
 from server.ui import chrome, handoff, viser_compat
 from server.ui.api_client import ApiRejected, RestClient, make_http_client, until_reachable
+from server.ui.camera import BrowserCamera
 from server.ui.editor import SceneEditor
 from server.ui.handoff import Identity
 from server.ui.panel import PANEL_WIDTH
@@ -127,6 +128,7 @@ class ParticipantView:
         self.messages = chrome.MessageBox(client)
         self._waiting = False  # "Reconnecting…" is shown while a start-up call is retried
         self._canvas_docked = threading.Event()
+        self.camera = BrowserCamera(client)  # the camera the browser shows, for every scene's editor
 
     # --- start-up -------------------------------------------------------------------------------
 
@@ -227,7 +229,8 @@ class ParticipantView:
             autosaver = Autosaver(self.api, scene.id, int(stored.get("seq") or 0), layout.placements,
                                   self._set_status)
             self.editor = SceneEditor(self.client, scene, layout, autosaver, int(payload.get("position") or 0),
-                                      int(payload.get("total") or 1), self._next_scene, self.ui.starts)
+                                      int(payload.get("total") or 1), self._next_scene, self.ui.starts,
+                                      camera=self.camera)
             chrome.reveal(self.client)
 
     def _next_scene(self) -> None:

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import viser
 
+from server.ui.camera import BrowserCamera
 from server.ui.geometry import Pose, ray_plane_z, translation_limits, wxyz_to_yaw, yaw_to_wxyz
 from server.ui.look import OVERLAP_COLOUR, SELECTION_COLOUR, footprint_marker
 from server.ui.panel import SidePanel
@@ -122,8 +123,12 @@ class SceneEditor:
     PoseInbox on its event loop: hence the lock)."""
 
     def __init__(self, client: viser.ClientHandle, scene: Scene, layout: Layout, autosaver: Autosaver,
-                 position: int, total: int, on_next: Callable[[], None], executor: Executor) -> None:
+                 position: int, total: int, on_next: Callable[[], None], executor: Executor,
+                 camera: BrowserCamera) -> None:
         self.client, self.scene, self.layout, self.autosaver = client, scene, layout, autosaver
+        # What the browser shows (server/ui/camera.py, created when the tab connected): the
+        # pointer's ray starts at this camera.
+        self.camera = camera
         self.lock = threading.RLock()
         self.poses = PoseInbox(self.lock, executor)
         self.selected: str | None = None
@@ -281,7 +286,9 @@ class SceneEditor:
 
     def _on_mesh_drag(self, object_id: str, event: viser.SceneNodeDragEvent) -> None:
         """Grab an object and slide it over the surface: intersect the pointer ray with the
-        horizontal plane through the grab point."""
+        horizontal plane through the grab point. The browser gives a point on the ray (the pointer
+        on its drag plane, found with the camera it shows); the ray starts at that camera, as the
+        browser last reported it (not one the server asked for that the browser may not show yet)."""
         with self.lock:
             if object_id not in self.layout.poses:
                 return
@@ -296,7 +303,7 @@ class SceneEditor:
                 return
             if nodes.grab_offset is None:
                 return
-            camera = np.array(self.client.camera.position, dtype=float)
+            camera = self.camera.latest.position
             pointer = np.array(event.end_position, dtype=float)
             hit = ray_plane_z(camera, pointer - camera, nodes.grab_height)
             if hit is not None:

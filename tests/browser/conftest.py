@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.browser.driver import CHROMIUM, VIEWPORT, Stack, launch_chromium
+from tests.browser.driver import CHROMIUM, CONTEXT_OPTIONS, Stack, launch_chromium
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 
@@ -52,7 +52,7 @@ def new_page(browser, request: pytest.FixtureRequest) -> Iterator[object]:  # no
     contexts = []
 
     def make():  # noqa: ANN202
-        context = browser.new_context(viewport=VIEWPORT)
+        context = browser.new_context(**CONTEXT_OPTIONS)
         context.set_default_timeout(45_000)
         contexts.append(context)
         return context.new_page()

@@ -16,12 +16,20 @@ from server.config import Settings
 from server.ui.geometry import project_to_pixels
 
 CHROMIUM = "/usr/bin/chromium"
+# Everything that shapes what the page renders is set here rather than left to the build Debian
+# ships or its wrapper script (/usr/bin/chromium adds /etc/chromium.d's flags, e.g. GPU
+# rasterisation and extensions): software WebGL, one device pixel per CSS pixel, no scrollbars
+# taking room from the layout, no extensions.
 CHROMIUM_FLAGS = [
     "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
     "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
-    "--disable-dev-shm-usage",
+    "--disable-dev-shm-usage", "--force-device-scale-factor=1", "--disable-gpu-rasterization",
+    "--disable-extensions", "--hide-scrollbars", "--lang=en-US",
 ]
 VIEWPORT = {"width": 1366, "height": 768}  # a common laptop screen
+# A browser context's page: the viewport, its screen and pixel ratio, pointer and locale explicit.
+CONTEXT_OPTIONS = {"viewport": VIEWPORT, "screen": VIEWPORT, "device_scale_factor": 1, "is_mobile": False,
+                   "has_touch": False, "locale": "en-US", "timezone_id": "UTC"}
 HTTP_TIMEOUT = 60.0  # seconds for one REST call of a test: a loaded machine answers slowly
 
 
@@ -175,24 +183,54 @@ def wait_for_scene(page, stack: Stack, participant_id: str, scene_id: str, timeo
     return view
 
 
+def reported_camera(view):  # noqa: ANN001, ANN201
+    """The camera the browser last reported (server/ui/camera.py), i.e. what it shows. viser's
+    `view.client.camera` takes a camera the server assigns at once, before the browser shows it:
+    waiting on that returns at once, and aiming with it aims at a picture not yet drawn."""
+    return view.editor.camera.latest
+
+
 def camera_settled(view) -> bool:  # noqa: ANN001
-    """The browser has reported the framed camera (not viser's default one)."""
+    """The browser has reported the framed camera (not viser's default one, nor one on the way)."""
     from server.ui.look import framing_camera
 
-    camera = view.client.camera
+    camera = reported_camera(view)
     if not camera.image_width:
         return False
     expected, _, _ = framing_camera(view.editor.scene, camera.image_width / camera.image_height)
-    return bool(np.allclose(np.asarray(camera.position), expected, atol=0.02))
+    return bool(np.allclose(camera.position, expected, atol=0.02))
+
+
+def camera_reported_at(view, position, look_at) -> bool:  # noqa: ANN001
+    """The browser has reported the camera at `position`, looking at `look_at`."""
+    camera = reported_camera(view)
+    return bool(np.allclose(camera.position, position, atol=2e-3) and np.allclose(camera.look_at, look_at, atol=2e-3))
+
+
+# The canvas viser draws the scene in: the largest drawing buffer of the page (the 3D app also
+# holds other, empty canvases, and which comes first in the document is no promise).
+SCENE_CANVAS_JS = """() => { const cs = Array.from(document.querySelectorAll('canvas'));
+  let best = -1, area = 0;
+  cs.forEach((c, i) => { if (c.width * c.height > area) { area = c.width * c.height; best = i; } });
+  return best; }"""
+
+
+def scene_canvas_box(page) -> dict:  # noqa: ANN001
+    """The page-coordinate box of the 3D app's scene canvas (CSS pixels)."""
+    frame = wait_until(lambda: page.main_frame.child_frames[0] if page.main_frame.child_frames else None,
+                       what="the 3D app's frame")
+    index = wait_until(lambda: (frame.evaluate(SCENE_CANVAS_JS) + 1) or None, what="the scene canvas") - 1
+    return ui(page).locator("canvas").nth(index).bounding_box()
 
 
 def to_pixels(page, view, points: np.ndarray) -> np.ndarray:  # noqa: ANN001
-    """World points (N, 3) to page coordinates, using the camera the browser last reported."""
-    camera = view.client.camera
-    pixels = project_to_pixels(np.atleast_2d(points), np.asarray(camera.wxyz), np.asarray(camera.position),
-                               float(camera.fov), camera.image_width, camera.image_height)
-    box = ui(page).locator("canvas").first.bounding_box()
-    scale = box["width"] / camera.image_width
+    """World points (N, 3) to page coordinates, with the camera the browser last reported: its
+    projection in drawing-buffer pixels, scaled to the canvas's CSS box on each axis."""
+    camera = reported_camera(view)
+    pixels = project_to_pixels(np.atleast_2d(points), camera.wxyz, camera.position, camera.fov,
+                               camera.image_width, camera.image_height)
+    box = scene_canvas_box(page)
+    scale = np.array([box["width"] / camera.image_width, box["height"] / camera.image_height])
     return pixels * scale + np.array([box["x"], box["y"]])
 
 
@@ -262,12 +300,11 @@ def _box_corners(view, object_id: str) -> np.ndarray:  # noqa: ANN001
 def unobstructed(view, candidates: list[str]) -> str:  # noqa: ANN001
     """The first candidate whose grab point is not hidden behind another placed object (seen
     from the camera) nor under the selected object's gizmo, so a click lands on its own mesh."""
-    camera = np.asarray(view.client.camera.position, dtype=float)
+    cam = reported_camera(view)
+    camera = cam.position
 
     def project(points: np.ndarray) -> np.ndarray:
-        cam = view.client.camera
-        return project_to_pixels(points, np.asarray(cam.wxyz), camera, float(cam.fov), cam.image_width,
-                                 cam.image_height)
+        return project_to_pixels(points, cam.wxyz, camera, cam.fov, cam.image_width, cam.image_height)
 
     def outline(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         pixels = project(points)
@@ -300,28 +337,41 @@ def drag_object(page, view, object_id: str, dx: float, dy: float) -> None:  # no
     mouse_drag(page, pixels[0], pixels[1])
 
 
+def drag_outcome(view, object_id: str, pose_before, camera_before) -> str:  # noqa: ANN001
+    """After a drag of `object_id` began at `pose_before` and the reported `camera_before`:
+    "moved" once the server has the drag (the object moved or is held), "missed" once the browser
+    reports the camera turning instead (the grab landed beside the object, e.g. on a busy
+    software-rendered page before a new mesh was drawn, and orbited the camera). Either shows in
+    time, however slow the page: nothing is decided by a timeout."""
+    def outcome() -> str | None:
+        if view.editor.layout.poses.get(object_id) != pose_before or view.editor.nodes[object_id].grab_offset is not None:
+            return "moved"
+        camera = reported_camera(view)
+        if camera.seq > camera_before.seq and not np.allclose(camera.position, camera_before.position, atol=1e-3):
+            return "missed"
+        return None
+    return wait_until(outcome, what=f"the drag of {object_id} to arrive (or turn the camera)")
+
+
 def drag_until(page, view, object_id: Callable[[], str], offset: Callable[[], tuple[float, float]],  # noqa: ANN001
                condition: Callable[[], object], what: str, attempts: int = 3) -> None:
     """drag_object, then wait for `condition`. While the software-rendered page is busy (a mesh
     placed a moment ago not yet drawn), the grab can land on the background and orbit the camera
-    instead: then reset the view and drag again, from freshly computed positions. A drag the
-    server has begun but not yet ended is only slow: it is waited for, not dragged again (nor the
-    camera reset under it: the server lays the pointer's ray through the camera it knows)."""
+    instead: then reset the view and drag again, from freshly computed positions. A drag that
+    reached the object is only waited for, never repeated (a second drag from the old grab point
+    would start beside the moved object)."""
     for attempt in range(1, attempts + 1):
         dragged = object_id()
+        pose, camera = view.editor.layout.poses[dragged], reported_camera(view)
         drag_object(page, view, dragged, *offset())
-        try:
-            wait_until(condition, timeout=10, what=what)
+        if drag_outcome(view, dragged, pose, camera) == "moved":
+            wait_until(lambda: view.editor.nodes[dragged].grab_offset is None, what=f"the drag of {dragged} to end")
+            wait_until(condition, what=what)
             return
-        except AssertionError:
-            if view.editor.nodes[dragged].grab_offset is not None:
-                wait_until(lambda: view.editor.nodes[dragged].grab_offset is None, what=f"the drag of {dragged} to end")
-                if condition():
-                    return
-            if attempt == attempts:
-                raise
-            ui(page).get_by_role("button", name="Reset view").click()
-            wait_until(lambda: camera_settled(view), what="the camera back at the framing view")
+        if attempt == attempts:
+            raise AssertionError(f"{what}: every grab of {dragged} turned the camera instead")
+        ui(page).get_by_role("button", name="Reset view").click()
+        wait_until(lambda: camera_settled(view), what="the camera back at the framing view")
 
 
 def select_object(page, view, object_id: str) -> None:  # noqa: ANN001

@@ -11,10 +11,13 @@ from playwright.sync_api import expect
 from server.ui import chrome
 from server.ui.geometry import translation_limits
 from tests.browser.driver import (
+    camera_reported_at,
     camera_settled,
+    drag_outcome,
     join_study,
     mouse_drag,
     place_from_inventory,
+    reported_camera,
     saved_on_server,
     to_pixels,
     ui,
@@ -173,14 +176,14 @@ def test_drops_land_where_the_pointer_meets_the_table(stack, page, camera: str) 
     place_from_inventory(page, view, "plate")
 
     def aim_camera() -> None:
+        """Until the browser itself reports the camera: the server's copy changes at once."""
         if CAMERAS[camera] is None:
             view.editor.reset_view()
-            wait_until(lambda: camera_settled(view), what="the framing camera")
+            wait_until(lambda: camera_settled(view), what="the browser at the framing camera")
             return
         position, look_at = CAMERAS[camera]
         view.client.camera.position, view.client.camera.look_at = position, look_at
-        wait_until(lambda: np.allclose(view.client.camera.position, position, atol=2e-3),
-                   what="the browser at the new camera")
+        wait_until(lambda: camera_reported_at(view, position, look_at), what="the browser at the new camera")
 
     aim_camera()
     size = view.editor.scene.object("plate").size
@@ -188,30 +191,22 @@ def test_drops_land_where_the_pointer_meets_the_table(stack, page, camera: str) 
     targets = {"front left": (0.5 * x0, 0.5 * y0), "front right": (0.5 * x1, 0.5 * y0),
                "back left": (0.5 * x0, 0.5 * y1), "back right": (0.5 * x1, 0.5 * y1), "far edge": (0.0, y1 - 0.01)}
     for name, (tx, ty) in targets.items():
-        pose = view.editor.layout.poses["plate"]
-        # Grab the plate's near-left part: its centre is under the selected object's gizmo.
-        offset = np.array([-0.25 * size[0], -0.25 * size[1], 0.0])
-        grab = np.array([pose.x, pose.y, size[2] * 0.6]) + offset
-        # Release where the grabbed point belongs when the plate's centre is at the target.
-        start, end = to_pixels(page, view, np.array([grab, [tx + offset[0], ty + offset[1], grab[2]]]))
-        mouse_drag(page, start, end, steps=15)
-        try:
-            wait_until(lambda: view.editor.layout.poses["plate"] != pose, timeout=5, what="the plate moving")
-        except AssertionError:
-            # The busy software-rendered page missed the grab (see driver.drag_until): aim again.
+        for attempt in range(3):
+            pose, seen = view.editor.layout.poses["plate"], reported_camera(view)
+            # Grab the plate's near-left part: its centre is under the selected object's gizmo.
+            offset = np.array([-0.25 * size[0], -0.25 * size[1], 0.0])
+            grab = np.array([pose.x, pose.y, size[2] * 0.6]) + offset
+            # Release where the grabbed point belongs when the plate's centre is at the target.
+            start, end = to_pixels(page, view, np.array([grab, [tx + offset[0], ty + offset[1], grab[2]]]))
+            mouse_drag(page, start, end, steps=15)
+            if drag_outcome(view, "plate", pose, seen) == "moved":
+                break
+            # The busy software-rendered page took the grab as a camera turn: aim again, drag again.
             aim_camera()
-            # Unless the drag was only slow to arrive: a second one from the old grab point would
-            # then start beside the plate and turn the camera.
-            if view.editor.layout.poses["plate"] == pose and view.editor.nodes["plate"].grab_offset is None:
-                start, end = to_pixels(page, view, np.array([grab, [tx + offset[0], ty + offset[1], grab[2]]]))
-                mouse_drag(page, start, end, steps=15)
-        def error() -> float:
-            stored = view.editor.layout.poses["plate"]
-            return float(np.hypot(stored.x - tx, stored.y - ty))
-
-        try:
-            wait_until(lambda: error() < 0.01 and view.editor.nodes["plate"].grab_offset is None, timeout=10,
-                       what=f"the plate at {name}")
-        except AssertionError:
-            raise AssertionError(f"{name} at the {camera} camera: dropped {error() * 100:.1f} cm from the pointer")
+        else:
+            raise AssertionError(f"{name} at the {camera} camera: every grab turned the camera")
+        wait_until(lambda: view.editor.nodes["plate"].grab_offset is None, what="the drag to end")
+        stored = view.editor.layout.poses["plate"]
+        error = float(np.hypot(stored.x - tx, stored.y - ty))
+        assert error < 0.01, f"{name} at the {camera} camera: dropped {error * 100:.1f} cm from the pointer"
     wait_until(lambda: saved_on_server(view), what="the last drop stored")
