@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 from server import models as m
 from server.schemas import SaveIn, SaveOut, StudyIn, StudyPatch
 from server.security import hash_secret, matches, new_public_id, new_secret
-from sim_scenes.catalog import Catalogue, load_catalogue
+from sim_scenes.catalog import Catalogue, load_catalogue, mesh_file_problems, same_definition
 from sim_scenes.dataset import Placement
 from sim_scenes.schema import Scene
 
@@ -205,6 +205,8 @@ def create_study(
     imported dataset)."""
     if session.scalar(select(m.Study.id).where(m.Study.name == data.name)) is not None:
         raise Conflict(f"a study named {data.name!r} already exists (or is being imported)")
+    if scenes:
+        _check_given_scenes(session, scenes)
     scene_defs = scenes or _catalogue_scenes(session, data.scenes)
     fields = data.model_dump(exclude={"scenes", "redirect_url"})
     study = m.Study(**fields, redirect_url=str(data.redirect_url) if data.redirect_url else None)
@@ -212,6 +214,29 @@ def create_study(
     _set_scenes(session, study, [store_scene(session, s) for s in scene_defs])
     session.flush()
     return study
+
+
+def _check_given_scenes(session: Session, scenes: list[Scene]) -> None:
+    """A dataset's own scenes (an import): only mesh file paths a scene may name (its folder is
+    not here: `mesh_file_problems`), and one id one scene: an id of the catalogue (bundled,
+    scene folder or database) stands for that scene, or one of its stored versions."""
+    found = catalogue(session)
+    for scene in scenes:
+        for _, problem in mesh_file_problems(scene):
+            raise InvalidInput(("body", "scenes"), problem)
+        if scene.id in found.problems:
+            raise InvalidInput(("body", "scenes"), found.problems[scene.id])
+        held = found.entries.get(scene.id)
+        if held is None or same_definition(held.scene, scene):
+            continue
+        rows = session.execute(
+            select(m.SceneDefinition.content_hash, m.SceneDefinition.version).where(m.SceneDefinition.scene_id == scene.id)
+        ).all()
+        if not any(row.content_hash == _digest_at(scene, row.version) for row in rows):
+            raise InvalidInput(("body", "scenes"),
+                               f"scene {scene.id!r} differs from the {held.source} scene of that id: an id names one scene "
+                               f"in studies, datasets and predictions; give the file's scene an id of its own (its `id` "
+                               f"and the study's and arrangements' mentions of it)")  # fmt: skip
 
 
 def _catalogue_scenes(session: Session, scene_ids: list[str]) -> list[Scene]:

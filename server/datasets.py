@@ -174,7 +174,7 @@ def _checked(session: Session, dataset: Dataset, study_name: str | None) -> Stud
     ids = [p.id for p in dataset.participants]
     taken = session.scalar(select(m.Participant.public_id).where(m.Participant.public_id.in_(ids)).limit(1))
     if taken is not None:  # (an import at the same time meets the unique constraint: a 409 too)
-        raise crud.Conflict(f"participant id {taken!r} already exists in another study")
+        raise crud.Conflict(f"participant id {taken!r} is taken: give the file's participants ids of their own")
     return info
 
 

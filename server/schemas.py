@@ -17,7 +17,7 @@ import types
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import msgspec
-from pydantic import BaseModel, ConfigDict, Field, HttpUrl, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, HttpUrl, StringConstraints, ValidationError, model_validator
 from pydantic.fields import FieldInfo
 
 from sim_scenes.dataset import Arrangement, ArrangementState, Dataset, Participant, Placement, StudyInfo
@@ -82,9 +82,14 @@ def _records_of(model: type[BaseModel]) -> dict[str, type[BaseModel]]:
 ProlificId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,100}$")]
 
 
+# An external id (e.g. a Prolific PID) is trimmed of surrounding white space, then compared
+# exactly: "P01" and "p01" are two participants (Prolific's ids are case-sensitive).
+ExternalId = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=200)]
+
+
 class EnrolIn(_In):
-    external_id: Annotated[str, Field(min_length=1, max_length=200)] | None = Field(
-        None, description="e.g. a Prolific PID; an id already enrolled needs `resume_token` (else 409)"
+    external_id: ExternalId | None = Field(
+        None, description="e.g. a Prolific PID, trimmed, case-sensitive; an id already enrolled needs `resume_token` (else 409)"
     )
     consent: Literal[True] = Field(description="must be true: nobody is enrolled without consent")
     resume_token: Annotated[str, Field(min_length=1, max_length=100)] | None = Field(
@@ -249,6 +254,7 @@ class ArrangementIn(Arrangement):
 
 
 class ParticipantIn(Participant):
+    external_id: ExternalId | None = Field(None, description="e.g. a Prolific PID (trimmed, case-sensitive)")
     arrangements: Annotated[list[ArrangementIn], Field(max_length=MAX_STUDY_SCENES)]
 
 

@@ -12,7 +12,7 @@ import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 
 import yaml
 from pydantic import ValidationError
@@ -74,29 +74,70 @@ def load_scene(path: str | Path) -> Scene:
     return scene
 
 
+def mesh_path_problem(file: str) -> str | None:
+    """Why a scene may not name this mesh file (None: it may)."""
+    path = PurePosixPath(file)
+    if not file.strip() or "\0" in file:
+        return "an empty mesh file name"
+    if "\\" in file or path.is_absolute() or file.startswith("~") or PureWindowsPath(file).drive:
+        return f"mesh file {file!r} is not a relative path: name it relative to the scene's folder"
+    if ".." in path.parts:
+        return f"mesh file {file!r} leaves the scene's folder ('..'): mesh files stay in the scene's folder or a mesh folder"
+    return None
+
+
 def mesh_problems(scene: Scene, shown: str, base_dir: Path | None = None) -> list[str]:
-    """Errors the schema cannot see: unknown mesh builders and missing mesh files."""
+    """Errors the schema cannot see: unknown mesh builders, mesh file paths a scene may not name
+    (absolute, or leaving its folder with `..`) and missing mesh files; each names the object."""
     from sim_scenes.meshes import BUILDERS, resolve_mesh_file  # trimesh: only when checking
 
     problems = []
     for i, obj in enumerate(scene.objects):
         if obj.mesh.builder is not None and obj.mesh.builder not in BUILDERS:
             problems.append(f"{shown}: objects.{i}.mesh.builder: unknown builder {obj.mesh.builder!r} (known: {', '.join(sorted(BUILDERS))})")
-        if obj.mesh.file is not None and not resolve_mesh_file(obj, base_dir or SCENES_DIR).is_file():
-            problems.append(f"{shown}: objects.{i}.mesh.file: no such file {obj.mesh.file!r}")
+        if obj.mesh.file is None:
+            continue
+        refused = mesh_path_problem(obj.mesh.file)
+        if refused is not None:
+            problems.append(f"{shown}: objects.{i}.mesh.file: object {obj.id!r}: {refused}")
+            continue
+        try:
+            resolve_mesh_file(obj, base_dir)
+        except FileNotFoundError:
+            problems.append(f"{shown}: objects.{i}.mesh.file: object {obj.id!r}: no such file {obj.mesh.file!r}")
     return problems
 
 
+def mesh_file_problems(scene: Scene) -> list[tuple[int, str]]:
+    """(object index, why) for each mesh file path the scene may not name: the check of a scene
+    that arrives without its folder (a dataset import)."""
+    found = []
+    for i, obj in enumerate(scene.objects):
+        problem = mesh_path_problem(obj.mesh.file) if obj.mesh.file is not None else None
+        if problem is not None:
+            found.append((i, f"scene {scene.id!r}, object {obj.id!r}: {problem}"))
+    return found
+
+
 def validate_files(paths: Iterable[Path]) -> list[str]:
-    """All problems in these scene files, one message per problem (file and field named)."""
+    """All problems in these scene files, one message per problem (file and field named). One
+    id names one scene: a file may not give a bundled scene's id to another definition."""
     problems: list[str] = []
+    bundled = catalog()
     for path in paths:
         try:
             scene = load_scene(path)
         except SceneFileError as exc:
             problems.extend(str(exc).splitlines())
             continue
-        problems.extend(mesh_problems(scene, display_path(path), base_dir=path.resolve().parent))
+        shown = display_path(path)
+        if scene.id in bundled:  # one id, one scene: a bundled id only for the bundled scene itself
+            ids = Catalogue()
+            ids.add(bundled[scene.id], "bundled")
+            ids.add(scene, shown)
+            if scene.id in ids.problems:
+                problems.append(f"{shown}: id: {ids.problems[scene.id]}")
+        problems.extend(mesh_problems(scene, shown, base_dir=path.resolve().parent))
     return problems
 
 

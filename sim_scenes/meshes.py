@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from sim_scenes.catalog import mesh_path_problem
 from sim_scenes.schema import Scene, SceneObject, hex_to_rgb
 
 # Bump when any builder changes, so cached GLBs are rebuilt.
@@ -388,15 +389,44 @@ def _fit(mesh: trimesh.Trimesh, size: Sequence[float], stretch: bool) -> trimesh
     return mesh
 
 
-def resolve_mesh_file(obj: SceneObject, base_dir: Path = SCENES_DIR) -> Path:
+# --- where mesh files may be ----------------------------------------------------------------
+#
+# A scene names a mesh file by a path relative to its own folder. Scenes reach the server from
+# anyone with a researcher key (an import), so a path is looked up only inside these roots: the
+# scene's own folder (when known: `scenes validate` / `add`), the bundled meshes, the scene
+# folders of TIDYSIM_SCENE_DIRS and the mesh folders of TIDYSIM_MESH_DIRS (`:`-separated, read
+# from the environment like TIDYSIM_MESH_CACHE). A path that is absolute or climbs out with `..`
+# is refused outright; one that reaches outside its root through a symbolic link is not found.
+BUNDLED_MESHES = SCENES_DIR / "meshes"
+
+
+def mesh_roots(base_dir: Path | None = None) -> list[tuple[Path, Path]]:
+    """(folder a path is relative to, folder it must stay inside), in the order they are tried."""
+    roots = [(base_dir, base_dir)] if base_dir is not None and base_dir != SCENES_DIR else []
+    roots.append((SCENES_DIR, BUNDLED_MESHES))  # bundled scenes name "meshes/<file>"
+    for variable in ("TIDYSIM_SCENE_DIRS", "TIDYSIM_MESH_DIRS"):
+        roots += [(Path(d), Path(d)) for d in os.environ.get(variable, "").split(":") if d]
+    return roots
+
+
+def resolve_mesh_file(obj: SceneObject, base_dir: Path | None = None) -> Path:
+    """The object's mesh file inside the allowed roots; ValueError for a path a scene may not
+    name, FileNotFoundError (naming the object) where none of the roots has it."""
     assert obj.mesh.file is not None
-    path = Path(obj.mesh.file)
-    return path if path.is_absolute() else base_dir / path
+    problem = mesh_path_problem(obj.mesh.file)
+    if problem is not None:
+        raise ValueError(f"object {obj.id!r}: {problem}")
+    for relative_to, inside in mesh_roots(base_dir):
+        candidate = (relative_to / obj.mesh.file).resolve()
+        if candidate.is_relative_to(inside.resolve()) and candidate.is_file():
+            return candidate
+    raise FileNotFoundError(f"object {obj.id!r}: mesh file {obj.mesh.file!r} is in none of the mesh folders")
 
 
-def build_mesh(obj: SceneObject, base_dir: Path = SCENES_DIR) -> trimesh.Trimesh:
+def build_mesh(obj: SceneObject, base_dir: Path | None = None) -> trimesh.Trimesh:
     """The object's coloured mesh in its local frame (see the module docstring). Mesh files
-    are resolved relative to `base_dir` (the `sim_scenes/` folder)."""
+    are looked up in the allowed roots (`resolve_mesh_file`); one trimesh cannot read is a
+    ValueError naming the object."""
     colour = hex_to_rgb(obj.colour)
     if obj.mesh.builder is not None:
         try:
@@ -405,9 +435,12 @@ def build_mesh(obj: SceneObject, base_dir: Path = SCENES_DIR) -> trimesh.Trimesh
             raise ValueError(f"object {obj.id!r}: unknown mesh builder {obj.mesh.builder!r} (known: {', '.join(sorted(BUILDERS))})") from None
         return _fit(builder(colour), obj.size, stretch=True)
     path = resolve_mesh_file(obj, base_dir)
-    loaded = trimesh.load(path, force="mesh")
+    try:
+        loaded = trimesh.load(path, force="mesh")
+    except Exception as exc:  # trimesh raises many kinds for a file it cannot parse
+        raise ValueError(f"object {obj.id!r}: cannot read mesh file {obj.mesh.file!r}: {type(exc).__name__}: {exc}") from exc
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
-        raise ValueError(f"object {obj.id!r}: {path} holds no triangles")
+        raise ValueError(f"object {obj.id!r}: mesh file {obj.mesh.file!r} holds no triangles")
     if not loaded.visual.kind:  # an uncoloured file takes the object's colour
         _coloured(loaded, colour)
     return _fit(loaded, obj.size, stretch=False)
@@ -441,7 +474,7 @@ def default_cache_dir() -> Path:
     return base / "tidysim" / "meshes"
 
 
-def mesh_key(obj: SceneObject, base_dir: Path = SCENES_DIR) -> str:
+def mesh_key(obj: SceneObject, base_dir: Path | None = None) -> str:
     """Content hash of everything that shapes the mesh (not the id, label or name)."""
     recipe: dict[str, object] = {"v": MESH_VERSION, "size": list(obj.size), "colour": obj.colour.lower()}
     if obj.mesh.builder is not None:
@@ -458,7 +491,7 @@ def _write_glb(mesh: trimesh.Trimesh, path: Path) -> None:
     os.replace(tmp, path)  # atomic: concurrent builders never see half a file
 
 
-def mesh_glb_path(obj: SceneObject, cache_dir: str | Path | None = None, base_dir: Path = SCENES_DIR) -> Path:
+def mesh_glb_path(obj: SceneObject, cache_dir: str | Path | None = None, base_dir: Path | None = None) -> Path:
     """Path of the object's GLB, built on first use: `<cache_dir>/<content hash>.glb`."""
     path = Path(cache_dir or default_cache_dir()) / f"{mesh_key(obj, base_dir)}.glb"
     if not path.exists():

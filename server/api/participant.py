@@ -71,6 +71,8 @@ def redeem_handoff(body: HandoffIn, session: SessionDep) -> HandoffOut:
     for the token it was issued for. The ticket is the credential (192 random bits, 10 minutes;
     a researcher-issued resume link's ticket: 7 days)."""
     handoff = handoffs.redeem(session, body.kind, body.ticket)
+    if handoff is not None and body.kind in ("participant", "resume") and crud.participant_for_token(session, handoff.token) is None:
+        handoff = None  # the participant was deleted since: their links end with them
     if handoff is None:
         raise crud.NotFound("the ticket is unknown, used or expired; open your link again")
     return HandoffOut(study=handoff.study, token=handoff.token)

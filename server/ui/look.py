@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import math
 import struct
 import threading
@@ -15,6 +16,8 @@ import trimesh
 
 from sim_scenes.meshes import build_mesh, surface_mesh
 from sim_scenes.schema import Scene, SceneObject, hex_to_rgb
+
+log = logging.getLogger(__name__)
 
 FLOOR_COLOUR = (166, 156, 145)  # darker than every bundled table top, so the table stands out
 WALL_COLOUR = (236, 238, 235)
@@ -49,11 +52,13 @@ def _fallback_object_mesh(obj: SceneObject) -> trimesh.Trimesh:
 
 
 def object_mesh(obj: SceneObject) -> trimesh.Trimesh:
-    """The object's recognisable mesh (sim_scenes.meshes); a coloured box of its size when the
-    scene names a builder or file that does not resolve."""
+    """The object's recognisable mesh (sim_scenes.meshes); its shape in its size and colour when
+    the scene names a builder or file that does not resolve or load (logged): the object can
+    still be placed and the scene submitted."""
     try:
         return build_mesh(obj)
-    except (KeyError, ValueError, FileNotFoundError):
+    except (KeyError, ValueError, OSError) as exc:
+        log.warning("object %r drawn as its shape (%s): %s", obj.id, obj.shape, exc)
         return _fallback_object_mesh(obj)
 
 

@@ -68,7 +68,7 @@ def test_adding_a_bundled_id_with_another_definition_is_refused_and_stores_nothi
     good = write_scene(tmp_path, "kitchen")
     assert main(["scenes", "add", str(good), str(tmp_path / "bathroom_shelf.yaml")]) == 2
     err = capsys.readouterr().err
-    assert "'bathroom_shelf' has two different definitions (bundled; database v1)" in err and "'mylab_bathroom_shelf'" in err
+    assert "'bathroom_shelf' has two different definitions (bundled; " in err and "'mylab_bathroom_shelf'" in err
     listed = scene_rows(client, admin)
     assert "kitchen" not in listed and listed["bathroom_shelf"]["title"] == "Bathroom shelf"  # all or nothing
 
@@ -100,7 +100,7 @@ def test_versions_are_assigned_and_studies_keep_theirs(cli_env: Settings, admin:
     assert scene_rows(client, admin)["kitchen"]["version"] == 1
 
 
-def test_import_of_a_scene_with_a_taken_id_and_version_gets_the_next_version(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:
+def test_import_of_a_bundled_id_with_another_definition_is_refused(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:
     from tests.server.test_research_api import finish_participant
 
     body = {"name": "paper", "scenes": ["abstract_1", "dining"]}
@@ -111,12 +111,9 @@ def test_import_of_a_scene_with_a_taken_id_and_version_gets_the_next_version(cli
     dining["title"] = "Their dining table"  # same id and version 1 as the bundled scene, another definition
     path = tmp_path / "theirs.json"
     path.write_text(json.dumps(theirs).replace('"p_', '"q_'))
-    assert main(["import", str(path), "--study", "theirs"]) == 0
-    assert "scene 'dining': the file's v1 is stored as v2" in capsys.readouterr().err
-    imported = client.get("/api/studies/theirs/export", headers=admin).json()
-    stored = next(s for s in imported["scenes"] if s["id"] == "dining")
-    assert stored["title"] == "Their dining table" and stored["version"] == 2
-    assert {a["scene_version"] for a in imported["participants"][0]["arrangements"] if a["scene"] == "dining"} == {2}
+    assert main(["import", str(path), "--study", "theirs"]) == 2  # one id names one scene
+    assert "scene 'dining' differs from the bundled scene of that id" in capsys.readouterr().err
+    assert client.get("/api/studies/theirs", headers=admin).status_code == 404
     paper = client.get("/api/studies/paper/export", headers=admin).json()
     assert next(s for s in paper["scenes"] if s["id"] == "dining") == catalog()["dining"].model_dump(mode="json")
     assert scene_rows(client, admin)["dining"]["title"] == catalog()["dining"].title  # the catalogue keeps ours

@@ -60,11 +60,11 @@ def test_a_mesh_file_is_loaded_and_scaled_uniformly_into_its_size(tmp_path: Path
     source.apply_translation((5, 5, 5))
     file = tmp_path / "slab.stl"
     source.export(file)
-    obj = SceneObject(id="slab", name="slab", label="Slab", mesh=Mesh(file=str(file)), size=(0.2, 0.2, 0.2))
-    mesh = build_mesh(obj)
+    obj = SceneObject(id="slab", name="slab", label="Slab", mesh=Mesh(file="slab.stl"), size=(0.2, 0.2, 0.2))
+    mesh = build_mesh(obj, base_dir=tmp_path)  # relative to the scene's folder
     assert np.allclose(mesh.bounds[1] - mesh.bounds[0], (0.2, 0.1, 0.1), atol=1e-6)
     assert abs(mesh.bounds[0][2]) < 1e-9
-    assert mesh_glb_path(obj, cache_dir=tmp_path / "cache").exists()
+    assert mesh_glb_path(obj, cache_dir=tmp_path / "cache", base_dir=tmp_path).exists()
 
 
 def test_surface_mesh_top_at_zero_with_legs_to_the_floor() -> None:
