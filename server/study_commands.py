@@ -78,8 +78,21 @@ def _print_study(out: StudyOut, as_json: bool) -> None:
     print(f"  consent text:    {len(out.consent_text)} characters; instructions: {len(out.instructions)} characters")
 
 
+def _existing_session(args: argparse.Namespace):  # noqa: ANN202
+    """A session on a database that is already there: listing or changing studies in a folder
+    without one must say so, not create an empty SQLite file and list nothing."""
+    from sqlalchemy.engine import make_url
+
+    url = _settings(args).database_url
+    database = make_url(url).database if url.startswith("sqlite") else None
+    if database and database != ":memory:" and not Path(database).exists():
+        raise CliError(f"no database at {Path(database).resolve()}: run this where `tidysim serve` keeps its "
+                       "database, or set TIDYSIM_DATABASE_URL (`tidysim db upgrade` creates an empty one)")
+    return _session(args)
+
+
 def cmd_list(args: argparse.Namespace) -> int:
-    with _session(args) as session:
+    with _existing_session(args) as session:
         for study in crud.list_studies(session):
             scenes = ", ".join(s.scene_id for s in study.scenes)
             print(f"{study.name:20} {study.status:7} {crud.participant_count(session, study):5} participants  [{scenes}]")
@@ -107,7 +120,7 @@ def cmd_create(args: argparse.Namespace) -> int:
 def cmd_show(args: argparse.Namespace) -> int:
     from server.api.research import study_out
 
-    with _session(args) as session:
+    with _existing_session(args) as session:
         out = study_out(session, crud.get_study(session, args.name))
     _print_study(out, args.json)
     return 0
@@ -119,7 +132,7 @@ def _update(args: argparse.Namespace, fields: dict[str, Any]) -> int:
     if not fields:
         raise CliError("nothing to change: give at least one option (see `tidysim studies update --help`)")
     patch = _validated(StudyPatch, fields)
-    with _session(args) as session:
+    with _existing_session(args) as session:
         study = crud.update_study(session, crud.get_study(session, args.name), patch)
         crud.audit(session, "cli", "update_study", f"{args.name}: {sorted(fields)}")
         out = study_out(session, study)

@@ -109,3 +109,18 @@ def test_a_study_of_folder_scenes(cli_env, client: TestClient, admin: dict, tmp_
     assert main(["studies", "create", "lab", "--scenes", "kitchen,dining"]) == 0
     assert client.get("/api/studies/lab", headers=admin).json()["scenes"] == ["kitchen", "dining"]
     assert main(["studies"]) == 0 and "lab" in capsys.readouterr().out
+
+
+def test_listing_studies_where_there_is_no_database_says_so_and_creates_none(tmp_path: Path, monkeypatch, capsys) -> None:  # noqa: ANN001
+    from server.config import get_settings
+
+    missing = tmp_path / "elsewhere" / "tidysim.db"
+    monkeypatch.setenv("TIDYSIM_DATABASE_URL", f"sqlite:///{missing}")
+    get_settings.cache_clear()
+    try:
+        for argv in (["studies"], ["studies", "list"], ["studies", "show", "kitchen"], ["studies", "close", "kitchen"]):
+            assert main(argv) == 2, argv
+            assert f"no database at {missing}" in capsys.readouterr().err
+        assert not missing.exists() and not missing.parent.exists()
+    finally:
+        get_settings.cache_clear()
