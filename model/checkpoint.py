@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from model.data import Example, Normaliser, ObjectIndex, Pose, SceneInstance, Split, Target, known_instance, object_key, pack_scenes
-from model.neatnet import FIT_ROWS, NeatNet, NeatNetConfig, ObjectTable, SceneGraphs, latent_grid, shrinkage_gain, yaw_from_output
+from model.neatnet import FIT_ROWS, NeatNet, NeatNetConfig, ObjectTable, Observation, SceneGraphs, latent_grid, shrinkage_gain, yaw_from_output
 from model.provenance import code_version  # noqa: F401 - stored in every checkpoint's meta
 
 CHECKPOINT_FORMAT = "tidysim-neatnet"
@@ -342,8 +342,11 @@ class TrainedNeatNet:
         example_of = dict(zip(example_scenes, (ex for _, ex in user_examples)))
         with torch.no_grad():
             s = self.model.node_semantics(table, decoder.node_object)
-            observed = (decoder.visible, decoder.observed_positions()) if any(observing) else (None, None)
-            pred = self.model.decode(s, decoder.present, u[decoder.scene_user], *observed).cpu().numpy()  # [T, N, P]
+            seen = None
+            if any(observing):
+                seen = Observation(decoder.visible, decoder.observed_positions(),
+                                   self.model.semantic.inputs(table)[decoder.node_object.flatten()])
+            pred = self.model.decode(s, decoder.present, u[decoder.scene_user], seen).cpu().numpy()  # [T, N, P]
         yaw = yaw_from_output(torch.from_numpy(pred)).numpy() if self.config.predict_yaw else np.zeros(pred.shape[:2])
         out: list[list[dict[str, Pose]]] = []
         k = 0

@@ -283,6 +283,16 @@ class PreparedGraphs:
     observed_pos: Tensor | None = None  # [M, P] their positions, zero elsewhere
 
 
+@dataclass
+class Observation:
+    """What the decoder sees of a batch's scenes: the observed nodes, their positions and every
+    node's semantic input (the context heads compare names through it)."""
+
+    observed: Tensor  # [S, N] bool
+    pos: Tensor  # [M, P] the observed nodes' positions, zero elsewhere
+    semantic_input: Tensor  # [M, Din] SemanticExtractor.inputs per node
+
+
 def prepare(graphs: SceneGraphs, semantic_input: Tensor) -> PreparedGraphs:
     """graphs, semantic_input [O, Din] (SemanticExtractor.inputs of the objects graphs.node_object
     refers to) -> the batch's weight-independent tensors."""
@@ -384,8 +394,9 @@ class NeatNet(nn.Module):
             nn.Linear(c.decoder_gat_dim, c.decoder_hidden), nn.LeakyReLU(0.2), nn.Linear(c.decoder_hidden, c.position_size)
         )
         if c.observed_input:  # the context c_i (after the paper's layers, so their order in the flat parameter holds)
-            self.ctx_query = nn.Linear(c.semantic_dim + c.latent_dim, c.context_heads * c.context_dim)
-            self.ctx_key = nn.Linear(c.semantic_dim, c.context_heads * c.context_dim)
+            names = c.word_dim + c.feature_dim + 2  # SemanticExtractor.inputs: a linear metric on the names' vectors
+            self.ctx_query = nn.Linear(names + c.latent_dim, c.context_heads * c.context_dim)
+            self.ctx_key = nn.Linear(names, c.context_heads * c.context_dim)
             self.ctx_null = nn.Parameter(torch.zeros(c.context_heads))  # the logit of "nothing observed is similar"
             self.ctx_gate = nn.Linear(2 * c.context_heads + c.latent_dim, c.context_heads)
             self.ctx_sharpness = nn.Parameter(torch.full((c.context_heads,), math.log(10.0)))  # log of the cosine's scale
@@ -420,75 +431,71 @@ class NeatNet(nn.Module):
             return mu + torch.randn_like(mu) * torch.exp(0.5 * logvar)
         return mu
 
-    def context(self, s: Tensor, u_node: Tensor, observed: Tensor, observed_pos: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """s [M, Ds], u_node [M, L], observed [S, N] bool, observed_pos [M, P] (zero where not
-        observed) -> (c [M, C], means [M, H, P], gate [M, H + 1]).
+    def context(self, u_node: Tensor, seen: Observation) -> tuple[Tensor, Tensor, Tensor]:
+        """u_node [M, L] and what is observed -> (c [M, C], means [M, H, P], gate [M, H + 1]).
 
-        Each head h attends from every node i to the observed nodes j != i (query s_i || u, key
-        s_j, and a learnt "none" slot): means[i, h] is the weighted mean position of the observed
-        objects h finds similar to i, taken[i, h] the attention they took. A head's fit is how well
-        its means place the observed objects themselves (leave one out, per scene): it tells which
-        notion of similar this person sorts by. c holds the means, taken, the heads' fits, the
-        node's own observed position and its observed flag; gate mixes the decoder's own answer
-        (column 0) with the heads' means, by taken, fit and u (only the decoder's where nothing is
-        observed)."""
+        Each head h attends from every node i to the observed nodes j != i (a cosine of learnt
+        projections of the names' inputs - query with u -, and a learnt "none" slot): means[i, h]
+        is the weighted mean position of the observed objects h finds similar to i, taken[i, h]
+        the attention they took. A head's fit is how well its means place the observed objects
+        themselves (leave one out, per scene): it tells which notion of similar this person sorts
+        by. c holds the means, taken, the fits, the node's own observed position and its flag;
+        gate mixes the decoder's own answer (column 0) with the heads' means by taken, fit and u
+        (only the decoder's where nothing is observed)."""
         c = self.config
-        m, p = s.shape[0], c.position_size
+        observed, pos = seen.observed, seen.pos
+        m, p = pos.shape
         sn, n = observed.shape
         h, d = c.context_heads, c.context_dim
-        query = self.ctx_query(torch.cat([s, u_node], dim=1)).view(sn, n, h, d).transpose(1, 2)  # [S, H, N, D]
-        key = self.ctx_key(s).view(sn, n, h, d).transpose(1, 2)  # [S, H, N, D]
+        query = self.ctx_query(torch.cat([seen.semantic_input, u_node], dim=1)).view(sn, n, h, d).transpose(1, 2)  # [S, H, N, D]
+        key = self.ctx_key(seen.semantic_input).view(sn, n, h, d).transpose(1, 2)  # [S, H, N, D]
         # cosine attention with a learnt sharpness: SGD moves dot products of the small initial
         # queries and keys too slowly to pick out the similar objects
         query, key = F.normalize(query, dim=3), F.normalize(key, dim=3)
         logits = (query @ key.transpose(2, 3)) * self.ctx_sharpness.exp().view(1, h, 1, 1)  # [S, H, i, j]
-        sources = observed.unsqueeze(1) & ~torch.eye(n, dtype=torch.bool, device=s.device)  # [S, i, j]: observed, not itself
+        sources = observed.unsqueeze(1) & ~torch.eye(n, dtype=torch.bool, device=pos.device)  # [S, i, j]: observed, not itself
         logits = logits.masked_fill(~sources.unsqueeze(1), float("-inf"))
         none = self.ctx_null.view(1, h, 1, 1).expand(sn, h, n, 1)
         weights = torch.softmax(torch.cat([logits, none], dim=3), dim=3)[..., :n]  # [S, H, i, j]
         taken = weights.sum(dim=3)  # [S, H, N]
-        means = (weights @ observed_pos.view(sn, 1, n, p)) / taken.clamp(min=1e-9).unsqueeze(3)  # [S, H, N, P]
+        means = (weights @ pos.view(sn, 1, n, p)) / taken.clamp(min=1e-9).unsqueeze(3)  # [S, H, N, P]
         # each head's fit: its attention-weighted squared error on the scene's observed objects
         on = observed.unsqueeze(1) * taken  # [S, H, N]
-        error = ((means[..., :2] - observed_pos.view(sn, 1, n, p)[..., :2]).pow(2).sum(dim=3) * on).sum(dim=2)
+        error = ((means[..., :2] - pos.view(sn, 1, n, p)[..., :2]).pow(2).sum(dim=3) * on).sum(dim=2)
         fit = torch.log(error / on.sum(dim=2).clamp(min=1e-9) + 1e-4)  # [S, H]
         fit = fit * observed.any(dim=1, keepdim=True)  # zero where nothing is observed, as the empty context
         fit_node = fit.unsqueeze(1).expand(sn, n, h).reshape(m, h)
         means, taken = means.transpose(1, 2).reshape(m, h, p), taken.transpose(1, 2).reshape(m, h)
-        flag = observed.reshape(m, 1).to(s.dtype)
-        features = torch.cat([means.flatten(1), taken, fit_node, observed_pos, flag], dim=1)
+        flag = observed.reshape(m, 1).to(pos.dtype)
+        features = torch.cat([means.flatten(1), taken, fit_node, pos, flag], dim=1)
         heads = self.ctx_gate(torch.cat([taken, fit_node, u_node], dim=1))  # [M, H]
-        seen = observed.any(dim=1).repeat_interleave(n).unsqueeze(1)  # [M, 1]: the node's scene has observed objects
-        gate = torch.softmax(torch.cat([torch.zeros_like(flag), heads.masked_fill(~seen, float("-inf"))], dim=1), dim=1)
+        any_seen = observed.any(dim=1).repeat_interleave(n).unsqueeze(1)  # [M, 1]: the node's scene has observed objects
+        gate = torch.softmax(torch.cat([torch.zeros_like(flag), heads.masked_fill(~any_seen, float("-inf"))], dim=1), dim=1)
         return features, means, gate
 
-    def decode_prepared(self, s: Tensor, bias: Tensor, u_node: Tensor, observed: Tensor | None = None,
-                        observed_pos: Tensor | None = None) -> Tensor:
-        """s [M, Ds], u_node [M, L] (+ the observed nodes [S, N] and their positions [M, P]) ->
-        predicted positions [M, P]. With observed_input the answer is the gate's mix of the
-        decoder's own and the context heads' means (`context`)."""
+    def decode_prepared(self, s: Tensor, bias: Tensor, u_node: Tensor, seen: Observation | None = None) -> Tensor:
+        """s [M, Ds], u_node [M, L] (+ what is observed) -> predicted positions [M, P]. With
+        observed_input the answer is the gate's mix of the decoder's own and the context heads'
+        means (`context`)."""
         if not self.config.observed_input:
             x = torch.cat([s, u_node], dim=1)  # [M, Ds+L]
             return self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, x, bias)))
-        if observed is None:  # nothing observed: the context is empty and the gate the decoder's
-            features = s.new_zeros(s.shape[0], self.config.context_size)
-            x = torch.cat([s, u_node, features], dim=1)
+        if seen is None:  # nothing observed: the context is empty and the gate the decoder's
+            x = torch.cat([s, u_node, s.new_zeros(s.shape[0], self.config.context_size)], dim=1)
             return self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, x, bias)))
-        features, means, gate = self.context(s, u_node, observed, observed_pos)
+        features, means, gate = self.context(u_node, seen)
         x = torch.cat([s, u_node, features], dim=1)  # [M, Ds+L+C]
         own = self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, x, bias)))  # [M, P]
         return gate[:, :1] * own + (gate[:, 1:].unsqueeze(2) * means).sum(dim=1)
 
-    def decode(self, s: Tensor, present: Tensor, u_scene: Tensor, observed: Tensor | None = None,
-               observed_pos: Tensor | None = None) -> Tensor:
-        """s [S, N, Ds], present [S, N], u_scene [S, L] (+ observed [S, N], observed_pos [S * N, P])
-        -> predicted positions [S, N, P]."""
+    def decode(self, s: Tensor, present: Tensor, u_scene: Tensor, seen: Observation | None = None) -> Tensor:
+        """s [S, N, Ds], present [S, N], u_scene [S, L] (+ what is observed) -> predicted
+        positions [S, N, P]."""
         with torch.no_grad():
             bias = attention_bias(present)
         n = s.shape[1]
         u_node = u_scene.repeat_interleave(n, dim=0)
-        pred = self.decode_prepared(s.flatten(0, 1), bias, u_node, observed, observed_pos)
-        return pred.view(s.shape[0], n, self.config.position_size)
+        return self.decode_prepared(s.flatten(0, 1), bias, u_node, seen).view(s.shape[0], n, self.config.position_size)
 
     @staticmethod
     def kl_loss(mu: Tensor, logvar: Tensor) -> Tensor:
@@ -524,7 +531,8 @@ class NeatNet(nn.Module):
         s = self.semantic.from_inputs(batch.semantic_input)  # [M, Ds]
         mu, logvar = self.encode_prepared(s, batch)  # [U, L]
         u = torch.zeros_like(mu) if zero_u else self.reparametrize(mu, logvar)
-        pred = self.decode_prepared(s, batch.decoder_bias, batch.node_user @ u, batch.observed, batch.observed_pos)  # [M, P]
+        seen = None if batch.observed is None else Observation(batch.observed, batch.observed_pos, batch.semantic_input)
+        pred = self.decode_prepared(s, batch.decoder_bias, batch.node_user @ u, seen)  # [M, P]
         recon = ((pred - target).pow(2) * weights).sum()
         kl = 0.5 * (mu.pow(2) + logvar.exp() - logvar - 1).sum()  # summed over users: kl_loss(mu, logvar).sum()
         return recon + kl_weight * kl, recon, kl.detach() / max(mu.shape[0], 1), pred

@@ -135,7 +135,8 @@ class Trainer:
             scored = present
             if c.observed_input:  # an observed scene: the encoder sees what is observed, the loss scores the rest
                 observed = observe(present, c.observed_share)
-                visible = torch.where(observed.any(dim=1, keepdim=True), visible & observed, visible)
+                partial = observed.any(dim=1)  # [I]
+                visible = torch.where(partial.unsqueeze(1), visible & observed, visible)
                 scored = present & ~observed
                 observed_pos = noisy * observed.unsqueeze(2)
             encoder_input = noisy * visible.unsqueeze(2)

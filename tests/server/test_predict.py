@@ -392,7 +392,8 @@ def test_robot_completes_a_partly_observed_table(http) -> None:  # noqa: ANN001
     moved = {**DESK, "objects": [{**o, "x": -o["x"]} if "x" in o else o for o in DESK["objects"]]}
     a, _ = ask(http, method="NeatNet", target=DESK)
     b, _ = ask(http, method="NeatNet", target=moved)
-    assert abs(a["teacup"]["x"] - b["teacup"]["x"]) > 1e-4  # NeatNet reads the observed objects
+    # the mirror probe: NeatNet reads the observed objects (the paper's decoder moved none by 1 cm)
+    assert max(abs(a[n]["x"] - b[n]["x"]) for n in a) > 0.01
     r = http.post("/predict", json={"study": "sim", "method": "Mean-Position", "target": DESK})
     assert r.status_code == 422 and "cannot answer" in r.text  # no training data for this table
 
