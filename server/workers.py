@@ -122,7 +122,7 @@ def serve_workers(host: str, port: int, count: int, stop: threading.Event | None
     if threading.current_thread() is threading.main_thread():
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, lambda *_: stop.set())
-    started: dict[int, float] = {}
+    started: dict[multiprocessing.process.BaseProcess, float] = {}  # worker -> when it started
     kinds = [(serve_one, port, "API")] * count + [(serve_ui_one, ui_port, "3D app")] * ui_count
 
     # The parent-death signal follows the thread that started a worker: start them all from this
@@ -131,7 +131,7 @@ def serve_workers(host: str, port: int, count: int, stop: threading.Event | None
         target, target_port, name = kind
         process = _spawn.Process(target=target, args=(host, target_port, os.getpid()), name=f"tidysim-{name}")
         process.start()
-        started[process.pid] = time.monotonic()
+        started[process] = time.monotonic()
         return process
 
     workers = [start(kind) for kind in kinds]
@@ -142,7 +142,7 @@ def serve_workers(host: str, port: int, count: int, stop: threading.Event | None
                 if worker.is_alive() or stop.is_set():
                     continue
                 name = kinds[i][2]
-                if worker.exitcode > 0 and time.monotonic() - started[worker.pid] < STARTUP_GRACE_SECONDS:
+                if (worker.exitcode or 0) > 0 and time.monotonic() - started[worker] < STARTUP_GRACE_SECONDS:
                     raise WorkerFailed(f"{name} worker exited with status {worker.exitcode} while starting; see its error above")
                 log.warning("%s worker %s exited with status %s; starting another", name, worker.pid, worker.exitcode)
                 workers[i] = start(kinds[i])
