@@ -177,9 +177,17 @@
     );
   }
 
+  // The API's sentences start lower-case (they follow "error: " in logs); a page shows sentences.
+  function sentence(text) {
+    const trimmed = String(text).trim();
+    if (!trimmed) return trimmed;
+    const capital = trimmed[0].toUpperCase() + trimmed.slice(1);
+    return /[.!?]$/.test(capital) ? capital : capital + ".";
+  }
+
   function describe(answer) {
     const detail = answer.data && answer.data.detail;
-    if (typeof detail === "string") return detail;
+    if (typeof detail === "string") return sentence(detail);
     return "Something went wrong (" + answer.status + "). Please try again.";
   }
 
@@ -204,6 +212,8 @@
     const saved = loadSaved();
     if (!saved || (externalId && saved.external_id && saved.external_id !== externalId)) {
       if (saved) forget(); // a different participant on this browser
+      // An id enrolled from another browser: said before asking for a consent it cannot use.
+      if (config.already_enrolled) return showProblem("You have already started this study", config.already_enrolled);
       return showConsent();
     }
     const me = await api("GET", "/api/participant/me", saved.token);

@@ -22,8 +22,11 @@ from urllib.parse import quote, urlsplit
 
 from fastapi import APIRouter, HTTPException, Request, status
 from fastapi.responses import FileResponse, HTMLResponse
+from sqlalchemy import select
+from sqlalchemy.orm import Session
 
 from server import crud, handoffs
+from server import models as m
 from server.config import STATIC_DIR, Settings
 from server.deps import Credentials, SessionDep, SettingsDep
 
@@ -127,8 +130,23 @@ def study_asset(name: str) -> FileResponse:
     return FileResponse(STATIC_DIR / name, media_type=ASSETS[name], headers={"Cache-Control": "no-cache"})
 
 
+def already_enrolled(session: Session, study: m.Study, external_id: str | None) -> bool:
+    """An external id (a Prolific PID in the link) some participant of the study enrolled with."""
+    if not external_id:
+        return False
+    return session.scalar(select(m.Participant.id).where(
+        m.Participant.study_id == study.id, m.Participant.external_id == external_id).limit(1)) is not None
+
+
+def as_sentence(text: str) -> str:
+    """A message for a page: a capital first letter and a full stop."""
+    text = text.strip()
+    text = text[:1].upper() + text[1:]
+    return text if text.endswith((".", "!", "?")) else text + "."
+
+
 @router.get("/study/{study}", response_class=HTMLResponse)
-def study_landing(study: str, session: SessionDep) -> HTMLResponse:
+def study_landing(study: str, request: Request, session: SessionDep) -> HTMLResponse:
     try:
         row = crud.get_study(session, study)
     except crud.NotFound:
@@ -152,6 +170,11 @@ def study_landing(study: str, session: SessionDep) -> HTMLResponse:
         "instructions": row.instructions,
         "scenes": len(row.scene_links),
     }
+    # A known id is told before the consent is shown (the browser that enrolled it holds its
+    # token and resumes; any other is refused by the enrolment anyway, after its consent).
+    external_id = request.query_params.get("PROLIFIC_PID") or request.query_params.get("external_id")
+    if already_enrolled(session, row, external_id):
+        config["already_enrolled"] = as_sentence(crud.ALREADY_ENROLLED)
     return html_page(row.title or row.name, '<main id="app" aria-live="polite"></main>', config)
 
 

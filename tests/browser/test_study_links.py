@@ -123,9 +123,13 @@ def test_other_device_needs_a_resume_link_and_is_not_asked_to_consent_again(stac
 
     phone = new_page()  # another browser: its own localStorage
     phone.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-move")
-    phone.get_by_role("button", name="I agree").click()
+    # Told before any consent is asked for, in sentences.
     expect(phone.get_by_role("heading", name="You have already started this study")).to_be_visible()
-    expect(phone.get_by_text("ask the researcher for a resume link")).to_be_visible()
+    refusal = phone.locator(".notice", has_text="ask the researcher for a resume link")
+    expect(refusal).to_be_visible()
+    text = refusal.inner_text()
+    assert text[0].isupper() and text.endswith("."), text
+    expect(phone.get_by_role("button", name="I agree")).to_have_count(0)
     assert len(stack.participants(study)) == 1
 
     link = stack.http.post(f"/api/studies/{study}/participants/{participant}/resume-link")
