@@ -10,7 +10,8 @@ and notifications (e.g. the software-WebGL warning), and the keyboard map below;
 
 Keyboard: keys are turned into clicks on the side panel's buttons (the server sees exactly what a
 mouse click sends), at most one per KEY_SPACING_MS. While an object is selected,
-viser's own camera keys are held back.
+viser's own camera keys are held back. The panel's top part stays pinned while the rest scrolls
+(PIN_LAST).
 """
 
 from __future__ import annotations
@@ -40,6 +41,15 @@ KEY_BUTTONS = {"KeyQ": "Rotate left 15°", "KeyE": "Rotate right 15°", "KeyN": 
                "Delete": "Back to the list", "Backspace": "Back to the list", "Escape": "Deselect",
                **{f"Digit{d}": str(d) for d in range(10)}}  # the rater's quick-pick buttons
 
+# The side panel's top (what to do, the save status, Finish / Next scene, down to this button)
+# stays pinned while the rest of the panel (the selected object's controls, a long inventory)
+# scrolls under it, as long as the panel is at least PIN_ROOM times as tall as that top. (Sticky
+# elements stick only below their last clipping ancestor: viser's wrappers between the panel's
+# scroll area and its items clip with `overflow: hidden`, which becomes `clip`, the same clipping
+# without a scroll container.)
+PIN_LAST = "Reset view"
+PIN_ROOM = 2.0
+
 # viser's browser client sends GUI messages at most every 50 ms and drops all but the last one
 # of each window: key presses are clicked one after the other, this far apart, so none is lost.
 KEY_SPACING_MS = 80
@@ -47,6 +57,12 @@ KEY_SPACING_MS = 80
 HIDDEN_CHROME_CSS = (
     ".mantine-Notifications-root{display:none!important}"
     'div:has(> svg[class*="tabler-icon-cloud"]){display:none!important}'
+    # A slider's number box at a negative value (the rating view's "not rated yet" notch, the only
+    # slider that goes below 0) shows a dash, not the number: "-0.5" reads like a rating.
+    '.mantine-Slider-root+.mantine-NumberInput-root:has(input[value^="-"]) input{color:transparent}'
+    '.mantine-Slider-root+.mantine-NumberInput-root:has(input[value^="-"]) .mantine-NumberInput-wrapper::after'
+    '{content:"–";position:absolute;inset:0;display:flex;align-items:center;justify-content:center;'
+    "pointer-events:none}"
 )
 
 _INSTALL_JS = """
@@ -77,6 +93,53 @@ if (!window.tidysimInstalled) {
       if (current && !current.disabled) current.click();
     }, at - now);
   }, true);
+  var pinned = [];
+  var pinTop = function () {
+    var last = visibleButton(PIN_LAST);
+    var item = last;
+    while (item && item.parentElement && item.parentElement.children.length === 1) item = item.parentElement;
+    var container = item && item.parentElement;
+    var viewport = container && container.closest('.mantine-ScrollArea-viewport');
+    var top = [];
+    if (viewport) {
+      var gap = parseFloat(getComputedStyle(container).rowGap) || 0;
+      var offset = 0;
+      for (var i = 0; i < container.children.length; i++) {
+        var child = container.children[i];
+        var margins = getComputedStyle(child);
+        top.push(offset);
+        offset += child.offsetHeight + (parseFloat(margins.marginTop) || 0) + (parseFloat(margins.marginBottom) || 0) + gap;
+        if (child === item) break;
+      }
+      if (offset * PIN_ROOM > viewport.clientHeight) top = [];
+    }
+    pinned.forEach(function (el) { el.style.position = ''; el.style.top = ''; el.style.zIndex = ''; el.style.background = ''; el.style.boxShadow = ''; });
+    pinned = [];
+    if (!top.length) return;
+    for (var up = container.parentElement; up && up !== viewport; up = up.parentElement) {
+      if (getComputedStyle(up).overflowY === 'hidden') up.style.overflow = 'clip';
+    }
+    var paper = container.closest('.mantine-Paper-root') || document.body;
+    var background = getComputedStyle(paper).backgroundColor;
+    for (var j = 0; j < top.length; j++) {
+      var el = container.children[j];
+      el.style.position = 'sticky';
+      el.style.top = top[j] + 'px';
+      el.style.zIndex = '2';
+      el.style.background = background;
+      el.style.boxShadow = '10px 0 0 ' + background + ', -10px 0 0 ' + background
+        + (j === top.length - 1 ? ', 0 6px 6px -6px rgba(0, 0, 0, 0.25)' : '');
+      pinned.push(el);
+    }
+  };
+  var pinDue = false;
+  var schedulePin = function () {
+    if (pinDue) return;
+    pinDue = true;
+    requestAnimationFrame(function () { pinDue = false; pinTop(); });
+  };
+  new MutationObserver(schedulePin).observe(document.body, { childList: true, subtree: true, characterData: true });
+  window.addEventListener('resize', schedulePin);
 }
 requestAnimationFrame(function () { requestAnimationFrame(function () { parent.postMessage(READY, '*'); }); });
 """
@@ -84,7 +147,7 @@ requestAnimationFrame(function () { requestAnimationFrame(function () { parent.p
 
 def _install_js() -> str:
     constants = {"CSS": HIDDEN_CHROME_CSS, "MOVE": MOVE_BUTTONS, "FINE": FINE_BUTTONS, "KEYS": KEY_BUTTONS,
-                 "READY": READY_MESSAGE, "SPACING": KEY_SPACING_MS}
+                 "READY": READY_MESSAGE, "SPACING": KEY_SPACING_MS, "PIN_LAST": PIN_LAST, "PIN_ROOM": PIN_ROOM}
     prelude = "".join(f"var {name} = {json.dumps(value)};" for name, value in constants.items())
     return "(function () {" + prelude + " ".join(line.strip() for line in _INSTALL_JS.splitlines()) + "})()"
 

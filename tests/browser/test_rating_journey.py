@@ -79,6 +79,18 @@ def live_view(stack, old=None):  # noqa: ANN001, ANN201
                       timeout=60, what="the rater's 3D view")
 
 
+# The slider's number box: its value, whether its text is drawn (not transparent), and what is
+# drawn over it instead.
+NUMBER_BOX_JS = """() => { const input = document.querySelector('.mantine-Slider-root + .mantine-NumberInput-root input');
+  return [input.getAttribute('value'), getComputedStyle(input).color !== 'rgba(0, 0, 0, 0)',
+          getComputedStyle(input.parentElement, '::after').content]; }"""
+
+
+def number_box(page) -> tuple[str, bool, str]:  # noqa: ANN001
+    frame = page.main_frame.child_frames[0]
+    return tuple(frame.evaluate(NUMBER_BOX_JS))
+
+
 def slider_value(page) -> float:  # noqa: ANN001
     return float(ui(page).get_by_role("slider").get_attribute("aria-valuenow"))
 
@@ -165,7 +177,9 @@ def test_rater_journey(stack, page, rating_round: dict) -> None:  # noqa: ANN001
     expect(next_button).to_be_disabled()  # rate first
     expect(ui(page).get_by_text("Not rated yet")).to_be_visible()  # no preset value
     assert slider_value(page) == UNRATED
+    assert number_box(page) == (str(UNRATED), False, '"–"')  # a dash, not "-0.5"
     given.append(rate_current(page, stack, view, 0, lambda: drag_slider_to(page, 0.8), token))
+    wait_until(lambda: number_box(page) == (f"{given[0]:g}", True, "none"), what="the number box showing the rating")
     expect(next_button).to_be_enabled()
     next_button.click()
     given.append(rate_current(page, stack, view, 1, lambda: key_slider_to(page, 3.5), token))
