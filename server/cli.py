@@ -224,6 +224,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     ui_port = ui.get_port() if ui else settings.ui_port or free_port(settings.host)
     base = settings.api_base_url
     print(f"TidySim study server ({_redact(settings.database_url)})")
+    print(f"  dashboard:         {base}/dashboard   (sign in with a researcher key)")
     print(f"  participant link:  {base}/study/{settings.demo_study}   (pattern: {base}/study/<study>?PROLIFIC_PID=<id>)")
     print(f"  3D simulator:      http://{settings.host}:{ui_port}")
     print(f"  researcher API:    {base}/docs   (export: {base}/api/studies/<study>/export)")

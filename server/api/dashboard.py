@@ -8,7 +8,7 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query, Request, status
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, RedirectResponse
 
 from server import crud, handoffs, summaries
 from server.config import STATIC_DIR
@@ -112,6 +112,12 @@ def redeem_preview(body: PreviewTicketIn, session: SessionDep) -> PreviewArrange
         raise crud.NotFound(f"participant {participant_id} has no saved arrangement of scene {scene_id!r} any more")
     return PreviewArrangement(study=study.name, participant_id=participant_id,
                               scene=crud.scene_of(link.scene).model_dump(mode="json"), arrangement=arrangement)
+
+
+@pages.get("/")
+def root_page() -> RedirectResponse:
+    """The server's address leads to the dashboard (a participant comes with a study link)."""
+    return RedirectResponse("/dashboard", status_code=status.HTTP_307_TEMPORARY_REDIRECT)
 
 
 @pages.get("/dashboard")

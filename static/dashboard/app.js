@@ -69,10 +69,36 @@ async function errorDetail(response) {
     return `${response.status} ${response.statusText}`;
   }
   const detail = body && body.detail;
-  if (Array.isArray(detail)) {
-    return detail.map((d) => `${(d.loc || []).filter((p) => p !== 'body').join('.')}: ${d.msg}`).join('; ');
+  if (Array.isArray(detail)) return detail.map(refusalInWords).join(' ');
+  return typeof detail === 'string' ? sentence(detail) : `${response.status} ${response.statusText}`;
+}
+
+// What a refused field must look like, in words (the API's 422 names a pattern as a regex).
+const FIELD_RULES = {
+  name: 'use only lower-case letters, digits, - and _, starting with a letter or a digit',
+  scenes: 'scene ids use only lower-case letters, digits, - and _',
+};
+const FIELD_LABELS = { name: 'Name', title: 'Title', scenes: 'Scenes', consent_text: 'Consent text',
+  instructions: 'Instructions', completion_code: 'Completion code', redirect_url: 'Redirect URL' };
+
+/** One refused field of a 422 answer as a sentence: "Name: use only lower-case letters, ...". */
+export function refusalInWords(item) {
+  const path = (item.loc || []).filter((p) => p !== 'body' && p !== 'query' && p !== 'path');
+  const field = path.find((p) => typeof p === 'string') || '';
+  const label = FIELD_LABELS[field] || field.replace(/_/g, ' ');
+  let words = item.msg || 'is not valid';
+  if (item.type === 'string_pattern_mismatch' || /should match pattern/i.test(words)) {
+    words = FIELD_RULES[field] || 'contains characters that are not allowed';
   }
-  return typeof detail === 'string' ? detail : `${response.status} ${response.statusText}`;
+  return sentence(label ? `${label}: ${words}` : words);
+}
+
+/** A message as a sentence: a capital first letter and a full stop. */
+export function sentence(text) {
+  const trimmed = String(text).trim();
+  if (!trimmed) return trimmed;
+  const capital = trimmed[0].toUpperCase() + trimmed.slice(1);
+  return /[.!?]$/.test(capital) ? capital : `${capital}.`;
 }
 
 // --- small DOM helpers the pages share -------------------------------------------------------
@@ -91,10 +117,14 @@ export function el(tag, attrs = {}, ...children) {
   return node;
 }
 
+/** A moment in the researcher's own time zone, named (e.g. "Dec 23, 2026, 2:07 PM UTC"). The
+ * API's times are UTC; a time without its zone is ambiguous to a team in several zones. */
 export function formatTime(iso) {
   if (!iso) return '';
   const date = new Date(iso);
-  return Number.isNaN(date.getTime()) ? iso : date.toLocaleString(undefined, { dateStyle: 'medium', timeStyle: 'short' });
+  return Number.isNaN(date.getTime()) ? iso
+    : date.toLocaleString(undefined, { year: 'numeric', month: 'short', day: 'numeric', hour: 'numeric',
+      minute: '2-digit', timeZoneName: 'short' });
 }
 
 export function formatSeconds(seconds) {
@@ -184,6 +214,12 @@ export function parseHash(hash) {
 let current = null; // {root, cleanups}
 
 function leavePage() {
+  // A dialog a page opened (a 3D view, a confirmation) belongs to that page: it must not stay
+  // over the next one (e.g. after the browser's Back).
+  for (const dialog of document.querySelectorAll('body > dialog')) {
+    if (dialog.open) dialog.close();
+    dialog.remove();
+  }
   if (!current) return;
   for (const fn of current.cleanups.splice(0).reverse()) {
     try {

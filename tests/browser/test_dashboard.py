@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import httpx
+from playwright.sync_api import expect
 from sqlalchemy import func, select
 
 from server import crud
@@ -14,6 +15,10 @@ from server.config import Settings
 from server.db import session_scope
 from tests.browser.dashboard import KEY_STORAGE, ConsoleErrors, chart_data, sign_in, simulated_study  # noqa: F401
 from tests.browser.driver import HTTP_TIMEOUT, Stack, wait_until
+
+
+# The tick labels Chart.js drew on a chart's x axis.
+TICK_LABELS = "(s) => Chart.getChart(document.querySelector(s)).scales.x.ticks.map(t => String(t.label ?? ''))"
 
 
 def db_states(stack: Stack, study: str) -> dict[str, str]:
@@ -26,9 +31,14 @@ def db_states(stack: Stack, study: str) -> dict[str, str]:
 
 def test_signed_out_the_dashboard_shows_only_the_sign_in(page, stack: Stack, simulated_study) -> None:  # noqa: ANN001, F811
     errors = ConsoleErrors(page)
+    page.goto(f"{stack.api_url}/")  # the server's own address leads to the dashboard
+    page.locator("#sign-in").wait_for()
+    assert page.url == f"{stack.api_url}/dashboard"
     page.goto(f"{stack.api_url}/dashboard#/studies/{simulated_study.name}/participants")
     page.locator("#sign-in").wait_for()
     assert page.locator("#participants-table").count() == 0 and simulated_study.name not in page.locator("main").inner_text()
+    sign_out = page.get_by_role("button", name="Sign out")
+    expect(sign_out).to_be_hidden()  # signed out, there is nothing to sign out of
     page.fill("#key", "tsk_not-a-key")
     page.get_by_role("button", name="Sign in").click()
     page.locator("#sign-in-error", has_text="unknown or revoked").wait_for()
@@ -39,8 +49,9 @@ def test_signed_out_the_dashboard_shows_only_the_sign_in(page, stack: Stack, sim
     # The key is in this tab's sessionStorage only: never a cookie or the address.
     assert page.evaluate(f"sessionStorage.getItem('{KEY_STORAGE}')") == stack.researcher_key
     assert page.context.cookies() == [] and stack.researcher_key not in page.url
-    page.get_by_role("button", name="Sign out").click()
+    sign_out.click()
     page.locator("#sign-in").wait_for()
+    expect(sign_out).to_be_hidden()
     assert page.evaluate(f"sessionStorage.getItem('{KEY_STORAGE}')") is None
     assert [e for e in errors if "401" not in e] == []
 
@@ -63,6 +74,12 @@ def test_the_study_overview_equals_the_database_and_refreshes_itself(page, stack
     assert shown == submitted and len(shown) == 4
     enrolled = chart_data(page, "#enrolment-chart")[0]["points"]
     assert enrolled[0][1] == 0 and enrolled[-1][1] == 75
+    # Every tick of the time axis says something of its own (a simulated study enrols within
+    # seconds: ticks a few seconds apart once all read the same minute).
+    labels = [t for t in page.evaluate(TICK_LABELS, "#enrolment-chart") if t]
+    assert len(labels) >= 2 and len(set(labels)) == len(labels), labels
+    # Times name their zone (the browser's: UTC in these tests).
+    expect(page.locator("#page p.muted", has_text="created")).to_contain_text("UTC")
     link = page.locator("#participant-link").inner_text()
     assert link.startswith(f"{stack.api_url}/study/{simulated_study.name}?PROLIFIC_PID={{{{%PROLIFIC_PID%}}}}")
 
@@ -83,6 +100,11 @@ def test_a_study_is_created_and_edited_with_catalogue_scenes(page, stack: Stack)
     page.locator("#study-form").wait_for()
     catalogue = {s["id"] for s in stack.http.get("/api/scenes").json()}
     assert {box.get_attribute("value") for box in page.locator("#scene-choices input").all()} == catalogue
+    page.fill("#f-name", "Dash Form!")  # refused by the API's name pattern: said in words, not as a regex
+    page.get_by_role("button", name="Create study").click()
+    refusal = page.locator("#form-error", has_text="Name: use only lower-case letters, digits, - and _")
+    refusal.wait_for()
+    assert "^[" not in refusal.inner_text() and "pattern" not in refusal.inner_text()
     page.fill("#f-name", "dash-form")
     page.fill("#f-title", "Made in the dashboard")
     page.check("#scene-choices input[value='dining']")
@@ -98,7 +120,7 @@ def test_a_study_is_created_and_edited_with_catalogue_scenes(page, stack: Stack)
     page.uncheck("#scene-choices input[value='dining']")
     page.fill("#f-redirect_url", "ftp://example.org/done")  # a URL the browser accepts, the API does not
     page.get_by_role("button", name="Save").click()
-    page.locator("#form-error", has_text="redirect_url").wait_for()  # the API's 422 names the field
+    page.locator("#form-error", has_text="Redirect URL").wait_for()  # the API's 422 names the field
     page.fill("#f-redirect_url", "https://app.prolific.com/submissions/complete?cc=DASH42")
     page.get_by_role("button", name="Save").click()
     page.locator("#stat-enrolled").wait_for()
@@ -132,7 +154,9 @@ def test_the_participant_table_pages_and_searches_as_the_database_says(page, sta
 def test_a_participants_arrangements_plots_and_3d_view(page, stack: Stack, simulated_study) -> None:  # noqa: ANN001, F811
     participant = stack.http.get(f"/api/studies/{simulated_study.name}/participants", params={"q": "sim-0003"}).json()[0]
     detail = stack.http.get(f"/api/studies/{simulated_study.name}/participants/{participant['participant_id']}").json()
-    errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/participants/{participant['participant_id']}")
+    errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/participants")
+    page.locator("#participants-table tbody tr").first.wait_for()
+    page.goto(f"{stack.api_url}/dashboard#/studies/{simulated_study.name}/participants/{participant['participant_id']}")
     page.locator("#arrangement-plots canvas").first.wait_for()
     assert page.locator("#arrangement-plots figure").count() == len(detail["arrangements"]) == 4
     for arrangement in detail["arrangements"]:
@@ -144,6 +168,38 @@ def test_a_participants_arrangements_plots_and_3d_view(page, stack: Stack, simul
     view = page.frame_locator("#preview-3d iframe")
     view.get_by_text("read-only").wait_for(timeout=60_000)
     assert "Office desk" in view.locator("body").inner_text()
+    # The browser's Back leaves the participant's page, and its 3D view with it.
+    page.go_back()
+    page.locator("#participants-table tbody tr").first.wait_for()
+    expect(page.locator("dialog")).to_have_count(0)
+    page.locator("#participants-table tbody tr a").first.click()  # the page under it takes clicks
+    page.locator("#arrangement-plots").wait_for()
+    assert errors == []
+
+
+def test_a_resume_link_from_a_participants_page_resumes_them_elsewhere(page, new_page, stack: Stack) -> None:  # noqa: ANN001
+    stack.create_study("dash-resume", ["abstract_1"])
+    enrolled = httpx.post(f"{stack.api_url}/api/studies/dash-resume/enrol", json={"consent": True, "external_id": "P-new-phone"},
+                          timeout=HTTP_TIMEOUT).json()
+    errors = sign_in(page, stack, hash_=f"#/studies/dash-resume/participants/{enrolled['participant_id']}")
+    page.get_by_role("button", name="Resume link").click()
+    link = page.locator("#resume-link-url").inner_text()
+    assert link.startswith(f"{stack.api_url}/study/dash-resume?resume=")
+    expect(page.locator("#resume-link-box")).to_contain_text("One use, valid until")
+    # Another browser opens it: the participant (who had not started yet) goes on at the
+    # instructions, with no second consent, and nobody new is enrolled.
+    other = new_page()
+    other.goto(link)
+    expect(other.get_by_role("heading", name="How it works")).to_be_visible()
+    expect(other.get_by_role("button", name="I agree")).to_have_count(0)
+    assert [p["participant_id"] for p in stack.participants("dash-resume")] == [enrolled["participant_id"]]
+    held = other.evaluate("() => JSON.parse(localStorage.getItem('tidysim:dash-resume')).token")
+    me = httpx.get(f"{stack.api_url}/api/participant/me", headers={"Authorization": f"Bearer {held}"}, timeout=HTTP_TIMEOUT)
+    assert me.status_code == 200 and me.json()["participant_id"] == enrolled["participant_id"]
+    # The ticket is used up: a second browser gets the refusal, not the session.
+    third = new_page()
+    third.goto(link)
+    expect(third.get_by_role("heading", name="This resume link cannot be used")).to_be_visible()
     assert errors == []
 
 
@@ -222,8 +278,13 @@ def test_the_data_page_exports_imports_and_shows_the_audit_log(page, stack: Stac
     page.get_by_role("button", name="Import dataset").click()
     page.locator("#import-result", has_text="Imported 2 participants").wait_for(timeout=60_000)
     assert len(stack.participants("dash-imported")) == 2
-    page.get_by_role("button", name="Import dataset").click()  # the same name again: the API's 409
-    page.locator("#import-result", has_text="already exists").wait_for()
+    # The same file again: the API refuses it (409), and the page says what the API said.
+    refusal = stack.http.post("/api/studies/dash-imported/import", content=small.read_bytes(),
+                              headers={"Content-Type": "application/json"})
+    assert refusal.status_code == 409, refusal.text
+    detail = refusal.json()["detail"]
+    page.get_by_role("button", name="Import dataset").click()
+    page.locator("#import-result.error", has_text=detail[1:].rstrip(".")).wait_for()
     assert [e for e in errors if "409" not in e and "413" not in e] == []
 
 

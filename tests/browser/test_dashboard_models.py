@@ -160,7 +160,8 @@ def test_rating_results_equal_the_cli(study: ms.ModelStudy, rest: httpx.Client, 
     for cell in results["cells"]:
         shown = page.locator(f'table.results[data-experiment="{cell["experiment"]}"] tr[data-method="{cell["method"]}"] '
                              f'td[data-scene="{cell["scene"]}"]')
-        expect(shown).to_have_text(f"{cell['mean']:.2f} ± {cell['sd']:.2f}")
+        # one rating has no sd: never "± 0.00"
+        expect(shown).to_have_text(f"{cell['mean']:.2f} ± {cell['sd']:.2f}" if cell["n"] > 1 else f"{cell['mean']:.2f} (one rating)")
     # the bar chart of each experiment: a bar per method and scene at the mean
     for experiment in dict.fromkeys(c["experiment"] for c in results["cells"]):
         chart = wait_until(lambda: page.evaluate(BARS, f'.experiment:has(table[data-experiment="{experiment}"]) canvas'),

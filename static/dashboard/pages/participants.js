@@ -66,15 +66,21 @@ async function renderParticipant(root, study, participantId, ctx) {
     ['Simulated', p.simulated ? 'yes' : 'no'],
   ];
   const plots = el('div', { class: 'plots', id: 'arrangement-plots' });
+  const resume = el('div', { id: 'resume-link-box', hidden: true });
+  const resumeButton = el('button', { class: 'secondary', id: 'resume-link', type: 'button', text: 'Resume link',
+    title: 'A one-time link that continues this participant in another browser, without a second consent',
+    onclick: () => issueResumeLink(study, p, resume, resumeButton, ctx) });
   root.append(
     el('section', { class: 'card' },
       el('div', { class: 'actions heading' },
         el('h1', { text: `Participant ${p.participant_id}` }),
         el('div', { class: 'actions' },
           el('a', { class: 'button secondary', href: studyHref(study.name, 'participants'), text: 'All participants' }),
+          p.state === 'finished' ? null : resumeButton,
           el('button', { class: 'danger', id: 'delete-participant', type: 'button', text: 'Delete participant',
             onclick: () => confirmDelete(study, p, ctx) }))),
-      el('table', { class: 'plain facts' }, el('tbody', {}, facts.map(([k, v]) => el('tr', {}, el('th', { text: k }), el('td', { text: v })))))),
+      el('table', { class: 'plain facts' }, el('tbody', {}, facts.map(([k, v]) => el('tr', {}, el('th', { text: k }), el('td', { text: v }))))),
+      resume),
     el('section', { class: 'card' }, el('h2', { text: 'Arrangements (seen from above)' }),
       el('p', { class: 'hint', text: 'Each object\'s footprint, turned by its yaw; the line points to its front (towards the participant at yaw 0).' }),
       detail.arrangements.length ? plots : el('p', { class: 'muted', text: 'No arrangement saved yet.' })),
@@ -90,6 +96,37 @@ async function renderParticipant(root, study, participantId, ctx) {
         el('span', { class: 'muted', text: ` · ${arrangement.placements.filter((x) => x.placed !== false).length} placed · saved ${formatTime(arrangement.updated_at)}` })),
       canvas, el('div', { class: 'actions' }, view)));
     arrangementChart(ctx, canvas, scene, arrangement.placements);
+  }
+}
+
+/** A one-time resume link for a participant who continues on another device (POST
+ * .../resume-link, as `tidysim admin resume-link`): shown with its expiry and copied. */
+async function issueResumeLink(study, participant, box, button, ctx) {
+  button.disabled = true;
+  try {
+    const answer = await ctx.api(`/api/studies/${encodeURIComponent(study.name)}/participants/`
+      + `${encodeURIComponent(participant.participant_id)}/resume-link`, { method: 'POST' });
+    const copied = el('span', { class: 'muted', role: 'status' });
+    const copy = el('button', { class: 'secondary small', type: 'button', text: 'Copy link', onclick: async () => {
+      try {
+        await navigator.clipboard.writeText(answer.url);
+        copied.textContent = 'Copied.';
+      } catch {
+        copied.textContent = 'Select the link and copy it.';
+      }
+    } });
+    box.replaceChildren(
+      el('label', { text: 'Resume link' }),
+      el('div', { class: 'linkbox', id: 'resume-link-url', text: answer.url }),
+      el('p', { class: 'hint', text: `One use, valid until ${formatTime(answer.expires_at)}. Send it to this participant `
+        + 'only: it opens their stored scene in the browser they open it in, without a second consent.' }),
+      el('div', { class: 'actions' }, copy, copied));
+    box.hidden = false;
+  } catch (e) {
+    if (!(e instanceof ApiError)) throw e;
+    notify(e.message);
+  } finally {
+    button.disabled = false;
   }
 }
 

@@ -173,9 +173,9 @@ function renderRaters(card, round) {
         el('td', { text: formatTime(r.finished_at) }))))));
 }
 
-/** mean ± sd as `tidysim ratings results` prints it. */
+/** mean ± sd as `tidysim ratings results` prints it; one rating has no sd (not "± 0.00"). */
 export function cellText(cell) {
-  return `${cell.mean.toFixed(2)} ± ${cell.sd.toFixed(2)}`;
+  return cell.n > 1 ? `${cell.mean.toFixed(2)} ± ${cell.sd.toFixed(2)}` : `${cell.mean.toFixed(2)} (one rating)`;
 }
 
 function renderResults(card, ctx, answer, charts) {
@@ -205,7 +205,7 @@ function renderResults(card, ctx, answer, charts) {
     const data = { labels: scenes, datasets: methods.map((method, i) => ({
       label: method, backgroundColor: objectColour(i),
       data: scenes.map((s) => at(method, s)?.mean ?? null),
-      sd: scenes.map((s) => at(method, s)?.sd ?? null),
+      sd: scenes.map((s) => (at(method, s)?.n > 1 ? at(method, s).sd : null)),
     })) };
     let figure = existing.get(experiment)?.closest('.experiment');
     if (figure && charts.has(experiment)) {
@@ -237,7 +237,10 @@ function barConfig(data) {
       animation: false, maintainAspectRatio: false,
       scales: { y: { min: 0, max: 10, title: { display: true, text: 'rating (0-10)' } } },
       plugins: { legend: { position: 'right' }, tooltip: { callbacks: {
-        label: (item) => `${item.dataset.label}: ${item.raw.toFixed(2)} ± ${item.dataset.sd[item.dataIndex].toFixed(2)}`,
+        label: (item) => {
+          const sd = item.dataset.sd[item.dataIndex];
+          return `${item.dataset.label}: ${item.raw.toFixed(2)}${sd === null ? ' (one rating)' : ` ± ${sd.toFixed(2)}`}`;
+        },
       } } },
     },
     plugins: [whiskers],

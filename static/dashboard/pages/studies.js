@@ -101,7 +101,7 @@ async function renderOverview(root, study, ctx) {
       { label: 'finished', data: [], borderColor: '#1f77b4', backgroundColor: '#1f77b4', stepped: true },
     ] },
     options: { animation: false, maintainAspectRatio: false, parsing: false,
-      scales: { x: { type: 'linear', ticks: { callback: (v) => new Date(v).toLocaleString(undefined, { month: 'short', day: 'numeric', hour: '2-digit', minute: '2-digit' }) } },
+      scales: { x: { type: 'linear', ticks: { callback: timeTickLabel } },
         y: { beginAtZero: true, ticks: { precision: 0 } } },
       plugins: { tooltip: { callbacks: { title: (items) => formatTime(new Date(items[0].parsed.x).toISOString()) } } } },
   });
@@ -121,6 +121,20 @@ async function renderOverview(root, study, ctx) {
   };
   await refresh();
   ctx.poll(refresh);
+}
+
+/** A time axis's tick label (Chart.js `ticks.callback`): as precise as the ticks' spacing needs
+ * (seconds when they are under a minute apart, the date when they span days), and a label equal
+ * to the one before it left out, so no label repeats. */
+export function timeTickLabel(value, index, ticks) {
+  const step = ticks.length > 1 ? Math.abs(ticks[1].value - ticks[0].value) : 60_000;
+  const span = ticks.length > 1 ? Math.abs(ticks[ticks.length - 1].value - ticks[0].value) : 0;
+  const options = step < 60_000 ? { hour: '2-digit', minute: '2-digit', second: '2-digit' }
+    : step < 86_400_000 ? { hour: '2-digit', minute: '2-digit' } : { month: 'short', day: 'numeric' };
+  if (step < 86_400_000 && span >= 86_400_000) Object.assign(options, { month: 'short', day: 'numeric' });
+  const label = (v) => new Date(v).toLocaleString(undefined, options);
+  const text = label(value);
+  return index > 0 && label(ticks[index - 1].value) === text ? '' : text;
 }
 
 function showSummary(summary, { stats, sceneTable, enrolmentChart, scenesChart }) {
