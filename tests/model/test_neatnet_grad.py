@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 
+import pytest
 import torch
 
 from model.neatnet import NeatNet, PreparedGraphs
@@ -16,11 +17,12 @@ from tests.model.conftest import make_toy_dataset
 from tests.model.test_neatnet import toy_trainer
 
 
-def masked_trainer(**config):
+def masked_trainer(observed_input: bool = False, **config):
     """8 users of a real and an abstract scene (different sizes, so batches are padded), with node
-    and scene masking (hidden nodes and scenes in the encoder)."""
+    and scene masking (hidden nodes and scenes in the encoder); with `observed_input`, observed
+    objects in the decoder's context."""
     return toy_trainer(make_toy_dataset(n_users=8), scenes=("dining", "abstract_1"), kind="real",
-                       node_masking=0.3, scene_masking=0.3, observed_input=False, **config)
+                       node_masking=0.3, scene_masking=0.3, observed_input=observed_input, **config)
 
 
 def as_float64(batch: PreparedGraphs, *tensors: torch.Tensor) -> tuple:
@@ -42,12 +44,14 @@ def autograd_gradient(model: NeatNet, flat: torch.nn.Parameter, seed: int, batch
     return torch.stack([loss, recon, kl]).detach(), flat.grad.clone()
 
 
-def test_gradient_equals_autograd_on_masked_padded_batches():
-    trainer = masked_trainer()
+@pytest.mark.parametrize("observed_input", [False, True], ids=["paper", "observed"])
+def test_gradient_equals_autograd_on_masked_padded_batches(observed_input: bool):
+    trainer = masked_trainer(observed_input, observed_share=0.7)
     model, flat = float64_model(trainer)
     gradient = LossGradient(model, flat)
     torch.manual_seed(2)
     batches = trainer.epoch_batches()
+    assert not observed_input or any(bool(b.observed.any()) for b, *_ in batches)  # some objects observed
     assert any(bool((b.encoder_bias != b.decoder_bias).any()) for b, *_ in batches)  # masking hides some nodes
     assert any(bool(torch.isinf(b.decoder_bias).any()) for b, *_ in batches)  # and some scenes are padded
     for k, raw in enumerate(batches):
@@ -61,10 +65,11 @@ def test_gradient_equals_autograd_on_masked_padded_batches():
         torch.testing.assert_close(mine, expected, rtol=1e-10, atol=1e-12)
 
 
-def test_every_parameter_gets_its_own_gradient():
+@pytest.mark.parametrize("observed_input", [False, True], ids=["paper", "observed"])
+def test_every_parameter_gets_its_own_gradient(observed_input: bool):
     """Each parameter's slice of the flat gradient is autograd's for that parameter (a gradient
     written to the wrong view would still have the right norm)."""
-    trainer = masked_trainer()
+    trainer = masked_trainer(observed_input, observed_share=0.7)
     model, flat = float64_model(trainer)
     torch.manual_seed(4)
     batch, target, weights, kl_weight = as_float64(*trainer.epoch_batches()[0])
