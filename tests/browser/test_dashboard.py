@@ -21,6 +21,26 @@ from tests.browser.driver import HTTP_TIMEOUT, Stack, wait_until
 TICK_LABELS = "(s) => Chart.getChart(document.querySelector(s)).scales.x.ticks.map(t => String(t.label ?? ''))"
 
 
+def time_taken(stack: Stack, study: str, participant_id: str) -> str:
+    """A participant's time from enrolling to finishing, read from the database and written as
+    the dashboard writes it (app.js formatSeconds, of whole milliseconds as JavaScript's Date)."""
+    with session_scope(stack.settings) as session:
+        started, finished = session.execute(select(m.Participant.started_at, m.Participant.finished_at).join(m.Study)
+                                            .where(m.Study.name == study, m.Participant.public_id == participant_id)).one()
+    if finished is None:
+        return "–"
+
+    def ms(moment) -> int:  # noqa: ANN001
+        return int(moment.timestamp()) * 1000 + moment.microsecond // 1000
+
+    seconds = (ms(finished) - ms(started)) / 1000
+    if seconds < 10:
+        return f"{seconds:.1f} s"
+    if seconds < 90:
+        return f"{round(seconds)} s"
+    return f"{seconds / 60:.1f} min" if seconds < 5400 else f"{seconds / 3600:.1f} h"
+
+
 def db_states(stack: Stack, study: str) -> dict[str, str]:
     """participant id -> state, read from the database itself."""
     with session_scope(stack.settings) as session:
@@ -140,6 +160,10 @@ def test_the_participant_table_pages_and_searches_as_the_database_says(page, sta
 
     first = rows()
     assert len(first) == 25 and all(states[pid] == state for pid, state in first.items())
+    # Time taken: enrolling to finishing, as the database has them ('–' until finished).
+    taken = {row.locator("td").nth(0).inner_text(): row.locator("td").nth(6).inner_text()
+             for row in page.locator("#participants-table tbody tr").all()}
+    assert taken == {pid: time_taken(stack, simulated_study.name, pid) for pid in first}
     page.get_by_role("button", name="Next").click()
     wait_until(lambda: set(rows()) and not set(rows()) & set(first), what="the second page")
     second = rows()

@@ -2,7 +2,7 @@
 // participant (#/studies/NAME/participants/ID: arrangements as top-down plots, a read-only 3D
 // view, delete).
 import { Grid, h } from '/static/vendor/gridjs/gridjs.module.min.js';
-import { api, ApiError, el, formatTime, notify, studyHref } from '../app.js';
+import { api, ApiError, el, formatSeconds, formatTime, notify, studyHref } from '../app.js';
 import { arrangementChart } from '../plots.js';
 
 const PAGE_SIZE = 25;
@@ -28,6 +28,7 @@ function renderTable(root, study, ctx) {
       { id: 'started_at', name: 'Started', formatter: formatTime },
       { id: 'last_saved_at', name: 'Last save', formatter: formatTime },
       { id: 'scenes', name: 'Scenes done' },
+      { id: 'time_taken', name: 'Time taken' },
     ],
     server: {
       url: `${base}?`,
@@ -38,7 +39,8 @@ function renderTable(root, study, ctx) {
         const count = Number(response.headers.get('X-Total-Count'));
         total.textContent = `${count} matching`;
         return {
-          data: rows.map((p) => ({ ...p, external_id: p.external_id || '', scenes: `${p.scenes_submitted} / ${p.scenes_total}` })),
+          data: rows.map((p) => ({ ...p, external_id: p.external_id || '', scenes: `${p.scenes_submitted} / ${p.scenes_total}`,
+            time_taken: timeTaken(p) })),
           total: count,
         };
       },
@@ -49,6 +51,12 @@ function renderTable(root, study, ctx) {
   });
   grid.render(box);
   ctx.onCleanup(() => grid.destroy?.());
+}
+
+/** From enrolling to finishing; '–' for a participant who has not finished. */
+export function timeTaken(participant) {
+  if (!participant.finished_at) return '–';
+  return formatSeconds((Date.parse(participant.finished_at) - Date.parse(participant.started_at)) / 1000);
 }
 
 async function renderParticipant(root, study, participantId, ctx) {
@@ -62,7 +70,8 @@ async function renderParticipant(root, study, participantId, ctx) {
   const facts = [
     ['Participant', p.participant_id], ['External id', p.external_id || '–'], ['State', p.state],
     ['Started', formatTime(p.started_at)], ['Last save', formatTime(p.last_saved_at) || '–'],
-    ['Finished', formatTime(p.finished_at) || '–'], ['Scenes done', `${p.scenes_submitted} / ${p.scenes_total}`],
+    ['Finished', formatTime(p.finished_at) || '–'], ['Time taken', timeTaken(p)],
+    ['Scenes done', `${p.scenes_submitted} / ${p.scenes_total}`],
     ['Simulated', p.simulated ? 'yes' : 'no'],
   ];
   const plots = el('div', { class: 'plots', id: 'arrangement-plots' });
