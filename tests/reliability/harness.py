@@ -85,18 +85,19 @@ def wait_until(condition, timeout: float, what: str, interval: float = 0.05) -> 
 
 class ServerProcess:
     """`tidysim serve` as deployed: uvicorn (one process, or `workers`) on a loopback port, its own
-    database."""
+    database. `root`: the source tree the server imports (default this one; e.g. a git worktree of
+    an earlier commit, run with the same interpreter: PYTHONPATH comes before the installed package)."""
 
-    def __init__(self, database_url: str, port: int | None = None, workers: int = 1, **env: str) -> None:
-        self.database_url, self.port, self.workers = database_url, port or free_port(), workers
+    def __init__(self, database_url: str, port: int | None = None, workers: int = 1, root: Path = REPO_ROOT, **env: str) -> None:
+        self.database_url, self.port, self.workers, self.root = database_url, port or free_port(), workers, Path(root)
         self.url = f"http://127.0.0.1:{self.port}"
         self.env = {**os.environ, "TIDYSIM_DATABASE_URL": database_url, "TIDYSIM_AUTO_UPGRADE": "false",
-                    "TIDYSIM_ENROL_RATE_PER_MINUTE": "1000000", "PYTHONPATH": str(REPO_ROOT), **env}  # fmt: skip
+                    "TIDYSIM_ENROL_RATE_PER_MINUTE": "1000000", "PYTHONPATH": str(self.root), **env}  # fmt: skip
         self.proc: subprocess.Popen | None = None
 
     def start(self) -> ServerProcess:
         code = SERVER_CODE if self.workers == 1 else WORKERS_CODE
-        self.proc = subprocess.Popen([sys.executable, "-c", code, str(self.port), str(self.workers)], env=self.env, cwd=REPO_ROOT)
+        self.proc = subprocess.Popen([sys.executable, "-c", code, str(self.port), str(self.workers)], env=self.env, cwd=self.root)
         wait_until(self._healthy, 60, f"the server on port {self.port}")
         return self
 
