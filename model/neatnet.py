@@ -18,7 +18,7 @@ Node-wise layers work on [S * N, F] rows; only attention uses [S, N, N].
     decoder:  x_i = s_i || u [|| c_i] -> GAT -> ELU -> FC, LeakyReLU(0.2), FC (node-wise) -> p_hat [S, N, P]
     context:  c_i (observed_input): what the node sees of the scene's observed objects - per
               attention head the weighted mean position of the observed objects the head finds
-              similar (query s_i || u, key s_j), the weight it gave them and how well the head
+              similar (a cosine of the names' input vectors), the weight it gave them and how well the head
               places the observed objects themselves; p_hat is then a learnt mix of the decoder's
               answer and the heads' means                                               [M, C]
 
@@ -133,10 +133,10 @@ class NeatNetConfig:
     example_noise: dict[str, float] | None = None
     # --- what the robot sees: objects of the target scene already in place ---
     # The decoder's graph holds the observed objects with their positions and the objects to place
-    # without. `context_heads` attention heads from every node (query: its semantics and u) to the
-    # observed nodes (key: their semantics) give "where the similar things are": GAT's attention
+    # without. `context_heads` attention heads from every node (query: its name's input vector and
+    # u) to the observed nodes (key: theirs) give "where the similar things are": GAT's attention
     # ranks the sources alike for every destination, so it cannot pick out the similar ones. Off in
-    # the paper's network (and in checkpoints from before it); the presets turn it on.
+    # the paper's network (and in checkpoints from before it); the real-scene presets turn it on.
     observed_input: bool = False
     context_heads: int = 8
     context_dim: int = 8  # query / key size per head
@@ -477,15 +477,14 @@ class NeatNet(nn.Module):
         """s [M, Ds], u_node [M, L] (+ what is observed) -> predicted positions [M, P]. With
         observed_input the answer is the gate's mix of the decoder's own and the context heads'
         means (`context`)."""
-        if not self.config.observed_input:
-            x = torch.cat([s, u_node], dim=1)  # [M, Ds+L]
-            return self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, x, bias)))
-        if seen is None:  # nothing observed: the context is empty and the gate the decoder's
-            x = torch.cat([s, u_node, s.new_zeros(s.shape[0], self.config.context_size)], dim=1)
-            return self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, x, bias)))
-        features, means, gate = self.context(u_node, seen)
-        x = torch.cat([s, u_node, features], dim=1)  # [M, Ds+L+C]
-        own = self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, x, bias)))  # [M, P]
+        parts, mix = [s, u_node], None
+        if self.config.observed_input:  # nothing observed: an empty context, and the decoder's answer
+            features, *mix = self.context(u_node, seen) if seen is not None else (s.new_zeros(s.shape[0], self.config.context_size),)
+            parts.append(features)
+        own = self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, torch.cat(parts, dim=1), bias)))  # [M, P]
+        if not mix:
+            return own
+        means, gate = mix
         return gate[:, :1] * own + (gate[:, 1:].unsqueeze(2) * means).sum(dim=1)
 
     def decode(self, s: Tensor, present: Tensor, u_scene: Tensor, seen: Observation | None = None) -> Tensor:
