@@ -11,7 +11,7 @@ Reported per method and embedding backend, in one run:
   are mirrored (x -> -x): a method that ignores what it sees moves none.
 
     .venv/bin/python benchmarks/bench_context.py                 # writes docs/benchmarks.md
-    .venv/bin/python benchmarks/bench_context.py --epochs 300 --no-write
+    .venv/bin/python benchmarks/bench_context.py --backends glove-6b-50d --no-write
 """
 
 from __future__ import annotations
@@ -155,7 +155,7 @@ def main() -> None:
     parser.add_argument("--participants", type=int, default=120, help="training participants")
     parser.add_argument("--test", type=int, default=40, help="test participants")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--epochs", type=int, default=2000, help="NeatNet's epochs")
+    parser.add_argument("--epochs", type=int, default=300, help="NeatNet's epochs (more fit the training users, not the test users)")
     parser.add_argument("--backends", type=lambda s: s.split(","), default=list(BACKENDS))
     parser.add_argument("--cache", default=None, help="embeddings cache folder (default: a temporary one)")
     parser.add_argument("--no-write", action="store_true", help="print, do not write docs/benchmarks.md")
