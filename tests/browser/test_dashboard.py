@@ -156,12 +156,12 @@ def test_the_participant_table_pages_and_searches_as_the_database_says(page, sta
 
     def rows() -> dict[str, str]:
         cells = page.locator("#participants-table tbody tr").all()
-        return {row.locator("td").nth(0).inner_text(): row.locator("td").nth(2).inner_text() for row in cells}
+        return {row.locator("td").nth(1).inner_text(): row.locator("td").nth(3).inner_text() for row in cells}
 
     first = rows()
     assert len(first) == 25 and all(states[pid] == state for pid, state in first.items())
     # Time taken: enrolling to finishing, as the database has them ('–' until finished).
-    taken = {row.locator("td").nth(0).inner_text(): row.locator("td").nth(6).inner_text()
+    taken = {row.locator("td").nth(1).inner_text(): row.locator("td").nth(7).inner_text()
              for row in page.locator("#participants-table tbody tr").all()}
     assert taken == {pid: time_taken(stack, simulated_study.name, pid) for pid in first}
     page.get_by_role("button", name="Next").click()
@@ -171,7 +171,7 @@ def test_the_participant_table_pages_and_searches_as_the_database_says(page, sta
     page.fill(".gridjs-search-input", "sim-0007")
     page.locator("#participants-total", has_text="1 matching").wait_for()
     wait_until(lambda: len(rows()) == 1, what="one search result")
-    assert page.locator("#participants-table tbody td").nth(1).inner_text() == "sim-0007"
+    assert page.locator("#participants-table tbody td").nth(2).inner_text() == "sim-0007"
     assert errors == []
 
 
@@ -224,6 +224,33 @@ def test_a_resume_link_from_a_participants_page_resumes_them_elsewhere(page, new
     third = new_page()
     third.goto(link)
     expect(third.get_by_role("heading", name="This resume link cannot be used")).to_be_visible()
+    assert errors == []
+
+
+def test_ticked_participants_are_deleted_together_after_asking(page, stack: Stack) -> None:  # noqa: ANN001
+    stack.create_study("dash-bulk", ["office"])
+    enrolled = [httpx.post(f"{stack.api_url}/api/studies/dash-bulk/enrol", json={"consent": True, "external_id": f"P-bulk-{i}"},
+                           timeout=HTTP_TIMEOUT).json() for i in range(3)]
+    errors = sign_in(page, stack, hash_="#/studies/dash-bulk/participants")
+    page.locator("#participants-total", has_text="3 matching").wait_for()
+    doomed = [enrolled[0]["participant_id"], enrolled[2]["participant_id"]]
+    delete = page.locator("#delete-selected")
+    expect(delete).to_be_disabled()  # nothing ticked
+    for pid in doomed:
+        page.locator(f"input.select-participant[data-participant='{pid}']").check()
+    expect(delete).to_have_text("Delete selected (2)")
+    delete.click()
+    page.locator("#confirm-delete-selected").get_by_role("button", name="Cancel").click()
+    assert len(stack.participants("dash-bulk")) == 3
+    delete.click()
+    expect(page.locator("#confirm-delete-selected")).to_contain_text(", ".join(doomed))
+    page.locator("#confirm-delete-selected").get_by_role("button", name="Delete").click()
+    page.locator("#participants-total", has_text="1 matching").wait_for()
+    assert [p["participant_id"] for p in stack.participants("dash-bulk")] == [enrolled[1]["participant_id"]]
+    for gone in (enrolled[0], enrolled[2]):
+        assert httpx.get(f"{stack.api_url}/api/participant/me", headers={"Authorization": f"Bearer {gone['token']}"},
+                         timeout=HTTP_TIMEOUT).status_code == 401
+    expect(delete).to_be_disabled()
     assert errors == []
 
 

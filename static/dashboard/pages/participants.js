@@ -16,11 +16,31 @@ function renderTable(root, study, ctx) {
   const base = `/api/studies/${encodeURIComponent(study.name)}/participants`;
   const box = el('div', { id: 'participants-table' });
   const total = el('span', { id: 'participants-total', class: 'muted' });
+  // Ticked participants (kept across pages and searches until deleted or unticked).
+  const selected = new Set();
+  const deleteSelected = el('button', { class: 'danger small', id: 'delete-selected', type: 'button', disabled: true,
+    text: 'Delete selected', onclick: () => confirmDeleteSelected(study, selected, ctx, () => {
+      selected.clear();
+      showSelection();
+      grid.forceRender();
+    }) });
+  const showSelection = () => {
+    deleteSelected.disabled = selected.size === 0;
+    deleteSelected.textContent = selected.size ? `Delete selected (${selected.size})` : 'Delete selected';
+  };
   root.append(el('section', { class: 'card' },
-    el('div', { class: 'actions heading' }, el('h1', { text: 'Participants' }), total),
-    el('p', { class: 'hint', text: 'Search by participant id or external id (e.g. a Prolific PID).' }), box));
+    el('div', { class: 'actions heading' }, el('h1', { text: 'Participants' }),
+      el('div', { class: 'actions' }, total, deleteSelected)),
+    el('p', { class: 'hint', text: 'Search by participant id or external id (e.g. a Prolific PID). Tick participants to delete them together.' }), box));
   const grid = new Grid({
     columns: [
+      { id: 'select', name: '', sort: false, width: '44px',
+        formatter: (_, row) => {
+          const id = row.cells[1].data;
+          return h('input', { type: 'checkbox', className: 'select-participant', 'aria-label': `Select ${id}`,
+            'data-participant': id, checked: selected.has(id),
+            onChange: (event) => { if (event.target.checked) selected.add(id); else selected.delete(id); showSelection(); } });
+        } },
       { id: 'participant_id', name: 'Participant',
         formatter: (id) => h('a', { href: studyHref(study.name, 'participants', id) }, id) },
       { id: 'external_id', name: 'External id' },
@@ -39,7 +59,7 @@ function renderTable(root, study, ctx) {
         const count = Number(response.headers.get('X-Total-Count'));
         total.textContent = `${count} matching`;
         return {
-          data: rows.map((p) => ({ ...p, external_id: p.external_id || '', scenes: `${p.scenes_submitted} / ${p.scenes_total}`,
+          data: rows.map((p) => ({ ...p, select: '', external_id: p.external_id || '', scenes: `${p.scenes_submitted} / ${p.scenes_total}`,
             time_taken: timeTaken(p) })),
           total: count,
         };
@@ -137,6 +157,42 @@ async function issueResumeLink(study, participant, box, button, ctx) {
   } finally {
     button.disabled = false;
   }
+}
+
+/** Delete the ticked participants after a confirmation (DELETE .../participants/{id} each). */
+function confirmDeleteSelected(study, selected, ctx, done) {
+  const ids = [...selected];
+  const error = el('p', { class: 'error', role: 'alert' });
+  const dialog = el('dialog', { id: 'confirm-delete-selected', 'aria-labelledby': 'confirm-delete-selected-title' },
+    el('h2', { id: 'confirm-delete-selected-title', text: `Delete ${ids.length} participant${ids.length === 1 ? '' : 's'}?` }),
+    el('p', { text: `${ids.join(', ')}: their arrangements, tokens and every other record of them, everywhere. It cannot be undone.` }),
+    error,
+    el('div', { class: 'actions' },
+      el('button', { class: 'danger', type: 'button', text: 'Delete', onclick: async (event) => {
+        event.target.disabled = true;
+        const failed = [];
+        for (const id of ids) {
+          try {
+            await ctx.api(`/api/studies/${encodeURIComponent(study.name)}/participants/${encodeURIComponent(id)}`, { method: 'DELETE' });
+            selected.delete(id);
+          } catch (e) {
+            if (!(e instanceof ApiError)) throw e;
+            failed.push(`${id}: ${e.message}`);
+          }
+        }
+        if (failed.length) {
+          error.textContent = `Not deleted: ${failed.join(' ')}`;
+          event.target.disabled = false;
+          return;
+        }
+        dialog.close();
+        notify(`${ids.length} participant${ids.length === 1 ? '' : 's'} deleted.`, 'ok');
+        done();
+      } }),
+      el('button', { class: 'secondary', type: 'button', text: 'Cancel', onclick: () => dialog.close() })));
+  dialog.addEventListener('close', () => dialog.remove());
+  document.body.append(dialog);
+  dialog.showModal();
 }
 
 function confirmDelete(study, participant, ctx) {
