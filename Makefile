@@ -51,7 +51,8 @@ test-quick: setup
 # formatted so far: a file joins when it is next reworked as a whole); mypy over pyproject.toml's
 # [tool.mypy] files; the documentation site with every link checked (about 30 s from cold caches).
 FORMATTED := mkdocs_hooks.py migrations/env.py benchmarks/report.py sim_scenes/__init__.py sim_scenes/simulated \
-	server/options.py server/security.py server/handoffs.py server/hosts.py
+	server/options.py server/security.py server/handoffs.py server/hosts.py sim_scenes/sorting.py benchmarks/bench_context.py \
+	tests/model/test_observed.py
 lint: setup
 	$(VENV)/bin/ruff check --no-cache .
 	$(VENV)/bin/ruff format --no-cache --check $(FORMATTED)

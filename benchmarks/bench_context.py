@@ -65,8 +65,14 @@ def queries(study: SortingStudy, seed: int) -> list[Query]:
         observed, asked = observation_split(rng, study.truth[p.id], study.held_out)
         seen = {pl.object: Pose(pl.x, pl.y, pl.yaw) for pl in arrangement.placements if pl.object in set(observed)}
         mirror = {o: Pose(-pose.x, pose.y, pose.yaw) for o, pose in seen.items()}
-        out.append(Query(p.id, UserExamples(p.id, {scene.id: seen}, {scene.id: scene}),
-                         UserExamples(p.id, {scene.id: mirror}, {scene.id: scene}), Target(scene, asked)))
+        out.append(
+            Query(
+                p.id,
+                UserExamples(p.id, {scene.id: seen}, {scene.id: scene}),
+                UserExamples(p.id, {scene.id: mirror}, {scene.id: scene}),
+                Target(scene, asked),
+            )
+        )
     return out
 
 
@@ -135,19 +141,21 @@ def table(study: SortingStudy, work: list[Query], rows: dict, args: argparse.Nam
             cells += [f"{100 * r['right']:.1f}% ({100 * r['unseen']:.1f}%)", f"{100 * r['moved']:.0f}%"]
         lines.append(f"| {row} | " + " | ".join(cells) + " |")
     load = os.getloadavg()
-    return "\n".join([
-        f"`.venv/bin/python benchmarks/bench_context.py --participants {args.participants} --test {args.test} "
-        f"--seed {args.seed} --epochs {args.epochs}` (load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}).",
-        "",
-        f"A sorting study of {len(study.train_ids)} training and {len(study.test_ids)} test participants, one scene each "
-        f"({len(names)} distinct object names, {len(unseen_names)} of them with one of the {len(study.held_out)} held-out "
-        f"nouns, never in training); {asked} objects asked, the rest of each scene observed. Right place: the answer is "
-        f"nearest the object's own place; in brackets, of the objects with held-out names. Mirror moves: the share of "
-        f"the {len(work)} scenes whose answers move by more than {100 * MOVED:.0f} cm when the observed objects are "
-        "mirrored (x -> -x).",
-        "",
-        *lines,
-    ])
+    return "\n".join(
+        [
+            f"`.venv/bin/python benchmarks/bench_context.py --participants {args.participants} --test {args.test} "
+            f"--seed {args.seed} --epochs {args.epochs}` (load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}).",
+            "",
+            f"A sorting study of {len(study.train_ids)} training and {len(study.test_ids)} test participants, one scene each "
+            f"({len(names)} distinct object names, {len(unseen_names)} of them with one of the {len(study.held_out)} held-out "
+            f"nouns, never in training); {asked} objects asked, the rest of each scene observed. Right place: the answer is "
+            f"nearest the object's own place; in brackets, of the objects with held-out names. Mirror moves: the share of "
+            f"the {len(work)} scenes whose answers move by more than {100 * MOVED:.0f} cm when the observed objects are "
+            "mirrored (x -> -x).",
+            "",
+            *lines,
+        ]
+    )
 
 
 def main() -> None:
@@ -155,7 +163,9 @@ def main() -> None:
     parser.add_argument("--participants", type=int, default=120, help="training participants")
     parser.add_argument("--test", type=int, default=40, help="test participants")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--epochs", type=int, default=300, help="NeatNet's epochs (more fit the training users, not the test users)")
+    parser.add_argument(
+        "--epochs", type=int, default=300, help="NeatNet's epochs (more fit the training users, not the test users)"
+    )
     parser.add_argument("--backends", type=lambda s: s.split(","), default=list(BACKENDS))
     parser.add_argument("--cache", default=None, help="embeddings cache folder (default: a temporary one)")
     parser.add_argument("--no-write", action="store_true", help="print, do not write docs/benchmarks.md")

@@ -12,7 +12,7 @@ simulated participant
   own style: a row along the surface at their own depth and spread, objects jittered in a place.
 
 Object names are "<colour> <noun>" over TAXONOMY's nouns (WordNet-style household categories) and
-COLOURS: over 1,600 distinct names. A seeded share of the nouns is held out: those names never
+COLOURS: 1,859 possible names of 169 nouns. A seeded share of the nouns is held out: those names never
 appear in a training participant's scene, and each test participant has at least one of them
 to place. `SortingStudy.dataset` is an ordinary dataset (sim_scenes.dataset), so every method,
 `tidysim train` and `tidysim import` read it as any other study; `truth` keeps what the generator
@@ -38,8 +38,23 @@ TAXONOMY: dict[str, dict[str, list[str]]] = {
     "kitchen": {
         "cutlery": ["fork", "spoon", "knife", "teaspoon", "ladle", "spatula", "whisk", "tongs", "peeler", "chopsticks"],
         "crockery": ["plate", "bowl", "mug", "cup", "saucer", "teapot", "jug", "platter", "tumbler", "glass"],
-        "food": ["apple", "banana", "orange", "lemon", "pear", "bread", "cheese", "pasta", "rice", "biscuit",
-                 "tomato", "carrot", "onion", "potato", "cereal"],
+        "food": [
+            "apple",
+            "banana",
+            "orange",
+            "lemon",
+            "pear",
+            "bread",
+            "cheese",
+            "pasta",
+            "rice",
+            "biscuit",
+            "tomato",
+            "carrot",
+            "onion",
+            "potato",
+            "cereal",
+        ],
     },
     "stationery": {
         "writing": ["pen", "pencil", "marker", "crayon", "highlighter", "chalk", "quill"],
@@ -83,12 +98,28 @@ TAXONOMY: dict[str, dict[str, list[str]]] = {
 }
 # subcategory -> what it is for: a grouping that crosses the categories
 FUNCTION: dict[str, str] = {
-    "cutlery": "eating", "crockery": "eating", "food": "eating",
-    "writing": "working", "paper": "working", "desk": "working", "devices": "working",
-    "peripherals": "working", "wearables": "wearing", "toiletries": "grooming", "medicine": "grooming", "cleaning": "grooming",
-    "garments": "wearing", "footwear": "wearing", "toys": "playing", "games": "playing",
-    "equipment": "playing", "reading": "playing", "recordings": "playing",
-    "hand tools": "making", "hardware": "making", "garden": "making",
+    "cutlery": "eating",
+    "crockery": "eating",
+    "food": "eating",
+    "writing": "working",
+    "paper": "working",
+    "desk": "working",
+    "devices": "working",
+    "peripherals": "working",
+    "wearables": "wearing",
+    "toiletries": "grooming",
+    "medicine": "grooming",
+    "cleaning": "grooming",
+    "garments": "wearing",
+    "footwear": "wearing",
+    "toys": "playing",
+    "games": "playing",
+    "equipment": "playing",
+    "reading": "playing",
+    "recordings": "playing",
+    "hand tools": "making",
+    "hardware": "making",
+    "garden": "making",
 }
 COLOURS = ["red", "blue", "green", "yellow", "black", "white", "pink", "purple", "orange", "grey", "brown"]
 RULES = ("category", "subcategory", "attribute", "function", "mixture")
@@ -153,8 +184,13 @@ class SortingStudy:
 
 
 def all_items() -> list[Item]:
-    return [Item(noun, colour, cat, sub) for cat, subs in TAXONOMY.items() for sub, nouns in subs.items()
-            for noun in nouns for colour in COLOURS]
+    return [
+        Item(noun, colour, cat, sub)
+        for cat, subs in TAXONOMY.items()
+        for sub, nouns in subs.items()
+        for noun in nouns
+        for colour in COLOURS
+    ]
 
 
 def place_centres(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -165,7 +201,9 @@ def place_centres(rng: np.random.Generator, n: int) -> np.ndarray:
     return np.stack([xs, np.full(n, depth) + rng.normal(0, 0.02, n)], axis=1)
 
 
-def _participant(rng: np.random.Generator, pid: str, items: list[Item], test: bool, held_out: set[str]) -> tuple[Scene, Arrangement, ParticipantTruth]:
+def _participant(
+    rng: np.random.Generator, pid: str, items: list[Item], test: bool, held_out: set[str]
+) -> tuple[Scene, Arrangement, ParticipantTruth]:
     rule = RULES[rng.integers(len(RULES))]
     split_category = str(rng.choice(list(TAXONOMY)))
     pool = [i for i in items if test or i.noun not in held_out]
@@ -196,14 +234,25 @@ def _participant(rng: np.random.Generator, pid: str, items: list[Item], test: bo
         place = int(order[g])
         for item in taken:
             oid = f"o{len(objects):02d}"
-            objects.append(SceneObject(id=oid, name=item.name, label=item.name, mesh=Mesh(builder="box"),
-                                       size=(OBJECT_SIZE, OBJECT_SIZE, 0.08)))
+            objects.append(
+                SceneObject(
+                    id=oid, name=item.name, label=item.name, mesh=Mesh(builder="box"), size=(OBJECT_SIZE, OBJECT_SIZE, 0.08)
+                )
+            )
             xy = centres[place] + rng.normal(0, PLACE_JITTER, 2)
-            xy = np.clip(xy, [-SURFACE.width / 2 + 0.05, -SURFACE.depth / 2 + 0.05], [SURFACE.width / 2 - 0.05, SURFACE.depth / 2 - 0.05])
+            xy = np.clip(
+                xy, [-SURFACE.width / 2 + 0.05, -SURFACE.depth / 2 + 0.05], [SURFACE.width / 2 - 0.05, SURFACE.depth / 2 - 0.05]
+            )
             placements.append(Placement(object=oid, x=float(xy[0]), y=float(xy[1]), yaw=0.0))
             place_of[oid], item_of[oid] = place, item
-    scene = Scene(id=f"sort-{pid}", title="Sort these", kind="real", instructions="Put the objects where they belong.",
-                  surface=SURFACE, objects=objects)
+    scene = Scene(
+        id=f"sort-{pid}",
+        title="Sort these",
+        kind="real",
+        instructions="Put the objects where they belong.",
+        surface=SURFACE,
+        objects=objects,
+    )
     return scene, Arrangement(scene=scene.id, placements=placements), ParticipantTruth(rule, centres, place_of, item_of, test)
 
 
@@ -223,8 +272,11 @@ def generate(participants: int = 120, test: int = 40, seed: int = 0, held_out_sh
         people.append(Participant(id=pid, simulated=True, arrangements=[arrangement]))
         truth[pid] = known
         (test_ids if is_test else train_ids).append(pid)
-    dataset = Dataset(study=StudyInfo(name=f"sorting-{seed}", title="Sorting study", scenes=[s.id for s in scenes]),
-                      scenes=scenes, participants=people)
+    dataset = Dataset(
+        study=StudyInfo(name=f"sorting-{seed}", title="Sorting study", scenes=[s.id for s in scenes]),
+        scenes=scenes,
+        participants=people,
+    )
     return SortingStudy(dataset, truth, held_out, train_ids, test_ids)
 
 

@@ -36,7 +36,9 @@ def test_nothing_observed_is_the_decoder_alone():
     with torch.no_grad():
         alone = model.decode(graphs_s, present, u)
         inputs = model.semantic.inputs(trainer.objects)[trainer.data.node_object.flatten()]
-        empty = model.decode(graphs_s, present, u, Observation(torch.zeros_like(present), torch.zeros(present.numel(), 4), inputs))
+        empty = model.decode(
+            graphs_s, present, u, Observation(torch.zeros_like(present), torch.zeros(present.numel(), 4), inputs)
+        )
     torch.testing.assert_close(alone, empty)
 
 
@@ -46,8 +48,12 @@ def mirror_probe(decoder_sees: bool) -> float:
     paper's decoder sees them only through u, which moves them too once it carries something)."""
     study = generate(participants=40, test=10, seed=3)
     scenes = {s.id: s for s in study.dataset.scenes}
-    users = [UserExamples(p.id, {a.scene: {pl.object: Pose(pl.x, pl.y) for pl in a.placements}})
-             for p in study.dataset.participants if p.id in study.train_ids for a in p.arrangements]
+    users = [
+        UserExamples(p.id, {a.scene: {pl.object: Pose(pl.x, pl.y) for pl in a.placements}})
+        for p in study.dataset.participants
+        if p.id in study.train_ids
+        for a in p.arrangements
+    ]
     method = get_method("NeatNet", overrides={"epochs": 30, "observed_input": decoder_sees})
     method.fit(TrainingData({s: scenes[s] for u in users for s in u.arrangements}, users, study.dataset))
     rng = np.random.default_rng(0)
@@ -59,10 +65,15 @@ def mirror_probe(decoder_sees: bool) -> float:
         observed, asked = observation_split(rng, study.truth[p.id], study.held_out)
         seen = {pl.object: Pose(pl.x, pl.y) for pl in a.placements if pl.object in observed}
         target = Target(scenes[a.scene], asked)
-        answer, mirrored = method.predict_many([
-            (UserExamples(p.id, {a.scene: seen}, {a.scene: scenes[a.scene]}), target),
-            (UserExamples(p.id, {a.scene: {o: Pose(-q.x, q.y) for o, q in seen.items()}}, {a.scene: scenes[a.scene]}), target),
-        ])
+        answer, mirrored = method.predict_many(
+            [
+                (UserExamples(p.id, {a.scene: seen}, {a.scene: scenes[a.scene]}), target),
+                (
+                    UserExamples(p.id, {a.scene: {o: Pose(-q.x, q.y) for o, q in seen.items()}}, {a.scene: scenes[a.scene]}),
+                    target,
+                ),
+            ]
+        )
         moved.append(max(answer[o].distance(mirrored[o]) for o in asked) > 0.01)
     return float(np.mean(moved))
 
