@@ -21,6 +21,12 @@ from tests.browser.driver import HTTP_TIMEOUT, Stack, wait_until
 TICK_LABELS = "(s) => Chart.getChart(document.querySelector(s)).scales.x.ticks.map(t => String(t.label ?? ''))"
 
 
+def table_idle(page) -> bool:  # noqa: ANN001
+    """The participant table has its rows and no request of Grid.js is under way."""
+    return (page.locator("#participants-table .gridjs-container").count() == 1
+            and page.locator("#participants-table .gridjs-loading").count() == 0)
+
+
 def time_taken(stack: Stack, study: str, participant_id: str) -> str:
     """A participant's time from enrolling to finishing, read from the database and written as
     the dashboard writes it (app.js formatSeconds, of whole milliseconds as JavaScript's Date)."""
@@ -156,7 +162,8 @@ def test_the_participant_table_pages_and_searches_as_the_database_says(page, sta
 
     def rows() -> dict[str, str]:
         cells = page.locator("#participants-table tbody tr").all()
-        return {row.locator("td").nth(1).inner_text(): row.locator("td").nth(3).inner_text() for row in cells}
+        return {row.locator("td").nth(1).inner_text(): row.locator("td").nth(3).inner_text() for row in cells
+                if row.locator("td").count() > 3}  # not Grid.js's one-cell "no records" row
 
     first = rows()
     assert len(first) == 25 and all(states[pid] == state for pid, state in first.items())
@@ -164,10 +171,27 @@ def test_the_participant_table_pages_and_searches_as_the_database_says(page, sta
     taken = {row.locator("td").nth(1).inner_text(): row.locator("td").nth(7).inner_text()
              for row in page.locator("#participants-table tbody tr").all()}
     assert taken == {pid: time_taken(stack, simulated_study.name, pid) for pid in first}
+    wait_until(lambda: table_idle(page), what="the table loaded")  # as a person waits before paging on
     page.get_by_role("button", name="Next").click()
     wait_until(lambda: set(rows()) and not set(rows()) & set(first), what="the second page")
     second = rows()
     assert len(second) == 25 and all(states[pid] == state for pid, state in second.items())
+    # Filtered by state, from the second page: the first page of exactly the database's
+    # participants in that state.
+    for state in ("finished", "abandoned", "started"):
+        wanted = {pid for pid, s in states.items() if s == state}
+        page.select_option("#state-filter", state)
+        page.locator("#participants-total", has_text=f"{len(wanted)} matching").wait_for()
+        wait_until(lambda wanted=wanted: set(rows()) <= wanted and len(rows()) == min(len(wanted), 25),
+                   what=lambda state=state: f"the {state} participants: {rows()}")
+        assert set(rows().values()) <= {state}
+        if len(wanted) > 25:
+            wait_until(lambda: table_idle(page), what="the table loaded")
+            page.get_by_role("button", name="Next").click()
+            wait_until(lambda wanted=wanted: len(rows()) == min(len(wanted) - 25, 25) and set(rows()) <= wanted,
+                       what="the second page of the filter")
+    page.select_option("#state-filter", "")
+    page.locator("#participants-total", has_text=f"{len(states)} matching").wait_for()
     page.fill(".gridjs-search-input", "sim-0007")
     page.locator("#participants-total", has_text="1 matching").wait_for()
     wait_until(lambda: len(rows()) == 1, what="one search result")

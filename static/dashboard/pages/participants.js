@@ -6,6 +6,7 @@ import { api, ApiError, el, formatSeconds, formatTime, notify, studyHref } from 
 import { arrangementChart } from '../plots.js';
 
 const PAGE_SIZE = 25;
+const STATES = ['started', 'finished', 'abandoned']; // sim_scenes/dataset.py ParticipantState
 
 export async function render(root, params, ctx) {
   if (params.participant) return renderParticipant(root, ctx.study, params.participant, ctx);
@@ -28,9 +29,15 @@ function renderTable(root, study, ctx) {
     deleteSelected.disabled = selected.size === 0;
     deleteSelected.textContent = selected.size ? `Delete selected (${selected.size})` : 'Delete selected';
   };
+  // Only participants in this state (the API's `state` filter, applied before paging).
+  const stateFilter = el('select', { id: 'state-filter', 'aria-label': 'Show participants in state',
+    onchange: () => grid.updateConfig({ pagination: paging() }).forceRender() },
+  el('option', { value: '', text: 'Every state' }),
+  ...STATES.map((state) => el('option', { value: state, text: state })));
+  const paging = () => ({ limit: PAGE_SIZE, server: { url: (prev, page, limit) => `${prev}&limit=${limit}&offset=${page * limit}` } });
   root.append(el('section', { class: 'card' },
     el('div', { class: 'actions heading' }, el('h1', { text: 'Participants' }),
-      el('div', { class: 'actions' }, total, deleteSelected)),
+      el('div', { class: 'actions' }, total, stateFilter, deleteSelected)),
     el('p', { class: 'hint', text: 'Search by participant id or external id (e.g. a Prolific PID). Tick participants to delete them together.' }), box));
   const grid = new Grid({
     columns: [
@@ -54,7 +61,8 @@ function renderTable(root, study, ctx) {
       url: `${base}?`,
       // The key goes in a header (api), and the total comes from X-Total-Count.
       data: async (opts) => {
-        const response = await api(opts.url, { raw: true });
+        const state = stateFilter.value;
+        const response = await api(state ? `${opts.url}&state=${encodeURIComponent(state)}` : opts.url, { raw: true });
         const rows = await response.json();
         const count = Number(response.headers.get('X-Total-Count'));
         total.textContent = `${count} matching`;
@@ -66,7 +74,7 @@ function renderTable(root, study, ctx) {
       },
     },
     search: { server: { url: (prev, keyword) => `${prev}&q=${encodeURIComponent(keyword)}` }, debounceTimeout: 300 },
-    pagination: { limit: PAGE_SIZE, server: { url: (prev, page, limit) => `${prev}&limit=${limit}&offset=${page * limit}` } },
+    pagination: paging(),
     language: { search: { placeholder: 'Search participants…' } },
   });
   grid.render(box);
