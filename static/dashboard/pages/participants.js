@@ -23,7 +23,7 @@ function renderTable(root, study, ctx) {
     text: 'Delete selected', onclick: () => confirmDeleteSelected(study, selected, ctx, () => {
       selected.clear();
       showSelection();
-      grid.forceRender();
+      showTable();
     }) });
   const showSelection = () => {
     deleteSelected.disabled = selected.size === 0;
@@ -31,15 +31,31 @@ function renderTable(root, study, ctx) {
   };
   // Only participants in this state (the API's `state` filter, applied before paging).
   const stateFilter = el('select', { id: 'state-filter', 'aria-label': 'Show participants in state',
-    onchange: () => grid.updateConfig({ pagination: paging() }).forceRender() },
+    onchange: () => showTable() },
   el('option', { value: '', text: 'Every state' }),
   ...STATES.map((state) => el('option', { value: state, text: state })));
-  const paging = () => ({ limit: PAGE_SIZE, server: { url: (prev, page, limit) => `${prev}&limit=${limit}&offset=${page * limit}` } });
   root.append(el('section', { class: 'card' },
     el('div', { class: 'actions heading' }, el('h1', { text: 'Participants' }),
       el('div', { class: 'actions' }, total, stateFilter, deleteSelected)),
     el('p', { class: 'hint', text: 'Search by participant id or external id (e.g. a Prolific PID). Tick participants to delete them together.' }), box));
-  const grid = new Grid({
+
+  // A new table for each filter and after a deletion: Grid.js's forceRender() on a server-side
+  // table failed ("An error happened while fetching the data") while a request was under way.
+  let grid = null;
+  const showTable = () => {
+    grid?.destroy?.();
+    const state = stateFilter.value;
+    const holder = el('div');
+    box.replaceChildren(holder);
+    grid = newGrid(study, `${base}?${state ? `state=${encodeURIComponent(state)}` : ''}`, total, selected, showSelection);
+    grid.render(holder);
+  };
+  showTable();
+  ctx.onCleanup(() => grid?.destroy?.());
+}
+
+function newGrid(study, url, total, selected, showSelection) {
+  return new Grid({
     columns: [
       { id: 'select', name: '', sort: false, width: '44px',
         formatter: (_, row) => {
@@ -58,11 +74,10 @@ function renderTable(root, study, ctx) {
       { id: 'time_taken', name: 'Time taken' },
     ],
     server: {
-      url: `${base}?`,
+      url,
       // The key goes in a header (api), and the total comes from X-Total-Count.
       data: async (opts) => {
-        const state = stateFilter.value;
-        const response = await api(state ? `${opts.url}&state=${encodeURIComponent(state)}` : opts.url, { raw: true });
+        const response = await api(opts.url, { raw: true });
         const rows = await response.json();
         const count = Number(response.headers.get('X-Total-Count'));
         total.textContent = `${count} matching`;
@@ -74,11 +89,9 @@ function renderTable(root, study, ctx) {
       },
     },
     search: { server: { url: (prev, keyword) => `${prev}&q=${encodeURIComponent(keyword)}` }, debounceTimeout: 300 },
-    pagination: paging(),
+    pagination: { limit: PAGE_SIZE, server: { url: (prev, page, limit) => `${prev}&limit=${limit}&offset=${page * limit}` } },
     language: { search: { placeholder: 'Search participants…' } },
   });
-  grid.render(box);
-  ctx.onCleanup(() => grid.destroy?.());
 }
 
 /** From enrolling to finishing; '–' for a participant who has not finished. */
