@@ -28,10 +28,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from model import embeddings  # noqa: E402
-from model.data import Pose, Target  # noqa: E402
-from model.methods.base import Method, TrainingData, UserExamples, get_method  # noqa: E402
-from sim_scenes.sorting import SortingStudy, generate, observation_split, right_place  # noqa: E402
+from model import embeddings
+from model.data import Pose, Target
+from model.methods.base import Method, TrainingData, UserExamples, get_method
+from sim_scenes.sorting import SortingStudy, generate, observation_split, right_place
 
 BACKENDS = ("glove-6b-50d", "all-minilm-l6-v2")
 MOVED = 0.01  # metres: an answer "moves" beyond this

@@ -214,7 +214,7 @@ class ObjectTable:
     def to(self, device: torch.device | str) -> ObjectTable:
         return ObjectTable(self.words.to(device), self.features.to(device), self.is_real.to(device))
 
-    def rows(self, index) -> ObjectTable:  # noqa: ANN001 - a tensor of rows or a tuple of slices
+    def rows(self, index) -> ObjectTable:  # a tensor of rows or a tuple of slices
         """The rows `index` picks, as a table of that shape (e.g. per node: [S, N])."""
         return ObjectTable(self.words[index], self.features[index], self.is_real[index])
 

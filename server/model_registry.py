@@ -59,7 +59,7 @@ def load_verified(path: Path, expected_sha256: str | None = None, own_folder: bo
         raise CheckpointRefused(f"model files in {path.parent} changed since registration (SHA-256 mismatch); refusing them")
     try:
         return _load_from_folder(path) if own_folder else load_method(path)
-    except Exception as exc:  # noqa: BLE001 - every failure to load means: not a file we trust
+    except Exception as exc:  # every failure to load means: not a file we trust
         raise CheckpointRefused(f"checkpoint {path} is not a weights-only TidySim model file: {_reason(exc)}") from None
 
 

@@ -102,7 +102,7 @@ def example_scene_id(i: int) -> str:
     return f"request-example-{i + 1}"
 
 
-def request_examples(session: Session, study: StudyRef, body: PredictIn, scenes: dict[int, Scene] | None = None):  # noqa: ANN201
+def request_examples(session: Session, study: StudyRef, body: PredictIn, scenes: dict[int, Scene] | None = None):
     from model.methods.base import Pose, UserExamples
 
     if body.participant_id is not None and body.examples is not None:
@@ -131,7 +131,7 @@ def request_examples(session: Session, study: StudyRef, body: PredictIn, scenes:
     return examples
 
 
-def target_of(session: Session, study: StudyRef, target: TargetIn, scenes: dict[int, Scene] | None = None):  # noqa: ANN201
+def target_of(session: Session, study: StudyRef, target: TargetIn, scenes: dict[int, Scene] | None = None):
     """(what to predict, the target's observed objects: object id -> pose)."""
     from model.methods.base import Pose, Target
 
@@ -161,7 +161,7 @@ def target_of(session: Session, study: StudyRef, target: TargetIn, scenes: dict[
     return Target(scene, asked), observed
 
 
-def inline_scene(scene_id: str, objects: list, surface: tuple | None, loc: tuple):  # noqa: ANN201
+def inline_scene(scene_id: str, objects: list, surface: tuple | None, loc: tuple):
     """A scene sent by name (+ sizes, surface) and its observed objects (object id -> pose). Object
     ids are slugs of the names; the names are kept. Inline scene ids start with "request-": a
     stored scene with such an id would be shadowed inside this request only."""
@@ -475,9 +475,9 @@ class PredictionService:
                         if not key.may(job.body.study):  # a study-scoped key: other studies do not exist
                             raise crud.NotFound(f"no study named {job.body.study!r}")
                         job.prepared = prepare(session, self.loaded, job.body, versions)
-                    except Exception as error:  # noqa: BLE001 - answered to that request
+                    except Exception as error:  # answered to that request
                         job.error = error
-        except Exception as error:  # noqa: BLE001 - e.g. the database went away: every request fails alike
+        except Exception as error:  # e.g. the database went away: every request fails alike
             for job in batch:
                 job.prepared, job.error = None, job.error or error
 
@@ -488,7 +488,7 @@ def _compute(jobs: list[_Job]) -> None:
     prepared = jobs[0].prepared
     try:
         results = prepared.method.predict_many([(j.prepared.examples, j.prepared.target) for j in jobs])
-    except Exception as error:  # noqa: BLE001 - handed to the waiting request(s)
+    except Exception as error:  # handed to the waiting request(s)
         if len(jobs) > 1:
             for job in jobs:
                 _compute([job])

@@ -78,7 +78,7 @@ def _print_study(out: StudyOut, as_json: bool) -> None:
     print(f"  consent text:    {len(out.consent_text)} characters; instructions: {len(out.instructions)} characters")
 
 
-def _existing_session(args: argparse.Namespace):  # noqa: ANN202
+def _existing_session(args: argparse.Namespace):
     """A session on a database that is already there: listing or changing studies in a folder
     without one must say so, not create an empty SQLite file and list nothing."""
     from sqlalchemy.engine import make_url

@@ -25,7 +25,7 @@ FACTORS = (1, 1.5, 2, 3, 5, 10)
 VALIDATION_USERS = 8
 
 
-def validate(dataset, truth: GroundTruth, scene_id: str, seed: int) -> str:  # noqa: ANN001
+def validate(dataset, truth: GroundTruth, scene_id: str, seed: int) -> str:
     split = split_participants(dataset, n_test=8, seed=seed, scenes=[scene_id])
     held = random.Random(100 + seed).sample(sorted(split.train), VALIDATION_USERS)
     fit = sorted(set(split.train) - set(held))

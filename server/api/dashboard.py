@@ -73,7 +73,7 @@ def scene_overlay(
     return summaries.scene_overlay(session, crud.get_study(session, study), scene, settings.data_dir, include_drafts=drafts)
 
 
-def static_file(folder, relative: str) -> FileResponse:  # noqa: ANN001 - a Path
+def static_file(folder, relative: str) -> FileResponse:  # a Path
     """A file under `folder` (no way out of it) with its media type, or a 404."""
     path = (folder / (relative or "index.html")).resolve()
     if folder.resolve() not in path.parents or not path.is_file() or path.suffix not in MEDIA_TYPES:

@@ -22,7 +22,7 @@ router = APIRouter(tags=["predictions"])
 ModelVersionNumber = Annotated[int, Path(ge=1, le=2**31 - 1, description="the study's model version")]
 
 
-def version_out(row) -> ModelVersionOut:  # noqa: ANN001
+def version_out(row) -> ModelVersionOut:
     return ModelVersionOut(
         version=row.version, method=row.method, scenes=row.scenes, active=row.active,
         dataset_hash=row.dataset_hash, metrics=row.metrics, created_at=row.created_at,

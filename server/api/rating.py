@@ -61,7 +61,7 @@ def list_rounds(study: StudyName, session: SessionDep, key: StudyResearcherDep) 
     response_model=RatingResults,
     responses={200: {"content": {"text/csv": {}}, "description": "aggregated results, or one row per rating as CSV"}},
 )
-def round_results(name: StudyName, session: SessionDep, key: ResearcherDep, format: Literal["json", "csv"] = "json"):  # noqa: ANN201
+def round_results(name: StudyName, session: SessionDep, key: ResearcherDep, format: Literal["json", "csv"] = "json"):
     round_ = ratings.get_round(session, name)
     study = session.get(m.Study, round_.study_id)
     if study is None or not key.may(study.name):  # a study-scoped key meets other rounds as unknown

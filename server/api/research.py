@@ -52,7 +52,7 @@ class StagedBody:
             self.memory += chunk
             return
         if self.file is None:
-            self.file = tempfile.NamedTemporaryFile(prefix="tidysim-import-", suffix=".json")  # noqa: SIM115
+            self.file = tempfile.NamedTemporaryFile(prefix="tidysim-import-", suffix=".json")
             self.file.write(self.memory)
             self.memory = bytearray()
         self.file.write(chunk)
@@ -81,7 +81,7 @@ class StagedBody:
             self.file.close()
 
 
-def study_out(session, study: m.Study) -> StudyOut:  # noqa: ANN001
+def study_out(session, study: m.Study) -> StudyOut:
     return StudyOut(
         name=study.name,
         title=study.title,

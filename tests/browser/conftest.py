@@ -36,7 +36,7 @@ def browser() -> Iterator[object]:
 
 
 @pytest.hookimpl(wrapper=True)
-def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):  # noqa: ANN201
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
     report = yield
     if report.when == "call":
         item.stash[_FAILED] = report.failed
@@ -47,11 +47,11 @@ _FAILED = pytest.StashKey[bool]()
 
 
 @pytest.fixture
-def new_page(browser, request: pytest.FixtureRequest) -> Iterator[object]:  # noqa: ANN001
+def new_page(browser, request: pytest.FixtureRequest) -> Iterator[object]:
     """Factory: a page in a fresh browser context (own localStorage, like another person)."""
     contexts = []
 
-    def make():  # noqa: ANN202
+    def make():
         context = browser.new_context(**CONTEXT_OPTIONS)
         context.set_default_timeout(45_000)
         contexts.append(context)
@@ -65,12 +65,12 @@ def new_page(browser, request: pytest.FixtureRequest) -> Iterator[object]:  # no
             for j, page in enumerate(context.pages):
                 try:
                     page.screenshot(path=str(ARTIFACTS / f"{name}-{i}-{j}.png"), timeout=15_000)
-                except Exception:  # noqa: BLE001 - a screenshot must never hide the real failure
+                except Exception:  # a screenshot must never hide the real failure
                     pass
     for context in contexts:
         context.close()
 
 
 @pytest.fixture
-def page(new_page):  # noqa: ANN001, ANN201
+def page(new_page):
     return new_page()

@@ -38,13 +38,13 @@ def simulated_study(stack: Stack) -> SimulatedStudy:
 class ConsoleErrors(list):
     """Console errors and uncaught exceptions of a page (expected failed requests filtered by the caller)."""
 
-    def __init__(self, page) -> None:  # noqa: ANN001
+    def __init__(self, page) -> None:
         super().__init__()
         page.on("console", lambda message: self.append(message.text) if message.type == "error" else None)
         page.on("pageerror", lambda error: self.append(str(error)))
 
 
-def sign_in(page, stack: Stack, key: str | None = None, hash_: str = "#/studies") -> ConsoleErrors:  # noqa: ANN001
+def sign_in(page, stack: Stack, key: str | None = None, hash_: str = "#/studies") -> ConsoleErrors:
     """Open the dashboard, sign in with `key` (default: the stack's admin key) and go to `hash_`."""
     errors = ConsoleErrors(page)
     page.goto(f"{stack.api_url}/dashboard{hash_}")
@@ -54,7 +54,7 @@ def sign_in(page, stack: Stack, key: str | None = None, hash_: str = "#/studies"
     return errors
 
 
-def chart_data(page, selector: str) -> list[dict]:  # noqa: ANN001
+def chart_data(page, selector: str) -> list[dict]:
     """The datasets of the Chart.js chart drawn on `selector`: label, objectId, role and points."""
     return page.evaluate(
         "(s) => Chart.getChart(document.querySelector(s)).data.datasets.map(d => "

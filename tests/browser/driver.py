@@ -33,12 +33,12 @@ CONTEXT_OPTIONS = {"viewport": VIEWPORT, "screen": VIEWPORT, "device_scale_facto
 HTTP_TIMEOUT = 60.0  # seconds for one REST call of a test: a loaded machine answers slowly
 
 
-def launch_chromium(playwright):  # noqa: ANN001, ANN201
+def launch_chromium(playwright):
     # Playwright gives every launch a fresh temporary profile (the notes' --user-data-dir).
     return playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS)
 
 
-def ui(page):  # noqa: ANN001, ANN201
+def ui(page):
     """The 3D app inside the frame page (server/ui/pages.py frame_page): the viser iframe."""
     return page.frame_locator("#simulator")
 
@@ -82,10 +82,10 @@ class Stack:
                                  timeout=HTTP_TIMEOUT)
 
     @property
-    def study_ui(self):  # noqa: ANN201
+    def study_ui(self):
         return self.ui.study_ui
 
-    def create_study(self, name: str, scenes: list[str], **fields) -> str:  # noqa: ANN003
+    def create_study(self, name: str, scenes: list[str], **fields) -> str:
         body = {"name": name, "title": fields.pop("title", f"Study {name}"), "scenes": scenes,
                 "consent_text": fields.pop("consent_text", "We record how you arrange objects.\n\nNo names are stored."),
                 "instructions": fields.pop("instructions", "Arrange the objects as you like them."), **fields}
@@ -103,9 +103,9 @@ class Stack:
         assert response.status_code == 200, response.text
         return response.json()
 
-    def view_of(self, participant_id: str):  # noqa: ANN201
+    def view_of(self, participant_id: str):
         """The server-side view of a participant's live tab (the newest one)."""
-        def find():  # noqa: ANN202
+        def find():
             views = [v for v in list(self.study_ui.views.values())
                      if v.participant_id == participant_id and not v.closed and v.editor is not None]
             return views[-1] if views else None
@@ -148,7 +148,7 @@ class Participant:
     participant_id: str = ""
 
     @property
-    def view(self):  # noqa: ANN201
+    def view(self):
         return self.stack.view_of(self.participant_id)
 
 
@@ -157,7 +157,7 @@ def landing_url(stack: Stack, study: str, external_id: str | None = None) -> str
     return f"{stack.api_url}/study/{study}{suffix}"
 
 
-def participant_id_in_page(page) -> str:  # noqa: ANN001
+def participant_id_in_page(page) -> str:
     """The landing page keeps {token, participant_id} in its origin's localStorage."""
     return page.evaluate(
         "() => { for (const k of Object.keys(localStorage)) if (k.startsWith('tidysim:'))"
@@ -165,11 +165,11 @@ def participant_id_in_page(page) -> str:  # noqa: ANN001
     )
 
 
-def wait_for_scene(page, stack: Stack, participant_id: str, scene_id: str, timeout: float = 60.0,  # noqa: ANN001, ANN201
-                   old=None):  # noqa: ANN001
+def wait_for_scene(page, stack: Stack, participant_id: str, scene_id: str, timeout: float = 60.0,
+                   old=None):
     """Wait until the participant's tab shows `scene_id` and its camera has been framed. After a
     reload, `old` is the tab's previous view: the server may not have seen it close yet."""
-    def ready():  # noqa: ANN202
+    def ready():
         views = [v for v in list(stack.study_ui.views.values())
                  if v.participant_id == participant_id and not v.closed and v.editor is not None
                  and v.editor.scene.id == scene_id and v is not old]
@@ -183,14 +183,14 @@ def wait_for_scene(page, stack: Stack, participant_id: str, scene_id: str, timeo
     return view
 
 
-def reported_camera(view):  # noqa: ANN001, ANN201
+def reported_camera(view):
     """The camera the browser last reported (server/ui/camera.py), i.e. what it shows. viser's
     `view.client.camera` takes a camera the server assigns at once, before the browser shows it:
     waiting on that returns at once, and aiming with it aims at a picture not yet drawn."""
     return view.editor.camera.latest
 
 
-def camera_settled(view) -> bool:  # noqa: ANN001
+def camera_settled(view) -> bool:
     """The browser has reported the framed camera (not viser's default one, nor one on the way)."""
     from server.ui.look import framing_camera
 
@@ -201,7 +201,7 @@ def camera_settled(view) -> bool:  # noqa: ANN001
     return bool(np.allclose(camera.position, expected, atol=0.02))
 
 
-def camera_reported_at(view, position, look_at) -> bool:  # noqa: ANN001
+def camera_reported_at(view, position, look_at) -> bool:
     """The browser has reported the camera at `position`, looking at `look_at`."""
     camera = reported_camera(view)
     return bool(np.allclose(camera.position, position, atol=2e-3) and np.allclose(camera.look_at, look_at, atol=2e-3))
@@ -215,7 +215,7 @@ SCENE_CANVAS_JS = """() => { const cs = Array.from(document.querySelectorAll('ca
   return best; }"""
 
 
-def scene_canvas_box(page) -> dict:  # noqa: ANN001
+def scene_canvas_box(page) -> dict:
     """The page-coordinate box of the 3D app's scene canvas (CSS pixels)."""
     frame = wait_until(lambda: page.main_frame.child_frames[0] if page.main_frame.child_frames else None,
                        what="the 3D app's frame")
@@ -223,7 +223,7 @@ def scene_canvas_box(page) -> dict:  # noqa: ANN001
     return ui(page).locator("canvas").nth(index).bounding_box()
 
 
-def to_pixels(page, view, points: np.ndarray) -> np.ndarray:  # noqa: ANN001
+def to_pixels(page, view, points: np.ndarray) -> np.ndarray:
     """World points (N, 3) to page coordinates, with the camera the browser last reported: its
     projection in drawing-buffer pixels, scaled to the canvas's CSS box on each axis."""
     camera = reported_camera(view)
@@ -234,7 +234,7 @@ def to_pixels(page, view, points: np.ndarray) -> np.ndarray:  # noqa: ANN001
     return pixels * scale + np.array([box["x"], box["y"]])
 
 
-def mouse_drag(page, start: np.ndarray, end: np.ndarray, steps: int = 10) -> None:  # noqa: ANN001
+def mouse_drag(page, start: np.ndarray, end: np.ndarray, steps: int = 10) -> None:
     """A real pointer drag in small steps (so viser sees start, updates and end)."""
     page.mouse.move(float(start[0]), float(start[1]))
     page.mouse.down()
@@ -248,7 +248,7 @@ def mouse_drag(page, start: np.ndarray, end: np.ndarray, steps: int = 10) -> Non
 # --- a participant's gestures ------------------------------------------------------------------
 
 
-def join_study(page, stack: Stack, study: str, external_id: str | None = None) -> str:  # noqa: ANN001
+def join_study(page, stack: Stack, study: str, external_id: str | None = None) -> str:
     """Open the study link, consent, read the instructions, start; returns the participant id."""
     page.goto(landing_url(stack, study, external_id))
     page.get_by_role("button", name="I agree").click()
@@ -264,7 +264,7 @@ def participant_id_in_page_after_handoff(stack: Stack, study: str, external_id: 
     return rows[0]["participant_id"]
 
 
-def place_from_inventory(page, view, object_id: str, attempts: int = 3) -> None:  # noqa: ANN001
+def place_from_inventory(page, view, object_id: str, attempts: int = 3) -> None:
     """Click the object's inventory button until the server has placed it. The inventory is laid
     out again after every placement; on a busy page a click can land while it moves and reach no
     button, so a button still shown after a while is clicked again (placing twice is a no-op)."""
@@ -280,14 +280,14 @@ def place_from_inventory(page, view, object_id: str, attempts: int = 3) -> None:
                 return
 
 
-def grab_point(view, object_id: str) -> np.ndarray:  # noqa: ANN001
+def grab_point(view, object_id: str) -> np.ndarray:
     """A point on the object's upper body, where a click hits the mesh."""
     pose = view.editor.layout.poses[object_id]
     height = view.editor.scene.object(object_id).size[2]
     return np.array([pose.x, pose.y, height * 0.6])
 
 
-def _box_corners(view, object_id: str) -> np.ndarray:  # noqa: ANN001
+def _box_corners(view, object_id: str) -> np.ndarray:
     """The 8 corners of a placed object's (yaw-rotated) bounding box."""
     pose = view.editor.layout.poses[object_id]
     sx, sy, sz = view.editor.scene.object(object_id).size
@@ -297,7 +297,7 @@ def _box_corners(view, object_id: str) -> np.ndarray:  # noqa: ANN001
     return np.array([[x, y, z] for x, y in xy for z in (0.0, sz)])
 
 
-def unobstructed(view, candidates: list[str]) -> str:  # noqa: ANN001
+def unobstructed(view, candidates: list[str]) -> str:
     """The first candidate whose grab point is not hidden behind another placed object (seen
     from the camera) nor under the selected object's gizmo, so a click lands on its own mesh."""
     cam = reported_camera(view)
@@ -330,14 +330,14 @@ def unobstructed(view, candidates: list[str]) -> str:  # noqa: ANN001
     raise AssertionError(f"every one of {candidates} is hidden behind another object")
 
 
-def drag_object(page, view, object_id: str, dx: float, dy: float) -> None:  # noqa: ANN001
+def drag_object(page, view, object_id: str, dx: float, dy: float) -> None:
     """Grab the object itself and slide it by (dx, dy) metres on the surface."""
     start = grab_point(view, object_id)
     pixels = to_pixels(page, view, np.array([start, start + np.array([dx, dy, 0.0])]))
     mouse_drag(page, pixels[0], pixels[1])
 
 
-def drag_outcome(view, object_id: str, pose_before, camera_before) -> str:  # noqa: ANN001
+def drag_outcome(view, object_id: str, pose_before, camera_before) -> str:
     """After a drag of `object_id` began at `pose_before` and the reported `camera_before`:
     "moved" once the server has the drag (the object moved or is held), "missed" once the browser
     reports the camera turning instead (the grab landed beside the object, e.g. on a busy
@@ -353,7 +353,7 @@ def drag_outcome(view, object_id: str, pose_before, camera_before) -> str:  # no
     return wait_until(outcome, what=f"the drag of {object_id} to arrive (or turn the camera)")
 
 
-def drag_until(page, view, object_id: Callable[[], str], offset: Callable[[], tuple[float, float]],  # noqa: ANN001
+def drag_until(page, view, object_id: Callable[[], str], offset: Callable[[], tuple[float, float]],
                condition: Callable[[], object], what: str, attempts: int = 3) -> None:
     """drag_object, then wait for `condition`. While the software-rendered page is busy (a mesh
     placed a moment ago not yet drawn), the grab can land on the background and orbit the camera
@@ -374,13 +374,13 @@ def drag_until(page, view, object_id: Callable[[], str], offset: Callable[[], tu
         wait_until(lambda: camera_settled(view), what="the camera back at the framing view")
 
 
-def select_object(page, view, object_id: str) -> None:  # noqa: ANN001
+def select_object(page, view, object_id: str) -> None:
     pixel = to_pixels(page, view, grab_point(view, object_id)[None])[0]
     page.mouse.click(float(pixel[0]), float(pixel[1]))
     wait_until(lambda: view.editor.selected == object_id, what=f"{object_id} selected")
 
 
-def yaw_ring_points(view, object_id: str, from_deg: float, to_deg: float, steps: int = 16) -> np.ndarray:  # noqa: ANN001
+def yaw_ring_points(view, object_id: str, from_deg: float, to_deg: float, steps: int = 16) -> np.ndarray:
     """World points along the gizmo's yaw ring (drei PivotControls: a quarter arc of radius
     0.65 x scale from the local +x to +y axis, at the gizmo's height)."""
     nodes = view.editor.nodes[object_id]
@@ -391,7 +391,7 @@ def yaw_ring_points(view, object_id: str, from_deg: float, to_deg: float, steps:
                      np.full(steps, nodes.lift)], axis=1)
 
 
-def rotate_with_ring(page, view, object_id: str, degrees: float) -> None:  # noqa: ANN001
+def rotate_with_ring(page, view, object_id: str, degrees: float) -> None:
     """Drag the yaw ring of the selected object along its arc by `degrees` (CCW positive)."""
     points = to_pixels(page, view, yaw_ring_points(view, object_id, 45.0, 45.0 + degrees))
     page.mouse.move(float(points[0][0]), float(points[0][1]))
@@ -402,7 +402,7 @@ def rotate_with_ring(page, view, object_id: str, degrees: float) -> None:  # noq
     page.mouse.up()
 
 
-def saved_on_server(view) -> bool:  # noqa: ANN001
+def saved_on_server(view) -> bool:
     """The REST API holds exactly the arrangement the participant sees."""
     stored = {p["object"]: p for p in view.api.scene(view.editor.scene.id)["arrangement"]["placements"]}
     for p in view.editor.layout.placements():

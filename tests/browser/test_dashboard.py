@@ -21,7 +21,7 @@ from tests.browser.driver import HTTP_TIMEOUT, Stack, wait_until
 TICK_LABELS = "(s) => Chart.getChart(document.querySelector(s)).scales.x.ticks.map(t => String(t.label ?? ''))"
 
 
-def table_idle(page) -> bool:  # noqa: ANN001
+def table_idle(page) -> bool:
     """The participant table has its rows and no request of Grid.js is under way."""
     return (page.locator("#participants-table .gridjs-container").count() == 1
             and page.locator("#participants-table .gridjs-loading").count() == 0)
@@ -36,7 +36,7 @@ def time_taken(stack: Stack, study: str, participant_id: str) -> str:
     if finished is None:
         return "–"
 
-    def ms(moment) -> int:  # noqa: ANN001
+    def ms(moment) -> int:
         return int(moment.timestamp()) * 1000 + moment.microsecond // 1000
 
     seconds = (ms(finished) - ms(started)) / 1000
@@ -55,7 +55,7 @@ def db_states(stack: Stack, study: str) -> dict[str, str]:
     return dict(rows)
 
 
-def test_signed_out_the_dashboard_shows_only_the_sign_in(page, stack: Stack, simulated_study) -> None:  # noqa: ANN001, F811
+def test_signed_out_the_dashboard_shows_only_the_sign_in(page, stack: Stack, simulated_study) -> None:  # noqa: F811
     errors = ConsoleErrors(page)
     page.goto(f"{stack.api_url}/")  # the server's own address leads to the dashboard
     page.locator("#sign-in").wait_for()
@@ -82,7 +82,7 @@ def test_signed_out_the_dashboard_shows_only_the_sign_in(page, stack: Stack, sim
     assert [e for e in errors if "401" not in e] == []
 
 
-def test_the_study_overview_equals_the_database_and_refreshes_itself(page, stack: Stack, simulated_study) -> None:  # noqa: ANN001, F811
+def test_the_study_overview_equals_the_database_and_refreshes_itself(page, stack: Stack, simulated_study) -> None:  # noqa: F811
     errors = sign_in(page, stack)
     page.locator(f"#studies tr[data-study='{simulated_study.name}'] a").click()
     page.locator("#stat-enrolled b").wait_for()
@@ -121,7 +121,7 @@ def test_the_study_overview_equals_the_database_and_refreshes_itself(page, stack
     assert errors == []
 
 
-def test_a_study_is_created_and_edited_with_catalogue_scenes(page, stack: Stack) -> None:  # noqa: ANN001
+def test_a_study_is_created_and_edited_with_catalogue_scenes(page, stack: Stack) -> None:
     errors = sign_in(page, stack, hash_="#/new-study")
     page.locator("#study-form").wait_for()
     catalogue = {s["id"] for s in stack.http.get("/api/scenes").json()}
@@ -155,7 +155,7 @@ def test_a_study_is_created_and_edited_with_catalogue_scenes(page, stack: Stack)
     assert [e for e in errors if "422" not in e] == []
 
 
-def test_the_participant_table_pages_and_searches_as_the_database_says(page, stack: Stack, simulated_study) -> None:  # noqa: ANN001, F811
+def test_the_participant_table_pages_and_searches_as_the_database_says(page, stack: Stack, simulated_study) -> None:  # noqa: F811
     errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/participants")
     states = db_states(stack, simulated_study.name)
     page.locator("#participants-total", has_text=f"{len(states)} matching").wait_for()
@@ -199,7 +199,7 @@ def test_the_participant_table_pages_and_searches_as_the_database_says(page, sta
     assert errors == []
 
 
-def test_a_participants_arrangements_plots_and_3d_view(page, stack: Stack, simulated_study) -> None:  # noqa: ANN001, F811
+def test_a_participants_arrangements_plots_and_3d_view(page, stack: Stack, simulated_study) -> None:  # noqa: F811
     participant = stack.http.get(f"/api/studies/{simulated_study.name}/participants", params={"q": "sim-0003"}).json()[0]
     detail = stack.http.get(f"/api/studies/{simulated_study.name}/participants/{participant['participant_id']}").json()
     errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/participants")
@@ -225,7 +225,7 @@ def test_a_participants_arrangements_plots_and_3d_view(page, stack: Stack, simul
     assert errors == []
 
 
-def test_a_resume_link_from_a_participants_page_resumes_them_elsewhere(page, new_page, stack: Stack) -> None:  # noqa: ANN001
+def test_a_resume_link_from_a_participants_page_resumes_them_elsewhere(page, new_page, stack: Stack) -> None:
     stack.create_study("dash-resume", ["abstract_1"])
     enrolled = httpx.post(f"{stack.api_url}/api/studies/dash-resume/enrol", json={"consent": True, "external_id": "P-new-phone"},
                           timeout=HTTP_TIMEOUT).json()
@@ -251,7 +251,7 @@ def test_a_resume_link_from_a_participants_page_resumes_them_elsewhere(page, new
     assert errors == []
 
 
-def test_ticked_participants_are_deleted_together_after_asking(page, stack: Stack) -> None:  # noqa: ANN001
+def test_ticked_participants_are_deleted_together_after_asking(page, stack: Stack) -> None:
     stack.create_study("dash-bulk", ["office"])
     enrolled = [httpx.post(f"{stack.api_url}/api/studies/dash-bulk/enrol", json={"consent": True, "external_id": f"P-bulk-{i}"},
                            timeout=HTTP_TIMEOUT).json() for i in range(3)]
@@ -278,7 +278,7 @@ def test_ticked_participants_are_deleted_together_after_asking(page, stack: Stac
     assert errors == []
 
 
-def test_deleting_a_participant_asks_first_and_deletes_everywhere(page, stack: Stack) -> None:  # noqa: ANN001
+def test_deleting_a_participant_asks_first_and_deletes_everywhere(page, stack: Stack) -> None:
     stack.create_study("dash-delete", ["office"])
     enrolled = httpx.post(f"{stack.api_url}/api/studies/dash-delete/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT).json()
     errors = sign_in(page, stack, hash_=f"#/studies/dash-delete/participants/{enrolled['participant_id']}")
@@ -294,7 +294,7 @@ def test_deleting_a_participant_asks_first_and_deletes_everywhere(page, stack: S
     assert errors == []
 
 
-def test_a_scenes_overlay_has_a_point_per_participant_per_object(page, stack: Stack, simulated_study) -> None:  # noqa: ANN001, F811
+def test_a_scenes_overlay_has_a_point_per_participant_per_object(page, stack: Stack, simulated_study) -> None:  # noqa: F811
     errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/scenes/office")
     page.locator("#mean-table tr[data-object]").first.wait_for()
     with session_scope(stack.settings) as session:
@@ -314,7 +314,7 @@ def test_a_scenes_overlay_has_a_point_per_participant_per_object(page, stack: St
     assert errors == []
 
 
-def test_the_data_page_exports_imports_and_shows_the_audit_log(page, stack: Stack, simulated_study, tmp_path) -> None:  # noqa: ANN001, F811
+def test_the_data_page_exports_imports_and_shows_the_audit_log(page, stack: Stack, simulated_study, tmp_path) -> None:  # noqa: F811
     errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/data")
     with page.expect_download() as download:
         page.get_by_role("button", name="Export JSON").click()
@@ -363,7 +363,7 @@ def test_the_data_page_exports_imports_and_shows_the_audit_log(page, stack: Stac
     assert [e for e in errors if "409" not in e and "413" not in e] == []
 
 
-def test_a_scoped_key_sees_only_its_study(page, stack: Stack, simulated_study) -> None:  # noqa: ANN001, F811
+def test_a_scoped_key_sees_only_its_study(page, stack: Stack, simulated_study) -> None:  # noqa: F811
     stack.create_study("dash-scoped", ["office"])
     with session_scope(stack.settings) as session:
         scoped = crud.create_api_key(session, "scoped", ["dash-scoped"])

@@ -29,7 +29,7 @@ BARS = """(selector) => {
 
 
 @pytest.fixture(scope="module")
-def study(tmp_path_factory) -> Iterator[ms.ModelStudy]:  # noqa: ANN001
+def study(tmp_path_factory) -> Iterator[ms.ModelStudy]:
     built = ms.build(tmp_path_factory.mktemp("dashboard-models"))
     yield built
     built.stop()
@@ -41,23 +41,23 @@ def rest(study: ms.ModelStudy) -> Iterator[httpx.Client]:
         yield client
 
 
-def signed_in(new_page, study: ms.ModelStudy, key: str | None = None):  # noqa: ANN001, ANN201
+def signed_in(new_page, study: ms.ModelStudy, key: str | None = None):
     page = new_page()
     return page, sign_in(page, study, key)
 
 
-def drawn(page, selector: str) -> list[dict]:  # noqa: ANN001
+def drawn(page, selector: str) -> list[dict]:
     """The datasets of the chart on `selector` once it is drawn (chart_data: label, points [x, y, participant])."""
     page.wait_for_function(CHART_DRAWN, arg=selector)
     return chart_data(page, selector)
 
 
-def xy(points) -> list[float]:  # noqa: ANN001
+def xy(points) -> list[float]:
     """x0, y0, x1, y1, ... (pytest.approx compares flat sequences)."""
     return [v for p in points for v in ((p["x"], p["y"]) if isinstance(p, dict) else p[:2])]
 
 
-def test_models_page_versions_user_space_and_predict(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:  # noqa: ANN001
+def test_models_page_versions_user_space_and_predict(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:
     from sim_scenes.truth import load_sidecar, study_sidecar_path
 
     page, errors = signed_in(new_page, study)
@@ -116,7 +116,7 @@ def test_models_page_versions_user_space_and_predict(study: ms.ModelStudy, rest:
     assert errors == [], errors
 
 
-def test_activate_switches_the_active_version(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:  # noqa: ANN001
+def test_activate_switches_the_active_version(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:
     from server import models as m
     from server.db import session_scope
 
@@ -139,7 +139,7 @@ def test_activate_switches_the_active_version(study: ms.ModelStudy, rest: httpx.
     assert errors == [], errors
 
 
-def test_rating_results_equal_the_cli(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:  # noqa: ANN001
+def test_rating_results_equal_the_cli(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:
     page, errors = signed_in(new_page, study)
     page.goto(f"{study.api_url}/dashboard#/studies/{ms.STUDY}/ratings")
     (listed,) = [r for r in rest.get(f"/api/studies/{ms.STUDY}/rating-rounds").json() if r["name"] == ms.ROUND]
@@ -179,7 +179,7 @@ def test_rating_results_equal_the_cli(study: ms.ModelStudy, rest: httpx.Client, 
     assert errors == [], errors
 
 
-def test_create_a_round_from_the_page(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:  # noqa: ANN001
+def test_create_a_round_from_the_page(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:
     page, errors = signed_in(new_page, study)
     page.goto(f"{study.api_url}/dashboard#/studies/{ms.STUDY}/ratings")
     who = rest.get(f"/api/studies/{ms.STUDY}/models").json()[0]["metrics"]["test_participants"][-1]
@@ -204,7 +204,7 @@ def test_create_a_round_from_the_page(study: ms.ModelStudy, rest: httpx.Client, 
     assert errors == [], errors
 
 
-def test_a_scoped_key_sees_nothing_of_the_study(study: ms.ModelStudy, new_page) -> None:  # noqa: ANN001
+def test_a_scoped_key_sees_nothing_of_the_study(study: ms.ModelStudy, new_page) -> None:
     from server import crud
     from server.db import session_scope
 

@@ -26,7 +26,7 @@ def threads_waiting_on_a_browser() -> int:
     return waiting
 
 
-def test_first_scene_loads_with_200_silent_sockets_open(stack, page) -> None:  # noqa: ANN001
+def test_first_scene_loads_with_200_silent_sockets_open(stack, page) -> None:
     guard = stack.study_ui.guard
     default = guard.limits
     # The app's own idle time (20 s): opening 200 sockets on a busy machine takes seconds, and the

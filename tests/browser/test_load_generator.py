@@ -40,7 +40,7 @@ def angle_difference(a: float, b: float) -> float:
     return abs(math.atan2(math.sin(a - b), math.cos(a - b)))
 
 
-def add_small_scenes(stack) -> None:  # noqa: ANN001
+def add_small_scenes(stack) -> None:
     """Few objects, so the software-rendered browser has few clicks to make."""
     from server import crud
     from server.db import session_scope
@@ -51,7 +51,7 @@ def add_small_scenes(stack) -> None:  # noqa: ANN001
             crud.add_to_catalogue(session, scene.model_copy(update={"id": scene_id, "objects": scene.objects[:OBJECTS]}))
 
 
-def browser_participant(stack, page, study: str) -> tuple[str, str]:  # noqa: ANN001
+def browser_participant(stack, page, study: str) -> tuple[str, str]:
     """Place everything, drag one object, turn it with the buttons and the ring, next scene,
     place everything, finish. Returns (participant id, the moved object)."""
     participant_id = join_study(page, stack, study, external_id="P-browser")
@@ -103,7 +103,7 @@ async def generated_participant(ws_url: str, mover: str) -> viser_load.ViserTab:
     return tab
 
 
-def test_generator_stores_what_the_browser_stores(stack, page) -> None:  # noqa: ANN001
+def test_generator_stores_what_the_browser_stores(stack, page) -> None:
     add_small_scenes(stack)
     study = stack.create_study("loadgen", SCENES)
     page.context.set_default_timeout(120_000)  # software-rendered clicks take long on a busy machine

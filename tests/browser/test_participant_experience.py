@@ -40,16 +40,16 @@ DEVELOPER_UI_JS = """() => {
 }"""
 
 
-def frame(page):  # noqa: ANN001, ANN201
+def frame(page):
     return wait_until(lambda: page.main_frame.child_frames[0] if page.main_frame.child_frames else None,
                       what="the 3D app's frame")
 
 
-def loading_shown(page) -> bool:  # noqa: ANN001
+def loading_shown(page) -> bool:
     return page.locator("#loading").is_visible()
 
 
-def test_loading_screen_until_interactive_and_never_a_developer_screen(stack, page) -> None:  # noqa: ANN001
+def test_loading_screen_until_interactive_and_never_a_developer_screen(stack, page) -> None:
     study = stack.create_study("no-dev-ui", ["abstract_1"], completion_code="NO-DEV")
     tickets: list[str] = []
     page.on("framenavigated", lambda f: tickets.append(f.url) if "handoff" in f.url else None)
@@ -85,11 +85,11 @@ def test_loading_screen_until_interactive_and_never_a_developer_screen(stack, pa
     assert app.evaluate(DEVELOPER_UI_JS) == []
 
 
-def focused_label(page) -> str:  # noqa: ANN001
+def focused_label(page) -> str:
     return frame(page).evaluate("() => (document.activeElement && document.activeElement.innerText || '').trim()")
 
 
-def tab_to(page, label: str, limit: int = 80) -> None:  # noqa: ANN001
+def tab_to(page, label: str, limit: int = 80) -> None:
     for _ in range(limit):
         if focused_label(page) == label:
             return
@@ -97,7 +97,7 @@ def tab_to(page, label: str, limit: int = 80) -> None:  # noqa: ANN001
     raise AssertionError(f"Tab never reached {label!r}")
 
 
-def test_a_whole_scene_placed_moved_and_turned_by_keyboard_only(stack, page) -> None:  # noqa: ANN001
+def test_a_whole_scene_placed_moved_and_turned_by_keyboard_only(stack, page) -> None:
     study = stack.create_study("keyboard", ["abstract_1"])
     participant = join_study(page, stack, study, "P-keys")
     view = wait_for_scene(page, stack, participant, "abstract_1")
@@ -143,7 +143,7 @@ def test_a_whole_scene_placed_moved_and_turned_by_keyboard_only(stack, page) -> 
     assert row["state"] == "finished"
 
 
-def test_an_older_tab_shows_it_is_inactive(stack, new_page) -> None:  # noqa: ANN001
+def test_an_older_tab_shows_it_is_inactive(stack, new_page) -> None:
     study = stack.create_study("two-tabs", ["abstract_1"])
     first = new_page()
     participant = join_study(first, stack, study, "P-tabs")
@@ -169,7 +169,7 @@ CAMERAS = {  # (position, look_at): the framing view, from above, low from the s
 
 
 @pytest.mark.parametrize("camera", list(CAMERAS))
-def test_drops_land_where_the_pointer_meets_the_table(stack, page, camera: str) -> None:  # noqa: ANN001
+def test_drops_land_where_the_pointer_meets_the_table(stack, page, camera: str) -> None:
     study = stack.create_study(f"drops-{camera.replace(' ', '-')}", ["dining"])
     participant = join_study(page, stack, study, f"P-drops-{camera}")
     view = wait_for_scene(page, stack, participant, "dining")

@@ -22,7 +22,7 @@ STUDY = "rate-journey"
 
 
 @pytest.fixture(scope="module")
-def rating_round(stack, tmp_path_factory) -> dict:  # noqa: ANN001
+def rating_round(stack, tmp_path_factory) -> dict:
     """A simulated study (dining), a quickly fitted NeatNet and a round for one test participant:
     five arrangements (the known-scene methods) to rate."""
     from model.methods.base import save_method
@@ -61,18 +61,18 @@ def leaked(text: str | bytes) -> list[str]:
     return [n for n in method_names() if n in lowered]
 
 
-def contents(page) -> str:  # noqa: ANN001
+def contents(page) -> str:
     """The HTML of the page and of the 3D app's frame."""
     return page.content() + "".join(frame.content() for frame in page.main_frame.child_frames)
 
 
-def stored_ratings(stack, token: str) -> list[float | None]:  # noqa: ANN001
+def stored_ratings(stack, token: str) -> list[float | None]:
     items = httpx.get(f"{stack.api_url}/api/rater/items", headers={"Authorization": f"Bearer {token}"},
                       timeout=HTTP_TIMEOUT).json()["items"]
     return [i["rating"] for i in items]
 
 
-def live_view(stack, old=None):  # noqa: ANN001, ANN201
+def live_view(stack, old=None):
     """The rater's tab as the server sees it, once its first arrangement is shown."""
     front_end = stack.study_ui.rating
     return wait_until(lambda: (v := front_end.newest_view()) is not None and v is not old and v.slider is not None and v,
@@ -86,16 +86,16 @@ NUMBER_BOX_JS = """() => { const input = document.querySelector('.mantine-Slider
           getComputedStyle(input.parentElement, '::after').content]; }"""
 
 
-def number_box(page) -> tuple[str, bool, str]:  # noqa: ANN001
+def number_box(page) -> tuple[str, bool, str]:
     frame = page.main_frame.child_frames[0]
     return tuple(frame.evaluate(NUMBER_BOX_JS))
 
 
-def slider_value(page) -> float:  # noqa: ANN001
+def slider_value(page) -> float:
     return float(ui(page).get_by_role("slider").get_attribute("aria-valuenow"))
 
 
-def steady_box(locator) -> dict:  # noqa: ANN001
+def steady_box(locator) -> dict:
     """The element's box once the panel has stopped moving (docking, fonts, first renders)."""
     boxes = [locator.bounding_box()]
 
@@ -106,7 +106,7 @@ def steady_box(locator) -> dict:  # noqa: ANN001
     return boxes[-1]
 
 
-def drag_slider_to(page, fraction: float) -> None:  # noqa: ANN001
+def drag_slider_to(page, fraction: float) -> None:
     """Grab the thumb with the mouse and drag it along the track to `fraction` of its length
     (again if the page was too busy to take the first drag)."""
     before = slider_value(page)
@@ -116,7 +116,7 @@ def drag_slider_to(page, fraction: float) -> None:  # noqa: ANN001
             return
 
 
-def _drag_slider_once(page, fraction: float) -> None:  # noqa: ANN001
+def _drag_slider_once(page, fraction: float) -> None:
     thumb = ui(page).get_by_role("slider")
     thumb_box = steady_box(thumb)
     track = thumb.locator("xpath=..").bounding_box()
@@ -130,7 +130,7 @@ def _drag_slider_once(page, fraction: float) -> None:  # noqa: ANN001
     page.mouse.up()
 
 
-def key_slider_to(page, value: float, step: float = 0.5, top: float = 10.0) -> None:  # noqa: ANN001
+def key_slider_to(page, value: float, step: float = 0.5, top: float = 10.0) -> None:
     """Focus the thumb, then Home + arrow-right steps (or End + arrow-left steps) to `value`."""
     ui(page).get_by_role("slider").focus()
     up = round((value - UNRATED) / step)
@@ -140,7 +140,7 @@ def key_slider_to(page, value: float, step: float = 0.5, top: float = 10.0) -> N
         page.keyboard.press("ArrowRight" if up <= down else "ArrowLeft")
 
 
-def rate_current(page, stack, view, index: int, gesture, token: str) -> float:  # noqa: ANN001
+def rate_current(page, stack, view, index: int, gesture, token: str) -> float:
     expect(ui(page).get_by_text(f"Arrangement {index + 1} of 5")).to_be_visible(timeout=60_000)
     before = view.items[index].rating
     gesture()
@@ -151,7 +151,7 @@ def rate_current(page, stack, view, index: int, gesture, token: str) -> float:  
     return value
 
 
-def test_rater_journey(stack, page, rating_round: dict) -> None:  # noqa: ANN001
+def test_rater_journey(stack, page, rating_round: dict) -> None:
     token = rating_round["token"]
     frames: list[str | bytes] = []
     answers: list = []

@@ -51,14 +51,14 @@ PANEL_TOP_IN_VIEW_JS = """(label) => {
 }"""
 
 
-def surface_corners_in_pixels(view) -> np.ndarray:  # noqa: ANN001
+def surface_corners_in_pixels(view) -> np.ndarray:
     s, camera = view.editor.scene.surface, reported_camera(view)
     hw, hd = s.width / 2, s.depth / 2
     corners = np.array([[x, y, 0.0] for x in (-hw, hw) for y in (-hd, hd)])
     return project_to_pixels(corners, camera.wxyz, camera.position, camera.fov, camera.image_width, camera.image_height)
 
 
-def test_framing_overlaps_edges_and_reset_view(stack, page) -> None:  # noqa: ANN001
+def test_framing_overlaps_edges_and_reset_view(stack, page) -> None:
     study = stack.create_study("controls", ["office"])
     participant = join_study(page, stack, study, "P-controls")
     view = wait_for_scene(page, stack, participant, "office")

@@ -26,7 +26,7 @@ pytestmark = pytest.mark.browser
 SCENES = ["abstract_2", "bathroom_shelf"]  # an abstract and a real scene, 8 objects each
 
 
-def bulkiest_first(view, object_ids: list[str]) -> list[str]:  # noqa: ANN001
+def bulkiest_first(view, object_ids: list[str]) -> list[str]:
     """Grab big objects: the centre of a thin one's bounding box (a razor) may be empty space,
     and a click there turns the camera instead."""
     return sorted(object_ids, key=lambda o: -np.prod(view.editor.scene.object(o).size))
@@ -36,13 +36,13 @@ def angle_difference(a: float, b: float) -> float:
     return abs(math.atan2(math.sin(a - b), math.cos(a - b)))
 
 
-def dropped(view, object_id: str) -> bool:  # noqa: ANN001
+def dropped(view, object_id: str) -> bool:
     """The server has handled the end of the drag of `object_id` (none of its updates is still on
     the way: a pose read now is the one the drag left)."""
     return view.editor.nodes[object_id].grab_offset is None
 
 
-def test_whole_study_with_reload_and_export(stack, page) -> None:  # noqa: ANN001
+def test_whole_study_with_reload_and_export(stack, page) -> None:
     study = stack.create_study("journey", SCENES, completion_code="TIDY-2026", consent_text="Consent for the journey study.")
     page.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-journey")
     expect(page.get_by_text("Consent for the journey study.")).to_be_visible()

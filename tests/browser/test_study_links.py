@@ -21,7 +21,7 @@ from tests.browser.driver import (
 pytestmark = pytest.mark.browser
 
 
-def test_declining_consent_stores_nothing(stack, page) -> None:  # noqa: ANN001
+def test_declining_consent_stores_nothing(stack, page) -> None:
     study = stack.create_study("declined", ["abstract_1"], consent_text="Please read this consent text.")
     page.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-decline")
     expect(page.get_by_text("Please read this consent text.")).to_be_visible()
@@ -31,7 +31,7 @@ def test_declining_consent_stores_nothing(stack, page) -> None:  # noqa: ANN001
     assert page.evaluate("() => Object.keys(localStorage)") == []
 
 
-def test_bad_and_closed_links_give_clear_pages(stack, page) -> None:  # noqa: ANN001
+def test_bad_and_closed_links_give_clear_pages(stack, page) -> None:
     response = page.goto(f"{stack.api_url}/study/no-such-study")
     assert response.status == 404
     expect(page.get_by_role("heading", name="Study link not valid")).to_be_visible()
@@ -47,7 +47,7 @@ def test_bad_and_closed_links_give_clear_pages(stack, page) -> None:  # noqa: AN
     expect(page.get_by_text("Please open your study link")).to_be_visible(timeout=60_000)
 
 
-def test_two_participants_are_isolated_and_a_dropped_connection_resumes(stack, new_page) -> None:  # noqa: ANN001
+def test_two_participants_are_isolated_and_a_dropped_connection_resumes(stack, new_page) -> None:
     """Two people at once never see each other's objects. Then Alice's websocket drops mid-scene
     (Wi-Fi gone); viser's client reconnects by itself and she finds her scene as the server
     stored it, while Bob carries on untouched. (Playwright's set_offline leaves open localhost
@@ -84,12 +84,12 @@ def test_two_participants_are_isolated_and_a_dropped_connection_resumes(stack, n
     assert _stored_objects(bob_view) == {"fork"}
 
 
-def _stored_objects(view) -> set[str]:  # noqa: ANN001
+def _stored_objects(view) -> set[str]:
     placements = view.api.scene(view.editor.scene.id)["arrangement"]["placements"]
     return {p["object"] for p in placements if p["placed"]}
 
 
-def test_study_link_again_resumes_without_second_consent(stack, new_page) -> None:  # noqa: ANN001
+def test_study_link_again_resumes_without_second_consent(stack, new_page) -> None:
     study = stack.create_study("comeback", ["abstract_1", "dining"])
     first = new_page()
     participant = join_study(first, stack, study, "P-back")
@@ -109,7 +109,7 @@ def test_study_link_again_resumes_without_second_consent(stack, new_page) -> Non
     assert len(stack.participants(study)) == 1
 
 
-def test_other_device_needs_a_resume_link_and_is_not_asked_to_consent_again(stack, new_page) -> None:  # noqa: ANN001
+def test_other_device_needs_a_resume_link_and_is_not_asked_to_consent_again(stack, new_page) -> None:
     """The same study link with the same id on another device gets a
     clear answer instead of the first device's session; the researcher's resume link then opens
     the stored scene there, without a second consent."""
@@ -166,7 +166,7 @@ class _Switchable(httpx.BaseTransport):
         return self.inner.handle_request(request)
 
 
-def test_api_outage_shows_reconnecting_and_loses_nothing(stack, page) -> None:  # noqa: ANN001
+def test_api_outage_shows_reconnecting_and_loses_nothing(stack, page) -> None:
     study = stack.create_study("outage", ["abstract_1"], completion_code="OUTAGE-CODE")
     transport = _Switchable()
     original = stack.study_ui.http
@@ -200,7 +200,7 @@ def test_api_outage_shows_reconnecting_and_loses_nothing(stack, page) -> None:  
         stack.study_ui.http = original
 
 
-def test_ui_server_restart_resumes_the_same_scene(stack, page) -> None:  # noqa: ANN001
+def test_ui_server_restart_resumes_the_same_scene(stack, page) -> None:
     study = stack.create_study("restart", ["abstract_1"])
     participant = join_study(page, stack, study, "P-restart")
     view = wait_for_scene(page, stack, participant, "abstract_1")

@@ -28,7 +28,7 @@ class _Client:
 
 
 @pytest.fixture
-def viser_server():  # noqa: ANN201
+def viser_server():
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     yield server
     server.stop()
@@ -44,7 +44,7 @@ def test_installed_viser_is_the_supported_and_pinned_range() -> None:
     assert SpecifierSet(pin[len("viser"):]) == supported, "pyproject.toml's viser pin and SUPPORTED_VISER differ"
 
 
-def test_ticket_in_the_websocket_url_is_read_back_from_the_live_connection(viser_server) -> None:  # noqa: ANN001
+def test_ticket_in_the_websocket_url_is_read_back_from_the_live_connection(viser_server) -> None:
     port = viser_server.get_port()
     live = viser_server._websock_server._live_connections  # the private structure viser_compat relies on
     assert isinstance(live, dict), "viser's live-connection registry changed shape"
@@ -65,13 +65,13 @@ def test_ticket_in_the_websocket_url_is_read_back_from_the_live_connection(viser
         assert closed.value.rcvd is not None and closed.value.rcvd.code == 1011
 
 
-def test_a_gone_connection_reads_as_none(viser_server) -> None:  # noqa: ANN001
+def test_a_gone_connection_reads_as_none(viser_server) -> None:
     assert viser_compat.drop_connection(viser_server, _Client(10**6)) is False
     assert viser_compat.websocket_request_path(viser_server, _Client(10**6)) is None
     assert viser_compat.websocket_query_param(viser_server, _Client(10**6), "handoff") is None
 
 
-def test_connection_guard_caps_waiting_sockets_and_closes_idle_ones(viser_server) -> None:  # noqa: ANN001
+def test_connection_guard_caps_waiting_sockets_and_closes_idle_ones(viser_server) -> None:
     from tests.browser.flood import SilentSockets
 
     # Idle long enough that none is timed out before the caps are checked (opening the sockets
@@ -89,7 +89,7 @@ def test_connection_guard_caps_waiting_sockets_and_closes_idle_ones(viser_server
         assert guard.waiting == 0
 
 
-def test_an_admitted_connection_is_never_closed_by_the_guard(viser_server) -> None:  # noqa: ANN001
+def test_an_admitted_connection_is_never_closed_by_the_guard(viser_server) -> None:
     # Idle long enough that the first connection is admitted before it could time out on a busy machine.
     limits = viser_compat.ConnectionLimits(per_address=1, total=1, idle_seconds=5.0)
     guard = viser_compat.ConnectionGuard(viser_server, limits)

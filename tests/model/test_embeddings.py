@@ -83,7 +83,7 @@ def test_only_a_name_without_any_usable_word_is_refused_and_named(embedder):
         embed_names([("qwxv", "dining/thing")], str(_tiny_file(embedder)))
 
 
-def _tiny_file(embedder: WordVectorEmbedder):  # noqa: ANN202
+def _tiny_file(embedder: WordVectorEmbedder):
     import tempfile
     from pathlib import Path
 
@@ -128,7 +128,7 @@ def test_glove_names_with_possessives_brands_and_typos():
     assert cos > 0.9
 
 
-def renamed_dining(name: str):  # noqa: ANN201
+def renamed_dining(name: str):
     from sim_scenes.catalog import get_scene
     from sim_scenes.simulated import simulate_dataset
 

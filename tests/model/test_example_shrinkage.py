@@ -45,7 +45,7 @@ def test_training_estimates_the_noise_of_its_users_examples_and_keeps_it(tiny):
     assert stored.config.example_noise == noise
 
 
-def predicted_xy(trained: TrainedNeatNet, examples, scene, **config) -> np.ndarray:  # noqa: ANN001
+def predicted_xy(trained: TrainedNeatNet, examples, scene, **config) -> np.ndarray:
     original = trained.model.config
     trained.model.config = original.replace(**config)
     try:

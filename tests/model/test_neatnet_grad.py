@@ -87,7 +87,7 @@ class _ManualLoss(torch.autograd.Function):
     (the same reparametrisation noise on every call), for torch.autograd.gradcheck."""
 
     @staticmethod
-    def forward(ctx, values, gradient, flat, batch, target, weights, kl_weight):  # noqa: ANN001, ANN205
+    def forward(ctx, values, gradient, flat, batch, target, weights, kl_weight):
         flat.data.copy_(values)
         torch.manual_seed(0)
         loss = gradient(batch, target, weights, kl_weight)[0]
@@ -95,7 +95,7 @@ class _ManualLoss(torch.autograd.Function):
         return loss
 
     @staticmethod
-    def backward(ctx, grad_loss):  # noqa: ANN001, ANN205
+    def backward(ctx, grad_loss):
         (grad,) = ctx.saved_tensors
         return grad_loss * grad, None, None, None, None, None, None
 

@@ -22,7 +22,7 @@ def tiny():
     return simulate_dataset("tiny", ["abstract_1"], 8, seed=4)[0]
 
 
-def epochs_in(path) -> list[int]:  # noqa: ANN001
+def epochs_in(path) -> list[int]:
     return [json.loads(line)["epoch"] for line in path.read_text().splitlines()]
 
 
@@ -31,7 +31,7 @@ def test_metrics_lines_come_at_the_interval_and_are_readable_while_training(tiny
     seen: dict[int, list[int]] = {}
     run_epoch = model.trainer.Trainer.run_epoch
 
-    def watched(self):  # noqa: ANN001, ANN202 - what a reader of the file sees before each epoch
+    def watched(self):  # what a reader of the file sees before each epoch
         seen[self.epoch] = epochs_in(metrics) if metrics.exists() else []
         return run_epoch(self)
 

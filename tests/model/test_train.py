@@ -41,7 +41,7 @@ def assert_same_weights(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) 
         assert torch.equal(a[name], b[name]), name
 
 
-def handedness_mean_error_cm(dataset, truth, train_ids, test_ids) -> float:  # noqa: ANN001
+def handedness_mean_error_cm(dataset, truth, train_ids, test_ids) -> float:
     """A stronger baseline than Mean-Position that knows the simulated truth: each object's mean
     position among the training users of the test user's own handedness."""
     hand = {pid: truth.profiles[ext].handedness for pid, ext in truth.by_participant_id().items()}

@@ -50,7 +50,7 @@ def test_an_import_naming_a_host_file_as_a_mesh_is_refused(client: TestClient, a
     assert client.get("/api/studies/copy", headers=admin).status_code == 404
 
 
-def test_scenes_add_and_validate_refuse_a_mesh_path_out_of_the_folder(cli_env: Settings, tmp_path: Path, capsys) -> None:  # noqa: ANN001
+def test_scenes_add_and_validate_refuse_a_mesh_path_out_of_the_folder(cli_env: Settings, tmp_path: Path, capsys) -> None:
     path = write_scene(tmp_path / "lab", "counter", objects=2)
     data = yaml.safe_load(path.read_text())
     data["objects"][1]["mesh"] = {"file": "../../../etc/passwd"}
@@ -63,7 +63,7 @@ def test_scenes_add_and_validate_refuse_a_mesh_path_out_of_the_folder(cli_env: S
         assert "counter" not in crud.catalogue(session).entries
 
 
-def test_scenes_validate_refuses_a_folder_scene_with_a_bundled_id(cli_env: Settings, tmp_path: Path, capsys) -> None:  # noqa: ANN001
+def test_scenes_validate_refuses_a_folder_scene_with_a_bundled_id(cli_env: Settings, tmp_path: Path, capsys) -> None:
     clash = write_scene(tmp_path / "lab", "dining", objects=2)  # a lab's own "dining", another scene
     assert main(["scenes", "validate", str(clash)]) == 1
     err = capsys.readouterr().err

@@ -20,7 +20,7 @@ BASELINES = ["Nearest-Neighbour", "Weighted-kNN-Regression", "Mean-With-Offset",
 
 
 @pytest.fixture(scope="module")
-def fitted(tmp_path_factory) -> dict:  # noqa: ANN001
+def fitted(tmp_path_factory) -> dict:
     """A small simulated study and two fitted methods saved as weights-only files (fitted once)."""
     from model.methods.base import save_method
     from server.model_commands import fit_method
@@ -37,7 +37,7 @@ def fitted(tmp_path_factory) -> dict:  # noqa: ANN001
 
 
 @pytest.fixture
-def served(settings, client: TestClient, fitted: dict) -> dict:  # noqa: ANN001
+def served(settings, client: TestClient, fitted: dict) -> dict:
     """The study imported, Mean-Position registered as v1 (active), NeatNet as v2, then the baselines
     that place objects relative to the user's (v3...)."""
     with session_scope(settings) as session:
@@ -55,7 +55,7 @@ EXAMPLES = [{"scene": "dining", "placements": [
     {"object": "knife", "x": 0.2, "y": -0.15, "yaw": 1.57}, {"object": "cup", "x": 0.25, "y": 0.05}]}]  # fmt: skip
 
 
-def post(client: TestClient, admin: dict, **body):  # noqa: ANN003, ANN201
+def post(client: TestClient, admin: dict, **body):
     return client.post("/predict", json={"study": "sim", **body}, headers=admin)
 
 
@@ -76,7 +76,7 @@ def test_neatnet_places_unseen_object_names(client: TestClient, admin: dict, ser
     assert all(abs(p["x"]) < 2 and abs(p["y"]) < 2 for p in poses)
 
 
-def test_a_scene_in_the_servers_scene_folders_is_a_target(settings, admin: dict, served: dict, tmp_path: Path) -> None:  # noqa: ANN001
+def test_a_scene_in_the_servers_scene_folders_is_a_target(settings, admin: dict, served: dict, tmp_path: Path) -> None:
     """A scene of TIDYSIM_SCENE_DIRS, in no study, is found by /predict as by study creation."""
     from server.main import create_app
     from tests.server.test_scenes import write_scene
@@ -172,7 +172,7 @@ def test_predict_transport_errors_match_the_rest_of_the_api(client: TestClient, 
     assert r.status_code == 404 and "nope" in r.json()["detail"]
 
 
-def test_predict_answers_cross_origin_requests_when_cors_is_configured(settings, served: dict, researcher_key: str) -> None:  # noqa: ANN001
+def test_predict_answers_cross_origin_requests_when_cors_is_configured(settings, served: dict, researcher_key: str) -> None:
     from server.main import create_app
 
     app = create_app(settings.model_copy(update={"cors_origins": ["https://lab.example"]}))
@@ -182,7 +182,7 @@ def test_predict_answers_cross_origin_requests_when_cors_is_configured(settings,
     assert r.status_code == 200 and r.headers["access-control-allow-origin"] == "https://lab.example"
 
 
-def test_swap_while_requests_are_in_flight(live_server, admin: dict, served: dict) -> None:  # noqa: ANN001
+def test_swap_while_requests_are_in_flight(live_server, admin: dict, served: dict) -> None:
     """Four clients keep asking while the active version changes three times: no request fails,
     every answer comes from a whole model (version and method agree), and a request that ran
     entirely after an activation returned (with no other activation begun meanwhile) is answered
@@ -238,7 +238,7 @@ def test_swap_while_requests_are_in_flight(live_server, admin: dict, served: dic
         assert version == versions[done], f"a request after activation {done} got v{version}, not v{versions[done]}"
 
 
-def test_tampered_checkpoint_is_refused(client: TestClient, settings, admin: dict, served: dict) -> None:  # noqa: ANN001
+def test_tampered_checkpoint_is_refused(client: TestClient, settings, admin: dict, served: dict) -> None:
     with session_scope(settings) as session:
         row = model_registry.get_version(session, crud.get_study(session, "sim"), 2)
         path = Path(row.checkpoint_path)
@@ -251,11 +251,11 @@ def test_tampered_checkpoint_is_refused(client: TestClient, settings, admin: dic
 
 
 class Evil:
-    def __reduce__(self):  # noqa: ANN204
+    def __reduce__(self):
         return (Path("/tmp/tidysim-pwned").touch, ())
 
 
-def test_foreign_pickle_is_never_executed(settings, tmp_path, served: dict) -> None:  # noqa: ANN001
+def test_foreign_pickle_is_never_executed(settings, tmp_path, served: dict) -> None:
     foreign = tmp_path / "foreign.pt"
     torch.save({"method": "Mean-Position", "config": {}, "state": Evil()}, foreign)
     Path("/tmp/tidysim-pwned").unlink(missing_ok=True)
@@ -264,7 +264,7 @@ def test_foreign_pickle_is_never_executed(settings, tmp_path, served: dict) -> N
     assert not Path("/tmp/tidysim-pwned").exists()
 
 
-def test_tampered_network_file_is_refused(client: TestClient, settings, admin: dict, served: dict) -> None:  # noqa: ANN001
+def test_tampered_network_file_is_refused(client: TestClient, settings, admin: dict, served: dict) -> None:
     """NeatNet's network lives in a file of its own; changing it is caught too."""
     with session_scope(settings) as session:
         row = model_registry.get_version(session, crud.get_study(session, "sim"), 2)
@@ -276,7 +276,7 @@ def test_tampered_network_file_is_refused(client: TestClient, settings, admin: d
     assert r.status_code == 409 and "changed since registration" in r.json()["detail"], r.text
 
 
-def test_pickle_swapped_in_with_a_matching_hash_is_never_executed(client: TestClient, settings, admin: dict, served: dict) -> None:  # noqa: ANN001
+def test_pickle_swapped_in_with_a_matching_hash_is_never_executed(client: TestClient, settings, admin: dict, served: dict) -> None:
     """Even someone who can also rewrite the recorded SHA-256 gets no code run: the file is only
     ever read with weights_only=True, and the refusal says why."""
     marker = Path(settings.data_dir) / "pwned"
@@ -300,12 +300,12 @@ class Touch:
     def __init__(self, path: str) -> None:
         self.path = path
 
-    def __reduce__(self):  # noqa: ANN204
+    def __reduce__(self):
         return (Path.touch, (Path(self.path),))
 
 
 @pytest.mark.slow  # two client processes against the live server
-def test_robot_client_example_prints_the_tidy_arrangement(live_server, admin: dict, served: dict) -> None:  # noqa: ANN001
+def test_robot_client_example_prints_the_tidy_arrangement(live_server, admin: dict, served: dict) -> None:
     """examples/robot_client.py, as a robot would run it, against a live server."""
     import subprocess
     import sys
@@ -323,8 +323,8 @@ def test_robot_client_example_prints_the_tidy_arrangement(live_server, admin: di
     assert refused.returncode == 1 and "TidySim refused the request (404)" in refused.stderr
 
 
-def test_cli_lists_and_activates_and_the_server_follows(settings, client: TestClient, admin: dict, served: dict,  # noqa: ANN001
-                                                        monkeypatch, capsys) -> None:  # noqa: ANN001
+def test_cli_lists_and_activates_and_the_server_follows(settings, client: TestClient, admin: dict, served: dict,
+                                                        monkeypatch, capsys) -> None:
     """`tidysim models list / activate` in another "process" (the CLI); the running app answers
     with the newly active version at the next request, without a restart."""
     from server.cli import main
@@ -356,14 +356,14 @@ DESK = {"surface": [1.4, 0.7], "objects": [
 MUG = (0.4, 0.2)
 
 
-def ask(http, **body):  # noqa: ANN001, ANN003, ANN201
+def ask(http, **body):
     r = http.post("/predict", json={"study": "sim", **body})
     assert r.status_code == 200, r.text
     return {p["name"]: p for p in r.json()["poses"]}, r.json()
 
 
 @pytest.fixture
-def http(live_server, admin: dict, served: dict):  # noqa: ANN001, ANN201
+def http(live_server, admin: dict, served: dict):
     """A client of the real server (uvicorn on a loopback port) with the fitted versions registered."""
     import httpx
 
@@ -371,7 +371,7 @@ def http(live_server, admin: dict, served: dict):  # noqa: ANN001, ANN201
         yield client
 
 
-def test_robot_completes_a_partly_observed_table(http) -> None:  # noqa: ANN001
+def test_robot_completes_a_partly_observed_table(http) -> None:
     """An inline target with two objects observed where they belong: every method that places
     objects relative to the user's predicts the other two, each in its own way."""
     for method in ["Nearest-Neighbour", "Weighted-kNN-Regression", "Mean-With-Offset", "NeatNet"]:
@@ -398,7 +398,7 @@ def test_robot_completes_a_partly_observed_table(http) -> None:  # noqa: ANN001
     assert r.status_code == 422 and "cannot answer" in r.text  # no training data for this table
 
 
-def test_stored_scene_is_completed_from_its_observed_objects(http) -> None:  # noqa: ANN001
+def test_stored_scene_is_completed_from_its_observed_objects(http) -> None:
     observed = EXAMPLES[0]["placements"]
     target = {"scene": "dining", "placements": observed}
     _, body = ask(http, method="Weighted-kNN-Regression", k=1, target=target)
@@ -409,7 +409,7 @@ def test_stored_scene_is_completed_from_its_observed_objects(http) -> None:  # n
     assert [p["object"] for p in neatnet["poses"]] == [p["object"] for p in body["poses"]]
 
 
-def test_inline_example_scenes_serve_the_methods_that_need_names_and_positions(http) -> None:  # noqa: ANN001
+def test_inline_example_scenes_serve_the_methods_that_need_names_and_positions(http) -> None:
     """A robot's earlier observation of another table (surface + named objects + poses) is an
     example: kNN-Scene-Projection projects it onto the target, NeatNet encodes it."""
     seen = {"surface": [1.2, 0.8], "objects": [
@@ -429,7 +429,7 @@ def test_inline_example_scenes_serve_the_methods_that_need_names_and_positions(h
     assert r.status_code == 422 and "cannot answer" in r.text  # it needs observed objects of the target itself
 
 
-def test_names_are_approximated_and_listed_and_only_a_name_without_any_usable_word_fails(http) -> None:  # noqa: ANN001
+def test_names_are_approximated_and_listed_and_only_a_name_without_any_usable_word_fails(http) -> None:
     target = {"objects": [{"name": "airpods case", "x": 0.1, "y": 0.1}, {"name": "Coffee-Mug"}, {"name": "cofee cup"},
                           {"name": "cofee"}], "surface": [1.2, 0.8]}  # fmt: skip
     poses, body = ask(http, method="NeatNet", examples=EXAMPLES, target=target)
@@ -473,7 +473,7 @@ def test_bad_robot_requests_are_clear(client: TestClient, admin: dict, served: d
     assert detail["loc"] == loc and words.lower() in detail["msg"].lower(), detail
 
 
-def test_models_fit_sets_k(settings, client: TestClient, admin: dict, served: dict, monkeypatch, capsys) -> None:  # noqa: ANN001
+def test_models_fit_sets_k(settings, client: TestClient, admin: dict, served: dict, monkeypatch, capsys) -> None:
     """`tidysim models fit --set k=1` stores a kNN method answering with one neighbour; a setting
     the method does not have is refused by name."""
     from server.cli import main

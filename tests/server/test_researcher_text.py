@@ -43,7 +43,7 @@ def rendered(markdown: str) -> Tags:
     return tags
 
 
-def scene_with(text: str):  # noqa: ANN201
+def scene_with(text: str):
     scene = get_scene("dining")
     objects = [scene.objects[0].model_copy(update={"label": text}), *scene.objects[1:]]
     return scene.model_copy(update={"title": text, "instructions": text, "objects": objects})

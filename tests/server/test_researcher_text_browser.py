@@ -73,7 +73,7 @@ def page(stack: Stack) -> Iterator[object]:
         browser.close()
 
 
-def assert_text_only(frame, where: str) -> None:  # noqa: ANN001
+def assert_text_only(frame, where: str) -> None:
     """No payload element in this document, no script ran, and the words are on the page."""
     body = frame.locator("body")
     assert body.evaluate("(b, sel) => b.ownerDocument.querySelectorAll(sel).length", MARKUP) == 0, where
@@ -83,7 +83,7 @@ def assert_text_only(frame, where: str) -> None:  # noqa: ANN001
     assert "<iframe srcdoc=" in text and "onerror=" in text and "javascript:" in text, (where, text[:500])
 
 
-def test_payloads_stay_text_on_the_landing_page_in_the_3d_app_and_in_the_preview(page, stack: Stack, tmp_path: Path) -> None:  # noqa: ANN001
+def test_payloads_stay_text_on_the_landing_page_in_the_3d_app_and_in_the_preview(page, stack: Stack, tmp_path: Path) -> None:
     page.goto(f"{stack.api_url}/study/{STUDY}")
     page.get_by_role("button", name="I agree").wait_for()
     assert_text_only(page, "consent")

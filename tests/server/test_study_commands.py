@@ -111,7 +111,7 @@ def test_a_study_of_folder_scenes(cli_env, client: TestClient, admin: dict, tmp_
     assert main(["studies"]) == 0 and "lab" in capsys.readouterr().out
 
 
-def test_listing_studies_where_there_is_no_database_says_so_and_creates_none(tmp_path: Path, monkeypatch, capsys) -> None:  # noqa: ANN001
+def test_listing_studies_where_there_is_no_database_says_so_and_creates_none(tmp_path: Path, monkeypatch, capsys) -> None:
     from server.config import get_settings
 
     missing = tmp_path / "elsewhere" / "tidysim.db"
