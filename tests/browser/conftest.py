@@ -25,6 +25,10 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
 
 @pytest.fixture(scope="session")
 def browser() -> Iterator[object]:
+    """The one Playwright of this process: between calls, its sync API keeps its event loop marked
+    as running in the main thread, so a second sync_playwright() there fails ("using Playwright
+    Sync API inside the asyncio loop") for as long as this session's one lives. Every browser
+    test takes its pages from here."""
     if shutil.which(CHROMIUM) is None:
         pytest.fail(f"Debian Chromium is required at {CHROMIUM} (make browser)")
     from playwright.sync_api import sync_playwright

@@ -7,7 +7,6 @@ dashboard's sandboxed 3D preview. Nothing runs, nothing navigates, the words are
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -17,11 +16,8 @@ from server import crud
 from server.db import session_scope
 from sim_scenes.catalog import get_scene
 from tests.browser.driver import (
-    CHROMIUM,
-    CONTEXT_OPTIONS,
     Stack,
     join_study,
-    launch_chromium,
     participant_id_in_page,
     place_from_inventory,
     saved_on_server,
@@ -45,7 +41,8 @@ STUDY = "text-payloads"
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+def text_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    """A stack of its own: the payload scene stays out of the other browser tests' catalogue."""
     running = Stack(tmp_path_factory.mktemp("text-stack"))
     base = get_scene("abstract_1")
     objects = [base.objects[0].model_copy(update={"label": LABEL}), *base.objects[1:]]
@@ -59,20 +56,6 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     running.stop()
 
 
-@pytest.fixture(scope="module")
-def page(stack: Stack) -> Iterator[object]:
-    if shutil.which(CHROMIUM) is None:
-        pytest.fail(f"Debian Chromium is required at {CHROMIUM} (make browser)")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as playwright:
-        browser = launch_chromium(playwright)
-        context = browser.new_context(**CONTEXT_OPTIONS)
-        context.set_default_timeout(60_000)
-        yield context.new_page()
-        browser.close()
-
-
 def assert_text_only(frame, where: str) -> None:
     """No payload element in this document, no script ran, and the words are on the page."""
     body = frame.locator("body")
@@ -83,12 +66,13 @@ def assert_text_only(frame, where: str) -> None:
     assert "<iframe srcdoc=" in text and "onerror=" in text and "javascript:" in text, (where, text[:500])
 
 
-def test_payloads_stay_text_on_the_landing_page_in_the_3d_app_and_in_the_preview(page, stack: Stack, tmp_path: Path) -> None:
-    page.goto(f"{stack.api_url}/study/{STUDY}")
+def test_payloads_stay_text_on_the_landing_page_in_the_3d_app_and_in_the_preview(page, text_stack: Stack, tmp_path: Path) -> None:
+    page.set_default_timeout(60_000)
+    page.goto(f"{text_stack.api_url}/study/{STUDY}")
     page.get_by_role("button", name="I agree").wait_for()
     assert_text_only(page, "consent")
-    participant_id = join_study(page, stack, STUDY)
-    view = wait_for_scene(page, stack, participant_id, "payload_scene")
+    participant_id = join_study(page, text_stack, STUDY)
+    view = wait_for_scene(page, text_stack, participant_id, "payload_scene")
     frame = ui(page)
     frame.get_by_text("Title <iframe srcdoc=", exact=False).first.wait_for()
     mug = view.editor.scene.objects[0].id
@@ -100,10 +84,10 @@ def test_payloads_stay_text_on_the_landing_page_in_the_3d_app_and_in_the_preview
     wait_until(lambda: saved_on_server(view), what="the placement saved")
     assert participant_id == participant_id_in_page(page)
 
-    preview = stack.http.post(f"/api/studies/{STUDY}/participants/{participant_id}/preview", json={"scene": "payload_scene"})
+    preview = text_stack.http.post(f"/api/studies/{STUDY}/participants/{participant_id}/preview", json={"scene": "payload_scene"})
     assert preview.status_code == 201, preview.text
     # framed as the dashboard frames it (static/dashboard/pages/participants.js): sandboxed
-    page.goto(f"{stack.api_url}/healthz")
+    page.goto(f"{text_stack.api_url}/healthz")
     page.set_content(f'<iframe id="preview" sandbox="allow-scripts allow-same-origin" src="{preview.json()["url"]}" '
                      'style="width: 1000px; height: 700px"></iframe>')  # fmt: skip
     shown = page.frame_locator("#preview")
