@@ -136,7 +136,9 @@ class NeatNetConfig:
     # without. `context_heads` attention heads from every node (query: its name's input vector and
     # u) to the observed nodes (key: theirs) give "where the similar things are": GAT's attention
     # ranks the sources alike for every destination, so it cannot pick out the similar ones. Off in
-    # the paper's network (and in checkpoints from before it); the real-scene presets turn it on.
+    # the paper's network, in checkpoints from before it and in the presets: it placed Table 2's new
+    # object a third closer but an outside study's unseen objects further (docs/model.md, "What the
+    # robot sees"); turn it on with `--set observed_input=true`.
     observed_input: bool = False
     context_heads: int = 8
     context_dim: int = 8  # query / key size per head
@@ -173,9 +175,6 @@ class NeatNetConfig:
             values.update(node_masking=0.1, lr=0.12, batch_users=6)
         if scene_masking:
             values.update(scene_masking=0.2)
-        if kind == "real":  # what the robot sees (below); abstract scenes keep the paper's decoder:
-            # there a 200-epoch run's test users went from 2.6 to 5.1 cm with half the scenes observed
-            values.update(observed_input=True)
         if not (node_masking or scene_masking):
             # whole scenes: u and the offset fitted to the example (docs/model.md, "Abstract scenes");
             # the masking presets keep the encoder's mean, which Tables 2-4 were measured with

@@ -15,7 +15,7 @@ from tests.model.test_neatnet import toy_trainer
 
 
 def test_observed_batches_hide_the_objects_to_place_from_the_encoder_and_score_only_them():
-    trainer = toy_trainer(make_toy_dataset(n_users=8), scenes=("dining",), kind="real", observed_share=1.0)
+    trainer = toy_trainer(make_toy_dataset(n_users=8), scenes=("dining",), kind="real", observed_input=True, observed_share=1.0)
     torch.manual_seed(0)
     for batch, _, weights, _ in trainer.epoch_batches():
         observed = batch.observed.flatten()
@@ -28,7 +28,7 @@ def test_observed_batches_hide_the_objects_to_place_from_the_encoder_and_score_o
 
 def test_nothing_observed_is_the_decoder_alone():
     """The paper's protocol is the special case: an empty observation decodes as no observation."""
-    trainer = toy_trainer(make_toy_dataset(n_users=2), scenes=("dining",), kind="real")
+    trainer = toy_trainer(make_toy_dataset(n_users=2), scenes=("dining",), kind="real", observed_input=True)
     model = trainer.model.eval()
     graphs_s = model.node_semantics(trainer.objects, trainer.data.node_object)
     present = trainer.data.present

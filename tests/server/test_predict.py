@@ -30,7 +30,7 @@ def fitted(tmp_path_factory) -> dict:
     files = {}
     for name, epochs in [("Mean-Position", None), ("NeatNet", 40), *((b, None) for b in BASELINES)]:
         method, split = fit_method(dataset, name, SCENES, n_test=3, seed=0, epochs=epochs, work_dir=work / name,
-                                   overrides={"lr": 0.02} if name == "NeatNet" else None)  # small data: the default lr can diverge
+                                   overrides={"lr": 0.02, "observed_input": True} if name == "NeatNet" else None)  # small data: the default lr can diverge
         save_method(method, work / f"{name}.pt")
         files[name] = work / f"{name}.pt"
     return {"dataset": dataset, "files": files, "test_ids": split.test_ids}
