@@ -48,10 +48,25 @@ function renderTable(root, study, ctx) {
     const holder = el('div');
     box.replaceChildren(holder);
     grid = newGrid(study, `${base}?${state ? `state=${encodeURIComponent(state)}` : ''}`, total, selected, showSelection);
+    processFromScratch(grid.config.pipeline);
     grid.render(holder);
   };
   showTable();
   ctx.onCleanup(() => grid?.destroy?.());
+}
+
+// Grid.js (6.x) caches each step of its pipeline and, when a run ends, marks every step as up to
+// date, also one registered or changed while that run's request was under way (its search and
+// pagination plugins register after the first run starts on a slow machine): the next run then read
+// a step missing from the cache and failed ("An error happened while fetching the data"), or showed
+// the old page. Each run starts from scratch instead; with a server-side table, only the last step
+// fetches, and any change before it refetches anyway.
+function processFromScratch(pipeline) {
+  const process = pipeline.process.bind(pipeline);
+  pipeline.process = (data) => {
+    pipeline.clearCache();
+    return process(data);
+  };
 }
 
 function newGrid(study, url, total, selected, showSelection) {
