@@ -29,6 +29,20 @@ from server.ratelimit import DatabaseLimiter, PublicLimit
 IMPORT_PATH = re.compile(r"^/api/studies/([^/]+)/import$")
 
 
+def replaying(body: bytes, receive: Receive) -> Receive:
+    """A receive that hands the app `body` as the whole request once, then the client's own
+    messages (e.g. http.disconnect, for streaming responses)."""
+    replayed = False
+
+    async def replay() -> Message:
+        nonlocal replayed
+        if not replayed:
+            replayed = True
+            return {"type": "http.request", "body": body, "more_body": False}
+        return await receive()
+
+    return replay
+
 class BodySizeLimit:
     """Refuse request bodies over `max_bytes` with 413, whether announced by Content-Length or
     streamed in chunks, before any handler sees them. The body is read here (it is small by
@@ -65,16 +79,7 @@ class BodySizeLimit:
             more = message.get("more_body", False)
             if len(body) > limit:
                 return await self._too_large(send, limit)
-        replayed = False
-
-        async def replay() -> Message:
-            nonlocal replayed
-            if not replayed:
-                replayed = True
-                return {"type": "http.request", "body": bytes(body), "more_body": False}
-            return await receive()  # e.g. http.disconnect, for streaming responses
-
-        await self.app(scope, replay, send)
+        await self.app(scope, replaying(bytes(body), receive), send)
 
     async def _staged(self, scope: Scope, receive: Receive, send: Send, limit: int) -> None:
         """An import's body staged as it arrives (a large one in a temporary file), handed to the
@@ -89,16 +94,7 @@ class BodySizeLimit:
                 more = message.get("more_body", False)
                 if staged.size > limit:
                     return await self._too_large(send, limit)
-            replayed = False
-
-            async def empty() -> Message:
-                nonlocal replayed
-                if not replayed:
-                    replayed = True
-                    return {"type": "http.request", "body": b"", "more_body": False}
-                return await receive()
-
-            await self.app({**scope, STAGED_BODY: staged}, empty, send)
+            await self.app({**scope, STAGED_BODY: staged}, replaying(b"", receive), send)
 
     async def _limit(self, scope: Scope, headers: dict[bytes, bytes]) -> int:
         study = IMPORT_PATH.match(scope["path"])
