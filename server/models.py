@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Any
 
-from sqlalchemy import JSON, BigInteger, Boolean, DateTime, Dialect, Float, ForeignKey, Integer, LargeBinary, String, Text, TypeDecorator, UniqueConstraint
+from sqlalchemy import JSON, BigInteger, Boolean, DateTime, Dialect, Float, ForeignKey, Integer, LargeBinary, String, Text, TypeDecorator, UniqueConstraint, false
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 from sim_scenes.dataset import ArrangementState, ParticipantState, RaterState
@@ -76,6 +76,8 @@ class Study(Base):
     completion_code: Mapped[str | None] = mapped_column(String(100))
     redirect_url: Mapped[str | None] = mapped_column(String(500))
     status: Mapped[str] = mapped_column(String(20), default="open")  # open | closed
+    # Participants on a phone or tablet are asked to come back on a desktop or laptop computer.
+    ask_for_computer: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
     scene_links: Mapped[list[StudyScene]] = relationship(
@@ -230,8 +232,9 @@ class RatingRound(Base):
     """A blinded rating study: test participants rate methods' arrangements of their scenes."""
 
     __tablename__ = "rating_rounds"
+    __table_args__ = (UniqueConstraint("study_id", "name", name="uq_rating_rounds_study_id_name"),)
     id: Mapped[int] = mapped_column(primary_key=True)
-    name: Mapped[str] = mapped_column(String(100), unique=True)
+    name: Mapped[str] = mapped_column(String(100))  # unique within its study only
     study_id: Mapped[int] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"), index=True)
     model_version_id: Mapped[int | None] = mapped_column(ForeignKey("model_versions.id", ondelete="SET NULL"))
     seed: Mapped[int] = mapped_column(Integer, default=0)
