@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from server import crud, ratings
+from server.cli import CliError
 from server.config import get_settings
 from server.db import ensure_schema, session_factory, session_scope
 from server.schemas import RATED_EXPERIMENTS, RatingRoundIn, RatingRoundOut
@@ -16,6 +17,9 @@ from sim_scenes.truth import study_sidecar_path
 
 if TYPE_CHECKING:
     import httpx
+    from sqlalchemy.orm import Session
+
+    from server import models as m
 
     from server.inprocess import ApiClient
 
@@ -26,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     create = sub.add_parser("create", help="generate a rating round from a NeatNet version and test participants")
     create.add_argument("--study", required=True)
-    create.add_argument("--name", required=True, help="round name")
+    create.add_argument("--name", required=True, help="round name, unique within the study")
     create.add_argument("--version", type=int, help="NeatNet model version (default: the active one)")
     create.add_argument("--participants", nargs="+", help="test participant ids (default: the model's test split)")
     create.add_argument("--experiments", nargs="+", choices=RATED_EXPERIMENTS, help="default: all three")
@@ -37,6 +41,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     res = sub.add_parser("results", help="mean +- sd per method x scene, and NeatNet vs Pose-Graph")
     res.add_argument("--name", required=True)
+    res.add_argument("--study", help="the round's study (needed when several studies have a round of that name)")
     res.add_argument("--format", choices=["table", "json", "csv"], default="table")
     res.set_defaults(func=cmd_results)
 
@@ -101,7 +106,7 @@ def simulate_raters(round_out: RatingRoundOut, truth_path: Path, client: httpx.C
 def cmd_results(args: argparse.Namespace) -> int:
     ensure_schema(get_settings())
     with session_scope() as session:
-        round_ = ratings.get_round(session, args.name)
+        round_ = _round(session, args.name, args.study)
         if args.format == "csv":
             sys.stdout.write(ratings.ratings_csv(session, round_))
             return 0
@@ -111,6 +116,17 @@ def cmd_results(args: argparse.Namespace) -> int:
         return 0
     print(markdown_results(result))
     return 0
+
+
+def _round(session: Session, name: str, study: str | None) -> m.RatingRound:
+    """The round named on the command line: within --study, else the one study that has it."""
+    if study is not None:
+        return ratings.get_round(session, crud.get_study(session, study), name)
+    try:
+        return ratings.find_round(session, name, lambda _: True)[1]
+    except ratings.AmbiguousRound as exc:
+        raise CliError(f"the studies {', '.join(exc.studies)} each have a rating round named {name!r}: "
+                       f"give --study, e.g. `tidysim ratings results --name {name} --study {exc.studies[0]}`") from None  # fmt: skip
 
 
 def markdown_results(result) -> str:

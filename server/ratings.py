@@ -11,6 +11,7 @@ from __future__ import annotations
 import random
 import statistics
 from collections import defaultdict
+from collections.abc import Callable
 from typing import Any
 
 from sqlalchemy import func, select, update
@@ -134,7 +135,7 @@ def create_round(session: Session, study: m.Study, body: RatingRoundIn, actor: s
     (server/jobs.py), so it never holds this process's GIL or a core the server needs."""
     from model import embeddings
 
-    _refuse_taken_name(session, body.name)
+    _refuse_taken_name(session, study, body.name)
     version = (
         model_registry.get_version(session, study, body.model_version)
         if body.model_version is not None
@@ -156,7 +157,7 @@ def create_round(session: Session, study: m.Study, body: RatingRoundIn, actor: s
     generated = run_in_background(_generate_round, database_url, version.id, embeddings.SETTINGS, dataset, train,
                                   list(raters), version.scenes, list(body.experiments or RATED_EXPERIMENTS), body.seed)  # fmt: skip
     with writing(session):
-        _refuse_taken_name(session, body.name)  # another round of that name may have been stored meanwhile
+        _refuse_taken_name(session, study, body.name)  # another round of that name may have been stored meanwhile
         out = _store_round(session, study, version, body, raters, generated)
         crud.audit(session, actor, "create_rating_round", f"{study.name}/{body.name}")
     return out
@@ -176,9 +177,11 @@ def _generate_round(database_url: str, version_id: int, embedding_settings: Any,
     return generate(StudyData(dataset, train, raters), neatnet, scenes, experiments, seed)
 
 
-def _refuse_taken_name(session: Session, name: str) -> None:
-    if session.scalar(select(m.RatingRound.id).where(m.RatingRound.name == name)) is not None:
-        raise crud.Conflict(f"a rating round named {name!r} already exists")
+def _refuse_taken_name(session: Session, study: m.Study, name: str) -> None:
+    """Names are unique within a study only: a study's key learns nothing of other studies' rounds."""
+    taken = select(m.RatingRound.id).where(m.RatingRound.study_id == study.id, m.RatingRound.name == name)
+    if session.scalar(taken) is not None:
+        raise crud.Conflict(f"study {study.name!r} already has a rating round named {name!r}")
 
 
 def _store_round(session: Session, study: m.Study, version: m.ModelVersion, body: RatingRoundIn,
@@ -284,11 +287,38 @@ def submit(session: Session, rater: m.Rater) -> None:
 # --- results ---------------------------------------------------------------------------------
 
 
-def get_round(session: Session, name: str) -> m.RatingRound:
-    round_ = session.scalar(select(m.RatingRound).where(m.RatingRound.name == name))
+def get_round(session: Session, study: m.Study, name: str) -> m.RatingRound:
+    """The study's round of this name (names are unique within a study)."""
+    round_ = session.scalar(select(m.RatingRound).where(m.RatingRound.study_id == study.id, m.RatingRound.name == name))
     if round_ is None:
-        raise crud.NotFound(f"no rating round named {name!r}")
+        raise crud.NotFound(f"study {study.name!r} has no rating round named {name!r}")
     return round_
+
+
+class AmbiguousRound(crud.Conflict):
+    """A round name without its study that several of the studies the caller reaches use."""
+
+    def __init__(self, name: str, studies: list[str]) -> None:
+        self.studies = studies
+        super().__init__(f"the studies {', '.join(studies)} each have a rating round named {name!r}: name the study")
+
+
+def find_round(session: Session, name: str, may: Callable[[str], bool]) -> tuple[m.Study, m.RatingRound]:
+    """The one round of this name in the studies `may` admits. Rounds of other studies count as
+    not there, and their studies are never named: the answer is the same as if they did not exist."""
+    found = [
+        (study, round_)
+        for round_, study in session.execute(
+            select(m.RatingRound, m.Study).join(m.Study, m.Study.id == m.RatingRound.study_id)
+            .where(m.RatingRound.name == name).order_by(m.Study.name)
+        ).tuples()
+        if may(study.name)
+    ]  # fmt: skip
+    if not found:
+        raise crud.NotFound(f"no rating round named {name!r}")
+    if len(found) > 1:
+        raise AmbiguousRound(name, [study.name for study, _ in found])
+    return found[0]
 
 
 def rounds_of(session: Session, study: m.Study) -> list[RatingRoundSummary]:

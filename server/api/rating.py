@@ -56,19 +56,28 @@ def list_rounds(study: StudyName, session: SessionDep, key: StudyResearcherDep) 
     return ratings.rounds_of(session, crud.get_study(session, study))
 
 
-@router.get(
-    "/api/rating-rounds/{name}/results",
-    response_model=RatingResults,
-    responses={200: {"content": {"text/csv": {}}, "description": "aggregated results, or one row per rating as CSV"}},
-)
-def round_results(name: StudyName, session: SessionDep, key: ResearcherDep, format: Literal["json", "csv"] = "json"):
-    round_ = ratings.get_round(session, name)
-    study = session.get(m.Study, round_.study_id)
-    if study is None or not key.may(study.name):  # a study-scoped key meets other rounds as unknown
-        raise crud.NotFound(f"no rating round named {name!r}")
+_RESULTS = {200: {"content": {"text/csv": {}}, "description": "aggregated results, or one row per rating as CSV"}}
+
+
+def _results(session: SessionDep, round_: m.RatingRound, format: str):
     if format == "csv":
         return Response(ratings.ratings_csv(session, round_), media_type="text/csv")
     return ratings.results(session, round_)
+
+
+@router.get("/api/studies/{study}/rating-rounds/{name}/results", response_model=RatingResults, responses=_RESULTS)
+def study_round_results(study: StudyName, name: StudyName, session: SessionDep, key: StudyResearcherDep,
+                        format: Literal["json", "csv"] = "json"):  # fmt: skip
+    """The results of the study's round of this name (round names are unique within a study)."""
+    return _results(session, ratings.get_round(session, crud.get_study(session, study), name), format)
+
+
+@router.get("/api/rating-rounds/{name}/results", response_model=RatingResults, responses=_RESULTS)
+def round_results(name: StudyName, session: SessionDep, key: ResearcherDep, format: Literal["json", "csv"] = "json"):
+    """The round of this name in the one study of the key's that has it; 409 naming the key's
+    studies that do when there are several (rounds of studies the key does not reach are unknown)."""
+    _, round_ = ratings.find_round(session, name, key.may)
+    return _results(session, round_, format)
 
 
 @router.get("/api/rater/items")

@@ -45,6 +45,7 @@ RULES: dict[tuple[str, str], Credential] = {
     ("GET", "/api/studies/{study}/models/{version}/user-space"): "researcher",
     ("POST", "/api/studies/{study}/rating-rounds"): "researcher",
     ("GET", "/api/studies/{study}/rating-rounds"): "researcher",
+    ("GET", "/api/studies/{study}/rating-rounds/{name}/results"): "researcher",
     ("GET", "/api/rating-rounds/{name}/results"): "researcher",
     ("GET", "/api/rater/items"): "rater",
     ("PUT", "/api/rater/items/{item_id}"): "rater",

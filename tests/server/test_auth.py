@@ -154,3 +154,64 @@ def test_tokens_are_stored_only_as_hashes(client: TestClient, settings, study: s
     with session_scope(settings) as session:
         hashes = session.scalars(select(m.ParticipantToken.token_hash)).all()
     assert token not in hashes and len(hashes) == 1 and len(hashes[0]) == 64
+
+
+def add_round(settings, study: str, name: str) -> None:
+    with session_scope(settings) as session:
+        session.add(m.RatingRound(name=name, study_id=crud.get_study(session, study).id))
+
+
+def test_rating_round_answers_never_name_a_study_the_key_cannot_see(client: TestClient, settings, admin: dict,
+                                                                     study: str) -> None:  # fmt: skip
+    """Round names are unique per study: a key of study `other` creating a round named as one of
+    `pilot`'s is not told the name is taken, and no rating-round answer to it (errors included)
+    names `pilot` or is told apart from the answer for a name no study has."""
+    r = client.post("/api/studies", json={"name": "other", "scenes": ["dining"]}, headers=admin)
+    assert r.status_code == 201, r.text
+    add_round(settings, study, "round-1")
+    with session_scope(settings) as session:
+        other = bearer(crud.create_api_key(session, "other only", ["other"]))
+        pilot = bearer(crud.create_api_key(session, "pilot only", [study]))
+
+    # Creating: past the name check to the model check (this study has no model yet), no 409.
+    r = client.post("/api/studies/other/rating-rounds", json={"name": "round-1"}, headers=other)
+    assert r.status_code == 404 and "'other' has no active model" in r.text, r.text
+    answers = {
+        "results by name": client.get("/api/rating-rounds/round-1/results", headers=other),
+        "results as csv": client.get("/api/rating-rounds/round-1/results?format=csv", headers=other),
+        "results in its study": client.get("/api/studies/other/rating-rounds/round-1/results", headers=other),
+        "results in pilot": client.get(f"/api/studies/{study}/rating-rounds/round-1/results", headers=other),
+        "rounds of pilot": client.get(f"/api/studies/{study}/rating-rounds", headers=other),
+        "create in pilot": client.post(f"/api/studies/{study}/rating-rounds", json={"name": "round-1"}, headers=other),
+    }
+    unknown = {
+        "results by name": client.get("/api/rating-rounds/nosuch/results", headers=other),
+        "results as csv": client.get("/api/rating-rounds/nosuch/results?format=csv", headers=other),
+        "results in its study": client.get("/api/studies/other/rating-rounds/nosuch/results", headers=other),
+        "results in pilot": client.get("/api/studies/nosuch/rating-rounds/round-1/results", headers=other),
+        "rounds of pilot": client.get("/api/studies/nosuch/rating-rounds", headers=other),
+        "create in pilot": client.post("/api/studies/nosuch/rating-rounds", json={"name": "round-1"}, headers=other),
+    }
+    def same(text: str) -> str:  # the names the caller sent, as one
+        return text.replace("round-1", "NAME").replace(study, "NAME").replace("nosuch", "NAME")
+
+    for what, answer in answers.items():
+        assert answer.status_code == 404 and same(answer.text) == same(unknown[what].text), (what, answer.text)
+        echoed = f"no study named '{study}'" if what.endswith("pilot") else ""  # the name in the caller's path
+        assert study not in answer.text.replace(echoed, ""), (what, answer.text)
+    assert client.get("/api/studies/other/rating-rounds", headers=other).json() == []
+
+    # Both studies with a round-1: each key reaches its own by name alone; only a key that sees
+    # both is asked to name the study, and told which of its studies have one.
+    add_round(settings, "other", "round-1")
+    mine = client.get("/api/rating-rounds/round-1/results", headers=other)
+    assert mine.status_code == 200 and mine.json()["round"] == "round-1" and "pilot" not in mine.text
+    assert client.get("/api/rating-rounds/round-1/results", headers=pilot).status_code == 200
+    [listed] = client.get("/api/studies/other/rating-rounds", headers=other).json()
+    assert listed["study"] == "other" and "pilot" not in str(listed)
+    both = client.get("/api/rating-rounds/round-1/results", headers=admin)
+    assert both.status_code == 409, both.text
+    assert both.json()["detail"] == "the studies other, pilot each have a rating round named 'round-1': name the study"
+    assert client.get("/api/studies/other/rating-rounds/round-1/results", headers=admin).status_code == 200
+    again = client.post("/api/studies/other/rating-rounds", json={"name": "round-1"}, headers=other)
+    assert again.status_code == 409 and again.json()["detail"] == "study 'other' already has a rating round named 'round-1'"

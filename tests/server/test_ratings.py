@@ -83,7 +83,7 @@ def bearer(token: str) -> dict[str, str]:
 def stored_items(settings, round_name: str) -> dict[str, list[m.RatingItem]]:
     """rater public id -> their items in order, with the method (what raters never see)."""
     with session_scope(settings) as session:
-        round_ = ratings.get_round(session, round_name)
+        round_ = ratings.get_round(session, crud.get_study(session, "sim"), round_name)
         rows = session.execute(
             select(m.Rater.public_id, m.RatingItem).join(m.RatingItem, m.RatingItem.rater_id == m.Rater.id)
             .where(m.Rater.round_id == round_.id).order_by(m.RatingItem.position)
@@ -128,7 +128,7 @@ def test_round_over_rest_generates_every_compared_method(client: TestClient, adm
 def test_round_errors_are_clear(client: TestClient, admin: dict, served: dict) -> None:
     create(client, admin, "taken", participants=[served["test_ids"][0]])
     cases = [
-        ({"name": "taken"}, 409, "already exists"),
+        ({"name": "taken"}, 409, "study 'sim' already has a rating round named 'taken'"),
         ({"name": "r2", "model_version": 2}, 422, "needs a NeatNet model"),
         ({"name": "r3", "participants": ["sim-nobody"]}, 422, "sim-nobody"),
         ({"name": "r4", "model_version": 9}, 404, "no model version 9"),
@@ -150,7 +150,7 @@ def test_round_over_the_cli(cli_env, served: dict, capsys) -> None:
     printed = capsys.readouterr().out
     assert "1 raters, 10 arrangements" in printed and f"participant {rater}: http://" in printed and "/rate#tsr_" in printed
     assert main(["ratings", "create", "--study", "sim", "--name", "cli-round"]) == 2
-    assert "already exists" in capsys.readouterr().err
+    assert "study 'sim' already has a rating round named 'cli-round'" in capsys.readouterr().err
 
     argv = ["ratings", "create", "--study", "sim", "--name", "cli-sim", "--experiments", "known-scene", "--simulate"]
     assert main(argv + ["--truth", str(served["truth"])]) == 0
@@ -363,3 +363,45 @@ def test_simulated_round_end_to_end(client: TestClient, admin: dict, settings, s
             scored.append((statistics.fmean(errors), item["rating"]))
         scored.sort()
         assert all(a[1] >= b[1] for a, b in zip(scored, scored[1:]))  # the proxy rating falls with the error
+
+
+def test_one_round_name_in_two_studies(client: TestClient, admin: dict, settings, served: dict, cli_env, capsys) -> None:
+    """Round names are unique within a study: a second study (its own participants, its own
+    NeatNet version) creates a round of a name the first one uses, with a key that reaches only
+    it; results are found within the study, and a name alone that two studies use is refused
+    until the study is named (REST: the study's route; CLI: --study)."""
+    from server.cli import main
+
+    create(client, admin, "r1", participants=[served["test_ids"][0]])
+    renamed = {p.id: "two-" + p.id for p in served["dataset"].participants}
+    copy = served["dataset"].model_copy(update={
+        "participants": [p.model_copy(update={"id": renamed[p.id]}) for p in served["dataset"].participants]})
+    with session_scope(settings) as session:
+        datasets.import_dataset(session, copy, "two")
+        model_registry.register_version(session, crud.get_study(session, "two"), served["neatnet"],
+                                        settings.data_dir / "models", activate=True,
+                                        metrics={"test_participants": [renamed[i] for i in served["test_ids"]]})
+        two = {"Authorization": f"Bearer {crud.create_api_key(session, 'two only', ['two'])}"}
+    body = {"name": "r1", "experiments": KNOWN, "participants": [renamed[served["test_ids"][1]]]}
+    r = client.post("/api/studies/two/rating-rounds", json=body, headers=two)
+    assert r.status_code == 201, r.text
+    assert r.json()["study"] == "two" and [x["participant_id"] for x in r.json()["raters"]] == body["participants"]
+
+    mine = client.get("/api/rating-rounds/r1/results", headers=two).json()  # the only r1 this key reaches
+    assert mine == client.get("/api/studies/two/rating-rounds/r1/results", headers=admin).json()
+    sims = client.get("/api/studies/sim/rating-rounds/r1/results?format=csv", headers=admin).text
+    twos = client.get("/api/studies/two/rating-rounds/r1/results?format=csv", headers=admin).text
+    assert served["test_ids"][0] in sims and "two-" not in sims and renamed[served["test_ids"][1]] in twos
+    r = client.get("/api/rating-rounds/r1/results", headers=admin)
+    assert r.status_code == 409 and r.json()["detail"] == "the studies sim, two each have a rating round named 'r1': name the study"
+
+    assert main(["ratings", "results", "--name", "r1"]) == 2
+    assert capsys.readouterr().err == (
+        "tidysim: error: the studies sim, two each have a rating round named 'r1': give --study, "
+        "e.g. `tidysim ratings results --name r1 --study sim`\n")
+    assert main(["ratings", "results", "--name", "r1", "--study", "two", "--format", "csv"]) == 0
+    assert capsys.readouterr().out == twos
+    assert main(["ratings", "results", "--name", "r1", "--study", "nosuch"]) == 2
+    assert "no study named 'nosuch'" in capsys.readouterr().err
+    assert main(["ratings", "results", "--name", "r2", "--study", "two"]) == 2
+    assert "study 'two' has no rating round named 'r2'" in capsys.readouterr().err

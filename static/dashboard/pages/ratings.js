@@ -136,7 +136,7 @@ async function renderRound(root, ctx, base, name) {
   const rounds = await ctx.api(`${base}/rating-rounds`);
   const round = rounds.find((r) => r.name === name);
   if (!round) throw new ApiError(404, `no rating round ${name} in study ${ctx.study.name}`);
-  const resultsPath = `/api/rating-rounds/${encodeURIComponent(name)}/results`;
+  const resultsPath = `${base}/rating-rounds/${encodeURIComponent(name)}/results`; // names are unique per study
   const head = el('section', { class: 'card', id: 'round' });
   const raters = el('section', { class: 'card', id: 'raters' });
   const results = el('section', { class: 'card', id: 'results' });
