@@ -131,9 +131,12 @@ def cmd_resume_link(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     from server import datasets
 
+    selected = [p for p in (part.strip() for part in args.participants.split(",")) if p] if args.participants else None
     with _session(args) as session:
-        dataset = datasets.export_study(session, args.study)
-        crud.audit(session, "cli", f"export_{args.format}", args.study)
+        dataset = datasets.export_study(session, args.study, participants=selected, state=args.state)
+        selection = selected is not None or args.state is not None
+        crud.audit(session, "cli", f"export_{args.format}",
+                   f"{args.study}: {len(dataset.participants)} selected participants" if selection else args.study)  # fmt: skip
     text = datasets.to_csv(dataset) if args.format == "csv" else datasets.dump_json(dataset)
     if args.out:
         Path(args.out).write_text(text)
@@ -338,6 +341,8 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--study", required=True)
     export.add_argument("--format", choices=["json", "csv"], default="json")
     export.add_argument("--out", "-o", help="file to write (default: standard output)")
+    export.add_argument("--participants", metavar="ID,ID", help="only these participants (ids as in the export, p_...)")
+    export.add_argument("--state", choices=["started", "finished", "abandoned"], help="only participants in this state")
     export.set_defaults(func=cmd_export)
 
     imp = sub.add_parser("import", help="load a dataset JSON file into a new study")

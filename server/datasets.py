@@ -8,6 +8,7 @@ import io
 import json
 import logging
 import time
+from collections.abc import Sequence
 from datetime import timedelta
 
 from pydantic import ValidationError
@@ -30,11 +31,27 @@ CSV_COLUMNS = [
 ]  # fmt: skip
 
 
-def export_study(session: Session, study_name: str, include_drafts: bool = True) -> Dataset:
+def export_study(
+    session: Session, study_name: str, include_drafts: bool = True, *, participants: Sequence[str] | None = None,
+    state: str | None = None,
+) -> Dataset:
+    """The study's dataset: every participant in enrolment order, or only those of `participants`
+    (public ids; an id not in the study is an InvalidInput naming it) and of `state`."""
     study = crud.get_study(session, study_name)
-    participants = session.scalars(
+    where = [m.Participant.study_id == study.id]
+    if participants is not None:
+        wanted = set(participants)
+        found = set(session.scalars(select(m.Participant.public_id).where(*where, m.Participant.public_id.in_(wanted))))
+        unknown = sorted(wanted - found)
+        if unknown:
+            shown = ", ".join(unknown[:5]) + (f" and {len(unknown) - 5} more" if len(unknown) > 5 else "")
+            raise crud.InvalidInput(("participants",), f"no participant {shown} in study {study.name!r}")
+        where.append(m.Participant.public_id.in_(wanted))
+    if state is not None:
+        where.append(m.Participant.state == state)
+    rows = session.scalars(
         select(m.Participant)
-        .where(m.Participant.study_id == study.id)
+        .where(*where)
         .order_by(m.Participant.id)
         .options(selectinload(m.Participant.arrangements).selectinload(m.Arrangement.placements))
     ).all()
@@ -42,7 +59,7 @@ def export_study(session: Session, study_name: str, include_drafts: bool = True)
     return Dataset(
         study=StudyInfo(name=study.name, title=study.title, scenes=[s.scene_id for s in study.scenes]),
         scenes=[crud.scene_of(s) for s in study.scenes],
-        participants=[_participant(p, scene_order, include_drafts) for p in participants],
+        participants=[_participant(p, scene_order, include_drafts) for p in rows],
     )
 
 

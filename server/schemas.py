@@ -17,10 +17,10 @@ import types
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import msgspec
-from pydantic import BaseModel, ConfigDict, Field, HttpUrl, StringConstraints, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, HttpUrl, StrictBool, StringConstraints, ValidationError, model_validator
 from pydantic.fields import FieldInfo
 
-from sim_scenes.dataset import Arrangement, ArrangementState, Dataset, Participant, Placement, StudyInfo
+from sim_scenes.dataset import Arrangement, ArrangementState, Dataset, Participant, ParticipantState, Placement, StudyInfo
 from sim_scenes.schema import SLUG, Scene
 
 StudyName = Annotated[str, Field(pattern=SLUG, max_length=100)]
@@ -176,6 +176,10 @@ class FinishOut(BaseModel):
 # --- researchers -----------------------------------------------------------------------------
 
 
+ASK_FOR_COMPUTER = ("participants on a phone or tablet are asked, before the consent, to come back on a desktop or "
+                    "laptop computer with a mouse")
+
+
 class StudyIn(_In):
     name: StudyName
     title: Annotated[str, Field(max_length=200)] = ""
@@ -185,6 +189,7 @@ class StudyIn(_In):
     completion_code: Annotated[str, Field(max_length=100)] | None = None
     redirect_url: HttpUrl | None = None
     status: Literal["open", "closed"] = "open"
+    ask_for_computer: StrictBool = Field(False, description=ASK_FOR_COMPUTER)
 
 
 class StudyPatch(_In):
@@ -198,6 +203,7 @@ class StudyPatch(_In):
     completion_code: Annotated[str, Field(max_length=100)] | None = None
     redirect_url: HttpUrl | None = None
     status: Literal["open", "closed"] = None  # type: ignore[assignment]
+    ask_for_computer: StrictBool = Field(None, description=ASK_FOR_COMPUTER)  # type: ignore[assignment]
 
 
 class StudyOut(BaseModel):
@@ -209,6 +215,7 @@ class StudyOut(BaseModel):
     completion_code: str | None
     redirect_url: str | None
     status: str
+    ask_for_computer: bool = Field(description=ASK_FOR_COMPUTER)
     created_at: datetime
     participants: int
 
@@ -234,6 +241,23 @@ class ParticipantSummary(BaseModel):
     last_saved_at: datetime | None = Field(None, description="the participant's latest save of any scene")
     scenes_submitted: int
     scenes_total: int
+
+
+# What the participant list sorts by (server/summaries.py: each an ORDER BY of its query).
+ParticipantSort = Literal[
+    "participant_id", "external_id", "state", "started_at", "finished_at", "last_saved_at", "scenes_submitted", "time_taken"
+]
+# Participant ids of an export's selection: at most as many as a study of an import may have.
+MAX_SELECTED = 20_000
+SelectedIds = Annotated[list[Annotated[str, Field(min_length=1, max_length=40)]], Field(min_length=1, max_length=MAX_SELECTED)]
+
+
+class ExportIn(_In):
+    """Which participants an export holds: `participants` (their ids), those in `state`, or both."""
+
+    format: Literal["json", "csv"] = "json"
+    participants: SelectedIds | None = Field(None, description="only these participants (ids as in the export); unknown ids: 422")
+    state: ParticipantState | None = Field(None, description="only participants in this state")
 
 
 class ResumeLinkOut(BaseModel):

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
+from typing import get_args
 
 import numpy as np
 from sqlalchemy import ColumnElement, Integer, and_, case, cast, exists, func, literal_column, or_, select
@@ -18,6 +19,7 @@ from server.schemas import (
     EnrolmentBucket,
     ObjectOverlay,
     ParticipantArrangements,
+    ParticipantSort,
     ParticipantSummary,
     SceneOverlay,
     SceneStats,
@@ -154,12 +156,24 @@ def enrolment_over_time(session: Session, study: m.Study) -> list[EnrolmentBucke
 # --- participants ----------------------------------------------------------------------------
 
 
+# Columns the participant list sorts by (`sort`), each an ORDER BY expression of the query in
+# participant_page; a participant without a value (no save yet, not finished) comes last in both
+# directions, and enrolment order breaks ties.
+SORT_COLUMNS: tuple[str, ...] = get_args(ParticipantSort)
+
+
+def time_taken_seconds(session: Session) -> ColumnElement[float]:
+    """Seconds from enrolling to finishing, in SQL (NULL until finished)."""
+    return epoch_seconds(session, m.Participant.finished_at) - epoch_seconds(session, m.Participant.started_at)
+
+
 def participant_page(
-    session: Session, study: m.Study, q: str = "", state: str | None = None, offset: int = 0, limit: int | None = None
+    session: Session, study: m.Study, q: str = "", state: str | None = None, offset: int = 0, limit: int | None = None,
+    sort: str | None = None, descending: bool = False,
 ) -> tuple[int, list[ParticipantSummary]]:
-    """(how many match, the participants of [offset, offset + limit) in enrolment order), with
-    each one's submitted scenes and last save, in two queries. `q` matches a part of the
-    participant id or the external id, ignoring case."""
+    """(how many match, the participants of [offset, offset + limit) in enrolment order or by
+    `sort`, one of SORT_COLUMNS), with each one's submitted scenes and last save, in two queries.
+    `q` matches a part of the participant id or the external id, ignoring case."""
     where = [_of_study(study)]
     if q:
         pattern = q.lower()
@@ -174,9 +188,13 @@ def participant_page(
                func.max(m.Arrangement.updated_at).filter(m.Arrangement.revision > 0).label("last_saved_at"))
         .group_by(m.Arrangement.participant_id)
     ).subquery()  # fmt: skip
+    order = []
+    if sort is not None:
+        column = _sort_expression(session, sort, progress)
+        order.append((column.desc() if descending else column.asc()).nulls_last())
     query = (select(m.Participant, progress.c.submitted, progress.c.last_saved_at)
              .outerjoin(progress, progress.c.participant_id == m.Participant.id)
-             .where(*where).order_by(m.Participant.id).offset(offset).limit(limit))  # fmt: skip
+             .where(*where).order_by(*order, m.Participant.id).offset(offset).limit(limit))  # fmt: skip
     scenes_total = len(study.scene_links)
     return total, [
         ParticipantSummary(
@@ -186,6 +204,18 @@ def participant_page(
             scenes_submitted=submitted or 0, scenes_total=scenes_total)
         for p, submitted, last_saved_at in session.execute(query)
     ]  # fmt: skip
+
+
+def _sort_expression(session: Session, sort: str, progress) -> ColumnElement:
+    columns: dict[str, ColumnElement] = {
+        "participant_id": m.Participant.public_id, "external_id": m.Participant.external_id,
+        "state": m.Participant.state, "started_at": m.Participant.started_at, "finished_at": m.Participant.finished_at,
+        "last_saved_at": progress.c.last_saved_at, "scenes_submitted": func.coalesce(progress.c.submitted, 0),
+        "time_taken": time_taken_seconds(session),
+    }  # fmt: skip
+    if sort not in columns:
+        raise crud.InvalidInput(("query", "sort"), f"cannot sort by {sort!r}; one of: {', '.join(SORT_COLUMNS)}")
+    return columns[sort]
 
 
 def _aware(value: datetime | None) -> datetime | None:

@@ -10,7 +10,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
 from server import crud, datasets, schemas, summaries
 from server import models as m
@@ -19,7 +19,9 @@ from server.deps import ResearcherDep, SessionDep, SettingsDep, StudyResearcherD
 from server.api.predict import inline_schema
 from server.schemas import (
     DatasetIn,
+    ExportIn,
     ImportOut,
+    ParticipantSort,
     ParticipantSummary,
     ResumeLinkOut,
     SceneSummary,
@@ -91,6 +93,7 @@ def study_out(session, study: m.Study) -> StudyOut:
         completion_code=study.completion_code,
         redirect_url=study.redirect_url,
         status=study.status,
+        ask_for_computer=study.ask_for_computer,
         created_at=study.created_at,
         participants=crud.participant_count(session, study),
     )
@@ -142,9 +145,13 @@ def list_participants(
     state: ParticipantState | None = None,
     offset: Annotated[int, Query(ge=0)] = 0,
     limit: Annotated[int | None, Query(ge=1, le=10_000)] = None,
+    sort: Annotated[ParticipantSort | None, Query(description="a column; without it, enrolment order")] = None,
+    order: Literal["asc", "desc"] = "asc",
 ) -> list[ParticipantSummary]:
-    """Participants with progress, in enrolment order; `X-Total-Count` says how many match."""
-    total, page = summaries.participant_page(session, crud.get_study(session, study), q.strip(), state, offset, limit)
+    """Participants with progress, in enrolment order or sorted by a column (missing values last,
+    ties in enrolment order); `X-Total-Count` says how many match."""
+    total, page = summaries.participant_page(
+        session, crud.get_study(session, study), q.strip(), state, offset, limit, sort=sort, descending=order == "desc")
     response.headers["X-Total-Count"] = str(total)
     return page
 
@@ -176,18 +183,43 @@ def resume_url(base: str, study: str, ticket: str) -> str:
     return f"{base}/study/{study}?resume={ticket}"
 
 
-@router.get(
-    "/api/studies/{study}/export",
-    response_class=Response,
-    responses={200: {"content": {"application/json": {}, "text/csv": {}}, "description": "the dataset"}},
-)
+EXPORT_ANSWER = {200: {"content": {"application/json": {}, "text/csv": {}}, "description": "the dataset"}}
+
+
+@router.get("/api/studies/{study}/export", response_class=Response, responses=EXPORT_ANSWER)
 def export(
-    study: StudyName, session: SessionDep, key: StudyResearcherDep, format: Literal["json", "csv"] = "json"
+    study: StudyName, session: SessionDep, key: StudyResearcherDep, format: Literal["json", "csv"] = "json",
+    participants: Annotated[str | None, Query(max_length=100_000, description=(
+        "only these participants: ids separated by commas (for many, POST the selection)"))] = None,
+    state: ParticipantState | None = None,
 ) -> Response:
-    dataset = datasets.export_study(session, study)
+    """The study's dataset, or only the participants of `participants` and `state`."""
+    selected = [p for p in (part.strip() for part in participants.split(",")) if p] if participants is not None else None
+    try:
+        selection = ExportIn(format=format, participants=selected, state=state)
+    except ValidationError as exc:
+        raise RequestValidationError([{**e, "loc": ("query", *e["loc"])} for e in exc.errors(include_url=False)]) from None
+    return exported(session, study, key, selection, "query")
+
+
+@router.post("/api/studies/{study}/export", response_class=Response, responses=EXPORT_ANSWER)
+def export_selection(study: StudyName, body: ExportIn, session: SessionDep, key: StudyResearcherDep) -> Response:
+    """The dataset of a selection of participants (ids, a state, or both) in the request body:
+    for selections too long for the address of a GET."""
+    return exported(session, study, key, body, "body")
+
+
+def exported(session, study: str, key: crud.Researcher, selection: ExportIn, where: str) -> Response:
+    try:
+        dataset = datasets.export_study(session, study, participants=selection.participants, state=selection.state)
+    except crud.InvalidInput as exc:
+        raise crud.InvalidInput((where, *exc.loc), exc.msg) from None
+    what = study
+    if selection.participants is not None or selection.state is not None:
+        what = f"{study}: {len(dataset.participants)} selected participants"
     with writing(session):
-        crud.audit(session, key.name, f"export_{format}", study)
-    if format == "csv":
+        crud.audit(session, key.name, f"export_{selection.format}", what)
+    if selection.format == "csv":
         return Response(datasets.to_csv(dataset), media_type="text/csv")
     return Response(datasets.dump_json(dataset), media_type="application/json")
 

@@ -251,6 +251,55 @@ def test_a_resume_link_from_a_participants_page_resumes_them_elsewhere(page, new
     assert errors == []
 
 
+def test_the_table_sorts_as_the_database_and_exports_the_ticked(page, stack: Stack, simulated_study, tmp_path) -> None:  # noqa: F811
+    errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/participants")
+    page.locator("#participants-total", has_text=f"{simulated_study.participants} matching").wait_for()
+
+    def shown() -> list[str]:
+        return [row.locator("td").nth(1).inner_text() for row in page.locator("#participants-table tbody tr").all()
+                if row.locator("td").count() > 3]
+
+    def in_order(sort: str, order: str) -> list[str]:
+        """The first page in the database's order (ORDER BY on the column: tests/server/test_dashboard_api.py)."""
+        rows = stack.http.get(f"/api/studies/{simulated_study.name}/participants",
+                              params={"sort": sort, "order": order, "limit": 25}).json()
+        return [p["participant_id"] for p in rows]
+
+    enrolment = shown()
+    for heading, sort in (("Time taken", "time_taken"), ("State", "state"), ("Participant", "participant_id")):
+        wait_until(lambda: table_idle(page), what="the table loaded")
+        page.locator("#participants-table th", has_text=heading).click()
+        ascending = in_order(sort, "asc")
+        wait_until(lambda ascending=ascending: shown() == ascending, what=lambda: f"sorted by {sort}: {shown()}")
+        wait_until(lambda: table_idle(page), what="the table loaded")
+        page.locator("#participants-table th", has_text=heading).click()
+        descending = in_order(sort, "desc")
+        wait_until(lambda descending=descending: shown() == descending, what=lambda: f"sorted by {sort}, descending: {shown()}")
+        assert ascending != descending or sort == "state"  # (every simulated participant may be in one state)
+    assert shown() != enrolment
+    # Two ticked participants (the last shown and one of the first page) are exported, and only they.
+    chosen = [shown()[0], shown()[-1]]
+    for pid in chosen:
+        page.locator(f"input.select-participant[data-participant='{pid}']").check()
+    expect(page.locator("#export-selected")).to_have_text("Export selected (2)")
+    full = stack.export(simulated_study.name)
+    with page.expect_download() as download:
+        page.locator("#export-selected").click()
+    saved = tmp_path / "selected.json"
+    download.value.save_as(saved)
+    assert download.value.suggested_filename == f"{simulated_study.name}-selected.json"
+    exported = json.loads(saved.read_text())
+    assert exported == {**full, "participants": [p for p in full["participants"] if p["id"] in chosen]}
+    assert sorted(p["id"] for p in exported["participants"]) == sorted(chosen)
+    page.select_option("#export-format", "csv")
+    with page.expect_download() as download:
+        page.locator("#export-selected").click()
+    rows = download.value.path().read_text().splitlines()
+    placements = sum(len(a["placements"]) for p in exported["participants"] for a in p["arrangements"])
+    assert len(rows) == 1 + placements and {row.split(",")[1] for row in rows[1:]} == set(chosen)
+    assert errors == []
+
+
 def test_ticked_participants_are_deleted_together_after_asking(page, stack: Stack) -> None:
     stack.create_study("dash-bulk", ["office"])
     enrolled = [httpx.post(f"{stack.api_url}/api/studies/dash-bulk/enrol", json={"consent": True, "external_id": f"P-bulk-{i}"},

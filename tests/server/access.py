@@ -37,6 +37,7 @@ RULES: dict[tuple[str, str], Credential] = {
     ("DELETE", "/api/studies/{study}/participants/{participant_id}"): "researcher",
     ("POST", "/api/studies/{study}/participants/{participant_id}/resume-link"): "researcher",
     ("GET", "/api/studies/{study}/export"): "researcher",
+    ("POST", "/api/studies/{study}/export"): "researcher",
     ("POST", "/api/studies/{study}/import"): "researcher",
     ("GET", "/api/audit"): "researcher",
     ("POST", "/predict"): "researcher",

@@ -202,3 +202,106 @@ def test_a_preview_ticket_shows_one_arrangement_once(client: TestClient, admin: 
     ticket = parse_qs(urlsplit(unquote(parse_qs(urlsplit(again).query)["websocket"][0])).query)["preview"][0]
     assert client.post("/api/handoff/redeem", json={"kind": "participant", "ticket": ticket}).status_code == 404
     assert client.post("/api/preview/redeem", json={"ticket": ticket}).status_code == 200
+
+
+# --- sorting and exporting a selection --------------------------------------------------------
+
+SORTED_BY = {  # the API's `sort` -> the ORDER BY expression of the test's own query
+    "participant_id": "p.public_id", "external_id": "p.external_id", "state": "p.state", "started_at": "p.started_at",
+    "finished_at": "p.finished_at", "last_saved_at": "a.last_saved", "scenes_submitted": "COALESCE(a.submitted, 0)",
+}  # fmt: skip
+
+
+def sql_order(settings: Settings, study: str, sort: str, descending: bool) -> list[str]:
+    """Participant ids in the order of the database's own ORDER BY on the column (missing values
+    last, ties in enrolment order)."""
+    from sqlalchemy import text
+
+    taken = ("julianday(p.finished_at) - julianday(p.started_at)" if settings.database_url.startswith("sqlite")
+             else "EXTRACT(EPOCH FROM p.finished_at - p.started_at)")  # fmt: skip
+    expression = SORTED_BY.get(sort, taken)
+    query = text(f"""
+        SELECT p.public_id FROM participants p JOIN studies s ON s.id = p.study_id
+        LEFT JOIN (SELECT participant_id, SUM(CASE WHEN state = 'submitted' THEN 1 ELSE 0 END) AS submitted,
+                          MAX(CASE WHEN revision > 0 THEN updated_at END) AS last_saved
+                   FROM arrangements GROUP BY participant_id) a ON a.participant_id = p.id
+        WHERE s.name = :study ORDER BY {expression} {'DESC' if descending else 'ASC'} NULLS LAST, p.id""")
+    with session_scope(settings) as session:
+        return list(session.scalars(query, {"study": study}))
+
+
+def varied_people(client: TestClient, study: str, settings: Settings) -> dict[str, str]:
+    """people() and three more (no external id, mixed case), with times and states that tie and
+    differ: external id -> participant id (None's under 'none-1', 'none-2')."""
+    ids = people(client, study)
+    ids["Alpha"] = enrol(client, study, "Alpha")[0]
+    for name in ("none-1", "none-2"):
+        answer = client.post(f"/api/studies/{study}/enrol", json={"consent": True})
+        ids[name] = answer.json()["participant_id"]
+    minutes = lambda n: timedelta(minutes=n)  # noqa: E731
+    set_times(settings, ids, {"done": minutes(0), "half": minutes(4), "draft": minutes(1), "new": minutes(4), "Alpha": minutes(2),
+                              "none-1": minutes(3), "none-2": minutes(1)},
+              {("done", 0): minutes(3), ("done", 1): minutes(10), ("half", 0): minutes(5), ("draft", 0): minutes(1)})
+    with session_scope(settings) as session:
+        finish = {"done": minutes(10), "Alpha": minutes(12), "none-1": minutes(11)}  # took 10, 10 (a tie) and 8 minutes
+        for ext, at in finish.items():
+            session.execute(update(m.Participant).where(m.Participant.public_id == ids[ext]).values(state="finished", finished_at=T0 + at))
+        session.execute(update(m.Participant).where(m.Participant.public_id == ids["new"]).values(state="abandoned"))
+    return ids
+
+
+def test_the_participant_list_sorts_by_every_column_as_sql_does(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
+    varied_people(client, study, settings)
+    url = f"/api/studies/{study}/participants"
+    for sort in ("participant_id", "external_id", "state", "started_at", "finished_at", "last_saved_at", "scenes_submitted", "time_taken"):
+        for order in ("asc", "desc"):
+            expected = sql_order(settings, study, sort, order == "desc")
+            answer = client.get(url, headers=admin, params={"sort": sort, "order": order})
+            assert answer.status_code == 200, answer.text
+            assert [p["participant_id"] for p in answer.json()] == expected, (sort, order)
+            # Pages of the sorted list are slices of the one order.
+            paged = [p["participant_id"] for offset in (0, 3, 6)
+                     for p in client.get(url, headers=admin, params={"sort": sort, "order": order, "offset": offset, "limit": 3}).json()]
+            assert paged == expected, (sort, order)
+    # The orders differ from enrolment order (the test's data would catch a sort left out).
+    enrolment = [p["participant_id"] for p in client.get(url, headers=admin).json()]
+    assert sql_order(settings, study, "time_taken", False) != enrolment != sql_order(settings, study, "state", True)
+    assert client.get(url, headers=admin, params={"sort": "token_hash"}).status_code == 422
+    assert client.get(url, headers=admin, params={"sort": "state", "order": "sideways"}).status_code == 422
+
+
+def test_an_export_of_the_selected_equals_the_full_export_filtered(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
+    ids = people(client, study)
+    chosen = [ids["new"], ids["done"]]
+    full = client.get(f"/api/studies/{study}/export", headers=admin).json()
+    expected = {**full, "participants": [p for p in full["participants"] if p["id"] in chosen]}
+    by_query = client.get(f"/api/studies/{study}/export", headers=admin, params={"participants": ",".join(chosen)})
+    by_body = client.post(f"/api/studies/{study}/export", headers=admin, json={"participants": chosen})
+    assert by_query.status_code == by_body.status_code == 200, (by_query.text, by_body.text)
+    assert by_query.json() == by_body.json() == expected and len(expected["participants"]) == 2
+    full_csv = client.get(f"/api/studies/{study}/export", headers=admin, params={"format": "csv"}).text.splitlines()
+    selected_csv = client.post(f"/api/studies/{study}/export", headers=admin, json={"participants": chosen, "format": "csv"}).text.splitlines()
+    assert selected_csv == [full_csv[0], *(row for row in full_csv[1:] if row.split(",")[1] in chosen)] and len(selected_csv) > 1
+    finished = client.post(f"/api/studies/{study}/export", headers=admin, json={"state": "finished"}).json()
+    assert [p["id"] for p in finished["participants"]] == [ids["done"]]
+    # An id not in the study is named, and nothing is exported or audited for it.
+    with session_scope(settings) as session:
+        exports_before = session.query(m.AuditEvent).filter(m.AuditEvent.action.like("export_%")).count()
+    refused = client.post(f"/api/studies/{study}/export", headers=admin, json={"participants": [ids["done"], "p_nobody"]})
+    assert refused.status_code == 422 and "p_nobody" in refused.text and refused.json()["detail"][0]["loc"] == ["body", "participants"]
+    assert client.get(f"/api/studies/{study}/export", headers=admin, params={"participants": "p_nobody"}).status_code == 422
+    assert client.post(f"/api/studies/{study}/export", headers=admin, json={"participants": []}).status_code == 422
+    with session_scope(settings) as session:
+        assert session.query(m.AuditEvent).filter(m.AuditEvent.action.like("export_%")).count() == exports_before
+
+
+def test_the_cli_exports_the_selected_participants(cli_env, client: TestClient, admin: dict, study: str, tmp_path) -> None:
+    from server.cli import main
+
+    ids = people(client, study)
+    out = tmp_path / "selected.json"
+    assert main(["export", "--study", study, "--participants", f"{ids['half']},{ids['draft']}", "--out", str(out)]) == 0
+    assert out.read_text() == client.post(f"/api/studies/{study}/export", headers=admin,
+                                          json={"participants": [ids["draft"], ids["half"]]}).text  # fmt: skip
+    assert [p["external_id"] for p in json.loads(out.read_text())["participants"]] == ["half", "draft"]
+    assert main(["export", "--study", study, "--participants", "p_nobody"]) == 2

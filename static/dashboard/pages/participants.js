@@ -2,11 +2,15 @@
 // participant (#/studies/NAME/participants/ID: arrangements as top-down plots, a read-only 3D
 // view, delete).
 import { Grid, h } from '/static/vendor/gridjs/gridjs.module.min.js';
-import { api, ApiError, el, formatSeconds, formatTime, notify, studyHref } from '../app.js';
+import { api, ApiError, download, el, formatSeconds, formatTime, notify, studyHref } from '../app.js';
 import { arrangementChart } from '../plots.js';
 
 const PAGE_SIZE = 25;
 const STATES = ['started', 'finished', 'abandoned']; // sim_scenes/dataset.py ParticipantState
+// The API's `sort` of each sortable column, by the column's index in the table (the database
+// sorts: server/summaries.py SORT_COLUMNS).
+const SORT_KEYS = { 1: 'participant_id', 2: 'external_id', 3: 'state', 4: 'started_at', 5: 'last_saved_at',
+  6: 'scenes_submitted', 7: 'time_taken' };
 
 export async function render(root, params, ctx) {
   if (params.participant) return renderParticipant(root, ctx.study, params.participant, ctx);
@@ -25,9 +29,15 @@ function renderTable(root, study, ctx) {
       showSelection();
       showTable();
     }) });
+  const exportFormat = el('select', { id: 'export-format', 'aria-label': 'Export format' },
+    el('option', { value: 'json', text: 'JSON' }), el('option', { value: 'csv', text: 'CSV' }));
+  const exportSelected = el('button', { class: 'secondary small', id: 'export-selected', type: 'button', disabled: true,
+    text: 'Export selected', onclick: () => downloadSelected(study, [...selected], exportFormat.value, exportSelected, ctx) });
   const showSelection = () => {
     deleteSelected.disabled = selected.size === 0;
     deleteSelected.textContent = selected.size ? `Delete selected (${selected.size})` : 'Delete selected';
+    exportSelected.disabled = selected.size === 0;
+    exportSelected.textContent = selected.size ? `Export selected (${selected.size})` : 'Export selected';
   };
   // Only participants in this state (the API's `state` filter, applied before paging).
   const stateFilter = el('select', { id: 'state-filter', 'aria-label': 'Show participants in state',
@@ -36,8 +46,9 @@ function renderTable(root, study, ctx) {
   ...STATES.map((state) => el('option', { value: state, text: state })));
   root.append(el('section', { class: 'card' },
     el('div', { class: 'actions heading' }, el('h1', { text: 'Participants' }),
-      el('div', { class: 'actions' }, total, stateFilter, deleteSelected)),
-    el('p', { class: 'hint', text: 'Search by participant id or external id (e.g. a Prolific PID). Tick participants to delete them together.' }), box));
+      el('div', { class: 'actions' }, total, stateFilter, exportFormat, exportSelected, deleteSelected)),
+    el('p', { class: 'hint', text: 'Search by participant id or external id (e.g. a Prolific PID); click a column\'s heading to sort by it. '
+      + 'Tick participants to export or delete them together.' }), box));
 
   // A new table for each filter and after a deletion: Grid.js's forceRender() on a server-side
   // table failed ("An error happened while fetching the data") while a request was under way.
@@ -104,9 +115,32 @@ function newGrid(study, url, total, selected, showSelection) {
       },
     },
     search: { server: { url: (prev, keyword) => `${prev}&q=${encodeURIComponent(keyword)}` }, debounceTimeout: 300 },
+    // Sorted by the database (one column at a time), so every page follows the one order.
+    sort: { multiColumn: false, server: { url: (prev, columns) => {
+      const column = columns[0];
+      if (!column || !SORT_KEYS[column.index]) return prev;
+      return `${prev}&sort=${SORT_KEYS[column.index]}&order=${column.direction === 1 ? 'asc' : 'desc'}`;
+    } } },
     pagination: { limit: PAGE_SIZE, server: { url: (prev, page, limit) => `${prev}&limit=${limit}&offset=${page * limit}` } },
     language: { search: { placeholder: 'Search participants…' } },
   });
+}
+
+/** The dataset of the ticked participants only (POST .../export with their ids: a long
+ * selection does not fit in an address), saved as a file. */
+async function downloadSelected(study, ids, format, button, ctx) {
+  button.disabled = true;
+  try {
+    const response = await ctx.api(`/api/studies/${encodeURIComponent(study.name)}/export`,
+      { method: 'POST', json: { format, participants: ids }, raw: true });
+    download(await response.blob(), `${study.name}-selected.${format}`);
+    notify(`Exported ${ids.length} participant${ids.length === 1 ? '' : 's'} to ${study.name}-selected.${format}.`, 'ok');
+  } catch (e) {
+    if (!(e instanceof ApiError)) throw e;
+    notify(e.message);
+  } finally {
+    button.disabled = ids.length === 0;
+  }
 }
 
 /** From enrolling to finishing; '–' for a participant who has not finished. */
