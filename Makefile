@@ -52,7 +52,7 @@ test-quick: setup
 # [tool.mypy] files; the documentation site with every link checked (about 30 s from cold caches).
 FORMATTED := mkdocs_hooks.py migrations/env.py benchmarks/report.py sim_scenes/__init__.py sim_scenes/simulated \
 	server/options.py server/security.py server/handoffs.py server/hosts.py sim_scenes/sorting.py benchmarks/bench_context.py \
-	tests/model/test_observed.py
+	tests/model/test_observed.py server/client.py tests/server/test_client.py
 lint: setup
 	$(VENV)/bin/ruff check --no-cache .
 	$(VENV)/bin/ruff format --no-cache --check $(FORMATTED)

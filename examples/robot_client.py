@@ -19,7 +19,9 @@ the placed ones, from the study's active model (or --method, e.g. Weighted-kNN-R
                  (arrangements of stored scenes, or tables the robot saw tidy: names + poses)
 
 Names may be any words: the answer lists the names TidySim had to approximate (unknown words).
-Only the standard library is used, so it runs on a robot's computer as it is.
+It calls the API through TidySim's client (server/client.py), which needs only httpx: on a robot's
+computer, `pip install httpx` and copy that file into a folder `server/` beside this script (or
+install tidysim).
 """
 
 from __future__ import annotations
@@ -28,8 +30,8 @@ import argparse
 import json
 import os
 import sys
-import urllib.error
-import urllib.request
+
+from server.client import ApiRejected, ApiUnavailable, Client
 
 SAMPLE_OBSERVED = {
     "surface": [1.4, 0.7],
@@ -56,19 +58,6 @@ SAMPLE_EXAMPLES = [
 ]  # fmt: skip
 
 
-def post_json(url: str, key: str, body: dict) -> dict:
-    request = urllib.request.Request(
-        url, data=json.dumps(body).encode(), method="POST",
-        headers={"Content-Type": "application/json", "Authorization": f"Bearer {key}"},
-    )  # fmt: skip
-    try:
-        with urllib.request.urlopen(request, timeout=30) as response:
-            return json.load(response)
-    except urllib.error.HTTPError as error:
-        detail = json.loads(error.read() or b"{}").get("detail", error.reason)
-        raise SystemExit(f"TidySim refused the request ({error.code}): {json.dumps(detail)}") from None
-
-
 def tidy_targets(base_url: str, key: str, study: str, observed: dict, examples: list[dict], method: str | None,
                  k: int | None = None) -> dict:
     """Ask /predict where the objects not yet placed go (the placed ones are sent as observed)."""
@@ -80,7 +69,13 @@ def tidy_targets(base_url: str, key: str, study: str, observed: dict, examples: 
         objects.append(sent)
     body = {"study": study, "examples": examples, "target": {"objects": objects, "surface": observed.get("surface")}}
     body |= {name: value for name, value in (("method", method), ("k", k)) if value is not None}
-    return post_json(f"{base_url.rstrip('/')}/predict", key, body)
+    with Client.connect(base_url, token=key) as tidysim:
+        try:
+            return tidysim.predict(body)
+        except ApiRejected as error:
+            raise SystemExit(f"TidySim refused the request ({error.status}): {json.dumps(error.detail)}") from None
+        except ApiUnavailable as error:
+            raise SystemExit(f"TidySim at {base_url} is unavailable: {error}") from None
 
 
 def main() -> int:

@@ -16,12 +16,10 @@ from server.schemas import RATED_EXPERIMENTS, RatingRoundIn, RatingRoundOut
 from sim_scenes.truth import study_sidecar_path
 
 if TYPE_CHECKING:
-    import httpx
     from sqlalchemy.orm import Session
 
     from server import models as m
-
-    from server.inprocess import ApiClient
+    from server.client import Client
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -71,7 +69,7 @@ def cmd_create(args: argparse.Namespace) -> int:
     return 0
 
 
-def simulate_raters(round_out: RatingRoundOut, truth_path: Path, client: httpx.Client | ApiClient | None = None) -> None:
+def simulate_raters(round_out: RatingRoundOut, truth_path: Path, client: Client | None = None) -> None:
     """Each simulated rater rates every arrangement by the documented proxy of its error against
     their noise-free ideal, through the same rater API a browser uses (in-process unless a
     `client` of a server is given)."""
@@ -83,24 +81,21 @@ def simulate_raters(round_out: RatingRoundOut, truth_path: Path, client: httpx.C
         raise crud.NotFound(f"no ground-truth sidecar at {truth_path}: only simulated studies can be rated without people")
     truth = GroundTruth.load(truth_path)
     if client is None:
-        from server.inprocess import ApiClient
+        from server.client import Client
         from server.main import create_app
 
-        with ApiClient(create_app(get_settings())) as local:
+        with Client.in_process(create_app(get_settings())) as local:
             return simulate_raters(round_out, truth_path, local)
-    for rater in round_out.raters:
-        headers = {"Authorization": f"Bearer {rater.token}"}
-        listing = client.get("/api/rater/items", headers=headers).json()
-        for item in listing["items"]:
+    for rater_out in round_out.raters:
+        rater = client.with_token(rater_out.token)
+        for item in rater.items()["items"]:
             scene = Scene.model_validate(item["scene"])
-            ideal = truth.ideal(rater.participant_id, scene)
+            ideal = truth.ideal(rater_out.participant_id, scene)
             if ideal is None:
-                raise crud.NotFound(f"participant {rater.participant_id} has no simulated truth")
+                raise crud.NotFound(f"participant {rater_out.participant_id} has no simulated truth")
             errors = [100 * Pose(p["x"], p["y"]).distance(ideal[p["object"]]) for p in item["placements"] if p["object"] in ideal]
-            rating = round(truth.rating(sum(errors) / len(errors)), 2)
-            r = client.put(f"/api/rater/items/{item['item_id']}", json={"seq": 1, "rating": rating}, headers=headers)
-            r.raise_for_status()
-        client.post("/api/rater/submit", headers=headers).raise_for_status()
+            rater.rate(item["item_id"], 1, round(truth.rating(sum(errors) / len(errors)), 2))
+        rater.submit_ratings()
 
 
 def cmd_results(args: argparse.Namespace) -> int:

@@ -1,8 +1,8 @@
 """`tidysim simulate` (the `scenes` commands are in server/scene_commands.py).
 
 `simulate` enrols simulated participants through the participant REST API (docs/rest-api.md),
-exactly as a browser does: against a running server (`--url`) or, by default, in-process
-(`server.inprocess.ApiClient`: httpx over the app's ASGI interface) on the configured database.
+exactly as a browser does, with the API's one client (server/client.py): against a running server
+(`--url`) or, by default, in-process (the app's ASGI interface) on the configured database.
 Heavy imports stay inside the command functions so `tidysim --help` stays fast.
 """
 
@@ -12,16 +12,19 @@ import argparse
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
+from server.client import ApiRejected, ApiUnavailable, Client
 from sim_scenes.catalog import PAPER_SCENES
 
 if TYPE_CHECKING:
-    import httpx
-
     from sim_scenes.schema import Scene
     from sim_scenes.simulated import Truth
+
+
+T = TypeVar("T")
 
 
 class SimulateError(RuntimeError):
@@ -31,42 +34,43 @@ class SimulateError(RuntimeError):
 # --- simulate ---------------------------------------------------------------------------------
 
 
-def _check(response: httpx.Response, what: str) -> dict[str, Any]:
-    if response.status_code >= 400:
-        try:
-            detail = response.json().get("detail")
-        except ValueError:
-            detail = response.text[:300]
-        raise SimulateError(f"{what}: HTTP {response.status_code}: {detail}")
-    return response.json()
+def _check(call: Callable[[], T], what: str) -> T:
+    """`call()`, its API errors as SimulateError naming `what`."""
+    try:
+        return call()
+    except ApiRejected as error:
+        raise SimulateError(f"{what}: HTTP {error.status}: {str(error.detail)[:300]}") from None
+    except ApiUnavailable as error:
+        raise SimulateError(f"{what}: the API is unavailable ({error})") from None
 
 
-def _post_enrol(client: httpx.Client, study: str, external: str, key: str | None) -> dict[str, Any]:
+def _enrol(client: Client, study: str, external: str, key: str | None) -> dict[str, Any]:
     # Only a researcher key may mark participants simulated; an id already enrolled is a 409.
-    body = {"external_id": external, "consent": True, "simulated": True}
+    enrolling = client.with_token(key)
     for _ in range(20):
-        response = client.post(f"/api/studies/{study}/enrol", json=body, headers=_auth(key) if key else None)
-        if response.status_code == 409 and "already enrolled" in response.text:
-            raise SimulateError(f"{external} has already taken part in study {study!r}: simulate into a new study")
-        if response.status_code != 429:
-            return _check(response, f"enrol {external}")
-        # the server limits enrolments per address: wait as long as it asks, then retry
-        time.sleep(float(response.headers.get("Retry-After", "5")))
+        try:
+            return enrolling.enrol(study, external, simulated=True)
+        except ApiRejected as error:
+            if error.status == 409 and "already enrolled" in str(error.detail):
+                raise SimulateError(f"{external} has already taken part in study {study!r}: simulate into a new study")
+            if error.status != 429:
+                raise SimulateError(f"enrol {external}: HTTP {error.status}: {str(error.detail)[:300]}") from None
+            # the server limits enrolments per address: wait as long as it asks, then retry
+            time.sleep(error.retry_after or 5.0)
+        except ApiUnavailable as error:
+            raise SimulateError(f"enrol {external}: the API is unavailable ({error})") from None
     raise SimulateError(f"enrol {external}: still rate-limited after 20 attempts")
 
 
-def _auth(token: str) -> dict[str, str]:
-    return {"Authorization": f"Bearer {token}"}
-
-
-def study_scenes_via_api(client: httpx.Client, study: str, token: str) -> list[Scene]:
-    """The study's scenes, in order, as the participant API serves them."""
+def study_scenes_via_api(client: Client, token: str) -> list[Scene]:
+    """The study's scenes, in order, as the participant API serves them to `token`."""
     from sim_scenes.schema import Scene
 
-    me = _check(client.get("/api/participant/me", headers=_auth(token)), "participant progress")
+    participant = client.with_token(token)
+    me = _check(participant.me, "participant progress")
     scenes = []
     for item in me["scenes"]:
-        got = _check(client.get(f"/api/participant/scenes/{item['scene']}", headers=_auth(token)), f"scene {item['scene']}")
+        got = _check(lambda: participant.scene(item["scene"]), f"scene {item['scene']}")
         scenes.append(Scene.model_validate(got["scene"]))
     return scenes
 
@@ -76,52 +80,52 @@ def _placements_json(placements: list) -> list[dict[str, Any]]:
 
 
 def push_participant(
-    client: httpx.Client, study: str, external: str, arrangements: list, token: str | None = None, key: str | None = None
+    client: Client, study: str, external: str, arrangements: list, token: str | None = None, key: str | None = None
 ) -> str:
     """Enrol one simulated participant, autosave drafts and submit every scene, finish.
     Returns the server's participant id."""
     from sim_scenes.simulated import draft_steps
 
     if token is None:
-        enrolled = _post_enrol(client, study, external, key)
-        token = enrolled["token"]
-    headers = _auth(token)
-    me = _check(client.get("/api/participant/me", headers=headers), f"{external}: progress")
+        token = _enrol(client, study, external, key)["token"]
+    participant = client.with_token(token)
+    me = _check(participant.me, f"{external}: progress")
     participant_id = me["participant_id"]
     if me["state"] != "started" or any(s["state"] == "submitted" for s in me["scenes"]):
         raise SimulateError(f"{external} has already taken part in study {study!r}: simulate into a new study")
     for arrangement in arrangements:
-        served = _check(client.get("/api/participant/scenes/next", headers=headers), f"{external}: next scene")
+        scene = arrangement.scene
+        served = _check(participant.next_scene, f"{external}: next scene")
         served_id = (served.get("scene") or {}).get("id")
-        if served_id != arrangement.scene:
-            raise SimulateError(f"{external}: server offered scene {served_id!r}, expected {arrangement.scene!r}")
+        if served_id != scene:
+            raise SimulateError(f"{external}: server offered scene {served_id!r}, expected {scene!r}")
         seq = 0
         for draft in draft_steps(arrangement.placements):
             seq += 1
-            body = {"seq": seq, "placements": _placements_json(draft)}
-            _check(client.put(f"/api/participant/scenes/{arrangement.scene}/draft", json=body, headers=headers), f"{external}: draft {arrangement.scene}")
-        body = {"seq": seq + 1, "placements": _placements_json(arrangement.placements)}
-        _check(client.post(f"/api/participant/scenes/{arrangement.scene}/submit", json=body, headers=headers), f"{external}: submit {arrangement.scene}")
-    _check(client.post("/api/participant/finish", headers=headers), f"{external}: finish")
+            _check(lambda: participant.save_draft(scene, seq, _placements_json(draft)), f"{external}: draft {scene}")
+        final = _placements_json(arrangement.placements)
+        _check(lambda: participant.submit(scene, seq + 1, final), f"{external}: submit {scene}")
+    _check(participant.finish, f"{external}: finish")
     return participant_id
 
 
-def simulate_via_api(
-    client: httpx.Client, study: str, n: int, seed: int, progress: bool = False, key: str | None = None
-) -> Truth:
-    """Simulate `n` participants of an existing study through the participant API. The scenes
-    are the ones the server's study holds. Returns the Truth with the server's participant ids."""
+def simulate_via_api(client: Client, study: str, n: int, seed: int, progress: bool = False, key: str | None = None) -> Truth:
+    """Simulate `n` participants of an existing study through the participant API, enrolled
+    with the researcher `key` of the study. The scenes are the ones the server's study holds.
+    Returns the Truth with the server's participant ids."""
     from sim_scenes.simulated import external_id, simulate_dataset
 
     if n < 1:
         raise SimulateError("--participants must be at least 1")
-    first = _post_enrol(client, study, external_id(0), key)
-    scenes = study_scenes_via_api(client, study, first["token"])
+    first = _enrol(client, study, external_id(0), key)
+    scenes = study_scenes_via_api(client, first["token"])
     dataset, truth = simulate_dataset(study, [s.id for s in scenes], n, seed, scenes={s.id: s for s in scenes})
     truth.participant_ids = {}
     for i, participant in enumerate(dataset.participants):
         token = first["token"] if i == 0 else None
-        truth.participant_ids[participant.external_id] = push_participant(client, study, participant.external_id, participant.arrangements, token, key)
+        truth.participant_ids[participant.external_id] = push_participant(
+            client, study, participant.external_id, participant.arrangements, token, key
+        )
         if progress and (i + 1) % 25 == 0:
             print(f"  {i + 1}/{n} participants", file=sys.stderr)
     return truth
@@ -159,16 +163,18 @@ def _revoke_simulate_key(settings, study: str) -> None:
         crud.revoke_api_keys(session, f"simulate {study}")
 
 
-def _ensure_study_remote(client: httpx.Client, study: str, scene_ids: list[str], title: str, key: str | None) -> None:
+def _ensure_study_remote(client: Client, study: str, scene_ids: list[str], title: str, key: str | None) -> None:
     if not key:
         return  # without a researcher key the study must exist; enrolment says so if it does not
-    headers = _auth(key)
-    found = client.get(f"/api/studies/{study}", headers=headers)
-    if found.status_code == 404:
-        body = {"name": study, "title": title, "scenes": scene_ids}
-        _check(client.post("/api/studies", json=body, headers=headers), f"create study {study!r}")
-    else:
-        _check(found, f"study {study!r}")
+    researcher = client.with_token(key)
+    try:
+        researcher.study(study)
+    except ApiRejected as error:
+        if error.status != 404:
+            raise SimulateError(f"study {study!r}: HTTP {error.status}: {error.detail}") from None
+        _check(lambda: researcher.create_study(study, title, scene_ids), f"create study {study!r}")
+    except ApiUnavailable as error:
+        raise SimulateError(f"study {study!r}: the API is unavailable ({error})") from None
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -179,22 +185,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     settings = _settings(args)
     try:
         if args.url:
-            import httpx
-
             key = args.key or os.environ.get("TIDYSIM_RESEARCHER_KEY")
-            with httpx.Client(base_url=args.url.rstrip("/"), timeout=30.0) as client:
+            with Client.connect(args.url) as client:
                 _ensure_study_remote(client, args.study, scene_ids, title, key)
                 truth = simulate_via_api(client, args.study, args.participants, args.seed, progress=True, key=key)
             where = args.url
         else:
-            from server.inprocess import ApiClient
             from server.main import create_app
 
             key = _ensure_study_in_process(settings, args.study, scene_ids, title)
             # in-process every request comes from one address: lift the per-address enrol limit
             local = settings.model_copy(update={"enrol_rate_per_minute": max(settings.enrol_rate_per_minute, 4 * args.participants + 10)})
             try:
-                with ApiClient(create_app(local)) as client:
+                with Client.in_process(create_app(local)) as client:
                     truth = simulate_via_api(client, args.study, args.participants, args.seed, progress=True, key=key)
             finally:
                 _revoke_simulate_key(settings, args.study)
@@ -227,15 +230,11 @@ def _export(args: argparse.Namespace, settings, path: Path) -> None:
     """Write the study's dataset as the server exports it (the same bytes as `tidysim export`)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     if args.url:
-        import httpx
-
         key = args.key or os.environ.get("TIDYSIM_RESEARCHER_KEY")
         if not key:
             raise SimulateError("--export with --url needs a researcher key (--key or TIDYSIM_RESEARCHER_KEY)")
-        with httpx.Client(base_url=args.url.rstrip("/"), timeout=60.0) as client:
-            response = client.get(f"/api/studies/{args.study}/export", params={"format": "json"}, headers=_auth(key))
-            _check(response, f"export {args.study!r}")
-            path.write_bytes(response.content)
+        with Client.connect(args.url, token=key, timeout=60.0) as researcher:
+            path.write_bytes(_check(lambda: researcher.export(args.study), f"export {args.study!r}"))
         return
     from server.datasets import dump_json, export_study
     from server.db import session_scope

@@ -341,11 +341,12 @@ def test_simulated_round_end_to_end(client: TestClient, admin: dict, settings, s
     rater get higher ratings."""
     from model.experiments.data import GroundTruth
     from model.methods.base import Pose
+    from server.client import Client
     from server.rating_commands import simulate_raters
     from server.schemas import RatingRoundOut
 
     out = RatingRoundOut.model_validate(create(client, admin, "sim-round"))
-    simulate_raters(out, served["truth"], client)
+    simulate_raters(out, served["truth"], Client(client))
     result = client.get("/api/rating-rounds/sim-round/results", headers=admin).json()
     assert result["raters"] == result["raters_finished"] == 3
     assert {c["n"] for c in result["cells"]} == {3} and len(result["cells"]) == len(SCENES) * 5

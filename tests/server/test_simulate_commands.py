@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from server.client import Client
 from server.config import Settings
 from server.datasets import export_study
 from server.db import session_scope, upgrade
@@ -91,9 +92,9 @@ def test_simulating_twice_enrols_the_same_participants_again(client, settings: S
 
     with session_scope(settings) as session:
         crud.ensure_study(session, "again", ["dining"], title="again")
-    truth = simulate_via_api(client, "again", 2, seed=1, key=researcher_key)
+    truth = simulate_via_api(Client(client), "again", 2, seed=1, key=researcher_key)
     assert len(truth.participant_ids) == 2
     with pytest.raises(SimulateError, match="sim-0001 has already taken part in study 'again'"):
-        simulate_via_api(client, "again", 2, seed=1, key=researcher_key)
+        simulate_via_api(Client(client), "again", 2, seed=1, key=researcher_key)
     with session_scope(settings) as session:
         assert len(export_study(session, "again").participants) == 2
