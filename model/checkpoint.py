@@ -13,13 +13,13 @@ the dataset hash, the participant split, the scenes and the code version.
 from __future__ import annotations
 
 import threading
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Hashable, Sequence
 
 import numpy as np
 import torch
+from cachetools import LRUCache
 
 from model.data import Example, Normaliser, ObjectIndex, Pose, SceneInstance, Split, Target, known_instance, object_key, pack_scenes
 from model.neatnet import FIT_ROWS, NeatNet, NeatNetConfig, ObjectTable, Observation, SceneGraphs, latent_grid, shrinkage_gain, yaw_from_output
@@ -69,27 +69,26 @@ GRID_CACHE_ROWS = 1 << 21  # above this many grid x example node rows a batch de
 
 
 class LRU:
-    """A bounded, thread-safe least-recently-used map."""
+    """A bounded least-recently-used map (cachetools' LRUCache), thread-safe: every access holds
+    the lock, as cachetools' caches are not safe to share between threads."""
 
     def __init__(self, size: int) -> None:
-        self.size, self._items, self._lock = size, OrderedDict(), threading.Lock()
+        self._items: LRUCache[Hashable, Any] = LRUCache(maxsize=size)
+        self._lock = threading.Lock()
 
     def __len__(self) -> int:
-        return len(self._items)
+        with self._lock:
+            return len(self._items)
 
     def get(self, key: Hashable) -> Any:
+        """The value (now the most recently used), or None."""
         with self._lock:
-            value = self._items.get(key)
-            if value is not None:
-                self._items.move_to_end(key)
-            return value
+            return self._items.get(key)
 
     def put(self, key: Hashable, value: Any) -> None:
+        """Store `value`, dropping the least recently used entry when full."""
         with self._lock:
             self._items[key] = value
-            self._items.move_to_end(key)
-            while len(self._items) > self.size:
-                self._items.popitem(last=False)
 
 
 def weights_stamp(tensors: Sequence[torch.Tensor]) -> torch.Tensor:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from cachetools import TTLCache
 from sqlalchemy import bindparam, func, select, update
 from sqlalchemy.orm import Session
 
@@ -224,6 +225,10 @@ def freeze_long_lived() -> None:
     gc.freeze()
 
 
+STUDY_CACHE_SECONDS = 2.0  # a study's scene list can change (PATCH, before anyone enrols): re-read soon
+STUDY_CACHE_SIZE = 1024  # studies whose id and pinned scenes are kept
+
+
 class LoadedModels:
     """Loaded methods by version id. Loading happens once per version; a swap never waits.
     `sessions` (a session factory) reads the files of versions registered on another host."""
@@ -235,8 +240,10 @@ class LoadedModels:
         # Requests run in parallel threads, each a tiny graph: one intra-op thread per request is
         # much faster than several threads fighting over two cores (measured: 94 ms -> 14 ms).
         self._torch_threads = torch_threads
-        # Per-app (so per-database) caches of the prediction service (server/predict.py).
-        self.studies: dict[str, tuple[float, Any]] = {}
+        # Per-app (so per-database) caches of the prediction service (server/predict.py), used by
+        # its one thread only: a study's id and pinned scenes for STUDY_CACHE_SECONDS, and parsed
+        # scene definitions by pk (rows never change).
+        self.studies: TTLCache[str, Any] = TTLCache(maxsize=STUDY_CACHE_SIZE, ttl=STUDY_CACHE_SECONDS)
         self.scenes: dict[int, Any] = {}
 
     def get(self, row: m.ModelVersion | VersionRef) -> Method:

@@ -24,7 +24,7 @@ import asyncio
 import math
 import queue
 import threading
-import time
+from collections.abc import MutableMapping
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -49,18 +49,14 @@ class StudyRef:
     pinned: dict[str, int]  # scene id -> scene definition pk
 
 
-STUDY_CACHE_SECONDS = 2.0  # a study's scene list can change (PATCH, before anyone enrols): re-read soon
-
-
-def study_ref(session: Session, name: str, cache: dict[str, tuple[float, StudyRef]] | None = None) -> StudyRef:
-    """The study's id and pinned scenes, cached for a moment (the active model is not cached)."""
-    now = time.monotonic()
-    cached = cache.get(name) if cache is not None else None
-    if cached is not None and cached[0] > now:
-        return cached[1]
-    ref = _read_study_ref(session, name)
-    if cache is not None:
-        cache[name] = (now + STUDY_CACHE_SECONDS, ref)
+def study_ref(session: Session, name: str, cache: MutableMapping[str, StudyRef] | None = None) -> StudyRef:
+    """The study's id and pinned scenes, kept in `cache` for a moment (LoadedModels.studies, a
+    cachetools TTLCache: model_registry.STUDY_CACHE_SECONDS); the active model is not cached."""
+    ref = cache.get(name) if cache is not None else None
+    if ref is None:
+        ref = _read_study_ref(session, name)
+        if cache is not None:
+            cache[name] = ref
     return ref
 
 

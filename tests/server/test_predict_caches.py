@@ -1,0 +1,42 @@
+"""The prediction service's study cache (server/predict.py study_ref, LoadedModels.studies): a
+study's pinned scenes are read once per STUDY_CACHE_SECONDS, and read again after."""
+
+from __future__ import annotations
+
+from cachetools import TTLCache
+
+from server import model_registry
+from server.config import Settings
+from server.db import session_scope
+from server.predict import study_ref
+
+
+class Clock:
+    """A timer the test moves by hand: the cache's expiry without waiting."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_a_changed_scene_list_is_read_once_the_cached_study_expires(client, admin: dict, study: str, settings: Settings) -> None:
+    clock = Clock()
+    cache: TTLCache = TTLCache(maxsize=8, ttl=model_registry.STUDY_CACHE_SECONDS, timer=clock)
+    with session_scope(settings) as session:
+        assert set(study_ref(session, study, cache).pinned) == {"abstract_1", "dining"}
+    changed = client.patch(f"/api/studies/{study}", json={"scenes": ["dining"]}, headers=admin)
+    assert changed.status_code == 200, changed.text
+    with session_scope(settings) as session:
+        clock.now = model_registry.STUDY_CACHE_SECONDS / 2
+        assert set(study_ref(session, study, cache).pinned) == {"abstract_1", "dining"}  # still the cached one
+        clock.now = model_registry.STUDY_CACHE_SECONDS + 0.01
+        assert set(study_ref(session, study, cache).pinned) == {"dining"}
+        assert set(study_ref(session, study).pinned) == {"dining"}  # without a cache: always read
+
+
+def test_the_loaded_models_keep_a_bounded_study_cache() -> None:
+    studies = model_registry.LoadedModels().studies
+    assert isinstance(studies, TTLCache)
+    assert studies.maxsize == model_registry.STUDY_CACHE_SIZE and studies.ttl == model_registry.STUDY_CACHE_SECONDS
