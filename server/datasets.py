@@ -57,7 +57,8 @@ def export_study(
     ).all()
     scene_order = {link.scene_pk: link.position for link in study.scene_links}
     return Dataset(
-        study=StudyInfo(name=study.name, title=study.title, scenes=[s.scene_id for s in study.scenes]),
+        study=StudyInfo(name=study.name, title=study.title, scenes=[s.scene_id for s in study.scenes],
+                        ask_for_computer=study.ask_for_computer),
         scenes=[crud.scene_of(s) for s in study.scenes],
         participants=[_participant(p, scene_order, include_drafts) for p in rows],
     )
@@ -184,7 +185,8 @@ def _checked(session: Session, dataset: Dataset, study_name: str | None) -> Stud
     name = study_name or dataset.study.name
     check_records(dataset)
     try:
-        info = StudyIn(name=name, title=dataset.study.title, scenes=dataset.study.scenes)
+        info = StudyIn(name=name, title=dataset.study.title, scenes=dataset.study.scenes,
+                       ask_for_computer=dataset.study.ask_for_computer)
     except ValidationError as exc:  # e.g. an empty scene list or an over-long title: 422, not 500
         error = exc.errors()[0]
         raise crud.InvalidInput(("body", "study", *error["loc"]), error["msg"]) from None

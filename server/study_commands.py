@@ -55,6 +55,8 @@ def _given_fields(args: argparse.Namespace) -> dict[str, Any]:
     for option, name in FILE_OPTIONS.items():
         if getattr(args, option) is not None:
             fields[name] = _read_text(getattr(args, option), option)
+    if args.ask_for_computer is not None:
+        fields["ask_for_computer"] = args.ask_for_computer
     return fields
 
 
@@ -75,6 +77,7 @@ def _print_study(out: StudyOut, as_json: bool) -> None:
     print(f"  scenes:          {len(out.scenes)}: {', '.join(out.scenes)}")
     print(f"  completion code: {out.completion_code or '-'}")
     print(f"  redirect URL:    {out.redirect_url or '-'}")
+    print(f"  devices:         {'computers only (phones and tablets are asked to come back on a computer)' if out.ask_for_computer else 'any'}")
     print(f"  consent text:    {len(out.consent_text)} characters; instructions: {len(out.instructions)} characters")
 
 
@@ -161,6 +164,9 @@ def _study_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--instructions", metavar="FILE", help="file with the instructions shown above every scene")
     parser.add_argument("--completion-code", help="shown when a participant finishes (e.g. Prolific's code)")
     parser.add_argument("--redirect-url", help="where a finished participant is sent (e.g. Prolific's completion URL)")
+    parser.add_argument("--ask-for-computer", action=argparse.BooleanOptionalAction, default=None,
+                        help="ask participants on a phone or tablet, before the consent, to come back on a desktop "
+                             "or laptop computer with a mouse (default: off)")  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print the study as the REST API returns it")
 
 

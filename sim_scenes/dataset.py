@@ -81,6 +81,7 @@ class StudyInfo(Strict):
     name: str
     title: str = ""
     scenes: list[str] = Field(description="scene ids in the order participants see them")
+    ask_for_computer: bool = Field(False, description="phones and tablets were asked to come back on a computer")
 
 
 class Dataset(Strict):

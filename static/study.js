@@ -229,5 +229,35 @@
     return start();
   }
 
-  if (resumeTicket) redeemResumeLink(); else resume();
+  // A study that needs a computer (the researcher's setting `ask_for_computer`): on a phone or
+  // tablet this is all the page shows, before anything else: no consent, no enrolment, and a
+  // resume link stays unused for the computer. A computer is a device whose main pointer is fine
+  // (a mouse or trackpad); a touch screen without one, or a small touch screen, is not.
+  function onPhoneOrTablet() {
+    const coarse = window.matchMedia("(pointer: coarse)").matches;
+    const anyFine = window.matchMedia("(any-pointer: fine)").matches;
+    const small = Math.min(window.screen.width, window.screen.height) < 600;
+    return coarse && (!anyFine || small);
+  }
+
+  function showNeedsComputer() {
+    const link = window.location.href;
+    const copied = el("span", { class: "muted", role: "status" });
+    const copy = navigator.clipboard ? el("button", { id: "copy-link", class: "secondary", onclick: async () => {
+      try { await navigator.clipboard.writeText(link); copied.textContent = "Link copied."; }
+      catch (e) { copied.textContent = "Copying did not work: please copy the link above by hand."; }
+    } }, "Copy link") : "";
+    show(
+      el("h1", { tabindex: "-1", id: "needs-computer" }, "Please use a computer for this study"),
+      el("p", {}, "This study needs a desktop or laptop computer with a mouse (or a trackpad). " +
+        "You will move objects around a 3D scene, which does not work well on a phone or tablet."),
+      el("p", {}, "To take part, open this same link on your computer:"),
+      el("p", {}, el("span", { class: "link", id: "study-link" }, link)),
+      el("div", { class: "actions" }, copy, copied),
+      el("p", { class: "muted" }, "Nothing about you has been stored. You can close this page now."),
+    );
+  }
+
+  if (config.ask_for_computer && onPhoneOrTablet()) showNeedsComputer();
+  else if (resumeTicket) redeemResumeLink(); else resume();
 })();

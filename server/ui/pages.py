@@ -169,6 +169,7 @@ def study_landing(study: str, request: Request, session: SessionDep) -> HTMLResp
         "consent_text": row.consent_text,
         "instructions": row.instructions,
         "scenes": len(row.scene_links),
+        "ask_for_computer": row.ask_for_computer,  # study.js: phones and tablets see no consent
     }
     # A known id is told before the consent is shown (the browser that enrolled it holds its
     # token and resumes; any other is refused by the enrolment anyway, after its consent).

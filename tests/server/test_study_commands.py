@@ -124,3 +124,38 @@ def test_listing_studies_where_there_is_no_database_says_so_and_creates_none(tmp
         assert not missing.exists() and not missing.parent.exists()
     finally:
         get_settings.cache_clear()
+
+
+def test_ask_for_computer_is_set_shown_exported_and_imported(cli_env, client: TestClient, admin: dict, capsys) -> None:
+    """The study setting "ask for a computer": off by default; on and off from the CLI and REST;
+    shown by `studies show`, sent to the landing page, kept by export and import."""
+    assert main(["studies", "create", "lab", "--scenes", "dining", "--ask-for-computer"]) == 0
+    assert client.get("/api/studies/lab", headers=admin).json()["ask_for_computer"] is True
+    assert main(["studies", "show", "lab"]) == 0
+    assert "devices:         computers only" in capsys.readouterr().out
+    assert '"ask_for_computer": true' in client.get("/study/lab").text  # the landing page's config
+
+    exported = client.get("/api/studies/lab/export", headers=admin).json()
+    assert exported["study"]["ask_for_computer"] is True
+    assert client.post("/api/studies/copy/import", json=exported, headers=admin).status_code == 201
+    assert client.get("/api/studies/copy", headers=admin).json()["ask_for_computer"] is True
+
+    assert main(["studies", "update", "lab", "--no-ask-for-computer"]) == 0
+    assert "devices:         any" in capsys.readouterr().out
+    assert client.get("/api/studies/lab", headers=admin).json()["ask_for_computer"] is False
+    assert client.get("/api/studies/lab/export", headers=admin).json()["study"]["ask_for_computer"] is False
+    assert '"ask_for_computer": false' in client.get("/study/lab").text
+
+    r = client.patch("/api/studies/lab", json={"ask_for_computer": True}, headers=admin)
+    assert r.status_code == 200 and r.json()["ask_for_computer"] is True
+    for value in (None, "yes", 1):  # no null, no coerced values: a 422 naming the field, nothing changed
+        r = client.patch("/api/studies/lab", json={"ask_for_computer": value}, headers=admin)
+        assert r.status_code == 422 and "ask_for_computer" in r.text, (value, r.text)
+    assert client.get("/api/studies/lab", headers=admin).json()["ask_for_computer"] is True
+
+    r = client.post("/api/studies", json={"name": "plain", "scenes": ["dining"]}, headers=admin)
+    assert r.status_code == 201 and r.json()["ask_for_computer"] is False
+    r = client.post("/api/studies", json={"name": "desk", "scenes": ["dining"], "ask_for_computer": True}, headers=admin)
+    assert r.status_code == 201 and r.json()["ask_for_computer"] is True
+    assert main(["studies", "show", "plain"]) == 0
+    assert "devices:         any" in capsys.readouterr().out
