@@ -49,14 +49,17 @@ test-quick: setup
 
 # Lint (CONTRIBUTING.md): ruff's rules over the tree; the formatter over FORMATTED only (the files
 # formatted so far: a file joins when it is next reworked as a whole); mypy over pyproject.toml's
-# [tool.mypy] files; the documentation site with every link checked (about 30 s from cold caches).
+# [tool.mypy] files; the import directions of its [tool.importlinter] (lint-imports); the
+# documentation site with every link checked (about 30 s from cold caches).
 FORMATTED := mkdocs_hooks.py migrations/env.py benchmarks/report.py sim_scenes/__init__.py sim_scenes/simulated \
 	server/options.py server/security.py server/handoffs.py server/hosts.py sim_scenes/sorting.py benchmarks/bench_context.py \
+	tests/server/test_predict_caches.py \
 	tests/model/test_observed.py server/client.py tests/server/test_client.py
 lint: setup
 	$(VENV)/bin/ruff check --no-cache .
 	$(VENV)/bin/ruff format --no-cache --check $(FORMATTED)
 	$(VENV)/bin/mypy
+	$(VENV)/bin/lint-imports --no-cache --no-logo
 	$(MAKE) --no-print-directory docs
 
 # The documentation site (mkdocs.yml) into build/site; --strict fails on a broken link or anchor.
