@@ -42,7 +42,7 @@ test: setup browser proxy lint
 # The quick loop while developing: unit and API tests on SQLite, without the browser, PostgreSQL,
 # multi-process and longer training tests (those run in `make test`), in two processes. Python may
 # cache bytecode here (this machine sets PYTHONDONTWRITEBYTECODE=1, so every run would recompile
-# the code and re-rewrite the tests' assertions: about 3 s of collection's CPU). Figures in README.
+# the code and re-rewrite the tests' assertions: about 3 s of collection's CPU). Figures in CONTRIBUTING.md.
 QUICK_TESTS := -m "not browser and not postgres and not slow and not reliability" --ignore=tests/browser --ignore=tests/reliability
 test-quick: setup
 	env -u PYTHONDONTWRITEBYTECODE $(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile $(QUICK_TESTS)

@@ -28,6 +28,7 @@ nav:
       - Running a study: running-a-study.md
       - A study on your own scenes: own-study.md
   - Reference:
+      - Command line: cli.md
       - REST API: rest-api.md
       - Dataset format: dataset-format.md
       - Scenes: scenes.md
