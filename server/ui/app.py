@@ -138,15 +138,16 @@ class ParticipantView:
                          stopped=lambda: self.closed, on_retry=self._reconnecting)
 
     def _dock_panel(self) -> None:
-        """Dock the side panel before anything else is sent, so the first scene is framed for the
-        canvas the participant will see. viser admits a tab on its first camera report, sent with
-        the canvas still at full width; framing for that (then re-framing once the browser reports
-        the docked canvas) cost a round trip and a software-rendered frame or two, and showed a
-        jump."""
-        undocked_width = self.client.camera.image_width
+        """Dock the side panel (and lay out a small screen, chrome.install) before anything else
+        is sent, so the first scene is framed for the canvas the participant will see. viser
+        admits a tab on its first camera report, sent with the canvas still filling the window;
+        framing for that (then re-framing once the browser reports the docked canvas, narrower
+        beside the panel or lower above a phone's bottom sheet) cost a round trip and a
+        software-rendered frame or two, and showed a jump."""
+        undocked = (self.client.camera.image_width, self.client.camera.image_height)
 
         def camera_moved(camera: viser.CameraHandle) -> None:
-            if camera.image_width != undocked_width:
+            if (camera.image_width, camera.image_height) != undocked:
                 self._canvas_docked.set()
             editor = self.editor
             if editor is not None:
@@ -154,6 +155,7 @@ class ParticipantView:
 
         self.client.camera.on_update(camera_moved)
         with self.client.atomic():
+            chrome.install(self.client)
             self.client.gui.main_panel.dock_right()
             self.client.gui.main_panel.set_width(PANEL_WIDTH)
 

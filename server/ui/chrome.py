@@ -5,8 +5,19 @@ The frame page (static/simulator.js) keeps a loading screen over the viser ifram
 posts "tidysim:ready". viser runs no script the server sends, but its HTML element sets
 innerHTML, where an image's `onerror` handler runs: that handler installs, once per page, a
 style sheet hiding viser's own panel header (connection status, settings with the websocket URL)
-and notifications (e.g. the software-WebGL warning), and the keyboard map below; then it posts
-"ready" after two frames, so the scene has been drawn.
+and notifications (e.g. the software-WebGL warning) and laying out small screens (below), and the
+keyboard map below; `reveal` then posts "ready" after two frames, so the scene has been drawn.
+`install` sends the same handler without the signal, as a tab connects: the layout is in place
+before the first scene is framed.
+
+Small screens held upright (a phone, a tablet) get the side panel as a sheet along the bottom,
+SHEET_HEIGHT of the screen, the whole width, and the 3D canvas shrinks to the rest: the canvas is
+then exactly the part of the screen the panel leaves free, so framing it (server/ui/look.py)
+fits the surface into what the participant sees, and a drop's pointer ray is laid through the
+canvas the browser reports. Below viser's mobile breakpoint (36em) that is viser's own bottom
+sheet, made full-width and taken out of the canvas's way; above it, viser's right-docked region
+moved to the bottom (viser's dock attributes `data-dock-root`, `data-dock-region`). Touch works
+as viser's camera controls do it: one finger turns the view, two pinch to zoom and pan.
 
 Keyboard: keys are turned into clicks on the side panel's buttons (the server sees exactly what a
 mouse click sends), at most one per KEY_SPACING_MS. While an object is selected,
@@ -41,14 +52,18 @@ KEY_BUTTONS = {"KeyQ": "Rotate left 15°", "KeyE": "Rotate right 15°", "KeyN": 
                "Delete": "Back to the list", "Backspace": "Back to the list", "Escape": "Deselect",
                **{f"Digit{d}": str(d) for d in range(10)}}  # the rater's quick-pick buttons
 
-# The side panel's top (what to do, the save status, Finish / Next scene, down to this button)
-# stays pinned while the rest of the panel (the selected object's controls, a long inventory)
-# scrolls under it, as long as the panel is at least PIN_ROOM times as tall as that top. (Sticky
+# The side panel's top (which scene, the save status, Finish / Next scene, down to this button)
+# stays pinned while the rest of the panel (the task, the selected object's controls, a long
+# inventory) scrolls under it, as long as the panel is at least PIN_ROOM times as tall as that
+# top (a phone's bottom sheet is). Its background covers the panel's whole width. (Sticky
 # elements stick only below their last clipping ancestor: viser's wrappers between the panel's
 # scroll area and its items clip with `overflow: hidden`, which becomes `clip`, the same clipping
 # without a scroll container.)
 PIN_LAST = "Reset view"
-PIN_ROOM = 2.0
+PIN_ROOM = 1.6
+
+SHEET_HEIGHT = 28  # per cent of the screen's height the bottom sheet takes on an upright small screen
+MOBILE_BREAKPOINT = 36  # em: viser's mobile layout (Mantine's `xs`), its bottom sheet, up to this width
 
 # viser's browser client sends GUI messages at most every 50 ms and drops all but the last one
 # of each window: key presses are clicked one after the other, this far apart, so none is lost.
@@ -63,6 +78,27 @@ HIDDEN_CHROME_CSS = (
     '.mantine-Slider-root+.mantine-NumberInput-root:has(input[value^="-"]) .mantine-NumberInput-wrapper::after'
     '{content:"–";position:absolute;inset:0;display:flex;align-items:center;justify-content:center;'
     "pointer-events:none}"
+)
+
+# viser's mobile layout: its canvas box and bottom sheet are the two children of one flex row.
+_ROW = "div:has(> div canvas):has(> .mantine-Paper-root)"
+_SHEET = "div:has(> div canvas) > .mantine-Paper-root"
+LAYOUT_CSS = (
+    f"@media (max-width:{MOBILE_BREAKPOINT}em){{"
+    f"{_ROW}{{flex-direction:column!important}}"
+    f"{_ROW} > div:has(canvas){{flex:1 1 0!important;min-height:0!important;height:auto!important}}"
+    f"{_SHEET}{{position:relative!important;inset:auto!important;width:auto!important;"
+    f"height:{SHEET_HEIGHT}%!important;max-height:none!important;flex:none!important}}"
+    f"{_SHEET} .mantine-ScrollArea-content > div{{width:auto!important}}}}"
+    # An upright screen wider than that: viser's right-docked region becomes the bottom sheet. Its
+    # handle and resizer (drag the region sideways, fold it to a strip) have no meaning there.
+    f"@media (min-width:{MOBILE_BREAKPOINT + 0.01}em) and (orientation:portrait){{"
+    f"[data-dock-root] > div:first-child{{right:0!important;bottom:{SHEET_HEIGHT}%!important}}"
+    '[data-dock-region="right"],[data-dock-root] > div:has(+ [data-dock-region="right"])'
+    f"{{top:{100 - SHEET_HEIGHT}%!important;width:100%!important}}"
+    '[data-dock-region="right"] > div:nth-child(2) > div{width:100%!important}'
+    '[data-dock-region-resize],[data-dock-region-handle],[data-dock-region="right"] [data-dock-header]'
+    "{display:none!important}}"
 )
 
 _INSTALL_JS = """
@@ -127,7 +163,8 @@ if (!window.tidysimInstalled) {
       el.style.top = top[j] + 'px';
       el.style.zIndex = '2';
       el.style.background = background;
-      el.style.boxShadow = '10px 0 0 ' + background + ', -10px 0 0 ' + background
+      var right = Math.max(10, container.clientWidth - el.offsetWidth + 10);
+      el.style.boxShadow = right + 'px 0 0 ' + background + ', -10px 0 0 ' + background
         + (j === top.length - 1 ? ', 0 6px 6px -6px rgba(0, 0, 0, 0.25)' : '');
       pinned.push(el);
     }
@@ -141,18 +178,31 @@ if (!window.tidysimInstalled) {
   new MutationObserver(schedulePin).observe(document.body, { childList: true, subtree: true, characterData: true });
   window.addEventListener('resize', schedulePin);
 }
-requestAnimationFrame(function () { requestAnimationFrame(function () { parent.postMessage(READY, '*'); }); });
 """
+_READY_JS = "requestAnimationFrame(function () { requestAnimationFrame(function () { parent.postMessage(READY, '*'); }); });"
 
 
-def _install_js() -> str:
-    constants = {"CSS": HIDDEN_CHROME_CSS, "MOVE": MOVE_BUTTONS, "FINE": FINE_BUTTONS, "KEYS": KEY_BUTTONS,
-                 "READY": READY_MESSAGE, "SPACING": KEY_SPACING_MS, "PIN_LAST": PIN_LAST, "PIN_ROOM": PIN_ROOM}
+def _install_js(ready: bool) -> str:
+    constants = {"CSS": HIDDEN_CHROME_CSS + LAYOUT_CSS, "MOVE": MOVE_BUTTONS, "FINE": FINE_BUTTONS,
+                 "KEYS": KEY_BUTTONS, "READY": READY_MESSAGE, "SPACING": KEY_SPACING_MS, "PIN_LAST": PIN_LAST,
+                 "PIN_ROOM": PIN_ROOM}
     prelude = "".join(f"var {name} = {json.dumps(value)};" for name, value in constants.items())
-    return "(function () {" + prelude + " ".join(line.strip() for line in _INSTALL_JS.splitlines()) + "})()"
+    body = " ".join(line.strip() for line in _INSTALL_JS.splitlines()) + (_READY_JS if ready else "")
+    return "(function () {" + prelude + body + "})()"
 
 
-READY_HTML = f'<img alt="" hidden src="data:," onerror="{html.escape(_install_js(), quote=True)}">'
+def _onerror_html(script: str) -> str:
+    return f'<img alt="" hidden src="data:," onerror="{html.escape(script, quote=True)}">'
+
+
+INSTALL_HTML = _onerror_html(_install_js(ready=False))
+READY_HTML = _onerror_html(_install_js(ready=True))
+
+
+def install(client: viser.ClientHandle) -> None:
+    """Install the page's style sheet (hidden chrome, the small-screen layout) and keyboard map
+    now, without telling the frame page anything (idempotent; a GUI reset leaves them)."""
+    client.gui.add_html(INSTALL_HTML)
 
 
 def reveal(client: viser.ClientHandle) -> None:

@@ -40,9 +40,9 @@ STATUS_TEXT: dict[SaveStatus, str] = {
 
 
 class SidePanel:
-    """The GUI of one scene in one tab. Top to bottom: what to do, save status, the actions
-    (always in view, even when the list below scrolls on a small screen), the selected object,
-    then the inventory."""
+    """The GUI of one scene in one tab. Top to bottom: which scene, save status, the actions
+    (always in view, even when the list below scrolls on a small screen), what to do, the
+    selected object, then the inventory."""
 
     def __init__(self, client: viser.ClientHandle, editor: SceneEditor, position: int, total: int,
                  on_next: Callable[[], None], executor: Executor) -> None:
@@ -53,7 +53,7 @@ class SidePanel:
         gui.reset()
         gui.main_panel.dock_right()
         gui.main_panel.set_width(PANEL_WIDTH)
-        gui.add_markdown(scene_header(scene, position, total))
+        gui.add_markdown(scene_title(scene, position, total))
         self.progress = gui.add_progress_bar(100.0 * position / max(total, 1), color="teal")
         self.status = gui.add_markdown(STATUS_TEXT["saved"])
 
@@ -65,6 +65,8 @@ class SidePanel:
         self.next_button.on_click(lambda _e: on_next())
         reset_view = gui.add_button("Reset view", icon=viser.Icon.FOCUS_CENTERED, color="gray")
         reset_view.on_click(lambda _e: editor.reset_view())
+        # Below the pinned top (chrome.PIN_LAST), so that on a phone's short sheet the list keeps room.
+        gui.add_markdown(scene_task(scene, position))
 
         self.overlap = gui.add_markdown("", visible=False)
         self.edge = gui.add_markdown("", visible=False)
@@ -164,21 +166,29 @@ class SidePanel:
             self.edge.visible = object_id is not None
 
 
-def scene_header(scene: Scene, position: int, total: int) -> str:
+def scene_title(scene: Scene, position: int, total: int) -> str:
+    """Which scene this is, in one line."""
+    return f"**Scene {position + 1} of {total}** · {plain(scene.title)}"
+
+
+def scene_task(scene: Scene, position: int) -> str:
     """The scene's task, and on the first scene a one-line start."""
-    text = f"**Scene {position + 1} of {total}** · {plain(scene.title)}\n\n{plain(scene.instructions)}"
+    text = plain(scene.instructions)
     if position == 0:
-        text += (f"\n\n**How to start:** click an object in the list below to put it on the "
+        text += (f"\n\n**How to start:** click (or tap) an object in the list below to put it on the "
                  f"{surface_word(scene)}, then drag it where you want it.")
     return text
 
 
 def how_to_text(word: str) -> str:
-    """What the controls of this view do (mouse and keyboard), in the participant's words."""
+    """What the controls of this view do (mouse, touch and keyboard), in the participant's words."""
     return (
         f"<small>**Mouse:** click an object in the list to put it on the {word} · drag an object to move it · "
         "drag the ring around the selected object to turn it · drag the background to look around, "
         "scroll to zoom, right-drag to pan.<br>"
+        f"**Touch:** tap an object in the list to put it on the {word} · drag an object with one finger to "
+        "move it · drag the ring to turn it · drag the background to look around, pinch to zoom, "
+        "drag with two fingers to pan.<br>"
         f"**Keyboard:** Tab to a list entry and press Enter to place it · N selects the next object · "
         f"arrow keys move it {chrome.MOVE_STEP * 100:.0f} cm (Shift: {chrome.FINE_STEP * 100:.0f} cm; ▲ = away from you) · "
         "Q / E turn it 15° · Delete puts it back · Esc deselects.</small>"

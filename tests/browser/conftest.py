@@ -52,11 +52,12 @@ _FAILED = pytest.StashKey[bool]()
 
 @pytest.fixture
 def new_page(browser, request: pytest.FixtureRequest) -> Iterator[object]:
-    """Factory: a page in a fresh browser context (own localStorage, like another person)."""
+    """Factory: a page in a fresh browser context (own localStorage, like another person);
+    keyword arguments replace context options (e.g. `**DEVICES["phone"]`, driver.py)."""
     contexts = []
 
-    def make():
-        context = browser.new_context(**CONTEXT_OPTIONS)
+    def make(**options):
+        context = browser.new_context(**{**CONTEXT_OPTIONS, **options})
         context.set_default_timeout(45_000)
         contexts.append(context)
         return context.new_page()

@@ -30,6 +30,16 @@ VIEWPORT = {"width": 1366, "height": 768}  # a common laptop screen
 # A browser context's page: the viewport, its screen and pixel ratio, pointer and locale explicit.
 CONTEXT_OPTIONS = {"viewport": VIEWPORT, "screen": VIEWPORT, "device_scale_factor": 1, "is_mobile": False,
                    "has_touch": False, "locale": "en-US", "timezone_id": "UTC"}
+# Touch screens the 3D app is laid out for (server/ui/chrome.py): a phone and a tablet held upright,
+# next to the laptop of CONTEXT_OPTIONS. Chromium's mobile emulation, one CSS pixel per device pixel
+# (the flags above fix the ratio at 1 anyway).
+DEVICES = {
+    "phone": {"viewport": {"width": 390, "height": 844}, "screen": {"width": 390, "height": 844},
+              "is_mobile": True, "has_touch": True},
+    "tablet": {"viewport": {"width": 768, "height": 1024}, "screen": {"width": 768, "height": 1024},
+               "is_mobile": True, "has_touch": True},
+    "laptop": {},
+}
 HTTP_TIMEOUT = 60.0  # seconds for one REST call of a test: a loaded machine answers slowly
 
 
@@ -412,3 +422,90 @@ def saved_on_server(view) -> bool:
         if p["placed"] and max(abs(q["x"] - p["x"]), abs(q["y"] - p["y"]), abs(q["yaw"] - p["yaw"])) > 1e-9:
             return False
     return True
+
+
+# --- what the side panel leaves of the 3D view -------------------------------------------------
+
+# In the 3D app's frame: the scene canvas's box, the side panel's box (the outermost element holding
+# the panel's `label` button that does not also hold the canvas: viser's docked region, floating
+# window or bottom sheet) and the frame's size, CSS pixels of the frame.
+VIEW_BOXES_JS = """(label) => {
+  const box = (el) => { const r = el.getBoundingClientRect(); return [r.left, r.top, r.width, r.height]; };
+  const canvases = Array.from(document.querySelectorAll('canvas'));
+  const scene = canvases.reduce((best, c) => (!best || c.width * c.height > best.width * best.height ? c : best), null);
+  const button = Array.from(document.querySelectorAll('button'))
+    .find((b) => b.innerText.trim() === label && b.offsetParent !== null);
+  let panel = button || null;
+  while (panel && panel.parentElement && !panel.parentElement.contains(scene)) panel = panel.parentElement;
+  return { canvas: scene && box(scene), panel: panel && box(panel), frame: [0, 0, window.innerWidth, window.innerHeight] };
+}"""
+
+
+@dataclass(frozen=True)
+class ViewBoxes:
+    """Page-coordinate boxes (x, y, width, height; CSS pixels) of the 3D app's frame, its scene
+    canvas and its side panel."""
+
+    frame: tuple[float, float, float, float]
+    canvas: tuple[float, float, float, float]
+    panel: tuple[float, float, float, float] | None
+
+    @staticmethod
+    def _overlap(a, b) -> tuple[float, float, float, float]:
+        x0, y0 = max(a[0], b[0]), max(a[1], b[1])
+        x1, y1 = min(a[0] + a[2], b[0] + b[2]), min(a[1] + a[3], b[1] + b[3])
+        return (x0, y0, max(x1 - x0, 0.0), max(y1 - y0, 0.0))
+
+    @property
+    def uncovered_share(self) -> float:
+        """The share of the frame where the 3D scene shows: the canvas inside the frame, less
+        the part under the panel."""
+        shown = self._overlap(self.canvas, self.frame)
+        hidden = self._overlap(shown, self.panel) if self.panel else (0, 0, 0, 0)
+        return (shown[2] * shown[3] - hidden[2] * hidden[3]) / (self.frame[2] * self.frame[3])
+
+    def uncovered(self, point) -> bool:
+        """The page point is on the scene canvas, inside the frame and not under the panel."""
+        def inside(box) -> bool:
+            return box[0] <= point[0] <= box[0] + box[2] and box[1] <= point[1] <= box[1] + box[3]
+        return inside(self.canvas) and inside(self.frame) and not (self.panel and inside(self.panel))
+
+
+def view_boxes(page, panel_button: str = "Reset view") -> ViewBoxes:
+    frame = wait_until(lambda: page.main_frame.child_frames[0] if page.main_frame.child_frames else None,
+                       what="the 3D app's frame")
+    found = wait_until(lambda: (lambda b: b if b["canvas"] and b["panel"] else None)(
+        frame.evaluate(VIEW_BOXES_JS, panel_button)), what="the scene canvas and the side panel")
+    origin = page.locator("#simulator").bounding_box()
+
+    def moved(box):
+        return (box[0] + origin["x"], box[1] + origin["y"], box[2], box[3])
+
+    return ViewBoxes(moved(found["frame"]), moved(found["canvas"]), moved(found["panel"]))
+
+
+def object_corners_in_pixels(page, view, object_id: str) -> np.ndarray:
+    """Page coordinates of the 8 corners of a placed object's bounding box."""
+    return to_pixels(page, view, _box_corners(view, object_id))
+
+
+# --- touch -------------------------------------------------------------------------------------
+
+
+def touch_drag(page, start: np.ndarray, end: np.ndarray, steps: int = 15) -> None:
+    """One finger on the screen, moved in small steps and lifted (Chromium's touch input through
+    the DevTools protocol: Playwright's touchscreen only taps). Page coordinates, CSS pixels."""
+    cdp = page.context.new_cdp_session(page)
+
+    def touch(kind: str, point: np.ndarray | None) -> None:
+        points = [] if point is None else [{"x": float(point[0]), "y": float(point[1])}]
+        cdp.send("Input.dispatchTouchEvent", {"type": kind, "touchPoints": points})
+
+    try:
+        touch("touchStart", start)
+        for t in np.linspace(0, 1, steps)[1:]:
+            touch("touchMove", start + t * (end - start))
+            page.wait_for_timeout(30)  # pacing of a human drag, not a wait for a condition
+        touch("touchEnd", None)
+    finally:
+        cdp.detach()

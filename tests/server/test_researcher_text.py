@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import pytest
 from markdown_it import MarkdownIt
 
-from server.ui.panel import SidePanel, plain, scene_header
+from server.ui.panel import SidePanel, plain, scene_task, scene_title
 from sim_scenes.catalog import get_scene
 
 PAYLOADS = [
@@ -52,10 +52,11 @@ def scene_with(text: str):
 @pytest.mark.parametrize("payload", PAYLOADS)
 def test_scene_text_stays_text_in_the_side_panel(payload: str) -> None:
     scene = scene_with(payload)
-    header = rendered(scene_header(scene, 0, 2))
-    assert header.tags <= OWN_MARKUP and header.attributes == [], header.tags
-    assert payload.splitlines()[0] in RENDER.render(scene_header(scene, 0, 2)).replace("&quot;", '"').replace("&lt;", "<").replace(
-        "&gt;", ">").replace("&amp;", "&")  # fmt: skip
+    for text in (scene_title(scene, 0, 2), scene_task(scene, 0)):
+        header = rendered(text)
+        assert header.tags <= OWN_MARKUP and header.attributes == [], header.tags
+        assert payload.splitlines()[0] in RENDER.render(text).replace("&quot;", '"').replace("&lt;", "<").replace(
+            "&gt;", ">").replace("&amp;", "&")  # fmt: skip
     note = SimpleNamespace(content="", visible=False)
     panel = SimpleNamespace(scene=scene, selected_note=note, selection_buttons=[], overlap=note, edge=note)
     first = scene.objects[0].id
