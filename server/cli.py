@@ -112,6 +112,17 @@ def cmd_revoke_key(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_list_keys(args: argparse.Namespace) -> int:
+    with _session(args) as session:
+        rows = crud.list_api_keys(session)
+        print(f"{'id':>4}  {'name':30}  {'reaches':30}  {'created (UTC)':16}  revoked (UTC)")
+        for row in rows:
+            reach = "every study (admin)" if row.studies is None else ", ".join(row.studies)
+            revoked = f"{row.revoked_at:%Y-%m-%d %H:%M}" if row.revoked_at else "-"
+            print(f"{row.id:>4}  {row.name[:30]:30}  {reach[:30]:30}  {row.created_at:%Y-%m-%d %H:%M}  {revoked}")
+    return 0
+
+
 def cmd_resume_link(args: argparse.Namespace) -> int:
     from server.api.research import resume_url
 
@@ -133,10 +144,10 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     selected = [p for p in (part.strip() for part in args.participants.split(",")) if p] if args.participants else None
     with _session(args) as session:
-        dataset = datasets.export_study(session, args.study, participants=selected, state=args.state)
+        dataset = datasets.export_study(session, args.study, participants=selected, state=args.state, include_tests=args.include_tests)
         selection = selected is not None or args.state is not None
-        crud.audit(session, "cli", f"export_{args.format}",
-                   f"{args.study}: {len(dataset.participants)} selected participants" if selection else args.study)  # fmt: skip
+        what = f"{args.study}: {len(dataset.participants)} selected participants" if selection else args.study
+        crud.audit(session, "cli", f"export_{args.format}", what + (" (test runs included)" if args.include_tests else ""))
     text = datasets.to_csv(dataset) if args.format == "csv" else datasets.dump_json(dataset)
     if args.out:
         Path(args.out).write_text(text)
@@ -331,6 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
     revoke = admin.add_parser("revoke-key", help="revoke every key with this name")
     revoke.add_argument("name")
     revoke.set_defaults(func=cmd_revoke_key)
+    admin.add_parser("list-keys", help="every researcher key: id, name, the studies it reaches, created, revoked").set_defaults(
+        func=cmd_list_keys)
     sub.add_parser("hosts", help="hosts serving this database (heartbeat in the last 90 s)").set_defaults(func=cmd_hosts)
     resume = admin.add_parser("resume-link", help="a one-time link that resumes a participant on another device")
     resume.add_argument("study")
@@ -343,6 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--out", "-o", help="file to write (default: standard output)")
     export.add_argument("--participants", metavar="ID,ID", help="only these participants (ids as in the export, p_...)")
     export.add_argument("--state", choices=["started", "finished", "abandoned"], help="only participants in this state")
+    export.add_argument("--include-tests", action="store_true", help="also researchers' test runs (Try the study)")
     export.set_defaults(func=cmd_export)
 
     imp = sub.add_parser("import", help="load a dataset JSON file into a new study")

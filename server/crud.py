@@ -54,10 +54,33 @@ class InvalidInput(ValueError):
 
 def create_api_key(session: Session, name: str, studies: Sequence[str] | None = None) -> str:
     """A new researcher key (shown once). `studies`: the only studies it reaches; None: all."""
+    return new_api_key(session, name, studies)[1]
+
+
+def new_api_key(session: Session, name: str, studies: Sequence[str] | None = None) -> tuple[m.ApiKey, str]:
+    """create_api_key's row and secret (the secret is not stored, only its hash)."""
+    if studies is not None and not studies:
+        raise InvalidInput(("body", "studies"), "a key scoped to no study reaches nothing: name a study, or none for an admin key")
     secret = new_secret("tsk_")
-    session.add(m.ApiKey(name=name, key_hash=hash_secret(secret), studies=sorted(set(studies)) if studies is not None else None))
+    row = m.ApiKey(name=name, key_hash=hash_secret(secret), studies=sorted(set(studies)) if studies is not None else None)
+    session.add(row)
     session.flush()
-    return secret
+    return row, secret
+
+
+def list_api_keys(session: Session) -> list[m.ApiKey]:
+    return list(session.scalars(select(m.ApiKey).order_by(m.ApiKey.id)))
+
+
+def revoke_api_key(session: Session, key_id: int) -> m.ApiKey:
+    """Revoke one key by its id (a revoked key stays revoked: revoking it again changes nothing)."""
+    row = session.get(m.ApiKey, key_id)
+    if row is None:
+        raise NotFound(f"no researcher key {key_id}")
+    if row.revoked_at is None:
+        row.revoked_at = m.utcnow()
+        session.flush()
+    return row
 
 
 def revoke_api_keys(session: Session, name: str) -> int:
@@ -75,6 +98,7 @@ class Researcher:
 
     name: str
     studies: frozenset[str] | None = None
+    key_id: int | None = None  # the ApiKey row (the key list marks the caller's own)
 
     def may(self, study: str) -> bool:
         return self.studies is None or study in self.studies
@@ -84,7 +108,7 @@ class Researcher:
             raise Forbidden(f"{what} needs an admin key; this key reaches only: {', '.join(sorted(self.studies))}")
 
 
-_LIVE_KEY = select(m.ApiKey.name, m.ApiKey.key_hash, m.ApiKey.studies).where(
+_LIVE_KEY = select(m.ApiKey.id, m.ApiKey.name, m.ApiKey.key_hash, m.ApiKey.studies).where(
     m.ApiKey.key_hash == bindparam("key_hash"), m.ApiKey.revoked_at.is_(None)
 )
 
@@ -94,7 +118,7 @@ def researcher_for_key(session: Session, secret: str) -> Researcher | None:
     row = session.connection().execute(_LIVE_KEY, {"key_hash": digest}).first()
     if row is None or not hmac.compare_digest(digest, row.key_hash):
         return None
-    return Researcher(row.name, frozenset(row.studies) if row.studies is not None else None)
+    return Researcher(row.name, frozenset(row.studies) if row.studies is not None else None, row.id)
 
 
 def audit(session: Session, actor: str, action: str, target: str = "") -> None:
@@ -212,6 +236,7 @@ def create_study(
     study = m.Study(**fields, redirect_url=str(data.redirect_url) if data.redirect_url else None)
     session.add(study)
     _set_scenes(session, study, [store_scene(session, s) for s in scene_defs])
+    study.consent_versions.append(m.ConsentVersion(version=1, text=study.consent_text or ""))
     session.flush()
     return study
 
@@ -259,10 +284,27 @@ def update_study(session: Session, study: m.Study, patch: StudyPatch) -> m.Study
         _set_scenes(session, study, [store_scene(session, s) for s in scenes])
     if "redirect_url" in changes:
         changes["redirect_url"] = str(changes["redirect_url"]) if changes["redirect_url"] else None
+    if "consent_text" in changes and changes["consent_text"] != study.consent_text:
+        add_consent_version(session, study, changes["consent_text"])
     for key, value in changes.items():
         setattr(study, key, value)
     session.flush()
     return study
+
+
+def add_consent_version(session: Session, study: m.Study, text: str) -> m.ConsentVersion:
+    """A new consent text: the study's next version (participants enrolling from now on agree to
+    it; those before keep the version they agreed to). Two edits at once meet the unique
+    constraint: one of them is a Conflict."""
+    row = m.ConsentVersion(version=consent_version_of(session, study) + 1, text=text)
+    study.consent_versions.append(row)
+    session.flush()
+    return row
+
+
+def consent_version_of(session: Session, study: m.Study) -> int:
+    """The study's current consent version (0 for a study without any, never the case once made)."""
+    return session.scalar(select(func.max(m.ConsentVersion.version)).where(m.ConsentVersion.study_id == study.id)) or 0
 
 
 def ensure_study(
@@ -294,6 +336,7 @@ class ProlificIds:
     session_id: str | None = None
 
 
+CONSENT_CHANGED = "the consent text has changed since this page was opened; please reload the page and read it again"
 ALREADY_ENROLLED = (
     "this participant id has already enrolled in the study. To continue, open the study link in the "
     "browser you started in; on another device, ask the researcher for a resume link"
@@ -308,12 +351,16 @@ def enrol(
     *,
     resume_token: str | None = None,
     prolific: ProlificIds = ProlificIds(),
+    consent_version: int | None = None,
 ) -> tuple[m.Participant, str, bool]:
     """Returns (participant, new token, created). An external id that is already enrolled gets
     its participant back only with one of that participant's tokens (`resume_token`, kept by the
-    browser that enrolled): an id travels in links and is no credential."""
+    browser that enrolled): an id travels in links and is no credential. `consent_version`: the
+    version the participant read; if the consent has changed since, nobody is enrolled."""
     if study.status != "open":
         raise Conflict(f"study {study.name!r} is closed to new participants")
+    if consent_version is not None and consent_version != consent_version_of(session, study):
+        raise Conflict(CONSENT_CHANGED)
     existing = _by_external_id(session, study, external_id)
     created = existing is None
     if created:
@@ -349,6 +396,17 @@ def resume_ticket(session: Session, participant: m.Participant) -> tuple[str, da
     return ticket, m.utcnow() + handoffs.RESUME_TTL
 
 
+def create_test_run(session: Session, study: m.Study) -> tuple[m.Participant, str, datetime]:
+    """A researcher's test run of the study: a participant marked `test_run` (agreeing to the
+    current consent), with a one-time resume ticket that opens the study as them. Only while the
+    study is open: a closed study's link shows "Study closed"."""
+    if study.status != "open":
+        raise Conflict(f"study {study.name!r} is closed: its link shows only 'Study closed'; open enrolment to try it")
+    participant = _new_participant(session, study, None, False, ProlificIds(), test_run=True)
+    ticket, expires_at = resume_ticket(session, participant)
+    return participant, ticket, expires_at
+
+
 def _by_external_id(session: Session, study: m.Study, external_id: str | None) -> m.Participant | None:
     if external_id is None:
         return None
@@ -358,11 +416,12 @@ def _by_external_id(session: Session, study: m.Study, external_id: str | None) -
 
 
 def _new_participant(
-    session: Session, study: m.Study, external_id: str | None, simulated: bool, prolific: ProlificIds
+    session: Session, study: m.Study, external_id: str | None, simulated: bool, prolific: ProlificIds, test_run: bool = False
 ) -> m.Participant:
     participant = m.Participant(
         public_id=new_public_id(), study_id=study.id, external_id=external_id, simulated=simulated,
         prolific_study_id=prolific.study_id, prolific_session_id=prolific.session_id,
+        test_run=test_run, consent_version=consent_version_of(session, study) or None,
     )
     session.add(participant)
     session.flush()

@@ -19,7 +19,7 @@ from server import crud
 from server import models as m
 from server.db import writing
 from server.schemas import ImportOut, StudyIn
-from sim_scenes.dataset import Arrangement, Dataset, Participant, Placement, StudyInfo
+from sim_scenes.dataset import Arrangement, ConsentVersion, Dataset, Participant, Placement, StudyInfo
 from sim_scenes.schema import Scene
 
 log = logging.getLogger(__name__)
@@ -27,26 +27,29 @@ log = logging.getLogger(__name__)
 CSV_COLUMNS = [
     "study", "participant_id", "external_id", "simulated", "participant_state", "scene", "scene_version",
     "arrangement_state", "revision", "object", "x", "y", "z", "yaw", "placed", "prolific_study_id",
-    "prolific_session_id",
+    "prolific_session_id", "test_run", "consent_version",
 ]  # fmt: skip
 
 
 def export_study(
     session: Session, study_name: str, include_drafts: bool = True, *, participants: Sequence[str] | None = None,
-    state: str | None = None,
+    state: str | None = None, include_tests: bool = False,
 ) -> Dataset:
     """The study's dataset: every participant in enrolment order, or only those of `participants`
-    (public ids; an id not in the study is an InvalidInput naming it) and of `state`."""
+    (public ids; an id not in the study is an InvalidInput naming it) and of `state`. Researchers'
+    test runs only with `include_tests` (one named in `participants` without it: InvalidInput)."""
     study = crud.get_study(session, study_name)
     where = [m.Participant.study_id == study.id]
     if participants is not None:
         wanted = set(participants)
-        found = set(session.scalars(select(m.Participant.public_id).where(*where, m.Participant.public_id.in_(wanted))))
-        unknown = sorted(wanted - found)
-        if unknown:
-            shown = ", ".join(unknown[:5]) + (f" and {len(unknown) - 5} more" if len(unknown) > 5 else "")
-            raise crud.InvalidInput(("participants",), f"no participant {shown} in study {study.name!r}")
+        found = dict(session.execute(select(m.Participant.public_id, m.Participant.test_run)
+                                     .where(*where, m.Participant.public_id.in_(wanted))).all())  # fmt: skip
+        _refuse(sorted(wanted - set(found)), "no participant {} in study " + repr(study.name))
+        if not include_tests:
+            _refuse(sorted(pid for pid, test in found.items() if test), "{}: a test run; ask for test runs (include_tests) to export it")
         where.append(m.Participant.public_id.in_(wanted))
+    if not include_tests:
+        where.append(m.Participant.test_run.is_(False))
     if state is not None:
         where.append(m.Participant.state == state)
     rows = session.scalars(
@@ -58,10 +61,21 @@ def export_study(
     scene_order = {link.scene_pk: link.position for link in study.scene_links}
     return Dataset(
         study=StudyInfo(name=study.name, title=study.title, scenes=[s.scene_id for s in study.scenes],
+                        consent_versions=_consent_versions(study),
                         ask_for_computer=study.ask_for_computer),
         scenes=[crud.scene_of(s) for s in study.scenes],
         participants=[_participant(p, scene_order, include_drafts) for p in rows],
     )
+
+
+def _refuse(ids: list[str], message: str) -> None:
+    if ids:
+        shown = ", ".join(ids[:5]) + (f" and {len(ids) - 5} more" if len(ids) > 5 else "")
+        raise crud.InvalidInput(("participants",), message.format(shown))
+
+
+def _consent_versions(study: m.Study) -> list[ConsentVersion]:
+    return [ConsentVersion(version=c.version, text=c.text, created_at=c.created_at) for c in study.consent_versions]
 
 
 def _participant(p: m.Participant, scene_order: dict[int, int], include_drafts: bool) -> Participant:
@@ -75,6 +89,8 @@ def _participant(p: m.Participant, scene_order: dict[int, int], include_drafts: 
         simulated=p.simulated,
         started_at=p.started_at,
         finished_at=p.finished_at,
+        test_run=p.test_run,
+        consent_version=p.consent_version,
         arrangements=[
             Arrangement(
                 scene=a.scene.scene_id,
@@ -109,6 +125,7 @@ def to_csv(dataset: Dataset) -> str:
                     dataset.study.name, p.id, p.external_id or "", int(p.simulated), p.state, a.scene,
                     a.scene_version, a.state, a.revision, pl.object, repr(pl.x), repr(pl.y), repr(pl.z),
                     repr(pl.yaw), int(pl.placed), p.prolific_study_id or "", p.prolific_session_id or "",
+                    int(p.test_run), p.consent_version or "",
                 ])  # fmt: skip
     return out.getvalue()
 
@@ -202,6 +219,12 @@ def _stage(session: Session, dataset: Dataset, info: StudyIn, status: str = "ope
     scenes = {s.id: s for s in dataset.scenes}
     study = crud.create_study(session, info, scenes=[scenes[sid] for sid in dataset.study.scenes])
     study.status = status
+    if dataset.study.consent_versions:  # the file's consent texts replace the new study's empty one
+        study.consent_versions.clear()
+        session.flush()
+        study.consent_versions.extend(m.ConsentVersion(version=c.version, text=c.text, created_at=c.created_at or m.utcnow())
+                                      for c in sorted(dataset.study.consent_versions, key=lambda c: c.version))  # fmt: skip
+        study.consent_text = study.consent_versions[-1].text
     session.flush()
     arrangements = sum(len({a.scene for a in p.arrangements}) for p in dataset.participants)
     return study, ImportOut(study=info.name, participants=len(dataset.participants), arrangements=arrangements,
@@ -217,7 +240,8 @@ def _store_participants(session: Session, study: m.Study, participants: list[Par
         insert(_participants).returning(_participants.c.id, sort_by_parameter_order=True),
         [{"public_id": p.id, "study_id": study.id, "external_id": p.external_id, "state": p.state, "simulated": p.simulated,
           "prolific_study_id": p.prolific_study_id, "prolific_session_id": p.prolific_session_id,
-          "started_at": p.started_at or now, "finished_at": p.finished_at} for p in participants],
+          "started_at": p.started_at or now, "finished_at": p.finished_at, "test_run": p.test_run,
+          "consent_version": p.consent_version} for p in participants],
     ).scalars().all()  # fmt: skip
     scene_rows = [(link.scene.scene_id, link.scene.id) for link in study.scene_links]
     rows, given = [], []

@@ -16,7 +16,7 @@ from sqlalchemy.orm import Session
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server import crud
-from server.api import dashboard, participant, predict, rating, research
+from server.api import dashboard, keys, participant, predict, rating, research
 from server.api.research import STAGED_BODY, StagedBody
 from server.config import Settings, get_settings
 from server.db import ensure_schema, session_factory
@@ -146,6 +146,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(research.router)
     app.include_router(rating.router)
     app.include_router(dashboard.router)
+    app.include_router(keys.router)
     app.include_router(dashboard.pages)
     from server.ui import pages  # the participant landing pages
 

@@ -84,6 +84,9 @@ class Study(Base):
         order_by="StudyScene.position", cascade="all, delete-orphan", lazy="selectin"
     )
     participants: Mapped[list[Participant]] = relationship(back_populates="study", cascade="all, delete-orphan")
+    consent_versions: Mapped[list[ConsentVersion]] = relationship(
+        order_by="ConsentVersion.version", cascade="all, delete-orphan", passive_deletes=True
+    )
 
     @property
     def scenes(self) -> list[SceneDefinition]:
@@ -113,6 +116,10 @@ class Participant(Base):
     prolific_session_id: Mapped[str | None] = mapped_column(String(100))
     state: Mapped[ParticipantState] = mapped_column(String(20), default="started")
     simulated: Mapped[bool] = mapped_column(Boolean, default=False)
+    # A researcher's test run ("Try the study"): left out of summaries and exports unless asked for.
+    test_run: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
+    # The study's consent version this participant agreed to (ConsentVersion.version); None: not recorded.
+    consent_version: Mapped[int | None] = mapped_column(Integer)
     started_at: Mapped[datetime] = mapped_column(default=utcnow)
     finished_at: Mapped[datetime | None]
 
@@ -121,6 +128,18 @@ class Participant(Base):
         back_populates="participant", cascade="all, delete-orphan", passive_deletes=True
     )
     tokens: Mapped[list[ParticipantToken]] = relationship(cascade="all, delete-orphan", passive_deletes=True)
+
+
+class ConsentVersion(Base):
+    """Every consent text a study has had, numbered from 1; the newest is the study's consent_text."""
+
+    __tablename__ = "consent_versions"
+    __table_args__ = (UniqueConstraint("study_id", "version"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"), index=True)
+    version: Mapped[int]
+    text: Mapped[str] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 
 class ParticipantToken(Base):

@@ -20,7 +20,9 @@ import msgspec
 from pydantic import BaseModel, ConfigDict, Field, HttpUrl, StrictBool, StringConstraints, ValidationError, model_validator
 from pydantic.fields import FieldInfo
 
-from sim_scenes.dataset import Arrangement, ArrangementState, Dataset, Participant, ParticipantState, Placement, StudyInfo
+from sim_scenes.dataset import (
+    Arrangement, ArrangementState, ConsentVersion, Dataset, Participant, ParticipantState, Placement, StudyInfo,
+)
 from sim_scenes.schema import SLUG, Scene
 
 StudyName = Annotated[str, Field(pattern=SLUG, max_length=100)]
@@ -98,6 +100,9 @@ class EnrolIn(_In):
     prolific_study_id: ProlificId | None = Field(None, description="Prolific's STUDY_ID from the link; exported")
     prolific_session_id: ProlificId | None = Field(None, description="Prolific's SESSION_ID from the link; exported")
     simulated: bool = Field(False, strict=True, description="generated participants: needs a researcher key of the study (403)")
+    consent_version: Annotated[int, Field(ge=1, le=2**31 - 1, strict=True)] | None = Field(
+        None, description="the consent version the participant read; if the text has changed since: 409 (read it again)"
+    )
 
 
 class EnrolOut(BaseModel):
@@ -218,6 +223,37 @@ class StudyOut(BaseModel):
     ask_for_computer: bool = Field(description=ASK_FOR_COMPUTER)
     created_at: datetime
     participants: int
+    consent_version: int = Field(0, description="the version of consent_text: each change of the text is a new one")
+
+
+class ConsentVersionOut(BaseModel):
+    version: int
+    text: str
+    created_at: datetime
+    participants: int = Field(description="participants (test runs left out) who agreed to this version")
+
+
+KeyName = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=100)]
+
+
+class KeyIn(_In):
+    name: KeyName = Field(description="who or what the key is for (shown in the audit log)")
+    studies: Annotated[list[StudyName], Field(min_length=1, max_length=MAX_STUDY_SCENES)] | None = Field(
+        None, description="the only studies the key reaches (they need not exist yet); null: an admin key, every study"
+    )
+
+
+class KeyOut(BaseModel):
+    id: int
+    name: str
+    studies: list[str] | None = Field(description="the only studies the key reaches; null: an admin key")
+    created_at: datetime
+    revoked_at: datetime | None
+    current: bool = Field(False, description="the key this request was made with")
+
+
+class KeyCreated(KeyOut):
+    key: str = Field(description="the key itself: shown only in this answer (only its hash is stored)")
 
 
 class SceneSummary(BaseModel):
@@ -241,6 +277,8 @@ class ParticipantSummary(BaseModel):
     last_saved_at: datetime | None = Field(None, description="the participant's latest save of any scene")
     scenes_submitted: int
     scenes_total: int
+    test_run: bool = Field(False, description="a researcher's test run (Try the study), left out of summaries and exports")
+    consent_version: int | None = Field(None, description="the study's consent version they agreed to; null: not recorded")
 
 
 # What the participant list sorts by (server/summaries.py: each an ORDER BY of its query).
@@ -253,11 +291,19 @@ SelectedIds = Annotated[list[Annotated[str, Field(min_length=1, max_length=40)]]
 
 
 class ExportIn(_In):
-    """Which participants an export holds: `participants` (their ids), those in `state`, or both."""
+    """Which participants an export holds: `participants` (their ids), those in `state`, or both;
+    researchers' test runs only with `include_tests`."""
 
     format: Literal["json", "csv"] = "json"
     participants: SelectedIds | None = Field(None, description="only these participants (ids as in the export); unknown ids: 422")
     state: ParticipantState | None = Field(None, description="only participants in this state")
+    include_tests: bool = Field(False, strict=True, description="also researchers' test runs (left out by default)")
+
+
+class TestRunOut(BaseModel):
+    participant_id: str = Field(description="the test run, marked as one in the participant list")
+    url: str = Field(description="opens the study as this test run (one use)")
+    expires_at: datetime
 
 
 class ResumeLinkOut(BaseModel):
@@ -271,6 +317,7 @@ class ResumeLinkOut(BaseModel):
 # largest import body (64 MB) several times over.
 MAX_IMPORT_PARTICIPANTS = 20_000
 MAX_OBJECTS = 64  # per scene (sim_scenes.schema.Scene), so placements per arrangement too
+MAX_CONSENT_VERSIONS = 1000  # a study's consent texts in an imported dataset
 
 
 class ArrangementIn(Arrangement):
@@ -284,6 +331,7 @@ class ParticipantIn(Participant):
 
 class StudyInfoIn(StudyInfo):
     scenes: Annotated[list[str], Field(max_length=MAX_STUDY_SCENES, description="scene ids in the order participants see them")]
+    consent_versions: Annotated[list[ConsentVersion], Field(max_length=MAX_CONSENT_VERSIONS)] = Field(default_factory=list)
 
 
 class DatasetIn(Dataset):
@@ -566,6 +614,8 @@ class StudySummary(BaseModel):
     finished: int
     by_state: dict[str, int]
     simulated: int
+    test_runs: int = Field(0, description="researchers' test runs of the study, counted in the figures only with include_tests")
+    tests_included: bool = Field(False, description="whether the figures count the test runs")
     idle_minutes: int
     scenes: list[SceneStats]
     enrolment: list[EnrolmentBucket] = Field(description="enrolments and finishes over time, oldest first")

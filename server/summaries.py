@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session
 from server import crud
 from server import models as m
 from server.schemas import (
+    ConsentVersionOut,
     EnrolmentBucket,
     ObjectOverlay,
     ParticipantArrangements,
@@ -45,36 +46,45 @@ def _whole_seconds(session: Session, column: ColumnElement) -> ColumnElement[int
     return cast(func.floor(func.extract("epoch", column)), Integer)
 
 
-def _of_study(study: m.Study):
-    return m.Participant.study_id == study.id
+def _of_study(study: m.Study, include_tests: bool = True) -> ColumnElement[bool]:
+    """The study's participants; without `include_tests`, researchers' test runs left out."""
+    if include_tests:
+        return m.Participant.study_id == study.id
+    return and_(m.Participant.study_id == study.id, m.Participant.test_run.is_(False))
 
 
 # --- the study's summary -------------------------------------------------------------------
 
 
-def study_summary(session: Session, study: m.Study, idle_minutes: int, now: datetime | None = None) -> StudySummary:
+def study_summary(
+    session: Session, study: m.Study, idle_minutes: int, now: datetime | None = None, include_tests: bool = False
+) -> StudySummary:
+    """The study's figures; researchers' test runs counted only with `include_tests`."""
     now = now or datetime.now(timezone.utc)
+    of_study = _of_study(study, include_tests)
     by_state = dict(session.execute(
-        select(m.Participant.state, func.count()).where(_of_study(study)).group_by(m.Participant.state)).all())
-    simulated = session.scalar(select(func.count()).where(_of_study(study), m.Participant.simulated.is_(True))) or 0
+        select(m.Participant.state, func.count()).where(of_study).group_by(m.Participant.state)).all())
+    simulated = session.scalar(select(func.count()).where(of_study, m.Participant.simulated.is_(True))) or 0
+    test_runs = session.scalar(select(func.count()).where(_of_study(study), m.Participant.test_run.is_(True))) or 0
     enrolled = sum(by_state.values())
     return StudySummary(
         study=study.name, status=study.status, enrolled=enrolled, consented=enrolled,
-        finished=by_state.get("finished", 0), by_state=by_state, simulated=simulated,
-        idle_minutes=idle_minutes, scenes=scene_stats(session, study, now - timedelta(minutes=idle_minutes)),
-        enrolment=enrolment_over_time(session, study),
+        finished=by_state.get("finished", 0), by_state=by_state, simulated=simulated, test_runs=test_runs,
+        tests_included=include_tests, idle_minutes=idle_minutes,
+        scenes=scene_stats(session, study, now - timedelta(minutes=idle_minutes), include_tests),
+        enrolment=enrolment_over_time(session, study, include_tests),
     )  # fmt: skip
 
 
-def scene_stats(session: Session, study: m.Study, idle_since: datetime) -> list[SceneStats]:
+def scene_stats(session: Session, study: m.Study, idle_since: datetime, include_tests: bool = False) -> list[SceneStats]:
     counts = {row.scene_pk: row for row in session.execute(
         select(m.Arrangement.scene_pk,
                func.count().filter(m.Arrangement.state == "submitted").label("submitted"),
                func.count().filter(m.Arrangement.state == "draft", m.Arrangement.revision > 0).label("drafts"))
         .join(m.Participant, m.Participant.id == m.Arrangement.participant_id)
-        .where(_of_study(study)).group_by(m.Arrangement.scene_pk))}  # fmt: skip
-    medians = median_seconds_per_scene(session, study)
-    stopped = stopped_at_scene(session, study, idle_since)
+        .where(_of_study(study, include_tests)).group_by(m.Arrangement.scene_pk))}  # fmt: skip
+    medians = median_seconds_per_scene(session, study, include_tests)
+    stopped = stopped_at_scene(session, study, idle_since, include_tests)
     out = []
     for link in study.scene_links:  # the study's scenes, not its participants
         row = counts.get(link.scene_pk)
@@ -86,7 +96,7 @@ def scene_stats(session: Session, study: m.Study, idle_since: datetime) -> list[
     return out
 
 
-def median_seconds_per_scene(session: Session, study: m.Study) -> dict[int, float]:
+def median_seconds_per_scene(session: Session, study: m.Study, include_tests: bool = False) -> dict[int, float]:
     """Scene -> median time participants took for it: from their previous submission (or from
     enrolling, for their first scene) to submitting this one."""
     submitted_at = epoch_seconds(session, m.Arrangement.updated_at)
@@ -96,7 +106,7 @@ def median_seconds_per_scene(session: Session, study: m.Study) -> dict[int, floa
                    func.lag(submitted_at).over(partition_by=m.Arrangement.participant_id, order_by=submitted_at),
                    epoch_seconds(session, m.Participant.started_at))).label("seconds"))
         .join(m.Participant, m.Participant.id == m.Arrangement.participant_id)
-        .where(_of_study(study), m.Arrangement.state == "submitted")
+        .where(_of_study(study, include_tests), m.Arrangement.state == "submitted")
     ).subquery()  # fmt: skip
     ranked = select(
         steps.c.scene_pk, steps.c.seconds,
@@ -109,7 +119,9 @@ def median_seconds_per_scene(session: Session, study: m.Study) -> dict[int, floa
     return {scene_pk: round(float(seconds), 1) for scene_pk, seconds in rows}  # julianday keeps about 1 ms
 
 
-def stopped_at_scene(session: Session, study: m.Study, idle_since: datetime) -> dict[int, tuple[int, int]]:
+def stopped_at_scene(
+    session: Session, study: m.Study, idle_since: datetime, include_tests: bool = False
+) -> dict[int, tuple[int, int]]:
     """Scene position -> (unfinished participants whose first scene not yet submitted is this one,
     those of them idle since `idle_since` or abandoned: the drop-outs)."""
     done = exists().where(
@@ -123,7 +135,7 @@ def stopped_at_scene(session: Session, study: m.Study, idle_since: datetime) -> 
         select(func.min(m.StudyScene.position).label("position"),
                case((or_(m.Participant.state == "abandoned", active < idle_since), 1), else_=0).label("idle"))
         .join(m.StudyScene, m.StudyScene.study_id == m.Participant.study_id)
-        .where(_of_study(study), m.Participant.state != "finished", ~done)
+        .where(_of_study(study, include_tests), m.Participant.state != "finished", ~done)
         .group_by(m.Participant.id, m.Participant.state, m.Participant.started_at)
     ).subquery()  # fmt: skip
     rows = session.execute(select(per_participant.c.position, func.count(), func.sum(per_participant.c.idle))
@@ -131,18 +143,19 @@ def stopped_at_scene(session: Session, study: m.Study, idle_since: datetime) -> 
     return {position: (count, int(idle or 0)) for position, count, idle in rows}
 
 
-def enrolment_over_time(session: Session, study: m.Study) -> list[EnrolmentBucket]:
+def enrolment_over_time(session: Session, study: m.Study, include_tests: bool = False) -> list[EnrolmentBucket]:
     """Enrolments and finishes per time bucket, with running totals, oldest first."""
+    of_study = _of_study(study, include_tests)
     started = _whole_seconds(session, m.Participant.started_at)
-    first, last = session.execute(select(func.min(started), func.max(started)).where(_of_study(study))).one()
+    first, last = session.execute(select(func.min(started), func.max(started)).where(of_study)).one()
     if first is None:
         return []
     width = next((w for w in BUCKET_SECONDS if (last - first) / w < MAX_BUCKETS), BUCKET_SECONDS[-1])
     finished = _whole_seconds(session, m.Participant.finished_at)
     size = literal_column(str(int(width)))  # inline: PostgreSQL groups by the very expression selected
-    enrolled = dict(session.execute(select(started // size, func.count()).where(_of_study(study)).group_by(started // size)).all())
+    enrolled = dict(session.execute(select(started // size, func.count()).where(of_study).group_by(started // size)).all())
     finishes = dict(session.execute(select(finished // size, func.count())
-                                    .where(_of_study(study), m.Participant.finished_at.is_not(None))
+                                    .where(of_study, m.Participant.finished_at.is_not(None))
                                     .group_by(finished // size)).all())  # fmt: skip
     buckets = sorted(set(enrolled) | set(finishes))
     total_enrolled = np.cumsum([enrolled.get(b, 0) for b in buckets])
@@ -169,12 +182,15 @@ def time_taken_seconds(session: Session) -> ColumnElement[float]:
 
 def participant_page(
     session: Session, study: m.Study, q: str = "", state: str | None = None, offset: int = 0, limit: int | None = None,
-    sort: str | None = None, descending: bool = False,
+    sort: str | None = None, descending: bool = False, test_run: bool | None = None,
 ) -> tuple[int, list[ParticipantSummary]]:
     """(how many match, the participants of [offset, offset + limit) in enrolment order or by
     `sort`, one of SORT_COLUMNS), with each one's submitted scenes and last save, in two queries.
-    `q` matches a part of the participant id or the external id, ignoring case."""
+    `q` matches a part of the participant id or the external id, ignoring case; `test_run`: only
+    researchers' test runs (True), none of them (False), or everyone (None: test runs are marked)."""
     where = [_of_study(study)]
+    if test_run is not None:
+        where.append(m.Participant.test_run.is_(test_run))
     if q:
         pattern = q.lower()
         where.append(or_(func.lower(m.Participant.public_id).contains(pattern, autoescape=True),
@@ -199,8 +215,8 @@ def participant_page(
     return total, [
         ParticipantSummary(
             participant_id=p.public_id, external_id=p.external_id, prolific_study_id=p.prolific_study_id,
-            prolific_session_id=p.prolific_session_id, state=p.state, simulated=p.simulated,
-            started_at=p.started_at, finished_at=p.finished_at, last_saved_at=_aware(last_saved_at),
+            prolific_session_id=p.prolific_session_id, state=p.state, simulated=p.simulated, test_run=p.test_run,
+            consent_version=p.consent_version, started_at=p.started_at, finished_at=p.finished_at, last_saved_at=_aware(last_saved_at),
             scenes_submitted=submitted or 0, scenes_total=scenes_total)
         for p, submitted, last_saved_at in session.execute(query)
     ]  # fmt: skip
@@ -246,13 +262,23 @@ def _placement(p: m.Placement) -> Placement:
     return Placement(object=p.object_id, x=p.x, y=p.y, z=p.z, yaw=p.yaw, placed=p.placed)
 
 
+def consent_versions(session: Session, study: m.Study) -> list[ConsentVersionOut]:
+    agreed = dict(session.execute(
+        select(m.Participant.consent_version, func.count()).where(_of_study(study, include_tests=False))
+        .group_by(m.Participant.consent_version)).all())  # fmt: skip
+    return [ConsentVersionOut(version=c.version, text=c.text, created_at=c.created_at, participants=agreed.get(c.version, 0))
+            for c in study.consent_versions]  # fmt: skip
+
+
 # --- one scene's overlay ---------------------------------------------------------------------
 
 
-def scene_overlay(session: Session, study: m.Study, scene_id: str, data_dir: Path, include_drafts: bool = False) -> SceneOverlay:
+def scene_overlay(
+    session: Session, study: m.Study, scene_id: str, data_dir: Path, include_drafts: bool = False, include_tests: bool = False
+) -> SceneOverlay:
     """Every participant's placed position of each object of the scene (submitted arrangements,
-    or drafts too), the mean pose per object and, when the study has a truth sidecar, each
-    participant's ideal of the scene."""
+    or drafts too; researchers' test runs only with `include_tests`), the mean pose per object
+    and, when the study has a truth sidecar, each participant's ideal of the scene."""
     link = next((s for s in study.scene_links if s.scene.scene_id == scene_id), None)
     if link is None:
         raise crud.NotFound(f"no scene {scene_id!r} in study {study.name!r}")
@@ -261,7 +287,7 @@ def scene_overlay(session: Session, study: m.Study, scene_id: str, data_dir: Pat
         select(m.Placement.object_id, m.Placement.x, m.Placement.y, m.Placement.yaw, m.Participant.public_id)
         .join(m.Arrangement, m.Arrangement.id == m.Placement.arrangement_id)
         .join(m.Participant, m.Participant.id == m.Arrangement.participant_id)
-        .where(_of_study(study), m.Arrangement.scene_pk == link.scene_pk, m.Arrangement.state.in_(states),
+        .where(_of_study(study, include_tests), m.Arrangement.scene_pk == link.scene_pk, m.Arrangement.state.in_(states),
                m.Placement.placed.is_(True))
         .order_by(m.Placement.object_id, m.Participant.id)).all()  # fmt: skip
     scene = crud.scene_of(link.scene)

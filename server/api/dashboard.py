@@ -13,7 +13,9 @@ from fastapi.responses import FileResponse, RedirectResponse
 from server import crud, handoffs, summaries
 from server.config import STATIC_DIR
 from server.deps import SessionDep, SettingsDep, StudyResearcherDep
+from server.db import writing
 from server.schemas import (
+    ConsentVersionOut,
     ParticipantArrangements,
     PreviewArrangement,
     PreviewIn,
@@ -22,6 +24,7 @@ from server.schemas import (
     SceneOverlay,
     StudyName,
     StudySummary,
+    TestRunOut,
 )
 from server.ui.pages import ui_base_url, viser_link
 
@@ -48,8 +51,31 @@ pages = APIRouter(tags=["dashboard"], include_in_schema=False)
 def study_summary(
     study: StudyName, session: SessionDep, key: StudyResearcherDep,
     idle_minutes: Annotated[int, Query(ge=1, le=7 * 24 * 60, description="idle this long: a drop-out")] = 30,
+    include_tests: Annotated[bool, Query(description="count researchers' test runs too")] = False,
 ) -> StudySummary:
-    return summaries.study_summary(session, crud.get_study(session, study), idle_minutes)
+    return summaries.study_summary(session, crud.get_study(session, study), idle_minutes, include_tests=include_tests)
+
+
+@router.post("/api/studies/{study}/test-runs", status_code=status.HTTP_201_CREATED)
+def try_the_study(study: StudyName, request: Request, session: SessionDep, key: StudyResearcherDep, settings: SettingsDep) -> TestRunOut:
+    """A researcher's test run: a participant marked `test_run` and a one-time link (7 days) that
+    opens the study as them. Test runs are marked in the participant list and left out of the
+    summary, the overlay and exports unless asked for (`include_tests`); delete them as any
+    participant. The study must be open (a closed study's link shows only "Study closed")."""
+    from server.api.research import resume_url
+
+    with writing(session):
+        participant, ticket, expires_at = crud.create_test_run(session, crud.get_study(session, study))
+        crud.audit(session, key.name, "test_run", f"{study}/{participant.public_id}")
+    base = (settings.public_url or str(request.base_url)).rstrip("/")
+    return TestRunOut(participant_id=participant.public_id, url=resume_url(base, study, ticket), expires_at=expires_at)
+
+
+@router.get("/api/studies/{study}/consent-versions")
+def consent_versions(study: StudyName, session: SessionDep, key: StudyResearcherDep) -> list[ConsentVersionOut]:
+    """Every consent text the study has had, oldest first, with how many participants agreed to
+    each (test runs left out)."""
+    return summaries.consent_versions(session, crud.get_study(session, study))
 
 
 @router.get("/api/studies/{study}/scenes")
@@ -68,9 +94,10 @@ def participant_arrangements(
 @router.get("/api/studies/{study}/scenes/{scene}/overlay")
 def scene_overlay(
     study: StudyName, scene: str, session: SessionDep, key: StudyResearcherDep, settings: SettingsDep,
-    drafts: bool = False,
+    drafts: bool = False, include_tests: bool = False,
 ) -> SceneOverlay:
-    return summaries.scene_overlay(session, crud.get_study(session, study), scene, settings.data_dir, include_drafts=drafts)
+    return summaries.scene_overlay(session, crud.get_study(session, study), scene, settings.data_dir, include_drafts=drafts,
+                                   include_tests=include_tests)  # fmt: skip
 
 
 def static_file(folder, relative: str) -> FileResponse:  # a Path

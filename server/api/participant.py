@@ -58,7 +58,7 @@ def enrol(
                 raise crud.Forbidden("only a researcher key of this study may enrol simulated participants")
         participant, token, created = crud.enrol(
             session, row, body.external_id, body.simulated,
-            resume_token=body.resume_token, prolific=prolific,
+            resume_token=body.resume_token, prolific=prolific, consent_version=body.consent_version,
         )  # fmt: skip
     if not created:
         response.status_code = status.HTTP_200_OK

@@ -96,6 +96,7 @@ def study_out(session, study: m.Study) -> StudyOut:
         ask_for_computer=study.ask_for_computer,
         created_at=study.created_at,
         participants=crud.participant_count(session, study),
+        consent_version=crud.consent_version_of(session, study),
     )
 
 
@@ -147,11 +148,13 @@ def list_participants(
     limit: Annotated[int | None, Query(ge=1, le=10_000)] = None,
     sort: Annotated[ParticipantSort | None, Query(description="a column; without it, enrolment order")] = None,
     order: Literal["asc", "desc"] = "asc",
+    test_run: Annotated[bool | None, Query(description="only test runs (true) or none of them (false); default: everyone")] = None,
 ) -> list[ParticipantSummary]:
     """Participants with progress, in enrolment order or sorted by a column (missing values last,
     ties in enrolment order); `X-Total-Count` says how many match."""
     total, page = summaries.participant_page(
-        session, crud.get_study(session, study), q.strip(), state, offset, limit, sort=sort, descending=order == "desc")
+        session, crud.get_study(session, study), q.strip(), state, offset, limit, sort=sort, descending=order == "desc",
+        test_run=test_run)  # fmt: skip
     response.headers["X-Total-Count"] = str(total)
     return page
 
@@ -192,11 +195,12 @@ def export(
     participants: Annotated[str | None, Query(max_length=100_000, description=(
         "only these participants: ids separated by commas (for many, POST the selection)"))] = None,
     state: ParticipantState | None = None,
+    include_tests: Annotated[bool, Query(description="also researchers' test runs (left out by default)")] = False,
 ) -> Response:
     """The study's dataset, or only the participants of `participants` and `state`."""
     selected = [p for p in (part.strip() for part in participants.split(",")) if p] if participants is not None else None
     try:
-        selection = ExportIn(format=format, participants=selected, state=state)
+        selection = ExportIn(format=format, participants=selected, state=state, include_tests=include_tests)
     except ValidationError as exc:
         raise RequestValidationError([{**e, "loc": ("query", *e["loc"])} for e in exc.errors(include_url=False)]) from None
     return exported(session, study, key, selection, "query")
@@ -211,12 +215,15 @@ def export_selection(study: StudyName, body: ExportIn, session: SessionDep, key:
 
 def exported(session, study: str, key: crud.Researcher, selection: ExportIn, where: str) -> Response:
     try:
-        dataset = datasets.export_study(session, study, participants=selection.participants, state=selection.state)
+        dataset = datasets.export_study(session, study, participants=selection.participants, state=selection.state,
+                                        include_tests=selection.include_tests)  # fmt: skip
     except crud.InvalidInput as exc:
         raise crud.InvalidInput((where, *exc.loc), exc.msg) from None
     what = study
     if selection.participants is not None or selection.state is not None:
         what = f"{study}: {len(dataset.participants)} selected participants"
+    if selection.include_tests:
+        what += " (test runs included)"
     with writing(session):
         crud.audit(session, key.name, f"export_{selection.format}", what)
     if selection.format == "csv":

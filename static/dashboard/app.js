@@ -27,6 +27,7 @@ export const ROUTES = {
   edit: { module: './pages/studies.js', title: 'Edit', hidden: true },
 };
 const STUDIES_PAGE = './pages/studies.js'; // #/studies (the list) and #/new-study
+const KEYS_PAGE = './pages/keys.js'; // #/keys: researcher keys (an admin key)
 
 export class ApiError extends Error {
   constructor(status, detail) {
@@ -202,6 +203,7 @@ function renderSignIn(root) {
 export function parseHash(hash) {
   const segments = hash.replace(/^#\/?/, '').split('/').filter(Boolean).map(decodeURIComponent);
   if (segments[0] === 'new-study') return { module: STUDIES_PAGE, params: { create: true } };
+  if (segments[0] === 'keys') return { module: KEYS_PAGE, params: { keys: true } };
   if (segments[0] !== 'studies' || segments.length < 2) return { module: STUDIES_PAGE, params: {} };
   const [, study, sub = '', ...rest] = segments;
   const entry = ROUTES[sub];
@@ -232,11 +234,14 @@ function leavePage() {
   current = null;
 }
 
-function renderNav(study, sub) {
+function renderNav(study, sub, keys = false) {
   const nav = document.getElementById('nav');
   nav.replaceChildren();
-  nav.append(el('a', { href: '#/studies', 'aria-current': study ? undefined : 'page', text: 'Studies' }));
-  if (!study) return;
+  nav.append(el('a', { href: '#/studies', 'aria-current': study || keys ? undefined : 'page', text: 'Studies' }));
+  if (!study) {
+    nav.append(el('a', { href: '#/keys', 'aria-current': keys ? 'page' : undefined, text: 'Keys' }));
+    return;
+  }
   nav.append(el('span', { class: 'crumb', text: study }));
   for (const [key, entry] of Object.entries(ROUTES)) {
     if (entry.hidden) continue;
@@ -292,7 +297,7 @@ export async function route() {
     return;
   }
   const { module, params } = parseHash(location.hash);
-  renderNav(params.study, params.sub);
+  renderNav(params.study, params.sub, Boolean(params.keys));
   try {
     if (!module) throw new ApiError(404, `no page ${params.sub}`);
     const study = params.study ? await api(`/api/studies/${encodeURIComponent(params.study)}`) : null;

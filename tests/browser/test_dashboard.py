@@ -300,6 +300,73 @@ def test_the_table_sorts_as_the_database_and_exports_the_ticked(page, stack: Sta
     assert errors == []
 
 
+def test_try_the_study_opens_a_test_run_marked_and_left_out(page, stack: Stack) -> None:
+    stack.create_study("dash-try", ["office"], consent_text="We keep your arrangements.")
+    assert httpx.post(f"{stack.api_url}/api/studies/dash-try/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT).status_code == 201
+    errors = sign_in(page, stack, hash_="#/studies/dash-try")
+    page.locator("#stat-enrolled b", has_text="1").wait_for()
+    expect(page.locator("#consent-current")).to_contain_text("version 1")
+    with page.expect_popup() as popup:
+        page.get_by_role("button", name="Try the study").click()
+    tab = popup.value
+    # The new tab is the study as a participant would see it, past the consent (the researcher's own).
+    expect(tab.get_by_role("heading", name="How it works")).to_be_visible()
+    runs = [p for p in stack.participants("dash-try") if p["test_run"]]
+    assert len(runs) == 1 and len(stack.participants("dash-try")) == 2
+    expect(page.locator("#test-run-box")).to_contain_text(runs[0]["participant_id"])
+    # Left out of the figures unless counted, marked in the table.
+    page.locator("#test-runs-note", has_text="1 test run").wait_for()
+    expect(page.locator("#stat-enrolled b")).to_have_text("1")
+    page.check("#include-tests")
+    page.locator("#stat-enrolled b", has_text="2").wait_for()
+    page.goto(f"{stack.api_url}/dashboard#/studies/dash-try/participants")
+    page.locator("#participants-total", has_text="2 matching").wait_for()
+    marked = page.locator(f"#participants-table tr:has(a:text-is('{runs[0]['participant_id']}')) .badge.test-run")
+    expect(marked).to_have_text("test run")
+    expect(page.locator("#participants-table .badge.test-run")).to_have_count(1)
+    page.select_option("#state-filter", "test_run=false")
+    page.locator("#participants-total", has_text="1 matching").wait_for()
+    assert errors == []
+
+
+def test_an_admin_key_makes_scopes_and_revokes_keys(page, new_page, stack: Stack) -> None:
+    stack.create_study("dash-keys", ["office"])
+    errors = sign_in(page, stack, hash_="#/keys")
+    page.locator("#keys tbody tr").first.wait_for()
+    before = {row.get_attribute("data-key") for row in page.locator("#keys tbody tr").all()}
+    page.fill("#key-name", "Ana (dash-keys only)")
+    page.check("#reach-some")
+    page.get_by_role("button", name="Create key").click()
+    page.locator("#key-error", has_text="Tick the studies").wait_for()  # scoped to nothing: said, nothing made
+    page.check("#key-study-choices input[value='dash-keys']")
+    page.get_by_role("button", name="Create key").click()
+    secret = page.locator("#new-key").inner_text()
+    assert secret.startswith("tsk_")
+    row = page.locator("#keys tbody tr[data-name='Ana (dash-keys only)']")
+    expect(row).to_contain_text("dash-keys")
+    stored = next(k for k in stack.http.get("/api/keys").json() if k["name"] == "Ana (dash-keys only)")
+    assert stored["studies"] == ["dash-keys"] and str(stored["id"]) not in before
+    # The holder signs in with it: their study only, and no key management.
+    holder = new_page()
+    holder_errors = sign_in(holder, stack, key=secret)
+    holder.locator("#studies").wait_for()
+    assert [r.get_attribute("data-study") for r in holder.locator("#studies tbody tr").all()] == ["dash-keys"]
+    holder.goto(f"{stack.api_url}/dashboard#/keys")
+    holder.locator("#keys-note", has_text="needs an admin key").wait_for()
+    # Revoked (after asking): refused by the API, and its holder's dashboard signs out.
+    row.get_by_role("button", name="Revoke").click()
+    page.locator("#confirm-revoke").get_by_role("button", name="Cancel").click()
+    assert httpx.get(f"{stack.api_url}/api/studies", headers={"Authorization": f"Bearer {secret}"}, timeout=HTTP_TIMEOUT).status_code == 200
+    row.get_by_role("button", name="Revoke").click()
+    page.locator("#confirm-revoke").get_by_role("button", name="Revoke").click()
+    expect(row).to_contain_text("revoked")
+    refused = httpx.get(f"{stack.api_url}/api/studies", headers={"Authorization": f"Bearer {secret}"}, timeout=HTTP_TIMEOUT)
+    assert refused.status_code == 401
+    holder.goto(f"{stack.api_url}/dashboard#/studies")
+    holder.locator("#sign-in-error", has_text="revoked").wait_for()
+    assert errors == [] and [e for e in holder_errors if "401" not in e and "403" not in e] == []
+
+
 def test_ticked_participants_are_deleted_together_after_asking(page, stack: Stack) -> None:
     stack.create_study("dash-bulk", ["office"])
     enrolled = [httpx.post(f"{stack.api_url}/api/studies/dash-bulk/enrol", json={"consent": True, "external_id": f"P-bulk-{i}"},

@@ -40,6 +40,11 @@ RULES: dict[tuple[str, str], Credential] = {
     ("POST", "/api/studies/{study}/export"): "researcher",
     ("POST", "/api/studies/{study}/import"): "researcher",
     ("GET", "/api/audit"): "researcher",
+    ("GET", "/api/keys"): "researcher",
+    ("POST", "/api/keys"): "researcher",
+    ("POST", "/api/keys/{key_id}/revoke"): "researcher",
+    ("POST", "/api/studies/{study}/test-runs"): "researcher",
+    ("GET", "/api/studies/{study}/consent-versions"): "researcher",
     ("POST", "/predict"): "researcher",
     ("GET", "/api/studies/{study}/models"): "researcher",
     ("POST", "/api/studies/{study}/models/{version}/activate"): "researcher",
@@ -55,7 +60,9 @@ RULES: dict[tuple[str, str], Credential] = {
 }
 
 # Researcher routes a study-scoped key (`tidysim admin create-key NAME --study S`) may not use (403).
-ADMIN_ONLY: set[tuple[str, str]] = {("GET", "/api/audit")}
+ADMIN_ONLY: set[tuple[str, str]] = {
+    ("GET", "/api/audit"), ("GET", "/api/keys"), ("POST", "/api/keys"), ("POST", "/api/keys/{key_id}/revoke"),
+}
 
 
 def reaches_one_study(method: str, path: str) -> bool:

@@ -71,12 +71,13 @@ def test_authorisation_matrix(client: TestClient, settings, admin: dict, study: 
     round_name, item_id, rater_token = make_rater(settings)
     with session_scope(settings) as session:
         scoped, other = crud.create_api_key(session, "pilot only", [study]), crud.create_api_key(session, "other", ["other"])
+        throwaway = crud.new_api_key(session, "to be revoked")[0].id  # what POST /api/keys/{key_id}/revoke may revoke
     headers = {
         "none": {}, "participant": alice_headers, "other participant": bob_headers,
         "rater": bearer(rater_token), "researcher": admin, "scoped key": bearer(scoped), "other study's key": bearer(other),
     }  # fmt: skip
     names = {"study": study, "scene": "abstract_1", "participant_id": "p_000000000000", "name": round_name,
-             "item_id": item_id, "version": "1"}  # fmt: skip
+             "item_id": item_id, "version": "1", "key_id": throwaway}  # fmt: skip
     mismatches, table = [], []
     for method, template in operations(client):
         rule = rule_for(method, template)

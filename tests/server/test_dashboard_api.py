@@ -305,3 +305,108 @@ def test_the_cli_exports_the_selected_participants(cli_env, client: TestClient, 
                                           json={"participants": [ids["draft"], ids["half"]]}).text  # fmt: skip
     assert [p["external_id"] for p in json.loads(out.read_text())["participants"]] == ["half", "draft"]
     assert main(["export", "--study", study, "--participants", "p_nobody"]) == 2
+
+
+# --- test runs ---------------------------------------------------------------------------------
+
+
+def start_test_run(client: TestClient, study: str, admin: dict) -> tuple[str, dict]:
+    """Try the study: the test run's id and the token its link gives the browser that opens it."""
+    from urllib.parse import parse_qs, urlsplit
+
+    made = client.post(f"/api/studies/{study}/test-runs", headers=admin)
+    assert made.status_code == 201, made.text
+    link = urlsplit(made.json()["url"])
+    assert link.path == f"/study/{study}"
+    redeemed = client.post("/api/handoff/redeem", json={"kind": "resume", "ticket": parse_qs(link.query)["resume"][0]})
+    assert redeemed.status_code == 200, redeemed.text
+    return made.json()["participant_id"], bearer(redeemed.json()["token"])
+
+
+def test_a_test_run_is_marked_and_left_out_unless_asked_for(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
+    ids = people(client, study)
+    test_id, token = start_test_run(client, study, admin)
+    assert client.get("/api/participant/me", headers=token).json()["participant_id"] == test_id
+    submit_next(client, token, dx=0.2)
+    submit_next(client, token, dx=0.2)
+    assert client.post("/api/participant/finish", headers=token).status_code == 200
+    # Marked in the participant list, which shows everyone (or only / no test runs).
+    listed = {p["participant_id"]: p["test_run"] for p in client.get(f"/api/studies/{study}/participants", headers=admin).json()}
+    assert listed == {**{pid: False for pid in ids.values()}, test_id: True}
+    only = client.get(f"/api/studies/{study}/participants", headers=admin, params={"test_run": True}).json()
+    assert [p["participant_id"] for p in only] == [test_id]
+    # The summary, the overlay and the export leave it out ...
+    summary = client.get(f"/api/studies/{study}/summary", headers=admin).json()
+    assert (summary["enrolled"], summary["finished"], summary["test_runs"], summary["tests_included"]) == (4, 1, 1, False)
+    assert [s["submitted"] for s in summary["scenes"]] == [2, 1]
+    overlay = client.get(f"/api/studies/{study}/scenes/abstract_1/overlay", headers=admin).json()
+    assert overlay["participants"] == 2 and test_id not in overlay["objects"][0]["participants"]
+    exported = client.get(f"/api/studies/{study}/export", headers=admin).json()
+    assert test_id not in {p["id"] for p in exported["participants"]} and len(exported["participants"]) == 4
+    assert test_id not in client.get(f"/api/studies/{study}/export", headers=admin, params={"format": "csv"}).text
+    # ... and take it in when asked.
+    summary = client.get(f"/api/studies/{study}/summary", headers=admin, params={"include_tests": True}).json()
+    assert (summary["enrolled"], summary["finished"], summary["tests_included"]) == (5, 2, True)
+    assert [s["submitted"] for s in summary["scenes"]] == [3, 2]
+    overlay = client.get(f"/api/studies/{study}/scenes/abstract_1/overlay", headers=admin, params={"include_tests": True}).json()
+    assert overlay["participants"] == 3 and test_id in overlay["objects"][0]["participants"]
+    with_tests = client.get(f"/api/studies/{study}/export", headers=admin, params={"include_tests": True}).json()
+    assert {p["id"]: p["test_run"] for p in with_tests["participants"]} == {**{pid: False for pid in ids.values()}, test_id: True}
+    assert with_tests["participants"][:4] == exported["participants"]
+    # Named in a selection, a test run needs include_tests too.
+    refused = client.post(f"/api/studies/{study}/export", headers=admin, json={"participants": [test_id]})
+    assert refused.status_code == 422 and test_id in refused.text and "test run" in refused.text
+    chosen = client.post(f"/api/studies/{study}/export", headers=admin, json={"participants": [test_id], "include_tests": True}).json()
+    assert [p["id"] for p in chosen["participants"]] == [test_id]
+    # Deleted as any participant.
+    assert client.delete(f"/api/studies/{study}/participants/{test_id}", headers=admin).status_code == 204
+    assert client.get(f"/api/studies/{study}/export", headers=admin, params={"include_tests": True}).json() == exported
+
+
+def test_a_closed_study_cannot_be_tried(client: TestClient, admin: dict, study: str) -> None:
+    assert client.patch(f"/api/studies/{study}", json={"status": "closed"}, headers=admin).status_code == 200
+    refused = client.post(f"/api/studies/{study}/test-runs", headers=admin)
+    assert refused.status_code == 409 and "open enrolment" in refused.json()["detail"]
+    assert client.get(f"/api/studies/{study}/participants", headers=admin).json() == []
+
+
+# --- consent versions ------------------------------------------------------------------------
+
+
+def test_editing_the_consent_makes_a_version_and_the_export_carries_each_participants(
+    client: TestClient, admin: dict, study: str, settings: Settings
+) -> None:
+    first = client.patch(f"/api/studies/{study}", json={"consent_text": "We keep your arrangements."}, headers=admin).json()
+    alice, _ = enrol(client, study, "alice")
+    edited = client.patch(f"/api/studies/{study}", json={"consent_text": "We keep your arrangements and your Prolific id."},
+                          headers=admin).json()  # fmt: skip
+    assert (first["consent_version"], edited["consent_version"]) == (2, 3)  # 1: the study's empty consent at creation
+    # Saving other fields, or the same text again, makes no new version.
+    again = client.patch(f"/api/studies/{study}", json={"consent_text": edited["consent_text"], "completion_code": "NEW1"}, headers=admin)
+    assert again.json()["consent_version"] == 3 and again.json()["completion_code"] == "NEW1"
+    bob, _ = enrol(client, study, "bob")
+    # A page showing the old text cannot enrol: the participant reads the new one first.
+    stale = client.post(f"/api/studies/{study}/enrol", json={"external_id": "carol", "consent": True, "consent_version": 2})
+    assert stale.status_code == 409 and "read it again" in stale.json()["detail"]
+    current = client.post(f"/api/studies/{study}/enrol", json={"external_id": "dave", "consent": True, "consent_version": 3})
+    assert current.status_code == 201, current.text
+    exported = client.get(f"/api/studies/{study}/export", headers=admin).json()
+    assert {p["external_id"]: p["consent_version"] for p in exported["participants"]} == {"alice": 2, "bob": 3, "dave": 3}
+    assert [(c["version"], c["text"]) for c in exported["study"]["consent_versions"]] == [
+        (1, ""), (2, "We keep your arrangements."), (3, "We keep your arrangements and your Prolific id.")]
+    rows = client.get(f"/api/studies/{study}/export", headers=admin, params={"format": "csv"}).text  # no placements yet: header only
+    assert rows.splitlines()[0].endswith(",test_run,consent_version")
+    versions = client.get(f"/api/studies/{study}/consent-versions", headers=admin).json()
+    assert [(v["version"], v["participants"]) for v in versions] == [(1, 0), (2, 1), (3, 2)]
+    listed = {p["external_id"]: p["consent_version"] for p in client.get(f"/api/studies/{study}/participants", headers=admin).json()}
+    assert listed == {"alice": 2, "bob": 3, "dave": 3}
+    # An import keeps the versions and who agreed to which.
+    for p in exported["participants"]:
+        p["id"] = p["id"].replace("p_", "q_")
+    assert client.post("/api/studies/copy/import", json=exported, headers=admin).status_code == 201
+    copied = client.get("/api/studies/copy/export", headers=admin).json()
+    assert copied["study"]["consent_versions"] == exported["study"]["consent_versions"]
+    assert copied["participants"] == exported["participants"]
+    assert client.get("/api/studies/copy", headers=admin).json()["consent_text"] == "We keep your arrangements and your Prolific id."
+    wrong = {**exported, "participants": [{**exported["participants"][0], "consent_version": 7}]}
+    assert client.post("/api/studies/copy2/import", json=wrong, headers=admin).status_code == 422

@@ -93,7 +93,8 @@ def test_a_75_participant_export_is_complete_and_exact(client: TestClient, admin
         {"study": study, "participant_id": pid, "external_id": w["external_id"] or "", "simulated": str(int(w["simulated"])),
          "participant_state": w["state"], "scene": scene, "scene_version": "1", "arrangement_state": a["state"],
          "revision": str(a["revision"]), "object": p["object"], "x": repr(p["x"]), "y": repr(p["y"]), "z": repr(p["z"]),
-         "yaw": repr(p["yaw"]), "placed": str(int(p["placed"])), "prolific_study_id": "", "prolific_session_id": ""}  # fmt: skip
+         "yaw": repr(p["yaw"]), "placed": str(int(p["placed"])), "prolific_study_id": "", "prolific_session_id": "",
+             "test_run": "0", "consent_version": "1"}  # fmt: skip
         for pid, w in written.items()
         for scene in SCENES
         if scene in w["arrangements"]

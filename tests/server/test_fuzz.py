@@ -100,9 +100,10 @@ class FuzzWorld:
         self.successes: Counter[str] = Counter()
         self.past_the_door: Counter[str] = Counter()  # answers other than 401
         with session_scope(settings) as session:
-            self.researcher_key = crud.create_api_key(session, "fuzzer")
+            admin_row, self.researcher_key = crud.new_api_key(session, "fuzzer")
             # every other researcher request goes with a key of the fuzzed study only
-            self.scoped_key = crud.create_api_key(session, "fuzzer, one study", [STUDY])
+            scoped_row, self.scoped_key = crud.new_api_key(session, "fuzzer, one study", [STUDY])
+            self.own_key_ids = {admin_row.id, scoped_row.id}  # never revoked by a fuzzed request
             datasets.import_dataset(session, simulated["dataset"])
             study = crud.get_study(session, STUDY)
             version = model_registry.register_version(
@@ -181,6 +182,12 @@ class FuzzWorld:
         if "{participant_id}" in case.operation.path:
             # DELETE gets a participant of its own to remove; a preview needs saved arrangements
             self.fresh_participant_token(finished_scenes=case.operation.path.endswith("/preview"))
+        if "{key_id}" in case.operation.path:
+            # a key revoked by the request is one of its own, never one the fuzzer's requests use
+            with session_scope(self.settings) as session:
+                throwaway = crud.new_api_key(session, "fuzzed, to be revoked")[0].id
+            if real or (case.path_parameters or {}).get("key_id") in self.own_key_ids:
+                case.path_parameters["key_id"] = throwaway
         if not real:
             return
         names = {

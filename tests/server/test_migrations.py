@@ -56,3 +56,22 @@ def test_models_match_migrations(empty_url: str) -> None:
     with db.engine_for(empty_url).connect() as conn:
         diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
     assert diff == []
+
+
+def test_0008_gives_every_study_its_consent_text_as_version_1(empty_url: str) -> None:
+    from sqlalchemy import text
+
+    db.upgrade(empty_url, "0007")
+    with db.engine_for(empty_url).begin() as conn:
+        conn.execute(text("INSERT INTO studies (name, title, consent_text, instructions, status, ask_for_computer, created_at) "
+                          "VALUES ('old', '', 'We keep your arrangements.', '', 'open', false, '2026-01-02 10:00:00+00:00')"))
+        study_id = conn.execute(text("SELECT id FROM studies")).scalar_one()
+        conn.execute(text("INSERT INTO participants (public_id, study_id, state, simulated, started_at) "
+                          "VALUES ('p_000000000001', :s, 'started', false, '2026-01-02 10:05:00+00:00')"), {"s": study_id})
+    db.upgrade(empty_url)
+    with db.engine_for(empty_url).connect() as conn:
+        assert conn.execute(text("SELECT version, text FROM consent_versions")).all() == [(1, "We keep your arrangements.")]
+        # Which text an earlier participant saw was not recorded; they are no test run.
+        assert conn.execute(text("SELECT consent_version, test_run FROM participants")).one() == (None, False)
+    db.downgrade(empty_url, "0007")
+    assert "consent_versions" not in tables(empty_url)

@@ -10,7 +10,8 @@ export async function render(root, params, ctx) {
       event.target.disabled = true;
       try {
         // Fetched with the key in a header, then saved: a plain link would need the key in the URL.
-        const response = await ctx.api(`${base}/export?format=${format}`, { raw: true });
+        const tests = root.querySelector('#export-include-tests').checked ? '&include_tests=true' : '';
+        const response = await ctx.api(`${base}/export?format=${format}${tests}`, { raw: true });
         download(await response.blob(), `${study.name}.${format}`);
         status.textContent = `Exported ${study.name}.${format}.`;
         await loadAudit();
@@ -66,7 +67,9 @@ export async function render(root, params, ctx) {
   root.append(
     el('section', { class: 'card' }, el('h1', { text: 'Data' }),
       el('p', { text: 'The dataset has every participant\'s arrangements of every scene, with the scene definitions (docs/dataset-format.md). CSV: one row per placement.' }),
-      el('div', { class: 'actions' }, exportButton('json'), exportButton('csv')), status),
+      el('div', { class: 'actions' }, exportButton('json'), exportButton('csv'),
+        el('label', { class: 'muted' }, el('input', { type: 'checkbox', id: 'export-include-tests' }),
+          ' Include test runs (Try the study)')), status),
     el('section', { class: 'card' }, el('h2', { text: 'Import' }), form),
     el('section', { class: 'card' }, el('h2', { text: 'Audit log' }), auditNote,
       el('table', { class: 'plain', id: 'audit-log' },

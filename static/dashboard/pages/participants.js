@@ -39,11 +39,14 @@ function renderTable(root, study, ctx) {
     exportSelected.disabled = selected.size === 0;
     exportSelected.textContent = selected.size ? `Export selected (${selected.size})` : 'Export selected';
   };
-  // Only participants in this state (the API's `state` filter, applied before paging).
+  // Only participants in this state (the API's `state` filter, applied before paging), or only
+  // researchers' test runs / none of them (`test_run`).
   const stateFilter = el('select', { id: 'state-filter', 'aria-label': 'Show participants in state',
     onchange: () => showTable() },
   el('option', { value: '', text: 'Every state' }),
-  ...STATES.map((state) => el('option', { value: state, text: state })));
+  ...STATES.map((state) => el('option', { value: state, text: state })),
+  el('option', { value: 'test_run=true', text: 'Test runs only' }),
+  el('option', { value: 'test_run=false', text: 'No test runs' }));
   root.append(el('section', { class: 'card' },
     el('div', { class: 'actions heading' }, el('h1', { text: 'Participants' }),
       el('div', { class: 'actions' }, total, stateFilter, exportFormat, exportSelected, deleteSelected)),
@@ -55,10 +58,11 @@ function renderTable(root, study, ctx) {
   let grid = null;
   const showTable = () => {
     grid?.destroy?.();
-    const state = stateFilter.value;
+    const filter = stateFilter.value;
+    const query = filter.startsWith('test_run=') ? filter : filter ? `state=${encodeURIComponent(filter)}` : '';
     const holder = el('div');
     box.replaceChildren(holder);
-    grid = newGrid(study, `${base}?${state ? `state=${encodeURIComponent(state)}` : ''}`, total, selected, showSelection);
+    grid = newGrid(study, `${base}?${query}`, total, selected, showSelection);
     processFromScratch(grid.config.pipeline);
     grid.render(holder);
   };
@@ -91,13 +95,15 @@ function newGrid(study, url, total, selected, showSelection) {
             onChange: (event) => { if (event.target.checked) selected.add(id); else selected.delete(id); showSelection(); } });
         } },
       { id: 'participant_id', name: 'Participant',
-        formatter: (id) => h('a', { href: studyHref(study.name, 'participants', id) }, id) },
+        formatter: (id, row) => h('span', {}, h('a', { href: studyHref(study.name, 'participants', id) }, id),
+          row.cells[8].data ? h('span', { className: 'badge test-run', title: 'A researcher\'s test run: left out of the figures and exports' }, 'test run') : null) },
       { id: 'external_id', name: 'External id' },
       { id: 'state', name: 'State', formatter: (s) => h('span', { className: `badge ${s}` }, s) },
       { id: 'started_at', name: 'Started', formatter: formatTime },
       { id: 'last_saved_at', name: 'Last save', formatter: formatTime },
       { id: 'scenes', name: 'Scenes done' },
       { id: 'time_taken', name: 'Time taken' },
+      { id: 'test_run', name: 'Test run', hidden: true },
     ],
     server: {
       url,
@@ -132,7 +138,7 @@ async function downloadSelected(study, ids, format, button, ctx) {
   button.disabled = true;
   try {
     const response = await ctx.api(`/api/studies/${encodeURIComponent(study.name)}/export`,
-      { method: 'POST', json: { format, participants: ids }, raw: true });
+      { method: 'POST', json: { format, participants: ids, include_tests: true }, raw: true }); // ticked: asked for
     download(await response.blob(), `${study.name}-selected.${format}`);
     notify(`Exported ${ids.length} participant${ids.length === 1 ? '' : 's'} to ${study.name}-selected.${format}.`, 'ok');
   } catch (e) {
@@ -163,6 +169,8 @@ async function renderParticipant(root, study, participantId, ctx) {
     ['Finished', formatTime(p.finished_at) || '–'], ['Time taken', timeTaken(p)],
     ['Scenes done', `${p.scenes_submitted} / ${p.scenes_total}`],
     ['Simulated', p.simulated ? 'yes' : 'no'],
+    ['Test run', p.test_run ? 'yes (left out of the figures and exports)' : 'no'],
+    ['Consent version', p.consent_version ? String(p.consent_version) : 'not recorded'],
   ];
   const plots = el('div', { class: 'plots', id: 'arrangement-plots' });
   const resume = el('div', { id: 'resume-link-box', hidden: true });

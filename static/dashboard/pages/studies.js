@@ -69,6 +69,39 @@ async function renderOverview(root, study, ctx) {
       }
     } });
 
+  // Try the study: a test run (marked, left out of figures and exports) opened in a new tab. The
+  // tab is opened at the click (a tab opened after the request would count as a pop-up).
+  const tryBox = el('div', { id: 'test-run-box', hidden: true });
+  const tryButton = el('button', { class: 'secondary', id: 'try-study', type: 'button', text: 'Try the study',
+    title: 'Opens the study in a new tab as a test run: marked in the participant list, left out of the figures and exports',
+    onclick: async () => {
+      const tab = window.open('', '_blank');
+      tryButton.disabled = true;
+      try {
+        const run = await ctx.api(`${base}/test-runs`, { method: 'POST' });
+        if (tab) {
+          tab.opener = null;
+          tab.location.href = run.url;
+        }
+        tryBox.replaceChildren(el('p', { class: 'hint' },
+          `Test run ${run.participant_id} ${tab ? 'opened in a new tab' : 'is ready (the browser blocked the new tab)'}: `,
+          el('a', { href: run.url, target: '_blank', rel: 'noopener', id: 'test-run-link', text: 'open it' }),
+          ' (once). It is marked in the ', el('a', { href: ctx.href('participants'), text: 'participant list' }),
+          ', left out of these figures and the exports, and deleted there like any participant.'));
+        tryBox.hidden = false;
+        await refresh();
+      } catch (error) {
+        if (tab) tab.close();
+        notify(error.message);
+      } finally {
+        tryButton.disabled = false;
+      }
+    } });
+  // Test runs are left out of the figures unless this is ticked (the summary's include_tests).
+  const countTests = el('input', { type: 'checkbox', id: 'include-tests', onchange: () => refresh() });
+  const testsNote = el('label', { class: 'muted', for: 'include-tests', id: 'test-runs-note', hidden: true });
+  const consent = el('div', { id: 'consent-settings' });
+
   const stats = el('ul', { class: 'stats', id: 'stats' });
   const sceneTable = el('tbody');
   const enrolmentCanvas = el('canvas', { id: 'enrolment-chart', 'aria-label': 'Enrolment over time' });
@@ -77,13 +110,16 @@ async function renderOverview(root, study, ctx) {
     el('section', { class: 'card' },
       el('div', { class: 'actions heading' },
         el('h1', {}, study.title || study.name, ' ', status),
-        el('div', { class: 'actions' }, toggle, el('a', { class: 'button secondary', href: ctx.href('edit'), text: 'Edit study' }))),
+        el('div', { class: 'actions' }, toggle, tryButton, el('a', { class: 'button secondary', href: ctx.href('edit'), text: 'Edit study' }))),
       el('p', { class: 'muted', text: `${study.name} · ${study.scenes.length} scenes · created ${formatTime(study.created_at)}` }),
       el('label', { text: 'Participant link (Prolific placeholders)' }),
       el('div', { class: 'linkbox', id: 'participant-link', text: link }),
-      el('div', { class: 'actions' }, copy, copied)),
+      el('div', { class: 'actions' }, copy, copied), tryBox),
     el('section', { class: 'card' }, el('h2', { text: 'Progress' }), stats,
+      el('div', { class: 'actions' }, el('span', { hidden: true, id: 'include-tests-box' }, countTests, ' '), testsNote),
       el('p', { class: 'hint', id: 'refreshed' })),
+    el('section', { class: 'card' }, el('div', { class: 'actions heading' }, el('h2', { text: 'Consent and completion' }),
+      el('a', { class: 'button secondary small', href: ctx.href('edit'), text: 'Edit' })), consent),
     el('div', { class: 'grid' },
       el('section', { class: 'card' }, el('h2', { text: 'Enrolment over time' }), el('div', { class: 'chart-box' }, enrolmentCanvas)),
       el('section', { class: 'card' }, el('h2', { text: 'By scene' }), el('div', { class: 'chart-box' }, scenesCanvas))),
@@ -115,12 +151,37 @@ async function renderOverview(root, study, ctx) {
   });
 
   const refresh = async () => {
-    const summary = await ctx.api(`${base}/summary`);
+    const summary = await ctx.api(`${base}/summary${countTests.checked ? '?include_tests=true' : ''}`);
     showSummary(summary, { stats, sceneTable, enrolmentChart, scenesChart });
+    root.querySelector('#include-tests-box').hidden = summary.test_runs === 0;
+    testsNote.hidden = summary.test_runs === 0;
+    testsNote.textContent = `Count the ${summary.test_runs} test run${summary.test_runs === 1 ? '' : 's'} `
+      + `(${summary.tests_included ? 'counted in' : 'left out of'} these figures)`;
     root.querySelector('#refreshed').textContent = `Updated ${new Date().toLocaleTimeString()}; refreshes every few seconds.`;
   };
-  await refresh();
+  await Promise.all([refresh(), showConsent(study, consent, ctx)]);
   ctx.poll(refresh);
+}
+
+/** The consent versions (each edit of the text is a new one; participants keep the version they
+ * agreed to) and the completion settings. */
+async function showConsent(study, box, ctx) {
+  const versions = await ctx.api(`/api/studies/${encodeURIComponent(study.name)}/consent-versions`);
+  const current = versions[versions.length - 1];
+  box.replaceChildren(
+    el('table', { class: 'plain facts' }, el('tbody', {},
+      el('tr', {}, el('th', { text: 'Consent' }), el('td', { id: 'consent-current',
+        text: current ? `version ${current.version}, since ${formatTime(current.created_at)}` : '–' })),
+      el('tr', {}, el('th', { text: 'Completion code' }), el('td', { text: study.completion_code || '–' })),
+      el('tr', {}, el('th', { text: 'Redirect URL' }), el('td', { text: study.redirect_url || '–' })))),
+    el('table', { class: 'plain', id: 'consent-versions' },
+      el('thead', {}, el('tr', {}, ...['Version', 'Since', 'Agreed', 'Text'].map((h) => el('th', { text: h })))),
+      el('tbody', {}, versions.slice().reverse().map((v) => el('tr', { dataset: { version: v.version } },
+        el('td', { text: String(v.version) }), el('td', { text: formatTime(v.created_at) }),
+        el('td', { class: 'num', text: String(v.participants) }),
+        el('td', {}, el('span', { class: 'consent-text', text: v.text || '(empty)' })))))),
+    el('p', { class: 'hint', text: 'Editing the consent text makes a new version: participants enrolling from then on agree to it, '
+      + 'those before keep the version they agreed to (in the export: consent_version, and every text in study.consent_versions).' }));
 }
 
 /** A time axis's tick label (Chart.js `ticks.callback`): as precise as the ticks' spacing needs
@@ -215,7 +276,9 @@ async function renderForm(root, study, ctx) {
   el('label', { text: 'Scenes' }),
   locked ? el('p', { class: 'hint', text: 'The scene list is fixed once participants have enrolled.' }) : null,
   el('div', { class: 'scene-list', id: 'scene-choices' }, sceneBoxes),
-  field('consent_text', 'Consent text', study?.consent_text, 'textarea'),
+  field('consent_text', 'Consent text', study?.consent_text, 'textarea', study
+    ? `Now version ${study.consent_version}. A changed text is saved as version ${study.consent_version + 1}; `
+      + 'participants who agreed to an earlier version keep theirs.' : ''),
   field('instructions', 'Instructions', study?.instructions, 'textarea'),
   field('completion_code', 'Completion code', study?.completion_code, 'text', 'shown when a participant finishes (e.g. Prolific\'s)'),
   field('redirect_url', 'Redirect URL', study?.redirect_url, 'url', 'where a participant goes after finishing (optional)'),

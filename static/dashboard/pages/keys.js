@@ -1,0 +1,116 @@
+// Researcher keys (#/keys, an admin key only): every key with the studies it reaches, created and
+// revoked; a new key (shown once, for every study or scoped to some); revoke one after asking.
+import { ApiError, el, formatTime, notify, signOut } from '../app.js';
+
+export async function render(root, params, ctx) {
+  let keys;
+  try {
+    keys = await ctx.api('/api/keys');
+  } catch (e) {
+    if (!(e instanceof ApiError) || e.status !== 403) throw e;
+    root.append(el('section', { class: 'card narrow' }, el('h1', { text: 'Researcher keys' }),
+      el('p', { class: 'muted', id: 'keys-note', text: 'Managing keys needs an admin key (this key reaches only some studies).' })));
+    return;
+  }
+  const studies = await ctx.api('/api/studies');
+  const table = el('tbody');
+  const created = el('div', { id: 'new-key-box', hidden: true });
+  const show = (rows) => table.replaceChildren(...rows.map((k) => el('tr', { dataset: { key: k.id, name: k.name } },
+    el('td', {}, k.name, k.current ? el('span', { class: 'badge', text: 'this key' }) : null),
+    el('td', { text: k.studies === null ? 'every study (admin)' : k.studies.join(', ') }),
+    el('td', { text: formatTime(k.created_at) }),
+    el('td', {}, k.revoked_at ? el('span', { class: 'badge closed', text: `revoked ${formatTime(k.revoked_at)}` })
+      : el('span', { class: 'badge', text: 'active' })),
+    el('td', {}, k.revoked_at ? null : el('button', { class: 'danger small', type: 'button', text: 'Revoke',
+      onclick: () => confirmRevoke(k, ctx, reload) })))));
+  const reload = async () => show(await ctx.api('/api/keys'));
+  show(keys);
+
+  const name = el('input', { id: 'key-name', name: 'key-name', type: 'text', required: true, maxlength: '100',
+    placeholder: 'e.g. Ana (pilot analysis)' });
+  const everyStudy = el('input', { type: 'radio', name: 'reach', id: 'reach-all', value: 'all', checked: true });
+  const someStudies = el('input', { type: 'radio', name: 'reach', id: 'reach-some', value: 'some' });
+  const studyBoxes = studies.map((s) => el('label', {},
+    el('input', { type: 'checkbox', name: 'key-studies', value: s.name }), el('span', { text: s.name }),
+    el('span', { class: 'muted', text: s.title })));
+  const error = el('p', { class: 'error', id: 'key-error', role: 'alert' });
+  const form = el('form', { id: 'key-form', onsubmit: async (event) => {
+    event.preventDefault();
+    error.textContent = '';
+    const scoped = someStudies.checked;
+    const chosen = [...form.querySelectorAll('input[name="key-studies"]:checked')].map((i) => i.value);
+    if (scoped && !chosen.length) {
+      error.textContent = 'Tick the studies the key may reach, or choose every study.';
+      return;
+    }
+    try {
+      const made = await ctx.api('/api/keys', { method: 'POST', json: { name: name.value, studies: scoped ? chosen : null } });
+      showNewKey(made, created);
+      form.reset();
+      await reload();
+    } catch (e) {
+      if (!(e instanceof ApiError)) throw e;
+      error.textContent = e.message;
+    }
+  } },
+  el('label', { for: 'key-name', text: 'Name (who or what it is for; in the audit log)' }), name,
+  el('label', { text: 'Reaches' }),
+  el('div', { class: 'scene-list' },
+    el('label', {}, everyStudy, el('span', { text: 'Every study (an admin key: also keys and the audit log)' })),
+    el('label', {}, someStudies, el('span', { text: 'Only these studies:' }))),
+  el('div', { class: 'scene-list', id: 'key-study-choices' }, studyBoxes),
+  error, el('div', { class: 'actions' }, el('button', { type: 'submit', id: 'create-key', text: 'Create key' })));
+
+  root.append(
+    el('section', { class: 'card' }, el('h1', { text: 'Researcher keys' }),
+      el('p', { class: 'hint', text: 'A revoked key is refused at once by every page and request. Keys are stored as hashes only: '
+        + 'a lost key cannot be shown again; create a new one and revoke the old.' }),
+      el('table', { class: 'plain', id: 'keys' },
+        el('thead', {}, el('tr', {}, ...['Name', 'Reaches', 'Created', 'State', ''].map((h) => el('th', { text: h })))), table)),
+    el('section', { class: 'card' }, el('h2', { text: 'New key' }), created, form));
+}
+
+/** The new key, shown this once with a copy button. */
+function showNewKey(made, box) {
+  const copied = el('span', { class: 'muted', role: 'status' });
+  box.replaceChildren(
+    el('label', { text: `Key "${made.name}"` }),
+    el('div', { class: 'linkbox', id: 'new-key', text: made.key }),
+    el('p', { class: 'hint', text: 'Shown only now: copy it and give it to its holder. '
+      + (made.studies === null ? 'It reaches every study.' : `It reaches only: ${made.studies.join(', ')}.`) }),
+    el('div', { class: 'actions' }, el('button', { class: 'secondary small', type: 'button', text: 'Copy key', onclick: async () => {
+      try {
+        await navigator.clipboard.writeText(made.key);
+        copied.textContent = 'Copied.';
+      } catch {
+        copied.textContent = 'Select the key and copy it.';
+      }
+    } }), copied));
+  box.hidden = false;
+}
+
+function confirmRevoke(key, ctx, done) {
+  const error = el('p', { class: 'error', role: 'alert' });
+  const dialog = el('dialog', { id: 'confirm-revoke', 'aria-labelledby': 'confirm-revoke-title' },
+    el('h2', { id: 'confirm-revoke-title', text: `Revoke the key "${key.name}"?` }),
+    el('p', { text: (key.current ? 'This is the key you are signed in with: you will be signed out. ' : '')
+      + 'Every request with it is refused from now on. It cannot be undone.' }),
+    error,
+    el('div', { class: 'actions' },
+      el('button', { class: 'danger', type: 'button', text: 'Revoke', onclick: async () => {
+        try {
+          await ctx.api(`/api/keys/${key.id}/revoke`, { method: 'POST' });
+          dialog.close();
+          if (key.current) return signOut('Your key was revoked.');
+          notify(`Key "${key.name}" revoked.`, 'ok');
+          await done();
+        } catch (e) {
+          if (!(e instanceof ApiError)) throw e;
+          error.textContent = e.message;
+        }
+      } }),
+      el('button', { class: 'secondary', type: 'button', text: 'Cancel', onclick: () => dialog.close() })));
+  dialog.addEventListener('close', () => dialog.remove());
+  document.body.append(dialog);
+  dialog.showModal();
+}

@@ -1,0 +1,85 @@
+"""Researcher keys managed through the REST API (server/api/keys.py) and the CLI: an admin key
+lists, creates (scoped or not) and revokes them; a revoked key is refused everywhere, and a
+study-scoped key cannot reach the key routes at all."""
+
+from __future__ import annotations
+
+from fastapi.testclient import TestClient
+from sqlalchemy import select
+
+from server import crud
+from server import models as m
+from server.config import Settings
+from server.db import session_scope
+from tests.conftest import bearer
+
+
+def test_an_admin_key_creates_lists_and_revokes_keys(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
+    made = client.post("/api/keys", json={"name": "  Ana (pilot only) ", "studies": [study, "not-yet"]}, headers=admin)
+    assert made.status_code == 201, made.text
+    scoped = made.json()
+    assert scoped["key"].startswith("tsk_") and scoped["name"] == "Ana (pilot only)" and scoped["studies"] == ["not-yet", study]
+    # Shown once: only its hash is stored, and the list never shows a key or a hash.
+    with session_scope(settings) as session:
+        stored = session.scalars(select(m.ApiKey.key_hash)).all()
+    assert scoped["key"] not in stored
+    listed = client.get("/api/keys", headers=admin).json()
+    assert [(k["name"], k["studies"], k["revoked_at"], k["current"]) for k in listed] == [
+        ("tester", None, None, True), ("Ana (pilot only)", ["not-yet", study], None, False)]
+    assert "tsk_" not in client.get("/api/keys", headers=admin).text and not any(h in client.get("/api/keys", headers=admin).text for h in stored)
+    # The new key reaches its studies only.
+    key = bearer(scoped["key"])
+    assert client.get(f"/api/studies/{study}/summary", headers=key).status_code == 200
+    assert [s["name"] for s in client.get("/api/studies", headers=key).json()] == [study]
+    # Revoked: refused by every route, the list says when.
+    revoked = client.post(f"/api/keys/{scoped['id']}/revoke", headers=admin)
+    assert revoked.status_code == 200 and revoked.json()["revoked_at"] is not None
+    for path in (f"/api/studies/{study}/summary", "/api/studies", f"/api/studies/{study}/export"):
+        refused = client.get(path, headers=key)
+        assert refused.status_code == 401 and "revoked" in refused.json()["detail"], path
+    assert client.post(f"/api/keys/{scoped['id']}/revoke", headers=admin).json()["revoked_at"] == revoked.json()["revoked_at"]
+    assert client.post("/api/keys/999999/revoke", headers=admin).status_code == 404
+    # An admin key made here reaches every study.
+    second = client.post("/api/keys", json={"name": "Ben"}, headers=admin).json()
+    assert second["studies"] is None and client.get(f"/api/studies/{study}", headers=bearer(second["key"])).status_code == 200
+    actions = [e["action"] for e in client.get("/api/audit", headers=admin).json()]
+    assert actions[:4] == ["create_key", "revoke_key", "revoke_key", "create_key"]  # newest first; the second revoke too
+
+
+def test_a_scoped_key_cannot_reach_the_key_routes(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
+    with session_scope(settings) as session:
+        scoped = bearer(crud.create_api_key(session, "scoped", [study]))
+        target = crud.new_api_key(session, "colleague")[0].id
+    for method, path, body in (("GET", "/api/keys", None), ("POST", "/api/keys", {"name": "mine"}),
+                               ("POST", "/api/keys", {"bad": 1}), ("POST", f"/api/keys/{target}/revoke", None)):  # fmt: skip
+        answer = client.request(method, path, json=body, headers=scoped)
+        assert answer.status_code == 403 and "admin key" in answer.json()["detail"], (method, path, answer.text)
+    assert client.get("/api/keys").status_code == 401
+    # Nothing was made or revoked.
+    assert [(k["name"], k["revoked_at"]) for k in client.get("/api/keys", headers=admin).json()] == [
+        ("tester", None), ("scoped", None), ("colleague", None)]
+
+
+def test_a_key_must_reach_something_and_have_a_name(client: TestClient, admin: dict) -> None:
+    for body in ({"name": "x", "studies": []}, {"name": "   "}, {"name": "x", "studies": ["Not A Name"]}, {"name": "x" * 101}):
+        assert client.post("/api/keys", json=body, headers=admin).status_code == 422, body
+    assert len(client.get("/api/keys", headers=admin).json()) == 1
+
+
+def test_revoking_ones_own_key_signs_one_out(client: TestClient, admin: dict) -> None:
+    own = client.get("/api/keys", headers=admin).json()[0]
+    assert own["current"]
+    assert client.post(f"/api/keys/{own['id']}/revoke", headers=admin).status_code == 200
+    assert client.get("/api/keys", headers=admin).status_code == 401
+
+
+def test_the_cli_lists_keys(cli_env, client: TestClient, admin: dict, study: str, capsys) -> None:
+    from server.cli import main
+
+    client.post("/api/keys", json={"name": "Ana", "studies": [study]}, headers=admin)
+    assert main(["admin", "revoke-key", "Ana"]) == 0
+    capsys.readouterr()
+    assert main(["admin", "list-keys"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "tester" in lines[1] and "every study (admin)" in lines[1] and lines[1].rstrip().endswith("-")
+    assert "Ana" in lines[2] and study in lines[2] and not lines[2].rstrip().endswith("-")
