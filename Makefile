@@ -54,7 +54,8 @@ test-quick: setup
 FORMATTED := mkdocs_hooks.py migrations/env.py benchmarks/report.py sim_scenes/__init__.py sim_scenes/simulated \
 	server/options.py server/security.py server/handoffs.py server/hosts.py sim_scenes/sorting.py benchmarks/bench_context.py \
 	tests/server/test_predict_caches.py \
-	tests/model/test_observed.py server/client.py tests/server/test_client.py tests/browser/test_small_screens.py
+	tests/model/test_observed.py server/client.py tests/server/test_client.py tests/browser/test_small_screens.py \
+	server/api/keys.py tests/server/test_keys_api.py
 lint: setup
 	$(VENV)/bin/ruff check --no-cache .
 	$(VENV)/bin/ruff format --no-cache --check $(FORMATTED)

@@ -25,8 +25,12 @@ def test_an_admin_key_creates_lists_and_revokes_keys(client: TestClient, admin: 
     assert scoped["key"] not in stored
     listed = client.get("/api/keys", headers=admin).json()
     assert [(k["name"], k["studies"], k["revoked_at"], k["current"]) for k in listed] == [
-        ("tester", None, None, True), ("Ana (pilot only)", ["not-yet", study], None, False)]
-    assert "tsk_" not in client.get("/api/keys", headers=admin).text and not any(h in client.get("/api/keys", headers=admin).text for h in stored)
+        ("tester", None, None, True),
+        ("Ana (pilot only)", ["not-yet", study], None, False),
+    ]
+    assert "tsk_" not in client.get("/api/keys", headers=admin).text and not any(
+        h in client.get("/api/keys", headers=admin).text for h in stored
+    )
     # The new key reaches its studies only.
     key = bearer(scoped["key"])
     assert client.get(f"/api/studies/{study}/summary", headers=key).status_code == 200
@@ -57,7 +61,10 @@ def test_a_scoped_key_cannot_reach_the_key_routes(client: TestClient, admin: dic
     assert client.get("/api/keys").status_code == 401
     # Nothing was made or revoked.
     assert [(k["name"], k["revoked_at"]) for k in client.get("/api/keys", headers=admin).json()] == [
-        ("tester", None), ("scoped", None), ("colleague", None)]
+        ("tester", None),
+        ("scoped", None),
+        ("colleague", None),
+    ]
 
 
 def test_a_key_must_reach_something_and_have_a_name(client: TestClient, admin: dict) -> None:
