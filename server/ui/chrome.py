@@ -16,7 +16,8 @@ then exactly the part of the screen the panel leaves free, so framing it (server
 fits the surface into what the participant sees, and a drop's pointer ray is laid through the
 canvas the browser reports. Below viser's mobile breakpoint (36em) that is viser's own bottom
 sheet, made full-width and taken out of the canvas's way; above it, viser's right-docked region
-moved to the bottom (viser's dock attributes `data-dock-root`, `data-dock-region`). Touch works
+moved to the bottom (viser's dock attributes `data-dock-root`, `data-dock-region`). A phone held
+sideways keeps the column on the right, SIDE_WIDTH of the screen wide. Touch works
 as viser's camera controls do it: one finger turns the view, two pinch to zoom and pan.
 
 Keyboard: keys are turned into clicks on the side panel's buttons (the server sees exactly what a
@@ -63,6 +64,7 @@ PIN_LAST = "Reset view"
 PIN_ROOM = 1.6
 
 SHEET_HEIGHT = 28  # per cent of the screen's height the bottom sheet takes on an upright small screen
+SIDE_WIDTH = 28  # per cent of the screen's width the panel takes on a phone held sideways
 MOBILE_BREAKPOINT = 36  # em: viser's mobile layout (Mantine's `xs`), its bottom sheet, up to this width
 
 # viser's browser client sends GUI messages at most every 50 ms and drops all but the last one
@@ -96,6 +98,14 @@ LAYOUT_CSS = (
     f"[data-dock-root] > div:first-child{{right:0!important;bottom:{SHEET_HEIGHT}%!important}}"
     '[data-dock-region="right"],[data-dock-root] > div:has(+ [data-dock-region="right"])'
     f"{{top:{100 - SHEET_HEIGHT}%!important;width:100%!important}}"
+    '[data-dock-region="right"] > div:nth-child(2) > div{width:100%!important}'
+    '[data-dock-region-resize],[data-dock-region-handle],[data-dock-region="right"] [data-dock-header]'
+    "{display:none!important}}"
+    # A phone held sideways: the column narrows to SIDE_WIDTH of the screen.
+    f"@media (max-height:{MOBILE_BREAKPOINT}em) and (orientation:landscape){{"
+    f"[data-dock-root] > div:first-child{{right:{SIDE_WIDTH}%!important}}"
+    '[data-dock-region="right"],[data-dock-root] > div:has(+ [data-dock-region="right"])'
+    f"{{width:{SIDE_WIDTH}%!important}}"
     '[data-dock-region="right"] > div:nth-child(2) > div{width:100%!important}'
     '[data-dock-region-resize],[data-dock-region-handle],[data-dock-region="right"] [data-dock-header]'
     "{display:none!important}}"

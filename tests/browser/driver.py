@@ -31,13 +31,15 @@ VIEWPORT = {"width": 1366, "height": 768}  # a common laptop screen
 CONTEXT_OPTIONS = {"viewport": VIEWPORT, "screen": VIEWPORT, "device_scale_factor": 1, "is_mobile": False,
                    "has_touch": False, "locale": "en-US", "timezone_id": "UTC"}
 # Touch screens the 3D app is laid out for (server/ui/chrome.py): a phone and a tablet held upright,
-# next to the laptop of CONTEXT_OPTIONS. Chromium's mobile emulation, one CSS pixel per device pixel
+# the phone held sideways, next to the laptop of CONTEXT_OPTIONS. Chromium's mobile emulation, one CSS pixel per device pixel
 # (the flags above fix the ratio at 1 anyway).
 DEVICES = {
     "phone": {"viewport": {"width": 390, "height": 844}, "screen": {"width": 390, "height": 844},
               "is_mobile": True, "has_touch": True},
     "tablet": {"viewport": {"width": 768, "height": 1024}, "screen": {"width": 768, "height": 1024},
                "is_mobile": True, "has_touch": True},
+    "phone-sideways": {"viewport": {"width": 844, "height": 390}, "screen": {"width": 844, "height": 390},
+                       "is_mobile": True, "has_touch": True},
     "laptop": {},
 }
 HTTP_TIMEOUT = 60.0  # seconds for one REST call of a test: a loaded machine answers slowly

@@ -1,7 +1,7 @@
-"""The 3D app on a phone and a tablet held upright (touch, Chromium's mobile emulation) next to a
-laptop: how much of the screen shows the 3D scene once it is interactive, every placed object in
-that part, drops by touch where the finger meets the table, the panel's top in view while its
-list scrolls, and a whole study done by touch only.
+"""The 3D app on a phone and a tablet held upright and the phone held sideways (touch, Chromium's
+mobile emulation) next to a laptop: how much of the screen shows the 3D scene once it is
+interactive, every placed object in that part, drops by touch where the finger meets the table,
+the panel's top in view while its list scrolls, and a whole study done by touch only.
 
 The uncovered shares are in docs/benchmarks.md ("The 3D view on small screens"):
 `.venv/bin/python -m pytest -q -s tests/browser/test_small_screens.py -k uncovered` prints them.
@@ -36,7 +36,7 @@ from tests.browser.test_scene_controls import PANEL_TOP_IN_VIEW_JS
 pytestmark = pytest.mark.browser
 
 # The least share of the screen that shows the 3D scene, the panel open.
-UNCOVERED_GOAL = {"phone": 0.70, "tablet": 0.70, "laptop": 0.70}
+UNCOVERED_GOAL = {"phone": 0.70, "tablet": 0.70, "phone-sideways": 0.70, "laptop": 0.70}
 TOUCH_DROP_TOLERANCE = 0.02  # metres between where the finger lifts and where the object lands
 
 
@@ -67,7 +67,7 @@ def test_uncovered_share_and_every_placed_object_in_view(stack, new_page, device
     assert not hidden, f"{device}: {hidden} not wholly in the uncovered part of the 3D view"
 
 
-@pytest.mark.parametrize("device", ["phone", "tablet"])
+@pytest.mark.parametrize("device", ["phone", "tablet", "phone-sideways"])
 def test_panel_top_stays_in_view_while_the_list_scrolls(stack, new_page, device: str) -> None:
     page = new_page(**DEVICES[device])
     study = stack.create_study(f"pinned-{device}", ["office"])
@@ -99,7 +99,7 @@ def finger_drop(page, view, object_id: str, target: tuple[float, float], aim) ->
     raise AssertionError(f"every touch grab of {object_id} turned the camera")
 
 
-@pytest.mark.parametrize("device", ["phone", "tablet"])
+@pytest.mark.parametrize("device", ["phone", "tablet", "phone-sideways"])
 def test_touch_drops_land_where_the_finger_meets_the_table(stack, new_page, device: str) -> None:
     page = new_page(**DEVICES[device])
     study = stack.create_study(f"touch-drops-{device}", ["dining"])
