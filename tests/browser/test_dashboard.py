@@ -367,6 +367,31 @@ def test_an_admin_key_makes_scopes_and_revokes_keys(page, new_page, stack: Stack
     assert errors == [] and [e for e in holder_errors if "401" not in e and "403" not in e] == []
 
 
+def test_a_consent_edited_in_the_dashboard_is_a_new_version_in_the_export(page, stack: Stack, tmp_path) -> None:
+    stack.create_study("dash-consent", ["office"], consent_text="We keep your arrangements.")
+    first = httpx.post(f"{stack.api_url}/api/studies/dash-consent/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT).json()
+    errors = sign_in(page, stack, hash_="#/studies/dash-consent/edit")
+    page.locator("#study-form").wait_for()
+    expect(page.locator("#study-form")).to_contain_text("Now version 1")
+    page.fill("#f-consent_text", "We keep your arrangements and your Prolific id.")
+    page.get_by_role("button", name="Save").click()
+    page.locator("#consent-current", has_text="version 2").wait_for()
+    agreed = {row.get_attribute("data-version"): row.locator("td").nth(2).inner_text()
+              for row in page.locator("#consent-versions tbody tr").all()}
+    assert agreed == {"1": "1", "2": "0"}
+    second = httpx.post(f"{stack.api_url}/api/studies/dash-consent/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT).json()
+    page.goto(f"{stack.api_url}/dashboard#/studies/dash-consent/data")
+    with page.expect_download() as download:
+        page.get_by_role("button", name="Export JSON").click()
+    saved = tmp_path / "consent.json"
+    download.value.save_as(saved)
+    exported = json.loads(saved.read_text())
+    assert [(c["version"], c["text"]) for c in exported["study"]["consent_versions"]] == [
+        (1, "We keep your arrangements."), (2, "We keep your arrangements and your Prolific id.")]
+    assert {p["id"]: p["consent_version"] for p in exported["participants"]} == {first["participant_id"]: 1, second["participant_id"]: 2}
+    assert errors == []
+
+
 def test_ticked_participants_are_deleted_together_after_asking(page, stack: Stack) -> None:
     stack.create_study("dash-bulk", ["office"])
     enrolled = [httpx.post(f"{stack.api_url}/api/studies/dash-bulk/enrol", json={"consent": True, "external_id": f"P-bulk-{i}"},
