@@ -495,19 +495,27 @@ def object_corners_in_pixels(page, view, object_id: str) -> np.ndarray:
 
 
 def touch_drag(page, start: np.ndarray, end: np.ndarray, steps: int = 15) -> None:
-    """One finger on the screen, moved in small steps and lifted (Chromium's touch input through
-    the DevTools protocol: Playwright's touchscreen only taps). Page coordinates, CSS pixels."""
+    """One finger on the screen, moved in small steps and lifted (page coordinates, CSS pixels)."""
+    touch_gesture(page, [(start, end)], steps)
+
+
+def touch_gesture(page, fingers: list[tuple[np.ndarray, np.ndarray]], steps: int = 15) -> None:
+    """Fingers put down at once, each moved in a straight line from its start to its end in small
+    steps, then lifted (Chromium's touch input through the DevTools protocol: Playwright's
+    touchscreen only taps). Page coordinates, CSS pixels."""
     cdp = page.context.new_cdp_session(page)
 
-    def touch(kind: str, point: np.ndarray | None) -> None:
-        points = [] if point is None else [{"x": float(point[0]), "y": float(point[1])}]
+    def touch(kind: str, t: float | None) -> None:
+        points = [] if t is None else [
+            {"x": float(a[0] + t * (b[0] - a[0])), "y": float(a[1] + t * (b[1] - a[1])), "id": i}
+            for i, (a, b) in enumerate(fingers)]
         cdp.send("Input.dispatchTouchEvent", {"type": kind, "touchPoints": points})
 
     try:
-        touch("touchStart", start)
+        touch("touchStart", 0.0)
         for t in np.linspace(0, 1, steps)[1:]:
-            touch("touchMove", start + t * (end - start))
-            page.wait_for_timeout(30)  # pacing of a human drag, not a wait for a condition
+            touch("touchMove", float(t))
+            page.wait_for_timeout(30)  # pacing of a human gesture, not a wait for a condition
         touch("touchEnd", None)
     finally:
         cdp.detach()

@@ -22,9 +22,11 @@ from tests.browser.driver import (
     object_corners_in_pixels,
     place_from_inventory,
     reported_camera,
+    scene_canvas_box,
     saved_on_server,
     to_pixels,
     touch_drag,
+    touch_gesture,
     ui,
     unobstructed,
     view_boxes,
@@ -156,3 +158,30 @@ def test_a_whole_study_by_touch_only(stack, new_page) -> None:
     expect(ui(page).get_by_text("TOUCH-OK")).to_be_visible()
     (row,) = [p for p in stack.participants(study) if p["participant_id"] == participant]
     assert row["state"] == "finished"
+
+
+def test_touch_turns_zooms_and_resets_the_view(stack, new_page) -> None:
+    page = new_page(**DEVICES["phone"])
+    study = stack.create_study("touch-camera", ["dining"])
+    participant = join_study(page, stack, study, "P-touch-camera")
+    view = wait_for_scene(page, stack, participant, "dining")
+    canvas = scene_canvas_box(page)
+    centre = np.array([canvas["x"] + canvas["width"] / 2, canvas["y"] + canvas["height"] / 2])
+
+    def distance() -> float:
+        camera = reported_camera(view)
+        return float(np.linalg.norm(camera.position - camera.look_at))
+
+    # Two fingers moving apart on the floor above the table: the view comes closer.
+    framed = distance()
+    above = centre - np.array([0.0, 0.3 * canvas["height"]])
+    spread = np.array([0.1 * canvas["width"], 0.0])
+    touch_gesture(page, [(above - spread, above - 3 * spread), (above + spread, above + 3 * spread)])
+    wait_until(lambda: distance() < 0.9 * framed, what=lambda: f"a pinch to zoom in ({distance():.2f} m, framed {framed:.2f} m)")
+    ui(page).get_by_role("button", name="Reset view").tap()
+    wait_until(lambda: camera_settled(view), what="the camera back at the framing view")
+    # One finger dragged across the floor turns the view around the table.
+    before = reported_camera(view)
+    touch_drag(page, above - 2 * spread, above + 2 * spread)
+    wait_until(lambda: not np.allclose(reported_camera(view).wxyz, before.wxyz, atol=1e-3), what="the view turned")
+    assert abs(distance() - framed) < 0.05 * framed, "a one-finger drag turns the view, it does not zoom"
