@@ -326,6 +326,17 @@ def test_try_the_study_opens_a_test_run_marked_and_left_out(page, stack: Stack) 
     expect(page.locator("#participants-table .badge.test-run")).to_have_count(1)
     page.select_option("#state-filter", "test_run=false")
     page.locator("#participants-total", has_text="1 matching").wait_for()
+    # The test run's arrangement is in the scene's overlay only when test runs are ticked.
+    token = tab.evaluate("() => JSON.parse(localStorage.getItem('tidysim:dash-try')).token")
+    auth = {"Authorization": f"Bearer {token}"}
+    scene = httpx.get(f"{stack.api_url}/api/participant/scenes/next", headers=auth, timeout=HTTP_TIMEOUT).json()["scene"]
+    placements = [{"object": o["id"], "x": 0.0, "y": 0.0} for o in scene["objects"]]
+    assert httpx.post(f"{stack.api_url}/api/participant/scenes/office/submit", json={"seq": 1, "placements": placements},
+                      headers=auth, timeout=HTTP_TIMEOUT).status_code == 200  # fmt: skip
+    page.goto(f"{stack.api_url}/dashboard#/studies/dash-try/scenes/office")
+    page.locator("#overlay-caption", has_text="0 participants").wait_for()
+    page.check("#include-test-runs")
+    page.locator("#overlay-caption", has_text="1 participants").wait_for()
     assert errors == []
 
 

@@ -19,8 +19,10 @@ export async function render(root, params, ctx) {
     root.append(el('p', { class: 'error', text: `no scene ${scene} in this study` }));
     return;
   }
-  const url = (drafts) => `/api/studies/${encodeURIComponent(study.name)}/scenes/${encodeURIComponent(scene)}/overlay${drafts ? '?drafts=true' : ''}`;
+  const url = (withDrafts, withTests) => `/api/studies/${encodeURIComponent(study.name)}/scenes/${encodeURIComponent(scene)}/overlay`
+    + `?drafts=${withDrafts}&include_tests=${withTests}`;
   const drafts = el('input', { type: 'checkbox', id: 'include-drafts' });
+  const tests = el('input', { type: 'checkbox', id: 'include-test-runs' }); // researchers' test runs: left out unless ticked
   const ideals = el('input', { type: 'checkbox', id: 'show-ideals', checked: true });
   const canvas = el('canvas', { id: 'overlay-chart', 'aria-label': 'Every participant\'s positions, per object' });
   const caption = el('p', { class: 'muted', id: 'overlay-caption' });
@@ -29,7 +31,8 @@ export async function render(root, params, ctx) {
   root.append(
     el('section', { class: 'card' },
       el('div', { class: 'actions heading' }, el('h2', { id: 'overlay-title' }),
-        el('div', { class: 'actions' }, el('label', { class: 'inline' }, drafts, ' include drafts'), idealsToggle)),
+        el('div', { class: 'actions' }, el('label', { class: 'inline' }, drafts, ' include drafts'),
+          el('label', { class: 'inline' }, tests, ' include test runs'), idealsToggle)),
       caption, el('div', { class: 'chart-box square' }, canvas),
       el('p', { class: 'hint', text: 'Dots: one per participant per object. Outlines: the mean arrangement (mean position, circular mean yaw; the line marks the front).' })),
     el('section', { class: 'card' }, el('h2', { text: 'Mean arrangement' }),
@@ -50,7 +53,7 @@ export async function render(root, params, ctx) {
     }
   };
   const load = async () => {
-    overlay = await ctx.api(url(drafts.checked));
+    overlay = await ctx.api(url(drafts.checked, tests.checked));
     root.querySelector('#overlay-title').textContent = `${overlay.scene.title} (${overlay.scene.id})`;
     caption.textContent = `${overlay.participants} participants · ${overlay.objects.length} objects · surface ${overlay.scene.surface.width} × ${overlay.scene.surface.depth} m`;
     idealsToggle.hidden = !overlay.has_ideals;
@@ -66,6 +69,7 @@ export async function render(root, params, ctx) {
     draw();
   };
   drafts.addEventListener('change', load);
+  tests.addEventListener('change', load);
   ideals.addEventListener('change', draw);
   await load();
   ctx.poll(load, OVERLAY_POLL_MS);
