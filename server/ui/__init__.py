@@ -43,9 +43,10 @@ def start_ui(settings: Settings, api_base_url: str, limits: object | None = None
     `limits` (viser_compat.ConnectionLimits) bounds connections not yet admitted."""
     import viser
 
-    from server.ui import pages
+    from server.ui import csp, pages
     from server.ui.app import StudyUi
 
+    csp.install(api_base_url, settings.public_url)  # viser's page and files carry the policy (csp.py)
     server = viser.ViserServer(host=settings.host, port=settings.ui_port, label="TidySim", verbose=False)
     study_ui = StudyUi(server, api_base_url=api_base_url, landing_base_url=settings.public_url or api_base_url,
                        limits=limits)  # type: ignore[arg-type]

@@ -10,6 +10,9 @@
   caps and times out those not yet admitted, on viser's own event loop.
 - viser binds its port with no socket options; `share_port` makes it bind with SO_REUSEPORT, so
   `tidysim serve --ui-workers N` runs N viser processes on one port (tests/reliability/test_ui_workers.py).
+- viser serves its page and files from the websocket server's `process_request` and sets only
+  content headers; `send_headers` adds response headers (server/ui/csp.py: the
+  Content-Security-Policy) through the server's `process_response`, which viser leaves unused.
 
 Supported viser: SUPPORTED_VISER (also pinned in pyproject.toml).
 """
@@ -21,6 +24,7 @@ import secrets
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
 import viser
@@ -60,17 +64,50 @@ def drop_connection(server: viser.ViserServer, client: viser.ClientHandle) -> bo
     return True
 
 
-def share_port() -> None:
-    """Let several processes listen on one 3D-app port (SO_REUSEPORT: the kernel spreads new
-    connections over them). viser opens its listening socket through
-    `websockets.asyncio.server.serve`, looked up at call time, and passes no socket options:
-    wrap it for this process before the viser server starts."""
-    import functools
+_SERVE_OPTIONS: dict[str, Any] = {}  # keyword arguments added to every viser server's `serve`
 
+
+def _serve_with(**options: Any) -> None:
+    """Add keyword arguments to the `websockets.asyncio.server.serve` call of every viser server
+    this process starts from now on. viser looks that name up at call time (viser/infra/_infra.py)
+    and passes neither socket options nor `process_response`; its own arguments win."""
     import websockets.asyncio.server as websockets_server  # the name viser's _infra calls
 
-    if not isinstance(websockets_server.serve, functools.partial):
-        websockets_server.serve = functools.partial(websockets_server.serve, reuse_port=True)
+    _SERVE_OPTIONS.update(options)
+    if getattr(websockets_server.serve, "_tidysim_wrapped", False):
+        return
+    original = websockets_server.serve
+
+    def serve(*args: Any, **kwargs: Any) -> Any:
+        return original(*args, **{**_SERVE_OPTIONS, **kwargs})
+
+    serve._tidysim_wrapped = True  # type: ignore[attr-defined]
+    websockets_server.serve = serve  # type: ignore[misc, assignment]
+
+
+def share_port() -> None:
+    """Let several processes listen on one 3D-app port (SO_REUSEPORT: the kernel spreads new
+    connections over them): viser's listening socket is opened with `reuse_port=True`."""
+    _serve_with(reuse_port=True)
+
+
+def send_headers(headers_for: Callable[[object], dict[str, str]]) -> None:
+    """Every HTTP answer of the viser servers started from now on (its page, its files, its 404s;
+    not the websocket upgrade) carries `headers_for(request)`. `request` is the websockets
+    Request (`.path`, `.headers`). A later call replaces the function, also for running servers."""
+    global _headers_for
+    _headers_for = headers_for
+    _serve_with(process_response=_add_headers)
+
+
+_headers_for: Callable[[object], dict[str, str]] | None = None
+
+
+def _add_headers(connection: object, request: object, response: object) -> None:
+    if _headers_for is None or getattr(response, "status_code", 101) == 101:
+        return
+    for name, value in _headers_for(request).items():
+        response.headers[name] = value  # type: ignore[attr-defined]
 
 
 def request_local_storage(client: viser.ClientHandle, key: str, on_value: Callable[[str | None], None]) -> None:
