@@ -19,11 +19,13 @@ from typing import Any, Hashable, Sequence
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from cachetools import LRUCache
 
-from model.data import Example, Normaliser, ObjectIndex, Pose, SceneInstance, Split, Target, known_instance, object_key, pack_scenes
+from model.data import Example, Normaliser, ObjectIndex, Pose, SceneInstance, Split, Target, object_key, pack_scenes
 from model.neatnet import FIT_ROWS, NeatNet, NeatNetConfig, ObjectTable, Observation, SceneGraphs, latent_grid, shrinkage_gain, yaw_from_output
 from model.provenance import code_version  # noqa: F401 - stored in every checkpoint's meta
+from sim_scenes.schema import Scene, semantic_features
 
 CHECKPOINT_FORMAT = "tidysim-neatnet"
 CHECKPOINT_VERSION = 1
@@ -63,6 +65,7 @@ class WordVectorStore:
         return cls(d["source"], {n: d["vectors"][i].numpy() for i, n in enumerate(d["names"])})
 
 
+LAYOUT_CACHE_SCENES = 1024  # scenes whose packing layout (SceneLayout) is kept per model
 FIT_CACHE_USERS = 1024  # fitted (u, offsets, residuals) kept per model: one per distinct set of examples
 GRID_CACHE_SCENES = 256  # example scenes whose grid decodes are kept (~70 kB each for 10 objects)
 GRID_CACHE_ROWS = 1 << 21  # above this many grid x example node rows a batch decodes as it goes
@@ -89,6 +92,78 @@ class LRU:
         """Store `value`, dropping the least recently used entry when full."""
         with self._lock:
             self._items[key] = value
+
+
+@dataclass
+class SceneLayout:
+    """What packing a scene's nodes needs of the scene, built once per scene object (scenes are
+    immutable) for one model's word vectors and normaliser: each object's place in the scene, its
+    row's identity in a batch's ObjectTable, its semantic input, the scene's normalisation."""
+
+    scene: Scene
+    words_store: WordVectorStore
+    normaliser: Normaliser
+    position: dict[str, int]  # object id -> index in scene.objects
+    keys: list[str]  # per object: its table row's identity ("word:" + name for a real object, whose input is its name's vector)
+    words: np.ndarray  # [n, word_dim]
+    features: np.ndarray  # [n, feature_dim]
+    is_real: np.ndarray  # [n] bool
+    centre: np.ndarray  # [2]
+    scale: float
+
+    @classmethod
+    def build(cls, scene: Scene, words: WordVectorStore, normaliser: Normaliser, word_dim: int, feature_dim: int) -> SceneLayout:
+        """As ObjectIndex.build and Normaliser.centre_scale give them (the same errors)."""
+        objs = scene.objects
+        vectors = np.zeros((len(objs), word_dim), np.float32)
+        features = np.zeros((len(objs), feature_dim), np.float32)
+        real = scene.kind == "real"
+        if real:
+            found = words([(o.name, object_key(scene, o)) for o in objs]) if objs else {}
+            for i, o in enumerate(objs):
+                vec = np.asarray(found[o.name], np.float32)
+                if vec.shape != (word_dim,):
+                    raise ValueError(f"word vector of {o.name!r} has shape {vec.shape}, model expects ({word_dim},)")
+                vectors[i] = vec
+            keys = [f"word:{o.name}" for o in objs]
+        else:
+            for i, o in enumerate(objs):
+                features[i] = semantic_features(o)
+            keys = [object_key(scene, o) for o in objs]
+        centre, scale = normaliser.centre_scale(scene)
+        return cls(scene, words, normaliser, {o.id: i for i, o in enumerate(objs)}, keys, vectors, features,
+                   np.full(len(objs), real), np.asarray(centre, np.float64), scale)  # fmt: skip
+
+    def normalised(self, poses: np.ndarray, position_size: int) -> np.ndarray:
+        """poses [n, 3] (x, y, yaw) -> [n, P] float32 as Normaliser.normalise (+ sin, cos yaw)."""
+        pos = (poses[:, :2] - self.centre) / self.scale
+        if position_size == 4:
+            pos = np.concatenate([pos, np.sin(poses[:, 2:]), np.cos(poses[:, 2:])], axis=1)
+        return pos.astype(np.float32)
+
+
+class BatchTable:
+    """The rows of one batch's ObjectTable, added a scene at a time (each scene's objects once)."""
+
+    def __init__(self) -> None:
+        self.rows: dict[str, int] = {}
+        self.blocks: list[tuple[SceneLayout, np.ndarray]] = []
+        self._of: dict[int, np.ndarray] = {}
+
+    def rows_of(self, layout: SceneLayout) -> np.ndarray:
+        """[n] the table rows of the layout's objects."""
+        rows = self._of.get(id(layout))
+        if rows is None:
+            rows = self._of[id(layout)] = np.array([self.rows.setdefault(k, len(self.rows)) for k in layout.keys], np.int64)
+            self.blocks.append((layout, rows))
+        return rows
+
+    def index(self, word_dim: int, feature_dim: int) -> ObjectIndex:
+        n = len(self.rows)
+        words, features, is_real = np.zeros((n, word_dim), np.float32), np.zeros((n, feature_dim), np.float32), np.zeros(n, bool)
+        for layout, rows in self.blocks:  # a row shared by two scenes is the same name: the same input
+            words[rows], features[rows], is_real[rows] = layout.words, layout.features, layout.is_real
+        return ObjectIndex(list(self.rows), dict(self.rows), words, features, is_real)
 
 
 def weights_stamp(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
@@ -174,6 +249,8 @@ class TrainedNeatNet:
     # the model's parameters and buffers, listed once (walking the modules cost more than a hit):
     # optimisers, load_state_dict, .to() and flat_parameters all keep these tensor objects
     _weights: tuple[NeatNet, list[torch.Tensor]] | None = field(default=None, init=False, repr=False, compare=False)
+    # each scene's SceneLayout by the scene object's id (the layout holds the scene: no id reused)
+    _layouts: LRU = field(default_factory=lambda: LRU(LAYOUT_CACHE_SCENES), init=False, repr=False, compare=False)
 
     @property
     def config(self) -> NeatNetConfig:
@@ -236,8 +313,16 @@ class TrainedNeatNet:
             self.model.eval()
         return self._infer_users(index.table(self.device), encoder.to(self.device))[0].cpu().numpy()
 
+    def _user_means(self, table: ObjectTable, encoder: SceneGraphs, semantic: torch.Tensor | None) -> torch.Tensor:
+        """mu [U, L] (NeatNet.user_vectors); `semantic`: the extractor's output for the table, if known."""
+        with torch.no_grad():
+            if semantic is None:
+                return self.model.user_vectors(table, encoder)[0]
+            s = F.embedding(encoder.node_object, semantic)  # NeatNet.node_semantics
+            return self.model.encode(s, encoder.pos, encoder.visible, encoder.scene_user, encoder.num_users)[0]
+
     def _infer_users(
-        self, table: ObjectTable, encoder: SceneGraphs, mean_only: Sequence[bool] = (),
+        self, table: ObjectTable, encoder: SceneGraphs, mean_only: Sequence[bool] = (), semantic: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Each user's u [U, L] (the posterior mean; fitted to the examples with latent_fit_steps),
         each example scene's (x, y) offset [S, 2] (zero unless fit_offset; NeatNetConfig) and its
@@ -246,16 +331,14 @@ class TrainedNeatNet:
         shrinkage). A fit is cached per user's examples (FitCache): a user who sends the same
         examples again gets the same answer without a new fit."""
         if self.config.latent_fit_steps <= 0 or (mean_only and all(mean_only)):
-            with torch.no_grad():
-                mu, _ = self.model.user_vectors(table, encoder)
+            mu = self._user_means(table, encoder, semantic)
             squared = None if self.config.latent_fit_steps <= 0 else torch.full((encoder.visible.shape[0],), float("nan"), device=mu.device)
             return mu, torch.zeros(encoder.visible.shape[0], 2, device=mu.device), squared
         cache = self._fit_cache()
         scene_keys, keys = cache.keys(table, encoder)
         found = [cache.fits.get(key) for key in keys]
         if any(mean_only):
-            with torch.no_grad():
-                mu, _ = self.model.user_vectors(table, encoder)
+            mu = self._user_means(table, encoder, semantic)
             per_user = torch.bincount(encoder.scene_user, minlength=encoder.num_users).tolist()
             for user, mean in enumerate(mean_only):
                 if mean:
@@ -299,21 +382,45 @@ class TrainedNeatNet:
             self._fits = FitCache(stamp)
         return self._fits
 
+    def layout(self, scene: Scene) -> SceneLayout:
+        """The scene's SceneLayout for this model's word vectors and normaliser (cached)."""
+        found = self._layouts.get(id(scene))
+        if found is None or found.scene is not scene or found.words_store is not self.words or found.normaliser is not self.normaliser:
+            found = SceneLayout.build(scene, self.words, self.normaliser, self.config.word_dim, self.config.feature_dim)
+            self._layouts.put(id(scene), found)
+        return found
+
     def _pack(
         self, queries: Sequence[tuple[Sequence[Example], Sequence[Target]]],
     ) -> tuple[ObjectIndex, SceneGraphs, SceneGraphs]:
-        """The queries' objects, encoder graphs (their examples, in order) and decoder graphs (their targets)."""
+        """The queries' objects, encoder graphs (their examples, in order) and decoder graphs (their
+        targets): an example's placed objects in the scene's order, all visible (model.data.known_instance);
+        a target's objects in its order, the observed ones (Target.observed) at their normalised
+        poses and visible, the others at zero. Each scene's objects are looked up once (SceneLayout)
+        and a node's row is taken from its scene's."""
         c = self.config
-        example_scenes = {ex.scene.id: ex.scene for examples, _ in queries for ex in examples}
-        targets = [(u, t, t.objects()) for u, (_, ts) in enumerate(queries) for t in ts]
-        objects = [(scene, o) for scene in example_scenes.values() for o in scene.objects]
-        objects += [(t.scene, o) for _, t, objs in targets for o in objs]
-        index = ObjectIndex.build(objects, self.words, c.word_dim, c.feature_dim)
-        enc = [known_instance(u, ex.scene, ex.placements, index, self.normaliser, c.position_size)
-               for u, (examples, _) in enumerate(queries) for ex in examples]  # fmt: skip
-        dec = [target_instance(u, t, objs, index, self.normaliser, c.position_size) for u, t, objs in targets]
+        table = BatchTable()
+        enc, dec = [], []
+        for u, (examples, targets) in enumerate(queries):
+            for ex in examples:
+                layout = self.layout(ex.scene)
+                placed = {p.object: p for p in ex.placements if p.placed}
+                found = sorted((layout.position[o], p) for o, p in placed.items() if o in layout.position)
+                at = np.array([i for i, _ in found], np.int64)
+                poses = np.array([(p.x, p.y, p.yaw) for _, p in found], np.float64).reshape(-1, 3)
+                enc.append(SceneInstance(u, table.rows_of(layout)[at], layout.normalised(poses, c.position_size), np.ones(len(at), bool)))
+            for t in targets:
+                layout = self.layout(t.scene)
+                at = np.array([layout.position[o] for o in t.object_ids], np.int64)
+                seen = t.observed
+                known = np.array([o in seen for o in t.object_ids], bool)
+                poses = np.array([(seen[o].x, seen[o].y, seen[o].yaw) if o in seen else (0.0, 0.0, 0.0) for o in t.object_ids],
+                                 np.float64).reshape(-1, 3)  # fmt: skip
+                pos = layout.normalised(poses, c.position_size)
+                pos[~known] = 0.0
+                dec.append(SceneInstance(u, table.rows_of(layout)[at], pos, known))
         n = len(queries)
-        return index, pack_scenes(enc, n, c.position_size), pack_scenes(dec, n, c.position_size)
+        return table.index(c.word_dim, c.feature_dim), pack_scenes(enc, n, c.position_size), pack_scenes(dec, n, c.position_size)
 
     def predict_batch(
         self, queries: Sequence[tuple[Sequence[Example], Sequence[Target]]], *, zero_u: bool = False
@@ -328,24 +435,30 @@ class TrainedNeatNet:
         # what the robot sees: a query whose target has observed objects is decoded given them, with
         # the encoder's mean as u (one forward pass); the latent fit is for whole-scene predictions
         observing = [self.config.observed_input and any(t.observed for t in targets) for _, targets in queries]
-        if zero_u:
-            u, offsets, squared = torch.zeros(len(queries), self.config.latent_dim, device=self.device), None, None
-        else:
-            u, offsets, squared = self._infer_users(table, encoder, observing)
-        # a target scene the user gave an example of takes that example's offset (zero without
-        # fit_offset) and moves towards the example by its shrinkage gain (zero without a fit)
-        user_examples = [(user, ex) for user, (examples, _) in enumerate(queries) for ex in examples]  # encoder's order
-        example_scenes = [(user, ex.scene.id) for user, ex in user_examples]
-        offset_of = {} if offsets is None else dict(zip(example_scenes, offsets.cpu().numpy()))
-        gain_of = self._example_gains(encoder, squared, [scene for _, scene in example_scenes])
-        example_of = dict(zip(example_scenes, (ex for _, ex in user_examples)))
-        with torch.no_grad():
-            s = self.model.node_semantics(table, decoder.node_object)
-            seen = None
-            if any(observing):
-                seen = Observation(decoder.visible, decoder.observed_positions(),
-                                   self.model.semantic.inputs(table)[decoder.node_object.flatten()])
-            pred = self.model.decode(s, decoder.present, u[decoder.scene_user], seen).cpu().numpy()  # [T, N, P]
+        # without a latent fit in the batch (its Adam steps need autograd) all of it runs in
+        # inference mode: the same operations, without autograd's bookkeeping (~0.5 ms a batch)
+        fit_free = zero_u or self.config.latent_fit_steps <= 0 or all(observing)
+        with torch.inference_mode(fit_free):
+            with torch.no_grad():  # the semantic extractor once for the encoder and the decoder (node_semantics)
+                inputs = self.model.semantic.inputs(table)
+                semantic = self.model.semantic.from_inputs(inputs)
+            if zero_u:
+                u, offsets, squared = torch.zeros(len(queries), self.config.latent_dim, device=self.device), None, None
+            else:
+                u, offsets, squared = self._infer_users(table, encoder, observing, semantic)
+            # a target scene the user gave an example of takes that example's offset (zero without
+            # fit_offset) and moves towards the example by its shrinkage gain (zero without a fit)
+            user_examples = [(user, ex) for user, (examples, _) in enumerate(queries) for ex in examples]  # encoder's order
+            example_scenes = [(user, ex.scene.id) for user, ex in user_examples]
+            offset_of = {} if offsets is None else dict(zip(example_scenes, offsets.cpu().numpy()))
+            gain_of = self._example_gains(encoder, squared, [scene for _, scene in example_scenes])
+            example_of = dict(zip(example_scenes, (ex for _, ex in user_examples)))
+            with torch.no_grad():
+                s = F.embedding(decoder.node_object, semantic)
+                seen = None
+                if any(observing):
+                    seen = Observation(decoder.visible, decoder.observed_positions(), inputs[decoder.node_object.flatten()])
+                pred = self.model.decode(s, decoder.present, u[decoder.scene_user], seen).cpu().numpy()  # [T, N, P]
         yaw = yaw_from_output(torch.from_numpy(pred)).numpy() if self.config.predict_yaw else np.zeros(pred.shape[:2])
         out: list[list[dict[str, Pose]]] = []
         k = 0
@@ -357,8 +470,8 @@ class TrainedNeatNet:
                 xy = pred[k, : len(objs), :2] + offset_of.get(key, 0.0)
                 if gain_of.get(key, 0.0) > 0.0:
                     xy = self._towards_example(t.scene.id, objs, xy, example_of[key], gain_of[key])
-                xy = self.normaliser.denormalise(t.scene, xy)  # (an unknown scene: scaled by its surface)
-                per_user.append({o.id: Pose(float(xy[i, 0]), float(xy[i, 1]), float(yaw[k, i])) for i, o in enumerate(objs)})
+                xy = self.normaliser.denormalise(t.scene, xy).tolist()  # (an unknown scene: scaled by its surface)
+                per_user.append({o.id: Pose(x, y, w) for o, (x, y), w in zip(objs, xy, yaw[k, : len(objs)].tolist())})
                 k += 1
             out.append(per_user)
         return out
@@ -398,20 +511,6 @@ class TrainedNeatNet:
         scene_ids = np.array([ex.scene.id for examples in users for ex in examples])
         keep = freedom.cpu().numpy() > 0
         return {str(scene): float(np.median(per_dof[keep & (scene_ids == scene)])) for scene in dict.fromkeys(scene_ids[keep])}
-
-
-def target_instance(user: int, target: Target, objs: list, index: ObjectIndex, normaliser: Normaliser, position_size: int) -> SceneInstance:
-    """A target's decoder nodes: its objects, the observed ones (Target.observed) known at their
-    normalised poses, the others at zero."""
-    seen = target.observed
-    known = np.array([o.id in seen for o in objs], bool)
-    poses = np.array([(seen[o.id].x, seen[o.id].y, seen[o.id].yaw) if o.id in seen else (0.0, 0.0, 0.0) for o in objs],
-                     np.float64).reshape(-1, 3)  # fmt: skip
-    pos = normaliser.normalise(target.scene, poses[:, :2])
-    if position_size == 4:
-        pos = np.concatenate([pos, np.sin(poses[:, 2:]), np.cos(poses[:, 2:])], axis=1)
-    pos[~known] = 0.0
-    return SceneInstance(user, [index.rows[object_key(target.scene, o)] for o in objs], pos.astype(np.float32), known)
 
 
 def predict_positions(trained: TrainedNeatNet, examples: Sequence[Example], targets: Sequence[Target], *, zero_u: bool = False) -> list[dict[str, Pose]]:

@@ -164,24 +164,41 @@ def inline_scene(scene_id: str, objects: list, surface: tuple | None, loc: tuple
     from model.methods.base import Pose
 
     names = tuple(o.name.strip() for o in objects)
+    twice = duplicate_name(names)
+    if twice is not None:
+        i, first = twice
+        raise crud.InvalidInput((*loc, i, "name"), f"object {names[i]!r} appears twice (as {names[first]!r}, object {first})")
+    sizes = tuple(tuple(o.size) if o.size else (0.1, 0.1, 0.1) for o in objects)
+    scene = named_scene(scene_id, names, sizes, tuple(surface) if surface else None)
+    ids = scene.object_ids
+    observed = {ids[i]: Pose(o.x, o.y, o.yaw) for i, o in enumerate(objects) if o.observed}
+    return scene, on_surface(scene, observed, None, loc)
+
+
+@lru_cache(maxsize=1024)
+def duplicate_name(names: tuple[str, ...]) -> tuple[int, int] | None:
+    """(i, first) for the first name whose object id (its slug) an earlier name `first` has; None
+    if the ids are distinct. Cached: a robot sends the same names again and again."""
     ids: dict[str, int] = {}
     for i, name in enumerate(names):
         first = ids.setdefault(slugify(name) or f"object_{i}", i)
         if first != i:
-            raise crud.InvalidInput((*loc, i, "name"), f"object {name!r} appears twice (as {names[first]!r}, object {first})")
-    sizes = tuple(tuple(o.size) if o.size else (0.1, 0.1, 0.1) for o in objects)
-    scene = named_scene(scene_id, names, sizes, tuple(surface) if surface else None)
-    observed = {scene.objects[i].id: Pose(o.x, o.y, o.yaw) for i, o in enumerate(objects) if o.observed}
-    return scene, on_surface(scene, observed, {o.id: i for i, o in enumerate(scene.objects)}, loc)
+            return i, first
+    return None
 
 
-def on_surface(scene: Scene, observed: dict, index: dict[str, int], loc: tuple) -> dict:
-    """The observed poses, checked: objects of the scene, each on the surface."""
+def on_surface(scene: Scene, observed: dict, index: dict[str, int] | None, loc: tuple) -> dict:
+    """The observed poses, checked: objects of the scene, each on the surface. `index`: where
+    each object was given (None: at its place in the scene)."""
+    known, half_w, half_d = scene.objects_by_id, scene.surface.width / 2 + 1e-9, scene.surface.depth / 2 + 1e-9  # Surface.contains
     for object_id, pose in observed.items():
+        if object_id in known and abs(pose.x) <= half_w and abs(pose.y) <= half_d:
+            continue
+        where = index[object_id] if index is not None else list(known).index(object_id) if object_id in known else None
         if object_id not in scene.objects_by_id:
-            raise crud.InvalidInput((*loc, index[object_id], "object"), f"object {object_id!r} is not in scene {scene.id!r}")
+            raise crud.InvalidInput((*loc, where, "object"), f"object {object_id!r} is not in scene {scene.id!r}")
         if not scene.surface.contains(pose.x, pose.y):
-            raise crud.InvalidInput((*loc, index[object_id], "x" if abs(pose.x) > scene.surface.width / 2 else "y"),
+            raise crud.InvalidInput((*loc, where, "x" if abs(pose.x) > scene.surface.width / 2 else "y"),
                                     f"object {object_id!r} at ({pose.x:.3f}, {pose.y:.3f}) lies outside the surface "
                                     f"(|x| <= {scene.surface.width / 2:g}, |y| <= {scene.surface.depth / 2:g})")  # fmt: skip
     return observed
@@ -190,17 +207,25 @@ def on_surface(scene: Scene, observed: dict, index: dict[str, int], loc: tuple) 
 def objects_fit(scene: Scene, loc: tuple) -> None:
     """A 422 when the scene's objects cannot all lie on its surface: one whose footprint fits in
     neither orientation, or footprints whose total area exceeds the surface's."""
-    width, depth = scene.surface.width, scene.surface.depth
-    for i, o in enumerate(scene.objects):
-        w, d = o.size[0], o.size[1]
+    problem = misfit(scene.surface.width, scene.surface.depth, tuple((o.name, o.size[0], o.size[1]) for o in scene.objects))
+    if problem is not None:
+        where, message = problem
+        raise crud.InvalidInput(loc if where is None else (*loc, where, "size"), message)
+
+
+@lru_cache(maxsize=1024)
+def misfit(width: float, depth: float, footprints: tuple[tuple[str, float, float], ...]) -> tuple[int | None, str] | None:
+    """What objects_fit refuses (the object's index or None for the total, the message), or None.
+    Cached: it depends on the sizes alone, which a robot sends again and again."""
+    for i, (name, w, d) in enumerate(footprints):
         if not ((w <= width + 1e-9 and d <= depth + 1e-9) or (d <= width + 1e-9 and w <= depth + 1e-9)):
-            raise crud.InvalidInput((*loc, i, "size"), f"object {o.name!r} ({w:g} x {d:g} m) does not fit on the "
-                                    f"{width:g} x {depth:g} m surface in either orientation")  # fmt: skip
-    area = sum(o.size[0] * o.size[1] for o in scene.objects)
+            return i, (f"object {name!r} ({w:g} x {d:g} m) does not fit on the {width:g} x {depth:g} m surface in "
+                       "either orientation")  # fmt: skip
+    area = sum(w * d for _, w, d in footprints)
     if area > width * depth + 1e-12:
-        raise crud.InvalidInput(loc, f"the objects cannot all fit on the surface: their footprints total {area:.3g} m^2, "
-                                f"the {width:g} x {depth:g} m surface has {width * depth:.3g} m^2; send the real "
-                                "surface size or fewer objects")  # fmt: skip
+        return None, (f"the objects cannot all fit on the surface: their footprints total {area:.3g} m^2, the {width:g} x "
+                      f"{depth:g} m surface has {width * depth:.3g} m^2; send the real surface size or fewer objects")  # fmt: skip
+    return None
 
 
 def half_extents(size: tuple, yaw: float) -> tuple[float, float]:
@@ -298,9 +323,16 @@ def approximated_names(target: Any, examples: Any, body: PredictIn, source: str 
     if not where:
         return []
     try:
-        return list(get_embedder(source).embed(list(where))[1].values())
+        return list(approximations(get_embedder(source), tuple(where)))
     except OutOfVocabularyError as exc:
         raise crud.InvalidInput(where[exc.phrase], str(exc)) from None
+
+
+@lru_cache(maxsize=1024)
+def approximations(embedder: Any, names: tuple[str, ...]) -> tuple:
+    """The embedder's approximations among `names`. Cached: an embedder gives a name the same
+    vector every time (it remembers each), and a robot sends the same names again and again."""
+    return tuple(embedder.embed(list(names))[1].values())
 
 
 @dataclass
