@@ -61,10 +61,14 @@ EXAMPLES_PART = "Examples sent with each request"  # ... for same / distinct
 COMMAND = " ".join([".venv/bin/python benchmarks/bench_predict.py", *sys.argv[1:]])  # as run, named in the section
 
 
-def prepare(work: Path, participants: int, epochs: int) -> tuple[str, str, dict, list[list[dict]]]:
-    """Database with the study and an active NeatNet; returns (database url, researcher key, body,
-    every participant's examples). Only APIs that 22a0d22 has too (`--old-tree` runs this there)."""
+def prepare(work: Path, participants: int, epochs: int, observed: bool = False) -> tuple[str, str, dict, list[list[dict]]]:
+    """Database with the study and an active NeatNet (`observed`: with the observed-object context,
+    where the tree's NeatNet has it); returns (database url, researcher key, body, every
+    participant's examples). Only APIs that 22a0d22 has too (`--old-tree` runs this there)."""
+    import dataclasses
+
     from model.methods.base import save_method
+    from model.neatnet import NeatNetConfig
     from server import crud, datasets, model_registry
     from server.config import Settings
     from server.db import ensure_schema, session_scope
@@ -76,8 +80,11 @@ def prepare(work: Path, participants: int, epochs: int) -> tuple[str, str, dict,
     settings = Settings(database_url=url, data_dir=work / "data", auto_upgrade=True)
     ensure_schema(settings)
     dataset, _ = simulate_dataset("bench", SCENES, participants, seed=0)
+    overrides: dict = {"lr": 0.02}
+    if observed and "observed_input" in {f.name for f in dataclasses.fields(NeatNetConfig)}:
+        overrides["observed_input"] = True  # a robot's model (docs/model.md "What the robot sees")
     method, split = fit_method(dataset, "NeatNet", SCENES, n_test=4, seed=0, epochs=epochs, work_dir=work / "fit",
-                               overrides={"lr": 0.02})  # fmt: skip
+                               overrides=overrides)  # fmt: skip
     save_method(method, work / "neatnet.pt")
     with session_scope(settings) as session:
         datasets.import_dataset(session, dataset)
@@ -380,7 +387,7 @@ def child(work: Path, args: argparse.Namespace) -> None:
 
     if not Path(server.__file__).resolve().is_relative_to(Path(os.environ["BENCH_SOURCE_TREE"]).resolve()):
         raise SystemExit(f"--child imported {server.__file__}, not the tree in BENCH_SOURCE_TREE")
-    url, key, _, _ = prepare(work, args.participants, args.epochs)
+    url, key, _, _ = prepare(work, args.participants, args.epochs, "observed" in args.examples)
     sent = json.loads((work / "bodies.json").read_text())
     costs = {mode: in_process_costs(url, work / "data", Bodies(sent["body"], sent["users"], mode)) for mode in args.examples}
     (work / "child.json").write_text(json.dumps({"url": url, "key": key, "costs": costs, "server": server.__file__}))
@@ -503,6 +510,8 @@ def main() -> int:
     parser.add_argument("--child", type=Path, help=argparse.SUPPRESS)  # see child()
     parser.add_argument("--write", action="store_true")
     args = parser.parse_args()
+    if "observed" in args.examples and len(args.examples) > 1:  # its model has the context, theirs not
+        parser.error("--examples observed is measured in a run of its own")
     if args.child:
         child(args.child, args)
         return 0
@@ -513,7 +522,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         (work / "this").mkdir()
-        url, key, body, users = prepare(work / "this", args.participants, args.epochs)
+        url, key, body, users = prepare(work / "this", args.participants, args.epochs, "observed" in args.examples)
         trees = [(tree_label(REPO_ROOT) + " (this tree)", None, url, key)]
         for mode in args.examples:
             costs[trees[0][0], mode] = in_process_costs(url, work / "this" / "data", Bodies(body, users, mode))
