@@ -3,7 +3,7 @@ process without browsers (asyncio + `websockets`).
 
 Each `ViserTab` does what the browser's viser client does on the wire (viser 1.1, read from its
 client source): it opens the websocket with the `viser-v<version>` subprotocol and the study's
-hand-off ticket in the URL (server/ui/pages.py `viser_link`), reports a camera
+hand-off ticket in the URL (server/links.py `viser_link`), reports a camera
 (`ViewerCameraMessage`, which is what makes viser call `on_client_connect`) and again whenever
 the server moves the camera, answers localStorage requests, and mirrors what the server sends
 (zstd-compressed msgpack windows: GUI elements by uuid, scene nodes by name with their owner,

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import base64
 import secrets
-from dataclasses import dataclass
 from datetime import timedelta
 from typing import Literal
 
@@ -27,6 +26,7 @@ from sqlalchemy.orm import Session
 
 from server import models as m
 from server.db import writing
+from server.links import Handoff
 from server.security import hash_secret
 
 # A ticket redeems only as its kind: a rater ticket never opens a participant session, and a
@@ -37,12 +37,6 @@ Kind = Literal["participant", "rater", "resume", "preview"]
 TICKET_TTL = timedelta(minutes=10)
 NONCE_BYTES = 12  # AES-GCM's standard nonce, random per sealed token
 RESUME_TTL = timedelta(days=7)
-
-
-@dataclass(frozen=True)
-class Handoff:
-    study: str
-    token: str
 
 
 def _cipher(ticket: str) -> AESGCM:

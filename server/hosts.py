@@ -69,3 +69,13 @@ def start_heartbeat(settings: Settings, stop: threading.Event) -> threading.Thre
     thread = threading.Thread(target=run, name="host-heartbeat", daemon=True)
     thread.start()
     return thread
+
+
+def public_base_url(settings: Settings) -> str:
+    """Where people reach the REST app, for links printed away from a request (e.g. `tidysim
+    ratings create`): TIDYSIM_PUBLIC_URL, else the address a live `tidysim serve` registered (the
+    port it really serves on), else the configured host and port."""
+    if settings.public_url:
+        return settings.public_url.rstrip("/")
+    newest = max(live_hosts(settings), key=lambda host: host.started_at, default=None)
+    return (newest.api_url if newest is not None else settings.api_base_url).rstrip("/")

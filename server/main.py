@@ -148,7 +148,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(dashboard.router)
     app.include_router(keys.router)
     app.include_router(dashboard.pages)
-    from server.ui import pages  # the participant landing pages
+    from server.api import pages  # the participant landing pages
 
     app.include_router(pages.router)
 

@@ -61,7 +61,8 @@ def cmd_create(args: argparse.Namespace) -> int:
         simulate_raters(out, truth)
         print(f"simulated raters answered with the proxy rating of {truth}")
     else:
-        from server.ui.pages import public_base_url, rater_link
+        from server.hosts import public_base_url
+        from server.links import rater_link
 
         base = public_base_url(settings)
         for rater in out.raters:

@@ -1,4 +1,4 @@
-// The frame around the 3D app (server/ui/pages.py frame_page): a branded loading screen from
+// The frame around the 3D app (server/api/pages.py frame_page): a branded loading screen from
 // "Start" until the 3D view says it is interactive, with the viser app in an iframe underneath,
 // so none of viser's own screens (connection panel, settings, warnings) is ever shown. The
 // one-time link to the 3D app arrives in the URL fragment (never sent to a server) and leaves the

@@ -13,6 +13,7 @@ from fastapi.responses import FileResponse, RedirectResponse
 from server import crud, handoffs, summaries
 from server.config import STATIC_DIR
 from server.deps import SessionDep, SettingsDep, StudyResearcherDep
+from server.links import PREVIEW_PARAM, ui_base_url, viser_link
 from server.db import writing
 from server.schemas import (
     ConsentVersionOut,
@@ -26,9 +27,7 @@ from server.schemas import (
     StudySummary,
     TestRunOut,
 )
-from server.ui.pages import ui_base_url, viser_link
 
-PREVIEW_PARAM = "preview"  # the viser app's websocket query parameter of a 3D preview: "<ticket>"
 DASHBOARD_DIR = STATIC_DIR / "dashboard"
 VENDOR_DIR = STATIC_DIR / "vendor"
 MEDIA_TYPES = {".js": "text/javascript", ".css": "text/css", ".html": "text/html"}
@@ -119,7 +118,7 @@ def issue_preview(
     if not any(a.scene == body.scene for a in found.arrangements):
         raise crud.NotFound(f"participant {participant_id} has no saved arrangement of scene {body.scene!r}")
     ticket = handoffs.issue(session, "preview", study, f"{participant_id} {body.scene}")
-    base = ui_base_url(request, settings.ui_public_url, settings.ui_port)
+    base = ui_base_url(request.url.scheme, request.url.hostname, settings.ui_public_url, settings.ui_port)
     return PreviewOut(url=viser_link(base, PREVIEW_PARAM, ticket))
 
 

@@ -20,7 +20,7 @@ from server.schemas import (
     RatingRoundSummary,
     StudyName,
 )
-from server.ui.pages import rater_link
+from server.links import rater_link
 
 router = APIRouter(tags=["rating study"])
 

@@ -1,5 +1,5 @@
-"""The participant front end: the viser 3D app (server.ui.app) and the study-link landing pages
-(server.ui.pages, a FastAPI router the REST app includes).
+"""The participant front end: the viser 3D app (server.ui.app). The study-link landing pages
+around it are routes of the REST app (server.api.pages).
 
 `start_ui(settings, api_base_url)` starts the viser server next to the REST API (non-blocking)."""
 
@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from server import links
 from server.config import Settings
 
 
@@ -27,9 +28,7 @@ class UiHandle:
     def stop(self) -> None:
         self.study_ui.stop()  # type: ignore[attr-defined]
         self.server.stop()  # type: ignore[attr-defined]
-        from server.ui import pages
-
-        pages.forget_running_ui(self.get_port())
+        links.forget_running_ui(self.get_port())
 
 
 def ui_url_for_host(host: str, port: int) -> str:
@@ -43,7 +42,7 @@ def start_ui(settings: Settings, api_base_url: str, limits: object | None = None
     `limits` (viser_compat.ConnectionLimits) bounds connections not yet admitted."""
     import viser
 
-    from server.ui import csp, pages
+    from server.ui import csp
     from server.ui.app import StudyUi
 
     csp.install(api_base_url, settings.public_url)  # viser's page and files carry the policy (csp.py)
@@ -52,7 +51,7 @@ def start_ui(settings: Settings, api_base_url: str, limits: object | None = None
                        limits=limits)  # type: ignore[arg-type]
     _attach_optional_front_ends(study_ui)
     handle = UiHandle(server, study_ui)
-    pages.remember_running_ui(handle.get_port())
+    links.remember_running_ui(handle.get_port())
     return handle
 
 

@@ -14,7 +14,7 @@ import httpx
 from tenacity import Retrying, retry_if_exception_type, wait_exponential
 
 from server.client import ApiRejected, ApiUnavailable, Client
-from server.handoffs import Handoff
+from server.links import Handoff
 
 __all__ = ["ApiRejected", "ApiUnavailable", "RestClient", "make_http_client", "retrying", "until_reachable"]
 

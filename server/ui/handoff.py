@@ -1,7 +1,7 @@
 """How a 3D-app tab learns who it is (see docs/running-a-study.md, "3. Send the links"):
 
 1. the landing page opens the viser app with a one-time ticket in its websocket URL
-   (server/ui/pages.py viser_link); the ticket is redeemed once (POST /api/handoff/redeem) for
+   (server/links.py viser_link); the ticket is redeemed once (POST /api/handoff/redeem) for
    the token, which is then kept in the viser origin's localStorage;
 2. a reconnect with a used ticket, or a tab without one, reads the token from that localStorage,
    asked for without waiting: a browser that never answers holds no thread and is closed by the
@@ -21,7 +21,7 @@ import viser
 
 from server.ui import viser_compat
 from server.ui.api_client import RestClient, until_reachable
-from server.ui.pages import HANDOFF_PARAM, RATER_PARAM
+from server.links import HANDOFF_PARAM, RATER_PARAM
 
 if TYPE_CHECKING:
     from server.ui.app import StudyUi

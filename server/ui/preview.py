@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import httpx
 import viser
 
-from server.api.dashboard import PREVIEW_PARAM
+from server.links import PREVIEW_PARAM
 from server.ui import chrome, viser_compat
 from server.ui.panel import plain
 from server.ui.stage import render_arrangement

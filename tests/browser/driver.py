@@ -51,7 +51,7 @@ def launch_chromium(playwright):
 
 
 def ui(page):
-    """The 3D app inside the frame page (server/ui/pages.py frame_page): the viser iframe."""
+    """The 3D app inside the frame page (server/api/pages.py frame_page): the viser iframe."""
     return page.frame_locator("#simulator")
 
 

@@ -7,7 +7,8 @@ from urllib.parse import parse_qs, unquote, urlsplit
 
 from server import hosts
 from server.config import Settings
-from server.ui.pages import frame_link, public_base_url, rater_link, viser_link
+from server.hosts import public_base_url
+from server.links import frame_link, rater_link, viser_link
 
 
 def test_rater_links_use_the_public_url_when_one_is_set(settings: Settings) -> None:

@@ -11,14 +11,13 @@ The frame page (static/simulator.js) shows a branded loading screen until the 3D
 interactive, with the viser app in an iframe underneath: nothing of viser's own screens shows
 while it connects, and the one-time link (in the URL fragment, never sent to a server) leaves the
 address bar at once. A reload of the frame page asks for a fresh ticket. Include with
-`app.include_router(server.ui.pages.router)`.
+`app.include_router(server.api.pages.router)`.
 """
 
 from __future__ import annotations
 
 import html
 import json
-from urllib.parse import quote, urlsplit
 
 from fastapi import APIRouter, HTTPException, Request, status
 from fastapi.responses import FileResponse, HTMLResponse
@@ -27,70 +26,14 @@ from sqlalchemy.orm import Session
 
 from server import crud, handoffs
 from server import models as m
-from server.config import STATIC_DIR, Settings
+from server.config import STATIC_DIR
 from server.deps import Credentials, SessionDep, SettingsDep
+from server.links import HANDOFF_PARAM, RATER_PARAM, frame_link, ui_base_url, viser_link
 
 router = APIRouter(tags=["study pages"], include_in_schema=False)
 
 ASSETS = {"study.css": "text/css", "study.js": "text/javascript", "favicon.svg": "image/svg+xml",
           "simulator.js": "text/javascript", "rate.js": "text/javascript"}
-HANDOFF_PARAM = "handoff"  # websocket URL query parameter of a participant's tab: "<study>.<ticket>"
-RATER_PARAM = "rate"  # websocket URL query parameter of a rater's tab: "<ticket>"
-_running_ui_ports: list[int] = []
-
-
-def remember_running_ui(port: int) -> None:
-    _running_ui_ports.append(port)
-
-
-def forget_running_ui(port: int) -> None:
-    if port in _running_ui_ports:
-        _running_ui_ports.remove(port)
-
-
-def ui_base_url(request: Request, ui_public_url: str | None, ui_port: int) -> str:
-    """Where participants reach the 3D app: the configured URL, else this page's host name with
-    the port of the running viser app."""
-    if ui_public_url:
-        return ui_public_url.rstrip("/")
-    port = _running_ui_ports[-1] if _running_ui_ports else ui_port
-    host = request.url.hostname or "127.0.0.1"
-    if ":" in host:
-        host = f"[{host}]"
-    return f"{request.url.scheme}://{host}:{port}"
-
-
-def public_base_url(settings: Settings) -> str:
-    """Where people reach the REST app, for links printed away from a request (e.g. `tidysim
-    ratings create`): TIDYSIM_PUBLIC_URL, else the address a live `tidysim serve` registered
-    (server/hosts.py: the port it really serves on), else the configured host and port."""
-    from server import hosts
-
-    if settings.public_url:
-        return settings.public_url.rstrip("/")
-    live = hosts.live_hosts(settings)
-    newest = max(live, key=lambda host: host.started_at, default=None)
-    return (newest.api_url if newest is not None else settings.api_base_url).rstrip("/")
-
-
-def rater_link(base: str, token: str) -> str:
-    """A rater's link: the token in the fragment, which browsers never send to a server."""
-    return f"{base}/rate#{token}"
-
-
-def viser_link(ui_base: str, param: str, value: str) -> str:
-    """The 3D app's URL carrying `param=value` inside its `?websocket=` URL (see viser_compat)."""
-    parts = urlsplit(ui_base)
-    ws_scheme = "wss" if parts.scheme == "https" else "ws"
-    websocket = f"{ws_scheme}://{parts.netloc}{parts.path.rstrip('/')}/?{param}={quote(value, safe='.')}"
-    return f"{ui_base}/?websocket={quote(websocket, safe='')}"
-
-
-def frame_link(frame_path: str, viser_url: str) -> str:
-    """The frame page with the 3D app's one-time URL in its fragment."""
-    return f"{frame_path}#{quote(viser_url, safe='')}"
-
-
 def frame_page(title: str, config: dict) -> HTMLResponse:
     """The loading screen + iframe page (static/simulator.js); `config` names the hand-off route
     (`handoff`), where to go without a token (`back`) and how the token is kept (`token_key`,
@@ -188,7 +131,7 @@ def study_handoff(
     if participant is None or participant.study.name != study:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "the participant token is unknown for this study")
     ticket = handoffs.issue(session, "participant", study, credentials.credentials)  # type: ignore[union-attr]
-    base = ui_base_url(request, getattr(settings, "ui_public_url", None), settings.ui_port)
+    base = ui_base_url(request.url.scheme, request.url.hostname, settings.ui_public_url, settings.ui_port)
     return {"url": frame_link(f"/study/{study}/3d", viser_link(base, HANDOFF_PARAM, f"{study}.{ticket}"))}
 
 
@@ -215,7 +158,7 @@ def rater_handoff(request: Request, session: SessionDep, settings: SettingsDep, 
     if credentials is None or ratings.rater_for_token(session, credentials.credentials) is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "the rater token is unknown")
     ticket = handoffs.issue(session, "rater", "", credentials.credentials)
-    base = ui_base_url(request, getattr(settings, "ui_public_url", None), settings.ui_port)
+    base = ui_base_url(request.url.scheme, request.url.hostname, settings.ui_public_url, settings.ui_port)
     return {"url": frame_link("/rate/3d", viser_link(base, RATER_PARAM, ticket))}
 
 
