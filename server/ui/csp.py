@@ -19,7 +19,8 @@ What viser's page needs, and the narrowest rule that gives it:
 - style sheets the app inserts (its components, the inline sheet): `'unsafe-inline'` for styles;
 - images, fonts and workers from the page itself, `data:` and `blob:` URLs;
 - framed only by itself and the REST app's pages (the study frame page, the dashboard's preview).
-Nothing else: no plugins, no `<base>`, no forms, no frames inside it.
+Nothing else: no plugins, no `<base>`, no forms, no frames inside it. Browsers need
+`'strict-dynamic'` and `'unsafe-hashes'` (Chrome and Edge 79+, Firefox 108+, Safari 15.4+).
 """
 
 from __future__ import annotations
@@ -89,7 +90,7 @@ def _origin(url: str | None) -> str | None:
 class Policy:
     """The headers of one process's 3D app. The page may be framed by the REST app: the origins of
     `api_base_url` and `public_url`, and, as the study page links to the 3D app on the host name it
-    was reached by (server/ui/pages.py `ui_base_url`), the REST port on the host name of each request."""
+    was reached by (server/links.py `ui_base_url`), the REST port on the host name of each request."""
 
     def __init__(self, api_base_url: str, public_url: str | None = None, index: Path = VISER_INDEX) -> None:
         page = _scripts(index.read_text(encoding="utf-8"))
