@@ -1,10 +1,10 @@
 """The rating study's 3D view: rater tabs of the shared viser server, their autosave and the view.
 
-How a rater gets in (the same pattern as participants' study links, server/ui/pages.py):
+How a rater gets in (the same pattern as participants' study links, server/api/pages.py):
 1. the researcher sends each rater `<public_url>/rate#<rater token>` (from `tidysim ratings
    create` or POST /api/studies/{study}/rating-rounds). The token is in the URL *fragment*, which
    browsers never send to a server, so it stays out of access logs and Referer headers;
-2. the landing page (static/rate.js, routes in server/ui/pages.py) moves the token into this
+2. the landing page (static/rate.js, routes in server/api/pages.py) moves the token into this
    origin's localStorage, removes it from the address bar, shows how rating works, and exchanges
    the token for a one-time ticket (POST /rate/handoff) that opens the frame page /rate/3d with
    the viser app (`?rate=<ticket>` inside its websocket URL) under a loading screen;
@@ -217,6 +217,7 @@ class RaterView:
     # --- start-up -------------------------------------------------------------------------------
 
     def start(self) -> None:
+        chrome.install(self.client)  # a small screen's layout first: arrangements are framed for it
         handoff.identify(self.front_end.ui, self.client, handoff.RATER, self._begin,
                          stopped=lambda: self.closed, on_retry=lambda: self._set_status("reconnecting"))
 
