@@ -11,7 +11,7 @@ if TYPE_CHECKING:
 
     from model.checkpoint import TrainedNeatNet
     from sim_scenes.dataset import Dataset
-    from sim_scenes.truth import Sidecar
+    from sim_scenes.truth import StudyTruth
 
 
 
@@ -62,14 +62,14 @@ def plane(u: np.ndarray) -> tuple[np.ndarray, tuple[str, str]]:
     return u, ("u[0]", "u[1]")
 
 
-def participant_labels(truth: Sidecar, dataset: Dataset, ids: list[str]) -> dict[str, dict[str, str]]:
+def participant_labels(truth: StudyTruth, dataset: Dataset, ids: list[str]) -> dict[str, dict[str, str]]:
     """Participant id -> the sidecar's labels (values as text) for those it knows."""
     external = {p.id: p.external_id for p in dataset.participants}
     found = {pid: truth.find(pid, external.get(pid)) for pid in ids}
     return {pid: {k: str(v) for k, v in person.labels.items()} for pid, person in found.items() if person is not None}
 
 
-def label_panels(truth: Sidecar, labels: dict[str, dict[str, str]], scene_ids: list[str]) -> list[str]:
+def label_panels(truth: StudyTruth, labels: dict[str, dict[str, str]], scene_ids: list[str]) -> list[str]:
     """Every label that varies among the participants: the ones that shape the trained scenes
     (the sidecar's scene_labels) first."""
     first = [n for s in scene_ids for n in truth.scene_labels.get(s, [])]
@@ -77,7 +77,7 @@ def label_panels(truth: Sidecar, labels: dict[str, dict[str, str]], scene_ids: l
     return [n for n in names if len({person.get(n) for person in labels.values()} - {None}) > 1]
 
 
-def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Sidecar | None) -> dict[str, Any]:
+def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: StudyTruth | None) -> dict[str, Any]:
     """Scatter of the user space (first two principal axes when latent_dim > 2), one panel per
     label of the truth sidecar that varies in the study, coloured by that label (training users
     as dots, test users as crosses); one uncoloured panel without a sidecar. Returns each label's

@@ -21,7 +21,7 @@ from sim_scenes.catalog import PAPER_SCENES
 
 if TYPE_CHECKING:
     from sim_scenes.schema import Scene
-    from sim_scenes.simulated import Truth
+    from sim_scenes.simulated import Simulation
 
 
 T = TypeVar("T")
@@ -109,10 +109,10 @@ def push_participant(
     return participant_id
 
 
-def simulate_via_api(client: Client, study: str, n: int, seed: int, progress: bool = False, key: str | None = None) -> Truth:
+def simulate_via_api(client: Client, study: str, n: int, seed: int, progress: bool = False, key: str | None = None) -> Simulation:
     """Simulate `n` participants of an existing study through the participant API, enrolled
     with the researcher `key` of the study. The scenes are the ones the server's study holds.
-    Returns the Truth with the server's participant ids."""
+    Returns the Simulation with the server's participant ids."""
     from sim_scenes.simulated import external_id, simulate_dataset
 
     if n < 1:

@@ -349,7 +349,7 @@ _sidecars: dict[Path, tuple[float, object]] = {}
 def study_sidecar(data_dir: Path, study: str):
     """The study's truth sidecar (where `tidysim simulate` writes it) or None; parsed once per
     change of the file. A file that does not parse counts as none: the overlay stays readable."""
-    from sim_scenes.truth import load_sidecar, study_sidecar_path
+    from sim_scenes.truth import load_study_truth, study_sidecar_path
 
     path = study_sidecar_path(data_dir, study)
     try:
@@ -359,7 +359,7 @@ def study_sidecar(data_dir: Path, study: str):
     cached = _sidecars.get(path)
     if cached is None or cached[0] != mtime:
         try:
-            cached = (mtime, load_sidecar(path))
+            cached = (mtime, load_study_truth(path))
         except ValueError:
             cached = (mtime, None)
         _sidecars[path] = cached

@@ -180,12 +180,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     }
     if args.plot_latent is not None:
         from model.user_space import plot_latent
-        from sim_scenes.truth import load_sidecar
+        from sim_scenes.truth import load_study_truth
 
         png = Path(args.plot_latent) if args.plot_latent else out / "latent.png"
         path = truth_path(args)
         try:
-            truth = load_sidecar(path) if path else None
+            truth = load_study_truth(path) if path else None
         except ValueError as exc:
             raise CliError(f"--truth {exc}") from None
         summary["latent"] = plot_latent(trained, dataset, png, truth)

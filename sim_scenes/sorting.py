@@ -157,7 +157,7 @@ class Item:
 
 
 @dataclass
-class ParticipantTruth:
+class SortingTruth:
     """What the generator knows of one participant: rule, places and each object's place."""
 
     rule: str
@@ -174,7 +174,7 @@ class ParticipantTruth:
 @dataclass
 class SortingStudy:
     dataset: Dataset
-    truth: dict[str, ParticipantTruth]  # participant id -> truth
+    truth: dict[str, SortingTruth]  # participant id -> truth
     held_out: set[str] = field(default_factory=set)  # nouns no training participant saw
     train_ids: list[str] = field(default_factory=list)
     test_ids: list[str] = field(default_factory=list)
@@ -203,7 +203,7 @@ def place_centres(rng: np.random.Generator, n: int) -> np.ndarray:
 
 def _participant(
     rng: np.random.Generator, pid: str, items: list[Item], test: bool, held_out: set[str]
-) -> tuple[Scene, Arrangement, ParticipantTruth]:
+) -> tuple[Scene, Arrangement, SortingTruth]:
     rule = RULES[rng.integers(len(RULES))]
     split_category = str(rng.choice(list(TAXONOMY)))
     pool = [i for i in items if test or i.noun not in held_out]
@@ -253,7 +253,7 @@ def _participant(
         surface=SURFACE,
         objects=objects,
     )
-    return scene, Arrangement(scene=scene.id, placements=placements), ParticipantTruth(rule, centres, place_of, item_of, test)
+    return scene, Arrangement(scene=scene.id, placements=placements), SortingTruth(rule, centres, place_of, item_of, test)
 
 
 def generate(participants: int = 120, test: int = 40, seed: int = 0, held_out_share: float = 0.2) -> SortingStudy:
@@ -280,7 +280,7 @@ def generate(participants: int = 120, test: int = 40, seed: int = 0, held_out_sh
     return SortingStudy(dataset, truth, held_out, train_ids, test_ids)
 
 
-def observation_split(rng: np.random.Generator, truth: ParticipantTruth, held_out: set[str]) -> tuple[list[str], list[str]]:
+def observation_split(rng: np.random.Generator, truth: SortingTruth, held_out: set[str]) -> tuple[list[str], list[str]]:
     """(observed, to place) object ids of a test participant's scene: in every place one object
     to place (a held-out noun where the place has one) and the rest observed; a place of one
     object keeps it observed."""
@@ -299,7 +299,7 @@ def observation_split(rng: np.random.Generator, truth: ParticipantTruth, held_ou
     return observed, asked
 
 
-def right_place(truth: ParticipantTruth, object_id: str, x: float, y: float) -> bool:
+def right_place(truth: SortingTruth, object_id: str, x: float, y: float) -> bool:
     """Whether (x, y) is nearest to the object's own place."""
     nearest = int(np.argmin(np.hypot(truth.places[:, 0] - x, truth.places[:, 1] - y)))
     return nearest == truth.place_of[object_id]

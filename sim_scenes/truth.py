@@ -43,7 +43,7 @@ class ParticipantTruth(Strict):
         return self
 
 
-class Sidecar(Strict):
+class StudyTruth(Strict):
     format: Literal["tidysim-truth"] = TRUTH_FORMAT
     version: Literal[2] = TRUTH_VERSION
     study: str
@@ -53,7 +53,7 @@ class Sidecar(Strict):
     participants: list[ParticipantTruth]
 
     @model_validator(mode="after")
-    def _consistent(self) -> Sidecar:
+    def _consistent(self) -> StudyTruth:
         for key in ("participant_id", "external_id"):
             ids = [getattr(p, key) for p in self.participants if getattr(p, key)]
             if len(set(ids)) != len(ids):
@@ -115,7 +115,7 @@ def study_sidecar_path(data_dir: Path, study: str) -> Path:
 V1_LABELS = ("handedness", "grouping", "line_axis", "size_order", "group_flip", "spacing", "sloppy")
 
 
-def _from_v1(data: dict[str, Any]) -> Sidecar:
+def _from_v1(data: dict[str, Any]) -> StudyTruth:
     from sim_scenes.catalog import catalog
 
     people = []
@@ -129,17 +129,17 @@ def _from_v1(data: dict[str, Any]) -> Sidecar:
     scenes = {scene for person in data["participants"].values() for scene in person["ideal"]}
     scene_labels = {s: ["grouping", "line_axis"] if kinds[s] == "abstract" else ["handedness"] for s in scenes if s in kinds}
     generator = {"name": "tidysim simulate", "seed": data.get("seed"), "config": data.get("config", {})}
-    return Sidecar(study=data["study"], generator=generator, scene_labels=scene_labels, participants=people)
+    return StudyTruth(study=data["study"], generator=generator, scene_labels=scene_labels, participants=people)
 
 
-def parse_sidecar(data: Any, shown: str = "truth sidecar") -> Sidecar:
+def parse_study_truth(data: Any, shown: str = "truth sidecar") -> StudyTruth:
     """Validate a decoded sidecar (version 2, or version 1 converted). ValueError names the problem."""
     if not isinstance(data, dict) or data.get("format") != TRUTH_FORMAT:
         raise ValueError(f"{shown}: not a {TRUTH_FORMAT} file (format must be {TRUTH_FORMAT!r})")
     try:
         if data.get("version") == 1:
             return _from_v1(data)
-        return Sidecar.model_validate(data)
+        return StudyTruth.model_validate(data)
     except ValidationError as exc:
         fields = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or '(top level)'}: {e['msg']}" for e in exc.errors())
         raise ValueError(f"{shown}: {fields}") from None
@@ -147,7 +147,7 @@ def parse_sidecar(data: Any, shown: str = "truth sidecar") -> Sidecar:
         raise ValueError(f"{shown}: version 1 file without {exc}") from None
 
 
-def load_sidecar(path: str | Path) -> Sidecar:
+def load_study_truth(path: str | Path) -> StudyTruth:
     path = Path(path)
     try:
         data = json.loads(path.read_text())
@@ -155,10 +155,10 @@ def load_sidecar(path: str | Path) -> Sidecar:
         raise ValueError(f"{path}: no such file") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not valid JSON: {exc}") from None
-    return parse_sidecar(data, str(path))
+    return parse_study_truth(data, str(path))
 
 
-def save_sidecar(sidecar: Sidecar, path: str | Path) -> None:
+def save_study_truth(sidecar: StudyTruth, path: str | Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(sidecar.model_dump(mode="json", exclude_none=True), indent=1, sort_keys=True) + "\n")

@@ -11,7 +11,7 @@ from typing import Any
 from model.methods.base import Pose, TrainingData, UserExamples
 from sim_scenes.dataset import Dataset, Participant
 from sim_scenes.schema import Scene
-from sim_scenes.truth import ParticipantTruth, Sidecar, load_sidecar
+from sim_scenes.truth import ParticipantTruth, StudyTruth, load_study_truth
 
 
 def held_out_ids(scene: Scene) -> set[str]:
@@ -66,13 +66,13 @@ class GroundTruth:
     """A study's ground-truth sidecar (`sim_scenes.truth`), looked up by the dataset's participant
     ids: each participant's ideal arrangement per scene and their categorical labels."""
 
-    def __init__(self, sidecar: Sidecar, dataset: Dataset | None = None) -> None:
+    def __init__(self, sidecar: StudyTruth, dataset: Dataset | None = None) -> None:
         self.sidecar = sidecar
         self._external = {p.id: p.external_id for p in dataset.participants} if dataset is not None else {}
 
     @classmethod
     def load(cls, path: str | Path, dataset: Dataset | None = None) -> GroundTruth:
-        return cls(load_sidecar(path), dataset)
+        return cls(load_study_truth(path), dataset)
 
     def _person(self, user_id: str) -> ParticipantTruth | None:
         return self.sidecar.find(user_id, self._external.get(user_id))

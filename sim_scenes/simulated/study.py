@@ -1,4 +1,4 @@
-"""A whole simulated study: the dataset and its ground truth (`Truth`, saved as the generic
+"""A whole simulated study: the dataset and the simulation behind it (`Simulation`, saved as the generic
 truth sidecar of `sim_scenes.truth`)."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from sim_scenes.schema import Scene
 from sim_scenes.simulated.arrangements import DRAFTS_PER_SCENE, ideal_arrangement, noisy_arrangement
 from sim_scenes.simulated.profiles import Profile, ProfileConfig, participant_rngs, sample_profile
 from sim_scenes.simulated.rules import match_roles
-from sim_scenes.truth import V1_LABELS, ParticipantTruth, Sidecar, load_sidecar, save_sidecar
+from sim_scenes.truth import V1_LABELS, ParticipantTruth, StudyTruth, load_study_truth, save_study_truth
 
 
 def external_id(index: int) -> str:
@@ -21,7 +21,7 @@ def external_id(index: int) -> str:
 
 
 @dataclass
-class Truth:
+class Simulation:
     """The ground truth of a simulated study, stored apart from its dataset: each simulated
     participant's profile and their ideal arrangement of every catalogue scene (and every
     study scene), keyed by external id. `participant_ids` maps external ids to the ids the
@@ -43,7 +43,7 @@ class Truth:
         """Dataset participant id -> external id."""
         return {pid: ext for ext, pid in self.participant_ids.items()}
 
-    def sidecar(self) -> Sidecar:
+    def study_truth(self) -> StudyTruth:
         people = [
             ParticipantTruth(
                 participant_id=self.participant_ids.get(ext),
@@ -55,13 +55,13 @@ class Truth:
             for ext, profile in self.profiles.items()
         ]
         generator = {"name": "tidysim simulate", "seed": self.seed, "config": asdict(self.config)}
-        return Sidecar(study=self.study, generator=generator, scene_labels=self.scene_labels, participants=people)
+        return StudyTruth(study=self.study, generator=generator, scene_labels=self.scene_labels, participants=people)
 
     def to_json(self) -> dict[str, object]:
-        return self.sidecar().model_dump(mode="json", exclude_none=True)
+        return self.study_truth().model_dump(mode="json", exclude_none=True)
 
     @classmethod
-    def from_sidecar(cls, sidecar: Sidecar) -> Truth:
+    def from_study_truth(cls, sidecar: StudyTruth) -> Simulation:
         """Back from a sidecar this simulator wrote (it keeps each participant's profile)."""
         people = {p.external_id: p for p in sidecar.participants if p.external_id and p.profile is not None}
         if len(people) != len(sidecar.participants):
@@ -95,12 +95,12 @@ def scene_labels(scene: Scene) -> list[str]:
     return ["handedness"] if match_roles(scene) else ["handedness", "size_order"]
 
 
-def save_truth(truth: Truth, path: str | Path) -> None:
-    save_sidecar(truth.sidecar(), path)
+def save_truth(truth: Simulation, path: str | Path) -> None:
+    save_study_truth(truth.study_truth(), path)
 
 
-def load_truth(path: str | Path) -> Truth:
-    return Truth.from_sidecar(load_sidecar(path))
+def load_truth(path: str | Path) -> Simulation:
+    return Simulation.from_study_truth(load_study_truth(path))
 
 
 def simulate_dataset(
@@ -111,9 +111,9 @@ def simulate_dataset(
     config: ProfileConfig = ProfileConfig(),
     title: str = "",
     scenes: dict[str, Scene] | None = None,
-) -> tuple[Dataset, Truth]:
+) -> tuple[Dataset, Simulation]:
     """A simulated study of `n` participants ("sim-0001"...), each arranging `scene_ids` in
-    order with their own noise, plus its Truth. Deterministic in (seed, config, scenes).
+    order with their own noise, plus its Simulation. Deterministic in (seed, config, scenes).
     `scenes` gives scene definitions that take precedence over the catalogue's (e.g. the ones a
     server's study holds); participant ids equal external ids until a server
     assigns its own (see `server.simulate_commands`)."""
@@ -144,7 +144,7 @@ def simulate_dataset(
         scenes=study_scenes,
         participants=participants,
     )
-    truth = Truth(
+    truth = Simulation(
         study=study_name,
         seed=seed,
         config=config,

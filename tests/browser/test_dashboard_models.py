@@ -58,7 +58,7 @@ def xy(points) -> list[float]:
 
 
 def test_models_page_versions_user_space_and_predict(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:
-    from sim_scenes.truth import load_sidecar, study_sidecar_path
+    from sim_scenes.truth import load_study_truth, study_sidecar_path
 
     page, errors = signed_in(new_page, study)
     page.goto(f"{study.api_url}/dashboard#/studies/{ms.STUDY}/models")
@@ -84,7 +84,7 @@ def test_models_page_versions_user_space_and_predict(study: ms.ModelStudy, rest:
     assert points == {p["participant_id"]: (p["x"], p["y"]) for p in space["points"]}
 
     # coloured by a label of the truth sidecar: each point in its own participant's group
-    sidecar = load_sidecar(study_sidecar_path(study.settings.data_dir, ms.STUDY))
+    sidecar = load_study_truth(study_sidecar_path(study.settings.data_dir, ms.STUDY))
     options = page.locator("#space-colour option").all_inner_texts()
     assert options[:-1] == space["labels"] and space["labels"], "the simulated participants' labels are offered"
     external = {p["participant_id"]: p["external_id"] for p in participants}

@@ -40,7 +40,7 @@ def test_held_out_objects_never_reach_training_data(small_study):
 def test_ground_truth_ideal_is_closer_than_the_noisy_submission_to_itself(small_study):
     dataset, truth, _ = small_study
     study = StudyData(dataset, [], [p.id for p in dataset.participants])
-    gt = GroundTruth(truth.sidecar(), dataset)
+    gt = GroundTruth(truth.study_truth(), dataset)
     user = study.users[dataset.participants[0].id]
     ideal = gt.ideal(user.user_id, study.scenes["dining"])
     own = user.arrangements["dining"]
@@ -107,7 +107,7 @@ def test_peer_oracle_knowing_handedness_beats_the_population_mean(small_study):
     from model.methods import Target, get_method
 
     dataset, truth, _ = small_study
-    study, gt = split_study(dataset, n_test=3, seed=0), GroundTruth(truth.sidecar(), dataset)
+    study, gt = split_study(dataset, n_test=3, seed=0), GroundTruth(truth.study_truth(), dataset)
     scene = study.scenes["dining"]
     mean_position = get_method("Mean-Position")
     mean_position.fit(study.training(["dining"]))

@@ -78,7 +78,7 @@ def test_user_space_carries_the_truth_labels(client: TestClient, admin: dict, se
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(served["truth_file"].read_bytes())
     space = client.get(f"/api/studies/{STUDY}/models/1/user-space", headers=admin).json()
-    sidecar = served["truth"].sidecar()
+    sidecar = served["truth"].study_truth()
     assert space["labels"], "the simulated participants differ in some label"
     external = {p.id: p.external_id for p in served["dataset"].participants}
     for point in space["points"]:

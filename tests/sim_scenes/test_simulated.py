@@ -323,11 +323,11 @@ def test_sidecar_carries_labels_and_ideals_for_any_generator(tmp_path: Path) -> 
     import gzip
     import json
 
-    from sim_scenes.truth import load_sidecar, parse_sidecar
+    from sim_scenes.truth import load_study_truth, parse_study_truth
 
     dataset, truth = simulate_dataset("s", ["dining", "abstract_1"], 3, seed=2)
     save_truth(truth, tmp_path / "s.json")
-    sidecar = load_sidecar(tmp_path / "s.json")
+    sidecar = load_study_truth(tmp_path / "s.json")
     person = sidecar.find("sim-0002")
     assert person.labels["handedness"] == truth.profiles["sim-0002"].handedness
     assert person.ideal["dining"] == truth.ideal("sim-0002", "dining")
@@ -335,10 +335,10 @@ def test_sidecar_carries_labels_and_ideals_for_any_generator(tmp_path: Path) -> 
     assert sidecar.problems(dataset) == []
     outside = {"format": "tidysim-truth", "version": 2, "study": "x", "participants": [
         {"external_id": "ext-1", "labels": {"habit": "tidy"}, "ideal": {"dining": [{"object": "plate", "x": 0.1, "y": 0.2}]}}]}
-    found = parse_sidecar(outside).find("p_server_given", external_id="ext-1")
+    found = parse_study_truth(outside).find("p_server_given", external_id="ext-1")
     assert found.labels == {"habit": "tidy"} and found.ideal["dining"][0].x == 0.1
     v1 = json.loads(gzip.decompress((Path(__file__).parents[2] / "results/sim75/data/sim75.truth.json.gz").read_bytes()))
-    old = parse_sidecar(v1)
+    old = parse_study_truth(v1)
     assert len(old.participants) == 75 and old.scene_labels["office"] == ["handedness"]
     assert old.find(v1["participants"]["sim-0001"]["participant_id"]).labels["grouping"] in ("colour", "shape")
 
@@ -350,11 +350,11 @@ def test_sidecar_carries_labels_and_ideals_for_any_generator(tmp_path: Path) -> 
     ({"scene_labels": {"dining": ["mood"]}}, "no participant has the labels ['mood']"),
 ])
 def test_a_broken_sidecar_is_refused_naming_the_problem(change, message) -> None:
-    from sim_scenes.truth import parse_sidecar
+    from sim_scenes.truth import parse_study_truth
 
     data = {"format": "tidysim-truth", "version": 2, "study": "x", "participants": [{"participant_id": "a"}], **change}
     with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
-        parse_sidecar(data, "lab.truth.json")
+        parse_study_truth(data, "lab.truth.json")
 
 
 # --- generic rules on a researcher's own scenes ----------------------------------------------
@@ -400,7 +400,7 @@ def test_simulate_arranges_scene_files_from_a_folder(tmp_path: Path, monkeypatch
     from server.config import get_settings
     from server.db import upgrade
     from sim_scenes.dataset import load
-    from sim_scenes.truth import load_sidecar
+    from sim_scenes.truth import load_study_truth
 
     folder = tmp_path / "lab"
     folder.mkdir()
@@ -416,7 +416,7 @@ def test_simulate_arranges_scene_files_from_a_folder(tmp_path: Path, monkeypatch
                      "--participants", "3", "--seed", "1", "--export", str(out)]) == 0
     finally:
         get_settings.cache_clear()
-    dataset, sidecar = load(out), load_sidecar(tmp_path / "lab.truth.json")
+    dataset, sidecar = load(out), load_study_truth(tmp_path / "lab.truth.json")
     assert dataset.study.scenes == ["lab_shelf", "dining"] and dataset.scene("lab_shelf").objects == scene.objects
     assert sidecar.problems(dataset) == [] and sidecar.scene_labels["lab_shelf"] == ["handedness", "size_order"]
     for participant in dataset.participants:
