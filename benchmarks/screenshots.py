@@ -1,5 +1,6 @@
 """Screenshots of the participant front end for the docs (docs/img/), taken in headless Debian
-Chromium exactly as a participant on a laptop sees the app.
+Chromium exactly as a participant on a laptop sees the app (and a phone and a tablet held
+upright: SMALL_SCREENS).
 
     .venv/bin/python benchmarks/screenshots.py            # every bundled scene + the study pages
     .venv/bin/python benchmarks/screenshots.py office     # only some scenes
@@ -24,15 +25,16 @@ sys.path.insert(0, str(REPO))
 
 from server import handoffs  # noqa: E402
 from server.db import session_factory  # noqa: E402
-from server.ui.pages import HANDOFF_PARAM, frame_link, viser_link  # noqa: E402
+from server.links import HANDOFF_PARAM, frame_link, viser_link  # noqa: E402
 from sim_scenes.catalog import get_scene  # noqa: E402
 from sim_scenes.simulated import ideal_arrangement, sample_profiles  # noqa: E402
-from tests.browser.driver import Stack, launch_chromium, ui, wait_for_scene, wait_until  # noqa: E402
+from tests.browser.driver import DEVICES, Stack, launch_chromium, ui, wait_for_scene, wait_until  # noqa: E402
 
 SCENES = ["abstract_1", "abstract_2", "dining", "office", "bathroom_shelf"]
 OUT = REPO / "docs" / "img"
 VIEWPORT = {"width": 1366, "height": 768}
 SELECTED = {"abstract_1": None, "abstract_2": None, "dining": "plate", "office": "mug", "bathroom_shelf": "tumbler"}
+SMALL_SCREENS = {"phone": "dining", "tablet": "dining"}  # device (tests/browser/driver.py DEVICES) -> scene
 
 
 def wait_for_still_frame(page, timeout: float = 60.0) -> bytes:
@@ -68,15 +70,16 @@ def open_scene_with_arrangement(stack: Stack, page, scene_id: str) -> object:
     return wait_for_scene(page, stack, participant_id, scene_id, timeout=90)
 
 
-def shoot_scene(stack: Stack, browser, scene_id: str) -> Path:
-    context = browser.new_context(viewport=VIEWPORT)
+def shoot_scene(stack: Stack, browser, scene_id: str, device: str | None = None) -> Path:
+    options = {"viewport": VIEWPORT} if device is None else DEVICES[device]
+    context = browser.new_context(**options)
     try:
         page = context.new_page()
         view = open_scene_with_arrangement(stack, page, scene_id)
         if SELECTED.get(scene_id):
             view.editor.select(SELECTED[scene_id])
         wait_for_still_frame(page)
-        path = OUT / f"scene-{scene_id}.png"
+        path = OUT / (f"scene-{scene_id}.png" if device is None else f"scene-{scene_id}-{device}.png")
         page.screenshot(path=str(path))
         return path
     finally:
@@ -131,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("scenes", nargs="*", default=SCENES, help="scene ids (default: all bundled)")
     parser.add_argument("--no-pages", action="store_true", help="skip consent / instructions / finish")
+    parser.add_argument("--no-small-screens", action="store_true", help="skip the phone and tablet")
     args = parser.parse_args(argv)
     OUT.mkdir(parents=True, exist_ok=True)
     from playwright.sync_api import sync_playwright
@@ -142,6 +146,9 @@ def main(argv: list[str] | None = None) -> int:
                 browser = launch_chromium(playwright)
                 for scene_id in args.scenes:
                     print(shoot_scene(stack, browser, scene_id).relative_to(REPO))
+                if not args.no_small_screens:
+                    for device, scene_id in SMALL_SCREENS.items():
+                        print(shoot_scene(stack, browser, scene_id, device).relative_to(REPO))
                 if not args.no_pages:
                     for path in shoot_study_pages(stack, browser):
                         print(path.relative_to(REPO))
