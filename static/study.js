@@ -112,11 +112,16 @@
     const held = loadSaved();
     const answer = await api("POST", `/api/studies/${encodeURIComponent(config.study)}/enrol`, null, {
       external_id: externalId, consent: true, resume_token: held ? held.token : null,
+      consent_version: config.consent_version,
       prolific_study_id: prolificId("STUDY_ID"), prolific_session_id: prolificId("SESSION_ID"),
     });
     if (answer.status === 200 || answer.status === 201) {
       save({ token: answer.data.token, participant_id: answer.data.participant_id, external_id: externalId });
       showInstructions();
+    } else if (answer.status === 409 && answer.data && answer.data.detail === config.consent_changed) {
+      // the researcher changed the consent while this page was open: the new text, read afresh
+      show(el("h1", {}, "The consent has changed"), el("p", { class: "notice" }, describe(answer)),
+        el("div", { class: "actions" }, el("button", { onclick: () => window.location.reload() }, "Read it again")));
     } else if (answer.status === 409) {
       showProblem("You have already started this study", describe(answer));
     } else if (answer.status === 429) {

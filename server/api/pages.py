@@ -113,6 +113,9 @@ def study_landing(study: str, request: Request, session: SessionDep) -> HTMLResp
         "instructions": row.instructions,
         "scenes": len(row.scene_links),
         "ask_for_computer": row.ask_for_computer,  # study.js: phones and tablets see no consent
+        # the version of the consent shown: an enrolment after the researcher changed it is refused
+        "consent_version": crud.consent_version_of(session, row) or None,
+        "consent_changed": crud.CONSENT_CHANGED,
     }
     # A known id is told before the consent is shown (the browser that enrolled it holds its
     # token and resumes; any other is refused by the enrolment anyway, after its consent).

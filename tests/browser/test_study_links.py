@@ -213,3 +213,23 @@ def test_ui_server_restart_resumes_the_same_scene(stack, page) -> None:
     view = wait_for_scene(page, stack, participant, "abstract_1", timeout=60)
     assert view.editor.layout.poses == poses
 
+
+
+def test_a_consent_changed_while_the_page_is_open_is_read_again_before_enrolling(stack, page) -> None:
+    """The page sends the consent version it showed: agreeing to a text the researcher has since
+    changed enrols nobody and shows the new text; agreeing to that one enrols with its version."""
+    study = stack.create_study("consent-edit", ["abstract_1"], consent_text="We keep your arrangements.")
+    page.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-reader")
+    expect(page.get_by_text("We keep your arrangements.")).to_be_visible()
+    changed = stack.http.patch(f"/api/studies/{study}", json={"consent_text": "We keep your arrangements and your id."})
+    assert changed.status_code == 200, changed.text
+
+    page.get_by_role("button", name="I agree").click()
+    expect(page.get_by_role("heading", name="The consent has changed")).to_be_visible()
+    assert stack.participants(study) == []
+    page.get_by_role("button", name="Read it again").click()
+    expect(page.get_by_text("We keep your arrangements and your id.")).to_be_visible()
+    page.get_by_role("button", name="I agree").click()
+    expect(page.get_by_role("heading", name="How it works")).to_be_visible()
+    versions = {p["external_id"]: p["consent_version"] for p in stack.export(study)["participants"]}
+    assert versions == {"P-reader": 2}
