@@ -137,12 +137,16 @@ def test_a_study_is_created_and_edited_with_catalogue_scenes(page, stack: Stack)
     page.check("#scene-choices input[value='office']")
     page.fill("#f-consent_text", "We store how you arrange objects.")
     page.fill("#f-completion_code", "DASH42")
+    page.check("#f-ask_for_computer")
     page.get_by_role("button", name="Create study").click()
     page.locator("#stat-enrolled").wait_for()
     stored = stack.http.get("/api/studies/dash-form").json()
     assert (stored["title"], stored["scenes"], stored["completion_code"]) == ("Made in the dashboard", ["dining", "office"], "DASH42")
+    assert stored["ask_for_computer"] is True
     page.get_by_role("link", name="Edit study").click()
     page.fill("#f-title", "Renamed")
+    assert page.is_checked("#f-ask_for_computer")
+    page.uncheck("#f-ask_for_computer")
     page.uncheck("#scene-choices input[value='dining']")
     page.fill("#f-redirect_url", "ftp://example.org/done")  # a URL the browser accepts, the API does not
     page.get_by_role("button", name="Save").click()
@@ -152,6 +156,7 @@ def test_a_study_is_created_and_edited_with_catalogue_scenes(page, stack: Stack)
     page.locator("#stat-enrolled").wait_for()
     stored = stack.http.get("/api/studies/dash-form").json()
     assert (stored["title"], stored["scenes"]) == ("Renamed", ["office"]) and stored["redirect_url"].startswith("https://app.prolific.com/")
+    assert stored["ask_for_computer"] is False
     assert [e for e in errors if "422" not in e] == []
 
 

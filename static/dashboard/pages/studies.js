@@ -173,7 +173,9 @@ async function showConsent(study, box, ctx) {
       el('tr', {}, el('th', { text: 'Consent' }), el('td', { id: 'consent-current',
         text: current ? `version ${current.version}, since ${formatTime(current.created_at)}` : '–' })),
       el('tr', {}, el('th', { text: 'Completion code' }), el('td', { text: study.completion_code || '–' })),
-      el('tr', {}, el('th', { text: 'Redirect URL' }), el('td', { text: study.redirect_url || '–' })))),
+      el('tr', {}, el('th', { text: 'Redirect URL' }), el('td', { text: study.redirect_url || '–' })),
+      el('tr', {}, el('th', { text: 'Devices' }), el('td', { id: 'devices',
+        text: study.ask_for_computer ? 'computers only (phones and tablets are asked for one)' : 'any' })))),
     el('table', { class: 'plain', id: 'consent-versions' },
       el('thead', {}, el('tr', {}, ...['Version', 'Since', 'Agreed', 'Text'].map((h) => el('th', { text: h })))),
       el('tbody', {}, versions.slice().reverse().map((v) => el('tr', { dataset: { version: v.version } },
@@ -258,7 +260,8 @@ async function renderForm(root, study, ctx) {
     const ticked = [...form.querySelectorAll('input[name="scenes"]:checked')].map((i) => i.value);
     const scenes = [...(study ? study.scenes.filter((s) => ticked.includes(s)) : []), ...ticked.filter((s) => !study || !study.scenes.includes(s))];
     const body = { title: value('title'), consent_text: value('consent_text'), instructions: value('instructions'),
-      completion_code: value('completion_code') || null, redirect_url: value('redirect_url') || null };
+      completion_code: value('completion_code') || null, redirect_url: value('redirect_url') || null,
+      ask_for_computer: form.querySelector('#f-ask_for_computer').checked };
     if (!locked) body.scenes = scenes;
     try {
       const saved = study
@@ -282,6 +285,8 @@ async function renderForm(root, study, ctx) {
   field('instructions', 'Instructions', study?.instructions, 'textarea'),
   field('completion_code', 'Completion code', study?.completion_code, 'text', 'shown when a participant finishes (e.g. Prolific\'s)'),
   field('redirect_url', 'Redirect URL', study?.redirect_url, 'url', 'where a participant goes after finishing (optional)'),
+  el('label', { class: 'inline' }, el('input', { type: 'checkbox', id: 'f-ask_for_computer', checked: Boolean(study?.ask_for_computer) }),
+    el('span', { text: 'Computers only: ask people on a phone or tablet to use a computer, before the consent' })),
   error,
   el('div', { class: 'actions' },
     el('button', { type: 'submit', text: study ? 'Save' : 'Create study' }),
