@@ -4,7 +4,8 @@ from the study's active model (or any fitted method by name).
 The hot path (measured in benchmarks/bench_predict.py) keeps per-request work small. The event loop
 only parses the body and awaits; `PredictionService` does the rest on one thread, in batches: it
 takes every waiting request (opportunistic: no waiting for a batch to fill, so a lone request is
-not delayed), and
+not delayed; but when the queue runs empty it yields the GIL once to the event loop, which may be
+parsing requests that arrived together, and takes those too: `_drain`), and
 - does their database part in one session: one key check per distinct key, one active-version
   lookup per distinct (study, method), with prebuilt Core queries (a model swap takes effect with
   the next batch); the study is read as (id, name) and its pinned scenes as (pk, scene id), cached
@@ -24,6 +25,7 @@ import asyncio
 import math
 import queue
 import threading
+import time
 from collections.abc import MutableMapping
 from dataclasses import dataclass
 from functools import lru_cache
@@ -423,12 +425,26 @@ class _Job:
 
 
 def _drain(jobs: queue.SimpleQueue[_Job]) -> list[_Job]:
-    """The next job (waiting for one) and whatever else is queued, up to MAX_BATCH."""
+    """The next job (waiting for one) and whatever else is queued, up to MAX_BATCH. When the queue
+    is empty the thread yields the GIL once (time.sleep(0)) and looks again, as long as that found
+    more: requests that arrived together are still being parsed on the event loop, which waits for
+    the GIL, and each batch costs NeatNet a fixed ~3 ms of tensor operations. A lone request waits
+    for one yield (microseconds when nothing else runs)."""
     batch = [jobs.get()]
     while len(batch) < MAX_BATCH:
         try:
             batch.append(jobs.get_nowait())
+            continue
         except queue.Empty:
+            pass
+        before = len(batch)
+        time.sleep(0)
+        while len(batch) < MAX_BATCH:
+            try:
+                batch.append(jobs.get_nowait())
+            except queue.Empty:
+                break
+        if len(batch) == before:
             break
     return batch
 

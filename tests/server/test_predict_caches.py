@@ -40,3 +40,29 @@ def test_the_loaded_models_keep_a_bounded_study_cache() -> None:
     studies = model_registry.LoadedModels().studies
     assert isinstance(studies, TTLCache)
     assert studies.maxsize == model_registry.STUDY_CACHE_SIZE and studies.ttl == model_registry.STUDY_CACHE_SECONDS
+
+
+def test_a_batch_takes_what_the_event_loop_queues_while_the_service_yields(monkeypatch) -> None:
+    """_drain yields the GIL when the queue is empty and looks again as long as a yield found more:
+    here the first two yields let two more requests in, the third finds none and ends the batch."""
+    import queue
+
+    from server import predict
+
+    jobs: queue.SimpleQueue = queue.SimpleQueue()
+    for name in ("a", "b"):
+        jobs.put(name)
+    arriving = ["c", "d"]
+    yields = []
+
+    def sleep(seconds: float) -> None:  # stands for the event loop running while the service thread waits
+        yields.append(seconds)
+        if arriving:
+            jobs.put(arriving.pop(0))
+
+    monkeypatch.setattr(predict.time, "sleep", sleep)
+    assert predict._drain(jobs) == ["a", "b", "c", "d"]
+    assert yields == [0, 0, 0]
+    jobs.put("e")
+    monkeypatch.setattr(predict, "MAX_BATCH", 1)
+    assert predict._drain(jobs) == ["e"] and len(yields) == 3  # a full batch does not yield
