@@ -26,7 +26,15 @@ from sim_scenes.simulated.profiles import Profile, ProfileConfig, sample_profile
 from sim_scenes.simulated.rows import HANDLED_WORDS, TALL
 from sim_scenes.simulated.rules import DINING, OFFICE, RULE_SETS, Role, RuleSet, match_roles
 from sim_scenes.simulated.scoring import PROXY_RATING_SCALE_CM, arrangement_error_cm, proxy_rating
-from sim_scenes.simulated.study import Simulation, external_id, load_truth, profile_labels, save_truth, scene_labels, simulate_dataset
+from sim_scenes.simulated.study import (
+    Simulation,
+    external_id,
+    load_truth,
+    profile_labels,
+    save_truth,
+    scene_labels,
+    simulate_dataset,
+)
 
 __all__ = [
     "DINING",
