@@ -83,6 +83,23 @@ def revoke_api_key(session: Session, key_id: int) -> m.ApiKey:
     return row
 
 
+def rescope_api_key(session: Session, key_id: int, studies: Sequence[str] | None, caller_id: int | None) -> m.ApiKey:
+    """Change the studies a live key reaches (None: every study, an admin key). The caller's own
+    key cannot change its reach: an admin narrowing itself would lose the keys page."""
+    row = session.get(m.ApiKey, key_id)
+    if row is None:
+        raise NotFound(f"no researcher key {key_id}")
+    if row.revoked_at is not None:
+        raise Conflict(f"key {key_id} ({row.name}) is revoked: create a new key instead")
+    if row.id == caller_id:
+        raise Conflict("a key cannot change its own reach: use another admin key, or create a scoped key")
+    if studies is not None and not studies:
+        raise InvalidInput(("body", "studies"), "a key scoped to no study reaches nothing: name a study, or none for an admin key")
+    row.studies = sorted(set(studies)) if studies is not None else None
+    session.flush()
+    return row
+
+
 def revoke_api_keys(session: Session, name: str) -> int:
     keys = session.scalars(select(m.ApiKey).where(m.ApiKey.name == name, m.ApiKey.revoked_at.is_(None))).all()
     for key in keys:

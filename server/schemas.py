@@ -243,6 +243,12 @@ class KeyIn(_In):
     )
 
 
+class KeyScopeIn(_In):
+    studies: Annotated[list[StudyName], Field(min_length=1, max_length=MAX_STUDY_SCENES)] | None = Field(
+        description="the only studies the key reaches from now on; null: every study (an admin key)"
+    )
+
+
 class KeyOut(BaseModel):
     id: int
     name: str

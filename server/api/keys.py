@@ -1,5 +1,5 @@
 """Researcher keys, for an admin key only: list them, create one (shown once, for every study or
-scoped to some), revoke one. A study-scoped key is refused (403) on every route here."""
+scoped to some), change the studies one reaches, revoke one. A study-scoped key is refused (403) on every route here."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from server import crud
 from server import models as m
 from server.db import writing
 from server.deps import ResearcherDep, SessionDep
-from server.schemas import KeyCreated, KeyIn, KeyOut
+from server.schemas import KeyCreated, KeyIn, KeyOut, KeyScopeIn
 
 router = APIRouter(tags=["researcher"])
 KeyId = Path(ge=1, le=2**31 - 1, description="the key's id, as in GET /api/keys")
@@ -46,6 +46,17 @@ def create_key(body: KeyIn, session: SessionDep, key: AdminDep) -> KeyCreated:
         reach = f"studies: {', '.join(row.studies)}" if row.studies is not None else "admin"
         crud.audit(session, key.name, "create_key", f"{row.name} ({reach})")
     return KeyCreated(**key_out(row, key).model_dump(), key=secret)
+
+
+@router.patch("/api/keys/{key_id}")
+def rescope_key(body: KeyScopeIn, session: SessionDep, key: AdminDep, key_id: int = KeyId) -> KeyOut:
+    """Change the studies a key reaches, at once for its next request; not the caller's own key
+    and not a revoked one (409)."""
+    with writing(session):
+        row = crud.rescope_api_key(session, key_id, body.studies, key.key_id)
+        reach = f"studies: {', '.join(row.studies)}" if row.studies is not None else "admin"
+        crud.audit(session, key.name, "scope_key", f"{row.name} (key {row.id}, {reach})")
+    return key_out(row, key)
 
 
 @router.post("/api/keys/{key_id}/revoke")

@@ -347,6 +347,7 @@ def test_try_the_study_opens_a_test_run_marked_and_left_out(page, stack: Stack) 
 
 def test_an_admin_key_makes_scopes_and_revokes_keys(page, new_page, stack: Stack) -> None:
     stack.create_study("dash-keys", ["office"])
+    stack.create_study("dash-keys-two", ["office"])
     errors = sign_in(page, stack, hash_="#/keys")
     page.locator("#keys tbody tr").first.wait_for()
     before = {row.get_attribute("data-key") for row in page.locator("#keys tbody tr").all()}
@@ -354,7 +355,7 @@ def test_an_admin_key_makes_scopes_and_revokes_keys(page, new_page, stack: Stack
     page.check("#reach-some")
     page.get_by_role("button", name="Create key").click()
     page.locator("#key-error", has_text="Tick the studies").wait_for()  # scoped to nothing: said, nothing made
-    page.check("#key-study-choices input[value='dash-keys']")
+    page.check("#reach-study-choices input[value='dash-keys']")
     page.get_by_role("button", name="Create key").click()
     secret = page.locator("#new-key").inner_text()
     assert secret.startswith("tsk_")
@@ -369,6 +370,20 @@ def test_an_admin_key_makes_scopes_and_revokes_keys(page, new_page, stack: Stack
     assert [r.get_attribute("data-study") for r in holder.locator("#studies tbody tr").all()] == ["dash-keys"]
     holder.goto(f"{stack.api_url}/dashboard#/keys")
     holder.locator("#keys-note", has_text="needs an admin key").wait_for()
+    # Its reach changed to the other study: at once for its next request.
+    row.get_by_role("button", name="Change reach").click()
+    reach = page.locator("#change-reach")
+    reach.locator("input[value='dash-keys']").uncheck()
+    reach.get_by_role("button", name="Save").click()
+    reach.get_by_text("Tick the studies").wait_for()  # nothing ticked: said, nothing changed
+    reach.locator("input[value='dash-keys-two']").check()
+    reach.get_by_role("button", name="Save").click()
+    expect(row).to_contain_text("dash-keys-two")
+    as_holder = {"Authorization": f"Bearer {secret}"}
+    names = [s["name"] for s in httpx.get(f"{stack.api_url}/api/studies", headers=as_holder, timeout=HTTP_TIMEOUT).json()]
+    assert names == ["dash-keys-two"]
+    assert not page.locator("#keys tbody tr", has=page.locator(".badge", has_text="this key")).get_by_role(
+        "button", name="Change reach").count()  # the signed-in key cannot change its own reach
     # Revoked (after asking): refused by the API, and its holder's dashboard signs out.
     row.get_by_role("button", name="Revoke").click()
     page.locator("#confirm-revoke").get_by_role("button", name="Cancel").click()

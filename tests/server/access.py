@@ -43,6 +43,7 @@ RULES: dict[tuple[str, str], Credential] = {
     ("GET", "/api/keys"): "researcher",
     ("POST", "/api/keys"): "researcher",
     ("POST", "/api/keys/{key_id}/revoke"): "researcher",
+    ("PATCH", "/api/keys/{key_id}"): "researcher",
     ("POST", "/api/studies/{study}/test-runs"): "researcher",
     ("GET", "/api/studies/{study}/consent-versions"): "researcher",
     ("POST", "/predict"): "researcher",
@@ -61,7 +62,7 @@ RULES: dict[tuple[str, str], Credential] = {
 
 # Researcher routes a study-scoped key (`tidysim admin create-key NAME --study S`) may not use (403).
 ADMIN_ONLY: set[tuple[str, str]] = {
-    ("GET", "/api/audit"), ("GET", "/api/keys"), ("POST", "/api/keys"), ("POST", "/api/keys/{key_id}/revoke"),
+    ("GET", "/api/audit"), ("GET", "/api/keys"), ("POST", "/api/keys"), ("POST", "/api/keys/{key_id}/revoke"), ("PATCH", "/api/keys/{key_id}"),
 }
 
 

@@ -55,7 +55,8 @@ def test_a_scoped_key_cannot_reach_the_key_routes(client: TestClient, admin: dic
         scoped = bearer(crud.create_api_key(session, "scoped", [study]))
         target = crud.new_api_key(session, "colleague")[0].id
     for method, path, body in (("GET", "/api/keys", None), ("POST", "/api/keys", {"name": "mine"}),
-                               ("POST", "/api/keys", {"bad": 1}), ("POST", f"/api/keys/{target}/revoke", None)):  # fmt: skip
+                               ("POST", "/api/keys", {"bad": 1}), ("POST", f"/api/keys/{target}/revoke", None),
+                               ("PATCH", f"/api/keys/{target}", {"studies": None})):  # fmt: skip
         answer = client.request(method, path, json=body, headers=scoped)
         assert answer.status_code == 403 and "admin key" in answer.json()["detail"], (method, path, answer.text)
     assert client.get("/api/keys").status_code == 401
@@ -90,3 +91,32 @@ def test_the_cli_lists_keys(cli_env, client: TestClient, admin: dict, study: str
     lines = capsys.readouterr().out.splitlines()
     assert "tester" in lines[1] and "every study (admin)" in lines[1] and lines[1].rstrip().endswith("-")
     assert "Ana" in lines[2] and study in lines[2] and not lines[2].rstrip().endswith("-")
+
+
+def test_an_admin_key_changes_the_studies_a_key_reaches(client: TestClient, admin: dict, study: str) -> None:
+    other = client.post("/api/studies", json={"name": "rescope-other", "scenes": ["office"]}, headers=admin)
+    assert other.status_code == 201, other.text
+    made = client.post("/api/keys", json={"name": "Cleo", "studies": [study]}, headers=admin).json()
+    key = bearer(made["key"])
+    assert client.get(f"/api/studies/{study}", headers=key).status_code == 200
+    assert client.get("/api/studies/rescope-other", headers=key).status_code == 404
+    # Moved to the other study: at once for the key's next request.
+    moved = client.patch(f"/api/keys/{made['id']}", json={"studies": ["rescope-other"]}, headers=admin)
+    assert moved.status_code == 200 and moved.json()["studies"] == ["rescope-other"], moved.text
+    assert client.get(f"/api/studies/{study}", headers=key).status_code == 404
+    assert client.get("/api/studies/rescope-other", headers=key).status_code == 200
+    assert client.get("/api/keys", headers=key).status_code == 403
+    # Every study (an admin key): the key routes open to it.
+    assert client.patch(f"/api/keys/{made['id']}", json={"studies": None}, headers=admin).json()["studies"] is None
+    assert client.get("/api/keys", headers=key).status_code == 200
+    # Refused, naming why: no study at all, the caller's own key, a revoked key, an unknown one.
+    empty = client.patch(f"/api/keys/{made['id']}", json={"studies": []}, headers=admin)
+    assert empty.status_code == 422 and "studies" in empty.text
+    own = next(k for k in client.get("/api/keys", headers=admin).json() if k["current"])
+    mine = client.patch(f"/api/keys/{own['id']}", json={"studies": [study]}, headers=admin)
+    assert mine.status_code == 409 and "own reach" in mine.json()["detail"]
+    client.post(f"/api/keys/{made['id']}/revoke", headers=admin)
+    revoked = client.patch(f"/api/keys/{made['id']}", json={"studies": [study]}, headers=admin)
+    assert revoked.status_code == 409 and "revoked" in revoked.json()["detail"]
+    assert client.patch("/api/keys/999999", json={"studies": None}, headers=admin).status_code == 404
+    assert [e["action"] for e in client.get("/api/audit", headers=admin).json()][:3] == ["revoke_key", "scope_key", "scope_key"]

@@ -1,5 +1,6 @@
 // Researcher keys (#/keys, an admin key only): every key with the studies it reaches, created and
-// revoked; a new key (shown once, for every study or scoped to some); revoke one after asking.
+// revoked; a new key (shown once, for every study or scoped to some); change the studies a key
+// reaches; revoke one after asking.
 import { ApiError, el, formatTime, notify, signOut } from '../app.js';
 
 export async function render(root, params, ctx) {
@@ -21,30 +22,27 @@ export async function render(root, params, ctx) {
     el('td', { text: formatTime(k.created_at) }),
     el('td', {}, k.revoked_at ? el('span', { class: 'badge closed', text: `revoked ${formatTime(k.revoked_at)}` })
       : el('span', { class: 'badge', text: 'active' })),
-    el('td', {}, k.revoked_at ? null : el('button', { class: 'danger small', type: 'button', text: 'Revoke',
-      onclick: () => confirmRevoke(k, ctx, reload) })))));
+    el('td', {}, k.revoked_at ? null : [
+      k.current ? null : el('button', { class: 'secondary small', type: 'button', text: 'Change reach',
+        onclick: () => changeReach(k, studies, ctx, reload) }),
+      el('button', { class: 'danger small', type: 'button', text: 'Revoke', onclick: () => confirmRevoke(k, ctx, reload) })]))));
   const reload = async () => show(await ctx.api('/api/keys'));
   show(keys);
 
   const name = el('input', { id: 'key-name', name: 'key-name', type: 'text', required: true, maxlength: '100',
     placeholder: 'e.g. Ana (pilot analysis)' });
-  const everyStudy = el('input', { type: 'radio', name: 'reach', id: 'reach-all', value: 'all', checked: true });
-  const someStudies = el('input', { type: 'radio', name: 'reach', id: 'reach-some', value: 'some' });
-  const studyBoxes = studies.map((s) => el('label', {},
-    el('input', { type: 'checkbox', name: 'key-studies', value: s.name }), el('span', { text: s.name }),
-    el('span', { class: 'muted', text: s.title })));
+  const reach = reachPicker(studies, 'reach', null);
   const error = el('p', { class: 'error', id: 'key-error', role: 'alert' });
   const form = el('form', { id: 'key-form', onsubmit: async (event) => {
     event.preventDefault();
     error.textContent = '';
-    const scoped = someStudies.checked;
-    const chosen = [...form.querySelectorAll('input[name="key-studies"]:checked')].map((i) => i.value);
-    if (scoped && !chosen.length) {
+    const studiesChosen = reach.value();
+    if (studiesChosen === undefined) {
       error.textContent = 'Tick the studies the key may reach, or choose every study.';
       return;
     }
     try {
-      const made = await ctx.api('/api/keys', { method: 'POST', json: { name: name.value, studies: scoped ? chosen : null } });
+      const made = await ctx.api('/api/keys', { method: 'POST', json: { name: name.value, studies: studiesChosen } });
       showNewKey(made, created);
       form.reset();
       await reload();
@@ -54,11 +52,7 @@ export async function render(root, params, ctx) {
     }
   } },
   el('label', { for: 'key-name', text: 'Name (who or what it is for; in the audit log)' }), name,
-  el('label', { text: 'Reaches' }),
-  el('div', { class: 'scene-list' },
-    el('label', {}, everyStudy, el('span', { text: 'Every study (an admin key: also keys and the audit log)' })),
-    el('label', {}, someStudies, el('span', { text: 'Only these studies:' }))),
-  el('div', { class: 'scene-list', id: 'key-study-choices' }, studyBoxes),
+  el('label', { text: 'Reaches' }), ...reach.nodes,
   error, el('div', { class: 'actions' }, el('button', { type: 'submit', id: 'create-key', text: 'Create key' })));
 
   root.append(
@@ -68,6 +62,55 @@ export async function render(root, params, ctx) {
       el('table', { class: 'plain', id: 'keys' },
         el('thead', {}, el('tr', {}, ...['Name', 'Reaches', 'Created', 'State', ''].map((h) => el('th', { text: h })))), table)),
     el('section', { class: 'card' }, el('h2', { text: 'New key' }), created, form));
+}
+
+/** Every study (null) or ticked ones: `value()` is null, the ticked names, or undefined when
+ * "only these" has none ticked. `ids` prefixes the element ids (one picker per form). */
+function reachPicker(studies, ids, current) {
+  const everyStudy = el('input', { type: 'radio', name: `${ids}-reach`, id: `${ids}-all`, value: 'all', checked: current === null });
+  const someStudies = el('input', { type: 'radio', name: `${ids}-reach`, id: `${ids}-some`, value: 'some', checked: current !== null });
+  const boxes = studies.map((s) => el('label', {},
+    el('input', { type: 'checkbox', name: `${ids}-studies`, value: s.name, checked: Boolean(current && current.includes(s.name)) }),
+    el('span', { text: s.name }), el('span', { class: 'muted', text: s.title })));
+  const list = el('div', { class: 'scene-list', id: `${ids}-study-choices` }, boxes);
+  const value = () => {
+    if (everyStudy.checked) return null;
+    const chosen = [...list.querySelectorAll('input:checked')].map((i) => i.value);
+    return chosen.length ? chosen : undefined;
+  };
+  return { value, nodes: [el('div', { class: 'scene-list' },
+    el('label', {}, everyStudy, el('span', { text: 'Every study (an admin key: also keys and the audit log)' })),
+    el('label', {}, someStudies, el('span', { text: 'Only these studies:' }))), list] };
+}
+
+/** Change the studies a key reaches (not the key signed in with: an admin narrowing itself
+ * would lose this page). The key's holder sees the change on their next request. */
+function changeReach(key, studies, ctx, done) {
+  const reach = reachPicker(studies, 'rescope', key.studies);
+  const error = el('p', { class: 'error', role: 'alert' });
+  const dialog = el('dialog', { id: 'change-reach', 'aria-labelledby': 'change-reach-title' },
+    el('h2', { id: 'change-reach-title', text: `What the key "${key.name}" reaches` }), ...reach.nodes, error,
+    el('div', { class: 'actions' },
+      el('button', { type: 'button', text: 'Save', onclick: async () => {
+        const chosen = reach.value();
+        if (chosen === undefined) {
+          error.textContent = 'Tick the studies the key may reach, or choose every study.';
+          return;
+        }
+        try {
+          await ctx.api(`/api/keys/${key.id}`, { method: 'PATCH', json: { studies: chosen } });
+          dialog.close();
+          notify(`Key "${key.name}" now reaches ${chosen === null ? 'every study' : chosen.join(', ')}.`, 'ok');
+          await done();
+        } catch (e) {
+          if (!(e instanceof ApiError)) throw e;
+          error.textContent = e.message;
+        }
+      } }),
+      el('button', { class: 'secondary', type: 'button', text: 'Cancel', onclick: () => dialog.close() })));
+  dialog.addEventListener('close', () => dialog.remove());
+  document.body.append(dialog);
+  dialog.showModal();
 }
 
 /** The new key, shown this once with a copy button. */
