@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
+from cachetools import LRUCache
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -254,13 +255,38 @@ def kept_on_surface(size: tuple, x: float, y: float, yaw: float, surface: Surfac
     return x, y, yaw
 
 
-def stored_match(target: Any, observed: dict, candidates: dict[str, Scene]) -> tuple[Any, dict, dict] | None:
+def stored_match(target: Any, observed: dict, candidates: dict[str, Scene], cache: bool = False) -> tuple[Any, dict, dict] | None:
     """An inline target whose object names (ignoring case) and surface are those of a scene the
     model was trained on, as that scene: (the Target, the observed poses by its object ids, its
-    object id -> the inline object's id and name); None if no scene matches."""
+    object id -> the inline object's id and name); None if no scene matches. `cache`: the
+    candidates are a loaded model's own (they never change), so the match of the target's scene
+    (scenes are immutable) is kept."""
     from model.methods.base import Target
 
     scene = target.scene
+    key = (id(candidates), id(scene))
+    with _MATCH_LOCK:
+        hit = _MATCHES.get(key) if cache else None
+    if hit is not None and hit[0] is candidates and hit[1] is scene:
+        found = hit[2]
+    else:
+        found = scene_match(scene, candidates)
+        if cache:
+            with _MATCH_LOCK:
+                _MATCHES[key] = (candidates, scene, found)  # (holding both: their ids are not reused meanwhile)
+    if found is None:
+        return None
+    stored, stored_id, renamed = found
+    return Target(stored, [stored_id[o] for o in target.object_ids]), {stored_id[o]: pose for o, pose in observed.items()}, renamed
+
+
+_MATCHES: LRUCache[tuple[int, int], tuple] = LRUCache(maxsize=1024)  # stored_match's, by (candidates, scene)
+_MATCH_LOCK = threading.Lock()
+
+
+def scene_match(scene: Scene, candidates: dict[str, Scene]) -> tuple[Scene, dict[str, str], dict] | None:
+    """The candidate that `scene` is (stored_match), its object id of each of the scene's objects,
+    and its object id -> the scene's object id and name; None if none is."""
     names = sorted(o.name.strip().casefold() for o in scene.objects)
     for stored in candidates.values():
         if (abs(stored.surface.width - scene.surface.width) > 1e-6 or abs(stored.surface.depth - scene.surface.depth) > 1e-6
@@ -268,9 +294,7 @@ def stored_match(target: Any, observed: dict, candidates: dict[str, Scene]) -> t
             continue
         by_name = {o.name.strip().casefold(): o for o in stored.objects}
         stored_id = {o.id: by_name[o.name.strip().casefold()].id for o in scene.objects}
-        asked = [stored_id[o] for o in target.object_ids]
-        renamed = {stored_id[o.id]: (o.id, o.name) for o in scene.objects}
-        return Target(stored, asked), {stored_id[o]: pose for o, pose in observed.items()}, renamed
+        return stored, stored_id, {stored_id[o.id]: (o.id, o.name) for o in scene.objects}
     return None
 
 
@@ -365,7 +389,8 @@ def prepare(session: Session, loaded: model_registry.LoadedModels, body: Predict
     approximated = approximated_names(target, examples, body, embedding_source(method))
     renamed = None
     if body.target.objects is not None:  # an inline table that is a scene of the training: as that scene
-        match = stored_match(target, observed, trained_scenes(session, study, version, method, loaded.scenes))
+        candidates = trained_scenes(session, study, version, method, loaded.scenes)
+        match = stored_match(target, observed, candidates, cache=candidates is getattr(method, "scenes", None))
         if match is not None:
             target, observed, renamed = match
     if observed:

@@ -66,3 +66,25 @@ def test_a_batch_takes_what_the_event_loop_queues_while_the_service_yields(monke
     jobs.put("e")
     monkeypatch.setattr(predict, "MAX_BATCH", 1)
     assert predict._drain(jobs) == ["e"] and len(yields) == 3  # a full batch does not yield
+
+
+def test_an_inline_tables_match_to_a_trained_scene_is_kept_per_candidates() -> None:
+    from model.data import Pose
+    from model.methods.base import Target
+    from server.predict import inline_scene, stored_match
+    from server.schemas import ObjectIn
+    from sim_scenes.catalog import get_scene
+
+    office = get_scene("office")
+    objects = [ObjectIn(name=o.name.upper(), size=o.size) for o in office.objects]
+    objects[0] = ObjectIn(name=objects[0].name, size=objects[0].size, x=0.1, y=0.1)
+    scene, observed = inline_scene("request-target", objects, (office.surface.width, office.surface.depth), ("body",))
+    target = Target(scene, [o for o in scene.object_ids if o not in observed])
+    trained = {"office": office}
+    first = stored_match(target, observed, trained, cache=True)
+    again = stored_match(target, observed, trained, cache=True)
+    assert first is not None and again is not None
+    assert first[0].scene is office and again[0].object_ids == first[0].object_ids == [o.id for o in office.objects[1:]]
+    assert again[1] == first[1] == {office.objects[0].id: Pose(0.1, 0.1, 0.0)}
+    assert again[2][office.objects[0].id] == (scene.object_ids[0], office.objects[0].name.upper())
+    assert stored_match(target, observed, {"dining": get_scene("dining")}, cache=True) is None  # other candidates: no match
