@@ -55,7 +55,7 @@ FORMATTED := mkdocs_hooks.py migrations/env.py benchmarks/report.py sim_scenes/_
 	server/options.py server/security.py server/handoffs.py server/hosts.py sim_scenes/sorting.py benchmarks/bench_context.py \
 	tests/server/test_predict_caches.py \
 	tests/model/test_observed.py server/client.py tests/server/test_client.py tests/browser/test_small_screens.py \
-	server/api/keys.py tests/server/test_keys_api.py server/links.py tests/docs/test_docs_style.py
+	server/api/keys.py tests/server/test_keys_api.py server/links.py tests/browser/test_console_clean.py tests/docs/test_docs_style.py
 lint: setup
 	$(VENV)/bin/ruff check --no-cache .
 	$(VENV)/bin/ruff format --no-cache --check $(FORMATTED)
