@@ -146,6 +146,32 @@ export function download(blob, filename) {
   setTimeout(() => URL.revokeObjectURL(url), 0);
 }
 
+/** A modal dialog asking to confirm `action`: a heading, `content`, an error line, the confirm
+ * button and Cancel. `action(error)` runs on confirm: the dialog closes when it returns, unless it
+ * returns false (it said what is wrong in `error`); an ApiError it throws is shown there. */
+export function confirmDialog({ id, title, content = [], confirm, danger = false, action }) {
+  const error = el('p', { class: 'error', role: 'alert' });
+  const dialog = el('dialog', { id, 'aria-labelledby': `${id}-title` },
+    el('h2', { id: `${id}-title`, text: title }), ...content, error,
+    el('div', { class: 'actions' },
+      el('button', { class: danger ? 'danger' : null, type: 'button', text: confirm, onclick: async (event) => {
+        error.textContent = '';
+        event.target.disabled = true;
+        try {
+          if (await action(error) !== false) dialog.close();
+        } catch (e) {
+          if (!(e instanceof ApiError)) throw e;
+          error.textContent = e.message;
+        } finally {
+          event.target.disabled = false;
+        }
+      } }),
+      el('button', { class: 'secondary', type: 'button', text: 'Cancel', onclick: () => dialog.close() })));
+  dialog.addEventListener('close', () => dialog.remove());
+  document.body.append(dialog);
+  dialog.showModal();
+}
+
 export function notify(message, kind = 'error') {
   const bar = document.getElementById('notice');
   bar.textContent = message;

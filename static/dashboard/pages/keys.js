@@ -1,7 +1,7 @@
 // Researcher keys (#/keys, an admin key only): every key with the studies it reaches, created and
 // revoked; a new key (shown once, for every study or scoped to some); change the studies a key
 // reaches; revoke one after asking.
-import { ApiError, el, formatTime, notify, signOut } from '../app.js';
+import { ApiError, confirmDialog, el, formatTime, notify, signOut } from '../app.js';
 
 export async function render(root, params, ctx) {
   let keys;
@@ -87,30 +87,20 @@ function reachPicker(studies, ids, current) {
  * would lose this page). The key's holder sees the change on their next request. */
 function changeReach(key, studies, ctx, done) {
   const reach = reachPicker(studies, 'rescope', key.studies);
-  const error = el('p', { class: 'error', role: 'alert' });
-  const dialog = el('dialog', { id: 'change-reach', 'aria-labelledby': 'change-reach-title' },
-    el('h2', { id: 'change-reach-title', text: `What the key "${key.name}" reaches` }), ...reach.nodes, error,
-    el('div', { class: 'actions' },
-      el('button', { type: 'button', text: 'Save', onclick: async () => {
-        const chosen = reach.value();
-        if (chosen === undefined) {
-          error.textContent = 'Tick the studies the key may reach, or choose every study.';
-          return;
-        }
-        try {
-          await ctx.api(`/api/keys/${key.id}`, { method: 'PATCH', json: { studies: chosen } });
-          dialog.close();
-          notify(`Key "${key.name}" now reaches ${chosen === null ? 'every study' : chosen.join(', ')}.`, 'ok');
-          await done();
-        } catch (e) {
-          if (!(e instanceof ApiError)) throw e;
-          error.textContent = e.message;
-        }
-      } }),
-      el('button', { class: 'secondary', type: 'button', text: 'Cancel', onclick: () => dialog.close() })));
-  dialog.addEventListener('close', () => dialog.remove());
-  document.body.append(dialog);
-  dialog.showModal();
+  confirmDialog({
+    id: 'change-reach', title: `What the key "${key.name}" reaches`, content: reach.nodes, confirm: 'Save',
+    action: async (error) => {
+      const chosen = reach.value();
+      if (chosen === undefined) {
+        error.textContent = 'Tick the studies the key may reach, or choose every study.';
+        return false;
+      }
+      await ctx.api(`/api/keys/${key.id}`, { method: 'PATCH', json: { studies: chosen } });
+      notify(`Key "${key.name}" now reaches ${chosen === null ? 'every study' : chosen.join(', ')}.`, 'ok');
+      await done();
+      return true;
+    },
+  });
 }
 
 /** The new key, shown this once with a copy button. */
@@ -133,27 +123,15 @@ function showNewKey(made, box) {
 }
 
 function confirmRevoke(key, ctx, done) {
-  const error = el('p', { class: 'error', role: 'alert' });
-  const dialog = el('dialog', { id: 'confirm-revoke', 'aria-labelledby': 'confirm-revoke-title' },
-    el('h2', { id: 'confirm-revoke-title', text: `Revoke the key "${key.name}"?` }),
-    el('p', { text: (key.current ? 'This is the key you are signed in with: you will be signed out. ' : '')
-      + 'Every request with it is refused from now on. It cannot be undone.' }),
-    error,
-    el('div', { class: 'actions' },
-      el('button', { class: 'danger', type: 'button', text: 'Revoke', onclick: async () => {
-        try {
-          await ctx.api(`/api/keys/${key.id}/revoke`, { method: 'POST' });
-          dialog.close();
-          if (key.current) return signOut('Your key was revoked.');
-          notify(`Key "${key.name}" revoked.`, 'ok');
-          await done();
-        } catch (e) {
-          if (!(e instanceof ApiError)) throw e;
-          error.textContent = e.message;
-        }
-      } }),
-      el('button', { class: 'secondary', type: 'button', text: 'Cancel', onclick: () => dialog.close() })));
-  dialog.addEventListener('close', () => dialog.remove());
-  document.body.append(dialog);
-  dialog.showModal();
+  confirmDialog({
+    id: 'confirm-revoke', title: `Revoke the key "${key.name}"?`, confirm: 'Revoke', danger: true,
+    content: [el('p', { text: (key.current ? 'This is the key you are signed in with: you will be signed out. ' : '')
+      + 'Every request with it is refused from now on. It cannot be undone.' })],
+    action: async () => {
+      await ctx.api(`/api/keys/${key.id}/revoke`, { method: 'POST' });
+      if (key.current) return signOut('Your key was revoked.');
+      notify(`Key "${key.name}" revoked.`, 'ok');
+      return done();
+    },
+  });
 }

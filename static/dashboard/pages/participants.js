@@ -2,7 +2,7 @@
 // participant (#/studies/NAME/participants/ID: arrangements as top-down plots, a read-only 3D
 // view, delete).
 import { Grid, h } from '/static/vendor/gridjs/gridjs.module.min.js';
-import { api, ApiError, download, el, formatSeconds, formatTime, notify, studyHref } from '../app.js';
+import { api, ApiError, confirmDialog, download, el, formatSeconds, formatTime, notify, studyHref } from '../app.js';
 import { arrangementChart } from '../plots.js';
 
 const PAGE_SIZE = 25;
@@ -240,62 +240,43 @@ async function issueResumeLink(study, participant, box, button, ctx) {
 /** Delete the ticked participants after a confirmation (DELETE .../participants/{id} each). */
 function confirmDeleteSelected(study, selected, ctx, done) {
   const ids = [...selected];
-  const error = el('p', { class: 'error', role: 'alert' });
-  const dialog = el('dialog', { id: 'confirm-delete-selected', 'aria-labelledby': 'confirm-delete-selected-title' },
-    el('h2', { id: 'confirm-delete-selected-title', text: `Delete ${ids.length} participant${ids.length === 1 ? '' : 's'}?` }),
-    el('p', { text: `${ids.join(', ')}: their arrangements, tokens and every other record of them, everywhere. It cannot be undone.` }),
-    error,
-    el('div', { class: 'actions' },
-      el('button', { class: 'danger', type: 'button', text: 'Delete', onclick: async (event) => {
-        event.target.disabled = true;
-        const failed = [];
-        for (const id of ids) {
-          try {
-            await ctx.api(`/api/studies/${encodeURIComponent(study.name)}/participants/${encodeURIComponent(id)}`, { method: 'DELETE' });
-            selected.delete(id);
-          } catch (e) {
-            if (!(e instanceof ApiError)) throw e;
-            failed.push(`${id}: ${e.message}`);
-          }
+  confirmDialog({
+    id: 'confirm-delete-selected', title: `Delete ${ids.length} participant${ids.length === 1 ? '' : 's'}?`, confirm: 'Delete',
+    danger: true, content: [el('p', { text: `${ids.join(', ')}: their arrangements, tokens and every other record of them, `
+      + 'everywhere. It cannot be undone.' })],
+    action: async (error) => {
+      const failed = [];
+      for (const id of ids) {
+        try {
+          await ctx.api(`/api/studies/${encodeURIComponent(study.name)}/participants/${encodeURIComponent(id)}`, { method: 'DELETE' });
+          selected.delete(id);
+        } catch (e) {
+          if (!(e instanceof ApiError)) throw e;
+          failed.push(`${id}: ${e.message}`);
         }
-        if (failed.length) {
-          error.textContent = `Not deleted: ${failed.join(' ')}`;
-          event.target.disabled = false;
-          return;
-        }
-        dialog.close();
-        notify(`${ids.length} participant${ids.length === 1 ? '' : 's'} deleted.`, 'ok');
-        done();
-      } }),
-      el('button', { class: 'secondary', type: 'button', text: 'Cancel', onclick: () => dialog.close() })));
-  dialog.addEventListener('close', () => dialog.remove());
-  document.body.append(dialog);
-  dialog.showModal();
+      }
+      if (failed.length) {
+        error.textContent = `Not deleted: ${failed.join(' ')}`;
+        return false;
+      }
+      notify(`${ids.length} participant${ids.length === 1 ? '' : 's'} deleted.`, 'ok');
+      done();
+      return true;
+    },
+  });
 }
 
 function confirmDelete(study, participant, ctx) {
-  const error = el('p', { class: 'error', role: 'alert' });
-  const dialog = el('dialog', { id: 'confirm-delete', 'aria-labelledby': 'confirm-delete-title' },
-    el('h2', { id: 'confirm-delete-title', text: `Delete participant ${participant.participant_id}?` }),
-    el('p', { text: 'This deletes their arrangements, tokens and every other record of them, everywhere. It cannot be undone.' }),
-    error,
-    el('div', { class: 'actions' },
-      el('button', { class: 'danger', type: 'button', text: 'Delete', onclick: async () => {
-        try {
-          await ctx.api(`/api/studies/${encodeURIComponent(study.name)}/participants/${encodeURIComponent(participant.participant_id)}`,
-            { method: 'DELETE' });
-          dialog.close();
-          notify(`Participant ${participant.participant_id} deleted.`, 'ok');
-          ctx.navigate(studyHref(study.name, 'participants'));
-        } catch (e) {
-          if (!(e instanceof ApiError)) throw e;
-          error.textContent = e.message;
-        }
-      } }),
-      el('button', { class: 'secondary', type: 'button', text: 'Cancel', onclick: () => dialog.close() })));
-  dialog.addEventListener('close', () => dialog.remove());
-  document.body.append(dialog);
-  dialog.showModal();
+  confirmDialog({
+    id: 'confirm-delete', title: `Delete participant ${participant.participant_id}?`, confirm: 'Delete', danger: true,
+    content: [el('p', { text: 'This deletes their arrangements, tokens and every other record of them, everywhere. It cannot be undone.' })],
+    action: async () => {
+      await ctx.api(`/api/studies/${encodeURIComponent(study.name)}/participants/${encodeURIComponent(participant.participant_id)}`,
+        { method: 'DELETE' });
+      notify(`Participant ${participant.participant_id} deleted.`, 'ok');
+      ctx.navigate(studyHref(study.name, 'participants'));
+    },
+  });
 }
 
 async function open3d(study, participantId, scene, button) {
