@@ -223,16 +223,23 @@ class ParticipantView:
             return
         scene = Scene.model_validate(payload["scene"])
         stored = payload.get("arrangement") or {}
-        # Usually reported while the REST calls above ran; bounded for a browser whose canvas does
-        # not change shape (viser's narrow-screen layout) or that is slow to say so.
-        self._canvas_docked.wait(CANVAS_REPORT_WAIT_S)
         layout = Layout(scene, stored.get("placements"))
         with self.lock:
             autosaver = Autosaver(self.api, scene.id, int(stored.get("seq") or 0), layout.placements,
                                   self._set_status)
-            self.editor = SceneEditor(self.client, scene, layout, autosaver, int(payload.get("position") or 0),
-                                      int(payload.get("total") or 1), self._next_scene, self.ui.starts,
-                                      camera=self.camera)
+            # The scene and its panel go out at once: the browser builds them while it docks the
+            # panel. Only the camera waits for the docked canvas.
+            editor = SceneEditor(self.client, scene, layout, autosaver, int(payload.get("position") or 0),
+                                 int(payload.get("total") or 1), self._next_scene, self.ui.starts,
+                                 camera=self.camera, frame=False)
+            self.editor = editor
+        # Usually reported while the browser builds the scene; bounded for a browser whose canvas
+        # does not change shape (viser's narrow-screen layout) or that is slow to say so.
+        self._canvas_docked.wait(CANVAS_REPORT_WAIT_S)
+        with self.lock:
+            if self.editor is not editor:
+                return  # another tab took over meanwhile
+            editor.reset_view()
             chrome.reveal(self.client)
 
     def _next_scene(self) -> None:

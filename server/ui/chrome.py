@@ -189,7 +189,10 @@ if (!window.tidysimInstalled) {
   window.addEventListener('resize', schedulePin);
 }
 """
-_READY_JS = "requestAnimationFrame(function () { requestAnimationFrame(function () { parent.postMessage(READY, '*'); }); });"
+# Told once the page has drawn a frame with what was sent before this element: a task queued from
+# an animation frame callback runs after that frame's rendering. (A second animation frame waited
+# for one more software-rendered frame, 150-500 ms, before the loading screen could go.)
+_READY_JS = "requestAnimationFrame(function () { setTimeout(function () { parent.postMessage(READY, '*'); }, 0); });"
 
 
 def _install_js(ready: bool) -> str:

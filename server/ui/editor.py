@@ -124,7 +124,9 @@ class SceneEditor:
 
     def __init__(self, client: viser.ClientHandle, scene: Scene, layout: Layout, autosaver: Autosaver,
                  position: int, total: int, on_next: Callable[[], None], executor: Executor,
-                 camera: BrowserCamera) -> None:
+                 camera: BrowserCamera, frame: bool = True) -> None:
+        """`frame=False`: the camera is left where it is until `reset_view()` (the caller frames
+        the scene once the canvas has its final shape)."""
         self.client, self.scene, self.layout, self.autosaver = client, scene, layout, autosaver
         # What the browser shows (server/ui/camera.py, created when the tab connected): the
         # pointer's ray starts at this camera.
@@ -146,7 +148,8 @@ class SceneEditor:
             self.panel.show_inventory(layout.inventory)
             self.panel.show_selection(None)
             self._refresh_overlaps()
-        self.reset_view()
+        if frame:
+            self.reset_view()
 
     def _add_object(self, object_id: str) -> ObjectNodes:
         """The gizmo frame sits just above the object's top (so the mesh does not hide its

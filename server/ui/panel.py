@@ -50,9 +50,10 @@ class SidePanel:
         self.scene, self.position, self.total = scene, position, total
         word = surface_word(scene)
         gui = client.gui
+        # A tab's GUI reset keeps the main panel where the tab docked it (server/ui/app.py):
+        # docking it again here re-ran viser's dock animation, the canvas widening and narrowing
+        # again, and the framed camera with it.
         gui.reset()
-        gui.main_panel.dock_right()
-        gui.main_panel.set_width(PANEL_WIDTH)
         gui.add_markdown(scene_title(scene, position, total))
         self.progress = gui.add_progress_bar(100.0 * position / max(total, 1), color="teal")
         self.status = gui.add_markdown(STATUS_TEXT["saved"])
