@@ -175,8 +175,9 @@ What the 3D app sends first is the visible scene only: the room, the objects alr
 surface (none on a fresh dining table: an object's nodes go out when it is first placed) and the
 side panel; the theme goes once with viser's initial state. The side panel is docked as the tab
 connects; the scene and its panel go out as soon as the REST calls answer, and only the camera waits
-for the docked canvas the browser then reports (server/ui/app.py). The loading screen goes once the
-3D app has drawn one frame after that (server/ui/chrome.py). Under software WebGL (this Chromium:
+for the docked canvas the browser then reports (server/ui/app.py; a reconnected tab, which shows its
+scene, gets it once it can be framed). The loading screen goes once the 3D app has drawn one frame
+after that (server/ui/chrome.py). Under software WebGL (this Chromium:
 SwiftShader) the frame page opens the 3D app at half a canvas pixel per CSS pixel (static/simulator.js)."""
 
 

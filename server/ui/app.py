@@ -224,17 +224,25 @@ class ParticipantView:
         scene = Scene.model_validate(payload["scene"])
         stored = payload.get("arrangement") or {}
         layout = Layout(scene, stored.get("placements"))
+        # A page just opened is under the frame page's loading screen: the scene and its panel go
+        # out at once, the browser builds them while it docks the panel, and only the camera waits
+        # for the docked canvas. A reconnected tab is showing its scene: it is rebuilt once it can
+        # be framed, as one change. The docked canvas is usually reported within the wait; it is
+        # bounded for a browser whose canvas does not change shape (a reconnect, viser's
+        # narrow-screen layout) or that is slow to say so.
+        hidden = self.identity is not None and self.identity.redeemed
+        if not hidden:
+            self._canvas_docked.wait(CANVAS_REPORT_WAIT_S)
         with self.lock:
             autosaver = Autosaver(self.api, scene.id, int(stored.get("seq") or 0), layout.placements,
                                   self._set_status)
-            # The scene and its panel go out at once: the browser builds them while it docks the
-            # panel. Only the camera waits for the docked canvas.
             editor = SceneEditor(self.client, scene, layout, autosaver, int(payload.get("position") or 0),
                                  int(payload.get("total") or 1), self._next_scene, self.ui.starts,
-                                 camera=self.camera, frame=False)
+                                 camera=self.camera, frame=not hidden)
             self.editor = editor
-        # Usually reported while the browser builds the scene; bounded for a browser whose canvas
-        # does not change shape (viser's narrow-screen layout) or that is slow to say so.
+            if not hidden:
+                chrome.reveal(self.client)
+                return
         self._canvas_docked.wait(CANVAS_REPORT_WAIT_S)
         with self.lock:
             if self.editor is not editor:

@@ -31,6 +31,9 @@ if TYPE_CHECKING:
 class Identity:
     study: str  # "" for a rater
     token: str
+    # From a one-time ticket: a page just opened (under the frame page's loading screen), not a
+    # reconnect of a tab already showing the 3D app (which identifies from localStorage).
+    redeemed: bool = False
 
 
 @dataclass(frozen=True)
@@ -82,7 +85,7 @@ def identify(ui: StudyUi, client: viser.ClientHandle, entry: Entry, on_identity:
         handoff = until_reachable(lambda: RestClient(ui.http).redeem_handoff(entry.kind, ticket), stopped, on_retry)
         if handoff is not None:
             ui.guard.admit(client)
-            identity = Identity(handoff.study, handoff.token)
+            identity = Identity(handoff.study, handoff.token, redeemed=True)
             client.local_storage.set_item(entry.storage_key, entry.encode(identity))
             on_identity(identity)
             return
