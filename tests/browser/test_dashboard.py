@@ -4,6 +4,7 @@ equals the database, signed-out and scoped access see nothing else, no console e
 from __future__ import annotations
 
 import json
+from decimal import ROUND_HALF_UP, Decimal
 
 import httpx
 from playwright.sync_api import expect
@@ -39,12 +40,16 @@ def time_taken(stack: Stack, study: str, participant_id: str) -> str:
     def ms(moment) -> int:
         return int(moment.timestamp()) * 1000 + moment.microsecond // 1000
 
+    def fixed(value: float, digits: int) -> str:
+        """JavaScript's toFixed: an exact tie rounds up (Python's format rounds it to even)."""
+        return str(Decimal(value).quantize(Decimal(1).scaleb(-digits), rounding=ROUND_HALF_UP))
+
     seconds = (ms(finished) - ms(started)) / 1000
     if seconds < 10:
-        return f"{seconds:.1f} s"
+        return f"{fixed(seconds, 1)} s"
     if seconds < 90:
-        return f"{round(seconds)} s"
-    return f"{seconds / 60:.1f} min" if seconds < 5400 else f"{seconds / 3600:.1f} h"
+        return f"{fixed(seconds, 0)} s"
+    return f"{fixed(seconds / 60, 1)} min" if seconds < 5400 else f"{fixed(seconds / 3600, 1)} h"
 
 
 def db_states(stack: Stack, study: str) -> dict[str, str]:
