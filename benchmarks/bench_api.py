@@ -35,8 +35,8 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.report import replace_section
-from tests.reliability import harness
-from tests.reliability.harness import ServerProcess
+from tests.kit import harness
+from tests.kit.harness import ServerProcess
 
 # On the shared machine a server has taken more than the harness's 60 s to start (load 20+).
 _wait_until = harness.wait_until
@@ -235,7 +235,7 @@ def bare_http_reference(url: str, participants: int, saves_each: int) -> dict:
     import subprocess
 
     from server.config import REPO_ROOT
-    from tests.reliability.harness import free_port, wait_until
+    from tests.kit.harness import free_port, wait_until
 
     port, scene = free_port(), get_scene("dining")
     proc = subprocess.Popen([sys.executable, "-c", BARE_SAVE_CODE, str(port), url], cwd=REPO_ROOT,

@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from benchmarks.report import replace_section  # noqa: E402
-from tests.browser.driver import (  # noqa: E402
+from tests.kit.driver import (  # noqa: E402
     VIEWPORT,
     Stack,
     drag_object,
@@ -121,7 +121,7 @@ def first_scene_under_flood(stack: Stack, browser, runs: int) -> dict[str, list[
     """Alternating: a participant's first scene on the idle server, then with FLOOD_SOCKETS
     sockets open that completed viser's handshake and then stay silent (half sent one camera
     message, half nothing; half from one address, half from 100 others)."""
-    from tests.browser.flood import SilentSockets
+    from tests.kit.flood import SilentSockets
 
     study = stack.create_study(f"bench-flood-{int(time.time())}", [SCENE])
     times: dict[str, list[float]] = {"idle": [], "flood": []}

@@ -24,7 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from benchmarks.report import replace_section  # noqa: E402
-from tests.browser.driver import VIEWPORT, launch_chromium  # noqa: E402
+from tests.kit.driver import VIEWPORT, launch_chromium  # noqa: E402
 
 STUDY = "bench1000"
 SCENES = ["abstract_1", "abstract_2", "dining", "office"]
@@ -84,7 +84,7 @@ def main() -> None:
     from server import crud
     from server.config import Settings
     from server.db import session_scope, upgrade
-    from tests.conftest import LiveServer
+    from tests.kit.api import LiveServer
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-dashboard-"))
     url = f"sqlite:///{tmp / 'tidysim.db'}"

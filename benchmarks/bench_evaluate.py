@@ -1,6 +1,6 @@
 """Total `tidysim evaluate` time on two 75-participant studies in the same run: the paper's four
 scenes (simulated, `simulate_dataset`) and a researcher's own four authored scenes with a
-population from the independent generator of tests/model/own_study.py. 67 / 8 split, all four
+population from the independent generator of tests/kit/own_study.py. 67 / 8 split, all four
 experiments on every scene, Pose-Graph population 1000; broken down by phase from each run's own
 `timings_s`, once with the baselines only and once with NeatNet at a short epoch count. NeatNet's
 cost is linear in epochs (one network per scene set and masking: 10 for the paper's scenes, 9 for
@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from server.cli import main as tidysim
 from sim_scenes.dataset import save
 from sim_scenes.simulated import save_truth, simulate_dataset
-from tests.model.own_study import write_study
+from tests.kit.own_study import write_study
 
 SCENES = ["abstract_1", "abstract_2", "dining", "office"]
 PAPER_EPOCHS = 2000
@@ -135,7 +135,7 @@ def main() -> int:
         "75-participant studies in the same process, split 67/8 seed 0, all four experiments on every scene, "
         "Pose-Graph population 1000, CPU. The paper's scenes are `simulate_dataset(seed=0)`; the authored ones "
         "(kitchen counter, vanity shelf, bedside table, desk corner; 5-6 objects each) come from the independent "
-        "generator in tests/model/own_study.py.",
+        "generator in tests/kit/own_study.py.",
         f"Load average (1/5/15 min) before: {load_before}; after: {load_after} "
         "(2 cores shared with other work: figures are upper bounds, compare the ratio).",
         "",

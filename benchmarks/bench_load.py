@@ -1,7 +1,7 @@
 """Many participants at once: latency and where the limit is, on SQLite and PostgreSQL.
 
 The server runs as deployed (one uvicorn process, `tidysim serve`-like) on loopback; this
-process plays N participants (asyncio, tests/reliability/workload.py): each enrols, arranges two
+process plays N participants (asyncio, tests/kit/workload.py): each enrols, arranges two
 scenes with a debounced autosave per drag (at most one save in flight, at most one per 0.3 s:
 about 3 saves/s while dragging), submits each and finishes; arrivals are spread over 3 s. After
 each run the tables are checked against what the clients were told (lost acknowledged writes,
@@ -31,8 +31,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from benchmarks.report import replace_section  # noqa: E402
-from tests.reliability.harness import ServerProcess  # noqa: E402
-from tests.reliability.workload import (  # noqa: E402
+from tests.kit.harness import ServerProcess  # noqa: E402
+from tests.kit.workload import (  # noqa: E402
     Workload,
     check_acknowledged_writes_present,
     new_logs,

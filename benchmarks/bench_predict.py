@@ -46,8 +46,8 @@ from pathlib import Path
 if "BENCH_SOURCE_TREE" not in os.environ:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.report import replace_section
-from tests.reliability import harness
-from tests.reliability.harness import ServerProcess
+from tests.kit import harness
+from tests.kit.harness import ServerProcess
 
 # On the shared machine a server has taken more than the harness's 60 s to start (load 20+).
 _wait_until = harness.wait_until
@@ -283,7 +283,7 @@ def measure_bare(answer: Path, key: str, bodies: Bodies, workers: int, in_flight
     import subprocess
 
     from server.config import REPO_ROOT
-    from tests.reliability.harness import free_port, wait_until
+    from tests.kit.harness import free_port, wait_until
 
     port = free_port()
     env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}

@@ -19,7 +19,7 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.bench_api import new_database, run_clients, setup_study
-from tests.reliability.harness import SERVER_CODE, free_port
+from tests.kit.harness import SERVER_CODE, free_port
 
 
 def cpu_seconds(pid: int) -> float:

@@ -40,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 from benchmarks import viser_load  # noqa: E402
 from benchmarks.bench_load import cpu_seconds, drop_database, fresh_database  # noqa: E402
 from benchmarks.report import replace_section  # noqa: E402
-from tests.reliability.harness import ServeCommand, run_async, wait_until  # noqa: E402
+from tests.kit.harness import ServeCommand, run_async, wait_until  # noqa: E402
 
 STUDY, SCENE = "capacity", "abstract_1"
 SECTION = "3D simulator capacity"

@@ -1,5 +1,5 @@
 """Screenshots of the dashboard's Models and Rating rounds pages for the docs (docs/img/), in
-headless Debian Chromium, on the browser tests' study (tests/browser/model_study.py: 75
+headless Debian Chromium, on the browser tests' study (tests/kit/model_study.py: 75
 simulated participants, NeatNet and Mean-Position fitted by `tidysim models fit`, a round rated
 by simulated raters). Takes a few minutes (the fits and the round).
 
@@ -15,8 +15,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tests.browser import model_study as ms  # noqa: E402
-from tests.browser.driver import launch_chromium  # noqa: E402
+from tests.kit import model_study as ms  # noqa: E402
+from tests.kit.driver import launch_chromium  # noqa: E402
 
 OUT = REPO / "docs" / "img"
 VIEWPORT = {"width": 1366, "height": 900}

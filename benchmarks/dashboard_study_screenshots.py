@@ -16,7 +16,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tests.browser.driver import Stack, launch_chromium  # noqa: E402
+from tests.kit.driver import Stack, launch_chromium  # noqa: E402
 
 OUT = REPO / "docs" / "img"
 STUDY = "pilot75"

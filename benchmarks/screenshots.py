@@ -28,13 +28,13 @@ from server.db import session_factory  # noqa: E402
 from server.links import HANDOFF_PARAM, frame_link, viser_link  # noqa: E402
 from sim_scenes.catalog import get_scene  # noqa: E402
 from sim_scenes.simulated import ideal_arrangement, sample_profiles  # noqa: E402
-from tests.browser.driver import DEVICES, Stack, launch_chromium, ui, wait_for_scene, wait_until  # noqa: E402
+from tests.kit.driver import DEVICES, Stack, launch_chromium, ui, wait_for_scene, wait_until  # noqa: E402
 
 SCENES = ["abstract_1", "abstract_2", "dining", "office", "bathroom_shelf"]
 OUT = REPO / "docs" / "img"
 VIEWPORT = {"width": 1366, "height": 768}
 SELECTED = {"abstract_1": None, "abstract_2": None, "dining": "plate", "office": "mug", "bathroom_shelf": "tumbler"}
-SMALL_SCREENS = {"phone": "dining", "tablet": "dining"}  # device (tests/browser/driver.py DEVICES) -> scene
+SMALL_SCREENS = {"phone": "dining", "tablet": "dining"}  # device (tests/kit/driver.py DEVICES) -> scene
 
 
 def wait_for_still_frame(page, timeout: float = 60.0) -> bytes:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.browser.driver import CHROMIUM, CONTEXT_OPTIONS, Stack, launch_chromium
+from tests.kit.driver import CHROMIUM, CONTEXT_OPTIONS, Stack, launch_chromium
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.browser.driver import Stack
+from tests.kit.driver import Stack
 
 SIMULATED_STUDY = "dash75"
 SIMULATED_PARTICIPANTS = 75

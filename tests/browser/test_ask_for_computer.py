@@ -9,7 +9,7 @@ from collections.abc import Iterator
 import pytest
 from playwright.sync_api import expect
 
-from tests.browser.driver import CONTEXT_OPTIONS
+from tests.kit.driver import CONTEXT_OPTIONS
 
 pytestmark = pytest.mark.browser
 

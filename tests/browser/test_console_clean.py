@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.browser.driver import (
+from tests.kit.driver import (
     DEVICES,
     drag_object,
     join_study,

@@ -8,7 +8,7 @@ from __future__ import annotations
 import httpx
 import pytest
 
-from tests.browser.driver import HTTP_TIMEOUT, join_study, place_from_inventory, saved_on_server, ui, wait_for_scene, wait_until
+from tests.kit.driver import HTTP_TIMEOUT, join_study, place_from_inventory, saved_on_server, ui, wait_for_scene, wait_until
 
 pytestmark = pytest.mark.browser
 

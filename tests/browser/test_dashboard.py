@@ -15,7 +15,7 @@ from server import models as m
 from server.config import Settings
 from server.db import session_scope
 from tests.browser.dashboard import KEY_STORAGE, ConsoleErrors, chart_data, sign_in, simulated_study  # noqa: F401
-from tests.browser.driver import HTTP_TIMEOUT, Stack, wait_until
+from tests.kit.driver import HTTP_TIMEOUT, Stack, wait_until
 
 
 # The tick labels Chart.js drew on a chart's x axis.

@@ -10,7 +10,7 @@ import httpx
 import pytest
 from playwright.sync_api import expect
 
-from tests.browser import model_study as ms
+from tests.kit import model_study as ms
 from tests.browser.dashboard import sign_in
 
 pytestmark = pytest.mark.browser
@@ -26,7 +26,7 @@ def study(tmp_path_factory) -> Iterator[ms.ModelStudy]:
     from server import crud
     from server.config import Settings
     from server.db import session_scope, upgrade
-    from tests.conftest import LiveServer
+    from tests.kit.api import LiveServer
 
     tmp = tmp_path_factory.mktemp("dashboard-collapse")
     url = f"sqlite:///{tmp / 'tidysim.db'}"

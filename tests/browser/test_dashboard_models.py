@@ -1,6 +1,6 @@
 """The dashboard's Models and Rating rounds pages in headless Chromium, on a 75-participant
 simulated study with NeatNet and Mean-Position fitted by `tidysim models fit` and a round rated by
-simulated raters (tests/browser/model_study.py). Content is checked against the database, the
+simulated raters (tests/kit/model_study.py). Content is checked against the database, the
 REST API and the CLI: a user-space point per participant coloured by the truth sidecar, the
 predict panel's plots, activate, the rating table and CSV equal to `tidysim ratings results`,
 a round created from the page, a scoped key that sees nothing of the study; no console errors."""
@@ -14,9 +14,9 @@ import pytest
 from playwright.sync_api import expect
 from sqlalchemy import select
 
-from tests.browser import model_study as ms
+from tests.kit import model_study as ms
 from tests.browser.dashboard import chart_data, sign_in
-from tests.browser.driver import wait_until
+from tests.kit.driver import wait_until
 
 pytestmark = pytest.mark.browser
 

@@ -7,8 +7,8 @@ from __future__ import annotations
 import dataclasses
 import sys
 
-from tests.browser.driver import join_study, wait_for_scene, wait_until
-from tests.browser.flood import SilentSockets
+from tests.kit.driver import join_study, wait_for_scene, wait_until
+from tests.kit.flood import SilentSockets
 
 ONE_ATTACKER = "127.0.0.2"
 MANY_ATTACKERS = [f"127.0.1.{i}" for i in range(1, 101)]

@@ -11,7 +11,7 @@ import pytest
 from playwright.sync_api import expect
 
 from benchmarks import viser_load
-from tests.browser.driver import (
+from tests.kit.driver import (
     HTTP_TIMEOUT,
     drag_until,
     join_study,
@@ -24,7 +24,7 @@ from tests.browser.driver import (
     wait_for_scene,
     wait_until,
 )
-from tests.reliability.harness import run_async
+from tests.kit.harness import run_async
 
 pytestmark = pytest.mark.browser
 

@@ -10,7 +10,7 @@ from playwright.sync_api import expect
 
 from server.ui import chrome
 from server.ui.geometry import translation_limits
-from tests.browser.driver import (
+from tests.kit.driver import (
     camera_reported_at,
     camera_settled,
     drag_outcome,

@@ -14,7 +14,7 @@ import pytest
 from playwright.sync_api import expect
 
 from server.ui.rating import UNRATED
-from tests.browser.driver import HTTP_TIMEOUT, ui, wait_until
+from tests.kit.driver import HTTP_TIMEOUT, ui, wait_until
 
 pytestmark = pytest.mark.browser
 

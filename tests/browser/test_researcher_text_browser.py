@@ -15,7 +15,7 @@ import pytest
 from server import crud
 from server.db import session_scope
 from sim_scenes.catalog import get_scene
-from tests.browser.driver import (
+from tests.kit.driver import (
     Stack,
     join_study,
     participant_id_in_page,

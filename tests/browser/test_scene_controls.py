@@ -9,7 +9,7 @@ import pytest
 from playwright.sync_api import expect
 
 from server.ui.geometry import half_extents, project_to_pixels
-from tests.browser.driver import (
+from tests.kit.driver import (
     VIEWPORT,
     camera_settled,
     drag_until,

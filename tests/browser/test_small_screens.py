@@ -14,7 +14,7 @@ import pytest
 from playwright.sync_api import expect
 
 from server.ui.geometry import translation_limits
-from tests.browser.driver import (
+from tests.kit.driver import (
     DEVICES,
     camera_settled,
     drag_outcome,

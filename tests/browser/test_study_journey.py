@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from playwright.sync_api import expect
 
-from tests.browser.driver import (
+from tests.kit.driver import (
     drag_until,
     place_from_inventory,
     rotate_with_ring,

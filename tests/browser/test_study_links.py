@@ -9,7 +9,7 @@ from playwright.sync_api import expect
 
 from server.ui import viser_compat
 
-from tests.browser.driver import (
+from tests.kit.driver import (
     join_study,
     place_from_inventory,
     saved_on_server,

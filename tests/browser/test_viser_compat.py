@@ -17,7 +17,7 @@ from websockets.sync.client import connect
 from packaging.specifiers import SpecifierSet
 
 from server.ui import viser_compat
-from tests.browser.driver import wait_until
+from tests.kit.driver import wait_until
 
 PYPROJECT = Path(__file__).resolve().parents[2] / "pyproject.toml"
 
@@ -72,7 +72,7 @@ def test_a_gone_connection_reads_as_none(viser_server) -> None:
 
 
 def test_connection_guard_caps_waiting_sockets_and_closes_idle_ones(viser_server) -> None:
-    from tests.browser.flood import SilentSockets
+    from tests.kit.flood import SilentSockets
 
     # Idle long enough that none is timed out before the caps are checked (opening the sockets
     # and the first waits take a while on a busy machine); the last wait outlasts it.

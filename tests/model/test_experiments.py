@@ -14,7 +14,7 @@ from server.cli import main
 from sim_scenes.catalog import PAPER_SCENES
 from sim_scenes.dataset import save
 from sim_scenes.simulated import save_truth, simulate_dataset
-from tests.model import own_study
+from tests.kit import own_study
 
 
 
@@ -125,7 +125,7 @@ def test_peer_oracle_knowing_handedness_beats_the_population_mean(small_study):
 
 @pytest.fixture(scope="module")
 def own_run(tmp_path_factory):
-    """`tidysim evaluate` on four authored scenes and 32 people from tests/model/own_study.py (its own
+    """`tidysim evaluate` on four authored scenes and 32 people from tests/kit/own_study.py (its own
     rules: per-person latent factors moving groups of objects). The kitchen's mug is held out in
     the scene file, the desk's pencil with --unseen."""
     folder = tmp_path_factory.mktemp("own")

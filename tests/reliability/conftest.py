@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.reliability.harness import PrivateCluster, ServerProcess
+from tests.kit.harness import PrivateCluster, ServerProcess
 
 
 @pytest.fixture

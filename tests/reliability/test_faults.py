@@ -27,9 +27,9 @@ from sqlalchemy import create_engine, text
 from server import crud
 from server.config import Settings
 from server.db import engine_for, session_scope, upgrade
-from tests.conftest import LiveServer
-from tests.reliability.harness import HTTP_TIMEOUT, PrivateCluster, ServerProcess, run_async, wait_until
-from tests.reliability.workload import (
+from tests.kit.api import LiveServer
+from tests.kit.harness import HTTP_TIMEOUT, PrivateCluster, ServerProcess, run_async, wait_until
+from tests.kit.workload import (
     Workload,
     acknowledged_saves,
     check_acknowledged_writes_present,

@@ -24,8 +24,8 @@ from server import crud, datasets, hosts, model_registry
 from server.config import REPO_ROOT, Settings
 from server.db import session_scope
 from sim_scenes.simulated import simulate_dataset
-from tests.conftest import drop_postgres, fresh_postgres_url
-from tests.reliability.harness import HEALTH_TIMEOUT, ServeCommand, free_ports, ticket_of, wait_until
+from tests.kit.postgres import drop_postgres, fresh_postgres_url
+from tests.kit.harness import HEALTH_TIMEOUT, ServeCommand, free_ports, ticket_of, wait_until
 from tests.server.test_participant_api import full_placements
 
 SCENES = ["dining", "office"]

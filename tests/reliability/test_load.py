@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import pytest
 
-from tests.reliability.harness import ServerProcess, run_async
-from tests.reliability.workload import (
+from tests.kit.harness import ServerProcess, run_async
+from tests.kit.workload import (
     Workload,
     check_acknowledged_writes_present,
     new_logs,

@@ -11,7 +11,7 @@ import httpx
 
 from benchmarks import viser_load
 from benchmarks.bench_ui_capacity import fd_links, listening_pids
-from tests.reliability.harness import ServeCommand, run_async, wait_until
+from tests.kit.harness import ServeCommand, run_async, wait_until
 
 PARTICIPANTS = 16  # the kernel spreads connections by hash: all 16 on one process is a 1-in-30,000 chance
 

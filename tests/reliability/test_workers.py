@@ -14,7 +14,7 @@ import pytest
 
 from benchmarks.bench_ui_capacity import listening_pids
 from server.config import Settings
-from tests.reliability.harness import HTTP_TIMEOUT, ServeCommand, ticket_of, wait_until
+from tests.kit.harness import HTTP_TIMEOUT, ServeCommand, ticket_of, wait_until
 
 
 def alive(pid: int) -> bool:

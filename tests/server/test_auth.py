@@ -18,7 +18,7 @@ from server import crud
 from server import models as m
 from server.db import session_scope
 from server.security import hash_secret, new_public_id, new_secret
-from tests.conftest import bearer
+from tests.kit.api import bearer
 from tests.server.access import ADMIN_ONLY, is_hidden_page, reaches_one_study, rule_for
 from tests.server.test_participant_api import enrol
 

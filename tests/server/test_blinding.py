@@ -17,7 +17,7 @@ from server import models as m
 from server.db import session_scope
 from server.schemas import RatingRoundIn
 from sim_scenes.dataset import Placement
-from tests.conftest import bearer
+from tests.kit.api import bearer
 
 RATERS = 20
 SCENES = ["abstract_1", "dining"]

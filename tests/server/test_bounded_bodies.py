@@ -20,8 +20,8 @@ from server.db import session_scope
 from server.errors import MAX_ERRORS
 from server.main import create_app
 from server.schemas import MAX_IMPORT_PARTICIPANTS, MAX_OBJECTS, DatasetIn
-from tests.conftest import bearer
-from tests.reliability.harness import ServerProcess
+from tests.kit.api import bearer
+from tests.kit.harness import ServerProcess
 
 MB = 1024 * 1024
 ANSWER_BOUND = 64 * 1024

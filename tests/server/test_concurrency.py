@@ -10,7 +10,7 @@ import httpx
 from fastapi.testclient import TestClient
 
 from sim_scenes.catalog import get_scene
-from tests.conftest import bearer
+from tests.kit.api import bearer
 
 PARTICIPANTS = 50
 DRAFTS = 6

@@ -15,7 +15,7 @@ from server import crud
 from server import models as m
 from server.config import Settings
 from server.db import session_scope
-from tests.conftest import bearer
+from tests.kit.api import bearer
 
 T0 = datetime(2026, 3, 2, 9, 0, tzinfo=timezone.utc)
 

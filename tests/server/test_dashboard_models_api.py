@@ -12,7 +12,7 @@ from server import crud, datasets, model_registry
 from server.db import session_scope
 from sim_scenes.simulated import save_truth, simulate_dataset
 from sim_scenes.truth import study_sidecar_path
-from tests.conftest import bearer
+from tests.kit.api import bearer
 
 STUDY = "space"
 SCENES = ["dining"]

@@ -21,7 +21,7 @@ from server import models as m
 from server.db import session_scope
 from server.security import hash_secret, new_public_id, new_secret
 from sim_scenes.catalog import get_scene
-from tests.conftest import bearer
+from tests.kit.api import bearer
 from tests.server.test_security import everything_stored
 
 PARTICIPANTS = 75

@@ -48,7 +48,8 @@ from server.config import Settings
 from server.db import engine_for, session_scope, upgrade
 from server.security import hash_secret, new_public_id, new_secret
 from sim_scenes.catalog import get_scene
-from tests.conftest import bearer, drop_postgres, fresh_postgres_url
+from tests.kit.api import bearer
+from tests.kit.postgres import drop_postgres, fresh_postgres_url
 from tests.server.access import rule_for
 
 EXAMPLES_PER_OPERATION = int(os.environ.get("TIDYSIM_FUZZ_EXAMPLES", "10"))

@@ -14,7 +14,7 @@ from server import models as m
 from server.config import Settings
 from server.db import session_factory
 from server.main import create_app
-from tests.conftest import bearer
+from tests.kit.api import bearer
 
 
 def test_tickets_are_single_use_expire_and_keep_kinds_apart(settings: Settings) -> None:

@@ -14,7 +14,7 @@ from server.cli import main
 from server.config import Settings
 from server.db import engine_for, session_scope
 from server.security import private_dir
-from tests.conftest import bearer
+from tests.kit.api import bearer
 from tests.server.test_auth import make_rater
 from tests.server.test_cli import cli_env  # noqa: F401 - fixture
 

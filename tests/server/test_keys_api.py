@@ -11,7 +11,7 @@ from server import crud
 from server import models as m
 from server.config import Settings
 from server.db import session_scope
-from tests.conftest import bearer
+from tests.kit.api import bearer
 
 
 def test_an_admin_key_creates_lists_and_revokes_keys(client: TestClient, admin: dict, study: str, settings: Settings) -> None:

@@ -11,7 +11,7 @@ import yaml
 from fastapi.testclient import TestClient
 
 from server.cli import main
-from tests.conftest import bearer
+from tests.kit.api import bearer
 
 SCENES = 100
 PARTICIPANTS = 4

@@ -8,7 +8,7 @@ from sqlalchemy import inspect
 from server import db
 from server.config import Settings
 from server.models import Base
-from tests.conftest import drop_postgres, fresh_postgres_url
+from tests.kit.postgres import drop_postgres, fresh_postgres_url
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])

@@ -19,7 +19,7 @@ from server.config import Settings
 from server.db import session_scope
 from sim_scenes.catalog import SCENES_DIR
 from sim_scenes.schema import Mesh, SceneObject
-from tests.conftest import bearer
+from tests.kit.api import bearer
 from tests.server.test_scenes import write_scene
 
 JSON = {"Content-Type": "application/json"}

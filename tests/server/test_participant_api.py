@@ -9,7 +9,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from sim_scenes.catalog import get_scene
-from tests.conftest import bearer
+from tests.kit.api import bearer
 
 
 def enrol(client: TestClient, study: str, external_id: str | None = None) -> tuple[str, dict[str, str]]:
@@ -136,7 +136,7 @@ def test_no_seq_a_token_sends_locks_the_scene(client: TestClient, study: str) ->
     from server.crud import SEQ_STEP
     from server.ui.api_client import RestClient
     from server.ui.session import Autosaver
-    from tests.browser.driver import wait_until
+    from tests.kit.driver import wait_until
 
     _, me = enrol(client, study)
     url = "/api/participant/scenes/abstract_1/draft"

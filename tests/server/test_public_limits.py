@@ -9,7 +9,7 @@ from fastapi.testclient import TestClient
 
 from server.config import Settings
 from server.main import create_app
-from tests.conftest import bearer
+from tests.kit.api import bearer
 
 # 22,000 unknown keys: the body that was answered with 22,000 errors (2 MB) by every public route
 JUNK = json.dumps({"consent": True, **{f"k{i}": 0 for i in range(22_000)}}, separators=(",", ":")).encode()

@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 from server.cli import main
 from server.config import Settings
 from sim_scenes.catalog import SCENES_DIR, catalog
-from tests.conftest import bearer
+from tests.kit.api import bearer
 
 
 def scene_data(scene_id: str, objects: int = 3, **changes: object) -> dict:

@@ -20,7 +20,7 @@ from server.config import Settings
 from server.db import engine_for, session_factory, session_scope
 from server.main import create_app
 from server.ratelimit import DatabaseLimiter
-from tests.conftest import LiveServer, bearer
+from tests.kit.api import LiveServer, bearer
 from tests.server.test_auth import make_rater
 from tests.server.test_participant_api import full_placements
 

@@ -12,7 +12,7 @@ import httpx
 import pytest
 
 from server.config import Settings
-from tests.conftest import LiveServer
+from tests.kit.api import LiveServer
 
 
 @pytest.fixture

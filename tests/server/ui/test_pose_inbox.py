@@ -8,7 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 from server.ui.editor import PoseInbox
-from tests.reliability.harness import run_async
+from tests.kit.harness import run_async
 
 
 @dataclass

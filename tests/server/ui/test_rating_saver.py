@@ -8,7 +8,7 @@ import threading
 
 from server.ui.api_client import ApiRejected, ApiUnavailable
 from server.ui.rating import RatingSaver
-from tests.browser.driver import wait_until
+from tests.kit.driver import wait_until
 
 
 class FakeRaterApi:

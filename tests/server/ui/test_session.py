@@ -11,7 +11,7 @@ from server.ui.api_client import ApiRejected, ApiUnavailable
 from server.ui.app import finish_html
 from server.ui.session import Autosaver, Layout
 from sim_scenes.catalog import get_scene
-from tests.browser.driver import wait_until
+from tests.kit.driver import wait_until
 
 
 class FakeApi:

@@ -26,7 +26,7 @@ NEATNET_SETTINGS = ["epochs=5", "lr=0.02"]
 class ModelStudy:
     settings: Settings
     env: dict[str, str]
-    api_url: str = ""  # (named as tests.browser.driver.Stack's: tests.browser.dashboard.sign_in takes either)
+    api_url: str = ""  # (named as tests.kit.driver.Stack's: tests.browser.dashboard.sign_in takes either)
     researcher_key: str = ""
     server: object = field(default=None, repr=False)
 
@@ -53,7 +53,7 @@ def build(tmp: Path) -> ModelStudy:
     Mean-Position v2, a known-scene round rated by simulated raters; then the server."""
     from server import crud
     from server.db import session_scope, upgrade
-    from tests.conftest import LiveServer
+    from tests.kit.api import LiveServer
 
     url = f"sqlite:///{tmp / 'tidysim.db'}"
     upgrade(url)

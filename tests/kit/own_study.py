@@ -98,7 +98,7 @@ def generate(n: int, seed: int) -> tuple[dict, dict]:
                "study": {"name": "own", "scenes": list(SCENES)},
                "scenes": [scene_definition(s) for s in SCENES], "participants": participants}
     sidecar = {"format": "tidysim-truth", "version": 2, "study": "own",
-               "generator": {"name": "tests/model/own_study.py", "seed": seed}, "participants": truth}
+               "generator": {"name": "tests/kit/own_study.py", "seed": seed}, "participants": truth}
     return dataset, sidecar
 
 

@@ -78,7 +78,7 @@ class Stack:
         from server import crud
         from server.db import session_scope, upgrade
         from server.ui import start_ui
-        from tests.conftest import LiveServer
+        from tests.kit.api import LiveServer
 
         url = f"sqlite:///{tmp / 'tidysim.db'}"
         upgrade(url)
