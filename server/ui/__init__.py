@@ -28,7 +28,10 @@ class UiHandle:
     def stop(self) -> None:
         self.study_ui.stop()  # type: ignore[attr-defined]
         self.server.stop()  # type: ignore[attr-defined]
+        from server.ui import viser_compat
+
         links.forget_running_ui(self.get_port())
+        viser_compat.forget_headers(self.get_port())
 
 
 def ui_url_for_host(host: str, port: int) -> str:
@@ -45,8 +48,11 @@ def start_ui(settings: Settings, api_base_url: str, limits: object | None = None
     from server.ui import csp
     from server.ui.app import StudyUi
 
-    csp.install(api_base_url, settings.public_url)  # viser's page and files carry the policy (csp.py)
+    # viser's page and files carry the policy of this REST app (csp.py): from the first page on
+    # (the configured port, or any server until the chosen port is known), then for its own port
+    csp.install(api_base_url, settings.public_url, port=settings.ui_port or None)
     server = viser.ViserServer(host=settings.host, port=settings.ui_port, label="TidySim", verbose=False)
+    csp.install(api_base_url, settings.public_url, port=server.get_port())  # type: ignore[attr-defined]
     study_ui = StudyUi(server, api_base_url=api_base_url, landing_base_url=settings.public_url or api_base_url,
                        limits=limits)  # type: ignore[arg-type]
     _attach_optional_front_ends(study_ui)

@@ -136,10 +136,11 @@ class Policy:
         }
 
 
-def install(api_base_url: str, public_url: str | None = None) -> Policy:
-    """Send the policy from every viser server this process starts from now on."""
+def install(api_base_url: str, public_url: str | None = None, port: int | None = None) -> Policy:
+    """Send the policy from the viser server on `port` (None: from every server without a
+    policy of its own): each server's pages name its own REST app as the one that may frame them."""
     from server.ui import viser_compat
 
     policy = Policy(api_base_url, public_url)
-    viser_compat.send_headers(policy.headers)
+    viser_compat.send_headers(policy.headers, port)
     return policy

@@ -91,22 +91,29 @@ def share_port() -> None:
     _serve_with(reuse_port=True)
 
 
-def send_headers(headers_for: Callable[[object], dict[str, str]]) -> None:
-    """Every HTTP answer of the viser servers started from now on (its page, its files, its 404s;
-    not the websocket upgrade) carries `headers_for(request)`. `request` is the websockets
-    Request (`.path`, `.headers`). A later call replaces the function, also for running servers."""
-    global _headers_for
-    _headers_for = headers_for
+def send_headers(headers_for: Callable[[object], dict[str, str]], port: int | None = None) -> None:
+    """Every HTTP answer (its page, its files, its 404s; not the websocket upgrade) of the viser
+    server listening on `port` carries `headers_for(request)`; `port` None: of every server with
+    none of its own. `request` is the websockets Request (`.path`, `.headers`). A later call for
+    the same port replaces the function, also for a running server; other servers keep theirs."""
+    _headers_for[port] = headers_for
     _serve_with(process_response=_add_headers)
 
 
-_headers_for: Callable[[object], dict[str, str]] | None = None
+def forget_headers(port: int | None) -> None:
+    """A stopped server's headers: a later server on the same port number has its own."""
+    _headers_for.pop(port, None)
+
+
+_headers_for: dict[int | None, Callable[[object], dict[str, str]]] = {}
 
 
 def _add_headers(connection: object, request: object, response: object) -> None:
-    if _headers_for is None or getattr(response, "status_code", 101) == 101:
+    if getattr(response, "status_code", 101) == 101:
         return
-    for name, value in _headers_for(request).items():
+    local = getattr(connection, "local_address", None)  # (host, port, ...) of the listening socket
+    headers_for = _headers_for.get(local[1] if local else None) or _headers_for.get(None)
+    for name, value in (headers_for(request) if headers_for else {}).items():
         response.headers[name] = value  # type: ignore[attr-defined]
 
 

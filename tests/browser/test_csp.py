@@ -117,13 +117,13 @@ def test_a_link_naming_another_websocket_server_runs_nothing_of_it(stack, new_pa
         '<img alt="" src="data:," onerror="window.__stolen = Object.keys(localStorage).length">')))
     link = f"{stack.ui.url}/?websocket=ws://127.0.0.1:{rogue.get_port()}/"
     try:
-        viser_compat.send_headers(lambda request: {})  # as before the policy
+        viser_compat.send_headers(lambda request: {}, stack.ui.get_port())  # as before the policy
         page = new_page()
         page.goto(link)
         page.wait_for_function("() => window.__stolen !== undefined", timeout=60_000)
         assert len(connected) == 1
 
-        csp.install(stack.api_url, stack.settings.public_url)
+        csp.install(stack.api_url, stack.settings.public_url, stack.ui.get_port())
         page = new_page()
         with page.expect_console_message(lambda m: f"Connecting to: ws://127.0.0.1:{rogue.get_port()}/" in m.text):
             page.goto(link)
@@ -132,5 +132,5 @@ def test_a_link_naming_another_websocket_server_runs_nothing_of_it(stack, new_pa
         page.wait_for_event("console", lambda m: "websocket is not connected" in m.text)
         assert len(connected) == 1 and page.evaluate("() => window.__stolen") is None
     finally:
-        csp.install(stack.api_url, stack.settings.public_url)
+        csp.install(stack.api_url, stack.settings.public_url, stack.ui.get_port())
         rogue.stop()

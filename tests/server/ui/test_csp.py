@@ -48,10 +48,13 @@ def test_frame_ancestors_are_the_rest_app_and_the_request_s_host_name_only() -> 
 def viser_server():
     import viser
 
-    csp.install("http://127.0.0.1:8000")
+    csp.install("http://127.0.0.1:7999")  # as start_ui: a policy before the server starts (and its hook)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    csp.install("http://127.0.0.1:8000", port=server.get_port())  # this server's own: others keep theirs
     yield server
     server.stop()
+    viser_compat.forget_headers(server.get_port())
+    viser_compat.forget_headers(None)
 
 
 def test_every_http_answer_of_viser_carries_the_headers(viser_server) -> None:
@@ -63,3 +66,21 @@ def test_every_http_answer_of_viser_carries_the_headers(viser_server) -> None:
             "content-security-policy"], path
         assert r.headers["x-content-type-options"] == "nosniff" and r.headers["referrer-policy"] == "no-referrer"
     assert viser_compat._SERVE_OPTIONS["process_response"] is viser_compat._add_headers
+
+
+def test_each_viser_server_carries_its_own_rest_apps_policy(viser_server) -> None:
+    """Two 3D apps in one process (a test run's stacks, or a later `install`) keep each its own
+    frame-ancestors: a later policy never replaces a running server's."""
+    import viser
+
+    other = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        csp.install("http://127.0.0.1:9000", port=other.get_port())
+        csp.install("http://127.0.0.1:7000")  # the default for servers without one of their own
+        mine = httpx.get(f"http://127.0.0.1:{viser_server.get_port()}/", timeout=30).headers["Content-Security-Policy"]
+        theirs = httpx.get(f"http://127.0.0.1:{other.get_port()}/", timeout=30).headers["Content-Security-Policy"]
+    finally:
+        other.stop()
+        viser_compat.forget_headers(other.get_port())
+    assert "http://127.0.0.1:8000" in mine and ":9000" not in mine and ":7000" not in mine
+    assert "http://127.0.0.1:9000" in theirs and ":8000" not in theirs
