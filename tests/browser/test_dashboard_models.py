@@ -108,7 +108,8 @@ def test_models_page_versions_user_space_and_predict(study: ms.ModelStudy, rest:
     (predicted,) = drawn(page, "#predicted-plot canvas")
     body = {"study": ms.STUDY, "method": "NeatNet", "participant_id": who, "target": {"scene": ms.SCENES[0]}}
     answer = rest.post("/predict", json=body).json()
-    assert xy(predicted["points"]) == pytest.approx(xy(answer["poses"]))
+    # two requests, batched with different company: float32 sums in another order (a micrometre at most)
+    assert xy(predicted["points"]) == pytest.approx(xy(answer["poses"]), abs=1e-6)
     expect(page.locator("#predict-output")).to_contain_text(f"NeatNet v{answer['model_version']}")
     (own,) = drawn(page, "#own-plot canvas")
     arrangement = rest.get(f"/api/studies/{ms.STUDY}/participants/{who}").json()["arrangements"][0]
