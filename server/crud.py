@@ -59,13 +59,18 @@ def create_api_key(session: Session, name: str, studies: Sequence[str] | None = 
 
 def new_api_key(session: Session, name: str, studies: Sequence[str] | None = None) -> tuple[m.ApiKey, str]:
     """create_api_key's row and secret (the secret is not stored, only its hash)."""
-    if studies is not None and not studies:
-        raise InvalidInput(("body", "studies"), "a key scoped to no study reaches nothing: name a study, or none for an admin key")
     secret = new_secret("tsk_")
-    row = m.ApiKey(name=name, key_hash=hash_secret(secret), studies=sorted(set(studies)) if studies is not None else None)
+    row = m.ApiKey(name=name, key_hash=hash_secret(secret), studies=_key_scope(studies))
     session.add(row)
     session.flush()
     return row, secret
+
+
+def _key_scope(studies: Sequence[str] | None) -> list[str] | None:
+    """The stored scope of a key: its study names, sorted and once each; None: an admin key."""
+    if studies is not None and not studies:
+        raise InvalidInput(("body", "studies"), "a key scoped to no study reaches nothing: name a study, or none for an admin key")
+    return sorted(set(studies)) if studies is not None else None
 
 
 def list_api_keys(session: Session) -> list[m.ApiKey]:
@@ -93,9 +98,7 @@ def rescope_api_key(session: Session, key_id: int, studies: Sequence[str] | None
         raise Conflict(f"key {key_id} ({row.name}) is revoked: create a new key instead")
     if row.id == caller_id:
         raise Conflict("a key cannot change its own reach: use another admin key, or create a scoped key")
-    if studies is not None and not studies:
-        raise InvalidInput(("body", "studies"), "a key scoped to no study reaches nothing: name a study, or none for an admin key")
-    row.studies = sorted(set(studies)) if studies is not None else None
+    row.studies = _key_scope(studies)
     session.flush()
     return row
 
