@@ -115,11 +115,12 @@ def cmd_revoke_key(args: argparse.Namespace) -> int:
 def cmd_list_keys(args: argparse.Namespace) -> int:
     with _session(args) as session:
         rows = crud.list_api_keys(session)
-        print(f"{'id':>4}  {'name':30}  {'reaches':30}  {'created (UTC)':16}  revoked (UTC)")
+        print(f"{'id':>4}  {'name':30}  {'reaches':30}  {'created (UTC)':16}  {'last used (UTC)':16}  revoked (UTC)")
         for row in rows:
             reach = "every study (admin)" if row.studies is None else ", ".join(row.studies)
             revoked = f"{row.revoked_at:%Y-%m-%d %H:%M}" if row.revoked_at else "-"
-            print(f"{row.id:>4}  {row.name[:30]:30}  {reach[:30]:30}  {row.created_at:%Y-%m-%d %H:%M}  {revoked}")
+            used = f"{row.last_used_at:%Y-%m-%d %H:%M}" if row.last_used_at else "never"
+            print(f"{row.id:>4}  {row.name[:30]:30}  {reach[:30]:30}  {row.created_at:%Y-%m-%d %H:%M}  {used:16}  {revoked}")
     return 0
 
 
@@ -342,7 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     revoke = admin.add_parser("revoke-key", help="revoke every key with this name")
     revoke.add_argument("name")
     revoke.set_defaults(func=cmd_revoke_key)
-    admin.add_parser("list-keys", help="every researcher key: id, name, the studies it reaches, created, revoked").set_defaults(
+    admin.add_parser("list-keys", help="every researcher key: id, name, the studies it reaches, created, last used, revoked").set_defaults(
         func=cmd_list_keys)
     sub.add_parser("hosts", help="hosts serving this database (heartbeat in the last 90 s)").set_defaults(func=cmd_hosts)
     resume = admin.add_parser("resume-link", help="a one-time link that resumes a participant on another device")

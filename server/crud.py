@@ -6,16 +6,18 @@ from __future__ import annotations
 import hashlib
 import hmac
 import json
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import datetime, timedelta, timezone
 from typing import Any, Protocol
 
-from sqlalchemy import bindparam, delete, func, insert, select, update
+from sqlalchemy import bindparam, delete, func, insert, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from server import models as m
+from server.db import write_if_free
 from server.schemas import SaveIn, SaveOut, StudyIn, StudyPatch
 from server.security import hash_secret, matches, new_public_id, new_secret
 from sim_scenes.catalog import Catalogue, load_catalogue, mesh_file_problems, same_definition
@@ -119,6 +121,7 @@ class Researcher:
     name: str
     studies: frozenset[str] | None = None
     key_id: int | None = None  # the ApiKey row (the key list marks the caller's own)
+    last_used_at: datetime | None = None  # as stored when the key was checked (before this use)
 
     def may(self, study: str) -> bool:
         return self.studies is None or study in self.studies
@@ -128,17 +131,69 @@ class Researcher:
             raise Forbidden(f"{what} needs an admin key; this key reaches only: {', '.join(sorted(self.studies))}")
 
 
-_LIVE_KEY = select(m.ApiKey.id, m.ApiKey.name, m.ApiKey.key_hash, m.ApiKey.studies).where(
+_LIVE_KEY = select(m.ApiKey.id, m.ApiKey.name, m.ApiKey.key_hash, m.ApiKey.studies, m.ApiKey.last_used_at).where(
     m.ApiKey.key_hash == bindparam("key_hash"), m.ApiKey.revoked_at.is_(None)
 )
 
 
 def researcher_for_key(session: Session, secret: str) -> Researcher | None:
+    """The live key's holder, or None. Its use is recorded (`note_key_use`)."""
     digest = hash_secret(secret)
     row = session.connection().execute(_LIVE_KEY, {"key_hash": digest}).first()
     if row is None or not hmac.compare_digest(digest, row.key_hash):
         return None
-    return Researcher(row.name, frozenset(row.studies) if row.studies is not None else None, row.id)
+    key = Researcher(row.name, frozenset(row.studies) if row.studies is not None else None, row.id, row.last_used_at)
+    note_key_use(session, key)
+    return key
+
+
+# A key's last use is written at most once per interval: most requests only compare the stored
+# time they read anyway with the clock (no write, no extra query).
+KEY_USE_INTERVAL = timedelta(minutes=1)
+_key_use_lock = threading.Lock()
+_key_use_noted: dict[tuple[str, int], datetime] = {}  # (database, key id) -> when this process last wrote it
+
+_api_keys = m.ApiKey.__table__
+# The row is skipped when another transaction holds it (PostgreSQL; SQLite ignores FOR UPDATE):
+# a use is worth no wait. The condition repeats the stored time's check, so of the processes
+# that read the same old time only the first one writes.
+_NOTE_KEY_USE = (
+    update(_api_keys)
+    .where(_api_keys.c.id == (
+        select(_api_keys.c.id)
+        .where(_api_keys.c.id == bindparam("key_id"),
+               or_(_api_keys.c.last_used_at.is_(None), _api_keys.c.last_used_at < bindparam("due_before", type_=_api_keys.c.last_used_at.type)))
+        .with_for_update(skip_locked=True).scalar_subquery()))
+    .values(last_used_at=bindparam("now", type_=_api_keys.c.last_used_at.type))
+)  # fmt: skip
+
+
+def key_use_clock() -> datetime:
+    return m.utcnow()
+
+
+def note_key_use(session: Session, key: Researcher) -> bool:
+    """Record that `key` authenticated a request, if its stored last use is a minute old or more
+    (`KEY_USE_INTERVAL`), in a short transaction of its own that never waits for the database
+    (`db.write_if_free`): when the database is busy or the write fails, the request goes on and
+    a later one records the use. Returns whether it was written now."""
+    now = key_use_clock()
+    due_before = now - KEY_USE_INTERVAL
+    if key.key_id is None or (key.last_used_at is not None and key.last_used_at >= due_before):
+        return False
+    engine = session.get_bind().engine
+    noted = (str(engine.url), key.key_id)
+    with _key_use_lock:  # concurrent requests that read the same old time: one writes
+        if _key_use_noted.get(noted, datetime.min.replace(tzinfo=timezone.utc)) >= due_before:
+            return False
+        _key_use_noted[noted] = now
+    written = write_if_free(engine, lambda conn: conn.execute(
+        _NOTE_KEY_USE, {"key_id": key.key_id, "due_before": due_before, "now": now}).rowcount == 1)
+    if not written:  # skipped (busy, locked row, failed), or another process wrote it first
+        with _key_use_lock:  # the next request tries again (or reads the newer time and stops)
+            if _key_use_noted.get(noted) == now:
+                del _key_use_noted[noted]
+    return written
 
 
 def audit(session: Session, actor: str, action: str, target: str = "") -> None:

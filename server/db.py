@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import sqlite3
 import threading
 import weakref
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
@@ -13,7 +14,9 @@ from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Connection, Engine, create_engine, event
+from sqlalchemy.exc import SQLAlchemyError
+from sqlalchemy.pool import QueuePool
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -27,6 +30,7 @@ class SchemaOutOfDate(RuntimeError):
     pass
 
 
+SQLITE_BUSY_TIMEOUT_MS = 30000
 _write_intent = threading.local()
 _writer_locks: weakref.WeakKeyDictionary[Engine, threading.Lock] = weakref.WeakKeyDictionary()
 
@@ -39,7 +43,7 @@ def _configure_sqlite(engine: Engine) -> None:
         cursor = dbapi_conn.cursor()
         cursor.execute("PRAGMA journal_mode=WAL")
         cursor.execute("PRAGMA foreign_keys=ON")
-        cursor.execute("PRAGMA busy_timeout=30000")
+        cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
         cursor.execute("PRAGMA synchronous=NORMAL")
         cursor.close()
 
@@ -77,6 +81,60 @@ def writing(session: Session) -> Iterator[Session]:
             session.rollback()
             raise
         session.commit()
+
+
+def write_if_free(engine: Engine, work: Callable[[Connection], bool]) -> bool:
+    """Run `work` in a short write transaction on a connection of its own, only if the database
+    takes the write at once; else skip it. For bookkeeping a request can go without (a key's last
+    use): it never waits for another writer and never raises for a busy or failing database, so a
+    read-only request cannot fail or stall because of it. Returns what `work` returns (whether it
+    wrote), False when skipped or failed (rolled back).
+
+    SQLite: skipped while another thread of this process writes (`writing`'s lock, not waited
+    for) or another process holds the database's write lock (busy timeout 0 for this one
+    transaction, restored before the connection goes back to the pool). PostgreSQL: a lock wait
+    gives up after 100 ms (`lock_timeout`); `work` should also skip locked rows."""
+    if not _connection_free(engine):
+        return False
+    lock = _writer_locks.get(engine)
+    if lock is not None and not lock.acquire(blocking=False):
+        return False
+    try:
+        with engine.connect() as conn:
+            raw = conn.connection.driver_connection if lock is not None else None
+            try:
+                if raw is not None:
+                    raw.execute("PRAGMA busy_timeout=0")
+                    _write_intent.active = True
+                try:
+                    transaction = conn.begin()  # SQLite: BEGIN IMMEDIATE, refused at once when locked
+                finally:
+                    _write_intent.active = False
+                with transaction:
+                    if raw is None:
+                        conn.exec_driver_sql("SET LOCAL lock_timeout = '100ms'")
+                    done = work(conn)
+            finally:
+                if raw is not None:
+                    try:
+                        raw.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
+                    except sqlite3.Error:  # never hand a connection that does not wait back to the pool
+                        conn.invalidate()
+        return done
+    except (SQLAlchemyError, sqlite3.Error):
+        return False
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _connection_free(engine: Engine) -> bool:
+    """Whether the pool can hand out a connection without waiting for one (its timeout is
+    seconds; bookkeeping goes without rather than wait). A hint: another thread may take it first."""
+    pool = engine.pool
+    if not isinstance(pool, QueuePool) or pool._max_overflow < 0:  # -1: no limit
+        return True
+    return pool.checkedout() < pool.size() + pool._max_overflow
 
 
 def _private_sqlite_file(url: str) -> None:

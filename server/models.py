@@ -48,6 +48,8 @@ class ApiKey(Base):
     revoked_at: Mapped[datetime | None]
     # None: an admin key (every study); else the names of the only studies the key reaches.
     studies: Mapped[list[str] | None] = mapped_column(JSON)
+    # When the key last authenticated a request, written at most once a minute (crud.note_key_use); None: never.
+    last_used_at: Mapped[datetime | None]
 
 
 class SceneDefinition(Base):

@@ -255,6 +255,9 @@ class KeyOut(BaseModel):
     studies: list[str] | None = Field(description="the only studies the key reaches; null: an admin key")
     created_at: datetime
     revoked_at: datetime | None
+    last_used_at: datetime | None = Field(
+        None, description="when the key last authenticated a request, to the minute (written at most once a minute); null: never"
+    )
     current: bool = Field(False, description="the key this request was made with")
 
 

@@ -368,11 +368,20 @@ def test_an_admin_key_makes_scopes_and_revokes_keys(page, new_page, stack: Stack
     expect(row).to_contain_text("dash-keys")
     stored = next(k for k in stack.http.get("/api/keys").json() if k["name"] == "Ana (dash-keys only)")
     assert stored["studies"] == ["dash-keys"] and str(stored["id"]) not in before
+    expect(row.locator(".last-used")).to_have_text("never")
     # The holder signs in with it: their study only, and no key management.
     holder = new_page()
     holder_errors = sign_in(holder, stack, key=secret)
     holder.locator("#studies").wait_for()
     assert [r.get_attribute("data-study") for r in holder.locator("#studies tbody tr").all()] == ["dash-keys"]
+    # Its use is listed, written as the page writes every date (with the time zone).
+    used = next(k for k in stack.http.get("/api/keys").json() if k["name"] == "Ana (dash-keys only)")["last_used_at"]
+    assert used is not None
+    page.reload()
+    shown = page.evaluate("async (iso) => (await import('/dashboard/app.js')).formatTime(iso)", used)
+    created = page.evaluate("async (iso) => (await import('/dashboard/app.js')).formatTime(iso)", stored["created_at"])
+    assert shown != "never" and shown.split()[-1] == created.split()[-1]  # the same time zone name
+    expect(row.locator(".last-used")).to_have_text(shown)
     holder.goto(f"{stack.api_url}/dashboard#/keys")
     holder.locator("#keys-note", has_text="needs an admin key").wait_for()
     # Its reach changed to the other study: at once for its next request.

@@ -4,10 +4,15 @@ study-scoped key cannot reach the key routes at all."""
 
 from __future__ import annotations
 
-from fastapi.testclient import TestClient
-from sqlalchemy import select
+import sqlite3
+from datetime import datetime, timedelta
 
-from server import crud
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import select, text
+from sqlalchemy.engine import make_url
+
+from server import crud, db
 from server import models as m
 from server.config import Settings
 from server.db import session_scope
@@ -89,8 +94,13 @@ def test_the_cli_lists_keys(cli_env, client: TestClient, admin: dict, study: str
     capsys.readouterr()
     assert main(["admin", "list-keys"]) == 0
     lines = capsys.readouterr().out.splitlines()
+    assert "last used (UTC)" in lines[0]
     assert "tester" in lines[1] and "every study (admin)" in lines[1] and lines[1].rstrip().endswith("-")
     assert "Ana" in lines[2] and study in lines[2] and not lines[2].rstrip().endswith("-")
+    # The admin key was used (by the requests above); Ana's never.
+    used = client.get("/api/keys", headers=admin).json()[0]["last_used_at"]
+    assert f"{datetime.fromisoformat(used):%Y-%m-%d %H:%M}" in lines[1] and "never" not in lines[1]
+    assert "never" in lines[2]
 
 
 def test_an_admin_key_changes_the_studies_a_key_reaches(client: TestClient, admin: dict, study: str) -> None:
@@ -120,3 +130,89 @@ def test_an_admin_key_changes_the_studies_a_key_reaches(client: TestClient, admi
     assert revoked.status_code == 409 and "revoked" in revoked.json()["detail"]
     assert client.patch("/api/keys/999999", json={"studies": None}, headers=admin).status_code == 404
     assert [e["action"] for e in client.get("/api/audit", headers=admin).json()][:3] == ["revoke_key", "scope_key", "scope_key"]
+
+
+# --- when a key was last used ----------------------------------------------------------------
+
+
+def stored_last_use(settings: Settings, key_id: int) -> datetime | None:
+    """The key's last use as stored, read without taking a write lock."""
+    with db.session_factory(settings)() as session:
+        return session.scalar(select(m.ApiKey.last_used_at).where(m.ApiKey.id == key_id))
+
+
+def listed_last_use(client: TestClient, admin: dict, key_id: int) -> str | None:
+    return next(k["last_used_at"] for k in client.get("/api/keys", headers=admin).json() if k["id"] == key_id)
+
+
+def test_a_keys_use_is_written_at_most_once_a_minute(
+    client: TestClient, admin: dict, study: str, settings: Settings, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    made = client.post("/api/keys", json={"name": "Ana", "studies": [study]}, headers=admin).json()
+    assert made["last_used_at"] is None and listed_last_use(client, admin, made["id"]) is None
+    key = bearer(made["key"])
+    assert client.get(f"/api/studies/{study}", headers=key).status_code == 200
+    first = stored_last_use(settings, made["id"])
+    assert first is not None and first.tzinfo is not None
+    assert datetime.fromisoformat(listed_last_use(client, admin, made["id"])) == first
+    # Within the minute, further requests write nothing (the stored time stays as it was).
+    for path in (f"/api/studies/{study}", f"/api/studies/{study}/summary", "/api/studies"):
+        assert client.get(path, headers=key).status_code == 200
+    assert stored_last_use(settings, made["id"]) == first
+    # A minute later, the next request writes the time of its use.
+    later = first + crud.KEY_USE_INTERVAL + timedelta(seconds=1)
+    monkeypatch.setattr(crud, "key_use_clock", lambda: later)
+    assert client.get(f"/api/studies/{study}", headers=key).status_code == 200
+    assert stored_last_use(settings, made["id"]) == later
+    # A refused key records nothing; the listing shows the admin key's own use too.
+    revoked = client.post(f"/api/keys/{made['id']}/revoke", headers=admin).json()
+    monkeypatch.setattr(crud, "key_use_clock", lambda: later + 2 * crud.KEY_USE_INTERVAL)
+    assert client.get(f"/api/studies/{study}", headers=key).status_code == 401
+    assert stored_last_use(settings, made["id"]) == later and datetime.fromisoformat(revoked["last_used_at"]) == later
+    assert client.get("/api/keys", headers=admin).json()[0]["last_used_at"] is not None
+
+
+def test_a_busy_or_failing_database_never_fails_a_request_for_the_keys_use(
+    client: TestClient, admin: dict, study: str, settings: Settings, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The use is recorded only when the database takes the write at once: a writer of this
+    process, another process's write lock (SQLite) or a lock on the key's row (PostgreSQL) make
+    the request go on without it, as does a write that fails; a later request records it."""
+    with session_scope(settings) as session:
+        row, secret = crud.new_api_key(session, "busy", [study])
+    key, key_id = bearer(secret), row.id
+    engine = db.engine_for(settings.database_url)
+    if engine.dialect.name == "sqlite":
+        # Another thread of this process writing: the request does not wait for its lock.
+        lock = db._writer_locks[engine]
+        with lock:
+            assert client.get(f"/api/studies/{study}", headers=key).status_code == 200
+        assert stored_last_use(settings, key_id) is None
+        # Another process holding the database's write lock: not waited for either.
+        other = sqlite3.connect(make_url(settings.database_url).database, isolation_level=None, timeout=0)
+        try:
+            other.execute("BEGIN IMMEDIATE")
+            assert client.get(f"/api/studies/{study}", headers=key).status_code == 200
+            assert stored_last_use(settings, key_id) is None
+        finally:
+            other.execute("ROLLBACK")
+            other.close()
+    else:
+        # The key's row locked by another transaction: skipped, not waited for.
+        with engine.connect() as other, other.begin():
+            other.execute(text("SELECT id FROM api_keys WHERE id = :id FOR UPDATE"), {"id": key_id})
+            assert client.get(f"/api/studies/{study}", headers=key).status_code == 200
+        assert stored_last_use(settings, key_id) is None
+    # A write that fails (here a statement the database refuses) leaves the request as it was.
+    with monkeypatch.context() as patched:
+        patched.setattr(crud, "_NOTE_KEY_USE", text("UPDATE no_such_table SET last_used_at = :now"))
+        assert client.get(f"/api/studies/{study}", headers=key).status_code == 200
+    assert stored_last_use(settings, key_id) is None
+    # Once the database is free, the next request records the use; the pool's connections wait
+    # for locks again as before (a write of the API still succeeds).
+    assert client.get(f"/api/studies/{study}", headers=key).status_code == 200
+    assert stored_last_use(settings, key_id) is not None
+    assert client.patch(f"/api/studies/{study}", json={"title": "Busy"}, headers=key).json()["title"] == "Busy"
+    if engine.dialect.name == "sqlite":
+        with engine.connect() as conn:
+            assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() == db.SQLITE_BUSY_TIMEOUT_MS

@@ -75,3 +75,20 @@ def test_0008_gives_every_study_its_consent_text_as_version_1(empty_url: str) ->
         assert conn.execute(text("SELECT consent_version, test_run FROM participants")).one() == (None, False)
     db.downgrade(empty_url, "0007")
     assert "consent_versions" not in tables(empty_url)
+
+
+def test_0009_adds_a_keys_last_use_and_takes_it_away(empty_url: str) -> None:
+    from sqlalchemy import text
+
+    db.upgrade(empty_url, "0008")
+    with db.engine_for(empty_url).begin() as conn:
+        conn.execute(text("INSERT INTO api_keys (name, key_hash, created_at) VALUES ('old', :h, '2026-01-02 10:00:00+00:00')"),
+                     {"h": "a" * 64})  # fmt: skip
+    db.upgrade(empty_url)
+    with db.engine_for(empty_url).connect() as conn:
+        assert conn.execute(text("SELECT name, last_used_at FROM api_keys")).one() == ("old", None)  # never used so far
+    db.downgrade(empty_url, "0008")
+    db.engine_for(empty_url).dispose()
+    assert "last_used_at" not in {c["name"] for c in inspect(db.engine_for(empty_url)).get_columns("api_keys")}
+    with db.engine_for(empty_url).connect() as conn:
+        assert conn.execute(text("SELECT name FROM api_keys")).scalars().all() == ["old"]

@@ -1,5 +1,5 @@
-// Researcher keys (#/keys, an admin key only): every key with the studies it reaches, created and
-// revoked; a new key (shown once, for every study or scoped to some); change the studies a key
+// Researcher keys (#/keys, an admin key only): every key with the studies it reaches, created, last
+// used and revoked; a new key (shown once, for every study or scoped to some); change the studies a key
 // reaches; revoke one after asking.
 import { ApiError, confirmDialog, el, formatTime, notify, signOut } from '../app.js';
 
@@ -20,6 +20,8 @@ export async function render(root, params, ctx) {
     el('td', {}, k.name, k.current ? el('span', { class: 'badge', text: 'this key' }) : null),
     el('td', { text: k.studies === null ? 'every study (admin)' : k.studies.join(', ') }),
     el('td', { text: formatTime(k.created_at) }),
+    el('td', { class: 'last-used', text: k.last_used_at ? formatTime(k.last_used_at) : 'never',
+      title: 'When the key last signed a request in (to the minute)' }),
     el('td', {}, k.revoked_at ? el('span', { class: 'badge closed', text: `revoked ${formatTime(k.revoked_at)}` })
       : el('span', { class: 'badge', text: 'active' })),
     el('td', {}, k.revoked_at ? null : [
@@ -60,7 +62,7 @@ export async function render(root, params, ctx) {
       el('p', { class: 'hint', text: 'A revoked key is refused at once by every page and request. Keys are stored as hashes only: '
         + 'a lost key cannot be shown again; create a new one and revoke the old.' }),
       el('table', { class: 'plain', id: 'keys' },
-        el('thead', {}, el('tr', {}, ...['Name', 'Reaches', 'Created', 'State', ''].map((h) => el('th', { text: h })))), table)),
+        el('thead', {}, el('tr', {}, ...['Name', 'Reaches', 'Created', 'Last used', 'State', ''].map((h) => el('th', { text: h })))), table)),
     el('section', { class: 'card' }, el('h2', { text: 'New key' }), created, form));
 }
 
