@@ -396,8 +396,28 @@ def list_studies(session: Session) -> list[m.Study]:
     return list(session.scalars(select(m.Study).where(m.Study.status != IMPORTING).order_by(m.Study.id)))
 
 
+@dataclass(frozen=True)
+class ParticipantCount:
+    """A study's participants: researchers' test runs ("Try the study") counted apart."""
+
+    participants: int = 0
+    test_runs: int = 0
+
+
+def participant_counts(session: Session, studies: Sequence[m.Study]) -> dict[int, ParticipantCount]:
+    """Study id -> its participants and, apart, its test runs, for all `studies` in one query."""
+    rows = session.execute(
+        select(m.Participant.study_id, func.count().filter(m.Participant.test_run.is_(False)),
+               func.count().filter(m.Participant.test_run.is_(True)))
+        .where(m.Participant.study_id.in_([s.id for s in studies])).group_by(m.Participant.study_id)
+    ).all()  # fmt: skip
+    counts = {study_id: ParticipantCount(real, tests) for study_id, real, tests in rows}
+    return {s.id: counts.get(s.id, ParticipantCount()) for s in studies}
+
+
 def participant_count(session: Session, study: m.Study) -> int:
-    return session.scalar(select(func.count()).select_from(m.Participant).where(m.Participant.study_id == study.id)) or 0
+    """The study's participants, researchers' test runs left out."""
+    return participant_counts(session, [study])[study.id].participants
 
 
 # --- participants -----------------------------------------------------------------------------

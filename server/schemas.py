@@ -222,7 +222,8 @@ class StudyOut(BaseModel):
     status: str
     ask_for_computer: bool = Field(description=ASK_FOR_COMPUTER)
     created_at: datetime
-    participants: int
+    participants: int = Field(description="participants who enrolled, researchers' test runs left out")
+    test_runs: int = Field(0, description="researchers' test runs (Try the study), counted apart from participants")
     consent_version: int = Field(0, description="the version of consent_text: each change of the text is a new one")
 
 

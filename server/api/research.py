@@ -83,7 +83,8 @@ class StagedBody:
             self.file.close()
 
 
-def study_out(session, study: m.Study) -> StudyOut:
+def study_out(session, study: m.Study, count: crud.ParticipantCount | None = None) -> StudyOut:
+    count = count or crud.participant_counts(session, [study])[study.id]
     return StudyOut(
         name=study.name,
         title=study.title,
@@ -95,7 +96,8 @@ def study_out(session, study: m.Study) -> StudyOut:
         status=study.status,
         ask_for_computer=study.ask_for_computer,
         created_at=study.created_at,
-        participants=crud.participant_count(session, study),
+        participants=count.participants,
+        test_runs=count.test_runs,
         consent_version=crud.consent_version_of(session, study),
     )
 
@@ -112,7 +114,11 @@ def create_study(body: StudyIn, session: SessionDep, key: ResearcherDep) -> Stud
 
 @router.get("/api/studies")
 def list_studies(session: SessionDep, key: ResearcherDep) -> list[StudyOut]:
-    return [study_out(session, s) for s in crud.list_studies(session) if key.may(s.name)]
+    """The studies the key reaches, oldest first; `participants` leaves researchers' test runs
+    out (they are `test_runs`)."""
+    studies = [s for s in crud.list_studies(session) if key.may(s.name)]
+    counts = crud.participant_counts(session, studies)
+    return [study_out(session, s, counts[s.id]) for s in studies]
 
 
 @router.get("/api/studies/{study}")

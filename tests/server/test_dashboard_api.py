@@ -363,6 +363,41 @@ def test_a_test_run_is_marked_and_left_out_unless_asked_for(client: TestClient, 
     assert client.get(f"/api/studies/{study}/export", headers=admin, params={"include_tests": True}).json() == exported
 
 
+def test_the_studies_list_counts_participants_without_test_runs(
+    client: TestClient, admin: dict, study: str, settings: Settings, cli_env, capsys
+) -> None:
+    from server.cli import main
+
+    other = client.post("/api/studies", json={"name": "counted-other", "scenes": ["office"]}, headers=admin).json()
+    assert (other["participants"], other["test_runs"]) == (0, 0)
+    ids = people(client, study)
+    test_id, token = start_test_run(client, study, admin)
+    submit_next(client, token, dx=0.2)
+    start_test_run(client, study, admin)
+    enrol(client, "counted-other", "solo")
+    listed = {s["name"]: (s["participants"], s["test_runs"]) for s in client.get("/api/studies", headers=admin).json()}
+    assert listed == {study: (4, 2), "counted-other": (1, 0)}
+    one = client.get(f"/api/studies/{study}", headers=admin).json()
+    assert (one["participants"], one["test_runs"]) == (4, 2)
+    # Every other figure of the study leaves them out too: its summary, its consent versions ...
+    summary = client.get(f"/api/studies/{study}/summary", headers=admin).json()
+    assert (summary["enrolled"], summary["consented"], summary["test_runs"]) == (4, 4, 2)
+    assert sum(summary["by_state"].values()) == 4 and [s["submitted"] for s in summary["scenes"]] == [2, 1]
+    assert sum(b["enrolled"] for b in summary["enrolment"]) == 4 and summary["enrolment"][-1]["total_enrolled"] == 4
+    assert sum(s["stopped_here"] for s in summary["scenes"]) == 3  # half, draft, new: not the test runs
+    assert [v["participants"] for v in client.get(f"/api/studies/{study}/consent-versions", headers=admin).json()] == [4]
+    # ... and the CLI's list.
+    capsys.readouterr()
+    assert main(["studies", "list"]) == 0
+    line = next(row for row in capsys.readouterr().out.splitlines() if row.startswith(study + " "))
+    assert "    4 participants" in line
+    # Deleting the test runs leaves the participants as they were.
+    for run in client.get(f"/api/studies/{study}/participants", headers=admin, params={"test_run": True}).json():
+        assert client.delete(f"/api/studies/{study}/participants/{run['participant_id']}", headers=admin).status_code == 204
+    one = client.get(f"/api/studies/{study}", headers=admin).json()
+    assert (one["participants"], one["test_runs"]) == (len(ids), 0) and test_id
+
+
 def test_a_closed_study_cannot_be_tried(client: TestClient, admin: dict, study: str) -> None:
     assert client.patch(f"/api/studies/{study}", json={"status": "closed"}, headers=admin).status_code == 200
     refused = client.post(f"/api/studies/{study}/test-runs", headers=admin)

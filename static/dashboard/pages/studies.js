@@ -16,7 +16,10 @@ async function renderList(root, ctx) {
     el('td', {}, el('a', { href: studyHref(s.name), text: s.name })),
     el('td', { text: s.title }),
     el('td', {}, el('span', { class: `badge ${s.status}`, text: s.status })),
-    el('td', { class: 'num', text: String(s.participants) }),
+    // Participants without the researchers' test runs (Try the study), which are counted apart.
+    el('td', { class: 'num participants' }, String(s.participants), s.test_runs
+      ? el('span', { class: 'muted test-runs', title: 'Test runs (Try the study): left out of the participants, the figures and exports',
+        text: ` + ${s.test_runs} test run${s.test_runs === 1 ? '' : 's'}` }) : null),
     el('td', { class: 'num', text: String(s.scenes.length) }),
     el('td', { text: formatTime(s.created_at) })));
   root.append(el('section', { class: 'card' },
@@ -241,7 +244,8 @@ function showSummary(summary, { stats, sceneTable, enrolmentChart, scenesChart }
 async function renderForm(root, study, ctx) {
   const catalogue = await ctx.api('/api/scenes');
   const chosen = new Set(study ? study.scenes : []);
-  const locked = Boolean(study && study.participants > 0); // the API refuses scene changes then
+  // The API refuses scene changes once anyone has enrolled, a test run too.
+  const locked = Boolean(study && study.participants + (study.test_runs || 0) > 0);
   const field = (name, label, value, type = 'text', hint = '') => {
     const input = type === 'textarea'
       ? el('textarea', { id: `f-${name}`, name }, value || '')
