@@ -174,10 +174,11 @@ the same load.
 What the 3D app sends first is the visible scene only: the room, the objects already on the
 surface (none on a fresh dining table: an object's nodes go out when it is first placed) and the
 side panel; the theme goes once with viser's initial state. The side panel is docked as the tab
-connects; the scene and its panel go out as soon as the REST calls answer, and only the camera waits
-for the docked canvas the browser then reports (server/ui/app.py; a reconnected tab, which shows its
-scene, gets it once it can be framed). The loading screen goes once the 3D app has drawn one frame
-after that (server/ui/chrome.py). Under software WebGL (this Chromium:
+connects; the scene, its panel and the camera go out as soon as the REST calls answer, the camera
+framed for the docked canvas the window's size gives (the frame page adds it to the websocket URL;
+server/ui/app.py, chrome.docked_canvas), not for one the browser reports a round trip later (a
+reconnected tab, which shows its scene, still waits for that). The loading screen goes once the 3D
+app has drawn one frame after that (server/ui/chrome.py). Under software WebGL (this Chromium:
 SwiftShader) the frame page opens the 3D app at half a canvas pixel per CSS pixel (static/simulator.js)."""
 
 

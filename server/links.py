@@ -14,6 +14,9 @@ from urllib.parse import quote, urlsplit
 HANDOFF_PARAM = "handoff"  # websocket URL query parameter of a participant's tab: "<study>.<ticket>"
 RATER_PARAM = "rate"  # websocket URL query parameter of a rater's tab: "<ticket>"
 PREVIEW_PARAM = "preview"  # websocket URL query parameter of a 3D preview: "<ticket>"
+# websocket URL query parameter the frame page (static/simulator.js) adds: the 3D app's window in
+# CSS pixels, "<width>x<height>", so the first scene is framed for the canvas it will have docked
+VIEW_PARAM = "view"
 _running_ui_ports: list[int] = []
 
 

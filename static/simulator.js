@@ -68,7 +68,22 @@
     return SOFTWARE_RENDERER.test(renderer);
   }
 
+  // The 3D app's window (this page's, which the iframe fills) in CSS pixels, told to the 3D app
+  // in its websocket URL (server/links.py VIEW_PARAM): it frames the first scene for the canvas
+  // the docked side panel leaves, without waiting for the browser to report that canvas.
+  function withView(link) {
+    const url = new URL(link);
+    const socket = url.searchParams.get("websocket");
+    if (!socket) return link;
+    const socketUrl = new URL(socket);
+    const view = "view=" + Math.round(window.innerWidth) + "x" + Math.round(window.innerHeight);
+    socketUrl.search = "?" + view + (socketUrl.search.length > 1 ? "&" + socketUrl.search.slice(1) : "");
+    url.searchParams.set("websocket", socketUrl.toString());
+    return url.toString();
+  }
+
   function withRenderingSettings(link) {
+    link = withView(link);
     if (!softwareWebGL()) return link;
     const ratio = Math.min(window.devicePixelRatio || 1, SOFTWARE_PIXEL_RATIO);
     return link + (link.includes("?") ? "&" : "?") + "fixedDpr=" + ratio;

@@ -18,6 +18,7 @@ from typing import Protocol
 
 import viser
 
+from server.links import VIEW_PARAM
 from server.ui import chrome, handoff, viser_compat
 from server.ui.api_client import ApiRejected, RestClient, make_http_client, until_reachable
 from server.ui.camera import BrowserCamera
@@ -128,6 +129,8 @@ class ParticipantView:
         self.messages = chrome.MessageBox(client)
         self._waiting = False  # "Reconnecting…" is shown while a start-up call is retried
         self._canvas_docked = threading.Event()
+        self.docked_aspect: float | None = None  # the docked canvas's width / height, from the window's size
+        self._framed_ahead = False  # the first scene was framed for docked_aspect before the canvas docked
         self.camera = BrowserCamera(client)  # the camera the browser shows, for every scene's editor
 
     # --- start-up -------------------------------------------------------------------------------
@@ -143,14 +146,20 @@ class ParticipantView:
         admits a tab on its first camera report, sent with the canvas still filling the window;
         framing for that (then re-framing once the browser reports the docked canvas, narrower
         beside the panel or lower above a phone's bottom sheet) cost a round trip and a
-        software-rendered frame or two, and showed a jump."""
+        software-rendered frame or two, and showed a jump. The frame page says how large the
+        window is (links.VIEW_PARAM), so the docked canvas's shape is known before the browser
+        reports it (chrome.docked_canvas)."""
         undocked = (self.client.camera.image_width, self.client.camera.image_height)
+        self.docked_aspect = docked_aspect(viser_compat.websocket_query_param(self.ui.server, self.client, VIEW_PARAM))
 
         def camera_moved(camera: viser.CameraHandle) -> None:
             if (camera.image_width, camera.image_height) != undocked:
                 self._canvas_docked.set()
             editor = self.editor
-            if editor is not None:
+            # Framed for the docked canvas ahead of it: a report of the canvas before it docked
+            # (the browser may show the framed camera before it lays out the panel) is no reason
+            # to re-frame.
+            if editor is not None and (self._canvas_docked.is_set() or not self._framed_ahead):
                 editor.on_camera(camera)
 
         self.client.camera.on_update(camera_moved)
@@ -243,11 +252,16 @@ class ParticipantView:
             if not hidden:
                 chrome.reveal(self.client)
                 return
-        self._canvas_docked.wait(CANVAS_REPORT_WAIT_S)
+        # The docked canvas's shape, as the window's size gives it: framed for it at once, the
+        # camera goes out with the scene (the browser's report then confirms it, or re-frames).
+        predicted = None if self._canvas_docked.is_set() else self.docked_aspect
+        if predicted is None:
+            self._canvas_docked.wait(CANVAS_REPORT_WAIT_S)
         with self.lock:
             if self.editor is not editor:
                 return  # another tab took over meanwhile
-            editor.reset_view()
+            self._framed_ahead = predicted is not None
+            editor.reset_view(aspect=predicted)
             chrome.reveal(self.client)
 
     def _next_scene(self) -> None:
@@ -311,6 +325,19 @@ class ParticipantView:
             if flush:
                 editor.autosaver.flush()
             editor.autosaver.stop()
+
+
+def docked_aspect(view: str | None) -> float | None:
+    """The docked canvas's width / height for a window of `view` ("<width>x<height>", CSS
+    pixels, links.VIEW_PARAM); None without a usable size."""
+    try:
+        width, height = (float(part) for part in (view or "").split("x"))
+    except ValueError:
+        return None
+    if not (0 < width < 100_000 and 0 < height < 100_000):
+        return None
+    canvas_width, canvas_height = chrome.docked_canvas(width, height, PANEL_WIDTH)
+    return canvas_width / canvas_height
 
 
 def finish_html(completion_code: str | None, redirect_url: str | None) -> str:

@@ -66,6 +66,8 @@ PIN_ROOM = 1.6
 SHEET_HEIGHT = 28  # per cent of the screen's height the bottom sheet takes on an upright small screen
 SIDE_WIDTH = 28  # per cent of the screen's width the panel takes on a phone held sideways
 MOBILE_BREAKPOINT = 36  # em: viser's mobile layout (Mantine's `xs`), its bottom sheet, up to this width
+EM = 16  # CSS pixels per em in the media queries below (the browser's default font size)
+DOCK_EDGE = 4  # CSS pixels viser's right-docked region is wider than the panel width it is given
 
 # viser's browser client sends GUI messages at most every 50 ms and drops all but the last one
 # of each window: key presses are clicked one after the other, this far apart, so none is lost.
@@ -110,6 +112,20 @@ LAYOUT_CSS = (
     '[data-dock-region-resize],[data-dock-region-handle],[data-dock-region="right"] [data-dock-header]'
     "{display:none!important}}"
 )
+
+
+def docked_canvas(width: float, height: float, panel_width: float) -> tuple[float, float]:
+    """The scene canvas's size (CSS pixels) in a `width` x `height` window once the side panel is
+    docked on the right `panel_width` wide and LAYOUT_CSS applies: the same cases as its media
+    queries (an upright screen or one below the breakpoint: the bottom sheet; a low one held
+    sideways: the narrow column; otherwise viser's docked column)."""
+    breakpoint = MOBILE_BREAKPOINT * EM
+    if width <= breakpoint or height >= width:
+        return width, height * (1 - SHEET_HEIGHT / 100)
+    if height <= breakpoint:
+        return width * (1 - SIDE_WIDTH / 100), height
+    return max(width - panel_width - DOCK_EDGE, 1.0), height
+
 
 _INSTALL_JS = """
 if (!window.tidysimInstalled) {

@@ -344,12 +344,15 @@ class SceneEditor:
 
     # --- camera ---------------------------------------------------------------------------------
 
-    def reset_view(self) -> None:
-        self._framed = frame_camera(self.client, self.scene)
+    def reset_view(self, aspect: float | None = None) -> None:
+        """Frame the scene for the canvas the browser last reported, or for `aspect` (width /
+        height) when it is known to be about to take that shape."""
+        self._framed = frame_camera(self.client, self.scene, aspect)
 
     def on_camera(self, camera: viser.CameraHandle) -> None:
-        """Re-frame when the canvas changes shape (the panel docking, a resized window) as long as
-        the participant has not moved the camera themselves."""
+        """Re-frame when the canvas changes shape (the panel docking, a resized window, a
+        docked canvas other than the one framed for) as long as the participant has not moved the
+        camera themselves."""
         framed = self._framed
         if framed is None or not camera.image_height:
             return

@@ -104,10 +104,13 @@ def render_arrangement(client: viser.ClientHandle, scene: Scene, placements: lis
     return Stage(frames)
 
 
-def frame_camera(client: viser.ClientHandle, scene: Scene) -> tuple[float, tuple[float, float, float]]:
-    """Point the client's camera so the whole surface fits its canvas; returns (aspect, position)."""
-    width, height = client.camera.image_width, client.camera.image_height
-    aspect = width / height if width and height else 16 / 9
+def frame_camera(client: viser.ClientHandle, scene: Scene,
+                 aspect: float | None = None) -> tuple[float, tuple[float, float, float]]:
+    """Point the client's camera so the whole surface fits its canvas (the one it reported, or one
+    of `aspect`, width / height); returns (aspect, position)."""
+    if aspect is None:
+        width, height = client.camera.image_width, client.camera.image_height
+        aspect = width / height if width and height else 16 / 9
     position, look_at, fov = framing_camera(scene, aspect)
     with client.atomic():
         client.camera.up_direction = (0.0, 0.0, 1.0)

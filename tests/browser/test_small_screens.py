@@ -55,6 +55,9 @@ def test_uncovered_share_and_every_placed_object_in_view(stack, new_page, device
         f"(canvas {boxes.canvas}, panel {boxes.panel})"
     )
     assert share >= UNCOVERED_GOAL[device], f"{device}: only {share:.1%} of the screen shows the 3D scene"
+    # The first scene was framed before the browser reported its docked canvas, for the shape the
+    # window's size gives it (server/ui/chrome.py docked_canvas): that shape is the canvas's.
+    assert view.docked_aspect == pytest.approx(boxes.canvas[2] / boxes.canvas[3], abs=0.01)
 
     for object_id in view.editor.scene.object_ids:
         place_from_inventory(page, view, object_id)
