@@ -447,15 +447,21 @@ def enrol(
     resume_token: str | None = None,
     prolific: ProlificIds = ProlificIds(),
     consent_version: int | None = None,
+    test_run: str | None = None,
 ) -> tuple[m.Participant, str, bool]:
     """Returns (participant, new token, created). An external id that is already enrolled gets
     its participant back only with one of that participant's tokens (`resume_token`, kept by the
     browser that enrolled): an id travels in links and is no credential. `consent_version`: the
-    version the participant read; if the consent has changed since, nobody is enrolled."""
-    if study.status != "open":
-        raise Conflict(f"study {study.name!r} is closed to new participants")
+    version the participant read; if the consent has changed since, nobody is enrolled.
+    `test_run`: the participant id of a researcher's test run (a claimed test-run ticket,
+    `create_test_run`), enrolled as a participant would be, also while the study is closed."""
     if consent_version is not None and consent_version != consent_version_of(session, study):
         raise Conflict(CONSENT_CHANGED)
+    if test_run is not None:
+        participant = _new_participant(session, study, None, False, ProlificIds(), test_run=True, public_id=test_run)
+        return participant, add_token(session, participant), True
+    if study.status != "open":
+        raise Conflict(f"study {study.name!r} is closed to new participants")
     existing = _by_external_id(session, study, external_id)
     created = existing is None
     if created:
@@ -491,15 +497,16 @@ def resume_ticket(session: Session, participant: m.Participant) -> tuple[str, da
     return ticket, m.utcnow() + handoffs.RESUME_TTL
 
 
-def create_test_run(session: Session, study: m.Study) -> tuple[m.Participant, str, datetime]:
-    """A researcher's test run of the study: a participant marked `test_run` (agreeing to the
-    current consent), with a one-time resume ticket that opens the study as them. Only while the
-    study is open: a closed study's link shows "Study closed"."""
-    if study.status != "open":
-        raise Conflict(f"study {study.name!r} is closed: its link shows only 'Study closed'; open enrolment to try it")
-    participant = _new_participant(session, study, None, False, ProlificIds(), test_run=True)
-    ticket, expires_at = resume_ticket(session, participant)
-    return participant, ticket, expires_at
+def create_test_run(session: Session, study: m.Study) -> tuple[str, str, datetime]:
+    """A researcher's test run of the study, in the caller's write transaction: (the participant
+    id it will have, a one-time ticket for the study link, its expiry). The link shows the study
+    as a participant sees it, consent first, whether the study is open or not; agreeing enrols
+    the test run (`enrol` with the claimed ticket), declining stores nothing."""
+    from server import handoffs
+
+    public_id = new_public_id()
+    ticket = handoffs.add(session, "test_run", study.name, public_id, handoffs.RESUME_TTL)
+    return public_id, ticket, m.utcnow() + handoffs.RESUME_TTL
 
 
 def _by_external_id(session: Session, study: m.Study, external_id: str | None) -> m.Participant | None:
@@ -511,10 +518,11 @@ def _by_external_id(session: Session, study: m.Study, external_id: str | None) -
 
 
 def _new_participant(
-    session: Session, study: m.Study, external_id: str | None, simulated: bool, prolific: ProlificIds, test_run: bool = False
+    session: Session, study: m.Study, external_id: str | None, simulated: bool, prolific: ProlificIds, test_run: bool = False,
+    public_id: str | None = None,
 ) -> m.Participant:
     participant = m.Participant(
-        public_id=new_public_id(), study_id=study.id, external_id=external_id, simulated=simulated,
+        public_id=public_id or new_public_id(), study_id=study.id, external_id=external_id, simulated=simulated,
         prolific_study_id=prolific.study_id, prolific_session_id=prolific.session_id,
         test_run=test_run, consent_version=consent_version_of(session, study) or None,
     )

@@ -21,7 +21,7 @@ from cryptography.exceptions import InvalidTag
 from cryptography.hazmat.primitives import hashes
 from cryptography.hazmat.primitives.ciphers.aead import AESGCM
 from cryptography.hazmat.primitives.kdf.hkdf import HKDF
-from sqlalchemy import delete
+from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
 from server import models as m
@@ -32,8 +32,10 @@ from server.security import hash_secret
 # A ticket redeems only as its kind: a rater ticket never opens a participant session, and a
 # resume link (a researcher hands it to a participant on a new device) is not a 3D-app ticket.
 # A preview ticket (the dashboard's read-only 3D view) carries no credential, only which
-# arrangement to show: "<participant id> <scene id>".
-Kind = Literal["participant", "rater", "resume", "preview"]
+# arrangement to show: "<participant id> <scene id>". A test-run ticket (the dashboard's "Try the
+# study") lets one consent enrol a researcher's test run, even in a study not open to
+# participants; it carries the participant id the run gets.
+Kind = Literal["participant", "rater", "resume", "preview", "test_run"]
 TICKET_TTL = timedelta(minutes=10)
 NONCE_BYTES = 12  # AES-GCM's standard nonce, random per sealed token
 RESUME_TTL = timedelta(days=7)
@@ -79,15 +81,32 @@ def add(session: Session, kind: Kind, study: str, token: str, ttl: timedelta) ->
 def redeem(session: Session, kind: Kind, ticket: str | None) -> Handoff | None:
     """The hand-off of a valid ticket of this kind, which is used up; else None. Deleting the row
     is what claims it, so two redemptions of one ticket never both succeed."""
+    with writing(session):
+        return claim(session, kind, ticket)
+
+
+def claim(session: Session, kind: Kind, ticket: str | None) -> Handoff | None:
+    """`redeem` in the caller's write transaction: a rollback leaves the ticket unused."""
     if not ticket:
         return None
-    with writing(session):
-        row = session.execute(
-            delete(m.HandoffTicket)
-            .where(m.HandoffTicket.ticket_hash == hash_secret(ticket), m.HandoffTicket.kind == kind)
-            .returning(m.HandoffTicket.study, m.HandoffTicket.sealed_token, m.HandoffTicket.expires_at)
-        ).first()
+    row = session.execute(
+        delete(m.HandoffTicket)
+        .where(m.HandoffTicket.ticket_hash == hash_secret(ticket), m.HandoffTicket.kind == kind)
+        .returning(m.HandoffTicket.study, m.HandoffTicket.sealed_token, m.HandoffTicket.expires_at)
+    ).first()
     if row is None or row.expires_at < m.utcnow():
         return None
     token = _unseal(ticket, row.sealed_token, kind, row.study)
     return Handoff(row.study, token) if token is not None else None
+
+
+def is_live(session: Session, kind: Kind, study: str, ticket: str | None) -> bool:
+    """Whether `ticket` is an unused, unexpired ticket of this kind for `study` (not used up)."""
+    if not ticket:
+        return False
+    row = session.execute(
+        select(m.HandoffTicket.sealed_token, m.HandoffTicket.expires_at).where(
+            m.HandoffTicket.ticket_hash == hash_secret(ticket), m.HandoffTicket.kind == kind, m.HandoffTicket.study == study
+        )
+    ).first()
+    return row is not None and row.expires_at >= m.utcnow() and _unseal(ticket, row.sealed_token, kind, study) is not None

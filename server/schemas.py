@@ -103,6 +103,9 @@ class EnrolIn(_In):
     consent_version: Annotated[int, Field(ge=1, le=2**31 - 1, strict=True)] | None = Field(
         None, description="the consent version the participant read; if the text has changed since: 409 (read it again)"
     )
+    test_run_ticket: Annotated[str, Field(min_length=1, max_length=100)] | None = Field(
+        None, description="a researcher's test-run link's ticket (Try the study): enrols that test run, open study or not; one use"
+    )
 
 
 class EnrolOut(BaseModel):
@@ -164,6 +167,7 @@ class ParticipantMe(BaseModel):
     state: str
     scenes: list[SceneProgress]
     next_scene: str | None
+    test_run: bool = Field(False, description="a researcher's test run (Try the study): it goes on in a study closed to participants")
 
 
 class SceneWithDraft(BaseModel):
@@ -311,8 +315,8 @@ class ExportIn(_In):
 
 
 class TestRunOut(BaseModel):
-    participant_id: str = Field(description="the test run, marked as one in the participant list")
-    url: str = Field(description="opens the study as this test run (one use)")
+    participant_id: str = Field(description="the test run's id once its consent is agreed to (then marked in the participant list)")
+    url: str = Field(description="opens the study at its consent as this test run; one enrolment, open or closed study")
     expires_at: datetime
 
 

@@ -2,7 +2,9 @@
 // The participant token stays in this origin's localStorage, so the same study link resumes the
 // same participant later (no second consent). Nothing is stored anywhere before consent. An id in
 // the link is no credential: on another device a participant continues through a one-time resume
-// link from the researcher (`?resume=<ticket>`), which also skips the consent already given.
+// link from the researcher (`?resume=<ticket>`), which also skips the consent already given. A
+// researcher's test run (`?test_run=<ticket>`, the dashboard's Try the study) starts at the
+// consent as a participant would, also in a study not open to participants; agreeing enrols it.
 "use strict";
 
 (function () {
@@ -14,6 +16,7 @@
   const externalId = params.get("PROLIFIC_PID") || params.get("external_id") || null;
   const prolificId = (name) => (/^[A-Za-z0-9_-]{1,100}$/.test(params.get(name) || "") ? params.get(name) : null);
   const resumeTicket = params.get("resume");
+  const testTicket = config.test_run ? params.get("test_run") : null; // checked by the server
   const storageKey = "tidysim:" + config.study;
 
   const loadSaved = () => {
@@ -112,11 +115,16 @@
     const held = loadSaved();
     const answer = await api("POST", `/api/studies/${encodeURIComponent(config.study)}/enrol`, null, {
       external_id: externalId, consent: true, resume_token: held ? held.token : null,
-      consent_version: config.consent_version,
+      consent_version: config.consent_version, test_run_ticket: testTicket,
       prolific_study_id: prolificId("STUDY_ID"), prolific_session_id: prolificId("SESSION_ID"),
     });
     if (answer.status === 200 || answer.status === 201) {
       save({ token: answer.data.token, participant_id: answer.data.participant_id, external_id: externalId });
+      if (testTicket) { // used up: a reload resumes the test run
+        params.delete("test_run");
+        const rest = params.toString();
+        window.history.replaceState(null, "", window.location.pathname + (rest ? "?" + rest : ""));
+      }
       showInstructions();
     } else if (answer.status === 409 && answer.data && answer.data.detail === config.consent_changed) {
       // the researcher changed the consent while this page was open: the new text, read afresh
@@ -263,6 +271,17 @@
     );
   }
 
+  // A study closed to participants shows "Study closed" (the page as served); only a researcher's
+  // test run this browser holds goes on where it was.
+  async function resumeTestRun() {
+    const saved = loadSaved();
+    if (!saved) return;
+    const me = await api("GET", "/api/participant/me", saved.token);
+    if (me.status === 200 && me.data.test_run && me.data.study === config.study) resume();
+  }
+
   if (config.ask_for_computer && onPhoneOrTablet()) showNeedsComputer();
+  else if (testTicket) showConsent(); // a new test run, whatever this browser ran before
+  else if (config.closed) resumeTestRun();
   else if (resumeTicket) redeemResumeLink(); else resume();
 })();

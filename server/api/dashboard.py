@@ -57,17 +57,19 @@ def study_summary(
 
 @router.post("/api/studies/{study}/test-runs", status_code=status.HTTP_201_CREATED)
 def try_the_study(study: StudyName, request: Request, session: SessionDep, key: StudyResearcherDep, settings: SettingsDep) -> TestRunOut:
-    """A researcher's test run: a participant marked `test_run` and a one-time link (7 days) that
-    opens the study as them. Test runs are marked in the participant list and left out of the
-    summary, the overlay and exports unless asked for (`include_tests`); delete them as any
-    participant. The study must be open (a closed study's link shows only "Study closed")."""
-    from server.api.research import resume_url
+    """A researcher's test run: a one-time link (7 days) that opens the study as a participant
+    sees it, its consent first, also while the study is closed to participants (any key that
+    reaches the study, as for editing it). Agreeing enrols the test run (`participant_id`),
+    marked `test_run` in the participant list and left out of the study's counts, the summary,
+    the overlay and exports unless asked for (`include_tests`); delete it as any participant.
+    Declining stores nothing."""
+    from server.api.research import test_run_url
 
     with writing(session):
-        participant, ticket, expires_at = crud.create_test_run(session, crud.get_study(session, study))
-        crud.audit(session, key.name, "test_run", f"{study}/{participant.public_id}")
+        participant_id, ticket, expires_at = crud.create_test_run(session, crud.get_study(session, study))
+        crud.audit(session, key.name, "test_run", f"{study}/{participant_id}")
     base = (settings.public_url or str(request.base_url)).rstrip("/")
-    return TestRunOut(participant_id=participant.public_id, url=resume_url(base, study, ticket), expires_at=expires_at)
+    return TestRunOut(participant_id=participant_id, url=test_run_url(base, study, ticket), expires_at=expires_at)
 
 
 @router.get("/api/studies/{study}/consent-versions")

@@ -27,6 +27,8 @@ from sqlalchemy.orm import Session
 from server import crud, handoffs
 from server import models as m
 from server.config import STATIC_DIR
+from server.api.participant import TEST_LINK_USED
+from server.api.research import TEST_RUN_PARAM
 from server.deps import Credentials, SessionDep, SettingsDep
 from server.links import HANDOFF_PARAM, RATER_PARAM, frame_link, ui_base_url, viser_link
 
@@ -58,12 +60,12 @@ def html_page(title: str, body_html: str, config: dict | None = None, status_cod
     return HTMLResponse(page, status_code=status_code, headers={"Cache-Control": "no-store"})
 
 
+def message_card(title: str, message: str) -> str:
+    return f'<section class="card"><h1>{html.escape(title)}</h1><p>{html.escape(message)}</p></section>'
+
+
 def message_page(title: str, message: str, status_code: int) -> HTMLResponse:
-    body = (
-        f'<section class="card"><h1>{html.escape(title)}</h1>'
-        f"<p>{html.escape(message)}</p></section>"
-    )
-    return html_page(title, body, status_code=status_code)
+    return html_page(title, message_card(title, message), status_code=status_code)
 
 
 @router.get("/study/_assets/{name}")
@@ -99,13 +101,21 @@ def study_landing(study: str, request: Request, session: SessionDep) -> HTMLResp
             "or contact the researcher who sent it.",
             status.HTTP_404_NOT_FOUND,
         )
-    if row.status != "open":
-        return message_page(
-            "Study closed",
-            "This study is not taking part in new sessions any more. Thank you for your interest. "
-            "Nothing about you has been stored.",
-            status.HTTP_410_GONE,
-        )
+    # A researcher's test run (Try the study) sees the study as a participant would, consent
+    # first, open or not; a used or expired test link never falls back to a real enrolment.
+    test_ticket = request.query_params.get(TEST_RUN_PARAM)
+    test_run = test_ticket is not None and handoffs.is_live(session, "test_run", row.name, test_ticket)
+    if test_ticket is not None and not test_run:
+        return message_page("This test link cannot be used", as_sentence(TEST_LINK_USED), status.HTTP_404_NOT_FOUND)
+    if row.status != "open" and not test_run:
+        # The card is all a participant sees; study.js replaces it only for a researcher's test
+        # run this browser holds (enrolled through its test link), which goes on as before.
+        card = message_card("Study closed", "This study is not taking part in new sessions any more. Thank you for "
+                            "your interest. Nothing about you has been stored.")  # fmt: skip
+        config = {"study": row.name, "title": row.title or row.name, "instructions": row.instructions,
+                  "scenes": len(row.scene_links), "closed": True}
+        return html_page("Study closed", f'<main id="app" aria-live="polite">{card}</main>', config,
+                         status_code=status.HTTP_410_GONE)  # fmt: skip
     config = {
         "study": row.name,
         "title": row.title or row.name,
@@ -116,6 +126,7 @@ def study_landing(study: str, request: Request, session: SessionDep) -> HTMLResp
         # the version of the consent shown: an enrolment after the researcher changed it is refused
         "consent_version": crud.consent_version_of(session, row) or None,
         "consent_changed": crud.CONSENT_CHANGED,
+        "test_run": test_run,  # study.js: the consent enrols the test run of the link's ticket
     }
     # A known id is told before the consent is shown (the browser that enrolled it holds its
     # token and resumes; any other is refused by the enrolment anyway, after its consent).

@@ -36,6 +36,7 @@ from sim_scenes.dataset import Placement
 from sim_scenes.schema import SLUG
 
 router = APIRouter(tags=["participant"])
+TEST_LINK_USED = "this test link was used already or has expired: start a new test run with Try the study on the dashboard"
 
 
 @router.post(
@@ -46,19 +47,27 @@ router = APIRouter(tags=["participant"])
 def enrol(
     study: StudyName, body: EnrolIn, session: SessionDep, request: Request, response: Response, credentials: Credentials
 ) -> EnrolOut:
-    """Public: consent is the only requirement. Marking a participant `simulated` takes a
-    researcher key of the study (`tidysim simulate`): a participant could hide from analyses."""
+    """Public: consent is the only requirement, and the study must be open. Marking a
+    participant `simulated` takes a researcher key of the study (`tidysim simulate`): a
+    participant could hide from analyses. `test_run_ticket` (a researcher's Try the study link)
+    enrols that test run instead, whether the study is open or not, and is used up."""
     enrol_limit(request)
     prolific = crud.ProlificIds(body.prolific_study_id, body.prolific_session_id)
     with writing(session):
         row = crud.get_study(session, study)
-        if body.simulated:
+        test_run = None
+        if body.test_run_ticket is not None:
+            handoff = handoffs.claim(session, "test_run", body.test_run_ticket)
+            if handoff is None or handoff.study != row.name:
+                raise crud.NotFound(TEST_LINK_USED)
+            test_run = handoff.token
+        elif body.simulated:
             key = crud.researcher_for_key(session, credentials.credentials) if credentials else None
             if key is None or not key.may(study):
                 raise crud.Forbidden("only a researcher key of this study may enrol simulated participants")
         participant, token, created = crud.enrol(
             session, row, body.external_id, body.simulated,
-            resume_token=body.resume_token, prolific=prolific, consent_version=body.consent_version,
+            resume_token=body.resume_token, prolific=prolific, consent_version=body.consent_version, test_run=test_run,
         )  # fmt: skip
     if not created:
         response.status_code = status.HTTP_200_OK
@@ -98,6 +107,7 @@ def me(participant: ParticipantDep) -> ParticipantMe:
             for a in arrangements
         ],
         next_scene=nxt.scene.scene_id if nxt else None,
+        test_run=participant.test_run,
     )
 
 

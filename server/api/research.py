@@ -192,6 +192,13 @@ def resume_url(base: str, study: str, ticket: str) -> str:
     return f"{base}/study/{study}?resume={ticket}"
 
 
+TEST_RUN_PARAM = "test_run"  # the study link's query parameter of a test run's ticket (static/study.js)
+
+
+def test_run_url(base: str, study: str, ticket: str) -> str:
+    return f"{base}/study/{study}?{TEST_RUN_PARAM}={ticket}"
+
+
 EXPORT_ANSWER = {200: {"content": {"application/json": {}, "text/csv": {}}, "description": "the dataset"}}
 
 

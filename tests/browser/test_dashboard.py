@@ -319,8 +319,13 @@ def test_try_the_study_opens_a_test_run_marked_and_left_out(page, stack: Stack) 
     with page.expect_popup() as popup:
         page.get_by_role("button", name="Try the study").click()
     tab = popup.value
-    # The new tab is the study as a participant would see it, past the consent (the researcher's own).
+    # The new tab is the study as a participant would see it, its consent first: nothing is
+    # stored until the researcher agrees.
+    expect(tab.locator(".consent-text")).to_have_text("We keep your arrangements.")
+    assert len(stack.participants("dash-try")) == 1
+    tab.get_by_role("button", name="I agree").click()
     expect(tab.get_by_role("heading", name="How it works")).to_be_visible()
+    assert "test_run" not in tab.url  # the used link leaves the address bar
     runs = [p for p in stack.participants("dash-try") if p["test_run"]]
     assert len(runs) == 1 and len(stack.participants("dash-try")) == 2
     expect(page.locator("#test-run-box")).to_contain_text(runs[0]["participant_id"])
@@ -350,6 +355,44 @@ def test_try_the_study_opens_a_test_run_marked_and_left_out(page, stack: Stack) 
     page.locator("#overlay-caption", has_text="0 participants").wait_for()
     page.check("#include-test-runs")
     page.locator("#overlay-caption", has_text="1 participants").wait_for()
+    assert errors == []
+
+
+def test_a_closed_study_is_tried_through_its_consent_and_refuses_participants(page, new_page, stack: Stack) -> None:
+    stack.create_study("dash-try-closed", ["office"], consent_text="We keep your arrangements.\n\n- nothing else")
+    errors = sign_in(page, stack, hash_="#/studies/dash-try-closed")
+    page.get_by_role("button", name="Close enrolment").click()
+    expect(page.locator("#study-status")).to_have_text("closed")
+    # A participant's link: closed, no consent to agree to.
+    participant = new_page()
+    participant.goto(f"{stack.api_url}/study/dash-try-closed?PROLIFIC_PID=someone")
+    participant.get_by_role("heading", name="Study closed").wait_for()
+    expect(participant.get_by_role("button", name="I agree")).to_have_count(0)
+    # The researcher's test run: the consent as a participant sees it, then the study.
+    with page.expect_popup() as popup:
+        page.get_by_role("button", name="Try the study").click()
+    tab = popup.value
+    expect(tab.locator(".consent-text p")).to_have_text("We keep your arrangements.")
+    expect(tab.locator(".consent-text li")).to_have_text("nothing else")
+    expect(tab.locator(".step")).to_have_text("Step 1 of 3 · Consent")
+    assert stack.participants("dash-try-closed") == []
+    tab.get_by_role("button", name="I agree").click()
+    expect(tab.get_by_role("heading", name="How it works")).to_be_visible()
+    runs = stack.participants("dash-try-closed")
+    assert [p["test_run"] for p in runs] == [True]
+    expect(page.locator("#test-run-box")).to_contain_text(runs[0]["participant_id"])
+    # A reload resumes the same test run; the used link, opened again, says it cannot be used.
+    tab.reload()
+    expect(tab.get_by_role("heading", name="How it works")).to_be_visible()
+    used = new_page()
+    used.goto(page.locator("#test-run-link").get_attribute("href"))
+    used.get_by_role("heading", name="This test link cannot be used").wait_for()
+    assert len(stack.participants("dash-try-closed")) == 1
+    # Participants are still refused, and the studies list counts the test run apart.
+    participant.reload()
+    participant.get_by_role("heading", name="Study closed").wait_for()
+    page.goto(f"{stack.api_url}/dashboard#/studies")
+    expect(page.locator("#studies tr[data-study='dash-try-closed'] td.participants")).to_have_text("0 + 1 test run")
     assert errors == []
 
 

@@ -9,7 +9,7 @@ from datetime import datetime, timedelta, timezone
 
 import numpy as np
 from fastapi.testclient import TestClient
-from sqlalchemy import update
+from sqlalchemy import select, update
 
 from server import crud
 from server import models as m
@@ -310,17 +310,32 @@ def test_the_cli_exports_the_selected_participants(cli_env, client: TestClient, 
 # --- test runs ---------------------------------------------------------------------------------
 
 
-def start_test_run(client: TestClient, study: str, admin: dict) -> tuple[str, dict]:
-    """Try the study: the test run's id and the token its link gives the browser that opens it."""
+def new_test_link(client: TestClient, study: str, key: dict) -> tuple[str, str]:
+    """Try the study: the test run's id to be and its link's ticket."""
     from urllib.parse import parse_qs, urlsplit
 
-    made = client.post(f"/api/studies/{study}/test-runs", headers=admin)
+    made = client.post(f"/api/studies/{study}/test-runs", headers=key)
     assert made.status_code == 201, made.text
     link = urlsplit(made.json()["url"])
-    assert link.path == f"/study/{study}"
-    redeemed = client.post("/api/handoff/redeem", json={"kind": "resume", "ticket": parse_qs(link.query)["resume"][0]})
-    assert redeemed.status_code == 200, redeemed.text
-    return made.json()["participant_id"], bearer(redeemed.json()["token"])
+    assert link.path == f"/study/{study}" and set(parse_qs(link.query)) == {"test_run"}
+    return made.json()["participant_id"], parse_qs(link.query)["test_run"][0]
+
+
+def page_config(page: str) -> dict:
+    """The landing page's configuration for static/study.js."""
+    return json.loads(page.split('<script id="study-config" type="application/json">')[1].split("</script>")[0])
+
+
+def start_test_run(client: TestClient, study: str, admin: dict) -> tuple[str, dict]:
+    """Try the study as the browser does: the link's page shows the consent, agreeing enrols the
+    test run. Its id and its token."""
+    test_id, ticket = new_test_link(client, study, admin)
+    page = client.get(f"/study/{study}", params={"test_run": ticket})
+    assert page.status_code == 200 and page_config(page.text)["test_run"] is True, page.text
+    enrolled = client.post(f"/api/studies/{study}/enrol", json={"consent": True, "test_run_ticket": ticket})
+    assert enrolled.status_code == 201, enrolled.text
+    assert enrolled.json()["participant_id"] == test_id
+    return test_id, bearer(enrolled.json()["token"])
 
 
 def test_a_test_run_is_marked_and_left_out_unless_asked_for(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
@@ -398,11 +413,71 @@ def test_the_studies_list_counts_participants_without_test_runs(
     assert (one["participants"], one["test_runs"]) == (len(ids), 0) and test_id
 
 
-def test_a_closed_study_cannot_be_tried(client: TestClient, admin: dict, study: str) -> None:
-    assert client.patch(f"/api/studies/{study}", json={"status": "closed"}, headers=admin).status_code == 200
-    refused = client.post(f"/api/studies/{study}/test-runs", headers=admin)
-    assert refused.status_code == 409 and "open enrolment" in refused.json()["detail"]
+def test_a_study_not_open_is_tried_with_its_consent_and_refuses_participants(
+    client: TestClient, admin: dict, study: str, settings: Settings
+) -> None:
+    consent = "We keep your arrangements."
+    assert client.patch(f"/api/studies/{study}", json={"status": "closed", "consent_text": consent}, headers=admin).status_code == 200
+    # Participants are refused: the link shows "Study closed", an enrolment is a 409.
+    closed = client.get(f"/study/{study}")
+    assert closed.status_code == 410 and "Study closed" in closed.text and consent not in closed.text
+    assert page_config(closed.text)["closed"] is True  # static/study.js goes on only for a test run it holds
+    refused = client.post(f"/api/studies/{study}/enrol", json={"consent": True})
+    assert refused.status_code == 409 and "closed" in refused.json()["detail"]
+    # A key of another study does not reach it; a key of this study (which may edit it) tries it.
+    with session_scope(settings) as session:
+        other = bearer(crud.create_api_key(session, "other", ["not-this-one"]))
+        own = bearer(crud.create_api_key(session, "own", [study]))
+    assert client.post(f"/api/studies/{study}/test-runs", headers=other).status_code == 404
+    test_id, ticket = new_test_link(client, study, own)
+    # The test link shows the study as a participant sees it, consent first; nothing is stored yet.
+    page = client.get(f"/study/{study}", params={"test_run": ticket})
+    assert page.status_code == 200, page.text
+    config = page_config(page.text)
+    assert (config["test_run"], config["consent_text"], config["consent_version"]) == (True, consent, 2)
     assert client.get(f"/api/studies/{study}/participants", headers=admin).json() == []
+    # Agreeing to a consent that changed since is refused as for anyone, and leaves the link usable.
+    stale = client.post(f"/api/studies/{study}/enrol", json={"consent": True, "consent_version": 1, "test_run_ticket": ticket})
+    assert stale.status_code == 409 and "read it again" in stale.json()["detail"]
+    enrolled = client.post(f"/api/studies/{study}/enrol", json={"consent": True, "consent_version": 2, "test_run_ticket": ticket})
+    assert enrolled.status_code == 201 and enrolled.json()["participant_id"] == test_id, enrolled.text
+    token = bearer(enrolled.json()["token"])
+    assert client.get("/api/participant/me", headers=token).json()["test_run"] is True
+    listed = client.get(f"/api/studies/{study}/participants", headers=admin).json()
+    assert [(p["participant_id"], p["test_run"]) for p in listed] == [(test_id, True)]
+    with session_scope(settings) as session:
+        stored = session.scalar(select(m.Participant).where(m.Participant.public_id == test_id))
+        assert (stored.consent_version, stored.external_id, stored.simulated) == (2, None, False)
+    # The test run goes through the study; the link is used up (an enrolment, a page saying so).
+    submit_next(client, token, dx=0.1)
+    submit_next(client, token, dx=0.1)
+    assert client.post("/api/participant/finish", headers=token).status_code == 200
+    again = client.post(f"/api/studies/{study}/enrol", json={"consent": True, "test_run_ticket": ticket})
+    assert again.status_code == 404 and "Try the study" in again.json()["detail"]
+    used = client.get(f"/study/{study}", params={"test_run": ticket})
+    assert used.status_code == 404 and "This test link cannot be used" in used.text and consent not in used.text
+    # A made-up ticket is no way in either, and participants are still refused.
+    assert client.get(f"/study/{study}", params={"test_run": "x" * 32}).status_code == 404
+    assert client.post(f"/api/studies/{study}/enrol", json={"consent": True, "test_run_ticket": "x" * 32}).status_code == 404
+    assert client.post(f"/api/studies/{study}/enrol", json={"consent": True}).status_code == 409
+    assert client.get(f"/study/{study}").status_code == 410
+    summary = client.get(f"/api/studies/{study}/summary", headers=admin).json()
+    assert (summary["enrolled"], summary["test_runs"]) == (0, 1)
+    assert client.get(f"/api/studies/{study}", headers=admin).json()["test_runs"] == 1
+
+
+def test_a_test_link_opens_only_its_own_study(client: TestClient, admin: dict, study: str) -> None:
+    assert client.post("/api/studies", json={"name": "tried-other", "scenes": ["office"]}, headers=admin).status_code == 201
+    _, ticket = new_test_link(client, study, admin)
+    assert client.get("/study/tried-other", params={"test_run": ticket}).status_code == 404
+    wrong = client.post("/api/studies/tried-other/enrol", json={"consent": True, "test_run_ticket": ticket})
+    assert wrong.status_code == 404
+    assert client.get("/api/studies/tried-other/participants", headers=admin).json() == []
+    # Declining stores nothing: the link still enrols once agreed to, in its own study.
+    tried = client.post(f"/api/studies/{study}/enrol", json={"consent": True, "test_run_ticket": ticket})
+    assert tried.status_code == 201 and client.get("/api/participant/me", headers=bearer(tried.json()["token"])).json()["test_run"]
+    _, real = enrol(client, study, "real")
+    assert client.get("/api/participant/me", headers=real).json()["test_run"] is False
 
 
 # --- consent versions ------------------------------------------------------------------------

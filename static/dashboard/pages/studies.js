@@ -72,11 +72,13 @@ async function renderOverview(root, study, ctx) {
       }
     } });
 
-  // Try the study: a test run (marked, left out of figures and exports) opened in a new tab. The
-  // tab is opened at the click (a tab opened after the request would count as a pop-up).
+  // Try the study: a test run (marked, left out of figures and exports) opened in a new tab, at the
+  // study's consent as a participant sees it, whether the study is open or closed. The tab is
+  // opened at the click (a tab opened after the request would count as a pop-up).
   const tryBox = el('div', { id: 'test-run-box', hidden: true });
   const tryButton = el('button', { class: 'secondary', id: 'try-study', type: 'button', text: 'Try the study',
-    title: 'Opens the study in a new tab as a test run: marked in the participant list, left out of the figures and exports',
+    title: 'Opens the study in a new tab as a test run, consent first (also while enrolment is closed): '
+      + 'marked in the participant list, left out of the figures and exports',
     onclick: async () => {
       const tab = window.open('', '_blank');
       tryButton.disabled = true;
@@ -89,7 +91,8 @@ async function renderOverview(root, study, ctx) {
         tryBox.replaceChildren(el('p', { class: 'hint' },
           `Test run ${run.participant_id} ${tab ? 'opened in a new tab' : 'is ready (the browser blocked the new tab)'}: `,
           el('a', { href: run.url, target: '_blank', rel: 'noopener', id: 'test-run-link', text: 'open it' }),
-          ' (once). It is marked in the ', el('a', { href: ctx.href('participants'), text: 'participant list' }),
+          ' (one enrolment). It starts at the consent; once you agree there it is marked in the ',
+          el('a', { href: ctx.href('participants'), text: 'participant list' }),
           ', left out of these figures and the exports, and deleted there like any participant.'));
         tryBox.hidden = false;
         await refresh();
