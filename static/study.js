@@ -156,6 +156,29 @@
       ),
       el("div", { class: "actions" }, el("button", { id: "start", onclick: start }, "Start")),
     );
+    const saved = loadSaved();
+    if (saved) askForLinkEarly(saved.token); // while this is read
+  }
+
+  // The one-time link to the 3D app is asked for while the instructions are read, so "Start"
+  // opens it at once; one older than LINK_FRESH_MS (a ticket lives 10 minutes,
+  // server/handoffs.py) or not given is asked for again when "Start" is pressed.
+  const LINK_FRESH_MS = 5 * 60 * 1000;
+  const handoffPath = `/study/${encodeURIComponent(config.study)}/handoff`;
+  let early = null; // { token, at, link: Promise<string | null> }
+
+  function askForLinkEarly(token) {
+    const link = fetch(handoffPath, { method: "POST", headers: { Authorization: "Bearer " + token } })
+      .then((response) => (response.status === 200 ? response.json() : null))
+      .then((data) => (data && typeof data.url === "string" ? data.url : null), () => null);
+    early = { token, at: Date.now(), link };
+  }
+
+  function earlyLink(token) {
+    const asked = early;
+    early = null;
+    if (!asked || asked.token !== token || Date.now() - asked.at > LINK_FRESH_MS) return null;
+    return asked.link;
   }
 
   async function start(event) {
@@ -163,7 +186,9 @@
     const saved = loadSaved();
     if (!saved) return showConsent();
     save({ ...saved, started: true });
-    const answer = await api("POST", `/study/${encodeURIComponent(config.study)}/handoff`, saved.token);
+    const link = await earlyLink(saved.token);
+    if (link) return window.location.assign(link);
+    const answer = await api("POST", handoffPath, saved.token);
     if (answer.status === 200) {
       window.location.assign(answer.data.url);
     } else if (answer.status === 401) {
