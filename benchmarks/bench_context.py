@@ -116,7 +116,8 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
                 method = get_method(name)
                 method.share_from(fitted["NeatNet"])
             elif name == "NeatNet":
-                method = get_method(name, overrides={"epochs": args.epochs, "observed_input": True}, seed=args.seed)
+                overrides = {"epochs": args.epochs, "observed_input": True, "word_parts": True}
+                method = get_method(name, overrides=overrides, seed=args.seed)
                 method.fit(train)
             else:
                 method = get_method(name).with_options(**options) if options else get_method(name)

@@ -38,10 +38,11 @@ def default_device() -> torch.device:
 
 
 class WordVectorStore:
-    """Word vectors by object name: those stored with the model first, then the configured source."""
+    """Word vectors by object name: those stored with the model first, then the configured source
+    (`parts`: each name as its phrase, head word and other words, `embed_names`)."""
 
-    def __init__(self, source: str, vectors: dict[str, np.ndarray] | None = None):
-        self.source = source
+    def __init__(self, source: str, vectors: dict[str, np.ndarray] | None = None, parts: bool = False):
+        self.source, self.parts = source, parts
         self.vectors: dict[str, np.ndarray] = dict(vectors or {})
 
     def __call__(self, names: Sequence[tuple[str, str]]) -> dict[str, np.ndarray]:
@@ -49,7 +50,7 @@ class WordVectorStore:
         if missing:
             from model.embeddings import embed_names
 
-            self.vectors.update(embed_names(missing, self.source))
+            self.vectors.update(embed_names(missing, self.source, self.parts))
         return {n: self.vectors[n] for n, _ in names}
 
     def dim(self) -> int | None:
@@ -58,11 +59,11 @@ class WordVectorStore:
     def to_dict(self) -> dict:
         names = sorted(self.vectors)
         tensor = torch.tensor(np.stack([self.vectors[n] for n in names]) if names else np.zeros((0, 0)), dtype=torch.float32)
-        return {"source": self.source, "names": names, "vectors": tensor}
+        return {"source": self.source, "names": names, "vectors": tensor, "parts": self.parts}
 
     @classmethod
     def from_dict(cls, d: dict) -> WordVectorStore:
-        return cls(d["source"], {n: d["vectors"][i].numpy() for i, n in enumerate(d["names"])})
+        return cls(d["source"], {n: d["vectors"][i].numpy() for i, n in enumerate(d["names"])}, d.get("parts", False))
 
 
 LAYOUT_CACHE_SCENES = 1024  # scenes whose packing layout (SceneLayout) is kept per model

@@ -308,15 +308,28 @@ def get_embedder(source: str | None = None) -> NameEmbedder:
     return _embedder(source or SETTINGS.source)
 
 
-def embed_names(names: Iterable[tuple[str, str | None]], source: str | None = None) -> dict[str, np.ndarray]:
+def name_parts(name: str) -> tuple[str, str]:
+    """"red coffee mug" -> ("mug", "red coffee"): an English noun phrase's head is its last content
+    word; the rest modify it ("" when there is none)."""
+    words = content_words(tokenize(name))
+    return (words[-1], " ".join(words[:-1])) if words else (name, "")
+
+
+def embed_names(names: Iterable[tuple[str, str | None]], source: str | None = None, parts: bool = False) -> dict[str, np.ndarray]:
     """{name: vector} for (name, object_ref) pairs; object_ref (e.g. 'dining/fork') is only used
-    in error messages. `source` None: the configured one."""
+    in error messages. `source` None: the configured one. With `parts` a name's vector is
+    [the name's | its head word's | the other words' (zeros if none)] (`name_parts`)."""
     embedder = get_embedder(source)
     out: dict[str, np.ndarray] = {}
     for name, ref in names:
         if name not in out:
             try:
-                out[name] = embedder.embed([name])[0][0]
+                vector = embedder.embed([name])[0][0]
+                if parts:
+                    head, rest = name_parts(name)
+                    pieces = embedder.embed([head, rest] if rest else [head])[0]
+                    vector = np.concatenate([vector, pieces[0], pieces[1] if rest else np.zeros_like(vector)])
+                out[name] = vector
             except OutOfVocabularyError as exc:
                 raise exc.at(ref) from None
     return out

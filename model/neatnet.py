@@ -133,15 +133,21 @@ class NeatNetConfig:
     example_noise: dict[str, float] | None = None
     # --- what the robot sees: objects of the target scene already in place ---
     # The decoder's graph holds the observed objects with their positions and the objects to place
-    # without. `context_heads` attention heads from every node (query: its name's input vector and
-    # u) to the observed nodes (key: theirs) give "where the similar things are": GAT's attention
-    # ranks the sources alike for every destination, so it cannot pick out the similar ones. Off in
-    # the paper's network, in checkpoints from before it and in the presets: it placed Table 2's new
-    # object a third closer but an outside study's unseen objects further (docs/model.md, "What the
-    # robot sees"); turn it on with `--set observed_input=true`.
+    # without. `context_heads` learnt similarities of the names (cosines of linear projections of
+    # their input vectors) each give a mixture over the observed objects; a head's leave-one-out fit
+    # on the observed objects themselves says whether this person sorts by that notion of similar,
+    # and weighs it. Trained by the likelihood of the true positions under that mixture (a Gaussian
+    # of `context_sigma` at each observed object), the answer moves toward the mixture's densest
+    # place by a gate on how well it explains the scene. Off in the paper's network, in checkpoints
+    # from before it and in the presets; turn it on with `--set observed_input=true`.
     observed_input: bool = False
     context_heads: int = 8
-    context_dim: int = 8  # query / key size per head
+    context_dim: int = 16  # projection size per head
+    context_sigma: float = 0.08  # normalised units: the spread of a place around an observed object
+    context_loss_weight: float = 0.05  # the context's negative log-likelihood against the squared error
+    # the names' input vectors as [phrase | head word | the other words] (English noun phrases end in
+    # their head: "red mug"): the context can then compare the noun and the modifiers apart
+    word_parts: bool = False
     # training: the share of scene instances given a random observed subset (1 to n-1 of their
     # objects; the others are to place). The encoder then sees only the observed objects, as at
     # inference, and the loss scores the objects to place; the rest keep the paper's protocol.
@@ -149,10 +155,11 @@ class NeatNetConfig:
 
     @property
     def context_size(self) -> int:
-        """Width of the decoder's context input c_i (0 without observed_input)."""
+        """Width of the decoder's context input c_i (0 without observed_input): the mixture's
+        densest place, its mass there, the scene's fit, the node's own observed position and flag."""
         if not self.observed_input:
             return 0
-        return self.context_heads * (self.position_size + 2) + self.position_size + 1
+        return 2 * self.position_size + 4
 
     @property
     def position_size(self) -> int:
@@ -292,6 +299,23 @@ class Observation:
     semantic_input: Tensor  # [M, Din] SemanticExtractor.inputs per node
 
 
+@dataclass
+class Context:
+    """NeatNet.context: what the decoder takes from the observed objects of a batch's scenes."""
+
+    features: Tensor  # [M, C] the decoder's context input (no gradient: the heads learn from context_nll)
+    mode: Tensor  # [M, P] the densest place of the node's mixture over the observed objects
+    gate_logit: Tensor  # [M, 1] log odds that `mode` is as likely at the true place as the decoder's answer
+    has: Tensor  # [M, 1] bool: the node has observed objects to compare with
+    attention: Tensor  # [S, N, N] the heads' weighed mixture: node i's weight on observed object j
+
+    def answer(self, own: Tensor) -> Tensor:
+        """`mode` where the gate finds it at least as likely at the true place as the decoder's own
+        answer own [M, P], else own: a point answer, as a robot puts an object in one place (a mix
+        of two places is neither)."""
+        return torch.where((self.gate_logit > 0) & self.has, self.mode, own)
+
+
 def prepare(graphs: SceneGraphs, semantic_input: Tensor) -> PreparedGraphs:
     """graphs, semantic_input [O, Din] (SemanticExtractor.inputs of the objects graphs.node_object
     refers to) -> the batch's weight-independent tensors."""
@@ -394,11 +418,10 @@ class NeatNet(nn.Module):
         )
         if c.observed_input:  # the context c_i (after the paper's layers, so their order in the flat parameter holds)
             names = c.word_dim + c.feature_dim + 2  # SemanticExtractor.inputs: a linear metric on the names' vectors
-            self.ctx_query = nn.Linear(names + c.latent_dim, c.context_heads * c.context_dim)
             self.ctx_key = nn.Linear(names, c.context_heads * c.context_dim)
-            self.ctx_null = nn.Parameter(torch.zeros(c.context_heads))  # the logit of "nothing observed is similar"
-            self.ctx_gate = nn.Linear(2 * c.context_heads + c.latent_dim, c.context_heads)
-            self.ctx_sharpness = nn.Parameter(torch.full((c.context_heads,), math.log(10.0)))  # log of the cosine's scale
+            self.ctx_sharpness = nn.Parameter(torch.full((c.context_heads,), math.log(10.0)))  # log of each cosine's scale
+            self.ctx_trust = nn.Parameter(torch.tensor(math.log(3.0)))  # log of the scale of the heads' fits
+            self.ctx_gate = nn.Linear(3, 1)  # (log mass at the densest place, the scene's fit, observed) -> logit
 
     # --- the VAE, in small pieces ------------------------------------------------------------
 
@@ -430,61 +453,67 @@ class NeatNet(nn.Module):
             return mu + torch.randn_like(mu) * torch.exp(0.5 * logvar)
         return mu
 
-    def context(self, u_node: Tensor, seen: Observation) -> tuple[Tensor, Tensor, Tensor]:
-        """u_node [M, L] and what is observed -> (c [M, C], means [M, H, P], gate [M, H + 1]).
+    def context(self, seen: Observation) -> Context:
+        """What each node sees of its scene's observed objects (`Context`).
 
-        Each head h attends from every node i to the observed nodes j != i (a cosine of learnt
-        projections of the names' inputs - query with u -, and a learnt "none" slot): means[i, h]
-        is the weighted mean position of the observed objects h finds similar to i, taken[i, h]
-        the attention they took. A head's fit is how well its means place the observed objects
-        themselves (leave one out, per scene): it tells which notion of similar this person sorts
-        by. c holds the means, taken, the fits, the node's own observed position and its flag;
-        gate mixes the decoder's own answer (column 0) with the heads' means by taken, fit and u
-        (only the decoder's where nothing is observed)."""
+        Head h's attention from node i to the observed objects j != i is a softmax of a scaled
+        cosine of learnt projections of the names' inputs. A head's fit is the leave-one-out
+        log-likelihood of the observed objects' own positions under its mixture (a Gaussian of
+        context_sigma at each other observed object): high when this person put the things the
+        head finds similar together. The heads' mixtures are weighed by a softmax of their fits.
+        The answer's candidate is the mixture's densest place: one mean-shift step from the
+        observed object of highest density."""
         c = self.config
         observed, pos = seen.observed, seen.pos
         m, p = pos.shape
         sn, n = observed.shape
         h, d = c.context_heads, c.context_dim
-        query = self.ctx_query(torch.cat([seen.semantic_input, u_node], dim=1)).view(sn, n, h, d).transpose(1, 2)  # [S, H, N, D]
-        key = self.ctx_key(seen.semantic_input).view(sn, n, h, d).transpose(1, 2)  # [S, H, N, D]
-        # cosine attention with a learnt sharpness: SGD moves dot products of the small initial
-        # queries and keys too slowly to pick out the similar objects
-        query, key = F.normalize(query, dim=3), F.normalize(key, dim=3)
-        logits = (query @ key.transpose(2, 3)) * self.ctx_sharpness.exp().view(1, h, 1, 1)  # [S, H, i, j]
+        key = F.normalize(self.ctx_key(seen.semantic_input).view(sn, n, h, d), dim=3).transpose(1, 2)  # [S, H, N, D]
+        logits = (key @ key.transpose(2, 3)) * self.ctx_sharpness.exp().view(1, h, 1, 1)  # [S, H, i, j]
         sources = observed.unsqueeze(1) & ~torch.eye(n, dtype=torch.bool, device=pos.device)  # [S, i, j]: observed, not itself
-        logits = logits.masked_fill(~sources.unsqueeze(1), float("-inf"))
-        none = self.ctx_null.view(1, h, 1, 1).expand(sn, h, n, 1)
-        weights = torch.softmax(torch.cat([logits, none], dim=3), dim=3)[..., :n]  # [S, H, i, j]
-        taken = weights.sum(dim=3)  # [S, H, N]
-        means = (weights @ pos.view(sn, 1, n, p)) / taken.clamp(min=1e-9).unsqueeze(3)  # [S, H, N, P]
-        # each head's fit: its attention-weighted squared error on the scene's observed objects
-        on = observed.unsqueeze(1) * taken  # [S, H, N]
-        error = ((means[..., :2] - pos.view(sn, 1, n, p)[..., :2]).pow(2).sum(dim=3) * on).sum(dim=2)
-        fit = torch.log(error / on.sum(dim=2).clamp(min=1e-9) + 1e-4)  # [S, H]
-        fit = fit * observed.any(dim=1, keepdim=True)  # zero where nothing is observed, as the empty context
-        fit_node = fit.unsqueeze(1).expand(sn, n, h).reshape(m, h)
-        means, taken = means.transpose(1, 2).reshape(m, h, p), taken.transpose(1, 2).reshape(m, h)
+        has = sources.any(dim=2)  # [S, N]: the node has an observed object to compare with
+        attention = torch.softmax(logits.masked_fill(~sources.unsqueeze(1), -1e4), dim=3) * has.view(sn, 1, n, 1)  # [S, H, i, j]
+        xy = pos.view(sn, n, p)[..., :2]
+        kernel = torch.exp(-(xy.unsqueeze(2) - xy.unsqueeze(1)).pow(2).sum(dim=3) / (2 * c.context_sigma**2))  # [S, N, N]
+        judged = observed & has  # [S, N]: observed objects with another observed one
+        own = torch.log((attention * kernel.unsqueeze(1)).sum(dim=3) + 1e-6)  # [S, H, N]: at the node's own position
+        fit = (own * judged.unsqueeze(1)).sum(dim=2) / judged.sum(dim=1, keepdim=True).clamp(min=1)  # [S, H]
+        weight = torch.softmax(fit * self.ctx_trust.exp(), dim=1)  # [S, H]
+        mixed = (weight.view(sn, h, 1, 1) * attention).sum(dim=1)  # [S, i, j]
+        density = (mixed @ kernel).masked_fill(~observed.unsqueeze(1), -1.0)  # [S, i, j]: node i's mixture at observed j
+        near = kernel.gather(1, density.argmax(dim=2, keepdim=True).expand(sn, n, n)) * mixed  # [S, i, k]
+        mass = near.sum(dim=2)  # [S, N]: the mixture's mass at its densest place
+        mode = (near @ pos.view(sn, n, p)) / mass.clamp(min=1e-9).unsqueeze(2)  # [S, N, P]
+        scene_fit = (weight * fit).sum(dim=1, keepdim=True).expand(sn, n)  # [S, N]
+        stats = torch.stack([torch.log(mass + 1e-6), scene_fit, has.to(pos.dtype)], dim=2).reshape(m, 3) * has.reshape(m, 1)
         flag = observed.reshape(m, 1).to(pos.dtype)
-        features = torch.cat([means.flatten(1), taken, fit_node, pos, flag], dim=1)
-        heads = self.ctx_gate(torch.cat([taken, fit_node, u_node], dim=1))  # [M, H]
-        any_seen = observed.any(dim=1).repeat_interleave(n).unsqueeze(1)  # [M, 1]: the node's scene has observed objects
-        gate = torch.softmax(torch.cat([torch.zeros_like(flag), heads.masked_fill(~any_seen, float("-inf"))], dim=1), dim=1)
-        return features, means, gate
+        features = torch.cat([mode.reshape(m, p).detach(), stats.detach(), pos, flag], dim=1)  # [M, C]
+        return Context(features, mode.reshape(m, p).detach(), self.ctx_gate(stats.detach()), has.reshape(m, 1), mixed)
+
+    def context_nll(self, context: Context, seen: Observation, target: Tensor) -> Tensor:
+        """[M] -log of each node's true position (target [M, P]) under its mixture over the observed
+        objects; 0 where the node has none (what trains the heads and their weighing)."""
+        sn, n = seen.observed.shape
+        xy = seen.pos.view(sn, n, -1)[..., :2]
+        true = target.view(sn, n, -1)[..., :2]
+        kernel = torch.exp(-(true.unsqueeze(2) - xy.unsqueeze(1)).pow(2).sum(dim=3) / (2 * self.config.context_sigma**2))
+        likelihood = (context.attention * kernel).sum(dim=2)  # [S, N]
+        return -torch.log(likelihood + 1e-6).flatten() * (context.attention.sum(dim=2) > 0).flatten()
+
+    def decode_own(self, s: Tensor, bias: Tensor, u_node: Tensor, context: Context | None = None) -> Tensor:
+        """s [M, Ds], u_node [M, L] (+ the context) -> the decoder's own positions [M, P]."""
+        parts = [s, u_node]
+        if self.config.observed_input:  # nothing observed: an empty context
+            parts.append(context.features if context is not None else s.new_zeros(s.shape[0], self.config.context_size))
+        return self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, torch.cat(parts, dim=1), bias)))  # [M, P]
 
     def decode_prepared(self, s: Tensor, bias: Tensor, u_node: Tensor, seen: Observation | None = None) -> Tensor:
         """s [M, Ds], u_node [M, L] (+ what is observed) -> predicted positions [M, P]. With
-        observed_input the answer is the gate's mix of the decoder's own and the context heads'
-        means (`context`)."""
-        parts, mix = [s, u_node], None
-        if self.config.observed_input:  # nothing observed: an empty context, and the decoder's answer
-            features, *mix = self.context(u_node, seen) if seen is not None else (s.new_zeros(s.shape[0], self.config.context_size),)
-            parts.append(features)
-        own = self.dec_node(F.elu(dense_gat(self.dec_gat, self.dec_root, torch.cat(parts, dim=1), bias)))  # [M, P]
-        if not mix:
-            return own
-        means, gate = mix
-        return gate[:, :1] * own + (gate[:, 1:].unsqueeze(2) * means).sum(dim=1)
+        observed_input the answer moves from the decoder's own toward the context's densest place
+        by the context's gate (`Context.answer`)."""
+        context = self.context(seen) if seen is not None and self.config.observed_input else None
+        own = self.decode_own(s, bias, u_node, context)
+        return own if context is None else context.answer(own)
 
     def decode(self, s: Tensor, present: Tensor, u_scene: Tensor, seen: Observation | None = None) -> Tensor:
         """s [S, N, Ds], present [S, N], u_scene [S, L] (+ what is observed) -> predicted
@@ -530,10 +559,23 @@ class NeatNet(nn.Module):
         mu, logvar = self.encode_prepared(s, batch)  # [U, L]
         u = torch.zeros_like(mu) if zero_u else self.reparametrize(mu, logvar)
         seen = None if batch.observed is None else Observation(batch.observed, batch.observed_pos, batch.semantic_input)
-        pred = self.decode_prepared(s, batch.decoder_bias, batch.node_user @ u, seen)  # [M, P]
-        recon = ((pred - target).pow(2) * weights).sum()
+        context = self.context(seen) if seen is not None and self.config.observed_input else None
+        own = self.decode_own(s, batch.decoder_bias, batch.node_user @ u, context)  # [M, P]
+        recon = ((own - target).pow(2) * weights).sum()
         kl = 0.5 * (mu.pow(2) + logvar.exp() - logvar - 1).sum()  # summed over users: kl_loss(mu, logvar).sum()
-        return recon + kl_weight * kl, recon, kl.detach() / max(mu.shape[0], 1), pred
+        loss = recon + kl_weight * kl
+        pred = own
+        if context is not None:  # per scored node, weighed as the squared error's x coordinate is
+            pred = context.answer(own)
+            scored = weights[:, 0] * context.has[:, 0]
+            # the heads learn the likelihood of the true places; the gate whether to answer with the
+            # densest place: unless only the decoder's answer is at the true place (within two sigma)
+            near = (2 * self.config.context_sigma) ** 2
+            mode_right = (context.mode - target)[:, :2].pow(2).sum(dim=1) < near
+            own_right = (own.detach() - target)[:, :2].pow(2).sum(dim=1) < near
+            gate = F.binary_cross_entropy_with_logits(context.gate_logit[:, 0], (mode_right | ~own_right).to(own.dtype), reduction="none")
+            loss = loss + ((self.config.context_loss_weight * self.context_nll(context, seen, target) + gate) * scored).sum()
+        return loss, recon, kl.detach() / max(mu.shape[0], 1), pred
 
     def forward(
         self, objects: ObjectTable, graphs: SceneGraphs, target: Tensor | None = None, *, zero_u: bool = False

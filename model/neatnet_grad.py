@@ -17,10 +17,9 @@ operations - and writes the gradient straight into the one flat gradient of
   CPU's faster kernel for rows of ~10 nodes.
 
 Covers the paper's configuration (one attention head, residual GAT); `LossGradient.supports` says
-when, and training falls back to autograd otherwise. The observed-object context (NeatNet.context
-and the gate's mix of the answer) is differentiated by autograd inside the step: the hand-written
-pass hands it the gradient of its output and takes back the gradient of u. Tested against autograd, and against
-finite differences, in float64 (tests/model/test_neatnet_grad.py).
+when, and training falls back to autograd otherwise (also with the observed-object context, whose
+likelihood term autograd differentiates). Tested against autograd, and against finite
+differences, in float64 (tests/model/test_neatnet_grad.py).
 """
 
 from __future__ import annotations
@@ -29,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from model.neatnet import NeatNet, NeatNetConfig, Observation, PreparedGraphs
+from model.neatnet import NeatNet, NeatNetConfig, PreparedGraphs
 
 _leaky_backward = torch.ops.aten.leaky_relu_backward.default
 _elu_backward = torch.ops.aten.elu_backward.default
@@ -135,11 +134,11 @@ class LossGradient:
 
     @staticmethod
     def supports(config: NeatNetConfig) -> bool:
-        return config.gat_heads == 1 and config.gat_residual
+        return config.gat_heads == 1 and config.gat_residual and not config.observed_input
 
     def __init__(self, model: NeatNet, flat: nn.Parameter):
         if not self.supports(model.config):
-            raise ValueError("LossGradient covers one attention head with the residual GAT")
+            raise ValueError("LossGradient covers one attention head with the residual GAT, without the observed-object context")
         semantic = model.semantic
         self.word_dim, self.feature_dim = semantic.word_in.in_features, semantic.feature_in.in_features
         # SemanticExtractor.from_inputs' one input layer [word_in | feature_in | their biases]
@@ -155,9 +154,7 @@ class LossGradient:
         self.enc_gat = _GAT(model.enc_gat, model.enc_root, flat, c.semantic_dim)  # no gradient for the positions
         self.enc_node = _Linear(model.enc_node)
         self.extractor = (_Linear(model.extractor[0]), _Linear(model.extractor[2]))
-        self.dec_gat = _GAT(model.dec_gat, model.dec_root, flat, c.semantic_dim + c.latent_dim + c.context_size)
-        self.model = model  # its context, through autograd
-        self.context_parameters = [p for name, p in model.named_parameters() if name.startswith("ctx_")]
+        self.dec_gat = _GAT(model.dec_gat, model.dec_root, flat, c.semantic_dim + c.latent_dim)
         self.dec_node = (_Linear(model.dec_node[0]), _Linear(model.dec_node[2]))
         self.semantic_dim, self.latent_dim = model.config.semantic_dim, model.config.latent_dim
 
@@ -165,29 +162,6 @@ class LossGradient:
         """-> [3] (loss, recon, mean KL per user), as loss_terms' first three values (detached)."""
         with torch.no_grad():
             return self._step(batch, target, weights, kl_weight)
-
-    def _context(self, batch: PreparedGraphs, u_node: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor] | None:
-        """NeatNet.context of the batch through autograd (None without observed input); u_node
-        enters as a leaf, so that its gradient can be read off."""
-        if not self.context_parameters or batch.observed is None:
-            return None
-        with torch.enable_grad():
-            u_leaf = u_node.detach().requires_grad_(True)
-            features, means, gate = self.model.context(u_leaf, Observation(batch.observed, batch.observed_pos, batch.semantic_input))
-        return features, means, gate, u_leaf
-
-    def _context_backward(self, context: tuple[Tensor, Tensor, Tensor, Tensor], own: Tensor, grad_pred: Tensor,
-                          grad_features: Tensor) -> Tensor:
-        """Autograd through the context and the gate's mix, given the gradients of the answer and of
-        the decoder's context input: the context parameters' gradients written, d loss / d u_node returned."""
-        features, means, gate, u_leaf = context
-        with torch.enable_grad():
-            mixed = gate[:, :1] * own + (gate[:, 1:].unsqueeze(2) * means).sum(dim=1)  # own: no gradient (the hand pass has it)
-            grads = torch.autograd.grad([mixed, features], [u_leaf, *self.context_parameters], [grad_pred, grad_features],
-                                        allow_unused=True)
-        for parameter, grad in zip(self.context_parameters, grads[1:]):
-            parameter.grad.copy_(grad) if grad is not None else parameter.grad.zero_()
-        return grads[0] if grads[0] is not None else torch.zeros_like(u_leaf)
 
     def _step(self, batch: PreparedGraphs, target: Tensor, weights: Tensor, kl_weight: Tensor) -> Tensor:
         # --- forward: loss_terms, keeping what the backward pass needs ---
@@ -207,18 +181,14 @@ class LossGradient:
         variance = logvar.exp()
         noise = torch.randn_like(mu) * variance.sqrt()  # u = mu + noise (NeatNet.reparametrize: sigma = exp(logvar / 2))
         u_node = torch.mm(batch.node_user, mu + noise)
-        context = self._context(batch, u_node)  # (features, means, gate, u as autograd's leaf) or None
-        dec_x = torch.cat([s, u_node] if context is None else [s, u_node, context[0].detach()], dim=1)
+        dec_x = torch.cat([s, u_node], dim=1)
         dec_h, dec_saved = self.dec_gat.forward(dec_x, batch.decoder_bias)
         dec_act = F.elu(dec_h)
         dec_first, dec_last = self.dec_node
         dec_pre = dec_first.forward(dec_act)
         dec_hidden = F.leaky_relu(dec_pre, SLOPE)
         own = dec_last.forward(dec_hidden)  # [M, P]
-        if context is not None:  # the gate's mix of the decoder's answer and the heads' means
-            _, means, gate, _ = context
-            pred = gate[:, :1].detach() * own + (gate[:, 1:].detach().unsqueeze(2) * means.detach()).sum(dim=1)
-        error = (own if context is None else pred) - target  # [M, P]
+        error = own - target  # [M, P]
         weighted = error * weights
         recon = (weighted * error).sum()
         kl = 0.5 * (torch.addcmul(variance - logvar, mu, mu).sum() - mu.numel())  # summed over users
@@ -226,14 +196,10 @@ class LossGradient:
 
         # --- backward ---
         grad_pred = weighted + weighted  # d recon / d pred = 2 * weights * error
-        grad = dec_last.backward(grad_pred if context is None else grad_pred * gate[:, :1].detach(), dec_hidden)
+        grad = dec_last.backward(grad_pred, dec_hidden)
         grad = dec_first.backward(_leaky_backward(grad, dec_pre, SLOPE, False), dec_act)
         grad = self.dec_gat.backward(_elu_backward(grad, 1.0, 1.0, 1.0, False, dec_h), dec_x, dec_saved)
-        if context is None:
-            grad_s, grad_u = grad.split_with_sizes([self.semantic_dim, self.latent_dim], dim=1)
-        else:
-            grad_s, grad_u, grad_features = grad.split_with_sizes([self.semantic_dim, self.latent_dim, grad.shape[1] - self.semantic_dim - self.latent_dim], dim=1)
-            grad_u = grad_u + self._context_backward(context, own, grad_pred, grad_features)
+        grad_s, grad_u = grad.split_with_sizes([self.semantic_dim, self.latent_dim], dim=1)
         grad_u = torch.mm(batch.node_user.t(), grad_u)  # [U, L]
         # u = mu + eps * exp(logvar / 2); kl = sum(mu^2 + exp(logvar) - logvar - 1) / 2
         grad_mu = torch.addcmul(grad_u, mu, kl_weight)

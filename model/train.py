@@ -153,7 +153,7 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
     if resumed is not None:
         words = WordVectorStore.from_dict(resumed["embeddings"])
     else:
-        words = WordVectorStore(run.embeddings or embeddings.SETTINGS.source)
+        words = WordVectorStore(run.embeddings or embeddings.SETTINGS.source, parts=config.word_parts)
         real = [(o.name, object_key(s, o)) for s, o in dataset_objects(scene_defs) if s.kind == "real"]
         if real:
             words(real)  # embed every real object of these scenes now: OOV fails before training

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from model.embeddings import (
-    DEFAULT_SOURCE, OutOfVocabularyError, WordVectorEmbedder, embed_names, get_embedder, load_keyed_vectors, tokenize,
+    DEFAULT_SOURCE, OutOfVocabularyError, WordVectorEmbedder, embed_names, get_embedder, load_keyed_vectors, name_parts,
+    tokenize, BACKENDS,
 )
 
 WORDS = {"coffee": [1.0, 0.0, 0.0], "mug": [0.0, 1.0, 0.0], "cup": [0.0, 0.0, 1.0], "tea": [2.0, 2.0, 2.0],
@@ -48,6 +49,19 @@ def test_multi_word_name_is_the_mean_of_its_words(embedder):
     np.testing.assert_allclose(vector(embedder, "5"), [0.0, 2.0, 0.0])  # ... unless it is all there is
     np.testing.assert_allclose(vector(embedder, "Apple"), [3.0, 0.0, 3.0])  # exact case first ...
     np.testing.assert_allclose(vector(embedder, "MUG"), [0.0, 1.0, 0.0])  # ... then lower case
+
+
+def test_a_name_in_parts_is_its_phrase_head_word_and_modifiers(embedder, monkeypatch):
+    """With parts, "coffee mug" is [the phrase | "mug" | "coffee"]: the head word (the last content
+    word) and its modifiers apart, zeros for a one-word name."""
+    assert name_parts("red coffee mug") == ("mug", "red coffee")
+    assert name_parts("cup of tea") == ("tea", "cup")
+    assert name_parts("mug") == ("mug", "")
+    monkeypatch.setitem(BACKENDS, "tiny-parts", lambda source, cache_dir: embedder)
+    vectors = embed_names([("coffee mug", None), ("cup", None)], "tiny-parts", parts=True)
+    np.testing.assert_allclose(vectors["coffee mug"], [0.5, 0.5, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0])
+    np.testing.assert_allclose(vectors["cup"], [0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(embed_names([("coffee mug", None)], "tiny-parts")["coffee mug"], [0.5, 0.5, 0.0])
 
 
 def test_possessives_hyphens_and_digits(embedder):
@@ -157,3 +171,15 @@ def test_training_stops_before_the_first_epoch_on_a_name_without_any_usable_word
 
     with pytest.raises(OutOfVocabularyError, match="qwxv.*dining/salt"):
         train(renamed_dining("qwxv"), TrainConfig(NeatNetConfig.preset("real", epochs=1)))
+
+
+def test_a_models_stored_vectors_keep_their_parts(embedder, monkeypatch):
+    """A model trained on names in parts embeds a name it never saw in parts too, after a reload."""
+    from model.checkpoint import WordVectorStore
+
+    monkeypatch.setitem(BACKENDS, "tiny-parts", lambda source, cache_dir: embedder)
+    store = WordVectorStore("tiny-parts", parts=True)
+    store([("coffee mug", "s/o1")])
+    loaded = WordVectorStore.from_dict(store.to_dict())
+    np.testing.assert_allclose(loaded([("tea cup", "s/o2")])["tea cup"], [1.0, 1.0, 1.5, 0.0, 0.0, 1.0, 2.0, 2.0, 2.0])
+    assert loaded.dim() == 9

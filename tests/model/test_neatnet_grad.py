@@ -17,12 +17,11 @@ from tests.model.conftest import make_toy_dataset
 from tests.model.test_neatnet import toy_trainer
 
 
-def masked_trainer(observed_input: bool = False, **config):
+def masked_trainer(**config):
     """8 users of a real and an abstract scene (different sizes, so batches are padded), with node
-    and scene masking (hidden nodes and scenes in the encoder); with `observed_input`, observed
-    objects in the decoder's context."""
+    and scene masking (hidden nodes and scenes in the encoder)."""
     return toy_trainer(make_toy_dataset(n_users=8), scenes=("dining", "abstract_1"), kind="real",
-                       node_masking=0.3, scene_masking=0.3, observed_input=observed_input, **config)
+                       node_masking=0.3, scene_masking=0.3, **config)
 
 
 def as_float64(batch: PreparedGraphs, *tensors: torch.Tensor) -> tuple:
@@ -44,14 +43,12 @@ def autograd_gradient(model: NeatNet, flat: torch.nn.Parameter, seed: int, batch
     return torch.stack([loss, recon, kl]).detach(), flat.grad.clone()
 
 
-@pytest.mark.parametrize("observed_input", [False, True], ids=["paper", "observed"])
-def test_gradient_equals_autograd_on_masked_padded_batches(observed_input: bool):
-    trainer = masked_trainer(observed_input, observed_share=0.7)
+def test_gradient_equals_autograd_on_masked_padded_batches():
+    trainer = masked_trainer()
     model, flat = float64_model(trainer)
     gradient = LossGradient(model, flat)
     torch.manual_seed(2)
     batches = trainer.epoch_batches()
-    assert not observed_input or any(bool(b.observed.any()) for b, *_ in batches)  # some objects observed
     assert any(bool((b.encoder_bias != b.decoder_bias).any()) for b, *_ in batches)  # masking hides some nodes
     assert any(bool(torch.isinf(b.decoder_bias).any()) for b, *_ in batches)  # and some scenes are padded
     for k, raw in enumerate(batches):
@@ -65,11 +62,10 @@ def test_gradient_equals_autograd_on_masked_padded_batches(observed_input: bool)
         torch.testing.assert_close(mine, expected, rtol=1e-10, atol=1e-12)
 
 
-@pytest.mark.parametrize("observed_input", [False, True], ids=["paper", "observed"])
-def test_every_parameter_gets_its_own_gradient(observed_input: bool):
+def test_every_parameter_gets_its_own_gradient():
     """Each parameter's slice of the flat gradient is autograd's for that parameter (a gradient
     written to the wrong view would still have the right norm)."""
-    trainer = masked_trainer(observed_input, observed_share=0.7)
+    trainer = masked_trainer()
     model, flat = float64_model(trainer)
     torch.manual_seed(4)
     batch, target, weights, kl_weight = as_float64(*trainer.epoch_batches()[0])
@@ -80,6 +76,20 @@ def test_every_parameter_gets_its_own_gradient(observed_input: bool):
     for name, p in model.named_parameters():
         assert float(p.grad.abs().max()) > 0, name
         torch.testing.assert_close(mine[name], p.grad, rtol=1e-10, atol=1e-12, msg=name)
+
+
+def test_the_observed_context_trains_through_autograd():
+    """The context's likelihood term has no hand-written gradient: such a model trains through
+    autograd, and every context parameter gets a gradient there."""
+    trainer = masked_trainer(observed_input=True, observed_share=0.7)
+    assert trainer.gradient is None
+    torch.manual_seed(2)
+    batch, target, weights, kl_weight = next((b, *rest) for b, *rest in trainer.epoch_batches() if b.observed.any())
+    trainer.flat.grad.zero_()
+    trainer.model.loss_terms(batch, target, weights, kl_weight)[0].backward()
+    for name, p in trainer.model.named_parameters():
+        if name.startswith("ctx_"):
+            assert float(p.grad.abs().max()) > 0, name
 
 
 class _ManualLoss(torch.autograd.Function):
