@@ -7,7 +7,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 
-import pytest
 import torch
 
 from model.neatnet import NeatNet, PreparedGraphs
