@@ -21,9 +21,13 @@ same file is imported in one transaction; replaces '## Saves during an import'.
 from __future__ import annotations
 
 import argparse
+import datetime
 import os
 import random
+import socket
+import sqlite3
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -32,25 +36,30 @@ import uuid
 from pathlib import Path
 
 import httpx
+import psycopg
+from sqlalchemy import create_engine, text
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.report import replace_section
 from tests.kit import harness
-from tests.kit.harness import ServerProcess
+from tests.kit.harness import ServerProcess, free_port
 
 # On the shared machine a server has taken more than the harness's 60 s to start (load 20+).
 _wait_until = harness.wait_until
 harness.wait_until = lambda condition, timeout, what, interval=0.05: _wait_until(condition, max(timeout, 600), what, interval)
+from model.methods.base import save_method  # noqa: E402
+from server import crud, datasets, model_registry  # noqa: E402
+from server.config import REPO_ROOT, Settings  # noqa: E402
+from server.datasets import dump_json  # noqa: E402
+from server.db import ensure_schema, session_scope  # noqa: E402
+from server.model_commands import fit_method  # noqa: E402
 from sim_scenes.catalog import get_scene  # noqa: E402
+from sim_scenes.simulated import simulate_dataset  # noqa: E402
 
 POSTGRES_ADMIN = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 
 
 def setup_study(database_url: str) -> str:
-    from server import crud
-    from server.config import Settings
-    from server.db import ensure_schema, session_scope
-
     settings = Settings(database_url=database_url, auto_upgrade=True)
     ensure_schema(settings)
     with session_scope(settings) as session:
@@ -111,7 +120,6 @@ def lost_writes(base: str, key: str, acknowledged: dict) -> tuple[int, int]:
 def new_database(backend: str) -> str:
     if backend == "sqlite":
         return f"sqlite:///{tempfile.mkdtemp()}/bench.db"
-    from sqlalchemy import create_engine, text
 
     name = f"tidysim_bench_{uuid.uuid4().hex[:8]}"
     with create_engine(POSTGRES_ADMIN, isolation_level="AUTOCOMMIT").connect() as conn:
@@ -130,20 +138,16 @@ RAW_UPDATE = "UPDATE arrangements SET seq = ?, revision = ?, state = 'draft', up
 def raw_connection(url: str):
     """A plain driver connection (no SQLAlchemy) with the server's SQLite settings."""
     if url.startswith("sqlite"):
-        import sqlite3
-
         conn = sqlite3.connect(url.removeprefix("sqlite:///"), isolation_level=None, timeout=30, check_same_thread=False)
         conn.execute("PRAGMA synchronous=NORMAL")
         conn.execute("PRAGMA foreign_keys=ON")
         return conn
-    import psycopg
 
     return psycopg.connect(url.replace("postgresql+psycopg://", "postgresql://"))
 
 
 def raw_save(cursor, sqlite: bool, arrangement: int, seq: int, rows: list[tuple]) -> tuple[int, int]:
     """One save's statements (server/crud.py save_arrangement's, without its checks), one transaction."""
-    import datetime
 
     sql = (lambda q: q.replace(" FOR UPDATE", "")) if sqlite else (lambda q: q.replace("?", "%s"))
     cursor.execute("BEGIN IMMEDIATE" if sqlite else "BEGIN")
@@ -232,10 +236,6 @@ uvicorn.run(app, host="127.0.0.1", port=int(sys.argv[1]), log_level="warning", l
 
 def bare_http_reference(url: str, participants: int, saves_each: int) -> dict:
     """The same saves from the same clients (threads with httpx) to BARE_SAVE_CODE's endpoint."""
-    import subprocess
-
-    from server.config import REPO_ROOT
-    from tests.kit.harness import free_port, wait_until
 
     port, scene = free_port(), get_scene("dining")
     proc = subprocess.Popen([sys.executable, "-c", BARE_SAVE_CODE, str(port), url], cwd=REPO_ROOT,
@@ -256,7 +256,7 @@ def bare_http_reference(url: str, participants: int, saves_each: int) -> dict:
             latencies.extend(mine)
 
     try:
-        wait_until(lambda: _listening(port), 60, "the bare save endpoint")
+        harness.wait_until(lambda: _listening(port), 60, "the bare save endpoint")
         return writes_per_second(client, arrangement_ids(url)[:participants], latencies)
     finally:
         proc.terminate()
@@ -264,8 +264,6 @@ def bare_http_reference(url: str, participants: int, saves_each: int) -> dict:
 
 
 def _listening(port: int) -> bool:
-    import socket
-
     try:
         socket.create_connection(("127.0.0.1", port), timeout=1).close()
         return True
@@ -306,12 +304,6 @@ def bench(backend: str, participants: int, saves_each: int, workers: int = 1) ->
 
 def prepare_rating_study(url: str, work: Path) -> None:
     """A simulated study with an active NeatNet (and its test split) to build rating rounds from."""
-    from model.methods.base import save_method
-    from server import crud, datasets, model_registry
-    from server.config import Settings
-    from server.db import session_scope
-    from server.model_commands import fit_method
-    from sim_scenes.simulated import simulate_dataset
 
     dataset, _ = simulate_dataset("sim", ["dining", "office"], 24, seed=1)
     neatnet, split = fit_method(dataset, "NeatNet", ["dining", "office"], n_test=6, seed=0, epochs=20,
@@ -362,9 +354,6 @@ def saves_during(url: str, work: Path, job: list[str], participants: int, idle_s
     `job` (a researcher's command) in another process on the same database, then a second idle
     window; saves measured throughout. The idle windows on both sides of the job make the
     reference see the same drift of the shared machine's load as the job does."""
-    import subprocess
-
-    from server.config import REPO_ROOT
 
     server = ServerProcess(url).start()
     stop = threading.Event()
@@ -420,8 +409,6 @@ with session_scope() as session:
 def during_import(backend: str, participants: int, idle_seconds: float, imported: int) -> list[dict]:
     """`tidysim import` of an `imported`-participant study (short transactions), then the same
     file in one transaction, each while participants save."""
-    from server.datasets import dump_json
-    from sim_scenes.simulated import simulate_dataset
 
     work = Path(tempfile.mkdtemp())
     dataset, _ = simulate_dataset("sim", ["abstract_1", "abstract_2", "dining", "office"], imported, seed=2)

@@ -21,6 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import viser
+from playwright.sync_api import sync_playwright
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -39,6 +41,7 @@ from tests.kit.driver import (  # noqa: E402
     wait_for_scene,
     wait_until,
 )
+from tests.kit.flood import SilentSockets  # noqa: E402
 
 SCENE = "dining"
 FLOOD_SOCKETS = 200
@@ -55,7 +58,6 @@ def time_to_interactive(stack: Stack, browser, runs: int) -> dict[str, list[floa
     """Per fresh participant: study link -> consent shown; Start -> 3D scene usable (framed
     camera, inventory buttons clickable). Each run is followed by one of the reference, an empty
     viser page (empty_viser_page), so both see the same load on a shared machine."""
-    import viser
 
     study = stack.create_study(f"bench-tti-{int(time.time())}", [SCENE])
     empty_server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
@@ -121,7 +123,6 @@ def first_scene_under_flood(stack: Stack, browser, runs: int) -> dict[str, list[
     """Alternating: a participant's first scene on the idle server, then with FLOOD_SOCKETS
     sockets open that completed viser's handshake and then stay silent (half sent one camera
     message, half nothing; half from one address, half from 100 others)."""
-    from tests.kit.flood import SilentSockets
 
     study = stack.create_study(f"bench-flood-{int(time.time())}", [SCENE])
     times: dict[str, list[float]] = {"idle": [], "flood": []}
@@ -249,7 +250,6 @@ def describe(values: list[float], scale: float = 1.0, unit: str = "s", digits: i
 
 def with_stack_and_browser(measure):
     """`measure(stack, browser)` on a fresh study server and Chromium, both stopped afterwards."""
-    from playwright.sync_api import sync_playwright
 
     with tempfile.TemporaryDirectory() as tmp:
         stack = Stack(Path(tmp))
@@ -274,7 +274,6 @@ def main(argv: list[str] | None = None) -> int:
                         help="only start-to-interactive next to the empty viser page")
     parser.add_argument("--write", action="store_true", help="replace the section in docs/benchmarks.md")
     args = parser.parse_args(argv)
-    from playwright.sync_api import sync_playwright
 
     load_before = os.getloadavg()[0]
     if args.flood_only:

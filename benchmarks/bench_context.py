@@ -28,6 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.report import replace_section
 from model import embeddings
 from model.data import Pose, Target
 from model.methods.base import Method, TrainingData, UserExamples, get_method
@@ -176,8 +177,6 @@ def main() -> None:
         body, _ = run(args)
     print(body)
     if not args.no_write:
-        from benchmarks.report import replace_section
-
         replace_section("What the robot sees (sorting study)", body)
 
 

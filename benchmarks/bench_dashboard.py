@@ -20,10 +20,18 @@ import tempfile
 import time
 from pathlib import Path
 
+from playwright.sync_api import sync_playwright
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from benchmarks.report import replace_section  # noqa: E402
+from server import crud, datasets  # noqa: E402
+from server.config import Settings  # noqa: E402
+from server.db import session_scope, upgrade  # noqa: E402
+from sim_scenes.simulated import save_truth, simulate_dataset  # noqa: E402
+from sim_scenes.truth import study_sidecar_path  # noqa: E402
+from tests.kit.api import LiveServer  # noqa: E402
 from tests.kit.driver import VIEWPORT, launch_chromium  # noqa: E402
 
 STUDY = "bench1000"
@@ -32,11 +40,6 @@ KEY_STORAGE = "tidysim.researcherKey"
 
 
 def build_study(settings, n: int) -> None:
-    from server import datasets
-    from server.db import session_scope
-    from sim_scenes.simulated import save_truth, simulate_dataset
-    from sim_scenes.truth import study_sidecar_path
-
     dataset, truth = simulate_dataset(STUDY, SCENES, n, seed=0)
     with session_scope(settings) as session:  # one write transaction
         datasets.import_dataset(session, dataset)
@@ -78,13 +81,6 @@ def main() -> None:
     parser.add_argument("--participants", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=7)
     args = parser.parse_args()
-
-    from playwright.sync_api import sync_playwright
-
-    from server import crud
-    from server.config import Settings
-    from server.db import session_scope, upgrade
-    from tests.kit.api import LiveServer
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-dashboard-"))
     url = f"sqlite:///{tmp / 'tidysim.db'}"

@@ -24,6 +24,9 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.report import replace_section
+from model.experiments.run import split_study
+from model.methods import get_method
 from server.cli import main as tidysim
 from sim_scenes.dataset import save
 from sim_scenes.simulated import save_truth, simulate_dataset
@@ -62,9 +65,6 @@ def grouped(timings: dict[str, float]) -> dict[str, float]:
 
 
 def one_network() -> str:
-    from model.experiments.run import split_study
-    from model.methods import get_method
-
     dataset, _ = simulate_dataset("bench75", SCENES, 75, seed=0)
     train = split_study(dataset, 8, 0).training(["dining"])
     method = get_method("NeatNet")  # the paper's preset: 2000 epochs
@@ -157,8 +157,6 @@ def main() -> int:
     text = "\n".join(body)
     print(text)
     if args.write:
-        from benchmarks.report import replace_section
-
         replace_section("Evaluation", text)
     return 0
 

@@ -28,9 +28,14 @@ import time
 import uuid
 from pathlib import Path
 
+from sqlalchemy import create_engine, text
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from benchmarks.report import replace_section  # noqa: E402
+from server import crud  # noqa: E402
+from server.config import Settings  # noqa: E402
+from server.db import engine_for, session_scope, upgrade  # noqa: E402
 from tests.kit.harness import ServerProcess  # noqa: E402
 from tests.kit.workload import (  # noqa: E402
     Workload,
@@ -66,7 +71,6 @@ def postgres_pids() -> list[int]:
 def fresh_database(backend: str, folder: str) -> str:
     if backend == "sqlite":
         return f"sqlite:///{folder}/load.db"
-    from sqlalchemy import create_engine, text
 
     name = f"tidysim_load_{uuid.uuid4().hex[:8]}"
     with create_engine(POSTGRES_ADMIN, isolation_level="AUTOCOMMIT").connect() as conn:
@@ -76,20 +80,12 @@ def fresh_database(backend: str, folder: str) -> str:
 
 def drop_database(url: str) -> None:
     if url.startswith("postgresql"):
-        from sqlalchemy import create_engine, text
-
-        from server.db import engine_for
-
         engine_for(url).dispose()
         with create_engine(POSTGRES_ADMIN, isolation_level="AUTOCOMMIT").connect() as conn:
             conn.execute(text(f"DROP DATABASE IF EXISTS {url.rsplit('/', 1)[1]} WITH (FORCE)"))
 
 
 def prepare(url: str) -> None:
-    from server import crud
-    from server.config import Settings
-    from server.db import session_scope, upgrade
-
     upgrade(url)
     with session_scope(Settings(database_url=url)) as session:
         crud.ensure_study(session, STUDY, SCENES)

@@ -36,6 +36,8 @@ from torch_geometric.nn import GATConv, global_add_pool
 from torch_geometric.utils import scatter
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import model.trainer as mt
+from benchmarks.report import replace_section
 from model.checkpoint import default_device
 from model.neatnet import NeatNet, NeatNetConfig, ObjectTable
 from model.train import TrainConfig, train
@@ -291,7 +293,6 @@ def capture_trainer(dataset: Dataset, config: NeatNetConfig, train_ids: list[str
     example-noise estimate that train() runs after the epochs (a latent fit of every training
     user, for inference's example shrinkage): it does not change training, and its memory would
     otherwise be the growth table's peak."""
-    import model.trainer as mt
 
     captured: dict[str, Trainer] = {}
     original = mt.Trainer.run_epoch
@@ -503,8 +504,6 @@ def main() -> int:
     text = "\n".join(body)
     print(text)
     if args.write:
-        from benchmarks.report import replace_section
-
         replace_section("NeatNet training", text)
     return 0
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.report import replace_section
 from model.experiments.run import split_study
 from model.methods.pose_graph import learn_pose_graph
 from sim_scenes.simulated import simulate_dataset
@@ -98,8 +99,6 @@ def main() -> int:
     text = "\n".join(body)
     print(text)
     if args.write:
-        from benchmarks.report import replace_section
-
         replace_section("Pose-Graph", text)
     return 0
 

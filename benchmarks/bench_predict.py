@@ -32,22 +32,28 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
+import datetime
 import json
 import os
+import platform
 import re
+import socket
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+import httpx
 
 # A child process preparing an earlier tree's study (`--child`) imports that tree (PYTHONPATH first).
 if "BENCH_SOURCE_TREE" not in os.environ:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.report import replace_section
+from benchmarks.report import BENCHMARKS_MD, replace_section
 from tests.kit import harness
-from tests.kit.harness import ServerProcess
+from tests.kit.harness import ServerProcess, free_port
 
 # On the shared machine a server has taken more than the harness's 60 s to start (load 20+).
 _wait_until = harness.wait_until
@@ -65,16 +71,15 @@ def prepare(work: Path, participants: int, epochs: int, observed: bool = False) 
     """Database with the study and an active NeatNet (`observed`: with the observed-object context,
     where the tree's NeatNet has it); returns (database url, researcher key, body, every
     participant's examples). Only APIs that 22a0d22 has too (`--old-tree` runs this there)."""
-    import dataclasses
 
-    from model.methods.base import save_method
-    from model.neatnet import NeatNetConfig
-    from server import crud, datasets, model_registry
-    from server.config import Settings
-    from server.db import ensure_schema, session_scope
-    from server.model_commands import fit_method
-    from sim_scenes.catalog import get_scene
-    from sim_scenes.simulated import simulate_dataset
+    from model.methods.base import save_method  # noqa: PLC0415 --old-tree: an earlier tree's modules
+    from model.neatnet import NeatNetConfig  # noqa: PLC0415 --old-tree: an earlier tree's modules
+    from server import crud, datasets, model_registry  # noqa: PLC0415 --old-tree: an earlier tree's modules
+    from server.config import Settings  # noqa: PLC0415 --old-tree: an earlier tree's modules
+    from server.db import ensure_schema, session_scope  # noqa: PLC0415 --old-tree: an earlier tree's modules
+    from server.model_commands import fit_method  # noqa: PLC0415 --old-tree: an earlier tree's modules
+    from sim_scenes.catalog import get_scene  # noqa: PLC0415 --old-tree: an earlier tree's modules
+    from sim_scenes.simulated import simulate_dataset  # noqa: PLC0415 --old-tree: an earlier tree's modules
 
     url = f"sqlite:///{work / 'bench.db'}"
     settings = Settings(database_url=url, data_dir=work / "data", auto_upgrade=True)
@@ -224,11 +229,11 @@ def percentile(values: list[float], q: float) -> float:
 def in_process_costs(url: str, data_dir: Path, bodies: Bodies, repeats: int = 30) -> dict[str, float]:
     """Where a request's server time goes, measured in this process (seconds per request); NeatNet
     on fresh bodies for every call (distinct bodies: no fit reused)."""
-    from server.config import Settings
-    from server.db import session_factory
-    from server.model_registry import LoadedModels
-    from server.predict import prepare
-    from server.schemas import PredictIn
+    from server.config import Settings  # noqa: PLC0415 --old-tree: an earlier tree's modules
+    from server.db import session_factory  # noqa: PLC0415 --old-tree: an earlier tree's modules
+    from server.model_registry import LoadedModels  # noqa: PLC0415 --old-tree: an earlier tree's modules
+    from server.predict import prepare  # noqa: PLC0415 --old-tree: an earlier tree's modules
+    from server.schemas import PredictIn  # noqa: PLC0415 --old-tree: an earlier tree's modules
 
     sessions = session_factory(Settings(database_url=url, data_dir=data_dir))
     loaded = LoadedModels()
@@ -280,17 +285,15 @@ uvicorn.Server(config).run(sockets=[reuse_port_socket("127.0.0.1", int(sys.argv[
 
 def measure_bare(answer: Path, key: str, bodies: Bodies, workers: int, in_flights: list[int], requests: int) -> dict[int, tuple]:
     """in flight -> (p50, p99, throughput) of the bare endpoint with `workers` processes."""
-    import subprocess
 
-    from server.config import REPO_ROOT
-    from tests.kit.harness import free_port, wait_until
+    from server.config import REPO_ROOT  # noqa: PLC0415 --old-tree: an earlier tree's modules
 
     port = free_port()
     env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}
     procs = [subprocess.Popen([sys.executable, "-c", BARE_CODE, str(port), str(answer)], env=env, cwd=REPO_ROOT)
              for _ in range(workers)]  # fmt: skip
     try:
-        wait_until(lambda: _answers(port), 60, "the bare endpoint")
+        harness.wait_until(lambda: _answers(port), 60, "the bare endpoint")
         drive(port, key, bodies, 4 * workers, 200 * workers)  # warm-up
         out = {}
         for in_flight in in_flights:
@@ -304,8 +307,6 @@ def measure_bare(answer: Path, key: str, bodies: Bodies, workers: int, in_flight
 
 
 def _answers(port: int) -> bool:
-    import socket
-
     try:
         socket.create_connection(("127.0.0.1", port), timeout=1).close()
         return True
@@ -318,11 +319,8 @@ def measure(url: str, data_dir: Path, key: str, bodies: Bodies, workers: int, in
     """Rows (workers, in flight, answered, failed, p50, p99, mean, throughput, server CPU per
     request, load average before / after the row, bare endpoint p50, p99, throughput) of the
     server run from the source tree `root` (default: this one)."""
-    import httpx
 
-    from server.config import REPO_ROOT
-
-    import subprocess
+    from server.config import REPO_ROOT  # noqa: PLC0415 --old-tree: an earlier tree's modules
 
     server = ServerProcess(url, workers=workers, root=root or REPO_ROOT, TIDYSIM_DATA_DIR=str(data_dir))
     # the modules the server will import, found as it finds them (its environment and directory)
@@ -356,7 +354,6 @@ def measure(url: str, data_dir: Path, key: str, bodies: Bodies, workers: int, in
 
 def tree_label(root: Path) -> str:
     """The tree's commit, and how many files of model/ and server/ differ from it."""
-    import subprocess
 
     def git(*args: str) -> str:
         return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, check=True).stdout.strip()
@@ -369,7 +366,6 @@ def prepare_in_tree(root: Path, work: Path, args: argparse.Namespace, body: dict
     """The study database and NeatNet of the source tree `root`, made by that tree's own code in a
     process of its own (`--child`): a model fitted by one tree's code need not load in another's.
     Returns (database url, researcher key, in-process costs per mode for these request bodies)."""
-    import subprocess
 
     work.mkdir(parents=True)
     (work / "bodies.json").write_text(json.dumps({"body": body, "users": users}))
@@ -383,7 +379,7 @@ def prepare_in_tree(root: Path, work: Path, args: argparse.Namespace, body: dict
 def child(work: Path, args: argparse.Namespace) -> None:
     """`--child`: prepare() and in_process_costs() with the modules of the tree on PYTHONPATH,
     for the parent's request bodies; the answer in work/child.json."""
-    import server
+    import server  # noqa: PLC0415 --old-tree: an earlier tree's modules
 
     if not Path(server.__file__).resolve().is_relative_to(Path(os.environ["BENCH_SOURCE_TREE"]).resolve()):
         raise SystemExit(f"--child imported {server.__file__}, not the tree in BENCH_SOURCE_TREE")
@@ -395,8 +391,6 @@ def child(work: Path, args: argparse.Namespace) -> None:
 
 def stamp() -> str:
     """As benchmarks/report.py stamps a section: each part of this section carries its own."""
-    import datetime
-    import platform
 
     return f"_Measured {datetime.date.today().isoformat()} on {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}._"
 
@@ -515,7 +509,7 @@ def main() -> int:
     if args.child:
         child(args.child, args)
         return 0
-    from server.config import REPO_ROOT
+    from server.config import REPO_ROOT  # noqa: PLC0415 --old-tree: an earlier tree's modules
 
     load_before = os.getloadavg()[0]
     rows, costs = [], {}
@@ -552,7 +546,6 @@ def main() -> int:
 
 def write_parts(parts: dict[str, str]) -> None:
     """Rewrite the '## Prediction service' section: these parts stamped today, the others as they were."""
-    from benchmarks.report import BENCHMARKS_MD
 
     kept = {**existing_parts(BENCHMARKS_MD), **{title: f"{stamp()}\n\n{text}" for title, text in parts.items()}}
     replace_section("Prediction service", "Each part below comes from a run of its own: its date and command are in it.\n\n" + "\n\n".join(

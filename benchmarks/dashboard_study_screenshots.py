@@ -13,9 +13,13 @@ import sys
 import tempfile
 from pathlib import Path
 
+from playwright.sync_api import sync_playwright
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from server.cli import main as cli  # noqa: E402
+from sim_scenes.truth import study_sidecar_path  # noqa: E402
 from tests.kit.driver import Stack, launch_chromium  # noqa: E402
 
 OUT = REPO / "docs" / "img"
@@ -24,11 +28,6 @@ VIEWPORT = {"width": 1366, "height": 900}
 
 
 def main() -> None:
-    from playwright.sync_api import sync_playwright
-
-    from server.cli import main as cli
-    from sim_scenes.truth import study_sidecar_path
-
     stack = Stack(Path(tempfile.mkdtemp(prefix="dashboard-shots-")))
     truth = study_sidecar_path(stack.settings.data_dir, STUDY)
     assert cli(["simulate", "--url", stack.api_url, "--key", stack.researcher_key, "--study", STUDY,

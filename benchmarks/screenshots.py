@@ -20,6 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from playwright.sync_api import sync_playwright
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
@@ -137,7 +139,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-small-screens", action="store_true", help="skip the phone and tablet")
     args = parser.parse_args(argv)
     OUT.mkdir(parents=True, exist_ok=True)
-    from playwright.sync_api import sync_playwright
 
     with tempfile.TemporaryDirectory() as tmp:
         stack = Stack(Path(tmp))

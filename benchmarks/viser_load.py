@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import multiprocessing
+import queue
 import random
 import threading
 import time
@@ -454,7 +456,6 @@ def play_in_processes(ws_urls: list[str], surface: tuple[float, float], seconds:
     decodes every participant's frames. They all connect first, then move for the same window;
     `on_connected` / `on_ended` run in this process at the window's start and end. A shard that
     fails breaks the barriers, and its error is raised here."""
-    import multiprocessing
 
     context = multiprocessing.get_context("spawn")  # no copy of the caller's threads or sockets
     start, end = context.Barrier(processes + 1), context.Barrier(processes + 1)
@@ -498,8 +499,6 @@ def play_in_processes(ws_urls: list[str], surface: tuple[float, float], seconds:
 
 
 def _drain(results: Any) -> list[Any]:
-    import queue
-
     answers = []
     while True:
         try:

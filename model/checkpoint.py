@@ -23,7 +23,18 @@ import torch.nn.functional as F
 from cachetools import LRUCache
 
 from model.data import Example, Normaliser, ObjectIndex, Pose, SceneInstance, Split, Target, object_key, pack_scenes
-from model.neatnet import FIT_ROWS, NeatNet, NeatNetConfig, ObjectTable, Observation, SceneGraphs, latent_grid, shrinkage_gain, yaw_from_output
+from model.embeddings import embed_names
+from model.neatnet import (
+    FIT_ROWS,
+    NeatNet,
+    NeatNetConfig,
+    ObjectTable,
+    Observation,
+    SceneGraphs,
+    latent_grid,
+    shrinkage_gain,
+    yaw_from_output,
+)
 from model.provenance import code_version  # noqa: F401 - stored in every checkpoint's meta
 from sim_scenes.schema import Scene, semantic_features
 
@@ -48,8 +59,6 @@ class WordVectorStore:
     def __call__(self, names: Sequence[tuple[str, str]]) -> dict[str, np.ndarray]:
         missing = [(n, ref) for n, ref in names if n not in self.vectors]
         if missing:
-            from model.embeddings import embed_names
-
             self.vectors.update(embed_names(missing, self.source, self.parts))
         return {n: self.vectors[n] for n, _ in names}
 

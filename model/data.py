@@ -258,9 +258,9 @@ class ObjectIndex:
         return {"feature_shift": features.mean(axis=0).tolist(), "feature_scale": np.where(std > 1e-6, std, 1.0).tolist()}
 
     def table(self, device: torch.device | str = "cpu") -> ObjectTable:
-        import torch
+        import torch  # noqa: PLC0415 torch only where a network runs
 
-        from model.neatnet import ObjectTable
+        from model.neatnet import ObjectTable  # noqa: PLC0415 keeps torch out of this module's imports
 
         return ObjectTable(
             torch.as_tensor(self.words, device=device),
@@ -299,9 +299,9 @@ def known_instance(
 
 
 def pack_scenes(instances: Sequence[SceneInstance], num_users: int, position_size: int, max_nodes: int | None = None) -> SceneGraphs:
-    import torch
+    import torch  # noqa: PLC0415 torch only where a network runs
 
-    from model.neatnet import SceneGraphs
+    from model.neatnet import SceneGraphs  # noqa: PLC0415 keeps torch out of this module's imports
 
     n_max = max_nodes if max_nodes is not None else max([len(i.rows) for i in instances] + [1])
     s = len(instances)
@@ -353,7 +353,7 @@ class TrainingTensors:
     def instances(self, users: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """users [B] -> (their instance rows in that user order [S], scenes per user [B]);
         vectorised: a ragged arange built with repeat_interleave."""
-        import torch
+        import torch  # noqa: PLC0415 torch only where a network runs
 
         first, counts = self.user_start[users], self.user_start[users + 1] - self.user_start[users]
         offsets = torch.cumsum(counts, 0) - counts  # where each user's block starts in the output
@@ -363,7 +363,7 @@ class TrainingTensors:
     def batch(self, users: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """users [B] -> node_object [S, N], pos [S, N, P], present [S, N], scene_user [S] (0..B-1)
         for the S scenes these users arranged."""
-        import torch
+        import torch  # noqa: PLC0415 torch only where a network runs
 
         rows, counts = self.instances(users)
         scene_user = torch.repeat_interleave(torch.arange(users.shape[0], device=users.device), counts)
@@ -401,7 +401,7 @@ def build_training_tensors(
     index: ObjectIndex, position_size: int, noise_for_scene: Callable[[str], float], drop_held_out: bool = True,
 ) -> TrainingTensors:
     """One instance per submitted arrangement (of `scene_ids`, with a placed object) of each user."""
-    import torch
+    import torch  # noqa: PLC0415 torch only where a network runs
 
     by_id = {p.id: p for p in dataset.participants}
     scenes = [dataset.scene(s) for s in scene_ids]

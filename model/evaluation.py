@@ -13,6 +13,9 @@ import numpy as np
 
 from model.checkpoint import TrainedNeatNet
 from model.data import Example, Target
+from model.experiments.data import StudyData
+from model.methods.base import UserExamples
+from model.methods.baselines import MeanPosition
 from sim_scenes.dataset import Dataset
 
 
@@ -48,9 +51,6 @@ def position_errors(trained: TrainedNeatNet, dataset: Dataset, participant_ids: 
 def mean_position_errors(dataset: Dataset, train_ids: Sequence[str], participant_ids: Sequence[str], scene_ids: Sequence[str]) -> np.ndarray:
     """The Mean-Position baseline's per-object errors (metres) on the same objects as
     `position_errors`, fitted on `train_ids`."""
-    from model.experiments.data import StudyData
-    from model.methods.base import UserExamples
-    from model.methods.baselines import MeanPosition
 
     method = MeanPosition()
     method.fit(StudyData(dataset, list(train_ids), list(participant_ids)).training(scene_ids))

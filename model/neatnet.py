@@ -396,7 +396,7 @@ class NeatNet(nn.Module):
         # imported where the layers are built: `import torch_geometric` takes seconds (it imports
         # torch._dynamo, and transformers and pandas where installed), which every import of this
         # module (test collection, the CLI, the server) would otherwise pay
-        from torch_geometric.nn import DenseGATConv
+        from torch_geometric.nn import DenseGATConv  # noqa: PLC0415 torch_geometric imports transformers where it is installed (about 2 s)
 
         super().__init__()
         self.config = config

@@ -67,8 +67,8 @@ class PhraseEmbedder:
     """`model.embeddings.NameEmbedder` over a sentence-transformers model; one vector per name."""
 
     def __init__(self, source: str = SOURCE, cache_dir: Path | None = None) -> None:
-        from sentence_transformers import SentenceTransformer
-        from transformers.utils import logging as transformers_logging
+        from sentence_transformers import SentenceTransformer  # noqa: PLC0415 the optional phrase model (extra `phrases`)
+        from transformers.utils import logging as transformers_logging  # noqa: PLC0415 the optional phrase model (extra `phrases`)
 
         transformers_logging.disable_progress_bar()  # no "Loading weights" bar on every command's stderr
         self.source = source

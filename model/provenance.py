@@ -4,6 +4,7 @@ reports, one definition for both."""
 from __future__ import annotations
 
 import subprocess
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 
@@ -15,8 +16,6 @@ def code_version() -> str:
         dirty = subprocess.run(["git", "status", "--porcelain", "model"], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
         return commit + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
-        from importlib.metadata import PackageNotFoundError, version
-
         try:
             return "tidysim " + version("tidysim")
         except PackageNotFoundError:

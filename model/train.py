@@ -19,11 +19,23 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import torch
+from tqdm import tqdm
 
 from model import embeddings
 from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet, WordVectorStore, code_version, default_device
-from model.data import (Example, Normaliser, ObjectIndex, Split, arrangement_counts, build_training_tensors, known_instance, object_key, pack_scenes,
-                        split_participants, training_positions)  # fmt: skip
+from model.data import (
+    Example,
+    Normaliser,
+    ObjectIndex,
+    Split,
+    arrangement_counts,
+    build_training_tensors,
+    known_instance,
+    object_key,
+    pack_scenes,
+    split_participants,  # fmt: skip
+    training_positions,
+)
 from model.evaluation import participant_examples
 from model.neatnet import NeatNetConfig
 from model.train_config import TrainConfig
@@ -229,8 +241,6 @@ def run_epochs(
 
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=config.epochs, initial=trainer.epoch, unit="epoch", dynamic_ncols=True, desc="NeatNet")
     started = time.perf_counter()
     try:

@@ -6,9 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-if TYPE_CHECKING:
-    import numpy as np
+import numpy as np
 
+if TYPE_CHECKING:
     from model.checkpoint import TrainedNeatNet
     from sim_scenes.dataset import Dataset
     from sim_scenes.truth import StudyTruth
@@ -20,11 +20,10 @@ def separation(points: np.ndarray, labels: list[str]) -> dict[str, float]:
     classifier (logistic regression) and of 5-nearest-neighbours (separate clusters that no
     single line divides), the majority-class rate for reference, and the silhouette score of the
     truth labels (1 = tight separate clusters, 0 = overlapping)."""
-    import numpy as np
-    from sklearn.linear_model import LogisticRegression
-    from sklearn.metrics import silhouette_score
-    from sklearn.model_selection import LeaveOneOut, cross_val_score
-    from sklearn.neighbors import KNeighborsClassifier
+    from sklearn.linear_model import LogisticRegression  # noqa: PLC0415 scikit-learn only where it fits
+    from sklearn.metrics import silhouette_score  # noqa: PLC0415 scikit-learn only where it fits
+    from sklearn.model_selection import LeaveOneOut, cross_val_score  # noqa: PLC0415 scikit-learn only where it fits
+    from sklearn.neighbors import KNeighborsClassifier  # noqa: PLC0415 scikit-learn only where it fits
 
     y = np.asarray(labels)
     values, counts = np.unique(y, return_counts=True)
@@ -39,7 +38,7 @@ def separation(points: np.ndarray, labels: list[str]) -> dict[str, float]:
 
 def user_space(trained: TrainedNeatNet, dataset: Dataset) -> tuple[list[str], np.ndarray]:
     """Every eligible participant's posterior mean u from all their trained scenes: (ids, [U, L])."""
-    from model.evaluation import participant_examples
+    from model.evaluation import participant_examples  # noqa: PLC0415 keeps torch out of the web app's start (server.user_space)
 
     split = trained.split
     ids = sorted(split.train + split.test)
@@ -51,7 +50,6 @@ def user_space(trained: TrainedNeatNet, dataset: Dataset) -> tuple[list[str], np
 def plane(u: np.ndarray) -> tuple[np.ndarray, tuple[str, str]]:
     """The user space as 2-d points: u itself for a 2-d space, else its first two principal axes
     (a 1-d space on a line). Returns (points [U, 2], the axes' names)."""
-    import numpy as np
 
     if u.shape[1] > 2:
         centred = u - u.mean(axis=0)
@@ -82,10 +80,10 @@ def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Stu
     label of the truth sidecar that varies in the study, coloured by that label (training users
     as dots, test users as crosses); one uncoloured panel without a sidecar. Returns each label's
     separation (see `separation`: the linear probe's leave-one-out accuracy among others)."""
-    import matplotlib
+    import matplotlib  # noqa: PLC0415 matplotlib only where a figure is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415 matplotlib only where a figure is drawn
 
     ids, u = user_space(trained, dataset)
     points, axes_label = plane(u)

@@ -6,18 +6,23 @@ import argparse
 import importlib
 import os
 import sys
+import threading
 from pathlib import Path
 
 from pydantic import ValidationError
 from sqlalchemy import select
+from sqlalchemy.engine import make_url
 from sqlalchemy.exc import DBAPIError, IntegrityError
 
-from server import crud
+from model import embeddings
+from server import crud, datasets, db, hosts
 from server import models as m
 from server.config import Settings, get_settings
-from server.workers import WorkerFailed, free_port
+from server.db import SchemaOutOfDate, ensure_schema, session_factory, session_scope
+from server.ui import start_ui
+from server.workers import WorkerFailed, free_port, serve_workers
 from sim_scenes.catalog import PAPER_SCENES
-
+from sim_scenes.dataset import load
 
 FEATURE_COMMANDS = (
     "server.scene_commands",
@@ -45,8 +50,6 @@ def _settings(args: argparse.Namespace) -> Settings:
 
 
 def cmd_db_upgrade(args: argparse.Namespace) -> int:
-    from server import db
-
     settings = _settings(args)
     db.upgrade(settings.database_url, args.revision)
     print(f"database at revision {db.current_revision(settings.database_url)} ({_redact(settings.database_url)})")
@@ -54,8 +57,6 @@ def cmd_db_upgrade(args: argparse.Namespace) -> int:
 
 
 def cmd_db_downgrade(args: argparse.Namespace) -> int:
-    from server import db
-
     settings = _settings(args)
     db.downgrade(settings.database_url, args.revision)
     print(f"database at revision {db.current_revision(settings.database_url) or 'empty'}")
@@ -63,8 +64,6 @@ def cmd_db_downgrade(args: argparse.Namespace) -> int:
 
 
 def cmd_db_current(args: argparse.Namespace) -> int:
-    from server import db
-
     settings = _settings(args)
     current, head = db.current_revision(settings.database_url), db.head_revision()
     print(f"current: {current or 'empty'}  head: {head}" + ("" if current == head else "  (run `tidysim db upgrade`)"))
@@ -72,8 +71,6 @@ def cmd_db_current(args: argparse.Namespace) -> int:
 
 
 def _redact(url: str) -> str:
-    from sqlalchemy.engine import make_url
-
     return make_url(url).render_as_string(hide_password=True)
 
 
@@ -81,8 +78,6 @@ def _redact(url: str) -> str:
 
 
 def _session(args: argparse.Namespace):
-    from server.db import ensure_schema, session_scope
-
     settings = _settings(args)
     ensure_schema(settings)
     return session_scope(settings)
@@ -141,8 +136,6 @@ def cmd_resume_link(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from server import datasets
-
     selected = [p for p in (part.strip() for part in args.participants.split(",")) if p] if args.participants else None
     with _session(args) as session:
         dataset = datasets.export_study(session, args.study, participants=selected, state=args.state, include_tests=args.include_tests)
@@ -159,16 +152,12 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_import(args: argparse.Namespace) -> int:
-    from server import datasets
-    from sim_scenes.dataset import load
-
     try:
         dataset = load(args.file)
     except FileNotFoundError:
         raise CliError(f"{args.file}: no such file") from None
     except ValidationError as exc:
         raise CliError(f"{args.file}: not a valid TidySim dataset:\n{exc}") from None
-    from server.db import ensure_schema, session_factory
 
     settings = _settings(args)
     ensure_schema(settings)
@@ -184,9 +173,6 @@ def cmd_import(args: argparse.Namespace) -> int:
 
 
 def _discard_interrupted_imports(settings: Settings) -> None:
-    from server import datasets
-    from server.db import session_factory
-
     with session_factory(settings)() as session:
         if removed := datasets.discard_interrupted_imports(session):
             print(f"removed {removed} interrupted import(s)", file=sys.stderr)
@@ -195,7 +181,6 @@ def _discard_interrupted_imports(settings: Settings) -> None:
 def ensure_demo_study(settings: Settings) -> str | None:
     """The embedded default comes ready to use: a demo study with the paper's four scenes, and
     a researcher key printed once when it is first created."""
-    from server.db import session_scope
 
     with session_scope(settings) as session:
         crud.ensure_study(
@@ -221,7 +206,6 @@ DEMO_CONSENT = (
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from server.db import ensure_schema
     from server.main import serving_app
 
     settings = _settings(args)
@@ -259,8 +243,6 @@ def cmd_serve(args: argparse.Namespace) -> int:
         else:
             # Workers are new processes that build their app from the environment: hand on what
             # the command line set, and the 3D app's real port for the links they give out.
-            from server.workers import serve_workers
-
             os.environ.update(worker_environment(settings, ui_port))
             serve_workers(settings.host, settings.api_port, settings.workers, ui_port=ui_port, ui_count=ui_processes)
     finally:
@@ -282,10 +264,6 @@ def worker_environment(settings: Settings, ui_port: int) -> dict[str, str]:
 
 
 def _register_host(settings: Settings) -> None:
-    import threading
-
-    from server import hosts
-
     try:
         hosts.register(settings)
     except hosts.SingleHostOnly as exc:
@@ -294,8 +272,6 @@ def _register_host(settings: Settings) -> None:
 
 
 def cmd_hosts(args: argparse.Namespace) -> int:
-    from server import hosts
-
     for host in hosts.live_hosts(_settings(args)):
         print(f"{host.host_id:24} {host.api_url:32} started {host.started_at:%Y-%m-%d %H:%M:%S} UTC, "
               f"last heartbeat {host.last_seen:%H:%M:%S}")  # fmt: skip
@@ -303,8 +279,6 @@ def cmd_hosts(args: argparse.Namespace) -> int:
 
 
 def _start_ui(settings: Settings):
-    from server.ui import start_ui
-
     return start_ui(settings, settings.api_base_url)
 
 
@@ -373,8 +347,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from model import embeddings
-    from server.db import SchemaOutOfDate
 
     settings = get_settings()
     embeddings.configure(settings.embeddings, Path(settings.data_dir) / "embeddings")

@@ -89,7 +89,7 @@ class Client:
     def in_process(cls, app: Any, token: str | None = None) -> Client:
         """A client of an ASGI app in this process (Starlette's TestClient, one event-loop thread
         for the client's lifetime)."""
-        from starlette.testclient import TestClient
+        from starlette.testclient import TestClient  # noqa: PLC0415 a robot's client needs httpx only; starlette just in process
 
         http = TestClient(app, base_url="http://tidysim.local")
         http.__enter__()

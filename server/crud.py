@@ -491,7 +491,7 @@ def resume_ticket(session: Session, participant: m.Participant) -> tuple[str, da
     """A one-time resume ticket for the participant's study link (`?resume=`), in the caller's
     write transaction: for a participant on a new device, issued by a researcher. Redeeming it
     gives the browser a new token of this participant (consent was given at enrolment)."""
-    from server import handoffs
+    from server import handoffs  # noqa: PLC0415 keeps cryptography out of `tidysim --help`
 
     ticket = handoffs.add(session, "resume", participant.study.name, add_token(session, participant), handoffs.RESUME_TTL)
     return ticket, m.utcnow() + handoffs.RESUME_TTL
@@ -502,7 +502,7 @@ def create_test_run(session: Session, study: m.Study) -> tuple[str, str, datetim
     id it will have, a one-time ticket for the study link, its expiry). The link shows the study
     as a participant sees it, consent first, whether the study is open or not; agreeing enrols
     the test run (`enrol` with the claimed ticket), declining stores nothing."""
-    from server import handoffs
+    from server import handoffs  # noqa: PLC0415 keeps cryptography out of `tidysim --help`
 
     public_id = new_public_id()
     ticket = handoffs.add(session, "test_run", study.name, public_id, handoffs.RESUME_TTL)

@@ -10,6 +10,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from model.experiments.data import GroundTruth
+from model.experiments.tasks import EXPERIMENTS, EvalConfig
 from server.cli import CliError
 from server.options import add_options, config_from_args
 from server.train_commands import add_dataset_options, load_dataset, parse_config_settings, truth_path
@@ -36,7 +38,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "tables of position error (cm, mean +- sd over test users) and, with a truth sidecar, error vs the "
         "simulated ideal and a proxy tidiness rating. Writes results.json, results.md and figures/*.png.",
     )
-    from model.experiments.tasks import EvalConfig
 
     add_dataset_options(p)
     add_options(p, EvalConfig, helps=EVAL_OPTIONS, flags={"with_neatnet": "--no-neatnet"})
@@ -96,9 +97,7 @@ def parse_object_list(text: str | None, dataset: Dataset, option: str, whole_sce
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from model.experiments.data import GroundTruth
     from model.experiments.run import run_evaluation
-    from model.experiments.tasks import EXPERIMENTS, EvalConfig
 
     experiments = tuple(e.strip() for e in args.experiments.split(",") if e.strip())
     unknown = [e for e in experiments if e not in EXPERIMENTS]

@@ -35,7 +35,7 @@ def _lowest_priority() -> None:
         os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     os.nice(19)
     os.environ["OMP_NUM_THREADS"] = "1"  # before torch is imported in this process
-    import torch
+    import torch  # noqa: PLC0415 torch only where a network runs
 
     torch.set_num_threads(1)
 

@@ -15,8 +15,17 @@ from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from model import embeddings
 from server import crud
-from server.api import dashboard, keys, participant, predict, rating, research
+from server.api import (
+    dashboard,
+    keys,
+    pages,  # the participant landing pages
+    participant,
+    predict,
+    rating,
+    research,
+)
 from server.api.research import STAGED_BODY, StagedBody
 from server.config import Settings, get_settings
 from server.db import ensure_schema, session_factory
@@ -24,7 +33,6 @@ from server.errors import ERROR_RESPONSES, add_error_handlers
 from server.model_registry import LoadedModels, freeze_long_lived
 from server.predict import PredictionService
 from server.ratelimit import DatabaseLimiter, PublicLimit
-
 
 IMPORT_PATH = re.compile(r"^/api/studies/([^/]+)/import$")
 
@@ -148,7 +156,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(dashboard.router)
     app.include_router(keys.router)
     app.include_router(dashboard.pages)
-    from server.api import pages  # the participant landing pages
 
     app.include_router(pages.router)
 
@@ -173,7 +180,6 @@ def serving_app(settings: Settings | None = None) -> FastAPI:
     """The app of a serving process (`tidysim serve` and each of its workers): the word vectors
     configured from the settings, then what is alive once the app is built (imported modules) is
     exempt from the garbage collector's full passes (see `freeze_long_lived`)."""
-    from model import embeddings
 
     settings = settings or get_settings()
     embeddings.configure(settings.embeddings, Path(settings.data_dir) / "embeddings")

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import tempfile
 from pathlib import Path
 
+from model.methods.base import REGISTRY, available_methods, get_method, save_method
 from server import crud, datasets, model_registry
 from server.config import get_settings
 from server.db import ensure_schema, session_scope
+from server.train_commands import parse_config_settings, print_user_kl
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -84,8 +87,6 @@ def cmd_register(args: argparse.Namespace) -> int:
 
 
 def cmd_methods(args: argparse.Namespace) -> int:
-    from model.methods.base import available_methods
-
     print("\n".join(available_methods()))
     return 0
 
@@ -93,10 +94,6 @@ def cmd_methods(args: argparse.Namespace) -> int:
 def method_settings(method_name: str, settings: list[str]) -> dict:
     """`--set NAME=VALUE` options: NeatNetConfig fields for NeatNet, else the method's own settings
     (its constructor's keyword arguments, e.g. k); values are JSON, else plain strings."""
-    import inspect
-
-    from server.train_commands import parse_config_settings
-    from model.methods.base import REGISTRY, available_methods
 
     if method_name.startswith("NeatNet"):
         from model.train import masking_preset
@@ -127,10 +124,8 @@ def fit_method(dataset, method_name: str, scene_ids: list[str], n_test: int, see
                overrides: dict | None = None):
     """Fit `method_name` on the training participants of a seeded split; returns (method, split).
     `overrides`: NeatNetConfig fields (e.g. lr) for NeatNet, the method's settings (e.g. k) otherwise."""
-    import inspect
 
     from model.experiments.run import split_study
-    from model.methods.base import REGISTRY, available_methods, get_method
 
     available_methods()  # loads the registry
     study = split_study(dataset, n_test=n_test, seed=seed)
@@ -149,8 +144,6 @@ def fit_method(dataset, method_name: str, scene_ids: list[str], n_test: int, see
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    from model.methods.base import save_method
-
     settings = _prepared()
     with session_scope() as session:
         dataset = datasets.export_study(session, args.study)
@@ -175,7 +168,5 @@ def cmd_fit(args: argparse.Namespace) -> int:
     print(f"fitted {args.method} on {scenes} ({len(study.train_ids)} training participants): "
           f"{args.study!r} v{row.version}" + (" (active)" if args.activate else ""))  # fmt: skip
     if user_kl:
-        from server.train_commands import print_user_kl
-
         print_user_kl(user_kl)
     return 0

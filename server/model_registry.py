@@ -26,6 +26,7 @@ from cachetools import TTLCache
 from sqlalchemy import bindparam, func, select, update
 from sqlalchemy.orm import Session
 
+from model.methods.base import get_method, load_method, save_method
 from server import crud
 from server import models as m
 from server.security import private_dir
@@ -52,7 +53,6 @@ def folder_sha256(folder: Path) -> str:
 def load_verified(path: Path, expected_sha256: str | None = None, own_folder: bool = False) -> Method:
     """Load a saved method, refusing files that changed since registration or that need pickle.
     `own_folder`: the file is a version's, and a network file it names is the one beside it."""
-    from model.methods.base import load_method
 
     if not path.is_file():
         raise CheckpointRefused(f"checkpoint {path} does not exist")
@@ -67,9 +67,7 @@ def load_verified(path: Path, expected_sha256: str | None = None, own_folder: bo
 def _load_from_folder(path: Path) -> Method:
     """`load_method` for a version's folder: the network path recorded in the file is the
     registering host's, the file itself lies beside `path` (on any host)."""
-    import torch
-
-    from model.methods.base import get_method
+    import torch  # noqa: PLC0415 torch only where a network runs
 
     blob = torch.load(path, weights_only=True)
     state = blob["state"]
@@ -116,7 +114,6 @@ def register_version(
 ) -> m.ModelVersion:
     """Verify a saved method, copy it (and any network checkpoint it names) into a folder of the
     model store, and record it as the study's next version."""
-    from model.methods.base import save_method
 
     method = load_verified(method_file)
     version = (session.scalar(select(func.max(m.ModelVersion.version)).where(m.ModelVersion.study_id == study.id)) or 0) + 1
@@ -253,7 +250,7 @@ class LoadedModels:
                 method = self._methods.get(row.id)
                 if method is None:
                     if self._torch_threads:
-                        import torch
+                        import torch  # noqa: PLC0415 torch only where a network runs
 
                         torch.set_num_threads(self._torch_threads)
                     method = self._load(row)

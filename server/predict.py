@@ -35,6 +35,8 @@ from cachetools import LRUCache
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from model.embeddings import OutOfVocabularyError, get_embedder
+from model.methods.base import NotApplicable, Pose, Target, UserExamples, target_from_names
 from server import crud, model_registry
 from server import models as m
 from server.schemas import PredictIn, PredictOut, TargetIn
@@ -102,8 +104,6 @@ def example_scene_id(i: int) -> str:
 
 
 def request_examples(session: Session, study: StudyRef, body: PredictIn, scenes: dict[int, Scene] | None = None):
-    from model.methods.base import Pose, UserExamples
-
     if body.participant_id is not None and body.examples is not None:
         raise crud.InvalidInput(("body", "examples"), "give either participant_id or examples, not both")
     if body.participant_id is not None:
@@ -132,7 +132,6 @@ def request_examples(session: Session, study: StudyRef, body: PredictIn, scenes:
 
 def target_of(session: Session, study: StudyRef, target: TargetIn, scenes: dict[int, Scene] | None = None):
     """(what to predict, the target's observed objects: object id -> pose)."""
-    from model.methods.base import Pose, Target
 
     loc = ("body", "target")
     if (target.scene is None) == (target.objects is None):
@@ -164,7 +163,6 @@ def inline_scene(scene_id: str, objects: list, surface: tuple | None, loc: tuple
     """A scene sent by name (+ sizes, surface) and its observed objects (object id -> pose). Object
     ids are slugs of the names; the names are kept. Inline scene ids start with "request-": a
     stored scene with such an id would be shadowed inside this request only."""
-    from model.methods.base import Pose
 
     names = tuple(o.name.strip() for o in objects)
     twice = duplicate_name(names)
@@ -261,7 +259,6 @@ def stored_match(target: Any, observed: dict, candidates: dict[str, Scene], cach
     object id -> the inline object's id and name); None if no scene matches. `cache`: the
     candidates are a loaded model's own (they never change), so the match of the target's scene
     (scenes are immutable) is kept."""
-    from model.methods.base import Target
 
     scene = target.scene
     key = (id(candidates), id(scene))
@@ -326,7 +323,6 @@ def embedding_source(method: Any) -> str | None:
 def named_scene(scene_id: str, names: tuple[str, ...], sizes: tuple, surface: tuple[float, float] | None) -> Scene:
     """The real scene of these named objects. Cached: a robot asks about the same objects again and
     again, and building the validated Scene was a tenth of a request's CPU. Scenes are immutable."""
-    from model.methods.base import target_from_names
 
     surface_ = Surface(width=surface[0], depth=surface[1]) if surface else None
     return target_from_names(list(names), list(sizes), surface_, scene_id=scene_id).scene
@@ -336,7 +332,6 @@ def approximated_names(target: Any, examples: Any, body: PredictIn, source: str 
     """The names of real objects in the request embedded by a fallback by the embedder of `source`
     (the model version's, `embedding_source`; None: the configured one); a name with no usable
     word at all is a 422 naming where it was given."""
-    from model.embeddings import OutOfVocabularyError, get_embedder
 
     where: dict[str, tuple] = {}
     if target.scene.kind == "real":
@@ -426,8 +421,6 @@ def answer(prepared: Prepared, poses: dict) -> PredictOut:
 
 def as_refusal(prepared: Prepared, error: Exception) -> Exception:
     """The method's refusals as 422s naming what was wrong; anything else as it is."""
-    from model.embeddings import OutOfVocabularyError
-    from model.methods.base import NotApplicable
 
     if isinstance(error, OutOfVocabularyError):
         return crud.InvalidInput(("body", "target"), str(error))

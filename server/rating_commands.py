@@ -8,18 +8,23 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from model.experiments.data import GroundTruth
+from model.methods.base import Pose
 from server import crud, ratings
 from server.cli import CliError
+from server.client import Client
 from server.config import get_settings
 from server.db import ensure_schema, session_factory, session_scope
+from server.hosts import public_base_url
+from server.links import rater_link
 from server.schemas import RATED_EXPERIMENTS, RatingRoundIn, RatingRoundOut
+from sim_scenes.schema import Scene
 from sim_scenes.truth import study_sidecar_path
 
 if TYPE_CHECKING:
     from sqlalchemy.orm import Session
 
     from server import models as m
-    from server.client import Client
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -61,9 +66,6 @@ def cmd_create(args: argparse.Namespace) -> int:
         simulate_raters(out, truth)
         print(f"simulated raters answered with the proxy rating of {truth}")
     else:
-        from server.hosts import public_base_url
-        from server.links import rater_link
-
         base = public_base_url(settings)
         for rater in out.raters:
             print(f"  participant {rater.participant_id}: {rater_link(base, rater.token)}")
@@ -74,15 +76,11 @@ def simulate_raters(round_out: RatingRoundOut, truth_path: Path, client: Client 
     """Each simulated rater rates every arrangement by the documented proxy of its error against
     their noise-free ideal, through the same rater API a browser uses (in-process unless a
     `client` of a server is given)."""
-    from model.experiments.data import GroundTruth
-    from model.methods.base import Pose
-    from sim_scenes.schema import Scene
 
     if not truth_path.exists():
         raise crud.NotFound(f"no ground-truth sidecar at {truth_path}: only simulated studies can be rated without people")
     truth = GroundTruth.load(truth_path)
     if client is None:
-        from server.client import Client
         from server.main import create_app
 
         with Client.in_process(create_app(get_settings())) as local:

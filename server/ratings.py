@@ -8,6 +8,8 @@ Raters see arrangements only, never which method made them; results are aggregat
 
 from __future__ import annotations
 
+import csv
+import io
 import random
 import statistics
 from collections import defaultdict
@@ -17,20 +19,23 @@ from typing import Any
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session, noload
 
+from model import embeddings
+from model.experiments.data import StudyData
+from model.methods.base import NotApplicable, Target, get_method
 from server import crud, datasets, model_registry
 from server import models as m
-from server.db import writing
+from server.db import engine_for, writing
 from server.jobs import run_in_background
 from server.schemas import (
     RATED_EXPERIMENTS,
     RaterItems,
     RaterOut,
+    RaterProgress,
     RatingCell,
     RatingIn,
     RatingItemOut,
     RatingOut,
     RatingResults,
-    RaterProgress,
     RatingRoundIn,
     RatingRoundOut,
     RatingRoundSummary,
@@ -58,15 +63,11 @@ class _Methods:
     round's NeatNet (with its zero-vector ablation sharing the same network)."""
 
     def __init__(self, study: Any, neatnet: Any, seed: int) -> None:
-        from model.methods.base import get_method
-
         self.study, self.neatnet, self.seed, self._fitted = study, neatnet, seed, {}
         self.no_prefs = get_method("NeatNet-No-Prefs")
         self.no_prefs.share_from(neatnet)
 
     def get(self, name: str, scene_ids: list[str]) -> Any:
-        from model.methods.base import get_method
-
         if name == "NeatNet":
             return self.neatnet
         if name == "NeatNet-No-Prefs":
@@ -80,8 +81,6 @@ class _Methods:
 
 
 def _predict(methods: _Methods, experiment: str, scene_ids: list[str], examples: Any, target: Any) -> list[tuple[str, dict]]:
-    from model.methods.base import NotApplicable
-
     out = []
     for name in METHODS[experiment]:
         try:
@@ -93,7 +92,6 @@ def _predict(methods: _Methods, experiment: str, scene_ids: list[str], examples:
 
 def generate(study: Any, neatnet: Any, model_scenes: list[str], experiments: list[str], seed: int) -> dict[str, list[Generated]]:
     """user id -> the arrangements to rate, for every experiment the model's scenes allow."""
-    from model.methods.base import Target
 
     methods = _Methods(study, neatnet, seed)
     scenes = [s for s in study.dataset.study.scenes if s in model_scenes]
@@ -133,7 +131,6 @@ def create_round(session: Session, study: m.Study, body: RatingRoundIn, actor: s
     SQLite a write transaction holds the database's one writer lock, in every process). Only
     storing the round is a write transaction, a short one. Generating runs in a background process
     (server/jobs.py), so it never holds this process's GIL or a core the server needs."""
-    from model import embeddings
 
     _refuse_taken_name(session, study, body.name)
     version = (
@@ -167,9 +164,6 @@ def _generate_round(database_url: str, version_id: int, embedding_settings: Any,
                     raters: list[str], scenes: list[str], experiments: list[str], seed: int) -> dict[str, list[Generated]]:  # fmt: skip
     """`generate` in the background process (server/jobs.py): the model loaded there, from the
     version's files, with the same word vectors."""
-    from model import embeddings
-    from model.experiments.data import StudyData
-    from server.db import engine_for
 
     embeddings.configure(embedding_settings.source, embedding_settings.cache_dir)
     with Session(engine_for(database_url)) as session:
@@ -391,9 +385,6 @@ def results(session: Session, round_: m.RatingRound) -> RatingResults:
 
 
 def ratings_csv(session: Session, round_: m.RatingRound) -> str:
-    import csv
-    import io
-
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(["round", "rater_id", "participant_id", "position", "experiment", "scene", "method", "rating"])

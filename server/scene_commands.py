@@ -12,6 +12,7 @@ from pathlib import Path
 
 from server import crud
 from server.cli import CliError, _session, _settings
+from sim_scenes.catalog import SCENES_DIR, load_scene, scene_files, validate_files
 
 
 def cmd_scenes_list(args: argparse.Namespace) -> int:
@@ -29,8 +30,6 @@ def cmd_scenes_list(args: argparse.Namespace) -> int:
 
 
 def cmd_scenes_validate(args: argparse.Namespace) -> int:
-    from sim_scenes.catalog import SCENES_DIR, scene_files, validate_files
-
     folders = [SCENES_DIR, *_settings(args).scene_dirs]
     paths = [Path(f) for f in args.files] if args.files else [p for d in folders if d.is_dir() for p in scene_files(d)]
     problems = validate_files(paths)
@@ -43,7 +42,6 @@ def cmd_scenes_validate(args: argparse.Namespace) -> int:
 
 def cmd_scenes_add(args: argparse.Namespace) -> int:
     """All files or none: every file is validated before anything is stored, in one transaction."""
-    from sim_scenes.catalog import load_scene, validate_files
 
     paths = [Path(f) for f in args.files]
     problems = validate_files(paths)

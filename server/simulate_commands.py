@@ -16,11 +16,17 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
+from server import crud
 from server.client import ApiRejected, ApiUnavailable, Client
+from server.config import get_settings
+from server.datasets import dump_json, export_study
+from server.db import ensure_schema, session_scope
 from sim_scenes.catalog import PAPER_SCENES
+from sim_scenes.schema import Scene
+from sim_scenes.simulated import draft_steps, external_id, save_truth, simulate_dataset
+from sim_scenes.truth import default_sidecar_path, study_sidecar_path
 
 if TYPE_CHECKING:
-    from sim_scenes.schema import Scene
     from sim_scenes.simulated import Simulation
 
 
@@ -64,7 +70,6 @@ def _enrol(client: Client, study: str, external: str, key: str | None) -> dict[s
 
 def study_scenes_via_api(client: Client, token: str) -> list[Scene]:
     """The study's scenes, in order, as the participant API serves them to `token`."""
-    from sim_scenes.schema import Scene
 
     participant = client.with_token(token)
     me = _check(participant.me, "participant progress")
@@ -84,7 +89,6 @@ def push_participant(
 ) -> str:
     """Enrol one simulated participant, autosave drafts and submit every scene, finish.
     Returns the server's participant id."""
-    from sim_scenes.simulated import draft_steps
 
     if token is None:
         token = _enrol(client, study, external, key)["token"]
@@ -113,7 +117,6 @@ def simulate_via_api(client: Client, study: str, n: int, seed: int, progress: bo
     """Simulate `n` participants of an existing study through the participant API, enrolled
     with the researcher `key` of the study. The scenes are the ones the server's study holds.
     Returns the Simulation with the server's participant ids."""
-    from sim_scenes.simulated import external_id, simulate_dataset
 
     if n < 1:
         raise SimulateError("--participants must be at least 1")
@@ -132,8 +135,6 @@ def simulate_via_api(client: Client, study: str, n: int, seed: int, progress: bo
 
 
 def _settings(args: argparse.Namespace):
-    from server.config import get_settings
-
     settings = get_settings()
     if getattr(args, "database_url", None):
         settings = settings.model_copy(update={"database_url": args.database_url})
@@ -143,8 +144,6 @@ def _settings(args: argparse.Namespace):
 def _ensure_study_in_process(settings, study: str, scene_ids: list[str], title: str) -> str:
     """Returns a researcher key of this study only, for marking the participants simulated
     (revoke it with _revoke_simulate_key)."""
-    from server import crud
-    from server.db import ensure_schema, session_scope
 
     ensure_schema(settings)
     with session_scope(settings) as session:
@@ -156,9 +155,6 @@ def _ensure_study_in_process(settings, study: str, scene_ids: list[str], title: 
 
 
 def _revoke_simulate_key(settings, study: str) -> None:
-    from server import crud
-    from server.db import session_scope
-
     with session_scope(settings) as session:
         crud.revoke_api_keys(session, f"simulate {study}")
 
@@ -178,8 +174,6 @@ def _ensure_study_remote(client: Client, study: str, scene_ids: list[str], title
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from sim_scenes.simulated import save_truth
-
     scene_ids = [s.strip() for s in args.scenes.split(",") if s.strip()]
     title = args.title or f"Simulated study {args.study} ({args.participants} participants, seed {args.seed})"
     settings = _settings(args)
@@ -217,7 +211,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def truth_path(args: argparse.Namespace, settings) -> Path:
     """--truth; else next to --export as <name>.truth.json; else <data_dir>/truth/<study>.json."""
-    from sim_scenes.truth import default_sidecar_path, study_sidecar_path
 
     if args.truth:
         return Path(args.truth)
@@ -236,8 +229,6 @@ def _export(args: argparse.Namespace, settings, path: Path) -> None:
         with Client.connect(args.url, token=key, timeout=60.0) as researcher:
             path.write_bytes(_check(lambda: researcher.export(args.study), f"export {args.study!r}"))
         return
-    from server.datasets import dump_json, export_study
-    from server.db import session_scope
 
     with session_scope(settings) as session:
         path.write_text(dump_json(export_study(session, args.study)))

@@ -12,7 +12,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import yaml
 from pydantic import BaseModel, ValidationError
+from sqlalchemy.engine import make_url
 
 from server import crud
 from server.cli import CliError, _session, _settings
@@ -31,8 +33,6 @@ def _read_text(path: str, option: str) -> str:
 
 
 def _read_study_file(path: str) -> dict[str, Any]:
-    import yaml
-
     try:
         data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
     except OSError as exc:
@@ -84,7 +84,6 @@ def _print_study(out: StudyOut, as_json: bool) -> None:
 def _existing_session(args: argparse.Namespace):
     """A session on a database that is already there: listing or changing studies in a folder
     without one must say so, not create an empty SQLite file and list nothing."""
-    from sqlalchemy.engine import make_url
 
     url = _settings(args).database_url
     database = make_url(url).database if url.startswith("sqlite") else None

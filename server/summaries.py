@@ -27,6 +27,7 @@ from server.schemas import (
     StudySummary,
 )
 from sim_scenes.dataset import Placement
+from sim_scenes.truth import load_study_truth, study_sidecar_path
 
 # Bucket widths for the enrolment plot: the narrowest that keeps it to MAX_BUCKETS points.
 BUCKET_SECONDS = (60, 300, 900, 3600, 6 * 3600, 86400, 7 * 86400, 30 * 86400)
@@ -349,7 +350,6 @@ _sidecars: dict[Path, tuple[float, object]] = {}
 def study_sidecar(data_dir: Path, study: str):
     """The study's truth sidecar (where `tidysim simulate` writes it) or None; parsed once per
     change of the file. A file that does not parse counts as none: the overlay stays readable."""
-    from sim_scenes.truth import load_study_truth, study_sidecar_path
 
     path = study_sidecar_path(data_dir, study)
     try:

@@ -19,8 +19,17 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from pydantic import ValidationError
+
+from model.embeddings import OutOfVocabularyError
+from model.train_config import TrainConfig
+from model.user_space import plot_latent
+from server import datasets, db
 from server.cli import CliError
+from server.config import get_settings
 from server.options import add_options, config_from_args
+from sim_scenes.dataset import load
+from sim_scenes.truth import default_sidecar_path, load_study_truth, study_sidecar_path
 
 if TYPE_CHECKING:
     from sim_scenes.dataset import Dataset
@@ -46,8 +55,6 @@ def add_dataset_options(p: argparse.ArgumentParser) -> None:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from model.train_config import TrainConfig
-
     p = subparsers.add_parser(
         "train",
         help="train NeatNet on a study or a dataset file (checkpoint, metrics.jsonl, latent plot)",
@@ -72,18 +79,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def load_dataset(args: argparse.Namespace) -> Dataset:
     if args.data:
-        from pydantic import ValidationError
-
-        from sim_scenes.dataset import load
-
         try:
             return load(args.data)
         except FileNotFoundError:
             raise CliError(f"{args.data}: no such file") from None
         except (ValidationError, ValueError) as exc:
             raise CliError(f"{args.data}: not a valid TidySim dataset:\n{exc}") from None
-    from server import datasets, db
-    from server.config import get_settings
 
     settings = get_settings()
     if args.database_url:
@@ -95,8 +96,6 @@ def load_dataset(args: argparse.Namespace) -> Dataset:
 
 def truth_path(args: argparse.Namespace) -> Path | None:
     """--truth, else the sidecar `tidysim simulate` wrote for this dataset or study, if present."""
-    from server.config import get_settings
-    from sim_scenes.truth import default_sidecar_path, study_sidecar_path
 
     if args.truth:
         return Path(args.truth)
@@ -149,7 +148,6 @@ def build_config(args: argparse.Namespace, dataset: Dataset, scenes: list[str] |
 
 def cmd_train(args: argparse.Namespace) -> int:
     from model.checkpoint import TrainedNeatNet
-    from model.embeddings import OutOfVocabularyError
     from model.evaluation import heldout_summary
     from model.train import TrainConfig, train
 
@@ -179,9 +177,6 @@ def cmd_train(args: argparse.Namespace) -> int:
         "user_kl": trained.meta.get("user_kl"),
     }
     if args.plot_latent is not None:
-        from model.user_space import plot_latent
-        from sim_scenes.truth import load_study_truth
-
         png = Path(args.plot_latent) if args.plot_latent else out / "latent.png"
         path = truth_path(args)
         try:

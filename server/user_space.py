@@ -8,6 +8,7 @@ from pathlib import Path
 
 from sqlalchemy.orm import Session
 
+from model.user_space import label_panels, participant_labels, plane
 from server import crud, datasets, model_registry
 from server import models as m
 from server.schemas import UserPoint, UserSpaceOut
@@ -18,8 +19,7 @@ def user_space_of(session: Session, study: m.Study, row: m.ModelVersion, loaded:
                   data_dir: Path) -> UserSpaceOut:  # fmt: skip
     """u of every participant with a submitted arrangement of the version's scenes, encoded from
     all of them in one forward pass."""
-    from model.evaluation import participant_examples
-    from model.user_space import label_panels, participant_labels, plane
+    from model.evaluation import participant_examples  # noqa: PLC0415 keeps torch out of the web app's start
 
     if row.method != "NeatNet":
         raise crud.InvalidInput(("path", "version"), f"version {row.version} is {row.method}: only NeatNet has a user space")

@@ -23,6 +23,8 @@ import sys
 import threading
 import time
 
+from server.config import get_settings
+
 log = logging.getLogger("tidysim")
 
 # A worker that exits with an error this soon is broken (e.g. the schema is out of date) and would
@@ -76,12 +78,11 @@ def die_with_parent(parent: int) -> None:
 def serve_one(host: str, port: int, parent: int) -> None:
     """One worker: the app from the environment's settings (TIDYSIM_*), on its own socket."""
     die_with_parent(parent)
-    import uvicorn
+    import uvicorn  # noqa: PLC0415 keeps uvicorn out of `tidysim --help`
 
     # A bounded graceful shutdown: in-flight requests finish, a stuck client cannot keep the
     # worker (and its port) alive after its supervisor is gone.
-    from server.config import get_settings
-    from server.timeouts import uvicorn_options
+    from server.timeouts import uvicorn_options  # noqa: PLC0415 keeps uvicorn out of `tidysim --help`
 
     config = uvicorn.Config("server.main:serving_app", factory=True, host=host, port=port, log_level="warning",
                             timeout_graceful_shutdown=10, **uvicorn_options(get_settings()))  # fmt: skip
@@ -94,8 +95,7 @@ def serve_ui_one(host: str, port: int, parent: int) -> None:
     """One 3D-app worker (`--ui-workers`): a viser server listening on the shared UI port, until
     SIGINT / SIGTERM. It reaches the data only through the REST API, like every tab."""
     die_with_parent(parent)
-    from server.config import get_settings
-    from server.ui import start_ui, viser_compat
+    from server.ui import start_ui, viser_compat  # noqa: PLC0415 keeps viser out of `tidysim --help`
 
     viser_compat.share_port()
     settings = get_settings().model_copy(update={"host": host, "ui_port": port})

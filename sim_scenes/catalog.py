@@ -89,7 +89,7 @@ def mesh_path_problem(file: str) -> str | None:
 def mesh_problems(scene: Scene, shown: str, base_dir: Path | None = None) -> list[str]:
     """Errors the schema cannot see: unknown mesh builders, mesh file paths a scene may not name
     (absolute, or leaving its folder with `..`) and missing mesh files; each names the object."""
-    from sim_scenes.meshes import BUILDERS, resolve_mesh_file  # trimesh: only when checking
+    from sim_scenes.meshes import BUILDERS, resolve_mesh_file  # noqa: PLC0415 trimesh only when checking; sim_scenes.meshes imports this module
 
     problems = []
     for i, obj in enumerate(scene.objects):

@@ -17,6 +17,7 @@ from typing import Any, Final, Literal
 
 from pydantic import Field, StrictBool, StrictInt, StrictStr, ValidationError, model_validator
 
+from sim_scenes.catalog import catalog
 from sim_scenes.dataset import Dataset, Placement
 from sim_scenes.schema import Strict
 
@@ -116,8 +117,6 @@ V1_LABELS = ("handedness", "grouping", "line_axis", "size_order", "group_flip", 
 
 
 def _from_v1(data: dict[str, Any]) -> StudyTruth:
-    from sim_scenes.catalog import catalog
-
     people = []
     for external, person in data["participants"].items():
         profile = person["profile"]

@@ -3,19 +3,18 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import TYPE_CHECKING
 
 import pytest
+from fastapi.testclient import TestClient
 from sqlalchemy import text
 from sqlalchemy.engine import make_url
 
+from server import crud
 from server.config import Settings
-from server.db import engine_for, upgrade
+from server.db import engine_for, session_scope, upgrade
+from server.main import create_app
 from tests.kit.api import LiveServer, bearer
 from tests.kit.postgres import POSTGRES_URL, TEMPLATE_DB, admin_engine, drop_postgres, fresh_postgres_url
-
-if TYPE_CHECKING:  # the test client (and the app behind it) only when a test asks for one: fast collection
-    from fastapi.testclient import TestClient
 
 
 @pytest.fixture(scope="session")
@@ -58,19 +57,12 @@ def settings(db_url: str, tmp_path) -> Settings:
 
 @pytest.fixture
 def client(settings: Settings) -> Iterator[TestClient]:
-    from fastapi.testclient import TestClient
-
-    from server.main import create_app
-
     with TestClient(create_app(settings)) as c:
         yield c
 
 
 @pytest.fixture
 def researcher_key(settings: Settings) -> str:
-    from server import crud
-    from server.db import session_scope
-
     with session_scope(settings) as session:
         return crud.create_api_key(session, "tester")
 

@@ -4,13 +4,14 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
-from pathlib import Path
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from model.methods.base import Pose, TrainingData, UserExamples
 from sim_scenes.dataset import Dataset, Participant
 from sim_scenes.schema import Scene
+from sim_scenes.simulated import proxy_rating
 from sim_scenes.truth import ParticipantTruth, StudyTruth, load_study_truth
 
 
@@ -96,8 +97,6 @@ class GroundTruth:
 
     @staticmethod
     def rating(error_cm: float) -> float:
-        from sim_scenes.simulated import proxy_rating
-
         return float(proxy_rating(error_cm))
 
 

@@ -20,9 +20,10 @@ from typing import Any
 import numpy as np
 
 from model.experiments.data import GroundTruth, StudyData
+from model.experiments.run import split_study
+from sim_scenes.dataset import load
 from sim_scenes.schema import Scene
 from sim_scenes.truth import default_sidecar_path
-
 
 # the simulator's discrete labels that decide an arrangement (docs/simulated-participants.md)
 DISCRETE = {"abstract": ("grouping", "group_flip", "line_axis", "size_order"), "real": ("handedness",)}
@@ -65,9 +66,6 @@ def peer_oracle(study: StudyData, truth: GroundTruth, scene_id: str, with_spacin
 
 
 def main(argv: list[str]) -> int:
-    from model.experiments.run import split_study
-    from sim_scenes.dataset import load
-
     data = Path(argv[0])
     seeds = [int(s) for s in argv[1:]] or [0]
     dataset = load(data)

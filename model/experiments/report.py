@@ -8,9 +8,11 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from model.experiments.tables import METRICS
 from model.experiments.tasks import Evaluation, Figure
-from sim_scenes.schema import Scene
+from sim_scenes.schema import Scene, hex_to_rgb
 
 
 def write_report(evaluation: Evaluation, out_dir: Path, provenance: dict[str, Any]) -> dict[str, Path]:
@@ -62,7 +64,7 @@ def markdown(evaluation: Evaluation, provenance: dict[str, Any], figures: list[P
 
 
 def write_figures(evaluation: Evaluation, out_dir: Path) -> list[Path]:
-    import matplotlib
+    import matplotlib  # noqa: PLC0415 matplotlib only where a figure is drawn
 
     matplotlib.use("Agg")
     figure_dir = out_dir / "figures"
@@ -88,7 +90,6 @@ MAX_COLUMNS = 3
 
 def _text_colour(colour: str) -> str:
     """Black on light objects, white on dark ones (the monitor, the keyboard)."""
-    from sim_scenes.schema import hex_to_rgb
 
     r, g, b = hex_to_rgb(colour)
     return "black" if 0.299 * r + 0.587 * g + 0.114 * b > 0.5 else "white"
@@ -97,7 +98,7 @@ def _text_colour(colour: str) -> str:
 def _footprint(obj: Any, pose: Any, **style: Any) -> Any:
     """Top-down glyph of an object: circles for round shapes, a triangle for cones (so shape
     groupings are visible at a glance), the yaw-rotated rectangle for everything else."""
-    from matplotlib.patches import Circle, Polygon
+    from matplotlib.patches import Circle, Polygon  # noqa: PLC0415 matplotlib only where a figure is drawn
 
     sx, sy = obj.size[0] / 2, obj.size[1] / 2
     if obj.shape in ROUND_SHAPES:
@@ -118,8 +119,8 @@ def draw_arrangements(figure: Figure, scene: Scene, path: Path) -> None:
     and each method panel's title gives its error in cm against that reference. Real objects
     are labelled; abstract ones are told apart by colour, size and glyph (box = square,
     cylinder/sphere = circle, cone = triangle). The person sits at the bottom (near) edge."""
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
+    import matplotlib.pyplot as plt  # noqa: PLC0415 matplotlib only where a figure is drawn
+    from matplotlib.patches import Rectangle  # noqa: PLC0415 matplotlib only where a figure is drawn
 
     panels = list(figure.panels.items())
     columns = min(len(panels), MAX_COLUMNS)
@@ -168,8 +169,7 @@ def draw_arrangements(figure: Figure, scene: Scene, path: Path) -> None:
 def draw_user_space(tag: str, space: dict[str, Any], path: Path) -> None:
     """The 2-d user preference space (posterior means), one colour per value of the labels that
     shape the scene (the truth sidecar's scene_labels); test users as large stars."""
-    import matplotlib.pyplot as plt
-    import numpy as np
+    import matplotlib.pyplot as plt  # noqa: PLC0415 matplotlib only where a figure is drawn
 
     vectors = np.asarray(space["vectors"], dtype=float)
     if vectors.shape[1] == 1:

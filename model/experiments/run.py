@@ -8,6 +8,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+from model.data import split_participants
 from model.experiments.data import GroundTruth, StudyData, mark_held_out
 from model.experiments.report import write_report
 from model.experiments.tasks import EvalConfig, Evaluation
@@ -17,7 +18,6 @@ from sim_scenes.dataset import Dataset
 
 def split_study(dataset: Dataset, n_test: int = 8, seed: int = 0) -> StudyData:
     """NeatNet's seeded participant split (model.data.split_participants; paper: 67 / 8 of 75)."""
-    from model.data import split_participants
 
     split = split_participants(dataset, n_test=n_test, seed=seed)
     return StudyData(dataset, list(split.train), list(split.test))

@@ -13,6 +13,7 @@ transform of that error and NOT a human rating (sim_scenes.simulated.proxy_ratin
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from dataclasses import dataclass
@@ -20,6 +21,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from model.experiments.data import GroundTruth
 
 # The paper's Tables 1-4 (section 4.4). None: '---' in the paper.
 PAPER: dict[str, dict[str, Any]] = {
@@ -329,16 +332,12 @@ def summarise(paths: list[Path], truth: Any | None = None) -> str:
 
 
 def main(argv: list[str]) -> int:
-    import argparse
-
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("results", nargs="+", type=Path, help="results.json of each run")
     parser.add_argument("--truth", type=Path, help="the study's truth sidecar: adds the breakdown by preference")
     args = parser.parse_args(argv)
     truth = None
     if args.truth is not None:
-        from model.experiments.data import GroundTruth
-
         truth = GroundTruth.load(args.truth)
     print(summarise(args.results, truth))
     return 0

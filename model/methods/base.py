@@ -175,7 +175,7 @@ def register(name: str) -> Callable[[M], M]:
 
 def _ensure_builtin_methods() -> None:
     # Importing the modules runs their @register decorators.
-    from model.methods import baselines, neatnet_methods, pose_graph  # noqa: F401
+    from model.methods import baselines, neatnet_methods, pose_graph  # noqa: F401, PLC0415 they import this module
 
 
 def available_methods() -> list[str]:
@@ -193,13 +193,13 @@ def get_method(name: str, **kwargs: Any) -> Method:
 
 
 def save_method(method: Method, path: str | Path) -> None:
-    import torch
+    import torch  # noqa: PLC0415 torch only where a network runs
 
     torch.save({"method": method.name, "config": method.config(), "state": method.state_dict()}, Path(path))
 
 
 def load_method(path: str | Path) -> Method:
-    import torch
+    import torch  # noqa: PLC0415 torch only where a network runs
 
     blob = torch.load(Path(path), weights_only=True)
     method = get_method(blob["method"], **blob["config"])

@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from model.embeddings import embed_names
 from sim_scenes.schema import Scene, semantic_features
 
 WordVectors = Callable[[list[str]], np.ndarray]  # object names -> (n, d) array
@@ -21,7 +22,6 @@ WordVectors = Callable[[list[str]], np.ndarray]  # object names -> (n, d) array
 def default_word_vectors() -> WordVectors:
     """The configured word embeddings (`model.embeddings.configure`, default GloVe 6B 50-d)
     through NeatNet's `model.embeddings`, so baselines and NeatNet see the same vectors."""
-    from model.embeddings import embed_names
 
     def phrase_vectors(names: list[str]) -> np.ndarray:
         table = embed_names([(n, None) for n in names])

@@ -20,6 +20,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+from model.data import Example, PlacedPose
 from model.methods.base import Method, NotApplicable, Pose, Target, TrainingData, UserExamples, register
 from sim_scenes.schema import Scene
 
@@ -38,7 +39,7 @@ def _same_training(out_dir: str | None, config: Any, scenes: list[str], train_id
     users, seed; training itself checks the dataset hash), else None."""
     if out_dir is None:
         return None
-    from model.checkpoint import CHECKPOINT_NAME, TrainedNeatNet
+    from model.checkpoint import CHECKPOINT_NAME, TrainedNeatNet  # noqa: PLC0415 keeps torch out of this module's imports
 
     path = Path(out_dir) / CHECKPOINT_NAME
     if not path.exists():
@@ -91,13 +92,13 @@ class NeatNetMethod(Method):
                 "out_dir": self.out_dir}
 
     def build_config(self, kind: str) -> Any:
-        from model.neatnet import NeatNetConfig
+        from model.neatnet import NeatNetConfig  # noqa: PLC0415 keeps torch out of this module's imports
 
         known = {f.name for f in dataclasses.fields(NeatNetConfig)}
         unknown = set(self.overrides) - known
         if unknown:
             raise ValueError(f"unknown NeatNetConfig fields {sorted(unknown)}; known: {sorted(known)}")
-        from model.train import masking_preset  # the masking fields as switches or as rates among the overrides
+        from model.train import masking_preset  # the masking fields as switches or as rates among the overrides  # noqa: PLC0415 keeps torch out of this module's imports
 
         return masking_preset(kind, self.node_masking, self.scene_masking, self.overrides)
 
@@ -105,8 +106,8 @@ class NeatNetMethod(Method):
         """Train (or, with `out_dir`, pick up this very training's checkpoint: a finished run is
         reused, an interrupted one resumed). If the loss diverges (NaN), retry with the learning
         rate halved, up to `MAX_RETRIES` times; every retry is recorded in `self.retries`."""
-        from model.train import TrainConfig
-        from model.train import train as run_training  # (`train` is the argument here)
+        from model.train import TrainConfig  # noqa: PLC0415 keeps torch out of this module's imports
+        from model.train import train as run_training  # (`train` is the argument here)  # noqa: PLC0415 keeps torch out of this module's imports
 
         if train.dataset is None:
             raise ValueError("NeatNet trains from TrainingData.dataset (the dataset format)")
@@ -141,14 +142,12 @@ class NeatNetMethod(Method):
         self.history = other.history
 
     def _load_checkpoint(self, path: str) -> None:
-        from model.checkpoint import TrainedNeatNet
+        from model.checkpoint import TrainedNeatNet  # noqa: PLC0415 keeps torch out of this module's imports
 
         self.trained = TrainedNeatNet.from_checkpoint(Path(path))
         self.checkpoint = str(path)
 
     def _request(self, examples: UserExamples, target: Target) -> tuple[list[Any], list[Any]]:
-        from model.data import Example, PlacedPose
-
         scenes = {**self.scenes, **examples.scenes, target.scene.id: target.scene}
         encoded = []
         for scene_id, arrangement in examples.arrangements.items():
@@ -167,7 +166,7 @@ class NeatNetMethod(Method):
         return self.predict_many([(examples, target)])[0]
 
     def predict_many(self, requests: list[tuple[UserExamples, Target]]) -> list[dict[str, Pose]]:
-        from model.checkpoint import predict_positions_batch
+        from model.checkpoint import predict_positions_batch  # noqa: PLC0415 keeps torch out of this module's imports
 
         if self.trained is None:
             raise RuntimeError("NeatNet is not fitted")

@@ -11,10 +11,11 @@ from fastapi import APIRouter, HTTPException, Query, Request, status
 from fastapi.responses import FileResponse, RedirectResponse
 
 from server import crud, handoffs, summaries
+from server.api.research import test_run_url
 from server.config import STATIC_DIR
+from server.db import writing
 from server.deps import SessionDep, SettingsDep, StudyResearcherDep
 from server.links import PREVIEW_PARAM, ui_base_url, viser_link
-from server.db import writing
 from server.schemas import (
     ConsentVersionOut,
     ParticipantArrangements,
@@ -63,7 +64,6 @@ def try_the_study(study: StudyName, request: Request, session: SessionDep, key: 
     marked `test_run` in the participant list and left out of the study's counts, the summary,
     the overlay and exports unless asked for (`include_tests`); delete it as any participant.
     Declining stores nothing."""
-    from server.api.research import test_run_url
 
     with writing(session):
         participant_id, ticket, expires_at = crud.create_test_run(session, crud.get_study(session, study))

@@ -24,7 +24,7 @@ from fastapi.responses import FileResponse, HTMLResponse
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server import crud, handoffs
+from server import crud, handoffs, ratings
 from server import models as m
 from server.config import STATIC_DIR
 from server.api.participant import TEST_LINK_USED
@@ -167,7 +167,6 @@ def rater_landing() -> HTMLResponse:
 @router.post("/rate/handoff")
 def rater_handoff(request: Request, session: SessionDep, settings: SettingsDep, credentials: Credentials) -> dict:
     """Exchange the rater token (Bearer) for a one-time link to the 3D rating view."""
-    from server import ratings
 
     if credentials is None or ratings.rater_for_token(session, credentials.credentials) is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "the rater token is unknown")

@@ -6,6 +6,8 @@ around it are routes of the REST app (server.api.pages).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from importlib import import_module
+from importlib.util import find_spec
 
 from server import links
 from server.config import Settings
@@ -28,7 +30,7 @@ class UiHandle:
     def stop(self) -> None:
         self.study_ui.stop()  # type: ignore[attr-defined]
         self.server.stop()  # type: ignore[attr-defined]
-        from server.ui import viser_compat
+        from server.ui import viser_compat  # noqa: PLC0415 keeps viser out of `import server.ui`
 
         links.forget_running_ui(self.get_port())
         viser_compat.forget_headers(self.get_port())
@@ -43,10 +45,10 @@ def start_ui(settings: Settings, api_base_url: str, limits: object | None = None
     """Start the viser app on settings.host:settings.ui_port (0: any free port). Participants'
     data goes through the REST API at `api_base_url`; links shown to them use settings.public_url.
     `limits` (viser_compat.ConnectionLimits) bounds connections not yet admitted."""
-    import viser
+    import viser  # noqa: PLC0415 keeps viser out of `import server.ui`
 
-    from server.ui import csp
-    from server.ui.app import StudyUi
+    from server.ui import csp  # noqa: PLC0415 keeps viser out of `import server.ui`
+    from server.ui.app import StudyUi  # noqa: PLC0415 keeps viser out of `import server.ui`
 
     # viser's page and files carry the policy of this REST app (csp.py): from the first page on
     # (the configured port, or any server until the chosen port is known), then for its own port
@@ -65,8 +67,6 @@ def _attach_optional_front_ends(study_ui: object) -> None:
     """Front ends that share the viser server: a module with `attach(study_ui)` (which calls
     study_ui.add_client_handler) is attached when it is installed. Import errors inside an
     installed module are real errors and propagate."""
-    from importlib import import_module
-    from importlib.util import find_spec
 
     for module_name in OPTIONAL_FRONT_ENDS:
         if find_spec(module_name) is not None:

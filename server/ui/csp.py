@@ -33,6 +33,8 @@ from urllib.parse import urlsplit
 
 import viser
 
+from server.ui import chrome, viser_compat
+
 VISER_INDEX = Path(viser.__file__).parent / "client" / "build" / "index.html"
 
 
@@ -75,7 +77,6 @@ def source_hash(source: str) -> str:
 
 def app_handlers() -> list[str]:
     """The inline event handlers the 3D app sends into viser's page (server/ui/chrome.py)."""
-    from server.ui import chrome
 
     return [h for fragment in (chrome.INSTALL_HTML, chrome.READY_HTML) for h in _scripts(fragment).handlers]
 
@@ -139,7 +140,6 @@ class Policy:
 def install(api_base_url: str, public_url: str | None = None, port: int | None = None) -> Policy:
     """Send the policy from the viser server on `port` (None: from every server without a
     policy of its own): each server's pages name its own REST app as the one that may frame them."""
-    from server.ui import viser_compat
 
     policy = Policy(api_base_url, public_url)
     viser_compat.send_headers(policy.headers, port)

@@ -28,6 +28,8 @@ from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
 import viser
+import websockets.asyncio.server as websockets_server  # the name viser's _infra calls
+from viser import _messages  # private: see module docstring
 
 SUPPORTED_VISER = (">=1.1.1", "<1.2")
 TESTED_VISER_VERSIONS = ("1.1.1",)
@@ -71,7 +73,6 @@ def _serve_with(**options: Any) -> None:
     """Add keyword arguments to the `websockets.asyncio.server.serve` call of every viser server
     this process starts from now on. viser looks that name up at call time (viser/infra/_infra.py)
     and passes neither socket options nor `process_response`; its own arguments win."""
-    import websockets.asyncio.server as websockets_server  # the name viser's _infra calls
 
     _SERVE_OPTIONS.update(options)
     if getattr(websockets_server.serve, "_tidysim_wrapped", False):
@@ -122,7 +123,6 @@ def request_local_storage(client: viser.ClientHandle, key: str, on_value: Callab
     `get_item` blocks a thread until the browser answers, which a silent client never does).
     `on_value` runs on viser's event loop when the answer arrives (None: absent or unreadable),
     so it must hand any real work to a thread; it never runs for a browser that does not answer."""
-    from viser import _messages  # private: see module docstring
 
     request_uuid = secrets.token_hex(16)
     connection = client._websock_connection  # private: see module docstring

@@ -10,6 +10,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from playwright.sync_api import sync_playwright
 
 from tests.kit.driver import CHROMIUM, CONTEXT_OPTIONS, Stack, launch_chromium
 
@@ -31,7 +32,6 @@ def browser() -> Iterator[object]:
     test takes its pages from here."""
     if shutil.which(CHROMIUM) is None:
         pytest.fail(f"Debian Chromium is required at {CHROMIUM} (make browser)")
-    from playwright.sync_api import sync_playwright
 
     with sync_playwright() as playwright:
         chromium = launch_chromium(playwright)

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from server.cli import main
+from sim_scenes.truth import study_sidecar_path
 from tests.kit.driver import Stack
 
 SIMULATED_STUDY = "dash75"
@@ -25,9 +27,6 @@ class SimulatedStudy:
 
 @pytest.fixture(scope="session")
 def simulated_study(stack: Stack) -> SimulatedStudy:
-    from server.cli import main
-    from sim_scenes.truth import study_sidecar_path
-
     truth = study_sidecar_path(stack.settings.data_dir, SIMULATED_STUDY)
     argv = ["simulate", "--url", stack.api_url, "--key", stack.researcher_key, "--study", SIMULATED_STUDY,
             "--participants", str(SIMULATED_PARTICIPANTS), "--seed", "0", "--truth", str(truth)]

@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import httpx
 import pytest
+import viser
 
+from server.ui import csp, viser_compat
 from tests.kit.driver import HTTP_TIMEOUT, join_study, place_from_inventory, saved_on_server, ui, wait_for_scene, wait_until
 
 pytestmark = pytest.mark.browser
@@ -107,9 +109,6 @@ def test_a_link_naming_another_websocket_server_runs_nothing_of_it(stack, new_pa
     of the HTML that server sends (as the app's own ready signal does). An attacker's link thus
     ran the attacker's script in the 3D app's origin, where the participants' tokens are kept.
     Shown first with the headers turned off (the attack works), then with the policy."""
-    import viser
-
-    from server.ui import csp, viser_compat
 
     rogue = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     connected: list[int] = []

@@ -4,14 +4,20 @@ squeezes every posterior onto the prior, one with a weak one; only the first is 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
+from pathlib import Path
 
 import httpx
 import pytest
 from playwright.sync_api import expect
 
-from tests.kit import model_study as ms
+from server import crud
+from server.config import Settings
+from server.db import session_scope, upgrade
 from tests.browser.dashboard import sign_in
+from tests.kit import model_study as ms
+from tests.kit.api import LiveServer
 
 pytestmark = pytest.mark.browser
 
@@ -20,14 +26,6 @@ STUDY = "dash-collapse"
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory) -> Iterator[ms.ModelStudy]:
-    import os
-    from pathlib import Path
-
-    from server import crud
-    from server.config import Settings
-    from server.db import session_scope, upgrade
-    from tests.kit.api import LiveServer
-
     tmp = tmp_path_factory.mktemp("dashboard-collapse")
     url = f"sqlite:///{tmp / 'tidysim.db'}"
     upgrade(url)

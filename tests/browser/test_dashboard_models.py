@@ -14,8 +14,12 @@ import pytest
 from playwright.sync_api import expect
 from sqlalchemy import select
 
-from tests.kit import model_study as ms
+from server import crud
+from server import models as m
+from server.db import session_scope
+from sim_scenes.truth import load_study_truth, study_sidecar_path
 from tests.browser.dashboard import chart_data, sign_in
+from tests.kit import model_study as ms
 from tests.kit.driver import wait_until
 
 pytestmark = pytest.mark.browser
@@ -58,8 +62,6 @@ def xy(points) -> list[float]:
 
 
 def test_models_page_versions_user_space_and_predict(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:
-    from sim_scenes.truth import load_study_truth, study_sidecar_path
-
     page, errors = signed_in(new_page, study)
     page.goto(f"{study.api_url}/dashboard#/studies/{ms.STUDY}/models")
     versions = rest.get(f"/api/studies/{ms.STUDY}/models").json()
@@ -118,9 +120,6 @@ def test_models_page_versions_user_space_and_predict(study: ms.ModelStudy, rest:
 
 
 def test_activate_switches_the_active_version(study: ms.ModelStudy, rest: httpx.Client, new_page) -> None:
-    from server import models as m
-    from server.db import session_scope
-
     def active_in_database() -> list[int]:
         with session_scope(study.settings) as session:
             return list(session.scalars(select(m.ModelVersion.version).where(m.ModelVersion.active.is_(True))))
@@ -206,9 +205,6 @@ def test_create_a_round_from_the_page(study: ms.ModelStudy, rest: httpx.Client, 
 
 
 def test_a_scoped_key_sees_nothing_of_the_study(study: ms.ModelStudy, new_page) -> None:
-    from server import crud
-    from server.db import session_scope
-
     with session_scope(study.settings) as session:
         other = crud.create_api_key(session, "other-lab", studies=["another-study"])
     page, errors = signed_in(new_page, study, other)

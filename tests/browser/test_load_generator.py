@@ -11,6 +11,8 @@ import pytest
 from playwright.sync_api import expect
 
 from benchmarks import viser_load
+from server import crud
+from server.db import session_scope
 from tests.kit.driver import (
     HTTP_TIMEOUT,
     drag_until,
@@ -42,8 +44,6 @@ def angle_difference(a: float, b: float) -> float:
 
 def add_small_scenes(stack) -> None:
     """Few objects, so the software-rendered browser has few clicks to make."""
-    from server import crud
-    from server.db import session_scope
 
     with session_scope(stack.settings) as session:
         for source, scene_id in zip(SOURCES, SCENES):

@@ -13,7 +13,12 @@ import httpx
 import pytest
 from playwright.sync_api import expect
 
+from model.methods.base import available_methods, save_method
+from server import crud, datasets, model_registry
+from server.db import session_scope
+from server.model_commands import fit_method
 from server.ui.rating import UNRATED
+from sim_scenes.simulated import simulate_dataset
 from tests.kit.driver import HTTP_TIMEOUT, ui, wait_until
 
 pytestmark = pytest.mark.browser
@@ -25,11 +30,6 @@ STUDY = "rate-journey"
 def rating_round(stack, tmp_path_factory) -> dict:
     """A simulated study (dining), a quickly fitted NeatNet and a round for one test participant:
     five arrangements (the known-scene methods) to rate."""
-    from model.methods.base import save_method
-    from server import crud, datasets, model_registry
-    from server.db import session_scope
-    from server.model_commands import fit_method
-    from sim_scenes.simulated import simulate_dataset
 
     work = tmp_path_factory.mktemp("rating-journey")
     dataset, _ = simulate_dataset(STUDY, ["dining"], 6, seed=3)
@@ -51,8 +51,6 @@ def rating_round(stack, tmp_path_factory) -> dict:
 
 
 def method_names() -> list[str]:
-    from model.methods.base import available_methods
-
     return [n.lower() for n in available_methods()]
 
 

@@ -12,12 +12,13 @@ from pathlib import Path
 
 import pytest
 import viser
+from packaging.specifiers import SpecifierSet
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
-from packaging.specifiers import SpecifierSet
 
 from server.ui import viser_compat
 from tests.kit.driver import wait_until
+from tests.kit.flood import SilentSockets
 
 PYPROJECT = Path(__file__).resolve().parents[2] / "pyproject.toml"
 
@@ -72,8 +73,6 @@ def test_a_gone_connection_reads_as_none(viser_server) -> None:
 
 
 def test_connection_guard_caps_waiting_sockets_and_closes_idle_ones(viser_server) -> None:
-    from tests.kit.flood import SilentSockets
-
     # Idle long enough that none is timed out before the caps are checked (opening the sockets
     # and the first waits take a while on a busy machine); the last wait outlasts it.
     limits = viser_compat.ConnectionLimits(per_address=3, total=5, idle_seconds=5.0)

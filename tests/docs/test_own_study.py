@@ -18,8 +18,10 @@ from pathlib import Path
 import httpx
 import pytest
 import yaml
+from playwright.sync_api import expect, sync_playwright
 
 from server.config import REPO_ROOT
+from tests.kit.driver import CHROMIUM, VIEWPORT, launch_chromium
 from tests.kit.harness import HEALTH_TIMEOUT, free_ports, wait_until
 
 pytestmark = [pytest.mark.slow, pytest.mark.browser]
@@ -101,9 +103,6 @@ def healthy(url: str, server: subprocess.Popen, log: Path) -> bool:
 def take_part_in_browser(api: str, key: str, study: str, external_id: str, folder: Path) -> None:
     """What the tutorial asks of its reader: consent, start, put every object on the surface
     (its button in the panel), Next scene, ..., Finish."""
-    from playwright.sync_api import expect, sync_playwright
-
-    from tests.kit.driver import VIEWPORT, launch_chromium
 
     scenes = httpx.get(f"{api}/api/studies/{study}", headers={"Authorization": f"Bearer {key}"}, timeout=60).json()["scenes"]
     labels = {s: [o["label"] for o in yaml.safe_load((folder / "scenes" / f"{s}.yaml").read_text())["objects"]] for s in scenes}
@@ -128,8 +127,6 @@ def take_part_in_browser(api: str, key: str, study: str, external_id: str, folde
 
 
 def test_the_own_study_tutorial_runs_as_written(tmp_path: Path) -> None:
-    from tests.kit.driver import CHROMIUM
-
     if shutil.which(CHROMIUM) is None:
         pytest.fail(f"Debian Chromium is required at {CHROMIUM}")
     folder = tmp_path / "mylab"

@@ -3,7 +3,14 @@ uvicorn on a free loopback port."""
 
 from __future__ import annotations
 
+import threading
+import time
+
+import uvicorn
+
 from server.config import Settings
+from server.main import create_app
+from server.timeouts import uvicorn_options
 
 
 def bearer(token: str) -> dict[str, str]:
@@ -14,19 +21,10 @@ class LiveServer:
     """The app served by uvicorn on a free loopback port, in a background thread."""
 
     def __init__(self, settings: Settings) -> None:
-        import threading
-
-        import uvicorn
-
-        from server.main import create_app
-
-        from server.timeouts import uvicorn_options
-
         config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=0, log_level="warning", **uvicorn_options(settings))
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.thread.start()
-        import time
 
         deadline = time.monotonic() + 60  # a thread of a busy process on a busy machine starts slowly
         while not self.server.started:  # uvicorn sets this once the socket listens

@@ -12,8 +12,13 @@ from pathlib import Path
 import httpx
 import numpy as np
 
+from server import crud
 from server.config import Settings
+from server.db import session_scope, upgrade
+from server.ui import start_ui
 from server.ui.geometry import project_to_pixels
+from server.ui.look import framing_camera
+from tests.kit.api import LiveServer
 
 CHROMIUM = "/usr/bin/chromium"
 # Everything that shapes what the page renders is set here rather than left to the build Debian
@@ -75,11 +80,6 @@ class Stack:
     """REST API (uvicorn thread, SQLite file) + viser UI in this process, as `tidysim serve` runs them."""
 
     def __init__(self, tmp: Path) -> None:
-        from server import crud
-        from server.db import session_scope, upgrade
-        from server.ui import start_ui
-        from tests.kit.api import LiveServer
-
         url = f"sqlite:///{tmp / 'tidysim.db'}"
         upgrade(url)
         self.settings = Settings(database_url=url, data_dir=tmp / "data", enrol_rate_per_minute=100_000,
@@ -125,7 +125,6 @@ class Stack:
 
     def restart_ui(self) -> None:
         """Stop the viser app and start a new one on the same port (a server restart)."""
-        from server.ui import start_ui
 
         port = self.ui.get_port()
         self.ui.stop()
@@ -204,7 +203,6 @@ def reported_camera(view):
 
 def camera_settled(view) -> bool:
     """The browser has reported the framed camera (not viser's default one, nor one on the way)."""
-    from server.ui.look import framing_camera
 
     camera = reported_camera(view)
     if not camera.image_width:

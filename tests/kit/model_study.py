@@ -12,7 +12,10 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from server import crud
 from server.config import Settings
+from server.db import session_scope, upgrade
+from tests.kit.api import LiveServer
 
 STUDY = "dash-models"
 SCENES = ["dining"]
@@ -51,9 +54,6 @@ class ModelStudy:
 def build(tmp: Path) -> ModelStudy:
     """75 simulated participants (truth sidecar in the data folder), NeatNet v1 (active) and
     Mean-Position v2, a known-scene round rated by simulated raters; then the server."""
-    from server import crud
-    from server.db import session_scope, upgrade
-    from tests.kit.api import LiveServer
 
     url = f"sqlite:///{tmp / 'tidysim.db'}"
     upgrade(url)

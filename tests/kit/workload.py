@@ -17,7 +17,11 @@ import time
 from dataclasses import dataclass, field
 
 import httpx
+from sqlalchemy import select
+from sqlalchemy.orm import Session
 
+from server import models as m
+from server.db import engine_for
 from sim_scenes.catalog import get_scene
 
 RETRY_STATUSES = {500, 502, 503, 504}
@@ -158,11 +162,6 @@ def percentile(values: list[float], q: float) -> float:
 def stored_state(database_url: str, study: str) -> dict[str, dict]:
     """external id -> {participants: n, state, scenes: {scene: {seq, revision, state, placements}}},
     read from the tables directly (not through the API under test)."""
-    from sqlalchemy import select
-    from sqlalchemy.orm import Session
-
-    from server import models as m
-    from server.db import engine_for
 
     out: dict[str, dict] = {}
     with Session(engine_for(database_url)) as session:

@@ -14,14 +14,13 @@ from model.neatnet import NeatNetConfig
 from model.train import TrainConfig, train
 from sim_scenes.dataset import Dataset
 from sim_scenes.simulated import simulate_dataset
+from tests.model.conftest import make_toy_dataset
 from tests.model.test_neatnet import toy_trainer
 
 SIM75 = Path(__file__).resolve().parents[2] / "results" / "sim75"
 
 
 def test_clip_factor_equals_torch_clip_grad_norm():
-    from tests.model.conftest import make_toy_dataset
-
     trainer = toy_trainer(make_toy_dataset(n_users=8, scenes=("abstract_1",)), grad_clip=0.05)
     batch, target, weights, kl_weight = trainer.epoch_batches()[0]
     trainer.flat.grad.zero_()

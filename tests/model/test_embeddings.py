@@ -5,6 +5,9 @@ GloVe vectors in training."""
 
 from __future__ import annotations
 
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -12,6 +15,11 @@ from model.embeddings import (
     DEFAULT_SOURCE, OutOfVocabularyError, WordVectorEmbedder, embed_names, get_embedder, load_keyed_vectors, name_parts,
     tokenize, BACKENDS,
 )
+from model.checkpoint import WordVectorStore
+from model.neatnet import NeatNetConfig
+from model.train import TrainConfig, train
+from sim_scenes.catalog import get_scene
+from sim_scenes.simulated import simulate_dataset
 
 WORDS = {"coffee": [1.0, 0.0, 0.0], "mug": [0.0, 1.0, 0.0], "cup": [0.0, 0.0, 1.0], "tea": [2.0, 2.0, 2.0],
          "Apple": [3.0, 0.0, 3.0], "rubik": [0.0, 3.0, 3.0], "cube": [1.0, 1.0, 1.0], "t-shirt": [4.0, 0.0, 0.0],
@@ -20,7 +28,7 @@ WORDS = {"coffee": [1.0, 0.0, 0.0], "mug": [0.0, 1.0, 0.0], "cup": [0.0, 0.0, 1.
 
 @pytest.fixture
 def embedder() -> WordVectorEmbedder:
-    from gensim.models import KeyedVectors  # imported by the tests that run, not by collection
+    from gensim.models import KeyedVectors  # noqa: PLC0415 gensim (about 2 s) for the tests that run, not at collection
 
     vectors = KeyedVectors(3)
     vectors.add_vectors(list(WORDS), np.array(list(WORDS.values()), dtype=np.float32))
@@ -98,9 +106,6 @@ def test_only_a_name_without_any_usable_word_is_refused_and_named(embedder):
 
 
 def _tiny_file(embedder: WordVectorEmbedder):
-    import tempfile
-    from pathlib import Path
-
     path = Path(tempfile.mkdtemp()) / "tiny.txt"
     path.write_text("".join(f"{w} {' '.join(map(str, v))}\n" for w, v in WORDS.items()))
     return path
@@ -143,9 +148,6 @@ def test_glove_names_with_possessives_brands_and_typos():
 
 
 def renamed_dining(name: str):
-    from sim_scenes.catalog import get_scene
-    from sim_scenes.simulated import simulate_dataset
-
     dining = get_scene("dining")
     renamed = dining.model_copy(update={"objects": [o.model_copy(update={"name": name}) if o.id == "salt" else o
                                                     for o in dining.objects]})
@@ -155,8 +157,6 @@ def renamed_dining(name: str):
 def test_training_runs_with_an_approximated_name(caplog):
     """An unknown brand name does not stop training: the name is embedded by its other words (and
     the log says so) and stored with the checkpoint, so inference uses the very same vector."""
-    from model.neatnet import NeatNetConfig
-    from model.train import TrainConfig, train
 
     with caplog.at_level("WARNING", logger="tidysim.embeddings"):
         result = train(renamed_dining("nespressoo salt shaker"), TrainConfig(NeatNetConfig.preset("real", epochs=1)))
@@ -166,17 +166,12 @@ def test_training_runs_with_an_approximated_name(caplog):
 
 
 def test_training_stops_before_the_first_epoch_on_a_name_without_any_usable_word():
-    from model.neatnet import NeatNetConfig
-    from model.train import TrainConfig, train
-
     with pytest.raises(OutOfVocabularyError, match="qwxv.*dining/salt"):
         train(renamed_dining("qwxv"), TrainConfig(NeatNetConfig.preset("real", epochs=1)))
 
 
 def test_a_models_stored_vectors_keep_their_parts(embedder, monkeypatch):
     """A model trained on names in parts embeds a name it never saw in parts too, after a reload."""
-    from model.checkpoint import WordVectorStore
-
     monkeypatch.setitem(BACKENDS, "tiny-parts", lambda source, cache_dir: embedder)
     store = WordVectorStore("tiny-parts", parts=True)
     store([("coffee mug", "s/o1")])

@@ -8,14 +8,15 @@ import json
 import pytest
 
 from model.experiments.data import GroundTruth, StudyData
+from model.experiments.diagnostics import peer_oracle
 from model.experiments.run import split_study
 from model.experiments.summary import summarise
+from model.methods import Target, get_method
 from server.cli import main
 from sim_scenes.catalog import PAPER_SCENES
 from sim_scenes.dataset import save
 from sim_scenes.simulated import save_truth, simulate_dataset
 from tests.kit import own_study
-
 
 
 @pytest.fixture(scope="module")
@@ -103,9 +104,6 @@ def test_short_seeded_evaluation_writes_all_four_tables(small_study):
 
 
 def test_peer_oracle_knowing_handedness_beats_the_population_mean(small_study):
-    from model.experiments.diagnostics import peer_oracle
-    from model.methods import Target, get_method
-
     dataset, truth, _ = small_study
     study, gt = split_study(dataset, n_test=3, seed=0), GroundTruth(truth.study_truth(), dataset)
     scene = study.scenes["dining"]

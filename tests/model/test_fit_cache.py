@@ -9,6 +9,7 @@ from model import checkpoint
 from model.checkpoint import LRU, TrainedNeatNet, WordVectorStore
 from model.data import Normaliser
 from model.neatnet import SceneGraphs, adam
+from model.trainer import flat_parameters
 from tests.model.test_neatnet import eval_model, graphs, objects
 
 
@@ -101,7 +102,6 @@ def test_written_out_adam_equals_torch_adam():
 def test_a_training_step_on_flat_parameters_empties_the_caches():
     """Training moves the weights in place through one flat tensor (no version counter of the
     parameters sees it): the fit after a step is the new weights' fit."""
-    from model.trainer import flat_parameters
 
     net = trained()
     flat = flat_parameters(net.model)

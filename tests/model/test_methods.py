@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from model.experiments.data import StudyData, examples_of
 from model.methods import (
     NotApplicable,
     Pose,
@@ -19,6 +20,8 @@ from model.methods import (
     save_method,
     target_from_names,
 )
+from model.methods.neatnet_methods import _same_training, decoder_objects
+from sim_scenes.catalog import get_scene
 from sim_scenes.schema import Mesh, Scene, SceneObject, Surface
 
 
@@ -197,9 +200,6 @@ def test_knn_scene_projection_needs_an_example_scene_of_the_same_kind():
 
 
 def test_neatnet_decoder_graph_leaves_out_held_out_objects_unless_asked_for():
-    from model.methods.neatnet_methods import decoder_objects
-    from sim_scenes.catalog import get_scene
-
     office = get_scene("office")
     assert "laptop" not in decoder_objects(Target(office, ["mouse"]))
     assert set(decoder_objects(Target(office, ["mouse"]))) == set(office.object_ids) - {"laptop"}
@@ -213,7 +213,6 @@ def xy(poses: dict[str, Pose]) -> list[float]:
 @pytest.fixture(scope="module")
 def tiny_neatnet(toy_dataset):
     """NeatNet fitted for a few epochs on the toy dining users (enough to exercise the wrapper)."""
-    from model.experiments.data import StudyData
 
     ids = [p.id for p in toy_dataset.participants]
     study = StudyData(toy_dataset, ids[:16], ids[16:])
@@ -248,9 +247,6 @@ def test_neatnet_no_prefs_needs_no_examples(tiny_neatnet):
 
 
 def test_neatnet_reuses_its_finished_checkpoint_and_retries_a_diverged_training(toy_dataset, tmp_path):
-    from model.experiments.data import StudyData
-    from model.methods.neatnet_methods import _same_training
-
     ids = [p.id for p in toy_dataset.participants]
     train = StudyData(toy_dataset, ids[:16], ids[16:]).training(["dining"])
     first = get_method("NeatNet", overrides={"epochs": 2}, out_dir=str(tmp_path / "run"))
@@ -276,8 +272,6 @@ def test_neatnet_reuses_its_finished_checkpoint_and_retries_a_diverged_training(
 
 
 def user_examples_of(dataset, participant_id: str) -> UserExamples:
-    from model.experiments.data import examples_of
-
     participant = next(p for p in dataset.participants if p.id == participant_id)
     return examples_of(participant, {s.id: s for s in dataset.scenes})
 

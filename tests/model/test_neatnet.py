@@ -9,7 +9,14 @@ import pytest
 import torch
 from torch import nn
 
-from model.neatnet import NeatNet, NeatNetConfig, ObjectTable, SceneGraphs, attention_bias, dense_gat, prepare
+from model.checkpoint import TrainedNeatNet, WordVectorStore, predict_positions
+from model.data import Normaliser, ObjectIndex, Target, build_training_tensors, training_positions
+from model.neatnet import NeatNet, NeatNetConfig, ObjectTable, SceneGraphs, attention_bias, dense_gat, fully_connected, prepare
+from model.train import dataset_objects
+from model.trainer import Trainer
+from sim_scenes.catalog import get_scene
+from sim_scenes.simulated import simulate_dataset
+from tests.model.conftest import make_toy_dataset
 
 P = 4  # x, y, sin, cos
 
@@ -120,11 +127,6 @@ def test_batching_users_equals_one_user_at_a_time():
 
 
 def test_no_prefs_decodes_without_any_example_scene():
-    from model.data import Target
-    from model.checkpoint import TrainedNeatNet, WordVectorStore, predict_positions
-    from model.data import Normaliser
-    from sim_scenes.catalog import get_scene
-
     torch.manual_seed(0)
     model = NeatNet(NeatNetConfig.preset("abstract")).eval()
     trained = TrainedNeatNet(model, Normaliser(), WordVectorStore("unused"))
@@ -149,7 +151,6 @@ def test_lean_gat_equals_pyg_dense_gat_conv():
     gat = model.enc_gat
     x = torch.randn(3, 5, gat.in_channels)
     mask = torch.tensor([[1, 1, 1, 0, 0], [1, 1, 1, 1, 1], [1, 0, 0, 0, 0]], dtype=torch.bool)
-    from model.neatnet import fully_connected
 
     expected = gat(x, fully_connected(mask), add_loop=False)  # PyG's own forward
     got = dense_gat(gat, None, x.flatten(0, 1), attention_bias(mask)).view(3, 5, -1)
@@ -231,7 +232,6 @@ def assert_batches_match_dense_slots(trainer, tolerance: float = 1e-6) -> int:
 def test_training_batches_hold_only_arranged_scenes():
     """Users who arranged one of the two scenes get one scene graph, not two; the loss is that of
     a slot per (user, scene) padded to the largest scene."""
-    from tests.model.conftest import make_toy_dataset
 
     dataset = make_toy_dataset(n_users=7)  # dining + abstract_1
     for i, p in enumerate(dataset.participants):
@@ -246,7 +246,6 @@ def test_training_batches_hold_only_arranged_scenes():
 def test_paper_protocol_batches_have_the_dense_slot_loss():
     """75 simulated participants x the four scenes (everyone arranged every scene): every batch's
     loss is the old layout's to 1e-6."""
-    from sim_scenes.simulated import simulate_dataset
 
     scenes = ("abstract_1", "abstract_2", "dining", "office")
     dataset = simulate_dataset("paper", list(scenes), 75, seed=0)[0]
@@ -258,7 +257,6 @@ def test_paper_protocol_batches_have_the_dense_slot_loss():
 
 def test_training_batch_equals_prepare():
     """The epoch-wide batch builder gives what `prepare` gives for the same users' scene graphs."""
-    from tests.model.conftest import make_toy_dataset
 
     trainer = toy_trainer(make_toy_dataset(n_users=6))
     torch.manual_seed(5)
@@ -279,11 +277,6 @@ def test_training_batch_equals_prepare():
 
 
 def toy_trainer(dataset, scenes=("abstract_1",), kind="abstract", **config):
-    from model.data import Normaliser, ObjectIndex, build_training_tensors, training_positions
-    from model.checkpoint import WordVectorStore
-    from model.train import dataset_objects
-    from model.trainer import Trainer
-
     scene_defs = [dataset.scene(s) for s in scenes]
     cfg = NeatNetConfig.preset(kind, **config)
     ids = [p.id for p in dataset.participants]
@@ -296,8 +289,6 @@ def toy_trainer(dataset, scenes=("abstract_1",), kind="abstract", **config):
 
 
 def test_flat_sgd_step_equals_torch_sgd():
-    from tests.model.conftest import make_toy_dataset
-
     dataset = make_toy_dataset(n_users=8, scenes=("abstract_1",))
     trainer = toy_trainer(dataset, node_masking=0.1, scene_masking=0.2)
     reference = copy.deepcopy(NeatNet(trainer.config))

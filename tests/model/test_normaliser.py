@@ -8,9 +8,12 @@ import math
 import numpy as np
 import pytest
 
+from model.checkpoint import CHECKPOINT_NAME, TrainedNeatNet
 from model.data import Normaliser
-from sim_scenes.schema import Surface
 from model.methods.base import target_from_names
+from model.train import TrainConfig, train
+from sim_scenes.schema import Surface
+from sim_scenes.simulated import simulate_dataset
 
 
 def fitted() -> Normaliser:
@@ -49,10 +52,6 @@ def test_the_ratio_round_trips_and_old_checkpoints_keep_the_largest_scale() -> N
 
 
 def test_training_stores_the_surface_ratio(tmp_path) -> None:
-    from model.checkpoint import CHECKPOINT_NAME, TrainedNeatNet
-    from model.train import TrainConfig, train
-    from sim_scenes.simulated import simulate_dataset
-
     dataset, _ = simulate_dataset("ratio", ["abstract_1"], 4, seed=0)
     train(dataset, TrainConfig(epochs=1, n_test=1, out_dir=tmp_path))
     payload = TrainedNeatNet.read_checkpoint(tmp_path / CHECKPOINT_NAME)

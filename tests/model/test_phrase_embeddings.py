@@ -8,7 +8,11 @@ import numpy as np
 import pytest
 
 from model import embeddings
+from model.checkpoint import predict_positions
+from model.data import Example, Target
 from model.phrase_embeddings import SOURCE, PhraseEmbedder, model_folder
+from model.train import TrainConfig, train
+from sim_scenes.simulated import simulate_dataset
 
 
 @pytest.fixture(scope="module")
@@ -73,11 +77,6 @@ def test_a_name_without_any_word_is_refused_and_named(phrases):
 
 
 def test_neatnet_trains_and_predicts_with_phrase_vectors(phrases, cache, monkeypatch):
-    from model.checkpoint import predict_positions
-    from model.data import Example, Target
-    from model.train import TrainConfig, train
-    from sim_scenes.simulated import simulate_dataset
-
     monkeypatch.setattr(embeddings, "SETTINGS", embeddings.EmbeddingSettings("glove-6b-50d", cache))
     embeddings._embedder.cache_clear()
     try:

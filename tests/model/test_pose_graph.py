@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.stats import multivariate_normal
 
 from model.methods import Pose, Target, TrainingData, UserExamples, get_method
 from model.methods.pose_graph import GaussianMixture2D, fit_mixture, learn_pose_graph
@@ -35,8 +36,6 @@ def test_mixture_fit_by_bic_finds_both_modes():
 
 
 def test_mixture_log_likelihood_matches_scipy():
-    from scipy.stats import multivariate_normal
-
     mixture = GaussianMixture2D([0.3, 0.7], [[0, 0], [1, 1]], [np.eye(2) * 0.1, [[0.2, 0.05], [0.05, 0.1]]])
     z = np.array([[0.1, -0.2], [0.9, 1.2]])
     expected = np.log(0.3 * multivariate_normal([0, 0], np.eye(2) * 0.1).pdf(z)

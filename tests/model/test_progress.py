@@ -10,6 +10,8 @@ import pytest
 
 import model.trainer
 from model.checkpoint import METRICS_NAME
+from model.experiments.data import StudyData
+from model.methods import get_method
 from model.neatnet import NeatNetConfig
 from model.train import TrainConfig, train
 from server.cli import main
@@ -48,9 +50,6 @@ def test_metrics_interval_must_be_positive():
 
 
 def test_method_api_shows_a_progress_bar_and_writes_metrics(tiny, tmp_path, capsys):
-    from model.experiments.data import StudyData
-    from model.methods import get_method
-
     ids = [p.id for p in tiny.participants]
     training = StudyData(tiny, ids[:6], ids[6:]).training(["abstract_1"])
     method = get_method("NeatNet", overrides={"epochs": 4}, out_dir=str(tmp_path / "fit"), progress=True, metrics_every=2)

@@ -9,12 +9,14 @@ import numpy as np
 import pytest
 import torch
 
-from model.data import Target
-from model.neatnet import NeatNetConfig
 from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet, predict_positions
+from model.data import Target
 from model.evaluation import heldout_summary, participant_examples, position_errors
+from model.neatnet import NeatNetConfig
 from model.train import TrainConfig, train
+from model.user_space import separation
 from server.cli import main
+from server.config import get_settings
 from sim_scenes.dataset import save
 from sim_scenes.simulated import save_truth, simulate_dataset
 
@@ -161,8 +163,6 @@ def test_cli_errors_are_clear(tmp_path, capsys):
 
 
 def test_cli_train_from_the_database(tmp_path, monkeypatch, capsys):
-    from server.config import get_settings
-
     dataset, _ = simulate_dataset("dbstudy", ["abstract_1"], 6, seed=1)
     save(dataset, tmp_path / "db.json")
     monkeypatch.setenv("TIDYSIM_DATABASE_URL", f"sqlite:///{tmp_path / 'tidysim.db'}")
@@ -178,8 +178,6 @@ def test_cli_train_from_the_database(tmp_path, monkeypatch, capsys):
 
 
 def test_separation_figures_on_hand_made_points():
-    from model.user_space import separation
-
     apart = np.array([[0.0, 0.0], [0.1, 0.0], [0.0, 0.1], [5.0, 5.0], [5.1, 5.0], [5.0, 5.1]])
     split = separation(apart, ["a", "a", "a", "b", "b", "b"])
     assert split["accuracy"] == split["knn_accuracy"] == 1.0 and split["silhouette"] > 0.9

@@ -18,11 +18,15 @@ from __future__ import annotations
 
 import asyncio
 import copy
+import json
+import socket
 import threading
+from urllib.parse import urlsplit
 
 import httpx
 import pytest
 from sqlalchemy import create_engine, text
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 
 from server import crud
 from server.config import Settings
@@ -162,7 +166,6 @@ def _outage_while_autosaving(base_url: str, cluster: PrivateCluster, settings: S
 def test_an_exhausted_connection_pool_is_503_not_500(client, monkeypatch) -> None:
     """Found by benchmarks/bench_load.py: with more requests waiting for a pooled connection than
     the pool holds, SQLAlchemy's pool TimeoutError escaped as a 500 (and a traceback)."""
-    from sqlalchemy.exc import TimeoutError as PoolTimeout
 
     def exhausted(*_args, **_kwargs) -> None:
         raise PoolTimeout("QueuePool limit of size 10 overflow 30 reached, connection timed out, timeout 10.00")
@@ -177,9 +180,6 @@ def test_a_connection_dropped_mid_request_changes_nothing_and_the_participant_re
     """A network drop while a save is on the wire (half the body sent, then the socket closed):
     nothing of it is applied; the participant reconnects with the same token, reads back the
     last acknowledged draft with its seq, and carries on from there."""
-    import json
-    import socket
-    from urllib.parse import urlsplit
 
     make_study(settings)
     server = LiveServer(settings)

@@ -20,12 +20,14 @@ import pytest
 import viser
 from websockets.sync.client import connect
 
+from model.methods.base import save_method
 from server import crud, datasets, hosts, model_registry
 from server.config import REPO_ROOT, Settings
-from server.db import session_scope
+from server.db import ensure_schema, session_scope
+from server.model_commands import fit_method
 from sim_scenes.simulated import simulate_dataset
-from tests.kit.postgres import drop_postgres, fresh_postgres_url
 from tests.kit.harness import HEALTH_TIMEOUT, ServeCommand, free_ports, ticket_of, wait_until
+from tests.kit.postgres import drop_postgres, fresh_postgres_url
 from tests.server.test_participant_api import full_placements
 
 SCENES = ["dining", "office"]
@@ -48,8 +50,6 @@ def bearer(token: str) -> dict[str, str]:
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> dict:
     """A simulated study, a small NeatNet and a Mean-Position baseline, saved as method files."""
-    from model.methods.base import save_method
-    from server.model_commands import fit_method
 
     work = tmp_path_factory.mktemp("hosts")
     dataset, _ = simulate_dataset("sim", SCENES, 12, seed=1)
@@ -157,7 +157,6 @@ def poses_of(placements) -> list[tuple]:
 def test_a_second_host_on_one_sqlite_file_is_refused(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'tidysim.db'}"
     first = Settings(database_url=url, host_id="lab-1", auto_upgrade=True)
-    from server.db import ensure_schema
 
     ensure_schema(first)
     hosts.register(first)

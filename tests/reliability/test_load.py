@@ -9,9 +9,10 @@ properly (server in its own process) by benchmarks/bench_load.py.
 
 from __future__ import annotations
 
-
 import pytest
 
+from server import crud
+from server.db import session_scope
 from tests.kit.harness import ServerProcess, run_async
 from tests.kit.workload import (
     Workload,
@@ -31,9 +32,6 @@ pytestmark = pytest.mark.reliability
 
 @pytest.fixture
 def load_study(settings) -> str:
-    from server import crud
-    from server.db import session_scope
-
     with session_scope(settings) as session:
         crud.ensure_study(session, STUDY, SCENES)
     return STUDY

@@ -6,13 +6,12 @@ from collections.abc import Iterator
 
 import pytest
 
-from server.config import Settings
+from server.config import Settings, get_settings
 
 
 @pytest.fixture
 def cli_env(settings: Settings, monkeypatch: pytest.MonkeyPatch) -> Iterator[Settings]:
     """`tidysim` commands in this test use the test's database (and no scene folders)."""
-    from server.config import get_settings
 
     monkeypatch.setenv("TIDYSIM_DATABASE_URL", settings.database_url)
     monkeypatch.delenv("TIDYSIM_SCENE_DIRS", raising=False)

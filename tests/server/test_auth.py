@@ -13,6 +13,7 @@ from __future__ import annotations
 import pytest
 from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
+from sqlalchemy import select
 
 from server import crud
 from server import models as m
@@ -147,8 +148,6 @@ def test_revoking_one_key_leaves_the_others_working(client: TestClient, settings
 
 
 def test_tokens_are_stored_only_as_hashes(client: TestClient, settings, study: str) -> None:
-    from sqlalchemy import select
-
     response = client.post(f"/api/studies/{study}/enrol", json={"consent": True})
     token = response.json()["token"]
     assert len(token) >= 4 + 43  # prefix + 256 bits in url-safe base64

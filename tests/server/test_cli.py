@@ -8,13 +8,12 @@ import pytest
 from fastapi.testclient import TestClient
 
 from server.cli import main
+from server.config import get_settings
 from tests.server.test_research_api import finish_participant
 
 
 @pytest.fixture
 def cli_env(settings, monkeypatch):
-    from server.config import get_settings
-
     monkeypatch.setenv("TIDYSIM_DATABASE_URL", settings.database_url)
     get_settings.cache_clear()
     yield settings
@@ -97,8 +96,6 @@ def test_create_and_revoke_key(cli_env, client: TestClient, capsys) -> None:
 
 
 def test_db_commands(tmp_path, monkeypatch, capsys) -> None:
-    from server.config import get_settings
-
     monkeypatch.setenv("TIDYSIM_DATABASE_URL", f"sqlite:///{tmp_path / 'fresh.db'}")
     monkeypatch.setenv("TIDYSIM_AUTO_UPGRADE", "false")
     get_settings.cache_clear()

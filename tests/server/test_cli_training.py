@@ -11,7 +11,10 @@ import pytest
 from fastapi.testclient import TestClient
 
 from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet
+from server import crud, model_registry
 from server.cli import main
+from server.config import get_settings
+from server.db import session_scope
 
 STUDY = "clitrain"
 
@@ -20,7 +23,6 @@ STUDY = "clitrain"
 def simulated(cli_env, tmp_path, monkeypatch, capsys):
     """A simulated study of 8 participants (two real scenes) in the test's database."""
     monkeypatch.setenv("TIDYSIM_DATA_DIR", str(tmp_path / "data"))
-    from server.config import get_settings
 
     get_settings.cache_clear()
     assert main(["simulate", "--study", STUDY, "--participants", "8", "--scenes", "dining,office", "--seed", "3"]) == 0
@@ -79,8 +81,6 @@ def test_models_fit_sets_every_neatnet_field_and_warns_of_a_collapsed_user_vecto
     metrics = versions[-1]["metrics"]
     assert metrics["settings"] == {"node_masking": 0.05, "scene_masking": 0.2, "beta": 20}
     assert metrics["user_kl"]["collapsed"] is True and "more scenes" in metrics["user_kl"]["warning"]
-    from server import crud, model_registry
-    from server.db import session_scope
 
     with session_scope(simulated) as session:
         row = model_registry.get_version(session, crud.get_study(session, STUDY), versions[-1]["version"])

@@ -11,12 +11,12 @@ import pytest
 
 from server.client import ApiRejected, ApiUnavailable, Client
 from server.config import Settings
+from server.main import create_app
 
 
 def test_the_in_process_client_works_where_the_calling_thread_already_runs_an_event_loop(settings: Settings) -> None:
     """A notebook, or Playwright's sync API in the same process, keeps a loop running in the main
     thread: a client that ran its own loop there refused every request."""
-    from server.main import create_app
 
     async def inside_a_running_loop() -> tuple[str, int]:
         with Client.in_process(create_app(settings)) as client:
@@ -33,7 +33,6 @@ def test_the_in_process_client_works_where_the_calling_thread_already_runs_an_ev
 
 def test_a_participant_journey_in_process(settings: Settings, study: str) -> None:
     """Enrol, save a draft and submit every scene, finish: the calls a browser makes."""
-    from server.main import create_app
 
     with Client.in_process(create_app(settings)) as client:
         participant = client.with_token(client.enrol(study, "P-client")["token"])
@@ -52,8 +51,6 @@ def test_a_participant_journey_in_process(settings: Settings, study: str) -> Non
 
 
 def test_a_redeemed_ticket_is_none_when_unknown(settings: Settings) -> None:
-    from server.main import create_app
-
     with Client.in_process(create_app(settings)) as client:
         assert client.redeem("participant", "no-such-ticket") is None
 

@@ -6,13 +6,15 @@ from __future__ import annotations
 
 import json
 from datetime import datetime, timedelta, timezone
+from urllib.parse import parse_qs, unquote, urlsplit
 
 import numpy as np
 from fastapi.testclient import TestClient
-from sqlalchemy import select, update
+from sqlalchemy import select, text, update
 
 from server import crud
 from server import models as m
+from server.cli import main
 from server.config import Settings
 from server.db import session_scope
 from tests.kit.api import bearer
@@ -177,8 +179,6 @@ def test_the_page_and_its_libraries_are_served_with_a_script_policy(client: Test
 
 
 def test_a_preview_ticket_shows_one_arrangement_once(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
-    from urllib.parse import parse_qs, unquote, urlsplit
-
     ids = people(client, study)
     issued = client.post(f"/api/studies/{study}/participants/{ids['half']}/preview", json={"scene": "abstract_1"}, headers=admin)
     assert issued.status_code == 201, issued.text
@@ -215,7 +215,6 @@ SORTED_BY = {  # the API's `sort` -> the ORDER BY expression of the test's own q
 def sql_order(settings: Settings, study: str, sort: str, descending: bool) -> list[str]:
     """Participant ids in the order of the database's own ORDER BY on the column (missing values
     last, ties in enrolment order)."""
-    from sqlalchemy import text
 
     taken = ("julianday(p.finished_at) - julianday(p.started_at)" if settings.database_url.startswith("sqlite")
              else "EXTRACT(EPOCH FROM p.finished_at - p.started_at)")  # fmt: skip
@@ -296,8 +295,6 @@ def test_an_export_of_the_selected_equals_the_full_export_filtered(client: TestC
 
 
 def test_the_cli_exports_the_selected_participants(cli_env, client: TestClient, admin: dict, study: str, tmp_path) -> None:
-    from server.cli import main
-
     ids = people(client, study)
     out = tmp_path / "selected.json"
     assert main(["export", "--study", study, "--participants", f"{ids['half']},{ids['draft']}", "--out", str(out)]) == 0
@@ -312,7 +309,6 @@ def test_the_cli_exports_the_selected_participants(cli_env, client: TestClient, 
 
 def new_test_link(client: TestClient, study: str, key: dict) -> tuple[str, str]:
     """Try the study: the test run's id to be and its link's ticket."""
-    from urllib.parse import parse_qs, urlsplit
 
     made = client.post(f"/api/studies/{study}/test-runs", headers=key)
     assert made.status_code == 201, made.text
@@ -381,8 +377,6 @@ def test_a_test_run_is_marked_and_left_out_unless_asked_for(client: TestClient, 
 def test_the_studies_list_counts_participants_without_test_runs(
     client: TestClient, admin: dict, study: str, settings: Settings, cli_env, capsys
 ) -> None:
-    from server.cli import main
-
     other = client.post("/api/studies", json={"name": "counted-other", "scenes": ["office"]}, headers=admin).json()
     assert (other["participants"], other["test_runs"]) == (0, 0)
     ids = people(client, study)

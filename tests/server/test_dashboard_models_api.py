@@ -8,8 +8,11 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from model.evaluation import participant_examples
+from model.methods.base import save_method
 from server import crud, datasets, model_registry
 from server.db import session_scope
+from server.model_commands import fit_method
 from sim_scenes.simulated import save_truth, simulate_dataset
 from sim_scenes.truth import study_sidecar_path
 from tests.kit.api import bearer
@@ -21,8 +24,6 @@ SCENES = ["dining"]
 @pytest.fixture(scope="module")
 def fitted(tmp_path_factory) -> dict:
     """A simulated 10-participant study, its truth, a NeatNet (few epochs) and a Mean-Position."""
-    from model.methods.base import save_method
-    from server.model_commands import fit_method
 
     work = tmp_path_factory.mktemp("space")
     dataset, truth = simulate_dataset(STUDY, SCENES, 10, seed=2)
@@ -55,8 +56,6 @@ def scoped_key(settings, studies: list[str]) -> dict[str, str]:
 
 
 def test_user_space_is_a_point_per_participant_from_the_model(client: TestClient, admin: dict, served: dict, settings) -> None:
-    from model.evaluation import participant_examples
-
     r = client.get(f"/api/studies/{STUDY}/models/1/user-space", headers=admin)
     assert r.status_code == 200, r.text
     space = r.json()

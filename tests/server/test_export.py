@@ -17,6 +17,7 @@ from datetime import datetime, timezone
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
+from server import crud
 from server import models as m
 from server.db import session_scope
 from server.security import hash_secret, new_public_id, new_secret
@@ -148,8 +149,6 @@ def test_deleting_a_participant_removes_them_from_every_export_and_table(client:
 
 
 def test_researcher_actions_are_in_the_audit_log(client: TestClient, settings, admin: dict, study: str) -> None:
-    from server import crud
-
     with session_scope(settings) as session:
         colleague = bearer(crud.create_api_key(session, "colleague"))
     pid = write_participant(client, study, 1, admin)[0]

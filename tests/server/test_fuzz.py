@@ -28,10 +28,12 @@ from __future__ import annotations
 import os
 from collections import Counter
 from collections.abc import Iterator
+from datetime import datetime
 from pathlib import Path
 
 import pytest
 import schemathesis
+from fastapi.testclient import TestClient
 from hypothesis import HealthCheck
 from hypothesis import settings as hypothesis_settings
 from schemathesis.config._operations import OperationConfig, OperationsConfig
@@ -42,12 +44,18 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
+from model.methods.base import save_method
 from server import crud, datasets, model_registry
 from server import models as m
 from server.config import Settings
 from server.db import engine_for, session_scope, upgrade
+from server.main import create_app
+from server.model_commands import fit_method
+from server.schemas import SaveIn
 from server.security import hash_secret, new_public_id, new_secret
 from sim_scenes.catalog import get_scene
+from sim_scenes.dataset import Placement
+from sim_scenes.simulated import simulate_dataset
 from tests.kit.api import bearer
 from tests.kit.postgres import drop_postgres, fresh_postgres_url
 from tests.server.access import rule_for
@@ -81,9 +89,6 @@ CHECKS = [schemathesis.checks.not_a_server_error, status_code_conformance, conte
 @pytest.fixture(scope="session")
 def simulated_study(tmp_path_factory) -> dict:
     """A simulated dataset and a fitted Mean-Position saved as a weights-only file (made once)."""
-    from model.methods.base import save_method
-    from server.model_commands import fit_method
-    from sim_scenes.simulated import simulate_dataset
 
     work = tmp_path_factory.mktemp("fuzz-model")
     dataset, _ = simulate_dataset(STUDY, SCENES, 8, seed=0)
@@ -130,8 +135,6 @@ class FuzzWorld:
 
     def fresh_participant_token(self, finished_scenes: bool = False) -> str:
         """A new participant of the study; with `finished_scenes` every scene already submitted."""
-        from server.schemas import SaveIn
-        from sim_scenes.dataset import Placement
 
         with session_scope(self.settings) as session:
             participant, token, _ = crud.enrol(session, self.reopen_study(session), external_id=None)
@@ -246,7 +249,6 @@ def fuzz_world(request: pytest.FixtureRequest, tmp_path_factory, simulated_study
         url = fresh_postgres_url(request.getfixturevalue("postgres_template"))
     settings = Settings(database_url=url, data_dir=folder / "data", enrol_rate_per_minute=1_000_000,
                         invalid_rate_per_minute=1_000_000, auto_upgrade=False)  # fuzzing the routes, not the limits
-    from server.main import create_app
 
     world = FuzzWorld(settings, simulated_study)
     world.app = create_app(settings)  # type: ignore[attr-defined]
@@ -332,7 +334,6 @@ def test_the_tally_fails_an_operation_that_never_got_through() -> None:
 def test_timestamps_carry_their_time_zone_on_every_database(client, admin: dict, study: str) -> None:
     """SQLite drops the zone of a stored datetime; answers said "2026-01-01T10:00:00" (not an
     RFC 3339 date-time, and different from PostgreSQL's) until the column type restored UTC."""
-    from datetime import datetime
 
     client.post(f"/api/studies/{study}/enrol", json={"consent": True})
     created = client.get(f"/api/studies/{study}", headers=admin).json()["created_at"]
@@ -364,9 +365,6 @@ def test_a_rating_is_stored_not_a_503(settings: Settings, simulated_study: dict)
     """Found by the fuzzer: every rating PUT on PostgreSQL answered 503: SELECT ... FOR UPDATE over
     the outer join of RatingItem.scene was refused (FeatureNotSupported). Fixed in server/ratings.py
     by its owner (c95f898)."""
-    from fastapi.testclient import TestClient
-
-    from server.main import create_app
 
     world = FuzzWorld(settings, simulated_study)
     token = world.fresh_rater_token(rated=False)

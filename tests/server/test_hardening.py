@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 from server import crud
 from server.cli import main
 from server.config import Settings
-from server.db import engine_for, session_scope
+from server.db import engine_for, ensure_schema, session_scope, upgrade
 from server.security import private_dir
 from tests.kit.api import bearer
 from tests.server.test_auth import make_rater
@@ -70,7 +70,6 @@ def _mode(path: Path) -> int:
 def test_the_sqlite_database_and_model_folders_are_private(tmp_path: Path) -> None:
     database = tmp_path / "new.db"
     url = f"sqlite:///{database}"
-    from server.db import upgrade
 
     upgrade(url)
     with engine_for(url).connect() as conn:  # WAL files appear with the first connection
@@ -90,8 +89,6 @@ def test_the_sqlite_database_and_model_folders_are_private(tmp_path: Path) -> No
 
 
 def test_a_new_settings_database_is_private(tmp_path: Path) -> None:
-    from server.db import ensure_schema
-
     settings = Settings(database_url=f"sqlite:///{tmp_path / 'auto.db'}")
     ensure_schema(settings)
     assert _mode(tmp_path / "auto.db") == 0o600

@@ -14,6 +14,7 @@ from sqlalchemy.engine import make_url
 
 from server import crud, db
 from server import models as m
+from server.cli import main
 from server.config import Settings
 from server.db import session_scope
 from tests.kit.api import bearer
@@ -87,8 +88,6 @@ def test_revoking_ones_own_key_signs_one_out(client: TestClient, admin: dict) ->
 
 
 def test_the_cli_lists_keys(cli_env, client: TestClient, admin: dict, study: str, capsys) -> None:
-    from server.cli import main
-
     client.post("/api/keys", json={"name": "Ana", "studies": [study]}, headers=admin)
     assert main(["admin", "revoke-key", "Ana"]) == 0
     capsys.readouterr()

@@ -11,6 +11,7 @@ import yaml
 from fastapi.testclient import TestClient
 
 from server.cli import main
+from server.config import get_settings
 from tests.kit.api import bearer
 
 SCENES = 100
@@ -55,8 +56,6 @@ def take_part(client: TestClient, study: str, index: int) -> None:
 
 @pytest.mark.slow
 def test_a_study_of_100_authored_scenes_end_to_end(cli_env, client: TestClient, admin: dict, tmp_path: Path, monkeypatch) -> None:
-    from server.config import get_settings
-
     ids = author_scenes(tmp_path / "scenes")
     monkeypatch.setenv("TIDYSIM_SCENE_DIRS", str(tmp_path / "scenes"))
     get_settings.cache_clear()

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import pytest
-from sqlalchemy import inspect
+from alembic.autogenerate import compare_metadata
+from alembic.runtime.migration import MigrationContext
+from sqlalchemy import inspect, text
 
 from server import db
 from server.config import Settings
@@ -49,8 +51,6 @@ def test_embedded_default_upgrades_itself(tmp_path) -> None:
 
 def test_models_match_migrations(empty_url: str) -> None:
     """autogenerate finds nothing to change after upgrading: the ORM and migrations agree."""
-    from alembic.autogenerate import compare_metadata
-    from alembic.runtime.migration import MigrationContext
 
     db.upgrade(empty_url)
     with db.engine_for(empty_url).connect() as conn:
@@ -59,8 +59,6 @@ def test_models_match_migrations(empty_url: str) -> None:
 
 
 def test_0008_gives_every_study_its_consent_text_as_version_1(empty_url: str) -> None:
-    from sqlalchemy import text
-
     db.upgrade(empty_url, "0007")
     with db.engine_for(empty_url).begin() as conn:
         conn.execute(text("INSERT INTO studies (name, title, consent_text, instructions, status, ask_for_computer, created_at) "
@@ -78,8 +76,6 @@ def test_0008_gives_every_study_its_consent_text_as_version_1(empty_url: str) ->
 
 
 def test_0009_adds_a_keys_last_use_and_takes_it_away(empty_url: str) -> None:
-    from sqlalchemy import text
-
     db.upgrade(empty_url, "0008")
     with db.engine_for(empty_url).begin() as conn:
         conn.execute(text("INSERT INTO api_keys (name, key_hash, created_at) VALUES ('old', :h, '2026-01-02 10:00:00+00:00')"),

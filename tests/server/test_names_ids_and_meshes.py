@@ -17,6 +17,7 @@ from server import crud
 from server.cli import main
 from server.config import Settings
 from server.db import session_scope
+from server.ui.look import object_mesh
 from sim_scenes.catalog import SCENES_DIR
 from sim_scenes.schema import Mesh, SceneObject
 from tests.kit.api import bearer
@@ -90,8 +91,6 @@ def test_an_import_may_not_give_a_catalogue_id_to_another_scene(client: TestClie
 def test_a_mesh_that_does_not_load_is_drawn_as_its_shape_and_logged(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
-    from server.ui.look import object_mesh
-
     (tmp_path / "broken.stl").write_bytes(b"\x00\x01garbage" * 100)
     monkeypatch.setenv("TIDYSIM_MESH_DIRS", str(tmp_path))
     for file in ("broken.stl", "/etc/passwd", "missing.stl"):

@@ -8,8 +8,12 @@ import math
 import pytest
 from fastapi.testclient import TestClient
 
+from server.crud import SEQ_STEP
+from server.ui.api_client import RestClient
+from server.ui.session import Autosaver
 from sim_scenes.catalog import get_scene
 from tests.kit.api import bearer
+from tests.kit.driver import wait_until
 
 
 def enrol(client: TestClient, study: str, external_id: str | None = None) -> tuple[str, dict[str, str]]:
@@ -133,10 +137,6 @@ def test_replays_and_out_of_order_saves_never_go_backwards(client: TestClient, s
 def test_no_seq_a_token_sends_locks_the_scene(client: TestClient, study: str) -> None:
     """The schema's largest seq, huge jumps and a walk up in the largest allowed
     steps never leave the participant's own client unable to save and submit."""
-    from server.crud import SEQ_STEP
-    from server.ui.api_client import RestClient
-    from server.ui.session import Autosaver
-    from tests.kit.driver import wait_until
 
     _, me = enrol(client, study)
     url = "/api/participant/scenes/abstract_1/draft"

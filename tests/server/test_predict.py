@@ -3,17 +3,29 @@ lists with unseen names), clear errors, model swaps under load, refused checkpoi
 
 from __future__ import annotations
 
+import math
+import subprocess
+import sys
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import httpx
 import pytest
 import torch
 from fastapi.testclient import TestClient
 
+from model import embeddings
+from model.methods.base import save_method
 from server import crud, datasets, model_registry
+from server.cli import main
+from server.config import get_settings
 from server.db import session_scope
+from server.main import create_app
+from server.model_commands import fit_method
+from sim_scenes.catalog import catalog
 from sim_scenes.simulated import simulate_dataset
+from tests.server.test_scenes import write_scene
 
 SCENES = ["dining", "office"]
 BASELINES = ["Nearest-Neighbour", "Weighted-kNN-Regression", "Mean-With-Offset", "kNN-Scene-Projection"]
@@ -22,8 +34,6 @@ BASELINES = ["Nearest-Neighbour", "Weighted-kNN-Regression", "Mean-With-Offset",
 @pytest.fixture(scope="module")
 def fitted(tmp_path_factory) -> dict:
     """A small simulated study and two fitted methods saved as weights-only files (fitted once)."""
-    from model.methods.base import save_method
-    from server.model_commands import fit_method
 
     work = tmp_path_factory.mktemp("fitted")
     dataset, _ = simulate_dataset("sim", SCENES, 12, seed=0)
@@ -78,8 +88,6 @@ def test_neatnet_places_unseen_object_names(client: TestClient, admin: dict, ser
 
 def test_a_scene_in_the_servers_scene_folders_is_a_target(settings, admin: dict, served: dict, tmp_path: Path) -> None:
     """A scene of TIDYSIM_SCENE_DIRS, in no study, is found by /predict as by study creation."""
-    from server.main import create_app
-    from tests.server.test_scenes import write_scene
 
     write_scene(tmp_path / "lab", "counter")
     body = {"study": "sim", "method": "NeatNet", "examples": EXAMPLES, "target": {"scene": "counter"}}
@@ -110,7 +118,6 @@ def test_participant_examples(client: TestClient, admin: dict, served: dict) -> 
 def test_names_never_seen_anywhere_are_placed(client: TestClient, admin: dict, served: dict) -> None:
     """Names that no catalogue scene has (so never in training) still get a pose on the surface,
     and the answer depends on the names (the word embeddings are used)."""
-    from sim_scenes.catalog import catalog
 
     known = {o.name for s in catalog().values() for o in s.objects} | {o.id for s in catalog().values() for o in s.objects}
     names = ["pineapple", "stapler", "umbrella", "guitar"]
@@ -173,8 +180,6 @@ def test_predict_transport_errors_match_the_rest_of_the_api(client: TestClient, 
 
 
 def test_predict_answers_cross_origin_requests_when_cors_is_configured(settings, served: dict, researcher_key: str) -> None:
-    from server.main import create_app
-
     app = create_app(settings.model_copy(update={"cors_origins": ["https://lab.example"]}))
     with TestClient(app) as client:
         r = client.post("/predict", json={"study": "sim", "examples": EXAMPLES, "target": {"scene": "dining"}},
@@ -187,7 +192,6 @@ def test_swap_while_requests_are_in_flight(live_server, admin: dict, served: dic
     every answer comes from a whole model (version and method agree), and a request that ran
     entirely after an activation returned (with no other activation begun meanwhile) is answered
     by the newly active version: the swap needs no restart."""
-    import httpx
 
     stop = threading.Event()
     progress = threading.Condition()
@@ -307,8 +311,6 @@ class Touch:
 @pytest.mark.slow  # two client processes against the live server
 def test_robot_client_example_prints_the_tidy_arrangement(live_server, admin: dict, served: dict) -> None:
     """examples/robot_client.py, as a robot would run it, against a live server."""
-    import subprocess
-    import sys
 
     script = Path(__file__).resolve().parents[2] / "examples" / "robot_client.py"
     env = {"TIDYSIM_URL": live_server.url, "TIDYSIM_KEY": admin["Authorization"].removeprefix("Bearer "), "PATH": ""}
@@ -327,8 +329,6 @@ def test_cli_lists_and_activates_and_the_server_follows(settings, client: TestCl
                                                         monkeypatch, capsys) -> None:
     """`tidysim models list / activate` in another "process" (the CLI); the running app answers
     with the newly active version at the next request, without a restart."""
-    from server.cli import main
-    from server.config import get_settings
 
     monkeypatch.setenv("TIDYSIM_DATABASE_URL", settings.database_url)
     monkeypatch.setenv("TIDYSIM_DATA_DIR", str(settings.data_dir))
@@ -365,7 +365,6 @@ def ask(http, **body):
 @pytest.fixture
 def http(live_server, admin: dict, served: dict):
     """A client of the real server (uvicorn on a loopback port) with the fitted versions registered."""
-    import httpx
 
     with httpx.Client(base_url=live_server.url, headers=admin, timeout=60) as client:
         yield client
@@ -476,8 +475,6 @@ def test_bad_robot_requests_are_clear(client: TestClient, admin: dict, served: d
 def test_models_fit_sets_k(settings, client: TestClient, admin: dict, served: dict, monkeypatch, capsys) -> None:
     """`tidysim models fit --set k=1` stores a kNN method answering with one neighbour; a setting
     the method does not have is refused by name."""
-    from server.cli import main
-    from server.config import get_settings
 
     monkeypatch.setenv("TIDYSIM_DATABASE_URL", settings.database_url)
     monkeypatch.setenv("TIDYSIM_DATA_DIR", str(settings.data_dir))
@@ -501,7 +498,6 @@ def test_models_fit_sets_k(settings, client: TestClient, admin: dict, served: di
 
 def on_the_surface(pose: dict, size: tuple, surface: tuple) -> bool:
     """The footprint (size at the pose's yaw) lies on the surface."""
-    import math
 
     c, s = abs(math.cos(pose["yaw"])), abs(math.sin(pose["yaw"]))
     hx, hy = (c * size[0] + s * size[1]) / 2, (s * size[0] + c * size[1]) / 2
@@ -581,9 +577,6 @@ def test_an_inline_target_that_is_a_trained_scene_is_answered_as_that_scene(http
 def phrase_fitted(tmp_path_factory, fitted: dict) -> Path:
     """NeatNet trained with the phrase backend (all-minilm-l6-v2) while the process's configured
     word vectors are GloVe, saved as a method file."""
-    from model import embeddings
-    from model.methods.base import save_method
-    from server.model_commands import fit_method
 
     work = tmp_path_factory.mktemp("phrases")
     before = embeddings.SETTINGS.source

@@ -3,12 +3,18 @@ study's pinned scenes are read once per STUDY_CACHE_SECONDS, and read again afte
 
 from __future__ import annotations
 
+import queue
+
 from cachetools import TTLCache
 
-from server import model_registry
+from model.data import Pose
+from model.methods.base import Target
+from server import model_registry, predict
 from server.config import Settings
 from server.db import session_scope
-from server.predict import study_ref
+from server.predict import inline_scene, stored_match, study_ref
+from server.schemas import ObjectIn
+from sim_scenes.catalog import get_scene
 
 
 class Clock:
@@ -45,9 +51,6 @@ def test_the_loaded_models_keep_a_bounded_study_cache() -> None:
 def test_a_batch_takes_what_the_event_loop_queues_while_the_service_yields(monkeypatch) -> None:
     """_drain yields the GIL when the queue is empty and looks again as long as a yield found more:
     here the first two yields let two more requests in, the third finds none and ends the batch."""
-    import queue
-
-    from server import predict
 
     jobs: queue.SimpleQueue = queue.SimpleQueue()
     for name in ("a", "b"):
@@ -69,12 +72,6 @@ def test_a_batch_takes_what_the_event_loop_queues_while_the_service_yields(monke
 
 
 def test_an_inline_tables_match_to_a_trained_scene_is_kept_per_candidates() -> None:
-    from model.data import Pose
-    from model.methods.base import Target
-    from server.predict import inline_scene, stored_match
-    from server.schemas import ObjectIn
-    from sim_scenes.catalog import get_scene
-
     office = get_scene("office")
     objects = [ObjectIn(name=o.name.upper(), size=o.size) for o in office.objects]
     objects[0] = ObjectIn(name=objects[0].name, size=objects[0].size, x=0.1, y=0.1)

@@ -12,6 +12,7 @@ import torch
 from model.data import ObjectIndex, SceneInstance, known_instance, object_key, pack_scenes
 from model.methods.base import Pose, UserExamples, target_from_names
 from model.neatnet import Observation, yaw_from_output
+from server.model_commands import fit_method
 from sim_scenes.catalog import get_scene
 from sim_scenes.simulated import simulate_dataset
 
@@ -21,7 +22,6 @@ SCENES = ["dining", "office"]
 @pytest.fixture(scope="module")
 def neatnet(tmp_path_factory):
     """A NeatNet with the observed-object context, fitted briefly on a small simulated study."""
-    from server.model_commands import fit_method
 
     dataset, _ = simulate_dataset("sim", SCENES, 8, seed=0)
     method, _ = fit_method(dataset, "NeatNet", SCENES, n_test=2, seed=0, epochs=5, work_dir=tmp_path_factory.mktemp("fit"),

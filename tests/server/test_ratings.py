@@ -15,9 +15,18 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
+from model.experiments.data import GroundTruth
+from model.methods.base import Pose, available_methods, save_method
 from server import crud, datasets, model_registry, ratings
 from server import models as m
+from server.cli import main
+from server.client import Client
+from server.config import get_settings
 from server.db import session_scope
+from server.model_commands import fit_method
+from server.rating_commands import simulate_raters
+from server.schemas import RatingRoundOut
+from sim_scenes.schema import Scene
 from sim_scenes.simulated import save_truth, simulate_dataset
 
 SCENES = ["dining", "office"]
@@ -28,8 +37,6 @@ _generated: dict[tuple, dict] = {}
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> dict:
     """A simulated study of real scenes with its truth sidecar, and a NeatNet fitted once."""
-    from model.methods.base import save_method
-    from server.model_commands import fit_method
 
     work = tmp_path_factory.mktemp("rating")
     dataset, truth = simulate_dataset("sim", SCENES, 12, seed=1)
@@ -140,8 +147,6 @@ def test_round_errors_are_clear(client: TestClient, admin: dict, served: dict) -
 
 
 def test_round_over_the_cli(cli_env, served: dict, capsys) -> None:
-    from server.cli import main
-
     rater = served["test_ids"][1]
     niceness = os.nice(0)
     assert main(["ratings", "create", "--study", "sim", "--name", "cli-round", "--participants", rater,
@@ -165,8 +170,6 @@ def test_round_over_the_cli(cli_env, served: dict, capsys) -> None:
 
 @pytest.fixture
 def cli_env(settings, monkeypatch):
-    from server.config import get_settings
-
     monkeypatch.setenv("TIDYSIM_DATABASE_URL", settings.database_url)
     monkeypatch.setenv("TIDYSIM_DATA_DIR", str(settings.data_dir))
     get_settings.cache_clear()
@@ -178,8 +181,6 @@ def cli_env(settings, monkeypatch):
 
 
 def test_raters_never_see_a_method(client: TestClient, admin: dict, served: dict) -> None:
-    from model.methods.base import available_methods
-
     names = [n.lower() for n in available_methods()]
     assert "neatnet" in names and "pose-graph" in names
     out = create(client, admin)
@@ -330,8 +331,6 @@ def test_results_reflect_exactly_the_ratings(client: TestClient, admin: dict, se
 
 
 def main_ok(argv: list[str], capsys) -> bool:
-    from server.cli import main
-
     return main(argv) == 0
 
 
@@ -339,11 +338,6 @@ def test_simulated_round_end_to_end(client: TestClient, admin: dict, settings, s
     """Simulated raters answer through the rater API (the proxy rating of their error against
     their noise-free ideal); results then hold every arrangement, and better arrangements of a
     rater get higher ratings."""
-    from model.experiments.data import GroundTruth
-    from model.methods.base import Pose
-    from server.client import Client
-    from server.rating_commands import simulate_raters
-    from server.schemas import RatingRoundOut
 
     out = RatingRoundOut.model_validate(create(client, admin, "sim-round"))
     simulate_raters(out, served["truth"], Client(client))
@@ -355,7 +349,6 @@ def test_simulated_round_end_to_end(client: TestClient, admin: dict, settings, s
     for rater in out.raters:
         listing = client.get("/api/rater/items", headers=bearer(rater.token)).json()
         assert listing["state"] == "finished"
-        from sim_scenes.schema import Scene
 
         scored = []
         for item in listing["items"]:
@@ -371,7 +364,6 @@ def test_one_round_name_in_two_studies(client: TestClient, admin: dict, settings
     NeatNet version) creates a round of a name the first one uses, with a key that reaches only
     it; results are found within the study, and a name alone that two studies use is refused
     until the study is named (REST: the study's route; CLI: --study)."""
-    from server.cli import main
 
     create(client, admin, "r1", participants=[served["test_ids"][0]])
     renamed = {p.id: "two-" + p.id for p in served["dataset"].participants}

@@ -8,7 +8,12 @@ import json
 
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy.exc import IntegrityError
 
+from server import models as m
+from server.cli import database_error_message
+from server.db import session_scope
+from server.errors import error_response
 from tests.server.test_participant_api import enrol, export, full_placements
 
 
@@ -161,12 +166,6 @@ def test_a_valid_file_still_imports_and_yaw_is_normalised(client: TestClient, ad
 def test_integrity_conflicts_are_409_without_the_rows(settings) -> None:
     """A unique constraint the checks did not foresee is a 409 naming the conflict, never a 503
     'database unavailable', and neither REST nor the CLI shows the statement's parameters."""
-    from sqlalchemy.exc import IntegrityError
-
-    from server import models as m
-    from server.cli import database_error_message
-    from server.db import session_scope
-    from server.errors import error_response
 
     with pytest.raises(IntegrityError) as caught, session_scope(settings) as session:
         session.add_all([m.ApiKey(name="one", key_hash="secret-hash-1"), m.ApiKey(name="two", key_hash="secret-hash-1")])

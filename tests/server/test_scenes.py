@@ -10,9 +10,11 @@ import yaml
 from fastapi.testclient import TestClient
 
 from server.cli import main
-from server.config import Settings
+from server.config import Settings, get_settings
+from server.main import create_app
 from sim_scenes.catalog import SCENES_DIR, catalog
 from tests.kit.api import bearer
+from tests.server.test_research_api import finish_participant
 
 
 def scene_data(scene_id: str, objects: int = 3, **changes: object) -> dict:
@@ -34,7 +36,6 @@ def write_scene(folder: Path, scene_id: str, **changes: object) -> Path:
 
 def other_host(settings: Settings, **changes: object) -> TestClient:
     """A second server on the same database, without this host's scene folders."""
-    from server.main import create_app
 
     return TestClient(create_app(settings.model_copy(update={"scene_dirs": [], **changes})))
 
@@ -101,8 +102,6 @@ def test_versions_are_assigned_and_studies_keep_theirs(cli_env: Settings, admin:
 
 
 def test_import_of_a_bundled_id_with_another_definition_is_refused(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:
-    from tests.server.test_research_api import finish_participant
-
     body = {"name": "paper", "scenes": ["abstract_1", "dining"]}
     assert client.post("/api/studies", json=body, headers=admin).status_code == 201
     finish_participant(client, "paper", "A")
@@ -137,8 +136,6 @@ def test_folder_scenes_serve_studies_and_a_conflict_is_a_clear_422(settings: Set
 
 
 def test_list_shows_every_source_and_names_problems(cli_env: Settings, tmp_path: Path, monkeypatch, capsys) -> None:
-    from server.config import get_settings
-
     assert main(["scenes", "add", str(write_scene(tmp_path / "added", "bedside"))]) == 0
     write_scene(tmp_path / "lab", "kitchen")
     write_scene(tmp_path / "lab", "broken", surface={"width": 0, "depth": 1})
@@ -155,8 +152,6 @@ def test_list_shows_every_source_and_names_problems(cli_env: Settings, tmp_path:
 
 
 def test_validate_checks_the_bundled_files_the_folders_or_the_files_given(cli_env: Settings, tmp_path: Path, monkeypatch, capsys) -> None:
-    from server.config import get_settings
-
     assert main(["scenes", "validate"]) == 0
     assert f"{len(catalog())} of {len(catalog())} scene file(s) valid" in capsys.readouterr().out
     bad = write_scene(tmp_path, "bad_builder", objects=2)

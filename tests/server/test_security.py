@@ -8,9 +8,12 @@ import hmac
 import json
 import logging
 import re
+import threading
+import time
 
 import httpx
 import pytest
+import uvicorn
 from fastapi.testclient import TestClient
 from sqlalchemy import inspect, select, text
 
@@ -132,11 +135,6 @@ class LoggingServer(LiveServer):
     """LiveServer with uvicorn's access and error logs on and left to propagate to caplog."""
 
     def __init__(self, settings: Settings) -> None:
-        import threading
-        import time
-
-        import uvicorn
-
         config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=0, log_config=None, log_level="debug", access_log=True)
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from server import crud
+from server.cli import main
 from server.client import Client
 from server.config import Settings
 from server.datasets import export_study
@@ -40,8 +42,6 @@ def _assert_export_matches_generator(exported: Dataset, study: str, n: int, seed
 
 
 def test_simulate_75_participants_in_process_lands_in_the_database(tmp_path: Path) -> None:
-    from server.cli import main
-
     url = f"sqlite:///{tmp_path / 'sim.db'}"
     upgrade(url)
     truth_path = tmp_path / "truth.json"
@@ -54,7 +54,6 @@ def test_simulate_75_participants_in_process_lands_in_the_database(tmp_path: Pat
 
 
 def test_simulate_can_export_the_dataset_with_the_truth_beside_it(tmp_path: Path) -> None:
-    from server.cli import main
     url = f"sqlite:///{tmp_path / 'sim.db'}"
     upgrade(url)
     out = tmp_path / "data" / "small.json"
@@ -64,8 +63,6 @@ def test_simulate_can_export_the_dataset_with_the_truth_beside_it(tmp_path: Path
 
 
 def test_simulate_against_a_running_server_with_a_researcher_key(live_server, researcher_key: str, settings: Settings, tmp_path: Path) -> None:
-    from server.cli import main
-
     truth_path = tmp_path / "truth.json"
     argv = ["simulate", "--study", "remote", "--participants", "4", "--seed", "2", "--url", live_server.url,
             "--key", researcher_key, "--truth", str(truth_path), "--export", str(tmp_path / "remote.json")]
@@ -77,8 +74,6 @@ def test_simulate_against_a_running_server_with_a_researcher_key(live_server, re
 
 
 def test_simulate_into_a_study_that_does_not_exist_remotely_says_so(live_server, capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    from server.cli import main
-
     argv = ["simulate", "--study", "missing", "--participants", "2", "--url", live_server.url, "--truth", str(tmp_path / "t.json")]
     assert main(argv) == 2
     assert "enrol sim-0001: HTTP 404" in capsys.readouterr().err
@@ -88,7 +83,6 @@ def test_simulate_into_a_study_that_does_not_exist_remotely_says_so(live_server,
 def test_simulating_twice_enrols_the_same_participants_again(client, settings: Settings, researcher_key: str) -> None:
     """Re-running into the same study finds the participants (by external id) already done
     and stops with a message instead of storing anything twice."""
-    from server import crud
 
     with session_scope(settings) as session:
         crud.ensure_study(session, "again", ["dining"], title="again")

@@ -9,6 +9,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from server.cli import main
+from server.config import get_settings
 from tests.server.test_participant_api import enrol
 from tests.server.test_scenes import write_scene
 
@@ -99,8 +100,6 @@ def test_update_and_close(cli_env, client: TestClient, admin: dict, capsys) -> N
 
 
 def test_a_study_of_folder_scenes(cli_env, client: TestClient, admin: dict, tmp_path: Path, monkeypatch, capsys) -> None:
-    from server.config import get_settings
-
     write_scene(tmp_path / "lab", "kitchen")
     assert main(["studies", "create", "lab", "--scenes", "kitchen"]) == 2
     assert "scene 'kitchen' is not in the catalogue" in capsys.readouterr().err
@@ -112,8 +111,6 @@ def test_a_study_of_folder_scenes(cli_env, client: TestClient, admin: dict, tmp_
 
 
 def test_listing_studies_where_there_is_no_database_says_so_and_creates_none(tmp_path: Path, monkeypatch, capsys) -> None:
-    from server.config import get_settings
-
     missing = tmp_path / "elsewhere" / "tidysim.db"
     monkeypatch.setenv("TIDYSIM_DATABASE_URL", f"sqlite:///{missing}")
     get_settings.cache_clear()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -165,7 +166,6 @@ def test_an_edited_folder_file_is_seen_without_a_restart(tmp_path: Path) -> None
     assert load_catalogue([tmp_path]).get("kitchen").title == "Our kitchen"
     data = yaml.safe_load(path.read_text()) | {"title": "Edited"}
     path.write_text(yaml.safe_dump(data))
-    import os
 
     os.utime(path, ns=(path.stat().st_atime_ns, path.stat().st_mtime_ns + 1_000_000))  # a clearly later mtime
     assert load_catalogue([tmp_path]).get("kitchen").title == "Edited"

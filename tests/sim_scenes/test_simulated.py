@@ -3,13 +3,21 @@ shape arrangements consistently, ideals for unseen scenes and objects, the truth
 
 from __future__ import annotations
 
+import gzip
+import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
+from server.cli import main
+from server.config import get_settings
+from server.db import upgrade
 from sim_scenes.catalog import PAPER_SCENES
+from sim_scenes.dataset import Placement, load
 from sim_scenes.schema import Mesh, Scene, SceneObject, Surface
 from sim_scenes.simulated import (
     Profile,
@@ -25,6 +33,7 @@ from sim_scenes.simulated import (
     save_truth,
     simulate_dataset,
 )
+from sim_scenes.truth import load_study_truth, parse_study_truth
 from tests.sim_scenes.helpers import plausibility_problems
 
 PAPER = list(PAPER_SCENES)
@@ -40,8 +49,6 @@ def _by_id(placements) -> dict:
 
 
 def _with(profile: Profile, **changes) -> Profile:
-    from dataclasses import replace
-
     return replace(profile, **changes)
 
 
@@ -284,8 +291,6 @@ def test_drafts_grow_towards_the_final_arrangement(population, scenes) -> None:
 
 
 def test_arrangement_error_and_proxy_rating() -> None:
-    from sim_scenes.dataset import Placement
-
     truth = [Placement(object="a", x=0.0, y=0.0), Placement(object="b", x=1.0, y=0.0)]
     pred = [Placement(object="a", x=0.03, y=0.04), Placement(object="b", x=1.0, y=0.0)]
     assert arrangement_error_cm(pred, truth) == pytest.approx(2.5)
@@ -320,10 +325,6 @@ def test_sidecar_carries_labels_and_ideals_for_any_generator(tmp_path: Path) -> 
     """The simulator writes the generic format (labels, ideals, the scenes' key labels); an outside
     file keyed by external id is found for a dataset whose ids a server changed; version 1 files
     are still read."""
-    import gzip
-    import json
-
-    from sim_scenes.truth import load_study_truth, parse_study_truth
 
     dataset, truth = simulate_dataset("s", ["dining", "abstract_1"], 3, seed=2)
     save_truth(truth, tmp_path / "s.json")
@@ -350,8 +351,6 @@ def test_sidecar_carries_labels_and_ideals_for_any_generator(tmp_path: Path) -> 
     ({"scene_labels": {"dining": ["mood"]}}, "no participant has the labels ['mood']"),
 ])
 def test_a_broken_sidecar_is_refused_naming_the_problem(change, message) -> None:
-    from sim_scenes.truth import parse_study_truth
-
     data = {"format": "tidysim-truth", "version": 2, "study": "x", "participants": [{"participant_id": "a"}], **change}
     with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
         parse_study_truth(data, "lab.truth.json")
@@ -394,13 +393,6 @@ def test_generic_rules_use_names_sizes_and_the_surface(population) -> None:
 def test_simulate_arranges_scene_files_from_a_folder(tmp_path: Path, monkeypatch) -> None:
     """`tidysim simulate --scenes` on a researcher's own scene files (TIDYSIM_SCENE_DIRS): the
     export has them and the sidecar has every participant's ideal of them."""
-    import yaml
-
-    from server.cli import main
-    from server.config import get_settings
-    from server.db import upgrade
-    from sim_scenes.dataset import load
-    from sim_scenes.truth import load_study_truth
 
     folder = tmp_path / "lab"
     folder.mkdir()

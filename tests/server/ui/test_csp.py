@@ -11,6 +11,7 @@ import re
 
 import httpx
 import pytest
+import viser
 
 from server.ui import chrome, csp, viser_compat
 
@@ -46,8 +47,6 @@ def test_frame_ancestors_are_the_rest_app_and_the_request_s_host_name_only() -> 
 
 @pytest.fixture
 def viser_server():
-    import viser
-
     csp.install("http://127.0.0.1:7999")  # as start_ui: a policy before the server starts (and its hook)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     csp.install("http://127.0.0.1:8000", port=server.get_port())  # this server's own: others keep theirs
@@ -71,7 +70,6 @@ def test_every_http_answer_of_viser_carries_the_headers(viser_server) -> None:
 def test_each_viser_server_carries_its_own_rest_apps_policy(viser_server) -> None:
     """Two 3D apps in one process (a test run's stacks, or a later `install`) keep each its own
     frame-ancestors: a later policy never replaces a running server's."""
-    import viser
 
     other = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
