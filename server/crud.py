@@ -311,7 +311,7 @@ def create_study(
     study = m.Study(**fields, redirect_url=str(data.redirect_url) if data.redirect_url else None)
     session.add(study)
     _set_scenes(session, study, [store_scene(session, s) for s in scene_defs])
-    study.consent_versions.append(m.ConsentVersion(version=1, text=study.consent_text or ""))
+    study.consent_versions.append(m.ConsentVersionRow(version=1, text=study.consent_text or ""))
     session.flush()
     return study
 
@@ -367,11 +367,11 @@ def update_study(session: Session, study: m.Study, patch: StudyPatch) -> m.Study
     return study
 
 
-def add_consent_version(session: Session, study: m.Study, text: str) -> m.ConsentVersion:
+def add_consent_version(session: Session, study: m.Study, text: str) -> m.ConsentVersionRow:
     """A new consent text: the study's next version (participants enrolling from now on agree to
     it; those before keep the version they agreed to). Two edits at once meet the unique
     constraint: one of them is a Conflict."""
-    row = m.ConsentVersion(version=consent_version_of(session, study) + 1, text=text)
+    row = m.ConsentVersionRow(version=consent_version_of(session, study) + 1, text=text)
     study.consent_versions.append(row)
     session.flush()
     return row
@@ -379,7 +379,7 @@ def add_consent_version(session: Session, study: m.Study, text: str) -> m.Consen
 
 def consent_version_of(session: Session, study: m.Study) -> int:
     """The study's current consent version (0 for a study without any, never the case once made)."""
-    return session.scalar(select(func.max(m.ConsentVersion.version)).where(m.ConsentVersion.study_id == study.id)) or 0
+    return session.scalar(select(func.max(m.ConsentVersionRow.version)).where(m.ConsentVersionRow.study_id == study.id)) or 0
 
 
 def ensure_study(
@@ -407,9 +407,9 @@ class ParticipantCount:
 def participant_counts(session: Session, studies: Sequence[m.Study]) -> dict[int, ParticipantCount]:
     """Study id -> its participants and, apart, its test runs, for all `studies` in one query."""
     rows = session.execute(
-        select(m.Participant.study_id, func.count().filter(m.Participant.test_run.is_(False)),
-               func.count().filter(m.Participant.test_run.is_(True)))
-        .where(m.Participant.study_id.in_([s.id for s in studies])).group_by(m.Participant.study_id)
+        select(m.ParticipantRow.study_id, func.count().filter(m.ParticipantRow.test_run.is_(False)),
+               func.count().filter(m.ParticipantRow.test_run.is_(True)))
+        .where(m.ParticipantRow.study_id.in_([s.id for s in studies])).group_by(m.ParticipantRow.study_id)
     ).all()  # fmt: skip
     counts = {study_id: ParticipantCount(real, tests) for study_id, real, tests in rows}
     return {s.id: counts.get(s.id, ParticipantCount()) for s in studies}
@@ -448,7 +448,7 @@ def enrol(
     prolific: ProlificIds = ProlificIds(),
     consent_version: int | None = None,
     test_run: str | None = None,
-) -> tuple[m.Participant, str, bool]:
+) -> tuple[m.ParticipantRow, str, bool]:
     """Returns (participant, new token, created). An external id that is already enrolled gets
     its participant back only with one of that participant's tokens (`resume_token`, kept by the
     browser that enrolled): an id travels in links and is no credential. `consent_version`: the
@@ -479,7 +479,7 @@ def enrol(
     return existing, add_token(session, existing), created
 
 
-def add_token(session: Session, participant: m.Participant) -> str:
+def add_token(session: Session, participant: m.ParticipantRow) -> str:
     """A new working token of the participant (shown once, stored hashed)."""
     token = new_secret("tsp_")
     session.add(m.ParticipantToken(participant_id=participant.id, token_hash=hash_secret(token)))
@@ -487,7 +487,7 @@ def add_token(session: Session, participant: m.Participant) -> str:
     return token
 
 
-def resume_ticket(session: Session, participant: m.Participant) -> tuple[str, datetime]:
+def resume_ticket(session: Session, participant: m.ParticipantRow) -> tuple[str, datetime]:
     """A one-time resume ticket for the participant's study link (`?resume=`), in the caller's
     write transaction: for a participant on a new device, issued by a researcher. Redeeming it
     gives the browser a new token of this participant (consent was given at enrolment)."""
@@ -509,19 +509,19 @@ def create_test_run(session: Session, study: m.Study) -> tuple[str, str, datetim
     return public_id, ticket, m.utcnow() + handoffs.RESUME_TTL
 
 
-def _by_external_id(session: Session, study: m.Study, external_id: str | None) -> m.Participant | None:
+def _by_external_id(session: Session, study: m.Study, external_id: str | None) -> m.ParticipantRow | None:
     if external_id is None:
         return None
     return session.scalar(
-        select(m.Participant).where(m.Participant.study_id == study.id, m.Participant.external_id == external_id)
+        select(m.ParticipantRow).where(m.ParticipantRow.study_id == study.id, m.ParticipantRow.external_id == external_id)
     )
 
 
 def _new_participant(
     session: Session, study: m.Study, external_id: str | None, simulated: bool, prolific: ProlificIds, test_run: bool = False,
     public_id: str | None = None,
-) -> m.Participant:
-    participant = m.Participant(
+) -> m.ParticipantRow:
+    participant = m.ParticipantRow(
         public_id=public_id or new_public_id(), study_id=study.id, external_id=external_id, simulated=simulated,
         prolific_study_id=prolific.study_id, prolific_session_id=prolific.session_id,
         test_run=test_run, consent_version=consent_version_of(session, study) or None,
@@ -529,21 +529,21 @@ def _new_participant(
     session.add(participant)
     session.flush()
     # One arrangement row per scene up front: saves then only ever lock and update a row.
-    session.add_all(m.Arrangement(participant_id=participant.id, scene_pk=s.id) for s in study.scenes)
+    session.add_all(m.ArrangementRow(participant_id=participant.id, scene_pk=s.id) for s in study.scenes)
     session.flush()
     return participant
 
 
-def participant_for_token(session: Session, token: str) -> m.Participant | None:
+def participant_for_token(session: Session, token: str) -> m.ParticipantRow | None:
     digest = hash_secret(token)
     row = session.execute(
-        select(m.Participant, m.ParticipantToken.token_hash)
-        .join(m.ParticipantToken, m.ParticipantToken.participant_id == m.Participant.id)
+        select(m.ParticipantRow, m.ParticipantToken.token_hash)
+        .join(m.ParticipantToken, m.ParticipantToken.participant_id == m.ParticipantRow.id)
         .where(m.ParticipantToken.token_hash == digest)
     ).one_or_none()
     if row is None or not matches(token, row.token_hash):
         return None
-    return row.Participant
+    return row.ParticipantRow
 
 
 class Saver(Protocol):
@@ -554,8 +554,8 @@ class Saver(Protocol):
 
 
 _SAVER_FOR_TOKEN = (
-    select(m.Participant.id, m.Participant.state, m.ParticipantToken.token_hash)
-    .join(m.ParticipantToken, m.ParticipantToken.participant_id == m.Participant.id)
+    select(m.ParticipantRow.id, m.ParticipantRow.state, m.ParticipantToken.token_hash)
+    .join(m.ParticipantToken, m.ParticipantToken.participant_id == m.ParticipantRow.id)
     .where(m.ParticipantToken.token_hash == bindparam("digest"))
 )
 
@@ -569,16 +569,16 @@ def saver_for_token(session: Session, token: str) -> Saver | None:
     return row
 
 
-def get_participant(session: Session, study: m.Study, public_id: str) -> m.Participant:
+def get_participant(session: Session, study: m.Study, public_id: str) -> m.ParticipantRow:
     participant = session.scalar(
-        select(m.Participant).where(m.Participant.study_id == study.id, m.Participant.public_id == public_id)
+        select(m.ParticipantRow).where(m.ParticipantRow.study_id == study.id, m.ParticipantRow.public_id == public_id)
     )
     if participant is None:
         raise NotFound(f"no participant {public_id!r} in study {study.name!r}")
     return participant
 
 
-def delete_participant(session: Session, participant: m.Participant) -> None:
+def delete_participant(session: Session, participant: m.ParticipantRow) -> None:
     session.delete(participant)
     session.flush()
 
@@ -586,26 +586,26 @@ def delete_participant(session: Session, participant: m.Participant) -> None:
 # --- arrangements -----------------------------------------------------------------------------
 
 
-def arrangement(session: Session, participant: m.Participant, scene_id: str, lock: bool = False) -> m.Arrangement:
+def arrangement(session: Session, participant: m.ParticipantRow, scene_id: str, lock: bool = False) -> m.ArrangementRow:
     query = (
-        select(m.Arrangement)
-        .join(m.SceneDefinition, m.Arrangement.scene_pk == m.SceneDefinition.id)
-        .where(m.Arrangement.participant_id == participant.id, m.SceneDefinition.scene_id == scene_id)
+        select(m.ArrangementRow)
+        .join(m.SceneDefinition, m.ArrangementRow.scene_pk == m.SceneDefinition.id)
+        .where(m.ArrangementRow.participant_id == participant.id, m.SceneDefinition.scene_id == scene_id)
     )
     if lock:
-        query = query.with_for_update(of=m.Arrangement)
+        query = query.with_for_update(of=m.ArrangementRow)
     row = session.scalar(query)
     if row is None:
         raise NotFound(f"scene {scene_id!r} is not part of this participant's study")
     return row
 
 
-def ordered_arrangements(participant: m.Participant) -> list[m.Arrangement]:
+def ordered_arrangements(participant: m.ParticipantRow) -> list[m.ArrangementRow]:
     order = {link.scene_pk: link.position for link in participant.study.scene_links}
     return sorted(participant.arrangements, key=lambda a: order.get(a.scene_pk, len(order)))
 
 
-def next_arrangement(participant: m.Participant) -> m.Arrangement | None:
+def next_arrangement(participant: m.ParticipantRow) -> m.ArrangementRow | None:
     return next((a for a in ordered_arrangements(participant) if a.state != "submitted"), None)
 
 
@@ -634,15 +634,15 @@ def validate_placements(scene: Scene, placements: list[Placement], require_all: 
 
 # The autosave statements, built once: constructing Core statements and sending them through the
 # ORM session's execution path was most of a save's CPU (profiled: ~1.8 ms per save).
-_placements, _arrangements = m.Placement.__table__, m.Arrangement.__table__
+_placements, _arrangements = m.PlacementRow.__table__, m.ArrangementRow.__table__
 _ARRANGEMENT_TO_SAVE = (
     select(
-        m.Arrangement.id, m.Arrangement.state, m.Arrangement.seq, m.Arrangement.revision,
-        m.Arrangement.scene_pk, m.SceneDefinition.content_hash,
+        m.ArrangementRow.id, m.ArrangementRow.state, m.ArrangementRow.seq, m.ArrangementRow.revision,
+        m.ArrangementRow.scene_pk, m.SceneDefinition.content_hash,
     )
-    .join(m.SceneDefinition, m.Arrangement.scene_pk == m.SceneDefinition.id)
-    .where(m.Arrangement.participant_id == bindparam("participant_id"), m.SceneDefinition.scene_id == bindparam("scene_id"))
-    .with_for_update(of=m.Arrangement)
+    .join(m.SceneDefinition, m.ArrangementRow.scene_pk == m.SceneDefinition.id)
+    .where(m.ArrangementRow.participant_id == bindparam("participant_id"), m.SceneDefinition.scene_id == bindparam("scene_id"))
+    .with_for_update(of=m.ArrangementRow)
 )
 _DELETE_PLACEMENTS = delete(_placements).where(_placements.c.arrangement_id == bindparam("arrangement"))
 _INSERT_PLACEMENTS = insert(_placements)
@@ -706,7 +706,7 @@ def stored_scene(session: Session, scene_pk: int, digest: str) -> Scene:
     return parsed[digest]
 
 
-def finish(session: Session, participant: m.Participant) -> m.Study:
+def finish(session: Session, participant: m.ParticipantRow) -> m.Study:
     pending = [a.scene.scene_id for a in ordered_arrangements(participant) if a.state != "submitted"]
     if pending:
         raise Conflict(f"scenes not yet submitted: {', '.join(pending)}")

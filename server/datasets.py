@@ -39,24 +39,24 @@ def export_study(
     (public ids; an id not in the study is an InvalidInput naming it) and of `state`. Researchers'
     test runs only with `include_tests` (one named in `participants` without it: InvalidInput)."""
     study = crud.get_study(session, study_name)
-    where = [m.Participant.study_id == study.id]
+    where = [m.ParticipantRow.study_id == study.id]
     if participants is not None:
         wanted = set(participants)
-        found = dict(session.execute(select(m.Participant.public_id, m.Participant.test_run)
-                                     .where(*where, m.Participant.public_id.in_(wanted))).all())  # fmt: skip
+        found = dict(session.execute(select(m.ParticipantRow.public_id, m.ParticipantRow.test_run)
+                                     .where(*where, m.ParticipantRow.public_id.in_(wanted))).all())  # fmt: skip
         _refuse(sorted(wanted - set(found)), "no participant {} in study " + repr(study.name))
         if not include_tests:
             _refuse(sorted(pid for pid, test in found.items() if test), "{}: a test run; ask for test runs (include_tests) to export it")
-        where.append(m.Participant.public_id.in_(wanted))
+        where.append(m.ParticipantRow.public_id.in_(wanted))
     if not include_tests:
-        where.append(m.Participant.test_run.is_(False))
+        where.append(m.ParticipantRow.test_run.is_(False))
     if state is not None:
-        where.append(m.Participant.state == state)
+        where.append(m.ParticipantRow.state == state)
     rows = session.scalars(
-        select(m.Participant)
+        select(m.ParticipantRow)
         .where(*where)
-        .order_by(m.Participant.id)
-        .options(selectinload(m.Participant.arrangements).selectinload(m.Arrangement.placements))
+        .order_by(m.ParticipantRow.id)
+        .options(selectinload(m.ParticipantRow.arrangements).selectinload(m.ArrangementRow.placements))
     ).all()
     scene_order = {link.scene_pk: link.position for link in study.scene_links}
     return Dataset(
@@ -78,7 +78,7 @@ def _consent_versions(study: m.Study) -> list[ConsentVersion]:
     return [ConsentVersion(version=c.version, text=c.text, created_at=c.created_at) for c in study.consent_versions]
 
 
-def _participant(p: m.Participant, scene_order: dict[int, int], include_drafts: bool) -> Participant:
+def _participant(p: m.ParticipantRow, scene_order: dict[int, int], include_drafts: bool) -> Participant:
     arrangements = sorted(p.arrangements, key=lambda a: scene_order.get(a.scene_pk, 1 << 30))
     return Participant(
         id=p.public_id,
@@ -140,8 +140,8 @@ SQLITE_WRITER_TURN_S = 0.025
 # long was interrupted (its process died) and is removed (`discard_interrupted_imports`).
 STALE_IMPORT = timedelta(minutes=2)
 
-_studies, _participants = m.Study.__table__, m.Participant.__table__
-_arrangements, _placements = m.Arrangement.__table__, m.Placement.__table__
+_studies, _participants = m.Study.__table__, m.ParticipantRow.__table__
+_arrangements, _placements = m.ArrangementRow.__table__, m.PlacementRow.__table__
 
 
 def import_dataset(session: Session, dataset: Dataset, study_name: str | None = None) -> ImportOut:
@@ -208,7 +208,7 @@ def _checked(session: Session, dataset: Dataset, study_name: str | None) -> Stud
         error = exc.errors()[0]
         raise crud.InvalidInput(("body", "study", *error["loc"]), error["msg"]) from None
     ids = [p.id for p in dataset.participants]
-    taken = session.scalar(select(m.Participant.public_id).where(m.Participant.public_id.in_(ids)).limit(1))
+    taken = session.scalar(select(m.ParticipantRow.public_id).where(m.ParticipantRow.public_id.in_(ids)).limit(1))
     if taken is not None:  # (an import at the same time meets the unique constraint: a 409 too)
         raise crud.Conflict(f"participant id {taken!r} is taken: give the file's participants ids of their own")
     return info
@@ -222,7 +222,7 @@ def _stage(session: Session, dataset: Dataset, info: StudyIn, status: str = "ope
     if dataset.study.consent_versions:  # the file's consent texts replace the new study's empty one
         study.consent_versions.clear()
         session.flush()
-        study.consent_versions.extend(m.ConsentVersion(version=c.version, text=c.text, created_at=c.created_at or m.utcnow())
+        study.consent_versions.extend(m.ConsentVersionRow(version=c.version, text=c.text, created_at=c.created_at or m.utcnow())
                                       for c in sorted(dataset.study.consent_versions, key=lambda c: c.version))  # fmt: skip
         study.consent_text = study.consent_versions[-1].text
     session.flush()
@@ -288,7 +288,7 @@ def _discard(session: Session, study_id: int) -> None:
     scene_pks = session.scalars(select(m.StudyScene.scene_pk).where(m.StudyScene.study_id == study_id)).all()
     session.execute(delete(_studies).where(_studies.c.id == study_id, _studies.c.status == crud.IMPORTING))
     used = (
-        select(m.StudyScene.scene_pk).union(select(m.Arrangement.scene_pk), select(m.RatingItem.scene_pk))
+        select(m.StudyScene.scene_pk).union(select(m.ArrangementRow.scene_pk), select(m.RatingItem.scene_pk))
     )
     session.execute(
         delete(m.SceneDefinition.__table__).where(

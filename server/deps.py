@@ -58,7 +58,7 @@ def get_researcher(session: SessionDep, credentials: Credentials) -> crud.Resear
     return key
 
 
-def participant_for(session: Session, credentials: HTTPAuthorizationCredentials | None) -> m.Participant:
+def participant_for(session: Session, credentials: HTTPAuthorizationCredentials | None) -> m.ParticipantRow:
     """The participant whose token the request carries, or a 401."""
     if credentials is None:
         raise _unauthorised("a participant token is required (Authorization: Bearer <token>)")
@@ -68,7 +68,7 @@ def participant_for(session: Session, credentials: HTTPAuthorizationCredentials 
     return participant
 
 
-def get_participant(session: SessionDep, credentials: Credentials) -> m.Participant:
+def get_participant(session: SessionDep, credentials: Credentials) -> m.ParticipantRow:
     participant = participant_for(session, credentials)
     _release_connection(session)
     return participant
@@ -95,5 +95,5 @@ def get_study_researcher(study: StudyName, key: ResearcherDep) -> crud.Researche
 
 
 StudyResearcherDep = Annotated[crud.Researcher, Depends(get_study_researcher)]
-ParticipantDep = Annotated[m.Participant, Depends(get_participant)]
+ParticipantDep = Annotated[m.ParticipantRow, Depends(get_participant)]
 PresentCredentials = Annotated[HTTPAuthorizationCredentials, Depends(bearer_present)]

@@ -85,9 +85,9 @@ class Study(Base):
     scene_links: Mapped[list[StudyScene]] = relationship(
         order_by="StudyScene.position", cascade="all, delete-orphan", lazy="selectin"
     )
-    participants: Mapped[list[Participant]] = relationship(back_populates="study", cascade="all, delete-orphan")
-    consent_versions: Mapped[list[ConsentVersion]] = relationship(
-        order_by="ConsentVersion.version", cascade="all, delete-orphan", passive_deletes=True
+    participants: Mapped[list[ParticipantRow]] = relationship(back_populates="study", cascade="all, delete-orphan")
+    consent_versions: Mapped[list[ConsentVersionRow]] = relationship(
+        order_by="ConsentVersionRow.version", cascade="all, delete-orphan", passive_deletes=True
     )
 
     @property
@@ -107,7 +107,7 @@ class StudyScene(Base):
     scene: Mapped[SceneDefinition] = relationship(lazy="joined")
 
 
-class Participant(Base):
+class ParticipantRow(Base):
     __tablename__ = "participants"
     __table_args__ = (UniqueConstraint("study_id", "external_id"),)
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -120,19 +120,19 @@ class Participant(Base):
     simulated: Mapped[bool] = mapped_column(Boolean, default=False)
     # A researcher's test run ("Try the study"): left out of summaries and exports unless asked for.
     test_run: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
-    # The study's consent version this participant agreed to (ConsentVersion.version); None: not recorded.
+    # The study's consent version this participant agreed to (ConsentVersionRow.version); None: not recorded.
     consent_version: Mapped[int | None] = mapped_column(Integer)
     started_at: Mapped[datetime] = mapped_column(default=utcnow)
     finished_at: Mapped[datetime | None]
 
     study: Mapped[Study] = relationship(back_populates="participants")
-    arrangements: Mapped[list[Arrangement]] = relationship(
+    arrangements: Mapped[list[ArrangementRow]] = relationship(
         back_populates="participant", cascade="all, delete-orphan", passive_deletes=True
     )
     tokens: Mapped[list[ParticipantToken]] = relationship(cascade="all, delete-orphan", passive_deletes=True)
 
 
-class ConsentVersion(Base):
+class ConsentVersionRow(Base):
     """Every consent text a study has had, numbered from 1; the newest is the study's consent_text."""
 
     __tablename__ = "consent_versions"
@@ -154,7 +154,7 @@ class ParticipantToken(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 
-class Arrangement(Base):
+class ArrangementRow(Base):
     """One participant's arrangement of one scene. `seq` is the client's sequence number of the
     last applied save (replays with a lower or equal seq are ignored); `revision` counts saves."""
 
@@ -168,14 +168,14 @@ class Arrangement(Base):
     revision: Mapped[int] = mapped_column(Integer, default=0)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow)
 
-    participant: Mapped[Participant] = relationship(back_populates="arrangements")
+    participant: Mapped[ParticipantRow] = relationship(back_populates="arrangements")
     scene: Mapped[SceneDefinition] = relationship(lazy="joined")
-    placements: Mapped[list[Placement]] = relationship(
-        order_by="Placement.id", cascade="all, delete-orphan", passive_deletes=True, lazy="selectin"
+    placements: Mapped[list[PlacementRow]] = relationship(
+        order_by="PlacementRow.id", cascade="all, delete-orphan", passive_deletes=True, lazy="selectin"
     )
 
 
-class Placement(Base):
+class PlacementRow(Base):
     __tablename__ = "placements"
     __table_args__ = (UniqueConstraint("arrangement_id", "object_id"),)
     id: Mapped[int] = mapped_column(primary_key=True)

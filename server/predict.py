@@ -111,7 +111,7 @@ def request_examples(session: Session, study: StudyRef, body: PredictIn, scenes:
         arrangements = {}
         for a in participant.arrangements:
             if a.state == "submitted":
-                placements = session.scalars(select(m.Placement).where(m.Placement.arrangement_id == a.id)).all()
+                placements = session.scalars(select(m.PlacementRow).where(m.PlacementRow.arrangement_id == a.id)).all()
                 arrangements[a.scene.scene_id] = {p.object_id: Pose(p.x, p.y, p.yaw) for p in placements if p.placed}
         return UserExamples(participant.public_id, arrangements)
     examples = UserExamples("request")

@@ -325,13 +325,13 @@ def rounds_of(session: Session, study: m.Study) -> list[RatingRoundSummary]:
         .order_by(m.RatingRound.created_at.desc(), m.RatingRound.id.desc())
     ).all()
     progress = session.execute(
-        select(m.Rater.round_id, m.Rater.public_id, m.Participant.public_id, m.Rater.state, m.Rater.finished_at,
+        select(m.Rater.round_id, m.Rater.public_id, m.ParticipantRow.public_id, m.Rater.state, m.Rater.finished_at,
                func.count(m.RatingItem.id), func.count(m.RatingItem.rating))
         .join(m.RatingRound, m.RatingRound.id == m.Rater.round_id)
-        .outerjoin(m.Participant, m.Participant.id == m.Rater.participant_id)
+        .outerjoin(m.ParticipantRow, m.ParticipantRow.id == m.Rater.participant_id)
         .outerjoin(m.RatingItem, m.RatingItem.rater_id == m.Rater.id)
         .where(m.RatingRound.study_id == study.id)
-        .group_by(m.Rater.id, m.Rater.round_id, m.Rater.public_id, m.Participant.public_id, m.Rater.state, m.Rater.finished_at)
+        .group_by(m.Rater.id, m.Rater.round_id, m.Rater.public_id, m.ParticipantRow.public_id, m.Rater.state, m.Rater.finished_at)
         .order_by(m.Rater.id)
     ).all()  # fmt: skip
     raters: dict[int, list[RaterProgress]] = defaultdict(list)
@@ -389,7 +389,7 @@ def ratings_csv(session: Session, round_: m.RatingRound) -> str:
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(["round", "rater_id", "participant_id", "position", "experiment", "scene", "method", "rating"])
     for rater, item in _rows(session, round_):
-        participant = session.get(m.Participant, rater.participant_id) if rater.participant_id else None
+        participant = session.get(m.ParticipantRow, rater.participant_id) if rater.participant_id else None
         writer.writerow([round_.name, rater.public_id, participant.public_id if participant else "", item.position,
                          item.experiment, item.scene.scene_id, item.method, "" if item.rating is None else item.rating])  # fmt: skip
     return out.getvalue()

@@ -50,8 +50,8 @@ def _whole_seconds(session: Session, column: ColumnElement) -> ColumnElement[int
 def _of_study(study: m.Study, include_tests: bool = True) -> ColumnElement[bool]:
     """The study's participants; without `include_tests`, researchers' test runs left out."""
     if include_tests:
-        return m.Participant.study_id == study.id
-    return and_(m.Participant.study_id == study.id, m.Participant.test_run.is_(False))
+        return m.ParticipantRow.study_id == study.id
+    return and_(m.ParticipantRow.study_id == study.id, m.ParticipantRow.test_run.is_(False))
 
 
 # --- the study's summary -------------------------------------------------------------------
@@ -64,9 +64,9 @@ def study_summary(
     now = now or datetime.now(timezone.utc)
     of_study = _of_study(study, include_tests)
     by_state = dict(session.execute(
-        select(m.Participant.state, func.count()).where(of_study).group_by(m.Participant.state)).all())
-    simulated = session.scalar(select(func.count()).where(of_study, m.Participant.simulated.is_(True))) or 0
-    test_runs = session.scalar(select(func.count()).where(_of_study(study), m.Participant.test_run.is_(True))) or 0
+        select(m.ParticipantRow.state, func.count()).where(of_study).group_by(m.ParticipantRow.state)).all())
+    simulated = session.scalar(select(func.count()).where(of_study, m.ParticipantRow.simulated.is_(True))) or 0
+    test_runs = session.scalar(select(func.count()).where(_of_study(study), m.ParticipantRow.test_run.is_(True))) or 0
     enrolled = sum(by_state.values())
     return StudySummary(
         study=study.name, status=study.status, enrolled=enrolled, consented=enrolled,
@@ -79,11 +79,11 @@ def study_summary(
 
 def scene_stats(session: Session, study: m.Study, idle_since: datetime, include_tests: bool = False) -> list[SceneStats]:
     counts = {row.scene_pk: row for row in session.execute(
-        select(m.Arrangement.scene_pk,
-               func.count().filter(m.Arrangement.state == "submitted").label("submitted"),
-               func.count().filter(m.Arrangement.state == "draft", m.Arrangement.revision > 0).label("drafts"))
-        .join(m.Participant, m.Participant.id == m.Arrangement.participant_id)
-        .where(_of_study(study, include_tests)).group_by(m.Arrangement.scene_pk))}  # fmt: skip
+        select(m.ArrangementRow.scene_pk,
+               func.count().filter(m.ArrangementRow.state == "submitted").label("submitted"),
+               func.count().filter(m.ArrangementRow.state == "draft", m.ArrangementRow.revision > 0).label("drafts"))
+        .join(m.ParticipantRow, m.ParticipantRow.id == m.ArrangementRow.participant_id)
+        .where(_of_study(study, include_tests)).group_by(m.ArrangementRow.scene_pk))}  # fmt: skip
     medians = median_seconds_per_scene(session, study, include_tests)
     stopped = stopped_at_scene(session, study, idle_since, include_tests)
     out = []
@@ -100,14 +100,14 @@ def scene_stats(session: Session, study: m.Study, idle_since: datetime, include_
 def median_seconds_per_scene(session: Session, study: m.Study, include_tests: bool = False) -> dict[int, float]:
     """Scene -> median time participants took for it: from their previous submission (or from
     enrolling, for their first scene) to submitting this one."""
-    submitted_at = epoch_seconds(session, m.Arrangement.updated_at)
+    submitted_at = epoch_seconds(session, m.ArrangementRow.updated_at)
     steps = (
-        select(m.Arrangement.scene_pk.label("scene_pk"),
+        select(m.ArrangementRow.scene_pk.label("scene_pk"),
                (submitted_at - func.coalesce(
-                   func.lag(submitted_at).over(partition_by=m.Arrangement.participant_id, order_by=submitted_at),
-                   epoch_seconds(session, m.Participant.started_at))).label("seconds"))
-        .join(m.Participant, m.Participant.id == m.Arrangement.participant_id)
-        .where(_of_study(study, include_tests), m.Arrangement.state == "submitted")
+                   func.lag(submitted_at).over(partition_by=m.ArrangementRow.participant_id, order_by=submitted_at),
+                   epoch_seconds(session, m.ParticipantRow.started_at))).label("seconds"))
+        .join(m.ParticipantRow, m.ParticipantRow.id == m.ArrangementRow.participant_id)
+        .where(_of_study(study, include_tests), m.ArrangementRow.state == "submitted")
     ).subquery()  # fmt: skip
     ranked = select(
         steps.c.scene_pk, steps.c.seconds,
@@ -126,18 +126,18 @@ def stopped_at_scene(
     """Scene position -> (unfinished participants whose first scene not yet submitted is this one,
     those of them idle since `idle_since` or abandoned: the drop-outs)."""
     done = exists().where(
-        m.Arrangement.participant_id == m.Participant.id, m.Arrangement.scene_pk == m.StudyScene.scene_pk,
-        m.Arrangement.state == "submitted")  # fmt: skip
-    last_save = (select(func.max(m.Arrangement.updated_at))
-                 .where(m.Arrangement.participant_id == m.Participant.id, m.Arrangement.revision > 0)
-                 .correlate(m.Participant).scalar_subquery())  # fmt: skip
-    active = func.coalesce(last_save, m.Participant.started_at)
+        m.ArrangementRow.participant_id == m.ParticipantRow.id, m.ArrangementRow.scene_pk == m.StudyScene.scene_pk,
+        m.ArrangementRow.state == "submitted")  # fmt: skip
+    last_save = (select(func.max(m.ArrangementRow.updated_at))
+                 .where(m.ArrangementRow.participant_id == m.ParticipantRow.id, m.ArrangementRow.revision > 0)
+                 .correlate(m.ParticipantRow).scalar_subquery())  # fmt: skip
+    active = func.coalesce(last_save, m.ParticipantRow.started_at)
     per_participant = (
         select(func.min(m.StudyScene.position).label("position"),
-               case((or_(m.Participant.state == "abandoned", active < idle_since), 1), else_=0).label("idle"))
-        .join(m.StudyScene, m.StudyScene.study_id == m.Participant.study_id)
-        .where(_of_study(study, include_tests), m.Participant.state != "finished", ~done)
-        .group_by(m.Participant.id, m.Participant.state, m.Participant.started_at)
+               case((or_(m.ParticipantRow.state == "abandoned", active < idle_since), 1), else_=0).label("idle"))
+        .join(m.StudyScene, m.StudyScene.study_id == m.ParticipantRow.study_id)
+        .where(_of_study(study, include_tests), m.ParticipantRow.state != "finished", ~done)
+        .group_by(m.ParticipantRow.id, m.ParticipantRow.state, m.ParticipantRow.started_at)
     ).subquery()  # fmt: skip
     rows = session.execute(select(per_participant.c.position, func.count(), func.sum(per_participant.c.idle))
                            .group_by(per_participant.c.position))  # fmt: skip
@@ -147,16 +147,16 @@ def stopped_at_scene(
 def enrolment_over_time(session: Session, study: m.Study, include_tests: bool = False) -> list[EnrolmentBucket]:
     """Enrolments and finishes per time bucket, with running totals, oldest first."""
     of_study = _of_study(study, include_tests)
-    started = _whole_seconds(session, m.Participant.started_at)
+    started = _whole_seconds(session, m.ParticipantRow.started_at)
     first, last = session.execute(select(func.min(started), func.max(started)).where(of_study)).one()
     if first is None:
         return []
     width = next((w for w in BUCKET_SECONDS if (last - first) / w < MAX_BUCKETS), BUCKET_SECONDS[-1])
-    finished = _whole_seconds(session, m.Participant.finished_at)
+    finished = _whole_seconds(session, m.ParticipantRow.finished_at)
     size = literal_column(str(int(width)))  # inline: PostgreSQL groups by the very expression selected
     enrolled = dict(session.execute(select(started // size, func.count()).where(of_study).group_by(started // size)).all())
     finishes = dict(session.execute(select(finished // size, func.count())
-                                    .where(of_study, m.Participant.finished_at.is_not(None))
+                                    .where(of_study, m.ParticipantRow.finished_at.is_not(None))
                                     .group_by(finished // size)).all())  # fmt: skip
     buckets = sorted(set(enrolled) | set(finishes))
     total_enrolled = np.cumsum([enrolled.get(b, 0) for b in buckets])
@@ -178,7 +178,7 @@ SORT_COLUMNS: tuple[str, ...] = get_args(ParticipantSort)
 
 def time_taken_seconds(session: Session) -> ColumnElement[float]:
     """Seconds from enrolling to finishing, in SQL (NULL until finished)."""
-    return epoch_seconds(session, m.Participant.finished_at) - epoch_seconds(session, m.Participant.started_at)
+    return epoch_seconds(session, m.ParticipantRow.finished_at) - epoch_seconds(session, m.ParticipantRow.started_at)
 
 
 def participant_page(
@@ -191,27 +191,27 @@ def participant_page(
     researchers' test runs (True), none of them (False), or everyone (None: test runs are marked)."""
     where = [_of_study(study)]
     if test_run is not None:
-        where.append(m.Participant.test_run.is_(test_run))
+        where.append(m.ParticipantRow.test_run.is_(test_run))
     if q:
         pattern = q.lower()
-        where.append(or_(func.lower(m.Participant.public_id).contains(pattern, autoescape=True),
-                         func.lower(m.Participant.external_id).contains(pattern, autoescape=True)))  # fmt: skip
+        where.append(or_(func.lower(m.ParticipantRow.public_id).contains(pattern, autoescape=True),
+                         func.lower(m.ParticipantRow.external_id).contains(pattern, autoescape=True)))  # fmt: skip
     if state:
-        where.append(m.Participant.state == state)
-    total = session.scalar(select(func.count()).select_from(m.Participant).where(*where)) or 0
+        where.append(m.ParticipantRow.state == state)
+    total = session.scalar(select(func.count()).select_from(m.ParticipantRow).where(*where)) or 0
     progress = (
-        select(m.Arrangement.participant_id,
-               func.count().filter(m.Arrangement.state == "submitted").label("submitted"),
-               func.max(m.Arrangement.updated_at).filter(m.Arrangement.revision > 0).label("last_saved_at"))
-        .group_by(m.Arrangement.participant_id)
+        select(m.ArrangementRow.participant_id,
+               func.count().filter(m.ArrangementRow.state == "submitted").label("submitted"),
+               func.max(m.ArrangementRow.updated_at).filter(m.ArrangementRow.revision > 0).label("last_saved_at"))
+        .group_by(m.ArrangementRow.participant_id)
     ).subquery()  # fmt: skip
     order = []
     if sort is not None:
         column = _sort_expression(session, sort, progress)
         order.append((column.desc() if descending else column.asc()).nulls_last())
-    query = (select(m.Participant, progress.c.submitted, progress.c.last_saved_at)
-             .outerjoin(progress, progress.c.participant_id == m.Participant.id)
-             .where(*where).order_by(*order, m.Participant.id).offset(offset).limit(limit))  # fmt: skip
+    query = (select(m.ParticipantRow, progress.c.submitted, progress.c.last_saved_at)
+             .outerjoin(progress, progress.c.participant_id == m.ParticipantRow.id)
+             .where(*where).order_by(*order, m.ParticipantRow.id).offset(offset).limit(limit))  # fmt: skip
     scenes_total = len(study.scene_links)
     return total, [
         ParticipantSummary(
@@ -225,8 +225,8 @@ def participant_page(
 
 def _sort_expression(session: Session, sort: str, progress) -> ColumnElement:
     columns: dict[str, ColumnElement] = {
-        "participant_id": m.Participant.public_id, "external_id": m.Participant.external_id,
-        "state": m.Participant.state, "started_at": m.Participant.started_at, "finished_at": m.Participant.finished_at,
+        "participant_id": m.ParticipantRow.public_id, "external_id": m.ParticipantRow.external_id,
+        "state": m.ParticipantRow.state, "started_at": m.ParticipantRow.started_at, "finished_at": m.ParticipantRow.finished_at,
         "last_saved_at": progress.c.last_saved_at, "scenes_submitted": func.coalesce(progress.c.submitted, 0),
         "time_taken": time_taken_seconds(session),
     }  # fmt: skip
@@ -249,9 +249,9 @@ def participant_arrangements(session: Session, study: m.Study, public_id: str) -
     total, rows = participant_page(session, study, q=public_id)
     summary = next(row for row in rows if row.participant_id == public_id)
     arrangements = session.scalars(
-        select(m.Arrangement).join(m.StudyScene, and_(m.StudyScene.scene_pk == m.Arrangement.scene_pk,
+        select(m.ArrangementRow).join(m.StudyScene, and_(m.StudyScene.scene_pk == m.ArrangementRow.scene_pk,
                                                       m.StudyScene.study_id == study.id))
-        .where(m.Arrangement.participant_id == participant.id, m.Arrangement.revision > 0)
+        .where(m.ArrangementRow.participant_id == participant.id, m.ArrangementRow.revision > 0)
         .order_by(m.StudyScene.position))  # fmt: skip
     return ParticipantArrangements(participant=summary, arrangements=[
         {"scene": a.scene.scene_id, "scene_version": a.scene.version, "state": a.state, "revision": a.revision,
@@ -259,14 +259,14 @@ def participant_arrangements(session: Session, study: m.Study, public_id: str) -
         for a in arrangements])  # fmt: skip
 
 
-def _placement(p: m.Placement) -> Placement:
+def _placement(p: m.PlacementRow) -> Placement:
     return Placement(object=p.object_id, x=p.x, y=p.y, z=p.z, yaw=p.yaw, placed=p.placed)
 
 
 def consent_versions(session: Session, study: m.Study) -> list[ConsentVersionOut]:
     agreed = dict(session.execute(
-        select(m.Participant.consent_version, func.count()).where(_of_study(study, include_tests=False))
-        .group_by(m.Participant.consent_version)).all())  # fmt: skip
+        select(m.ParticipantRow.consent_version, func.count()).where(_of_study(study, include_tests=False))
+        .group_by(m.ParticipantRow.consent_version)).all())  # fmt: skip
     return [ConsentVersionOut(version=c.version, text=c.text, created_at=c.created_at, participants=agreed.get(c.version, 0))
             for c in study.consent_versions]  # fmt: skip
 
@@ -285,12 +285,12 @@ def scene_overlay(
         raise crud.NotFound(f"no scene {scene_id!r} in study {study.name!r}")
     states = ("submitted", "draft") if include_drafts else ("submitted",)
     rows = session.execute(
-        select(m.Placement.object_id, m.Placement.x, m.Placement.y, m.Placement.yaw, m.Participant.public_id)
-        .join(m.Arrangement, m.Arrangement.id == m.Placement.arrangement_id)
-        .join(m.Participant, m.Participant.id == m.Arrangement.participant_id)
-        .where(_of_study(study, include_tests), m.Arrangement.scene_pk == link.scene_pk, m.Arrangement.state.in_(states),
-               m.Placement.placed.is_(True))
-        .order_by(m.Placement.object_id, m.Participant.id)).all()  # fmt: skip
+        select(m.PlacementRow.object_id, m.PlacementRow.x, m.PlacementRow.y, m.PlacementRow.yaw, m.ParticipantRow.public_id)
+        .join(m.ArrangementRow, m.ArrangementRow.id == m.PlacementRow.arrangement_id)
+        .join(m.ParticipantRow, m.ParticipantRow.id == m.ArrangementRow.participant_id)
+        .where(_of_study(study, include_tests), m.ArrangementRow.scene_pk == link.scene_pk, m.ArrangementRow.state.in_(states),
+               m.PlacementRow.placed.is_(True))
+        .order_by(m.PlacementRow.object_id, m.ParticipantRow.id)).all()  # fmt: skip
     scene = crud.scene_of(link.scene)
     placed = _columns([r.object_id for r in rows], [(r.x, r.y, r.yaw) for r in rows], [r.public_id for r in rows])
     participants = sorted({row.public_id for row in rows})
@@ -336,8 +336,8 @@ def _ideals(session: Session, study: m.Study, scene_id: str, data_dir: Path, par
     sidecar = study_sidecar(data_dir, study.name)
     if sidecar is None or not participants:
         return {}
-    external = dict(session.execute(select(m.Participant.public_id, m.Participant.external_id)
-                                    .where(_of_study(study), m.Participant.public_id.in_(participants))).all())  # fmt: skip
+    external = dict(session.execute(select(m.ParticipantRow.public_id, m.ParticipantRow.external_id)
+                                    .where(_of_study(study), m.ParticipantRow.public_id.in_(participants))).all())  # fmt: skip
     found = ((pid, sidecar.find(pid, external.get(pid))) for pid in participants)
     rows = sorted((p.object, (p.x, p.y, p.yaw), pid) for pid, truth in found if truth is not None
                   for p in truth.ideal.get(scene_id, []))  # fmt: skip

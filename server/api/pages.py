@@ -79,8 +79,8 @@ def already_enrolled(session: Session, study: m.Study, external_id: str | None) 
     """An external id (a Prolific PID in the link) some participant of the study enrolled with."""
     if not external_id:
         return False
-    return session.scalar(select(m.Participant.id).where(
-        m.Participant.study_id == study.id, m.Participant.external_id == external_id).limit(1)) is not None
+    return session.scalar(select(m.ParticipantRow.id).where(
+        m.ParticipantRow.study_id == study.id, m.ParticipantRow.external_id == external_id).limit(1)) is not None
 
 
 def as_sentence(text: str) -> str:

@@ -111,7 +111,7 @@ def me(participant: ParticipantDep) -> ParticipantMe:
     )
 
 
-def _scene_with_draft(participant: m.Participant, row: m.Arrangement | None) -> SceneWithDraft:
+def _scene_with_draft(participant: m.ParticipantRow, row: m.ArrangementRow | None) -> SceneWithDraft:
     arrangements = crud.ordered_arrangements(participant)
     if row is None:
         return SceneWithDraft(scene=None, position=None, total=len(arrangements), arrangement=None)

@@ -32,8 +32,8 @@ def time_taken(stack: Stack, study: str, participant_id: str) -> str:
     """A participant's time from enrolling to finishing, read from the database and written as
     the dashboard writes it (app.js formatSeconds, of whole milliseconds as JavaScript's Date)."""
     with session_scope(stack.settings) as session:
-        started, finished = session.execute(select(m.Participant.started_at, m.Participant.finished_at).join(m.Study)
-                                            .where(m.Study.name == study, m.Participant.public_id == participant_id)).one()
+        started, finished = session.execute(select(m.ParticipantRow.started_at, m.ParticipantRow.finished_at).join(m.Study)
+                                            .where(m.Study.name == study, m.ParticipantRow.public_id == participant_id)).one()
     if finished is None:
         return "–"
 
@@ -55,7 +55,7 @@ def time_taken(stack: Stack, study: str, participant_id: str) -> str:
 def db_states(stack: Stack, study: str) -> dict[str, str]:
     """participant id -> state, read from the database itself."""
     with session_scope(stack.settings) as session:
-        rows = session.execute(select(m.Participant.public_id, m.Participant.state).join(m.Study)
+        rows = session.execute(select(m.ParticipantRow.public_id, m.ParticipantRow.state).join(m.Study)
                                .where(m.Study.name == study)).all()
     return dict(rows)
 
@@ -97,8 +97,8 @@ def test_the_study_overview_equals_the_database_and_refreshes_itself(page, stack
     with session_scope(stack.settings) as session:
         study = crud.get_study(session, simulated_study.name)
         submitted = dict(session.execute(
-            select(m.SceneDefinition.scene_id, func.count()).join(m.Arrangement, m.Arrangement.scene_pk == m.SceneDefinition.id)
-            .join(m.Participant).where(m.Participant.study_id == study.id, m.Arrangement.state == "submitted")
+            select(m.SceneDefinition.scene_id, func.count()).join(m.ArrangementRow, m.ArrangementRow.scene_pk == m.SceneDefinition.id)
+            .join(m.ParticipantRow).where(m.ParticipantRow.study_id == study.id, m.ArrangementRow.state == "submitted")
             .group_by(m.SceneDefinition.scene_id)).all())
     shown = {row.get_attribute("data-scene"): int(row.locator("td.submitted").inner_text())
              for row in page.locator("#scene-stats tbody tr").all()}
@@ -532,9 +532,9 @@ def test_a_scenes_overlay_has_a_point_per_participant_per_object(page, stack: St
     with session_scope(stack.settings) as session:
         study = crud.get_study(session, simulated_study.name)
         placed = dict(session.execute(
-            select(m.Placement.object_id, func.count()).join(m.Arrangement).join(m.Participant).join(m.SceneDefinition, m.Arrangement.scene_pk == m.SceneDefinition.id)
-            .where(m.Participant.study_id == study.id, m.SceneDefinition.scene_id == "office", m.Arrangement.state == "submitted", m.Placement.placed.is_(True))
-            .group_by(m.Placement.object_id)).all())
+            select(m.PlacementRow.object_id, func.count()).join(m.ArrangementRow).join(m.ParticipantRow).join(m.SceneDefinition, m.ArrangementRow.scene_pk == m.SceneDefinition.id)
+            .where(m.ParticipantRow.study_id == study.id, m.SceneDefinition.scene_id == "office", m.ArrangementRow.state == "submitted", m.PlacementRow.placed.is_(True))
+            .group_by(m.PlacementRow.object_id)).all())
     datasets = chart_data(page, "#overlay-chart")
     objects = [d for d in datasets if d["role"] is None]
     ideals = [d for d in datasets if d["role"] == "ideal"]

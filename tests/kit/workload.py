@@ -166,23 +166,23 @@ def stored_state(database_url: str, study: str) -> dict[str, dict]:
     out: dict[str, dict] = {}
     with Session(engine_for(database_url)) as session:
         rows = session.execute(
-            select(m.Participant.external_id, m.Participant.id, m.Participant.state)
-            .join(m.Study, m.Study.id == m.Participant.study_id)
+            select(m.ParticipantRow.external_id, m.ParticipantRow.id, m.ParticipantRow.state)
+            .join(m.Study, m.Study.id == m.ParticipantRow.study_id)
             .where(m.Study.name == study)
         ).all()
         for external_id, pk, state in rows:
             entry = out.setdefault(external_id, {"participants": 0, "state": state, "scenes": {}})
             entry["participants"] += 1
             arrangements = session.execute(
-                select(m.Arrangement.id, m.SceneDefinition.scene_id, m.Arrangement.seq, m.Arrangement.revision, m.Arrangement.state)
-                .join(m.SceneDefinition, m.SceneDefinition.id == m.Arrangement.scene_pk)
-                .where(m.Arrangement.participant_id == pk)
+                select(m.ArrangementRow.id, m.SceneDefinition.scene_id, m.ArrangementRow.seq, m.ArrangementRow.revision, m.ArrangementRow.state)
+                .join(m.SceneDefinition, m.SceneDefinition.id == m.ArrangementRow.scene_pk)
+                .where(m.ArrangementRow.participant_id == pk)
             ).all()
             for arrangement_id, scene_id, seq, revision, arrangement_state in arrangements:
                 placements = session.execute(
-                    select(m.Placement.object_id, m.Placement.x, m.Placement.y, m.Placement.yaw)
-                    .where(m.Placement.arrangement_id == arrangement_id)
-                    .order_by(m.Placement.id)
+                    select(m.PlacementRow.object_id, m.PlacementRow.x, m.PlacementRow.y, m.PlacementRow.yaw)
+                    .where(m.PlacementRow.arrangement_id == arrangement_id)
+                    .order_by(m.PlacementRow.id)
                 ).all()
                 scene = entry["scenes"].setdefault(scene_id, {"rows": 0})
                 scene.update(seq=seq, revision=revision, state=arrangement_state,

@@ -61,12 +61,12 @@ def set_times(settings: Settings, ids: dict[str, str], started: dict[str, timede
     """Put enrolment and save times where the test wants them (scene position -> offset from T0)."""
     with session_scope(settings) as session:
         for ext, offset in started.items():
-            session.execute(update(m.Participant).where(m.Participant.public_id == ids[ext]).values(started_at=T0 + offset))
+            session.execute(update(m.ParticipantRow).where(m.ParticipantRow.public_id == ids[ext]).values(started_at=T0 + offset))
         for (ext, position), offset in saved.items():
-            participant = session.query(m.Participant).filter_by(public_id=ids[ext]).one()
+            participant = session.query(m.ParticipantRow).filter_by(public_id=ids[ext]).one()
             scene_pk = participant.study.scene_links[position].scene_pk
-            session.execute(update(m.Arrangement).where(m.Arrangement.participant_id == participant.id,
-                                                        m.Arrangement.scene_pk == scene_pk).values(updated_at=T0 + offset))
+            session.execute(update(m.ArrangementRow).where(m.ArrangementRow.participant_id == participant.id,
+                                                        m.ArrangementRow.scene_pk == scene_pk).values(updated_at=T0 + offset))
 
 
 def test_the_summary_counts_progress_times_and_drop_out_in_sql(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
@@ -244,8 +244,8 @@ def varied_people(client: TestClient, study: str, settings: Settings) -> dict[st
     with session_scope(settings) as session:
         finish = {"done": minutes(10), "Alpha": minutes(12), "none-1": minutes(11)}  # took 10, 10 (a tie) and 8 minutes
         for ext, at in finish.items():
-            session.execute(update(m.Participant).where(m.Participant.public_id == ids[ext]).values(state="finished", finished_at=T0 + at))
-        session.execute(update(m.Participant).where(m.Participant.public_id == ids["new"]).values(state="abandoned"))
+            session.execute(update(m.ParticipantRow).where(m.ParticipantRow.public_id == ids[ext]).values(state="finished", finished_at=T0 + at))
+        session.execute(update(m.ParticipantRow).where(m.ParticipantRow.public_id == ids["new"]).values(state="abandoned"))
     return ids
 
 
@@ -440,7 +440,7 @@ def test_a_study_not_open_is_tried_with_its_consent_and_refuses_participants(
     listed = client.get(f"/api/studies/{study}/participants", headers=admin).json()
     assert [(p["participant_id"], p["test_run"]) for p in listed] == [(test_id, True)]
     with session_scope(settings) as session:
-        stored = session.scalar(select(m.Participant).where(m.Participant.public_id == test_id))
+        stored = session.scalar(select(m.ParticipantRow).where(m.ParticipantRow.public_id == test_id))
         assert (stored.consent_version, stored.external_id, stored.simulated) == (2, None, False)
     # The test run goes through the study; the link is used up (an enrolment, a page saying so).
     submit_next(client, token, dx=0.1)

@@ -110,7 +110,7 @@ def test_deleting_a_participant_removes_them_from_every_export_and_table(client:
     ids = [write_participant(client, study, i, admin)[0] for i in (3, 4, 8)]  # finished, finished, finished
     doomed = ids[0]
     with session_scope(settings) as session:  # the participant also rates in a rating round
-        participant = session.scalar(select(m.Participant).where(m.Participant.public_id == doomed))
+        participant = session.scalar(select(m.ParticipantRow).where(m.ParticipantRow.public_id == doomed))
         doomed_pk, external_id = participant.id, participant.external_id
         round_ = m.RatingRound(name="round", study_id=participant.study_id)
         session.add(round_)
@@ -132,10 +132,10 @@ def test_deleting_a_participant_removes_them_from_every_export_and_table(client:
         assert all(other in text for other in ids[1:])  # the others are all still there
     with session_scope(settings) as session:
         leftovers = {
-            "participants": session.scalar(select(m.Participant.id).where(m.Participant.id == doomed_pk)),
+            "participants": session.scalar(select(m.ParticipantRow.id).where(m.ParticipantRow.id == doomed_pk)),
             "tokens": session.scalar(select(m.ParticipantToken.id).where(m.ParticipantToken.participant_id == doomed_pk)),
-            "arrangements": session.scalar(select(m.Arrangement.id).where(m.Arrangement.participant_id == doomed_pk)),
-            "placements": session.scalar(select(m.Placement.id).where(m.Placement.arrangement_id.in_(arrangement_ids))),
+            "arrangements": session.scalar(select(m.ArrangementRow.id).where(m.ArrangementRow.participant_id == doomed_pk)),
+            "placements": session.scalar(select(m.PlacementRow.id).where(m.PlacementRow.arrangement_id.in_(arrangement_ids))),
             "raters": session.scalar(select(m.Rater.id).where(m.Rater.id == rater_pk)),
             "rating items": session.scalar(select(m.RatingItem.id).where(m.RatingItem.rater_id == rater_pk)),
         }

@@ -21,7 +21,7 @@ from sim_scenes.dataset import Dataset
 from sim_scenes.simulated import simulate_dataset
 from tests.server.test_participant_api import enrol, export, full_placements
 
-TABLES = [m.Study, m.StudyScene, m.SceneDefinition, m.Participant, m.Arrangement, m.Placement, m.AuditEvent]
+TABLES = [m.Study, m.StudyScene, m.SceneDefinition, m.ParticipantRow, m.ArrangementRow, m.PlacementRow, m.AuditEvent]
 
 
 def row_counts(settings: Settings) -> dict[str, int]:
