@@ -16,11 +16,10 @@ Node-wise layers work on [S * N, F] rows; only attention uses [S, N, N].
     encoder:  x_i = s_i || p_i  -> GAT -> ELU -> Linear (node-wise) -> add-pool per scene [S, G]
               -> mean over each user's scenes [U, G] -> FC, LeakyReLU(0.2), FC -> mu, logvar [U, L]
     decoder:  x_i = s_i || u [|| c_i] -> GAT -> ELU -> FC, LeakyReLU(0.2), FC (node-wise) -> p_hat [S, N, P]
-    context:  c_i (observed_input): what the node sees of the scene's observed objects - per
-              attention head the weighted mean position of the observed objects the head finds
-              similar (a cosine of the names' input vectors), the weight it gave them and how well the head
-              places the observed objects themselves; p_hat is then a learnt mix of the decoder's
-              answer and the heads' means                                               [M, C]
+    context:  c_i (observed_input): what the node sees of the scene's observed objects - heads
+              of learnt name similarity, weighed by how well each places the observed objects
+              themselves, give a mixture over the observed positions; c_i holds its densest place
+              (the mode), and p_hat is the mode where a gate trusts it, else the decoder's [M, C]
 
 Positions p are normalised (x, y) and, with `predict_yaw`, (sin yaw, cos yaw): P = 4 or 2.
 Graphs include self loops (PyG GATConv's default), so a node attends to itself and to every
@@ -476,8 +475,8 @@ class NeatNet(nn.Module):
         xy = pos.view(sn, n, p)[..., :2]
         kernel = torch.exp(-(xy.unsqueeze(2) - xy.unsqueeze(1)).pow(2).sum(dim=3) / (2 * c.context_sigma**2))  # [S, N, N]
         judged = observed & has  # [S, N]: observed objects with another observed one
-        own = torch.log((attention * kernel.unsqueeze(1)).sum(dim=3) + 1e-6)  # [S, H, N]: at the node's own position
-        fit = (own * judged.unsqueeze(1)).sum(dim=2) / judged.sum(dim=1, keepdim=True).clamp(min=1)  # [S, H]
+        left_out = torch.log((attention * kernel.unsqueeze(1)).sum(dim=3) + 1e-6)  # [S, H, N]: at the node's own position
+        fit = (left_out * judged.unsqueeze(1)).sum(dim=2) / judged.sum(dim=1, keepdim=True).clamp(min=1)  # [S, H]
         weight = torch.softmax(fit * self.ctx_trust.exp(), dim=1)  # [S, H]
         mixed = (weight.view(sn, h, 1, 1) * attention).sum(dim=1)  # [S, i, j]
         density = (mixed @ kernel).masked_fill(~observed.unsqueeze(1), -1.0)  # [S, i, j]: node i's mixture at observed j
@@ -509,8 +508,8 @@ class NeatNet(nn.Module):
 
     def decode_prepared(self, s: Tensor, bias: Tensor, u_node: Tensor, seen: Observation | None = None) -> Tensor:
         """s [M, Ds], u_node [M, L] (+ what is observed) -> predicted positions [M, P]. With
-        observed_input the answer moves from the decoder's own toward the context's densest place
-        by the context's gate (`Context.answer`)."""
+        observed_input the answer is the context's densest place where its gate trusts it, else
+        the decoder's own (`Context.answer`)."""
         context = self.context(seen) if seen is not None and self.config.observed_input else None
         own = self.decode_own(s, bias, u_node, context)
         return own if context is None else context.answer(own)
