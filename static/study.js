@@ -296,17 +296,24 @@
     );
   }
 
-  // A study closed to participants shows "Study closed" (the page as served); only a researcher's
-  // test run this browser holds goes on where it was.
-  async function resumeTestRun() {
+  // A study closed to participants shows "Study closed" (the page as served, for a newcomer); a
+  // researcher's test run this browser holds goes on where it was, and a participant who took
+  // part before it closed is told that their work is kept (not that nothing was stored).
+  async function closedStudy() {
     const saved = loadSaved();
     if (!saved) return;
     const me = await api("GET", "/api/participant/me", saved.token);
-    if (me.status === 200 && me.data.test_run && me.data.study === config.study) resume();
+    if (me.status !== 200 || me.data.study !== config.study) return;
+    if (me.data.test_run) { resume(); return; }
+    show(
+      el("h1", { tabindex: "-1" }, "Study closed"),
+      el("p", {}, "This study has closed, so no more changes can be made. What you saved before it " +
+        "closed has been kept. Thank you for taking part."),
+    );
   }
 
   if (config.ask_for_computer && onPhoneOrTablet()) showNeedsComputer();
   else if (testTicket) showConsent(); // a new test run, whatever this browser ran before
-  else if (config.closed) resumeTestRun();
+  else if (config.closed) closedStudy();
   else if (resumeTicket) redeemResumeLink(); else resume();
 })();

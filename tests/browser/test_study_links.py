@@ -109,6 +109,21 @@ def test_study_link_again_resumes_without_second_consent(stack, new_page) -> Non
     assert len(stack.participants(study)) == 1
 
 
+def test_a_study_closed_after_taking_part_says_the_work_is_kept(stack, page) -> None:
+    """The closed page's "nothing about you has been stored" is for newcomers: a participant who
+    saved work before the study closed reads that it is kept."""
+    study = stack.create_study("closes-later", ["abstract_1"])
+    participant = join_study(page, stack, study, "P-closes")
+    view = wait_for_scene(page, stack, participant, "abstract_1")
+    place_from_inventory(page, view, view.editor.scene.object_ids[0])
+    wait_until(lambda: _stored_objects(view) == {view.editor.scene.object_ids[0]}, what="draft stored")
+    assert stack.http.patch(f"/api/studies/{study}", json={"status": "closed"}).status_code == 200
+    response = page.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-closes")
+    assert response.status == 410
+    expect(page.get_by_text("What you saved before it closed has been kept")).to_be_visible()
+    expect(page.get_by_text("Nothing about you has been stored")).to_have_count(0)
+
+
 def test_other_device_needs_a_resume_link_and_is_not_asked_to_consent_again(stack, new_page) -> None:
     """The same study link with the same id on another device gets a
     clear answer instead of the first device's session; the researcher's resume link then opens
