@@ -295,6 +295,9 @@ class TrainedNeatNet:
             raise ValueError(f"{path}: not a NeatNet checkpoint (format {payload.get('format')!r})")
         if payload.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"{path}: checkpoint version {payload.get('version')} unsupported (expected {CHECKPOINT_VERSION})")
+        if "ctx_query.weight" in payload.get("model", {}):
+            raise ValueError(f"{path}: trained with an earlier design of the observed-object context, which this version "
+                             "cannot run; train it again (tidysim train / models fit with --set observed_input=true)")
         return payload
 
     @classmethod

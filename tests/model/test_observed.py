@@ -4,8 +4,10 @@ protocol as the case with nothing observed, and the mirror probe on a sorting st
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
+from model.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, TrainedNeatNet
 from model.data import Pose, Target
 from model.neatnet import Observation
 from model.methods.base import TrainingData, UserExamples, get_method
@@ -80,3 +82,12 @@ def mirror_probe(decoder_sees: bool) -> float:
 
 def test_mirrored_observations_move_the_answers():
     assert mirror_probe(decoder_sees=True) >= 0.9
+
+
+def test_a_checkpoint_of_the_earlier_context_design_is_refused_by_name(tmp_path):
+    """Its weights (ctx_query, ...) do not fit this context: loading says so and what to do,
+    rather than failing in load_state_dict."""
+    path = tmp_path / "old.pt"
+    torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "model": {"ctx_query.weight": torch.zeros(2, 2)}}, path)
+    with pytest.raises(ValueError, match="earlier design of the observed-object context.*train it again"):
+        TrainedNeatNet.read_checkpoint(path)
