@@ -491,13 +491,13 @@ class NeatNet(nn.Module):
 
     def context_nll(self, context: Context, seen: Observation, target: Tensor) -> Tensor:
         """[M] -log of each node's true position (target [M, P]) under its mixture over the observed
-        objects; 0 where the node has none (what trains the heads and their weighing)."""
+        objects (what trains the heads and their weighing); meaningless where context.has is false."""
         sn, n = seen.observed.shape
         xy = seen.pos.view(sn, n, -1)[..., :2]
         true = target.view(sn, n, -1)[..., :2]
         kernel = torch.exp(-(true.unsqueeze(2) - xy.unsqueeze(1)).pow(2).sum(dim=3) / (2 * self.config.context_sigma**2))
         likelihood = (context.attention * kernel).sum(dim=2)  # [S, N]
-        return -torch.log(likelihood + 1e-6).flatten() * (context.attention.sum(dim=2) > 0).flatten()
+        return -torch.log(likelihood + 1e-6).flatten()
 
     def decode_own(self, s: Tensor, bias: Tensor, u_node: Tensor, context: Context | None = None) -> Tensor:
         """s [M, Ds], u_node [M, L] (+ the context) -> the decoder's own positions [M, P]."""
