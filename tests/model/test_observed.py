@@ -88,6 +88,8 @@ def test_a_checkpoint_of_the_earlier_context_design_is_refused_by_name(tmp_path)
     """Its weights (ctx_query, ...) do not fit this context: loading says so and what to do,
     rather than failing in load_state_dict."""
     path = tmp_path / "old.pt"
-    torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "model": {"ctx_query.weight": torch.zeros(2, 2)}}, path)
+    torch.save(
+        {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "model": {"ctx_query.weight": torch.zeros(2, 2)}}, path
+    )
     with pytest.raises(ValueError, match="earlier design of the observed-object context.*train it again"):
         TrainedNeatNet.read_checkpoint(path)
