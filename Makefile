@@ -16,7 +16,7 @@ $(PY):
 # torch first, pinned: the CPU wheel. An unconstrained `torch` would pull a multi-GB CUDA build.
 $(STAMP): $(PY) pyproject.toml
 	$(PIP) install --quiet torch==2.13.0
-	$(PIP) install --quiet -e '.[test,phrases,lint]'
+	$(PIP) install --quiet -e '.[test,phrases,phrases-large,lint]'
 	touch $(STAMP)
 
 setup: $(STAMP)

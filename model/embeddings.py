@@ -293,7 +293,8 @@ def _phrase_backend(source: str, cache_dir: Path | None) -> NameEmbedder:
     return PhraseEmbedder(source, cache_dir)
 
 
-register_backend("all-minilm-l6-v2", _phrase_backend)  # model/phrase_embeddings.py
+for _source in ("all-minilm-l6-v2", "all-mpnet-base-v2"):  # model/phrase_embeddings.py MODELS
+    register_backend(_source, _phrase_backend)
 
 
 @lru_cache(maxsize=4)
