@@ -86,12 +86,16 @@ def _session(args: argparse.Namespace):
 def cmd_create_key(args: argparse.Namespace) -> int:
     with _session(args) as session:
         secret = crud.create_api_key(session, args.name, args.study)
-        crud.audit(session, "cli", "create_key", args.name + (f" (studies: {', '.join(args.study)})" if args.study else " (admin)"))
+        crud.audit(
+            session, "cli", "create_key", args.name + (f" (studies: {', '.join(args.study)})" if args.study else " (admin)")
+        )
         unknown = sorted(set(args.study or ()) - {s.name for s in crud.list_studies(session)})
     print(secret)
     reach = f"reaches only the studies {', '.join(sorted(set(args.study)))}" if args.study else "is an admin key (every study)"
-    print(f"researcher key {args.name!r} created; it {reach} and is shown only now. Use: Authorization: Bearer <key>",
-          file=sys.stderr)  # fmt: skip
+    print(
+        f"researcher key {args.name!r} created; it {reach} and is shown only now. Use: Authorization: Bearer <key>",
+        file=sys.stderr,
+    )
     if unknown:
         print(f"note: no study named {', '.join(unknown)} yet; the key may create it", file=sys.stderr)
     return 0
@@ -127,8 +131,10 @@ def cmd_resume_link(args: argparse.Namespace) -> int:
         ticket, expires_at = crud.resume_ticket(session, participant)
         crud.audit(session, "cli", "resume_link", f"{args.study}/{args.participant_id}")
     print(resume_url(_settings(args).api_base_url, args.study, ticket))
-    print(f"one-time link, valid until {expires_at:%Y-%m-%d %H:%M} UTC: send it to participant {args.participant_id} only",
-          file=sys.stderr)  # fmt: skip
+    print(
+        f"one-time link, valid until {expires_at:%Y-%m-%d %H:%M} UTC: send it to participant {args.participant_id} only",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -138,7 +144,9 @@ def cmd_resume_link(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     selected = [p for p in (part.strip() for part in args.participants.split(",")) if p] if args.participants else None
     with _session(args) as session:
-        dataset = datasets.export_study(session, args.study, participants=selected, state=args.state, include_tests=args.include_tests)
+        dataset = datasets.export_study(
+            session, args.study, participants=selected, state=args.state, include_tests=args.include_tests
+        )
         selection = selected is not None or args.state is not None
         what = f"{args.study}: {len(dataset.participants)} selected participants" if selection else args.study
         crud.audit(session, "cli", f"export_{args.format}", what + (" (test runs included)" if args.include_tests else ""))
@@ -209,8 +217,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from server.main import serving_app
 
     settings = _settings(args)
-    options = {"host": args.host, "api_port": args.port, "ui_port": args.ui_port, "workers": args.workers,
-               "ui_workers": args.ui_workers}
+    options = {
+        "host": args.host,
+        "api_port": args.port,
+        "ui_port": args.ui_port,
+        "workers": args.workers,
+        "ui_workers": args.ui_workers,
+    }
     settings = settings.model_copy(update={k: v for k, v in options.items() if v})
     ensure_schema(settings)
     _register_host(settings)
@@ -258,9 +271,13 @@ def _worker_count(text: str) -> int:
 
 
 def worker_environment(settings: Settings, ui_port: int) -> dict[str, str]:
-    return {"TIDYSIM_DATABASE_URL": settings.database_url, "TIDYSIM_HOST": settings.host,
-            "TIDYSIM_API_PORT": str(settings.api_port), "TIDYSIM_UI_PORT": str(ui_port),
-            "TIDYSIM_HOST_ID": settings.host_id}  # fmt: skip
+    return {
+        "TIDYSIM_DATABASE_URL": settings.database_url,
+        "TIDYSIM_HOST": settings.host,
+        "TIDYSIM_API_PORT": str(settings.api_port),
+        "TIDYSIM_UI_PORT": str(ui_port),
+        "TIDYSIM_HOST_ID": settings.host_id,
+    }
 
 
 def _register_host(settings: Settings) -> None:
@@ -273,8 +290,10 @@ def _register_host(settings: Settings) -> None:
 
 def cmd_hosts(args: argparse.Namespace) -> int:
     for host in hosts.live_hosts(_settings(args)):
-        print(f"{host.host_id:24} {host.api_url:32} started {host.started_at:%Y-%m-%d %H:%M:%S} UTC, "
-              f"last heartbeat {host.last_seen:%H:%M:%S}")  # fmt: skip
+        print(
+            f"{host.host_id:24} {host.api_url:32} started {host.started_at:%Y-%m-%d %H:%M:%S} UTC, "
+            f"last heartbeat {host.last_seen:%H:%M:%S}"
+        )
     return 0
 
 
@@ -295,8 +314,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--port", type=int, help="REST API port (default 8000)")
     serve.add_argument("--ui-port", type=int, help="3D simulator port (default 8080)")
     serve.add_argument("--workers", type=_worker_count, help="REST API processes (default 1; see docs/running-a-study.md)")
-    serve.add_argument("--ui-workers", type=_worker_count,
-                       help="3D simulator processes on the UI port (default 1; see docs/running-a-study.md)")
+    serve.add_argument(
+        "--ui-workers", type=_worker_count, help="3D simulator processes on the UI port (default 1; see docs/running-a-study.md)"
+    )
     serve.set_defaults(func=cmd_serve)
 
     db = sub.add_parser("db", help="database schema").add_subparsers(dest="db_command", required=True)
@@ -311,14 +331,19 @@ def build_parser() -> argparse.ArgumentParser:
     admin = sub.add_parser("admin", help="researcher keys").add_subparsers(dest="admin_command", required=True)
     create = admin.add_parser("create-key", help="create a researcher API key (printed once)")
     create.add_argument("name")
-    create.add_argument("--study", action="append", metavar="S",
-                        help="limit the key to this study (repeatable); without it: an admin key, every study")
+    create.add_argument(
+        "--study",
+        action="append",
+        metavar="S",
+        help="limit the key to this study (repeatable); without it: an admin key, every study",
+    )
     create.set_defaults(func=cmd_create_key)
     revoke = admin.add_parser("revoke-key", help="revoke every key with this name")
     revoke.add_argument("name")
     revoke.set_defaults(func=cmd_revoke_key)
-    admin.add_parser("list-keys", help="every researcher key: id, name, the studies it reaches, created, last used, revoked").set_defaults(
-        func=cmd_list_keys)
+    admin.add_parser(
+        "list-keys", help="every researcher key: id, name, the studies it reaches, created, last used, revoked"
+    ).set_defaults(func=cmd_list_keys)
     sub.add_parser("hosts", help="hosts serving this database (heartbeat in the last 90 s)").set_defaults(func=cmd_hosts)
     resume = admin.add_parser("resume-link", help="a one-time link that resumes a participant on another device")
     resume.add_argument("study")

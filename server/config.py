@@ -22,9 +22,7 @@ class Settings(BaseSettings):
         "sqlite:///tidysim.db",
         description="SQLAlchemy URL: sqlite:///file.db (default) or postgresql+psycopg://user@host/db",
     )
-    auto_upgrade: bool | None = Field(
-        None, description="migrate the schema on start; default: yes for SQLite, no for PostgreSQL"
-    )
+    auto_upgrade: bool | None = Field(None, description="migrate the schema on start; default: yes for SQLite, no for PostgreSQL")
     data_dir: Path = Field(Path(".tidysim"), description="checkpoints, ground-truth sidecars, caches")
     scene_dirs: Annotated[list[Path], NoDecode] = Field(
         default_factory=list,
@@ -36,12 +34,16 @@ class Settings(BaseSettings):
     api_port: int = 8000
     ui_port: int = 8080
     workers: int = Field(
-        1, ge=1, le=64,
+        1,
+        ge=1,
+        le=64,
         description="REST API processes; the 3D app runs in the parent. More than one suits PostgreSQL "
         "(SQLite writers of different processes wait for each other's file lock)",
     )
     ui_workers: int = Field(
-        1, ge=1, le=64,
+        1,
+        ge=1,
+        le=64,
         description="3D app (viser) processes sharing the UI port (SO_REUSEPORT); each tab stays on the "
         "process it connected to. More than one puts the REST API in worker processes too",
     )
@@ -71,7 +73,8 @@ class Settings(BaseSettings):
     cors_origins: list[str] = Field(default_factory=list, description="closed by default")
     enrol_rate_per_minute: int = Field(120, description="enrolments per client address per minute")
     invalid_rate_per_minute: int = Field(
-        60, description="malformed requests (400, 413, 422) to the public routes per client address per minute (server/ratelimit.py)"
+        60,
+        description="malformed requests (400, 413, 422) to the public routes per client address per minute (server/ratelimit.py)",
     )
     demo_study: str = "demo"
 

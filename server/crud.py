@@ -71,7 +71,9 @@ def new_api_key(session: Session, name: str, studies: Sequence[str] | None = Non
 def _key_scope(studies: Sequence[str] | None) -> list[str] | None:
     """The stored scope of a key: its study names, sorted and once each; None: an admin key."""
     if studies is not None and not studies:
-        raise InvalidInput(("body", "studies"), "a key scoped to no study reaches nothing: name a study, or none for an admin key")
+        raise InvalidInput(
+            ("body", "studies"), "a key scoped to no study reaches nothing: name a study, or none for an admin key"
+        )
     return sorted(set(studies)) if studies is not None else None
 
 
@@ -157,15 +159,21 @@ _api_keys = m.ApiKey.__table__
 # The row is skipped when another transaction holds it (PostgreSQL; SQLite ignores FOR UPDATE):
 # a use is worth no wait. The condition repeats the stored time's check, so of the processes
 # that read the same old time only the first one writes.
+_KEY_DUE = (
+    select(_api_keys.c.id)
+    .where(
+        _api_keys.c.id == bindparam("key_id"),
+        or_(
+            _api_keys.c.last_used_at.is_(None),
+            _api_keys.c.last_used_at < bindparam("due_before", type_=_api_keys.c.last_used_at.type),
+        ),
+    )
+    .with_for_update(skip_locked=True)
+    .scalar_subquery()
+)
 _NOTE_KEY_USE = (
-    update(_api_keys)
-    .where(_api_keys.c.id == (
-        select(_api_keys.c.id)
-        .where(_api_keys.c.id == bindparam("key_id"),
-               or_(_api_keys.c.last_used_at.is_(None), _api_keys.c.last_used_at < bindparam("due_before", type_=_api_keys.c.last_used_at.type)))
-        .with_for_update(skip_locked=True).scalar_subquery()))
-    .values(last_used_at=bindparam("now", type_=_api_keys.c.last_used_at.type))
-)  # fmt: skip
+    update(_api_keys).where(_api_keys.c.id == _KEY_DUE).values(last_used_at=bindparam("now", type_=_api_keys.c.last_used_at.type))
+)
 
 
 def key_use_clock() -> datetime:
@@ -187,8 +195,10 @@ def note_key_use(session: Session, key: Researcher) -> bool:
         if _key_use_noted.get(noted, datetime.min.replace(tzinfo=timezone.utc)) >= due_before:
             return False
         _key_use_noted[noted] = now
-    written = write_if_free(engine, lambda conn: conn.execute(
-        _NOTE_KEY_USE, {"key_id": key.key_id, "due_before": due_before, "now": now}).rowcount == 1)
+    written = write_if_free(
+        engine,
+        lambda conn: conn.execute(_NOTE_KEY_USE, {"key_id": key.key_id, "due_before": due_before, "now": now}).rowcount == 1,
+    )
     if not written:  # skipped (busy, locked row, failed), or another process wrote it first
         with _key_use_lock:  # the next request tries again (or reads the newer time and stops)
             if _key_use_noted.get(noted) == now:
@@ -297,9 +307,7 @@ def _set_scenes(session: Session, study: m.Study, scenes: list[m.SceneDefinition
     study.scene_links.extend(m.StudyScene(position=i, scene=s) for i, s in enumerate(scenes))
 
 
-def create_study(
-    session: Session, data: StudyIn, scenes: list[Scene] | None = None
-) -> m.Study:
+def create_study(session: Session, data: StudyIn, scenes: list[Scene] | None = None) -> m.Study:
     """Create a study; scenes come from the catalogue (`catalogue`) unless given (e.g. by an
     imported dataset)."""
     if session.scalar(select(m.Study.id).where(m.Study.name == data.name)) is not None:
@@ -333,10 +341,12 @@ def _check_given_scenes(session: Session, scenes: list[Scene]) -> None:
             select(m.SceneDefinition.content_hash, m.SceneDefinition.version).where(m.SceneDefinition.scene_id == scene.id)
         ).all()
         if not any(row.content_hash == _digest_at(scene, row.version) for row in rows):
-            raise InvalidInput(("body", "scenes"),
-                               f"scene {scene.id!r} differs from the {held.source} scene of that id: an id names one scene "
-                               f"in studies, datasets and predictions; give the file's scene an id of its own (its `id` "
-                               f"and the study's and arrangements' mentions of it)")  # fmt: skip
+            raise InvalidInput(
+                ("body", "scenes"),
+                f"scene {scene.id!r} differs from the {held.source} scene of that id: an id names one scene "
+                f"in studies, datasets and predictions; give the file's scene an id of its own (its `id` "
+                f"and the study's and arrangements' mentions of it)",
+            )
 
 
 def _catalogue_scenes(session: Session, scene_ids: list[str]) -> list[Scene]:
@@ -382,9 +392,7 @@ def consent_version_of(session: Session, study: m.Study) -> int:
     return session.scalar(select(func.max(m.ConsentVersionRow.version)).where(m.ConsentVersionRow.study_id == study.id)) or 0
 
 
-def ensure_study(
-    session: Session, name: str, scene_ids: list[str], **fields: Any
-) -> m.Study:
+def ensure_study(session: Session, name: str, scene_ids: list[str], **fields: Any) -> m.Study:
     """The study with this name, created from catalogue scenes if it does not exist yet."""
     try:
         return get_study(session, name)
@@ -407,10 +415,14 @@ class ParticipantCount:
 def participant_counts(session: Session, studies: Sequence[m.Study]) -> dict[int, ParticipantCount]:
     """Study id -> its participants and, apart, its test runs, for all `studies` in one query."""
     rows = session.execute(
-        select(m.ParticipantRow.study_id, func.count().filter(m.ParticipantRow.test_run.is_(False)),
-               func.count().filter(m.ParticipantRow.test_run.is_(True)))
-        .where(m.ParticipantRow.study_id.in_([s.id for s in studies])).group_by(m.ParticipantRow.study_id)
-    ).all()  # fmt: skip
+        select(
+            m.ParticipantRow.study_id,
+            func.count().filter(m.ParticipantRow.test_run.is_(False)),
+            func.count().filter(m.ParticipantRow.test_run.is_(True)),
+        )
+        .where(m.ParticipantRow.study_id.in_([s.id for s in studies]))
+        .group_by(m.ParticipantRow.study_id)
+    ).all()
     counts = {study_id: ParticipantCount(real, tests) for study_id, real, tests in rows}
     return {s.id: counts.get(s.id, ParticipantCount()) for s in studies}
 
@@ -518,13 +530,23 @@ def _by_external_id(session: Session, study: m.Study, external_id: str | None) -
 
 
 def _new_participant(
-    session: Session, study: m.Study, external_id: str | None, simulated: bool, prolific: ProlificIds, test_run: bool = False,
+    session: Session,
+    study: m.Study,
+    external_id: str | None,
+    simulated: bool,
+    prolific: ProlificIds,
+    test_run: bool = False,
     public_id: str | None = None,
 ) -> m.ParticipantRow:
     participant = m.ParticipantRow(
-        public_id=public_id or new_public_id(), study_id=study.id, external_id=external_id, simulated=simulated,
-        prolific_study_id=prolific.study_id, prolific_session_id=prolific.session_id,
-        test_run=test_run, consent_version=consent_version_of(session, study) or None,
+        public_id=public_id or new_public_id(),
+        study_id=study.id,
+        external_id=external_id,
+        simulated=simulated,
+        prolific_study_id=prolific.study_id,
+        prolific_session_id=prolific.session_id,
+        test_run=test_run,
+        consent_version=consent_version_of(session, study) or None,
     )
     session.add(participant)
     session.flush()
@@ -637,8 +659,12 @@ def validate_placements(scene: Scene, placements: list[Placement], require_all: 
 _placements, _arrangements = m.PlacementRow.__table__, m.ArrangementRow.__table__
 _ARRANGEMENT_TO_SAVE = (
     select(
-        m.ArrangementRow.id, m.ArrangementRow.state, m.ArrangementRow.seq, m.ArrangementRow.revision,
-        m.ArrangementRow.scene_pk, m.SceneDefinition.content_hash,
+        m.ArrangementRow.id,
+        m.ArrangementRow.state,
+        m.ArrangementRow.seq,
+        m.ArrangementRow.revision,
+        m.ArrangementRow.scene_pk,
+        m.SceneDefinition.content_hash,
     )
     .join(m.SceneDefinition, m.ArrangementRow.scene_pk == m.SceneDefinition.id)
     .where(m.ArrangementRow.participant_id == bindparam("participant_id"), m.SceneDefinition.scene_id == bindparam("scene_id"))
@@ -649,9 +675,13 @@ _INSERT_PLACEMENTS = insert(_placements)
 _UPDATE_ARRANGEMENT = (
     update(_arrangements)
     .where(_arrangements.c.id == bindparam("arrangement"))
-    .values(seq=bindparam("new_seq"), revision=bindparam("new_revision"), state=bindparam("new_state"),
-            updated_at=bindparam("now", type_=_arrangements.c.updated_at.type))
-)  # fmt: skip
+    .values(
+        seq=bindparam("new_seq"),
+        revision=bindparam("new_revision"),
+        state=bindparam("new_state"),
+        updated_at=bindparam("now", type_=_arrangements.c.updated_at.type),
+    )
+)
 
 
 # A save may raise the stored seq by at most this much: a token sending the largest seq there is
@@ -685,9 +715,11 @@ def save_arrangement(session: Session, participant: Saver, scene_id: str, data: 
     if data.placements:
         conn.execute(
             _INSERT_PLACEMENTS,
-            [{"arrangement_id": row.id, "object_id": p.object, "x": p.x, "y": p.y, "z": p.z, "yaw": p.yaw, "placed": p.placed}
-             for p in data.placements],
-        )  # fmt: skip
+            [
+                {"arrangement_id": row.id, "object_id": p.object, "x": p.x, "y": p.y, "z": p.z, "yaw": p.yaw, "placed": p.placed}
+                for p in data.placements
+            ],
+        )
     conn.execute(
         _UPDATE_ARRANGEMENT,
         {"arrangement": row.id, "new_seq": data.seq, "new_revision": row.revision + 1, "new_state": state, "now": m.utcnow()},

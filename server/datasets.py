@@ -25,15 +25,36 @@ from sim_scenes.schema import Scene
 log = logging.getLogger(__name__)
 
 CSV_COLUMNS = [
-    "study", "participant_id", "external_id", "simulated", "participant_state", "scene", "scene_version",
-    "arrangement_state", "revision", "object", "x", "y", "z", "yaw", "placed", "prolific_study_id",
-    "prolific_session_id", "test_run", "consent_version",
-]  # fmt: skip
+    "study",
+    "participant_id",
+    "external_id",
+    "simulated",
+    "participant_state",
+    "scene",
+    "scene_version",
+    "arrangement_state",
+    "revision",
+    "object",
+    "x",
+    "y",
+    "z",
+    "yaw",
+    "placed",
+    "prolific_study_id",
+    "prolific_session_id",
+    "test_run",
+    "consent_version",
+]
 
 
 def export_study(
-    session: Session, study_name: str, include_drafts: bool = True, *, participants: Sequence[str] | None = None,
-    state: str | None = None, include_tests: bool = False,
+    session: Session,
+    study_name: str,
+    include_drafts: bool = True,
+    *,
+    participants: Sequence[str] | None = None,
+    state: str | None = None,
+    include_tests: bool = False,
 ) -> Dataset:
     """The study's dataset: every participant in enrolment order, or only those of `participants`
     (public ids; an id not in the study is an InvalidInput naming it) and of `state`. Researchers'
@@ -42,11 +63,19 @@ def export_study(
     where = [m.ParticipantRow.study_id == study.id]
     if participants is not None:
         wanted = set(participants)
-        found = dict(session.execute(select(m.ParticipantRow.public_id, m.ParticipantRow.test_run)
-                                     .where(*where, m.ParticipantRow.public_id.in_(wanted))).all())  # fmt: skip
+        found = dict(
+            session.execute(
+                select(m.ParticipantRow.public_id, m.ParticipantRow.test_run).where(
+                    *where, m.ParticipantRow.public_id.in_(wanted)
+                )
+            ).all()
+        )
         _refuse(sorted(wanted - set(found)), "no participant {} in study " + repr(study.name))
         if not include_tests:
-            _refuse(sorted(pid for pid, test in found.items() if test), "{}: a test run; ask for test runs (include_tests) to export it")
+            _refuse(
+                sorted(pid for pid, test in found.items() if test),
+                "{}: a test run; ask for test runs (include_tests) to export it",
+            )
         where.append(m.ParticipantRow.public_id.in_(wanted))
     if not include_tests:
         where.append(m.ParticipantRow.test_run.is_(False))
@@ -60,9 +89,13 @@ def export_study(
     ).all()
     scene_order = {link.scene_pk: link.position for link in study.scene_links}
     return Dataset(
-        study=StudyInfo(name=study.name, title=study.title, scenes=[s.scene_id for s in study.scenes],
-                        consent_versions=_consent_versions(study),
-                        ask_for_computer=study.ask_for_computer),
+        study=StudyInfo(
+            name=study.name,
+            title=study.title,
+            scenes=[s.scene_id for s in study.scenes],
+            consent_versions=_consent_versions(study),
+            ask_for_computer=study.ask_for_computer,
+        ),
         scenes=[crud.scene_of(s) for s in study.scenes],
         participants=[_participant(p, scene_order, include_drafts) for p in rows],
     )
@@ -99,8 +132,7 @@ def _participant(p: m.ParticipantRow, scene_order: dict[int, int], include_draft
                 revision=a.revision,
                 updated_at=a.updated_at,
                 placements=[
-                    Placement(object=pl.object_id, x=pl.x, y=pl.y, z=pl.z, yaw=pl.yaw, placed=pl.placed)
-                    for pl in a.placements
+                    Placement(object=pl.object_id, x=pl.x, y=pl.y, z=pl.z, yaw=pl.yaw, placed=pl.placed) for pl in a.placements
                 ],
             )
             for a in arrangements
@@ -121,12 +153,29 @@ def to_csv(dataset: Dataset) -> str:
     for p in dataset.participants:
         for a in p.arrangements:
             for pl in a.placements:
-                writer.writerow([
-                    dataset.study.name, p.id, p.external_id or "", int(p.simulated), p.state, a.scene,
-                    a.scene_version, a.state, a.revision, pl.object, repr(pl.x), repr(pl.y), repr(pl.z),
-                    repr(pl.yaw), int(pl.placed), p.prolific_study_id or "", p.prolific_session_id or "",
-                    int(p.test_run), p.consent_version or "",
-                ])  # fmt: skip
+                writer.writerow(
+                    [
+                        dataset.study.name,
+                        p.id,
+                        p.external_id or "",
+                        int(p.simulated),
+                        p.state,
+                        a.scene,
+                        a.scene_version,
+                        a.state,
+                        a.revision,
+                        pl.object,
+                        repr(pl.x),
+                        repr(pl.y),
+                        repr(pl.z),
+                        repr(pl.yaw),
+                        int(pl.placed),
+                        p.prolific_study_id or "",
+                        p.prolific_session_id or "",
+                        int(p.test_run),
+                        p.consent_version or "",
+                    ]
+                )
     return out.getvalue()
 
 
@@ -202,8 +251,9 @@ def _checked(session: Session, dataset: Dataset, study_name: str | None) -> Stud
     name = study_name or dataset.study.name
     check_records(dataset)
     try:
-        info = StudyIn(name=name, title=dataset.study.title, scenes=dataset.study.scenes,
-                       ask_for_computer=dataset.study.ask_for_computer)
+        info = StudyIn(
+            name=name, title=dataset.study.title, scenes=dataset.study.scenes, ask_for_computer=dataset.study.ask_for_computer
+        )
     except ValidationError as exc:  # e.g. an empty scene list or an over-long title: 422, not 500
         error = exc.errors()[0]
         raise crud.InvalidInput(("body", "study", *error["loc"]), error["msg"]) from None
@@ -222,13 +272,16 @@ def _stage(session: Session, dataset: Dataset, info: StudyIn, status: str = "ope
     if dataset.study.consent_versions:  # the file's consent texts replace the new study's empty one
         study.consent_versions.clear()
         session.flush()
-        study.consent_versions.extend(m.ConsentVersionRow(version=c.version, text=c.text, created_at=c.created_at or m.utcnow())
-                                      for c in sorted(dataset.study.consent_versions, key=lambda c: c.version))  # fmt: skip
+        study.consent_versions.extend(
+            m.ConsentVersionRow(version=c.version, text=c.text, created_at=c.created_at or m.utcnow())
+            for c in sorted(dataset.study.consent_versions, key=lambda c: c.version)
+        )
         study.consent_text = study.consent_versions[-1].text
     session.flush()
     arrangements = sum(len({a.scene for a in p.arrangements}) for p in dataset.participants)
-    return study, ImportOut(study=info.name, participants=len(dataset.participants), arrangements=arrangements,
-                            notes=_version_notes(study, scenes))  # fmt: skip
+    return study, ImportOut(
+        study=info.name, participants=len(dataset.participants), arrangements=arrangements, notes=_version_notes(study, scenes)
+    )
 
 
 def _store_participants(session: Session, study: m.Study, participants: list[Participant]) -> None:
@@ -236,13 +289,29 @@ def _store_participants(session: Session, study: m.Study, participants: list[Par
     if not participants:
         return
     conn, now = session.connection(), m.utcnow()
-    participant_ids = conn.execute(
-        insert(_participants).returning(_participants.c.id, sort_by_parameter_order=True),
-        [{"public_id": p.id, "study_id": study.id, "external_id": p.external_id, "state": p.state, "simulated": p.simulated,
-          "prolific_study_id": p.prolific_study_id, "prolific_session_id": p.prolific_session_id,
-          "started_at": p.started_at or now, "finished_at": p.finished_at, "test_run": p.test_run,
-          "consent_version": p.consent_version} for p in participants],
-    ).scalars().all()  # fmt: skip
+    participant_ids = (
+        conn.execute(
+            insert(_participants).returning(_participants.c.id, sort_by_parameter_order=True),
+            [
+                {
+                    "public_id": p.id,
+                    "study_id": study.id,
+                    "external_id": p.external_id,
+                    "state": p.state,
+                    "simulated": p.simulated,
+                    "prolific_study_id": p.prolific_study_id,
+                    "prolific_session_id": p.prolific_session_id,
+                    "started_at": p.started_at or now,
+                    "finished_at": p.finished_at,
+                    "test_run": p.test_run,
+                    "consent_version": p.consent_version,
+                }
+                for p in participants
+            ],
+        )
+        .scalars()
+        .all()
+    )
     scene_rows = [(link.scene.scene_id, link.scene.id) for link in study.scene_links]
     rows, given = [], []
     for participant_id, p in zip(participant_ids, participants, strict=True):
@@ -250,17 +319,33 @@ def _store_participants(session: Session, study: m.Study, participants: list[Par
         for scene_id, scene_pk in scene_rows:
             a = by_scene.get(scene_id)
             given.append(a)
-            rows.append({"participant_id": participant_id, "scene_pk": scene_pk, "state": a.state if a else "draft",
-                         "revision": a.revision if a else 0, "seq": a.revision if a else 0,
-                         "updated_at": (a.updated_at if a else None) or now})  # fmt: skip
-    arrangement_ids = conn.execute(
-        insert(_arrangements).returning(_arrangements.c.id, sort_by_parameter_order=True), rows
-    ).scalars().all()
+            rows.append(
+                {
+                    "participant_id": participant_id,
+                    "scene_pk": scene_pk,
+                    "state": a.state if a else "draft",
+                    "revision": a.revision if a else 0,
+                    "seq": a.revision if a else 0,
+                    "updated_at": (a.updated_at if a else None) or now,
+                }
+            )
+    arrangement_ids = (
+        conn.execute(insert(_arrangements).returning(_arrangements.c.id, sort_by_parameter_order=True), rows).scalars().all()
+    )
     placements = [
-        {"arrangement_id": arrangement_id, "object_id": pl.object, "x": pl.x, "y": pl.y, "z": pl.z, "yaw": pl.yaw, "placed": pl.placed}
-        for arrangement_id, a in zip(arrangement_ids, given, strict=True) if a
+        {
+            "arrangement_id": arrangement_id,
+            "object_id": pl.object,
+            "x": pl.x,
+            "y": pl.y,
+            "z": pl.z,
+            "yaw": pl.yaw,
+            "placed": pl.placed,
+        }
+        for arrangement_id, a in zip(arrangement_ids, given, strict=True)
+        if a
         for pl in a.placements
-    ]  # fmt: skip
+    ]
     if placements:
         conn.execute(insert(_placements), placements)
 
@@ -276,7 +361,9 @@ def _stamp_progress(session: Session, study_id: int) -> None:
 def _reveal(session: Session, study_id: int) -> None:
     """One statement makes the whole study visible (its created_at: the moment it was)."""
     done = session.execute(
-        update(_studies).where(_studies.c.id == study_id, _studies.c.status == crud.IMPORTING).values(status="open", created_at=m.utcnow())
+        update(_studies)
+        .where(_studies.c.id == study_id, _studies.c.status == crud.IMPORTING)
+        .values(status="open", created_at=m.utcnow())
     )
     if done.rowcount != 1:
         raise crud.Conflict("the import was interrupted and its rows removed; import the file again")
@@ -287,9 +374,7 @@ def _discard(session: Session, study_id: int) -> None:
     placements) and the scene versions it alone had stored."""
     scene_pks = session.scalars(select(m.StudyScene.scene_pk).where(m.StudyScene.study_id == study_id)).all()
     session.execute(delete(_studies).where(_studies.c.id == study_id, _studies.c.status == crud.IMPORTING))
-    used = (
-        select(m.StudyScene.scene_pk).union(select(m.ArrangementRow.scene_pk), select(m.RatingItem.scene_pk))
-    )
+    used = select(m.StudyScene.scene_pk).union(select(m.ArrangementRow.scene_pk), select(m.RatingItem.scene_pk))
     session.execute(
         delete(m.SceneDefinition.__table__).where(
             m.SceneDefinition.id.in_(scene_pks), m.SceneDefinition.catalogued_at.is_(None), m.SceneDefinition.id.not_in(used)
@@ -309,17 +394,21 @@ def check_records(dataset: Dataset) -> None:
         where = ("body", "participants", i)
         for j, a in enumerate(p.arrangements):
             if a.scene not in dataset.study.scenes:
-                raise crud.InvalidInput((*where, "arrangements", j, "scene"),
-                                        f"participant {p.id!r}: scene {a.scene!r} is not one of the study's scenes")  # fmt: skip
+                raise crud.InvalidInput(
+                    (*where, "arrangements", j, "scene"),
+                    f"participant {p.id!r}: scene {a.scene!r} is not one of the study's scenes",
+                )
             try:
                 crud.validate_placements(scenes[a.scene], a.placements, require_all=a.state == "submitted")
             except crud.InvalidInput as exc:
-                raise crud.InvalidInput((*where, "arrangements", j, *exc.loc[1:]),
-                                        f"participant {p.id!r}, scene {a.scene!r}: {exc.msg}") from None  # fmt: skip
+                raise crud.InvalidInput(
+                    (*where, "arrangements", j, *exc.loc[1:]), f"participant {p.id!r}, scene {a.scene!r}: {exc.msg}"
+                ) from None
         unsubmitted = set(dataset.study.scenes) - {a.scene for a in p.arrangements if a.state == "submitted"}
         if p.state == "finished" and unsubmitted:
-            raise crud.InvalidInput((*where, "state"),
-                                    f"participant {p.id!r} is finished but has not submitted {', '.join(sorted(unsubmitted))}")  # fmt: skip
+            raise crud.InvalidInput(
+                (*where, "state"), f"participant {p.id!r} is finished but has not submitted {', '.join(sorted(unsubmitted))}"
+            )
 
 
 def _version_notes(study: m.Study, given: dict[str, Scene]) -> list[str]:

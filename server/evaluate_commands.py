@@ -42,26 +42,53 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_dataset_options(p)
     add_options(p, EvalConfig, helps=EVAL_OPTIONS, flags={"with_neatnet": "--no-neatnet"})
     p.add_argument("--test-users", type=int, default=8, help="test participants (default 8, the paper's)")
-    p.add_argument("--experiments", default="known-scene,new-object,unseen-object,new-scene",
-                   help="comma-separated subset of the four experiments")
-    p.add_argument("--objects", metavar="SCENE:OBJECT,...",
-                   help="new-object: mask only these objects (SCENE alone: every object of it; default: every object "
-                   "of every scene)")
-    p.add_argument("--unseen", metavar="SCENE:OBJECT,...",
-                   help="unseen-object: also hold these objects out of all training data (besides the ones the scene "
-                   "definitions mark held_out)")
-    p.add_argument("--neatnet-set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override a NeatNetConfig field for every NeatNet trained (repeatable; VALUE is JSON, "
-                   "e.g. latent_dim=4 or lr=0.05)")
+    p.add_argument(
+        "--experiments",
+        default="known-scene,new-object,unseen-object,new-scene",
+        help="comma-separated subset of the four experiments",
+    )
+    p.add_argument(
+        "--objects",
+        metavar="SCENE:OBJECT,...",
+        help="new-object: mask only these objects (SCENE alone: every object of it; default: every object of every scene)",
+    )
+    p.add_argument(
+        "--unseen",
+        metavar="SCENE:OBJECT,...",
+        help="unseen-object: also hold these objects out of all training data (besides the ones the scene "
+        "definitions mark held_out)",
+    )
+    p.add_argument(
+        "--neatnet-set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a NeatNetConfig field for every NeatNet trained (repeatable; VALUE is JSON, e.g. latent_dim=4 or lr=0.05)",
+    )
     p.add_argument("--out", help="output folder (default results/<study>-seed<seed>-<UTC time>)")
     p.set_defaults(func=cmd_evaluate)
+
+
+# The options with a value that `_command_line` records, in the order it writes them.
+_RECORDED_OPTIONS = (
+    "study",
+    "data",
+    "truth",
+    "seed",
+    "epochs",
+    "test_users",
+    "population",
+    "experiments",
+    "objects",
+    "unseen",
+    "out",
+)
 
 
 def _command_line(args: argparse.Namespace) -> str:
     """The invocation, rebuilt from the parsed options (also right when called as a function)."""
     parts = ["tidysim", "evaluate"]
-    for option in ("study", "data", "truth", "seed", "epochs", "test_users", "population", "experiments", "objects",
-                   "unseen", "out"):
+    for option in _RECORDED_OPTIONS:
         value = getattr(args, option, None)
         if value is not None:
             parts += [f"--{option.replace('_', '-')}", shlex.quote(str(value))]
@@ -73,7 +100,7 @@ def _command_line(args: argparse.Namespace) -> str:
 
 
 def parse_object_list(text: str | None, dataset: Dataset, option: str, whole_scenes: bool) -> dict[str, list[str]] | None:
-    """"dining:cup,office" -> {"dining": ["cup"], "office": [every object]} (a bare SCENE only with
+    """`dining:cup,office` -> {"dining": ["cup"], "office": [every object]} (a bare SCENE only with
     `whole_scenes`); ValueError naming the scene or object the dataset lacks."""
     if text is None:
         return None
@@ -87,8 +114,10 @@ def parse_object_list(text: str | None, dataset: Dataset, option: str, whole_sce
             raise ValueError(f"{option} {item!r}: expected SCENE:OBJECT")
         objects = scenes[scene_id].object_ids if not sep else [object_id]
         if object_id and object_id not in scenes[scene_id].object_ids:
-            raise ValueError(f"{option} {item!r}: scene {scene_id!r} has no object {object_id!r} "
-                             f"(it has {', '.join(scenes[scene_id].object_ids)})")
+            raise ValueError(
+                f"{option} {item!r}: scene {scene_id!r} has no object {object_id!r} "
+                f"(it has {', '.join(scenes[scene_id].object_ids)})"
+            )
         chosen.setdefault(scene_id, [])
         chosen[scene_id] += [o for o in objects if o not in chosen[scene_id]]
     if not chosen:
@@ -120,8 +149,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise CliError(f"--truth {exc}") from None
     for problem in truth.sidecar.problems(dataset) if truth else []:
         print(f"tidysim: warning: {sidecar}: {problem}", file=sys.stderr)
-    config = config_from_args(EvalConfig, args, helps=EVAL_OPTIONS, experiments=experiments, neatnet_overrides=overrides,
-                              objects=objects)
+    config = config_from_args(
+        EvalConfig, args, helps=EVAL_OPTIONS, experiments=experiments, neatnet_overrides=overrides, objects=objects
+    )
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     out = Path(args.out) if args.out else Path("results") / f"{dataset.study.name}-seed{config.seed}-{stamp}"
     provenance = {
@@ -129,8 +159,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         "dataset": args.data or f"study {args.study}",
         "truth": str(sidecar) if sidecar else None,
     }
-    evaluation = run_evaluation(dataset, truth, config, n_test=args.test_users, out_dir=out, provenance=provenance,
-                                unseen=unseen)
+    evaluation = run_evaluation(dataset, truth, config, n_test=args.test_users, out_dir=out, provenance=provenance, unseen=unseen)
     print("\n".join(evaluation.coverage_lines()), end="\n\n")
     for table in evaluation.tables:
         metric = "ideal_error_cm" if "ideal_error_cm" in table.metrics() else "error_cm"

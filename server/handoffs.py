@@ -73,8 +73,15 @@ def add(session: Session, kind: Kind, study: str, token: str, ttl: timedelta) ->
     ticket = secrets.token_urlsafe(24)
     now = m.utcnow()
     session.execute(delete(m.HandoffTicket).where(m.HandoffTicket.expires_at < now))
-    session.add(m.HandoffTicket(ticket_hash=hash_secret(ticket), kind=kind, study=study,
-                                sealed_token=_seal(ticket, token, kind, study), expires_at=now + ttl))  # fmt: skip
+    session.add(
+        m.HandoffTicket(
+            ticket_hash=hash_secret(ticket),
+            kind=kind,
+            study=study,
+            sealed_token=_seal(ticket, token, kind, study),
+            expires_at=now + ttl,
+        )
+    )
     return ticket
 
 

@@ -30,8 +30,11 @@ def register(settings: Settings) -> None:
     with session_scope(settings) as session:
         now = m.utcnow()
         if settings.is_sqlite:
-            other = session.scalar(select(m.ServerHost).where(
-                m.ServerHost.host_id != settings.host_id, m.ServerHost.last_seen > now - timedelta(seconds=LIVE_SECONDS)))  # fmt: skip
+            other = session.scalar(
+                select(m.ServerHost).where(
+                    m.ServerHost.host_id != settings.host_id, m.ServerHost.last_seen > now - timedelta(seconds=LIVE_SECONDS)
+                )
+            )
             if other is not None:
                 raise SingleHostOnly(
                     f"host {other.host_id!r} is serving this SQLite database (heartbeat "

@@ -57,9 +57,7 @@ def _background_pool() -> ProcessPoolExecutor:
     with _pool_lock:
         if _pool is None:
             context = multiprocessing.get_context("spawn")
-            _pool = ProcessPoolExecutor(
-                max_workers=1, mp_context=context, initializer=_start_worker, initargs=(os.getpid(),)
-            )
+            _pool = ProcessPoolExecutor(max_workers=1, mp_context=context, initializer=_start_worker, initargs=(os.getpid(),))
         return _pool
 
 

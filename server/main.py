@@ -51,6 +51,7 @@ def replaying(body: bytes, receive: Receive) -> Receive:
 
     return replay
 
+
 class BodySizeLimit:
     """Refuse request bodies over `max_bytes` with 413, whether announced by Content-Length or
     streamed in chunks, before any handler sees them. The body is read here (it is small by

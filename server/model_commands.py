@@ -35,8 +35,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     fit.add_argument("--epochs", type=int, help="NeatNet epochs (default: the paper's 2000)")
     fit.add_argument("--test", type=int, default=8, help="participants held out of training (default 8)")
     fit.add_argument("--seed", type=int, default=0)
-    fit.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                     help="a method setting (JSON value), e.g. --set k=1 for the kNN methods; for NeatNet any NeatNetConfig field")
+    fit.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a method setting (JSON value), e.g. --set k=1 for the kNN methods; for NeatNet any NeatNetConfig field",
+    )
     fit.add_argument("--activate", action="store_true")
     fit.set_defaults(func=cmd_fit)
 
@@ -111,8 +116,11 @@ def method_settings(method_name: str, settings: list[str]) -> dict:
     for setting in settings:
         name, sep, text = setting.partition("=")
         if not sep or name not in known:
-            raise crud.InvalidInput(("--set",), f"{setting!r}: {method_name} takes " + (
-                f"NAME=VALUE with NAME one of {', '.join(known)}" if known else "no settings"))
+            raise crud.InvalidInput(
+                ("--set",),
+                f"{setting!r}: {method_name} takes "
+                + (f"NAME=VALUE with NAME one of {', '.join(known)}" if known else "no settings"),
+            )
         try:
             values[name] = json.loads(text)
         except json.JSONDecodeError:
@@ -120,8 +128,16 @@ def method_settings(method_name: str, settings: list[str]) -> dict:
     return values
 
 
-def fit_method(dataset, method_name: str, scene_ids: list[str], n_test: int, seed: int, epochs: int | None, work_dir: Path,
-               overrides: dict | None = None):
+def fit_method(
+    dataset,
+    method_name: str,
+    scene_ids: list[str],
+    n_test: int,
+    seed: int,
+    epochs: int | None,
+    work_dir: Path,
+    overrides: dict | None = None,
+):
     """Fit `method_name` on the training participants of a seeded split; returns (method, split).
     `overrides`: NeatNetConfig fields (e.g. lr) for NeatNet, the method's settings (e.g. k) otherwise."""
 
@@ -131,10 +147,16 @@ def fit_method(dataset, method_name: str, scene_ids: list[str], n_test: int, see
     study = split_study(dataset, n_test=n_test, seed=seed)
     kwargs: dict = {}
     if method_name.startswith("NeatNet"):
-        kwargs = {"seed": seed, "out_dir": str(work_dir),
-                  "overrides": {**(overrides or {}), **({"epochs": epochs} if epochs else {})}}
+        kwargs = {
+            "seed": seed,
+            "out_dir": str(work_dir),
+            "overrides": {**(overrides or {}), **({"epochs": epochs} if epochs else {})},
+        }
     else:
-        kwargs = {**({"seed": seed} if "seed" in inspect.signature(REGISTRY[method_name]).parameters else {}), **(overrides or {})}
+        kwargs = {
+            **({"seed": seed} if "seed" in inspect.signature(REGISTRY[method_name]).parameters else {}),
+            **(overrides or {}),
+        }
     try:
         method = get_method(method_name, **kwargs)
     except ValueError as exc:
@@ -157,16 +179,29 @@ def cmd_fit(args: argparse.Namespace) -> int:
         method_file = Path(tmp) / "method.pt"
         save_method(method, method_file)
         user_kl = getattr(getattr(method, "trained", None), "meta", {}).get("user_kl")  # NeatNet: model.train.user_kl_report
-        metrics = {"train_participants": len(study.train_ids), "test_participants": study.test_ids, "seed": args.seed,
-                   **({"settings": options} if options else {}), **({"user_kl": user_kl} if user_kl else {})}
+        metrics = {
+            "train_participants": len(study.train_ids),
+            "test_participants": study.test_ids,
+            "seed": args.seed,
+            **({"settings": options} if options else {}),
+            **({"user_kl": user_kl} if user_kl else {}),
+        }
         with session_scope() as session:
             row = model_registry.register_version(
-                session, crud.get_study(session, args.study), method_file, settings.data_dir / "models",
-                metrics=metrics, dataset_hash=dataset.content_hash(), activate=args.activate, scenes=scenes,
-            )  # fmt: skip
+                session,
+                crud.get_study(session, args.study),
+                method_file,
+                settings.data_dir / "models",
+                metrics=metrics,
+                dataset_hash=dataset.content_hash(),
+                activate=args.activate,
+                scenes=scenes,
+            )
             crud.audit(session, "cli", "fit_model", f"{args.study} v{row.version} {args.method}")
-    print(f"fitted {args.method} on {scenes} ({len(study.train_ids)} training participants): "
-          f"{args.study!r} v{row.version}" + (" (active)" if args.activate else ""))  # fmt: skip
+    print(
+        f"fitted {args.method} on {scenes} ({len(study.train_ids)} training participants): "
+        f"{args.study!r} v{row.version}" + (" (active)" if args.activate else "")
+    )
     if user_kl:
         print_user_kl(user_kl)
     return 0

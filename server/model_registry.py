@@ -138,8 +138,11 @@ def register_version(
     )
     session.add(row)
     session.flush()
-    session.add_all(m.ModelFile(model_version_id=row.id, name=path.name, content=path.read_bytes())
-                    for path in sorted(folder.iterdir()) if path.is_file())  # fmt: skip
+    session.add_all(
+        m.ModelFile(model_version_id=row.id, name=path.name, content=path.read_bytes())
+        for path in sorted(folder.iterdir())
+        if path.is_file()
+    )
     if activate:
         activate_version(session, study, version)
     return row
@@ -152,9 +155,7 @@ def versions(session: Session, study: m.Study) -> list[m.ModelVersion]:
 
 
 def get_version(session: Session, study: m.Study, version: int) -> m.ModelVersion:
-    row = session.scalar(
-        select(m.ModelVersion).where(m.ModelVersion.study_id == study.id, m.ModelVersion.version == version)
-    )
+    row = session.scalar(select(m.ModelVersion).where(m.ModelVersion.study_id == study.id, m.ModelVersion.version == version))
     if row is None:
         raise crud.NotFound(f"study {study.name!r} has no model version {version}")
     return row
@@ -182,8 +183,14 @@ class VersionRef:
     scenes: tuple[str, ...] = ()  # the scenes it was fitted on
 
 
-_REF_COLUMNS = (m.ModelVersion.id, m.ModelVersion.version, m.ModelVersion.method,
-                m.ModelVersion.checkpoint_path, m.ModelVersion.checkpoint_sha256, m.ModelVersion.scenes)  # fmt: skip
+_REF_COLUMNS = (
+    m.ModelVersion.id,
+    m.ModelVersion.version,
+    m.ModelVersion.method,
+    m.ModelVersion.checkpoint_path,
+    m.ModelVersion.checkpoint_sha256,
+    m.ModelVersion.scenes,
+)
 # Built once: constructing and compiling the statement cost more than running it.
 _ACTIVE_REF = select(*_REF_COLUMNS).where(m.ModelVersion.study_id == bindparam("study_id"), m.ModelVersion.active.is_(True))
 _NEWEST_REF_OF_METHOD = (

@@ -59,8 +59,9 @@ class DatabaseLimiter:
         """One more attempt, counted atomically (an upsert): concurrent hosts never lose one."""
         insert = postgresql_insert if session.get_bind().dialect.name == "postgresql" else sqlite_insert
         statement = insert(COUNTS).values(key=key, minute=minute, count=1)
-        statement = statement.on_conflict_do_update(index_elements=[COUNTS.c.key, COUNTS.c.minute],
-                                                    set_={"count": COUNTS.c.count + 1})  # fmt: skip
+        statement = statement.on_conflict_do_update(
+            index_elements=[COUNTS.c.key, COUNTS.c.minute], set_={"count": COUNTS.c.count + 1}
+        )
         return session.execute(statement.returning(COUNTS.c.count)).scalar_one()
 
 

@@ -54,8 +54,9 @@ def cmd_create(args: argparse.Namespace) -> int:
     # (server/jobs.py): the study server on the same machine keeps its cores.
     settings = get_settings()
     ensure_schema(settings)
-    body = RatingRoundIn(name=args.name, model_version=args.version, participants=args.participants,
-                         experiments=args.experiments, seed=args.seed)
+    body = RatingRoundIn(
+        name=args.name, model_version=args.version, participants=args.participants, experiments=args.experiments, seed=args.seed
+    )
     truth = args.truth or study_sidecar_path(settings.data_dir, args.study)
     if args.simulate and not truth.exists():  # before anything is stored
         raise crud.NotFound(f"no ground-truth sidecar at {truth}: only simulated studies can be rated without people")
@@ -119,8 +120,10 @@ def _round(session: Session, name: str, study: str | None) -> m.RatingRound:
     try:
         return ratings.find_round(session, name, lambda _: True)[1]
     except ratings.AmbiguousRound as exc:
-        raise CliError(f"the studies {', '.join(exc.studies)} each have a rating round named {name!r}: "
-                       f"give --study, e.g. `tidysim ratings results --name {name} --study {exc.studies[0]}`") from None  # fmt: skip
+        raise CliError(
+            f"the studies {', '.join(exc.studies)} each have a rating round named {name!r}: "
+            f"give --study, e.g. `tidysim ratings results --name {name} --study {exc.studies[0]}`"
+        ) from None
 
 
 def markdown_results(result) -> str:
@@ -129,8 +132,7 @@ def markdown_results(result) -> str:
     for experiment in dict.fromkeys(c.experiment for c in result.cells):
         cells = [c for c in result.cells if c.experiment == experiment]
         scenes = list(dict.fromkeys(c.scene for c in cells))
-        lines += [f"### {experiment}", "", "| method | " + " | ".join(scenes) + " | average |",
-                  "|---" * (len(scenes) + 2) + "|"]  # fmt: skip
+        lines += [f"### {experiment}", "", "| method | " + " | ".join(scenes) + " | average |", "|---" * (len(scenes) + 2) + "|"]
         for method in dict.fromkeys(c.method for c in cells):
             row = {c.scene: c for c in cells if c.method == method}
             means = [row[s].mean for s in scenes if s in row]

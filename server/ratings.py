@@ -151,8 +151,18 @@ def create_round(session: Session, study: m.Study, body: RatingRoundIn, actor: s
     train = [p.id for p in dataset.participants if p.id not in set(raters)]
     session.commit()  # ends the read transaction (loaded objects stay usable) before the long part
     database_url = session.get_bind().url.render_as_string(hide_password=False)
-    generated = run_in_background(_generate_round, database_url, version.id, embeddings.SETTINGS, dataset, train,
-                                  list(raters), version.scenes, list(body.experiments or RATED_EXPERIMENTS), body.seed)  # fmt: skip
+    generated = run_in_background(
+        _generate_round,
+        database_url,
+        version.id,
+        embeddings.SETTINGS,
+        dataset,
+        train,
+        list(raters),
+        version.scenes,
+        list(body.experiments or RATED_EXPERIMENTS),
+        body.seed,
+    )
     with writing(session):
         _refuse_taken_name(session, study, body.name)  # another round of that name may have been stored meanwhile
         out = _store_round(session, study, version, body, raters, generated)
@@ -160,8 +170,17 @@ def create_round(session: Session, study: m.Study, body: RatingRoundIn, actor: s
     return out
 
 
-def _generate_round(database_url: str, version_id: int, embedding_settings: Any, dataset: Any, train: list[str],
-                    raters: list[str], scenes: list[str], experiments: list[str], seed: int) -> dict[str, list[Generated]]:  # fmt: skip
+def _generate_round(
+    database_url: str,
+    version_id: int,
+    embedding_settings: Any,
+    dataset: Any,
+    train: list[str],
+    raters: list[str],
+    scenes: list[str],
+    experiments: list[str],
+    seed: int,
+) -> dict[str, list[Generated]]:
     """`generate` in the background process (server/jobs.py): the model loaded there, from the
     version's files, with the same word vectors."""
 
@@ -178,8 +197,14 @@ def _refuse_taken_name(session: Session, study: m.Study, name: str) -> None:
         raise crud.Conflict(f"study {study.name!r} already has a rating round named {name!r}")
 
 
-def _store_round(session: Session, study: m.Study, version: m.ModelVersion, body: RatingRoundIn,
-                 raters: list[str], generated: dict[str, list[Generated]]) -> RatingRoundOut:  # fmt: skip
+def _store_round(
+    session: Session,
+    study: m.Study,
+    version: m.ModelVersion,
+    body: RatingRoundIn,
+    raters: list[str],
+    generated: dict[str, list[Generated]],
+) -> RatingRoundOut:
     scene_pk = {link.scene.scene_id: link.scene.id for link in study.scene_links}
     round_ = m.RatingRound(name=body.name, study_id=study.id, model_version_id=version.id, seed=body.seed)
     session.add(round_)
@@ -188,8 +213,9 @@ def _store_round(session: Session, study: m.Study, version: m.ModelVersion, body
     for index, pid in enumerate(raters):
         participant = crud.get_participant(session, study, pid)
         token = new_secret("tsr_")
-        rater = m.Rater(public_id=new_public_id("r"), round_id=round_.id, participant_id=participant.id,
-                        token_hash=hash_secret(token))  # fmt: skip
+        rater = m.Rater(
+            public_id=new_public_id("r"), round_id=round_.id, participant_id=participant.id, token_hash=hash_secret(token)
+        )
         session.add(rater)
         session.flush()
         todo = list(generated.get(pid, []))
@@ -199,10 +225,14 @@ def _store_round(session: Session, study: m.Study, version: m.ModelVersion, body
         _ORDER.shuffle(todo)
         session.add_all(
             m.RatingItem(
-                public_id=new_public_id("i"), rater_id=rater.id, position=position, experiment=experiment,
-                scene_pk=scene_pk[scene_id], method=method,
+                public_id=new_public_id("i"),
+                rater_id=rater.id,
+                position=position,
+                experiment=experiment,
+                scene_pk=scene_pk[scene_id],
+                method=method,
                 poses={o: [p.x, p.y, p.yaw] for o, p in poses.items()},
-            )  # fmt: skip
+            )
             for position, (experiment, scene_id, method, poses) in enumerate(todo)
         )
         out.append(RaterOut(rater_id=rater.public_id, participant_id=pid, token=token, items=len(todo)))
@@ -303,11 +333,13 @@ def find_round(session: Session, name: str, may: Callable[[str], bool]) -> tuple
     found = [
         (study, round_)
         for round_, study in session.execute(
-            select(m.RatingRound, m.Study).join(m.Study, m.Study.id == m.RatingRound.study_id)
-            .where(m.RatingRound.name == name).order_by(m.Study.name)
+            select(m.RatingRound, m.Study)
+            .join(m.Study, m.Study.id == m.RatingRound.study_id)
+            .where(m.RatingRound.name == name)
+            .order_by(m.Study.name)
         ).tuples()
         if may(study.name)
-    ]  # fmt: skip
+    ]
     if not found:
         raise crud.NotFound(f"no rating round named {name!r}")
     if len(found) > 1:
@@ -325,22 +357,33 @@ def rounds_of(session: Session, study: m.Study) -> list[RatingRoundSummary]:
         .order_by(m.RatingRound.created_at.desc(), m.RatingRound.id.desc())
     ).all()
     progress = session.execute(
-        select(m.Rater.round_id, m.Rater.public_id, m.ParticipantRow.public_id, m.Rater.state, m.Rater.finished_at,
-               func.count(m.RatingItem.id), func.count(m.RatingItem.rating))
+        select(
+            m.Rater.round_id,
+            m.Rater.public_id,
+            m.ParticipantRow.public_id,
+            m.Rater.state,
+            m.Rater.finished_at,
+            func.count(m.RatingItem.id),
+            func.count(m.RatingItem.rating),
+        )
         .join(m.RatingRound, m.RatingRound.id == m.Rater.round_id)
         .outerjoin(m.ParticipantRow, m.ParticipantRow.id == m.Rater.participant_id)
         .outerjoin(m.RatingItem, m.RatingItem.rater_id == m.Rater.id)
         .where(m.RatingRound.study_id == study.id)
         .group_by(m.Rater.id, m.Rater.round_id, m.Rater.public_id, m.ParticipantRow.public_id, m.Rater.state, m.Rater.finished_at)
         .order_by(m.Rater.id)
-    ).all()  # fmt: skip
+    ).all()
     raters: dict[int, list[RaterProgress]] = defaultdict(list)
     for round_id, rater_id, participant_id, state, finished_at, items, rated in progress:
-        raters[round_id].append(RaterProgress(rater_id=rater_id, participant_id=participant_id, state=state,
-                                              items=items, rated=rated, finished_at=finished_at))  # fmt: skip
+        raters[round_id].append(
+            RaterProgress(
+                rater_id=rater_id, participant_id=participant_id, state=state, items=items, rated=rated, finished_at=finished_at
+            )
+        )
     return [
-        RatingRoundSummary(name=r.name, study=study.name, model_version=version, seed=r.seed, created_at=r.created_at,
-                           raters=raters[r.id])  # fmt: skip
+        RatingRoundSummary(
+            name=r.name, study=study.name, model_version=version, seed=r.seed, created_at=r.created_at, raters=raters[r.id]
+        )
         for r, version in rounds
     ]
 
@@ -369,19 +412,21 @@ def results(session: Session, round_: m.RatingRound) -> RatingResults:
         if item.experiment == "known-scene":
             per_rater[rater.id][item.method].append(item.rating)
     cells = [
-        RatingCell(experiment=e, scene=s, method=meth, n=len(v), mean=statistics.fmean(v),
-                   sd=statistics.stdev(v) if len(v) > 1 else 0.0)  # fmt: skip
+        RatingCell(
+            experiment=e, scene=s, method=meth, n=len(v), mean=statistics.fmean(v), sd=statistics.stdev(v) if len(v) > 1 else 0.0
+        )
         for (e, s, meth), v in sorted(groups.items())
     ]
     pairs = [r for r in per_rater.values() if r.get("NeatNet") and r.get("Pose-Graph")]
-    share = (
-        sum(statistics.fmean(r["NeatNet"]) > statistics.fmean(r["Pose-Graph"]) for r in pairs) / len(pairs) if pairs else None
-    )
+    share = sum(statistics.fmean(r["NeatNet"]) > statistics.fmean(r["Pose-Graph"]) for r in pairs) / len(pairs) if pairs else None
     raters = {rater.id: rater for rater, _ in rows}
     return RatingResults(
-        round=round_.name, raters=len(raters), raters_finished=sum(r.state == "finished" for r in raters.values()),
-        cells=cells, neatnet_above_pose_graph=share,
-    )  # fmt: skip
+        round=round_.name,
+        raters=len(raters),
+        raters_finished=sum(r.state == "finished" for r in raters.values()),
+        cells=cells,
+        neatnet_above_pose_graph=share,
+    )
 
 
 def ratings_csv(session: Session, round_: m.RatingRound) -> str:
@@ -390,6 +435,16 @@ def ratings_csv(session: Session, round_: m.RatingRound) -> str:
     writer.writerow(["round", "rater_id", "participant_id", "position", "experiment", "scene", "method", "rating"])
     for rater, item in _rows(session, round_):
         participant = session.get(m.ParticipantRow, rater.participant_id) if rater.participant_id else None
-        writer.writerow([round_.name, rater.public_id, participant.public_id if participant else "", item.position,
-                         item.experiment, item.scene.scene_id, item.method, "" if item.rating is None else item.rating])  # fmt: skip
+        writer.writerow(
+            [
+                round_.name,
+                rater.public_id,
+                participant.public_id if participant else "",
+                item.position,
+                item.experiment,
+                item.scene.scene_id,
+                item.method,
+                "" if item.rating is None else item.rating,
+            ]
+        )
     return out.getvalue()

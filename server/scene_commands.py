@@ -22,8 +22,10 @@ def cmd_scenes_list(args: argparse.Namespace) -> int:
         scene, s = entry.scene, entry.scene.surface
         held = [o.id for o in scene.objects if o.held_out]
         extra = f", held out: {', '.join(held)}" if held else ""
-        print(f"{scene.id:20} v{scene.version:<3} {scene.kind:8} {len(scene.objects):2} objects  "
-              f"{s.width:.2f} x {s.depth:.2f} m  {scene.title}{extra}  [{entry.source}]")  # fmt: skip
+        print(
+            f"{scene.id:20} v{scene.version:<3} {scene.kind:8} {len(scene.objects):2} objects  "
+            f"{s.width:.2f} x {s.depth:.2f} m  {scene.title}{extra}  [{entry.source}]"
+        )
     for problem in found.problems.values():
         print(f"cannot use: {problem}", file=sys.stderr)
     return 1 if found.problems else 0
@@ -55,11 +57,15 @@ def cmd_scenes_add(args: argparse.Namespace) -> int:
         rows = [crud.add_to_catalogue(session, scene) for scene in scenes]
         crud.audit(session, "cli", "add_scenes", ", ".join(f"{r.scene_id} v{r.version}" for r in rows))
     for path, scene, row in zip(paths, scenes, rows):
-        assigned = "" if row.version == scene.version else f" (v{scene.version} of this id is another scene: versions are assigned)"
+        assigned = (
+            "" if row.version == scene.version else f" (v{scene.version} of this id is another scene: versions are assigned)"
+        )
         print(f"added {row.scene_id} v{row.version} from {path}{assigned}")
         if any(o.mesh.file for o in scene.objects):
-            print(f"note: {path}: mesh files stay on this host; where they are missing the 3D app draws the "
-                  "object as its `shape`", file=sys.stderr)  # fmt: skip
+            print(
+                f"note: {path}: mesh files stay on this host; where they are missing the 3D app draws the object as its `shape`",
+                file=sys.stderr,
+            )
     return 0
 
 

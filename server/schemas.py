@@ -21,7 +21,14 @@ from pydantic import BaseModel, ConfigDict, Field, HttpUrl, StrictBool, StringCo
 from pydantic.fields import FieldInfo
 
 from sim_scenes.dataset import (
-    Arrangement, ArrangementState, ConsentVersion, Dataset, Participant, ParticipantState, Placement, StudyInfo,
+    Arrangement,
+    ArrangementState,
+    ConsentVersion,
+    Dataset,
+    Participant,
+    ParticipantState,
+    Placement,
+    StudyInfo,
 )
 from sim_scenes.schema import SLUG, Scene
 
@@ -104,7 +111,8 @@ class EnrolIn(_In):
         None, description="the consent version the participant read; if the text has changed since: 409 (read it again)"
     )
     test_run_ticket: Annotated[str, Field(min_length=1, max_length=100)] | None = Field(
-        None, description="a researcher's test-run link's ticket (Try the study): enrols that test run, open study or not; one use"
+        None,
+        description="a researcher's test-run link's ticket (Try the study): enrols that test run, open study or not; one use",
     )
 
 
@@ -130,9 +138,18 @@ MAX_SEQ = 2**53 - 1  # the largest integer every JSON client reads exactly
 
 
 class SaveIn(_In):
-    seq: Annotated[int, Field(ge=1, le=MAX_SEQ, strict=True, description=(
-        "client sequence number, increasing per scene: above the stored one (else a replay) and at most "
-        "1000 above it (else 409)"))]
+    seq: Annotated[
+        int,
+        Field(
+            ge=1,
+            le=MAX_SEQ,
+            strict=True,
+            description=(
+                "client sequence number, increasing per scene: above the stored one (else a replay) and at most "
+                "1000 above it (else 409)"
+            ),
+        ),
+    ]
     placements: Annotated[list[Placement], Field(max_length=64)]
 
 
@@ -167,7 +184,9 @@ class ParticipantMe(BaseModel):
     state: str
     scenes: list[SceneProgress]
     next_scene: str | None
-    test_run: bool = Field(False, description="a researcher's test run (Try the study): it goes on in a study closed to participants")
+    test_run: bool = Field(
+        False, description="a researcher's test run (Try the study): it goes on in a study closed to participants"
+    )
 
 
 class SceneWithDraft(BaseModel):
@@ -185,8 +204,9 @@ class FinishOut(BaseModel):
 # --- researchers -----------------------------------------------------------------------------
 
 
-ASK_FOR_COMPUTER = ("participants on a phone or tablet are asked, before the consent, to come back on a desktop or "
-                    "laptop computer with a mouse")
+ASK_FOR_COMPUTER = (
+    "participants on a phone or tablet are asked, before the consent, to come back on a desktop or laptop computer with a mouse"
+)
 
 
 class StudyIn(_In):
@@ -315,7 +335,9 @@ class ExportIn(_In):
 
 
 class TestRunOut(BaseModel):
-    participant_id: str = Field(description="the test run's id once its consent is agreed to (then marked in the participant list)")
+    participant_id: str = Field(
+        description="the test run's id once its consent is agreed to (then marked in the participant list)"
+    )
     url: str = Field(description="opens the study at its consent as this test run; one enrolment, open or closed study")
     expires_at: datetime
 
@@ -379,8 +401,10 @@ class _Shape:
             self.fields[name] = self._field(field.annotation, tuple(field.metadata))
         # A record of scalars only (a placement) is its own head: one object per item, not one a field.
         leaf = all(record is None and not many for _, record, many in self.fields.values())
-        head = [(name, decoder.type if leaf else msgspec.Raw, *(() if field.is_required() else (msgspec.UNSET,)))
-                for (name, (decoder, _, _)), field in zip(self.fields.items(), model.model_fields.values(), strict=True)]  # fmt: skip
+        head = [
+            (name, decoder.type if leaf else msgspec.Raw, *(() if field.is_required() else (msgspec.UNSET,)))
+            for (name, (decoder, _, _)), field in zip(self.fields.items(), model.model_fields.values(), strict=True)
+        ]
         if leaf:
             self.fields = {}
         self.head = msgspec.defstruct(f"{model.__name__}Head", head, forbid_unknown_fields=True, gc=False, kw_only=True)
@@ -464,7 +488,11 @@ def _scalar(annotation: Any) -> Any:
         return Annotated[list[_Scalar], msgspec.Meta(max_length=len(get_args(annotation)))]
     if origin in (Union, types.UnionType) and any(get_origin(a) is tuple for a in get_args(annotation)):
         return Annotated[list[_Scalar], msgspec.Meta(max_length=max(len(get_args(a)) for a in get_args(annotation)))] | None
-    if origin in (list, dict) or annotation in (dict, list, Any) or (isinstance(annotation, type) and issubclass(annotation, BaseModel)):
+    if (
+        origin in (list, dict)
+        or annotation in (dict, list, Any)
+        or (isinstance(annotation, type) and issubclass(annotation, BaseModel))
+    ):
         raise TypeError(f"no shape for {annotation!r}: bound it in the schema")
     return _Scalar  # str, numbers, bool, datetime, Literal: pydantic checks which
 
@@ -480,8 +508,15 @@ def _shape_error(exc: msgspec.DecodeError, loc: list[str | int]) -> dict[str, An
     text = str(exc)
     where = _AT.search(text)
     if where:
-        loc = [*loc, *(int(part) if part.isdigit() else part
-                       for pair in re.findall(r"\.(\w+)|\[(\d+)\]", where[1]) for part in pair if part)]  # fmt: skip
+        loc = [
+            *loc,
+            *(
+                int(part) if part.isdigit() else part
+                for pair in re.findall(r"\.(\w+)|\[(\d+)\]", where[1])
+                for part in pair
+                if part
+            ),
+        ]
         text = text[: where.start()]
     text = text.replace("`bool | int | float | str | null`", "a single value (a number, string, boolean or null)")
     return {"loc": loc, "msg": text, "type": "value_error" if isinstance(exc, msgspec.ValidationError) else "json_invalid"}
@@ -560,8 +595,11 @@ def parse_dataset(body: bytes | bytearray | memoryview, shape_checked: bool = Fa
             participants.append(ParticipantIn.model_validate_json(bytes(raw)))
         except ValidationError as exc:
             errors += _located(exc, ("body", "participants", i))
-    rest = {name: msgspec.json.decode(getattr(head, name)) for name in DatasetIn.model_fields
-            if name != "participants" and getattr(head, name) is not msgspec.UNSET}  # fmt: skip
+    rest = {
+        name: msgspec.json.decode(getattr(head, name))
+        for name in DatasetIn.model_fields
+        if name != "participants" and getattr(head, name) is not msgspec.UNSET
+    }
     try:  # with participants refused, the rest alone (their consistency cannot be judged)
         dataset = DatasetIn.model_validate({**rest, "participants": [] if errors else participants})
     except ValidationError as exc:
@@ -606,7 +644,9 @@ class SceneStats(BaseModel):
     position: int = Field(description="0-based place in the study's scene list")
     submitted: int
     drafts: int = Field(description="arrangements saved but not submitted")
-    median_seconds: float | None = Field(description="median time from the previous submission (or enrolling) to submitting this scene")
+    median_seconds: float | None = Field(
+        description="median time from the previous submission (or enrolling) to submitting this scene"
+    )
     stopped_here: int = Field(description="unfinished participants whose first scene not yet submitted is this one")
     dropped_here: int = Field(description="of those, the ones idle for idle_minutes or abandoned: drop-outs at this scene")
 
@@ -753,7 +793,9 @@ class TargetIn(_In):
     objects: Annotated[list[ObjectIn], Field(min_length=1, max_length=MAX_TARGET_OBJECTS)] | None = Field(
         None, description="an inline scene: objects by name; those with x and y are observed, the others predicted"
     )
-    surface: SurfaceSize | None = Field(None, description="width, depth (m) of the surface for an object list (default 1.2 x 0.8)")
+    surface: SurfaceSize | None = Field(
+        None, description="width, depth (m) of the surface for an object list (default 1.2 x 0.8)"
+    )
 
 
 class PredictIn(_In):
@@ -816,7 +858,9 @@ class UserSpaceOut(BaseModel):
     model_version: int
     latent_dim: int
     axes: tuple[str, str] = Field(description="what x and y are: u[0], u[1], or the first two principal axes of u")
-    labels: list[str] = Field(description="truth sidecar labels that vary among the participants, those shaping the model's scenes first")
+    labels: list[str] = Field(
+        description="truth sidecar labels that vary among the participants, those shaping the model's scenes first"
+    )
     points: list[UserPoint] = Field(description="one per participant with a submitted arrangement of the model's scenes")
 
 

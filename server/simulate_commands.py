@@ -189,7 +189,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
             key = _ensure_study_in_process(settings, args.study, scene_ids, title)
             # in-process every request comes from one address: lift the per-address enrol limit
-            local = settings.model_copy(update={"enrol_rate_per_minute": max(settings.enrol_rate_per_minute, 4 * args.participants + 10)})
+            local = settings.model_copy(
+                update={"enrol_rate_per_minute": max(settings.enrol_rate_per_minute, 4 * args.participants + 10)}
+            )
             try:
                 with Client.in_process(create_app(local)) as client:
                     truth = simulate_via_api(client, args.study, args.participants, args.seed, progress=True, key=key)
@@ -252,6 +254,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sim.add_argument("--url", help="base URL of a running server (default: in-process on the configured database)")
     sim.add_argument("--key", help="researcher key, to create the study on a remote server (or TIDYSIM_RESEARCHER_KEY)")
     sim.add_argument("--export", metavar="PATH", help="also write the study's dataset (as `tidysim export` does) to PATH")
-    sim.add_argument("--truth", help="ground-truth sidecar path (default: next to --export as NAME.truth.json, "
-                     "else <data_dir>/truth/<study>.json)")
+    sim.add_argument(
+        "--truth",
+        help="ground-truth sidecar path (default: next to --export as NAME.truth.json, else <data_dir>/truth/<study>.json)",
+    )
     sim.set_defaults(func=cmd_simulate)

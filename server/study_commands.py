@@ -77,7 +77,8 @@ def _print_study(out: StudyOut, as_json: bool) -> None:
     print(f"  scenes:          {len(out.scenes)}: {', '.join(out.scenes)}")
     print(f"  completion code: {out.completion_code or '-'}")
     print(f"  redirect URL:    {out.redirect_url or '-'}")
-    print(f"  devices:         {'computers only (phones and tablets are asked to come back on a computer)' if out.ask_for_computer else 'any'}")
+    devices = "computers only (phones and tablets are asked to come back on a computer)" if out.ask_for_computer else "any"
+    print(f"  devices:         {devices}")
     print(f"  consent text:    {len(out.consent_text)} characters; instructions: {len(out.instructions)} characters")
 
 
@@ -88,8 +89,10 @@ def _existing_session(args: argparse.Namespace):
     url = _settings(args).database_url
     database = make_url(url).database if url.startswith("sqlite") else None
     if database and database != ":memory:" and not Path(database).exists():
-        raise CliError(f"no database at {Path(database).resolve()}: run this where `tidysim serve` keeps its "
-                       "database, or set TIDYSIM_DATABASE_URL (`tidysim db upgrade` creates an empty one)")
+        raise CliError(
+            f"no database at {Path(database).resolve()}: run this where `tidysim serve` keeps its "
+            "database, or set TIDYSIM_DATABASE_URL (`tidysim db upgrade` creates an empty one)"
+        )
     return _session(args)
 
 
@@ -163,9 +166,13 @@ def _study_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--instructions", metavar="FILE", help="file with the instructions shown above every scene")
     parser.add_argument("--completion-code", help="shown when a participant finishes (e.g. Prolific's code)")
     parser.add_argument("--redirect-url", help="where a finished participant is sent (e.g. Prolific's completion URL)")
-    parser.add_argument("--ask-for-computer", action=argparse.BooleanOptionalAction, default=None,
-                        help="ask participants on a phone or tablet, before the consent, to come back on a desktop "
-                             "or laptop computer with a mouse (default: off)")  # fmt: skip
+    parser.add_argument(
+        "--ask-for-computer",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="ask participants on a phone or tablet, before the consent, to come back on a desktop "
+        "or laptop computer with a mouse (default: off)",
+    )
     parser.add_argument("--json", action="store_true", help="print the study as the REST API returns it")
 
 
@@ -177,8 +184,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     create = sub.add_parser("create", help="create a study (validated as POST /api/studies)")
     create.add_argument("name", nargs="?", help="study name, a slug used in the study link (or `name:` in --from)")
-    create.add_argument("--from", dest="from_file", metavar="FILE",
-                        help="YAML with the fields of POST /api/studies; options given as well override it")  # fmt: skip
+    create.add_argument(
+        "--from",
+        dest="from_file",
+        metavar="FILE",
+        help="YAML with the fields of POST /api/studies; options given as well override it",
+    )
     _study_options(create)
     create.set_defaults(func=cmd_create)
 

@@ -63,37 +63,60 @@ def study_summary(
     """The study's figures; researchers' test runs counted only with `include_tests`."""
     now = now or datetime.now(timezone.utc)
     of_study = _of_study(study, include_tests)
-    by_state = dict(session.execute(
-        select(m.ParticipantRow.state, func.count()).where(of_study).group_by(m.ParticipantRow.state)).all())
+    by_state = dict(
+        session.execute(select(m.ParticipantRow.state, func.count()).where(of_study).group_by(m.ParticipantRow.state)).all()
+    )
     simulated = session.scalar(select(func.count()).where(of_study, m.ParticipantRow.simulated.is_(True))) or 0
     test_runs = session.scalar(select(func.count()).where(_of_study(study), m.ParticipantRow.test_run.is_(True))) or 0
     enrolled = sum(by_state.values())
     return StudySummary(
-        study=study.name, status=study.status, enrolled=enrolled, consented=enrolled,
-        finished=by_state.get("finished", 0), by_state=by_state, simulated=simulated, test_runs=test_runs,
-        tests_included=include_tests, idle_minutes=idle_minutes,
+        study=study.name,
+        status=study.status,
+        enrolled=enrolled,
+        consented=enrolled,
+        finished=by_state.get("finished", 0),
+        by_state=by_state,
+        simulated=simulated,
+        test_runs=test_runs,
+        tests_included=include_tests,
+        idle_minutes=idle_minutes,
         scenes=scene_stats(session, study, now - timedelta(minutes=idle_minutes), include_tests),
         enrolment=enrolment_over_time(session, study, include_tests),
-    )  # fmt: skip
+    )
 
 
 def scene_stats(session: Session, study: m.Study, idle_since: datetime, include_tests: bool = False) -> list[SceneStats]:
-    counts = {row.scene_pk: row for row in session.execute(
-        select(m.ArrangementRow.scene_pk,
-               func.count().filter(m.ArrangementRow.state == "submitted").label("submitted"),
-               func.count().filter(m.ArrangementRow.state == "draft", m.ArrangementRow.revision > 0).label("drafts"))
-        .join(m.ParticipantRow, m.ParticipantRow.id == m.ArrangementRow.participant_id)
-        .where(_of_study(study, include_tests)).group_by(m.ArrangementRow.scene_pk))}  # fmt: skip
+    counts = {
+        row.scene_pk: row
+        for row in session.execute(
+            select(
+                m.ArrangementRow.scene_pk,
+                func.count().filter(m.ArrangementRow.state == "submitted").label("submitted"),
+                func.count().filter(m.ArrangementRow.state == "draft", m.ArrangementRow.revision > 0).label("drafts"),
+            )
+            .join(m.ParticipantRow, m.ParticipantRow.id == m.ArrangementRow.participant_id)
+            .where(_of_study(study, include_tests))
+            .group_by(m.ArrangementRow.scene_pk)
+        )
+    }
     medians = median_seconds_per_scene(session, study, include_tests)
     stopped = stopped_at_scene(session, study, idle_since, include_tests)
     out = []
     for link in study.scene_links:  # the study's scenes, not its participants
         row = counts.get(link.scene_pk)
         waiting, dropped = stopped.get(link.position, (0, 0))
-        out.append(SceneStats(
-            scene=link.scene.scene_id, title=link.scene.definition.get("title", link.scene.scene_id),
-            position=link.position, submitted=row.submitted if row else 0, drafts=row.drafts if row else 0,
-            median_seconds=medians.get(link.scene_pk), stopped_here=waiting, dropped_here=dropped))  # fmt: skip
+        out.append(
+            SceneStats(
+                scene=link.scene.scene_id,
+                title=link.scene.definition.get("title", link.scene.scene_id),
+                position=link.position,
+                submitted=row.submitted if row else 0,
+                drafts=row.drafts if row else 0,
+                median_seconds=medians.get(link.scene_pk),
+                stopped_here=waiting,
+                dropped_here=dropped,
+            )
+        )
     return out
 
 
@@ -102,15 +125,22 @@ def median_seconds_per_scene(session: Session, study: m.Study, include_tests: bo
     enrolling, for their first scene) to submitting this one."""
     submitted_at = epoch_seconds(session, m.ArrangementRow.updated_at)
     steps = (
-        select(m.ArrangementRow.scene_pk.label("scene_pk"),
-               (submitted_at - func.coalesce(
-                   func.lag(submitted_at).over(partition_by=m.ArrangementRow.participant_id, order_by=submitted_at),
-                   epoch_seconds(session, m.ParticipantRow.started_at))).label("seconds"))
+        select(
+            m.ArrangementRow.scene_pk.label("scene_pk"),
+            (
+                submitted_at
+                - func.coalesce(
+                    func.lag(submitted_at).over(partition_by=m.ArrangementRow.participant_id, order_by=submitted_at),
+                    epoch_seconds(session, m.ParticipantRow.started_at),
+                )
+            ).label("seconds"),
+        )
         .join(m.ParticipantRow, m.ParticipantRow.id == m.ArrangementRow.participant_id)
         .where(_of_study(study, include_tests), m.ArrangementRow.state == "submitted")
-    ).subquery()  # fmt: skip
+    ).subquery()
     ranked = select(
-        steps.c.scene_pk, steps.c.seconds,
+        steps.c.scene_pk,
+        steps.c.seconds,
         func.row_number().over(partition_by=steps.c.scene_pk, order_by=steps.c.seconds).label("rank"),
         func.count().over(partition_by=steps.c.scene_pk).label("n"),
     ).subquery()
@@ -126,21 +156,29 @@ def stopped_at_scene(
     """Scene position -> (unfinished participants whose first scene not yet submitted is this one,
     those of them idle since `idle_since` or abandoned: the drop-outs)."""
     done = exists().where(
-        m.ArrangementRow.participant_id == m.ParticipantRow.id, m.ArrangementRow.scene_pk == m.StudyScene.scene_pk,
-        m.ArrangementRow.state == "submitted")  # fmt: skip
-    last_save = (select(func.max(m.ArrangementRow.updated_at))
-                 .where(m.ArrangementRow.participant_id == m.ParticipantRow.id, m.ArrangementRow.revision > 0)
-                 .correlate(m.ParticipantRow).scalar_subquery())  # fmt: skip
+        m.ArrangementRow.participant_id == m.ParticipantRow.id,
+        m.ArrangementRow.scene_pk == m.StudyScene.scene_pk,
+        m.ArrangementRow.state == "submitted",
+    )
+    last_save = (
+        select(func.max(m.ArrangementRow.updated_at))
+        .where(m.ArrangementRow.participant_id == m.ParticipantRow.id, m.ArrangementRow.revision > 0)
+        .correlate(m.ParticipantRow)
+        .scalar_subquery()
+    )
     active = func.coalesce(last_save, m.ParticipantRow.started_at)
     per_participant = (
-        select(func.min(m.StudyScene.position).label("position"),
-               case((or_(m.ParticipantRow.state == "abandoned", active < idle_since), 1), else_=0).label("idle"))
+        select(
+            func.min(m.StudyScene.position).label("position"),
+            case((or_(m.ParticipantRow.state == "abandoned", active < idle_since), 1), else_=0).label("idle"),
+        )
         .join(m.StudyScene, m.StudyScene.study_id == m.ParticipantRow.study_id)
         .where(_of_study(study, include_tests), m.ParticipantRow.state != "finished", ~done)
         .group_by(m.ParticipantRow.id, m.ParticipantRow.state, m.ParticipantRow.started_at)
-    ).subquery()  # fmt: skip
-    rows = session.execute(select(per_participant.c.position, func.count(), func.sum(per_participant.c.idle))
-                           .group_by(per_participant.c.position))  # fmt: skip
+    ).subquery()
+    rows = session.execute(
+        select(per_participant.c.position, func.count(), func.sum(per_participant.c.idle)).group_by(per_participant.c.position)
+    )
     return {position: (count, int(idle or 0)) for position, count, idle in rows}
 
 
@@ -155,16 +193,27 @@ def enrolment_over_time(session: Session, study: m.Study, include_tests: bool = 
     finished = _whole_seconds(session, m.ParticipantRow.finished_at)
     size = literal_column(str(int(width)))  # inline: PostgreSQL groups by the very expression selected
     enrolled = dict(session.execute(select(started // size, func.count()).where(of_study).group_by(started // size)).all())
-    finishes = dict(session.execute(select(finished // size, func.count())
-                                    .where(of_study, m.ParticipantRow.finished_at.is_not(None))
-                                    .group_by(finished // size)).all())  # fmt: skip
+    finishes = dict(
+        session.execute(
+            select(finished // size, func.count())
+            .where(of_study, m.ParticipantRow.finished_at.is_not(None))
+            .group_by(finished // size)
+        ).all()
+    )
     buckets = sorted(set(enrolled) | set(finishes))
     total_enrolled = np.cumsum([enrolled.get(b, 0) for b in buckets])
     total_finished = np.cumsum([finishes.get(b, 0) for b in buckets])
-    return [EnrolmentBucket(at=datetime.fromtimestamp(b * width, timezone.utc), bucket_seconds=width,
-                            enrolled=enrolled.get(b, 0), finished=finishes.get(b, 0),
-                            total_enrolled=int(e), total_finished=int(f))
-            for b, e, f in zip(buckets, total_enrolled, total_finished)]  # fmt: skip
+    return [
+        EnrolmentBucket(
+            at=datetime.fromtimestamp(b * width, timezone.utc),
+            bucket_seconds=width,
+            enrolled=enrolled.get(b, 0),
+            finished=finishes.get(b, 0),
+            total_enrolled=int(e),
+            total_finished=int(f),
+        )
+        for b, e, f in zip(buckets, total_enrolled, total_finished)
+    ]
 
 
 # --- participants ----------------------------------------------------------------------------
@@ -182,8 +231,15 @@ def time_taken_seconds(session: Session) -> ColumnElement[float]:
 
 
 def participant_page(
-    session: Session, study: m.Study, q: str = "", state: str | None = None, offset: int = 0, limit: int | None = None,
-    sort: str | None = None, descending: bool = False, test_run: bool | None = None,
+    session: Session,
+    study: m.Study,
+    q: str = "",
+    state: str | None = None,
+    offset: int = 0,
+    limit: int | None = None,
+    sort: str | None = None,
+    descending: bool = False,
+    test_run: bool | None = None,
 ) -> tuple[int, list[ParticipantSummary]]:
     """(how many match, the participants of [offset, offset + limit) in enrolment order or by
     `sort`, one of SORT_COLUMNS), with each one's submitted scenes and last save, in two queries.
@@ -194,42 +250,66 @@ def participant_page(
         where.append(m.ParticipantRow.test_run.is_(test_run))
     if q:
         pattern = q.lower()
-        where.append(or_(func.lower(m.ParticipantRow.public_id).contains(pattern, autoescape=True),
-                         func.lower(m.ParticipantRow.external_id).contains(pattern, autoescape=True)))  # fmt: skip
+        where.append(
+            or_(
+                func.lower(m.ParticipantRow.public_id).contains(pattern, autoescape=True),
+                func.lower(m.ParticipantRow.external_id).contains(pattern, autoescape=True),
+            )
+        )
     if state:
         where.append(m.ParticipantRow.state == state)
     total = session.scalar(select(func.count()).select_from(m.ParticipantRow).where(*where)) or 0
     progress = (
-        select(m.ArrangementRow.participant_id,
-               func.count().filter(m.ArrangementRow.state == "submitted").label("submitted"),
-               func.max(m.ArrangementRow.updated_at).filter(m.ArrangementRow.revision > 0).label("last_saved_at"))
-        .group_by(m.ArrangementRow.participant_id)
-    ).subquery()  # fmt: skip
+        select(
+            m.ArrangementRow.participant_id,
+            func.count().filter(m.ArrangementRow.state == "submitted").label("submitted"),
+            func.max(m.ArrangementRow.updated_at).filter(m.ArrangementRow.revision > 0).label("last_saved_at"),
+        ).group_by(m.ArrangementRow.participant_id)
+    ).subquery()
     order = []
     if sort is not None:
         column = _sort_expression(session, sort, progress)
         order.append((column.desc() if descending else column.asc()).nulls_last())
-    query = (select(m.ParticipantRow, progress.c.submitted, progress.c.last_saved_at)
-             .outerjoin(progress, progress.c.participant_id == m.ParticipantRow.id)
-             .where(*where).order_by(*order, m.ParticipantRow.id).offset(offset).limit(limit))  # fmt: skip
+    query = (
+        select(m.ParticipantRow, progress.c.submitted, progress.c.last_saved_at)
+        .outerjoin(progress, progress.c.participant_id == m.ParticipantRow.id)
+        .where(*where)
+        .order_by(*order, m.ParticipantRow.id)
+        .offset(offset)
+        .limit(limit)
+    )
     scenes_total = len(study.scene_links)
     return total, [
         ParticipantSummary(
-            participant_id=p.public_id, external_id=p.external_id, prolific_study_id=p.prolific_study_id,
-            prolific_session_id=p.prolific_session_id, state=p.state, simulated=p.simulated, test_run=p.test_run,
-            consent_version=p.consent_version, started_at=p.started_at, finished_at=p.finished_at, last_saved_at=_aware(last_saved_at),
-            scenes_submitted=submitted or 0, scenes_total=scenes_total)
+            participant_id=p.public_id,
+            external_id=p.external_id,
+            prolific_study_id=p.prolific_study_id,
+            prolific_session_id=p.prolific_session_id,
+            state=p.state,
+            simulated=p.simulated,
+            test_run=p.test_run,
+            consent_version=p.consent_version,
+            started_at=p.started_at,
+            finished_at=p.finished_at,
+            last_saved_at=_aware(last_saved_at),
+            scenes_submitted=submitted or 0,
+            scenes_total=scenes_total,
+        )
         for p, submitted, last_saved_at in session.execute(query)
-    ]  # fmt: skip
+    ]
 
 
 def _sort_expression(session: Session, sort: str, progress) -> ColumnElement:
     columns: dict[str, ColumnElement] = {
-        "participant_id": m.ParticipantRow.public_id, "external_id": m.ParticipantRow.external_id,
-        "state": m.ParticipantRow.state, "started_at": m.ParticipantRow.started_at, "finished_at": m.ParticipantRow.finished_at,
-        "last_saved_at": progress.c.last_saved_at, "scenes_submitted": func.coalesce(progress.c.submitted, 0),
+        "participant_id": m.ParticipantRow.public_id,
+        "external_id": m.ParticipantRow.external_id,
+        "state": m.ParticipantRow.state,
+        "started_at": m.ParticipantRow.started_at,
+        "finished_at": m.ParticipantRow.finished_at,
+        "last_saved_at": progress.c.last_saved_at,
+        "scenes_submitted": func.coalesce(progress.c.submitted, 0),
         "time_taken": time_taken_seconds(session),
-    }  # fmt: skip
+    }
     if sort not in columns:
         raise crud.InvalidInput(("query", "sort"), f"cannot sort by {sort!r}; one of: {', '.join(SORT_COLUMNS)}")
     return columns[sort]
@@ -249,14 +329,25 @@ def participant_arrangements(session: Session, study: m.Study, public_id: str) -
     total, rows = participant_page(session, study, q=public_id)
     summary = next(row for row in rows if row.participant_id == public_id)
     arrangements = session.scalars(
-        select(m.ArrangementRow).join(m.StudyScene, and_(m.StudyScene.scene_pk == m.ArrangementRow.scene_pk,
-                                                      m.StudyScene.study_id == study.id))
+        select(m.ArrangementRow)
+        .join(m.StudyScene, and_(m.StudyScene.scene_pk == m.ArrangementRow.scene_pk, m.StudyScene.study_id == study.id))
         .where(m.ArrangementRow.participant_id == participant.id, m.ArrangementRow.revision > 0)
-        .order_by(m.StudyScene.position))  # fmt: skip
-    return ParticipantArrangements(participant=summary, arrangements=[
-        {"scene": a.scene.scene_id, "scene_version": a.scene.version, "state": a.state, "revision": a.revision,
-         "updated_at": a.updated_at, "placements": [_placement(p) for p in a.placements]}
-        for a in arrangements])  # fmt: skip
+        .order_by(m.StudyScene.position)
+    )
+    return ParticipantArrangements(
+        participant=summary,
+        arrangements=[
+            {
+                "scene": a.scene.scene_id,
+                "scene_version": a.scene.version,
+                "state": a.state,
+                "revision": a.revision,
+                "updated_at": a.updated_at,
+                "placements": [_placement(p) for p in a.placements],
+            }
+            for a in arrangements
+        ],
+    )
 
 
 def _placement(p: m.PlacementRow) -> Placement:
@@ -264,11 +355,17 @@ def _placement(p: m.PlacementRow) -> Placement:
 
 
 def consent_versions(session: Session, study: m.Study) -> list[ConsentVersionOut]:
-    agreed = dict(session.execute(
-        select(m.ParticipantRow.consent_version, func.count()).where(_of_study(study, include_tests=False))
-        .group_by(m.ParticipantRow.consent_version)).all())  # fmt: skip
-    return [ConsentVersionOut(version=c.version, text=c.text, created_at=c.created_at, participants=agreed.get(c.version, 0))
-            for c in study.consent_versions]  # fmt: skip
+    agreed = dict(
+        session.execute(
+            select(m.ParticipantRow.consent_version, func.count())
+            .where(_of_study(study, include_tests=False))
+            .group_by(m.ParticipantRow.consent_version)
+        ).all()
+    )
+    return [
+        ConsentVersionOut(version=c.version, text=c.text, created_at=c.created_at, participants=agreed.get(c.version, 0))
+        for c in study.consent_versions
+    ]
 
 
 # --- one scene's overlay ---------------------------------------------------------------------
@@ -288,15 +385,22 @@ def scene_overlay(
         select(m.PlacementRow.object_id, m.PlacementRow.x, m.PlacementRow.y, m.PlacementRow.yaw, m.ParticipantRow.public_id)
         .join(m.ArrangementRow, m.ArrangementRow.id == m.PlacementRow.arrangement_id)
         .join(m.ParticipantRow, m.ParticipantRow.id == m.ArrangementRow.participant_id)
-        .where(_of_study(study, include_tests), m.ArrangementRow.scene_pk == link.scene_pk, m.ArrangementRow.state.in_(states),
-               m.PlacementRow.placed.is_(True))
-        .order_by(m.PlacementRow.object_id, m.ParticipantRow.id)).all()  # fmt: skip
+        .where(
+            _of_study(study, include_tests),
+            m.ArrangementRow.scene_pk == link.scene_pk,
+            m.ArrangementRow.state.in_(states),
+            m.PlacementRow.placed.is_(True),
+        )
+        .order_by(m.PlacementRow.object_id, m.ParticipantRow.id)
+    ).all()
     scene = crud.scene_of(link.scene)
     placed = _columns([r.object_id for r in rows], [(r.x, r.y, r.yaw) for r in rows], [r.public_id for r in rows])
     participants = sorted({row.public_id for row in rows})
     ideals = _ideals(session, study, scene_id, data_dir, participants)
     return SceneOverlay(
-        study=study.name, scene=scene.model_dump(mode="json"), participants=len(participants),
+        study=study.name,
+        scene=scene.model_dump(mode="json"),
+        participants=len(participants),
         objects=[_object_overlay(o.id, o.name, placed.get(o.id), ideals.get(o.id)) for o in scene.objects],
         has_ideals=bool(ideals),
     )
@@ -316,11 +420,18 @@ def _object_overlay(object_id: str, name: str, placed, ideal) -> ObjectOverlay:
     poses, who = placed if placed is not None else (np.zeros((0, 3)), [])
     ideal_poses, ideal_who = ideal if ideal is not None else (np.zeros((0, 3)), [])
     return ObjectOverlay(
-        object=object_id, name=name, participants=who,
-        x=poses[:, 0].round(4).tolist(), y=poses[:, 1].round(4).tolist(), yaw=poses[:, 2].round(4).tolist(),
-        mean=_mean_pose(poses), ideal_participants=ideal_who,
-        ideal_x=ideal_poses[:, 0].round(4).tolist(), ideal_y=ideal_poses[:, 1].round(4).tolist(),
-        ideal_mean=_mean_pose(ideal_poses))  # fmt: skip
+        object=object_id,
+        name=name,
+        participants=who,
+        x=poses[:, 0].round(4).tolist(),
+        y=poses[:, 1].round(4).tolist(),
+        yaw=poses[:, 2].round(4).tolist(),
+        mean=_mean_pose(poses),
+        ideal_participants=ideal_who,
+        ideal_x=ideal_poses[:, 0].round(4).tolist(),
+        ideal_y=ideal_poses[:, 1].round(4).tolist(),
+        ideal_mean=_mean_pose(ideal_poses),
+    )
 
 
 def _mean_pose(poses: np.ndarray) -> tuple[float, float, float] | None:
@@ -336,11 +447,17 @@ def _ideals(session: Session, study: m.Study, scene_id: str, data_dir: Path, par
     sidecar = study_sidecar(data_dir, study.name)
     if sidecar is None or not participants:
         return {}
-    external = dict(session.execute(select(m.ParticipantRow.public_id, m.ParticipantRow.external_id)
-                                    .where(_of_study(study), m.ParticipantRow.public_id.in_(participants))).all())  # fmt: skip
+    external = dict(
+        session.execute(
+            select(m.ParticipantRow.public_id, m.ParticipantRow.external_id).where(
+                _of_study(study), m.ParticipantRow.public_id.in_(participants)
+            )
+        ).all()
+    )
     found = ((pid, sidecar.find(pid, external.get(pid))) for pid in participants)
-    rows = sorted((p.object, (p.x, p.y, p.yaw), pid) for pid, truth in found if truth is not None
-                  for p in truth.ideal.get(scene_id, []))  # fmt: skip
+    rows = sorted(
+        (p.object, (p.x, p.y, p.yaw), pid) for pid, truth in found if truth is not None for p in truth.ideal.get(scene_id, [])
+    )
     return _columns([r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows])
 
 
@@ -364,4 +481,3 @@ def study_sidecar(data_dir: Path, study: str):
             cached = (mtime, None)
         _sidecars[path] = cached
     return cached[1]
-

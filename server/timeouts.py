@@ -71,8 +71,11 @@ class ReadDeadlineProtocol(HttpToolsProtocol):
 
 
 def protocol_for(settings: Settings) -> type[ReadDeadlineProtocol]:
-    return type("ReadDeadlineProtocol", (ReadDeadlineProtocol,),
-                {"header_timeout": settings.header_timeout, "body_timeout": settings.body_timeout})  # fmt: skip
+    return type(
+        "ReadDeadlineProtocol",
+        (ReadDeadlineProtocol,),
+        {"header_timeout": settings.header_timeout, "body_timeout": settings.body_timeout},
+    )
 
 
 def uvicorn_options(settings: Settings) -> dict[str, Any]:

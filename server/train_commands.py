@@ -49,8 +49,11 @@ def add_dataset_options(p: argparse.ArgumentParser) -> None:
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--study", help="study name in the database (exported with server.datasets.export_study)")
     source.add_argument("--data", help="dataset file (tidysim export format)")
-    p.add_argument("--truth", help="ground-truth sidecar of a simulated study (default, if present: <data>.truth.json for "
-                   "--data, <data_dir>/truth/<study>.json for --study)")
+    p.add_argument(
+        "--truth",
+        help="ground-truth sidecar of a simulated study (default, if present: <data>.truth.json for "
+        "--data, <data_dir>/truth/<study>.json for --study)",
+    )
     p.add_argument("--database-url", help="override TIDYSIM_DATABASE_URL for --study")
 
 
@@ -65,12 +68,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_options(p, TrainConfig)
     for name, (kind, text) in NEATNET_OPTIONS.items():
         p.add_argument("--" + name.replace("_", "-"), dest=name, type=kind, help=text)
-    p.add_argument("--node-masking", action="store_true", help="the paper's new-object preset (node masking 0.1, lr 0.12, batch 6)")
+    p.add_argument(
+        "--node-masking", action="store_true", help="the paper's new-object preset (node masking 0.1, lr 0.12, batch 6)"
+    )
     p.add_argument("--scene-masking", action="store_true", help="the paper's new-scene preset (scene masking 0.2)")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="any other NeatNetConfig field, e.g. --set position_noise='{\"dining\": 0.03}' (JSON values)")
-    p.add_argument("--plot-latent", nargs="?", const="", metavar="PNG",
-                   help="plot the user space coloured by the simulated truth (default <out>/latent.png)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="any other NeatNetConfig field, e.g. --set position_noise='{\"dining\": 0.03}' (JSON values)",
+    )
+    p.add_argument(
+        "--plot-latent",
+        nargs="?",
+        const="",
+        metavar="PNG",
+        help="plot the user space coloured by the simulated truth (default <out>/latent.png)",
+    )
     p.set_defaults(func=cmd_train)
 
 
@@ -155,14 +170,20 @@ def cmd_train(args: argparse.Namespace) -> int:
     scenes = scene_list(args.scenes)
     unknown = sorted(set(scenes or []) - {s.id for s in dataset.scenes})
     if unknown:
-        raise CliError(f"--scenes: not scenes of this dataset: {', '.join(unknown)} (it has {', '.join(s.id for s in dataset.scenes)})")
+        raise CliError(
+            f"--scenes: not scenes of this dataset: {', '.join(unknown)} (it has {', '.join(s.id for s in dataset.scenes)})"
+        )
     if args.resume and neatnet_options_given(args):
         raise CliError("--resume keeps the checkpoint's configuration; only --epochs may change")
     out = Path(args.out_dir) if args.out_dir else Path("results/runs") / f"neatnet-{dataset.study.name}-seed{args.seed}"
     try:
         start_epoch = TrainedNeatNet.read_checkpoint(args.resume)["meta"]["epoch"] if args.resume else 0
         run = config_from_args(
-            TrainConfig, args, neatnet=None if args.resume else build_config(args, dataset, scenes), scenes=scenes, out_dir=out,
+            TrainConfig,
+            args,
+            neatnet=None if args.resume else build_config(args, dataset, scenes),
+            scenes=scenes,
+            out_dir=out,
             source=f"file {args.data}" if args.data else f"study {args.study}",
         )
         result = train(dataset, run)
@@ -170,8 +191,13 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     trained = result.model
     summary: dict[str, Any] = {
-        "checkpoint": str(result.checkpoint), "epochs": trained.meta["epoch"], "start_epoch": start_epoch, "steps": result.steps,
-        "seconds": round(result.seconds, 2), "scenes": trained.meta["scenes"], "train_users": len(result.split.train),
+        "checkpoint": str(result.checkpoint),
+        "epochs": trained.meta["epoch"],
+        "start_epoch": start_epoch,
+        "steps": result.steps,
+        "seconds": round(result.seconds, 2),
+        "scenes": trained.meta["scenes"],
+        "train_users": len(result.split.train),
         "final": result.history[-1] if result.history else None,
         "heldout": heldout_summary(trained, dataset) if result.split.test else None,  # --n-test 0: no test users
         "user_kl": trained.meta.get("user_kl"),
@@ -204,17 +230,23 @@ def print_user_kl(report: dict[str, Any] | None) -> None:
 def print_summary(summary: dict[str, Any], out: Path) -> None:
     held = summary["heldout"]
     resumed = f" (resumed at epoch {summary['start_epoch']})" if summary["start_epoch"] else ""
-    print(f"trained {summary['epochs']} epochs{resumed}, {summary['steps']} steps, this run {summary['seconds']:.1f} s, on "
-          f"{summary['train_users']} users, scenes {', '.join(summary['scenes'])}")  # fmt: skip
+    print(
+        f"trained {summary['epochs']} epochs{resumed}, {summary['steps']} steps, this run {summary['seconds']:.1f} s, on "
+        f"{summary['train_users']} users, scenes {', '.join(summary['scenes'])}"
+    )
     if held is None:
         print("no held-out test users (--n-test 0): no held-out summary")
     else:
-        print(f"held-out test users ({held['test_users']}): NeatNet {held['neatnet_cm']:.2f} cm, NeatNet-No-Prefs "
-              f"{held['no_prefs_cm']:.2f} cm, Mean-Position {held['mean_position_cm']:.2f} cm (mean position error)")  # fmt: skip
+        print(
+            f"held-out test users ({held['test_users']}): NeatNet {held['neatnet_cm']:.2f} cm, NeatNet-No-Prefs "
+            f"{held['no_prefs_cm']:.2f} cm, Mean-Position {held['mean_position_cm']:.2f} cm (mean position error)"
+        )
     print_user_kl(summary.get("user_kl"))
     for factor, row in summary.get("latent", {}).get("separation", {}).items():
-        print(f"latent space, {factor}: leave-one-out accuracy linear {row['accuracy']:.2f}, 5-NN {row['knn_accuracy']:.2f} "
-              f"(majority {row['majority']:.2f}), silhouette {row['silhouette']:.2f}")  # fmt: skip
+        print(
+            f"latent space, {factor}: leave-one-out accuracy linear {row['accuracy']:.2f}, 5-NN {row['knn_accuracy']:.2f} "
+            f"(majority {row['majority']:.2f}), silhouette {row['silhouette']:.2f}"
+        )
     if "latent" in summary:
         print(f"latent plot: {summary['latent']['png']}")
     print(f"checkpoint: {summary['checkpoint']}\nmetrics: {out / 'metrics.jsonl'}\nsummary: {out / 'summary.json'}")

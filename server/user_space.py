@@ -15,8 +15,9 @@ from server.schemas import UserPoint, UserSpaceOut
 from server.summaries import study_sidecar
 
 
-def user_space_of(session: Session, study: m.Study, row: m.ModelVersion, loaded: model_registry.LoadedModels,
-                  data_dir: Path) -> UserSpaceOut:  # fmt: skip
+def user_space_of(
+    session: Session, study: m.Study, row: m.ModelVersion, loaded: model_registry.LoadedModels, data_dir: Path
+) -> UserSpaceOut:
     """u of every participant with a submitted arrangement of the version's scenes, encoded from
     all of them in one forward pass."""
     from model.evaluation import participant_examples  # noqa: PLC0415 keeps torch out of the web app's start
@@ -35,9 +36,20 @@ def user_space_of(session: Session, study: m.Study, row: m.ModelVersion, loaded:
     names = label_panels(truth, labels_of, row.scenes) if truth else []
     training = set(trained.split.train) if trained.split else set()
     return UserSpaceOut(
-        study=study.name, model_version=row.version, latent_dim=trained.model.config.latent_dim, axes=axes, labels=names,
-        points=[UserPoint(participant_id=p.id, external_id=p.external_id, trained=p.id in training, x=float(x), y=float(y),
-                          labels={n: v for n, v in labels_of.get(p.id, {}).items() if n in names})
-                for p, (x, y) in zip(people, points)],
-    )  # fmt: skip
-
+        study=study.name,
+        model_version=row.version,
+        latent_dim=trained.model.config.latent_dim,
+        axes=axes,
+        labels=names,
+        points=[
+            UserPoint(
+                participant_id=p.id,
+                external_id=p.external_id,
+                trained=p.id in training,
+                x=float(x),
+                y=float(y),
+                labels={n: v for n, v in labels_of.get(p.id, {}).items() if n in names},
+            )
+            for p, (x, y) in zip(people, points)
+        ],
+    )

@@ -65,6 +65,7 @@ def die_with_parent(parent: int) -> None:
         if libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
             raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
     else:
+
         def watch() -> None:
             while os.getppid() == parent:
                 time.sleep(1.0)
@@ -84,8 +85,15 @@ def serve_one(host: str, port: int, parent: int) -> None:
     # worker (and its port) alive after its supervisor is gone.
     from server.timeouts import uvicorn_options  # noqa: PLC0415 keeps uvicorn out of `tidysim --help`
 
-    config = uvicorn.Config("server.main:serving_app", factory=True, host=host, port=port, log_level="warning",
-                            timeout_graceful_shutdown=10, **uvicorn_options(get_settings()))  # fmt: skip
+    config = uvicorn.Config(
+        "server.main:serving_app",
+        factory=True,
+        host=host,
+        port=port,
+        log_level="warning",
+        timeout_graceful_shutdown=10,
+        **uvicorn_options(get_settings()),
+    )
     # Bound, not listening: uvicorn listens after loading the app and its start-up, so a starting
     # (or replacement) worker takes no connections it would leave waiting meanwhile.
     uvicorn.Server(config).run(sockets=[reuse_port_socket(host, port, listen=False)])
@@ -114,8 +122,9 @@ class WorkerFailed(RuntimeError):
     pass
 
 
-def serve_workers(host: str, port: int, count: int, stop: threading.Event | None = None,
-                  ui_port: int = 0, ui_count: int = 0) -> None:
+def serve_workers(
+    host: str, port: int, count: int, stop: threading.Event | None = None, ui_port: int = 0, ui_count: int = 0
+) -> None:
     """Run `count` API workers (and `ui_count` 3D-app workers on `ui_port`) until SIGINT /
     SIGTERM (or `stop` is set)."""
     stop = stop or threading.Event()

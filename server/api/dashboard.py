@@ -49,7 +49,9 @@ pages = APIRouter(tags=["dashboard"], include_in_schema=False)
 
 @router.get("/api/studies/{study}/summary")
 def study_summary(
-    study: StudyName, session: SessionDep, key: StudyResearcherDep,
+    study: StudyName,
+    session: SessionDep,
+    key: StudyResearcherDep,
     idle_minutes: Annotated[int, Query(ge=1, le=7 * 24 * 60, description="idle this long: a drop-out")] = 30,
     include_tests: Annotated[bool, Query(description="count researchers' test runs too")] = False,
 ) -> StudySummary:
@@ -57,7 +59,9 @@ def study_summary(
 
 
 @router.post("/api/studies/{study}/test-runs", status_code=status.HTTP_201_CREATED)
-def try_the_study(study: StudyName, request: Request, session: SessionDep, key: StudyResearcherDep, settings: SettingsDep) -> TestRunOut:
+def try_the_study(
+    study: StudyName, request: Request, session: SessionDep, key: StudyResearcherDep, settings: SettingsDep
+) -> TestRunOut:
     """A researcher's test run: a one-time link (7 days) that opens the study as a participant
     sees it, its consent first, also while the study is closed to participants (any key that
     reaches the study, as for editing it). Agreeing enrols the test run (`participant_id`),
@@ -94,11 +98,17 @@ def participant_arrangements(
 
 @router.get("/api/studies/{study}/scenes/{scene}/overlay")
 def scene_overlay(
-    study: StudyName, scene: str, session: SessionDep, key: StudyResearcherDep, settings: SettingsDep,
-    drafts: bool = False, include_tests: bool = False,
+    study: StudyName,
+    scene: str,
+    session: SessionDep,
+    key: StudyResearcherDep,
+    settings: SettingsDep,
+    drafts: bool = False,
+    include_tests: bool = False,
 ) -> SceneOverlay:
-    return summaries.scene_overlay(session, crud.get_study(session, study), scene, settings.data_dir, include_drafts=drafts,
-                                   include_tests=include_tests)  # fmt: skip
+    return summaries.scene_overlay(
+        session, crud.get_study(session, study), scene, settings.data_dir, include_drafts=drafts, include_tests=include_tests
+    )
 
 
 def static_file(folder, relative: str) -> FileResponse:  # a Path
@@ -111,8 +121,13 @@ def static_file(folder, relative: str) -> FileResponse:  # a Path
 
 @router.post("/api/studies/{study}/participants/{participant_id}/preview", status_code=status.HTTP_201_CREATED)
 def issue_preview(
-    study: StudyName, participant_id: str, body: PreviewIn, request: Request, session: SessionDep,
-    key: StudyResearcherDep, settings: SettingsDep,
+    study: StudyName,
+    participant_id: str,
+    body: PreviewIn,
+    request: Request,
+    session: SessionDep,
+    key: StudyResearcherDep,
+    settings: SettingsDep,
 ) -> PreviewOut:
     """A one-time link (10 minutes) to a read-only 3D view of the participant's arrangement of
     `scene` in the viser app (server/ui/preview.py). The ticket names the arrangement only."""
@@ -138,8 +153,12 @@ def redeem_preview(body: PreviewTicketIn, session: SessionDep) -> PreviewArrange
     link = next((s for s in study.scene_links if s.scene.scene_id == scene_id), None)
     if arrangement is None or link is None:
         raise crud.NotFound(f"participant {participant_id} has no saved arrangement of scene {scene_id!r} any more")
-    return PreviewArrangement(study=study.name, participant_id=participant_id,
-                              scene=crud.scene_of(link.scene).model_dump(mode="json"), arrangement=arrangement)
+    return PreviewArrangement(
+        study=study.name,
+        participant_id=participant_id,
+        scene=crud.scene_of(link.scene).model_dump(mode="json"),
+        arrangement=arrangement,
+    )
 
 
 @pages.get("/")

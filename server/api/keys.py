@@ -28,8 +28,15 @@ AdminDep = Annotated[crud.Researcher, Depends(admin_key)]
 
 
 def key_out(row: m.ApiKey, caller: crud.Researcher) -> KeyOut:
-    return KeyOut(id=row.id, name=row.name, studies=row.studies, created_at=row.created_at, revoked_at=row.revoked_at,
-                  last_used_at=row.last_used_at, current=row.id == caller.key_id)  # fmt: skip
+    return KeyOut(
+        id=row.id,
+        name=row.name,
+        studies=row.studies,
+        created_at=row.created_at,
+        revoked_at=row.revoked_at,
+        last_used_at=row.last_used_at,
+        current=row.id == caller.key_id,
+    )
 
 
 @router.get("/api/keys")

@@ -34,17 +34,26 @@ from server.links import HANDOFF_PARAM, RATER_PARAM, frame_link, ui_base_url, vi
 
 router = APIRouter(tags=["study pages"], include_in_schema=False)
 
-ASSETS = {"study.css": "text/css", "study.js": "text/javascript", "favicon.svg": "image/svg+xml",
-          "simulator.js": "text/javascript", "rate.js": "text/javascript"}
+ASSETS = {
+    "study.css": "text/css",
+    "study.js": "text/javascript",
+    "favicon.svg": "image/svg+xml",
+    "simulator.js": "text/javascript",
+    "rate.js": "text/javascript",
+}
+
+
 def frame_page(title: str, config: dict) -> HTMLResponse:
     """The loading screen + iframe page (static/simulator.js); `config` names the hand-off route
     (`handoff`), where to go without a token (`back`) and how the token is kept (`token_key`,
     `token_field`)."""
-    body = ('<div id="loading" class="loading" role="status" aria-live="polite">'
-            '<div class="loading-card"><div class="loading-logo" aria-hidden="true">▦</div>'
-            '<h1>Preparing your scene…</h1><div class="loading-bar"><span></span></div>'
-            '<p class="muted">This takes a few seconds.</p></div></div>'
-            '<script src="/study/_assets/simulator.js" defer></script>')
+    body = (
+        '<div id="loading" class="loading" role="status" aria-live="polite">'
+        '<div class="loading-card"><div class="loading-logo" aria-hidden="true">▦</div>'
+        '<h1>Preparing your scene…</h1><div class="loading-bar"><span></span></div>'
+        '<p class="muted">This takes a few seconds.</p></div></div>'
+        '<script src="/study/_assets/simulator.js" defer></script>'
+    )
     return html_page(title, body, {"frame": True, **config})
 
 
@@ -52,11 +61,7 @@ def html_page(title: str, body_html: str, config: dict | None = None, status_cod
     template = (STATIC_DIR / "study.html").read_text(encoding="utf-8")
     # JSON inside <script>: escape '<' so no text can close the script element.
     config_json = json.dumps(config or {}).replace("<", "\\u003c")
-    page = (
-        template.replace("{{title}}", html.escape(title))
-        .replace("{{body}}", body_html)
-        .replace("{{config}}", config_json)
-    )
+    page = template.replace("{{title}}", html.escape(title)).replace("{{body}}", body_html).replace("{{config}}", config_json)
     return HTMLResponse(page, status_code=status_code, headers={"Cache-Control": "no-store"})
 
 
@@ -79,8 +84,10 @@ def already_enrolled(session: Session, study: m.Study, external_id: str | None) 
     """An external id (a Prolific PID in the link) some participant of the study enrolled with."""
     if not external_id:
         return False
-    return session.scalar(select(m.ParticipantRow.id).where(
-        m.ParticipantRow.study_id == study.id, m.ParticipantRow.external_id == external_id).limit(1)) is not None
+    enrolled = select(m.ParticipantRow.id).where(
+        m.ParticipantRow.study_id == study.id, m.ParticipantRow.external_id == external_id
+    )
+    return session.scalar(enrolled.limit(1)) is not None
 
 
 def as_sentence(text: str) -> str:
@@ -97,8 +104,7 @@ def study_landing(study: str, request: Request, session: SessionDep) -> HTMLResp
     except crud.NotFound:
         return message_page(
             "Study link not valid",
-            "This study link is not valid. Please check that you copied the whole link, "
-            "or contact the researcher who sent it.",
+            "This study link is not valid. Please check that you copied the whole link, or contact the researcher who sent it.",
             status.HTTP_404_NOT_FOUND,
         )
     # A researcher's test run (Try the study) sees the study as a participant would, consent
@@ -110,12 +116,21 @@ def study_landing(study: str, request: Request, session: SessionDep) -> HTMLResp
     if row.status != "open" and not test_run:
         # The card is all a participant sees; study.js replaces it only for a researcher's test
         # run this browser holds (enrolled through its test link), which goes on as before.
-        card = message_card("Study closed", "This study is not taking part in new sessions any more. Thank you for "
-                            "your interest. Nothing about you has been stored.")  # fmt: skip
-        config = {"study": row.name, "title": row.title or row.name, "instructions": row.instructions,
-                  "scenes": len(row.scene_links), "closed": True}
-        return html_page("Study closed", f'<main id="app" aria-live="polite">{card}</main>', config,
-                         status_code=status.HTTP_410_GONE)  # fmt: skip
+        card = message_card(
+            "Study closed",
+            "This study is not taking part in new sessions any more. Thank you for "
+            "your interest. Nothing about you has been stored.",
+        )
+        config = {
+            "study": row.name,
+            "title": row.title or row.name,
+            "instructions": row.instructions,
+            "scenes": len(row.scene_links),
+            "closed": True,
+        }
+        return html_page(
+            "Study closed", f'<main id="app" aria-live="polite">{card}</main>', config, status_code=status.HTTP_410_GONE
+        )
     config = {
         "study": row.name,
         "title": row.title or row.name,
@@ -137,9 +152,7 @@ def study_landing(study: str, request: Request, session: SessionDep) -> HTMLResp
 
 
 @router.post("/study/{study}/handoff")
-def study_handoff(
-    study: str, request: Request, session: SessionDep, settings: SettingsDep, credentials: Credentials
-) -> dict:
+def study_handoff(study: str, request: Request, session: SessionDep, settings: SettingsDep, credentials: Credentials) -> dict:
     """Exchange the participant token (Bearer) for a one-time link to the 3D app."""
     participant = crud.participant_for_token(session, credentials.credentials) if credentials else None
     if participant is None or participant.study.name != study:
@@ -151,8 +164,15 @@ def study_handoff(
 
 @router.get("/study/{study}/3d", response_class=HTMLResponse)
 def study_frame(study: str) -> HTMLResponse:
-    return frame_page("Your scenes", {"handoff": f"/study/{study}/handoff", "back": f"/study/{study}",
-                                      "token_key": f"tidysim:{study}", "token_field": "token"})
+    return frame_page(
+        "Your scenes",
+        {
+            "handoff": f"/study/{study}/handoff",
+            "back": f"/study/{study}",
+            "token_key": f"tidysim:{study}",
+            "token_field": "token",
+        },
+    )
 
 
 # --- rating links ---------------------------------------------------------------------------

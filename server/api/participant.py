@@ -66,9 +66,15 @@ def enrol(
             if key is None or not key.may(study):
                 raise crud.Forbidden("only a researcher key of this study may enrol simulated participants")
         participant, token, created = crud.enrol(
-            session, row, body.external_id, body.simulated,
-            resume_token=body.resume_token, prolific=prolific, consent_version=body.consent_version, test_run=test_run,
-        )  # fmt: skip
+            session,
+            row,
+            body.external_id,
+            body.simulated,
+            resume_token=body.resume_token,
+            prolific=prolific,
+            consent_version=body.consent_version,
+            test_run=test_run,
+        )
     if not created:
         response.status_code = status.HTTP_200_OK
     return EnrolOut(participant_id=participant.public_id, token=token, study=study)
@@ -80,7 +86,11 @@ def redeem_handoff(body: HandoffIn, session: SessionDep) -> HandoffOut:
     for the token it was issued for. The ticket is the credential (192 random bits, 10 minutes;
     a researcher-issued resume link's ticket: 7 days)."""
     handoff = handoffs.redeem(session, body.kind, body.ticket)
-    if handoff is not None and body.kind in ("participant", "resume") and crud.participant_for_token(session, handoff.token) is None:
+    if (
+        handoff is not None
+        and body.kind in ("participant", "resume")
+        and crud.participant_for_token(session, handoff.token) is None
+    ):
         handoff = None  # the participant was deleted since: their links end with them
     if handoff is None:
         raise crud.NotFound("the ticket is unknown, used or expired; open your link again")
@@ -125,9 +135,7 @@ def _scene_with_draft(participant: m.ParticipantRow, row: m.ArrangementRow | Non
             state=row.state,  # type: ignore[arg-type]
             seq=row.seq,
             revision=row.revision,
-            placements=[
-                Placement(object=p.object_id, x=p.x, y=p.y, z=p.z, yaw=p.yaw, placed=p.placed) for p in row.placements
-            ],
+            placements=[Placement(object=p.object_id, x=p.x, y=p.y, z=p.z, yaw=p.yaw, placed=p.placed) for p in row.placements],
         ),
     )
 
@@ -179,8 +187,10 @@ class SaveFastPath:
         try:
             body = parse_json_body(SaveIn, await request.body(), content_type)
             credentials = HTTPAuthorizationCredentials(scheme=scheme, credentials=secret)
-            response = Response((await run_in_threadpool(_save, request, credentials, match[1], body, submit)).model_dump_json(),
-                                media_type="application/json")  # fmt: skip
+            response = Response(
+                (await run_in_threadpool(_save, request, credentials, match[1], body, submit)).model_dump_json(),
+                media_type="application/json",
+            )
         except ClientDisconnect:  # the client went away before sending its body: nobody to answer
             return
         except Exception as exc:

@@ -24,9 +24,14 @@ ModelVersionNumber = Annotated[int, Path(ge=1, le=2**31 - 1, description="the st
 
 def version_out(row) -> ModelVersionOut:
     return ModelVersionOut(
-        version=row.version, method=row.method, scenes=row.scenes, active=row.active,
-        dataset_hash=row.dataset_hash, metrics=row.metrics, created_at=row.created_at,
-    )  # fmt: skip
+        version=row.version,
+        method=row.method,
+        scenes=row.scenes,
+        active=row.active,
+        dataset_hash=row.dataset_hash,
+        metrics=row.metrics,
+        created_at=row.created_at,
+    )
 
 
 def inline_schema(model: type[BaseModel]) -> dict[str, Any]:
@@ -53,8 +58,9 @@ def parse_json_body(model: type[M], raw: bytes, content_type: str | None) -> M:
     json.loads then validation, costs several times more on this hot path); errors are the same
     422s FastAPI gives, located under "body"."""
     if content_type is None or content_type.split(";")[0].strip().lower() != "application/json":
-        raise RequestValidationError([{"loc": ("body",), "msg": "send the body as JSON (Content-Type: application/json)",
-                                       "type": "content_type"}])  # fmt: skip
+        raise RequestValidationError(
+            [{"loc": ("body",), "msg": "send the body as JSON (Content-Type: application/json)", "type": "content_type"}]
+        )
     try:
         return model.model_validate_json(raw)
     except ValidationError as exc:
@@ -123,7 +129,9 @@ def list_models(study: StudyName, session: SessionDep, key: StudyResearcherDep) 
 
 
 @router.post("/api/studies/{study}/models/{version}/activate")
-def activate_model(study: StudyName, version: ModelVersionNumber, session: SessionDep, key: StudyResearcherDep) -> ModelVersionOut:
+def activate_model(
+    study: StudyName, version: ModelVersionNumber, session: SessionDep, key: StudyResearcherDep
+) -> ModelVersionOut:
     with writing(session):
         row = model_registry.activate_version(session, crud.get_study(session, study), version)
         crud.audit(session, key.name, "activate_model", f"{study} v{version}")
@@ -131,8 +139,16 @@ def activate_model(study: StudyName, version: ModelVersionNumber, session: Sessi
 
 
 @router.get("/api/studies/{study}/models/{version}/user-space")
-def model_user_space(study: StudyName, version: ModelVersionNumber, session: SessionDep, key: StudyResearcherDep,
-                     settings: SettingsDep, request: Request) -> UserSpaceOut:  # fmt: skip
+def model_user_space(
+    study: StudyName,
+    version: ModelVersionNumber,
+    session: SessionDep,
+    key: StudyResearcherDep,
+    settings: SettingsDep,
+    request: Request,
+) -> UserSpaceOut:
     """A NeatNet version's 2-d user space: a point per participant, with the truth sidecar's labels."""
     row = crud.get_study(session, study)
-    return user_space_of(session, row, model_registry.get_version(session, row, version), request.app.state.models, settings.data_dir)
+    return user_space_of(
+        session, row, model_registry.get_version(session, row, version), request.app.state.models, settings.data_dir
+    )

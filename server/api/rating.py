@@ -39,7 +39,11 @@ RaterDep = Annotated[m.Rater, Depends(get_rater)]
 
 @router.post("/api/studies/{study}/rating-rounds", status_code=status.HTTP_201_CREATED)
 def create_round(
-    study: StudyName, body: RatingRoundIn, request: Request, session: SessionDep, key: StudyResearcherDep,
+    study: StudyName,
+    body: RatingRoundIn,
+    request: Request,
+    session: SessionDep,
+    key: StudyResearcherDep,
     settings: SettingsDep,
 ) -> RatingRoundOut:
     """Generates every arrangement to rate (fits the baselines; may take a minute)."""
@@ -66,8 +70,9 @@ def _results(session: SessionDep, round_: m.RatingRound, format: str):
 
 
 @router.get("/api/studies/{study}/rating-rounds/{name}/results", response_model=RatingResults, responses=_RESULTS)
-def study_round_results(study: StudyName, name: StudyName, session: SessionDep, key: StudyResearcherDep,
-                        format: Literal["json", "csv"] = "json"):  # fmt: skip
+def study_round_results(
+    study: StudyName, name: StudyName, session: SessionDep, key: StudyResearcherDep, format: Literal["json", "csv"] = "json"
+):
     """The results of the study's round of this name (round names are unique within a study)."""
     return _results(session, ratings.get_round(session, crud.get_study(session, study), name), format)
 

@@ -142,25 +142,40 @@ def list_scenes(session: SessionDep, key: ResearcherDep) -> list[SceneSummary]:
 
 
 def scene_summary(scene: Scene, source: str) -> SceneSummary:
-    return SceneSummary(id=scene.id, version=scene.version, title=scene.title, kind=scene.kind, objects=len(scene.objects), source=source)
+    return SceneSummary(
+        id=scene.id, version=scene.version, title=scene.title, kind=scene.kind, objects=len(scene.objects), source=source
+    )
 
 
 @router.get("/api/studies/{study}/participants")
 def list_participants(
-    study: StudyName, session: SessionDep, key: StudyResearcherDep, response: Response,
+    study: StudyName,
+    session: SessionDep,
+    key: StudyResearcherDep,
+    response: Response,
     q: Annotated[str, Query(max_length=200, description="part of the participant id or external id")] = "",
     state: ParticipantState | None = None,
     offset: Annotated[int, Query(ge=0)] = 0,
     limit: Annotated[int | None, Query(ge=1, le=10_000)] = None,
     sort: Annotated[ParticipantSort | None, Query(description="a column; without it, enrolment order")] = None,
     order: Literal["asc", "desc"] = "asc",
-    test_run: Annotated[bool | None, Query(description="only test runs (true) or none of them (false); default: everyone")] = None,
+    test_run: Annotated[
+        bool | None, Query(description="only test runs (true) or none of them (false); default: everyone")
+    ] = None,
 ) -> list[ParticipantSummary]:
     """Participants with progress, in enrolment order or sorted by a column (missing values last,
     ties in enrolment order); `X-Total-Count` says how many match."""
     total, page = summaries.participant_page(
-        session, crud.get_study(session, study), q.strip(), state, offset, limit, sort=sort, descending=order == "desc",
-        test_run=test_run)  # fmt: skip
+        session,
+        crud.get_study(session, study),
+        q.strip(),
+        state,
+        offset,
+        limit,
+        sort=sort,
+        descending=order == "desc",
+        test_run=test_run,
+    )
     response.headers["X-Total-Count"] = str(total)
     return page
 
@@ -204,9 +219,16 @@ EXPORT_ANSWER = {200: {"content": {"application/json": {}, "text/csv": {}}, "des
 
 @router.get("/api/studies/{study}/export", response_class=Response, responses=EXPORT_ANSWER)
 def export(
-    study: StudyName, session: SessionDep, key: StudyResearcherDep, format: Literal["json", "csv"] = "json",
-    participants: Annotated[str | None, Query(max_length=100_000, description=(
-        "only these participants: ids separated by commas (for many, POST the selection)"))] = None,
+    study: StudyName,
+    session: SessionDep,
+    key: StudyResearcherDep,
+    format: Literal["json", "csv"] = "json",
+    participants: Annotated[
+        str | None,
+        Query(
+            max_length=100_000, description=("only these participants: ids separated by commas (for many, POST the selection)")
+        ),
+    ] = None,
     state: ParticipantState | None = None,
     include_tests: Annotated[bool, Query(description="also researchers' test runs (left out by default)")] = False,
 ) -> Response:
@@ -228,8 +250,9 @@ def export_selection(study: StudyName, body: ExportIn, session: SessionDep, key:
 
 def exported(session, study: str, key: crud.Researcher, selection: ExportIn, where: str) -> Response:
     try:
-        dataset = datasets.export_study(session, study, participants=selection.participants, state=selection.state,
-                                        include_tests=selection.include_tests)  # fmt: skip
+        dataset = datasets.export_study(
+            session, study, participants=selection.participants, state=selection.state, include_tests=selection.include_tests
+        )
     except crud.InvalidInput as exc:
         raise crud.InvalidInput((where, *exc.loc), exc.msg) from None
     what = study
@@ -264,8 +287,9 @@ async def import_dataset(study: StudyName, request: Request, session: SessionDep
 
 def parse_dataset(staged: StagedBody, content_type: str | None) -> DatasetIn:
     if content_type is None or content_type.split(";")[0].strip().lower() != "application/json":
-        raise RequestValidationError([{"loc": ("body",), "msg": "send the dataset as JSON (Content-Type: application/json)",
-                                       "type": "content_type"}])  # fmt: skip
+        raise RequestValidationError(
+            [{"loc": ("body",), "msg": "send the dataset as JSON (Content-Type: application/json)", "type": "content_type"}]
+        )
     try:
         if staged.file is not None:
             staged.file.flush()
@@ -288,12 +312,7 @@ class AuditEntry(BaseModel):
 
 
 @router.get("/api/audit")
-def audit_log(
-    session: SessionDep, key: ResearcherDep, limit: Annotated[int, Query(ge=1, le=10_000)] = 500
-) -> list[AuditEntry]:
+def audit_log(session: SessionDep, key: ResearcherDep, limit: Annotated[int, Query(ge=1, le=10_000)] = 500) -> list[AuditEntry]:
     """Researcher actions, newest first: who (key name), what, on what, when. Admin keys only."""
     key.require_admin("the audit log")
-    return [
-        AuditEntry(at=e.at, actor=e.actor, action=e.action, target=e.target)
-        for e in crud.audit_events(session, limit)
-    ]
+    return [AuditEntry(at=e.at, actor=e.actor, action=e.action, target=e.target) for e in crud.audit_events(session, limit)]
