@@ -94,7 +94,9 @@ def mesh_problems(scene: Scene, shown: str, base_dir: Path | None = None) -> lis
     problems = []
     for i, obj in enumerate(scene.objects):
         if obj.mesh.builder is not None and obj.mesh.builder not in BUILDERS:
-            problems.append(f"{shown}: objects.{i}.mesh.builder: unknown builder {obj.mesh.builder!r} (known: {', '.join(sorted(BUILDERS))})")
+            problems.append(
+                f"{shown}: objects.{i}.mesh.builder: unknown builder {obj.mesh.builder!r} (known: {', '.join(sorted(BUILDERS))})"
+            )
         if obj.mesh.file is None:
             continue
         refused = mesh_path_problem(obj.mesh.file)
@@ -185,7 +187,11 @@ class Catalogue:
             self.entries[scene.id] = CatalogueEntry(scene, source)
             return
         del self.entries[scene.id]  # ambiguous: neither definition may be picked silently
-        replace = "" if held.source == "bundled" or not source.startswith("database") else "; or store the folder's file in the database with `tidysim scenes add`"
+        replace = (
+            ""
+            if held.source == "bundled" or not source.startswith("database")
+            else "; or store the folder's file in the database with `tidysim scenes add`"
+        )
         self.problems[scene.id] = (
             f"scene id {scene.id!r} has two different definitions ({held.source}; {source}). An id names one "
             f"scene in studies, datasets and predictions: give your scene its own id (the file name and its "

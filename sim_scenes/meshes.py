@@ -52,7 +52,9 @@ def box(extents: Sequence[float], centre: Sequence[float], rgb: RGB) -> trimesh.
     return _coloured(_at(trimesh.creation.box(extents=extents), centre), rgb)
 
 
-def cylinder(radius: float, height: float, centre: Sequence[float], rgb: RGB, axis: str = "z", sections: int = 32) -> trimesh.Trimesh:
+def cylinder(
+    radius: float, height: float, centre: Sequence[float], rgb: RGB, axis: str = "z", sections: int = 32
+) -> trimesh.Trimesh:
     mesh = trimesh.creation.cylinder(radius=radius, height=height, sections=sections)
     _turn_to_axis(mesh, axis)
     return _coloured(_at(mesh, centre), rgb)
@@ -83,6 +85,11 @@ def lathe(profile: Sequence[tuple[float, float]], rgb: RGB, alpha: float = 1.0) 
 
 def hull(points: Sequence[Sequence[float]], rgb: RGB) -> trimesh.Trimesh:
     return _coloured(trimesh.Trimesh(vertices=np.asarray(points, dtype=float)).convex_hull, rgb)
+
+
+def slab(outline: Sequence[tuple[float, float]], bottom: float, top: float, rgb: RGB) -> trimesh.Trimesh:
+    """A flat piece: the hull of an (x, y) outline at the heights `bottom` and `top`."""
+    return hull([(x, y, z) for z in (bottom, top) for x, y in outline], rgb)
 
 
 def rod(start: Sequence[float], end: Sequence[float], radius: float, rgb: RGB) -> trimesh.Trimesh:
@@ -154,8 +161,7 @@ def _fork(c: RGB) -> trimesh.Trimesh:
 def _knife(c: RGB) -> trimesh.Trimesh:
     handle = box((0.018, 0.09, 0.009), (0, -0.065, 0.0045), _shade(c, 0.8))
     # blade: straight back on +x, cutting edge curving into the tip
-    blade = hull([(0.009, -0.02, 0), (0.009, 0.11, 0), (-0.009, -0.02, 0), (-0.006, 0.08, 0), (0.004, 0.12, 0),
-                  (0.009, -0.02, 0.002), (0.009, 0.11, 0.002), (-0.009, -0.02, 0.002), (-0.006, 0.08, 0.002), (0.004, 0.12, 0.002)], c)
+    blade = slab([(0.009, -0.02), (0.009, 0.11), (-0.009, -0.02), (-0.006, 0.08), (0.004, 0.12)], 0, 0.002, c)
     return _rotated(_join([handle, blade]), -0.03, (1, 0, 0))
 
 
@@ -166,11 +172,15 @@ def _spoon(c: RGB) -> trimesh.Trimesh:
 
 
 def _plate(c: RGB) -> trimesh.Trimesh:
-    return lathe([(0, 0.0), (0.08, 0.0), (0.09, 0.004), (0.13, 0.018), (0.135, 0.02), (0.132, 0.022), (0.09, 0.009), (0, 0.009)], c)
+    return lathe(
+        [(0, 0.0), (0.08, 0.0), (0.09, 0.004), (0.13, 0.018), (0.135, 0.02), (0.132, 0.022), (0.09, 0.009), (0, 0.009)], c
+    )
 
 
 def _bowl(c: RGB) -> trimesh.Trimesh:
-    return lathe([(0, 0), (0.045, 0), (0.05, 0.008), (0.07, 0.035), (0.08, 0.065), (0.075, 0.065), (0.063, 0.035), (0.045, 0.014), (0, 0.012)], c)
+    outside = [(0, 0), (0.045, 0), (0.05, 0.008), (0.07, 0.035), (0.08, 0.065)]  # foot, wall, up to the rim
+    inside = [(0.075, 0.065), (0.063, 0.035), (0.045, 0.014), (0, 0.012)]
+    return lathe([*outside, *inside], c)
 
 
 def _cup_body(c: RGB, radius: float, height: float, handle_height: float, handle_size: float) -> list[trimesh.Trimesh]:
@@ -200,8 +210,7 @@ def _glass(c: RGB) -> trimesh.Trimesh:
 def _napkin(c: RGB) -> trimesh.Trimesh:
     # folded square with a triangular top fold
     base = box((0.16, 0.16, 0.008), (0, 0, 0.004), c)
-    fold = hull([(-0.08, -0.08, 0.008), (0.08, -0.08, 0.008), (-0.08, 0.08, 0.008),
-                 (-0.08, -0.08, 0.012), (0.08, -0.08, 0.012), (-0.08, 0.08, 0.012)], _shade(c, 0.85))
+    fold = slab([(-0.08, -0.08), (0.08, -0.08), (-0.08, 0.08)], 0.008, 0.012, _shade(c, 0.85))
     return _join([base, fold])
 
 
@@ -264,8 +273,7 @@ def _lamp(c: RGB) -> trimesh.Trimesh:
 def _notepad(c: RGB) -> trimesh.Trimesh:
     pages = box((0.15, 0.20, 0.01), (0, -0.005, 0.005), c)
     # Rings 4 mm across: a few sections each look the same as the default 32 x 32 (2048 faces a ring).
-    spiral = [_coloured(trimesh.creation.torus(0.004, 0.001, major_sections=12, minor_sections=6), METAL)
-              for _ in range(12)]
+    spiral = [_coloured(trimesh.creation.torus(0.004, 0.001, major_sections=12, minor_sections=6), METAL) for _ in range(12)]
     for i, ring in enumerate(spiral):
         _rotated(ring, np.pi / 2, (0, 1, 0))
         ring.apply_translation((-0.066 + i * 0.012, 0.1, 0.006))
@@ -326,8 +334,10 @@ def _toothbrush(c: RGB) -> trimesh.Trimesh:
 
 
 def _tube(c: RGB) -> trimesh.Trimesh:
-    body = hull([(-0.015, -0.07, 0), (0.015, -0.07, 0), (-0.015, -0.07, 0.03), (0.015, -0.07, 0.03),
-                 (-0.0225, 0.07, 0.016), (0.0225, 0.07, 0.016), (-0.0225, 0.075, 0.018), (0.0225, 0.075, 0.018)], c)
+    # round at the cap (-y), pressed flat towards the crimped end (+y)
+    cap_end = [(-0.015, -0.07, 0), (0.015, -0.07, 0), (-0.015, -0.07, 0.03), (0.015, -0.07, 0.03)]
+    crimped_end = [(-0.0225, 0.07, 0.016), (0.0225, 0.07, 0.016), (-0.0225, 0.075, 0.018), (0.0225, 0.075, 0.018)]
+    body = hull([*cap_end, *crimped_end], c)
     cap = cylinder(0.011, 0.018, (0, -0.079, 0.015), (0.2, 0.45, 0.85), axis="y")
     stripe = box((0.031, 0.03, 0.002), (0, -0.03, 0.0285), (0.2, 0.45, 0.85))
     return _join([body, cap, stripe])
@@ -364,14 +374,39 @@ def _razor(c: RGB) -> trimesh.Trimesh:
 
 
 BUILDERS: dict[str, Builder] = {
-    "box": _box, "cylinder": _cylinder, "sphere": _sphere, "cone": _cone, "capsule": _capsule, "torus": _torus,
-    "fork": _fork, "knife": _knife, "spoon": _spoon, "plate": _plate, "bowl": _bowl, "cup": _cup,
-    "glass": _glass, "napkin": _napkin, "shaker": _shaker,
-    "monitor": _monitor, "keyboard": _keyboard, "mouse": _mouse, "desktop_tower": _desktop_tower,
-    "lamp": _lamp, "notepad": _notepad, "pencil": _pencil, "pen": _pen, "mug": _mug, "books": _books,
+    "box": _box,
+    "cylinder": _cylinder,
+    "sphere": _sphere,
+    "cone": _cone,
+    "capsule": _capsule,
+    "torus": _torus,
+    "fork": _fork,
+    "knife": _knife,
+    "spoon": _spoon,
+    "plate": _plate,
+    "bowl": _bowl,
+    "cup": _cup,
+    "glass": _glass,
+    "napkin": _napkin,
+    "shaker": _shaker,
+    "monitor": _monitor,
+    "keyboard": _keyboard,
+    "mouse": _mouse,
+    "desktop_tower": _desktop_tower,
+    "lamp": _lamp,
+    "notepad": _notepad,
+    "pencil": _pencil,
+    "pen": _pen,
+    "mug": _mug,
+    "books": _books,
     "laptop": _laptop,
-    "toothbrush": _toothbrush, "tube": _tube, "soap": _soap, "towel": _towel, "bottle": _bottle,
-    "comb": _comb, "razor": _razor,
+    "toothbrush": _toothbrush,
+    "tube": _tube,
+    "soap": _soap,
+    "towel": _towel,
+    "bottle": _bottle,
+    "comb": _comb,
+    "razor": _razor,
 }
 
 
@@ -432,7 +467,9 @@ def build_mesh(obj: SceneObject, base_dir: Path | None = None) -> trimesh.Trimes
         try:
             builder = BUILDERS[obj.mesh.builder]
         except KeyError:
-            raise ValueError(f"object {obj.id!r}: unknown mesh builder {obj.mesh.builder!r} (known: {', '.join(sorted(BUILDERS))})") from None
+            raise ValueError(
+                f"object {obj.id!r}: unknown mesh builder {obj.mesh.builder!r} (known: {', '.join(sorted(BUILDERS))})"
+            ) from None
         return _fit(builder(colour), obj.size, stretch=True)
     path = resolve_mesh_file(obj, base_dir)
     try:

@@ -90,9 +90,7 @@ class SceneObject(_Frozen):
     start: tuple[Finite, Finite, Finite] | None = Field(
         None, description="x, y, yaw of an object that starts on the surface (in_inventory false)"
     )
-    held_out: bool = Field(
-        False, description="target of the 'object unseen in training' experiment: dropped from training data"
-    )
+    held_out: bool = Field(False, description="target of the 'object unseen in training' experiment: dropped from training data")
 
     @model_validator(mode="after")
     def _start_matches_inventory(self) -> SceneObject:

@@ -50,7 +50,8 @@ class StudyTruth(Strict):
     study: str
     generator: dict[str, Any] = Field(default_factory=dict, description="name, seed, settings: provenance only")
     scene_labels: dict[str, list[str]] = Field(
-        default_factory=dict, description="scene id -> the labels that shape it most (figures, error breakdowns)")
+        default_factory=dict, description="scene id -> the labels that shape it most (figures, error breakdowns)"
+    )
     participants: list[ParticipantTruth]
 
     @model_validator(mode="after")
@@ -120,10 +121,15 @@ def _from_v1(data: dict[str, Any]) -> StudyTruth:
     people = []
     for external, person in data["participants"].items():
         profile = person["profile"]
-        people.append(ParticipantTruth(
-            participant_id=person.get("participant_id"), external_id=external, profile=profile,
-            labels={k: profile[k] for k in V1_LABELS if k in profile}, ideal=person["ideal"],
-        ))
+        people.append(
+            ParticipantTruth(
+                participant_id=person.get("participant_id"),
+                external_id=external,
+                profile=profile,
+                labels={k: profile[k] for k in V1_LABELS if k in profile},
+                ideal=person["ideal"],
+            )
+        )
     kinds = {s.id: s.kind for s in catalog().values()}
     scenes = {scene for person in data["participants"].values() for scene in person["ideal"]}
     scene_labels = {s: ["grouping", "line_axis"] if kinds[s] == "abstract" else ["handedness"] for s in scenes if s in kinds}
