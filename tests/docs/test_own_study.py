@@ -65,20 +65,30 @@ class Shell:
         return f"set -euo pipefail\nsource {self.state}\n{code}\nexport -p > {self.state}\n"
 
     def run(self, code: str) -> str:
-        done = subprocess.run(["bash", "-c", self.script(code)], cwd=self.folder, env=self.env, capture_output=True,
-                              text=True, timeout=1800)  # fmt: skip
-        assert done.returncode == 0, f"tutorial block failed ({done.returncode}):\n{code}\n--- stdout\n{done.stdout}\n--- stderr\n{done.stderr}"
+        done = subprocess.run(
+            ["bash", "-c", self.script(code)], cwd=self.folder, env=self.env, capture_output=True, text=True, timeout=1800
+        )
+        assert done.returncode == 0, (
+            f"tutorial block failed ({done.returncode}):\n{code}\n--- stdout\n{done.stdout}\n--- stderr\n{done.stderr}"
+        )
         return done.stdout + done.stderr
 
     def start(self, code: str, log: Path) -> subprocess.Popen:
         # its own process group, so that stopping it stops what it started
         with log.open("w") as out:
-            return subprocess.Popen(["bash", "-c", f"source {self.state}\nexec {code}"], cwd=self.folder, env=self.env,
-                                    stdout=out, stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
+            return subprocess.Popen(
+                ["bash", "-c", f"source {self.state}\nexec {code}"],
+                cwd=self.folder,
+                env=self.env,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
 
     def variable(self, name: str) -> str:
-        return subprocess.run(["bash", "-c", f"source {self.state}; printf %s \"${name}\""], env=self.env,
-                              capture_output=True, text=True, check=True).stdout  # fmt: skip
+        return subprocess.run(
+            ["bash", "-c", f'source {self.state}; printf %s "${name}"'], env=self.env, capture_output=True, text=True, check=True
+        ).stdout
 
 
 def clean_environment(tmp: Path) -> dict[str, str]:
@@ -87,8 +97,7 @@ def clean_environment(tmp: Path) -> dict[str, str]:
     env["PATH"] = f"{Path(sys.executable).parent}:{env.get('PATH', '')}"
     env["PYTHONPATH"] = str(REPO_ROOT)  # this checkout's code, whatever the venv was installed from
     api_port, ui_port = free_ports(2)
-    env.update(TIDYSIM_API_PORT=str(api_port), TIDYSIM_UI_PORT=str(ui_port), EPOCHS="3",
-               TIDYSIM_MESH_CACHE=str(tmp / "meshes"))  # fmt: skip
+    env.update(TIDYSIM_API_PORT=str(api_port), TIDYSIM_UI_PORT=str(ui_port), EPOCHS="3", TIDYSIM_MESH_CACHE=str(tmp / "meshes"))
     return env
 
 
@@ -149,8 +158,14 @@ def test_the_own_study_tutorial_runs_as_written(tmp_path: Path) -> None:
                 # In a thread of its own: Playwright's sync API refuses a thread whose event loop
                 # is running, as the main one's is once the browser tests' session has started.
                 with ThreadPoolExecutor(1) as browser_thread:
-                    browser_thread.submit(take_part_in_browser, shell.variable("API"), shell.variable("KEY"),
-                                          step.args["study"], step.args["participant"], folder).result()  # fmt: skip
+                    browser_thread.submit(
+                        take_part_in_browser,
+                        shell.variable("API"),
+                        shell.variable("KEY"),
+                        step.args["study"],
+                        step.args["participant"],
+                        folder,
+                    ).result()
             else:
                 outputs.append(shell.run(step.code))
     finally:

@@ -26,25 +26,51 @@ CHROMIUM = "/usr/bin/chromium"
 # rasterisation and extensions): software WebGL, one device pixel per CSS pixel, no scrollbars
 # taking room from the layout, no extensions.
 CHROMIUM_FLAGS = [
-    "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
-    "--disable-dev-shm-usage", "--force-device-scale-factor=1", "--disable-gpu-rasterization",
-    "--disable-extensions", "--hide-scrollbars", "--lang=en-US",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-dev-shm-usage",
+    "--force-device-scale-factor=1",
+    "--disable-gpu-rasterization",
+    "--disable-extensions",
+    "--hide-scrollbars",
+    "--lang=en-US",
 ]
 VIEWPORT = {"width": 1366, "height": 768}  # a common laptop screen
 # A browser context's page: the viewport, its screen and pixel ratio, pointer and locale explicit.
-CONTEXT_OPTIONS = {"viewport": VIEWPORT, "screen": VIEWPORT, "device_scale_factor": 1, "is_mobile": False,
-                   "has_touch": False, "locale": "en-US", "timezone_id": "UTC"}
+CONTEXT_OPTIONS = {
+    "viewport": VIEWPORT,
+    "screen": VIEWPORT,
+    "device_scale_factor": 1,
+    "is_mobile": False,
+    "has_touch": False,
+    "locale": "en-US",
+    "timezone_id": "UTC",
+}
+
+
+def _touch_screen(width: int, height: int) -> dict:
+    """A touch screen of this size (CSS pixels) in Chromium's mobile emulation."""
+    return {
+        "viewport": {"width": width, "height": height},
+        "screen": {"width": width, "height": height},
+        "is_mobile": True,
+        "has_touch": True,
+    }
+
+
 # Touch screens the 3D app is laid out for (server/ui/chrome.py): a phone and a tablet held upright,
 # the phone held sideways, next to the laptop of CONTEXT_OPTIONS. Chromium's mobile emulation, one CSS pixel per device pixel
 # (the flags above fix the ratio at 1 anyway).
 DEVICES = {
-    "phone": {"viewport": {"width": 390, "height": 844}, "screen": {"width": 390, "height": 844},
-              "is_mobile": True, "has_touch": True},
-    "tablet": {"viewport": {"width": 768, "height": 1024}, "screen": {"width": 768, "height": 1024},
-               "is_mobile": True, "has_touch": True},
-    "phone-sideways": {"viewport": {"width": 844, "height": 390}, "screen": {"width": 844, "height": 390},
-                       "is_mobile": True, "has_touch": True},
+    "phone": _touch_screen(390, 844),
+    "tablet": _touch_screen(768, 1024),
+    "phone-sideways": _touch_screen(844, 390),
     "laptop": {},
 }
 HTTP_TIMEOUT = 60.0  # seconds for one REST call of a test: a loaded machine answers slowly
@@ -60,8 +86,9 @@ def ui(page):
     return page.frame_locator("#simulator")
 
 
-def wait_until(condition: Callable[[], object], timeout: float = 45.0, interval: float = 0.05,
-               what: str | Callable[[], str] = "") -> object:
+def wait_until(
+    condition: Callable[[], object], timeout: float = 45.0, interval: float = 0.05, what: str | Callable[[], str] = ""
+) -> object:
     """Poll a condition (no fixed sleeps): returns its first truthy value or fails after timeout
     (by default as long as Playwright waits for the page, tests/browser/conftest.py: a busy
     machine renders and saves slowly)."""
@@ -82,25 +109,37 @@ class Stack:
     def __init__(self, tmp: Path) -> None:
         url = f"sqlite:///{tmp / 'tidysim.db'}"
         upgrade(url)
-        self.settings = Settings(database_url=url, data_dir=tmp / "data", enrol_rate_per_minute=100_000,
-                                 auto_upgrade=False, host="127.0.0.1", ui_port=0)
+        self.settings = Settings(
+            database_url=url,
+            data_dir=tmp / "data",
+            enrol_rate_per_minute=100_000,
+            auto_upgrade=False,
+            host="127.0.0.1",
+            ui_port=0,
+        )
         self.api = LiveServer(self.settings)
         self.api_url = self.api.url
         self.ui = start_ui(self.settings, self.api_url)
         with session_scope(self.settings) as session:
             self.researcher_key = crud.create_api_key(session, "browser-tests")
         # httpx's 5 s default is shorter than an export or a study's creation can take on a busy machine.
-        self.http = httpx.Client(base_url=self.api_url, headers={"Authorization": f"Bearer {self.researcher_key}"},
-                                 timeout=HTTP_TIMEOUT)
+        self.http = httpx.Client(
+            base_url=self.api_url, headers={"Authorization": f"Bearer {self.researcher_key}"}, timeout=HTTP_TIMEOUT
+        )
 
     @property
     def study_ui(self):
         return self.ui.study_ui
 
     def create_study(self, name: str, scenes: list[str], **fields) -> str:
-        body = {"name": name, "title": fields.pop("title", f"Study {name}"), "scenes": scenes,
-                "consent_text": fields.pop("consent_text", "We record how you arrange objects.\n\nNo names are stored."),
-                "instructions": fields.pop("instructions", "Arrange the objects as you like them."), **fields}
+        body = {
+            "name": name,
+            "title": fields.pop("title", f"Study {name}"),
+            "scenes": scenes,
+            "consent_text": fields.pop("consent_text", "We record how you arrange objects.\n\nNo names are stored."),
+            "instructions": fields.pop("instructions", "Arrange the objects as you like them."),
+            **fields,
+        }
         response = self.http.post("/api/studies", json=body)
         assert response.status_code == 201, response.text
         return name
@@ -117,10 +156,15 @@ class Stack:
 
     def view_of(self, participant_id: str):
         """The server-side view of a participant's live tab (the newest one)."""
+
         def find():
-            views = [v for v in list(self.study_ui.views.values())
-                     if v.participant_id == participant_id and not v.closed and v.editor is not None]
+            views = [
+                v
+                for v in list(self.study_ui.views.values())
+                if v.participant_id == participant_id and not v.closed and v.editor is not None
+            ]
             return views[-1] if views else None
+
         return wait_until(find, what=f"a live view of participant {participant_id}")
 
     def restart_ui(self) -> None:
@@ -176,18 +220,25 @@ def participant_id_in_page(page) -> str:
     )
 
 
-def wait_for_scene(page, stack: Stack, participant_id: str, scene_id: str, timeout: float = 60.0,
-                   old=None):
+def wait_for_scene(page, stack: Stack, participant_id: str, scene_id: str, timeout: float = 60.0, old=None):
     """Wait until the participant's tab shows `scene_id` and its camera has been framed. After a
     reload, `old` is the tab's previous view: the server may not have seen it close yet."""
+
     def ready():
-        views = [v for v in list(stack.study_ui.views.values())
-                 if v.participant_id == participant_id and not v.closed and v.editor is not None
-                 and v.editor.scene.id == scene_id and v is not old]
+        views = [
+            v
+            for v in list(stack.study_ui.views.values())
+            if v.participant_id == participant_id
+            and not v.closed
+            and v.editor is not None
+            and v.editor.scene.id == scene_id
+            and v is not old
+        ]
         if not views:
             return None
         view = views[-1]
         return view if camera_settled(view) else None
+
     view = wait_until(ready, timeout=timeout, what=f"scene {scene_id}")
     ui(page).get_by_role("button", name="Reset view").wait_for(state="visible", timeout=timeout * 1000)
     page.locator("#loading").wait_for(state="hidden", timeout=timeout * 1000)
@@ -227,8 +278,9 @@ SCENE_CANVAS_JS = """() => { const cs = Array.from(document.querySelectorAll('ca
 
 def scene_canvas_box(page) -> dict:
     """The page-coordinate box of the 3D app's scene canvas (CSS pixels)."""
-    frame = wait_until(lambda: page.main_frame.child_frames[0] if page.main_frame.child_frames else None,
-                       what="the 3D app's frame")
+    frame = wait_until(
+        lambda: page.main_frame.child_frames[0] if page.main_frame.child_frames else None, what="the 3D app's frame"
+    )
     index = wait_until(lambda: (frame.evaluate(SCENE_CANVAS_JS) + 1) or None, what="the scene canvas") - 1
     return ui(page).locator("canvas").nth(index).bounding_box()
 
@@ -237,8 +289,9 @@ def to_pixels(page, view, points: np.ndarray) -> np.ndarray:
     """World points (N, 3) to page coordinates, with the camera the browser last reported: its
     projection in drawing-buffer pixels, scaled to the canvas's CSS box on each axis."""
     camera = reported_camera(view)
-    pixels = project_to_pixels(np.atleast_2d(points), camera.wxyz, camera.position, camera.fov,
-                               camera.image_width, camera.image_height)
+    pixels = project_to_pixels(
+        np.atleast_2d(points), camera.wxyz, camera.position, camera.fov, camera.image_width, camera.image_height
+    )
     box = scene_canvas_box(page)
     scale = np.array([box["width"] / camera.image_width, box["height"] / camera.image_height])
     return pixels * scale + np.array([box["x"], box["y"]])
@@ -324,15 +377,20 @@ def unobstructed(view, candidates: list[str]) -> str:
         grab = grab_point(view, object_id)
         pixel = project(grab[None])[0]
         distance = np.linalg.norm(grab - camera)
-        blockers = [o for o in view.editor.layout.poses if o != object_id
-                    and np.linalg.norm(_box_corners(view, o).mean(axis=0) - camera) < distance]
-        covered = any((lo <= pixel).all() and (pixel <= hi).all()
-                      for lo, hi in (outline(_box_corners(view, o)) for o in blockers))
+        blockers = [
+            o
+            for o in view.editor.layout.poses
+            if o != object_id and np.linalg.norm(_box_corners(view, o).mean(axis=0) - camera) < distance
+        ]
+        covered = any(
+            (lo <= pixel).all() and (pixel <= hi).all() for lo, hi in (outline(_box_corners(view, o)) for o in blockers)
+        )
         if view.editor.selected is not None and view.editor.selected != object_id:
             nodes = view.editor.nodes[view.editor.selected]
             pose, scale = view.editor.layout.poses[view.editor.selected], nodes.control.scale
-            gizmo = np.array([[pose.x + dx, pose.y + dy, nodes.lift]
-                              for dx in (-0.2 * scale, scale) for dy in (-0.2 * scale, scale)])
+            gizmo = np.array(
+                [[pose.x + dx, pose.y + dy, nodes.lift] for dx in (-0.2 * scale, scale) for dy in (-0.2 * scale, scale)]
+            )
             lo, hi = outline(gizmo)
             covered = covered or bool((lo <= pixel).all() and (pixel <= hi).all())
         if not covered:
@@ -353,6 +411,7 @@ def drag_outcome(view, object_id: str, pose_before, camera_before) -> str:
     reports the camera turning instead (the grab landed beside the object, e.g. on a busy
     software-rendered page before a new mesh was drawn, and orbited the camera). Either shows in
     time, however slow the page: nothing is decided by a timeout."""
+
     def outcome() -> str | None:
         if view.editor.layout.poses.get(object_id) != pose_before or view.editor.nodes[object_id].grab_offset is not None:
             return "moved"
@@ -360,11 +419,19 @@ def drag_outcome(view, object_id: str, pose_before, camera_before) -> str:
         if camera.seq > camera_before.seq and not np.allclose(camera.position, camera_before.position, atol=1e-3):
             return "missed"
         return None
+
     return wait_until(outcome, what=f"the drag of {object_id} to arrive (or turn the camera)")
 
 
-def drag_until(page, view, object_id: Callable[[], str], offset: Callable[[], tuple[float, float]],
-               condition: Callable[[], object], what: str, attempts: int = 3) -> None:
+def drag_until(
+    page,
+    view,
+    object_id: Callable[[], str],
+    offset: Callable[[], tuple[float, float]],
+    condition: Callable[[], object],
+    what: str,
+    attempts: int = 3,
+) -> None:
     """drag_object, then wait for `condition`. While the software-rendered page is busy (a mesh
     placed a moment ago not yet drawn), the grab can land on the background and orbit the camera
     instead: then reset the view and drag again, from freshly computed positions. A drag that
@@ -397,8 +464,7 @@ def yaw_ring_points(view, object_id: str, from_deg: float, to_deg: float, steps:
     pose = view.editor.layout.poses[object_id]
     radius = 0.65 * nodes.control.scale
     angles = np.radians(np.linspace(from_deg, to_deg, steps)) + pose.yaw
-    return np.stack([pose.x + radius * np.cos(angles), pose.y + radius * np.sin(angles),
-                     np.full(steps, nodes.lift)], axis=1)
+    return np.stack([pose.x + radius * np.cos(angles), pose.y + radius * np.sin(angles), np.full(steps, nodes.lift)], axis=1)
 
 
 def rotate_with_ring(page, view, object_id: str, degrees: float) -> None:
@@ -466,16 +532,21 @@ class ViewBoxes:
 
     def uncovered(self, point) -> bool:
         """The page point is on the scene canvas, inside the frame and not under the panel."""
+
         def inside(box) -> bool:
             return box[0] <= point[0] <= box[0] + box[2] and box[1] <= point[1] <= box[1] + box[3]
+
         return inside(self.canvas) and inside(self.frame) and not (self.panel and inside(self.panel))
 
 
 def view_boxes(page, panel_button: str = "Reset view") -> ViewBoxes:
-    frame = wait_until(lambda: page.main_frame.child_frames[0] if page.main_frame.child_frames else None,
-                       what="the 3D app's frame")
-    found = wait_until(lambda: (lambda b: b if b["canvas"] and b["panel"] else None)(
-        frame.evaluate(VIEW_BOXES_JS, panel_button)), what="the scene canvas and the side panel")
+    frame = wait_until(
+        lambda: page.main_frame.child_frames[0] if page.main_frame.child_frames else None, what="the 3D app's frame"
+    )
+    found = wait_until(
+        lambda: (lambda b: b if b["canvas"] and b["panel"] else None)(frame.evaluate(VIEW_BOXES_JS, panel_button)),
+        what="the scene canvas and the side panel",
+    )
     origin = page.locator("#simulator").bounding_box()
 
     def moved(box):
@@ -504,9 +575,14 @@ def touch_gesture(page, fingers: list[tuple[np.ndarray, np.ndarray]], steps: int
     cdp = page.context.new_cdp_session(page)
 
     def touch(kind: str, t: float | None) -> None:
-        points = [] if t is None else [
-            {"x": float(a[0] + t * (b[0] - a[0])), "y": float(a[1] + t * (b[1] - a[1])), "id": i}
-            for i, (a, b) in enumerate(fingers)]
+        points = (
+            []
+            if t is None
+            else [
+                {"x": float(a[0] + t * (b[0] - a[0])), "y": float(a[1] + t * (b[1] - a[1])), "id": i}
+                for i, (a, b) in enumerate(fingers)
+            ]
+        )
         cdp.send("Input.dispatchTouchEvent", {"type": kind, "touchPoints": points})
 
     try:

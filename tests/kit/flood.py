@@ -19,8 +19,15 @@ from viser import _messages
 def camera_frame() -> bytes:
     """One masked binary websocket frame carrying a viser camera message."""
     message = _messages.ViewerCameraMessage(
-        wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, -1.0, 1.0), fov=1.0, near=0.01, far=100.0,
-        image_height=600, image_width=800, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0),
+        wxyz=(1.0, 0.0, 0.0, 0.0),
+        position=(0.0, -1.0, 1.0),
+        fov=1.0,
+        near=0.01,
+        far=100.0,
+        image_height=600,
+        image_width=800,
+        look_at=(0.0, 0.0, 0.0),
+        up_direction=(0.0, 0.0, 1.0),
     )
     payload = msgspec.msgpack.encode(message.as_serializable_dict())
     mask = os.urandom(4)

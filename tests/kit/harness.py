@@ -31,7 +31,9 @@ SERVER_CODE = (
     "uvicorn.run(serving_app(), host='127.0.0.1', port=int(sys.argv[1]), log_level='warning')"
 )
 # As `tidysim serve --workers N` runs the API: N processes, each building its app from the environment.
-WORKERS_CODE = "import sys; from server.workers import serve_workers; serve_workers('127.0.0.1', int(sys.argv[1]), int(sys.argv[2]))"
+WORKERS_CODE = (
+    "import sys; from server.workers import serve_workers; serve_workers('127.0.0.1', int(sys.argv[1]), int(sys.argv[2]))"
+)
 
 
 def run_async(coroutine: Coroutine[Any, Any, T]) -> T:
@@ -91,8 +93,14 @@ class ServerProcess:
     def __init__(self, database_url: str, port: int | None = None, workers: int = 1, root: Path = REPO_ROOT, **env: str) -> None:
         self.database_url, self.port, self.workers, self.root = database_url, port or free_port(), workers, Path(root)
         self.url = f"http://127.0.0.1:{self.port}"
-        self.env = {**os.environ, "TIDYSIM_DATABASE_URL": database_url, "TIDYSIM_AUTO_UPGRADE": "false",
-                    "TIDYSIM_ENROL_RATE_PER_MINUTE": "1000000", "PYTHONPATH": str(self.root), **env}  # fmt: skip
+        self.env = {
+            **os.environ,
+            "TIDYSIM_DATABASE_URL": database_url,
+            "TIDYSIM_AUTO_UPGRADE": "false",
+            "TIDYSIM_ENROL_RATE_PER_MINUTE": "1000000",
+            "PYTHONPATH": str(self.root),
+            **env,
+        }
         self.proc: subprocess.Popen | None = None
 
     def start(self) -> ServerProcess:
@@ -138,8 +146,14 @@ class ServeCommand:
     def __init__(self, database_url: str, data_dir: Path, *args: str, **env: str) -> None:
         self.port, ui_port = free_ports(2)
         self.url = f"http://127.0.0.1:{self.port}"
-        environment = {**os.environ, "TIDYSIM_DATABASE_URL": database_url, "TIDYSIM_DATA_DIR": str(data_dir),
-                       "TIDYSIM_AUTO_UPGRADE": "true", "PYTHONPATH": str(REPO_ROOT), **env}  # fmt: skip
+        environment = {
+            **os.environ,
+            "TIDYSIM_DATABASE_URL": database_url,
+            "TIDYSIM_DATA_DIR": str(data_dir),
+            "TIDYSIM_AUTO_UPGRADE": "true",
+            "PYTHONPATH": str(REPO_ROOT),
+            **env,
+        }
         command = [sys.executable, "-m", "server.cli", "serve", "--port", str(self.port), "--ui-port", str(ui_port), *args]
         self.proc = subprocess.Popen(command, env=environment, cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True)
         self.banner: list[str] = []
@@ -197,5 +211,5 @@ class PrivateCluster:
         self._run(str(self.bin / "pg_ctl"), "-D", str(self.data), "-m", "fast", "-w", "stop")
 
     def running(self) -> bool:
-        return subprocess.run([*self.as_user, str(self.bin / "pg_ctl"), "-D", str(self.data), "status"],
-                              capture_output=True).returncode == 0  # fmt: skip
+        status = subprocess.run([*self.as_user, str(self.bin / "pg_ctl"), "-D", str(self.data), "status"], capture_output=True)
+        return status.returncode == 0

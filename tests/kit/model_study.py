@@ -58,8 +58,12 @@ def build(tmp: Path) -> ModelStudy:
     url = f"sqlite:///{tmp / 'tidysim.db'}"
     upgrade(url)
     settings = Settings(database_url=url, data_dir=tmp / "data", enrol_rate_per_minute=100_000, auto_upgrade=False)
-    env = {**os.environ, "TIDYSIM_DATABASE_URL": url, "TIDYSIM_DATA_DIR": str(settings.data_dir),
-           "PYTHONPATH": str(Path(__file__).resolve().parents[2])}  # fmt: skip
+    env = {
+        **os.environ,
+        "TIDYSIM_DATABASE_URL": url,
+        "TIDYSIM_DATA_DIR": str(settings.data_dir),
+        "PYTHONPATH": str(Path(__file__).resolve().parents[2]),
+    }
     study = ModelStudy(settings, env)
     study.cli("simulate", "--study", STUDY, "--scenes", ",".join(SCENES), "--participants", str(PARTICIPANTS), "--seed", "0")
     fit = ["models", "fit", "--study", STUDY]

@@ -19,18 +19,51 @@ import yaml
 
 # scene id -> (surface width, depth), objects (id, group, footprint x, y), the held-out object
 SCENES = {
-    "kitchen_counter": ((1.0, 0.6), [("kettle", "hot", 0.16, 0.16), ("toaster", "hot", 0.26, 0.16),
-                                     ("cup", "drink", 0.08, 0.08), ("mug", "drink", 0.09, 0.09),
-                                     ("plate", "dish", 0.22, 0.22), ("spoon", "dish", 0.03, 0.15)], "mug"),
-    "vanity_shelf": ((0.9, 0.35), [("toothbrush", "teeth", 0.02, 0.18), ("toothpaste", "teeth", 0.05, 0.18),
-                                   ("soap", "wash", 0.08, 0.06), ("comb", "hair", 0.04, 0.17),
-                                   ("razor", "hair", 0.04, 0.14)], None),
-    "bedside_table": ((0.6, 0.45), [("lamp", "light", 0.16, 0.16), ("clock", "light", 0.10, 0.06),
-                                    ("book", "read", 0.15, 0.22), ("glasses", "read", 0.14, 0.05),
-                                    ("phone", "device", 0.07, 0.15)], None),
-    "desk_corner": ((1.0, 0.6), [("laptop", "work", 0.33, 0.23), ("notebook", "work", 0.15, 0.21),
-                                 ("pen", "stationery", 0.015, 0.14), ("pencil", "stationery", 0.015, 0.17),
-                                 ("stapler", "stationery", 0.04, 0.14)], None),
+    "kitchen_counter": (
+        (1.0, 0.6),
+        [
+            ("kettle", "hot", 0.16, 0.16),
+            ("toaster", "hot", 0.26, 0.16),
+            ("cup", "drink", 0.08, 0.08),
+            ("mug", "drink", 0.09, 0.09),
+            ("plate", "dish", 0.22, 0.22),
+            ("spoon", "dish", 0.03, 0.15),
+        ],
+        "mug",
+    ),
+    "vanity_shelf": (
+        (0.9, 0.35),
+        [
+            ("toothbrush", "teeth", 0.02, 0.18),
+            ("toothpaste", "teeth", 0.05, 0.18),
+            ("soap", "wash", 0.08, 0.06),
+            ("comb", "hair", 0.04, 0.17),
+            ("razor", "hair", 0.04, 0.14),
+        ],
+        None,
+    ),
+    "bedside_table": (
+        (0.6, 0.45),
+        [
+            ("lamp", "light", 0.16, 0.16),
+            ("clock", "light", 0.10, 0.06),
+            ("book", "read", 0.15, 0.22),
+            ("glasses", "read", 0.14, 0.05),
+            ("phone", "device", 0.07, 0.15),
+        ],
+        None,
+    ),
+    "desk_corner": (
+        (1.0, 0.6),
+        [
+            ("laptop", "work", 0.33, 0.23),
+            ("notebook", "work", 0.15, 0.21),
+            ("pen", "stationery", 0.015, 0.14),
+            ("pencil", "stationery", 0.015, 0.17),
+            ("stapler", "stationery", 0.04, 0.14),
+        ],
+        None,
+    ),
 }
 NOISE = 0.01  # m per axis
 FACTOR_SCALE = 0.1  # m of group movement per unit of z
@@ -39,11 +72,23 @@ FACTOR_SCALE = 0.1  # m of group movement per unit of z
 def scene_definition(scene_id: str) -> dict:
     (width, depth), objects, held_out = SCENES[scene_id]
     return {
-        "id": scene_id, "version": 1, "title": scene_id.replace("_", " "), "kind": "real",
+        "id": scene_id,
+        "version": 1,
+        "title": scene_id.replace("_", " "),
+        "kind": "real",
         "instructions": "Tidy the objects the way you like them.",
         "surface": {"width": width, "depth": depth},
-        "objects": [{"id": o, "name": o, "label": o, "mesh": {"builder": "box"}, "size": [sx, sy, 0.05],
-                     **({"held_out": True} if o == held_out else {})} for o, _, sx, sy in objects],
+        "objects": [
+            {
+                "id": o,
+                "name": o,
+                "label": o,
+                "mesh": {"builder": "box"},
+                "size": [sx, sy, 0.05],
+                **({"held_out": True} if o == held_out else {}),
+            }
+            for o, _, sx, sy in objects
+        ],
     }
 
 
@@ -61,8 +106,10 @@ def _layout(scene_id: str, rng: np.random.Generator) -> tuple[dict[str, np.ndarr
     """Each group's spot (spread over the surface) and movement matrix, and each object's place in its group."""
     (width, depth), objects, _ = SCENES[scene_id]
     groups = list(dict.fromkeys(g for _, g, _, _ in objects))
-    spots = {g: np.array([(i + 0.5) / len(groups) - 0.5, 0.0]) * [width * 0.8, 1] + [0, rng.uniform(-0.3, 0.3) * depth]
-             for i, g in enumerate(groups)}
+    spots = {
+        g: np.array([(i + 0.5) / len(groups) - 0.5, 0.0]) * [width * 0.8, 1] + [0, rng.uniform(-0.3, 0.3) * depth]
+        for i, g in enumerate(groups)
+    }
     movement = {g: FACTOR_SCALE * rng.normal(0, 1, (2, 2)) for g in groups}
     places = {}
     for g in groups:
@@ -88,17 +135,36 @@ def generate(n: int, seed: int) -> tuple[dict, dict]:
             poses = {o: np.clip(places[o] + movement[o] @ z, -limit, limit) for o in places}
             ideal[scene_id] = [{"object": o, "x": float(p[0]), "y": float(p[1]), "yaw": 0.0} for o, p in poses.items()]
             noisy = {o: np.clip(p + rng.normal(0, NOISE, 2), -limit, limit) for o, p in poses.items()}
-            arrangements.append({"scene": scene_id, "state": "submitted", "placements": [
-                {"object": o, "x": float(p[0]), "y": float(p[1]), "yaw": 0.0} for o, p in noisy.items()]})
+            arrangements.append(
+                {
+                    "scene": scene_id,
+                    "state": "submitted",
+                    "placements": [{"object": o, "x": float(p[0]), "y": float(p[1]), "yaw": 0.0} for o, p in noisy.items()],
+                }
+            )
         pid = f"u{i:03d}"
         participants.append({"id": pid, "arrangements": arrangements})
-        truth.append({"participant_id": pid, "ideal": ideal,
-                      "labels": {"side": "right" if z[0] > 0 else "left", "depth": "back" if z[1] > 0 else "front"}})
-    dataset = {"format": "tidysim-dataset", "version": 1,
-               "study": {"name": "own", "scenes": list(SCENES)},
-               "scenes": [scene_definition(s) for s in SCENES], "participants": participants}
-    sidecar = {"format": "tidysim-truth", "version": 2, "study": "own",
-               "generator": {"name": "tests/kit/own_study.py", "seed": seed}, "participants": truth}
+        truth.append(
+            {
+                "participant_id": pid,
+                "ideal": ideal,
+                "labels": {"side": "right" if z[0] > 0 else "left", "depth": "back" if z[1] > 0 else "front"},
+            }
+        )
+    dataset = {
+        "format": "tidysim-dataset",
+        "version": 1,
+        "study": {"name": "own", "scenes": list(SCENES)},
+        "scenes": [scene_definition(s) for s in SCENES],
+        "participants": participants,
+    }
+    sidecar = {
+        "format": "tidysim-truth",
+        "version": 2,
+        "study": "own",
+        "generator": {"name": "tests/kit/own_study.py", "seed": seed},
+        "participants": truth,
+    }
     return dataset, sidecar
 
 

@@ -122,8 +122,12 @@ class Workload:
         scene_log = log.scenes.setdefault(scene_id, SceneLog())
         for seq in range(1, self.drags_per_scene + 2):
             dragged = rng.choice(list(poses))  # one object per drag
-            poses[dragged] = {"object": dragged, "x": rng.uniform(-half_w, half_w), "y": rng.uniform(-half_d, half_d),
-                              "yaw": rng.uniform(-3.1, 3.1)}  # fmt: skip
+            poses[dragged] = {
+                "object": dragged,
+                "x": rng.uniform(-half_w, half_w),
+                "y": rng.uniform(-half_d, half_d),
+                "yaw": rng.uniform(-3.1, 3.1),
+            }
             scene_log.sent[seq] = [dict(p) for p in poses.values()]
             if self.pause is not None:
                 await self.pause.wait()
@@ -141,7 +145,9 @@ def client(base_url: str, count: int) -> httpx.AsyncClient:
     return httpx.AsyncClient(base_url=base_url, timeout=30, limits=limits)
 
 
-async def run_participants(base_url: str, workload: Workload, logs: list[ParticipantLog], arrival_window: float = 2.0) -> list[ParticipantLog]:
+async def run_participants(
+    base_url: str, workload: Workload, logs: list[ParticipantLog], arrival_window: float = 2.0
+) -> list[ParticipantLog]:
     async with client(base_url, len(logs)) as http:
         tasks = [workload.participant(http, log, arrival_window * i / len(logs)) for i, log in enumerate(logs)]
         return list(await asyncio.gather(*tasks))
@@ -174,7 +180,13 @@ def stored_state(database_url: str, study: str) -> dict[str, dict]:
             entry = out.setdefault(external_id, {"participants": 0, "state": state, "scenes": {}})
             entry["participants"] += 1
             arrangements = session.execute(
-                select(m.ArrangementRow.id, m.SceneDefinition.scene_id, m.ArrangementRow.seq, m.ArrangementRow.revision, m.ArrangementRow.state)
+                select(
+                    m.ArrangementRow.id,
+                    m.SceneDefinition.scene_id,
+                    m.ArrangementRow.seq,
+                    m.ArrangementRow.revision,
+                    m.ArrangementRow.state,
+                )
                 .join(m.SceneDefinition, m.SceneDefinition.id == m.ArrangementRow.scene_pk)
                 .where(m.ArrangementRow.participant_id == pk)
             ).all()
@@ -185,8 +197,12 @@ def stored_state(database_url: str, study: str) -> dict[str, dict]:
                     .order_by(m.PlacementRow.id)
                 ).all()
                 scene = entry["scenes"].setdefault(scene_id, {"rows": 0})
-                scene.update(seq=seq, revision=revision, state=arrangement_state,
-                             placements=[{"object": o, "x": x, "y": y, "yaw": yaw} for o, x, y, yaw in placements])  # fmt: skip
+                scene.update(
+                    seq=seq,
+                    revision=revision,
+                    state=arrangement_state,
+                    placements=[{"object": o, "x": x, "y": y, "yaw": yaw} for o, x, y, yaw in placements],
+                )
                 scene["rows"] += 1
     return out
 
@@ -215,7 +231,9 @@ def check_acknowledged_writes_present(logs: list[ParticipantLog], stored: dict[s
                 problems.append(f"{log.external_id}/{scene_id}: {0 if row is None else row['rows']} arrangement rows")
                 continue
             if row["seq"] < scene_log.acknowledged_seq:
-                problems.append(f"{log.external_id}/{scene_id}: acknowledged seq {scene_log.acknowledged_seq}, stored {row['seq']}")
+                problems.append(
+                    f"{log.external_id}/{scene_id}: acknowledged seq {scene_log.acknowledged_seq}, stored {row['seq']}"
+                )
                 continue
             if row["seq"] == 0:
                 continue

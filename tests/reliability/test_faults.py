@@ -147,8 +147,10 @@ def _outage_while_autosaving(base_url: str, cluster: PrivateCluster, settings: S
         outage["acknowledged"] = acknowledged_saves(logs)
         cluster.start()
         wait_until(lambda: http.get("/healthz").status_code == 200, 60, "the server to serve again")
-        after = [http.put("/api/participant/scenes/dining/draft", json={"seq": s, "placements": []}, headers=headers)
-                 for s in range(1, 21)]  # fmt: skip
+        after = [
+            http.put("/api/participant/scenes/dining/draft", json={"seq": s, "placements": []}, headers=headers)
+            for s in range(1, 21)
+        ]
     background.join(120)
     assert not background.is_alive()
 
@@ -188,19 +190,24 @@ def test_a_connection_dropped_mid_request_changes_nothing_and_the_participant_re
             token = http.post(f"/api/studies/{STUDY}/enrol", json={"consent": True}).json()["token"]
             headers = {"Authorization": f"Bearer {token}"}
             first = [{"object": "box_red_s", "x": 0.1, "y": 0.1, "yaw": 0.0}]
-            assert http.put("/api/participant/scenes/abstract_1/draft", json={"seq": 1, "placements": first}, headers=headers).json()["applied"]
+            assert http.put(
+                "/api/participant/scenes/abstract_1/draft", json={"seq": 1, "placements": first}, headers=headers
+            ).json()["applied"]
             body = json.dumps({"seq": 2, "placements": [{"object": "box_red_s", "x": -0.2, "y": 0.0, "yaw": 1.0}]}).encode()
             host, port = urlsplit(server.url).hostname, urlsplit(server.url).port
             with socket.create_connection((host, port), timeout=10) as sock:
                 sock.sendall(
                     f"PUT /api/participant/scenes/abstract_1/draft HTTP/1.1\r\nHost: {host}\r\nAuthorization: Bearer {token}\r\n"
-                    f"Content-Type: application/json\r\nContent-Length: {len(body)}\r\n\r\n".encode() + body[: len(body) // 2]
+                    f"Content-Type: application/json\r\nContent-Length: {len(body)}\r\n\r\n".encode()
+                    + body[: len(body) // 2]
                 )
             # reconnect: the draft is the acknowledged one, and its seq tells the client where it is
             resumed = http.get("/api/participant/scenes/abstract_1", headers=headers).json()["arrangement"]
             assert resumed["seq"] == 1 and resumed["revision"] == 1
             assert [(p["object"], p["x"], p["y"]) for p in resumed["placements"]] == [("box_red_s", 0.1, 0.1)]
-            retry = http.put("/api/participant/scenes/abstract_1/draft", content=body, headers={**headers, "Content-Type": "application/json"})
+            retry = http.put(
+                "/api/participant/scenes/abstract_1/draft", content=body, headers={**headers, "Content-Type": "application/json"}
+            )
             assert retry.json() == {"seq": 2, "revision": 2, "applied": True, "state": "draft"}
     finally:
         server.stop()

@@ -31,9 +31,17 @@ from tests.kit.postgres import drop_postgres, fresh_postgres_url
 from tests.server.test_participant_api import full_placements
 
 SCENES = ["dining", "office"]
-EXAMPLES = [{"scene": "dining", "placements": [
-    {"object": "plate", "x": 0.0, "y": -0.15}, {"object": "fork", "x": -0.2, "y": -0.15, "yaw": 1.57},
-    {"object": "knife", "x": 0.2, "y": -0.15, "yaw": 1.57}, {"object": "cup", "x": 0.25, "y": 0.05}]}]  # fmt: skip
+EXAMPLES = [
+    {
+        "scene": "dining",
+        "placements": [
+            {"object": "plate", "x": 0.0, "y": -0.15},
+            {"object": "fork", "x": -0.2, "y": -0.15, "yaw": 1.57},
+            {"object": "knife", "x": 0.2, "y": -0.15, "yaw": 1.57},
+            {"object": "cup", "x": 0.25, "y": 0.05},
+        ],
+    }
+]
 HOST_NAMES = ("host-a", "host-b")
 ENROL_LIMIT = 5  # per address and minute, on every host together
 SLOW = 300  # seconds: a first prediction loads torch, the embeddings and the model on a busy machine
@@ -53,8 +61,9 @@ def trained(tmp_path_factory) -> dict:
 
     work = tmp_path_factory.mktemp("hosts")
     dataset, _ = simulate_dataset("sim", SCENES, 12, seed=1)
-    neatnet, split = fit_method(dataset, "NeatNet", SCENES, n_test=3, seed=0, epochs=20, work_dir=work / "nn",
-                                overrides={"lr": 0.02})  # fmt: skip
+    neatnet, split = fit_method(
+        dataset, "NeatNet", SCENES, n_test=3, seed=0, epochs=20, work_dir=work / "nn", overrides={"lr": 0.02}
+    )
     save_method(neatnet, work / "neatnet.pt")
     baseline, _ = fit_method(dataset, "Mean-Position", SCENES, n_test=3, seed=0, epochs=None, work_dir=work / "mp")
     save_method(baseline, work / "mean.pt")
@@ -73,8 +82,15 @@ def served(database: str, tmp_path: Path) -> Iterator[list[ServeCommand]]:
     started: list[ServeCommand] = []
     try:
         for name in HOST_NAMES:  # one after the other: the first creates the demo study
-            started.append(ServeCommand(database, tmp_path / name, TIDYSIM_HOST_ID=name, TIDYSIM_AUTO_UPGRADE="false",
-                                        TIDYSIM_ENROL_RATE_PER_MINUTE=str(ENROL_LIMIT)))  # fmt: skip
+            started.append(
+                ServeCommand(
+                    database,
+                    tmp_path / name,
+                    TIDYSIM_HOST_ID=name,
+                    TIDYSIM_AUTO_UPGRADE="false",
+                    TIDYSIM_ENROL_RATE_PER_MINUTE=str(ENROL_LIMIT),
+                )
+            )
         for host in started:
             wait_until(host.healthy, 90, f"{host.url} to answer")
         yield started
@@ -90,8 +106,14 @@ def test_two_hosts_serve_one_study(database: str, served: list[ServeCommand], tr
     assert [httpx.get(f"{h.url}/healthz", timeout=HTTP_TIMEOUT).json()["host"] for h in served] == list(HOST_NAMES)
     on_a = Settings(database_url=database, data_dir=tmp_path / "host-a")
     assert [h.host_id for h in hosts.live_hosts(on_a)] == list(HOST_NAMES)
-    listed = subprocess.run([sys.executable, "-m", "server.cli", "hosts"], capture_output=True, text=True, cwd=REPO_ROOT,
-                            env={**os.environ, "TIDYSIM_DATABASE_URL": database}, check=True).stdout  # fmt: skip
+    listed = subprocess.run(
+        [sys.executable, "-m", "server.cli", "hosts"],
+        capture_output=True,
+        text=True,
+        cwd=REPO_ROOT,
+        env={**os.environ, "TIDYSIM_DATABASE_URL": database},
+        check=True,
+    ).stdout
     assert [line.split()[0] for line in listed.splitlines()] == list(HOST_NAMES) and f"{a.url} " in listed
 
     # A participant starts on host A and, mid-scene, reconnects through host B.
@@ -99,16 +121,19 @@ def test_two_hosts_serve_one_study(database: str, served: list[ServeCommand], tr
     me = bearer(token)
     scene = httpx.get(f"{a.url}/api/participant/scenes/next", headers=me, timeout=HTTP_TIMEOUT).json()["scene"]["id"]
     first, second = full_placements(scene), full_placements(scene)[::-1][:3]
+    draft = f"/api/participant/scenes/{scene}/draft"
     save = {"seq": 1, "placements": first}
-    assert httpx.put(f"{a.url}/api/participant/scenes/{scene}/draft", json=save, headers=me, timeout=HTTP_TIMEOUT).json()["applied"]
+    assert httpx.put(a.url + draft, json=save, headers=me, timeout=HTTP_TIMEOUT).json()["applied"]
     link = httpx.post(f"{a.url}/study/demo/handoff", headers=me, timeout=HTTP_TIMEOUT).json()["url"]
     ticket = ticket_of(link, "demo")
     redeemed = httpx.post(f"{b.url}/api/handoff/redeem", json={"kind": "participant", "ticket": ticket}, timeout=HTTP_TIMEOUT)
     assert redeemed.json() == {"study": "demo", "token": token}
-    assert poses(httpx.get(f"{b.url}/api/participant/scenes/next", headers=me, timeout=HTTP_TIMEOUT).json()) == (1, poses_of(first))
+    resumed = httpx.get(f"{b.url}/api/participant/scenes/next", headers=me, timeout=HTTP_TIMEOUT).json()
+    assert poses(resumed) == (1, poses_of(first))
     save = {"seq": 2, "placements": second}
-    assert httpx.put(f"{b.url}/api/participant/scenes/{scene}/draft", json=save, headers=me, timeout=HTTP_TIMEOUT).json()["applied"]
-    assert poses(httpx.get(f"{a.url}/api/participant/scenes/{scene}", headers=me, timeout=HTTP_TIMEOUT).json()) == (2, poses_of(second))
+    assert httpx.put(b.url + draft, json=save, headers=me, timeout=HTTP_TIMEOUT).json()["applied"]
+    stored = httpx.get(f"{a.url}/api/participant/scenes/{scene}", headers=me, timeout=HTTP_TIMEOUT).json()
+    assert poses(stored) == (2, poses_of(second))
 
     # Models registered on host A (into its own data folder, as `tidysim models register` there).
     with session_scope(on_a) as session:
@@ -116,29 +141,42 @@ def test_two_hosts_serve_one_study(database: str, served: list[ServeCommand], tr
         datasets.import_dataset(session, trained["dataset"])
         study = crud.get_study(session, "sim")
         for method_file in (trained["mean"], trained["neatnet"]):
-            model_registry.register_version(session, study, method_file, on_a.data_dir / "models",
-                                            metrics={"test_participants": trained["test_ids"]})  # fmt: skip
+            model_registry.register_version(
+                session, study, method_file, on_a.data_dir / "models", metrics={"test_participants": trained["test_ids"]}
+            )
     admin = bearer(key)
     assert not (tmp_path / "host-b" / "models").exists()  # host B has none of their files on its disk
     for through, version, method in ((b, 1, "Mean-Position"), (a, 2, "NeatNet"), (b, 2, "NeatNet")):
         activated = httpx.post(f"{through.url}/api/studies/sim/models/{version}/activate", headers=admin, timeout=SLOW)
         assert activated.status_code == 200, activated.text
         for host in served:
-            answer = httpx.post(f"{host.url}/predict", json={"study": "sim", "examples": EXAMPLES, "target": {"scene": "dining"}},
-                                headers=admin, timeout=SLOW)  # fmt: skip
+            answer = httpx.post(
+                f"{host.url}/predict",
+                json={"study": "sim", "examples": EXAMPLES, "target": {"scene": "dining"}},
+                headers=admin,
+                timeout=SLOW,
+            )
             assert answer.status_code == 200, answer.text
             assert (answer.json()["model_version"], answer.json()["method"]) == (version, method)
 
     # A rating round created through host B (NeatNet read from the database), rated through host A.
-    created = httpx.post(f"{b.url}/api/studies/sim/rating-rounds", json={"name": "r1", "experiments": ["known-scene"]},
-                         headers=admin, timeout=ROUND_TIMEOUT)  # fmt: skip
+    created = httpx.post(
+        f"{b.url}/api/studies/sim/rating-rounds",
+        json={"name": "r1", "experiments": ["known-scene"]},
+        headers=admin,
+        timeout=ROUND_TIMEOUT,
+    )
     assert created.status_code == 201, created.text
     rater = bearer(created.json()["raters"][0]["token"])
     items = httpx.get(f"{a.url}/api/rater/items", headers=rater, timeout=HTTP_TIMEOUT).json()["items"]
     assert items
     for i, item in enumerate(items):
-        rated = httpx.put(f"{a.url}/api/rater/items/{item['item_id']}", json={"seq": item["seq"] + 1, "rating": i % 11},
-                          headers=rater, timeout=HTTP_TIMEOUT)  # fmt: skip
+        rated = httpx.put(
+            f"{a.url}/api/rater/items/{item['item_id']}",
+            json={"seq": item["seq"] + 1, "rating": i % 11},
+            headers=rater,
+            timeout=HTTP_TIMEOUT,
+        )
         assert rated.status_code == 200 and rated.json()["applied"], rated.text
     assert httpx.post(f"{a.url}/api/rater/submit", headers=rater, timeout=HTTP_TIMEOUT).status_code == 200
     results = httpx.get(f"{b.url}/api/rating-rounds/r1/results", headers=admin, timeout=HTTP_TIMEOUT).json()
@@ -172,10 +210,12 @@ class Nginx:
     def __init__(self, binary: str, folder: Path, served: list[ServeCommand]) -> None:
         self.api_port, self.ui_port = free_ports(2)
         conf = (REPO_ROOT / "deploy" / "nginx.conf").read_text()
-        for old, new in (("server app:8000;", " ".join(f"server 127.0.0.1:{h.port};" for h in served)),
-                         ("server app:8080;", " ".join(f"server 127.0.0.1:{h.ui_port};" for h in served)),
-                         ("listen 8000;", f"listen 127.0.0.1:{self.api_port};"),
-                         ("listen 8080;", f"listen 127.0.0.1:{self.ui_port};")):  # fmt: skip
+        for old, new in (
+            ("server app:8000;", " ".join(f"server 127.0.0.1:{h.port};" for h in served)),
+            ("server app:8080;", " ".join(f"server 127.0.0.1:{h.ui_port};" for h in served)),
+            ("listen 8000;", f"listen 127.0.0.1:{self.api_port};"),
+            ("listen 8080;", f"listen 127.0.0.1:{self.ui_port};"),
+        ):
             assert conf.count(old) == 1, f"deploy/nginx.conf no longer has {old!r}"
             conf = conf.replace(old, new)
         (folder / "tidysim.conf").write_text(conf)
@@ -225,9 +265,15 @@ def test_the_nginx_configuration_in_front_of_two_hosts(served: list[ServeCommand
 
         # One enrolment limit for the real address, whichever host answers and whatever address
         # the client claims to have.
-        answers = [httpx.post(f"{proxy.url}/api/studies/demo/enrol", json={"consent": True},
-                              headers={"X-Forwarded-For": f"198.51.100.{i}"}, timeout=HTTP_TIMEOUT).status_code  # fmt: skip
-                   for i in range(ENROL_LIMIT + 2)]
+        answers = [
+            httpx.post(
+                f"{proxy.url}/api/studies/demo/enrol",
+                json={"consent": True},
+                headers={"X-Forwarded-For": f"198.51.100.{i}"},
+                timeout=HTTP_TIMEOUT,
+            ).status_code
+            for i in range(ENROL_LIMIT + 2)
+        ]
         assert answers == [201] * ENROL_LIMIT + [429] * 2
 
         # The 3D app's page and its websocket, through the proxy.

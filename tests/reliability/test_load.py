@@ -57,5 +57,7 @@ def test_many_participants_at_once_lose_and_duplicate_nothing(settings, load_stu
             assert row["state"] == "submitted" and row["seq"] == row["revision"] == scene_log.applied == DRAGS + 1
             assert row["placements"] == scene_log.sent[DRAGS + 1]  # exactly as sent, in order
     latencies = [t for log in logs for t in log.latencies]
-    print(f"\n{PARTICIPANTS} participants, {len(latencies)} saves: p50 {1000 * percentile(latencies, 0.5):.0f} ms, "
-          f"p99 {1000 * percentile(latencies, 0.99):.0f} ms, retries {sum(log.retries for log in logs)}")  # fmt: skip
+    print(
+        f"\n{PARTICIPANTS} participants, {len(latencies)} saves: p50 {1000 * percentile(latencies, 0.5):.0f} ms, "
+        f"p99 {1000 * percentile(latencies, 0.99):.0f} ms, retries {sum(log.retries for log in logs)}"
+    )

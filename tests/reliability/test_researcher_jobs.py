@@ -15,8 +15,12 @@ from tests.server.test_ratings import KNOWN, served, trained  # noqa: F401 - fix
 WAIT = 120  # seconds; only reached when something is stuck
 
 
-def test_a_participant_saves_while_a_rating_round_is_generated(client: TestClient, admin: dict, served: dict,  # noqa: F811
-                                                              monkeypatch) -> None:
+def test_a_participant_saves_while_a_rating_round_is_generated(
+    client: TestClient,
+    admin: dict,
+    served: dict,  # noqa: F811
+    monkeypatch,
+) -> None:
     generating, release = threading.Event(), threading.Event()
     real_generate = ratings.generate
 
@@ -30,14 +34,22 @@ def test_a_participant_saves_while_a_rating_round_is_generated(client: TestClien
     me = {"Authorization": f"Bearer {token}"}
     scene = client.get("/api/participant/scenes/next", headers=me).json()["scene"]["id"]
     created: dict = {}
-    creator = threading.Thread(target=lambda: created.update(answer=client.post(
-        "/api/studies/sim/rating-rounds", json={"name": "r1", "experiments": KNOWN}, headers=admin)))  # fmt: skip
+    creator = threading.Thread(
+        target=lambda: created.update(
+            answer=client.post("/api/studies/sim/rating-rounds", json={"name": "r1", "experiments": KNOWN}, headers=admin)
+        )
+    )
     creator.start()
     try:
         assert generating.wait(WAIT)
         saved: dict = {}
-        saver = threading.Thread(target=lambda: saved.update(answer=client.put(
-            f"/api/participant/scenes/{scene}/draft", json={"seq": 1, "placements": full_placements(scene)}, headers=me)))  # fmt: skip
+        saver = threading.Thread(
+            target=lambda: saved.update(
+                answer=client.put(
+                    f"/api/participant/scenes/{scene}/draft", json={"seq": 1, "placements": full_placements(scene)}, headers=me
+                )
+            )
+        )
         saver.start()
         saver.join(WAIT)
         assert not saver.is_alive(), "the participant's save waited for the rating round"

@@ -43,13 +43,24 @@ def test_two_viser_processes_share_the_port_and_die_with_the_supervisor(tmp_path
         assert any("3D app processes:  2" in line for line in server.banner), server.banner
         key = server.proc.stdout.readline().split()[2]  # type: ignore[union-attr]
         wait_until(server.healthy, 120, "the REST API")
-        wait_until(lambda: len(listening_pids(server.proc.pid, server.ui_port)) == 2, 120,
-                   "two viser processes listening on the 3D app's port")
+        wait_until(
+            lambda: len(listening_pids(server.proc.pid, server.ui_port)) == 2,
+            120,
+            "two viser processes listening on the 3D app's port",
+        )
         viser_pids = listening_pids(server.proc.pid, server.ui_port)
         assert server.proc.pid not in viser_pids  # the supervisor serves no tab itself
         with httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {key}"}, timeout=60) as http:
-            http.post("/api/studies", json={"name": "split", "title": "Split", "scenes": ["abstract_2"],
-                                            "consent_text": "Test.", "instructions": "Arrange."}).raise_for_status()
+            http.post(
+                "/api/studies",
+                json={
+                    "name": "split",
+                    "title": "Split",
+                    "scenes": ["abstract_2"],
+                    "consent_text": "Test.",
+                    "instructions": "Arrange.",
+                },
+            ).raise_for_status()
             urls = [viser_load.enrol(http, "split") for _ in range(PARTICIPANTS)]
 
             async def everyone() -> tuple[dict[int, int], list[viser_load.ViserTab]]:

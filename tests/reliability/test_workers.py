@@ -69,10 +69,13 @@ def test_two_workers_share_the_port_and_the_hand_off_tickets(served: Served) -> 
     assert any("API processes:     2" in line for line in served.banner)
     for _ in range(6):  # new connections each time: the kernel spreads them over both workers
         token = httpx.post(f"{served.url}/api/studies/demo/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT).json()["token"]
-        link = httpx.post(f"{served.url}/study/demo/handoff", headers={"Authorization": f"Bearer {token}"},
-                          timeout=HTTP_TIMEOUT).json()["url"]  # fmt: skip
+        link = httpx.post(
+            f"{served.url}/study/demo/handoff", headers={"Authorization": f"Bearer {token}"}, timeout=HTTP_TIMEOUT
+        ).json()["url"]
         ticket = ticket_of(link, "demo")
-        answer = httpx.post(f"{served.url}/api/handoff/redeem", json={"kind": "participant", "ticket": ticket}, timeout=HTTP_TIMEOUT)
+        answer = httpx.post(
+            f"{served.url}/api/handoff/redeem", json={"kind": "participant", "ticket": ticket}, timeout=HTTP_TIMEOUT
+        )
         assert answer.status_code == 200 and answer.json() == {"study": "demo", "token": token}
 
 

@@ -62,7 +62,11 @@ RULES: dict[tuple[str, str], Credential] = {
 
 # Researcher routes a study-scoped key (`tidysim admin create-key NAME --study S`) may not use (403).
 ADMIN_ONLY: set[tuple[str, str]] = {
-    ("GET", "/api/audit"), ("GET", "/api/keys"), ("POST", "/api/keys"), ("POST", "/api/keys/{key_id}/revoke"), ("PATCH", "/api/keys/{key_id}"),
+    ("GET", "/api/audit"),
+    ("GET", "/api/keys"),
+    ("POST", "/api/keys"),
+    ("POST", "/api/keys/{key_id}/revoke"),
+    ("PATCH", "/api/keys/{key_id}"),
 }
 
 

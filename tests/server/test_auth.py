@@ -46,8 +46,15 @@ def make_rater(settings) -> tuple[str, str, str]:
         rater = m.Rater(public_id=new_public_id("r"), round_id=round_.id, token_hash=hash_secret(token))
         session.add(rater)
         session.flush()
-        item = m.RatingItem(public_id=new_public_id("i"), rater_id=rater.id, position=0, experiment="known-scene",
-                            scene_pk=study.scene_links[0].scene_pk, method="Mean-Position", poses={})  # fmt: skip
+        item = m.RatingItem(
+            public_id=new_public_id("i"),
+            rater_id=rater.id,
+            position=0,
+            experiment="known-scene",
+            scene_pk=study.scene_links[0].scene_pk,
+            method="Mean-Position",
+            poses={},
+        )
         session.add(item)
         return round_.name, item.public_id, token
 
@@ -74,11 +81,23 @@ def test_authorisation_matrix(client: TestClient, settings, admin: dict, study: 
         scoped, other = crud.create_api_key(session, "pilot only", [study]), crud.create_api_key(session, "other", ["other"])
         throwaway = crud.new_api_key(session, "to be revoked")[0].id  # what POST /api/keys/{key_id}/revoke may revoke
     headers = {
-        "none": {}, "participant": alice_headers, "other participant": bob_headers,
-        "rater": bearer(rater_token), "researcher": admin, "scoped key": bearer(scoped), "other study's key": bearer(other),
-    }  # fmt: skip
-    names = {"study": study, "scene": "abstract_1", "participant_id": "p_000000000000", "name": round_name,
-             "item_id": item_id, "version": "1", "key_id": throwaway}  # fmt: skip
+        "none": {},
+        "participant": alice_headers,
+        "other participant": bob_headers,
+        "rater": bearer(rater_token),
+        "researcher": admin,
+        "scoped key": bearer(scoped),
+        "other study's key": bearer(other),
+    }
+    names = {
+        "study": study,
+        "scene": "abstract_1",
+        "participant_id": "p_000000000000",
+        "name": round_name,
+        "item_id": item_id,
+        "version": "1",
+        "key_id": throwaway,
+    }
     mismatches, table = [], []
     for method, template in operations(client):
         rule = rule_for(method, template)
@@ -116,13 +135,19 @@ def _scoped_mismatches(method: str, template: str, credential: str, r, study: st
         return [f"{where}, expected to get in"] if r.status_code in (401, 403) else []
     if reaches_one_study(method, template):
         return [] if r.status_code in (404, 422) and study not in r.text.replace(f"'{study}'", "") else [f"{where}, expected 404"]
-    return [f"{where}, expected to get in and see no other study"] if r.status_code in (401, 403) or f'"{study}"' in r.text else []
+    return (
+        [f"{where}, expected to get in and see no other study"] if r.status_code in (401, 403) or f'"{study}"' in r.text else []
+    )
 
 
 def test_a_token_only_ever_reaches_its_own_participant(client: TestClient, admin: dict, study: str) -> None:
     alice, alice_h = enrol(client, study, "alice")
     bob, bob_h = enrol(client, study, "bob")
-    client.put("/api/participant/scenes/abstract_1/draft", json={"seq": 1, "placements": [{"object": "box_red_s", "x": 0.2, "y": 0}]}, headers=alice_h)
+    client.put(
+        "/api/participant/scenes/abstract_1/draft",
+        json={"seq": 1, "placements": [{"object": "box_red_s", "x": 0.2, "y": 0}]},
+        headers=alice_h,
+    )
     assert client.get("/api/participant/me", headers=bob_h).json()["participant_id"] == bob
     assert client.get("/api/participant/scenes/abstract_1", headers=bob_h).json()["arrangement"]["placements"] == []
     client.put("/api/participant/scenes/abstract_1/draft", json={"seq": 9, "placements": []}, headers=bob_h)
@@ -161,8 +186,9 @@ def add_round(settings, study: str, name: str) -> None:
         session.add(m.RatingRound(name=name, study_id=crud.get_study(session, study).id))
 
 
-def test_rating_round_answers_never_name_a_study_the_key_cannot_see(client: TestClient, settings, admin: dict,
-                                                                     study: str) -> None:  # fmt: skip
+def test_rating_round_answers_never_name_a_study_the_key_cannot_see(
+    client: TestClient, settings, admin: dict, study: str
+) -> None:
     """Round names are unique per study: a key of study `other` creating a round named as one of
     `pilot`'s is not told the name is taken, and no rating-round answer to it (errors included)
     names `pilot` or is told apart from the answer for a name no study has."""
@@ -192,6 +218,7 @@ def test_rating_round_answers_never_name_a_study_the_key_cannot_see(client: Test
         "rounds of pilot": client.get("/api/studies/nosuch/rating-rounds", headers=other),
         "create in pilot": client.post("/api/studies/nosuch/rating-rounds", json={"name": "round-1"}, headers=other),
     }
+
     def same(text: str) -> str:  # the names the caller sent, as one
         return text.replace("round-1", "NAME").replace(study, "NAME").replace("nosuch", "NAME")
 

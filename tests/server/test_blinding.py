@@ -83,8 +83,11 @@ def test_a_rater_recovers_no_more_than_chance(client: TestClient, settings, stud
         ids = [item["item_id"] for item in seen["items"]]
         scenes_seen = [item["scene"]["id"] for item in seen["items"]]
         actual = [truth[i] for i in ids]
-        for name, guess in (("seeded order", seeded_attack(scenes_seen)), ("id order", id_order_attack(ids, scenes_seen)),
-                            ("position", [METHODS[p % len(METHODS)] for p in range(len(ids))])):  # fmt: skip
+        for name, guess in (
+            ("seeded order", seeded_attack(scenes_seen)),
+            ("id order", id_order_attack(ids, scenes_seen)),
+            ("position", [METHODS[p % len(METHODS)] for p in range(len(ids))]),
+        ):
             scores[name] += sum(g == a for g, a in zip(guess, actual))
         total += len(ids)
     # 200 guesses: chance is 0.2 with a standard deviation of 0.028; 0.35 is over 5 of them.

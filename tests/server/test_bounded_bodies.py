@@ -37,11 +37,18 @@ def junk_bodies(size: int) -> dict[str, bytes]:
     return {
         "zeros": b'{"participants": [' + b"0, " * (size // 3) + b"0]}",
         "participants": head + participant * (size // len(participant)) + b'{"id": "b", "arrangements": []}]}',
-        "unknown keys": head + b'{"id": "a", "arrangements": [], ' + b", ".join(b'"k%d": 0' % i for i in range(size // 14)) + b"}]}",
-        "placements": head + b'{"id": "a", "arrangements": [{"scene": "dining", "placements": ['
-        + placement * (size // len(placement)) + b'{"object": "b"}]}]}]}',
+        "unknown keys": head
+        + b'{"id": "a", "arrangements": [], '
+        + b", ".join(b'"k%d": 0' % i for i in range(size // 14))
+        + b"}]}",
+        "placements": head
+        + b'{"id": "a", "arrangements": [{"scene": "dining", "placements": ['
+        + placement * (size // len(placement))
+        + b'{"object": "b"}]}]}]}',
         "nesting": b'{"participants": [], "x": ' + b"[" * (size // 2) + b"]" * (size // 2) + b"}",
-        "scene ids": b'{"study": {"name": "junk", "scenes": [' + b'"a", ' * (size // 5) + b'"a"]}, "scenes": [], "participants": []}',
+        "scene ids": b'{"study": {"name": "junk", "scenes": ['
+        + b'"a", ' * (size // 5)
+        + b'"a"]}, "scenes": [], "participants": []}',
     }
 
 
@@ -86,14 +93,19 @@ def test_a_60_mb_junk_import_is_answered_small_while_the_server_serves(settings:
                 sampler = Sampler(server)
                 sampler.start()
                 began = time.perf_counter()
-                answer = client.post("/api/studies/junk/import", content=body,
-                                     headers={**bearer(researcher_key), "Content-Type": "application/json"})  # fmt: skip
+                answer = client.post(
+                    "/api/studies/junk/import",
+                    content=body,
+                    headers={**bearer(researcher_key), "Content-Type": "application/json"},
+                )
                 took = time.perf_counter() - began
                 sampler.stop.set()
                 sampler.join()
-                print(f"{kind}: {len(body) / MB:.0f} MB answered {answer.status_code} in {took:.2f} s with "
-                      f"{len(answer.content)} bytes; memory +{(sampler.peak_rss - baseline) / MB:.0f} MB; "
-                      f"/healthz max {max(t for _, t in sampler.health):.3f} s over {len(sampler.health)}")  # fmt: skip
+                print(
+                    f"{kind}: {len(body) / MB:.0f} MB answered {answer.status_code} in {took:.2f} s with "
+                    f"{len(answer.content)} bytes; memory +{(sampler.peak_rss - baseline) / MB:.0f} MB; "
+                    f"/healthz max {max(t for _, t in sampler.health):.3f} s over {len(sampler.health)}"
+                )
                 assert answer.status_code == 422, (kind, answer.text[:500])
                 assert len(answer.content) <= ANSWER_BOUND, kind
                 assert 1 <= len(answer.json()["detail"]) <= MAX_ERRORS, kind

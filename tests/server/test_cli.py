@@ -45,14 +45,20 @@ def test_import_errors_are_clear(cli_env, tmp_path, capsys) -> None:
     assert main(["import", str(tmp_path / "missing.json")]) == 2
     assert "no such file" in capsys.readouterr().err
     bad = tmp_path / "bad.json"
-    bad.write_text(json.dumps({"format": "tidysim-dataset", "version": 1, "study": {"name": "x", "scenes": ["a"]}, "scenes": [], "participants": []}))
+    bad.write_text(
+        json.dumps(
+            {"format": "tidysim-dataset", "version": 1, "study": {"name": "x", "scenes": ["a"]}, "scenes": [], "participants": []}
+        )
+    )
     assert main(["import", str(bad)]) == 2
     assert "not a valid TidySim dataset" in capsys.readouterr().err
     assert main(["export", "--study", "nosuch"]) == 2
     assert "no study named 'nosuch'" in capsys.readouterr().err
 
 
-def test_import_of_bad_records_exits_2_naming_the_record(cli_env, client: TestClient, admin: dict, study: str, tmp_path, capsys) -> None:
+def test_import_of_bad_records_exits_2_naming_the_record(
+    cli_env, client: TestClient, admin: dict, study: str, tmp_path, capsys
+) -> None:
     """Two participants with one external id are a clear error naming the record, not a raw
     IntegrityError with the rows' parameters; an off-surface placement is refused, exit status 2."""
     finish_participant(client, study, "A")

@@ -59,8 +59,8 @@ def test_a_user_vector_that_carries_nothing_is_said_and_one_that_does_is_not(sim
     assert meta["user_kl"]["collapsed"] is True and meta["user_kl"]["per_dimension"] == last["user_kl"]
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["user_kl"]["collapsed"] is True
 
-    assert main(["train", "--study", STUDY, "--epochs", "30", "--out", str(tmp_path / "carries"), "--no-progress", "--n-test", "1",
-                 "--beta", "0.001"]) == 0  # fmt: skip
+    carries = ["train", "--study", STUDY, "--epochs", "30", "--out", str(tmp_path / "carries"), "--no-progress"]
+    assert main([*carries, "--n-test", "1", "--beta", "0.001"]) == 0
     captured = capsys.readouterr()
     assert "user vector: KL per latent dimension" in captured.out and "warning" not in captured.out + captured.err
     kl = TrainedNeatNet.read_checkpoint(tmp_path / "carries" / CHECKPOINT_NAME)["meta"]["user_kl"]
@@ -68,13 +68,14 @@ def test_a_user_vector_that_carries_nothing_is_said_and_one_that_does_is_not(sim
 
 
 @pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
-def test_models_fit_sets_every_neatnet_field_and_warns_of_a_collapsed_user_vector(simulated, client: TestClient, admin: dict,
-                                                                                   tmp_path, capsys) -> None:
+def test_models_fit_sets_every_neatnet_field_and_warns_of_a_collapsed_user_vector(
+    simulated, client: TestClient, admin: dict, tmp_path, capsys
+) -> None:
     """`--set node_masking=0.1` (a rate: the new-object preset with it) and any other field; the
     version's metrics keep the KL, which the dashboard's model page reads; a collapsed user
     vector is warned of; a field NeatNetConfig has not is a CLI error listing the valid ones."""
-    assert main(["models", "fit", "--study", STUDY, "--method", "NeatNet", "--epochs", "20", "--test", "1",
-                 "--set", "node_masking=0.05", "--set", "scene_masking=0.2", "--set", "beta=20"]) == 0  # fmt: skip
+    fit = ["models", "fit", "--study", STUDY, "--method", "NeatNet", "--epochs", "20", "--test", "1"]
+    assert main([*fit, "--set", "node_masking=0.05", "--set", "scene_masking=0.2", "--set", "beta=20"]) == 0
     captured = capsys.readouterr()
     assert "fitted NeatNet" in captured.out and "warning: the user vector carries nothing" in captured.out
     versions = client.get(f"/api/studies/{STUDY}/models", headers=admin).json()

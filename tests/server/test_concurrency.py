@@ -30,14 +30,21 @@ def one_participant(base_url: str, index: int) -> dict:
             half_w, half_d = scene.surface.width / 2 - 0.01, scene.surface.depth / 2 - 0.01
             for seq in range(1, DRAFTS + 1):
                 poses = [
-                    {"object": o.id, "x": rng.uniform(-half_w, half_w), "y": rng.uniform(-half_d, half_d), "yaw": rng.uniform(-3, 3)}
+                    {
+                        "object": o.id,
+                        "x": rng.uniform(-half_w, half_w),
+                        "y": rng.uniform(-half_d, half_d),
+                        "yaw": rng.uniform(-3, 3),
+                    }
                     for o in scene.objects
                 ]
                 r = http.put(f"/api/participant/scenes/{scene_id}/draft", json={"seq": seq, "placements": poses}, headers=headers)
                 assert r.status_code == 200 and r.json()["applied"], r.text
             stale = http.put(f"/api/participant/scenes/{scene_id}/draft", json={"seq": 2, "placements": []}, headers=headers)
             assert stale.json()["applied"] is False
-            r = http.post(f"/api/participant/scenes/{scene_id}/submit", json={"seq": DRAFTS + 1, "placements": poses}, headers=headers)
+            r = http.post(
+                f"/api/participant/scenes/{scene_id}/submit", json={"seq": DRAFTS + 1, "placements": poses}, headers=headers
+            )
             assert r.status_code == 200, r.text
             acknowledged[scene_id] = {p["object"]: (p["x"], p["y"], p["yaw"]) for p in poses}
         assert http.post("/api/participant/finish", headers=headers).status_code == 200

@@ -22,6 +22,10 @@ from tests.kit.api import bearer
 T0 = datetime(2026, 3, 2, 9, 0, tzinfo=timezone.utc)
 
 
+def minutes(n: float) -> timedelta:
+    return timedelta(minutes=n)
+
+
 def enrol(client: TestClient, study: str, external_id: str) -> tuple[str, dict]:
     answer = client.post(f"/api/studies/{study}/enrol", json={"external_id": external_id, "consent": True})
     assert answer.status_code == 201, answer.text
@@ -29,12 +33,16 @@ def enrol(client: TestClient, study: str, external_id: str) -> tuple[str, dict]:
 
 
 def placements_of(scene: dict, dx: float) -> list[dict]:
-    return [{"object": o["id"], "x": round(-0.3 + 0.05 * i + dx, 3), "y": 0.05, "yaw": 0.5} for i, o in enumerate(scene["objects"])]
+    return [
+        {"object": o["id"], "x": round(-0.3 + 0.05 * i + dx, 3), "y": 0.05, "yaw": 0.5} for i, o in enumerate(scene["objects"])
+    ]
 
 
 def submit_next(client: TestClient, token: dict, dx: float) -> str:
     scene = client.get("/api/participant/scenes/next", headers=token).json()["scene"]
-    answer = client.post(f"/api/participant/scenes/{scene['id']}/submit", json={"seq": 1, "placements": placements_of(scene, dx)}, headers=token)
+    answer = client.post(
+        f"/api/participant/scenes/{scene['id']}/submit", json={"seq": 1, "placements": placements_of(scene, dx)}, headers=token
+    )
     assert answer.status_code == 200, answer.text
     return scene["id"]
 
@@ -53,11 +61,17 @@ def people(client: TestClient, study: str) -> dict[str, str]:
             assert client.post("/api/participant/finish", headers=token).status_code == 200
         if ext == "draft":
             scene = client.get("/api/participant/scenes/next", headers=token).json()["scene"]
-            client.put(f"/api/participant/scenes/{scene['id']}/draft", json={"seq": 1, "placements": placements_of(scene, 0.0)[:2]}, headers=token)
+            client.put(
+                f"/api/participant/scenes/{scene['id']}/draft",
+                json={"seq": 1, "placements": placements_of(scene, 0.0)[:2]},
+                headers=token,
+            )
     return ids
 
 
-def set_times(settings: Settings, ids: dict[str, str], started: dict[str, timedelta], saved: dict[tuple[str, int], timedelta]) -> None:
+def set_times(
+    settings: Settings, ids: dict[str, str], started: dict[str, timedelta], saved: dict[tuple[str, int], timedelta]
+) -> None:
     """Put enrolment and save times where the test wants them (scene position -> offset from T0)."""
     with session_scope(settings) as session:
         for ext, offset in started.items():
@@ -65,16 +79,24 @@ def set_times(settings: Settings, ids: dict[str, str], started: dict[str, timede
         for (ext, position), offset in saved.items():
             participant = session.query(m.ParticipantRow).filter_by(public_id=ids[ext]).one()
             scene_pk = participant.study.scene_links[position].scene_pk
-            session.execute(update(m.ArrangementRow).where(m.ArrangementRow.participant_id == participant.id,
-                                                        m.ArrangementRow.scene_pk == scene_pk).values(updated_at=T0 + offset))
+            session.execute(
+                update(m.ArrangementRow)
+                .where(m.ArrangementRow.participant_id == participant.id, m.ArrangementRow.scene_pk == scene_pk)
+                .values(updated_at=T0 + offset)
+            )
 
 
-def test_the_summary_counts_progress_times_and_drop_out_in_sql(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
+def test_the_summary_counts_progress_times_and_drop_out_in_sql(
+    client: TestClient, admin: dict, study: str, settings: Settings
+) -> None:
     ids = people(client, study)
-    minutes = lambda n: timedelta(minutes=n)  # noqa: E731
     # done: enrolled at 0, scene 1 at 3 min, scene 2 at 10 min; half: enrolled at 0, scene 1 at 5 min.
-    set_times(settings, ids, {"done": minutes(0), "half": minutes(0), "draft": minutes(1), "new": minutes(2)},
-              {("done", 0): minutes(3), ("done", 1): minutes(10), ("half", 0): minutes(5), ("draft", 0): minutes(1)})
+    set_times(
+        settings,
+        ids,
+        {"done": minutes(0), "half": minutes(0), "draft": minutes(1), "new": minutes(2)},
+        {("done", 0): minutes(3), ("done", 1): minutes(10), ("half", 0): minutes(5), ("draft", 0): minutes(1)},
+    )
     summary = client.get(f"/api/studies/{study}/summary", headers=admin, params={"idle_minutes": 60})
     assert summary.status_code == 200, summary.text
     s = summary.json()
@@ -101,7 +123,8 @@ def test_recent_activity_is_in_progress_not_dropped(client: TestClient, admin: d
 def test_the_participant_list_pages_and_searches_on_the_server(client: TestClient, admin: dict, study: str) -> None:
     ids = people(client, study)
     everyone = client.get(f"/api/studies/{study}/participants", headers=admin)
-    assert everyone.headers["X-Total-Count"] == "4" and [p["external_id"] for p in everyone.json()] == ["done", "half", "draft", "new"]
+    assert everyone.headers["X-Total-Count"] == "4"
+    assert [p["external_id"] for p in everyone.json()] == ["done", "half", "draft", "new"]
     page = client.get(f"/api/studies/{study}/participants", headers=admin, params={"offset": 1, "limit": 2})
     assert page.headers["X-Total-Count"] == "4" and [p["external_id"] for p in page.json()] == ["half", "draft"]
     found = client.get(f"/api/studies/{study}/participants", headers=admin, params={"q": "HAL"})
@@ -136,9 +159,19 @@ def test_the_overlay_has_a_point_per_participant_per_object_means_and_ideals(
     truth_dir = settings.data_dir / "truth"
     truth_dir.mkdir(parents=True)
     ideal = [{"object": "box_red_s", "x": 0.1, "y": -0.1, "yaw": 0.0}]
-    (truth_dir / f"{study}.json").write_text(json.dumps({
-        "format": "tidysim-truth", "version": 2, "study": study,
-        "participants": [{"participant_id": ids["done"], "ideal": {"abstract_1": ideal}}, {"external_id": "half", "ideal": {"abstract_1": ideal}}]}))
+    (truth_dir / f"{study}.json").write_text(
+        json.dumps(
+            {
+                "format": "tidysim-truth",
+                "version": 2,
+                "study": study,
+                "participants": [
+                    {"participant_id": ids["done"], "ideal": {"abstract_1": ideal}},
+                    {"external_id": "half", "ideal": {"abstract_1": ideal}},
+                ],
+            }
+        )
+    )
     answer = client.get(f"/api/studies/{study}/scenes/abstract_1/overlay", headers=admin)
     assert answer.status_code == 200, answer.text
     overlay = answer.json()
@@ -152,7 +185,9 @@ def test_the_overlay_has_a_point_per_participant_per_object_means_and_ideals(
     red = next(o for o in overlay["objects"] if o["object"] == "box_red_s")
     assert red["ideal_x"] == [0.1, 0.1] and red["ideal_mean"] == [0.1, -0.1, 0.0]
     with_drafts = client.get(f"/api/studies/{study}/scenes/abstract_1/overlay", headers=admin, params={"drafts": True}).json()
-    assert with_drafts["participants"] == 3 and len(with_drafts["objects"][0]["x"]) == 3 and len(with_drafts["objects"][5]["x"]) == 2
+    assert (
+        with_drafts["participants"] == 3 and len(with_drafts["objects"][0]["x"]) == 3 and len(with_drafts["objects"][5]["x"]) == 2
+    )
     assert client.get(f"/api/studies/{study}/scenes/office/overlay", headers=admin).status_code == 404
 
 
@@ -161,8 +196,12 @@ def test_a_scoped_key_reaches_only_its_studies(client: TestClient, admin: dict, 
     with session_scope(settings) as session:
         other = bearer(crud.create_api_key(session, "other", ["other-study"]))
         own = bearer(crud.create_api_key(session, "own", [study]))
-    for path in (f"/api/studies/{study}/summary", f"/api/studies/{study}/scenes", f"/api/studies/{study}/participants/{ids['done']}",
-                 f"/api/studies/{study}/scenes/dining/overlay"):
+    for path in (
+        f"/api/studies/{study}/summary",
+        f"/api/studies/{study}/scenes",
+        f"/api/studies/{study}/participants/{ids['done']}",
+        f"/api/studies/{study}/scenes/dining/overlay",
+    ):
         assert client.get(path, headers=other).status_code == 404, path
         assert client.get(path, headers=own).status_code == 200, path
         assert client.get(path).status_code == 401, path
@@ -180,7 +219,8 @@ def test_the_page_and_its_libraries_are_served_with_a_script_policy(client: Test
 
 def test_a_preview_ticket_shows_one_arrangement_once(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
     ids = people(client, study)
-    issued = client.post(f"/api/studies/{study}/participants/{ids['half']}/preview", json={"scene": "abstract_1"}, headers=admin)
+    preview = f"/api/studies/{study}/participants/{ids['half']}/preview"
+    issued = client.post(preview, json={"scene": "abstract_1"}, headers=admin)
     assert issued.status_code == 201, issued.text
     websocket = unquote(parse_qs(urlsplit(issued.json()["url"]).query)["websocket"][0])
     ticket = parse_qs(urlsplit(websocket).query)["preview"][0]
@@ -192,13 +232,13 @@ def test_a_preview_ticket_shows_one_arrangement_once(client: TestClient, admin: 
     assert "token" not in body and ticket not in shown.text
     assert client.post("/api/preview/redeem", json={"ticket": ticket}).status_code == 404  # one-time
     # No arrangement of a scene not yet saved; another study's key, a missing key: as if absent.
-    assert client.post(f"/api/studies/{study}/participants/{ids['half']}/preview", json={"scene": "dining"}, headers=admin).status_code == 404
+    assert client.post(preview, json={"scene": "dining"}, headers=admin).status_code == 404
     with session_scope(settings) as session:
         other = bearer(crud.create_api_key(session, "other", ["other-study"]))
-    assert client.post(f"/api/studies/{study}/participants/{ids['half']}/preview", json={"scene": "abstract_1"}, headers=other).status_code == 404
-    assert client.post(f"/api/studies/{study}/participants/{ids['half']}/preview", json={"scene": "abstract_1"}).status_code == 401
+    assert client.post(preview, json={"scene": "abstract_1"}, headers=other).status_code == 404
+    assert client.post(preview, json={"scene": "abstract_1"}).status_code == 401
     # A preview ticket is no participant ticket, and the reverse.
-    again = client.post(f"/api/studies/{study}/participants/{ids['half']}/preview", json={"scene": "abstract_1"}, headers=admin).json()["url"]
+    again = client.post(preview, json={"scene": "abstract_1"}, headers=admin).json()["url"]
     ticket = parse_qs(urlsplit(unquote(parse_qs(urlsplit(again).query)["websocket"][0])).query)["preview"][0]
     assert client.post("/api/handoff/redeem", json={"kind": "participant", "ticket": ticket}).status_code == 404
     assert client.post("/api/preview/redeem", json={"ticket": ticket}).status_code == 200
@@ -207,24 +247,32 @@ def test_a_preview_ticket_shows_one_arrangement_once(client: TestClient, admin: 
 # --- sorting and exporting a selection --------------------------------------------------------
 
 SORTED_BY = {  # the API's `sort` -> the ORDER BY expression of the test's own query
-    "participant_id": "p.public_id", "external_id": "p.external_id", "state": "p.state", "started_at": "p.started_at",
-    "finished_at": "p.finished_at", "last_saved_at": "a.last_saved", "scenes_submitted": "COALESCE(a.submitted, 0)",
-}  # fmt: skip
+    "participant_id": "p.public_id",
+    "external_id": "p.external_id",
+    "state": "p.state",
+    "started_at": "p.started_at",
+    "finished_at": "p.finished_at",
+    "last_saved_at": "a.last_saved",
+    "scenes_submitted": "COALESCE(a.submitted, 0)",
+}
 
 
 def sql_order(settings: Settings, study: str, sort: str, descending: bool) -> list[str]:
     """Participant ids in the order of the database's own ORDER BY on the column (missing values
     last, ties in enrolment order)."""
 
-    taken = ("julianday(p.finished_at) - julianday(p.started_at)" if settings.database_url.startswith("sqlite")
-             else "EXTRACT(EPOCH FROM p.finished_at - p.started_at)")  # fmt: skip
+    taken = (
+        "julianday(p.finished_at) - julianday(p.started_at)"
+        if settings.database_url.startswith("sqlite")
+        else "EXTRACT(EPOCH FROM p.finished_at - p.started_at)"
+    )
     expression = SORTED_BY.get(sort, taken)
     query = text(f"""
         SELECT p.public_id FROM participants p JOIN studies s ON s.id = p.study_id
         LEFT JOIN (SELECT participant_id, SUM(CASE WHEN state = 'submitted' THEN 1 ELSE 0 END) AS submitted,
                           MAX(CASE WHEN revision > 0 THEN updated_at END) AS last_saved
                    FROM arrangements GROUP BY participant_id) a ON a.participant_id = p.id
-        WHERE s.name = :study ORDER BY {expression} {'DESC' if descending else 'ASC'} NULLS LAST, p.id""")
+        WHERE s.name = :study ORDER BY {expression} {"DESC" if descending else "ASC"} NULLS LAST, p.id""")
     with session_scope(settings) as session:
         return list(session.scalars(query, {"study": study}))
 
@@ -237,30 +285,51 @@ def varied_people(client: TestClient, study: str, settings: Settings) -> dict[st
     for name in ("none-1", "none-2"):
         answer = client.post(f"/api/studies/{study}/enrol", json={"consent": True})
         ids[name] = answer.json()["participant_id"]
-    minutes = lambda n: timedelta(minutes=n)  # noqa: E731
-    set_times(settings, ids, {"done": minutes(0), "half": minutes(4), "draft": minutes(1), "new": minutes(4), "Alpha": minutes(2),
-                              "none-1": minutes(3), "none-2": minutes(1)},
-              {("done", 0): minutes(3), ("done", 1): minutes(10), ("half", 0): minutes(5), ("draft", 0): minutes(1)})
+    set_times(
+        settings,
+        ids,
+        {
+            "done": minutes(0),
+            "half": minutes(4),
+            "draft": minutes(1),
+            "new": minutes(4),
+            "Alpha": minutes(2),
+            "none-1": minutes(3),
+            "none-2": minutes(1),
+        },
+        {("done", 0): minutes(3), ("done", 1): minutes(10), ("half", 0): minutes(5), ("draft", 0): minutes(1)},
+    )
     with session_scope(settings) as session:
         finish = {"done": minutes(10), "Alpha": minutes(12), "none-1": minutes(11)}  # took 10, 10 (a tie) and 8 minutes
         for ext, at in finish.items():
-            session.execute(update(m.ParticipantRow).where(m.ParticipantRow.public_id == ids[ext]).values(state="finished", finished_at=T0 + at))
+            session.execute(
+                update(m.ParticipantRow)
+                .where(m.ParticipantRow.public_id == ids[ext])
+                .values(state="finished", finished_at=T0 + at)
+            )
         session.execute(update(m.ParticipantRow).where(m.ParticipantRow.public_id == ids["new"]).values(state="abandoned"))
     return ids
 
 
-def test_the_participant_list_sorts_by_every_column_as_sql_does(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
+def test_the_participant_list_sorts_by_every_column_as_sql_does(
+    client: TestClient, admin: dict, study: str, settings: Settings
+) -> None:
     varied_people(client, study, settings)
     url = f"/api/studies/{study}/participants"
-    for sort in ("participant_id", "external_id", "state", "started_at", "finished_at", "last_saved_at", "scenes_submitted", "time_taken"):
+    for sort in [*SORTED_BY, "time_taken"]:
         for order in ("asc", "desc"):
             expected = sql_order(settings, study, sort, order == "desc")
             answer = client.get(url, headers=admin, params={"sort": sort, "order": order})
             assert answer.status_code == 200, answer.text
             assert [p["participant_id"] for p in answer.json()] == expected, (sort, order)
             # Pages of the sorted list are slices of the one order.
-            paged = [p["participant_id"] for offset in (0, 3, 6)
-                     for p in client.get(url, headers=admin, params={"sort": sort, "order": order, "offset": offset, "limit": 3}).json()]
+            paged = [
+                p["participant_id"]
+                for offset in (0, 3, 6)
+                for p in client.get(
+                    url, headers=admin, params={"sort": sort, "order": order, "offset": offset, "limit": 3}
+                ).json()
+            ]
             assert paged == expected, (sort, order)
     # The orders differ from enrolment order (the test's data would catch a sort left out).
     enrolment = [p["participant_id"] for p in client.get(url, headers=admin).json()]
@@ -269,7 +338,9 @@ def test_the_participant_list_sorts_by_every_column_as_sql_does(client: TestClie
     assert client.get(url, headers=admin, params={"sort": "state", "order": "sideways"}).status_code == 422
 
 
-def test_an_export_of_the_selected_equals_the_full_export_filtered(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
+def test_an_export_of_the_selected_equals_the_full_export_filtered(
+    client: TestClient, admin: dict, study: str, settings: Settings
+) -> None:
     ids = people(client, study)
     chosen = [ids["new"], ids["done"]]
     full = client.get(f"/api/studies/{study}/export", headers=admin).json()
@@ -279,7 +350,9 @@ def test_an_export_of_the_selected_equals_the_full_export_filtered(client: TestC
     assert by_query.status_code == by_body.status_code == 200, (by_query.text, by_body.text)
     assert by_query.json() == by_body.json() == expected and len(expected["participants"]) == 2
     full_csv = client.get(f"/api/studies/{study}/export", headers=admin, params={"format": "csv"}).text.splitlines()
-    selected_csv = client.post(f"/api/studies/{study}/export", headers=admin, json={"participants": chosen, "format": "csv"}).text.splitlines()
+    selected_csv = client.post(
+        f"/api/studies/{study}/export", headers=admin, json={"participants": chosen, "format": "csv"}
+    ).text.splitlines()
     assert selected_csv == [full_csv[0], *(row for row in full_csv[1:] if row.split(",")[1] in chosen)] and len(selected_csv) > 1
     finished = client.post(f"/api/studies/{study}/export", headers=admin, json={"state": "finished"}).json()
     assert [p["id"] for p in finished["participants"]] == [ids["done"]]
@@ -287,7 +360,11 @@ def test_an_export_of_the_selected_equals_the_full_export_filtered(client: TestC
     with session_scope(settings) as session:
         exports_before = session.query(m.AuditEvent).filter(m.AuditEvent.action.like("export_%")).count()
     refused = client.post(f"/api/studies/{study}/export", headers=admin, json={"participants": [ids["done"], "p_nobody"]})
-    assert refused.status_code == 422 and "p_nobody" in refused.text and refused.json()["detail"][0]["loc"] == ["body", "participants"]
+    assert (
+        refused.status_code == 422
+        and "p_nobody" in refused.text
+        and refused.json()["detail"][0]["loc"] == ["body", "participants"]
+    )
     assert client.get(f"/api/studies/{study}/export", headers=admin, params={"participants": "p_nobody"}).status_code == 422
     assert client.post(f"/api/studies/{study}/export", headers=admin, json={"participants": []}).status_code == 422
     with session_scope(settings) as session:
@@ -298,8 +375,8 @@ def test_the_cli_exports_the_selected_participants(cli_env, client: TestClient, 
     ids = people(client, study)
     out = tmp_path / "selected.json"
     assert main(["export", "--study", study, "--participants", f"{ids['half']},{ids['draft']}", "--out", str(out)]) == 0
-    assert out.read_text() == client.post(f"/api/studies/{study}/export", headers=admin,
-                                          json={"participants": [ids["draft"], ids["half"]]}).text  # fmt: skip
+    posted = client.post(f"/api/studies/{study}/export", headers=admin, json={"participants": [ids["draft"], ids["half"]]})
+    assert out.read_text() == posted.text
     assert [p["external_id"] for p in json.loads(out.read_text())["participants"]] == ["half", "draft"]
     assert main(["export", "--study", study, "--participants", "p_nobody"]) == 2
 
@@ -334,7 +411,9 @@ def start_test_run(client: TestClient, study: str, admin: dict) -> tuple[str, di
     return test_id, bearer(enrolled.json()["token"])
 
 
-def test_a_test_run_is_marked_and_left_out_unless_asked_for(client: TestClient, admin: dict, study: str, settings: Settings) -> None:
+def test_a_test_run_is_marked_and_left_out_unless_asked_for(
+    client: TestClient, admin: dict, study: str, settings: Settings
+) -> None:
     ids = people(client, study)
     test_id, token = start_test_run(client, study, admin)
     assert client.get("/api/participant/me", headers=token).json()["participant_id"] == test_id
@@ -367,7 +446,9 @@ def test_a_test_run_is_marked_and_left_out_unless_asked_for(client: TestClient, 
     # Named in a selection, a test run needs include_tests too.
     refused = client.post(f"/api/studies/{study}/export", headers=admin, json={"participants": [test_id]})
     assert refused.status_code == 422 and test_id in refused.text and "test run" in refused.text
-    chosen = client.post(f"/api/studies/{study}/export", headers=admin, json={"participants": [test_id], "include_tests": True}).json()
+    chosen = client.post(
+        f"/api/studies/{study}/export", headers=admin, json={"participants": [test_id], "include_tests": True}
+    ).json()
     assert [p["id"] for p in chosen["participants"]] == [test_id]
     # Deleted as any participant.
     assert client.delete(f"/api/studies/{study}/participants/{test_id}", headers=admin).status_code == 204
@@ -411,7 +492,8 @@ def test_a_study_not_open_is_tried_with_its_consent_and_refuses_participants(
     client: TestClient, admin: dict, study: str, settings: Settings
 ) -> None:
     consent = "We keep your arrangements."
-    assert client.patch(f"/api/studies/{study}", json={"status": "closed", "consent_text": consent}, headers=admin).status_code == 200
+    patched = client.patch(f"/api/studies/{study}", json={"status": "closed", "consent_text": consent}, headers=admin)
+    assert patched.status_code == 200
     # Participants are refused: the link shows "Study closed", an enrolment is a 409.
     closed = client.get(f"/study/{study}")
     assert closed.status_code == 410 and "Study closed" in closed.text and consent not in closed.text
@@ -469,7 +551,9 @@ def test_a_test_link_opens_only_its_own_study(client: TestClient, admin: dict, s
     assert client.get("/api/studies/tried-other/participants", headers=admin).json() == []
     # Declining stores nothing: the link still enrols once agreed to, in its own study.
     tried = client.post(f"/api/studies/{study}/enrol", json={"consent": True, "test_run_ticket": ticket})
-    assert tried.status_code == 201 and client.get("/api/participant/me", headers=bearer(tried.json()["token"])).json()["test_run"]
+    assert (
+        tried.status_code == 201 and client.get("/api/participant/me", headers=bearer(tried.json()["token"])).json()["test_run"]
+    )
     _, real = enrol(client, study, "real")
     assert client.get("/api/participant/me", headers=real).json()["test_run"] is False
 
@@ -482,11 +566,14 @@ def test_editing_the_consent_makes_a_version_and_the_export_carries_each_partici
 ) -> None:
     first = client.patch(f"/api/studies/{study}", json={"consent_text": "We keep your arrangements."}, headers=admin).json()
     alice, _ = enrol(client, study, "alice")
-    edited = client.patch(f"/api/studies/{study}", json={"consent_text": "We keep your arrangements and your Prolific id."},
-                          headers=admin).json()  # fmt: skip
+    edited = client.patch(
+        f"/api/studies/{study}", json={"consent_text": "We keep your arrangements and your Prolific id."}, headers=admin
+    ).json()
     assert (first["consent_version"], edited["consent_version"]) == (2, 3)  # 1: the study's empty consent at creation
     # Saving other fields, or the same text again, makes no new version.
-    again = client.patch(f"/api/studies/{study}", json={"consent_text": edited["consent_text"], "completion_code": "NEW1"}, headers=admin)
+    again = client.patch(
+        f"/api/studies/{study}", json={"consent_text": edited["consent_text"], "completion_code": "NEW1"}, headers=admin
+    )
     assert again.json()["consent_version"] == 3 and again.json()["completion_code"] == "NEW1"
     bob, _ = enrol(client, study, "bob")
     # A page showing the old text cannot enrol: the participant reads the new one first.
@@ -497,12 +584,18 @@ def test_editing_the_consent_makes_a_version_and_the_export_carries_each_partici
     exported = client.get(f"/api/studies/{study}/export", headers=admin).json()
     assert {p["external_id"]: p["consent_version"] for p in exported["participants"]} == {"alice": 2, "bob": 3, "dave": 3}
     assert [(c["version"], c["text"]) for c in exported["study"]["consent_versions"]] == [
-        (1, ""), (2, "We keep your arrangements."), (3, "We keep your arrangements and your Prolific id.")]
-    rows = client.get(f"/api/studies/{study}/export", headers=admin, params={"format": "csv"}).text  # no placements yet: header only
+        (1, ""),
+        (2, "We keep your arrangements."),
+        (3, "We keep your arrangements and your Prolific id."),
+    ]
+    # no placements yet: the header only
+    rows = client.get(f"/api/studies/{study}/export", headers=admin, params={"format": "csv"}).text
     assert rows.splitlines()[0].endswith(",test_run,consent_version")
     versions = client.get(f"/api/studies/{study}/consent-versions", headers=admin).json()
     assert [(v["version"], v["participants"]) for v in versions] == [(1, 0), (2, 1), (3, 2)]
-    listed = {p["external_id"]: p["consent_version"] for p in client.get(f"/api/studies/{study}/participants", headers=admin).json()}
+    listed = {
+        p["external_id"]: p["consent_version"] for p in client.get(f"/api/studies/{study}/participants", headers=admin).json()
+    }
     assert listed == {"alice": 2, "bob": 3, "dave": 3}
     # An import keeps the versions and who agreed to which.
     for p in exported["participants"]:
@@ -511,6 +604,8 @@ def test_editing_the_consent_makes_a_version_and_the_export_carries_each_partici
     copied = client.get("/api/studies/copy/export", headers=admin).json()
     assert copied["study"]["consent_versions"] == exported["study"]["consent_versions"]
     assert copied["participants"] == exported["participants"]
-    assert client.get("/api/studies/copy", headers=admin).json()["consent_text"] == "We keep your arrangements and your Prolific id."
+    assert (
+        client.get("/api/studies/copy", headers=admin).json()["consent_text"] == "We keep your arrangements and your Prolific id."
+    )
     wrong = {**exported, "participants": [{**exported["participants"][0], "consent_version": 7}]}
     assert client.post("/api/studies/copy2/import", json=wrong, headers=admin).status_code == 422

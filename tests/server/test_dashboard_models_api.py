@@ -28,13 +28,21 @@ def fitted(tmp_path_factory) -> dict:
     work = tmp_path_factory.mktemp("space")
     dataset, truth = simulate_dataset(STUDY, SCENES, 10, seed=2)
     save_truth(truth, work / "truth.json")
-    method, split = fit_method(dataset, "NeatNet", SCENES, n_test=3, seed=0, epochs=5, work_dir=work / "nn",
-                               overrides={"lr": 0.02})  # fmt: skip
+    method, split = fit_method(
+        dataset, "NeatNet", SCENES, n_test=3, seed=0, epochs=5, work_dir=work / "nn", overrides={"lr": 0.02}
+    )
     save_method(method, work / "neatnet.pt")
     baseline, _ = fit_method(dataset, "Mean-Position", SCENES, n_test=3, seed=0, epochs=None, work_dir=work / "mp")
     save_method(baseline, work / "mean.pt")
-    return {"dataset": dataset, "truth": truth, "truth_file": work / "truth.json", "method": method, "split": split,
-            "neatnet": work / "neatnet.pt", "mean": work / "mean.pt"}  # fmt: skip
+    return {
+        "dataset": dataset,
+        "truth": truth,
+        "truth_file": work / "truth.json",
+        "method": method,
+        "split": split,
+        "neatnet": work / "neatnet.pt",
+        "mean": work / "mean.pt",
+    }
 
 
 @pytest.fixture
@@ -44,8 +52,15 @@ def served(settings, fitted: dict) -> dict:
         datasets.import_dataset(session, fitted["dataset"])
         study = crud.get_study(session, STUDY)
         store = settings.data_dir / "models"
-        model_registry.register_version(session, study, fitted["neatnet"], store, activate=True,
-                                        metrics={"test_participants": fitted["split"].test_ids}, scenes=SCENES)  # fmt: skip
+        model_registry.register_version(
+            session,
+            study,
+            fitted["neatnet"],
+            store,
+            activate=True,
+            metrics={"test_participants": fitted["split"].test_ids},
+            scenes=SCENES,
+        )
         model_registry.register_version(session, study, fitted["mean"], store, scenes=SCENES)
     return fitted
 
@@ -106,7 +121,8 @@ def test_rating_rounds_list_each_raters_progress(client: TestClient, admin: dict
     first = bearer(created[0]["token"])
     items = client.get("/api/rater/items", headers=first).json()["items"]
     for seq, item in enumerate(items[:2], start=1):
-        assert client.put(f"/api/rater/items/{item['item_id']}", json={"seq": seq, "rating": 5.0}, headers=first).json()["applied"]
+        rated = client.put(f"/api/rater/items/{item['item_id']}", json={"seq": seq, "rating": 5.0}, headers=first)
+        assert rated.json()["applied"]
 
     listing = client.get(f"/api/studies/{STUDY}/rating-rounds", headers=admin)
     (listed,) = listing.json()

@@ -35,8 +35,16 @@ def random_placements(scene_id: str, rng: random.Random, all_placed: bool) -> li
     out = []
     for obj in scene.objects:
         placed = all_placed or rng.random() < 0.7
-        out.append({"object": obj.id, "x": rng.uniform(-half_w, half_w) if placed else 2.5, "y": rng.uniform(-half_d, half_d),
-                    "z": 0.0, "yaw": rng.uniform(-3.14159, 3.14159), "placed": placed})  # fmt: skip
+        out.append(
+            {
+                "object": obj.id,
+                "x": rng.uniform(-half_w, half_w) if placed else 2.5,
+                "y": rng.uniform(-half_d, half_d),
+                "z": 0.0,
+                "yaw": rng.uniform(-3.14159, 3.14159),
+                "placed": placed,
+            }
+        )
     return out
 
 
@@ -56,7 +64,11 @@ def write_participant(client: TestClient, study: str, i: int, researcher: dict) 
         url = f"/api/participant/scenes/{scene_id}/" + ("submit" if submit else "draft")
         r = client.request("POST" if submit else "PUT", url, json={"seq": seq, "placements": placements}, headers=headers)
         assert r.status_code == 200 and r.json()["applied"], r.text
-        written["arrangements"][scene_id] = {"state": "submitted" if submit else "draft", "revision": seq, "placements": placements}
+        written["arrangements"][scene_id] = {
+            "state": "submitted" if submit else "draft",
+            "revision": seq,
+            "placements": placements,
+        }
 
     if kind >= 1:
         save("abstract_1", 1, False, random_placements("abstract_1", rng, all_placed=False))
@@ -80,7 +92,8 @@ def test_a_75_participant_export_is_complete_and_exact(client: TestClient, admin
     assert len(data["participants"]) == len(exported) == PARTICIPANTS and set(exported) == set(written)
     for pid, expected in written.items():
         got = exported[pid]
-        assert (got["external_id"], got["simulated"], got["state"]) == (expected["external_id"], expected["simulated"], expected["state"])
+        fields = ("external_id", "simulated", "state")
+        assert [got[f] for f in fields] == [expected[f] for f in fields]
         assert datetime.fromisoformat(got["started_at"]) >= started.replace(microsecond=0)
         assert (got["finished_at"] is not None) == (expected["state"] == "finished")
         assert [a["scene"] for a in got["arrangements"]] == [s for s in SCENES if s in expected["arrangements"]]
@@ -91,22 +104,43 @@ def test_a_75_participant_export_is_complete_and_exact(client: TestClient, admin
 
     rows = list(csv.DictReader(io.StringIO(client.get(f"/api/studies/{study}/export?format=csv", headers=admin).text)))
     expected_rows = [
-        {"study": study, "participant_id": pid, "external_id": w["external_id"] or "", "simulated": str(int(w["simulated"])),
-         "participant_state": w["state"], "scene": scene, "scene_version": "1", "arrangement_state": a["state"],
-         "revision": str(a["revision"]), "object": p["object"], "x": repr(p["x"]), "y": repr(p["y"]), "z": repr(p["z"]),
-         "yaw": repr(p["yaw"]), "placed": str(int(p["placed"])), "prolific_study_id": "", "prolific_session_id": "",
-             "test_run": "0", "consent_version": "1"}  # fmt: skip
+        {
+            "study": study,
+            "participant_id": pid,
+            "external_id": w["external_id"] or "",
+            "simulated": str(int(w["simulated"])),
+            "participant_state": w["state"],
+            "scene": scene,
+            "scene_version": "1",
+            "arrangement_state": a["state"],
+            "revision": str(a["revision"]),
+            "object": p["object"],
+            "x": repr(p["x"]),
+            "y": repr(p["y"]),
+            "z": repr(p["z"]),
+            "yaw": repr(p["yaw"]),
+            "placed": str(int(p["placed"])),
+            "prolific_study_id": "",
+            "prolific_session_id": "",
+            "test_run": "0",
+            "consent_version": "1",
+        }
         for pid, w in written.items()
         for scene in SCENES
         if scene in w["arrangements"]
         for a in [w["arrangements"][scene]]
         for p in a["placements"]
     ]
-    key = lambda row: (row["participant_id"], SCENES.index(row["scene"]), row["object"])  # noqa: E731
+
+    def key(row: dict) -> tuple:
+        return row["participant_id"], SCENES.index(row["scene"]), row["object"]
+
     assert sorted(rows, key=key) == sorted(expected_rows, key=key)
 
 
-def test_deleting_a_participant_removes_them_from_every_export_and_table(client: TestClient, settings, admin: dict, study: str) -> None:
+def test_deleting_a_participant_removes_them_from_every_export_and_table(
+    client: TestClient, settings, admin: dict, study: str
+) -> None:
     ids = [write_participant(client, study, i, admin)[0] for i in (3, 4, 8)]  # finished, finished, finished
     doomed = ids[0]
     with session_scope(settings) as session:  # the participant also rates in a rating round
@@ -115,11 +149,22 @@ def test_deleting_a_participant_removes_them_from_every_export_and_table(client:
         round_ = m.RatingRound(name="round", study_id=participant.study_id)
         session.add(round_)
         session.flush()
-        rater = m.Rater(public_id=new_public_id("r"), round_id=round_.id, participant_id=doomed_pk, token_hash=hash_secret(new_secret("tsr_")))
+        rater = m.Rater(
+            public_id=new_public_id("r"), round_id=round_.id, participant_id=doomed_pk, token_hash=hash_secret(new_secret("tsr_"))
+        )
         session.add(rater)
         session.flush()
-        session.add(m.RatingItem(public_id=new_public_id("i"), rater_id=rater.id, position=0, experiment="known-scene",
-                                 scene_pk=participant.arrangements[0].scene_pk, method="NeatNet", poses={}))  # fmt: skip
+        session.add(
+            m.RatingItem(
+                public_id=new_public_id("i"),
+                rater_id=rater.id,
+                position=0,
+                experiment="known-scene",
+                scene_pk=participant.arrangements[0].scene_pk,
+                method="NeatNet",
+                poses={},
+            )
+        )
         arrangement_ids = [a.id for a in participant.arrangements]
         rater_pk = rater.id
     assert client.delete(f"/api/studies/{study}/participants/{doomed}", headers=admin).status_code == 204
@@ -159,8 +204,11 @@ def test_researcher_actions_are_in_the_audit_log(client: TestClient, settings, a
     after = datetime.now(timezone.utc)
     log = client.get("/api/audit", headers=admin).json()
     assert [(e["actor"], e["action"]) for e in log[:4]] == [
-        ("colleague", "delete_participant"), ("colleague", "export_csv"), ("tester", "update_study"), ("tester", "create_study"),
-    ]  # fmt: skip
+        ("colleague", "delete_participant"),
+        ("colleague", "export_csv"),
+        ("tester", "update_study"),
+        ("tester", "create_study"),
+    ]
     assert log[0]["target"] == f"{study}/{pid}" and "title" in log[2]["target"] and log[3]["target"] == study
     for entry in log[:3]:
         assert before <= datetime.fromisoformat(entry["at"]) <= after

@@ -155,10 +155,16 @@ class FuzzWorld:
             session.flush()
             items = [
                 m.RatingItem(
-                    public_id=new_public_id("i"), rater_id=rater.id, position=i, experiment="known-scene",
-                    scene_pk=self.scene_pks[scene], method="Mean-Position", poses={"plate": [0.0, 0.1, 0.0]},
-                    rating=5.0 if rated else None, seq=1 if rated else 0,
-                )  # fmt: skip
+                    public_id=new_public_id("i"),
+                    rater_id=rater.id,
+                    position=i,
+                    experiment="known-scene",
+                    scene_pk=self.scene_pks[scene],
+                    method="Mean-Position",
+                    poses={"plate": [0.0, 0.1, 0.0]},
+                    rating=5.0 if rated else None,
+                    seq=1 if rated else 0,
+                )
                 for i, scene in enumerate(SCENES)
             ]
             session.add_all(items)
@@ -195,9 +201,13 @@ class FuzzWorld:
         if not real:
             return
         names = {
-            "study": STUDY, "scene": SCENES[self.cases % 2], "participant_id": self.participant_id,
-            "name": self.round_name, "item_id": self.item_id, "version": 1,
-        }  # fmt: skip
+            "study": STUDY,
+            "scene": SCENES[self.cases % 2],
+            "participant_id": self.participant_id,
+            "name": self.round_name,
+            "item_id": self.item_id,
+            "version": 1,
+        }
         for name in case.path_parameters or {}:
             if name in names:
                 case.path_parameters[name] = names[name]
@@ -247,8 +257,14 @@ def fuzz_world(request: pytest.FixtureRequest, tmp_path_factory, simulated_study
         upgrade(url)
     else:
         url = fresh_postgres_url(request.getfixturevalue("postgres_template"))
-    settings = Settings(database_url=url, data_dir=folder / "data", enrol_rate_per_minute=1_000_000,
-                        invalid_rate_per_minute=1_000_000, auto_upgrade=False)  # fuzzing the routes, not the limits
+    # Fuzzing the routes, not the limits.
+    settings = Settings(
+        database_url=url,
+        data_dir=folder / "data",
+        enrol_rate_per_minute=1_000_000,
+        invalid_rate_per_minute=1_000_000,
+        auto_upgrade=False,
+    )
 
     world = FuzzWorld(settings, simulated_study)
     world.app = create_app(settings)  # type: ignore[attr-defined]
@@ -270,9 +286,11 @@ def api_schema(fuzz_world: FuzzWorld) -> BaseSchema:
     schema.config.update(request_timeout=60)
     # The coverage phase derives over a thousand boundary cases from the dataset schema of the import
     # alone (a minute on a loaded machine); the import keeps the examples, fuzzing and seeded phases.
-    schema.config.operations = OperationsConfig(operations=[
-        OperationConfig.from_dict({"include-path-regex": "/import$", "phases": {"coverage": {"enabled": False}}}),
-    ])  # fmt: skip
+    schema.config.operations = OperationsConfig(
+        operations=[
+            OperationConfig.from_dict({"include-path-regex": "/import$", "phases": {"coverage": {"enabled": False}}}),
+        ]
+    )
     fuzz_world.schema = schema  # type: ignore[attr-defined]
     return schema
 
@@ -345,13 +363,22 @@ def test_timestamps_carry_their_time_zone_on_every_database(client, admin: dict,
 
 def _dataset(study_fields: dict) -> dict:
     scenes = [get_scene("dining").model_dump(mode="json")]
-    return {"format": "tidysim-dataset", "version": 1, "study": {"name": "x", **study_fields}, "scenes": scenes, "participants": []}
+    return {
+        "format": "tidysim-dataset",
+        "version": 1,
+        "study": {"name": "x", **study_fields},
+        "scenes": scenes,
+        "participants": [],
+    }
 
 
 @pytest.mark.parametrize(
     ("study_fields", "field"),
-    [({"scenes": []}, "scenes"), ({"scenes": ["dining"], "title": "t" * 300}, "title"),
-     ({"scenes": ["not_in_the_file"]}, "scenes")],  # fmt: skip
+    [
+        ({"scenes": []}, "scenes"),
+        ({"scenes": ["dining"], "title": "t" * 300}, "title"),
+        ({"scenes": ["not_in_the_file"]}, "scenes"),
+    ],
 )
 def test_import_of_an_invalid_study_is_422_naming_the_field(client, admin: dict, study_fields: dict, field: str) -> None:
     """The first two were 500s: the importer built its StudyIn without handling a refusal."""

@@ -16,10 +16,11 @@ from server.db import engine_for, ensure_schema, session_scope, upgrade
 from server.security import private_dir
 from tests.kit.api import bearer
 from tests.server.test_auth import make_rater
-from tests.server.test_cli import cli_env  # noqa: F401 - fixture
 
 
-def test_only_a_researcher_key_of_the_study_enrols_simulated_participants(client: TestClient, admin: dict, settings, study: str) -> None:
+def test_only_a_researcher_key_of_the_study_enrols_simulated_participants(
+    client: TestClient, admin: dict, settings, study: str
+) -> None:
     body = {"consent": True, "simulated": True}
     refused = client.post(f"/api/studies/{study}/enrol", json=body)
     assert refused.status_code == 403 and "researcher key" in refused.json()["detail"]
@@ -32,7 +33,7 @@ def test_only_a_researcher_key_of_the_study_enrols_simulated_participants(client
     assert [p["simulated"] for p in rows] == [True]  # the refused ones stored nothing
 
 
-def test_a_scoped_key_sees_and_changes_only_its_studies(cli_env, client: TestClient, admin: dict, study: str, capsys) -> None:  # noqa: F811
+def test_a_scoped_key_sees_and_changes_only_its_studies(cli_env, client: TestClient, admin: dict, study: str, capsys) -> None:
     other = {"name": "other", "title": "Other", "scenes": ["office"]}
     assert client.post("/api/studies", json=other, headers=admin).status_code == 201
     assert main(["admin", "create-key", "pilot-team", "--study", study]) == 0
@@ -43,8 +44,12 @@ def test_a_scoped_key_sees_and_changes_only_its_studies(cli_env, client: TestCli
     assert [s["name"] for s in client.get("/api/studies", headers=scoped).json()] == [study]
     assert client.get(f"/api/studies/{study}/export", headers=scoped).status_code == 200
     assert client.patch(f"/api/studies/{study}", json={"title": "Renamed"}, headers=scoped).status_code == 200
-    for method, path in [("GET", "/api/studies/other"), ("GET", "/api/studies/other/export"),
-                         ("GET", "/api/studies/other/participants"), ("GET", "/api/studies/other/models")]:  # fmt: skip
+    for method, path in [
+        ("GET", "/api/studies/other"),
+        ("GET", "/api/studies/other/export"),
+        ("GET", "/api/studies/other/participants"),
+        ("GET", "/api/studies/other/models"),
+    ]:
         r = client.request(method, path, headers=scoped)
         assert r.status_code == 404 and r.json()["detail"] == "no study named 'other'", (path, r.text)
     assert client.patch("/api/studies/other", json={"title": "x"}, headers=scoped).status_code == 404

@@ -60,9 +60,13 @@ def test_a_scoped_key_cannot_reach_the_key_routes(client: TestClient, admin: dic
     with session_scope(settings) as session:
         scoped = bearer(crud.create_api_key(session, "scoped", [study]))
         target = crud.new_api_key(session, "colleague")[0].id
-    for method, path, body in (("GET", "/api/keys", None), ("POST", "/api/keys", {"name": "mine"}),
-                               ("POST", "/api/keys", {"bad": 1}), ("POST", f"/api/keys/{target}/revoke", None),
-                               ("PATCH", f"/api/keys/{target}", {"studies": None})):  # fmt: skip
+    for method, path, body in (
+        ("GET", "/api/keys", None),
+        ("POST", "/api/keys", {"name": "mine"}),
+        ("POST", "/api/keys", {"bad": 1}),
+        ("POST", f"/api/keys/{target}/revoke", None),
+        ("PATCH", f"/api/keys/{target}", {"studies": None}),
+    ):
         answer = client.request(method, path, json=body, headers=scoped)
         assert answer.status_code == 403 and "admin key" in answer.json()["detail"], (method, path, answer.text)
     assert client.get("/api/keys").status_code == 401

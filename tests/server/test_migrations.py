@@ -61,11 +61,20 @@ def test_models_match_migrations(empty_url: str) -> None:
 def test_0008_gives_every_study_its_consent_text_as_version_1(empty_url: str) -> None:
     db.upgrade(empty_url, "0007")
     with db.engine_for(empty_url).begin() as conn:
-        conn.execute(text("INSERT INTO studies (name, title, consent_text, instructions, status, ask_for_computer, created_at) "
-                          "VALUES ('old', '', 'We keep your arrangements.', '', 'open', false, '2026-01-02 10:00:00+00:00')"))
+        conn.execute(
+            text(
+                "INSERT INTO studies (name, title, consent_text, instructions, status, ask_for_computer, created_at) "
+                "VALUES ('old', '', 'We keep your arrangements.', '', 'open', false, '2026-01-02 10:00:00+00:00')"
+            )
+        )
         study_id = conn.execute(text("SELECT id FROM studies")).scalar_one()
-        conn.execute(text("INSERT INTO participants (public_id, study_id, state, simulated, started_at) "
-                          "VALUES ('p_000000000001', :s, 'started', false, '2026-01-02 10:05:00+00:00')"), {"s": study_id})
+        conn.execute(
+            text(
+                "INSERT INTO participants (public_id, study_id, state, simulated, started_at) "
+                "VALUES ('p_000000000001', :s, 'started', false, '2026-01-02 10:05:00+00:00')"
+            ),
+            {"s": study_id},
+        )
     db.upgrade(empty_url)
     with db.engine_for(empty_url).connect() as conn:
         assert conn.execute(text("SELECT version, text FROM consent_versions")).all() == [(1, "We keep your arrangements.")]
@@ -78,8 +87,10 @@ def test_0008_gives_every_study_its_consent_text_as_version_1(empty_url: str) ->
 def test_0009_adds_a_keys_last_use_and_takes_it_away(empty_url: str) -> None:
     db.upgrade(empty_url, "0008")
     with db.engine_for(empty_url).begin() as conn:
-        conn.execute(text("INSERT INTO api_keys (name, key_hash, created_at) VALUES ('old', :h, '2026-01-02 10:00:00+00:00')"),
-                     {"h": "a" * 64})  # fmt: skip
+        conn.execute(
+            text("INSERT INTO api_keys (name, key_hash, created_at) VALUES ('old', :h, '2026-01-02 10:00:00+00:00')"),
+            {"h": "a" * 64},
+        )
     db.upgrade(empty_url)
     with db.engine_for(empty_url).connect() as conn:
         assert conn.execute(text("SELECT name, last_used_at FROM api_keys")).one() == ("old", None)  # never used so far

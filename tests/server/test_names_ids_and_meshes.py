@@ -57,7 +57,8 @@ def test_scenes_add_and_validate_refuse_a_mesh_path_out_of_the_folder(cli_env: S
     data["objects"][1]["mesh"] = {"file": "../../../etc/passwd"}
     path.write_text(yaml.safe_dump(data))
     assert main(["scenes", "validate", str(path)]) == 1
-    assert "objects.1.mesh.file: object 'thing_1': mesh file '../../../etc/passwd' leaves the scene's folder" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "objects.1.mesh.file: object 'thing_1': mesh file '../../../etc/passwd' leaves the scene's folder" in err
     assert main(["scenes", "add", str(path)]) != 0
     assert "object 'thing_1'" in capsys.readouterr().err
     with session_scope(cli_env) as session:
@@ -120,8 +121,10 @@ def test_a_scoped_key_meets_no_other_study_in_an_answer(client: TestClient, admi
 
 def test_deleting_a_participant_ends_their_resume_links(client: TestClient, admin: dict, study: str) -> None:
     enrolled = client.post(f"/api/studies/{study}/enrol", json={"consent": True, "external_id": "P77"}).json()
-    links = [client.post(f"/api/studies/{study}/participants/{enrolled['participant_id']}/resume-link", headers=admin).json()
-             for _ in range(2)]  # fmt: skip
+    links = [
+        client.post(f"/api/studies/{study}/participants/{enrolled['participant_id']}/resume-link", headers=admin).json()
+        for _ in range(2)
+    ]
     first = links[0]["url"].split("resume=")[1]
     assert client.post("/api/handoff/redeem", json={"kind": "resume", "ticket": first}).status_code == 200
     assert client.delete(f"/api/studies/{study}/participants/{enrolled['participant_id']}", headers=admin).status_code == 204

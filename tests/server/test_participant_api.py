@@ -47,7 +47,9 @@ def test_whole_study(client: TestClient, admin: dict, study: str) -> None:
         placements = full_placements(scene_id)
         r = client.put(f"/api/participant/scenes/{scene_id}/draft", json={"seq": seq, "placements": placements[:2]}, headers=me)
         assert r.json() == {"seq": seq, "revision": 1, "applied": True, "state": "draft"}
-        r = client.post(f"/api/participant/scenes/{scene_id}/submit", json={"seq": seq + 10, "placements": placements}, headers=me)
+        r = client.post(
+            f"/api/participant/scenes/{scene_id}/submit", json={"seq": seq + 10, "placements": placements}, headers=me
+        )
         assert r.status_code == 200 and r.json()["state"] == "submitted"
     assert client.get("/api/participant/scenes/next", headers=me).json()["scene"] is None
     done = client.post("/api/participant/finish", headers=me)
@@ -68,8 +70,9 @@ def test_a_known_external_id_never_opens_the_existing_participant(client: TestCl
     draft = {"seq": 1, "placements": full_placements("abstract_1")[:2]}
     assert client.put("/api/participant/scenes/abstract_1/draft", json=draft, headers=me).json()["applied"]
     for resume_token in (None, "tsp_" + "x" * 43, enrol(client, study, "PID-8")[1]["Authorization"][7:]):
-        takeover = client.post(f"/api/studies/{study}/enrol",
-                               json={"consent": True, "external_id": "PID-7", "resume_token": resume_token})
+        takeover = client.post(
+            f"/api/studies/{study}/enrol", json={"consent": True, "external_id": "PID-7", "resume_token": resume_token}
+        )
         assert takeover.status_code == 409, takeover.text
         assert "resume link" in takeover.json()["detail"] and first not in takeover.text and "token" not in takeover.json()
     rows = {p["external_id"]: p for p in client.get(f"/api/studies/{study}/participants", headers=admin).json()}
@@ -78,15 +81,18 @@ def test_a_known_external_id_never_opens_the_existing_participant(client: TestCl
 
 def test_the_browser_holding_a_token_enrols_its_id_again(client: TestClient, study: str) -> None:
     first, me = enrol(client, study, "PID-7")
-    again = client.post(f"/api/studies/{study}/enrol",
-                        json={"consent": True, "external_id": "PID-7", "resume_token": me["Authorization"][7:]})
+    again = client.post(
+        f"/api/studies/{study}/enrol", json={"consent": True, "external_id": "PID-7", "resume_token": me["Authorization"][7:]}
+    )
     assert again.status_code == 200 and again.json()["participant_id"] == first
     assert client.get("/api/participant/me", headers=bearer(again.json()["token"])).json()["participant_id"] == first
 
 
 def test_resume_link_opens_the_participant_once(client: TestClient, admin: dict, study: str) -> None:
     pid, me = enrol(client, study, "PID-9")
-    client.put("/api/participant/scenes/abstract_1/draft", json={"seq": 3, "placements": full_placements("abstract_1")[:1]}, headers=me)
+    client.put(
+        "/api/participant/scenes/abstract_1/draft", json={"seq": 3, "placements": full_placements("abstract_1")[:1]}, headers=me
+    )
     link = client.post(f"/api/studies/{study}/participants/{pid}/resume-link", headers=admin)
     assert link.status_code == 201, link.text
     assert link.json()["url"].startswith(f"http://testserver/study/{study}?resume=")
@@ -185,7 +191,9 @@ def test_bad_placement_names_the_field_and_stores_nothing(
     _, me = enrol(client, study)
     good = {"object": "box_blue_m", "x": 0.1, "y": 0.1}
     payload = json.dumps({"seq": 1, "placements": [good, placement]})  # inf is written as Infinity
-    r = client.put("/api/participant/scenes/abstract_1/draft", content=payload, headers={**me, "content-type": "application/json"})
+    r = client.put(
+        "/api/participant/scenes/abstract_1/draft", content=payload, headers={**me, "content-type": "application/json"}
+    )
     assert r.status_code == 422
     (error,) = r.json()["detail"]
     assert error["loc"][-1] == field and words.lower() in error["msg"].lower()
@@ -194,7 +202,10 @@ def test_bad_placement_names_the_field_and_stores_nothing(
 
 def test_yaw_is_stored_in_minus_pi_to_pi(client: TestClient, study: str) -> None:
     _, me = enrol(client, study)
-    turns = [{"object": "box_red_s", "x": 0, "y": 0, "yaw": 7.0}, {"object": "box_blue_m", "x": 0.2, "y": 0, "yaw": -3 * math.pi / 2}]
+    turns = [
+        {"object": "box_red_s", "x": 0, "y": 0, "yaw": 7.0},
+        {"object": "box_blue_m", "x": 0.2, "y": 0, "yaw": -3 * math.pi / 2},
+    ]
     client.put("/api/participant/scenes/abstract_1/draft", json={"seq": 1, "placements": turns}, headers=me)
     stored = client.get("/api/participant/scenes/abstract_1", headers=me).json()["arrangement"]["placements"]
     assert [p["yaw"] for p in stored] == pytest.approx([7.0 - 2 * math.pi, math.pi / 2])
@@ -223,11 +234,15 @@ def test_scene_not_in_study_is_404(client: TestClient, study: str) -> None:
 def test_writes_after_submit_and_after_finish_are_refused(client: TestClient, study: str) -> None:
     _, me = enrol(client, study)
     for seq, scene_id in enumerate(["abstract_1", "dining"], start=1):
-        client.post(f"/api/participant/scenes/{scene_id}/submit", json={"seq": seq, "placements": full_placements(scene_id)}, headers=me)
+        client.post(
+            f"/api/participant/scenes/{scene_id}/submit", json={"seq": seq, "placements": full_placements(scene_id)}, headers=me
+        )
     again = client.put("/api/participant/scenes/dining/draft", json={"seq": 50, "placements": []}, headers=me)
     assert again.status_code == 409 and "submitted" in again.json()["detail"]
     assert client.post("/api/participant/finish", headers=me).status_code == 200
-    late = client.post("/api/participant/scenes/dining/submit", json={"seq": 60, "placements": full_placements("dining")}, headers=me)
+    late = client.post(
+        "/api/participant/scenes/dining/submit", json={"seq": 60, "placements": full_placements("dining")}, headers=me
+    )
     assert late.status_code == 409 and "finished" in late.json()["detail"]
 
 

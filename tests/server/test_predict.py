@@ -39,8 +39,11 @@ def fitted(tmp_path_factory) -> dict:
     dataset, _ = simulate_dataset("sim", SCENES, 12, seed=0)
     files = {}
     for name, epochs in [("Mean-Position", None), ("NeatNet", 40), *((b, None) for b in BASELINES)]:
-        method, split = fit_method(dataset, name, SCENES, n_test=3, seed=0, epochs=epochs, work_dir=work / name,
-                                   overrides={"lr": 0.02, "observed_input": True} if name == "NeatNet" else None)  # small data: the default lr can diverge
+        # small data: the default lr can diverge
+        overrides = {"lr": 0.02, "observed_input": True} if name == "NeatNet" else None
+        method, split = fit_method(
+            dataset, name, SCENES, n_test=3, seed=0, epochs=epochs, work_dir=work / name, overrides=overrides
+        )
         save_method(method, work / f"{name}.pt")
         files[name] = work / f"{name}.pt"
     return {"dataset": dataset, "files": files, "test_ids": split.test_ids}
@@ -60,9 +63,17 @@ def served(settings, client: TestClient, fitted: dict) -> dict:
     return fitted
 
 
-EXAMPLES = [{"scene": "dining", "placements": [
-    {"object": "plate", "x": 0.0, "y": -0.15}, {"object": "fork", "x": -0.2, "y": -0.15, "yaw": 1.57},
-    {"object": "knife", "x": 0.2, "y": -0.15, "yaw": 1.57}, {"object": "cup", "x": 0.25, "y": 0.05}]}]  # fmt: skip
+EXAMPLES = [
+    {
+        "scene": "dining",
+        "placements": [
+            {"object": "plate", "x": 0.0, "y": -0.15},
+            {"object": "fork", "x": -0.2, "y": -0.15, "yaw": 1.57},
+            {"object": "knife", "x": 0.2, "y": -0.15, "yaw": 1.57},
+            {"object": "cup", "x": 0.25, "y": 0.05},
+        ],
+    }
+]
 
 
 def post(client: TestClient, admin: dict, **body):
@@ -74,12 +85,19 @@ def test_active_model_places_every_object_of_a_scene(client: TestClient, admin: 
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["method"] == "Mean-Position" and body["model_version"] == 1
-    assert {p["object"] for p in body["poses"]} == {"plate", "fork", "knife", "spoon", "cup", "glass", "napkin", "bowl", "salt", "pepper"}
+    dining = {"plate", "fork", "knife", "spoon", "cup", "glass", "napkin", "bowl", "salt", "pepper"}
+    assert {p["object"] for p in body["poses"]} == dining
 
 
 def test_neatnet_places_unseen_object_names(client: TestClient, admin: dict, served: dict) -> None:
     names = ["laptop", "coffee mug", "stapler", "desk lamp"]
-    r = post(client, admin, method="NeatNet", examples=EXAMPLES, target={"objects": [{"name": n} for n in names], "surface": [1.4, 0.7]})
+    r = post(
+        client,
+        admin,
+        method="NeatNet",
+        examples=EXAMPLES,
+        target={"objects": [{"name": n} for n in names], "surface": [1.4, 0.7]},
+    )
     assert r.status_code == 200, r.text
     poses = r.json()["poses"]
     assert [p["name"] for p in poses] == names and r.json()["method"] == "NeatNet"
@@ -124,13 +142,21 @@ def test_names_never_seen_anywhere_are_placed(client: TestClient, admin: dict, s
     assert not known & set(names)
     surface = [1.4, 0.7]
     body = {"method": "NeatNet", "examples": EXAMPLES}
-    r = post(client, admin, **{**body, "target": {"objects": [{"name": n, "size": [0.1, 0.1, 0.1]} for n in names], "surface": surface}})
+    r = post(
+        client,
+        admin,
+        **{**body, "target": {"objects": [{"name": n, "size": [0.1, 0.1, 0.1]} for n in names], "surface": surface}},
+    )
     assert r.status_code == 200, r.text
     poses = r.json()["poses"]
     assert [p["name"] for p in poses] == names and len({p["object"] for p in poses}) == 4
     assert all(abs(p["x"]) <= surface[0] / 2 and abs(p["y"]) <= surface[1] / 2 for p in poses)
     swapped = [names[1], names[0], *names[2:]]
-    q = post(client, admin, **{**body, "target": {"objects": [{"name": n, "size": [0.1, 0.1, 0.1]} for n in swapped], "surface": surface}})
+    q = post(
+        client,
+        admin,
+        **{**body, "target": {"objects": [{"name": n, "size": [0.1, 0.1, 0.1]} for n in swapped], "surface": surface}},
+    )
     by_name = {p["name"]: (p["x"], p["y"]) for p in q.json()["poses"]}
     assert by_name["pineapple"] != by_name["stapler"]
 
@@ -141,8 +167,19 @@ def test_names_never_seen_anywhere_are_placed(client: TestClient, admin: dict, s
         ({"method": "NeatNet", "target": {"objects": [{"name": "qwxv"}]}, "examples": EXAMPLES}, 422, "qwxv"),
         ({"target": {"objects": []}, "examples": EXAMPLES}, 422, "at least 1"),
         ({"target": {"objects": [{"name": f"cup {i}"} for i in range(41)]}}, 422, "at most 40"),
-        ({"target": {"scene": "dining"}, "examples": [{"scene": "garage", "placements": [{"object": "x", "x": 0, "y": 0}]}]}, 422, "garage"),
-        ({"target": {"scene": "dining"}, "examples": [{"scene": "dining", "placements": [{"object": "teapot", "x": 0, "y": 0}]}]}, 422, "teapot"),
+        (
+            {"target": {"scene": "dining"}, "examples": [{"scene": "garage", "placements": [{"object": "x", "x": 0, "y": 0}]}]},
+            422,
+            "garage",
+        ),
+        (
+            {
+                "target": {"scene": "dining"},
+                "examples": [{"scene": "dining", "placements": [{"object": "teapot", "x": 0, "y": 0}]}],
+            },
+            422,
+            "teapot",
+        ),
         ({"target": {"scene": "dining", "objects": [{"name": "cup"}]}}, 422, "exactly one"),
         ({"target": {"objects": [{"name": "cup"}, {"name": "Cup"}]}}, 422, "twice"),
         ({"method": "Pose-Graph", "target": {"scene": "dining"}}, 404, "tidysim models fit"),
@@ -182,8 +219,11 @@ def test_predict_transport_errors_match_the_rest_of_the_api(client: TestClient, 
 def test_predict_answers_cross_origin_requests_when_cors_is_configured(settings, served: dict, researcher_key: str) -> None:
     app = create_app(settings.model_copy(update={"cors_origins": ["https://lab.example"]}))
     with TestClient(app) as client:
-        r = client.post("/predict", json={"study": "sim", "examples": EXAMPLES, "target": {"scene": "dining"}},
-                        headers={"Authorization": f"Bearer {researcher_key}", "Origin": "https://lab.example"})  # fmt: skip
+        r = client.post(
+            "/predict",
+            json={"study": "sim", "examples": EXAMPLES, "target": {"scene": "dining"}},
+            headers={"Authorization": f"Bearer {researcher_key}", "Origin": "https://lab.example"},
+        )
     assert r.status_code == 200 and r.headers["access-control-allow-origin"] == "https://lab.example"
 
 
@@ -280,7 +320,9 @@ def test_tampered_network_file_is_refused(client: TestClient, settings, admin: d
     assert r.status_code == 409 and "changed since registration" in r.json()["detail"], r.text
 
 
-def test_pickle_swapped_in_with_a_matching_hash_is_never_executed(client: TestClient, settings, admin: dict, served: dict) -> None:
+def test_pickle_swapped_in_with_a_matching_hash_is_never_executed(
+    client: TestClient, settings, admin: dict, served: dict
+) -> None:
     """Even someone who can also rewrite the recorded SHA-256 gets no code run: the file is only
     ever read with weights_only=True, and the refusal says why."""
     marker = Path(settings.data_dir) / "pwned"
@@ -314,19 +356,27 @@ def test_robot_client_example_prints_the_tidy_arrangement(live_server, admin: di
 
     script = Path(__file__).resolve().parents[2] / "examples" / "robot_client.py"
     env = {"TIDYSIM_URL": live_server.url, "TIDYSIM_KEY": admin["Authorization"].removeprefix("Bearer "), "PATH": ""}
-    done = subprocess.run([sys.executable, str(script), "--study", "sim", "--method", "NeatNet"],
-                          env=env, capture_output=True, text=True, timeout=60)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, str(script), "--study", "sim", "--method", "NeatNet"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith("NeatNet (model v2 of study 'sim') says:")
     for name in ("laptop", "coffee mug", "notepad", "pen", "stapler"):
         assert any(line.startswith(name) and line.endswith(" cm") for line in done.stdout.splitlines()), done.stdout
     assert "(in place)" in next(line for line in done.stdout.splitlines() if line.startswith("laptop"))  # observed, kept
-    refused = subprocess.run([sys.executable, str(script), "--study", "nosuch"], env=env, capture_output=True, text=True, timeout=60)
+    refused = subprocess.run(
+        [sys.executable, str(script), "--study", "nosuch"], env=env, capture_output=True, text=True, timeout=60
+    )
     assert refused.returncode == 1 and "TidySim refused the request (404)" in refused.stderr
 
 
-def test_cli_lists_and_activates_and_the_server_follows(settings, client: TestClient, admin: dict, served: dict,
-                                                        monkeypatch, capsys) -> None:
+def test_cli_lists_and_activates_and_the_server_follows(
+    settings, client: TestClient, admin: dict, served: dict, monkeypatch, capsys
+) -> None:
     """`tidysim models list / activate` in another "process" (the CLI); the running app answers
     with the newly active version at the next request, without a restart."""
 
@@ -349,10 +399,15 @@ def test_cli_lists_and_activates_and_the_server_follows(settings, client: TestCl
 
 # --- a robot's own scenes: completing a partly observed table, inline examples, k, names ----------
 
-DESK = {"surface": [1.4, 0.7], "objects": [
-    {"name": "computer keyboard", "size": [0.44, 0.14, 0.03], "x": -0.3, "y": -0.1},
-    {"name": "coffee mug", "size": [0.09, 0.09, 0.1], "x": 0.4, "y": 0.2, "yaw": 0.5},
-    {"name": "teacup"}, {"name": "Rubik's cube", "size": [0.06, 0.06, 0.06]}]}  # fmt: skip
+DESK = {
+    "surface": [1.4, 0.7],
+    "objects": [
+        {"name": "computer keyboard", "size": [0.44, 0.14, 0.03], "x": -0.3, "y": -0.1},
+        {"name": "coffee mug", "size": [0.09, 0.09, 0.1], "x": 0.4, "y": 0.2, "yaw": 0.5},
+        {"name": "teacup"},
+        {"name": "Rubik's cube", "size": [0.06, 0.06, 0.06]},
+    ],
+}
 MUG = (0.4, 0.2)
 
 
@@ -411,9 +466,14 @@ def test_stored_scene_is_completed_from_its_observed_objects(http) -> None:
 def test_inline_example_scenes_serve_the_methods_that_need_names_and_positions(http) -> None:
     """A robot's earlier observation of another table (surface + named objects + poses) is an
     example: kNN-Scene-Projection projects it onto the target, NeatNet encodes it."""
-    seen = {"surface": [1.2, 0.8], "objects": [
-        {"name": "dinner plate", "x": 0.0, "y": -0.15}, {"name": "fork", "x": -0.2, "y": -0.15, "yaw": 1.5},
-        {"name": "drinking glass", "x": 0.25, "y": 0.1}]}  # fmt: skip
+    seen = {
+        "surface": [1.2, 0.8],
+        "objects": [
+            {"name": "dinner plate", "x": 0.0, "y": -0.15},
+            {"name": "fork", "x": -0.2, "y": -0.15, "yaw": 1.5},
+            {"name": "drinking glass", "x": 0.25, "y": 0.1},
+        ],
+    }
     target = {"objects": [{"name": "plate"}, {"name": "wine glass"}], "surface": [1.2, 0.8]}
     projected, _ = ask(http, method="kNN-Scene-Projection", k=1, examples=[seen], target=target)
     assert (projected["plate"]["x"], projected["plate"]["y"]) == pytest.approx((0.0, -0.15), abs=1e-6)
@@ -429,8 +489,15 @@ def test_inline_example_scenes_serve_the_methods_that_need_names_and_positions(h
 
 
 def test_names_are_approximated_and_listed_and_only_a_name_without_any_usable_word_fails(http) -> None:
-    target = {"objects": [{"name": "airpods case", "x": 0.1, "y": 0.1}, {"name": "Coffee-Mug"}, {"name": "cofee cup"},
-                          {"name": "cofee"}], "surface": [1.2, 0.8]}  # fmt: skip
+    target = {
+        "objects": [
+            {"name": "airpods case", "x": 0.1, "y": 0.1},
+            {"name": "Coffee-Mug"},
+            {"name": "cofee cup"},
+            {"name": "cofee"},
+        ],
+        "surface": [1.2, 0.8],
+    }
     poses, body = ask(http, method="NeatNet", examples=EXAMPLES, target=target)
     assert list(poses) == ["Coffee-Mug", "cofee cup", "cofee"]
     listed = {a["name"]: a for a in body["approximated"]}
@@ -451,18 +518,38 @@ def test_names_are_approximated_and_listed_and_only_a_name_without_any_usable_wo
     [
         ({"target": {"objects": [{"name": "mug", "x": 0.1}]}}, ["body", "target", "objects", 0], "both x and y"),
         ({"examples": [{"objects": [{"name": "mug"}]}], "target": {"scene": "dining"}}, ["body", "examples", 0], "x and y"),
-        ({"examples": [{"scene": "dining", "objects": [{"name": "mug", "x": 0, "y": 0}]}], "target": {"scene": "dining"}},
-         ["body", "examples", 0], "scene and placements"),
-        ({"target": {"objects": [{"name": "mug", "x": 0.9, "y": 0.0}, {"name": "pen"}]}}, ["body", "target", "objects", 0, "x"],
-         "outside the surface"),
+        (
+            {"examples": [{"scene": "dining", "objects": [{"name": "mug", "x": 0, "y": 0}]}], "target": {"scene": "dining"}},
+            ["body", "examples", 0],
+            "scene and placements",
+        ),
+        (
+            {"target": {"objects": [{"name": "mug", "x": 0.9, "y": 0.0}, {"name": "pen"}]}},
+            ["body", "target", "objects", 0, "x"],
+            "outside the surface",
+        ),
         ({"target": {"objects": [{"name": "mug", "x": 0.1, "y": 0.0}]}}, ["body", "target"], "nothing to predict"),
-        ({"target": {"objects": [{"name": "Coffee Mug"}, {"name": "coffee-mug"}]}}, ["body", "target", "objects", 1, "name"], "twice"),
-        ({"target": {"scene": "dining", "placements": [{"object": "teapot", "x": 0, "y": 0}]}},
-         ["body", "target", "placements", 0, "object"], "teapot"),
-        ({"target": {"objects": [{"name": "mug"}], "placements": [{"object": "mug", "x": 0, "y": 0}]}}, ["body", "target", "placements"],
-         "go with target.scene"),
+        (
+            {"target": {"objects": [{"name": "Coffee Mug"}, {"name": "coffee-mug"}]}},
+            ["body", "target", "objects", 1, "name"],
+            "twice",
+        ),
+        (
+            {"target": {"scene": "dining", "placements": [{"object": "teapot", "x": 0, "y": 0}]}},
+            ["body", "target", "placements", 0, "object"],
+            "teapot",
+        ),
+        (
+            {"target": {"objects": [{"name": "mug"}], "placements": [{"object": "mug", "x": 0, "y": 0}]}},
+            ["body", "target", "placements"],
+            "go with target.scene",
+        ),
         ({"method": "NeatNet", "k": 2, "examples": EXAMPLES, "target": {"scene": "office"}}, ["body", "k"], "no option k"),
-        ({"method": "Weighted-kNN-Regression", "k": 0, "target": {"scene": "dining"}}, ["body", "k"], "greater than or equal to 1"),
+        (
+            {"method": "Weighted-kNN-Regression", "k": 0, "target": {"scene": "dining"}},
+            ["body", "k"],
+            "greater than or equal to 1",
+        ),
     ],
 )
 def test_bad_robot_requests_are_clear(client: TestClient, admin: dict, served: dict, body: dict, loc: list, words: str) -> None:
@@ -480,7 +567,9 @@ def test_models_fit_sets_k(settings, client: TestClient, admin: dict, served: di
     monkeypatch.setenv("TIDYSIM_DATA_DIR", str(settings.data_dir))
     get_settings.cache_clear()
     try:
-        assert main(["models", "fit", "--study", "sim", "--method", "Weighted-kNN-Regression", "--set", "k=1", "--test", "3"]) == 0
+        assert (
+            main(["models", "fit", "--study", "sim", "--method", "Weighted-kNN-Regression", "--set", "k=1", "--test", "3"]) == 0
+        )
         assert "fitted Weighted-kNN-Regression" in capsys.readouterr().out
         r = post(client, admin, method="Weighted-kNN-Regression", target=DESK)  # the newest version: k = 1
         teacup = next(p for p in r.json()["poses"] if p["name"] == "teacup")
@@ -509,20 +598,29 @@ def test_inline_answers_stay_on_the_target_surface_and_objects_that_cannot_fit_a
     footprint on the surface (Weighted-kNN with k = 1 would put the teacup on the small mug's spot,
     half over the edge); objects whose footprints cannot fit are a 422 saying so."""
     surface = (0.4, 0.3)
-    shelf = {"surface": list(surface), "objects": [
-        {"name": "coffee mug", "size": [0.01, 0.01, 0.1], "x": 0.19, "y": 0.1},
-        {"name": "computer keyboard", "size": [0.3, 0.1, 0.03], "x": -0.05, "y": -0.09},
-        {"name": "teacup", "size": [0.1, 0.1, 0.08]}, {"name": "pencil case", "size": [0.2, 0.06, 0.04]},
-        {"name": "Rubik's cube", "size": [0.06, 0.06, 0.06]}]}  # fmt: skip
+    shelf = {
+        "surface": list(surface),
+        "objects": [
+            {"name": "coffee mug", "size": [0.01, 0.01, 0.1], "x": 0.19, "y": 0.1},
+            {"name": "computer keyboard", "size": [0.3, 0.1, 0.03], "x": -0.05, "y": -0.09},
+            {"name": "teacup", "size": [0.1, 0.1, 0.08]},
+            {"name": "pencil case", "size": [0.2, 0.06, 0.04]},
+            {"name": "Rubik's cube", "size": [0.06, 0.06, 0.06]},
+        ],
+    }
     sizes = {o["name"]: o["size"] for o in shelf["objects"]}
     for method in ["Nearest-Neighbour", "Weighted-kNN-Regression", "Mean-With-Offset", "NeatNet"]:
         poses, _ = ask(http, method=method, examples=EXAMPLES, target=shelf)
         assert list(poses) == ["teacup", "pencil case", "Rubik's cube"], method
         assert all(on_the_surface(p, sizes[name], surface) for name, p in poses.items()), (method, poses)
     copied, _ = ask(http, method="Weighted-kNN-Regression", k=1, target=shelf)
-    assert (copied["teacup"]["x"], copied["teacup"]["y"]) == pytest.approx((surface[0] / 2 - 0.05, 0.1))  # moved back onto the shelf
+    teacup = (copied["teacup"]["x"], copied["teacup"]["y"])
+    assert teacup == pytest.approx((surface[0] / 2 - 0.05, 0.1))  # moved back onto the shelf
 
-    crowded = {"surface": [0.5, 0.5], "objects": [{"name": n, "size": [0.3, 0.3, 0.1]} for n in ["box", "bin", "crate", "basket"]]}
+    crowded = {
+        "surface": [0.5, 0.5],
+        "objects": [{"name": n, "size": [0.3, 0.3, 0.1]} for n in ["box", "bin", "crate", "basket"]],
+    }
     r = http.post("/predict", json={"study": "sim", "method": "NeatNet", "examples": EXAMPLES, "target": crowded})
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "target", "objects"]
     assert "cannot all fit" in r.json()["detail"][0]["msg"] and "0.36 m^2" in r.json()["detail"][0]["msg"]
@@ -536,11 +634,18 @@ def test_neatnet_scales_an_inline_target_by_its_own_surface(http) -> None:
     """The same table at half the size, its observed objects at half the distances from the
     centre: NeatNet sees the same normalised scene and answers at half the distances (an unknown
     scene is scaled by its surface's half-diagonal, not by the largest trained scene)."""
+
     def table(factor: float) -> dict:
-        return {"surface": [1.2 * factor, 0.8 * factor], "objects": [
-            {"name": "coffee mug", "size": [0.01, 0.01, 0.1], "x": 0.3 * factor, "y": 0.2 * factor},
-            {"name": "notebook", "size": [0.01, 0.01, 0.02], "x": -0.2 * factor, "y": -0.1 * factor},
-            {"name": "teacup", "size": [0.01, 0.01, 0.08]}, {"name": "pen", "size": [0.01, 0.01, 0.01]}]}  # fmt: skip
+        return {
+            "surface": [1.2 * factor, 0.8 * factor],
+            "objects": [
+                {"name": "coffee mug", "size": [0.01, 0.01, 0.1], "x": 0.3 * factor, "y": 0.2 * factor},
+                {"name": "notebook", "size": [0.01, 0.01, 0.02], "x": -0.2 * factor, "y": -0.1 * factor},
+                {"name": "teacup", "size": [0.01, 0.01, 0.08]},
+                {"name": "pen", "size": [0.01, 0.01, 0.01]},
+            ],
+        }
+
     full, _ = ask(http, method="NeatNet", examples=EXAMPLES, target=table(1.0))
     half, _ = ask(http, method="NeatNet", examples=EXAMPLES, target=table(0.5))
     for name in ["teacup", "pen"]:
@@ -553,14 +658,33 @@ def test_an_inline_target_that_is_a_trained_scene_is_answered_as_that_scene(http
     gets the stored scene's answer - its normalisation, and NeatNet's shrinkage towards the user's
     example of it - and Mean-Position, which needs the scene's training data, answers it too; the
     answer keeps the ids and names asked with."""
-    names = {"plate": "Dinner Plate", "fork": "fork", "knife": "knife", "cup": "coffee cup", "spoon": "spoon", "glass": "water glass",
-             "napkin": "napkin", "bowl": "soup bowl", "salt": "salt shaker", "pepper": "pepper shaker"}  # fmt: skip
+    names = {
+        "plate": "Dinner Plate",
+        "fork": "fork",
+        "knife": "knife",
+        "cup": "coffee cup",
+        "spoon": "spoon",
+        "glass": "water glass",
+        "napkin": "napkin",
+        "bowl": "soup bowl",
+        "salt": "salt shaker",
+        "pepper": "pepper shaker",
+    }
     observed = {p["object"]: p for p in EXAMPLES[0]["placements"]}
-    inline = {"surface": [1.2, 0.8], "objects": [
-        {"name": names[o], **({"x": observed[o]["x"], "y": observed[o]["y"], "yaw": observed[o].get("yaw", 0.0)} if o in observed else {})}
-        for o in reversed(list(names))]}  # fmt: skip
+    inline = {
+        "surface": [1.2, 0.8],
+        "objects": [
+            {
+                "name": names[o],
+                **({"x": observed[o]["x"], "y": observed[o]["y"], "yaw": observed[o].get("yaw", 0.0)} if o in observed else {}),
+            }
+            for o in reversed(list(names))
+        ],
+    }
     for method in ["NeatNet", "Mean-Position", "Weighted-kNN-Regression"]:
-        _, stored = ask(http, method=method, examples=EXAMPLES, target={"scene": "dining", "placements": EXAMPLES[0]["placements"]})
+        _, stored = ask(
+            http, method=method, examples=EXAMPLES, target={"scene": "dining", "placements": EXAMPLES[0]["placements"]}
+        )
         _, sent = ask(http, method=method, examples=EXAMPLES, target=inline)
         by_id = {p["object"]: p for p in stored["poses"]}
         assert [p["name"] for p in sent["poses"]] == [names[o] for o in reversed(list(names)) if o not in observed], method
@@ -582,8 +706,9 @@ def phrase_fitted(tmp_path_factory, fitted: dict) -> Path:
     before = embeddings.SETTINGS.source
     embeddings.configure("all-minilm-l6-v2", embeddings.SETTINGS.cache_dir)
     try:
-        method, _ = fit_method(fitted["dataset"], "NeatNet", SCENES, n_test=3, seed=0, epochs=10, work_dir=work / "net",
-                               overrides={"lr": 0.02})  # fmt: skip
+        method, _ = fit_method(
+            fitted["dataset"], "NeatNet", SCENES, n_test=3, seed=0, epochs=10, work_dir=work / "net", overrides={"lr": 0.02}
+        )
     finally:
         embeddings.configure(before, embeddings.SETTINGS.cache_dir)
     assert method.trained.words.source == "all-minilm-l6-v2" and embeddings.SETTINGS.source != "all-minilm-l6-v2"
@@ -596,9 +721,14 @@ def test_names_are_checked_with_the_versions_word_vectors(settings, http, phrase
     approximated (the phrase model reads word pieces) and a name of no known word is placed;
     the GloVe version of the same study, on the same server, approximates and refuses them."""
     with session_scope(settings) as session:
-        row = model_registry.register_version(session, crud.get_study(session, "sim"), phrase_fitted, settings.data_dir / "models")
+        row = model_registry.register_version(
+            session, crud.get_study(session, "sim"), phrase_fitted, settings.data_dir / "models"
+        )
         version = row.version
-    target = {"objects": [{"name": "airpods case", "x": 0.1, "y": 0.1}, {"name": "cofee"}, {"name": "qwxv zzkj"}], "surface": [1.2, 0.8]}
+    target = {
+        "objects": [{"name": "airpods case", "x": 0.1, "y": 0.1}, {"name": "cofee"}, {"name": "qwxv zzkj"}],
+        "surface": [1.2, 0.8],
+    }
     body = {"study": "sim", "method": "NeatNet", "examples": EXAMPLES, "target": target}
     r = http.post("/predict", json=body)  # the newest NeatNet version: the phrase one
     assert r.status_code == 200, r.text

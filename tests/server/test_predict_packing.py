@@ -24,8 +24,16 @@ def neatnet(tmp_path_factory):
     """A NeatNet with the observed-object context, fitted briefly on a small simulated study."""
 
     dataset, _ = simulate_dataset("sim", SCENES, 8, seed=0)
-    method, _ = fit_method(dataset, "NeatNet", SCENES, n_test=2, seed=0, epochs=5, work_dir=tmp_path_factory.mktemp("fit"),
-                           overrides={"lr": 0.02, "observed_input": True})  # fmt: skip
+    method, _ = fit_method(
+        dataset,
+        "NeatNet",
+        SCENES,
+        n_test=2,
+        seed=0,
+        epochs=5,
+        work_dir=tmp_path_factory.mktemp("fit"),
+        overrides={"lr": 0.02, "observed_input": True},
+    )
     return method
 
 
@@ -35,8 +43,11 @@ def reference(trained, examples: list, target) -> dict[str, Pose]:
     objs = target.objects()
     objects = [(ex.scene, o) for ex in examples for o in ex.scene.objects] + [(target.scene, o) for o in objs]
     index = ObjectIndex.build(objects, trained.words, c.word_dim, c.feature_dim)
-    encoder = pack_scenes([known_instance(0, ex.scene, ex.placements, index, trained.normaliser, c.position_size) for ex in examples],
-                          1, c.position_size)  # fmt: skip
+    encoder = pack_scenes(
+        [known_instance(0, ex.scene, ex.placements, index, trained.normaliser, c.position_size) for ex in examples],
+        1,
+        c.position_size,
+    )
     seen = target.observed
     known = np.array([o.id in seen for o in objs])
     poses = np.array([(seen[o.id].x, seen[o.id].y, seen[o.id].yaw) if o.id in seen else (0.0, 0.0, 0.0) for o in objs])
@@ -50,7 +61,9 @@ def reference(trained, examples: list, target) -> dict[str, Pose]:
     with torch.no_grad():
         mu, _ = model.user_vectors(table, encoder)
         s = model.node_semantics(table, decoder.node_object)
-        observation = Observation(decoder.visible, decoder.observed_positions(), model.semantic.inputs(table)[decoder.node_object.flatten()])
+        observation = Observation(
+            decoder.visible, decoder.observed_positions(), model.semantic.inputs(table)[decoder.node_object.flatten()]
+        )
         pred = model.decode(s, decoder.present, mu[decoder.scene_user], observation)
     yaw = yaw_from_output(pred)[0].numpy() if c.predict_yaw else np.zeros(len(objs))
     xy = trained.normaliser.denormalise(target.scene, pred[0, : len(objs), :2].numpy())
@@ -68,15 +81,25 @@ def inline(names: list[str], seen: dict[int, tuple[float, float]], surface=None,
 
 def requests() -> list:
     office, dining = get_scene("office"), get_scene("dining")
-    out = [inline(["mug", "laptop", "stapler", "notebook", "pen"], {0: (0.2, 0.1), 3: (-0.3, -0.2)}),
-           inline(["t-shirt", "sock", "towel"], {1: (0.1, 0.1)}, scene_id="request-target"),
-           inline(["t shirt", "sock", "towel", "pillow"], {1: (-0.1, 0.0), 3: (0.2, -0.1)}, scene_id="request-target")]  # fmt: skip
+    out = [
+        inline(["mug", "laptop", "stapler", "notebook", "pen"], {0: (0.2, 0.1), 3: (-0.3, -0.2)}),
+        inline(["t-shirt", "sock", "towel"], {1: (0.1, 0.1)}, scene_id="request-target"),
+        inline(["t shirt", "sock", "towel", "pillow"], {1: (-0.1, 0.0), 3: (0.2, -0.1)}, scene_id="request-target"),
+    ]
     ids = office.object_ids  # a stored scene, half of it observed
-    out.append((UserExamples("u", {"office": {o: Pose(0.05 * i - 0.2, 0.02 * i - 0.1, 0.1) for i, o in enumerate(ids[:5])}}),
-                type(out[0][1])(office, ids[5:])))  # fmt: skip
+    out.append(
+        (
+            UserExamples("u", {"office": {o: Pose(0.05 * i - 0.2, 0.02 * i - 0.1, 0.1) for i, o in enumerate(ids[:5])}}),
+            type(out[0][1])(office, ids[5:]),
+        )
+    )
     ids = dining.object_ids
-    out.append((UserExamples("v", {"dining": {o: Pose(0.1 - 0.04 * i, 0.05, 0.0) for i, o in enumerate(ids[::2])}}),
-                type(out[0][1])(dining, [o for o in ids if o not in ids[::2]])))  # fmt: skip
+    out.append(
+        (
+            UserExamples("v", {"dining": {o: Pose(0.1 - 0.04 * i, 0.05, 0.0) for i, o in enumerate(ids[::2])}}),
+            type(out[0][1])(dining, [o for o in ids if o not in ids[::2]]),
+        )
+    )
     return out
 
 
@@ -97,8 +120,12 @@ def test_an_answer_does_not_depend_on_the_requests_batched_with_it(neatnet) -> N
     so not its word vector; and a request whose target needs the latent fit rides along."""
     batch = requests()
     dining = get_scene("dining")
-    batch.append((UserExamples("w", {"office": {o: Pose(0.01 * i, -0.02 * i) for i, o in enumerate(get_scene("office").object_ids)}}),
-                  type(batch[0][1])(dining, dining.object_ids)))  # fmt: skip
+    batch.append(
+        (
+            UserExamples("w", {"office": {o: Pose(0.01 * i, -0.02 * i) for i, o in enumerate(get_scene("office").object_ids)}}),
+            type(batch[0][1])(dining, dining.object_ids),
+        )
+    )
     together = neatnet.predict_many(batch)
     for request, answer in zip(batch, together):
         alone = neatnet.predict_many([request])[0]

@@ -51,8 +51,9 @@ def test_unknown_tickets_and_tokens_do_not_count_as_malformed(settings: Settings
     with TestClient(app, client=("203.0.113.22", 5000)) as ui:
         for _ in range(10):
             assert ui.post("/api/handoff/redeem", json={"kind": "participant", "ticket": "made-up"}).status_code == 404
-            assert ui.put("/api/participant/scenes/abstract_1/draft", json={"seq": 1, "placements": []},
-                          headers=bearer("tsp_made_up_token_of_no_one_at_all")).status_code == 401  # fmt: skip
+            stranger = bearer("tsp_made_up_token_of_no_one_at_all")
+            saved = ui.put("/api/participant/scenes/abstract_1/draft", json={"seq": 1, "placements": []}, headers=stranger)
+            assert saved.status_code == 401
 
 
 def test_the_limit_is_counted_in_the_database_for_every_process(settings: Settings, study: str) -> None:

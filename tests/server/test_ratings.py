@@ -41,13 +41,19 @@ def trained(tmp_path_factory) -> dict:
     work = tmp_path_factory.mktemp("rating")
     dataset, truth = simulate_dataset("sim", SCENES, 12, seed=1)
     save_truth(truth, work / "truth.json")
-    method, split = fit_method(dataset, "NeatNet", SCENES, n_test=3, seed=0, epochs=20, work_dir=work / "nn",
-                               overrides={"lr": 0.02})  # fmt: skip
+    method, split = fit_method(
+        dataset, "NeatNet", SCENES, n_test=3, seed=0, epochs=20, work_dir=work / "nn", overrides={"lr": 0.02}
+    )
     save_method(method, work / "neatnet.pt")
     baseline, _ = fit_method(dataset, "Mean-Position", SCENES, n_test=3, seed=0, epochs=None, work_dir=work / "mp")
     save_method(baseline, work / "mean.pt")
-    return {"dataset": dataset, "truth": work / "truth.json", "neatnet": work / "neatnet.pt",
-            "mean": work / "mean.pt", "test_ids": split.test_ids}  # fmt: skip
+    return {
+        "dataset": dataset,
+        "truth": work / "truth.json",
+        "neatnet": work / "neatnet.pt",
+        "mean": work / "mean.pt",
+        "test_ids": split.test_ids,
+    }
 
 
 @pytest.fixture
@@ -59,8 +65,9 @@ def served(settings, trained: dict, monkeypatch) -> dict:
         datasets.import_dataset(session, trained["dataset"])
         study = crud.get_study(session, "sim")
         store = settings.data_dir / "models"
-        model_registry.register_version(session, study, trained["neatnet"], store, activate=True,
-                                        metrics={"test_participants": trained["test_ids"]})  # fmt: skip
+        model_registry.register_version(
+            session, study, trained["neatnet"], store, activate=True, metrics={"test_participants": trained["test_ids"]}
+        )
         model_registry.register_version(session, study, trained["mean"], store)
     real_generate = ratings.generate
 
@@ -92,9 +99,11 @@ def stored_items(settings, round_name: str) -> dict[str, list[m.RatingItem]]:
     with session_scope(settings) as session:
         round_ = ratings.get_round(session, crud.get_study(session, "sim"), round_name)
         rows = session.execute(
-            select(m.Rater.public_id, m.RatingItem).join(m.RatingItem, m.RatingItem.rater_id == m.Rater.id)
-            .where(m.Rater.round_id == round_.id).order_by(m.RatingItem.position)
-        ).all()  # fmt: skip
+            select(m.Rater.public_id, m.RatingItem)
+            .join(m.RatingItem, m.RatingItem.rater_id == m.Rater.id)
+            .where(m.Rater.round_id == round_.id)
+            .order_by(m.RatingItem.position)
+        ).all()
         out: dict[str, list] = defaultdict(list)
         for rater_id, item in rows:
             session.expunge(item)
@@ -107,8 +116,11 @@ def rate_all(client: TestClient, rater: dict, value) -> dict[str, float]:
     given = {}
     for item in listing["items"]:
         given[item["item_id"]] = value(item)
-        r = client.put(f"/api/rater/items/{item['item_id']}", json={"seq": item["seq"] + 1, "rating": given[item["item_id"]]},
-                       headers=bearer(rater["token"]))  # fmt: skip
+        r = client.put(
+            f"/api/rater/items/{item['item_id']}",
+            json={"seq": item["seq"] + 1, "rating": given[item["item_id"]]},
+            headers=bearer(rater["token"]),
+        )
         assert r.status_code == 200 and r.json()["applied"], r.text
     return given
 
@@ -149,8 +161,8 @@ def test_round_errors_are_clear(client: TestClient, admin: dict, served: dict) -
 def test_round_over_the_cli(cli_env, served: dict, capsys) -> None:
     rater = served["test_ids"][1]
     niceness = os.nice(0)
-    assert main(["ratings", "create", "--study", "sim", "--name", "cli-round", "--participants", rater,
-                 "--experiments", "known-scene"]) == 0
+    command = ["ratings", "create", "--study", "sim", "--name", "cli-round"]
+    assert main([*command, "--participants", rater, "--experiments", "known-scene"]) == 0
     assert os.nice(0) == niceness  # generation yields the CPU in a process of its own, never the caller's
     printed = capsys.readouterr().out
     assert "1 raters, 10 arrangements" in printed and f"participant {rater}: http://" in printed and "/rate#tsr_" in printed
@@ -205,8 +217,9 @@ def test_order_is_shuffled_per_rater(client: TestClient, admin: dict, settings, 
     pid = served["test_ids"][0]
     create(client, admin, "seed0", participants=[pid], seed=0)
     create(client, admin, "seed1", participants=[pid], seed=1)
-    order = {name: [(i.scene_pk, i.method) for i in next(iter(stored_items(settings, name).values()))]
-             for name in ("seed0", "seed1")}  # fmt: skip
+    order = {
+        name: [(i.scene_pk, i.method) for i in next(iter(stored_items(settings, name).values()))] for name in ("seed0", "seed1")
+    }
     assert sorted(order["seed0"]) == sorted(order["seed1"]) and order["seed0"] != order["seed1"]
     both = create(client, admin, "both", participants=served["test_ids"][:2], seed=0)
     lists = stored_items(settings, "both")
@@ -226,7 +239,11 @@ def test_rating_autosave_is_idempotent_by_seq(client: TestClient, admin: dict, s
     path = f"/api/rater/items/{item['item_id']}"
     assert item["rating"] is None and item["seq"] == 0
     assert client.put(path, json={"seq": 2, "rating": 7}, headers=headers).json() == {
-        "item_id": item["item_id"], "seq": 2, "rating": 7.0, "applied": True}  # fmt: skip
+        "item_id": item["item_id"],
+        "seq": 2,
+        "rating": 7.0,
+        "applied": True,
+    }
     replay = client.put(path, json={"seq": 2, "rating": 3}, headers=headers).json()
     late = client.put(path, json={"seq": 1, "rating": 1}, headers=headers).json()
     assert (replay["applied"], replay["rating"], late["applied"], late["rating"]) == (False, 7.0, False, 7.0)
@@ -284,8 +301,10 @@ def test_results_reflect_exactly_the_ratings(client: TestClient, admin: dict, se
     wishes = [{"NeatNet": 8.5, "Pose-Graph": 3.0}, {"NeatNet": 2.0, "Pose-Graph": 6.5}, {}]
     given: dict[str, float] = {}
     for k, (rater, likes) in enumerate(zip(out["raters"], wishes)):
+
         def value(item: dict, k: int = k, likes: dict = likes) -> float:
             return likes.get(method_of[item["item_id"]], float((k * 3 + item["position"]) % 11))
+
         if k < 2:
             given |= rate_all(client, rater, value)
             assert client.post("/api/rater/submit", headers=bearer(rater["token"])).status_code == 200
@@ -318,8 +337,10 @@ def test_results_reflect_exactly_the_ratings(client: TestClient, admin: dict, se
             assert row["method"] == item.method and row["scene"] == scene_ids[item.scene_pk]
             assert row["rating"] == ("" if item.public_id not in given else str(given[item.public_id]))
 
-    assert main_ok(["ratings", "results", "--name", "r1", "--format", "json"], capsys) and \
-        json.loads(capsys.readouterr().out) == result  # fmt: skip
+    assert (
+        main_ok(["ratings", "results", "--name", "r1", "--format", "json"], capsys)
+        and json.loads(capsys.readouterr().out) == result
+    )
     assert main_ok(["ratings", "results", "--name", "r1"], capsys)
     text = capsys.readouterr().out
     neat = cells[("known-scene", "dining", "NeatNet")]
@@ -367,13 +388,19 @@ def test_one_round_name_in_two_studies(client: TestClient, admin: dict, settings
 
     create(client, admin, "r1", participants=[served["test_ids"][0]])
     renamed = {p.id: "two-" + p.id for p in served["dataset"].participants}
-    copy = served["dataset"].model_copy(update={
-        "participants": [p.model_copy(update={"id": renamed[p.id]}) for p in served["dataset"].participants]})
+    copy = served["dataset"].model_copy(
+        update={"participants": [p.model_copy(update={"id": renamed[p.id]}) for p in served["dataset"].participants]}
+    )
     with session_scope(settings) as session:
         datasets.import_dataset(session, copy, "two")
-        model_registry.register_version(session, crud.get_study(session, "two"), served["neatnet"],
-                                        settings.data_dir / "models", activate=True,
-                                        metrics={"test_participants": [renamed[i] for i in served["test_ids"]]})
+        model_registry.register_version(
+            session,
+            crud.get_study(session, "two"),
+            served["neatnet"],
+            settings.data_dir / "models",
+            activate=True,
+            metrics={"test_participants": [renamed[i] for i in served["test_ids"]]},
+        )
         two = {"Authorization": f"Bearer {crud.create_api_key(session, 'two only', ['two'])}"}
     body = {"name": "r1", "experiments": KNOWN, "participants": [renamed[served["test_ids"][1]]]}
     r = client.post("/api/studies/two/rating-rounds", json=body, headers=two)
@@ -386,12 +413,15 @@ def test_one_round_name_in_two_studies(client: TestClient, admin: dict, settings
     twos = client.get("/api/studies/two/rating-rounds/r1/results?format=csv", headers=admin).text
     assert served["test_ids"][0] in sims and "two-" not in sims and renamed[served["test_ids"][1]] in twos
     r = client.get("/api/rating-rounds/r1/results", headers=admin)
-    assert r.status_code == 409 and r.json()["detail"] == "the studies sim, two each have a rating round named 'r1': name the study"
+    assert (
+        r.status_code == 409 and r.json()["detail"] == "the studies sim, two each have a rating round named 'r1': name the study"
+    )
 
     assert main(["ratings", "results", "--name", "r1"]) == 2
     assert capsys.readouterr().err == (
         "tidysim: error: the studies sim, two each have a rating round named 'r1': give --study, "
-        "e.g. `tidysim ratings results --name r1 --study sim`\n")
+        "e.g. `tidysim ratings results --name r1 --study sim`\n"
+    )
     assert main(["ratings", "results", "--name", "r1", "--study", "two", "--format", "csv"]) == 0
     assert capsys.readouterr().out == twos
     assert main(["ratings", "results", "--name", "r1", "--study", "nosuch"]) == 2

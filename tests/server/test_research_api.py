@@ -54,7 +54,10 @@ def test_bad_study_definitions(client: TestClient, admin: dict, study: str) -> N
     assert unknown.status_code == 422 and unknown.json()["detail"][0]["loc"] == ["body", "scenes", 1]
     twice = client.post("/api/studies", json={"name": "s3", "scenes": ["dining", "dining"]}, headers=admin)
     assert twice.status_code == 422
-    assert client.get("/api/studies", headers=admin).json()[0]["name"] == study and len(client.get("/api/studies", headers=admin).json()) == 1
+    assert (
+        client.get("/api/studies", headers=admin).json()[0]["name"] == study
+        and len(client.get("/api/studies", headers=admin).json()) == 1
+    )
 
 
 def test_scenes_and_participants_listing(client: TestClient, admin: dict, study: str) -> None:
@@ -119,6 +122,7 @@ def _scale(factor: float, shift: float = 0.0):
             for a in p["arrangements"]:
                 for pl in a["placements"]:
                     pl["x"], pl["y"] = pl["x"] * factor + shift, pl["y"] * factor + shift
+
     return change
 
 
@@ -149,7 +153,9 @@ def test_import_refuses_what_the_participant_api_refuses(client: TestClient, adm
     assert r.status_code == 422, (problem, r.text)
     detail = r.json()["detail"]
     named = json.dumps(detail)
-    assert "participants" in named and ("q_" in named or any(e["loc"][:3] == ["body", "participants", e["loc"][2]] for e in detail))
+    assert "participants" in named and (
+        "q_" in named or any(e["loc"][:3] == ["body", "participants", e["loc"][2]] for e in detail)
+    )
     assert "5000" not in named and "e+308" not in named  # the input is not echoed
     assert client.get("/api/studies/copy", headers=admin).status_code == 404
     assert [p["participant_id"] for p in client.get(f"/api/studies/{study}/participants", headers=admin).json()] == pids

@@ -14,11 +14,11 @@ from server.ui.panel import SidePanel, plain, scene_task, scene_title
 from sim_scenes.catalog import get_scene
 
 PAYLOADS = [
-    '<iframe srcdoc="<script>parent.postMessage(localStorage.getItem(\'tidysim:pilot\'), \'*\')</script>"></iframe>',
+    "<iframe srcdoc=\"<script>parent.postMessage(localStorage.getItem('tidysim:pilot'), '*')</script>\"></iframe>",
     "<img src=x onerror=\"fetch('https://evil.example/?'+localStorage.getItem('tidysim:pilot'))\">",
     '<meta http-equiv="refresh" content="0;url=https://evil.example/">',
     "[Continue](javascript:alert(document.domain))",
-    "<a href=\"javascript:alert(1)\">Continue</a>",
+    '<a href="javascript:alert(1)">Continue</a>',
     "![x](data:text/html,<script>alert(1)</script>)",
     "**bold**, `code`, # heading\n\n- a list\n1. item",
 ]
@@ -43,6 +43,13 @@ def rendered(markdown: str) -> Tags:
     return tags
 
 
+def unescaped(html: str) -> str:
+    """`html` with the entities the renderer writes for quotes, angle brackets and ampersands undone."""
+    for entity, character in (("&quot;", '"'), ("&lt;", "<"), ("&gt;", ">"), ("&amp;", "&")):
+        html = html.replace(entity, character)
+    return html
+
+
 def scene_with(text: str):
     scene = get_scene("dining")
     objects = [scene.objects[0].model_copy(update={"label": text}), *scene.objects[1:]]
@@ -55,13 +62,15 @@ def test_scene_text_stays_text_in_the_side_panel(payload: str) -> None:
     for text in (scene_title(scene, 0, 2), scene_task(scene, 0)):
         header = rendered(text)
         assert header.tags <= OWN_MARKUP and header.attributes == [], header.tags
-        assert payload.splitlines()[0] in RENDER.render(text).replace("&quot;", '"').replace("&lt;", "<").replace(
-            "&gt;", ">").replace("&amp;", "&")  # fmt: skip
+        assert payload.splitlines()[0] in unescaped(RENDER.render(text))
     note = SimpleNamespace(content="", visible=False)
     panel = SimpleNamespace(scene=scene, selected_note=note, selection_buttons=[], overlap=note, edge=note)
     first = scene.objects[0].id
-    for show in (lambda: SidePanel.show_selection(panel, first), lambda: SidePanel.show_overlaps(panel, {first}),
-                 lambda: SidePanel.show_edge_stop(panel, first)):  # fmt: skip
+    for show in (
+        lambda: SidePanel.show_selection(panel, first),
+        lambda: SidePanel.show_overlaps(panel, {first}),
+        lambda: SidePanel.show_edge_stop(panel, first),
+    ):
         show()
         shown = rendered(note.content)
         assert shown.tags <= OWN_MARKUP and shown.attributes == [], (note.content, shown.tags)

@@ -20,11 +20,16 @@ from tests.server.test_research_api import finish_participant
 def scene_data(scene_id: str, objects: int = 3, **changes: object) -> dict:
     """A small authored scene: `objects` boxes on a 1 x 0.6 m counter."""
     return {
-        "id": scene_id, "title": f"Scene {scene_id}", "kind": "real", "instructions": "Tidy up.",
+        "id": scene_id,
+        "title": f"Scene {scene_id}",
+        "kind": "real",
+        "instructions": "Tidy up.",
         "surface": {"width": 1.0, "depth": 0.6, "legs": False},
-        "objects": [{"id": f"thing_{i}", "name": "box", "label": f"Thing {i}", "mesh": {"builder": "box"},
-                     "size": [0.1, 0.1, 0.05]} for i in range(objects)],
-    } | changes  # fmt: skip
+        "objects": [
+            {"id": f"thing_{i}", "name": "box", "label": f"Thing {i}", "mesh": {"builder": "box"}, "size": [0.1, 0.1, 0.05]}
+            for i in range(objects)
+        ],
+    } | changes
 
 
 def write_scene(folder: Path, scene_id: str, **changes: object) -> Path:
@@ -63,7 +68,9 @@ def test_added_scenes_reach_a_server_on_another_host(cli_env: Settings, admin: d
     assert main(["import", str(dataset), "--study", "lab_copy"]) == 0
 
 
-def test_adding_a_bundled_id_with_another_definition_is_refused_and_stores_nothing(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:
+def test_adding_a_bundled_id_with_another_definition_is_refused_and_stores_nothing(
+    cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys
+) -> None:
     ours = yaml.safe_load((SCENES_DIR / "bathroom_shelf.yaml").read_text()) | {"title": "Our bathroom shelf"}
     (tmp_path / "bathroom_shelf.yaml").write_text(yaml.safe_dump(ours))
     good = write_scene(tmp_path, "kitchen")
@@ -74,7 +81,9 @@ def test_adding_a_bundled_id_with_another_definition_is_refused_and_stores_nothi
     assert "kitchen" not in listed and listed["bathroom_shelf"]["title"] == "Bathroom shelf"  # all or nothing
 
 
-def test_an_invalid_file_is_named_and_nothing_is_added(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:
+def test_an_invalid_file_is_named_and_nothing_is_added(
+    cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys
+) -> None:
     good = write_scene(tmp_path, "kitchen")
     bad = write_scene(tmp_path, "bad", objects=0)
     assert main(["scenes", "add", str(good), str(bad)]) == 2
@@ -85,7 +94,9 @@ def test_an_invalid_file_is_named_and_nothing_is_added(cli_env: Settings, admin:
     assert "kitchen" not in scene_rows(client, admin)
 
 
-def test_versions_are_assigned_and_studies_keep_theirs(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:
+def test_versions_are_assigned_and_studies_keep_theirs(
+    cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys
+) -> None:
     path = write_scene(tmp_path, "kitchen")
     assert main(["scenes", "add", str(path)]) == 0
     assert client.post("/api/studies", json={"name": "before", "scenes": ["kitchen"]}, headers=admin).status_code == 201
@@ -93,7 +104,9 @@ def test_versions_are_assigned_and_studies_keep_theirs(cli_env: Settings, admin:
     assert main(["scenes", "add", str(path)]) == 0
     assert "added kitchen v2" in capsys.readouterr().out and scene_rows(client, admin)["kitchen"]["objects"] == 4
     assert client.post("/api/studies", json={"name": "after", "scenes": ["kitchen"]}, headers=admin).status_code == 201
-    versions = {name: client.get(f"/api/studies/{name}/export", headers=admin).json()["scenes"][0] for name in ("before", "after")}
+    versions = {
+        name: client.get(f"/api/studies/{name}/export", headers=admin).json()["scenes"][0] for name in ("before", "after")
+    }
     assert (versions["before"]["version"], len(versions["before"]["objects"])) == (1, 3)
     assert (versions["after"]["version"], len(versions["after"]["objects"])) == (2, 4)
     path.write_text(yaml.safe_dump(scene_data("kitchen")))  # back to the first definition: its row again, no v3
@@ -101,7 +114,9 @@ def test_versions_are_assigned_and_studies_keep_theirs(cli_env: Settings, admin:
     assert scene_rows(client, admin)["kitchen"]["version"] == 1
 
 
-def test_import_of_a_bundled_id_with_another_definition_is_refused(cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys) -> None:
+def test_import_of_a_bundled_id_with_another_definition_is_refused(
+    cli_env: Settings, admin: dict, client: TestClient, tmp_path: Path, capsys
+) -> None:
     body = {"name": "paper", "scenes": ["abstract_1", "dining"]}
     assert client.post("/api/studies", json=body, headers=admin).status_code == 201
     finish_participant(client, "paper", "A")
@@ -151,7 +166,9 @@ def test_list_shows_every_source_and_names_problems(cli_env: Settings, tmp_path:
     assert f"scene folder {tmp_path / 'missing'} does not exist" in captured.err
 
 
-def test_validate_checks_the_bundled_files_the_folders_or_the_files_given(cli_env: Settings, tmp_path: Path, monkeypatch, capsys) -> None:
+def test_validate_checks_the_bundled_files_the_folders_or_the_files_given(
+    cli_env: Settings, tmp_path: Path, monkeypatch, capsys
+) -> None:
     assert main(["scenes", "validate"]) == 0
     assert f"{len(catalog())} of {len(catalog())} scene file(s) valid" in capsys.readouterr().out
     bad = write_scene(tmp_path, "bad_builder", objects=2)

@@ -49,8 +49,12 @@ def a_study_in_use(client: TestClient, settings: Settings, admin: dict, study: s
         r = client.post(f"/api/studies/{study}/enrol", json={"consent": True, "external_id": external_id, "resume_token": held})
         secrets.append(r.json()["token"])
     headers = bearer(secrets[1])
-    client.put("/api/participant/scenes/abstract_1/draft", json={"seq": 1, "placements": full_placements("abstract_1")}, headers=headers)
-    client.post("/api/participant/scenes/abstract_1/submit", json={"seq": 2, "placements": full_placements("abstract_1")}, headers=headers)
+    client.put(
+        "/api/participant/scenes/abstract_1/draft", json={"seq": 1, "placements": full_placements("abstract_1")}, headers=headers
+    )
+    client.post(
+        "/api/participant/scenes/abstract_1/submit", json={"seq": 2, "placements": full_placements("abstract_1")}, headers=headers
+    )
     client.get("/api/participant/me", headers=bearer(secrets[1] + "x"))
     secrets.append(make_rater(settings)[2])
     with session_scope(settings) as session:
@@ -90,9 +94,11 @@ def test_every_credential_check_ends_in_a_constant_time_comparison(
         calls.append((a, b))
         return real_compare(a, b)
 
-    token = {"participant": lambda: client.post(f"/api/studies/{study}/enrol", json={"consent": True}).json()["token"],
-             "researcher": lambda: admin["Authorization"].split()[1],
-             "rater": lambda: make_rater(settings)[2]}[credential]()  # fmt: skip
+    token = {
+        "participant": lambda: client.post(f"/api/studies/{study}/enrol", json={"consent": True}).json()["token"],
+        "researcher": lambda: admin["Authorization"].split()[1],
+        "rater": lambda: make_rater(settings)[2],
+    }[credential]()
     url = {"participant": "/api/participant/me", "researcher": "/api/studies", "rater": "/api/rater/items"}[credential]
     monkeypatch.setattr(security.hmac, "compare_digest", recording_compare)
     assert client.get(url, headers=bearer(token)).status_code == 200
@@ -121,8 +127,11 @@ def test_no_token_in_error_messages(client: TestClient, admin: dict, study: str)
         client.get("/api/studies", headers=bearer(token)),  # participant token as a researcher key
         client.post(f"/api/studies/{study}/enrol", json={"consent": True, "external_id": token * 10}),  # too long
         client.post(f"/api/studies/{study}/enrol", json={"consent": True, token: 1}),  # unknown field named like it
-        client.put("/api/participant/scenes/abstract_1/draft", json={"seq": 1, "placements": [{"object": token, "x": 0, "y": 0}]},
-                   headers=bearer(token)),  # fmt: skip
+        client.put(
+            "/api/participant/scenes/abstract_1/draft",
+            json={"seq": 1, "placements": [{"object": token, "x": 0, "y": 0}]},
+            headers=bearer(token),
+        ),
         client.put("/api/participant/scenes/abstract_1/draft", content=token, headers=bearer(token)),  # not JSON
         client.get(f"/api/studies/{token}", headers=admin),
     ]
@@ -135,7 +144,9 @@ class LoggingServer(LiveServer):
     """LiveServer with uvicorn's access and error logs on and left to propagate to caplog."""
 
     def __init__(self, settings: Settings) -> None:
-        config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=0, log_config=None, log_level="debug", access_log=True)
+        config = uvicorn.Config(
+            create_app(settings), host="127.0.0.1", port=0, log_config=None, log_level="debug", access_log=True
+        )
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.thread.start()
@@ -156,9 +167,21 @@ def test_no_token_in_any_log_line(settings: Settings, admin: dict, caplog: pytes
             token = http.post("/api/studies/logged/enrol", json={"consent": True, "external_id": "carol"}).json()["token"]
             headers = bearer(token)
             http.get("/api/participant/scenes/next", headers=headers)
-            http.put("/api/participant/scenes/abstract_1/draft", json={"seq": 1, "placements": full_placements("abstract_1")}, headers=headers)
-            http.put("/api/participant/scenes/abstract_1/draft", json={"seq": 2, "placements": [{"object": "nope", "x": 0, "y": 0}]}, headers=headers)
-            http.post("/api/participant/scenes/abstract_1/submit", json={"seq": 3, "placements": full_placements("abstract_1")}, headers=headers)
+            http.put(
+                "/api/participant/scenes/abstract_1/draft",
+                json={"seq": 1, "placements": full_placements("abstract_1")},
+                headers=headers,
+            )
+            http.put(
+                "/api/participant/scenes/abstract_1/draft",
+                json={"seq": 2, "placements": [{"object": "nope", "x": 0, "y": 0}]},
+                headers=headers,
+            )
+            http.post(
+                "/api/participant/scenes/abstract_1/submit",
+                json={"seq": 3, "placements": full_placements("abstract_1")},
+                headers=headers,
+            )
             http.post("/api/participant/finish", headers=headers)
             http.get("/api/participant/me", headers=bearer(token + "x"))
             http.post("/study/logged/handoff", headers=headers)
@@ -241,8 +264,11 @@ def test_only_a_researcher_key_may_import_a_dataset_over_the_body_cap(settings: 
 
 
 def test_cors_is_closed_by_default_and_open_only_to_listed_origins(settings: Settings) -> None:
-    preflight = {"Origin": "https://evil.example", "Access-Control-Request-Method": "PUT",
-                 "Access-Control-Request-Headers": "authorization"}  # fmt: skip
+    preflight = {
+        "Origin": "https://evil.example",
+        "Access-Control-Request-Method": "PUT",
+        "Access-Control-Request-Headers": "authorization",
+    }
     with TestClient(create_app(settings)) as closed:
         assert "access-control-allow-origin" not in closed.options("/api/participant/me", headers=preflight).headers
         assert "access-control-allow-origin" not in closed.get("/healthz", headers={"Origin": "https://evil.example"}).headers

@@ -45,7 +45,8 @@ def test_simulate_75_participants_in_process_lands_in_the_database(tmp_path: Pat
     url = f"sqlite:///{tmp_path / 'sim.db'}"
     upgrade(url)
     truth_path = tmp_path / "truth.json"
-    argv = ["--database-url", url, "simulate", "--study", "sim75", "--participants", "75", "--seed", "0", "--truth", str(truth_path)]
+    argv = ["--database-url", url, "simulate", "--study", "sim75", "--participants", "75", "--seed", "0"]
+    argv += ["--truth", str(truth_path)]
     assert main(argv) == 0
     with session_scope(Settings(database_url=url)) as session:
         exported = export_study(session, "sim75")
@@ -62,10 +63,12 @@ def test_simulate_can_export_the_dataset_with_the_truth_beside_it(tmp_path: Path
     _assert_export_matches_generator(load(out), "small", 3, 5, tmp_path / "data" / "small.truth.json")
 
 
-def test_simulate_against_a_running_server_with_a_researcher_key(live_server, researcher_key: str, settings: Settings, tmp_path: Path) -> None:
+def test_simulate_against_a_running_server_with_a_researcher_key(
+    live_server, researcher_key: str, settings: Settings, tmp_path: Path
+) -> None:
     truth_path = tmp_path / "truth.json"
-    argv = ["simulate", "--study", "remote", "--participants", "4", "--seed", "2", "--url", live_server.url,
-            "--key", researcher_key, "--truth", str(truth_path), "--export", str(tmp_path / "remote.json")]
+    argv = ["simulate", "--study", "remote", "--participants", "4", "--seed", "2", "--url", live_server.url]
+    argv += ["--key", researcher_key, "--truth", str(truth_path), "--export", str(tmp_path / "remote.json")]
     assert main(argv) == 0
     with session_scope(settings) as session:
         exported = export_study(session, "remote")
@@ -73,8 +76,11 @@ def test_simulate_against_a_running_server_with_a_researcher_key(live_server, re
     assert load(tmp_path / "remote.json") == exported
 
 
-def test_simulate_into_a_study_that_does_not_exist_remotely_says_so(live_server, capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    argv = ["simulate", "--study", "missing", "--participants", "2", "--url", live_server.url, "--truth", str(tmp_path / "t.json")]
+def test_simulate_into_a_study_that_does_not_exist_remotely_says_so(
+    live_server, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    argv = ["simulate", "--study", "missing", "--participants", "2", "--url", live_server.url]
+    argv += ["--truth", str(tmp_path / "t.json")]
     assert main(argv) == 2
     assert "enrol sim-0001: HTTP 404" in capsys.readouterr().err
     assert not (tmp_path / "t.json").exists()

@@ -36,8 +36,10 @@ def as_json(dataset: Dataset) -> dict:
 
 def arranged(data: dict) -> list:
     """Every participant's id, state and arrangements (the file's timestamps may be unset)."""
-    return [(p["id"], p["state"], [{k: v for k, v in a.items() if k != "updated_at"} for a in p["arrangements"]])
-            for p in data["participants"]]  # fmt: skip
+    return [
+        (p["id"], p["state"], [{k: v for k, v in a.items() if k != "updated_at"} for a in p["arrangements"]])
+        for p in data["participants"]
+    ]
 
 
 def study_names(client: TestClient, admin: dict) -> list[str]:
@@ -96,7 +98,9 @@ def test_a_save_succeeds_while_an_import_runs(
     importer.start()
     try:
         assert between_batches.wait(120)
-        saved = client.put("/api/participant/scenes/dining/draft", json={"seq": 1, "placements": full_placements("dining")}, headers=me)
+        saved = client.put(
+            "/api/participant/scenes/dining/draft", json={"seq": 1, "placements": full_placements("dining")}, headers=me
+        )
         assert saved.status_code == 200 and saved.json()["applied"] is True
         assert client.get("/api/studies/sim", headers=admin).status_code == 404
     finally:
@@ -134,7 +138,11 @@ def test_an_interrupted_import_is_removed_once_stale(
         again = client.post("/api/studies/sim/import", json=as_json(dataset), headers=admin)
         assert again.status_code == 409  # its participant ids are still taken
         with session.begin():  # as much time passes as an import in progress never leaves between batches
-            session.execute(update(m.Study).where(m.Study.status == crud.IMPORTING).values(created_at=m.utcnow() - datasets.STALE_IMPORT - timedelta(seconds=1)))
+            session.execute(
+                update(m.Study)
+                .where(m.Study.status == crud.IMPORTING)
+                .values(created_at=m.utcnow() - datasets.STALE_IMPORT - timedelta(seconds=1))
+            )
         assert datasets.discard_interrupted_imports(session) == 1
     assert row_counts(settings) == before
     imported = client.post("/api/studies/sim/import", json=as_json(dataset), headers=admin)

@@ -18,12 +18,14 @@ def studies(client: TestClient, admin: dict) -> list[str]:
     return [s["name"] for s in client.get("/api/studies", headers=admin).json()]
 
 
-def test_create_with_every_option_is_the_study_rest_shows(cli_env, client: TestClient, admin: dict, tmp_path: Path, capsys) -> None:
+def test_create_with_every_option_is_the_study_rest_shows(
+    cli_env, client: TestClient, admin: dict, tmp_path: Path, capsys
+) -> None:
     (tmp_path / "consent.md").write_text("We record where you put things.\n")
     (tmp_path / "instructions.md").write_text("Tidy each scene.\n")
-    argv = ["studies", "create", "kitchen", "--scenes", "dining,abstract_1", "--title", "Kitchen study",
-            "--consent", str(tmp_path / "consent.md"), "--instructions", str(tmp_path / "instructions.md"),
-            "--completion-code", "C0DE", "--redirect-url", "https://app.prolific.com/submissions/complete?cc=C0DE"]  # fmt: skip
+    argv = ["studies", "create", "kitchen", "--scenes", "dining,abstract_1", "--title", "Kitchen study"]
+    argv += ["--consent", str(tmp_path / "consent.md"), "--instructions", str(tmp_path / "instructions.md")]
+    argv += ["--completion-code", "C0DE", "--redirect-url", "https://app.prolific.com/submissions/complete?cc=C0DE"]
     assert main(argv) == 0
     assert "participant link: http://127.0.0.1:8000/study/kitchen" in capsys.readouterr().err
     rest = client.get("/api/studies/kitchen", headers=admin).json()
@@ -54,22 +56,36 @@ def test_create_from_a_yaml_file_with_options_overriding_it(cli_env, client: Tes
     [
         (["Bad Name", "--scenes", "dining"], {"name": "Bad Name", "scenes": ["dining"]}, "name: String should match pattern"),
         (["s1"], {"name": "s1"}, "scenes: Field required"),
-        (["s1", "--scenes", "dining,garage"], {"name": "s1", "scenes": ["dining", "garage"]}, "scene 'garage' is not in the catalogue"),
+        (
+            ["s1", "--scenes", "dining,garage"],
+            {"name": "s1", "scenes": ["dining", "garage"]},
+            "scene 'garage' is not in the catalogue",
+        ),
         (["s1", "--scenes", "dining,dining"], {"name": "s1", "scenes": ["dining", "dining"]}, "a scene appears twice"),
-        (["s1", "--scenes", "dining", "--redirect-url", "not a url"], {"name": "s1", "scenes": ["dining"], "redirect_url": "not a url"},
-         "redirect_url: Input should be a valid URL"),
-        (["s1", "--scenes", "dining", "--title", "t" * 201], {"name": "s1", "scenes": ["dining"], "title": "t" * 201},
-         "title: String should have at most 200 characters"),
+        (
+            ["s1", "--scenes", "dining", "--redirect-url", "not a url"],
+            {"name": "s1", "scenes": ["dining"], "redirect_url": "not a url"},
+            "redirect_url: Input should be a valid URL",
+        ),
+        (
+            ["s1", "--scenes", "dining", "--title", "t" * 201],
+            {"name": "s1", "scenes": ["dining"], "title": "t" * 201},
+            "title: String should have at most 200 characters",
+        ),
     ],
-)  # fmt: skip
-def test_create_refuses_what_rest_refuses_and_stores_nothing(cli_env, client: TestClient, admin: dict, capsys, argv: list[str], body: dict, message: str) -> None:
+)
+def test_create_refuses_what_rest_refuses_and_stores_nothing(
+    cli_env, client: TestClient, admin: dict, capsys, argv: list[str], body: dict, message: str
+) -> None:
     assert main(["studies", "create", *argv]) == 2
     assert message in capsys.readouterr().err
     assert client.post("/api/studies", json=body, headers=admin).status_code == 422
     assert studies(client, admin) == []
 
 
-def test_create_refuses_a_name_taken_and_unreadable_files(cli_env, client: TestClient, admin: dict, tmp_path: Path, capsys) -> None:
+def test_create_refuses_a_name_taken_and_unreadable_files(
+    cli_env, client: TestClient, admin: dict, tmp_path: Path, capsys
+) -> None:
     assert main(["studies", "create", "pilot", "--scenes", "dining"]) == 0
     assert main(["studies", "create", "pilot", "--scenes", "office"]) == 2
     assert "a study named 'pilot' already exists" in capsys.readouterr().err

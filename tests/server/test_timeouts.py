@@ -40,7 +40,7 @@ def _answer_of(url: str, sent: bytes) -> bytes:
         b"",  # connects, says nothing
         b"GET /healthz HTTP/1.1\r\nHost: x\r\nX-Slow",  # headers never finished
         b"PUT /api/participant/scenes/abstract_1/draft HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
-        b"Authorization: Bearer tsp_x\r\nContent-Length: 100\r\n\r\n{\"seq\": 1,",  # body never finished
+        b'Authorization: Bearer tsp_x\r\nContent-Length: 100\r\n\r\n{"seq": 1,',  # body never finished
     ],
     ids=["silent", "half headers", "half body"],
 )

@@ -23,17 +23,25 @@ def parser() -> argparse.ArgumentParser:
 
 def test_every_option_field_has_its_flag_and_the_others_none() -> None:
     flags = {a.dest: a.option_strings[0] for a in parser()._actions if a.option_strings and a.dest != "help"}
-    expected = {f.name: f.metadata.get("flag", "--" + f.name.replace("_", "-")) for f in dataclasses.fields(TrainConfig)
-                if "help" in f.metadata}  # fmt: skip
+    expected = {
+        f.name: f.metadata.get("flag", "--" + f.name.replace("_", "-"))
+        for f in dataclasses.fields(TrainConfig)
+        if "help" in f.metadata
+    }
     assert flags == expected
-    assert {"--scenes", "--n-test", "--seed", "--epochs", "--out", "--resume", "--embeddings", "--threads", "--no-progress"} <= set(flags.values())
+    run_flags = {"--scenes", "--n-test", "--seed", "--epochs", "--out", "--resume", "--embeddings", "--threads", "--no-progress"}
+    assert run_flags <= set(flags.values())
     assert not {"neatnet", "train_ids", "source"} & set(flags)
 
 
 def test_options_not_given_keep_the_dataclass_defaults() -> None:
     assert config_from_args(TrainConfig, parser().parse_args([])) == TrainConfig(progress=True)  # the CLI shows a bar
-    run = config_from_args(TrainConfig, parser().parse_args(
-        ["--scenes", "dining", "office", "--n-test", "3", "--out", "runs/x", "--threads", "2", "--no-progress"]))
+    run = config_from_args(
+        TrainConfig,
+        parser().parse_args(
+            ["--scenes", "dining", "office", "--n-test", "3", "--out", "runs/x", "--threads", "2", "--no-progress"]
+        ),
+    )
     assert run == TrainConfig(scenes=["dining", "office"], n_test=3, out_dir=Path("runs/x"), threads=2, progress=False)
     assert [f.name for f in option_fields(TrainConfig, {"seed": ""})] == ["seed"]
 

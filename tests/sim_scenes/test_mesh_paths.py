@@ -41,10 +41,18 @@ def test_a_path_out_of_the_scene_folder_is_refused_naming_the_object(file: str, 
         build_mesh(mesh_object(file), base_dir=tmp_path)
     scene_file = tmp_path / "lab" / "counter.yaml"
     scene_file.parent.mkdir()
-    scene_file.write_text(yaml.safe_dump({
-        "id": "counter", "title": "Counter", "kind": "real", "instructions": "Tidy up.", "surface": {"width": 1.0, "depth": 0.6},
-        "objects": [{"id": "slab", "name": "slab", "label": "Slab", "mesh": {"file": file}, "size": [0.2, 0.2, 0.2]}],
-    }))  # fmt: skip
+    scene_file.write_text(
+        yaml.safe_dump(
+            {
+                "id": "counter",
+                "title": "Counter",
+                "kind": "real",
+                "instructions": "Tidy up.",
+                "surface": {"width": 1.0, "depth": 0.6},
+                "objects": [{"id": "slab", "name": "slab", "label": "Slab", "mesh": {"file": file}, "size": [0.2, 0.2, 0.2]}],
+            }
+        )
+    )
     problems = validate_files([scene_file])
     assert len(problems) == 1 and "objects.0.mesh.file: object 'slab': mesh file" in problems[0], problems
     scene = Scene.model_validate(yaml.safe_load(scene_file.read_text()))
@@ -58,7 +66,8 @@ def test_the_roots_are_the_scene_folder_the_bundled_meshes_and_the_configured_fo
     stl(tmp_path / "scenes" / "parts" / "slab.stl")
     stl(tmp_path / "meshes" / "slab.stl")
     stl(tmp_path / "elsewhere" / "only_here.stl")
-    assert resolve_mesh_file(mesh_object("parts/slab.stl"), base_dir=tmp_path / "scenes") == tmp_path / "scenes" / "parts" / "slab.stl"
+    beside = resolve_mesh_file(mesh_object("parts/slab.stl"), base_dir=tmp_path / "scenes")
+    assert beside == tmp_path / "scenes" / "parts" / "slab.stl"
     with pytest.raises(FileNotFoundError, match="object 'slab': mesh file 'slab.stl' is in none of the mesh folders"):
         resolve_mesh_file(mesh_object("slab.stl"))  # not in the bundled meshes, no folder configured
     monkeypatch.setenv("TIDYSIM_MESH_DIRS", str(tmp_path / "meshes"))

@@ -75,7 +75,9 @@ def test_dataset_marks_simulated_participants() -> None:
     dataset, truth = simulate_dataset("s", PAPER, 3, seed=0)
     assert [p.external_id for p in dataset.participants] == ["sim-0001", "sim-0002", "sim-0003"]
     assert all(p.simulated and p.state == "finished" for p in dataset.participants)
-    assert all(a.state == "submitted" and all(pl.placed for pl in a.placements) for p in dataset.participants for a in p.arrangements)
+    assert all(
+        a.state == "submitted" and all(pl.placed for pl in a.placements) for p in dataset.participants for a in p.arrangements
+    )
     assert [s.id for s in dataset.scenes] == PAPER == dataset.study.scenes
     assert set(truth.ideals["sim-0001"]) >= set(PAPER) | {"bathroom_shelf"}, "ideals for every catalogue scene"
 
@@ -88,7 +90,10 @@ def test_every_arrangement_of_75_participants_is_physically_plausible(population
     problems = []
     for i, profile in enumerate(population):
         for scene in scenes.values():
-            for kind, placements in (("ideal", ideal_arrangement(profile, scene)), ("noisy", noisy_arrangement(profile, scene, rng))):
+            for kind, placements in (
+                ("ideal", ideal_arrangement(profile, scene)),
+                ("noisy", noisy_arrangement(profile, scene, rng)),
+            ):
                 problems += [f"#{i} {scene.id} {kind}: {p}" for p in plausibility_problems(scene, placements)]
     assert problems == []
 
@@ -145,8 +150,10 @@ def test_noise_has_the_profile_sigma(scenes) -> None:
 def test_handedness_mirrors_the_handed_objects(population, scenes) -> None:
     right = _with(population[0], handedness="right", offset=(0.0, 0.0))
     left = _with(right, handedness="left")
-    for scene_id, pairs in {"dining": [("fork", "plate", "knife"), ("napkin", "plate", "cup")],
-                            "office": [("lamp", "keyboard", "mouse"), ("laptop", "keyboard", "mug")]}.items():
+    for scene_id, pairs in {
+        "dining": [("fork", "plate", "knife"), ("napkin", "plate", "cup")],
+        "office": [("lamp", "keyboard", "mouse"), ("laptop", "keyboard", "mug")],
+    }.items():
         r, l_ = _by_id(ideal_arrangement(right, scenes[scene_id])), _by_id(ideal_arrangement(left, scenes[scene_id]))
         for left_of, centre, right_of in pairs:
             assert r[left_of].x < r[centre].x < r[right_of].x, (scene_id, left_of, right_of)
@@ -173,7 +180,10 @@ def _lines(profile: Profile, scene: Scene) -> list[list]:
     ideal = _by_id(ideal_arrangement(profile, scene))
     across = "y" if profile.line_axis == "x" else "x"
     along = profile.line_axis
-    return [[(getattr(ideal[o.id], along), getattr(ideal[o.id], across), o) for o in group] for group in abstract_groups(profile, scene)]
+    return [
+        [(getattr(ideal[o.id], along), getattr(ideal[o.id], across), o) for o in group]
+        for group in abstract_groups(profile, scene)
+    ]
 
 
 @pytest.mark.parametrize("scene_id", ["abstract_1", "abstract_2"])
@@ -220,9 +230,18 @@ def test_preferences_matter_more_than_noise(population, scenes) -> None:
         scene = scenes[scene_id]
         ideals = [ideal_arrangement(p, scene) for p in population[:30]]
         between = np.mean([arrangement_error_cm(ideals[i], ideals[j]) for i in range(30) for j in range(i + 1, 30)])
-        within = np.mean([arrangement_error_cm(noisy_arrangement(p, scene, np.random.default_rng(i)), ideals[i])
-                          for i, p in enumerate(population[:30])])
+        within = np.mean(
+            [
+                arrangement_error_cm(noisy_arrangement(p, scene, np.random.default_rng(i)), ideals[i])
+                for i, p in enumerate(population[:30])
+            ]
+        )
         assert between > 2 * within, scene_id
+
+
+def _spread(arrangement: dict) -> float:
+    """The arrangement's extent along x plus its extent along y."""
+    return np.ptp([p.x for p in arrangement.values()]) + np.ptp([p.y for p in arrangement.values()])
 
 
 def test_spacing_and_offset_shift_consistently_across_scenes(population, scenes) -> None:
@@ -231,8 +250,7 @@ def test_spacing_and_offset_shift_consistently_across_scenes(population, scenes)
     shifted = _with(base, offset=(0.06, 0.0))
     for scene_id in ("dining", "abstract_2"):
         a, b = _by_id(ideal_arrangement(base, scenes[scene_id])), _by_id(ideal_arrangement(wide, scenes[scene_id]))
-        spread = lambda arr: np.ptp([p.x for p in arr.values()]) + np.ptp([p.y for p in arr.values()])  # noqa: E731
-        assert spread(b) > spread(a) + 0.05, scene_id
+        assert _spread(b) > _spread(a) + 0.05, scene_id
         c = _by_id(ideal_arrangement(shifted, scenes[scene_id]))
         assert np.mean([c[o].x - a[o].x for o in a]) == pytest.approx(0.06, abs=0.01)
 
@@ -246,7 +264,11 @@ def _obj(oid: str, name: str, builder: str, size, shape: str = "other", colour: 
 
 def test_ideal_for_a_scene_never_seen_before(population) -> None:
     scene = Scene(
-        id="picnic", title="Picnic", kind="real", instructions="tidy", surface=Surface(width=0.9, depth=0.6),
+        id="picnic",
+        title="Picnic",
+        kind="real",
+        instructions="tidy",
+        surface=Surface(width=0.9, depth=0.6),
         objects=[
             _obj("plate", "paper plate", "plate", (0.22, 0.22, 0.02), "cylinder"),
             _obj("fork", "plastic fork", "fork", (0.02, 0.16, 0.01)),
@@ -264,10 +286,19 @@ def test_ideal_for_a_scene_never_seen_before(population) -> None:
 
 
 def test_ideal_for_abstract_scene_with_unseen_shapes(population) -> None:
-    objects = [_obj(f"o{i}", f"thing {i}", shape, (0.04 + 0.01 * i,) * 3, shape, colour)
-               for i, (shape, colour) in enumerate([("torus", "#ff0000"), ("capsule", "#00ff00"), ("torus", "#00ff00"),
-                                                     ("capsule", "#ff0000"), ("torus", "#ff0000"), ("capsule", "#00ff00")])]
-    scene = Scene(id="abstract_x", title="x", kind="abstract", instructions="two lines", surface=Surface(width=0.8, depth=0.8), objects=objects)
+    red, green = "#ff0000", "#00ff00"
+    kinds = [("torus", red), ("capsule", green), ("torus", green), ("capsule", red), ("torus", red), ("capsule", green)]
+    objects = [
+        _obj(f"o{i}", f"thing {i}", shape, (0.04 + 0.01 * i,) * 3, shape, colour) for i, (shape, colour) in enumerate(kinds)
+    ]
+    scene = Scene(
+        id="abstract_x",
+        title="x",
+        kind="abstract",
+        instructions="two lines",
+        surface=Surface(width=0.8, depth=0.8),
+        objects=objects,
+    )
     for profile in population[:20]:
         assert plausibility_problems(scene, ideal_arrangement(profile, scene)) == []
         assert len(abstract_groups(profile, scene)) == 2
@@ -275,7 +306,9 @@ def test_ideal_for_abstract_scene_with_unseen_shapes(population) -> None:
 
 def test_a_crowded_abstract_line_closes_its_gaps_to_fit(population) -> None:
     objects = [_obj(f"b{i}", f"box {i}", "box", (0.1, 0.1, 0.1), "box", "#0000ff") for i in range(8)]
-    scene = Scene(id="crowded", title="x", kind="abstract", instructions="x", surface=Surface(width=0.9, depth=0.9), objects=objects)
+    scene = Scene(
+        id="crowded", title="x", kind="abstract", instructions="x", surface=Surface(width=0.9, depth=0.9), objects=objects
+    )
     for profile in population[:10]:
         assert plausibility_problems(scene, ideal_arrangement(profile, scene)) == []
 
@@ -334,8 +367,14 @@ def test_sidecar_carries_labels_and_ideals_for_any_generator(tmp_path: Path) -> 
     assert person.ideal["dining"] == truth.ideal("sim-0002", "dining")
     assert sidecar.scene_labels["abstract_1"] == ["grouping", "line_axis"] and sidecar.scene_labels["dining"] == ["handedness"]
     assert sidecar.problems(dataset) == []
-    outside = {"format": "tidysim-truth", "version": 2, "study": "x", "participants": [
-        {"external_id": "ext-1", "labels": {"habit": "tidy"}, "ideal": {"dining": [{"object": "plate", "x": 0.1, "y": 0.2}]}}]}
+    outside = {
+        "format": "tidysim-truth",
+        "version": 2,
+        "study": "x",
+        "participants": [
+            {"external_id": "ext-1", "labels": {"habit": "tidy"}, "ideal": {"dining": [{"object": "plate", "x": 0.1, "y": 0.2}]}}
+        ],
+    }
     found = parse_study_truth(outside).find("p_server_given", external_id="ext-1")
     assert found.labels == {"habit": "tidy"} and found.ideal["dining"][0].x == 0.1
     v1 = json.loads(gzip.decompress((Path(__file__).parents[2] / "results/sim75/data/sim75.truth.json.gz").read_bytes()))
@@ -344,12 +383,15 @@ def test_sidecar_carries_labels_and_ideals_for_any_generator(tmp_path: Path) -> 
     assert old.find(v1["participants"]["sim-0001"]["participant_id"]).labels["grouping"] in ("colour", "shape")
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"format": "other"}, "not a tidysim-truth file"),
-    ({"participants": [{"labels": {}}]}, "participant_id or external_id"),
-    ({"participants": [{"participant_id": "a", "labels": {"size": 1.5}}]}, "participants.0.labels.size"),
-    ({"scene_labels": {"dining": ["mood"]}}, "no participant has the labels ['mood']"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"format": "other"}, "not a tidysim-truth file"),
+        ({"participants": [{"labels": {}}]}, "participant_id or external_id"),
+        ({"participants": [{"participant_id": "a", "labels": {"size": 1.5}}]}, "participants.0.labels.size"),
+        ({"scene_labels": {"dining": ["mood"]}}, "no participant has the labels ['mood']"),
+    ],
+)
 def test_a_broken_sidecar_is_refused_naming_the_problem(change, message) -> None:
     data = {"format": "tidysim-truth", "version": 2, "study": "x", "participants": [{"participant_id": "a"}], **change}
     with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
@@ -363,11 +405,21 @@ def _own_shelf() -> Scene:
     def obj(oid: str, name: str, size: tuple[float, float, float]) -> SceneObject:
         return SceneObject(id=oid, name=name, label=name, mesh=Mesh(builder="box"), size=size)
 
-    return Scene(id="lab_shelf", title="Lab shelf", kind="real", instructions="Tidy up.",
-                 surface=Surface(width=1.2, depth=0.45),
-                 objects=[obj("shampoo", "shampoo bottle", (0.07, 0.07, 0.21)), obj("soap", "bar of soap", (0.09, 0.06, 0.03)),
-                          obj("red_mug", "red mug", (0.09, 0.08, 0.1)), obj("water", "water bottle", (0.07, 0.07, 0.24)),
-                          obj("brush", "toothbrush", (0.02, 0.19, 0.025)), obj("blue_mug", "blue mug", (0.09, 0.08, 0.1))])
+    return Scene(
+        id="lab_shelf",
+        title="Lab shelf",
+        kind="real",
+        instructions="Tidy up.",
+        surface=Surface(width=1.2, depth=0.45),
+        objects=[
+            obj("shampoo", "shampoo bottle", (0.07, 0.07, 0.21)),
+            obj("soap", "bar of soap", (0.09, 0.06, 0.03)),
+            obj("red_mug", "red mug", (0.09, 0.08, 0.1)),
+            obj("water", "water bottle", (0.07, 0.07, 0.24)),
+            obj("brush", "toothbrush", (0.02, 0.19, 0.025)),
+            obj("blue_mug", "blue mug", (0.09, 0.08, 0.1)),
+        ],
+    )
 
 
 def _depth(obj: SceneObject, yaw: float) -> float:
@@ -381,7 +433,10 @@ def test_generic_rules_use_names_sizes_and_the_surface(population) -> None:
     for profile in population[:30]:
         ideal = _by_id(ideal_arrangement(profile, scene))
         back_line = {o: ideal[o].y + _depth(scene.object(o), ideal[o].yaw) / 2 for o in ideal}  # its row's back
-        assert max(back_line[o] for o in ("soap", "red_mug", "blue_mug", "brush")) <= min(back_line[o] for o in ("shampoo", "water")) + 0.005
+        assert (
+            max(back_line[o] for o in ("soap", "red_mug", "blue_mug", "brush"))
+            <= min(back_line[o] for o in ("shampoo", "water")) + 0.005
+        )
         mugs = sorted((ideal["red_mug"].x, ideal["blue_mug"].x))
         same_row = [o for o in ("soap", "brush") if abs(ideal[o].y - ideal["red_mug"].y) < 0.05]
         assert not any(mugs[0] < ideal[o].x < mugs[1] for o in same_row), "the mugs stay together"
@@ -404,8 +459,8 @@ def test_simulate_arranges_scene_files_from_a_folder(tmp_path: Path, monkeypatch
     upgrade(url)
     out = tmp_path / "lab.json"
     try:
-        assert main(["--database-url", url, "simulate", "--study", "lab", "--scenes", "lab_shelf,dining",
-                     "--participants", "3", "--seed", "1", "--export", str(out)]) == 0
+        simulate = ["--database-url", url, "simulate", "--study", "lab", "--scenes", "lab_shelf,dining"]
+        assert main([*simulate, "--participants", "3", "--seed", "1", "--export", str(out)]) == 0
     finally:
         get_settings.cache_clear()
     dataset, sidecar = load(out), load_study_truth(tmp_path / "lab.truth.json")

@@ -25,8 +25,7 @@ def test_the_script_hashes_are_of_viser_s_loader_and_the_app_s_handlers() -> Non
     (loader,) = re.findall(r"<script[^>]*>(.*?)</script>", page, flags=re.S)  # one inline script, no others
     policy = csp.Policy("http://127.0.0.1:8000")
     assert policy.script_src.split()[0] == sha256(loader)
-    handlers = [h for fragment in (chrome.INSTALL_HTML, chrome.READY_HTML)
-                for h in re.findall(r'onerror="([^"]*)"', fragment)]  # fmt: skip
+    handlers = [h for fragment in (chrome.INSTALL_HTML, chrome.READY_HTML) for h in re.findall(r'onerror="([^"]*)"', fragment)]
     assert len(handlers) == 2
     for handler in handlers:  # as the browser hashes it: the attribute's value, entities decoded
         assert sha256(html.unescape(handler)) in policy.script_src
@@ -36,8 +35,12 @@ def test_the_script_hashes_are_of_viser_s_loader_and_the_app_s_handlers() -> Non
 def test_frame_ancestors_are_the_rest_app_and_the_request_s_host_name_only() -> None:
     policy = csp.Policy("http://127.0.0.1:8000", "https://study.example.org/")
     assert policy.frame_ancestors("10.0.0.5:8080") == [
-        "'self'", "http://127.0.0.1:8000", "https://study.example.org",
-        "http://10.0.0.5:8000", "https://10.0.0.5:8000"]  # fmt: skip
+        "'self'",
+        "http://127.0.0.1:8000",
+        "https://study.example.org",
+        "http://10.0.0.5:8000",
+        "https://10.0.0.5:8000",
+    ]
     assert policy.frame_ancestors("[::1]:8080")[-1] == "https://[::1]:8000"
     for bad in ("evil; script-src *", "a'b:8080", "x y", "", None):  # nothing of a bad Host header is sent
         assert policy.frame_ancestors(bad) == ["'self'", "http://127.0.0.1:8000", "https://study.example.org"], bad
@@ -61,8 +64,10 @@ def test_every_http_answer_of_viser_carries_the_headers(viser_server) -> None:
     for path, status in (("/", 200), ("/?websocket=ws%3A%2F%2Fx", 200), ("/nosuch.js", 404), ("/../x", 404)):
         r = httpx.get(base + path, timeout=30)
         assert r.status_code == status, path
-        assert "object-src 'none'" in r.headers["content-security-policy"] and "frame-ancestors 'self'" in r.headers[
-            "content-security-policy"], path
+        assert (
+            "object-src 'none'" in r.headers["content-security-policy"]
+            and "frame-ancestors 'self'" in r.headers["content-security-policy"]
+        ), path
         assert r.headers["x-content-type-options"] == "nosniff" and r.headers["referrer-policy"] == "no-referrer"
     assert viser_compat._SERVE_OPTIONS["process_response"] is viser_compat._add_headers
 

@@ -11,13 +11,16 @@ from server.ui.chrome import docked_canvas
 from server.ui.panel import PANEL_WIDTH
 
 
-@pytest.mark.parametrize(("window", "canvas"), [
-    ((1366, 768), (1032, 768)),  # a laptop: viser's column on the right
-    ((390, 844), (390, 607.7)),  # an upright phone: the bottom sheet
-    ((768, 1024), (768, 737.3)),  # an upright tablet: the bottom sheet
-    ((844, 390), (607.7, 390)),  # a phone held sideways: the narrow column
-    ((560, 400), (560, 288)),  # below the breakpoint, held sideways: still the bottom sheet
-])
+@pytest.mark.parametrize(
+    ("window", "canvas"),
+    [
+        ((1366, 768), (1032, 768)),  # a laptop: viser's column on the right
+        ((390, 844), (390, 607.7)),  # an upright phone: the bottom sheet
+        ((768, 1024), (768, 737.3)),  # an upright tablet: the bottom sheet
+        ((844, 390), (607.7, 390)),  # a phone held sideways: the narrow column
+        ((560, 400), (560, 288)),  # below the breakpoint, held sideways: still the bottom sheet
+    ],
+)
 def test_the_docked_canvas_follows_the_layouts_media_queries(window, canvas) -> None:
     assert docked_canvas(*window, PANEL_WIDTH) == pytest.approx(canvas, abs=0.1)
 

@@ -70,8 +70,12 @@ def test_all_pairs_overlap_test_agrees_with_the_pairwise_corner_test() -> None:
         ids = [f"o{i}" for i in range(9)]
         poses = {i: Pose(*rng.uniform(-0.5, 0.5, 2), rng.uniform(-math.pi, math.pi)) for i in ids}
         sizes = {i: tuple(rng.uniform(0.04, 0.25, 2)) for i in ids}
-        expected = {i for i in ids for j in ids if i != j
-                    and not separated_by_corners(corners(poses[i], sizes[i]), corners(poses[j], sizes[j]))}
+        expected = {
+            i
+            for i in ids
+            for j in ids
+            if i != j and not separated_by_corners(corners(poses[i], sizes[i]), corners(poses[j], sizes[j]))
+        }
         assert overlapping_ids(poses, sizes) == expected
 
 
@@ -94,10 +98,16 @@ def test_projection_and_ray_agree() -> None:
     down = np.cross(forward, right)
     matrix = np.stack([right, down, forward], axis=1)  # camera axes (OpenCV) as columns
     w = math.sqrt(max(0.0, 1 + np.trace(matrix))) / 2
-    wxyz = np.array([w, (matrix[2, 1] - matrix[1, 2]) / (4 * w), (matrix[0, 2] - matrix[2, 0]) / (4 * w),
-                     (matrix[1, 0] - matrix[0, 1]) / (4 * w)])
+    wxyz = np.array(
+        [
+            w,
+            (matrix[2, 1] - matrix[1, 2]) / (4 * w),
+            (matrix[0, 2] - matrix[2, 0]) / (4 * w),
+            (matrix[1, 0] - matrix[0, 1]) / (4 * w),
+        ]
+    )
     point = np.array([0.2, -0.1, 0.0])
-    (u, v), = project_to_pixels(point[None], wxyz, position, fov, 1366, 768)
+    ((u, v),) = project_to_pixels(point[None], wxyz, position, fov, 1366, 768)
     focal = 0.5 * 768 / math.tan(fov / 2)
     direction = matrix @ np.array([(u - 683) / focal, (v - 384) / focal, 1.0])
     assert np.allclose(ray_plane_z(position, direction, 0.0), point, atol=1e-9)

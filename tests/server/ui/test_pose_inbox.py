@@ -30,8 +30,14 @@ def offer_all(inbox: PoseInbox, applied: list, events: list[tuple[str, Event]]) 
     run_async(offer())
 
 
-STREAM = [("cup", Event("start", 0)), ("cup", Event("update", 1)), ("cup", Event("update", 2)),
-          ("plate", Event("update", 3)), ("cup", Event("update", 4)), ("cup", Event("end", 5))]
+STREAM = [
+    ("cup", Event("start", 0)),
+    ("cup", Event("update", 1)),
+    ("cup", Event("update", 2)),
+    ("plate", Event("update", 3)),
+    ("cup", Event("update", 4)),
+    ("cup", Event("end", 5)),
+]
 
 
 def test_a_free_lock_applies_every_update_at_once_in_order() -> None:

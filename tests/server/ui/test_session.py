@@ -113,8 +113,10 @@ def test_flush_saves_pending_changes_now_and_submit_needs_every_object(arrangeme
 
 
 def test_arrangement_resumes_stored_placements_and_clamps(arrangement: Layout) -> None:
-    stored = [{"object": "plate", "x": 0.1, "y": 0.05, "yaw": 0.5, "placed": True},
-              {"object": "fork", "x": 0.0, "y": 0.0, "yaw": 0.0, "placed": False}]
+    stored = [
+        {"object": "plate", "x": 0.1, "y": 0.05, "yaw": 0.5, "placed": True},
+        {"object": "fork", "x": 0.0, "y": 0.0, "yaw": 0.0, "placed": False},
+    ]
     resumed = Layout(get_scene("dining"), stored)
     assert set(resumed.poses) == {"plate"} and resumed.poses["plate"].yaw == 0.5
     assert "fork" in resumed.inventory and not resumed.complete
