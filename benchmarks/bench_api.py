@@ -41,20 +41,20 @@ from sqlalchemy import create_engine, text
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.report import replace_section
+from model.methods.base import save_method
+from server import crud, datasets, model_registry
+from server.config import REPO_ROOT, Settings
+from server.datasets import dump_json
+from server.db import ensure_schema, session_scope
+from server.model_commands import fit_method
+from sim_scenes.catalog import get_scene
+from sim_scenes.simulated import simulate_dataset
 from tests.kit import harness
 from tests.kit.harness import ServerProcess, free_port
 
 # On the shared machine a server has taken more than the harness's 60 s to start (load 20+).
 _wait_until = harness.wait_until
 harness.wait_until = lambda condition, timeout, what, interval=0.05: _wait_until(condition, max(timeout, 600), what, interval)
-from model.methods.base import save_method  # noqa: E402
-from server import crud, datasets, model_registry  # noqa: E402
-from server.config import REPO_ROOT, Settings  # noqa: E402
-from server.datasets import dump_json  # noqa: E402
-from server.db import ensure_schema, session_scope  # noqa: E402
-from server.model_commands import fit_method  # noqa: E402
-from sim_scenes.catalog import get_scene  # noqa: E402
-from sim_scenes.simulated import simulate_dataset  # noqa: E402
 
 POSTGRES_ADMIN = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 
@@ -81,8 +81,10 @@ def run_clients(base: str, participants: int, saves_each: int) -> dict:
             headers = {"Authorization": f"Bearer {token}"}
             mine = []
             for seq in range(1, saves_each + 2):
-                poses = [{"object": o.id, "x": rng.uniform(-0.5, 0.5), "y": rng.uniform(-0.3, 0.3), "yaw": rng.uniform(-3, 3)}
-                         for o in scene.objects]  # fmt: skip
+                poses = [
+                    {"object": o.id, "x": rng.uniform(-0.5, 0.5), "y": rng.uniform(-0.3, 0.3), "yaw": rng.uniform(-3, 3)}
+                    for o in scene.objects
+                ]
                 submit = seq == saves_each + 1
                 path = "/api/participant/scenes/dining/" + ("submit" if submit else "draft")
                 t0 = time.perf_counter()
@@ -191,7 +193,9 @@ def raw_sql_reference(url: str, participants: int, saves_each: int) -> dict:
         cursor = conn.cursor()
         mine = []
         for seq in range(1000, 1000 + saves_each + 1):
-            rows = [(arrangement, o, rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3), 0.0, rng.uniform(-3, 3), True) for o in objects]
+            rows = [
+                (arrangement, o, rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3), 0.0, rng.uniform(-3, 3), True) for o in objects
+            ]
             t0 = time.perf_counter()
             raw_save(cursor, sqlite, arrangement, seq, rows)
             mine.append(time.perf_counter() - t0)
@@ -238,8 +242,9 @@ def bare_http_reference(url: str, participants: int, saves_each: int) -> dict:
     """The same saves from the same clients (threads with httpx) to BARE_SAVE_CODE's endpoint."""
 
     port, scene = free_port(), get_scene("dining")
-    proc = subprocess.Popen([sys.executable, "-c", BARE_SAVE_CODE, str(port), url], cwd=REPO_ROOT,
-                            env={**os.environ, "PYTHONPATH": str(REPO_ROOT)})  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-c", BARE_SAVE_CODE, str(port), url], cwd=REPO_ROOT, env={**os.environ, "PYTHONPATH": str(REPO_ROOT)}
+    )
     latencies: list[float] = []
     lock = threading.Lock()
 
@@ -247,8 +252,10 @@ def bare_http_reference(url: str, participants: int, saves_each: int) -> dict:
         rng, mine = random.Random(arrangement), []
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as http:
             for seq in range(2000, 2000 + saves_each + 1):
-                poses = [{"object": o.id, "x": rng.uniform(-0.5, 0.5), "y": rng.uniform(-0.3, 0.3), "yaw": rng.uniform(-3, 3)}
-                         for o in scene.objects]  # fmt: skip
+                poses = [
+                    {"object": o.id, "x": rng.uniform(-0.5, 0.5), "y": rng.uniform(-0.3, 0.3), "yaw": rng.uniform(-3, 3)}
+                    for o in scene.objects
+                ]
                 t0 = time.perf_counter()
                 http.put(f"/save/{arrangement}", json={"seq": seq, "placements": poses}).raise_for_status()
                 mine.append(time.perf_counter() - t0)
@@ -306,13 +313,20 @@ def prepare_rating_study(url: str, work: Path) -> None:
     """A simulated study with an active NeatNet (and its test split) to build rating rounds from."""
 
     dataset, _ = simulate_dataset("sim", ["dining", "office"], 24, seed=1)
-    neatnet, split = fit_method(dataset, "NeatNet", ["dining", "office"], n_test=6, seed=0, epochs=20,
-                                work_dir=work / "nn", overrides={"lr": 0.02})  # fmt: skip
+    neatnet, split = fit_method(
+        dataset, "NeatNet", ["dining", "office"], n_test=6, seed=0, epochs=20, work_dir=work / "nn", overrides={"lr": 0.02}
+    )
     save_method(neatnet, work / "neatnet.pt")
     with session_scope(Settings(database_url=url, data_dir=work / "data")) as session:
         datasets.import_dataset(session, dataset)
-        model_registry.register_version(session, crud.get_study(session, "sim"), work / "neatnet.pt", work / "data" / "models",
-                                        activate=True, metrics={"test_participants": split.test_ids})  # fmt: skip
+        model_registry.register_version(
+            session,
+            crud.get_study(session, "sim"),
+            work / "neatnet.pt",
+            work / "data" / "models",
+            activate=True,
+            metrics={"test_participants": split.test_ids},
+        )
 
 
 def steady_clients(base: str, participants: int, pause: float, stop: threading.Event) -> list[tuple[float, float, int]]:
@@ -331,10 +345,14 @@ def steady_clients(base: str, participants: int, pause: float, stop: threading.E
             seq = 0
             while not stop.is_set():
                 seq += 1
-                poses = [{"object": o.id, "x": rng.uniform(-0.5, 0.5), "y": rng.uniform(-0.3, 0.3), "yaw": 0.0} for o in scene.objects]
+                poses = [
+                    {"object": o.id, "x": rng.uniform(-0.5, 0.5), "y": rng.uniform(-0.3, 0.3), "yaw": 0.0} for o in scene.objects
+                ]
                 t0 = time.perf_counter()
                 try:
-                    status = http.put("/api/participant/scenes/dining/draft", json={"seq": seq, "placements": poses}, headers=headers).status_code
+                    status = http.put(
+                        "/api/participant/scenes/dining/draft", json={"seq": seq, "placements": poses}, headers=headers
+                    ).status_code
                 except httpx.TransportError:
                     status = 0
                 with lock:
@@ -379,8 +397,13 @@ def saves_during(url: str, work: Path, job: list[str], participants: int, idle_s
     def window(*spans: tuple[float, float]) -> dict:
         inside = [(lat, status) for t, lat, status in samples if any(lo <= t < hi for lo, hi in spans)]
         lat = sorted(x for x, _ in inside)
-        return {"saves": len(lat), "p50_ms": 1000 * statistics.median(lat), "p99_ms": 1000 * lat[int(0.99 * (len(lat) - 1))],
-                "max_ms": 1000 * lat[-1], "failed": sum(status != 200 for _, status in inside)}  # fmt: skip
+        return {
+            "saves": len(lat),
+            "p50_ms": 1000 * statistics.median(lat),
+            "p99_ms": 1000 * lat[int(0.99 * (len(lat) - 1))],
+            "max_ms": 1000 * lat[-1],
+            "failed": sum(status != 200 for _, status in inside),
+        }
 
     idle = window((start + 1.0, job_start), (job_end, float("inf")))
     return {"job_s": job_end - job_start, "idle": idle, "during": window((job_start, job_end))}
@@ -432,14 +455,18 @@ def main_during_job(args: argparse.Namespace) -> None:
     if args.during_import:
         rows = [row for b in args.backends.split(",") for row in during_import(b, n, args.idle_seconds, args.imported)]
         flag, section = f"--during-import --imported {args.imported}", "Saves during an import"
-        job = (f"`tidysim import` of a {args.imported}-participant simulated study (4 scenes; staged in transactions of "
-               "`IMPORT_BATCH` participants, made visible in one statement), then the same file imported in one "
-               "transaction (how `tidysim import` stored it before)")  # fmt: skip
+        job = (
+            f"`tidysim import` of a {args.imported}-participant simulated study (4 scenes; staged in transactions of "
+            "`IMPORT_BATCH` participants, made visible in one statement), then the same file imported in one "
+            "transaction (how `tidysim import` stored it before)"
+        )
     else:
         rows = [during_rating_round(b, n, args.idle_seconds) for b in args.backends.split(",")]
         flag, section = "--during-rating-round", "Saves during a rating round"
-        job = ("`tidysim ratings create` (24 simulated participants, NeatNet active, 6 test participants: every compared "
-               "baseline fitted, all experiments; generated in a background process at the lowest priority, SCHED_IDLE, server/jobs.py)")
+        job = (
+            "`tidysim ratings create` (24 simulated participants, NeatNet active, 6 test participants: every compared "
+            "baseline fitted, all experiments; generated in a background process at the lowest priority, SCHED_IDLE, server/jobs.py)"
+        )
     load = os.getloadavg()
     lines = [
         f"Command: `flock /tmp/bench.lock nice -n 0 .venv/bin/python benchmarks/bench_api.py {flag} --participants {n} "
@@ -449,7 +476,7 @@ def main_during_job(args: argparse.Namespace) -> None:
         f"{n} participants autosave the dining scene at a participant's pace (a save, then 0.3 s) on one "
         f"`tidysim serve` process; after an idle window, a researcher job runs in another process on the same database: {job}. "
         "Idle is the windows before and after the job, of the same run (each job has its own server and idle windows). `failed`: saves "
-        "answered other than 200 or not at all (what a participant would see as \"reconnecting\"). Goal: p99 during "
+        'answered other than 200 or not at all (what a participant would see as "reconnecting"). Goal: p99 during '
         "within 2x of idle, none failed.",
         "",
         "| database | job | job (s) | window | saves | p50 (ms) | p99 (ms) | max (ms) | failed | p99 during / idle |",
@@ -459,8 +486,10 @@ def main_during_job(args: argparse.Namespace) -> None:
         ratio = r["during"]["p99_ms"] / r["idle"]["p99_ms"]
         for name in ("idle", "during"):
             w = r[name]
-            lines.append(f"| {r['backend']} | {r['job']} | {r['job_s']:.1f} | {name} | {w['saves']} | {w['p50_ms']:.1f} | "
-                         f"{w['p99_ms']:.1f} | {w['max_ms']:.0f} | {w['failed']} | {f'{ratio:.2f}x' if name == 'during' else ''} |")  # fmt: skip
+            lines.append(
+                f"| {r['backend']} | {r['job']} | {r['job_s']:.1f} | {name} | {w['saves']} | {w['p50_ms']:.1f} | "
+                f"{w['p99_ms']:.1f} | {w['max_ms']:.0f} | {w['failed']} | {f'{ratio:.2f}x' if name == 'during' else ''} |"
+            )
     text = "\n".join(lines)
     print(text)
     if args.write:

@@ -22,17 +22,16 @@ from pathlib import Path
 
 from playwright.sync_api import sync_playwright
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.report import replace_section  # noqa: E402
-from server import crud, datasets  # noqa: E402
-from server.config import Settings  # noqa: E402
-from server.db import session_scope, upgrade  # noqa: E402
-from sim_scenes.simulated import save_truth, simulate_dataset  # noqa: E402
-from sim_scenes.truth import study_sidecar_path  # noqa: E402
-from tests.kit.api import LiveServer  # noqa: E402
-from tests.kit.driver import VIEWPORT, launch_chromium  # noqa: E402
+from benchmarks.report import replace_section
+from server import crud, datasets
+from server.config import Settings
+from server.db import session_scope, upgrade
+from sim_scenes.simulated import save_truth, simulate_dataset
+from sim_scenes.truth import study_sidecar_path
+from tests.kit.api import LiveServer
+from tests.kit.driver import VIEWPORT, launch_chromium
 
 STUDY = "bench1000"
 SCENES = ["abstract_1", "abstract_2", "dining", "office"]
@@ -62,9 +61,12 @@ def timed_fetch(context, base: str, path: str, key: str) -> float:
     """Seconds for the page's own REST request alone, fetched and parsed in the browser."""
     page = context.new_page()
     page.goto(f"{base}/healthz")
-    ms = page.evaluate("""async ([path, key]) => { const t = performance.now();
+    ms = page.evaluate(
+        """async ([path, key]) => { const t = performance.now();
         const r = await fetch(path, {headers: {Authorization: `Bearer ${key}`}, cache: 'no-store'}); await r.json();
-        return performance.now() - t; }""", [path, key])
+        return performance.now() - t; }""",
+        [path, key],
+    )
     page.close()
     return ms / 1000
 
@@ -93,10 +95,14 @@ def main() -> None:
     server = LiveServer(settings)
     base, n = server.url, args.participants
     dashboard = f"{base}/dashboard#/studies/{STUDY}"
-    table_ready = (f"document.querySelector('#participants-total')?.textContent === '{n} matching'"
-                   " && document.querySelectorAll('#participants-table tbody tr').length === 25")
-    overlay_ready = (f"(() => {{ const c = document.querySelector('#overlay-chart'); const ch = c && Chart.getChart(c);"
-                     f" return ch && ch.data.datasets.length > 0 && ch.data.datasets[0].data.length === {n}; }})()")
+    table_ready = (
+        f"document.querySelector('#participants-total')?.textContent === '{n} matching'"
+        " && document.querySelectorAll('#participants-table tbody tr').length === 25"
+    )
+    overlay_ready = (
+        f"(() => {{ const c = document.querySelector('#overlay-chart'); const ch = c && Chart.getChart(c);"
+        f" return ch && ch.data.datasets.length > 0 && ch.data.datasets[0].data.length === {n}; }})()"
+    )
     load_before = os.getloadavg()
     with sync_playwright() as playwright:
         browser = launch_chromium(playwright)
@@ -104,12 +110,30 @@ def main() -> None:
         context = browser.new_context(viewport=VIEWPORT, bypass_csp=True)
         context.add_init_script(f"sessionStorage.setItem('{KEY_STORAGE}', '{key}')")
         measures = [
-            ("empty page of the same server (`/healthz`)", lambda: timed_load(context, f"{base}/healthz", "document.readyState === 'complete'")),
-            ("participant table, first page (25 rows, total, search box)", lambda: timed_load(context, f"{dashboard}/participants", table_ready)),
-            ("- its REST fetch alone (`?limit=25&offset=0`)", lambda: timed_fetch(context, base, f"/api/studies/{STUDY}/participants?limit=25&offset=0", key)),
-            (f"- every participant unpaged (`/participants`, {n} rows)", lambda: timed_fetch(context, base, f"/api/studies/{STUDY}/participants", key)),
-            (f"overlay of `office` ({n} x 11 points, ideals, mean footprints)", lambda: timed_load(context, f"{dashboard}/scenes/office", overlay_ready)),
-            ("- its REST fetch alone (`/scenes/office/overlay`)", lambda: timed_fetch(context, base, f"/api/studies/{STUDY}/scenes/office/overlay", key)),
+            (
+                "empty page of the same server (`/healthz`)",
+                lambda: timed_load(context, f"{base}/healthz", "document.readyState === 'complete'"),
+            ),
+            (
+                "participant table, first page (25 rows, total, search box)",
+                lambda: timed_load(context, f"{dashboard}/participants", table_ready),
+            ),
+            (
+                "- its REST fetch alone (`?limit=25&offset=0`)",
+                lambda: timed_fetch(context, base, f"/api/studies/{STUDY}/participants?limit=25&offset=0", key),
+            ),
+            (
+                f"- every participant unpaged (`/participants`, {n} rows)",
+                lambda: timed_fetch(context, base, f"/api/studies/{STUDY}/participants", key),
+            ),
+            (
+                f"overlay of `office` ({n} x 11 points, ideals, mean footprints)",
+                lambda: timed_load(context, f"{dashboard}/scenes/office", overlay_ready),
+            ),
+            (
+                "- its REST fetch alone (`/scenes/office/overlay`)",
+                lambda: timed_fetch(context, base, f"/api/studies/{STUDY}/scenes/office/overlay", key),
+            ),
         ]
         rows = {name: median_of(args.repeats, measure, name) for name, measure in measures}
         browser.close()

@@ -72,17 +72,24 @@ def one_network() -> str:
     start = time.perf_counter()
     method.fit(train)
     seconds = time.perf_counter() - start
-    return (f"One paper-settings NeatNet training (known-scene dining, 67 users, {PAPER_EPOCHS} epochs, one thread): "
-            f"**{seconds:.0f} s** ({seconds / PAPER_EPOCHS * 1000:.1f} ms per epoch; load before {load}).")
+    return (
+        f"One paper-settings NeatNet training (known-scene dining, 67 users, {PAPER_EPOCHS} epochs, one thread): "
+        f"**{seconds:.0f} s** ({seconds / PAPER_EPOCHS * 1000:.1f} ms per epoch; load before {load})."
+    )
 
 
 def full_run(path: Path) -> list[str]:
     """A finished paper-settings run, from its own results.json (measured when it ran)."""
     result = json.loads(path.read_text())
     groups = grouped(result["timings_s"])
-    lines = [f"Paper settings, measured by the run itself: `{result['command']}` (epochs: {result['epochs']}, "
-             f"started {result['started_at']}): **{result['wall_time_s'] / 60:.1f} min** wall time "
-             f"(run beside other evaluations on the shared machine).", "", "| phase | seconds |", "|---|---|"]
+    lines = [
+        f"Paper settings, measured by the run itself: `{result['command']}` (epochs: {result['epochs']}, "
+        f"started {result['started_at']}): **{result['wall_time_s'] / 60:.1f} min** wall time "
+        f"(run beside other evaluations on the shared machine).",
+        "",
+        "| phase | seconds |",
+        "|---|---|",
+    ]
     lines += [f"| {label} | {seconds:.1f} |" for label, seconds in groups.items() if seconds >= 0.5]
     return lines
 
@@ -92,18 +99,27 @@ def studies(folder: Path) -> dict[str, Path]:
     dataset, truth = simulate_dataset("bench75", SCENES, 75, seed=0)
     save(dataset, folder / "bench75.json")
     save_truth(truth, folder / "bench75.truth.json")
-    return {"paper scenes (simulated)": folder / "bench75.json",
-            "4 authored scenes (own generator)": write_study(folder / "own", n=75, seed=0)}
+    return {
+        "paper scenes (simulated)": folder / "bench75.json",
+        "4 authored scenes (own generator)": write_study(folder / "own", n=75, seed=0),
+    }
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--write", action="store_true")
     parser.add_argument("--epochs", type=int, default=20, help="NeatNet epochs for the timed NeatNet run (default 20)")
-    parser.add_argument("--network", action="store_true", help="also time one whole paper-settings NeatNet "
-                        "training (known-scene dining, 2000 epochs) to check the extrapolation")
-    parser.add_argument("--full", type=Path, help="results.json of a finished paper-settings run (2000 epochs) to "
-                        "report beside the timed runs, e.g. results/sim75/seed0/results.json")
+    parser.add_argument(
+        "--network",
+        action="store_true",
+        help="also time one whole paper-settings NeatNet training (known-scene dining, 2000 epochs) to check the extrapolation",
+    )
+    parser.add_argument(
+        "--full",
+        type=Path,
+        help="results.json of a finished paper-settings run (2000 epochs) to "
+        "report beside the timed runs, e.g. results/sim75/seed0/results.json",
+    )
     args = parser.parse_args()
 
     rows, phases = [], []
@@ -124,14 +140,23 @@ def main() -> int:
         per_epoch = training_s / args.epochs
         paper_total = neat_s - training_s + per_epoch * PAPER_EPOCHS
         rows.append((name, base_s, neat_s, per_epoch, paper_total))
-        phases += ["", f"{name}, the {args.epochs}-epoch run (`{neat_cmd}`; baselines only: `{base_cmd}`), from its "
-                   "results.json `timings_s`:", "", "| phase | seconds |", "|---|---|",
-                   *[f"| {label} | {seconds:.2f} |" for label, seconds in groups.items() if seconds >= 0.05],
-                   f"| other (split, data conversion, figures, report) | {neat_s - sum(groups.values()):.2f} |"]
+        phases += [
+            "",
+            f"{name}, the {args.epochs}-epoch run (`{neat_cmd}`; baselines only: `{base_cmd}`), from its "
+            "results.json `timings_s`:",
+            "",
+            "| phase | seconds |",
+            "|---|---|",
+            *[f"| {label} | {seconds:.2f} |" for label, seconds in groups.items() if seconds >= 0.05],
+            f"| other (split, data conversion, figures, report) | {neat_s - sum(groups.values()):.2f} |",
+        ]
     paper, own = rows
     body = [
-        "Command: `nice -n 10 .venv/bin/python benchmarks/bench_evaluate.py --write --epochs " + str(args.epochs)
-        + (" --network" if args.network else "") + (f" --full {args.full}" if args.full else "") + "`: two "
+        "Command: `nice -n 10 .venv/bin/python benchmarks/bench_evaluate.py --write --epochs "
+        + str(args.epochs)
+        + (" --network" if args.network else "")
+        + (f" --full {args.full}" if args.full else "")
+        + "`: two "
         "75-participant studies in the same process, split 67/8 seed 0, all four experiments on every scene, "
         "Pose-Graph population 1000, CPU. The paper's scenes are `simulate_dataset(seed=0)`; the authored ones "
         "(kitchen counter, vanity shelf, bedside table, desk corner; 5-6 objects each) come from the independent "
@@ -142,8 +167,10 @@ def main() -> int:
         f"| study | baselines only | NeatNet at {args.epochs} epochs | ms per epoch, all networks | "
         f"extrapolated to {PAPER_EPOCHS} epochs |",
         "|---|---|---|---|---|",
-        *[f"| {name} | {base:.1f} s | {neat:.1f} s | {epoch * 1000:.0f} | {total / 60:.1f} min |"
-          for name, base, neat, epoch, total in rows],
+        *[
+            f"| {name} | {base:.1f} s | {neat:.1f} s | {epoch * 1000:.0f} | {total / 60:.1f} min |"
+            for name, base, neat, epoch, total in rows
+        ],
         f"| ratio authored / paper | {own[1] / paper[1]:.2f} | {own[2] / paper[2]:.2f} | {own[3] / paper[3]:.2f} | "
         f"{own[4] / paper[4]:.2f} |",
         "",

@@ -30,14 +30,13 @@ from pathlib import Path
 
 from sqlalchemy import create_engine, text
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-from benchmarks.report import replace_section  # noqa: E402
-from server import crud  # noqa: E402
-from server.config import Settings  # noqa: E402
-from server.db import engine_for, session_scope, upgrade  # noqa: E402
-from tests.kit.harness import ServerProcess  # noqa: E402
-from tests.kit.workload import (  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.report import replace_section
+from server import crud
+from server.config import Settings
+from server.db import engine_for, session_scope, upgrade
+from tests.kit.harness import ServerProcess
+from tests.kit.workload import (
     Workload,
     check_acknowledged_writes_present,
     new_logs,
@@ -46,6 +45,7 @@ from tests.kit.workload import (  # noqa: E402
     stored_state,
 )
 
+ROOT = Path(__file__).resolve().parents[1]
 POSTGRES_ADMIN = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 STUDY, SCENES = "load", ["abstract_1", "dining"]
 RELIABILITY_MD = ROOT / "docs" / "reliability.md"
@@ -105,7 +105,11 @@ def run(backend: str, participants: int) -> dict:
             logs = asyncio.run(run_participants(server.url, workload, new_logs(participants), arrival_window=3.0))
             wall = time.perf_counter() - started
             # PostgreSQL backends started during the run count from zero
-            db_cpu = sum(cpu_seconds([pid]) - db_before.get(pid, 0.0) for pid in set(postgres_pids()) | set(db_before)) if db_before else 0.0
+            db_cpu = (
+                sum(cpu_seconds([pid]) - db_before.get(pid, 0.0) for pid in set(postgres_pids()) | set(db_before))
+                if db_before
+                else 0.0
+            )
             cpu = (cpu_seconds([server.proc.pid]) - cpu_before[0], db_cpu, time.process_time() - cpu_before[1])
         finally:
             server.stop()
@@ -115,17 +119,24 @@ def run(backend: str, participants: int) -> dict:
     latencies = [t for log in logs for t in log.latencies]
     problems = check_acknowledged_writes_present(logs, stored)
     return {
-        "backend": backend, "participants": participants, "saves": len(latencies), "wall": wall,
-        "throughput": len(latencies) / wall, "p50": 1000 * percentile(latencies, 0.5),
-        "p99": 1000 * percentile(latencies, 0.99), "lost": len(problems),
+        "backend": backend,
+        "participants": participants,
+        "saves": len(latencies),
+        "wall": wall,
+        "throughput": len(latencies) / wall,
+        "p50": 1000 * percentile(latencies, 0.5),
+        "p99": 1000 * percentile(latencies, 0.99),
+        "lost": len(problems),
         "duplicates": sum(e["participants"] - 1 for e in stored.values()),
         "errors": sum(len(log.refusals) for log in logs) + sum(log.retries for log in logs),
         "finished": sum(log.finished for log in logs),
-        "server_cpu": cpu[0] / wall, "db_cpu": cpu[1] / wall, "client_cpu": cpu[2] / wall,
+        "server_cpu": cpu[0] / wall,
+        "db_cpu": cpu[1] / wall,
+        "client_cpu": cpu[2] / wall,
         # CPU the server process spent per save (enrol and finish included): what one dedicated
         # core could sustain does not depend on how busy the shared machine was
         "cpu_ms_per_save": 1000 * cpu[0] / max(1, len(latencies)),
-    }  # fmt: skip
+    }
 
 
 def table(rows: list[dict]) -> str:
@@ -158,20 +169,22 @@ def main() -> None:
             rows.append(run(backend, count))
             print(table(rows[-1:]).splitlines()[-1], flush=True)
     load_after = os.getloadavg()
-    text = "\n".join([
-        f"Command: `.venv/bin/python benchmarks/bench_load.py --participants {args.participants}`",
-        "",
-        "Each participant enrols, makes 4 drags per scene on 2 scenes (a debounced autosave each, at most one "
-        "in flight and one per 0.3 s), submits both and finishes: 10 saves + enrol + finish. One uvicorn "
-        "process; the participants are asyncio clients in another process; loopback. `lost`: acknowledged "
-        "saves not found in the tables (or not exactly as sent); `errors`: refusals and retried requests. "
-        "CPU: share of one core, averaged over the run (PostgreSQL: every backend of the shared server, so "
-        "other users' queries too).",
-        f"Machine load (1-min average) before / after: {load_before[0]:.1f} / {load_after[0]:.1f} "
-        "(2 cores shared with other work).",
-        "",
-        table(rows),
-    ])  # fmt: skip
+    text = "\n".join(
+        [
+            f"Command: `.venv/bin/python benchmarks/bench_load.py --participants {args.participants}`",
+            "",
+            "Each participant enrols, makes 4 drags per scene on 2 scenes (a debounced autosave each, at most one "
+            "in flight and one per 0.3 s), submits both and finishes: 10 saves + enrol + finish. One uvicorn "
+            "process; the participants are asyncio clients in another process; loopback. `lost`: acknowledged "
+            "saves not found in the tables (or not exactly as sent); `errors`: refusals and retried requests. "
+            "CPU: share of one core, averaged over the run (PostgreSQL: every backend of the shared server, so "
+            "other users' queries too).",
+            f"Machine load (1-min average) before / after: {load_before[0]:.1f} / {load_after[0]:.1f} "
+            "(2 cores shared with other work).",
+            "",
+            table(rows),
+        ]
+    )
     print(text)
     if args.write:
         replace_section("Load: participants at once", text)

@@ -47,8 +47,12 @@ from sim_scenes.simulated import simulate_dataset
 
 SCENES = ["abstract_1", "abstract_2", "dining", "office"]
 # growth grid: (users, scenes per user, distinct scenes in the population)
-GROWTH = [(25, 1, 100), (50, 1, 100), (100, 1, 100), (200, 1, 100), (400, 1, 100),
-          (100, 2, 100), (100, 4, 100), (100, 8, 100), (100, 1, 4), (100, 1, 25), (96, 1, 96)]
+GROWTH = [
+    *((users, 1, 100) for users in (25, 50, 100, 200, 400)),  # more users
+    *((100, per_user, 100) for per_user in (2, 4, 8)),  # more scenes per user
+    *((100, 1, distinct) for distinct in (4, 25)),  # fewer distinct scenes
+    (96, 1, 96),  # as many distinct scenes as users
+]
 
 
 def load() -> str:
@@ -96,7 +100,9 @@ class SparseNeatNet(torch.nn.Module):
     def sample(self, mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
         return mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if self.training else mu
 
-    def naive_loss(self, objects: ObjectTable, users: list[list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]]) -> torch.Tensor:
+    def naive_loss(
+        self, objects: ObjectTable, users: list[list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]]
+    ) -> torch.Tensor:
         """users: per user, per scene (object rows [n], noisy input [n, P], clean target [n, P])."""
         squared, kl, coordinates = 0.0, 0.0, 0
         for scenes in users:  # Python loop over users ...
@@ -154,8 +160,12 @@ def scene_graphs(trainer: Trainer) -> list[list[Data]]:
     noise = data.noise_std[data.instance_scene].tolist()
     out, i = [], 0
     for scenes in user_scenes(trainer, noisy=False):
-        out.append([Data(rows=rows, y=target, edge_index=full_edges(len(rows)), num_nodes=len(rows), noise=noise[i + j])
-                    for j, (rows, _, target) in enumerate(scenes)])
+        out.append(
+            [
+                Data(rows=rows, y=target, edge_index=full_edges(len(rows)), num_nodes=len(rows), noise=noise[i + j])
+                for j, (rows, _, target) in enumerate(scenes)
+            ]
+        )
         i += len(scenes)
     return out
 
@@ -318,12 +328,18 @@ def growth_dataset(population: Dataset, users: int, per_user: int, distinct: int
     user's arrangement of the original."""
     rng = random.Random(seed)
     originals = {s.id: s for s in population.scenes}
-    copies = [originals[SCENES[j % 4]].model_copy(update={"id": f"{SCENES[j % 4].replace('_', '-')}-copy{j}"}) for j in range(distinct)]
+    copies = [
+        originals[SCENES[j % 4]].model_copy(update={"id": f"{SCENES[j % 4].replace('_', '-')}-copy{j}"}) for j in range(distinct)
+    ]
     participants = []
     for p in population.participants[:users]:
         mine = {a.scene: a for a in p.arrangements}
         chosen = rng.sample(range(distinct), min(per_user, distinct))
-        participants.append(p.model_copy(update={"arrangements": [mine[SCENES[j % 4]].model_copy(update={"scene": copies[j].id}) for j in chosen]}))
+        participants.append(
+            p.model_copy(
+                update={"arrangements": [mine[SCENES[j % 4]].model_copy(update={"scene": copies[j].id}) for j in chosen]}
+            )
+        )
     return Dataset(study=StudyInfo(name="growth", scenes=[c.id for c in copies]), scenes=copies, participants=participants)
 
 
@@ -376,11 +392,16 @@ def paper_point(paper: Dataset, paper_ids: list[str]) -> Dataset:
     return point.model_copy(update={"participants": [p for p in point.participants if p.id in set(paper_ids)]})
 
 
-def goal_ratio(population: Dataset, paper: Dataset, paper_ids: list[str], config: NeatNetConfig, rounds: int = 5) -> tuple[float, float]:
+def goal_ratio(
+    population: Dataset, paper: Dataset, paper_ids: list[str], config: NeatNetConfig, rounds: int = 5
+) -> tuple[float, float]:
     """CPU per arranged scene, (paper protocol, 96 single-scene users of 96 scenes), timed in turns in one process."""
     ctx = multiprocessing.get_context("fork")
     queue = ctx.Queue()
-    child = ctx.Process(target=interleaved, args=([paper_point(paper, paper_ids), growth_dataset(population, 96, 1, 96)], config, rounds, 3, queue))
+    child = ctx.Process(
+        target=interleaved,
+        args=([paper_point(paper, paper_ids), growth_dataset(population, 96, 1, 96)], config, rounds, 3, queue),
+    )
     child.start()
     result = queue.get()
     child.join()
@@ -390,15 +411,22 @@ def goal_ratio(population: Dataset, paper: Dataset, paper_ids: list[str], config
 def growth_table(population: Dataset, paper: Dataset, paper_ids: list[str], config: NeatNetConfig, epochs: int) -> list[str]:
     rows = [("paper protocol (67 users x the 4 scenes)", in_child(paper_point(paper, paper_ids), config, epochs))]
     for users, per_user, distinct in GROWTH:
-        rows.append((f"{users} users x {per_user} of {distinct} scenes", in_child(growth_dataset(population, users, per_user, distinct), config, epochs)))
+        rows.append(
+            (
+                f"{users} users x {per_user} of {distinct} scenes",
+                in_child(growth_dataset(population, users, per_user, distinct), config, epochs),
+            )
+        )
     ref = rows[0][1][3] / rows[0][1][0]  # CPU s per arranged scene, paper protocol
     lines = [
         "| population | arranged scenes | steps / epoch | epoch wall (CPU) | CPU per arranged scene | vs paper protocol | peak memory |",
         "|---|---|---|---|---|---|---|",
     ]
     for name, (instances, steps, wall, cpu, peak) in rows:
-        lines.append(f"| {name} | {instances} | {steps} | {wall * 1000:.1f} ms ({cpu * 1000:.1f} ms) | "
-                     f"{cpu / instances * 1e6:.0f} us | {cpu / instances / ref:.2f}x | {peak:.0f} MB |")
+        lines.append(
+            f"| {name} | {instances} | {steps} | {wall * 1000:.1f} ms ({cpu * 1000:.1f} ms) | "
+            f"{cpu / instances * 1e6:.0f} us | {cpu / instances / ref:.2f}x | {peak:.0f} MB |"
+        )
     return lines
 
 
@@ -407,7 +435,9 @@ def main() -> int:
     parser.add_argument("--write", action="store_true", help="write the docs/benchmarks.md section")
     parser.add_argument("--epochs", type=int, default=2000, help="batched training epochs (default: the paper's 2000)")
     parser.add_argument("--naive-epochs", type=int, default=20, help="naive and PyG epochs timed, then extrapolated (default 20)")
-    parser.add_argument("--ours-epochs", type=int, default=50, help="batched epochs timed before and after the references (default 50)")
+    parser.add_argument(
+        "--ours-epochs", type=int, default=50, help="batched epochs timed before and after the references (default 50)"
+    )
     parser.add_argument("--growth-epochs", type=int, default=5, help="epochs timed per growth point (default 5)")
     parser.add_argument("--no-growth", action="store_true", help="skip the growth table")
     args = parser.parse_args()
@@ -443,12 +473,16 @@ def main() -> int:
 
     final = result.history[-1]
     rows = []
-    for label, key in (("PyG reference: a `Batch` of per-scene graphs, sparse `GATConv`", "pyg"),
-                       ("naive: a pass per scene, loop over users", "naive")):
+    for label, key in (
+        ("PyG reference: a `Batch` of per-scene graphs, sparse `GATConv`", "pyg"),
+        ("naive: a pass per scene, loop over users", "naive"),
+    ):
         wall, cpu_ref, steps = refs[key]
-        rows.append(f"| {label} | {args.naive_epochs} | {wall:.1f} s ({cpu_ref:.1f} s) | {wall / steps * 1000:.2f} ms "
-                    f"({cpu_ref / steps * 1000:.2f} ms) | {wall / steps * result.steps * 2000 / max(args.epochs, 1):.0f} s "
-                    f"(extrapolated) | {wall / steps / ours_step:.1f}x ({cpu_ref / steps / ours_cpu_step:.1f}x) |")
+        rows.append(
+            f"| {label} | {args.naive_epochs} | {wall:.1f} s ({cpu_ref:.1f} s) | {wall / steps * 1000:.2f} ms "
+            f"({cpu_ref / steps * 1000:.2f} ms) | {wall / steps * result.steps * 2000 / max(args.epochs, 1):.0f} s "
+            f"(extrapolated) | {wall / steps / ours_step:.1f}x ({cpu_ref / steps / ours_cpu_step:.1f}x) |"
+        )
     body = [
         f"Command: `.venv/bin/python benchmarks/bench_neatnet.py {' '.join(sys.argv[1:])}` (simulated study, 75 participants, seed 0, "
         f"split 67/8, scenes {', '.join(SCENES)}; the real-scene preset: SGD momentum 0.9, lr 0.08, ReduceLROnPlateau "

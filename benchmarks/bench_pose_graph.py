@@ -77,7 +77,8 @@ def main() -> int:
         "Command: `.venv/bin/python benchmarks/bench_pose_graph.py --write` (simulated study, 75 participants, "
         "seed 0, split 67/8; office scene without the held-out laptop: "
         f"{len(objects)} objects, {n_edges} edges, {len(arrangements)} training arrangements).",
-        f"Load average (1/5/15 min) before: {load_before}; after: " + "%.2f / %.2f / %.2f" % os.getloadavg()
+        f"Load average (1/5/15 min) before: {load_before}; after: "
+        + "%.2f / %.2f / %.2f" % os.getloadavg()
         + " (2 cores shared with other work).",
         "",
         f"- Fit (EM per pair, 1-3 components by BIC, scikit-learn, one BLAS thread): **{fit_s:.2f} s** "
@@ -93,8 +94,7 @@ def main() -> int:
         f"One scoring step (object {len(objects)} against the {len(placed)} placed, population 1000): "
         f"vectorised {vec_s * 1000:.2f} ms vs Python loop over candidates {loop_s * 1000:.0f} ms "
         f"(**{loop_s / vec_s:.0f}x**).",
-        f"Tree root: {rows[1][2]['root']}; first tree edges: "
-        + ", ".join(f"{p}->{c}" for p, c in rows[1][2]["tree"][:4]) + ".",
+        f"Tree root: {rows[1][2]['root']}; first tree edges: " + ", ".join(f"{p}->{c}" for p, c in rows[1][2]["tree"][:4]) + ".",
     ]
     text = "\n".join(body)
     print(text)

@@ -60,8 +60,11 @@ _wait_until = harness.wait_until
 harness.wait_until = lambda condition, timeout, what, interval=0.05: _wait_until(condition, max(timeout, 600), what, interval)
 
 SCENES = ["dining", "office"]
-EXAMPLES = {"same": "the same examples every request", "distinct": "a different user's examples every request",
-            "observed": "a new observation every request"}  # fmt: skip
+EXAMPLES = {
+    "same": "the same examples every request",
+    "distinct": "a different user's examples every request",
+    "observed": "a new observation every request",
+}
 OBSERVED_PART = "A new observation every request"  # the section's part for --examples observed
 EXAMPLES_PART = "Examples sent with each request"  # ... for same / distinct
 COMMAND = " ".join([".venv/bin/python benchmarks/bench_predict.py", *sys.argv[1:]])  # as run, named in the section
@@ -88,22 +91,28 @@ def prepare(work: Path, participants: int, epochs: int, observed: bool = False) 
     overrides: dict = {"lr": 0.02}
     if observed and "observed_input" in {f.name for f in dataclasses.fields(NeatNetConfig)}:
         overrides["observed_input"] = True  # a robot's model (docs/model.md "What the robot sees")
-    method, split = fit_method(dataset, "NeatNet", SCENES, n_test=4, seed=0, epochs=epochs, work_dir=work / "fit",
-                               overrides=overrides)  # fmt: skip
+    method, split = fit_method(
+        dataset, "NeatNet", SCENES, n_test=4, seed=0, epochs=epochs, work_dir=work / "fit", overrides=overrides
+    )
     save_method(method, work / "neatnet.pt")
     with session_scope(settings) as session:
         datasets.import_dataset(session, dataset)
         study = crud.get_study(session, "bench")
         model_registry.register_version(session, study, work / "neatnet.pt", settings.data_dir / "models", activate=True)
         key = crud.create_api_key(session, "bench")
-    users = [[{"scene": a.scene, "placements": [p.model_dump() for p in a.placements]} for a in user.arrangements]
-             for user in dataset.participants]  # fmt: skip
+    users = [
+        [{"scene": a.scene, "placements": [p.model_dump() for p in a.placements]} for a in user.arrangements]
+        for user in dataset.participants
+    ]
     examples = users[[p.id for p in dataset.participants].index(split.test_ids[0])]
     office = get_scene("office")
     objects = [{"id": o.id, "name": o.name, "size": list(o.size)} for o in office.objects if not o.held_out]
     assert len(examples) == 2 and len(objects) == 10
-    body = {"study": "bench", "examples": examples,
-            "target": {"objects": objects, "surface": [office.surface.width, office.surface.depth]}}  # fmt: skip
+    body = {
+        "study": "bench",
+        "examples": examples,
+        "target": {"objects": objects, "surface": [office.surface.width, office.surface.depth]},
+    }
     return url, key, body, users
 
 
@@ -118,8 +127,11 @@ def observed_body(body: dict, users: list[list[dict]], k: int) -> dict:
         item = {"name": o["name"], "size": o["size"]}
         if i % 2 == (k // len(users)) % 2 and o["id"] in poses:
             x, y = poses[o["id"]]["x"], poses[o["id"]]["y"]
-            item.update(x=x + 1e-6 * (k % 1000) * (1 if x < 0 else -1), y=y + 1e-6 * (k // 1000) * (1 if y < 0 else -1),
-                        yaw=poses[o["id"]]["yaw"])  # fmt: skip
+            item.update(
+                x=x + 1e-6 * (k % 1000) * (1 if x < 0 else -1),
+                y=y + 1e-6 * (k // 1000) * (1 if y < 0 else -1),
+                yaw=poses[o["id"]]["yaw"],
+            )
         objects.append(item)
     return {"study": body["study"], "target": {**body["target"], "objects": objects}}
 
@@ -198,8 +210,10 @@ def drive(port: int, key: str, bodies: Bodies, in_flight: int, requests: int) ->
     def request(body: dict) -> tuple[bytes, int]:
         if id(body) not in encoded:
             payload = json.dumps(body).encode()
-            encoded[id(body)] = (f"POST /predict HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nAuthorization: Bearer {key}\r\n"
-                                 f"Content-Type: application/json\r\nContent-Length: {len(payload)}\r\n\r\n").encode() + payload  # fmt: skip
+            encoded[id(body)] = (
+                f"POST /predict HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nAuthorization: Bearer {key}\r\n"
+                f"Content-Type: application/json\r\nContent-Length: {len(payload)}\r\n\r\n"
+            ).encode() + payload
         return encoded[id(body)], expected_poses(body)
 
     return asyncio.run(_drive(port, [request(body) for body in bodies.take(requests)], in_flight))
@@ -290,8 +304,10 @@ def measure_bare(answer: Path, key: str, bodies: Bodies, workers: int, in_flight
 
     port = free_port()
     env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}
-    procs = [subprocess.Popen([sys.executable, "-c", BARE_CODE, str(port), str(answer)], env=env, cwd=REPO_ROOT)
-             for _ in range(workers)]  # fmt: skip
+    procs = [
+        subprocess.Popen([sys.executable, "-c", BARE_CODE, str(port), str(answer)], env=env, cwd=REPO_ROOT)
+        for _ in range(workers)
+    ]
     try:
         harness.wait_until(lambda: _answers(port), 60, "the bare endpoint")
         drive(port, key, bodies, 4 * workers, 200 * workers)  # warm-up
@@ -314,8 +330,16 @@ def _answers(port: int) -> bool:
         return False
 
 
-def measure(url: str, data_dir: Path, key: str, bodies: Bodies, workers: int, in_flights: list[int], requests: int,
-            root: Path | None = None) -> list[tuple]:  # fmt: skip
+def measure(
+    url: str,
+    data_dir: Path,
+    key: str,
+    bodies: Bodies,
+    workers: int,
+    in_flights: list[int],
+    requests: int,
+    root: Path | None = None,
+) -> list[tuple]:
     """Rows (workers, in flight, answered, failed, p50, p99, mean, throughput, server CPU per
     request, load average before / after the row, bare endpoint p50, p99, throughput) of the
     server run from the source tree `root` (default: this one)."""
@@ -324,16 +348,23 @@ def measure(url: str, data_dir: Path, key: str, bodies: Bodies, workers: int, in
 
     server = ServerProcess(url, workers=workers, root=root or REPO_ROOT, TIDYSIM_DATA_DIR=str(data_dir))
     # the modules the server will import, found as it finds them (its environment and directory)
-    imported = subprocess.run([sys.executable, "-c", "import server; print(server.__file__)"], env=server.env, cwd=server.root,
-                              capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+    imported = subprocess.run(
+        [sys.executable, "-c", "import server; print(server.__file__)"],
+        env=server.env,
+        cwd=server.root,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     if not Path(imported).resolve().is_relative_to(server.root.resolve()):
         raise RuntimeError(f"the server of {server.root} would import {imported}")
     server.start()
     rows = []
     try:
         answer = data_dir / "answer.json"  # a real answer's bytes, for the bare reference endpoint
-        answer.write_bytes(httpx.post(f"{server.url}/predict", json=bodies.body, headers={"Authorization": f"Bearer {key}"},
-                                      timeout=120).content)  # fmt: skip
+        answer.write_bytes(
+            httpx.post(f"{server.url}/predict", json=bodies.body, headers={"Authorization": f"Bearer {key}"}, timeout=120).content
+        )
         # Warm-up: every worker has loaded the model once no request of a round is slow any more.
         for _ in range(20):
             warm, _, _ = drive(server.port, key, bodies, 4 * workers, 100 * workers)
@@ -344,8 +375,21 @@ def measure(url: str, data_dir: Path, key: str, bodies: Bodies, workers: int, in
             cpu_before = process_tree_cpu_seconds(server.proc.pid)
             latencies, wall, failed = drive(server.port, key, bodies, in_flight, requests)
             cpu = (process_tree_cpu_seconds(server.proc.pid) - cpu_before) / max(len(latencies), 1)
-            rows.append((workers, in_flight, len(latencies), failed, percentile(latencies, 50), percentile(latencies, 99),
-                         statistics.fmean(latencies), len(latencies) / wall, cpu, load, os.getloadavg()[0]))  # fmt: skip
+            rows.append(
+                (
+                    workers,
+                    in_flight,
+                    len(latencies),
+                    failed,
+                    percentile(latencies, 50),
+                    percentile(latencies, 99),
+                    statistics.fmean(latencies),
+                    len(latencies) / wall,
+                    cpu,
+                    load,
+                    os.getloadavg()[0],
+                )
+            )
     finally:
         server.stop()
     bare = measure_bare(data_dir / "answer.json", key, bodies, workers, in_flights, requests)
@@ -362,7 +406,9 @@ def tree_label(root: Path) -> str:
     return git("rev-parse", "--short", "HEAD") + (f" + {changed} uncommitted files of model/, server/" if changed else "")
 
 
-def prepare_in_tree(root: Path, work: Path, args: argparse.Namespace, body: dict, users: list[list[dict]]) -> tuple[str, str, dict]:
+def prepare_in_tree(
+    root: Path, work: Path, args: argparse.Namespace, body: dict, users: list[list[dict]]
+) -> tuple[str, str, dict]:
     """The study database and NeatNet of the source tree `root`, made by that tree's own code in a
     process of its own (`--child`): a model fitted by one tree's code need not load in another's.
     Returns (database url, researcher key, in-process costs per mode for these request bodies)."""
@@ -370,8 +416,8 @@ def prepare_in_tree(root: Path, work: Path, args: argparse.Namespace, body: dict
     work.mkdir(parents=True)
     (work / "bodies.json").write_text(json.dumps({"body": body, "users": users}))
     env = {**os.environ, "PYTHONPATH": str(root), "BENCH_SOURCE_TREE": str(root)}
-    subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", str(work), "--participants", str(args.participants),
-                    "--epochs", str(args.epochs), "--examples", *args.examples], env=env, cwd=root, check=True)  # fmt: skip
+    options = ["--participants", str(args.participants), "--epochs", str(args.epochs), "--examples", *args.examples]
+    subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", str(work), *options], env=env, cwd=root, check=True)
     out = json.loads((work / "child.json").read_text())
     return out["url"], out["key"], out["costs"]
 
@@ -410,30 +456,46 @@ def existing_parts(path: Path) -> dict[str, str]:
 
 def examples_part(args: argparse.Namespace, rows: list[tuple], costs: dict, load_before: float, load_after: float) -> str:
     """The `same` / `distinct` part: the table and text as this bench has always written them."""
-    table = ["| examples | server processes | requests in flight | requests | failed | p50 | p99 | mean | throughput | server CPU per request "
-             "| bare endpoint p50 / p99 | bare endpoint throughput | share of bare | bare + NeatNet (req/s) | share of bare + NeatNet |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    table = [
+        "| examples | server processes | requests in flight | requests | failed | p50 | p99 | mean | throughput | server CPU per request "
+        "| bare endpoint p50 / p99 | bare endpoint throughput | share of bare | bare + NeatNet (req/s) | share of bare + NeatNet |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for label, mode, workers, in_flight, n, failed, p50, p99, mean, rps, cpu, _, _, bare_p50, bare_p99, bare_rps in rows:
         # The fairer reference: the bare endpoint's time plus NeatNet's own (in-process, same run,
         # the batch /predict forms at this many in flight), spread over the server processes.
-        network = costs[label, mode]["NeatNet, batch of 1"] if in_flight == 1 else costs[label, mode]["NeatNet, batch of 20 (per request)"]
+        network = (
+            costs[label, mode]["NeatNet, batch of 1"]
+            if in_flight == 1
+            else costs[label, mode]["NeatNet, batch of 20 (per request)"]
+        )
         with_network = 1 / (1 / bare_rps + network / workers)
         name = EXAMPLES[mode] + (f" ({label})" if args.old_tree else "")
-        table.append(f"| {name} | {workers} | {in_flight} | {n} | {failed} | {1000 * p50:.1f} ms | {1000 * p99:.1f} ms "
-                     f"| {1000 * mean:.1f} ms | {rps:.0f} req/s | {1000 * cpu:.2f} ms "
-                     f"| {1000 * bare_p50:.1f} / {1000 * bare_p99:.1f} ms | {bare_rps:.0f} req/s | {100 * rps / bare_rps:.0f} % "
-                     f"| {with_network:.0f} | {100 * rps / with_network:.0f} % |")  # fmt: skip
+        table.append(
+            f"| {name} | {workers} | {in_flight} | {n} | {failed} | {1000 * p50:.1f} ms | {1000 * p99:.1f} ms "
+            f"| {1000 * mean:.1f} ms | {rps:.0f} req/s | {1000 * cpu:.2f} ms "
+            f"| {1000 * bare_p50:.1f} / {1000 * bare_p99:.1f} ms | {bare_rps:.0f} req/s | {100 * rps / bare_rps:.0f} % "
+            f"| {with_network:.0f} | {100 * rps / with_network:.0f} % |"
+        )
     text = "\n".join(table)
-    text += "\n\nServer time per request, measured in-process: " + "; ".join(
-        f"{EXAMPLES[mode]}{f' ({label})' if args.old_tree else ''}: " + ", ".join(f"{name} {1000 * seconds:.2f} ms" for name, seconds in per_mode.items())
-        for (label, mode), per_mode in costs.items() if mode != "observed"
-    ) + (". The rest of the server CPU per request is HTTP parsing, routing, body parsing and JSON. "
-         "Reference (same run): a bare ASGI endpoint on the same stack (uvicorn with the same defaults, one SO_REUSEPORT "
-         "socket per process) that reads each request and answers with the bytes of a real /predict answer, driven by "
-         "the same client; goal: /predict >= 50 % of its throughput at 20 in flight. The bare endpoint runs no model, so "
-         "its throughput is out of reach of any server that does; the fairer reference, `bare + NeatNet`, adds "
-         "NeatNet's own time per request (in-process, same run, the batch that many requests in flight form) to the "
-         "bare endpoint's: what the server costs besides the network and HTTP.")  # fmt: skip
+    text += (
+        "\n\nServer time per request, measured in-process: "
+        + "; ".join(
+            f"{EXAMPLES[mode]}{f' ({label})' if args.old_tree else ''}: "
+            + ", ".join(f"{name} {1000 * seconds:.2f} ms" for name, seconds in per_mode.items())
+            for (label, mode), per_mode in costs.items()
+            if mode != "observed"
+        )
+        + (
+            ". The rest of the server CPU per request is HTTP parsing, routing, body parsing and JSON. "
+            "Reference (same run): a bare ASGI endpoint on the same stack (uvicorn with the same defaults, one SO_REUSEPORT "
+            "socket per process) that reads each request and answers with the bytes of a real /predict answer, driven by "
+            "the same client; goal: /predict >= 50 % of its throughput at 20 in flight. The bare endpoint runs no model, so "
+            "its throughput is out of reach of any server that does; the fairer reference, `bare + NeatNet`, adds "
+            "NeatNet's own time per request (in-process, same run, the batch that many requests in flight form) to the "
+            "bare endpoint's: what the server costs besides the network and HTTP."
+        )
+    )
     body_md = (
         f"Command: `{COMMAND}` (simulated study, {args.participants} participants; NeatNet, dining + office, "
         f"active; each request: 2 inline example scenes and the office's 10 objects by name and size; "
@@ -445,24 +507,30 @@ def examples_part(args: argparse.Namespace, rows: list[tuple], costs: dict, load
     for label, mode, workers, in_flight, _, _, p50, p99, *_ in rows:
         if in_flight == 20:
             met = p50 <= 0.010 and p99 <= 0.030
-            body_md += (f"\n\nTarget at 20 in flight with {workers} server process{'es' if workers > 1 else ''}, "
-                        f"{EXAMPLES[mode]}{f' ({label})' if args.old_tree else ''}: "
-                        f"**{'met' if met else 'not met'}** in this run.")  # fmt: skip
+            body_md += (
+                f"\n\nTarget at 20 in flight with {workers} server process{'es' if workers > 1 else ''}, "
+                f"{EXAMPLES[mode]}{f' ({label})' if args.old_tree else ''}: "
+                f"**{'met' if met else 'not met'}** in this run."
+            )
     return body_md
 
 
 def observed_part(args: argparse.Namespace, rows: list[tuple], costs: dict, load_before: float, load_after: float) -> str:
     """The `observed` part: each source tree's rows side by side, the same request bodies."""
-    table = ["| server code | server processes | requests in flight | requests | failed | p50 | p99 | mean | throughput "
-             "| server CPU per request | NeatNet in-process, batch of 20 (per request) / batch of 1 | bare endpoint p50 / p99 "
-             "| bare endpoint throughput | load average (1 min) during the row |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    table = [
+        "| server code | server processes | requests in flight | requests | failed | p50 | p99 | mean | throughput "
+        "| server CPU per request | NeatNet in-process, batch of 20 (per request) / batch of 1 | bare endpoint p50 / p99 "
+        "| bare endpoint throughput | load average (1 min) during the row |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for label, _, workers, in_flight, n, failed, p50, p99, mean, rps, cpu, load0, load1, bare_p50, bare_p99, bare_rps in rows:
         cost = costs[label, "observed"]
-        table.append(f"| {label} | {workers} | {in_flight} | {n} | {failed} | {1000 * p50:.1f} ms | {1000 * p99:.1f} ms "
-                     f"| {1000 * mean:.1f} ms | {rps:.0f} req/s | {1000 * cpu:.2f} ms "
-                     f"| {1000 * cost['NeatNet, batch of 20 (per request)']:.2f} / {1000 * cost['NeatNet, batch of 1']:.2f} ms "
-                     f"| {1000 * bare_p50:.1f} / {1000 * bare_p99:.1f} ms | {bare_rps:.0f} req/s | {load0:.2f} -> {load1:.2f} |")  # fmt: skip
+        table.append(
+            f"| {label} | {workers} | {in_flight} | {n} | {failed} | {1000 * p50:.1f} ms | {1000 * p99:.1f} ms "
+            f"| {1000 * mean:.1f} ms | {rps:.0f} req/s | {1000 * cpu:.2f} ms "
+            f"| {1000 * cost['NeatNet, batch of 20 (per request)']:.2f} / {1000 * cost['NeatNet, batch of 1']:.2f} ms "
+            f"| {1000 * bare_p50:.1f} / {1000 * bare_p99:.1f} ms | {bare_rps:.0f} req/s | {load0:.2f} -> {load1:.2f} |"
+        )
     body_md = (
         f"Command: `{COMMAND}` (simulated study, {args.participants} participants; NeatNet, dining + office, active, "
         f"{args.epochs} epochs, each tree's model fitted by that tree's code; each request: no examples, an inline target "
@@ -470,22 +538,29 @@ def observed_part(args: argparse.Namespace, rows: list[tuple], costs: dict, load
         f"(the participants and the two halves in turn, each request's observed poses moved by a distinct "
         f"sub-millimetre amount): 5 poses answered; the same request bodies for every tree; uvicorn on loopback, SQLite; "
         f"{args.requests} requests per row after a warm-up; goal p50 <= 15 ms, p99 <= 40 ms at 20 in flight with "
-        f"`--workers 2`). Rows in the order measured.\n\n" + "\n".join(table) +
-        "\n\nServer code: the commit of the tree the server ran from (`--old-tree`: a git worktree, run with the same "
+        f"`--workers 2`). Rows in the order measured.\n\n"
+        + "\n".join(table)
+        + "\n\nServer code: the commit of the tree the server ran from (`--old-tree`: a git worktree, run with the same "
         "interpreter, PYTHONPATH and working directory at the tree; checked before each start that the server imports that "
         "tree's modules). NeatNet in-process: `predict_many` on fresh "
         "requests of the same kind, in the bench's own process, with that tree's code. Bare endpoint: the reference "
         "of the section's first part (no model, the bytes of a real answer), measured right after each server.\n\n"
-        "Server time per request, measured in-process: " + "; ".join(
+        "Server time per request, measured in-process: "
+        + "; ".join(
             f"{label}: " + ", ".join(f"{name} {1000 * seconds:.2f} ms" for name, seconds in per_mode.items())
-            for (label, mode), per_mode in costs.items() if mode == "observed") + ".\n\n"
+            for (label, mode), per_mode in costs.items()
+            if mode == "observed"
+        )
+        + ".\n\n"
         f"Load average (1 min) before / after the run: {load_before:.2f} / {load_after:.2f} (2 cores, shared with "
         "other work; figures are worse under load)."
-    )  # fmt: skip
+    )
     for label, workers in dict.fromkeys((row[0], row[2]) for row in rows if row[3] == 20):
         met = [row[6] <= 0.015 and row[7] <= 0.040 for row in rows if row[3] == 20 and (row[0], row[2]) == (label, workers)]
-        body_md += (f"\n\nGoal at 20 in flight with {workers} server process{'es' if workers > 1 else ''}, {label}: "
-                    f"**{'met' if all(met) else 'not met'}** in this run ({sum(met)} of {len(met)} rows).")  # fmt: skip
+        body_md += (
+            f"\n\nGoal at 20 in flight with {workers} server process{'es' if workers > 1 else ''}, {label}: "
+            f"**{'met' if all(met) else 'not met'}** in this run ({sum(met)} of {len(met)} rows)."
+        )
     return body_md
 
 
@@ -496,11 +571,20 @@ def main() -> int:
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="server processes to measure")
     parser.add_argument("--participants", type=int, default=20)
     parser.add_argument("--epochs", type=int, default=30)
-    parser.add_argument("--examples", nargs="+", choices=sorted(EXAMPLES), default=["same"],
-                        help="same: every request repeats one user's examples; distinct: a different user's each time; "
-                             "observed: no examples, a half-observed target, new every request")  # fmt: skip
-    parser.add_argument("--old-tree", type=Path, help="also measure the server of this source tree (a git worktree of an earlier commit)")
-    parser.add_argument("--rounds", type=int, default=1, help="with --old-tree: measure the trees this many times, in turn (ABBA...)")
+    parser.add_argument(
+        "--examples",
+        nargs="+",
+        choices=sorted(EXAMPLES),
+        default=["same"],
+        help="same: every request repeats one user's examples; distinct: a different user's each time; "
+        "observed: no examples, a half-observed target, new every request",
+    )
+    parser.add_argument(
+        "--old-tree", type=Path, help="also measure the server of this source tree (a git worktree of an earlier commit)"
+    )
+    parser.add_argument(
+        "--rounds", type=int, default=1, help="with --old-tree: measure the trees this many times, in turn (ABBA...)"
+    )
     parser.add_argument("--child", type=Path, help=argparse.SUPPRESS)  # see child()
     parser.add_argument("--write", action="store_true")
     args = parser.parse_args()
@@ -528,9 +612,13 @@ def main() -> int:
         for turn, mode in ((turn, mode) for turn in range(args.rounds) for mode in args.examples):
             for label, root, tree_url, tree_key in trees[:: -1 if turn % 2 else 1]:
                 data_dir = work / ("old" if root else "this") / "data"
-                rows += [(label, mode, *row) for workers in args.workers
-                         for row in measure(tree_url, data_dir, tree_key, Bodies(body, users, mode), workers, args.in_flight,
-                                            args.requests, root)]  # fmt: skip
+                rows += [
+                    (label, mode, *row)
+                    for workers in args.workers
+                    for row in measure(
+                        tree_url, data_dir, tree_key, Bodies(body, users, mode), workers, args.in_flight, args.requests, root
+                    )
+                ]
     load_after = os.getloadavg()[0]
     parts = {}
     if any(mode != "observed" for mode in args.examples):
@@ -548,8 +636,12 @@ def write_parts(parts: dict[str, str]) -> None:
     """Rewrite the '## Prediction service' section: these parts stamped today, the others as they were."""
 
     kept = {**existing_parts(BENCHMARKS_MD), **{title: f"{stamp()}\n\n{text}" for title, text in parts.items()}}
-    replace_section("Prediction service", "Each part below comes from a run of its own: its date and command are in it.\n\n" + "\n\n".join(
-        f"### {title}\n\n{kept[title]}" for title in (EXAMPLES_PART, OBSERVED_PART) if title in kept), BENCHMARKS_MD)  # fmt: skip
+    replace_section(
+        "Prediction service",
+        "Each part below comes from a run of its own: its date and command are in it.\n\n"
+        + "\n\n".join(f"### {title}\n\n{kept[title]}" for title in (EXAMPLES_PART, OBSERVED_PART) if title in kept),
+        BENCHMARKS_MD,
+    )
 
 
 if __name__ == "__main__":

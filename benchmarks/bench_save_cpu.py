@@ -32,8 +32,13 @@ def measure(tree: str, backend: str, clients: int, saves: int) -> tuple[float, f
     url = new_database(backend)
     setup_study(url)
     port = free_port()
-    env = {**os.environ, "TIDYSIM_DATABASE_URL": url, "TIDYSIM_AUTO_UPGRADE": "false",
-           "TIDYSIM_ENROL_RATE_PER_MINUTE": "1000000", "PYTHONPATH": str(Path(tree).resolve())}  # fmt: skip
+    env = {
+        **os.environ,
+        "TIDYSIM_DATABASE_URL": url,
+        "TIDYSIM_AUTO_UPGRADE": "false",
+        "TIDYSIM_ENROL_RATE_PER_MINUTE": "1000000",
+        "PYTHONPATH": str(Path(tree).resolve()),
+    }
     proc = subprocess.Popen([sys.executable, "-c", SERVER_CODE, str(port), "1"], env=env, cwd=tree)
     base = f"http://127.0.0.1:{port}"
     try:

@@ -35,12 +35,11 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-from benchmarks import viser_load  # noqa: E402
-from benchmarks.bench_load import cpu_seconds, drop_database, fresh_database  # noqa: E402
-from benchmarks.report import replace_section  # noqa: E402
-from tests.kit.harness import ServeCommand, run_async, wait_until  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks import viser_load
+from benchmarks.bench_load import cpu_seconds, drop_database, fresh_database
+from benchmarks.report import replace_section
+from tests.kit.harness import ServeCommand, run_async, wait_until
 
 STUDY, SCENE = "capacity", "abstract_1"
 SECTION = "3D simulator capacity"
@@ -123,8 +122,16 @@ def start_server(database_url: str, folder: Path, ui_workers: int) -> tuple[Serv
         key = line.split()[2]
         wait_until(server.healthy, 180, "tidysim serve to answer /healthz")  # slow to start on a busy machine
         with httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {key}"}, timeout=30) as http:
-            answer = http.post("/api/studies", json={"name": STUDY, "title": "Capacity", "scenes": [SCENE],
-                                                      "consent_text": "Load test.", "instructions": "Arrange."})
+            answer = http.post(
+                "/api/studies",
+                json={
+                    "name": STUDY,
+                    "title": "Capacity",
+                    "scenes": [SCENE],
+                    "consent_text": "Load test.",
+                    "instructions": "Arrange.",
+                },
+            )
             answer.raise_for_status()
     except BaseException:
         server.stop()
@@ -149,12 +156,15 @@ def play_level(urls: list[str], viser_pids: list[int], seconds: float, think: fl
     else:
         played = run_async(viser_load.play(urls, SURFACE, seconds, think, connected))
         ended()
-    return {"moves": played.moves, "connect_s": played.connect_seconds, "mib": window["mib"],
-            "cpu_percent": 100 * (window["cpu1"] - window["cpu0"]) / (played.ended_at - played.connected_at)}
+    return {
+        "moves": played.moves,
+        "connect_s": played.connect_seconds,
+        "mib": window["mib"],
+        "cpu_percent": 100 * (window["cpu1"] - window["cpu0"]) / (played.ended_at - played.connected_at),
+    }
 
 
-def run_config(backend: str, ui_workers: int, counts: list[int], seconds: float, think: float,
-               processes: int) -> list[Level]:
+def run_config(backend: str, ui_workers: int, counts: list[int], seconds: float, think: float, processes: int) -> list[Level]:
     """One server, the levels in ascending order (each level's participants leave before the
     next one's arrive). Memory per participant is the resident set above the server's idle one:
     memory a smaller level freed is reused by the next, larger one."""
@@ -164,21 +174,32 @@ def run_config(backend: str, ui_workers: int, counts: list[int], seconds: float,
         server, _ = start_server(url, Path(folder), ui_workers)
         try:
             # The viser processes of --ui-workers start after the REST API answers.
-            wait_until(lambda: len(listening_pids(server.proc.pid, server.ui_port)) == ui_workers, 180,
-                       f"{ui_workers} viser processes listening on the 3D app's port", interval=0.5)
+            wait_until(
+                lambda: len(listening_pids(server.proc.pid, server.ui_port)) == ui_workers,
+                180,
+                f"{ui_workers} viser processes listening on the 3D app's port",
+                interval=0.5,
+            )
             viser_pids = listening_pids(server.proc.pid, server.ui_port)
             idle_mib = resident_mib(viser_pids)
             for count in sorted(counts):
                 with httpx.Client(base_url=server.url, timeout=60) as http:
                     urls = [viser_load.enrol(http, STUDY) for _ in range(count)]
                 # One participant makes few moves in a window: give the reference three windows.
-                played = play_level(urls, viser_pids, seconds * (3 if count == 1 else 1), think,
-                                    min(processes, count))
+                played = play_level(urls, viser_pids, seconds * (3 if count == 1 else 1), think, min(processes, count))
                 latencies = np.array(played["moves"].latencies) * 1000
-                level = Level(backend, ui_workers, count, len(latencies), played["moves"].failures,
-                              float(np.percentile(latencies, 50)) if len(latencies) else float("nan"),
-                              float(np.percentile(latencies, 99)) if len(latencies) else float("nan"),
-                              played["cpu_percent"], (played["mib"] - idle_mib) / count, played["connect_s"])
+                level = Level(
+                    backend,
+                    ui_workers,
+                    count,
+                    len(latencies),
+                    played["moves"].failures,
+                    float(np.percentile(latencies, 50)) if len(latencies) else float("nan"),
+                    float(np.percentile(latencies, 99)) if len(latencies) else float("nan"),
+                    played["cpu_percent"],
+                    (played["mib"] - idle_mib) / count,
+                    played["connect_s"],
+                )
                 print(table([level]).splitlines()[-1], flush=True)
                 levels.append(level)
         finally:
@@ -189,29 +210,37 @@ def run_config(backend: str, ui_workers: int, counts: list[int], seconds: float,
 
 def reference_of(level: Level, levels: list[Level]) -> Level:
     """The single participant of the same run and database (the ratio's denominator)."""
-    return next((r for r in levels if r.run == level.run and r.backend == level.backend and r.participants == 1),
-                level)
+    return next((r for r in levels if r.run == level.run and r.backend == level.backend and r.participants == 1), level)
 
 
 def table(levels: list[Level]) -> str:
-    lines = ["| run | database | viser processes | participants | moves (failed) | move-to-saved p50 | p99 | "
-             "p99 / one participant's | CPU, % of a core (per participant) | memory per participant | all connected after |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| run | database | viser processes | participants | moves (failed) | move-to-saved p50 | p99 | "
+        "p99 / one participant's | CPU, % of a core (per participant) | memory per participant | all connected after |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for level in levels:
         reference = reference_of(level, levels)
         lines.append(
             f"| {level.run} | {level.backend} | {level.ui_workers} | {level.participants} | {level.moves} ({level.failed}) | "
             f"{level.p50_ms:.0f} ms | {level.p99_ms:.0f} ms | {level.p99_ms / reference.p99_ms:.2f}x | "
             f"{level.cpu_percent:.0f} % ({level.cpu_percent / level.participants:.2f} %) | "
-            f"{level.mib_per_participant:.2f} MiB | {level.connect_s:.1f} s |")
+            f"{level.mib_per_participant:.2f} MiB | {level.connect_s:.1f} s |"
+        )
     return "\n".join(lines)
 
 
 def capacity(levels: list[Level], backend: str, ui_workers: int) -> int:
     """The most participants whose p99 stayed within 2x of their run's single participant's (and
     nothing failed)."""
-    ok = [r.participants for r in levels if r.backend == backend and r.ui_workers == ui_workers
-          and r.failed == 0 and r.p99_ms <= 2 * reference_of(r, levels).p99_ms]
+    ok = [
+        r.participants
+        for r in levels
+        if r.backend == backend
+        and r.ui_workers == ui_workers
+        and r.failed == 0
+        and r.p99_ms <= 2 * reference_of(r, levels).p99_ms
+    ]
     return max(ok, default=0)
 
 
@@ -241,8 +270,10 @@ class Run:
 def load_runs(path: Path) -> list[Run]:
     if not path.exists():
         return []
-    return [Run(**{**run, "load": tuple(run["load"]), "levels": [Level(**level) for level in run["levels"]]})
-            for run in json.loads(path.read_text())]
+    return [
+        Run(**{**run, "load": tuple(run["load"]), "levels": [Level(**level) for level in run["levels"]]})
+        for run in json.loads(path.read_text())
+    ]
 
 
 def save_run(path: Path, run: Run) -> None:
@@ -256,10 +287,14 @@ def section_text(runs: list[Run]) -> str:
     """docs/benchmarks.md's section: how it was measured, the capacity per setup, the table."""
     levels = [level for run in runs for level in run.levels]
     setups = sorted({(r.backend, r.ui_workers) for r in levels}, key=lambda s: (s[0] != "sqlite", s[1]))
-    summary = "\n".join(f"- {backend}, {n} viser process{'es' if n > 1 else ''}: {capacity_text(levels, backend, n)}"
-                        for backend, n in setups)
-    commands = "\n".join(f"{i}. `flock /tmp/bench.lock nice -n 0 .venv/bin/python {run.command}`: load average "
-                         f"{run.load[0]:.1f} before, {run.load[1]:.1f} after (1 min)" for i, run in enumerate(runs, 1))
+    summary = "\n".join(
+        f"- {backend}, {n} viser process{'es' if n > 1 else ''}: {capacity_text(levels, backend, n)}" for backend, n in setups
+    )
+    commands = "\n".join(
+        f"{i}. `flock /tmp/bench.lock nice -n 0 .venv/bin/python {run.command}`: load average "
+        f"{run.load[0]:.1f} before, {run.load[1]:.1f} after (1 min)"
+        for i, run in enumerate(runs, 1)
+    )
     first = runs[0]
     return f"""Runs (each alone under the benchmark lock, but the machine's 2 cores were shared with other
 people's test runs, a browser and trainings, whose load the averages include):
@@ -338,14 +373,17 @@ def main() -> None:
     parser.add_argument("--ui-workers", default="1,2", help="viser process counts to measure")
     parser.add_argument("--seconds", type=float, default=30.0, help="moving window per level")
     parser.add_argument("--think", type=float, default=2.0, help="mean pause between two drags (s)")
-    parser.add_argument("--generators", type=int, default=2,
-                        help="load generator processes the participants are shared out over")
+    parser.add_argument("--generators", type=int, default=2, help="load generator processes the participants are shared out over")
     parser.add_argument("--quick", action="store_true", help="1 and 3 participants, SQLite, one process, 3 s")
-    parser.add_argument("--runs", type=Path, help="add this run to a JSON file of runs (to split the levels into "
-                                                    "several runs of a few minutes each)")
+    parser.add_argument(
+        "--runs",
+        type=Path,
+        help="add this run to a JSON file of runs (to split the levels into several runs of a few minutes each)",
+    )
     parser.add_argument("--report-only", action="store_true", help="measure nothing: the section from --runs")
-    parser.add_argument("--write", action="store_true",
-                        help="replace the section of docs/benchmarks.md (with every run of --runs, if given)")
+    parser.add_argument(
+        "--write", action="store_true", help="replace the section of docs/benchmarks.md (with every run of --runs, if given)"
+    )
     args = parser.parse_args()
     if args.quick:
         args.participants, args.backends, args.ui_workers, args.seconds, args.think = "1,3", "sqlite", "1", 3.0, 1.0
@@ -370,11 +408,18 @@ def measure(args: argparse.Namespace) -> Run:
     for backend in args.backends.split(","):
         for i, ui_workers in enumerate(map(int, args.ui_workers.split(","))):
             # The reference (one participant) is measured once per database, on its first server.
-            levels += run_config(backend, ui_workers, [c for c in counts if c > 1 or i == 0],
-                                 args.seconds, args.think, args.generators)
+            levels += run_config(
+                backend, ui_workers, [c for c in counts if c > 1 or i == 0], args.seconds, args.think, args.generators
+            )
     load_after = os.getloadavg()
-    return Run(" ".join(["benchmarks/bench_ui_capacity.py", *sys.argv[1:]]), (load_before[0], load_after[0]),
-               args.think, args.seconds, args.generators, levels)
+    return Run(
+        " ".join(["benchmarks/bench_ui_capacity.py", *sys.argv[1:]]),
+        (load_before[0], load_after[0]),
+        args.think,
+        args.seconds,
+        args.generators,
+        levels,
+    )
 
 
 if __name__ == "__main__":

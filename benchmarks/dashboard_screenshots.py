@@ -14,12 +14,12 @@ from pathlib import Path
 
 from playwright.sync_api import sync_playwright
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tests.kit import model_study as ms
+from tests.kit.driver import launch_chromium
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from tests.kit import model_study as ms  # noqa: E402
-from tests.kit.driver import launch_chromium  # noqa: E402
-
 OUT = REPO / "docs" / "img"
 VIEWPORT = {"width": 1366, "height": 900}
 CHART_DRAWN = "(selector) => Boolean(Chart.getChart(document.querySelector(selector)))"

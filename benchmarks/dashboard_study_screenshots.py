@@ -15,13 +15,13 @@ from pathlib import Path
 
 from playwright.sync_api import sync_playwright
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from server.cli import main as cli
+from sim_scenes.truth import study_sidecar_path
+from tests.kit.driver import Stack, launch_chromium
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from server.cli import main as cli  # noqa: E402
-from sim_scenes.truth import study_sidecar_path  # noqa: E402
-from tests.kit.driver import Stack, launch_chromium  # noqa: E402
-
 OUT = REPO / "docs" / "img"
 STUDY = "pilot75"
 VIEWPORT = {"width": 1366, "height": 900}
@@ -30,8 +30,8 @@ VIEWPORT = {"width": 1366, "height": 900}
 def main() -> None:
     stack = Stack(Path(tempfile.mkdtemp(prefix="dashboard-shots-")))
     truth = study_sidecar_path(stack.settings.data_dir, STUDY)
-    assert cli(["simulate", "--url", stack.api_url, "--key", stack.researcher_key, "--study", STUDY,
-                "--participants", "75", "--seed", "0", "--truth", str(truth)]) == 0
+    simulate = ["simulate", "--url", stack.api_url, "--key", stack.researcher_key, "--study", STUDY]
+    assert cli([*simulate, "--participants", "75", "--seed", "0", "--truth", str(truth)]) == 0
     participant = stack.http.get(f"/api/studies/{STUDY}/participants", params={"q": "sim-0001"}).json()[0]["participant_id"]
     base = f"{stack.api_url}/dashboard#/studies/{STUDY}"
     shots = {

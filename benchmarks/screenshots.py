@@ -22,16 +22,16 @@ from pathlib import Path
 
 from playwright.sync_api import sync_playwright
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from server import handoffs
+from server.db import session_factory
+from server.links import HANDOFF_PARAM, frame_link, viser_link
+from sim_scenes.catalog import get_scene
+from sim_scenes.simulated import ideal_arrangement, sample_profiles
+from tests.kit.driver import DEVICES, Stack, launch_chromium, ui, wait_for_scene, wait_until
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from server import handoffs  # noqa: E402
-from server.db import session_factory  # noqa: E402
-from server.links import HANDOFF_PARAM, frame_link, viser_link  # noqa: E402
-from sim_scenes.catalog import get_scene  # noqa: E402
-from sim_scenes.simulated import ideal_arrangement, sample_profiles  # noqa: E402
-from tests.kit.driver import DEVICES, Stack, launch_chromium, ui, wait_for_scene, wait_until  # noqa: E402
-
 SCENES = ["abstract_1", "abstract_2", "dining", "office", "bathroom_shelf"]
 OUT = REPO / "docs" / "img"
 VIEWPORT = {"width": 1366, "height": 768}
@@ -63,8 +63,7 @@ def open_scene_with_arrangement(stack: Stack, page, scene_id: str) -> object:
     served_ids = {o["id"] for o in served["objects"]}
     profile = sample_profiles(1, seed=0)[0]
     placements = [p.model_dump() for p in ideal_arrangement(profile, get_scene(scene_id)) if p.object in served_ids]
-    saved = stack.http.put(f"/api/participant/scenes/{scene_id}/draft", headers=auth,
-                           json={"seq": 1, "placements": placements})
+    saved = stack.http.put(f"/api/participant/scenes/{scene_id}/draft", headers=auth, json={"seq": 1, "placements": placements})
     assert saved.status_code == 200, saved.text
     with session_factory(stack.settings)() as session:
         ticket = handoffs.issue(session, "participant", study, token)
@@ -92,10 +91,14 @@ def shoot_study_pages(stack: Stack, browser) -> list[Path]:
     """Consent, instructions, the loading screen, the first scene and the finish page of a
     one-scene study."""
     study = stack.create_study(
-        "shots-pages", ["abstract_1"], title="Tidy up: how do you like things arranged?",
-        consent_text=("This study records how you arrange objects in a few 3D scenes (about 5 minutes). "
-                      "We store the positions you choose and, if given, your participant id; nothing else.\n\n"
-                      "You may stop at any time."),
+        "shots-pages",
+        ["abstract_1"],
+        title="Tidy up: how do you like things arranged?",
+        consent_text=(
+            "This study records how you arrange objects in a few 3D scenes (about 5 minutes). "
+            "We store the positions you choose and, if given, your participant id; nothing else.\n\n"
+            "You may stop at any time."
+        ),
         instructions="Arrange each scene the way you find tidiest. There are no right answers.",
         completion_code="C1A2B3C4",
     )

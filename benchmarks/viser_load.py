@@ -59,7 +59,7 @@ def decode_window(raw: bytes) -> list[dict]:
     """One server -> client frame: [u64 size][u64 compressed size][zstd msgpack][binary buffers]."""
     size = int.from_bytes(raw[:8], "little")
     compressed = int.from_bytes(raw[8:16], "little")
-    inner = zstandard.ZstdDecompressor().decompress(raw[16:16 + compressed], max_output_size=size)
+    inner = zstandard.ZstdDecompressor().decompress(raw[16 : 16 + compressed], max_output_size=size)
     return msgspec.msgpack.decode(inner)["messages"]
 
 
@@ -83,10 +83,18 @@ class Camera:
     _oriented: tuple[tuple[float, ...], np.ndarray] | None = field(default=None, init=False, repr=False)
 
     def message(self) -> dict:
-        return {"type": "ViewerCameraMessage", "wxyz": look_at_wxyz(self.position, self.look_at, self.up),
-                "position": tuple(map(float, self.position)), "fov": self.fov, "near": 0.01, "far": 1000.0,
-                "image_width": CANVAS[0], "image_height": CANVAS[1], "look_at": tuple(map(float, self.look_at)),
-                "up_direction": tuple(map(float, self.up))}
+        return {
+            "type": "ViewerCameraMessage",
+            "wxyz": look_at_wxyz(self.position, self.look_at, self.up),
+            "position": tuple(map(float, self.position)),
+            "fov": self.fov,
+            "near": 0.01,
+            "far": 1000.0,
+            "image_width": CANVAS[0],
+            "image_height": CANVAS[1],
+            "look_at": tuple(map(float, self.look_at)),
+            "up_direction": tuple(map(float, self.up)),
+        }
 
     def to_screen(self, point: np.ndarray) -> tuple[float, float]:
         pixel = project_to_pixels(point[None], self.wxyz(), self.position, self.fov, *CANVAS)[0]
@@ -129,8 +137,9 @@ class ViserTab:
     # --- the connection -------------------------------------------------------------------------
 
     async def connect(self) -> None:
-        self._ws = await websockets.connect(self.ws_url, subprotocols=[SUBPROTOCOL], max_size=None,
-                                            compression=None, open_timeout=60, ping_interval=None)
+        self._ws = await websockets.connect(
+            self.ws_url, subprotocols=[SUBPROTOCOL], max_size=None, compression=None, open_timeout=60, ping_interval=None
+        )
         self._reader = asyncio.create_task(self._read())
         await self.send(self.camera.message())
 
@@ -199,8 +208,12 @@ class ViserTab:
         elif kind == "LocalStorageRemoveItemMessage":
             self.local_storage.pop(m["key"], None)
         elif kind == "LocalStorageGetItemRequestMessage":
-            return {"type": "LocalStorageGetItemResponseMessage", "value": self.local_storage.get(m["key"]),
-                    "error": None, "request_uuid": m["request_uuid"]}
+            return {
+                "type": "LocalStorageGetItemResponseMessage",
+                "value": self.local_storage.get(m["key"]),
+                "error": None,
+                "request_uuid": m["request_uuid"],
+            }
         return None
 
     def _camera_moved(self, kind: str, m: dict) -> dict:
@@ -258,8 +271,11 @@ class ViserTab:
 
     def inventory(self) -> list[str]:
         """Labels of the objects still in the list (buttons 'Put the ... on the ...')."""
-        return [e["label"] for e in self.gui.values() if e["kind"] == "GuiButtonMessage"
-                and e.get("visible", True) and str(e.get("hint") or "").startswith("Put the ")]
+        return [
+            e["label"]
+            for e in self.gui.values()
+            if e["kind"] == "GuiButtonMessage" and e.get("visible", True) and str(e.get("hint") or "").startswith("Put the ")
+        ]
 
     def object_ids(self) -> list[str]:
         return [name.split("/")[2] for name in self.nodes if name.count("/") == 2 and name.startswith(OBJECTS_ROOT + "/")]
@@ -281,8 +297,9 @@ class ViserTab:
 
     async def click(self, label: str, timeout: float = 60.0) -> None:
         """Click a button once it is visible and enabled."""
-        found = await self.until(lambda: (b := self.button(label)) and not b.get("disabled") and b,
-                                 timeout, f"an enabled button {label!r}")
+        found = await self.until(
+            lambda: (b := self.button(label)) and not b.get("disabled") and b, timeout, f"an enabled button {label!r}"
+        )
         await self.send({"type": "GuiUpdateMessage", "uuid": found["uuid"], "updates": {"value": True}})
 
     async def drag_object(self, object_id: str, x: float, y: float, steps: int = 8) -> None:
@@ -298,10 +315,21 @@ class ViserTab:
             t = min(i, steps) / steps
             point = grab + t * (target - grab)
             position, screen = tuple(map(float, point)), self.camera.to_screen(point)
-            await self.send({"type": "SceneNodeDragMessage", "phase": phase, "name": f"{name}/mesh",
-                             "instance_index": None, "start_position": position, "start_screen_pos": screen,
-                             "end_position": position, "end_screen_pos": screen,
-                             "button": "left", "modifier": None, "owner": mesh.owner})
+            await self.send(
+                {
+                    "type": "SceneNodeDragMessage",
+                    "phase": phase,
+                    "name": f"{name}/mesh",
+                    "instance_index": None,
+                    "start_position": position,
+                    "start_screen_pos": screen,
+                    "end_position": position,
+                    "end_screen_pos": screen,
+                    "button": "left",
+                    "modifier": None,
+                    "owner": mesh.owner,
+                }
+            )
             if phase != "end":
                 await asyncio.sleep(DRAG_INTERVAL)  # the pointer's pace (viser's client throttle)
 
@@ -315,8 +343,9 @@ class ViserTab:
         for t in np.linspace(0.0, 1.0, steps + 1)[1:]:
             await asyncio.sleep(DRAG_INTERVAL)
             wxyz = tuple(float(v) for v in yaw_to_wxyz(start_yaw + np.radians(degrees) * t))
-            await self.send({"type": "TransformControlsUpdateMessage", "name": name, "wxyz": wxyz,
-                             "position": position, "owner": owner})
+            await self.send(
+                {"type": "TransformControlsUpdateMessage", "name": name, "wxyz": wxyz, "position": position, "owner": owner}
+            )
             node.wxyz = np.asarray(wxyz)  # the browser's gizmo holds its own pose (viser echoes none back)
         await self.send({"type": "TransformControlsDragEndMessage", "name": name, "owner": owner})
 
@@ -328,8 +357,11 @@ class ViserTab:
         node = self.nodes[f"{OBJECTS_ROOT}/{object_id}"]
         await self.until(lambda: np.allclose(node.position[:2], xy, atol=1e-6), timeout, f"{object_id} shown at {xy}")
         shown = node.moved_at
-        return await self.until(lambda: next((t for t, status in self.status_log if t >= shown and status == SAVED), None),
-                                timeout, "the panel to say the change is saved")
+        return await self.until(
+            lambda: next((t for t, status in self.status_log if t >= shown and status == SAVED), None),
+            timeout,
+            "the panel to say the change is saved",
+        )
 
 
 # --- a participant, from the study link on --------------------------------------------------------
@@ -384,8 +416,9 @@ class Moves:
     failures: int = 0
 
 
-async def keep_moving(tab: ViserTab, surface: tuple[float, float], until: float, moves: Moves,
-                      think: float, rng: random.Random) -> None:
+async def keep_moving(
+    tab: ViserTab, surface: tuple[float, float], until: float, moves: Moves, think: float, rng: random.Random
+) -> None:
     """A participant's working pace: a pause, then a drag of a random object to a random spot."""
     half_w, half_d = surface[0] / 4, surface[1] / 4  # the middle of the surface: no edge stops a drag
     while time.monotonic() < until:
@@ -415,13 +448,13 @@ async def open_all(ws_urls: list[str], at_once: int = OPENING_AT_ONCE) -> list[V
     return tabs
 
 
-async def move_all(tabs: list[ViserTab], surface: tuple[float, float], seconds: float, think: float,
-                   seed: int = 0) -> Moves:
+async def move_all(tabs: list[ViserTab], surface: tuple[float, float], seconds: float, think: float, seed: int = 0) -> Moves:
     """Every tab keeps moving objects for `seconds`."""
     moves = Moves()
     until = time.monotonic() + seconds
-    await asyncio.gather(*(keep_moving(tab, surface, until, moves, think, random.Random(f"{seed}-{i}"))
-                           for i, tab in enumerate(tabs)))
+    await asyncio.gather(
+        *(keep_moving(tab, surface, until, moves, think, random.Random(f"{seed}-{i}")) for i, tab in enumerate(tabs))
+    )
     return moves
 
 
@@ -436,8 +469,13 @@ class Played:
     ended_at: float
 
 
-async def play(ws_urls: list[str], surface: tuple[float, float], seconds: float, think: float,
-               on_connected: Callable[[], None] = lambda: None) -> Played:
+async def play(
+    ws_urls: list[str],
+    surface: tuple[float, float],
+    seconds: float,
+    think: float,
+    on_connected: Callable[[], None] = lambda: None,
+) -> Played:
     """Open every tab, then keep moving for `seconds`, then close them."""
     opening = time.monotonic()
     tabs = await open_all(ws_urls)
@@ -449,9 +487,15 @@ async def play(ws_urls: list[str], surface: tuple[float, float], seconds: float,
     return Played(moves, connected - opening, connected, ended)
 
 
-def play_in_processes(ws_urls: list[str], surface: tuple[float, float], seconds: float, think: float,
-                      processes: int, on_connected: Callable[[], None] = lambda: None,
-                      on_ended: Callable[[], None] = lambda: None) -> Played:
+def play_in_processes(
+    ws_urls: list[str],
+    surface: tuple[float, float],
+    seconds: float,
+    think: float,
+    processes: int,
+    on_connected: Callable[[], None] = lambda: None,
+    on_ended: Callable[[], None] = lambda: None,
+) -> Played:
     """`play` with the tabs shared out over `processes` processes, so that no one Python process
     decodes every participant's frames. They all connect first, then move for the same window;
     `on_connected` / `on_ended` run in this process at the window's start and end. A shard that
@@ -463,9 +507,14 @@ def play_in_processes(ws_urls: list[str], surface: tuple[float, float], seconds:
     # The 3D app cuts the oldest of too many tabs of one address still being admitted: the shards
     # share the allowance.
     opening = max(1, OPENING_AT_ONCE // processes)
-    workers = [context.Process(target=_play_shard, daemon=True,
-                               args=(ws_urls[i::processes], surface, seconds, think, i, opening, start, end, results))
-               for i in range(processes)]
+    workers = [
+        context.Process(
+            target=_play_shard,
+            daemon=True,
+            args=(ws_urls[i::processes], surface, seconds, think, i, opening, start, end, results),
+        )
+        for i in range(processes)
+    ]
     for worker in workers:
         worker.start()
     try:
@@ -507,9 +556,19 @@ def _drain(results: Any) -> list[Any]:
             return answers
 
 
-def _play_shard(ws_urls: list[str], surface: tuple[float, float], seconds: float, think: float, seed: int,
-                opening: int, start: Any, end: Any, results: Any) -> None:
+def _play_shard(
+    ws_urls: list[str],
+    surface: tuple[float, float],
+    seconds: float,
+    think: float,
+    seed: int,
+    opening: int,
+    start: Any,
+    end: Any,
+    results: Any,
+) -> None:
     """One load generator process (play_in_processes): its tabs, between the shared barriers."""
+
     async def run() -> tuple[Moves, float]:
         loop = asyncio.get_running_loop()
         began = time.monotonic()
@@ -551,8 +610,10 @@ def main() -> None:
 
     moves = asyncio.run(run())
     lat = np.array(moves.latencies) * 1000
-    print(f"{args.participants} participants, {len(lat)} moves, {moves.failures} failed: move-to-saved "
-          f"p50 {np.percentile(lat, 50):.0f} ms, p99 {np.percentile(lat, 99):.0f} ms")
+    print(
+        f"{args.participants} participants, {len(lat)} moves, {moves.failures} failed: move-to-saved "
+        f"p50 {np.percentile(lat, 50):.0f} ms, p99 {np.percentile(lat, 99):.0f} ms"
+    )
 
 
 if __name__ == "__main__":

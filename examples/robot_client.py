@@ -46,20 +46,31 @@ SAMPLE_OBSERVED = {
 # How this user keeps their desk: their arrangement of the study's office scene, and a side table
 # the robot saw tidy yesterday (an inline scene: names and poses).
 SAMPLE_EXAMPLES = [
-    {"scene": "office", "placements": [
-        {"object": "monitor", "x": 0.0, "y": 0.2}, {"object": "keyboard", "x": 0.0, "y": -0.12},
-        {"object": "mouse", "x": 0.28, "y": -0.12}, {"object": "mug", "x": 0.45, "y": 0.05},
-        {"object": "notepad", "x": -0.4, "y": -0.1}, {"object": "pen", "x": -0.28, "y": -0.1, "yaw": 1.57},
-    ]},
-    {"surface": [0.8, 0.5], "objects": [
-        {"name": "desk lamp", "x": -0.25, "y": 0.1}, {"name": "paperback book", "x": 0.1, "y": -0.05},
-        {"name": "reading glasses", "x": 0.25, "y": 0.1, "yaw": 0.3},
-    ]},
-]  # fmt: skip
+    {
+        "scene": "office",
+        "placements": [
+            {"object": "monitor", "x": 0.0, "y": 0.2},
+            {"object": "keyboard", "x": 0.0, "y": -0.12},
+            {"object": "mouse", "x": 0.28, "y": -0.12},
+            {"object": "mug", "x": 0.45, "y": 0.05},
+            {"object": "notepad", "x": -0.4, "y": -0.1},
+            {"object": "pen", "x": -0.28, "y": -0.1, "yaw": 1.57},
+        ],
+    },
+    {
+        "surface": [0.8, 0.5],
+        "objects": [
+            {"name": "desk lamp", "x": -0.25, "y": 0.1},
+            {"name": "paperback book", "x": 0.1, "y": -0.05},
+            {"name": "reading glasses", "x": 0.25, "y": 0.1, "yaw": 0.3},
+        ],
+    },
+]
 
 
-def tidy_targets(base_url: str, key: str, study: str, observed: dict, examples: list[dict], method: str | None,
-                 k: int | None = None) -> dict:
+def tidy_targets(
+    base_url: str, key: str, study: str, observed: dict, examples: list[dict], method: str | None, k: int | None = None
+) -> dict:
     """Ask /predict where the objects not yet placed go (the placed ones are sent as observed)."""
     objects = []
     for o in observed["objects"]:
@@ -106,8 +117,10 @@ def main() -> int:
         distance = ((pose["x"] - seen["x"]) ** 2 + (pose["y"] - seen["y"]) ** 2) ** 0.5
         print(f"{seen['name']:<16} {now}   {pose['x']:+6.2f} {pose['y']:+6.2f} {pose['yaw']:+6.2f}   {100 * distance:5.1f} cm")
     for name in answer.get("approximated", []):
-        print(f"note: {name['name']!r} has no word vector for {', '.join(name['unknown'])}; "
-              f"placed as if it were {' / '.join(name['used'])}")  # fmt: skip
+        print(
+            f"note: {name['name']!r} has no word vector for {', '.join(name['unknown'])}; "
+            f"placed as if it were {' / '.join(name['used'])}"
+        )
     return 0
 
 

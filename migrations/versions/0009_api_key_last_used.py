@@ -11,17 +11,17 @@ use is written at most once a minute). NULL: never used since the column exists.
 from alembic import op
 import sqlalchemy as sa
 
-revision = '0009'
-down_revision = '0008'
+revision = "0009"
+down_revision = "0008"
 branch_labels = None
 depends_on = None
 
 
 def upgrade() -> None:
-    with op.batch_alter_table('api_keys', schema=None) as batch:
-        batch.add_column(sa.Column('last_used_at', sa.DateTime(timezone=True), nullable=True))
+    with op.batch_alter_table("api_keys", schema=None) as batch:
+        batch.add_column(sa.Column("last_used_at", sa.DateTime(timezone=True), nullable=True))
 
 
 def downgrade() -> None:
-    with op.batch_alter_table('api_keys', schema=None) as batch:
-        batch.drop_column('last_used_at')
+    with op.batch_alter_table("api_keys", schema=None) as batch:
+        batch.drop_column("last_used_at")
