@@ -47,18 +47,13 @@ QUICK_TESTS := -m "not browser and not postgres and not slow and not reliability
 test-quick: setup
 	env -u PYTHONDONTWRITEBYTECODE $(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile $(QUICK_TESTS)
 
-# Lint (CONTRIBUTING.md): ruff's rules over the tree; the formatter over FORMATTED only (the files
-# formatted so far: a file joins when it is next reworked as a whole); mypy over pyproject.toml's
-# [tool.mypy] files; the import directions of its [tool.importlinter] (lint-imports); the
-# documentation site with every link checked (about 30 s from cold caches).
-FORMATTED := mkdocs_hooks.py migrations/env.py benchmarks/report.py sim_scenes/__init__.py sim_scenes/simulated \
-	server/options.py server/security.py server/handoffs.py server/hosts.py sim_scenes/sorting.py benchmarks/bench_context.py \
-	tests/server/test_predict_caches.py \
-	tests/model/test_observed.py server/client.py tests/server/test_client.py tests/browser/test_small_screens.py \
-	server/api/keys.py tests/server/test_keys_api.py server/links.py tests/browser/test_console_clean.py tests/docs/test_docs_style.py
+# Lint (CONTRIBUTING.md): ruff's rules over the tree; the formatter over the tree but the files
+# pyproject.toml's [tool.ruff.format] excludes; mypy over its [tool.mypy] files; the import
+# directions of its [tool.importlinter] (lint-imports); the documentation site with every link
+# checked (about 30 s from cold caches).
 lint: setup
 	$(VENV)/bin/ruff check --no-cache .
-	$(VENV)/bin/ruff format --no-cache --check $(FORMATTED)
+	$(VENV)/bin/ruff format --no-cache --check .
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports --no-cache --no-logo
 	$(MAKE) --no-print-directory docs
