@@ -6,8 +6,58 @@
 "use strict";
 
 (function () {
+  // Loaded by every study page (static/study.html) and again by the frame page's own tag: one run.
+  if (window.tidysimSimulator) return;
+  window.tidysimSimulator = true;
   const config = JSON.parse(document.getElementById("study-config").textContent || "{}");
-  if (!config.frame) return;
+
+  // A browser without a usable GPU draws WebGL on the CPU (SwiftShader, llvmpipe, WARP): there each
+  // frame costs in proportion to the canvas's pixels, hundreds of milliseconds at full size, so
+  // the 3D app gets this many canvas pixels per CSS pixel instead (viser's `fixedDpr`).
+  const SOFTWARE_PIXEL_RATIO = 0.5;
+
+  // Software renderers by the names WebGL gives them (Chromium's SwiftShader, Mesa's llvmpipe and
+  // softpipe, Windows' WARP "Microsoft Basic Render Driver").
+  const SOFTWARE_RENDERER = /swiftshader|llvmpipe|softpipe|software|basic render/i;
+
+  // The answer is kept for this tab (sessionStorage, this origin): the landing page asks while
+  // its texts are read, so the frame page opens the 3D app without asking again (creating a
+  // WebGL context costs 40-120 ms under software rendering, before the 3D app's page is asked for).
+  const SOFTWARE_KEY = "tidysim:software-webgl";
+
+  function probeSoftwareWebGL() {
+    // failIfMajorPerformanceCaveat: the browser refuses such a context where it would render in
+    // software (or not at all); a browser started to allow software WebGL (Chromium's
+    // --enable-unsafe-swiftshader) hands one out, and names its renderer.
+    const canvas = document.createElement("canvas");
+    const options = { failIfMajorPerformanceCaveat: true };
+    const gl = canvas.getContext("webgl2", options) || canvas.getContext("webgl", options);
+    if (!gl) return true;
+    const info = gl.getExtension("WEBGL_debug_renderer_info");
+    const renderer = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
+    const lose = gl.getExtension("WEBGL_lose_context");
+    if (lose) lose.loseContext();
+    return SOFTWARE_RENDERER.test(renderer);
+  }
+
+  function softwareWebGL() {
+    let known = null;
+    try { known = window.sessionStorage.getItem(SOFTWARE_KEY); } catch (e) { known = null; }
+    if (known === "1" || known === "0") return known === "1";
+    const software = probeSoftwareWebGL();
+    try { window.sessionStorage.setItem(SOFTWARE_KEY, software ? "1" : "0"); } catch (e) { /* private mode */ }
+    return software;
+  }
+
+  if (!config.frame) {
+    if (!document.getElementById("app")) return; // a message page: no 3D app follows
+    // A landing page: find out now, once it is idle, what the frame page will need.
+    const ask = () => { softwareWebGL(); };
+    const idle = () => (window.requestIdleCallback ? window.requestIdleCallback(ask, { timeout: 2000 }) : setTimeout(ask, 200));
+    if (document.readyState === "complete") idle();
+    else window.addEventListener("load", idle, { once: true });
+    return;
+  }
   const loading = document.getElementById("loading");
   document.body.classList.add("frame");
   const fromFragment = decodeURIComponent(window.location.hash.slice(1));
@@ -44,30 +94,6 @@
     }
   }
 
-  // A browser without a usable GPU draws WebGL on the CPU (SwiftShader, llvmpipe, WARP): there each
-  // frame costs in proportion to the canvas's pixels, hundreds of milliseconds at full size, so
-  // the 3D app gets this many canvas pixels per CSS pixel instead (viser's `fixedDpr`).
-  const SOFTWARE_PIXEL_RATIO = 0.5;
-
-  // Software renderers by the names WebGL gives them (Chromium's SwiftShader, Mesa's llvmpipe and
-  // softpipe, Windows' WARP "Microsoft Basic Render Driver").
-  const SOFTWARE_RENDERER = /swiftshader|llvmpipe|softpipe|software|basic render/i;
-
-  function softwareWebGL() {
-    // failIfMajorPerformanceCaveat: the browser refuses such a context where it would render in
-    // software (or not at all); a browser started to allow software WebGL (Chromium's
-    // --enable-unsafe-swiftshader) hands one out, and names its renderer.
-    const canvas = document.createElement("canvas");
-    const options = { failIfMajorPerformanceCaveat: true };
-    const gl = canvas.getContext("webgl2", options) || canvas.getContext("webgl", options);
-    if (!gl) return true;
-    const info = gl.getExtension("WEBGL_debug_renderer_info");
-    const renderer = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
-    const lose = gl.getExtension("WEBGL_lose_context");
-    if (lose) lose.loseContext();
-    return SOFTWARE_RENDERER.test(renderer);
-  }
-
   // The 3D app's window (this page's, which the iframe fills) in CSS pixels, told to the 3D app
   // in its websocket URL (server/links.py VIEW_PARAM): it frames the first scene for the canvas
   // the docked side panel leaves, without waiting for the browser to report that canvas.
@@ -85,6 +111,9 @@
   function withRenderingSettings(link) {
     link = withView(link);
     if (!softwareWebGL()) return link;
+    // The loading screen's bar then moves in steps (study.css): every frame of this page is drawn
+    // by the CPU the 3D app starts on.
+    document.body.classList.add("software-webgl");
     const ratio = Math.min(window.devicePixelRatio || 1, SOFTWARE_PIXEL_RATIO);
     return link + (link.includes("?") ? "&" : "?") + "fixedDpr=" + ratio;
   }
