@@ -112,7 +112,7 @@ def test_a_model_split_in_parts_is_joined_checked_and_extracted_once(tmp_path, m
     cache = tmp_path / "cache"
     for wrong in (True, False):
         spec = PackagedModel(
-            "split", (("a", "zip.001"), ("b", "zip.002")), "phrases-large", "inner", "0" * 64 if wrong else digest
+            "split", (("a", "zip.001"), ("b", "zip.002")), "pip install split", "inner", "0" * 64 if wrong else digest
         )
         monkeypatch.setitem(phrase_embeddings.MODELS, "split", spec)
         if wrong:
@@ -124,10 +124,10 @@ def test_a_model_split_in_parts_is_joined_checked_and_extracted_once(tmp_path, m
     assert sorted(p.name for p in cache.iterdir()) == ["split"]
 
 
-def test_a_model_whose_packages_are_missing_names_its_extra(monkeypatch):
-    spec = PackagedModel("absent", (("no-such-distribution-xyz", "x.zip"),), "phrases-large")
+def test_a_model_whose_packages_are_missing_says_how_to_install_them(monkeypatch):
+    spec = PackagedModel("absent", (("no-such-distribution-xyz", "x.zip"),), "pip install absent-model")
     monkeypatch.setitem(phrase_embeddings.MODELS, "absent", spec)
-    with pytest.raises(RuntimeError, match=r"need the phrases-large extra: pip install 'tidysim\[phrases-large\]'"):
+    with pytest.raises(RuntimeError, match="'absent' need the model's packages: pip install absent-model"):
         phrase_embeddings.packaged_parts("absent")
 
 
