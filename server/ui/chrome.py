@@ -84,6 +84,13 @@ HIDDEN_CHROME_CSS = (
     "pointer-events:none}"
 )
 
+# viser eases its docked regions' width and the canvas's insets over 160 ms when the panel docks:
+# under software WebGL the canvas was then resized (its drawing buffer reallocated, the scene drawn
+# and the camera reported) once at an intermediate width and again at the final one. The panel
+# docks once, as the tab connects; the dock root's own boxes (the canvas's box, the regions and
+# their shadows) take their place at once.
+DOCK_MOTION_CSS = "[data-dock-root]>*{transition:none!important}"
+
 # viser's mobile layout: its canvas box and bottom sheet are the two children of one flex row.
 _ROW = "div:has(> div canvas):has(> .mantine-Paper-root)"
 _SHEET = "div:has(> div canvas) > .mantine-Paper-root"
@@ -212,7 +219,7 @@ _READY_JS = "requestAnimationFrame(function () { setTimeout(function () { parent
 
 
 def _install_js(ready: bool) -> str:
-    constants = {"CSS": HIDDEN_CHROME_CSS + LAYOUT_CSS, "MOVE": MOVE_BUTTONS, "FINE": FINE_BUTTONS,
+    constants = {"CSS": HIDDEN_CHROME_CSS + DOCK_MOTION_CSS + LAYOUT_CSS, "MOVE": MOVE_BUTTONS, "FINE": FINE_BUTTONS,
                  "KEYS": KEY_BUTTONS, "READY": READY_MESSAGE, "SPACING": KEY_SPACING_MS, "PIN_LAST": PIN_LAST,
                  "PIN_ROOM": PIN_ROOM}
     prelude = "".join(f"var {name} = {json.dumps(value)};" for name, value in constants.items())
