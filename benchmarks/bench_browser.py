@@ -28,6 +28,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from benchmarks.report import replace_section  # noqa: E402
+from sim_scenes.catalog import load_scene  # noqa: E402
 from tests.kit.driver import (  # noqa: E402
     VIEWPORT,
     Stack,
@@ -55,11 +56,12 @@ def rss_mib() -> float:
 
 
 def time_to_interactive(stack: Stack, browser, runs: int) -> dict[str, list[float]]:
-    """Per fresh participant: study link -> consent shown; Start -> 3D scene usable (framed
-    camera, inventory buttons clickable). Each run is followed by one of the reference, an empty
+    """Per fresh participant: study link -> consent shown; Start -> 3D scene usable (loading
+    screen gone, framed camera reported, inventory buttons clickable). Each run is followed by one of the reference, an empty
     viser page (empty_viser_page), so both see the same load on a shared machine."""
 
     study = stack.create_study(f"bench-tti-{int(time.time())}", [SCENE])
+    first_label = load_scene(REPO / "sim_scenes" / f"{SCENE}.yaml").objects[0].label
     empty_server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     empty_server.on_client_connect(lambda client: client.gui.add_markdown("empty page ready"))
     times: dict[str, list[float]] = {"landing": [], "scene": [], "empty": []}
@@ -76,8 +78,13 @@ def time_to_interactive(stack: Stack, browser, runs: int) -> dict[str, list[floa
             (participant,) = [p["participant_id"] for p in stack.participants(study) if p["external_id"] == f"tti-{i}"]
             t1 = time.perf_counter()
             page.get_by_role("button", name="Start").click()
-            view = wait_for_scene(page, stack, participant, SCENE, timeout=90)
-            ui(page).get_by_role("button", name=view.editor.scene.objects[0].label, exact=True).wait_for(state="visible")
+            # Playwright sets up its own script in each new document on its first query there
+            # (0.1-0.3 s in the 3D app's busy page): asked from the start, as the empty page's
+            # wait is, that overlaps the page's start instead of following it. The end is the
+            # same: every condition below holds.
+            ui(page).get_by_role("button", name=first_label, exact=True).wait_for(state="visible", timeout=90_000)
+            wait_for_scene(page, stack, participant, SCENE, timeout=90)
+            ui(page).get_by_role("button", name=first_label, exact=True).wait_for(state="visible")
             times["scene"].append(time.perf_counter() - t1)
             context.close()
             times["empty"].append(empty_viser_page(browser, empty_server.get_port()))
