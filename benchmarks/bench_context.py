@@ -17,6 +17,7 @@ Reported per method and embedding backend, in one run:
 from __future__ import annotations
 
 import argparse
+import ast
 import os
 import sys
 import tempfile
@@ -32,9 +33,10 @@ from benchmarks.report import replace_section
 from model import embeddings
 from model.data import Pose, Target
 from model.methods.base import Method, TrainingData, UserExamples, get_method
-from sim_scenes.sorting import SortingStudy, generate, observation_split, right_place
+from sim_scenes.sorting import Item, SortingStudy, SortingTruth, all_items, generate, observation_split, right_place
 
-BACKENDS = ("glove-6b-50d", "all-minilm-l6-v2")
+BACKENDS = ("glove-6b-50d", "all-minilm-l6-v2", "all-mpnet-base-v2")
+CEILING = "Ceiling: told the rule and every training noun's group"
 MOVED = 0.01  # metres: an answer "moves" beyond this
 METHODS: list[tuple[str, str, dict]] = [  # (row, registry name, options)
     ("NeatNet", "NeatNet", {}),
@@ -102,6 +104,52 @@ def score(method: Method, study: SortingStudy, work: list[Query]) -> dict[str, f
     return {"right": right / total, "unseen": unseen_right / max(unseen, 1), "moved": moved / len(work), "asked": total}
 
 
+def same_group(truth: SortingTruth, place_object: str, subcategory: str) -> bool:
+    """Whether a noun of `subcategory` ("category/subcategory") belongs at a place's object under the
+    participant's rule."""
+    category, sub = subcategory.split("/", 1)
+    noun = Item("", "", category, sub)
+    return noun.group(truth.rule, truth.split_category) == truth.item_of[place_object].group(truth.rule, truth.split_category)
+
+
+def ceiling(study: SortingStudy, work: list[Query]) -> dict[str, float]:
+    """What the word vectors allow: an oracle told each participant's rule (colour: the colour word)
+    and every training noun's subcategory, placing an asked object at the place whose group a
+    logistic regression on the noun's vector (fitted to the training nouns) finds most likely."""
+    from sklearn.linear_model import LogisticRegression  # noqa: PLC0415 scikit-learn only in this row
+
+    nouns = sorted({(i.noun, f"{i.category}/{i.subcategory}") for i in all_items()})
+    vectors, _ = embeddings.get_embedder().embed([n for n, _ in nouns])
+    vectors = vectors / np.linalg.norm(vectors, axis=1, keepdims=True)
+    known = np.array([n not in study.held_out for n, _ in nouns])
+    classifier = LogisticRegression(C=10, max_iter=3000).fit(vectors[known], [g for (_, g), k in zip(nouns, known) if k])
+    row = {n: i for i, (n, _) in enumerate(nouns)}
+    probability = classifier.predict_proba(vectors)  # [nouns, subcategories]
+    right = unseen_right = unseen = total = 0
+    for q in work:
+        truth = study.truth[q.pid]
+        places: dict[int, list[str]] = {}
+        for o in q.examples.arrangements[q.target.scene.id]:
+            places.setdefault(truth.place_of[o], []).append(o)
+        for oid in q.target.object_ids:
+            item = truth.item_of[oid]
+            if truth.rule == "attribute":
+                ok = any(
+                    truth.item_of[members[0]].colour == item.colour and p == truth.place_of[oid] for p, members in places.items()
+                )
+            else:
+                p_row = probability[row[item.noun]]
+                score = {
+                    p: sum(pr for g, pr in zip(classifier.classes_, p_row) if same_group(truth, m[0], g))
+                    for p, m in places.items()
+                }
+                ok = max(score, key=score.get) == truth.place_of[oid]
+            total, right = total + 1, right + ok
+            if item.noun in study.held_out:
+                unseen, unseen_right = unseen + 1, unseen_right + ok
+    return {"right": right / total, "unseen": unseen_right / max(unseen, 1), "moved": float("nan"), "asked": total}
+
+
 def run(args: argparse.Namespace) -> tuple[str, dict]:
     study = generate(args.participants, args.test, args.seed)
     work = queries(study, args.seed)
@@ -117,7 +165,7 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
                 method = get_method(name)
                 method.share_from(fitted["NeatNet"])
             elif name == "NeatNet":
-                overrides = {"epochs": args.epochs, "observed_input": True, "word_parts": True}
+                overrides = {"epochs": args.epochs, "observed_input": True, "word_parts": True, **dict(args.set)}
                 method = get_method(name, overrides=overrides, seed=args.seed)
                 method.fit(train)
             else:
@@ -127,6 +175,8 @@ def run(args: argparse.Namespace) -> tuple[str, dict]:
             rows[(row, backend)] = score(method, study, work)
             seconds[f"{row} / {backend}"] = time.perf_counter() - start
             print(f"{backend:18s} {row:28s} {rows[(row, backend)]}  {seconds[f'{row} / {backend}']:.0f} s", flush=True)
+        rows[(CEILING, backend)] = ceiling(study, work)
+        print(f"{backend:18s} {CEILING} {rows[(CEILING, backend)]}", flush=True)
     return table(study, work, rows, args), seconds
 
 
@@ -136,17 +186,18 @@ def table(study: SortingStudy, work: list[Query], rows: dict, args: argparse.Nam
     asked = sum(len(q.target.object_ids) for q in work)
     head = "| method | " + " | ".join(f"{b}: right place (unseen names) | {b}: mirror moves" for b in args.backends) + " |"
     lines = [head, "|---|" + "---|---|" * len(args.backends)]
-    for row, _, _ in METHODS:
+    for row in [m[0] for m in METHODS] + [CEILING]:
         cells = []
         for b in args.backends:
             r = rows[(row, b)]
-            cells += [f"{100 * r['right']:.1f}% ({100 * r['unseen']:.1f}%)", f"{100 * r['moved']:.0f}%"]
+            moved = "-" if np.isnan(r["moved"]) else f"{100 * r['moved']:.0f}%"
+            cells += [f"{100 * r['right']:.1f}% ({100 * r['unseen']:.1f}%)", moved]
         lines.append(f"| {row} | " + " | ".join(cells) + " |")
     load = os.getloadavg()
     return "\n".join(
         [
             f"`.venv/bin/python benchmarks/bench_context.py --participants {args.participants} --test {args.test} "
-            f"--seed {args.seed} --epochs {args.epochs}` (load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}).",
+            f"--seed {args.seed} --epochs {args.epochs}{''.join(f' --set {k}={v!r}' for k, v in args.set)}` (load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}).",
             "",
             f"A sorting study of {len(study.train_ids)} training and {len(study.test_ids)} test participants, one scene each "
             f"({len(names)} distinct object names, {len(unseen_names)} of them with one of the {len(study.held_out)} held-out "
@@ -160,6 +211,14 @@ def table(study: SortingStudy, work: list[Query], rows: dict, args: argparse.Nam
     )
 
 
+def setting(text: str) -> tuple[str, object]:
+    field, _, value = text.partition("=")
+    try:
+        return field, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        raise argparse.ArgumentTypeError(f"{text!r}: FIELD=VALUE with a Python literal value") from None
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--participants", type=int, default=120, help="training participants")
@@ -169,6 +228,9 @@ def main() -> None:
         "--epochs", type=int, default=300, help="NeatNet's epochs (more fit the training users, not the test users)"
     )
     parser.add_argument("--backends", type=lambda s: s.split(","), default=list(BACKENDS))
+    parser.add_argument(
+        "--set", action="append", default=[], type=setting, metavar="FIELD=VALUE", help="a NeatNetConfig field for NeatNet"
+    )
     parser.add_argument("--cache", default=None, help="embeddings cache folder (default: a temporary one)")
     parser.add_argument("--no-write", action="store_true", help="print, do not write docs/benchmarks.md")
     args = parser.parse_args()

@@ -143,6 +143,9 @@ class NeatNetConfig:
     context_heads: int = 8
     context_dim: int = 16  # projection size per head
     context_sigma: float = 0.08  # normalised units: the spread of a place around an observed object
+    # a head's fit is the mean of log(its mass at each observed object's own place + context_floor):
+    # an object it gets wrong costs log(floor), so one odd object cannot outweigh the rest
+    context_floor: float = 0.05
     context_loss_weight: float = 0.05  # the context's negative log-likelihood against the squared error
     # the names' input vectors as [phrase | head word | the other words] (English noun phrases end in
     # their head: "red mug"): the context can then compare the noun and the modifiers apart
@@ -202,10 +205,15 @@ class NeatNetConfig:
     @classmethod
     def from_dict(cls, values: dict) -> NeatNetConfig:
         known = {f.name for f in fields(cls)}
+        values = {**LEGACY, **values} if values.get("observed_input") else values
         return cls(**{k: v for k, v in values.items() if k in known})
 
     def replace(self, **changes) -> NeatNetConfig:
         return replace(self, **changes)
+
+
+# context fields a checkpoint saved before they existed was trained with
+LEGACY = {"context_floor": 1e-6}
 
 
 @dataclass
@@ -475,7 +483,7 @@ class NeatNet(nn.Module):
         xy = pos.view(sn, n, p)[..., :2]
         kernel = torch.exp(-(xy.unsqueeze(2) - xy.unsqueeze(1)).pow(2).sum(dim=3) / (2 * c.context_sigma**2))  # [S, N, N]
         judged = observed & has  # [S, N]: observed objects with another observed one
-        left_out = torch.log((attention * kernel.unsqueeze(1)).sum(dim=3) + 1e-6)  # [S, H, N]: at the node's own position
+        left_out = torch.log((attention * kernel.unsqueeze(1)).sum(dim=3) + c.context_floor)  # [S, H, N]: at its own position
         fit = (left_out * judged.unsqueeze(1)).sum(dim=2) / judged.sum(dim=1, keepdim=True).clamp(min=1)  # [S, H]
         weight = torch.softmax(fit * self.ctx_trust.exp(), dim=1)  # [S, H]
         mixed = (weight.view(sn, h, 1, 1) * attention).sum(dim=1)  # [S, i, j]

@@ -165,6 +165,7 @@ class SortingTruth:
     place_of: dict[str, int]  # object id -> place index
     item_of: dict[str, Item]  # object id -> its item
     test: bool = False
+    split_category: str = ""  # the mixture rule's category sorted by subcategory
 
     def unseen(self, held_out: set[str]) -> list[str]:
         """Object ids whose noun was held out of training."""
@@ -253,7 +254,11 @@ def _participant(
         surface=SURFACE,
         objects=objects,
     )
-    return scene, Arrangement(scene=scene.id, placements=placements), SortingTruth(rule, centres, place_of, item_of, test)
+    return (
+        scene,
+        Arrangement(scene=scene.id, placements=placements),
+        SortingTruth(rule, centres, place_of, item_of, test, split_category),
+    )
 
 
 def generate(participants: int = 120, test: int = 40, seed: int = 0, held_out_share: float = 0.2) -> SortingStudy:

@@ -9,7 +9,7 @@ import torch
 
 from model.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, TrainedNeatNet
 from model.data import Pose, Target
-from model.neatnet import Observation
+from model.neatnet import LEGACY, NeatNetConfig, Observation
 from model.methods.base import TrainingData, UserExamples, get_method
 from sim_scenes.sorting import generate, observation_split
 from tests.model.conftest import make_toy_dataset
@@ -26,6 +26,13 @@ def test_observed_batches_hide_the_objects_to_place_from_the_encoder_and_score_o
         assert (weights[observed] == 0).all() and (weights[present & ~observed][:, :2] > 0).all()
         assert (batch.encoder_input[~observed] == 0).all()  # the encoder sees only what is observed
         torch.testing.assert_close(batch.observed_pos[observed], batch.encoder_input[observed])
+
+
+def test_a_config_saved_before_the_context_fields_keeps_how_it_was_trained():
+    old = NeatNetConfig.from_dict({"observed_input": True})  # a checkpoint's config without the newer fields
+    assert old.context_floor == LEGACY["context_floor"]
+    new = NeatNetConfig(observed_input=True)
+    assert NeatNetConfig.from_dict(new.to_dict()) == new and new.context_floor != old.context_floor
 
 
 def test_nothing_observed_is_the_decoder_alone():

@@ -85,9 +85,11 @@ def test_same_seed_same_result_and_another_seed_differs(tiny):
     assert weights(a.model)["extractor.0.weight"].ne(weights(c.model)["extractor.0.weight"]).any()
 
 
-def test_resume_continues_exactly_as_an_uninterrupted_run(tiny, tmp_path):
-    # masking on, so every random stream (permutation, noise, masks, reparametrisation) is exercised
-    config = NeatNetConfig.preset("abstract", epochs=6, node_masking=True, scene_masking=True)
+@pytest.mark.parametrize("observed_input", [False, True], ids=["paper", "context"])
+def test_resume_continues_exactly_as_an_uninterrupted_run(tiny, tmp_path, observed_input):
+    # masking on, so every random stream (permutation, noise, masks, reparametrisation) is exercised;
+    # with the context, its observed subsets too
+    config = NeatNetConfig.preset("abstract", epochs=6, node_masking=True, scene_masking=True, observed_input=observed_input)
     straight = train(tiny, TrainConfig(config, seed=3, out_dir=tmp_path / "straight"))
     half = train(tiny, TrainConfig(config, seed=3, out_dir=tmp_path / "resumed", epochs=3))
     assert half.model.meta["epoch"] == 3
