@@ -5,9 +5,11 @@ authority. A dataset is self-contained: it carries the definitions of its scenes
 
 from __future__ import annotations
 
+import gzip
 import hashlib
 import json
 import math
+import zlib
 from datetime import datetime
 from pathlib import Path
 from typing import Annotated, Any, Final, Literal
@@ -171,9 +173,22 @@ class Dataset(Strict):
         return hashlib.sha256(json.dumps(core, sort_keys=True).encode()).hexdigest()
 
 
+GZIP_MAGIC: Final = b"\x1f\x8b"
+
+
+def read_text(path: str | Path) -> str:
+    """A study file's text, gzip-compressed or not (results/ ships them as .json.gz)."""
+    raw = Path(path).read_bytes()
+    try:
+        return (gzip.decompress(raw) if raw[:2] == GZIP_MAGIC else raw).decode("utf-8")
+    except (OSError, EOFError, zlib.error, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: neither UTF-8 JSON nor gzip-compressed JSON ({exc})") from None
+
+
 def load(path: str | Path) -> Dataset:
-    """Read and validate a dataset file; errors name the field (pydantic ValidationError)."""
-    return Dataset.model_validate_json(Path(path).read_text())
+    """Read and validate a dataset file (plain or gzip-compressed JSON); errors name the field
+    (pydantic ValidationError)."""
+    return Dataset.model_validate_json(read_text(path))
 
 
 def save(dataset: Dataset, path: str | Path) -> None:

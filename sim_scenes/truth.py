@@ -18,7 +18,7 @@ from typing import Any, Final, Literal
 from pydantic import Field, StrictBool, StrictInt, StrictStr, ValidationError, model_validator
 
 from sim_scenes.catalog import catalog
-from sim_scenes.dataset import Dataset, Placement
+from sim_scenes.dataset import Dataset, Placement, read_text
 from sim_scenes.schema import Strict
 
 TRUTH_FORMAT: Final = "tidysim-truth"
@@ -155,7 +155,7 @@ def parse_study_truth(data: Any, shown: str = "truth sidecar") -> StudyTruth:
 def load_study_truth(path: str | Path) -> StudyTruth:
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(read_text(path))
     except FileNotFoundError:
         raise ValueError(f"{path}: no such file") from None
     except json.JSONDecodeError as exc:
