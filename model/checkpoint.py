@@ -35,7 +35,6 @@ from model.neatnet import (
     shrinkage_gain,
     yaw_from_output,
 )
-from model.provenance import code_version  # noqa: F401 - stored in every checkpoint's meta
 from sim_scenes.schema import Scene, semantic_features
 
 CHECKPOINT_FORMAT = "tidysim-neatnet"
@@ -141,8 +140,18 @@ class SceneLayout:
                 features[i] = semantic_features(o)
             keys = [object_key(scene, o) for o in objs]
         centre, scale = normaliser.centre_scale(scene)
-        return cls(scene, words, normaliser, {o.id: i for i, o in enumerate(objs)}, keys, vectors, features,
-                   np.full(len(objs), real), np.asarray(centre, np.float64), scale)  # fmt: skip
+        return cls(
+            scene,
+            words,
+            normaliser,
+            {o.id: i for i, o in enumerate(objs)},
+            keys,
+            vectors,
+            features,
+            np.full(len(objs), real),
+            np.asarray(centre, np.float64),
+            scale,
+        )
 
     def normalised(self, poses: np.ndarray, position_size: int) -> np.ndarray:
         """poses [n, 3] (x, y, yaw) -> [n, P] float32 as Normaliser.normalise (+ sin, cos yaw)."""
@@ -189,8 +198,14 @@ def user_subset(graphs: SceneGraphs, users: list[int]) -> tuple[SceneGraphs, lis
     renumber = torch.full((graphs.num_users,), -1, dtype=torch.long, device=graphs.scene_user.device)
     renumber[torch.tensor(users, dtype=torch.long, device=renumber.device)] = torch.arange(len(users), device=renumber.device)
     rows = torch.nonzero(renumber[graphs.scene_user] >= 0).flatten()
-    sub = SceneGraphs(graphs.node_object[rows], graphs.pos[rows], graphs.present[rows], graphs.visible[rows],
-                      renumber[graphs.scene_user[rows]], len(users))  # fmt: skip
+    sub = SceneGraphs(
+        graphs.node_object[rows],
+        graphs.pos[rows],
+        graphs.present[rows],
+        graphs.visible[rows],
+        renumber[graphs.scene_user[rows]],
+        len(users),
+    )
     return sub, rows.tolist()
 
 
@@ -220,7 +235,9 @@ class FitCache:
             per_user[user].append((scene_keys[i], pos[i][visible[i]].tobytes()))
         return scene_keys, [tuple(scenes) for scenes in per_user]
 
-    def grid_decodes(self, model: NeatNet, table: ObjectTable, graphs: SceneGraphs, scene_keys: list[bytes]) -> torch.Tensor | None:
+    def grid_decodes(
+        self, model: NeatNet, table: ObjectTable, graphs: SceneGraphs, scene_keys: list[bytes]
+    ) -> torch.Tensor | None:
         """[G, S, N, P] every scene of `graphs` decoded with every grid point (zero where not
         visible), decoding only the scenes not cached; None without a grid or above GRID_CACHE_ROWS."""
         grid = latent_grid(model.config.latent_dim, graphs.pos.device)
@@ -232,12 +249,21 @@ class FitCache:
         if new:
             with torch.inference_mode():
                 rows = torch.tensor(new, device=graphs.pos.device)
-                part = SceneGraphs(graphs.node_object[rows], graphs.pos[rows], graphs.present[rows], graphs.visible[rows],
-                                   torch.arange(len(new), device=rows.device), len(new))  # fmt: skip
+                part = SceneGraphs(
+                    graphs.node_object[rows],
+                    graphs.pos[rows],
+                    graphs.present[rows],
+                    graphs.visible[rows],
+                    torch.arange(len(new), device=rows.device),
+                    len(new),
+                )
                 semantics = model.node_semantics(table, part.node_object)
                 per_chunk = max(1, FIT_ROWS // part.visible.numel())  # bounded memory, as the search without a cache
-                pred = torch.cat([model.decode_examples(semantics, part, chunk.unsqueeze(1).expand(-1, len(new), -1))
-                                  for chunk in grid.split(per_chunk)])  # [G, S_new, N, P]  # fmt: skip
+                chunks = [
+                    model.decode_examples(semantics, part, chunk.unsqueeze(1).expand(-1, len(new), -1))
+                    for chunk in grid.split(per_chunk)
+                ]
+                pred = torch.cat(chunks)  # [G, S_new, N, P]
                 for j, i in enumerate(new):
                     found[scene_keys[i]] = pred[:, j, part.visible[j]].clone()
                     self.grids.put(scene_keys[i], found[scene_keys[i]])
@@ -277,7 +303,8 @@ class TrainedNeatNet:
             "format": CHECKPOINT_FORMAT,
             "version": CHECKPOINT_VERSION,
             "config": self.config.to_dict(),
-            "model": {k: v.detach().cpu().clone() for k, v in self.model.state_dict().items()},  # clone: weights may be views of one flat tensor
+            # clone: weights may be views of one flat tensor
+            "model": {k: v.detach().cpu().clone() for k, v in self.model.state_dict().items()},
             "normaliser": self.normaliser.to_dict(),
             "embeddings": self.words.to_dict(),
             "meta": self.meta,
@@ -296,8 +323,10 @@ class TrainedNeatNet:
         if payload.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"{path}: checkpoint version {payload.get('version')} unsupported (expected {CHECKPOINT_VERSION})")
         if "ctx_query.weight" in payload.get("model", {}):
-            raise ValueError(f"{path}: trained with an earlier design of the observed-object context, which this version "
-                             "cannot run; train it again (tidysim train / models fit with --set observed_input=true)")
+            raise ValueError(
+                f"{path}: trained with an earlier design of the observed-object context, which this version "
+                "cannot run; train it again (tidysim train / models fit with --set observed_input=true)"
+            )
         return payload
 
     @classmethod
@@ -305,7 +334,9 @@ class TrainedNeatNet:
         model = NeatNet(NeatNetConfig.from_dict(payload["config"]))
         model.load_state_dict(payload["model"])
         model.to(device or default_device()).eval()
-        return cls(model, Normaliser.from_dict(payload["normaliser"]), WordVectorStore.from_dict(payload["embeddings"]), payload["meta"])
+        return cls(
+            model, Normaliser.from_dict(payload["normaliser"]), WordVectorStore.from_dict(payload["embeddings"]), payload["meta"]
+        )
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: torch.device | str | None = None) -> TrainedNeatNet:
@@ -335,7 +366,11 @@ class TrainedNeatNet:
             return self.model.encode(s, encoder.pos, encoder.visible, encoder.scene_user, encoder.num_users)[0]
 
     def _infer_users(
-        self, table: ObjectTable, encoder: SceneGraphs, mean_only: Sequence[bool] = (), semantic: torch.Tensor | None = None,
+        self,
+        table: ObjectTable,
+        encoder: SceneGraphs,
+        mean_only: Sequence[bool] = (),
+        semantic: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Each user's u [U, L] (the posterior mean; fitted to the examples with latent_fit_steps),
         each example scene's (x, y) offset [S, 2] (zero unless fit_offset; NeatNetConfig) and its
@@ -345,7 +380,11 @@ class TrainedNeatNet:
         examples again gets the same answer without a new fit."""
         if self.config.latent_fit_steps <= 0 or (mean_only and all(mean_only)):
             mu = self._user_means(table, encoder, semantic)
-            squared = None if self.config.latent_fit_steps <= 0 else torch.full((encoder.visible.shape[0],), float("nan"), device=mu.device)
+            squared = (
+                None
+                if self.config.latent_fit_steps <= 0
+                else torch.full((encoder.visible.shape[0],), float("nan"), device=mu.device)
+            )
             return mu, torch.zeros(encoder.visible.shape[0], 2, device=mu.device), squared
         cache = self._fit_cache()
         scene_keys, keys = cache.keys(table, encoder)
@@ -355,8 +394,11 @@ class TrainedNeatNet:
             per_user = torch.bincount(encoder.scene_user, minlength=encoder.num_users).tolist()
             for user, mean in enumerate(mean_only):
                 if mean:
-                    found[user] = (mu[user], torch.zeros(per_user[user], 2, device=mu.device),
-                                   torch.full((per_user[user],), float("nan"), device=mu.device))
+                    found[user] = (
+                        mu[user],
+                        torch.zeros(per_user[user], 2, device=mu.device),
+                        torch.full((per_user[user],), float("nan"), device=mu.device),
+                    )
         missing = [user for user, fit in enumerate(found) if fit is None]
         if missing:
             sub, scenes = user_subset(encoder, missing)
@@ -374,7 +416,11 @@ class TrainedNeatNet:
         return u, offsets, squared
 
     def _fit_users(
-        self, table: ObjectTable, encoder: SceneGraphs, cache: FitCache, scene_keys: list[bytes],
+        self,
+        table: ObjectTable,
+        encoder: SceneGraphs,
+        cache: FitCache,
+        scene_keys: list[bytes],
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The fit itself (NeatNet.fit_user_vectors), the grid's decodes from the cache when they fit in memory."""
         with torch.no_grad():
@@ -398,13 +444,19 @@ class TrainedNeatNet:
     def layout(self, scene: Scene) -> SceneLayout:
         """The scene's SceneLayout for this model's word vectors and normaliser (cached)."""
         found = self._layouts.get(id(scene))
-        if found is None or found.scene is not scene or found.words_store is not self.words or found.normaliser is not self.normaliser:
+        if (
+            found is None
+            or found.scene is not scene
+            or found.words_store is not self.words
+            or found.normaliser is not self.normaliser
+        ):
             found = SceneLayout.build(scene, self.words, self.normaliser, self.config.word_dim, self.config.feature_dim)
             self._layouts.put(id(scene), found)
         return found
 
     def _pack(
-        self, queries: Sequence[tuple[Sequence[Example], Sequence[Target]]],
+        self,
+        queries: Sequence[tuple[Sequence[Example], Sequence[Target]]],
     ) -> tuple[ObjectIndex, SceneGraphs, SceneGraphs]:
         """The queries' objects, encoder graphs (their examples, in order) and decoder graphs (their
         targets): an example's placed objects in the scene's order, all visible (model.data.known_instance);
@@ -421,14 +473,17 @@ class TrainedNeatNet:
                 found = sorted((layout.position[o], p) for o, p in placed.items() if o in layout.position)
                 at = np.array([i for i, _ in found], np.int64)
                 poses = np.array([(p.x, p.y, p.yaw) for _, p in found], np.float64).reshape(-1, 3)
-                enc.append(SceneInstance(u, table.rows_of(layout)[at], layout.normalised(poses, c.position_size), np.ones(len(at), bool)))
+                enc.append(
+                    SceneInstance(u, table.rows_of(layout)[at], layout.normalised(poses, c.position_size), np.ones(len(at), bool))
+                )
             for t in targets:
                 layout = self.layout(t.scene)
                 at = np.array([layout.position[o] for o in t.object_ids], np.int64)
                 seen = t.observed
                 known = np.array([o in seen for o in t.object_ids], bool)
-                poses = np.array([(seen[o].x, seen[o].y, seen[o].yaw) if o in seen else (0.0, 0.0, 0.0) for o in t.object_ids],
-                                 np.float64).reshape(-1, 3)  # fmt: skip
+                poses = np.array(
+                    [(seen[o].x, seen[o].y, seen[o].yaw) if o in seen else (0.0, 0.0, 0.0) for o in t.object_ids], np.float64
+                ).reshape(-1, 3)
                 pos = layout.normalised(poses, c.position_size)
                 pos[~known] = 0.0
                 dec.append(SceneInstance(u, table.rows_of(layout)[at], pos, known))
@@ -526,7 +581,9 @@ class TrainedNeatNet:
         return {str(scene): float(np.median(per_dof[keep & (scene_ids == scene)])) for scene in dict.fromkeys(scene_ids[keep])}
 
 
-def predict_positions(trained: TrainedNeatNet, examples: Sequence[Example], targets: Sequence[Target], *, zero_u: bool = False) -> list[dict[str, Pose]]:
+def predict_positions(
+    trained: TrainedNeatNet, examples: Sequence[Example], targets: Sequence[Target], *, zero_u: bool = False
+) -> list[dict[str, Pose]]:
     """One user's example arrangements -> one {object id: Pose} per target (see docs/model.md)."""
     return trained.predict_batch([(examples, targets)], zero_u=zero_u)[0]
 

@@ -110,14 +110,11 @@ def eligible_participants(dataset: Dataset, scenes: Iterable[str] | None = None)
     """Participants with at least one submitted arrangement of `scenes` (default: all)."""
     wanted = set(scenes) if scenes is not None else None
     return [
-        p.id for p in dataset.participants
-        if any(submitted(a) and (wanted is None or a.scene in wanted) for a in p.arrangements)
+        p.id for p in dataset.participants if any(submitted(a) and (wanted is None or a.scene in wanted) for a in p.arrangements)
     ]
 
 
-def split_participants(
-    dataset: Dataset, n_test: int = 8, seed: int = 0, scenes: Iterable[str] | None = None
-) -> Split:
+def split_participants(dataset: Dataset, n_test: int = 8, seed: int = 0, scenes: Iterable[str] | None = None) -> Split:
     """Seeded split of the eligible participants (sorted ids, shuffled by `seed`). With fewer
     than 2 * n_test participants, the test share is the paper's 8/75 (at least one)."""
     ids = sorted(eligible_participants(dataset, scenes))
@@ -158,8 +155,12 @@ class Normaliser:
         return 0.5 * math.hypot(surface.width, surface.depth)
 
     @classmethod
-    def fit(cls, positions_by_scene: dict[str, np.ndarray], surfaces: Mapping[str, Surface] | None = None,
-            arrangements: Mapping[str, int] | None = None) -> Normaliser:
+    def fit(
+        cls,
+        positions_by_scene: dict[str, np.ndarray],
+        surfaces: Mapping[str, Surface] | None = None,
+        arrangements: Mapping[str, int] | None = None,
+    ) -> Normaliser:
         """`surfaces`: the trained scenes' surfaces (scene id -> Surface), for `surface_ratio`;
         `arrangements`: training arrangements per scene (None: every scene has enough)."""
         norm = cls()
@@ -172,7 +173,9 @@ class Normaliser:
             norm.scales[scene_id] = scale if scale > 1e-6 else 1.0
         ratios = [norm.scales[s] / cls.half_diagonal(surfaces[s]) for s in norm.scales if s in (surfaces or {})]
         norm.surface_ratio = float(np.median(ratios)) if ratios else None
-        few = [s for s in norm.scales if s in (surfaces or {}) and (arrangements or {}).get(s, MIN_ARRANGEMENTS) < MIN_ARRANGEMENTS]
+        few = [
+            s for s in norm.scales if s in (surfaces or {}) and (arrangements or {}).get(s, MIN_ARRANGEMENTS) < MIN_ARRANGEMENTS
+        ]
         for scene_id in few:  # the surface frame (the ratio over every scene, so also when all are few)
             norm.centres[scene_id] = (0.0, 0.0)
             norm.scales[scene_id] = norm.surface_ratio * cls.half_diagonal(surfaces[scene_id])
@@ -195,13 +198,19 @@ class Normaliser:
         return np.asarray(xy, dtype=np.float64) * scale + centre
 
     def to_dict(self) -> dict:
-        return {"centres": {k: list(v) for k, v in self.centres.items()}, "scales": dict(self.scales),
-                "surface_ratio": self.surface_ratio}  # fmt: skip
+        return {
+            "centres": {k: list(v) for k, v in self.centres.items()},
+            "scales": dict(self.scales),
+            "surface_ratio": self.surface_ratio,
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> Normaliser:
-        return cls({k: (float(v[0]), float(v[1])) for k, v in d["centres"].items()}, {k: float(v) for k, v in d["scales"].items()},
-                   d.get("surface_ratio"))  # (None in checkpoints from before it)
+        return cls(
+            {k: (float(v[0]), float(v[1])) for k, v in d["centres"].items()},
+            {k: float(v) for k, v in d["scales"].items()},
+            d.get("surface_ratio"),  # (None in checkpoints from before it)
+        )
 
 
 # --- objects and their semantic input -------------------------------------------------------------
@@ -225,7 +234,9 @@ class ObjectIndex:
     is_real: np.ndarray  # [O] bool
 
     @classmethod
-    def build(cls, objects: Sequence[tuple[Scene, SceneObject]], word_vectors: WordLookup, word_dim: int, feature_dim: int) -> ObjectIndex:
+    def build(
+        cls, objects: Sequence[tuple[Scene, SceneObject]], word_vectors: WordLookup, word_dim: int, feature_dim: int
+    ) -> ObjectIndex:
         unique: dict[str, tuple[Scene, SceneObject]] = {}
         for scene, obj in objects:
             unique.setdefault(object_key(scene, obj), (scene, obj))
@@ -283,8 +294,13 @@ class SceneInstance:
 
 
 def known_instance(
-    user: int, scene: Scene, placements: Sequence[Placement | PlacedPose], index: ObjectIndex, normaliser: Normaliser,
-    position_size: int, drop_held_out: bool = False,
+    user: int,
+    scene: Scene,
+    placements: Sequence[Placement | PlacedPose],
+    index: ObjectIndex,
+    normaliser: Normaliser,
+    position_size: int,
+    drop_held_out: bool = False,
 ) -> SceneInstance:
     """The placed objects of one arrangement as encoder nodes, in the scene's object order:
     normalised (x, y[, sin, cos]) [n, P], all visible. Vectorised over the objects."""
@@ -298,7 +314,9 @@ def known_instance(
     return SceneInstance(user, rows, pos.astype(np.float32), np.ones(len(objs), bool))
 
 
-def pack_scenes(instances: Sequence[SceneInstance], num_users: int, position_size: int, max_nodes: int | None = None) -> SceneGraphs:
+def pack_scenes(
+    instances: Sequence[SceneInstance], num_users: int, position_size: int, max_nodes: int | None = None
+) -> SceneGraphs:
     import torch  # noqa: PLC0415 torch only where a network runs
 
     from model.neatnet import SceneGraphs  # noqa: PLC0415 keeps torch out of this module's imports
@@ -317,8 +335,12 @@ def pack_scenes(instances: Sequence[SceneInstance], num_users: int, position_siz
             pos[k, :n] = inst.pos
             visible[k, :n] = inst.known
     return SceneGraphs(
-        torch.from_numpy(node_object), torch.from_numpy(pos), torch.from_numpy(present), torch.from_numpy(visible),
-        torch.as_tensor([i.user for i in instances], dtype=torch.long), num_users,
+        torch.from_numpy(node_object),
+        torch.from_numpy(pos),
+        torch.from_numpy(present),
+        torch.from_numpy(visible),
+        torch.as_tensor([i.user for i in instances], dtype=torch.long),
+        num_users,
     )
 
 
@@ -347,8 +369,14 @@ class TrainingTensors:
         return self.node_object.shape[0]
 
     def to(self, device) -> TrainingTensors:
-        return TrainingTensors(self.participant_ids, self.scene_ids, *(
-            t.to(device) for t in (self.node_object, self.pos, self.present, self.instance_scene, self.user_start, self.noise_std)))
+        return TrainingTensors(
+            self.participant_ids,
+            self.scene_ids,
+            *(
+                t.to(device)
+                for t in (self.node_object, self.pos, self.present, self.instance_scene, self.user_start, self.noise_std)
+            ),
+        )
 
     def instances(self, users: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """users [B] -> (their instance rows in that user order [S], scenes per user [B]);
@@ -397,8 +425,14 @@ def arrangement_counts(dataset: Dataset, participant_ids: Sequence[str], scene_i
 
 
 def build_training_tensors(
-    dataset: Dataset, participant_ids: Sequence[str], scene_ids: Sequence[str], normaliser: Normaliser,
-    index: ObjectIndex, position_size: int, noise_for_scene: Callable[[str], float], drop_held_out: bool = True,
+    dataset: Dataset,
+    participant_ids: Sequence[str],
+    scene_ids: Sequence[str],
+    normaliser: Normaliser,
+    index: ObjectIndex,
+    position_size: int,
+    noise_for_scene: Callable[[str], float],
+    drop_held_out: bool = True,
 ) -> TrainingTensors:
     """One instance per submitted arrangement (of `scene_ids`, with a placed object) of each user."""
     import torch  # noqa: PLC0415 torch only where a network runs
@@ -412,14 +446,21 @@ def build_training_tensors(
         arrangements = {a.scene: a for a in by_id[pid].arrangements if submitted(a)}
         for k, scene in enumerate(scenes):
             if scene.id in arrangements:
-                inst = known_instance(u, scene, arrangements[scene.id].placements, index, normaliser, position_size, drop_held_out)
+                inst = known_instance(
+                    u, scene, arrangements[scene.id].placements, index, normaliser, position_size, drop_held_out
+                )
                 if inst.rows:
                     instances.append(inst)
                     scene_of.append(k)
                     counts[u] += 1
     graphs = pack_scenes(instances, len(participant_ids), position_size)
     return TrainingTensors(
-        list(participant_ids), list(scene_ids), graphs.node_object, graphs.pos, graphs.present,
-        torch.as_tensor(scene_of, dtype=torch.long), torch.from_numpy(np.concatenate([[0], np.cumsum(counts)])),
+        list(participant_ids),
+        list(scene_ids),
+        graphs.node_object,
+        graphs.pos,
+        graphs.present,
+        torch.as_tensor(scene_of, dtype=torch.long),
+        torch.from_numpy(np.concatenate([[0], np.cumsum(counts)])),
         torch.tensor([noise_for_scene(s) for s in scene_ids], dtype=torch.float32),
     )

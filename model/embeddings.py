@@ -52,10 +52,15 @@ class OutOfVocabularyError(KeyError):
     def __init__(self, word: str | None, phrase: str, source: str, object_ref: str | None = None):
         self.word, self.phrase, self.source, self.object_ref = word, phrase, source, object_ref
         where = f" (object {object_ref})" if object_ref else ""
-        why = ("it has no word at all" if word is None else
-               f"word {word!r} is not in the vocabulary of word embeddings {source!r}, nor spelled like a word that is")
-        super().__init__(f"name {phrase!r}{where} has no usable word: {why}; rename the object (scene file 'name') "
-                         "or configure other embeddings")  # fmt: skip
+        why = (
+            "it has no word at all"
+            if word is None
+            else f"word {word!r} is not in the vocabulary of word embeddings {source!r}, nor spelled like a word that is"
+        )
+        super().__init__(
+            f"name {phrase!r}{where} has no usable word: {why}; rename the object (scene file 'name') "
+            "or configure other embeddings"
+        )
 
     def __str__(self) -> str:  # KeyError would repr() the message
         return self.args[0]
@@ -92,7 +97,7 @@ _PARTS = re.compile(r"[^\W\d_]+|\d+")
 
 
 def tokenize(phrase: str) -> list[str]:
-    """"Rubik's cube" -> ['Rubik', 'cube']; 'T-shirt (XL), 2' -> ['T-shirt', 'XL', '2'] (case kept:
+    """The words of a phrase: "Rubik's cube" -> ['Rubik', 'cube']; 'T-shirt (XL), 2' -> ['T-shirt', 'XL', '2'] (case kept:
     lookup tries it, then lower case)."""
     return [_POSSESSIVE.sub("", w) for w in _WORD.findall(phrase.replace("\u2019", "'"))]
 
@@ -193,7 +198,9 @@ class SubwordIndex:
         self.vectorizer = TfidfVectorizer(analyzer="char_wb", ngram_range=(3, 4), sublinear_tf=True, dtype=np.float32)
         self.profiles = self.vectorizer.fit_transform(words)  # rows L2-normalised: a product is a cosine
 
-    def neighbours(self, word: str, k: int = SUBWORD_NEIGHBOURS, min_similarity: float = SUBWORD_MIN_SIMILARITY) -> list[tuple[str, float]]:
+    def neighbours(
+        self, word: str, k: int = SUBWORD_NEIGHBOURS, min_similarity: float = SUBWORD_MIN_SIMILARITY
+    ) -> list[tuple[str, float]]:
         similarity = (self.profiles @ self.vectorizer.transform([word.lower()]).T).toarray().ravel()
         best = np.argsort(-similarity, kind="stable")[:k]
         return [(self.words[i], float(similarity[i])) for i in best if similarity[i] >= min_similarity]
@@ -251,8 +258,13 @@ class WordVectorEmbedder:
             vector, used = self._spelled_like(name, unknown)
             approximation = Approximation(name, tuple(unknown), used, "subword")
         if approximation is not None:
-            log.warning("name %r: no vector for %s; embedded from %s (%s)", name, ", ".join(unknown),
-                        ", ".join(approximation.used), approximation.fallback)  # fmt: skip
+            log.warning(
+                "name %r: no vector for %s; embedded from %s (%s)",
+                name,
+                ", ".join(unknown),
+                ", ".join(approximation.used),
+                approximation.fallback,
+            )
         return np.asarray(vector, dtype=np.float32), approximation
 
     def _spelled_like(self, name: str, unknown: list[str]) -> tuple[np.ndarray, tuple[str, ...]]:
@@ -310,7 +322,7 @@ def get_embedder(source: str | None = None) -> NameEmbedder:
 
 
 def name_parts(name: str) -> tuple[str, str]:
-    """"red coffee mug" -> ("mug", "red coffee"): an English noun phrase's head is its last content
+    """A name's head and modifiers: "red coffee mug" -> ("mug", "red coffee"): an English noun phrase's head is its last content
     word; the rest modify it ("" when there is none)."""
     words = content_words(tokenize(name))
     return (words[-1], " ".join(words[:-1])) if words else (name, "")

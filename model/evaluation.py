@@ -19,7 +19,9 @@ from model.methods.baselines import MeanPosition
 from sim_scenes.dataset import Dataset
 
 
-def participant_examples(dataset: Dataset, participant_id: str, scene_ids: Sequence[str], *, drop_held_out: bool = True) -> list[Example]:
+def participant_examples(
+    dataset: Dataset, participant_id: str, scene_ids: Sequence[str], *, drop_held_out: bool = True
+) -> list[Example]:
     """A participant's submitted arrangements of `scene_ids` as inference Examples (placed
     objects only; held-out objects dropped, as in the training data)."""
     p = next(p for p in dataset.participants if p.id == participant_id)
@@ -32,7 +34,9 @@ def participant_examples(dataset: Dataset, participant_id: str, scene_ids: Seque
     return out
 
 
-def position_errors(trained: TrainedNeatNet, dataset: Dataset, participant_ids: Sequence[str], *, zero_u: bool = False) -> np.ndarray:
+def position_errors(
+    trained: TrainedNeatNet, dataset: Dataset, participant_ids: Sequence[str], *, zero_u: bool = False
+) -> np.ndarray:
     """Per-object position errors (metres): each participant's scenes (trained scenes, placed,
     not held-out objects) reconstructed from all of them - the known-scene task."""
     scene_ids = trained.meta["scenes"]
@@ -48,7 +52,9 @@ def position_errors(trained: TrainedNeatNet, dataset: Dataset, participant_ids: 
     return np.asarray(errors)
 
 
-def mean_position_errors(dataset: Dataset, train_ids: Sequence[str], participant_ids: Sequence[str], scene_ids: Sequence[str]) -> np.ndarray:
+def mean_position_errors(
+    dataset: Dataset, train_ids: Sequence[str], participant_ids: Sequence[str], scene_ids: Sequence[str]
+) -> np.ndarray:
     """The Mean-Position baseline's per-object errors (metres) on the same objects as
     `position_errors`, fitted on `train_ids`."""
 
@@ -67,7 +73,10 @@ def heldout_summary(trained: TrainedNeatNet, dataset: Dataset) -> dict[str, floa
     Mean-Position, each the mean over all their objects."""
     split = trained.split
     scene_ids = trained.meta["scenes"]
-    cm = lambda errors: round(100 * float(errors.mean()), 2) if errors.size else float("nan")  # noqa: E731
+
+    def cm(errors: np.ndarray) -> float:
+        return round(100 * float(errors.mean()), 2) if errors.size else float("nan")
+
     return {
         "test_users": len(split.test),
         "neatnet_cm": cm(position_errors(trained, dataset, split.test)),

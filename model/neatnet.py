@@ -246,8 +246,12 @@ class SceneGraphs:
 
     def to(self, device: torch.device | str) -> SceneGraphs:
         return SceneGraphs(
-            self.node_object.to(device), self.pos.to(device), self.present.to(device),
-            self.visible.to(device), self.scene_user.to(device), self.num_users,
+            self.node_object.to(device),
+            self.pos.to(device),
+            self.present.to(device),
+            self.visible.to(device),
+            self.scene_user.to(device),
+            self.num_users,
         )
 
     def observed_positions(self) -> Tensor:
@@ -389,8 +393,8 @@ class SemanticExtractor(nn.Module):
 
     def from_inputs(self, inputs: Tensor) -> Tensor:
         """inputs [M, Din] (see `inputs`) -> s [M, Ds]."""
-        weight = torch.cat([self.word_in.weight, self.feature_in.weight,
-                            self.word_in.bias.unsqueeze(1), self.feature_in.bias.unsqueeze(1)], dim=1)  # [H, Din]
+        parts = [self.word_in.weight, self.feature_in.weight, self.word_in.bias.unsqueeze(1), self.feature_in.bias.unsqueeze(1)]
+        weight = torch.cat(parts, dim=1)  # [H, Din]
         return self.out(F.leaky_relu(inputs @ weight.T, 0.2))  # [M, Ds]
 
     def forward(self, objects: ObjectTable) -> Tensor:
@@ -449,8 +453,14 @@ class NeatNet(nn.Module):
         """s [S, N, Ds], pos [S, N, P], visible [S, N] -> mu, logvar [U, L]."""
         with torch.no_grad():
             batch = PreparedGraphs(
-                tuple(visible.shape), None, (pos * visible.unsqueeze(2)).flatten(0, 1), attention_bias(visible),
-                torch.empty(0), user_average(visible, scene_user, num_users), torch.empty(0), num_users,
+                tuple(visible.shape),
+                None,
+                (pos * visible.unsqueeze(2)).flatten(0, 1),
+                attention_bias(visible),
+                torch.empty(0),
+                user_average(visible, scene_user, num_users),
+                torch.empty(0),
+                num_users,
             )
         return self.encode_prepared(s.flatten(0, 1), batch)
 
@@ -557,7 +567,13 @@ class NeatNet(nn.Module):
         return weights, kl_weight
 
     def loss_terms(
-        self, batch: PreparedGraphs, target: Tensor, weights: Tensor, kl_weight: Tensor, *, zero_u: bool = False,
+        self,
+        batch: PreparedGraphs,
+        target: Tensor,
+        weights: Tensor,
+        kl_weight: Tensor,
+        *,
+        zero_u: bool = False,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """One forward pass over a prepared batch: (loss, recon, mean KL per user, pred [M, P]),
         target [M, P]; weights [M, P] and kl_weight from loss_weights. The semantic extractor
@@ -580,7 +596,9 @@ class NeatNet(nn.Module):
             near = (2 * self.config.context_sigma) ** 2
             mode_right = (context.mode - target)[:, :2].pow(2).sum(dim=1) < near
             own_right = (own.detach() - target)[:, :2].pow(2).sum(dim=1) < near
-            gate = F.binary_cross_entropy_with_logits(context.gate_logit[:, 0], (mode_right | ~own_right).to(own.dtype), reduction="none")
+            gate = F.binary_cross_entropy_with_logits(
+                context.gate_logit[:, 0], (mode_right | ~own_right).to(own.dtype), reduction="none"
+            )
             loss = loss + ((self.config.context_loss_weight * self.context_nll(context, seen, target) + gate) * scored).sum()
         return loss, recon, kl.detach() / max(mu.shape[0], 1), pred
 
@@ -653,7 +671,12 @@ class NeatNet(nn.Module):
         return error + 0.5 * c.beta * u.pow(2).sum(dim=2)
 
     def fit_user_vectors(
-        self, objects: ObjectTable, graphs: SceneGraphs, mu: Tensor, steps: int, grid_pred: Tensor | None = None,
+        self,
+        objects: ObjectTable,
+        graphs: SceneGraphs,
+        mu: Tensor,
+        steps: int,
+        grid_pred: Tensor | None = None,
     ) -> Tensor:
         """u [U, L] that minimises example_error: the best of the posterior mean and a grid over
         the prior (2-d or less, latent_grid), then `steps` Adam steps, all users at once (each user's
@@ -684,8 +707,14 @@ class NeatNet(nn.Module):
         return adam(best.clone().requires_grad_(True), gradient, steps, LATENT_LR).detach()
 
 
-def adam(x: Tensor, gradient: Callable[[Tensor], Tensor], steps: int, lr: float,
-         betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> Tensor:
+def adam(
+    x: Tensor,
+    gradient: Callable[[Tensor], Tensor],
+    steps: int,
+    lr: float,
+    betas: tuple[float, float] = (0.9, 0.999),
+    eps: float = 1e-8,
+) -> Tensor:
     """`steps` updates of x (in place, returned) by torch.optim.Adam's single-tensor rule
     (no weight decay, not amsgrad): the same floats without the optimiser's per-step overhead,
     which dominated a step of the latent fit."""
@@ -722,4 +751,3 @@ def latent_grid(latent_dim: int, device: torch.device | str) -> Tensor | None:
 def yaw_from_output(pred: Tensor) -> Tensor:
     """[..., 4] prediction -> yaw [...] radians (atan2 of the predicted sin, cos)."""
     return torch.atan2(pred[..., 2], pred[..., 3])
-

@@ -77,8 +77,10 @@ def _semantic_input_order(hidden: int, word_dim: int, feature_dim: int, device: 
 def _side_by_side(flat: nn.Parameter, first: Tensor, second: Tensor, rows: int) -> tuple[Tensor, Tensor]:
     """Two parameters that follow each other in the flat parameter as one [rows, -1] matrix
     (`first` its top rows, `second` the bottom ones), in the flat parameter and in its gradient."""
-    return (_span(flat.data, [first.detach(), second.detach()]).view(rows, -1),
-            _span(flat.grad, [first.grad, second.grad]).view(rows, -1))
+    return (
+        _span(flat.data, [first.detach(), second.detach()]).view(rows, -1),
+        _span(flat.grad, [first.grad, second.grad]).view(rows, -1),
+    )
 
 
 class _GAT:
@@ -142,13 +144,26 @@ class LossGradient:
         semantic = model.semantic
         self.word_dim, self.feature_dim = semantic.word_in.in_features, semantic.feature_in.in_features
         # SemanticExtractor.from_inputs' one input layer [word_in | feature_in | their biases]
-        self.semantic_in = [semantic.word_in.weight.detach(), semantic.feature_in.weight.detach(),
-                            semantic.word_in.bias.detach().unsqueeze(1), semantic.feature_in.bias.detach().unsqueeze(1)]
+        self.semantic_in = [
+            semantic.word_in.weight.detach(),
+            semantic.feature_in.weight.detach(),
+            semantic.word_in.bias.detach().unsqueeze(1),
+            semantic.feature_in.bias.detach().unsqueeze(1),
+        ]
         # its gradient [Hs, Din] goes to word_in.weight, .bias, feature_in.weight, .bias, which
         # follow each other in the flat gradient: one gather in the flat order instead of four copies
-        self.semantic_in_grad = _span(flat.grad, [semantic.word_in.weight.grad, semantic.word_in.bias.grad,
-                                                  semantic.feature_in.weight.grad, semantic.feature_in.bias.grad])
-        self.semantic_in_order = _semantic_input_order(semantic.word_in.out_features, self.word_dim, self.feature_dim, flat.device)
+        self.semantic_in_grad = _span(
+            flat.grad,
+            [
+                semantic.word_in.weight.grad,
+                semantic.word_in.bias.grad,
+                semantic.feature_in.weight.grad,
+                semantic.feature_in.bias.grad,
+            ],
+        )
+        self.semantic_in_order = _semantic_input_order(
+            semantic.word_in.out_features, self.word_dim, self.feature_dim, flat.device
+        )
         self.semantic_out = _Linear(semantic.out)
         c = model.config
         self.enc_gat = _GAT(model.enc_gat, model.enc_root, flat, c.semantic_dim)  # no gradient for the positions

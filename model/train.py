@@ -22,7 +22,7 @@ import torch
 from tqdm import tqdm
 
 from model import embeddings
-from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet, WordVectorStore, code_version, default_device
+from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet, WordVectorStore, default_device
 from model.data import (
     Example,
     Normaliser,
@@ -33,11 +33,12 @@ from model.data import (
     known_instance,
     object_key,
     pack_scenes,
-    split_participants,  # fmt: skip
+    split_participants,
     training_positions,
 )
 from model.evaluation import participant_examples
 from model.neatnet import NeatNetConfig
+from model.provenance import code_version
 from model.train_config import TrainConfig
 from model.trainer import Trainer
 from sim_scenes.dataset import Dataset
@@ -54,7 +55,9 @@ class TrainResult:
     steps: int
 
 
-def preset_for_scenes(scenes: Sequence[Scene], *, node_masking: bool = False, scene_masking: bool = False, **overrides) -> NeatNetConfig:
+def preset_for_scenes(
+    scenes: Sequence[Scene], *, node_masking: bool = False, scene_masking: bool = False, **overrides
+) -> NeatNetConfig:
     """The paper's preset: abstract when every scene is abstract, else real (see `masking_preset`)."""
     kind = "abstract" if all(s.kind == "abstract" for s in scenes) else "real"
     return masking_preset(kind, node_masking, scene_masking, overrides)
@@ -77,8 +80,12 @@ def masking_preset(kind: str, node_masking: bool, scene_masking: bool, overrides
             if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 <= rate < 1:
                 raise ValueError(f"{name} is a masking rate, a number from 0 up to (not including) 1; got {rate!r}")
             rates[name] = float(rate)
-    config = NeatNetConfig.preset(kind, node_masking=bool(node_masking or rates.get("node_masking", 0.0) > 0),
-                                  scene_masking=bool(scene_masking or rates.get("scene_masking", 0.0) > 0), **overrides)  # fmt: skip
+    config = NeatNetConfig.preset(
+        kind,
+        node_masking=bool(node_masking or rates.get("node_masking", 0.0) > 0),
+        scene_masking=bool(scene_masking or rates.get("scene_masking", 0.0) > 0),
+        **overrides,
+    )
     return config.replace(**rates)
 
 
@@ -100,8 +107,11 @@ def user_kl(trained: TrainedNeatNet, users: Sequence[Sequence[Example]]) -> list
     c = trained.config
     scenes = {ex.scene.id: ex.scene for examples in users for ex in examples}
     index = ObjectIndex.build([(s, o) for s in scenes.values() for o in s.objects], trained.words, c.word_dim, c.feature_dim)
-    instances = [known_instance(u, ex.scene, ex.placements, index, trained.normaliser, c.position_size)
-                 for u, examples in enumerate(users) for ex in examples]  # fmt: skip
+    instances = [
+        known_instance(u, ex.scene, ex.placements, index, trained.normaliser, c.position_size)
+        for u, examples in enumerate(users)
+        for ex in examples
+    ]
     graphs = pack_scenes(instances, len(users), c.position_size).to(trained.device)
     model = trained.model
     was_training = model.training
@@ -123,10 +133,12 @@ def user_kl_report(per_dimension: list[float], threshold: float = USER_KL_THRESH
     warning = None
     if collapsed:
         figures = ", ".join(f"{v:.3f}" for v in per_dimension)
-        warning = (f"the user vector carries nothing: every latent dimension's KL is below {threshold:g} nats ({figures}), "
-                   "so NeatNet ignores a user's examples and places objects by their names alone. Give each participant "
-                   "more scenes, lower the KL weight (e.g. --set beta=0.001), or, to complete partly arranged tables, use "
-                   "a method that places relative to the observed objects (Nearest-Neighbour, Weighted-kNN-Regression)")  # fmt: skip
+        warning = (
+            f"the user vector carries nothing: every latent dimension's KL is below {threshold:g} nats ({figures}), "
+            "so NeatNet ignores a user's examples and places objects by their names alone. Give each participant "
+            "more scenes, lower the KL weight (e.g. --set beta=0.001), or, to complete partly arranged tables, use "
+            "a method that places relative to the observed objects (Nearest-Neighbour, Weighted-kNN-Regression)"
+        )
     return {"per_dimension": list(per_dimension), "threshold": threshold, "collapsed": collapsed, "warning": warning}
 
 
@@ -153,10 +165,16 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
         scene_ids = list(run.scenes) if run.scenes else list(dataset.study.scenes)
         unknown = sorted(set(scene_ids) - {s.id for s in dataset.scenes})
         if unknown:
-            raise ValueError(f"scenes not in the dataset: {', '.join(unknown)} (it has {', '.join(s.id for s in dataset.scenes)})")
+            raise ValueError(
+                f"scenes not in the dataset: {', '.join(unknown)} (it has {', '.join(s.id for s in dataset.scenes)})"
+            )
         eligible = split_participants(dataset, n_test=run.n_test, seed=seed, scenes=scene_ids)
         train_ids = run.train_ids
-        split = eligible if train_ids is None else Split(sorted(train_ids), sorted(set(eligible.train + eligible.test) - set(train_ids)), seed)
+        split = (
+            eligible
+            if train_ids is None
+            else Split(sorted(train_ids), sorted(set(eligible.train + eligible.test) - set(train_ids)), seed)
+        )
     scene_defs = [dataset.scene(s) for s in scene_ids]
     config = config or preset_for_scenes(scene_defs)
     if run.epochs is not None:
@@ -171,11 +189,19 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
             words(real)  # embed every real object of these scenes now: OOV fails before training
             config = config.replace(word_dim=words.dim())
 
-    normaliser = (Normaliser.from_dict(resumed["normaliser"]) if resumed is not None
-                  else Normaliser.fit(training_positions(dataset, split.train, scene_ids), {s.id: s.surface for s in scene_defs},
-                                      arrangement_counts(dataset, split.train, scene_ids)))
+    normaliser = (
+        Normaliser.from_dict(resumed["normaliser"])
+        if resumed is not None
+        else Normaliser.fit(
+            training_positions(dataset, split.train, scene_ids),
+            {s.id: s.surface for s in scene_defs},
+            arrangement_counts(dataset, split.train, scene_ids),
+        )
+    )
     index = ObjectIndex.build(dataset_objects(scene_defs), words, config.word_dim, config.feature_dim)
-    data = build_training_tensors(dataset, split.train, scene_ids, normaliser, index, config.position_size, config.noise_for_scene)
+    data = build_training_tensors(
+        dataset, split.train, scene_ids, normaliser, index, config.position_size, config.noise_for_scene
+    )
     if resumed is None and config.normalise_features:  # over the objects the training data holds
         statistics = index.feature_statistics(torch.unique(data.node_object[data.present]).numpy())
         config = config.replace(**(statistics or {}))
@@ -190,9 +216,16 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
             trainer.model.load_state_dict(resumed["model"])
             trainer.load_state(resumed["training"])
         meta = {
-            "dataset_hash": dataset.content_hash(), "study": dataset.study.name, "source": run.source or f"study {dataset.study.name}",
-            "scenes": scene_ids, "split": split.to_dict(), "code_version": code_version(), "torch_version": str(torch.__version__),
-            "seed": seed, "device": str(device), "epoch": trainer.epoch,
+            "dataset_hash": dataset.content_hash(),
+            "study": dataset.study.name,
+            "source": run.source or f"study {dataset.study.name}",
+            "scenes": scene_ids,
+            "split": split.to_dict(),
+            "code_version": code_version(),
+            "torch_version": str(torch.__version__),
+            "seed": seed,
+            "device": str(device),
+            "epoch": trainer.epoch,
         }
         trained = TrainedNeatNet(trainer.model, normaliser, words, meta)
         training_users = [participant_examples(dataset, pid, scene_ids) for pid in split.train]
@@ -200,8 +233,17 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
         def kl_report() -> dict:  # the trained users encoded once, after the last epoch
             return user_kl_report(user_kl(trained, training_users))
 
-        checkpoint = run_epochs(trainer, trained, config, run.out_dir, resumed is not None, run.progress, run.checkpoint_every,
-                                run.metrics_every, kl_report)
+        checkpoint = run_epochs(
+            trainer,
+            trained,
+            config,
+            run.out_dir,
+            resumed is not None,
+            run.progress,
+            run.checkpoint_every,
+            run.metrics_every,
+            kl_report,
+        )
         trainer.model.eval()
         if "user_kl" not in meta:  # a finished checkpoint picked up (no epoch left to run)
             meta["user_kl"] = kl_report()
@@ -222,8 +264,15 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
 
 
 def run_epochs(
-    trainer: Trainer, trained: TrainedNeatNet, config: NeatNetConfig, out: Path | None, resumed: bool, progress: bool,
-    checkpoint_every: int, metrics_every: int = 1, final_report: Callable[[], dict] | None = None,
+    trainer: Trainer,
+    trained: TrainedNeatNet,
+    config: NeatNetConfig,
+    out: Path | None,
+    resumed: bool,
+    progress: bool,
+    checkpoint_every: int,
+    metrics_every: int = 1,
+    final_report: Callable[[], dict] | None = None,
 ) -> Path | None:
     """Epochs until config.epochs: a metrics.jsonl row every `metrics_every` epochs (flushed, so a
     running training can be followed), progress bar (loss, lr), periodic checkpoints. After the

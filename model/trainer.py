@@ -17,7 +17,11 @@ from model.neatnet_grad import LossGradient
 
 
 def augment(
-    pos: torch.Tensor, present: torch.Tensor, noise_std: torch.Tensor, owner: torch.Tensor, num_users: int,
+    pos: torch.Tensor,
+    present: torch.Tensor,
+    noise_std: torch.Tensor,
+    owner: torch.Tensor,
+    num_users: int,
     config: NeatNetConfig,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Training-time encoder input for scene instances [I, N, P] / [I, N] of `num_users` users at
@@ -99,8 +103,11 @@ class Trainer:
 
     def state(self) -> dict:
         state = {
-            "epoch": self.epoch, "steps": self.steps, "history": self.history,
-            "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
+            "epoch": self.epoch,
+            "steps": self.steps,
+            "history": self.history,
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
             "rng_state": torch.get_rng_state(),
         }
         if self.device.type == "cuda":
@@ -171,16 +178,29 @@ class Trainer:
                     average_k, node_user_k = average_rows[k], node_user_rows[k]
                     if users < b:  # the last batch
                         average_k, node_user_k = average_k[:users], node_user_k[:, :users]
-                    batch = PreparedGraphs((end - start, n), semantic, encoder, bias_rows[0][k], bias_rows[1][k],
-                                           average_k, node_user_k, users,
-                                           *((observed_rows[k], observed_pos_rows[k]) if c.observed_input else ()))
+                    batch = PreparedGraphs(
+                        (end - start, n),
+                        semantic,
+                        encoder,
+                        bias_rows[0][k],
+                        bias_rows[1][k],
+                        average_k,
+                        node_user_k,
+                        users,
+                        *((observed_rows[k], observed_pos_rows[k]) if c.observed_input else ()),
+                    )
                     batches.append((batch, target, weight, kl_weights[k]))
                     continue
                 cut = (slice(start, end), slice(0, n))  # this batch's scenes, cut to its largest
                 batch = PreparedGraphs(
-                    (end - start, n), batch_nodes(semantic_input, cut), batch_nodes(encoder_input, cut),
-                    encoder_bias[start:end, :n, :n], decoder_bias[start:end, :n, :n],
-                    batch_nodes(average[..., :users], cut).T, batch_nodes(node_user[..., :users], cut), users,  # [B, S*n], [S*n, B]
+                    (end - start, n),
+                    batch_nodes(semantic_input, cut),
+                    batch_nodes(encoder_input, cut),
+                    encoder_bias[start:end, :n, :n],
+                    decoder_bias[start:end, :n, :n],
+                    batch_nodes(average[..., :users], cut).T,  # [B, S*n]
+                    batch_nodes(node_user[..., :users], cut),  # [S*n, B]
+                    users,
                     *((observed[cut], batch_nodes(observed_pos, cut)) if c.observed_input else ()),
                 )
                 batches.append((batch, batch_nodes(pos, cut), batch_nodes(weights, cut), kl_weights[k]))

@@ -14,7 +14,6 @@ if TYPE_CHECKING:
     from sim_scenes.truth import StudyTruth
 
 
-
 def separation(points: np.ndarray, labels: list[str]) -> dict[str, float]:
     """How well a truth factor separates in the user space: leave-one-out accuracy of a linear
     classifier (logistic regression) and of 5-nearest-neighbours (separate clusters that no
@@ -44,7 +43,6 @@ def user_space(trained: TrainedNeatNet, dataset: Dataset) -> tuple[list[str], np
     ids = sorted(split.train + split.test)
     scene_ids = trained.meta["scenes"]
     return ids, trained.user_vectors([participant_examples(dataset, pid, scene_ids) for pid in ids])
-
 
 
 def plane(u: np.ndarray) -> tuple[np.ndarray, tuple[str, str]]:
@@ -94,7 +92,7 @@ def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Stu
     columns = min(len(panels), 3)
     rows = -(-len(panels) // columns)
     fig, axes = plt.subplots(rows, columns, figsize=(5.2 * columns, 4.6 * rows), squeeze=False)
-    for ax in axes.flat[len(panels):]:
+    for ax in axes.flat[len(panels) :]:
         ax.set_visible(False)
     result: dict[str, Any] = {"latent_dim": int(u.shape[1]), "users": len(ids), "separation": {}}
     for ax, factor in zip(axes.flat, panels):
@@ -109,12 +107,21 @@ def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Stu
             for is_test, marker in ((False, "o"), (True, "x")):
                 sel = [i for i, pid in enumerate(ids) if labels[i] == value and (pid in test) == is_test]
                 if sel:
-                    ax.scatter(points[sel, 0], points[sel, 1], c=colour, marker=marker, s=28, alpha=0.85,
-                               label=f"{value} ({'test' if is_test else 'train'}, {len(sel)})")
+                    ax.scatter(
+                        points[sel, 0],
+                        points[sel, 1],
+                        c=colour,
+                        marker=marker,
+                        s=28,
+                        alpha=0.85,
+                        label=f"{value} ({'test' if is_test else 'train'}, {len(sel)})",
+                    )
         title = factor if factor == "users" else f"{factor} (ground truth)"
         if factor in result["separation"]:
             sep = result["separation"][factor]
-            title += f"\naccuracy linear {sep['accuracy']:.2f}, 5-NN {sep['knn_accuracy']:.2f}, silhouette {sep['silhouette']:.2f}"
+            title += (
+                f"\naccuracy linear {sep['accuracy']:.2f}, 5-NN {sep['knn_accuracy']:.2f}, silhouette {sep['silhouette']:.2f}"
+            )
         ax.set_title(title, fontsize=10)
         ax.set_xlabel(axes_label[0])
         ax.set_ylabel(axes_label[1])

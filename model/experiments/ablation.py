@@ -55,10 +55,15 @@ def run(dataset: Dataset, truth: GroundTruth, scene_id: str, seed: int, override
     test, positive_test = ideal_errors_cm(result.model, dataset, truth, scene_id, result.split.test)
     fit, positive_train = ideal_errors_cm(result.model, dataset, truth, scene_id, result.split.train)
     return {
-        "scene": scene_id, "seed": seed, "set": overrides,
-        "neatnet_test_cm": round(test, 2), "positive_example_test_cm": round(positive_test, 2),
-        "neatnet_train_cm": round(fit, 2), "positive_example_train_cm": round(positive_train, 2),
-        "final_loss": round(result.history[-1]["loss"], 5), "seconds": round(result.seconds, 1),
+        "scene": scene_id,
+        "seed": seed,
+        "set": overrides,
+        "neatnet_test_cm": round(test, 2),
+        "positive_example_test_cm": round(positive_test, 2),
+        "neatnet_train_cm": round(fit, 2),
+        "positive_example_train_cm": round(positive_train, 2),
+        "final_loss": round(result.history[-1]["loss"], 5),
+        "seconds": round(result.seconds, 1),
     }
 
 

@@ -38,8 +38,9 @@ def discrete_factors(scene: Scene, with_spacing: bool = False) -> Callable[[dict
     return key
 
 
-def peer_oracle(study: StudyData, truth: GroundTruth, scene_id: str, with_spacing: bool = False,
-                own_centre: bool = False) -> float:
+def peer_oracle(
+    study: StudyData, truth: GroundTruth, scene_id: str, with_spacing: bool = False, own_centre: bool = False
+) -> float:
     """Mean over test users of the error (cm) vs their ideal of their discrete-preference peers'
     mean arrangement (NaN if a test user has no peer in training). `own_centre`: that arrangement
     moved so its centre is the centre of the user's own example (what the offset alone explains)."""
@@ -75,8 +76,11 @@ def main(argv: list[str]) -> int:
     print("|---|" + "---|" * len(scenes))
     for seed in seeds:
         study = split_study(dataset, 8, seed)
-        cells = [f"{peer_oracle(study, truth, s):.2f} / {peer_oracle(study, truth, s, True):.2f}"
-                 f" / {peer_oracle(study, truth, s, own_centre=True):.2f}" for s in scenes]
+        cells = [
+            f"{peer_oracle(study, truth, s):.2f} / {peer_oracle(study, truth, s, True):.2f}"
+            f" / {peer_oracle(study, truth, s, own_centre=True):.2f}"
+            for s in scenes
+        ]
         print(f"| {seed} | " + " | ".join(cells) + " |")
     return 0
 

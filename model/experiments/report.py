@@ -105,8 +105,11 @@ def _footprint(obj: Any, pose: Any, **style: Any) -> Any:
         return Circle((pose.x, pose.y), max(sx, sy), **style)
     if obj.shape == "cone":
         r = max(sx, sy)
-        return Polygon([(pose.x + r * math.cos(a), pose.y + r * math.sin(a)) for a in (math.pi / 2, 7 * math.pi / 6, 11 * math.pi / 6)],
-                       closed=True, **style)
+        return Polygon(
+            [(pose.x + r * math.cos(a), pose.y + r * math.sin(a)) for a in (math.pi / 2, 7 * math.pi / 6, 11 * math.pi / 6)],
+            closed=True,
+            **style,
+        )
     c, s = math.cos(pose.yaw), math.sin(pose.yaw)
     corners = [(pose.x + c * px - s * py, pose.y + s * px + c * py) for px, py in ((-sx, -sy), (sx, -sy), (sx, sy), (-sx, sy))]
     return Polygon(corners, closed=True, **style)
@@ -135,19 +138,34 @@ def draw_arrangements(figure: Figure, scene: Scene, path: Path) -> None:
         for object_id, pose in poses.items():
             obj = scene.object(object_id)
             predicted = object_id in figure.highlight and (is_method or few)
-            ax.add_patch(_footprint(obj, pose, facecolor=obj.colour, edgecolor="black" if predicted else "dimgrey",
-                                    linewidth=1.8 if predicted else 0.4, alpha=0.92, zorder=2))
+            ax.add_patch(
+                _footprint(
+                    obj,
+                    pose,
+                    facecolor=obj.colour,
+                    edgecolor="black" if predicted else "dimgrey",
+                    linewidth=1.8 if predicted else 0.4,
+                    alpha=0.92,
+                    zorder=2,
+                )
+            )
             if scene.kind != "abstract":
-                ax.annotate(obj.label, (pose.x, pose.y), fontsize=5.5, ha="center", va="center",
-                            color=_text_colour(obj.colour), zorder=4)
+                ax.annotate(
+                    obj.label, (pose.x, pose.y), fontsize=5.5, ha="center", va="center", color=_text_colour(obj.colour), zorder=4
+                )
         if few and is_method:
             for object_id, truth in figure.reference.items():
                 if object_id not in poses:
                     continue
                 obj, pose = scene.object(object_id), poses[object_id]
                 ax.add_patch(_footprint(obj, truth, fill=False, edgecolor="black", linestyle="--", linewidth=1.0, zorder=3))
-                ax.annotate("", xy=(pose.x, pose.y), xytext=(truth.x, truth.y), zorder=5,
-                            arrowprops={"arrowstyle": "->", "color": "crimson", "linewidth": 1.2})
+                ax.annotate(
+                    "",
+                    xy=(pose.x, pose.y),
+                    xytext=(truth.x, truth.y),
+                    zorder=5,
+                    arrowprops={"arrowstyle": "->", "color": "crimson", "linewidth": 1.2},
+                )
         if title in figure.errors_cm:
             against = "ideal" if title == "User's arrangement" else figure.reference_label
             title = f"{title}\n{figure.errors_cm[title]:.1f} cm from the {against}"
@@ -157,7 +175,7 @@ def draw_arrangements(figure: Figure, scene: Scene, path: Path) -> None:
         ax.set_title(title, fontsize=8)
         ax.tick_params(labelsize=6)
         ax.set_xlabel("x (m), person at the bottom edge", fontsize=6)
-    for ax in list(axes.flat)[len(panels):]:
+    for ax in list(axes.flat)[len(panels) :]:
         ax.axis("off")
     note = "black outline: predicted" + ("; dashed: where it belongs; arrow: error" if few else "")
     fig.suptitle(f"{figure.title} - test user {figure.user_id}\n({note})", fontsize=9)
@@ -181,9 +199,18 @@ def draw_user_space(tag: str, space: dict[str, Any], path: Path) -> None:
         for split, marker, size in (("train", "o", 22), ("test", "*", 140)):
             chosen = [i for i, (lab, s) in enumerate(zip(labels, space["split"])) if lab == label and s == split]
             if chosen:
-                ax.scatter(vectors[chosen, 0], vectors[chosen, 1], marker=marker, s=size, color=palette(k),
-                           edgecolors="black" if split == "test" else "none", linewidths=0.6,
-                           label=f"{label} ({split}, {len(chosen)})", alpha=0.85, zorder=3 if split == "test" else 2)
+                ax.scatter(
+                    vectors[chosen, 0],
+                    vectors[chosen, 1],
+                    marker=marker,
+                    s=size,
+                    color=palette(k),
+                    edgecolors="black" if split == "test" else "none",
+                    linewidths=0.6,
+                    label=f"{label} ({split}, {len(chosen)})",
+                    alpha=0.85,
+                    zorder=3 if split == "test" else 2,
+                )
     ax.set_xlabel("u[0]" + (" (first two of %d dims)" % vectors.shape[1] if vectors.shape[1] > 2 else ""), fontsize=8)
     ax.set_ylabel("u[1]", fontsize=8)
     ax.tick_params(labelsize=7)

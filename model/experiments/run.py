@@ -46,18 +46,22 @@ def run_evaluation(
     evaluation = Evaluation(split_study(mark_held_out(dataset, unseen or {}), n_test, config.seed), truth, config)
     evaluation.run()
     if out_dir is not None:
-        write_report(evaluation, out_dir, {
-            **(provenance or {}),
-            "dataset_hash": dataset.content_hash(),
-            "study": dataset.study.name,
-            "seed": config.seed,
-            "epochs": (config.epochs if config.epochs is not None else "paper default (2000)")
-            if config.with_neatnet else "n/a (no NeatNet)",
-            "started_at": started,
-            "wall_time_s": round(time.perf_counter() - start, 1),
-            "neatnet_overrides": config.neatnet_overrides,
-            "unseen": unseen or {},
-            "checkpoint_sha256": {tag: _sha256(Path(p)) for tag, p in evaluation.checkpoints.items()},
-            "code_version": version,
-        })
+        epochs = config.epochs if config.epochs is not None else "paper default (2000)"
+        write_report(
+            evaluation,
+            out_dir,
+            {
+                **(provenance or {}),
+                "dataset_hash": dataset.content_hash(),
+                "study": dataset.study.name,
+                "seed": config.seed,
+                "epochs": epochs if config.with_neatnet else "n/a (no NeatNet)",
+                "started_at": started,
+                "wall_time_s": round(time.perf_counter() - start, 1),
+                "neatnet_overrides": config.neatnet_overrides,
+                "unseen": unseen or {},
+                "checkpoint_sha256": {tag: _sha256(Path(p)) for tag, p in evaluation.checkpoints.items()},
+                "code_version": version,
+            },
+        )
     return evaluation

@@ -129,8 +129,9 @@ def load_runs(paths: list[Path]) -> tuple[list[dict[str, Any]], dict[str, Runs]]
             runs = by_key.get(table["key"])
             if runs is None:
                 columns = table["columns"] + list(table["average_columns"])
-                runs = by_key[table["key"]] = Runs(table["key"], table["title"], columns, list(table["rows"]),
-                                                   table["paper_rows"], [])
+                runs = by_key[table["key"]] = Runs(
+                    table["key"], table["title"], columns, list(table["rows"]), table["paper_rows"], []
+                )
             runs.tables.append(table)
     return results, by_key
 
@@ -139,8 +140,10 @@ def provenance(results: list[dict[str, Any]]) -> str:
     lines = ["| seed | split | epochs | dataset hash | code | command | wall time |", "|---|---|---|---|---|---|---|"]
     for r in results:
         split = f"{len(r['split']['train'])}/{len(r['split']['test'])}"
-        lines.append(f"| {r['seed']} | {split} | {r['epochs']} | `{r['dataset_hash'][:12]}` | `{r.get('code_version', '?')}` "
-                     f"| `{r['command']}` | {r['wall_time_s']:.0f} s |")
+        lines.append(
+            f"| {r['seed']} | {split} | {r['epochs']} | `{r['dataset_hash'][:12]}` | `{r.get('code_version', '?')}` "
+            f"| `{r['command']}` | {r['wall_time_s']:.0f} s |"
+        )
     return "\n".join(lines)
 
 
@@ -148,10 +151,17 @@ def side_by_side(runs: Runs) -> str:
     """Ours (error vs ideal, error vs own, proxy rating, nearest-ideal) beside the paper, on the average."""
     paper = PAPER.get(runs.key)
     average = average_label(runs)
-    metrics = [m for m in ("ideal_error_cm", "error_cm", "proxy_rating", "nearest_ideal_error_cm")
-               if any(runs.values(r, average, m) for r in runs.rows)]
-    names = {"ideal_error_cm": "error vs ideal (cm)", "error_cm": "error vs own (cm)", "proxy_rating": "proxy rating",
-             "nearest_ideal_error_cm": "error vs closest ideal (cm)"}
+    metrics = [
+        m
+        for m in ("ideal_error_cm", "error_cm", "proxy_rating", "nearest_ideal_error_cm")
+        if any(runs.values(r, average, m) for r in runs.rows)
+    ]
+    names = {
+        "ideal_error_cm": "error vs ideal (cm)",
+        "error_cm": "error vs own (cm)",
+        "proxy_rating": "proxy rating",
+        "nearest_ideal_error_cm": "error vs closest ideal (cm)",
+    }
     header = ["Method", *[f"ours: {names[m]}" for m in metrics]]
     if paper:
         header.append(f"paper: {paper['measure']}")
@@ -204,8 +214,10 @@ def best(runs: Runs, column: str, metric: str, among: list[str]) -> list[str]:
 def findings(by_key: dict[str, Runs]) -> str:
     lines = []
     # 1. NeatNet best on average in every table (among the paper's rows, by the error vs the ideal)
-    lines.append("**1. NeatNet best on average in every table** (lowest mean error vs the simulated ideal among the "
-                 "paper's rows; Positive-Example is in Table 1's rows):")
+    lines.append(
+        "**1. NeatNet best on average in every table** (lowest mean error vs the simulated ideal among the "
+        "paper's rows; Positive-Example is in Table 1's rows):"
+    )
     lines.append("")
     for key, runs in by_key.items():
         average = average_label(runs)
@@ -214,36 +226,61 @@ def findings(by_key: dict[str, Runs]) -> str:
         others = {m: runs.mean(m, average, "ideal_error_cm") for m in runs.paper_rows if m != "NeatNet"}
         others = {m: v for m, v in others.items() if v is not None}
         runner = min(others, key=others.get) if others else None
-        lines.append(f"- {runs.title}: NeatNet best in {winners.count('NeatNet')}/{len(winners)} seeds "
-                     f"(NeatNet {neat:.2f} cm; best other: {runner} {others.get(runner, float('nan')):.2f} cm; "
-                     f"winners: {', '.join(winners)})." if neat is not None else f"- {runs.title}: no NeatNet row.")
+        lines.append(
+            f"- {runs.title}: NeatNet best in {winners.count('NeatNet')}/{len(winners)} seeds "
+            f"(NeatNet {neat:.2f} cm; best other: {runner} {others.get(runner, float('nan')):.2f} cm; "
+            f"winners: {', '.join(winners)})."
+            if neat is not None
+            else f"- {runs.title}: no NeatNet row."
+        )
     # 2. Pose-Graph tidy but not personalised
     known = by_key.get("known-scene")
     if known and known.mean("Pose-Graph", "Average", "nearest_ideal_error_cm") is not None:
-        lines += ["", "**2. Pose-Graph tidy but not personalised** (error vs the closest participant's ideal = tidy for "
-                  "somebody; vs the user's own ideal = personalised), Table 1, cm:", "",
-                  "| scene | Pose-Graph vs closest ideal | Pose-Graph vs own ideal | NeatNet vs own ideal | "
-                  "Positive-Example vs own ideal |", "|---|---|---|---|---|"]
+        lines += [
+            "",
+            "**2. Pose-Graph tidy but not personalised** (error vs the closest participant's ideal = tidy for "
+            "somebody; vs the user's own ideal = personalised), Table 1, cm:",
+            "",
+            "| scene | Pose-Graph vs closest ideal | Pose-Graph vs own ideal | NeatNet vs own ideal | "
+            "Positive-Example vs own ideal |",
+            "|---|---|---|---|---|",
+        ]
         for column in known.columns:
-            lines.append(f"| {column} | {known.text('Pose-Graph', column, 'nearest_ideal_error_cm')} | "
-                         f"{known.text('Pose-Graph', column, 'ideal_error_cm')} | {known.text('NeatNet', column, 'ideal_error_cm')} | "
-                         f"{known.text('Positive-Example', column, 'ideal_error_cm')} |")
+            lines.append(
+                f"| {column} | {known.text('Pose-Graph', column, 'nearest_ideal_error_cm')} | "
+                f"{known.text('Pose-Graph', column, 'ideal_error_cm')} | {known.text('NeatNet', column, 'ideal_error_cm')} | "
+                f"{known.text('Positive-Example', column, 'ideal_error_cm')} |"
+            )
     # 3. NeatNet close to or better than Positive-Example on known scenes
     if known:
-        lines += ["", "**3. NeatNet close to or better than Positive-Example on known scenes** (error vs the ideal, cm; "
-                  "the user's own example has their placement noise):", ""]
+        lines += [
+            "",
+            "**3. NeatNet close to or better than Positive-Example on known scenes** (error vs the ideal, cm; "
+            "the user's own example has their placement noise):",
+            "",
+        ]
         for column in known.columns:
             neat, pos = known.mean("NeatNet", column, "ideal_error_cm"), known.mean("Positive-Example", column, "ideal_error_cm")
             if neat is not None and pos is not None:
-                pairs = list(zip(known.values("NeatNet", column, "ideal_error_cm"),
-                                 known.values("Positive-Example", column, "ideal_error_cm")))
+                pairs = list(
+                    zip(
+                        known.values("NeatNet", column, "ideal_error_cm"),
+                        known.values("Positive-Example", column, "ideal_error_cm"),
+                    )
+                )
                 wins = sum(a < b for a, b in pairs)
-                lines.append(f"- {column}: NeatNet {neat:.2f} vs Positive-Example {pos:.2f} "
-                             f"(ratio {neat / pos:.2f}; NeatNet better in {wins}/{len(pairs)} seeds).")
+                lines.append(
+                    f"- {column}: NeatNet {neat:.2f} vs Positive-Example {pos:.2f} "
+                    f"(ratio {neat / pos:.2f}; NeatNet better in {wins}/{len(pairs)} seeds)."
+                )
     # 4. Mean-Position worst on most objects / scenes
-    lines += ["", "**4. Mean-Position worst on most objects** (columns where Mean-Position has the highest mean error vs "
-              "the ideal among the paper's rows of that table, majority over seeds; Table 2 also without "
-              "Random-Position, the only row that ignores the training data):", ""]
+    lines += [
+        "",
+        "**4. Mean-Position worst on most objects** (columns where Mean-Position has the highest mean error vs "
+        "the ideal among the paper's rows of that table, majority over seeds; Table 2 also without "
+        "Random-Position, the only row that ignores the training data):",
+        "",
+    ]
     for key, runs in by_key.items():
         if "Mean-Position" not in runs.paper_rows:
             continue
@@ -261,8 +298,11 @@ def findings(by_key: dict[str, Runs]) -> str:
 def _mostly_worst(runs: Runs, column: str, rows: list[str], method: str) -> bool:
     losers = []
     for table in runs.tables:
-        scored = [(table["rows"][m][column]["ideal_error_cm"]["mean"], m) for m in rows
-                  if column in table["rows"].get(m, {}) and "ideal_error_cm" in table["rows"][m][column]]
+        scored = [
+            (table["rows"][m][column]["ideal_error_cm"]["mean"], m)
+            for m in rows
+            if column in table["rows"].get(m, {}) and "ideal_error_cm" in table["rows"][m][column]
+        ]
         if len(scored) > 1:
             losers.append(max(scored)[1])
     return losers.count(method) * 2 > len(losers)
@@ -300,8 +340,7 @@ def by_preference(results: list[dict[str, Any]], truth: Any) -> str:
                         label = factor(truth, user, column)
                         groups.setdefault((method, column, label), []).append(value)
         labels = sorted({k[2] for k in groups})
-        header = ["Method", *[f"{c}: {lab}" for c in columns for lab in labels
-                              if any(k[1] == c and k[2] == lab for k in groups)]]
+        header = ["Method", *[f"{c}: {lab}" for c in columns for lab in labels if any(k[1] == c and k[2] == lab for k in groups)]]
         lines = [f"**{tables[0]['title']}**", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for method in methods:
             cells = [method]
@@ -319,15 +358,29 @@ def summarise(paths: list[Path], truth: Any | None = None) -> str:
     results, by_key = load_runs(paths)
     out = ["## Runs", "", provenance(results), ""]
     for key, runs in by_key.items():
-        out += [f"## {runs.title}", "", f"Average over the columns, mean over {len(runs.tables)} seed(s) ± sd over seeds; "
-                "\\* = not in the paper's table.", "", side_by_side(runs), ""]
+        out += [
+            f"## {runs.title}",
+            "",
+            f"Average over the columns, mean over {len(runs.tables)} seed(s) ± sd over seeds; \\* = not in the paper's table.",
+            "",
+            side_by_side(runs),
+            "",
+        ]
         if key == "new-object":
-            out += ["The paper's Table 2 beside ours (error vs the user's own arrangement, cm):", "", table2_beside_paper(runs), ""]
+            out += [
+                "The paper's Table 2 beside ours (error vs the user's own arrangement, cm):",
+                "",
+                table2_beside_paper(runs),
+                "",
+            ]
         out += ["Per column, error vs the simulated ideal (cm):", "", per_column(runs, "ideal_error_cm"), ""]
     out += ["## Findings of section 4.4", "", findings(by_key), ""]
     if truth is not None:
-        out += ["## Error vs the ideal by the test user's main label (cm, test users pooled over seeds)", "",
-                by_preference(results, truth)]
+        out += [
+            "## Error vs the ideal by the test user's main label (cm, test users pooled over seeds)",
+            "",
+            by_preference(results, truth),
+        ]
     return "\n".join(out)
 
 

@@ -102,8 +102,7 @@ class Table:
         """`averages_only`: just the average columns (a wide table in a terminal)."""
         columns = [] if averages_only else self.columns
         header = ["Method", *columns, *self.average_columns]
-        lines = [f"**{self.title}** - {METRICS[metric]}", "", "| " + " | ".join(header) + " |",
-                 "|" + "---|" * len(header)]
+        lines = [f"**{self.title}** - {METRICS[metric]}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         best = {label: self.best(metric, label) for label in self.average_columns}
         for method, cells in self.rows.items():
             shown = method if method in self.paper_rows or not self.paper_rows else f"{method} *"

@@ -106,8 +106,12 @@ class Evaluation:
     # --- running ------------------------------------------------------------------------------
 
     def run(self) -> list[Table]:
-        runners = {"known-scene": self.known_scene, "new-object": self.new_object,
-                   "unseen-object": self.unseen_object, "new-scene": self.new_scene}
+        runners = {
+            "known-scene": self.known_scene,
+            "new-object": self.new_object,
+            "unseen-object": self.unseen_object,
+            "new-scene": self.new_scene,
+        }
         for key in self.config.experiments:
             start = time.perf_counter()
             coverage = self.coverage[key] = Coverage()
@@ -139,8 +143,9 @@ class Evaluation:
             if key in self._fitted:
                 method = self._fitted[key]
             elif name in NEAT:
-                method = get_method(name, seed=self.config.seed, overrides=self._neatnet_overrides(),
-                                    out_dir=self._checkpoint_dir(tag), **neatnet)
+                method = get_method(
+                    name, seed=self.config.seed, overrides=self._neatnet_overrides(), out_dir=self._checkpoint_dir(tag), **neatnet
+                )
                 shared = self._fitted.get(("NeatNet", scenes, key[2]))
                 if shared is not None:
                     method.share_from(shared)  # type: ignore[attr-defined, arg-type]
@@ -170,8 +175,9 @@ class Evaluation:
     def _checkpoint_dir(self, tag: str) -> str | None:
         return str(self.config.out_dir / "checkpoints" / tag) if self.config.out_dir else None
 
-    def score(self, table: Table, column: str, methods: dict[str, Method], requests: list[Request],
-              whole_scene: bool = False) -> dict[str, list]:
+    def score(
+        self, table: Table, column: str, methods: dict[str, Method], requests: list[Request], whole_scene: bool = False
+    ) -> dict[str, list]:
         """Fill one column for every method; returns each method's predictions (for figures).
         `whole_scene`: the methods lay out whole scenes, so the error against the closest
         participant's ideal says whether the arrangement is tidy for anybody (for one object it
@@ -196,8 +202,9 @@ class Evaluation:
                 cell.values["ideal_error_cm"] = ideal
                 cell.values["proxy_rating"] = [self.truth.rating(e) for e in ideal]
                 if whole_scene:
-                    cell.values["nearest_ideal_error_cm"] = [self.nearest_ideal_error_cm(r.target.scene, p)
-                                                             for p, r in zip(predicted, requests)]
+                    cell.values["nearest_ideal_error_cm"] = [
+                        self.nearest_ideal_error_cm(r.target.scene, p) for p, r in zip(predicted, requests)
+                    ]
         return predictions
 
     def population_ideals(self, scene: Scene) -> dict[str, np.ndarray]:
@@ -225,8 +232,9 @@ class Evaluation:
             ideal = {o: full[o] for o in target.object_ids} if full and all(o in full for o in target.object_ids) else None
         return Request(examples, target, {o: own[o] for o in target.object_ids}, ideal)
 
-    def _usable(self, scene_ids: list[str], coverage: Coverage, label: str | None = None,
-                with_held_out: bool = False) -> list[UserExamples] | None:
+    def _usable(
+        self, scene_ids: list[str], coverage: Coverage, label: str | None = None, with_held_out: bool = False
+    ) -> list[UserExamples] | None:
         """The test users who submitted these scenes, or None (reason recorded) when training or
         test users are missing."""
         label = label or scene_ids[0]
@@ -254,10 +262,13 @@ class Evaluation:
         if not runnable:
             return None
         scenes = list(runnable)
-        table = Table("known-scene", "Table 1: tidying a known scene", scenes, average_columns={"Average": scenes},
-                      paper_rows=names[:5])
-        table.notes.append("Positive-Example copies the user's own example, so its error against that same "
-                           "arrangement is 0 by construction; the ideal error (ground truth) is the fair measure.")
+        table = Table(
+            "known-scene", "Table 1: tidying a known scene", scenes, average_columns={"Average": scenes}, paper_rows=names[:5]
+        )
+        table.notes.append(
+            "Positive-Example copies the user's own example, so its error against that same "
+            "arrangement is 0 by construction; the ideal error (ground truth) is the fair measure."
+        )
         for scene_id, users in runnable.items():
             scene = self.study.scenes[scene_id]
             methods = self.fit(names, self.study.training([scene_id]), f"known-scene_{scene_id}")
@@ -274,7 +285,7 @@ class Evaluation:
         held out, in scenes with at least one other object to place it from."""
         chosen = self.config.objects
         out = {}
-        for scene_id in (list(chosen) if chosen is not None else self.scene_ids):
+        for scene_id in list(chosen) if chosen is not None else self.scene_ids:
             scene = self.study.scenes[scene_id]
             visible = [o.id for o in scene.objects if not o.held_out]
             if len(visible) < 2:
@@ -284,8 +295,16 @@ class Evaluation:
         return out
 
     def new_object(self, coverage: Coverage) -> Table | None:
-        names = ["Random-Position", "NeatNet-No-Prefs", "Mean-Position", "NeatNet",
-                 "Mean-With-Offset", "Nearest-Neighbour", "Weighted-kNN-Regression", "Pose-Graph"]
+        names = [
+            "Random-Position",
+            "NeatNet-No-Prefs",
+            "Mean-Position",
+            "NeatNet",
+            "Mean-With-Offset",
+            "Nearest-Neighbour",
+            "Weighted-kNN-Regression",
+            "Pose-Graph",
+        ]
         runnable = {}
         for scene_id, objects in self.new_object_choice(coverage).items():
             users = self._usable([scene_id], coverage)
@@ -303,20 +322,25 @@ class Evaluation:
         if len(runnable) > 1:
             averages.update({f"Average ({s})": [c for c in columns if c.startswith(f"{s}: ")] for s in runnable})
         averages["Average (all)"] = columns
-        table = Table("new-object", "Table 2: placing a new object", columns, average_columns=averages,
-                      paper_rows=names[:4])
+        table = Table("new-object", "Table 2: placing a new object", columns, average_columns=averages, paper_rows=names[:4])
         for scene_id, (objects, users) in runnable.items():
             scene = self.study.scenes[scene_id]
             methods = self.fit(names, self.study.training([scene_id]), f"new-object_{scene_id}", node_masking=True)
             pictured = paper_objects[0] if scene_id == paper_scene and paper_objects[0] in objects else objects[0]
             for object_id in objects:
                 placed = [u for u in users if object_id in u.arrangements[scene_id]]
-                requests = [self.request(u.only([scene_id]).without(scene_id, [object_id]), Target(scene, [object_id]), u)
-                            for u in placed]
+                requests = [
+                    self.request(u.only([scene_id]).without(scene_id, [object_id]), Target(scene, [object_id]), u) for u in placed
+                ]
                 predictions = self.score(table, f"{scene_id}: {object_id}", methods, requests)
                 if object_id == pictured:
-                    self._figure(f"New object {object_id} ({scene_id})", requests, predictions,
-                                 ["Mean-Position", "NeatNet-No-Prefs", "NeatNet"], context=True)
+                    self._figure(
+                        f"New object {object_id} ({scene_id})",
+                        requests,
+                        predictions,
+                        ["Mean-Position", "NeatNet-No-Prefs", "NeatNet"],
+                        context=True,
+                    )
             coverage.ran.append(f"{scene_id} ({len(objects)} objects)")
         return table
 
@@ -324,8 +348,9 @@ class Evaluation:
         held = {s: [o.id for o in self.study.scenes[s].objects if o.held_out] for s in self.scene_ids}
         held = {s: objects for s, objects in held.items() if objects}
         if not held:
-            coverage.skipped["all scenes"] = ("no held-out objects: mark objects `held_out: true` in the scene "
-                                              "definition or pass --unseen scene:object")
+            coverage.skipped["all scenes"] = (
+                "no held-out objects: mark objects `held_out: true` in the scene definition or pass --unseen scene:object"
+            )
             return None
         names = ["Mean-With-Offset", "Nearest-Neighbour", "Weighted-kNN-Regression", "NeatNet", "Random-Position"]
         runnable = {s: (o, u) for s, o in held.items() if (u := self._usable([s], coverage, with_held_out=True)) is not None}
@@ -333,18 +358,29 @@ class Evaluation:
         if not runnable:
             return None
         columns = [f"{s}: {o}" for s, (objects, _) in runnable.items() for o in objects]
-        table = Table("unseen-object", "Table 3: placing an object unseen during training", columns,
-                      average_columns={"Average": columns}, paper_rows=names[:4])
+        table = Table(
+            "unseen-object",
+            "Table 3: placing an object unseen during training",
+            columns,
+            average_columns={"Average": columns},
+            paper_rows=names[:4],
+        )
         for scene_id, (objects, users) in runnable.items():
             scene = self.study.scenes[scene_id]
             methods = self.fit(names, self.study.training([scene_id]), f"unseen-object_{scene_id}", node_masking=True)
             for object_id in objects:
                 placed = [u for u in users if object_id in u.arrangements[scene_id]]
-                requests = [self.request(u.only([scene_id]).without(scene_id, [object_id]), Target(scene, [object_id]), u)
-                            for u in placed]
+                requests = [
+                    self.request(u.only([scene_id]).without(scene_id, [object_id]), Target(scene, [object_id]), u) for u in placed
+                ]
                 predictions = self.score(table, f"{scene_id}: {object_id}", methods, requests)
-                self._figure(f"Unseen object {object_id} ({scene_id})", requests, predictions,
-                             ["Nearest-Neighbour", "NeatNet"], context=True)
+                self._figure(
+                    f"Unseen object {object_id} ({scene_id})",
+                    requests,
+                    predictions,
+                    ["Nearest-Neighbour", "NeatNet"],
+                    context=True,
+                )
                 coverage.ran.append(f"{scene_id}: {object_id}")
         return table
 
@@ -379,17 +415,25 @@ class Evaluation:
         averages = {"Average": columns}
         if all(s in columns for s in PAPER_TABLE4) and len(columns) > len(PAPER_TABLE4):
             averages[PAPER_AVERAGES["new-scene"]] = list(PAPER_TABLE4)
-        table = Table("new-scene", "Table 4: arranging a new scene from the user's other scenes", columns,
-                      average_columns=averages, paper_rows=names[:4])
+        table = Table(
+            "new-scene",
+            "Table 4: arranging a new scene from the user's other scenes",
+            columns,
+            average_columns=averages,
+            paper_rows=names[:4],
+        )
         for target_id, (sources, users) in runnable.items():
             scene_set = sorted([target_id, *sources], key=self.scene_ids.index)
             tag = "new-scene_" + "+".join(scene_set)
             methods = self.fit(names, self.study.training(scene_set), tag, scene_masking=True)
-            requests = [self.request(u.only(sources), Target(self.study.scenes[target_id], sorted(u.arrangements[target_id])), u)
-                        for u in users]
+            requests = [
+                self.request(u.only(sources), Target(self.study.scenes[target_id], sorted(u.arrangements[target_id])), u)
+                for u in users
+            ]
             predictions = self.score(table, target_id, methods, requests, whole_scene=True)
-            self._figure(f"New scene {target_id} from {'+'.join(sources)}", requests, predictions,
-                         ["kNN-Scene-Projection", "NeatNet"])
+            self._figure(
+                f"New scene {target_id} from {'+'.join(sources)}", requests, predictions, ["kNN-Scene-Projection", "NeatNet"]
+            )
             if "NeatNet" in methods and tag not in self.user_spaces:
                 self._user_space(tag, methods["NeatNet"], scene_set)
             coverage.ran.append(f"{target_id} from {', '.join(sources)}")
@@ -397,8 +441,9 @@ class Evaluation:
 
     # --- material for figures -----------------------------------------------------------------
 
-    def _figure(self, title: str, requests: list[Request], predictions: dict[str, list], shown: list[str],
-                context: bool = False) -> None:
+    def _figure(
+        self, title: str, requests: list[Request], predictions: dict[str, list], shown: list[str], context: bool = False
+    ) -> None:
         """The first test user's arrangement, their ideal and the `shown` methods side by side; each
         method panel is titled with its error against the ideal (or the user's own arrangement)."""
         if not requests:
@@ -407,9 +452,15 @@ class Evaluation:
         scene_id = request.target.scene.id
         background = request.examples.arrangements.get(scene_id, {}) if context else {}
         reference = request.ideal if request.ideal is not None else request.own
-        figure = Figure(title, scene_id, request.examples.user_id, {"User's arrangement": {**background, **request.own}},
-                        list(request.target.object_ids), dict(reference),
-                        "ideal" if request.ideal is not None else "own arrangement")
+        figure = Figure(
+            title,
+            scene_id,
+            request.examples.user_id,
+            {"User's arrangement": {**background, **request.own}},
+            list(request.target.object_ids),
+            dict(reference),
+            "ideal" if request.ideal is not None else "own arrangement",
+        )
         if request.ideal is not None:
             figure.panels["User's ideal (ground truth)"] = {**background, **request.ideal}
             figure.errors_cm["User's arrangement"] = _error_cm(request.own, request.ideal)

@@ -88,9 +88,7 @@ def target_from_names(
     ids = [slugify(n) or f"object_{i}" for i, n in enumerate(names)]
     if len(set(ids)) != len(ids):
         raise ValueError(f"names must be distinct after slugifying: {ids}")
-    objects = [
-        SceneObject(id=i, name=n, label=n, mesh=Mesh(builder="box"), size=s) for i, n, s in zip(ids, names, sizes)
-    ]
+    objects = [SceneObject(id=i, name=n, label=n, mesh=Mesh(builder="box"), size=s) for i, n, s in zip(ids, names, sizes)]
     scene = Scene(id=scene_id, title=scene_id, kind=kind, instructions="", surface=surface, objects=objects)
     return Target(scene, ids)
 
@@ -109,11 +107,7 @@ class TrainingData:
 
     def positions(self, scene_id: str, object_id: str) -> np.ndarray:
         """(n_users_who_placed_it, 3) array of x, y, yaw."""
-        rows = [
-            (p.x, p.y, p.yaw)
-            for u in self.users
-            if (p := u.arrangements.get(scene_id, {}).get(object_id)) is not None
-        ]
+        rows = [(p.x, p.y, p.yaw) for u in self.users if (p := u.arrangements.get(scene_id, {}).get(object_id)) is not None]
         return np.asarray(rows, dtype=float).reshape(-1, 3)
 
     def users_with(self, scene_id: str) -> list[UserExamples]:
@@ -130,8 +124,10 @@ class Method(ABC):
         """A copy answering with other `options` (same fitted state, shared not copied)."""
         unknown = sorted(set(options) - self.options)
         if unknown:
-            raise ValueError(f"{self.name} has no option {', '.join(unknown)}"
-                             + (f" (it has: {', '.join(sorted(self.options))})" if self.options else ""))
+            raise ValueError(
+                f"{self.name} has no option {', '.join(unknown)}"
+                + (f" (it has: {', '.join(sorted(self.options))})" if self.options else "")
+            )
         method = copy.copy(self)
         vars(method).update(options)
         return method
@@ -154,7 +150,7 @@ class Method(ABC):
     def state_dict(self) -> dict[str, Any]:
         return {}
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:  # noqa: B027
+    def load_state_dict(self, state: dict[str, Any]) -> None:  # noqa: B027 - the default: no state to load
         pass
 
 

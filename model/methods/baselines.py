@@ -271,10 +271,7 @@ class KnnSceneProjection(_SimilarityMethod):
         if not reference_poses:
             raise NotApplicable("the user has no example scene of the same kind to project from")
         distances = np.concatenate(distance_rows, axis=1)
-        return {
-            object_id: _k_nearest_pose(row, reference_poses, self.k)
-            for object_id, row in zip(target.object_ids, distances)
-        }
+        return {object_id: _k_nearest_pose(row, reference_poses, self.k) for object_id, row in zip(target.object_ids, distances)}
 
     def state_dict(self) -> dict[str, Any]:
         return {"scenes": {sid: s.model_dump_json() for sid, s in self.scenes.items()}}

@@ -51,8 +51,11 @@ def _same_training(out_dir: str | None, config: Any, scenes: list[str], train_id
     computed = {"word_dim", "feature_shift", "feature_scale", "example_noise"}
     same_config = all(had.get(k) == v for k, v in wanted.items() if k not in computed)
     meta = stored["meta"]
-    same_data = (list(meta.get("scenes", [])) == scenes and sorted(meta.get("split", {}).get("train", [])) == sorted(train_ids)
-                 and meta.get("seed") == seed)
+    same_data = (
+        list(meta.get("scenes", [])) == scenes
+        and sorted(meta.get("split", {}).get("train", [])) == sorted(train_ids)
+        and meta.get("seed") == seed
+    )
     return path if same_config and same_data else None
 
 
@@ -88,8 +91,13 @@ class NeatNetMethod(Method):
             self._load_checkpoint(checkpoint)
 
     def config(self) -> dict[str, Any]:
-        return {"node_masking": self.node_masking, "scene_masking": self.scene_masking, "overrides": self.overrides, "seed": self.seed,
-                "out_dir": self.out_dir}
+        return {
+            "node_masking": self.node_masking,
+            "scene_masking": self.scene_masking,
+            "overrides": self.overrides,
+            "seed": self.seed,
+            "out_dir": self.out_dir,
+        }
 
     def build_config(self, kind: str) -> Any:
         from model.neatnet import NeatNetConfig  # noqa: PLC0415 keeps torch out of this module's imports
@@ -120,8 +128,13 @@ class NeatNetMethod(Method):
             config = self.build_config(kind)
             try:
                 run = TrainConfig(
-                    neatnet=config, scenes=list(train.scenes), train_ids=train_ids, seed=self.seed,
-                    out_dir=Path(out_dir) if out_dir else None, progress=self.progress, metrics_every=self.metrics_every,
+                    neatnet=config,
+                    scenes=list(train.scenes),
+                    train_ids=train_ids,
+                    seed=self.seed,
+                    out_dir=Path(out_dir) if out_dir else None,
+                    progress=self.progress,
+                    metrics_every=self.metrics_every,
                     resume=_same_training(out_dir, config, list(train.scenes), train_ids, self.seed),
                 )
                 result = run_training(train.dataset, run)
@@ -159,7 +172,9 @@ class NeatNetMethod(Method):
             raise NotApplicable(f"user {examples.user_id} has no example scene NeatNet knows")
         # the target scene's example objects that are not asked for are what the robot sees
         asked = set(target.object_ids)
-        observed = {} if self.zero_u else {o: p for o, p in examples.arrangements.get(target.scene.id, {}).items() if o not in asked}
+        observed = (
+            {} if self.zero_u else {o: p for o, p in examples.arrangements.get(target.scene.id, {}).items() if o not in asked}
+        )
         return encoded, [Target(target.scene, decoder_objects(target), observed)]
 
     def predict(self, examples: UserExamples, target: Target) -> dict[str, Pose]:

@@ -80,9 +80,7 @@ class GaussianMixture2D:
         return cls(d["weights"], d["means"], d["covariances"], d["bic"])
 
 
-def fit_mixture(
-    displacements: np.ndarray, max_components: int = 3, reg_covar: float = 1e-6, seed: int = 0
-) -> GaussianMixture2D:
+def fit_mixture(displacements: np.ndarray, max_components: int = 3, reg_covar: float = 1e-6, seed: int = 0) -> GaussianMixture2D:
     """EM fits with 1..max_components components; the lowest BIC wins."""
     from sklearn.mixture import GaussianMixture  # noqa: PLC0415 scikit-learn only where it fits
     from threadpoolctl import threadpool_limits  # noqa: PLC0415 with scikit-learn, only where it fits
@@ -149,9 +147,7 @@ class PoseGraph:
             total -= self.edge_log_likelihood(positions, i, j)
         return total
 
-    def solve(
-        self, population: int = 1000, seed: int = 0, resample_threshold: float = 0.5
-    ) -> tuple[np.ndarray, dict[str, Any]]:
+    def solve(self, population: int = 1000, seed: int = 0, resample_threshold: float = 0.5) -> tuple[np.ndarray, dict[str, Any]]:
         """Sampling & scoring. Returns the best arrangement (n, 2) and solver statistics."""
         rng = np.random.default_rng(seed)
         n = len(self.object_ids)
@@ -178,8 +174,13 @@ class PoseGraph:
                 resamples += 1
         costs = self.cost(positions)
         best = int(np.argmin(costs))
-        stats = {"root": self.object_ids[root], "tree": [(self.object_ids[p], self.object_ids[c]) for p, c in tree],
-                 "resamples": resamples, "best_cost": float(costs[best]), "objects": n}
+        stats = {
+            "root": self.object_ids[root],
+            "tree": [(self.object_ids[p], self.object_ids[c]) for p, c in tree],
+            "resamples": resamples,
+            "best_cost": float(costs[best]),
+            "objects": n,
+        }
         return positions[best], stats
 
     def to_dict(self) -> dict[str, Any]:
@@ -259,8 +260,7 @@ class PoseGraphMethod(Method):
             graph = self.graphs[scene_id]
             xy, _ = graph.solve(self.population, self.seed)
             self._solutions[scene_id] = {
-                o: Pose(float(xy[k, 0]), float(xy[k, 1]), float(graph.mean_yaws[k]))
-                for k, o in enumerate(graph.object_ids)
+                o: Pose(float(xy[k, 0]), float(xy[k, 1]), float(graph.mean_yaws[k])) for k, o in enumerate(graph.object_ids)
             }
         return self._solutions[scene_id]
 

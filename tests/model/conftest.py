@@ -17,9 +17,16 @@ from sim_scenes.dataset import Arrangement, Dataset, Participant, Placement, Stu
 
 # dining: offset from the plate for a right-handed user (x mirrored for left-handed ones)
 DINING_LAYOUT = {
-    "plate": (0.0, 0.0), "fork": (-0.17, 0.0), "knife": (0.17, 0.0), "spoon": (0.21, 0.0),
-    "cup": (0.2, 0.16), "glass": (0.08, 0.2), "napkin": (-0.28, 0.0), "bowl": (0.0, 0.01),
-    "salt": (-0.05, 0.28), "pepper": (0.05, 0.28),
+    "plate": (0.0, 0.0),
+    "fork": (-0.17, 0.0),
+    "knife": (0.17, 0.0),
+    "spoon": (0.21, 0.0),
+    "cup": (0.2, 0.16),
+    "glass": (0.08, 0.2),
+    "napkin": (-0.28, 0.0),
+    "bowl": (0.0, 0.01),
+    "salt": (-0.05, 0.28),
+    "pepper": (0.05, 0.28),
 }
 
 

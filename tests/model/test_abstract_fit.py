@@ -27,7 +27,8 @@ GROUPING_ONLY = ProfileConfig(p_lines_along_x=1.0, p_ascending=1.0, p_group_flip
 def test_short_abstract_training_is_at_least_as_good_as_positive_example_on_test_users():
     dataset, truth = simulate_dataset("abstract-fit", ["abstract_1"], 24, seed=1, config=GROUPING_ONLY)
     result = train(dataset, TrainConfig(NeatNetConfig.preset("abstract", epochs=200), seed=0))
-    neatnet_cm, positive_cm = ideal_errors_cm(result.model, dataset, GroundTruth(truth.study_truth(), dataset), "abstract_1",
-                                              result.split.test)
+    neatnet_cm, positive_cm = ideal_errors_cm(
+        result.model, dataset, GroundTruth(truth.study_truth(), dataset), "abstract_1", result.split.test
+    )
     assert positive_cm > 2.0  # the placement noise NeatNet has to see through
     assert neatnet_cm <= FACTOR * positive_cm, f"NeatNet {neatnet_cm:.2f} cm vs Positive-Example {positive_cm:.2f} cm"

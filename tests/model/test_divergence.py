@@ -44,7 +44,9 @@ def test_the_node_masking_run_that_diverged_stays_finite():
     unclipped = NeatNetConfig.preset("real", node_masking=True, grad_clip=None, observed_input=False)
     with pytest.raises(FloatingPointError, match="loss became nan at epoch 30"):
         train(dataset, TrainConfig(**{**run.__dict__, "neatnet": unclipped}))
-    result = train(dataset, TrainConfig(**{**run.__dict__, "neatnet": NeatNetConfig.preset("real", node_masking=True, observed_input=False)}))
+    result = train(
+        dataset, TrainConfig(**{**run.__dict__, "neatnet": NeatNetConfig.preset("real", node_masking=True, observed_input=False)})
+    )
     assert len(result.history) == 40
     assert all(torch.isfinite(torch.tensor(row["loss"])) for row in result.history)
     assert result.history[-1]["loss"] < result.history[0]["loss"]

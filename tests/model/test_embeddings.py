@@ -12,8 +12,15 @@ import numpy as np
 import pytest
 
 from model.embeddings import (
-    DEFAULT_SOURCE, OutOfVocabularyError, WordVectorEmbedder, embed_names, get_embedder, load_keyed_vectors, name_parts,
-    tokenize, BACKENDS,
+    DEFAULT_SOURCE,
+    OutOfVocabularyError,
+    WordVectorEmbedder,
+    embed_names,
+    get_embedder,
+    load_keyed_vectors,
+    name_parts,
+    tokenize,
+    BACKENDS,
 )
 from model.checkpoint import WordVectorStore
 from model.neatnet import NeatNetConfig
@@ -21,9 +28,20 @@ from model.train import TrainConfig, train
 from sim_scenes.catalog import get_scene
 from sim_scenes.simulated import simulate_dataset
 
-WORDS = {"coffee": [1.0, 0.0, 0.0], "mug": [0.0, 1.0, 0.0], "cup": [0.0, 0.0, 1.0], "tea": [2.0, 2.0, 2.0],
-         "Apple": [3.0, 0.0, 3.0], "rubik": [0.0, 3.0, 3.0], "cube": [1.0, 1.0, 1.0], "t-shirt": [4.0, 0.0, 0.0],
-         "usb": [0.0, 4.0, 0.0], "cable": [0.0, 0.0, 4.0], "ps": [2.0, 0.0, 0.0], "5": [0.0, 2.0, 0.0]}  # fmt: skip
+WORDS = {
+    "coffee": [1.0, 0.0, 0.0],
+    "mug": [0.0, 1.0, 0.0],
+    "cup": [0.0, 0.0, 1.0],
+    "tea": [2.0, 2.0, 2.0],
+    "Apple": [3.0, 0.0, 3.0],
+    "rubik": [0.0, 3.0, 3.0],
+    "cube": [1.0, 1.0, 1.0],
+    "t-shirt": [4.0, 0.0, 0.0],
+    "usb": [0.0, 4.0, 0.0],
+    "cable": [0.0, 0.0, 4.0],
+    "ps": [2.0, 0.0, 0.0],
+    "5": [0.0, 2.0, 0.0],
+}
 
 
 @pytest.fixture
@@ -149,8 +167,9 @@ def test_glove_names_with_possessives_brands_and_typos():
 
 def renamed_dining(name: str):
     dining = get_scene("dining")
-    renamed = dining.model_copy(update={"objects": [o.model_copy(update={"name": name}) if o.id == "salt" else o
-                                                    for o in dining.objects]})
+    renamed = dining.model_copy(
+        update={"objects": [o.model_copy(update={"name": name}) if o.id == "salt" else o for o in dining.objects]}
+    )
     return simulate_dataset("oov", ["dining"], 4, seed=0, scenes={"dining": renamed})[0]
 
 

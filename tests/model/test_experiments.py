@@ -54,8 +54,8 @@ def test_ground_truth_ideal_is_closer_than_the_noisy_submission_to_itself(small_
 def test_short_seeded_evaluation_writes_all_four_tables(small_study):
     _, _, folder = small_study
     out = folder / "run"
-    status = main(["evaluate", "--data", str(folder / "ci.json"), "--epochs", "3", "--test-users", "3",
-                   "--population", "100", "--seed", "1", "--out", str(out)])
+    options = "--epochs 3 --test-users 3 --population 100 --seed 1".split()
+    status = main(["evaluate", "--data", str(folder / "ci.json"), *options, "--out", str(out)])
     assert status == 0
     result = json.loads((out / "results.json").read_text())
     tables = {t["key"]: t for t in result["tables"]}
@@ -63,9 +63,15 @@ def test_short_seeded_evaluation_writes_all_four_tables(small_study):
     assert tables["known-scene"]["columns"] == list(PAPER_SCENES)
     # every object of every scene, named with its scene; the paper's average over its four dining objects
     new_object = tables["new-object"]
-    assert new_object["columns"] == [f"{s}: {o.id}" for s in PAPER_SCENES for o in small_study[0].scene(s).objects
-                                     if not o.held_out]
-    assert new_object["average_columns"]["Average (paper's 4)"] == ["dining: cup", "dining: fork", "dining: knife", "dining: plate"]
+    assert new_object["columns"] == [
+        f"{s}: {o.id}" for s in PAPER_SCENES for o in small_study[0].scene(s).objects if not o.held_out
+    ]
+    assert new_object["average_columns"]["Average (paper's 4)"] == [
+        "dining: cup",
+        "dining: fork",
+        "dining: knife",
+        "dining: plate",
+    ]
     assert tables["unseen-object"]["columns"] == ["abstract_1: big_blue_box", "office: laptop"]
     # each scene from the user's other scenes of its kind; the paper's average over the abstract pair
     assert tables["new-scene"]["columns"] == list(PAPER_SCENES)
@@ -129,8 +135,8 @@ def own_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("own")
     data = own_study.write_study(folder, n=32, seed=0)
     out = folder / "run"
-    status = main(["evaluate", "--data", str(data), "--epochs", "300", "--test-users", "8", "--population", "50",
-                   "--seed", "0", "--unseen", "desk_corner:pencil", "--out", str(out)])
+    options = "--epochs 300 --test-users 8 --population 50 --seed 0 --unseen desk_corner:pencil".split()
+    status = main(["evaluate", "--data", str(data), *options, "--out", str(out)])
     return status, json.loads((out / "results.json").read_text()), (out / "results.md").read_text()
 
 
@@ -166,9 +172,11 @@ def test_every_experiment_runs_on_authored_scenes_and_neatnet_beats_mean_positio
 
 def test_evaluate_names_an_unknown_scene_or_object(tmp_path, capsys):
     data = own_study.write_study(tmp_path, n=4, seed=0)
-    for option, value, message in (("--objects", "pantry", "no scene 'pantry'"),
-                                   ("--unseen", "desk_corner:sofa", "scene 'desk_corner' has no object 'sofa'"),
-                                   ("--unseen", "desk_corner", "expected SCENE:OBJECT")):
+    for option, value, message in (
+        ("--objects", "pantry", "no scene 'pantry'"),
+        ("--unseen", "desk_corner:sofa", "scene 'desk_corner' has no object 'sofa'"),
+        ("--unseen", "desk_corner", "expected SCENE:OBJECT"),
+    ):
         assert main(["evaluate", "--data", str(data), option, value, "--no-neatnet", "--out", str(tmp_path / "x")]) == 2
         assert message in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
@@ -184,8 +192,9 @@ def test_chosen_objects_and_skipped_experiments_are_reported(tmp_path, capsys):
         p["arrangements"] = [a for a in p["arrangements"] if a["scene"] == "vanity_shelf"]
     data.write_text(json.dumps(dataset))
     out = tmp_path / "run"
-    assert main(["evaluate", "--data", str(data), "--objects", "vanity_shelf:soap,vanity_shelf:comb", "--no-neatnet",
-                 "--test-users", "3", "--population", "20", "--out", str(out)]) == 0
+    options = "--no-neatnet --test-users 3 --population 20".split()
+    argv = ["evaluate", "--data", str(data), "--objects", "vanity_shelf:soap,vanity_shelf:comb", *options, "--out", str(out)]
+    assert main(argv) == 0
     printed = capsys.readouterr().out
     assert "new-scene: did not run\n  skipped vanity_shelf: the study has no other scene to predict it from" in printed
     assert "unseen-object: did not run\n  skipped all scenes: no held-out objects" in printed
@@ -201,8 +210,7 @@ def test_plot_latent_colours_by_every_label_of_an_outside_sidecar(tmp_path, caps
     the majority class."""
     data = own_study.write_study(tmp_path, n=32, seed=0)
     out = tmp_path / "train"
-    assert main(["train", "--data", str(data), "--epochs", "300", "--out", str(out), "--plot-latent",
-                 "--no-progress"]) == 0
+    assert main(["train", "--data", str(data), "--epochs", "300", "--out", str(out), "--plot-latent", "--no-progress"]) == 0
     printed = capsys.readouterr().out
     assert "latent space, side: leave-one-out accuracy linear" in printed
     separation = json.loads((out / "summary.json").read_text())["latent"]["separation"]

@@ -27,18 +27,22 @@ from sim_scenes.schema import Mesh, Scene, SceneObject, Surface
 
 def make_scene(scene_id: str, names: list[str], kind: str = "real", **per_object) -> Scene:
     objects = [
-        SceneObject(id=n.replace(" ", "_"), name=n, label=n, mesh=Mesh(builder="box"), size=(0.1, 0.1, 0.1),
-                    **per_object.get(n, {}))
+        SceneObject(
+            id=n.replace(" ", "_"), name=n, label=n, mesh=Mesh(builder="box"), size=(0.1, 0.1, 0.1), **per_object.get(n, {})
+        )
         for n in names
     ]
-    return Scene(id=scene_id, title=scene_id, kind=kind, instructions="", surface=Surface(width=1.0, depth=0.6),
-                 objects=objects)
+    return Scene(id=scene_id, title=scene_id, kind=kind, instructions="", surface=Surface(width=1.0, depth=0.6), objects=objects)
 
 
 # Hand-made 3-d "word vectors": condiments close together, cutlery close together.
 FAKE_VECTORS = {
-    "salt": [1.0, 0.1, 0.0], "pepper": [1.0, 0.0, 0.0], "plate": [0.0, 0.0, 1.0],
-    "fork": [0.0, 1.0, 0.0], "knife": [0.1, 1.0, 0.0], "spoon": [0.0, 1.0, 0.1],
+    "salt": [1.0, 0.1, 0.0],
+    "pepper": [1.0, 0.0, 0.0],
+    "plate": [0.0, 0.0, 1.0],
+    "fork": [0.0, 1.0, 0.0],
+    "knife": [0.1, 1.0, 0.0],
+    "spoon": [0.0, 1.0, 0.1],
 }
 
 
@@ -58,9 +62,19 @@ def training(users: list[UserExamples], *scenes: Scene) -> TrainingData:
 
 
 def test_registry_has_every_paper_method():
-    expected = {"Positive-Example", "Random-Position", "Mean-Position", "NeatNet", "NeatNet-No-Prefs", "Pose-Graph",
-                "Mean-With-Offset", "Nearest-Neighbour", "Weighted-kNN-Regression", "Random-User",
-                "kNN-Scene-Projection"}
+    expected = {
+        "Positive-Example",
+        "Random-Position",
+        "Mean-Position",
+        "NeatNet",
+        "NeatNet-No-Prefs",
+        "Pose-Graph",
+        "Mean-With-Offset",
+        "Nearest-Neighbour",
+        "Weighted-kNN-Regression",
+        "Random-User",
+        "kNN-Scene-Projection",
+    }
     assert expected <= set(available_methods())
     assert get_method("Mean-Position").name == "Mean-Position"
     with pytest.raises(KeyError, match="available"):
@@ -102,8 +116,7 @@ def test_mean_with_offset_is_near_the_centre_of_the_users_other_objects():
 
 def test_nearest_neighbour_puts_salt_next_to_pepper():
     examples = user("u", "table", pepper=(0.3, 0.2), plate=(0.0, 0.0), fork=(-0.2, 0.0))
-    pose = get_method("Nearest-Neighbour", word_vectors=fake_word_vectors).predict(examples, Target(TABLE, ["salt"]))[
-        "salt"]
+    pose = get_method("Nearest-Neighbour", word_vectors=fake_word_vectors).predict(examples, Target(TABLE, ["salt"]))["salt"]
     # beside the pepper, footprints touching, on the side towards the centre of the table
     assert (pose.x, pose.y) == pytest.approx((0.3 - 0.1, 0.2))
 
@@ -116,15 +129,14 @@ def test_nearest_neighbour_with_real_glove_vectors_puts_salt_next_to_pepper():
 
 
 def test_weighted_knn_regression_averages_the_three_most_similar_objects():
-    examples = user("u", "table", fork=(0.0, 0.0), knife=(0.3, 0.0), spoon=(0.0, 0.3), plate=(5.0, 5.0),
-                    pepper=(-5.0, 5.0))
+    examples = user("u", "table", fork=(0.0, 0.0), knife=(0.3, 0.0), spoon=(0.0, 0.3), plate=(5.0, 5.0), pepper=(-5.0, 5.0))
     # the new object is the fork: its 3 nearest are fork-like (knife and spoon equally far), plate/pepper ignored
     method = get_method("Weighted-kNN-Regression", word_vectors=fake_word_vectors)
     pose = method.predict(examples.without("table", ["fork"]), Target(TABLE, ["fork"]))["fork"]
     assert pose.y < 1.0 and pose.x < 1.0  # far objects did not contribute much
     equal = user("u", "table", knife=(0.3, 0.0), spoon=(0.0, 0.3), salt=(9.0, 9.0))
-    pose = get_method("Weighted-kNN-Regression", k=2, word_vectors=fake_word_vectors).predict(
-        equal, Target(TABLE, ["fork"]))["fork"]
+    knn = get_method("Weighted-kNN-Regression", k=2, word_vectors=fake_word_vectors)
+    pose = knn.predict(equal, Target(TABLE, ["fork"]))["fork"]
     assert (pose.x, pose.y) == pytest.approx((0.15, 0.15))  # knife and spoon at the same word distance
 
 
@@ -160,8 +172,7 @@ def test_target_from_names_builds_a_scene():
 
 @pytest.mark.parametrize("name", ["Mean-Position", "Random-User", "Pose-Graph"])
 def test_fitted_methods_round_trip_through_weights_only_save(tmp_path, name):
-    users = [user(f"u{i}", "table", plate=(0.01 * i, 0.1), fork=(0.2 + 0.01 * i, 0.1 + 0.002 * (i % 3)))
-             for i in range(12)]
+    users = [user(f"u{i}", "table", plate=(0.01 * i, 0.1), fork=(0.2 + 0.01 * i, 0.1 + 0.002 * (i % 3))) for i in range(12)]
     method = get_method(name)
     method.fit(training(users))
     save_method(method, tmp_path / "m.pt")
@@ -174,8 +185,13 @@ def test_fitted_methods_round_trip_through_weights_only_save(tmp_path, name):
 def test_weighted_knn_regression_is_the_inverse_word_distance_mean_of_the_k_nearest():
     # unit vectors at distances 1, 1, sqrt(2) and 2 from the query: the farthest is not among k = 3
     r = np.sqrt(0.75)
-    vectors = {"query": [1, 0, 0, 0], "near a": [0.5, r, 0, 0], "near b": [0.5, 0, r, 0], "side": [0, 0, 0, 1],
-               "opposite": [-1, 0, 0, 0]}
+    vectors = {
+        "query": [1, 0, 0, 0],
+        "near a": [0.5, r, 0, 0],
+        "near b": [0.5, 0, r, 0],
+        "side": [0, 0, 0, 1],
+        "opposite": [-1, 0, 0, 0],
+    }
     scene = make_scene("s", list(vectors))
     examples = user("u", "s", near_a=(0.0, 0.0), near_b=(1.0, 0.0), side=(0.0, 1.0), opposite=(9.0, 9.0))
     method = get_method("Weighted-kNN-Regression", word_vectors=lambda names: np.array([vectors[n] for n in names]))

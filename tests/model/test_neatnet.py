@@ -36,7 +36,9 @@ def objects(n: int = 4) -> ObjectTable:
     return ObjectTable(words, features, is_real)
 
 
-def graphs(scenes: list[list[int]], users: list[int], hidden: dict[tuple[int, int], bool] | None = None, seed: int = 0) -> SceneGraphs:
+def graphs(
+    scenes: list[list[int]], users: list[int], hidden: dict[tuple[int, int], bool] | None = None, seed: int = 0
+) -> SceneGraphs:
     """Scenes given as object-row lists (padded to the longest), positions random but fixed by
     `seed`; hidden[(scene, node)] = True masks that node from the encoder."""
     gen = torch.Generator().manual_seed(seed)
@@ -95,7 +97,9 @@ def test_masked_node_is_absent_from_the_encoder_but_decoded():
     model = eval_model()
     table = objects()
     masked = graphs([[0, 1, 2]], users=[0], hidden={(0, 2): True})
-    without = SceneGraphs(masked.node_object[:, :2], masked.pos[:, :2], masked.present[:, :2], masked.visible[:, :2], masked.scene_user, 1)
+    without = SceneGraphs(
+        masked.node_object[:, :2], masked.pos[:, :2], masked.present[:, :2], masked.visible[:, :2], masked.scene_user, 1
+    )
     moved = copy.copy(masked)
     moved.pos = masked.pos.clone()
     moved.pos[0, 2] += 5.0  # where the masked object "is" must not matter
@@ -119,8 +123,14 @@ def test_batching_users_equals_one_user_at_a_time():
     for user in range(3):
         rows = [k for k, u in enumerate(users) if u == user]
         n = max(len(scenes[k]) for k in rows)
-        one = SceneGraphs(batched.node_object[rows, :n], batched.pos[rows, :n], batched.present[rows, :n],
-                          batched.visible[rows, :n], torch.zeros(len(rows), dtype=torch.long), 1)
+        one = SceneGraphs(
+            batched.node_object[rows, :n],
+            batched.pos[rows, :n],
+            batched.present[rows, :n],
+            batched.visible[rows, :n],
+            torch.zeros(len(rows), dtype=torch.long),
+            1,
+        )
         pred_one, _ = model(table, one)
         torch.testing.assert_close(pred_one, pred[rows, :n], atol=1e-5, rtol=1e-5)
         torch.testing.assert_close(model.user_vectors(table, one)[0][0], mu[user], atol=1e-5, rtol=1e-5)
@@ -237,8 +247,9 @@ def test_training_batches_hold_only_arranged_scenes():
     for i, p in enumerate(dataset.participants):
         if i % 3:
             p.arrangements = [p.arrangements[i % 3 - 1]]  # one scene only, either one
-    trainer = toy_trainer(dataset, scenes=("dining", "abstract_1"), kind="real", position_noise={}, default_position_noise=0.0,
-                          observed_input=False)
+    trainer = toy_trainer(
+        dataset, scenes=("dining", "abstract_1"), kind="real", position_noise={}, default_position_noise=0.0, observed_input=False
+    )
     assert trainer.data.num_instances == 3 * 2 + 4  # users 0, 3, 6 arranged both scenes, the other 4 one
     assert assert_batches_match_dense_slots(trainer) == 4
 
@@ -249,8 +260,10 @@ def test_paper_protocol_batches_have_the_dense_slot_loss():
 
     scenes = ("abstract_1", "abstract_2", "dining", "office")
     dataset = simulate_dataset("paper", list(scenes), 75, seed=0)[0]
-    trainer = toy_trainer(dataset, scenes=scenes, kind="real", position_noise={}, default_position_noise=0.0,
-                          observed_input=False)  # the paper's protocol: nothing observed
+    # the paper's protocol: nothing observed
+    trainer = toy_trainer(
+        dataset, scenes=scenes, kind="real", position_noise={}, default_position_noise=0.0, observed_input=False
+    )
     assert trainer.data.num_instances == 75 * 4
     assert assert_batches_match_dense_slots(trainer) == 0
 
@@ -266,7 +279,9 @@ def test_training_batch_equals_prepare():
     node_object, pos, present, scene_user = trainer.data.batch(users)
     n = batch.shape[1]
     node_object, pos, present = node_object[:, :n], pos[:, :n], present[:, :n]
-    reference = prepare(SceneGraphs(node_object, pos, present, present, scene_user, 2), trainer.model.semantic.inputs(trainer.objects))
+    reference = prepare(
+        SceneGraphs(node_object, pos, present, present, scene_user, 2), trainer.model.semantic.inputs(trainer.objects)
+    )
     assert batch.shape == reference.shape and batch.num_users == 2
     for name in ("semantic_input", "decoder_bias", "encoder_bias", "average", "node_user"):  # no masking in this config
         torch.testing.assert_close(getattr(batch, name), getattr(reference, name))

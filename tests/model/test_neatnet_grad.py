@@ -19,8 +19,9 @@ from tests.model.test_neatnet import toy_trainer
 def masked_trainer(**config):
     """8 users of a real and an abstract scene (different sizes, so batches are padded), with node
     and scene masking (hidden nodes and scenes in the encoder)."""
-    return toy_trainer(make_toy_dataset(n_users=8), scenes=("dining", "abstract_1"), kind="real",
-                       node_masking=0.3, scene_masking=0.3, **config)
+    return toy_trainer(
+        make_toy_dataset(n_users=8), scenes=("dining", "abstract_1"), kind="real", node_masking=0.3, scene_masking=0.3, **config
+    )
 
 
 def as_float64(batch: PreparedGraphs, *tensors: torch.Tensor) -> tuple:
@@ -117,7 +118,9 @@ def test_gradient_matches_finite_differences():
     batch, target, weights, kl_weight = as_float64(*trainer.epoch_batches()[1])
     values = flat.detach().clone().requires_grad_(True)
     assert torch.autograd.gradcheck(
-        lambda v: _ManualLoss.apply(v, gradient, flat, batch, target, weights, kl_weight), (values,), fast_mode=True,
+        lambda v: _ManualLoss.apply(v, gradient, flat, batch, target, weights, kl_weight),
+        (values,),
+        fast_mode=True,
     )
 
 

@@ -38,8 +38,10 @@ def test_mixture_fit_by_bic_finds_both_modes():
 def test_mixture_log_likelihood_matches_scipy():
     mixture = GaussianMixture2D([0.3, 0.7], [[0, 0], [1, 1]], [np.eye(2) * 0.1, [[0.2, 0.05], [0.05, 0.1]]])
     z = np.array([[0.1, -0.2], [0.9, 1.2]])
-    expected = np.log(0.3 * multivariate_normal([0, 0], np.eye(2) * 0.1).pdf(z)
-                      + 0.7 * multivariate_normal([1, 1], [[0.2, 0.05], [0.05, 0.1]]).pdf(z))
+    expected = np.log(
+        0.3 * multivariate_normal([0, 0], np.eye(2) * 0.1).pdf(z)
+        + 0.7 * multivariate_normal([1, 1], [[0.2, 0.05], [0.05, 0.1]]).pdf(z)
+    )
     np.testing.assert_allclose(mixture.log_likelihood(z), expected)
 
 
@@ -74,10 +76,10 @@ def test_resampling_happens_when_weights_degenerate():
 
 
 def test_pose_graph_method_is_the_same_for_every_user():
-    objects = [SceneObject(id=o, name=o, label=o, mesh=Mesh(builder="box"), size=(0.1, 0.1, 0.1))
-               for o in ("plate", "cup", "fork")]
-    scene = Scene(id="dining", title="d", kind="real", instructions="", surface=Surface(width=1, depth=0.6),
-                  objects=objects)
+    objects = [
+        SceneObject(id=o, name=o, label=o, mesh=Mesh(builder="box"), size=(0.1, 0.1, 0.1)) for o in ("plate", "cup", "fork")
+    ]
+    scene = Scene(id="dining", title="d", kind="real", instructions="", surface=Surface(width=1, depth=0.6), objects=objects)
     users = [UserExamples(f"u{i}", {"dining": a}) for i, a in enumerate(two_mode_arrangements())]
     method = get_method("Pose-Graph", population=500)
     method.fit(TrainingData({"dining": scene}, users))

@@ -63,7 +63,7 @@ def test_method_api_shows_a_progress_bar_and_writes_metrics(tiny, tmp_path, caps
 def test_cli_metrics_every(tiny, tmp_path, capsys):
     save(tiny, tmp_path / "tiny.json")
     out = tmp_path / "cli"
-    assert main(["train", "--data", str(tmp_path / "tiny.json"), "--epochs", "5", "--metrics-every", "2", "--n-test", "1",
-                 "--out", str(out)]) == 0  # fmt: skip
+    data = str(tmp_path / "tiny.json")
+    assert main(["train", "--data", data, "--epochs", "5", "--metrics-every", "2", "--n-test", "1", "--out", str(out)]) == 0
     assert epochs_in(out / METRICS_NAME) == [2, 4, 5]
     assert "loss=" in capsys.readouterr().err  # the bar is on by default

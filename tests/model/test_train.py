@@ -52,8 +52,12 @@ def handedness_mean_error_cm(dataset, truth, train_ids, test_ids) -> float:
         for ex in participant_examples(dataset, pid, ["dining"]):
             for p in ex.placements:
                 sums.setdefault((hand[pid], p.object), []).append(np.array([p.x, p.y]))
-    errors = [np.linalg.norm(np.mean(sums[(hand[pid], p.object)], axis=0) - [p.x, p.y])
-              for pid in test_ids for ex in participant_examples(dataset, pid, ["dining"]) for p in ex.placements]
+    errors = [
+        np.linalg.norm(np.mean(sums[(hand[pid], p.object)], axis=0) - [p.x, p.y])
+        for pid in test_ids
+        for ex in participant_examples(dataset, pid, ["dining"])
+        for p in ex.placements
+    ]
     return 100 * float(np.mean(errors))
 
 
@@ -70,8 +74,10 @@ def test_short_training_predicts_heldout_users_better_than_mean_position(dining4
     assert summary["neatnet_cm"] < 0.75 * handedness_mean_error_cm(dataset, truth, result.split.train, result.split.test)
     # different users get different arrangements (the per-user KL weighting gave near-identical ones)
     scene = dataset.scene("dining")
-    spoons = [predict_positions(result.model, participant_examples(dataset, pid, ["dining"]), [Target(scene)])[0]["spoon"].x
-              for pid in result.split.test]
+    spoons = [
+        predict_positions(result.model, participant_examples(dataset, pid, ["dining"]), [Target(scene)])[0]["spoon"].x
+        for pid in result.split.test
+    ]
     assert max(spoons) - min(spoons) > 0.05  # metres
 
 
@@ -132,9 +138,9 @@ def test_cli_train_from_file_writes_checkpoint_metrics_summary_and_latent_plot(t
     save(dataset, tmp_path / "clistudy.json")
     save_truth(truth, tmp_path / "clistudy.truth.json")
     out = tmp_path / "run"
-    argv = ["train", "--data", str(tmp_path / "clistudy.json"), "--epochs", "3", "--out", str(out), "--n-test", "3",
-            "--lr", "0.05", "--latent-dim", "2", "--beta", "0.02", "--batch-users", "3", "--seed", "4",
-            "--set", "position_noise={\"dining\": 0.03}", "--plot-latent", "--no-progress"]  # fmt: skip
+    options = "--epochs 3 --n-test 3 --lr 0.05 --latent-dim 2 --beta 0.02 --batch-users 3 --seed 4 --plot-latent --no-progress"
+    argv = ["train", "--data", str(tmp_path / "clistudy.json"), "--out", str(out), *options.split()]
+    argv += ["--set", 'position_noise={"dining": 0.03}']
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert "Mean-Position" in text and "handedness" in text and "grouping" in text
@@ -148,8 +154,8 @@ def test_cli_train_from_file_writes_checkpoint_metrics_summary_and_latent_plot(t
     assert {"handedness", "grouping"} <= set(summary["latent"]["separation"])  # + the other varying factors
     assert (out / "latent.png").read_bytes()[:4] == b"\x89PNG"
     # resume to 5 epochs through the CLI
-    assert main(["train", "--data", str(tmp_path / "clistudy.json"), "--resume", str(out / CHECKPOINT_NAME),
-                 "--epochs", "5", "--out", str(out), "--no-progress"]) == 0  # fmt: skip
+    resume = ["--resume", str(out / CHECKPOINT_NAME), "--epochs", "5", "--out", str(out), "--no-progress"]
+    assert main(["train", "--data", str(tmp_path / "clistudy.json"), *resume]) == 0
     assert len((out / METRICS_NAME).read_text().splitlines()) == 5
 
 
