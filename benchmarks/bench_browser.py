@@ -24,12 +24,11 @@ from pathlib import Path
 import viser
 from playwright.sync_api import sync_playwright
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.report import replace_section  # noqa: E402
-from sim_scenes.catalog import load_scene  # noqa: E402
-from tests.kit.driver import (  # noqa: E402
+from benchmarks.report import replace_section
+from sim_scenes.catalog import load_scene
+from tests.kit.driver import (
     VIEWPORT,
     Stack,
     drag_object,
@@ -42,8 +41,9 @@ from tests.kit.driver import (  # noqa: E402
     wait_for_scene,
     wait_until,
 )
-from tests.kit.flood import SilentSockets  # noqa: E402
+from tests.kit.flood import SilentSockets
 
+REPO = Path(__file__).resolve().parents[1]
 SCENE = "dining"
 FLOOD_SOCKETS = 200
 
@@ -155,8 +155,8 @@ message each, {FLOOD_SOCKETS // 2} from 100 other addresses (camera message or n
 
 | first scene | result |
 |---|---|
-| idle server | {describe(times['idle'])} |
-| {FLOOD_SOCKETS} silent sockets open | {describe(times['flood'])} |
+| idle server | {describe(times["idle"])} |
+| {FLOOD_SOCKETS} silent sockets open | {describe(times["flood"])} |
 | ratio of medians (flood / idle) | **{ratio:.2f}x** (target: within 2x) |
 
 Before the connection guard (`server/ui/viser_compat.py` ConnectionGuard, and no blocking
@@ -175,8 +175,8 @@ the same load.
 
 | measure | result |
 |---|---|
-| "Start" -> 3D scene interactive (loading screen gone, framed camera, inventory clickable) | {describe(tti['scene'])} |
-| reference: an empty viser page (opened -> one line of GUI text shown), one after each run | {describe(tti['empty'])} |
+| "Start" -> 3D scene interactive (loading screen gone, framed camera, inventory clickable) | {describe(tti["scene"])} |
+| reference: an empty viser page (opened -> one line of GUI text shown), one after each run | {describe(tti["empty"])} |
 | ratio of medians (scene / empty viser page) | **{ratio:.2f}x** |
 
 What the 3D app sends first is the visible scene only: the room, the objects already on the
@@ -195,6 +195,7 @@ def memory_per_participant(stack: Stack, browser, extra: int) -> tuple[float, fl
     study = stack.create_study(f"bench-mem-{int(time.time())}", [SCENE])
     contexts = []
     try:
+
         def connect(i: int) -> None:
             context = browser.new_context(viewport=VIEWPORT)
             contexts.append(context)
@@ -251,8 +252,10 @@ def autosave_during_drag(stack: Stack, browser, drags: int) -> tuple[list[float]
 def describe(values: list[float], scale: float = 1.0, unit: str = "s", digits: int = 2) -> str:
     values = sorted(v * scale for v in values)
     p95 = values[min(len(values) - 1, int(round(0.95 * (len(values) - 1))))]
-    return (f"median {statistics.median(values):.{digits}f} {unit}, p95 {p95:.{digits}f} {unit}, "
-            f"max {values[-1]:.{digits}f} {unit} (n={len(values)})")
+    return (
+        f"median {statistics.median(values):.{digits}f} {unit}, p95 {p95:.{digits}f} {unit}, "
+        f"max {values[-1]:.{digits}f} {unit} (n={len(values)})"
+    )
 
 
 def with_stack_and_browser(measure):
@@ -277,8 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--drags", type=int, default=6)
     parser.add_argument("--flood-runs", type=int, default=3, help="participants per side in the flood measure")
     parser.add_argument("--flood-only", action="store_true", help="only the flood measure")
-    parser.add_argument("--tti-only", action="store_true",
-                        help="only start-to-interactive next to the empty viser page")
+    parser.add_argument("--tti-only", action="store_true", help="only start-to-interactive next to the empty viser page")
     parser.add_argument("--write", action="store_true", help="replace the section in docs/benchmarks.md")
     args = parser.parse_args(argv)
 
@@ -312,19 +314,19 @@ def main(argv: list[str] | None = None) -> int:
     load_after = os.getloadavg()[0]
     body = f"""Command: `.venv/bin/python benchmarks/bench_browser.py --write` (REST API + viser app in one
 process on SQLite, as `tidysim serve`; headless Debian Chromium with software WebGL (SwiftShader),
-{VIEWPORT['width']}x{VIEWPORT['height']} window, scene `{SCENE}`; load average {load_before:.1f} before,
+{VIEWPORT["width"]}x{VIEWPORT["height"]} window, scene `{SCENE}`; load average {load_before:.1f} before,
 {load_after:.1f} after, on 2 shared cores).
 
 | measure | result |
 |---|---|
-| study link -> consent page shown | {describe(tti['landing'])} |
-| "Start" -> 3D scene interactive (loading screen gone, framed camera, inventory clickable) | {describe(tti['scene'])} |
-| reference: an empty viser page (opened -> one line of GUI text shown; one after each run above) | {describe(tti['empty'])} |
-| ratio of medians (scene / empty viser page) | **{statistics.median(tti['scene']) / statistics.median(tti['empty']):.2f}x** |
+| study link -> consent page shown | {describe(tti["landing"])} |
+| "Start" -> 3D scene interactive (loading screen gone, framed camera, inventory clickable) | {describe(tti["scene"])} |
+| reference: an empty viser page (opened -> one line of GUI text shown; one after each run above) | {describe(tti["empty"])} |
+| ratio of medians (scene / empty viser page) | **{statistics.median(tti["scene"]) / statistics.median(tti["empty"]):.2f}x** |
 | server memory, idle after start-up | {rss_idle:.0f} MiB |
 | server memory, 1 participant connected -> {1 + args.participants} connected | {base:.0f} MiB -> {loaded:.0f} MiB: **{per_participant:.1f} MiB per participant** |
-| autosave PUT round trip during a drag (viser app -> REST API -> SQLite) | {describe(round_trips, 1000, 'ms', 1)} |
-| change -> stored on the server during a drag (includes the 0.3 s / 1 s debounce) | {describe(latencies, 1000, 'ms', 0)} |
+| autosave PUT round trip during a drag (viser app -> REST API -> SQLite) | {describe(round_trips, 1000, "ms", 1)} |
+| change -> stored on the server during a drag (includes the 0.3 s / 1 s debounce) | {describe(latencies, 1000, "ms", 0)} |
 
 Time to interactive is dominated by software WebGL in headless Chromium (the main thread is busy
 rendering); a participant's browser with a GPU is faster. Chromium itself takes about 250 MiB per

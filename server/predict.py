@@ -146,8 +146,12 @@ def target_of(session: Session, study: StudyRef, target: TargetIn, scenes: dict[
             for i, p in enumerate(target.placements):
                 if first.setdefault(p.object, i) != i:
                     raise crud.InvalidInput((*loc, "placements", i, "object"), f"object {p.object!r} appears twice")
-            observed = on_surface(scene, {p.object: Pose(p.x, p.y, p.yaw) for p in target.placements if p.placed},
-                                  {p.object: i for i, p in enumerate(target.placements)}, (*loc, "placements"))  # fmt: skip
+            observed = on_surface(
+                scene,
+                {p.object: Pose(p.x, p.y, p.yaw) for p in target.placements if p.placed},
+                {p.object: i for i, p in enumerate(target.placements)},
+                (*loc, "placements"),
+            )
     else:
         if target.placements is not None:
             raise crud.InvalidInput((*loc, "placements"), "placements go with target.scene; give objects x and y instead")
@@ -191,7 +195,8 @@ def duplicate_name(names: tuple[str, ...]) -> tuple[int, int] | None:
 def on_surface(scene: Scene, observed: dict, index: dict[str, int] | None, loc: tuple) -> dict:
     """The observed poses, checked: objects of the scene, each on the surface. `index`: where
     each object was given (None: at its place in the scene)."""
-    known, half_w, half_d = scene.objects_by_id, scene.surface.width / 2 + 1e-9, scene.surface.depth / 2 + 1e-9  # Surface.contains
+    known = scene.objects_by_id
+    half_w, half_d = scene.surface.width / 2 + 1e-9, scene.surface.depth / 2 + 1e-9  # Surface.contains
     for object_id, pose in observed.items():
         if object_id in known and abs(pose.x) <= half_w and abs(pose.y) <= half_d:
             continue
@@ -199,9 +204,11 @@ def on_surface(scene: Scene, observed: dict, index: dict[str, int] | None, loc: 
         if object_id not in scene.objects_by_id:
             raise crud.InvalidInput((*loc, where, "object"), f"object {object_id!r} is not in scene {scene.id!r}")
         if not scene.surface.contains(pose.x, pose.y):
-            raise crud.InvalidInput((*loc, where, "x" if abs(pose.x) > scene.surface.width / 2 else "y"),
-                                    f"object {object_id!r} at ({pose.x:.3f}, {pose.y:.3f}) lies outside the surface "
-                                    f"(|x| <= {scene.surface.width / 2:g}, |y| <= {scene.surface.depth / 2:g})")  # fmt: skip
+            raise crud.InvalidInput(
+                (*loc, where, "x" if abs(pose.x) > scene.surface.width / 2 else "y"),
+                f"object {object_id!r} at ({pose.x:.3f}, {pose.y:.3f}) lies outside the surface "
+                f"(|x| <= {scene.surface.width / 2:g}, |y| <= {scene.surface.depth / 2:g})",
+            )
     return observed
 
 
@@ -220,12 +227,15 @@ def misfit(width: float, depth: float, footprints: tuple[tuple[str, float, float
     Cached: it depends on the sizes alone, which a robot sends again and again."""
     for i, (name, w, d) in enumerate(footprints):
         if not ((w <= width + 1e-9 and d <= depth + 1e-9) or (d <= width + 1e-9 and w <= depth + 1e-9)):
-            return i, (f"object {name!r} ({w:g} x {d:g} m) does not fit on the {width:g} x {depth:g} m surface in "
-                       "either orientation")  # fmt: skip
+            return i, (
+                f"object {name!r} ({w:g} x {d:g} m) does not fit on the {width:g} x {depth:g} m surface in either orientation"
+            )
     area = sum(w * d for _, w, d in footprints)
     if area > width * depth + 1e-12:
-        return None, (f"the objects cannot all fit on the surface: their footprints total {area:.3g} m^2, the {width:g} x "
-                      f"{depth:g} m surface has {width * depth:.3g} m^2; send the real surface size or fewer objects")  # fmt: skip
+        return None, (
+            f"the objects cannot all fit on the surface: their footprints total {area:.3g} m^2, the {width:g} x "
+            f"{depth:g} m surface has {width * depth:.3g} m^2; send the real surface size or fewer objects"
+        )
     return None
 
 
@@ -274,7 +284,11 @@ def stored_match(target: Any, observed: dict, candidates: dict[str, Scene], cach
     if found is None:
         return None
     stored, stored_id, renamed = found
-    return Target(stored, [stored_id[o] for o in target.object_ids]), {stored_id[o]: pose for o, pose in observed.items()}, renamed
+    return (
+        Target(stored, [stored_id[o] for o in target.object_ids]),
+        {stored_id[o]: pose for o, pose in observed.items()},
+        renamed,
+    )
 
 
 _MATCHES: LRUCache[tuple[int, int], tuple] = LRUCache(maxsize=1024)  # stored_match's, by (candidates, scene)
@@ -286,8 +300,12 @@ def scene_match(scene: Scene, candidates: dict[str, Scene]) -> tuple[Scene, dict
     and its object id -> the scene's object id and name; None if none is."""
     names = sorted(o.name.strip().casefold() for o in scene.objects)
     for stored in candidates.values():
-        if (abs(stored.surface.width - scene.surface.width) > 1e-6 or abs(stored.surface.depth - scene.surface.depth) > 1e-6
-                or stored.kind != "real" or sorted(o.name.strip().casefold() for o in stored.objects) != names):
+        if (
+            abs(stored.surface.width - scene.surface.width) > 1e-6
+            or abs(stored.surface.depth - scene.surface.depth) > 1e-6
+            or stored.kind != "real"
+            or sorted(o.name.strip().casefold() for o in stored.objects) != names
+        ):
             continue
         by_name = {o.name.strip().casefold(): o for o in stored.objects}
         stored_id = {o.id: by_name[o.name.strip().casefold()].id for o in scene.objects}
@@ -295,8 +313,9 @@ def scene_match(scene: Scene, candidates: dict[str, Scene]) -> tuple[Scene, dict
     return None
 
 
-def trained_scenes(session: Session, study: StudyRef, version: model_registry.VersionRef, method: Any,
-                   cache: dict[int, Scene] | None) -> dict[str, Scene]:
+def trained_scenes(
+    session: Session, study: StudyRef, version: model_registry.VersionRef, method: Any, cache: dict[int, Scene] | None
+) -> dict[str, Scene]:
     """The scenes the version was fitted on: the method's own definitions where it keeps them
     (NeatNet, kNN-Scene-Projection), else the study's definitions of the version's scenes (of all
     the study's scenes for a version registered without its scene list)."""
@@ -336,7 +355,9 @@ def approximated_names(target: Any, examples: Any, body: PredictIn, source: str 
     where: dict[str, tuple] = {}
     if target.scene.kind == "real":
         for j, o in enumerate(target.scene.objects):
-            where.setdefault(o.name, ("body", "target", "objects", j, "name") if body.target.objects else ("body", "target", "scene"))
+            where.setdefault(
+                o.name, ("body", "target", "objects", j, "name") if body.target.objects else ("body", "target", "scene")
+            )
     for i, example in enumerate(body.examples or []):
         scene = examples.scenes.get(example_scene_id(i))
         for j, o in enumerate(scene.objects if scene is not None else []):
@@ -369,8 +390,12 @@ class Prepared:
     renamed: dict | None = None  # an inline target answered as a trained scene: its object id -> (inline id, name)
 
 
-def prepare(session: Session, loaded: model_registry.LoadedModels, body: PredictIn,
-            versions: dict[tuple[int, str | None], model_registry.VersionRef] | None = None) -> Prepared:
+def prepare(
+    session: Session,
+    loaded: model_registry.LoadedModels,
+    body: PredictIn,
+    versions: dict[tuple[int, str | None], model_registry.VersionRef] | None = None,
+) -> Prepared:
     """Everything a request needs from the database; `versions` caches version lookups (per batch).
     The target's observed objects join the examples as the user's arrangement of the target scene."""
     study = study_ref(session, body.study, loaded.studies)
@@ -411,12 +436,17 @@ def answer(prepared: Prepared, poses: dict) -> PredictOut:
         answered.append({"object": object_id, "name": name, "x": x, "y": y, "yaw": yaw})
     # One validation of plain data (pydantic-core builds the nested models): cheaper than
     # constructing a PosedObject per object in Python.
-    return PredictOut.model_validate({
-        "study": prepared.study.name, "method": prepared.version.method, "model_version": prepared.version.version,
-        "poses": answered,
-        "approximated": [{"name": a.name, "unknown": a.unknown, "used": a.used, "fallback": a.fallback}
-                         for a in prepared.approximated],
-    })  # fmt: skip
+    return PredictOut.model_validate(
+        {
+            "study": prepared.study.name,
+            "method": prepared.version.method,
+            "model_version": prepared.version.version,
+            "poses": answered,
+            "approximated": [
+                {"name": a.name, "unknown": a.unknown, "used": a.used, "fallback": a.fallback} for a in prepared.approximated
+            ],
+        }
+    )
 
 
 def as_refusal(prepared: Prepared, error: Exception) -> Exception:

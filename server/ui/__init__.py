@@ -55,8 +55,7 @@ def start_ui(settings: Settings, api_base_url: str, limits: object | None = None
     csp.install(api_base_url, settings.public_url, port=settings.ui_port or None)
     server = viser.ViserServer(host=settings.host, port=settings.ui_port, label="TidySim", verbose=False)
     csp.install(api_base_url, settings.public_url, port=server.get_port())  # type: ignore[attr-defined]
-    study_ui = StudyUi(server, api_base_url=api_base_url, landing_base_url=settings.public_url or api_base_url,
-                       limits=limits)  # type: ignore[arg-type]
+    study_ui = StudyUi(server, api_base_url=api_base_url, landing_base_url=settings.public_url or api_base_url, limits=limits)  # type: ignore[arg-type]
     _attach_optional_front_ends(study_ui)
     handle = UiHandle(server, study_ui)
     links.remember_running_ui(handle.get_port())

@@ -24,18 +24,25 @@ BACKOFF = wait_exponential(multiplier=0.5, max=4.0)
 T = TypeVar("T")
 
 
-def retrying(stopped: Callable[[], bool] = lambda: False, on_retry: Callable[[], None] = lambda: None,
-             sleep: Callable[[float], Any] = time.sleep) -> Retrying:
+def retrying(
+    stopped: Callable[[], bool] = lambda: False,
+    on_retry: Callable[[], None] = lambda: None,
+    sleep: Callable[[float], Any] = time.sleep,
+) -> Retrying:
     """The one retry policy of the 3D app: retry on ApiUnavailable with BACKOFF until the call
     answers or `stopped()`, then re-raise the last ApiUnavailable. `on_retry` runs before each
     wait; `sleep` may return early (a view closing)."""
-    return Retrying(retry=retry_if_exception_type(ApiUnavailable), wait=BACKOFF,
-                    stop=lambda _state: stopped(), before_sleep=lambda _state: on_retry(), sleep=sleep,
-                    reraise=True)
+    return Retrying(
+        retry=retry_if_exception_type(ApiUnavailable),
+        wait=BACKOFF,
+        stop=lambda _state: stopped(),
+        before_sleep=lambda _state: on_retry(),
+        sleep=sleep,
+        reraise=True,
+    )
 
 
-def until_reachable(call: Callable[[], T], stopped: Callable[[], bool],
-                    on_retry: Callable[[], None] = lambda: None) -> T | None:
+def until_reachable(call: Callable[[], T], stopped: Callable[[], bool], on_retry: Callable[[], None] = lambda: None) -> T | None:
     """`call()` under `retrying`; None when stopped before the API answered. ApiRejected propagates."""
     if stopped():
         return None

@@ -45,8 +45,13 @@ class ClientHandler(Protocol):
 class StudyUi:
     """The viser server and the registry of participant views."""
 
-    def __init__(self, server: viser.ViserServer, api_base_url: str, landing_base_url: str,
-                 limits: viser_compat.ConnectionLimits | None = None) -> None:
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        api_base_url: str,
+        landing_base_url: str,
+        limits: viser_compat.ConnectionLimits | None = None,
+    ) -> None:
         self.server = server
         self.http = make_http_client(api_base_url)
         # Tabs start on threads of their own, never on viser's pool: a start waits for the REST
@@ -137,8 +142,9 @@ class ParticipantView:
 
     def start(self) -> None:
         self._dock_panel()
-        handoff.identify(self.ui, self.client, handoff.PARTICIPANT, self._begin,
-                         stopped=lambda: self.closed, on_retry=self._reconnecting)
+        handoff.identify(
+            self.ui, self.client, handoff.PARTICIPANT, self._begin, stopped=lambda: self.closed, on_retry=self._reconnecting
+        )
 
     def _dock_panel(self) -> None:
         """Dock the side panel (and lay out a small screen, chrome.install) before anything else
@@ -174,8 +180,9 @@ class ParticipantView:
         self._reconnected()
         self.identity = identity
         if identity is None:
-            self.messages.show("Please open your study link",
-                               "This page is opened from the study link you were given. Please use that link.")
+            self.messages.show(
+                "Please open your study link", "This page is opened from the study link you were given. Please use that link."
+            )
             return
         self.api = RestClient(self.ui.http, identity.token)
         me = self._call(self.api.me, on_rejected=self._token_rejected)
@@ -217,8 +224,9 @@ class ParticipantView:
     def _token_rejected(self, _error: ApiRejected) -> None:
         self.client.local_storage.remove_item(handoff.PARTICIPANT.storage_key)
         link = self.ui.landing_url(self.identity.study if self.identity else "")
-        self.messages.show("This link is no longer valid",
-                           f"We could not find your session. Please open your study link again: [{link}]({link})")
+        self.messages.show(
+            "This link is no longer valid", f"We could not find your session. Please open your study link again: [{link}]({link})"
+        )
 
     # --- scenes ---------------------------------------------------------------------------------
 
@@ -243,11 +251,19 @@ class ParticipantView:
         if not hidden:
             self._canvas_docked.wait(CANVAS_REPORT_WAIT_S)
         with self.lock:
-            autosaver = Autosaver(self.api, scene.id, int(stored.get("seq") or 0), layout.placements,
-                                  self._set_status)
-            editor = SceneEditor(self.client, scene, layout, autosaver, int(payload.get("position") or 0),
-                                 int(payload.get("total") or 1), self._next_scene, self.ui.starts,
-                                 camera=self.camera, frame=not hidden)
+            autosaver = Autosaver(self.api, scene.id, int(stored.get("seq") or 0), layout.placements, self._set_status)
+            editor = SceneEditor(
+                self.client,
+                scene,
+                layout,
+                autosaver,
+                int(payload.get("position") or 0),
+                int(payload.get("total") or 1),
+                self._next_scene,
+                self.ui.starts,
+                camera=self.camera,
+                frame=not hidden,
+            )
             self.editor = editor
             if not hidden:
                 chrome.reveal(self.client)
@@ -296,8 +312,9 @@ class ParticipantView:
             self.client.scene.reset()
             self.client.gui.reset()
             self.client.gui.add_markdown("**Thank you — all your arrangements are stored.**")
-            self.messages.show("Finished — thank you!",
-                               finish_html(answer.get("completion_code"), answer.get("redirect_url")), html_body=True)
+            self.messages.show(
+                "Finished — thank you!", finish_html(answer.get("completion_code"), answer.get("redirect_url")), html_body=True
+            )
 
     def _finish_rejected(self, error: ApiRejected) -> None:
         if error.status == 401:
@@ -313,9 +330,10 @@ class ParticipantView:
             self.client.scene.reset()
             self.client.gui.reset()
             self.client.gui.add_markdown("**This tab is inactive.** Your work continues in your newest tab.")
-        self.messages.show("Continued in another tab",
-                           "You opened this study in another tab or window. This tab is inactive now: "
-                           "please continue there. Nothing is lost.")
+        self.messages.show(
+            "Continued in another tab",
+            "You opened this study in another tab or window. This tab is inactive now: please continue there. Nothing is lost.",
+        )
 
     def close(self, flush: bool) -> None:
         """Stop autosaving (after one last save of pending changes)."""
@@ -342,8 +360,10 @@ def docked_aspect(view: str | None) -> float | None:
 
 def finish_html(completion_code: str | None, redirect_url: str | None) -> str:
     """The finish message, shown only after the server confirmed that everything is stored."""
-    parts = ['<div style="font-size:1rem;line-height:1.5">',
-             "<p>All your arrangements have been stored. Thank you for taking part!</p>"]
+    parts = [
+        '<div style="font-size:1rem;line-height:1.5">',
+        "<p>All your arrangements have been stored. Thank you for taking part!</p>",
+    ]
     if completion_code:
         parts.append(
             '<p>Your completion code:</p><p><span id="completion-code" style="display:inline-block;'
@@ -360,4 +380,3 @@ def finish_html(completion_code: str | None, redirect_url: str | None) -> str:
     if not completion_code and not redirect_url:
         parts.append("<p>You can close this tab now.</p>")
     return "".join(parts) + "</div>"
-

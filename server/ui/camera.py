@@ -34,9 +34,15 @@ class CameraReport:
 
     @classmethod
     def of(cls, camera: viser.CameraHandle, seq: int) -> CameraReport:
-        return cls(np.array(camera.position, dtype=float), np.array(camera.wxyz, dtype=float),
-                   np.array(camera.look_at, dtype=float), float(camera.fov), int(camera.image_width),
-                   int(camera.image_height), seq)
+        return cls(
+            np.array(camera.position, dtype=float),
+            np.array(camera.wxyz, dtype=float),
+            np.array(camera.look_at, dtype=float),
+            float(camera.fov),
+            int(camera.image_width),
+            int(camera.image_height),
+            seq,
+        )
 
 
 class BrowserCamera:

@@ -49,9 +49,16 @@ FINE_BUTTONS = {"ArrowLeft": "◁", "ArrowRight": "▷", "ArrowUp": "△", "Arro
 # (dx, dy) in table coordinates: up = away from the participant.
 MOVE_DIRECTIONS = {"◀": (-1, 0), "▶": (1, 0), "▲": (0, 1), "▼": (0, -1)}
 FINE_DIRECTIONS = {"◁": (-1, 0), "▷": (1, 0), "△": (0, 1), "▽": (0, -1)}
-KEY_BUTTONS = {"KeyQ": "Rotate left 15°", "KeyE": "Rotate right 15°", "KeyN": "Select next object",
-               "Delete": "Back to the list", "Backspace": "Back to the list", "Escape": "Deselect",
-               **{f"Digit{d}": str(d) for d in range(10)}}  # the rater's quick-pick buttons
+# the rater's quick-pick buttons
+KEY_BUTTONS = {
+    "KeyQ": "Rotate left 15°",
+    "KeyE": "Rotate right 15°",
+    "KeyN": "Select next object",
+    "Delete": "Back to the list",
+    "Backspace": "Back to the list",
+    "Escape": "Deselect",
+    **{f"Digit{d}": str(d) for d in range(10)},
+}
 
 # The side panel's top (which scene, the save status, Finish / Next scene, down to this button)
 # stays pinned while the rest of the panel (the task, the selected object's controls, a long
@@ -219,9 +226,16 @@ _READY_JS = "requestAnimationFrame(function () { setTimeout(function () { parent
 
 
 def _install_js(ready: bool) -> str:
-    constants = {"CSS": HIDDEN_CHROME_CSS + DOCK_MOTION_CSS + LAYOUT_CSS, "MOVE": MOVE_BUTTONS, "FINE": FINE_BUTTONS,
-                 "KEYS": KEY_BUTTONS, "READY": READY_MESSAGE, "SPACING": KEY_SPACING_MS, "PIN_LAST": PIN_LAST,
-                 "PIN_ROOM": PIN_ROOM}
+    constants = {
+        "CSS": HIDDEN_CHROME_CSS + DOCK_MOTION_CSS + LAYOUT_CSS,
+        "MOVE": MOVE_BUTTONS,
+        "FINE": FINE_BUTTONS,
+        "KEYS": KEY_BUTTONS,
+        "READY": READY_MESSAGE,
+        "SPACING": KEY_SPACING_MS,
+        "PIN_LAST": PIN_LAST,
+        "PIN_ROOM": PIN_ROOM,
+    }
     prelude = "".join(f"var {name} = {json.dumps(value)};" for name, value in constants.items())
     body = " ".join(line.strip() for line in _INSTALL_JS.splitlines()) + (_READY_JS if ready else "")
     return "(function () {" + prelude + body + "})()"

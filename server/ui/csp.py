@@ -97,10 +97,9 @@ class Policy:
         page = _scripts(index.read_text(encoding="utf-8"))
         if len(page.inline) != 1 or page.handlers:
             raise RuntimeError(f"viser's page ({index}) changed: re-check the policy in server/ui/csp.py")
-        self.script_src = " ".join(
-            [source_hash(page.inline[0]), "'strict-dynamic'", "'wasm-unsafe-eval'", "'unsafe-eval'", "'unsafe-hashes'",
-             *dict.fromkeys(source_hash(h) for h in app_handlers())]
-        )  # fmt: skip
+        keywords = ["'strict-dynamic'", "'wasm-unsafe-eval'", "'unsafe-eval'", "'unsafe-hashes'"]
+        handlers = dict.fromkeys(source_hash(h) for h in app_handlers())
+        self.script_src = " ".join([source_hash(page.inline[0]), *keywords, *handlers])
         self.api_port = urlsplit(api_base_url).port
         self.ancestors = [o for o in dict.fromkeys((_origin(api_base_url), _origin(public_url))) if o]
 
@@ -113,20 +112,22 @@ class Policy:
         return list(dict.fromkeys(ancestors))
 
     def content_security_policy(self, host_header: str | None) -> str:
-        return "; ".join([
-            "default-src 'self'",
-            f"script-src {self.script_src}",
-            "style-src 'self' 'unsafe-inline'",
-            "img-src 'self' data: blob:",
-            "font-src 'self' data:",
-            "connect-src 'self' data: blob:",
-            "worker-src 'self' blob:",
-            "object-src 'none'",
-            "base-uri 'none'",
-            "form-action 'none'",
-            "frame-src 'none'",
-            "frame-ancestors " + " ".join(self.frame_ancestors(host_header)),
-        ])  # fmt: skip
+        return "; ".join(
+            [
+                "default-src 'self'",
+                f"script-src {self.script_src}",
+                "style-src 'self' 'unsafe-inline'",
+                "img-src 'self' data: blob:",
+                "font-src 'self' data:",
+                "connect-src 'self' data: blob:",
+                "worker-src 'self' blob:",
+                "object-src 'none'",
+                "base-uri 'none'",
+                "form-action 'none'",
+                "frame-src 'none'",
+                "frame-ancestors " + " ".join(self.frame_ancestors(host_header)),
+            ]
+        )
 
     def headers(self, request: object) -> dict[str, str]:
         host = getattr(request, "headers", {}).get("Host")

@@ -80,8 +80,13 @@ class PoseInbox:
 
     def _enqueue(self, handler: PoseHandler, object_id: str, event: Any) -> None:
         last = self._queue[-1] if self._queue else None
-        if (last is not None and last[0] == handler and last[1] == object_id and last[2].phase == "update"
-                and event.phase != "start"):
+        if (
+            last is not None
+            and last[0] == handler
+            and last[1] == object_id
+            and last[2].phase == "update"
+            and event.phase != "start"
+        ):
             self._queue[-1] = (handler, object_id, event)  # an update or end supersedes the update before it
         else:
             self._queue.append((handler, object_id, event))
@@ -122,9 +127,19 @@ class SceneEditor:
     actions (viser runs button callbacks on a thread pool, pose streams come through the
     PoseInbox on its event loop: hence the lock)."""
 
-    def __init__(self, client: viser.ClientHandle, scene: Scene, layout: Layout, autosaver: Autosaver,
-                 position: int, total: int, on_next: Callable[[], None], executor: Executor,
-                 camera: BrowserCamera, frame: bool = True) -> None:
+    def __init__(
+        self,
+        client: viser.ClientHandle,
+        scene: Scene,
+        layout: Layout,
+        autosaver: Autosaver,
+        position: int,
+        total: int,
+        on_next: Callable[[], None],
+        executor: Executor,
+        camera: BrowserCamera,
+        frame: bool = True,
+    ) -> None:
         """`frame=False`: the camera is left where it is until `reset_view()` (the caller frames
         the scene once the canvas has its final shape)."""
         self.client, self.scene, self.layout, self.autosaver = client, scene, layout, autosaver
@@ -160,11 +175,17 @@ class SceneEditor:
         scene = self.client.scene
         name = f"{OBJECTS_ROOT}/{object_id}"
         control = scene.add_transform_controls(
-            name, scale=gizmo_scale, active_axes=(True, True, False),
+            name,
+            scale=gizmo_scale,
+            active_axes=(True, True, False),
             # No plane handle (dragging the object itself does that); arrows and the yaw ring.
-            disable_axes=True, disable_sliders=True, disable_rotations=True, depth_test=False,
+            disable_axes=True,
+            disable_sliders=True,
+            disable_rotations=True,
+            depth_test=False,
             visible=False,
         )
+
         async def gizmo_moved(event: viser.TransformControlsEvent) -> None:
             await self.poses.offer(self._on_gizmo, object_id, event)
 
@@ -176,12 +197,28 @@ class SceneEditor:
         mesh.on_click(lambda _event: self.select(object_id))
         mesh.on_drag(mesh_dragged)
         width, depth = obj.size[0] + MARKER_MARGIN, obj.size[1] + MARKER_MARGIN
-        overlap = scene.add_image(f"{name}/overlap", footprint_marker(OVERLAP_COLOUR, 0.35), width, depth,
-                                  format="png", position=(0.0, 0.0, -lift + 0.0025), visible=False,
-                                  cast_shadow=False, receive_shadow=False)
-        selection = scene.add_image(f"{name}/selected", footprint_marker(SELECTION_COLOUR, 0.12), width, depth,
-                                    format="png", position=(0.0, 0.0, -lift + 0.0015), visible=False,
-                                    cast_shadow=False, receive_shadow=False)
+        overlap = scene.add_image(
+            f"{name}/overlap",
+            footprint_marker(OVERLAP_COLOUR, 0.35),
+            width,
+            depth,
+            format="png",
+            position=(0.0, 0.0, -lift + 0.0025),
+            visible=False,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        selection = scene.add_image(
+            f"{name}/selected",
+            footprint_marker(SELECTION_COLOUR, 0.12),
+            width,
+            depth,
+            format="png",
+            position=(0.0, 0.0, -lift + 0.0015),
+            visible=False,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
         return ObjectNodes(control, mesh, overlap, selection, lift)
 
     def _show_pose(self, object_id: str) -> None:
@@ -275,8 +312,7 @@ class SceneEditor:
             if object_id not in self.layout.poses:
                 return
             target = event.target
-            stored = self._move_to(object_id, float(target.position[0]), float(target.position[1]),
-                                   wxyz_to_yaw(target.wxyz))
+            stored = self._move_to(object_id, float(target.position[0]), float(target.position[1]), wxyz_to_yaw(target.wxyz))
             if event.phase == "start" and self.selected != object_id:
                 self.select(object_id)
             if event.phase == "end":

@@ -17,8 +17,6 @@ from model.data import Pose  # one pose type for the model, the prediction servi
 EDGE_MARGIN = 0.005
 
 
-
-
 def wrap_angle(angle: float) -> float:
     """Angle in (-pi, pi]."""
     wrapped = math.atan2(math.sin(angle), math.cos(angle))
@@ -53,9 +51,7 @@ def translation_limits(
     return ((-lim_x, lim_x), (-lim_y, lim_y))
 
 
-def clamp_to_surface(
-    pose: Pose, surface_wh: tuple[float, float], size_xy: tuple[float, float]
-) -> Pose:
+def clamp_to_surface(pose: Pose, surface_wh: tuple[float, float], size_xy: tuple[float, float]) -> Pose:
     (x0, x1), (y0, y1) = translation_limits(surface_wh, size_xy, pose.yaw)
     return Pose(min(max(pose.x, x0), x1), min(max(pose.y, y0), y1), wrap_angle(pose.yaw))
 
@@ -81,8 +77,11 @@ def _overlap_matrix(xy: np.ndarray, yaw: np.ndarray, size_xy: np.ndarray, tolera
 
 
 def _arrays(poses: list[Pose], sizes: list[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return (np.array([[p.x, p.y] for p in poses], dtype=float).reshape(-1, 2),
-            np.array([p.yaw for p in poses], dtype=float), np.array(sizes, dtype=float).reshape(-1, 2))
+    return (
+        np.array([[p.x, p.y] for p in poses], dtype=float).reshape(-1, 2),
+        np.array([p.yaw for p in poses], dtype=float),
+        np.array(sizes, dtype=float).reshape(-1, 2),
+    )
 
 
 def footprints_overlap(
@@ -92,9 +91,7 @@ def footprints_overlap(
     return bool(_overlap_matrix(*_arrays([a, b], [size_a, size_b]), tolerance)[0, 1])
 
 
-def overlapping_ids(
-    poses: dict[str, Pose], sizes: dict[str, tuple[float, float]]
-) -> set[str]:
+def overlapping_ids(poses: dict[str, Pose], sizes: dict[str, tuple[float, float]]) -> set[str]:
     """Ids of placed objects whose footprint overlaps another placed object's footprint."""
     ids = sorted(poses)
     if len(ids) < 2:

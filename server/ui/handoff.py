@@ -74,8 +74,14 @@ def ticket_of(server: viser.ViserServer, client: viser.ClientHandle, entry: Entr
     return value.rpartition(".")[2] if value is not None else None
 
 
-def identify(ui: StudyUi, client: viser.ClientHandle, entry: Entry, on_identity: Callable[[Identity | None], None],
-             stopped: Callable[[], bool], on_retry: Callable[[], None]) -> None:
+def identify(
+    ui: StudyUi,
+    client: viser.ClientHandle,
+    entry: Entry,
+    on_identity: Callable[[Identity | None], None],
+    stopped: Callable[[], bool],
+    on_retry: Callable[[], None],
+) -> None:
     """Call `on_identity` (on the app's start threads) with the tab's identity: the redeemed
     ticket's (the tab is then admitted past the connection guard and keeps the identity in its
     localStorage for a later reconnect), else the one kept in localStorage, else None. Retries
@@ -91,5 +97,6 @@ def identify(ui: StudyUi, client: viser.ClientHandle, entry: Entry, on_identity:
             return
         if stopped():
             return
-    viser_compat.request_local_storage(client, entry.storage_key,
-                                       lambda stored: ui.starts.submit(on_identity, entry.decode(stored)))
+    viser_compat.request_local_storage(
+        client, entry.storage_key, lambda stored: ui.starts.submit(on_identity, entry.decode(stored))
+    )

@@ -75,8 +75,10 @@ def with_matte_material(glb: bytes) -> bytes:
     json_length = struct.unpack_from("<I", glb, 12)[0]
     document = json.loads(glb[20 : 20 + json_length])
     document["materials"] = [
-        {"name": "matte", "pbrMetallicRoughness": {"baseColorFactor": [1, 1, 1, 1], "metallicFactor": 0.0,
-                                                    "roughnessFactor": 0.7}}
+        {
+            "name": "matte",
+            "pbrMetallicRoughness": {"baseColorFactor": [1, 1, 1, 1], "metallicFactor": 0.0, "roughnessFactor": 0.7},
+        }
     ]
     for mesh in document.get("meshes", []):
         for primitive in mesh.get("primitives", []):
@@ -145,8 +147,7 @@ def footprint_marker(rgb: tuple[int, int, int], fill: float, resolution: int = 9
 
 
 @lru_cache(maxsize=8)
-def wall_tiles(size: float, shelf_z: float, shelf_width: float, tile: float = 0.15,
-               pixels_per_metre: int = 256) -> np.ndarray:
+def wall_tiles(size: float, shelf_z: float, shelf_width: float, tile: float = 0.15, pixels_per_metre: int = 256) -> np.ndarray:
     """RGB image of a square wall (`size` metres) of tiles with grout lines and the shelf's soft
     shadow baked in just below the shelf (at `shelf_z` metres above the wall's bottom edge).
     Baked, because a separate translucent shadow plane in front of the wall hides the wall."""

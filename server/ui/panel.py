@@ -44,8 +44,15 @@ class SidePanel:
     (always in view, even when the list below scrolls on a small screen), what to do, the
     selected object, then the inventory."""
 
-    def __init__(self, client: viser.ClientHandle, editor: SceneEditor, position: int, total: int,
-                 on_next: Callable[[], None], executor: Executor) -> None:
+    def __init__(
+        self,
+        client: viser.ClientHandle,
+        editor: SceneEditor,
+        position: int,
+        total: int,
+        on_next: Callable[[], None],
+        executor: Executor,
+    ) -> None:
         scene = editor.scene
         self.scene, self.position, self.total = scene, position, total
         word = surface_word(scene)
@@ -60,8 +67,11 @@ class SidePanel:
 
         last = position + 1 >= total
         self.next_button = gui.add_button(
-            "Finish" if last else "Next scene", icon=viser.Icon.CHECK if last else viser.Icon.ARROW_RIGHT,
-            disabled=True, color="green", hint="Enabled once every object is placed",
+            "Finish" if last else "Next scene",
+            icon=viser.Icon.CHECK if last else viser.Icon.ARROW_RIGHT,
+            disabled=True,
+            color="green",
+            hint="Enabled once every object is placed",
         )
         self.next_button.on_click(lambda _e: on_next())
         reset_view = gui.add_button("Reset view", icon=viser.Icon.FOCUS_CENTERED, color="gray")
@@ -72,32 +82,42 @@ class SidePanel:
         self.overlap = gui.add_markdown("", visible=False)
         self.edge = gui.add_markdown("", visible=False)
         self.selected_note = gui.add_markdown("")
-        self.select_next = gui.add_button(chrome.KEY_BUTTONS["KeyN"], icon=viser.Icon.POINTER, color="gray",
-                                          visible=False, hint="Key N")
+        self.select_next = gui.add_button(
+            chrome.KEY_BUTTONS["KeyN"], icon=viser.Icon.POINTER, color="gray", visible=False, hint="Key N"
+        )
         self.select_next.on_click(lambda _e: editor.select_next())
 
         # Shown while an object is selected.
-        move = gui.add_button_group(f"Move {chrome.MOVE_STEP * 100:.0f} cm", tuple(chrome.MOVE_DIRECTIONS),
-                                    visible=False, hint="Arrow keys (▲ = away from you)")
-        move.on_click(chrome.repeatable(
-            lambda value: value in chrome.MOVE_DIRECTIONS and editor.nudge(chrome.MOVE_DIRECTIONS[value], chrome.MOVE_STEP),
-            executor))
-        fine = gui.add_button_group(f"Move {chrome.FINE_STEP * 100:.0f} cm", tuple(chrome.FINE_DIRECTIONS),
-                                    visible=False, hint="Shift + arrow keys")
-        fine.on_click(chrome.repeatable(
-            lambda value: value in chrome.FINE_DIRECTIONS and editor.nudge(chrome.FINE_DIRECTIONS[value], chrome.FINE_STEP),
-            executor))
-        rotate_left = gui.add_button(chrome.KEY_BUTTONS["KeyQ"], icon=viser.Icon.ROTATE_2, visible=False,
-                                     hint="Key Q")
+        move = gui.add_button_group(
+            f"Move {chrome.MOVE_STEP * 100:.0f} cm",
+            tuple(chrome.MOVE_DIRECTIONS),
+            visible=False,
+            hint="Arrow keys (▲ = away from you)",
+        )
+        move.on_click(
+            chrome.repeatable(
+                lambda value: value in chrome.MOVE_DIRECTIONS and editor.nudge(chrome.MOVE_DIRECTIONS[value], chrome.MOVE_STEP),
+                executor,
+            )
+        )
+        fine = gui.add_button_group(
+            f"Move {chrome.FINE_STEP * 100:.0f} cm", tuple(chrome.FINE_DIRECTIONS), visible=False, hint="Shift + arrow keys"
+        )
+        fine.on_click(
+            chrome.repeatable(
+                lambda value: value in chrome.FINE_DIRECTIONS and editor.nudge(chrome.FINE_DIRECTIONS[value], chrome.FINE_STEP),
+                executor,
+            )
+        )
+        rotate_left = gui.add_button(chrome.KEY_BUTTONS["KeyQ"], icon=viser.Icon.ROTATE_2, visible=False, hint="Key Q")
         rotate_left.on_click(lambda _e: editor.selected and editor.rotate(editor.selected, chrome.ROTATE_STEP))
-        rotate_right = gui.add_button(chrome.KEY_BUTTONS["KeyE"], icon=viser.Icon.ROTATE_CLOCKWISE_2, visible=False,
-                                      hint="Key E")
+        rotate_right = gui.add_button(chrome.KEY_BUTTONS["KeyE"], icon=viser.Icon.ROTATE_CLOCKWISE_2, visible=False, hint="Key E")
         rotate_right.on_click(lambda _e: editor.selected and editor.rotate(editor.selected, -chrome.ROTATE_STEP))
-        put_back = gui.add_button(chrome.KEY_BUTTONS["Delete"], icon=viser.Icon.ARROW_BACK_UP, visible=False,
-                                  color="gray", hint="Delete key")
+        put_back = gui.add_button(
+            chrome.KEY_BUTTONS["Delete"], icon=viser.Icon.ARROW_BACK_UP, visible=False, color="gray", hint="Delete key"
+        )
         put_back.on_click(lambda _e: editor.selected and editor.unplace(editor.selected))
-        deselect = gui.add_button(chrome.KEY_BUTTONS["Escape"], icon=viser.Icon.X, visible=False, color="gray",
-                                  hint="Esc key")
+        deselect = gui.add_button(chrome.KEY_BUTTONS["Escape"], icon=viser.Icon.X, visible=False, color="gray", hint="Esc key")
         deselect.on_click(lambda _e: editor.select(None))
         self.selection_buttons = [move, fine, rotate_left, rotate_right, put_back, deselect]
 
@@ -125,8 +145,11 @@ class SidePanel:
         for oid, button in self.inventory_buttons.items():
             if button.visible != (oid in left):
                 button.visible = oid in left
-        note = (f"**Objects to place ({len(left)} left)** — click one to put it on the {word}:" if left
-                else f"**All objects are on the {word}.** Arrange them as you like, then continue.")
+        note = (
+            f"**Objects to place ({len(left)} left)** — click one to put it on the {word}:"
+            if left
+            else f"**All objects are on the {word}.** Arrange them as you like, then continue."
+        )
         if self.inventory_note.content != note:
             self.inventory_note.content = note
         # The bar fills as objects are placed: finished scenes plus this scene's placed share.
@@ -145,7 +168,8 @@ class SidePanel:
 
     def show_selection(self, object_id: str | None) -> None:
         self.selected_note.content = (
-            f"**Selected: {plain(self.scene.object(object_id).label)}**" if object_id is not None
+            f"**Selected: {plain(self.scene.object(object_id).label)}**"
+            if object_id is not None
             else f"<small>Click an object on the {surface_word(self.scene)} to select it.</small>"
         )
         for button in self.selection_buttons:
@@ -160,8 +184,12 @@ class SidePanel:
 
     def show_edge_stop(self, object_id: str | None) -> None:
         """Say that the edge rule stopped an object (None: it did not)."""
-        note = (f"**The {plain(self.scene.object(object_id).label.lower())} stopped at the edge** — objects stay "
-                f"fully on the {surface_word(self.scene)}." if object_id is not None else "")
+        note = (
+            f"**The {plain(self.scene.object(object_id).label.lower())} stopped at the edge** — objects stay "
+            f"fully on the {surface_word(self.scene)}."
+            if object_id is not None
+            else ""
+        )
         if self.edge.content != note:
             self.edge.content = note
             self.edge.visible = object_id is not None
@@ -176,8 +204,10 @@ def scene_task(scene: Scene, position: int) -> str:
     """The scene's task, and on the first scene a one-line start."""
     text = plain(scene.instructions)
     if position == 0:
-        text += (f"\n\n**How to start:** click (or tap) an object in the list below to put it on the "
-                 f"{surface_word(scene)}, then drag it where you want it.")
+        text += (
+            f"\n\n**How to start:** click (or tap) an object in the list below to put it on the "
+            f"{surface_word(scene)}, then drag it where you want it."
+        )
     return text
 
 

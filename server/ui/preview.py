@@ -58,8 +58,10 @@ class PreviewFrontEnd:
         preview = answer.json()
         scene, arrangement = Scene.model_validate(preview["scene"]), preview["arrangement"]
         render_arrangement(client, scene, arrangement["placements"])
-        client.gui.add_markdown(f"**{plain(scene.title)}** · participant {preview['participant_id']}\n\n"
-                                f"{arrangement['state']}, revision {arrangement['revision']} · read-only")
+        client.gui.add_markdown(
+            f"**{plain(scene.title)}** · participant {preview['participant_id']}\n\n"
+            f"{arrangement['state']}, revision {arrangement['revision']} · read-only"
+        )
         chrome.reveal(client)
 
 

@@ -98,10 +98,10 @@ class RatingSaver:
                     return
             self._wake.wait(DEBOUNCE_SECONDS)  # let a slider drag settle (flush skips this)
             self._wake.clear()
+            policy = retrying(stopped=lambda: self._stopped, on_retry=lambda: self._on_state("reconnecting"), sleep=self._pause)
             try:
                 # Each attempt sends what is pending then (a newer value wins over a failed one).
-                retrying(stopped=lambda: self._stopped, on_retry=lambda: self._on_state("reconnecting"),
-                         sleep=self._pause)(self._send_pending)
+                policy(self._send_pending)
             except ApiUnavailable:
                 return  # stopped while the API was unreachable
             except ApiRejected:
@@ -218,15 +218,22 @@ class RaterView:
 
     def start(self) -> None:
         chrome.install(self.client)  # a small screen's layout first: arrangements are framed for it
-        handoff.identify(self.front_end.ui, self.client, handoff.RATER, self._begin,
-                         stopped=lambda: self.closed, on_retry=lambda: self._set_status("reconnecting"))
+        handoff.identify(
+            self.front_end.ui,
+            self.client,
+            handoff.RATER,
+            self._begin,
+            stopped=lambda: self.closed,
+            on_retry=lambda: self._set_status("reconnecting"),
+        )
 
     def _begin(self, identity: handoff.Identity | None) -> None:
         if self.closed:
             return
         if identity is None:
-            self.messages.show("Please open your rating link",
-                               "This page is opened from the rating link you were given. Please use that link.")
+            self.messages.show(
+                "Please open your rating link", "This page is opened from the rating link you were given. Please use that link."
+            )
             return
         self.api = RestClient(self.front_end.ui.http, identity.token)
         listing = self._call(self.api.items)
@@ -237,8 +244,7 @@ class RaterView:
         for raw in listing["items"]:
             scene = scenes.setdefault(raw["scene"]["id"], Scene.model_validate(raw["scene"]))
             self.items.append(Item(raw["item_id"], scene, raw["placements"], raw["rating"]))
-        self.saver = RatingSaver(self.api, {raw["item_id"]: raw.get("seq", 0) for raw in listing["items"]},
-                                 self._set_status)
+        self.saver = RatingSaver(self.api, {raw["item_id"]: raw.get("seq", 0) for raw in listing["items"]}, self._set_status)
         if listing["state"] == "finished" or not self.items:
             self._thank_you()
             return
@@ -254,8 +260,9 @@ class RaterView:
             if error.status != 401:
                 raise
             self.client.local_storage.remove_item(handoff.RATER.storage_key)
-            self.messages.show("This link is no longer valid",
-                               "We could not find your ratings. Please open your rating link again.")
+            self.messages.show(
+                "This link is no longer valid", "We could not find your ratings. Please open your rating link again."
+            )
             return None
 
     # --- one arrangement ------------------------------------------------------------------------
@@ -273,22 +280,29 @@ class RaterView:
                 gui.add_markdown(f"**Arrangement {self.index + 1} of {total}**")
                 self.progress = gui.add_progress_bar(self._rated_percent(), color="teal")
                 gui.add_markdown(f"### {QUESTION}\n\n<small>{SCALE_HINT}</small>")
-                self.slider = gui.add_slider("Tidiness", min=UNRATED, max=10.0, step=0.5,
-                                             initial_value=item.rating if item.rating is not None else UNRATED,
-                                             marks=((UNRATED, "–"), (0.0, "0"), (5.0, "5"), (10.0, "10")))
+                self.slider = gui.add_slider(
+                    "Tidiness",
+                    min=UNRATED,
+                    max=10.0,
+                    step=0.5,
+                    initial_value=item.rating if item.rating is not None else UNRATED,
+                    marks=((UNRATED, "–"), (0.0, "0"), (5.0, "5"), (10.0, "10")),
+                )
                 self.slider.on_update(lambda event, iid=item.item_id: self._on_slider(iid, event))
                 quick = gui.add_button_group("Pick", RATINGS, hint="Digit keys 0-9")
-                quick.on_click(chrome.repeatable(lambda value, iid=item.item_id: self._quick_pick(iid, value),
-                                          self.front_end.ui.starts))
+                quick.on_click(
+                    chrome.repeatable(lambda value, iid=item.item_id: self._quick_pick(iid, value), self.front_end.ui.starts)
+                )
                 self.status = gui.add_markdown(STATUS_TEXT["saved" if item.rating is not None else "idle"])
                 gui.add_markdown("<small>Drag the background to look around, scroll to zoom.</small>")
-                self.back_button = gui.add_button("Back", icon=viser.Icon.ARROW_LEFT, color="gray",
-                                                  disabled=self.index == 0)
+                self.back_button = gui.add_button("Back", icon=viser.Icon.ARROW_LEFT, color="gray", disabled=self.index == 0)
                 self.back_button.on_click(lambda _e: self._go(-1))
                 last = self.index == total - 1
                 self.next_button = gui.add_button(
-                    "Submit ratings" if last else "Next", icon=viser.Icon.CHECK if last else viser.Icon.ARROW_RIGHT,
-                    color="green", disabled=not self._may_continue(),
+                    "Submit ratings" if last else "Next",
+                    icon=viser.Icon.CHECK if last else viser.Icon.ARROW_RIGHT,
+                    color="green",
+                    disabled=not self._may_continue(),
                 )
                 self.next_button.on_click(lambda _e: self._submit() if last else self._go(+1))
             chrome.reveal(self.client)
@@ -356,8 +370,9 @@ class RaterView:
             self.client.scene.reset()
             self.client.gui.reset()
             self.client.gui.add_markdown("**Thank you — your ratings are stored.**")
-        self.messages.show("Thank you!", "All your ratings have been stored. Thank you for taking part!\n\n"
-                          "You can close this tab now.")
+        self.messages.show(
+            "Thank you!", "All your ratings have been stored. Thank you for taking part!\n\nYou can close this tab now."
+        )
 
     def _set_status(self, state: SaveState) -> None:
         if self.closed or self.status is None:

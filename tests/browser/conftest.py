@@ -12,6 +12,9 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import sync_playwright
 
+from server.cli import main
+from sim_scenes.truth import study_sidecar_path
+from tests.browser.dashboard import SIMULATED_PARTICIPANTS, SIMULATED_STUDY, SimulatedStudy
 from tests.kit.driver import CHROMIUM, CONTEXT_OPTIONS, Stack, launch_chromium
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
@@ -22,6 +25,15 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     running = Stack(tmp_path_factory.mktemp("browser-stack"))
     yield running
     running.stop()
+
+
+@pytest.fixture(scope="session")
+def simulated_study(stack: Stack) -> SimulatedStudy:
+    """The dashboard tests' simulated study (tests/browser/dashboard.py), built once per session."""
+    truth = study_sidecar_path(stack.settings.data_dir, SIMULATED_STUDY)
+    study = ["--study", SIMULATED_STUDY, "--participants", str(SIMULATED_PARTICIPANTS), "--seed", "0", "--truth", str(truth)]
+    assert main(["simulate", "--url", stack.api_url, "--key", stack.researcher_key, *study]) == 0
+    return SimulatedStudy(SIMULATED_STUDY, SIMULATED_PARTICIPANTS, truth)
 
 
 @pytest.fixture(scope="session")

@@ -1,16 +1,13 @@
-"""Shared by the dashboard's browser tests: a 75-participant simulated study on the browser
-stack (`simulated_study`, built once per session by `tidysim simulate` through the live REST API,
-its truth sidecar where the server looks for it), signing in, and console errors."""
+"""Shared by the dashboard's browser tests: the 75-participant simulated study of the browser
+stack (built once per session by the `simulated_study` fixture of conftest.py, with `tidysim
+simulate` through the live REST API, its truth sidecar where the server looks for it), signing
+in, and console errors."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 
-import pytest
-
-from server.cli import main
-from sim_scenes.truth import study_sidecar_path
 from tests.kit.driver import Stack
 
 SIMULATED_STUDY = "dash75"
@@ -23,15 +20,6 @@ class SimulatedStudy:
     name: str
     participants: int
     truth: Path
-
-
-@pytest.fixture(scope="session")
-def simulated_study(stack: Stack) -> SimulatedStudy:
-    truth = study_sidecar_path(stack.settings.data_dir, SIMULATED_STUDY)
-    argv = ["simulate", "--url", stack.api_url, "--key", stack.researcher_key, "--study", SIMULATED_STUDY,
-            "--participants", str(SIMULATED_PARTICIPANTS), "--seed", "0", "--truth", str(truth)]
-    assert main(argv) == 0
-    return SimulatedStudy(SIMULATED_STUDY, SIMULATED_PARTICIPANTS, truth)
 
 
 class ConsoleErrors(list):
@@ -58,4 +46,5 @@ def chart_data(page, selector: str) -> list[dict]:
     return page.evaluate(
         "(s) => Chart.getChart(document.querySelector(s)).data.datasets.map(d => "
         "({label: d.label, objectId: d.objectId || null, role: d.role || null, points: d.data.map(p => [p.x, p.y, p.participant || null])}))",
-        selector)
+        selector,
+    )

@@ -13,11 +13,19 @@ from tests.kit.driver import CONTEXT_OPTIONS
 
 pytestmark = pytest.mark.browser
 
+
 # Chromium's mobile emulation: a touch screen, no mouse (pointer: coarse, no fine pointer).
-PHONE = {"viewport": {"width": 390, "height": 844}, "screen": {"width": 390, "height": 844},
-         "is_mobile": True, "has_touch": True}  # fmt: skip
-TABLET = {"viewport": {"width": 768, "height": 1024}, "screen": {"width": 768, "height": 1024},
-          "is_mobile": True, "has_touch": True}  # fmt: skip
+def touch_screen(width: int, height: int) -> dict:
+    return {
+        "viewport": {"width": width, "height": height},
+        "screen": {"width": width, "height": height},
+        "is_mobile": True,
+        "has_touch": True,
+    }
+
+
+PHONE = touch_screen(390, 844)
+TABLET = touch_screen(768, 1024)
 HEADING = "Please use a computer for this study"
 
 
@@ -38,8 +46,12 @@ def device_page(browser) -> Iterator:
 
 @pytest.mark.parametrize("device", [PHONE, TABLET], ids=["phone", "tablet"])
 def test_a_phone_or_tablet_is_asked_for_a_computer_and_never_sees_the_consent(stack, device_page, device) -> None:
-    study = stack.create_study(f"computer-{device['viewport']['width']}", ["abstract_1"], ask_for_computer=True,
-                               consent_text="Please read this consent text.")  # fmt: skip
+    study = stack.create_study(
+        f"computer-{device['viewport']['width']}",
+        ["abstract_1"],
+        ask_for_computer=True,
+        consent_text="Please read this consent text.",
+    )
     page = device_page(device)
     link = f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-phone&STUDY_ID=S1&SESSION_ID=X1"
     page.goto(link)
@@ -54,8 +66,9 @@ def test_a_phone_or_tablet_is_asked_for_a_computer_and_never_sees_the_consent(st
 
 
 def test_a_computer_sees_the_consent_of_a_study_that_asks_for_one(stack, page) -> None:
-    study = stack.create_study("computer-desktop", ["abstract_1"], ask_for_computer=True,
-                               consent_text="Please read this consent text.")  # fmt: skip
+    study = stack.create_study(
+        "computer-desktop", ["abstract_1"], ask_for_computer=True, consent_text="Please read this consent text."
+    )
     page.goto(f"{stack.api_url}/study/{study}?PROLIFIC_PID=P-desk")
     expect(page.get_by_text("Please read this consent text.")).to_be_visible()
     expect(page.get_by_role("button", name="I agree")).to_be_visible()

@@ -28,8 +28,12 @@ def watch(page) -> tuple[dict, list[str]]:
     headers: dict = {}
     errors: list[str] = []
     page.context.add_init_script(RECORD_VIOLATIONS)
-    page.on("response", lambda r: headers.update(r.headers) if "websocket=" in r.url and r.request.resource_type in (
-        "document", "iframe") else None)
+    page.on(
+        "response",
+        lambda r: (
+            headers.update(r.headers) if "websocket=" in r.url and r.request.resource_type in ("document", "iframe") else None
+        ),
+    )
     page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
     return headers, errors
 
@@ -44,8 +48,16 @@ def test_the_3d_app_sends_the_policy_and_works_under_it(stack, page) -> None:
     participant_id = join_study(page, stack, study, "P-csp")
     view = wait_for_scene(page, stack, participant_id, "abstract_1")
     policy = headers.get("content-security-policy", "")
-    for rule in ("object-src 'none'", "base-uri 'none'", "frame-src 'none'", "form-action 'none'", "connect-src 'self'",
-                 f"frame-ancestors 'self' {stack.api_url}", "'strict-dynamic'", "'unsafe-hashes'"):
+    for rule in (
+        "object-src 'none'",
+        "base-uri 'none'",
+        "frame-src 'none'",
+        "form-action 'none'",
+        "connect-src 'self'",
+        f"frame-ancestors 'self' {stack.api_url}",
+        "'strict-dynamic'",
+        "'unsafe-hashes'",
+    ):
         assert rule in policy, (rule, policy)
     assert "'unsafe-inline'" not in policy.split("script-src")[1].split(";")[0]  # scripts: hashes only
     assert headers.get("x-content-type-options") == "nosniff" and headers.get("referrer-policy") == "no-referrer"
@@ -61,12 +73,19 @@ def test_the_3d_app_sends_the_policy_and_works_under_it(stack, page) -> None:
     frame = next(f for f in page.frames if "websocket=" in f.url)
     frame.evaluate("""() => { const d = document.createElement('div');
       d.innerHTML = '<img src="data:," onerror="window.__ran = true">'; document.body.append(d); }""")
-    wait_until(lambda: any(v["directive"] == "script-src-attr" for v in frame.evaluate("() => window.__violations")),
-               what="the injected handler refused")
+    wait_until(
+        lambda: any(v["directive"] == "script-src-attr" for v in frame.evaluate("() => window.__violations")),
+        what="the injected handler refused",
+    )
     assert frame.evaluate("() => window.__ran === undefined")
     frame.evaluate("() => { try { new WebSocket('ws://198.51.100.7:9/'); } catch (e) {} }")
-    wait_until(lambda: any(v["directive"] == "connect-src" and "198.51.100.7" in v["blocked"]
-                           for v in frame.evaluate("() => window.__violations")), what="the websocket refused")
+    wait_until(
+        lambda: any(
+            v["directive"] == "connect-src" and "198.51.100.7" in v["blocked"]
+            for v in frame.evaluate("() => window.__violations")
+        ),
+        what="the websocket refused",
+    )
 
 
 def test_the_dashboard_preview_loads_in_its_frame_and_other_sites_cannot_frame_the_app(stack, page, new_page) -> None:
@@ -75,21 +94,30 @@ def test_the_dashboard_preview_loads_in_its_frame_and_other_sites_cannot_frame_t
     token = {"Authorization": f"Bearer {enrolled['token']}"}
     scene = httpx.get(f"{stack.api_url}/api/participant/scenes/abstract_1", headers=token, timeout=HTTP_TIMEOUT).json()
     first = scene["scene"]["objects"][0]["id"]
-    r = httpx.put(f"{stack.api_url}/api/participant/scenes/abstract_1/draft", headers=token, timeout=HTTP_TIMEOUT,
-                  json={"seq": 1, "placements": [{"object": first, "x": 0.0, "y": 0.0}]})
+    r = httpx.put(
+        f"{stack.api_url}/api/participant/scenes/abstract_1/draft",
+        headers=token,
+        timeout=HTTP_TIMEOUT,
+        json={"seq": 1, "placements": [{"object": first, "x": 0.0, "y": 0.0}]},
+    )
     assert r.status_code == 200, r.text
 
     def preview_url() -> str:
-        r = stack.http.post(f"/api/studies/{study}/participants/{enrolled['participant_id']}/preview", json={"scene": "abstract_1"})
+        r = stack.http.post(
+            f"/api/studies/{study}/participants/{enrolled['participant_id']}/preview", json={"scene": "abstract_1"}
+        )
         assert r.status_code == 201, r.text
         return r.json()["url"]
 
     # As the dashboard embeds it: a sandboxed frame in a page of the REST app's origin.
     headers, errors = watch(page)
     page.goto(f"{stack.api_url}/dashboard")
-    page.evaluate("""(url) => { const f = document.createElement('iframe'); f.id = 'preview';
+    page.evaluate(
+        """(url) => { const f = document.createElement('iframe'); f.id = 'preview';
       f.sandbox = 'allow-scripts allow-same-origin'; f.src = url; f.style = 'width:900px;height:600px';
-      document.body.append(f); }""", preview_url())
+      document.body.append(f); }""",
+        preview_url(),
+    )
     page.frame_locator("#preview").get_by_text("read-only").wait_for(timeout=60_000)
     assert "frame-ancestors" in headers.get("content-security-policy", "")
     assert [e for e in errors if "Content Security Policy" in e] == []
@@ -100,8 +128,9 @@ def test_the_dashboard_preview_loads_in_its_frame_and_other_sites_cannot_frame_t
     other.goto(f"{stack.api_url.replace('127.0.0.1', 'localhost')}/dashboard")
     refusal = 'violates the following Content Security Policy directive: "frame-ancestors'  # "... has been blocked"
     with other.expect_console_message(lambda m: m.type == "error" and refusal in m.text):
-        other.evaluate("(url) => { const f = document.createElement('iframe'); f.src = url; document.body.append(f); }",
-                       f"{stack.ui.url}/")
+        other.evaluate(
+            "(url) => { const f = document.createElement('iframe'); f.src = url; document.body.append(f); }", f"{stack.ui.url}/"
+        )
 
 
 def test_a_link_naming_another_websocket_server_runs_nothing_of_it(stack, new_page) -> None:
@@ -112,8 +141,12 @@ def test_a_link_naming_another_websocket_server_runs_nothing_of_it(stack, new_pa
 
     rogue = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     connected: list[int] = []
-    rogue.on_client_connect(lambda client: (connected.append(client.client_id), client.gui.add_html(
-        '<img alt="" src="data:," onerror="window.__stolen = Object.keys(localStorage).length">')))
+    rogue.on_client_connect(
+        lambda client: (
+            connected.append(client.client_id),
+            client.gui.add_html('<img alt="" src="data:," onerror="window.__stolen = Object.keys(localStorage).length">'),
+        )
+    )
     link = f"{stack.ui.url}/?websocket=ws://127.0.0.1:{rogue.get_port()}/"
     try:
         viser_compat.send_headers(lambda request: {}, stack.ui.get_port())  # as before the policy

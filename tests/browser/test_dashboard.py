@@ -14,7 +14,7 @@ from server import crud
 from server import models as m
 from server.config import Settings
 from server.db import session_scope
-from tests.browser.dashboard import KEY_STORAGE, ConsoleErrors, chart_data, sign_in, simulated_study  # noqa: F401
+from tests.browser.dashboard import KEY_STORAGE, ConsoleErrors, chart_data, sign_in
 from tests.kit.driver import HTTP_TIMEOUT, Stack, wait_until
 
 
@@ -24,16 +24,21 @@ TICK_LABELS = "(s) => Chart.getChart(document.querySelector(s)).scales.x.ticks.m
 
 def table_idle(page) -> bool:
     """The participant table has its rows and no request of Grid.js is under way."""
-    return (page.locator("#participants-table .gridjs-container").count() == 1
-            and page.locator("#participants-table .gridjs-loading").count() == 0)
+    return (
+        page.locator("#participants-table .gridjs-container").count() == 1
+        and page.locator("#participants-table .gridjs-loading").count() == 0
+    )
 
 
 def time_taken(stack: Stack, study: str, participant_id: str) -> str:
     """A participant's time from enrolling to finishing, read from the database and written as
     the dashboard writes it (app.js formatSeconds, of whole milliseconds as JavaScript's Date)."""
     with session_scope(stack.settings) as session:
-        started, finished = session.execute(select(m.ParticipantRow.started_at, m.ParticipantRow.finished_at).join(m.Study)
-                                            .where(m.Study.name == study, m.ParticipantRow.public_id == participant_id)).one()
+        started, finished = session.execute(
+            select(m.ParticipantRow.started_at, m.ParticipantRow.finished_at)
+            .join(m.Study)
+            .where(m.Study.name == study, m.ParticipantRow.public_id == participant_id)
+        ).one()
     if finished is None:
         return "–"
 
@@ -55,12 +60,13 @@ def time_taken(stack: Stack, study: str, participant_id: str) -> str:
 def db_states(stack: Stack, study: str) -> dict[str, str]:
     """participant id -> state, read from the database itself."""
     with session_scope(stack.settings) as session:
-        rows = session.execute(select(m.ParticipantRow.public_id, m.ParticipantRow.state).join(m.Study)
-                               .where(m.Study.name == study)).all()
+        rows = session.execute(
+            select(m.ParticipantRow.public_id, m.ParticipantRow.state).join(m.Study).where(m.Study.name == study)
+        ).all()
     return dict(rows)
 
 
-def test_signed_out_the_dashboard_shows_only_the_sign_in(page, stack: Stack, simulated_study) -> None:  # noqa: F811
+def test_signed_out_the_dashboard_shows_only_the_sign_in(page, stack: Stack, simulated_study) -> None:
     errors = ConsoleErrors(page)
     page.goto(f"{stack.api_url}/")  # the server's own address leads to the dashboard
     page.locator("#sign-in").wait_for()
@@ -87,7 +93,7 @@ def test_signed_out_the_dashboard_shows_only_the_sign_in(page, stack: Stack, sim
     assert [e for e in errors if "401" not in e] == []
 
 
-def test_the_study_overview_equals_the_database_and_refreshes_itself(page, stack: Stack, simulated_study) -> None:  # noqa: F811
+def test_the_study_overview_equals_the_database_and_refreshes_itself(page, stack: Stack, simulated_study) -> None:
     errors = sign_in(page, stack)
     page.locator(f"#studies tr[data-study='{simulated_study.name}'] a").click()
     page.locator("#stat-enrolled b").wait_for()
@@ -96,12 +102,19 @@ def test_the_study_overview_equals_the_database_and_refreshes_itself(page, stack
     assert page.locator("#stat-finished b").inner_text() == str(sum(s == "finished" for s in states.values()))
     with session_scope(stack.settings) as session:
         study = crud.get_study(session, simulated_study.name)
-        submitted = dict(session.execute(
-            select(m.SceneDefinition.scene_id, func.count()).join(m.ArrangementRow, m.ArrangementRow.scene_pk == m.SceneDefinition.id)
-            .join(m.ParticipantRow).where(m.ParticipantRow.study_id == study.id, m.ArrangementRow.state == "submitted")
-            .group_by(m.SceneDefinition.scene_id)).all())
-    shown = {row.get_attribute("data-scene"): int(row.locator("td.submitted").inner_text())
-             for row in page.locator("#scene-stats tbody tr").all()}
+        submitted = dict(
+            session.execute(
+                select(m.SceneDefinition.scene_id, func.count())
+                .join(m.ArrangementRow, m.ArrangementRow.scene_pk == m.SceneDefinition.id)
+                .join(m.ParticipantRow)
+                .where(m.ParticipantRow.study_id == study.id, m.ArrangementRow.state == "submitted")
+                .group_by(m.SceneDefinition.scene_id)
+            ).all()
+        )
+    shown = {
+        row.get_attribute("data-scene"): int(row.locator("td.submitted").inner_text())
+        for row in page.locator("#scene-stats tbody tr").all()
+    }
     assert shown == submitted and len(shown) == 4
     enrolled = chart_data(page, "#enrolment-chart")[0]["points"]
     assert enrolled[0][1] == 0 and enrolled[-1][1] == 75
@@ -118,7 +131,8 @@ def test_the_study_overview_equals_the_database_and_refreshes_itself(page, stack
     stack.create_study("dash-live", ["office"])
     page.goto(f"{stack.api_url}/dashboard#/studies/dash-live")
     page.locator("#stat-enrolled b", has_text="0").wait_for()
-    assert httpx.post(f"{stack.api_url}/api/studies/dash-live/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT).status_code == 201
+    response = httpx.post(f"{stack.api_url}/api/studies/dash-live/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT)
+    assert response.status_code == 201
     page.locator("#stat-enrolled b", has_text="1").wait_for(timeout=60_000)  # a poll or two, slow when busy
     page.get_by_role("button", name="Close enrolment").click()
     page.locator("#study-status", has_text="closed").wait_for()
@@ -146,7 +160,11 @@ def test_a_study_is_created_and_edited_with_catalogue_scenes(page, stack: Stack)
     page.get_by_role("button", name="Create study").click()
     page.locator("#stat-enrolled").wait_for()
     stored = stack.http.get("/api/studies/dash-form").json()
-    assert (stored["title"], stored["scenes"], stored["completion_code"]) == ("Made in the dashboard", ["dining", "office"], "DASH42")
+    assert (stored["title"], stored["scenes"], stored["completion_code"]) == (
+        "Made in the dashboard",
+        ["dining", "office"],
+        "DASH42",
+    )
     assert stored["ask_for_computer"] is True
     page.get_by_role("link", name="Edit study").click()
     page.fill("#f-title", "Renamed")
@@ -160,26 +178,33 @@ def test_a_study_is_created_and_edited_with_catalogue_scenes(page, stack: Stack)
     page.get_by_role("button", name="Save").click()
     page.locator("#stat-enrolled").wait_for()
     stored = stack.http.get("/api/studies/dash-form").json()
-    assert (stored["title"], stored["scenes"]) == ("Renamed", ["office"]) and stored["redirect_url"].startswith("https://app.prolific.com/")
+    assert (stored["title"], stored["scenes"]) == ("Renamed", ["office"]) and stored["redirect_url"].startswith(
+        "https://app.prolific.com/"
+    )
     assert stored["ask_for_computer"] is False
     assert [e for e in errors if "422" not in e] == []
 
 
-def test_the_participant_table_pages_and_searches_as_the_database_says(page, stack: Stack, simulated_study) -> None:  # noqa: F811
+def test_the_participant_table_pages_and_searches_as_the_database_says(page, stack: Stack, simulated_study) -> None:
     errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/participants")
     states = db_states(stack, simulated_study.name)
     page.locator("#participants-total", has_text=f"{len(states)} matching").wait_for()
 
     def rows() -> dict[str, str]:
         cells = page.locator("#participants-table tbody tr").all()
-        return {row.locator("td").nth(1).inner_text(): row.locator("td").nth(3).inner_text() for row in cells
-                if row.locator("td").count() > 3}  # not Grid.js's one-cell "no records" row
+        return {
+            row.locator("td").nth(1).inner_text(): row.locator("td").nth(3).inner_text()
+            for row in cells
+            if row.locator("td").count() > 3  # not Grid.js's one-cell "no records" row
+        }
 
     first = rows()
     assert len(first) == 25 and all(states[pid] == state for pid, state in first.items())
     # Time taken: enrolling to finishing, as the database has them ('–' until finished).
-    taken = {row.locator("td").nth(1).inner_text(): row.locator("td").nth(7).inner_text()
-             for row in page.locator("#participants-table tbody tr").all()}
+    taken = {
+        row.locator("td").nth(1).inner_text(): row.locator("td").nth(7).inner_text()
+        for row in page.locator("#participants-table tbody tr").all()
+    }
     assert taken == {pid: time_taken(stack, simulated_study.name, pid) for pid in first}
     wait_until(lambda: table_idle(page), what="the table loaded")  # as a person waits before paging on
     page.get_by_role("button", name="Next").click()
@@ -192,14 +217,18 @@ def test_the_participant_table_pages_and_searches_as_the_database_says(page, sta
         wanted = {pid for pid, s in states.items() if s == state}
         page.select_option("#state-filter", state)
         page.locator("#participants-total", has_text=f"{len(wanted)} matching").wait_for()
-        wait_until(lambda wanted=wanted: set(rows()) <= wanted and len(rows()) == min(len(wanted), 25),
-                   what=lambda state=state: f"the {state} participants: {rows()}")
+        wait_until(
+            lambda wanted=wanted: set(rows()) <= wanted and len(rows()) == min(len(wanted), 25),
+            what=lambda state=state: f"the {state} participants: {rows()}",
+        )
         assert set(rows().values()) <= {state}
         if len(wanted) > 25:
             wait_until(lambda: table_idle(page), what="the table loaded")
             page.get_by_role("button", name="Next").click()
-            wait_until(lambda wanted=wanted: len(rows()) == min(len(wanted) - 25, 25) and set(rows()) <= wanted,
-                       what="the second page of the filter")
+            wait_until(
+                lambda wanted=wanted: len(rows()) == min(len(wanted) - 25, 25) and set(rows()) <= wanted,
+                what="the second page of the filter",
+            )
     page.select_option("#state-filter", "")
     page.locator("#participants-total", has_text=f"{len(states)} matching").wait_for()
     page.fill(".gridjs-search-input", "sim-0007")
@@ -209,7 +238,7 @@ def test_the_participant_table_pages_and_searches_as_the_database_says(page, sta
     assert errors == []
 
 
-def test_a_participants_arrangements_plots_and_3d_view(page, stack: Stack, simulated_study) -> None:  # noqa: F811
+def test_a_participants_arrangements_plots_and_3d_view(page, stack: Stack, simulated_study) -> None:
     participant = stack.http.get(f"/api/studies/{simulated_study.name}/participants", params={"q": "sim-0003"}).json()[0]
     detail = stack.http.get(f"/api/studies/{simulated_study.name}/participants/{participant['participant_id']}").json()
     errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/participants")
@@ -237,8 +266,11 @@ def test_a_participants_arrangements_plots_and_3d_view(page, stack: Stack, simul
 
 def test_a_resume_link_from_a_participants_page_resumes_them_elsewhere(page, new_page, stack: Stack) -> None:
     stack.create_study("dash-resume", ["abstract_1"])
-    enrolled = httpx.post(f"{stack.api_url}/api/studies/dash-resume/enrol", json={"consent": True, "external_id": "P-new-phone"},
-                          timeout=HTTP_TIMEOUT).json()
+    enrolled = httpx.post(
+        f"{stack.api_url}/api/studies/dash-resume/enrol",
+        json={"consent": True, "external_id": "P-new-phone"},
+        timeout=HTTP_TIMEOUT,
+    ).json()
     errors = sign_in(page, stack, hash_=f"#/studies/dash-resume/participants/{enrolled['participant_id']}")
     page.get_by_role("button", name="Resume link").click()
     link = page.locator("#resume-link-url").inner_text()
@@ -261,18 +293,22 @@ def test_a_resume_link_from_a_participants_page_resumes_them_elsewhere(page, new
     assert errors == []
 
 
-def test_the_table_sorts_as_the_database_and_exports_the_ticked(page, stack: Stack, simulated_study, tmp_path) -> None:  # noqa: F811
+def test_the_table_sorts_as_the_database_and_exports_the_ticked(page, stack: Stack, simulated_study, tmp_path) -> None:
     errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/participants")
     page.locator("#participants-total", has_text=f"{simulated_study.participants} matching").wait_for()
 
     def shown() -> list[str]:
-        return [row.locator("td").nth(1).inner_text() for row in page.locator("#participants-table tbody tr").all()
-                if row.locator("td").count() > 3]
+        return [
+            row.locator("td").nth(1).inner_text()
+            for row in page.locator("#participants-table tbody tr").all()
+            if row.locator("td").count() > 3
+        ]
 
     def in_order(sort: str, order: str) -> list[str]:
         """The first page in the database's order (ORDER BY on the column: tests/server/test_dashboard_api.py)."""
-        rows = stack.http.get(f"/api/studies/{simulated_study.name}/participants",
-                              params={"sort": sort, "order": order, "limit": 25}).json()
+        rows = stack.http.get(
+            f"/api/studies/{simulated_study.name}/participants", params={"sort": sort, "order": order, "limit": 25}
+        ).json()
         return [p["participant_id"] for p in rows]
 
     enrolment = shown()
@@ -312,7 +348,8 @@ def test_the_table_sorts_as_the_database_and_exports_the_ticked(page, stack: Sta
 
 def test_try_the_study_opens_a_test_run_marked_and_left_out(page, stack: Stack) -> None:
     stack.create_study("dash-try", ["office"], consent_text="We keep your arrangements.")
-    assert httpx.post(f"{stack.api_url}/api/studies/dash-try/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT).status_code == 201
+    response = httpx.post(f"{stack.api_url}/api/studies/dash-try/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT)
+    assert response.status_code == 201
     errors = sign_in(page, stack, hash_="#/studies/dash-try")
     page.locator("#stat-enrolled b", has_text="1").wait_for()
     expect(page.locator("#consent-current")).to_contain_text("version 1")
@@ -349,8 +386,13 @@ def test_try_the_study_opens_a_test_run_marked_and_left_out(page, stack: Stack) 
     auth = {"Authorization": f"Bearer {token}"}
     scene = httpx.get(f"{stack.api_url}/api/participant/scenes/next", headers=auth, timeout=HTTP_TIMEOUT).json()["scene"]
     placements = [{"object": o["id"], "x": 0.0, "y": 0.0} for o in scene["objects"]]
-    assert httpx.post(f"{stack.api_url}/api/participant/scenes/office/submit", json={"seq": 1, "placements": placements},
-                      headers=auth, timeout=HTTP_TIMEOUT).status_code == 200  # fmt: skip
+    response = httpx.post(
+        f"{stack.api_url}/api/participant/scenes/office/submit",
+        json={"seq": 1, "placements": placements},
+        headers=auth,
+        timeout=HTTP_TIMEOUT,
+    )
+    assert response.status_code == 200
     page.goto(f"{stack.api_url}/dashboard#/studies/dash-try/scenes/office")
     page.locator("#overlay-caption", has_text="0 participants").wait_for()
     page.check("#include-test-runs")
@@ -442,12 +484,14 @@ def test_an_admin_key_makes_scopes_and_revokes_keys(page, new_page, stack: Stack
     as_holder = {"Authorization": f"Bearer {secret}"}
     names = [s["name"] for s in httpx.get(f"{stack.api_url}/api/studies", headers=as_holder, timeout=HTTP_TIMEOUT).json()]
     assert names == ["dash-keys-two"]
-    assert not page.locator("#keys tbody tr", has=page.locator(".badge", has_text="this key")).get_by_role(
-        "button", name="Change reach").count()  # the signed-in key cannot change its own reach
+    # the signed-in key cannot change its own reach
+    own_row = page.locator("#keys tbody tr", has=page.locator(".badge", has_text="this key"))
+    assert not own_row.get_by_role("button", name="Change reach").count()
     # Revoked (after asking): refused by the API, and its holder's dashboard signs out.
     row.get_by_role("button", name="Revoke").click()
     page.locator("#confirm-revoke").get_by_role("button", name="Cancel").click()
-    assert httpx.get(f"{stack.api_url}/api/studies", headers={"Authorization": f"Bearer {secret}"}, timeout=HTTP_TIMEOUT).status_code == 200
+    response = httpx.get(f"{stack.api_url}/api/studies", headers={"Authorization": f"Bearer {secret}"}, timeout=HTTP_TIMEOUT)
+    assert response.status_code == 200
     row.get_by_role("button", name="Revoke").click()
     page.locator("#confirm-revoke").get_by_role("button", name="Revoke").click()
     expect(row).to_contain_text("revoked")
@@ -467,8 +511,10 @@ def test_a_consent_edited_in_the_dashboard_is_a_new_version_in_the_export(page, 
     page.fill("#f-consent_text", "We keep your arrangements and your Prolific id.")
     page.get_by_role("button", name="Save").click()
     page.locator("#consent-current", has_text="version 2").wait_for()
-    agreed = {row.get_attribute("data-version"): row.locator("td").nth(2).inner_text()
-              for row in page.locator("#consent-versions tbody tr").all()}
+    agreed = {
+        row.get_attribute("data-version"): row.locator("td").nth(2).inner_text()
+        for row in page.locator("#consent-versions tbody tr").all()
+    }
     assert agreed == {"1": "1", "2": "0"}
     second = httpx.post(f"{stack.api_url}/api/studies/dash-consent/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT).json()
     page.goto(f"{stack.api_url}/dashboard#/studies/dash-consent/data")
@@ -478,15 +524,26 @@ def test_a_consent_edited_in_the_dashboard_is_a_new_version_in_the_export(page, 
     download.value.save_as(saved)
     exported = json.loads(saved.read_text())
     assert [(c["version"], c["text"]) for c in exported["study"]["consent_versions"]] == [
-        (1, "We keep your arrangements."), (2, "We keep your arrangements and your Prolific id.")]
-    assert {p["id"]: p["consent_version"] for p in exported["participants"]} == {first["participant_id"]: 1, second["participant_id"]: 2}
+        (1, "We keep your arrangements."),
+        (2, "We keep your arrangements and your Prolific id."),
+    ]
+    assert {p["id"]: p["consent_version"] for p in exported["participants"]} == {
+        first["participant_id"]: 1,
+        second["participant_id"]: 2,
+    }
     assert errors == []
 
 
 def test_ticked_participants_are_deleted_together_after_asking(page, stack: Stack) -> None:
     stack.create_study("dash-bulk", ["office"])
-    enrolled = [httpx.post(f"{stack.api_url}/api/studies/dash-bulk/enrol", json={"consent": True, "external_id": f"P-bulk-{i}"},
-                           timeout=HTTP_TIMEOUT).json() for i in range(3)]
+    enrolled = [
+        httpx.post(
+            f"{stack.api_url}/api/studies/dash-bulk/enrol",
+            json={"consent": True, "external_id": f"P-bulk-{i}"},
+            timeout=HTTP_TIMEOUT,
+        ).json()
+        for i in range(3)
+    ]
     errors = sign_in(page, stack, hash_="#/studies/dash-bulk/participants")
     page.locator("#participants-total", has_text="3 matching").wait_for()
     doomed = [enrolled[0]["participant_id"], enrolled[2]["participant_id"]]
@@ -504,8 +561,10 @@ def test_ticked_participants_are_deleted_together_after_asking(page, stack: Stac
     page.locator("#participants-total", has_text="1 matching").wait_for()
     assert [p["participant_id"] for p in stack.participants("dash-bulk")] == [enrolled[1]["participant_id"]]
     for gone in (enrolled[0], enrolled[2]):
-        assert httpx.get(f"{stack.api_url}/api/participant/me", headers={"Authorization": f"Bearer {gone['token']}"},
-                         timeout=HTTP_TIMEOUT).status_code == 401
+        response = httpx.get(
+            f"{stack.api_url}/api/participant/me", headers={"Authorization": f"Bearer {gone['token']}"}, timeout=HTTP_TIMEOUT
+        )
+        assert response.status_code == 401
     expect(delete).to_be_disabled()
     assert errors == []
 
@@ -521,20 +580,33 @@ def test_deleting_a_participant_asks_first_and_deletes_everywhere(page, stack: S
     page.locator("#confirm-delete").get_by_role("button", name="Delete").click()
     page.locator("#participants-total", has_text="0 matching").wait_for()
     assert stack.participants("dash-delete") == []
-    assert httpx.get(f"{stack.api_url}/api/participant/me", headers={"Authorization": f"Bearer {enrolled['token']}"},
-                     timeout=HTTP_TIMEOUT).status_code == 401
+    response = httpx.get(
+        f"{stack.api_url}/api/participant/me", headers={"Authorization": f"Bearer {enrolled['token']}"}, timeout=HTTP_TIMEOUT
+    )
+    assert response.status_code == 401
     assert errors == []
 
 
-def test_a_scenes_overlay_has_a_point_per_participant_per_object(page, stack: Stack, simulated_study) -> None:  # noqa: F811
+def test_a_scenes_overlay_has_a_point_per_participant_per_object(page, stack: Stack, simulated_study) -> None:
     errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/scenes/office")
     page.locator("#mean-table tr[data-object]").first.wait_for()
     with session_scope(stack.settings) as session:
         study = crud.get_study(session, simulated_study.name)
-        placed = dict(session.execute(
-            select(m.PlacementRow.object_id, func.count()).join(m.ArrangementRow).join(m.ParticipantRow).join(m.SceneDefinition, m.ArrangementRow.scene_pk == m.SceneDefinition.id)
-            .where(m.ParticipantRow.study_id == study.id, m.SceneDefinition.scene_id == "office", m.ArrangementRow.state == "submitted", m.PlacementRow.placed.is_(True))
-            .group_by(m.PlacementRow.object_id)).all())
+        placed = dict(
+            session.execute(
+                select(m.PlacementRow.object_id, func.count())
+                .join(m.ArrangementRow)
+                .join(m.ParticipantRow)
+                .join(m.SceneDefinition, m.ArrangementRow.scene_pk == m.SceneDefinition.id)
+                .where(
+                    m.ParticipantRow.study_id == study.id,
+                    m.SceneDefinition.scene_id == "office",
+                    m.ArrangementRow.state == "submitted",
+                    m.PlacementRow.placed.is_(True),
+                )
+                .group_by(m.PlacementRow.object_id)
+            ).all()
+        )
     datasets = chart_data(page, "#overlay-chart")
     objects = [d for d in datasets if d["role"] is None]
     ideals = [d for d in datasets if d["role"] == "ideal"]
@@ -546,7 +618,7 @@ def test_a_scenes_overlay_has_a_point_per_participant_per_object(page, stack: St
     assert errors == []
 
 
-def test_the_data_page_exports_imports_and_shows_the_audit_log(page, stack: Stack, simulated_study, tmp_path) -> None:  # noqa: F811
+def test_the_data_page_exports_imports_and_shows_the_audit_log(page, stack: Stack, simulated_study, tmp_path) -> None:
     errors = sign_in(page, stack, hash_=f"#/studies/{simulated_study.name}/data")
     with page.expect_download() as download:
         page.get_by_role("button", name="Export JSON").click()
@@ -558,7 +630,9 @@ def test_the_data_page_exports_imports_and_shows_the_audit_log(page, stack: Stac
         page.get_by_role("button", name="Export CSV").click()
     csv = tmp_path / "dash75.csv"
     download.value.save_as(csv)
-    assert len(csv.read_text().splitlines()) == 1 + sum(len(a["placements"]) for p in dataset["participants"] for a in p["arrangements"])
+    assert len(csv.read_text().splitlines()) == 1 + sum(
+        len(a["placements"]) for p in dataset["participants"] for a in p["arrangements"]
+    )
     page.locator("#audit-log td", has_text="export_csv").first.wait_for()
     # The whole study, over the body cap of other requests (an import with a researcher key may
     # be larger), as if from another server: other participant ids.
@@ -575,7 +649,8 @@ def test_the_data_page_exports_imports_and_shows_the_audit_log(page, stack: Stac
     page.fill("#import-study", "dash-imported")
     stack.create_study("dash-small", ["office"])
     for _ in range(2):
-        assert httpx.post(f"{stack.api_url}/api/studies/dash-small/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT).status_code == 201
+        response = httpx.post(f"{stack.api_url}/api/studies/dash-small/enrol", json={"consent": True}, timeout=HTTP_TIMEOUT)
+        assert response.status_code == 201
     other_server = stack.export("dash-small")  # as if from another server: other participant ids
     for i, participant in enumerate(other_server["participants"]):
         participant["id"] = f"p_elsewhere{i:03d}"
@@ -586,8 +661,9 @@ def test_the_data_page_exports_imports_and_shows_the_audit_log(page, stack: Stac
     page.locator("#import-result", has_text="Imported 2 participants").wait_for(timeout=60_000)
     assert len(stack.participants("dash-imported")) == 2
     # The same file again: the API refuses it (409), and the page says what the API said.
-    refusal = stack.http.post("/api/studies/dash-imported/import", content=small.read_bytes(),
-                              headers={"Content-Type": "application/json"})
+    refusal = stack.http.post(
+        "/api/studies/dash-imported/import", content=small.read_bytes(), headers={"Content-Type": "application/json"}
+    )
     assert refusal.status_code == 409, refusal.text
     detail = refusal.json()["detail"]
     page.get_by_role("button", name="Import dataset").click()
@@ -595,7 +671,7 @@ def test_the_data_page_exports_imports_and_shows_the_audit_log(page, stack: Stac
     assert [e for e in errors if "409" not in e and "413" not in e] == []
 
 
-def test_a_scoped_key_sees_only_its_study(page, stack: Stack, simulated_study) -> None:  # noqa: F811
+def test_a_scoped_key_sees_only_its_study(page, stack: Stack, simulated_study) -> None:
     stack.create_study("dash-scoped", ["office"])
     with session_scope(stack.settings) as session:
         scoped = crud.create_api_key(session, "scoped", ["dash-scoped"])

@@ -30,8 +30,12 @@ def study(tmp_path_factory) -> Iterator[ms.ModelStudy]:
     url = f"sqlite:///{tmp / 'tidysim.db'}"
     upgrade(url)
     settings = Settings(database_url=url, data_dir=tmp / "data", enrol_rate_per_minute=100_000, auto_upgrade=False)
-    env = {**os.environ, "TIDYSIM_DATABASE_URL": url, "TIDYSIM_DATA_DIR": str(settings.data_dir),
-           "PYTHONPATH": str(Path(__file__).resolve().parents[2])}  # fmt: skip
+    env = {
+        **os.environ,
+        "TIDYSIM_DATABASE_URL": url,
+        "TIDYSIM_DATA_DIR": str(settings.data_dir),
+        "PYTHONPATH": str(Path(__file__).resolve().parents[2]),
+    }
     built = ms.ModelStudy(settings, env)
     built.cli("simulate", "--study", STUDY, "--scenes", "dining,office", "--participants", "8", "--seed", "3")
     fit = ["models", "fit", "--study", STUDY, "--method", "NeatNet", "--epochs", "20", "--test", "1"]

@@ -151,24 +151,35 @@ def test_rating_results_equal_the_cli(study: ms.ModelStudy, rest: httpx.Client, 
     expect(page.locator("#rater-progress tbody tr")).to_have_count(len(listed["raters"]))
     for rater in listed["raters"]:
         expect(page.locator(f'#rater-progress tr[data-rater="{rater["rater_id"]}"]')).to_contain_text(
-            f"{rater['rated']} / {rater['items']}")
+            f"{rater['rated']} / {rater['items']}"
+        )
     results = study.results()  # tidysim ratings results --format json
     assert results["cells"], "the simulated raters rated"
     page.locator("table.results").first.wait_for()
     cells = page.locator("table.results td[data-scene]")
     expect(cells.filter(has_not_text="---")).to_have_count(len(results["cells"]))
     for cell in results["cells"]:
-        shown = page.locator(f'table.results[data-experiment="{cell["experiment"]}"] tr[data-method="{cell["method"]}"] '
-                             f'td[data-scene="{cell["scene"]}"]')
+        shown = page.locator(
+            f'table.results[data-experiment="{cell["experiment"]}"] tr[data-method="{cell["method"]}"] '
+            f'td[data-scene="{cell["scene"]}"]'
+        )
         # one rating has no sd: never "± 0.00"
-        expect(shown).to_have_text(f"{cell['mean']:.2f} ± {cell['sd']:.2f}" if cell["n"] > 1 else f"{cell['mean']:.2f} (one rating)")
+        expect(shown).to_have_text(
+            f"{cell['mean']:.2f} ± {cell['sd']:.2f}" if cell["n"] > 1 else f"{cell['mean']:.2f} (one rating)"
+        )
     # the bar chart of each experiment: a bar per method and scene at the mean
     for experiment in dict.fromkeys(c["experiment"] for c in results["cells"]):
-        chart = wait_until(lambda: page.evaluate(BARS, f'.experiment:has(table[data-experiment="{experiment}"]) canvas'),
-                           what=f"the {experiment} chart")  # fmt: skip
+        chart = wait_until(
+            lambda: page.evaluate(BARS, f'.experiment:has(table[data-experiment="{experiment}"]) canvas'),
+            what=f"the {experiment} chart",
+        )
         expected = {(c["method"], c["scene"]): c["mean"] for c in results["cells"] if c["experiment"] == experiment}
-        drawn = {(b["method"], scene): mean for b in chart["bars"] for scene, mean in zip(chart["scenes"], b["means"])
-                 if mean is not None}  # fmt: skip
+        drawn = {
+            (b["method"], scene): mean
+            for b in chart["bars"]
+            for scene, mean in zip(chart["scenes"], b["means"])
+            if mean is not None
+        }
         assert drawn == pytest.approx(expected)
 
     with page.expect_download() as download:

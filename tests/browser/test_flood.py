@@ -42,7 +42,10 @@ def test_first_scene_loads_with_200_silent_sockets_open(stack, page) -> None:
             wait_until(lambda: guard.closed >= 200 - 64, what="the flood capped")
             assert guard.waiting <= 64
             assert guard.waiting_from(ONE_ATTACKER) <= 8
-            speaking = lambda: [v for v in list(stack.study_ui.views.values()) if v.participant_id is None]  # noqa: E731
+
+            def speaking() -> list:
+                return [v for v in list(stack.study_ui.views.values()) if v.participant_id is None]
+
             wait_until(lambda: len(speaking()) >= 8, what="the silent tabs' views started")
             assert threads_waiting_on_a_browser() == 0
 

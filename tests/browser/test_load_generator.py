@@ -68,11 +68,14 @@ def browser_participant(stack, page, study: str) -> tuple[str, str]:
     select_object(page, view, mover)
     for turn in range(1, TURNS + 1):
         ui(page).get_by_role("button", name="Rotate left 15°").click()
-        wait_until(lambda t=turn: angle_difference(view.editor.layout.poses[mover].yaw, math.radians(15 * t)) < 1e-6,
-                   what=f"turn {turn}")
+        wait_until(
+            lambda t=turn: angle_difference(view.editor.layout.poses[mover].yaw, math.radians(15 * t)) < 1e-6, what=f"turn {turn}"
+        )
     rotate_with_ring(page, view, mover, RING_DEGREES)
-    wait_until(lambda: angle_difference(view.editor.layout.poses[mover].yaw, math.radians(15 * TURNS + RING_DEGREES)) < math.radians(8),
-               what=f"{mover} turned with the ring")
+    wait_until(
+        lambda: angle_difference(view.editor.layout.poses[mover].yaw, math.radians(15 * TURNS + RING_DEGREES)) < math.radians(8),
+        what=f"{mover} turned with the ring",
+    )
     wait_until(lambda: saved_on_server(view), what="autosave of scene 1")
     ui(page).get_by_role("button", name="Next scene").click()
     view = wait_for_scene(page, stack, participant_id, SCENES[1])
@@ -94,8 +97,9 @@ async def generated_participant(ws_url: str, mover: str) -> viser_load.ViserTab:
         await tab.click("Rotate left 15°")
         await tab.until(lambda t=turn: angle_difference(tab.pose(mover)[2], math.radians(15 * t)) < 1e-6, what=f"turn {turn}")
     await tab.turn_ring(mover, RING_DEGREES)
-    await tab.until(lambda: tab.all_saved and tab.button("Next scene") and not tab.button("Next scene").get("disabled"),
-                    what="scene 1 saved")
+    await tab.until(
+        lambda: tab.all_saved and tab.button("Next scene") and not tab.button("Next scene").get("disabled"), what="scene 1 saved"
+    )
     assert await viser_load.next_scene(tab)
     await viser_load.place_all(tab)
     assert await viser_load.next_scene(tab)  # Finish: the panel says everything is stored

@@ -41,8 +41,9 @@ DEVELOPER_UI_JS = """() => {
 
 
 def frame(page):
-    return wait_until(lambda: page.main_frame.child_frames[0] if page.main_frame.child_frames else None,
-                      what="the 3D app's frame")
+    return wait_until(
+        lambda: page.main_frame.child_frames[0] if page.main_frame.child_frames else None, what="the 3D app's frame"
+    )
 
 
 def loading_shown(page) -> bool:
@@ -106,8 +107,10 @@ def test_a_whole_scene_placed_moved_and_turned_by_keyboard_only(stack, page) -> 
     for object_id in view.editor.scene.object_ids:
         tab_to(page, view.editor.scene.object(object_id).label)
         page.keyboard.press("Enter")
-        wait_until(lambda: object_id in view.editor.layout.poses and view.editor.selected == object_id,
-                   what=f"{object_id} placed and selected")
+        wait_until(
+            lambda: object_id in view.editor.layout.poses and view.editor.selected == object_id,
+            what=f"{object_id} placed and selected",
+        )
     # N cycles the selection; arrows move by the documented steps; Q / E turn by 15 degrees.
     while view.editor.selected != first:
         before = view.editor.selected
@@ -120,16 +123,25 @@ def test_a_whole_scene_placed_moved_and_turned_by_keyboard_only(stack, page) -> 
 
     x, y, yaw = pose()
     # At a person's pace: each key's effect is on screen before the next key.
-    for key, (dx, dy, dyaw) in [("ArrowRight", (chrome.MOVE_STEP, 0, 0)), ("ArrowRight", (chrome.MOVE_STEP, 0, 0)),
-                                ("Shift+ArrowUp", (0, chrome.FINE_STEP, 0)), ("KeyQ", (0, 0, chrome.ROTATE_STEP))]:
+    for key, (dx, dy, dyaw) in [
+        ("ArrowRight", (chrome.MOVE_STEP, 0, 0)),
+        ("ArrowRight", (chrome.MOVE_STEP, 0, 0)),
+        ("Shift+ArrowUp", (0, chrome.FINE_STEP, 0)),
+        ("KeyQ", (0, 0, chrome.ROTATE_STEP)),
+    ]:
         x, y, yaw = x + dx, y + dy, yaw + dyaw
         page.keyboard.press(key)
-        wait_until(lambda expected=(x, y, yaw): np.allclose(pose(), expected, atol=1e-6),
-                   what=lambda expected=(x, y, yaw), key=key: f"{key}: {pose()} != {expected}")
+        wait_until(
+            lambda expected=(x, y, yaw): np.allclose(pose(), expected, atol=1e-6),
+            what=lambda expected=(x, y, yaw), key=key: f"{key}: {pose()} != {expected}",
+        )
     assert camera_settled(view), "the keys moved the object, not the camera"
     # Pushed towards the front edge, the object stops there and the panel says why.
-    (_, _), (y_min, _) = translation_limits((view.editor.scene.surface.width, view.editor.scene.surface.depth),
-                                            view.editor.scene.object(first).size[:2], view.editor.layout.poses[first].yaw)
+    (_, _), (y_min, _) = translation_limits(
+        (view.editor.scene.surface.width, view.editor.scene.surface.depth),
+        view.editor.scene.object(first).size[:2],
+        view.editor.layout.poses[first].yaw,
+    )
     while pose()[1] > y_min + 1e-9:
         before = pose()[1]
         page.keyboard.press("ArrowDown")
@@ -188,8 +200,13 @@ def test_drops_land_where_the_pointer_meets_the_table(stack, page, camera: str) 
     aim_camera()
     size = view.editor.scene.object("plate").size
     (x0, x1), (y0, y1) = translation_limits((view.editor.scene.surface.width, view.editor.scene.surface.depth), size[:2], 0.0)
-    targets = {"front left": (0.5 * x0, 0.5 * y0), "front right": (0.5 * x1, 0.5 * y0),
-               "back left": (0.5 * x0, 0.5 * y1), "back right": (0.5 * x1, 0.5 * y1), "far edge": (0.0, y1 - 0.01)}
+    targets = {
+        "front left": (0.5 * x0, 0.5 * y0),
+        "front right": (0.5 * x1, 0.5 * y0),
+        "back left": (0.5 * x0, 0.5 * y1),
+        "back right": (0.5 * x1, 0.5 * y1),
+        "far edge": (0.0, y1 - 0.01),
+    }
     for name, (tx, ty) in targets.items():
         for attempt in range(3):
             pose, seen = view.editor.layout.poses["plate"], reported_camera(view)

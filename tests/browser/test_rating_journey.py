@@ -33,13 +33,13 @@ def rating_round(stack, tmp_path_factory) -> dict:
 
     work = tmp_path_factory.mktemp("rating-journey")
     dataset, _ = simulate_dataset(STUDY, ["dining"], 6, seed=3)
-    method, split = fit_method(dataset, "NeatNet", ["dining"], n_test=2, seed=0, epochs=3, work_dir=work,
-                               overrides={"lr": 0.02})  # fmt: skip
+    method, split = fit_method(dataset, "NeatNet", ["dining"], n_test=2, seed=0, epochs=3, work_dir=work, overrides={"lr": 0.02})
     save_method(method, work / "neatnet.pt")
     with session_scope(stack.settings) as session:
         datasets.import_dataset(session, dataset)
-        model_registry.register_version(session, crud.get_study(session, STUDY), work / "neatnet.pt",
-                                        stack.settings.data_dir / "models", activate=True)  # fmt: skip
+        model_registry.register_version(
+            session, crud.get_study(session, STUDY), work / "neatnet.pt", stack.settings.data_dir / "models", activate=True
+        )
     body = {"name": "journey", "participants": split.test_ids[:1], "experiments": ["known-scene"]}
     # Generated in a background process at the lowest CPU priority (SCHED_IDLE, server/jobs.py),
     # which a busy machine serves last: minutes, within the suite's 600 s per test.
@@ -65,16 +65,20 @@ def contents(page) -> str:
 
 
 def stored_ratings(stack, token: str) -> list[float | None]:
-    items = httpx.get(f"{stack.api_url}/api/rater/items", headers={"Authorization": f"Bearer {token}"},
-                      timeout=HTTP_TIMEOUT).json()["items"]
+    items = httpx.get(
+        f"{stack.api_url}/api/rater/items", headers={"Authorization": f"Bearer {token}"}, timeout=HTTP_TIMEOUT
+    ).json()["items"]
     return [i["rating"] for i in items]
 
 
 def live_view(stack, old=None):
     """The rater's tab as the server sees it, once its first arrangement is shown."""
     front_end = stack.study_ui.rating
-    return wait_until(lambda: (v := front_end.newest_view()) is not None and v is not old and v.slider is not None and v,
-                      timeout=60, what="the rater's 3D view")
+    return wait_until(
+        lambda: (v := front_end.newest_view()) is not None and v is not old and v.slider is not None and v,
+        timeout=60,
+        what="the rater's 3D view",
+    )
 
 
 # The slider's number box: its value, whether its text is drawn (not transparent), and what is
@@ -100,6 +104,7 @@ def steady_box(locator) -> dict:
     def settled() -> bool:
         boxes.append(locator.bounding_box())
         return boxes[-1] is not None and boxes[-1] == boxes[-2]
+
     wait_until(settled, interval=0.2, what="the slider to stop moving")
     return boxes[-1]
 
@@ -196,15 +201,19 @@ def test_rater_journey(stack, page, rating_round: dict) -> None:
     ui(page).get_by_role("button", name="Back").click()
     expect(ui(page).get_by_text("Arrangement 2 of 5")).to_be_visible()
     assert slider_value(page) == given[1]
-    given[1] = rate_current(page, stack, view, 1, lambda: (ui(page).get_by_role("slider").focus(),
-                                                           page.keyboard.press("ArrowLeft"),
-                                                           page.keyboard.press("ArrowLeft")), token)
+    given[1] = rate_current(
+        page,
+        stack,
+        view,
+        1,
+        lambda: (ui(page).get_by_role("slider").focus(), page.keyboard.press("ArrowLeft"), page.keyboard.press("ArrowLeft")),
+        token,
+    )
     assert given[1] == 2.5
     ui(page).get_by_role("button", name="Next").click()
 
     # 5 (or any value) in one action: one click on a number, or one digit key.
-    given.append(rate_current(page, stack, view, 2, lambda: ui(page).get_by_role("button", name="5", exact=True).click(),
-                              token))
+    given.append(rate_current(page, stack, view, 2, lambda: ui(page).get_by_role("button", name="5", exact=True).click(), token))
     assert given[2] == 5.0
     ui(page).get_by_role("button", name="Next").click()
     given.append(rate_current(page, stack, view, 3, lambda: page.keyboard.press("Digit7"), token))

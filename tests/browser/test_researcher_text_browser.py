@@ -29,7 +29,7 @@ from tests.kit.driver import (
 pytestmark = pytest.mark.browser
 
 PAYLOADS = (
-    '<iframe srcdoc="<script>parent.__pwned = \'srcdoc\'</script>"></iframe> '
+    "<iframe srcdoc=\"<script>parent.__pwned = 'srcdoc'</script>\"></iframe> "
     "<img src=x onerror=\"window.__pwned = 'onerror'\"> "
     '<meta http-equiv="refresh" content="0;url=about:blank#pwned"> '
     "[Continue](javascript:window.__pwned='link') <a href=\"javascript:window.__pwned='a'\">Go</a>"
@@ -46,12 +46,18 @@ def text_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     running = Stack(tmp_path_factory.mktemp("text-stack"))
     base = get_scene("abstract_1")
     objects = [base.objects[0].model_copy(update={"label": LABEL}), *base.objects[1:]]
-    scene = base.model_copy(update={"id": "payload_scene", "title": f"Title {PAYLOADS}", "instructions": f"Do {PAYLOADS}",
-                                    "objects": objects})  # fmt: skip
+    scene = base.model_copy(
+        update={"id": "payload_scene", "title": f"Title {PAYLOADS}", "instructions": f"Do {PAYLOADS}", "objects": objects}
+    )
     with session_scope(running.settings) as session:
         crud.add_to_catalogue(session, scene)
-    running.create_study(STUDY, ["payload_scene"], title="<img src=x onerror=\"window.__pwned = 'title'\">Study",
-                         consent_text=f"Consent {PAYLOADS}", instructions=f"Read {PAYLOADS}")  # fmt: skip
+    running.create_study(
+        STUDY,
+        ["payload_scene"],
+        title="<img src=x onerror=\"window.__pwned = 'title'\">Study",
+        consent_text=f"Consent {PAYLOADS}",
+        instructions=f"Read {PAYLOADS}",
+    )
     yield running
     running.stop()
 
@@ -88,8 +94,10 @@ def test_payloads_stay_text_on_the_landing_page_in_the_3d_app_and_in_the_preview
     assert preview.status_code == 201, preview.text
     # framed as the dashboard frames it (static/dashboard/pages/participants.js): sandboxed
     page.goto(f"{text_stack.api_url}/healthz")
-    page.set_content(f'<iframe id="preview" sandbox="allow-scripts allow-same-origin" src="{preview.json()["url"]}" '
-                     'style="width: 1000px; height: 700px"></iframe>')  # fmt: skip
+    page.set_content(
+        f'<iframe id="preview" sandbox="allow-scripts allow-same-origin" src="{preview.json()["url"]}" '
+        'style="width: 1000px; height: 700px"></iframe>'
+    )
     shown = page.frame_locator("#preview")
     shown.get_by_text("read-only", exact=False).wait_for(timeout=60_000)
     shown.get_by_text("<iframe srcdoc=", exact=False).first.wait_for()

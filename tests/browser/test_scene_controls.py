@@ -82,9 +82,14 @@ def test_framing_overlaps_edges_and_reset_view(stack, page) -> None:
     wait_until(lambda: frame.evaluate(PANEL_TOP_IN_VIEW_JS, last), what="the panel scrolled, its top in view")
     place_from_inventory(page, view, "books")
     poses = view.editor.layout.poses
-    drag_until(page, view, lambda: unobstructed(view, ["books"]),
-               lambda: (poses["notepad"].x - poses["books"].x, poses["notepad"].y - poses["books"].y),
-               lambda: view.editor.layout.overlapping() == {"notepad", "books"}, what="books dragged onto the notepad")
+    drag_until(
+        page,
+        view,
+        lambda: unobstructed(view, ["books"]),
+        lambda: (poses["notepad"].x - poses["books"].x, poses["notepad"].y - poses["books"].y),
+        lambda: view.editor.layout.overlapping() == {"notepad", "books"},
+        what="books dragged onto the notepad",
+    )
     notepad = poses["notepad"]
     expect(ui(page).get_by_text("Overlapping:")).to_be_visible()
     assert view.editor.nodes["books"].overlap.visible and view.editor.nodes["notepad"].overlap.visible
@@ -92,8 +97,14 @@ def test_framing_overlaps_edges_and_reset_view(stack, page) -> None:
 
     # Dragging far past the back edge stops at the edge: the footprint stays on the desk.
     past_back_edge = view.editor.scene.surface.depth / 2 + 0.3  # still on the canvas, above the desk
-    drag_until(page, view, lambda: "books", lambda: (0.0, past_back_edge - poses["books"].y),
-               lambda: poses["books"].y > notepad.y + 0.2, what="books dragged towards the edge")
+    drag_until(
+        page,
+        view,
+        lambda: "books",
+        lambda: (0.0, past_back_edge - poses["books"].y),
+        lambda: poses["books"].y > notepad.y + 0.2,
+        what="books dragged towards the edge",
+    )
     pose = view.editor.layout.poses["books"]
     hx, hy = half_extents(view.editor.scene.object("books").size[:2], pose.yaw)
     assert pose.y + hy <= view.editor.scene.surface.depth / 2 + 1e-6
@@ -110,4 +121,3 @@ def test_framing_overlaps_edges_and_reset_view(stack, page) -> None:
     wait_until(lambda: not camera_settled(view), what="the camera to orbit")
     ui(page).get_by_role("button", name="Reset view").click()
     wait_until(lambda: camera_settled(view), what="the camera back at the framing view")
-

@@ -69,14 +69,22 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:
         return 0.35 - pose.x, 0.25 - pose.y
 
     # drag_until: a busy software-rendered page may take a first grab as a camera turn
-    drag_until(page, view, lambda: mover, to_target, lambda: math.hypot(*to_target()) < 0.03 and dropped(view, mover),
-               what=f"{mover} dragged to (0.35, 0.25)")
+    drag_until(
+        page,
+        view,
+        lambda: mover,
+        to_target,
+        lambda: math.hypot(*to_target()) < 0.03 and dropped(view, mover),
+        what=f"{mover} dragged to (0.35, 0.25)",
+    )
 
     select_object(page, view, mover)
     yaw_before = view.editor.layout.poses[mover].yaw
     rotate_with_ring(page, view, mover, 60.0)
-    wait_until(lambda: angle_difference(view.editor.layout.poses[mover].yaw, yaw_before + math.radians(60)) < math.radians(8),
-               what=f"{mover} turned by 60 degrees")
+    wait_until(
+        lambda: angle_difference(view.editor.layout.poses[mover].yaw, yaw_before + math.radians(60)) < math.radians(8),
+        what=f"{mover} turned by 60 degrees",
+    )
     wait_until(lambda: saved_on_server(view), what="autosave of scene 1")
     expect(ui(page).get_by_text("All changes saved")).to_be_visible()
     final[SCENES[0]] = view.editor.layout.placements()
@@ -93,9 +101,14 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:
     dy = 0.06 if y0 < 0 else -0.06  # away from the nearer edge, which would stop it
     # Dropped before the autosave is checked: the arrangement is the one the drag left, not a
     # state before the drag's updates reached the server.
-    drag_until(page, view, lambda: nudged, lambda: (0.0, y0 + dy - view.editor.layout.poses[nudged].y),
-               lambda: abs(view.editor.layout.poses[nudged].y - y0) > 0.03 and dropped(view, nudged),
-               what=f"{nudged} dragged before the reload")
+    drag_until(
+        page,
+        view,
+        lambda: nudged,
+        lambda: (0.0, y0 + dy - view.editor.layout.poses[nudged].y),
+        lambda: abs(view.editor.layout.poses[nudged].y - y0) > 0.03 and dropped(view, nudged),
+        what=f"{nudged} dragged before the reload",
+    )
     wait_until(lambda: saved_on_server(view), what="autosave before the reload")
     poses_before_reload = dict(view.editor.layout.poses)
 
@@ -106,13 +119,18 @@ def test_whole_study_with_reload_and_export(stack, page) -> None:
         expect(ui(page).get_by_role("button", name=view.editor.scene.object(object_id).label, exact=True)).to_be_hidden()
     finish = ui(page).get_by_role("button", name="Finish")
     expect(finish).to_be_disabled()
-    for object_id in view.editor.scene.object_ids[len(half):]:
+    for object_id in view.editor.scene.object_ids[len(half) :]:
         place_from_inventory(page, view, object_id)
     moved = unobstructed(view, bulkiest_first(view, view.editor.scene.object_ids))
     x0 = view.editor.layout.poses[moved].x
-    drag_until(page, view, lambda: moved, lambda: (-0.08 if x0 > 0 else 0.08, 0.0),
-               lambda: abs(view.editor.layout.poses[moved].x - x0) > 0.04 and dropped(view, moved),
-               what=f"{moved} dragged after the reload")
+    drag_until(
+        page,
+        view,
+        lambda: moved,
+        lambda: (-0.08 if x0 > 0 else 0.08, 0.0),
+        lambda: abs(view.editor.layout.poses[moved].x - x0) > 0.04 and dropped(view, moved),
+        what=f"{moved} dragged after the reload",
+    )
     wait_until(lambda: saved_on_server(view), what="autosave of scene 2")
     final[SCENES[1]] = view.editor.layout.placements()
     finish.click()

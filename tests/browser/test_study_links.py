@@ -69,8 +69,10 @@ def test_two_participants_are_isolated_and_a_dropped_connection_resumes(stack, n
     assert bob_view.editor.layout.poses == {}
     place_from_inventory(bob_page, bob_view, "fork")
     assert set(alice_view.editor.layout.poses) == {"plate"} and set(bob_view.editor.layout.poses) == {"fork"}
-    wait_until(lambda: _stored_objects(alice_view) == {"plate"} and _stored_objects(bob_view) == {"fork"},
-               what="each participant's own draft stored")
+    wait_until(
+        lambda: _stored_objects(alice_view) == {"plate"} and _stored_objects(bob_view) == {"fork"},
+        what="each participant's own draft stored",
+    )
 
     wait_until(lambda: saved_on_server(alice_view), what="Alice's last pose stored before the drop")
     poses, old_client = dict(alice_view.editor.layout.poses), alice_view.client.client_id
@@ -227,7 +229,6 @@ def test_ui_server_restart_resumes_the_same_scene(stack, page) -> None:
     stack.restart_ui()  # the browser's websocket drops; viser's client reconnects by itself
     view = wait_for_scene(page, stack, participant, "abstract_1", timeout=60)
     assert view.editor.layout.poses == poses
-
 
 
 def test_a_consent_changed_while_the_page_is_open_is_read_again_before_enrolling(stack, page) -> None:

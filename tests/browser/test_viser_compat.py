@@ -37,12 +37,10 @@ def viser_server():
 
 def test_installed_viser_is_the_supported_and_pinned_range() -> None:
     supported = SpecifierSet(",".join(viser_compat.SUPPORTED_VISER))
-    assert viser.__version__ in supported, (
-        f"viser {viser.__version__} is outside {supported}: re-check server/ui/viser_compat.py"
-    )
+    assert viser.__version__ in supported, f"viser {viser.__version__} is outside {supported}: re-check server/ui/viser_compat.py"
     dependencies = tomllib.loads(PYPROJECT.read_text())["project"]["dependencies"]
     (pin,) = [d for d in dependencies if re.match(r"viser\b", d)]
-    assert SpecifierSet(pin[len("viser"):]) == supported, "pyproject.toml's viser pin and SUPPORTED_VISER differ"
+    assert SpecifierSet(pin[len("viser") :]) == supported, "pyproject.toml's viser pin and SUPPORTED_VISER differ"
 
 
 def test_ticket_in_the_websocket_url_is_read_back_from_the_live_connection(viser_server) -> None:
