@@ -145,7 +145,7 @@ class NeatNetConfig:
     context_sigma: float = 0.08  # normalised units: the spread of a place around an observed object
     # a head's fit is the mean of log(its mass at each observed object's own place + context_floor):
     # an object it gets wrong costs log(floor), so one odd object cannot outweigh the rest
-    context_floor: float = 0.05
+    context_floor: float = 0.1
     context_loss_weight: float = 0.05  # the context's negative log-likelihood against the squared error
     # the names' input vectors as [phrase | head word | the other words] (English noun phrases end in
     # their head: "red mug"): the context can then compare the noun and the modifiers apart
