@@ -34,6 +34,7 @@ import argparse
 import asyncio
 import dataclasses
 import datetime
+import importlib.util
 import json
 import os
 import platform
@@ -52,8 +53,14 @@ import httpx
 if "BENCH_SOURCE_TREE" not in os.environ:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.report import BENCHMARKS_MD, replace_section
-from tests.kit import harness
-from tests.kit.harness import ServerProcess, free_port
+
+if "BENCH_SOURCE_TREE" in os.environ:  # the test kit of this script's own tree: an earlier tree may have none
+    _spec = importlib.util.spec_from_file_location("harness", Path(__file__).resolve().parents[1] / "tests/kit/harness.py")
+    harness = importlib.util.module_from_spec(_spec)
+    _spec.loader.exec_module(harness)
+else:
+    from tests.kit import harness
+ServerProcess, free_port = harness.ServerProcess, harness.free_port
 
 # On the shared machine a server has taken more than the harness's 60 s to start (load 20+).
 _wait_until = harness.wait_until
