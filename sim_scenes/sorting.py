@@ -216,7 +216,10 @@ def _participant(
     chosen = [names[i] for i in rng.choice(len(names), size=min(n_places, len(names)), replace=False)]
     centres = place_centres(rng, len(chosen))
     order = rng.permutation(len(chosen))  # the participant's own assignment of groups to places
-    objects, placements, place_of, item_of = [], [], {}, {}
+    objects: list[SceneObject] = []
+    placements: list[Placement] = []
+    place_of: dict[str, int] = {}
+    item_of: dict[str, Item] = {}
     used_nouns: set[str] = set()
     for g, group in enumerate(chosen):
         members = [m for m in groups[group] if m.noun not in used_nouns]
@@ -268,7 +271,8 @@ def generate(participants: int = 120, test: int = 40, seed: int = 0, held_out_sh
     nouns = sorted({i.noun for i in items})
     held_out = {nouns[i] for i in rng.choice(len(nouns), size=math.ceil(held_out_share * len(nouns)), replace=False)}
     scenes, people, truth = [], [], {}
-    train_ids, test_ids = [], []
+    train_ids: list[str] = []
+    test_ids: list[str] = []
     for k in range(participants + test):
         is_test = k >= participants
         pid = f"p{k:04d}"
