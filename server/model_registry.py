@@ -27,6 +27,7 @@ from sqlalchemy import bindparam, func, select, update
 from sqlalchemy.orm import Session
 
 from model.methods.base import get_method, load_method, save_method
+from model.methods.neatnet_methods import NeatNetMethod
 from server import crud
 from server import models as m
 from server.security import private_dir
@@ -119,7 +120,7 @@ def register_version(
     version = (session.scalar(select(func.max(m.ModelVersion.version)).where(m.ModelVersion.study_id == study.id)) or 0) + 1
     folder = store_dir / study.name / f"v{version}-{method.name}"
     private_dir(folder, exist_ok=False)  # 0700: the study's fitted weights
-    if getattr(method, "checkpoint", None):  # NeatNet: its network lives in a file of its own
+    if isinstance(method, NeatNetMethod) and method.checkpoint:  # its network lives in a file of its own
         network = folder / "network.pt"
         shutil.copyfile(method.checkpoint, network)
         method.checkpoint = str(network.resolve())

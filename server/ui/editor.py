@@ -299,7 +299,7 @@ class SceneEditor:
                 return
             with self.client.atomic():
                 # Only the previously and the newly selected object change.
-                for oid in {self.selected, object_id} - {None}:
+                for oid in {o for o in (self.selected, object_id) if o is not None}:
                     nodes, chosen = self.nodes[oid], oid == object_id
                     nodes.control.disable_axes = not chosen
                     nodes.control.disable_rotations = not chosen
