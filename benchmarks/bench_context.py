@@ -89,19 +89,23 @@ def training_data(study: SortingStudy) -> TrainingData:
     return TrainingData({s: scenes[s] for u in users for s in u.arrangements}, users, study.dataset)
 
 
+def shares(study: SortingStudy, outcomes: list[tuple[str, bool]]) -> dict[str, float]:
+    """(noun, at the right place) per asked object -> the shares at the right place (all; held-out nouns)."""
+    unseen = [ok for noun, ok in outcomes if noun in study.held_out]
+    right = sum(ok for _, ok in outcomes)
+    return {"right": right / len(outcomes), "unseen": sum(unseen) / max(len(unseen), 1), "asked": len(outcomes)}
+
+
 def score(method: Method, study: SortingStudy, work: list[Query]) -> dict[str, float]:
     answers = method.predict_many([(q.examples, q.target) for q in work])
     mirrored = method.predict_many([(q.mirrored, q.target) for q in work])
-    right = unseen_right = unseen = total = moved = 0
-    for q, answer, other in zip(work, answers, mirrored):
-        truth = study.truth[q.pid]
-        for oid, pose in answer.items():
-            ok = right_place(truth, oid, pose.x, pose.y)
-            total, right = total + 1, right + ok
-            if truth.item_of[oid].noun in study.held_out:
-                unseen, unseen_right = unseen + 1, unseen_right + ok
-        moved += any(pose.distance(other[o]) > MOVED for o, pose in answer.items())
-    return {"right": right / total, "unseen": unseen_right / max(unseen, 1), "moved": moved / len(work), "asked": total}
+    outcomes = [
+        (study.truth[q.pid].item_of[oid].noun, right_place(study.truth[q.pid], oid, pose.x, pose.y))
+        for q, answer in zip(work, answers)
+        for oid, pose in answer.items()
+    ]
+    moved = sum(any(pose.distance(other[o]) > MOVED for o, pose in answer.items()) for answer, other in zip(answers, mirrored))
+    return {**shares(study, outcomes), "moved": moved / len(work)}
 
 
 def same_group(truth: SortingTruth, place_object: str, subcategory: str) -> bool:
@@ -125,29 +129,24 @@ def ceiling(study: SortingStudy, work: list[Query]) -> dict[str, float]:
     classifier = LogisticRegression(C=10, max_iter=3000).fit(vectors[known], [g for (_, g), k in zip(nouns, known) if k])
     row = {n: i for i, (n, _) in enumerate(nouns)}
     probability = classifier.predict_proba(vectors)  # [nouns, subcategories]
-    right = unseen_right = unseen = total = 0
+    outcomes = []
     for q in work:
         truth = study.truth[q.pid]
-        places: dict[int, list[str]] = {}
+        places: dict[int, str] = {}  # place -> one of its observed objects
         for o in q.examples.arrangements[q.target.scene.id]:
-            places.setdefault(truth.place_of[o], []).append(o)
+            places.setdefault(truth.place_of[o], o)
         for oid in q.target.object_ids:
             item = truth.item_of[oid]
             if truth.rule == "attribute":
-                ok = any(
-                    truth.item_of[members[0]].colour == item.colour and p == truth.place_of[oid] for p, members in places.items()
-                )
+                ok = any(truth.item_of[o].colour == item.colour and p == truth.place_of[oid] for p, o in places.items())
             else:
                 p_row = probability[row[item.noun]]
                 score = {
-                    p: sum(pr for g, pr in zip(classifier.classes_, p_row) if same_group(truth, m[0], g))
-                    for p, m in places.items()
+                    p: sum(pr for g, pr in zip(classifier.classes_, p_row) if same_group(truth, o, g)) for p, o in places.items()
                 }
                 ok = max(score, key=score.get) == truth.place_of[oid]
-            total, right = total + 1, right + ok
-            if item.noun in study.held_out:
-                unseen, unseen_right = unseen + 1, unseen_right + ok
-    return {"right": right / total, "unseen": unseen_right / max(unseen, 1), "moved": float("nan"), "asked": total}
+            outcomes.append((item.noun, ok))
+    return {**shares(study, outcomes), "moved": float("nan")}
 
 
 def run(args: argparse.Namespace) -> tuple[str, dict]:
