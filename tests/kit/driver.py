@@ -467,15 +467,25 @@ def yaw_ring_points(view, object_id: str, from_deg: float, to_deg: float, steps:
     return np.stack([pose.x + radius * np.cos(angles), pose.y + radius * np.sin(angles), np.full(steps, nodes.lift)], axis=1)
 
 
-def rotate_with_ring(page, view, object_id: str, degrees: float) -> None:
-    """Drag the yaw ring of the selected object along its arc by `degrees` (CCW positive)."""
-    points = to_pixels(page, view, yaw_ring_points(view, object_id, 45.0, 45.0 + degrees))
-    page.mouse.move(float(points[0][0]), float(points[0][1]))
-    page.mouse.down()
-    for point in points[1:]:
-        page.mouse.move(float(point[0]), float(point[1]))
-        page.wait_for_timeout(30)
-    page.mouse.up()
+def rotate_with_ring(page, view, object_id: str, degrees: float, attempts: int = 3) -> None:
+    """Drag the yaw ring of the selected object along its arc by `degrees` (CCW positive). As in
+    drag_until, a grab that turned the camera instead (a busy software-rendered page) is followed
+    by Reset view and a fresh drag; one that reached the object is never repeated."""
+    for attempt in range(1, attempts + 1):
+        pose, camera = view.editor.layout.poses[object_id], reported_camera(view)
+        points = to_pixels(page, view, yaw_ring_points(view, object_id, 45.0, 45.0 + degrees))
+        page.mouse.move(float(points[0][0]), float(points[0][1]))
+        page.mouse.down()
+        for point in points[1:]:
+            page.mouse.move(float(point[0]), float(point[1]))
+            page.wait_for_timeout(30)
+        page.mouse.up()
+        if drag_outcome(view, object_id, pose, camera) == "moved":
+            return
+        if attempt == attempts:
+            raise AssertionError(f"every grab of {object_id}'s ring turned the camera instead")
+        ui(page).get_by_role("button", name="Reset view").click()
+        wait_until(lambda: camera_settled(view), what="the camera back at the framing view")
 
 
 def saved_on_server(view) -> bool:
