@@ -27,17 +27,18 @@ from sqlalchemy import delete, select
 from sqlalchemy.dialects.postgresql import insert as postgresql_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.exc import SQLAlchemyError
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server import models as m
 from server.db import writing
 
-COUNTS = m.RateCount.__table__
+# The Table itself: declarative types `__table__` as a FromClause, which insert() does not take.
+COUNTS = m.Base.metadata.tables[m.RateCount.__tablename__]
 
 
 class DatabaseLimiter:
-    def __init__(self, sessions, per_minute: int, scope: str = "enrol") -> None:
+    def __init__(self, sessions: sessionmaker[Session], per_minute: int, scope: str = "enrol") -> None:
         self.sessions, self.per_minute, self.scope = sessions, per_minute, scope
         self._swept = 0  # the last minute this process deleted old counts in
 
@@ -86,7 +87,10 @@ class PublicLimit:
         if scope["method"] == "POST" and ENROL_PATH.fullmatch(path):
             if not await self._allowed(self.enrol, client):
                 return await _too_many(
-                    send, f"too many enrolments from this address (limit {self.enrol.per_minute} per minute); try again shortly"
+                    scope,
+                    receive,
+                    send,
+                    f"too many enrolments from this address (limit {self.enrol.per_minute} per minute); try again shortly",
                 )
             scope[PAID] = True
             return await self.app(scope, receive, send)
@@ -95,6 +99,8 @@ class PublicLimit:
         until = self.refused.get(client)
         if until is not None and time.time() < until:
             return await _too_many(
+                scope,
+                receive,
                 send,
                 f"too many malformed requests from this address (limit {self.invalid.per_minute} per minute); try again shortly",
             )
@@ -121,11 +127,11 @@ class PublicLimit:
             return True
 
 
-async def _too_many(send: Send, detail: str) -> None:
+async def _too_many(scope: Scope, receive: Receive, send: Send, detail: str) -> None:
     response = JSONResponse(
         {"detail": detail}, status_code=status.HTTP_429_TOO_MANY_REQUESTS, headers={"Retry-After": "60", "Connection": "close"}
     )
-    await response({"type": "http"}, None, send)  # type: ignore[arg-type]
+    await response(scope, receive, send)
 
 
 def enrol_limit(request: Request) -> None:
