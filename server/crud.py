@@ -155,7 +155,8 @@ KEY_USE_INTERVAL = timedelta(minutes=1)
 _key_use_lock = threading.Lock()
 _key_use_noted: dict[tuple[str, int], datetime] = {}  # (database, key id) -> when this process last wrote it
 
-_api_keys = m.ApiKey.__table__
+# The Table of the metadata: declarative types `__table__` as a FromClause, which update() does not take.
+_api_keys = m.Base.metadata.tables[m.ApiKey.__tablename__]
 # The row is skipped when another transaction holds it (PostgreSQL; SQLite ignores FOR UPDATE):
 # a use is worth no wait. The condition repeats the stored time's check, so of the processes
 # that read the same old time only the first one writes.
@@ -475,20 +476,20 @@ def enrol(
     if study.status != "open":
         raise Conflict(f"study {study.name!r} is closed to new participants")
     existing = _by_external_id(session, study, external_id)
-    created = existing is None
-    if created:
+    if existing is None:
         try:
             with session.begin_nested():
-                existing = _new_participant(session, study, external_id, simulated, prolific)
+                participant = _new_participant(session, study, external_id, simulated, prolific)
         except IntegrityError:  # the same external id enrolled concurrently
-            created, existing = False, _by_external_id(session, study, external_id)
+            existing = _by_external_id(session, study, external_id)
             if existing is None:
                 raise
-    if not created:
-        holder = participant_for_token(session, resume_token) if resume_token else None
-        if holder is None or holder.id != existing.id:
-            raise Conflict(ALREADY_ENROLLED)
-    return existing, add_token(session, existing), created
+        else:
+            return participant, add_token(session, participant), True
+    holder = participant_for_token(session, resume_token) if resume_token else None
+    if holder is None or holder.id != existing.id:
+        raise Conflict(ALREADY_ENROLLED)
+    return existing, add_token(session, existing), False
 
 
 def add_token(session: Session, participant: m.ParticipantRow) -> str:
@@ -656,7 +657,9 @@ def validate_placements(scene: Scene, placements: list[Placement], require_all: 
 
 # The autosave statements, built once: constructing Core statements and sending them through the
 # ORM session's execution path was most of a save's CPU (profiled: ~1.8 ms per save).
-_placements, _arrangements = m.PlacementRow.__table__, m.ArrangementRow.__table__
+# The Tables of the metadata: declarative types `__table__` as a FromClause, which insert() does not take.
+_placements = m.Base.metadata.tables[m.PlacementRow.__tablename__]
+_arrangements = m.Base.metadata.tables[m.ArrangementRow.__tablename__]
 _ARRANGEMENT_TO_SAVE = (
     select(
         m.ArrangementRow.id,
