@@ -10,9 +10,10 @@ import logging
 import time
 from collections.abc import Sequence
 from datetime import timedelta
+from typing import Any, cast
 
 from pydantic import ValidationError
-from sqlalchemy import delete, insert, select, update
+from sqlalchemy import CursorResult, Update, delete, insert, select, update
 from sqlalchemy.orm import Session, selectinload
 
 from server import crud
@@ -118,7 +119,7 @@ def _participant(p: m.ParticipantRow, scene_order: dict[int, int], include_draft
         external_id=p.external_id,
         prolific_study_id=p.prolific_study_id,
         prolific_session_id=p.prolific_session_id,
-        state=p.state,  # type: ignore[arg-type]
+        state=p.state,
         simulated=p.simulated,
         started_at=p.started_at,
         finished_at=p.finished_at,
@@ -128,7 +129,7 @@ def _participant(p: m.ParticipantRow, scene_order: dict[int, int], include_draft
             Arrangement(
                 scene=a.scene.scene_id,
                 scene_version=a.scene.version,
-                state=a.state,  # type: ignore[arg-type]
+                state=a.state,
                 revision=a.revision,
                 updated_at=a.updated_at,
                 placements=[
@@ -189,8 +190,18 @@ SQLITE_WRITER_TURN_S = 0.025
 # long was interrupted (its process died) and is removed (`discard_interrupted_imports`).
 STALE_IMPORT = timedelta(minutes=2)
 
-_studies, _participants = m.Study.__table__, m.ParticipantRow.__table__
-_arrangements, _placements = m.ArrangementRow.__table__, m.PlacementRow.__table__
+# The Tables of the metadata: declarative types `__table__` as a FromClause, which insert() does not take.
+_studies = m.Base.metadata.tables[m.Study.__tablename__]
+_participants = m.Base.metadata.tables[m.ParticipantRow.__tablename__]
+_arrangements = m.Base.metadata.tables[m.ArrangementRow.__tablename__]
+_placements = m.Base.metadata.tables[m.PlacementRow.__tablename__]
+_scene_definitions = m.Base.metadata.tables[m.SceneDefinition.__tablename__]
+
+
+def _dml(session: Session, statement: Update) -> CursorResult[Any]:
+    """`session.execute(statement)`, typed as what it returns: SQLAlchemy documents a
+    CursorResult (with its rowcount) for every INSERT, UPDATE and DELETE, but types Result."""
+    return cast(CursorResult[Any], session.execute(statement))
 
 
 def import_dataset(session: Session, dataset: Dataset, study_name: str | None = None) -> ImportOut:
@@ -351,8 +362,9 @@ def _store_participants(session: Session, study: m.Study, participants: list[Par
 
 
 def _stamp_progress(session: Session, study_id: int) -> None:
-    done = session.execute(
-        update(_studies).where(_studies.c.id == study_id, _studies.c.status == crud.IMPORTING).values(created_at=m.utcnow())
+    done = _dml(
+        session,
+        update(_studies).where(_studies.c.id == study_id, _studies.c.status == crud.IMPORTING).values(created_at=m.utcnow()),
     )
     if done.rowcount != 1:
         raise crud.Conflict("the import was interrupted and its rows removed; import the file again")
@@ -360,10 +372,11 @@ def _stamp_progress(session: Session, study_id: int) -> None:
 
 def _reveal(session: Session, study_id: int) -> None:
     """One statement makes the whole study visible (its created_at: the moment it was)."""
-    done = session.execute(
+    done = _dml(
+        session,
         update(_studies)
         .where(_studies.c.id == study_id, _studies.c.status == crud.IMPORTING)
-        .values(status="open", created_at=m.utcnow())
+        .values(status="open", created_at=m.utcnow()),
     )
     if done.rowcount != 1:
         raise crud.Conflict("the import was interrupted and its rows removed; import the file again")
@@ -376,7 +389,7 @@ def _discard(session: Session, study_id: int) -> None:
     session.execute(delete(_studies).where(_studies.c.id == study_id, _studies.c.status == crud.IMPORTING))
     used = select(m.StudyScene.scene_pk).union(select(m.ArrangementRow.scene_pk), select(m.RatingItem.scene_pk))
     session.execute(
-        delete(m.SceneDefinition.__table__).where(
+        delete(_scene_definitions).where(
             m.SceneDefinition.id.in_(scene_pks), m.SceneDefinition.catalogued_at.is_(None), m.SceneDefinition.id.not_in(used)
         )
     )
