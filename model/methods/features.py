@@ -9,7 +9,7 @@ model.embeddings.OutOfVocabularyError (never a silent zero vector).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -36,7 +36,7 @@ class ObjectDescriptors:
     def __init__(self, word_vectors: WordVectors | None = None) -> None:
         self._word_vectors = word_vectors
 
-    def __call__(self, scene: Scene, object_ids: list[str]) -> np.ndarray:
+    def __call__(self, scene: Scene, object_ids: Sequence[str]) -> np.ndarray:
         objects = [scene.object(o) for o in object_ids]
         if scene.kind == "abstract":
             return np.asarray([semantic_features(o) for o in objects], dtype=float).reshape(len(objects), -1)

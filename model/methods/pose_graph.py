@@ -124,12 +124,13 @@ class PoseGraph:
         order: list[tuple[int, int]] = []
         for _ in range(n - 1):
             candidates = np.where(in_tree[:, None] & ~in_tree[None, :], bic, np.inf)
-            parent, child = np.unravel_index(np.argmin(candidates), candidates.shape)
+            best = np.unravel_index(np.argmin(candidates), candidates.shape)
+            parent, child = int(best[0]), int(best[1])
             if not np.isfinite(candidates[parent, child]):
                 child = int(np.flatnonzero(~in_tree)[0])
                 parent = root
             in_tree[child] = True
-            order.append((int(parent), int(child)))
+            order.append((parent, child))
         return root, order
 
     def edge_log_likelihood(self, positions: np.ndarray, a: int, b: int) -> np.ndarray:
@@ -268,10 +269,12 @@ class PoseGraphMethod(Method):
         if target.scene.id not in self.graphs:
             raise NotApplicable(f"no pose graph for scene {target.scene.id!r}")
         solved = self.solution(target.scene.id)
-        missing = [o for o in target.object_ids if o not in solved]
+        asked = target.object_ids
+        assert asked is not None, "Target.__post_init__ fills object_ids"
+        missing = [o for o in asked if o not in solved]
         if missing:
             raise NotApplicable(f"{missing} never placed in training")
-        return {o: solved[o] for o in target.object_ids}
+        return {o: solved[o] for o in asked}
 
     def state_dict(self) -> dict[str, Any]:
         return {"graphs": {sid: g.to_dict() for sid, g in self.graphs.items()}}
