@@ -15,7 +15,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Hashable, Sequence
+from typing import Any, Hashable, Sequence, cast
 
 import numpy as np
 import torch
@@ -296,6 +296,14 @@ class TrainedNeatNet:
     def split(self) -> Split | None:
         return Split.from_dict(self.meta["split"]) if "split" in self.meta else None
 
+    def recorded_split(self) -> Split:
+        """The participant split the model was trained with; ValueError for a model that records
+        none (one built in code rather than by `tidysim train`), which has no test users."""
+        split = self.split
+        if split is None:
+            raise ValueError("the model records no participant split (meta['split'])")
+        return split
+
     def save(self, path: str | Path, training_state: dict | None = None) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -466,6 +474,9 @@ class TrainedNeatNet:
         c = self.config
         table = BatchTable()
         enc, dec = [], []
+        # An instance's rows stay the int64 array the table gives (no list per graph): pack_scenes
+        # takes only their len() and assigns them into an int64 array, where a list[int], the type
+        # SceneInstance declares, serves the same.
         for u, (examples, targets) in enumerate(queries):
             for ex in examples:
                 layout = self.layout(ex.scene)
@@ -473,20 +484,21 @@ class TrainedNeatNet:
                 found = sorted((layout.position[o], p) for o, p in placed.items() if o in layout.position)
                 at = np.array([i for i, _ in found], np.int64)
                 poses = np.array([(p.x, p.y, p.yaw) for _, p in found], np.float64).reshape(-1, 3)
-                enc.append(
-                    SceneInstance(u, table.rows_of(layout)[at], layout.normalised(poses, c.position_size), np.ones(len(at), bool))
-                )
+                rows = cast(list[int], table.rows_of(layout)[at])
+                enc.append(SceneInstance(u, rows, layout.normalised(poses, c.position_size), np.ones(len(at), bool)))
             for t in targets:
                 layout = self.layout(t.scene)
-                at = np.array([layout.position[o] for o in t.object_ids], np.int64)
+                asked = t.object_ids
+                assert asked is not None, "Target.__post_init__ fills object_ids"
+                at = np.array([layout.position[o] for o in asked], np.int64)
                 seen = t.observed
-                known = np.array([o in seen for o in t.object_ids], bool)
+                known = np.array([o in seen for o in asked], np.bool_)
                 poses = np.array(
-                    [(seen[o].x, seen[o].y, seen[o].yaw) if o in seen else (0.0, 0.0, 0.0) for o in t.object_ids], np.float64
+                    [(seen[o].x, seen[o].y, seen[o].yaw) if o in seen else (0.0, 0.0, 0.0) for o in asked], np.float64
                 ).reshape(-1, 3)
                 pos = layout.normalised(poses, c.position_size)
                 pos[~known] = 0.0
-                dec.append(SceneInstance(u, table.rows_of(layout)[at], pos, known))
+                dec.append(SceneInstance(u, cast(list[int], table.rows_of(layout)[at]), pos, known))
         n = len(queries)
         return table.index(c.word_dim, c.feature_dim), pack_scenes(enc, n, c.position_size), pack_scenes(dec, n, c.position_size)
 

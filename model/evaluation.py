@@ -71,7 +71,7 @@ def mean_position_errors(
 def heldout_summary(trained: TrainedNeatNet, dataset: Dataset) -> dict[str, float]:
     """Known-scene error (cm) on the model's test users: NeatNet, NeatNet-No-Prefs (u = 0) and
     Mean-Position, each the mean over all their objects."""
-    split = trained.split
+    split = trained.recorded_split()
     scene_ids = trained.meta["scenes"]
 
     def cm(errors: np.ndarray) -> float:

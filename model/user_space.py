@@ -4,7 +4,7 @@ of the study's truth sidecar separate in it, and the figure (`tidysim train --pl
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
@@ -14,7 +14,18 @@ if TYPE_CHECKING:
     from sim_scenes.truth import StudyTruth
 
 
-def separation(points: np.ndarray, labels: list[str]) -> dict[str, float]:
+class Separation(TypedDict):
+    """`separation`'s answer (NaN for the scores when a label has fewer than two participants)."""
+
+    n: int
+    majority: float
+    counts: dict[str, int]
+    accuracy: float
+    knn_accuracy: float
+    silhouette: float
+
+
+def separation(points: np.ndarray, labels: list[str]) -> Separation:
     """How well a truth factor separates in the user space: leave-one-out accuracy of a linear
     classifier (logistic regression) and of 5-nearest-neighbours (separate clusters that no
     single line divides), the majority-class rate for reference, and the silhouette score of the
@@ -26,20 +37,28 @@ def separation(points: np.ndarray, labels: list[str]) -> dict[str, float]:
 
     y = np.asarray(labels)
     values, counts = np.unique(y, return_counts=True)
-    result = {"n": len(y), "majority": float(counts.max() / len(y)), "counts": dict(zip(values.tolist(), counts.tolist()))}
+    n, majority, per_label = len(y), float(counts.max() / len(y)), dict(zip(values.tolist(), counts.tolist()))
     if len(values) < 2 or counts.min() < 2:
-        return {**result, "accuracy": float("nan"), "knn_accuracy": float("nan"), "silhouette": float("nan")}
+        nan = float("nan")
+        return Separation(n=n, majority=majority, counts=per_label, accuracy=nan, knn_accuracy=nan, silhouette=nan)
     accuracy = cross_val_score(LogisticRegression(C=100.0), points, y, cv=LeaveOneOut()).mean()
     k = max(1, min(5, int(counts.min()) - 1))  # a left-out point of a small class must still be able to win the vote
     knn = cross_val_score(KNeighborsClassifier(n_neighbors=k), points, y, cv=LeaveOneOut()).mean()
-    return {**result, "accuracy": float(accuracy), "knn_accuracy": float(knn), "silhouette": float(silhouette_score(points, y))}
+    return Separation(
+        n=n,
+        majority=majority,
+        counts=per_label,
+        accuracy=float(accuracy),
+        knn_accuracy=float(knn),
+        silhouette=float(silhouette_score(points, y)),
+    )
 
 
 def user_space(trained: TrainedNeatNet, dataset: Dataset) -> tuple[list[str], np.ndarray]:
     """Every eligible participant's posterior mean u from all their trained scenes: (ids, [U, L])."""
     from model.evaluation import participant_examples  # noqa: PLC0415 keeps torch out of the web app's start (server.user_space)
 
-    split = trained.split
+    split = trained.recorded_split()
     ids = sorted(split.train + split.test)
     scene_ids = trained.meta["scenes"]
     return ids, trained.user_vectors([participant_examples(dataset, pid, scene_ids) for pid in ids])
@@ -87,7 +106,7 @@ def plot_latent(trained: TrainedNeatNet, dataset: Dataset, png: Path, truth: Stu
     points, axes_label = plane(u)
     labels_of = participant_labels(truth, dataset, ids) if truth is not None else {}
     varying = label_panels(truth, labels_of, trained.meta["scenes"]) if truth is not None else []
-    test = set(trained.split.test)
+    test = set(trained.recorded_split().test)
     panels = varying or ["users"]
     columns = min(len(panels), 3)
     rows = -(-len(panels) // columns)
