@@ -52,8 +52,8 @@ def peer_oracle(
         if not own:
             continue
         ideal, labels = truth.ideal(test_id, scene), truth.labels(test_id)
-        peers = [study.users[u].arrangements.get(scene_id) for u in study.train_ids if key(truth.labels(u)) == key(labels)]
-        peers = [p for p in peers if p]
+        found = [study.users[u].arrangements.get(scene_id) for u in study.train_ids if key(truth.labels(u)) == key(labels)]
+        peers = [p for p in found if p]
         if not peers or ideal is None:
             errors.append(np.nan)
             continue

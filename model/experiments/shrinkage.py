@@ -32,7 +32,10 @@ def validate(dataset, truth: GroundTruth, scene_id: str, seed: int) -> str:
     config = NeatNetConfig.preset(dataset.scene(scene_id).kind)
     trained = train(dataset, TrainConfig(config, scenes=[scene_id], train_ids=fit, seed=seed)).model
     trained_config = trained.model.config
-    sigma2 = trained_config.example_noise[scene_id]
+    noise = trained_config.example_noise
+    if noise is None:  # training estimates it whenever the config fits u with example shrinkage (the preset does)
+        raise ValueError(f"training estimated no example noise for {scene_id!r}: nothing to scale")
+    sigma2 = noise[scene_id]
     trained.model.config = trained_config.replace(example_shrinkage=False)
     off, positive = ideal_errors_cm(trained, dataset, truth, scene_id, held)
     row = [f"seed {seed}", scene_id, f"noise {sigma2:.5f}", f"off {off:.2f}"]

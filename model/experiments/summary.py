@@ -223,12 +223,12 @@ def findings(by_key: dict[str, Runs]) -> str:
         average = average_label(runs)
         winners = best(runs, average, "ideal_error_cm", runs.paper_rows)
         neat = runs.mean("NeatNet", average, "ideal_error_cm")
-        others = {m: runs.mean(m, average, "ideal_error_cm") for m in runs.paper_rows if m != "NeatNet"}
-        others = {m: v for m, v in others.items() if v is not None}
-        runner = min(others, key=others.get) if others else None
+        means = {m: runs.mean(m, average, "ideal_error_cm") for m in runs.paper_rows if m != "NeatNet"}
+        others = {m: v for m, v in means.items() if v is not None}
+        runner, runner_cm = min(others.items(), key=lambda item: item[1]) if others else (None, float("nan"))
         lines.append(
             f"- {runs.title}: NeatNet best in {winners.count('NeatNet')}/{len(winners)} seeds "
-            f"(NeatNet {neat:.2f} cm; best other: {runner} {others.get(runner, float('nan')):.2f} cm; "
+            f"(NeatNet {neat:.2f} cm; best other: {runner} {runner_cm:.2f} cm; "
             f"winners: {', '.join(winners)})."
             if neat is not None
             else f"- {runs.title}: no NeatNet row."

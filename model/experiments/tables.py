@@ -59,15 +59,16 @@ class Table:
     def average(self, method: str, label: str) -> Cell:
         """Pooled over the averaged columns: per-user values of all of them (the paper's Average).
         Empty if any column has no answer, so averages compare like with like."""
-        cells = [self.rows.get(method, {}).get(c) for c in self.average_columns[label]]
+        found = [self.rows.get(method, {}).get(c) for c in self.average_columns[label]]
+        cells = [c for c in found if c is not None and c.values]
         pooled = Cell()
-        if any(c is None or not c.values for c in cells):
+        if len(cells) < len(found):
             pooled.note = "not available for every column"
             return pooled
         for metric in cells[0].values:
-            if all(metric in c.values for c in cells):  # type: ignore[union-attr]
-                pooled.values[metric] = [v for c in cells for v in c.values[metric]]  # type: ignore[union-attr]
-        pooled.users = [u for c in cells for u in c.users]  # type: ignore[union-attr]
+            if all(metric in c.values for c in cells):
+                pooled.values[metric] = [v for c in cells for v in c.values[metric]]
+        pooled.users = [u for c in cells for u in c.users]
         return pooled
 
     def metrics(self) -> list[str]:

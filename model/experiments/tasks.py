@@ -30,10 +30,12 @@ import numpy as np
 from model.experiments.data import GroundTruth, StudyData
 from model.experiments.tables import Table
 from model.methods.base import Method, NotApplicable, Pose, Target, TrainingData, UserExamples, get_method
+from model.methods.neatnet_methods import NeatNetMethod, NeatNetNoPrefs
 from sim_scenes.schema import Scene
 
 EXPERIMENTS = ("known-scene", "new-object", "unseen-object", "new-scene")
-NEAT = ("NeatNet", "NeatNet-No-Prefs")
+NEAT_METHODS: dict[str, type[NeatNetMethod]] = {"NeatNet": NeatNetMethod, "NeatNet-No-Prefs": NeatNetNoPrefs}
+NEAT = tuple(NEAT_METHODS)
 PAPER_TABLE2 = ("dining", ("cup", "fork", "knife", "plate"))  # the paper's Table 2 columns
 PAPER_TABLE4 = ("abstract_1", "abstract_2")  # the paper's Table 4 columns
 PAPER_AVERAGES = {"new-object": "Average (paper's 4)", "new-scene": "Average (paper's scenes)"}
@@ -143,18 +145,19 @@ class Evaluation:
             if key in self._fitted:
                 method = self._fitted[key]
             elif name in NEAT:
-                method = get_method(
-                    name, seed=self.config.seed, overrides=self._neatnet_overrides(), out_dir=self._checkpoint_dir(tag), **neatnet
+                neat = NEAT_METHODS[name](
+                    seed=self.config.seed, overrides=self._neatnet_overrides(), out_dir=self._checkpoint_dir(tag), **neatnet
                 )
-                shared = self._fitted.get(("NeatNet", scenes, key[2]))
-                if shared is not None:
-                    method.share_from(shared)  # type: ignore[attr-defined, arg-type]
+                shared = self._fitted.get(("NeatNet", scenes, key[2]))  # only ever a NeatNetMethod
+                if isinstance(shared, NeatNetMethod):
+                    neat.share_from(shared)
                 else:
-                    method.fit(train)
-                    if method.checkpoint:  # type: ignore[attr-defined]
-                        self.checkpoints[tag] = method.checkpoint  # type: ignore[attr-defined]
-                    if method.retries:  # type: ignore[attr-defined]
-                        self.neatnet_retries[tag] = method.retries  # type: ignore[attr-defined]
+                    neat.fit(train)
+                    if neat.checkpoint:
+                        self.checkpoints[tag] = neat.checkpoint
+                    if neat.retries:
+                        self.neatnet_retries[tag] = neat.retries
+                method = neat
             else:
                 kwargs = {"population": self.config.population} if name == "Pose-Graph" else {}
                 if name in ("Random-Position", "Mean-With-Offset", "Random-User", "Pose-Graph"):
@@ -197,8 +200,9 @@ class Evaluation:
             predictions[name] = predicted
             cell.users = [r.examples.user_id for r in requests]
             cell.values["error_cm"] = [_error_cm(p, r.own) for p, r in zip(predicted, requests)]
-            if all(r.ideal is not None for r in requests) and self.truth is not None:
-                ideal = [_error_cm(p, r.ideal) for p, r in zip(predicted, requests)]  # type: ignore[arg-type]
+            ideals = [r.ideal for r in requests if r.ideal is not None]
+            if len(ideals) == len(requests) and self.truth is not None:
+                ideal = [_error_cm(p, i) for p, i in zip(predicted, ideals)]
                 cell.values["ideal_error_cm"] = ideal
                 cell.values["proxy_rating"] = [self.truth.rating(e) for e in ideal]
                 if whole_scene:
@@ -226,11 +230,13 @@ class Evaluation:
 
     def request(self, examples: UserExamples, target: Target, own_user: UserExamples | None = None) -> Request:
         own = (own_user or examples).arrangements[target.scene.id]
+        asked = target.object_ids
+        assert asked is not None, "Target.__post_init__ fills object_ids"
         ideal = None
         if self.truth is not None:
             full = self.truth.ideal(examples.user_id, target.scene)
-            ideal = {o: full[o] for o in target.object_ids} if full and all(o in full for o in target.object_ids) else None
-        return Request(examples, target, {o: own[o] for o in target.object_ids}, ideal)
+            ideal = {o: full[o] for o in asked} if full and all(o in full for o in asked) else None
+        return Request(examples, target, {o: own[o] for o in asked}, ideal)
 
     def _usable(
         self, scene_ids: list[str], coverage: Coverage, label: str | None = None, with_held_out: bool = False
@@ -275,8 +281,8 @@ class Evaluation:
             requests = [self.request(u.only([scene_id]), Target(scene, sorted(u.arrangements[scene_id]))) for u in users]
             predictions = self.score(table, scene_id, methods, requests, whole_scene=True)
             self._figure(f"Known scene {scene_id}", requests, predictions, ["Positive-Example", "NeatNet", "Pose-Graph"])
-            if "NeatNet" in methods:
-                self._user_space(f"known-scene_{scene_id}", methods["NeatNet"], [scene_id])
+            if isinstance(neat := methods.get("NeatNet"), NeatNetMethod):
+                self._user_space(f"known-scene_{scene_id}", neat, [scene_id])
             coverage.ran.append(scene_id)
         return table
 
@@ -354,7 +360,7 @@ class Evaluation:
             return None
         names = ["Mean-With-Offset", "Nearest-Neighbour", "Weighted-kNN-Regression", "NeatNet", "Random-Position"]
         runnable = {s: (o, u) for s, o in held.items() if (u := self._usable([s], coverage, with_held_out=True)) is not None}
-        runnable = {s: (placed, u) for s, (o, u) in runnable.items() if (placed := self._placed(s, o, u, coverage))}
+        runnable = {s: (placed_ids, u) for s, (o, u) in runnable.items() if (placed_ids := self._placed(s, o, u, coverage))}
         if not runnable:
             return None
         columns = [f"{s}: {o}" for s, (objects, _) in runnable.items() for o in objects]
@@ -434,8 +440,8 @@ class Evaluation:
             self._figure(
                 f"New scene {target_id} from {'+'.join(sources)}", requests, predictions, ["kNN-Scene-Projection", "NeatNet"]
             )
-            if "NeatNet" in methods and tag not in self.user_spaces:
-                self._user_space(tag, methods["NeatNet"], scene_set)
+            if isinstance(neat := methods.get("NeatNet"), NeatNetMethod) and tag not in self.user_spaces:
+                self._user_space(tag, neat, scene_set)
             coverage.ran.append(f"{target_id} from {', '.join(sources)}")
         return table
 
@@ -457,7 +463,7 @@ class Evaluation:
             scene_id,
             request.examples.user_id,
             {"User's arrangement": {**background, **request.own}},
-            list(request.target.object_ids),
+            list(request.own),  # the target's objects, in its order
             dict(reference),
             "ideal" if request.ideal is not None else "own arrangement",
         )
@@ -470,14 +476,14 @@ class Evaluation:
                 figure.errors_cm[name] = _error_cm(predictions[name][0], reference)
         self.figures.append(figure)
 
-    def _user_space(self, tag: str, neatnet: Method, scene_ids: list[str]) -> None:
+    def _user_space(self, tag: str, neatnet: NeatNetMethod, scene_ids: list[str]) -> None:
         """Every user's preference vector (first two dims), coloured by the labels that shape the scene."""
         scene = self.study.scenes[scene_ids[0]]
         users = [u.only(scene_ids) for u in self.study.users.values()]
         users = [u for u in users if len(u.arrangements) == len(scene_ids)]
         if not users:
             return
-        vectors = np.asarray(neatnet.user_vectors(users), dtype=float)  # type: ignore[attr-defined]
+        vectors = np.asarray(neatnet.user_vectors(users), dtype=float)
         self.user_spaces[tag] = {
             "scene": scene.id,
             "users": [u.user_id for u in users],
