@@ -10,8 +10,23 @@ from pathlib import Path
 from typing import get_args
 
 import numpy as np
-from sqlalchemy import ColumnElement, Integer, and_, case, cast, exists, func, literal_column, or_, select
+from sqlalchemy import (
+    ColumnClause,
+    ColumnElement,
+    ColumnExpressionArgument,
+    Integer,
+    Subquery,
+    and_,
+    case,
+    cast,
+    exists,
+    func,
+    literal_column,
+    or_,
+    select,
+)
 from sqlalchemy.orm import Session
+from sqlalchemy.sql.elements import SQLCoreOperations
 
 from server import crud
 from server import models as m
@@ -27,21 +42,28 @@ from server.schemas import (
     StudySummary,
 )
 from sim_scenes.dataset import Placement
-from sim_scenes.truth import load_study_truth, study_sidecar_path
+from sim_scenes.truth import StudyTruth, load_study_truth, study_sidecar_path
+
+# An object's poses (an n x 3 array of x, y, yaw) and the participant of each row.
+ObjectPoses = tuple[np.ndarray, list[str]]
 
 # Bucket widths for the enrolment plot: the narrowest that keeps it to MAX_BUCKETS points.
 BUCKET_SECONDS = (60, 300, 900, 3600, 6 * 3600, 86400, 7 * 86400, 30 * 86400)
 MAX_BUCKETS = 60
 
+# Seconds computed in SQL: a float (SQLite's julianday), or PostgreSQL's EXTRACT, a numeric that
+# SQLAlchemy types Integer.
+Seconds = ColumnElement[float] | ColumnElement[int]
 
-def epoch_seconds(session: Session, column: ColumnElement) -> ColumnElement[float]:
+
+def epoch_seconds(session: Session, column: ColumnExpressionArgument[datetime | None]) -> Seconds:
     """Seconds since 1970 of a timestamp column, in SQL (SQLite keeps timestamps as UTC text)."""
     if session.get_bind().dialect.name == "sqlite":
         return (func.julianday(column) - 2440587.5) * 86400.0
     return func.extract("epoch", column)
 
 
-def _whole_seconds(session: Session, column: ColumnElement) -> ColumnElement[int]:
+def _whole_seconds(session: Session, column: ColumnExpressionArgument[datetime | None]) -> ColumnElement[int]:
     if session.get_bind().dialect.name == "sqlite":
         return cast(func.strftime("%s", column), Integer)
     return cast(func.floor(func.extract("epoch", column)), Integer)
@@ -191,7 +213,7 @@ def enrolment_over_time(session: Session, study: m.Study, include_tests: bool = 
         return []
     width = next((w for w in BUCKET_SECONDS if (last - first) / w < MAX_BUCKETS), BUCKET_SECONDS[-1])
     finished = _whole_seconds(session, m.ParticipantRow.finished_at)
-    size = literal_column(str(int(width)))  # inline: PostgreSQL groups by the very expression selected
+    size: ColumnClause[int] = literal_column(str(int(width)))  # inline: PostgreSQL groups by the very expression selected
     enrolled = dict(session.execute(select(started // size, func.count()).where(of_study).group_by(started // size)).all())
     finishes = dict(
         session.execute(
@@ -225,7 +247,7 @@ def enrolment_over_time(session: Session, study: m.Study, include_tests: bool = 
 SORT_COLUMNS: tuple[str, ...] = get_args(ParticipantSort)
 
 
-def time_taken_seconds(session: Session) -> ColumnElement[float]:
+def time_taken_seconds(session: Session) -> Seconds:
     """Seconds from enrolling to finishing, in SQL (NULL until finished)."""
     return epoch_seconds(session, m.ParticipantRow.finished_at) - epoch_seconds(session, m.ParticipantRow.started_at)
 
@@ -299,8 +321,8 @@ def participant_page(
     ]
 
 
-def _sort_expression(session: Session, sort: str, progress) -> ColumnElement:
-    columns: dict[str, ColumnElement] = {
+def _sort_expression(session: Session, sort: str, progress: Subquery) -> SQLCoreOperations[object]:
+    columns: dict[str, SQLCoreOperations[object]] = {
         "participant_id": m.ParticipantRow.public_id,
         "external_id": m.ParticipantRow.external_id,
         "state": m.ParticipantRow.state,
@@ -406,7 +428,7 @@ def scene_overlay(
     )
 
 
-def _columns(objects: list[str], poses: list[tuple[float, float, float]], who: list[str]) -> dict:
+def _columns(objects: list[str], poses: list[tuple[float, float, float]], who: list[str]) -> dict[str, ObjectPoses]:
     """object id -> (an n x 3 array of x, y, yaw, the participant of each row); rows ordered by object."""
     if not objects:
         return {}
@@ -416,7 +438,7 @@ def _columns(objects: list[str], poses: list[tuple[float, float, float]], who: l
     return {str(ids[s]): (array[s:e], who[s:e]) for s, e in zip(starts, ends)}
 
 
-def _object_overlay(object_id: str, name: str, placed, ideal) -> ObjectOverlay:
+def _object_overlay(object_id: str, name: str, placed: ObjectPoses | None, ideal: ObjectPoses | None) -> ObjectOverlay:
     poses, who = placed if placed is not None else (np.zeros((0, 3)), [])
     ideal_poses, ideal_who = ideal if ideal is not None else (np.zeros((0, 3)), [])
     return ObjectOverlay(
@@ -442,7 +464,7 @@ def _mean_pose(poses: np.ndarray) -> tuple[float, float, float] | None:
     return round(float(poses[:, 0].mean()), 4), round(float(poses[:, 1].mean()), 4), round(yaw, 4)
 
 
-def _ideals(session: Session, study: m.Study, scene_id: str, data_dir: Path, participants: list[str]) -> dict:
+def _ideals(session: Session, study: m.Study, scene_id: str, data_dir: Path, participants: list[str]) -> dict[str, ObjectPoses]:
     """object id -> (ideal x, y, yaw of each shown participant the sidecar knows, who)."""
     sidecar = study_sidecar(data_dir, study.name)
     if sidecar is None or not participants:
@@ -461,10 +483,10 @@ def _ideals(session: Session, study: m.Study, scene_id: str, data_dir: Path, par
     return _columns([r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows])
 
 
-_sidecars: dict[Path, tuple[float, object]] = {}
+_sidecars: dict[Path, tuple[float, StudyTruth | None]] = {}
 
 
-def study_sidecar(data_dir: Path, study: str):
+def study_sidecar(data_dir: Path, study: str) -> StudyTruth | None:
     """The study's truth sidecar (where `tidysim simulate` writes it) or None; parsed once per
     change of the file. A file that does not parse counts as none: the overlay stays readable."""
 
