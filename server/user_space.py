@@ -6,8 +6,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from sqlalchemy.orm import Session
 
+from model.methods.neatnet_methods import NeatNetMethod
 from model.user_space import label_panels, participant_labels, plane
 from server import crud, datasets, model_registry
 from server import models as m
@@ -24,12 +26,15 @@ def user_space_of(
 
     if row.method != "NeatNet":
         raise crud.InvalidInput(("path", "version"), f"version {row.version} is {row.method}: only NeatNet has a user space")
-    trained = loaded.get(row).trained
+    method = loaded.get(row)
+    assert isinstance(method, NeatNetMethod), method  # the version's file holds the method its row names
+    trained = method.trained
     dataset = datasets.export_study(session, study.name, include_drafts=False)
     scenes = set(row.scenes)
     people = [p for p in dataset.participants if any(a.state == "submitted" and a.scene in scenes for a in p.arrangements)]
     ids = [p.id for p in people]
     u = trained.user_vectors([participant_examples(dataset, pid, row.scenes) for pid in ids]) if ids else None
+    points: np.ndarray | list[tuple[float, float]]
     points, axes = plane(u) if u is not None else ([], ("u[0]", "u[1]"))
     truth = study_sidecar(data_dir, study.name)
     labels_of = participant_labels(truth, dataset, ids) if truth else {}
