@@ -34,8 +34,12 @@ import math
 import threading
 from collections.abc import Callable
 from concurrent.futures import Executor
+from typing import TYPE_CHECKING
 
 import viser
+
+if TYPE_CHECKING:
+    from server.ui.viser_compat import GuiModalHandle
 
 READY_MESSAGE = "tidysim:ready"
 BRAND = (46, 125, 96)  # the theme colour (StudyUi configures it for every tab)
@@ -282,7 +286,7 @@ class MessageBox:
     def __init__(self, client: viser.ClientHandle) -> None:
         self.client = client
         self._lock = threading.Lock()
-        self._modal: viser.GuiModalHandle | None = None
+        self._modal: GuiModalHandle | None = None
 
     def show(self, title: str, body: str, closable: bool = False, html_body: bool = False) -> None:
         with self._lock:

@@ -13,6 +13,8 @@
 - viser serves its page and files from the websocket server's `process_request` and sets only
   content headers; `send_headers` adds response headers (server/ui/csp.py: the
   Content-Security-Policy) through the server's `process_response`, which viser leaves unused.
+- viser does not export the types of two handles its GUI API returns (`gui.add_modal`,
+  `gui.add_progress_bar`): `GuiModalHandle` and `GuiProgressBarHandle` name them for annotations.
 
 Supported viser: SUPPORTED_VISER (also pinned in pyproject.toml).
 """
@@ -29,10 +31,16 @@ from urllib.parse import parse_qs, urlsplit
 
 import viser
 import websockets.asyncio.server as websockets_server  # the name viser's _infra calls
-from viser import _messages  # private: see module docstring
+from viser import _gui_handles, _messages  # private: see module docstring
+from viser.infra import WebsockClientConnection
+from websockets.asyncio.server import ServerConnection
+from websockets.http11 import Request, Response
 
 SUPPORTED_VISER = (">=1.1.1", "<1.2")
 TESTED_VISER_VERSIONS = ("1.1.1",)
+
+GuiModalHandle = _gui_handles.GuiModalHandle
+GuiProgressBarHandle = _gui_handles.GuiProgressBarHandle
 
 
 def websocket_request_path(server: viser.ViserServer, client: viser.ClientHandle) -> str | None:
@@ -40,7 +48,7 @@ def websocket_request_path(server: viser.ViserServer, client: viser.ClientHandle
     '/?ticket=abc', or None when the connection is already gone."""
     live_connections = server._websock_server._live_connections  # private: see module docstring
     connection = live_connections.get(client.client_id)
-    if connection is None:
+    if connection is None or connection.request is None:  # (a live connection has done its handshake)
         return None
     return connection.request.path
 
@@ -109,20 +117,21 @@ def forget_headers(port: int | None) -> None:
 _headers_for: dict[int | None, Callable[[object], dict[str, str]]] = {}
 
 
-def _add_headers(connection: object, request: object, response: object) -> None:
+def _add_headers(connection: ServerConnection, request: Request, response: Response) -> None:
     if getattr(response, "status_code", 101) == 101:
         return
     local = getattr(connection, "local_address", None)  # (host, port, ...) of the listening socket
     headers_for = _headers_for.get(local[1] if local else None) or _headers_for.get(None)
     for name, value in (headers_for(request) if headers_for else {}).items():
-        response.headers[name] = value  # type: ignore[attr-defined]
+        response.headers[name] = value
 
 
-def request_local_storage(client: viser.ClientHandle, key: str, on_value: Callable[[str | None], None]) -> None:
+def request_local_storage(client: viser.ClientHandle, key: str, on_value: Callable[[str | None], object]) -> None:
     """Ask the browser for a localStorage value without waiting for it (viser's public
     `get_item` blocks a thread until the browser answers, which a silent client never does).
     `on_value` runs on viser's event loop when the answer arrives (None: absent or unreadable),
-    so it must hand any real work to a thread; it never runs for a browser that does not answer."""
+    so it must hand any real work to a thread (what it returns is ignored); it never runs for a
+    browser that does not answer."""
 
     request_uuid = secrets.token_hex(16)
     connection = client._websock_connection  # private: see module docstring
@@ -161,7 +170,10 @@ class ConnectionGuard:
     def __init__(self, server: viser.ViserServer, limits: ConnectionLimits) -> None:
         self.limits = limits
         self._websock = server._websock_server  # private: see module docstring
-        self._loop = self._websock._background_event_loop
+        loop = self._websock._background_event_loop
+        if loop is None:  # viser's server thread sets it before ViserServer() returns
+            raise RuntimeError("viser's websocket server has no event loop: it is not running")
+        self._loop = loop
         self._waiting: OrderedDict[int, tuple[str, asyncio.TimerHandle]] = OrderedDict()
         self.closed = 0  # connections this guard has closed (for tests and benchmarks)
         self._websock.on_client_connect(self._opened)
@@ -178,8 +190,8 @@ class ConnectionGuard:
         """The connection belongs to a known participant or rater: no limit applies any more."""
         self._loop.call_soon_threadsafe(self._forget, client.client_id)
 
-    async def _opened(self, connection: object) -> None:
-        client_id = connection.client_id  # type: ignore[attr-defined]
+    async def _opened(self, connection: WebsockClientConnection) -> None:
+        client_id = connection.client_id
         live = self._websock._live_connections.get(client_id)
         remote = getattr(live, "remote_address", None)
         address = str(remote[0]) if remote else ""
@@ -191,8 +203,8 @@ class ConnectionGuard:
         if len(self._waiting) > self.limits.total:
             self._close(next(iter(self._waiting)))
 
-    async def _gone(self, connection: object) -> None:
-        self._forget(connection.client_id)  # type: ignore[attr-defined]
+    async def _gone(self, connection: WebsockClientConnection) -> None:
+        self._forget(connection.client_id)
 
     def _forget(self, client_id: int) -> None:
         entry = self._waiting.pop(client_id, None)
