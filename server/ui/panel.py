@@ -94,29 +94,38 @@ class SidePanel:
             visible=False,
             hint="Arrow keys (▲ = away from you)",
         )
-        move.on_click(
-            chrome.repeatable(
-                lambda value: value in chrome.MOVE_DIRECTIONS and editor.nudge(chrome.MOVE_DIRECTIONS[value], chrome.MOVE_STEP),
-                executor,
-            )
-        )
+
+        def move_by(value: str) -> None:
+            if value in chrome.MOVE_DIRECTIONS:
+                editor.nudge(chrome.MOVE_DIRECTIONS[value], chrome.MOVE_STEP)
+
+        move.on_click(chrome.repeatable(move_by, executor))
         fine = gui.add_button_group(
             f"Move {chrome.FINE_STEP * 100:.0f} cm", tuple(chrome.FINE_DIRECTIONS), visible=False, hint="Shift + arrow keys"
         )
-        fine.on_click(
-            chrome.repeatable(
-                lambda value: value in chrome.FINE_DIRECTIONS and editor.nudge(chrome.FINE_DIRECTIONS[value], chrome.FINE_STEP),
-                executor,
-            )
-        )
+
+        def move_fine_by(value: str) -> None:
+            if value in chrome.FINE_DIRECTIONS:
+                editor.nudge(chrome.FINE_DIRECTIONS[value], chrome.FINE_STEP)
+
+        fine.on_click(chrome.repeatable(move_fine_by, executor))
+
+        def rotate_by(delta: float) -> None:
+            if editor.selected:
+                editor.rotate(editor.selected, delta)
+
+        def put_selected_back() -> None:
+            if editor.selected:
+                editor.unplace(editor.selected)
+
         rotate_left = gui.add_button(chrome.KEY_BUTTONS["KeyQ"], icon=viser.Icon.ROTATE_2, visible=False, hint="Key Q")
-        rotate_left.on_click(lambda _e: editor.selected and editor.rotate(editor.selected, chrome.ROTATE_STEP))
+        rotate_left.on_click(lambda _e: rotate_by(chrome.ROTATE_STEP))
         rotate_right = gui.add_button(chrome.KEY_BUTTONS["KeyE"], icon=viser.Icon.ROTATE_CLOCKWISE_2, visible=False, hint="Key E")
-        rotate_right.on_click(lambda _e: editor.selected and editor.rotate(editor.selected, -chrome.ROTATE_STEP))
+        rotate_right.on_click(lambda _e: rotate_by(-chrome.ROTATE_STEP))
         put_back = gui.add_button(
             chrome.KEY_BUTTONS["Delete"], icon=viser.Icon.ARROW_BACK_UP, visible=False, color="gray", hint="Delete key"
         )
-        put_back.on_click(lambda _e: editor.selected and editor.unplace(editor.selected))
+        put_back.on_click(lambda _e: put_selected_back())
         deselect = gui.add_button(chrome.KEY_BUTTONS["Escape"], icon=viser.Icon.X, visible=False, color="gray", hint="Esc key")
         deselect.on_click(lambda _e: editor.select(None))
         self.selection_buttons = [move, fine, rotate_left, rotate_right, put_back, deselect]
@@ -126,7 +135,7 @@ class SidePanel:
         self.inventory_buttons: dict[str, viser.GuiButtonHandle] = {}
         for obj in scene.objects:
             button = gui.add_button(obj.label, icon=viser.Icon.PLUS, hint=f"Put the {obj.label.lower()} on the {word}")
-            button.on_click(lambda _e, oid=obj.id: editor.place(oid))
+            button.on_click(placer(editor, obj.id))
             self.inventory_buttons[obj.id] = button
         gui.add_markdown(how_to_text(word))
 
@@ -156,7 +165,8 @@ class SidePanel:
         placed_share = 1 - len(left) / max(len(self.scene.objects), 1)
         progress = round(100.0 * (self.position + placed_share) / max(self.total, 1), 1)
         if self.progress.value != progress:
-            self.progress.value = progress
+            # viser defines this setter apart from its getter, which mypy then takes for read-only
+            self.progress.value = progress  # type: ignore[misc]
         # "Click an object to select it" only makes sense once something is on the surface.
         anything_placed = len(left) < len(self.scene.objects)
         if self.selected_note.visible != anything_placed:
@@ -193,6 +203,11 @@ class SidePanel:
         if self.edge.content != note:
             self.edge.content = note
             self.edge.visible = object_id is not None
+
+
+def placer(editor: SceneEditor, object_id: str) -> Callable[[viser.GuiEvent], None]:
+    """An inventory button's click: put its object on the surface."""
+    return lambda _event: editor.place(object_id)
 
 
 def scene_title(scene: Scene, position: int, total: int) -> str:
