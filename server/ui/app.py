@@ -14,7 +14,7 @@ import html
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import viser
 
@@ -28,6 +28,8 @@ from server.ui.panel import PANEL_WIDTH
 from server.ui.session import Autosaver, Layout, SaveStatus
 from sim_scenes.schema import Scene
 
+if TYPE_CHECKING:
+    from server.ui.rating import RatingFrontEnd
 
 CANVAS_REPORT_WAIT_S = 1.0  # longest wait for the docked canvas's size before framing without it
 
@@ -64,6 +66,7 @@ class StudyUi:
         self._by_participant: dict[str, ParticipantView] = {}
         self.client_handlers: list[ClientHandler] = []
         self._handled: dict[int, ClientHandler] = {}
+        self.rating: RatingFrontEnd | None = None  # the raters' tabs, once attached (server/ui/rating.py)
         # Sent to every tab with viser's initial state (the server's GUI messages are kept for new tabs).
         server.gui.configure_theme(brand_color=chrome.BRAND, show_logo=False, show_share_button=False)
         server.on_client_connect(self._on_connect)

@@ -35,6 +35,7 @@ from sim_scenes.schema import Scene
 
 if TYPE_CHECKING:
     from server.ui.app import StudyUi
+    from server.ui.viser_compat import GuiProgressBarHandle
 
 QUESTION = "How tidy is this, according to your preferences?"
 SCALE_HINT = "0 = not tidy at all · 10 = perfectly tidy"
@@ -208,7 +209,7 @@ class RaterView:
         self.finished = False
         self.closed = False
         self.slider: viser.GuiSliderHandle | None = None
-        self.progress: viser.GuiProgressBarHandle | None = None
+        self.progress: GuiProgressBarHandle | None = None
         self.status: viser.GuiMarkdownHandle | None = None
         self.next_button: viser.GuiButtonHandle | None = None
         self.back_button: viser.GuiButtonHandle | None = None
@@ -288,11 +289,10 @@ class RaterView:
                     initial_value=item.rating if item.rating is not None else UNRATED,
                     marks=((UNRATED, "–"), (0.0, "0"), (5.0, "5"), (10.0, "10")),
                 )
-                self.slider.on_update(lambda event, iid=item.item_id: self._on_slider(iid, event))
+                item_id = item.item_id
+                self.slider.on_update(lambda event: self._on_slider(item_id, event))
                 quick = gui.add_button_group("Pick", RATINGS, hint="Digit keys 0-9")
-                quick.on_click(
-                    chrome.repeatable(lambda value, iid=item.item_id: self._quick_pick(iid, value), self.front_end.ui.starts)
-                )
+                quick.on_click(chrome.repeatable(lambda value: self._quick_pick(item_id, value), self.front_end.ui.starts))
                 self.status = gui.add_markdown(STATUS_TEXT["saved" if item.rating is not None else "idle"])
                 gui.add_markdown("<small>Drag the background to look around, scroll to zoom.</small>")
                 self.back_button = gui.add_button("Back", icon=viser.Icon.ARROW_LEFT, color="gray", disabled=self.index == 0)
@@ -325,7 +325,8 @@ class RaterView:
             return
         self._rate(item_id, float(value))
         if self.slider is not None and self.items[self.index].item_id == item_id:
-            self.slider.value = float(value)
+            # viser defines this setter apart from its getter, which mypy then takes for read-only
+            self.slider.value = float(value)  # type: ignore[misc]
 
     def _rate(self, item_id: str, rating: float) -> None:
         if self.saver is None or self.finished:
@@ -335,7 +336,7 @@ class RaterView:
             item.rating = rating
             self.saver.changed(item_id, item.rating)
             if self.progress is not None:
-                self.progress.value = self._rated_percent()
+                self.progress.value = self._rated_percent()  # type: ignore[misc]  # (the same setter)
             if self.next_button is not None and self.items[self.index] is item:
                 self.next_button.disabled = not self._may_continue()
 
@@ -345,7 +346,7 @@ class RaterView:
         self.show(self.index + step)
 
     def _submit(self) -> None:
-        assert self.api is not None and self.saver is not None
+        assert self.api is not None and self.saver is not None and self.next_button is not None  # show() ran
         if not all(i.rating is not None for i in self.items):
             return
         self.next_button.disabled = True
