@@ -111,11 +111,15 @@ def _rotated(mesh: trimesh.Trimesh, angle: float, axis: Sequence[float], point: 
 
 
 def _join(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
-    return trimesh.util.concatenate(parts)
+    joined = trimesh.util.concatenate(parts)  # typed Geometry: meshes join into one Trimesh
+    if not isinstance(joined, trimesh.Trimesh):
+        raise TypeError(f"joining {len(parts)} meshes gave a {type(joined).__name__}")
+    return joined
 
 
 def _shade(rgb: RGB, factor: float) -> RGB:
-    return tuple(float(np.clip(c * factor, 0, 1)) for c in rgb)  # type: ignore[return-value]
+    r, g, b = (float(np.clip(c * factor, 0, 1)) for c in rgb)
+    return r, g, b
 
 
 # --- abstract primitives ---------------------------------------------------------------------
@@ -478,7 +482,7 @@ def build_mesh(obj: SceneObject, base_dir: Path | None = None) -> trimesh.Trimes
         raise ValueError(f"object {obj.id!r}: cannot read mesh file {obj.mesh.file!r}: {type(exc).__name__}: {exc}") from exc
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise ValueError(f"object {obj.id!r}: mesh file {obj.mesh.file!r} holds no triangles")
-    if not loaded.visual.kind:  # an uncoloured file takes the object's colour
+    if loaded.visual is None or not loaded.visual.kind:  # an uncoloured file takes the object's colour
         _coloured(loaded, colour)
     return _fit(loaded, obj.size, stretch=False)
 
@@ -524,7 +528,10 @@ def mesh_key(obj: SceneObject, base_dir: Path | None = None) -> str:
 def _write_glb(mesh: trimesh.Trimesh, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    tmp.write_bytes(mesh.export(file_type="glb"))
+    glb = mesh.export(file_type="glb")  # bytes for a binary format (typed as any export's result)
+    if not isinstance(glb, bytes):
+        raise TypeError(f"trimesh exported a {type(glb).__name__} as GLB")
+    tmp.write_bytes(glb)
     os.replace(tmp, path)  # atomic: concurrent builders never see half a file
 
 
