@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 from server import crud
 from server.client import ApiRejected, ApiUnavailable, Client
-from server.config import get_settings
+from server.config import Settings, get_settings
 from server.datasets import dump_json, export_study
 from server.db import ensure_schema, session_scope
 from sim_scenes.catalog import PAPER_SCENES
@@ -27,6 +27,7 @@ from sim_scenes.simulated import draft_steps, external_id, save_truth, simulate_
 from sim_scenes.truth import default_sidecar_path, study_sidecar_path
 
 if TYPE_CHECKING:
+    from sim_scenes.dataset import Arrangement, Placement
     from sim_scenes.simulated import Simulation
 
 
@@ -80,12 +81,12 @@ def study_scenes_via_api(client: Client, token: str) -> list[Scene]:
     return scenes
 
 
-def _placements_json(placements: list) -> list[dict[str, Any]]:
+def _placements_json(placements: list[Placement]) -> list[dict[str, Any]]:
     return [p.model_dump(mode="json") for p in placements]
 
 
 def push_participant(
-    client: Client, study: str, external: str, arrangements: list, token: str | None = None, key: str | None = None
+    client: Client, study: str, external: str, arrangements: list[Arrangement], token: str | None = None, key: str | None = None
 ) -> str:
     """Enrol one simulated participant, autosave drafts and submit every scene, finish.
     Returns the server's participant id."""
@@ -125,23 +126,22 @@ def simulate_via_api(client: Client, study: str, n: int, seed: int, progress: bo
     dataset, truth = simulate_dataset(study, [s.id for s in scenes], n, seed, scenes={s.id: s for s in scenes})
     truth.participant_ids = {}
     for i, participant in enumerate(dataset.participants):
+        external = external_id(i)  # participant i's id and external id in simulate_dataset; the one enrolled first
         token = first["token"] if i == 0 else None
-        truth.participant_ids[participant.external_id] = push_participant(
-            client, study, participant.external_id, participant.arrangements, token, key
-        )
+        truth.participant_ids[external] = push_participant(client, study, external, participant.arrangements, token, key)
         if progress and (i + 1) % 25 == 0:
             print(f"  {i + 1}/{n} participants", file=sys.stderr)
     return truth
 
 
-def _settings(args: argparse.Namespace):
+def _settings(args: argparse.Namespace) -> Settings:
     settings = get_settings()
     if getattr(args, "database_url", None):
         settings = settings.model_copy(update={"database_url": args.database_url})
     return settings
 
 
-def _ensure_study_in_process(settings, study: str, scene_ids: list[str], title: str) -> str:
+def _ensure_study_in_process(settings: Settings, study: str, scene_ids: list[str], title: str) -> str:
     """Returns a researcher key of this study only, for marking the participants simulated
     (revoke it with _revoke_simulate_key)."""
 
@@ -154,7 +154,7 @@ def _ensure_study_in_process(settings, study: str, scene_ids: list[str], title: 
         return crud.create_api_key(session, f"simulate {study}", [study])
 
 
-def _revoke_simulate_key(settings, study: str) -> None:
+def _revoke_simulate_key(settings: Settings, study: str) -> None:
     with session_scope(settings) as session:
         crud.revoke_api_keys(session, f"simulate {study}")
 
@@ -211,7 +211,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def truth_path(args: argparse.Namespace, settings) -> Path:
+def truth_path(args: argparse.Namespace, settings: Settings) -> Path:
     """--truth; else next to --export as <name>.truth.json; else <data_dir>/truth/<study>.json."""
 
     if args.truth:
@@ -221,7 +221,7 @@ def truth_path(args: argparse.Namespace, settings) -> Path:
     return study_sidecar_path(settings.data_dir, args.study)
 
 
-def _export(args: argparse.Namespace, settings, path: Path) -> None:
+def _export(args: argparse.Namespace, settings: Settings, path: Path) -> None:
     """Write the study's dataset as the server exports it (the same bytes as `tidysim export`)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     if args.url:
