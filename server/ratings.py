@@ -21,7 +21,8 @@ from sqlalchemy.orm import Session, noload
 
 from model import embeddings
 from model.experiments.data import StudyData
-from model.methods.base import NotApplicable, Target, get_method
+from model.methods.base import Method, NotApplicable, Target, get_method
+from model.methods.neatnet_methods import NeatNetMethod
 from server import crud, datasets, model_registry
 from server import models as m
 from server.db import engine_for, writing
@@ -62,12 +63,15 @@ class _Methods:
     """Baselines fitted on demand on the training users' arrangements of some scenes, and the
     round's NeatNet (with its zero-vector ablation sharing the same network)."""
 
-    def __init__(self, study: Any, neatnet: Any, seed: int) -> None:
-        self.study, self.neatnet, self.seed, self._fitted = study, neatnet, seed, {}
-        self.no_prefs = get_method("NeatNet-No-Prefs")
+    def __init__(self, study: StudyData, neatnet: NeatNetMethod, seed: int) -> None:
+        self.study, self.neatnet, self.seed = study, neatnet, seed
+        self._fitted: dict[tuple[str, tuple[str, ...]], Method] = {}
+        no_prefs = get_method("NeatNet-No-Prefs")
+        assert isinstance(no_prefs, NeatNetMethod)  # the ablation is a NeatNet decoding with u = 0
+        self.no_prefs = no_prefs
         self.no_prefs.share_from(neatnet)
 
-    def get(self, name: str, scene_ids: list[str]) -> Any:
+    def get(self, name: str, scene_ids: list[str]) -> Method:
         if name == "NeatNet":
             return self.neatnet
         if name == "NeatNet-No-Prefs":
@@ -90,7 +94,9 @@ def _predict(methods: _Methods, experiment: str, scene_ids: list[str], examples:
     return out
 
 
-def generate(study: Any, neatnet: Any, model_scenes: list[str], experiments: list[str], seed: int) -> dict[str, list[Generated]]:
+def generate(
+    study: StudyData, neatnet: NeatNetMethod, model_scenes: list[str], experiments: list[str], seed: int
+) -> dict[str, list[Generated]]:
     """user id -> the arrangements to rate, for every experiment the model's scenes allow."""
 
     methods = _Methods(study, neatnet, seed)
@@ -150,7 +156,7 @@ def create_round(session: Session, study: m.Study, body: RatingRoundIn, actor: s
             raise crud.InvalidInput(("body", "participants", i), f"no participant {pid!r} in study {study.name!r}")
     train = [p.id for p in dataset.participants if p.id not in set(raters)]
     session.commit()  # ends the read transaction (loaded objects stay usable) before the long part
-    database_url = session.get_bind().url.render_as_string(hide_password=False)
+    database_url = session.get_bind().engine.url.render_as_string(hide_password=False)
     generated = run_in_background(
         _generate_round,
         database_url,
@@ -186,7 +192,8 @@ def _generate_round(
 
     embeddings.configure(embedding_settings.source, embedding_settings.cache_dir)
     with Session(engine_for(database_url)) as session:
-        neatnet = model_registry.load_version(session, session.get(m.ModelVersion, version_id))
+        neatnet = model_registry.load_version(session, session.get_one(m.ModelVersion, version_id))
+    assert isinstance(neatnet, NeatNetMethod), neatnet  # create_round accepts NeatNet versions only
     return generate(StudyData(dataset, train, raters), neatnet, scenes, experiments, seed)
 
 

@@ -14,6 +14,7 @@ from collections import defaultdict
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
+from sqlalchemy.orm import Session
 
 from model.experiments.data import GroundTruth
 from model.methods.base import Pose, available_methods, save_method
@@ -22,10 +23,10 @@ from server import models as m
 from server.cli import main
 from server.client import Client
 from server.config import get_settings
-from server.db import session_scope
+from server.db import engine_for, session_scope
 from server.model_commands import fit_method
 from server.rating_commands import simulate_raters
-from server.schemas import RatingRoundOut
+from server.schemas import RatingRoundIn, RatingRoundOut
 from sim_scenes.schema import Scene
 from sim_scenes.simulated import save_truth, simulate_dataset
 
@@ -156,6 +157,15 @@ def test_round_errors_are_clear(client: TestClient, admin: dict, served: dict) -
         r = client.post("/api/studies/sim/rating-rounds", json={"experiments": KNOWN, **body}, headers=admin)
         assert r.status_code == code and words in r.text, r.text
     assert client.post("/api/studies/sim/rating-rounds", json={"name": "r5"}).status_code == 401
+
+
+def test_round_from_a_session_bound_to_a_connection(settings, served: dict) -> None:
+    """The background generation gets the database's URL also from a session bound to a
+    connection (a Connection has no url of its own: its engine has)."""
+    with engine_for(settings.database_url).connect() as connection, Session(bind=connection) as session:
+        body = RatingRoundIn(name="bound", experiments=["known-scene"], participants=[served["test_ids"][0]])
+        out = ratings.create_round(session, crud.get_study(session, "sim"), body, "test")
+    assert [r.participant_id for r in out.raters] == [served["test_ids"][0]] and out.raters[0].items > 0
 
 
 def test_round_over_the_cli(cli_env, served: dict, capsys) -> None:
