@@ -14,7 +14,7 @@ from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from datetime import datetime
 import types
-from typing import Annotated, Any, Literal, Union, get_args, get_origin
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Protocol, Union, get_args, get_origin
 
 import msgspec
 from pydantic import BaseModel, ConfigDict, Field, HttpUrl, StrictBool, StringConstraints, ValidationError, model_validator
@@ -31,6 +31,9 @@ from sim_scenes.dataset import (
     StudyInfo,
 )
 from sim_scenes.schema import SLUG, Scene
+
+if TYPE_CHECKING:
+    from typing_extensions import Buffer
 
 StudyName = Annotated[str, Field(pattern=SLUG, max_length=100)]
 SceneId = Annotated[str, Field(pattern=SLUG, max_length=100)]
@@ -362,7 +365,9 @@ class ArrangementIn(Arrangement):
 
 class ParticipantIn(Participant):
     external_id: ExternalId | None = Field(None, description="e.g. a Prolific PID (trimmed, case-sensitive)")
-    arrangements: Annotated[list[ArrangementIn], Field(max_length=MAX_STUDY_SCENES)]
+    # The bounded records: lists are invariant, so to mypy a list of them does not override the
+    # base's list of records (one could append a plain Arrangement through a Participant).
+    arrangements: Annotated[list[ArrangementIn], Field(max_length=MAX_STUDY_SCENES)]  # type: ignore[assignment]
 
 
 class StudyInfoIn(StudyInfo):
@@ -376,7 +381,7 @@ class DatasetIn(Dataset):
 
     study: StudyInfoIn
     scenes: Annotated[list[Scene], Field(max_length=MAX_STUDY_SCENES)]
-    participants: Annotated[list[ParticipantIn], Field(max_length=MAX_IMPORT_PARTICIPANTS)]
+    participants: Annotated[list[ParticipantIn], Field(max_length=MAX_IMPORT_PARTICIPANTS)]  # type: ignore[assignment]  # as in ParticipantIn
 
 
 # The same records as a shape msgspec checks while it parses, before pydantic sees the body:
@@ -389,6 +394,17 @@ class DatasetIn(Dataset):
 _Scalar = str | int | float | bool | None
 
 
+def _head_field(name: str, kind: Any, required: bool) -> tuple[str, Any] | tuple[str, Any, Any]:
+    """A head's field for msgspec.defstruct: (name, type), or (name, type, UNSET) if optional."""
+    return (name, kind) if required else (name, kind, msgspec.UNSET)
+
+
+class _Decodes(Protocol):
+    """What a field's shape is decoded by: a msgspec Decoder, or _ListOfRecords."""
+
+    def decode(self, raw: msgspec.Raw, /) -> Any: ...
+
+
 class _Shape:
     """The shape of one pydantic model: a msgspec "head" of its record (every field a raw slice of
     the body, required ones required, no others allowed), then each field decoded as its own
@@ -396,26 +412,30 @@ class _Shape:
     of the wrong kind stops it at once, and a list too long is refused before its items are."""
 
     def __init__(self, model: type[BaseModel]) -> None:
-        self.fields: dict[str, tuple[Any, _Shape | None, bool]] = {}  # decoder, record shape, a list?
+        self.fields: dict[str, tuple[_Decodes, _Shape | None, bool]] = {}  # decoder, record shape, a list?
         for name, field in model.model_fields.items():
             self.fields[name] = self._field(field.annotation, tuple(field.metadata))
         # A record of scalars only (a placement) is its own head: one object per item, not one a field.
         leaf = all(record is None and not many for _, record, many in self.fields.values())
         head = [
-            (name, decoder.type if leaf else msgspec.Raw, *(() if field.is_required() else (msgspec.UNSET,)))
+            # (a leaf's decoders are msgspec's own: _ListOfRecords decodes lists only)
+            _head_field(
+                name, decoder.type if leaf and isinstance(decoder, msgspec.json.Decoder) else msgspec.Raw, field.is_required()
+            )
             for (name, (decoder, _, _)), field in zip(self.fields.items(), model.model_fields.values(), strict=True)
         ]
         if leaf:
             self.fields = {}
         self.head = msgspec.defstruct(f"{model.__name__}Head", head, forbid_unknown_fields=True, gc=False, kw_only=True)
-        self.decoder = msgspec.json.Decoder(self.head)
+        # A head's fields are known only at runtime: its attributes are read by name.
+        self.decoder: msgspec.json.Decoder[Any] = msgspec.json.Decoder(self.head)
         # What a list of these records is first read as, to check its length: the required fields
         # only (other keys skipped unread), so an item costs one small object, and an item that
         # is not an object or lacks a required field stops the list at once.
         self.minimal = msgspec.defstruct(f"{model.__name__}Minimal", [f for f in head if len(f) == 2], gc=False, kw_only=True)
 
     @staticmethod
-    def _field(annotation: Any, metadata: tuple) -> tuple[msgspec.json.Decoder, _Shape | None, bool]:
+    def _field(annotation: Any, metadata: tuple) -> tuple[_Decodes, _Shape | None, bool]:
         origin, args = get_origin(annotation), get_args(annotation)
         nullable = origin in (Union, types.UnionType) and type(None) in args
         rest = [a for a in args if a is not type(None)] if nullable else []
@@ -425,8 +445,8 @@ class _Shape:
             metadata, annotation = metadata + tuple(args[1:]), args[0]
             origin, args = get_origin(annotation), get_args(annotation)
         if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-            record = _Shape(annotation)
-            return msgspec.json.Decoder(record.head | None if nullable else record.head), record, False
+            model = _Shape(annotation)
+            return msgspec.json.Decoder(model.head | None if nullable else model.head), model, False
         if origin is list:
             longest = min((m.max_length for m in _flat(metadata) if getattr(m, "max_length", None) is not None), default=None)
             item = args[0]
@@ -435,13 +455,13 @@ class _Shape:
             record = _Shape(item) if isinstance(item, type) and issubclass(item, BaseModel) else None
             if record is not None and longest is not None:
                 return _ListOfRecords(record, longest, nullable), record, True
-            shape: Any = list[record.head if record else _scalar(item)]
+            shape: Any = types.GenericAlias(list, record.head if record else _scalar(item))  # list[...] of a runtime type
             if longest is not None:
                 shape = Annotated[shape, msgspec.Meta(max_length=longest)]
             return msgspec.json.Decoder(shape | None if nullable else shape), record, True
         return msgspec.json.Decoder(_scalar(annotation) | None if nullable else _scalar(annotation)), None, False
 
-    def check(self, body: bytes | bytearray | memoryview, loc: list[str | int]) -> dict[str, Any] | None:
+    def check(self, body: Buffer, loc: list[str | int]) -> dict[str, Any] | None:
         try:
             return self.check_head(self.decoder.decode(body), loc)
         except msgspec.DecodeError as exc:
@@ -473,9 +493,11 @@ class _ListOfRecords:
     long it is), then, within its bound, as the records' heads."""
 
     def __init__(self, record: _Shape, longest: int, nullable: bool) -> None:
-        bounded = Annotated[list[record.minimal], msgspec.Meta(max_length=longest)]
+        # list[...] of the records' runtime types
+        bounded: Any = Annotated[types.GenericAlias(list, record.minimal), msgspec.Meta(max_length=longest)]
+        heads = types.GenericAlias(list, record.head)
         self.length = msgspec.json.Decoder(bounded | None if nullable else bounded)
-        self.items = msgspec.json.Decoder(list[record.head] | None if nullable else list[record.head])
+        self.items = msgspec.json.Decoder(heads | None if nullable else heads)
 
     def decode(self, raw: msgspec.Raw) -> list[Any] | None:
         self.length.decode(raw)
@@ -580,7 +602,7 @@ def dataset_shape_error_of_file(path: str) -> dict[str, Any] | None:
                 return TOO_MANY_ITEMS
 
 
-def parse_dataset(body: bytes | bytearray | memoryview, shape_checked: bool = False) -> DatasetIn:
+def parse_dataset(body: Buffer, shape_checked: bool = False) -> DatasetIn:
     """An import's body checked in steps that each hold the interpreter briefly: its shape (unless
     `shape_checked`), then each participant's records, then the rest and their consistency.
     Raises DatasetInvalid with every error found (the 422 shows the first few and the count)."""
@@ -619,7 +641,7 @@ def _located(exc: ValidationError, prefix: tuple) -> list[dict[str, Any]]:
     return [{**e, "loc": (*prefix, *e["loc"])} for e in exc.errors(include_url=False, include_input=False)]
 
 
-def dataset_shape_error(body: bytes | bytearray | memoryview) -> dict[str, Any] | None:
+def dataset_shape_error(body: Buffer) -> dict[str, Any] | None:
     """The first way `body` breaks the shape of an import (not JSON, a list too long, an item of
     the wrong type, an unknown field), as a 422 error item; None if its shape is fine."""
     try:
