@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 
@@ -60,10 +60,12 @@ def list_rounds(study: StudyName, session: SessionDep, key: StudyResearcherDep) 
     return ratings.rounds_of(session, crud.get_study(session, study))
 
 
-_RESULTS = {200: {"content": {"text/csv": {}}, "description": "aggregated results, or one row per rating as CSV"}}
+_RESULTS: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"text/csv": {}}, "description": "aggregated results, or one row per rating as CSV"}
+}
 
 
-def _results(session: SessionDep, round_: m.RatingRound, format: str):
+def _results(session: SessionDep, round_: m.RatingRound, format: str) -> Response | RatingResults:
     if format == "csv":
         return Response(ratings.ratings_csv(session, round_), media_type="text/csv")
     return ratings.results(session, round_)
