@@ -65,8 +65,10 @@
   async function start(event) {
     if (event) event.target.disabled = true;
     const answer = await api("POST", "/rate/handoff");
-    if (answer.status === 200) window.location.assign(answer.data.url);
-    else invalid();
+    if (answer.status !== 200) return invalid();
+    // The frame page around the 3D rating view: this page turns into it where it can (static/simulator.js).
+    const simulator = window.tidysimSimulator;
+    if (!(simulator && simulator.open && simulator.open(answer.data.url))) window.location.assign(answer.data.url);
   }
 
   async function main() {

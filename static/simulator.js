@@ -3,12 +3,14 @@
 // so none of viser's own screens (connection panel, settings, warnings) is ever shown. The
 // one-time link to the 3D app arrives in the URL fragment (never sent to a server) and leaves the
 // address bar at once; a reload asks for a fresh link with the token this origin keeps.
+// A landing page that holds the frame page's body (pages.py frame_template) becomes the frame
+// page on "Start" (`window.tidysimSimulator.open`), without loading it.
 "use strict";
 
 (function () {
   // Loaded by every study page (static/study.html) and again by the frame page's own tag: one run.
   if (window.tidysimSimulator) return;
-  window.tidysimSimulator = true;
+  window.tidysimSimulator = {};
   const config = JSON.parse(document.getElementById("study-config").textContent || "{}");
 
   // A browser without a usable GPU draws WebGL on the CPU (SwiftShader, llvmpipe, WARP): there each
@@ -49,6 +51,8 @@
     return software;
   }
 
+  let loading = null;
+
   if (!config.frame) {
     if (!document.getElementById("app")) return; // a message page: no 3D app follows
     // A landing page: find out now, once it is idle, what the frame page will need.
@@ -56,12 +60,35 @@
     const idle = () => (window.requestIdleCallback ? window.requestIdleCallback(ask, { timeout: 2000 }) : setTimeout(ask, 200));
     if (document.readyState === "complete") idle();
     else window.addEventListener("load", idle, { once: true });
+    // "Start": `frameUrl` is the frame page's address with the 3D app's one-time link in its
+    // fragment (the hand-off's answer). With the frame page's body at hand this page becomes it:
+    // the 3D app's page is asked for at once instead of after a second page (its HTML, style
+    // sheet and scripts: 0.1-0.3 s). False: the caller goes to `frameUrl` instead.
+    window.tidysimSimulator.open = function (frameUrl) {
+      const template = document.getElementById("frame-page");
+      const target = new URL(frameUrl, window.location.href);
+      const link = decodeURIComponent(target.hash.slice(1));
+      if (!template || target.origin !== window.location.origin || !link.startsWith("http")) return false;
+      // The frame page's address, as a reload of it finds (it then asks for a fresh link); back
+      // returns to the study link, loaded again as it would be after the frame page.
+      window.history.pushState(null, "", target.pathname);
+      window.addEventListener("popstate", () => window.location.reload());
+      document.title = template.dataset.title || document.title;
+      document.body.replaceChildren(template.content.cloneNode(true));
+      becomeFrame();
+      open(link);
+      return true;
+    };
     return;
   }
-  const loading = document.getElementById("loading");
-  document.body.classList.add("frame");
+  becomeFrame();
   const fromFragment = decodeURIComponent(window.location.hash.slice(1));
   window.history.replaceState(null, "", window.location.pathname);
+
+  function becomeFrame() {
+    loading = document.getElementById("loading");
+    document.body.classList.add("frame");
+  }
 
   function storedToken() {
     const raw = window.localStorage.getItem(config.token_key);

@@ -187,16 +187,22 @@
     if (!saved) return showConsent();
     save({ ...saved, started: true });
     const link = await earlyLink(saved.token);
-    if (link) return window.location.assign(link);
+    if (link) return openScenes(link);
     const answer = await api("POST", handoffPath, saved.token);
     if (answer.status === 200) {
-      window.location.assign(answer.data.url);
+      openScenes(answer.data.url);
     } else if (answer.status === 401) {
       forget();
       showConsent();
     } else {
       showProblem("We could not open the study", describe(answer), start);
     }
+  }
+
+  // The frame page around the 3D app: this page turns into it where it can (static/simulator.js).
+  function openScenes(url) {
+    const simulator = window.tidysimSimulator;
+    if (!(simulator && simulator.open && simulator.open(url))) window.location.assign(url);
   }
 
   async function showFinished(token) {

@@ -43,25 +43,43 @@ ASSETS = {
 }
 
 
+LOADING_HTML = (
+    '<div id="loading" class="loading" role="status" aria-live="polite">'
+    '<div class="loading-card"><div class="loading-logo" aria-hidden="true">▦</div>'
+    '<h1>Preparing your scene…</h1><div class="loading-bar"><span></span></div>'
+    '<p class="muted">This takes a few seconds.</p></div></div>'
+)
+STUDY_FRAME_TITLE = "Your scenes"
+RATING_TITLE = "Rating study"
+
+
 def frame_page(title: str, config: dict) -> HTMLResponse:
     """The loading screen + iframe page (static/simulator.js); `config` names the hand-off route
     (`handoff`), where to go without a token (`back`) and how the token is kept (`token_key`,
     `token_field`)."""
-    body = (
-        '<div id="loading" class="loading" role="status" aria-live="polite">'
-        '<div class="loading-card"><div class="loading-logo" aria-hidden="true">▦</div>'
-        '<h1>Preparing your scene…</h1><div class="loading-bar"><span></span></div>'
-        '<p class="muted">This takes a few seconds.</p></div></div>'
-        '<script src="/study/_assets/simulator.js" defer></script>'
-    )
+    body = LOADING_HTML + '<script src="/study/_assets/simulator.js" defer></script>'
     return html_page(title, body, {"frame": True, **config})
+
+
+def frame_template(title: str) -> str:
+    """The frame page's body for a landing page that turns into it on "Start" (static/simulator.js
+    `open`): no second page to load before the 3D app's page is asked for."""
+    return f'<template id="frame-page" data-title="{html.escape(page_title(title), quote=True)}">{LOADING_HTML}</template>'
+
+
+def page_title(title: str) -> str:
+    return f"{title} · TidySim"
 
 
 def html_page(title: str, body_html: str, config: dict | None = None, status_code: int = 200) -> HTMLResponse:
     template = (STATIC_DIR / "study.html").read_text(encoding="utf-8")
     # JSON inside <script>: escape '<' so no text can close the script element.
     config_json = json.dumps(config or {}).replace("<", "\\u003c")
-    page = template.replace("{{title}}", html.escape(title)).replace("{{body}}", body_html).replace("{{config}}", config_json)
+    page = (
+        template.replace("{{title}}", html.escape(page_title(title)))
+        .replace("{{body}}", body_html)
+        .replace("{{config}}", config_json)
+    )
     return HTMLResponse(page, status_code=status_code, headers={"Cache-Control": "no-store"})
 
 
@@ -148,7 +166,8 @@ def study_landing(study: str, request: Request, session: SessionDep) -> HTMLResp
     external_id = request.query_params.get("PROLIFIC_PID") or request.query_params.get("external_id")
     if already_enrolled(session, row, external_id):
         config["already_enrolled"] = as_sentence(crud.ALREADY_ENROLLED)
-    return html_page(row.title or row.name, '<main id="app" aria-live="polite"></main>', config)
+    body = '<main id="app" aria-live="polite"></main>' + frame_template(STUDY_FRAME_TITLE)
+    return html_page(row.title or row.name, body, config)
 
 
 @router.post("/study/{study}/handoff")
@@ -165,7 +184,7 @@ def study_handoff(study: str, request: Request, session: SessionDep, settings: S
 @router.get("/study/{study}/3d", response_class=HTMLResponse)
 def study_frame(study: str) -> HTMLResponse:
     return frame_page(
-        "Your scenes",
+        STUDY_FRAME_TITLE,
         {
             "handoff": f"/study/{study}/handoff",
             "back": f"/study/{study}",
@@ -181,7 +200,7 @@ def study_frame(study: str) -> HTMLResponse:
 @router.get("/rate", response_class=HTMLResponse)
 def rater_landing() -> HTMLResponse:
     body = '<main id="app" aria-live="polite"></main><script src="/study/_assets/rate.js" defer></script>'
-    return html_page("Rating study", body, {"rater": True})
+    return html_page(RATING_TITLE, body + frame_template(RATING_TITLE), {"rater": True})
 
 
 @router.post("/rate/handoff")
@@ -197,4 +216,4 @@ def rater_handoff(request: Request, session: SessionDep, settings: SettingsDep, 
 
 @router.get("/rate/3d", response_class=HTMLResponse)
 def rater_frame() -> HTMLResponse:
-    return frame_page("Rating study", {"handoff": "/rate/handoff", "back": "/rate", "token_key": "tidysim-rater"})
+    return frame_page(RATING_TITLE, {"handoff": "/rate/handoff", "back": "/rate", "token_key": "tidysim-rater"})

@@ -4,6 +4,8 @@ it is inactive."""
 
 from __future__ import annotations
 
+from urllib.parse import unquote
+
 import numpy as np
 import pytest
 from playwright.sync_api import expect
@@ -75,7 +77,7 @@ def test_loading_screen_until_interactive_and_never_a_developer_screen(stack, pa
       return c.width / c.clientWidth; }""")
     assert canvas_ratio == pytest.approx(0.5, abs=0.01)
     assert app.evaluate(DEVELOPER_UI_JS) == []
-    ticket = tickets[0].split("handoff%3D")[-1].split(".")[-1] if tickets else "handoff"
+    ticket = ticket_in(tickets[0]) if tickets else "handoff"
     visible = page.locator("body").inner_text() + app.locator("body").inner_text()
     assert ticket not in visible and "handoff" not in visible
 
@@ -84,6 +86,14 @@ def test_loading_screen_until_interactive_and_never_a_developer_screen(stack, pa
     ui(page).get_by_role("button", name="Finish").click()
     expect(ui(page).get_by_text("NO-DEV")).to_be_visible()
     assert app.evaluate(DEVELOPER_UI_JS) == []
+
+
+def ticket_in(url: str) -> str:
+    """The one-time ticket of a URL that carries the 3D app's link ("handoff=<study>.<ticket>"),
+    however many times it is percent-encoded (the frame page's fragment, the 3D app's own URL)."""
+    while unquote(url) != url:
+        url = unquote(url)
+    return url.split("handoff=")[-1].split("&")[0].split(".")[-1]
 
 
 def focused_label(page) -> str:
