@@ -5,12 +5,13 @@ from __future__ import annotations
 import mmap
 import tempfile
 from datetime import datetime
-from typing import Annotated, Literal
+from typing import IO, Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
+from sqlalchemy.orm import Session
 
 from server import crud, datasets, schemas, summaries
 from server import models as m
@@ -45,7 +46,8 @@ class StagedBody:
     reads the file."""
 
     def __init__(self) -> None:
-        self.memory, self.file, self.size = bytearray(), None, 0
+        self.memory, self.size = bytearray(), 0
+        self.file: IO[bytes] | None = None
         self._views: list[mmap.mmap] = []
 
     def write(self, chunk: bytes) -> None:
@@ -83,7 +85,7 @@ class StagedBody:
             self.file.close()
 
 
-def study_out(session, study: m.Study, count: crud.ParticipantCount | None = None) -> StudyOut:
+def study_out(session: Session, study: m.Study, count: crud.ParticipantCount | None = None) -> StudyOut:
     count = count or crud.participant_counts(session, [study])[study.id]
     return StudyOut(
         name=study.name,
@@ -214,7 +216,9 @@ def test_run_url(base: str, study: str, ticket: str) -> str:
     return f"{base}/study/{study}?{TEST_RUN_PARAM}={ticket}"
 
 
-EXPORT_ANSWER = {200: {"content": {"application/json": {}, "text/csv": {}}, "description": "the dataset"}}
+EXPORT_ANSWER: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"application/json": {}, "text/csv": {}}, "description": "the dataset"}
+}
 
 
 @router.get("/api/studies/{study}/export", response_class=Response, responses=EXPORT_ANSWER)
@@ -248,7 +252,7 @@ def export_selection(study: StudyName, body: ExportIn, session: SessionDep, key:
     return exported(session, study, key, body, "body")
 
 
-def exported(session, study: str, key: crud.Researcher, selection: ExportIn, where: str) -> Response:
+def exported(session: Session, study: str, key: crud.Researcher, selection: ExportIn, where: str) -> Response:
     try:
         dataset = datasets.export_study(
             session, study, participants=selection.participants, state=selection.state, include_tests=selection.include_tests
