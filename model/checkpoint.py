@@ -15,7 +15,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Hashable, Sequence, cast
+from typing import Any, Hashable, Sequence
 
 import numpy as np
 import torch
@@ -475,8 +475,7 @@ class TrainedNeatNet:
         table = BatchTable()
         enc, dec = [], []
         # An instance's rows stay the int64 array the table gives (no list per graph): pack_scenes
-        # takes only their len() and assigns them into an int64 array, where a list[int], the type
-        # SceneInstance declares, serves the same.
+        # takes only their len() and assigns them into an int64 array.
         for u, (examples, targets) in enumerate(queries):
             for ex in examples:
                 layout = self.layout(ex.scene)
@@ -484,12 +483,11 @@ class TrainedNeatNet:
                 found = sorted((layout.position[o], p) for o, p in placed.items() if o in layout.position)
                 at = np.array([i for i, _ in found], np.int64)
                 poses = np.array([(p.x, p.y, p.yaw) for _, p in found], np.float64).reshape(-1, 3)
-                rows = cast(list[int], table.rows_of(layout)[at])
+                rows = table.rows_of(layout)[at]
                 enc.append(SceneInstance(u, rows, layout.normalised(poses, c.position_size), np.ones(len(at), bool)))
             for t in targets:
                 layout = self.layout(t.scene)
                 asked = t.object_ids
-                assert asked is not None, "Target.__post_init__ fills object_ids"
                 at = np.array([layout.position[o] for o in asked], np.int64)
                 seen = t.observed
                 known = np.array([o in seen for o in asked], np.bool_)
@@ -498,7 +496,7 @@ class TrainedNeatNet:
                 ).reshape(-1, 3)
                 pos = layout.normalised(poses, c.position_size)
                 pos[~known] = 0.0
-                dec.append(SceneInstance(u, cast(list[int], table.rows_of(layout)[at]), pos, known))
+                dec.append(SceneInstance(u, table.rows_of(layout)[at], pos, known))
         n = len(queries)
         return table.index(c.word_dim, c.feature_dim), pack_scenes(enc, n, c.position_size), pack_scenes(dec, n, c.position_size)
 

@@ -64,25 +64,30 @@ class Example:
     placements: Sequence[Placement | PlacedPose]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class Target:
-    """What to place: these objects of `scene` (None: all of them, in the scene's order; a list
-    after construction). Every method answers one; for NeatNet they form the decoder's graph.
+    """What to place: these objects of `scene` (the argument None: all of them, in the scene's
+    order). Every method answers one; for NeatNet they form the decoder's graph.
     `observed`: objects of the graph already in place, as seen (object id -> Pose); NeatNet with
     observed_input decodes the others given them."""
 
     scene: Scene
-    object_ids: Sequence[str] | None = None
+    object_ids: Sequence[str]
     observed: Mapping[str, Pose] = field(default_factory=dict, hash=False)
 
-    def __post_init__(self) -> None:
-        if self.object_ids is None:
-            object.__setattr__(self, "object_ids", self.scene.object_ids)
-            return
-        known = self.scene.objects_by_id
-        unknown = [o for o in self.object_ids if o not in known]
-        if unknown:
-            raise ValueError(f"scene {self.scene.id!r} has no objects {unknown}")
+    # Written out (init=False) so that None is the argument's "all of them" only: the field is
+    # always a sequence. The dataclass still gives eq, hash, repr and replace() over the fields.
+    def __init__(self, scene: Scene, object_ids: Sequence[str] | None = None, observed: Mapping[str, Pose] | None = None) -> None:
+        if object_ids is None:
+            object_ids = scene.object_ids
+        else:
+            known = scene.objects_by_id
+            unknown = [o for o in object_ids if o not in known]
+            if unknown:
+                raise ValueError(f"scene {scene.id!r} has no objects {unknown}")
+        object.__setattr__(self, "scene", scene)
+        object.__setattr__(self, "object_ids", object_ids)
+        object.__setattr__(self, "observed", {} if observed is None else observed)
 
     def objects(self) -> list[SceneObject]:
         return [self.scene.object(i) for i in self.object_ids]
@@ -171,14 +176,15 @@ class Normaliser:
             scale = float(np.linalg.norm(xy - centre, axis=1).max())
             norm.centres[scene_id] = (float(centre[0]), float(centre[1]))
             norm.scales[scene_id] = scale if scale > 1e-6 else 1.0
-        ratios = [norm.scales[s] / cls.half_diagonal(surfaces[s]) for s in norm.scales if s in (surfaces or {})]
-        norm.surface_ratio = float(np.median(ratios)) if ratios else None
-        few = [
-            s for s in norm.scales if s in (surfaces or {}) and (arrangements or {}).get(s, MIN_ARRANGEMENTS) < MIN_ARRANGEMENTS
-        ]
+        known = surfaces or {}
+        ratios = [norm.scales[s] / cls.half_diagonal(known[s]) for s in norm.scales if s in known]
+        ratio = norm.surface_ratio = float(np.median(ratios)) if ratios else None
+        if ratio is None:  # no trained scene has a surface: none can be held in the surface frame
+            return norm
+        few = [s for s in norm.scales if s in known and (arrangements or {}).get(s, MIN_ARRANGEMENTS) < MIN_ARRANGEMENTS]
         for scene_id in few:  # the surface frame (the ratio over every scene, so also when all are few)
             norm.centres[scene_id] = (0.0, 0.0)
-            norm.scales[scene_id] = norm.surface_ratio * cls.half_diagonal(surfaces[scene_id])
+            norm.scales[scene_id] = ratio * cls.half_diagonal(known[scene_id])
         return norm
 
     def centre_scale(self, scene: str | Scene) -> tuple[np.ndarray, float]:
@@ -288,7 +294,7 @@ class SceneInstance:
     """One scene graph of one user: object rows, their (normalised) positions, which are known."""
 
     user: int
-    rows: list[int]
+    rows: list[int] | np.ndarray  # ObjectIndex rows; the int64 array a batch table gives (model/checkpoint.py)
     pos: np.ndarray  # [n, P]
     known: np.ndarray  # [n] bool: visible to the encoder
 
@@ -449,7 +455,7 @@ def build_training_tensors(
                 inst = known_instance(
                     u, scene, arrangements[scene.id].placements, index, normaliser, position_size, drop_held_out
                 )
-                if inst.rows:
+                if len(inst.rows):
                     instances.append(inst)
                     scene_of.append(k)
                     counts[u] += 1

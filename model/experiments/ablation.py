@@ -42,7 +42,6 @@ def ideal_errors_cm(trained: Any, dataset: Dataset, truth: GroundTruth, scene_id
         owns.append({p.object: (p.x, p.y) for p in examples[0].placements})
     neat, positive = [], []
     for (_, [target]), [poses], ideal, own in zip(queries, trained.predict_batch(queries), ideals, owns):
-        assert target.object_ids is not None, "Target.__post_init__ fills object_ids"
         for o in target.object_ids:
             neat.append(math.hypot(poses[o].x - ideal[o].x, poses[o].y - ideal[o].y))
             positive.append(math.hypot(own[o][0] - ideal[o].x, own[o][1] - ideal[o].y))

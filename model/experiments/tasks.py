@@ -231,7 +231,6 @@ class Evaluation:
     def request(self, examples: UserExamples, target: Target, own_user: UserExamples | None = None) -> Request:
         own = (own_user or examples).arrangements[target.scene.id]
         asked = target.object_ids
-        assert asked is not None, "Target.__post_init__ fills object_ids"
         ideal = None
         if self.truth is not None:
             full = self.truth.ideal(examples.user_id, target.scene)

@@ -9,7 +9,7 @@ Weighted-kNN-Regression, kNN-Scene-Projection. Random methods draw from a genera
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -28,17 +28,10 @@ from model.methods.features import ObjectDescriptors, WordVectors, pairwise_dist
 from sim_scenes.schema import Scene
 
 
-def _asked(target: Target) -> Sequence[str]:
-    """The objects to place: None is only Target's argument for all of them, a list once built."""
-    asked = target.object_ids
-    assert asked is not None, "Target.__post_init__ fills object_ids"
-    return asked
-
-
 def _user_scene(examples: UserExamples, target: Target) -> dict[str, Pose]:
     """The user's placed objects of the target scene, minus the objects to place."""
     placed = examples.arrangements.get(target.scene.id, {})
-    asked = set(_asked(target))
+    asked = set(target.object_ids)
     return {o: p for o, p in placed.items() if o not in asked}
 
 
@@ -48,10 +41,10 @@ class PositiveExample(Method):
 
     def predict(self, examples: UserExamples, target: Target) -> dict[str, Pose]:
         placed = examples.arrangements.get(target.scene.id, {})
-        missing = [o for o in _asked(target) if o not in placed]
+        missing = [o for o in target.object_ids if o not in placed]
         if missing:
             raise NotApplicable(f"user {examples.user_id} has no example position for {missing}")
-        return {o: placed[o] for o in _asked(target)}
+        return {o: placed[o] for o in target.object_ids}
 
 
 @register("Random-Position")
@@ -94,10 +87,10 @@ class MeanPosition(Method):
 
     def predict(self, examples: UserExamples, target: Target) -> dict[str, Pose]:
         known = self.means.get(target.scene.id, {})
-        missing = [o for o in _asked(target) if o not in known]
+        missing = [o for o in target.object_ids if o not in known]
         if missing:
             raise NotApplicable(f"no training positions for {missing} in scene {target.scene.id!r}")
-        return {o: Pose(*known[o]) for o in _asked(target)}
+        return {o: Pose(*known[o]) for o in target.object_ids}
 
     def state_dict(self) -> dict[str, Any]:
         return {"means": self.means}
@@ -139,7 +132,7 @@ class _SimilarityMethod(Method):
         self.descriptors = ObjectDescriptors(word_vectors)
 
     def _distances(self, target: Target, reference_scene: Scene, reference_ids: list[str]) -> np.ndarray:
-        asked = self.descriptors(target.scene, _asked(target))
+        asked = self.descriptors(target.scene, target.object_ids)
         refs = self.descriptors(reference_scene, reference_ids)
         return pairwise_distances(asked, refs)
 
@@ -204,7 +197,7 @@ class WeightedKnnRegression(_SimilarityMethod):
         distances = self._distances(target, target.scene, reference_ids)
         return {
             object_id: _k_nearest_pose(row, [others[r] for r in reference_ids], self.k)
-            for object_id, row in zip(_asked(target), distances)
+            for object_id, row in zip(target.object_ids, distances)
         }
 
 
@@ -232,12 +225,12 @@ class RandomUser(Method):
                 self.arrangements.setdefault(scene_id, []).append(poses)
 
     def predict(self, examples: UserExamples, target: Target) -> dict[str, Pose]:
-        asked = set(_asked(target))
+        asked = set(target.object_ids)
         candidates = [a for a in self.arrangements.get(target.scene.id, []) if asked <= a.keys()]
         if not candidates:
             raise NotApplicable(f"no training user placed all of {sorted(asked)}")
         chosen = candidates[seeded_rng(self.seed, examples.user_id, target.scene.id).integers(len(candidates))]
-        return {o: Pose(*chosen[o]) for o in _asked(target)}
+        return {o: Pose(*chosen[o]) for o in target.object_ids}
 
     def state_dict(self) -> dict[str, Any]:
         return {"arrangements": self.arrangements}
@@ -278,7 +271,7 @@ class KnnSceneProjection(_SimilarityMethod):
         if not reference_poses:
             raise NotApplicable("the user has no example scene of the same kind to project from")
         distances = np.concatenate(distance_rows, axis=1)
-        return {object_id: _k_nearest_pose(row, reference_poses, self.k) for object_id, row in zip(_asked(target), distances)}
+        return {object_id: _k_nearest_pose(row, reference_poses, self.k) for object_id, row in zip(target.object_ids, distances)}
 
     def state_dict(self) -> dict[str, Any]:
         return {"scenes": {sid: s.model_dump_json() for sid, s in self.scenes.items()}}

@@ -270,7 +270,6 @@ class PoseGraphMethod(Method):
             raise NotApplicable(f"no pose graph for scene {target.scene.id!r}")
         solved = self.solution(target.scene.id)
         asked = target.object_ids
-        assert asked is not None, "Target.__post_init__ fills object_ids"
         missing = [o for o in asked if o not in solved]
         if missing:
             raise NotApplicable(f"{missing} never placed in training")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -162,6 +163,18 @@ def test_knn_scene_projection_copies_the_user_s_grouping_from_the_other_scene(tm
     assert (got["red_ball"].x, got["blue_ball"].x) == pytest.approx((-0.3, 0.3))
     save_method(method, tmp_path / "knn.pt")
     assert load_method(tmp_path / "knn.pt").predict(examples, Target(scene_b, ["red_ball", "blue_ball"])) == got
+
+
+def test_a_target_is_all_of_its_scene_or_the_objects_named_there():
+    assert Target(TABLE).object_ids == TABLE.object_ids  # None: every object, in the scene's order
+    assert Target(TABLE, []).object_ids == []
+    seen = {"salt": Pose(0.1, 0.2)}
+    target = Target(TABLE, ["fork", "salt"], seen)
+    assert (target.object_ids, target.observed) == (["fork", "salt"], seen)
+    assert Target(TABLE, ["fork"]).observed == {}
+    assert dataclasses.replace(target, observed={}) == Target(TABLE, ["fork", "salt"])
+    with pytest.raises(ValueError, match="has no objects \\['cup'\\]"):
+        Target(TABLE, ["fork", "cup"])
 
 
 def test_target_from_names_builds_a_scene():
