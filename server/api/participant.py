@@ -132,7 +132,7 @@ def _scene_with_draft(participant: m.ParticipantRow, row: m.ArrangementRow | Non
         arrangement=ArrangementOut(
             scene=row.scene.scene_id,
             scene_version=row.scene.version,
-            state=row.state,  # type: ignore[arg-type]
+            state=row.state,
             seq=row.seq,
             revision=row.revision,
             placements=[Placement(object=p.object_id, x=p.x, y=p.y, z=p.z, yaw=p.yaw, placed=p.placed) for p in row.placements],
@@ -194,9 +194,10 @@ class SaveFastPath:
         except ClientDisconnect:  # the client went away before sending its body: nobody to answer
             return
         except Exception as exc:
-            response = error_response(exc)
-            if response is None:  # a bug: a 500, as from the routes
+            error = error_response(exc)
+            if error is None:  # a bug: a 500, as from the routes
                 raise
+            response = error
         await response(scope, receive, send)
 
 
