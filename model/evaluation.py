@@ -12,7 +12,7 @@ from typing import Sequence
 import numpy as np
 
 from model.checkpoint import TrainedNeatNet
-from model.data import Example, Target
+from model.data import Example, Target, arrangement_counts
 from model.experiments.data import StudyData
 from model.methods.base import UserExamples
 from model.methods.baselines import MeanPosition
@@ -35,18 +35,23 @@ def participant_examples(
 
 
 def position_errors(
-    trained: TrainedNeatNet, dataset: Dataset, participant_ids: Sequence[str], *, zero_u: bool = False
+    trained: TrainedNeatNet,
+    dataset: Dataset,
+    participant_ids: Sequence[str],
+    *,
+    zero_u: bool = False,
+    scene_ids: Sequence[str] | None = None,
 ) -> np.ndarray:
-    """Per-object position errors (metres): each participant's scenes (trained scenes, placed,
-    not held-out objects) reconstructed from all of them - the known-scene task."""
-    scene_ids = trained.meta["scenes"]
+    """Per-object position errors (metres): each participant's scenes (`scene_ids`, default the
+    trained scenes; placed, not held-out objects) reconstructed from all of them - the known-scene task."""
+    scene_ids = trained.meta["scenes"] if scene_ids is None else scene_ids
     queries = []
     for pid in participant_ids:
         examples = participant_examples(dataset, pid, scene_ids)
         if examples:
             queries.append((examples, [Target(ex.scene, [p.object for p in ex.placements]) for ex in examples]))
-    errors = []
-    for (examples, _), predicted in zip(queries, trained.predict_batch(queries, zero_u=zero_u)):
+    errors: list[float] = []
+    for (examples, _), predicted in zip(queries, trained.predict_batch(queries, zero_u=zero_u) if queries else []):
         for ex, poses in zip(examples, predicted):
             errors += [math.hypot(poses[p.object].x - p.x, poses[p.object].y - p.y) for p in ex.placements]
     return np.asarray(errors)
@@ -68,18 +73,20 @@ def mean_position_errors(
     return np.asarray(errors)
 
 
-def heldout_summary(trained: TrainedNeatNet, dataset: Dataset) -> dict[str, float]:
+def heldout_summary(trained: TrainedNeatNet, dataset: Dataset) -> dict[str, float | None]:
     """Known-scene error (cm) on the model's test users: NeatNet, NeatNet-No-Prefs (u = 0) and
-    Mean-Position, each the mean over all their objects."""
+    Mean-Position, each the mean over all their objects of the scenes training participants
+    arranged (None where each participant has a scene of their own)."""
     split = trained.recorded_split()
-    scene_ids = trained.meta["scenes"]
+    counts = arrangement_counts(dataset, split.train, trained.meta["scenes"])
+    scene_ids = [s for s, n in counts.items() if n]
 
-    def cm(errors: np.ndarray) -> float:
-        return round(100 * float(errors.mean()), 2) if errors.size else float("nan")
+    def cm(errors: np.ndarray) -> float | None:
+        return round(100 * float(errors.mean()), 2) if errors.size else None
 
     return {
         "test_users": len(split.test),
-        "neatnet_cm": cm(position_errors(trained, dataset, split.test)),
-        "no_prefs_cm": cm(position_errors(trained, dataset, split.test, zero_u=True)),
+        "neatnet_cm": cm(position_errors(trained, dataset, split.test, scene_ids=scene_ids)),
+        "no_prefs_cm": cm(position_errors(trained, dataset, split.test, zero_u=True, scene_ids=scene_ids)),
         "mean_position_cm": cm(mean_position_errors(dataset, split.train, split.test, scene_ids)),
     }

@@ -138,7 +138,8 @@ class NeatNetConfig:
     # and weighs it. Trained by the likelihood of the true positions under that mixture (a Gaussian
     # of `context_sigma` at each observed object), the answer moves toward the mixture's densest
     # place by a gate on how well it explains the scene. Off in the paper's network, in checkpoints
-    # from before it and in the presets; turn it on with `--set observed_input=true`.
+    # from before it and in the presets, on for a study where each participant arranged a scene of
+    # their own (model.train.OWN_SCENES); `--set observed_input=true|false` chooses.
     observed_input: bool = False
     context_heads: int = 8
     context_dim: int = 16  # projection size per head

@@ -16,7 +16,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Mapping, Sequence
 
 import torch
 from tqdm import tqdm
@@ -24,6 +24,7 @@ from tqdm import tqdm
 from model import embeddings
 from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet, WordVectorStore, default_device
 from model.data import (
+    MIN_ARRANGEMENTS,
     Example,
     Normaliser,
     ObjectIndex,
@@ -56,23 +57,47 @@ class TrainResult:
 
 
 def preset_for_scenes(
-    scenes: Sequence[Scene], *, node_masking: bool = False, scene_masking: bool = False, **overrides
+    scenes: Sequence[Scene],
+    *,
+    arrangements: Mapping[str, int] | None = None,
+    node_masking: bool = False,
+    scene_masking: bool = False,
+    **overrides,
 ) -> NeatNetConfig:
-    """The paper's preset: abstract when every scene is abstract, else real (see `masking_preset`)."""
+    """The paper's preset: abstract when every scene is abstract, else real (see `masking_preset`);
+    `arrangements` (scene id -> training arrangements) picks the context for own-scene studies."""
     kind = "abstract" if all(s.kind == "abstract" for s in scenes) else "real"
-    return masking_preset(kind, node_masking, scene_masking, overrides)
+    return masking_preset(kind, node_masking, scene_masking, overrides, arrangements)
 
 
 MASKING_RATES = ("node_masking", "scene_masking")
+# Where each participant arranged a scene of their own (a sorting study), the paper's decoder has
+# no one to compare a user with: its user vector collapses and it places by name alone (an outside
+# sorting study: 38.4% at the right place, NeatNet-No-Prefs' figure; with the context 66-87% on
+# benchmarks/bench_context.py's, by word vectors). There the decoder conditions on
+# the observed objects, names in parts (docs/model.md, "What the robot sees"); --set overrides it.
+OWN_SCENES = {"observed_input": True, "word_parts": True}
 
 
-def masking_preset(kind: str, node_masking: bool, scene_masking: bool, overrides: dict) -> NeatNetConfig:
+def own_scenes(arrangements: Mapping[str, int]) -> bool:
+    """Whether most training arrangements are of scenes arranged fewer than MIN_ARRANGEMENTS times,
+    with at least MIN_ARRANGEMENTS such scenes: each participant arranged a scene of their own."""
+    sparse = [n for n in arrangements.values() if 0 < n < MIN_ARRANGEMENTS]
+    return len(sparse) >= MIN_ARRANGEMENTS and 2 * sum(sparse) > sum(arrangements.values())
+
+
+def masking_preset(
+    kind: str, node_masking: bool, scene_masking: bool, overrides: dict, arrangements: Mapping[str, int] | None = None
+) -> NeatNetConfig:
     """`NeatNetConfig.preset(kind)` with any config field in `overrides`. The masking fields may
     come either as the preset switches (`node_masking=True`: the new-object preset, rate 0.1) or as
     rates among the overrides (`node_masking=0.05`, as `--set node_masking=0.05` gives): a positive
     rate selects that preset (lr, batch size, no latent fit) with this rate; the other overrides
-    win over the preset's values. Raises ValueError for a rate that is not a number in [0, 1)."""
-    overrides = dict(overrides)
+    win over the preset's values. With `arrangements` of an own-scene study (`own_scenes`), the
+    context (OWN_SCENES) unless the overrides set observed_input. Raises ValueError for a rate that
+    is not a number in [0, 1)."""
+    chosen = "observed_input" in overrides or not (arrangements and own_scenes(arrangements))
+    overrides = {**({} if chosen else OWN_SCENES), **overrides}
     rates: dict[str, float] = {}
     for name in MASKING_RATES:
         if name in overrides:
@@ -125,7 +150,7 @@ def user_kl(trained: TrainedNeatNet, users: Sequence[Sequence[Example]]) -> list
     return [round(float(v), 6) for v in kl.mean(dim=0)]
 
 
-def user_kl_report(per_dimension: list[float], threshold: float = USER_KL_THRESHOLD) -> dict:
+def user_kl_report(per_dimension: list[float], threshold: float = USER_KL_THRESHOLD, observed_input: bool = False) -> dict:
     """What `train` stores in the checkpoint's meta as `user_kl` (and `tidysim train` / `models
     fit` / the dashboard show): the per-dimension KL, whether every dimension is below
     `threshold` (the user vector carries nothing) and, if so, a warning saying what to do."""
@@ -133,12 +158,19 @@ def user_kl_report(per_dimension: list[float], threshold: float = USER_KL_THRESH
     warning = None
     if collapsed:
         figures = ", ".join(f"{v:.3f}" for v in per_dimension)
-        warning = (
-            f"the user vector carries nothing: every latent dimension's KL is below {threshold:g} nats ({figures}), "
-            "so NeatNet ignores a user's examples and places objects by their names alone. Give each participant "
-            "more scenes, lower the KL weight (e.g. --set beta=0.001), or, to complete partly arranged tables, use "
-            "a method that places relative to the observed objects (Nearest-Neighbour, Weighted-kNN-Regression)"
-        )
+        said = f"the user vector carries nothing: every latent dimension's KL is below {threshold:g} nats ({figures}), "
+        if observed_input:
+            warning = said + (
+                "so a user's other scenes add nothing: NeatNet places from the objects observed in the target scene "
+                "and the names. For a user vector, give each participant more scenes or lower the KL weight "
+                "(e.g. --set beta=0.001)"
+            )
+        else:
+            warning = said + (
+                "so NeatNet ignores a user's examples and places objects by their names alone. Give each participant "
+                "more scenes, lower the KL weight (e.g. --set beta=0.001), or, to complete partly arranged tables, let "
+                "the decoder see the observed objects (--set observed_input=true --set word_parts=true)"
+            )
     return {"per_dimension": list(per_dimension), "threshold": threshold, "collapsed": collapsed, "warning": warning}
 
 
@@ -176,7 +208,7 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
             else Split(sorted(train_ids), sorted(set(eligible.train + eligible.test) - set(train_ids)), seed)
         )
     scene_defs = [dataset.scene(s) for s in scene_ids]
-    config = config or preset_for_scenes(scene_defs)
+    config = config or preset_for_scenes(scene_defs, arrangements=arrangement_counts(dataset, split.train, scene_ids))
     if run.epochs is not None:
         config = config.replace(epochs=run.epochs)
 
@@ -231,7 +263,7 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
         training_users = [participant_examples(dataset, pid, scene_ids) for pid in split.train]
 
         def kl_report() -> dict:  # the trained users encoded once, after the last epoch
-            return user_kl_report(user_kl(trained, training_users))
+            return user_kl_report(user_kl(trained, training_users), observed_input=config.observed_input)
 
         checkpoint = run_epochs(
             trainer,

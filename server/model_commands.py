@@ -12,7 +12,7 @@ from model.methods.base import REGISTRY, available_methods, get_method, save_met
 from server import crud, datasets, model_registry
 from server.config import get_settings
 from server.db import ensure_schema, session_scope
-from server.train_commands import parse_config_settings, print_user_kl
+from server.train_commands import parse_config_settings, print_decoder, print_user_kl
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -204,4 +204,6 @@ def cmd_fit(args: argparse.Namespace) -> int:
     )
     if user_kl:
         print_user_kl(user_kl)
+    if trained := getattr(method, "trained", None):
+        print_decoder(trained.config, options)
     return 0

@@ -147,15 +147,23 @@ def parse_config_settings(settings: list[str], option: str) -> dict[str, Any]:
 
 
 def build_config(args: argparse.Namespace, dataset: Dataset, scenes: list[str] | None):  # NeatNetConfig
-    """The paper's preset for the scenes' kind, then the CLI overrides."""
+    """The paper's preset for the scenes' kind (the context for an own-scene study), then the
+    CLI overrides."""
+    from model.data import arrangement_counts
     from model.train import preset_for_scenes
 
     try:
         overrides = {**neatnet_options_given(args), **parse_config_settings(args.set, "--set")}
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    scene_defs = [dataset.scene(s) for s in (scenes or dataset.study.scenes)]
-    return preset_for_scenes(scene_defs, node_masking=args.node_masking, scene_masking=args.scene_masking, **overrides)
+    scene_ids = scenes or dataset.study.scenes
+    return preset_for_scenes(
+        [dataset.scene(s) for s in scene_ids],
+        arrangements=arrangement_counts(dataset, [p.id for p in dataset.participants], scene_ids),
+        node_masking=args.node_masking,
+        scene_masking=args.scene_masking,
+        **overrides,
+    )
 
 
 # --- the command --------------------------------------------------------------------------------
@@ -213,6 +221,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         summary["latent"]["png"] = str(png)
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     print_summary(summary, out)
+    print_decoder(trained.config, {} if args.resume else parse_config_settings(args.set, "--set"))
     return 0
 
 
@@ -227,6 +236,18 @@ def print_user_kl(report: dict[str, Any] | None) -> None:
         print(f"warning: {report['warning']}", file=sys.stderr)
 
 
+def print_decoder(config: Any, given: dict[str, Any]) -> None:
+    """Say when NeatNet's decoder sees the observed objects, and why when the study chose it
+    (model.train.OWN_SCENES)."""
+    if config.observed_input:
+        why = (
+            ""
+            if "observed_input" in given
+            else (": each participant arranged a scene of their own (--set observed_input=false for the paper's decoder)")
+        )
+        print(f"decoder: places from the objects observed in the target scene (observed_input){why}")
+
+
 def print_summary(summary: dict[str, Any], out: Path) -> None:
     held = summary["heldout"]
     resumed = f" (resumed at epoch {summary['start_epoch']})" if summary["start_epoch"] else ""
@@ -236,6 +257,8 @@ def print_summary(summary: dict[str, Any], out: Path) -> None:
     )
     if held is None:
         print("no held-out test users (--n-test 0): no held-out summary")
+    elif held["neatnet_cm"] is None:
+        print(f"held-out test users ({held['test_users']}): none arranged a scene a training user arranged: no summary")
     else:
         print(
             f"held-out test users ({held['test_users']}): NeatNet {held['neatnet_cm']:.2f} cm, NeatNet-No-Prefs "

@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -99,7 +100,7 @@ class NeatNetMethod(Method):
             "out_dir": self.out_dir,
         }
 
-    def build_config(self, kind: str) -> Any:
+    def build_config(self, kind: str, arrangements: dict[str, int] | None = None) -> Any:
         from model.neatnet import NeatNetConfig  # noqa: PLC0415 keeps torch out of this module's imports
 
         known = {f.name for f in dataclasses.fields(NeatNetConfig)}
@@ -108,7 +109,7 @@ class NeatNetMethod(Method):
             raise ValueError(f"unknown NeatNetConfig fields {sorted(unknown)}; known: {sorted(known)}")
         from model.train import masking_preset  # the masking fields as switches or as rates among the overrides  # noqa: PLC0415 keeps torch out of this module's imports
 
-        return masking_preset(kind, self.node_masking, self.scene_masking, self.overrides)
+        return masking_preset(kind, self.node_masking, self.scene_masking, self.overrides, arrangements)
 
     def fit(self, train: TrainingData) -> None:
         """Train (or, with `out_dir`, pick up this very training's checkpoint: a finished run is
@@ -123,9 +124,10 @@ class NeatNetMethod(Method):
         # scene of the other kind) train with the real preset, as model.train.preset_for_scenes
         kind = "abstract" if all(s.kind == "abstract" for s in train.scenes.values()) else "real"
         train_ids = [u.user_id for u in train.users]
+        arrangements = Counter(s for u in train.users for s, placed in u.arrangements.items() if placed)
         out_dir = self.out_dir
         for attempt in range(self.MAX_RETRIES + 1):
-            config = self.build_config(kind)
+            config = self.build_config(kind, arrangements)
             try:
                 run = TrainConfig(
                     neatnet=config,

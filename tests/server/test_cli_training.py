@@ -11,10 +11,14 @@ import pytest
 from fastapi.testclient import TestClient
 
 from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet
+from model.data import MIN_ARRANGEMENTS
+from model.train import own_scenes
 from server import crud, model_registry
 from server.cli import main
 from server.config import get_settings
 from server.db import session_scope
+from sim_scenes.dataset import save
+from sim_scenes.sorting import generate
 
 STUDY = "clitrain"
 
@@ -88,9 +92,33 @@ def test_models_fit_sets_every_neatnet_field_and_warns_of_a_collapsed_user_vecto
         config = model_registry.load_version(session, row).trained.config
     assert (config.node_masking, config.scene_masking, config.beta) == (0.05, 0.2, 20)
     assert (config.lr, config.batch_users, config.latent_fit_steps) == (0.12, 6, 0)  # the new-object preset
+    assert not config.observed_input  # shared scenes: the paper's decoder
 
     assert main(["models", "fit", "--study", STUDY, "--method", "NeatNet", "--set", "node_masking=1.5"]) == 2
     assert "node_masking is a masking rate" in capsys.readouterr().err
     assert main(["models", "fit", "--study", STUDY, "--method", "NeatNet", "--set", "node_mask=0.1"]) == 2
     err = capsys.readouterr().err
     assert "'node_mask=0.1'" in err and "node_masking" in err and "latent_dim" in err and "Traceback" not in err
+
+
+def test_an_own_scene_study_trains_the_decoder_that_sees_the_observed_objects(tmp_path, capsys) -> None:
+    """A sorting study's file (each participant a scene of their own) trained from the CLI: the
+    decoder conditions on the observed objects, names in parts, and the CLI says why; `--set
+    observed_input=false` keeps the paper's decoder (and a study of shared scenes keeps it, above)."""
+    path = tmp_path / "sorting.json"
+    save(generate(participants=16, test=4, seed=5).dataset, path)
+    configs = []
+    for run, extra in (("own", []), ("paper", ["--set", "observed_input=false"])):
+        out = tmp_path / run
+        assert main(["train", "--data", str(path), "--epochs", "2", "--out", str(out), "--no-progress", *extra]) == 0
+        configs.append(TrainedNeatNet.read_checkpoint(out / CHECKPOINT_NAME)["config"])
+        said = capsys.readouterr().out
+        assert ("decoder: places from the objects observed" in said and "a scene of their own" in said) == (not extra)
+    assert [(c["observed_input"], c["word_parts"]) for c in configs] == [(True, True), (False, False)]
+
+
+def test_own_scenes_needs_most_arrangements_on_scenes_of_their_own() -> None:
+    assert own_scenes(dict.fromkeys([f"s{i}" for i in range(MIN_ARRANGEMENTS)], 1))
+    assert not own_scenes({"dining": 8, "office": 8})  # shared scenes, however few participants
+    assert not own_scenes({"a": 1, "b": 1, "c": 2})  # too few scenes to tell
+    assert not own_scenes({**dict.fromkeys([f"s{i}" for i in range(MIN_ARRANGEMENTS)], 1), "dining": 40})
