@@ -16,7 +16,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import torch
 from tqdm import tqdm
@@ -38,12 +38,12 @@ from model.data import (
     training_positions,
 )
 from model.evaluation import participant_examples
-from model.neatnet import NeatNetConfig
+from model.neatnet import NeatNetConfig, SceneKind
 from model.provenance import code_version
 from model.train_config import TrainConfig
 from model.trainer import Trainer
 from sim_scenes.dataset import Dataset
-from sim_scenes.schema import Scene
+from sim_scenes.schema import Scene, SceneObject
 
 
 @dataclass
@@ -62,11 +62,11 @@ def preset_for_scenes(
     arrangements: Mapping[str, int] | None = None,
     node_masking: bool = False,
     scene_masking: bool = False,
-    **overrides,
+    **overrides: Any,
 ) -> NeatNetConfig:
     """The paper's preset: abstract when every scene is abstract, else real (see `masking_preset`);
     `arrangements` (scene id -> training arrangements) picks the context for own-scene studies."""
-    kind = "abstract" if all(s.kind == "abstract" for s in scenes) else "real"
+    kind: SceneKind = "abstract" if all(s.kind == "abstract" for s in scenes) else "real"
     return masking_preset(kind, node_masking, scene_masking, overrides, arrangements)
 
 
@@ -87,7 +87,11 @@ def own_scenes(arrangements: Mapping[str, int]) -> bool:
 
 
 def masking_preset(
-    kind: str, node_masking: bool, scene_masking: bool, overrides: dict, arrangements: Mapping[str, int] | None = None
+    kind: SceneKind,
+    node_masking: bool,
+    scene_masking: bool,
+    overrides: dict[str, Any],
+    arrangements: Mapping[str, int] | None = None,
 ) -> NeatNetConfig:
     """`NeatNetConfig.preset(kind)` with any config field in `overrides`. The masking fields may
     come either as the preset switches (`node_masking=True`: the new-object preset, rate 0.1) or as
@@ -114,7 +118,7 @@ def masking_preset(
     return config.replace(**rates)
 
 
-def dataset_objects(scenes: Sequence[Scene]) -> list:
+def dataset_objects(scenes: Sequence[Scene]) -> list[tuple[Scene, SceneObject]]:
     return [(s, o) for s in scenes for o in s.objects]
 
 
@@ -185,6 +189,7 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
     device = torch.device(run.device) if run.device is not None else default_device()
     resumed = TrainedNeatNet.read_checkpoint(run.resume) if run.resume else None
     seed = run.seed
+    config: NeatNetConfig | None  # None: the preset for the scenes, below
     if resumed is not None:
         config = NeatNetConfig.from_dict(resumed["config"])
         scene_ids = list(resumed["meta"]["scenes"])
@@ -316,7 +321,7 @@ def run_epochs(
         out.mkdir(parents=True, exist_ok=True)
     metrics = (out / METRICS_NAME).open("a" if resumed else "w") if out else None
 
-    def save() -> None:
+    def save(checkpoint: Path) -> None:
         trained.meta["epoch"] = trainer.epoch
         trained.save(checkpoint, trainer.state())
 
@@ -339,12 +344,12 @@ def run_epochs(
             if not math.isfinite(row["loss"]):
                 raise FloatingPointError(f"loss became {row['loss']} at epoch {row['epoch']}; lower the learning rate")
             if checkpoint and trainer.epoch % checkpoint_every == 0 and trainer.epoch < config.epochs:
-                save()
+                save(checkpoint)
     finally:
         if bar is not None:
             bar.close()
         if metrics:
             metrics.close()
     if checkpoint:
-        save()
+        save(checkpoint)
     return checkpoint
