@@ -26,23 +26,25 @@ import math
 import queue
 import threading
 import time
-from collections.abc import MutableMapping
+from collections.abc import Hashable, MutableMapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
+from typing import Any, cast
 
 from cachetools import LRUCache
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from model.embeddings import OutOfVocabularyError, get_embedder
-from model.methods.base import NotApplicable, Pose, Target, UserExamples, target_from_names
+from model.embeddings import Approximation, NameEmbedder, OutOfVocabularyError, get_embedder
+from model.methods.base import Method, NotApplicable, Pose, Target, UserExamples, target_from_names
 from server import crud, model_registry
 from server import models as m
-from server.schemas import PredictIn, PredictOut, TargetIn
+from server.schemas import ObjectIn, PredictIn, PredictOut, TargetIn
 from sim_scenes.schema import Scene, Surface, slugify
 
 MAX_BATCH = 64
+
+Loc = tuple[str | int, ...]  # where in the request body (crud.InvalidInput's loc)
 
 
 @dataclass(frozen=True)
@@ -86,7 +88,7 @@ def pinned_scene(session: Session, pk: int, cache: dict[int, Scene]) -> Scene:
     return scene
 
 
-def scene_for(session: Session, study: StudyRef, scene_id: str, loc: tuple, cache: dict[int, Scene] | None = None) -> Scene:
+def scene_for(session: Session, study: StudyRef, scene_id: str, loc: Loc, cache: dict[int, Scene] | None = None) -> Scene:
     """A scene as the study pinned it, else from the catalogue."""
     if scene_id in study.pinned:
         return pinned_scene(session, study.pinned[scene_id], {} if cache is None else cache)
@@ -103,7 +105,7 @@ def example_scene_id(i: int) -> str:
     return f"request-example-{i + 1}"
 
 
-def request_examples(session: Session, study: StudyRef, body: PredictIn, scenes: dict[int, Scene] | None = None):
+def request_examples(session: Session, study: StudyRef, body: PredictIn, scenes: dict[int, Scene] | None = None) -> UserExamples:
     if body.participant_id is not None and body.examples is not None:
         raise crud.InvalidInput(("body", "examples"), "give either participant_id or examples, not both")
     if body.participant_id is not None:
@@ -116,12 +118,14 @@ def request_examples(session: Session, study: StudyRef, body: PredictIn, scenes:
         return UserExamples(participant.public_id, arrangements)
     examples = UserExamples("request")
     for i, example in enumerate(body.examples or []):
-        loc = ("body", "examples", i)
+        loc: Loc = ("body", "examples", i)
         if example.objects is not None:
             scene_id = example_scene_id(i)
             scene, observed = inline_scene(scene_id, example.objects, example.surface, (*loc, "objects"))
             examples.scenes[scene_id], examples.arrangements[scene_id] = scene, observed
             continue
+        # ExampleIn refuses an example with neither objects nor scene + placements
+        assert example.scene is not None and example.placements is not None
         scene = scene_for(session, study, example.scene, (*loc, "scene"), scenes)
         if example.scene in examples.arrangements:
             raise crud.InvalidInput((*loc, "scene"), f"scene {example.scene!r} appears twice in the examples")
@@ -130,17 +134,19 @@ def request_examples(session: Session, study: StudyRef, body: PredictIn, scenes:
     return examples
 
 
-def target_of(session: Session, study: StudyRef, target: TargetIn, scenes: dict[int, Scene] | None = None):
+def target_of(
+    session: Session, study: StudyRef, target: TargetIn, scenes: dict[int, Scene] | None = None
+) -> tuple[Target, dict[str, Pose]]:
     """(what to predict, the target's observed objects: object id -> pose)."""
 
-    loc = ("body", "target")
+    loc: Loc = ("body", "target")
     if (target.scene is None) == (target.objects is None):
         raise crud.InvalidInput(loc, "give exactly one of target.scene or target.objects")
     if target.scene is not None:
         if target.surface is not None:
             raise crud.InvalidInput((*loc, "surface"), "a stored scene has its own surface; surface goes with target.objects")
         scene = scene_for(session, study, target.scene, (*loc, "scene"), scenes)
-        observed = {}
+        observed: dict[str, Pose] = {}
         if target.placements is not None:
             first: dict[str, int] = {}
             for i, p in enumerate(target.placements):
@@ -155,6 +161,7 @@ def target_of(session: Session, study: StudyRef, target: TargetIn, scenes: dict[
     else:
         if target.placements is not None:
             raise crud.InvalidInput((*loc, "placements"), "placements go with target.scene; give objects x and y instead")
+        assert target.objects is not None  # (exactly one of scene and objects: checked above)
         scene, observed = inline_scene(TARGET_SCENE, target.objects, target.surface, (*loc, "objects"))
         objects_fit(scene, (*loc, "objects"))
     asked = [o for o in scene.object_ids if o not in observed]
@@ -163,7 +170,9 @@ def target_of(session: Session, study: StudyRef, target: TargetIn, scenes: dict[
     return Target(scene, asked), observed
 
 
-def inline_scene(scene_id: str, objects: list, surface: tuple | None, loc: tuple):
+def inline_scene(
+    scene_id: str, objects: Sequence[ObjectIn], surface: tuple[float, float] | None, loc: Loc
+) -> tuple[Scene, dict[str, Pose]]:
     """A scene sent by name (+ sizes, surface) and its observed objects (object id -> pose). Object
     ids are slugs of the names; the names are kept. Inline scene ids start with "request-": a
     stored scene with such an id would be shadowed inside this request only."""
@@ -176,7 +185,8 @@ def inline_scene(scene_id: str, objects: list, surface: tuple | None, loc: tuple
     sizes = tuple(tuple(o.size) if o.size else (0.1, 0.1, 0.1) for o in objects)
     scene = named_scene(scene_id, names, sizes, tuple(surface) if surface else None)
     ids = scene.object_ids
-    observed = {ids[i]: Pose(o.x, o.y, o.yaw) for i, o in enumerate(objects) if o.observed}
+    # o.observed: ObjectIn has both x and y or neither
+    observed = {ids[i]: Pose(o.x, o.y, o.yaw) for i, o in enumerate(objects) if o.x is not None and o.y is not None}
     return scene, on_surface(scene, observed, None, loc)
 
 
@@ -192,7 +202,7 @@ def duplicate_name(names: tuple[str, ...]) -> tuple[int, int] | None:
     return None
 
 
-def on_surface(scene: Scene, observed: dict, index: dict[str, int] | None, loc: tuple) -> dict:
+def on_surface(scene: Scene, observed: dict[str, Pose], index: dict[str, int] | None, loc: Loc) -> dict[str, Pose]:
     """The observed poses, checked: objects of the scene, each on the surface. `index`: where
     each object was given (None: at its place in the scene)."""
     known = scene.objects_by_id
@@ -200,9 +210,10 @@ def on_surface(scene: Scene, observed: dict, index: dict[str, int] | None, loc: 
     for object_id, pose in observed.items():
         if object_id in known and abs(pose.x) <= half_w and abs(pose.y) <= half_d:
             continue
-        where = index[object_id] if index is not None else list(known).index(object_id) if object_id in known else None
-        if object_id not in scene.objects_by_id:
-            raise crud.InvalidInput((*loc, where, "object"), f"object {object_id!r} is not in scene {scene.id!r}")
+        if object_id not in known:  # (only given with an index: an inline scene's observed are its own objects)
+            at: Loc = (index[object_id],) if index is not None else ()
+            raise crud.InvalidInput((*loc, *at, "object"), f"object {object_id!r} is not in scene {scene.id!r}")
+        where = index[object_id] if index is not None else list(known).index(object_id)
         if not scene.surface.contains(pose.x, pose.y):
             raise crud.InvalidInput(
                 (*loc, where, "x" if abs(pose.x) > scene.surface.width / 2 else "y"),
@@ -212,7 +223,7 @@ def on_surface(scene: Scene, observed: dict, index: dict[str, int] | None, loc: 
     return observed
 
 
-def objects_fit(scene: Scene, loc: tuple) -> None:
+def objects_fit(scene: Scene, loc: Loc) -> None:
     """A 422 when the scene's objects cannot all lie on its surface: one whose footprint fits in
     neither orientation, or footprints whose total area exceeds the surface's."""
     problem = misfit(scene.surface.width, scene.surface.depth, tuple((o.name, o.size[0], o.size[1]) for o in scene.objects))
@@ -263,7 +274,13 @@ def kept_on_surface(size: tuple, x: float, y: float, yaw: float, surface: Surfac
     return x, y, yaw
 
 
-def stored_match(target: Any, observed: dict, candidates: dict[str, Scene], cache: bool = False) -> tuple[Any, dict, dict] | None:
+Renamed = dict[str, tuple[str, str]]  # a trained scene's object id -> the inline object's id and name
+SceneMatch = tuple[Scene, dict[str, str], Renamed]  # scene_match's
+
+
+def stored_match(
+    target: Target, observed: dict[str, Pose], candidates: dict[str, Scene], cache: bool = False
+) -> tuple[Target, dict[str, Pose], Renamed] | None:
     """An inline target whose object names (ignoring case) and surface are those of a scene the
     model was trained on, as that scene: (the Target, the observed poses by its object ids, its
     object id -> the inline object's id and name); None if no scene matches. `cache`: the
@@ -291,11 +308,12 @@ def stored_match(target: Any, observed: dict, candidates: dict[str, Scene], cach
     )
 
 
-_MATCHES: LRUCache[tuple[int, int], tuple] = LRUCache(maxsize=1024)  # stored_match's, by (candidates, scene)
+# stored_match's, by (candidates, scene)
+_MATCHES: LRUCache[tuple[int, int], tuple[dict[str, Scene], Scene, SceneMatch | None]] = LRUCache(maxsize=1024)
 _MATCH_LOCK = threading.Lock()
 
 
-def scene_match(scene: Scene, candidates: dict[str, Scene]) -> tuple[Scene, dict[str, str], dict] | None:
+def scene_match(scene: Scene, candidates: dict[str, Scene]) -> SceneMatch | None:
     """The candidate that `scene` is (stored_match), its object id of each of the scene's objects,
     and its object id -> the scene's object id and name; None if none is."""
     names = sorted(o.name.strip().casefold() for o in scene.objects)
@@ -314,7 +332,7 @@ def scene_match(scene: Scene, candidates: dict[str, Scene]) -> tuple[Scene, dict
 
 
 def trained_scenes(
-    session: Session, study: StudyRef, version: model_registry.VersionRef, method: Any, cache: dict[int, Scene] | None
+    session: Session, study: StudyRef, version: model_registry.VersionRef, method: Method, cache: dict[int, Scene] | None
 ) -> dict[str, Scene]:
     """The scenes the version was fitted on: the method's own definitions where it keeps them
     (NeatNet, kNN-Scene-Projection), else the study's definitions of the version's scenes (of all
@@ -331,7 +349,7 @@ def trained_scenes(
     return scenes
 
 
-def embedding_source(method: Any) -> str | None:
+def embedding_source(method: Method) -> str | None:
     """The word vectors the method was trained with (a NeatNet version's checkpoint names them);
     None: the configured ones, which the baselines use."""
     words = getattr(getattr(method, "trained", None), "words", None)
@@ -347,7 +365,7 @@ def named_scene(scene_id: str, names: tuple[str, ...], sizes: tuple, surface: tu
     return target_from_names(list(names), list(sizes), surface_, scene_id=scene_id).scene
 
 
-def approximated_names(target: Any, examples: Any, body: PredictIn, source: str | None = None) -> list:
+def approximated_names(target: Target, examples: UserExamples, body: PredictIn, source: str | None = None) -> list[Approximation]:
     """The names of real objects in the request embedded by a fallback by the embedder of `source`
     (the model version's, `embedding_source`; None: the configured one); a name with no usable
     word at all is a 422 naming where it was given."""
@@ -365,13 +383,14 @@ def approximated_names(target: Any, examples: Any, body: PredictIn, source: str 
     if not where:
         return []
     try:
-        return list(approximations(get_embedder(source), tuple(where)))
+        # An embedder is hashable (by identity), but mypy takes no Protocol's instance for a Hashable
+        return list(approximations(cast(Hashable, get_embedder(source)), tuple(where)))
     except OutOfVocabularyError as exc:
         raise crud.InvalidInput(where[exc.phrase], str(exc)) from None
 
 
 @lru_cache(maxsize=1024)
-def approximations(embedder: Any, names: tuple[str, ...]) -> tuple:
+def approximations(embedder: NameEmbedder, names: tuple[str, ...]) -> tuple[Approximation, ...]:
     """The embedder's approximations among `names`. Cached: an embedder gives a name the same
     vector every time (it remembers each), and a robot sends the same names again and again."""
     return tuple(embedder.embed(list(names))[1].values())
@@ -383,11 +402,11 @@ class Prepared:
 
     study: StudyRef
     version: model_registry.VersionRef
-    method: Any
-    examples: Any
-    target: Any
-    approximated: list
-    renamed: dict | None = None  # an inline target answered as a trained scene: its object id -> (inline id, name)
+    method: Method
+    examples: UserExamples
+    target: Target
+    approximated: list[Approximation]
+    renamed: Renamed | None = None  # an inline target answered as a trained scene: its object id -> (inline id, name)
 
 
 def prepare(
@@ -423,7 +442,7 @@ def prepare(
     return Prepared(study, version, method, examples, target, approximated, renamed)
 
 
-def answer(prepared: Prepared, poses: dict) -> PredictOut:
+def answer(prepared: Prepared, poses: dict[str, Pose]) -> PredictOut:
     """Every pose kept on the target's surface (`kept_on_surface`); an inline target answered as
     a trained scene keeps the ids and names it was asked with."""
     surface = prepared.target.scene.surface
@@ -466,7 +485,7 @@ def as_refusal(prepared: Prepared, error: Exception) -> Exception:
 class _Job:
     secret: str
     body: PredictIn
-    future: asyncio.Future
+    future: asyncio.Future[PredictOut]
     prepared: Prepared | None = None
     result: PredictOut | None = None
     error: BaseException | None = None
@@ -512,8 +531,10 @@ def _settle(jobs: list[_Job]) -> None:
             continue
         if job.error is not None:
             job.future.set_exception(job.error)
-        else:
+        elif job.result is not None:
             job.future.set_result(job.result)
+        else:  # (_compute gives every prepared job a result or an error)
+            job.future.set_exception(RuntimeError("the request was neither answered nor refused"))
 
 
 class PredictionService:
@@ -543,10 +564,10 @@ class PredictionService:
         while True:
             batch = _drain(self._jobs)
             self._prepare_all(batch)
-            by_method: dict[tuple[int, int | None], list[_Job]] = {}
+            by_method: dict[tuple[int, int | None], list[tuple[_Job, Prepared]]] = {}
             for job in batch:
                 if job.prepared is not None:
-                    by_method.setdefault((job.prepared.version.id, job.body.k), []).append(job)
+                    by_method.setdefault((job.prepared.version.id, job.body.k), []).append((job, job.prepared))
             for jobs in by_method.values():
                 _compute(jobs)
             _deliver(batch)
@@ -574,18 +595,18 @@ class PredictionService:
                 job.prepared, job.error = None, job.error or error
 
 
-def _compute(jobs: list[_Job]) -> None:
-    """One `predict_many` for the jobs of one method; if it fails, each job on its own, so the
-    error goes to the request that caused it."""
-    prepared = jobs[0].prepared
+def _compute(jobs: list[tuple[_Job, Prepared]]) -> None:
+    """One `predict_many` for the (prepared) jobs of one method; if it fails, each job on its own,
+    so the error goes to the request that caused it."""
+    prepared = jobs[0][1]
     try:
-        results = prepared.method.predict_many([(j.prepared.examples, j.prepared.target) for j in jobs])
+        results = prepared.method.predict_many([(p.examples, p.target) for _, p in jobs])
     except Exception as error:  # handed to the waiting request(s)
         if len(jobs) > 1:
-            for job in jobs:
-                _compute([job])
+            for pair in jobs:
+                _compute([pair])
         else:
-            jobs[0].error = as_refusal(prepared, error)
+            jobs[0][0].error = as_refusal(prepared, error)
         return
-    for job, poses in zip(jobs, results):
-        job.result = answer(job.prepared, poses)
+    for (job, p), poses in zip(jobs, results):
+        job.result = answer(p, poses)
