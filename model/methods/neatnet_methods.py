@@ -19,11 +19,14 @@ from __future__ import annotations
 import dataclasses
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Mapping
 
 from model.data import Example, PlacedPose
 from model.methods.base import Method, NotApplicable, Pose, Target, TrainingData, UserExamples, register
 from sim_scenes.schema import Scene
+
+if TYPE_CHECKING:  # model.neatnet imports torch
+    from model.neatnet import NeatNetConfig, SceneKind
 
 
 def decoder_objects(target: Target) -> list[str]:
@@ -35,7 +38,7 @@ def decoder_objects(target: Target) -> list[str]:
     return [o.id for o in target.scene.objects if not o.held_out or o.id in asked]
 
 
-def _same_training(out_dir: str | None, config: Any, scenes: list[str], train_ids: list[str], seed: int) -> Path | None:
+def _same_training(out_dir: str | None, config: NeatNetConfig, scenes: list[str], train_ids: list[str], seed: int) -> Path | None:
     """The checkpoint in `out_dir` if it belongs to exactly this training (config, scenes, training
     users, seed; training itself checks the dataset hash), else None."""
     if out_dir is None:
@@ -100,7 +103,7 @@ class NeatNetMethod(Method):
             "out_dir": self.out_dir,
         }
 
-    def build_config(self, kind: str, arrangements: dict[str, int] | None = None) -> Any:
+    def build_config(self, kind: SceneKind, arrangements: Mapping[str, int] | None = None) -> NeatNetConfig:
         from model.neatnet import NeatNetConfig  # noqa: PLC0415 keeps torch out of this module's imports
 
         known = {f.name for f in dataclasses.fields(NeatNetConfig)}
@@ -122,7 +125,7 @@ class NeatNetMethod(Method):
             raise ValueError("NeatNet trains from TrainingData.dataset (the dataset format)")
         # the paper's preset for the kind; scenes of both kinds (a new scene predicted from a
         # scene of the other kind) train with the real preset, as model.train.preset_for_scenes
-        kind = "abstract" if all(s.kind == "abstract" for s in train.scenes.values()) else "real"
+        kind: SceneKind = "abstract" if all(s.kind == "abstract" for s in train.scenes.values()) else "real"
         train_ids = [u.user_id for u in train.users]
         arrangements = Counter(s for u in train.users for s, placed in u.arrangements.items() if placed)
         out_dir = self.out_dir
