@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import TYPE_CHECKING, Callable, Literal
+from typing import TYPE_CHECKING, Any, Callable, Literal
 
 import torch
 import torch.nn.functional as F
@@ -169,10 +169,12 @@ class NeatNetConfig:
         return 4 if self.predict_yaw else 2
 
     @classmethod
-    def preset(cls, kind: SceneKind, *, node_masking: bool = False, scene_masking: bool = False, **overrides) -> NeatNetConfig:
+    def preset(
+        cls, kind: SceneKind, *, node_masking: bool = False, scene_masking: bool = False, **overrides: Any
+    ) -> NeatNetConfig:
         """The paper's settings for `kind`; node masking raises lr to 0.12 and the batch to 6;
         without masking u is fitted to the examples at inference (latent_fit_steps, fit_offset)."""
-        values: dict = {"kind": kind}
+        values: dict[str, Any] = {"kind": kind}
         if kind == "abstract":
             # beta 0.01, not the paper's 0.08: with our normalised coordinates beta 0.08 makes the
             # KL term outweigh the squared error, and the posterior noise blurs the user clusters
@@ -200,16 +202,16 @@ class NeatNetConfig:
                 return std
         return self.default_position_noise
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, values: dict) -> NeatNetConfig:
+    def from_dict(cls, values: dict[str, Any]) -> NeatNetConfig:
         known = {f.name for f in fields(cls)}
         values = {**LEGACY, **values} if values.get("observed_input") else values
         return cls(**{k: v for k, v in values.items() if k in known})
 
-    def replace(self, **changes) -> NeatNetConfig:
+    def replace(self, **changes: Any) -> NeatNetConfig:
         return replace(self, **changes)
 
 
@@ -228,7 +230,7 @@ class ObjectTable:
     def to(self, device: torch.device | str) -> ObjectTable:
         return ObjectTable(self.words.to(device), self.features.to(device), self.is_real.to(device))
 
-    def rows(self, index) -> ObjectTable:  # a tensor of rows or a tuple of slices
+    def rows(self, index: Tensor | tuple[slice, ...]) -> ObjectTable:
         """The rows `index` picks, as a table of that shape (e.g. per node: [S, N])."""
         return ObjectTable(self.words[index], self.features[index], self.is_real[index])
 
@@ -589,7 +591,7 @@ class NeatNet(nn.Module):
         kl = 0.5 * (mu.pow(2) + logvar.exp() - logvar - 1).sum()  # summed over users: kl_loss(mu, logvar).sum()
         loss = recon + kl_weight * kl
         pred = own
-        if context is not None:  # per scored node, weighed as the squared error's x coordinate is
+        if context is not None and seen is not None:  # per scored node, weighed as the squared error's x coordinate is
             pred = context.answer(own)
             scored = weights[:, 0] * context.has[:, 0]
             # the heads learn the likelihood of the true places; the gate whether to answer with the
