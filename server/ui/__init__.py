@@ -8,28 +8,35 @@ from __future__ import annotations
 from dataclasses import dataclass
 from importlib import import_module
 from importlib.util import find_spec
+from typing import TYPE_CHECKING
 
 from server import links
 from server.config import Settings
+
+if TYPE_CHECKING:  # for annotations only: `import server.ui` stays without viser
+    import viser
+
+    from server.ui.app import StudyUi
+    from server.ui.viser_compat import ConnectionLimits
 
 
 @dataclass
 class UiHandle:
     """A running viser app: `.get_port()` is the real port (viser moves off a busy one)."""
 
-    server: object
-    study_ui: object
+    server: viser.ViserServer
+    study_ui: StudyUi
 
     def get_port(self) -> int:
-        return self.server.get_port()  # type: ignore[attr-defined]
+        return self.server.get_port()
 
     @property
     def url(self) -> str:
-        return ui_url_for_host(self.server.get_host(), self.get_port())  # type: ignore[attr-defined]
+        return ui_url_for_host(self.server.get_host(), self.get_port())
 
     def stop(self) -> None:
-        self.study_ui.stop()  # type: ignore[attr-defined]
-        self.server.stop()  # type: ignore[attr-defined]
+        self.study_ui.stop()
+        self.server.stop()
         from server.ui import viser_compat  # noqa: PLC0415 keeps viser out of `import server.ui`
 
         links.forget_running_ui(self.get_port())
@@ -41,7 +48,7 @@ def ui_url_for_host(host: str, port: int) -> str:
     return f"http://{shown}:{port}"
 
 
-def start_ui(settings: Settings, api_base_url: str, limits: object | None = None) -> UiHandle:
+def start_ui(settings: Settings, api_base_url: str, limits: ConnectionLimits | None = None) -> UiHandle:
     """Start the viser app on settings.host:settings.ui_port (0: any free port). Participants'
     data goes through the REST API at `api_base_url`; links shown to them use settings.public_url.
     `limits` (viser_compat.ConnectionLimits) bounds connections not yet admitted."""
@@ -54,15 +61,15 @@ def start_ui(settings: Settings, api_base_url: str, limits: object | None = None
     # (the configured port, or any server until the chosen port is known), then for its own port
     csp.install(api_base_url, settings.public_url, port=settings.ui_port or None)
     server = viser.ViserServer(host=settings.host, port=settings.ui_port, label="TidySim", verbose=False)
-    csp.install(api_base_url, settings.public_url, port=server.get_port())  # type: ignore[attr-defined]
-    study_ui = StudyUi(server, api_base_url=api_base_url, landing_base_url=settings.public_url or api_base_url, limits=limits)  # type: ignore[arg-type]
+    csp.install(api_base_url, settings.public_url, port=server.get_port())
+    study_ui = StudyUi(server, api_base_url=api_base_url, landing_base_url=settings.public_url or api_base_url, limits=limits)
     _attach_optional_front_ends(study_ui)
     handle = UiHandle(server, study_ui)
     links.remember_running_ui(handle.get_port())
     return handle
 
 
-def _attach_optional_front_ends(study_ui: object) -> None:
+def _attach_optional_front_ends(study_ui: StudyUi) -> None:
     """Front ends that share the viser server: a module with `attach(study_ui)` (which calls
     study_ui.add_client_handler) is attached when it is installed. Import errors inside an
     installed module are real errors and propagate."""
