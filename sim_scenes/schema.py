@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import re
 from functools import cached_property
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -20,7 +20,8 @@ Colour = Annotated[str, Field(pattern=r"^#[0-9a-fA-F]{6}$", description="hex RGB
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
-SHAPES = ("box", "cylinder", "sphere", "cone", "capsule", "torus", "other")
+Shape = Literal["box", "cylinder", "sphere", "cone", "capsule", "torus", "other"]
+SHAPES: tuple[Shape, ...] = get_args(Shape)
 
 
 class Strict(BaseModel):
@@ -38,7 +39,8 @@ class _Frozen(Strict):
 
 def hex_to_rgb(colour: str) -> tuple[float, float, float]:
     """'#ff8000' -> (1.0, 0.502, 0.0)."""
-    return tuple(int(colour[i : i + 2], 16) / 255.0 for i in (1, 3, 5))  # type: ignore[return-value]
+    red, green, blue = (int(colour[i : i + 2], 16) / 255.0 for i in (1, 3, 5))
+    return red, green, blue
 
 
 class Surface(_Frozen):
@@ -85,7 +87,7 @@ class SceneObject(_Frozen):
     mesh: Mesh
     size: tuple[Positive, Positive, Positive] = Field(description="footprint x, y and height (m) at yaw 0")
     colour: Colour = "#cccccc"
-    shape: Literal[SHAPES] = "other"  # type: ignore[valid-type]
+    shape: Shape = "other"
     in_inventory: bool = Field(True, description="starts in the inventory rather than on the surface")
     start: tuple[Finite, Finite, Finite] | None = Field(
         None, description="x, y, yaw of an object that starts on the surface (in_inventory false)"

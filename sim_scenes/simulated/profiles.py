@@ -3,8 +3,9 @@ one person's preferences (`Profile`) and seeded draws of them."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -59,10 +60,12 @@ class Profile:
         return asdict(self)
 
     @classmethod
-    def from_json(cls, data: dict[str, object]) -> Profile:
+    def from_json(cls, data: Mapping[str, Any]) -> Profile:
+        """From `to_json`'s object as JSON gives it back (a sidecar's `profile`: values of any
+        type, `offset` a list); the constructor rejects a missing or unknown field."""
         values = dict(data)
-        values["offset"] = tuple(values["offset"])  # type: ignore[arg-type]
-        return cls(**values)  # type: ignore[arg-type]
+        values["offset"] = tuple(values["offset"])
+        return cls(**values)
 
 
 def sample_profile(rng: np.random.Generator, config: ProfileConfig = ProfileConfig()) -> Profile:
@@ -74,7 +77,9 @@ def sample_profile(rng: np.random.Generator, config: ProfileConfig = ProfileConf
     flip = bool(rng.random() < config.p_group_flip)
     compact = rng.random() < config.p_compact
     gap = float(rng.uniform(*(config.compact_gap if compact else config.spacious_gap)))
-    offset = tuple(float(np.clip(rng.normal(0.0, sd), -limit, limit)) for sd, limit in zip(config.offset_sd, config.offset_limit))
+    offset_x, offset_y = (
+        float(np.clip(rng.normal(0.0, sd), -limit, limit)) for sd, limit in zip(config.offset_sd, config.offset_limit)
+    )
     sloppy = rng.random() < config.p_sloppy
     sigma = float(rng.uniform(*(config.sloppy_sigma if sloppy else config.noise_sigma)))
     return Profile(
@@ -85,7 +90,7 @@ def sample_profile(rng: np.random.Generator, config: ProfileConfig = ProfileConf
         group_flip=flip,
         spacing="compact" if compact else "spacious",
         gap=gap,
-        offset=offset,  # type: ignore[arg-type]
+        offset=(offset_x, offset_y),
         noise_sigma=sigma,
         sloppy=bool(sloppy),
         yaw_sigma=config.yaw_sigma_per_metre * sigma,

@@ -63,7 +63,8 @@ class Simulation:
     @classmethod
     def from_study_truth(cls, sidecar: StudyTruth) -> Simulation:
         """Back from a sidecar this simulator wrote (it keeps each participant's profile)."""
-        people = {p.external_id: p for p in sidecar.participants if p.external_id and p.profile is not None}
+        # each external id -> (the participant, its profile's fields)
+        people = {p.external_id: (p, p.profile) for p in sidecar.participants if p.external_id and p.profile is not None}
         if len(people) != len(sidecar.participants):
             raise ValueError("not written by tidysim simulate: every participant needs an external_id and a profile")
         known = {f.name for f in fields(ProfileConfig)}
@@ -74,9 +75,9 @@ class Simulation:
             study=sidecar.study,
             seed=sidecar.generator.get("seed", 0),
             config=config,
-            profiles={ext: Profile.from_json(p.profile) for ext, p in people.items()},  # type: ignore[arg-type]
-            ideals={ext: dict(p.ideal) for ext, p in people.items()},
-            participant_ids={ext: p.participant_id for ext, p in people.items() if p.participant_id},
+            profiles={ext: Profile.from_json(profile) for ext, (_, profile) in people.items()},
+            ideals={ext: dict(p.ideal) for ext, (p, _) in people.items()},
+            participant_ids={ext: p.participant_id for ext, (p, _) in people.items() if p.participant_id},
             scene_labels=dict(sidecar.scene_labels),
         )
 
