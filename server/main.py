@@ -76,7 +76,7 @@ class BodySizeLimit:
         limit = await self._limit(scope, headers)
         length = headers.get(b"content-length")
         if length is not None and length.isdigit() and int(length) > limit:
-            return await self._too_large(send, limit)
+            return await self._too_large(receive, send, limit)
         if IMPORT_PATH.match(scope["path"]) and scope["method"] == "POST":
             return await self._staged(scope, receive, send, limit)
         body, more = bytearray(), True
@@ -87,7 +87,7 @@ class BodySizeLimit:
             body += message.get("body", b"")
             more = message.get("more_body", False)
             if len(body) > limit:
-                return await self._too_large(send, limit)
+                return await self._too_large(receive, send, limit)
         await self.app(scope, replaying(bytes(body), receive), send)
 
     async def _staged(self, scope: Scope, receive: Receive, send: Send, limit: int) -> None:
@@ -102,7 +102,7 @@ class BodySizeLimit:
                 staged.write(message.get("body", b""))
                 more = message.get("more_body", False)
                 if staged.size > limit:
-                    return await self._too_large(send, limit)
+                    return await self._too_large(receive, send, limit)
             await self.app({**scope, STAGED_BODY: staged}, replaying(b"", receive), send)
 
     async def _limit(self, scope: Scope, headers: dict[bytes, bytes]) -> int:
@@ -125,13 +125,13 @@ class BodySizeLimit:
             return False
         return key is not None and key.may(study)
 
-    async def _too_large(self, send: Send, limit: int) -> None:
+    async def _too_large(self, receive: Receive, send: Send, limit: int) -> None:
         response = JSONResponse(
             {"detail": f"request body over the limit of {limit} bytes"},
             status_code=status.HTTP_413_CONTENT_TOO_LARGE,
             headers={"Connection": "close"},  # the rest of the body is not read
         )
-        await response({"type": "http"}, None, send)  # type: ignore[arg-type]
+        await response({"type": "http"}, receive, send)  # the answer reads nothing of the request
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

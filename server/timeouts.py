@@ -45,7 +45,7 @@ class ReadDeadlineProtocol(HttpToolsProtocol):
             self.transport.write(_408)
         self.transport.close()  # the app waiting for the body gets http.disconnect
 
-    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]  # uvicorn's signature: it narrows asyncio's BaseTransport
         super().connection_made(transport)
         self._arm(self.header_timeout)
 
