@@ -18,7 +18,7 @@ import urllib.parse
 from collections.abc import Coroutine
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import IO, Any, TypeVar
 
 import httpx
 
@@ -109,6 +109,13 @@ class ServerProcess:
         wait_until(self._healthy, 60, f"the server on port {self.port}")
         return self
 
+    @property
+    def pid(self) -> int:
+        """The server's process id (its supervisor's with `workers`)."""
+        if self.proc is None:
+            raise RuntimeError(f"the server on port {self.port} is not started (ServerProcess.start)")
+        return self.proc.pid
+
     def _healthy(self) -> bool:
         if self.proc is not None and self.proc.poll() is not None:
             raise RuntimeError(f"the server exited with status {self.proc.returncode}")
@@ -156,9 +163,12 @@ class ServeCommand:
         }
         command = [sys.executable, "-m", "server.cli", "serve", "--port", str(self.port), "--ui-port", str(ui_port), *args]
         self.proc = subprocess.Popen(command, env=environment, cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True)
+        if self.proc.stdout is None:  # stdout=PIPE gives one: never None here
+            raise RuntimeError("tidysim serve started without a pipe for its output")
+        self.stdout: IO[str] = self.proc.stdout  # the banner, then what the server prints after it
         self.banner: list[str] = []
         while not any(line.startswith("  host:") for line in self.banner):
-            line = self.proc.stdout.readline()  # type: ignore[union-attr]
+            line = self.stdout.readline()
             assert line, f"tidysim serve exited early ({self.proc.poll()}): {self.banner}"
             self.banner.append(line)
         ui = next((re.search(r"3D simulator: +http://[^:]+:(\d+)", line) for line in self.banner if "3D simulator" in line), None)

@@ -41,7 +41,7 @@ def test_two_viser_processes_share_the_port_and_die_with_the_supervisor(tmp_path
     server = ServeCommand(f"sqlite:///{tmp_path / 'tidysim.db'}", tmp_path / "data", "--ui-workers", "2")
     try:
         assert any("3D app processes:  2" in line for line in server.banner), server.banner
-        key = server.proc.stdout.readline().split()[2]  # type: ignore[union-attr]
+        key = server.stdout.readline().split()[2]
         wait_until(server.healthy, 120, "the REST API")
         wait_until(
             lambda: len(listening_pids(server.proc.pid, server.ui_port)) == 2,

@@ -69,9 +69,10 @@ class Sampler(threading.Thread):
 
     def __init__(self, server: ServerProcess) -> None:
         super().__init__(daemon=True)
-        self.process = psutil.Process(server.proc.pid)  # type: ignore[union-attr]
+        self.process = psutil.Process(server.pid)
         self.url = server.url
-        self.peak_rss, self.health, self.stop = 0, [], threading.Event()
+        self.peak_rss, self.stop = 0, threading.Event()
+        self.health: list[tuple[int, float]] = []  # (status, seconds) of each /healthz
 
     def run(self) -> None:
         with httpx.Client(timeout=30) as client:
@@ -89,7 +90,7 @@ def test_a_60_mb_junk_import_is_answered_small_while_the_server_serves(settings:
     try:
         with httpx.Client(base_url=server.url, timeout=60) as client:
             for kind, body in junk_bodies(60 * MB).items():
-                baseline = resident(psutil.Process(server.proc.pid))  # type: ignore[union-attr]
+                baseline = resident(psutil.Process(server.pid))
                 sampler = Sampler(server)
                 sampler.start()
                 began = time.perf_counter()
