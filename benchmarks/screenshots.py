@@ -49,7 +49,10 @@ def wait_for_still_frame(page, timeout: float = 60.0) -> bytes:
         previous[0] = shot
         return shot if same else None
 
-    return wait_until(still, timeout=timeout, interval=0.3, what="a still frame")  # type: ignore[return-value]
+    shot = wait_until(still, timeout=timeout, interval=0.3, what="a still frame")
+    if not isinstance(shot, bytes):  # wait_until answers still()'s first truthy value: a screenshot
+        raise TypeError(f"a still frame is a screenshot's bytes, not {type(shot).__name__}")
+    return shot
 
 
 def open_scene_with_arrangement(stack: Stack, page, scene_id: str) -> object:
