@@ -28,15 +28,18 @@ from __future__ import annotations
 import os
 from collections import Counter
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
 import pytest
 import schemathesis
+from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck
 from hypothesis import settings as hypothesis_settings
 from schemathesis.config._operations import OperationConfig, OperationsConfig
+from schemathesis.core.result import Err
 from schemathesis.schemas import BaseSchema
 from schemathesis.specs.openapi.checks import (
     content_type_conformance,
@@ -102,9 +105,6 @@ class FuzzWorld:
 
     def __init__(self, settings: Settings, simulated: dict) -> None:
         self.settings = settings
-        self.requests_sent: Counter[str] = Counter()
-        self.successes: Counter[str] = Counter()
-        self.past_the_door: Counter[str] = Counter()  # answers other than 401
         with session_scope(settings) as session:
             admin_row, self.researcher_key = crud.new_api_key(session, "fuzzer")
             # every other researcher request goes with a key of the fuzzed study only
@@ -246,8 +246,29 @@ class FuzzWorld:
         return data
 
 
+@dataclass
+class Tally:
+    """One backend's fuzzing so far, per operation: requests sent, answered 2xx, answered other than 401."""
+
+    backend: str
+    requests_sent: Counter[str] = field(default_factory=Counter)
+    successes: Counter[str] = field(default_factory=Counter)
+    past_the_door: Counter[str] = field(default_factory=Counter)
+
+
+@dataclass
+class Fuzzing:
+    """One backend's fuzzing: the world its requests land in, the app they are sent to, their tally
+    and the schema they are generated from (`api_schema` sets it when the test loads it)."""
+
+    world: FuzzWorld
+    app: FastAPI
+    tally: Tally
+    schema: BaseSchema | None = None
+
+
 @pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
-def fuzz_world(request: pytest.FixtureRequest, tmp_path_factory, simulated_study: dict) -> Iterator[FuzzWorld]:
+def fuzz_world(request: pytest.FixtureRequest, tmp_path_factory, simulated_study: dict) -> Iterator[Fuzzing]:
     """One database per backend for all the operations (a fresh one per operation costs more
     than the fuzzing); the world refreshes what the fuzzer may have changed. Once the backend's
     test has fuzzed every operation, the tally is checked (`check_tally`)."""
@@ -267,20 +288,31 @@ def fuzz_world(request: pytest.FixtureRequest, tmp_path_factory, simulated_study
     )
 
     world = FuzzWorld(settings, simulated_study)
-    world.app = create_app(settings)  # type: ignore[attr-defined]
-    world.backend = request.param  # type: ignore[attr-defined]
-    yield world
+    fuzzing = Fuzzing(world, create_app(settings), Tally(request.param))
+    yield fuzzing
     if request.param == "sqlite":
         engine_for(url).dispose()
     else:
         drop_postgres(url)
-    check_tally(world, {op.label for op in (result.ok() for result in world.schema.get_all_operations())})  # type: ignore[attr-defined]
+    if fuzzing.schema is None:
+        raise RuntimeError(f"{request.param}: the test never loaded the schema (api_schema), so nothing was fuzzed")
+    check_tally(fuzzing.tally, operation_labels(fuzzing.schema))
+
+
+def operation_labels(schema: BaseSchema) -> set[str]:
+    """Every operation's label ("GET /healthz"); an operation the schema cannot describe raises why."""
+    labels = set()
+    for result in schema.get_all_operations():
+        if isinstance(result, Err):
+            raise result.err()
+        labels.add(result.ok().label)
+    return labels
 
 
 @pytest.fixture
-def api_schema(fuzz_world: FuzzWorld) -> BaseSchema:
+def api_schema(fuzz_world: Fuzzing) -> BaseSchema:
     """The fuzzed app's OpenAPI schema with the generation settings of this suite."""
-    schema = schemathesis.openapi.from_dict(fuzz_world.app.openapi())  # type: ignore[attr-defined]
+    schema = schemathesis.openapi.from_dict(fuzz_world.app.openapi())
     schema.config.generation.update(max_examples=EXAMPLES_PER_OPERATION, allow_x00=True, deterministic=True)
     # The first /predict loads the active model version (torch): over 10 s on a loaded machine.
     schema.config.update(request_timeout=60)
@@ -291,7 +323,7 @@ def api_schema(fuzz_world: FuzzWorld) -> BaseSchema:
             OperationConfig.from_dict({"include-path-regex": "/import$", "phases": {"coverage": {"enabled": False}}}),
         ]
     )
-    fuzz_world.schema = schema  # type: ignore[attr-defined]
+    fuzz_world.schema = schema
     return schema
 
 
@@ -305,45 +337,43 @@ def _string_node_id(request: pytest.FixtureRequest) -> None:
 @pytest.mark.timeout(1800)  # every operation of the schema in one test (600 s is the suite's bound per test)
 @schemathesis.pytest.from_fixture("api_schema").parametrize()
 @hypothesis_settings(deadline=None, suppress_health_check=list(HealthCheck), database=None)
-def test_api_conforms_to_its_schema(case: schemathesis.Case, fuzz_world: FuzzWorld) -> None:
+def test_api_conforms_to_its_schema(case: schemathesis.Case, fuzz_world: Fuzzing) -> None:
     fuzz(case, fuzz_world)
 
 
-def fuzz(case: schemathesis.Case, world: FuzzWorld) -> None:
-    label = case.operation.label
-    if (world.backend, label) in KNOWN_BUGS:  # type: ignore[attr-defined]
-        pytest.xfail(KNOWN_BUGS[(world.backend, label)])  # type: ignore[attr-defined]
-    world.aim(case)
-    world.requests_sent[label] += 1
-    response = case.call_and_validate(app=world.app, checks=CHECKS)  # type: ignore[attr-defined]
-    world.successes[label] += 200 <= response.status_code < 300
-    world.past_the_door[label] += response.status_code != 401
+def fuzz(case: schemathesis.Case, fuzzing: Fuzzing) -> None:
+    label, tally = case.operation.label, fuzzing.tally
+    if (tally.backend, label) in KNOWN_BUGS:
+        pytest.xfail(KNOWN_BUGS[(tally.backend, label)])
+    fuzzing.world.aim(case)
+    tally.requests_sent[label] += 1
+    response = case.call_and_validate(app=fuzzing.app, checks=CHECKS)
+    tally.successes[label] += 200 <= response.status_code < 300
+    tally.past_the_door[label] += response.status_code != 401
 
 
-def check_tally(world: FuzzWorld, operations: set[str]) -> None:
+def check_tally(tally: Tally, operations: set[str]) -> None:
     """After one backend's fuzzing: every operation fuzzed, enough requests, and every operation
     got past the door (not only 401) and answered 2xx at least once (except those that cannot)."""
-    sent, backend = world.requests_sent, world.backend  # type: ignore[attr-defined]
+    sent, backend = tally.requests_sent, tally.backend
     reached = set(sent) | {label for (b, label) in KNOWN_BUGS if b == backend}
     assert operations <= reached, f"{backend}: operations never fuzzed: {sorted(operations - reached)}"
     total = sum(sent.values())
     print(f"\nfuzzing on {backend}: {total} requests over {len(operations)} operations")
     for op in sorted(operations):
-        print(f"  {op:60} {sent[op]:5} requests, {world.successes[op]:4} 2xx, {sent[op] - world.past_the_door[op]:4} 401")
+        print(f"  {op:60} {sent[op]:5} requests, {tally.successes[op]:4} 2xx, {sent[op] - tally.past_the_door[op]:4} 401")
     assert total >= MIN_REQUESTS_TOTAL, f"{backend}: only {total} requests were generated"
-    locked_out = sorted(op for op in operations if world.past_the_door[op] == 0)
+    locked_out = sorted(op for op in operations if tally.past_the_door[op] == 0)
     assert not locked_out, f"{backend}: every request was refused at the door (401): {locked_out}"
-    never_succeeded = sorted(op for op in operations if world.successes[op] == 0 and op not in NO_SUCCESS_EXPECTED)
+    never_succeeded = sorted(op for op in operations if tally.successes[op] == 0 and op not in NO_SUCCESS_EXPECTED)
     assert not never_succeeded, f"{backend}: no generated request ever succeeded: {never_succeeded}"
 
 
 def test_the_tally_fails_an_operation_that_never_got_through() -> None:
-    """check_tally (run when a backend's fuzzing ends) can fail: a world whose only answers were 401."""
-    world = FuzzWorld.__new__(FuzzWorld)
-    world.requests_sent, world.successes, world.past_the_door = Counter({"GET /x": MIN_REQUESTS_TOTAL}), Counter(), Counter()
-    world.backend = "sqlite"  # type: ignore[attr-defined]
+    """check_tally (run when a backend's fuzzing ends) can fail: a tally whose only answers were 401."""
+    tally = Tally("sqlite", requests_sent=Counter({"GET /x": MIN_REQUESTS_TOTAL}))
     with pytest.raises(AssertionError, match="refused at the door"):
-        check_tally(world, {"GET /x"})
+        check_tally(tally, {"GET /x"})
 
 
 # --- regressions: bugs the fuzzer found, kept as plain tests ----------------------------------
