@@ -238,7 +238,7 @@ def autosave_during_drag(stack: Stack, browser, drags: int) -> tuple[list[float]
             finally:
                 round_trips.append(time.perf_counter() - t0)
 
-        api.save_draft = timed_save  # type: ignore[method-assign]
+        api.save_draft = timed_save
         saved_before = len(view.editor.autosaver.timings)
         for i in range(drags):
             drag_object(page, view, unobstructed(view, ["plate"]), 0.0, 0.12 if i % 2 == 0 else -0.12)
