@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits  # scikit-learn's own dependency, light to import
 
 from model.methods.base import (
     Method,
@@ -83,7 +84,6 @@ class GaussianMixture2D:
 def fit_mixture(displacements: np.ndarray, max_components: int = 3, reg_covar: float = 1e-6, seed: int = 0) -> GaussianMixture2D:
     """EM fits with 1..max_components components; the lowest BIC wins."""
     from sklearn.mixture import GaussianMixture  # noqa: PLC0415 scikit-learn only where it fits
-    from threadpoolctl import threadpool_limits  # noqa: PLC0415 with scikit-learn, only where it fits
 
     best: GaussianMixture2D | None = None
     # A component needs a few points to have a meaningful covariance.
