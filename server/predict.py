@@ -563,13 +563,18 @@ class PredictionService:
     def _run(self) -> None:
         while True:
             batch = _drain(self._jobs)
-            self._prepare_all(batch)
-            by_method: dict[tuple[int, int | None], list[tuple[_Job, Prepared]]] = {}
-            for job in batch:
-                if job.prepared is not None:
-                    by_method.setdefault((job.prepared.version.id, job.body.k), []).append((job, job.prepared))
-            for jobs in by_method.values():
-                _compute(jobs)
+            try:
+                self._prepare_all(batch)
+                by_method: dict[tuple[int, int | None], list[tuple[_Job, Prepared]]] = {}
+                for job in batch:
+                    if job.prepared is not None:
+                        by_method.setdefault((job.prepared.version.id, job.body.k), []).append((job, job.prepared))
+                for jobs in by_method.values():
+                    _compute(jobs)
+            except Exception as error:  # never the thread's end: later requests would wait for ever
+                for job in batch:
+                    if job.result is None and job.error is None:
+                        job.error = error
             _deliver(batch)
 
     def _prepare_all(self, batch: list[_Job]) -> None:
@@ -609,4 +614,7 @@ def _compute(jobs: list[tuple[_Job, Prepared]]) -> None:
             jobs[0][0].error = as_refusal(prepared, error)
         return
     for (job, p), poses in zip(jobs, results):
-        job.result = answer(p, poses)
+        try:
+            job.result = answer(p, poses)
+        except Exception as error:  # this request's answer alone
+            job.error = as_refusal(p, error)

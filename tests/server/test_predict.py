@@ -17,7 +17,7 @@ from fastapi.testclient import TestClient
 
 from model import embeddings
 from model.methods.base import save_method
-from server import crud, datasets, model_registry
+from server import crud, datasets, model_registry, predict
 from server.cli import main
 from server.config import get_settings
 from server.db import session_scope
@@ -741,3 +741,25 @@ def test_names_are_checked_with_the_versions_word_vectors(settings, http, phrase
     r = http.post("/predict", json={**body, "method": None, "target": {**target, "objects": target["objects"][:2]}})
     assert r.status_code == 200 and r.json()["model_version"] == 2
     assert {a["name"] for a in r.json()["approximated"]} == {"airpods case", "cofee"}
+
+
+def test_a_request_whose_answer_fails_does_not_stop_the_service(
+    client: TestClient, admin: dict, served: dict, monkeypatch
+) -> None:
+    """An error while one request's answer is built goes to that request (a 500 naming nothing
+    internal), and the prediction thread goes on answering the next ones."""
+    real, calls = predict.answer, []
+
+    def failing(prepared, poses):
+        calls.append(prepared)
+        if len(calls) == 1:
+            raise RuntimeError("an answer that cannot be built")
+        return real(prepared, poses)
+
+    monkeypatch.setattr(predict, "answer", failing)
+    tolerant = TestClient(client.app, raise_server_exceptions=False)  # the app's own 500, as a robot gets it
+    r = post(tolerant, admin, examples=EXAMPLES, target={"scene": "dining"})
+    assert r.status_code == 500 and "cannot be built" not in r.text
+    for _ in range(2):
+        r = post(tolerant, admin, examples=EXAMPLES, target={"scene": "dining"})
+        assert r.status_code == 200, r.text
