@@ -54,6 +54,19 @@ if "BENCH_SOURCE_TREE" not in os.environ:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.report import BENCHMARKS_MD, replace_section
 
+# This tree's modules, or in a `--child` an earlier tree's (PYTHONPATH): only what 22a0d22 has too.
+import server
+from model.methods.base import save_method
+from model.neatnet import NeatNetConfig
+from server import crud, datasets, model_registry, predict
+from server.config import REPO_ROOT, Settings
+from server.db import ensure_schema, session_factory, session_scope
+from server.model_commands import fit_method
+from server.model_registry import LoadedModels
+from server.schemas import PredictIn
+from sim_scenes.catalog import get_scene
+from sim_scenes.simulated import simulate_dataset
+
 if "BENCH_SOURCE_TREE" in os.environ:  # the test kit of this script's own tree: an earlier tree may have none
     _spec = importlib.util.spec_from_file_location("harness", Path(__file__).resolve().parents[1] / "tests/kit/harness.py")
     harness = importlib.util.module_from_spec(_spec)
@@ -81,15 +94,6 @@ def prepare(work: Path, participants: int, epochs: int, observed: bool = False) 
     """Database with the study and an active NeatNet (`observed`: with the observed-object context,
     where the tree's NeatNet has it); returns (database url, researcher key, body, every
     participant's examples). Only APIs that 22a0d22 has too (`--old-tree` runs this there)."""
-
-    from model.methods.base import save_method  # noqa: PLC0415 --old-tree: an earlier tree's modules
-    from model.neatnet import NeatNetConfig  # noqa: PLC0415 --old-tree: an earlier tree's modules
-    from server import crud, datasets, model_registry  # noqa: PLC0415 --old-tree: an earlier tree's modules
-    from server.config import Settings  # noqa: PLC0415 --old-tree: an earlier tree's modules
-    from server.db import ensure_schema, session_scope  # noqa: PLC0415 --old-tree: an earlier tree's modules
-    from server.model_commands import fit_method  # noqa: PLC0415 --old-tree: an earlier tree's modules
-    from sim_scenes.catalog import get_scene  # noqa: PLC0415 --old-tree: an earlier tree's modules
-    from sim_scenes.simulated import simulate_dataset  # noqa: PLC0415 --old-tree: an earlier tree's modules
 
     url = f"sqlite:///{work / 'bench.db'}"
     settings = Settings(database_url=url, data_dir=work / "data", auto_upgrade=True)
@@ -250,17 +254,12 @@ def percentile(values: list[float], q: float) -> float:
 def in_process_costs(url: str, data_dir: Path, bodies: Bodies, repeats: int = 30) -> dict[str, float]:
     """Where a request's server time goes, measured in this process (seconds per request); NeatNet
     on fresh bodies for every call (distinct bodies: no fit reused)."""
-    from server.config import Settings  # noqa: PLC0415 --old-tree: an earlier tree's modules
-    from server.db import session_factory  # noqa: PLC0415 --old-tree: an earlier tree's modules
-    from server.model_registry import LoadedModels  # noqa: PLC0415 --old-tree: an earlier tree's modules
-    from server.predict import prepare  # noqa: PLC0415 --old-tree: an earlier tree's modules
-    from server.schemas import PredictIn  # noqa: PLC0415 --old-tree: an earlier tree's modules
 
     sessions = session_factory(Settings(database_url=url, data_dir=data_dir))
     loaded = LoadedModels()
     body = bodies.body
     with sessions() as session:
-        pool = [prepare(session, loaded, PredictIn.model_validate(b)) for b in bodies.take(21 * (repeats + 1))]
+        pool = [predict.prepare(session, loaded, PredictIn.model_validate(b)) for b in bodies.take(21 * (repeats + 1))]
     method = pool[0].method
 
     def timed(call, n: int) -> float:
@@ -272,7 +271,7 @@ def in_process_costs(url: str, data_dir: Path, bodies: Bodies, repeats: int = 30
 
     def prepare_once() -> None:
         with sessions() as session:
-            prepare(session, loaded, PredictIn.model_validate(body))
+            predict.prepare(session, loaded, PredictIn.model_validate(body))
 
     def neatnet(n: int):
         fresh = iter(pool)
@@ -306,8 +305,6 @@ uvicorn.Server(config).run(sockets=[reuse_port_socket("127.0.0.1", int(sys.argv[
 
 def measure_bare(answer: Path, key: str, bodies: Bodies, workers: int, in_flights: list[int], requests: int) -> dict[int, tuple]:
     """in flight -> (p50, p99, throughput) of the bare endpoint with `workers` processes."""
-
-    from server.config import REPO_ROOT  # noqa: PLC0415 --old-tree: an earlier tree's modules
 
     port = free_port()
     env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}
@@ -350,8 +347,6 @@ def measure(
     """Rows (workers, in flight, answered, failed, p50, p99, mean, throughput, server CPU per
     request, load average before / after the row, bare endpoint p50, p99, throughput) of the
     server run from the source tree `root` (default: this one)."""
-
-    from server.config import REPO_ROOT  # noqa: PLC0415 --old-tree: an earlier tree's modules
 
     server = ServerProcess(url, workers=workers, root=root or REPO_ROOT, TIDYSIM_DATA_DIR=str(data_dir))
     # the modules the server will import, found as it finds them (its environment and directory)
@@ -432,7 +427,6 @@ def prepare_in_tree(
 def child(work: Path, args: argparse.Namespace) -> None:
     """`--child`: prepare() and in_process_costs() with the modules of the tree on PYTHONPATH,
     for the parent's request bodies; the answer in work/child.json."""
-    import server  # noqa: PLC0415 --old-tree: an earlier tree's modules
 
     if not Path(server.__file__).resolve().is_relative_to(Path(os.environ["BENCH_SOURCE_TREE"]).resolve()):
         raise SystemExit(f"--child imported {server.__file__}, not the tree in BENCH_SOURCE_TREE")
@@ -600,7 +594,6 @@ def main() -> int:
     if args.child:
         child(args.child, args)
         return 0
-    from server.config import REPO_ROOT  # noqa: PLC0415 --old-tree: an earlier tree's modules
 
     load_before = os.getloadavg()[0]
     rows, costs = [], {}
