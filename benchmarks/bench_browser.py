@@ -179,7 +179,10 @@ the same load.
 | reference: an empty viser page (opened -> one line of GUI text shown), one after each run | {describe(tti["empty"])} |
 | ratio of medians (scene / empty viser page) | **{ratio:.2f}x** |
 
-What the 3D app sends first is the visible scene only: the room, the objects already on the
+On "Start" the landing page becomes the frame page without loading it (it carries the frame page's
+body: server/api/pages.py frame_template, static/simulator.js `open`), so the 3D app's page is asked
+for 0.01-0.06 s after the page sees the click; nothing of the 3D app is fetched before "Start" (its page, the one
+file it loads, is as cold as the empty page's). What the 3D app sends first is the visible scene only: the room, the objects already on the
 surface (none on a fresh dining table: an object's nodes go out when it is first placed) and the
 side panel; the theme goes once with viser's initial state. The side panel is docked as the tab
 connects; the scene, its panel and the camera go out as soon as the REST calls answer, the camera
