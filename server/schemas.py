@@ -228,6 +228,8 @@ class StudyPatch(_In):
     """Only the fields sent change. Fields the study cannot be without take no null (a 422, not a
     half-cleared study); completion code and redirect URL may be cleared with null."""
 
+    # A default of None means "not sent" while the type refuses a null sent: pydantic allows
+    # that (defaults are not validated), mypy's assignment check does not, hence the markers.
     title: Annotated[str, Field(max_length=200)] = None  # type: ignore[assignment]
     scenes: Annotated[list[SceneId], Field(min_length=1, max_length=MAX_STUDY_SCENES)] = None  # type: ignore[assignment]
     consent_text: Annotated[str, Field(max_length=20000)] = None  # type: ignore[assignment]

@@ -174,9 +174,9 @@ def study_landing(study: str, request: Request, session: SessionDep) -> HTMLResp
 def study_handoff(study: str, request: Request, session: SessionDep, settings: SettingsDep, credentials: Credentials) -> dict:
     """Exchange the participant token (Bearer) for a one-time link to the 3D app."""
     participant = crud.participant_for_token(session, credentials.credentials) if credentials else None
-    if participant is None or participant.study.name != study:
+    if credentials is None or participant is None or participant.study.name != study:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "the participant token is unknown for this study")
-    ticket = handoffs.issue(session, "participant", study, credentials.credentials)  # type: ignore[union-attr]
+    ticket = handoffs.issue(session, "participant", study, credentials.credentials)
     base = ui_base_url(request.url.scheme, request.url.hostname, settings.ui_public_url, settings.ui_port)
     return {"url": frame_link(f"/study/{study}/3d", viser_link(base, HANDOFF_PARAM, f"{study}.{ticket}"))}
 

@@ -166,7 +166,7 @@ class SidePanel:
         progress = round(100.0 * (self.position + placed_share) / max(self.total, 1), 1)
         if self.progress.value != progress:
             # viser defines this setter apart from its getter, which mypy then takes for read-only
-            self.progress.value = progress  # type: ignore[misc]
+            self.progress.value = progress  # type: ignore[misc]  # viser declares the setter apart from the getter
         # "Click an object to select it" only makes sense once something is on the surface.
         anything_placed = len(left) < len(self.scene.objects)
         if self.selected_note.visible != anything_placed:

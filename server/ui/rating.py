@@ -326,7 +326,7 @@ class RaterView:
         self._rate(item_id, float(value))
         if self.slider is not None and self.items[self.index].item_id == item_id:
             # viser defines this setter apart from its getter, which mypy then takes for read-only
-            self.slider.value = float(value)  # type: ignore[misc]
+            self.slider.value = float(value)  # type: ignore[misc]  # viser declares the setter apart from the getter
 
     def _rate(self, item_id: str, rating: float) -> None:
         if self.saver is None or self.finished:

@@ -90,8 +90,8 @@ def _serve_with(**options: Any) -> None:
     def serve(*args: Any, **kwargs: Any) -> Any:
         return original(*args, **{**_SERVE_OPTIONS, **kwargs})
 
-    serve._tidysim_wrapped = True  # type: ignore[attr-defined]
-    websockets_server.serve = serve  # type: ignore[misc, assignment]
+    serve._tidysim_wrapped = True  # type: ignore[attr-defined]  # a mark on a function object
+    websockets_server.serve = serve  # type: ignore[misc, assignment]  # websockets' class replaced by a wrapper
 
 
 def share_port() -> None:
