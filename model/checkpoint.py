@@ -487,12 +487,11 @@ class TrainedNeatNet:
                 enc.append(SceneInstance(u, rows, layout.normalised(poses, c.position_size), np.ones(len(at), bool)))
             for t in targets:
                 layout = self.layout(t.scene)
-                asked = t.object_ids
-                at = np.array([layout.position[o] for o in asked], np.int64)
+                at = np.array([layout.position[o] for o in t.object_ids], np.int64)
                 seen = t.observed
-                known = np.array([o in seen for o in asked], np.bool_)
+                known = np.array([o in seen for o in t.object_ids], bool)
                 poses = np.array(
-                    [(seen[o].x, seen[o].y, seen[o].yaw) if o in seen else (0.0, 0.0, 0.0) for o in asked], np.float64
+                    [(seen[o].x, seen[o].y, seen[o].yaw) if o in seen else (0.0, 0.0, 0.0) for o in t.object_ids], np.float64
                 ).reshape(-1, 3)
                 pos = layout.normalised(poses, c.position_size)
                 pos[~known] = 0.0
@@ -503,6 +502,8 @@ class TrainedNeatNet:
     def predict_batch(
         self, queries: Sequence[tuple[Sequence[Example], Sequence[Target]]], *, zero_u: bool = False
     ) -> list[list[dict[str, Pose]]]:
+        if not queries:
+            return []
         for u, (examples, _) in enumerate(queries):
             if not zero_u and not any(any(p.placed for p in ex.placements) for ex in examples):
                 raise ValueError(f"query {u}: no placed object in the examples; NeatNet needs at least one (or zero_u=True)")

@@ -51,7 +51,7 @@ def position_errors(
         if examples:
             queries.append((examples, [Target(ex.scene, [p.object for p in ex.placements]) for ex in examples]))
     errors: list[float] = []
-    for (examples, _), predicted in zip(queries, trained.predict_batch(queries, zero_u=zero_u) if queries else []):
+    for (examples, _), predicted in zip(queries, trained.predict_batch(queries, zero_u=zero_u)):
         for ex, poses in zip(examples, predicted):
             errors += [math.hypot(poses[p.object].x - p.x, poses[p.object].y - p.y) for p in ex.placements]
     return np.asarray(errors)

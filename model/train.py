@@ -213,7 +213,8 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
             else Split(sorted(train_ids), sorted(set(eligible.train + eligible.test) - set(train_ids)), seed)
         )
     scene_defs = [dataset.scene(s) for s in scene_ids]
-    config = config or preset_for_scenes(scene_defs, arrangements=arrangement_counts(dataset, split.train, scene_ids))
+    arrangements = arrangement_counts(dataset, split.train, scene_ids)
+    config = config or preset_for_scenes(scene_defs, arrangements=arrangements)
     if run.epochs is not None:
         config = config.replace(epochs=run.epochs)
 
@@ -232,7 +233,7 @@ def train(dataset: Dataset, run: TrainConfig) -> TrainResult:
         else Normaliser.fit(
             training_positions(dataset, split.train, scene_ids),
             {s.id: s.surface for s in scene_defs},
-            arrangement_counts(dataset, split.train, scene_ids),
+            arrangements,
         )
     )
     index = ObjectIndex.build(dataset_objects(scene_defs), words, config.word_dim, config.feature_dim)

@@ -230,12 +230,11 @@ class Evaluation:
 
     def request(self, examples: UserExamples, target: Target, own_user: UserExamples | None = None) -> Request:
         own = (own_user or examples).arrangements[target.scene.id]
-        asked = target.object_ids
         ideal = None
         if self.truth is not None:
             full = self.truth.ideal(examples.user_id, target.scene)
-            ideal = {o: full[o] for o in asked} if full and all(o in full for o in asked) else None
-        return Request(examples, target, {o: own[o] for o in asked}, ideal)
+            ideal = {o: full[o] for o in target.object_ids} if full and all(o in full for o in target.object_ids) else None
+        return Request(examples, target, {o: own[o] for o in target.object_ids}, ideal)
 
     def _usable(
         self, scene_ids: list[str], coverage: Coverage, label: str | None = None, with_held_out: bool = False
@@ -462,7 +461,7 @@ class Evaluation:
             scene_id,
             request.examples.user_id,
             {"User's arrangement": {**background, **request.own}},
-            list(request.own),  # the target's objects, in its order
+            list(request.target.object_ids),
             dict(reference),
             "ideal" if request.ideal is not None else "own arrangement",
         )

@@ -95,20 +95,18 @@ class SidePanel:
             hint="Arrow keys (▲ = away from you)",
         )
 
-        def move_by(value: str) -> None:
-            if value in chrome.MOVE_DIRECTIONS:
-                editor.nudge(chrome.MOVE_DIRECTIONS[value], chrome.MOVE_STEP)
+        def mover(directions: dict[str, tuple[int, int]], step: float) -> Callable[[str], None]:
+            def move_by(value: str) -> None:
+                if value in directions:
+                    editor.nudge(directions[value], step)
 
-        move.on_click(chrome.repeatable(move_by, executor))
+            return move_by
+
+        move.on_click(chrome.repeatable(mover(chrome.MOVE_DIRECTIONS, chrome.MOVE_STEP), executor))
         fine = gui.add_button_group(
             f"Move {chrome.FINE_STEP * 100:.0f} cm", tuple(chrome.FINE_DIRECTIONS), visible=False, hint="Shift + arrow keys"
         )
-
-        def move_fine_by(value: str) -> None:
-            if value in chrome.FINE_DIRECTIONS:
-                editor.nudge(chrome.FINE_DIRECTIONS[value], chrome.FINE_STEP)
-
-        fine.on_click(chrome.repeatable(move_fine_by, executor))
+        fine.on_click(chrome.repeatable(mover(chrome.FINE_DIRECTIONS, chrome.FINE_STEP), executor))
 
         def rotate_by(delta: float) -> None:
             if editor.selected:
