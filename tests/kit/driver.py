@@ -3,6 +3,7 @@ browser tests and benchmarks/bench_browser.py. Never downloads a browser."""
 
 from __future__ import annotations
 
+import math
 import socket
 import time
 from collections.abc import Callable
@@ -467,25 +468,40 @@ def yaw_ring_points(view, object_id: str, from_deg: float, to_deg: float, steps:
     return np.stack([pose.x + radius * np.cos(angles), pose.y + radius * np.sin(angles), np.full(steps, nodes.lift)], axis=1)
 
 
+def signed_angle(radians: float) -> float:
+    """An angle wrapped to [-pi, pi)."""
+    return (radians + math.pi) % (2 * math.pi) - math.pi
+
+
 def rotate_with_ring(page, view, object_id: str, degrees: float, attempts: int = 3) -> None:
     """Drag the yaw ring of the selected object along its arc by `degrees` (CCW positive). As in
     drag_until, a grab that turned the camera instead (a busy software-rendered page) is followed
-    by Reset view and a fresh drag; one that reached the object is never repeated."""
+    by Reset view and a fresh drag; so is one that slid the object instead of turning it (the ring
+    not drawn yet when the pointer went down, so the object's body was grabbed), by the angle
+    still missing. A drag that turned the object is never repeated."""
+    goal = view.editor.layout.poses[object_id].yaw + math.radians(degrees)
     for attempt in range(1, attempts + 1):
         pose, camera = view.editor.layout.poses[object_id], reported_camera(view)
-        points = to_pixels(page, view, yaw_ring_points(view, object_id, 45.0, 45.0 + degrees))
+        missing = math.degrees(signed_angle(goal - pose.yaw))
+        points = to_pixels(page, view, yaw_ring_points(view, object_id, 45.0, 45.0 + missing))
         page.mouse.move(float(points[0][0]), float(points[0][1]))
         page.mouse.down()
         for point in points[1:]:
             page.mouse.move(float(point[0]), float(point[1]))
             page.wait_for_timeout(30)
         page.mouse.up()
-        if drag_outcome(view, object_id, pose, camera) == "moved":
-            return
+        outcome = drag_outcome(view, object_id, pose, camera)
+        if outcome == "moved":
+            nodes = view.editor.nodes[object_id]
+            wait_until(lambda: nodes.grab_offset is None, what=f"{object_id} let go")
+            if abs(signed_angle(view.editor.layout.poses[object_id].yaw - pose.yaw)) > 1e-6:
+                return
         if attempt == attempts:
-            raise AssertionError(f"every grab of {object_id}'s ring turned the camera instead")
-        ui(page).get_by_role("button", name="Reset view").click()
-        wait_until(lambda: camera_settled(view), what="the camera back at the framing view")
+            last = "slid the object" if outcome == "moved" else "turned the camera"
+            raise AssertionError(f"no grab of {object_id}'s ring turned it (the last one {last})")
+        if outcome == "missed":
+            ui(page).get_by_role("button", name="Reset view").click()
+            wait_until(lambda: camera_settled(view), what="the camera back at the framing view")
 
 
 def saved_on_server(view) -> bool:
