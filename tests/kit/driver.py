@@ -473,6 +473,21 @@ def signed_angle(radians: float) -> float:
     return (radians + math.pi) % (2 * math.pi) - math.pi
 
 
+def turned_or_slid(view, object_id: str, before, degrees: float) -> str | None:
+    """After a grab of the ring that reached the object (pose `before`, meant to turn it by
+    `degrees`): "turned" once its yaw has changed by a quarter of that (at most 1 degree),
+    "slid" once its body, grabbed instead, has been let go with the yaw as it was (moved, or not
+    moved at all)."""
+    now = view.editor.layout.poses[object_id]
+    if abs(signed_angle(now.yaw - before.yaw)) > math.radians(min(1.0, abs(degrees) / 4)):
+        return "turned"
+    if view.editor.nodes[object_id].grab_offset is None and (
+        now == before or math.hypot(now.x - before.x, now.y - before.y) > 1e-3
+    ):
+        return "slid"
+    return None
+
+
 def rotate_with_ring(page, view, object_id: str, degrees: float, attempts: int = 3) -> None:
     """Drag the yaw ring of the selected object along its arc by `degrees` (CCW positive). As in
     drag_until, a grab that turned the camera instead (a busy software-rendered page) is followed
@@ -492,13 +507,11 @@ def rotate_with_ring(page, view, object_id: str, degrees: float, attempts: int =
         page.mouse.up()
         outcome = drag_outcome(view, object_id, pose, camera)
         if outcome == "moved":
-            nodes = view.editor.nodes[object_id]
-            wait_until(lambda: nodes.grab_offset is None, what=f"{object_id} let go")
-            if abs(signed_angle(view.editor.layout.poses[object_id].yaw - pose.yaw)) > 1e-6:
+            outcome = wait_until(lambda p=pose: turned_or_slid(view, object_id, p, missing), what=f"{object_id} turned or let go")
+            if outcome == "turned":
                 return
         if attempt == attempts:
-            last = "slid the object" if outcome == "moved" else "turned the camera"
-            raise AssertionError(f"no grab of {object_id}'s ring turned it (the last one {last})")
+            raise AssertionError(f"no grab of {object_id}'s ring turned it (the last one {outcome})")
         if outcome == "missed":
             ui(page).get_by_role("button", name="Reset view").click()
             wait_until(lambda: camera_settled(view), what="the camera back at the framing view")
