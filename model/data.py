@@ -137,6 +137,14 @@ def split_participants(dataset: Dataset, n_test: int = 8, seed: int = 0, scenes:
 MIN_ARRANGEMENTS = 5  # training arrangements of a scene for a frame of its own (Normaliser)
 
 
+def own_scenes(arrangements: Mapping[str, int]) -> bool:
+    """Whether most arrangements (scene id -> count) are of scenes arranged fewer than
+    MIN_ARRANGEMENTS times, with at least MIN_ARRANGEMENTS such scenes: each participant arranged a
+    scene of their own."""
+    sparse = [n for n in arrangements.values() if 0 < n < MIN_ARRANGEMENTS]
+    return len(sparse) >= MIN_ARRANGEMENTS and 2 * sum(sparse) > sum(arrangements.values())
+
+
 @dataclass
 class Normaliser:
     """Per scene: centre (mean training position) and scale (max distance from that centre).

@@ -24,7 +24,6 @@ from tqdm import tqdm
 from model import embeddings
 from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet, WordVectorStore, default_device
 from model.data import (
-    MIN_ARRANGEMENTS,
     Example,
     Normaliser,
     ObjectIndex,
@@ -33,6 +32,7 @@ from model.data import (
     build_training_tensors,
     known_instance,
     object_key,
+    own_scenes,
     pack_scenes,
     split_participants,
     training_positions,
@@ -77,13 +77,6 @@ MASKING_RATES = ("node_masking", "scene_masking")
 # benchmarks/bench_context.py's, by word vectors). There the decoder conditions on
 # the observed objects, names in parts (docs/model.md, "What the robot sees"); --set overrides it.
 OWN_SCENES = {"observed_input": True, "word_parts": True}
-
-
-def own_scenes(arrangements: Mapping[str, int]) -> bool:
-    """Whether most training arrangements are of scenes arranged fewer than MIN_ARRANGEMENTS times,
-    with at least MIN_ARRANGEMENTS such scenes: each participant arranged a scene of their own."""
-    sparse = [n for n in arrangements.values() if 0 < n < MIN_ARRANGEMENTS]
-    return len(sparse) >= MIN_ARRANGEMENTS and 2 * sum(sparse) > sum(arrangements.values())
 
 
 def masking_preset(

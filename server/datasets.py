@@ -8,6 +8,7 @@ import io
 import json
 import logging
 import time
+from collections import Counter
 from collections.abc import Sequence
 from datetime import timedelta
 from typing import Any, cast
@@ -19,6 +20,7 @@ from sqlalchemy.orm import Session, selectinload
 from server import crud
 from server import models as m
 from server.db import writing
+from model.data import own_scenes
 from server.schemas import ImportOut, StudyIn
 from sim_scenes.dataset import Arrangement, ConsentVersion, Dataset, Participant, Placement, StudyInfo
 from sim_scenes.schema import Scene
@@ -403,6 +405,7 @@ def check_records(dataset: Dataset) -> None:
     submitted arrangement with every object placed), arrangements of the study's scenes only,
     finished = every scene submitted. Raises InvalidInput naming the first bad record."""
     scenes = {s.id: s for s in dataset.scenes}
+    submitted = Counter(a.scene for p in dataset.participants for a in p.arrangements if a.state == "submitted")
     for i, p in enumerate(dataset.participants):
         where = ("body", "participants", i)
         for j, a in enumerate(p.arrangements):
@@ -419,9 +422,16 @@ def check_records(dataset: Dataset) -> None:
                 ) from None
         unsubmitted = set(dataset.study.scenes) - {a.scene for a in p.arrangements if a.state == "submitted"}
         if p.state == "finished" and unsubmitted:
-            raise crud.InvalidInput(
-                (*where, "state"), f"participant {p.id!r} is finished but has not submitted {', '.join(sorted(unsubmitted))}"
-            )
+            missing = sorted(unsubmitted)
+            named = ", ".join(missing[:5]) + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")
+            message = f"participant {p.id!r} is finished but has not submitted {named}"
+            if own_scenes(submitted):  # every participant would be missing the others' scenes
+                message += (
+                    f"; each participant arranged a scene of their own ({len(submitted)} scenes), and a study's "
+                    "participants all arrange its scenes, so train and evaluate from the file itself: "
+                    "tidysim train --data FILE, tidysim evaluate --data FILE"
+                )
+            raise crud.InvalidInput((*where, "state"), message)
 
 
 def _version_notes(study: m.Study, given: dict[str, Scene]) -> list[str]:

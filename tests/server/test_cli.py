@@ -9,6 +9,8 @@ from fastapi.testclient import TestClient
 
 from server.cli import main
 from server.config import get_settings
+from sim_scenes.dataset import save
+from sim_scenes.sorting import generate
 from tests.server.test_research_api import finish_participant
 
 
@@ -77,6 +79,30 @@ def test_import_of_bad_records_exits_2_naming_the_record(
     err = capsys.readouterr().err
     assert f"participant {data['participants'][1]['id']!r}" in err and "outside the surface" in err
     assert main(["export", "--study", "twins"]) == 2  # nothing was stored
+
+
+def test_import_of_an_own_scene_study_says_to_train_from_the_file(
+    cli_env, client: TestClient, admin: dict, study: str, tmp_path, capsys
+) -> None:
+    """A sorting study's file (each participant a scene of their own) cannot be a study of the
+    database, whose participants all arrange its scenes: the error says so and what to run
+    instead, and names a few of the missing scenes, not all; a shared-scene study's finished
+    participant with a scene missing gets the plain error."""
+    source = tmp_path / "sorting.json"
+    save(generate(participants=10, test=2, seed=1).dataset, source)
+    assert main(["import", str(source)]) == 2
+    err = capsys.readouterr().err
+    assert "is finished but has not submitted" in err and "and 6 more" in err
+    assert "a scene of their own (12 scenes)" in err and "tidysim train --data FILE" in err
+    assert main(["export", "--study", "sorting-1"]) == 2  # nothing was stored
+
+    finish_participant(client, study, "A")
+    data = json.loads(client.get(f"/api/studies/{study}/export", headers=admin).text.replace('"p_', '"q_'))
+    data["participants"][0]["arrangements"].pop()
+    source.write_text(json.dumps(data))
+    assert main(["import", str(source), "--study", "shared"]) == 2
+    err = capsys.readouterr().err
+    assert "is finished but has not submitted" in err and "of their own" not in err
 
 
 def test_resume_link_from_the_cli(cli_env, client: TestClient, study: str, capsys) -> None:

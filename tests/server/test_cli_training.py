@@ -11,8 +11,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet
-from model.data import MIN_ARRANGEMENTS
-from model.train import own_scenes
+from model.data import MIN_ARRANGEMENTS, own_scenes
 from server import crud, model_registry
 from server.cli import main
 from server.config import get_settings
