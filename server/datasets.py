@@ -17,10 +17,10 @@ from pydantic import ValidationError
 from sqlalchemy import CursorResult, Update, delete, insert, select, update
 from sqlalchemy.orm import Session, selectinload
 
+from model.data import own_scenes
 from server import crud
 from server import models as m
 from server.db import writing
-from model.data import own_scenes
 from server.schemas import ImportOut, StudyIn
 from sim_scenes.dataset import Arrangement, ConsentVersion, Dataset, Participant, Placement, StudyInfo
 from sim_scenes.schema import Scene
