@@ -224,7 +224,10 @@ def main() -> None:
     parser.add_argument("--test", type=int, default=40, help="test participants")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
-        "--epochs", type=int, default=300, help="NeatNet's epochs (more fit the training users, not the test users)"
+        "--epochs",
+        type=int,
+        default=150,
+        help="NeatNet's epochs (the own-scene preset's; more fit the training users, not the test users)",
     )
     parser.add_argument("--backends", type=lambda s: s.split(","), default=list(BACKENDS))
     parser.add_argument(

@@ -77,6 +77,11 @@ MASKING_RATES = ("node_masking", "scene_masking")
 # benchmarks/bench_context.py's, by word vectors). There the decoder conditions on
 # the observed objects, names in parts (docs/model.md, "What the robot sees"); --set overrides it.
 OWN_SCENES = {"observed_input": True, "word_parts": True}
+# ...and trains for fewer epochs than the paper's 2000: the context's heads learn the training
+# participants' nouns, and longer training fits those instead of new people (bench_context.py,
+# all-mpnet-base-v2, right place: 100 / 150 / 300 epochs 83.3% / 83.2% / 81.7% over the studies
+# measured, 600 epochs 78% against 86.9% on seed 0). --epochs or --set epochs overrides it.
+OWN_SCENE_EPOCHS = 150
 
 
 def masking_preset(
@@ -91,10 +96,13 @@ def masking_preset(
     rates among the overrides (`node_masking=0.05`, as `--set node_masking=0.05` gives): a positive
     rate selects that preset (lr, batch size, no latent fit) with this rate; the other overrides
     win over the preset's values. With `arrangements` of an own-scene study (`own_scenes`), the
-    context (OWN_SCENES) unless the overrides set observed_input. Raises ValueError for a rate that
-    is not a number in [0, 1)."""
-    chosen = "observed_input" in overrides or not (arrangements and own_scenes(arrangements))
-    overrides = {**({} if chosen else OWN_SCENES), **overrides}
+    context (OWN_SCENES) unless the overrides set observed_input, and with the context
+    OWN_SCENE_EPOCHS unless they set epochs. Raises ValueError for a rate that is not a number in
+    [0, 1)."""
+    own = bool(arrangements and own_scenes(arrangements))
+    overrides = {**(OWN_SCENES if own and "observed_input" not in overrides else {}), **overrides}
+    if own and overrides.get("observed_input"):
+        overrides = {"epochs": OWN_SCENE_EPOCHS, **overrides}
     rates: dict[str, float] = {}
     for name in MASKING_RATES:
         if name in overrides:

@@ -239,6 +239,8 @@ def print_user_kl(report: dict[str, Any] | None) -> None:
 def print_decoder(config: Any, given: dict[str, Any]) -> None:
     """Say when NeatNet's decoder sees the observed objects, and why when the study chose it
     (model.train.OWN_SCENES)."""
+    from model.train import OWN_SCENE_EPOCHS  # noqa: PLC0415 torch, loaded by the training this follows
+
     if config.observed_input:
         why = (
             ""
@@ -246,6 +248,11 @@ def print_decoder(config: Any, given: dict[str, Any]) -> None:
             else (": each participant arranged a scene of their own (--set observed_input=false for the paper's decoder)")
         )
         print(f"decoder: places from the objects observed in the target scene (observed_input){why}")
+        if why and config.epochs == OWN_SCENE_EPOCHS and "epochs" not in given:
+            print(
+                f"epochs: {OWN_SCENE_EPOCHS}, not the paper's 2000: longer training fits the training "
+                "participants' nouns, not new people's (--epochs N)"
+            )
 
 
 def print_summary(summary: dict[str, Any], out: Path) -> None:

@@ -12,6 +12,7 @@ from fastapi.testclient import TestClient
 
 from model.checkpoint import CHECKPOINT_NAME, METRICS_NAME, TrainedNeatNet
 from model.data import MIN_ARRANGEMENTS, own_scenes
+from model.train import OWN_SCENE_EPOCHS, masking_preset
 from server import crud, model_registry
 from server.cli import main
 from server.config import get_settings
@@ -107,13 +108,26 @@ def test_an_own_scene_study_trains_the_decoder_that_sees_the_observed_objects(tm
     path = tmp_path / "sorting.json"
     save(generate(participants=16, test=4, seed=5).dataset, path)
     configs = []
-    for run, extra in (("own", []), ("paper", ["--set", "observed_input=false"])):
+    for run, extra in (("own", []), ("paper", ["--set", "observed_input=false", "--epochs", "2"])):
         out = tmp_path / run
-        assert main(["train", "--data", str(path), "--epochs", "2", "--out", str(out), "--no-progress", *extra]) == 0
+        assert main(["train", "--data", str(path), "--out", str(out), "--no-progress", *extra]) == 0
         configs.append(TrainedNeatNet.read_checkpoint(out / CHECKPOINT_NAME)["config"])
         said = capsys.readouterr().out
         assert ("decoder: places from the objects observed" in said and "a scene of their own" in said) == (not extra)
-    assert [(c["observed_input"], c["word_parts"]) for c in configs] == [(True, True), (False, False)]
+        assert (f"epochs: {OWN_SCENE_EPOCHS}, not the paper's 2000" in said) == (not extra)
+    assert [(c["observed_input"], c["word_parts"], c["epochs"]) for c in configs] == [
+        (True, True, OWN_SCENE_EPOCHS),
+        (False, False, 2),
+    ]
+
+
+def test_an_own_scene_study_trains_fewer_epochs_unless_told() -> None:
+    own = dict.fromkeys([f"s{i}" for i in range(MIN_ARRANGEMENTS)], 1)
+    assert masking_preset("real", False, False, {}, own).epochs == OWN_SCENE_EPOCHS
+    assert masking_preset("real", False, False, {"observed_input": True}, own).epochs == OWN_SCENE_EPOCHS
+    assert masking_preset("real", False, False, {"epochs": 40}, own).epochs == 40
+    assert masking_preset("real", False, False, {"observed_input": False}, own).epochs == 2000  # the paper's decoder
+    assert masking_preset("real", False, False, {}, {"dining": 8, "office": 8}).epochs == 2000  # shared scenes
 
 
 def test_own_scenes_needs_most_arrangements_on_scenes_of_their_own() -> None:
