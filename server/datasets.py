@@ -405,7 +405,6 @@ def check_records(dataset: Dataset) -> None:
     submitted arrangement with every object placed), arrangements of the study's scenes only,
     finished = every scene submitted. Raises InvalidInput naming the first bad record."""
     scenes = {s.id: s for s in dataset.scenes}
-    submitted = Counter(a.scene for p in dataset.participants for a in p.arrangements if a.state == "submitted")
     for i, p in enumerate(dataset.participants):
         where = ("body", "participants", i)
         for j, a in enumerate(p.arrangements):
@@ -425,6 +424,7 @@ def check_records(dataset: Dataset) -> None:
             missing = sorted(unsubmitted)
             named = ", ".join(missing[:5]) + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")
             message = f"participant {p.id!r} is finished but has not submitted {named}"
+            submitted = Counter(a.scene for q in dataset.participants for a in q.arrangements if a.state == "submitted")
             if own_scenes(submitted):  # every participant would be missing the others' scenes
                 message += (
                     f"; each participant arranged a scene of their own ({len(submitted)} scenes), and a study's "
