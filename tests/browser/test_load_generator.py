@@ -15,6 +15,7 @@ from server import crud
 from server.db import session_scope
 from tests.kit.driver import (
     HTTP_TIMEOUT,
+    angle_difference,
     drag_until,
     join_study,
     place_from_inventory,
@@ -36,10 +37,6 @@ OBJECTS = 3
 TARGET = (0.35, 0.25)  # where the moved object is dragged to: the empty far right of the table
 TURNS = 2  # clicks of "Rotate left 15°"
 RING_DEGREES = 60.0
-
-
-def angle_difference(a: float, b: float) -> float:
-    return abs(math.atan2(math.sin(a - b), math.cos(a - b)))
 
 
 def add_small_scenes(stack) -> None:

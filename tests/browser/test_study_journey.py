@@ -10,6 +10,7 @@ import pytest
 from playwright.sync_api import expect
 
 from tests.kit.driver import (
+    angle_difference,
     drag_until,
     place_from_inventory,
     rotate_with_ring,
@@ -30,10 +31,6 @@ def bulkiest_first(view, object_ids: list[str]) -> list[str]:
     """Grab big objects: the centre of a thin one's bounding box (a razor) may be empty space,
     and a click there turns the camera instead."""
     return sorted(object_ids, key=lambda o: -np.prod(view.editor.scene.object(o).size))
-
-
-def angle_difference(a: float, b: float) -> float:
-    return abs(math.atan2(math.sin(a - b), math.cos(a - b)))
 
 
 def dropped(view, object_id: str) -> bool:

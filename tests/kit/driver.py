@@ -473,13 +473,18 @@ def signed_angle(radians: float) -> float:
     return (radians + math.pi) % (2 * math.pi) - math.pi
 
 
+def angle_difference(a: float, b: float) -> float:
+    """How far apart two yaws are, radians in [0, pi]."""
+    return abs(signed_angle(a - b))
+
+
 def turned_or_slid(view, object_id: str, before, degrees: float) -> str | None:
     """After a grab of the ring that reached the object (pose `before`, meant to turn it by
     `degrees`): "turned" once its yaw has changed by a quarter of that (at most 1 degree),
     "slid" once its body, grabbed instead, has been let go with the yaw as it was (moved, or not
     moved at all)."""
     now = view.editor.layout.poses[object_id]
-    if abs(signed_angle(now.yaw - before.yaw)) > math.radians(min(1.0, abs(degrees) / 4)):
+    if angle_difference(now.yaw, before.yaw) > math.radians(min(1.0, abs(degrees) / 4)):
         return "turned"
     if view.editor.nodes[object_id].grab_offset is None and (
         now == before or math.hypot(now.x - before.x, now.y - before.y) > 1e-3
