@@ -71,7 +71,10 @@ def browser_participant(stack, page, study: str) -> tuple[str, str]:
     rotate_with_ring(page, view, mover, RING_DEGREES)
     wait_until(
         lambda: angle_difference(view.editor.layout.poses[mover].yaw, math.radians(15 * TURNS + RING_DEGREES)) < math.radians(8),
-        what=f"{mover} turned with the ring",
+        what=lambda: (
+            f"{mover} turned with the ring (yaw {math.degrees(view.editor.layout.poses[mover].yaw):.1f} deg, "
+            f"asked {15 * TURNS + RING_DEGREES:.0f})"
+        ),
     )
     wait_until(lambda: saved_on_server(view), what="autosave of scene 1")
     ui(page).get_by_role("button", name="Next scene").click()

@@ -498,7 +498,8 @@ def rotate_with_ring(page, view, object_id: str, degrees: float, attempts: int =
     drag_until, a grab that turned the camera instead (a busy software-rendered page) is followed
     by Reset view and a fresh drag; so is one that slid the object instead of turning it (the ring
     not drawn yet when the pointer went down, so the object's body was grabbed), by the angle
-    still missing. A drag that turned the object is never repeated."""
+    still missing, and one that turned it but stopped short of the angle (not within 4 degrees
+    after 15 s), by what is left."""
     goal = view.editor.layout.poses[object_id].yaw + math.radians(degrees)
     for attempt in range(1, attempts + 1):
         pose, camera = view.editor.layout.poses[object_id], reported_camera(view)
@@ -514,7 +515,13 @@ def rotate_with_ring(page, view, object_id: str, degrees: float, attempts: int =
         if outcome == "moved":
             outcome = wait_until(lambda p=pose: turned_or_slid(view, object_id, p, missing), what=f"{object_id} turned or let go")
             if outcome == "turned":
-                return
+                try:  # a turn that stops short (pointer moves lost on a busy page) is dragged on
+                    wait_until(
+                        lambda: angle_difference(view.editor.layout.poses[object_id].yaw, goal) < math.radians(4), timeout=15
+                    )
+                    return
+                except AssertionError:
+                    outcome = "stopped short"
         if attempt == attempts:
             raise AssertionError(f"no grab of {object_id}'s ring turned it (the last one {outcome})")
         if outcome == "missed":
