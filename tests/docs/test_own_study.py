@@ -129,9 +129,9 @@ def take_part_in_browser(api: str, key: str, study: str, external_id: str, folde
             for label in labels[scene]:
                 app.get_by_role("button", name=label, exact=True).click()
             done = app.get_by_role("button", name="Finish" if index == len(scenes) - 1 else "Next scene")
-            expect(done).to_be_enabled()
+            expect(done).to_be_enabled(timeout=90_000)  # as the page's own waits: a busy machine saves slowly
             done.click()
-        expect(app.locator("#completion-code")).to_have_text("MYLAB-DONE")
+        expect(app.locator("#completion-code")).to_have_text("MYLAB-DONE", timeout=90_000)
         browser.close()
 
 
