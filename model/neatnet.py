@@ -155,6 +155,10 @@ class NeatNetConfig:
     # objects; the others are to place). The encoder then sees only the observed objects, as at
     # inference, and the loss scores the objects to place; the rest keep the paper's protocol.
     observed_share: float = 0.5
+    # answers moved the least distance that keeps their footprints clear of the observed objects
+    # and of each other (model.placement.kept_clear): a robot cannot put the toaster on the bowl.
+    # Inference only; an answer with nothing observed is the decoder's own.
+    keep_clear: bool = True
 
     @property
     def context_size(self) -> int:

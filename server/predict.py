@@ -37,6 +37,7 @@ from sqlalchemy.orm import Session
 
 from model.embeddings import Approximation, NameEmbedder, OutOfVocabularyError, get_embedder
 from model.methods.base import Method, NotApplicable, Pose, Target, UserExamples, target_from_names
+from model.placement import half_extents
 from server import crud, model_registry
 from server import models as m
 from server.schemas import ObjectIn, PredictIn, PredictOut, TargetIn
@@ -248,12 +249,6 @@ def misfit(width: float, depth: float, footprints: tuple[tuple[str, float, float
             f"{depth:g} m surface has {width * depth:.3g} m^2; send the real surface size or fewer objects"
         )
     return None
-
-
-def half_extents(size: tuple, yaw: float) -> tuple[float, float]:
-    """Half the x and y extents of a footprint (x, y size at yaw 0) turned by yaw."""
-    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
-    return (c * size[0] + s * size[1]) / 2, (s * size[0] + c * size[1]) / 2
 
 
 def kept_on_surface(size: tuple, x: float, y: float, yaw: float, surface: Surface) -> tuple[float, float, float]:

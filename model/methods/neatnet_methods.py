@@ -8,7 +8,8 @@
   are masked), the decoder lays out the *whole* target scene (held-out objects only when asked
   for) and the asked objects are returned.
 - The target scene's example objects that are not asked for are observed: the decoder places the
-  others given them (NeatNetConfig.observed_input).
+  others given them (NeatNetConfig.observed_input), and the answers are moved the least distance
+  that keeps them clear of them and of each other (NeatNetConfig.keep_clear, model.placement).
 - NeatNet-No-Prefs decodes with u = 0 and nothing observed (the user's examples ignored). It can share a fitted NeatNet's network (`share_from`), so
   an experiment trains once for both rows.
 - state_dict: the checkpoint path (the checkpoint itself is NeatNet's self-describing file).
@@ -22,6 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping
 
 from model.data import Example, PlacedPose
+from model.placement import kept_clear
 from model.methods.base import Method, NotApplicable, Pose, Target, TrainingData, UserExamples, register
 from sim_scenes.schema import Scene
 
@@ -192,7 +194,13 @@ class NeatNetMethod(Method):
             raise RuntimeError("NeatNet is not fitted")
         batch = [self._request(examples, target) for examples, target in requests]
         predicted = predict_positions_batch(self.trained, batch, zero_u=self.zero_u)
-        return [{o: per_target[0][o] for o in target.object_ids} for (_, target), per_target in zip(requests, predicted)]
+        answers = [{o: per_target[0][o] for o in target.object_ids} for (_, target), per_target in zip(requests, predicted)]
+        if not self.trained.config.keep_clear:
+            return answers
+        return [
+            kept_clear(target.scene, answer, seen[0].observed) if seen[0].observed else answer
+            for (_, seen), (_, target), answer in zip(batch, requests, answers)
+        ]
 
     def user_vectors(self, users: list[UserExamples]) -> Any:
         """(n_users, latent_dim) posterior means of the users' preference vectors."""

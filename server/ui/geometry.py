@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from model.data import Pose  # one pose type for the model, the prediction service and the 3D app
+from model.placement import half_extents  # (the footprint's box, shared with the model's answers)
 
 # Small gap so that a clamped object does not visually overhang the table edge.
 EDGE_MARGIN = 0.005
@@ -32,13 +33,6 @@ def wxyz_to_yaw(wxyz: tuple[float, float, float, float] | np.ndarray) -> float:
     the pure z-rotations the yaw-only gizmo produces."""
     w, x, y, z = (float(v) for v in wxyz)
     return wrap_angle(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
-
-
-def half_extents(size_xy: tuple[float, float], yaw: float) -> tuple[float, float]:
-    """Half widths along x and y of the axis-aligned box around the rotated footprint."""
-    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
-    sx, sy = size_xy[0] / 2, size_xy[1] / 2
-    return (c * sx + s * sy, s * sx + c * sy)
 
 
 def translation_limits(

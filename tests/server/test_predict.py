@@ -17,6 +17,7 @@ from fastapi.testclient import TestClient
 
 from model import embeddings
 from model.methods.base import save_method
+from model.placement import SLACK
 from server import crud, datasets, model_registry, predict
 from server.cli import main
 from server.config import get_settings
@@ -630,26 +631,69 @@ def test_inline_answers_stay_on_the_target_surface_and_objects_that_cannot_fit_a
     assert "does not fit" in r.json()["detail"][0]["msg"]
 
 
+def test_neatnet_answers_keep_clear_of_the_observed_objects_and_of_each_other(http) -> None:
+    """A table with a plate, a bowl and a jug on it (the decoder puts the cup where the plate is):
+    NeatNet's answers for the cups overlap no observed footprint, nor each other, by more than
+    model.placement.SLACK."""
+    table = {
+        "surface": [1.2, 0.8],
+        "objects": [
+            {"name": "dinner plate", "size": [0.26, 0.26, 0.02], "x": 0.35, "y": 0.2},
+            {"name": "soup bowl", "size": [0.2, 0.2, 0.08], "x": -0.35, "y": 0.2},
+            {"name": "water jug", "size": [0.16, 0.16, 0.25], "x": 0.0, "y": 0.0},
+            {"name": "coffee cup", "size": [0.12, 0.12, 0.1]},
+            {"name": "water glass", "size": [0.08, 0.08, 0.12]},
+            {"name": "teacup", "size": [0.12, 0.12, 0.08]},
+        ],
+    }
+    boxes = [footprint_box(o, o) for o in table["objects"] if "x" in o]
+    poses, _ = ask(http, method="NeatNet", examples=EXAMPLES, target=table)
+    sizes = {o["name"]: o["size"] for o in table["objects"]}
+    answered = [footprint_box(p, {"size": sizes[name]}) for name, p in poses.items()]
+    assert all(on_the_surface(p, sizes[name], (1.2, 0.8)) for name, p in poses.items()), poses
+    everything = boxes + answered
+    clashes = [
+        (i, j)
+        for i in range(len(everything))
+        for j in range(len(boxes), len(everything))
+        if i < j and overlap(everything[i], everything[j])
+    ]
+    assert not clashes, (poses, clashes)
+
+
+def footprint_box(pose: dict, obj: dict) -> tuple[float, float, float, float]:
+    c, s = abs(math.cos(pose.get("yaw", 0.0))), abs(math.sin(pose.get("yaw", 0.0)))
+    size = obj["size"]
+    return pose["x"], pose["y"], (c * size[0] + s * size[1]) / 2, (s * size[0] + c * size[1]) / 2
+
+
+def overlap(a: tuple, b: tuple) -> bool:
+    return abs(a[0] - b[0]) < a[2] + b[2] - SLACK - 1e-6 and abs(a[1] - b[1]) < a[3] + b[3] - SLACK - 1e-6
+
+
 def test_neatnet_scales_an_inline_target_by_its_own_surface(http) -> None:
     """The same table at half the size, its observed objects at half the distances from the
     centre: NeatNet sees the same normalised scene and answers at half the distances (an unknown
-    scene is scaled by its surface's half-diagonal, not by the largest trained scene)."""
+    scene is scaled by its surface's half-diagonal, not by the largest trained scene). Footprints
+    of 0.1 mm, so that keeping the answers clear of the observed objects (model.placement) moves
+    them by no more (the decoder puts the teacup on the mug's spot)."""
 
     def table(factor: float) -> dict:
         return {
             "surface": [1.2 * factor, 0.8 * factor],
             "objects": [
-                {"name": "coffee mug", "size": [0.01, 0.01, 0.1], "x": 0.3 * factor, "y": 0.2 * factor},
-                {"name": "notebook", "size": [0.01, 0.01, 0.02], "x": -0.2 * factor, "y": -0.1 * factor},
-                {"name": "teacup", "size": [0.01, 0.01, 0.08]},
-                {"name": "pen", "size": [0.01, 0.01, 0.01]},
+                {"name": "coffee mug", "size": [0.0001, 0.0001, 0.1], "x": 0.3 * factor, "y": 0.2 * factor},
+                {"name": "notebook", "size": [0.0001, 0.0001, 0.02], "x": -0.2 * factor, "y": -0.1 * factor},
+                {"name": "teacup", "size": [0.0001, 0.0001, 0.08]},
+                {"name": "pen", "size": [0.0001, 0.0001, 0.01]},
             ],
         }
 
     full, _ = ask(http, method="NeatNet", examples=EXAMPLES, target=table(1.0))
     half, _ = ask(http, method="NeatNet", examples=EXAMPLES, target=table(0.5))
     for name in ["teacup", "pen"]:
-        assert (half[name]["x"], half[name]["y"]) == pytest.approx((full[name]["x"] / 2, full[name]["y"] / 2), abs=1e-5), name
+        # (within the footprints: an answer on the mug's very spot is moved beside it, by 0.1 mm)
+        assert (half[name]["x"], half[name]["y"]) == pytest.approx((full[name]["x"] / 2, full[name]["y"] / 2), abs=2e-4), name
         assert half[name]["yaw"] == pytest.approx(full[name]["yaw"], abs=1e-5)
 
 

@@ -12,6 +12,7 @@ import torch
 from model.data import ObjectIndex, SceneInstance, known_instance, object_key, pack_scenes
 from model.methods.base import Pose, UserExamples, target_from_names
 from model.neatnet import Observation, yaw_from_output
+from model.placement import kept_clear
 from server.model_commands import fit_method
 from sim_scenes.catalog import get_scene
 from sim_scenes.simulated import simulate_dataset
@@ -109,7 +110,9 @@ def test_batched_answers_are_the_reference_packers_one_request_at_a_time(neatnet
     for (examples, target), answer in zip(batch, answers):
         encoded, [decoded] = neatnet._request(examples, target)
         assert decoded.observed, "every request here observes part of its table"
-        expected = reference(neatnet.trained, encoded, decoded)
+        decoded_alone = reference(neatnet.trained, encoded, decoded)
+        # what the method answers: the decoder's places kept clear of the observed objects
+        expected = kept_clear(target.scene, {o: decoded_alone[o] for o in target.object_ids}, decoded.observed)
         assert list(answer) == list(target.object_ids)
         for o, pose in answer.items():
             np.testing.assert_allclose([pose.x, pose.y, pose.yaw], [expected[o].x, expected[o].y, expected[o].yaw], atol=1e-6)
