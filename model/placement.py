@@ -12,7 +12,7 @@ the nearest point outside a union of boxes shares each coordinate with the query
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -36,31 +36,40 @@ def nearest_clear(
     points: np.ndarray, half: np.ndarray, bounds: np.ndarray, centres: np.ndarray, halves: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """For each of A boxes (centres `points`, half extents `half`, both (A, 2)): the centre nearest
-    its point at which it lies inside |x| <= bounds[0], |y| <= bounds[1] and overlaps none of the
-    M boxes `centres`, `halves` (M, 2). Returns the centres (A, 2) and whether each has one (A,);
-    one without keeps its point.
+    its point at which it lies inside |x| <= bounds[a, 0], |y| <= bounds[a, 1] (bounds (A, 2)) and
+    overlaps none of its own M boxes `centres[a]`, `halves[a]` (A, M, 2). Returns the centres
+    (A, 2) and whether each has one (A,); one without keeps its point.
 
     Candidates are every combination of an x and a y from {the point (clamped), the bounds, each
-    box's edges grown by the half extents}: (2M + 3)^2 per box, all tested at once."""
+    box's edges grown by the half extents}: K = 2M + 3 values per axis, K^2 centres per box. A
+    centre (x_i, y_j) is inside box m when x_i is inside its x range and y_j inside its y range,
+    so "inside any box" is one product of the (K, M) range tests: (A, K, M) @ (A, M, K)."""
     room = bounds - half  # (A, 2): how far from the middle a centre may go
-    grown = halves[None] + half[:, None]  # (A, M, 2)
-    lo, hi = centres[None] - grown, centres[None] + grown  # (A, M, 2): where the centre may not go
-    values = np.concatenate([np.clip(points, -room, room)[:, None], -room[:, None], room[:, None], lo, hi], 1)  # (A, K, 2)
+    grown = halves + half[:, None]  # (A, M, 2)
+    lo, hi = centres - grown, centres + grown  # (A, M, 2): where the centre may not go
+    values = np.concatenate(
+        [np.minimum(np.maximum(points, -room), room)[:, None], -room[:, None], room[:, None], lo, hi], 1
+    )  # (A, K, 2)
+    within = (values[:, :, None] > lo[:, None] + EPS) & (values[:, :, None] < hi[:, None] - EPS)  # (A, K, M, 2)
+    covered = np.matmul(within[..., 0].astype(np.float32), within[..., 1].astype(np.float32).transpose(0, 2, 1)) > 0  # (A, K, K)
     allowed = np.abs(values) <= room[:, None] + EPS  # (A, K, 2)
-    k = values.shape[1]
-    candidates = np.stack(np.broadcast_arrays(values[:, :, None, 0], values[:, None, :, 1]), -1).reshape(len(points), k * k, 2)
-    usable = (allowed[:, :, None, 0] & allowed[:, None, :, 1]).reshape(len(points), k * k)  # (A, C)
-    inside = ((candidates[:, :, None] > lo[:, None] + EPS) & (candidates[:, :, None] < hi[:, None] - EPS)).all(-1)  # (A, C, M)
-    usable &= ~inside.any(-1)
-    distance = np.where(usable, ((candidates - points[:, None]) ** 2).sum(-1), np.inf)  # (A, C)
+    usable = allowed[:, :, None, 0] & allowed[:, None, :, 1] & ~covered
+    offset = (values - points[:, None]) ** 2  # (A, K, 2)
+    distance = np.where(usable, offset[:, :, None, 0] + offset[:, None, :, 1], np.inf).reshape(len(points), -1)
     best = distance.argmin(1)
-    found = np.isfinite(distance[np.arange(len(points)), best]) & (room >= -EPS).all(1)
-    return np.where(found[:, None], candidates[np.arange(len(points)), best], points), found
+    k = values.shape[1]
+    rows = np.arange(len(points))
+    spots = np.stack([values[rows, best // k, 0], values[rows, best % k, 1]], 1)
+    found = np.isfinite(distance[rows, best]) & (room >= -EPS).all(1)
+    return np.where(found[:, None], spots, points), found
 
 
-def overlapping(a_centres: np.ndarray, a_halves: np.ndarray, b_centres: np.ndarray, b_halves: np.ndarray) -> np.ndarray:
-    """(A, B): whether box i of a and box j of b overlap by more than touching."""
-    gap = np.abs(a_centres[:, None] - b_centres[None]) - (a_halves[:, None] + b_halves[None])
+def overlapping(centres: np.ndarray, halves: np.ndarray, other_centres: np.ndarray, other_halves: np.ndarray) -> np.ndarray:
+    """(..., A, B): whether box a and box b overlap by more than touching; centres and halves
+    (..., A, 2) and (..., B, 2)."""
+    gap = np.abs(centres[..., :, None, :] - other_centres[..., None, :, :]) - (
+        halves[..., :, None, :] + other_halves[..., None, :, :]
+    )
     return (gap < -EPS).all(-1)
 
 
@@ -73,27 +82,71 @@ def kept_clear(scene: Scene, answers: Mapping[str, Pose], observed: Mapping[str,
     knife stays between them. One that lands on an object goes to the nearest spot off it, however
     far: a robot cannot carry out an answer on top of something. An answer with no clear spot left
     on the surface stays where it was."""
-    objects = scene.objects_by_id
-    order = [o.id for o in scene.objects if o.id in answers]
-    if not order:
-        return dict(answers)
-    bounds = np.array([scene.surface.width / 2, scene.surface.depth / 2])
-    seen = [(p.x, p.y, *half_extents(objects[o].size, p.yaw)) for o, p in observed.items() if o in objects]
-    boxes = np.array(seen, dtype=np.float64).reshape(-1, 4)  # (M, 4): x, y, half x, half y
-    boxes[:, 2:] = np.maximum(boxes[:, 2:] - SLACK, 0.0)
-    asked = np.array([(answers[o].x, answers[o].y, *half_extents(objects[o].size, answers[o].yaw)) for o in order])
-    start, half = asked[:, :2], asked[:, 2:]
-    # all answers against the observed objects at once (most are clear already: the search only for
-    # those that are not); one by one only from the first answer that lands on an earlier one
+    return kept_clear_many([(scene, answers, observed)])[0]
+
+
+def kept_clear_many(requests: Sequence[tuple[Scene, Mapping[str, Pose], Mapping[str, Pose]]]) -> list[dict[str, Pose]]:
+    """`kept_clear` for several (scene, answers, observed) at once: every answer against its own
+    request's observed objects in one search; one by one only within a request, from its first
+    answer that lands on an earlier one of it."""
+    rows, boxes, bounds = [], [], []  # per answer: (request, x, y, half x, half y); per request
+    for r, (scene, answers, observed) in enumerate(requests):
+        objects = scene.objects_by_id
+        rows += [(r, answers[o].x, answers[o].y, *half_extents(objects[o].size, answers[o].yaw)) for o in _order(scene, answers)]
+        boxes.append([(p.x, p.y, *half_extents(objects[o].size, p.yaw)) for o, p in observed.items() if o in objects])
+        bounds.append((scene.surface.width / 2, scene.surface.depth / 2))
+    if not rows:
+        return [dict(answers) for _, answers, _ in requests]
+    table = np.array(rows, dtype=np.float64)
+    request, start, half = table[:, 0].astype(int), table[:, 1:3], table[:, 3:]
+    # each request's observed boxes, shrunk by SLACK, padded to the same count with boxes of no size
+    # far off every surface (they cover no candidate)
+    most = max(map(len, boxes))
+    seen = np.zeros((len(requests), most, 4))
+    seen[:, :, :2] = 1e6
+    for r, b in enumerate(boxes):
+        if b:
+            seen[r, : len(b)] = b
+    seen[:, :, 2:] = np.maximum(seen[:, :, 2:] - SLACK, 0.0)
+    limit = np.array(bounds)[request]  # (N, 2)
+
+    mine = seen[request]  # (N, M, 4): each answer's own request's observed boxes
     xy = start.copy()
-    off = overlapping(xy, half, boxes[:, :2], boxes[:, 2:]).any(1) | (np.abs(xy) > bounds - half + EPS).any(1)
+    off = overlapping(xy[:, None], half[:, None], mine[:, :, :2], mine[:, :, 2:])[:, 0].any(1) | (
+        np.abs(xy) > limit - half + EPS
+    ).any(1)
     if off.any():
-        xy[off] = nearest_clear(start[off], half[off], bounds, boxes[:, :2], boxes[:, 2:])[0]
-    answered = np.concatenate([xy, np.maximum(half - SLACK, 0.0)], 1)  # (A, 4): as obstacles
-    on_earlier = np.flatnonzero(np.triu(overlapping(xy, half, answered[:, :2], answered[:, 2:]).T, 1).any(0))
-    for j in range(on_earlier[0] if len(on_earlier) else len(order), len(order)):  # (each answer is the next one's obstacle)
-        obstacles = np.concatenate([boxes, answered[:j]])
-        spot = nearest_clear(start[j : j + 1], half[j : j + 1], bounds, obstacles[:, :2], obstacles[:, 2:])[0]
-        xy[j] = answered[j, :2] = spot[0]
-    moved = {o: (float(x), float(y)) for o, (x, y) in zip(order, xy)}
-    return {o: Pose(moved[o][0], moved[o][1], answers[o].yaw) for o in answers}
+        xy[off] = nearest_clear(start[off], half[off], limit[off], mine[off, :, :2], mine[off, :, 2:])[0]
+    answered = np.concatenate([xy, np.maximum(half - SLACK, 0.0)], 1)  # (N, 4): as obstacles
+    earlier = (request[:, None] == request[None]) & np.tri(len(rows), k=-1, dtype=bool)  # [j, i]: i before j, same request
+    on_earlier = (overlapping(xy, half, answered[:, :2], answered[:, 2:]) & earlier).any(1)
+    for j in _redo(request, on_earlier):  # (sequential by nature: each answer is the next one's obstacle)
+        before = answered[np.flatnonzero(earlier[j])]
+        if not overlapping(xy[j : j + 1], half[j : j + 1], before[:, :2], before[:, 2:]).any():
+            continue  # clear of the observed objects' nearest spot and of the earlier answers: the nearest of both
+        obstacles = np.concatenate([mine[j], before])[None]
+        xy[j] = answered[j, :2] = nearest_clear(
+            start[j : j + 1], half[j : j + 1], limit[j : j + 1], obstacles[..., :2], obstacles[..., 2:]
+        )[0][0]
+    out: list[dict[str, Pose]] = []
+    at = 0
+    for scene, answers, _ in requests:
+        order = _order(scene, answers)
+        moved = {o: (float(x), float(y)) for o, (x, y) in zip(order, xy[at : at + len(order)])}
+        out.append({o: Pose(moved[o][0], moved[o][1], answers[o].yaw) for o in answers})
+        at += len(order)
+    return out
+
+
+def _order(scene: Scene, answers: Mapping[str, Pose]) -> list[str]:
+    """The answers' ids in the scene's order: the order they are put down in."""
+    return [o.id for o in scene.objects if o.id in answers]
+
+
+def _redo(request: np.ndarray, on_earlier: np.ndarray) -> np.ndarray:
+    """The answers to place again one by one: in each request, every answer from its first that
+    lands on an earlier one."""
+    index = np.arange(len(request))
+    first = np.full(request.max() + 1, len(request))
+    np.minimum.at(first, request, np.where(on_earlier, index, len(request)))
+    return np.flatnonzero(index >= first[request])

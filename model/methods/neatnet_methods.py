@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping
 
 from model.data import Example, PlacedPose
-from model.placement import kept_clear
+from model.placement import kept_clear_many
 from model.methods.base import Method, NotApplicable, Pose, Target, TrainingData, UserExamples, register
 from sim_scenes.schema import Scene
 
@@ -197,10 +197,9 @@ class NeatNetMethod(Method):
         answers = [{o: per_target[0][o] for o in target.object_ids} for (_, target), per_target in zip(requests, predicted)]
         if not self.trained.config.keep_clear:
             return answers
-        return [
-            kept_clear(target.scene, answer, seen[0].observed) if seen[0].observed else answer
-            for (_, seen), (_, target), answer in zip(batch, requests, answers)
-        ]
+        return kept_clear_many(
+            [(target.scene, answer, seen[0].observed) for (_, seen), (_, target), answer in zip(batch, requests, answers)]
+        )
 
     def user_vectors(self, users: list[UserExamples]) -> Any:
         """(n_users, latent_dim) posterior means of the users' preference vectors."""

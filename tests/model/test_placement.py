@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from model.data import Pose
-from model.placement import SLACK, half_extents, kept_clear, nearest_clear
+from model.placement import SLACK, half_extents, kept_clear, kept_clear_many, nearest_clear
 from model.methods.base import target_from_names
 from sim_scenes.schema import Surface
 
@@ -17,13 +17,8 @@ BOUNDS = np.array([0.6, 0.4])
 
 def clear(point, half, centres, halves) -> np.ndarray | None:
     """nearest_clear for one box: its spot, or None."""
-    spots, found = nearest_clear(
-        np.array([point], float),
-        np.array([half], float),
-        BOUNDS,
-        np.array(centres, float).reshape(-1, 2),
-        np.array(halves, float).reshape(-1, 2),
-    )
+    boxes = np.array(centres, float).reshape(1, -1, 2), np.array(halves, float).reshape(1, -1, 2)
+    spots, found = nearest_clear(np.array([point], float), np.array([half], float), BOUNDS[None], *boxes)
     return spots[0] if found[0] else None
 
 
@@ -101,3 +96,22 @@ def test_an_answer_touching_its_neighbours_stays_and_one_on_top_leaves_however_f
     scene = counter(("box", (0.6, 0.3, 0.3)), ("mug", (0.1, 0.1, 0.1)))
     mug = kept_clear(scene, {"mug": Pose(0.05, 0.02)}, {"box": Pose(0.0, 0.0)})["mug"]
     assert (mug.x, mug.y) == pytest.approx((0.05, 0.15 + 0.05 - SLACK))
+
+
+def test_requests_kept_clear_together_are_answered_as_one_at_a_time() -> None:
+    """Tables of two sizes, 0 to 6 observed objects, 5 answers each, many landing on each other."""
+    tables = [
+        counter(*[(f"thing {i}", (0.05 + 0.02 * i, 0.08, 0.1)) for i in range(11)]),
+        target_from_names([f"item {i}" for i in range(11)], [(0.12, 0.1, 0.1)] * 11, Surface(width=0.6, depth=0.4)).scene,
+    ]
+    rng = np.random.default_rng(0)
+    requests = []
+    for r in range(30):
+        scene = tables[r % 2]
+        ids = [o.id for o in scene.objects]
+        m = int(rng.integers(0, 7))
+        observed = {o: Pose(*rng.uniform(-0.25, 0.25, 2), rng.uniform(-3, 3)) for o in ids[:m]}
+        requests.append((scene, {o: Pose(*rng.uniform(-0.2, 0.2, 2), rng.uniform(-3, 3)) for o in ids[m : m + 5]}, observed))
+    together = kept_clear_many(requests)
+    assert together == [kept_clear(*request) for request in requests]
+    assert sum(a != requests[i][1] for i, a in enumerate(together)) > 20  # most requests had answers to move
