@@ -23,6 +23,7 @@ EPS = 1e-9  # footprints that touch do not overlap
 # Footprints may overlap by this much along an axis: the boxes are conservative for turned objects,
 # and objects that touch in people's own arrangements overlap by millimetres.
 SLACK = 0.01
+CHUNK = 256  # answers searched at once
 
 
 def half_extents(size: tuple[float, ...], yaw: float) -> tuple[float, float]:
@@ -44,6 +45,14 @@ def nearest_clear(
     box's edges grown by the half extents}: K = 2M + 3 values per axis, K^2 centres per box. A
     centre (x_i, y_j) is inside box m when x_i is inside its x range and y_j inside its y range,
     so "inside any box" is one product of the (K, M) range tests: (A, K, M) @ (A, M, K)."""
+    if len(points) > CHUNK:  # (bounded memory: the distances are (A, K^2))
+        parts = [
+            nearest_clear(
+                points[i : i + CHUNK], half[i : i + CHUNK], bounds[i : i + CHUNK], centres[i : i + CHUNK], halves[i : i + CHUNK]
+            )
+            for i in range(0, len(points), CHUNK)
+        ]
+        return np.concatenate([spots for spots, _ in parts]), np.concatenate([found for _, found in parts])
     room = bounds - half  # (A, 2): how far from the middle a centre may go
     grown = halves + half[:, None]  # (A, M, 2)
     lo, hi = centres - grown, centres + grown  # (A, M, 2): where the centre may not go
@@ -118,10 +127,12 @@ def kept_clear_many(requests: Sequence[tuple[Scene, Mapping[str, Pose], Mapping[
     if off.any():
         xy[off] = nearest_clear(start[off], half[off], limit[off], mine[off, :, :2], mine[off, :, 2:])[0]
     answered = np.concatenate([xy, np.maximum(half - SLACK, 0.0)], 1)  # (N, 4): as obstacles
-    earlier = (request[:, None] == request[None]) & np.tri(len(rows), k=-1, dtype=bool)  # [j, i]: i before j, same request
-    on_earlier = (overlapping(xy, half, answered[:, :2], answered[:, 2:]) & earlier).any(1)
-    for j in _redo(request, on_earlier):  # (sequential by nature: each answer is the next one's obstacle)
-        before = answered[np.flatnonzero(earlier[j])]
+    counts = np.bincount(request, minlength=len(requests))
+    first = np.cumsum(counts) - counts  # each request's first row (its rows are consecutive)
+    for j in _redo(
+        request, _on_earlier(request, first, xy, half, answered)
+    ):  # (sequential: each answer is the next one's obstacle)
+        before = answered[first[request[j]] : j]
         if not overlapping(xy[j : j + 1], half[j : j + 1], before[:, :2], before[:, 2:]).any():
             continue  # clear of the observed objects' nearest spot and of the earlier answers: the nearest of both
         obstacles = np.concatenate([mine[j], before])[None]
@@ -141,6 +152,20 @@ def kept_clear_many(requests: Sequence[tuple[Scene, Mapping[str, Pose], Mapping[
 def _order(scene: Scene, answers: Mapping[str, Pose]) -> list[str]:
     """The answers' ids in the scene's order: the order they are put down in."""
     return [o.id for o in scene.objects if o.id in answers]
+
+
+def _on_earlier(request: np.ndarray, first: np.ndarray, xy: np.ndarray, half: np.ndarray, answered: np.ndarray) -> np.ndarray:
+    """(N,): whether each answer overlaps an earlier answer of its own request; the requests'
+    answers laid out as (R, A) slots (padding: no size, far off every surface)."""
+    slot = np.arange(len(request)) - first[request]
+    width = int(slot.max()) + 1
+    full = np.zeros((len(first), width, 4))
+    full[:, :, :2] = 1e6
+    shrunk = full.copy()
+    full[request, slot] = np.concatenate([xy, half], 1)
+    shrunk[request, slot] = answered
+    pairs = overlapping(full[..., :2], full[..., 2:], shrunk[..., :2], shrunk[..., 2:])  # (R, A, A): [r, j, i]
+    return (pairs & np.tri(width, k=-1, dtype=bool)).any(-1)[request, slot]
 
 
 def _redo(request: np.ndarray, on_earlier: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from model.data import Pose
-from model.placement import SLACK, half_extents, kept_clear, kept_clear_many, nearest_clear
+from model.placement import CHUNK, SLACK, half_extents, kept_clear, kept_clear_many, nearest_clear
 from model.methods.base import target_from_names
 from sim_scenes.schema import Surface
 
@@ -115,3 +115,19 @@ def test_requests_kept_clear_together_are_answered_as_one_at_a_time() -> None:
     together = kept_clear_many(requests)
     assert together == [kept_clear(*request) for request in requests]
     assert sum(a != requests[i][1] for i, a in enumerate(together)) > 20  # most requests had answers to move
+
+
+def test_many_boxes_are_searched_in_chunks_with_the_same_answers() -> None:
+    rng = np.random.default_rng(1)
+    n = 2 * CHUNK + 7
+    points, half = rng.uniform(-0.5, 0.5, (n, 2)), rng.uniform(0.01, 0.1, (n, 2))
+    centres, halves = rng.uniform(-0.5, 0.5, (n, 4, 2)), rng.uniform(0.01, 0.1, (n, 4, 2))
+    bounds = np.tile(BOUNDS, (n, 1))
+    spots, found = nearest_clear(points, half, bounds, centres, halves)
+    alone = [
+        nearest_clear(points[i : i + 1], half[i : i + 1], bounds[i : i + 1], centres[i : i + 1], halves[i : i + 1])
+        for i in range(n)
+    ]
+    np.testing.assert_array_equal(spots, np.concatenate([s for s, _ in alone]))
+    np.testing.assert_array_equal(found, np.concatenate([f for _, f in alone]))
+    assert (spots != points).any(1).sum() > n // 4  # many had to move
