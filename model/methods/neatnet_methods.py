@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping
 
 from model.data import Example, PlacedPose
-from model.placement import kept_clear_many
 from model.methods.base import Method, NotApplicable, Pose, Target, TrainingData, UserExamples, register
+from model.placement import kept_clear_many
 from sim_scenes.schema import Scene
 
 if TYPE_CHECKING:  # model.neatnet imports torch
@@ -195,11 +195,13 @@ class NeatNetMethod(Method):
         batch = [self._request(examples, target) for examples, target in requests]
         predicted = predict_positions_batch(self.trained, batch, zero_u=self.zero_u)
         answers = [{o: per_target[0][o] for o in target.object_ids} for (_, target), per_target in zip(requests, predicted)]
-        if not self.trained.config.keep_clear:
-            return answers
-        return kept_clear_many(
-            [(target.scene, answer, seen[0].observed) for (_, seen), (_, target), answer in zip(batch, requests, answers)]
-        )
+        # answers given observed objects keep clear of them (a target with nothing observed, as in
+        # the paper's protocol, gets the decoder's own places)
+        observing = [i for i, (_, seen) in enumerate(batch) if seen[0].observed] if self.trained.config.keep_clear else []
+        kept = kept_clear_many([(requests[i][1].scene, answers[i], batch[i][1][0].observed) for i in observing])
+        for i, answer in zip(observing, kept):
+            answers[i] = answer
+        return answers
 
     def user_vectors(self, users: list[UserExamples]) -> Any:
         """(n_users, latent_dim) posterior means of the users' preference vectors."""

@@ -144,3 +144,20 @@ def test_a_scene_is_laid_out_once_per_model(neatnet) -> None:
     assert trained.layout(office) is first
     assert first.keys == [f"word:{o.name}" for o in office.objects]
     np.testing.assert_array_equal(first.words[0], trained.words([(office.objects[0].name, "office/x")])[office.objects[0].name])
+
+
+def test_a_target_with_nothing_observed_gets_the_decoders_own_places(neatnet) -> None:
+    """A whole office predicted from the user's dining example, batched with observed requests:
+    its answers are the decoder's, not moved apart or onto the surface (the paper's protocol)."""
+    dining = get_scene("dining")
+    office = get_scene("office")
+    whole = (
+        UserExamples("w", {"dining": {o: Pose(0.03 * i - 0.1, 0.0) for i, o in enumerate(dining.object_ids)}}),
+        type(requests()[0][1])(office, office.object_ids),
+    )
+    answer = neatnet.predict_many([*requests(), whole])[-1]
+    encoded, [decoded] = neatnet._request(*whole)
+    assert not decoded.observed
+    raw = neatnet.trained.predict_batch([(encoded, [decoded])])[0][0]
+    for o, pose in answer.items():  # (batched or alone: the same decode up to float rounding)
+        np.testing.assert_allclose([pose.x, pose.y, pose.yaw], [raw[o].x, raw[o].y, raw[o].yaw], atol=1e-6)
