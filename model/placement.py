@@ -24,6 +24,7 @@ EPS = 1e-9  # footprints that touch do not overlap
 # and objects that touch in people's own arrangements overlap by millimetres.
 SLACK = 0.01
 CHUNK = 256  # answers searched at once
+FAR = 1e6  # where padding boxes of no size stand
 
 
 def half_extents(size: tuple[float, ...], yaw: float) -> tuple[float, float]:
@@ -98,28 +99,22 @@ def kept_clear_many(requests: Sequence[tuple[Scene, Mapping[str, Pose], Mapping[
     """`kept_clear` for several (scene, answers, observed) at once: every answer against its own
     request's observed objects in one search; one by one only within a request, from its first
     answer that lands on an earlier one of it."""
-    rows, boxes, bounds = [], [], []  # per answer: (request, x, y, half x, half y); per request
-    for r, (scene, answers, observed) in enumerate(requests):
+    orders = [_order(scene, answers) for scene, answers, _ in requests]
+    rows, boxes, bounds = [], [], []  # per answer and per observed object: (request, x, y, half x, half y)
+    for r, ((scene, answers, observed), order) in enumerate(zip(requests, orders)):
         objects = scene.objects_by_id
-        rows += [(r, answers[o].x, answers[o].y, *half_extents(objects[o].size, answers[o].yaw)) for o in _order(scene, answers)]
-        boxes.append([(p.x, p.y, *half_extents(objects[o].size, p.yaw)) for o, p in observed.items() if o in objects])
+        rows += [(r, answers[o].x, answers[o].y, *half_extents(objects[o].size, answers[o].yaw)) for o in order]
+        boxes += [(r, p.x, p.y, *half_extents(objects[o].size, p.yaw)) for o, p in observed.items() if o in objects]
         bounds.append((scene.surface.width / 2, scene.surface.depth / 2))
     if not rows:
         return [dict(answers) for _, answers, _ in requests]
     table = np.array(rows, dtype=np.float64)
     request, start, half = table[:, 0].astype(int), table[:, 1:3], table[:, 3:]
-    # each request's observed boxes, shrunk by SLACK, padded to the same count with boxes of no size
-    # far off every surface (they cover no candidate)
-    most = max(map(len, boxes))
-    seen = np.zeros((len(requests), most, 4))
-    seen[:, :, :2] = 1e6
-    for r, b in enumerate(boxes):
-        if b:
-            seen[r, : len(b)] = b
-    seen[:, :, 2:] = np.maximum(seen[:, :, 2:] - SLACK, 0.0)
+    seen = np.array(boxes, dtype=np.float64).reshape(-1, 5)
+    seen[:, 3:] = np.maximum(seen[:, 3:] - SLACK, 0.0)
+    mine = _padded(seen[:, 0].astype(int), seen[:, 1:], len(requests))[0][request]  # (N, M, 4): its request's observed
     limit = np.array(bounds)[request]  # (N, 2)
 
-    mine = seen[request]  # (N, M, 4): each answer's own request's observed boxes
     xy = start.copy()
     off = overlapping(xy[:, None], half[:, None], mine[:, :, :2], mine[:, :, 2:])[:, 0].any(1) | (
         np.abs(xy) > limit - half + EPS
@@ -127,12 +122,13 @@ def kept_clear_many(requests: Sequence[tuple[Scene, Mapping[str, Pose], Mapping[
     if off.any():
         xy[off] = nearest_clear(start[off], half[off], limit[off], mine[off, :, :2], mine[off, :, 2:])[0]
     answered = np.concatenate([xy, np.maximum(half - SLACK, 0.0)], 1)  # (N, 4): as obstacles
-    counts = np.bincount(request, minlength=len(requests))
-    first = np.cumsum(counts) - counts  # each request's first row (its rows are consecutive)
-    for j in _redo(
-        request, _on_earlier(request, first, xy, half, answered)
-    ):  # (sequential: each answer is the next one's obstacle)
-        before = answered[first[request[j]] : j]
+    # which answers land on an earlier one of their request: each request's answers as slots
+    full, slot = _padded(request, np.concatenate([xy, half], 1), len(requests))
+    shrunk, _ = _padded(request, answered, len(requests))
+    pairs = overlapping(full[..., :2], full[..., 2:], shrunk[..., :2], shrunk[..., 2:])  # (R, A, A): [r, j, i]
+    on_earlier = (pairs & np.tri(full.shape[1], k=-1, dtype=bool)).any(-1)[request, slot]
+    for j in _redo(request, on_earlier):  # (sequential: each answer is the next one's obstacle)
+        before = answered[j - slot[j] : j]
         if not overlapping(xy[j : j + 1], half[j : j + 1], before[:, :2], before[:, 2:]).any():
             continue  # clear of the observed objects' nearest spot and of the earlier answers: the nearest of both
         obstacles = np.concatenate([mine[j], before])[None]
@@ -141,9 +137,8 @@ def kept_clear_many(requests: Sequence[tuple[Scene, Mapping[str, Pose], Mapping[
         )[0][0]
     out: list[dict[str, Pose]] = []
     at = 0
-    for scene, answers, _ in requests:
-        order = _order(scene, answers)
-        moved = {o: (float(x), float(y)) for o, (x, y) in zip(order, xy[at : at + len(order)])}
+    for (_, answers, _), order in zip(requests, orders):
+        moved = dict(zip(order, xy[at : at + len(order)].tolist()))
         out.append({o: Pose(moved[o][0], moved[o][1], answers[o].yaw) for o in answers})
         at += len(order)
     return out
@@ -154,18 +149,15 @@ def _order(scene: Scene, answers: Mapping[str, Pose]) -> list[str]:
     return [o.id for o in scene.objects if o.id in answers]
 
 
-def _on_earlier(request: np.ndarray, first: np.ndarray, xy: np.ndarray, half: np.ndarray, answered: np.ndarray) -> np.ndarray:
-    """(N,): whether each answer overlaps an earlier answer of its own request; the requests'
-    answers laid out as (R, A) slots (padding: no size, far off every surface)."""
-    slot = np.arange(len(request)) - first[request]
-    width = int(slot.max()) + 1
-    full = np.zeros((len(first), width, 4))
-    full[:, :, :2] = 1e6
-    shrunk = full.copy()
-    full[request, slot] = np.concatenate([xy, half], 1)
-    shrunk[request, slot] = answered
-    pairs = overlapping(full[..., :2], full[..., 2:], shrunk[..., :2], shrunk[..., 2:])  # (R, A, A): [r, j, i]
-    return (pairs & np.tri(width, k=-1, dtype=bool)).any(-1)[request, slot]
+def _padded(group: np.ndarray, boxes: np.ndarray, groups: int) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes (n, 4), consecutive by `group` (n,), as (groups, most, 4) slots, padded with boxes of
+    no size far off every surface (they cover no candidate and overlap nothing); and each box's slot."""
+    counts = np.bincount(group, minlength=groups)
+    slot = np.arange(len(group)) - (np.cumsum(counts) - counts)[group]
+    out = np.zeros((groups, int(counts.max(initial=0)), 4))
+    out[:, :, :2] = FAR
+    out[group, slot] = boxes
+    return out, slot
 
 
 def _redo(request: np.ndarray, on_earlier: np.ndarray) -> np.ndarray:
