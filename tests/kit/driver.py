@@ -17,7 +17,7 @@ from server import crud
 from server.config import Settings
 from server.db import session_scope, upgrade
 from server.ui import start_ui
-from server.ui.geometry import project_to_pixels
+from server.ui.geometry import project_to_pixels, wrap_angle
 from server.ui.look import framing_camera
 from tests.kit.api import LiveServer
 
@@ -468,14 +468,9 @@ def yaw_ring_points(view, object_id: str, from_deg: float, to_deg: float, steps:
     return np.stack([pose.x + radius * np.cos(angles), pose.y + radius * np.sin(angles), np.full(steps, nodes.lift)], axis=1)
 
 
-def signed_angle(radians: float) -> float:
-    """An angle wrapped to [-pi, pi)."""
-    return (radians + math.pi) % (2 * math.pi) - math.pi
-
-
 def angle_difference(a: float, b: float) -> float:
     """How far apart two yaws are, radians in [0, pi]."""
-    return abs(signed_angle(a - b))
+    return abs(wrap_angle(a - b))
 
 
 def turned_or_slid(view, object_id: str, before, degrees: float) -> str | None:
@@ -503,7 +498,7 @@ def rotate_with_ring(page, view, object_id: str, degrees: float, attempts: int =
     goal = view.editor.layout.poses[object_id].yaw + math.radians(degrees)
     for attempt in range(1, attempts + 1):
         pose, camera = view.editor.layout.poses[object_id], reported_camera(view)
-        missing = math.degrees(signed_angle(goal - pose.yaw))
+        missing = math.degrees(wrap_angle(goal - pose.yaw))
         points = to_pixels(page, view, yaw_ring_points(view, object_id, 45.0, 45.0 + missing))
         page.mouse.move(float(points[0][0]), float(points[0][1]))
         page.mouse.down()
